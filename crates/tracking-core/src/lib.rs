@@ -1,0 +1,30 @@
+//! Shared vocabulary of the workspace: the traits `Model`, `LiftedModel`, `Planner`,
+//! `Controller`, `Observer` and `Plant`, and the plain data they exchange.
+//!
+//! Every leaf crate depends on this crate and on no other workspace crate, so that the
+//! controller side (`koopman-edmd`, `rbf-observer`, `mpc-qp`, `event-trigger`) can be composed
+//! with any plant without knowing its equations, and `vehicle-sim` can be driven by any
+//! controller. Only the `tracking` facade composes concrete types.
+//!
+//! Conventions used throughout the workspace:
+//! - The robot's measured output is the pose `y = (x, y, yaw)` in metres and radians, in that
+//!   order. Yaw is kept continuous (unwrapped) in trajectories; errors are wrapped to (-pi, pi].
+//! - The physical input is the command `u = (v, delta)`: speed in m/s and front steering angle
+//!   in rad. A model may work with transformed inputs `u'` (see [`InputTransform`]).
+//! - Vectors at trait boundaries are plain `&[f64]` / `Vec<f64>` so that generic crates
+//!   (the Koopman fit, the QP) work for any dimension; [`Pose`] and [`Command`] convert.
+
+mod data;
+mod error;
+mod input;
+mod pose;
+mod traits;
+
+pub use data::{Dataset, Run, Window};
+pub use error::{CoreError, DynError, check_finite};
+pub use input::{Command, InputBounds, InputTransform, LinearInputConstraint};
+pub use pose::{Pose, unwrap_angle, wrap_angle};
+pub use traits::{
+    Controller, ControlContext, ControlOutput, Lifted, LiftedModel, Model, Observer, Plan,
+    PlanRequest, PlanStatus, Planner, Plant, PlantStep, ReferenceSample, SolveInfo, SolveReason, saturated_local_law,
+};

@@ -1,0 +1,318 @@
+//! The traits the crates compose through (Model, LiftedModel, Planner, Controller, Observer,
+//! Plant) and the plain data they exchange.
+
+use crate::data::Window;
+use crate::error::DynError;
+use crate::input::{Command, InputBounds, InputTransform};
+use crate::pose::{Pose, wrap_angle};
+use faer::{Mat, MatRef};
+use serde::{Deserialize, Serialize};
+use std::time::Duration;
+
+/// A discrete-time predictor: from a window of measured history and a sequence of future
+/// inputs it predicts the outputs that follow. Implemented by the Koopman model, by the local
+/// linearization baseline, and by persistence (predict no change).
+pub trait Model {
+    /// Sample time of the model, s: one prediction step per input.
+    fn sample_time(&self) -> f64;
+    /// Output dimension (3 for the robot's pose).
+    fn output_dim(&self) -> usize;
+    /// Physical input dimension (2 for the robot's `(v, delta)`).
+    fn input_dim(&self) -> usize;
+    /// Number of past samples the model needs in a [`Window`] (0 for a model without memory).
+    fn history(&self) -> usize;
+    /// Predicts `future_inputs.len()` outputs: entry `i` is the output after inputs
+    /// `0..=i` were applied from the window's current sample. Outputs are in the world frame.
+    ///
+    /// # Errors
+    /// A boxed error of the implementing crate for a window or inputs of the wrong shape, or
+    /// non-finite values.
+    fn predict(
+        &self,
+        window: Window<'_>,
+        future_inputs: &[Vec<f64>],
+    ) -> Result<Vec<Vec<f64>>, DynError>;
+}
+
+/// A lifted state and the frame its outputs are expressed in.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Lifted {
+    /// The lifted state `z = psi(window)`, length `n_lift`.
+    pub z: Vec<f64>,
+    /// `None` when `y = C z` is in the world frame; `Some(origin)` when the model predicts in
+    /// the frame of the pose `origin` (the current pose at lift time), so that a world-frame
+    /// pose is `Pose::from_slice(y).from_frame(origin)`.
+    pub frame: Option<Pose>,
+}
+
+/// A lifted (Koopman) model usable by a model predictive controller:
+/// `z+ = A z + B u' + sum_i u'_i N_i z`, `y = C z`, `u' = transform(u)` (eqs. 12, 15, 22).
+pub trait LiftedModel: Model + Send + Sync {
+    /// `A`, `n_lift x n_lift`.
+    fn a(&self) -> MatRef<'_, f64>;
+    /// `B`, `n_lift x m`.
+    fn b(&self) -> MatRef<'_, f64>;
+    /// `C`, `n_out x n_lift`.
+    fn c(&self) -> MatRef<'_, f64>;
+    /// Bilinear terms `N_i`, one `n_lift x n_lift` matrix per model input; empty for a linear
+    /// model.
+    fn bilinear(&self) -> &[Mat<f64>] {
+        &[]
+    }
+    /// The map from physical commands to model inputs.
+    fn input_transform(&self) -> InputTransform;
+    /// Lifts a window of measured history (outputs as poses, inputs as physical commands).
+    ///
+    /// # Errors
+    /// A boxed error of the implementing crate for a window of the wrong shape or with
+    /// non-finite values.
+    fn lift(&self, window: Window<'_>) -> Result<Lifted, DynError>;
+}
+
+/// One sample of a reference trajectory at a control instant.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ReferenceSample {
+    /// Time, s.
+    pub t: f64,
+    /// Reference pose (yaw continuous along the reference).
+    pub pose: Pose,
+    /// Reference command `(v_r, delta_r = atan(L kappa))`.
+    pub command: Command,
+    /// Path curvature, 1/m.
+    pub curvature: f64,
+}
+
+/// What a [`Planner`] is asked to solve at one control instant.
+#[derive(Debug, Clone, Copy)]
+pub struct PlanRequest<'a> {
+    /// Measured history at the control sample time (outputs are poses `[x, y, yaw]`, inputs are
+    /// physical commands `[v, delta]`).
+    pub window: Window<'a>,
+    /// Reference from the current instant on: `reference[i]` is the reference at step `k + i`;
+    /// at least `horizon + 1` entries.
+    pub reference: &'a [ReferenceSample],
+    /// Prediction horizon `N` in control steps.
+    pub horizon: usize,
+    /// The command applied over the last step (for input-rate bounds and weights).
+    pub previous_command: Command,
+    /// Estimated per-step output disturbance `d_hat` (eq. 23), world frame, carried into the
+    /// prediction as `y(k + i) += i d_hat`; `None` for the nominal prediction.
+    pub disturbance: Option<&'a [f64]>,
+}
+
+/// How a plan was obtained.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlanStatus {
+    /// Solved by the conic solver.
+    Solved,
+    /// The unconstrained minimiser satisfied every constraint and was used directly.
+    FastPath,
+    /// Solved, but the terminal set was out of reach: a penalised slack was used.
+    SolvedWithSlack,
+    /// The solver stopped early with a usable but inaccurate solution.
+    Inaccurate,
+}
+
+/// An optimal plan over the horizon.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plan {
+    /// Physical commands `u*(k..k+N-1)`.
+    pub commands: Vec<Command>,
+    /// Predicted outputs `y*(k+1..k+N)` in the world frame (with the disturbance offset when
+    /// one was given).
+    pub predicted: Vec<Pose>,
+    /// Optimal cost `J` of eq. (33).
+    pub cost: f64,
+    /// How the plan was obtained.
+    pub status: PlanStatus,
+    /// Solver iterations (0 on the fast path).
+    pub iterations: u32,
+    /// Wall time of the update and solve.
+    pub solve_time: Duration,
+}
+
+/// Solves the finite-horizon problem of eq. (36) on demand: the part of an MPC that
+/// periodic and event-triggered controllers share.
+pub trait Planner: Send {
+    /// The longest horizon this planner accepts.
+    fn max_horizon(&self) -> usize;
+    /// The physical command bounds the planner enforces.
+    fn bounds(&self) -> InputBounds;
+    /// Solves for the given request.
+    ///
+    /// # Errors
+    /// A boxed error of the implementing crate when no usable plan was found (bad request,
+    /// solver failure, infeasible problem); callers fall back.
+    fn plan(&mut self, request: &PlanRequest<'_>) -> Result<Plan, DynError>;
+}
+
+/// Why a controller solved its optimisation problem at a step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SolveReason {
+    /// First step of a run.
+    Initial,
+    /// Periodic MPC: every step.
+    Periodic,
+    /// The deviation from the stored prediction reached the threshold of eq. (37).
+    Threshold,
+    /// The stored plan was used up (the event interval reached `N_{k_j}`).
+    PlanExhausted,
+}
+
+/// Log record of one solve.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SolveInfo {
+    /// Why the solve happened.
+    pub reason: SolveReason,
+    /// Horizon used.
+    pub horizon: usize,
+    /// Outcome: `Ok(status)`, or `Err(message)` when the solve failed and the controller fell
+    /// back.
+    pub outcome: Result<PlanStatus, String>,
+    /// Optimal cost `V(k_j)`, when solved.
+    pub cost: Option<f64>,
+    /// Solver iterations.
+    pub iterations: u32,
+    /// Wall time of the solve.
+    pub solve_time: Duration,
+}
+
+/// What the closed-loop runner hands a controller at each control step.
+#[derive(Debug, Clone, Copy)]
+pub struct ControlContext<'a> {
+    /// Control step index `k`.
+    pub step: usize,
+    /// Time, s.
+    pub t: f64,
+    /// Measured history at the control sample time, padded at the start of a run.
+    pub window: Window<'a>,
+    /// Reference from the current instant on (`reference[0]` is at `t`).
+    pub reference: &'a [ReferenceSample],
+    /// Disturbance estimate `d_hat` (world frame, per control step), when an observer runs.
+    pub disturbance: Option<&'a [f64]>,
+    /// The command applied over the last step.
+    pub previous_command: Command,
+}
+
+/// What a controller returns at each control step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ControlOutput {
+    /// The command to apply, inside the physical bounds.
+    pub command: Command,
+    /// The solve made at this step, if any.
+    pub solve: Option<SolveInfo>,
+    /// Horizon of the plan in force after this step.
+    pub horizon: usize,
+    /// Set when the controller fell back (stored plan or local law), with the reason.
+    pub fallback: Option<String>,
+}
+
+/// A feedback controller. It never fails: when its optimisation cannot give a control it
+/// falls back (the rest of the stored plan, then [`saturated_local_law`]) and says so in
+/// [`ControlOutput::fallback`].
+pub trait Controller: Send {
+    /// Short name (`mpc`, `apet-mpc`, ...).
+    fn name(&self) -> &str;
+    /// Number of past samples the controller's model needs in the window.
+    fn history(&self) -> usize;
+    /// Computes the command for this step.
+    fn control(&mut self, context: &ControlContext<'_>) -> ControlOutput;
+    /// Forgets stored plans and state, for a new run.
+    fn reset(&mut self);
+}
+
+/// An online disturbance observer: learns the residual of eq. (23) and estimates it.
+pub trait Observer: Send {
+    /// Dimension of the estimated disturbance.
+    fn output_dim(&self) -> usize;
+    /// The current estimate `d_hat` for network input `features` (eq. 27).
+    fn estimate(&self, features: &[f64]) -> Vec<f64>;
+    /// Learns from one measured residual `d = y(k+1) - (C A z(k) + C B u(k))` seen with
+    /// network input `features`; returns the updated estimate for the same features.
+    ///
+    /// # Errors
+    /// A boxed error of the implementing crate for wrong lengths or non-finite values.
+    fn update(&mut self, features: &[f64], residual: &[f64]) -> Result<Vec<f64>, DynError>;
+    /// Resets the weights to zero.
+    fn reset(&mut self);
+}
+
+/// What a plant reports after one held command.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantStep {
+    /// Measured pose (with measurement noise, when configured).
+    pub measured: Pose,
+    /// True pose.
+    pub true_pose: Pose,
+    /// True effect of the injected disturbance over this step: the pose reached minus the pose
+    /// the same step reaches from the same state without the disturbance (yaw difference not
+    /// wrapped), world frame.
+    pub disturbance_effect: [f64; 3],
+}
+
+/// A simulated or real vehicle that takes physical commands.
+pub trait Plant: Send {
+    /// The true pose.
+    fn pose(&self) -> Pose;
+    /// Puts the plant at `pose`, moving straight at `speed`, with disturbances and noise
+    /// restarted from their seeds.
+    fn reset(&mut self, pose: Pose, speed: f64);
+    /// Holds `command` for `duration` seconds (integrating with the plant's own internal
+    /// steps) and reports the result.
+    ///
+    /// # Errors
+    /// A boxed error of the implementing crate for a non-finite command or a duration that is
+    /// not positive, or when the state becomes non-finite.
+    fn step(&mut self, command: Command, duration: f64) -> Result<PlantStep, DynError>;
+}
+
+/// A saturated local feedback law, the last fallback of every controller: the reference
+/// steering plus proportional feedback on the lateral and heading errors,
+/// `delta = delta_r - 0.5 e_lat - 1.0 e_yaw` at the reference speed, clamped into `bounds`
+/// (and its rate bounds relative to `previous`). It needs no model and no solver, so it is
+/// always available.
+pub fn saturated_local_law(
+    pose: Pose,
+    reference: &ReferenceSample,
+    previous: Command,
+    bounds: &InputBounds,
+) -> Command {
+    let (lateral, heading) = pose.tracking_errors(reference.pose);
+    let lateral = if lateral.is_finite() { lateral.clamp(-2.0, 2.0) } else { 0.0 };
+    let heading = if heading.is_finite() { wrap_angle(heading) } else { 0.0 };
+    let delta = reference.command.delta - 0.5 * lateral - 1.0 * heading;
+    bounds.clamp_with_rate(Command::new(reference.command.v, delta), previous)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn local_law_steers_towards_the_reference_and_saturates() {
+        let reference = ReferenceSample {
+            t: 0.0,
+            pose: Pose::new(0.0, 5.0, 0.0),
+            command: Command::new(5.0, 0.0),
+            curvature: 0.0,
+        };
+        let bounds = InputBounds {
+            delta_max: 0.3,
+            ..InputBounds::default()
+        };
+        // 5 m to the right of a line heading +x: steer left (positive), saturated.
+        let command =
+            saturated_local_law(Pose::new(0.0, 0.0, 0.0), &reference, Command::default(), &bounds);
+        assert!((command.delta - 0.3).abs() < 1e-12);
+        assert!((command.v - 5.0).abs() < 1e-12);
+        let nan = saturated_local_law(
+            Pose::new(f64::NAN, 0.0, 0.0),
+            &reference,
+            Command::default(),
+            &bounds,
+        );
+        assert!(nan.delta.is_finite());
+    }
+}

@@ -1,0 +1,63 @@
+//! `cargo xtask`: the project's commands (data generation, simulation, training, evaluation,
+//! closed-loop tracking, the paper's reproduction, fixtures).
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+mod evaluate;
+mod fixtures;
+mod generate_data;
+mod reproduce;
+mod simulate;
+mod sweep;
+mod track;
+mod train;
+
+#[derive(Debug, Parser)]
+#[command(name = "cargo xtask", about = "Data-driven trajectory tracking: project commands")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Generate a training or test data set (CSV `run,t,x,y,yaw,v,delta`).
+    GenerateData(generate_data::Args),
+    /// Integrate one vehicle model over a CSV of held inputs.
+    Simulate(simulate::Args),
+    /// Fit a Koopman model to a data set.
+    Train(train::Args),
+    /// Evaluate a model's h-step predictions against baselines (Table 1).
+    Evaluate(evaluate::Args),
+    /// Run one controller on one scenario in closed loop.
+    Track(track::Args),
+    /// Regenerate the paper's experiments, tables and figures.
+    Reproduce(reproduce::Args),
+    /// Monte Carlo over disturbance seeds and initial offsets.
+    Sweep(sweep::Args),
+    /// Regenerate everything under `fixtures/`.
+    Fixtures(fixtures::Args),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::GenerateData(args) => generate_data::run(args),
+        Command::Simulate(args) => simulate::run(args),
+        Command::Train(args) => train::run(args),
+        Command::Evaluate(args) => evaluate::run(args),
+        Command::Track(args) => track::run(args),
+        Command::Reproduce(args) => reproduce::run(args),
+        Command::Sweep(args) => sweep::run(args),
+        Command::Fixtures(args) => fixtures::run(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(error) => {
+            // One line naming the problem, with its causes.
+            eprintln!("error: {error:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
