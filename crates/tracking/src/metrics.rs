@@ -1,0 +1,156 @@
+//! Closed-loop metrics of a run log: IAE and ITAE (eq. 52), RMS and peak errors, solve counts
+//! and times, and the observer's accuracy.
+
+use crate::runner::RunLog;
+use serde::Serialize;
+
+/// Metrics of one run. Integrals use the trapezoid rule over the control samples.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RunMetrics {
+    /// IAE of the lateral (cross-track) error, m s: eq. (52a) with `e_x` the lateral error.
+    pub iae: f64,
+    /// ITAE of the lateral error, m s^2: eq. (52b).
+    pub itae: f64,
+    /// IAE of the position-error norm (distance to the reference point), m s.
+    pub iae_position: f64,
+    /// ITAE of the position-error norm, m s^2.
+    pub itae_position: f64,
+    /// RMS lateral error over the run, m.
+    pub rms_lateral: f64,
+    /// Largest lateral error magnitude after the first 10 s, m (the transient excluded).
+    pub peak_lateral_after_10s: f64,
+    /// RMS heading error, rad.
+    pub rms_heading: f64,
+    /// Number of optimisation solves (triggers).
+    pub solves: usize,
+    /// Number of control steps.
+    pub steps: usize,
+    /// Solves that failed and fell back.
+    pub failed_solves: usize,
+    /// Median solve time, us.
+    pub solve_us_median: f64,
+    /// 99th percentile of the solve time, us.
+    pub solve_us_p99: f64,
+    /// Largest solve time, us.
+    pub solve_us_max: f64,
+    /// `1 - ||d - d_hat|| / ||d||` over the run after 2 s (stacked over steps and the three
+    /// channels), when an observer ran and the disturbance was not zero.
+    pub observer_accuracy: Option<f64>,
+}
+
+/// Trapezoid integral of `values` sampled every `dt`.
+fn trapezoid(values: impl Iterator<Item = f64>, dt: f64) -> f64 {
+    let mut total = 0.0;
+    let mut previous: Option<f64> = None;
+    for value in values {
+        if let Some(last) = previous {
+            total += 0.5 * (last + value) * dt;
+        }
+        previous = Some(value);
+    }
+    total
+}
+
+/// The `q`-quantile (0..=1) of `values` by linear interpolation; 0 for an empty slice.
+pub fn quantile(values: &[f64], q: f64) -> f64 {
+    if values.is_empty() {
+        return 0.0;
+    }
+    let mut sorted = values.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let position = q.clamp(0.0, 1.0) * (sorted.len() - 1) as f64;
+    let low = position.floor() as usize;
+    let high = position.ceil() as usize;
+    let weight = position - low as f64;
+    sorted[low] * (1.0 - weight) + sorted[high] * weight
+}
+
+/// `1 - ||d - d_hat|| / ||d||` over paired samples; `None` when the truth is zero.
+pub fn accuracy(truth: &[[f64; 3]], estimate: &[[f64; 3]]) -> Option<f64> {
+    let mut error = 0.0;
+    let mut norm = 0.0;
+    for (d, d_hat) in truth.iter().zip(estimate) {
+        for channel in 0..3 {
+            error += (d[channel] - d_hat[channel]).powi(2);
+            norm += d[channel].powi(2);
+        }
+    }
+    (norm > 0.0).then(|| 1.0 - (error / norm).sqrt())
+}
+
+impl RunMetrics {
+    /// Computes the metrics of a run log.
+    pub fn from_log(log: &RunLog) -> Self {
+        let dt = log.control_dt;
+        let records = &log.records;
+        let steps = records.len();
+        let lateral = records.iter().map(|r| r.lateral_error.abs());
+        let iae = trapezoid(lateral, dt);
+        let itae = trapezoid(records.iter().map(|r| r.t * r.lateral_error.abs()), dt);
+        let iae_position = trapezoid(records.iter().map(|r| r.position_error), dt);
+        let itae_position = trapezoid(records.iter().map(|r| r.t * r.position_error), dt);
+        let mean_square = |f: &dyn Fn(&crate::runner::StepRecord) -> f64| {
+            if steps == 0 {
+                0.0
+            } else {
+                (records.iter().map(|r| f(r).powi(2)).sum::<f64>() / steps as f64).sqrt()
+            }
+        };
+        let rms_lateral = mean_square(&|r| r.lateral_error);
+        let rms_heading = mean_square(&|r| r.heading_error);
+        let peak_lateral_after_10s = records
+            .iter()
+            .filter(|r| r.t >= 10.0 - 1e-9)
+            .map(|r| r.lateral_error.abs())
+            .fold(0.0, f64::max);
+        let solve_times: Vec<f64> = records.iter().filter(|r| r.solved).map(|r| r.solve_us).collect();
+        let (truth, estimate): (Vec<[f64; 3]>, Vec<[f64; 3]>) = records
+            .iter()
+            .filter(|r| r.t >= 2.0 - 1e-9)
+            .filter_map(|r| r.d_hat.map(|d_hat| (r.d_true, d_hat)))
+            .unzip();
+        Self {
+            iae,
+            itae,
+            iae_position,
+            itae_position,
+            rms_lateral,
+            peak_lateral_after_10s,
+            rms_heading,
+            solves: solve_times.len(),
+            steps,
+            failed_solves: records.iter().filter(|r| r.solve_failed).count(),
+            solve_us_median: quantile(&solve_times, 0.5),
+            solve_us_p99: quantile(&solve_times, 0.99),
+            solve_us_max: solve_times.iter().copied().fold(0.0, f64::max),
+            observer_accuracy: if truth.is_empty() { None } else { accuracy(&truth, &estimate) },
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn trapezoid_integrates_a_line_exactly() {
+        // Integral of t over [0, 3] sampled every 0.5 s is 4.5.
+        let values = (0..=6).map(|k| k as f64 * 0.5);
+        assert!((trapezoid(values, 0.5) - 4.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn quantile_interpolates() {
+        assert!((quantile(&[4.0, 1.0, 3.0, 2.0], 0.5) - 2.5).abs() < 1e-12);
+        assert!((quantile(&[4.0, 1.0, 3.0, 2.0], 1.0) - 4.0).abs() < 1e-12);
+        assert_eq!(quantile(&[], 0.5), 0.0);
+    }
+
+    #[test]
+    fn accuracy_of_a_scaled_estimate() {
+        let truth = [[1.0, 0.0, 0.0], [0.0, 2.0, 0.0]];
+        let half = [[0.5, 0.0, 0.0], [0.0, 1.0, 0.0]];
+        assert!((accuracy(&truth, &half).expect("non-zero truth") - 0.5).abs() < 1e-12);
+        assert_eq!(accuracy(&[[0.0; 3]], &[[1.0; 3]]), None);
+    }
+}

@@ -1,0 +1,357 @@
+//! The closed-loop runner: plant + controller (+ observer) + reference -> a run log.
+
+use serde::Serialize;
+use std::time::Duration;
+use tracking_core::{
+    Command, ControlContext, Controller, DynError, Observer, Plant, Pose, ReferenceSample,
+    SolveReason, Window, unwrap_angle,
+};
+
+/// Settings of one closed-loop run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoopConfig {
+    /// Control sample time, s (the paper: 0.1 s).
+    pub control_dt: f64,
+    /// Number of control steps; the paper's 30 s at 0.1 s are 301 steps (t = 0 to 30 s).
+    pub steps: usize,
+    /// Initial pose of the plant (the paper: the origin, heading +x).
+    pub initial_pose: Pose,
+    /// Initial speed of the plant, m/s, straight ahead.
+    pub initial_speed: f64,
+    /// Number of reference samples handed to the controller at each step (at least the
+    /// longest horizon + 1).
+    pub preview: usize,
+}
+
+impl Default for LoopConfig {
+    /// The paper's setting: 30 s at 0.1 s from the origin at 5 m/s, 22 samples of preview.
+    fn default() -> Self {
+        Self {
+            control_dt: 0.1,
+            steps: 301,
+            initial_pose: Pose::default(),
+            initial_speed: 5.0,
+            preview: 22,
+        }
+    }
+}
+
+/// The disturbance observer side of a run: the observer, how its network input is computed,
+/// and how the residual of eq. (23) is computed from the controller's model.
+pub struct ObserverHook {
+    /// The observer.
+    pub observer: Box<dyn Observer>,
+    /// Network input `xi` from the measured pose, the reference and the applied command at the
+    /// step the residual belongs to.
+    pub features: Box<dyn Fn(Pose, &ReferenceSample, Command) -> Vec<f64> + Send>,
+    /// Residual `d(k) = y(k+1) - (C A z(k) + C B u(k))` (world frame) from the window at `k`,
+    /// the command applied over `k -> k+1` and the measured pose at `k+1`.
+    pub residual: Box<dyn Fn(Window<'_>, Command, Pose) -> Result<[f64; 3], DynError> + Send>,
+    /// Past samples the residual's model needs in the window.
+    pub history: usize,
+}
+
+/// One control step of a run log.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StepRecord {
+    /// Control step index.
+    pub step: usize,
+    /// Time, s.
+    pub t: f64,
+    /// True pose at `t`.
+    pub pose: Pose,
+    /// Measured pose at `t` (what the controller saw).
+    pub measured: Pose,
+    /// Reference pose at `t`.
+    pub reference: Pose,
+    /// Reference command at `t`.
+    pub reference_command: Command,
+    /// Lateral (cross-track) error of the true pose, m, left of the reference positive.
+    pub lateral_error: f64,
+    /// Heading error, rad, wrapped.
+    pub heading_error: f64,
+    /// Distance to the reference point, m.
+    pub position_error: f64,
+    /// Command applied over `t -> t + dt`.
+    pub command: Command,
+    /// Whether the optimisation was solved at this step.
+    pub solved: bool,
+    /// Why it was solved.
+    pub reason: Option<SolveReason>,
+    /// Whether the solve failed (the controller fell back).
+    pub solve_failed: bool,
+    /// Horizon of the plan in force after this step.
+    pub horizon: usize,
+    /// Wall time of the solve, microseconds (0 without a solve).
+    pub solve_us: f64,
+    /// Optimal cost of the solve at this step.
+    pub cost: Option<f64>,
+    /// The fallback the controller took, if any.
+    pub fallback: Option<String>,
+    /// Disturbance estimate handed to the controller at this step (world frame, per step).
+    pub d_hat: Option<[f64; 3]>,
+    /// True effect of the disturbance over `t -> t + dt` (world frame).
+    pub d_true: [f64; 3],
+}
+
+/// The log of one closed-loop run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RunLog {
+    /// Controller name.
+    pub controller: String,
+    /// Control sample time, s.
+    pub control_dt: f64,
+    /// One record per control step.
+    pub records: Vec<StepRecord>,
+    /// Problems met on the way (observer errors, plant errors), in order.
+    pub events: Vec<String>,
+}
+
+/// Poses and commands before the start of a run, so that models with memory have a full
+/// window at step 0: the vehicle is taken to have driven straight at the initial speed.
+fn padded_history(config: &LoopConfig, pad: usize) -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
+    let start = config.initial_pose;
+    let (sin, cos) = start.yaw.sin_cos();
+    let outputs = (0..=pad)
+        .map(|i| {
+            let back = (pad - i) as f64 * config.control_dt * config.initial_speed;
+            vec![start.x - back * cos, start.y - back * sin, start.yaw]
+        })
+        .collect();
+    let inputs = (0..pad)
+        .map(|_| Command::new(config.initial_speed, 0.0).to_vec())
+        .collect();
+    (outputs, inputs)
+}
+
+/// Runs one closed loop. The plant integrates with its own internal steps over each control
+/// step; the controller sees the measured pose; the observer (if any) learns the residual of
+/// the last step before the controller is asked for the next command.
+///
+/// The run never panics and never stops early: a plant error ends the run at that step and
+/// is recorded in [`RunLog::events`]; observer errors are recorded and the last estimate is
+/// kept.
+pub fn run_closed_loop(
+    plant: &mut dyn Plant,
+    controller: &mut dyn Controller,
+    mut observer: Option<&mut ObserverHook>,
+    reference: &dyn Fn(f64) -> ReferenceSample,
+    config: &LoopConfig,
+) -> RunLog {
+    let dt = config.control_dt;
+    let observer_history = observer.as_ref().map_or(0, |hook| hook.history);
+    let pad = controller.history().max(observer_history);
+    let (mut outputs, mut inputs) = padded_history(config, pad);
+    plant.reset(config.initial_pose, config.initial_speed);
+    controller.reset();
+    if let Some(hook) = observer.as_deref_mut() {
+        hook.observer.reset();
+    }
+
+    let mut log = RunLog {
+        controller: controller.name().to_owned(),
+        control_dt: dt,
+        records: Vec::with_capacity(config.steps),
+        events: Vec::new(),
+    };
+    let mut true_pose = config.initial_pose;
+    let mut measured = config.initial_pose;
+    let mut previous_command = Command::new(config.initial_speed, 0.0);
+    let mut d_hat: Option<[f64; 3]> = None;
+
+    for step in 0..config.steps {
+        let t = step as f64 * dt;
+        let current = outputs.len() - 1;
+
+        if let Some(hook) = observer.as_deref_mut() {
+            if step > 0 {
+                let previous = current - 1;
+                let window = Window {
+                    outputs: &outputs[previous - hook.history..=previous],
+                    inputs: &inputs[previous - hook.history..previous],
+                };
+                let last_pose = Pose::from_slice(&outputs[previous]).unwrap_or_default();
+                let last_reference = reference(t - dt);
+                match (hook.residual)(window, previous_command, measured) {
+                    Ok(residual) => {
+                        let features = (hook.features)(last_pose, &last_reference, previous_command);
+                        match hook.observer.update(&features, &residual) {
+                            Ok(estimate) if estimate.len() >= 3 => {
+                                d_hat = Some([estimate[0], estimate[1], estimate[2]]);
+                            }
+                            Ok(estimate) => log.events.push(format!(
+                                "step {step}: observer returned {} values, expected 3",
+                                estimate.len()
+                            )),
+                            Err(error) => log.events.push(format!("step {step}: observer: {error}")),
+                        }
+                    }
+                    Err(error) => log.events.push(format!("step {step}: residual: {error}")),
+                }
+            } else {
+                d_hat = Some([0.0; 3]);
+            }
+        }
+
+        let preview: Vec<ReferenceSample> =
+            (0..config.preview).map(|i| reference(t + i as f64 * dt)).collect();
+        let window = Window {
+            outputs: &outputs[current - controller.history()..=current],
+            inputs: &inputs[current - controller.history()..current],
+        };
+        let context = ControlContext {
+            step,
+            t,
+            window,
+            reference: &preview,
+            disturbance: d_hat.as_ref().map(|d| &d[..]),
+            previous_command,
+        };
+        let output = controller.control(&context);
+        let command = output.command;
+
+        let reference_now = preview[0];
+        let (lateral_error, heading_error) = true_pose.tracking_errors(reference_now.pose);
+        let position_error =
+            (true_pose.x - reference_now.pose.x).hypot(true_pose.y - reference_now.pose.y);
+        let solve = output.solve.as_ref();
+        let mut record = StepRecord {
+            step,
+            t,
+            pose: true_pose,
+            measured,
+            reference: reference_now.pose,
+            reference_command: reference_now.command,
+            lateral_error,
+            heading_error,
+            position_error,
+            command,
+            solved: solve.is_some(),
+            reason: solve.map(|s| s.reason),
+            solve_failed: solve.is_some_and(|s| s.outcome.is_err()),
+            horizon: output.horizon,
+            solve_us: solve.map_or(0.0, |s| duration_us(s.solve_time)),
+            cost: solve.and_then(|s| s.cost),
+            fallback: output.fallback.clone(),
+            d_hat,
+            d_true: [0.0; 3],
+        };
+
+        match plant.step(command, dt) {
+            Ok(result) => {
+                record.d_true = result.disturbance_effect;
+                true_pose = result.true_pose;
+                let last_yaw = outputs[current][2];
+                measured = Pose::new(
+                    result.measured.x,
+                    result.measured.y,
+                    unwrap_angle(last_yaw, result.measured.yaw),
+                );
+                outputs.push(measured.to_vec());
+                inputs.push(command.to_vec());
+                previous_command = command;
+                log.records.push(record);
+            }
+            Err(error) => {
+                log.events.push(format!("step {step}: plant: {error}; run stopped"));
+                log.records.push(record);
+                break;
+            }
+        }
+    }
+    log
+}
+
+fn duration_us(duration: Duration) -> f64 {
+    duration.as_secs_f64() * 1e6
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tracking_core::{ControlOutput, PlantStep};
+
+    /// A plant that moves exactly along its heading with a constant world-frame drift.
+    struct StraightPlant {
+        pose: Pose,
+        drift_y: f64,
+    }
+
+    impl Plant for StraightPlant {
+        fn pose(&self) -> Pose {
+            self.pose
+        }
+        fn reset(&mut self, pose: Pose, _speed: f64) {
+            self.pose = pose;
+        }
+        fn step(&mut self, command: Command, duration: f64) -> Result<PlantStep, DynError> {
+            let (sin, cos) = self.pose.yaw.sin_cos();
+            self.pose.x += command.v * cos * duration;
+            self.pose.y += command.v * sin * duration + self.drift_y * duration;
+            Ok(PlantStep {
+                measured: self.pose,
+                true_pose: self.pose,
+                disturbance_effect: [0.0, self.drift_y * duration, 0.0],
+            })
+        }
+    }
+
+    /// Always drives straight at 2 m/s and reports a solve every third step.
+    struct Straight;
+
+    impl Controller for Straight {
+        fn name(&self) -> &str {
+            "straight"
+        }
+        fn history(&self) -> usize {
+            2
+        }
+        fn control(&mut self, context: &ControlContext<'_>) -> ControlOutput {
+            assert_eq!(context.window.outputs.len(), 3);
+            ControlOutput {
+                command: Command::new(2.0, 0.0),
+                solve: (context.step % 3 == 0).then(|| tracking_core::SolveInfo {
+                    reason: SolveReason::Periodic,
+                    horizon: 5,
+                    outcome: Ok(tracking_core::PlanStatus::Solved),
+                    cost: Some(1.0),
+                    iterations: 1,
+                    solve_time: Duration::from_micros(10),
+                }),
+                horizon: 5,
+                fallback: None,
+            }
+        }
+        fn reset(&mut self) {}
+    }
+
+    #[test]
+    fn straight_run_matches_closed_form_and_pads_history() {
+        let mut plant = StraightPlant {
+            pose: Pose::default(),
+            drift_y: 0.1,
+        };
+        let config = LoopConfig {
+            control_dt: 0.1,
+            steps: 11,
+            initial_pose: Pose::default(),
+            initial_speed: 2.0,
+            preview: 3,
+        };
+        let reference = |t: f64| ReferenceSample {
+            t,
+            pose: Pose::new(2.0 * t, 1.0, 0.0),
+            command: Command::new(2.0, 0.0),
+            curvature: 0.0,
+        };
+        let log = run_closed_loop(&mut plant, &mut Straight, None, &reference, &config);
+        assert_eq!(log.records.len(), 11);
+        let last = &log.records[10];
+        // After 10 steps of 0.1 s: x = 2 m/s * 1 s, y = 0.1 m/s * 1 s.
+        assert!((last.pose.x - 2.0).abs() < 1e-12);
+        assert!((last.pose.y - 0.1).abs() < 1e-12);
+        assert!((last.lateral_error - (0.1 - 1.0)).abs() < 1e-12);
+        assert_eq!(log.records.iter().filter(|r| r.solved).count(), 4);
+        assert!((last.d_true[1] - 0.01).abs() < 1e-12);
+    }
+}
