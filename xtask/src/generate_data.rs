@@ -1,10 +1,88 @@
-//! `cargo xtask generate-data` (being built).
+//! `cargo xtask generate-data`: a training or test data set of a vehicle preset, written as
+//! CSV `run,t,x,y,yaw,v,delta`.
+
+use anyhow::Context;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use tracking::dataset_csv::write_dataset;
+use tracking::vehicle_sim::{DataConfig, Preset, Profile, generate_run};
+use tracking_core::Dataset;
 
 /// Arguments of the command.
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Vehicle preset: car, hunter or kinematic.
+    #[arg(long, default_value = "car")]
+    preset: String,
+    /// Command profile: wide (the paper's protocol) or operation (near the operating point).
+    #[arg(long, default_value = "wide")]
+    profile: String,
+    /// Number of runs.
+    #[arg(long, default_value_t = 40)]
+    runs: usize,
+    /// Duration of each run, s.
+    #[arg(long, default_value_t = 10.0)]
+    duration: f64,
+    /// Sample time, s.
+    #[arg(long, default_value_t = 0.02)]
+    dt: f64,
+    /// Seed of the random commands.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Output CSV file.
+    #[arg(long)]
+    out: PathBuf,
+    /// Overwrite the output file if it exists.
+    #[arg(long)]
+    force: bool,
+}
 
 /// Runs the command.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("this command is not built yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let config = DataConfig {
+        preset: Preset::by_name(&args.preset)?,
+        profile: Profile::by_name(&args.profile)?,
+        runs: args.runs,
+        duration: args.duration,
+        dt: args.dt,
+        seed: args.seed,
+        ..DataConfig::default()
+    };
+    config.validate()?;
+    if args.out.exists() && !args.force {
+        anyhow::bail!(
+            "output file {:?} already exists (pass --force to overwrite)",
+            args.out
+        );
+    }
+    let progress = if std::io::stderr().is_terminal() {
+        let bar = ProgressBar::new(config.runs as u64);
+        if let Ok(style) = ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} runs") {
+            bar.set_style(style);
+        }
+        bar.set_message(format!(
+            "{} {}",
+            config.preset.name(),
+            config.profile.name()
+        ));
+        bar
+    } else {
+        ProgressBar::hidden()
+    };
+    let mut runs = Vec::with_capacity(config.runs);
+    for index in 0..config.runs {
+        runs.push(generate_run(&config, index).with_context(|| format!("run {index}"))?);
+        progress.inc(1);
+    }
+    progress.finish_and_clear();
+    let data = Dataset { runs };
+    write_dataset(&args.out, &data, args.force)?;
+    eprintln!(
+        "wrote {} runs, {} transitions to {}",
+        data.runs.len(),
+        data.transitions(),
+        args.out.display()
+    );
+    Ok(())
 }

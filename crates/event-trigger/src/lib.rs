@@ -1,1 +1,45 @@
-//! Placeholder.
+//! Event-triggered MPC with an adaptive prediction horizon (APET-MPC, paper Section 4.2,
+//! eqs. 34-40, Algorithm 1, Remark 1), around any `tracking_core::Planner`.
+//!
+//! - [`TriggerThreshold`]: the threshold `(L_f^T - 1) / (L_f - 1) epsilon_bar` of eq. (37),
+//!   with [`fit_error_growth`] and [`prediction_error_curves`] to estimate `L_f` and
+//!   `epsilon_bar` from a model's prediction errors;
+//! - [`DeviationMeasure`]: the distance between the measured pose and the stored prediction
+//!   (Euclidean, weighted, or lateral and heading in the path frame);
+//! - [`HorizonPolicy`]: the horizon update of eqs. (35), (38), (39), with a floor and growth
+//!   back towards `N_0`;
+//! - [`ApetMpc`]: Algorithm 1 as a `tracking_core::Controller`, with a trigger log
+//!   ([`TriggerRecord`]);
+//! - [`cost_decrease`]: how often `V(k_{j+1}) < V(k_j)` (eq. 50) held over a log.
+//!
+//! The crate depends on `tracking-core` only.
+//!
+//! ```
+//! use event_trigger::{HorizonPolicy, TriggerThreshold};
+//!
+//! // Eq. (37) with L_f = 1: the threshold grows linearly with the interval T.
+//! let threshold = TriggerThreshold { lipschitz: 1.0, epsilon_bar: 5e-4 };
+//! assert!((threshold.at(4) - 2e-3).abs() < 1e-15);
+//!
+//! // Eq. (38): the stored prediction reached the terminal region at step 3 of 20 and the
+//! // trigger fired after T = 6 steps, so L = min(T - 1, N - N_hat) = 5.
+//! let policy = HorizonPolicy::default();
+//! let mut errors = vec![[1.0, 0.0, 0.0]; 2];
+//! errors.extend(vec![[0.0; 3]; 18]);
+//! let update = policy.next(20, 6, &errors, [0.0; 3]);
+//! assert_eq!((update.n_hat, update.horizon), (Some(3), 15));
+//! ```
+
+mod controller;
+mod deviation;
+mod error;
+mod horizon;
+mod stability;
+mod threshold;
+
+pub use controller::{ApetConfig, ApetMpc, BoxedPlanner, TriggerRecord};
+pub use deviation::DeviationMeasure;
+pub use error::TriggerError;
+pub use horizon::{HorizonPolicy, HorizonUpdate};
+pub use stability::{CostDecrease, cost_decrease};
+pub use threshold::{ErrorGrowth, TriggerThreshold, fit_error_growth, prediction_error_curves};

@@ -1,1 +1,27 @@
-//! Placeholder.
+//! Condensed model predictive control on a lifted (Koopman) model: the prediction of eq. (32),
+//! the cost of eq. (33) and the problem of eq. (36), solved as a quadratic program with a
+//! second-order-cone terminal set by clarabel, with an unconstrained fast path.
+//!
+//! - [`Prediction`]: `F` and `Theta` of eq. (32), built once per model at the longest horizon.
+//! - [`CondensedQp`]: the QP of one horizon (`m N` variables whatever the lifted size), its
+//!   Cholesky fast path and a clarabel solver updated in place.
+//! - [`LiftedMpc`]: the [`tracking_core::Planner`] that turns a [`tracking_core::PlanRequest`]
+//!   into a [`tracking_core::Plan`]: lifting, frames, yaw unwrapping, disturbance offsets,
+//!   physical commands.
+//! - [`PeriodicMpc`]: the standard MPC controller with its fallback chain.
+//!
+//! The crate depends on the shared traits only: it never sees the plant's equations.
+
+mod config;
+mod controller;
+mod error;
+mod planner;
+mod prediction;
+mod qp;
+
+pub use config::{MpcConfig, SlackPenalty, SolverSettings, Weight};
+pub use controller::PeriodicMpc;
+pub use error::MpcError;
+pub use planner::LiftedMpc;
+pub use prediction::Prediction;
+pub use qp::{ConstraintLayout, CondensedQp, QpInput, QpParameters, QpSolution, TerminalSet};

@@ -11,3 +11,6 @@ pub use tracking_core as core;
 pub use vehicle_sim;
 
 pub mod dataset_csv;
+pub mod metrics;
+pub mod runner;
+pub mod plot;

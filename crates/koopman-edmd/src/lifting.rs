@@ -1,0 +1,715 @@
+//! The fitted lifting `z = psi(window)`: observables evaluated on a window of outputs and
+//! model inputs, in the world frame or the frame of a pose, with scaling from training data.
+
+use crate::error::{KoopmanError, check_finite, invalid};
+use crate::spec::{CentreSelection, Frame, ModelSpec, Observable, RbfKernel, Scaling};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use tracking_core::{Command, InputTransform, Pose};
+
+/// A lifting fitted to data: the observables (with RBF centres filled in), the scaling, the
+/// frame and the input transform. Everything needed to rebuild `psi` elsewhere (the JSON model
+/// file carries this struct).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Lifting {
+    /// Observables in the order of `z`; RBF centres are in scaled argument units.
+    pub(crate) observables: Vec<Observable>,
+    pub(crate) scaling: Scaling,
+    pub(crate) frame: Frame,
+    pub(crate) input_transform: InputTransform,
+    /// Model sample time, s.
+    pub(crate) dt: f64,
+    pub(crate) output_dim: usize,
+    pub(crate) input_dim: usize,
+    /// Per output component: nonlinear arguments are `(y_c - centre_c) / half_range_c`.
+    pub(crate) argument_centre: Vec<f64>,
+    pub(crate) argument_half_range: Vec<f64>,
+    /// Per lifted coordinate: `z_i = raw_i / column_scale_i`.
+    pub(crate) column_scale: Vec<f64>,
+    pub(crate) history: usize,
+    pub(crate) lifted_dim: usize,
+}
+
+/// Model input `u'` from a physical input vector.
+pub(crate) fn model_input(
+    transform: InputTransform,
+    input: &[f64],
+) -> Result<Vec<f64>, KoopmanError> {
+    match transform {
+        InputTransform::Identity => Ok(input.to_vec()),
+        _ => match Command::from_slice(input) {
+            Some(command) if input.len() == 2 => Ok(transform.forward(command).to_vec()),
+            _ => Err(KoopmanError::Dimension {
+                what: "input for the product transform (v, delta)",
+                expected: 2,
+                got: input.len(),
+            }),
+        },
+    }
+}
+
+fn filter_length(tau: f64, window_factor: f64, dt: f64) -> usize {
+    // The tolerance keeps 3 x 0.1 / 0.05 at 6 despite rounding.
+    ((window_factor * tau / dt - 1e-9).ceil() as usize).max(1)
+}
+
+/// Number of lifted coordinates and past samples of one observable.
+fn observable_size(
+    observable: &Observable,
+    output_dim: usize,
+    dt: f64,
+) -> (usize, usize) {
+    match observable {
+        Observable::State => (output_dim, 0),
+        Observable::Constant => (1, 0),
+        Observable::SinCos { components } => (2 * components.len(), 0),
+        Observable::Polynomial { degree, components } => {
+            (monomials(components.len(), *degree).len(), 0)
+        }
+        Observable::Rbf { count, centres, .. } => {
+            (centres.as_ref().map_or(*count, Vec::len), 0)
+        }
+        Observable::OutputDelays { components, delays } => (components.len() * delays, *delays),
+        Observable::OutputDifferences { components, lags } => (components.len() * lags, *lags),
+        Observable::InputDelays { components, delays } => (components.len() * delays, *delays),
+        Observable::FilteredInputs {
+            components,
+            time_constants,
+            window_factor,
+        } => {
+            let history = time_constants
+                .iter()
+                .map(|tau| filter_length(*tau, *window_factor, dt))
+                .max()
+                .unwrap_or(1);
+            (components.len() * time_constants.len(), history)
+        }
+        Observable::InputTrig {
+            time_constant,
+            window_factor,
+            ..
+        } => (
+            2,
+            time_constant.map_or(1, |tau| filter_length(tau, *window_factor, dt)),
+        ),
+    }
+}
+
+/// Exponent tuples of all monomials of total degree `2..=degree` in `variables` variables,
+/// graded, then lexicographic (first variable's exponent descending).
+pub(crate) fn monomials(variables: usize, degree: u32) -> Vec<Vec<u32>> {
+    fn rec(remaining: u32, variables: usize, prefix: &mut Vec<u32>, out: &mut Vec<Vec<u32>>) {
+        if prefix.len() + 1 == variables {
+            prefix.push(remaining);
+            out.push(prefix.clone());
+            prefix.pop();
+            return;
+        }
+        for e in (0..=remaining).rev() {
+            prefix.push(e);
+            rec(remaining - e, variables, prefix, out);
+            prefix.pop();
+        }
+    }
+    let mut out = Vec::new();
+    if variables == 0 {
+        return out;
+    }
+    for total in 2..=degree {
+        rec(total, variables, &mut Vec::new(), &mut out);
+    }
+    out
+}
+
+/// The outputs of a window in the lifting's frame, as a flat `(history + 1) x output_dim`
+/// buffer, oldest first.
+fn framed_outputs(outputs: &[Vec<f64>], origin: Option<Pose>, buffer: &mut Vec<f64>) {
+    buffer.clear();
+    for output in outputs {
+        match origin {
+            Some(origin) => {
+                let pose = Pose::new(output[0], output[1], output[2]).to_frame(origin);
+                buffer.extend_from_slice(&pose.to_array());
+                buffer.extend_from_slice(&output[3..]);
+            }
+            None => buffer.extend_from_slice(output),
+        }
+    }
+}
+
+impl Lifting {
+    /// Builds the lifting from a spec and the physical dimensions, with identity scaling and
+    /// RBF centres as given (the fit replaces them).
+    pub(crate) fn unfitted(
+        spec: &ModelSpec,
+        dt: f64,
+        output_dim: usize,
+        input_dim: usize,
+    ) -> Result<Self, KoopmanError> {
+        spec.validate()?;
+        if spec.frame == Frame::Pose && output_dim < 3 {
+            return Err(invalid(
+                "frame",
+                format!("\"pose\" needs outputs [x, y, yaw, ..], got {output_dim} components"),
+            ));
+        }
+        let model_input_dim = match spec.input_transform {
+            InputTransform::Identity => input_dim,
+            _ => {
+                if input_dim != 2 {
+                    return Err(invalid(
+                        "input_transform",
+                        format!("needs inputs (v, delta), got {input_dim} components"),
+                    ));
+                }
+                2
+            }
+        };
+        for (index, observable) in spec.observables.iter().enumerate() {
+            let check = |field: &str, list: &[usize], bound: usize| {
+                match list.iter().find(|&&c| c >= bound) {
+                    Some(c) => Err(invalid(
+                        format!("observables[{index}].{field}"),
+                        format!("component {c} out of range (dimension {bound})"),
+                    )),
+                    None => Ok(()),
+                }
+            };
+            match observable {
+                Observable::SinCos { components }
+                | Observable::Polynomial { components, .. }
+                | Observable::Rbf { components, .. }
+                | Observable::OutputDelays { components, .. }
+                | Observable::OutputDifferences { components, .. } => {
+                    check("components", components, output_dim)?;
+                }
+                Observable::InputDelays { components, .. }
+                | Observable::FilteredInputs { components, .. } => {
+                    check("components", components, model_input_dim)?;
+                }
+                Observable::InputTrig { input, angle, .. } => {
+                    check("input", &[*input], model_input_dim)?;
+                    check("angle", &[*angle], output_dim)?;
+                }
+                Observable::State | Observable::Constant => {}
+            }
+        }
+        let mut lifting = Self {
+            observables: spec.observables.clone(),
+            scaling: spec.scaling,
+            frame: spec.frame,
+            input_transform: spec.input_transform,
+            dt,
+            output_dim,
+            input_dim,
+            argument_centre: vec![0.0; output_dim],
+            argument_half_range: vec![1.0; output_dim],
+            column_scale: Vec::new(),
+            history: 0,
+            lifted_dim: 0,
+        };
+        lifting.refresh_sizes();
+        Ok(lifting)
+    }
+
+    pub(crate) fn refresh_sizes(&mut self) {
+        let (mut lifted, mut history) = (0, 0);
+        for observable in &self.observables {
+            let (size, past) = observable_size(observable, self.output_dim, self.dt);
+            lifted += size;
+            history = history.max(past);
+        }
+        self.lifted_dim = lifted;
+        self.history = history;
+        if self.column_scale.len() != lifted {
+            self.column_scale = vec![1.0; lifted];
+        }
+    }
+
+    /// Lifted dimension `n_lift`.
+    pub fn lifted_dim(&self) -> usize {
+        self.lifted_dim
+    }
+
+    /// Past samples the lifting needs.
+    pub fn history(&self) -> usize {
+        self.history
+    }
+
+    /// Observables (RBF centres in scaled units).
+    pub fn observables(&self) -> &[Observable] {
+        &self.observables
+    }
+
+    /// The frame of the lifting.
+    pub fn frame(&self) -> Frame {
+        self.frame
+    }
+
+    /// The input transform.
+    pub fn input_transform(&self) -> InputTransform {
+        self.input_transform
+    }
+
+    /// Model sample time, s.
+    pub fn dt(&self) -> f64 {
+        self.dt
+    }
+
+    /// Index in `z` of the first state coordinate, when the lifting contains the state.
+    pub fn state_offset(&self) -> Option<usize> {
+        let mut offset = 0;
+        for observable in &self.observables {
+            if *observable == Observable::State {
+                return Some(offset);
+            }
+            offset += observable_size(observable, self.output_dim, self.dt).0;
+        }
+        None
+    }
+
+    /// Per lifted coordinate, the divisor applied to its raw value.
+    pub fn column_scale(&self) -> &[f64] {
+        &self.column_scale
+    }
+
+    /// Model inputs `u'` of a sequence of physical inputs.
+    pub(crate) fn model_inputs(&self, inputs: &[Vec<f64>]) -> Result<Vec<Vec<f64>>, KoopmanError> {
+        inputs
+            .iter()
+            .map(|input| {
+                if input.len() != self.input_dim {
+                    return Err(KoopmanError::Dimension {
+                        what: "input",
+                        expected: self.input_dim,
+                        got: input.len(),
+                    });
+                }
+                check_finite("input", input)?;
+                model_input(self.input_transform, input)
+            })
+            .collect()
+    }
+
+    /// Default frame origin of a window: its current pose in the pose frame.
+    pub(crate) fn default_origin(&self, current: &[f64]) -> Option<Pose> {
+        match self.frame {
+            Frame::World => None,
+            Frame::Pose => Some(Pose::new(current[0], current[1], current[2])),
+        }
+    }
+
+    /// Lifts the last `history + 1` outputs and `history` model inputs of a window (checked
+    /// by the caller) in the frame of `origin`.
+    pub(crate) fn lift_checked(
+        &self,
+        outputs: &[Vec<f64>],
+        model_inputs: &[Vec<f64>],
+        origin: Option<Pose>,
+        framed: &mut Vec<f64>,
+        z: &mut [f64],
+    ) {
+        let h = self.history;
+        let outputs = &outputs[outputs.len() - 1 - h..];
+        let model_inputs = &model_inputs[model_inputs.len() - h..];
+        framed_outputs(outputs, origin, framed);
+        self.raw_features(framed, model_inputs, z);
+        for (value, scale) in z.iter_mut().zip(&self.column_scale) {
+            *value /= scale;
+        }
+    }
+
+    /// Lifts a window of physical outputs and inputs (at least `history` past samples; only
+    /// the most recent are used) in the frame of `origin` (`None`: the lifting's default, the
+    /// current pose in the pose frame, the world otherwise).
+    ///
+    /// # Errors
+    /// [`KoopmanError::WindowTooShort`], [`KoopmanError::Dimension`] or
+    /// [`KoopmanError::NonFinite`].
+    pub fn lift(
+        &self,
+        outputs: &[Vec<f64>],
+        inputs: &[Vec<f64>],
+        origin: Option<Pose>,
+    ) -> Result<(Vec<f64>, Option<Pose>), KoopmanError> {
+        if outputs.len() != inputs.len() + 1 {
+            return Err(KoopmanError::Dimension {
+                what: "window outputs (one more than inputs)",
+                expected: inputs.len() + 1,
+                got: outputs.len(),
+            });
+        }
+        if inputs.len() < self.history {
+            return Err(KoopmanError::WindowTooShort {
+                needed: self.history,
+                got: inputs.len(),
+            });
+        }
+        let outputs = &outputs[outputs.len() - 1 - self.history..];
+        let inputs = &inputs[inputs.len() - self.history..];
+        for output in outputs {
+            if output.len() != self.output_dim {
+                return Err(KoopmanError::Dimension {
+                    what: "window output",
+                    expected: self.output_dim,
+                    got: output.len(),
+                });
+            }
+            check_finite("window output", output)?;
+        }
+        let model_inputs = self.model_inputs(inputs)?;
+        let current = &outputs[outputs.len() - 1];
+        let origin = origin.or_else(|| self.default_origin(current));
+        let mut z = vec![0.0; self.lifted_dim];
+        self.lift_checked(outputs, &model_inputs, origin, &mut Vec::new(), &mut z);
+        Ok((z, origin))
+    }
+
+    fn argument(&self, framed_current: &[f64], component: usize) -> f64 {
+        (framed_current[component] - self.argument_centre[component])
+            / self.argument_half_range[component]
+    }
+
+    fn filtered(&self, model_inputs: &[Vec<f64>], component: usize, tau: f64, factor: f64) -> f64 {
+        let h = model_inputs.len();
+        let length = filter_length(tau, factor, self.dt).min(h);
+        let a = (-self.dt / tau).exp();
+        let mut value = model_inputs[h - length][component];
+        for input in &model_inputs[h - length + 1..] {
+            value = a * value + (1.0 - a) * input[component];
+        }
+        value
+    }
+
+    /// Raw (unscaled) observables; `framed` holds `history + 1` outputs, flat.
+    pub(crate) fn raw_features(&self, framed: &[f64], model_inputs: &[Vec<f64>], z: &mut [f64]) {
+        let n = self.output_dim;
+        let h = self.history;
+        let current = &framed[h * n..(h + 1) * n];
+        let past = |i: usize, c: usize| framed[(h - i) * n + c];
+        let mut index = 0;
+        let mut push = |value: f64| {
+            z[index] = value;
+            index += 1;
+        };
+        for observable in &self.observables {
+            match observable {
+                Observable::State => current.iter().for_each(|&v| push(v)),
+                Observable::Constant => push(1.0),
+                Observable::SinCos { components } => {
+                    for &c in components {
+                        let (sin, cos) = current[c].sin_cos();
+                        push(sin);
+                        push(cos);
+                    }
+                }
+                Observable::Polynomial { degree, components } => {
+                    let args: Vec<f64> =
+                        components.iter().map(|&c| self.argument(current, c)).collect();
+                    for exponents in monomials(components.len(), *degree) {
+                        push(
+                            exponents
+                                .iter()
+                                .zip(&args)
+                                .map(|(&e, &a)| a.powi(e as i32))
+                                .product(),
+                        );
+                    }
+                }
+                Observable::Rbf {
+                    kernel,
+                    width,
+                    components,
+                    centres,
+                    ..
+                } => {
+                    let args: Vec<f64> =
+                        components.iter().map(|&c| self.argument(current, c)).collect();
+                    for centre in centres.iter().flatten() {
+                        let r2 = args
+                            .iter()
+                            .zip(centre)
+                            .map(|(a, c)| (a - c) * (a - c))
+                            .sum::<f64>()
+                            / (width * width);
+                        push(match kernel {
+                            RbfKernel::Gaussian => (-r2).exp(),
+                            RbfKernel::ThinPlate if r2 > 0.0 => 0.5 * r2 * r2.ln(),
+                            RbfKernel::ThinPlate => 0.0,
+                        });
+                    }
+                }
+                Observable::OutputDelays { components, delays } => {
+                    for &c in components {
+                        (1..=*delays).for_each(|i| push(past(i, c)));
+                    }
+                }
+                Observable::OutputDifferences { components, lags } => {
+                    for &c in components {
+                        (1..=*lags).for_each(|i| push(current[c] - past(i, c)));
+                    }
+                }
+                Observable::InputDelays { components, delays } => {
+                    for &c in components {
+                        (1..=*delays).for_each(|i| push(model_inputs[h - i][c]));
+                    }
+                }
+                Observable::FilteredInputs {
+                    components,
+                    time_constants,
+                    window_factor,
+                } => {
+                    for &c in components {
+                        for &tau in time_constants {
+                            push(self.filtered(model_inputs, c, tau, *window_factor));
+                        }
+                    }
+                }
+                Observable::InputTrig {
+                    input,
+                    angle,
+                    time_constant,
+                    window_factor,
+                } => {
+                    let speed = match time_constant {
+                        Some(tau) => self.filtered(model_inputs, *input, *tau, *window_factor),
+                        None => model_inputs[h - 1][*input],
+                    };
+                    let (sin, cos) = current[*angle].sin_cos();
+                    push(speed * cos);
+                    push(speed * sin);
+                }
+            }
+        }
+    }
+
+    /// Sets the argument scaling from framed current outputs (flat, `output_dim` per sample).
+    pub(crate) fn fit_argument_scaling(&mut self, currents: &[f64]) {
+        if self.scaling == Scaling::None || currents.is_empty() {
+            return;
+        }
+        let n = self.output_dim;
+        for c in 0..n {
+            let (lo, hi) = currents
+                .iter()
+                .skip(c)
+                .step_by(n)
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+            let half = 0.5 * (hi - lo);
+            self.argument_centre[c] = 0.5 * (hi + lo);
+            self.argument_half_range[c] = if half > 1e-9 { half } else { 1.0 };
+        }
+    }
+
+    /// Chooses RBF centres (where none are given) among the scaled arguments of the framed
+    /// current outputs.
+    pub(crate) fn fit_centres(&mut self, currents: &[f64]) -> Result<(), KoopmanError> {
+        let n = self.output_dim;
+        let samples = currents.len() / n.max(1);
+        let mut observables = std::mem::take(&mut self.observables);
+        for (index, observable) in observables.iter_mut().enumerate() {
+            if let Observable::Rbf {
+                count,
+                components,
+                selection,
+                seed,
+                centres,
+                ..
+            } = observable
+            {
+                if centres.is_some() {
+                    continue;
+                }
+                if samples < *count {
+                    return Err(invalid(
+                        format!("observables[{index}].count"),
+                        format!("{count} centres from only {samples} samples"),
+                    ));
+                }
+                let points: Vec<Vec<f64>> = (0..samples)
+                    .map(|s| {
+                        components
+                            .iter()
+                            .map(|&c| self.argument(&currents[s * n..(s + 1) * n], c))
+                            .collect()
+                    })
+                    .collect();
+                *centres = Some(choose_centres(&points, *count, *selection, *seed));
+            }
+        }
+        self.observables = observables;
+        self.refresh_sizes();
+        Ok(())
+    }
+
+    /// Sets the column scaling from the largest magnitude of each raw coordinate.
+    pub(crate) fn fit_column_scale(&mut self, largest_magnitude: &[f64]) {
+        self.column_scale = largest_magnitude
+            .iter()
+            .map(|&m| {
+                if self.scaling == Scaling::None || !(m > 1e-12) {
+                    1.0
+                } else {
+                    m
+                }
+            })
+            .collect();
+    }
+
+    /// Checks the fitted lifting's internal consistency (after decoding a file).
+    pub(crate) fn check_consistency(&self) -> Result<(), KoopmanError> {
+        let mut copy = self.clone();
+        copy.column_scale.clear();
+        copy.refresh_sizes();
+        let bad = |reason: String| Err(KoopmanError::InvalidModel { reason });
+        if copy.lifted_dim != self.lifted_dim || copy.history != self.history {
+            return bad(format!(
+                "lifting declares {} coordinates and history {}, its observables give {} and {}",
+                self.lifted_dim, self.history, copy.lifted_dim, copy.history
+            ));
+        }
+        if self.column_scale.len() != self.lifted_dim
+            || self.argument_centre.len() != self.output_dim
+            || self.argument_half_range.len() != self.output_dim
+        {
+            return bad("scaling vectors do not match the lifting".to_owned());
+        }
+        if !(self.dt.is_finite() && self.dt > 0.0) {
+            return bad(format!("sample time {} is not positive", self.dt));
+        }
+        if self
+            .column_scale
+            .iter()
+            .chain(&self.argument_half_range)
+            .any(|s| !(s.is_finite() && *s > 0.0))
+        {
+            return bad("scales must be positive and finite".to_owned());
+        }
+        for observable in &self.observables {
+            if let Observable::Rbf {
+                centres, components, ..
+            } = observable
+            {
+                match centres {
+                    Some(c) if c.iter().all(|c| c.len() == components.len()) => {}
+                    _ => return bad("RBF centres missing or of the wrong length".to_owned()),
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Picks `count` centres among `points`.
+fn choose_centres(
+    points: &[Vec<f64>],
+    count: usize,
+    selection: CentreSelection,
+    seed: u64,
+) -> Vec<Vec<f64>> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    // A subsample keeps k-means cheap on large data sets.
+    const SUBSAMPLE: usize = 4000;
+    let sample: Vec<&Vec<f64>> = if points.len() > SUBSAMPLE {
+        (0..SUBSAMPLE)
+            .map(|_| &points[rng.random_range(0..points.len())])
+            .collect()
+    } else {
+        points.iter().collect()
+    };
+    let distance2 = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>();
+    match selection {
+        CentreSelection::RandomSamples => {
+            let mut indices: Vec<usize> = (0..sample.len()).collect();
+            for i in 0..count.min(indices.len()) {
+                let j = rng.random_range(i..indices.len());
+                indices.swap(i, j);
+            }
+            indices[..count].iter().map(|&i| sample[i].clone()).collect()
+        }
+        CentreSelection::KmeansPlusPlus => {
+            let mut centres = vec![sample[rng.random_range(0..sample.len())].clone()];
+            let mut nearest: Vec<f64> = sample.iter().map(|p| distance2(p, &centres[0])).collect();
+            while centres.len() < count {
+                let total: f64 = nearest.iter().sum();
+                let chosen = if total > 0.0 {
+                    let mut target = rng.random::<f64>() * total;
+                    let mut chosen = sample.len() - 1;
+                    for (i, d) in nearest.iter().enumerate() {
+                        target -= d;
+                        if target <= 0.0 {
+                            chosen = i;
+                            break;
+                        }
+                    }
+                    chosen
+                } else {
+                    rng.random_range(0..sample.len())
+                };
+                let centre = sample[chosen].clone();
+                for (d, p) in nearest.iter_mut().zip(&sample) {
+                    *d = d.min(distance2(p, &centre));
+                }
+                centres.push(centre);
+            }
+            // Lloyd iterations refine the seeding.
+            let dim = centres[0].len();
+            for _ in 0..10 {
+                let mut sums = vec![vec![0.0; dim]; count];
+                let mut counts = vec![0usize; count];
+                for p in &sample {
+                    let best = (0..count)
+                        .min_by(|&a, &b| {
+                            distance2(p, &centres[a]).total_cmp(&distance2(p, &centres[b]))
+                        })
+                        .unwrap_or(0);
+                    counts[best] += 1;
+                    sums[best].iter_mut().zip(p.iter()).for_each(|(s, v)| *s += v);
+                }
+                for k in 0..count {
+                    if counts[k] > 0 {
+                        centres[k] = sums[k].iter().map(|s| s / counts[k] as f64).collect();
+                    }
+                }
+            }
+            centres
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn monomials_count_matches_binomial() {
+        // Monomials of degree 2..=3 in 3 variables: C(4,2) + C(5,2) = 6 + 10.
+        assert_eq!(monomials(3, 3).len(), 16);
+        assert_eq!(monomials(1, 2), vec![vec![2]]);
+        assert_eq!(monomials(2, 2), vec![vec![2, 0], vec![1, 1], vec![0, 2]]);
+    }
+
+    #[test]
+    fn filtered_input_follows_recursion() {
+        let spec = ModelSpec {
+            scaling: Scaling::None,
+            ..ModelSpec::with_observables(vec![Observable::FilteredInputs {
+                components: vec![0],
+                time_constants: vec![0.1],
+                window_factor: 3.0,
+            }])
+        };
+        let lifting = Lifting::unfitted(&spec, 0.05, 1, 1).expect("valid");
+        assert_eq!(lifting.history(), 6);
+        let inputs: Vec<Vec<f64>> = (0..6).map(|k| vec![k as f64]).collect();
+        let outputs = vec![vec![0.0]; 7];
+        let (z, _) = lifting.lift(&outputs, &inputs, None).expect("lift");
+        let a = (-0.5f64).exp();
+        let mut expected = 0.0;
+        for k in 1..6 {
+            expected = a * expected + (1.0 - a) * k as f64;
+        }
+        assert!((z[0] - expected).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,498 @@
+//! The model specification: observables of the lifting, scaling, frame, input transform and
+//! fit options, as read from a TOML file (`observables = ["state"]` is the simplest one).
+
+use crate::error::{KoopmanError, invalid};
+use serde::{Deserialize, Deserializer, Serialize};
+use tracking_core::InputTransform;
+
+/// Radial basis function kernel, of `r = ||s - c|| / width` where `s` are the scaled
+/// arguments and `c` a centre.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RbfKernel {
+    /// `exp(-r^2)`.
+    Gaussian,
+    /// `r^2 ln r` (0 at `r = 0`), the kernel of Korda and Mezic (2018).
+    ThinPlate,
+}
+
+/// How RBF centres are chosen from the training data when they are not given.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CentreSelection {
+    /// k-means++ seeding followed by a few Lloyd iterations, on a seeded subsample.
+    KmeansPlusPlus,
+    /// Distinct random training points.
+    RandomSamples,
+}
+
+/// One group of observables `psi_i` of the lifted state `z = psi(window)` (eq. 8).
+///
+/// Indices name components of the output `y = (x, y, yaw)` (`components`, `angle`) or of the
+/// model input `u'` after the input transform (`input`, input `components`). Delays count
+/// model steps. Linear observables (state, delays, differences, filtered inputs, products)
+/// are only divided by a scale, so that exact linear structure survives scaling; nonlinear
+/// ones (polynomials, RBFs) act on arguments centred and scaled to about `[-1, 1]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Observable {
+    /// The current output `y(k)`, all components.
+    State,
+    /// The constant 1.
+    Constant,
+    /// `sin` and `cos` of the chosen output components (e.g. yaw), unscaled.
+    SinCos {
+        /// Output components.
+        components: Vec<usize>,
+    },
+    /// All monomials of total degree `2..=degree` of the chosen (scaled, centred) output
+    /// components, in graded lexicographic order.
+    Polynomial {
+        /// Highest total degree, at least 2.
+        degree: u32,
+        /// Output components.
+        components: Vec<usize>,
+    },
+    /// Radial basis functions of the chosen (scaled, centred) output components.
+    Rbf {
+        /// Kernel.
+        kernel: RbfKernel,
+        /// Number of centres (ignored when `centres` is given).
+        #[serde(default)]
+        count: usize,
+        /// Width in scaled units, > 0.
+        width: f64,
+        /// Output components forming the argument.
+        components: Vec<usize>,
+        /// Centre selection when `centres` is not given.
+        #[serde(default = "default_selection")]
+        selection: CentreSelection,
+        /// Seed of the centre selection.
+        #[serde(default)]
+        seed: u64,
+        /// Centres in scaled units (each of length `components.len()`); filled in by the fit.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        centres: Option<Vec<Vec<f64>>>,
+    },
+    /// Past outputs `y_c(k - i)`, `i = 1..=delays`.
+    OutputDelays {
+        /// Output components.
+        components: Vec<usize>,
+        /// Number of delays.
+        delays: usize,
+    },
+    /// Output differences `y_c(k) - y_c(k - i)`, `i = 1..=lags` (translation invariant).
+    OutputDifferences {
+        /// Output components.
+        components: Vec<usize>,
+        /// Number of lags.
+        lags: usize,
+    },
+    /// Past model inputs `u'_c(k - i)`, `i = 1..=delays`.
+    InputDelays {
+        /// Model input components.
+        components: Vec<usize>,
+        /// Number of delays.
+        delays: usize,
+    },
+    /// Exponentially filtered model inputs `f(j + 1) = a f(j) + (1 - a) u'(j)`,
+    /// `a = exp(-dt / tau)`, evaluated over the last `ceil(window_factor tau / dt)` inputs
+    /// starting from the oldest one. The recursion is linear, so the fit can represent it.
+    FilteredInputs {
+        /// Model input components.
+        components: Vec<usize>,
+        /// Time constants `tau`, s.
+        time_constants: Vec<f64>,
+        /// Window length in time constants (default 3).
+        #[serde(default = "default_window_factor")]
+        window_factor: f64,
+    },
+    /// Products `s cos(y_angle(k))` and `s sin(y_angle(k))` where `s` is the last model input
+    /// `u'_input(k - 1)` or, with a time constant, that input filtered as in
+    /// [`Observable::FilteredInputs`]: the velocity direction terms of a car.
+    InputTrig {
+        /// Model input component (0 = speed).
+        input: usize,
+        /// Output component holding the angle (2 = yaw).
+        angle: usize,
+        /// Optional filter time constant, s.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        time_constant: Option<f64>,
+        /// Window length in time constants for the filter (default 3).
+        #[serde(default = "default_window_factor")]
+        window_factor: f64,
+    },
+}
+
+fn default_selection() -> CentreSelection {
+    CentreSelection::KmeansPlusPlus
+}
+
+fn default_window_factor() -> f64 {
+    3.0
+}
+
+/// The short forms accepted in a spec file: `"state"` and `"constant"`.
+#[derive(Deserialize)]
+#[serde(rename_all = "snake_case")]
+enum ShortObservable {
+    State,
+    Constant,
+}
+
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum ObservableEntry {
+    Short(ShortObservable),
+    Full(Observable),
+}
+
+fn deserialize_observables<'de, D: Deserializer<'de>>(
+    deserializer: D,
+) -> Result<Vec<Observable>, D::Error> {
+    let entries = Vec::<ObservableEntry>::deserialize(deserializer)?;
+    Ok(entries
+        .into_iter()
+        .map(|entry| match entry {
+            ObservableEntry::Short(ShortObservable::State) => Observable::State,
+            ObservableEntry::Short(ShortObservable::Constant) => Observable::Constant,
+            ObservableEntry::Full(observable) => observable,
+        })
+        .collect())
+}
+
+/// Scaling of observables computed from the training data.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Scaling {
+    /// Nonlinear arguments centred and scaled by their half range, lifted coordinates and
+    /// regressor input columns divided by their largest magnitude.
+    #[default]
+    Range,
+    /// No scaling (useful to read `A`, `B` directly in known coordinates).
+    None,
+}
+
+/// The frame the lifting sees the outputs in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Frame {
+    /// World frame.
+    #[default]
+    World,
+    /// The frame of the current pose at lift time (outputs `[x, y, yaw, ...]`): the window is
+    /// rotated and translated into it before lifting and predictions are mapped back.
+    Pose,
+}
+
+/// Model structure.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Structure {
+    /// `z+ = A z + B u'` (eq. 12).
+    #[default]
+    Linear,
+    /// `z+ = A z + B u' + sum_i u'_i N_i z`.
+    Bilinear,
+}
+
+/// How the normal equations of eq. (17) are solved.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Solver {
+    /// Householder QR of the (ridge-augmented) regressor: accurate, holds all data.
+    #[default]
+    Qr,
+    /// `G = Phi' Phi` and `V = Phi' Y` accumulated run by run (eqs. 19-20), then a Cholesky
+    /// solve of `G + N lambda I`: memory independent of the number of samples.
+    NormalEquations,
+}
+
+/// How the output matrix `C` of eq. (15) is obtained.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OutputMap {
+    /// A selection of the state coordinates when the lifting contains the state, else least
+    /// squares.
+    #[default]
+    Auto,
+    /// Least squares `min ||Y - C Z||` (eq. 18).
+    LeastSquares,
+    /// Selection of the state coordinates (requires the `state` observable).
+    Selection,
+}
+
+/// Everything that defines a model before it sees data: the lifting and the fit options.
+///
+/// The default (`ModelSpec::default()`) is the crate's default lifting for the car-like robot;
+/// see [`ModelSpec::car_default`]. A TOML file only needs `observables`; other fields default
+/// to: `scaling = "range"`, `frame = "world"`, `input_transform = "identity"`,
+/// `structure = "linear"`, `solver = "qr"`, `output_map = "auto"`, `ridge = 0`, `stride = 1`,
+/// `frame_lags = [0]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelSpec {
+    /// Observables, in the order they appear in `z`.
+    #[serde(deserialize_with = "deserialize_observables")]
+    pub observables: Vec<Observable>,
+    /// Scaling from the training data.
+    #[serde(default)]
+    pub scaling: Scaling,
+    /// Frame of the lifting.
+    #[serde(default)]
+    pub frame: Frame,
+    /// Map from physical commands to model inputs.
+    #[serde(default)]
+    pub input_transform: InputTransform,
+    /// Linear or bilinear model.
+    #[serde(default)]
+    pub structure: Structure,
+    /// Least-squares solver.
+    #[serde(default)]
+    pub solver: Solver,
+    /// How `C` is obtained.
+    #[serde(default)]
+    pub output_map: OutputMap,
+    /// Ridge `lambda >= 0`: minimises `(1/N) ||Y - Phi K||^2 + lambda ||K||^2` over the `N`
+    /// snapshot pairs, in scaled coordinates.
+    #[serde(default)]
+    pub ridge: f64,
+    /// Fit at `stride` data steps per model step (inputs averaged over each block), e.g. 5
+    /// for a 0.1 s model from 0.02 s data.
+    #[serde(default = "default_stride")]
+    pub stride: usize,
+    /// With `frame = "pose"`: each snapshot pair `(z_k, z_{k+1})` is lifted in the frames of
+    /// the poses `k - j` for every `j` here, so that the fit sees the lifted state away from
+    /// the frame origin as it is during a multi-step rollout.
+    #[serde(default = "default_frame_lags")]
+    pub frame_lags: Vec<usize>,
+}
+
+fn default_stride() -> usize {
+    1
+}
+
+fn default_frame_lags() -> Vec<usize> {
+    vec![0]
+}
+
+impl Default for ModelSpec {
+    /// [`ModelSpec::car_default`].
+    fn default() -> Self {
+        Self::car_default()
+    }
+}
+
+impl ModelSpec {
+    /// A spec with the given observables and every other field at its default.
+    pub fn with_observables(observables: Vec<Observable>) -> Self {
+        Self {
+            observables,
+            scaling: Scaling::Range,
+            frame: Frame::World,
+            input_transform: InputTransform::Identity,
+            structure: Structure::Linear,
+            solver: Solver::Qr,
+            output_map: OutputMap::Auto,
+            ridge: 0.0,
+            stride: 1,
+            frame_lags: vec![0],
+        }
+    }
+
+    /// The default lifting for a car-like robot with outputs `(x, y, yaw)` and commands
+    /// `(v, delta)` (it is `fixtures/liftings/default.toml`): state, constant, `sin`/`cos` of
+    /// yaw, yaw differences over 3 lags, position differences over 1 lag, 5 delayed model
+    /// inputs, the speed times `cos`/`sin` of yaw (last and filtered with 0.5 s), with the
+    /// input transform `u' = (v, v tan delta)` and a bilinear term. No observable depends on
+    /// the position other than the position itself, so the model is translation invariant.
+    pub fn car_default() -> Self {
+        Self {
+            observables: vec![
+                Observable::State,
+                Observable::Constant,
+                Observable::SinCos {
+                    components: vec![2],
+                },
+                Observable::OutputDifferences {
+                    components: vec![2],
+                    lags: 3,
+                },
+                Observable::OutputDifferences {
+                    components: vec![0, 1],
+                    lags: 1,
+                },
+                Observable::InputDelays {
+                    components: vec![0, 1],
+                    delays: 5,
+                },
+                Observable::InputTrig {
+                    input: 0,
+                    angle: 2,
+                    time_constant: None,
+                    window_factor: 3.0,
+                },
+            ],
+            input_transform: InputTransform::SpeedTimesTanSteer,
+            structure: Structure::Bilinear,
+            ridge: 1e-8,
+            ..Self::with_observables(Vec::new())
+        }
+    }
+
+    /// Parses a JSON spec (the same fields as the TOML files, which `xtask` reads with serde)
+    /// and validates it.
+    ///
+    /// # Errors
+    /// [`KoopmanError::InvalidParameter`] naming the parse problem or the first invalid field.
+    pub fn from_json(text: &str) -> Result<Self, KoopmanError> {
+        let spec: Self =
+            serde_json::from_str(text).map_err(|error| invalid("spec", error.to_string()))?;
+        spec.validate()?;
+        Ok(spec)
+    }
+
+    /// Checks the spec on its own (component indices are checked against the data at fit).
+    ///
+    /// # Errors
+    /// [`KoopmanError::InvalidParameter`] naming the first invalid field.
+    pub fn validate(&self) -> Result<(), KoopmanError> {
+        if self.observables.is_empty() {
+            return Err(invalid("observables", "the lifting has no observables"));
+        }
+        if !(self.ridge.is_finite() && self.ridge >= 0.0) {
+            return Err(invalid("ridge", format!("{} must be finite and >= 0", self.ridge)));
+        }
+        if self.stride == 0 {
+            return Err(invalid("stride", "0 must be at least 1"));
+        }
+        if self.frame_lags.is_empty() {
+            return Err(invalid("frame_lags", "empty: give at least [0]"));
+        }
+        if self.frame == Frame::World && self.frame_lags != [0] {
+            return Err(invalid(
+                "frame_lags",
+                format!("{:?} only applies to frame = \"pose\"", self.frame_lags),
+            ));
+        }
+        if self.output_map == OutputMap::Selection && !self.observables.contains(&Observable::State)
+        {
+            return Err(invalid(
+                "output_map",
+                "\"selection\" needs the \"state\" observable",
+            ));
+        }
+        for (index, observable) in self.observables.iter().enumerate() {
+            validate_observable(index, observable)?;
+        }
+        Ok(())
+    }
+}
+
+fn positive(name: String, value: f64) -> Result<(), KoopmanError> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(name, format!("{value} must be positive and finite")))
+    }
+}
+
+fn validate_observable(index: usize, observable: &Observable) -> Result<(), KoopmanError> {
+    let name = |field: &str| format!("observables[{index}].{field}");
+    let non_empty = |field: &str, list: &[usize]| {
+        if list.is_empty() {
+            Err(invalid(name(field), "empty list"))
+        } else {
+            Ok(())
+        }
+    };
+    match observable {
+        Observable::State | Observable::Constant => Ok(()),
+        Observable::SinCos { components } => non_empty("components", components),
+        Observable::Polynomial { degree, components } => {
+            non_empty("components", components)?;
+            if *degree < 2 || *degree > 8 {
+                return Err(invalid(name("degree"), format!("{degree} must lie in 2..=8")));
+            }
+            Ok(())
+        }
+        Observable::Rbf {
+            count,
+            width,
+            components,
+            centres,
+            ..
+        } => {
+            non_empty("components", components)?;
+            positive(name("width"), *width)?;
+            match centres {
+                Some(centres) => {
+                    if centres.is_empty() {
+                        return Err(invalid(name("centres"), "empty list"));
+                    }
+                    for centre in centres {
+                        if centre.len() != components.len() || centre.iter().any(|c| !c.is_finite())
+                        {
+                            return Err(invalid(
+                                name("centres"),
+                                format!(
+                                    "{centre:?} must have {} finite entries",
+                                    components.len()
+                                ),
+                            ));
+                        }
+                    }
+                    Ok(())
+                }
+                None if *count == 0 => Err(invalid(name("count"), "0: give count or centres")),
+                None => Ok(()),
+            }
+        }
+        Observable::OutputDelays { components, delays } => {
+            non_empty("components", components)?;
+            if *delays == 0 {
+                return Err(invalid(name("delays"), "0 must be at least 1"));
+            }
+            Ok(())
+        }
+        Observable::OutputDifferences { components, lags } => {
+            non_empty("components", components)?;
+            if *lags == 0 {
+                return Err(invalid(name("lags"), "0 must be at least 1"));
+            }
+            Ok(())
+        }
+        Observable::InputDelays { components, delays } => {
+            non_empty("components", components)?;
+            if *delays == 0 {
+                return Err(invalid(name("delays"), "0 must be at least 1"));
+            }
+            Ok(())
+        }
+        Observable::FilteredInputs {
+            components,
+            time_constants,
+            window_factor,
+        } => {
+            non_empty("components", components)?;
+            if time_constants.is_empty() {
+                return Err(invalid(name("time_constants"), "empty list"));
+            }
+            for tau in time_constants {
+                positive(name("time_constants"), *tau)?;
+            }
+            positive(name("window_factor"), *window_factor)
+        }
+        Observable::InputTrig {
+            time_constant,
+            window_factor,
+            ..
+        } => {
+            if let Some(tau) = time_constant {
+                positive(name("time_constant"), *tau)?;
+            }
+            positive(name("window_factor"), *window_factor)
+        }
+    }
+}
+

@@ -1,0 +1,312 @@
+//! Configuration of the condensed MPC: weights of eq. (33), the terminal set of eq. (36),
+//! input and rate bounds, the terminal slack and clarabel's settings.
+
+use crate::error::MpcError;
+use faer::{Mat, Side};
+use serde::{Deserialize, Serialize};
+use tracking_core::{Command, InputBounds};
+
+/// A symmetric weight matrix, given by its diagonal or in full.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Weight {
+    /// `diag(values)`.
+    Diagonal(Vec<f64>),
+    /// A full matrix, one inner vector per row; must be symmetric.
+    Full(Vec<Vec<f64>>),
+}
+
+impl Weight {
+    /// The dense `dim x dim` matrix, checked for shape, finiteness, symmetry (to `1e-12`
+    /// relative) and definiteness: `definite` demands the smallest eigenvalue be above
+    /// `1e-12 max(1, ||W||)`, otherwise it must not be below `-1e-12 max(1, ||W||)`.
+    ///
+    /// # Errors
+    /// [`MpcError::Dimension`], [`MpcError::NonFinite`], [`MpcError::NotSymmetric`] or
+    /// [`MpcError::NotPositiveDefinite`] naming `what`.
+    pub fn to_matrix(
+        &self,
+        what: &'static str,
+        dim: usize,
+        definite: bool,
+    ) -> Result<Mat<f64>, MpcError> {
+        let matrix = match self {
+            Self::Diagonal(values) => {
+                if values.len() != dim {
+                    return Err(MpcError::Dimension {
+                        what,
+                        expected: dim,
+                        got: values.len(),
+                    });
+                }
+                crate::error::check_finite(what, values)?;
+                Mat::from_fn(dim, dim, |i, j| if i == j { values[i] } else { 0.0 })
+            }
+            Self::Full(rows) => {
+                if rows.len() != dim {
+                    return Err(MpcError::Dimension {
+                        what,
+                        expected: dim,
+                        got: rows.len(),
+                    });
+                }
+                for row in rows {
+                    if row.len() != dim {
+                        return Err(MpcError::Dimension {
+                            what,
+                            expected: dim,
+                            got: row.len(),
+                        });
+                    }
+                    crate::error::check_finite(what, row)?;
+                }
+                Mat::from_fn(dim, dim, |i, j| rows[i][j])
+            }
+        };
+        let scale = (0..dim)
+            .flat_map(|i| (0..dim).map(move |j| (i, j)))
+            .map(|(i, j)| matrix[(i, j)].abs())
+            .fold(1.0_f64, f64::max);
+        let asymmetry = (0..dim)
+            .flat_map(|i| (0..dim).map(move |j| (i, j)))
+            .map(|(i, j)| (matrix[(i, j)] - matrix[(j, i)]).abs())
+            .fold(0.0_f64, f64::max);
+        if asymmetry > 1e-12 * scale {
+            return Err(MpcError::NotSymmetric { what, asymmetry });
+        }
+        let eigenvalues = matrix
+            .self_adjoint_eigenvalues(Side::Lower)
+            .map_err(|_| MpcError::NotPositiveDefinite {
+                what,
+                required: if definite { "definite" } else { "semidefinite" },
+                min_eigenvalue: f64::NAN,
+            })?;
+        let min_eigenvalue = eigenvalues.iter().copied().fold(f64::INFINITY, f64::min);
+        let threshold = 1e-12 * scale;
+        let ok = if definite {
+            min_eigenvalue > threshold
+        } else {
+            min_eigenvalue >= -threshold
+        };
+        if !ok {
+            return Err(MpcError::NotPositiveDefinite {
+                what,
+                required: if definite { "definite" } else { "semidefinite" },
+                min_eigenvalue,
+            });
+        }
+        Ok(matrix)
+    }
+}
+
+/// How the terminal slack of eq. (36) is penalised: `||L'(y_e(N))|| <= lambda + s`, `s >= 0`,
+/// with `linear s + quadratic s^2` added to the cost.
+///
+/// The linear term makes the penalty exact: once it exceeds the constraint's multiplier the slack
+/// is zero whenever the terminal set is reachable. The quadratic term keeps the slack small and
+/// the problem well conditioned when it is not.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SlackPenalty {
+    /// Weight of `s`, cost units per unit of `||.||_P`. Default `1e3`.
+    pub linear: f64,
+    /// Weight of `s^2`. Default `1e3`.
+    pub quadratic: f64,
+    /// A slack above this value makes the status [`tracking_core::PlanStatus::SolvedWithSlack`].
+    /// Default `1e-6`.
+    pub tolerance: f64,
+}
+
+impl Default for SlackPenalty {
+    fn default() -> Self {
+        Self {
+            linear: 1e3,
+            quadratic: 1e3,
+            tolerance: 1e-6,
+        }
+    }
+}
+
+/// clarabel's settings that the planner exposes (the rest are clarabel's defaults, with
+/// `presolve_enable = false`, `input_sparse_dropzeros = false` so that the problem data can be
+/// updated in place, and `verbose = false`).
+///
+/// The defaults are tight enough for the KKT residuals of a solve to stay below `1e-6` (the
+/// crate's tests check it) and loose enough to stop in about 8 to 12 interior-point iterations on
+/// the tracking problems of the paper.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SolverSettings {
+    /// Iteration limit. Default 50.
+    pub max_iter: u32,
+    /// Absolute duality-gap tolerance. Default `1e-8`.
+    pub tol_gap_abs: f64,
+    /// Relative duality-gap tolerance. Default `1e-8`.
+    pub tol_gap_rel: f64,
+    /// Primal and dual feasibility tolerance. Default `1e-8`.
+    pub tol_feas: f64,
+}
+
+impl Default for SolverSettings {
+    fn default() -> Self {
+        Self {
+            max_iter: 50,
+            tol_gap_abs: 1e-8,
+            tol_gap_rel: 1e-8,
+            tol_feas: 1e-8,
+        }
+    }
+}
+
+/// Configuration of [`crate::LiftedMpc`].
+///
+/// Weights act on the output `y = (x, y, yaw)` (Q, P, `3 x 3`) and on the model input
+/// `u' = transform(u)` (R and the rate weight, `m x m`, `m = 2`): with the product transform
+/// `u' = (v, v tan delta)` the R weight penalises `v tan(delta) - v_r tan(delta_r)`, not the
+/// steering angle itself.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MpcConfig {
+    /// Output weight `Q` on `y_e(k + i)`, `i = 0..N-1` (eq. 33). Positive semidefinite.
+    /// Default `diag(1, 1, 0.5)` (the paper).
+    pub output_weight: Weight,
+    /// Input weight `R` on `u_e(k + i) = u'(k + i) - u'_r(k + i)`. Positive definite.
+    /// Default `diag(0.4, 0.4)` (the paper).
+    pub input_weight: Weight,
+    /// Terminal weight `P` on `y_e(k + N)`, also the shape of the terminal set. Positive
+    /// definite. Default `diag(0.5, 0.5, 0.5)` (the paper).
+    pub terminal_weight: Weight,
+    /// Radius `lambda` of the terminal set `||y_e(N)||_P^2 <= lambda^2` (eq. 36); `None`
+    /// drops the terminal constraint. Default `Some(0.05)` (the paper).
+    pub terminal_radius: Option<f64>,
+    /// Weight `S` on `u'(k + i) - u'(k + i - 1)`, `u'(k - 1)` the previous command; `None` for
+    /// none. Positive semidefinite. Default `None` (the paper has no rate term).
+    pub rate_weight: Option<Weight>,
+    /// Longest horizon, control steps. Default 20 (the paper's `N_0`).
+    pub max_horizon: usize,
+    /// Physical bounds and rate bounds per control step. Default: 0 to 10 m/s, 0.5 rad,
+    /// at most 0.5 m/s and 0.03 rad of change per control step (0.1 s): a plant with
+    /// rate-limited steering otherwise receives full-lock commands from a large initial offset.
+    pub bounds: InputBounds,
+    /// The command the prediction is built around: bilinear terms are frozen at
+    /// `u'_nom = transform(nominal_command)`, `A_eff = A + sum_i u'_nom,i N_i`, and the
+    /// steering-rate bound is mapped to the product transform at its speed. Default `(5, 0)`.
+    pub nominal_command: Command,
+    /// Terminal-slack penalty.
+    pub slack_penalty: SlackPenalty,
+    /// clarabel's settings.
+    pub solver: SolverSettings,
+}
+
+impl Default for MpcConfig {
+    fn default() -> Self {
+        Self {
+            output_weight: Weight::Diagonal(vec![1.0, 1.0, 0.5]),
+            input_weight: Weight::Diagonal(vec![0.4, 0.4]),
+            terminal_weight: Weight::Diagonal(vec![0.5, 0.5, 0.5]),
+            terminal_radius: Some(0.05),
+            rate_weight: None,
+            max_horizon: 20,
+            bounds: InputBounds {
+                dv_max: Some(0.5),
+                ddelta_max: Some(0.03),
+                ..InputBounds::default()
+            },
+            nominal_command: Command::new(5.0, 0.0),
+            slack_penalty: SlackPenalty::default(),
+            solver: SolverSettings::default(),
+        }
+    }
+}
+
+/// The configuration's matrices, checked.
+pub(crate) struct CheckedWeights {
+    pub q: Mat<f64>,
+    pub r: Mat<f64>,
+    pub p: Mat<f64>,
+    pub rate: Option<Mat<f64>>,
+}
+
+impl MpcConfig {
+    /// Checks every field for `n_out` outputs and `n_in` model inputs.
+    ///
+    /// # Errors
+    /// [`MpcError::InvalidParameter`] for a horizon of 0, a radius that is not positive and
+    /// finite, penalties that are negative or non-finite, tolerances that are not positive;
+    /// the errors of [`Weight::to_matrix`]; bound errors of the shared crate.
+    pub fn validate(&self, n_out: usize, n_in: usize) -> Result<(), MpcError> {
+        self.checked(n_out, n_in).map(|_| ())
+    }
+
+    pub(crate) fn checked(&self, n_out: usize, n_in: usize) -> Result<CheckedWeights, MpcError> {
+        if self.max_horizon == 0 {
+            return Err(MpcError::InvalidParameter {
+                name: "max_horizon",
+                value: 0.0,
+                reason: "must be at least 1",
+            });
+        }
+        if let Some(radius) = self.terminal_radius {
+            if !(radius.is_finite() && radius > 0.0) {
+                return Err(MpcError::InvalidParameter {
+                    name: "terminal_radius",
+                    value: radius,
+                    reason: "must be positive and finite",
+                });
+            }
+        }
+        self.bounds.validate()?;
+        crate::error::check_finite(
+            "nominal_command",
+            &[self.nominal_command.v, self.nominal_command.delta],
+        )?;
+        let penalty = &self.slack_penalty;
+        for (name, value) in [
+            ("slack_penalty.linear", penalty.linear),
+            ("slack_penalty.quadratic", penalty.quadratic),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(MpcError::InvalidParameter {
+                    name,
+                    value,
+                    reason: "must be non-negative and finite",
+                });
+            }
+        }
+        if penalty.linear + penalty.quadratic <= 0.0 {
+            return Err(MpcError::InvalidParameter {
+                name: "slack_penalty.linear",
+                value: penalty.linear,
+                reason: "linear and quadratic penalties must not both be zero",
+            });
+        }
+        let solver = &self.solver;
+        for (name, value) in [
+            ("slack_penalty.tolerance", penalty.tolerance),
+            ("solver.tol_gap_abs", solver.tol_gap_abs),
+            ("solver.tol_gap_rel", solver.tol_gap_rel),
+            ("solver.tol_feas", solver.tol_feas),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(MpcError::InvalidParameter {
+                    name,
+                    value,
+                    reason: "must be positive and finite",
+                });
+            }
+        }
+        if solver.max_iter == 0 {
+            return Err(MpcError::InvalidParameter {
+                name: "solver.max_iter",
+                value: 0.0,
+                reason: "must be at least 1",
+            });
+        }
+        Ok(CheckedWeights {
+            q: self.output_weight.to_matrix("output_weight Q", n_out, false)?,
+            r: self.input_weight.to_matrix("input_weight R", n_in, true)?,
+            p: self.terminal_weight.to_matrix("terminal_weight P", n_out, true)?,
+            rate: match &self.rate_weight {
+                Some(weight) => Some(weight.to_matrix("rate_weight", n_in, false)?),
+                None => None,
+            },
+        })
+    }
+}

@@ -1,0 +1,783 @@
+//! The condensed quadratic program of eqs. (33) and (36) for one horizon: Hessian and its
+//! Cholesky factor, the constraint rows, and a clarabel solver kept between steps and updated
+//! in place.
+//!
+//! Math names (`H`, `G`, `Theta`, `L`) follow the module documentation of [`CondensedQp`].
+
+use crate::config::{SlackPenalty, SolverSettings};
+use crate::error::{MpcError, check_finite};
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
+};
+use faer::{Mat, MatRef, Side};
+use std::ops::Range;
+use tracking_core::{LinearInputConstraint, PlanStatus};
+
+/// The terminal set `||L'(y(k+N) - y_r(k+N))|| <= radius` of eq. (36), with `P = L L'`.
+#[derive(Debug, Clone)]
+pub struct TerminalSet {
+    /// `L'`, `n_out x n_out`, the transposed Cholesky factor of the terminal weight `P`.
+    pub factor_transpose: Mat<f64>,
+    /// `lambda`, in units of `||.||_P`.
+    pub radius: f64,
+}
+
+/// Everything that fixes a [`CondensedQp`] (all in model-input space `u'`).
+#[derive(Debug, Clone, Copy)]
+pub struct QpParameters<'a> {
+    /// `Theta` of eq. (32) for this horizon, `n_out N x m N`.
+    pub theta: MatRef<'a, f64>,
+    /// Output dimension `n_out`.
+    pub n_out: usize,
+    /// Model-input dimension `m`.
+    pub n_in: usize,
+    /// `Q`, `n_out x n_out`, on `y_e(k+1..k+N-1)`.
+    pub output_weight: MatRef<'a, f64>,
+    /// `P`, `n_out x n_out`, on `y_e(k+N)`.
+    pub terminal_weight: MatRef<'a, f64>,
+    /// `R`, `m x m`, on `u'(k+i) - u'_r(k+i)`.
+    pub input_weight: MatRef<'a, f64>,
+    /// `S`, `m x m`, on `u'(k+i) - u'(k+i-1)`; `None` for no rate term.
+    pub rate_weight: Option<MatRef<'a, f64>>,
+    /// Linear constraints on each `u'(k+i)`.
+    pub magnitude: &'a [LinearInputConstraint],
+    /// Bound on `|u'_j(k+i) - u'_j(k+i-1)|` per input `j`, `u'(k-1)` the previous input.
+    pub rate_bounds: &'a [Option<f64>],
+    /// The terminal set, or `None`.
+    pub terminal: Option<&'a TerminalSet>,
+    /// Penalty of the terminal slack.
+    pub slack_penalty: SlackPenalty,
+    /// clarabel's tolerances and iteration limit.
+    pub settings: SolverSettings,
+}
+
+/// What changes from one control step to the next.
+#[derive(Debug, Clone, Copy)]
+pub struct QpInput<'a> {
+    /// Free response `F z(k) + D`: the predicted outputs `y(k+1..k+N)` for `U = 0`, with the
+    /// disturbance offsets included, `n_out N`.
+    pub free_response: &'a [f64],
+    /// Reference outputs `y_r(k+1..k+N)`, `n_out N`.
+    pub reference_outputs: &'a [f64],
+    /// Reference model inputs `u'_r(k..k+N-1)`, `m N`.
+    pub reference_inputs: &'a [f64],
+    /// The model input applied over the last step, `m`.
+    pub previous_input: &'a [f64],
+}
+
+/// Row layout of the constraint matrix `A x + s = b`, `s` in `R+^l x SOC`, with
+/// `x = [U; sigma]` (`sigma` the terminal slack, present only with a terminal set).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ConstraintLayout {
+    /// Magnitude rows: `c . u'(k+i) <= upper`, ordered by step, then constraint.
+    pub magnitude: Range<usize>,
+    /// Rate rows: for each step, for each bounded input, `+(u'_j(k+i) - u'_j(k+i-1)) <= r_j`
+    /// then `-(...) <= r_j`.
+    pub rate: Range<usize>,
+    /// The row `-sigma <= 0`, with a terminal set.
+    pub slack: Option<usize>,
+    /// The second-order cone rows `(lambda + sigma, L'(y(k+N) - y_r(k+N)))`, with a terminal set.
+    pub terminal: Option<Range<usize>>,
+}
+
+/// The outcome of one QP solve.
+#[derive(Debug, Clone, PartialEq)]
+pub struct QpSolution {
+    /// The optimal model inputs `U = [u'(k); ...; u'(k+N-1)]`, `m N`.
+    pub inputs: Vec<f64>,
+    /// The terminal slack `sigma` (0 without a terminal set and on the fast path).
+    pub slack: f64,
+    /// How it was obtained.
+    pub status: PlanStatus,
+    /// Interior-point iterations (0 on the fast path).
+    pub iterations: u32,
+    /// clarabel's dual variable `z` (one per constraint row, see [`ConstraintLayout`]); empty on
+    /// the fast path.
+    pub duals: Vec<f64>,
+    /// clarabel's primal slack `s = b - A x`; empty on the fast path.
+    pub primal_slacks: Vec<f64>,
+}
+
+/// One row `coefficients . x <= upper (+ sign u'_j(k-1))` of the polyhedral constraints.
+#[derive(Debug, Clone)]
+struct LinearRow {
+    entries: Vec<(usize, f64)>,
+    upper: f64,
+    previous: Option<(usize, f64)>,
+}
+
+/// The condensed QP of one horizon `N`:
+///
+/// `J(U) = sum_{i=1}^{N-1} ||y_e(k+i)||_Q^2 + ||y_e(k+N)||_P^2 + sum_{i=0}^{N-1} ||u_e(k+i)||_R^2
+///  + sum_{i=0}^{N-1} ||u'(k+i) - u'(k+i-1)||_S^2 + c`
+/// with `Y = Y_free + Theta U` (eqs. 32 and 33; the `i = 0` output term of eq. (33) does not
+/// depend on `U`) is `U' H U + 2 g' U + c`, where
+/// `H = Theta' Qbar Theta + Rbar + D' Sbar D` (`m N x m N`, built once),
+/// `g = Theta' Qbar (Y_free - Y_r) - Rbar U_r - [S u'(k-1); 0]` (formed each step),
+/// `Qbar = blkdiag(Q, ..., Q, P)` and `D` the first-difference operator.
+///
+/// clarabel solves for the deviation `x = U - U_r` from the reference inputs,
+/// `min 1/2 x' (2H) x + 2 (g + H U_r)' x + linear sigma + quadratic sigma^2` under the rows of
+/// [`ConstraintLayout`] (shifted by `U_r`): near the reference the objective is then close to 0
+/// and clarabel's relative gap tolerance turns into an accurate solution rather than one
+/// relative to the large constant `U_r' R U_r`. Duals and primal slacks are those of the
+/// unshifted rows. The matrices `P` and `A` of clarabel never change; each step
+/// updates `q` and `b` in place (presolve off, structural zeros kept), reusing the symbolic
+/// factorisation.
+///
+/// Fast path: the unconstrained minimiser `U* = -H^-1 g` (Cholesky `H = L_H L_H'`, computed
+/// once) is the solution whenever it satisfies every row; then clarabel is not called.
+pub struct CondensedQp {
+    horizon: usize,
+    n_out: usize,
+    n_in: usize,
+    n_slack: usize,
+    hessian: Mat<f64>,
+    /// Lower Cholesky factor of `H`, row-major `m N x m N`.
+    cholesky: Vec<f64>,
+    /// `G = Theta' Qbar`, row-major `m N x n_out N`.
+    gradient_map: Vec<f64>,
+    input_weight: Vec<f64>,
+    rate_weight: Option<Vec<f64>>,
+    rows: Vec<LinearRow>,
+    layout: ConstraintLayout,
+    terminal: Option<TerminalData>,
+    slack_penalty: SlackPenalty,
+    solver: DefaultSolver<f64>,
+    q: Vec<f64>,
+    b: Vec<f64>,
+    gradient: Vec<f64>,
+    work: Vec<f64>,
+    reference_inputs: Vec<f64>,
+}
+
+#[derive(Debug, Clone)]
+struct TerminalData {
+    factor_transpose: Vec<f64>,
+    /// `L' Theta_N`, the last block row of `Theta` mapped by `L'`, row-major `n_out x m N`.
+    rows: Vec<f64>,
+    radius: f64,
+    /// `L'(Y_free,N - Y_r,N)` of the current step.
+    offset: Vec<f64>,
+}
+
+impl std::fmt::Debug for CondensedQp {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("CondensedQp")
+            .field("horizon", &self.horizon)
+            .field("n_out", &self.n_out)
+            .field("n_in", &self.n_in)
+            .field("layout", &self.layout)
+            .finish_non_exhaustive()
+    }
+}
+
+impl CondensedQp {
+    /// Builds the QP of one horizon: the Hessian and its Cholesky factor, the constraint rows,
+    /// and a clarabel solver set up once with placeholder `q` and `b`.
+    ///
+    /// # Errors
+    /// [`MpcError::Dimension`] for inconsistent shapes, [`MpcError::NonFinite`] for non-finite
+    /// entries, [`MpcError::NotPositiveDefinite`] when `H` has no Cholesky factor,
+    /// [`MpcError::SolverSetup`] when clarabel refuses the problem.
+    pub fn new(parameters: &QpParameters<'_>) -> Result<Self, MpcError> {
+        let n_out = parameters.n_out;
+        let n_in = parameters.n_in;
+        let theta = parameters.theta;
+        if n_out == 0 || n_in == 0 || theta.nrows() % n_out != 0 || theta.nrows() == 0 {
+            return Err(MpcError::Dimension {
+                what: "theta rows (multiple of n_out)",
+                expected: n_out.max(1),
+                got: theta.nrows(),
+            });
+        }
+        let horizon = theta.nrows() / n_out;
+        let n_u = n_in * horizon;
+        if theta.ncols() != n_u {
+            return Err(MpcError::Dimension {
+                what: "theta columns (m N)",
+                expected: n_u,
+                got: theta.ncols(),
+            });
+        }
+        let square = [
+            ("output weight Q", parameters.output_weight, n_out),
+            ("terminal weight P", parameters.terminal_weight, n_out),
+            ("input weight R", parameters.input_weight, n_in),
+        ];
+        for (what, matrix, dim) in square {
+            if matrix.nrows() != dim || matrix.ncols() != dim {
+                return Err(MpcError::Dimension {
+                    what,
+                    expected: dim,
+                    got: matrix.nrows(),
+                });
+            }
+        }
+        if let Some(rate) = parameters.rate_weight {
+            if rate.nrows() != n_in || rate.ncols() != n_in {
+                return Err(MpcError::Dimension {
+                    what: "rate weight S",
+                    expected: n_in,
+                    got: rate.nrows(),
+                });
+            }
+        }
+        if parameters.rate_bounds.len() != n_in {
+            return Err(MpcError::Dimension {
+                what: "rate bounds",
+                expected: n_in,
+                got: parameters.rate_bounds.len(),
+            });
+        }
+        for constraint in parameters.magnitude {
+            if constraint.coefficients.len() != n_in {
+                return Err(MpcError::Dimension {
+                    what: "input constraint coefficients",
+                    expected: n_in,
+                    got: constraint.coefficients.len(),
+                });
+            }
+            check_finite("input constraint coefficients", &constraint.coefficients)?;
+            check_finite("input constraint bound", &[constraint.upper])?;
+        }
+
+        // Qbar Theta, block row by block row.
+        let weight_of = |i: usize| {
+            if i + 1 == horizon {
+                parameters.terminal_weight
+            } else {
+                parameters.output_weight
+            }
+        };
+        let mut weighted_theta = Mat::<f64>::zeros(n_out * horizon, n_u);
+        for i in 0..horizon {
+            let block = theta.subrows(i * n_out, n_out);
+            let product = weight_of(i) * block;
+            weighted_theta
+                .as_mut()
+                .subrows_mut(i * n_out, n_out)
+                .copy_from(&product);
+        }
+        let mut hessian = theta.transpose() * &weighted_theta;
+        for i in 0..horizon {
+            for a in 0..n_in {
+                for b in 0..n_in {
+                    hessian[(i * n_in + a, i * n_in + b)] += parameters.input_weight[(a, b)];
+                }
+            }
+        }
+        if let Some(rate) = parameters.rate_weight {
+            for i in 0..horizon {
+                let diagonal_scale = if i + 1 == horizon { 1.0 } else { 2.0 };
+                for a in 0..n_in {
+                    for b in 0..n_in {
+                        hessian[(i * n_in + a, i * n_in + b)] += diagonal_scale * rate[(a, b)];
+                        if i + 1 < horizon {
+                            hessian[(i * n_in + a, (i + 1) * n_in + b)] -= rate[(a, b)];
+                            hessian[((i + 1) * n_in + a, i * n_in + b)] -= rate[(a, b)];
+                        }
+                    }
+                }
+            }
+        }
+        // Symmetrise against rounding in the products.
+        for i in 0..n_u {
+            for j in 0..i {
+                let mean = 0.5 * (hessian[(i, j)] + hessian[(j, i)]);
+                hessian[(i, j)] = mean;
+                hessian[(j, i)] = mean;
+            }
+        }
+        for j in 0..n_u {
+            for i in 0..n_u {
+                if !hessian[(i, j)].is_finite() {
+                    return Err(MpcError::NonFinite {
+                        what: "condensed hessian",
+                        index: i + j * n_u,
+                        value: hessian[(i, j)],
+                    });
+                }
+            }
+        }
+        let llt = hessian
+            .llt(Side::Lower)
+            .map_err(|_| MpcError::NotPositiveDefinite {
+                what: "condensed hessian H",
+                required: "definite",
+                min_eigenvalue: hessian
+                    .self_adjoint_eigenvalues(Side::Lower)
+                    .ok()
+                    .and_then(|values| values.first().copied())
+                    .unwrap_or(f64::NAN),
+            })?;
+        let factor = llt.L();
+        let mut cholesky = vec![0.0; n_u * n_u];
+        for i in 0..n_u {
+            for j in 0..=i {
+                cholesky[i * n_u + j] = factor[(i, j)];
+            }
+        }
+        let mut gradient_map = vec![0.0; n_u * n_out * horizon];
+        for i in 0..n_u {
+            for r in 0..n_out * horizon {
+                gradient_map[i * n_out * horizon + r] = weighted_theta[(r, i)];
+            }
+        }
+
+        // Polyhedral rows.
+        let mut rows = Vec::new();
+        for i in 0..horizon {
+            for constraint in parameters.magnitude {
+                rows.push(LinearRow {
+                    entries: (0..n_in)
+                        .map(|j| (i * n_in + j, constraint.coefficients[j]))
+                        .collect(),
+                    upper: constraint.upper,
+                    previous: None,
+                });
+            }
+        }
+        let magnitude = 0..rows.len();
+        for i in 0..horizon {
+            for (j, bound) in parameters.rate_bounds.iter().enumerate() {
+                let Some(bound) = *bound else { continue };
+                if !(bound.is_finite() && bound > 0.0) {
+                    return Err(MpcError::InvalidParameter {
+                        name: "rate bound",
+                        value: bound,
+                        reason: "must be positive and finite",
+                    });
+                }
+                for sign in [1.0, -1.0] {
+                    let mut entries = vec![(i * n_in + j, sign)];
+                    let previous = if i == 0 {
+                        Some((j, sign))
+                    } else {
+                        entries.push(((i - 1) * n_in + j, -sign));
+                        None
+                    };
+                    rows.push(LinearRow {
+                        entries,
+                        upper: bound,
+                        previous,
+                    });
+                }
+            }
+        }
+        let rate = magnitude.end..rows.len();
+
+        let n_slack = usize::from(parameters.terminal.is_some());
+        let n_var = n_u + n_slack;
+        let terminal = match parameters.terminal {
+            Some(set) => {
+                if set.factor_transpose.nrows() != n_out || set.factor_transpose.ncols() != n_out {
+                    return Err(MpcError::Dimension {
+                        what: "terminal factor L'",
+                        expected: n_out,
+                        got: set.factor_transpose.nrows(),
+                    });
+                }
+                if !(set.radius.is_finite() && set.radius > 0.0) {
+                    return Err(MpcError::InvalidParameter {
+                        name: "terminal radius",
+                        value: set.radius,
+                        reason: "must be positive and finite",
+                    });
+                }
+                let last = theta.subrows((horizon - 1) * n_out, n_out);
+                let mapped = &set.factor_transpose * last;
+                Some(TerminalData {
+                    factor_transpose: (0..n_out * n_out)
+                        .map(|k| set.factor_transpose[(k / n_out, k % n_out)])
+                        .collect(),
+                    rows: (0..n_out * n_u).map(|k| mapped[(k / n_u, k % n_u)]).collect(),
+                    radius: set.radius,
+                    offset: vec![0.0; n_out],
+                })
+            }
+            None => None,
+        };
+        let slack_row = terminal.as_ref().map(|_| rows.len());
+        let n_linear = rows.len() + n_slack;
+        let terminal_rows = terminal
+            .as_ref()
+            .map(|_| n_linear..n_linear + 1 + n_out);
+        let n_rows = n_linear + terminal_rows.as_ref().map_or(0, |r| r.len());
+        let layout = ConstraintLayout {
+            magnitude,
+            rate,
+            slack: slack_row,
+            terminal: terminal_rows,
+        };
+
+        // clarabel's P: upper triangle of 2H, every entry kept; 2 * quadratic on the slack.
+        let mut p_rows = Vec::new();
+        let mut p_cols = Vec::new();
+        let mut p_values = Vec::new();
+        for j in 0..n_u {
+            for i in 0..=j {
+                p_rows.push(i);
+                p_cols.push(j);
+                p_values.push(2.0 * hessian[(i, j)]);
+            }
+        }
+        if n_slack == 1 {
+            p_rows.push(n_u);
+            p_cols.push(n_u);
+            p_values.push(2.0 * parameters.slack_penalty.quadratic);
+        }
+        let p_matrix = CscMatrix::new_from_triplets(n_var, n_var, p_rows, p_cols, p_values);
+
+        let mut a_rows = Vec::new();
+        let mut a_cols = Vec::new();
+        let mut a_values = Vec::new();
+        for (r, row) in rows.iter().enumerate() {
+            for &(c, value) in &row.entries {
+                a_rows.push(r);
+                a_cols.push(c);
+                a_values.push(value);
+            }
+        }
+        if let (Some(slack), Some(range), Some(data)) =
+            (layout.slack, layout.terminal.clone(), terminal.as_ref())
+        {
+            a_rows.push(slack);
+            a_cols.push(n_u);
+            a_values.push(-1.0);
+            a_rows.push(range.start);
+            a_cols.push(n_u);
+            a_values.push(-1.0);
+            for k in 0..n_out {
+                for c in 0..n_u {
+                    a_rows.push(range.start + 1 + k);
+                    a_cols.push(c);
+                    a_values.push(-data.rows[k * n_u + c]);
+                }
+            }
+        }
+        let a_matrix = CscMatrix::new_from_triplets(n_rows, n_var, a_rows, a_cols, a_values);
+        let mut cones = vec![SupportedConeT::NonnegativeConeT(n_linear)];
+        if terminal.is_some() {
+            cones.push(SupportedConeT::SecondOrderConeT(1 + n_out));
+        }
+        let mut q = vec![0.0; n_var];
+        if n_slack == 1 {
+            q[n_u] = parameters.slack_penalty.linear;
+        }
+        let mut b: Vec<f64> = rows.iter().map(|row| row.upper).collect();
+        b.resize(n_rows, 0.0);
+        if let (Some(range), Some(data)) = (layout.terminal.clone(), terminal.as_ref()) {
+            b[range.start] = data.radius;
+        }
+        let solver = DefaultSolver::new(
+            &p_matrix,
+            &q,
+            &a_matrix,
+            &b,
+            &cones,
+            clarabel_settings(&parameters.settings),
+        )
+        .map_err(|error| MpcError::SolverSetup(error.to_string()))?;
+        if !solver.is_data_update_allowed() {
+            return Err(MpcError::SolverSetup(
+                "clarabel does not allow data updates (presolve or dropped zeros)".to_owned(),
+            ));
+        }
+        let to_row_major = |matrix: MatRef<'_, f64>| -> Vec<f64> {
+            (0..n_in * n_in)
+                .map(|k| matrix[(k / n_in, k % n_in)])
+                .collect()
+        };
+        Ok(Self {
+            horizon,
+            n_out,
+            n_in,
+            n_slack,
+            hessian,
+            cholesky,
+            gradient_map,
+            input_weight: to_row_major(parameters.input_weight),
+            rate_weight: parameters.rate_weight.map(to_row_major),
+            rows,
+            layout,
+            terminal,
+            slack_penalty: parameters.slack_penalty,
+            solver,
+            q,
+            b,
+            gradient: vec![0.0; n_u],
+            work: vec![0.0; n_out * horizon],
+            reference_inputs: vec![0.0; n_u],
+        })
+    }
+
+    /// Horizon `N`.
+    pub fn horizon(&self) -> usize {
+        self.horizon
+    }
+
+    /// Number of decision inputs `m N` (the terminal slack excluded).
+    pub fn input_count(&self) -> usize {
+        self.n_in * self.horizon
+    }
+
+    /// The condensed Hessian `H` (`m N x m N`); the QP's quadratic term is `U' H U`.
+    pub fn hessian(&self) -> MatRef<'_, f64> {
+        self.hessian.as_ref()
+    }
+
+    /// Row layout of the constraints.
+    pub fn layout(&self) -> &ConstraintLayout {
+        &self.layout
+    }
+
+    /// Solves for `input`: the fast path when the unconstrained minimiser is feasible,
+    /// clarabel otherwise.
+    ///
+    /// # Errors
+    /// See [`CondensedQp::solve_with_solver`].
+    pub fn solve(&mut self, input: &QpInput<'_>) -> Result<QpSolution, MpcError> {
+        self.update(input)?;
+        if let Some(solution) = self.fast_path() {
+            return Ok(solution);
+        }
+        self.run_solver()
+    }
+
+    /// The unconstrained minimiser `-H^-1 g` for `input`, and whether it satisfies every
+    /// constraint (linear rows to `1e-9 max(1, |b|)`, the terminal cone exactly).
+    ///
+    /// # Errors
+    /// See [`CondensedQp::solve_with_solver`].
+    pub fn solve_unconstrained(
+        &mut self,
+        input: &QpInput<'_>,
+    ) -> Result<(Vec<f64>, bool), MpcError> {
+        self.update(input)?;
+        let inputs = self.unconstrained_minimiser();
+        let feasible = self.is_feasible(&inputs);
+        Ok((inputs, feasible))
+    }
+
+    /// Solves for `input` with clarabel, without trying the fast path.
+    ///
+    /// # Errors
+    /// [`MpcError::Dimension`] or [`MpcError::NonFinite`] for a bad input;
+    /// [`MpcError::SolverSetup`] if clarabel refuses the update; [`MpcError::Infeasible`] when
+    /// clarabel reports infeasibility (its point is a certificate); [`MpcError::SolverFailed`]
+    /// when it stops without a usable solution.
+    pub fn solve_with_solver(&mut self, input: &QpInput<'_>) -> Result<QpSolution, MpcError> {
+        self.update(input)?;
+        self.run_solver()
+    }
+
+    /// Forms `g`, clarabel's `q` and `b`, and the terminal offset for `input`.
+    fn update(&mut self, input: &QpInput<'_>) -> Result<(), MpcError> {
+        let n_y = self.n_out * self.horizon;
+        let n_u = self.n_in * self.horizon;
+        let checks = [
+            ("free response", input.free_response, n_y),
+            ("reference outputs", input.reference_outputs, n_y),
+            ("reference inputs", input.reference_inputs, n_u),
+            ("previous input", input.previous_input, self.n_in),
+        ];
+        for (what, values, expected) in checks {
+            if values.len() != expected {
+                return Err(MpcError::Dimension {
+                    what,
+                    expected,
+                    got: values.len(),
+                });
+            }
+            check_finite(what, values)?;
+        }
+        for r in 0..n_y {
+            self.work[r] = input.free_response[r] - input.reference_outputs[r];
+        }
+        for i in 0..n_u {
+            let row = &self.gradient_map[i * n_y..(i + 1) * n_y];
+            self.gradient[i] = row.iter().zip(&self.work).map(|(a, b)| a * b).sum();
+        }
+        let n_in = self.n_in;
+        for i in 0..self.horizon {
+            for a in 0..n_in {
+                let mut sum = 0.0;
+                for b in 0..n_in {
+                    sum += self.input_weight[a * n_in + b] * input.reference_inputs[i * n_in + b];
+                }
+                self.gradient[i * n_in + a] -= sum;
+            }
+        }
+        if let Some(rate) = &self.rate_weight {
+            for a in 0..n_in {
+                let mut sum = 0.0;
+                for b in 0..n_in {
+                    sum += rate[a * n_in + b] * input.previous_input[b];
+                }
+                self.gradient[a] -= sum;
+            }
+        }
+        self.reference_inputs.copy_from_slice(input.reference_inputs);
+        let u_r = &self.reference_inputs;
+        for i in 0..n_u {
+            let curvature: f64 = (0..n_u).map(|j| self.hessian[(i, j)] * u_r[j]).sum();
+            self.q[i] = 2.0 * (self.gradient[i] + curvature);
+        }
+        for (r, row) in self.rows.iter().enumerate() {
+            let upper = match row.previous {
+                Some((j, sign)) => row.upper + sign * input.previous_input[j],
+                None => row.upper,
+            };
+            let at_reference: f64 = row.entries.iter().map(|&(c, a)| a * u_r[c]).sum();
+            self.b[r] = upper - at_reference;
+        }
+        if let (Some(range), Some(data)) = (self.layout.terminal.clone(), self.terminal.as_mut()) {
+            let n_out = self.n_out;
+            let last = &self.work[n_y - n_out..];
+            for k in 0..n_out {
+                let value: f64 = (0..n_out)
+                    .map(|c| data.factor_transpose[k * n_out + c] * last[c])
+                    .sum();
+                data.offset[k] = value;
+                let row = &data.rows[k * n_u..(k + 1) * n_u];
+                let at_reference: f64 = row.iter().zip(u_r).map(|(a, b)| a * b).sum();
+                self.b[range.start + 1 + k] = value + at_reference;
+            }
+        }
+        Ok(())
+    }
+
+    fn unconstrained_minimiser(&self) -> Vec<f64> {
+        let n = self.n_in * self.horizon;
+        let l = &self.cholesky;
+        // L y = -g, then L' U = y.
+        let mut solution = vec![0.0; n];
+        for i in 0..n {
+            let row = &l[i * n..i * n + i];
+            let dot: f64 = row.iter().zip(&solution[..i]).map(|(a, b)| a * b).sum();
+            solution[i] = (-self.gradient[i] - dot) / l[i * n + i];
+        }
+        for i in (0..n).rev() {
+            let mut sum = solution[i];
+            for k in i + 1..n {
+                sum -= l[k * n + i] * solution[k];
+            }
+            solution[i] = sum / l[i * n + i];
+        }
+        solution
+    }
+
+    fn is_feasible(&self, inputs: &[f64]) -> bool {
+        for (r, row) in self.rows.iter().enumerate() {
+            let value: f64 = row
+                .entries
+                .iter()
+                .map(|&(c, a)| a * (inputs[c] - self.reference_inputs[c]))
+                .sum();
+            if value > self.b[r] + 1e-9 * self.b[r].abs().max(1.0) {
+                return false;
+            }
+        }
+        if let Some(data) = &self.terminal {
+            let n_u = inputs.len();
+            let mut norm_squared = 0.0;
+            for k in 0..self.n_out {
+                let row = &data.rows[k * n_u..(k + 1) * n_u];
+                let value: f64 =
+                    data.offset[k] + row.iter().zip(inputs).map(|(a, b)| a * b).sum::<f64>();
+                norm_squared += value * value;
+            }
+            if norm_squared > data.radius * data.radius {
+                return false;
+            }
+        }
+        true
+    }
+
+    fn fast_path(&self) -> Option<QpSolution> {
+        let inputs = self.unconstrained_minimiser();
+        if !inputs.iter().all(|v| v.is_finite()) || !self.is_feasible(&inputs) {
+            return None;
+        }
+        Some(QpSolution {
+            inputs,
+            slack: 0.0,
+            status: PlanStatus::FastPath,
+            iterations: 0,
+            duals: Vec::new(),
+            primal_slacks: Vec::new(),
+        })
+    }
+
+    fn run_solver(&mut self) -> Result<QpSolution, MpcError> {
+        let setup = |error: clarabel::solver::DataUpdateError| MpcError::SolverSetup(error.to_string());
+        self.solver.update_q(&self.q).map_err(setup)?;
+        self.solver.update_b(&self.b).map_err(setup)?;
+        self.solver.solve();
+        let solution = &self.solver.solution;
+        let status = solution.status;
+        let iterations = solution.iterations;
+        let n_u = self.n_in * self.horizon;
+        let slack = if self.n_slack == 1 {
+            solution.x[n_u].max(0.0)
+        } else {
+            0.0
+        };
+        let with_slack = slack > self.slack_penalty.tolerance;
+        let plan_status = match status {
+            SolverStatus::Solved if with_slack => PlanStatus::SolvedWithSlack,
+            SolverStatus::Solved => PlanStatus::Solved,
+            SolverStatus::AlmostSolved => PlanStatus::Inaccurate,
+            SolverStatus::PrimalInfeasible
+            | SolverStatus::DualInfeasible
+            | SolverStatus::AlmostPrimalInfeasible
+            | SolverStatus::AlmostDualInfeasible => {
+                return Err(MpcError::Infeasible {
+                    status: format!("{status:?}"),
+                });
+            }
+            _ => {
+                return Err(MpcError::SolverFailed {
+                    status: format!("{status:?}"),
+                    iterations,
+                });
+            }
+        };
+        let inputs: Vec<f64> = solution.x[..n_u]
+            .iter()
+            .zip(&self.reference_inputs)
+            .map(|(deviation, reference)| deviation + reference)
+            .collect();
+        if let Some(index) = inputs.iter().position(|v| !v.is_finite()) {
+            return Err(MpcError::NonFinite {
+                what: "solver primal solution",
+                index,
+                value: inputs[index],
+            });
+        }
+        Ok(QpSolution {
+            inputs,
+            slack,
+            status: plan_status,
+            iterations,
+            duals: solution.z.clone(),
+            primal_slacks: solution.s.clone(),
+        })
+    }
+}
+
+/// clarabel settings for in-place updates: presolve off, structural zeros kept, quiet.
+fn clarabel_settings(settings: &SolverSettings) -> DefaultSettings<f64> {
+    DefaultSettings {
+        max_iter: settings.max_iter,
+        tol_gap_abs: settings.tol_gap_abs,
+        tol_gap_rel: settings.tol_gap_rel,
+        tol_feas: settings.tol_feas,
+        verbose: false,
+        presolve_enable: false,
+        input_sparse_dropzeros: false,
+        ..DefaultSettings::default()
+    }
+}

@@ -1,0 +1,835 @@
+//! Integration tests of `mpc-qp`: the condensed QP against independent computations (dense
+//! least squares, KKT conditions), the planner's frames, disturbance and errors, and the
+//! periodic controller's fallback chain.
+
+mod support;
+
+use faer::linalg::solvers::SolveLstsq;
+use faer::{Mat, Side};
+use mpc_qp::{
+    CondensedQp, LiftedMpc, MpcConfig, MpcError, PeriodicMpc, Prediction, QpInput, QpParameters,
+    SlackPenalty, SolverSettings, TerminalSet, Weight,
+};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::f64::consts::PI;
+use std::sync::Arc;
+use support::{Lifting, MatrixModel, line_reference};
+use tracking_core::{
+    Command, ControlContext, Controller, DynError, InputBounds, InputTransform, Plan, PlanRequest,
+    PlanStatus, Planner, Pose, ReferenceSample, Window,
+};
+
+fn window_at(outputs: &[Vec<f64>]) -> Window<'_> {
+    Window {
+        outputs,
+        inputs: &[],
+    }
+}
+
+fn request<'a>(
+    outputs: &'a [Vec<f64>],
+    reference: &'a [ReferenceSample],
+    horizon: usize,
+    previous: Command,
+    disturbance: Option<&'a [f64]>,
+) -> PlanRequest<'a> {
+    PlanRequest {
+        window: window_at(outputs),
+        reference,
+        horizon,
+        previous_command: previous,
+        disturbance,
+    }
+}
+
+/// Bounds that no test in this file reaches: the unconstrained problem.
+fn loose_bounds() -> InputBounds {
+    InputBounds {
+        v_min: -1e3,
+        v_max: 1e3,
+        delta_max: 1.5,
+        dv_max: None,
+        ddelta_max: None,
+    }
+}
+
+fn unconstrained_config(horizon: usize) -> MpcConfig {
+    MpcConfig {
+        terminal_radius: None,
+        max_horizon: horizon,
+        bounds: loose_bounds(),
+        ..MpcConfig::default()
+    }
+}
+
+fn kinematic(lifting: Lifting) -> MatrixModel {
+    MatrixModel::kinematic_linearisation(5.0, 2.6, 0.1, lifting)
+}
+
+#[test]
+fn unconstrained_plan_equals_dense_least_squares() {
+    // Independent solve: the cost of eq. (33) written as one stacked least-squares problem
+    // ||W (M U - t)||^2, with M built by simulating unit input pulses through the model.
+    let model = MatrixModel::kinematic_linearisation(5.0, 2.6, 0.1, Lifting::PoseAndTrig);
+    // Give the trig observables some dynamics so that A is not just the kinematic one.
+    let mut model = model;
+    model.a = Mat::from_fn(6, 6, |i, j| {
+        let base = [
+            [1.0, 0.0, 0.0, 0.0, 0.1, 0.0],
+            [0.0, 1.0, 0.0, 0.5, 0.0, 0.0],
+            [0.0, 0.0, 1.0, 0.0, 0.0, 0.0],
+            [0.0, 0.0, 0.0, 0.99, 0.0, 0.0],
+            [0.0, 0.0, 0.0, 0.0, 0.99, 0.01],
+            [0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+        ];
+        base[i][j]
+    });
+    model.c = Mat::from_fn(3, 6, |i, j| f64::from(u8::from(i == j)) + 0.1 * f64::from(u8::from(j == 3 + i)));
+    model.b = Mat::from_fn(6, 2, |i, j| {
+        let base = [[0.1, 0.0], [0.0, 0.048], [0.0, 0.19], [0.0, 0.19], [0.0, 0.0], [0.0, 0.0]];
+        base[i][j]
+    });
+    let horizon = 8;
+    let mut config = unconstrained_config(horizon);
+    config.rate_weight = Some(Weight::Full(vec![vec![0.3, 0.1], vec![0.1, 0.2]]));
+    let mut planner = LiftedMpc::new(Arc::new(model.clone()), config).expect("valid planner");
+    let outputs = vec![vec![0.3, 4.8, 0.02]];
+    let mut reference = line_reference(0.0, horizon + 1, 5.0, 0.1);
+    for (i, sample) in reference.iter_mut().enumerate() {
+        sample.command.delta = 0.01 * i as f64;
+    }
+    let previous = Command::new(4.5, 0.05);
+    let plan = planner
+        .solve(&request(&outputs, &reference, horizon, previous, None))
+        .expect("plan");
+    assert_eq!(plan.status, PlanStatus::FastPath);
+
+    let pose = Pose::new(0.3, 4.8, 0.02);
+    let z0 = vec![pose.x, pose.y, pose.yaw, pose.yaw.sin(), pose.yaw.cos(), 1.0];
+    let n_u = 2 * horizon;
+    let free = model.simulate(&z0, &vec![[0.0, 0.0]; horizon]);
+    let mut columns = Vec::new();
+    for c in 0..n_u {
+        let mut inputs = vec![[0.0, 0.0]; horizon];
+        inputs[c / 2][c % 2] = 1.0;
+        let response = model.simulate(&z0, &inputs);
+        columns.push(
+            (0..horizon)
+                .flat_map(|i| (0..3).map(move |k| (i, k)))
+                .map(|(i, k)| response[i][k] - free[i][k])
+                .collect::<Vec<f64>>(),
+        );
+    }
+    // Rows: outputs (sqrt Q or sqrt P), inputs (sqrt R), rate (Cholesky of S).
+    let q: [f64; 3] = [1.0, 1.0, 0.5];
+    let p: [f64; 3] = [0.5, 0.5, 0.5];
+    let r: [f64; 2] = [0.4, 0.4];
+    let s = Mat::from_fn(2, 2, |i, j| [[0.3, 0.1], [0.1, 0.2]][i][j]);
+    let s_half = s.llt(Side::Lower).expect("spd").L().transpose().to_owned();
+    let n_rows = 3 * horizon + 2 * horizon + 2 * horizon;
+    let mut m = Mat::<f64>::zeros(n_rows, n_u);
+    let mut t = Mat::<f64>::zeros(n_rows, 1);
+    for i in 0..horizon {
+        for k in 0..3 {
+            let w = if i + 1 == horizon { p[k] } else { q[k] }.sqrt();
+            let row = 3 * i + k;
+            for c in 0..n_u {
+                m[(row, c)] = w * columns[c][row];
+            }
+            let target = reference[i + 1].pose.to_array()[k];
+            t[(row, 0)] = w * (target - free[i][k]);
+        }
+        for k in 0..2 {
+            let row = 3 * horizon + 2 * i + k;
+            m[(row, 2 * i + k)] = r[k].sqrt();
+            t[(row, 0)] = r[k].sqrt() * reference[i].command.to_vec()[k];
+        }
+        // S^(1/2) (u_i - u_{i-1}).
+        for a in 0..2 {
+            let row = 5 * horizon + 2 * i + a;
+            for b in 0..2 {
+                m[(row, 2 * i + b)] += s_half[(a, b)];
+                if i > 0 {
+                    m[(row, 2 * (i - 1) + b)] -= s_half[(a, b)];
+                } else {
+                    t[(row, 0)] += s_half[(a, b)] * previous.to_vec()[b];
+                }
+            }
+        }
+    }
+    let least_squares = m.qr().solve_lstsq(&t);
+    for (i, command) in plan.commands.iter().enumerate() {
+        assert!((command.v - least_squares[(2 * i, 0)]).abs() < 1e-8, "v at {i}");
+        assert!((command.delta - least_squares[(2 * i + 1, 0)]).abs() < 1e-8, "delta at {i}");
+    }
+    // The cost reported is eq. (33) plus the rate term at the optimum: the residual norm plus
+    // the constant i = 0 output term.
+    let residual = &m * &least_squares - &t;
+    let mut expected_cost: f64 = (0..n_rows).map(|i| residual[(i, 0)].powi(2)).sum();
+    let e0 = [pose.x - reference[0].pose.x, pose.y - reference[0].pose.y, pose.yaw];
+    expected_cost += (0..3).map(|k| q[k] * e0[k] * e0[k]).sum::<f64>();
+    assert!((plan.cost - expected_cost).abs() < 1e-8 * expected_cost.max(1.0));
+}
+
+/// A random constrained instance: model, weights, bounds, terminal set, and a step's input.
+struct RandomInstance {
+    theta: Mat<f64>,
+    q: Mat<f64>,
+    p: Mat<f64>,
+    r: Mat<f64>,
+    s: Mat<f64>,
+    terminal: TerminalSet,
+    magnitude: Vec<tracking_core::LinearInputConstraint>,
+    rate_bounds: Vec<Option<f64>>,
+    free: Vec<f64>,
+    reference_outputs: Vec<f64>,
+    reference_inputs: Vec<f64>,
+    previous: Vec<f64>,
+    horizon: usize,
+}
+
+fn random_spd(rng: &mut ChaCha8Rng, n: usize, floor: f64) -> Mat<f64> {
+    let g = Mat::from_fn(n, n, |_, _| rng.random_range(-1.0..1.0));
+    let mut spd = &g * g.transpose();
+    for i in 0..n {
+        spd[(i, i)] += floor;
+    }
+    spd
+}
+
+fn random_instance(seed: u64) -> RandomInstance {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let n_lift = 5;
+    let horizon = rng.random_range(3..=12);
+    let a = Mat::from_fn(n_lift, n_lift, |i, j| {
+        f64::from(u8::from(i == j)) * 0.95 + rng.random_range(-0.1..0.1)
+    });
+    let b = Mat::from_fn(n_lift, 2, |_, _| rng.random_range(-0.3..0.3));
+    let c = Mat::from_fn(3, n_lift, |_, _| rng.random_range(-1.0..1.0));
+    let prediction =
+        Prediction::new(a.as_ref(), b.as_ref(), c.as_ref(), &[], &[0.0, 0.0], horizon)
+            .expect("valid model");
+    let theta = prediction.theta(horizon).to_owned();
+    let p = random_spd(&mut rng, 3, 0.2);
+    let terminal = TerminalSet {
+        factor_transpose: p.llt(Side::Lower).expect("spd").L().transpose().to_owned(),
+        radius: rng.random_range(0.05..0.5),
+    };
+    let bounds = InputBounds {
+        v_min: 0.0,
+        v_max: rng.random_range(3.0..8.0),
+        delta_max: rng.random_range(0.2..0.6),
+        dv_max: Some(rng.random_range(0.2..1.0)),
+        ddelta_max: Some(rng.random_range(0.02..0.1)),
+    };
+    let transform = InputTransform::SpeedTimesTanSteer;
+    let previous_command = Command::new(rng.random_range(1.0..3.0), rng.random_range(-0.1..0.1));
+    RandomInstance {
+        q: random_spd(&mut rng, 3, 0.05),
+        r: random_spd(&mut rng, 2, 0.1),
+        s: random_spd(&mut rng, 2, 0.0),
+        p,
+        terminal,
+        magnitude: transform.magnitude_constraints(&bounds),
+        rate_bounds: transform.rate_bounds(&bounds, 2.0).to_vec(),
+        free: (0..3 * horizon).map(|_| rng.random_range(-3.0..3.0)).collect(),
+        reference_outputs: (0..3 * horizon).map(|_| rng.random_range(-3.0..3.0)).collect(),
+        reference_inputs: (0..horizon)
+            .flat_map(|_| transform.forward(Command::new(rng.random_range(0.0..6.0), rng.random_range(-0.5..0.5))))
+            .collect(),
+        previous: transform.forward(previous_command).to_vec(),
+        theta,
+        horizon,
+    }
+}
+
+fn build_qp(instance: &RandomInstance) -> CondensedQp {
+    CondensedQp::new(&QpParameters {
+        theta: instance.theta.as_ref(),
+        n_out: 3,
+        n_in: 2,
+        output_weight: instance.q.as_ref(),
+        terminal_weight: instance.p.as_ref(),
+        input_weight: instance.r.as_ref(),
+        rate_weight: Some(instance.s.as_ref()),
+        magnitude: &instance.magnitude,
+        rate_bounds: &instance.rate_bounds,
+        terminal: Some(&instance.terminal),
+        slack_penalty: SlackPenalty::default(),
+        settings: SolverSettings::default(),
+    })
+    .expect("valid qp")
+}
+
+fn input_of(instance: &RandomInstance) -> QpInput<'_> {
+    QpInput {
+        free_response: &instance.free,
+        reference_outputs: &instance.reference_outputs,
+        reference_inputs: &instance.reference_inputs,
+        previous_input: &instance.previous,
+    }
+}
+
+#[test]
+fn random_constrained_instances_satisfy_kkt_conditions() {
+    // The test rebuilds the problem from its definition (dense H and g, constraint rows from
+    // the constraint list) and checks clarabel's primal and dual point against it.
+    let mut slack_seen = 0;
+    for seed in 0..12 {
+        let instance = random_instance(seed);
+        let mut qp = build_qp(&instance);
+        let solution = qp.solve_with_solver(&input_of(&instance)).expect("solved");
+        let horizon = instance.horizon;
+        let n_u = 2 * horizon;
+        let n = n_u + 1;
+        // Objective 1/2 x'Px + q'x with P = 2 H, q = 2 g on U; linear and quadratic slack.
+        let mut qbar = Mat::<f64>::zeros(3 * horizon, 3 * horizon);
+        for i in 0..horizon {
+            let w = if i + 1 == horizon { &instance.p } else { &instance.q };
+            qbar.as_mut().submatrix_mut(3 * i, 3 * i, 3, 3).copy_from(w);
+        }
+        let mut difference = Mat::<f64>::zeros(n_u, n_u);
+        let mut rbar = Mat::<f64>::zeros(n_u, n_u);
+        let mut sbar = Mat::<f64>::zeros(n_u, n_u);
+        for i in 0..horizon {
+            rbar.as_mut().submatrix_mut(2 * i, 2 * i, 2, 2).copy_from(&instance.r);
+            sbar.as_mut().submatrix_mut(2 * i, 2 * i, 2, 2).copy_from(&instance.s);
+            for k in 0..2 {
+                difference[(2 * i + k, 2 * i + k)] = 1.0;
+                if i > 0 {
+                    difference[(2 * i + k, 2 * (i - 1) + k)] = -1.0;
+                }
+            }
+        }
+        let theta = &instance.theta;
+        let h = theta.transpose() * &qbar * theta + &rbar + difference.transpose() * &sbar * &difference;
+        let offset = Mat::from_fn(3 * horizon, 1, |i, _| {
+            instance.free[i] - instance.reference_outputs[i]
+        });
+        let u_ref = Mat::from_fn(n_u, 1, |i, _| instance.reference_inputs[i]);
+        let mut previous_term = Mat::<f64>::zeros(n_u, 1);
+        for a in 0..2 {
+            previous_term[(a, 0)] = (0..2).map(|b| instance.s[(a, b)] * instance.previous[b]).sum();
+        }
+        let g = theta.transpose() * &qbar * &offset - &rbar * &u_ref - &previous_term;
+
+        // Constraint rows in clarabel's form A x + s = b, in the documented order.
+        let layout = qp.layout().clone();
+        let n_rows = layout.terminal.as_ref().expect("terminal").end;
+        let mut a = Mat::<f64>::zeros(n_rows, n);
+        let mut b = vec![0.0; n_rows];
+        let mut row = 0;
+        for i in 0..horizon {
+            for constraint in &instance.magnitude {
+                a[(row, 2 * i)] = constraint.coefficients[0];
+                a[(row, 2 * i + 1)] = constraint.coefficients[1];
+                b[row] = constraint.upper;
+                row += 1;
+            }
+        }
+        assert_eq!(row, layout.magnitude.end);
+        for i in 0..horizon {
+            for j in 0..2 {
+                let bound = instance.rate_bounds[j].expect("bounded");
+                for sign in [1.0, -1.0] {
+                    a[(row, 2 * i + j)] = sign;
+                    if i > 0 {
+                        a[(row, 2 * (i - 1) + j)] = -sign;
+                        b[row] = bound;
+                    } else {
+                        b[row] = bound + sign * instance.previous[j];
+                    }
+                    row += 1;
+                }
+            }
+        }
+        assert_eq!(row, layout.rate.end);
+        a[(row, n_u)] = -1.0;
+        row += 1;
+        let soc = row;
+        let lt = &instance.terminal.factor_transpose;
+        a[(soc, n_u)] = -1.0;
+        b[soc] = instance.terminal.radius;
+        let last = theta.subrows(3 * (horizon - 1), 3);
+        let mapped = lt * last;
+        for k in 0..3 {
+            for c in 0..n_u {
+                a[(soc + 1 + k, c)] = -mapped[(k, c)];
+            }
+            b[soc + 1 + k] = (0..3).map(|j| lt[(k, j)] * offset[(3 * (horizon - 1) + j, 0)]).sum();
+        }
+
+        let x = Mat::from_fn(n, 1, |i, _| {
+            if i < n_u { solution.inputs[i] } else { solution.slack }
+        });
+        let z = Mat::from_fn(n_rows, 1, |i, _| solution.duals[i]);
+        let penalty = SlackPenalty::default();
+        // Stationarity: grad f(x) + A' z = 0.
+        let mut gradient = Mat::<f64>::zeros(n, 1);
+        let hu = &h * x.subrows(0, n_u);
+        for i in 0..n_u {
+            gradient[(i, 0)] = 2.0 * hu[(i, 0)] + 2.0 * g[(i, 0)];
+        }
+        gradient[(n_u, 0)] = penalty.linear + 2.0 * penalty.quadratic * solution.slack;
+        let stationarity = &gradient + a.transpose() * &z;
+        let scale = 1.0 + (0..n).map(|i| gradient[(i, 0)].abs()).fold(0.0, f64::max);
+        for i in 0..n {
+            assert!(
+                stationarity[(i, 0)].abs() < 1e-6 * scale,
+                "seed {seed}: stationarity {i} = {}",
+                stationarity[(i, 0)]
+            );
+        }
+        // Primal feasibility and slack s = b - A x.
+        let ax = &a * &x;
+        let s: Vec<f64> = (0..n_rows).map(|i| b[i] - ax[(i, 0)]).collect();
+        for i in 0..soc {
+            assert!(s[i] > -1e-6, "seed {seed}: row {i} violated by {}", -s[i]);
+        }
+        let cone_norm = (1..4).map(|k| s[soc + k].powi(2)).sum::<f64>().sqrt();
+        assert!(cone_norm <= s[soc] + 1e-6, "seed {seed}: terminal cone violated");
+        // Dual feasibility.
+        for i in 0..soc {
+            assert!(z[(i, 0)] > -1e-9, "seed {seed}: dual {i} = {}", z[(i, 0)]);
+        }
+        let dual_norm = (1..4).map(|k| z[(soc + k, 0)].powi(2)).sum::<f64>().sqrt();
+        assert!(dual_norm <= z[(soc, 0)] + 1e-6, "seed {seed}: dual cone violated");
+        // Complementarity.
+        let complementarity: f64 = (0..n_rows).map(|i| s[i] * z[(i, 0)]).sum();
+        // Relative to the largest multiplier: an active slack has multipliers near the penalty
+        // `linear + 2 quadratic sigma`, thousands here.
+        let dual_scale = 1.0 + (0..n_rows).map(|i| z[(i, 0)].abs()).fold(0.0, f64::max);
+        assert!(
+            complementarity.abs() < 1e-6 * dual_scale,
+            "seed {seed}: s'z = {complementarity}, largest dual {dual_scale}"
+        );
+        // Every bound holds on the physical commands.
+        let transform = InputTransform::SpeedTimesTanSteer;
+        let mut previous = transform.inverse(&instance.previous);
+        for i in 0..horizon {
+            let command = transform.inverse(&solution.inputs[2 * i..2 * i + 2]);
+            for constraint in &instance.magnitude {
+                let value = constraint.coefficients[0] * solution.inputs[2 * i]
+                    + constraint.coefficients[1] * solution.inputs[2 * i + 1];
+                assert!(value <= constraint.upper + 1e-6);
+            }
+            assert!(command.v >= -1e-6);
+            assert!((command.v - previous.v).abs() <= instance.rate_bounds[0].expect("dv") + 1e-6);
+            previous = command;
+        }
+        if solution.status == PlanStatus::SolvedWithSlack {
+            slack_seen += 1;
+        }
+    }
+    // The random references are far from reachable: most instances need the slack, so the
+    // check above covers the slack's multiplier as well.
+    assert!(slack_seen > 0);
+}
+
+#[test]
+fn fast_path_and_solver_agree_where_both_apply() {
+    let model = Arc::new(kinematic(Lifting::WorldPose));
+    let config = MpcConfig {
+        terminal_radius: Some(1.0),
+        ..MpcConfig::default()
+    };
+    let mut planner = LiftedMpc::new(model, config).expect("valid planner");
+    let reference = line_reference(0.0, 21, 5.0, 0.1);
+    // Close to the line: the unconstrained minimiser respects every bound.
+    let outputs = vec![vec![0.0, 4.97, 0.005]];
+    let previous = Command::new(5.0, 0.0);
+    let plan = planner
+        .solve(&request(&outputs, &reference, 20, previous, None))
+        .expect("plan");
+    assert_eq!(plan.status, PlanStatus::FastPath);
+    assert_eq!(plan.iterations, 0);
+
+    let problem_input = |planner: &mut LiftedMpc| {
+        // Same data as the planner forms: world-frame model, z = [x, y, yaw, 1].
+        let f = planner.prediction().f(20).to_owned();
+        let z = [0.0, 4.97, 0.005, 1.0];
+        let free: Vec<f64> = (0..60).map(|r| (0..4).map(|c| f[(r, c)] * z[c]).sum()).collect();
+        let yr: Vec<f64> = reference[1..].iter().flat_map(|s| s.pose.to_array()).collect();
+        let ur: Vec<f64> = reference[..20].iter().flat_map(|s| s.command.to_vec()).collect();
+        let problem = planner.problem(20).expect("built");
+        let input = QpInput {
+            free_response: &free,
+            reference_outputs: &yr,
+            reference_inputs: &ur,
+            previous_input: &[5.0, 0.0],
+        };
+        let (unconstrained, feasible) = problem.solve_unconstrained(&input).expect("input");
+        let solved = problem.solve_with_solver(&input).expect("solved");
+        (unconstrained, feasible, solved)
+    };
+    let (unconstrained, feasible, solved) = problem_input(&mut planner);
+    assert!(feasible);
+    assert_eq!(solved.status, PlanStatus::Solved);
+    for (fast, slow) in unconstrained.iter().zip(&solved.inputs) {
+        assert!((fast - slow).abs() < 1e-6, "fast {fast} solver {slow}");
+    }
+    for (i, command) in plan.commands.iter().enumerate() {
+        assert!((command.v - unconstrained[2 * i]).abs() < 1e-12);
+        assert!((command.delta - unconstrained[2 * i + 1]).abs() < 1e-12);
+    }
+}
+
+#[test]
+fn unreachable_terminal_set_gives_the_slack_status() {
+    // 5 m off the line with 0.03 rad of steering change per step and a 0.5 s horizon: the
+    // terminal set (radius 0.05) cannot be reached.
+    let model = Arc::new(kinematic(Lifting::WorldPose));
+    let mut planner = LiftedMpc::new(model, MpcConfig::default()).expect("valid planner");
+    let reference = line_reference(0.0, 21, 5.0, 0.1);
+    let outputs = vec![vec![0.0, 0.0, 0.0]];
+    let previous = Command::new(5.0, 0.0);
+    let plan = planner
+        .solve(&request(&outputs, &reference, 5, previous, None))
+        .expect("a plan, not an error");
+    assert_eq!(plan.status, PlanStatus::SolvedWithSlack);
+    let bounds = planner.config().bounds;
+    let mut before = previous;
+    for command in &plan.commands {
+        assert!(bounds.contains(*command, 1e-9));
+        assert!((command.delta - before.delta).abs() <= 0.03 + 1e-9);
+        assert!((command.v - before.v).abs() <= 0.5 + 1e-9);
+        before = *command;
+    }
+    // It steers left, towards the line, as hard as the rate bound allows.
+    assert!((plan.commands[0].delta - 0.03).abs() < 1e-6);
+    // The same planner serves a longer horizon with a solver of its own.
+    let longer = planner
+        .solve(&request(&outputs, &reference, 20, previous, None))
+        .expect("plan");
+    assert_eq!(longer.commands.len(), 20);
+    assert_eq!(planner.built_horizons(), vec![5, 20]);
+}
+
+#[test]
+fn predictions_carry_the_disturbance_and_match_a_simulation() {
+    let model = kinematic(Lifting::WorldPose);
+    let mut planner =
+        LiftedMpc::new(Arc::new(model.clone()), MpcConfig::default()).expect("valid planner");
+    let reference = line_reference(0.0, 21, 5.0, 0.1);
+    let outputs = vec![vec![0.0, 3.0, 0.1]];
+    let d = [0.01, -0.02, 0.003];
+    let plan = planner
+        .solve(&request(&outputs, &reference, 10, Command::new(5.0, 0.0), Some(&d)))
+        .expect("plan");
+    let inputs: Vec<[f64; 2]> = plan.commands.iter().map(|c| [c.v, c.delta]).collect();
+    let simulated = model.simulate(&[0.0, 3.0, 0.1, 1.0], &inputs);
+    for (i, (predicted, y)) in plan.predicted.iter().zip(&simulated).enumerate() {
+        let steps = (i + 1) as f64;
+        assert!((predicted.x - (y[0] + steps * d[0])).abs() < 1e-7);
+        assert!((predicted.y - (y[1] + steps * d[1])).abs() < 1e-7);
+        assert!((predicted.yaw - (y[2] + steps * d[2])).abs() < 1e-7);
+    }
+}
+
+#[test]
+fn lift_frame_and_yaw_wrap_do_not_change_the_plan() {
+    // A model that predicts in the frame of the current pose is invariant to rotating the
+    // whole problem; reference yaw given 2 pi away must be unwrapped.
+    let model = Arc::new(kinematic(Lifting::LocalPose));
+    let config = MpcConfig::default();
+    let mut planner = LiftedMpc::new(model, config).expect("valid planner");
+    let reference = line_reference(0.0, 21, 5.0, 0.1);
+    let start = Pose::new(1.0, 3.0, 0.05);
+    let d = [0.02, 0.01, 0.001];
+    let base = planner
+        .solve(&request(&[start.to_vec()], &reference, 20, Command::new(5.0, 0.0), Some(&d)))
+        .expect("plan");
+
+    let origin = Pose::new(-7.0, 2.0, 2.5);
+    let rotate = |pose: Pose| pose.from_frame(origin);
+    let rotated_reference: Vec<ReferenceSample> = reference
+        .iter()
+        .map(|s| ReferenceSample {
+            pose: {
+                let mut p = rotate(s.pose);
+                p.yaw -= 2.0 * PI;
+                p
+            },
+            ..*s
+        })
+        .collect();
+    let (dx, dy) = origin.rotate_out_of(d[0], d[1]);
+    let rotated_d = [dx, dy, d[2]];
+    let rotated = planner
+        .solve(&request(
+            &[rotate(start).to_vec()],
+            &rotated_reference,
+            20,
+            Command::new(5.0, 0.0),
+            Some(&rotated_d),
+        ))
+        .expect("plan");
+    assert_eq!(base.status, rotated.status);
+    for (a, b) in base.commands.iter().zip(&rotated.commands) {
+        assert!((a.v - b.v).abs() < 1e-6 && (a.delta - b.delta).abs() < 1e-6);
+    }
+    for (a, b) in base.predicted.iter().zip(&rotated.predicted) {
+        let expected = rotate(*a);
+        assert!((expected.x - b.x).abs() < 1e-6 && (expected.y - b.y).abs() < 1e-6);
+        assert!((tracking_core::wrap_angle(expected.yaw - b.yaw)).abs() < 1e-6);
+    }
+    assert!((base.cost - rotated.cost).abs() < 1e-6 * base.cost.max(1.0));
+}
+
+fn downcast(error: &DynError) -> &MpcError {
+    error.downcast_ref::<MpcError>().expect("an MpcError")
+}
+
+#[test]
+fn bad_input_gives_typed_errors() {
+    let model = kinematic(Lifting::WorldPose);
+    // Weights.
+    let bad_r = MpcConfig {
+        input_weight: Weight::Diagonal(vec![0.4, -0.1]),
+        ..MpcConfig::default()
+    };
+    assert!(matches!(
+        LiftedMpc::new(Arc::new(model.clone()), bad_r),
+        Err(MpcError::NotPositiveDefinite { required: "definite", .. })
+    ));
+    let indefinite_q = MpcConfig {
+        output_weight: Weight::Full(vec![
+            vec![1.0, 2.0, 0.0],
+            vec![2.0, 1.0, 0.0],
+            vec![0.0, 0.0, 1.0],
+        ]),
+        ..MpcConfig::default()
+    };
+    assert!(matches!(
+        LiftedMpc::new(Arc::new(model.clone()), indefinite_q),
+        Err(MpcError::NotPositiveDefinite { required: "semidefinite", .. })
+    ));
+    let asymmetric_p = MpcConfig {
+        terminal_weight: Weight::Full(vec![
+            vec![1.0, 0.1, 0.0],
+            vec![0.0, 1.0, 0.0],
+            vec![0.0, 0.0, 1.0],
+        ]),
+        ..MpcConfig::default()
+    };
+    assert!(matches!(
+        LiftedMpc::new(Arc::new(model.clone()), asymmetric_p),
+        Err(MpcError::NotSymmetric { .. })
+    ));
+    let short_q = MpcConfig {
+        output_weight: Weight::Diagonal(vec![1.0, 1.0]),
+        ..MpcConfig::default()
+    };
+    assert!(matches!(
+        short_q.validate(3, 2),
+        Err(MpcError::Dimension { expected: 3, got: 2, .. })
+    ));
+    let bad_radius = MpcConfig {
+        terminal_radius: Some(-0.1),
+        ..MpcConfig::default()
+    };
+    assert!(matches!(
+        bad_radius.validate(3, 2),
+        Err(MpcError::InvalidParameter { name: "terminal_radius", .. })
+    ));
+    // Model dimensions.
+    let mut two_outputs = model.clone();
+    two_outputs.c = Mat::zeros(2, 4);
+    assert!(matches!(
+        LiftedMpc::new(Arc::new(two_outputs), MpcConfig::default()),
+        Err(MpcError::Dimension { expected: 3, got: 2, .. })
+    ));
+    let mut nan_model = model.clone();
+    nan_model.a[(0, 1)] = f64::NAN;
+    assert!(matches!(
+        LiftedMpc::new(Arc::new(nan_model), MpcConfig::default()),
+        Err(MpcError::NonFinite { .. })
+    ));
+
+    // Requests, through the Planner trait (boxed errors).
+    let mut planner = LiftedMpc::new(Arc::new(model), MpcConfig::default()).expect("valid");
+    let reference = line_reference(0.0, 21, 5.0, 0.1);
+    let good = vec![vec![0.0, 0.0, 0.0]];
+    let previous = Command::new(5.0, 0.0);
+    let nan_state = vec![vec![0.0, f64::NAN, 0.0]];
+    let error = planner
+        .plan(&request(&nan_state, &reference, 10, previous, None))
+        .expect_err("non-finite state");
+    assert!(matches!(downcast(&error), MpcError::NonFinite { what: "window output", index: 1, .. }));
+    let short_state = vec![vec![0.0, 0.0]];
+    let error = planner
+        .plan(&request(&short_state, &reference, 10, previous, None))
+        .expect_err("short state");
+    assert!(matches!(downcast(&error), MpcError::Dimension { expected: 3, got: 2, .. }));
+    let error = planner
+        .plan(&request(&good, &reference[..5], 10, previous, None))
+        .expect_err("short reference");
+    assert!(matches!(downcast(&error), MpcError::ReferenceTooShort { needed: 11, got: 5 }));
+    let error = planner
+        .plan(&request(&good, &reference, 21, previous, None))
+        .expect_err("horizon too long");
+    assert!(matches!(downcast(&error), MpcError::HorizonOutOfRange { horizon: 21, max_horizon: 20 }));
+    let error = planner
+        .plan(&request(&good, &reference, 0, previous, None))
+        .expect_err("horizon 0");
+    assert!(matches!(downcast(&error), MpcError::HorizonOutOfRange { horizon: 0, .. }));
+    let error = planner
+        .plan(&request(&good, &reference, 10, previous, Some(&[0.0, 0.0])))
+        .expect_err("short disturbance");
+    assert!(matches!(downcast(&error), MpcError::Dimension { what: "disturbance", .. }));
+    let error = planner
+        .plan(&request(&good, &reference, 10, Command::new(f64::INFINITY, 0.0), None))
+        .expect_err("non-finite previous command");
+    assert!(matches!(downcast(&error), MpcError::NonFinite { what: "previous command", .. }));
+}
+
+/// A planner that succeeds on its first `successes` calls (with a fixed plan) and fails after.
+struct FlakyPlanner {
+    successes: usize,
+    calls: usize,
+    bounds: InputBounds,
+}
+
+impl Planner for FlakyPlanner {
+    fn max_horizon(&self) -> usize {
+        20
+    }
+    fn bounds(&self) -> InputBounds {
+        self.bounds
+    }
+    fn plan(&mut self, request: &PlanRequest<'_>) -> Result<Plan, DynError> {
+        self.calls += 1;
+        if self.calls > self.successes {
+            return Err("solver exploded".into());
+        }
+        Ok(Plan {
+            // Deliberately outside the bounds: the controller must clamp.
+            commands: (0..3).map(|i| Command::new(20.0, 0.1 * i as f64)).collect(),
+            predicted: vec![Pose::default(); 3],
+            cost: 1.0,
+            status: PlanStatus::Solved,
+            iterations: 7,
+            solve_time: std::time::Duration::from_micros(1),
+        })
+        .map(|plan| {
+            let _ = request;
+            plan
+        })
+    }
+}
+
+#[test]
+fn controller_falls_back_and_keeps_inputs_inside_bounds() {
+    let bounds = InputBounds {
+        v_min: 0.0,
+        v_max: 6.0,
+        delta_max: 0.3,
+        dv_max: Some(0.5),
+        ddelta_max: Some(0.03),
+    };
+    let planner = FlakyPlanner {
+        successes: 1,
+        calls: 0,
+        bounds,
+    };
+    let mut controller = PeriodicMpc::new(planner, 20, 0).expect("valid horizon");
+    let reference = line_reference(0.0, 21, 5.0, 0.1);
+    // Far to the right of the line: the local law wants full left lock.
+    let outputs = vec![vec![0.0, -10.0, 0.0]];
+    let mut previous = Command::new(5.0, 0.0);
+    let mut fallbacks = Vec::new();
+    for step in 0..8 {
+        let context = ControlContext {
+            step,
+            t: 0.1 * step as f64,
+            window: window_at(&outputs),
+            reference: &reference,
+            disturbance: None,
+            previous_command: previous,
+        };
+        let output = controller.control(&context);
+        let command = output.command;
+        assert!(bounds.contains(command, 1e-12), "step {step}: {command:?}");
+        assert!((command.v - previous.v).abs() <= 0.5 + 1e-12);
+        assert!((command.delta - previous.delta).abs() <= 0.03 + 1e-12);
+        let solve = output.solve.expect("periodic MPC solves every step");
+        if step == 0 {
+            assert!(output.fallback.is_none());
+            assert_eq!(solve.outcome, Ok(PlanStatus::Solved));
+        } else {
+            assert!(solve.outcome.is_err());
+            fallbacks.push(output.fallback.expect("fallback reported"));
+        }
+        previous = command;
+    }
+    // Steps 1 and 2 use the rest of the stored plan, then the local law.
+    assert!(fallbacks[0].contains("step 1 of the previous plan"));
+    assert!(fallbacks[1].contains("step 2 of the previous plan"));
+    assert!(fallbacks[2].contains("local law"));
+    assert!(fallbacks[6].contains("local law"));
+    // The local law steers left at the rate bound.
+    assert!(previous.delta > 0.1);
+
+    // An empty reference still gives a bounded command.
+    let context = ControlContext {
+        step: 9,
+        t: 0.9,
+        window: window_at(&outputs),
+        reference: &[],
+        disturbance: None,
+        previous_command: Command::new(f64::NAN, 0.0),
+    };
+    let output = controller.control(&context);
+    assert!(bounds.contains(output.command, 1e-12));
+    assert!(PeriodicMpc::new(
+        FlakyPlanner {
+            successes: 0,
+            calls: 0,
+            bounds
+        },
+        21,
+        0
+    )
+    .is_err());
+}
+
+#[test]
+fn periodic_mpc_passes_the_disturbance_to_the_planner() {
+    let model = Arc::new(kinematic(Lifting::WorldPose));
+    let planner = LiftedMpc::new(model.clone(), MpcConfig::default()).expect("valid");
+    let mut direct = LiftedMpc::new(model, MpcConfig::default()).expect("valid");
+    let history = planner.history();
+    let mut controller = PeriodicMpc::new(planner, 10, history).expect("valid");
+    let reference = line_reference(0.0, 21, 5.0, 0.1);
+    let outputs = vec![vec![0.0, 4.99, 0.0]];
+    let d = [0.0, 0.02, 0.0];
+    let output = controller.control(&ControlContext {
+        step: 0,
+        t: 0.0,
+        window: window_at(&outputs),
+        reference: &reference,
+        disturbance: Some(&d),
+        previous_command: Command::new(5.0, 0.0),
+    });
+    let with = direct
+        .solve(&request(&outputs, &reference, 10, Command::new(5.0, 0.0), Some(&d)))
+        .expect("plan");
+    let without = direct
+        .solve(&request(&outputs, &reference, 10, Command::new(5.0, 0.0), None))
+        .expect("plan");
+    assert_eq!(output.command, with.commands[0]);
+    assert!((with.commands[0].delta - without.commands[0].delta).abs() > 1e-4);
+    assert_eq!(controller.name(), "mpc");
+    assert_eq!(output.solve.expect("solve").reason, tracking_core::SolveReason::Initial);
+}
+
+#[test]
+fn public_types_are_send() {
+    fn send<T: Send>() {}
+    fn send_sync<T: Send + Sync>() {}
+    send::<LiftedMpc>();
+    send::<PeriodicMpc<LiftedMpc>>();
+    send_sync::<MpcError>();
+    send_sync::<MpcConfig>();
+}

@@ -1,0 +1,393 @@
+//! Disturbance compensation, both ways: the input-side correction `u_d = (C B)^+ d_hat` of
+//! eqs. (29), (30), (41), and the estimate carried into the MPC's prediction through
+//! `ControlContext::disturbance`; the [`Compensated`] controller wrapper applies either or
+//! both.
+
+use crate::error::{ObserverError, check_finite, check_len};
+use crate::residual::check_model_shapes;
+use faer::{Mat, MatRef};
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+use tracking_core::{
+    Command, ControlContext, ControlOutput, Controller, InputBounds, LiftedModel, Window,
+};
+
+/// Which compensation the [`Compensated`] wrapper applies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Compensation {
+    /// Neither: the inner controller sees no disturbance and its command is applied as is.
+    None,
+    /// The paper's `u = u_n - (C B)^+ d_hat` (eqs. 29, 30, 41); the prediction stays nominal.
+    InputSide,
+    /// `d_hat` is passed to the inner controller (`ControlContext::disturbance`), whose
+    /// planner predicts `y(k+i) += i d_hat`; the command is applied as is.
+    #[default]
+    PredictionSide,
+    /// Both of the above.
+    Both,
+}
+
+impl Compensation {
+    /// True when the input-side correction is applied.
+    pub fn input_side(self) -> bool {
+        matches!(self, Self::InputSide | Self::Both)
+    }
+
+    /// True when the estimate is passed into the prediction.
+    pub fn prediction_side(self) -> bool {
+        matches!(self, Self::PredictionSide | Self::Both)
+    }
+}
+
+/// Configuration of [`Compensated`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CompensationConfig {
+    /// Which compensation to apply. Default: [`Compensation::PredictionSide`], the form that
+    /// stays bounded when `C B` is nearly singular (lagged actuators).
+    pub mode: Compensation,
+    /// Tikhonov damping `lambda >= 0` of the pseudo-inverse: each singular value `s` of
+    /// `C B` is inverted as `s / (s^2 + lambda^2)`, so no direction is amplified by more than
+    /// `1 / (2 lambda)`. `0` gives the Moore-Penrose pseudo-inverse. Default: 0.01, which
+    /// changes the inverse of a singular value of 0.1 (a kinematic car at 0.1 s) by 1 % and
+    /// caps the gain at 50.
+    pub damping: f64,
+    /// Singular values below `relative_cutoff * s_max` are treated as zero. Default: 1e-9.
+    pub relative_cutoff: f64,
+}
+
+impl Default for CompensationConfig {
+    fn default() -> Self {
+        Self {
+            mode: Compensation::default(),
+            damping: 0.01,
+            relative_cutoff: 1e-9,
+        }
+    }
+}
+
+impl CompensationConfig {
+    /// Checks damping and cut-off (finite, non-negative; cut-off below 1).
+    ///
+    /// # Errors
+    /// [`ObserverError::InvalidParameter`] naming the bad value.
+    pub fn validate(&self) -> Result<(), ObserverError> {
+        if !(self.damping.is_finite() && self.damping >= 0.0) {
+            return Err(ObserverError::InvalidParameter {
+                name: "damping",
+                value: self.damping,
+                reason: "must be finite and non-negative",
+            });
+        }
+        if !(self.relative_cutoff.is_finite()
+            && self.relative_cutoff >= 0.0
+            && self.relative_cutoff < 1.0)
+        {
+            return Err(ObserverError::InvalidParameter {
+                name: "relative_cutoff",
+                value: self.relative_cutoff,
+                reason: "must lie in [0, 1)",
+            });
+        }
+        Ok(())
+    }
+}
+
+/// The damped, truncated pseudo-inverse `V diag(f(s_i)) U'` of `matrix = U diag(s) V'`
+/// (`rows x cols` in, `cols x rows` out), with `f(s) = s / (s^2 + damping^2)` for
+/// `s > relative_cutoff * s_max` and `f(s) = 0` otherwise. With `damping = 0` and full column
+/// rank it equals `(M' M)^-1 M'`.
+///
+/// # Errors
+/// [`ObserverError::NonFinite`] for a non-finite entry, [`ObserverError::InvalidParameter`]
+/// for a negative or non-finite damping or cut-off, [`ObserverError::Decomposition`] when the
+/// SVD does not converge.
+pub fn damped_pseudo_inverse(
+    matrix: MatRef<'_, f64>,
+    relative_cutoff: f64,
+    damping: f64,
+) -> Result<Mat<f64>, ObserverError> {
+    CompensationConfig {
+        mode: Compensation::None,
+        damping,
+        relative_cutoff,
+    }
+    .validate()?;
+    for j in 0..matrix.ncols() {
+        for i in 0..matrix.nrows() {
+            let value = matrix[(i, j)];
+            if !value.is_finite() {
+                return Err(ObserverError::NonFinite {
+                    what: "matrix to invert",
+                    index: i + j * matrix.nrows(),
+                    value,
+                });
+            }
+        }
+    }
+    let (rows, cols) = (matrix.nrows(), matrix.ncols());
+    if rows == 0 || cols == 0 {
+        return Ok(Mat::zeros(cols, rows));
+    }
+    let svd = matrix
+        .thin_svd()
+        .map_err(|e| ObserverError::Decomposition(format!("{e:?}")))?;
+    let (u, v) = (svd.U(), svd.V());
+    let singular = svd.S().column_vector();
+    let rank_dim = singular.nrows();
+    let s_max = (0..rank_dim).map(|i| singular[i]).fold(0.0, f64::max);
+    let inverted: Vec<f64> = (0..rank_dim)
+        .map(|i| {
+            let s = singular[i];
+            if s_max > 0.0 && s > relative_cutoff * s_max {
+                s / (s * s + damping * damping)
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    Ok(Mat::from_fn(cols, rows, |i, j| {
+        (0..rank_dim)
+            .map(|r| v[(i, r)] * inverted[r] * u[(j, r)])
+            .sum()
+    }))
+}
+
+/// The input-side correction `u'_d = (C B)^+ d_hat` of eq. (30), in model-input space
+/// (`u' = transform(u)`), for the window the controller acts on. `d_hat` is in the world
+/// frame; when the model predicts in the frame of the current pose it is rotated into that
+/// frame first, since `C B` maps model inputs to outputs in the model's frame. For a bilinear
+/// model the input matrix at the current lifted state, `B + [N_1 z, N_2 z]`, is used.
+///
+/// # Errors
+/// [`ObserverError::Dimension`] or [`ObserverError::NonFinite`] for a bad `d_hat`;
+/// [`ObserverError::ModelShape`] or [`ObserverError::Lift`] from the model; errors of
+/// [`damped_pseudo_inverse`].
+pub fn input_correction(
+    model: &dyn LiftedModel,
+    window: Window<'_>,
+    disturbance: &[f64],
+    config: &CompensationConfig,
+) -> Result<[f64; 2], ObserverError> {
+    check_len("disturbance estimate", 3, disturbance.len())?;
+    check_finite("disturbance estimate", disturbance)?;
+    let n = check_model_shapes(model)?;
+    let lifted = model.lift(window).map_err(ObserverError::Lift)?;
+    check_len("lifted state", n, lifted.z.len())?;
+    check_finite("lifted state", &lifted.z)?;
+    let (b, c) = (model.b(), model.c());
+    let bilinear = model.bilinear();
+    // Effective input matrix at z: column i is B e_i + N_i z.
+    let effective_b = Mat::from_fn(n, 2, |row, input| {
+        b[(row, input)]
+            + bilinear.get(input).map_or(0.0, |n_i| {
+                (0..n).map(|col| n_i[(row, col)] * lifted.z[col]).sum()
+            })
+    });
+    let cb = Mat::from_fn(3, 2, |row, input| {
+        (0..n).map(|k| c[(row, k)] * effective_b[(k, input)]).sum()
+    });
+    let pinv = damped_pseudo_inverse(cb.as_ref(), config.relative_cutoff, config.damping)?;
+    let local = match lifted.frame {
+        Some(origin) => {
+            let (dx, dy) = origin.rotate_into(disturbance[0], disturbance[1]);
+            [dx, dy, disturbance[2]]
+        }
+        None => [disturbance[0], disturbance[1], disturbance[2]],
+    };
+    let mut correction = [0.0; 2];
+    for (i, out) in correction.iter_mut().enumerate() {
+        *out = (0..3).map(|j| pinv[(i, j)] * local[j]).sum();
+    }
+    check_finite("input correction", &correction)?;
+    Ok(correction)
+}
+
+/// `u = u_n - u_d` (eq. 29) for a physical nominal command: the correction is subtracted in
+/// model-input space, mapped back through the model's input transform, and saturated into
+/// `bounds` (and its rate bounds relative to `previous`), so the applied command is always
+/// admissible.
+pub fn compensated_command(
+    model: &dyn LiftedModel,
+    nominal: Command,
+    correction: [f64; 2],
+    bounds: &InputBounds,
+    previous: Command,
+) -> Command {
+    let transform = model.input_transform();
+    let model_input = transform.forward(nominal);
+    let corrected = [
+        model_input[0] - correction[0],
+        model_input[1] - correction[1],
+    ];
+    bounds.clamp_with_rate(transform.inverse(&corrected), previous)
+}
+
+/// A controller wrapped with disturbance compensation: it passes the context's disturbance
+/// estimate to the inner controller or withholds it (prediction side), and corrects the inner
+/// controller's command by `(C B)^+ d_hat` (input side), per [`CompensationConfig::mode`].
+pub struct Compensated<C: Controller> {
+    inner: C,
+    model: Arc<dyn LiftedModel>,
+    bounds: InputBounds,
+    config: CompensationConfig,
+    name: String,
+    last_correction: Option<[f64; 2]>,
+}
+
+impl<C: Controller> Compensated<C> {
+    /// Wraps `inner`; `bounds` are the physical command bounds the corrected command is
+    /// saturated into (normally the planner's). The name is `rbf-` followed by the inner
+    /// controller's name.
+    ///
+    /// # Errors
+    /// [`ObserverError::InvalidParameter`] from [`CompensationConfig::validate`] or from
+    /// `bounds`; [`ObserverError::ModelShape`] when the model's matrices do not fit.
+    pub fn new(
+        inner: C,
+        model: Arc<dyn LiftedModel>,
+        bounds: InputBounds,
+        config: CompensationConfig,
+    ) -> Result<Self, ObserverError> {
+        config.validate()?;
+        bounds.validate()?;
+        check_model_shapes(model.as_ref())?;
+        let name = format!("rbf-{}", inner.name());
+        Ok(Self {
+            inner,
+            model,
+            bounds,
+            config,
+            name,
+            last_correction: None,
+        })
+    }
+
+    /// The wrapped controller.
+    pub fn inner(&self) -> &C {
+        &self.inner
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &CompensationConfig {
+        &self.config
+    }
+
+    /// The model-input correction `u'_d` subtracted at the last step, if one was applied.
+    pub fn last_correction(&self) -> Option<[f64; 2]> {
+        self.last_correction
+    }
+}
+
+impl<C: Controller> Controller for Compensated<C> {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn history(&self) -> usize {
+        self.inner.history()
+    }
+
+    fn control(&mut self, context: &ControlContext<'_>) -> ControlOutput {
+        let inner_context = ControlContext {
+            disturbance: if self.config.mode.prediction_side() {
+                context.disturbance
+            } else {
+                None
+            },
+            ..*context
+        };
+        let mut output = self.inner.control(&inner_context);
+        self.last_correction = None;
+        if let (true, Some(disturbance)) = (self.config.mode.input_side(), context.disturbance) {
+            match input_correction(
+                self.model.as_ref(),
+                context.window,
+                disturbance,
+                &self.config,
+            ) {
+                Ok(correction) => {
+                    output.command = compensated_command(
+                        self.model.as_ref(),
+                        output.command,
+                        correction,
+                        &self.bounds,
+                        context.previous_command,
+                    );
+                    self.last_correction = Some(correction);
+                }
+                Err(error) => {
+                    let note = format!("input-side compensation skipped: {error}");
+                    output.fallback = Some(match output.fallback.take() {
+                        Some(previous) => format!("{previous}; {note}"),
+                        None => note,
+                    });
+                }
+            }
+        }
+        output
+    }
+
+    fn reset(&mut self) {
+        self.inner.reset();
+        self.last_correction = None;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_abs_diff_eq;
+
+    #[test]
+    fn pseudo_inverse_matches_normal_equations() {
+        // Full column rank 3 x 2; (M'M)^-1 M' by the 2 x 2 cofactor inverse.
+        let m = [[0.1, 0.02], [0.03, 0.0], [0.0, 0.04]];
+        let matrix = Mat::from_fn(3, 2, |i, j| m[i][j]);
+        let pinv = damped_pseudo_inverse(matrix.as_ref(), 0.0, 0.0).unwrap();
+        let g = |a: usize, b: usize| (0..3).map(|k| m[k][a] * m[k][b]).sum::<f64>();
+        let (g00, g01, g11) = (g(0, 0), g(0, 1), g(1, 1));
+        let det = g00 * g11 - g01 * g01;
+        let inverse = [[g11 / det, -g01 / det], [-g01 / det, g00 / det]];
+        for i in 0..2 {
+            for j in 0..3 {
+                let expected = inverse[i][0] * m[j][0] + inverse[i][1] * m[j][1];
+                assert_abs_diff_eq!(pinv[(i, j)], expected, epsilon = 1e-9);
+            }
+        }
+    }
+
+    #[test]
+    fn damping_caps_the_gain_of_a_near_singular_matrix() {
+        // Singular values 1 and 1e-6: undamped the small one is inverted to 1e6.
+        let matrix = Mat::from_fn(3, 2, |i, j| match (i, j) {
+            (0, 0) => 1.0,
+            (1, 1) => 1e-6,
+            _ => 0.0,
+        });
+        let plain = damped_pseudo_inverse(matrix.as_ref(), 0.0, 0.0).unwrap();
+        assert_abs_diff_eq!(plain[(1, 1)], 1e6, epsilon = 1e-3);
+        let damped = damped_pseudo_inverse(matrix.as_ref(), 0.0, 0.01).unwrap();
+        assert_abs_diff_eq!(damped[(1, 1)], 1e-6 / (1e-12 + 1e-4), epsilon = 1e-9);
+        assert_abs_diff_eq!(damped[(0, 0)], 1.0 / (1.0 + 1e-4), epsilon = 1e-12);
+        let truncated = damped_pseudo_inverse(matrix.as_ref(), 1e-3, 0.0).unwrap();
+        assert_abs_diff_eq!(truncated[(1, 1)], 0.0, epsilon = 0.0);
+    }
+
+    #[test]
+    fn bad_pseudo_inverse_inputs_are_typed_errors() {
+        let matrix = Mat::from_fn(3, 2, |i, j| if i == j { f64::NAN } else { 0.0 });
+        assert!(matches!(
+            damped_pseudo_inverse(matrix.as_ref(), 0.0, 0.0),
+            Err(ObserverError::NonFinite { .. })
+        ));
+        let matrix = Mat::<f64>::identity(3, 2);
+        assert!(matches!(
+            damped_pseudo_inverse(matrix.as_ref(), 0.0, -1.0),
+            Err(ObserverError::InvalidParameter {
+                name: "damping",
+                ..
+            })
+        ));
+    }
+}

@@ -1,0 +1,375 @@
+//! The RBF network disturbance observer of eqs. (25)-(28) with a projected normalised-gradient
+//! weight update (the paper leaves the update law open; see the crate README).
+
+use crate::error::{ObserverError, check_finite, check_len};
+use crate::features::FeatureMap;
+use crate::rbf::{RbfCentres, RbfLayer, RbfWidths};
+use serde::{Deserialize, Serialize};
+use tracking_core::{DynError, Observer};
+
+/// How the weights follow the residual of eq. (23). Both are gradient steps on the
+/// instantaneous squared error `1/2 (d_j - w_j' gamma)^2` per output channel `j`, followed by
+/// the projection onto `||w_j|| <= M_w` (Assumption 2).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum UpdateLaw {
+    /// Normalised LMS: `w_j += step e_j gamma / (regularisation + gamma' gamma)
+    /// - step leakage w_j^gauss` (the leakage acts on the Gaussian weights only). For `0 < step < 2` the weight error never grows on a realisable
+    /// residual, whatever the scale of `gamma`.
+    Nlms {
+        /// Normalised step `mu`, in `(0, 2)`; the fraction of the current error removed per
+        /// update along the excited direction.
+        step: f64,
+        /// `eps > 0` in the normaliser, so that a vanishing `gamma` does not blow the step up.
+        regularisation: f64,
+        /// Leakage (sigma-modification) `>= 0` of the Gaussian weights (not the bias), which
+        /// pulls weights of regions no longer visited back to zero and leaves a constant
+        /// disturbance to the bias.
+        leakage: f64,
+    },
+    /// Plain LMS: `w_j += rate e_j gamma - rate leakage w_j^gauss`; stable for
+    /// `rate < 2 / max ||gamma||^2`.
+    Gradient {
+        /// Learning rate `eta > 0`.
+        rate: f64,
+        /// Leakage `>= 0` of the Gaussian weights.
+        leakage: f64,
+    },
+}
+
+impl Default for UpdateLaw {
+    /// NLMS with `mu = 0.5`, `eps = 1e-3`, leakage 0.05 (2.5 % of each Gaussian weight per
+    /// update).
+    fn default() -> Self {
+        Self::Nlms {
+            step: 0.5,
+            regularisation: 1e-3,
+            leakage: 0.05,
+        }
+    }
+}
+
+/// Configuration of [`RbfObserver`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RbfObserverConfig {
+    /// How the network input `xi` is computed; its dimension is the network's input
+    /// dimension. Default: [`FeatureMap::default`].
+    pub feature_map: FeatureMap,
+    /// Gaussian centres. Default: the paper's `[-0.5, 0, 0.5]` along every input dimension.
+    pub centres: RbfCentres,
+    /// Gaussian widths. Default: the paper's 0.2.
+    pub widths: RbfWidths,
+    /// Append a constant `1` neuron. Default: `true`, so that a constant disturbance is
+    /// represented wherever `xi` is (the Gaussians vanish away from their centres).
+    pub bias: bool,
+    /// Number of estimated channels, 3 for the pose `(x, y, yaw)`. Default: 3.
+    pub output_dim: usize,
+    /// Weight update. Default: [`UpdateLaw::default`].
+    pub update: UpdateLaw,
+    /// `M_w` of Assumption 2: every weight column stays in `||w_j|| <= M_w`. Default: 1.0
+    /// (a disturbance of up to 1 m or 1 rad per control step per unit activation).
+    pub weight_bound: f64,
+}
+
+impl Default for RbfObserverConfig {
+    fn default() -> Self {
+        Self {
+            feature_map: FeatureMap::default(),
+            centres: RbfCentres::default(),
+            widths: RbfWidths::default(),
+            bias: true,
+            output_dim: 3,
+            update: UpdateLaw::default(),
+            weight_bound: 1.0,
+        }
+    }
+}
+
+impl RbfObserverConfig {
+    /// Checks every parameter (the layer itself is checked when built).
+    ///
+    /// # Errors
+    /// [`ObserverError::InvalidParameter`] naming the first bad value.
+    pub fn validate(&self) -> Result<(), ObserverError> {
+        self.feature_map.validate()?;
+        let invalid = |name, value, reason| {
+            Err(ObserverError::InvalidParameter {
+                name,
+                value,
+                reason,
+            })
+        };
+        if self.output_dim == 0 {
+            return invalid("output_dim", 0.0, "must be at least 1");
+        }
+        if !(self.weight_bound.is_finite() && self.weight_bound > 0.0) {
+            return invalid(
+                "weight_bound",
+                self.weight_bound,
+                "must be positive and finite",
+            );
+        }
+        match self.update {
+            UpdateLaw::Nlms {
+                step,
+                regularisation,
+                leakage,
+            } => {
+                if !(step > 0.0 && step < 2.0) {
+                    return invalid("step", step, "must lie in (0, 2)");
+                }
+                if !(regularisation.is_finite() && regularisation > 0.0) {
+                    return invalid(
+                        "regularisation",
+                        regularisation,
+                        "must be positive and finite",
+                    );
+                }
+                check_leakage(leakage, step)?;
+            }
+            UpdateLaw::Gradient { rate, leakage } => {
+                if !(rate.is_finite() && rate > 0.0) {
+                    return invalid("rate", rate, "must be positive and finite");
+                }
+                check_leakage(leakage, rate)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+fn check_leakage(leakage: f64, step: f64) -> Result<(), ObserverError> {
+    // step * leakage >= 1 would flip the sign of the weights at every update.
+    if leakage.is_finite() && leakage >= 0.0 && step * leakage < 1.0 {
+        Ok(())
+    } else {
+        Err(ObserverError::InvalidParameter {
+            name: "leakage",
+            value: leakage,
+            reason: "must be finite, non-negative and below 1 / step",
+        })
+    }
+}
+
+/// RBF network disturbance observer: `d_hat = W_hat' gamma(xi)` (eq. 27), one weight column
+/// `w_j` (length [`RbfObserver::neurons`]) per output channel, learnt online from the
+/// residual `d(k) = y(k+1) - (C A z(k) + C B u(k))` of eq. (23).
+///
+/// Invariants: `||w_j|| <= M_w` for every channel after every update, hence
+/// `|d_hat_j| <= M_w ||gamma|| <= M_w sqrt(neurons)` ([`RbfObserver::estimate_bound`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RbfObserver {
+    config: RbfObserverConfig,
+    layer: RbfLayer,
+    /// `output_dim` columns of length `neurons`.
+    weights: Vec<Vec<f64>>,
+}
+
+impl RbfObserver {
+    /// Builds the observer with zero weights.
+    ///
+    /// # Errors
+    /// [`ObserverError`] from [`RbfObserverConfig::validate`] or from building the layer.
+    pub fn new(config: RbfObserverConfig) -> Result<Self, ObserverError> {
+        config.validate()?;
+        let layer = RbfLayer::new(
+            config.feature_map.dim(),
+            &config.centres,
+            &config.widths,
+            config.bias,
+        )?;
+        let weights = vec![vec![0.0; layer.neurons()]; config.output_dim];
+        Ok(Self {
+            config,
+            layer,
+            weights,
+        })
+    }
+
+    /// The configuration the observer was built with.
+    pub fn config(&self) -> &RbfObserverConfig {
+        &self.config
+    }
+
+    /// The feature map whose output this observer expects.
+    pub fn feature_map(&self) -> &FeatureMap {
+        &self.config.feature_map
+    }
+
+    /// The Gaussian layer.
+    pub fn layer(&self) -> &RbfLayer {
+        &self.layer
+    }
+
+    /// Number of neurons (Gaussians plus bias).
+    pub fn neurons(&self) -> usize {
+        self.layer.neurons()
+    }
+
+    /// The weight columns `w_j`, one per output channel, each of length
+    /// [`RbfObserver::neurons`].
+    pub fn weights(&self) -> &[Vec<f64>] {
+        &self.weights
+    }
+
+    /// `M_w sqrt(neurons)`: no entry of any estimate exceeds it in magnitude.
+    pub fn estimate_bound(&self) -> f64 {
+        self.config.weight_bound * (self.neurons() as f64).sqrt()
+    }
+
+    /// `d_hat = W_hat' gamma(xi)` (eq. 27), length `output_dim`.
+    ///
+    /// # Errors
+    /// [`ObserverError::Dimension`] or [`ObserverError::NonFinite`] for a bad input.
+    pub fn try_estimate(&self, features: &[f64]) -> Result<Vec<f64>, ObserverError> {
+        let gamma = self.layer.activations(features)?;
+        Ok(self.combine(&gamma))
+    }
+
+    /// One update of every weight column from the residual `d` seen at input `xi`, then the
+    /// projection onto `||w_j|| <= M_w`. Returns the updated estimate at the same input.
+    ///
+    /// # Errors
+    /// [`ObserverError::Dimension`] or [`ObserverError::NonFinite`] for a bad input or
+    /// residual; the weights are left unchanged.
+    pub fn try_update(
+        &mut self,
+        features: &[f64],
+        residual: &[f64],
+    ) -> Result<Vec<f64>, ObserverError> {
+        check_len("residual", self.config.output_dim, residual.len())?;
+        check_finite("residual", residual)?;
+        let gamma = self.layer.activations(features)?;
+        let energy: f64 = gamma.iter().map(|g| g * g).sum();
+        let (gain, leak) = match self.config.update {
+            UpdateLaw::Nlms {
+                step,
+                regularisation,
+                leakage,
+            } => (step / (regularisation + energy), step * leakage),
+            UpdateLaw::Gradient { rate, leakage } => (rate, rate * leakage),
+        };
+        let bound = self.config.weight_bound;
+        for (column, target) in self.weights.iter_mut().zip(residual) {
+            let prediction: f64 = column.iter().zip(&gamma).map(|(w, g)| w * g).sum();
+            let error = target - prediction;
+            let gaussians = self.layer.centres().len();
+            for (index, (w, g)) in column.iter_mut().zip(&gamma).enumerate() {
+                // The bias is exempt from leakage, so a constant disturbance is not biased.
+                let decay = if index < gaussians { leak * *w } else { 0.0 };
+                *w += gain * error * g - decay;
+            }
+            // Euclidean projection onto the ball of Assumption 2: non-expansive, so it never
+            // moves the weights away from an ideal weight inside the ball.
+            let norm = column.iter().map(|w| w * w).sum::<f64>().sqrt();
+            if norm > bound {
+                let scale = bound / norm;
+                column.iter_mut().for_each(|w| *w *= scale);
+            }
+        }
+        Ok(self.combine(&gamma))
+    }
+
+    fn combine(&self, gamma: &[f64]) -> Vec<f64> {
+        self.weights
+            .iter()
+            .map(|column| column.iter().zip(gamma).map(|(w, g)| w * g).sum())
+            .collect()
+    }
+}
+
+impl Observer for RbfObserver {
+    fn output_dim(&self) -> usize {
+        self.config.output_dim
+    }
+
+    /// The estimate of eq. (27); a bad input gives the nominal (zero) estimate rather than a
+    /// panic, since this method cannot fail. Use [`RbfObserver::try_estimate`] to see the
+    /// error.
+    fn estimate(&self, features: &[f64]) -> Vec<f64> {
+        self.try_estimate(features)
+            .unwrap_or_else(|_| vec![0.0; self.config.output_dim])
+    }
+
+    fn update(&mut self, features: &[f64], residual: &[f64]) -> Result<Vec<f64>, DynError> {
+        Ok(self.try_update(features, residual)?)
+    }
+
+    fn reset(&mut self) {
+        self.weights
+            .iter_mut()
+            .for_each(|column| column.iter_mut().for_each(|w| *w = 0.0));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_abs_diff_eq;
+
+    #[test]
+    fn nlms_removes_the_step_fraction_of_the_error() {
+        let mut observer = RbfObserver::new(RbfObserverConfig::default()).unwrap();
+        let xi = [0.0, 0.0];
+        let gamma = observer.layer().activations(&xi).unwrap();
+        let energy: f64 = gamma.iter().map(|g| g * g).sum();
+        let d = [0.04, -0.02, 0.01];
+        let estimate = observer.try_update(&xi, &d).unwrap();
+        // From zero weights one NLMS step gives mu E / (eps + E) of the residual.
+        let fraction = 0.5 * energy / (1e-3 + energy);
+        for j in 0..3 {
+            assert_abs_diff_eq!(estimate[j], fraction * d[j], epsilon = 1e-15);
+        }
+    }
+
+    #[test]
+    fn projection_caps_the_weight_norm() {
+        let config = RbfObserverConfig {
+            weight_bound: 0.1,
+            ..RbfObserverConfig::default()
+        };
+        let mut observer = RbfObserver::new(config).unwrap();
+        for _ in 0..50 {
+            observer
+                .try_update(&[0.0, 0.0], &[10.0, -10.0, 5.0])
+                .unwrap();
+        }
+        for column in observer.weights() {
+            let norm = column.iter().map(|w| w * w).sum::<f64>().sqrt();
+            assert!(norm <= 0.1 + 1e-12, "norm {norm}");
+        }
+    }
+
+    #[test]
+    fn bad_configs_and_inputs_are_typed_errors() {
+        let config = RbfObserverConfig {
+            update: UpdateLaw::Nlms {
+                step: 2.5,
+                regularisation: 1e-3,
+                leakage: 0.0,
+            },
+            ..RbfObserverConfig::default()
+        };
+        assert!(matches!(
+            RbfObserver::new(config),
+            Err(ObserverError::InvalidParameter { name: "step", .. })
+        ));
+        let mut observer = RbfObserver::new(RbfObserverConfig::default()).unwrap();
+        assert!(matches!(
+            observer.try_update(&[0.0, 0.0], &[1.0, 2.0]),
+            Err(ObserverError::Dimension { .. })
+        ));
+        assert!(matches!(
+            observer.try_update(&[0.0, 0.0], &[1.0, f64::INFINITY, 0.0]),
+            Err(ObserverError::NonFinite { .. })
+        ));
+        assert!(matches!(
+            observer.try_estimate(&[0.0]),
+            Err(ObserverError::Dimension { .. })
+        ));
+        assert_eq!(
+            Observer::estimate(&observer, &[f64::NAN, 0.0]),
+            vec![0.0; 3]
+        );
+    }
+}

@@ -1,0 +1,550 @@
+//! Integration tests of the RBF observer: convergence on synthetic residuals with known
+//! truth, the projection bound, reset, the residual of eq. (23) on a hand-written lifted
+//! model, and compensation inside the input bounds.
+
+use approx::assert_abs_diff_eq;
+use faer::{Mat, MatRef};
+use proptest::prelude::*;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rbf_observer::{
+    Compensated, Compensation, CompensationConfig, ObserverError, RbfObserver, RbfObserverConfig,
+    UpdateLaw, observer_accuracy, one_step_residual,
+};
+use std::sync::Arc;
+use tracking_core::{
+    Command, ControlContext, ControlOutput, Controller, DynError, InputBounds, InputTransform,
+    Lifted, LiftedModel, Model, Observer, Pose, ReferenceSample, Window,
+};
+
+const DT: f64 = 0.1;
+const WHEELBASE: f64 = 2.6;
+
+/// A hand-written lifted model, `z = [x, y, yaw, 1]`, `A = I`, `C = [I 0]`:
+/// - world frame with identity transform: `x += dt v`, `yaw += dt delta` (B known);
+/// - local frame with the product transform: `z` is the pose in the frame of the current
+///   pose (so zero), and `x_local += dt v`, `yaw += dt v tan(delta) / L`, exact for a unicycle
+///   moving straight and turning at the held yaw rate over a short step.
+struct HandModel {
+    a: Mat<f64>,
+    b: Mat<f64>,
+    c: Mat<f64>,
+    local_frame: bool,
+}
+
+impl HandModel {
+    fn world() -> Self {
+        let b = Mat::from_fn(4, 2, |i, j| match (i, j) {
+            (0, 0) => DT,
+            (2, 1) => DT,
+            _ => 0.0,
+        });
+        Self {
+            a: Mat::identity(4, 4),
+            b,
+            c: Mat::from_fn(3, 4, |i, j| if i == j { 1.0 } else { 0.0 }),
+            local_frame: false,
+        }
+    }
+
+    fn local() -> Self {
+        let b = Mat::from_fn(4, 2, |i, j| match (i, j) {
+            (0, 0) => DT,
+            (2, 1) => DT / WHEELBASE,
+            _ => 0.0,
+        });
+        Self {
+            local_frame: true,
+            b,
+            ..Self::world()
+        }
+    }
+
+    fn with_b(b: Mat<f64>) -> Self {
+        Self { b, ..Self::world() }
+    }
+}
+
+impl Model for HandModel {
+    fn sample_time(&self) -> f64 {
+        DT
+    }
+    fn output_dim(&self) -> usize {
+        3
+    }
+    fn input_dim(&self) -> usize {
+        2
+    }
+    fn history(&self) -> usize {
+        0
+    }
+    fn predict(&self, _: Window<'_>, _: &[Vec<f64>]) -> Result<Vec<Vec<f64>>, DynError> {
+        Err("not used in these tests".into())
+    }
+}
+
+impl LiftedModel for HandModel {
+    fn a(&self) -> MatRef<'_, f64> {
+        self.a.as_ref()
+    }
+    fn b(&self) -> MatRef<'_, f64> {
+        self.b.as_ref()
+    }
+    fn c(&self) -> MatRef<'_, f64> {
+        self.c.as_ref()
+    }
+    fn input_transform(&self) -> InputTransform {
+        if self.local_frame {
+            InputTransform::SpeedTimesTanSteer
+        } else {
+            InputTransform::Identity
+        }
+    }
+    fn lift(&self, window: Window<'_>) -> Result<Lifted, DynError> {
+        let pose = window
+            .current()
+            .and_then(Pose::from_slice)
+            .ok_or("window has no current pose")?;
+        if !pose.x.is_finite() {
+            return Err("non-finite pose".into());
+        }
+        Ok(if self.local_frame {
+            Lifted {
+                z: vec![0.0, 0.0, 0.0, 1.0],
+                frame: Some(pose),
+            }
+        } else {
+            Lifted {
+                z: vec![pose.x, pose.y, pose.yaw, 1.0],
+                frame: None,
+            }
+        })
+    }
+}
+
+fn window_of(outputs: &[Vec<f64>]) -> Window<'_> {
+    Window {
+        outputs,
+        inputs: &[],
+    }
+}
+
+#[test]
+fn residual_is_zero_when_the_model_is_exact_world_frame() {
+    let model = HandModel::world();
+    let outputs = vec![vec![1.0, 2.0, 0.3]];
+    let command = Command::new(5.0, 0.2);
+    let exact = Pose::new(1.0 + DT * 5.0, 2.0, 0.3 + DT * 0.2);
+    let residual = one_step_residual(&model, window_of(&outputs), command, exact).unwrap();
+    for r in residual {
+        assert_abs_diff_eq!(r, 0.0, epsilon = 1e-14);
+    }
+    // A known additive disturbance is returned as is.
+    let disturbed = Pose::new(exact.x + 0.01, exact.y - 0.02, exact.yaw + 0.003);
+    let residual = one_step_residual(&model, window_of(&outputs), command, disturbed).unwrap();
+    assert_abs_diff_eq!(residual[0], 0.01, epsilon = 1e-14);
+    assert_abs_diff_eq!(residual[1], -0.02, epsilon = 1e-14);
+    assert_abs_diff_eq!(residual[2], 0.003, epsilon = 1e-14);
+}
+
+#[test]
+fn residual_maps_a_local_frame_prediction_back_to_the_world() {
+    let model = HandModel::local();
+    // Heading close to pi, so the measured yaw wraps to the other side.
+    let origin = Pose::new(3.0, -1.0, 3.1);
+    let outputs = vec![origin.to_vec()];
+    let command = Command::new(5.0, 0.3);
+    let local_next = Pose::new(DT * 5.0, 0.0, DT * 5.0 * 0.3f64.tan() / WHEELBASE);
+    let exact = local_next.from_frame(origin);
+    let wrapped = Pose::new(exact.x, exact.y, exact.yaw - 2.0 * std::f64::consts::PI);
+    let residual = one_step_residual(&model, window_of(&outputs), command, wrapped).unwrap();
+    for r in residual {
+        assert_abs_diff_eq!(r, 0.0, epsilon = 1e-12);
+    }
+    // A world-frame offset stays a world-frame offset.
+    let disturbed = Pose::new(exact.x, exact.y + 0.05, exact.yaw);
+    let residual = one_step_residual(&model, window_of(&outputs), command, disturbed).unwrap();
+    assert_abs_diff_eq!(residual[0], 0.0, epsilon = 1e-12);
+    assert_abs_diff_eq!(residual[1], 0.05, epsilon = 1e-12);
+}
+
+#[test]
+fn residual_rejects_bad_inputs_with_typed_errors() {
+    let outputs = vec![vec![0.0, 0.0, 0.0]];
+    let model = HandModel::world();
+    let nan = Pose::new(f64::NAN, 0.0, 0.0);
+    assert!(matches!(
+        one_step_residual(&model, window_of(&outputs), Command::new(1.0, 0.0), nan),
+        Err(ObserverError::NonFinite { .. })
+    ));
+    let bad_b = HandModel::with_b(Mat::zeros(4, 3));
+    assert!(matches!(
+        one_step_residual(
+            &bad_b,
+            window_of(&outputs),
+            Command::new(1.0, 0.0),
+            Pose::default()
+        ),
+        Err(ObserverError::ModelShape(_))
+    ));
+    assert!(matches!(
+        one_step_residual(
+            &model,
+            window_of(&[]),
+            Command::new(1.0, 0.0),
+            Pose::default()
+        ),
+        Err(ObserverError::Lift(_))
+    ));
+}
+
+/// Runs the observer on `steps` synthetic residuals `truth(k, xi)` seen at features
+/// `features(k)` plus Gaussian-like noise of standard deviation `noise`; returns the truth and
+/// the estimate made before each residual is seen (what a controller would have used).
+fn run_observer(
+    observer: &mut RbfObserver,
+    steps: usize,
+    features: impl Fn(usize) -> Vec<f64>,
+    truth: impl Fn(usize, &[f64]) -> [f64; 3],
+    noise: f64,
+    seed: u64,
+) -> (Vec<[f64; 3]>, Vec<[f64; 3]>) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut truths = Vec::new();
+    let mut estimates = Vec::new();
+    for k in 0..steps {
+        let xi = features(k);
+        let estimate = observer.try_estimate(&xi).unwrap();
+        let d = truth(k, &xi);
+        // Sum of 4 uniforms: zero mean, variance 4/12 scaled to noise^2.
+        let mut noisy = d;
+        for value in &mut noisy {
+            let u: f64 = (0..4).map(|_| rng.random::<f64>() - 0.5).sum();
+            *value += noise * u * 3f64.sqrt();
+        }
+        observer.try_update(&xi, &noisy).unwrap();
+        truths.push(d);
+        estimates.push([estimate[0], estimate[1], estimate[2]]);
+    }
+    (truths, estimates)
+}
+
+fn wandering_features(k: usize) -> Vec<f64> {
+    let t = k as f64 * DT;
+    vec![0.3 * (0.7 * t).sin(), 0.2 * (0.4 * t + 1.0).cos()]
+}
+
+#[test]
+fn converges_on_a_constant_disturbance() {
+    let mut observer = RbfObserver::new(RbfObserverConfig::default()).unwrap();
+    let constant = [0.03, -0.02, 0.005];
+    let (truth, estimate) = run_observer(
+        &mut observer,
+        301,
+        wandering_features,
+        |_, _| constant,
+        0.002,
+        7,
+    );
+    // Score after 2 s (20 steps), as the paper's figures do.
+    let accuracy = observer_accuracy(&truth[20..], &estimate[20..]).unwrap();
+    println!("constant disturbance, noise 0.002: accuracy {accuracy:.4}");
+    assert!(accuracy > 0.9, "accuracy {accuracy}");
+    // Without noise the estimate converges to the truth.
+    observer.reset();
+    let (truth, estimate) = run_observer(
+        &mut observer,
+        301,
+        wandering_features,
+        |_, _| constant,
+        0.0,
+        7,
+    );
+    let accuracy = observer_accuracy(&truth[20..], &estimate[20..]).unwrap();
+    let late = observer_accuracy(&truth[200..], &estimate[200..]).unwrap();
+    println!(
+        "constant disturbance, no noise: accuracy {accuracy:.4} after 2 s, {late:.4} after 20 s"
+    );
+    assert!(accuracy > 0.99, "accuracy {accuracy}");
+    // The weight error never grows on a realisable residual: later windows score better.
+    assert!(late > accuracy, "late {late} <= {accuracy}");
+}
+
+#[test]
+fn tracks_a_sinusoidal_disturbance() {
+    // A disturbance varying in time at 1 rad/s, unrelated to the features: tracked with the
+    // lag of the NLMS filter.
+    let mut observer = RbfObserver::new(RbfObserverConfig::default()).unwrap();
+    let in_time = |k: usize, _: &[f64]| {
+        let t = k as f64 * DT;
+        [0.03 * t.sin(), 0.02 * (t + 0.5).cos(), 0.005 * t.sin()]
+    };
+    let (truth, estimate) = run_observer(&mut observer, 301, wandering_features, in_time, 0.0, 3);
+    let accuracy = observer_accuracy(&truth[20..], &estimate[20..]).unwrap();
+    println!("sinusoid in time, 1 rad/s: accuracy {accuracy:.4}");
+    // The estimate used at step k has seen residuals up to k - 1 only, and the filter adds
+    // about (1 - mu) / mu steps of lag: about 0.2 rad of phase at 1 rad/s.
+    assert!(accuracy > 0.75, "accuracy {accuracy}");
+
+    // A disturbance that is a smooth function of the network input, which itself moves
+    // sinusoidally: the network learns the map.
+    let mut observer = RbfObserver::new(RbfObserverConfig::default()).unwrap();
+    let of_input = |_: usize, xi: &[f64]| {
+        let shape = (2.0 * xi[0]).sin();
+        [0.03 * shape, -0.02 * shape, 0.005 * xi[1]]
+    };
+    let (truth, estimate) = run_observer(&mut observer, 301, wandering_features, of_input, 0.0, 5);
+    let accuracy = observer_accuracy(&truth[20..], &estimate[20..]).unwrap();
+    println!("sinusoid through the network input: accuracy {accuracy:.4}");
+    assert!(accuracy > 0.8, "accuracy {accuracy}");
+}
+
+#[test]
+fn reset_forgets_and_replays_identically() {
+    let mut observer = RbfObserver::new(RbfObserverConfig::default()).unwrap();
+    let truth = |_: usize, _: &[f64]| [0.02, 0.01, -0.004];
+    let (_, first) = run_observer(&mut observer, 50, wandering_features, truth, 0.001, 11);
+    assert!(observer.weights().iter().flatten().any(|w| *w != 0.0));
+    observer.reset();
+    assert!(observer.weights().iter().flatten().all(|w| *w == 0.0));
+    assert_eq!(Observer::estimate(&observer, &[0.1, 0.1]), vec![0.0; 3]);
+    let (_, replay) = run_observer(&mut observer, 50, wandering_features, truth, 0.001, 11);
+    assert_eq!(first, replay);
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+    #[test]
+    fn weights_stay_inside_the_projection_bound(
+        bound in 0.01f64..5.0,
+        step in 0.05f64..1.95,
+        residuals in proptest::collection::vec(
+            (-1.0f64..1.0, -1.0f64..1.0, proptest::array::uniform3(-100.0f64..100.0)),
+            1..60,
+        ),
+    ) {
+        let config = RbfObserverConfig {
+            weight_bound: bound,
+            update: UpdateLaw::Nlms { step, regularisation: 1e-3, leakage: 0.0 },
+            ..RbfObserverConfig::default()
+        };
+        let mut observer = RbfObserver::new(config).unwrap();
+        for (x0, x1, d) in residuals {
+            let estimate = observer.try_update(&[x0, x1], &d).unwrap();
+            for column in observer.weights() {
+                let norm = column.iter().map(|w| w * w).sum::<f64>().sqrt();
+                prop_assert!(norm <= bound * (1.0 + 1e-12), "norm {} > {}", norm, bound);
+            }
+            for value in estimate {
+                prop_assert!(value.abs() <= observer.estimate_bound() * (1.0 + 1e-12));
+            }
+        }
+    }
+}
+
+/// A controller that always returns the same command and records the disturbance it saw.
+struct FixedController {
+    command: Command,
+    seen: Option<Vec<f64>>,
+}
+
+impl Controller for FixedController {
+    fn name(&self) -> &str {
+        "fixed"
+    }
+    fn history(&self) -> usize {
+        0
+    }
+    fn control(&mut self, context: &ControlContext<'_>) -> ControlOutput {
+        self.seen = context.disturbance.map(<[f64]>::to_vec);
+        ControlOutput {
+            command: self.command,
+            solve: None,
+            horizon: 0,
+            fallback: None,
+        }
+    }
+    fn reset(&mut self) {
+        self.seen = None;
+    }
+}
+
+fn context<'a>(
+    outputs: &'a [Vec<f64>],
+    reference: &'a [ReferenceSample],
+    disturbance: Option<&'a [f64]>,
+    previous: Command,
+) -> ControlContext<'a> {
+    ControlContext {
+        step: 1,
+        t: DT,
+        window: window_of(outputs),
+        reference,
+        disturbance,
+        previous_command: previous,
+    }
+}
+
+fn reference() -> Vec<ReferenceSample> {
+    vec![ReferenceSample {
+        t: 0.0,
+        pose: Pose::new(0.0, 0.0, 0.0),
+        command: Command::new(5.0, 0.0),
+        curvature: 0.0,
+    }]
+}
+
+#[test]
+fn input_side_correction_is_the_pseudo_inverse_of_cb() {
+    let model: Arc<dyn LiftedModel> = Arc::new(HandModel::world());
+    let inner = FixedController {
+        command: Command::new(5.0, 0.1),
+        seen: None,
+    };
+    let config = CompensationConfig {
+        mode: Compensation::InputSide,
+        damping: 0.0,
+        ..CompensationConfig::default()
+    };
+    let bounds = InputBounds::default();
+    let mut controller = Compensated::new(inner, model, bounds, config).unwrap();
+    assert_eq!(controller.name(), "rbf-fixed");
+    let outputs = vec![vec![0.0, 0.0, 0.0]];
+    let reference = reference();
+    let d_hat = [0.01, 0.0, 0.002];
+    let output = controller.control(&context(
+        &outputs,
+        &reference,
+        Some(&d_hat),
+        Command::new(5.0, 0.1),
+    ));
+    // C B = [[dt, 0], [0, 0], [0, dt]]: u_d = (d_x / dt, d_yaw / dt) = (0.1, 0.02).
+    assert_abs_diff_eq!(output.command.v, 4.9, epsilon = 1e-12);
+    assert_abs_diff_eq!(output.command.delta, 0.08, epsilon = 1e-12);
+    // Input side only: the inner controller did not see the estimate.
+    assert_eq!(controller.inner().seen, None);
+}
+
+#[test]
+fn compensation_keeps_commands_inside_bounds() {
+    let bounds = InputBounds {
+        v_min: 0.0,
+        v_max: 6.0,
+        delta_max: 0.4,
+        dv_max: Some(0.5),
+        ddelta_max: Some(0.03),
+    };
+    let outputs = vec![vec![0.0, 0.0, 0.5]];
+    let reference = reference();
+    let previous = Command::new(5.0, 0.1);
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    for model in [HandModel::world(), HandModel::local()] {
+        let model: Arc<dyn LiftedModel> = Arc::new(model);
+        for mode in [Compensation::InputSide, Compensation::Both] {
+            let inner = FixedController {
+                command: Command::new(5.2, 0.12),
+                seen: None,
+            };
+            let config = CompensationConfig {
+                mode,
+                damping: 0.0,
+                ..CompensationConfig::default()
+            };
+            let mut controller = Compensated::new(inner, model.clone(), bounds, config).unwrap();
+            for _ in 0..200 {
+                let d_hat: Vec<f64> = (0..3).map(|_| rng.random_range(-2.0..2.0)).collect();
+                let output =
+                    controller.control(&context(&outputs, &reference, Some(&d_hat), previous));
+                assert!(
+                    bounds.contains(output.command, 1e-12),
+                    "{:?}",
+                    output.command
+                );
+                assert!((output.command.v - previous.v).abs() <= 0.5 + 1e-12);
+                assert!((output.command.delta - previous.delta).abs() <= 0.03 + 1e-12);
+                assert!(controller.last_correction().is_some());
+                assert_eq!(
+                    controller.inner().seen.is_some(),
+                    mode == Compensation::Both
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn prediction_side_passes_the_estimate_and_leaves_the_command() {
+    let model: Arc<dyn LiftedModel> = Arc::new(HandModel::world());
+    let inner = FixedController {
+        command: Command::new(5.0, 0.1),
+        seen: None,
+    };
+    let mut controller = Compensated::new(
+        inner,
+        model,
+        InputBounds::default(),
+        CompensationConfig::default(),
+    )
+    .unwrap();
+    let outputs = vec![vec![0.0, 0.0, 0.0]];
+    let reference = reference();
+    let d_hat = [0.01, 0.02, 0.003];
+    let output = controller.control(&context(
+        &outputs,
+        &reference,
+        Some(&d_hat),
+        Command::new(5.0, 0.1),
+    ));
+    assert_eq!(output.command, Command::new(5.0, 0.1));
+    assert_eq!(controller.inner().seen.as_deref(), Some(&d_hat[..]));
+    // A malformed estimate on the input side is reported, not applied.
+    let inner = FixedController {
+        command: Command::new(5.0, 0.1),
+        seen: None,
+    };
+    let config = CompensationConfig {
+        mode: Compensation::InputSide,
+        ..CompensationConfig::default()
+    };
+    let model: Arc<dyn LiftedModel> = Arc::new(HandModel::world());
+    let mut controller = Compensated::new(inner, model, InputBounds::default(), config).unwrap();
+    let short = [0.01];
+    let output = controller.control(&context(
+        &outputs,
+        &reference,
+        Some(&short),
+        Command::new(5.0, 0.1),
+    ));
+    assert_eq!(output.command, Command::new(5.0, 0.1));
+    assert!(output.fallback.is_some());
+}
+
+#[test]
+fn bad_compensation_configs_are_typed_errors() {
+    let model: Arc<dyn LiftedModel> = Arc::new(HandModel::world());
+    let inner = FixedController {
+        command: Command::default(),
+        seen: None,
+    };
+    let config = CompensationConfig {
+        damping: f64::NAN,
+        ..CompensationConfig::default()
+    };
+    assert!(matches!(
+        Compensated::new(inner, model, InputBounds::default(), config),
+        Err(ObserverError::InvalidParameter {
+            name: "damping",
+            ..
+        })
+    ));
+}
+
+#[test]
+fn public_types_can_cross_threads() {
+    fn send_sync<T: Send + Sync>() {}
+    fn send<T: Send>() {}
+    send_sync::<RbfObserver>();
+    send_sync::<RbfObserverConfig>();
+    send_sync::<ObserverError>();
+    send::<Compensated<FixedController>>();
+}

@@ -1,0 +1,107 @@
+//! The error type of the vehicle simulator.
+
+use tracking_core::CoreError;
+
+/// Errors raised by `vehicle-sim`: unknown names, invalid parameters or configurations, and
+/// simulations whose state became non-finite.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum VehicleError {
+    /// A preset name that is not `car`, `hunter` or `kinematic`.
+    #[error("unknown preset {name:?}: expected one of car, hunter, kinematic")]
+    UnknownPreset {
+        /// The name given.
+        name: String,
+    },
+    /// A CommonRoad vehicle name that is not `ford_escort`, `bmw_320i` or `vw_vanagon`.
+    #[error("unknown vehicle {name:?}: expected one of ford_escort, bmw_320i, vw_vanagon")]
+    UnknownVehicle {
+        /// The name given.
+        name: String,
+    },
+    /// A model name that is not `kinematic`, `ks` or `st`.
+    #[error("unknown model {name:?}: expected one of kinematic, ks, st")]
+    UnknownModel {
+        /// The name given.
+        name: String,
+    },
+    /// A data-generation profile name that is not `wide` or `operation`.
+    #[error("unknown profile {name:?}: expected one of wide, operation")]
+    UnknownProfile {
+        /// The name given.
+        name: String,
+    },
+    /// A parameter outside its valid range.
+    #[error("invalid parameter {name} = {value}: {reason}")]
+    InvalidParameter {
+        /// Parameter name.
+        name: &'static str,
+        /// The offending value.
+        value: f64,
+        /// Why it is invalid.
+        reason: &'static str,
+    },
+    /// A NaN or infinite value where a finite one is required.
+    #[error("{what}: non-finite value {value}")]
+    NonFinite {
+        /// What was being checked.
+        what: &'static str,
+        /// The offending value.
+        value: f64,
+    },
+    /// A vector of the wrong length.
+    #[error("{what}: expected length {expected}, got {got}")]
+    Dimension {
+        /// What was being checked.
+        what: &'static str,
+        /// The length required.
+        expected: usize,
+        /// The length given.
+        got: usize,
+    },
+    /// A reference path that cannot be built (too few points, repeated points).
+    #[error("invalid path: {reason}")]
+    InvalidPath {
+        /// Why the path is invalid.
+        reason: String,
+    },
+    /// A disturbance channel the chosen model cannot take (forces need the single-track model).
+    #[error("disturbance channel {channel} is not supported by preset {preset}")]
+    UnsupportedDisturbance {
+        /// The channel.
+        channel: &'static str,
+        /// The preset.
+        preset: &'static str,
+    },
+    /// The integrated state became non-finite.
+    #[error("simulation diverged at t = {t} s")]
+    Diverged {
+        /// Simulation time, s.
+        t: f64,
+    },
+    /// An error of the shared crate (data-set validation).
+    #[error(transparent)]
+    Core(#[from] CoreError),
+}
+
+/// Returns `value` if it is finite, else [`VehicleError::NonFinite`].
+pub(crate) fn finite(what: &'static str, value: f64) -> Result<f64, VehicleError> {
+    if value.is_finite() {
+        Ok(value)
+    } else {
+        Err(VehicleError::NonFinite { what, value })
+    }
+}
+
+/// Returns `value` if it is positive and finite, else [`VehicleError::InvalidParameter`].
+pub(crate) fn positive(name: &'static str, value: f64) -> Result<f64, VehicleError> {
+    if value.is_finite() && value > 0.0 {
+        Ok(value)
+    } else {
+        Err(VehicleError::InvalidParameter {
+            name,
+            value,
+            reason: "must be positive and finite",
+        })
+    }
+}

@@ -1,0 +1,269 @@
+//! Vehicle models: the paper's kinematic bicycle, and the CommonRoad kinematic single-track
+//! (KS) and single-track (ST) models.
+
+use crate::error::{VehicleError, positive};
+use crate::integrate::integrate;
+use crate::parameters::VehicleParameters;
+use tracking_core::{Command, Pose};
+
+/// Gravitational acceleration used by CommonRoad, m/s^2.
+pub const GRAVITY: f64 = 9.81;
+
+/// Below this speed (m/s) the ST model switches to its kinematic branch, as CommonRoad does.
+pub const ST_KINEMATIC_SPEED: f64 = 0.1;
+
+/// The paper's plant: a kinematic bicycle with the reference point on the rear axle,
+/// state `(x, y, yaw)`, input `(v, delta)`, wheelbase `L`:
+/// `x' = v cos(yaw)`, `y' = v sin(yaw)`, `yaw' = v tan(delta) / L`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KinematicBicycle {
+    wheelbase: f64,
+}
+
+impl KinematicBicycle {
+    /// A bicycle of wheelbase `wheelbase` (m).
+    ///
+    /// # Errors
+    /// [`VehicleError::InvalidParameter`] unless the wheelbase is positive and finite.
+    pub fn new(wheelbase: f64) -> Result<Self, VehicleError> {
+        Ok(Self {
+            wheelbase: positive("wheelbase", wheelbase)?,
+        })
+    }
+
+    /// Wheelbase `L`, m.
+    pub fn wheelbase(&self) -> f64 {
+        self.wheelbase
+    }
+
+    /// `f(x, u) = (v cos yaw, v sin yaw, v tan(delta) / L)`.
+    pub fn derivative(&self, pose: Pose, command: Command) -> [f64; 3] {
+        let (sin, cos) = pose.yaw.sin_cos();
+        [
+            command.v * cos,
+            command.v * sin,
+            command.v * command.delta.tan() / self.wheelbase,
+        ]
+    }
+
+    /// Jacobians `(A_c, B_c) = (df/dx, df/du)` at `(pose, command)`, row-major:
+    /// `A_c` is 3 x 3 (only the yaw column is non-zero), `B_c` is 3 x 2.
+    pub fn jacobians(&self, pose: Pose, command: Command) -> ([[f64; 3]; 3], [[f64; 2]; 3]) {
+        let (sin, cos) = pose.yaw.sin_cos();
+        let cos_delta = command.delta.cos();
+        let a = [
+            [0.0, 0.0, -command.v * sin],
+            [0.0, 0.0, command.v * cos],
+            [0.0, 0.0, 0.0],
+        ];
+        let b = [
+            [cos, 0.0],
+            [sin, 0.0],
+            [
+                command.delta.tan() / self.wheelbase,
+                command.v / (self.wheelbase * cos_delta * cos_delta),
+            ],
+        ];
+        (a, b)
+    }
+
+    /// Holds `command` for `duration` seconds from `pose`, integrating with `substeps` equal
+    /// RK4 steps (at least one).
+    pub fn step(&self, pose: Pose, command: Command, duration: f64, substeps: usize) -> Pose {
+        let f = |_t: f64, x: &[f64; 3]| self.derivative(Pose::new(x[0], x[1], x[2]), command);
+        let h = duration / substeps.max(1) as f64;
+        let end = integrate(&f, &|_| h, 0.0, &pose.to_array(), duration);
+        Pose::new(end[0], end[1], end[2])
+    }
+}
+
+/// The CommonRoad kinematic single-track model "KS" (reference point on the rear axle):
+/// state `(x, y, delta, v, yaw)`, input `(steering rate, acceleration)`, both passed through
+/// CommonRoad's steering and acceleration constraints.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KinematicSingleTrack {
+    /// Vehicle parameters.
+    pub parameters: VehicleParameters,
+}
+
+impl KinematicSingleTrack {
+    /// `f(x, u)` of the KS model.
+    pub fn derivative(&self, x: &[f64; 5], u: [f64; 2]) -> [f64; 5] {
+        let p = &self.parameters;
+        let steering_rate = p.constrain_steering_rate(x[2], u[0]);
+        let acceleration = p.constrain_acceleration(x[3], u[1]);
+        [
+            x[3] * x[4].cos(),
+            x[3] * x[4].sin(),
+            steering_rate,
+            acceleration,
+            x[3] / p.wheelbase() * x[2].tan(),
+        ]
+    }
+}
+
+/// Extra forces on the single-track model, body frame.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct BodyForces {
+    /// Lateral force at the centre of gravity, N (positive to the left).
+    pub lateral_force: f64,
+    /// Yaw moment, N m (counter-clockwise positive).
+    pub yaw_moment: f64,
+}
+
+/// The CommonRoad single-track model "ST" (reference point at the centre of gravity): state
+/// `(x, y, delta, v, yaw, yaw_rate, slip_angle)`, input `(steering rate, acceleration)`; linear
+/// tyres with load transfer; below [`ST_KINEMATIC_SPEED`] the document's kinematic branch.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SingleTrack {
+    /// Vehicle parameters.
+    pub parameters: VehicleParameters,
+}
+
+impl SingleTrack {
+    /// `f(x, u)` of the ST model.
+    pub fn derivative(&self, x: &[f64; 7], u: [f64; 2]) -> [f64; 7] {
+        self.derivative_with_forces(x, u, BodyForces::default())
+    }
+
+    /// `f(x, u)` of the ST model with extra body forces: a lateral force `F` adds `F / (m v)`
+    /// to the slip-angle rate and a yaw moment `M` adds `M / I_z` to the yaw acceleration. In
+    /// the kinematic branch (no tyre forces) both are ignored.
+    pub fn derivative_with_forces(&self, x: &[f64; 7], u: [f64; 2], forces: BodyForces) -> [f64; 7] {
+        let p = &self.parameters;
+        let steering_rate = p.constrain_steering_rate(x[2], u[0]);
+        let acceleration = p.constrain_acceleration(x[3], u[1]);
+        let (lf, lr) = (p.lf, p.lr);
+        let lwb = lf + lr;
+        let (delta, v, yaw, yaw_rate, beta) = (x[2], x[3], x[4], x[5], x[6]);
+        if v.abs() < ST_KINEMATIC_SPEED {
+            // Kinematic single-track model with the reference point at the centre of gravity,
+            // slip-angle and yaw-rate derivatives as in the 2020a document (the 3.0.2 package
+            // squares tan(delta) inside the bracket, a typo).
+            let slip = (delta.tan() * lr / lwb).atan();
+            let cos_delta = delta.cos();
+            let d_beta = lr * steering_rate
+                / (lwb * cos_delta * cos_delta * (1.0 + (delta.tan() * lr / lwb).powi(2)));
+            let dd_psi = 1.0 / lwb
+                * (acceleration * beta.cos() * delta.tan()
+                    - v * beta.sin() * d_beta * delta.tan()
+                    + v * beta.cos() * steering_rate / (cos_delta * cos_delta));
+            return [
+                v * (slip + yaw).cos(),
+                v * (slip + yaw).sin(),
+                steering_rate,
+                acceleration,
+                v * slip.cos() * delta.tan() / lwb,
+                dd_psi,
+                d_beta,
+            ];
+        }
+        let mu = p.friction;
+        let m = p.mass;
+        let inertia = p.inertia_z;
+        let h = p.cog_height;
+        let (c_sf, c_sr) = (p.cornering_stiffness_front, p.cornering_stiffness_rear);
+        let g = GRAVITY;
+        let front_load = g * lr - acceleration * h;
+        let rear_load = g * lf + acceleration * h;
+        let yaw_acceleration = -mu * m / (v * inertia * lwb)
+            * (lf * lf * c_sf * front_load + lr * lr * c_sr * rear_load)
+            * yaw_rate
+            + mu * m / (inertia * lwb) * (lr * c_sr * rear_load - lf * c_sf * front_load) * beta
+            + mu * m / (inertia * lwb) * lf * c_sf * front_load * delta
+            + forces.yaw_moment / inertia;
+        let slip_rate = (mu / (v * v * lwb) * (c_sr * rear_load * lr - c_sf * front_load * lf)
+            - 1.0)
+            * yaw_rate
+            - mu / (v * lwb) * (c_sr * rear_load + c_sf * front_load) * beta
+            + mu / (v * lwb) * c_sf * front_load * delta
+            + forces.lateral_force / (m * v);
+        [
+            v * (beta + yaw).cos(),
+            v * (beta + yaw).sin(),
+            steering_rate,
+            acceleration,
+            yaw_rate,
+            yaw_acceleration,
+            slip_rate,
+        ]
+    }
+}
+
+/// The models `cargo xtask simulate` integrates, by name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ModelKind {
+    /// [`KinematicBicycle`], state `x, y, yaw`, input `v, delta`.
+    Kinematic,
+    /// [`KinematicSingleTrack`], state `x, y, delta, v, yaw`, input
+    /// `steering_rate, acceleration`.
+    Ks,
+    /// [`SingleTrack`], state `x, y, delta, v, yaw, yaw_rate, slip_angle`, input
+    /// `steering_rate, acceleration`.
+    St,
+}
+
+impl ModelKind {
+    /// The model by name (`kinematic`, `ks`, `st`).
+    ///
+    /// # Errors
+    /// [`VehicleError::UnknownModel`] for any other name.
+    pub fn by_name(name: &str) -> Result<Self, VehicleError> {
+        match name {
+            "kinematic" => Ok(Self::Kinematic),
+            "ks" => Ok(Self::Ks),
+            "st" => Ok(Self::St),
+            _ => Err(VehicleError::UnknownModel {
+                name: name.to_owned(),
+            }),
+        }
+    }
+
+    /// State names in CommonRoad order.
+    pub fn state_names(self) -> &'static [&'static str] {
+        match self {
+            Self::Kinematic => &["x", "y", "yaw"],
+            Self::Ks => &["x", "y", "delta", "v", "yaw"],
+            Self::St => &["x", "y", "delta", "v", "yaw", "yaw_rate", "slip_angle"],
+        }
+    }
+
+    /// Input names.
+    pub fn input_names(self) -> &'static [&'static str] {
+        match self {
+            Self::Kinematic => &["v", "delta"],
+            Self::Ks | Self::St => &["steering_rate", "acceleration"],
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bicycle_jacobian_matches_finite_differences() {
+        let bicycle = KinematicBicycle::new(2.6).unwrap();
+        let pose = Pose::new(1.0, -2.0, 0.7);
+        let command = Command::new(4.0, 0.2);
+        let (a, b) = bicycle.jacobians(pose, command);
+        let eps = 1e-6;
+        let f0 = bicycle.derivative(pose, command);
+        let fy = bicycle.derivative(Pose::new(pose.x, pose.y, pose.yaw + eps), command);
+        let fv = bicycle.derivative(pose, Command::new(command.v + eps, command.delta));
+        let fd = bicycle.derivative(pose, Command::new(command.v, command.delta + eps));
+        for i in 0..3 {
+            assert!(((fy[i] - f0[i]) / eps - a[i][2]).abs() < 1e-5);
+            assert!(((fv[i] - f0[i]) / eps - b[i][0]).abs() < 1e-5);
+            assert!(((fd[i] - f0[i]) / eps - b[i][1]).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn bad_wheelbase_is_an_error() {
+        assert!(matches!(
+            KinematicBicycle::new(-1.0),
+            Err(VehicleError::InvalidParameter { name: "wheelbase", .. })
+        ));
+    }
+}

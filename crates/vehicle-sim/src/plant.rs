@@ -1,0 +1,216 @@
+//! [`VehiclePlant`]: a preset with disturbances and measurement noise, implementing
+//! `tracking_core::Plant`.
+
+use crate::disturbance::{Disturbance, DisturbanceConfig, MeasurementNoise, NoiseGenerator};
+use crate::error::{VehicleError, finite};
+use crate::vehicle::{Preset, Vehicle, VehicleDynamics, pose_of};
+use serde::{Deserialize, Serialize};
+use tracking_core::{Command, DynError, Plant, PlantStep, Pose};
+
+/// What a [`VehiclePlant`] is built from. The default is the `car` preset without disturbance
+/// or noise.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlantConfig {
+    /// The vehicle.
+    pub preset: Preset,
+    /// Disturbances (none by default).
+    #[serde(default)]
+    pub disturbance: DisturbanceConfig,
+    /// Measurement noise (none by default).
+    #[serde(default)]
+    pub noise: MeasurementNoise,
+}
+
+impl Default for PlantConfig {
+    fn default() -> Self {
+        Self {
+            preset: Preset::Car,
+            disturbance: DisturbanceConfig::default(),
+            noise: MeasurementNoise::default(),
+        }
+    }
+}
+
+impl PlantConfig {
+    /// Checks the disturbance and noise, and that force disturbances only go to the ST model.
+    ///
+    /// # Errors
+    /// [`VehicleError::InvalidParameter`] or [`VehicleError::UnsupportedDisturbance`].
+    pub fn validate(&self) -> Result<(), VehicleError> {
+        self.disturbance.validate()?;
+        self.noise.validate()?;
+        let single_track = matches!(self.preset.dynamics(), VehicleDynamics::SingleTrack { .. });
+        if let Some(term) = self
+            .disturbance
+            .terms
+            .iter()
+            .find(|term| term.channel.is_force() && !single_track)
+        {
+            return Err(VehicleError::UnsupportedDisturbance {
+                channel: term.channel.name(),
+                preset: self.preset.name(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// A simulated vehicle taking physical commands `(v, delta)`.
+///
+/// Commands are clamped into the preset's [`Preset::input_bounds`] before they reach the
+/// actuators. Each [`Plant::step`] integrates the step twice from the same state, with and
+/// without the disturbance, and reports the difference of the two poses as the disturbance
+/// effect.
+#[derive(Debug, Clone)]
+pub struct VehiclePlant {
+    config: PlantConfig,
+    vehicle: Vehicle,
+    disturbance: Disturbance,
+    noise: NoiseGenerator,
+    time: f64,
+}
+
+impl VehiclePlant {
+    /// A plant at rest at the origin.
+    ///
+    /// # Errors
+    /// As [`PlantConfig::validate`].
+    pub fn new(config: PlantConfig) -> Result<Self, VehicleError> {
+        config.validate()?;
+        Ok(Self {
+            vehicle: config.preset.vehicle(),
+            disturbance: Disturbance::new(config.disturbance.clone())?,
+            noise: NoiseGenerator::new(config.noise)?,
+            time: 0.0,
+            config,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &PlantConfig {
+        &self.config
+    }
+
+    /// Simulation time since the last reset, s.
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+
+    /// The vehicle (state, speed, steering).
+    pub fn vehicle(&self) -> &Vehicle {
+        &self.vehicle
+    }
+
+    /// One step, with a typed error.
+    ///
+    /// # Errors
+    /// [`VehicleError::NonFinite`] for a non-finite command, [`VehicleError::InvalidParameter`]
+    /// for a duration that is not positive and finite, [`VehicleError::Diverged`].
+    pub fn advance(&mut self, command: Command, duration: f64) -> Result<PlantStep, VehicleError> {
+        finite("command v", command.v)?;
+        finite("command delta", command.delta)?;
+        if !(duration.is_finite() && duration > 0.0) {
+            return Err(VehicleError::InvalidParameter {
+                name: "duration",
+                value: duration,
+                reason: "must be positive and finite",
+            });
+        }
+        let command = self.config.preset.input_bounds().clamp(command);
+        let start = self.vehicle.full_state();
+        self.disturbance.prepare(self.time + duration);
+        let disturbed = if self.config.disturbance.is_empty() {
+            self.vehicle
+                .simulate(&start, command, self.time, duration, None)?
+        } else {
+            self.vehicle.simulate(
+                &start,
+                command,
+                self.time,
+                duration,
+                Some(&self.disturbance),
+            )?
+        };
+        let true_pose = pose_of(self.vehicle.dynamics(), &disturbed);
+        let disturbance_effect = if self.config.disturbance.is_empty() {
+            [0.0; 3]
+        } else {
+            let nominal = self
+                .vehicle
+                .simulate(&start, command, self.time, duration, None)?;
+            let nominal = pose_of(self.vehicle.dynamics(), &nominal);
+            [
+                true_pose.x - nominal.x,
+                true_pose.y - nominal.y,
+                true_pose.yaw - nominal.yaw,
+            ]
+        };
+        self.vehicle.set_state(disturbed);
+        self.time += duration;
+        Ok(PlantStep {
+            measured: self.noise.measure(true_pose),
+            true_pose,
+            disturbance_effect,
+        })
+    }
+}
+
+impl Plant for VehiclePlant {
+    fn pose(&self) -> Pose {
+        self.vehicle.pose()
+    }
+
+    fn reset(&mut self, pose: Pose, speed: f64) {
+        self.vehicle.reset(pose, speed);
+        self.disturbance.reset();
+        self.noise.reset();
+        self.time = 0.0;
+    }
+
+    fn step(&mut self, command: Command, duration: f64) -> Result<PlantStep, DynError> {
+        self.advance(command, duration).map_err(|e| Box::new(e) as DynError)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::disturbance::{DisturbanceChannel, DisturbanceTerm, Signal};
+
+    #[test]
+    fn force_disturbance_needs_single_track() {
+        let config = PlantConfig {
+            preset: Preset::Kinematic,
+            disturbance: DisturbanceConfig {
+                terms: vec![DisturbanceTerm {
+                    channel: DisturbanceChannel::YawMoment,
+                    signal: Signal::Constant { value: 100.0 },
+                }],
+            },
+            noise: MeasurementNoise::default(),
+        };
+        assert!(matches!(
+            VehiclePlant::new(config),
+            Err(VehicleError::UnsupportedDisturbance {
+                channel: "yaw_moment",
+                preset: "kinematic"
+            })
+        ));
+    }
+
+    #[test]
+    fn bad_step_inputs_are_typed() {
+        let mut plant = VehiclePlant::new(PlantConfig::default()).unwrap();
+        assert!(matches!(
+            plant.advance(Command::new(f64::NAN, 0.0), 0.1),
+            Err(VehicleError::NonFinite { .. })
+        ));
+        assert!(matches!(
+            plant.advance(Command::new(1.0, 0.0), 0.0),
+            Err(VehicleError::InvalidParameter {
+                name: "duration",
+                ..
+            })
+        ));
+    }
+}
