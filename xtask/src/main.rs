@@ -7,6 +7,7 @@ use std::process::ExitCode;
 mod evaluate;
 mod fixtures;
 mod generate_data;
+mod report;
 mod reproduce;
 mod simulate;
 mod sweep;

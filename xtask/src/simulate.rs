@@ -1,10 +1,265 @@
-//! `cargo xtask simulate` (being built).
+//! `cargo xtask simulate`: integrates one vehicle model (kinematic bicycle, CommonRoad KS or
+//! ST) over a CSV of held inputs and writes the states at the input rows' times.
+
+use anyhow::{Context, bail};
+use std::path::PathBuf;
+use tracking::dataset_csv::write_atomically;
+use tracking::vehicle_sim::{
+    KinematicBicycle, KinematicSingleTrack, MAX_INTERNAL_STEP, MIN_INTERNAL_STEP, ModelKind,
+    STIFF_STEP_PER_SPEED, SingleTrack, VehicleParameters, integrate,
+};
+use tracking_core::{Command, Pose};
 
 /// Arguments of the command.
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Model: kinematic (state x,y,yaw; input v,delta), ks (x,y,delta,v,yaw) or st
+    /// (x,y,delta,v,yaw,yaw_rate,slip_angle); ks and st take steering_rate,acceleration.
+    #[arg(long)]
+    model: String,
+    /// CommonRoad vehicle for ks and st: ford_escort, bmw_320i or vw_vanagon.
+    #[arg(long, default_value = "bmw_320i")]
+    vehicle: String,
+    /// Wheelbase of the kinematic model, m (default 2.6).
+    #[arg(long)]
+    wheelbase: Option<f64>,
+    /// Initial state, comma-separated, in the model's state order.
+    #[arg(long, allow_hyphen_values = true)]
+    x0: String,
+    /// Input CSV `t,<inputs>`: each row held until the next row's t; the last row's t is the
+    /// end time (its inputs may be empty).
+    #[arg(long)]
+    inputs: PathBuf,
+    /// RK4 steps per input interval (default: steps of at most 0.01 s, shortened below 2 m/s
+    /// for st).
+    #[arg(long)]
+    substeps: Option<usize>,
+    /// Output CSV `t,<states>`, one row per input row.
+    #[arg(long)]
+    out: PathBuf,
+    /// Overwrite the output file if it exists.
+    #[arg(long)]
+    force: bool,
+}
+
+/// Rows of the input file: times and the inputs held from each.
+struct Inputs {
+    times: Vec<f64>,
+    values: Vec<[f64; 2]>,
+}
+
+fn read_inputs(path: &PathBuf, names: &[&str]) -> anyhow::Result<Inputs> {
+    if !path.exists() {
+        bail!("input file {} does not exist", path.display());
+    }
+    let mut reader = csv::ReaderBuilder::new()
+        .trim(csv::Trim::All)
+        .from_path(path)
+        .with_context(|| format!("cannot open {}", path.display()))?;
+    let header: Vec<String> = reader
+        .headers()
+        .with_context(|| format!("{}: cannot read the header", path.display()))?
+        .iter()
+        .map(str::to_owned)
+        .collect();
+    let expected: Vec<&str> = std::iter::once("t").chain(names.iter().copied()).collect();
+    if header != expected {
+        bail!(
+            "{}: header is {:?}, expected {:?}",
+            path.display(),
+            header.join(","),
+            expected.join(",")
+        );
+    }
+    let mut inputs = Inputs {
+        times: Vec::new(),
+        values: Vec::new(),
+    };
+    let mut pending_empty: Option<u64> = None;
+    for record in reader.records() {
+        let record = record.with_context(|| format!("{}: malformed csv", path.display()))?;
+        let line = record.position().map_or(0, csv::Position::line);
+        if let Some(previous) = pending_empty {
+            bail!("{}: line {previous}: missing input value", path.display());
+        }
+        let field = |index: usize, name: &str| -> anyhow::Result<Option<f64>> {
+            let text = record.get(index).unwrap_or("");
+            if text.is_empty() {
+                return Ok(None);
+            }
+            let value: f64 = text.parse().map_err(|_| {
+                anyhow::anyhow!(
+                    "{}: line {line}, column {name}: malformed number {text:?}",
+                    path.display()
+                )
+            })?;
+            if !value.is_finite() {
+                bail!(
+                    "{}: line {line}, column {name}: non-finite value {value}",
+                    path.display()
+                );
+            }
+            Ok(Some(value))
+        };
+        let t = field(0, "t")?
+            .ok_or_else(|| anyhow::anyhow!("{}: line {line}: missing t", path.display()))?;
+        if let Some(previous) = inputs.times.last()
+            && t <= *previous
+        {
+            bail!(
+                "{}: line {line}: t = {t} does not increase (previous {previous})",
+                path.display()
+            );
+        }
+        let (a, b) = (field(1, names[0])?, field(2, names[1])?);
+        inputs.times.push(t);
+        match (a, b) {
+            (Some(a), Some(b)) => inputs.values.push([a, b]),
+            _ => {
+                // Allowed on the last row only.
+                pending_empty = Some(line);
+                inputs.values.push([f64::NAN, f64::NAN]);
+            }
+        }
+    }
+    if inputs.times.len() < 2 {
+        bail!(
+            "{}: {} data row(s); at least 2 are needed (the last row's t is the end time)",
+            path.display(),
+            inputs.times.len()
+        );
+    }
+    Ok(inputs)
+}
+
+fn parse_state(text: &str, dim: usize, names: &[&str]) -> anyhow::Result<Vec<f64>> {
+    let values = text
+        .split(',')
+        .map(|part| {
+            let part = part.trim();
+            part.parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| anyhow::anyhow!("--x0: malformed or non-finite number {part:?}"))
+        })
+        .collect::<anyhow::Result<Vec<f64>>>()?;
+    if values.len() != dim {
+        bail!(
+            "--x0 has {} values, the model's state ({}) has {dim}",
+            values.len(),
+            names.join(",")
+        );
+    }
+    Ok(values)
+}
+
+/// Integrates `f` over each interval; `max_step` limits the RK4 step when `substeps` is not
+/// given.
+fn run_model<const N: usize>(
+    x0: &[f64],
+    inputs: &Inputs,
+    substeps: Option<usize>,
+    f: impl Fn(&[f64; N], [f64; 2]) -> [f64; N],
+    max_step: impl Fn(&[f64; N]) -> f64,
+) -> anyhow::Result<Vec<[f64; N]>> {
+    let mut state = [0.0; N];
+    state.copy_from_slice(x0);
+    let mut states = vec![state];
+    for k in 0..inputs.times.len() - 1 {
+        let u = inputs.values[k];
+        let duration = inputs.times[k + 1] - inputs.times[k];
+        let derivative = |_t: f64, x: &[f64; N]| f(x, u);
+        state = match substeps {
+            Some(count) => {
+                let h = duration / count as f64;
+                integrate(&derivative, &|_| h, inputs.times[k], &state, duration)
+            }
+            None => integrate(&derivative, &max_step, inputs.times[k], &state, duration),
+        };
+        if !state.iter().all(|v| v.is_finite()) {
+            bail!("the state became non-finite at t = {}", inputs.times[k + 1]);
+        }
+        states.push(state);
+    }
+    Ok(states)
+}
 
 /// Runs the command.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("this command is not built yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let kind = ModelKind::by_name(&args.model)?;
+    if args.out.exists() && !args.force {
+        bail!(
+            "output file {} already exists (pass --force to overwrite)",
+            args.out.display()
+        );
+    }
+    if args.substeps == Some(0) {
+        bail!("--substeps must be at least 1");
+    }
+    if args.wheelbase.is_some() && kind != ModelKind::Kinematic {
+        bail!("--wheelbase applies to the kinematic model only (ks and st use --vehicle)");
+    }
+    let parameters = VehicleParameters::by_name(&args.vehicle)?;
+    let states_names = kind.state_names();
+    let x0 = parse_state(&args.x0, states_names.len(), states_names)?;
+    let inputs = read_inputs(&args.inputs, kind.input_names())?;
+    let rows: Vec<Vec<f64>> = match kind {
+        ModelKind::Kinematic => {
+            let bicycle = KinematicBicycle::new(args.wheelbase.unwrap_or(2.6))?;
+            run_model::<3>(
+                &x0,
+                &inputs,
+                args.substeps,
+                |x, u| bicycle.derivative(Pose::new(x[0], x[1], x[2]), Command::new(u[0], u[1])),
+                |_| MAX_INTERNAL_STEP,
+            )?
+            .iter()
+            .map(|x| x.to_vec())
+            .collect()
+        }
+        ModelKind::Ks => {
+            let model = KinematicSingleTrack { parameters };
+            run_model::<5>(
+                &x0,
+                &inputs,
+                args.substeps,
+                |x, u| model.derivative(x, u),
+                |_| MAX_INTERNAL_STEP,
+            )?
+            .iter()
+            .map(|x| x.to_vec())
+            .collect()
+        }
+        ModelKind::St => {
+            let model = SingleTrack { parameters };
+            run_model::<7>(
+                &x0,
+                &inputs,
+                args.substeps,
+                |x, u| model.derivative(x, u),
+                |x| (STIFF_STEP_PER_SPEED * x[3].abs()).clamp(MIN_INTERNAL_STEP, MAX_INTERNAL_STEP),
+            )?
+            .iter()
+            .map(|x| x.to_vec())
+            .collect()
+        }
+    };
+    let mut text = String::new();
+    text.push('t');
+    for name in states_names {
+        text.push(',');
+        text.push_str(name);
+    }
+    text.push('\n');
+    for (t, row) in inputs.times.iter().zip(&rows) {
+        text.push_str(&t.to_string());
+        for value in row {
+            text.push(',');
+            text.push_str(&value.to_string());
+        }
+        text.push('\n');
+    }
+    write_atomically(&args.out, text.as_bytes(), args.force)?;
+    eprintln!("wrote {} rows to {}", rows.len(), args.out.display());
+    Ok(())
 }

@@ -47,10 +47,13 @@ fn bench_step(c: &mut Criterion) {
             curvature: 0.0,
         })
         .collect();
-    let mut apet =
-        ApetMpc::new(StraightPlanner, ApetConfig::default(), 0).expect("valid config");
+    let mut apet = ApetMpc::new(StraightPlanner, ApetConfig::default(), 0).expect("valid config");
     let start = vec![vec![0.0, 0.0, 0.0]];
-    let context = |step: usize, outputs: &'_ [Vec<f64>]| -> ControlContext<'_> {
+    fn context<'a>(
+        step: usize,
+        outputs: &'a [Vec<f64>],
+        reference: &'a [ReferenceSample],
+    ) -> ControlContext<'a> {
         ControlContext {
             step,
             t: 0.1 * step as f64,
@@ -62,12 +65,12 @@ fn bench_step(c: &mut Criterion) {
             disturbance: None,
             previous_command: Command::new(5.0, 0.0),
         }
-    };
-    apet.control(&context(0, &start));
+    }
+    apet.control(&context(0, &start, &reference));
     // Step 5 of the plan, on the prediction: checked against the threshold, not fired.
     let on_plan = vec![vec![2.5, 0.0, 0.0]];
     c.bench_function("apet_step_without_solve", |b| {
-        b.iter(|| black_box(apet.control(black_box(&context(5, &on_plan)))))
+        b.iter(|| black_box(apet.control(black_box(&context(5, &on_plan, &reference)))))
     });
 }
 

@@ -33,7 +33,9 @@ pub fn resample_dataset(dataset: &Dataset, stride: usize) -> Result<Dataset, Koo
                     let block = &run.inputs[offset + j * stride..offset + (j + 1) * stride];
                     let mut mean = vec![0.0; run.input_dim()];
                     for input in block {
-                        mean.iter_mut().zip(input).for_each(|(m, v)| *m += v / stride as f64);
+                        mean.iter_mut()
+                            .zip(input)
+                            .for_each(|(m, v)| *m += v / stride as f64);
                     }
                     mean
                 })
@@ -171,7 +173,9 @@ mod tests {
     fn run() -> Run {
         Run {
             dt: 0.1,
-            outputs: (0..=6).map(|k| vec![k as f64, 1.0, 0.1 * k as f64]).collect(),
+            outputs: (0..=6)
+                .map(|k| vec![k as f64, 1.0, 0.1 * k as f64])
+                .collect(),
             inputs: (0..6).map(|k| vec![1.0, 0.01 * k as f64]).collect(),
         }
     }

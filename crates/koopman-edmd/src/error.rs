@@ -63,6 +63,19 @@ pub enum KoopmanError {
         /// What was found redundant (e.g. a constant input column), or empty.
         detail: String,
     },
+    /// A model-input column does not vary over the training data, so its effect on the state
+    /// cannot be identified (its regressor column duplicates the constant direction).
+    #[error(
+        "model input {index} is constant ({value}) over the training data: its effect cannot \
+         be identified (rank-deficient regressor); vary it in the data (a ridge would only \
+         hide the deficiency)"
+    )]
+    ConstantInput {
+        /// Model input index (after the input transform).
+        index: usize,
+        /// Its value.
+        value: f64,
+    },
     /// A linear-algebra routine failed (no convergence, not positive definite).
     #[error("numerical failure in {what}")]
     Numerical {

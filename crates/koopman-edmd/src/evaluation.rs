@@ -213,7 +213,11 @@ pub fn h_step_scores(
 }
 
 fn percent(value: f64, scale: f64) -> f64 {
-    if scale > 0.0 { 100.0 * value / scale } else { f64::NAN }
+    if scale > 0.0 {
+        100.0 * value / scale
+    } else {
+        f64::NAN
+    }
 }
 
 /// One input-response experiment: from the same history, two input sequences (a base and a
@@ -286,8 +290,11 @@ pub fn input_response_error(
             }
         }
     }
-    if !(truth2 > 0.0) {
-        return Err(invalid("input response", "the true responses do not differ"));
+    if truth2.is_nan() || truth2 <= 0.0 {
+        return Err(invalid(
+            "input response",
+            "the true responses do not differ",
+        ));
     }
     Ok(100.0 * (error2 / truth2).sqrt())
 }

@@ -45,6 +45,5 @@ pub use model::{KoopmanModel, Persistence, SPECTRAL_RADIUS_WARNING, TrainingMeta
 pub use model_file::{DECODE_LIMIT, FORMAT_VERSION, MAGIC};
 pub use regression::{NormalEquations, Regression, solve_qr, spectral_radius};
 pub use spec::{
-    CentreSelection, Frame, ModelSpec, Observable, OutputMap, RbfKernel, Scaling, Solver,
-    Structure,
+    CentreSelection, Frame, ModelSpec, Observable, OutputMap, RbfKernel, Scaling, Solver, Structure,
 };

@@ -55,11 +55,7 @@ fn filter_length(tau: f64, window_factor: f64, dt: f64) -> usize {
 }
 
 /// Number of lifted coordinates and past samples of one observable.
-fn observable_size(
-    observable: &Observable,
-    output_dim: usize,
-    dt: f64,
-) -> (usize, usize) {
+fn observable_size(observable: &Observable, output_dim: usize, dt: f64) -> (usize, usize) {
     match observable {
         Observable::State => (output_dim, 0),
         Observable::Constant => (1, 0),
@@ -67,9 +63,7 @@ fn observable_size(
         Observable::Polynomial { degree, components } => {
             (monomials(components.len(), *degree).len(), 0)
         }
-        Observable::Rbf { count, centres, .. } => {
-            (centres.as_ref().map_or(*count, Vec::len), 0)
-        }
+        Observable::Rbf { count, centres, .. } => (centres.as_ref().map_or(*count, Vec::len), 0),
         Observable::OutputDelays { components, delays } => (components.len() * delays, *delays),
         Observable::OutputDifferences { components, lags } => (components.len() * lags, *lags),
         Observable::InputDelays { components, delays } => (components.len() * delays, *delays),
@@ -167,14 +161,15 @@ impl Lifting {
             }
         };
         for (index, observable) in spec.observables.iter().enumerate() {
-            let check = |field: &str, list: &[usize], bound: usize| {
-                match list.iter().find(|&&c| c >= bound) {
-                    Some(c) => Err(invalid(
-                        format!("observables[{index}].{field}"),
-                        format!("component {c} out of range (dimension {bound})"),
-                    )),
-                    None => Ok(()),
-                }
+            let check = |field: &str, list: &[usize], bound: usize| match list
+                .iter()
+                .find(|&&c| c >= bound)
+            {
+                Some(c) => Err(invalid(
+                    format!("observables[{index}].{field}"),
+                    format!("component {c} out of range (dimension {bound})"),
+                )),
+                None => Ok(()),
             };
             match observable {
                 Observable::SinCos { components }
@@ -405,8 +400,10 @@ impl Lifting {
                     }
                 }
                 Observable::Polynomial { degree, components } => {
-                    let args: Vec<f64> =
-                        components.iter().map(|&c| self.argument(current, c)).collect();
+                    let args: Vec<f64> = components
+                        .iter()
+                        .map(|&c| self.argument(current, c))
+                        .collect();
                     for exponents in monomials(components.len(), *degree) {
                         push(
                             exponents
@@ -424,8 +421,10 @@ impl Lifting {
                     centres,
                     ..
                 } => {
-                    let args: Vec<f64> =
-                        components.iter().map(|&c| self.argument(current, c)).collect();
+                    let args: Vec<f64> = components
+                        .iter()
+                        .map(|&c| self.argument(current, c))
+                        .collect();
                     for centre in centres.iter().flatten() {
                         let r2 = args
                             .iter()
@@ -495,7 +494,9 @@ impl Lifting {
                 .iter()
                 .skip(c)
                 .step_by(n)
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
+                    (lo.min(v), hi.max(v))
+                });
             let half = 0.5 * (hi - lo);
             self.argument_centre[c] = 0.5 * (hi + lo);
             self.argument_half_range[c] = if half > 1e-9 { half } else { 1.0 };
@@ -548,7 +549,7 @@ impl Lifting {
         self.column_scale = largest_magnitude
             .iter()
             .map(|&m| {
-                if self.scaling == Scaling::None || !(m > 1e-12) {
+                if self.scaling == Scaling::None || m.is_nan() || m <= 1e-12 {
                     1.0
                 } else {
                     m
@@ -588,7 +589,9 @@ impl Lifting {
         }
         for observable in &self.observables {
             if let Observable::Rbf {
-                centres, components, ..
+                centres,
+                components,
+                ..
             } = observable
             {
                 match centres {
@@ -618,7 +621,8 @@ fn choose_centres(
     } else {
         points.iter().collect()
     };
-    let distance2 = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>();
+    let distance2 =
+        |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>();
     match selection {
         CentreSelection::RandomSamples => {
             let mut indices: Vec<usize> = (0..sample.len()).collect();
@@ -626,7 +630,10 @@ fn choose_centres(
                 let j = rng.random_range(i..indices.len());
                 indices.swap(i, j);
             }
-            indices[..count].iter().map(|&i| sample[i].clone()).collect()
+            indices[..count]
+                .iter()
+                .map(|&i| sample[i].clone())
+                .collect()
         }
         CentreSelection::KmeansPlusPlus => {
             let mut centres = vec![sample[rng.random_range(0..sample.len())].clone()];
@@ -665,7 +672,10 @@ fn choose_centres(
                         })
                         .unwrap_or(0);
                     counts[best] += 1;
-                    sums[best].iter_mut().zip(p.iter()).for_each(|(s, v)| *s += v);
+                    sums[best]
+                        .iter_mut()
+                        .zip(p.iter())
+                        .for_each(|(s, v)| *s += v);
                 }
                 for k in 0..count {
                     if counts[k] > 0 {

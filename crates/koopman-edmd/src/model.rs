@@ -8,9 +8,7 @@ use crate::regression::{NormalEquations, Regression, solve_qr, spectral_radius};
 use crate::spec::{Frame, ModelSpec, OutputMap, Scaling, Solver, Structure};
 use faer::{Mat, MatRef};
 use serde::{Deserialize, Serialize};
-use tracking_core::{
-    Dataset, DynError, InputTransform, Lifted, LiftedModel, Model, Pose, Window,
-};
+use tracking_core::{Dataset, DynError, InputTransform, Lifted, LiftedModel, Model, Pose, Window};
 
 /// Largest spectral radius of `A` that is not reported as unstable.
 pub const SPECTRAL_RADIUS_WARNING: f64 = 1.0 + 1e-3;
@@ -165,7 +163,11 @@ impl Prepared {
         row.clear();
         row.extend_from_slice(z);
         let u = &self.model_inputs[sample.run][sample.k];
-        let scaled: Vec<f64> = u.iter().zip(&self.input_scale).map(|(u, s)| u / s).collect();
+        let scaled: Vec<f64> = u
+            .iter()
+            .zip(&self.input_scale)
+            .map(|(u, s)| u / s)
+            .collect();
         row.extend_from_slice(&scaled);
         if structure == Structure::Bilinear {
             for ui in &scaled {
@@ -224,6 +226,20 @@ impl KoopmanModel {
                 samples: n_samples,
                 columns,
             });
+        }
+        for input in 0..m {
+            let value =
+                prepared.model_inputs[prepared.samples[0].run][prepared.samples[0].k][input];
+            let constant = prepared.samples.iter().all(|s| {
+                let v = prepared.model_inputs[s.run][s.k][input];
+                (v - value).abs() <= 1e-12 * value.abs().max(1e-300)
+            });
+            if constant {
+                return Err(KoopmanError::ConstantInput {
+                    index: input,
+                    value,
+                });
+            }
         }
         // Column scales from the raw regressor values.
         let mut largest = vec![0.0f64; n_lift];
@@ -316,7 +332,9 @@ impl KoopmanModel {
         }
         let k = &regression.coefficients;
         let a = k.subrows(0, n_lift).transpose().to_owned();
-        let b = Mat::from_fn(n_lift, m, |i, j| k[(n_lift + j, i)] / prepared.input_scale[j]);
+        let b = Mat::from_fn(n_lift, m, |i, j| {
+            k[(n_lift + j, i)] / prepared.input_scale[j]
+        });
         let n = if spec.structure == Structure::Bilinear {
             (0..m)
                 .map(|input| {
@@ -336,9 +354,13 @@ impl KoopmanModel {
                     invalid("output_map", "\"selection\" needs the \"state\" observable")
                 })?;
                 let scale = prepared.lifting.column_scale.clone();
-                Mat::from_fn(n_out, n_lift, |i, j| {
-                    if j == offset + i { scale[j] } else { 0.0 }
-                })
+                Mat::from_fn(
+                    n_out,
+                    n_lift,
+                    |i, j| {
+                        if j == offset + i { scale[j] } else { 0.0 }
+                    },
+                )
             }
         };
         let rho = spectral_radius(a.as_ref())?;
@@ -478,7 +500,11 @@ impl KoopmanModel {
             return bad("B", (self.b.nrows(), self.b.ncols()), (n, m));
         }
         if (self.c.nrows(), self.c.ncols()) != (self.lifting.output_dim, n) {
-            return bad("C", (self.c.nrows(), self.c.ncols()), (self.lifting.output_dim, n));
+            return bad(
+                "C",
+                (self.c.nrows(), self.c.ncols()),
+                (self.lifting.output_dim, n),
+            );
         }
         if !(self.n.is_empty() || self.n.len() == m) {
             return bad("N", (self.n.len(), 0), (m, 0));
@@ -589,7 +615,7 @@ fn prepare(
             }
         }
         for s in &mut prepared.input_scale {
-            if !(*s > 1e-12) {
+            if s.is_nan() || *s <= 1e-12 {
                 *s = 1.0;
             }
         }
@@ -684,10 +710,9 @@ impl Model for Persistence {
         window: Window<'_>,
         future_inputs: &[Vec<f64>],
     ) -> Result<Vec<Vec<f64>>, DynError> {
-        let current = window.current().ok_or(KoopmanError::WindowTooShort {
-            needed: 0,
-            got: 0,
-        })?;
+        let current = window
+            .current()
+            .ok_or(KoopmanError::WindowTooShort { needed: 0, got: 0 })?;
         if current.len() != self.output_dim {
             return Err(Box::new(KoopmanError::Dimension {
                 what: "window output",
@@ -698,4 +723,3 @@ impl Model for Persistence {
         Ok(vec![current.to_vec(); future_inputs.len()])
     }
 }
-

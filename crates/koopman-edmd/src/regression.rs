@@ -57,7 +57,10 @@ fn checks(phi: MatRef<'_, f64>, y: MatRef<'_, f64>, ridge: f64) -> Result<(), Ko
         });
     }
     if !(ridge.is_finite() && ridge >= 0.0) {
-        return Err(crate::error::invalid("ridge", format!("{ridge} must be finite and >= 0")));
+        return Err(crate::error::invalid(
+            "ridge",
+            format!("{ridge} must be finite and >= 0"),
+        ));
     }
     if phi.nrows() < phi.ncols() {
         return Err(KoopmanError::TooFewSamples {
@@ -122,7 +125,11 @@ pub fn solve_qr(
         residual: relative(residual2, total),
         coefficients,
         rank,
-        condition_number: if s_min > 0.0 { s_max / s_min } else { f64::INFINITY },
+        condition_number: if s_min > 0.0 {
+            s_max / s_min
+        } else {
+            f64::INFINITY
+        },
         samples: n_rows,
     })
 }
@@ -221,14 +228,23 @@ impl NormalEquations {
             });
         }
         if !(ridge.is_finite() && ridge >= 0.0) {
-            return Err(crate::error::invalid("ridge", format!("{ridge} must be finite and >= 0")));
+            return Err(crate::error::invalid(
+                "ridge",
+                format!("{ridge} must be finite and >= 0"),
+            ));
         }
-        let eigenvalues = self
-            .g
-            .self_adjoint_eigenvalues(Side::Lower)
-            .map_err(|_| KoopmanError::Numerical { what: "eigenvalues of G" })?;
+        let eigenvalues =
+            self.g
+                .self_adjoint_eigenvalues(Side::Lower)
+                .map_err(|_| KoopmanError::Numerical {
+                    what: "eigenvalues of G",
+                })?;
         let e_max = eigenvalues.iter().copied().fold(0.0, f64::max);
-        let e_min = eigenvalues.iter().copied().fold(f64::INFINITY, f64::min).max(0.0);
+        let e_min = eigenvalues
+            .iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min)
+            .max(0.0);
         let rank = eigenvalues
             .iter()
             .filter(|&&e| e > e_max * 1e-14 * p as f64)
@@ -250,7 +266,9 @@ impl NormalEquations {
             if ridge == 0.0 {
                 rank_error(rank, p, &constant)
             } else {
-                KoopmanError::Numerical { what: "cholesky of G + lambda I" }
+                KoopmanError::Numerical {
+                    what: "cholesky of G + lambda I",
+                }
             }
         })?;
         let coefficients = llt.solve(&self.v);
@@ -268,7 +286,11 @@ impl NormalEquations {
             residual: relative(residual2, self.targets_squared),
             coefficients,
             rank,
-            condition_number: if e_min > 0.0 { (e_max / e_min).sqrt() } else { f64::INFINITY },
+            condition_number: if e_min > 0.0 {
+                (e_max / e_min).sqrt()
+            } else {
+                f64::INFINITY
+            },
             samples: self.samples,
         })
     }
@@ -282,13 +304,10 @@ pub fn spectral_radius(a: MatRef<'_, f64>) -> Result<f64, KoopmanError> {
     if a.nrows() == 0 {
         return Ok(0.0);
     }
-    let values = a
-        .eigenvalues()
-        .map_err(|_| KoopmanError::Numerical { what: "eigenvalues of A" })?;
-    Ok(values
-        .iter()
-        .map(|z| z.re.hypot(z.im))
-        .fold(0.0, f64::max))
+    let values = a.eigenvalues().map_err(|_| KoopmanError::Numerical {
+        what: "eigenvalues of A",
+    })?;
+    Ok(values.iter().map(|z| z.re.hypot(z.im)).fold(0.0, f64::max))
 }
 
 #[cfg(test)]
@@ -297,7 +316,9 @@ mod tests {
 
     fn problem() -> (Mat<f64>, Mat<f64>, Mat<f64>) {
         // Deterministic, well-conditioned regressor and exact targets Y = Phi K.
-        let phi = Mat::from_fn(40, 3, |i, j| ((i * 7 + j * 3) % 11) as f64 - 5.0 + (j as f64) * 0.1);
+        let phi = Mat::from_fn(40, 3, |i, j| {
+            ((i * 7 + j * 3) % 11) as f64 - 5.0 + (j as f64) * 0.1
+        });
         let k = Mat::from_fn(3, 2, |i, j| (i as f64) - 2.0 * (j as f64) + 0.5);
         let y = &phi * &k;
         (phi, y, k)
@@ -311,8 +332,12 @@ mod tests {
         assert!(qr.residual < 1e-12);
         assert_eq!(qr.rank, 3);
         let mut normal = NormalEquations::new(3, 2);
-        normal.add(phi.subrows(0, 15), y.subrows(0, 15)).expect("block");
-        normal.add(phi.subrows(15, 25), y.subrows(15, 25)).expect("block");
+        normal
+            .add(phi.subrows(0, 15), y.subrows(0, 15))
+            .expect("block");
+        normal
+            .add(phi.subrows(15, 25), y.subrows(15, 25))
+            .expect("block");
         let streamed = normal.solve(0.0).expect("full rank");
         assert!((&streamed.coefficients - &k).norm_max() < 1e-8);
     }
@@ -334,14 +359,24 @@ mod tests {
 
     #[test]
     fn duplicate_column_is_rank_deficient_without_ridge() {
-        let phi = Mat::from_fn(20, 3, |i, j| if j == 2 { 1.0 } else { (i * (j + 2)) as f64 % 7.0 });
+        let phi = Mat::from_fn(20, 3, |i, j| {
+            if j == 2 {
+                1.0
+            } else {
+                (i * (j + 2)) as f64 % 7.0
+            }
+        });
         let mut with_duplicate = Mat::zeros(20, 4);
         with_duplicate.as_mut().subcols_mut(0, 3).copy_from(&phi);
         with_duplicate.as_mut().col_mut(3).fill(2.0);
         let y = Mat::from_fn(20, 1, |i, _| i as f64);
         let error = solve_qr(with_duplicate.as_ref(), y.as_ref(), 0.0).expect_err("deficient");
         match error {
-            KoopmanError::RankDeficient { rank, columns, detail } => {
+            KoopmanError::RankDeficient {
+                rank,
+                columns,
+                detail,
+            } => {
                 assert_eq!((rank, columns), (3, 4));
                 assert!(detail.contains("[2, 3]"), "{detail}");
             }

@@ -132,33 +132,29 @@ fn default_window_factor() -> f64 {
     3.0
 }
 
-/// The short forms accepted in a spec file: `"state"` and `"constant"`.
-#[derive(Deserialize)]
-#[serde(rename_all = "snake_case")]
-enum ShortObservable {
-    State,
-    Constant,
-}
-
-#[derive(Deserialize)]
-#[serde(untagged)]
-enum ObservableEntry {
-    Short(ShortObservable),
-    Full(Observable),
-}
-
+/// Reads the observables list, accepting the short forms `"state"` and `"constant"`, with
+/// errors naming the offending entry.
 fn deserialize_observables<'de, D: Deserializer<'de>>(
     deserializer: D,
 ) -> Result<Vec<Observable>, D::Error> {
-    let entries = Vec::<ObservableEntry>::deserialize(deserializer)?;
-    Ok(entries
+    use serde::de::Error;
+    let entries = Vec::<serde_json::Value>::deserialize(deserializer)?;
+    entries
         .into_iter()
-        .map(|entry| match entry {
-            ObservableEntry::Short(ShortObservable::State) => Observable::State,
-            ObservableEntry::Short(ShortObservable::Constant) => Observable::Constant,
-            ObservableEntry::Full(observable) => observable,
+        .enumerate()
+        .map(|(index, entry)| match &entry {
+            serde_json::Value::String(name) => match name.as_str() {
+                "state" => Ok(Observable::State),
+                "constant" => Ok(Observable::Constant),
+                other => Err(D::Error::custom(format!(
+                    "observables[{index}]: unknown short form {other:?} (use \"state\", \
+                     \"constant\" or a table with a `kind`)"
+                ))),
+            },
+            _ => serde_json::from_value(entry)
+                .map_err(|error| D::Error::custom(format!("observables[{index}]: {error}"))),
         })
-        .collect())
+        .collect()
 }
 
 /// Scaling of observables computed from the training data.
@@ -303,10 +299,18 @@ impl ModelSpec {
     /// The default lifting for a car-like robot with outputs `(x, y, yaw)` and commands
     /// `(v, delta)` (it is `fixtures/liftings/default.toml`): state, constant, `sin`/`cos` of
     /// yaw, yaw differences over 3 lags, position differences over 1 lag, 5 delayed model
-    /// inputs, the speed times `cos`/`sin` of yaw (last and filtered with 0.5 s), with the
-    /// input transform `u' = (v, v tan delta)` and a bilinear term. No observable depends on
-    /// the position other than the position itself, so the model is translation invariant.
+    /// inputs, model inputs filtered with 0.1, 0.3 and 1 s, and `cos`/`sin` of yaw times the
+    /// last speed and times both model inputs filtered with 0.3 s; the input transform
+    /// `u' = (v, v tan delta)`, a bilinear term, prediction in the frame of the current pose
+    /// (fitted on frames 0 to 100 steps back) and ridge `1e-8`. No observable depends on the
+    /// position other than the position itself.
     pub fn car_default() -> Self {
+        let trig = |input, time_constant| Observable::InputTrig {
+            input,
+            angle: 2,
+            time_constant,
+            window_factor: 3.0,
+        };
         Self {
             observables: vec![
                 Observable::State,
@@ -326,13 +330,17 @@ impl ModelSpec {
                     components: vec![0, 1],
                     delays: 5,
                 },
-                Observable::InputTrig {
-                    input: 0,
-                    angle: 2,
-                    time_constant: None,
+                trig(0, None),
+                Observable::FilteredInputs {
+                    components: vec![0, 1],
+                    time_constants: vec![0.1, 0.3, 1.0],
                     window_factor: 3.0,
                 },
+                trig(0, Some(0.3)),
+                trig(1, Some(0.3)),
             ],
+            frame: Frame::Pose,
+            frame_lags: vec![0, 1, 2, 5, 10, 20, 50, 100],
             input_transform: InputTransform::SpeedTimesTanSteer,
             structure: Structure::Bilinear,
             ridge: 1e-8,
@@ -361,7 +369,10 @@ impl ModelSpec {
             return Err(invalid("observables", "the lifting has no observables"));
         }
         if !(self.ridge.is_finite() && self.ridge >= 0.0) {
-            return Err(invalid("ridge", format!("{} must be finite and >= 0", self.ridge)));
+            return Err(invalid(
+                "ridge",
+                format!("{} must be finite and >= 0", self.ridge),
+            ));
         }
         if self.stride == 0 {
             return Err(invalid("stride", "0 must be at least 1"));
@@ -393,7 +404,10 @@ fn positive(name: String, value: f64) -> Result<(), KoopmanError> {
     if value.is_finite() && value > 0.0 {
         Ok(())
     } else {
-        Err(invalid(name, format!("{value} must be positive and finite")))
+        Err(invalid(
+            name,
+            format!("{value} must be positive and finite"),
+        ))
     }
 }
 
@@ -412,7 +426,10 @@ fn validate_observable(index: usize, observable: &Observable) -> Result<(), Koop
         Observable::Polynomial { degree, components } => {
             non_empty("components", components)?;
             if *degree < 2 || *degree > 8 {
-                return Err(invalid(name("degree"), format!("{degree} must lie in 2..=8")));
+                return Err(invalid(
+                    name("degree"),
+                    format!("{degree} must lie in 2..=8"),
+                ));
             }
             Ok(())
         }
@@ -435,10 +452,7 @@ fn validate_observable(index: usize, observable: &Observable) -> Result<(), Koop
                         {
                             return Err(invalid(
                                 name("centres"),
-                                format!(
-                                    "{centre:?} must have {} finite entries",
-                                    components.len()
-                                ),
+                                format!("{centre:?} must have {} finite entries", components.len()),
                             ));
                         }
                     }
@@ -495,4 +509,3 @@ fn validate_observable(index: usize, observable: &Observable) -> Result<(), Koop
         }
     }
 }
-

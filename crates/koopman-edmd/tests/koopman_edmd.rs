@@ -22,7 +22,11 @@ fn simulate(
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let runs = (0..runs)
         .map(|_| {
-            let mut outputs = vec![(0..n).map(|_| rng.random_range(-1.0..1.0)).collect::<Vec<_>>()];
+            let mut outputs = vec![
+                (0..n)
+                    .map(|_| rng.random_range(-1.0..1.0))
+                    .collect::<Vec<_>>(),
+            ];
             let mut inputs = Vec::new();
             for _ in 0..steps {
                 let u: Vec<f64> = (0..m).map(|_| rng.random_range(-1.0..1.0)).collect();
@@ -69,7 +73,10 @@ fn linear_system_is_recovered_with_state_only_lifting() {
         let model = KoopmanModel::fit(&data, &spec).expect("fit");
         for i in 0..2 {
             for j in 0..2 {
-                assert!((model.a()[(i, j)] - A_TRUE[i][j]).abs() < 1e-9, "{solver:?} A");
+                assert!(
+                    (model.a()[(i, j)] - A_TRUE[i][j]).abs() < 1e-9,
+                    "{solver:?} A"
+                );
             }
             assert!((model.b()[(i, 0)] - B_TRUE[i]).abs() < 1e-9, "{solver:?} B");
         }
@@ -131,7 +138,9 @@ fn system_linear_in_chosen_observables_is_recovered_exactly() {
 #[test]
 fn bilinear_system_is_recovered_exactly() {
     // x+ = 0.9 x + 0.2 u + 0.3 u x (scalar): A = 0.9, B = 0.2, N = 0.3.
-    let data = simulate(3, 30, 1, 1, 4, |x, u| vec![0.9 * x[0] + 0.2 * u[0] + 0.3 * u[0] * x[0]]);
+    let data = simulate(3, 30, 1, 1, 4, |x, u| {
+        vec![0.9 * x[0] + 0.2 * u[0] + 0.3 * u[0] * x[0]]
+    });
     let spec = ModelSpec {
         structure: Structure::Bilinear,
         ..unscaled(vec![Observable::State])
@@ -193,7 +202,11 @@ fn car_data(runs: usize, steps: usize, seed: u64) -> Dataset {
     let dt = 0.05;
     let runs = (0..runs)
         .map(|_| {
-            let mut pose = [rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0), 0.0];
+            let mut pose = [
+                rng.random_range(-5.0..5.0),
+                rng.random_range(-5.0..5.0),
+                0.0,
+            ];
             pose[2] = rng.random_range(-3.0..3.0);
             let mut outputs = vec![pose.to_vec()];
             let mut inputs = Vec::new();
@@ -217,7 +230,11 @@ fn car_data(runs: usize, steps: usize, seed: u64) -> Dataset {
                 outputs.push(pose.to_vec());
                 inputs.push(command.to_vec());
             }
-            Run { dt, outputs, inputs }
+            Run {
+                dt,
+                outputs,
+                inputs,
+            }
         })
         .collect();
     Dataset { runs }
@@ -226,7 +243,11 @@ fn car_data(runs: usize, steps: usize, seed: u64) -> Dataset {
 fn car_spec(frame: Frame) -> ModelSpec {
     ModelSpec {
         frame,
-        frame_lags: if frame == Frame::Pose { vec![0, 1, 3, 6] } else { vec![0] },
+        frame_lags: if frame == Frame::Pose {
+            vec![0, 1, 3, 6]
+        } else {
+            vec![0]
+        },
         input_transform: InputTransform::SpeedTimesTanSteer,
         structure: Structure::Bilinear,
         ridge: 1e-9,
@@ -306,7 +327,10 @@ fn pose_frame_prediction_is_equivariant_under_rigid_motion() {
     // And the bilinear pose-frame model predicts the arc well over 1 s.
     let truth = &run.outputs[40];
     let last = predicted.last().expect("20 steps");
-    assert!((last[0] - truth[0]).hypot(last[1] - truth[1]) < 0.05, "{last:?} vs {truth:?}");
+    assert!(
+        (last[0] - truth[0]).hypot(last[1] - truth[1]) < 0.05,
+        "{last:?} vs {truth:?}"
+    );
 }
 
 #[test]
@@ -345,8 +369,12 @@ fn model_file_round_trip_is_bit_exact() {
     let from_json = KoopmanModel::from_json(&model.to_json().expect("json")).expect("parse");
     assert_eq!(from_json.to_bytes().expect("encode"), bytes);
     // The JSON carries A, B, C and the centres for other languages.
-    let value: serde_json::Value = serde_json::from_str(&model.to_json().expect("json")).expect("v");
-    assert_eq!(value["A"].as_array().map(Vec::len), Some(model.lifted_dim()));
+    let value: serde_json::Value =
+        serde_json::from_str(&model.to_json().expect("json")).expect("v");
+    assert_eq!(
+        value["A"].as_array().map(Vec::len),
+        Some(model.lifted_dim())
+    );
     assert!(value["lifting"]["observables"][2]["centres"].is_array());
     // Predictions agree bit for bit.
     let run = &data.runs[1];
@@ -373,19 +401,28 @@ fn bad_model_files_are_typed_errors() {
     ));
     let mut foreign = bytes.clone();
     foreign[..4].copy_from_slice(b"\x89PNG");
-    assert!(matches!(KoopmanModel::from_bytes(&foreign), Err(KoopmanError::BadMagic { .. })));
+    assert!(matches!(
+        KoopmanModel::from_bytes(&foreign),
+        Err(KoopmanError::BadMagic { .. })
+    ));
     let mut newer = bytes.clone();
     newer[8..12].copy_from_slice(&2u32.to_le_bytes());
     assert!(matches!(
         KoopmanModel::from_bytes(&newer),
-        Err(KoopmanError::UnsupportedVersion { found: 2, supported: 1 })
+        Err(KoopmanError::UnsupportedVersion {
+            found: 2,
+            supported: 1
+        })
     ));
     // A header followed by a matrix declaring 2^40 values: refused by the decoding limit.
     let mut huge = bytes[..12].to_vec();
     huge.extend_from_slice(&[1, 1]); // rows, cols (varints)
     huge.push(253); // u64 varint marker
     huge.extend_from_slice(&(1u64 << 40).to_le_bytes());
-    assert!(matches!(KoopmanModel::from_bytes(&huge), Err(KoopmanError::Decode { .. })));
+    assert!(matches!(
+        KoopmanModel::from_bytes(&huge),
+        Err(KoopmanError::Decode { .. })
+    ));
     // A corrupted matrix shape is caught.
     let mut corrupted = bytes.clone();
     corrupted[12] = 7;
@@ -404,13 +441,17 @@ fn bad_training_data_are_typed_errors() {
     nan.runs[1].outputs[3][1] = f64::NAN;
     assert!(matches!(
         KoopmanModel::fit(&nan, &spec),
-        Err(KoopmanError::Core(tracking_core::CoreError::NonFinite { .. }))
+        Err(KoopmanError::Core(
+            tracking_core::CoreError::NonFinite { .. }
+        ))
     ));
     let mut infinite = linear_data(10);
     infinite.runs[0].inputs[2][0] = f64::INFINITY;
     assert!(matches!(
         KoopmanModel::fit(&infinite, &spec),
-        Err(KoopmanError::Core(tracking_core::CoreError::NonFinite { .. }))
+        Err(KoopmanError::Core(
+            tracking_core::CoreError::NonFinite { .. }
+        ))
     ));
     // Fewer samples than lifted dimensions.
     let short = Dataset {
@@ -422,29 +463,59 @@ fn bad_training_data_are_typed_errors() {
     };
     assert!(matches!(
         KoopmanModel::fit(&short, &spec),
-        Err(KoopmanError::TooFewSamples { samples: 3, columns: 4 })
+        Err(KoopmanError::TooFewSamples {
+            samples: 3,
+            columns: 4
+        })
     ));
-    // A constant input column is rank deficient with a constant observable: the error names
-    // the columns and suggests a ridge; a ridge makes it fit.
+    // A constant input column cannot be identified, with or without a ridge.
     let mut constant = linear_data(10);
     for run in &mut constant.runs {
         run.inputs.iter_mut().for_each(|u| u[0] = 0.4);
     }
-    match KoopmanModel::fit(&constant, &spec) {
+    for ridge in [0.0, 1e-6] {
+        let spec = ModelSpec {
+            ridge,
+            ..spec.clone()
+        };
+        assert!(matches!(
+            KoopmanModel::fit(&constant, &spec),
+            Err(KoopmanError::ConstantInput { index: 0, value }) if value == 0.4
+        ));
+    }
+    // Exactly dependent observables without a ridge: rank deficiency naming the columns and
+    // suggesting a ridge; a ridge makes it fit.
+    let duplicated = ModelSpec::with_observables(vec![
+        Observable::State,
+        Observable::Constant,
+        Observable::Constant,
+    ]);
+    match KoopmanModel::fit(&linear_data(10), &duplicated) {
         Err(error @ KoopmanError::RankDeficient { .. }) => {
             let message = error.to_string();
-            assert!(message.contains("ridge") && message.contains("[2, 3]"), "{message}");
+            assert!(
+                message.contains("ridge") && message.contains("[2, 3]"),
+                "{message}"
+            );
         }
         other => panic!("expected rank deficiency, got {other:?}"),
     }
-    let ridged = ModelSpec { ridge: 1e-6, ..spec.clone() };
-    assert!(KoopmanModel::fit(&constant, &ridged).is_ok());
+    let ridged = ModelSpec {
+        ridge: 1e-6,
+        ..duplicated
+    };
+    assert!(KoopmanModel::fit(&linear_data(10), &ridged).is_ok());
     // Mismatched columns between runs.
     let mut mismatched = linear_data(10);
-    mismatched.runs[2].outputs.iter_mut().for_each(|y| y.push(0.0));
+    mismatched.runs[2]
+        .outputs
+        .iter_mut()
+        .for_each(|y| y.push(0.0));
     assert!(matches!(
         KoopmanModel::fit(&mismatched, &spec),
-        Err(KoopmanError::Core(tracking_core::CoreError::InvalidData { .. }))
+        Err(KoopmanError::Core(
+            tracking_core::CoreError::InvalidData { .. }
+        ))
     ));
     // A component index beyond the data.
     let out_of_range = ModelSpec::with_observables(vec![Observable::SinCos {
@@ -469,7 +540,10 @@ fn unreadable_specs_are_typed_errors() {
         r#"{"observables": ["state"], "ridge": -1.0}"#,
     ] {
         assert!(
-            matches!(ModelSpec::from_json(text), Err(KoopmanError::InvalidParameter { .. })),
+            matches!(
+                ModelSpec::from_json(text),
+                Err(KoopmanError::InvalidParameter { .. })
+            ),
             "{text}"
         );
     }

@@ -18,13 +18,24 @@ fn step_data(planner: &LiftedMpc, z: &[f64], horizon: usize) -> (Vec<f64>, Vec<f
     let free = (0..3 * horizon)
         .map(|r| (0..z.len()).map(|c| f[(r, c)] * z[c]).sum())
         .collect();
-    let outputs = reference[1..].iter().flat_map(|s| s.pose.to_array()).collect();
-    let inputs = reference[..horizon].iter().flat_map(|s| s.command.to_vec()).collect();
+    let outputs = reference[1..]
+        .iter()
+        .flat_map(|s| s.pose.to_array())
+        .collect();
+    let inputs = reference[..horizon]
+        .iter()
+        .flat_map(|s| s.command.to_vec())
+        .collect();
     (free, outputs, inputs)
 }
 
 fn solve(c: &mut Criterion) {
-    let model = Arc::new(MatrixModel::kinematic_linearisation(5.0, 2.6, 0.1, Lifting::WorldPose));
+    let model = Arc::new(MatrixModel::kinematic_linearisation(
+        5.0,
+        2.6,
+        0.1,
+        Lifting::WorldPose,
+    ));
     let config = MpcConfig {
         max_horizon: 30,
         ..MpcConfig::default()
@@ -67,9 +78,11 @@ fn solve(c: &mut Criterion) {
         };
         let first = problem.solve(&input).expect("solved");
         println!("fast_path N={horizon}: status {:?}", first.status);
-        group.bench_with_input(BenchmarkId::new("fast_path", horizon), &input, |b, input| {
-            b.iter(|| black_box(problem.solve(black_box(input)).expect("solved")))
-        });
+        group.bench_with_input(
+            BenchmarkId::new("fast_path", horizon),
+            &input,
+            |b, input| b.iter(|| black_box(problem.solve(black_box(input)).expect("solved"))),
+        );
     }
     group.finish();
 }

@@ -88,7 +88,10 @@ impl<P: Planner> PeriodicMpc<P> {
             ),
             None => context.previous_command,
         };
-        (command, format!("{reason}; applied the saturated local law"))
+        (
+            command,
+            format!("{reason}; applied the saturated local law"),
+        )
     }
 }
 

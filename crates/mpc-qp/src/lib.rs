@@ -24,4 +24,4 @@ pub use controller::PeriodicMpc;
 pub use error::MpcError;
 pub use planner::LiftedMpc;
 pub use prediction::Prediction;
-pub use qp::{ConstraintLayout, CondensedQp, QpInput, QpParameters, QpSolution, TerminalSet};
+pub use qp::{CondensedQp, ConstraintLayout, QpInput, QpParameters, QpSolution, TerminalSet};

@@ -106,11 +106,15 @@ impl LiftedMpc {
         )?;
         let terminal = match config.terminal_radius {
             Some(radius) => {
-                let llt = weights.p.llt(Side::Lower).map_err(|_| MpcError::NotPositiveDefinite {
-                    what: "terminal_weight P",
-                    required: "definite",
-                    min_eigenvalue: f64::NAN,
-                })?;
+                let llt =
+                    weights
+                        .p
+                        .llt(Side::Lower)
+                        .map_err(|_| MpcError::NotPositiveDefinite {
+                            what: "terminal_weight P",
+                            required: "definite",
+                            min_eigenvalue: f64::NAN,
+                        })?;
                 Some(TerminalSet {
                     factor_transpose: llt.L().transpose().to_owned(),
                     radius,
@@ -258,7 +262,13 @@ impl LiftedMpc {
         for sample in &request.reference[..=horizon] {
             check_finite(
                 "reference sample",
-                &[sample.pose.x, sample.pose.y, sample.pose.yaw, sample.command.v, sample.command.delta],
+                &[
+                    sample.pose.x,
+                    sample.pose.y,
+                    sample.pose.yaw,
+                    sample.command.v,
+                    sample.command.delta,
+                ],
             )?;
         }
         let disturbance = match request.disturbance {
@@ -454,6 +464,7 @@ impl Planner for LiftedMpc {
     }
 
     fn plan(&mut self, request: &PlanRequest<'_>) -> Result<Plan, DynError> {
-        self.solve(request).map_err(|error| Box::new(error) as DynError)
+        self.solve(request)
+            .map_err(|error| Box::new(error) as DynError)
     }
 }

@@ -91,7 +91,11 @@ impl Prediction {
                 return Err(MpcError::Dimension {
                     what: "bilinear matrix size",
                     expected: n_lift,
-                    got: if term.nrows() != n_lift { term.nrows() } else { term.ncols() },
+                    got: if term.nrows() != n_lift {
+                        term.nrows()
+                    } else {
+                        term.ncols()
+                    },
                 });
             }
             check_matrix("bilinear matrix", term.as_ref())?;
@@ -185,15 +189,25 @@ mod tests {
         let b = Mat::from_fn(2, 2, |i, j| [[0.005, 0.0], [0.1, 0.02]][i][j]);
         let c = Mat::<f64>::identity(2, 2);
         let horizon = 4;
-        let prediction =
-            Prediction::new(a.as_ref(), b.as_ref(), c.as_ref(), &[], &[0.0, 0.0], horizon)
-                .expect("valid model");
+        let prediction = Prediction::new(
+            a.as_ref(),
+            b.as_ref(),
+            c.as_ref(),
+            &[],
+            &[0.0, 0.0],
+            horizon,
+        )
+        .expect("valid model");
         // Column (j, input) of Theta is the response to a unit pulse of that input at step j.
         for j in 0..horizon {
             for input in 0..2 {
                 let mut state = [0.0, 0.0];
                 for i in 0..horizon {
-                    let u = if i == j { [(input == 0) as u8 as f64, (input == 1) as u8 as f64] } else { [0.0, 0.0] };
+                    let u = if i == j {
+                        [(input == 0) as u8 as f64, (input == 1) as u8 as f64]
+                    } else {
+                        [0.0, 0.0]
+                    };
                     state = [
                         state[0] + 0.1 * state[1] + 0.005 * u[0],
                         state[1] + 0.1 * u[0] + 0.02 * u[1],

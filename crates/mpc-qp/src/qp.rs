@@ -7,9 +7,7 @@
 use crate::config::{SlackPenalty, SolverSettings};
 use crate::error::{MpcError, check_finite};
 use clarabel::algebra::CscMatrix;
-use clarabel::solver::{
-    DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
-};
+use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
 use faer::{Mat, MatRef, Side};
 use std::ops::Range;
 use tracking_core::{LinearInputConstraint, PlanStatus};
@@ -128,6 +126,43 @@ struct LinearRow {
 ///
 /// Fast path: the unconstrained minimiser `U* = -H^-1 g` (Cholesky `H = L_H L_H'`, computed
 /// once) is the solution whenever it satisfies every row; then clarabel is not called.
+///
+/// # Example
+///
+/// The scalar system `y(k+1) = y(k) + u(k)` over two steps, from 0 towards 1 with unit weights:
+/// `H = [[3, 1], [1, 2]]`, `g = -[2, 1]`, so `U* = [0.6, 0.2]`.
+///
+/// ```
+/// use faer::Mat;
+/// use mpc_qp::{CondensedQp, QpInput, QpParameters, SlackPenalty, SolverSettings};
+/// use tracking_core::PlanStatus;
+///
+/// let theta = Mat::from_fn(2, 2, |i, j| if j <= i { 1.0 } else { 0.0 });
+/// let one = Mat::from_fn(1, 1, |_, _| 1.0);
+/// let mut qp = CondensedQp::new(&QpParameters {
+///     theta: theta.as_ref(),
+///     n_out: 1,
+///     n_in: 1,
+///     output_weight: one.as_ref(),
+///     terminal_weight: one.as_ref(),
+///     input_weight: one.as_ref(),
+///     rate_weight: None,
+///     magnitude: &[],
+///     rate_bounds: &[None],
+///     terminal: None,
+///     slack_penalty: SlackPenalty::default(),
+///     settings: SolverSettings::default(),
+/// })?;
+/// let solution = qp.solve(&QpInput {
+///     free_response: &[0.0, 0.0],
+///     reference_outputs: &[1.0, 1.0],
+///     reference_inputs: &[0.0, 0.0],
+///     previous_input: &[0.0],
+/// })?;
+/// assert_eq!(solution.status, PlanStatus::FastPath);
+/// assert!((solution.inputs[0] - 0.6).abs() < 1e-12);
+/// # Ok::<(), mpc_qp::MpcError>(())
+/// ```
 pub struct CondensedQp {
     horizon: usize,
     n_out: usize,
@@ -392,7 +427,9 @@ impl CondensedQp {
                     factor_transpose: (0..n_out * n_out)
                         .map(|k| set.factor_transpose[(k / n_out, k % n_out)])
                         .collect(),
-                    rows: (0..n_out * n_u).map(|k| mapped[(k / n_u, k % n_u)]).collect(),
+                    rows: (0..n_out * n_u)
+                        .map(|k| mapped[(k / n_u, k % n_u)])
+                        .collect(),
                     radius: set.radius,
                     offset: vec![0.0; n_out],
                 })
@@ -401,9 +438,7 @@ impl CondensedQp {
         };
         let slack_row = terminal.as_ref().map(|_| rows.len());
         let n_linear = rows.len() + n_slack;
-        let terminal_rows = terminal
-            .as_ref()
-            .map(|_| n_linear..n_linear + 1 + n_out);
+        let terminal_rows = terminal.as_ref().map(|_| n_linear..n_linear + 1 + n_out);
         let n_rows = n_linear + terminal_rows.as_ref().map_or(0, |r| r.len());
         let layout = ConstraintLayout {
             magnitude,
@@ -619,7 +654,8 @@ impl CondensedQp {
                 self.gradient[a] -= sum;
             }
         }
-        self.reference_inputs.copy_from_slice(input.reference_inputs);
+        self.reference_inputs
+            .copy_from_slice(input.reference_inputs);
         let u_r = &self.reference_inputs;
         for i in 0..n_u {
             let curvature: f64 = (0..n_u).map(|j| self.hessian[(i, j)] * u_r[j]).sum();
@@ -712,7 +748,8 @@ impl CondensedQp {
     }
 
     fn run_solver(&mut self) -> Result<QpSolution, MpcError> {
-        let setup = |error: clarabel::solver::DataUpdateError| MpcError::SolverSetup(error.to_string());
+        let setup =
+            |error: clarabel::solver::DataUpdateError| MpcError::SolverSetup(error.to_string());
         self.solver.update_q(&self.q).map_err(setup)?;
         self.solver.update_b(&self.b).map_err(setup)?;
         self.solver.solve();
@@ -779,5 +816,100 @@ fn clarabel_settings(settings: &SolverSettings) -> DefaultSettings<f64> {
         presolve_enable: false,
         input_sparse_dropzeros: false,
         ..DefaultSettings::default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Scalar system `y(k+1) = y(k) + u(k)`, N = 2, `Q = P = R = 1`, from `y = 0` towards
+    /// `y_r = 1`: `H = [[3, 1], [1, 2]]`, `g = -[2, 1]`, `U* = H^-1 [2, 1] = [0.6, 0.2]`.
+    fn scalar_qp(terminal: Option<&TerminalSet>) -> CondensedQp {
+        let theta = Mat::from_fn(2, 2, |i, j| if j <= i { 1.0 } else { 0.0 });
+        let one = Mat::from_fn(1, 1, |_, _| 1.0);
+        CondensedQp::new(&QpParameters {
+            theta: theta.as_ref(),
+            n_out: 1,
+            n_in: 1,
+            output_weight: one.as_ref(),
+            terminal_weight: one.as_ref(),
+            input_weight: one.as_ref(),
+            rate_weight: None,
+            magnitude: &[],
+            rate_bounds: &[None],
+            terminal,
+            slack_penalty: SlackPenalty::default(),
+            settings: SolverSettings::default(),
+        })
+        .expect("valid qp")
+    }
+
+    const INPUT: QpInput<'static> = QpInput {
+        free_response: &[0.0, 0.0],
+        reference_outputs: &[1.0, 1.0],
+        reference_inputs: &[0.0, 0.0],
+        previous_input: &[0.0],
+    };
+
+    #[test]
+    fn unconstrained_scalar_problem_matches_closed_form() {
+        let mut qp = scalar_qp(None);
+        let expected_hessian = [[3.0, 1.0], [1.0, 2.0]];
+        for i in 0..2 {
+            for j in 0..2 {
+                assert!((qp.hessian()[(i, j)] - expected_hessian[i][j]).abs() < 1e-15);
+            }
+        }
+        let fast = qp.solve(&INPUT).expect("solved");
+        assert_eq!(fast.status, PlanStatus::FastPath);
+        assert!((fast.inputs[0] - 0.6).abs() < 1e-14 && (fast.inputs[1] - 0.2).abs() < 1e-14);
+        let solver = qp.solve_with_solver(&INPUT).expect("solved");
+        assert_eq!(solver.status, PlanStatus::Solved);
+        assert!((solver.inputs[0] - 0.6).abs() < 1e-6 && (solver.inputs[1] - 0.2).abs() < 1e-6);
+    }
+
+    #[test]
+    fn active_terminal_set_matches_closed_form() {
+        // |y(2) - 1| <= 0.1 cuts off y(2) = 0.8: on the boundary U0 + U1 = 0.9, the cost
+        // (U0 - 1)^2 + 0.01 + U0^2 + (0.9 - U0)^2 is least at U0 = 3.8 / 6.
+        let terminal = TerminalSet {
+            factor_transpose: Mat::from_fn(1, 1, |_, _| 1.0),
+            radius: 0.1,
+        };
+        let mut qp = scalar_qp(Some(&terminal));
+        let (unconstrained, feasible) = qp.solve_unconstrained(&INPUT).expect("input");
+        assert!(!feasible);
+        assert!((unconstrained[0] + unconstrained[1] - 0.8).abs() < 1e-14);
+        let solution = qp.solve(&INPUT).expect("solved");
+        assert_eq!(solution.status, PlanStatus::Solved);
+        assert!((solution.inputs[0] - 3.8 / 6.0).abs() < 1e-6);
+        assert!((solution.inputs[1] - (0.9 - 3.8 / 6.0)).abs() < 1e-6);
+        assert!(solution.slack < 1e-6);
+        let layout = qp.layout();
+        assert_eq!(layout.slack, Some(0));
+        assert_eq!(layout.terminal, Some(1..3));
+    }
+
+    #[test]
+    fn wrong_input_lengths_are_typed_errors() {
+        let mut qp = scalar_qp(None);
+        let short = QpInput {
+            free_response: &[0.0],
+            ..INPUT
+        };
+        assert!(matches!(
+            qp.solve(&short),
+            Err(MpcError::Dimension {
+                what: "free response",
+                expected: 2,
+                got: 1
+            })
+        ));
+        let nan = QpInput {
+            previous_input: &[f64::NAN],
+            ..INPUT
+        };
+        assert!(matches!(qp.solve(&nan), Err(MpcError::NonFinite { .. })));
     }
 }

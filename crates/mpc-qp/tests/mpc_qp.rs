@@ -85,9 +85,18 @@ fn unconstrained_plan_equals_dense_least_squares() {
         ];
         base[i][j]
     });
-    model.c = Mat::from_fn(3, 6, |i, j| f64::from(u8::from(i == j)) + 0.1 * f64::from(u8::from(j == 3 + i)));
+    model.c = Mat::from_fn(3, 6, |i, j| {
+        f64::from(u8::from(i == j)) + 0.1 * f64::from(u8::from(j == 3 + i))
+    });
     model.b = Mat::from_fn(6, 2, |i, j| {
-        let base = [[0.1, 0.0], [0.0, 0.048], [0.0, 0.19], [0.0, 0.19], [0.0, 0.0], [0.0, 0.0]];
+        let base = [
+            [0.1, 0.0],
+            [0.0, 0.048],
+            [0.0, 0.19],
+            [0.0, 0.19],
+            [0.0, 0.0],
+            [0.0, 0.0],
+        ];
         base[i][j]
     });
     let horizon = 8;
@@ -106,7 +115,14 @@ fn unconstrained_plan_equals_dense_least_squares() {
     assert_eq!(plan.status, PlanStatus::FastPath);
 
     let pose = Pose::new(0.3, 4.8, 0.02);
-    let z0 = vec![pose.x, pose.y, pose.yaw, pose.yaw.sin(), pose.yaw.cos(), 1.0];
+    let z0 = vec![
+        pose.x,
+        pose.y,
+        pose.yaw,
+        pose.yaw.sin(),
+        pose.yaw.cos(),
+        1.0,
+    ];
     let n_u = 2 * horizon;
     let free = model.simulate(&z0, &vec![[0.0, 0.0]; horizon]);
     let mut columns = Vec::new();
@@ -160,14 +176,24 @@ fn unconstrained_plan_equals_dense_least_squares() {
     }
     let least_squares = m.qr().solve_lstsq(&t);
     for (i, command) in plan.commands.iter().enumerate() {
-        assert!((command.v - least_squares[(2 * i, 0)]).abs() < 1e-8, "v at {i}");
-        assert!((command.delta - least_squares[(2 * i + 1, 0)]).abs() < 1e-8, "delta at {i}");
+        assert!(
+            (command.v - least_squares[(2 * i, 0)]).abs() < 1e-8,
+            "v at {i}"
+        );
+        assert!(
+            (command.delta - least_squares[(2 * i + 1, 0)]).abs() < 1e-8,
+            "delta at {i}"
+        );
     }
     // The cost reported is eq. (33) plus the rate term at the optimum: the residual norm plus
     // the constant i = 0 output term.
     let residual = &m * &least_squares - &t;
     let mut expected_cost: f64 = (0..n_rows).map(|i| residual[(i, 0)].powi(2)).sum();
-    let e0 = [pose.x - reference[0].pose.x, pose.y - reference[0].pose.y, pose.yaw];
+    let e0 = [
+        pose.x - reference[0].pose.x,
+        pose.y - reference[0].pose.y,
+        pose.yaw,
+    ];
     expected_cost += (0..3).map(|k| q[k] * e0[k] * e0[k]).sum::<f64>();
     assert!((plan.cost - expected_cost).abs() < 1e-8 * expected_cost.max(1.0));
 }
@@ -207,9 +233,15 @@ fn random_instance(seed: u64) -> RandomInstance {
     });
     let b = Mat::from_fn(n_lift, 2, |_, _| rng.random_range(-0.3..0.3));
     let c = Mat::from_fn(3, n_lift, |_, _| rng.random_range(-1.0..1.0));
-    let prediction =
-        Prediction::new(a.as_ref(), b.as_ref(), c.as_ref(), &[], &[0.0, 0.0], horizon)
-            .expect("valid model");
+    let prediction = Prediction::new(
+        a.as_ref(),
+        b.as_ref(),
+        c.as_ref(),
+        &[],
+        &[0.0, 0.0],
+        horizon,
+    )
+    .expect("valid model");
     let theta = prediction.theta(horizon).to_owned();
     let p = random_spd(&mut rng, 3, 0.2);
     let terminal = TerminalSet {
@@ -233,10 +265,19 @@ fn random_instance(seed: u64) -> RandomInstance {
         terminal,
         magnitude: transform.magnitude_constraints(&bounds),
         rate_bounds: transform.rate_bounds(&bounds, 2.0).to_vec(),
-        free: (0..3 * horizon).map(|_| rng.random_range(-3.0..3.0)).collect(),
-        reference_outputs: (0..3 * horizon).map(|_| rng.random_range(-3.0..3.0)).collect(),
+        free: (0..3 * horizon)
+            .map(|_| rng.random_range(-3.0..3.0))
+            .collect(),
+        reference_outputs: (0..3 * horizon)
+            .map(|_| rng.random_range(-3.0..3.0))
+            .collect(),
         reference_inputs: (0..horizon)
-            .flat_map(|_| transform.forward(Command::new(rng.random_range(0.0..6.0), rng.random_range(-0.5..0.5))))
+            .flat_map(|_| {
+                transform.forward(Command::new(
+                    rng.random_range(0.0..6.0),
+                    rng.random_range(-0.5..0.5),
+                ))
+            })
             .collect(),
         previous: transform.forward(previous_command).to_vec(),
         theta,
@@ -286,15 +327,23 @@ fn random_constrained_instances_satisfy_kkt_conditions() {
         // Objective 1/2 x'Px + q'x with P = 2 H, q = 2 g on U; linear and quadratic slack.
         let mut qbar = Mat::<f64>::zeros(3 * horizon, 3 * horizon);
         for i in 0..horizon {
-            let w = if i + 1 == horizon { &instance.p } else { &instance.q };
+            let w = if i + 1 == horizon {
+                &instance.p
+            } else {
+                &instance.q
+            };
             qbar.as_mut().submatrix_mut(3 * i, 3 * i, 3, 3).copy_from(w);
         }
         let mut difference = Mat::<f64>::zeros(n_u, n_u);
         let mut rbar = Mat::<f64>::zeros(n_u, n_u);
         let mut sbar = Mat::<f64>::zeros(n_u, n_u);
         for i in 0..horizon {
-            rbar.as_mut().submatrix_mut(2 * i, 2 * i, 2, 2).copy_from(&instance.r);
-            sbar.as_mut().submatrix_mut(2 * i, 2 * i, 2, 2).copy_from(&instance.s);
+            rbar.as_mut()
+                .submatrix_mut(2 * i, 2 * i, 2, 2)
+                .copy_from(&instance.r);
+            sbar.as_mut()
+                .submatrix_mut(2 * i, 2 * i, 2, 2)
+                .copy_from(&instance.s);
             for k in 0..2 {
                 difference[(2 * i + k, 2 * i + k)] = 1.0;
                 if i > 0 {
@@ -303,14 +352,18 @@ fn random_constrained_instances_satisfy_kkt_conditions() {
             }
         }
         let theta = &instance.theta;
-        let h = theta.transpose() * &qbar * theta + &rbar + difference.transpose() * &sbar * &difference;
+        let h = theta.transpose() * &qbar * theta
+            + &rbar
+            + difference.transpose() * &sbar * &difference;
         let offset = Mat::from_fn(3 * horizon, 1, |i, _| {
             instance.free[i] - instance.reference_outputs[i]
         });
         let u_ref = Mat::from_fn(n_u, 1, |i, _| instance.reference_inputs[i]);
         let mut previous_term = Mat::<f64>::zeros(n_u, 1);
         for a in 0..2 {
-            previous_term[(a, 0)] = (0..2).map(|b| instance.s[(a, b)] * instance.previous[b]).sum();
+            previous_term[(a, 0)] = (0..2)
+                .map(|b| instance.s[(a, b)] * instance.previous[b])
+                .sum();
         }
         let g = theta.transpose() * &qbar * &offset - &rbar * &u_ref - &previous_term;
 
@@ -357,11 +410,17 @@ fn random_constrained_instances_satisfy_kkt_conditions() {
             for c in 0..n_u {
                 a[(soc + 1 + k, c)] = -mapped[(k, c)];
             }
-            b[soc + 1 + k] = (0..3).map(|j| lt[(k, j)] * offset[(3 * (horizon - 1) + j, 0)]).sum();
+            b[soc + 1 + k] = (0..3)
+                .map(|j| lt[(k, j)] * offset[(3 * (horizon - 1) + j, 0)])
+                .sum();
         }
 
         let x = Mat::from_fn(n, 1, |i, _| {
-            if i < n_u { solution.inputs[i] } else { solution.slack }
+            if i < n_u {
+                solution.inputs[i]
+            } else {
+                solution.slack
+            }
         });
         let z = Mat::from_fn(n_rows, 1, |i, _| solution.duals[i]);
         let penalty = SlackPenalty::default();
@@ -388,13 +447,19 @@ fn random_constrained_instances_satisfy_kkt_conditions() {
             assert!(s[i] > -1e-6, "seed {seed}: row {i} violated by {}", -s[i]);
         }
         let cone_norm = (1..4).map(|k| s[soc + k].powi(2)).sum::<f64>().sqrt();
-        assert!(cone_norm <= s[soc] + 1e-6, "seed {seed}: terminal cone violated");
+        assert!(
+            cone_norm <= s[soc] + 1e-6,
+            "seed {seed}: terminal cone violated"
+        );
         // Dual feasibility.
         for i in 0..soc {
             assert!(z[(i, 0)] > -1e-9, "seed {seed}: dual {i} = {}", z[(i, 0)]);
         }
         let dual_norm = (1..4).map(|k| z[(soc + k, 0)].powi(2)).sum::<f64>().sqrt();
-        assert!(dual_norm <= z[(soc, 0)] + 1e-6, "seed {seed}: dual cone violated");
+        assert!(
+            dual_norm <= z[(soc, 0)] + 1e-6,
+            "seed {seed}: dual cone violated"
+        );
         // Complementarity.
         let complementarity: f64 = (0..n_rows).map(|i| s[i] * z[(i, 0)]).sum();
         // Relative to the largest multiplier: an active slack has multipliers near the penalty
@@ -422,9 +487,12 @@ fn random_constrained_instances_satisfy_kkt_conditions() {
             slack_seen += 1;
         }
     }
-    // The random references are far from reachable: most instances need the slack, so the
-    // check above covers the slack's multiplier as well.
-    assert!(slack_seen > 0);
+    // The random references are mostly out of reach (11 of the 12 seeds need the slack), so
+    // the checks above cover both the slack's multiplier and a plain solve.
+    assert!(
+        slack_seen > 0 && slack_seen < 12,
+        "{slack_seen} of 12 used the slack"
+    );
 }
 
 #[test]
@@ -449,9 +517,17 @@ fn fast_path_and_solver_agree_where_both_apply() {
         // Same data as the planner forms: world-frame model, z = [x, y, yaw, 1].
         let f = planner.prediction().f(20).to_owned();
         let z = [0.0, 4.97, 0.005, 1.0];
-        let free: Vec<f64> = (0..60).map(|r| (0..4).map(|c| f[(r, c)] * z[c]).sum()).collect();
-        let yr: Vec<f64> = reference[1..].iter().flat_map(|s| s.pose.to_array()).collect();
-        let ur: Vec<f64> = reference[..20].iter().flat_map(|s| s.command.to_vec()).collect();
+        let free: Vec<f64> = (0..60)
+            .map(|r| (0..4).map(|c| f[(r, c)] * z[c]).sum())
+            .collect();
+        let yr: Vec<f64> = reference[1..]
+            .iter()
+            .flat_map(|s| s.pose.to_array())
+            .collect();
+        let ur: Vec<f64> = reference[..20]
+            .iter()
+            .flat_map(|s| s.command.to_vec())
+            .collect();
         let problem = planner.problem(20).expect("built");
         let input = QpInput {
             free_response: &free,
@@ -515,7 +591,13 @@ fn predictions_carry_the_disturbance_and_match_a_simulation() {
     let outputs = vec![vec![0.0, 3.0, 0.1]];
     let d = [0.01, -0.02, 0.003];
     let plan = planner
-        .solve(&request(&outputs, &reference, 10, Command::new(5.0, 0.0), Some(&d)))
+        .solve(&request(
+            &outputs,
+            &reference,
+            10,
+            Command::new(5.0, 0.0),
+            Some(&d),
+        ))
         .expect("plan");
     let inputs: Vec<[f64; 2]> = plan.commands.iter().map(|c| [c.v, c.delta]).collect();
     let simulated = model.simulate(&[0.0, 3.0, 0.1, 1.0], &inputs);
@@ -538,7 +620,13 @@ fn lift_frame_and_yaw_wrap_do_not_change_the_plan() {
     let start = Pose::new(1.0, 3.0, 0.05);
     let d = [0.02, 0.01, 0.001];
     let base = planner
-        .solve(&request(&[start.to_vec()], &reference, 20, Command::new(5.0, 0.0), Some(&d)))
+        .solve(&request(
+            &[start.to_vec()],
+            &reference,
+            20,
+            Command::new(5.0, 0.0),
+            Some(&d),
+        ))
         .expect("plan");
 
     let origin = Pose::new(-7.0, 2.0, 2.5);
@@ -591,7 +679,10 @@ fn bad_input_gives_typed_errors() {
     };
     assert!(matches!(
         LiftedMpc::new(Arc::new(model.clone()), bad_r),
-        Err(MpcError::NotPositiveDefinite { required: "definite", .. })
+        Err(MpcError::NotPositiveDefinite {
+            required: "definite",
+            ..
+        })
     ));
     let indefinite_q = MpcConfig {
         output_weight: Weight::Full(vec![
@@ -603,7 +694,10 @@ fn bad_input_gives_typed_errors() {
     };
     assert!(matches!(
         LiftedMpc::new(Arc::new(model.clone()), indefinite_q),
-        Err(MpcError::NotPositiveDefinite { required: "semidefinite", .. })
+        Err(MpcError::NotPositiveDefinite {
+            required: "semidefinite",
+            ..
+        })
     ));
     let asymmetric_p = MpcConfig {
         terminal_weight: Weight::Full(vec![
@@ -623,7 +717,11 @@ fn bad_input_gives_typed_errors() {
     };
     assert!(matches!(
         short_q.validate(3, 2),
-        Err(MpcError::Dimension { expected: 3, got: 2, .. })
+        Err(MpcError::Dimension {
+            expected: 3,
+            got: 2,
+            ..
+        })
     ));
     let bad_radius = MpcConfig {
         terminal_radius: Some(-0.1),
@@ -631,14 +729,21 @@ fn bad_input_gives_typed_errors() {
     };
     assert!(matches!(
         bad_radius.validate(3, 2),
-        Err(MpcError::InvalidParameter { name: "terminal_radius", .. })
+        Err(MpcError::InvalidParameter {
+            name: "terminal_radius",
+            ..
+        })
     ));
     // Model dimensions.
     let mut two_outputs = model.clone();
     two_outputs.c = Mat::zeros(2, 4);
     assert!(matches!(
         LiftedMpc::new(Arc::new(two_outputs), MpcConfig::default()),
-        Err(MpcError::Dimension { expected: 3, got: 2, .. })
+        Err(MpcError::Dimension {
+            expected: 3,
+            got: 2,
+            ..
+        })
     ));
     let mut nan_model = model.clone();
     nan_model.a[(0, 1)] = f64::NAN;
@@ -656,32 +761,76 @@ fn bad_input_gives_typed_errors() {
     let error = planner
         .plan(&request(&nan_state, &reference, 10, previous, None))
         .expect_err("non-finite state");
-    assert!(matches!(downcast(&error), MpcError::NonFinite { what: "window output", index: 1, .. }));
+    assert!(matches!(
+        downcast(&error),
+        MpcError::NonFinite {
+            what: "window output",
+            index: 1,
+            ..
+        }
+    ));
     let short_state = vec![vec![0.0, 0.0]];
     let error = planner
         .plan(&request(&short_state, &reference, 10, previous, None))
         .expect_err("short state");
-    assert!(matches!(downcast(&error), MpcError::Dimension { expected: 3, got: 2, .. }));
+    assert!(matches!(
+        downcast(&error),
+        MpcError::Dimension {
+            expected: 3,
+            got: 2,
+            ..
+        }
+    ));
     let error = planner
         .plan(&request(&good, &reference[..5], 10, previous, None))
         .expect_err("short reference");
-    assert!(matches!(downcast(&error), MpcError::ReferenceTooShort { needed: 11, got: 5 }));
+    assert!(matches!(
+        downcast(&error),
+        MpcError::ReferenceTooShort { needed: 11, got: 5 }
+    ));
     let error = planner
         .plan(&request(&good, &reference, 21, previous, None))
         .expect_err("horizon too long");
-    assert!(matches!(downcast(&error), MpcError::HorizonOutOfRange { horizon: 21, max_horizon: 20 }));
+    assert!(matches!(
+        downcast(&error),
+        MpcError::HorizonOutOfRange {
+            horizon: 21,
+            max_horizon: 20
+        }
+    ));
     let error = planner
         .plan(&request(&good, &reference, 0, previous, None))
         .expect_err("horizon 0");
-    assert!(matches!(downcast(&error), MpcError::HorizonOutOfRange { horizon: 0, .. }));
+    assert!(matches!(
+        downcast(&error),
+        MpcError::HorizonOutOfRange { horizon: 0, .. }
+    ));
     let error = planner
         .plan(&request(&good, &reference, 10, previous, Some(&[0.0, 0.0])))
         .expect_err("short disturbance");
-    assert!(matches!(downcast(&error), MpcError::Dimension { what: "disturbance", .. }));
+    assert!(matches!(
+        downcast(&error),
+        MpcError::Dimension {
+            what: "disturbance",
+            ..
+        }
+    ));
     let error = planner
-        .plan(&request(&good, &reference, 10, Command::new(f64::INFINITY, 0.0), None))
+        .plan(&request(
+            &good,
+            &reference,
+            10,
+            Command::new(f64::INFINITY, 0.0),
+            None,
+        ))
         .expect_err("non-finite previous command");
-    assert!(matches!(downcast(&error), MpcError::NonFinite { what: "previous command", .. }));
+    assert!(matches!(
+        downcast(&error),
+        MpcError::NonFinite {
+            what: "previous command",
+            ..
+        }
+    ));
 }
 
 /// A planner that succeeds on its first `successes` calls (with a fixed plan) and fails after.
@@ -698,7 +847,7 @@ impl Planner for FlakyPlanner {
     fn bounds(&self) -> InputBounds {
         self.bounds
     }
-    fn plan(&mut self, request: &PlanRequest<'_>) -> Result<Plan, DynError> {
+    fn plan(&mut self, _request: &PlanRequest<'_>) -> Result<Plan, DynError> {
         self.calls += 1;
         if self.calls > self.successes {
             return Err("solver exploded".into());
@@ -711,10 +860,6 @@ impl Planner for FlakyPlanner {
             status: PlanStatus::Solved,
             iterations: 7,
             solve_time: std::time::Duration::from_micros(1),
-        })
-        .map(|plan| {
-            let _ = request;
-            plan
         })
     }
 }
@@ -782,16 +927,18 @@ fn controller_falls_back_and_keeps_inputs_inside_bounds() {
     };
     let output = controller.control(&context);
     assert!(bounds.contains(output.command, 1e-12));
-    assert!(PeriodicMpc::new(
-        FlakyPlanner {
-            successes: 0,
-            calls: 0,
-            bounds
-        },
-        21,
-        0
-    )
-    .is_err());
+    assert!(
+        PeriodicMpc::new(
+            FlakyPlanner {
+                successes: 0,
+                calls: 0,
+                bounds
+            },
+            21,
+            0
+        )
+        .is_err()
+    );
 }
 
 #[test]
@@ -813,15 +960,30 @@ fn periodic_mpc_passes_the_disturbance_to_the_planner() {
         previous_command: Command::new(5.0, 0.0),
     });
     let with = direct
-        .solve(&request(&outputs, &reference, 10, Command::new(5.0, 0.0), Some(&d)))
+        .solve(&request(
+            &outputs,
+            &reference,
+            10,
+            Command::new(5.0, 0.0),
+            Some(&d),
+        ))
         .expect("plan");
     let without = direct
-        .solve(&request(&outputs, &reference, 10, Command::new(5.0, 0.0), None))
+        .solve(&request(
+            &outputs,
+            &reference,
+            10,
+            Command::new(5.0, 0.0),
+            None,
+        ))
         .expect("plan");
     assert_eq!(output.command, with.commands[0]);
     assert!((with.commands[0].delta - without.commands[0].delta).abs() > 1e-4);
     assert_eq!(controller.name(), "mpc");
-    assert_eq!(output.solve.expect("solve").reason, tracking_core::SolveReason::Initial);
+    assert_eq!(
+        output.solve.expect("solve").reason,
+        tracking_core::SolveReason::Initial
+    );
 }
 
 #[test]

@@ -15,8 +15,16 @@ fn bench_update(c: &mut Criterion) {
         ..RbfObserverConfig::default()
     };
     for (name, config, xi) in [
-        ("update_and_estimate_10_neurons", RbfObserverConfig::default(), vec![0.1, -0.2]),
-        ("update_and_estimate_82_neurons", stacked, vec![0.1, -0.2, 0.4, 0.3]),
+        (
+            "update_and_estimate_10_neurons",
+            RbfObserverConfig::default(),
+            vec![0.1, -0.2],
+        ),
+        (
+            "update_and_estimate_82_neurons",
+            stacked,
+            vec![0.1, -0.2, 0.4, 0.3],
+        ),
     ] {
         let mut observer = RbfObserver::new(config).expect("valid config");
         let residual = [0.03, -0.02, 0.005];

@@ -9,7 +9,7 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rbf_observer::{
     Compensated, Compensation, CompensationConfig, ObserverError, RbfObserver, RbfObserverConfig,
-    UpdateLaw, observer_accuracy, one_step_residual,
+    UpdateLaw, input_correction, observer_accuracy, one_step_residual,
 };
 use std::sync::Arc;
 use tracking_core::{
@@ -29,6 +29,7 @@ struct HandModel {
     a: Mat<f64>,
     b: Mat<f64>,
     c: Mat<f64>,
+    bilinear: Vec<Mat<f64>>,
     local_frame: bool,
 }
 
@@ -43,6 +44,7 @@ impl HandModel {
             a: Mat::identity(4, 4),
             b,
             c: Mat::from_fn(3, 4, |i, j| if i == j { 1.0 } else { 0.0 }),
+            bilinear: Vec::new(),
             local_frame: false,
         }
     }
@@ -62,6 +64,19 @@ impl HandModel {
 
     fn with_b(b: Mat<f64>) -> Self {
         Self { b, ..Self::world() }
+    }
+
+    /// The world model with the steering's effect on yaw moved from `B` into the bilinear
+    /// term: `N_2 z` has `dt z_4 = dt` in the yaw row, so `B + [N_1 z, N_2 z]` equals the
+    /// world model's `B`.
+    fn bilinear_world() -> Self {
+        let b = Mat::from_fn(4, 2, |i, j| if (i, j) == (0, 0) { DT } else { 0.0 });
+        let n_2 = Mat::from_fn(4, 4, |i, j| if (i, j) == (2, 3) { DT } else { 0.0 });
+        Self {
+            b,
+            bilinear: vec![Mat::zeros(4, 4), n_2],
+            ..Self::world()
+        }
     }
 }
 
@@ -92,6 +107,9 @@ impl LiftedModel for HandModel {
     }
     fn c(&self) -> MatRef<'_, f64> {
         self.c.as_ref()
+    }
+    fn bilinear(&self) -> &[Mat<f64>] {
+        &self.bilinear
     }
     fn input_transform(&self) -> InputTransform {
         if self.local_frame {
@@ -145,6 +163,26 @@ fn residual_is_zero_when_the_model_is_exact_world_frame() {
     assert_abs_diff_eq!(residual[0], 0.01, epsilon = 1e-14);
     assert_abs_diff_eq!(residual[1], -0.02, epsilon = 1e-14);
     assert_abs_diff_eq!(residual[2], 0.003, epsilon = 1e-14);
+}
+
+#[test]
+fn bilinear_terms_enter_the_residual_and_the_correction() {
+    let model = HandModel::bilinear_world();
+    let outputs = vec![vec![1.0, 2.0, 0.3]];
+    let command = Command::new(5.0, 0.2);
+    let exact = Pose::new(1.0 + DT * 5.0, 2.0, 0.3 + DT * 0.2);
+    let residual = one_step_residual(&model, window_of(&outputs), command, exact).unwrap();
+    for r in residual {
+        assert_abs_diff_eq!(r, 0.0, epsilon = 1e-14);
+    }
+    let config = CompensationConfig {
+        damping: 0.0,
+        ..CompensationConfig::default()
+    };
+    let correction =
+        input_correction(&model, window_of(&outputs), &[0.01, 0.0, 0.002], &config).unwrap();
+    assert_abs_diff_eq!(correction[0], 0.1, epsilon = 1e-12);
+    assert_abs_diff_eq!(correction[1], 0.02, epsilon = 1e-12);
 }
 
 #[test]

@@ -171,7 +171,9 @@ struct Columns {
 
 fn parse_header(header: &csv::StringRecord) -> Result<Columns, DatasetCsvError> {
     if header.iter().all(|field| field.trim().is_empty()) {
-        return Err(DatasetCsvError::Empty { reason: "no header" });
+        return Err(DatasetCsvError::Empty {
+            reason: "no header",
+        });
     }
     let mut seen = HashSet::new();
     let mut index = [usize::MAX; 7];
@@ -272,7 +274,10 @@ pub fn read_dataset_from(reader: impl Read) -> Result<Dataset, DatasetCsvError> 
         let line = record.position().map_or(0, csv::Position::line);
         let run_text = record.get(columns.index[0]).unwrap_or("").trim();
         if run_text.is_empty() {
-            return Err(DatasetCsvError::MissingValue { line, column: "run" });
+            return Err(DatasetCsvError::MissingValue {
+                line,
+                column: "run",
+            });
         }
         let run: u64 = run_text
             .parse()

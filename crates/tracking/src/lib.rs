@@ -10,7 +10,17 @@ pub use rbf_observer;
 pub use tracking_core as core;
 pub use vehicle_sim;
 
+pub mod compose;
 pub mod dataset_csv;
+mod error;
+pub mod figures;
+pub mod fixtures;
 pub mod metrics;
-pub mod runner;
+pub mod output;
 pub mod plot;
+pub mod runner;
+pub mod scenario;
+
+pub use compose::{ControllerKind, build_controller, run_scenario};
+pub use error::TrackingError;
+pub use scenario::Scenario;

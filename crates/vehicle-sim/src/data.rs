@@ -123,7 +123,8 @@ pub fn generate_run(config: &DataConfig, index: usize) -> Result<Run, VehicleErr
         },
         ..PlantConfig::default()
     })?;
-    let uniform = |rng: &mut ChaCha8Rng, low: f64, high: f64| low + (high - low) * rng.random::<f64>();
+    let uniform =
+        |rng: &mut ChaCha8Rng, low: f64, high: f64| low + (high - low) * rng.random::<f64>();
     let hold_samples = |rng: &mut ChaCha8Rng, low: f64, high: f64| {
         ((uniform(rng, low, high) / config.dt).round() as usize).max(1)
     };

@@ -149,7 +149,9 @@ impl DisturbanceConfig {
     /// # Errors
     /// [`VehicleError::InvalidParameter`] naming the first bad parameter.
     pub fn validate(&self) -> Result<(), VehicleError> {
-        self.terms.iter().try_for_each(|term| term.signal.validate())
+        self.terms
+            .iter()
+            .try_for_each(|term| term.signal.validate())
     }
 
     /// True when there are no terms.
@@ -398,7 +400,10 @@ mod tests {
     fn terms_sum_per_channel() {
         let config = DisturbanceConfig {
             terms: vec![
-                term(DisturbanceChannel::VelocityY, Signal::Constant { value: 0.1 }),
+                term(
+                    DisturbanceChannel::VelocityY,
+                    Signal::Constant { value: 0.1 },
+                ),
                 term(
                     DisturbanceChannel::VelocityY,
                     Signal::Step {
@@ -439,7 +444,9 @@ mod tests {
         let mut b = Disturbance::new(config).unwrap();
         a.prepare(400.0);
         b.prepare(400.0);
-        let samples: Vec<f64> = (0..40_000).map(|k| a.value(k as f64 * 0.01).velocity_x).collect();
+        let samples: Vec<f64> = (0..40_000)
+            .map(|k| a.value(k as f64 * 0.01).velocity_x)
+            .collect();
         assert_eq!(a.value(12.345), b.value(12.345));
         let mean = samples.iter().sum::<f64>() / samples.len() as f64;
         let var = samples.iter().map(|s| (s - mean).powi(2)).sum::<f64>() / samples.len() as f64;

@@ -3,6 +3,21 @@
 //! trajectories, the local-linearization baseline of Table 1, and training-data generation.
 //!
 //! The crate depends on `tracking-core` only and never touches files.
+//!
+//! ```
+//! use tracking_core::{Command, Plant, Pose};
+//! use vehicle_sim::{PlantConfig, Preset, ReferenceConfig, VehiclePlant};
+//!
+//! // The paper's reproduction plant, moving at 5 m/s along +x, steered towards y = 5.
+//! let mut plant = VehiclePlant::new(PlantConfig { preset: Preset::Car, ..PlantConfig::default() })?;
+//! plant.reset(Pose::default(), 5.0);
+//! let step = plant.step(Command::new(5.0, 0.1), 0.1)?;
+//! assert!(step.true_pose.x > 0.49 && step.true_pose.yaw > 0.0);
+//!
+//! let line = ReferenceConfig::default().build(Preset::Car.wheelbase())?;
+//! assert_eq!(line.sample(2.0).pose, Pose::new(10.0, 5.0, 0.0));
+//! # Ok::<(), Box<dyn std::error::Error + Send + Sync>>(())
+//! ```
 
 mod data;
 mod disturbance;
@@ -24,12 +39,13 @@ pub use error::VehicleError;
 pub use integrate::{integrate, rk4_step};
 pub use linearization::{FixedPointLinearization, LocalLinearization};
 pub use models::{
-    BodyForces, GRAVITY, KinematicBicycle, KinematicSingleTrack, ModelKind, ST_KINEMATIC_SPEED, SingleTrack,
+    BodyForces, GRAVITY, KinematicBicycle, KinematicSingleTrack, ModelKind, ST_KINEMATIC_SPEED,
+    SingleTrack,
 };
 pub use parameters::{LongitudinalLimits, SteeringLimits, VehicleParameters};
 pub use plant::{PlantConfig, VehiclePlant};
 pub use reference::{Reference, ReferenceConfig, TurnDirection, double_shift_y};
 pub use vehicle::{
-    ActuatorLags, ActuatorLayer, DataRanges, MAX_INTERNAL_STEP, MIN_INTERNAL_STEP, Preset,
-    Profile, STIFF_STEP_PER_SPEED, State, Vehicle, VehicleDynamics, pose_of,
+    ActuatorLags, ActuatorLayer, DataRanges, MAX_INTERNAL_STEP, MIN_INTERNAL_STEP, Preset, Profile,
+    STIFF_STEP_PER_SPEED, State, Vehicle, VehicleDynamics, pose_of,
 };

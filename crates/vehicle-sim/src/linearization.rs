@@ -5,9 +5,7 @@
 use crate::error::{VehicleError, positive};
 use crate::models::KinematicBicycle;
 use faer::{Mat, MatRef};
-use tracking_core::{
-    Command, DynError, InputTransform, Lifted, LiftedModel, Model, Pose, Window,
-};
+use tracking_core::{Command, DynError, InputTransform, Lifted, LiftedModel, Model, Pose, Window};
 
 fn boxed(error: VehicleError) -> DynError {
     Box::new(error)
@@ -273,7 +271,9 @@ mod tests {
             }
         }
         // The first step from the linearization point is the Euler step of the true model.
-        let f = KinematicBicycle::new(2.6).unwrap().derivative(pose, command);
+        let f = KinematicBicycle::new(2.6)
+            .unwrap()
+            .derivative(pose, command);
         for i in 0..3 {
             assert!((a[0][i] - (pose.to_array()[i] + 0.1 * f[i])).abs() < 1e-12);
         }

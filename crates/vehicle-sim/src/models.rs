@@ -129,7 +129,12 @@ impl SingleTrack {
     /// `f(x, u)` of the ST model with extra body forces: a lateral force `F` adds `F / (m v)`
     /// to the slip-angle rate and a yaw moment `M` adds `M / I_z` to the yaw acceleration. In
     /// the kinematic branch (no tyre forces) both are ignored.
-    pub fn derivative_with_forces(&self, x: &[f64; 7], u: [f64; 2], forces: BodyForces) -> [f64; 7] {
+    pub fn derivative_with_forces(
+        &self,
+        x: &[f64; 7],
+        u: [f64; 2],
+        forces: BodyForces,
+    ) -> [f64; 7] {
         let p = &self.parameters;
         let steering_rate = p.constrain_steering_rate(x[2], u[0]);
         let acceleration = p.constrain_acceleration(x[3], u[1]);
@@ -145,8 +150,7 @@ impl SingleTrack {
             let d_beta = lr * steering_rate
                 / (lwb * cos_delta * cos_delta * (1.0 + (delta.tan() * lr / lwb).powi(2)));
             let dd_psi = 1.0 / lwb
-                * (acceleration * beta.cos() * delta.tan()
-                    - v * beta.sin() * d_beta * delta.tan()
+                * (acceleration * beta.cos() * delta.tan() - v * beta.sin() * d_beta * delta.tan()
                     + v * beta.cos() * steering_rate / (cos_delta * cos_delta));
             return [
                 v * (slip + yaw).cos(),
@@ -263,7 +267,10 @@ mod tests {
     fn bad_wheelbase_is_an_error() {
         assert!(matches!(
             KinematicBicycle::new(-1.0),
-            Err(VehicleError::InvalidParameter { name: "wheelbase", .. })
+            Err(VehicleError::InvalidParameter {
+                name: "wheelbase",
+                ..
+            })
         ));
     }
 }

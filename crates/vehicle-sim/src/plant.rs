@@ -168,7 +168,8 @@ impl Plant for VehiclePlant {
     }
 
     fn step(&mut self, command: Command, duration: f64) -> Result<PlantStep, DynError> {
-        self.advance(command, duration).map_err(|e| Box::new(e) as DynError)
+        self.advance(command, duration)
+            .map_err(|e| Box::new(e) as DynError)
     }
 }
 

@@ -283,9 +283,8 @@ impl Spline {
         for c in 0..2 {
             let (y0, y1) = (self.points[segment][c], self.points[segment + 1][c]);
             let (m0, m1) = (self.moments[segment][c], self.moments[segment + 1][c]);
-            point.p[c] = a * y0
-                + b * y1
-                + ((a * a * a - a) * m0 + (b * b * b - b) * m1) * h * h / 6.0;
+            point.p[c] =
+                a * y0 + b * y1 + ((a * a * a - a) * m0 + (b * b * b - b) * m1) * h * h / 6.0;
             point.d1[c] = (y1 - y0) / h - (3.0 * a * a - 1.0) / 6.0 * h * m0
                 + (3.0 * b * b - 1.0) / 6.0 * h * m1;
             point.d2[c] = a * m0 + b * m1;
@@ -483,11 +482,18 @@ impl Reference {
                 sign,
             } => {
                 let (sin0, cos0) = start.yaw.sin_cos();
-                let center = (start.x - sign * radius * sin0, start.y + sign * radius * cos0);
+                let center = (
+                    start.x - sign * radius * sin0,
+                    start.y + sign * radius * cos0,
+                );
                 let yaw = start.yaw + sign * s / radius;
                 let (sin, cos) = yaw.sin_cos();
                 (
-                    Pose::new(center.0 + sign * radius * sin, center.1 - sign * radius * cos, yaw),
+                    Pose::new(
+                        center.0 + sign * radius * sin,
+                        center.1 - sign * radius * cos,
+                        yaw,
+                    ),
                     sign / radius,
                 )
             }
@@ -519,7 +525,9 @@ impl Reference {
 
     /// `count` samples at `t0, t0 + dt, ...`.
     pub fn samples(&self, t0: f64, dt: f64, count: usize) -> Vec<ReferenceSample> {
-        (0..count).map(|k| self.sample(t0 + k as f64 * dt)).collect()
+        (0..count)
+            .map(|k| self.sample(t0 + k as f64 * dt))
+            .collect()
     }
 }
 
@@ -583,6 +591,9 @@ mod tests {
             points: vec![[0.0, 0.0]],
             speed: 1.0,
         };
-        assert!(matches!(single.build(1.0), Err(VehicleError::InvalidPath { .. })));
+        assert!(matches!(
+            single.build(1.0),
+            Err(VehicleError::InvalidPath { .. })
+        ));
     }
 }

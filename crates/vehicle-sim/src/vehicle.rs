@@ -495,7 +495,13 @@ mod tests {
         assert_eq!(vehicle.steering(), 0.0);
         // Holding the same speed straight ahead keeps the car on its line at 5 m/s.
         let end = vehicle
-            .simulate(&vehicle.full_state(), Command::new(5.0, 0.0), 0.0, 1.0, None)
+            .simulate(
+                &vehicle.full_state(),
+                Command::new(5.0, 0.0),
+                0.0,
+                1.0,
+                None,
+            )
             .unwrap();
         let pose = pose_of(vehicle.dynamics(), &end);
         assert!((pose.x - (1.0 + 5.0 * 0.3f64.cos())).abs() < 1e-9);

@@ -114,7 +114,10 @@ impl Model for MatrixModel {
             .into_iter()
             .map(|y| {
                 let pose = Pose::new(y[0], y[1], y[2]);
-                lifted.frame.map_or(pose, |origin| pose.from_frame(origin)).to_vec()
+                lifted
+                    .frame
+                    .map_or(pose, |origin| pose.from_frame(origin))
+                    .to_vec()
             })
             .collect())
     }
@@ -149,7 +152,14 @@ impl LiftedModel for MatrixModel {
                 frame: Some(pose),
             },
             Lifting::PoseAndTrig => Lifted {
-                z: vec![pose.x, pose.y, pose.yaw, pose.yaw.sin(), pose.yaw.cos(), 1.0],
+                z: vec![
+                    pose.x,
+                    pose.y,
+                    pose.yaw,
+                    pose.yaw.sin(),
+                    pose.yaw.cos(),
+                    1.0,
+                ],
                 frame: None,
             },
         })

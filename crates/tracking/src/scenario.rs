@@ -1,0 +1,370 @@
+//! Scenario files (TOML): plant, reference, run settings, controller and observer parameters.
+//!
+//! A scenario names everything a closed-loop run needs except the model, which comes from a
+//! model file or from training. The controller and observer sections use the paper's names
+//! (Q, R, P, lambda, N0, sigma, N_min, L_f, epsilon_bar, RBF centres and widths) and are mapped
+//! onto the configuration types of `mpc-qp`, `event-trigger` and `rbf-observer`.
+
+use crate::error::TrackingError;
+use event_trigger::{ApetConfig, DeviationMeasure, HorizonPolicy, TriggerThreshold};
+use mpc_qp::{MpcConfig, Weight};
+use rbf_observer::{
+    Compensation, CompensationConfig, FeatureMap, RbfCentres, RbfObserverConfig, RbfWidths,
+    UpdateLaw,
+};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use tracking_core::{Command, InputBounds, Pose};
+use vehicle_sim::{PlantConfig, ReferenceConfig};
+
+/// A closed-loop scenario.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Short name, used in file names and reports (`line`, `double_shift`, ...).
+    pub name: String,
+    /// One sentence for people.
+    #[serde(default)]
+    pub description: String,
+    /// Plant preset, disturbance and measurement noise.
+    #[serde(default)]
+    pub plant: PlantConfig,
+    /// Reference path and speed.
+    #[serde(default)]
+    pub reference: ReferenceConfig,
+    /// Duration, sample time and initial condition.
+    #[serde(default)]
+    pub run: RunSpec,
+    /// Controller parameters.
+    #[serde(default)]
+    pub controller: ControllerSpec,
+    /// Observer parameters.
+    #[serde(default)]
+    pub observer: ObserverSpec,
+}
+
+/// Duration, sample time and initial condition of a run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunSpec {
+    /// Duration, s (the paper: 30).
+    pub duration: f64,
+    /// Control sample time, s (the paper: 0.1).
+    pub control_dt: f64,
+    /// Initial pose `(x, y, yaw)` (the paper: the origin).
+    pub initial_pose: [f64; 3],
+    /// Initial speed, m/s; the reference speed when absent.
+    pub initial_speed: Option<f64>,
+}
+
+impl Default for RunSpec {
+    fn default() -> Self {
+        Self {
+            duration: 30.0,
+            control_dt: 0.1,
+            initial_pose: [0.0; 3],
+            initial_speed: None,
+        }
+    }
+}
+
+/// Controller parameters, named as in the paper.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerSpec {
+    /// Diagonal of Q on `(x, y, yaw)` errors (eq. 33).
+    pub q: Vec<f64>,
+    /// Diagonal of R on model-input errors.
+    pub r: Vec<f64>,
+    /// Diagonal of P, the terminal weight and the terminal set's shape.
+    pub p: Vec<f64>,
+    /// Terminal radius lambda of `||y_e(N)||_P^2 <= lambda^2` (eq. 36).
+    pub lambda: f64,
+    /// Initial (and periodic) horizon N0.
+    pub n0: usize,
+    /// Minimum gap sigma between solves (Remark 1).
+    pub sigma: usize,
+    /// Horizon floor N_min.
+    pub n_min: usize,
+    /// Lipschitz constant L_f of the trigger threshold (eq. 37).
+    pub lipschitz: f64,
+    /// epsilon_bar of the trigger threshold (eq. 37).
+    pub epsilon_bar: f64,
+    /// Distance between the measured pose and the stored prediction.
+    pub deviation: DeviationMeasure,
+    /// Largest speed-command change per control step, m/s (`None`: no bound).
+    pub speed_rate: Option<f64>,
+    /// Largest steering-command change per control step, rad (`None`: no bound).
+    pub steering_rate: Option<f64>,
+    /// Optional weight on the change of the model input between steps (diagonal).
+    pub rate_weight: Option<Vec<f64>>,
+    /// How the disturbance estimate is compensated (for `rbf-*` controllers).
+    pub compensation: Compensation,
+    /// Damping of the pseudo-inverse `(C B)^+` of the input-side compensation.
+    pub compensation_damping: f64,
+}
+
+impl Default for ControllerSpec {
+    /// The paper's weights and horizons (Q, R, P, lambda, N0) with this project's trigger
+    /// defaults, chosen by a sweep of the nominal line and double-shift runs on the `car`
+    /// preset (sigma 1 to 4, epsilon_bar 2e-5 to 5e-4, floor 10 to 20; see the event-trigger
+    /// crate's README): the path-frame deviation, sigma = 2, floor 15, L_f = 1,
+    /// epsilon_bar = 2e-5 (a 0.04 mm per-step bound, so 0.1 mm after 5 steps), and command
+    /// rate bounds of 0.5 m/s and 0.03 rad per control step.
+    fn default() -> Self {
+        let apet = ApetConfig::default();
+        Self {
+            q: vec![1.0, 1.0, 0.5],
+            r: vec![0.4, 0.4],
+            p: vec![0.5, 0.5, 0.5],
+            lambda: 0.05,
+            n0: 20,
+            sigma: 2,
+            n_min: 15,
+            lipschitz: apet.threshold.lipschitz,
+            epsilon_bar: 2e-5,
+            deviation: apet.deviation,
+            speed_rate: Some(0.5),
+            steering_rate: Some(0.03),
+            rate_weight: None,
+            compensation: Compensation::default(),
+            compensation_damping: CompensationConfig::default().damping,
+        }
+    }
+}
+
+impl ControllerSpec {
+    /// The paper's literal event-trigger settings (the Euclidean deviation, sigma = 4, floor
+    /// 5), everything else as `self`.
+    pub fn paper_literal(&self) -> Self {
+        let paper = ApetConfig::paper();
+        Self {
+            sigma: paper.min_gap,
+            n_min: paper.horizon.floor,
+            deviation: paper.deviation,
+            ..self.clone()
+        }
+    }
+
+    /// The MPC configuration for a plant with command bounds `bounds` driven around
+    /// `nominal` (the reference speed, straight ahead).
+    pub fn mpc_config(&self, bounds: InputBounds, nominal: Command) -> MpcConfig {
+        MpcConfig {
+            output_weight: Weight::Diagonal(self.q.clone()),
+            input_weight: Weight::Diagonal(self.r.clone()),
+            terminal_weight: Weight::Diagonal(self.p.clone()),
+            terminal_radius: Some(self.lambda),
+            rate_weight: self.rate_weight.clone().map(Weight::Diagonal),
+            max_horizon: self.n0,
+            bounds: InputBounds {
+                dv_max: self.speed_rate,
+                ddelta_max: self.steering_rate,
+                ..bounds
+            },
+            nominal_command: nominal,
+            ..MpcConfig::default()
+        }
+    }
+
+    /// The event-trigger configuration.
+    ///
+    /// # Errors
+    /// [`TrackingError::Scenario`] when P does not have three entries.
+    pub fn apet_config(&self) -> Result<ApetConfig, TrackingError> {
+        let terminal_weight: [f64; 3] =
+            self.p.as_slice().try_into().map_err(|_| TrackingError::Scenario {
+                reason: format!("controller.p must have 3 entries, got {}", self.p.len()),
+            })?;
+        Ok(ApetConfig {
+            threshold: TriggerThreshold {
+                lipschitz: self.lipschitz,
+                epsilon_bar: self.epsilon_bar,
+            },
+            deviation: self.deviation,
+            min_gap: self.sigma,
+            horizon: HorizonPolicy {
+                initial: self.n0,
+                floor: self.n_min,
+                terminal_weight,
+                terminal_radius: self.lambda,
+                ..HorizonPolicy::default()
+            },
+        })
+    }
+
+    /// The compensation configuration.
+    pub fn compensation_config(&self) -> CompensationConfig {
+        CompensationConfig {
+            mode: self.compensation,
+            damping: self.compensation_damping,
+            ..CompensationConfig::default()
+        }
+    }
+}
+
+/// Observer parameters, named as in the paper.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ObserverSpec {
+    /// What the network sees.
+    pub features: FeatureMap,
+    /// Centre coordinates along every input dimension (the paper: `[-0.5, 0, 0.5]`).
+    pub centres: Vec<f64>,
+    /// Shared Gaussian width (the paper: 0.2).
+    pub width: f64,
+    /// Whether a constant neuron is appended.
+    pub bias: bool,
+    /// Weight bound M_w of Assumption 2.
+    pub weight_bound: f64,
+    /// Weight update law.
+    pub update: UpdateLaw,
+}
+
+impl Default for ObserverSpec {
+    fn default() -> Self {
+        let config = RbfObserverConfig::default();
+        Self {
+            features: config.feature_map,
+            centres: vec![-0.5, 0.0, 0.5],
+            width: 0.2,
+            bias: config.bias,
+            weight_bound: config.weight_bound,
+            update: config.update,
+        }
+    }
+}
+
+impl ObserverSpec {
+    /// The observer configuration.
+    pub fn observer_config(&self) -> RbfObserverConfig {
+        RbfObserverConfig {
+            feature_map: self.features.clone(),
+            centres: RbfCentres::UniformGrid(self.centres.clone()),
+            widths: RbfWidths::Shared(self.width),
+            bias: self.bias,
+            update: self.update,
+            weight_bound: self.weight_bound,
+            ..RbfObserverConfig::default()
+        }
+    }
+}
+
+impl Scenario {
+    /// Parses a scenario from TOML text.
+    ///
+    /// # Errors
+    /// [`TrackingError::Scenario`] naming the problem (unknown keys included).
+    pub fn from_toml(text: &str) -> Result<Self, TrackingError> {
+        let scenario: Self = toml::from_str(text).map_err(|error| TrackingError::Scenario {
+            reason: error.to_string().trim().replace('\n', " "),
+        })?;
+        scenario.validate()?;
+        Ok(scenario)
+    }
+
+    /// Reads and parses a scenario file.
+    ///
+    /// # Errors
+    /// [`TrackingError::Io`] when the file cannot be read; as [`Scenario::from_toml`].
+    pub fn from_file(path: &Path) -> Result<Self, TrackingError> {
+        let text = std::fs::read_to_string(path).map_err(|source| TrackingError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        Self::from_toml(&text).map_err(|error| match error {
+            TrackingError::Scenario { reason } => TrackingError::Scenario {
+                reason: format!("{}: {reason}", path.display()),
+            },
+            other => other,
+        })
+    }
+
+    /// The scenario as TOML text.
+    ///
+    /// # Errors
+    /// [`TrackingError::Scenario`] if serialisation fails.
+    pub fn to_toml(&self) -> Result<String, TrackingError> {
+        toml::to_string_pretty(self).map_err(|error| TrackingError::Scenario {
+            reason: error.to_string(),
+        })
+    }
+
+    /// Checks the run settings, the plant and the reference.
+    ///
+    /// # Errors
+    /// [`TrackingError::Scenario`] or the wrapped error of the crate that rejected a part.
+    pub fn validate(&self) -> Result<(), TrackingError> {
+        let run = &self.run;
+        if !(run.duration.is_finite() && run.duration > 0.0) {
+            return Err(TrackingError::Scenario {
+                reason: format!("run.duration must be positive, got {}", run.duration),
+            });
+        }
+        if !(run.control_dt.is_finite() && run.control_dt > 0.0 && run.control_dt <= run.duration)
+        {
+            return Err(TrackingError::Scenario {
+                reason: format!(
+                    "run.control_dt must lie in (0, duration], got {}",
+                    run.control_dt
+                ),
+            });
+        }
+        if run.initial_pose.iter().any(|v| !v.is_finite()) {
+            return Err(TrackingError::Scenario {
+                reason: "run.initial_pose must be finite".to_owned(),
+            });
+        }
+        if let Some(speed) = run.initial_speed {
+            if !(speed.is_finite() && speed >= 0.0) {
+                return Err(TrackingError::Scenario {
+                    reason: format!("run.initial_speed must be non-negative, got {speed}"),
+                });
+            }
+        }
+        if self.controller.n0 == 0 || self.controller.n_min == 0 {
+            return Err(TrackingError::Scenario {
+                reason: "controller.n0 and controller.n_min must be positive".to_owned(),
+            });
+        }
+        self.plant.validate()?;
+        self.reference.build(self.plant.preset.wheelbase())?;
+        self.controller.apet_config()?.validate()?;
+        self.observer.observer_config().validate()?;
+        Ok(())
+    }
+
+    /// Number of control steps: `duration / control_dt + 1` (301 for 30 s at 0.1 s).
+    pub fn steps(&self) -> usize {
+        (self.run.duration / self.run.control_dt).round() as usize + 1
+    }
+
+    /// The initial pose.
+    pub fn initial_pose(&self) -> Pose {
+        let [x, y, yaw] = self.run.initial_pose;
+        Pose::new(x, y, yaw)
+    }
+
+    /// The initial speed (the reference speed when not given).
+    pub fn initial_speed(&self) -> f64 {
+        self.run
+            .initial_speed
+            .unwrap_or_else(|| reference_speed(&self.reference))
+    }
+
+    /// The same scenario with its disturbance removed.
+    pub fn without_disturbance(&self) -> Self {
+        let mut nominal = self.clone();
+        nominal.plant.disturbance.terms.clear();
+        nominal
+    }
+}
+
+/// The speed of a reference configuration.
+pub fn reference_speed(reference: &ReferenceConfig) -> f64 {
+    match reference {
+        ReferenceConfig::Line { speed, .. }
+        | ReferenceConfig::DoubleShift { speed, .. }
+        | ReferenceConfig::Circle { speed, .. }
+        | ReferenceConfig::Path { speed, .. } => *speed,
+    }
+}

@@ -1,0 +1,508 @@
+//! Integration tests of `vehicle-sim` against published vectors (CommonRoad 2020a derivatives,
+//! the closed-form kinematic circle, the double shift of eq. (53)) and closed forms.
+
+use serde_json::Value;
+use tracking_core::{Command, Model, Plant, Pose, Window};
+use vehicle_sim::{
+    DataConfig, DisturbanceChannel, DisturbanceConfig, DisturbanceTerm, FixedPointLinearization,
+    KinematicBicycle, KinematicSingleTrack, MeasurementNoise, ModelKind, PlantConfig, Preset,
+    Profile, ReferenceConfig, Signal, SingleTrack, VehicleError, VehicleParameters, VehiclePlant,
+    double_shift_y, generate,
+};
+
+fn commonroad() -> Value {
+    serde_json::from_str(include_str!("../../../fixtures/vectors/commonroad.json")).unwrap()
+}
+
+fn references() -> Value {
+    serde_json::from_str(include_str!("../../../fixtures/vectors/references.json")).unwrap()
+}
+
+fn numbers(value: &Value) -> Vec<f64> {
+    value
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect()
+}
+
+#[test]
+fn parameter_sets_match_the_vectors() {
+    let vectors = commonroad();
+    for name in VehicleParameters::NAMES {
+        let p = VehicleParameters::by_name(name).unwrap();
+        let v = &vectors["vehicles"][name];
+        let close = |a: f64, b: &Value| (a - b.as_f64().unwrap()).abs() < 1e-12;
+        assert!(close(p.wheelbase(), &v["wheelbase"]), "{name}");
+        assert!(close(p.mass, &v["mass"]) && close(p.inertia_z, &v["I_z"]));
+        assert!(close(p.cog_height, &v["h_s"]) && close(p.friction, &v["mu"]));
+        assert!(close(p.cornering_stiffness_front, &v["C_Sf"]));
+        assert!(close(p.steering.max, &v["steering"]["max"]));
+        assert!(close(
+            p.longitudinal.v_switch,
+            &v["longitudinal"]["v_switch"]
+        ));
+    }
+    assert!(matches!(
+        VehicleParameters::by_name("tesla"),
+        Err(VehicleError::UnknownVehicle { .. })
+    ));
+}
+
+#[test]
+fn ks_and_st_derivatives_match_commonroad_to_1e_12() {
+    let vectors = commonroad();
+    let derivatives = &vectors["derivatives"];
+    let input = numbers(&derivatives["input"]);
+    let u = [input[0], input[1]];
+    let parameters = VehicleParameters::bmw_320i();
+
+    let x = numbers(&derivatives["ks"]["x"]);
+    let expected = numbers(&derivatives["ks"]["f"]);
+    let f = KinematicSingleTrack { parameters }.derivative(&[x[0], x[1], x[2], x[3], x[4]], u);
+    for (got, want) in f.iter().zip(&expected) {
+        assert!((got - want).abs() < 1e-12, "ks {got} vs {want}");
+    }
+
+    let x = numbers(&derivatives["st"]["x"]);
+    let expected = numbers(&derivatives["st"]["f"]);
+    let state: [f64; 7] = x.try_into().unwrap();
+    let f = SingleTrack { parameters }.derivative(&state, u);
+    for (got, want) in f.iter().zip(&expected) {
+        assert!((got - want).abs() < 1e-12, "st {got} vs {want}");
+    }
+}
+
+#[test]
+fn st_low_speed_branch_follows_the_document() {
+    // Below 0.1 m/s: d beta = l_r u_1 / (l_wb cos^2(delta) (1 + (tan(delta) l_r / l_wb)^2)),
+    // checked against a hand evaluation of the document's formula.
+    let p = VehicleParameters::bmw_320i();
+    let (delta, rate) = (0.3f64, 0.2);
+    let state = [0.0, 0.0, delta, 0.05, 0.0, 0.0, 0.0];
+    let f = SingleTrack { parameters: p }.derivative(&state, [rate, 0.0]);
+    let lwb = p.lf + p.lr;
+    let ratio = delta.tan() * p.lr / lwb;
+    let expected = p.lr * rate / (lwb * delta.cos().powi(2) * (1.0 + ratio * ratio));
+    assert!((f[6] - expected).abs() < 1e-15);
+    // The package's typo would square tan(delta) inside the bracket: a different value.
+    let typo = p.lr * rate
+        / (lwb * delta.cos().powi(2) * (1.0 + (delta.tan().powi(2) * p.lr / lwb).powi(2)));
+    assert!((f[6] - typo).abs() > 1e-4);
+}
+
+#[test]
+fn kinematic_circle_matches_closed_form_at_dt_0_02() {
+    let vectors = references();
+    let circle = &vectors["kinematic_circle"];
+    let bicycle = KinematicBicycle::new(circle["wheelbase"].as_f64().unwrap()).unwrap();
+    let command = Command::new(
+        circle["v"].as_f64().unwrap(),
+        circle["delta"].as_f64().unwrap(),
+    );
+    let exact = numbers(&circle["exact_final_state"]);
+    let mut pose = Pose::default();
+    for _ in 0..100 {
+        pose = bicycle.step(pose, command, 0.02, 1);
+    }
+    for (got, want) in pose.to_array().iter().zip(&exact) {
+        assert!((got - want).abs() < 1e-9, "{got} vs {want}");
+    }
+    // The kinematic preset's plant integrates the same model (internal steps of 0.01 s).
+    let mut plant = VehiclePlant::new(PlantConfig {
+        preset: Preset::Kinematic,
+        ..PlantConfig::default()
+    })
+    .unwrap();
+    plant.reset(Pose::default(), 0.0);
+    let l = 2.6;
+    let step = plant.step(Command::new(5.0, 0.2), 2.0).unwrap();
+    let yaw = 5.0 * 0.2f64.tan() / l * 2.0;
+    let radius = l / 0.2f64.tan();
+    assert!((step.true_pose.x - radius * yaw.sin()).abs() < 1e-8);
+    assert!((step.true_pose.y - radius * (1.0 - yaw.cos())).abs() < 1e-8);
+}
+
+#[test]
+fn double_shift_matches_reference_points_to_1e_9() {
+    let vectors = references();
+    let points = vectors["double_lane_change"]["points"].as_array().unwrap();
+    let reference = ReferenceConfig::DoubleShift {
+        x_start: 0.0,
+        x_end: 200.0,
+        speed: 5.0,
+    }
+    .build(2.6)
+    .unwrap();
+    for point in points {
+        let p = numbers(point);
+        let (y, dy, ddy) = double_shift_y(p[0]);
+        assert!((y - p[1]).abs() < 1e-9, "Y at {}", p[0]);
+        assert!((dy.atan() - p[2]).abs() < 1e-9, "heading at {}", p[0]);
+        // The vector's curvature column agrees with the exact second derivative only to
+        // 4.9e-8 (checked against a 40-digit evaluation), hence the looser tolerance here.
+        let curvature = ddy / (1.0 + dy * dy).powf(1.5);
+        assert!((curvature - p[3]).abs() < 1e-7, "curvature at {}", p[0]);
+    }
+    // Along the arc-length-parametrised reference: the sample whose X is a reference point
+    // has that point's Y, heading and curvature (time found by bisection on X).
+    for point in points.iter().skip(1) {
+        let p = numbers(point);
+        let (mut low, mut high) = (0.0, 60.0);
+        for _ in 0..200 {
+            let mid = 0.5 * (low + high);
+            if reference.sample(mid).pose.x < p[0] {
+                low = mid;
+            } else {
+                high = mid;
+            }
+        }
+        let sample = reference.sample(0.5 * (low + high));
+        assert!((sample.pose.y - p[1]).abs() < 1e-9);
+        assert!((sample.pose.yaw - p[2]).abs() < 1e-9);
+        let (_, dy, ddy) = double_shift_y(sample.pose.x);
+        let exact = ddy / (1.0 + dy * dy).powf(1.5);
+        assert!((sample.curvature - exact).abs() < 1e-9);
+        assert!((sample.curvature - p[3]).abs() < 1e-7);
+        assert!((sample.command.delta - (2.6 * exact).atan()).abs() < 1e-9);
+    }
+    // Constant speed along the arc: consecutive samples 0.1 s apart are 0.5 m of arc apart;
+    // the chord is shorter than the arc by at most kappa_max^2 ds^3 / 24 = 3.9e-6 m.
+    let samples = reference.samples(0.0, 0.1, 300);
+    for pair in samples.windows(2) {
+        let chord = (pair[1].pose.x - pair[0].pose.x).hypot(pair[1].pose.y - pair[0].pose.y);
+        assert!(
+            (0.5 - 3.9e-6..=0.5 + 1e-12).contains(&chord),
+            "chord {chord}"
+        );
+    }
+}
+
+#[test]
+fn references_extrapolate_straight_with_continuous_yaw() {
+    let reference = ReferenceConfig::Path {
+        points: vec![[0.0, 0.0], [5.0, 5.0], [0.0, 10.0], [-5.0, 5.0], [0.0, 0.5]],
+        speed: 2.0,
+    }
+    .build(2.6)
+    .unwrap();
+    let length = reference.length();
+    let samples = reference.samples(0.0, 0.01, ((length / 2.0 + 5.0) / 0.01) as usize);
+    for pair in samples.windows(2) {
+        assert!(
+            (pair[1].pose.yaw - pair[0].pose.yaw).abs() < 0.05,
+            "yaw jump"
+        );
+    }
+    // The loop turns by more than pi: the unwrapped yaw keeps going.
+    let end = reference.sample(length / 2.0);
+    let beyond = reference.sample(length / 2.0 + 3.0);
+    assert!(end.pose.yaw > std::f64::consts::PI);
+    assert_eq!(beyond.curvature, 0.0);
+    assert!((beyond.pose.yaw - end.pose.yaw).abs() < 1e-12);
+    let travelled = (beyond.pose.x - end.pose.x).hypot(beyond.pose.y - end.pose.y);
+    assert!((travelled - 6.0).abs() < 1e-9);
+    // The paper's line: y = 5 heading +x from (0, 5).
+    let line = ReferenceConfig::default().build(2.6).unwrap();
+    let sample = line.sample(3.0);
+    assert_eq!(sample.pose, Pose::new(15.0, 5.0, 0.0));
+    assert_eq!(sample.command, Command::new(5.0, 0.0));
+}
+
+#[test]
+fn starts_from_rest_match_a_much_finer_integration() {
+    for preset in Preset::ALL {
+        let config = PlantConfig {
+            preset,
+            ..PlantConfig::default()
+        };
+        let mut coarse = VehiclePlant::new(config.clone()).unwrap();
+        let mut fine = VehiclePlant::new(config).unwrap();
+        let command = Command::new(preset.reference_speed(), 0.3);
+        let mut worst: f64 = 0.0;
+        for _ in 0..30 {
+            let a = coarse.step(command, 0.1).unwrap().true_pose;
+            let mut b = fine.pose();
+            for _ in 0..500 {
+                b = fine.step(command, 2e-4).unwrap().true_pose;
+            }
+            worst = worst.max((a.x - b.x).abs()).max((a.y - b.y).abs());
+            worst = worst.max((a.yaw - b.yaw).abs());
+        }
+        assert!(worst < 2e-5, "{}: {worst}", preset.name());
+    }
+}
+
+#[test]
+fn data_is_reproducible_and_within_limits() {
+    let config = DataConfig::default();
+    let first = generate(&config).unwrap();
+    assert_eq!(first.runs.len(), 40);
+    assert!(first.runs.iter().all(|run| run.transitions() == 500));
+    assert_eq!(first.transitions(), 20_000);
+    assert_eq!(first, generate(&config).unwrap());
+    let other = generate(&DataConfig {
+        seed: 2,
+        ..config.clone()
+    })
+    .unwrap();
+    assert_ne!(first, other);
+    let bounds = Preset::Car.input_bounds();
+    for run in &first.runs {
+        assert_eq!(run.outputs[0], vec![0.0, 0.0, 0.0]);
+        for input in &run.inputs {
+            assert!(bounds.contains(Command::new(input[0], input[1]), 0.0));
+        }
+    }
+    let speeds: Vec<f64> = first
+        .runs
+        .iter()
+        .flat_map(|r| r.inputs.iter().map(|u| u[0]))
+        .collect();
+    assert!(speeds.iter().cloned().fold(0.0, f64::max) > 9.0);
+
+    let operation = generate(&DataConfig {
+        profile: Profile::Operation,
+        runs: 10,
+        ..config
+    })
+    .unwrap();
+    for run in &operation.runs {
+        for input in &run.inputs {
+            assert!((4.0 - 1e-12..=6.0 + 1e-12).contains(&input[0]));
+            assert!(input[1].abs() <= 0.15 + 1e-12);
+        }
+        // Rate limits: 0.5 m/s and 0.03 rad per 0.1 s, i.e. per 0.02 s a fifth of that.
+        for pair in run.inputs.windows(2) {
+            assert!((pair[1][0] - pair[0][0]).abs() <= 0.1 + 1e-12);
+            assert!((pair[1][1] - pair[0][1]).abs() <= 0.006 + 1e-12);
+        }
+    }
+}
+
+#[test]
+fn constant_velocity_bias_moves_the_pose_by_bias_times_duration() {
+    for preset in Preset::ALL {
+        let bias = [0.3, -0.2];
+        let terms = vec![
+            DisturbanceTerm {
+                channel: DisturbanceChannel::VelocityX,
+                signal: Signal::Constant { value: bias[0] },
+            },
+            DisturbanceTerm {
+                channel: DisturbanceChannel::VelocityY,
+                signal: Signal::Constant { value: bias[1] },
+            },
+        ];
+        let mut plant = VehiclePlant::new(PlantConfig {
+            preset,
+            disturbance: DisturbanceConfig { terms },
+            noise: MeasurementNoise::default(),
+        })
+        .unwrap();
+        plant.reset(Pose::new(1.0, 2.0, 0.4), preset.reference_speed());
+        for duration in [0.02, 0.1, 0.37] {
+            let step = plant
+                .step(Command::new(preset.reference_speed(), 0.2), duration)
+                .unwrap();
+            assert!((step.disturbance_effect[0] - bias[0] * duration).abs() < 1e-12);
+            assert!((step.disturbance_effect[1] - bias[1] * duration).abs() < 1e-12);
+            assert!(step.disturbance_effect[2].abs() < 1e-12);
+        }
+    }
+    // A yaw-rate bias b shifts the yaw by b T (yaw enters no other equation's right side but
+    // the positions').
+    let mut plant = VehiclePlant::new(PlantConfig {
+        preset: Preset::Car,
+        disturbance: DisturbanceConfig {
+            terms: vec![DisturbanceTerm {
+                channel: DisturbanceChannel::YawRate,
+                signal: Signal::Constant { value: 0.05 },
+            }],
+        },
+        noise: MeasurementNoise::default(),
+    })
+    .unwrap();
+    plant.reset(Pose::default(), 5.0);
+    let step = plant.step(Command::new(5.0, 0.1), 0.1).unwrap();
+    assert!((step.disturbance_effect[2] - 0.005).abs() < 1e-12);
+}
+
+#[test]
+fn reset_restarts_noise_and_disturbance() {
+    let config = PlantConfig {
+        preset: Preset::Hunter,
+        disturbance: DisturbanceConfig {
+            terms: vec![DisturbanceTerm {
+                channel: DisturbanceChannel::VelocityY,
+                signal: Signal::BandLimited {
+                    std_dev: 0.1,
+                    bandwidth: 2.0,
+                    seed: 3,
+                },
+            }],
+        },
+        noise: MeasurementNoise {
+            std_dev: [0.01, 0.01, 0.001],
+            seed: 9,
+        },
+    };
+    let mut plant = VehiclePlant::new(config).unwrap();
+    let record = |plant: &mut VehiclePlant| {
+        plant.reset(Pose::new(0.0, 0.0, 1.0), 1.5);
+        (0..20)
+            .map(|_| plant.step(Command::new(1.5, 0.1), 0.1).unwrap())
+            .collect::<Vec<_>>()
+    };
+    let a = record(&mut plant);
+    let b = record(&mut plant);
+    assert_eq!(a, b);
+    assert!(a.iter().any(|s| s.measured != s.true_pose));
+}
+
+#[test]
+fn fixed_point_linearization_is_exact_on_the_straight_line() {
+    // On the kinematic preset at the line's operating point (heading 0, v = 5, delta = 0) the
+    // linearization's straight-ahead prediction is exact, and a small steering input gives
+    // the first-order response dy = v dt (yaw), dyaw = v tan(delta) dt / L.
+    let preset = Preset::Kinematic;
+    let model = FixedPointLinearization::new(
+        preset.wheelbase(),
+        Pose::new(0.0, 5.0, 0.0),
+        Command::new(5.0, 0.0),
+        0.1,
+    )
+    .unwrap();
+    let outputs = vec![vec![2.0, 5.0, 0.0]];
+    let window = Window {
+        outputs: &outputs,
+        inputs: &[],
+    };
+    let straight = model.predict(window, &vec![vec![5.0, 0.0]; 20]).unwrap();
+    assert!((straight[19][0] - 12.0).abs() < 1e-12 && (straight[19][1] - 5.0).abs() < 1e-12);
+    let turning = model
+        .predict(window, &[vec![5.0, 0.01], vec![5.0, 0.0]])
+        .unwrap();
+    let dyaw = 5.0 * 0.01 / 2.6 * 0.1;
+    assert!((turning[0][2] - dyaw).abs() < 1e-12);
+    assert!((turning[1][1] - (5.0 + 0.5 * dyaw)).abs() < 1e-12);
+    // Against the true plant over the MPC horizon, small inputs: Euler holds the heading over
+    // each step, so each step lags the exact lateral motion by v dt^2 |omega| / 2 with
+    // |omega| <= v tan(0.01) / L; the errors add up over 20 steps (plus O(yaw^3) terms).
+    let mut plant = VehiclePlant::new(PlantConfig {
+        preset,
+        ..PlantConfig::default()
+    })
+    .unwrap();
+    plant.reset(Pose::new(2.0, 5.0, 0.0), 5.0);
+    let inputs: Vec<Vec<f64>> = (0..20)
+        .map(|k| vec![5.0, 0.01 * (k as f64 * 0.3).sin()])
+        .collect();
+    let predicted = model.predict(window, &inputs).unwrap();
+    let omega_max = 5.0 * 0.01f64.tan() / 2.6;
+    let mut bound = 1e-5;
+    for (input, prediction) in inputs.iter().zip(&predicted) {
+        bound += 5.0 * 0.1 * 0.1 * omega_max / 2.0;
+        let pose = plant
+            .step(Command::new(input[0], input[1]), 0.1)
+            .unwrap()
+            .true_pose;
+        assert!((pose.y - prediction[1]).abs() < bound);
+        // Yaw differs only by tan(delta) - delta <= 3.4e-7 per unit of v dt / L.
+        assert!((pose.yaw - prediction[2]).abs() < 2e-6);
+    }
+}
+
+#[test]
+fn unknown_names_are_typed_errors() {
+    assert!(matches!(
+        Preset::by_name("bus"),
+        Err(VehicleError::UnknownPreset { .. })
+    ));
+    assert!(matches!(
+        ModelKind::by_name("mb"),
+        Err(VehicleError::UnknownModel { .. })
+    ));
+    assert!(matches!(
+        Profile::by_name("narrow"),
+        Err(VehicleError::UnknownProfile { .. })
+    ));
+}
+
+#[test]
+fn public_types_are_send_and_sync() {
+    fn check<T: Send + Sync>() {}
+    check::<VehiclePlant>();
+    check::<FixedPointLinearization>();
+    check::<vehicle_sim::Reference>();
+}
+
+#[test]
+fn plant_and_reference_configs_read_from_toml() {
+    let text = r#"
+        preset = "car"
+        noise = { std_dev = [0.01, 0.01, 0.002], seed = 4 }
+
+        [[disturbance.terms]]
+        channel = "velocity_y"
+        kind = "sinusoid"
+        amplitude = 0.2
+        frequency = 1
+        phase = 0.0
+
+        [[disturbance.terms]]
+        channel = "yaw_moment"
+        kind = "band_limited"
+        std_dev = 300.0
+        bandwidth = 2.0
+        seed = 11
+    "#;
+    let config: PlantConfig = toml::from_str(text).unwrap();
+    assert_eq!(config.preset, Preset::Car);
+    assert_eq!(config.disturbance.terms.len(), 2);
+    assert_eq!(
+        config.disturbance.terms[0].signal,
+        Signal::Sinusoid {
+            amplitude: 0.2,
+            frequency: 1.0,
+            phase: 0.0
+        }
+    );
+    assert!(VehiclePlant::new(config).is_ok());
+    let reference: ReferenceConfig =
+        toml::from_str("kind = \"double_shift\"\nspeed = 4.0").unwrap();
+    assert_eq!(
+        reference,
+        ReferenceConfig::DoubleShift {
+            x_start: 0.0,
+            x_end: 200.0,
+            speed: 4.0
+        }
+    );
+    let unknown = toml::from_str::<PlantConfig>("preset = \"truck\"");
+    assert!(unknown.is_err());
+}
+
+proptest::proptest! {
+    /// The bicycle's RK4 step against the closed-form arc for any speed, steering and start
+    /// heading: one 0.02 s step has a local error of order (omega dt)^5, below 1e-9 here.
+    #[test]
+    fn bicycle_step_matches_closed_form_arc(
+        v in 0.1f64..10.0,
+        delta in 0.01f64..0.5,
+        yaw0 in -3.0f64..3.0,
+    ) {
+        let l = 2.6;
+        let bicycle = KinematicBicycle::new(l).unwrap();
+        let start = Pose::new(1.0, -2.0, yaw0);
+        let end = bicycle.step(start, Command::new(v, delta), 0.02, 1);
+        let radius = l / delta.tan();
+        let turn = v * 0.02 / radius;
+        let local = Pose::new(radius * turn.sin(), radius * (1.0 - turn.cos()), turn);
+        let exact = local.from_frame(start);
+        proptest::prop_assert!((end.x - exact.x).abs() < 1e-9);
+        proptest::prop_assert!((end.y - exact.y).abs() < 1e-9);
+        proptest::prop_assert!((end.yaw - exact.yaw).abs() < 1e-12);
+    }
+}

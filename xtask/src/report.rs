@@ -1,0 +1,445 @@
+//! The reproduction's report: Figures 4 and 5 (predictions), `REPORT.md` with every paper
+//! table beside ours, the console summary, and the comparison with the committed numbers.
+
+use crate::reproduce::{Reproduction, RunSummary, Summary};
+use anyhow::Result;
+use std::fmt::Write as _;
+use tracking::plot::{Figure, Panel, Series, SeriesStyle};
+use tracking::vehicle_sim::{LocalLinearization, Preset};
+use tracking_core::{Dataset, Model};
+
+/// The paper's Table 1 (yaw NRMSE, %), by horizon: Koopman, local linearization.
+const PAPER_TABLE1: [(&str, f64, f64); 3] =
+    [("2", 3.15, 13.62), ("5", 13.47, 85.47), ("10", 27.52, 106.39)];
+/// The paper's Tables 2 and 3 (IAE, ITAE) by scenario and controller.
+const PAPER_TRACKING: [(&str, &str, f64, f64); 6] = [
+    ("line", "mpc", 20.9313, 48.1824),
+    ("line", "apet-mpc", 21.2709, 54.4401),
+    ("line", "rbf-apet-mpc", 15.0126, 8.3118),
+    ("double_shift", "mpc", 29.1750, 47.5305),
+    ("double_shift", "apet-mpc", 32.1276, 67.2070),
+    ("double_shift", "rbf-apet-mpc", 13.1459, 7.0501),
+];
+/// The paper's solve counts (periodic MPC, APET-MPC) and observer accuracy (%).
+const PAPER_TRIGGERS: [(&str, usize, usize, f64); 2] =
+    [("line", 301, 130, 94.73), ("double_shift", 301, 138, 92.78)];
+
+/// Predictions of `model` `horizon` steps ahead from every start of `run` of `data`:
+/// `(t, predicted output)` at the predicted instant.
+fn h_step_track(
+    model: &dyn Model,
+    data: &Dataset,
+    run: usize,
+    horizon: usize,
+    first: usize,
+) -> Result<Vec<(f64, Vec<f64>)>> {
+    let run = &data.runs[run];
+    let mut track = Vec::new();
+    for start in first..run.transitions().saturating_sub(horizon) {
+        let Some(window) = run.window(start, model.history()) else {
+            continue;
+        };
+        let predicted = model
+            .predict(window, &run.inputs[start..start + horizon])
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        if let Some(last) = predicted.last() {
+            track.push(((start + horizon) as f64 * run.dt, last.clone()));
+        }
+    }
+    Ok(track)
+}
+
+/// Figures 4 and 5 (and the same at 2 s): the inputs of one test run, and the Koopman and
+/// local-linearization predictions against the truth.
+///
+/// # Errors
+/// When a model cannot predict.
+pub fn prediction_figures(reproduction: &Reproduction) -> Result<Vec<(String, String, Figure)>> {
+    let test = &reproduction.test;
+    let model = &reproduction.table1_model;
+    let baseline = LocalLinearization::new(Preset::Car.wheelbase(), model.sample_time())?;
+    let run_index = 0;
+    let run = &test.runs[run_index];
+    let times: Vec<f64> = (0..run.outputs.len()).map(|k| k as f64 * run.dt).collect();
+    let commands = |component: usize| -> Vec<(f64, f64)> {
+        run.inputs.iter().zip(&times).map(|(u, t)| (*t, u[component])).collect()
+    };
+    let inputs = Figure::grid(
+        "test run inputs",
+        2,
+        vec![
+            Panel::new("speed command", "t, s", "v, m/s").with_series(Series::new(
+                "command",
+                commands(0),
+                SeriesStyle::Step,
+            )),
+            Panel::new("steering command", "t, s", "delta, rad").with_series(Series::new(
+                "command",
+                commands(1),
+                SeriesStyle::Step,
+            )),
+        ],
+    );
+    let mut out = vec![(
+        "fig04_test_inputs.svg".to_owned(),
+        "Figure 4: the commands of the first held-out test run (random piecewise-constant speed and steering).".to_owned(),
+        inputs,
+    )];
+    let first = model.history();
+    for (horizon, file, caption) in [
+        (10, "fig05_predictions_h10.svg", "Figure 5: x, y and yaw of the first test run against 10-step (0.2 s) predictions of the Koopman model and of local linearization, from every start."),
+        (100, "extra_predictions_h100.svg", "Extra: the same at 100 steps (2 s), the controller's horizon."),
+    ] {
+        let koopman = h_step_track(model, test, run_index, horizon, first)?;
+        let linear = h_step_track(&baseline, test, run_index, horizon, first)?;
+        let panels = ["x, m", "y, m", "yaw, rad"]
+            .iter()
+            .enumerate()
+            .map(|(c, unit)| {
+                let name = ["x", "y", "yaw"][c];
+                Panel::new(name, "t, s", *unit)
+                    .with_series(Series::line(
+                        "plant",
+                        run.outputs.iter().zip(&times).map(|(y, t)| (*t, y[c])).collect(),
+                    ))
+                    .with_series(Series::new(
+                        "Koopman",
+                        koopman.iter().map(|(t, y)| (*t, y[c])).collect(),
+                        SeriesStyle::Dashed,
+                    ))
+                    .with_series(Series::new(
+                        "local linearization",
+                        linear.iter().map(|(t, y)| (*t, y[c])).collect(),
+                        SeriesStyle::Dashed,
+                    ))
+            })
+            .collect();
+        out.push((
+            file.to_owned(),
+            caption.to_owned(),
+            Figure::grid(format!("{horizon}-step predictions"), 3, panels),
+        ));
+    }
+    Ok(out)
+}
+
+fn percent_change(ours: f64, base: f64) -> String {
+    if base.abs() < 1e-12 {
+        "n/a".to_owned()
+    } else {
+        format!("{:+.1} %", 100.0 * (ours - base) / base)
+    }
+}
+
+fn get<'a>(
+    summary: &'a Summary,
+    scenario: &str,
+    disturbed: bool,
+    controller: &str,
+    settings: &str,
+) -> Option<&'a RunSummary> {
+    summary.runs.iter().find(|r| {
+        r.scenario == scenario
+            && r.disturbed == disturbed
+            && r.controller == controller
+            && r.settings == settings
+    })
+}
+
+fn table_value(
+    metrics: &crate::evaluate::ModelMetrics,
+    skill: bool,
+    state: &str,
+    horizon: &str,
+) -> String {
+    let table = if skill { &metrics.nrmse_skill } else { &metrics.nrmse_range };
+    table
+        .get(state)
+        .and_then(|by_h| by_h.get(horizon))
+        .map_or_else(|| "-".to_owned(), |v| format!("{v:.2}"))
+}
+
+fn model_tables(out: &mut String, metrics: &crate::evaluate::Metrics, horizons: &[&str]) {
+    for (skill, title) in [
+        (false, "paper normalisation: RMSE / (max - min) of the true signal, % (eq. 51)"),
+        (true, "skill: RMSE / RMS of the true h-step change, % (100 % = no better than holding still)"),
+    ] {
+        let _ = writeln!(out, "\n{title}\n");
+        let _ = write!(out, "| model | state |");
+        for h in horizons {
+            let _ = write!(out, " h = {h} |");
+        }
+        let _ = write!(out, "\n|---|---|");
+        for _ in horizons {
+            let _ = write!(out, "---:|");
+        }
+        out.push('\n');
+        for (name, model) in [
+            ("Koopman", &metrics.koopman),
+            ("local linearization", &metrics.local_linearization),
+            ("persistence", &metrics.persistence),
+        ] {
+            for state in ["x", "y", "yaw"] {
+                let _ = write!(out, "| {name} | {state} |");
+                for h in horizons {
+                    let _ = write!(out, " {} |", table_value(model, skill, state, h));
+                }
+                out.push('\n');
+            }
+        }
+    }
+    let _ = writeln!(out, "\ninput-response error over 2 s, % (||d_pred - d_true|| / ||d_true||)\n");
+    let _ = writeln!(out, "| model | steering step | speed step |\n|---|---:|---:|");
+    for (name, model) in [("Koopman", &metrics.koopman), ("local linearization", &metrics.local_linearization)] {
+        if let Some(response) = model.input_response {
+            let _ = writeln!(out, "| {name} | {:.1} | {:.1} |", response.steering, response.speed);
+        }
+    }
+}
+
+/// `REPORT.md`.
+pub fn markdown(reproduction: &Reproduction, summary: &Summary) -> String {
+    let mut out = String::new();
+    let _ = writeln!(out, "# Reproduction of the paper's experiments\n");
+    let _ = writeln!(
+        out,
+        "Made by `cargo xtask reproduce` in {:.1} s on this machine (2 cores). Every number below \
+         was computed by that run; `summary.json` holds the same numbers. The plant is this \
+         project's `car` preset (CommonRoad single-track model of a BMW 320i behind rate-limited \
+         steering and a speed loop), not CarSim, so the paper's numbers are shown beside ours, not \
+         expected to equal them.\n",
+        reproduction.seconds
+    );
+    let _ = writeln!(out, "| stage | seconds |\n|---|---:|");
+    for (stage, seconds) in &reproduction.stage_seconds {
+        let _ = writeln!(out, "| {stage} | {seconds:.2} |");
+    }
+
+    let _ = writeln!(out, "\n## Table 1: prediction error of the yaw angle\n");
+    let _ = writeln!(
+        out,
+        "Model fitted on 40 runs x 10 s at 0.02 s from rest with random commands (the paper's \
+         protocol), scored on 10 fresh runs from every start index. Horizons in data steps.\n"
+    );
+    let _ = writeln!(out, "| horizon | paper Koopman | ours Koopman | difference | paper local lin. | ours local lin. | difference |\n|---:|---:|---:|---:|---:|---:|---:|");
+    for (h, paper_k, paper_l) in PAPER_TABLE1 {
+        let ours_k = summary.table1.koopman.get(h).copied().unwrap_or(f64::NAN);
+        let ours_l = summary.table1.local_linearization.get(h).copied().unwrap_or(f64::NAN);
+        let _ = writeln!(
+            out,
+            "| {h} | {paper_k:.2} % | {ours_k:.2} % | {:+.2} | {paper_l:.2} % | {ours_l:.2} % | {:+.2} |",
+            ours_k - paper_k,
+            ours_l - paper_l
+        );
+    }
+    let _ = writeln!(
+        out,
+        "\nThe range normalisation flatters: on this plant predicting no change at all \
+         (persistence) already scores below the paper's Koopman figures. The skill score and the \
+         input response below say more.\n"
+    );
+    model_tables(&mut out, &reproduction.table1, &["2", "5", "10", "100"]);
+
+    let _ = writeln!(out, "\n## The controller's model\n");
+    let _ = writeln!(
+        out,
+        "The controllers use a second model, fitted on near-operation data at the control rate \
+         (40 runs x 45 s at 0.1 s around 5 m/s, mirrored), scored on 10 fresh such runs; \
+         horizon 20 is the MPC's 2 s.\n"
+    );
+    model_tables(&mut out, &reproduction.control, &["1", "5", "10", "20"]);
+    let _ = writeln!(out, "\nFit diagnostics:\n\n```");
+    for note in &reproduction.fit_notes {
+        let _ = writeln!(out, "{}", note.trim_end());
+    }
+    let _ = writeln!(out, "```");
+
+    let _ = writeln!(out, "\n## Trigger counts\n");
+    let _ = writeln!(out, "| path | disturbed | settings | MPC solves | APET-MPC solves | reduction | paper (301 / APET) | paper reduction | RBF-APET-MPC solves | reduction |\n|---|---|---|---:|---:|---:|---:|---:|---:|---:|");
+    for (scenario, paper_mpc, paper_apet, _) in PAPER_TRIGGERS {
+        for disturbed in [false, true] {
+            for settings in ["default", "paper_literal"] {
+                let mpc = get(summary, scenario, disturbed, "mpc", "default");
+                let apet = get(summary, scenario, disturbed, "apet-mpc", settings);
+                let rbf = get(summary, scenario, disturbed, "rbf-apet-mpc", settings);
+                if let (Some(mpc), Some(apet), Some(rbf)) = (mpc, apet, rbf) {
+                    let reduction = |n: usize| 100.0 * (1.0 - n as f64 / mpc.solves as f64);
+                    let _ = writeln!(
+                        out,
+                        "| {scenario} | {disturbed} | {settings} | {} | {} | {:.1} % | {paper_mpc} / {paper_apet} | {:.2} % | {} | {:.1} % |",
+                        mpc.solves,
+                        apet.solves,
+                        reduction(apet.solves),
+                        100.0 * (1.0 - paper_apet as f64 / paper_mpc as f64),
+                        rbf.solves,
+                        reduction(rbf.solves)
+                    );
+                }
+            }
+        }
+    }
+
+    for (number, scenario, label) in [(2, "line", "straight line"), (3, "double_shift", "double shift")] {
+        let _ = writeln!(out, "\n## Table {number}: tracking on the {label}\n");
+        let _ = writeln!(
+            out,
+            "IAE and ITAE (eq. 52) of the lateral (cross-track) error over 30 s, in m s and m s^2. \
+             The paper's Table {number} was measured under its random disturbance; ours are shown \
+             with ours and without.\n"
+        );
+        let _ = writeln!(out, "| controller | paper IAE | ours IAE (disturbed) | difference | paper ITAE | ours ITAE (disturbed) | difference | ours IAE (nominal) | ours ITAE (nominal) |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|");
+        for (s, controller, paper_iae, paper_itae) in PAPER_TRACKING {
+            if s != scenario {
+                continue;
+            }
+            let disturbed = get(summary, scenario, true, controller, "default");
+            let nominal = get(summary, scenario, false, controller, "default");
+            if let (Some(d), Some(n)) = (disturbed, nominal) {
+                let _ = writeln!(
+                    out,
+                    "| {controller} | {paper_iae:.4} | {:.4} | {} | {paper_itae:.4} | {:.4} | {} | {:.4} | {:.4} |",
+                    d.iae,
+                    percent_change(d.iae, paper_iae),
+                    d.itae,
+                    percent_change(d.itae, paper_itae),
+                    n.iae,
+                    n.itae
+                );
+            }
+        }
+        let _ = writeln!(out, "\nEvery run of this path:\n");
+        let _ = writeln!(out, "| controller | settings | disturbed | IAE | ITAE | IAE vs MPC | IAE of position error | solves | solve median, us | solve p99, us | observer accuracy | cost fell between solves (eq. 50) | failed solves |\n|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+        for run in summary.runs.iter().filter(|r| r.scenario == scenario) {
+            let mpc = get(summary, scenario, run.disturbed, "mpc", "default");
+            let _ = writeln!(
+                out,
+                "| {} | {} | {} | {:.4} | {:.4} | {} | {:.3} | {} | {:.0} | {:.0} | {} | {} | {} |",
+                run.controller,
+                run.settings,
+                run.disturbed,
+                run.iae,
+                run.itae,
+                mpc.map_or_else(|| "-".to_owned(), |m| percent_change(run.iae, m.iae)),
+                run.iae_position,
+                run.solves,
+                run.solve_us_median,
+                run.solve_us_p99,
+                run.observer_accuracy
+                    .map_or_else(|| "-".to_owned(), |a| format!("{:.2} %", 100.0 * a)),
+                run.cost_decrease_fraction
+                    .map_or_else(|| "-".to_owned(), |f| format!("{:.0} %", 100.0 * f)),
+                run.failed_solves
+            );
+        }
+    }
+
+    let _ = writeln!(out, "\n## Observer accuracy\n");
+    let _ = writeln!(
+        out,
+        "Accuracy = 1 - ||d - d_hat|| / ||d|| over the run after 2 s, stacked over the three \
+         channels, where d is the simulator's true effect of the disturbance over each control \
+         step and d_hat the estimate the controller used for that step (so the one-step delay of \
+         any residual-based observer counts against it).\n"
+    );
+    let _ = writeln!(out, "| path | paper | ours, RBF-APET-MPC | ours, RBF-MPC |\n|---|---:|---:|---:|");
+    for (scenario, _, _, paper) in PAPER_TRIGGERS {
+        let value = |controller| {
+            get(summary, scenario, true, controller, "default")
+                .and_then(|r| r.observer_accuracy)
+                .map_or_else(|| "-".to_owned(), |a| format!("{:.2} %", 100.0 * a))
+        };
+        let _ = writeln!(out, "| {scenario} | {paper:.2} % | {} | {} |", value("rbf-apet-mpc"), value("rbf-mpc"));
+    }
+
+    let _ = writeln!(out, "\n## Figures\n");
+    for (file, caption) in &reproduction.figures {
+        let _ = writeln!(out, "- [{file}]({file}): {caption}");
+    }
+
+    let _ = writeln!(out, "\n## Why our numbers differ from the paper's\n");
+    for line in [
+        "- The plant is not CarSim: a CommonRoad single-track car behind a steering-rate limit of 0.4 rad/s and a speed loop. Its commands are not its states, which is what any data-driven model of it has to learn.",
+        "- Table 1: the paper does not say which observables it used; ours (pose-frame, delayed and filtered commands, speed x cos/sin yaw products, a bilinear term) were chosen by the skill score and the input response, not by the range NRMSE, which rewards holding still.",
+        "- IAE and ITAE: the paper does not define e_x; we integrate the lateral (cross-track) error by the trapezoid rule at 0.1 s. Our plant starts at 5 m/s; the paper's initial speed is not given.",
+        "- The disturbance: the paper's \"random external disturbance\" is not specified; ours is a lateral drift velocity (bias, slow oscillation, band-limited noise) and an oscillating yaw rate, in the scenario files.",
+        "- The trigger: the paper gives neither L_f nor epsilon_bar of eq. (37); our defaults were chosen by sweeping them on the nominal runs (see the event-trigger crate's README). The paper's literal pairing (sigma = 4, floor 5, Euclidean deviation) is run beside them.",
+        "- The observer: the paper does not give its network input or weight update; ours (tracking errors as input, a bias neuron, normalised gradient with projection) are in the rbf-observer crate's README. Its estimate is carried in the prediction rather than subtracted from the input through (C B)^+ (eq. 41), which diverges when C B is nearly singular as it is behind lagged actuators; the compensation mode is a scenario setting.",
+        "- Stability (eq. 50): the cost fell between consecutive solves only in the fraction of cases shown above; the linear model is not the plant, so the paper's monotonic-decrease argument does not carry over, and the terminal set guarantees nothing on the real plant.",
+    ] {
+        let _ = writeln!(out, "{line}");
+    }
+    out
+}
+
+/// A few lines for the terminal.
+pub fn console_summary(reproduction: &Reproduction, summary: &Summary) -> String {
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "Table 1 (yaw NRMSE, paper normalisation): Koopman {:?}, local linearization {:?}",
+        summary.table1.koopman, summary.table1.local_linearization
+    );
+    for run in &summary.runs {
+        let _ = writeln!(
+            out,
+            "{:<13} {:<11} disturbed={:<5} {:<13} IAE {:>8.4} ITAE {:>9.4} solves {:>3}{}",
+            run.scenario,
+            run.settings,
+            run.disturbed,
+            run.controller,
+            run.iae,
+            run.itae,
+            run.solves,
+            run.observer_accuracy
+                .map(|a| format!(" accuracy {:.2} %", 100.0 * a))
+                .unwrap_or_default()
+        );
+    }
+    let _ = write!(out, "total {:.1} s", reproduction.seconds);
+    out
+}
+
+/// Differences between two summaries, timings aside (relative tolerance 1e-9).
+pub fn compare(previous: &Summary, current: &Summary) -> Vec<String> {
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * a.abs().max(b.abs()).max(1e-12);
+    let mut differences = Vec::new();
+    for (name, old, new) in [
+        ("table1 koopman", &previous.table1.koopman, &current.table1.koopman),
+        (
+            "table1 local_linearization",
+            &previous.table1.local_linearization,
+            &current.table1.local_linearization,
+        ),
+    ] {
+        if old.len() != new.len() || old.iter().any(|(h, v)| new.get(h).is_none_or(|w| !close(*v, *w))) {
+            differences.push(format!("{name}: {old:?} -> {new:?}"));
+        }
+    }
+    if previous.runs.len() != current.runs.len() {
+        differences.push(format!("{} runs -> {} runs", previous.runs.len(), current.runs.len()));
+    }
+    for (old, new) in previous.runs.iter().zip(&current.runs) {
+        let same = old.scenario == new.scenario
+            && old.disturbed == new.disturbed
+            && old.controller == new.controller
+            && old.settings == new.settings
+            && close(old.iae, new.iae)
+            && close(old.itae, new.itae)
+            && close(old.iae_position, new.iae_position)
+            && old.solves == new.solves
+            && old.steps == new.steps
+            && old.failed_solves == new.failed_solves
+            && match (old.observer_accuracy, new.observer_accuracy) {
+                (Some(a), Some(b)) => close(a, b),
+                (None, None) => true,
+                _ => false,
+            };
+        if !same {
+            differences.push(format!(
+                "{} {} disturbed={} {}: IAE {} -> {}, solves {} -> {}",
+                old.scenario, old.settings, old.disturbed, old.controller, old.iae, new.iae, old.solves, new.solves
+            ));
+        }
+    }
+    differences
+}
