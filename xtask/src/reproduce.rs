@@ -36,7 +36,7 @@ pub const SCENARIOS: [(&str, &str); 4] = [
 /// The lifting of the model scored in Table 1 (fitted on the paper's wide data at 0.02 s).
 pub const TABLE1_SPEC: &str = include_str!("../../fixtures/liftings/default.toml");
 /// The lifting of the model the controllers use (fitted on near-operation data at 0.1 s).
-pub const CONTROL_SPEC: &str = include_str!("../../../scratch/lead/nodiff.toml");
+pub const CONTROL_SPEC: &str = include_str!("../../fixtures/liftings/control.toml");
 
 /// Where the committed copy of the report lives.
 pub const DOCS_DIR: &str = "docs/reproduction";

@@ -645,3 +645,18 @@ fn public_types_are_send_and_sync() {
     check::<ModelSpec>();
     check::<KoopmanError>();
 }
+
+#[test]
+fn h_step_predictions_of_an_exact_model_match_the_data() {
+    let data = linear_data(14);
+    let model = KoopmanModel::fit(&data, &unscaled(vec![Observable::State])).expect("fit");
+    let run = &data.runs[1];
+    let predictions = koopman_edmd::h_step_predictions(&model, run, 4, 0).expect("predictions");
+    // Every start index k with k + 4 <= T.
+    assert_eq!(predictions.len(), run.transitions() - 4 + 1);
+    for (k, predicted) in &predictions {
+        for c in 0..2 {
+            assert!((predicted[c] - run.outputs[k + 4][c]).abs() < 1e-9);
+        }
+    }
+}
