@@ -4,7 +4,7 @@
 
 use crate::evaluate::{EvaluateConfig, Metrics, evaluate_models};
 use crate::report;
-use crate::train::{augmented, train_model};
+use crate::train::{describe, parse_spec_toml, train_model};
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
@@ -17,6 +17,7 @@ use tracking::koopman_edmd::{KoopmanModel, ModelSpec};
 use tracking::metrics::RunMetrics;
 use tracking::runner::RunLog;
 use tracking::scenario::ControllerSpec;
+use tracking::control_model::{control_data_config, fit_control_model};
 use tracking::vehicle_sim::{DataConfig, Preset, Profile, generate};
 use tracking::{ControllerKind, Scenario, figures, output, plot};
 use tracking_core::{Dataset, LiftedModel};
@@ -35,8 +36,6 @@ pub const SCENARIOS: [(&str, &str); 4] = [
 
 /// The lifting of the model scored in Table 1 (fitted on the paper's wide data at 0.02 s).
 pub const TABLE1_SPEC: &str = include_str!("../../fixtures/liftings/default.toml");
-/// The lifting of the model the controllers use (fitted on near-operation data at 0.1 s).
-pub const CONTROL_SPEC: &str = include_str!("../../fixtures/liftings/control.toml");
 
 /// Where the committed copy of the report lives.
 pub const DOCS_DIR: &str = "docs/reproduction";
@@ -147,8 +146,9 @@ fn progress(stages: u64) -> ProgressBar {
 }
 
 /// The data sets of the reproduction: the paper's protocol (40 x 10 s at 0.02 s from rest,
-/// random commands), 10 fresh test runs, and near-operation data at 0.1 s for the controller.
-fn data_sets(seed: u64) -> Result<(Dataset, Dataset, Dataset, Dataset)> {
+/// random commands), 10 fresh test runs, and 10 near-operation test runs at 0.1 s for the
+/// controller's model (whose training data `fit_control_model` makes).
+fn data_sets(seed: u64) -> Result<(Dataset, Dataset, Dataset)> {
     let wide = |runs, seed| DataConfig {
         preset: Preset::Car,
         runs,
@@ -158,29 +158,19 @@ fn data_sets(seed: u64) -> Result<(Dataset, Dataset, Dataset, Dataset)> {
         profile: Profile::Wide,
         ..DataConfig::default()
     };
-    let operation = |runs, seed| DataConfig {
-        preset: Preset::Car,
-        runs,
-        duration: 45.0,
-        dt: 0.1,
-        seed,
-        profile: Profile::Operation,
-        ..DataConfig::default()
+    let control_test = DataConfig {
+        runs: 10,
+        ..control_data_config(seed + 3)
     };
     Ok((
         generate(&wide(40, seed)).context("generating the training data")?,
         generate(&wide(10, seed + 1)).context("generating the test data")?,
-        generate(&operation(40, seed + 2)).context("generating the control data")?,
-        generate(&operation(10, seed + 3)).context("generating the control test data")?,
+        generate(&control_test).context("generating the control test data")?,
     ))
 }
 
 fn parse_spec(text: &str, name: &str) -> Result<ModelSpec> {
-    let spec: ModelSpec = toml::from_str(text)
-        .map_err(|error| anyhow::anyhow!("built-in lifting spec {name}: {}", error.message()))?;
-    spec.validate()
-        .with_context(|| format!("built-in lifting spec {name}"))?;
-    Ok(spec)
+    parse_spec_toml(text).with_context(|| format!("built-in lifting spec {name}"))
 }
 
 fn cost_decrease_fraction(log: &RunLog) -> Option<f64> {
@@ -226,7 +216,7 @@ pub fn reproduce(seed: u64, bar: &ProgressBar) -> Result<Reproduction> {
     let mut since = Instant::now();
 
     bar.set_message("data");
-    let (train, test, control_train, control_test) = data_sets(seed)?;
+    let (train, test, control_test) = data_sets(seed)?;
     stage("data generation", &mut since);
     bar.inc(1);
 
@@ -244,9 +234,8 @@ pub fn reproduce(seed: u64, bar: &ProgressBar) -> Result<Reproduction> {
     bar.inc(1);
 
     bar.set_message("control model");
-    let control_data = augmented(control_train, 0, true)?;
-    let (control_model, control_notes) =
-        train_model(&control_data, &parse_spec(CONTROL_SPEC, "control")?)?;
+    let control_model = fit_control_model(seed + 2).context("fitting the control model")?;
+    let control_notes = describe(&control_model);
     let control = evaluate_models(
         &control_model,
         &control_test,

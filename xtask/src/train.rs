@@ -87,6 +87,12 @@ pub fn augmented(data: Dataset, rotations: usize, mirror: bool) -> anyhow::Resul
 /// The fit's error (bad data, too few samples, rank deficiency, ...).
 pub fn train_model(data: &Dataset, spec: &ModelSpec) -> anyhow::Result<(KoopmanModel, String)> {
     let model = KoopmanModel::fit(data, spec).context("fit failed")?;
+    let report = describe(&model);
+    Ok((model, report))
+}
+
+/// A multi-line report of a fitted model's diagnostics.
+pub fn describe(model: &KoopmanModel) -> String {
     let t = model.training();
     let mut report = format!(
         "lifted dimension {} (history {} steps), {} snapshot pairs from {} runs, dt {} s\n\
@@ -108,7 +114,7 @@ pub fn train_model(data: &Dataset, spec: &ModelSpec) -> anyhow::Result<(KoopmanM
     for warning in &t.warnings {
         report.push_str(&format!("\nwarning: {warning}"));
     }
-    Ok((model, report))
+    report
 }
 
 /// Writes `path` (binary) and `path` with extension `json`.

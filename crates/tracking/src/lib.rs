@@ -11,6 +11,7 @@ pub use tracking_core as core;
 pub use vehicle_sim;
 
 pub mod compose;
+pub mod control_model;
 pub mod dataset_csv;
 mod error;
 pub mod figures;
