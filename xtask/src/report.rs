@@ -227,7 +227,7 @@ pub fn markdown(reproduction: &Reproduction, summary: &Summary) -> String {
         let ours_l = summary.table1.local_linearization.get(h).copied().unwrap_or(f64::NAN);
         let _ = writeln!(
             out,
-            "| {h} | {paper_k:.2} % | {ours_k:.2} % | {:+.2} | {paper_l:.2} % | {ours_l:.2} % | {:+.2} |",
+            "| {h} | {paper_k:.2} % | {ours_k:.3} % | {:+.2} | {paper_l:.2} % | {ours_l:.3} % | {:+.2} |",
             ours_k - paper_k,
             ours_l - paper_l
         );

@@ -8,7 +8,7 @@ use tracking_core::{Pose, wrap_angle};
 /// How `y_tilde(k_j + T | k_j)`, the distance between the measured pose `y(k_j + T)` and the
 /// stored prediction `y*(k_j + T | k_j)`, is measured. Yaw differences are wrapped.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub enum DeviationMeasure {
     /// The paper's Euclidean norm of `(dx, dy, dyaw)`, metres and radians mixed.
     Euclidean,

@@ -15,7 +15,7 @@ pub const FEATURE_CLIP: f64 = 1.0;
 /// so that typical values fall inside the paper's centres `[-0.5, 0.5]`, and clipped to
 /// [`FEATURE_CLIP`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub enum FeatureMap {
     /// `xi = (e_lat / lateral_scale, e_yaw / heading_scale)`, the lateral (m, left positive)
     /// and heading (rad, wrapped) errors of the measured pose against the reference pose.

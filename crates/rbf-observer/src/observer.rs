@@ -11,7 +11,7 @@ use tracking_core::{DynError, Observer};
 /// instantaneous squared error `1/2 (d_j - w_j' gamma)^2` per output channel `j`, followed by
 /// the projection onto `||w_j|| <= M_w` (Assumption 2).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub enum UpdateLaw {
     /// Normalised LMS: `w_j += step e_j gamma / (regularisation + gamma' gamma)
     /// - step leakage w_j^gauss` (the leakage acts on the Gaussian weights only). For `0 < step < 2` the weight error never grows on a realisable

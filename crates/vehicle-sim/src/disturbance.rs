@@ -137,6 +137,7 @@ pub struct DisturbanceTerm {
 
 /// A sum of disturbance terms. The default is no disturbance.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct DisturbanceConfig {
     /// The terms, summed per channel.
     #[serde(default)]
@@ -318,6 +319,7 @@ impl Disturbance {
 /// Gaussian measurement noise on the pose, independent per component. The default is no
 /// noise.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct MeasurementNoise {
     /// Standard deviations of `(x, y, yaw)`, in m, m, rad.
     pub std_dev: [f64; 3],

@@ -10,6 +10,7 @@ use tracking_core::{Command, DynError, Plant, PlantStep, Pose};
 /// What a [`VehiclePlant`] is built from. The default is the `car` preset without disturbance
 /// or noise.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct PlantConfig {
     /// The vehicle.
     pub preset: Preset,

@@ -41,7 +41,7 @@ fn default_shift_end() -> f64 {
 
 /// A reference trajectory's configuration (serde tag `kind`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case")]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum ReferenceConfig {
     /// A straight line from `start` along `heading`; the paper's `y = 5` is the default
     /// (start `(0, 5)`, heading 0, i.e. +x at lateral offset 5 from a robot at the origin).
