@@ -15,7 +15,10 @@ mod track;
 mod train;
 
 #[derive(Debug, Parser)]
-#[command(name = "cargo xtask", about = "Data-driven trajectory tracking: project commands")]
+#[command(
+    name = "cargo xtask",
+    about = "Data-driven trajectory tracking: project commands"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

@@ -9,8 +9,11 @@ use tracking::vehicle_sim::{LocalLinearization, Preset};
 use tracking_core::{Dataset, Model};
 
 /// The paper's Table 1 (yaw NRMSE, %), by horizon: Koopman, local linearization.
-const PAPER_TABLE1: [(&str, f64, f64); 3] =
-    [("2", 3.15, 13.62), ("5", 13.47, 85.47), ("10", 27.52, 106.39)];
+const PAPER_TABLE1: [(&str, f64, f64); 3] = [
+    ("2", 3.15, 13.62),
+    ("5", 13.47, 85.47),
+    ("10", 27.52, 106.39),
+];
 /// The paper's Tables 2 and 3 (IAE, ITAE) by scenario and controller.
 const PAPER_TRACKING: [(&str, &str, f64, f64); 6] = [
     ("line", "mpc", 20.9313, 48.1824),
@@ -62,7 +65,11 @@ pub fn prediction_figures(reproduction: &Reproduction) -> Result<Vec<(String, St
     let run = &test.runs[run_index];
     let times: Vec<f64> = (0..run.outputs.len()).map(|k| k as f64 * run.dt).collect();
     let commands = |component: usize| -> Vec<(f64, f64)> {
-        run.inputs.iter().zip(&times).map(|(u, t)| (*t, u[component])).collect()
+        run.inputs
+            .iter()
+            .zip(&times)
+            .map(|(u, t)| (*t, u[component]))
+            .collect()
     };
     let inputs = Figure::grid(
         "test run inputs",
@@ -87,8 +94,16 @@ pub fn prediction_figures(reproduction: &Reproduction) -> Result<Vec<(String, St
     )];
     let first = model.history();
     for (horizon, file, caption) in [
-        (10, "fig05_predictions_h10.svg", "Figure 5: x, y and yaw of the first test run against 10-step (0.2 s) predictions of the Koopman model and of local linearization, from every start."),
-        (100, "extra_predictions_h100.svg", "Extra: the same at 100 steps (2 s), the controller's horizon."),
+        (
+            10,
+            "fig05_predictions_h10.svg",
+            "Figure 5: x, y and yaw of the first test run against 10-step (0.2 s) predictions of the Koopman model and of local linearization, from every start.",
+        ),
+        (
+            100,
+            "extra_predictions_h100.svg",
+            "Extra: the same at 100 steps (2 s), the controller's horizon.",
+        ),
     ] {
         let koopman = h_step_track(model, test, run_index, horizon, first)?;
         let linear = h_step_track(&baseline, test, run_index, horizon, first)?;
@@ -100,7 +115,11 @@ pub fn prediction_figures(reproduction: &Reproduction) -> Result<Vec<(String, St
                 Panel::new(name, "t, s", *unit)
                     .with_series(Series::line(
                         "plant",
-                        run.outputs.iter().zip(&times).map(|(y, t)| (*t, y[c])).collect(),
+                        run.outputs
+                            .iter()
+                            .zip(&times)
+                            .map(|(y, t)| (*t, y[c]))
+                            .collect(),
                     ))
                     .with_series(Series::new(
                         "Koopman",
@@ -152,7 +171,11 @@ fn table_value(
     state: &str,
     horizon: &str,
 ) -> String {
-    let table = if skill { &metrics.nrmse_skill } else { &metrics.nrmse_range };
+    let table = if skill {
+        &metrics.nrmse_skill
+    } else {
+        &metrics.nrmse_range
+    };
     table
         .get(state)
         .and_then(|by_h| by_h.get(horizon))
@@ -161,8 +184,14 @@ fn table_value(
 
 fn model_tables(out: &mut String, metrics: &crate::evaluate::Metrics, horizons: &[&str]) {
     for (skill, title) in [
-        (false, "paper normalisation: RMSE / (max - min) of the true signal, % (eq. 51)"),
-        (true, "skill: RMSE / RMS of the true h-step change, % (100 % = no better than holding still)"),
+        (
+            false,
+            "paper normalisation: RMSE / (max - min) of the true signal, % (eq. 51)",
+        ),
+        (
+            true,
+            "skill: RMSE / RMS of the true h-step change, % (100 % = no better than holding still)",
+        ),
     ] {
         let _ = writeln!(out, "\n{title}\n");
         let _ = write!(out, "| model | state |");
@@ -188,11 +217,24 @@ fn model_tables(out: &mut String, metrics: &crate::evaluate::Metrics, horizons: 
             }
         }
     }
-    let _ = writeln!(out, "\ninput-response error over 2 s, % (||d_pred - d_true|| / ||d_true||)\n");
-    let _ = writeln!(out, "| model | steering step | speed step |\n|---|---:|---:|");
-    for (name, model) in [("Koopman", &metrics.koopman), ("local linearization", &metrics.local_linearization)] {
+    let _ = writeln!(
+        out,
+        "\ninput-response error over 2 s, % (||d_pred - d_true|| / ||d_true||)\n"
+    );
+    let _ = writeln!(
+        out,
+        "| model | steering step | speed step |\n|---|---:|---:|"
+    );
+    for (name, model) in [
+        ("Koopman", &metrics.koopman),
+        ("local linearization", &metrics.local_linearization),
+    ] {
         if let Some(response) = model.input_response {
-            let _ = writeln!(out, "| {name} | {:.1} | {:.1} |", response.steering, response.speed);
+            let _ = writeln!(
+                out,
+                "| {name} | {:.1} | {:.1} |",
+                response.steering, response.speed
+            );
         }
     }
 }
@@ -221,10 +263,18 @@ pub fn markdown(reproduction: &Reproduction, summary: &Summary) -> String {
         "Model fitted on 40 runs x 10 s at 0.02 s from rest with random commands (the paper's \
          protocol), scored on 10 fresh runs from every start index. Horizons in data steps.\n"
     );
-    let _ = writeln!(out, "| horizon | paper Koopman | ours Koopman | difference | paper local lin. | ours local lin. | difference |\n|---:|---:|---:|---:|---:|---:|---:|");
+    let _ = writeln!(
+        out,
+        "| horizon | paper Koopman | ours Koopman | difference | paper local lin. | ours local lin. | difference |\n|---:|---:|---:|---:|---:|---:|---:|"
+    );
     for (h, paper_k, paper_l) in PAPER_TABLE1 {
         let ours_k = summary.table1.koopman.get(h).copied().unwrap_or(f64::NAN);
-        let ours_l = summary.table1.local_linearization.get(h).copied().unwrap_or(f64::NAN);
+        let ours_l = summary
+            .table1
+            .local_linearization
+            .get(h)
+            .copied()
+            .unwrap_or(f64::NAN);
         let _ = writeln!(
             out,
             "| {h} | {paper_k:.2} % | {ours_k:.3} % | {:+.2} | {paper_l:.2} % | {ours_l:.3} % | {:+.2} |",
@@ -255,7 +305,10 @@ pub fn markdown(reproduction: &Reproduction, summary: &Summary) -> String {
     let _ = writeln!(out, "```");
 
     let _ = writeln!(out, "\n## Trigger counts\n");
-    let _ = writeln!(out, "| path | disturbed | settings | MPC solves | APET-MPC solves | reduction | paper (301 / APET) | paper reduction | RBF-APET-MPC solves | reduction |\n|---|---|---|---:|---:|---:|---:|---:|---:|---:|");
+    let _ = writeln!(
+        out,
+        "| path | disturbed | settings | MPC solves | APET-MPC solves | reduction | paper (301 / APET) | paper reduction | RBF-APET-MPC solves | reduction |\n|---|---|---|---:|---:|---:|---:|---:|---:|---:|"
+    );
     for (scenario, paper_mpc, paper_apet, _) in PAPER_TRIGGERS {
         for disturbed in [false, true] {
             for settings in ["default", "paper_literal"] {
@@ -279,7 +332,10 @@ pub fn markdown(reproduction: &Reproduction, summary: &Summary) -> String {
         }
     }
 
-    for (number, scenario, label) in [(2, "line", "straight line"), (3, "double_shift", "double shift")] {
+    for (number, scenario, label) in [
+        (2, "line", "straight line"),
+        (3, "double_shift", "double shift"),
+    ] {
         let _ = writeln!(out, "\n## Table {number}: tracking on the {label}\n");
         let _ = writeln!(
             out,
@@ -287,7 +343,10 @@ pub fn markdown(reproduction: &Reproduction, summary: &Summary) -> String {
              The paper's Table {number} was measured under its random disturbance; ours are shown \
              with ours and without.\n"
         );
-        let _ = writeln!(out, "| controller | paper IAE | ours IAE (disturbed) | difference | paper ITAE | ours ITAE (disturbed) | difference | ours IAE (nominal) | ours ITAE (nominal) |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|");
+        let _ = writeln!(
+            out,
+            "| controller | paper IAE | ours IAE (disturbed) | difference | paper ITAE | ours ITAE (disturbed) | difference | ours IAE (nominal) | ours ITAE (nominal) |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|"
+        );
         for (s, controller, paper_iae, paper_itae) in PAPER_TRACKING {
             if s != scenario {
                 continue;
@@ -308,7 +367,10 @@ pub fn markdown(reproduction: &Reproduction, summary: &Summary) -> String {
             }
         }
         let _ = writeln!(out, "\nEvery run of this path:\n");
-        let _ = writeln!(out, "| controller | settings | disturbed | IAE | ITAE | IAE vs MPC | IAE of position error | solves | solve median, us | solve p99, us | observer accuracy | cost fell between solves (eq. 50) | failed solves |\n|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+        let _ = writeln!(
+            out,
+            "| controller | settings | disturbed | IAE | ITAE | IAE vs MPC | IAE of position error | solves | solve median, us | solve p99, us | observer accuracy | cost fell between solves (eq. 50) | failed solves |\n|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+        );
         for run in summary.runs.iter().filter(|r| r.scenario == scenario) {
             let mpc = get(summary, scenario, run.disturbed, "mpc", "default");
             let _ = writeln!(
@@ -341,14 +403,22 @@ pub fn markdown(reproduction: &Reproduction, summary: &Summary) -> String {
          step and d_hat the estimate the controller used for that step (so the one-step delay of \
          any residual-based observer counts against it).\n"
     );
-    let _ = writeln!(out, "| path | paper | ours, RBF-APET-MPC | ours, RBF-MPC |\n|---|---:|---:|---:|");
+    let _ = writeln!(
+        out,
+        "| path | paper | ours, RBF-APET-MPC | ours, RBF-MPC |\n|---|---:|---:|---:|"
+    );
     for (scenario, _, _, paper) in PAPER_TRIGGERS {
         let value = |controller| {
             get(summary, scenario, true, controller, "default")
                 .and_then(|r| r.observer_accuracy)
                 .map_or_else(|| "-".to_owned(), |a| format!("{:.2} %", 100.0 * a))
         };
-        let _ = writeln!(out, "| {scenario} | {paper:.2} % | {} | {} |", value("rbf-apet-mpc"), value("rbf-mpc"));
+        let _ = writeln!(
+            out,
+            "| {scenario} | {paper:.2} % | {} | {} |",
+            value("rbf-apet-mpc"),
+            value("rbf-mpc")
+        );
     }
 
     let _ = writeln!(out, "\n## Figures\n");
@@ -404,19 +474,31 @@ pub fn compare(previous: &Summary, current: &Summary) -> Vec<String> {
     let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * a.abs().max(b.abs()).max(1e-12);
     let mut differences = Vec::new();
     for (name, old, new) in [
-        ("table1 koopman", &previous.table1.koopman, &current.table1.koopman),
+        (
+            "table1 koopman",
+            &previous.table1.koopman,
+            &current.table1.koopman,
+        ),
         (
             "table1 local_linearization",
             &previous.table1.local_linearization,
             &current.table1.local_linearization,
         ),
     ] {
-        if old.len() != new.len() || old.iter().any(|(h, v)| new.get(h).is_none_or(|w| !close(*v, *w))) {
+        if old.len() != new.len()
+            || old
+                .iter()
+                .any(|(h, v)| new.get(h).is_none_or(|w| !close(*v, *w)))
+        {
             differences.push(format!("{name}: {old:?} -> {new:?}"));
         }
     }
     if previous.runs.len() != current.runs.len() {
-        differences.push(format!("{} runs -> {} runs", previous.runs.len(), current.runs.len()));
+        differences.push(format!(
+            "{} runs -> {} runs",
+            previous.runs.len(),
+            current.runs.len()
+        ));
     }
     for (old, new) in previous.runs.iter().zip(&current.runs) {
         let same = old.scenario == new.scenario
@@ -437,7 +519,14 @@ pub fn compare(previous: &Summary, current: &Summary) -> Vec<String> {
         if !same {
             differences.push(format!(
                 "{} {} disturbed={} {}: IAE {} -> {}, solves {} -> {}",
-                old.scenario, old.settings, old.disturbed, old.controller, old.iae, new.iae, old.solves, new.solves
+                old.scenario,
+                old.settings,
+                old.disturbed,
+                old.controller,
+                old.iae,
+                new.iae,
+                old.solves,
+                new.solves
             ));
         }
     }

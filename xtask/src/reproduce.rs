@@ -13,11 +13,11 @@ use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
+use tracking::control_model::{control_data_config, fit_control_model};
 use tracking::koopman_edmd::{KoopmanModel, ModelSpec};
 use tracking::metrics::RunMetrics;
 use tracking::runner::RunLog;
 use tracking::scenario::ControllerSpec;
-use tracking::control_model::{control_data_config, fit_control_model};
 use tracking::vehicle_sim::{DataConfig, Preset, Profile, generate};
 use tracking::{ControllerKind, Scenario, figures, output, plot};
 use tracking_core::{Dataset, LiftedModel};
@@ -26,8 +26,14 @@ use tracking_core::{Dataset, LiftedModel};
 /// binary (the same files are in `fixtures/scenarios/`).
 pub const SCENARIOS: [(&str, &str); 4] = [
     ("line", include_str!("../../fixtures/scenarios/line.toml")),
-    ("line_disturbed", include_str!("../../fixtures/scenarios/line_disturbed.toml")),
-    ("double_shift", include_str!("../../fixtures/scenarios/double_shift.toml")),
+    (
+        "line_disturbed",
+        include_str!("../../fixtures/scenarios/line_disturbed.toml"),
+    ),
+    (
+        "double_shift",
+        include_str!("../../fixtures/scenarios/double_shift.toml"),
+    ),
     (
         "double_shift_disturbed",
         include_str!("../../fixtures/scenarios/double_shift_disturbed.toml"),
@@ -176,9 +182,7 @@ fn parse_spec(text: &str, name: &str) -> Result<ModelSpec> {
 fn cost_decrease_fraction(log: &RunLog) -> Option<f64> {
     let costs: Vec<f64> = log.records.iter().filter_map(|r| r.cost).collect();
     let pairs = costs.len().checked_sub(1)?;
-    (pairs > 0).then(|| {
-        costs.windows(2).filter(|w| w[1] < w[0]).count() as f64 / pairs as f64
-    })
+    (pairs > 0).then(|| costs.windows(2).filter(|w| w[1] < w[0]).count() as f64 / pairs as f64)
 }
 
 fn summarise(scenario: &Scenario, disturbed: bool, settings: &str, log: &RunLog) -> RunSummary {
@@ -196,7 +200,11 @@ fn summarise(scenario: &Scenario, disturbed: bool, settings: &str, log: &RunLog)
         steps: metrics.steps,
         solve_us_median: metrics.solve_us_median,
         solve_us_p99: metrics.solve_us_p99,
-        observer_accuracy: if disturbed { metrics.observer_accuracy } else { None },
+        observer_accuracy: if disturbed {
+            metrics.observer_accuracy
+        } else {
+            None
+        },
         cost_decrease_fraction: cost_decrease_fraction(log),
         failed_solves: metrics.failed_solves,
     }
@@ -342,7 +350,10 @@ pub fn write_figures(
     for (file, caption, figure) in prediction_figures {
         emit(&file, &caption, figure)?;
     }
-    for (scenario, label, first) in [("line", "straight line", 6), ("double_shift", "double shift", 12)] {
+    for (scenario, label, first) in [
+        ("line", "straight line", 6),
+        ("double_shift", "double shift", 12),
+    ] {
         let pair: Vec<&RunLog> = ["mpc", "apet-mpc"]
             .iter()
             .filter_map(|c| find(reproduction, scenario, false, c, "default"))
@@ -403,7 +414,9 @@ pub fn write_figures(
             };
             emit(
                 file,
-                &format!("Figure {n}: true disturbance effect per control step and the RBF observer's estimate ({label}, RBF-APET-MPC)."),
+                &format!(
+                    "Figure {n}: true disturbance effect per control step and the RBF observer's estimate ({label}, RBF-APET-MPC)."
+                ),
                 figures::disturbance_figure(&format!("{label}: disturbance and estimate"), log),
             )?;
         }
@@ -419,7 +432,9 @@ pub fn write_figures(
         if literal.len() == 2 {
             emit(
                 &format!("extra_{scenario}_literal_triggers.svg"),
-                &format!("Extra: APET-MPC triggers and horizon on the {label}, this project's default settings against the paper's literal ones (sigma = 4, floor 5, Euclidean deviation)."),
+                &format!(
+                    "Extra: APET-MPC triggers and horizon on the {label}, this project's default settings against the paper's literal ones (sigma = 4, floor 5, Euclidean deviation)."
+                ),
                 figures::triggers_figure(
                     &format!("{label}: APET-MPC, default and paper-literal settings"),
                     &literal.iter().collect::<Vec<_>>(),
@@ -495,11 +510,18 @@ pub fn run(args: Args) -> Result<()> {
                 eprintln!("differs from {}: {difference}", committed.display());
             }
             if args.check {
-                anyhow::bail!("{} numbers differ from {}", differences.len(), committed.display());
+                anyhow::bail!(
+                    "{} numbers differ from {}",
+                    differences.len(),
+                    committed.display()
+                );
             }
         }
     } else if args.check {
-        anyhow::bail!("{} does not exist; run with --update-docs first", committed.display());
+        anyhow::bail!(
+            "{} does not exist; run with --update-docs first",
+            committed.display()
+        );
     }
     Ok(())
 }

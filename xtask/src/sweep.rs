@@ -112,8 +112,14 @@ fn statistics(results: &[SeedResult]) -> std::collections::BTreeMap<String, Stat
         results.iter().filter_map(f).collect()
     };
     out.insert("iae".to_owned(), statistic(&column(&|r| Some(r.iae)), true));
-    out.insert("itae".to_owned(), statistic(&column(&|r| Some(r.itae)), true));
-    out.insert("solves".to_owned(), statistic(&column(&|r| Some(r.solves as f64)), true));
+    out.insert(
+        "itae".to_owned(),
+        statistic(&column(&|r| Some(r.itae)), true),
+    );
+    out.insert(
+        "solves".to_owned(),
+        statistic(&column(&|r| Some(r.solves as f64)), true),
+    );
     let accuracy = column(&|r| r.observer_accuracy);
     if !accuracy.is_empty() {
         out.insert("observer_accuracy".to_owned(), statistic(&accuracy, false));
@@ -126,7 +132,10 @@ fn statistics(results: &[SeedResult]) -> std::collections::BTreeMap<String, Stat
 fn seeded(base: &Scenario, seed: u64, offset_std: f64, heading_std: f64) -> Scenario {
     let mut scenario = base.clone();
     for (index, term) in scenario.plant.disturbance.terms.iter_mut().enumerate() {
-        if let Signal::BandLimited { seed: term_seed, .. } = &mut term.signal {
+        if let Signal::BandLimited {
+            seed: term_seed, ..
+        } = &mut term.signal
+        {
             *term_seed = term_seed.wrapping_add(seed.wrapping_mul(1_000_003) + index as u64);
         }
     }
@@ -140,7 +149,11 @@ fn seeded(base: &Scenario, seed: u64, offset_std: f64, heading_std: f64) -> Scen
     };
     let [x, y, yaw] = scenario.run.initial_pose;
     let (lateral, heading) = (offset_std * normal(), heading_std * normal());
-    scenario.run.initial_pose = [x - lateral * yaw.sin(), y + lateral * yaw.cos(), yaw + heading];
+    scenario.run.initial_pose = [
+        x - lateral * yaw.sin(),
+        y + lateral * yaw.cos(),
+        yaw + heading,
+    ];
     scenario
 }
 
@@ -151,8 +164,12 @@ fn shard(text: Option<&str>) -> Result<(u64, u64)> {
     let (index, count) = text
         .split_once('/')
         .with_context(|| format!("--shard must be I/N, got {text:?}"))?;
-    let index: u64 = index.parse().with_context(|| format!("--shard index {index:?}"))?;
-    let count: u64 = count.parse().with_context(|| format!("--shard count {count:?}"))?;
+    let index: u64 = index
+        .parse()
+        .with_context(|| format!("--shard index {index:?}"))?;
+    let count: u64 = count
+        .parse()
+        .with_context(|| format!("--shard count {count:?}"))?;
     if count == 0 || index >= count {
         anyhow::bail!("--shard must satisfy 0 <= I < N, got {text}");
     }
@@ -217,10 +234,12 @@ pub fn run(args: Args) -> Result<()> {
     if !args.merge.is_empty() {
         return merge(&args.merge, args.out.as_ref(), args.force);
     }
-    if let Some(path) = &args.out {
-        if path.exists() && !args.force {
-            anyhow::bail!("{} exists; pass --force to overwrite it", path.display());
-        }
+    if let Some(path) = args
+        .out
+        .as_ref()
+        .filter(|path| path.exists() && !args.force)
+    {
+        anyhow::bail!("{} exists; pass --force to overwrite it", path.display());
     }
     let scenario_path = args.scenario.context("--scenario is required")?;
     let base = Scenario::from_file(&scenario_path)?;
@@ -230,7 +249,10 @@ pub fn run(args: Args) -> Result<()> {
         .unwrap_or_else(|| PathBuf::from(crate::track::DEFAULT_MODEL));
     let model: Arc<dyn LiftedModel> = Arc::new(crate::train::load_model(&model_path)?);
     let (index, count) = shard(args.shard.as_deref())?;
-    for (name, value) in [("offset-std", args.offset_std), ("heading-std", args.heading_std)] {
+    for (name, value) in [
+        ("offset-std", args.offset_std),
+        ("heading-std", args.heading_std),
+    ] {
         if !(value.is_finite() && value >= 0.0) {
             anyhow::bail!("--{name} must be non-negative, got {value}");
         }
@@ -240,8 +262,9 @@ pub fn run(args: Args) -> Result<()> {
         .par_iter()
         .map(|&seed| -> Result<SeedResult> {
             let scenario = seeded(&base, seed, args.offset_std, args.heading_std);
-            let log = tracking::run_scenario(&scenario, kind, &scenario.controller, Arc::clone(&model))
-                .with_context(|| format!("seed {seed}"))?;
+            let log =
+                tracking::run_scenario(&scenario, kind, &scenario.controller, Arc::clone(&model))
+                    .with_context(|| format!("seed {seed}"))?;
             let metrics = RunMetrics::from_log(&log);
             Ok(SeedResult {
                 seed,

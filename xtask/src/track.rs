@@ -64,7 +64,10 @@ pub fn run(args: Args) -> Result<()> {
     let model_path = args.model.unwrap_or_else(|| PathBuf::from(DEFAULT_MODEL));
     let model: Arc<dyn LiftedModel> = Arc::new(crate::train::load_model(&model_path)?);
     if !args.force && args.out.join("log.csv").exists() {
-        anyhow::bail!("{} exists; pass --force to overwrite it", args.out.join("log.csv").display());
+        anyhow::bail!(
+            "{} exists; pass --force to overwrite it",
+            args.out.join("log.csv").display()
+        );
     }
     let log = tracking::run_scenario(&scenario, kind, &scenario.controller, model)?;
     let metrics = RunMetrics::from_log(&log);

@@ -142,7 +142,10 @@ impl Controller for BoxedController {
     fn history(&self) -> usize {
         self.0.history()
     }
-    fn control(&mut self, context: &tracking_core::ControlContext<'_>) -> tracking_core::ControlOutput {
+    fn control(
+        &mut self,
+        context: &tracking_core::ControlContext<'_>,
+    ) -> tracking_core::ControlOutput {
         self.0.control(context)
     }
     fn reset(&mut self) {

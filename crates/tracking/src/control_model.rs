@@ -32,9 +32,10 @@ pub fn control_data_config(seed: u64) -> DataConfig {
 /// # Errors
 /// [`TrackingError::Scenario`] if the built-in spec does not parse (a build defect).
 pub fn control_spec() -> Result<ModelSpec, TrackingError> {
-    let spec: ModelSpec = toml::from_str(CONTROL_LIFTING).map_err(|error| TrackingError::Scenario {
-        reason: format!("built-in control lifting: {}", error.message()),
-    })?;
+    let spec: ModelSpec =
+        toml::from_str(CONTROL_LIFTING).map_err(|error| TrackingError::Scenario {
+            reason: format!("built-in control lifting: {}", error.message()),
+        })?;
     spec.validate()?;
     Ok(spec)
 }

@@ -24,7 +24,11 @@ pub fn path_figure(title: &str, logs: &[&RunLog]) -> Figure {
     if let Some(first) = logs.first() {
         panel.series.push(Series::new(
             "reference",
-            first.records.iter().map(|r| (r.reference.x, r.reference.y)).collect(),
+            first
+                .records
+                .iter()
+                .map(|r| (r.reference.x, r.reference.y))
+                .collect(),
             SeriesStyle::Dashed,
         ));
     }
@@ -44,10 +48,14 @@ pub fn errors_figure(title: &str, logs: &[&RunLog]) -> Figure {
     for log in logs {
         lateral
             .series
-            .push(series_of(log, &log.controller, SeriesStyle::Line, |r| r.lateral_error));
+            .push(series_of(log, &log.controller, SeriesStyle::Line, |r| {
+                r.lateral_error
+            }));
         heading
             .series
-            .push(series_of(log, &log.controller, SeriesStyle::Line, |r| r.heading_error));
+            .push(series_of(log, &log.controller, SeriesStyle::Line, |r| {
+                r.heading_error
+            }));
     }
     Figure::grid(title, 2, vec![lateral, heading])
 }
@@ -57,20 +65,28 @@ pub fn inputs_figure(title: &str, logs: &[&RunLog]) -> Figure {
     let mut speed = Panel::new("speed command", "t, s", "v, m/s");
     let mut steering = Panel::new("steering command", "t, s", "delta, rad");
     if let Some(first) = logs.first() {
-        speed.series.push(series_of(first, "reference", SeriesStyle::Dashed, |r| {
-            r.reference_command.v
-        }));
-        steering.series.push(series_of(first, "reference", SeriesStyle::Dashed, |r| {
-            r.reference_command.delta
-        }));
+        speed
+            .series
+            .push(series_of(first, "reference", SeriesStyle::Dashed, |r| {
+                r.reference_command.v
+            }));
+        steering
+            .series
+            .push(series_of(first, "reference", SeriesStyle::Dashed, |r| {
+                r.reference_command.delta
+            }));
     }
     for log in logs {
         speed
             .series
-            .push(series_of(log, &log.controller, SeriesStyle::Line, |r| r.command.v));
+            .push(series_of(log, &log.controller, SeriesStyle::Line, |r| {
+                r.command.v
+            }));
         steering
             .series
-            .push(series_of(log, &log.controller, SeriesStyle::Line, |r| r.command.delta));
+            .push(series_of(log, &log.controller, SeriesStyle::Line, |r| {
+                r.command.delta
+            }));
     }
     Figure::grid(title, 2, vec![speed, steering])
 }
@@ -123,7 +139,9 @@ pub fn disturbance_figure(title: &str, log: &RunLog) -> Figure {
             let mut panel = Panel::new(format!("disturbance {name}"), "t, s", *unit);
             panel
                 .series
-                .push(series_of(log, "true", SeriesStyle::Line, |r| r.d_true[channel]));
+                .push(series_of(log, "true", SeriesStyle::Line, |r| {
+                    r.d_true[channel]
+                }));
             panel.series.push(Series::new(
                 "estimate",
                 log.records

@@ -103,7 +103,11 @@ impl RunMetrics {
             .filter(|r| r.t >= 10.0 - 1e-9)
             .map(|r| r.lateral_error.abs())
             .fold(0.0, f64::max);
-        let solve_times: Vec<f64> = records.iter().filter(|r| r.solved).map(|r| r.solve_us).collect();
+        let solve_times: Vec<f64> = records
+            .iter()
+            .filter(|r| r.solved)
+            .map(|r| r.solve_us)
+            .collect();
         let (truth, estimate): (Vec<[f64; 3]>, Vec<[f64; 3]>) = records
             .iter()
             .filter(|r| r.t >= 2.0 - 1e-9)
@@ -123,7 +127,11 @@ impl RunMetrics {
             solve_us_median: quantile(&solve_times, 0.5),
             solve_us_p99: quantile(&solve_times, 0.99),
             solve_us_max: solve_times.iter().copied().fold(0.0, f64::max),
-            observer_accuracy: if truth.is_empty() { None } else { accuracy(&truth, &estimate) },
+            observer_accuracy: if truth.is_empty() {
+                None
+            } else {
+                accuracy(&truth, &estimate)
+            },
         }
     }
 }

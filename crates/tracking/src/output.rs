@@ -8,10 +8,33 @@ use std::path::Path;
 
 /// Columns of `log.csv`, one row per control step.
 pub const LOG_COLUMNS: [&str; 27] = [
-    "step", "t", "x", "y", "yaw", "x_measured", "y_measured", "yaw_measured", "x_ref", "y_ref",
-    "yaw_ref", "v_ref", "delta_ref", "lateral_error", "heading_error", "position_error", "v",
-    "delta", "solved", "reason", "horizon", "solve_us", "cost", "d_hat_x", "d_hat_y",
-    "d_true_x", "d_true_y",
+    "step",
+    "t",
+    "x",
+    "y",
+    "yaw",
+    "x_measured",
+    "y_measured",
+    "yaw_measured",
+    "x_ref",
+    "y_ref",
+    "yaw_ref",
+    "v_ref",
+    "delta_ref",
+    "lateral_error",
+    "heading_error",
+    "position_error",
+    "v",
+    "delta",
+    "solved",
+    "reason",
+    "horizon",
+    "solve_us",
+    "cost",
+    "d_hat_x",
+    "d_hat_y",
+    "d_true_x",
+    "d_true_y",
 ];
 
 /// The run log as CSV text (`LOG_COLUMNS`, then the yaw channels of the disturbance as
@@ -73,7 +96,11 @@ pub fn log_to_csv(log: &RunLog) -> Result<Vec<u8>, TrackingError> {
 ///
 /// # Errors
 /// [`TrackingError::Json`] or the error of [`write_atomically`].
-pub fn write_json(path: &Path, value: &impl Serialize, overwrite: bool) -> Result<(), TrackingError> {
+pub fn write_json(
+    path: &Path,
+    value: &impl Serialize,
+    overwrite: bool,
+) -> Result<(), TrackingError> {
     let mut text = serde_json::to_string_pretty(value)?;
     text.push('\n');
     write_atomically(path, text.as_bytes(), overwrite)?;

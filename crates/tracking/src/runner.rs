@@ -36,6 +36,13 @@ impl Default for LoopConfig {
     }
 }
 
+/// Network input `xi` from the measured pose, the reference and the applied command.
+pub type FeatureFn = Box<dyn Fn(Pose, &ReferenceSample, Command) -> Vec<f64> + Send>;
+
+/// Residual of eq. (23) from the window at `k`, the command over `k -> k+1` and the measured
+/// pose at `k+1`.
+pub type ResidualFn = Box<dyn Fn(Window<'_>, Command, Pose) -> Result<[f64; 3], DynError> + Send>;
+
 /// The disturbance observer side of a run: the observer, how its network input is computed,
 /// and how the residual of eq. (23) is computed from the controller's model.
 pub struct ObserverHook {
@@ -43,10 +50,10 @@ pub struct ObserverHook {
     pub observer: Box<dyn Observer>,
     /// Network input `xi` from the measured pose, the reference and the applied command at the
     /// step the residual belongs to.
-    pub features: Box<dyn Fn(Pose, &ReferenceSample, Command) -> Vec<f64> + Send>,
+    pub features: FeatureFn,
     /// Residual `d(k) = y(k+1) - (C A z(k) + C B u(k))` (world frame) from the window at `k`,
     /// the command applied over `k -> k+1` and the measured pose at `k+1`.
-    pub residual: Box<dyn Fn(Window<'_>, Command, Pose) -> Result<[f64; 3], DynError> + Send>,
+    pub residual: ResidualFn,
     /// Past samples the residual's model needs in the window.
     pub history: usize,
 }
@@ -174,7 +181,8 @@ pub fn run_closed_loop(
                 let last_reference = reference(t - dt);
                 match (hook.residual)(window, previous_command, measured) {
                     Ok(residual) => {
-                        let features = (hook.features)(last_pose, &last_reference, previous_command);
+                        let features =
+                            (hook.features)(last_pose, &last_reference, previous_command);
                         match hook.observer.update(&features, &residual) {
                             Ok(estimate) if estimate.len() >= 3 => {
                                 d_hat = Some([estimate[0], estimate[1], estimate[2]]);
@@ -183,7 +191,9 @@ pub fn run_closed_loop(
                                 "step {step}: observer returned {} values, expected 3",
                                 estimate.len()
                             )),
-                            Err(error) => log.events.push(format!("step {step}: observer: {error}")),
+                            Err(error) => {
+                                log.events.push(format!("step {step}: observer: {error}"))
+                            }
                         }
                     }
                     Err(error) => log.events.push(format!("step {step}: residual: {error}")),
@@ -193,8 +203,9 @@ pub fn run_closed_loop(
             }
         }
 
-        let preview: Vec<ReferenceSample> =
-            (0..config.preview).map(|i| reference(t + i as f64 * dt)).collect();
+        let preview: Vec<ReferenceSample> = (0..config.preview)
+            .map(|i| reference(t + i as f64 * dt))
+            .collect();
         let window = Window {
             outputs: &outputs[current - controller.history()..=current],
             inputs: &inputs[current - controller.history()..current],
@@ -253,7 +264,8 @@ pub fn run_closed_loop(
                 log.records.push(record);
             }
             Err(error) => {
-                log.events.push(format!("step {step}: plant: {error}; run stopped"));
+                log.events
+                    .push(format!("step {step}: plant: {error}; run stopped"));
                 log.records.push(record);
                 break;
             }

@@ -108,7 +108,7 @@ impl Default for ControllerSpec {
     /// The paper's weights and horizons (Q, R, P, lambda, N0) with this project's trigger
     /// defaults, chosen by a sweep of the nominal line and double-shift runs on the `car`
     /// preset (sigma 1 to 4, epsilon_bar 2e-5 to 5e-4, floor 10 to 20; see the event-trigger
-    /// crate's README): the path-frame deviation, sigma = 2, floor 15, L_f = 1,
+    /// crate's README): the path-frame deviation, the paper's sigma = 4, floor 15, L_f = 1,
     /// epsilon_bar = 2e-5 (a 0.04 mm per-step bound, so 0.1 mm after 5 steps), and command
     /// rate bounds of 0.5 m/s and 0.03 rad per control step.
     fn default() -> Self {
@@ -119,7 +119,7 @@ impl Default for ControllerSpec {
             p: vec![0.5, 0.5, 0.5],
             lambda: 0.05,
             n0: 20,
-            sigma: 2,
+            sigma: apet.min_gap,
             n_min: 15,
             lipschitz: apet.threshold.lipschitz,
             epsilon_bar: 2e-5,
@@ -172,9 +172,12 @@ impl ControllerSpec {
     /// [`TrackingError::Scenario`] when P does not have three entries.
     pub fn apet_config(&self) -> Result<ApetConfig, TrackingError> {
         let terminal_weight: [f64; 3] =
-            self.p.as_slice().try_into().map_err(|_| TrackingError::Scenario {
-                reason: format!("controller.p must have 3 entries, got {}", self.p.len()),
-            })?;
+            self.p
+                .as_slice()
+                .try_into()
+                .map_err(|_| TrackingError::Scenario {
+                    reason: format!("controller.p must have 3 entries, got {}", self.p.len()),
+                })?;
         Ok(ApetConfig {
             threshold: TriggerThreshold {
                 lipschitz: self.lipschitz,
@@ -300,8 +303,7 @@ impl Scenario {
                 reason: format!("run.duration must be positive, got {}", run.duration),
             });
         }
-        if !(run.control_dt.is_finite() && run.control_dt > 0.0 && run.control_dt <= run.duration)
-        {
+        if !(run.control_dt.is_finite() && run.control_dt > 0.0 && run.control_dt <= run.duration) {
             return Err(TrackingError::Scenario {
                 reason: format!(
                     "run.control_dt must lie in (0, duration], got {}",
