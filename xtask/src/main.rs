@@ -44,6 +44,13 @@ enum Command {
     Fixtures(fixtures::Args),
 }
 
+/// The workspace root (the parent of this crate's folder), so that default paths do not
+/// depend on the folder the command is run from.
+pub fn workspace_root() -> std::path::PathBuf {
+    let manifest = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    manifest.parent().unwrap_or(manifest).to_path_buf()
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {

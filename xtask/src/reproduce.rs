@@ -49,9 +49,9 @@ pub const DOCS_DIR: &str = "docs/reproduction";
 /// Arguments of `cargo xtask reproduce`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Output folder.
-    #[arg(long, default_value = "target/reproduce")]
-    out: PathBuf,
+    /// Output folder (default: `target/reproduce` in the workspace).
+    #[arg(long)]
+    out: Option<PathBuf>,
     /// Seed of the training data (test data use seed + 1, control data seed + 2).
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -447,7 +447,10 @@ pub fn write_figures(
 
 /// Runs the command.
 pub fn run(args: Args) -> Result<()> {
-    let out = &args.out;
+    let out = &args
+        .out
+        .clone()
+        .unwrap_or_else(|| crate::workspace_root().join("target/reproduce"));
     if out.exists() && !args.force {
         let foreign = std::fs::read_dir(out)
             .with_context(|| format!("cannot read {}", out.display()))?
@@ -488,7 +491,7 @@ pub fn run(args: Args) -> Result<()> {
         reproduction.seconds
     );
 
-    let docs = Path::new(DOCS_DIR);
+    let docs = &crate::workspace_root().join(DOCS_DIR);
     if args.update_docs {
         std::fs::create_dir_all(docs)?;
         for entry in std::fs::read_dir(out)? {

@@ -244,9 +244,7 @@ pub fn run(args: Args) -> Result<()> {
     let scenario_path = args.scenario.context("--scenario is required")?;
     let base = Scenario::from_file(&scenario_path)?;
     let kind = ControllerKind::by_name(args.controller.as_deref().unwrap_or_default())?;
-    let model_path = args
-        .model
-        .unwrap_or_else(|| PathBuf::from(crate::track::DEFAULT_MODEL));
+    let model_path = args.model.unwrap_or_else(crate::track::default_model);
     let model: Arc<dyn LiftedModel> = Arc::new(crate::train::load_model(&model_path)?);
     let (index, count) = shard(args.shard.as_deref())?;
     for (name, value) in [

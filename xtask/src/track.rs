@@ -10,7 +10,9 @@ use tracking::{ControllerKind, Scenario, figures, output, plot};
 use tracking_core::LiftedModel;
 
 /// The control model used when `--model` is not given (fitted by `cargo xtask fixtures`).
-pub const DEFAULT_MODEL: &str = "fixtures/models/control_car.bin";
+pub fn default_model() -> PathBuf {
+    crate::workspace_root().join(tracking::fixtures::CONTROL_MODEL_PATH)
+}
 
 /// Arguments of `cargo xtask track`.
 #[derive(Debug, clap::Args)]
@@ -61,7 +63,7 @@ pub fn write_run(dir: &Path, log: &RunLog, metrics: &RunMetrics, force: bool) ->
 pub fn run(args: Args) -> Result<()> {
     let scenario = Scenario::from_file(&args.scenario)?;
     let kind = ControllerKind::by_name(&args.controller)?;
-    let model_path = args.model.unwrap_or_else(|| PathBuf::from(DEFAULT_MODEL));
+    let model_path = args.model.unwrap_or_else(default_model);
     let model: Arc<dyn LiftedModel> = Arc::new(crate::train::load_model(&model_path)?);
     if !args.force && args.out.join("log.csv").exists() {
         anyhow::bail!(
