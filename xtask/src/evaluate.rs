@@ -4,6 +4,8 @@
 //! the predicted response to steering and speed steps against the plant's true response.
 
 use anyhow::Context;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -113,24 +115,6 @@ pub struct Metrics {
     pub dt: f64,
 }
 
-/// SplitMix64: a small seeded generator for the experiment draws (xtask has no `rand`).
-struct SplitMix64(u64);
-
-impl SplitMix64 {
-    fn next_unit(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^= z >> 31;
-        (z >> 11) as f64 / (1u64 << 53) as f64
-    }
-
-    fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * self.next_unit()
-    }
-}
-
 const STATES: [&str; 3] = ["x", "y", "yaw"];
 
 fn to_metrics(scores: &HorizonScores, input_response: Option<InputResponse>) -> ModelMetrics {
@@ -188,7 +172,7 @@ pub fn response_cases(
     config: &EvaluateConfig,
     step: Command,
 ) -> anyhow::Result<Vec<ResponseCase>> {
-    let mut rng = SplitMix64(config.seed);
+    let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
     let v_ref = preset.reference_speed();
     let steps = (config.response_duration / dt).round() as usize;
     // Long enough for the history and for the actuators to settle.
@@ -196,7 +180,7 @@ pub fn response_cases(
     let mut cases = Vec::with_capacity(config.response_cases);
     for _ in 0..config.response_cases {
         let mut vehicle = preset.vehicle();
-        let yaw0 = rng.uniform(-std::f64::consts::PI, std::f64::consts::PI);
+        let yaw0 = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
         vehicle.reset(Pose::new(0.0, 0.0, yaw0), v_ref);
         let mut state = vehicle.full_state();
         let dynamics = *vehicle.dynamics();
@@ -206,7 +190,10 @@ pub fn response_cases(
         let mut t = 0.0;
         for k in 0..warmup {
             if k % ((1.0 / dt).round() as usize).max(1) == 0 {
-                command = Command::new(v_ref * rng.uniform(0.9, 1.1), rng.uniform(-0.1, 0.1));
+                command = Command::new(
+                    v_ref * rng.random_range(0.9..1.1),
+                    rng.random_range(-0.1..0.1),
+                );
             }
             state = vehicle.simulate(&state, command, t, dt, None)?;
             t += dt;

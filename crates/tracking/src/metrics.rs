@@ -65,19 +65,6 @@ pub fn quantile(values: &[f64], q: f64) -> f64 {
     sorted[low] * (1.0 - weight) + sorted[high] * weight
 }
 
-/// `1 - ||d - d_hat|| / ||d||` over paired samples; `None` when the truth is zero.
-pub fn accuracy(truth: &[[f64; 3]], estimate: &[[f64; 3]]) -> Option<f64> {
-    let mut error = 0.0;
-    let mut norm = 0.0;
-    for (d, d_hat) in truth.iter().zip(estimate) {
-        for channel in 0..3 {
-            error += (d[channel] - d_hat[channel]).powi(2);
-            norm += d[channel].powi(2);
-        }
-    }
-    (norm > 0.0).then(|| 1.0 - (error / norm).sqrt())
-}
-
 impl RunMetrics {
     /// Computes the metrics of a run log.
     pub fn from_log(log: &RunLog) -> Self {
@@ -127,11 +114,7 @@ impl RunMetrics {
             solve_us_median: quantile(&solve_times, 0.5),
             solve_us_p99: quantile(&solve_times, 0.99),
             solve_us_max: solve_times.iter().copied().fold(0.0, f64::max),
-            observer_accuracy: if truth.is_empty() {
-                None
-            } else {
-                accuracy(&truth, &estimate)
-            },
+            observer_accuracy: rbf_observer::observer_accuracy(&truth, &estimate).ok(),
         }
     }
 }
@@ -152,13 +135,5 @@ mod tests {
         assert!((quantile(&[4.0, 1.0, 3.0, 2.0], 0.5) - 2.5).abs() < 1e-12);
         assert!((quantile(&[4.0, 1.0, 3.0, 2.0], 1.0) - 4.0).abs() < 1e-12);
         assert_eq!(quantile(&[], 0.5), 0.0);
-    }
-
-    #[test]
-    fn accuracy_of_a_scaled_estimate() {
-        let truth = [[1.0, 0.0, 0.0], [0.0, 2.0, 0.0]];
-        let half = [[0.5, 0.0, 0.0], [0.0, 1.0, 0.0]];
-        assert!((accuracy(&truth, &half).expect("non-zero truth") - 0.5).abs() < 1e-12);
-        assert_eq!(accuracy(&[[0.0; 3]], &[[1.0; 3]]), None);
     }
 }
