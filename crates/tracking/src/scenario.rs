@@ -32,6 +32,11 @@ pub struct Scenario {
     /// Reference path and speed.
     #[serde(default)]
     pub reference: ReferenceConfig,
+    /// A CSV file of path points (header `x,y`), relative to the scenario file; its points
+    /// replace those of a `kind = "path"` reference when the scenario is read with
+    /// [`Scenario::from_file`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference_file: Option<std::path::PathBuf>,
     /// Duration, sample time and initial condition.
     #[serde(default)]
     pub run: RunSpec,
@@ -274,12 +279,31 @@ impl Scenario {
             path: path.to_owned(),
             source,
         })?;
-        Self::from_toml(&text).map_err(|error| match error {
+        let name_file = |error| match error {
             TrackingError::Scenario { reason } => TrackingError::Scenario {
                 reason: format!("{}: {reason}", path.display()),
             },
             other => other,
-        })
+        };
+        let mut scenario: Self = toml::from_str(&text).map_err(|error| {
+            name_file(TrackingError::Scenario {
+                reason: error.to_string().trim().replace('\n', " "),
+            })
+        })?;
+        if let Some(file) = &scenario.reference_file {
+            let folder = path.parent().unwrap_or_else(|| Path::new("."));
+            let points = read_path_points(&folder.join(file))?;
+            match &mut scenario.reference {
+                ReferenceConfig::Path { points: target, .. } => *target = points,
+                _ => {
+                    return Err(name_file(TrackingError::Scenario {
+                        reason: "reference_file needs a reference of kind = \"path\"".to_owned(),
+                    }));
+                }
+            }
+        }
+        scenario.validate().map_err(name_file)?;
+        Ok(scenario)
     }
 
     /// The scenario as TOML text.
@@ -361,6 +385,55 @@ impl Scenario {
     }
 }
 
+/// Reads path points from a CSV file with the header `x,y` (further columns are ignored).
+///
+/// # Errors
+/// [`TrackingError::Io`] when the file cannot be read; [`TrackingError::Scenario`] naming the
+/// line for a missing column, a malformed or non-finite number, or fewer than two points.
+pub fn read_path_points(path: &Path) -> Result<Vec<[f64; 2]>, TrackingError> {
+    let text = std::fs::read_to_string(path).map_err(|source| TrackingError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    let invalid = |reason: String| TrackingError::Scenario {
+        reason: format!("{}: {reason}", path.display()),
+    };
+    let mut reader = csv::Reader::from_reader(text.as_bytes());
+    let headers = reader
+        .headers()
+        .map_err(|e| invalid(e.to_string()))?
+        .clone();
+    let column = |name: &str| {
+        headers
+            .iter()
+            .position(|h| h.trim() == name)
+            .ok_or_else(|| invalid(format!("missing column {name:?}")))
+    };
+    let (x_column, y_column) = (column("x")?, column("y")?);
+    let mut points = Vec::new();
+    for (index, record) in reader.records().enumerate() {
+        let line = index + 2;
+        let record = record.map_err(|e| invalid(format!("line {line}: {e}")))?;
+        let value = |column: usize, name: &str| -> Result<f64, TrackingError> {
+            let field = record.get(column).unwrap_or("").trim();
+            match field.parse::<f64>() {
+                Ok(v) if v.is_finite() => Ok(v),
+                _ => Err(invalid(format!(
+                    "line {line}: {name} = {field:?} is not a finite number"
+                ))),
+            }
+        };
+        points.push([value(x_column, "x")?, value(y_column, "y")?]);
+    }
+    if points.len() < 2 {
+        return Err(invalid(format!(
+            "{} points; a path needs at least two",
+            points.len()
+        )));
+    }
+    Ok(points)
+}
+
 /// The speed of a reference configuration.
 pub fn reference_speed(reference: &ReferenceConfig) -> f64 {
     match reference {
@@ -368,5 +441,60 @@ pub fn reference_speed(reference: &ReferenceConfig) -> f64 {
         | ReferenceConfig::DoubleShift { speed, .. }
         | ReferenceConfig::Circle { speed, .. }
         | ReferenceConfig::Path { speed, .. } => *speed,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn temp_file(name: &str, text: &str) -> std::path::PathBuf {
+        let dir = std::env::temp_dir().join(format!("tracking-scenario-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let path = dir.join(name);
+        std::fs::write(&path, text).expect("temp file");
+        path
+    }
+
+    #[test]
+    fn path_points_are_read_and_bad_lines_named() {
+        let good = temp_file("good.csv", "x,y,extra\n0,0,a\n1.5,2,b\n3,-1,c\n");
+        assert_eq!(
+            read_path_points(&good).expect("valid file"),
+            vec![[0.0, 0.0], [1.5, 2.0], [3.0, -1.0]]
+        );
+        let bad = temp_file("bad.csv", "x,y\n0,0\n1,NaN\n");
+        match read_path_points(&bad) {
+            Err(TrackingError::Scenario { reason }) => {
+                assert!(reason.contains("line 3"), "{reason}")
+            }
+            other => panic!("expected a scenario error, got {other:?}"),
+        }
+        let missing_column = temp_file("nocol.csv", "x,z\n0,0\n1,1\n");
+        assert!(matches!(
+            read_path_points(&missing_column),
+            Err(TrackingError::Scenario { .. })
+        ));
+        let one_point = temp_file("one.csv", "x,y\n0,0\n");
+        assert!(matches!(
+            read_path_points(&one_point),
+            Err(TrackingError::Scenario { .. })
+        ));
+    }
+
+    #[test]
+    fn reference_file_fills_a_path_reference() {
+        let folder = std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../fixtures/scenarios"
+        ));
+        let scenario = Scenario::from_file(&folder.join("s_curve.toml")).expect("shipped scenario");
+        match &scenario.reference {
+            ReferenceConfig::Path { points, .. } => {
+                assert_eq!(points.len(), 41);
+                assert!((points[3][1] - 2.0 * (15.0f64 / 15.0).sin()).abs() < 1e-6);
+            }
+            other => panic!("expected a path reference, got {other:?}"),
+        }
     }
 }
