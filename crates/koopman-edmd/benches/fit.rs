@@ -1,6 +1,7 @@
 //! Criterion bench of the least-squares fit (eqs. 17-20) against the number of snapshot pairs
-//! and the regressor size: QR of `[Phi | Y]` up to 20,000 rows, the streaming normal
-//! equations for 200,000.
+//! and the regressor size: QR of `[Phi | Y]` up to 20,000 rows, the blocked normal equations
+//! for 20,000 rows however the rows arrive and for 200,000, and the bare `Phi' Y` product that
+//! sets the machine's rate for this shape.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use faer::Mat;
@@ -15,6 +16,18 @@ fn problem(rows: usize, lifted: usize, seed: u64) -> (Mat<f64>, Mat<f64>) {
     let phi = Mat::from_fn(rows, lifted + 2, |_, _| rng.random_range(-1.0..1.0));
     let y = Mat::from_fn(rows, lifted, |_, _| rng.random_range(-1.0..1.0));
     (phi, y)
+}
+
+/// Accumulates `phi`, `y` passed in blocks of `block` rows, then solves.
+fn normal_fit(phi: &Mat<f64>, y: &Mat<f64>, block: usize) -> koopman_edmd::Regression {
+    let mut normal = NormalEquations::new(phi.ncols(), y.ncols());
+    for start in (0..phi.nrows()).step_by(block) {
+        let len = block.min(phi.nrows() - start);
+        normal
+            .add(phi.subrows(start, len), y.subrows(start, len))
+            .expect("block");
+    }
+    normal.solve(0.0).expect("fit")
 }
 
 fn fit(c: &mut Criterion) {
@@ -38,26 +51,64 @@ fn fit(c: &mut Criterion) {
             |b, (phi, y)| b.iter(|| solve_qr(phi.as_ref(), y.as_ref(), 0.0).expect("fit")),
         );
     }
-    for (rows, lifted) in [(20_000, 50), (200_000, 50)] {
-        let (phi, y) = problem(rows, lifted, 2);
+    // Rows passed one at a time, per 10 s run at 0.02 s (500, as `KoopmanModel::fit` passes a
+    // run), and all at once.
+    let (phi, y) = problem(20_000, 50, 2);
+    for block in [1, 500, 20_000] {
         group.bench_with_input(
-            BenchmarkId::new("normal_equations", format!("{rows}x{lifted}")),
-            &(phi, y),
-            |b, (phi, y)| {
-                b.iter(|| {
-                    let mut normal = NormalEquations::new(phi.ncols(), y.ncols());
-                    let block = 10_000;
-                    for start in (0..phi.nrows()).step_by(block) {
-                        let len = block.min(phi.nrows() - start);
-                        normal
-                            .add(phi.subrows(start, len), y.subrows(start, len))
-                            .expect("block");
-                    }
-                    normal.solve(0.0).expect("fit")
-                })
-            },
+            BenchmarkId::new("normal_equations", format!("20000x50/blocks_of_{block}")),
+            &(&phi, &y),
+            |b, (phi, y)| b.iter(|| normal_fit(phi, y, block)),
         );
     }
+    group.bench_with_input(
+        BenchmarkId::new("product_phi_t_y", "20000x50"),
+        &(&phi, &y),
+        |b, (phi, y)| b.iter(|| phi.transpose() * *y),
+    );
+    group.bench_with_input(
+        BenchmarkId::new("product_phi_t_phi", "20000x50"),
+        &&phi,
+        |b, phi| b.iter(|| phi.transpose() * *phi),
+    );
+    group.bench_with_input(
+        BenchmarkId::new("product_phi_t_phi_lower", "20000x50"),
+        &&phi,
+        |b, phi| {
+            b.iter(|| {
+                use faer::linalg::matmul::triangular::{BlockStructure, matmul};
+                let mut g = Mat::<f64>::zeros(phi.ncols(), phi.ncols());
+                matmul(
+                    g.as_mut(),
+                    BlockStructure::TriangularLower,
+                    faer::Accum::Replace,
+                    phi.transpose(),
+                    BlockStructure::Rectangular,
+                    *phi,
+                    BlockStructure::Rectangular,
+                    1.0,
+                    faer::Par::Seq,
+                );
+                g
+            })
+        },
+    );
+    group.bench_with_input(BenchmarkId::new("add_only", "20000x50"), &(&phi, &y), |b, (phi, y)| {
+        b.iter(|| {
+            let mut normal = NormalEquations::new(phi.ncols(), y.ncols());
+            normal.add(phi.as_ref(), y.as_ref()).expect("add");
+            normal
+        })
+    });
+    group.bench_with_input(BenchmarkId::new("norm_only", "20000x50"), &&y, |b, y| {
+        b.iter(|| y.squared_norm_l2())
+    });
+    let (phi, y) = problem(200_000, 50, 3);
+    group.bench_with_input(
+        BenchmarkId::new("normal_equations", "200000x50/blocks_of_10000"),
+        &(&phi, &y),
+        |b, (phi, y)| b.iter(|| normal_fit(phi, y, 10_000)),
+    );
     group.finish();
 }
 

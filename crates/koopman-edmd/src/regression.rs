@@ -142,28 +142,68 @@ fn relative(residual2: f64, total2: f64) -> f64 {
     }
 }
 
+/// Rows gathered before one Gram update. Large enough that the update runs at matrix-product
+/// speed (a single row would be a rank-one update at vector speed), small enough that the
+/// gathered `[Phi | Y]` block stays in the L2 cache for about 100 columns (1024 x 100 x 8 B).
+const NORMAL_EQUATION_BLOCK_ROWS: usize = 1024;
+
 /// Normal equations `G = Phi' Phi`, `V = Phi' Y` accumulated block by block (eq. 19), for data
-/// too large to hold: memory is `O(p^2 + p q)` whatever the number of rows.
+/// too large to hold: memory is `O(p^2 + p q + 1024 (p + q))` whatever the number of rows.
+///
+/// Rows are gathered into blocks of 1024 (a block passed to
+/// [`NormalEquations::add`] that is at least that long is used in place), and each block adds
+/// `Phi_b' Phi_b` (lower triangle only, `G` being symmetric) and `Phi_b' Y_b` by matrix
+/// products, so the cost is about `N p (p + 2 q)` flops however the rows arrive.
 #[derive(Debug, Clone)]
 pub struct NormalEquations {
-    g: Mat<f64>,
+    /// Lower triangle of `G` over the rows already multiplied (the strict upper part is unused).
+    g_lower: Mat<f64>,
+    /// `V` over the rows already multiplied.
     v: Mat<f64>,
     targets_squared: f64,
     samples: usize,
     column_min: Vec<f64>,
     column_max: Vec<f64>,
+    /// Gathered rows of `Phi` not yet in `g_lower` (the first `pending`); empty until needed.
+    block_phi: Mat<f64>,
+    /// Gathered rows of `Y` not yet in `v`.
+    block_y: Mat<f64>,
+    pending: usize,
+}
+
+/// `G_lower += Phi' Phi` (lower triangle), `V += Phi' Y`.
+fn accumulate(g_lower: &mut Mat<f64>, v: &mut Mat<f64>, phi: MatRef<'_, f64>, y: MatRef<'_, f64>) {
+    faer::linalg::matmul::matmul(
+        g_lower.as_mut(),
+        faer::Accum::Add,
+        phi.transpose(),
+        phi,
+        1.0,
+        Par::Seq,
+    );
+    faer::linalg::matmul::matmul(
+        v.as_mut(),
+        faer::Accum::Add,
+        phi.transpose(),
+        y,
+        1.0,
+        Par::Seq,
+    );
 }
 
 impl NormalEquations {
     /// Empty accumulators for `columns` regressor columns and `targets` target columns.
     pub fn new(columns: usize, targets: usize) -> Self {
         Self {
-            g: Mat::zeros(columns, columns),
+            g_lower: Mat::zeros(columns, columns),
             v: Mat::zeros(columns, targets),
             targets_squared: 0.0,
             samples: 0,
             column_min: vec![f64::INFINITY; columns],
             column_max: vec![f64::NEG_INFINITY; columns],
+            block_phi: Mat::zeros(0, columns),
+            block_y: Mat::zeros(0, targets),
+            pending: 0,
         }
     }
 
@@ -172,55 +212,124 @@ impl NormalEquations {
         self.samples
     }
 
-    /// Adds a block of rows (one snapshot pair per row).
+    /// Adds a block of rows (one snapshot pair per row); any number of rows, one included.
     ///
     /// # Errors
     /// [`KoopmanError::Dimension`] when the block's shapes do not match.
     pub fn add(&mut self, phi: MatRef<'_, f64>, y: MatRef<'_, f64>) -> Result<(), KoopmanError> {
-        if phi.ncols() != self.g.ncols() || y.ncols() != self.v.ncols() || phi.nrows() != y.nrows()
-        {
+        if phi.ncols() != self.g_lower.ncols() {
             return Err(KoopmanError::Dimension {
-                what: "normal-equation block (columns)",
-                expected: self.g.ncols(),
+                what: "normal-equation block (regressor columns)",
+                expected: self.g_lower.ncols(),
                 got: phi.ncols(),
             });
         }
-        faer::linalg::matmul::matmul(
-            self.g.as_mut(),
-            faer::Accum::Add,
-            phi.transpose(),
-            phi,
-            1.0,
-            Par::Seq,
-        );
-        faer::linalg::matmul::matmul(
-            self.v.as_mut(),
-            faer::Accum::Add,
-            phi.transpose(),
-            y,
-            1.0,
-            Par::Seq,
-        );
+        if y.ncols() != self.v.ncols() {
+            return Err(KoopmanError::Dimension {
+                what: "normal-equation block (target columns)",
+                expected: self.v.ncols(),
+                got: y.ncols(),
+            });
+        }
+        if y.nrows() != phi.nrows() {
+            return Err(KoopmanError::Dimension {
+                what: "normal-equation block (target rows)",
+                expected: phi.nrows(),
+                got: y.nrows(),
+            });
+        }
+        let rows = phi.nrows();
         self.targets_squared += y.squared_norm_l2();
-        self.samples += phi.nrows();
+        self.samples += rows;
         for j in 0..phi.ncols() {
-            for i in 0..phi.nrows() {
-                let value = phi[(i, j)];
-                self.column_min[j] = self.column_min[j].min(value);
-                self.column_max[j] = self.column_max[j].max(value);
-            }
+            let column = phi.col(j);
+            let fold = |(lo, hi): (f64, f64), x: f64| (lo.min(x), hi.max(x));
+            let start = (self.column_min[j], self.column_max[j]);
+            let (low, high) = match column.try_as_col_major() {
+                Some(contiguous) => contiguous.as_slice().iter().copied().fold(start, fold),
+                None => column.iter().copied().fold(start, fold),
+            };
+            self.column_min[j] = low;
+            self.column_max[j] = high;
+        }
+        // Top up a partly gathered block first, so rows are multiplied in their order.
+        let mut start = 0;
+        if self.pending > 0 {
+            let take = (NORMAL_EQUATION_BLOCK_ROWS - self.pending).min(rows);
+            self.gather(phi.subrows(0, take), y.subrows(0, take));
+            start = take;
+        }
+        let rest = rows - start;
+        if rest >= NORMAL_EQUATION_BLOCK_ROWS {
+            accumulate(
+                &mut self.g_lower,
+                &mut self.v,
+                phi.subrows(start, rest),
+                y.subrows(start, rest),
+            );
+        } else if rest > 0 {
+            self.gather(phi.subrows(start, rest), y.subrows(start, rest));
         }
         Ok(())
     }
 
+    /// Copies rows into the gathered block (at most the space left) and multiplies it when full.
+    fn gather(&mut self, phi: MatRef<'_, f64>, y: MatRef<'_, f64>) {
+        if self.block_phi.nrows() == 0 {
+            self.block_phi = Mat::zeros(NORMAL_EQUATION_BLOCK_ROWS, phi.ncols());
+            self.block_y = Mat::zeros(NORMAL_EQUATION_BLOCK_ROWS, y.ncols());
+        }
+        let rows = phi.nrows();
+        self.block_phi
+            .as_mut()
+            .subrows_mut(self.pending, rows)
+            .copy_from(phi);
+        self.block_y
+            .as_mut()
+            .subrows_mut(self.pending, rows)
+            .copy_from(y);
+        self.pending += rows;
+        if self.pending == NORMAL_EQUATION_BLOCK_ROWS {
+            accumulate(
+                &mut self.g_lower,
+                &mut self.v,
+                self.block_phi.as_ref(),
+                self.block_y.as_ref(),
+            );
+            self.pending = 0;
+        }
+    }
+
+    /// `G` (full, symmetric) and `V` over every row added, gathered rows included.
+    fn totals(&self) -> (Mat<f64>, Mat<f64>) {
+        let mut g = self.g_lower.clone();
+        let mut v = self.v.clone();
+        if self.pending > 0 {
+            accumulate(
+                &mut g,
+                &mut v,
+                self.block_phi.as_ref().subrows(0, self.pending),
+                self.block_y.as_ref().subrows(0, self.pending),
+            );
+        }
+        for j in 0..g.ncols() {
+            for i in 0..j {
+                g[(i, j)] = g[(j, i)];
+            }
+        }
+        (g, v)
+    }
+
     /// Solves `(G + N lambda I) K = V` by Cholesky (eq. 20 with a ridge). The rank is judged
-    /// on the singular values of `Phi` recovered from `G` (precision about `sqrt(eps)`).
+    /// on the singular values of `Phi` recovered from `G` (precision about `sqrt(eps)`), and
+    /// the condition number reported is that of `Phi`, `sqrt(cond(G))`: the solve itself loses
+    /// accuracy as `cond(Phi)^2`, where the QR path loses it as `cond(Phi)`.
     ///
     /// # Errors
     /// [`KoopmanError::TooFewSamples`], or [`KoopmanError::RankDeficient`] when `G` is
     /// singular and `ridge == 0`.
     pub fn solve(&self, ridge: f64) -> Result<Regression, KoopmanError> {
-        let p = self.g.ncols();
+        let p = self.g_lower.ncols();
         if self.samples < p {
             return Err(KoopmanError::TooFewSamples {
                 samples: self.samples,
@@ -233,9 +342,9 @@ impl NormalEquations {
                 format!("{ridge} must be finite and >= 0"),
             ));
         }
+        let (g, v) = self.totals();
         let eigenvalues =
-            self.g
-                .self_adjoint_eigenvalues(Side::Lower)
+            g.self_adjoint_eigenvalues(Side::Lower)
                 .map_err(|_| KoopmanError::Numerical {
                     what: "eigenvalues of G",
                 })?;
@@ -258,7 +367,7 @@ impl NormalEquations {
         if rank < p && ridge == 0.0 {
             return Err(rank_error(rank, p, &constant));
         }
-        let mut regularised = self.g.clone();
+        let mut regularised = g.clone();
         for i in 0..p {
             regularised[(i, i)] += self.samples as f64 * ridge;
         }
@@ -271,13 +380,13 @@ impl NormalEquations {
                 }
             }
         })?;
-        let coefficients = llt.solve(&self.v);
-        let gk = &self.g * &coefficients;
+        let coefficients = llt.solve(&v);
+        let gk = &g * &coefficients;
         let mut cross = 0.0;
         let mut quadratic = 0.0;
         for j in 0..coefficients.ncols() {
             for i in 0..p {
-                cross += coefficients[(i, j)] * self.v[(i, j)];
+                cross += coefficients[(i, j)] * v[(i, j)];
                 quadratic += coefficients[(i, j)] * gk[(i, j)];
             }
         }
@@ -383,6 +492,143 @@ mod tests {
             other => panic!("unexpected {other:?}"),
         }
         assert!(solve_qr(with_duplicate.as_ref(), y.as_ref(), 1e-6).is_ok());
+    }
+
+    /// Uniform `[-1, 1]` regressor (well conditioned for `rows >> columns`), coefficients,
+    /// and targets `Y = Phi K + noise` (noise uniform in `[-noise, noise]`).
+    fn random_problem(
+        rows: usize,
+        columns: usize,
+        targets: usize,
+        noise: f64,
+        seed: u64,
+    ) -> (Mat<f64>, Mat<f64>, Mat<f64>) {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let phi = Mat::from_fn(rows, columns, |_, _| rng.random_range(-1.0..1.0));
+        let k = Mat::from_fn(columns, targets, |_, _| rng.random_range(-1.0..1.0));
+        let mut y = &phi * &k;
+        for j in 0..targets {
+            for i in 0..rows {
+                y[(i, j)] += noise * rng.random_range(-1.0..1.0);
+            }
+        }
+        (phi, y, k)
+    }
+
+    fn relative_difference(a: MatRef<'_, f64>, b: MatRef<'_, f64>) -> f64 {
+        (a - b).norm_max() / b.norm_max()
+    }
+
+    fn accumulate_in_blocks(phi: &Mat<f64>, y: &Mat<f64>, blocks: &[usize]) -> NormalEquations {
+        let mut normal = NormalEquations::new(phi.ncols(), y.ncols());
+        let mut start = 0;
+        for &rows in blocks {
+            normal
+                .add(phi.subrows(start, rows), y.subrows(start, rows))
+                .expect("block");
+            start += rows;
+        }
+        assert_eq!(start, phi.nrows(), "blocks cover every row");
+        normal
+    }
+
+    #[test]
+    fn blocked_accumulation_equals_sample_by_sample_sums() {
+        let (phi, y, _) = random_problem(2600, 6, 3, 0.1, 11);
+        // Independent reference: G and V as plain sums of per-sample outer products.
+        let mut g_reference = Mat::<f64>::zeros(6, 6);
+        let mut v_reference = Mat::<f64>::zeros(6, 3);
+        let mut y_squared = 0.0;
+        for s in 0..phi.nrows() {
+            for a in 0..6 {
+                for b in 0..6 {
+                    g_reference[(a, b)] += phi[(s, a)] * phi[(s, b)];
+                }
+                for b in 0..3 {
+                    v_reference[(a, b)] += phi[(s, a)] * y[(s, b)];
+                }
+            }
+            for b in 0..3 {
+                y_squared += y[(s, b)] * y[(s, b)];
+            }
+        }
+        let one_by_one = accumulate_in_blocks(&phi, &y, &[1; 2600]);
+        // One row, a partial block, a block that tops up, flushes and is used in place for
+        // its remaining 1177 rows, then rows left gathered at the end.
+        let uneven = accumulate_in_blocks(&phi, &y, &[1, 700, 1500, 3, 396]);
+        let whole = accumulate_in_blocks(&phi, &y, &[2600]);
+        let reference = one_by_one.solve(0.0).expect("full rank");
+        for normal in [&one_by_one, &uneven, &whole] {
+            let (g, v) = normal.totals();
+            assert!(relative_difference(g.as_ref(), g_reference.as_ref()) < 1e-10);
+            assert!(relative_difference(v.as_ref(), v_reference.as_ref()) < 1e-10);
+            assert_eq!(normal.samples(), 2600);
+            assert!((normal.targets_squared - y_squared).abs() < 1e-10 * y_squared);
+            let solved = normal.solve(0.0).expect("full rank");
+            assert!(
+                relative_difference(
+                    solved.coefficients.as_ref(),
+                    reference.coefficients.as_ref()
+                ) < 1e-10
+            );
+        }
+    }
+
+    #[test]
+    fn normal_equations_and_qr_give_the_same_a_and_b() {
+        // 8 lifted coordinates and 2 inputs: K = [A'; B'] (10 x 8), targets with noise so the
+        // residual is not zero.
+        let (n_lift, m) = (8, 2);
+        let (phi, y, k_true) = random_problem(1500, n_lift + m, n_lift, 0.05, 12);
+        for ridge in [0.0, 1e-2] {
+            let qr = solve_qr(phi.as_ref(), y.as_ref(), ridge).expect("qr");
+            let mut blocks = vec![37; 1500 / 37];
+            blocks.push(1500 % 37);
+            let normal = accumulate_in_blocks(&phi, &y, &blocks)
+                .solve(ridge)
+                .expect("normal equations");
+            let a_qr = qr.coefficients.subrows(0, n_lift).transpose().to_owned();
+            let a_normal = normal
+                .coefficients
+                .subrows(0, n_lift)
+                .transpose()
+                .to_owned();
+            let b_qr = qr.coefficients.subrows(n_lift, m).transpose().to_owned();
+            let b_normal = normal
+                .coefficients
+                .subrows(n_lift, m)
+                .transpose()
+                .to_owned();
+            assert!(relative_difference(a_normal.as_ref(), a_qr.as_ref()) < 1e-8);
+            assert!(relative_difference(b_normal.as_ref(), b_qr.as_ref()) < 1e-8);
+            assert!((normal.residual - qr.residual).abs() < 1e-8);
+            assert_eq!((normal.rank, qr.rank), (10, 10));
+            assert!((normal.condition_number / qr.condition_number - 1.0).abs() < 1e-6);
+            if ridge == 0.0 {
+                // Noise 0.05 on 1500 samples: the fit is within a few 1e-3 of the truth.
+                assert!((&qr.coefficients - &k_true).norm_max() < 2e-2);
+            }
+        }
+    }
+
+    #[test]
+    fn mismatched_block_is_a_dimension_error() {
+        let mut normal = NormalEquations::new(3, 2);
+        let phi = Mat::<f64>::zeros(4, 3);
+        match normal.add(phi.as_ref(), Mat::<f64>::zeros(4, 1).as_ref()) {
+            Err(KoopmanError::Dimension { expected, got, .. }) => {
+                assert_eq!((expected, got), (2, 1))
+            }
+            other => panic!("unexpected {other:?}"),
+        }
+        match normal.add(phi.as_ref(), Mat::<f64>::zeros(5, 2).as_ref()) {
+            Err(KoopmanError::Dimension { expected, got, .. }) => {
+                assert_eq!((expected, got), (4, 5))
+            }
+            other => panic!("unexpected {other:?}"),
+        }
+        assert_eq!(normal.samples(), 0);
     }
 
     #[test]

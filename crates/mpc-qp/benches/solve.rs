@@ -4,7 +4,7 @@
 #[path = "../tests/support/mod.rs"]
 mod support;
 
-use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use criterion::{BenchmarkId, Criterion, criterion_group};
 use mpc_qp::{LiftedMpc, MpcConfig, QpInput};
 use std::hint::black_box;
 use std::sync::Arc;
@@ -87,12 +87,123 @@ fn solve(c: &mut Criterion) {
     group.finish();
 }
 
+/// Median time of repeated clarabel solves at N = 20 for a few settings (run with
+/// `MPC_QP_SWEEP=1`).
+fn sweep() {
+    use mpc_qp::SolverSettings;
+    let model = Arc::new(MatrixModel::kinematic_linearisation(
+        5.0,
+        2.6,
+        0.1,
+        Lifting::WorldPose,
+    ));
+    let base = SolverSettings::default();
+    let variants: Vec<(&str, SolverSettings)> = vec![
+        (
+            "refinement",
+            SolverSettings {
+                iterative_refinement: true,
+                ..base
+            },
+        ),
+        ("default", base),
+        (
+            "tol 1e-7",
+            SolverSettings {
+                tol_gap_abs: 1e-7,
+                tol_gap_rel: 1e-7,
+                tol_feas: 1e-7,
+                ..base
+            },
+        ),
+        (
+            "tol 1e-6",
+            SolverSettings {
+                tol_gap_abs: 1e-6,
+                tol_gap_rel: 1e-6,
+                tol_feas: 1e-6,
+                ..base
+            },
+        ),
+        (
+            "regularisation 1e-7",
+            SolverSettings {
+                static_regularization: 1e-7,
+                ..base
+            },
+        ),
+        (
+            "no equilibration",
+            SolverSettings {
+                equilibrate: false,
+                ..base
+            },
+        ),
+    ];
+    let mut reference: Vec<Vec<f64>> = Vec::new();
+    for (label, settings) in variants {
+        let config = MpcConfig {
+            solver: settings,
+            ..MpcConfig::default()
+        };
+        let mut planner = LiftedMpc::new(model.clone(), config).expect("valid planner");
+        let previous = [5.0, 0.0];
+        for (k, z) in [[0.0, 0.0, 0.0, 1.0], [0.0, 4.5, 0.0, 1.0]]
+            .iter()
+            .enumerate()
+        {
+            let (free, outputs, inputs) = step_data(&planner, z, 20);
+            let problem = planner.problem(20).expect("qp");
+            let input = QpInput {
+                free_response: &free,
+                reference_outputs: &outputs,
+                reference_inputs: &inputs,
+                previous_input: &previous,
+            };
+            let first = problem.solve_with_solver(&input).expect("solved");
+            if reference.len() <= k {
+                reference.push(first.inputs.clone());
+            }
+            let diff = first
+                .inputs
+                .iter()
+                .zip(&reference[k])
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            let mut times: Vec<f64> = (0..200)
+                .map(|_| {
+                    let start = std::time::Instant::now();
+                    black_box(
+                        problem
+                            .solve_with_solver(black_box(&input))
+                            .expect("solved"),
+                    );
+                    start.elapsed().as_secs_f64() * 1e6
+                })
+                .collect();
+            times.sort_by(f64::total_cmp);
+            println!(
+                "{label:24} case {k}: median {:8.1} us, {} it, {:?}, max |dU| vs refinement {diff:.1e}",
+                times[100], first.iterations, first.status
+            );
+        }
+    }
+}
+
 criterion_group! {
     name = benches;
     config = Criterion::default()
-        .measurement_time(Duration::from_secs(2))
+        .measurement_time(Duration::from_secs(3))
         .warm_up_time(Duration::from_millis(500))
         .sample_size(20);
     targets = solve
 }
-criterion_main!(benches);
+/// criterion's main, or the settings sweep when `MPC_QP_SWEEP` is set.
+fn main() {
+    if std::env::var_os("MPC_QP_SWEEP").is_some() {
+        sweep();
+        return;
+    }
+    benches();
+    Criterion::default().configure_from_args().final_summary();
+}

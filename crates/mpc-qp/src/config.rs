@@ -135,6 +135,7 @@ impl Default for SlackPenalty {
 /// crate's tests check it) and loose enough to stop in about 8 to 12 interior-point iterations on
 /// the tracking problems of the paper.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct SolverSettings {
     /// Iteration limit. Default 50.
     pub max_iter: u32,
@@ -144,6 +145,13 @@ pub struct SolverSettings {
     pub tol_gap_rel: f64,
     /// Primal and dual feasibility tolerance. Default `1e-8`.
     pub tol_feas: f64,
+    /// Iterative refinement of each KKT solve. Default `false`: it doubles the cost of an
+    /// iteration and the tests' KKT residuals hold without it.
+    pub iterative_refinement: bool,
+    /// Ruiz equilibration of the problem data. Default `true`.
+    pub equilibrate: bool,
+    /// Static regularisation added to the KKT diagonal. Default `1e-8` (clarabel's).
+    pub static_regularization: f64,
 }
 
 impl Default for SolverSettings {
@@ -153,6 +161,9 @@ impl Default for SolverSettings {
             tol_gap_abs: 1e-8,
             tol_gap_rel: 1e-8,
             tol_feas: 1e-8,
+            iterative_refinement: false,
+            equilibrate: true,
+            static_regularization: 1e-8,
         }
     }
 }
@@ -284,6 +295,7 @@ impl MpcConfig {
             ("solver.tol_gap_abs", solver.tol_gap_abs),
             ("solver.tol_gap_rel", solver.tol_gap_rel),
             ("solver.tol_feas", solver.tol_feas),
+            ("solver.static_regularization", solver.static_regularization),
         ] {
             if !(value.is_finite() && value > 0.0) {
                 return Err(MpcError::InvalidParameter {

@@ -263,9 +263,7 @@ impl Scenario {
     /// # Errors
     /// [`TrackingError::Scenario`] naming the problem (unknown keys included).
     pub fn from_toml(text: &str) -> Result<Self, TrackingError> {
-        let scenario: Self = toml::from_str(text).map_err(|error| TrackingError::Scenario {
-            reason: error.to_string().trim().replace('\n', " "),
-        })?;
+        let scenario: Self = toml::from_str(text).map_err(|error| toml_error(text, &error))?;
         scenario.validate()?;
         Ok(scenario)
     }
@@ -285,11 +283,8 @@ impl Scenario {
             },
             other => other,
         };
-        let mut scenario: Self = toml::from_str(&text).map_err(|error| {
-            name_file(TrackingError::Scenario {
-                reason: error.to_string().trim().replace('\n', " "),
-            })
-        })?;
+        let mut scenario: Self =
+            toml::from_str(&text).map_err(|error| name_file(toml_error(&text, &error)))?;
         if let Some(file) = &scenario.reference_file {
             let folder = path.parent().unwrap_or_else(|| Path::new("."));
             let points = read_path_points(&folder.join(file))?;
@@ -382,6 +377,20 @@ impl Scenario {
         let mut nominal = self.clone();
         nominal.plant.disturbance.terms.clear();
         nominal
+    }
+}
+
+/// A TOML error as one line: `line N: message`.
+fn toml_error(text: &str, error: &toml::de::Error) -> TrackingError {
+    let line = error
+        .span()
+        .map(|span| text[..span.start.min(text.len())].matches('\n').count() + 1);
+    let message = error.message().trim().replace('\n', " ");
+    TrackingError::Scenario {
+        reason: match line {
+            Some(line) => format!("line {line}: {message}"),
+            None => message,
+        },
     }
 }
 

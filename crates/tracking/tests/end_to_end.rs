@@ -43,7 +43,13 @@ fn nominal_run() -> &'static (Scenario, RunLog) {
     static RUN: OnceLock<(Scenario, RunLog)> = OnceLock::new();
     RUN.get_or_init(|| {
         let scenario = scenario("line.toml");
-        let log = run_scenario(&scenario, ControllerKind::Mpc, &scenario.controller, model()).unwrap();
+        let log = run_scenario(
+            &scenario,
+            ControllerKind::Mpc,
+            &scenario.controller,
+            model(),
+        )
+        .unwrap();
         (scenario, log)
     })
 }
@@ -66,7 +72,10 @@ fn disturbed_run() -> &'static (Scenario, RunLog) {
 
 /// Trapezoid rule over samples `dt` apart, written out here rather than taken from the crate.
 fn trapezoid(values: &[f64], dt: f64) -> f64 {
-    values.windows(2).map(|pair| 0.5 * (pair[0] + pair[1]) * dt).sum()
+    values
+        .windows(2)
+        .map(|pair| 0.5 * (pair[0] + pair[1]) * dt)
+        .sum()
 }
 
 /// Lateral offset of `pose` to the left of `reference`: the position difference rotated by
@@ -86,7 +95,12 @@ fn check_log_against_independent_sums(scenario: &Scenario, log: &RunLog) {
     let dt = scenario.run.control_dt;
     let expected_steps = (DURATION / dt).round() as usize + 1;
     assert_eq!(expected_steps, 51);
-    assert_eq!(log.records.len(), expected_steps, "events: {:?}", log.events);
+    assert_eq!(
+        log.records.len(),
+        expected_steps,
+        "events: {:?}",
+        log.events
+    );
     assert!(log.events.is_empty(), "events: {:?}", log.events);
     for (index, record) in log.records.iter().enumerate() {
         assert_eq!(record.step, index);
@@ -100,7 +114,8 @@ fn check_log_against_independent_sums(scenario: &Scenario, log: &RunLog) {
             "step {index}: logged {} recomputed {lateral}",
             record.lateral_error
         );
-        let distance = (record.pose.x - record.reference.x).hypot(record.pose.y - record.reference.y);
+        let distance =
+            (record.pose.x - record.reference.x).hypot(record.pose.y - record.reference.y);
         assert!((record.position_error - distance).abs() < 1e-12);
     }
     // Starting at the origin, 5 m to the right of the line.
@@ -120,8 +135,16 @@ fn check_log_against_independent_sums(scenario: &Scenario, log: &RunLog) {
         .collect();
     let iae = trapezoid(&absolute, dt);
     let itae = trapezoid(&time_weighted, dt);
-    assert!(close(metrics.iae, iae, 1e-12), "IAE {} vs {iae}", metrics.iae);
-    assert!(close(metrics.itae, itae, 1e-12), "ITAE {} vs {itae}", metrics.itae);
+    assert!(
+        close(metrics.iae, iae, 1e-12),
+        "IAE {} vs {iae}",
+        metrics.iae
+    );
+    assert!(
+        close(metrics.itae, itae, 1e-12),
+        "ITAE {} vs {itae}",
+        metrics.itae
+    );
     // Lower bound of the IAE: the error cannot leave 5 m faster than the car turns, so the
     // first step alone contributes nearly 0.5 m s.
     assert!(iae > 0.45 && iae < 5.0 * DURATION, "IAE {iae}");
@@ -173,10 +196,10 @@ fn check_log_against_independent_sums(scenario: &Scenario, log: &RunLog) {
         previous = command;
     }
 
-    // The 5 m offset is closed to under 1 m within 5 s (25 m of travel).
+    // The 5 m offset is closed to under 0.5 m (a tenth) within 5 s (25 m of travel).
     let last = log.records.last().unwrap();
     assert!(
-        last.lateral_error.abs() < 1.0,
+        last.lateral_error.abs() < 0.5,
         "lateral error after {DURATION} s: {}",
         last.lateral_error
     );
@@ -209,7 +232,12 @@ fn rbf_apet_mpc_log_matches_independent_metrics_and_solves_less_than_every_step(
     );
     // Every step without a solve follows the stored plan: no reason is logged for it.
     for record in &log.records {
-        assert_eq!(record.solved, record.reason.is_some(), "step {}", record.step);
+        assert_eq!(
+            record.solved,
+            record.reason.is_some(),
+            "step {}",
+            record.step
+        );
     }
 
     // Observer accuracy 1 - ||d - d_hat|| / ||d|| over t >= 2 s, stacked over the three
@@ -232,8 +260,9 @@ fn rbf_apet_mpc_log_matches_independent_metrics_and_solves_less_than_every_step(
         (reported - accuracy).abs() < 1e-12,
         "accuracy {reported} vs {accuracy}"
     );
-    // Better than estimating zero (which scores 0).
-    assert!(accuracy > 0.0, "observer accuracy {accuracy}");
+    // Estimating zero scores 0; the observer must recover most of the disturbance, even in
+    // a window that includes the closing of the 5 m offset.
+    assert!(accuracy > 0.5, "observer accuracy {accuracy}");
 }
 
 #[test]
@@ -241,7 +270,12 @@ fn csv_log_reads_back_with_one_row_per_step() {
     for (_, log) in [nominal_run(), disturbed_run()] {
         let bytes = output::log_to_csv(log).unwrap();
         let mut reader = csv::Reader::from_reader(bytes.as_slice());
-        let header: Vec<String> = reader.headers().unwrap().iter().map(str::to_owned).collect();
+        let header: Vec<String> = reader
+            .headers()
+            .unwrap()
+            .iter()
+            .map(str::to_owned)
+            .collect();
         assert_eq!(header.len(), output::LOG_COLUMNS.len() + 3);
         assert_eq!(&header[..output::LOG_COLUMNS.len()], output::LOG_COLUMNS);
         assert_eq!(
@@ -251,7 +285,8 @@ fn csv_log_reads_back_with_one_row_per_step() {
         let column = |name: &str| header.iter().position(|h| h == name).unwrap();
         let rows: Vec<csv::StringRecord> = reader.records().map(Result::unwrap).collect();
         assert_eq!(rows.len(), log.records.len());
-        let number = |row: &csv::StringRecord, name: &str| -> f64 { row[column(name)].parse().unwrap() };
+        let number =
+            |row: &csv::StringRecord, name: &str| -> f64 { row[column(name)].parse().unwrap() };
         for (row, record) in rows.iter().zip(&log.records) {
             assert_eq!(row[column("step")].parse::<usize>().unwrap(), record.step);
             // Rust prints the shortest decimal that parses back to the same f64.
@@ -260,7 +295,10 @@ fn csv_log_reads_back_with_one_row_per_step() {
             assert_eq!(number(row, "lateral_error"), record.lateral_error);
             assert_eq!(number(row, "delta"), record.command.delta);
             assert_eq!(number(row, "d_true_y"), record.d_true[1]);
-            assert_eq!(&row[column("solved")], if record.solved { "1" } else { "0" });
+            assert_eq!(
+                &row[column("solved")],
+                if record.solved { "1" } else { "0" }
+            );
             match record.d_hat {
                 Some(d_hat) => assert_eq!(number(row, "d_hat_yaw"), d_hat[2]),
                 None => assert_eq!(&row[column("d_hat_yaw")], ""),

@@ -11,15 +11,12 @@ fn scenario_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/scenarios")
 }
 
-fn shipped() -> Vec<(PathBuf, String)> {
-    let mut files: Vec<(PathBuf, String)> = std::fs::read_dir(scenario_dir())
+/// The shipped scenario files, sorted by path.
+fn shipped() -> Vec<PathBuf> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(scenario_dir())
         .unwrap()
         .map(|entry| entry.unwrap().path())
         .filter(|path| path.extension().is_some_and(|e| e == "toml"))
-        .map(|path| {
-            let text = std::fs::read_to_string(&path).unwrap();
-            (path, text)
-        })
         .collect();
     files.sort();
     files
@@ -59,18 +56,30 @@ fn every_shipped_scenario_parses_and_validates() {
     let files = shipped();
     let names: Vec<String> = files
         .iter()
-        .map(|(path, _)| path.file_stem().unwrap().to_string_lossy().into_owned())
+        .map(|path| path.file_stem().unwrap().to_string_lossy().into_owned())
         .collect();
-    assert_eq!(
-        names,
-        ["double_shift", "double_shift_disturbed", "line", "line_disturbed"]
-    );
-    for (path, text) in &files {
-        let scenario = Scenario::from_toml(text).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    // The paper's two cases, nominal and disturbed (section 5.2), are among them.
+    for paper in [
+        "double_shift",
+        "double_shift_disturbed",
+        "line",
+        "line_disturbed",
+    ] {
+        assert!(
+            names.iter().any(|n| n == paper),
+            "{paper} missing from {names:?}"
+        );
+    }
+    for path in &files {
+        let scenario =
+            Scenario::from_file(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
         scenario.validate().unwrap();
-        let from_file = Scenario::from_file(path).unwrap();
-        assert_eq!(from_file, scenario);
-        // The paper's protocol: 30 s at 0.1 s from the origin, 301 steps.
+        // A scenario without a separate reference file is complete as text too.
+        if scenario.reference_file.is_none() {
+            let text = std::fs::read_to_string(path).unwrap();
+            assert_eq!(Scenario::from_toml(&text).unwrap(), scenario);
+        }
+        // The paper's protocol: 30 s at 0.1 s from the origin at 5 m/s, 301 steps.
         assert_eq!(scenario.run.duration, 30.0, "{}", path.display());
         assert_eq!(scenario.run.control_dt, 0.1);
         assert_eq!(scenario.steps(), 301);
@@ -102,6 +111,8 @@ fn unknown_keys_are_scenario_errors_naming_the_key() {
         (Some("run"), "run_typo"),
         (Some("controller"), "controller_typo"),
         (Some("observer"), "observer_typo"),
+        (Some("plant"), "plant_typo"),
+        (Some("reference"), "reference_typo"),
     ] {
         let broken = with_line(&text, section, &format!("{key} = 1"));
         let reason = scenario_reason(Scenario::from_toml(&broken));
@@ -116,14 +127,20 @@ fn invalid_run_settings_are_scenario_errors() {
     let duration = text.replace("duration = 30.0", "duration = -1.0");
     assert_ne!(duration, text);
     let reason = scenario_reason(Scenario::from_toml(&duration));
-    assert!(reason.contains("duration") && reason.contains("-1"), "{reason}");
+    assert!(
+        reason.contains("duration") && reason.contains("-1"),
+        "{reason}"
+    );
 
     let control_dt = text.replace("control_dt = 0.1", "control_dt = 0.0");
     assert_ne!(control_dt, text);
     let reason = scenario_reason(Scenario::from_toml(&control_dt));
     assert!(reason.contains("control_dt"), "{reason}");
 
-    let pose = text.replace("initial_pose = [0.0, 0.0, 0.0]", "initial_pose = [0.0, nan, 0.0]");
+    let pose = text.replace(
+        "initial_pose = [0.0, 0.0, 0.0]",
+        "initial_pose = [0.0, nan, 0.0]",
+    );
     assert_ne!(pose, text);
     let reason = scenario_reason(Scenario::from_toml(&pose));
     assert!(reason.contains("initial_pose"), "{reason}");
@@ -138,17 +155,28 @@ fn invalid_values_set_in_code_fail_validation() {
     let base = Scenario::from_toml(&line_text()).unwrap();
     let mut infinite = base.clone();
     infinite.run.duration = f64::INFINITY;
-    assert!(matches!(infinite.validate(), Err(TrackingError::Scenario { .. })));
+    assert!(matches!(
+        infinite.validate(),
+        Err(TrackingError::Scenario { .. })
+    ));
     let mut negative_speed = base.clone();
     negative_speed.run.initial_speed = Some(-1.0);
-    assert!(matches!(negative_speed.validate(), Err(TrackingError::Scenario { .. })));
+    assert!(matches!(
+        negative_speed.validate(),
+        Err(TrackingError::Scenario { .. })
+    ));
     let mut floor = base.clone();
     floor.controller.n_min = 0;
-    assert!(matches!(floor.validate(), Err(TrackingError::Scenario { .. })));
+    assert!(matches!(
+        floor.validate(),
+        Err(TrackingError::Scenario { .. })
+    ));
     let mut terminal = base;
     terminal.controller.p = vec![0.5, 0.5];
     match terminal.validate() {
-        Err(TrackingError::Scenario { reason }) => assert!(reason.contains("controller.p"), "{reason}"),
+        Err(TrackingError::Scenario { reason }) => {
+            assert!(reason.contains("controller.p"), "{reason}")
+        }
         other => panic!("expected a scenario error, got {other:?}"),
     }
 }
@@ -168,8 +196,8 @@ fn unknown_controller_name_is_a_typed_error() {
 
 #[test]
 fn toml_round_trip_gives_an_equal_scenario() {
-    for (path, text) in shipped() {
-        let scenario = Scenario::from_toml(&text).unwrap();
+    for path in shipped() {
+        let scenario = Scenario::from_file(&path).unwrap();
         let written = scenario.to_toml().unwrap();
         let back = Scenario::from_toml(&written)
             .unwrap_or_else(|e| panic!("{}: {e}\n{written}", path.display()));
@@ -199,4 +227,17 @@ fn paper_literal_settings_are_sigma_four_and_floor_five() {
     assert_eq!(apet.horizon.floor, 5);
     assert_eq!(apet.horizon.initial, 20);
     apet.validate().unwrap();
+}
+
+#[test]
+fn unknown_keys_inside_a_disturbance_term_are_scenario_errors() {
+    let text = std::fs::read_to_string(scenario_dir().join("line_disturbed.toml")).unwrap();
+    let broken = text.replacen("value = 0.15", "value = 0.15\nterm_typo = 1", 1);
+    assert_ne!(broken, text, "the scenario has a constant term");
+    let reason = scenario_reason(Scenario::from_toml(&broken));
+    assert!(reason.contains("term_typo"), "{reason}");
+    // A field of another signal kind is refused too.
+    let wrong_field = text.replacen("value = 0.15", "value = 0.15\namplitude = 1.0", 1);
+    let reason = scenario_reason(Scenario::from_toml(&wrong_field));
+    assert!(reason.contains("amplitude"), "{reason}");
 }

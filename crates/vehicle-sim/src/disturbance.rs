@@ -125,14 +125,106 @@ impl Signal {
     }
 }
 
-/// One disturbance term: a signal on a channel.
+/// One disturbance term: a signal on a channel. In a file it is one flat table,
+/// `channel = "velocity_y"`, `kind = "sinusoid"` and the signal's fields; an unknown key is an
+/// error (the flat form is read through [`TermFields`], since serde cannot refuse unknown keys
+/// of a flattened field).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "TermFields")]
 pub struct DisturbanceTerm {
     /// Where it acts.
     pub channel: DisturbanceChannel,
     /// What it is.
     #[serde(flatten)]
     pub signal: Signal,
+}
+
+/// The flat form of a [`DisturbanceTerm`] as read from a file: every signal field optional,
+/// unknown keys refused.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TermFields {
+    channel: DisturbanceChannel,
+    kind: String,
+    value: Option<f64>,
+    t0: Option<f64>,
+    amplitude: Option<f64>,
+    frequency: Option<f64>,
+    phase: Option<f64>,
+    std_dev: Option<f64>,
+    bandwidth: Option<f64>,
+    seed: Option<u64>,
+}
+
+impl TryFrom<TermFields> for DisturbanceTerm {
+    type Error = String;
+
+    fn try_from(fields: TermFields) -> Result<Self, Self::Error> {
+        let kind = fields.kind.as_str();
+        let required = |name: &str, value: Option<f64>| {
+            value.ok_or_else(|| format!("disturbance term of kind {kind:?} needs {name:?}"))
+        };
+        let given: [(&str, bool); 8] = [
+            ("value", fields.value.is_some()),
+            ("t0", fields.t0.is_some()),
+            ("amplitude", fields.amplitude.is_some()),
+            ("frequency", fields.frequency.is_some()),
+            ("phase", fields.phase.is_some()),
+            ("std_dev", fields.std_dev.is_some()),
+            ("bandwidth", fields.bandwidth.is_some()),
+            ("seed", fields.seed.is_some()),
+        ];
+        let (signal, allowed): (Signal, &[&str]) = match kind {
+            "constant" => (
+                Signal::Constant {
+                    value: required("value", fields.value)?,
+                },
+                &["value"],
+            ),
+            "step" => (
+                Signal::Step {
+                    t0: required("t0", fields.t0)?,
+                    value: required("value", fields.value)?,
+                },
+                &["t0", "value"],
+            ),
+            "sinusoid" => (
+                Signal::Sinusoid {
+                    amplitude: required("amplitude", fields.amplitude)?,
+                    frequency: required("frequency", fields.frequency)?,
+                    phase: fields.phase.unwrap_or(0.0),
+                },
+                &["amplitude", "frequency", "phase"],
+            ),
+            "band_limited" => (
+                Signal::BandLimited {
+                    std_dev: required("std_dev", fields.std_dev)?,
+                    bandwidth: required("bandwidth", fields.bandwidth)?,
+                    seed: fields.seed.ok_or_else(|| {
+                        format!("disturbance term of kind {kind:?} needs \"seed\"")
+                    })?,
+                },
+                &["std_dev", "bandwidth", "seed"],
+            ),
+            other => {
+                return Err(format!(
+                    "unknown disturbance kind {other:?}: expected constant, step, sinusoid or band_limited"
+                ));
+            }
+        };
+        if let Some((name, _)) = given
+            .iter()
+            .find(|(name, present)| *present && !allowed.contains(name))
+        {
+            return Err(format!(
+                "disturbance term of kind {kind:?} takes no {name:?}"
+            ));
+        }
+        Ok(Self {
+            channel: fields.channel,
+            signal,
+        })
+    }
 }
 
 /// A sum of disturbance terms. The default is no disturbance.

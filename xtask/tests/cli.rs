@@ -1,0 +1,325 @@
+//! The `xtask` binary as a user meets it: bad inputs exit non-zero with one `error:` line
+//! naming the problem and leave no file behind; `track` on a short scenario writes its log,
+//! metrics and figures. Each case runs in its own folder under the system's temporary folder.
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn repository_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn model_path() -> PathBuf {
+    repository_root().join("fixtures/models/control_car.bin")
+}
+
+fn line_scenario_text() -> String {
+    std::fs::read_to_string(repository_root().join("fixtures/scenarios/line.toml")).unwrap()
+}
+
+/// A fresh, empty folder for one case, removed when dropped.
+struct Scratch(PathBuf);
+
+impl Scratch {
+    fn new(case: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("xtask-cli-{}-{case}", std::process::id()));
+        if dir.exists() {
+            std::fs::remove_dir_all(&dir).unwrap();
+        }
+        std::fs::create_dir_all(&dir).unwrap();
+        Self(dir)
+    }
+
+    fn path(&self, name: &str) -> PathBuf {
+        self.0.join(name)
+    }
+
+    fn write(&self, name: &str, contents: &str) -> PathBuf {
+        let path = self.path(name);
+        std::fs::write(&path, contents).unwrap();
+        path
+    }
+
+    /// Every file and folder under the scratch folder, relative to it.
+    fn listing(&self) -> BTreeSet<PathBuf> {
+        fn walk(root: &Path, dir: &Path, out: &mut BTreeSet<PathBuf>) {
+            for entry in std::fs::read_dir(dir).unwrap() {
+                let path = entry.unwrap().path();
+                out.insert(path.strip_prefix(root).unwrap().to_owned());
+                if path.is_dir() {
+                    walk(root, &path, out);
+                }
+            }
+        }
+        let mut out = BTreeSet::new();
+        walk(&self.0, &self.0, &mut out);
+        out
+    }
+
+    /// Runs `xtask` with `args` inside the scratch folder.
+    fn run(&self, args: &[&str]) -> Output {
+        Command::new(env!("CARGO_BIN_EXE_xtask"))
+            .args(args)
+            .current_dir(&self.0)
+            .output()
+            .unwrap()
+    }
+
+    /// Runs `xtask` expecting a failure: non-zero exit, exactly one stderr line starting with
+    /// `error:` and containing every one of `mentions`, and no file added or removed.
+    fn expect_failure(&self, args: &[&str], mentions: &[&str]) -> String {
+        let before = self.listing();
+        let output = self.run(args);
+        let stderr = String::from_utf8(output.stderr).unwrap();
+        assert!(
+            !output.status.success(),
+            "{args:?} succeeded; stderr: {stderr}"
+        );
+        let lines: Vec<&str> = stderr.lines().collect();
+        assert_eq!(
+            lines.len(),
+            1,
+            "{args:?}: stderr is not one line: {stderr:?}"
+        );
+        assert!(lines[0].starts_with("error:"), "{args:?}: {stderr:?}");
+        for mention in mentions {
+            assert!(
+                lines[0].contains(mention),
+                "{args:?}: {mention:?} missing in {stderr:?}"
+            );
+        }
+        assert_eq!(self.listing(), before, "{args:?} changed the folder");
+        stderr
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        // Best effort: a leftover folder under the temporary folder is harmless.
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn text(path: &Path) -> String {
+    path.to_str().unwrap().to_owned()
+}
+
+#[test]
+fn track_with_a_missing_scenario_file_fails_naming_it() {
+    let scratch = Scratch::new("track-missing");
+    let missing = text(&scratch.path("no_such_scenario.toml"));
+    let out = text(&scratch.path("out"));
+    scratch.expect_failure(
+        &[
+            "track",
+            "--scenario",
+            &missing,
+            "--controller",
+            "mpc",
+            "--out",
+            &out,
+        ],
+        &["no_such_scenario.toml"],
+    );
+}
+
+#[test]
+fn track_with_an_unknown_controller_fails_naming_it() {
+    let scratch = Scratch::new("track-controller");
+    let scenario = text(&scratch.write("line.toml", &line_scenario_text()));
+    let model = text(&model_path());
+    let out = text(&scratch.path("out"));
+    scratch.expect_failure(
+        &[
+            "track",
+            "--scenario",
+            &scenario,
+            "--controller",
+            "no-such-controller",
+            "--model",
+            &model,
+            "--out",
+            &out,
+        ],
+        &["no-such-controller"],
+    );
+}
+
+#[test]
+fn track_with_an_unknown_scenario_key_fails_naming_it() {
+    let scratch = Scratch::new("track-key");
+    let broken = line_scenario_text().replace("[run]\n", "[run]\nmystery_setting = 3\n");
+    let scenario = text(&scratch.write("broken.toml", &broken));
+    let model = text(&model_path());
+    let out = text(&scratch.path("out"));
+    scratch.expect_failure(
+        &[
+            "track",
+            "--scenario",
+            &scenario,
+            "--controller",
+            "mpc",
+            "--model",
+            &model,
+            "--out",
+            &out,
+        ],
+        &["mystery_setting", "broken.toml"],
+    );
+}
+
+#[test]
+fn track_refuses_to_overwrite_an_existing_log_without_force() {
+    let scratch = Scratch::new("track-exists");
+    let scenario = text(&scratch.write("line.toml", &line_scenario_text()));
+    let model = text(&model_path());
+    std::fs::create_dir(scratch.path("out")).unwrap();
+    let log = scratch.write("out/log.csv", "an earlier run\n");
+    let out = text(&scratch.path("out"));
+    scratch.expect_failure(
+        &[
+            "track",
+            "--scenario",
+            &scenario,
+            "--controller",
+            "mpc",
+            "--model",
+            &model,
+            "--out",
+            &out,
+        ],
+        &["log.csv", "--force"],
+    );
+    assert_eq!(std::fs::read_to_string(log).unwrap(), "an earlier run\n");
+}
+
+#[test]
+fn generate_data_refuses_to_overwrite_without_force() {
+    let scratch = Scratch::new("generate-exists");
+    let existing = scratch.write("data.csv", "keep me\n");
+    scratch.expect_failure(
+        &[
+            "generate-data",
+            "--runs",
+            "1",
+            "--duration",
+            "1",
+            "--out",
+            &text(&existing),
+        ],
+        &["data.csv", "--force"],
+    );
+    assert_eq!(std::fs::read_to_string(existing).unwrap(), "keep me\n");
+}
+
+#[test]
+fn train_on_a_data_set_with_nan_fails_naming_the_value() {
+    let scratch = Scratch::new("train-nan");
+    let data = scratch.write(
+        "nan.csv",
+        "run,t,x,y,yaw,v,delta\n\
+         0,0,0,0,0,5,0\n\
+         0,0.1,0.5,NaN,0,5,0\n\
+         0,0.2,1.0,0,0,5,0\n",
+    );
+    let out = text(&scratch.path("model.bin"));
+    scratch.expect_failure(
+        &["train", "--data", &text(&data), "--out", &out],
+        &["nan.csv", "NaN"],
+    );
+}
+
+#[test]
+fn train_on_a_missing_data_set_fails_naming_it() {
+    let scratch = Scratch::new("train-missing");
+    let data = text(&scratch.path("no_such_data.csv"));
+    let out = text(&scratch.path("model.bin"));
+    scratch.expect_failure(
+        &["train", "--data", &data, "--out", &out],
+        &["no_such_data.csv"],
+    );
+}
+
+#[test]
+fn sweep_with_a_shard_index_out_of_range_fails_naming_it() {
+    let scratch = Scratch::new("sweep-shard");
+    let scenario = text(&scratch.write("line.toml", &line_scenario_text()));
+    let model = text(&model_path());
+    let out = text(&scratch.path("sweep.json"));
+    scratch.expect_failure(
+        &[
+            "sweep",
+            "--scenario",
+            &scenario,
+            "--controller",
+            "mpc",
+            "--model",
+            &model,
+            "--seeds",
+            "2",
+            "--shard",
+            "3/2",
+            "--out",
+            &out,
+        ],
+        &["--shard", "3/2"],
+    );
+}
+
+#[test]
+fn track_writes_log_metrics_and_figures() {
+    let scratch = Scratch::new("track-ok");
+    let short = line_scenario_text().replace("duration = 30.0", "duration = 3.0");
+    assert!(short.contains("duration = 3.0"));
+    let scenario = text(&scratch.write("line_3s.toml", &short));
+    let model = text(&model_path());
+    let out = scratch.path("out");
+    let output = scratch.run(&[
+        "track",
+        "--scenario",
+        &scenario,
+        "--controller",
+        "mpc",
+        "--model",
+        &model,
+        "--out",
+        &text(&out),
+    ]);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "stderr: {stderr}");
+    let stdout = String::from_utf8(output.stdout).unwrap();
+    assert!(stdout.contains("31 solves in 31 steps"), "{stdout}");
+
+    // 3 s at 0.1 s: 31 steps, one row each after the header.
+    let mut reader = csv::Reader::from_path(out.join("log.csv")).unwrap();
+    let header = reader.headers().unwrap().clone();
+    let step_column = header.iter().position(|h| h == "step").unwrap();
+    let t_column = header.iter().position(|h| h == "t").unwrap();
+    let rows: Vec<csv::StringRecord> = reader.records().map(Result::unwrap).collect();
+    assert_eq!(rows.len(), 31);
+    for (index, row) in rows.iter().enumerate() {
+        assert_eq!(row[step_column].parse::<usize>().unwrap(), index);
+        let t: f64 = row[t_column].parse().unwrap();
+        assert!((t - 0.1 * index as f64).abs() < 1e-12);
+    }
+
+    let metrics: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(metrics["steps"], 31);
+    assert_eq!(metrics["solves"], 31);
+    let iae = metrics["iae"].as_f64().unwrap();
+    // The 5 m offset cannot close faster than the car turns: the first 0.1 s alone is nearly
+    // 0.5 m s; never worse than holding 5 m for 3 s.
+    assert!(iae > 0.45 && iae < 15.0, "IAE {iae}");
+
+    for figure in ["path.svg", "errors.svg", "inputs.svg", "triggers.svg"] {
+        let svg = std::fs::read_to_string(out.join(figure)).unwrap();
+        assert!(
+            svg.contains("<svg") && svg.trim_end().ends_with("</svg>"),
+            "{figure}"
+        );
+    }
+    // No observer ran, so no disturbance figure.
+    assert!(!out.join("disturbance.svg").exists());
+}
