@@ -111,8 +111,16 @@ impl InputBounds {
     /// The command clamped into the magnitude bounds (rate bounds need the previous command:
     /// see [`InputBounds::clamp_with_rate`]).
     pub fn clamp(&self, command: Command) -> Command {
-        let v = if command.v.is_finite() { command.v } else { self.v_min.max(0.0) };
-        let delta = if command.delta.is_finite() { command.delta } else { 0.0 };
+        let v = if command.v.is_finite() {
+            command.v
+        } else {
+            self.v_min.max(0.0)
+        };
+        let delta = if command.delta.is_finite() {
+            command.delta
+        } else {
+            0.0
+        };
         Command::new(
             v.clamp(self.v_min, self.v_max),
             delta.clamp(-self.delta_max, self.delta_max),
@@ -127,7 +135,9 @@ impl InputBounds {
             clamped.v = clamped.v.clamp(previous.v - dv, previous.v + dv);
         }
         if let Some(dd) = self.ddelta_max {
-            clamped.delta = clamped.delta.clamp(previous.delta - dd, previous.delta + dd);
+            clamped.delta = clamped
+                .delta
+                .clamp(previous.delta - dd, previous.delta + dd);
         }
         self.clamp(clamped)
     }
@@ -227,7 +237,9 @@ impl InputTransform {
             Self::Identity => [bounds.dv_max, bounds.ddelta_max],
             Self::SpeedTimesTanSteer => [
                 bounds.dv_max,
-                bounds.ddelta_max.map(|dd| dd * nominal_speed.abs().max(1e-6)),
+                bounds
+                    .ddelta_max
+                    .map(|dd| dd * nominal_speed.abs().max(1e-6)),
             ],
         }
     }

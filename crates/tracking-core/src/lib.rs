@@ -25,6 +25,7 @@ pub use error::{CoreError, DynError, check_finite};
 pub use input::{Command, InputBounds, InputTransform, LinearInputConstraint};
 pub use pose::{Pose, unwrap_angle, wrap_angle};
 pub use traits::{
-    Controller, ControlContext, ControlOutput, Lifted, LiftedModel, Model, Observer, Plan,
-    PlanRequest, PlanStatus, Planner, Plant, PlantStep, ReferenceSample, SolveInfo, SolveReason, saturated_local_law,
+    ControlContext, ControlOutput, Controller, Lifted, LiftedModel, Model, Observer, Plan,
+    PlanRequest, PlanStatus, Planner, Plant, PlantStep, ReferenceSample, SolveInfo, SolveReason,
+    saturated_local_law,
 };

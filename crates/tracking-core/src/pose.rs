@@ -7,7 +7,11 @@ use std::f64::consts::PI;
 pub fn wrap_angle(angle: f64) -> f64 {
     let wrapped = (angle + PI).rem_euclid(2.0 * PI) - PI;
     // rem_euclid maps pi to -pi; the convention here is (-pi, pi].
-    if wrapped <= -PI { wrapped + 2.0 * PI } else { wrapped }
+    if wrapped <= -PI {
+        wrapped + 2.0 * PI
+    } else {
+        wrapped
+    }
 }
 
 /// Returns the angle equal to `angle` modulo 2 pi that is closest to `previous`, so that a
@@ -57,7 +61,11 @@ impl Pose {
         let (sin, cos) = origin.yaw.sin_cos();
         let dx = self.x - origin.x;
         let dy = self.y - origin.y;
-        Pose::new(cos * dx + sin * dy, -sin * dx + cos * dy, self.yaw - origin.yaw)
+        Pose::new(
+            cos * dx + sin * dy,
+            -sin * dx + cos * dy,
+            self.yaw - origin.yaw,
+        )
     }
 
     /// The inverse of [`Pose::to_frame`]: a pose given in the frame of `origin`, back in the

@@ -280,8 +280,16 @@ pub fn saturated_local_law(
     bounds: &InputBounds,
 ) -> Command {
     let (lateral, heading) = pose.tracking_errors(reference.pose);
-    let lateral = if lateral.is_finite() { lateral.clamp(-2.0, 2.0) } else { 0.0 };
-    let heading = if heading.is_finite() { wrap_angle(heading) } else { 0.0 };
+    let lateral = if lateral.is_finite() {
+        lateral.clamp(-2.0, 2.0)
+    } else {
+        0.0
+    };
+    let heading = if heading.is_finite() {
+        wrap_angle(heading)
+    } else {
+        0.0
+    };
     let delta = reference.command.delta - 0.5 * lateral - 1.0 * heading;
     bounds.clamp_with_rate(Command::new(reference.command.v, delta), previous)
 }
@@ -303,8 +311,12 @@ mod tests {
             ..InputBounds::default()
         };
         // 5 m to the right of a line heading +x: steer left (positive), saturated.
-        let command =
-            saturated_local_law(Pose::new(0.0, 0.0, 0.0), &reference, Command::default(), &bounds);
+        let command = saturated_local_law(
+            Pose::new(0.0, 0.0, 0.0),
+            &reference,
+            Command::default(),
+            &bounds,
+        );
         assert!((command.delta - 0.3).abs() < 1e-12);
         assert!((command.v - 5.0).abs() < 1e-12);
         let nan = saturated_local_law(
