@@ -1,7 +1,8 @@
 //! Criterion bench of the least-squares fit (eqs. 17-20) against the number of snapshot pairs
 //! and the regressor size: QR of `[Phi | Y]` up to 20,000 rows, the blocked normal equations
-//! for 20,000 rows however the rows arrive and for 200,000, and the bare `Phi' Y` product that
-//! sets the machine's rate for this shape.
+//! for 20,000 rows however the rows arrive and for 200,000, the bare `Phi' Y` and `Phi' Phi`
+//! products (full and lower triangle) that set the machine's rate for this shape, and `add`
+//! alone and the squared norm of `Y` to see where the rest of the time goes.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use faer::Mat;
@@ -93,13 +94,17 @@ fn fit(c: &mut Criterion) {
             })
         },
     );
-    group.bench_with_input(BenchmarkId::new("add_only", "20000x50"), &(&phi, &y), |b, (phi, y)| {
-        b.iter(|| {
-            let mut normal = NormalEquations::new(phi.ncols(), y.ncols());
-            normal.add(phi.as_ref(), y.as_ref()).expect("add");
-            normal
-        })
-    });
+    group.bench_with_input(
+        BenchmarkId::new("add_only", "20000x50"),
+        &(&phi, &y),
+        |b, (phi, y)| {
+            b.iter(|| {
+                let mut normal = NormalEquations::new(phi.ncols(), y.ncols());
+                normal.add(phi.as_ref(), y.as_ref()).expect("add");
+                normal
+            })
+        },
+    );
     group.bench_with_input(BenchmarkId::new("norm_only", "20000x50"), &&y, |b, y| {
         b.iter(|| y.squared_norm_l2())
     });

@@ -152,50 +152,58 @@ const NORMAL_EQUATION_BLOCK_ROWS: usize = 1024;
 ///
 /// Rows are gathered into blocks of 1024 (a block passed to
 /// [`NormalEquations::add`] that is at least that long is used in place), and each block adds
-/// `Phi_b' Phi_b` (lower triangle only, `G` being symmetric) and `Phi_b' Y_b` by matrix
-/// products, so the cost is about `N p (p + 2 q)` flops however the rows arrive.
+/// `Phi_b' Phi_b` and `Phi_b' Y_b` by matrix products (the block read from cache by the
+/// second), so the cost is `2 N p (p + q)` flops at matrix-product speed however the rows
+/// arrive.
 #[derive(Debug, Clone)]
 pub struct NormalEquations {
-    /// Lower triangle of `G` over the rows already multiplied (the strict upper part is unused).
-    g_lower: Mat<f64>,
+    /// `G` over the rows already multiplied.
+    g: Mat<f64>,
     /// `V` over the rows already multiplied.
     v: Mat<f64>,
     targets_squared: f64,
     samples: usize,
     column_min: Vec<f64>,
     column_max: Vec<f64>,
-    /// Gathered rows of `Phi` not yet in `g_lower` (the first `pending`); empty until needed.
+    /// Gathered rows of `Phi` not yet in `g` (the first `pending`); empty until needed.
     block_phi: Mat<f64>,
     /// Gathered rows of `Y` not yet in `v`.
     block_y: Mat<f64>,
     pending: usize,
 }
 
-/// `G_lower += Phi' Phi` (lower triangle), `V += Phi' Y`.
-fn accumulate(g_lower: &mut Mat<f64>, v: &mut Mat<f64>, phi: MatRef<'_, f64>, y: MatRef<'_, f64>) {
-    faer::linalg::matmul::matmul(
-        g_lower.as_mut(),
-        faer::Accum::Add,
-        phi.transpose(),
-        phi,
-        1.0,
-        Par::Seq,
-    );
-    faer::linalg::matmul::matmul(
-        v.as_mut(),
-        faer::Accum::Add,
-        phi.transpose(),
-        y,
-        1.0,
-        Par::Seq,
-    );
+/// `G += Phi' Phi`, `V += Phi' Y`, in slices of `NORMAL_EQUATION_BLOCK_ROWS` rows so that
+/// the second product reads the slice of `Phi` from cache. (Full products: a lower-triangle
+/// product of `G` does half the flops but re-reads `Phi` per sub-block and measured no faster.)
+fn accumulate(g: &mut Mat<f64>, v: &mut Mat<f64>, phi: MatRef<'_, f64>, y: MatRef<'_, f64>) {
+    let rows = phi.nrows();
+    for start in (0..rows).step_by(NORMAL_EQUATION_BLOCK_ROWS) {
+        let len = NORMAL_EQUATION_BLOCK_ROWS.min(rows - start);
+        let (phi_b, y_b) = (phi.subrows(start, len), y.subrows(start, len));
+        faer::linalg::matmul::matmul(
+            g.as_mut(),
+            faer::Accum::Add,
+            phi_b.transpose(),
+            phi_b,
+            1.0,
+            Par::Seq,
+        );
+        faer::linalg::matmul::matmul(
+            v.as_mut(),
+            faer::Accum::Add,
+            phi_b.transpose(),
+            y_b,
+            1.0,
+            Par::Seq,
+        );
+    }
 }
 
 impl NormalEquations {
     /// Empty accumulators for `columns` regressor columns and `targets` target columns.
     pub fn new(columns: usize, targets: usize) -> Self {
         Self {
-            g_lower: Mat::zeros(columns, columns),
+            g: Mat::zeros(columns, columns),
             v: Mat::zeros(columns, targets),
             targets_squared: 0.0,
             samples: 0,
@@ -217,10 +225,10 @@ impl NormalEquations {
     /// # Errors
     /// [`KoopmanError::Dimension`] when the block's shapes do not match.
     pub fn add(&mut self, phi: MatRef<'_, f64>, y: MatRef<'_, f64>) -> Result<(), KoopmanError> {
-        if phi.ncols() != self.g_lower.ncols() {
+        if phi.ncols() != self.g.ncols() {
             return Err(KoopmanError::Dimension {
                 what: "normal-equation block (regressor columns)",
-                expected: self.g_lower.ncols(),
+                expected: self.g.ncols(),
                 got: phi.ncols(),
             });
         }
@@ -262,7 +270,7 @@ impl NormalEquations {
         let rest = rows - start;
         if rest >= NORMAL_EQUATION_BLOCK_ROWS {
             accumulate(
-                &mut self.g_lower,
+                &mut self.g,
                 &mut self.v,
                 phi.subrows(start, rest),
                 y.subrows(start, rest),
@@ -291,7 +299,7 @@ impl NormalEquations {
         self.pending += rows;
         if self.pending == NORMAL_EQUATION_BLOCK_ROWS {
             accumulate(
-                &mut self.g_lower,
+                &mut self.g,
                 &mut self.v,
                 self.block_phi.as_ref(),
                 self.block_y.as_ref(),
@@ -300,9 +308,9 @@ impl NormalEquations {
         }
     }
 
-    /// `G` (full, symmetric) and `V` over every row added, gathered rows included.
+    /// `G` and `V` over every row added, gathered rows included.
     fn totals(&self) -> (Mat<f64>, Mat<f64>) {
-        let mut g = self.g_lower.clone();
+        let mut g = self.g.clone();
         let mut v = self.v.clone();
         if self.pending > 0 {
             accumulate(
@@ -311,11 +319,6 @@ impl NormalEquations {
                 self.block_phi.as_ref().subrows(0, self.pending),
                 self.block_y.as_ref().subrows(0, self.pending),
             );
-        }
-        for j in 0..g.ncols() {
-            for i in 0..j {
-                g[(i, j)] = g[(j, i)];
-            }
         }
         (g, v)
     }
@@ -329,7 +332,7 @@ impl NormalEquations {
     /// [`KoopmanError::TooFewSamples`], or [`KoopmanError::RankDeficient`] when `G` is
     /// singular and `ridge == 0`.
     pub fn solve(&self, ridge: f64) -> Result<Regression, KoopmanError> {
-        let p = self.g_lower.ncols();
+        let p = self.g.ncols();
         if self.samples < p {
             return Err(KoopmanError::TooFewSamples {
                 samples: self.samples,
