@@ -132,8 +132,9 @@ impl Default for SlackPenalty {
 /// updated in place, and `verbose = false`).
 ///
 /// The defaults are tight enough for the KKT residuals of a solve to stay below `1e-6` (the
-/// crate's tests check it) and loose enough to stop in about 8 to 12 interior-point iterations on
-/// the tracking problems of the paper.
+/// crate's tests check it) and loose enough to stop in about 10 to 14 interior-point iterations on
+/// the tracking problems of the paper. Fields missing from a serialised configuration take
+/// their defaults.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct SolverSettings {
@@ -387,6 +388,20 @@ mod tests {
             zero_horizon.validate(3, 2),
             Err(MpcError::InvalidParameter {
                 name: "max_horizon",
+                ..
+            })
+        ));
+        let negative_regularization = MpcConfig {
+            solver: SolverSettings {
+                static_regularization: -1e-8,
+                ..SolverSettings::default()
+            },
+            ..MpcConfig::default()
+        };
+        assert!(matches!(
+            negative_regularization.validate(3, 2),
+            Err(MpcError::InvalidParameter {
+                name: "solver.static_regularization",
                 ..
             })
         ));
