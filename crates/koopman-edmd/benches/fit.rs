@@ -117,5 +117,73 @@ fn fit(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, fit);
+/// 40 runs of 500 transitions of a nonlinear three-state system with two random inputs.
+fn runs(seed: u64) -> tracking_core::Dataset {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let runs = (0..40)
+        .map(|_| {
+            let mut x = [0.0f64; 3];
+            let mut outputs = vec![x.to_vec()];
+            let mut inputs = Vec::new();
+            for _ in 0..500 {
+                let u = [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)];
+                x = [
+                    0.9 * x[0] + 0.1 * x[1].sin() + 0.05 * u[0],
+                    0.8 * x[1] + 0.1 * x[0] * x[2] + 0.05 * u[1],
+                    0.95 * x[2] + 0.05 * u[0] * u[1],
+                ];
+                outputs.push(x.to_vec());
+                inputs.push(u.to_vec());
+            }
+            tracking_core::Run {
+                dt: 0.02,
+                outputs,
+                inputs,
+            }
+        })
+        .collect();
+    tracking_core::Dataset { runs }
+}
+
+/// The whole `KoopmanModel::fit` (lifting, scaling, regression, C, diagnostics) of 20,000
+/// snapshot pairs with a 48-dimensional lifting (state, constant, 44 Gaussian RBFs), i.e. a
+/// 50-column regressor, with each solver.
+fn whole_fit(c: &mut Criterion) {
+    use koopman_edmd::{CentreSelection, KoopmanModel, ModelSpec, Observable, RbfKernel, Solver};
+    faer::set_global_parallelism(faer::Par::Seq);
+    let data = runs(7);
+    let observables = vec![
+        Observable::State,
+        Observable::Constant,
+        Observable::Rbf {
+            kernel: RbfKernel::Gaussian,
+            count: 44,
+            width: 0.5,
+            components: vec![0, 1, 2],
+            selection: CentreSelection::RandomSamples,
+            seed: 1,
+            centres: None,
+        },
+    ];
+    let mut group = c.benchmark_group("whole_fit");
+    group
+        .sample_size(10)
+        .measurement_time(Duration::from_secs(3));
+    for (name, solver) in [
+        ("qr", Solver::Qr),
+        ("normal_equations", Solver::NormalEquations),
+    ] {
+        let spec = ModelSpec {
+            solver,
+            ridge: 1e-8,
+            ..ModelSpec::with_observables(observables.clone())
+        };
+        group.bench_function(BenchmarkId::new(name, "20000x50"), |b| {
+            b.iter(|| KoopmanModel::fit(&data, &spec).expect("fit"))
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, fit, whole_fit);
 criterion_main!(benches);
