@@ -142,19 +142,33 @@ impl Prepared {
 
     /// Lifted `z_k`, `z_{k+1}` of a sample (scaled by the lifting's current column scale).
     fn pair(&self, sample: Sample, framed: &mut Vec<f64>, z: &mut [f64], z_next: &mut [f64]) {
+        self.lift_start(sample, framed, z);
         let h = self.lifting.history;
         let outputs = &self.outputs[sample.run];
         let inputs = &self.model_inputs[sample.run];
         let origin = self.origin(sample);
         let k = sample.k;
-        self.lifting
-            .lift_checked(&outputs[k - h..=k], &inputs[k - h..k], origin, framed, z);
         self.lifting.lift_checked(
             &outputs[k + 1 - h..=k + 1],
             &inputs[k + 1 - h..k + 1],
             origin,
             framed,
             z_next,
+        );
+    }
+
+    /// The lifted state `z(k)` of a pair alone (the column-scale pass needs no `z(k+1)`).
+    fn lift_start(&self, sample: Sample, framed: &mut Vec<f64>, z: &mut [f64]) {
+        let h = self.lifting.history;
+        let outputs = &self.outputs[sample.run];
+        let inputs = &self.model_inputs[sample.run];
+        let k = sample.k;
+        self.lifting.lift_checked(
+            &outputs[k - h..=k],
+            &inputs[k - h..k],
+            self.origin(sample),
+            framed,
+            z,
         );
     }
 
@@ -246,7 +260,7 @@ impl KoopmanModel {
         let mut framed = Vec::new();
         let (mut z, mut z_next) = (vec![0.0; n_lift], vec![0.0; n_lift]);
         for &sample in &prepared.samples {
-            prepared.pair(sample, &mut framed, &mut z, &mut z_next);
+            prepared.lift_start(sample, &mut framed, &mut z);
             for (l, v) in largest.iter_mut().zip(&z) {
                 *l = l.max(v.abs());
             }
