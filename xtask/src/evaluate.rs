@@ -256,21 +256,23 @@ pub fn evaluate_models(
     let koopman_scores = score(model, "the Koopman model")?;
     let baseline_scores = score(&baseline, "the local linearization")?;
     let persistence_scores = score(&persistence, "persistence")?;
+    // Every model is scored on the same cases: the history that makes them is the Koopman
+    // model's (the baselines need none), so they are simulated once.
+    let steering = response_cases(
+        config.preset,
+        dt,
+        model.history(),
+        config,
+        Command::new(0.0, config.steering_step),
+    )?;
+    let speed = response_cases(
+        config.preset,
+        dt,
+        model.history(),
+        config,
+        Command::new(config.speed_step, 0.0),
+    )?;
     let response = |m: &dyn Model| -> anyhow::Result<InputResponse> {
-        let steering = response_cases(
-            config.preset,
-            dt,
-            m.history().max(model.history()),
-            config,
-            Command::new(0.0, config.steering_step),
-        )?;
-        let speed = response_cases(
-            config.preset,
-            dt,
-            m.history().max(model.history()),
-            config,
-            Command::new(config.speed_step, 0.0),
-        )?;
         Ok(InputResponse {
             steering: input_response_error(m, &steering)?,
             speed: input_response_error(m, &speed)?,

@@ -157,12 +157,10 @@ fn get<'a>(
     controller: &str,
     settings: &str,
 ) -> Option<&'a RunSummary> {
-    summary.runs.iter().find(|r| {
-        r.scenario == scenario
-            && r.disturbed == disturbed
-            && r.controller == controller
-            && r.settings == settings
-    })
+    summary
+        .runs
+        .iter()
+        .find(|r| r.is(scenario, disturbed, controller, settings))
 }
 
 fn table_value(

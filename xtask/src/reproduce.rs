@@ -99,6 +99,16 @@ pub struct RunSummary {
     pub failed_solves: usize,
 }
 
+impl RunSummary {
+    /// Whether this is the run of `controller` with `settings` on `scenario`, disturbed or not.
+    pub fn is(&self, scenario: &str, disturbed: bool, controller: &str, settings: &str) -> bool {
+        self.scenario == scenario
+            && self.disturbed == disturbed
+            && self.controller == controller
+            && self.settings == settings
+    }
+}
+
 /// Table 1 in `summary.json`: yaw NRMSE in percent, paper normalisation.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Table1Summary {
@@ -323,12 +333,7 @@ fn find<'a>(
     reproduction
         .runs
         .iter()
-        .find(|(s, _)| {
-            s.scenario == scenario
-                && s.disturbed == disturbed
-                && s.controller == controller
-                && s.settings == settings
-        })
+        .find(|(s, _)| s.is(scenario, disturbed, controller, settings))
         .map(|(_, log)| log)
 }
 

@@ -47,16 +47,12 @@ pub fn load_spec(path: Option<&Path>) -> anyhow::Result<ModelSpec> {
     parse_spec_toml(&text).with_context(|| format!("lifting spec {}", path.display()))
 }
 
-/// Parses and validates a model spec in TOML (the library has no TOML dependency, so the
-/// parsing lives here).
+/// Parses and validates a model spec in TOML.
 ///
 /// # Errors
 /// When the text is not a valid spec, naming the problem.
 pub fn parse_spec_toml(text: &str) -> anyhow::Result<ModelSpec> {
-    let spec: ModelSpec =
-        toml::from_str(text).map_err(|error| anyhow::anyhow!("unreadable: {}", error.message()))?;
-    spec.validate()?;
-    Ok(spec)
+    Ok(tracking::control_model::parse_model_spec(text)?)
 }
 
 /// The training data with the symmetry copies asked for.

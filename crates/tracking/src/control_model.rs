@@ -27,17 +27,25 @@ pub fn control_data_config(seed: u64) -> DataConfig {
     }
 }
 
+/// Parses and checks a lifting spec written in TOML (the Koopman crate reads JSON only).
+///
+/// # Errors
+/// [`TrackingError::ModelSpec`] naming the problem, or the Koopman crate's error for a spec
+/// that parses but is invalid.
+pub fn parse_model_spec(text: &str) -> Result<ModelSpec, TrackingError> {
+    let spec: ModelSpec = toml::from_str(text).map_err(|error| TrackingError::ModelSpec {
+        reason: error.message().trim().replace('\n', " "),
+    })?;
+    spec.validate()?;
+    Ok(spec)
+}
+
 /// The control lifting, parsed and checked.
 ///
 /// # Errors
-/// [`TrackingError::Scenario`] if the built-in spec does not parse (a build defect).
+/// As [`parse_model_spec`] (a build defect for the built-in spec).
 pub fn control_spec() -> Result<ModelSpec, TrackingError> {
-    let spec: ModelSpec =
-        toml::from_str(CONTROL_LIFTING).map_err(|error| TrackingError::Scenario {
-            reason: format!("built-in control lifting: {}", error.message()),
-        })?;
-    spec.validate()?;
-    Ok(spec)
+    parse_model_spec(CONTROL_LIFTING)
 }
 
 /// Generates the control data for `seed`, adds its mirror image (y -> -y, yaw -> -yaw,
