@@ -5,7 +5,7 @@
 mod support;
 
 use criterion::{BenchmarkId, Criterion, criterion_group};
-use mpc_qp::{LiftedMpc, MpcConfig, QpInput};
+use mpc_qp::{LiftedMpc, MpcConfig, QpInput, SolvePath};
 use std::hint::black_box;
 use std::sync::Arc;
 use std::time::Duration;
@@ -29,13 +29,19 @@ fn step_data(planner: &LiftedMpc, z: &[f64], horizon: usize) -> (Vec<f64>, Vec<f
     (free, outputs, inputs)
 }
 
-fn solve(c: &mut Criterion) {
-    let model = Arc::new(MatrixModel::kinematic_linearisation(
+/// The kinematic bicycle linearised along the line `y = 5` at 5 m/s, 0.1 s, world-pose
+/// lifting: the model every case here plans with.
+fn bench_model() -> Arc<MatrixModel> {
+    Arc::new(MatrixModel::kinematic_linearisation(
         5.0,
         2.6,
         0.1,
         Lifting::WorldPose,
-    ));
+    ))
+}
+
+fn solve(c: &mut Criterion) {
+    let model = bench_model();
     let config = MpcConfig {
         max_horizon: 30,
         ..MpcConfig::default()
@@ -85,18 +91,33 @@ fn solve(c: &mut Criterion) {
         );
     }
     group.finish();
+    // The active-set path on consecutive problems: one iteration is the whole sequence of
+    // constrained problems of a 100-step closed loop from 5 m off, in order.
+    let mut group = c.benchmark_group("closed_loop_sequence");
+    for horizon in [10, 20, 30] {
+        let problems = closed_loop_problems(&mut planner, horizon, [0.0, 0.0, 0.0, 1.0], 100);
+        let problem = planner.problem(horizon).expect("qp");
+        println!(
+            "closed_loop_far N={horizon}: {} constrained problems",
+            problems.len()
+        );
+        group.bench_function(BenchmarkId::new("solve_far", horizon), |b| {
+            b.iter(|| {
+                for step in &problems {
+                    let input = qp_input(step);
+                    black_box(problem.solve(black_box(&input)).expect("solved"));
+                }
+            })
+        });
+    }
+    group.finish();
 }
 
 /// Median time of repeated clarabel solves at N = 20 for a few settings (run with
 /// `MPC_QP_SWEEP=1`).
 fn sweep() {
     use mpc_qp::SolverSettings;
-    let model = Arc::new(MatrixModel::kinematic_linearisation(
-        5.0,
-        2.6,
-        0.1,
-        Lifting::WorldPose,
-    ));
+    let model = bench_model();
     let base = SolverSettings::default();
     let variants: Vec<(&str, SolverSettings)> = vec![
         (
@@ -139,6 +160,48 @@ fn sweep() {
                 ..base
             },
         ),
+        (
+            "max step 0.95",
+            SolverSettings {
+                max_step_fraction: 0.95,
+                ..base
+            },
+        ),
+        (
+            "max step 0.995",
+            SolverSettings {
+                max_step_fraction: 0.995,
+                ..base
+            },
+        ),
+        (
+            "max step 0.999",
+            SolverSettings {
+                max_step_fraction: 0.999,
+                ..base
+            },
+        ),
+        (
+            "proportional reg 1e-10",
+            SolverSettings {
+                static_regularization_proportional: 1e-10,
+                ..base
+            },
+        ),
+        (
+            "dynamic reg eps 1e-10",
+            SolverSettings {
+                dynamic_regularization_eps: 1e-10,
+                ..base
+            },
+        ),
+        (
+            "dynamic reg delta 1e-9",
+            SolverSettings {
+                dynamic_regularization_delta: 1e-9,
+                ..base
+            },
+        ),
     ];
     let mut reference: Vec<Vec<f64>> = Vec::new();
     for (label, settings) in variants {
@@ -160,7 +223,13 @@ fn sweep() {
                 reference_inputs: &inputs,
                 previous_input: &previous,
             };
-            let first = problem.solve_with_solver(&input).expect("solved");
+            let first = match problem.solve_with_solver(&input) {
+                Ok(first) => first,
+                Err(error) => {
+                    println!("{label:24} case {k}: {error}");
+                    continue;
+                }
+            };
             if reference.len() <= k {
                 reference.push(first.inputs.clone());
             }
@@ -173,11 +242,7 @@ fn sweep() {
             let mut times: Vec<f64> = (0..200)
                 .map(|_| {
                     let start = std::time::Instant::now();
-                    black_box(
-                        problem
-                            .solve_with_solver(black_box(&input))
-                            .expect("solved"),
-                    );
+                    let _ = black_box(problem.solve_with_solver(black_box(&input)));
                     start.elapsed().as_secs_f64() * 1e6
                 })
                 .collect();
@@ -190,6 +255,185 @@ fn sweep() {
     }
 }
 
+/// One closed-loop problem: free response, reference outputs, reference inputs, previous input.
+type Step = (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>);
+
+/// The QP input of a recorded step.
+fn qp_input(step: &Step) -> QpInput<'_> {
+    let (free, outputs, inputs, previous) = step;
+    QpInput {
+        free_response: free,
+        reference_outputs: outputs,
+        reference_inputs: inputs,
+        previous_input: previous,
+    }
+}
+
+/// The consecutive problems of a closed loop at `horizon`: the model itself as the plant,
+/// from `z0` on the line `y = 5` at 5 m/s, first command of each plan applied, `steps` steps.
+/// Returns the problems whose unconstrained minimiser is infeasible (the others take the fast
+/// path), in order.
+fn closed_loop_problems(
+    planner: &mut LiftedMpc,
+    horizon: usize,
+    z0: [f64; 4],
+    steps: usize,
+) -> Vec<Step> {
+    let model = MatrixModel::kinematic_linearisation(5.0, 2.6, 0.1, Lifting::WorldPose);
+    let mut z = z0.to_vec();
+    let mut previous = vec![5.0, 0.0];
+    let mut problems = Vec::new();
+    for k in 0..steps {
+        let f = planner.prediction().f(horizon);
+        let reference = line_reference(0.1 * k as f64, horizon + 1, 5.0, 0.1);
+        let free: Vec<f64> = (0..3 * horizon)
+            .map(|r| (0..z.len()).map(|c| f[(r, c)] * z[c]).sum())
+            .collect();
+        let outputs: Vec<f64> = reference[1..]
+            .iter()
+            .flat_map(|s| s.pose.to_array())
+            .collect();
+        let inputs: Vec<f64> = reference[..horizon]
+            .iter()
+            .flat_map(|s| s.command.to_vec())
+            .collect();
+        let problem = planner.problem(horizon).expect("qp");
+        let input = QpInput {
+            free_response: &free,
+            reference_outputs: &outputs,
+            reference_inputs: &inputs,
+            previous_input: &previous,
+        };
+        let (_, feasible) = problem.solve_unconstrained(&input).expect("input");
+        let solution = problem.solve_with_solver(&input).expect("solved");
+        let command = [solution.inputs[0], solution.inputs[1]];
+        if !feasible {
+            problems.push((free, outputs, inputs, previous.clone()));
+        }
+        z = model.simulate(&z, &[command])[0]
+            .iter()
+            .copied()
+            .chain([1.0])
+            .collect();
+        previous = command.to_vec();
+    }
+    problems
+}
+
+/// Medians over a closed-loop sequence (run with `MPC_QP_SEQUENCE=1`): `solve` (fast path,
+/// active set, clarabel) against clarabel alone, each problem timed on its own, the sequence
+/// repeated `repeats` times in order.
+fn sequence() {
+    let model = bench_model();
+    let config = MpcConfig {
+        max_horizon: 30,
+        ..MpcConfig::default()
+    };
+    let mut planner = LiftedMpc::new(model.clone(), config.clone()).expect("valid planner");
+    // A second planner for clarabel alone, so that its solves do not set the guess of the
+    // active-set path.
+    let mut reference_planner = LiftedMpc::new(model, config).expect("valid planner");
+    let median = |mut times: Vec<f64>| {
+        times.sort_by(f64::total_cmp);
+        times[times.len() / 2]
+    };
+    let only: Option<usize> = std::env::var("MPC_QP_SEQUENCE")
+        .ok()
+        .and_then(|v| v.parse().ok());
+    for horizon in [10, 20, 30] {
+        if only.is_some_and(|n| n != horizon) {
+            continue;
+        }
+        for (label, z0) in [
+            ("far", [0.0, 0.0, 0.0, 1.0]),
+            ("near", [0.0, 4.5, 0.0, 1.0]),
+        ] {
+            let problems = closed_loop_problems(&mut planner, horizon, z0, 100);
+            let problem = planner.problem(horizon).expect("qp");
+            let reference_problem = reference_planner.problem(horizon).expect("qp");
+            let mut active_times = Vec::new();
+            let mut solver_times = Vec::new();
+            let mut active_steps = Vec::new();
+            let mut fallbacks = 0;
+            // Per problem in order: equality QPs of an accepted active set, or `c` for clarabel.
+            let mut pattern = String::new();
+            let mut largest_difference = 0.0_f64;
+            for repeat in 0..20 {
+                for step in &problems {
+                    let input = qp_input(step);
+                    let start = std::time::Instant::now();
+                    let fast = black_box(problem.solve(black_box(&input)).expect("solved"));
+                    active_times.push(start.elapsed().as_secs_f64() * 1e6);
+                    if repeat == 0 {
+                        match fast.path {
+                            SolvePath::ActiveSet { steps } => {
+                                active_steps.push(steps);
+                                pattern.push(char::from_digit(steps.min(9), 10).unwrap_or('+'));
+                            }
+                            _ => {
+                                fallbacks += 1;
+                                pattern.push('c');
+                            }
+                        }
+                    }
+                    let start = std::time::Instant::now();
+                    let slow = black_box(
+                        reference_problem
+                            .solve_with_solver(black_box(&input))
+                            .expect("solved"),
+                    );
+                    solver_times.push(start.elapsed().as_secs_f64() * 1e6);
+                    for (a, b) in fast.inputs.iter().zip(&slow.inputs) {
+                        largest_difference = largest_difference.max((a - b).abs());
+                    }
+                }
+            }
+            let steps_total: u32 = active_steps.iter().sum();
+            println!(
+                "N={horizon} {label}: {} constrained problems of 100 steps; solve median {:.1} us \
+                 (active set {} with {} equality QPs in all, clarabel {fallbacks}); clarabel alone \
+                 median {:.1} us; max |dU| {largest_difference:.1e}",
+                problems.len(),
+                median(active_times),
+                active_steps.len(),
+                steps_total,
+                median(solver_times),
+            );
+            println!("  paths in order: {pattern}");
+        }
+    }
+}
+
+/// 50 clarabel solves of one case at N = 20, for `valgrind --tool=callgrind` (run with
+/// `MPC_QP_PROFILE=far` or `MPC_QP_PROFILE=near`).
+fn profile(near: bool) {
+    let model = bench_model();
+    let mut planner = LiftedMpc::new(model, MpcConfig::default()).expect("valid planner");
+    let z = if near {
+        [0.0, 4.5, 0.0, 1.0]
+    } else {
+        [0.0, 0.0, 0.0, 1.0]
+    };
+    let (free, outputs, inputs) = step_data(&planner, &z, 20);
+    let problem = planner.problem(20).expect("qp");
+    let input = QpInput {
+        free_response: &free,
+        reference_outputs: &outputs,
+        reference_inputs: &inputs,
+        previous_input: &[5.0, 0.0],
+    };
+    let mut iterations = 0;
+    for _ in 0..50 {
+        iterations += black_box(
+            problem
+                .solve_with_solver(black_box(&input))
+                .expect("solved"),
+        )
+        .iterations;
+    }
+    println!("50 solves, {iterations} iterations");
+}
+
 criterion_group! {
     name = benches;
     config = Criterion::default()
@@ -200,6 +444,14 @@ criterion_group! {
 }
 /// criterion's main, or the settings sweep when `MPC_QP_SWEEP` is set.
 fn main() {
+    if let Some(case) = std::env::var_os("MPC_QP_PROFILE") {
+        profile(case.to_str() == Some("near"));
+        return;
+    }
+    if std::env::var_os("MPC_QP_SEQUENCE").is_some() {
+        sequence();
+        return;
+    }
     if std::env::var_os("MPC_QP_SWEEP").is_some() {
         sweep();
         return;

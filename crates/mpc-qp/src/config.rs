@@ -153,6 +153,20 @@ pub struct SolverSettings {
     pub equilibrate: bool,
     /// Static regularisation added to the KKT diagonal. Default `1e-8` (clarabel's).
     pub static_regularization: f64,
+    /// Largest fraction of the step to the cone boundary an iteration takes. Default 0.99
+    /// (clarabel's); 0.95, 0.995 and 0.999 took as many or more iterations on the benchmarks.
+    pub max_step_fraction: f64,
+    /// Static regularisation proportional to the largest KKT diagonal entry. Default
+    /// `f64::EPSILON^2` (clarabel's).
+    pub static_regularization_proportional: f64,
+    /// Dynamic regularisation: pivots below `eps` are replaced by `delta`. Defaults `1e-13`
+    /// and `2e-7` (clarabel's).
+    pub dynamic_regularization_eps: f64,
+    /// See `dynamic_regularization_eps`.
+    pub dynamic_regularization_delta: f64,
+    /// Most equality-constrained QPs the active-set path of [`crate::CondensedQp::solve`]
+    /// tries before clarabel is called; 0 turns the path off. Default 8.
+    pub active_set_steps: u32,
 }
 
 impl Default for SolverSettings {
@@ -165,6 +179,11 @@ impl Default for SolverSettings {
             iterative_refinement: false,
             equilibrate: true,
             static_regularization: 1e-8,
+            max_step_fraction: 0.99,
+            static_regularization_proportional: f64::EPSILON * f64::EPSILON,
+            dynamic_regularization_eps: 1e-13,
+            dynamic_regularization_delta: 2e-7,
+            active_set_steps: 8,
         }
     }
 }
@@ -297,6 +316,18 @@ impl MpcConfig {
             ("solver.tol_gap_rel", solver.tol_gap_rel),
             ("solver.tol_feas", solver.tol_feas),
             ("solver.static_regularization", solver.static_regularization),
+            (
+                "solver.static_regularization_proportional",
+                solver.static_regularization_proportional,
+            ),
+            (
+                "solver.dynamic_regularization_eps",
+                solver.dynamic_regularization_eps,
+            ),
+            (
+                "solver.dynamic_regularization_delta",
+                solver.dynamic_regularization_delta,
+            ),
         ] {
             if !(value.is_finite() && value > 0.0) {
                 return Err(MpcError::InvalidParameter {
@@ -305,6 +336,13 @@ impl MpcConfig {
                     reason: "must be positive and finite",
                 });
             }
+        }
+        if !(solver.max_step_fraction > 0.0 && solver.max_step_fraction <= 1.0) {
+            return Err(MpcError::InvalidParameter {
+                name: "solver.max_step_fraction",
+                value: solver.max_step_fraction,
+                reason: "must be in (0, 1]",
+            });
         }
         if solver.max_iter == 0 {
             return Err(MpcError::InvalidParameter {
@@ -388,6 +426,20 @@ mod tests {
             zero_horizon.validate(3, 2),
             Err(MpcError::InvalidParameter {
                 name: "max_horizon",
+                ..
+            })
+        ));
+        let overlong_step = MpcConfig {
+            solver: SolverSettings {
+                max_step_fraction: 1.5,
+                ..SolverSettings::default()
+            },
+            ..MpcConfig::default()
+        };
+        assert!(matches!(
+            overlong_step.validate(3, 2),
+            Err(MpcError::InvalidParameter {
+                name: "solver.max_step_fraction",
                 ..
             })
         ));

@@ -4,7 +4,8 @@
 //!
 //! - [`Prediction`]: `F` and `Theta` of eq. (32), built once per model at the longest horizon.
 //! - [`CondensedQp`]: the QP of one horizon (`m N` variables whatever the lifted size), its
-//!   Cholesky fast path and a clarabel solver updated in place.
+//!   Cholesky fast path, an exact active-set path warm-started from the previous solve, and a
+//!   clarabel solver updated in place.
 //! - [`LiftedMpc`]: the [`tracking_core::Planner`] that turns a [`tracking_core::PlanRequest`]
 //!   into a [`tracking_core::Plan`]: lifting, frames, yaw unwrapping, disturbance offsets,
 //!   physical commands.
@@ -12,6 +13,7 @@
 //!
 //! The crate depends on the shared traits only: it never sees the plant's equations.
 
+mod active_set;
 mod config;
 mod controller;
 mod error;
@@ -24,4 +26,6 @@ pub use controller::PeriodicMpc;
 pub use error::MpcError;
 pub use planner::LiftedMpc;
 pub use prediction::Prediction;
-pub use qp::{CondensedQp, ConstraintLayout, QpInput, QpParameters, QpSolution, TerminalSet};
+pub use qp::{
+    CondensedQp, ConstraintLayout, QpInput, QpParameters, QpSolution, SolvePath, TerminalSet,
+};

@@ -4,6 +4,9 @@
 //!
 //! Math names (`H`, `G`, `Theta`, `L`) follow the module documentation of [`CondensedQp`].
 
+use crate::active_set::{
+    ActiveSetData, StepProblem, backward_solve, forward_solve, implied_constraints,
+};
 use crate::config::{SlackPenalty, SolverSettings};
 use crate::error::{MpcError, check_finite};
 use clarabel::algebra::CscMatrix;
@@ -88,19 +91,39 @@ pub struct QpSolution {
     pub slack: f64,
     /// How it was obtained.
     pub status: PlanStatus,
-    /// Interior-point iterations (0 on the fast path).
+    /// Interior-point iterations (0 on the fast path and the active-set path).
     pub iterations: u32,
-    /// clarabel's dual variable `z` (one per constraint row, see [`ConstraintLayout`]); empty on
+    /// The dual variable `z` in clarabel's convention (one per constraint row, see
+    /// [`ConstraintLayout`]): clarabel's, or the multipliers of the active-set path; empty on
     /// the fast path.
     pub duals: Vec<f64>,
-    /// clarabel's primal slack `s = b - A x`; empty on the fast path.
+    /// The primal slack `s = b - A x`, same rows; empty on the fast path.
     pub primal_slacks: Vec<f64>,
+    /// Which of the three paths produced the solution.
+    pub path: SolvePath,
+}
+
+/// How a [`QpSolution`] was obtained.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SolvePath {
+    /// The unconstrained minimiser `-H^-1 g` satisfied every row (status `FastPath`).
+    Unconstrained,
+    /// The equality-constrained QP on a guessed active set (previous solve's, shifted by one
+    /// step) satisfied the KKT conditions of the full problem: primal feasibility of every row
+    /// and of the terminal cone, non-negative multipliers, stationarity and complementarity by
+    /// construction. It is then the optimum by convexity. `steps` equality QPs were solved.
+    ActiveSet {
+        /// Equality QPs solved (primal-dual active-set steps), at least 1.
+        steps: u32,
+    },
+    /// clarabel's interior-point method.
+    InteriorPoint,
 }
 
 /// One row `coefficients . x <= upper (+ sign u'_j(k-1))` of the polyhedral constraints.
 #[derive(Debug, Clone)]
-struct LinearRow {
-    entries: Vec<(usize, f64)>,
+pub(crate) struct LinearRow {
+    pub(crate) entries: Vec<(usize, f64)>,
     upper: f64,
     previous: Option<(usize, f64)>,
 }
@@ -126,6 +149,13 @@ struct LinearRow {
 ///
 /// Fast path: the unconstrained minimiser `U* = -H^-1 g` (Cholesky `H = L_H L_H'`, computed
 /// once) is the solution whenever it satisfies every row; then clarabel is not called.
+///
+/// Active-set path: otherwise the equality-constrained QP on the previous solve's active rows
+/// (shifted by one step), with the terminal cone handled exactly, is solved through products
+/// `J H^-1 J'` precomputed from `L_H`; its point is returned only when it satisfies the KKT
+/// conditions of the full problem (every row and the cone feasible, every multiplier
+/// non-negative), which makes it the optimum. Otherwise clarabel solves. See
+/// [`SolvePath::ActiveSet`].
 ///
 /// # Example
 ///
@@ -185,6 +215,10 @@ pub struct CondensedQp {
     gradient: Vec<f64>,
     work: Vec<f64>,
     reference_inputs: Vec<f64>,
+    /// `beta_r`: the right-hand side of each polyhedral row in `U` for the current step.
+    row_bounds: Vec<f64>,
+    active_set: ActiveSetData,
+    active_set_steps: u32,
 }
 
 #[derive(Debug, Clone)]
@@ -520,6 +554,25 @@ impl CondensedQp {
                 "clarabel does not allow data updates (presolve or dropped zeros)".to_owned(),
             ));
         }
+        let n_rate_per_step = 2 * parameters.rate_bounds.iter().flatten().count();
+        let coefficients: Vec<&[f64]> = parameters
+            .magnitude
+            .iter()
+            .map(|c| &c.coefficients[..])
+            .collect();
+        let uppers: Vec<f64> = parameters.magnitude.iter().map(|c| c.upper).collect();
+        let active_set = ActiveSetData::new(
+            &cholesky,
+            n_u,
+            &rows,
+            terminal.as_ref().map_or(&[][..], |data| &data.rows[..]),
+            (
+                parameters.magnitude.len(),
+                n_rate_per_step,
+                layout.magnitude.end,
+            ),
+            &implied_constraints(&coefficients, &uppers),
+        );
         let to_row_major = |matrix: MatRef<'_, f64>| -> Vec<f64> {
             (0..n_in * n_in)
                 .map(|k| matrix[(k / n_in, k % n_in)])
@@ -535,7 +588,6 @@ impl CondensedQp {
             gradient_map,
             input_weight: to_row_major(parameters.input_weight),
             rate_weight: parameters.rate_weight.map(to_row_major),
-            rows,
             layout,
             terminal,
             slack_penalty: parameters.slack_penalty,
@@ -545,6 +597,10 @@ impl CondensedQp {
             gradient: vec![0.0; n_u],
             work: vec![0.0; n_out * horizon],
             reference_inputs: vec![0.0; n_u],
+            row_bounds: vec![0.0; rows.len()],
+            active_set,
+            active_set_steps: parameters.settings.active_set_steps,
+            rows,
         })
     }
 
@@ -568,17 +624,110 @@ impl CondensedQp {
         &self.layout
     }
 
-    /// Solves for `input`: the fast path when the unconstrained minimiser is feasible,
-    /// clarabel otherwise.
+    /// Solves for `input`: the fast path when the unconstrained minimiser is feasible, else
+    /// the active-set path (at most [`SolverSettings::active_set_steps`] equality QPs from the
+    /// previous solve's active set shifted by one step) when it finds the KKT point, else
+    /// clarabel. All three return the same optimum (to clarabel's tolerance); the
+    /// [`QpSolution::path`] says which one ran.
     ///
     /// # Errors
     /// See [`CondensedQp::solve_with_solver`].
     pub fn solve(&mut self, input: &QpInput<'_>) -> Result<QpSolution, MpcError> {
         self.update(input)?;
-        if let Some(solution) = self.fast_path() {
+        let unconstrained = self.unconstrained_minimiser();
+        if unconstrained.iter().all(|v| v.is_finite()) && self.is_feasible(&unconstrained) {
+            self.active_set.remember(&[]);
+            return Ok(QpSolution {
+                inputs: unconstrained,
+                slack: 0.0,
+                status: PlanStatus::FastPath,
+                iterations: 0,
+                duals: Vec::new(),
+                primal_slacks: Vec::new(),
+                path: SolvePath::Unconstrained,
+            });
+        }
+        if let Some(solution) = self.active_set_path(&unconstrained) {
             return Ok(solution);
         }
         self.run_solver()
+    }
+
+    /// Sets the rows (numbered as in [`ConstraintLayout`]; the slack and cone rows are
+    /// ignored, the cone's activity is decided exactly) the next active-set path starts from.
+    /// By default it starts from the previous solve's active rows shifted by one step, or
+    /// from the rows the unconstrained minimiser violates.
+    pub fn set_active_set_guess(&mut self, rows: &[usize]) {
+        self.active_set.set_guess(rows);
+    }
+
+    /// The active-set path alone (no fast path, no clarabel): `None` when it does not find
+    /// the KKT point within [`SolverSettings::active_set_steps`] equality QPs. Starts from
+    /// the previous solve's active rows shifted by one step (or the guess of
+    /// [`CondensedQp::set_active_set_guess`]).
+    ///
+    /// # Errors
+    /// See [`CondensedQp::solve_with_solver`].
+    pub fn solve_active_set(
+        &mut self,
+        input: &QpInput<'_>,
+    ) -> Result<Option<QpSolution>, MpcError> {
+        self.update(input)?;
+        let unconstrained = self.unconstrained_minimiser();
+        Ok(self.active_set_path(&unconstrained))
+    }
+
+    fn active_set_path(&mut self, unconstrained: &[f64]) -> Option<QpSolution> {
+        if self.active_set_steps == 0 || !unconstrained.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        let terminal = self
+            .terminal
+            .as_ref()
+            .map(|data| (&data.rows[..], &data.offset[..], data.radius));
+        let problem = StepProblem {
+            cholesky: &self.cholesky,
+            unconstrained,
+            rows: &self.rows,
+            bounds: &self.row_bounds,
+            terminal,
+            penalty: (self.slack_penalty.linear, self.slack_penalty.quadratic),
+            tolerance: 1e-9,
+        };
+        let point = self.active_set.solve(&problem, self.active_set_steps)?;
+        let n_rows = self.rows.len();
+        let mut duals = point.row_duals;
+        let mut primal_slacks: Vec<f64> = (0..n_rows)
+            .map(|r| {
+                let value: f64 = self.rows[r]
+                    .entries
+                    .iter()
+                    .map(|&(c, a)| a * point.inputs[c])
+                    .sum();
+                self.row_bounds[r] - value
+            })
+            .collect();
+        if let Some(data) = &self.terminal {
+            duals.push(point.slack_dual);
+            duals.extend(&point.cone_dual);
+            primal_slacks.push(point.slack);
+            primal_slacks.push(data.radius + point.slack);
+            primal_slacks.extend(&point.cone_residual);
+        }
+        let status = if point.slack > self.slack_penalty.tolerance {
+            PlanStatus::SolvedWithSlack
+        } else {
+            PlanStatus::Solved
+        };
+        Some(QpSolution {
+            inputs: point.inputs,
+            slack: point.slack,
+            status,
+            iterations: 0,
+            duals,
+            primal_slacks,
+            path: SolvePath::ActiveSet { steps: point.steps },
+        })
     }
 
     /// The unconstrained minimiser `-H^-1 g` for `input`, and whether it satisfies every
@@ -668,6 +817,7 @@ impl CondensedQp {
             };
             let at_reference: f64 = row.entries.iter().map(|&(c, a)| a * u_r[c]).sum();
             self.b[r] = upper - at_reference;
+            self.row_bounds[r] = upper;
         }
         if let (Some(range), Some(data)) = (self.layout.terminal.clone(), self.terminal.as_mut()) {
             let n_out = self.n_out;
@@ -687,21 +837,10 @@ impl CondensedQp {
 
     fn unconstrained_minimiser(&self) -> Vec<f64> {
         let n = self.n_in * self.horizon;
-        let l = &self.cholesky;
         // L y = -g, then L' U = y.
-        let mut solution = vec![0.0; n];
-        for i in 0..n {
-            let row = &l[i * n..i * n + i];
-            let dot: f64 = row.iter().zip(&solution[..i]).map(|(a, b)| a * b).sum();
-            solution[i] = (-self.gradient[i] - dot) / l[i * n + i];
-        }
-        for i in (0..n).rev() {
-            let mut sum = solution[i];
-            for k in i + 1..n {
-                sum -= l[k * n + i] * solution[k];
-            }
-            solution[i] = sum / l[i * n + i];
-        }
+        let mut solution: Vec<f64> = self.gradient.iter().map(|g| -g).collect();
+        forward_solve(&self.cholesky, n, &mut solution);
+        backward_solve(&self.cholesky, n, &mut solution);
         solution
     }
 
@@ -730,21 +869,6 @@ impl CondensedQp {
             }
         }
         true
-    }
-
-    fn fast_path(&self) -> Option<QpSolution> {
-        let inputs = self.unconstrained_minimiser();
-        if !inputs.iter().all(|v| v.is_finite()) || !self.is_feasible(&inputs) {
-            return None;
-        }
-        Some(QpSolution {
-            inputs,
-            slack: 0.0,
-            status: PlanStatus::FastPath,
-            iterations: 0,
-            duals: Vec::new(),
-            primal_slacks: Vec::new(),
-        })
     }
 
     fn run_solver(&mut self) -> Result<QpSolution, MpcError> {
@@ -794,13 +918,22 @@ impl CondensedQp {
                 value: inputs[index],
             });
         }
+        // Rows whose multiplier exceeds their slack are taken as active: the next solve's
+        // active-set path starts from them.
+        let active: Vec<usize> = (0..self.rows.len())
+            .filter(|&r| solution.z[r] > solution.s[r])
+            .collect();
+        let duals = solution.z.clone();
+        let primal_slacks = solution.s.clone();
+        self.active_set.remember(&active);
         Ok(QpSolution {
             inputs,
             slack,
             status: plan_status,
             iterations,
-            duals: solution.z.clone(),
-            primal_slacks: solution.s.clone(),
+            duals,
+            primal_slacks,
+            path: SolvePath::InteriorPoint,
         })
     }
 }
@@ -815,6 +948,10 @@ fn clarabel_settings(settings: &SolverSettings) -> DefaultSettings<f64> {
         iterative_refinement_enable: settings.iterative_refinement,
         equilibrate_enable: settings.equilibrate,
         static_regularization_constant: settings.static_regularization,
+        static_regularization_proportional: settings.static_regularization_proportional,
+        dynamic_regularization_eps: settings.dynamic_regularization_eps,
+        dynamic_regularization_delta: settings.dynamic_regularization_delta,
+        max_step_fraction: settings.max_step_fraction,
         verbose: false,
         presolve_enable: false,
         input_sparse_dropzeros: false,

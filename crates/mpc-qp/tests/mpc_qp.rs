@@ -8,7 +8,7 @@ use faer::linalg::solvers::SolveLstsq;
 use faer::{Mat, Side};
 use mpc_qp::{
     CondensedQp, LiftedMpc, MpcConfig, MpcError, PeriodicMpc, Prediction, QpInput, QpParameters,
-    SlackPenalty, SolverSettings, TerminalSet, Weight,
+    SlackPenalty, SolvePath, SolverSettings, TerminalSet, Weight,
 };
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -213,6 +213,7 @@ struct RandomInstance {
     reference_inputs: Vec<f64>,
     previous: Vec<f64>,
     horizon: usize,
+    transform: InputTransform,
 }
 
 fn random_spd(rng: &mut ChaCha8Rng, n: usize, floor: f64) -> Mat<f64> {
@@ -282,6 +283,7 @@ fn random_instance(seed: u64) -> RandomInstance {
         previous: transform.forward(previous_command).to_vec(),
         theta,
         horizon,
+        transform,
     }
 }
 
@@ -312,6 +314,179 @@ fn input_of(instance: &RandomInstance) -> QpInput<'_> {
     }
 }
 
+/// Asserts the KKT conditions of the problem of `instance` at `solution`, with the problem
+/// rebuilt from its definition (dense H and g, constraint rows from the constraint list):
+/// stationarity below `1e-6 (1 + |grad|)`, primal feasibility to 1e-6, dual feasibility,
+/// complementarity `|s'z| < 1e-6 (1 + max |z|)`, and every bound on the physical commands.
+fn assert_kkt(
+    seed: u64,
+    instance: &RandomInstance,
+    layout: &mpc_qp::ConstraintLayout,
+    solution: &mpc_qp::QpSolution,
+) {
+    let horizon = instance.horizon;
+    let n_u = 2 * horizon;
+    let n = n_u + 1;
+    // Objective 1/2 x'Px + q'x with P = 2 H, q = 2 g on U; linear and quadratic slack.
+    let mut qbar = Mat::<f64>::zeros(3 * horizon, 3 * horizon);
+    for i in 0..horizon {
+        let w = if i + 1 == horizon {
+            &instance.p
+        } else {
+            &instance.q
+        };
+        qbar.as_mut().submatrix_mut(3 * i, 3 * i, 3, 3).copy_from(w);
+    }
+    let mut difference = Mat::<f64>::zeros(n_u, n_u);
+    let mut rbar = Mat::<f64>::zeros(n_u, n_u);
+    let mut sbar = Mat::<f64>::zeros(n_u, n_u);
+    for i in 0..horizon {
+        rbar.as_mut()
+            .submatrix_mut(2 * i, 2 * i, 2, 2)
+            .copy_from(&instance.r);
+        sbar.as_mut()
+            .submatrix_mut(2 * i, 2 * i, 2, 2)
+            .copy_from(&instance.s);
+        for k in 0..2 {
+            difference[(2 * i + k, 2 * i + k)] = 1.0;
+            if i > 0 {
+                difference[(2 * i + k, 2 * (i - 1) + k)] = -1.0;
+            }
+        }
+    }
+    let theta = &instance.theta;
+    let h =
+        theta.transpose() * &qbar * theta + &rbar + difference.transpose() * &sbar * &difference;
+    let offset = Mat::from_fn(3 * horizon, 1, |i, _| {
+        instance.free[i] - instance.reference_outputs[i]
+    });
+    let u_ref = Mat::from_fn(n_u, 1, |i, _| instance.reference_inputs[i]);
+    let mut previous_term = Mat::<f64>::zeros(n_u, 1);
+    for a in 0..2 {
+        previous_term[(a, 0)] = (0..2)
+            .map(|b| instance.s[(a, b)] * instance.previous[b])
+            .sum();
+    }
+    let g = theta.transpose() * &qbar * &offset - &rbar * &u_ref - &previous_term;
+
+    // Constraint rows in clarabel's form A x + s = b, in the documented order.
+    let layout = layout.clone();
+    let n_rows = layout.terminal.as_ref().expect("terminal").end;
+    let mut a = Mat::<f64>::zeros(n_rows, n);
+    let mut b = vec![0.0; n_rows];
+    let mut row = 0;
+    for i in 0..horizon {
+        for constraint in &instance.magnitude {
+            a[(row, 2 * i)] = constraint.coefficients[0];
+            a[(row, 2 * i + 1)] = constraint.coefficients[1];
+            b[row] = constraint.upper;
+            row += 1;
+        }
+    }
+    assert_eq!(row, layout.magnitude.end);
+    for i in 0..horizon {
+        for j in 0..2 {
+            let bound = instance.rate_bounds[j].expect("bounded");
+            for sign in [1.0, -1.0] {
+                a[(row, 2 * i + j)] = sign;
+                if i > 0 {
+                    a[(row, 2 * (i - 1) + j)] = -sign;
+                    b[row] = bound;
+                } else {
+                    b[row] = bound + sign * instance.previous[j];
+                }
+                row += 1;
+            }
+        }
+    }
+    assert_eq!(row, layout.rate.end);
+    a[(row, n_u)] = -1.0;
+    row += 1;
+    let soc = row;
+    let lt = &instance.terminal.factor_transpose;
+    a[(soc, n_u)] = -1.0;
+    b[soc] = instance.terminal.radius;
+    let last = theta.subrows(3 * (horizon - 1), 3);
+    let mapped = lt * last;
+    for k in 0..3 {
+        for c in 0..n_u {
+            a[(soc + 1 + k, c)] = -mapped[(k, c)];
+        }
+        b[soc + 1 + k] = (0..3)
+            .map(|j| lt[(k, j)] * offset[(3 * (horizon - 1) + j, 0)])
+            .sum();
+    }
+
+    let x = Mat::from_fn(n, 1, |i, _| {
+        if i < n_u {
+            solution.inputs[i]
+        } else {
+            solution.slack
+        }
+    });
+    let z = Mat::from_fn(n_rows, 1, |i, _| solution.duals[i]);
+    let penalty = SlackPenalty::default();
+    // Stationarity: grad f(x) + A' z = 0.
+    let mut gradient = Mat::<f64>::zeros(n, 1);
+    let hu = &h * x.subrows(0, n_u);
+    for i in 0..n_u {
+        gradient[(i, 0)] = 2.0 * hu[(i, 0)] + 2.0 * g[(i, 0)];
+    }
+    gradient[(n_u, 0)] = penalty.linear + 2.0 * penalty.quadratic * solution.slack;
+    let stationarity = &gradient + a.transpose() * &z;
+    let scale = 1.0 + (0..n).map(|i| gradient[(i, 0)].abs()).fold(0.0, f64::max);
+    for i in 0..n {
+        assert!(
+            stationarity[(i, 0)].abs() < 1e-6 * scale,
+            "seed {seed}: stationarity {i} = {}",
+            stationarity[(i, 0)]
+        );
+    }
+    // Primal feasibility and slack s = b - A x.
+    let ax = &a * &x;
+    let s: Vec<f64> = (0..n_rows).map(|i| b[i] - ax[(i, 0)]).collect();
+    for i in 0..soc {
+        assert!(s[i] > -1e-6, "seed {seed}: row {i} violated by {}", -s[i]);
+    }
+    let cone_norm = (1..4).map(|k| s[soc + k].powi(2)).sum::<f64>().sqrt();
+    assert!(
+        cone_norm <= s[soc] + 1e-6,
+        "seed {seed}: terminal cone violated"
+    );
+    // Dual feasibility.
+    for i in 0..soc {
+        assert!(z[(i, 0)] > -1e-9, "seed {seed}: dual {i} = {}", z[(i, 0)]);
+    }
+    let dual_norm = (1..4).map(|k| z[(soc + k, 0)].powi(2)).sum::<f64>().sqrt();
+    assert!(
+        dual_norm <= z[(soc, 0)] + 1e-6,
+        "seed {seed}: dual cone violated"
+    );
+    // Complementarity.
+    let complementarity: f64 = (0..n_rows).map(|i| s[i] * z[(i, 0)]).sum();
+    // Relative to the largest multiplier: an active slack has multipliers near the penalty
+    // `linear + 2 quadratic sigma`, thousands here.
+    let dual_scale = 1.0 + (0..n_rows).map(|i| z[(i, 0)].abs()).fold(0.0, f64::max);
+    assert!(
+        complementarity.abs() < 1e-6 * dual_scale,
+        "seed {seed}: s'z = {complementarity}, largest dual {dual_scale}"
+    );
+    // Every bound holds on the physical commands.
+    let transform = instance.transform;
+    let mut previous = transform.inverse(&instance.previous);
+    for i in 0..horizon {
+        let command = transform.inverse(&solution.inputs[2 * i..2 * i + 2]);
+        for constraint in &instance.magnitude {
+            let value = constraint.coefficients[0] * solution.inputs[2 * i]
+                + constraint.coefficients[1] * solution.inputs[2 * i + 1];
+            assert!(value <= constraint.upper + 1e-6);
+        }
+        assert!(command.v >= -1e-6);
+        assert!((command.v - previous.v).abs() <= instance.rate_bounds[0].expect("dv") + 1e-6);
+        previous = command;
+    }
+}
+
 #[test]
 fn random_constrained_instances_satisfy_kkt_conditions() {
     // The test rebuilds the problem from its definition (dense H and g, constraint rows from
@@ -321,168 +496,7 @@ fn random_constrained_instances_satisfy_kkt_conditions() {
         let instance = random_instance(seed);
         let mut qp = build_qp(&instance);
         let solution = qp.solve_with_solver(&input_of(&instance)).expect("solved");
-        let horizon = instance.horizon;
-        let n_u = 2 * horizon;
-        let n = n_u + 1;
-        // Objective 1/2 x'Px + q'x with P = 2 H, q = 2 g on U; linear and quadratic slack.
-        let mut qbar = Mat::<f64>::zeros(3 * horizon, 3 * horizon);
-        for i in 0..horizon {
-            let w = if i + 1 == horizon {
-                &instance.p
-            } else {
-                &instance.q
-            };
-            qbar.as_mut().submatrix_mut(3 * i, 3 * i, 3, 3).copy_from(w);
-        }
-        let mut difference = Mat::<f64>::zeros(n_u, n_u);
-        let mut rbar = Mat::<f64>::zeros(n_u, n_u);
-        let mut sbar = Mat::<f64>::zeros(n_u, n_u);
-        for i in 0..horizon {
-            rbar.as_mut()
-                .submatrix_mut(2 * i, 2 * i, 2, 2)
-                .copy_from(&instance.r);
-            sbar.as_mut()
-                .submatrix_mut(2 * i, 2 * i, 2, 2)
-                .copy_from(&instance.s);
-            for k in 0..2 {
-                difference[(2 * i + k, 2 * i + k)] = 1.0;
-                if i > 0 {
-                    difference[(2 * i + k, 2 * (i - 1) + k)] = -1.0;
-                }
-            }
-        }
-        let theta = &instance.theta;
-        let h = theta.transpose() * &qbar * theta
-            + &rbar
-            + difference.transpose() * &sbar * &difference;
-        let offset = Mat::from_fn(3 * horizon, 1, |i, _| {
-            instance.free[i] - instance.reference_outputs[i]
-        });
-        let u_ref = Mat::from_fn(n_u, 1, |i, _| instance.reference_inputs[i]);
-        let mut previous_term = Mat::<f64>::zeros(n_u, 1);
-        for a in 0..2 {
-            previous_term[(a, 0)] = (0..2)
-                .map(|b| instance.s[(a, b)] * instance.previous[b])
-                .sum();
-        }
-        let g = theta.transpose() * &qbar * &offset - &rbar * &u_ref - &previous_term;
-
-        // Constraint rows in clarabel's form A x + s = b, in the documented order.
-        let layout = qp.layout().clone();
-        let n_rows = layout.terminal.as_ref().expect("terminal").end;
-        let mut a = Mat::<f64>::zeros(n_rows, n);
-        let mut b = vec![0.0; n_rows];
-        let mut row = 0;
-        for i in 0..horizon {
-            for constraint in &instance.magnitude {
-                a[(row, 2 * i)] = constraint.coefficients[0];
-                a[(row, 2 * i + 1)] = constraint.coefficients[1];
-                b[row] = constraint.upper;
-                row += 1;
-            }
-        }
-        assert_eq!(row, layout.magnitude.end);
-        for i in 0..horizon {
-            for j in 0..2 {
-                let bound = instance.rate_bounds[j].expect("bounded");
-                for sign in [1.0, -1.0] {
-                    a[(row, 2 * i + j)] = sign;
-                    if i > 0 {
-                        a[(row, 2 * (i - 1) + j)] = -sign;
-                        b[row] = bound;
-                    } else {
-                        b[row] = bound + sign * instance.previous[j];
-                    }
-                    row += 1;
-                }
-            }
-        }
-        assert_eq!(row, layout.rate.end);
-        a[(row, n_u)] = -1.0;
-        row += 1;
-        let soc = row;
-        let lt = &instance.terminal.factor_transpose;
-        a[(soc, n_u)] = -1.0;
-        b[soc] = instance.terminal.radius;
-        let last = theta.subrows(3 * (horizon - 1), 3);
-        let mapped = lt * last;
-        for k in 0..3 {
-            for c in 0..n_u {
-                a[(soc + 1 + k, c)] = -mapped[(k, c)];
-            }
-            b[soc + 1 + k] = (0..3)
-                .map(|j| lt[(k, j)] * offset[(3 * (horizon - 1) + j, 0)])
-                .sum();
-        }
-
-        let x = Mat::from_fn(n, 1, |i, _| {
-            if i < n_u {
-                solution.inputs[i]
-            } else {
-                solution.slack
-            }
-        });
-        let z = Mat::from_fn(n_rows, 1, |i, _| solution.duals[i]);
-        let penalty = SlackPenalty::default();
-        // Stationarity: grad f(x) + A' z = 0.
-        let mut gradient = Mat::<f64>::zeros(n, 1);
-        let hu = &h * x.subrows(0, n_u);
-        for i in 0..n_u {
-            gradient[(i, 0)] = 2.0 * hu[(i, 0)] + 2.0 * g[(i, 0)];
-        }
-        gradient[(n_u, 0)] = penalty.linear + 2.0 * penalty.quadratic * solution.slack;
-        let stationarity = &gradient + a.transpose() * &z;
-        let scale = 1.0 + (0..n).map(|i| gradient[(i, 0)].abs()).fold(0.0, f64::max);
-        for i in 0..n {
-            assert!(
-                stationarity[(i, 0)].abs() < 1e-6 * scale,
-                "seed {seed}: stationarity {i} = {}",
-                stationarity[(i, 0)]
-            );
-        }
-        // Primal feasibility and slack s = b - A x.
-        let ax = &a * &x;
-        let s: Vec<f64> = (0..n_rows).map(|i| b[i] - ax[(i, 0)]).collect();
-        for i in 0..soc {
-            assert!(s[i] > -1e-6, "seed {seed}: row {i} violated by {}", -s[i]);
-        }
-        let cone_norm = (1..4).map(|k| s[soc + k].powi(2)).sum::<f64>().sqrt();
-        assert!(
-            cone_norm <= s[soc] + 1e-6,
-            "seed {seed}: terminal cone violated"
-        );
-        // Dual feasibility.
-        for i in 0..soc {
-            assert!(z[(i, 0)] > -1e-9, "seed {seed}: dual {i} = {}", z[(i, 0)]);
-        }
-        let dual_norm = (1..4).map(|k| z[(soc + k, 0)].powi(2)).sum::<f64>().sqrt();
-        assert!(
-            dual_norm <= z[(soc, 0)] + 1e-6,
-            "seed {seed}: dual cone violated"
-        );
-        // Complementarity.
-        let complementarity: f64 = (0..n_rows).map(|i| s[i] * z[(i, 0)]).sum();
-        // Relative to the largest multiplier: an active slack has multipliers near the penalty
-        // `linear + 2 quadratic sigma`, thousands here.
-        let dual_scale = 1.0 + (0..n_rows).map(|i| z[(i, 0)].abs()).fold(0.0, f64::max);
-        assert!(
-            complementarity.abs() < 1e-6 * dual_scale,
-            "seed {seed}: s'z = {complementarity}, largest dual {dual_scale}"
-        );
-        // Every bound holds on the physical commands.
-        let transform = InputTransform::SpeedTimesTanSteer;
-        let mut previous = transform.inverse(&instance.previous);
-        for i in 0..horizon {
-            let command = transform.inverse(&solution.inputs[2 * i..2 * i + 2]);
-            for constraint in &instance.magnitude {
-                let value = constraint.coefficients[0] * solution.inputs[2 * i]
-                    + constraint.coefficients[1] * solution.inputs[2 * i + 1];
-                assert!(value <= constraint.upper + 1e-6);
-            }
-            assert!(command.v >= -1e-6);
-            assert!((command.v - previous.v).abs() <= instance.rate_bounds[0].expect("dv") + 1e-6);
-            previous = command;
-        }
+        assert_kkt(seed, &instance, qp.layout(), &solution);
         if solution.status == PlanStatus::SolvedWithSlack {
             slack_seen += 1;
         }
@@ -492,6 +506,202 @@ fn random_constrained_instances_satisfy_kkt_conditions() {
     assert!(
         slack_seen > 0 && slack_seen < 12,
         "{slack_seen} of 12 used the slack"
+    );
+}
+
+/// The objective `f(U, sigma) = J(U) - c + linear sigma + quadratic sigma^2` of `instance`
+/// evaluated by simulating the prediction `Y = Y_free + Theta U` (cost of eq. 33 without the
+/// `i = 0` term, plus the rate term and the slack penalty).
+fn objective(instance: &RandomInstance, solution: &mpc_qp::QpSolution) -> f64 {
+    let horizon = instance.horizon;
+    let u = &solution.inputs;
+    let quadratic = |w: &Mat<f64>, e: &[f64]| -> f64 {
+        (0..e.len())
+            .flat_map(|i| (0..e.len()).map(move |j| (i, j)))
+            .map(|(i, j)| e[i] * w[(i, j)] * e[j])
+            .sum()
+    };
+    let mut cost = 0.0;
+    for i in 0..horizon {
+        let y: Vec<f64> = (0..3)
+            .map(|k| {
+                let r = 3 * i + k;
+                instance.free[r] - instance.reference_outputs[r]
+                    + (0..2 * horizon)
+                        .map(|c| instance.theta[(r, c)] * u[c])
+                        .sum::<f64>()
+            })
+            .collect();
+        let w = if i + 1 == horizon {
+            &instance.p
+        } else {
+            &instance.q
+        };
+        cost += quadratic(w, &y);
+        let e: Vec<f64> = (0..2)
+            .map(|k| u[2 * i + k] - instance.reference_inputs[2 * i + k])
+            .collect();
+        cost += quadratic(&instance.r, &e);
+        let change: Vec<f64> = (0..2)
+            .map(|k| {
+                let before = if i == 0 {
+                    instance.previous[k]
+                } else {
+                    u[2 * (i - 1) + k]
+                };
+                u[2 * i + k] - before
+            })
+            .collect();
+        cost += quadratic(&instance.s, &change);
+    }
+    let penalty = SlackPenalty::default();
+    cost + penalty.linear * solution.slack + penalty.quadratic * solution.slack.powi(2)
+}
+
+#[test]
+fn active_set_path_from_clarabels_active_set_satisfies_kkt_conditions() {
+    // Started from the rows where clarabel's multiplier exceeds its slack, the active-set
+    // path solves one equality QP (the terminal cone's activity and the slack found exactly)
+    // and returns a point that passes the same KKT checks as clarabel's, with an objective
+    // no worse than clarabel's (which is feasible to 1e-8).
+    let mut slack_seen = 0;
+    let mut one_step = 0;
+    for seed in 0..12 {
+        let instance = random_instance(seed);
+        let mut qp = build_qp(&instance);
+        let reference = qp.solve_with_solver(&input_of(&instance)).expect("solved");
+        let n_polyhedral = qp.layout().rate.end;
+        let active: Vec<usize> = (0..n_polyhedral)
+            .filter(|&r| reference.duals[r] > reference.primal_slacks[r])
+            .collect();
+        qp.set_active_set_guess(&active);
+        let solution = qp
+            .solve_active_set(&input_of(&instance))
+            .expect("input")
+            .unwrap_or_else(|| panic!("seed {seed}: active set {active:?} not accepted"));
+        let SolvePath::ActiveSet { steps } = solution.path else {
+            panic!("seed {seed}: path {:?}", solution.path);
+        };
+        println!("seed {seed}: {steps} equality QPs");
+        one_step += usize::from(steps == 1);
+        assert_eq!(solution.iterations, 0);
+        assert_eq!(solution.status, reference.status, "seed {seed}");
+        assert_kkt(seed, &instance, qp.layout(), &solution);
+        let (mine, theirs) = (
+            objective(&instance, &solution),
+            objective(&instance, &reference),
+        );
+        assert!(
+            mine <= theirs + 1e-7 * theirs.abs().max(1.0),
+            "seed {seed}: active set {mine}, clarabel {theirs}"
+        );
+        if solution.status == PlanStatus::SolvedWithSlack {
+            slack_seen += 1;
+        }
+    }
+    assert!(
+        slack_seen > 0 && slack_seen < 12,
+        "{slack_seen} of 12 used the slack"
+    );
+    assert_eq!(one_step, 12, "{one_step} of 12 in one equality QP");
+}
+
+/// The default problem (kinematic linearisation, identity transform, the paper's weights and
+/// lambda, default bounds) at horizon `horizon` for lifted state `z` at step `k` of the line.
+fn kinematic_instance(horizon: usize, z: &[f64], k: usize, previous: &[f64]) -> RandomInstance {
+    let model = kinematic(Lifting::WorldPose);
+    let prediction = Prediction::new(
+        model.a.as_ref(),
+        model.b.as_ref(),
+        model.c.as_ref(),
+        &[],
+        &[0.0, 0.0],
+        horizon,
+    )
+    .expect("valid model");
+    let f = prediction.f(horizon);
+    let reference = line_reference(0.1 * k as f64, horizon + 1, 5.0, 0.1);
+    let diagonal = |values: &[f64]| {
+        Mat::from_fn(values.len(), values.len(), |i, j| {
+            if i == j { values[i] } else { 0.0 }
+        })
+    };
+    let bounds = MpcConfig::default().bounds;
+    RandomInstance {
+        theta: prediction.theta(horizon).to_owned(),
+        q: diagonal(&[1.0, 1.0, 0.5]),
+        p: diagonal(&[0.5, 0.5, 0.5]),
+        r: diagonal(&[0.4, 0.4]),
+        s: Mat::zeros(2, 2),
+        terminal: TerminalSet {
+            factor_transpose: diagonal(&[0.5f64.sqrt(); 3]),
+            radius: 0.05,
+        },
+        magnitude: InputTransform::Identity.magnitude_constraints(&bounds),
+        rate_bounds: InputTransform::Identity.rate_bounds(&bounds, 5.0).to_vec(),
+        free: (0..3 * horizon)
+            .map(|r| (0..z.len()).map(|c| f[(r, c)] * z[c]).sum())
+            .collect(),
+        reference_outputs: reference[1..]
+            .iter()
+            .flat_map(|s| s.pose.to_array())
+            .collect(),
+        reference_inputs: reference[..horizon]
+            .iter()
+            .flat_map(|s| s.command.to_vec())
+            .collect(),
+        previous: previous.to_vec(),
+        horizon,
+        transform: InputTransform::Identity,
+    }
+}
+
+#[test]
+fn active_set_path_in_a_closed_loop_satisfies_kkt_conditions() {
+    // 5 m off the line at N = 20, the model as the plant: consecutive problems solved by
+    // `solve`, whose active-set path starts from the previous active set shifted by a step.
+    // Each of its points passes the KKT checks and is no worse than clarabel's.
+    let horizon = 20;
+    let model = kinematic(Lifting::WorldPose);
+    let mut z = vec![0.0, 0.0, 0.0, 1.0];
+    let mut previous = vec![5.0, 0.0];
+    let mut qp = build_qp(&kinematic_instance(horizon, &z, 0, &previous));
+    let mut reference_qp = build_qp(&kinematic_instance(horizon, &z, 0, &previous));
+    let mut paths = [0; 3];
+    for k in 0..60 {
+        let instance = kinematic_instance(horizon, &z, k, &previous);
+        let solution = qp.solve(&input_of(&instance)).expect("solved");
+        match solution.path {
+            SolvePath::Unconstrained => paths[0] += 1,
+            SolvePath::ActiveSet { .. } => {
+                paths[1] += 1;
+                assert_kkt(k as u64, &instance, qp.layout(), &solution);
+                let reference = reference_qp
+                    .solve_with_solver(&input_of(&instance))
+                    .expect("solved");
+                let (mine, theirs) = (
+                    objective(&instance, &solution),
+                    objective(&instance, &reference),
+                );
+                assert!(
+                    mine <= theirs + 1e-7 * theirs.abs().max(1.0),
+                    "step {k}: active set {mine}, clarabel {theirs}"
+                );
+            }
+            SolvePath::InteriorPoint => paths[2] += 1,
+        }
+        let command = [solution.inputs[0], solution.inputs[1]];
+        z = model.simulate(&z, &[command])[0]
+            .iter()
+            .copied()
+            .chain([1.0])
+            .collect();
+        previous = command.to_vec();
+    }
+    // Measured: the first problems need clarabel, most constrained ones then take the path.
+    assert!(
+        paths[1] >= 20,
+        "paths (unconstrained, active set, clarabel): {paths:?}"
     );
 }
 
