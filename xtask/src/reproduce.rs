@@ -4,7 +4,7 @@
 
 use crate::evaluate::{EvaluateConfig, Metrics, evaluate_models};
 use crate::report;
-use crate::train::{describe, parse_spec_toml, train_model};
+use crate::train::{choose_rate_limit, describe, parse_spec_toml, train_model};
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
@@ -42,6 +42,10 @@ pub const SCENARIOS: [(&str, &str); 4] = [
 
 /// The lifting of the model scored in Table 1 (fitted on the paper's wide data at 0.02 s).
 pub const TABLE1_SPEC: &str = include_str!("../../fixtures/liftings/default.toml");
+
+/// Steering-rate limits (rad/s) among which the Table 1 fit chooses on held-out training runs
+/// (no limit is tried too).
+pub const TABLE1_RATE_CANDIDATES: [f64; 7] = [0.2, 0.3, 0.35, 0.4, 0.45, 0.5, 0.8];
 
 /// Where the committed copy of the report lives.
 pub const DOCS_DIR: &str = "docs/reproduction";
@@ -239,7 +243,16 @@ pub fn reproduce(seed: u64, bar: &ProgressBar) -> Result<Reproduction> {
     bar.inc(1);
 
     bar.set_message("Table 1 model");
-    let (table1_model, table1_notes) = train_model(&train, &parse_spec(TABLE1_SPEC, "default")?)?;
+    // The steering-rate limit is chosen from the training data, not taken from the spec.
+    let (table1_spec, selection_notes) = choose_rate_limit(
+        &train,
+        &parse_spec(TABLE1_SPEC, "default")?,
+        1,
+        TABLE1_RATE_CANDIDATES.to_vec(),
+        None,
+    )?;
+    let (table1_model, fit_notes) = train_model(&train, &table1_spec)?;
+    let table1_notes = format!("{selection_notes}{fit_notes}");
     let table1 = evaluate_models(
         &table1_model,
         &test,

@@ -4,7 +4,10 @@
 use anyhow::Context;
 use std::path::{Path, PathBuf};
 use tracking::dataset_csv::{read_dataset, write_atomically};
-use tracking::koopman_edmd::{Augmentation, KoopmanModel, Mirror, ModelSpec, augment_dataset};
+use tracking::koopman_edmd::{
+    Augmentation, KoopmanModel, Mirror, ModelSpec, RateScore, RateSelection, augment_dataset,
+    select_rate_limit,
+};
 use tracking_core::Dataset;
 
 /// Arguments of the command.
@@ -26,6 +29,16 @@ pub struct Args {
     /// Augment the data by its mirror image (y -> -y, yaw -> -yaw, delta -> -delta).
     #[arg(long)]
     pub mirror: bool,
+    /// Choose the rate limit of one command component from the data, `INPUT:RATE,RATE,...`
+    /// (e.g. `1:0.2,0.3,0.4,0.5` for the steering, rad/s): one fit per candidate (and one
+    /// without a limit) on all but the validation runs, scored by the mean skill of 2 s
+    /// predictions of those; the best goes into the spec for the final fit on all the data.
+    #[arg(long, value_name = "INPUT:RATES")]
+    pub select_rate_limit: Option<String>,
+    /// Runs held out by `--select-rate-limit` (the last ones of the data set, before any
+    /// augmentation); default a quarter of the runs.
+    #[arg(long)]
+    pub validation_runs: Option<usize>,
     /// Output model file (`.bin`); the JSON form is written next to it (`.json`).
     #[arg(long)]
     pub out: PathBuf,
@@ -91,11 +104,16 @@ pub fn train_model(data: &Dataset, spec: &ModelSpec) -> anyhow::Result<(KoopmanM
 pub fn describe(model: &KoopmanModel) -> String {
     let t = model.training();
     let mut report = format!(
-        "lifted dimension {} (history {} steps), {} snapshot pairs from {} runs, dt {} s\n\
+        "lifted dimension {} (history {} steps{}), {} snapshot pairs from {} runs, dt {} s\n\
          regressor {} columns, rank {}, condition number {}\n\
          ridge {:e}, relative one-step residual {:.3e}, spectral radius of A {:.6}",
         model.lifted_dim(),
         model.lifting().history(),
+        if t.rate_limit_warmup > 0 {
+            format!(" + {} for the input rate limiter", t.rate_limit_warmup)
+        } else {
+            String::new()
+        },
         t.samples,
         t.runs,
         t.dt,
@@ -149,6 +167,82 @@ pub fn load_model(path: &Path) -> anyhow::Result<KoopmanModel> {
     model.with_context(|| format!("cannot load model {}", path.display()))
 }
 
+/// Parses `INPUT:RATE,RATE,...`.
+///
+/// # Errors
+/// Naming the part that is not a component index or a number.
+pub fn parse_rate_candidates(text: &str) -> anyhow::Result<(usize, Vec<f64>)> {
+    let (input, rates) = text.split_once(':').with_context(|| {
+        format!("--select-rate-limit {text:?}: expected INPUT:RATE,RATE,... (e.g. 1:0.2,0.4)")
+    })?;
+    let input = input
+        .trim()
+        .parse::<usize>()
+        .with_context(|| format!("--select-rate-limit: {input:?} is not a command index"))?;
+    let rates = rates
+        .split(',')
+        .map(|rate| {
+            rate.trim()
+                .parse::<f64>()
+                .with_context(|| format!("--select-rate-limit: {rate:?} is not a rate"))
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    Ok((input, rates))
+}
+
+/// Chooses the rate limit of command `input` among `candidates` by the skill of 2 s
+/// predictions of the last `validation_runs` runs (default a quarter of them), returning the
+/// spec with the chosen limit and a report of every candidate's score.
+///
+/// # Errors
+/// The selection's error (bad candidates, too few runs, a failed fit).
+pub fn choose_rate_limit(
+    data: &Dataset,
+    spec: &ModelSpec,
+    input: usize,
+    candidates: Vec<f64>,
+    validation_runs: Option<usize>,
+) -> anyhow::Result<(ModelSpec, String)> {
+    let dt = data.runs.first().map_or(1.0, |run| run.dt) * spec.stride as f64;
+    let selection = RateSelection {
+        input,
+        candidates,
+        validation_runs: validation_runs.unwrap_or_else(|| (data.runs.len() / 4).max(1)),
+        horizon: ((2.0 / dt).round() as usize).max(1),
+    };
+    let choice =
+        select_rate_limit(data, spec, &selection).context("rate limit selection failed")?;
+    Ok((choice.spec, rate_report(&choice.scores, &selection)))
+}
+
+/// The candidates' scores as lines of text, best marked.
+fn rate_report(scores: &[RateScore], selection: &RateSelection) -> String {
+    let best = scores
+        .iter()
+        .filter(|s| s.skill.is_finite())
+        .min_by(|a, b| a.skill.total_cmp(&b.skill))
+        .map(|s| s.rate);
+    let mut text = format!(
+        "rate limit of input {} chosen on {} held-out runs (mean skill at {} steps):\n",
+        selection.input, selection.validation_runs, selection.horizon
+    );
+    for score in scores {
+        let rate = score
+            .rate
+            .map_or_else(|| "none".to_owned(), |r| format!("{r}"));
+        let mark = if Some(score.rate) == best {
+            "  <- chosen"
+        } else {
+            ""
+        };
+        text.push_str(&format!(
+            "  rate {rate:>6}: skill {:7.2} %, one-step residual {:.3e}{mark}\n",
+            score.skill, score.residual
+        ));
+    }
+    text
+}
+
 /// Runs the command.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let mut spec = load_spec(args.lifting.as_deref())?;
@@ -158,9 +252,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let data = read_dataset(&args.data)
         .with_context(|| format!("cannot read data set {}", args.data.display()))?;
+    let mut selection_report = String::new();
+    if let Some(text) = &args.select_rate_limit {
+        let (input, candidates) = parse_rate_candidates(text)?;
+        (spec, selection_report) =
+            choose_rate_limit(&data, &spec, input, candidates, args.validation_runs)?;
+    }
     let data = augmented(data, args.rotations, args.mirror)?;
     let (model, report) = train_model(&data, &spec)?;
     let json = save_model(&model, &args.out, args.force)?;
+    print!("{selection_report}");
     println!("{report}");
     println!("wrote {} and {}", args.out.display(), json.display());
     Ok(())
@@ -180,6 +281,20 @@ mod tests {
     fn default_fixture_is_the_library_default() {
         let spec = load_spec(Some(&fixture("default.toml"))).expect("default spec");
         assert_eq!(spec, ModelSpec::car_default());
+    }
+
+    #[test]
+    fn rate_candidates_parse_or_name_the_bad_part() {
+        let (input, rates) = parse_rate_candidates("1:0.2, 0.4,0.5").expect("valid");
+        assert_eq!((input, rates), (1, vec![0.2, 0.4, 0.5]));
+        for (text, named) in [
+            ("0.2,0.4", "expected INPUT:RATE"),
+            ("x:0.2", "\"x\" is not a command index"),
+            ("1:0.2,fast", "\"fast\" is not a rate"),
+        ] {
+            let error = parse_rate_candidates(text).expect_err(text).to_string();
+            assert!(error.contains(named), "{text}: {error}");
+        }
     }
 
     #[test]

@@ -1,8 +1,10 @@
 //! Criterion bench of the least-squares fit (eqs. 17-20) against the number of snapshot pairs
-//! and the regressor size: QR of `[Phi | Y]` up to 20,000 rows, the blocked normal equations
-//! for 20,000 rows however the rows arrive and for 200,000, the bare `Phi' Y` and `Phi' Phi`
-//! products (full and lower triangle) that set the machine's rate for this shape, and `add`
-//! alone and the squared norm of `Y` to see where the rest of the time goes.
+//! and the regressor size: QR of `[Phi | Y]` from 2,000 to 200,000 rows, the blocked normal
+//! equations for 20,000 rows however the rows arrive and for 200,000, the bare `Phi' Y` and
+//! `Phi' Phi` products (full and lower triangle) that set the machine's rate for this shape,
+//! `add` alone and the squared norm of `Y` to see where the rest of the time goes; and the
+//! whole `KoopmanModel::fit` from 2,000 to 200,000 snapshot pairs and 20 to 100 lifted
+//! coordinates.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use faer::Mat;
@@ -44,6 +46,7 @@ fn fit(c: &mut Criterion) {
         (20_000, 20),
         (20_000, 50),
         (20_000, 100),
+        (200_000, 50),
     ] {
         let (phi, y) = problem(rows, lifted, 1);
         group.bench_with_input(
@@ -117,10 +120,10 @@ fn fit(c: &mut Criterion) {
     group.finish();
 }
 
-/// 40 runs of 500 transitions of a nonlinear three-state system with two random inputs.
-fn runs(seed: u64) -> tracking_core::Dataset {
+/// `count` runs of 500 transitions of a nonlinear three-state system with two random inputs.
+fn runs(count: usize, seed: u64) -> tracking_core::Dataset {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let runs = (0..40)
+    let runs = (0..count)
         .map(|_| {
             let mut x = [0.0f64; 3];
             let mut outputs = vec![x.to_vec()];
@@ -145,40 +148,51 @@ fn runs(seed: u64) -> tracking_core::Dataset {
     tracking_core::Dataset { runs }
 }
 
-/// The whole `KoopmanModel::fit` (lifting, scaling, regression, C, diagnostics) of 20,000
-/// snapshot pairs with a 48-dimensional lifting (state, constant, 44 Gaussian RBFs), i.e. a
-/// 50-column regressor, with each solver.
+/// The whole `KoopmanModel::fit` (lifting, scaling, regression, C, diagnostics) with a lifting
+/// of the state, a constant and Gaussian RBFs: 20,000 snapshot pairs (40 runs) and 48 lifted
+/// coordinates (a 50-column regressor) with each solver, and with QR 2,000 and 200,000 pairs
+/// at 48 coordinates and 20,000 pairs at 20 and 100.
 fn whole_fit(c: &mut Criterion) {
     use koopman_edmd::{CentreSelection, KoopmanModel, ModelSpec, Observable, RbfKernel, Solver};
     faer::set_global_parallelism(faer::Par::Seq);
-    let data = runs(7);
-    let observables = vec![
-        Observable::State,
-        Observable::Constant,
-        Observable::Rbf {
-            kernel: RbfKernel::Gaussian,
-            count: 44,
-            width: 0.5,
-            components: vec![0, 1, 2],
-            selection: CentreSelection::RandomSamples,
-            seed: 1,
-            centres: None,
-        },
-    ];
+    let spec = |solver, rbfs| {
+        let observables = vec![
+            Observable::State,
+            Observable::Constant,
+            Observable::Rbf {
+                kernel: RbfKernel::Gaussian,
+                count: rbfs,
+                width: 0.5,
+                components: vec![0, 1, 2],
+                selection: CentreSelection::RandomSamples,
+                seed: 1,
+                centres: None,
+            },
+        ];
+        ModelSpec {
+            solver,
+            ridge: 1e-8,
+            ..ModelSpec::with_observables(observables)
+        }
+    };
     let mut group = c.benchmark_group("whole_fit");
     group
         .sample_size(10)
         .measurement_time(Duration::from_secs(3));
-    for (name, solver) in [
-        ("qr", Solver::Qr),
-        ("normal_equations", Solver::NormalEquations),
-    ] {
-        let spec = ModelSpec {
-            solver,
-            ridge: 1e-8,
-            ..ModelSpec::with_observables(observables.clone())
-        };
-        group.bench_function(BenchmarkId::new(name, "20000x50"), |b| {
+    let cases = [
+        ("qr", Solver::Qr, 40, 44),
+        ("normal_equations", Solver::NormalEquations, 40, 44),
+        ("qr", Solver::Qr, 4, 44),
+        ("qr", Solver::Qr, 40, 16),
+        ("qr", Solver::Qr, 40, 96),
+        ("qr", Solver::Qr, 400, 44),
+    ];
+    for (name, solver, run_count, rbfs) in cases {
+        let data = runs(run_count, 7);
+        let spec = spec(solver, rbfs);
+        // Pairs x regressor columns (lifted = rbfs + 4, plus two inputs).
+        let label = format!("{}x{}", run_count * 500, rbfs + 6);
+        group.bench_function(BenchmarkId::new(name, label), |b| {
             b.iter(|| KoopmanModel::fit(&data, &spec).expect("fit"))
         });
     }

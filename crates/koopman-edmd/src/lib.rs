@@ -31,7 +31,9 @@ mod evaluation;
 mod lifting;
 mod model;
 mod model_file;
+mod rate_limit;
 mod regression;
+mod selection;
 mod spec;
 
 pub use data::{Augmentation, Mirror, augment_dataset, resample_dataset};
@@ -43,7 +45,9 @@ pub use evaluation::{
 pub use lifting::Lifting;
 pub use model::{KoopmanModel, Persistence, SPECTRAL_RADIUS_WARNING, TrainingMetadata};
 pub use model_file::{DECODE_LIMIT, FORMAT_VERSION, MAGIC};
+pub use rate_limit::InputRateLimit;
 pub use regression::{NormalEquations, Regression, solve_qr, spectral_radius};
+pub use selection::{RateChoice, RateScore, RateSelection, select_rate_limit};
 pub use spec::{
     CentreSelection, Frame, ModelSpec, Observable, OutputMap, RbfKernel, Scaling, Solver, Structure,
 };

@@ -49,6 +49,9 @@ pub(crate) fn model_input(
     }
 }
 
+/// Arguments of an RBF or polynomial observable held on the stack while a row is lifted.
+const ARGUMENTS_ON_STACK: usize = 8;
+
 fn filter_length(tau: f64, window_factor: f64, dt: f64) -> usize {
     // The tolerance keeps 3 x 0.1 / 0.05 at 6 despite rounding.
     ((window_factor * tau / dt - 1e-9).ceil() as usize).max(1)
@@ -305,14 +308,28 @@ impl Lifting {
         framed: &mut Vec<f64>,
         z: &mut [f64],
     ) {
+        self.lift_raw(outputs, model_inputs, origin, framed, z);
+        for (value, scale) in z.iter_mut().zip(&self.column_scale) {
+            *value /= scale;
+        }
+    }
+
+    /// As [`Lifting::lift_checked`] without the column scaling: the raw observables, which
+    /// the fit caches and scales once the column scale is known (`raw / scale` is the same
+    /// operation `lift_checked` applies, so the rows agree bit for bit).
+    pub(crate) fn lift_raw(
+        &self,
+        outputs: &[Vec<f64>],
+        model_inputs: &[Vec<f64>],
+        origin: Option<Pose>,
+        framed: &mut Vec<f64>,
+        z: &mut [f64],
+    ) {
         let h = self.history;
         let outputs = &outputs[outputs.len() - 1 - h..];
         let model_inputs = &model_inputs[model_inputs.len() - h..];
         framed_outputs(outputs, origin, framed);
         self.raw_features(framed, model_inputs, z);
-        for (value, scale) in z.iter_mut().zip(&self.column_scale) {
-            *value /= scale;
-        }
     }
 
     /// Lifts a window of physical outputs and inputs (at least `history` past samples; only
@@ -361,6 +378,27 @@ impl Lifting {
         Ok((z, origin))
     }
 
+    /// The scaled arguments of `components`, in `stack` when they fit (no allocation per
+    /// lifted row), else in `heap`.
+    fn arguments<'a>(
+        &self,
+        framed_current: &[f64],
+        components: &[usize],
+        stack: &'a mut [f64; ARGUMENTS_ON_STACK],
+        heap: &'a mut Vec<f64>,
+    ) -> &'a [f64] {
+        let args: &mut [f64] = if components.len() <= ARGUMENTS_ON_STACK {
+            &mut stack[..components.len()]
+        } else {
+            heap.resize(components.len(), 0.0);
+            heap
+        };
+        for (arg, &c) in args.iter_mut().zip(components) {
+            *arg = self.argument(framed_current, c);
+        }
+        args
+    }
+
     fn argument(&self, framed_current: &[f64], component: usize) -> f64 {
         (framed_current[component] - self.argument_centre[component])
             / self.argument_half_range[component]
@@ -400,15 +438,14 @@ impl Lifting {
                     }
                 }
                 Observable::Polynomial { degree, components } => {
-                    let args: Vec<f64> = components
-                        .iter()
-                        .map(|&c| self.argument(current, c))
-                        .collect();
+                    let mut stack = [0.0; ARGUMENTS_ON_STACK];
+                    let mut heap = Vec::new();
+                    let args = self.arguments(current, components, &mut stack, &mut heap);
                     for exponents in monomials(components.len(), *degree) {
                         push(
                             exponents
                                 .iter()
-                                .zip(&args)
+                                .zip(args)
                                 .map(|(&e, &a)| a.powi(e as i32))
                                 .product(),
                         );
@@ -421,22 +458,31 @@ impl Lifting {
                     centres,
                     ..
                 } => {
-                    let args: Vec<f64> = components
-                        .iter()
-                        .map(|&c| self.argument(current, c))
-                        .collect();
-                    for centre in centres.iter().flatten() {
-                        let r2 = args
-                            .iter()
+                    let mut stack = [0.0; ARGUMENTS_ON_STACK];
+                    let mut heap = Vec::new();
+                    let args = self.arguments(current, components, &mut stack, &mut heap);
+                    let width2 = width * width;
+                    // The kernel is matched once per observable, not per centre, so the
+                    // loops hold one distance and one `exp` (or `ln`) per centre.
+                    let squared_distance = |centre: &Vec<f64>| {
+                        args.iter()
                             .zip(centre)
                             .map(|(a, c)| (a - c) * (a - c))
                             .sum::<f64>()
-                            / (width * width);
-                        push(match kernel {
-                            RbfKernel::Gaussian => (-r2).exp(),
-                            RbfKernel::ThinPlate if r2 > 0.0 => 0.5 * r2 * r2.ln(),
-                            RbfKernel::ThinPlate => 0.0,
-                        });
+                            / width2
+                    };
+                    match kernel {
+                        RbfKernel::Gaussian => {
+                            for centre in centres.iter().flatten() {
+                                push((-squared_distance(centre)).exp());
+                            }
+                        }
+                        RbfKernel::ThinPlate => {
+                            for centre in centres.iter().flatten() {
+                                let r2 = squared_distance(centre);
+                                push(if r2 > 0.0 { 0.5 * r2 * r2.ln() } else { 0.0 });
+                            }
+                        }
                     }
                 }
                 Observable::OutputDelays { components, delays } => {

@@ -4,11 +4,19 @@
 use crate::data::resample_dataset;
 use crate::error::{KoopmanError, check_finite, invalid};
 use crate::lifting::Lifting;
-use crate::regression::{NormalEquations, Regression, solve_qr, spectral_radius};
+use crate::rate_limit::{self, InputRateLimit, limit_commands};
+use crate::regression::{
+    NormalEquations, Regression, clear_upper_simd_state, solve_qr, spectral_radius, two_threads,
+};
 use crate::spec::{Frame, ModelSpec, OutputMap, Scaling, Solver, Structure};
 use faer::{Mat, MatRef};
 use serde::{Deserialize, Serialize};
-use tracking_core::{Dataset, DynError, InputTransform, Lifted, LiftedModel, Model, Pose, Window};
+use tracking_core::{
+    Dataset, DynError, InputTransform, Lifted, LiftedModel, Model, Pose, Run, Window,
+};
+
+/// A sequence of commands, one `Vec` per step.
+type Commands = Vec<Vec<f64>>;
 
 /// Largest spectral radius of `A` that is not reported as unstable.
 pub const SPECTRAL_RADIUS_WARNING: f64 = 1.0 + 1e-3;
@@ -38,6 +46,13 @@ pub struct TrainingMetadata {
     pub stride: usize,
     /// Warnings (an unstable `A`, for instance).
     pub warnings: Vec<String>,
+    /// Model steps of command history the input rate limiter gets ahead of the lifting's own
+    /// history (0 without limits): the time it takes to cross the training commands' range at
+    /// the limited rate. A limiter started at the wrong value never drifts further from the
+    /// true one and agrees with it once it has caught up with the command, which a command
+    /// held for this long guarantees.
+    #[serde(default)]
+    pub rate_limit_warmup: usize,
 }
 
 /// Serialises a faer matrix as row-major nested arrays.
@@ -121,6 +136,39 @@ struct Sample {
     origin: usize,
 }
 
+/// Threads that lift the training states and fill the regression, when the machine has two
+/// (each row and column is computed alone, so the results do not depend on the count).
+const LIFT_THREADS: usize = 2;
+/// Fewer states than this per thread are lifted on the calling thread alone.
+const LIFT_MIN_ROWS_PER_THREAD: usize = 2048;
+
+/// Where a column of the regression comes from: coordinate `j` of `z(k)` or of `z(k+1)`,
+/// scaled input `i`, or the bilinear product of scaled input `i` and `z_j(k)`.
+#[derive(Debug, Clone, Copy)]
+enum ColumnSource {
+    Start(usize),
+    Next(usize),
+    Input(usize),
+    Bilinear(usize, usize),
+}
+
+/// The raw lifted states of a fit and, per snapshot pair, where its `z(k)` and `z(k+1)` are.
+struct LiftedStates {
+    /// `(distinct states x n_lift)`, row-major.
+    raw: Vec<f64>,
+    n_lift: usize,
+    /// Per sample, the row of `z(k)`.
+    start: Vec<usize>,
+    /// Per sample, the row of `z(k+1)`.
+    next: Vec<usize>,
+}
+
+impl LiftedStates {
+    fn row(&self, index: usize) -> &[f64] {
+        &self.raw[index * self.n_lift..(index + 1) * self.n_lift]
+    }
+}
+
 struct Prepared {
     lifting: Lifting,
     outputs: Vec<Vec<Vec<f64>>>,
@@ -140,53 +188,192 @@ impl Prepared {
         }
     }
 
-    /// Lifted `z_k`, `z_{k+1}` of a sample (scaled by the lifting's current column scale).
-    fn pair(&self, sample: Sample, framed: &mut Vec<f64>, z: &mut [f64], z_next: &mut [f64]) {
-        self.lift_start(sample, framed, z);
-        let h = self.lifting.history;
-        let outputs = &self.outputs[sample.run];
-        let inputs = &self.model_inputs[sample.run];
-        let origin = self.origin(sample);
-        let k = sample.k;
-        self.lifting.lift_checked(
-            &outputs[k + 1 - h..=k + 1],
-            &inputs[k + 1 - h..k + 1],
-            origin,
-            framed,
-            z_next,
-        );
+    /// Lifts every state the snapshot pairs need, each distinct (run, time, frame) once:
+    /// within a run and a frame, `z(k+1)` of one pair is `z(k)` of the next (in the pose
+    /// frame that is the pair of lag + 1, when that lag is fitted). The rows are raw (the
+    /// column scale is fitted from them) and computed on up to [`LIFT_THREADS`] threads; each
+    /// row is the same whatever the thread count.
+    fn lift_states(&self) -> LiftedStates {
+        let n_lift = self.lifting.lifted_dim;
+        let pose = self.lifting.frame == Frame::Pose;
+        let lag = |sample: &Sample| if pose { sample.k - sample.origin } else { 0 };
+        // Column of each fitted lag in the table below (`usize::MAX`: not fitted).
+        let max_lag = self.samples.iter().map(lag).max().unwrap_or(0);
+        let mut lag_column = vec![usize::MAX; max_lag + 2];
+        let mut lag_columns = 0;
+        for sample in &self.samples {
+            let column = &mut lag_column[lag(sample)];
+            if *column == usize::MAX {
+                *column = lag_columns;
+                lag_columns += 1;
+            }
+        }
+        let mut states: Vec<Sample> = Vec::with_capacity(self.samples.len() + 64);
+        let mut start = Vec::with_capacity(self.samples.len());
+        let mut next = Vec::with_capacity(self.samples.len());
+        // Row of (time, fitted lag) in the current run, `usize::MAX` when not lifted yet.
+        // Pairs never cross runs, so one run's table is live at a time.
+        let mut table: Vec<usize> = Vec::new();
+        let mut table_run = usize::MAX;
+        for sample in &self.samples {
+            if sample.run != table_run {
+                table_run = sample.run;
+                table.clear();
+                table.resize(self.outputs[sample.run].len() * lag_columns, usize::MAX);
+            }
+            let l = lag(sample);
+            for (k, l, rows) in [
+                (sample.k, l, &mut start),
+                (sample.k + 1, if pose { l + 1 } else { 0 }, &mut next),
+            ] {
+                // A state at a lag that is not fitted belongs to this pair alone.
+                let slot = match lag_column[l] {
+                    usize::MAX => None,
+                    column => Some(&mut table[k * lag_columns + column]),
+                };
+                match slot {
+                    Some(slot) if *slot != usize::MAX => rows.push(*slot),
+                    slot => {
+                        if let Some(slot) = slot {
+                            *slot = states.len();
+                        }
+                        rows.push(states.len());
+                        states.push(Sample {
+                            run: sample.run,
+                            k,
+                            origin: sample.origin,
+                        });
+                    }
+                }
+            }
+        }
+        let mut raw = vec![0.0; states.len() * n_lift];
+        // The lifting threads inherit this thread's vector state: clean it first.
+        clear_upper_simd_state();
+        if n_lift > 0 && !states.is_empty() {
+            let threads = if two_threads() { LIFT_THREADS } else { 1 }
+                .min(states.len().div_ceil(LIFT_MIN_ROWS_PER_THREAD))
+                .max(1);
+            let chunk = states.len().div_ceil(threads);
+            let lift_chunk = |states: &[Sample], raw: &mut [f64]| {
+                let mut framed = Vec::new();
+                for (state, z) in states.iter().zip(raw.chunks_exact_mut(n_lift)) {
+                    self.lift_raw(*state, &mut framed, z);
+                }
+            };
+            std::thread::scope(|scope| {
+                let mut parts = states.chunks(chunk).zip(raw.chunks_mut(chunk * n_lift));
+                let first = parts.next();
+                for (states, raw) in parts {
+                    scope.spawn(move || lift_chunk(states, raw));
+                }
+                if let Some((states, raw)) = first {
+                    lift_chunk(states, raw);
+                }
+            });
+        }
+        LiftedStates {
+            raw,
+            n_lift,
+            start,
+            next,
+        }
     }
 
-    /// The lifted state `z(k)` of a pair alone (the column-scale pass needs no `z(k+1)`).
-    fn lift_start(&self, sample: Sample, framed: &mut Vec<f64>, z: &mut [f64]) {
+    /// Raw lifted state `psi` at time `state.k` of its run, in the frame of `state.origin`.
+    fn lift_raw(&self, state: Sample, framed: &mut Vec<f64>, z: &mut [f64]) {
         let h = self.lifting.history;
-        let outputs = &self.outputs[sample.run];
-        let inputs = &self.model_inputs[sample.run];
-        let k = sample.k;
-        self.lifting.lift_checked(
+        let outputs = &self.outputs[state.run];
+        let inputs = &self.model_inputs[state.run];
+        let k = state.k;
+        self.lifting.lift_raw(
             &outputs[k - h..=k],
             &inputs[k - h..k],
-            self.origin(sample),
+            self.origin(state),
             framed,
             z,
         );
     }
 
-    /// One regressor row `[z, u'/s, (u'_i/s_i) z ...]`.
-    fn regressor_row(&self, structure: Structure, sample: Sample, z: &[f64], row: &mut Vec<f64>) {
-        row.clear();
-        row.extend_from_slice(z);
-        let u = &self.model_inputs[sample.run][sample.k];
-        let scaled: Vec<f64> = u
-            .iter()
-            .zip(&self.input_scale)
-            .map(|(u, s)| u / s)
-            .collect();
-        row.extend_from_slice(&scaled);
-        if structure == Structure::Bilinear {
-            for ui in &scaled {
-                row.extend(z.iter().map(|zj| ui * zj));
+    /// The regressor `[z, u'/s, (u'_i/s_i) z ...]` (one row per sample; the bilinear columns
+    /// when `phi` has them) and the targets `z(k+1)` from the raw cached states scaled by the
+    /// lifting's column scale (`raw / scale`, the operation of `Lifting::lift_checked`, so the
+    /// rows are those of lifting each pair alone), written a tile of rows at a time so that the
+    /// tile's cached rows stay in L1 while each column of the tile is written contiguously;
+    /// the columns are shared between up to [`LIFT_THREADS`] threads.
+    fn regression_rows(&self, states: &LiftedStates, phi: &mut Mat<f64>, targets: &mut Mat<f64>) {
+        let n_lift = states.n_lift;
+        let m = self.input_scale.len();
+        let mut jobs: Vec<(ColumnSource, &mut [f64])> = Vec::with_capacity(phi.ncols() + n_lift);
+        let columns = phi.as_mut().col_iter_mut().enumerate();
+        let target_columns = targets.as_mut().col_iter_mut().enumerate();
+        for (j, column, source) in columns
+            .map(|(j, column)| {
+                let source = if j < n_lift {
+                    ColumnSource::Start(j)
+                } else if j < n_lift + m {
+                    ColumnSource::Input(j - n_lift)
+                } else {
+                    let offset = j - n_lift - m;
+                    ColumnSource::Bilinear(offset / n_lift, offset % n_lift)
+                };
+                (j, column, source)
+            })
+            .chain(target_columns.map(|(j, column)| (j, column, ColumnSource::Next(j))))
+        {
+            // Columns of an owned `Mat` are contiguous.
+            let Some(column) = column.try_as_col_major_mut() else {
+                unreachable!("column {j} of an owned matrix is contiguous")
+            };
+            jobs.push((source, column.as_slice_mut()));
+        }
+        let fill = |jobs: &mut [(ColumnSource, &mut [f64])]| {
+            const TILE: usize = 64;
+            for tile in (0..self.samples.len()).step_by(TILE) {
+                let end = (tile + TILE).min(self.samples.len());
+                let samples = &self.samples[tile..end];
+                let input = |sample: &Sample, input: usize| {
+                    self.model_inputs[sample.run][sample.k][input] / self.input_scale[input]
+                };
+                for (source, column) in jobs.iter_mut() {
+                    let column = &mut column[tile..end];
+                    match *source {
+                        ColumnSource::Start(j) | ColumnSource::Next(j) => {
+                            let rows = match source {
+                                ColumnSource::Start(_) => &states.start[tile..end],
+                                _ => &states.next[tile..end],
+                            };
+                            let scale = self.lifting.column_scale[j];
+                            for (value, &row) in column.iter_mut().zip(rows) {
+                                *value = states.raw[row * n_lift + j] / scale;
+                            }
+                        }
+                        ColumnSource::Input(i) => {
+                            for (value, sample) in column.iter_mut().zip(samples) {
+                                *value = input(sample, i);
+                            }
+                        }
+                        ColumnSource::Bilinear(i, j) => {
+                            let rows = &states.start[tile..end];
+                            let scale = self.lifting.column_scale[j];
+                            for ((value, sample), &row) in column.iter_mut().zip(samples).zip(rows)
+                            {
+                                *value = input(sample, i) * (states.raw[row * n_lift + j] / scale);
+                            }
+                        }
+                    }
+                }
             }
+        };
+        if two_threads() && self.samples.len() >= LIFT_MIN_ROWS_PER_THREAD {
+            let half = jobs.len() / 2;
+            let (first, second) = jobs.split_at_mut(half);
+            std::thread::scope(|scope| {
+                scope.spawn(|| fill(second));
+                fill(first);
+            });
+        } else {
+            fill(&mut jobs);
         }
     }
 
@@ -223,6 +410,14 @@ impl KoopmanModel {
         } else {
             dataset
         };
+        let limited;
+        let data = if spec.input_rate_limits.is_empty() {
+            data
+        } else {
+            limited = limit_dataset(data, &spec.input_rate_limits)?;
+            &limited
+        };
+        let rate_limit_warmup = warmup_steps(dataset, &spec.input_rate_limits, data.runs[0].dt);
         let first = &data.runs[0];
         let mut prepared = prepare(data, spec, first.dt, first.output_dim(), first.input_dim())?;
         let n_lift = prepared.lifting.lifted_dim;
@@ -255,45 +450,39 @@ impl KoopmanModel {
                 });
             }
         }
-        // Column scales from the raw regressor values.
+        let states = prepared.lift_states();
+        // Column scales from the raw z(k) of every pair; the rows are scaled as they are copied
+        // into the regression.
         let mut largest = vec![0.0f64; n_lift];
-        let mut framed = Vec::new();
-        let (mut z, mut z_next) = (vec![0.0; n_lift], vec![0.0; n_lift]);
-        for &sample in &prepared.samples {
-            prepared.lift_start(sample, &mut framed, &mut z);
-            for (l, v) in largest.iter_mut().zip(&z) {
+        for &row in &states.start {
+            for (l, v) in largest.iter_mut().zip(states.row(row)) {
                 *l = l.max(v.abs());
             }
         }
         prepared.lifting.fit_column_scale(&largest);
-        let mut row = Vec::with_capacity(columns);
         let n_out = first.output_dim();
-        let regression: Regression;
-        let mut output_regression = None;
         let needs_c_fit = match spec.output_map {
             OutputMap::LeastSquares => true,
             OutputMap::Selection => false,
             OutputMap::Auto => prepared.lifting.state_offset().is_none(),
         };
+        let mut phi = Mat::<f64>::zeros(n_samples, columns);
+        let mut targets = Mat::<f64>::zeros(n_samples, n_lift);
+        prepared.regression_rows(&states, &mut phi, &mut targets);
+        let mut y_out = Mat::<f64>::zeros(if needs_c_fit { n_samples } else { 0 }, n_out);
+        if needs_c_fit {
+            for (i, &sample) in prepared.samples.iter().enumerate() {
+                for (j, v) in prepared.framed_output(sample).iter().enumerate() {
+                    y_out[(i, j)] = *v;
+                }
+            }
+        }
+        drop(states);
+        check_matrix_finite("regressor", phi.as_ref())?;
+        let regression: Regression;
+        let mut output_regression = None;
         match spec.solver {
             Solver::Qr => {
-                let mut phi = Mat::<f64>::zeros(n_samples, columns);
-                let mut targets = Mat::<f64>::zeros(n_samples, n_lift);
-                let mut y_out = Mat::<f64>::zeros(n_samples, n_out);
-                for (i, &sample) in prepared.samples.iter().enumerate() {
-                    prepared.pair(sample, &mut framed, &mut z, &mut z_next);
-                    prepared.regressor_row(spec.structure, sample, &z, &mut row);
-                    for (j, v) in row.iter().enumerate() {
-                        phi[(i, j)] = *v;
-                    }
-                    for (j, v) in z_next.iter().enumerate() {
-                        targets[(i, j)] = *v;
-                    }
-                    for (j, v) in prepared.framed_output(sample).iter().enumerate() {
-                        y_out[(i, j)] = *v;
-                    }
-                }
-                check_matrix_finite("regressor", phi.as_ref())?;
                 regression = solve_qr(phi.as_ref(), targets.as_ref(), spec.ridge)?;
                 if needs_c_fit {
                     output_regression = Some(solve_qr(
@@ -304,42 +493,13 @@ impl KoopmanModel {
                 }
             }
             Solver::NormalEquations => {
+                // One block: `add` multiplies it in slices of its block size, in row order.
                 let mut normal = NormalEquations::new(columns, n_lift);
-                let mut output_normal = NormalEquations::new(n_lift, n_out);
-                // Blocks of a run at a time bound memory by the longest run.
-                let mut start = 0;
-                while start < n_samples {
-                    let run = prepared.samples[start].run;
-                    let end = prepared.samples[start..]
-                        .iter()
-                        .position(|s| s.run != run)
-                        .map_or(n_samples, |offset| start + offset);
-                    let rows = end - start;
-                    let mut phi = Mat::<f64>::zeros(rows, columns);
-                    let mut targets = Mat::<f64>::zeros(rows, n_lift);
-                    let mut y_out = Mat::<f64>::zeros(rows, n_out);
-                    for (i, &sample) in prepared.samples[start..end].iter().enumerate() {
-                        prepared.pair(sample, &mut framed, &mut z, &mut z_next);
-                        prepared.regressor_row(spec.structure, sample, &z, &mut row);
-                        for (j, v) in row.iter().enumerate() {
-                            phi[(i, j)] = *v;
-                        }
-                        for (j, v) in z_next.iter().enumerate() {
-                            targets[(i, j)] = *v;
-                        }
-                        for (j, v) in prepared.framed_output(sample).iter().enumerate() {
-                            y_out[(i, j)] = *v;
-                        }
-                    }
-                    check_matrix_finite("regressor", phi.as_ref())?;
-                    normal.add(phi.as_ref(), targets.as_ref())?;
-                    if needs_c_fit {
-                        output_normal.add(phi.as_ref().subcols(0, n_lift), y_out.as_ref())?;
-                    }
-                    start = end;
-                }
+                normal.add(phi.as_ref(), targets.as_ref())?;
                 regression = normal.solve(spec.ridge)?;
                 if needs_c_fit {
+                    let mut output_normal = NormalEquations::new(n_lift, n_out);
+                    output_normal.add(phi.as_ref().subcols(0, n_lift), y_out.as_ref())?;
                     output_regression = Some(output_normal.solve(spec.ridge)?);
                 }
             }
@@ -397,6 +557,7 @@ impl KoopmanModel {
             dt: prepared.lifting.dt,
             stride: spec.stride,
             warnings,
+            rate_limit_warmup,
         };
         Ok(Self {
             a,
@@ -482,8 +643,9 @@ impl KoopmanModel {
         inputs: &[Vec<f64>],
         future_inputs: &[Vec<f64>],
     ) -> Result<Vec<Vec<f64>>, KoopmanError> {
-        let (z, origin) = self.lifting.lift(outputs, inputs, None)?;
-        let model_inputs = self.lifting.model_inputs(future_inputs)?;
+        let (history_inputs, future_inputs) = self.limited_commands(inputs, future_inputs)?;
+        let (z, origin) = self.lifting.lift(outputs, &history_inputs, None)?;
+        let model_inputs = self.lifting.model_inputs(&future_inputs)?;
         let predicted = self.rollout(&z, &model_inputs)?;
         Ok(match origin {
             None => predicted,
@@ -492,6 +654,32 @@ impl KoopmanModel {
                 .map(|y| to_world(&y, origin))
                 .collect(),
         })
+    }
+
+    /// The history and future commands through the spec's rate limits, the future continuing
+    /// from the last limited history command (both unchanged without limits).
+    fn limited_commands(
+        &self,
+        history: &[Vec<f64>],
+        future: &[Vec<f64>],
+    ) -> Result<(Commands, Commands), KoopmanError> {
+        let limits = &self.spec.input_rate_limits;
+        if limits.is_empty() {
+            return Ok((history.to_vec(), future.to_vec()));
+        }
+        for (what, commands) in [("history input", history), ("future input", future)] {
+            if let Some(command) = commands.iter().find(|u| u.len() != self.lifting.input_dim) {
+                return Err(KoopmanError::Dimension {
+                    what,
+                    expected: self.lifting.input_dim,
+                    got: command.len(),
+                });
+            }
+        }
+        let dt = self.lifting.dt;
+        let history = limit_commands(limits, dt, None, history);
+        let future = limit_commands(limits, dt, history.last().map(Vec::as_slice), future);
+        Ok((history, future))
     }
 
     /// Checks matrix sizes against the lifting and finiteness (after decoding a file).
@@ -561,6 +749,41 @@ fn check_matrix_finite(what: &'static str, matrix: MatRef<'_, f64>) -> Result<()
     Ok(())
 }
 
+/// Every run's commands through the rate limits (each run's limiter starting settled at its
+/// first command).
+fn limit_dataset(data: &Dataset, limits: &[InputRateLimit]) -> Result<Dataset, KoopmanError> {
+    let input_dim = data.runs.first().map_or(0, |run| run.input_dim());
+    rate_limit::check_inputs(limits, input_dim)?;
+    let runs = data
+        .runs
+        .iter()
+        .map(|run| Run {
+            inputs: limit_commands(limits, run.dt, None, &run.inputs),
+            ..run.clone()
+        })
+        .collect();
+    Ok(Dataset { runs })
+}
+
+/// Steps of `dt` the slowest rate limit needs to cross its command's range in `data`.
+fn warmup_steps(data: &Dataset, limits: &[InputRateLimit], dt: f64) -> usize {
+    limits
+        .iter()
+        .map(|limit| {
+            let values = data
+                .runs
+                .iter()
+                .flat_map(|run| run.inputs.iter().filter_map(|u| u.get(limit.input)));
+            let (low, high) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| {
+                (l.min(v), h.max(v))
+            });
+            let span = (high - low).max(0.0);
+            (span / (limit.rate * dt)).ceil() as usize
+        })
+        .max()
+        .unwrap_or(0)
+}
+
 /// An output in the frame of `origin` back in the world frame.
 fn to_world(y: &[f64], origin: Pose) -> Vec<f64> {
     let mut world = Pose::new(y[0], y[1], y[2]).from_frame(origin).to_vec();
@@ -575,6 +798,8 @@ fn prepare(
     output_dim: usize,
     input_dim: usize,
 ) -> Result<Prepared, KoopmanError> {
+    // Scalar code runs slowly after a faer product until this (see the function).
+    clear_upper_simd_state();
     let mut lifting = Lifting::unfitted(spec, dt, output_dim, input_dim)?;
     let h = lifting.history;
     let outputs: Vec<Vec<Vec<f64>>> = data.runs.iter().map(|run| run.outputs.clone()).collect();
@@ -652,7 +877,7 @@ impl Model for KoopmanModel {
     }
 
     fn history(&self) -> usize {
-        self.lifting.history
+        self.lifting.history + self.training.rate_limit_warmup
     }
 
     fn predict(
@@ -686,7 +911,8 @@ impl LiftedModel for KoopmanModel {
     }
 
     fn lift(&self, window: Window<'_>) -> Result<Lifted, DynError> {
-        let (z, frame) = self.lifting.lift(window.outputs, window.inputs, None)?;
+        let (history, _) = self.limited_commands(window.inputs, &[])?;
+        let (z, frame) = self.lifting.lift(window.outputs, &history, None)?;
         Ok(Lifted { z, frame })
     }
 }
@@ -735,5 +961,141 @@ impl Model for Persistence {
             }));
         }
         Ok(vec![current.to_vec(); future_inputs.len()])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::spec::{CentreSelection, Observable, RbfKernel};
+    use rand::{RngExt, SeedableRng};
+    use tracking_core::Run;
+
+    /// Three runs of unequal length of a randomly driven pose `(x, y, yaw)` with inputs
+    /// `(v, delta)`.
+    fn poses(seed: u64) -> Dataset {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let runs = [60, 45, 70]
+            .into_iter()
+            .map(|steps| {
+                let mut pose: [f64; 3] = [
+                    rng.random_range(-2.0..2.0),
+                    0.5,
+                    rng.random_range(-3.0..3.0),
+                ];
+                let mut outputs = vec![pose.to_vec()];
+                let mut inputs = Vec::new();
+                for _ in 0..steps {
+                    let u: [f64; 2] = [rng.random_range(0.5..2.0), rng.random_range(-0.4..0.4)];
+                    pose = [
+                        pose[0] + 0.05 * u[0] * pose[2].cos(),
+                        pose[1] + 0.05 * u[0] * pose[2].sin(),
+                        pose[2] + 0.05 * u[0] * u[1].tan(),
+                    ];
+                    outputs.push(pose.to_vec());
+                    inputs.push(u.to_vec());
+                }
+                Run {
+                    dt: 0.05,
+                    outputs,
+                    inputs,
+                }
+            })
+            .collect();
+        Dataset { runs }
+    }
+
+    #[test]
+    fn regression_rows_from_cached_states_equal_each_pair_lifted_alone_bit_for_bit() {
+        let observables = vec![
+            Observable::State,
+            Observable::Constant,
+            Observable::Rbf {
+                kernel: RbfKernel::Gaussian,
+                count: 6,
+                width: 0.7,
+                components: vec![0, 1, 2],
+                selection: CentreSelection::RandomSamples,
+                seed: 3,
+                centres: None,
+            },
+            Observable::OutputDelays {
+                components: vec![2],
+                delays: 2,
+            },
+            Observable::FilteredInputs {
+                components: vec![0, 1],
+                time_constants: vec![0.1],
+                window_factor: 3.0,
+            },
+        ];
+        let data = poses(5);
+        for frame in [Frame::World, Frame::Pose] {
+            let spec = ModelSpec {
+                frame,
+                frame_lags: if frame == Frame::Pose {
+                    vec![0, 1, 3]
+                } else {
+                    vec![0]
+                },
+                ..ModelSpec::with_observables(observables.clone())
+            };
+            let mut prepared = prepare(&data, &spec, 0.05, 3, 2).expect("prepare");
+            let (n_lift, h) = (prepared.lifting.lifted_dim, prepared.lifting.history);
+            assert!(h >= 2);
+            let states = prepared.lift_states();
+            // A column scale other than one, so that scaling after caching is checked too.
+            let scale: Vec<f64> = (0..n_lift).map(|j| 0.75 + 0.5 * j as f64).collect();
+            prepared.lifting.column_scale = scale;
+            let (samples, m) = (prepared.samples.len(), prepared.input_scale.len());
+            let mut phi = Mat::<f64>::zeros(samples, n_lift + m);
+            let mut targets = Mat::<f64>::zeros(samples, n_lift);
+            prepared.regression_rows(&states, &mut phi, &mut targets);
+            let (mut framed, mut z, mut z_next) =
+                (Vec::new(), vec![0.0; n_lift], vec![0.0; n_lift]);
+            for (i, &sample) in prepared.samples.iter().enumerate() {
+                // The reference: both windows of the pair lifted alone, in the pair's frame.
+                let outputs = &prepared.outputs[sample.run];
+                let inputs = &prepared.model_inputs[sample.run];
+                let (k, origin) = (sample.k, prepared.origin(sample));
+                let lifting = &prepared.lifting;
+                lifting.lift_checked(
+                    &outputs[k - h..=k],
+                    &inputs[k - h..k],
+                    origin,
+                    &mut framed,
+                    &mut z,
+                );
+                lifting.lift_checked(
+                    &outputs[k + 1 - h..=k + 1],
+                    &inputs[k + 1 - h..k + 1],
+                    origin,
+                    &mut framed,
+                    &mut z_next,
+                );
+                let bits = |row: Vec<f64>| row.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                let phi_row = (0..n_lift).map(|j| phi[(i, j)]).collect();
+                let target_row = (0..n_lift).map(|j| targets[(i, j)]).collect();
+                assert_eq!(bits(phi_row), bits(z.clone()), "{frame:?}, sample {i}");
+                assert_eq!(
+                    bits(target_row),
+                    bits(z_next.clone()),
+                    "{frame:?}, sample {i}"
+                );
+                // The input columns: u' divided by the input scale.
+                for (input, scale) in prepared.input_scale.iter().enumerate() {
+                    let u = inputs[k][input] / scale;
+                    assert_eq!(phi[(i, n_lift + input)].to_bits(), u.to_bits());
+                }
+            }
+            let lifted = states.raw.len() / n_lift;
+            let times: usize = data.runs.iter().map(|run| run.transitions() + 1 - h).sum();
+            match frame {
+                // Every time of a run from the history on, once.
+                Frame::World => assert_eq!(lifted, times),
+                // z(k+1) at lag 0 is z(k+1) at lag 1; lags 1 and 3 need their own z(k+1).
+                Frame::Pose => assert!(lifted < 2 * prepared.samples.len() - times / 2),
+            }
+        }
     }
 }

@@ -12,8 +12,9 @@ use serde::{Deserialize, Serialize};
 /// The first bytes of every binary model file.
 pub const MAGIC: &[u8; 8] = b"KOOPEDMD";
 
-/// The binary format version this build writes and reads.
-pub const FORMAT_VERSION: u32 = 1;
+/// The binary format version this build writes and reads (2 added the spec's
+/// `input_rate_limits`; files of version 1 are refused and need a new `train`).
+pub const FORMAT_VERSION: u32 = 2;
 
 /// Largest payload the decoder will allocate for, bytes: a file declaring larger sizes is
 /// refused before allocating (a 200-coordinate bilinear model is about 1 MB).

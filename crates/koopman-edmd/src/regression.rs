@@ -1,9 +1,12 @@
-//! Least squares for the EDMD fit, eqs. (17)-(21): a QR path that holds all snapshot pairs and
-//! a streaming normal-equation path (`G`, `V` accumulated in blocks), with ridge and rank
-//! diagnostics.
+//! Least squares for the EDMD fit, eqs. (17)-(21): a QR path that holds all snapshot pairs
+//! (a Householder QR blocked by rows, on two threads for large problems) and a streaming
+//! normal-equation path (`G`, `V` accumulated in blocks), with ridge and rank diagnostics.
 
 use crate::error::KoopmanError;
+use faer::linalg::householder;
+use faer::linalg::qr::no_pivoting::factor as qr_factor;
 use faer::linalg::solvers::Solve;
+use faer::reborrow::{Reborrow, ReborrowMut};
 use faer::{Mat, MatRef, Par, Side};
 
 /// The solution of `min_K (1/N) ||Y - Phi K||_F^2 + lambda ||K||_F^2` and its diagnostics.
@@ -71,8 +74,195 @@ fn checks(phi: MatRef<'_, f64>, y: MatRef<'_, f64>, ridge: f64) -> Result<(), Ko
     Ok(())
 }
 
-/// Solves the regression by one Householder QR of `[Phi | Y]`: `R11 K = R12` without ridge,
-/// and the small QR of `[R11; sqrt(N lambda) I]` with it.
+/// Rows of `[Phi | Y]` brought into the triangular factor per step of the blocked QR. With
+/// the `p` carried rows of `[R11 R12]` a step factors a `(p + rows) x (p + q)` block, 0.9 MB
+/// at `p + q = 102`, which stays in the L2 cache (2 MB per core here) while faer's QR sweeps
+/// it, where a QR of all 20,000 rows streams them from memory once per level of its recursion.
+const QR_BLOCK_ROWS: usize = 1024;
+
+/// From this many rows on, the blocked QR factors the two halves of the rows separately (on
+/// two threads when there are two) and merges their factors by one more QR. The split is
+/// fixed by the row count alone, so the result does not depend on the thread count.
+const QR_SPLIT_ROWS: usize = 4 * QR_BLOCK_ROWS;
+
+/// Largest stacked block (`rows x regressor columns`) that faer's QR factors with its
+/// unblocked kernel, panel by panel (see [`BlockQr::new`]).
+const QR_UNBLOCKED_PANEL_ELEMENTS: usize = 128 * 1024;
+
+/// The triangular factor of `[Phi | Y]` after the `p` Householder steps of `Phi`'s columns:
+/// `Q' [Phi | Y] = [R11 R12; 0 E]`, kept as `[R11 R12]` (`p x (p + q)`) and `||E||_F^2`
+/// (the squared residual of the least-squares fit is `||R12 - R11 K||^2 + ||E||^2`).
+struct TriangularFactor {
+    r: Mat<f64>,
+    residual_squared: f64,
+}
+
+/// Householder QR of `[Phi | Y]` by row blocks (a TSQR): each block of
+/// [`QR_BLOCK_ROWS`] rows is stacked under the carried `[R11 R12]` and factored by faer's QR
+/// (of the `p` regressor columns, the reflectors then applied to the `q` target columns), and
+/// its rows below `p` leave only their squared norm. Every step is an orthogonal transformation
+/// of the stacked rows, so the backward stability is that of one Householder QR; the factors
+/// of the two halves of a large problem are merged by one QR of the two stacked factors.
+fn triangular_factor(phi: MatRef<'_, f64>, y: MatRef<'_, f64>) -> TriangularFactor {
+    let n_rows = phi.nrows();
+    if n_rows < QR_SPLIT_ROWS {
+        return factor_rows(phi, y);
+    }
+    let half = n_rows / 2;
+    let (upper, lower) = (phi.subrows(0, half), y.subrows(0, half));
+    let (bottom_phi, bottom_y) = (
+        phi.subrows(half, n_rows - half),
+        y.subrows(half, n_rows - half),
+    );
+    let (first, second) = if two_threads() {
+        std::thread::scope(|scope| {
+            let second = scope.spawn(|| factor_rows(bottom_phi, bottom_y));
+            let first = factor_rows(upper, lower);
+            let second = second
+                .join()
+                .unwrap_or_else(|payload| std::panic::resume_unwind(payload));
+            (first, second)
+        })
+    } else {
+        (factor_rows(upper, lower), factor_rows(bottom_phi, bottom_y))
+    };
+    let p = phi.ncols();
+    let mut stacked = Mat::<f64>::zeros(2 * p, first.r.ncols());
+    stacked.as_mut().subrows_mut(0, p).copy_from(&first.r);
+    stacked.as_mut().subrows_mut(p, p).copy_from(&second.r);
+    let mut merger = BlockQr::new(2 * p, p, y.ncols());
+    let merged = merger.absorb(stacked.as_mut());
+    TriangularFactor {
+        r: stacked.subrows(0, p).to_owned(),
+        residual_squared: first.residual_squared + second.residual_squared + merged,
+    }
+}
+
+/// Clears the upper halves of the vector registers left dirty by faer's matrix products.
+///
+/// faer's product kernels return without `vzeroupper`, and until something clears the upper
+/// halves of the AVX-512 registers every legacy-SSE instruction of scalar code (all of
+/// `f64::exp` and the lifting) pays a transition penalty; threads spawned meanwhile inherit
+/// the state. Measured here: 880,000 `f64::exp` take 4.3 ms, and 126 ms after one faer product.
+/// faer's SIMD reductions return through `vzeroupper`, so one on 64 numbers (the size
+/// measured to clear it) does so without unsafe code, in a few nanoseconds.
+pub(crate) fn clear_upper_simd_state() {
+    let numbers = [0.0f64; 64];
+    std::hint::black_box(MatRef::from_column_major_slice(&numbers, 64, 1).squared_norm_l2());
+}
+
+/// Whether a second thread can run alongside the caller (the answer, which reads the cgroup
+/// quota on Linux, is kept for the process).
+pub(crate) fn two_threads() -> bool {
+    static TWO_THREADS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *TWO_THREADS.get_or_init(|| std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2))
+}
+
+/// [`triangular_factor`] of the rows in sequence, one block of [`QR_BLOCK_ROWS`] at a time.
+fn factor_rows(phi: MatRef<'_, f64>, y: MatRef<'_, f64>) -> TriangularFactor {
+    let (n_rows, p, q) = (phi.nrows(), phi.ncols(), y.ncols());
+    let block = QR_BLOCK_ROWS.min(n_rows).max(1);
+    // Rows 0..p carry [R11 R12] (zero to start with), rows p.. take the next block.
+    let mut work = Mat::<f64>::zeros(p + block, p + q);
+    let mut qr = BlockQr::new(p + block, p, q);
+    let mut residual_squared = 0.0;
+    for start in (0..n_rows).step_by(block) {
+        let rows = block.min(n_rows - start);
+        let mut stacked = work.as_mut().subrows_mut(0, p + rows);
+        let mut incoming = stacked.rb_mut().subrows_mut(p, rows);
+        incoming
+            .rb_mut()
+            .subcols_mut(0, p)
+            .copy_from(phi.subrows(start, rows));
+        incoming
+            .rb_mut()
+            .subcols_mut(p, q)
+            .copy_from(y.subrows(start, rows));
+        residual_squared += qr.absorb(stacked);
+    }
+    TriangularFactor {
+        r: work.subrows(0, p).to_owned(),
+        residual_squared,
+    }
+}
+
+/// Workspace of one QR step: faer's Householder factor and scratch for a stacked block of up
+/// to `max_rows` rows, `p` regressor and `q` target columns.
+struct BlockQr {
+    householder: Mat<f64>,
+    scratch: faer::dyn_stack::MemBuffer,
+    params: faer::Spec<qr_factor::QrParams, f64>,
+}
+
+impl BlockQr {
+    fn new(max_rows: usize, p: usize, q: usize) -> Self {
+        let mut params: faer::Spec<qr_factor::QrParams, f64> = Default::default();
+        // faer recurses down to single columns once `rows x columns` passes the threshold
+        // (48 x 48 by default), each level a thin product over the block; a block of this
+        // module's size (about 1,100 x 100, in L2) is faster factored by the unblocked kernel
+        // in panels of `block_size` columns (measured: about 20 % less CPU time at 20,000 x 50).
+        params.blocking_threshold = QR_UNBLOCKED_PANEL_ELEMENTS;
+        let block_size = qr_factor::recommended_block_size::<f64>(max_rows, p);
+        let block_size = block_size.clamp(1, p.max(1));
+        let scratch = qr_factor::qr_in_place_scratch::<f64>(
+            max_rows,
+            p,
+            block_size,
+            Par::Seq,
+            params,
+        )
+        .or(
+            householder::apply_block_householder_sequence_transpose_on_the_left_in_place_scratch::<
+                f64,
+            >(max_rows, block_size, q),
+        );
+        Self {
+            householder: Mat::zeros(block_size, p),
+            scratch: faer::dyn_stack::MemBuffer::new(scratch),
+            params,
+        }
+    }
+
+    /// Triangularises `stacked = [R; M]` (`R` the carried `p x (p + q)` factor, zero below
+    /// its diagonal) in place: afterwards rows `0..p` hold the new `[R11 R12]`, zero below
+    /// the diagonal. Returns the squared norm of the target part of rows `p..`, which no
+    /// choice of `K` can fit.
+    fn absorb(&mut self, mut stacked: faer::MatMut<'_, f64>) -> f64 {
+        let p = self.householder.ncols();
+        let rows = stacked.nrows();
+        let (mut basis, mut targets) = stacked.rb_mut().split_at_col_mut(p);
+        let stack = faer::dyn_stack::MemStack::new(&mut self.scratch);
+        qr_factor::qr_in_place(
+            basis.rb_mut(),
+            self.householder.as_mut(),
+            Par::Seq,
+            stack,
+            self.params,
+        );
+        householder::apply_block_householder_sequence_transpose_on_the_left_in_place_with_conj(
+            basis.rb(),
+            self.householder.as_ref(),
+            faer::Conj::Yes,
+            targets.rb_mut(),
+            Par::Seq,
+            faer::dyn_stack::MemStack::new(&mut self.scratch),
+        );
+        let left_over = targets.rb().subrows(p, rows - p).squared_norm_l2();
+        // The reflectors below the diagonal of R are not part of the factor.
+        for j in 0..p {
+            basis
+                .rb_mut()
+                .col_mut(j)
+                .subrows_mut(j + 1, p - j - 1)
+                .fill(0.0);
+        }
+        left_over
+    }
+}
+
+/// Solves the regression by a Householder QR of `[Phi | Y]` (blocked by rows, see
+/// [`QR_BLOCK_ROWS`]): `R11 K = R12` without ridge, and the small QR of
+/// `[R11; sqrt(N lambda) I]` with it.
 ///
 /// # Errors
 /// [`KoopmanError::TooFewSamples`] when `N < n_columns`, [`KoopmanError::RankDeficient`] when
@@ -84,14 +274,9 @@ pub fn solve_qr(
 ) -> Result<Regression, KoopmanError> {
     checks(phi, y, ridge)?;
     let (n_rows, p, q) = (phi.nrows(), phi.ncols(), y.ncols());
-    let mut joined = Mat::<f64>::zeros(n_rows, p + q);
-    joined.as_mut().subcols_mut(0, p).copy_from(phi);
-    joined.as_mut().subcols_mut(p, q).copy_from(y);
-    let qr = joined.qr();
-    let r = qr.thin_R();
-    let r11 = r.submatrix(0, 0, p, p);
-    let r12 = r.submatrix(0, p, p, q);
-    let r22 = r.submatrix(p, p, q.min(n_rows.saturating_sub(p)), q);
+    let factor = triangular_factor(phi, y);
+    let r11 = factor.r.submatrix(0, 0, p, p);
+    let r12 = factor.r.submatrix(0, p, p, q);
     let singular = r11
         .singular_values()
         .map_err(|_| KoopmanError::Numerical { what: "svd of R" })?;
@@ -119,7 +304,8 @@ pub fn solve_qr(
         augmented.qr().solve_lstsq(&rhs)
     };
     let fit = r12 - r11 * &coefficients;
-    let residual2 = fit.squared_norm_l2() + r22.squared_norm_l2();
+    let residual2 = fit.squared_norm_l2() + factor.residual_squared;
+    clear_upper_simd_state();
     let total = y.squared_norm_l2();
     Ok(Regression {
         residual: relative(residual2, total),
@@ -197,6 +383,7 @@ fn accumulate(g: &mut Mat<f64>, v: &mut Mat<f64>, phi: MatRef<'_, f64>, y: MatRe
             Par::Seq,
         );
     }
+    clear_upper_simd_state();
 }
 
 impl NormalEquations {
@@ -632,6 +819,50 @@ mod tests {
             other => panic!("unexpected {other:?}"),
         }
         assert_eq!(normal.samples(), 0);
+    }
+
+    #[test]
+    fn blocked_qr_equals_one_householder_qr_of_the_whole_matrix() {
+        use faer::linalg::solvers::SolveLstsq;
+        // 9,000 rows: two halves of 4,500 (four full blocks and a partial one each), merged.
+        let (phi, y, _) = random_problem(9000, 12, 5, 0.1, 21);
+        assert!(phi.nrows() >= QR_SPLIT_ROWS && (phi.nrows() / 2) % QR_BLOCK_ROWS != 0);
+        let blocked = solve_qr(phi.as_ref(), y.as_ref(), 0.0).expect("full rank");
+        // Independent reference: faer's QR of the whole regressor.
+        let reference = phi.qr().solve_lstsq(&y);
+        assert!(relative_difference(blocked.coefficients.as_ref(), reference.as_ref()) < 1e-10);
+        let residual = (&y - &phi * &reference).norm_l2() / y.norm_l2();
+        assert!((blocked.residual / residual - 1.0).abs() < 1e-10);
+        let singular = phi.singular_values().expect("svd");
+        let condition = singular.iter().copied().fold(0.0, f64::max)
+            / singular.iter().copied().fold(f64::INFINITY, f64::min);
+        assert!((blocked.condition_number / condition - 1.0).abs() < 1e-10);
+        assert_eq!((blocked.rank, blocked.samples), (12, 9000));
+        // With a ridge, against the closed form (Phi' Phi + N lambda I)^-1 Phi' Y.
+        let lambda = 1e-3;
+        let ridge = solve_qr(phi.as_ref(), y.as_ref(), lambda).expect("ridge");
+        let mut g = phi.transpose() * &phi;
+        for i in 0..12 {
+            g[(i, i)] += 9000.0 * lambda;
+        }
+        let expected = g.llt(Side::Lower).expect("spd").solve(phi.transpose() * &y);
+        assert!(relative_difference(ridge.coefficients.as_ref(), expected.as_ref()) < 1e-10);
+    }
+
+    #[test]
+    fn blocked_qr_reports_a_dependent_column_of_a_long_regressor() {
+        let (phi, y, _) = random_problem(5000, 4, 2, 0.1, 22);
+        let dependent = Mat::from_fn(5000, 4, |i, j| phi[(i, if j == 3 { 1 } else { j })]);
+        match solve_qr(dependent.as_ref(), y.as_ref(), 0.0) {
+            Err(KoopmanError::RankDeficient { rank, columns, .. }) => {
+                assert_eq!((rank, columns), (3, 4))
+            }
+            other => panic!("unexpected {other:?}"),
+        }
+        let ridge = solve_qr(dependent.as_ref(), y.as_ref(), 1e-6).expect("ridge");
+        // The ridge splits the weight of the duplicated column evenly.
+        let k = &ridge.coefficients;
+        assert!((k[(1, 0)] - k[(3, 0)]).abs() < 1e-9 * k[(1, 0)].abs().max(1.0));
     }
 
     #[test]

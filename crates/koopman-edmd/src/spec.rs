@@ -2,6 +2,7 @@
 //! fit options, as read from a TOML file (`observables = ["state"]` is the simplest one).
 
 use crate::error::{KoopmanError, invalid};
+use crate::rate_limit::{self, InputRateLimit};
 use serde::{Deserialize, Deserializer, Serialize};
 use tracking_core::InputTransform;
 
@@ -262,6 +263,11 @@ pub struct ModelSpec {
     /// the frame origin as it is during a multi-step rollout.
     #[serde(default = "default_frame_lags")]
     pub frame_lags: Vec<usize>,
+    /// Rate limits of the actuators: the commands are passed through them before the input
+    /// transform, in training and in prediction, so that the model sees the commands as the
+    /// actuators can follow them (see [`InputRateLimit`]). Empty: commands as sent.
+    #[serde(default)]
+    pub input_rate_limits: Vec<InputRateLimit>,
 }
 
 fn default_stride() -> usize {
@@ -293,6 +299,7 @@ impl ModelSpec {
             ridge: 0.0,
             stride: 1,
             frame_lags: vec![0],
+            input_rate_limits: Vec::new(),
         }
     }
 
@@ -302,7 +309,8 @@ impl ModelSpec {
     /// inputs, model inputs filtered with 0.1, 0.3 and 1 s, and `cos`/`sin` of yaw times the
     /// last speed and times both model inputs filtered with 0.3 s; the input transform
     /// `u' = (v, v tan delta)`, a bilinear term, prediction in the frame of the current pose
-    /// (fitted on frames 0 to 100 steps back) and ridge `1e-8`. No observable depends on the
+    /// (fitted on frames 0 to 100 steps back), ridge `1e-7`, and the steering command through
+    /// a rate limit of 0.4 rad/s (the `car` preset's servo). No observable depends on the
     /// position other than the position itself.
     pub fn car_default() -> Self {
         let trig = |input, time_constant| Observable::InputTrig {
@@ -343,7 +351,11 @@ impl ModelSpec {
             frame_lags: vec![0, 1, 2, 5, 10, 20, 50, 100],
             input_transform: InputTransform::SpeedTimesTanSteer,
             structure: Structure::Bilinear,
-            ridge: 1e-8,
+            ridge: 1e-7,
+            input_rate_limits: vec![InputRateLimit {
+                input: 1,
+                rate: 0.4,
+            }],
             ..Self::with_observables(Vec::new())
         }
     }
@@ -396,7 +408,7 @@ impl ModelSpec {
         for (index, observable) in self.observables.iter().enumerate() {
             validate_observable(index, observable)?;
         }
-        Ok(())
+        rate_limit::validate(&self.input_rate_limits)
     }
 }
 

@@ -3,8 +3,9 @@
 
 use faer::Mat;
 use koopman_edmd::{
-    EvaluationConfig, Frame, KoopmanError, KoopmanModel, ModelSpec, Observable, Persistence,
-    ResponseCase, Scaling, Solver, Structure, h_step_scores, input_response_error,
+    EvaluationConfig, Frame, InputRateLimit, KoopmanError, KoopmanModel, ModelSpec, Observable,
+    Persistence, RateSelection, ResponseCase, Scaling, Solver, Structure, h_step_scores,
+    input_response_error, select_rate_limit,
 };
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -406,12 +407,22 @@ fn bad_model_files_are_typed_errors() {
         Err(KoopmanError::BadMagic { .. })
     ));
     let mut newer = bytes.clone();
-    newer[8..12].copy_from_slice(&2u32.to_le_bytes());
+    newer[8..12].copy_from_slice(&3u32.to_le_bytes());
     assert!(matches!(
         KoopmanModel::from_bytes(&newer),
         Err(KoopmanError::UnsupportedVersion {
-            found: 2,
-            supported: 1
+            found: 3,
+            supported: 2
+        })
+    ));
+    // A file of the first format (before the spec had input rate limits).
+    let mut older = bytes.clone();
+    older[8..12].copy_from_slice(&1u32.to_le_bytes());
+    assert!(matches!(
+        KoopmanModel::from_bytes(&older),
+        Err(KoopmanError::UnsupportedVersion {
+            found: 1,
+            supported: 2
         })
     ));
     // A header followed by a matrix declaring 2^40 values: refused by the decoding limit.
@@ -658,5 +669,151 @@ fn h_step_predictions_of_an_exact_model_match_the_data() {
         for c in 0..2 {
             assert!((predicted[c] - run.outputs[k + 4][c]).abs() < 1e-9);
         }
+    }
+}
+
+/// `x+ = 0.9 x + 0.5 s` where the actuator state `s` follows the command `u` at most
+/// 0.2 units/s (0.02 per 0.1 s step), from a settled start; commands uniform in
+/// `[-amplitude, amplitude]`, each held for `hold` steps.
+fn rate_limited_data(seed: u64, runs: usize, hold: usize, amplitude: f64) -> Dataset {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let runs = (0..runs)
+        .map(|_| {
+            let mut command: f64 = rng.random_range(-amplitude..amplitude);
+            let mut actuator = command;
+            let mut outputs = vec![vec![rng.random_range(-1.0..1.0)]];
+            let mut inputs = Vec::new();
+            for k in 0..300 {
+                if k % hold == hold - 1 {
+                    command = rng.random_range(-amplitude..amplitude);
+                }
+                actuator += (command - actuator).clamp(-0.02, 0.02);
+                let x = outputs.last().expect("non-empty")[0];
+                outputs.push(vec![0.9 * x + 0.5 * actuator]);
+                inputs.push(vec![command]);
+            }
+            Run {
+                dt: 0.1,
+                outputs,
+                inputs,
+            }
+        })
+        .collect();
+    Dataset { runs }
+}
+
+#[test]
+fn a_system_linear_in_the_rate_limited_command_is_recovered_exactly() {
+    let data = rate_limited_data(11, 6, 15, 1.0);
+    let limited = ModelSpec {
+        input_rate_limits: vec![InputRateLimit {
+            input: 0,
+            rate: 0.2,
+        }],
+        ..unscaled(vec![Observable::State])
+    };
+    let model = KoopmanModel::fit(&data, &limited).expect("fit");
+    assert!((model.a()[(0, 0)] - 0.9).abs() < 1e-9);
+    assert!((model.b()[(0, 0)] - 0.5).abs() < 1e-9);
+    // The limiter needs to cross the command range (about 2) at 0.02 per step first.
+    let warmup = model.training().rate_limit_warmup;
+    assert!((90..=100).contains(&warmup), "warm-up {warmup}");
+    assert_eq!(Model::history(&model), warmup);
+    // Settled at x = 0 under u = 0, then a step to 0.1: the actuator ramps over 5 steps.
+    let outputs = vec![vec![0.0]; warmup + 1];
+    let inputs = vec![vec![0.0]; warmup];
+    let window = Window {
+        outputs: &outputs,
+        inputs: &inputs,
+    };
+    let predicted = model.predict(window, &vec![vec![0.1]; 8]).expect("predict");
+    let mut x = 0.0;
+    for (k, y) in predicted.iter().enumerate() {
+        let actuator = (0.02 * (k + 1) as f64).min(0.1);
+        x = 0.9 * x + 0.5 * actuator;
+        assert!((y[0] - x).abs() < 1e-9, "step {k}: {} against {x}", y[0]);
+    }
+    // Without the limiter the same data are not linear in the command.
+    let unlimited = KoopmanModel::fit(&data, &unscaled(vec![Observable::State])).expect("fit");
+    assert!(unlimited.training().residual > 1e-3);
+    // A limit on a command the data do not have is named.
+    let foreign = ModelSpec {
+        input_rate_limits: vec![InputRateLimit {
+            input: 3,
+            rate: 0.2,
+        }],
+        ..unscaled(vec![Observable::State])
+    };
+    assert!(matches!(
+        KoopmanModel::fit(&data, &foreign),
+        Err(KoopmanError::InvalidParameter { name, .. }) if name == "input_rate_limits[0].input"
+    ));
+}
+
+#[test]
+fn the_true_rate_limit_is_chosen_from_held_out_runs() {
+    // Commands held 4 s, long enough for the actuator to reach each (at most 3 s).
+    let data = rate_limited_data(5, 8, 40, 0.3);
+    let spec = unscaled(vec![Observable::State]);
+    let selection = RateSelection {
+        input: 0,
+        candidates: vec![0.1, 0.2, 0.4],
+        validation_runs: 2,
+        horizon: 20,
+    };
+    let choice = select_rate_limit(&data, &spec, &selection).expect("selection");
+    assert_eq!(
+        choice.spec.input_rate_limits,
+        vec![InputRateLimit {
+            input: 0,
+            rate: 0.2
+        }]
+    );
+    let rates: Vec<Option<f64>> = choice.scores.iter().map(|s| s.rate).collect();
+    assert_eq!(rates, vec![None, Some(0.1), Some(0.2), Some(0.4)]);
+    // The true rate makes the system exactly linear: its rollouts are exact.
+    assert!(choice.scores[2].skill < 1e-6, "{:?}", choice.scores);
+    assert!(
+        choice
+            .scores
+            .iter()
+            .all(|s| s.rate == Some(0.2) || s.skill > 1.0)
+    );
+    // Bad selections name the field.
+    let name_of = |selection: RateSelection| match select_rate_limit(&data, &spec, &selection) {
+        Err(KoopmanError::InvalidParameter { name, .. }) => name,
+        other => panic!("expected an invalid parameter, got {other:?}"),
+    };
+    for (bad, field) in [
+        (
+            RateSelection {
+                candidates: vec![],
+                ..selection.clone()
+            },
+            "candidates",
+        ),
+        (
+            RateSelection {
+                candidates: vec![f64::NAN],
+                ..selection.clone()
+            },
+            "candidates",
+        ),
+        (
+            RateSelection {
+                validation_runs: 8,
+                ..selection.clone()
+            },
+            "validation_runs",
+        ),
+        (
+            RateSelection {
+                horizon: 0,
+                ..selection.clone()
+            },
+            "horizon",
+        ),
+    ] {
+        assert_eq!(name_of(bad), field);
     }
 }

@@ -1,0 +1,152 @@
+//! Choosing an actuator rate limit from the data: fit one model per candidate rate on part of
+//! the runs and keep the rate whose multi-step predictions of the held-out runs are best.
+//!
+//! The one-step residual cannot make this choice: a wrong rate changes each step's input by
+//! little, and the residual hardly moves, while the error of a 2 s rollout, which integrates
+//! the wrong ramps, changes by a factor of several (the crate README has a sweep).
+
+use crate::error::{KoopmanError, invalid};
+use crate::evaluation::{EvaluationConfig, h_step_scores};
+use crate::model::KoopmanModel;
+use crate::rate_limit::InputRateLimit;
+use crate::spec::ModelSpec;
+use serde::{Deserialize, Serialize};
+use tracking_core::{Dataset, Model};
+
+/// What [`select_rate_limit`] tries and how it scores.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RateSelection {
+    /// The command component whose rate limit is chosen.
+    pub input: usize,
+    /// Candidate rates, command units per second; each positive and finite. "No limit" is
+    /// always tried as well.
+    pub candidates: Vec<f64>,
+    /// The last `validation_runs` runs of the data are held out for scoring.
+    pub validation_runs: usize,
+    /// Horizon of the score, model steps (e.g. 100 for 2 s at 0.02 s).
+    pub horizon: usize,
+}
+
+/// The score of one candidate.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RateScore {
+    /// The rate, or `None` for no limit on the component.
+    pub rate: Option<f64>,
+    /// Mean over the output components of the skill score at the horizon on the held-out
+    /// runs, % (RMSE over the RMS of the true change).
+    pub skill: f64,
+    /// Relative one-step residual of the fit on the other runs.
+    pub residual: f64,
+}
+
+/// The outcome of [`select_rate_limit`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct RateChoice {
+    /// `spec` with the chosen limit on the component (or none), to be fitted on all the data.
+    pub spec: ModelSpec,
+    /// Every candidate's score, in the order tried (no limit first).
+    pub scores: Vec<RateScore>,
+}
+
+/// Fits `spec` with each candidate rate limit on `selection.input` (replacing any limit the
+/// spec has on that component) to all but the last `validation_runs` runs, scores the fits on
+/// those runs from the same start indices (the largest history of the fits, so every candidate
+/// is judged on the same windows), and returns the spec with the best rate.
+///
+/// # Errors
+/// [`KoopmanError::InvalidParameter`] for no candidate, a candidate that is not positive and
+/// finite, a zero horizon, or a split that leaves no run on either side; any error of the fits
+/// and the scoring.
+pub fn select_rate_limit(
+    data: &Dataset,
+    spec: &ModelSpec,
+    selection: &RateSelection,
+) -> Result<RateChoice, KoopmanError> {
+    if selection.candidates.is_empty() {
+        return Err(invalid("candidates", "no candidate rate"));
+    }
+    if let Some(rate) = selection
+        .candidates
+        .iter()
+        .find(|rate| !(rate.is_finite() && **rate > 0.0))
+    {
+        return Err(invalid(
+            "candidates",
+            format!("{rate} must be positive and finite"),
+        ));
+    }
+    if selection.horizon == 0 {
+        return Err(invalid("horizon", "0 must be at least 1"));
+    }
+    let runs = data.runs.len();
+    if selection.validation_runs == 0 || selection.validation_runs >= runs {
+        return Err(invalid(
+            "validation_runs",
+            format!(
+                "{} must leave at least one of the {runs} runs on each side",
+                selection.validation_runs
+            ),
+        ));
+    }
+    let split = runs - selection.validation_runs;
+    let training = Dataset {
+        runs: data.runs[..split].to_vec(),
+    };
+    let validation = Dataset {
+        runs: data.runs[split..].to_vec(),
+    };
+    let with_rate = |rate: Option<f64>| {
+        let mut candidate = spec.clone();
+        candidate
+            .input_rate_limits
+            .retain(|limit| limit.input != selection.input);
+        if let Some(rate) = rate {
+            candidate.input_rate_limits.push(InputRateLimit {
+                input: selection.input,
+                rate,
+            });
+        }
+        candidate
+    };
+    let rates: Vec<Option<f64>> = std::iter::once(None)
+        .chain(selection.candidates.iter().copied().map(Some))
+        .collect();
+    let mut fits = Vec::with_capacity(rates.len());
+    for &rate in &rates {
+        let candidate = with_rate(rate);
+        let model = KoopmanModel::fit(&training, &candidate)?;
+        fits.push((rate, candidate, model));
+    }
+    let first_start = fits
+        .iter()
+        .map(|(_, _, model)| Model::history(model))
+        .max()
+        .unwrap_or(0);
+    let config = EvaluationConfig {
+        horizons: vec![selection.horizon],
+        first_start,
+    };
+    let mut scores = Vec::with_capacity(fits.len());
+    let mut best: Option<(f64, ModelSpec)> = None;
+    for (rate, candidate, model) in fits {
+        let evaluated = h_step_scores(&model, &validation, &config)?;
+        let per_output: Vec<f64> = evaluated
+            .scores
+            .iter()
+            .map(|component| component[0].nrmse_skill)
+            .collect();
+        let skill = per_output.iter().sum::<f64>() / per_output.len().max(1) as f64;
+        scores.push(RateScore {
+            rate,
+            skill,
+            residual: model.training().residual,
+        });
+        if skill.is_finite() && best.as_ref().is_none_or(|(score, _)| skill < *score) {
+            best = Some((skill, candidate));
+        }
+    }
+    let spec = best
+        .map(|(_, spec)| spec)
+        .ok_or_else(|| invalid("candidates", "no candidate gave a finite score"))?;
+    Ok(RateChoice { spec, scores })
+}
