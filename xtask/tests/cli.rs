@@ -231,6 +231,31 @@ fn train_on_a_data_set_with_nan_fails_naming_the_value() {
 }
 
 #[test]
+fn train_with_a_malformed_rate_candidate_fails_naming_it() {
+    let scratch = Scratch::new("train-rates");
+    let data = scratch.write(
+        "data.csv",
+        "run,t,x,y,yaw,v,delta\n\
+         0,0,0,0,0,5,0\n\
+         0,0.1,0.5,0,0,5,0.1\n\
+         0,0.2,1.0,0,0,5,0\n",
+    );
+    let out = text(&scratch.path("model.bin"));
+    scratch.expect_failure(
+        &[
+            "train",
+            "--data",
+            &text(&data),
+            "--select-rate-limit",
+            "1:0.2,fast",
+            "--out",
+            &out,
+        ],
+        &["--select-rate-limit", "\"fast\" is not a rate"],
+    );
+}
+
+#[test]
 fn train_on_a_missing_data_set_fails_naming_it() {
     let scratch = Scratch::new("train-missing");
     let data = text(&scratch.path("no_such_data.csv"));

@@ -6,10 +6,11 @@ use crate::error::{KoopmanError, check_finite, invalid};
 use crate::lifting::Lifting;
 use crate::rate_limit::{self, InputRateLimit, limit_commands};
 use crate::regression::{
-    NormalEquations, Regression, clear_upper_simd_state, solve_qr, spectral_radius, two_threads,
+    NormalEquations, RowSource, clear_upper_simd_state, solve_qr_rows, spectral_radius, two_threads,
 };
 use crate::spec::{Frame, ModelSpec, OutputMap, Scaling, Solver, Structure};
-use faer::{Mat, MatRef};
+use faer::reborrow::{Reborrow, ReborrowMut};
+use faer::{Mat, MatMut, MatRef};
 use serde::{Deserialize, Serialize};
 use tracking_core::{
     Dataset, DynError, InputTransform, Lifted, LiftedModel, Model, Pose, Run, Window,
@@ -136,25 +137,29 @@ struct Sample {
     origin: usize,
 }
 
-/// Threads that lift the training states and fill the regression, when the machine has two
-/// (each row and column is computed alone, so the results do not depend on the count).
+/// Threads that lift and scale the training states, when the machine has two (each row is
+/// computed alone, so the results do not depend on the count); the regression's rows are
+/// filled by the solvers' two threads, block by block.
 const LIFT_THREADS: usize = 2;
 /// Fewer states than this per thread are lifted on the calling thread alone.
 const LIFT_MIN_ROWS_PER_THREAD: usize = 2048;
 
 /// Where a column of the regression comes from: coordinate `j` of `z(k)` or of `z(k+1)`,
-/// scaled input `i`, or the bilinear product of scaled input `i` and `z_j(k)`.
+/// scaled input `i`, the bilinear product of scaled input `i` and `z_j(k)`, or output
+/// component `i` in the sample's frame.
 #[derive(Debug, Clone, Copy)]
 enum ColumnSource {
     Start(usize),
     Next(usize),
     Input(usize),
     Bilinear(usize, usize),
+    Output(usize),
 }
 
-/// The raw lifted states of a fit and, per snapshot pair, where its `z(k)` and `z(k+1)` are.
+/// The lifted states of a fit and, per snapshot pair, where its `z(k)` and `z(k+1)` are.
 struct LiftedStates {
-    /// `(distinct states x n_lift)`, row-major.
+    /// `(distinct states x n_lift)`, row-major: raw as lifted, then scaled by
+    /// [`LiftedStates::scale`] before the regression reads them.
     raw: Vec<f64>,
     n_lift: usize,
     /// Per sample, the row of `z(k)`.
@@ -167,17 +172,47 @@ impl LiftedStates {
     fn row(&self, index: usize) -> &[f64] {
         &self.raw[index * self.n_lift..(index + 1) * self.n_lift]
     }
+
+    /// Divides every state by the lifting's column scale (`raw / scale`, the operation of
+    /// `Lifting::lift_checked`, so a row is that of lifting its window alone), once per distinct
+    /// state rather than once per use, along contiguous rows so that the divisions vectorise;
+    /// on up to [`LIFT_THREADS`] threads.
+    fn scale(&mut self, column_scale: &[f64]) {
+        let n_lift = self.n_lift;
+        if n_lift == 0 {
+            return;
+        }
+        let scale_rows = |raw: &mut [f64]| {
+            for row in raw.chunks_exact_mut(n_lift) {
+                for (value, scale) in row.iter_mut().zip(column_scale) {
+                    *value /= scale;
+                }
+            }
+        };
+        let states = self.raw.len() / n_lift;
+        if two_threads() && states >= LIFT_THREADS * LIFT_MIN_ROWS_PER_THREAD {
+            let (first, second) = self.raw.split_at_mut(states.div_ceil(2) * n_lift);
+            std::thread::scope(|scope| {
+                scope.spawn(|| scale_rows(second));
+                scale_rows(first);
+            });
+        } else {
+            scale_rows(&mut self.raw);
+        }
+    }
 }
 
-struct Prepared {
+/// A fit's data ready to lift: the runs' outputs (borrowed), their model inputs, and the
+/// snapshot pairs.
+struct Prepared<'a> {
     lifting: Lifting,
-    outputs: Vec<Vec<Vec<f64>>>,
+    outputs: Vec<&'a [Vec<f64>]>,
     model_inputs: Vec<Vec<Vec<f64>>>,
     samples: Vec<Sample>,
     input_scale: Vec<f64>,
 }
 
-impl Prepared {
+impl Prepared<'_> {
     fn origin(&self, sample: Sample) -> Option<Pose> {
         match self.lifting.frame {
             Frame::World => None,
@@ -295,98 +330,150 @@ impl Prepared {
         );
     }
 
-    /// The regressor `[z, u'/s, (u'_i/s_i) z ...]` (one row per sample; the bilinear columns
-    /// when `phi` has them) and the targets `z(k+1)` from the raw cached states scaled by the
-    /// lifting's column scale (`raw / scale`, the operation of `Lifting::lift_checked`, so the
-    /// rows are those of lifting each pair alone), written a tile of rows at a time so that the
-    /// tile's cached rows stay in L1 while each column of the tile is written contiguously;
-    /// the columns are shared between up to [`LIFT_THREADS`] threads.
-    fn regression_rows(&self, states: &LiftedStates, phi: &mut Mat<f64>, targets: &mut Mat<f64>) {
-        let n_lift = states.n_lift;
+    /// Where each column of `[Phi | Y]` comes from: the regressor `[z, u'/s, (u'_i/s_i) z ...]`
+    /// (`regressor` columns, the bilinear ones when there are that many) and the targets
+    /// `z(k+1)`, or with `output_fit` the regressor `z` and the framed outputs (eq. 18).
+    fn column_sources(&self, regressor: usize, output_fit: bool) -> Vec<ColumnSource> {
+        let n_lift = self.lifting.lifted_dim;
         let m = self.input_scale.len();
-        let mut jobs: Vec<(ColumnSource, &mut [f64])> = Vec::with_capacity(phi.ncols() + n_lift);
-        let columns = phi.as_mut().col_iter_mut().enumerate();
-        let target_columns = targets.as_mut().col_iter_mut().enumerate();
-        for (j, column, source) in columns
-            .map(|(j, column)| {
-                let source = if j < n_lift {
+        if output_fit {
+            return (0..n_lift)
+                .map(ColumnSource::Start)
+                .chain((0..self.lifting.output_dim).map(ColumnSource::Output))
+                .collect();
+        }
+        (0..regressor)
+            .map(|j| {
+                if j < n_lift {
                     ColumnSource::Start(j)
                 } else if j < n_lift + m {
                     ColumnSource::Input(j - n_lift)
                 } else {
                     let offset = j - n_lift - m;
                     ColumnSource::Bilinear(offset / n_lift, offset % n_lift)
-                };
-                (j, column, source)
+                }
             })
-            .chain(target_columns.map(|(j, column)| (j, column, ColumnSource::Next(j))))
-        {
-            // Columns of an owned `Mat` are contiguous.
-            let Some(column) = column.try_as_col_major_mut() else {
-                unreachable!("column {j} of an owned matrix is contiguous")
-            };
-            jobs.push((source, column.as_slice_mut()));
-        }
-        let fill = |jobs: &mut [(ColumnSource, &mut [f64])]| {
-            const TILE: usize = 64;
-            for tile in (0..self.samples.len()).step_by(TILE) {
-                let end = (tile + TILE).min(self.samples.len());
-                let samples = &self.samples[tile..end];
-                let input = |sample: &Sample, input: usize| {
-                    self.model_inputs[sample.run][sample.k][input] / self.input_scale[input]
+            .chain((0..n_lift).map(ColumnSource::Next))
+            .collect()
+    }
+
+    /// Rows `first..first + block.nrows()` of `[Phi | Y]` (columns from `sources`) from the
+    /// cached states (scaled, see [`LiftedStates::scale`]), written a tile of rows at a time so that the tile's cached rows stay in L1 while each column of
+    /// the tile is written contiguously.
+    fn fill_rows(
+        &self,
+        states: &LiftedStates,
+        sources: &[ColumnSource],
+        first: usize,
+        mut block: MatMut<'_, f64>,
+    ) {
+        const TILE: usize = 64;
+        let n_lift = states.n_lift;
+        let rows = block.nrows();
+        let input = |sample: &Sample, input: usize| {
+            self.model_inputs[sample.run][sample.k][input] / self.input_scale[input]
+        };
+        let mut framed = Vec::new();
+        for tile in (0..rows).step_by(TILE) {
+            let (begin, end) = (first + tile, first + (tile + TILE).min(rows));
+            let samples = &self.samples[begin..end];
+            for (j, source) in sources.iter().enumerate() {
+                let column = block.rb_mut().col_mut(j).subrows_mut(tile, end - begin);
+                // The work matrices are column-major: a column's rows are contiguous.
+                let Some(column) = column.try_as_col_major_mut() else {
+                    unreachable!("column {j} of a column-major block is contiguous")
                 };
-                for (source, column) in jobs.iter_mut() {
-                    let column = &mut column[tile..end];
-                    match *source {
-                        ColumnSource::Start(j) | ColumnSource::Next(j) => {
-                            let rows = match source {
-                                ColumnSource::Start(_) => &states.start[tile..end],
-                                _ => &states.next[tile..end],
-                            };
-                            let scale = self.lifting.column_scale[j];
-                            for (value, &row) in column.iter_mut().zip(rows) {
-                                *value = states.raw[row * n_lift + j] / scale;
-                            }
+                let column = column.as_slice_mut();
+                match *source {
+                    ColumnSource::Start(j) | ColumnSource::Next(j) => {
+                        let rows = match source {
+                            ColumnSource::Start(_) => &states.start[begin..end],
+                            _ => &states.next[begin..end],
+                        };
+                        for (value, &row) in column.iter_mut().zip(rows) {
+                            *value = states.raw[row * n_lift + j];
                         }
-                        ColumnSource::Input(i) => {
-                            for (value, sample) in column.iter_mut().zip(samples) {
-                                *value = input(sample, i);
-                            }
+                    }
+                    ColumnSource::Input(i) => {
+                        for (value, sample) in column.iter_mut().zip(samples) {
+                            *value = input(sample, i);
                         }
-                        ColumnSource::Bilinear(i, j) => {
-                            let rows = &states.start[tile..end];
-                            let scale = self.lifting.column_scale[j];
-                            for ((value, sample), &row) in column.iter_mut().zip(samples).zip(rows)
-                            {
-                                *value = input(sample, i) * (states.raw[row * n_lift + j] / scale);
-                            }
+                    }
+                    ColumnSource::Bilinear(i, j) => {
+                        let rows = &states.start[begin..end];
+                        for ((value, sample), &row) in column.iter_mut().zip(samples).zip(rows) {
+                            *value = input(sample, i) * states.raw[row * n_lift + j];
+                        }
+                    }
+                    ColumnSource::Output(i) => {
+                        for (value, &sample) in column.iter_mut().zip(samples) {
+                            framed.clear();
+                            self.framed_output(sample, &mut framed);
+                            *value = framed[i];
                         }
                     }
                 }
             }
-        };
-        if two_threads() && self.samples.len() >= LIFT_MIN_ROWS_PER_THREAD {
-            let half = jobs.len() / 2;
-            let (first, second) = jobs.split_at_mut(half);
-            std::thread::scope(|scope| {
-                scope.spawn(|| fill(second));
-                fill(first);
-            });
-        } else {
-            fill(&mut jobs);
         }
     }
 
-    fn framed_output(&self, sample: Sample) -> Vec<f64> {
+    /// The output at the sample's time in the sample's frame, appended to `framed`.
+    fn framed_output(&self, sample: Sample, framed: &mut Vec<f64>) {
         let y = &self.outputs[sample.run][sample.k];
         match self.origin(sample) {
-            None => y.clone(),
+            None => framed.extend_from_slice(y),
             Some(origin) => {
-                let mut framed = Pose::new(y[0], y[1], y[2]).to_frame(origin).to_vec();
+                framed.extend(Pose::new(y[0], y[1], y[2]).to_frame(origin).to_vec());
                 framed.extend_from_slice(&y[3..]);
-                framed
             }
         }
+    }
+}
+
+/// The rows of one regression of a fit, filled block by block from the cached states and
+/// checked for finite values as they are filled.
+struct FitRows<'a> {
+    prepared: &'a Prepared<'a>,
+    states: &'a LiftedStates,
+    sources: Vec<ColumnSource>,
+    /// Columns of the regressor (the rest are targets).
+    regressor: usize,
+}
+
+impl FitRows<'_> {
+    /// A NaN or infinity in rows from `first` on: in the regressor, indexed row-major over
+    /// the whole regressor as the assembled matrix would be; in the targets likewise.
+    fn check_finite(&self, first: usize, block: MatRef<'_, f64>) -> Result<(), KoopmanError> {
+        if block.is_all_finite() {
+            return Ok(());
+        }
+        let targets = block.ncols() - self.regressor;
+        for (what, offset, width) in [
+            ("regressor", 0, self.regressor),
+            ("regression targets", self.regressor, targets),
+        ] {
+            for j in 0..width {
+                for i in 0..block.nrows() {
+                    let value = block[(i, offset + j)];
+                    if !value.is_finite() {
+                        return Err(KoopmanError::NonFinite {
+                            what,
+                            index: (first + i) * width + j,
+                            value,
+                        });
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+impl RowSource for FitRows<'_> {
+    fn fill(&self, first: usize, mut block: MatMut<'_, f64>) -> Result<(), KoopmanError> {
+        self.prepared
+            .fill_rows(self.states, &self.sources, first, block.rb_mut());
+        self.check_finite(first, block.rb())
     }
 }
 
@@ -450,9 +537,8 @@ impl KoopmanModel {
                 });
             }
         }
-        let states = prepared.lift_states();
-        // Column scales from the raw z(k) of every pair; the rows are scaled as they are copied
-        // into the regression.
+        let mut states = prepared.lift_states();
+        // Column scales from the raw z(k) of every pair; each cached state is then scaled once.
         let mut largest = vec![0.0f64; n_lift];
         for &row in &states.start {
             for (l, v) in largest.iter_mut().zip(states.row(row)) {
@@ -460,50 +546,50 @@ impl KoopmanModel {
             }
         }
         prepared.lifting.fit_column_scale(&largest);
+        states.scale(&prepared.lifting.column_scale);
         let n_out = first.output_dim();
         let needs_c_fit = match spec.output_map {
             OutputMap::LeastSquares => true,
             OutputMap::Selection => false,
             OutputMap::Auto => prepared.lifting.state_offset().is_none(),
         };
-        let mut phi = Mat::<f64>::zeros(n_samples, columns);
-        let mut targets = Mat::<f64>::zeros(n_samples, n_lift);
-        prepared.regression_rows(&states, &mut phi, &mut targets);
-        let mut y_out = Mat::<f64>::zeros(if needs_c_fit { n_samples } else { 0 }, n_out);
-        if needs_c_fit {
-            for (i, &sample) in prepared.samples.iter().enumerate() {
-                for (j, v) in prepared.framed_output(sample).iter().enumerate() {
-                    y_out[(i, j)] = *v;
-                }
-            }
-        }
-        drop(states);
-        check_matrix_finite("regressor", phi.as_ref())?;
-        let regression: Regression;
-        let mut output_regression = None;
-        match spec.solver {
+        let rows = FitRows {
+            prepared: &prepared,
+            states: &states,
+            sources: prepared.column_sources(columns, false),
+            regressor: columns,
+        };
+        let output_rows = FitRows {
+            sources: prepared.column_sources(n_lift, true),
+            regressor: n_lift,
+            ..rows
+        };
+        let (regression, output_regression) = match spec.solver {
             Solver::Qr => {
-                regression = solve_qr(phi.as_ref(), targets.as_ref(), spec.ridge)?;
-                if needs_c_fit {
-                    output_regression = Some(solve_qr(
-                        phi.as_ref().subcols(0, n_lift),
-                        y_out.as_ref(),
+                let solve = |rows: &FitRows<'_>| {
+                    solve_qr_rows(
+                        n_samples,
+                        rows.regressor,
+                        rows.sources.len() - rows.regressor,
                         spec.ridge,
-                    )?);
-                }
+                        rows,
+                    )
+                };
+                let regression = solve(&rows)?;
+                (
+                    regression,
+                    needs_c_fit.then(|| solve(&output_rows)).transpose()?,
+                )
             }
             Solver::NormalEquations => {
-                // One block: `add` multiplies it in slices of its block size, in row order.
-                let mut normal = NormalEquations::new(columns, n_lift);
-                normal.add(phi.as_ref(), targets.as_ref())?;
-                regression = normal.solve(spec.ridge)?;
-                if needs_c_fit {
-                    let mut output_normal = NormalEquations::new(n_lift, n_out);
-                    output_normal.add(phi.as_ref().subcols(0, n_lift), y_out.as_ref())?;
-                    output_regression = Some(output_normal.solve(spec.ridge)?);
-                }
+                let regression = normal_equations(&rows, n_samples)?.solve(spec.ridge)?;
+                let output_regression = needs_c_fit
+                    .then(|| normal_equations(&output_rows, n_samples)?.solve(spec.ridge))
+                    .transpose()?;
+                (regression, output_regression)
             }
-        }
+        };
+        drop(states);
         let k = &regression.coefficients;
         let a = k.subrows(0, n_lift).transpose().to_owned();
         let b = Mat::from_fn(n_lift, m, |i, j| {
@@ -730,23 +816,65 @@ impl KoopmanModel {
     }
 }
 
-fn check_matrix_finite(what: &'static str, matrix: MatRef<'_, f64>) -> Result<(), KoopmanError> {
-    if matrix.is_all_finite() {
-        return Ok(());
+/// Rows gathered per `NormalEquations::add` (its own block size, so each block is multiplied
+/// in place).
+const NORMAL_EQUATION_FILL_ROWS: usize = 1024;
+
+/// The normal equations of `rows` (`n_samples` of them), filled a block at a time into one
+/// cache-sized buffer and added in row order; the two halves of a large problem on two
+/// threads (split by the row count alone, as the QR's), their sums then added.
+fn normal_equations(rows: &FitRows<'_>, n_samples: usize) -> Result<NormalEquations, KoopmanError> {
+    if n_samples < 2 * LIFT_MIN_ROWS_PER_THREAD {
+        return normal_equations_of(rows, 0, n_samples);
     }
-    for j in 0..matrix.ncols() {
-        for i in 0..matrix.nrows() {
-            let value = matrix[(i, j)];
-            if !value.is_finite() {
-                return Err(KoopmanError::NonFinite {
-                    what,
-                    index: i * matrix.ncols() + j,
-                    value,
-                });
-            }
-        }
+    let half = n_samples / 2;
+    let (first, second) = if two_threads() {
+        // The spawned thread inherits this thread's vector state, and fills rows by scalar code.
+        clear_upper_simd_state();
+        std::thread::scope(|scope| {
+            let second = scope.spawn(|| normal_equations_of(rows, half, n_samples - half));
+            let first = normal_equations_of(rows, 0, half);
+            let second = second
+                .join()
+                .unwrap_or_else(|payload| std::panic::resume_unwind(payload));
+            (first, second)
+        })
+    } else {
+        (
+            normal_equations_of(rows, 0, half),
+            normal_equations_of(rows, half, n_samples - half),
+        )
+    };
+    // The first half's error first, so that the error reported does not depend on timing.
+    let (first, second) = (first?, second?);
+    let merged = first.merge(&second);
+    clear_upper_simd_state();
+    Ok(merged)
+}
+
+/// [`normal_equations`] of rows `first..first + count`, on the calling thread.
+fn normal_equations_of(
+    rows: &FitRows<'_>,
+    first: usize,
+    count: usize,
+) -> Result<NormalEquations, KoopmanError> {
+    let width = rows.sources.len();
+    let targets = width - rows.regressor;
+    let mut normal = NormalEquations::new(rows.regressor, targets);
+    let mut block = Mat::<f64>::zeros(NORMAL_EQUATION_FILL_ROWS.min(count), width);
+    for start in (0..count).step_by(NORMAL_EQUATION_FILL_ROWS) {
+        let len = NORMAL_EQUATION_FILL_ROWS.min(count - start);
+        let mut filled = block.as_mut().subrows_mut(0, len);
+        // The fill is scalar code, and follows the products of the previous block.
+        clear_upper_simd_state();
+        rows.fill(first + start, filled.rb_mut())?;
+        let filled = filled.rb();
+        normal.add(
+            filled.subcols(0, rows.regressor),
+            filled.subcols(rows.regressor, targets),
+        )?;
     }
-    Ok(())
+    Ok(normal)
 }
 
 /// Every run's commands through the rate limits (each run's limiter starting settled at its
@@ -791,18 +919,18 @@ fn to_world(y: &[f64], origin: Pose) -> Vec<f64> {
     world
 }
 
-fn prepare(
-    data: &Dataset,
+fn prepare<'a>(
+    data: &'a Dataset,
     spec: &ModelSpec,
     dt: f64,
     output_dim: usize,
     input_dim: usize,
-) -> Result<Prepared, KoopmanError> {
+) -> Result<Prepared<'a>, KoopmanError> {
     // Scalar code runs slowly after a faer product until this (see the function).
     clear_upper_simd_state();
     let mut lifting = Lifting::unfitted(spec, dt, output_dim, input_dim)?;
     let h = lifting.history;
-    let outputs: Vec<Vec<Vec<f64>>> = data.runs.iter().map(|run| run.outputs.clone()).collect();
+    let outputs: Vec<&[Vec<f64>]> = data.runs.iter().map(|run| run.outputs.as_slice()).collect();
     let model_inputs = data
         .runs
         .iter()
@@ -840,7 +968,7 @@ fn prepare(
     // Argument scaling and centres from the framed current outputs of the regressor samples.
     let mut currents = Vec::with_capacity(prepared.samples.len() * output_dim);
     for &sample in &prepared.samples {
-        currents.extend(prepared.framed_output(sample));
+        prepared.framed_output(sample, &mut currents);
     }
     check_finite("training output", &currents)?;
     lifting.fit_argument_scaling(&currents);
@@ -974,9 +1102,15 @@ mod tests {
     /// Three runs of unequal length of a randomly driven pose `(x, y, yaw)` with inputs
     /// `(v, delta)`.
     fn poses(seed: u64) -> Dataset {
+        poses_of(seed, &[60, 45, 70])
+    }
+
+    /// Runs of `steps` steps each of a randomly driven pose.
+    fn poses_of(seed: u64, steps: &[usize]) -> Dataset {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        let runs = [60, 45, 70]
-            .into_iter()
+        let runs = steps
+            .iter()
+            .copied()
             .map(|steps| {
                 let mut pose: [f64; 3] = [
                     rng.random_range(-2.0..2.0),
@@ -1043,14 +1177,27 @@ mod tests {
             let mut prepared = prepare(&data, &spec, 0.05, 3, 2).expect("prepare");
             let (n_lift, h) = (prepared.lifting.lifted_dim, prepared.lifting.history);
             assert!(h >= 2);
-            let states = prepared.lift_states();
+            let mut states = prepared.lift_states();
             // A column scale other than one, so that scaling after caching is checked too.
             let scale: Vec<f64> = (0..n_lift).map(|j| 0.75 + 0.5 * j as f64).collect();
+            states.scale(&scale);
             prepared.lifting.column_scale = scale;
             let (samples, m) = (prepared.samples.len(), prepared.input_scale.len());
-            let mut phi = Mat::<f64>::zeros(samples, n_lift + m);
-            let mut targets = Mat::<f64>::zeros(samples, n_lift);
-            prepared.regression_rows(&states, &mut phi, &mut targets);
+            // Two blocks of uneven length, so that the row offset of a block is checked too.
+            let sources = prepared.column_sources(n_lift + m, false);
+            let mut rows = Mat::<f64>::zeros(samples, sources.len());
+            let split = samples / 3;
+            prepared.fill_rows(&states, &sources, 0, rows.as_mut().subrows_mut(0, split));
+            prepared.fill_rows(
+                &states,
+                &sources,
+                split,
+                rows.as_mut().subrows_mut(split, samples - split),
+            );
+            let (phi, targets) = rows.split_at_col(n_lift + m);
+            let output_sources = prepared.column_sources(n_lift, true);
+            let mut output_rows = Mat::<f64>::zeros(samples, output_sources.len());
+            prepared.fill_rows(&states, &output_sources, 0, output_rows.as_mut());
             let (mut framed, mut z, mut z_next) =
                 (Vec::new(), vec![0.0; n_lift], vec![0.0; n_lift]);
             for (i, &sample) in prepared.samples.iter().enumerate() {
@@ -1087,6 +1234,14 @@ mod tests {
                     let u = inputs[k][input] / scale;
                     assert_eq!(phi[(i, n_lift + input)].to_bits(), u.to_bits());
                 }
+                // The output fit's rows: z(k), then the output in the pair's frame.
+                let y = &outputs[k];
+                let framed_y = match origin {
+                    None => y.clone(),
+                    Some(origin) => Pose::new(y[0], y[1], y[2]).to_frame(origin).to_vec(),
+                };
+                let output_row = (0..n_lift + 3).map(|j| output_rows[(i, j)]).collect();
+                assert_eq!(bits(output_row), bits([z.clone(), framed_y].concat()));
             }
             let lifted = states.raw.len() / n_lift;
             let times: usize = data.runs.iter().map(|run| run.transitions() + 1 - h).sum();
@@ -1096,6 +1251,158 @@ mod tests {
                 // z(k+1) at lag 0 is z(k+1) at lag 1; lags 1 and 3 need their own z(k+1).
                 Frame::Pose => assert!(lifted < 2 * prepared.samples.len() - times / 2),
             }
+        }
+    }
+
+    /// A bilinear fit's prepared rows on 5,100 samples (two halves of partial blocks for the
+    /// QR) of `data` (`poses_of(8, &[2600, 2500])`), states lifted and the column scale
+    /// fitted as `fit` does; with a constant
+    /// observable, whose bilinear columns repeat the input columns.
+    fn long_fit_rows(data: &Dataset, constant: bool) -> (Prepared<'_>, LiftedStates, usize) {
+        let mut observables = vec![
+            Observable::State,
+            Observable::Rbf {
+                kernel: RbfKernel::Gaussian,
+                count: 8,
+                width: 0.7,
+                components: vec![0, 1, 2],
+                selection: CentreSelection::RandomSamples,
+                seed: 4,
+                centres: None,
+            },
+        ];
+        if constant {
+            observables.push(Observable::Constant);
+        }
+        let spec = ModelSpec {
+            structure: Structure::Bilinear,
+            ..ModelSpec::with_observables(observables)
+        };
+        let mut prepared = prepare(data, &spec, 0.05, 3, 2).expect("prepare");
+        let mut states = prepared.lift_states();
+        let n_lift = states.n_lift;
+        let mut largest = vec![0.0f64; n_lift];
+        for &row in &states.start {
+            for (l, v) in largest.iter_mut().zip(states.row(row)) {
+                *l = l.max(v.abs());
+            }
+        }
+        prepared.lifting.fit_column_scale(&largest);
+        states.scale(&prepared.lifting.column_scale);
+        let columns = n_lift + 2 + 2 * n_lift;
+        (prepared, states, columns)
+    }
+
+    fn relative_difference(a: MatRef<'_, f64>, b: MatRef<'_, f64>) -> f64 {
+        (a - b).norm_max() / b.norm_max()
+    }
+
+    #[test]
+    fn block_fed_solves_equal_the_solves_of_the_assembled_matrix() {
+        let data = poses_of(8, &[2600, 2500]);
+        let (prepared, states, columns) = long_fit_rows(&data, false);
+        let samples = prepared.samples.len();
+        assert!(samples >= 4096 && (samples / 2) % 1024 != 0, "{samples}");
+        // Relative residuals to 1e-10 of theirs; the output fit's is zero up to rounding
+        // (its targets are the state coordinates of the regressor), so within 1e-12 there.
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-10 * b.max(1e-2);
+        for output_fit in [false, true] {
+            let regressor = if output_fit { states.n_lift } else { columns };
+            let rows = FitRows {
+                prepared: &prepared,
+                states: &states,
+                sources: prepared.column_sources(regressor, output_fit),
+                regressor,
+            };
+            let width = rows.sources.len();
+            // The reference: the whole [Phi | Y] assembled, then solved by the public paths.
+            let mut assembled = Mat::<f64>::zeros(samples, width);
+            prepared.fill_rows(&states, &rows.sources, 0, assembled.as_mut());
+            let (phi, y) = assembled.split_at_col(regressor);
+            for ridge in [0.0, 1e-6] {
+                let fed = solve_qr_rows(samples, regressor, width - regressor, ridge, &rows)
+                    .expect("block-fed qr");
+                let whole = crate::regression::solve_qr(phi, y, ridge).expect("qr");
+                let fed_k = fed.coefficients.as_ref();
+                assert!(relative_difference(fed_k, whole.coefficients.as_ref()) < 1e-10);
+                assert!(close(fed.residual, whole.residual));
+                assert!((fed.condition_number / whole.condition_number - 1.0).abs() < 1e-10);
+                assert_eq!((fed.rank, fed.samples), (whole.rank, samples));
+                let fed_normal = normal_equations(&rows, samples)
+                    .expect("block-fed normal equations")
+                    .solve(ridge)
+                    .expect("normal solve");
+                let mut normal = NormalEquations::new(regressor, width - regressor);
+                normal.add(phi, y).expect("add");
+                let whole_normal = normal.solve(ridge).expect("normal solve");
+                assert!(
+                    relative_difference(
+                        fed_normal.coefficients.as_ref(),
+                        whole_normal.coefficients.as_ref()
+                    ) < 1e-10
+                );
+                // The normal equations' squared residual is `||Y||^2 - 2 <K, V> + <K, G K>`
+                // over `||Y||^2`, a difference of terms of size one: its rounding is absolute.
+                let (fed_r, whole_r) = (fed_normal.residual, whole_normal.residual);
+                assert!((fed_r * fed_r - whole_r * whole_r).abs() < 1e-13);
+            }
+        }
+    }
+
+    #[test]
+    fn a_non_finite_lifted_state_is_a_regressor_error_naming_its_index() {
+        let data = poses_of(8, &[2600, 2500]);
+        let (prepared, mut states, columns) = long_fit_rows(&data, false);
+        let (sample, coordinate) = (3100, 2);
+        let row = states.start[sample];
+        states.raw[row * states.n_lift + coordinate] = f64::NAN;
+        let rows = FitRows {
+            prepared: &prepared,
+            states: &states,
+            sources: prepared.column_sources(columns, false),
+            regressor: columns,
+        };
+        let samples = prepared.samples.len();
+        let qr = solve_qr_rows(samples, columns, states.n_lift, 0.0, &rows).map(|_| ());
+        let normal = normal_equations(&rows, samples).map(|_| ());
+        for result in [qr, normal] {
+            match result {
+                Err(KoopmanError::NonFinite { what, index, value }) => {
+                    assert_eq!(what, "regressor");
+                    // Row-major over the regressor, the row of the first pair that uses z.
+                    let first_use = states.start.iter().position(|&r| r == row).expect("used");
+                    assert_eq!(index, first_use * columns + coordinate);
+                    assert!(value.is_nan());
+                }
+                other => panic!("unexpected {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn a_rank_deficient_block_fed_regressor_names_its_constant_column() {
+        let data = poses_of(8, &[2600, 2500]);
+        let (prepared, states, columns) = long_fit_rows(&data, true);
+        let rows = FitRows {
+            prepared: &prepared,
+            states: &states,
+            sources: prepared.column_sources(columns, false),
+            regressor: columns,
+        };
+        let samples = prepared.samples.len();
+        let n_lift = states.n_lift;
+        match solve_qr_rows(samples, columns, n_lift, 0.0, &rows) {
+            Err(KoopmanError::RankDeficient {
+                rank,
+                columns: reported,
+                detail,
+            }) => {
+                // The constant observable is the last coordinate; its two bilinear columns
+                // repeat the two input columns.
+                assert_eq!((rank, reported), (columns - 2, columns));
+                assert!(detail.contains(&format!("[{}]", n_lift - 1)), "{detail}");
+            }
+            other => panic!("unexpected {other:?}"),
         }
     }
 }

@@ -1,13 +1,14 @@
-//! Least squares for the EDMD fit, eqs. (17)-(21): a QR path that holds all snapshot pairs
-//! (a Householder QR blocked by rows, on two threads for large problems) and a streaming
-//! normal-equation path (`G`, `V` accumulated in blocks), with ridge and rank diagnostics.
+//! Least squares for the EDMD fit, eqs. (17)-(21): a Householder QR blocked by rows (on two
+//! threads for large problems), of an assembled `[Phi | Y]` or of rows written block by block
+//! into its work matrix by a [`RowSource`], and a streaming normal-equation path (`G`, `V`
+//! accumulated in blocks), with ridge and rank diagnostics.
 
 use crate::error::KoopmanError;
 use faer::linalg::householder;
 use faer::linalg::qr::no_pivoting::factor as qr_factor;
 use faer::linalg::solvers::Solve;
 use faer::reborrow::{Reborrow, ReborrowMut};
-use faer::{Mat, MatRef, Par, Side};
+use faer::{Mat, MatMut, MatRef, Par, Side};
 
 /// The solution of `min_K (1/N) ||Y - Phi K||_F^2 + lambda ||K||_F^2` and its diagnostics.
 #[derive(Debug, Clone)]
@@ -35,20 +36,6 @@ fn rank_error(rank: usize, columns: usize, constant_columns: &[usize]) -> Koopma
         columns,
         detail,
     }
-}
-
-/// Columns of `phi` that do not vary (within `1e-12` of their magnitude).
-pub(crate) fn constant_columns(phi: MatRef<'_, f64>) -> Vec<usize> {
-    (0..phi.ncols())
-        .filter(|&j| {
-            let column = phi.col(j);
-            let first = column[0];
-            let spread = (0..phi.nrows())
-                .map(|i| (column[i] - first).abs())
-                .fold(0.0, f64::max);
-            spread <= 1e-12 * first.abs().max(1e-300)
-        })
-        .collect()
 }
 
 fn checks(phi: MatRef<'_, f64>, y: MatRef<'_, f64>, ridge: f64) -> Result<(), KoopmanError> {
@@ -91,10 +78,45 @@ const QR_UNBLOCKED_PANEL_ELEMENTS: usize = 128 * 1024;
 
 /// The triangular factor of `[Phi | Y]` after the `p` Householder steps of `Phi`'s columns:
 /// `Q' [Phi | Y] = [R11 R12; 0 E]`, kept as `[R11 R12]` (`p x (p + q)`) and `||E||_F^2`
-/// (the squared residual of the least-squares fit is `||R12 - R11 K||^2 + ||E||^2`).
+/// (the squared residual of the least-squares fit is `||R12 - R11 K||^2 + ||E||^2`), with
+/// `||Y||_F^2` summed over the blocks as they arrive.
 struct TriangularFactor {
     r: Mat<f64>,
     residual_squared: f64,
+    targets_squared: f64,
+}
+
+/// Writes rows `first..first + block.nrows()` of `[Phi | Y]` into `block`
+/// (`rows x (p + q)`, every entry written), or fails for rows that cannot be used (a
+/// non-finite value). Called once per block of [`QR_BLOCK_ROWS`] rows, from two threads
+/// for a large problem, so the whole regressor is never held.
+pub(crate) trait RowSource: Sync {
+    /// Fills `block` with the rows from `first` on.
+    ///
+    /// # Errors
+    /// Whatever makes those rows unusable; the solve stops with it.
+    fn fill(&self, first: usize, block: MatMut<'_, f64>) -> Result<(), KoopmanError>;
+}
+
+/// The rows of an assembled `Phi` and `Y`.
+struct AssembledRows<'a> {
+    phi: MatRef<'a, f64>,
+    y: MatRef<'a, f64>,
+}
+
+impl RowSource for AssembledRows<'_> {
+    fn fill(&self, first: usize, mut block: MatMut<'_, f64>) -> Result<(), KoopmanError> {
+        let (rows, p, q) = (block.nrows(), self.phi.ncols(), self.y.ncols());
+        block
+            .rb_mut()
+            .subcols_mut(0, p)
+            .copy_from(self.phi.subrows(first, rows));
+        block
+            .rb_mut()
+            .subcols_mut(p, q)
+            .copy_from(self.y.subrows(first, rows));
+        Ok(())
+    }
 }
 
 /// Householder QR of `[Phi | Y]` by row blocks (a TSQR): each block of
@@ -103,39 +125,45 @@ struct TriangularFactor {
 /// its rows below `p` leave only their squared norm. Every step is an orthogonal transformation
 /// of the stacked rows, so the backward stability is that of one Householder QR; the factors
 /// of the two halves of a large problem are merged by one QR of the two stacked factors.
-fn triangular_factor(phi: MatRef<'_, f64>, y: MatRef<'_, f64>) -> TriangularFactor {
-    let n_rows = phi.nrows();
+fn triangular_factor(
+    n_rows: usize,
+    p: usize,
+    q: usize,
+    source: &dyn RowSource,
+) -> Result<TriangularFactor, KoopmanError> {
     if n_rows < QR_SPLIT_ROWS {
-        return factor_rows(phi, y);
+        return factor_rows(0, n_rows, p, q, source);
     }
     let half = n_rows / 2;
-    let (upper, lower) = (phi.subrows(0, half), y.subrows(0, half));
-    let (bottom_phi, bottom_y) = (
-        phi.subrows(half, n_rows - half),
-        y.subrows(half, n_rows - half),
-    );
     let (first, second) = if two_threads() {
+        // The spawned thread inherits this thread's vector state, and fills rows by scalar code.
+        clear_upper_simd_state();
         std::thread::scope(|scope| {
-            let second = scope.spawn(|| factor_rows(bottom_phi, bottom_y));
-            let first = factor_rows(upper, lower);
+            let second = scope.spawn(|| factor_rows(half, n_rows - half, p, q, source));
+            let first = factor_rows(0, half, p, q, source);
             let second = second
                 .join()
                 .unwrap_or_else(|payload| std::panic::resume_unwind(payload));
             (first, second)
         })
     } else {
-        (factor_rows(upper, lower), factor_rows(bottom_phi, bottom_y))
+        (
+            factor_rows(0, half, p, q, source),
+            factor_rows(half, n_rows - half, p, q, source),
+        )
     };
-    let p = phi.ncols();
+    // The first half's error first, so that the error reported does not depend on timing.
+    let (first, second) = (first?, second?);
     let mut stacked = Mat::<f64>::zeros(2 * p, first.r.ncols());
     stacked.as_mut().subrows_mut(0, p).copy_from(&first.r);
     stacked.as_mut().subrows_mut(p, p).copy_from(&second.r);
-    let mut merger = BlockQr::new(2 * p, p, y.ncols());
+    let mut merger = BlockQr::new(2 * p, p, q);
     let merged = merger.absorb(stacked.as_mut());
-    TriangularFactor {
+    Ok(TriangularFactor {
         r: stacked.subrows(0, p).to_owned(),
         residual_squared: first.residual_squared + second.residual_squared + merged,
-    }
+        targets_squared: first.targets_squared + second.targets_squared,
+    })
 }
 
 /// Clears the upper halves of the vector registers left dirty by faer's matrix products.
@@ -158,32 +186,35 @@ pub(crate) fn two_threads() -> bool {
     *TWO_THREADS.get_or_init(|| std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2))
 }
 
-/// [`triangular_factor`] of the rows in sequence, one block of [`QR_BLOCK_ROWS`] at a time.
-fn factor_rows(phi: MatRef<'_, f64>, y: MatRef<'_, f64>) -> TriangularFactor {
-    let (n_rows, p, q) = (phi.nrows(), phi.ncols(), y.ncols());
+/// [`triangular_factor`] of rows `first..first + n_rows` in sequence, one block of
+/// [`QR_BLOCK_ROWS`] at a time, each filled by `source` straight into the QR's work matrix.
+fn factor_rows(
+    first: usize,
+    n_rows: usize,
+    p: usize,
+    q: usize,
+    source: &dyn RowSource,
+) -> Result<TriangularFactor, KoopmanError> {
     let block = QR_BLOCK_ROWS.min(n_rows).max(1);
     // Rows 0..p carry [R11 R12] (zero to start with), rows p.. take the next block.
     let mut work = Mat::<f64>::zeros(p + block, p + q);
     let mut qr = BlockQr::new(p + block, p, q);
     let mut residual_squared = 0.0;
+    let mut targets_squared = 0.0;
     for start in (0..n_rows).step_by(block) {
         let rows = block.min(n_rows - start);
         let mut stacked = work.as_mut().subrows_mut(0, p + rows);
-        let mut incoming = stacked.rb_mut().subrows_mut(p, rows);
-        incoming
-            .rb_mut()
-            .subcols_mut(0, p)
-            .copy_from(phi.subrows(start, rows));
-        incoming
-            .rb_mut()
-            .subcols_mut(p, q)
-            .copy_from(y.subrows(start, rows));
+        // The fill is scalar code, and follows the products of the previous block.
+        clear_upper_simd_state();
+        source.fill(first + start, stacked.rb_mut().subrows_mut(p, rows))?;
+        targets_squared += stacked.rb().submatrix(p, p, rows, q).squared_norm_l2();
         residual_squared += qr.absorb(stacked);
     }
-    TriangularFactor {
+    Ok(TriangularFactor {
         r: work.subrows(0, p).to_owned(),
         residual_squared,
-    }
+        targets_squared,
+    })
 }
 
 /// Workspace of one QR step: faer's Householder factor and scratch for a stacked block of up
@@ -273,8 +304,30 @@ pub fn solve_qr(
     ridge: f64,
 ) -> Result<Regression, KoopmanError> {
     checks(phi, y, ridge)?;
-    let (n_rows, p, q) = (phi.nrows(), phi.ncols(), y.ncols());
-    let factor = triangular_factor(phi, y);
+    solve_qr_rows(
+        phi.nrows(),
+        phi.ncols(),
+        y.ncols(),
+        ridge,
+        &AssembledRows { phi, y },
+    )
+}
+
+/// [`solve_qr`] of the `n_rows x (p + q)` rows of `[Phi | Y]` that `source` writes block by
+/// block into the QR's work matrix (the same factorisation, so the same result up to the
+/// order of the sums of `||Y||^2`).
+///
+/// # Errors
+/// As [`solve_qr`], and the first error of `source` (in row order).
+pub(crate) fn solve_qr_rows(
+    n_rows: usize,
+    p: usize,
+    q: usize,
+    ridge: f64,
+    source: &dyn RowSource,
+) -> Result<Regression, KoopmanError> {
+    check_shape(n_rows, p, ridge)?;
+    let factor = triangular_factor(n_rows, p, q, source)?;
     let r11 = factor.r.submatrix(0, 0, p, p);
     let r12 = factor.r.submatrix(0, p, p, q);
     let singular = r11
@@ -285,7 +338,11 @@ pub fn solve_qr(
     let tolerance = s_max * (n_rows.max(p) as f64) * f64::EPSILON;
     let rank = singular.iter().filter(|&&s| s > tolerance).count();
     if rank < p && ridge == 0.0 {
-        return Err(rank_error(rank, p, &constant_columns(phi)));
+        return Err(rank_error(
+            rank,
+            p,
+            &constant_columns_of_rows(n_rows, p, q, source)?,
+        ));
     }
     let coefficients = if ridge == 0.0 {
         let mut k = r12.to_owned();
@@ -306,9 +363,8 @@ pub fn solve_qr(
     let fit = r12 - r11 * &coefficients;
     let residual2 = fit.squared_norm_l2() + factor.residual_squared;
     clear_upper_simd_state();
-    let total = y.squared_norm_l2();
     Ok(Regression {
-        residual: relative(residual2, total),
+        residual: relative(residual2, factor.targets_squared),
         coefficients,
         rank,
         condition_number: if s_min > 0.0 {
@@ -318,6 +374,52 @@ pub fn solve_qr(
         },
         samples: n_rows,
     })
+}
+
+/// The too-few-rows and ridge checks of [`checks`] for rows not held as a matrix.
+fn check_shape(n_rows: usize, p: usize, ridge: f64) -> Result<(), KoopmanError> {
+    if !(ridge.is_finite() && ridge >= 0.0) {
+        return Err(crate::error::invalid(
+            "ridge",
+            format!("{ridge} must be finite and >= 0"),
+        ));
+    }
+    if n_rows < p {
+        return Err(KoopmanError::TooFewSamples {
+            samples: n_rows,
+            columns: p,
+        });
+    }
+    Ok(())
+}
+
+/// Regressor columns of `source`'s rows that do not vary (within `1e-12` of their magnitude),
+/// the rows read again block by block (only on the way to a rank error).
+fn constant_columns_of_rows(
+    n_rows: usize,
+    p: usize,
+    q: usize,
+    source: &dyn RowSource,
+) -> Result<Vec<usize>, KoopmanError> {
+    let block = QR_BLOCK_ROWS.min(n_rows).max(1);
+    let mut work = Mat::<f64>::zeros(block, p + q);
+    let mut first = vec![0.0; p];
+    let mut spread = vec![0.0f64; p];
+    for start in (0..n_rows).step_by(block) {
+        let rows = block.min(n_rows - start);
+        source.fill(start, work.as_mut().subrows_mut(0, rows))?;
+        for j in 0..p {
+            if start == 0 {
+                first[j] = work[(0, j)];
+            }
+            for i in 0..rows {
+                spread[j] = spread[j].max((work[(i, j)] - first[j]).abs());
+            }
+        }
+    }
+    Ok((0..p)
+        .filter(|&j| spread[j] <= 1e-12 * first[j].abs().max(1e-300))
+        .collect())
 }
 
 fn relative(residual2: f64, total2: f64) -> f64 {
@@ -492,6 +594,29 @@ impl NormalEquations {
                 self.block_y.as_ref(),
             );
             self.pending = 0;
+        }
+    }
+
+    /// The accumulators of `self`'s rows followed by `other`'s (the sums of the two; both of
+    /// the same shape, as the callers in this crate guarantee).
+    pub(crate) fn merge(&self, other: &NormalEquations) -> NormalEquations {
+        let (mut g, mut v) = self.totals();
+        let (g_other, v_other) = other.totals();
+        g += &g_other;
+        v += &v_other;
+        let pairs = |a: &[f64], b: &[f64], pick: fn(f64, f64) -> f64| {
+            a.iter().zip(b).map(|(&x, &y)| pick(x, y)).collect()
+        };
+        NormalEquations {
+            targets_squared: self.targets_squared + other.targets_squared,
+            samples: self.samples + other.samples,
+            column_min: pairs(&self.column_min, &other.column_min, f64::min),
+            column_max: pairs(&self.column_max, &other.column_max, f64::max),
+            block_phi: Mat::zeros(0, g.ncols()),
+            block_y: Mat::zeros(0, v.ncols()),
+            pending: 0,
+            g,
+            v,
         }
     }
 
