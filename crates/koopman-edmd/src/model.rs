@@ -12,12 +12,13 @@ use crate::spec::{Frame, ModelSpec, OutputMap, Scaling, Solver, Structure};
 use faer::reborrow::{Reborrow, ReborrowMut};
 use faer::{Mat, MatMut, MatRef};
 use serde::{Deserialize, Serialize};
+use std::borrow::Cow;
 use tracking_core::{
     Dataset, DynError, InputTransform, Lifted, LiftedModel, Model, Pose, Run, Window,
 };
 
-/// A sequence of commands, one `Vec` per step.
-type Commands = Vec<Vec<f64>>;
+/// A sequence of commands, one `Vec` per step, borrowed when no rate limit changes it.
+type Commands<'a> = Cow<'a, [Vec<f64>]>;
 
 /// Largest spectral radius of `A` that is not reported as unstable.
 pub const SPECTRAL_RADIUS_WARNING: f64 = 1.0 + 1e-3;
@@ -744,14 +745,14 @@ impl KoopmanModel {
 
     /// The history and future commands through the spec's rate limits, the future continuing
     /// from the last limited history command (both unchanged without limits).
-    fn limited_commands(
+    fn limited_commands<'a>(
         &self,
-        history: &[Vec<f64>],
-        future: &[Vec<f64>],
-    ) -> Result<(Commands, Commands), KoopmanError> {
+        history: &'a [Vec<f64>],
+        future: &'a [Vec<f64>],
+    ) -> Result<(Commands<'a>, Commands<'a>), KoopmanError> {
         let limits = &self.spec.input_rate_limits;
         if limits.is_empty() {
-            return Ok((history.to_vec(), future.to_vec()));
+            return Ok((Cow::Borrowed(history), Cow::Borrowed(future)));
         }
         for (what, commands) in [("history input", history), ("future input", future)] {
             if let Some(command) = commands.iter().find(|u| u.len() != self.lifting.input_dim) {
@@ -765,7 +766,7 @@ impl KoopmanModel {
         let dt = self.lifting.dt;
         let history = limit_commands(limits, dt, None, history);
         let future = limit_commands(limits, dt, history.last().map(Vec::as_slice), future);
-        Ok((history, future))
+        Ok((Cow::Owned(history), Cow::Owned(future)))
     }
 
     /// Checks matrix sizes against the lifting and finiteness (after decoding a file).
