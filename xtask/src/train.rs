@@ -212,16 +212,18 @@ pub fn choose_rate_limit(
     };
     let choice =
         select_rate_limit(data, spec, &selection).context("rate limit selection failed")?;
-    Ok((choice.spec, rate_report(&choice.scores, &selection)))
+    let chosen = choice
+        .spec
+        .input_rate_limits
+        .iter()
+        .find(|limit| limit.input == input)
+        .map(|limit| limit.rate);
+    let report = rate_report(&choice.scores, &selection, chosen);
+    Ok((choice.spec, report))
 }
 
-/// The candidates' scores as lines of text, best marked.
-fn rate_report(scores: &[RateScore], selection: &RateSelection) -> String {
-    let best = scores
-        .iter()
-        .filter(|s| s.skill.is_finite())
-        .min_by(|a, b| a.skill.total_cmp(&b.skill))
-        .map(|s| s.rate);
+/// The candidates' scores as lines of text, the chosen rate (`None`: no limit) marked.
+fn rate_report(scores: &[RateScore], selection: &RateSelection, chosen: Option<f64>) -> String {
     let mut text = format!(
         "rate limit of input {} chosen on {} held-out runs (mean skill at {} steps):\n",
         selection.input, selection.validation_runs, selection.horizon
@@ -230,7 +232,7 @@ fn rate_report(scores: &[RateScore], selection: &RateSelection) -> String {
         let rate = score
             .rate
             .map_or_else(|| "none".to_owned(), |r| format!("{r}"));
-        let mark = if Some(score.rate) == best {
+        let mark = if score.rate == chosen {
             "  <- chosen"
         } else {
             ""
