@@ -13,8 +13,18 @@ use support::{Lifting, MatrixModel, line_reference};
 
 /// Free response, reference outputs and reference inputs for lifted state `z` at `horizon`.
 fn step_data(planner: &LiftedMpc, z: &[f64], horizon: usize) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    step_data_at(planner, z, horizon, 0.0)
+}
+
+/// [`step_data`] with the reference starting at time `t0`.
+fn step_data_at(
+    planner: &LiftedMpc,
+    z: &[f64],
+    horizon: usize,
+    t0: f64,
+) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
     let f = planner.prediction().f(horizon);
-    let reference = line_reference(0.0, horizon + 1, 5.0, 0.1);
+    let reference = line_reference(t0, horizon + 1, 5.0, 0.1);
     let free = (0..3 * horizon)
         .map(|r| (0..z.len()).map(|c| f[(r, c)] * z[c]).sum())
         .collect();
@@ -284,19 +294,7 @@ fn closed_loop_problems(
     let mut previous = vec![5.0, 0.0];
     let mut problems = Vec::new();
     for k in 0..steps {
-        let f = planner.prediction().f(horizon);
-        let reference = line_reference(0.1 * k as f64, horizon + 1, 5.0, 0.1);
-        let free: Vec<f64> = (0..3 * horizon)
-            .map(|r| (0..z.len()).map(|c| f[(r, c)] * z[c]).sum())
-            .collect();
-        let outputs: Vec<f64> = reference[1..]
-            .iter()
-            .flat_map(|s| s.pose.to_array())
-            .collect();
-        let inputs: Vec<f64> = reference[..horizon]
-            .iter()
-            .flat_map(|s| s.command.to_vec())
-            .collect();
+        let (free, outputs, inputs) = step_data_at(planner, &z, horizon, 0.1 * k as f64);
         let problem = planner.problem(horizon).expect("qp");
         let input = QpInput {
             free_response: &free,
