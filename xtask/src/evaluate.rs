@@ -14,7 +14,7 @@ use tracking::koopman_edmd::{
     EvaluationConfig, HorizonScores, KoopmanModel, Persistence, ResponseCase, h_step_scores,
     input_response_error, resample_dataset,
 };
-use tracking::vehicle_sim::{LocalLinearization, Preset, Vehicle, pose_of};
+use tracking::vehicle_sim::{LocalLinearization, Preset};
 use tracking_core::{Command, Dataset, Model, Pose};
 
 /// Arguments of the command.
@@ -183,8 +183,7 @@ pub fn response_cases(
         let yaw0 = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
         vehicle.reset(Pose::new(0.0, 0.0, yaw0), v_ref);
         let mut state = vehicle.full_state();
-        let dynamics = *vehicle.dynamics();
-        let mut outputs = vec![pose_of(&dynamics, &state).to_vec()];
+        let mut outputs = vec![vehicle.pose_of(&state).to_vec()];
         let mut inputs = Vec::with_capacity(warmup);
         let mut command = Command::new(v_ref, 0.0);
         let mut t = 0.0;
@@ -197,7 +196,7 @@ pub fn response_cases(
             }
             state = vehicle.simulate(&state, command, t, dt, None)?;
             t += dt;
-            outputs.push(pose_of(&dynamics, &state).to_vec());
+            outputs.push(vehicle.pose_of(&state).to_vec());
             inputs.push(vec![command.v, command.delta]);
         }
         let perturbed_command = Command::new(command.v + step.v, command.delta + step.delta);
@@ -206,9 +205,9 @@ pub fn response_cases(
             let mut time = t;
             let mut poses = Vec::with_capacity(steps);
             for _ in 0..steps {
-                x = Vehicle::new(dynamics).simulate(&x, held, time, dt, None)?;
+                x = vehicle.simulate(&x, held, time, dt, None)?;
                 time += dt;
-                poses.push(pose_of(&dynamics, &x).to_vec());
+                poses.push(vehicle.pose_of(&x).to_vec());
             }
             Ok(poses)
         };

@@ -1,14 +1,14 @@
-//! `cargo xtask simulate`: integrates one vehicle model (kinematic bicycle, CommonRoad KS or
-//! ST) over a CSV of held inputs and writes the states at the input rows' times.
+//! `cargo xtask simulate`: integrates one vehicle model of the model registry (kinematic
+//! bicycle, CommonRoad KS or ST) over a CSV of held inputs and writes the states at the input
+//! rows' times.
 
 use anyhow::{Context, bail};
 use std::path::PathBuf;
 use tracking::dataset_csv::write_atomically;
 use tracking::vehicle_sim::{
-    KinematicBicycle, KinematicSingleTrack, MAX_INTERNAL_STEP, MIN_INTERNAL_STEP, ModelKind,
-    STIFF_STEP_PER_SPEED, SingleTrack, VehicleParameters, integrate,
+    ModelOptions, ModelRegistry, State, VehicleError, VehicleModel, VehicleParameters, advance,
+    undisturbed,
 };
-use tracking_core::{Command, Pose};
 
 /// Arguments of the command.
 #[derive(Debug, clap::Args)]
@@ -45,7 +45,7 @@ pub struct Args {
 /// Rows of the input file: times and the inputs held from each.
 struct Inputs {
     times: Vec<f64>,
-    values: Vec<[f64; 2]>,
+    values: Vec<Vec<f64>>,
 }
 
 fn read_inputs(path: &PathBuf, names: &[&str]) -> anyhow::Result<Inputs> {
@@ -111,15 +111,18 @@ fn read_inputs(path: &PathBuf, names: &[&str]) -> anyhow::Result<Inputs> {
                 path.display()
             );
         }
-        let (a, b) = (field(1, names[0])?, field(2, names[1])?);
+        let values = names
+            .iter()
+            .enumerate()
+            .map(|(index, name)| field(index + 1, name))
+            .collect::<anyhow::Result<Vec<Option<f64>>>>()?;
         inputs.times.push(t);
-        match (a, b) {
-            (Some(a), Some(b)) => inputs.values.push([a, b]),
-            _ => {
-                // Allowed on the last row only.
-                pending_empty = Some(line);
-                inputs.values.push([f64::NAN, f64::NAN]);
-            }
+        if let Some(values) = values.iter().copied().collect::<Option<Vec<f64>>>() {
+            inputs.values.push(values);
+        } else {
+            // Allowed on the last row only.
+            pending_empty = Some(line);
+            inputs.values.push(vec![f64::NAN; names.len()]);
         }
     }
     if inputs.times.len() < 2 {
@@ -153,32 +156,33 @@ fn parse_state(text: &str, dim: usize, names: &[&str]) -> anyhow::Result<Vec<f64
     Ok(values)
 }
 
-/// Integrates `f` over each interval; `max_step` limits the RK4 step when `substeps` is not
-/// given.
-fn run_model<const N: usize>(
+/// Integrates `model` over each interval with the crate's integrator: sub-steps of at most the
+/// model's `max_step`, or `substeps` equal ones.
+fn run_model(
+    model: &dyn VehicleModel,
     x0: &[f64],
     inputs: &Inputs,
     substeps: Option<usize>,
-    f: impl Fn(&[f64; N], [f64; 2]) -> [f64; N],
-    max_step: impl Fn(&[f64; N]) -> f64,
-) -> anyhow::Result<Vec<[f64; N]>> {
-    let mut state = [0.0; N];
-    state.copy_from_slice(x0);
+) -> anyhow::Result<Vec<State>> {
+    let mut state = State::from_slice(x0)?;
     let mut states = vec![state];
     for k in 0..inputs.times.len() - 1 {
-        let u = inputs.values[k];
         let duration = inputs.times[k + 1] - inputs.times[k];
-        let derivative = |_t: f64, x: &[f64; N]| f(x, u);
-        state = match substeps {
-            Some(count) => {
-                let h = duration / count as f64;
-                integrate(&derivative, &|_| h, inputs.times[k], &state, duration)
+        advance(
+            model,
+            &inputs.values[k],
+            &undisturbed,
+            inputs.times[k],
+            &mut state,
+            duration,
+            substeps,
+        )
+        .map_err(|error| match error {
+            VehicleError::Diverged { .. } => {
+                anyhow::anyhow!("the state became non-finite at t = {}", inputs.times[k + 1])
             }
-            None => integrate(&derivative, &max_step, inputs.times[k], &state, duration),
-        };
-        if !state.iter().all(|v| v.is_finite()) {
-            bail!("the state became non-finite at t = {}", inputs.times[k + 1]);
-        }
+            other => other.into(),
+        })?;
         states.push(state);
     }
     Ok(states)
@@ -186,7 +190,11 @@ fn run_model<const N: usize>(
 
 /// Runs the command.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let kind = ModelKind::by_name(&args.model)?;
+    let options = ModelOptions {
+        parameters: VehicleParameters::by_name(&args.vehicle)?,
+        wheelbase: args.wheelbase,
+    };
+    let model = ModelRegistry::builtin().build(&args.model, &options)?;
     if args.out.exists() && !args.force {
         bail!(
             "output file {} already exists (pass --force to overwrite)",
@@ -196,54 +204,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.substeps == Some(0) {
         bail!("--substeps must be at least 1");
     }
-    if args.wheelbase.is_some() && kind != ModelKind::Kinematic {
-        bail!("--wheelbase applies to the kinematic model only (ks and st use --vehicle)");
-    }
-    let parameters = VehicleParameters::by_name(&args.vehicle)?;
-    let states_names = kind.state_names();
+    let states_names = model.state_names();
     let x0 = parse_state(&args.x0, states_names.len(), states_names)?;
-    let inputs = read_inputs(&args.inputs, kind.input_names())?;
-    let rows: Vec<Vec<f64>> = match kind {
-        ModelKind::Kinematic => {
-            let bicycle = KinematicBicycle::new(args.wheelbase.unwrap_or(2.6))?;
-            run_model::<3>(
-                &x0,
-                &inputs,
-                args.substeps,
-                |x, u| bicycle.derivative(Pose::new(x[0], x[1], x[2]), Command::new(u[0], u[1])),
-                |_| MAX_INTERNAL_STEP,
-            )?
-            .iter()
-            .map(|x| x.to_vec())
-            .collect()
-        }
-        ModelKind::Ks => {
-            let model = KinematicSingleTrack { parameters };
-            run_model::<5>(
-                &x0,
-                &inputs,
-                args.substeps,
-                |x, u| model.derivative(x, u),
-                |_| MAX_INTERNAL_STEP,
-            )?
-            .iter()
-            .map(|x| x.to_vec())
-            .collect()
-        }
-        ModelKind::St => {
-            let model = SingleTrack { parameters };
-            run_model::<7>(
-                &x0,
-                &inputs,
-                args.substeps,
-                |x, u| model.derivative(x, u),
-                |x| (STIFF_STEP_PER_SPEED * x[3].abs()).clamp(MIN_INTERNAL_STEP, MAX_INTERNAL_STEP),
-            )?
-            .iter()
-            .map(|x| x.to_vec())
-            .collect()
-        }
-    };
+    let inputs = read_inputs(&args.inputs, model.input_names())?;
+    let rows = run_model(&*model, &x0, &inputs, args.substeps)?;
     let mut text = String::new();
     text.push('t');
     for name in states_names {
@@ -253,7 +217,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     text.push('\n');
     for (t, row) in inputs.times.iter().zip(&rows) {
         text.push_str(&t.to_string());
-        for value in row {
+        for value in row.iter() {
             text.push(',');
             text.push_str(&value.to_string());
         }

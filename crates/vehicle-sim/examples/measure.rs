@@ -5,8 +5,9 @@
 use std::time::Instant;
 use tracking_core::{Command, Plant, Pose};
 use vehicle_sim::{
-    ActuatorLayer, DataConfig, PlantConfig, Preset, Profile, ReferenceConfig, SingleTrack,
-    VehicleParameters, VehiclePlant, double_shift_y, generate, integrate,
+    ActuatorLayer, BodyForces, DataConfig, PlantConfig, Preset, Profile, ReferenceConfig,
+    SingleTrack, VehicleModel, VehicleParameters, VehiclePlant, double_shift_y, generate,
+    integrate,
 };
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -40,18 +41,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     let actuator = ActuatorLayer::default();
     let command = Command::new(5.0, 0.3);
-    let f = |_t: f64, x: &[f64; 7]| {
+    let f = |_t: f64, x: &[f64], rate: &mut [f64]| {
         let u = actuator.inputs(&model.parameters, command, x[2], x[3]);
-        model.derivative(x, u)
+        VehicleModel::derivative(&model, x, &u, BodyForces::default(), rate);
     };
-    let end = integrate(&f, &|_| 0.01, 0.0, &[0.0; 7], 3.0);
+    let mut end = [0.0; 7];
+    integrate(&f, &|_| 0.01, 0.0, &mut end, 3.0)?;
     let mut peak_slip: f64 = 0.0;
     let mut state = [0.0; 7];
     for _ in 0..300 {
-        state = integrate(&f, &|_| 0.01, 0.0, &state, 0.01);
+        integrate(&f, &|_| 0.01, 0.0, &mut state, 0.01)?;
         peak_slip = peak_slip.max(state[6].abs());
     }
-    let fine = integrate(&f, &|_| 2e-5, 0.0, &[0.0; 7], 3.0);
+    let mut fine = [0.0; 7];
+    integrate(&f, &|_| 2e-5, 0.0, &mut fine, 3.0)?;
     println!(
         "fixed 0.01 s RK4 from rest, car: position error after 3 s {:.2e} m (vs 2e-5 s steps), peak |slip angle| {peak_slip:.3} rad",
         (end[0] - fine[0]).hypot(end[1] - fine[1])

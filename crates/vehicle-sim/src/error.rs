@@ -19,11 +19,29 @@ pub enum VehicleError {
         /// The name given.
         name: String,
     },
-    /// A model name that is not `kinematic`, `ks` or `st`.
-    #[error("unknown model {name:?}: expected one of kinematic, ks, st")]
+    /// A model name the model registry does not hold.
+    #[error("unknown model {name:?}: expected one of {known}")]
     UnknownModel {
         /// The name given.
         name: String,
+        /// The registered names, comma-separated.
+        known: String,
+    },
+    /// An option given to a model that does not use it.
+    #[error("model {model} does not take the option {option}")]
+    UnusedOption {
+        /// The model's name.
+        model: &'static str,
+        /// The option's name.
+        option: &'static str,
+    },
+    /// A model state longer than the integrator's fixed capacity.
+    #[error("state of length {len} exceeds the largest supported length {max}")]
+    StateTooLong {
+        /// The state's length.
+        len: usize,
+        /// `MAX_STATE_DIM`.
+        max: usize,
     },
     /// A data-generation profile name that is not `wide` or `operation`.
     #[error("unknown profile {name:?}: expected one of wide, operation")]

@@ -1,53 +1,139 @@
-//! Fixed-step fourth-order Runge-Kutta with the input held over each step.
+//! The one integration routine of the crate: fixed-step fourth-order Runge-Kutta with the input
+//! held over each step, on fixed-capacity state vectors (no allocation per step or sub-step).
 
-/// One classical RK4 step of `x' = f(t, x)` from `(t, x)` over `h`.
-pub fn rk4_step<const N: usize>(
-    f: &impl Fn(f64, &[f64; N]) -> [f64; N],
-    t: f64,
-    x: &[f64; N],
-    h: f64,
-) -> [f64; N] {
-    let shifted = |base: &[f64; N], k: &[f64; N], scale: f64| {
-        let mut out = *base;
-        for i in 0..N {
-            out[i] += scale * k[i];
-        }
-        out
-    };
-    let k1 = f(t, x);
-    let k2 = f(t + 0.5 * h, &shifted(x, &k1, 0.5 * h));
-    let k3 = f(t + 0.5 * h, &shifted(x, &k2, 0.5 * h));
-    let k4 = f(t + h, &shifted(x, &k3, h));
-    let mut out = *x;
-    for i in 0..N {
-        out[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
-    }
-    out
+use crate::error::VehicleError;
+use std::ops::{Deref, DerefMut};
+
+/// Largest state length of any vehicle model; the integrator's scratch vectors have this
+/// capacity, so a step never allocates.
+pub const MAX_STATE_DIM: usize = 12;
+
+/// A model state: up to [`MAX_STATE_DIM`] entries, in the model's own order
+/// (`VehicleModel::state_names`). Dereferences to the slice of its entries.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct State {
+    values: [f64; MAX_STATE_DIM],
+    len: usize,
 }
 
-/// Integrates `x' = f(t, x)` from `t0` over `duration` with RK4 sub-steps no longer than
-/// `max_step(x)` (evaluated before each sub-step, so the step can shrink where the dynamics are
-/// stiff). The last sub-step is shortened to land exactly on `t0 + duration`.
-pub fn integrate<const N: usize>(
-    f: &impl Fn(f64, &[f64; N]) -> [f64; N],
-    max_step: &impl Fn(&[f64; N]) -> f64,
+impl State {
+    /// `len` zeros.
+    ///
+    /// # Errors
+    /// [`VehicleError::StateTooLong`] when `len` exceeds [`MAX_STATE_DIM`].
+    pub fn zeros(len: usize) -> Result<Self, VehicleError> {
+        if len > MAX_STATE_DIM {
+            return Err(VehicleError::StateTooLong {
+                len,
+                max: MAX_STATE_DIM,
+            });
+        }
+        Ok(Self {
+            values: [0.0; MAX_STATE_DIM],
+            len,
+        })
+    }
+
+    /// A copy of `values`.
+    ///
+    /// # Errors
+    /// [`VehicleError::StateTooLong`] when there are more than [`MAX_STATE_DIM`] values.
+    pub fn from_slice(values: &[f64]) -> Result<Self, VehicleError> {
+        let mut state = Self::zeros(values.len())?;
+        state.copy_from_slice(values);
+        Ok(state)
+    }
+}
+
+impl Deref for State {
+    type Target = [f64];
+    fn deref(&self) -> &[f64] {
+        &self.values[..self.len]
+    }
+}
+
+impl DerefMut for State {
+    fn deref_mut(&mut self) -> &mut [f64] {
+        &mut self.values[..self.len]
+    }
+}
+
+/// One classical RK4 step of `x' = f(t, x)` from `(t, x)` over `h`, in place. `derivative(t, x,
+/// rate)` writes `f(t, x)` into `rate` (same length as `x`).
+///
+/// # Errors
+/// [`VehicleError::StateTooLong`] when `x` has more than [`MAX_STATE_DIM`] entries.
+pub fn rk4_step(
+    derivative: &impl Fn(f64, &[f64], &mut [f64]),
+    t: f64,
+    x: &mut [f64],
+    h: f64,
+) -> Result<(), VehicleError> {
+    let n = x.len();
+    if n > MAX_STATE_DIM {
+        return Err(VehicleError::StateTooLong {
+            len: n,
+            max: MAX_STATE_DIM,
+        });
+    }
+    let mut k1 = [0.0; MAX_STATE_DIM];
+    let mut k2 = [0.0; MAX_STATE_DIM];
+    let mut k3 = [0.0; MAX_STATE_DIM];
+    let mut k4 = [0.0; MAX_STATE_DIM];
+    let mut stage = [0.0; MAX_STATE_DIM];
+    let (k1, k2, k3, k4, stage) = (
+        &mut k1[..n],
+        &mut k2[..n],
+        &mut k3[..n],
+        &mut k4[..n],
+        &mut stage[..n],
+    );
+    let shift = |stage: &mut [f64], k: &[f64], scale: f64| {
+        for i in 0..n {
+            stage[i] = x[i] + scale * k[i];
+        }
+    };
+    derivative(t, x, k1);
+    shift(stage, k1, 0.5 * h);
+    derivative(t + 0.5 * h, stage, k2);
+    shift(stage, k2, 0.5 * h);
+    derivative(t + 0.5 * h, stage, k3);
+    shift(stage, k3, h);
+    derivative(t + h, stage, k4);
+    for i in 0..n {
+        x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+    }
+    Ok(())
+}
+
+/// Integrates `x' = f(t, x)` in place from `t0` over `duration` with RK4 sub-steps no longer
+/// than `max_step(x)` (evaluated before each sub-step, so the step can shrink where the
+/// dynamics are stiff). The last sub-step is shortened to land exactly on `t0 + duration`.
+/// Returns the number of sub-steps taken.
+///
+/// # Errors
+/// [`VehicleError::StateTooLong`] when `x` has more than [`MAX_STATE_DIM`] entries.
+pub fn integrate(
+    derivative: &impl Fn(f64, &[f64], &mut [f64]),
+    max_step: &impl Fn(&[f64]) -> f64,
     t0: f64,
-    x0: &[f64; N],
+    x: &mut [f64],
     duration: f64,
-) -> [f64; N] {
-    let mut x = *x0;
+) -> Result<usize, VehicleError> {
     let mut elapsed = 0.0;
+    let mut substeps = 0;
     // Equal sub-steps when the limit is uniform, so results do not depend on rounding of a
     // running sum; the adaptive limit only ever shortens them.
     while duration - elapsed > 1e-12 * duration.max(1.0) {
         let remaining = duration - elapsed;
-        let limit = max_step(&x).max(1e-6);
+        let limit = max_step(x).max(1e-6);
         let pieces = (remaining / limit).ceil().max(1.0);
         let h = remaining / pieces;
-        x = rk4_step(f, t0 + elapsed, &x, h);
+        rk4_step(derivative, t0 + elapsed, x, h)?;
         elapsed += h;
+        substeps += 1;
     }
-    x
+    Ok(substeps)
 }
 
 #[cfg(test)]
@@ -57,15 +143,34 @@ mod tests {
     #[test]
     fn rk4_is_exact_for_cubic_in_time() {
         // x' = 3 t^2 has x(t) = t^3; RK4 integrates polynomials of degree <= 3 in t exactly.
-        let f = |t: f64, _x: &[f64; 1]| [3.0 * t * t];
-        let x = integrate(&f, &|_| 0.3, 0.0, &[0.0], 2.0);
+        let f = |t: f64, _x: &[f64], rate: &mut [f64]| rate[0] = 3.0 * t * t;
+        let mut x = [0.0];
+        integrate(&f, &|_| 0.3, 0.0, &mut x, 2.0).unwrap();
         assert!((x[0] - 8.0).abs() < 1e-12);
     }
 
     #[test]
     fn exponential_decay_matches_closed_form() {
-        let f = |_t: f64, x: &[f64; 1]| [-2.0 * x[0]];
-        let x = integrate(&f, &|_| 0.01, 0.0, &[1.0], 1.0);
+        let f = |_t: f64, x: &[f64], rate: &mut [f64]| rate[0] = -2.0 * x[0];
+        let mut x = [1.0];
+        integrate(&f, &|_| 0.01, 0.0, &mut x, 1.0).unwrap();
         assert!((x[0] - (-2.0f64).exp()).abs() < 1e-9);
+    }
+
+    #[test]
+    fn too_long_a_state_is_a_typed_error() {
+        let f = |_t: f64, _x: &[f64], _rate: &mut [f64]| {};
+        let mut x = [0.0; MAX_STATE_DIM + 1];
+        assert_eq!(
+            integrate(&f, &|_| 0.01, 0.0, &mut x, 0.1),
+            Err(VehicleError::StateTooLong {
+                len: MAX_STATE_DIM + 1,
+                max: MAX_STATE_DIM
+            })
+        );
+        assert!(matches!(
+            State::zeros(MAX_STATE_DIM + 1),
+            Err(VehicleError::StateTooLong { .. })
+        ));
     }
 }

@@ -21,6 +21,7 @@
 
 mod data;
 mod disturbance;
+mod dynamics;
 mod error;
 mod integrate;
 mod linearization;
@@ -35,17 +36,21 @@ pub use disturbance::{
     Disturbance, DisturbanceChannel, DisturbanceConfig, DisturbanceTerm, DisturbanceValue,
     MeasurementNoise, NoiseGenerator, Signal,
 };
+pub use dynamics::{
+    MAX_INPUT_DIM, MAX_INTERNAL_STEP, ModelConstructor, ModelOptions, ModelRegistry, PlantModel,
+    VehicleModel, advance, undisturbed,
+};
 pub use error::VehicleError;
-pub use integrate::{integrate, rk4_step};
+pub use integrate::{MAX_STATE_DIM, State, integrate, rk4_step};
 pub use linearization::{FixedPointLinearization, LocalLinearization};
 pub use models::{
-    BodyForces, GRAVITY, KinematicBicycle, KinematicSingleTrack, ModelKind, ST_KINEMATIC_SPEED,
-    SingleTrack,
+    BodyForces, GRAVITY, KinematicBicycle, KinematicSingleTrack, MIN_INTERNAL_STEP,
+    ST_KINEMATIC_SPEED, STIFF_STEP_PER_SPEED, SingleTrack, single_track_max_step,
 };
 pub use parameters::{LongitudinalLimits, SteeringLimits, VehicleParameters};
 pub use plant::{PlantConfig, VehiclePlant};
 pub use reference::{Reference, ReferenceConfig, TurnDirection, double_shift_y};
 pub use vehicle::{
-    ActuatorLags, ActuatorLayer, DataRanges, MAX_INTERNAL_STEP, MIN_INTERNAL_STEP, Preset, Profile,
-    STIFF_STEP_PER_SPEED, State, Vehicle, VehicleDynamics, pose_of,
+    ActuatedSingleTrack, ActuatorLags, ActuatorLayer, DataRanges, LaggedBicycle, Preset, Profile,
+    Vehicle,
 };

@@ -1,8 +1,8 @@
 //! Vehicle models: the paper's kinematic bicycle, and the CommonRoad kinematic single-track
 //! (KS) and single-track (ST) models.
 
+use crate::dynamics::{MAX_INTERNAL_STEP, PlantModel, VehicleModel, advance, undisturbed};
 use crate::error::{VehicleError, positive};
-use crate::integrate::integrate;
 use crate::parameters::VehicleParameters;
 use tracking_core::{Command, Pose};
 
@@ -11,6 +11,20 @@ pub const GRAVITY: f64 = 9.81;
 
 /// Below this speed (m/s) the ST model switches to its kinematic branch, as CommonRoad does.
 pub const ST_KINEMATIC_SPEED: f64 = 0.1;
+
+/// The ST model's fast eigenvalues are about `-216 / v` 1/s (bmw_320i), so below 2 m/s the
+/// internal step is cut to `STIFF_STEP_PER_SPEED * v` (`h |lambda|` about 1.1, well inside
+/// RK4's stability interval of 2.78), and never below [`MIN_INTERNAL_STEP`].
+pub const STIFF_STEP_PER_SPEED: f64 = 0.005;
+
+/// Shortest internal step, s (reached at and below 0.1 m/s).
+pub const MIN_INTERNAL_STEP: f64 = 5e-4;
+
+/// The ST model's largest stable RK4 step at speed `v` (m/s): [`STIFF_STEP_PER_SPEED`] `|v|`
+/// within [[`MIN_INTERNAL_STEP`], [`MAX_INTERNAL_STEP`]].
+pub fn single_track_max_step(v: f64) -> f64 {
+    (STIFF_STEP_PER_SPEED * v.abs()).clamp(MIN_INTERNAL_STEP, MAX_INTERNAL_STEP)
+}
 
 /// The paper's plant: a kinematic bicycle with the reference point on the rear axle,
 /// state `(x, y, yaw)`, input `(v, delta)`, wheelbase `L`:
@@ -70,10 +84,50 @@ impl KinematicBicycle {
     /// Holds `command` for `duration` seconds from `pose`, integrating with `substeps` equal
     /// RK4 steps (at least one).
     pub fn step(&self, pose: Pose, command: Command, duration: f64, substeps: usize) -> Pose {
-        let f = |_t: f64, x: &[f64; 3]| self.derivative(Pose::new(x[0], x[1], x[2]), command);
-        let h = duration / substeps.max(1) as f64;
-        let end = integrate(&f, &|_| h, 0.0, &pose.to_array(), duration);
-        Pose::new(end[0], end[1], end[2])
+        let mut state = pose.to_array();
+        let input = [command.v, command.delta];
+        // The lengths are the model's own, so the only possible error is divergence, which
+        // leaves the non-finite pose for the caller to see.
+        let _ = advance(
+            self,
+            &input,
+            &undisturbed,
+            0.0,
+            &mut state,
+            duration,
+            Some(substeps.max(1)),
+        );
+        Pose::new(state[0], state[1], state[2])
+    }
+}
+
+impl VehicleModel for KinematicBicycle {
+    fn state_names(&self) -> &'static [&'static str] {
+        &["x", "y", "yaw"]
+    }
+    fn input_names(&self) -> &'static [&'static str] {
+        &["v", "delta"]
+    }
+    fn derivative(&self, state: &[f64], input: &[f64], _forces: BodyForces, rate: &mut [f64]) {
+        let f = KinematicBicycle::derivative(
+            self,
+            Pose::new(state[0], state[1], state[2]),
+            Command::new(input[0], input[1]),
+        );
+        rate.copy_from_slice(&f);
+    }
+    fn pose_indices(&self) -> [usize; 3] {
+        [0, 1, 2]
+    }
+    fn initial_state(&self, pose: Pose, _speed: f64, state: &mut [f64]) {
+        state.copy_from_slice(&pose.to_array());
+    }
+}
+
+impl PlantModel for KinematicBicycle {
+    /// The command is the bicycle's input.
+    fn command_input(&self, command: Command, input: &mut [f64]) {
+        input.copy_from_slice(&[command.v, command.delta]);
     }
 }
 
@@ -99,6 +153,33 @@ impl KinematicSingleTrack {
             acceleration,
             x[3] / p.wheelbase() * x[2].tan(),
         ]
+    }
+}
+
+impl VehicleModel for KinematicSingleTrack {
+    fn state_names(&self) -> &'static [&'static str] {
+        &["x", "y", "delta", "v", "yaw"]
+    }
+    fn input_names(&self) -> &'static [&'static str] {
+        &["steering_rate", "acceleration"]
+    }
+    fn derivative(&self, state: &[f64], input: &[f64], _forces: BodyForces, rate: &mut [f64]) {
+        let mut x = [0.0; 5];
+        x.copy_from_slice(state);
+        rate.copy_from_slice(&KinematicSingleTrack::derivative(
+            self,
+            &x,
+            [input[0], input[1]],
+        ));
+    }
+    fn pose_indices(&self) -> [usize; 3] {
+        [0, 1, 4]
+    }
+    fn initial_state(&self, pose: Pose, speed: f64, state: &mut [f64]) {
+        state[0] = pose.x;
+        state[1] = pose.y;
+        state[3] = speed;
+        state[4] = pose.yaw;
     }
 }
 
@@ -194,50 +275,33 @@ impl SingleTrack {
     }
 }
 
-/// The models `cargo xtask simulate` integrates, by name.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ModelKind {
-    /// [`KinematicBicycle`], state `x, y, yaw`, input `v, delta`.
-    Kinematic,
-    /// [`KinematicSingleTrack`], state `x, y, delta, v, yaw`, input
-    /// `steering_rate, acceleration`.
-    Ks,
-    /// [`SingleTrack`], state `x, y, delta, v, yaw, yaw_rate, slip_angle`, input
-    /// `steering_rate, acceleration`.
-    St,
-}
-
-impl ModelKind {
-    /// The model by name (`kinematic`, `ks`, `st`).
-    ///
-    /// # Errors
-    /// [`VehicleError::UnknownModel`] for any other name.
-    pub fn by_name(name: &str) -> Result<Self, VehicleError> {
-        match name {
-            "kinematic" => Ok(Self::Kinematic),
-            "ks" => Ok(Self::Ks),
-            "st" => Ok(Self::St),
-            _ => Err(VehicleError::UnknownModel {
-                name: name.to_owned(),
-            }),
-        }
+impl VehicleModel for SingleTrack {
+    fn state_names(&self) -> &'static [&'static str] {
+        &["x", "y", "delta", "v", "yaw", "yaw_rate", "slip_angle"]
     }
-
-    /// State names in CommonRoad order.
-    pub fn state_names(self) -> &'static [&'static str] {
-        match self {
-            Self::Kinematic => &["x", "y", "yaw"],
-            Self::Ks => &["x", "y", "delta", "v", "yaw"],
-            Self::St => &["x", "y", "delta", "v", "yaw", "yaw_rate", "slip_angle"],
-        }
+    fn input_names(&self) -> &'static [&'static str] {
+        &["steering_rate", "acceleration"]
     }
-
-    /// Input names.
-    pub fn input_names(self) -> &'static [&'static str] {
-        match self {
-            Self::Kinematic => &["v", "delta"],
-            Self::Ks | Self::St => &["steering_rate", "acceleration"],
-        }
+    fn derivative(&self, state: &[f64], input: &[f64], forces: BodyForces, rate: &mut [f64]) {
+        let mut x = [0.0; 7];
+        x.copy_from_slice(state);
+        rate.copy_from_slice(&self.derivative_with_forces(&x, [input[0], input[1]], forces));
+    }
+    fn max_step(&self, state: &[f64]) -> f64 {
+        single_track_max_step(state[3])
+    }
+    fn pose_indices(&self) -> [usize; 3] {
+        [0, 1, 4]
+    }
+    /// Speed `speed`, steering, yaw rate and slip angle 0.
+    fn initial_state(&self, pose: Pose, speed: f64, state: &mut [f64]) {
+        state[0] = pose.x;
+        state[1] = pose.y;
+        state[3] = speed;
+        state[4] = pose.yaw;
+    }
+    fn takes_body_forces(&self) -> bool {
+        true
     }
 }
 

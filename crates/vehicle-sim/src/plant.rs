@@ -3,7 +3,7 @@
 
 use crate::disturbance::{Disturbance, DisturbanceConfig, MeasurementNoise, NoiseGenerator};
 use crate::error::{VehicleError, finite};
-use crate::vehicle::{Preset, Vehicle, VehicleDynamics, pose_of};
+use crate::vehicle::{Preset, Vehicle};
 use serde::{Deserialize, Serialize};
 use tracking_core::{Command, DynError, Plant, PlantStep, Pose};
 
@@ -40,12 +40,12 @@ impl PlantConfig {
     pub fn validate(&self) -> Result<(), VehicleError> {
         self.disturbance.validate()?;
         self.noise.validate()?;
-        let single_track = matches!(self.preset.dynamics(), VehicleDynamics::SingleTrack { .. });
+        let takes_forces = self.preset.model().takes_body_forces();
         if let Some(term) = self
             .disturbance
             .terms
             .iter()
-            .find(|term| term.channel.is_force() && !single_track)
+            .find(|term| term.channel.is_force() && !takes_forces)
         {
             return Err(VehicleError::UnsupportedDisturbance {
                 channel: term.channel.name(),
@@ -132,21 +132,21 @@ impl VehiclePlant {
                 Some(&self.disturbance),
             )?
         };
-        let true_pose = pose_of(self.vehicle.dynamics(), &disturbed);
+        let true_pose = self.vehicle.pose_of(&disturbed);
         let disturbance_effect = if self.config.disturbance.is_empty() {
             [0.0; 3]
         } else {
             let nominal = self
                 .vehicle
                 .simulate(&start, command, self.time, duration, None)?;
-            let nominal = pose_of(self.vehicle.dynamics(), &nominal);
+            let nominal = self.vehicle.pose_of(&nominal);
             [
                 true_pose.x - nominal.x,
                 true_pose.y - nominal.y,
                 true_pose.yaw - nominal.yaw,
             ]
         };
-        self.vehicle.set_state(disturbed);
+        self.vehicle.set_state(disturbed)?;
         self.time += duration;
         Ok(PlantStep {
             measured: self.noise.measure(true_pose),

@@ -1,25 +1,17 @@
 //! Presets (`car`, `hunter`, `kinematic`), the actuator layers that turn commands `(v, delta)`
-//! into model inputs, and [`Vehicle`]: a model plus its state, integrated with RK4.
+//! into model inputs ([`LaggedBicycle`], [`ActuatedSingleTrack`]), and [`Vehicle`]: a
+//! [`PlantModel`] plus its state, integrated with RK4.
 
 use crate::disturbance::{Disturbance, DisturbanceValue};
+use crate::dynamics::{MAX_INPUT_DIM, PlantModel, VehicleModel, advance};
 use crate::error::VehicleError;
-use crate::integrate::integrate;
-use crate::models::{BodyForces, KinematicBicycle, SingleTrack};
+use crate::integrate::State;
+use crate::models::{BodyForces, KinematicBicycle, SingleTrack, single_track_max_step};
 use crate::parameters::VehicleParameters;
 use serde::{Deserialize, Serialize};
 use std::str::FromStr;
+use std::sync::Arc;
 use tracking_core::{Command, InputBounds, Pose};
-
-/// Longest internal integration step, s, whatever the sample time.
-pub const MAX_INTERNAL_STEP: f64 = 0.01;
-
-/// The ST model's fast eigenvalues are about `-216 / v` 1/s (bmw_320i), so below 2 m/s the
-/// internal step is cut to `STIFF_STEP_PER_SPEED * v` (`h |lambda|` about 1.1, well inside
-/// RK4's stability interval of 2.78), and never below [`MIN_INTERNAL_STEP`].
-pub const STIFF_STEP_PER_SPEED: f64 = 0.005;
-
-/// Shortest internal step, s (reached at and below 0.1 m/s).
-pub const MIN_INTERNAL_STEP: f64 = 5e-4;
 
 /// The actuator layer in front of the CommonRoad ST model: a steering servo (proportional on
 /// the steering error, then CommonRoad's steering-rate limit), steering saturation, and a speed
@@ -74,26 +66,96 @@ pub struct ActuatorLags {
     pub steering_max: f64,
 }
 
-/// The model behind a preset, with its actuators.
+/// The kinematic bicycle behind first-order lags ([`ActuatorLags`]): state
+/// `x, y, yaw, v, delta` (rear axle, actual speed and steering), input the command
+/// `v, delta` (the steering command saturated inside the model).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub enum VehicleDynamics {
-    /// The kinematic bicycle driven directly by the command (state `x, y, yaw`).
-    Kinematic(KinematicBicycle),
-    /// The kinematic bicycle behind first-order lags (state `x, y, yaw, v, delta`).
-    LaggedKinematic {
-        /// The bicycle.
-        bicycle: KinematicBicycle,
-        /// The lags.
-        lags: ActuatorLags,
-    },
-    /// The CommonRoad ST model behind [`ActuatorLayer`] (state
-    /// `x, y, delta, v, yaw, yaw_rate, slip_angle`).
-    SingleTrack {
-        /// The model.
-        model: SingleTrack,
-        /// The actuators.
-        actuator: ActuatorLayer,
-    },
+pub struct LaggedBicycle {
+    /// The bicycle.
+    pub bicycle: KinematicBicycle,
+    /// The lags.
+    pub lags: ActuatorLags,
+}
+
+impl VehicleModel for LaggedBicycle {
+    fn state_names(&self) -> &'static [&'static str] {
+        &["x", "y", "yaw", "v", "delta"]
+    }
+    fn input_names(&self) -> &'static [&'static str] {
+        &["v", "delta"]
+    }
+    fn derivative(&self, state: &[f64], input: &[f64], _forces: BodyForces, rate: &mut [f64]) {
+        let lags = &self.lags;
+        let target = input[1].clamp(-lags.steering_max, lags.steering_max);
+        let actual = Command::new(state[3], state[4]);
+        let f = self
+            .bicycle
+            .derivative(Pose::new(state[0], state[1], state[2]), actual);
+        rate[..3].copy_from_slice(&f);
+        rate[3] = (input[0] - state[3]) / lags.speed_time_constant;
+        rate[4] = (target - state[4]) / lags.steering_time_constant;
+    }
+    fn pose_indices(&self) -> [usize; 3] {
+        [0, 1, 2]
+    }
+    /// Actual speed `speed`, steering 0.
+    fn initial_state(&self, pose: Pose, speed: f64, state: &mut [f64]) {
+        state[..3].copy_from_slice(&pose.to_array());
+        state[3] = speed;
+    }
+}
+
+impl PlantModel for LaggedBicycle {
+    /// The command is the lags' target.
+    fn command_input(&self, command: Command, input: &mut [f64]) {
+        input.copy_from_slice(&[command.v, command.delta]);
+    }
+}
+
+/// The CommonRoad ST model behind [`ActuatorLayer`]: state
+/// `x, y, delta, v, yaw, yaw_rate, slip_angle` (centre of gravity), input the command
+/// `v, delta`, turned into steering rate and acceleration from the state at every evaluation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ActuatedSingleTrack {
+    /// The model.
+    pub model: SingleTrack,
+    /// The actuators.
+    pub actuator: ActuatorLayer,
+}
+
+impl VehicleModel for ActuatedSingleTrack {
+    fn state_names(&self) -> &'static [&'static str] {
+        VehicleModel::state_names(&self.model)
+    }
+    fn input_names(&self) -> &'static [&'static str] {
+        &["v", "delta"]
+    }
+    fn derivative(&self, state: &[f64], input: &[f64], forces: BodyForces, rate: &mut [f64]) {
+        let command = Command::new(input[0], input[1]);
+        let u = self
+            .actuator
+            .inputs(&self.model.parameters, command, state[2], state[3]);
+        VehicleModel::derivative(&self.model, state, &u, forces, rate);
+    }
+    fn max_step(&self, state: &[f64]) -> f64 {
+        single_track_max_step(state[3])
+    }
+    fn pose_indices(&self) -> [usize; 3] {
+        self.model.pose_indices()
+    }
+    fn initial_state(&self, pose: Pose, speed: f64, state: &mut [f64]) {
+        self.model.initial_state(pose, speed, state);
+    }
+    fn takes_body_forces(&self) -> bool {
+        true
+    }
+}
+
+impl PlantModel for ActuatedSingleTrack {
+    /// The command goes to the actuator layer.
+    fn command_input(&self, command: Command, input: &mut [f64]) {
+        input.copy_from_slice(&[command.v, command.delta]);
+    }
 }
 
 /// Which profile of training data to generate (see `DataConfig`).
@@ -255,31 +317,31 @@ impl Preset {
     }
 
     /// The preset's model and actuators.
-    pub fn dynamics(self) -> VehicleDynamics {
+    pub fn model(self) -> Arc<dyn PlantModel> {
         match self {
-            Self::Car => VehicleDynamics::SingleTrack {
+            Self::Car => Arc::new(ActuatedSingleTrack {
                 model: SingleTrack {
                     parameters: VehicleParameters::bmw_320i(),
                 },
                 actuator: ActuatorLayer::default(),
-            },
-            Self::Hunter => VehicleDynamics::LaggedKinematic {
+            }),
+            Self::Hunter => Arc::new(LaggedBicycle {
                 bicycle: KinematicBicycle::new(0.65).expect("positive literal wheelbase"),
                 lags: ActuatorLags {
                     speed_time_constant: 0.3,
                     steering_time_constant: 0.15,
                     steering_max: 0.461,
                 },
-            },
-            Self::Kinematic => VehicleDynamics::Kinematic(
-                KinematicBicycle::new(2.6).expect("positive literal wheelbase"),
-            ),
+            }),
+            Self::Kinematic => {
+                Arc::new(KinematicBicycle::new(2.6).expect("positive literal wheelbase"))
+            }
         }
     }
 
     /// A vehicle of this preset at rest at the origin.
     pub fn vehicle(self) -> Vehicle {
-        Vehicle::new(self.dynamics())
+        Vehicle::new(self.model()).expect("preset states fit MAX_STATE_DIM")
     }
 }
 
@@ -290,98 +352,84 @@ impl FromStr for Preset {
     }
 }
 
-/// Full state vector, padded to the largest model (7 entries); unused entries stay 0.
-pub type State = [f64; 7];
-
-/// A vehicle: a model with its actuators, and its state.
-#[derive(Debug, Clone, PartialEq)]
+/// A vehicle: a [`PlantModel`] and its state.
+#[derive(Debug, Clone)]
 pub struct Vehicle {
-    dynamics: VehicleDynamics,
+    model: Arc<dyn PlantModel>,
     state: State,
 }
 
 impl Vehicle {
-    /// A vehicle at rest at the origin.
-    pub fn new(dynamics: VehicleDynamics) -> Self {
-        let mut vehicle = Self {
-            dynamics,
-            state: [0.0; 7],
-        };
+    /// A vehicle of `model` at rest at the origin.
+    ///
+    /// # Errors
+    /// [`VehicleError::StateTooLong`] or [`VehicleError::Dimension`] when the model's state or
+    /// input is longer than the integrator's capacity.
+    pub fn new(model: Arc<dyn PlantModel>) -> Result<Self, VehicleError> {
+        let state = State::zeros(model.state_names().len())?;
+        let inputs = model.input_names().len();
+        if inputs > MAX_INPUT_DIM {
+            return Err(VehicleError::Dimension {
+                what: "model input",
+                expected: MAX_INPUT_DIM,
+                got: inputs,
+            });
+        }
+        let mut vehicle = Self { model, state };
         vehicle.reset(Pose::default(), 0.0);
-        vehicle
+        Ok(vehicle)
     }
 
     /// The model and actuators.
-    pub fn dynamics(&self) -> &VehicleDynamics {
-        &self.dynamics
+    pub fn model(&self) -> &dyn PlantModel {
+        &*self.model
     }
 
-    /// The model's state: `(x, y, yaw)` (kinematic), `(x, y, yaw, v, delta)` (lagged), or
-    /// CommonRoad's ST order `(x, y, delta, v, yaw, yaw_rate, slip_angle)`.
-    pub fn state(&self) -> &[f64] {
-        &self.state[..self.state_dim()]
+    /// The model's state, in the order of its `state_names`.
+    pub fn state(&self) -> &State {
+        &self.state
     }
 
-    /// Length of [`Vehicle::state`].
-    pub fn state_dim(&self) -> usize {
-        match self.dynamics {
-            VehicleDynamics::Kinematic(_) => 3,
-            VehicleDynamics::LaggedKinematic { .. } => 5,
-            VehicleDynamics::SingleTrack { .. } => 7,
-        }
-    }
-
-    /// The pose: rear axle for the bicycles, centre of gravity for the ST model.
+    /// The pose held in the current state.
     pub fn pose(&self) -> Pose {
-        pose_of(&self.dynamics, &self.state)
+        self.model.pose(&self.state)
     }
 
-    /// The speed, m/s (the last commanded speed for the lag-free bicycle, which keeps it in an
-    /// otherwise unused state entry).
-    pub fn speed(&self) -> f64 {
-        self.state[3]
+    /// The pose held in `state`, a state of this vehicle's model.
+    pub fn pose_of(&self, state: &State) -> Pose {
+        self.model.pose(state)
     }
 
-    /// The actual steering angle, rad (the last command for the lag-free bicycle).
-    pub fn steering(&self) -> f64 {
-        match self.dynamics {
-            VehicleDynamics::Kinematic(_) | VehicleDynamics::LaggedKinematic { .. } => {
-                self.state[4]
-            }
-            VehicleDynamics::SingleTrack { .. } => self.state[2],
-        }
-    }
-
-    /// Puts the vehicle at `pose` moving straight at `speed`: actual speed = `speed`, steering,
-    /// yaw rate and slip angle 0.
+    /// Puts the vehicle at `pose` moving straight at `speed` (the model's
+    /// `initial_state`).
     pub fn reset(&mut self, pose: Pose, speed: f64) {
-        self.state = [0.0; 7];
-        match self.dynamics {
-            VehicleDynamics::Kinematic(_) | VehicleDynamics::LaggedKinematic { .. } => {
-                self.state[..3].copy_from_slice(&pose.to_array());
-                self.state[3] = speed;
-            }
-            VehicleDynamics::SingleTrack { .. } => {
-                self.state[0] = pose.x;
-                self.state[1] = pose.y;
-                self.state[3] = speed;
-                self.state[4] = pose.yaw;
-            }
-        }
+        self.state.fill(0.0);
+        self.model.initial_state(pose, speed, &mut self.state);
     }
 
-    /// Sets the full state (padded to 7 entries as [`Vehicle::state`] describes).
-    pub fn set_state(&mut self, state: State) {
+    /// Sets the state.
+    ///
+    /// # Errors
+    /// [`VehicleError::Dimension`] when `state` is not of the model's length.
+    pub fn set_state(&mut self, state: State) -> Result<(), VehicleError> {
+        if state.len() != self.state.len() {
+            return Err(VehicleError::Dimension {
+                what: "vehicle state",
+                expected: self.state.len(),
+                got: state.len(),
+            });
+        }
         self.state = state;
+        Ok(())
     }
 
     /// The state reached from `state` at time `t0` by holding `command` for `duration`,
     /// with the disturbance (if any) evaluated along the way; the vehicle itself is unchanged.
-    /// Integration: RK4, sub-steps of at most [`MAX_INTERNAL_STEP`], shortened at low speed for
-    /// the ST model (see [`STIFF_STEP_PER_SPEED`]).
+    /// Integration: RK4 ([`advance`]), sub-steps of at most the model's `max_step`.
     ///
     /// # Errors
-    /// [`VehicleError::Diverged`] when the state becomes non-finite.
+    /// [`VehicleError::Dimension`] for a state of another length, [`VehicleError::Diverged`]
+    /// when the state becomes non-finite.
     pub fn simulate(
         &self,
         state: &State,
@@ -390,84 +438,27 @@ impl Vehicle {
         duration: f64,
         disturbance: Option<&Disturbance>,
     ) -> Result<State, VehicleError> {
-        let value_at = |t: f64| disturbance.map_or(DisturbanceValue::default(), |d| d.value(t));
-        let end = match self.dynamics {
-            VehicleDynamics::Kinematic(bicycle) => {
-                let f = |t: f64, x: &State| {
-                    let d = value_at(t);
-                    let f = bicycle.derivative(Pose::new(x[0], x[1], x[2]), command);
-                    [
-                        f[0] + d.velocity_x,
-                        f[1] + d.velocity_y,
-                        f[2] + d.yaw_rate,
-                        0.0,
-                        0.0,
-                        0.0,
-                        0.0,
-                    ]
-                };
-                let mut end = integrate(&f, &|_| MAX_INTERNAL_STEP, t0, state, duration);
-                end[3] = command.v;
-                end[4] = command.delta;
-                end
-            }
-            VehicleDynamics::LaggedKinematic { bicycle, lags } => {
-                let target = command.delta.clamp(-lags.steering_max, lags.steering_max);
-                let f = |t: f64, x: &State| {
-                    let d = value_at(t);
-                    let actual = Command::new(x[3], x[4]);
-                    let f = bicycle.derivative(Pose::new(x[0], x[1], x[2]), actual);
-                    [
-                        f[0] + d.velocity_x,
-                        f[1] + d.velocity_y,
-                        f[2] + d.yaw_rate,
-                        (command.v - x[3]) / lags.speed_time_constant,
-                        (target - x[4]) / lags.steering_time_constant,
-                        0.0,
-                        0.0,
-                    ]
-                };
-                integrate(&f, &|_| MAX_INTERNAL_STEP, t0, state, duration)
-            }
-            VehicleDynamics::SingleTrack { model, actuator } => {
-                let f = |t: f64, x: &State| {
-                    let d = value_at(t);
-                    let u = actuator.inputs(&model.parameters, command, x[2], x[3]);
-                    let st = [x[0], x[1], x[2], x[3], x[4], x[5], x[6]];
-                    let forces = BodyForces {
-                        lateral_force: d.lateral_force,
-                        yaw_moment: d.yaw_moment,
-                    };
-                    let mut f = model.derivative_with_forces(&st, u, forces);
-                    f[0] += d.velocity_x;
-                    f[1] += d.velocity_y;
-                    f[4] += d.yaw_rate;
-                    f
-                };
-                let max_step = |x: &State| {
-                    (STIFF_STEP_PER_SPEED * x[3].abs()).clamp(MIN_INTERNAL_STEP, MAX_INTERNAL_STEP)
-                };
-                integrate(&f, &max_step, t0, state, duration)
-            }
+        let mut input = [0.0; MAX_INPUT_DIM];
+        let input = &mut input[..self.model.input_names().len()];
+        self.model.command_input(command, input);
+        let value_at = |t: f64| {
+            let d = disturbance.map_or(DisturbanceValue::default(), |d| d.value(t));
+            (
+                [d.velocity_x, d.velocity_y, d.yaw_rate],
+                BodyForces {
+                    lateral_force: d.lateral_force,
+                    yaw_moment: d.yaw_moment,
+                },
+            )
         };
-        if end.iter().all(|v| v.is_finite()) {
-            Ok(end)
-        } else {
-            Err(VehicleError::Diverged { t: t0 + duration })
-        }
+        let mut end = *state;
+        advance(&*self.model, input, &value_at, t0, &mut end, duration, None)?;
+        Ok(end)
     }
 
-    /// The full state (padded to 7 entries).
+    /// A copy of the state.
     pub fn full_state(&self) -> State {
         self.state
-    }
-}
-
-/// The pose held in a padded state of the given dynamics.
-pub fn pose_of(dynamics: &VehicleDynamics, state: &State) -> Pose {
-    match dynamics {
-        VehicleDynamics::SingleTrack { .. } => Pose::new(state[0], state[1], state[4]),
-        _ => Pose::new(state[0], state[1], state[2]),
     }
 }
 
@@ -491,8 +482,8 @@ mod tests {
         let mut vehicle = Preset::Car.vehicle();
         vehicle.reset(Pose::new(1.0, 2.0, 0.3), 5.0);
         assert_eq!(vehicle.pose(), Pose::new(1.0, 2.0, 0.3));
-        assert_eq!(vehicle.speed(), 5.0);
-        assert_eq!(vehicle.steering(), 0.0);
+        // ST order: x, y, delta, v, yaw, yaw_rate, slip_angle.
+        assert_eq!(&vehicle.state()[..], &[1.0, 2.0, 0.0, 5.0, 0.3, 0.0, 0.0]);
         // Holding the same speed straight ahead keeps the car on its line at 5 m/s.
         let end = vehicle
             .simulate(
@@ -503,8 +494,30 @@ mod tests {
                 None,
             )
             .unwrap();
-        let pose = pose_of(vehicle.dynamics(), &end);
+        let pose = vehicle.pose_of(&end);
         assert!((pose.x - (1.0 + 5.0 * 0.3f64.cos())).abs() < 1e-9);
         assert!((pose.y - (2.0 + 5.0 * 0.3f64.sin())).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_state_of_another_length_is_rejected() {
+        let mut vehicle = Preset::Hunter.vehicle();
+        let wrong = State::zeros(7).unwrap();
+        assert!(matches!(
+            vehicle.set_state(wrong),
+            Err(VehicleError::Dimension {
+                expected: 5,
+                got: 7,
+                ..
+            })
+        ));
+        assert!(matches!(
+            vehicle.simulate(&wrong, Command::new(1.0, 0.0), 0.0, 0.1, None),
+            Err(VehicleError::Dimension {
+                expected: 5,
+                got: 7,
+                ..
+            })
+        ));
     }
 }

@@ -2,12 +2,14 @@
 //! the closed-form kinematic circle, the double shift of eq. (53)) and closed forms.
 
 use serde_json::Value;
+use std::sync::Arc;
 use tracking_core::{Command, Model, Plant, Pose, Window};
 use vehicle_sim::{
-    DataConfig, DisturbanceChannel, DisturbanceConfig, DisturbanceTerm, FixedPointLinearization,
-    KinematicBicycle, KinematicSingleTrack, MeasurementNoise, ModelKind, PlantConfig, Preset,
-    Profile, ReferenceConfig, Signal, SingleTrack, VehicleError, VehicleParameters, VehiclePlant,
-    double_shift_y, generate,
+    BodyForces, DataConfig, DisturbanceChannel, DisturbanceConfig, DisturbanceTerm,
+    FixedPointLinearization, KinematicBicycle, KinematicSingleTrack, MeasurementNoise,
+    ModelOptions, ModelRegistry, PlantConfig, PlantModel, Preset, Profile, ReferenceConfig, Signal,
+    SingleTrack, State, Vehicle, VehicleError, VehicleModel, VehicleParameters, VehiclePlant,
+    advance, double_shift_y, generate, undisturbed,
 };
 
 fn commonroad() -> Value {
@@ -421,8 +423,8 @@ fn unknown_names_are_typed_errors() {
         Err(VehicleError::UnknownPreset { .. })
     ));
     assert!(matches!(
-        ModelKind::by_name("mb"),
-        Err(VehicleError::UnknownModel { .. })
+        ModelRegistry::builtin().build("mb", &ModelOptions::default()),
+        Err(VehicleError::UnknownModel { name, known }) if name == "mb" && known == "kinematic, ks, st"
     ));
     assert!(matches!(
         Profile::by_name("narrow"),
@@ -504,5 +506,163 @@ proptest::proptest! {
         proptest::prop_assert!((end.x - exact.x).abs() < 1e-9);
         proptest::prop_assert!((end.y - exact.y).abs() < 1e-9);
         proptest::prop_assert!((end.yaw - exact.yaw).abs() < 1e-12);
+    }
+}
+
+/// An eight-state model added from outside the crate: the kinematic bicycle behind critically
+/// damped second-order speed and steering servos, with an odometer. State
+/// `x, y, yaw, v, a, delta, delta_rate, s`; input the command `v, delta`.
+#[derive(Debug, Clone, Copy)]
+struct ServoBicycle {
+    wheelbase: f64,
+    /// Natural frequency of the speed servo, rad/s.
+    speed_frequency: f64,
+    /// Natural frequency of the steering servo, rad/s.
+    steering_frequency: f64,
+}
+
+const SERVO_BICYCLE: ServoBicycle = ServoBicycle {
+    wheelbase: 2.6,
+    speed_frequency: 4.0,
+    steering_frequency: 6.0,
+};
+
+impl VehicleModel for ServoBicycle {
+    fn state_names(&self) -> &'static [&'static str] {
+        &["x", "y", "yaw", "v", "a", "delta", "delta_rate", "s"]
+    }
+    fn input_names(&self) -> &'static [&'static str] {
+        &["v", "delta"]
+    }
+    fn derivative(&self, x: &[f64], u: &[f64], _forces: BodyForces, rate: &mut [f64]) {
+        let (wv, wd) = (self.speed_frequency, self.steering_frequency);
+        rate[0] = x[3] * x[2].cos();
+        rate[1] = x[3] * x[2].sin();
+        rate[2] = x[3] * x[5].tan() / self.wheelbase;
+        rate[3] = x[4];
+        rate[4] = wv * wv * (u[0] - x[3]) - 2.0 * wv * x[4];
+        rate[5] = x[6];
+        rate[6] = wd * wd * (u[1] - x[5]) - 2.0 * wd * x[6];
+        rate[7] = x[3];
+    }
+    /// RK4's global error grows as `(w h)^4`: at the fastest servo (6 rad/s) 2.5 ms keeps it
+    /// near 1e-10 over these tests (0.01 s gives 5e-8 on a 3 m/s speed step).
+    fn max_step(&self, _state: &[f64]) -> f64 {
+        0.0025
+    }
+    fn pose_indices(&self) -> [usize; 3] {
+        [0, 1, 2]
+    }
+    fn initial_state(&self, pose: Pose, speed: f64, state: &mut [f64]) {
+        state[..3].copy_from_slice(&pose.to_array());
+        state[3] = speed;
+    }
+}
+
+impl PlantModel for ServoBicycle {
+    fn command_input(&self, command: Command, input: &mut [f64]) {
+        input.copy_from_slice(&[command.v, command.delta]);
+    }
+}
+
+/// Critically damped response `e(t) = (e0 + (e0' + w e0) t) exp(-w t)` of `e'' = -w^2 e - 2 w e'`:
+/// `(e, e', integral of e from 0 to t)`.
+fn critically_damped(e0: f64, de0: f64, w: f64, t: f64) -> (f64, f64, f64) {
+    let c = de0 + w * e0;
+    let decay = (-w * t).exp();
+    let e = (e0 + c * t) * decay;
+    let de = (c - w * (e0 + c * t)) * decay;
+    let integral = e0 * (1.0 - decay) / w + c * (1.0 - (1.0 + w * t) * decay) / (w * w);
+    (e, de, integral)
+}
+
+#[test]
+fn an_eight_state_model_is_one_impl_and_one_name() {
+    let mut registry = ModelRegistry::builtin();
+    registry.register("servo_bicycle", |_| Ok(Box::new(SERVO_BICYCLE)));
+    assert_eq!(registry.names(), ["kinematic", "ks", "st", "servo_bicycle"]);
+    let model = registry
+        .build("servo_bicycle", &ModelOptions::default())
+        .unwrap();
+    assert_eq!(model.state_names().len(), 8);
+    let dt = 0.1;
+
+    // 1. Speed step straight ahead at heading 0.3 from 2 m/s to 5 m/s (steering stays 0):
+    // v - 5 is critically damped, x and y follow the odometer along the heading.
+    let yaw0 = 0.3f64;
+    let mut state = State::zeros(8).unwrap();
+    model.initial_state(Pose::new(1.0, -2.0, yaw0), 2.0, &mut state);
+    for k in 1..=30 {
+        advance(
+            &*model,
+            &[5.0, 0.0],
+            &undisturbed,
+            0.0,
+            &mut state,
+            dt,
+            None,
+        )
+        .unwrap();
+        let t = k as f64 * dt;
+        let (e, de, integral) = critically_damped(-3.0, 0.0, 4.0, t);
+        let s = 5.0 * t + integral;
+        let exact = [
+            1.0 + s * yaw0.cos(),
+            -2.0 + s * yaw0.sin(),
+            yaw0,
+            5.0 + e,
+            de,
+            0.0,
+            0.0,
+            s,
+        ];
+        for (got, want) in state.iter().zip(&exact) {
+            assert!((got - want).abs() < 1e-8, "t = {t}: {got} vs {want}");
+        }
+    }
+
+    // 2. At the servos' fixed point (v = 5, delta = 0.2) the bicycle drives the closed-form
+    // circle of radius L / tan(delta).
+    let mut state = State::from_slice(&[0.0, 0.0, 0.0, 5.0, 0.0, 0.2, 0.0, 0.0]).unwrap();
+    for _ in 0..20 {
+        advance(
+            &*model,
+            &[5.0, 0.2],
+            &undisturbed,
+            0.0,
+            &mut state,
+            dt,
+            None,
+        )
+        .unwrap();
+    }
+    let radius = 2.6 / 0.2f64.tan();
+    let turn = 5.0 * 2.0 / radius;
+    let exact = [
+        radius * turn.sin(),
+        radius * (1.0 - turn.cos()),
+        turn,
+        5.0,
+        0.0,
+        0.2,
+        0.0,
+        10.0,
+    ];
+    for (got, want) in state.iter().zip(&exact) {
+        assert!((got - want).abs() < 1e-8, "{got} vs {want}");
+    }
+
+    // 3. Through the plant's path (a `Vehicle` of the model): steering at standstill from 0 to
+    // 0.3 rad is critically damped and the pose does not move.
+    let vehicle = Vehicle::new(Arc::new(SERVO_BICYCLE)).unwrap();
+    let mut state = vehicle.full_state();
+    for k in 1..=10 {
+        state = vehicle
+            .simulate(&state, Command::new(0.0, 0.3), 0.0, dt, None)
+            .unwrap();
+        let (e, de, _) = critically_damped(-0.3, 0.0, 6.0, k as f64 * dt);
+        assert!((state[5] - (0.3 + e)).abs() < 1e-8);
+        assert!((state[6] - de).abs() < 1e-8);
+        assert_eq!(vehicle.pose_of(&state), Pose::default());
     }
 }
