@@ -285,12 +285,14 @@ pub fn reproduce(seed: u64, bar: &ProgressBar) -> Result<Reproduction> {
         let scenario = Scenario::from_toml(text).with_context(|| format!("scenario {name}"))?;
         let disturbed = !scenario.plant.disturbance.is_empty();
         let literal = scenario.controller.paper_literal();
-        let mut plan: Vec<(ControllerKind, &ControllerSpec, &str)> = ControllerKind::ALL
-            .iter()
-            .map(|kind| (*kind, &scenario.controller, "default"))
+        let mut plan: Vec<(ControllerKind, &ControllerSpec, &str)> = ControllerKind::all()
+            .map(|kind| (kind, &scenario.controller, "default"))
             .collect();
-        plan.push((ControllerKind::ApetMpc, &literal, "paper_literal"));
-        plan.push((ControllerKind::RbfApetMpc, &literal, "paper_literal"));
+        plan.extend(
+            ControllerKind::all()
+                .filter(|kind| kind.entry().paper_literal_run)
+                .map(|kind| (kind, &literal, "paper_literal")),
+        );
         for (kind, spec, settings) in plan {
             let log = tracking::run_scenario(&scenario, kind, spec, Arc::clone(&model))
                 .with_context(|| format!("{} on {name}", kind.name()))?;

@@ -2,7 +2,7 @@
 //! stored-plan lookup), against a planner that returns a fixed 20-step plan instantly.
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use event_trigger::{ApetConfig, ApetMpc};
+use event_trigger::{ApetConfig, apet_mpc};
 use std::hint::black_box;
 use std::time::Duration;
 use tracking_core::{
@@ -47,7 +47,7 @@ fn bench_step(c: &mut Criterion) {
             curvature: 0.0,
         })
         .collect();
-    let mut apet = ApetMpc::new(StraightPlanner, ApetConfig::default(), 0).expect("valid config");
+    let mut apet = apet_mpc(StraightPlanner, ApetConfig::default(), 0).expect("valid config");
     let start = vec![vec![0.0, 0.0, 0.0]];
     fn context<'a>(
         step: usize,

@@ -1,15 +1,16 @@
-//! APET-MPC (Algorithm 1): an event-triggered MPC with an adaptive horizon around any
-//! [`Planner`], as a [`Controller`].
+//! APET-MPC (Algorithm 1): the trigger of eq. (37), the minimum gap and the horizon policy as
+//! a [`SolveSchedule`] ([`ApetSchedule`]) of the workspace's one receding-horizon controller,
+//! `tracking_core::RecedingHorizon`.
 
 use crate::deviation::DeviationMeasure;
 use crate::error::TriggerError;
 use crate::horizon::HorizonPolicy;
 use crate::threshold::TriggerThreshold;
 use serde::{Deserialize, Serialize};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 use tracking_core::{
-    Command, ControlContext, ControlOutput, Controller, DynError, InputBounds, Plan, PlanRequest,
-    PlanStatus, Planner, Pose, ReferenceSample, SolveInfo, SolveReason, saturated_local_law,
+    PlanStatus, Planner, RecedingHorizon, ScheduleContext, ScheduleDecision, SolveFailure,
+    SolveInfo, SolveReason, SolveSchedule,
 };
 
 /// Configuration of [`ApetMpc`].
@@ -68,7 +69,7 @@ impl ApetConfig {
     }
 }
 
-/// One solve of [`ApetMpc`], kept in its trigger log.
+/// One solve of an [`ApetMpc`], kept in its schedule's trigger log.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TriggerRecord {
     /// Control step `k_j`.
@@ -85,10 +86,10 @@ pub struct TriggerRecord {
     pub threshold: Option<f64>,
     /// `N_hat` of the previous plan, when it entered the terminal region.
     pub n_hat: Option<usize>,
-    /// Horizon requested.
+    /// Horizon used.
     pub horizon: usize,
-    /// `Ok(status)`, or `Err(message)` when the planner failed.
-    pub outcome: Result<PlanStatus, String>,
+    /// `Ok(status)`, or `Err(failure)` when no usable plan came back.
+    pub outcome: Result<PlanStatus, SolveFailure>,
     /// Optimal cost `V(k_j)` when solved.
     pub cost: Option<f64>,
     /// Solver iterations.
@@ -111,107 +112,48 @@ impl TriggerRecord {
     }
 }
 
-/// The plan in force: solved at `solved_at` with the reference it was solved for.
-#[derive(Debug, Clone)]
-struct StoredPlan {
-    solved_at: usize,
-    commands: Vec<Command>,
-    predicted: Vec<Pose>,
-    /// `reference[i]` is the reference at `solved_at + i`, `i = 0..=horizon`.
-    reference: Vec<ReferenceSample>,
+/// What the trigger saw when it asked for a solve, until the outcome is recorded.
+#[derive(Debug, Clone, Copy)]
+struct PendingSolve {
+    step: usize,
+    t: f64,
+    interval: Option<usize>,
+    deviation: Option<f64>,
+    threshold: Option<f64>,
+    n_hat: Option<usize>,
 }
 
-impl StoredPlan {
-    fn horizon(&self) -> usize {
-        self.commands.len()
-    }
-
-    /// `y_e*(k_j + i | k_j)` for `i = 1..=horizon`.
-    fn predicted_errors(&self) -> Vec<[f64; 3]> {
-        self.predicted
-            .iter()
-            .zip(self.reference.iter().skip(1))
-            .map(|(p, r)| [p.x - r.pose.x, p.y - r.pose.y, p.yaw - r.pose.yaw])
-            .collect()
-    }
-}
-
-/// What the trigger decided at a step.
-enum Decision {
-    Apply(usize),
-    Solve {
-        reason: SolveReason,
-        interval: Option<usize>,
-        deviation: Option<f64>,
-        threshold: Option<f64>,
-    },
-}
-
-/// A [`Planner`] behind a box, for [`ApetMpc`] over a planner chosen at run time.
-pub struct BoxedPlanner(pub Box<dyn Planner>);
-
-impl Planner for BoxedPlanner {
-    fn max_horizon(&self) -> usize {
-        self.0.max_horizon()
-    }
-    fn bounds(&self) -> InputBounds {
-        self.0.bounds()
-    }
-    fn plan(&mut self, request: &PlanRequest<'_>) -> Result<Plan, DynError> {
-        self.0.plan(request)
-    }
-}
-
-/// APET-MPC, Algorithm 1: solve at `k_0`; while the trigger does not fire apply the stored
-/// plan's inputs `u*(k_j + i | k_j)` (eq. 40); re-solve, with the horizon of
+/// APET-MPC's schedule, Algorithm 1: solve at `k_0`; while the trigger does not fire apply
+/// the stored plan's inputs `u*(k_j + i | k_j)` (eq. 40); re-solve, with the horizon of
 /// [`HorizonPolicy::next`], when
 /// - the plan is used up (`i = N_{k_j}`), or
 /// - `i >= sigma` and the deviation of the measured pose from `y*(k_j + i | k_j)` reaches the
-///   threshold of eq. (37) with `T = i`.
+///   threshold of eq. (37) with `T = i` (a non-finite measured pose counts as reaching it).
 ///
 /// Checks happen only at control steps, and no threshold solve comes sooner than `sigma`
-/// steps after the plan in force was solved, so there is no Zeno behaviour (Remark 1). The
-/// context's disturbance estimate is passed into every [`PlanRequest`], so the stored
-/// prediction carries it too.
-///
-/// On a failed solve the rest of the stored plan is applied while any remains, else
-/// [`saturated_local_law`]; the failure is logged, the next attempt comes at the next step
-/// the trigger fires (the gap counts from the last successful solve), and its horizon is
-/// grown back ([`HorizonPolicy::grown`]), so that a shrunk horizon cannot keep the problem
-/// infeasible. The controller never panics.
-pub struct ApetMpc<P: Planner> {
-    planner: P,
+/// steps after the plan in force was solved, so there is no Zeno behaviour (Remark 1). After
+/// a failed solve the next attempt comes at the next step the trigger fires (the gap counts
+/// from the last successful solve), with its horizon grown back ([`HorizonPolicy::grown`]),
+/// so that a shrunk horizon cannot keep the problem infeasible.
+#[derive(Debug, Clone)]
+pub struct ApetSchedule {
     config: ApetConfig,
-    history: usize,
-    stored: Option<StoredPlan>,
     failed_horizon: Option<usize>,
+    pending: Option<PendingSolve>,
     triggers: Vec<TriggerRecord>,
 }
 
-impl<P: Planner> ApetMpc<P> {
-    /// Wraps `planner`; `history` is the number of past samples its model needs in the
-    /// window (what [`Controller::history`] reports).
+impl ApetSchedule {
+    /// The schedule of `config`.
     ///
     /// # Errors
-    /// [`TriggerError::InvalidParameter`] from [`ApetConfig::validate`], or when the initial
-    /// horizon exceeds the planner's `max_horizon`; [`TriggerError::Core`] when the planner's
-    /// bounds are invalid.
-    pub fn new(planner: P, config: ApetConfig, history: usize) -> Result<Self, TriggerError> {
+    /// [`TriggerError::InvalidParameter`] from [`ApetConfig::validate`].
+    pub fn new(config: ApetConfig) -> Result<Self, TriggerError> {
         config.validate()?;
-        if config.horizon.initial > planner.max_horizon() {
-            return Err(TriggerError::InvalidParameter {
-                name: "initial horizon",
-                value: config.horizon.initial as f64,
-                reason: "exceeds the planner's max_horizon",
-            });
-        }
-        planner.bounds().validate()?;
         Ok(Self {
-            planner,
             config,
-            history,
-            stored: None,
             failed_horizon: None,
+            pending: None,
             triggers: Vec::new(),
         })
     }
@@ -226,73 +168,59 @@ impl<P: Planner> ApetMpc<P> {
         &self.config
     }
 
-    /// The wrapped planner.
-    pub fn planner(&self) -> &P {
-        &self.planner
-    }
-
-    /// Horizon of the plan in force (0 when there is none).
-    pub fn horizon(&self) -> usize {
-        self.stored.as_ref().map_or(0, StoredPlan::horizon)
-    }
-
-    fn decide(&self, step: usize, measured: Option<Pose>, path: Pose) -> Decision {
-        let Some(plan) = &self.stored else {
-            return Decision::Solve {
-                reason: if self.triggers.is_empty() {
-                    SolveReason::Initial
-                } else {
-                    SolveReason::PlanExhausted
-                },
-                interval: None,
-                deviation: None,
-                threshold: None,
+    /// Why to solve now, if at all: `(reason, interval, deviation, threshold)`.
+    fn trigger(
+        &self,
+        context: &ScheduleContext<'_>,
+    ) -> Option<(SolveReason, Option<usize>, Option<f64>, Option<f64>)> {
+        let Some(plan) = context.plan else {
+            let reason = if self.triggers.is_empty() {
+                SolveReason::Initial
+            } else {
+                SolveReason::PlanExhausted
             };
+            return Some((reason, None, None, None));
         };
-        let interval = step.saturating_sub(plan.solved_at);
-        if step < plan.solved_at || interval >= plan.horizon() {
-            return Decision::Solve {
-                reason: SolveReason::PlanExhausted,
-                interval: Some(interval),
-                deviation: None,
-                threshold: None,
-            };
+        let interval = context.step.saturating_sub(plan.solved_at);
+        if context.step < plan.solved_at || interval >= plan.horizon() {
+            return Some((SolveReason::PlanExhausted, Some(interval), None, None));
         }
         if interval >= self.config.min_gap {
-            let deviation = measured.map_or(f64::INFINITY, |pose| {
-                self.config
-                    .deviation
-                    .distance(pose, plan.predicted[interval - 1], path)
+            let deviation = context.measured.map_or(f64::INFINITY, |pose| {
+                self.config.deviation.distance(
+                    pose,
+                    plan.predicted[interval - 1],
+                    context.reference.pose,
+                )
             });
             let threshold = self.config.threshold.at(interval);
             if deviation >= threshold {
-                return Decision::Solve {
-                    reason: SolveReason::Threshold,
-                    interval: Some(interval),
-                    deviation: Some(deviation),
-                    threshold: Some(threshold),
-                };
+                return Some((
+                    SolveReason::Threshold,
+                    Some(interval),
+                    Some(deviation),
+                    Some(threshold),
+                ));
             }
         }
-        Decision::Apply(interval)
+        None
     }
 
     /// Horizon for a solve now, and `N_hat` of the plan in force.
     fn solve_horizon(
         &self,
-        reason: SolveReason,
+        context: &ScheduleContext<'_>,
         interval: Option<usize>,
-        measured: Option<Pose>,
-        reference: &ReferenceSample,
     ) -> (usize, Option<usize>) {
         let policy = &self.config.horizon;
-        let (mut horizon, n_hat) = match (&self.stored, reason, interval) {
-            (Some(plan), _, Some(interval)) => {
-                let measured_error = measured.map_or([f64::INFINITY; 3], |pose| {
+        let (mut horizon, n_hat) = match (context.plan, interval) {
+            (Some(plan), Some(interval)) => {
+                let reference = context.reference.pose;
+                let measured_error = context.measured.map_or([f64::INFINITY; 3], |pose| {
                     [
-                        pose.x - reference.pose.x,
-                        pose.y - reference.pose.y,
-                        pose.yaw - reference.pose.yaw,
+                        pose.x - reference.x,
+                        pose.y - reference.y,
+                        pose.yaw - reference.yaw,
                     ]
                 });
                 let update = policy.next(
@@ -310,195 +238,84 @@ impl<P: Planner> ApetMpc<P> {
         }
         (horizon, n_hat)
     }
-
-    fn fallback_command(
-        &self,
-        interval: Option<usize>,
-        context: &ControlContext<'_>,
-        measured: Option<Pose>,
-        bounds: &InputBounds,
-    ) -> (Command, String) {
-        if let (Some(plan), Some(i)) = (&self.stored, interval) {
-            if i < plan.horizon() && context.step >= plan.solved_at {
-                return (
-                    bounds.clamp_with_rate(plan.commands[i], context.previous_command),
-                    format!("applying step {i} of the stored plan"),
-                );
-            }
-        }
-        let command = match (context.reference.first(), measured) {
-            (Some(reference), Some(pose)) => {
-                saturated_local_law(pose, reference, context.previous_command, bounds)
-            }
-            _ => bounds.clamp_with_rate(context.previous_command, context.previous_command),
-        };
-        (command, "applying the saturated local law".to_owned())
-    }
 }
 
-/// Checks a plan's shape and values; returns its usable horizon.
-fn check_plan(plan: &Plan, reference_len: usize) -> Result<usize, String> {
-    let horizon = plan.commands.len();
-    if horizon == 0 {
-        return Err("the planner returned an empty plan".to_owned());
-    }
-    if plan.predicted.len() != horizon {
-        return Err(format!(
-            "the plan has {horizon} commands but {} predicted outputs",
-            plan.predicted.len()
-        ));
-    }
-    if horizon + 1 > reference_len {
-        return Err(format!(
-            "the plan has {horizon} steps but the reference only {reference_len} samples"
-        ));
-    }
-    let finite = plan
-        .commands
-        .iter()
-        .all(|c| c.v.is_finite() && c.delta.is_finite())
-        && plan
-            .predicted
-            .iter()
-            .all(|p| p.x.is_finite() && p.y.is_finite() && p.yaw.is_finite());
-    if !finite {
-        return Err("the plan holds non-finite values".to_owned());
-    }
-    Ok(horizon)
-}
-
-impl<P: Planner> Controller for ApetMpc<P> {
+impl SolveSchedule for ApetSchedule {
     fn name(&self) -> &str {
         "apet-mpc"
     }
 
-    fn history(&self) -> usize {
-        self.history
+    fn max_horizon(&self) -> usize {
+        self.config.horizon.initial
     }
 
-    fn control(&mut self, context: &ControlContext<'_>) -> ControlOutput {
-        let bounds = self.planner.bounds();
-        let measured = context
-            .window
-            .current()
-            .and_then(Pose::from_slice)
-            .filter(|p| p.x.is_finite() && p.y.is_finite() && p.yaw.is_finite());
-        let Some(reference_now) = context.reference.first().copied() else {
-            let (command, note) = self.fallback_command(
-                self.stored
-                    .as_ref()
-                    .map(|p| context.step.saturating_sub(p.solved_at)),
-                context,
-                measured,
-                &bounds,
-            );
-            return ControlOutput {
-                command,
-                solve: None,
-                horizon: self.horizon(),
-                fallback: Some(format!("no reference sample; {note}")),
-            };
+    fn decide(&mut self, context: &ScheduleContext<'_>) -> ScheduleDecision {
+        let Some((reason, interval, deviation, threshold)) = self.trigger(context) else {
+            return ScheduleDecision::ApplyStored;
         };
-        let (reason, interval, deviation, threshold) =
-            match self.decide(context.step, measured, reference_now.pose) {
-                Decision::Apply(i) => {
-                    let plan = self.stored.as_ref().map(|p| p.commands[i]);
-                    let command = plan.map_or(context.previous_command, |c| {
-                        bounds.clamp_with_rate(c, context.previous_command)
-                    });
-                    return ControlOutput {
-                        command,
-                        solve: None,
-                        horizon: self.horizon(),
-                        fallback: None,
-                    };
-                }
-                Decision::Solve {
-                    reason,
-                    interval,
-                    deviation,
-                    threshold,
-                } => (reason, interval, deviation, threshold),
-            };
-        let (horizon, n_hat) = self.solve_horizon(reason, interval, measured, &reference_now);
-        let horizon = horizon
-            .min(self.planner.max_horizon())
-            .min(context.reference.len().saturating_sub(1));
-        let mut record = TriggerRecord {
+        let (horizon, n_hat) = self.solve_horizon(context, interval);
+        self.pending = Some(PendingSolve {
             step: context.step,
             t: context.t,
-            reason,
             interval,
             deviation,
             threshold,
             n_hat,
-            horizon,
-            outcome: Err(String::new()),
-            cost: None,
-            iterations: 0,
-            solve_time: Duration::ZERO,
-        };
-        let result = if horizon == 0 {
-            Err("the reference has fewer than two samples".to_owned())
-        } else {
-            let request = PlanRequest {
-                window: context.window,
-                reference: context.reference,
-                horizon,
-                previous_command: context.previous_command,
-                disturbance: context.disturbance,
-            };
-            let start = Instant::now();
-            let planned = self.planner.plan(&request);
-            record.solve_time = start.elapsed();
-            planned
-                .map_err(|e| e.to_string())
-                .and_then(|plan| check_plan(&plan, context.reference.len()).map(|_| plan))
-        };
-        let (command, fallback) = match result {
-            Ok(plan) => {
-                record.outcome = Ok(plan.status);
-                record.cost = Some(plan.cost);
-                record.iterations = plan.iterations;
-                let command = bounds.clamp_with_rate(plan.commands[0], context.previous_command);
-                let plan_horizon = plan.commands.len();
-                self.stored = Some(StoredPlan {
-                    solved_at: context.step,
-                    commands: plan.commands,
-                    predicted: plan.predicted,
-                    reference: context.reference[..=plan_horizon].to_vec(),
-                });
-                self.failed_horizon = None;
-                (command, None)
-            }
-            Err(message) => {
-                self.failed_horizon = Some(horizon.max(1));
-                let (command, note) = self.fallback_command(interval, context, measured, &bounds);
-                let plan_remains = match (&self.stored, interval) {
-                    (Some(plan), Some(i)) => i < plan.horizon(),
-                    _ => false,
-                };
-                if !plan_remains {
-                    self.stored = None;
-                }
-                let fallback = format!("solve failed ({message}); {note}");
-                record.outcome = Err(message);
-                (command, Some(fallback))
-            }
-        };
-        let solve = record.solve_info();
-        self.triggers.push(record);
-        ControlOutput {
-            command,
-            solve: Some(solve),
-            horizon: self.horizon(),
-            fallback,
-        }
+        });
+        ScheduleDecision::Solve { reason, horizon }
+    }
+
+    fn record(&mut self, solve: &SolveInfo) {
+        self.failed_horizon = solve.outcome.is_err().then_some(solve.horizon.max(1));
+        let pending = self.pending.take();
+        self.triggers.push(TriggerRecord {
+            step: pending.map_or(0, |p| p.step),
+            t: pending.map_or(0.0, |p| p.t),
+            reason: solve.reason,
+            interval: pending.and_then(|p| p.interval),
+            deviation: pending.and_then(|p| p.deviation),
+            threshold: pending.and_then(|p| p.threshold),
+            n_hat: pending.and_then(|p| p.n_hat),
+            horizon: solve.horizon,
+            outcome: solve.outcome.clone(),
+            cost: solve.cost,
+            iterations: solve.iterations,
+            solve_time: solve.solve_time,
+        });
     }
 
     fn reset(&mut self) {
-        self.stored = None;
         self.failed_horizon = None;
+        self.pending = None;
         self.triggers.clear();
     }
+}
+
+/// APET-MPC, Algorithm 1: the workspace's receding-horizon controller with the
+/// [`ApetSchedule`]. The context's disturbance estimate is passed into every solve, so the
+/// stored prediction carries it too; the fallback chain is `RecedingHorizon`'s.
+pub type ApetMpc<P> = RecedingHorizon<P, ApetSchedule>;
+
+/// An APET-MPC over `planner`; `history` is the number of past samples its model needs in
+/// the window.
+///
+/// # Errors
+/// [`TriggerError::InvalidParameter`] from [`ApetConfig::validate`], or when the initial
+/// horizon exceeds the planner's `max_horizon`; [`TriggerError::Core`] when the planner's
+/// bounds are invalid.
+pub fn apet_mpc<P: Planner>(
+    planner: P,
+    config: ApetConfig,
+    history: usize,
+) -> Result<ApetMpc<P>, TriggerError> {
+    let schedule = ApetSchedule::new(config)?;
+    if config.horizon.initial > planner.max_horizon() {
+        return Err(TriggerError::InvalidParameter {
+            name: "initial horizon",
+            value: config.horizon.initial as f64,
+            reason: "exceeds the planner's max_horizon",
+        });
+    }
+    planner.bounds().validate()?;
+    Ok(RecedingHorizon::new(planner, schedule, history))
 }

@@ -8,8 +8,8 @@
 //!   (Euclidean, weighted, or lateral and heading in the path frame);
 //! - [`HorizonPolicy`]: the horizon update of eqs. (35), (38), (39), with a floor and growth
 //!   back towards `N_0`;
-//! - [`ApetMpc`]: Algorithm 1 as a `tracking_core::Controller`, with a trigger log
-//!   ([`TriggerRecord`]);
+//! - [`ApetSchedule`]: Algorithm 1 as a `tracking_core::SolveSchedule`, with a trigger log
+//!   ([`TriggerRecord`]); [`ApetMpc`] ([`apet_mpc`]) is `tracking_core::RecedingHorizon` with it;
 //! - [`cost_decrease`]: how often `V(k_{j+1}) < V(k_j)` (eq. 50) held over a log.
 //!
 //! The crate depends on `tracking-core` only.
@@ -37,7 +37,7 @@ mod horizon;
 mod stability;
 mod threshold;
 
-pub use controller::{ApetConfig, ApetMpc, BoxedPlanner, TriggerRecord};
+pub use controller::{ApetConfig, ApetMpc, ApetSchedule, TriggerRecord, apet_mpc};
 pub use deviation::DeviationMeasure;
 pub use error::TriggerError;
 pub use horizon::{HorizonPolicy, HorizonUpdate};

@@ -2,15 +2,16 @@
 //! known, driven by hand-made measured sequences.
 
 use event_trigger::{
-    ApetConfig, ApetMpc, DeviationMeasure, HorizonPolicy, TriggerError, TriggerThreshold,
+    ApetConfig, ApetMpc, DeviationMeasure, HorizonPolicy, TriggerError, TriggerThreshold, apet_mpc,
     cost_decrease, fit_error_growth, prediction_error_curves,
 };
 use proptest::prelude::*;
 use std::collections::HashSet;
 use std::time::Duration;
 use tracking_core::{
-    Command, ControlContext, ControlOutput, Controller, DynError, InputBounds, Model, Plan,
-    PlanRequest, PlanStatus, Planner, Pose, ReferenceSample, Run, SolveReason, Window,
+    Command, ControlContext, ControlOutput, Controller, DynError, Fallback, FallbackCause,
+    InputBounds, Model, Plan, PlanRequest, PlanStatus, Planner, Pose, ReferenceSample, Run,
+    SolveFailure, SolveReason, Window,
 };
 
 /// Distance travelled per control step, m (5 m/s at 0.1 s).
@@ -161,7 +162,7 @@ fn config(
 #[test]
 fn threshold_crossing_fires_at_the_right_step() {
     // L_f = 1, eps = 0.01: threshold 0.05 at T = 5, 0.06 at T = 6.
-    let mut apet = ApetMpc::new(MockPlanner::new(), config(1.0, 0.01, 2, 20, 5), 0).unwrap();
+    let mut apet = apet_mpc(MockPlanner::new(), config(1.0, 0.01, 2, 20, 5), 0).unwrap();
     let offset = |k: usize| match k {
         0..=4 => 0.0,
         5 => 0.049,
@@ -169,7 +170,7 @@ fn threshold_crossing_fires_at_the_right_step() {
     };
     let outputs = drive(&mut apet, 12, offset, None);
     assert_eq!(solve_steps(&outputs), vec![0, 6]);
-    let record = &apet.triggers()[1];
+    let record = &apet.schedule().triggers()[1];
     assert_eq!(record.reason, SolveReason::Threshold);
     assert_eq!(record.interval, Some(6));
     assert!((record.deviation.unwrap() - 0.065).abs() < 1e-12);
@@ -196,24 +197,32 @@ fn lipschitz_above_one_raises_the_threshold() {
     // A constant 0.035 m offset from step 3: T eps = 0.03 fires at T = 3 for L_f = 1, while
     // (1.5^T - 1) / 0.5 eps is 0.0475 at T = 3 and grows, so L_f = 1.5 never fires.
     let offset = |k: usize| if k >= 3 { 0.035 } else { 0.0 };
-    let mut unit = ApetMpc::new(MockPlanner::new(), config(1.0, 0.01, 2, 20, 5), 0).unwrap();
+    let mut unit = apet_mpc(MockPlanner::new(), config(1.0, 0.01, 2, 20, 5), 0).unwrap();
     assert_eq!(solve_steps(&drive(&mut unit, 10, offset, None)), vec![0, 3]);
-    let mut growing = ApetMpc::new(MockPlanner::new(), config(1.5, 0.01, 2, 20, 5), 0).unwrap();
+    let mut growing = apet_mpc(MockPlanner::new(), config(1.5, 0.01, 2, 20, 5), 0).unwrap();
     let outputs = drive(&mut growing, 21, offset, None);
     assert_eq!(solve_steps(&outputs), vec![0, 20]);
-    assert_eq!(growing.triggers()[1].reason, SolveReason::PlanExhausted);
+    assert_eq!(
+        growing.schedule().triggers()[1].reason,
+        SolveReason::PlanExhausted
+    );
 }
 
 #[test]
 fn plan_exhaustion_forces_a_solve() {
-    let mut apet = ApetMpc::new(MockPlanner::new(), config(1.0, 0.01, 2, 6, 5), 0).unwrap();
+    let mut apet = apet_mpc(MockPlanner::new(), config(1.0, 0.01, 2, 6, 5), 0).unwrap();
     let outputs = drive(&mut apet, 17, |_| 0.0, None);
     // N = 6, then L = min(T - 1, N - N_hat) = 5 -> 1, floored to 5; then every 5 steps.
     assert_eq!(solve_steps(&outputs), vec![0, 6, 11, 16]);
-    let horizons: Vec<usize> = apet.triggers().iter().map(|r| r.horizon).collect();
+    let horizons: Vec<usize> = apet
+        .schedule()
+        .triggers()
+        .iter()
+        .map(|r| r.horizon)
+        .collect();
     assert_eq!(horizons, vec![6, 5, 5, 5]);
     assert!(
-        apet.triggers()[1..]
+        apet.schedule().triggers()[1..]
             .iter()
             .all(|r| r.reason == SolveReason::PlanExhausted)
     );
@@ -221,11 +230,11 @@ fn plan_exhaustion_forces_a_solve() {
 
 #[test]
 fn minimum_gap_holds_under_a_huge_deviation() {
-    let mut apet = ApetMpc::new(MockPlanner::new(), config(1.0, 1e-4, 4, 20, 5), 0).unwrap();
+    let mut apet = apet_mpc(MockPlanner::new(), config(1.0, 1e-4, 4, 20, 5), 0).unwrap();
     let outputs = drive(&mut apet, 13, |k| 10.0 * k as f64, None);
     assert_eq!(solve_steps(&outputs), vec![0, 4, 8, 12]);
     assert!(
-        apet.triggers()[1..]
+        apet.schedule().triggers()[1..]
             .iter()
             .all(|r| r.reason == SolveReason::Threshold)
     );
@@ -233,11 +242,11 @@ fn minimum_gap_holds_under_a_huge_deviation() {
 
 #[test]
 fn horizon_shrinks_to_the_floor_and_grows_back() {
-    let mut apet = ApetMpc::new(MockPlanner::new(), config(1.0, 0.01, 4, 20, 5), 0).unwrap();
+    let mut apet = apet_mpc(MockPlanner::new(), config(1.0, 0.01, 4, 20, 5), 0).unwrap();
     // On the path until step 21, then pushed 0.5 m out of the terminal region.
     let outputs = drive(&mut apet, 26, |k| if k >= 22 { 0.5 } else { 0.0 }, None);
     assert_eq!(solve_steps(&outputs), vec![0, 20, 24]);
-    let records = apet.triggers();
+    let records = apet.schedule().triggers();
     assert_eq!(records[1].horizon, 5, "shrunk to the floor at exhaustion");
     assert_eq!(records[2].reason, SolveReason::Threshold);
     assert_eq!(records[2].horizon, 20, "grown back to N0");
@@ -249,27 +258,32 @@ fn failing_planner_uses_the_stored_plan_then_the_local_law() {
     let mut planner = MockPlanner::new();
     planner.fail = (1..=4).collect();
     planner.out_of_bounds = true;
-    let mut apet = ApetMpc::new(planner, config(1.0, 0.01, 2, 6, 5), 0).unwrap();
+    let mut apet = apet_mpc(planner, config(1.0, 0.01, 2, 6, 5), 0).unwrap();
     let bounds = InputBounds::default();
     let outputs = drive(&mut apet, 9, |k| if k >= 3 { 0.5 } else { 0.0 }, None);
     // Solve 0 at step 0; threshold at 3, 4, 5 fails; exhausted at 6 fails; retry at 7 works.
     assert_eq!(solve_steps(&outputs), vec![0, 3, 4, 5, 6, 7]);
     for k in 3..=5 {
-        let note = outputs[k].fallback.as_deref().unwrap();
-        assert!(note.contains("stored plan"), "step {k}: {note}");
+        let fallback = outputs[k].fallback.as_ref().unwrap();
+        assert!(
+            matches!(fallback, Fallback::StoredPlan { step, .. } if *step == k),
+            "step {k}: {fallback}"
+        );
         // The stored plan's (out-of-bounds) steering, saturated.
         assert!((outputs[k].command.delta - bounds.delta_max).abs() < 1e-12);
     }
-    assert!(
-        outputs[6]
-            .fallback
-            .as_deref()
-            .unwrap()
-            .contains("local law")
-    );
+    assert!(matches!(
+        outputs[6].fallback,
+        Some(Fallback::LocalLaw {
+            cause: FallbackCause::SolveFailed(SolveFailure::Planner(_))
+        })
+    ));
     assert!(outputs[6].solve.as_ref().unwrap().outcome.is_err());
     assert!(outputs[7].fallback.is_none());
-    assert_eq!(apet.triggers()[5].outcome, Ok(PlanStatus::Solved));
+    assert_eq!(
+        apet.schedule().triggers()[5].outcome,
+        Ok(PlanStatus::Solved)
+    );
     for output in &outputs {
         assert!(
             bounds.contains(output.command, 1e-12),
@@ -281,26 +295,26 @@ fn failing_planner_uses_the_stored_plan_then_the_local_law() {
 
 #[test]
 fn disturbance_reaches_the_plan_request_and_reset_clears_the_log() {
-    let mut apet = ApetMpc::new(MockPlanner::new(), ApetConfig::default(), 0).unwrap();
+    let mut apet = apet_mpc(MockPlanner::new(), ApetConfig::default(), 0).unwrap();
     let d_hat = [0.01, -0.02, 0.001];
     drive(&mut apet, 3, |_| 0.0, Some(&d_hat));
     assert_eq!(apet.planner().requests[0].1.as_deref(), Some(&d_hat[..]));
-    assert_eq!(apet.triggers().len(), 1);
+    assert_eq!(apet.schedule().triggers().len(), 1);
     apet.reset();
-    assert!(apet.triggers().is_empty());
+    assert!(apet.schedule().triggers().is_empty());
     assert_eq!(apet.horizon(), 0);
     drive(&mut apet, 1, |_| 0.0, None);
-    assert_eq!(apet.triggers()[0].reason, SolveReason::Initial);
+    assert_eq!(apet.schedule().triggers()[0].reason, SolveReason::Initial);
 }
 
 #[test]
 fn cost_decrease_is_counted_over_the_log() {
     let mut planner = MockPlanner::new();
     planner.costs = vec![10.0, 8.0, 9.0, 3.0];
-    let mut apet = ApetMpc::new(planner, config(1.0, 0.01, 2, 5, 5), 0).unwrap();
+    let mut apet = apet_mpc(planner, config(1.0, 0.01, 2, 5, 5), 0).unwrap();
     drive(&mut apet, 16, |_| 0.0, None);
-    assert_eq!(apet.triggers().len(), 4);
-    let count = cost_decrease(apet.triggers());
+    assert_eq!(apet.schedule().triggers().len(), 4);
+    let count = cost_decrease(apet.schedule().triggers());
     assert_eq!((count.pairs, count.decreases), (3, 2));
 }
 
@@ -308,7 +322,7 @@ fn cost_decrease_is_counted_over_the_log() {
 fn bad_configurations_are_typed_errors() {
     let too_long = config(1.0, 0.01, 4, 40, 10);
     assert!(matches!(
-        ApetMpc::new(MockPlanner::new(), too_long, 0),
+        apet_mpc(MockPlanner::new(), too_long, 0),
         Err(TriggerError::InvalidParameter {
             name: "initial horizon",
             ..
@@ -316,7 +330,7 @@ fn bad_configurations_are_typed_errors() {
     ));
     let gap_above_floor = config(1.0, 0.01, 6, 20, 5);
     assert!(matches!(
-        ApetMpc::new(MockPlanner::new(), gap_above_floor, 0),
+        apet_mpc(MockPlanner::new(), gap_above_floor, 0),
         Err(TriggerError::InvalidParameter {
             name: "min_gap",
             ..
@@ -324,7 +338,7 @@ fn bad_configurations_are_typed_errors() {
     ));
     let bad_epsilon = config(1.0, -0.01, 4, 20, 5);
     assert!(matches!(
-        ApetMpc::new(MockPlanner::new(), bad_epsilon, 0),
+        apet_mpc(MockPlanner::new(), bad_epsilon, 0),
         Err(TriggerError::InvalidParameter {
             name: "epsilon_bar",
             ..
@@ -433,5 +447,5 @@ fn public_types_can_cross_threads() {
     send_sync::<event_trigger::TriggerRecord>();
     send_sync::<TriggerError>();
     send::<ApetMpc<MockPlanner>>();
-    send::<ApetMpc<event_trigger::BoxedPlanner>>();
+    send::<ApetMpc<Box<dyn tracking_core::Planner>>>();
 }

@@ -9,7 +9,8 @@
 //! - [`LiftedMpc`]: the [`tracking_core::Planner`] that turns a [`tracking_core::PlanRequest`]
 //!   into a [`tracking_core::Plan`]: lifting, frames, yaw unwrapping, disturbance offsets,
 //!   physical commands.
-//! - [`PeriodicMpc`]: the standard MPC controller with its fallback chain.
+//! - [`PeriodicMpc`] ([`periodic_mpc`]): the standard MPC, `tracking_core::RecedingHorizon` solving
+//!   at every step.
 //!
 //! The crate depends on the shared traits only: it never sees the plant's equations.
 
@@ -22,7 +23,7 @@ mod prediction;
 mod qp;
 
 pub use config::{MpcConfig, SlackPenalty, SolverSettings, Weight};
-pub use controller::PeriodicMpc;
+pub use controller::{PeriodicMpc, periodic_mpc};
 pub use error::MpcError;
 pub use planner::LiftedMpc;
 pub use prediction::Prediction;

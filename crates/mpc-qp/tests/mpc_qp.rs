@@ -8,7 +8,7 @@ use faer::linalg::solvers::SolveLstsq;
 use faer::{Mat, Side};
 use mpc_qp::{
     CondensedQp, LiftedMpc, MpcConfig, MpcError, PeriodicMpc, Prediction, QpInput, QpParameters,
-    SlackPenalty, SolvePath, SolverSettings, TerminalSet, Weight,
+    SlackPenalty, SolvePath, SolverSettings, TerminalSet, Weight, periodic_mpc,
 };
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -16,8 +16,9 @@ use std::f64::consts::PI;
 use std::sync::Arc;
 use support::{Lifting, MatrixModel, line_reference};
 use tracking_core::{
-    Command, ControlContext, Controller, DynError, InputBounds, InputTransform, Plan, PlanRequest,
-    PlanStatus, Planner, Pose, ReferenceSample, Window,
+    Command, ControlContext, Controller, DynError, Fallback, FallbackCause, InputBounds,
+    InputTransform, Plan, PlanRequest, PlanStatus, Planner, Pose, ReferenceSample, SolveFailure,
+    Window,
 };
 
 fn window_at(outputs: &[Vec<f64>]) -> Window<'_> {
@@ -1088,7 +1089,7 @@ fn controller_falls_back_and_keeps_inputs_inside_bounds() {
         calls: 0,
         bounds,
     };
-    let mut controller = PeriodicMpc::new(planner, 20, 0).expect("valid horizon");
+    let mut controller = periodic_mpc(planner, 20, 0).expect("valid horizon");
     let reference = line_reference(0.0, 21, 5.0, 0.1);
     // Far to the right of the line: the local law wants full left lock.
     let outputs = vec![vec![0.0, -10.0, 0.0]];
@@ -1119,10 +1120,14 @@ fn controller_falls_back_and_keeps_inputs_inside_bounds() {
         previous = command;
     }
     // Steps 1 and 2 use the rest of the stored plan, then the local law.
-    assert!(fallbacks[0].contains("step 1 of the previous plan"));
-    assert!(fallbacks[1].contains("step 2 of the previous plan"));
-    assert!(fallbacks[2].contains("local law"));
-    assert!(fallbacks[6].contains("local law"));
+    assert!(matches!(fallbacks[0], Fallback::StoredPlan { step: 1, .. }));
+    assert!(matches!(fallbacks[1], Fallback::StoredPlan { step: 2, .. }));
+    assert!(matches!(fallbacks[2], Fallback::LocalLaw { .. }));
+    assert!(matches!(fallbacks[6], Fallback::LocalLaw { .. }));
+    assert!(matches!(
+        fallbacks[2].cause(),
+        FallbackCause::SolveFailed(SolveFailure::Planner(_))
+    ));
     // The local law steers left at the rate bound.
     assert!(previous.delta > 0.1);
 
@@ -1138,7 +1143,7 @@ fn controller_falls_back_and_keeps_inputs_inside_bounds() {
     let output = controller.control(&context);
     assert!(bounds.contains(output.command, 1e-12));
     assert!(
-        PeriodicMpc::new(
+        periodic_mpc(
             FlakyPlanner {
                 successes: 0,
                 calls: 0,
@@ -1157,7 +1162,7 @@ fn periodic_mpc_passes_the_disturbance_to_the_planner() {
     let planner = LiftedMpc::new(model.clone(), MpcConfig::default()).expect("valid");
     let mut direct = LiftedMpc::new(model, MpcConfig::default()).expect("valid");
     let history = planner.history();
-    let mut controller = PeriodicMpc::new(planner, 10, history).expect("valid");
+    let mut controller = periodic_mpc(planner, 10, history).expect("valid");
     let reference = line_reference(0.0, 21, 5.0, 0.1);
     let outputs = vec![vec![0.0, 4.99, 0.0]];
     let d = [0.0, 0.02, 0.0];

@@ -1,18 +1,16 @@
 //! Disturbance compensation, both ways: the input-side correction `u_d = (C B)^+ d_hat` of
 //! eqs. (29), (30), (41), and the estimate carried into the MPC's prediction through
-//! `ControlContext::disturbance`; the [`Compensated`] controller wrapper applies either or
-//! both.
+//! `ControlContext::disturbance`; [`DisturbanceCompensator`] applies either or both inside
+//! the receding-horizon controller.
 
 use crate::error::{ObserverError, check_finite, check_len};
 use crate::residual::check_model_shapes;
 use faer::{Mat, MatRef};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
-use tracking_core::{
-    Command, ControlContext, ControlOutput, Controller, InputBounds, LiftedModel, Window,
-};
+use tracking_core::{Command, Compensator, DynError, InputBounds, LiftedModel, Window};
 
-/// Which compensation the [`Compensated`] wrapper applies.
+/// Which compensation [`DisturbanceCompensator`] applies.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Compensation {
@@ -40,7 +38,7 @@ impl Compensation {
     }
 }
 
-/// Configuration of [`Compensated`].
+/// Configuration of [`DisturbanceCompensator`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct CompensationConfig {
     /// Which compensation to apply. Default: [`Compensation::PredictionSide`], the form that
@@ -223,49 +221,33 @@ pub fn compensated_command(
     bounds.clamp_with_rate(transform.inverse(&corrected), previous)
 }
 
-/// A controller wrapped with disturbance compensation: it passes the context's disturbance
-/// estimate to the inner controller or withholds it (prediction side), and corrects the inner
-/// controller's command by `(C B)^+ d_hat` (input side), per [`CompensationConfig::mode`].
-pub struct Compensated<C: Controller> {
-    inner: C,
+/// The compensation of a disturbance estimate per [`CompensationConfig::mode`], as the
+/// receding-horizon controller applies it (`tracking_core::RecedingHorizon::with_compensator`):
+/// the estimate reaches the planner's prediction or not, and the controller's command is
+/// corrected by `(C B)^+ d_hat` (input side) or not.
+pub struct DisturbanceCompensator {
     model: Arc<dyn LiftedModel>,
-    bounds: InputBounds,
     config: CompensationConfig,
-    name: String,
     last_correction: Option<[f64; 2]>,
 }
 
-impl<C: Controller> Compensated<C> {
-    /// Wraps `inner`; `bounds` are the physical command bounds the corrected command is
-    /// saturated into (normally the planner's). The name is `rbf-` followed by the inner
-    /// controller's name.
+impl DisturbanceCompensator {
+    /// The compensation of `config` on `model`.
     ///
     /// # Errors
-    /// [`ObserverError::InvalidParameter`] from [`CompensationConfig::validate`] or from
-    /// `bounds`; [`ObserverError::ModelShape`] when the model's matrices do not fit.
+    /// [`ObserverError::InvalidParameter`] from [`CompensationConfig::validate`];
+    /// [`ObserverError::ModelShape`] when the model's matrices do not fit.
     pub fn new(
-        inner: C,
         model: Arc<dyn LiftedModel>,
-        bounds: InputBounds,
         config: CompensationConfig,
     ) -> Result<Self, ObserverError> {
         config.validate()?;
-        bounds.validate()?;
         check_model_shapes(model.as_ref())?;
-        let name = format!("rbf-{}", inner.name());
         Ok(Self {
-            inner,
             model,
-            bounds,
             config,
-            name,
             last_correction: None,
         })
-    }
-
-    /// The wrapped controller.
-    pub fn inner(&self) -> &C {
-        &self.inner
     }
 
     /// The configuration.
@@ -279,57 +261,35 @@ impl<C: Controller> Compensated<C> {
     }
 }
 
-impl<C: Controller> Controller for Compensated<C> {
-    fn name(&self) -> &str {
-        &self.name
+impl Compensator for DisturbanceCompensator {
+    fn prediction_side(&self) -> bool {
+        self.config.mode.prediction_side()
     }
 
-    fn history(&self) -> usize {
-        self.inner.history()
-    }
-
-    fn control(&mut self, context: &ControlContext<'_>) -> ControlOutput {
-        let inner_context = ControlContext {
-            disturbance: if self.config.mode.prediction_side() {
-                context.disturbance
-            } else {
-                None
-            },
-            ..*context
-        };
-        let mut output = self.inner.control(&inner_context);
+    fn correct(
+        &mut self,
+        window: Window<'_>,
+        disturbance: &[f64],
+        command: Command,
+        previous: Command,
+        bounds: &InputBounds,
+    ) -> Result<Option<Command>, DynError> {
         self.last_correction = None;
-        if let (true, Some(disturbance)) = (self.config.mode.input_side(), context.disturbance) {
-            match input_correction(
-                self.model.as_ref(),
-                context.window,
-                disturbance,
-                &self.config,
-            ) {
-                Ok(correction) => {
-                    output.command = compensated_command(
-                        self.model.as_ref(),
-                        output.command,
-                        correction,
-                        &self.bounds,
-                        context.previous_command,
-                    );
-                    self.last_correction = Some(correction);
-                }
-                Err(error) => {
-                    let note = format!("input-side compensation skipped: {error}");
-                    output.fallback = Some(match output.fallback.take() {
-                        Some(previous) => format!("{previous}; {note}"),
-                        None => note,
-                    });
-                }
-            }
+        if !self.config.mode.input_side() {
+            return Ok(None);
         }
-        output
+        let correction = input_correction(self.model.as_ref(), window, disturbance, &self.config)?;
+        self.last_correction = Some(correction);
+        Ok(Some(compensated_command(
+            self.model.as_ref(),
+            command,
+            correction,
+            bounds,
+            previous,
+        )))
     }
 
     fn reset(&mut self) {
-        self.inner.reset();
         self.last_correction = None;
     }
 }

@@ -7,12 +7,15 @@
 //!    world frame for any [`tracking_core::LiftedModel`];
 //! 2. [`FeatureMap::features`] gives the network input `xi(k)` from the pose, the reference
 //!    and the command of step `k`;
-//! 3. [`RbfObserver`] (a [`tracking_core::Observer`]) learns `d(k)` at `xi(k)` and estimates
+//! 3. [`RbfObserver`] learns `d(k)` at `xi(k)` and estimates
 //!    `d_hat(k+1) = W_hat' gamma(xi(k+1))` (eqs. 26, 27), weights projected onto
 //!    `||w_j|| <= M_w` (Assumption 2);
-//! 4. [`Compensated`] hands `d_hat` to the controller's prediction and/or subtracts
-//!    `(C B)^+ d_hat` from its command ([`Compensation`]);
-//! 5. [`observer_accuracy`] scores the estimate against the true disturbance.
+//! 4. [`DisturbanceCompensator`] (a `tracking_core::Compensator`) hands `d_hat` to the
+//!    controller's prediction and/or subtracts `(C B)^+ d_hat` from its command
+//!    ([`Compensation`]);
+//!
+//! [`RbfDisturbanceObserver`] chains 1 to 3 as the [`tracking_core::Observer`] the runner
+//! drives; [`observer_accuracy`] scores the estimate against the true disturbance.
 //!
 //! The crate depends on `tracking-core` (and faer for the SVD) only; the update law and its
 //! convergence are derived in the crate README.
@@ -40,12 +43,12 @@ mod rbf;
 mod residual;
 
 pub use compensation::{
-    Compensated, Compensation, CompensationConfig, compensated_command, damped_pseudo_inverse,
-    input_correction,
+    Compensation, CompensationConfig, DisturbanceCompensator, compensated_command,
+    damped_pseudo_inverse, input_correction,
 };
 pub use error::ObserverError;
 pub use features::{FEATURE_CLIP, FeatureMap};
 pub use metrics::observer_accuracy;
-pub use observer::{RbfObserver, RbfObserverConfig, UpdateLaw};
+pub use observer::{RbfDisturbanceObserver, RbfObserver, RbfObserverConfig, UpdateLaw};
 pub use rbf::{RbfCentres, RbfLayer, RbfWidths};
 pub use residual::{one_step_prediction, one_step_residual};

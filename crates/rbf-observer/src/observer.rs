@@ -4,8 +4,10 @@
 use crate::error::{ObserverError, check_finite, check_len};
 use crate::features::FeatureMap;
 use crate::rbf::{RbfCentres, RbfLayer, RbfWidths};
+use crate::residual::one_step_residual;
 use serde::{Deserialize, Serialize};
-use tracking_core::{DynError, Observer};
+use std::sync::Arc;
+use tracking_core::{DynError, LiftedModel, ObservedStep, Observer};
 
 /// How the weights follow the residual of eq. (23). Both are gradient steps on the
 /// instantaneous squared error `1/2 (d_j - w_j' gamma)^2` per output channel `j`, followed by
@@ -278,27 +280,75 @@ impl RbfObserver {
     }
 }
 
-impl Observer for RbfObserver {
-    fn output_dim(&self) -> usize {
-        self.config.output_dim
-    }
-
-    /// The estimate of eq. (27); a bad input gives the nominal (zero) estimate rather than a
-    /// panic, since this method cannot fail. Use [`RbfObserver::try_estimate`] to see the
-    /// error.
-    fn estimate(&self, features: &[f64]) -> Vec<f64> {
-        self.try_estimate(features)
-            .unwrap_or_else(|_| vec![0.0; self.config.output_dim])
-    }
-
-    fn update(&mut self, features: &[f64], residual: &[f64]) -> Result<Vec<f64>, DynError> {
-        Ok(self.try_update(features, residual)?)
-    }
-
-    fn reset(&mut self) {
+impl RbfObserver {
+    /// Resets the weights to zero.
+    pub fn reset(&mut self) {
         self.weights
             .iter_mut()
             .for_each(|column| column.iter_mut().for_each(|w| *w = 0.0));
+    }
+}
+
+/// The RBF observer as the closed-loop runner drives it (a [`tracking_core::Observer`]): at
+/// each step it computes the residual of eq. (23) with the controller's lifted model
+/// ([`one_step_residual`]), the network input with its [`FeatureMap`], learns, and returns
+/// the estimate of eq. (27).
+pub struct RbfDisturbanceObserver {
+    network: RbfObserver,
+    model: Arc<dyn LiftedModel>,
+}
+
+impl RbfDisturbanceObserver {
+    /// The observer of `config` learning the residual of `model`.
+    ///
+    /// # Errors
+    /// [`ObserverError::InvalidParameter`] from [`RbfObserverConfig::validate`].
+    pub fn new(
+        config: RbfObserverConfig,
+        model: Arc<dyn LiftedModel>,
+    ) -> Result<Self, ObserverError> {
+        Ok(Self {
+            network: RbfObserver::new(config)?,
+            model,
+        })
+    }
+
+    /// The network.
+    pub fn network(&self) -> &RbfObserver {
+        &self.network
+    }
+}
+
+impl Observer for RbfDisturbanceObserver {
+    fn name(&self) -> &str {
+        "rbf"
+    }
+
+    fn output_dim(&self) -> usize {
+        self.network.config.output_dim
+    }
+
+    fn history(&self) -> usize {
+        self.model.history()
+    }
+
+    fn observe(&mut self, step: &ObservedStep<'_>) -> Result<Vec<f64>, DynError> {
+        let residual = one_step_residual(
+            self.model.as_ref(),
+            step.window,
+            step.command,
+            step.measured,
+        )?;
+        let features =
+            self.network
+                .config
+                .feature_map
+                .features(step.pose, step.reference, step.command);
+        Ok(self.network.try_update(&features, &residual)?)
+    }
+
+    fn reset(&mut self) {
+        self.network.reset();
     }
 }
 
@@ -367,9 +417,9 @@ mod tests {
             observer.try_estimate(&[0.0]),
             Err(ObserverError::Dimension { .. })
         ));
-        assert_eq!(
-            Observer::estimate(&observer, &[f64::NAN, 0.0]),
-            vec![0.0; 3]
-        );
+        assert!(matches!(
+            observer.try_estimate(&[f64::NAN, 0.0]),
+            Err(ObserverError::NonFinite { .. })
+        ));
     }
 }

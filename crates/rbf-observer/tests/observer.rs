@@ -8,13 +8,15 @@ use proptest::prelude::*;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rbf_observer::{
-    Compensated, Compensation, CompensationConfig, ObserverError, RbfObserver, RbfObserverConfig,
-    UpdateLaw, input_correction, observer_accuracy, one_step_residual,
+    Compensation, CompensationConfig, DisturbanceCompensator, ObserverError, RbfObserver,
+    RbfObserverConfig, UpdateLaw, compensated_command, input_correction, observer_accuracy,
+    one_step_residual,
 };
 use std::sync::Arc;
 use tracking_core::{
-    Command, ControlContext, ControlOutput, Controller, DynError, InputBounds, InputTransform,
-    Lifted, LiftedModel, Model, Observer, Pose, ReferenceSample, Window,
+    Command, ControlContext, Controller, DynError, EveryStep, InputBounds, InputTransform, Lifted,
+    LiftedModel, Model, Plan, PlanRequest, PlanStatus, Planner, Pose, RecedingHorizon,
+    ReferenceSample, Window,
 };
 
 const DT: f64 = 0.1;
@@ -345,7 +347,7 @@ fn reset_forgets_and_replays_identically() {
     assert!(observer.weights().iter().flatten().any(|w| *w != 0.0));
     observer.reset();
     assert!(observer.weights().iter().flatten().all(|w| *w == 0.0));
-    assert_eq!(Observer::estimate(&observer, &[0.1, 0.1]), vec![0.0; 3]);
+    assert_eq!(observer.try_estimate(&[0.1, 0.1]).unwrap(), vec![0.0; 3]);
     let (_, replay) = run_observer(&mut observer, 50, wandering_features, truth, 0.001, 11);
     assert_eq!(first, replay);
 }
@@ -380,31 +382,49 @@ proptest! {
     }
 }
 
-/// A controller that always returns the same command and records the disturbance it saw.
-struct FixedController {
+/// A planner that always plans the same one-step command and records the disturbance it
+/// was asked to predict with.
+struct FixedPlanner {
     command: Command,
+    bounds: InputBounds,
     seen: Option<Vec<f64>>,
 }
 
-impl Controller for FixedController {
-    fn name(&self) -> &str {
-        "fixed"
+impl Planner for FixedPlanner {
+    fn max_horizon(&self) -> usize {
+        1
     }
-    fn history(&self) -> usize {
-        0
+    fn bounds(&self) -> InputBounds {
+        self.bounds
     }
-    fn control(&mut self, context: &ControlContext<'_>) -> ControlOutput {
-        self.seen = context.disturbance.map(<[f64]>::to_vec);
-        ControlOutput {
-            command: self.command,
-            solve: None,
-            horizon: 0,
-            fallback: None,
-        }
+    fn plan(&mut self, request: &PlanRequest<'_>) -> Result<Plan, DynError> {
+        self.seen = request.disturbance.map(<[f64]>::to_vec);
+        Ok(Plan {
+            commands: vec![self.command],
+            predicted: vec![Pose::default()],
+            cost: 0.0,
+            status: PlanStatus::Solved,
+            iterations: 0,
+            solve_time: std::time::Duration::ZERO,
+        })
     }
-    fn reset(&mut self) {
-        self.seen = None;
-    }
+}
+
+/// The receding-horizon controller over a [`FixedPlanner`] with the compensation of `config`.
+fn compensated(
+    command: Command,
+    bounds: InputBounds,
+    model: Arc<dyn LiftedModel>,
+    config: CompensationConfig,
+) -> RecedingHorizon<FixedPlanner, EveryStep> {
+    let planner = FixedPlanner {
+        command,
+        bounds,
+        seen: None,
+    };
+    let compensator = DisturbanceCompensator::new(model, config).unwrap();
+    RecedingHorizon::new(planner, EveryStep::new(1), 0)
+        .with_compensator(Box::new(compensator), "rbf-")
 }
 
 fn context<'a>(
@@ -424,29 +444,27 @@ fn context<'a>(
 }
 
 fn reference() -> Vec<ReferenceSample> {
-    vec![ReferenceSample {
-        t: 0.0,
-        pose: Pose::new(0.0, 0.0, 0.0),
-        command: Command::new(5.0, 0.0),
-        curvature: 0.0,
-    }]
+    (0..2)
+        .map(|i| ReferenceSample {
+            t: DT * i as f64,
+            pose: Pose::new(0.5 * i as f64, 0.0, 0.0),
+            command: Command::new(5.0, 0.0),
+            curvature: 0.0,
+        })
+        .collect()
 }
 
 #[test]
 fn input_side_correction_is_the_pseudo_inverse_of_cb() {
     let model: Arc<dyn LiftedModel> = Arc::new(HandModel::world());
-    let inner = FixedController {
-        command: Command::new(5.0, 0.1),
-        seen: None,
-    };
     let config = CompensationConfig {
         mode: Compensation::InputSide,
         damping: 0.0,
         ..CompensationConfig::default()
     };
     let bounds = InputBounds::default();
-    let mut controller = Compensated::new(inner, model, bounds, config).unwrap();
-    assert_eq!(controller.name(), "rbf-fixed");
+    let mut controller = compensated(Command::new(5.0, 0.1), bounds, model, config);
+    assert_eq!(controller.name(), "rbf-mpc");
     let outputs = vec![vec![0.0, 0.0, 0.0]];
     let reference = reference();
     let d_hat = [0.01, 0.0, 0.002];
@@ -459,8 +477,8 @@ fn input_side_correction_is_the_pseudo_inverse_of_cb() {
     // C B = [[dt, 0], [0, 0], [0, dt]]: u_d = (d_x / dt, d_yaw / dt) = (0.1, 0.02).
     assert_abs_diff_eq!(output.command.v, 4.9, epsilon = 1e-12);
     assert_abs_diff_eq!(output.command.delta, 0.08, epsilon = 1e-12);
-    // Input side only: the inner controller did not see the estimate.
-    assert_eq!(controller.inner().seen, None);
+    // Input side only: the planner did not see the estimate.
+    assert_eq!(controller.planner().seen, None);
 }
 
 #[test]
@@ -479,16 +497,13 @@ fn compensation_keeps_commands_inside_bounds() {
     for model in [HandModel::world(), HandModel::local()] {
         let model: Arc<dyn LiftedModel> = Arc::new(model);
         for mode in [Compensation::InputSide, Compensation::Both] {
-            let inner = FixedController {
-                command: Command::new(5.2, 0.12),
-                seen: None,
-            };
             let config = CompensationConfig {
                 mode,
                 damping: 0.0,
                 ..CompensationConfig::default()
             };
-            let mut controller = Compensated::new(inner, model.clone(), bounds, config).unwrap();
+            let planned = Command::new(5.2, 0.12);
+            let mut controller = compensated(planned, bounds, model.clone(), config);
             for _ in 0..200 {
                 let d_hat: Vec<f64> = (0..3).map(|_| rng.random_range(-2.0..2.0)).collect();
                 let output =
@@ -500,9 +515,19 @@ fn compensation_keeps_commands_inside_bounds() {
                 );
                 assert!((output.command.v - previous.v).abs() <= 0.5 + 1e-12);
                 assert!((output.command.delta - previous.delta).abs() <= 0.03 + 1e-12);
-                assert!(controller.last_correction().is_some());
+                // The command is the planned one, bounded, corrected by (C B)^+ d_hat.
+                let window = window_of(&outputs);
+                let correction = input_correction(model.as_ref(), window, &d_hat, &config).unwrap();
+                let expected = compensated_command(
+                    model.as_ref(),
+                    bounds.clamp_with_rate(planned, previous),
+                    correction,
+                    &bounds,
+                    previous,
+                );
+                assert_eq!(output.command, expected);
                 assert_eq!(
-                    controller.inner().seen.is_some(),
+                    controller.planner().seen.is_some(),
                     mode == Compensation::Both
                 );
             }
@@ -513,17 +538,12 @@ fn compensation_keeps_commands_inside_bounds() {
 #[test]
 fn prediction_side_passes_the_estimate_and_leaves_the_command() {
     let model: Arc<dyn LiftedModel> = Arc::new(HandModel::world());
-    let inner = FixedController {
-        command: Command::new(5.0, 0.1),
-        seen: None,
-    };
-    let mut controller = Compensated::new(
-        inner,
-        model,
+    let mut controller = compensated(
+        Command::new(5.0, 0.1),
         InputBounds::default(),
+        model,
         CompensationConfig::default(),
-    )
-    .unwrap();
+    );
     let outputs = vec![vec![0.0, 0.0, 0.0]];
     let reference = reference();
     let d_hat = [0.01, 0.02, 0.003];
@@ -534,18 +554,19 @@ fn prediction_side_passes_the_estimate_and_leaves_the_command() {
         Command::new(5.0, 0.1),
     ));
     assert_eq!(output.command, Command::new(5.0, 0.1));
-    assert_eq!(controller.inner().seen.as_deref(), Some(&d_hat[..]));
+    assert_eq!(controller.planner().seen.as_deref(), Some(&d_hat[..]));
     // A malformed estimate on the input side is reported, not applied.
-    let inner = FixedController {
-        command: Command::new(5.0, 0.1),
-        seen: None,
-    };
     let config = CompensationConfig {
         mode: Compensation::InputSide,
         ..CompensationConfig::default()
     };
     let model: Arc<dyn LiftedModel> = Arc::new(HandModel::world());
-    let mut controller = Compensated::new(inner, model, InputBounds::default(), config).unwrap();
+    let mut controller = compensated(
+        Command::new(5.0, 0.1),
+        InputBounds::default(),
+        model,
+        config,
+    );
     let short = [0.01];
     let output = controller.control(&context(
         &outputs,
@@ -554,22 +575,25 @@ fn prediction_side_passes_the_estimate_and_leaves_the_command() {
         Command::new(5.0, 0.1),
     ));
     assert_eq!(output.command, Command::new(5.0, 0.1));
-    assert!(output.fallback.is_some());
+    assert!(output.fallback.is_none());
+    let skipped = output
+        .compensation_skipped
+        .expect("skipped compensation reported");
+    assert!(matches!(
+        skipped.downcast_ref::<ObserverError>(),
+        Some(ObserverError::Dimension { .. })
+    ));
 }
 
 #[test]
 fn bad_compensation_configs_are_typed_errors() {
     let model: Arc<dyn LiftedModel> = Arc::new(HandModel::world());
-    let inner = FixedController {
-        command: Command::default(),
-        seen: None,
-    };
     let config = CompensationConfig {
         damping: f64::NAN,
         ..CompensationConfig::default()
     };
     assert!(matches!(
-        Compensated::new(inner, model, InputBounds::default(), config),
+        DisturbanceCompensator::new(model, config),
         Err(ObserverError::InvalidParameter {
             name: "damping",
             ..
@@ -584,5 +608,5 @@ fn public_types_can_cross_threads() {
     send_sync::<RbfObserver>();
     send_sync::<RbfObserverConfig>();
     send_sync::<ObserverError>();
-    send::<Compensated<FixedController>>();
+    send::<DisturbanceCompensator>();
 }

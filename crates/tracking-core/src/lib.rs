@@ -1,5 +1,6 @@
 //! Shared vocabulary of the workspace: the traits `Model`, `LiftedModel`, `Planner`,
-//! `Controller`, `Observer` and `Plant`, and the plain data they exchange.
+//! `Controller`, `Observer` and `Plant`, the plain data they exchange, and the one
+//! receding-horizon controller ([`RecedingHorizon`]) with its [`SolveSchedule`] seam.
 //!
 //! Every leaf crate depends on this crate and on no other workspace crate, so that the
 //! controller side (`koopman-edmd`, `rbf-observer`, `mpc-qp`, `event-trigger`) can be composed
@@ -18,14 +19,19 @@ mod data;
 mod error;
 mod input;
 mod pose;
+mod receding;
 mod traits;
 
 pub use data::{Dataset, Run, Window};
 pub use error::{CoreError, DynError, check_finite};
 pub use input::{Command, InputBounds, InputTransform, LinearInputConstraint};
 pub use pose::{Pose, unwrap_angle, wrap_angle};
+pub use receding::{
+    Compensator, EveryStep, RecedingHorizon, ScheduleContext, ScheduleDecision, SolveSchedule,
+    StoredPlan,
+};
 pub use traits::{
-    ControlContext, ControlOutput, Controller, Lifted, LiftedModel, Model, Observer, Plan,
-    PlanRequest, PlanStatus, Planner, Plant, PlantStep, ReferenceSample, SolveInfo, SolveReason,
-    saturated_local_law,
+    ControlContext, ControlOutput, Controller, Fallback, FallbackCause, Lifted, LiftedModel, Model,
+    ObservedStep, Observer, Plan, PlanRequest, PlanStatus, Planner, Plant, PlantStep,
+    ReferenceSample, SharedError, SolveFailure, SolveInfo, SolveReason, saturated_local_law,
 };

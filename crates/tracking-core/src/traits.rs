@@ -7,6 +7,7 @@ use crate::input::{Command, InputBounds, InputTransform};
 use crate::pose::{Pose, wrap_angle};
 use faer::{Mat, MatRef};
 use serde::{Deserialize, Serialize};
+use std::sync::Arc;
 use std::time::Duration;
 
 /// A discrete-time predictor: from a window of measured history and a sequence of future
@@ -147,6 +148,18 @@ pub trait Planner: Send {
     fn plan(&mut self, request: &PlanRequest<'_>) -> Result<Plan, DynError>;
 }
 
+impl<P: Planner + ?Sized> Planner for Box<P> {
+    fn max_horizon(&self) -> usize {
+        (**self).max_horizon()
+    }
+    fn bounds(&self) -> InputBounds {
+        (**self).bounds()
+    }
+    fn plan(&mut self, request: &PlanRequest<'_>) -> Result<Plan, DynError> {
+        (**self).plan(request)
+    }
+}
+
 /// Why a controller solved its optimisation problem at a step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -161,6 +174,118 @@ pub enum SolveReason {
     PlanExhausted,
 }
 
+/// An error shared between clones of a log record: the typed error of the crate that raised
+/// it, recoverable with [`SharedError::downcast_ref`]. Two shared errors compare equal when
+/// their messages do.
+#[derive(Debug, Clone)]
+pub struct SharedError(pub Arc<dyn std::error::Error + Send + Sync + 'static>);
+
+impl SharedError {
+    /// The error as the implementing crate's type `E`, when it is one.
+    pub fn downcast_ref<E: std::error::Error + 'static>(&self) -> Option<&E> {
+        self.0.downcast_ref::<E>()
+    }
+}
+
+impl From<DynError> for SharedError {
+    fn from(error: DynError) -> Self {
+        Self(Arc::from(error))
+    }
+}
+
+impl PartialEq for SharedError {
+    fn eq(&self, other: &Self) -> bool {
+        self.0.to_string() == other.0.to_string()
+    }
+}
+
+impl std::fmt::Display for SharedError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        self.0.fmt(f)
+    }
+}
+
+/// Why a solve gave no usable plan.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SolveFailure {
+    /// The planner returned an error (its crate's typed error inside).
+    #[error("solve failed: {0}")]
+    Planner(SharedError),
+    /// The planner returned a plan without commands.
+    #[error("the planner returned an empty plan")]
+    EmptyPlan,
+    /// The plan's commands and predicted outputs differ in number.
+    #[error("the plan has {commands} commands but {predicted} predicted outputs")]
+    PredictionLength {
+        /// Commands in the plan.
+        commands: usize,
+        /// Predicted outputs in the plan.
+        predicted: usize,
+    },
+    /// The plan reaches beyond the reference handed to the controller.
+    #[error("the plan has {horizon} steps but the reference only {samples} samples")]
+    ReferenceTooShort {
+        /// Steps in the plan.
+        horizon: usize,
+        /// Reference samples available.
+        samples: usize,
+    },
+    /// The plan holds a NaN or infinite command or prediction.
+    #[error("the plan holds non-finite values")]
+    NonFinitePlan,
+    /// Fewer than two reference samples: no horizon of at least one step fits.
+    #[error("the reference has fewer than two samples")]
+    NoHorizon,
+}
+
+/// Why a controller did not apply a fresh plan at a step that needed one.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FallbackCause {
+    /// The solve gave no usable plan.
+    #[error("{0}")]
+    SolveFailed(SolveFailure),
+    /// The context held no reference sample.
+    #[error("no reference sample")]
+    NoReference,
+}
+
+/// The fallback a controller took, with its cause.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Fallback {
+    /// The command of step `step` of the stored plan was applied.
+    #[error("{cause}; applying step {step} of the stored plan")]
+    StoredPlan {
+        /// Index of the applied command in the stored plan.
+        step: usize,
+        /// Why.
+        cause: FallbackCause,
+    },
+    /// [`saturated_local_law`] was applied.
+    #[error("{cause}; applying the saturated local law")]
+    LocalLaw {
+        /// Why.
+        cause: FallbackCause,
+    },
+    /// Neither a plan step nor the local law (no finite measured pose or no reference): the
+    /// previous command was held, clamped into the bounds.
+    #[error("{cause}; holding the previous command")]
+    HeldCommand {
+        /// Why.
+        cause: FallbackCause,
+    },
+}
+
+impl Fallback {
+    /// The cause of the fallback.
+    pub fn cause(&self) -> &FallbackCause {
+        match self {
+            Self::StoredPlan { cause, .. }
+            | Self::LocalLaw { cause }
+            | Self::HeldCommand { cause } => cause,
+        }
+    }
+}
+
 /// Log record of one solve.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SolveInfo {
@@ -168,14 +293,14 @@ pub struct SolveInfo {
     pub reason: SolveReason,
     /// Horizon used.
     pub horizon: usize,
-    /// Outcome: `Ok(status)`, or `Err(message)` when the solve failed and the controller fell
-    /// back.
-    pub outcome: Result<PlanStatus, String>,
+    /// Outcome: `Ok(status)`, or `Err(failure)` when the solve gave no usable plan and the
+    /// controller fell back.
+    pub outcome: Result<PlanStatus, SolveFailure>,
     /// Optimal cost `V(k_j)`, when solved.
     pub cost: Option<f64>,
     /// Solver iterations.
     pub iterations: u32,
-    /// Wall time of the solve.
+    /// Wall time of the planner call.
     pub solve_time: Duration,
 }
 
@@ -205,8 +330,27 @@ pub struct ControlOutput {
     pub solve: Option<SolveInfo>,
     /// Horizon of the plan in force after this step.
     pub horizon: usize,
-    /// Set when the controller fell back (stored plan or local law), with the reason.
-    pub fallback: Option<String>,
+    /// Set when the controller fell back (stored plan, local law or held command).
+    pub fallback: Option<Fallback>,
+    /// Set when the input-side compensation of the disturbance estimate could not be
+    /// computed at this step and the uncompensated command was applied.
+    pub compensation_skipped: Option<SharedError>,
+}
+
+impl ControlOutput {
+    /// The fallback and a skipped compensation as one line of text, as logs write it
+    /// (`None` when neither happened).
+    pub fn note(&self) -> Option<String> {
+        let compensation = self
+            .compensation_skipped
+            .as_ref()
+            .map(|error| format!("input-side compensation skipped: {error}"));
+        match (&self.fallback, compensation) {
+            (Some(fallback), Some(note)) => Some(format!("{fallback}; {note}")),
+            (Some(fallback), None) => Some(fallback.to_string()),
+            (None, note) => note,
+        }
+    }
 }
 
 /// A feedback controller. It never fails: when its optimisation cannot give a control it
@@ -223,19 +367,60 @@ pub trait Controller: Send {
     fn reset(&mut self);
 }
 
-/// An online disturbance observer: learns the residual of eq. (23) and estimates it.
+impl<C: Controller + ?Sized> Controller for Box<C> {
+    fn name(&self) -> &str {
+        (**self).name()
+    }
+    fn history(&self) -> usize {
+        (**self).history()
+    }
+    fn control(&mut self, context: &ControlContext<'_>) -> ControlOutput {
+        (**self).control(context)
+    }
+    fn reset(&mut self) {
+        (**self).reset();
+    }
+}
+
+/// What an observer sees of one control step `k -> k+1`, after the plant moved.
+#[derive(Debug, Clone, Copy)]
+pub struct ObservedStep<'a> {
+    /// Control step `k + 1` at which the observation arrives.
+    pub step: usize,
+    /// Measured history up to step `k` (the observer's [`Observer::history`] past samples).
+    pub window: Window<'a>,
+    /// Measured pose at `k`.
+    pub pose: Pose,
+    /// Reference at `k`.
+    pub reference: &'a ReferenceSample,
+    /// Command applied over `k -> k+1`.
+    pub command: Command,
+    /// Measured pose at `k + 1`.
+    pub measured: Pose,
+}
+
+/// An online disturbance estimator as the closed-loop runner drives it: after each step it
+/// sees what happened ([`ObservedStep`]) and returns the estimate `d_hat` the controller uses
+/// at the next step (world frame, per control step). The RBF observer of eq. (23)-(27)
+/// implements it; a Kalman filter would be a second impl.
 pub trait Observer: Send {
-    /// Dimension of the estimated disturbance.
+    /// Short name (`rbf`, ...).
+    fn name(&self) -> &str;
+    /// Dimension of the estimated disturbance (3 for the pose).
     fn output_dim(&self) -> usize;
-    /// The current estimate `d_hat` for network input `features` (eq. 27).
-    fn estimate(&self, features: &[f64]) -> Vec<f64>;
-    /// Learns from one measured residual `d = y(k+1) - (C A z(k) + C B u(k))` seen with
-    /// network input `features`; returns the updated estimate for the same features.
+    /// Number of past samples the observer needs in [`ObservedStep::window`].
+    fn history(&self) -> usize;
+    /// The estimate before any observation (the first step of a run).
+    fn initial_estimate(&self) -> Vec<f64> {
+        vec![0.0; self.output_dim()]
+    }
+    /// Learns from one step and returns the updated estimate.
     ///
     /// # Errors
-    /// A boxed error of the implementing crate for wrong lengths or non-finite values.
-    fn update(&mut self, features: &[f64], residual: &[f64]) -> Result<Vec<f64>, DynError>;
-    /// Resets the weights to zero.
+    /// A boxed error of the implementing crate for wrong lengths or non-finite values; the
+    /// runner logs it and keeps the last estimate.
+    fn observe(&mut self, step: &ObservedStep<'_>) -> Result<Vec<f64>, DynError>;
+    /// Forgets what was learnt, for a new run.
     fn reset(&mut self);
 }
 

@@ -28,9 +28,12 @@ fn closed_loop(c: &mut Criterion) {
     group.sample_size(10);
     group.measurement_time(Duration::from_secs(5));
     for (name, kind) in [
-        ("double_shift", ControllerKind::Mpc),
-        ("double_shift", ControllerKind::ApetMpc),
-        ("double_shift_disturbed", ControllerKind::RbfApetMpc),
+        ("double_shift", ControllerKind::by_name("mpc").unwrap()),
+        ("double_shift", ControllerKind::by_name("apet-mpc").unwrap()),
+        (
+            "double_shift_disturbed",
+            ControllerKind::by_name("rbf-apet-mpc").unwrap(),
+        ),
     ] {
         let scenario = scenario(name);
         group.bench_function(format!("{name}/{}", kind.name()), |b| {

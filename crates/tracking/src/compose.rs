@@ -1,67 +1,213 @@
-//! Controllers by name (`mpc`, `apet-mpc`, `rbf-mpc`, `rbf-apet-mpc`) built from a scenario
-//! and a lifted model, and one-call scenario runs.
+//! The registry of controllers ([`CONTROLLERS`]: `mpc`, `apet-mpc`, `rbf-mpc`,
+//! `rbf-apet-mpc`) and observers ([`OBSERVERS`]: `rbf`), built from a scenario and a lifted
+//! model, and one-call scenario runs.
 
 use crate::error::TrackingError;
-use crate::runner::{LoopConfig, ObserverHook, RunLog, run_closed_loop};
+use crate::runner::{LoopConfig, RunLog, run_closed_loop};
 use crate::scenario::{ControllerSpec, Scenario, reference_speed};
-use event_trigger::{ApetMpc, BoxedPlanner};
-use mpc_qp::{LiftedMpc, PeriodicMpc};
-use rbf_observer::{Compensated, RbfObserver, one_step_residual};
+use event_trigger::apet_mpc;
+use mpc_qp::{LiftedMpc, periodic_mpc};
+use rbf_observer::{DisturbanceCompensator, RbfDisturbanceObserver};
 use std::sync::Arc;
-use tracking_core::{Command, Controller, LiftedModel};
+use tracking_core::{Command, Compensator, Controller, LiftedModel, Observer, Planner};
 use vehicle_sim::VehiclePlant;
 
-/// The controllers of the paper's comparison.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub enum ControllerKind {
-    /// Periodic MPC: solve every step.
-    Mpc,
-    /// Event-triggered MPC with adaptive horizon (Algorithm 1).
-    ApetMpc,
-    /// Periodic MPC with the RBF observer's estimate compensated.
-    RbfMpc,
-    /// APET-MPC with the RBF observer's estimate compensated (the paper's proposal).
-    RbfApetMpc,
+/// What a controller's build function gets: the scenario, the controller parameters and the
+/// lifted model.
+pub struct ControllerParts<'a> {
+    /// The scenario (plant preset, reference, observer parameters).
+    pub scenario: &'a Scenario,
+    /// The controller parameters (normally `scenario.controller`).
+    pub spec: &'a ControllerSpec,
+    /// The lifted model the controller predicts with.
+    pub model: Arc<dyn LiftedModel>,
 }
 
+impl ControllerParts<'_> {
+    /// The MPC planner on the model, with the scenario's bounds and reference speed.
+    ///
+    /// # Errors
+    /// [`TrackingError::Mpc`] when `mpc-qp` rejects the configuration.
+    pub fn planner(&self) -> Result<LiftedMpc, TrackingError> {
+        let nominal = Command::new(reference_speed(&self.scenario.reference), 0.0);
+        let config = self
+            .spec
+            .mpc_config(self.scenario.plant.preset.input_bounds(), nominal);
+        Ok(LiftedMpc::new(Arc::clone(&self.model), config)?)
+    }
+
+    /// The compensation of the RBF observer's estimate, per the controller parameters.
+    ///
+    /// # Errors
+    /// [`TrackingError::Observer`] when `rbf-observer` rejects the configuration.
+    pub fn compensator(&self) -> Result<Box<dyn Compensator>, TrackingError> {
+        Ok(Box::new(DisturbanceCompensator::new(
+            Arc::clone(&self.model),
+            self.spec.compensation_config(),
+        )?))
+    }
+}
+
+/// A controller of the registry: its name, what it is, the observer it runs with, and how it
+/// is built.
+pub struct ControllerEntry {
+    /// Name on the command line and in reports.
+    pub name: &'static str,
+    /// One line for people.
+    pub description: &'static str,
+    /// Name of the observer (an [`ObserverEntry`]) whose estimate it compensates, if any.
+    pub observer: Option<&'static str>,
+    /// Whether it is event-triggered.
+    pub event_triggered: bool,
+    /// Whether the reproduction also runs it with the paper's literal trigger settings
+    /// ([`ControllerSpec::paper_literal`]).
+    pub paper_literal_run: bool,
+    /// Builds the controller.
+    pub build: fn(&ControllerParts<'_>) -> Result<Box<dyn Controller>, TrackingError>,
+}
+
+/// An observer of the registry: its name and how it is built.
+pub struct ObserverEntry {
+    /// Name, as [`ControllerEntry::observer`] refers to it.
+    pub name: &'static str,
+    /// One line for people.
+    pub description: &'static str,
+    /// Builds the observer for a scenario on the controller's lifted model.
+    pub build: fn(&Scenario, Arc<dyn LiftedModel>) -> Result<Box<dyn Observer>, TrackingError>,
+}
+
+fn build_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, TrackingError> {
+    let history = parts.model.history();
+    Ok(Box::new(periodic_mpc(
+        parts.planner()?,
+        parts.spec.n0,
+        history,
+    )?))
+}
+
+fn build_apet_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, TrackingError> {
+    let history = parts.model.history();
+    let planner: Box<dyn Planner> = Box::new(parts.planner()?);
+    Ok(Box::new(apet_mpc(
+        planner,
+        parts.spec.apet_config()?,
+        history,
+    )?))
+}
+
+fn build_rbf_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, TrackingError> {
+    let history = parts.model.history();
+    let controller = periodic_mpc(parts.planner()?, parts.spec.n0, history)?;
+    Ok(Box::new(
+        controller.with_compensator(parts.compensator()?, "rbf-"),
+    ))
+}
+
+fn build_rbf_apet_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, TrackingError> {
+    let history = parts.model.history();
+    let planner: Box<dyn Planner> = Box::new(parts.planner()?);
+    let controller = apet_mpc(planner, parts.spec.apet_config()?, history)?;
+    Ok(Box::new(
+        controller.with_compensator(parts.compensator()?, "rbf-"),
+    ))
+}
+
+fn build_rbf_observer(
+    scenario: &Scenario,
+    model: Arc<dyn LiftedModel>,
+) -> Result<Box<dyn Observer>, TrackingError> {
+    Ok(Box::new(RbfDisturbanceObserver::new(
+        scenario.observer.observer_config(),
+        model,
+    )?))
+}
+
+/// Every controller, in the order reports list them. Adding a controller is one entry here
+/// (see `docs/architecture.md`).
+pub static CONTROLLERS: [ControllerEntry; 4] = [
+    ControllerEntry {
+        name: "mpc",
+        description: "periodic MPC: a solve at every step with the horizon N0",
+        observer: None,
+        event_triggered: false,
+        paper_literal_run: false,
+        build: build_mpc,
+    },
+    ControllerEntry {
+        name: "apet-mpc",
+        description: "event-triggered MPC with adaptive horizon (Algorithm 1)",
+        observer: None,
+        event_triggered: true,
+        paper_literal_run: true,
+        build: build_apet_mpc,
+    },
+    ControllerEntry {
+        name: "rbf-mpc",
+        description: "periodic MPC compensating the RBF observer's estimate",
+        observer: Some("rbf"),
+        event_triggered: false,
+        paper_literal_run: false,
+        build: build_rbf_mpc,
+    },
+    ControllerEntry {
+        name: "rbf-apet-mpc",
+        description: "APET-MPC compensating the RBF observer's estimate (the paper's proposal)",
+        observer: Some("rbf"),
+        event_triggered: true,
+        paper_literal_run: true,
+        build: build_rbf_apet_mpc,
+    },
+];
+
+/// Every disturbance observer. Adding one is one entry here (see `docs/architecture.md`).
+pub static OBSERVERS: [ObserverEntry; 1] = [ObserverEntry {
+    name: "rbf",
+    description: "RBF network on the one-step residual of the lifted model (eqs. 23-28)",
+    build: build_rbf_observer,
+}];
+
+/// A controller of [`CONTROLLERS`], by position.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct ControllerKind(usize);
+
 impl ControllerKind {
-    /// Every controller, in the order reports list them.
-    pub const ALL: [ControllerKind; 4] = [Self::Mpc, Self::ApetMpc, Self::RbfMpc, Self::RbfApetMpc];
+    /// Every controller, in the order of [`CONTROLLERS`].
+    pub fn all() -> impl Iterator<Item = ControllerKind> {
+        (0..CONTROLLERS.len()).map(ControllerKind)
+    }
 
     /// The controller by name.
     ///
     /// # Errors
-    /// [`TrackingError::UnknownController`] for any other name.
+    /// [`TrackingError::UnknownController`] for a name not in [`CONTROLLERS`].
     pub fn by_name(name: &str) -> Result<Self, TrackingError> {
-        match name {
-            "mpc" => Ok(Self::Mpc),
-            "apet-mpc" => Ok(Self::ApetMpc),
-            "rbf-mpc" => Ok(Self::RbfMpc),
-            "rbf-apet-mpc" => Ok(Self::RbfApetMpc),
-            _ => Err(TrackingError::UnknownController {
+        CONTROLLERS
+            .iter()
+            .position(|entry| entry.name == name)
+            .map(ControllerKind)
+            .ok_or_else(|| TrackingError::UnknownController {
                 name: name.to_owned(),
-            }),
-        }
+            })
+    }
+
+    /// The registry entry.
+    pub fn entry(self) -> &'static ControllerEntry {
+        &CONTROLLERS[self.0]
     }
 
     /// The controller's name.
     pub fn name(self) -> &'static str {
-        match self {
-            Self::Mpc => "mpc",
-            Self::ApetMpc => "apet-mpc",
-            Self::RbfMpc => "rbf-mpc",
-            Self::RbfApetMpc => "rbf-apet-mpc",
-        }
+        self.entry().name
     }
 
-    /// Whether the controller runs the disturbance observer.
+    /// Whether the controller runs a disturbance observer.
     pub fn uses_observer(self) -> bool {
-        matches!(self, Self::RbfMpc | Self::RbfApetMpc)
+        self.entry().observer.is_some()
     }
 
     /// Whether the controller is event-triggered.
     pub fn is_event_triggered(self) -> bool {
-        matches!(self, Self::ApetMpc | Self::RbfApetMpc)
+        self.entry().event_triggered
     }
 }
 
@@ -69,88 +215,46 @@ impl ControllerKind {
 pub struct ControlSetup {
     /// The controller.
     pub controller: Box<dyn Controller>,
-    /// The observer side, for `rbf-*` controllers.
-    pub observer: Option<ObserverHook>,
+    /// The observer whose estimate the controller compensates.
+    pub observer: Option<Box<dyn Observer>>,
 }
 
 /// Builds controller `kind` for `scenario` on `model`, with the controller parameters `spec`
-/// (normally `scenario.controller`; the reproduction also runs the paper's literal settings).
+/// (normally `scenario.controller`; the reproduction also runs the paper's literal settings),
+/// and its observer from [`OBSERVERS`].
 ///
 /// # Errors
-/// The wrapped error of the crate that rejected a configuration.
+/// The wrapped error of the crate that rejected a configuration;
+/// [`TrackingError::UnknownController`] when the entry names an observer not registered.
 pub fn build_controller(
     kind: ControllerKind,
     scenario: &Scenario,
     spec: &ControllerSpec,
     model: Arc<dyn LiftedModel>,
 ) -> Result<ControlSetup, TrackingError> {
-    let preset = scenario.plant.preset;
-    let nominal = Command::new(reference_speed(&scenario.reference), 0.0);
-    let mpc_config = spec.mpc_config(preset.input_bounds(), nominal);
-    let bounds = mpc_config.bounds;
-    let history = model.history();
-    let planner = LiftedMpc::new(Arc::clone(&model), mpc_config)?;
-    let inner: Box<dyn Controller> = if kind.is_event_triggered() {
-        Box::new(ApetMpc::new(
-            BoxedPlanner(Box::new(planner)),
-            spec.apet_config()?,
-            history,
-        )?)
-    } else {
-        Box::new(PeriodicMpc::new(planner, spec.n0, history)?)
+    let entry = kind.entry();
+    let parts = ControllerParts {
+        scenario,
+        spec,
+        model: Arc::clone(&model),
     };
-    if !kind.uses_observer() {
-        return Ok(ControlSetup {
-            controller: inner,
-            observer: None,
-        });
-    }
-    let controller = Box::new(Compensated::new(
-        BoxedController(inner),
-        Arc::clone(&model),
-        bounds,
-        spec.compensation_config(),
-    )?);
-    let observer_config = scenario.observer.observer_config();
-    let features = observer_config.feature_map.clone();
-    let observer = RbfObserver::new(observer_config)?;
-    let residual_model = Arc::clone(&model);
+    let controller = (entry.build)(&parts)?;
+    let observer = match entry.observer {
+        None => None,
+        Some(name) => {
+            let observer = OBSERVERS
+                .iter()
+                .find(|observer| observer.name == name)
+                .ok_or_else(|| TrackingError::UnknownController {
+                    name: format!("{} (observer {name})", entry.name),
+                })?;
+            Some((observer.build)(scenario, model)?)
+        }
+    };
     Ok(ControlSetup {
         controller,
-        observer: Some(ObserverHook {
-            observer: Box::new(observer),
-            features: Box::new(move |pose, reference, command| {
-                features.features(pose, reference, command)
-            }),
-            residual: Box::new(move |window, command, measured| {
-                one_step_residual(residual_model.as_ref(), window, command, measured)
-                    .map_err(Into::into)
-            }),
-            history,
-        }),
+        observer,
     })
-}
-
-/// A boxed controller as a sized `Controller`, so wrappers generic over `C: Controller` take
-/// controllers chosen at run time.
-pub struct BoxedController(pub Box<dyn Controller>);
-
-impl Controller for BoxedController {
-    fn name(&self) -> &str {
-        self.0.name()
-    }
-    fn history(&self) -> usize {
-        self.0.history()
-    }
-    fn control(
-        &mut self,
-        context: &tracking_core::ControlContext<'_>,
-    ) -> tracking_core::ControlOutput {
-        self.0.control(context)
-    }
-    fn reset(&mut self) {
-        self.0.reset();
-    }
 }
 
 /// Runs controller `kind` with parameters `spec` on `scenario` in closed loop.
@@ -177,7 +281,10 @@ pub fn run_scenario(
     let mut log = run_closed_loop(
         &mut plant,
         setup.controller.as_mut(),
-        setup.observer.as_mut(),
+        setup
+            .observer
+            .as_mut()
+            .map(|observer| &mut **observer as &mut dyn Observer),
         &|t| reference.sample(t),
         &config,
     );

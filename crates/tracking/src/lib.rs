@@ -7,7 +7,7 @@ pub use event_trigger;
 pub use koopman_edmd;
 pub use mpc_qp;
 pub use rbf_observer;
-pub use tracking_core as core;
+pub use tracking_core;
 pub use vehicle_sim;
 
 pub mod compose;
@@ -22,6 +22,9 @@ pub mod plot;
 pub mod runner;
 pub mod scenario;
 
-pub use compose::{ControllerKind, build_controller, run_scenario};
+pub use compose::{
+    CONTROLLERS, ControllerEntry, ControllerKind, OBSERVERS, ObserverEntry, build_controller,
+    run_scenario,
+};
 pub use error::TrackingError;
 pub use scenario::Scenario;

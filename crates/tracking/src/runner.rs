@@ -3,8 +3,8 @@
 use serde::Serialize;
 use std::time::Duration;
 use tracking_core::{
-    Command, ControlContext, Controller, DynError, Observer, Plant, Pose, ReferenceSample,
-    SolveReason, Window, unwrap_angle,
+    Command, ControlContext, ControlOutput, Controller, ObservedStep, Observer, Plant, Pose,
+    ReferenceSample, SolveReason, Window, unwrap_angle,
 };
 
 /// Settings of one closed-loop run.
@@ -34,28 +34,6 @@ impl Default for LoopConfig {
             preview: 22,
         }
     }
-}
-
-/// Network input `xi` from the measured pose, the reference and the applied command.
-pub type FeatureFn = Box<dyn Fn(Pose, &ReferenceSample, Command) -> Vec<f64> + Send>;
-
-/// Residual of eq. (23) from the window at `k`, the command over `k -> k+1` and the measured
-/// pose at `k+1`.
-pub type ResidualFn = Box<dyn Fn(Window<'_>, Command, Pose) -> Result<[f64; 3], DynError> + Send>;
-
-/// The disturbance observer side of a run: the observer, how its network input is computed,
-/// and how the residual of eq. (23) is computed from the controller's model.
-pub struct ObserverHook {
-    /// The observer.
-    pub observer: Box<dyn Observer>,
-    /// Network input `xi` from the measured pose, the reference and the applied command at the
-    /// step the residual belongs to.
-    pub features: FeatureFn,
-    /// Residual `d(k) = y(k+1) - (C A z(k) + C B u(k))` (world frame) from the window at `k`,
-    /// the command applied over `k -> k+1` and the measured pose at `k+1`.
-    pub residual: ResidualFn,
-    /// Past samples the residual's model needs in the window.
-    pub history: usize,
 }
 
 /// One control step of a run log.
@@ -93,7 +71,8 @@ pub struct StepRecord {
     pub solve_us: f64,
     /// Optimal cost of the solve at this step.
     pub cost: Option<f64>,
-    /// The fallback the controller took, if any.
+    /// The fallback the controller took and a skipped compensation, if any, as text
+    /// ([`ControlOutput::note`]).
     pub fallback: Option<String>,
     /// Disturbance estimate handed to the controller at this step (world frame, per step).
     pub d_hat: Option<[f64; 3]>,
@@ -132,8 +111,8 @@ fn padded_history(config: &LoopConfig, pad: usize) -> (Vec<Vec<f64>>, Vec<Vec<f6
 }
 
 /// Runs one closed loop. The plant integrates with its own internal steps over each control
-/// step; the controller sees the measured pose; the observer (if any) learns the residual of
-/// the last step before the controller is asked for the next command.
+/// step; the controller sees the measured pose; the observer (if any) learns from the last
+/// step ([`Observer::observe`]) before the controller is asked for the next command.
 ///
 /// The run never panics and never stops early: a plant error ends the run at that step and
 /// is recorded in [`RunLog::events`]; observer errors are recorded and the last estimate is
@@ -141,18 +120,18 @@ fn padded_history(config: &LoopConfig, pad: usize) -> (Vec<Vec<f64>>, Vec<Vec<f6
 pub fn run_closed_loop(
     plant: &mut dyn Plant,
     controller: &mut dyn Controller,
-    mut observer: Option<&mut ObserverHook>,
+    mut observer: Option<&mut dyn Observer>,
     reference: &dyn Fn(f64) -> ReferenceSample,
     config: &LoopConfig,
 ) -> RunLog {
     let dt = config.control_dt;
-    let observer_history = observer.as_ref().map_or(0, |hook| hook.history);
+    let observer_history = observer.as_ref().map_or(0, |o| o.history());
     let pad = controller.history().max(observer_history);
     let (mut outputs, mut inputs) = padded_history(config, pad);
     plant.reset(config.initial_pose, config.initial_speed);
     controller.reset();
-    if let Some(hook) = observer.as_deref_mut() {
-        hook.observer.reset();
+    if let Some(observer) = observer.as_deref_mut() {
+        observer.reset();
     }
 
     let mut log = RunLog {
@@ -170,36 +149,34 @@ pub fn run_closed_loop(
         let t = step as f64 * dt;
         let current = outputs.len() - 1;
 
-        if let Some(hook) = observer.as_deref_mut() {
-            if step > 0 {
-                let previous = current - 1;
-                let window = Window {
-                    outputs: &outputs[previous - hook.history..=previous],
-                    inputs: &inputs[previous - hook.history..previous],
-                };
-                let last_pose = Pose::from_slice(&outputs[previous]).unwrap_or_default();
-                let last_reference = reference(t - dt);
-                match (hook.residual)(window, previous_command, measured) {
-                    Ok(residual) => {
-                        let features =
-                            (hook.features)(last_pose, &last_reference, previous_command);
-                        match hook.observer.update(&features, &residual) {
-                            Ok(estimate) if estimate.len() >= 3 => {
-                                d_hat = Some([estimate[0], estimate[1], estimate[2]]);
-                            }
-                            Ok(estimate) => log.events.push(format!(
-                                "step {step}: observer returned {} values, expected 3",
-                                estimate.len()
-                            )),
-                            Err(error) => {
-                                log.events.push(format!("step {step}: observer: {error}"))
-                            }
-                        }
-                    }
-                    Err(error) => log.events.push(format!("step {step}: residual: {error}")),
-                }
+        if let Some(observer) = observer.as_deref_mut() {
+            if step == 0 {
+                d_hat = Some(first_three(&observer.initial_estimate()).unwrap_or([0.0; 3]));
             } else {
-                d_hat = Some([0.0; 3]);
+                let previous = current - 1;
+                let history = observer.history();
+                let last_reference = reference(t - dt);
+                let observed = ObservedStep {
+                    step,
+                    window: Window {
+                        outputs: &outputs[previous - history..=previous],
+                        inputs: &inputs[previous - history..previous],
+                    },
+                    pose: Pose::from_slice(&outputs[previous]).unwrap_or_default(),
+                    reference: &last_reference,
+                    command: previous_command,
+                    measured,
+                };
+                match observer.observe(&observed) {
+                    Ok(estimate) => match first_three(&estimate) {
+                        Some(estimate) => d_hat = Some(estimate),
+                        None => log.events.push(format!(
+                            "step {step}: observer returned {} values, expected 3",
+                            estimate.len()
+                        )),
+                    },
+                    Err(error) => log.events.push(format!("step {step}: observer: {error}")),
+                }
             }
         }
 
@@ -220,33 +197,7 @@ pub fn run_closed_loop(
         };
         let output = controller.control(&context);
         let command = output.command;
-
-        let reference_now = preview[0];
-        let (lateral_error, heading_error) = true_pose.tracking_errors(reference_now.pose);
-        let position_error =
-            (true_pose.x - reference_now.pose.x).hypot(true_pose.y - reference_now.pose.y);
-        let solve = output.solve.as_ref();
-        let mut record = StepRecord {
-            step,
-            t,
-            pose: true_pose,
-            measured,
-            reference: reference_now.pose,
-            reference_command: reference_now.command,
-            lateral_error,
-            heading_error,
-            position_error,
-            command,
-            solved: solve.is_some(),
-            reason: solve.map(|s| s.reason),
-            solve_failed: solve.is_some_and(|s| s.outcome.is_err()),
-            horizon: output.horizon,
-            solve_us: solve.map_or(0.0, |s| duration_us(s.solve_time)),
-            cost: solve.and_then(|s| s.cost),
-            fallback: output.fallback.clone(),
-            d_hat,
-            d_true: [0.0; 3],
-        };
+        let mut record = step_record(&context, true_pose, measured, &output, d_hat);
 
         match plant.step(command, dt) {
             Ok(result) => {
@@ -274,6 +225,50 @@ pub fn run_closed_loop(
     log
 }
 
+/// The first three entries of an estimate, when it has them.
+fn first_three(estimate: &[f64]) -> Option<[f64; 3]> {
+    match estimate {
+        [a, b, c, ..] => Some([*a, *b, *c]),
+        _ => None,
+    }
+}
+
+/// The log record of one control step, before the plant moved (`d_true` still zero).
+fn step_record(
+    context: &ControlContext<'_>,
+    true_pose: Pose,
+    measured: Pose,
+    output: &ControlOutput,
+    d_hat: Option<[f64; 3]>,
+) -> StepRecord {
+    let reference_now = context.reference[0];
+    let (lateral_error, heading_error) = true_pose.tracking_errors(reference_now.pose);
+    let position_error =
+        (true_pose.x - reference_now.pose.x).hypot(true_pose.y - reference_now.pose.y);
+    let solve = output.solve.as_ref();
+    StepRecord {
+        step: context.step,
+        t: context.t,
+        pose: true_pose,
+        measured,
+        reference: reference_now.pose,
+        reference_command: reference_now.command,
+        lateral_error,
+        heading_error,
+        position_error,
+        command: output.command,
+        solved: solve.is_some(),
+        reason: solve.map(|s| s.reason),
+        solve_failed: solve.is_some_and(|s| s.outcome.is_err()),
+        horizon: output.horizon,
+        solve_us: solve.map_or(0.0, |s| duration_us(s.solve_time)),
+        cost: solve.and_then(|s| s.cost),
+        fallback: output.note(),
+        d_hat,
+        d_true: [0.0; 3],
+    }
+}
+
 fn duration_us(duration: Duration) -> f64 {
     duration.as_secs_f64() * 1e6
 }
@@ -281,7 +276,7 @@ fn duration_us(duration: Duration) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use tracking_core::{ControlOutput, PlantStep};
+    use tracking_core::{DynError, PlantStep};
 
     /// A plant that moves exactly along its heading with a constant world-frame drift.
     struct StraightPlant {
@@ -332,6 +327,7 @@ mod tests {
                 }),
                 horizon: 5,
                 fallback: None,
+                compensation_skipped: None,
             }
         }
         fn reset(&mut self) {}

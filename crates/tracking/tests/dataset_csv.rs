@@ -1,9 +1,9 @@
 //! Data-set CSV files: round trips, atomic writes, and one typed error per kind of bad input.
 
-use tracking::core::{Dataset, Run};
 use tracking::dataset_csv::{
     DatasetCsvError, read_dataset, read_dataset_from, write_dataset, write_dataset_to,
 };
+use tracking::tracking_core::{Dataset, Run};
 
 fn sample_data() -> Dataset {
     let run = |offset: f64, transitions: usize| Run {

@@ -5,10 +5,10 @@
 
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
-use tracking::core::{Command, LiftedModel, Pose};
 use tracking::koopman_edmd::KoopmanModel;
 use tracking::metrics::RunMetrics;
 use tracking::runner::RunLog;
+use tracking::tracking_core::{Command, LiftedModel, Pose};
 use tracking::vehicle_sim::Preset;
 use tracking::{ControllerKind, Scenario, output, run_scenario};
 
@@ -45,7 +45,7 @@ fn nominal_run() -> &'static (Scenario, RunLog) {
         let scenario = scenario("line.toml");
         let log = run_scenario(
             &scenario,
-            ControllerKind::Mpc,
+            ControllerKind::by_name("mpc").unwrap(),
             &scenario.controller,
             model(),
         )
@@ -61,7 +61,7 @@ fn disturbed_run() -> &'static (Scenario, RunLog) {
         let scenario = scenario("line_disturbed.toml");
         let log = run_scenario(
             &scenario,
-            ControllerKind::RbfApetMpc,
+            ControllerKind::by_name("rbf-apet-mpc").unwrap(),
             &scenario.controller,
             model(),
         )

@@ -2,11 +2,11 @@
 //! L = 2.6 m) with the exact linearization along the paper's line reference as the model.
 
 use std::sync::Arc;
-use tracking::core::{
+use tracking::mpc_qp::{LiftedMpc, MpcConfig, Weight, periodic_mpc};
+use tracking::tracking_core::{
     Command, ControlContext, Controller, InputBounds, PlanStatus, Plant, Pose, ReferenceSample,
     Window,
 };
-use tracking::mpc_qp::{LiftedMpc, MpcConfig, PeriodicMpc, Weight};
 use tracking::vehicle_sim::{
     FixedPointLinearization, PlantConfig, Preset, ReferenceConfig, VehiclePlant,
 };
@@ -40,7 +40,7 @@ fn periodic_mpc_brings_the_line_case_under_five_centimetres_within_ten_seconds()
     };
     let bounds = config.bounds;
     let planner = LiftedMpc::new(Arc::new(model), config).expect("valid planner");
-    let mut controller = PeriodicMpc::new(planner, horizon, 0).expect("valid horizon");
+    let mut controller = periodic_mpc(planner, horizon, 0).expect("valid horizon");
 
     let reference = ReferenceConfig::default()
         .build(preset.wheelbase())

@@ -187,10 +187,10 @@ fn unknown_controller_name_is_a_typed_error() {
         Err(TrackingError::UnknownController { name }) => assert_eq!(name, "nope"),
         other => panic!("expected UnknownController, got {other:?}"),
     }
-    for kind in ControllerKind::ALL {
+    for kind in ControllerKind::all() {
         assert_eq!(ControllerKind::by_name(kind.name()).unwrap(), kind);
     }
-    let names: Vec<&str> = ControllerKind::ALL.iter().map(|k| k.name()).collect();
+    let names: Vec<&str> = ControllerKind::all().map(|k| k.name()).collect();
     assert_eq!(names, ["mpc", "apet-mpc", "rbf-mpc", "rbf-apet-mpc"]);
 }
 
