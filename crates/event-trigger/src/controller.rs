@@ -22,7 +22,7 @@ pub struct ApetConfig {
     pub deviation: DeviationMeasure,
     /// `sigma`, the minimum number of steps between solves (Remark 1). Default: the paper's 4.
     pub min_gap: usize,
-    /// Horizon rules. Default: [`HorizonPolicy::default`] (`N_0 = 20`, floor 10).
+    /// Horizon rules. Default: [`HorizonPolicy::default`] (`N_0 = 20`, floor 15).
     pub horizon: HorizonPolicy,
 }
 

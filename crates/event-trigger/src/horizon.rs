@@ -25,7 +25,8 @@ use tracking_core::wrap_angle;
 pub struct HorizonPolicy {
     /// `N_0 = N_p`, the horizon of the first solve and the ceiling of growth. Default: 20.
     pub initial: usize,
-    /// Lowest horizon. Default: 10 (at 0.1 s, a 1 s preview; the paper's text says 5, see
+    /// Lowest horizon. Default: 15 (at 0.1 s, a 1.5 s preview; the value the shipped scenarios
+    /// run with, chosen by the trigger sweep in the crate README; the paper's text says 5, see
     /// [`HorizonPolicy::paper`], which the field notes found too short a preview for the
     /// double lane change at 5 m/s).
     pub floor: usize,
@@ -41,7 +42,7 @@ impl Default for HorizonPolicy {
     fn default() -> Self {
         Self {
             initial: 20,
-            floor: 10,
+            floor: 15,
             terminal_weight: [0.5; 3],
             terminal_radius: 0.05,
             growth_step: 20,
@@ -227,6 +228,7 @@ mod tests {
         assert_eq!(update.n_hat, None);
         let stepwise = HorizonPolicy {
             growth_step: 3,
+            floor: 10,
             ..HorizonPolicy::default()
         };
         assert_eq!(stepwise.next(10, 4, &errors(99, 10), [0.0; 3]).horizon, 13);

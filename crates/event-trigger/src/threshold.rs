@@ -15,9 +15,9 @@ pub struct TriggerThreshold {
     /// `L_f > 0`. Default: 1.0 (errors add up without growing, the Lemma-1 bound of a
     /// non-expansive one-step map; the threshold is then `T epsilon_bar`).
     pub lipschitz: f64,
-    /// `epsilon_bar > 0`, in the units of the deviation measure. Default: 5e-4, so that at the
-    /// default minimum gap of 4 steps the threshold is 2 mm (lateral) / 2 mrad (heading), in
-    /// the 1 to 3 mm range that saved most solves at little tracking cost in the field notes.
+    /// `epsilon_bar > 0`, in the units of the deviation measure. Default: 2e-5 (a 0.04 mm
+    /// per-step bound at `L_f = 1`, 0.08 mm at the default minimum gap of 4 steps), the value
+    /// the shipped scenarios run with, chosen by the trigger sweep in the crate README.
     pub epsilon_bar: f64,
 }
 
@@ -25,7 +25,7 @@ impl Default for TriggerThreshold {
     fn default() -> Self {
         Self {
             lipschitz: 1.0,
-            epsilon_bar: 5e-4,
+            epsilon_bar: 2e-5,
         }
     }
 }
