@@ -57,7 +57,7 @@ mod tests {
             outcome: if ok {
                 Ok(PlanStatus::Solved)
             } else {
-                Err("failed".to_owned())
+                Err(tracking_core::SolveFailure::EmptyPlan)
             },
             cost,
             iterations: 0,
