@@ -7,6 +7,7 @@ use crate::horizon::HorizonPolicy;
 use crate::threshold::TriggerThreshold;
 use serde::{Deserialize, Serialize};
 use std::time::{Duration, Instant};
+use tracking_core::CoreError;
 use tracking_core::{
     Command, ControlContext, ControlOutput, Controller, DynError, InputBounds, Plan, PlanRequest,
     PlanStatus, Planner, Pose, ReferenceSample, SolveInfo, SolveReason, saturated_local_law,
@@ -52,17 +53,17 @@ impl ApetConfig {
     /// a plan must last at least the minimum gap).
     ///
     /// # Errors
-    /// [`TriggerError::InvalidParameter`] naming the bad value.
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) naming the bad value.
     pub fn validate(&self) -> Result<(), TriggerError> {
         self.threshold.validate()?;
         self.deviation.validate()?;
         self.horizon.validate()?;
         if self.min_gap == 0 || self.min_gap > self.horizon.floor {
-            return Err(TriggerError::InvalidParameter {
+            return Err(TriggerError::Core(CoreError::InvalidParameter {
                 name: "min_gap",
                 value: self.min_gap as f64,
                 reason: "must lie in [1, horizon floor]",
-            });
+            }));
         }
         Ok(())
     }
@@ -193,17 +194,17 @@ impl<P: Planner> ApetMpc<P> {
     /// window (what [`Controller::history`] reports).
     ///
     /// # Errors
-    /// [`TriggerError::InvalidParameter`] from [`ApetConfig::validate`], or when the initial
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) from [`ApetConfig::validate`], or when the initial
     /// horizon exceeds the planner's `max_horizon`; [`TriggerError::Core`] when the planner's
     /// bounds are invalid.
     pub fn new(planner: P, config: ApetConfig, history: usize) -> Result<Self, TriggerError> {
         config.validate()?;
         if config.horizon.initial > planner.max_horizon() {
-            return Err(TriggerError::InvalidParameter {
+            return Err(TriggerError::Core(CoreError::InvalidParameter {
                 name: "initial horizon",
                 value: config.horizon.initial as f64,
                 reason: "exceeds the planner's max_horizon",
-            });
+            }));
         }
         planner.bounds().validate()?;
         Ok(Self {

@@ -3,6 +3,7 @@
 
 use crate::error::{TriggerError, non_negative_finite};
 use serde::{Deserialize, Serialize};
+use tracking_core::CoreError;
 use tracking_core::{Pose, wrap_angle};
 
 /// How `y_tilde(k_j + T | k_j)`, the distance between the measured pose `y(k_j + T)` and the
@@ -39,7 +40,7 @@ impl DeviationMeasure {
     /// Checks the weights: finite, non-negative, not all zero.
     ///
     /// # Errors
-    /// [`TriggerError::InvalidParameter`] naming the bad weight.
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) naming the bad weight.
     pub fn validate(&self) -> Result<(), TriggerError> {
         let weights: Vec<f64> = match self {
             Self::Euclidean => return Ok(()),
@@ -53,11 +54,11 @@ impl DeviationMeasure {
             non_negative_finite("deviation weight", *weight)?;
         }
         if weights.iter().all(|w| *w == 0.0) {
-            return Err(TriggerError::InvalidParameter {
+            return Err(TriggerError::Core(CoreError::InvalidParameter {
                 name: "deviation weight",
                 value: 0.0,
                 reason: "at least one weight must be positive",
-            });
+            }));
         }
         Ok(())
     }
@@ -130,7 +131,7 @@ mod tests {
         );
         assert!(matches!(
             DeviationMeasure::Weighted([0.0; 3]).validate(),
-            Err(TriggerError::InvalidParameter { .. })
+            Err(TriggerError::Core(CoreError::InvalidParameter { .. }))
         ));
     }
 }

@@ -3,6 +3,7 @@
 
 use crate::error::{TriggerError, positive_finite};
 use serde::{Deserialize, Serialize};
+use tracking_core::CoreError;
 use tracking_core::wrap_angle;
 
 /// Rules for the horizon `N_{k_{j+1}}` of the next solve (eqs. 35, 38, 39).
@@ -75,21 +76,21 @@ impl HorizonPolicy {
     /// weights and radius.
     ///
     /// # Errors
-    /// [`TriggerError::InvalidParameter`] naming the bad value.
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) naming the bad value.
     pub fn validate(&self) -> Result<(), TriggerError> {
         if self.floor == 0 || self.floor > self.initial {
-            return Err(TriggerError::InvalidParameter {
+            return Err(TriggerError::Core(CoreError::InvalidParameter {
                 name: "floor",
                 value: self.floor as f64,
                 reason: "must lie in [1, initial]",
-            });
+            }));
         }
         if self.growth_step == 0 {
-            return Err(TriggerError::InvalidParameter {
+            return Err(TriggerError::Core(CoreError::InvalidParameter {
                 name: "growth_step",
                 value: 0.0,
                 reason: "must be at least 1",
-            });
+            }));
         }
         for weight in self.terminal_weight {
             positive_finite("terminal_weight", weight)?;
@@ -251,7 +252,10 @@ mod tests {
         };
         assert!(matches!(
             policy.validate(),
-            Err(TriggerError::InvalidParameter { name: "floor", .. })
+            Err(TriggerError::Core(CoreError::InvalidParameter {
+                name: "floor",
+                ..
+            }))
         ));
     }
 }

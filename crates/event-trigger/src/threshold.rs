@@ -4,6 +4,7 @@
 use crate::deviation::DeviationMeasure;
 use crate::error::{TriggerError, positive_finite};
 use serde::{Deserialize, Serialize};
+use tracking_core::CoreError;
 use tracking_core::{Model, Pose, Run};
 
 /// Parameters of the threshold of eq. (37) (Lemma 1): a one-step error bound `epsilon_bar`
@@ -34,7 +35,7 @@ impl TriggerThreshold {
     /// Checks that both parameters are positive and finite.
     ///
     /// # Errors
-    /// [`TriggerError::InvalidParameter`] naming the bad value.
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) naming the bad value.
     pub fn validate(&self) -> Result<(), TriggerError> {
         positive_finite("lipschitz", self.lipschitz)?;
         positive_finite("epsilon_bar", self.epsilon_bar)
@@ -80,27 +81,27 @@ const LIPSCHITZ_SEARCH: (f64, f64, f64) = (0.5, 2.0, 1e-4);
 /// weigh alike. Horizons with a zero statistic are left out of the misfit.
 ///
 /// # Errors
-/// [`TriggerError::InvalidParameter`] for a quantile outside `[0, 1]`;
-/// [`TriggerError::NonFinite`] for a non-finite or negative error;
-/// [`TriggerError::InvalidData`] for fewer than two horizons with a positive statistic.
+/// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) for a quantile outside `[0, 1]`;
+/// [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for a non-finite or negative error;
+/// [`CoreError::InvalidData`](tracking_core::CoreError::InvalidData) for fewer than two horizons with a positive statistic.
 pub fn fit_error_growth(
     error_curves: &[Vec<f64>],
     quantile: f64,
 ) -> Result<ErrorGrowth, TriggerError> {
     if !(0.0..=1.0).contains(&quantile) {
-        return Err(TriggerError::InvalidParameter {
+        return Err(TriggerError::Core(CoreError::InvalidParameter {
             name: "quantile",
             value: quantile,
             reason: "must lie in [0, 1]",
-        });
+        }));
     }
     for curve in error_curves {
         if let Some(index) = curve.iter().position(|e| !(e.is_finite() && *e >= 0.0)) {
-            return Err(TriggerError::NonFinite {
+            return Err(TriggerError::Core(CoreError::NonFinite {
                 what: "prediction error (must be finite and non-negative)",
                 index,
                 value: curve[index],
-            });
+            }));
         }
     }
     let longest = error_curves.iter().map(Vec::len).max().unwrap_or(0);
@@ -123,13 +124,13 @@ pub fn fit_error_growth(
         .map(|(h, e)| (h + 1, *e))
         .collect();
     if used.len() < 2 {
-        return Err(TriggerError::InvalidData {
+        return Err(TriggerError::Core(CoreError::InvalidData {
             what: "error growth fit",
             reason: format!(
                 "needs at least two horizons with a positive error, got {}",
                 used.len()
             ),
-        });
+        }));
     }
     let (low, high, step) = LIPSCHITZ_SEARCH;
     let points = ((high - low) / step).round() as usize;
@@ -168,8 +169,8 @@ pub fn fit_error_growth(
 /// pose serves as the path frame). The result feeds [`fit_error_growth`].
 ///
 /// # Errors
-/// [`TriggerError::InvalidParameter`] for a zero horizon or stride;
-/// [`TriggerError::Core`] for an invalid run; [`TriggerError::Dimension`] for outputs that
+/// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) for a zero horizon or stride;
+/// [`TriggerError::Core`] for an invalid run; [`CoreError::Dimension`](tracking_core::CoreError::Dimension) for outputs that
 /// are not poses or predictions of the wrong length; [`TriggerError::Model`] when the model
 /// fails.
 pub fn prediction_error_curves(
@@ -180,40 +181,40 @@ pub fn prediction_error_curves(
     measure: &DeviationMeasure,
 ) -> Result<Vec<Vec<f64>>, TriggerError> {
     if horizon == 0 || stride == 0 {
-        return Err(TriggerError::InvalidParameter {
+        return Err(TriggerError::Core(CoreError::InvalidParameter {
             name: if horizon == 0 { "horizon" } else { "stride" },
             value: 0.0,
             reason: "must be at least 1",
-        });
+        }));
     }
     measure.validate()?;
     let history = model.history();
     let pose_of = |values: &[f64]| {
-        Pose::from_slice(values).ok_or(TriggerError::Dimension {
+        Pose::from_slice(values).ok_or(TriggerError::Core(CoreError::Dimension {
             what: "pose",
             expected: 3,
             got: values.len(),
-        })
+        }))
     };
     let mut curves = Vec::new();
     for run in runs {
         run.validate()?;
         let mut start = history;
         while start + horizon <= run.transitions() {
-            let window = run
-                .window(start, history)
-                .ok_or(TriggerError::InvalidData {
-                    what: "prediction error curves",
-                    reason: format!("run too short for a window at sample {start}"),
-                })?;
+            let window =
+                run.window(start, history)
+                    .ok_or(TriggerError::Core(CoreError::InvalidData {
+                        what: "prediction error curves",
+                        reason: format!("run too short for a window at sample {start}"),
+                    }))?;
             let inputs = &run.inputs[start..start + horizon];
             let predicted = model.predict(window, inputs).map_err(TriggerError::Model)?;
             if predicted.len() != horizon {
-                return Err(TriggerError::Dimension {
+                return Err(TriggerError::Core(CoreError::Dimension {
                     what: "model prediction",
                     expected: horizon,
                     got: predicted.len(),
-                });
+                }));
             }
             let mut curve = Vec::with_capacity(horizon);
             for (h, prediction) in predicted.iter().enumerate() {
@@ -281,18 +282,18 @@ mod tests {
     fn fit_rejects_bad_data() {
         assert!(matches!(
             fit_error_growth(&[vec![0.1]], 0.5),
-            Err(TriggerError::InvalidData { .. })
+            Err(TriggerError::Core(CoreError::InvalidData { .. }))
         ));
         assert!(matches!(
             fit_error_growth(&[vec![0.1, f64::NAN]], 0.5),
-            Err(TriggerError::NonFinite { index: 1, .. })
+            Err(TriggerError::Core(CoreError::NonFinite { index: 1, .. }))
         ));
         assert!(matches!(
             fit_error_growth(&[vec![0.1, 0.2]], 1.5),
-            Err(TriggerError::InvalidParameter {
+            Err(TriggerError::Core(CoreError::InvalidParameter {
                 name: "quantile",
                 ..
-            })
+            }))
         ));
     }
 }

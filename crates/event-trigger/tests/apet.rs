@@ -8,6 +8,7 @@ use event_trigger::{
 use proptest::prelude::*;
 use std::collections::HashSet;
 use std::time::Duration;
+use tracking_core::CoreError;
 use tracking_core::{
     Command, ControlContext, ControlOutput, Controller, DynError, InputBounds, Model, Plan,
     PlanRequest, PlanStatus, Planner, Pose, ReferenceSample, Run, SolveReason, Window,
@@ -309,26 +310,26 @@ fn bad_configurations_are_typed_errors() {
     let too_long = config(1.0, 0.01, 4, 40, 10);
     assert!(matches!(
         ApetMpc::new(MockPlanner::new(), too_long, 0),
-        Err(TriggerError::InvalidParameter {
+        Err(TriggerError::Core(CoreError::InvalidParameter {
             name: "initial horizon",
             ..
-        })
+        }))
     ));
     let gap_above_floor = config(1.0, 0.01, 6, 20, 5);
     assert!(matches!(
         ApetMpc::new(MockPlanner::new(), gap_above_floor, 0),
-        Err(TriggerError::InvalidParameter {
+        Err(TriggerError::Core(CoreError::InvalidParameter {
             name: "min_gap",
             ..
-        })
+        }))
     ));
     let bad_epsilon = config(1.0, -0.01, 4, 20, 5);
     assert!(matches!(
         ApetMpc::new(MockPlanner::new(), bad_epsilon, 0),
-        Err(TriggerError::InvalidParameter {
+        Err(TriggerError::Core(CoreError::InvalidParameter {
             name: "epsilon_bar",
             ..
-        })
+        }))
     ));
     assert!(ApetConfig::paper().validate().is_ok());
     assert_eq!(ApetConfig::paper().horizon.floor, 5);

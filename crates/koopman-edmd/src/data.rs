@@ -2,13 +2,14 @@
 //! planar vehicle (rotation, translation, mirror).
 
 use crate::error::{KoopmanError, invalid};
+use tracking_core::CoreError;
 use tracking_core::{Dataset, Pose, Run};
 
 /// Splits every run into `stride` runs at `stride * dt`, one per offset, with each input the
 /// mean of the `stride` inputs it replaces (exact when commands are held over the block).
 ///
 /// # Errors
-/// [`KoopmanError::InvalidParameter`] for `stride == 0`; [`KoopmanError::Core`] for an
+/// [`KoopmanError::InvalidSetting`] for `stride == 0`; [`KoopmanError::Core`] for an
 /// invalid data set.
 pub fn resample_dataset(dataset: &Dataset, stride: usize) -> Result<Dataset, KoopmanError> {
     if stride == 0 {
@@ -112,9 +113,9 @@ fn map_run(run: &Run, pose_map: impl Fn(Pose) -> Pose, steer_sign: f64) -> Run {
 /// The data set with the original runs followed by the copies of `augmentation`.
 ///
 /// # Errors
-/// [`KoopmanError::Core`] for an invalid data set; [`KoopmanError::Dimension`] when outputs
+/// [`KoopmanError::Core`] for an invalid data set; [`CoreError::Dimension`](tracking_core::CoreError::Dimension) when outputs
 /// are not poses (fewer than 3 components) or inputs not `(v, delta)`;
-/// [`KoopmanError::NonFinite`] for a non-finite rotation or translation.
+/// [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for a non-finite rotation or translation.
 pub fn augment_dataset(
     dataset: &Dataset,
     augmentation: &Augmentation,
@@ -122,18 +123,18 @@ pub fn augment_dataset(
     dataset.validate()?;
     let first = &dataset.runs[0];
     if first.output_dim() < 3 {
-        return Err(KoopmanError::Dimension {
+        return Err(KoopmanError::Core(CoreError::Dimension {
             what: "augmented outputs (x, y, yaw, ..)",
             expected: 3,
             got: first.output_dim(),
-        });
+        }));
     }
     if first.input_dim() != 2 {
-        return Err(KoopmanError::Dimension {
+        return Err(KoopmanError::Core(CoreError::Dimension {
             what: "augmented inputs (v, delta)",
             expected: 2,
             got: first.input_dim(),
-        });
+        }));
     }
     let values: Vec<f64> = augmentation
         .rotations

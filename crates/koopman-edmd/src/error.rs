@@ -2,42 +2,27 @@
 
 use tracking_core::CoreError;
 
+/// The workspace's one finiteness check, re-exported for the crate's modules.
+pub(crate) use tracking_core::check_finite;
+
 /// Everything that can go wrong when building a lifting, fitting, predicting, evaluating or
 /// loading a model. Numerical outcomes that still give a usable model (an unstable `A`) are
 /// warnings in the fit diagnostics, not errors.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]
 pub enum KoopmanError {
-    /// A data set, run or window failed a shape or finiteness check of the shared crate.
+    /// A shape, finiteness or range check failed (wrong lengths, NaN/inf, a bad scalar).
     #[error(transparent)]
     Core(#[from] CoreError),
-    /// A specification or configuration parameter is invalid.
+    /// A specification or configuration setting is invalid. Unlike
+    /// [`CoreError::InvalidParameter`] it names a field by its path in the spec
+    /// (`observables[2].width`) and gives the offending value inside the reason.
     #[error("invalid parameter {name}: {reason}")]
-    InvalidParameter {
+    InvalidSetting {
         /// Parameter name, e.g. `observables[2].width`.
         name: String,
         /// Why it is invalid, with the offending value.
         reason: String,
-    },
-    /// A vector or matrix had the wrong size.
-    #[error("{what}: expected {expected}, got {got}")]
-    Dimension {
-        /// What was being checked.
-        what: &'static str,
-        /// Size required.
-        expected: usize,
-        /// Size given.
-        got: usize,
-    },
-    /// A value was NaN or infinite.
-    #[error("{what}: non-finite value {value} at index {index}")]
-    NonFinite {
-        /// What was being checked.
-        what: &'static str,
-        /// Position of the offending value.
-        index: usize,
-        /// The offending value.
-        value: f64,
     },
     /// Fewer usable snapshot pairs than regressor columns.
     #[error(
@@ -143,21 +128,9 @@ pub enum KoopmanError {
     },
 }
 
-/// Checks that every value is finite.
-pub(crate) fn check_finite(what: &'static str, values: &[f64]) -> Result<(), KoopmanError> {
-    match values.iter().position(|v| !v.is_finite()) {
-        Some(index) => Err(KoopmanError::NonFinite {
-            what,
-            index,
-            value: values[index],
-        }),
-        None => Ok(()),
-    }
-}
-
 /// A parameter error.
 pub(crate) fn invalid(name: impl Into<String>, reason: impl Into<String>) -> KoopmanError {
-    KoopmanError::InvalidParameter {
+    KoopmanError::InvalidSetting {
         name: name.into(),
         reason: reason.into(),
     }

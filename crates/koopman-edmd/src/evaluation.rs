@@ -4,6 +4,7 @@
 
 use crate::error::{KoopmanError, invalid};
 use serde::{Deserialize, Serialize};
+use tracking_core::CoreError;
 use tracking_core::{Dataset, Model, Run};
 
 /// What to evaluate.
@@ -30,7 +31,7 @@ impl EvaluationConfig {
     /// Checks the horizons.
     ///
     /// # Errors
-    /// [`KoopmanError::InvalidParameter`] for no horizon or a zero horizon.
+    /// [`KoopmanError::InvalidSetting`] for no horizon or a zero horizon.
     pub fn validate(&self) -> Result<(), KoopmanError> {
         if self.horizons.is_empty() || self.horizons.contains(&0) {
             return Err(invalid(
@@ -105,7 +106,7 @@ pub fn h_step_predictions(
 /// compared as given (continuous in the data).
 ///
 /// # Errors
-/// [`KoopmanError::Core`] for an invalid data set, [`KoopmanError::InvalidParameter`] for a
+/// [`KoopmanError::Core`] for an invalid data set, [`KoopmanError::InvalidSetting`] for a
 /// sample time that differs from the model's or invalid horizons,
 /// [`KoopmanError::Prediction`] when the model fails, [`KoopmanError::TooFewSamples`] when no
 /// start index is left.
@@ -129,11 +130,11 @@ pub fn h_step_scores(
     }
     let n_out = first.output_dim();
     if n_out != model.output_dim() || first.input_dim() != model.input_dim() {
-        return Err(KoopmanError::Dimension {
+        return Err(KoopmanError::Core(CoreError::Dimension {
             what: "test data (outputs)",
             expected: model.output_dim(),
             got: n_out,
-        });
+        }));
     }
     let max_h = *config.horizons.iter().max().unwrap_or(&1);
     let history = model.history();
@@ -243,8 +244,8 @@ pub struct ResponseCase {
 /// output component and case (positions in m dominate yaw in rad for a car).
 ///
 /// # Errors
-/// [`KoopmanError::Dimension`] for cases of inconsistent lengths,
-/// [`KoopmanError::Prediction`] when the model fails, [`KoopmanError::InvalidParameter`]
+/// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) for cases of inconsistent lengths,
+/// [`KoopmanError::Prediction`] when the model fails, [`KoopmanError::InvalidSetting`]
 /// when the true difference is zero.
 pub fn input_response_error(
     model: &dyn Model,
@@ -259,11 +260,11 @@ pub fn input_response_error(
             ("true perturbed response", case.true_perturbed.len()),
         ] {
             if len != steps {
-                return Err(KoopmanError::Dimension {
+                return Err(KoopmanError::Core(CoreError::Dimension {
                     what,
                     expected: steps,
                     got: len,
-                });
+                }));
             }
         }
         let window = tracking_core::Window {

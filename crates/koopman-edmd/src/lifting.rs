@@ -6,6 +6,7 @@ use crate::spec::{CentreSelection, Frame, ModelSpec, Observable, RbfKernel, Scal
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use tracking_core::CoreError;
 use tracking_core::{Command, InputTransform, Pose};
 
 /// A lifting fitted to data: the observables (with RBF centres filled in), the scaling, the
@@ -40,11 +41,11 @@ pub(crate) fn model_input(
         InputTransform::Identity => Ok(input.to_vec()),
         _ => match Command::from_slice(input) {
             Some(command) if input.len() == 2 => Ok(transform.forward(command).to_vec()),
-            _ => Err(KoopmanError::Dimension {
+            _ => Err(KoopmanError::Core(CoreError::Dimension {
                 what: "input for the product transform (v, delta)",
                 expected: 2,
                 got: input.len(),
-            }),
+            })),
         },
     }
 }
@@ -278,11 +279,11 @@ impl Lifting {
             .iter()
             .map(|input| {
                 if input.len() != self.input_dim {
-                    return Err(KoopmanError::Dimension {
+                    return Err(KoopmanError::Core(CoreError::Dimension {
                         what: "input",
                         expected: self.input_dim,
                         got: input.len(),
-                    });
+                    }));
                 }
                 check_finite("input", input)?;
                 model_input(self.input_transform, input)
@@ -337,8 +338,8 @@ impl Lifting {
     /// current pose in the pose frame, the world otherwise).
     ///
     /// # Errors
-    /// [`KoopmanError::WindowTooShort`], [`KoopmanError::Dimension`] or
-    /// [`KoopmanError::NonFinite`].
+    /// [`KoopmanError::WindowTooShort`], [`CoreError::Dimension`](tracking_core::CoreError::Dimension) or
+    /// [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite).
     pub fn lift(
         &self,
         outputs: &[Vec<f64>],
@@ -346,11 +347,11 @@ impl Lifting {
         origin: Option<Pose>,
     ) -> Result<(Vec<f64>, Option<Pose>), KoopmanError> {
         if outputs.len() != inputs.len() + 1 {
-            return Err(KoopmanError::Dimension {
+            return Err(KoopmanError::Core(CoreError::Dimension {
                 what: "window outputs (one more than inputs)",
                 expected: inputs.len() + 1,
                 got: outputs.len(),
-            });
+            }));
         }
         if inputs.len() < self.history {
             return Err(KoopmanError::WindowTooShort {
@@ -362,11 +363,11 @@ impl Lifting {
         let inputs = &inputs[inputs.len() - self.history..];
         for output in outputs {
             if output.len() != self.output_dim {
-                return Err(KoopmanError::Dimension {
+                return Err(KoopmanError::Core(CoreError::Dimension {
                     what: "window output",
                     expected: self.output_dim,
                     got: output.len(),
-                });
+                }));
             }
             check_finite("window output", output)?;
         }

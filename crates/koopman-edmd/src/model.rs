@@ -13,6 +13,7 @@ use faer::reborrow::{Reborrow, ReborrowMut};
 use faer::{Mat, MatMut, MatRef};
 use serde::{Deserialize, Serialize};
 use std::borrow::Cow;
+use tracking_core::CoreError;
 use tracking_core::{
     Dataset, DynError, InputTransform, Lifted, LiftedModel, Model, Pose, Run, Window,
 };
@@ -457,11 +458,11 @@ impl FitRows<'_> {
                 for i in 0..block.nrows() {
                     let value = block[(i, offset + j)];
                     if !value.is_finite() {
-                        return Err(KoopmanError::NonFinite {
+                        return Err(KoopmanError::Core(CoreError::NonFinite {
                             what,
                             index: (first + i) * width + j,
                             value,
-                        });
+                        }));
                     }
                 }
             }
@@ -485,7 +486,7 @@ impl KoopmanModel {
     ///
     /// # Errors
     /// [`KoopmanError::Core`] for an invalid data set (NaN, mismatched columns),
-    /// [`KoopmanError::InvalidParameter`] for an invalid spec, [`KoopmanError::TooFewSamples`],
+    /// [`KoopmanError::InvalidSetting`] for an invalid spec, [`KoopmanError::TooFewSamples`],
     /// [`KoopmanError::RankDeficient`] (e.g. a constant input column, with the advice to set a
     /// ridge).
     pub fn fit(dataset: &Dataset, spec: &ModelSpec) -> Result<Self, KoopmanError> {
@@ -681,7 +682,7 @@ impl KoopmanModel {
     /// `i = 1..=len`, in the lift frame.
     ///
     /// # Errors
-    /// [`KoopmanError::Dimension`] for a `z0` or input of the wrong length.
+    /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) for a `z0` or input of the wrong length.
     pub fn rollout(
         &self,
         z0: &[f64],
@@ -689,22 +690,22 @@ impl KoopmanModel {
     ) -> Result<Vec<Vec<f64>>, KoopmanError> {
         let n_lift = self.lifted_dim();
         if z0.len() != n_lift {
-            return Err(KoopmanError::Dimension {
+            return Err(KoopmanError::Core(CoreError::Dimension {
                 what: "lifted state",
                 expected: n_lift,
                 got: z0.len(),
-            });
+            }));
         }
         let m = self.b.ncols();
         let mut z = Mat::from_fn(n_lift, 1, |i, _| z0[i]);
         let mut outputs = Vec::with_capacity(model_inputs.len());
         for u in model_inputs {
             if u.len() != m {
-                return Err(KoopmanError::Dimension {
+                return Err(KoopmanError::Core(CoreError::Dimension {
                     what: "model input",
                     expected: m,
                     got: u.len(),
-                });
+                }));
             }
             let u_col = Mat::from_fn(m, 1, |i, _| u[i]);
             let mut next = &self.a * &z + &self.b * &u_col;
@@ -722,7 +723,7 @@ impl KoopmanModel {
     /// window of outputs and inputs (at least `history` past samples).
     ///
     /// # Errors
-    /// As [`Lifting::lift`], and [`KoopmanError::Dimension`] / [`KoopmanError::NonFinite`]
+    /// As [`Lifting::lift`], and [`CoreError::Dimension`](tracking_core::CoreError::Dimension) / [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite)
     /// for the future inputs.
     pub fn predict_outputs(
         &self,
@@ -756,11 +757,11 @@ impl KoopmanModel {
         }
         for (what, commands) in [("history input", history), ("future input", future)] {
             if let Some(command) = commands.iter().find(|u| u.len() != self.lifting.input_dim) {
-                return Err(KoopmanError::Dimension {
+                return Err(KoopmanError::Core(CoreError::Dimension {
                     what,
                     expected: self.lifting.input_dim,
                     got: command.len(),
-                });
+                }));
             }
         }
         let dt = self.lifting.dt;
@@ -1083,11 +1084,11 @@ impl Model for Persistence {
             .current()
             .ok_or(KoopmanError::WindowTooShort { needed: 0, got: 0 })?;
         if current.len() != self.output_dim {
-            return Err(Box::new(KoopmanError::Dimension {
+            return Err(Box::new(KoopmanError::Core(CoreError::Dimension {
                 what: "window output",
                 expected: self.output_dim,
                 got: current.len(),
-            }));
+            })));
         }
         Ok(vec![current.to_vec(); future_inputs.len()])
     }
@@ -1368,7 +1369,7 @@ mod tests {
         let normal = normal_equations(&rows, samples).map(|_| ());
         for result in [qr, normal] {
             match result {
-                Err(KoopmanError::NonFinite { what, index, value }) => {
+                Err(KoopmanError::Core(CoreError::NonFinite { what, index, value })) => {
                     assert_eq!(what, "regressor");
                     // Row-major over the regressor, the row of the first pair that uses z.
                     let first_use = states.start.iter().position(|&r| r == row).expect("used");

@@ -134,13 +134,13 @@ mod tests {
         }];
         assert!(matches!(
             validate(&negative),
-            Err(KoopmanError::InvalidParameter { name, .. }) if name == "input_rate_limits[0].rate"
+            Err(KoopmanError::InvalidSetting { name, .. }) if name == "input_rate_limits[0].rate"
         ));
         let twice = [STEERING[0], STEERING[0]];
         assert!(validate(&twice).is_err());
         assert!(matches!(
             check_inputs(&STEERING, 1),
-            Err(KoopmanError::InvalidParameter { name, .. }) if name == "input_rate_limits[0].input"
+            Err(KoopmanError::InvalidSetting { name, .. }) if name == "input_rate_limits[0].input"
         ));
         assert!(check_inputs(&STEERING, 2).is_ok());
     }

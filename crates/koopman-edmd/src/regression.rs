@@ -9,6 +9,7 @@ use faer::linalg::qr::no_pivoting::factor as qr_factor;
 use faer::linalg::solvers::Solve;
 use faer::reborrow::{Reborrow, ReborrowMut};
 use faer::{Mat, MatMut, MatRef, Par, Side};
+use tracking_core::CoreError;
 
 /// The solution of `min_K (1/N) ||Y - Phi K||_F^2 + lambda ||K||_F^2` and its diagnostics.
 #[derive(Debug, Clone)]
@@ -40,11 +41,11 @@ fn rank_error(rank: usize, columns: usize, constant_columns: &[usize]) -> Koopma
 
 fn checks(phi: MatRef<'_, f64>, y: MatRef<'_, f64>, ridge: f64) -> Result<(), KoopmanError> {
     if phi.nrows() != y.nrows() {
-        return Err(KoopmanError::Dimension {
+        return Err(KoopmanError::Core(CoreError::Dimension {
             what: "targets (rows)",
             expected: phi.nrows(),
             got: y.nrows(),
-        });
+        }));
     }
     if !(ridge.is_finite() && ridge >= 0.0) {
         return Err(crate::error::invalid(
@@ -297,7 +298,7 @@ impl BlockQr {
 ///
 /// # Errors
 /// [`KoopmanError::TooFewSamples`] when `N < n_columns`, [`KoopmanError::RankDeficient`] when
-/// `Phi` is rank deficient and `ridge == 0`, [`KoopmanError::Dimension`] for mismatched rows.
+/// `Phi` is rank deficient and `ridge == 0`, [`CoreError::Dimension`](tracking_core::CoreError::Dimension) for mismatched rows.
 pub fn solve_qr(
     phi: MatRef<'_, f64>,
     y: MatRef<'_, f64>,
@@ -512,28 +513,28 @@ impl NormalEquations {
     /// Adds a block of rows (one snapshot pair per row); any number of rows, one included.
     ///
     /// # Errors
-    /// [`KoopmanError::Dimension`] when the block's shapes do not match.
+    /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) when the block's shapes do not match.
     pub fn add(&mut self, phi: MatRef<'_, f64>, y: MatRef<'_, f64>) -> Result<(), KoopmanError> {
         if phi.ncols() != self.g.ncols() {
-            return Err(KoopmanError::Dimension {
+            return Err(KoopmanError::Core(CoreError::Dimension {
                 what: "normal-equation block (regressor columns)",
                 expected: self.g.ncols(),
                 got: phi.ncols(),
-            });
+            }));
         }
         if y.ncols() != self.v.ncols() {
-            return Err(KoopmanError::Dimension {
+            return Err(KoopmanError::Core(CoreError::Dimension {
                 what: "normal-equation block (target columns)",
                 expected: self.v.ncols(),
                 got: y.ncols(),
-            });
+            }));
         }
         if y.nrows() != phi.nrows() {
-            return Err(KoopmanError::Dimension {
+            return Err(KoopmanError::Core(CoreError::Dimension {
                 what: "normal-equation block (target rows)",
                 expected: phi.nrows(),
                 got: y.nrows(),
-            });
+            }));
         }
         let rows = phi.nrows();
         self.targets_squared += y.squared_norm_l2();
@@ -932,13 +933,13 @@ mod tests {
         let mut normal = NormalEquations::new(3, 2);
         let phi = Mat::<f64>::zeros(4, 3);
         match normal.add(phi.as_ref(), Mat::<f64>::zeros(4, 1).as_ref()) {
-            Err(KoopmanError::Dimension { expected, got, .. }) => {
+            Err(KoopmanError::Core(CoreError::Dimension { expected, got, .. })) => {
                 assert_eq!((expected, got), (2, 1))
             }
             other => panic!("unexpected {other:?}"),
         }
         match normal.add(phi.as_ref(), Mat::<f64>::zeros(5, 2).as_ref()) {
-            Err(KoopmanError::Dimension { expected, got, .. }) => {
+            Err(KoopmanError::Core(CoreError::Dimension { expected, got, .. })) => {
                 assert_eq!((expected, got), (4, 5))
             }
             other => panic!("unexpected {other:?}"),

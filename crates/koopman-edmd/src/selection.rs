@@ -54,7 +54,7 @@ pub struct RateChoice {
 /// is judged on the same windows), and returns the spec with the best rate.
 ///
 /// # Errors
-/// [`KoopmanError::InvalidParameter`] for no candidate, a candidate that is not positive and
+/// [`KoopmanError::InvalidSetting`] for no candidate, a candidate that is not positive and
 /// finite, a zero horizon, or a split that leaves no run on either side; any error of the fits
 /// and the scoring.
 pub fn select_rate_limit(

@@ -364,7 +364,7 @@ impl ModelSpec {
     /// and validates it.
     ///
     /// # Errors
-    /// [`KoopmanError::InvalidParameter`] naming the parse problem or the first invalid field.
+    /// [`KoopmanError::InvalidSetting`] naming the parse problem or the first invalid field.
     pub fn from_json(text: &str) -> Result<Self, KoopmanError> {
         let spec: Self =
             serde_json::from_str(text).map_err(|error| invalid("spec", error.to_string()))?;
@@ -375,7 +375,7 @@ impl ModelSpec {
     /// Checks the spec on its own (component indices are checked against the data at fit).
     ///
     /// # Errors
-    /// [`KoopmanError::InvalidParameter`] naming the first invalid field.
+    /// [`KoopmanError::InvalidSetting`] naming the first invalid field.
     pub fn validate(&self) -> Result<(), KoopmanError> {
         if self.observables.is_empty() {
             return Err(invalid("observables", "the lifting has no observables"));

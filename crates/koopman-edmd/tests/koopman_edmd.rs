@@ -534,7 +534,7 @@ fn bad_training_data_are_typed_errors() {
     }]);
     assert!(matches!(
         KoopmanModel::fit(&linear_data(10), &out_of_range),
-        Err(KoopmanError::InvalidParameter { .. })
+        Err(KoopmanError::InvalidSetting { .. })
     ));
 }
 
@@ -553,7 +553,7 @@ fn unreadable_specs_are_typed_errors() {
         assert!(
             matches!(
                 ModelSpec::from_json(text),
-                Err(KoopmanError::InvalidParameter { .. })
+                Err(KoopmanError::InvalidSetting { .. })
             ),
             "{text}"
         );
@@ -746,7 +746,7 @@ fn a_system_linear_in_the_rate_limited_command_is_recovered_exactly() {
     };
     assert!(matches!(
         KoopmanModel::fit(&data, &foreign),
-        Err(KoopmanError::InvalidParameter { name, .. }) if name == "input_rate_limits[0].input"
+        Err(KoopmanError::InvalidSetting { name, .. }) if name == "input_rate_limits[0].input"
     ));
 }
 
@@ -781,7 +781,7 @@ fn the_true_rate_limit_is_chosen_from_held_out_runs() {
     );
     // Bad selections name the field.
     let name_of = |selection: RateSelection| match select_rate_limit(&data, &spec, &selection) {
-        Err(KoopmanError::InvalidParameter { name, .. }) => name,
+        Err(KoopmanError::InvalidSetting { name, .. }) => name,
         other => panic!("expected an invalid parameter, got {other:?}"),
     };
     for (bad, field) in [

@@ -4,6 +4,7 @@
 use crate::error::MpcError;
 use faer::{Mat, Side};
 use serde::{Deserialize, Serialize};
+use tracking_core::CoreError;
 use tracking_core::{Command, InputBounds};
 
 /// A symmetric weight matrix, given by its diagonal or in full.
@@ -22,7 +23,7 @@ impl Weight {
     /// `1e-12 max(1, ||W||)`, otherwise it must not be below `-1e-12 max(1, ||W||)`.
     ///
     /// # Errors
-    /// [`MpcError::Dimension`], [`MpcError::NonFinite`], [`MpcError::NotSymmetric`] or
+    /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension), [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite), [`MpcError::NotSymmetric`] or
     /// [`MpcError::NotPositiveDefinite`] naming `what`.
     pub fn to_matrix(
         &self,
@@ -33,30 +34,30 @@ impl Weight {
         let matrix = match self {
             Self::Diagonal(values) => {
                 if values.len() != dim {
-                    return Err(MpcError::Dimension {
+                    return Err(MpcError::Core(CoreError::Dimension {
                         what,
                         expected: dim,
                         got: values.len(),
-                    });
+                    }));
                 }
                 crate::error::check_finite(what, values)?;
                 Mat::from_fn(dim, dim, |i, j| if i == j { values[i] } else { 0.0 })
             }
             Self::Full(rows) => {
                 if rows.len() != dim {
-                    return Err(MpcError::Dimension {
+                    return Err(MpcError::Core(CoreError::Dimension {
                         what,
                         expected: dim,
                         got: rows.len(),
-                    });
+                    }));
                 }
                 for row in rows {
                     if row.len() != dim {
-                        return Err(MpcError::Dimension {
+                        return Err(MpcError::Core(CoreError::Dimension {
                             what,
                             expected: dim,
                             got: row.len(),
-                        });
+                        }));
                     }
                     crate::error::check_finite(what, row)?;
                 }
@@ -260,7 +261,7 @@ impl MpcConfig {
     /// Checks every field for `n_out` outputs and `n_in` model inputs.
     ///
     /// # Errors
-    /// [`MpcError::InvalidParameter`] for a horizon of 0, a radius that is not positive and
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) for a horizon of 0, a radius that is not positive and
     /// finite, penalties that are negative or non-finite, tolerances that are not positive;
     /// the errors of [`Weight::to_matrix`]; bound errors of the shared crate.
     pub fn validate(&self, n_out: usize, n_in: usize) -> Result<(), MpcError> {
@@ -269,19 +270,19 @@ impl MpcConfig {
 
     pub(crate) fn checked(&self, n_out: usize, n_in: usize) -> Result<CheckedWeights, MpcError> {
         if self.max_horizon == 0 {
-            return Err(MpcError::InvalidParameter {
+            return Err(MpcError::Core(CoreError::InvalidParameter {
                 name: "max_horizon",
                 value: 0.0,
                 reason: "must be at least 1",
-            });
+            }));
         }
         if let Some(radius) = self.terminal_radius {
             if !(radius.is_finite() && radius > 0.0) {
-                return Err(MpcError::InvalidParameter {
+                return Err(MpcError::Core(CoreError::InvalidParameter {
                     name: "terminal_radius",
                     value: radius,
                     reason: "must be positive and finite",
-                });
+                }));
             }
         }
         self.bounds.validate()?;
@@ -295,19 +296,19 @@ impl MpcConfig {
             ("slack_penalty.quadratic", penalty.quadratic),
         ] {
             if !(value.is_finite() && value >= 0.0) {
-                return Err(MpcError::InvalidParameter {
+                return Err(MpcError::Core(CoreError::InvalidParameter {
                     name,
                     value,
                     reason: "must be non-negative and finite",
-                });
+                }));
             }
         }
         if penalty.linear + penalty.quadratic <= 0.0 {
-            return Err(MpcError::InvalidParameter {
+            return Err(MpcError::Core(CoreError::InvalidParameter {
                 name: "slack_penalty.linear",
                 value: penalty.linear,
                 reason: "linear and quadratic penalties must not both be zero",
-            });
+            }));
         }
         let solver = &self.solver;
         for (name, value) in [
@@ -330,26 +331,26 @@ impl MpcConfig {
             ),
         ] {
             if !(value.is_finite() && value > 0.0) {
-                return Err(MpcError::InvalidParameter {
+                return Err(MpcError::Core(CoreError::InvalidParameter {
                     name,
                     value,
                     reason: "must be positive and finite",
-                });
+                }));
             }
         }
         if !(solver.max_step_fraction > 0.0 && solver.max_step_fraction <= 1.0) {
-            return Err(MpcError::InvalidParameter {
+            return Err(MpcError::Core(CoreError::InvalidParameter {
                 name: "solver.max_step_fraction",
                 value: solver.max_step_fraction,
                 reason: "must be in (0, 1]",
-            });
+            }));
         }
         if solver.max_iter == 0 {
-            return Err(MpcError::InvalidParameter {
+            return Err(MpcError::Core(CoreError::InvalidParameter {
                 name: "solver.max_iter",
                 value: 0.0,
                 reason: "must be at least 1",
-            });
+            }));
         }
         Ok(CheckedWeights {
             q: self
@@ -388,15 +389,15 @@ mod tests {
         ));
         assert!(matches!(
             Weight::Diagonal(vec![1.0]).to_matrix("w", 2, true),
-            Err(MpcError::Dimension {
+            Err(MpcError::Core(CoreError::Dimension {
                 expected: 2,
                 got: 1,
                 ..
-            })
+            }))
         ));
         assert!(matches!(
             Weight::Diagonal(vec![1.0, f64::NAN]).to_matrix("w", 2, true),
-            Err(MpcError::NonFinite { index: 1, .. })
+            Err(MpcError::Core(CoreError::NonFinite { index: 1, .. }))
         ));
     }
 
@@ -413,10 +414,10 @@ mod tests {
         };
         assert!(matches!(
             no_penalty.validate(3, 2),
-            Err(MpcError::InvalidParameter {
+            Err(MpcError::Core(CoreError::InvalidParameter {
                 name: "slack_penalty.linear",
                 ..
-            })
+            }))
         ));
         let zero_horizon = MpcConfig {
             max_horizon: 0,
@@ -424,10 +425,10 @@ mod tests {
         };
         assert!(matches!(
             zero_horizon.validate(3, 2),
-            Err(MpcError::InvalidParameter {
+            Err(MpcError::Core(CoreError::InvalidParameter {
                 name: "max_horizon",
                 ..
-            })
+            }))
         ));
         let overlong_step = MpcConfig {
             solver: SolverSettings {
@@ -438,10 +439,10 @@ mod tests {
         };
         assert!(matches!(
             overlong_step.validate(3, 2),
-            Err(MpcError::InvalidParameter {
+            Err(MpcError::Core(CoreError::InvalidParameter {
                 name: "solver.max_step_fraction",
                 ..
-            })
+            }))
         ));
         let negative_regularization = MpcConfig {
             solver: SolverSettings {
@@ -452,10 +453,10 @@ mod tests {
         };
         assert!(matches!(
             negative_regularization.validate(3, 2),
-            Err(MpcError::InvalidParameter {
+            Err(MpcError::Core(CoreError::InvalidParameter {
                 name: "solver.static_regularization",
                 ..
-            })
+            }))
         ));
     }
 }

@@ -2,6 +2,9 @@
 
 use tracking_core::CoreError;
 
+/// The workspace's one finiteness check, re-exported for the crate's modules.
+pub(crate) use tracking_core::check_finite;
+
 /// Everything that can go wrong when building or running the condensed MPC.
 ///
 /// Bad input (wrong lengths, NaN/inf, weights that are not positive (semi)definite, horizons out
@@ -11,36 +14,6 @@ use tracking_core::CoreError;
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]
 pub enum MpcError {
-    /// A vector or matrix had the wrong size.
-    #[error("{what}: expected dimension {expected}, got {got}")]
-    Dimension {
-        /// What was being checked.
-        what: &'static str,
-        /// The size required.
-        expected: usize,
-        /// The size given.
-        got: usize,
-    },
-    /// A value was NaN or infinite.
-    #[error("{what}: non-finite value {value} at index {index}")]
-    NonFinite {
-        /// What was being checked.
-        what: &'static str,
-        /// Position of the offending value.
-        index: usize,
-        /// The offending value.
-        value: f64,
-    },
-    /// A scalar parameter is outside its valid range.
-    #[error("invalid parameter {name} = {value}: {reason}")]
-    InvalidParameter {
-        /// Parameter name.
-        name: &'static str,
-        /// Offending value.
-        value: f64,
-        /// Why it is invalid.
-        reason: &'static str,
-    },
     /// A weight matrix is not symmetric.
     #[error("weight {what} is not symmetric: |w_ij - w_ji| = {asymmetry}")]
     NotSymmetric {
@@ -95,19 +68,7 @@ pub enum MpcError {
         /// Iterations performed.
         iterations: u32,
     },
-    /// A check of the shared crate failed.
+    /// A shape, finiteness or range check failed (wrong lengths, NaN/inf, a bad scalar).
     #[error(transparent)]
     Core(#[from] CoreError),
-}
-
-/// Checks that every value of `values` is finite.
-pub(crate) fn check_finite(what: &'static str, values: &[f64]) -> Result<(), MpcError> {
-    match values.iter().position(|v| !v.is_finite()) {
-        Some(index) => Err(MpcError::NonFinite {
-            what,
-            index,
-            value: values[index],
-        }),
-        None => Ok(()),
-    }
 }

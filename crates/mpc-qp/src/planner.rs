@@ -8,6 +8,7 @@ use crate::qp::{CondensedQp, QpInput, QpParameters, QpSolution, TerminalSet};
 use faer::{Mat, Side};
 use std::sync::Arc;
 use std::time::Instant;
+use tracking_core::CoreError;
 use tracking_core::{
     Command, DynError, InputBounds, InputTransform, LiftedModel, LinearInputConstraint, Plan,
     PlanRequest, Planner, Pose, unwrap_angle,
@@ -75,23 +76,23 @@ impl LiftedMpc {
     /// Builds the planner for `model` with `config`.
     ///
     /// # Errors
-    /// [`MpcError::Dimension`] when the model's output dimension is not 3, its input dimension
-    /// not 2, or its matrices are inconsistent; [`MpcError::NonFinite`] for non-finite model
+    /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) when the model's output dimension is not 3, its input dimension
+    /// not 2, or its matrices are inconsistent; [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for non-finite model
     /// entries; the errors of [`MpcConfig::validate`].
     pub fn new(model: Arc<dyn LiftedModel>, config: MpcConfig) -> Result<Self, MpcError> {
         if model.c().nrows() != N_OUT {
-            return Err(MpcError::Dimension {
+            return Err(MpcError::Core(CoreError::Dimension {
                 what: "model output dimension (rows of C)",
                 expected: N_OUT,
                 got: model.c().nrows(),
-            });
+            }));
         }
         if model.b().ncols() != N_IN {
-            return Err(MpcError::Dimension {
+            return Err(MpcError::Core(CoreError::Dimension {
                 what: "model input dimension (columns of B)",
                 expected: N_IN,
                 got: model.b().ncols(),
-            });
+            }));
         }
         let weights = config.checked(N_OUT, N_IN)?;
         let transform = model.input_transform();
@@ -206,8 +207,8 @@ impl LiftedMpc {
     /// Solves `request`, returning the crate's typed error (the [`Planner`] impl boxes it).
     ///
     /// # Errors
-    /// [`MpcError::HorizonOutOfRange`], [`MpcError::ReferenceTooShort`], [`MpcError::Dimension`]
-    /// or [`MpcError::NonFinite`] for a bad request; [`MpcError::Lift`] when the model cannot
+    /// [`MpcError::HorizonOutOfRange`], [`MpcError::ReferenceTooShort`], [`CoreError::Dimension`](tracking_core::CoreError::Dimension)
+    /// or [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for a bad request; [`MpcError::Lift`] when the model cannot
     /// lift the window; the solver errors of [`CondensedQp::solve_with_solver`].
     pub fn solve(&mut self, request: &PlanRequest<'_>) -> Result<Plan, MpcError> {
         let prepared = self.prepare(request)?;
@@ -239,17 +240,20 @@ impl LiftedMpc {
                 got: request.reference.len(),
             });
         }
-        let current = request.window.current().ok_or(MpcError::Dimension {
-            what: "window outputs",
-            expected: self.model.history() + 1,
-            got: 0,
-        })?;
+        let current = request
+            .window
+            .current()
+            .ok_or(MpcError::Core(CoreError::Dimension {
+                what: "window outputs",
+                expected: self.model.history() + 1,
+                got: 0,
+            }))?;
         if current.len() != N_OUT {
-            return Err(MpcError::Dimension {
+            return Err(MpcError::Core(CoreError::Dimension {
                 what: "current output",
                 expected: N_OUT,
                 got: current.len(),
-            });
+            }));
         }
         for output in request.window.outputs {
             check_finite("window output", output)?;
@@ -274,11 +278,11 @@ impl LiftedMpc {
         let disturbance = match request.disturbance {
             Some(d) => {
                 if d.len() != N_OUT {
-                    return Err(MpcError::Dimension {
+                    return Err(MpcError::Core(CoreError::Dimension {
                         what: "disturbance",
                         expected: N_OUT,
                         got: d.len(),
-                    });
+                    }));
                 }
                 check_finite("disturbance", d)?;
                 [d[0], d[1], d[2]]
@@ -292,11 +296,11 @@ impl LiftedMpc {
             .map_err(|error| MpcError::Lift(error.to_string()))?;
         let n_lift = self.prediction.f(1).ncols();
         if lifted.z.len() != n_lift {
-            return Err(MpcError::Dimension {
+            return Err(MpcError::Core(CoreError::Dimension {
                 what: "lifted state",
                 expected: n_lift,
                 got: lifted.z.len(),
-            });
+            }));
         }
         check_finite("lifted state", &lifted.z)?;
 

@@ -3,6 +3,7 @@
 
 use crate::error::{MpcError, check_finite};
 use faer::{Mat, MatRef};
+use tracking_core::CoreError;
 
 /// The stacked prediction matrices of eq. (32) for horizon `N`:
 /// `Y = [y(k+1); ...; y(k+N)] = F z(k) + Theta U`, `U = [u'(k); ...; u'(k+N-1)]`, with
@@ -33,8 +34,8 @@ impl Prediction {
     /// `n_lift x n_lift` per input) frozen at `nominal_input` (length `m`).
     ///
     /// # Errors
-    /// [`MpcError::Dimension`] for inconsistent shapes, [`MpcError::NonFinite`] for NaN/inf
-    /// entries, [`MpcError::InvalidParameter`] for a horizon of 0.
+    /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) for inconsistent shapes, [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for NaN/inf
+    /// entries, [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) for a horizon of 0.
     pub fn new(
         a: MatRef<'_, f64>,
         b: MatRef<'_, f64>,
@@ -44,11 +45,11 @@ impl Prediction {
         horizon: usize,
     ) -> Result<Self, MpcError> {
         if horizon == 0 {
-            return Err(MpcError::InvalidParameter {
+            return Err(MpcError::Core(CoreError::InvalidParameter {
                 name: "horizon",
                 value: 0.0,
                 reason: "must be at least 1",
-            });
+            }));
         }
         let n_lift = a.nrows();
         let n_in = b.ncols();
@@ -60,26 +61,26 @@ impl Prediction {
         ];
         for (what, expected, got) in dims {
             if expected != got {
-                return Err(MpcError::Dimension {
+                return Err(MpcError::Core(CoreError::Dimension {
                     what,
                     expected,
                     got,
-                });
+                }));
             }
         }
         if !bilinear.is_empty() && bilinear.len() != n_in {
-            return Err(MpcError::Dimension {
+            return Err(MpcError::Core(CoreError::Dimension {
                 what: "number of bilinear matrices",
                 expected: n_in,
                 got: bilinear.len(),
-            });
+            }));
         }
         if nominal_input.len() != n_in {
-            return Err(MpcError::Dimension {
+            return Err(MpcError::Core(CoreError::Dimension {
                 what: "nominal model input",
                 expected: n_in,
                 got: nominal_input.len(),
-            });
+            }));
         }
         check_finite("nominal model input", nominal_input)?;
         check_matrix("model A", a)?;
@@ -88,7 +89,7 @@ impl Prediction {
         let mut a_eff = a.to_owned();
         for (term, &weight) in bilinear.iter().zip(nominal_input) {
             if term.nrows() != n_lift || term.ncols() != n_lift {
-                return Err(MpcError::Dimension {
+                return Err(MpcError::Core(CoreError::Dimension {
                     what: "bilinear matrix size",
                     expected: n_lift,
                     got: if term.nrows() != n_lift {
@@ -96,7 +97,7 @@ impl Prediction {
                     } else {
                         term.ncols()
                     },
-                });
+                }));
             }
             check_matrix("bilinear matrix", term.as_ref())?;
             a_eff += weight * term;
@@ -167,11 +168,11 @@ fn check_matrix(what: &'static str, matrix: MatRef<'_, f64>) -> Result<(), MpcEr
         for i in 0..matrix.nrows() {
             let value = matrix[(i, j)];
             if !value.is_finite() {
-                return Err(MpcError::NonFinite {
+                return Err(MpcError::Core(CoreError::NonFinite {
                     what,
                     index: i + j * matrix.nrows(),
                     value,
-                });
+                }));
             }
         }
     }
@@ -235,6 +236,9 @@ mod tests {
         // A_eff = 1 + 2 * 0.1 = 1.2.
         assert!((prediction.f(2)[(1, 0)] - 1.44).abs() < 1e-14);
         let wrong = Prediction::new(a.as_ref(), b.as_ref(), c.as_ref(), &n, &[2.0, 1.0], 2);
-        assert!(matches!(wrong, Err(MpcError::Dimension { .. })));
+        assert!(matches!(
+            wrong,
+            Err(MpcError::Core(CoreError::Dimension { .. }))
+        ));
     }
 }

@@ -13,6 +13,7 @@ use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
 use faer::{Mat, MatRef, Side};
 use std::ops::Range;
+use tracking_core::CoreError;
 use tracking_core::{LinearInputConstraint, PlanStatus};
 
 /// The terminal set `||L'(y(k+N) - y_r(k+N))|| <= radius` of eq. (36), with `P = L L'`.
@@ -247,7 +248,7 @@ impl CondensedQp {
     /// and a clarabel solver set up once with placeholder `q` and `b`.
     ///
     /// # Errors
-    /// [`MpcError::Dimension`] for inconsistent shapes, [`MpcError::NonFinite`] for non-finite
+    /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) for inconsistent shapes, [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for non-finite
     /// entries, [`MpcError::NotPositiveDefinite`] when `H` has no Cholesky factor,
     /// [`MpcError::SolverSetup`] when clarabel refuses the problem.
     pub fn new(parameters: &QpParameters<'_>) -> Result<Self, MpcError> {
@@ -255,20 +256,20 @@ impl CondensedQp {
         let n_in = parameters.n_in;
         let theta = parameters.theta;
         if n_out == 0 || n_in == 0 || theta.nrows() % n_out != 0 || theta.nrows() == 0 {
-            return Err(MpcError::Dimension {
+            return Err(MpcError::Core(CoreError::Dimension {
                 what: "theta rows (multiple of n_out)",
                 expected: n_out.max(1),
                 got: theta.nrows(),
-            });
+            }));
         }
         let horizon = theta.nrows() / n_out;
         let n_u = n_in * horizon;
         if theta.ncols() != n_u {
-            return Err(MpcError::Dimension {
+            return Err(MpcError::Core(CoreError::Dimension {
                 what: "theta columns (m N)",
                 expected: n_u,
                 got: theta.ncols(),
-            });
+            }));
         }
         let square = [
             ("output weight Q", parameters.output_weight, n_out),
@@ -277,36 +278,36 @@ impl CondensedQp {
         ];
         for (what, matrix, dim) in square {
             if matrix.nrows() != dim || matrix.ncols() != dim {
-                return Err(MpcError::Dimension {
+                return Err(MpcError::Core(CoreError::Dimension {
                     what,
                     expected: dim,
                     got: matrix.nrows(),
-                });
+                }));
             }
         }
         if let Some(rate) = parameters.rate_weight {
             if rate.nrows() != n_in || rate.ncols() != n_in {
-                return Err(MpcError::Dimension {
+                return Err(MpcError::Core(CoreError::Dimension {
                     what: "rate weight S",
                     expected: n_in,
                     got: rate.nrows(),
-                });
+                }));
             }
         }
         if parameters.rate_bounds.len() != n_in {
-            return Err(MpcError::Dimension {
+            return Err(MpcError::Core(CoreError::Dimension {
                 what: "rate bounds",
                 expected: n_in,
                 got: parameters.rate_bounds.len(),
-            });
+            }));
         }
         for constraint in parameters.magnitude {
             if constraint.coefficients.len() != n_in {
-                return Err(MpcError::Dimension {
+                return Err(MpcError::Core(CoreError::Dimension {
                     what: "input constraint coefficients",
                     expected: n_in,
                     got: constraint.coefficients.len(),
-                });
+                }));
             }
             check_finite("input constraint coefficients", &constraint.coefficients)?;
             check_finite("input constraint bound", &[constraint.upper])?;
@@ -362,11 +363,11 @@ impl CondensedQp {
         for j in 0..n_u {
             for i in 0..n_u {
                 if !hessian[(i, j)].is_finite() {
-                    return Err(MpcError::NonFinite {
+                    return Err(MpcError::Core(CoreError::NonFinite {
                         what: "condensed hessian",
                         index: i + j * n_u,
                         value: hessian[(i, j)],
-                    });
+                    }));
                 }
             }
         }
@@ -413,11 +414,11 @@ impl CondensedQp {
             for (j, bound) in parameters.rate_bounds.iter().enumerate() {
                 let Some(bound) = *bound else { continue };
                 if !(bound.is_finite() && bound > 0.0) {
-                    return Err(MpcError::InvalidParameter {
+                    return Err(MpcError::Core(CoreError::InvalidParameter {
                         name: "rate bound",
                         value: bound,
                         reason: "must be positive and finite",
-                    });
+                    }));
                 }
                 for sign in [1.0, -1.0] {
                     let mut entries = vec![(i * n_in + j, sign)];
@@ -442,18 +443,18 @@ impl CondensedQp {
         let terminal = match parameters.terminal {
             Some(set) => {
                 if set.factor_transpose.nrows() != n_out || set.factor_transpose.ncols() != n_out {
-                    return Err(MpcError::Dimension {
+                    return Err(MpcError::Core(CoreError::Dimension {
                         what: "terminal factor L'",
                         expected: n_out,
                         got: set.factor_transpose.nrows(),
-                    });
+                    }));
                 }
                 if !(set.radius.is_finite() && set.radius > 0.0) {
-                    return Err(MpcError::InvalidParameter {
+                    return Err(MpcError::Core(CoreError::InvalidParameter {
                         name: "terminal radius",
                         value: set.radius,
                         reason: "must be positive and finite",
-                    });
+                    }));
                 }
                 let last = theta.subrows((horizon - 1) * n_out, n_out);
                 let mapped = &set.factor_transpose * last;
@@ -748,7 +749,7 @@ impl CondensedQp {
     /// Solves for `input` with clarabel, without trying the fast path.
     ///
     /// # Errors
-    /// [`MpcError::Dimension`] or [`MpcError::NonFinite`] for a bad input;
+    /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) or [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for a bad input;
     /// [`MpcError::SolverSetup`] if clarabel refuses the update; [`MpcError::Infeasible`] when
     /// clarabel reports infeasibility (its point is a certificate); [`MpcError::SolverFailed`]
     /// when it stops without a usable solution.
@@ -769,11 +770,11 @@ impl CondensedQp {
         ];
         for (what, values, expected) in checks {
             if values.len() != expected {
-                return Err(MpcError::Dimension {
+                return Err(MpcError::Core(CoreError::Dimension {
                     what,
                     expected,
                     got: values.len(),
-                });
+                }));
             }
             check_finite(what, values)?;
         }
@@ -912,11 +913,11 @@ impl CondensedQp {
             .map(|(deviation, reference)| deviation + reference)
             .collect();
         if let Some(index) = inputs.iter().position(|v| !v.is_finite()) {
-            return Err(MpcError::NonFinite {
+            return Err(MpcError::Core(CoreError::NonFinite {
                 what: "solver primal solution",
                 index,
                 value: inputs[index],
-            });
+            }));
         }
         // Rows whose multiplier exceeds their slack are taken as active: the next solve's
         // active-set path starts from them.
@@ -1040,16 +1041,19 @@ mod tests {
         };
         assert!(matches!(
             qp.solve(&short),
-            Err(MpcError::Dimension {
+            Err(MpcError::Core(CoreError::Dimension {
                 what: "free response",
                 expected: 2,
                 got: 1
-            })
+            }))
         ));
         let nan = QpInput {
             previous_input: &[f64::NAN],
             ..INPUT
         };
-        assert!(matches!(qp.solve(&nan), Err(MpcError::NonFinite { .. })));
+        assert!(matches!(
+            qp.solve(&nan),
+            Err(MpcError::Core(CoreError::NonFinite { .. }))
+        ));
     }
 }

@@ -2,6 +2,7 @@
 //! least squares, KKT conditions), the planner's frames, disturbance and errors, and the
 //! periodic controller's fallback chain.
 
+use tracking_core::CoreError;
 mod support;
 
 use faer::linalg::solvers::SolveLstsq;
@@ -927,11 +928,11 @@ fn bad_input_gives_typed_errors() {
     };
     assert!(matches!(
         short_q.validate(3, 2),
-        Err(MpcError::Dimension {
+        Err(MpcError::Core(CoreError::Dimension {
             expected: 3,
             got: 2,
             ..
-        })
+        }))
     ));
     let bad_radius = MpcConfig {
         terminal_radius: Some(-0.1),
@@ -939,27 +940,27 @@ fn bad_input_gives_typed_errors() {
     };
     assert!(matches!(
         bad_radius.validate(3, 2),
-        Err(MpcError::InvalidParameter {
+        Err(MpcError::Core(CoreError::InvalidParameter {
             name: "terminal_radius",
             ..
-        })
+        }))
     ));
     // Model dimensions.
     let mut two_outputs = model.clone();
     two_outputs.c = Mat::zeros(2, 4);
     assert!(matches!(
         LiftedMpc::new(Arc::new(two_outputs), MpcConfig::default()),
-        Err(MpcError::Dimension {
+        Err(MpcError::Core(CoreError::Dimension {
             expected: 3,
             got: 2,
             ..
-        })
+        }))
     ));
     let mut nan_model = model.clone();
     nan_model.a[(0, 1)] = f64::NAN;
     assert!(matches!(
         LiftedMpc::new(Arc::new(nan_model), MpcConfig::default()),
-        Err(MpcError::NonFinite { .. })
+        Err(MpcError::Core(CoreError::NonFinite { .. }))
     ));
 
     // Requests, through the Planner trait (boxed errors).
@@ -973,11 +974,11 @@ fn bad_input_gives_typed_errors() {
         .expect_err("non-finite state");
     assert!(matches!(
         downcast(&error),
-        MpcError::NonFinite {
+        MpcError::Core(CoreError::NonFinite {
             what: "window output",
             index: 1,
             ..
-        }
+        })
     ));
     let short_state = vec![vec![0.0, 0.0]];
     let error = planner
@@ -985,11 +986,11 @@ fn bad_input_gives_typed_errors() {
         .expect_err("short state");
     assert!(matches!(
         downcast(&error),
-        MpcError::Dimension {
+        MpcError::Core(CoreError::Dimension {
             expected: 3,
             got: 2,
             ..
-        }
+        })
     ));
     let error = planner
         .plan(&request(&good, &reference[..5], 10, previous, None))
@@ -1020,10 +1021,10 @@ fn bad_input_gives_typed_errors() {
         .expect_err("short disturbance");
     assert!(matches!(
         downcast(&error),
-        MpcError::Dimension {
+        MpcError::Core(CoreError::Dimension {
             what: "disturbance",
             ..
-        }
+        })
     ));
     let error = planner
         .plan(&request(
@@ -1036,10 +1037,10 @@ fn bad_input_gives_typed_errors() {
         .expect_err("non-finite previous command");
     assert!(matches!(
         downcast(&error),
-        MpcError::NonFinite {
+        MpcError::Core(CoreError::NonFinite {
             what: "previous command",
             ..
-        }
+        })
     ));
 }
 

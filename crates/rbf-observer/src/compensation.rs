@@ -8,6 +8,7 @@ use crate::residual::check_model_shapes;
 use faer::{Mat, MatRef};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
+use tracking_core::CoreError;
 use tracking_core::{
     Command, ControlContext, ControlOutput, Controller, InputBounds, LiftedModel, Window,
 };
@@ -70,24 +71,24 @@ impl CompensationConfig {
     /// Checks damping and cut-off (finite, non-negative; cut-off below 1).
     ///
     /// # Errors
-    /// [`ObserverError::InvalidParameter`] naming the bad value.
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) naming the bad value.
     pub fn validate(&self) -> Result<(), ObserverError> {
         if !(self.damping.is_finite() && self.damping >= 0.0) {
-            return Err(ObserverError::InvalidParameter {
+            return Err(ObserverError::Core(CoreError::InvalidParameter {
                 name: "damping",
                 value: self.damping,
                 reason: "must be finite and non-negative",
-            });
+            }));
         }
         if !(self.relative_cutoff.is_finite()
             && self.relative_cutoff >= 0.0
             && self.relative_cutoff < 1.0)
         {
-            return Err(ObserverError::InvalidParameter {
+            return Err(ObserverError::Core(CoreError::InvalidParameter {
                 name: "relative_cutoff",
                 value: self.relative_cutoff,
                 reason: "must lie in [0, 1)",
-            });
+            }));
         }
         Ok(())
     }
@@ -99,7 +100,7 @@ impl CompensationConfig {
 /// rank it equals `(M' M)^-1 M'`.
 ///
 /// # Errors
-/// [`ObserverError::NonFinite`] for a non-finite entry, [`ObserverError::InvalidParameter`]
+/// [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for a non-finite entry, [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter)
 /// for a negative or non-finite damping or cut-off, [`ObserverError::Decomposition`] when the
 /// SVD does not converge.
 pub fn damped_pseudo_inverse(
@@ -117,11 +118,11 @@ pub fn damped_pseudo_inverse(
         for i in 0..matrix.nrows() {
             let value = matrix[(i, j)];
             if !value.is_finite() {
-                return Err(ObserverError::NonFinite {
+                return Err(ObserverError::Core(CoreError::NonFinite {
                     what: "matrix to invert",
                     index: i + j * matrix.nrows(),
                     value,
-                });
+                }));
             }
         }
     }
@@ -160,7 +161,7 @@ pub fn damped_pseudo_inverse(
 /// model the input matrix at the current lifted state, `B + [N_1 z, N_2 z]`, is used.
 ///
 /// # Errors
-/// [`ObserverError::Dimension`] or [`ObserverError::NonFinite`] for a bad `d_hat`;
+/// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) or [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for a bad `d_hat`;
 /// [`ObserverError::ModelShape`] or [`ObserverError::Lift`] from the model; errors of
 /// [`damped_pseudo_inverse`].
 pub fn input_correction(
@@ -241,7 +242,7 @@ impl<C: Controller> Compensated<C> {
     /// controller's name.
     ///
     /// # Errors
-    /// [`ObserverError::InvalidParameter`] from [`CompensationConfig::validate`] or from
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) from [`CompensationConfig::validate`] or from
     /// `bounds`; [`ObserverError::ModelShape`] when the model's matrices do not fit.
     pub fn new(
         inner: C,
@@ -379,15 +380,15 @@ mod tests {
         let matrix = Mat::from_fn(3, 2, |i, j| if i == j { f64::NAN } else { 0.0 });
         assert!(matches!(
             damped_pseudo_inverse(matrix.as_ref(), 0.0, 0.0),
-            Err(ObserverError::NonFinite { .. })
+            Err(ObserverError::Core(CoreError::NonFinite { .. }))
         ));
         let matrix = Mat::<f64>::identity(3, 2);
         assert!(matches!(
             damped_pseudo_inverse(matrix.as_ref(), 0.0, -1.0),
-            Err(ObserverError::InvalidParameter {
+            Err(ObserverError::Core(CoreError::InvalidParameter {
                 name: "damping",
                 ..
-            })
+            }))
         ));
     }
 }

@@ -2,6 +2,7 @@
 
 use crate::error::ObserverError;
 use serde::{Deserialize, Serialize};
+use tracking_core::CoreError;
 use tracking_core::{Command, Pose, ReferenceSample};
 
 /// Every feature is clipped into `[-FEATURE_CLIP, FEATURE_CLIP]`, the compact set `M_x` of
@@ -67,17 +68,17 @@ impl FeatureMap {
     /// Checks scales and radius (positive, finite) and that a stack is not empty.
     ///
     /// # Errors
-    /// [`ObserverError::InvalidParameter`] naming the first bad value.
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) naming the first bad value.
     pub fn validate(&self) -> Result<(), ObserverError> {
         let positive = |name: &'static str, value: f64| {
             if value.is_finite() && value > 0.0 {
                 Ok(())
             } else {
-                Err(ObserverError::InvalidParameter {
+                Err(ObserverError::Core(CoreError::InvalidParameter {
                     name,
                     value,
                     reason: "must be positive and finite",
-                })
+                }))
             }
         };
         match self {
@@ -94,11 +95,11 @@ impl FeatureMap {
                 steering_scale,
             } => {
                 if !speed_offset.is_finite() {
-                    return Err(ObserverError::InvalidParameter {
+                    return Err(ObserverError::Core(CoreError::InvalidParameter {
                         name: "speed_offset",
                         value: *speed_offset,
                         reason: "must be finite",
-                    });
+                    }));
                 }
                 positive("speed_scale", *speed_scale)?;
                 positive("steering_scale", *steering_scale)
@@ -106,11 +107,11 @@ impl FeatureMap {
             Self::Heading { radius } => positive("radius", *radius),
             Self::Stacked(maps) => {
                 if maps.is_empty() {
-                    return Err(ObserverError::InvalidParameter {
+                    return Err(ObserverError::Core(CoreError::InvalidParameter {
                         name: "stacked feature maps",
                         value: 0.0,
                         reason: "needs at least one map",
-                    });
+                    }));
                 }
                 maps.iter().try_for_each(Self::validate)
             }
@@ -226,14 +227,14 @@ mod tests {
         };
         assert!(matches!(
             map.validate(),
-            Err(ObserverError::InvalidParameter {
+            Err(ObserverError::Core(CoreError::InvalidParameter {
                 name: "lateral_scale",
                 ..
-            })
+            }))
         ));
         assert!(matches!(
             FeatureMap::Stacked(vec![]).validate(),
-            Err(ObserverError::InvalidParameter { .. })
+            Err(ObserverError::Core(CoreError::InvalidParameter { .. }))
         ));
     }
 }

@@ -1,6 +1,7 @@
 //! Disturbance estimation accuracy, the paper's "estimation accuracy" of Section 5.2.
 
 use crate::error::{ObserverError, check_finite};
+use tracking_core::CoreError;
 
 /// `1 - ||d - d_hat|| / ||d||` over the stacked sequence (Frobenius norms over every step and
 /// channel): 1 for a perfect estimate, 0 for the zero estimate, negative when the estimate is
@@ -8,22 +9,22 @@ use crate::error::{ObserverError, check_finite};
 /// about 2 s, so the runner passes the steps after 2 s).
 ///
 /// # Errors
-/// [`ObserverError::Dimension`] when the sequences differ in length;
-/// [`ObserverError::InvalidData`] when they are empty or the truth is identically zero;
-/// [`ObserverError::NonFinite`] for a non-finite value.
+/// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) when the sequences differ in length;
+/// [`CoreError::InvalidData`](tracking_core::CoreError::InvalidData) when they are empty or the truth is identically zero;
+/// [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for a non-finite value.
 pub fn observer_accuracy(truth: &[[f64; 3]], estimate: &[[f64; 3]]) -> Result<f64, ObserverError> {
     if truth.len() != estimate.len() {
-        return Err(ObserverError::Dimension {
+        return Err(ObserverError::Core(CoreError::Dimension {
             what: "disturbance estimate sequence",
             expected: truth.len(),
             got: estimate.len(),
-        });
+        }));
     }
     if truth.is_empty() {
-        return Err(ObserverError::InvalidData {
+        return Err(ObserverError::Core(CoreError::InvalidData {
             what: "observer accuracy",
             reason: "empty sequences".to_owned(),
-        });
+        }));
     }
     let mut error_squared = 0.0;
     let mut truth_squared = 0.0;
@@ -36,13 +37,13 @@ pub fn observer_accuracy(truth: &[[f64; 3]], estimate: &[[f64; 3]]) -> Result<f6
         }
     }
     if truth_squared == 0.0 {
-        return Err(ObserverError::InvalidData {
+        return Err(ObserverError::Core(CoreError::InvalidData {
             what: "observer accuracy",
             reason: format!(
                 "the true disturbance is zero over all {} steps",
                 truth.len()
             ),
-        });
+        }));
     }
     Ok(1.0 - (error_squared / truth_squared).sqrt())
 }
@@ -80,19 +81,19 @@ mod tests {
         let truth = [[1.0, 0.0, 0.0]];
         assert!(matches!(
             observer_accuracy(&truth, &[]),
-            Err(ObserverError::Dimension { .. })
+            Err(ObserverError::Core(CoreError::Dimension { .. }))
         ));
         assert!(matches!(
             observer_accuracy(&[], &[]),
-            Err(ObserverError::InvalidData { .. })
+            Err(ObserverError::Core(CoreError::InvalidData { .. }))
         ));
         assert!(matches!(
             observer_accuracy(&[[0.0; 3]], &[[1.0, 0.0, 0.0]]),
-            Err(ObserverError::InvalidData { .. })
+            Err(ObserverError::Core(CoreError::InvalidData { .. }))
         ));
         assert!(matches!(
             observer_accuracy(&truth, &[[f64::NAN, 0.0, 0.0]]),
-            Err(ObserverError::NonFinite { .. })
+            Err(ObserverError::Core(CoreError::NonFinite { .. }))
         ));
     }
 }

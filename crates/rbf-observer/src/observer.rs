@@ -5,6 +5,7 @@ use crate::error::{ObserverError, check_finite, check_len};
 use crate::features::FeatureMap;
 use crate::rbf::{RbfCentres, RbfLayer, RbfWidths};
 use serde::{Deserialize, Serialize};
+use tracking_core::CoreError;
 use tracking_core::{DynError, Observer};
 
 /// How the weights follow the residual of eq. (23). Both are gradient steps on the
@@ -89,15 +90,15 @@ impl RbfObserverConfig {
     /// Checks every parameter (the layer itself is checked when built).
     ///
     /// # Errors
-    /// [`ObserverError::InvalidParameter`] naming the first bad value.
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) naming the first bad value.
     pub fn validate(&self) -> Result<(), ObserverError> {
         self.feature_map.validate()?;
         let invalid = |name, value, reason| {
-            Err(ObserverError::InvalidParameter {
+            Err(ObserverError::Core(CoreError::InvalidParameter {
                 name,
                 value,
                 reason,
-            })
+            }))
         };
         if self.output_dim == 0 {
             return invalid("output_dim", 0.0, "must be at least 1");
@@ -143,11 +144,11 @@ fn check_leakage(leakage: f64, step: f64) -> Result<(), ObserverError> {
     if leakage.is_finite() && leakage >= 0.0 && step * leakage < 1.0 {
         Ok(())
     } else {
-        Err(ObserverError::InvalidParameter {
+        Err(ObserverError::Core(CoreError::InvalidParameter {
             name: "leakage",
             value: leakage,
             reason: "must be finite, non-negative and below 1 / step",
-        })
+        }))
     }
 }
 
@@ -220,7 +221,7 @@ impl RbfObserver {
     /// `d_hat = W_hat' gamma(xi)` (eq. 27), length `output_dim`.
     ///
     /// # Errors
-    /// [`ObserverError::Dimension`] or [`ObserverError::NonFinite`] for a bad input.
+    /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) or [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for a bad input.
     pub fn try_estimate(&self, features: &[f64]) -> Result<Vec<f64>, ObserverError> {
         let gamma = self.layer.activations(features)?;
         Ok(self.combine(&gamma))
@@ -230,7 +231,7 @@ impl RbfObserver {
     /// projection onto `||w_j|| <= M_w`. Returns the updated estimate at the same input.
     ///
     /// # Errors
-    /// [`ObserverError::Dimension`] or [`ObserverError::NonFinite`] for a bad input or
+    /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) or [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for a bad input or
     /// residual; the weights are left unchanged.
     pub fn try_update(
         &mut self,
@@ -352,20 +353,23 @@ mod tests {
         };
         assert!(matches!(
             RbfObserver::new(config),
-            Err(ObserverError::InvalidParameter { name: "step", .. })
+            Err(ObserverError::Core(CoreError::InvalidParameter {
+                name: "step",
+                ..
+            }))
         ));
         let mut observer = RbfObserver::new(RbfObserverConfig::default()).unwrap();
         assert!(matches!(
             observer.try_update(&[0.0, 0.0], &[1.0, 2.0]),
-            Err(ObserverError::Dimension { .. })
+            Err(ObserverError::Core(CoreError::Dimension { .. }))
         ));
         assert!(matches!(
             observer.try_update(&[0.0, 0.0], &[1.0, f64::INFINITY, 0.0]),
-            Err(ObserverError::NonFinite { .. })
+            Err(ObserverError::Core(CoreError::NonFinite { .. }))
         ));
         assert!(matches!(
             observer.try_estimate(&[0.0]),
-            Err(ObserverError::Dimension { .. })
+            Err(ObserverError::Core(CoreError::Dimension { .. }))
         ));
         assert_eq!(
             Observer::estimate(&observer, &[f64::NAN, 0.0]),

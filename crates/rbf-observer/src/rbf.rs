@@ -2,6 +2,7 @@
 
 use crate::error::{ObserverError, check_finite, check_len};
 use serde::{Deserialize, Serialize};
+use tracking_core::CoreError;
 
 /// Where the Gaussian neurons sit in the network input space.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -57,10 +58,10 @@ impl RbfLayer {
     /// Builds the layer for network inputs of dimension `input_dim`.
     ///
     /// # Errors
-    /// [`ObserverError::InvalidParameter`] for a zero input dimension, an empty grid,
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) for a zero input dimension, an empty grid,
     /// non-positive or non-finite widths, or a layer with no neuron at all;
-    /// [`ObserverError::Dimension`] when grid or centre dimensions or the number of widths do
-    /// not match; [`ObserverError::NonFinite`] for a non-finite centre.
+    /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) when grid or centre dimensions or the number of widths do
+    /// not match; [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for a non-finite centre.
     pub fn new(
         input_dim: usize,
         centres: &RbfCentres,
@@ -68,11 +69,11 @@ impl RbfLayer {
         bias: bool,
     ) -> Result<Self, ObserverError> {
         if input_dim == 0 {
-            return Err(ObserverError::InvalidParameter {
+            return Err(ObserverError::Core(CoreError::InvalidParameter {
                 name: "input_dim",
                 value: 0.0,
                 reason: "the network needs at least one input",
-            });
+            }));
         }
         let centre_list = match centres {
             RbfCentres::UniformGrid(coordinates) => {
@@ -104,11 +105,11 @@ impl RbfLayer {
             }
         };
         if centre_list.is_empty() && !bias {
-            return Err(ObserverError::InvalidParameter {
+            return Err(ObserverError::Core(CoreError::InvalidParameter {
                 name: "neurons",
                 value: 0.0,
                 reason: "a layer without centres needs the bias neuron",
-            });
+            }));
         }
         Ok(Self {
             input_dim,
@@ -141,7 +142,7 @@ impl RbfLayer {
     /// `gamma(xi)` of eq. (26), each entry in `[0, 1]`, length [`RbfLayer::neurons`].
     ///
     /// # Errors
-    /// [`ObserverError::Dimension`] for a wrong input length, [`ObserverError::NonFinite`]
+    /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) for a wrong input length, [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite)
     /// for a non-finite input.
     pub fn activations(&self, features: &[f64]) -> Result<Vec<f64>, ObserverError> {
         check_len("network input", self.input_dim, features.len())?;
@@ -170,11 +171,11 @@ fn check_width(width: f64) -> Result<(), ObserverError> {
     if width.is_finite() && width > 0.0 {
         Ok(())
     } else {
-        Err(ObserverError::InvalidParameter {
+        Err(ObserverError::Core(CoreError::InvalidParameter {
             name: "rbf width",
             value: width,
             reason: "must be positive and finite",
-        })
+        }))
     }
 }
 
@@ -183,11 +184,11 @@ fn tensor_grid(per_dimension: &[Vec<f64>]) -> Result<Vec<Vec<f64>>, ObserverErro
     let mut grid: Vec<Vec<f64>> = vec![Vec::new()];
     for coordinates in per_dimension {
         if coordinates.is_empty() {
-            return Err(ObserverError::InvalidParameter {
+            return Err(ObserverError::Core(CoreError::InvalidParameter {
                 name: "rbf grid coordinates",
                 value: 0.0,
                 reason: "every grid dimension needs at least one coordinate",
-            });
+            }));
         }
         check_finite("rbf grid coordinate", coordinates)?;
         grid = grid
@@ -238,10 +239,10 @@ mod tests {
     fn bad_layers_are_typed_errors() {
         assert!(matches!(
             RbfLayer::new(2, &RbfCentres::default(), &RbfWidths::Shared(0.0), true),
-            Err(ObserverError::InvalidParameter {
+            Err(ObserverError::Core(CoreError::InvalidParameter {
                 name: "rbf width",
                 ..
-            })
+            }))
         ));
         assert!(matches!(
             RbfLayer::new(
@@ -250,7 +251,7 @@ mod tests {
                 &RbfWidths::Shared(1.0),
                 true
             ),
-            Err(ObserverError::Dimension { .. })
+            Err(ObserverError::Core(CoreError::Dimension { .. }))
         ));
         assert!(matches!(
             RbfLayer::new(
@@ -259,15 +260,15 @@ mod tests {
                 &RbfWidths::Shared(1.0),
                 false
             ),
-            Err(ObserverError::InvalidParameter {
+            Err(ObserverError::Core(CoreError::InvalidParameter {
                 name: "neurons",
                 ..
-            })
+            }))
         ));
         let layer = RbfLayer::new(1, &RbfCentres::default(), &RbfWidths::default(), true).unwrap();
         assert!(matches!(
             layer.activations(&[f64::NAN]),
-            Err(ObserverError::NonFinite { .. })
+            Err(ObserverError::Core(CoreError::NonFinite { .. }))
         ));
     }
 }

@@ -3,6 +3,7 @@
 
 use crate::error::{ObserverError, check_finite};
 use faer::MatRef;
+use tracking_core::CoreError;
 use tracking_core::{Command, LiftedModel, Pose, Window, unwrap_angle};
 
 /// Checks that `A` is `n x n`, `B` is `n x m` with `m` = 2, `C` is `p x n` with `p >= 3`, and
@@ -77,11 +78,11 @@ pub fn one_step_prediction(
     let n = check_model_shapes(model)?;
     let lifted = model.lift(window).map_err(ObserverError::Lift)?;
     if lifted.z.len() != n {
-        return Err(ObserverError::Dimension {
+        return Err(ObserverError::Core(CoreError::Dimension {
             what: "lifted state",
             expected: n,
             got: lifted.z.len(),
-        });
+        }));
     }
     check_finite("lifted state", &lifted.z)?;
     let model_input = model.input_transform().forward(command);
@@ -110,8 +111,8 @@ pub fn one_step_prediction(
 /// # Errors
 /// [`ObserverError::ModelShape`] when the model's matrices do not fit together;
 /// [`ObserverError::Lift`] when the model cannot lift `window`;
-/// [`ObserverError::Dimension`] for a lifted state of the wrong length;
-/// [`ObserverError::NonFinite`] for a non-finite command, measured pose, lifted state or
+/// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) for a lifted state of the wrong length;
+/// [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for a non-finite command, measured pose, lifted state or
 /// prediction.
 pub fn one_step_residual(
     model: &dyn LiftedModel,

@@ -12,6 +12,7 @@ use rbf_observer::{
     UpdateLaw, input_correction, observer_accuracy, one_step_residual,
 };
 use std::sync::Arc;
+use tracking_core::CoreError;
 use tracking_core::{
     Command, ControlContext, ControlOutput, Controller, DynError, InputBounds, InputTransform,
     Lifted, LiftedModel, Model, Observer, Pose, ReferenceSample, Window,
@@ -213,7 +214,7 @@ fn residual_rejects_bad_inputs_with_typed_errors() {
     let nan = Pose::new(f64::NAN, 0.0, 0.0);
     assert!(matches!(
         one_step_residual(&model, window_of(&outputs), Command::new(1.0, 0.0), nan),
-        Err(ObserverError::NonFinite { .. })
+        Err(ObserverError::Core(CoreError::NonFinite { .. }))
     ));
     let bad_b = HandModel::with_b(Mat::zeros(4, 3));
     assert!(matches!(
@@ -570,10 +571,10 @@ fn bad_compensation_configs_are_typed_errors() {
     };
     assert!(matches!(
         Compensated::new(inner, model, InputBounds::default(), config),
-        Err(ObserverError::InvalidParameter {
+        Err(ObserverError::Core(CoreError::InvalidParameter {
             name: "damping",
             ..
-        })
+        }))
     ));
 }
 

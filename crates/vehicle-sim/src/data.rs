@@ -8,6 +8,7 @@ use crate::vehicle::{Preset, Profile};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use tracking_core::CoreError;
 use tracking_core::{Command, Dataset, Plant, Pose, Run};
 
 /// How to generate a data set.
@@ -55,26 +56,26 @@ impl DataConfig {
     /// Checks the configuration.
     ///
     /// # Errors
-    /// [`VehicleError::InvalidParameter`] for no runs, a duration or sample time that is not
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) for no runs, a duration or sample time that is not
     /// positive and finite, a duration that is not a whole number of samples (to 1e-9), or bad
     /// noise.
     pub fn validate(&self) -> Result<(), VehicleError> {
         if self.runs == 0 {
-            return Err(VehicleError::InvalidParameter {
+            return Err(VehicleError::Core(CoreError::InvalidParameter {
                 name: "runs",
                 value: 0.0,
                 reason: "must be at least 1",
-            });
+            }));
         }
         crate::error::positive("duration", self.duration)?;
         crate::error::positive("dt", self.dt)?;
         let samples = self.duration / self.dt;
         if samples.round() < 1.0 || (samples - samples.round()).abs() > 1e-9 * samples.max(1.0) {
-            return Err(VehicleError::InvalidParameter {
+            return Err(VehicleError::Core(CoreError::InvalidParameter {
                 name: "duration",
                 value: self.duration,
                 reason: "must be a positive whole number of sample times dt",
-            });
+            }));
         }
         self.noise.validate()
     }
@@ -210,10 +211,10 @@ mod tests {
         };
         assert!(matches!(
             config.validate(),
-            Err(VehicleError::InvalidParameter {
+            Err(VehicleError::Core(CoreError::InvalidParameter {
                 name: "duration",
                 ..
-            })
+            }))
         ));
         let config = DataConfig {
             runs: 0,
@@ -221,7 +222,10 @@ mod tests {
         };
         assert!(matches!(
             config.validate(),
-            Err(VehicleError::InvalidParameter { name: "runs", .. })
+            Err(VehicleError::Core(CoreError::InvalidParameter {
+                name: "runs",
+                ..
+            }))
         ));
     }
 }

@@ -5,6 +5,7 @@ use crate::error::VehicleError;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use tracking_core::CoreError;
 use tracking_core::Pose;
 
 /// Where a disturbance term acts.
@@ -87,17 +88,17 @@ impl Signal {
     /// its deviation non-negative).
     ///
     /// # Errors
-    /// [`VehicleError::InvalidParameter`] naming the parameter.
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) naming the parameter.
     pub fn validate(&self) -> Result<(), VehicleError> {
         let check = |name: &'static str, value: f64, ok: bool, reason: &'static str| {
             if value.is_finite() && ok {
                 Ok(())
             } else {
-                Err(VehicleError::InvalidParameter {
+                Err(VehicleError::Core(CoreError::InvalidParameter {
                     name,
                     value,
                     reason,
-                })
+                }))
             }
         };
         match *self {
@@ -240,7 +241,7 @@ impl DisturbanceConfig {
     /// Checks every term.
     ///
     /// # Errors
-    /// [`VehicleError::InvalidParameter`] naming the first bad parameter.
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) naming the first bad parameter.
     pub fn validate(&self) -> Result<(), VehicleError> {
         self.terms
             .iter()
@@ -330,7 +331,7 @@ impl Disturbance {
     /// Builds the disturbance.
     ///
     /// # Errors
-    /// [`VehicleError::InvalidParameter`] from [`DisturbanceConfig::validate`].
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) from [`DisturbanceConfig::validate`].
     pub fn new(config: DisturbanceConfig) -> Result<Self, VehicleError> {
         config.validate()?;
         let mut disturbance = Self {
@@ -423,15 +424,15 @@ impl MeasurementNoise {
     /// Checks that the deviations are finite and non-negative.
     ///
     /// # Errors
-    /// [`VehicleError::InvalidParameter`] naming the deviation.
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) naming the deviation.
     pub fn validate(&self) -> Result<(), VehicleError> {
         for value in self.std_dev {
             if !(value.is_finite() && value >= 0.0) {
-                return Err(VehicleError::InvalidParameter {
+                return Err(VehicleError::Core(CoreError::InvalidParameter {
                     name: "measurement noise std_dev",
                     value,
                     reason: "must be finite and non-negative",
-                });
+                }));
             }
         }
         Ok(())
@@ -454,7 +455,7 @@ impl NoiseGenerator {
     /// Builds the generator.
     ///
     /// # Errors
-    /// [`VehicleError::InvalidParameter`] from [`MeasurementNoise::validate`].
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) from [`MeasurementNoise::validate`].
     pub fn new(noise: MeasurementNoise) -> Result<Self, VehicleError> {
         noise.validate()?;
         Ok(Self {
@@ -562,10 +563,10 @@ mod tests {
         };
         assert!(matches!(
             signal.validate(),
-            Err(VehicleError::InvalidParameter {
+            Err(VehicleError::Core(CoreError::InvalidParameter {
                 name: "bandwidth",
                 ..
-            })
+            }))
         ));
     }
 

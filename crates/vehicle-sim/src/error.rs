@@ -31,34 +31,6 @@ pub enum VehicleError {
         /// The name given.
         name: String,
     },
-    /// A parameter outside its valid range.
-    #[error("invalid parameter {name} = {value}: {reason}")]
-    InvalidParameter {
-        /// Parameter name.
-        name: &'static str,
-        /// The offending value.
-        value: f64,
-        /// Why it is invalid.
-        reason: &'static str,
-    },
-    /// A NaN or infinite value where a finite one is required.
-    #[error("{what}: non-finite value {value}")]
-    NonFinite {
-        /// What was being checked.
-        what: &'static str,
-        /// The offending value.
-        value: f64,
-    },
-    /// A vector of the wrong length.
-    #[error("{what}: expected length {expected}, got {got}")]
-    Dimension {
-        /// What was being checked.
-        what: &'static str,
-        /// The length required.
-        expected: usize,
-        /// The length given.
-        got: usize,
-    },
     /// A reference path that cannot be built (too few points, repeated points).
     #[error("invalid path: {reason}")]
     InvalidPath {
@@ -79,29 +51,28 @@ pub enum VehicleError {
         /// Simulation time, s.
         t: f64,
     },
-    /// An error of the shared crate (data-set validation).
+    /// A shape, finiteness or range check failed (wrong lengths, NaN/inf, a bad parameter,
+    /// data-set validation).
     #[error(transparent)]
     Core(#[from] CoreError),
 }
 
-/// Returns `value` if it is finite, else [`VehicleError::NonFinite`].
+/// Returns `value` if it is finite, else [`CoreError::NonFinite`] (index 0).
 pub(crate) fn finite(what: &'static str, value: f64) -> Result<f64, VehicleError> {
-    if value.is_finite() {
-        Ok(value)
-    } else {
-        Err(VehicleError::NonFinite { what, value })
-    }
+    tracking_core::check_finite(what, &[value])?;
+    Ok(value)
 }
 
-/// Returns `value` if it is positive and finite, else [`VehicleError::InvalidParameter`].
+/// Returns `value` if it is positive and finite, else [`CoreError::InvalidParameter`].
 pub(crate) fn positive(name: &'static str, value: f64) -> Result<f64, VehicleError> {
     if value.is_finite() && value > 0.0 {
         Ok(value)
     } else {
-        Err(VehicleError::InvalidParameter {
+        Err(CoreError::InvalidParameter {
             name,
             value,
             reason: "must be positive and finite",
-        })
+        }
+        .into())
     }
 }

@@ -5,6 +5,7 @@
 use crate::error::{VehicleError, positive};
 use crate::models::KinematicBicycle;
 use faer::{Mat, MatRef};
+use tracking_core::CoreError;
 use tracking_core::{Command, DynError, InputTransform, Lifted, LiftedModel, Model, Pose, Window};
 
 fn boxed(error: VehicleError) -> DynError {
@@ -14,11 +15,11 @@ fn boxed(error: VehicleError) -> DynError {
 fn check_inputs(future_inputs: &[Vec<f64>]) -> Result<(), VehicleError> {
     for input in future_inputs {
         if input.len() != 2 {
-            return Err(VehicleError::Dimension {
+            return Err(VehicleError::Core(CoreError::Dimension {
                 what: "future input (v, delta)",
                 expected: 2,
                 got: input.len(),
-            });
+            }));
         }
         for value in input {
             crate::error::finite("future input", *value)?;
@@ -28,16 +29,18 @@ fn check_inputs(future_inputs: &[Vec<f64>]) -> Result<(), VehicleError> {
 }
 
 fn current_pose(window: &Window<'_>) -> Result<Pose, VehicleError> {
-    let current = window.current().ok_or(VehicleError::Dimension {
-        what: "window outputs",
-        expected: 1,
-        got: 0,
-    })?;
-    let pose = Pose::from_slice(current).ok_or(VehicleError::Dimension {
+    let current = window
+        .current()
+        .ok_or(VehicleError::Core(CoreError::Dimension {
+            what: "window outputs",
+            expected: 1,
+            got: 0,
+        }))?;
+    let pose = Pose::from_slice(current).ok_or(VehicleError::Core(CoreError::Dimension {
         what: "window output (x, y, yaw)",
         expected: 3,
         got: current.len(),
-    })?;
+    }))?;
     for value in pose.to_array() {
         crate::error::finite("window output", value)?;
     }
@@ -85,7 +88,7 @@ impl LocalLinearization {
     /// The baseline for a bicycle of wheelbase `wheelbase` (m) at sample time `dt` (s).
     ///
     /// # Errors
-    /// [`VehicleError::InvalidParameter`] unless both are positive and finite.
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) unless both are positive and finite.
     pub fn new(wheelbase: f64, dt: f64) -> Result<Self, VehicleError> {
         Ok(Self {
             bicycle: KinematicBicycle::new(wheelbase)?,
@@ -147,8 +150,8 @@ impl FixedPointLinearization {
     /// time `dt` (s).
     ///
     /// # Errors
-    /// [`VehicleError::InvalidParameter`] for a bad wheelbase or `dt`,
-    /// [`VehicleError::NonFinite`] for a non-finite point.
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) for a bad wheelbase or `dt`,
+    /// [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for a non-finite point.
     pub fn new(
         wheelbase: f64,
         pose0: Pose,

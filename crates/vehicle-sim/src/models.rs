@@ -24,7 +24,7 @@ impl KinematicBicycle {
     /// A bicycle of wheelbase `wheelbase` (m).
     ///
     /// # Errors
-    /// [`VehicleError::InvalidParameter`] unless the wheelbase is positive and finite.
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) unless the wheelbase is positive and finite.
     pub fn new(wheelbase: f64) -> Result<Self, VehicleError> {
         Ok(Self {
             wheelbase: positive("wheelbase", wheelbase)?,
@@ -267,10 +267,12 @@ mod tests {
     fn bad_wheelbase_is_an_error() {
         assert!(matches!(
             KinematicBicycle::new(-1.0),
-            Err(VehicleError::InvalidParameter {
-                name: "wheelbase",
-                ..
-            })
+            Err(VehicleError::Core(
+                tracking_core::CoreError::InvalidParameter {
+                    name: "wheelbase",
+                    ..
+                }
+            ))
         ));
     }
 }

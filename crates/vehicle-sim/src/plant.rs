@@ -5,6 +5,7 @@ use crate::disturbance::{Disturbance, DisturbanceConfig, MeasurementNoise, Noise
 use crate::error::{VehicleError, finite};
 use crate::vehicle::{Preset, Vehicle, VehicleDynamics, pose_of};
 use serde::{Deserialize, Serialize};
+use tracking_core::CoreError;
 use tracking_core::{Command, DynError, Plant, PlantStep, Pose};
 
 /// What a [`VehiclePlant`] is built from. The default is the `car` preset without disturbance
@@ -36,7 +37,7 @@ impl PlantConfig {
     /// Checks the disturbance and noise, and that force disturbances only go to the ST model.
     ///
     /// # Errors
-    /// [`VehicleError::InvalidParameter`] or [`VehicleError::UnsupportedDisturbance`].
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) or [`VehicleError::UnsupportedDisturbance`].
     pub fn validate(&self) -> Result<(), VehicleError> {
         self.disturbance.validate()?;
         self.noise.validate()?;
@@ -105,17 +106,17 @@ impl VehiclePlant {
     /// One step, with a typed error.
     ///
     /// # Errors
-    /// [`VehicleError::NonFinite`] for a non-finite command, [`VehicleError::InvalidParameter`]
+    /// [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for a non-finite command, [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter)
     /// for a duration that is not positive and finite, [`VehicleError::Diverged`].
     pub fn advance(&mut self, command: Command, duration: f64) -> Result<PlantStep, VehicleError> {
         finite("command v", command.v)?;
         finite("command delta", command.delta)?;
         if !(duration.is_finite() && duration > 0.0) {
-            return Err(VehicleError::InvalidParameter {
+            return Err(VehicleError::Core(CoreError::InvalidParameter {
                 name: "duration",
                 value: duration,
                 reason: "must be positive and finite",
-            });
+            }));
         }
         let command = self.config.preset.input_bounds().clamp(command);
         let start = self.vehicle.full_state();
@@ -205,14 +206,14 @@ mod tests {
         let mut plant = VehiclePlant::new(PlantConfig::default()).unwrap();
         assert!(matches!(
             plant.advance(Command::new(f64::NAN, 0.0), 0.1),
-            Err(VehicleError::NonFinite { .. })
+            Err(VehicleError::Core(CoreError::NonFinite { .. }))
         ));
         assert!(matches!(
             plant.advance(Command::new(1.0, 0.0), 0.0),
-            Err(VehicleError::InvalidParameter {
+            Err(VehicleError::Core(CoreError::InvalidParameter {
                 name: "duration",
                 ..
-            })
+            }))
         ));
     }
 }

@@ -4,6 +4,7 @@
 
 use crate::error::{VehicleError, positive};
 use serde::{Deserialize, Serialize};
+use tracking_core::CoreError;
 use tracking_core::{Command, Pose, ReferenceSample, unwrap_angle};
 
 /// Constants of the double shift, eq. (53) (Falcone et al. 2007).
@@ -108,8 +109,8 @@ impl ReferenceConfig {
     /// `delta_r = atan(L kappa)`).
     ///
     /// # Errors
-    /// [`VehicleError::InvalidParameter`] for a non-positive speed, radius or wheelbase, or an
-    /// empty `X` range; [`VehicleError::NonFinite`]; [`VehicleError::InvalidPath`] for fewer than
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) for a non-positive speed, radius or wheelbase, or an
+    /// empty `X` range; [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite); [`VehicleError::InvalidPath`] for fewer than
     /// two points or repeated consecutive points.
     pub fn build(&self, wheelbase: f64) -> Result<Reference, VehicleError> {
         let wheelbase = positive("wheelbase", wheelbase)?;
@@ -137,11 +138,11 @@ impl ReferenceConfig {
                 crate::error::finite("x_start", *x_start)?;
                 crate::error::finite("x_end", *x_end)?;
                 if x_end <= x_start {
-                    return Err(VehicleError::InvalidParameter {
+                    return Err(VehicleError::Core(CoreError::InvalidParameter {
                         name: "x_end",
                         value: *x_end,
                         reason: "must exceed x_start",
-                    });
+                    }));
                 }
                 let curve = Curve::DoubleShift;
                 (
