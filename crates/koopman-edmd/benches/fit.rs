@@ -157,7 +157,7 @@ fn whole_fit(c: &mut Criterion) {
     faer::set_global_parallelism(faer::Par::Seq);
     let spec = |solver, rbfs| {
         let observables = vec![
-            Observable::State,
+            Observable::Output,
             Observable::Constant,
             Observable::Rbf {
                 kernel: RbfKernel::Gaussian,

@@ -18,7 +18,7 @@
 //!     outputs.push(vec![0.9 * x + 0.5 * u[0]]);
 //! }
 //! let data = Dataset { runs: vec![Run { dt: 0.1, outputs, inputs }] };
-//! let spec = ModelSpec { scaling: Scaling::None, ..ModelSpec::with_observables(vec![Observable::State]) };
+//! let spec = ModelSpec { scaling: Scaling::None, ..ModelSpec::with_observables(vec![Observable::Output]) };
 //! let model = KoopmanModel::fit(&data, &spec)?;
 //! let y = model.predict_outputs(&[vec![2.0]], &[], &[vec![1.0]])?;
 //! assert!((y[0][0] - 2.3).abs() < 1e-12);

@@ -61,7 +61,7 @@ fn filter_length(tau: f64, window_factor: f64, dt: f64) -> usize {
 /// Number of lifted coordinates and past samples of one observable.
 fn observable_size(observable: &Observable, output_dim: usize, dt: f64) -> (usize, usize) {
     match observable {
-        Observable::State => (output_dim, 0),
+        Observable::Output => (output_dim, 0),
         Observable::Constant => (1, 0),
         Observable::SinCos { components } => (2 * components.len(), 0),
         Observable::Polynomial { degree, components } => {
@@ -191,7 +191,7 @@ impl Lifting {
                     check("input", &[*input], model_input_dim)?;
                     check("angle", &[*angle], output_dim)?;
                 }
-                Observable::State | Observable::Constant => {}
+                Observable::Output | Observable::Constant => {}
             }
         }
         let mut lifting = Self {
@@ -260,7 +260,7 @@ impl Lifting {
     pub fn state_offset(&self) -> Option<usize> {
         let mut offset = 0;
         for observable in &self.observables {
-            if *observable == Observable::State {
+            if *observable == Observable::Output {
                 return Some(offset);
             }
             offset += observable_size(observable, self.output_dim, self.dt).0;
@@ -429,7 +429,7 @@ impl Lifting {
         };
         for observable in &self.observables {
             match observable {
-                Observable::State => current.iter().for_each(|&v| push(v)),
+                Observable::Output => current.iter().for_each(|&v| push(v)),
                 Observable::Constant => push(1.0),
                 Observable::SinCos { components } => {
                     for &c in components {

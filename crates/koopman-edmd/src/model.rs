@@ -6,7 +6,8 @@ use crate::error::{KoopmanError, check_finite, invalid};
 use crate::lifting::Lifting;
 use crate::rate_limit::{self, InputRateLimit, limit_commands};
 use crate::regression::{
-    NormalEquations, RowSource, clear_upper_simd_state, solve_qr_rows, spectral_radius, two_threads,
+    NormalEquations, RowSource, clear_upper_simd_state, second_thread_available, solve_qr_rows,
+    spectral_radius,
 };
 use crate::spec::{Frame, ModelSpec, OutputMap, Scaling, Solver, Structure};
 use faer::reborrow::{Reborrow, ReborrowMut};
@@ -15,7 +16,7 @@ use serde::{Deserialize, Serialize};
 use std::borrow::Cow;
 use tracking_core::CoreError;
 use tracking_core::{
-    Dataset, DynError, InputTransform, Lifted, LiftedModel, Model, Pose, Run, Window,
+    Dataset, DynError, InputTransform, LiftedModel, LiftedState, Model, Pose, Run, Window,
 };
 
 /// A sequence of commands, one `Vec` per step, borrowed when no rate limit changes it.
@@ -108,7 +109,7 @@ mod matrix_serde {
 /// `z(k+1) = A z(k) + B u'(k) + sum_i u'_i(k) N_i z(k)`, `y(k) = C z(k)`, where
 /// `z = psi(window)` is the [`Lifting`] and `u' = transform(u)` the model input. `B` acts on
 /// unscaled `u'`; scaling lives in the lifting. In the pose frame `C z` is the pose in the
-/// frame of the pose at lift time ([`Lifted::frame`]).
+/// frame of the pose at lift time ([`LiftedState::frame`]).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct KoopmanModel {
     /// `A`, `n_lift x n_lift`.
@@ -192,7 +193,7 @@ impl LiftedStates {
             }
         };
         let states = self.raw.len() / n_lift;
-        if two_threads() && states >= LIFT_THREADS * LIFT_MIN_ROWS_PER_THREAD {
+        if second_thread_available() && states >= LIFT_THREADS * LIFT_MIN_ROWS_PER_THREAD {
             let (first, second) = self.raw.split_at_mut(states.div_ceil(2) * n_lift);
             std::thread::scope(|scope| {
                 scope.spawn(|| scale_rows(second));
@@ -288,9 +289,13 @@ impl Prepared<'_> {
         // The lifting threads inherit this thread's vector state: clean it first.
         clear_upper_simd_state();
         if n_lift > 0 && !states.is_empty() {
-            let threads = if two_threads() { LIFT_THREADS } else { 1 }
-                .min(states.len().div_ceil(LIFT_MIN_ROWS_PER_THREAD))
-                .max(1);
+            let threads = if second_thread_available() {
+                LIFT_THREADS
+            } else {
+                1
+            }
+            .min(states.len().div_ceil(LIFT_MIN_ROWS_PER_THREAD))
+            .max(1);
             let chunk = states.len().div_ceil(threads);
             let lift_chunk = |states: &[Sample], raw: &mut [f64]| {
                 let mut framed = Vec::new();
@@ -688,35 +693,7 @@ impl KoopmanModel {
         z0: &[f64],
         model_inputs: &[Vec<f64>],
     ) -> Result<Vec<Vec<f64>>, KoopmanError> {
-        let n_lift = self.lifted_dim();
-        if z0.len() != n_lift {
-            return Err(KoopmanError::Core(CoreError::Dimension {
-                what: "lifted state",
-                expected: n_lift,
-                got: z0.len(),
-            }));
-        }
-        let m = self.b.ncols();
-        let mut z = Mat::from_fn(n_lift, 1, |i, _| z0[i]);
-        let mut outputs = Vec::with_capacity(model_inputs.len());
-        for u in model_inputs {
-            if u.len() != m {
-                return Err(KoopmanError::Core(CoreError::Dimension {
-                    what: "model input",
-                    expected: m,
-                    got: u.len(),
-                }));
-            }
-            let u_col = Mat::from_fn(m, 1, |i, _| u[i]);
-            let mut next = &self.a * &z + &self.b * &u_col;
-            for (ui, ni) in u.iter().zip(&self.n) {
-                next += (ni * &z) * faer::Scale(*ui);
-            }
-            z = next;
-            let y = &self.c * &z;
-            outputs.push((0..y.nrows()).map(|i| y[(i, 0)]).collect());
-        }
-        Ok(outputs)
+        Ok(self.matrices()?.rollout(z0, model_inputs)?)
     }
 
     /// Predicts world-frame outputs after each of `future_inputs` (physical inputs) from a
@@ -778,41 +755,24 @@ impl KoopmanModel {
             InputTransform::Identity => self.lifting.input_dim,
             _ => 2,
         };
-        let bad = |what: &str, got: (usize, usize), expected: (usize, usize)| {
-            Err(KoopmanError::InvalidModel {
-                reason: format!("{what} is {got:?}, expected {expected:?}"),
-            })
-        };
-        if (self.a.nrows(), self.a.ncols()) != (n, n) {
-            return bad("A", (self.a.nrows(), self.a.ncols()), (n, n));
-        }
-        if (self.b.nrows(), self.b.ncols()) != (n, m) {
-            return bad("B", (self.b.nrows(), self.b.ncols()), (n, m));
-        }
-        if (self.c.nrows(), self.c.ncols()) != (self.lifting.output_dim, n) {
-            return bad(
-                "C",
-                (self.c.nrows(), self.c.ncols()),
-                (self.lifting.output_dim, n),
-            );
-        }
-        if !(self.n.is_empty() || self.n.len() == m) {
-            return bad("N", (self.n.len(), 0), (m, 0));
-        }
-        for ni in &self.n {
-            if (ni.nrows(), ni.ncols()) != (n, n) {
-                return bad("N_i", (ni.nrows(), ni.ncols()), (n, n));
-            }
-        }
-        for (name, matrix) in [("A", &self.a), ("B", &self.b), ("C", &self.c)]
-            .into_iter()
-            .chain(self.n.iter().map(|ni| ("N_i", ni)))
-        {
-            if !matrix.is_all_finite() {
-                return Err(KoopmanError::InvalidModel {
-                    reason: format!("{name} has non-finite entries"),
-                });
-            }
+        let matrices = self
+            .matrices()
+            .map_err(|error| KoopmanError::InvalidModel {
+                reason: error.to_string(),
+            })?;
+        let got = (
+            matrices.lifted_dim(),
+            matrices.input_dim(),
+            matrices.output_dim(),
+        );
+        let expected = (n, m, self.lifting.output_dim);
+        if got != expected {
+            return Err(KoopmanError::InvalidModel {
+                reason: format!(
+                    "(lifted, input, output) dimensions of A, B, C are {got:?}, the lifting \
+                     needs {expected:?}"
+                ),
+            });
         }
         Ok(())
     }
@@ -830,7 +790,7 @@ fn normal_equations(rows: &FitRows<'_>, n_samples: usize) -> Result<NormalEquati
         return normal_equations_of(rows, 0, n_samples);
     }
     let half = n_samples / 2;
-    let (first, second) = if two_threads() {
+    let (first, second) = if second_thread_available() {
         // The spawned thread inherits this thread's vector state, and fills rows by scalar code.
         clear_upper_simd_state();
         std::thread::scope(|scope| {
@@ -1040,10 +1000,10 @@ impl LiftedModel for KoopmanModel {
         self.lifting.input_transform
     }
 
-    fn lift(&self, window: Window<'_>) -> Result<Lifted, DynError> {
+    fn lift(&self, window: Window<'_>) -> Result<LiftedState, DynError> {
         let (history, _) = self.limited_commands(window.inputs, &[])?;
         let (z, frame) = self.lifting.lift(window.outputs, &history, None)?;
-        Ok(Lifted { z, frame })
+        Ok(LiftedState { z, frame })
     }
 }
 
@@ -1144,7 +1104,7 @@ mod tests {
     #[test]
     fn regression_rows_from_cached_states_equal_each_pair_lifted_alone_bit_for_bit() {
         let observables = vec![
-            Observable::State,
+            Observable::Output,
             Observable::Constant,
             Observable::Rbf {
                 kernel: RbfKernel::Gaussian,
@@ -1262,7 +1222,7 @@ mod tests {
     /// observable, whose bilinear columns repeat the input columns.
     fn long_fit_rows(data: &Dataset, constant: bool) -> (Prepared<'_>, LiftedStates, usize) {
         let mut observables = vec![
-            Observable::State,
+            Observable::Output,
             Observable::Rbf {
                 kernel: RbfKernel::Gaussian,
                 count: 8,

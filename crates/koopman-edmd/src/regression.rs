@@ -136,7 +136,7 @@ fn triangular_factor(
         return factor_rows(0, n_rows, p, q, source);
     }
     let half = n_rows / 2;
-    let (first, second) = if two_threads() {
+    let (first, second) = if second_thread_available() {
         // The spawned thread inherits this thread's vector state, and fills rows by scalar code.
         clear_upper_simd_state();
         std::thread::scope(|scope| {
@@ -182,7 +182,7 @@ pub(crate) fn clear_upper_simd_state() {
 
 /// Whether a second thread can run alongside the caller (the answer, which reads the cgroup
 /// quota on Linux, is kept for the process).
-pub(crate) fn two_threads() -> bool {
+pub(crate) fn second_thread_available() -> bool {
     static TWO_THREADS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *TWO_THREADS.get_or_init(|| std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2))
 }

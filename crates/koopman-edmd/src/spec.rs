@@ -37,8 +37,9 @@ pub enum CentreSelection {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Observable {
-    /// The current output `y(k)`, all components.
-    State,
+    /// The current output `y(k)`, all components (`"state"` in spec and model files).
+    #[serde(rename = "state")]
+    Output,
     /// The constant 1.
     Constant,
     /// `sin` and `cos` of the chosen output components (e.g. yaw), unscaled.
@@ -145,7 +146,7 @@ fn deserialize_observables<'de, D: Deserializer<'de>>(
         .enumerate()
         .map(|(index, entry)| match &entry {
             serde_json::Value::String(name) => match name.as_str() {
-                "state" => Ok(Observable::State),
+                "state" => Ok(Observable::Output),
                 "constant" => Ok(Observable::Constant),
                 other => Err(D::Error::custom(format!(
                     "observables[{index}]: unknown short form {other:?} (use \"state\", \
@@ -321,7 +322,7 @@ impl ModelSpec {
         };
         Self {
             observables: vec![
-                Observable::State,
+                Observable::Output,
                 Observable::Constant,
                 Observable::SinCos {
                     components: vec![2],
@@ -398,7 +399,8 @@ impl ModelSpec {
                 format!("{:?} only applies to frame = \"pose\"", self.frame_lags),
             ));
         }
-        if self.output_map == OutputMap::Selection && !self.observables.contains(&Observable::State)
+        if self.output_map == OutputMap::Selection
+            && !self.observables.contains(&Observable::Output)
         {
             return Err(invalid(
                 "output_map",
@@ -433,7 +435,7 @@ fn validate_observable(index: usize, observable: &Observable) -> Result<(), Koop
         }
     };
     match observable {
-        Observable::State | Observable::Constant => Ok(()),
+        Observable::Output | Observable::Constant => Ok(()),
         Observable::SinCos { components } => non_empty("components", components),
         Observable::Polynomial { degree, components } => {
             non_empty("components", components)?;

@@ -69,7 +69,7 @@ fn linear_system_is_recovered_with_state_only_lifting() {
     for solver in [Solver::Qr, Solver::NormalEquations] {
         let spec = ModelSpec {
             solver,
-            ..unscaled(vec![Observable::State])
+            ..unscaled(vec![Observable::Output])
         };
         let model = KoopmanModel::fit(&data, &spec).expect("fit");
         for i in 0..2 {
@@ -94,8 +94,11 @@ fn range_scaling_does_not_change_the_recovered_system() {
     // Scaling is a pure column scaling of linear observables, folded back into A, B, C: the
     // predictor is the same.
     let data = linear_data(2);
-    let model = KoopmanModel::fit(&data, &ModelSpec::with_observables(vec![Observable::State]))
-        .expect("fit");
+    let model = KoopmanModel::fit(
+        &data,
+        &ModelSpec::with_observables(vec![Observable::Output]),
+    )
+    .expect("fit");
     let predicted = model
         .predict_outputs(&[vec![0.3, -0.2]], &[], &[vec![1.0]])
         .expect("predict");
@@ -113,7 +116,7 @@ fn system_linear_in_chosen_observables_is_recovered_exactly() {
         vec![a * x[0], b * x[1] + c * x[0] * x[0] + u[0]]
     });
     let spec = unscaled(vec![
-        Observable::State,
+        Observable::Output,
         Observable::Polynomial {
             degree: 2,
             components: vec![0],
@@ -144,7 +147,7 @@ fn bilinear_system_is_recovered_exactly() {
     });
     let spec = ModelSpec {
         structure: Structure::Bilinear,
-        ..unscaled(vec![Observable::State])
+        ..unscaled(vec![Observable::Output])
     };
     let model = KoopmanModel::fit(&data, &spec).expect("fit");
     assert!((model.a()[(0, 0)] - 0.9).abs() < 1e-10);
@@ -168,7 +171,7 @@ fn coarser_stride_fits_the_two_step_map() {
     // Only offset 0 sees held pairs; keep it by dropping the first sample of offset 1 runs.
     let spec = ModelSpec {
         stride: 2,
-        ..unscaled(vec![Observable::State])
+        ..unscaled(vec![Observable::Output])
     };
     let even_only = Dataset {
         runs: data
@@ -189,7 +192,7 @@ fn coarser_stride_fits_the_two_step_map() {
             })
             .collect(),
     };
-    let model = KoopmanModel::fit(&even_only, &unscaled(vec![Observable::State])).expect("fit");
+    let model = KoopmanModel::fit(&even_only, &unscaled(vec![Observable::Output])).expect("fit");
     assert!((model.a()[(0, 0)] - a * a).abs() < 1e-10);
     assert!((model.b()[(0, 0)] - (a + 1.0) * b).abs() < 1e-10);
     // The stride option itself gives a model at twice the sample time.
@@ -253,7 +256,7 @@ fn car_spec(frame: Frame) -> ModelSpec {
         structure: Structure::Bilinear,
         ridge: 1e-9,
         ..ModelSpec::with_observables(vec![
-            Observable::State,
+            Observable::Output,
             Observable::Constant,
             Observable::SinCos {
                 components: vec![2],
@@ -339,7 +342,7 @@ fn model_file_round_trip_is_bit_exact() {
     let data = car_data(4, 50, 8);
     let spec = ModelSpec {
         observables: vec![
-            Observable::State,
+            Observable::Output,
             Observable::Constant,
             Observable::Rbf {
                 kernel: koopman_edmd::RbfKernel::ThinPlate,
@@ -389,8 +392,11 @@ fn model_file_round_trip_is_bit_exact() {
 #[test]
 fn bad_model_files_are_typed_errors() {
     let data = linear_data(9);
-    let model = KoopmanModel::fit(&data, &ModelSpec::with_observables(vec![Observable::State]))
-        .expect("fit");
+    let model = KoopmanModel::fit(
+        &data,
+        &ModelSpec::with_observables(vec![Observable::Output]),
+    )
+    .expect("fit");
     let bytes = model.to_bytes().expect("encode");
     assert!(matches!(
         KoopmanModel::from_bytes(&bytes[..bytes.len() - 7]),
@@ -446,7 +452,7 @@ fn bad_model_files_are_typed_errors() {
 
 #[test]
 fn bad_training_data_are_typed_errors() {
-    let spec = ModelSpec::with_observables(vec![Observable::State, Observable::Constant]);
+    let spec = ModelSpec::with_observables(vec![Observable::Output, Observable::Constant]);
     // NaN and infinite values.
     let mut nan = linear_data(10);
     nan.runs[1].outputs[3][1] = f64::NAN;
@@ -497,7 +503,7 @@ fn bad_training_data_are_typed_errors() {
     // Exactly dependent observables without a ridge: rank deficiency naming the columns and
     // suggesting a ridge; a ridge makes it fit.
     let duplicated = ModelSpec::with_observables(vec![
-        Observable::State,
+        Observable::Output,
         Observable::Constant,
         Observable::Constant,
     ]);
@@ -541,7 +547,7 @@ fn bad_training_data_are_typed_errors() {
 #[test]
 fn unreadable_specs_are_typed_errors() {
     let simplest = ModelSpec::from_json(r#"{"observables": ["state"]}"#).expect("simplest spec");
-    assert_eq!(simplest.observables, vec![Observable::State]);
+    assert_eq!(simplest.observables, vec![Observable::Output]);
     for text in [
         "not json",
         r#"{"observables": ["stat"]}"#,
@@ -563,8 +569,11 @@ fn unreadable_specs_are_typed_errors() {
 #[test]
 fn unstable_fit_is_a_warning_not_an_error() {
     let data = simulate(2, 20, 1, 1, 11, |x, u| vec![1.05 * x[0] + u[0]]);
-    let model = KoopmanModel::fit(&data, &ModelSpec::with_observables(vec![Observable::State]))
-        .expect("fit");
+    let model = KoopmanModel::fit(
+        &data,
+        &ModelSpec::with_observables(vec![Observable::Output]),
+    )
+    .expect("fit");
     assert!((model.training().spectral_radius - 1.05).abs() < 1e-9);
     assert_eq!(model.training().warnings.len(), 1);
 }
@@ -609,8 +618,11 @@ fn persistence_scores_match_their_definitions() {
 #[test]
 fn exact_model_has_zero_input_response_error() {
     let data = linear_data(13);
-    let model = KoopmanModel::fit(&data, &ModelSpec::with_observables(vec![Observable::State]))
-        .expect("fit");
+    let model = KoopmanModel::fit(
+        &data,
+        &ModelSpec::with_observables(vec![Observable::Output]),
+    )
+    .expect("fit");
     let step = |x: &[f64], u: f64| {
         (0..2)
             .map(|i| A_TRUE[i][0] * x[0] + A_TRUE[i][1] * x[1] + B_TRUE[i] * u)
@@ -660,7 +672,7 @@ fn public_types_are_send_and_sync() {
 #[test]
 fn h_step_predictions_of_an_exact_model_match_the_data() {
     let data = linear_data(14);
-    let model = KoopmanModel::fit(&data, &unscaled(vec![Observable::State])).expect("fit");
+    let model = KoopmanModel::fit(&data, &unscaled(vec![Observable::Output])).expect("fit");
     let run = &data.runs[1];
     let predictions = koopman_edmd::h_step_predictions(&model, run, 4, 0).expect("predictions");
     // Every start index k with k + 4 <= T.
@@ -710,7 +722,7 @@ fn a_system_linear_in_the_rate_limited_command_is_recovered_exactly() {
             input: 0,
             rate: 0.2,
         }],
-        ..unscaled(vec![Observable::State])
+        ..unscaled(vec![Observable::Output])
     };
     let model = KoopmanModel::fit(&data, &limited).expect("fit");
     assert!((model.a()[(0, 0)] - 0.9).abs() < 1e-9);
@@ -734,7 +746,7 @@ fn a_system_linear_in_the_rate_limited_command_is_recovered_exactly() {
         assert!((y[0] - x).abs() < 1e-9, "step {k}: {} against {x}", y[0]);
     }
     // Without the limiter the same data are not linear in the command.
-    let unlimited = KoopmanModel::fit(&data, &unscaled(vec![Observable::State])).expect("fit");
+    let unlimited = KoopmanModel::fit(&data, &unscaled(vec![Observable::Output])).expect("fit");
     assert!(unlimited.training().residual > 1e-3);
     // A limit on a command the data do not have is named.
     let foreign = ModelSpec {
@@ -742,7 +754,7 @@ fn a_system_linear_in_the_rate_limited_command_is_recovered_exactly() {
             input: 3,
             rate: 0.2,
         }],
-        ..unscaled(vec![Observable::State])
+        ..unscaled(vec![Observable::Output])
     };
     assert!(matches!(
         KoopmanModel::fit(&data, &foreign),
@@ -754,7 +766,7 @@ fn a_system_linear_in_the_rate_limited_command_is_recovered_exactly() {
 fn the_true_rate_limit_is_chosen_from_held_out_runs() {
     // Commands held 4 s, long enough for the actuator to reach each (at most 3 s).
     let data = rate_limited_data(5, 8, 40, 0.3);
-    let spec = unscaled(vec![Observable::State]);
+    let spec = unscaled(vec![Observable::Output]);
     let selection = RateSelection {
         input: 0,
         candidates: vec![0.1, 0.2, 0.4],

@@ -23,7 +23,7 @@ fn step_data_at(
     horizon: usize,
     t0: f64,
 ) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
-    let f = planner.prediction().f(horizon);
+    let f = planner.prediction().free_response(horizon);
     let reference = line_reference(t0, horizon + 1, 5.0, 0.1);
     let free = (0..3 * horizon)
         .map(|r| (0..z.len()).map(|c| f[(r, c)] * z[c]).sum())

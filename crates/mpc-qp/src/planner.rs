@@ -32,7 +32,7 @@ const N_IN: usize = 2;
 /// blocks); the QP of each horizon `1..=max_horizon` (Hessian, Cholesky factor, clarabel solver)
 /// is built on first use and kept.
 ///
-/// Frames: when the model lifts into the frame of the current pose (`Lifted::frame` is
+/// Frames: when the model lifts into the frame of the current pose (`LiftedState::frame` is
 /// `Some(origin)`), the reference poses are moved into that frame with [`Pose::to_frame`] and the
 /// disturbance is rotated into it; predictions are moved back. Reference yaw is shifted by a
 /// multiple of `2 pi` to be continuous with the current yaw, so that yaw errors are effectively
@@ -294,7 +294,7 @@ impl LiftedMpc {
             .model
             .lift(request.window)
             .map_err(|error| MpcError::Lift(error.to_string()))?;
-        let n_lift = self.prediction.f(1).ncols();
+        let n_lift = self.prediction.free_response(1).ncols();
         if lifted.z.len() != n_lift {
             return Err(MpcError::Core(CoreError::Dimension {
                 what: "lifted state",
@@ -326,7 +326,7 @@ impl LiftedMpc {
             None => disturbance,
         };
 
-        let f = self.prediction.f(horizon);
+        let f = self.prediction.free_response(horizon);
         let mut free_response = vec![0.0; N_OUT * horizon];
         for r in 0..N_OUT * horizon {
             let mut sum = 0.0;

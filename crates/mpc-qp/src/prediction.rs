@@ -3,7 +3,7 @@
 
 use crate::error::{MpcError, check_finite};
 use faer::{Mat, MatRef};
-use tracking_core::CoreError;
+use tracking_core::{CoreError, LiftedMatrices};
 
 /// The stacked prediction matrices of eq. (32) for horizon `N`:
 /// `Y = [y(k+1); ...; y(k+N)] = F z(k) + Theta U`, `U = [u'(k); ...; u'(k+N-1)]`, with
@@ -51,30 +51,10 @@ impl Prediction {
                 reason: "must be at least 1",
             }));
         }
-        let n_lift = a.nrows();
-        let n_in = b.ncols();
-        let n_out = c.nrows();
-        let dims = [
-            ("model A columns", n_lift, a.ncols()),
-            ("model B rows", n_lift, b.nrows()),
-            ("model C columns", n_lift, c.ncols()),
-        ];
-        for (what, expected, got) in dims {
-            if expected != got {
-                return Err(MpcError::Core(CoreError::Dimension {
-                    what,
-                    expected,
-                    got,
-                }));
-            }
-        }
-        if !bilinear.is_empty() && bilinear.len() != n_in {
-            return Err(MpcError::Core(CoreError::Dimension {
-                what: "number of bilinear matrices",
-                expected: n_in,
-                got: bilinear.len(),
-            }));
-        }
+        let matrices = LiftedMatrices::new(a, b, c, bilinear)?;
+        let n_lift = matrices.lifted_dim();
+        let n_in = matrices.input_dim();
+        let n_out = matrices.output_dim();
         if nominal_input.len() != n_in {
             return Err(MpcError::Core(CoreError::Dimension {
                 what: "nominal model input",
@@ -83,23 +63,8 @@ impl Prediction {
             }));
         }
         check_finite("nominal model input", nominal_input)?;
-        check_matrix("model A", a)?;
-        check_matrix("model B", b)?;
-        check_matrix("model C", c)?;
         let mut a_eff = a.to_owned();
         for (term, &weight) in bilinear.iter().zip(nominal_input) {
-            if term.nrows() != n_lift || term.ncols() != n_lift {
-                return Err(MpcError::Core(CoreError::Dimension {
-                    what: "bilinear matrix size",
-                    expected: n_lift,
-                    got: if term.nrows() != n_lift {
-                        term.nrows()
-                    } else {
-                        term.ncols()
-                    },
-                }));
-            }
-            check_matrix("bilinear matrix", term.as_ref())?;
             a_eff += weight * term;
         }
 
@@ -148,8 +113,8 @@ impl Prediction {
         self.n_in
     }
 
-    /// `F` for horizon `horizon <= self.horizon()`, `n_out horizon x n_lift`.
-    pub fn f(&self, horizon: usize) -> MatRef<'_, f64> {
+    /// `F`, the map from `z(k)` to the free response (zero input), for horizon `horizon <= self.horizon()`, `n_out horizon x n_lift`.
+    pub fn free_response(&self, horizon: usize) -> MatRef<'_, f64> {
         let rows = self.n_out * horizon.min(self.horizon);
         self.f.as_ref().subrows(0, rows)
     }
@@ -161,22 +126,6 @@ impl Prediction {
             .as_ref()
             .submatrix(0, 0, self.n_out * horizon, self.n_in * horizon)
     }
-}
-
-fn check_matrix(what: &'static str, matrix: MatRef<'_, f64>) -> Result<(), MpcError> {
-    for j in 0..matrix.ncols() {
-        for i in 0..matrix.nrows() {
-            let value = matrix[(i, j)];
-            if !value.is_finite() {
-                return Err(MpcError::Core(CoreError::NonFinite {
-                    what,
-                    index: i + j * matrix.nrows(),
-                    value,
-                }));
-            }
-        }
-    }
-    Ok(())
 }
 
 #[cfg(test)]
@@ -222,7 +171,7 @@ mod tests {
         }
         // Leading block of a longer horizon equals the shorter one.
         assert_eq!(prediction.theta(2).nrows(), 4);
-        assert!((prediction.f(4)[(6, 1)] - 0.4).abs() < 1e-14);
+        assert!((prediction.free_response(4)[(6, 1)] - 0.4).abs() < 1e-14);
     }
 
     #[test]
@@ -234,7 +183,7 @@ mod tests {
         let prediction =
             Prediction::new(a.as_ref(), b.as_ref(), c.as_ref(), &n, &[2.0], 2).expect("valid");
         // A_eff = 1 + 2 * 0.1 = 1.2.
-        assert!((prediction.f(2)[(1, 0)] - 1.44).abs() < 1e-14);
+        assert!((prediction.free_response(2)[(1, 0)] - 1.44).abs() < 1e-14);
         let wrong = Prediction::new(a.as_ref(), b.as_ref(), c.as_ref(), &n, &[2.0, 1.0], 2);
         assert!(matches!(
             wrong,

@@ -620,7 +620,7 @@ fn kinematic_instance(horizon: usize, z: &[f64], k: usize, previous: &[f64]) -> 
         horizon,
     )
     .expect("valid model");
-    let f = prediction.f(horizon);
+    let f = prediction.free_response(horizon);
     let reference = line_reference(0.1 * k as f64, horizon + 1, 5.0, 0.1);
     let diagonal = |values: &[f64]| {
         Mat::from_fn(values.len(), values.len(), |i, j| {
@@ -726,7 +726,7 @@ fn fast_path_and_solver_agree_where_both_apply() {
 
     let problem_input = |planner: &mut LiftedMpc| {
         // Same data as the planner forms: world-frame model, z = [x, y, yaw, 1].
-        let f = planner.prediction().f(20).to_owned();
+        let f = planner.prediction().free_response(20).to_owned();
         let z = [0.0, 4.97, 0.005, 1.0];
         let free: Vec<f64> = (0..60)
             .map(|r| (0..4).map(|c| f[(r, c)] * z[c]).sum())

@@ -162,7 +162,8 @@ pub fn damped_pseudo_inverse(
 ///
 /// # Errors
 /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) or [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for a bad `d_hat`;
-/// [`ObserverError::ModelShape`] or [`ObserverError::Lift`] from the model; errors of
+/// [`ObserverError::ModelShape`], [`ObserverError::Lift`] or a shape error of the shared crate
+/// from the model; errors of
 /// [`damped_pseudo_inverse`].
 pub fn input_correction(
     model: &dyn LiftedModel,
@@ -172,7 +173,7 @@ pub fn input_correction(
 ) -> Result<[f64; 2], ObserverError> {
     check_len("disturbance estimate", 3, disturbance.len())?;
     check_finite("disturbance estimate", disturbance)?;
-    let n = check_model_shapes(model)?;
+    let n = check_model_shapes(model)?.lifted_dim();
     let lifted = model.lift(window).map_err(ObserverError::Lift)?;
     check_len("lifted state", n, lifted.z.len())?;
     check_finite("lifted state", &lifted.z)?;
@@ -243,7 +244,8 @@ impl<C: Controller> Compensated<C> {
     ///
     /// # Errors
     /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) from [`CompensationConfig::validate`] or from
-    /// `bounds`; [`ObserverError::ModelShape`] when the model's matrices do not fit.
+    /// `bounds`; [`ObserverError::ModelShape`] or a shape error of the shared
+    /// crate when the model's matrices do not fit.
     pub fn new(
         inner: C,
         model: Arc<dyn LiftedModel>,

@@ -9,8 +9,9 @@ pub(crate) use tracking_core::check_finite;
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum ObserverError {
-    /// The lifted model's matrices do not fit together (`A` not square, `B` or `C` of the wrong
-    /// size, fewer than three outputs).
+    /// The lifted model does not fit the robot: `B` does not take the command `(v, delta)` or
+    /// `C` gives fewer than three outputs (matrices that do not fit together are
+    /// [`CoreError::Dimension`]).
     #[error("lifted model shapes: {0}")]
     ModelShape(String),
     /// The lifted model failed to lift the window.

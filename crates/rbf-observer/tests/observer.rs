@@ -15,7 +15,7 @@ use std::sync::Arc;
 use tracking_core::CoreError;
 use tracking_core::{
     Command, ControlContext, ControlOutput, Controller, DynError, InputBounds, InputTransform,
-    Lifted, LiftedModel, Model, Observer, Pose, ReferenceSample, Window,
+    LiftedModel, LiftedState, Model, Observer, Pose, ReferenceSample, Window,
 };
 
 const DT: f64 = 0.1;
@@ -94,8 +94,12 @@ impl Model for HandModel {
     fn history(&self) -> usize {
         0
     }
-    fn predict(&self, _: Window<'_>, _: &[Vec<f64>]) -> Result<Vec<Vec<f64>>, DynError> {
-        Err("not used in these tests".into())
+    fn predict(
+        &self,
+        window: Window<'_>,
+        future_inputs: &[Vec<f64>],
+    ) -> Result<Vec<Vec<f64>>, DynError> {
+        self.predict_by_rollout(window, future_inputs)
     }
 }
 
@@ -119,7 +123,7 @@ impl LiftedModel for HandModel {
             InputTransform::Identity
         }
     }
-    fn lift(&self, window: Window<'_>) -> Result<Lifted, DynError> {
+    fn lift(&self, window: Window<'_>) -> Result<LiftedState, DynError> {
         let pose = window
             .current()
             .and_then(Pose::from_slice)
@@ -128,12 +132,12 @@ impl LiftedModel for HandModel {
             return Err("non-finite pose".into());
         }
         Ok(if self.local_frame {
-            Lifted {
+            LiftedState {
                 z: vec![0.0, 0.0, 0.0, 1.0],
                 frame: Some(pose),
             }
         } else {
-            Lifted {
+            LiftedState {
                 z: vec![pose.x, pose.y, pose.yaw, 1.0],
                 frame: None,
             }

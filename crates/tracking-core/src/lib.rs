@@ -1,5 +1,6 @@
 //! Shared vocabulary of the workspace: the traits `Model`, `LiftedModel`, `Planner`,
-//! `Controller`, `Observer` and `Plant`, and the plain data they exchange.
+//! `Controller`, `Observer` and `Plant`, the plain data they exchange, and the mechanics of a
+//! lifted model (`LiftedMatrices`: validated `A`, `B`, `C`, `N_i`, step and rollout).
 //!
 //! Every leaf crate depends on this crate and on no other workspace crate, so that the
 //! controller side (`koopman-edmd`, `rbf-observer`, `mpc-qp`, `event-trigger`) can be composed
@@ -17,15 +18,17 @@
 mod data;
 mod error;
 mod input;
+mod lifted;
 mod pose;
 mod traits;
 
 pub use data::{Dataset, Run, Window};
 pub use error::{CoreError, DynError, check_finite};
 pub use input::{Command, InputBounds, InputTransform, LinearInputConstraint};
+pub use lifted::{LiftedMatrices, LiftedState};
 pub use pose::{Pose, unwrap_angle, wrap_angle};
 pub use traits::{
-    ControlContext, ControlOutput, Controller, Lifted, LiftedModel, Model, Observer, Plan,
-    PlanRequest, PlanStatus, Planner, Plant, PlantStep, ReferenceSample, SolveInfo, SolveReason,
+    ControlContext, ControlOutput, Controller, LiftedModel, Model, Observer, Plan, PlanRequest,
+    PlanStatus, Planner, Plant, PlantStep, ReferenceSample, SolveInfo, SolveReason,
     saturated_local_law,
 };

@@ -2,8 +2,9 @@
 //! Plant) and the plain data they exchange.
 
 use crate::data::Window;
-use crate::error::DynError;
+use crate::error::{CoreError, DynError};
 use crate::input::{Command, InputBounds, InputTransform};
+use crate::lifted::{LiftedMatrices, LiftedState};
 use crate::pose::{Pose, wrap_angle};
 use faer::{Mat, MatRef};
 use serde::{Deserialize, Serialize};
@@ -34,17 +35,6 @@ pub trait Model {
     ) -> Result<Vec<Vec<f64>>, DynError>;
 }
 
-/// A lifted state and the frame its outputs are expressed in.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Lifted {
-    /// The lifted state `z = psi(window)`, length `n_lift`.
-    pub z: Vec<f64>,
-    /// `None` when `y = C z` is in the world frame; `Some(origin)` when the model predicts in
-    /// the frame of the pose `origin` (the current pose at lift time), so that a world-frame
-    /// pose is `Pose::from_slice(y).from_frame(origin)`.
-    pub frame: Option<Pose>,
-}
-
 /// A lifted (Koopman) model usable by a model predictive controller:
 /// `z+ = A z + B u' + sum_i u'_i N_i z`, `y = C z`, `u' = transform(u)` (eqs. 12, 15, 22).
 pub trait LiftedModel: Model + Send + Sync {
@@ -66,7 +56,61 @@ pub trait LiftedModel: Model + Send + Sync {
     /// # Errors
     /// A boxed error of the implementing crate for a window of the wrong shape or with
     /// non-finite values.
-    fn lift(&self, window: Window<'_>) -> Result<Lifted, DynError>;
+    fn lift(&self, window: Window<'_>) -> Result<LiftedState, DynError>;
+
+    /// `A`, `B`, `C` and `N_i` checked to fit together and to be finite.
+    ///
+    /// # Errors
+    /// As [`LiftedMatrices::new`].
+    fn matrices(&self) -> Result<LiftedMatrices<'_>, CoreError> {
+        LiftedMatrices::new(self.a(), self.b(), self.c(), self.bilinear())
+    }
+
+    /// The prediction that follows from [`LiftedModel::lift`] and the matrices: lift the
+    /// window, roll `z+ = A z + B u' + sum_i u'_i N_i z` out over the transformed
+    /// `future_inputs` (each `(v, delta)`), and map `y = C z` to the world frame when the
+    /// model predicts in the frame of the current pose. An implementor's [`Model::predict`]
+    /// returns this unless its prediction does more (the Koopman model's rate limits).
+    ///
+    /// # Errors
+    /// The implementor's lift error; [`CoreError::Dimension`] for matrices that do not fit
+    /// together, a lifted state of the wrong length or a future input that is not
+    /// `(v, delta)`; [`CoreError::NonFinite`] for non-finite matrices or inputs.
+    fn predict_by_rollout(
+        &self,
+        window: Window<'_>,
+        future_inputs: &[Vec<f64>],
+    ) -> Result<Vec<Vec<f64>>, DynError> {
+        let matrices = self.matrices()?;
+        let lifted = self.lift(window)?;
+        let transform = self.input_transform();
+        let mut model_inputs = Vec::with_capacity(future_inputs.len());
+        for input in future_inputs {
+            let [v, delta] = input[..] else {
+                return Err(CoreError::Dimension {
+                    what: "future input (v, delta)",
+                    expected: 2,
+                    got: input.len(),
+                }
+                .into());
+            };
+            crate::error::check_finite("future input", input)?;
+            model_inputs.push(transform.forward(Command::new(v, delta)).to_vec());
+        }
+        let outputs = matrices.rollout(&lifted.z, &model_inputs)?;
+        Ok(match lifted.frame {
+            None => outputs,
+            Some(origin) => outputs
+                .into_iter()
+                .map(|mut y| {
+                    if let Some(pose) = Pose::from_slice(&y) {
+                        y[..3].copy_from_slice(&pose.from_frame(origin).to_array());
+                    }
+                    y
+                })
+                .collect(),
+        })
+    }
 }
 
 /// One sample of a reference trajectory at a control instant.

@@ -6,7 +6,9 @@ use crate::error::{VehicleError, positive};
 use crate::models::KinematicBicycle;
 use faer::{Mat, MatRef};
 use tracking_core::CoreError;
-use tracking_core::{Command, DynError, InputTransform, Lifted, LiftedModel, Model, Pose, Window};
+use tracking_core::{
+    Command, DynError, InputTransform, LiftedModel, LiftedState, Model, Pose, Window,
+};
 
 fn boxed(error: VehicleError) -> DynError {
     Box::new(error)
@@ -208,22 +210,8 @@ impl Model for FixedPointLinearization {
         window: Window<'_>,
         future_inputs: &[Vec<f64>],
     ) -> Result<Vec<Vec<f64>>, DynError> {
-        let pose = current_pose(&window).map_err(boxed)?;
         check_inputs(future_inputs).map_err(boxed)?;
-        let mut z = [pose.x, pose.y, pose.yaw, 1.0];
-        Ok(future_inputs
-            .iter()
-            .map(|u| {
-                let mut next = [0.0; 4];
-                for i in 0..4 {
-                    next[i] = (0..4).map(|j| self.a[(i, j)] * z[j]).sum::<f64>()
-                        + self.b[(i, 0)] * u[0]
-                        + self.b[(i, 1)] * u[1];
-                }
-                z = next;
-                z[..3].to_vec()
-            })
-            .collect())
+        self.predict_by_rollout(window, future_inputs)
     }
 }
 
@@ -240,9 +228,9 @@ impl LiftedModel for FixedPointLinearization {
     fn input_transform(&self) -> InputTransform {
         InputTransform::Identity
     }
-    fn lift(&self, window: Window<'_>) -> Result<Lifted, DynError> {
+    fn lift(&self, window: Window<'_>) -> Result<LiftedState, DynError> {
         let pose = current_pose(&window).map_err(boxed)?;
-        Ok(Lifted {
+        Ok(LiftedState {
             z: vec![pose.x, pose.y, pose.yaw, 1.0],
             frame: None,
         })

@@ -4,7 +4,8 @@
 
 use faer::{Mat, MatRef};
 use tracking_core::{
-    Command, DynError, InputTransform, Lifted, LiftedModel, Model, Pose, ReferenceSample, Window,
+    Command, DynError, InputTransform, LiftedModel, LiftedState, Model, Pose, ReferenceSample,
+    Window,
 };
 
 /// How a [`MatrixModel`] lifts a window.
@@ -104,22 +105,7 @@ impl Model for MatrixModel {
         window: Window<'_>,
         future_inputs: &[Vec<f64>],
     ) -> Result<Vec<Vec<f64>>, DynError> {
-        let lifted = self.lift(window)?;
-        let inputs: Vec<[f64; 2]> = future_inputs
-            .iter()
-            .map(|u| self.transform.forward(Command::new(u[0], u[1])))
-            .collect();
-        Ok(self
-            .simulate(&lifted.z, &inputs)
-            .into_iter()
-            .map(|y| {
-                let pose = Pose::new(y[0], y[1], y[2]);
-                lifted
-                    .frame
-                    .map_or(pose, |origin| pose.from_frame(origin))
-                    .to_vec()
-            })
-            .collect())
+        self.predict_by_rollout(window, future_inputs)
     }
 }
 
@@ -139,19 +125,19 @@ impl LiftedModel for MatrixModel {
     fn input_transform(&self) -> InputTransform {
         self.transform
     }
-    fn lift(&self, window: Window<'_>) -> Result<Lifted, DynError> {
+    fn lift(&self, window: Window<'_>) -> Result<LiftedState, DynError> {
         let current = window.current().ok_or("empty window")?;
         let pose = Pose::from_slice(current).ok_or("short output")?;
         Ok(match self.lifting {
-            Lifting::WorldPose => Lifted {
+            Lifting::WorldPose => LiftedState {
                 z: vec![pose.x, pose.y, pose.yaw, 1.0],
                 frame: None,
             },
-            Lifting::LocalPose => Lifted {
+            Lifting::LocalPose => LiftedState {
                 z: vec![0.0, 0.0, 0.0, 1.0],
                 frame: Some(pose),
             },
-            Lifting::PoseAndTrig => Lifted {
+            Lifting::PoseAndTrig => LiftedState {
                 z: vec![
                     pose.x,
                     pose.y,
