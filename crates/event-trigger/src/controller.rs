@@ -8,6 +8,7 @@ use crate::horizon::HorizonPolicy;
 use crate::threshold::TriggerThreshold;
 use serde::{Deserialize, Serialize};
 use std::time::Duration;
+use tracking_core::CoreError;
 use tracking_core::{
     PlanStatus, Planner, RecedingHorizon, ScheduleContext, ScheduleDecision, SolveFailure,
     SolveInfo, SolveReason, SolveSchedule,
@@ -53,17 +54,17 @@ impl ApetConfig {
     /// a plan must last at least the minimum gap).
     ///
     /// # Errors
-    /// [`TriggerError::InvalidParameter`] naming the bad value.
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) naming the bad value.
     pub fn validate(&self) -> Result<(), TriggerError> {
         self.threshold.validate()?;
         self.deviation.validate()?;
         self.horizon.validate()?;
         if self.min_gap == 0 || self.min_gap > self.horizon.floor {
-            return Err(TriggerError::InvalidParameter {
+            return Err(TriggerError::Core(CoreError::InvalidParameter {
                 name: "min_gap",
                 value: self.min_gap as f64,
                 reason: "must lie in [1, horizon floor]",
-            });
+            }));
         }
         Ok(())
     }
@@ -147,7 +148,7 @@ impl ApetSchedule {
     /// The schedule of `config`.
     ///
     /// # Errors
-    /// [`TriggerError::InvalidParameter`] from [`ApetConfig::validate`].
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) from [`ApetConfig::validate`].
     pub fn new(config: ApetConfig) -> Result<Self, TriggerError> {
         config.validate()?;
         Ok(Self {
@@ -300,7 +301,7 @@ pub type ApetMpc<P> = RecedingHorizon<P, ApetSchedule>;
 /// the window.
 ///
 /// # Errors
-/// [`TriggerError::InvalidParameter`] from [`ApetConfig::validate`], or when the initial
+/// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) from [`ApetConfig::validate`]. or when the initial
 /// horizon exceeds the planner's `max_horizon`; [`TriggerError::Core`] when the planner's
 /// bounds are invalid.
 pub fn apet_mpc<P: Planner>(
@@ -310,11 +311,11 @@ pub fn apet_mpc<P: Planner>(
 ) -> Result<ApetMpc<P>, TriggerError> {
     let schedule = ApetSchedule::new(config)?;
     if config.horizon.initial > planner.max_horizon() {
-        return Err(TriggerError::InvalidParameter {
+        return Err(TriggerError::Core(CoreError::InvalidParameter {
             name: "initial horizon",
             value: config.horizon.initial as f64,
             reason: "exceeds the planner's max_horizon",
-        });
+        }));
     }
     planner.bounds().validate()?;
     Ok(RecedingHorizon::new(planner, schedule, history))

@@ -6,6 +6,7 @@ use crate::spec::{CentreSelection, Frame, ModelSpec, Observable, RbfKernel, Scal
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use tracking_core::CoreError;
 use tracking_core::{Command, InputTransform, Pose};
 
 /// A lifting fitted to data: the observables (with RBF centres filled in), the scaling, the
@@ -40,11 +41,11 @@ pub(crate) fn model_input(
         InputTransform::Identity => Ok(input.to_vec()),
         _ => match Command::from_slice(input) {
             Some(command) if input.len() == 2 => Ok(transform.forward(command).to_vec()),
-            _ => Err(KoopmanError::Dimension {
+            _ => Err(KoopmanError::Core(CoreError::Dimension {
                 what: "input for the product transform (v, delta)",
                 expected: 2,
                 got: input.len(),
-            }),
+            })),
         },
     }
 }
@@ -60,7 +61,7 @@ fn filter_length(tau: f64, window_factor: f64, dt: f64) -> usize {
 /// Number of lifted coordinates and past samples of one observable.
 fn observable_size(observable: &Observable, output_dim: usize, dt: f64) -> (usize, usize) {
     match observable {
-        Observable::State => (output_dim, 0),
+        Observable::Output => (output_dim, 0),
         Observable::Constant => (1, 0),
         Observable::SinCos { components } => (2 * components.len(), 0),
         Observable::Polynomial { degree, components } => {
@@ -190,7 +191,7 @@ impl Lifting {
                     check("input", &[*input], model_input_dim)?;
                     check("angle", &[*angle], output_dim)?;
                 }
-                Observable::State | Observable::Constant => {}
+                Observable::Output | Observable::Constant => {}
             }
         }
         let mut lifting = Self {
@@ -259,7 +260,7 @@ impl Lifting {
     pub fn state_offset(&self) -> Option<usize> {
         let mut offset = 0;
         for observable in &self.observables {
-            if *observable == Observable::State {
+            if *observable == Observable::Output {
                 return Some(offset);
             }
             offset += observable_size(observable, self.output_dim, self.dt).0;
@@ -278,11 +279,11 @@ impl Lifting {
             .iter()
             .map(|input| {
                 if input.len() != self.input_dim {
-                    return Err(KoopmanError::Dimension {
+                    return Err(KoopmanError::Core(CoreError::Dimension {
                         what: "input",
                         expected: self.input_dim,
                         got: input.len(),
-                    });
+                    }));
                 }
                 check_finite("input", input)?;
                 model_input(self.input_transform, input)
@@ -337,8 +338,8 @@ impl Lifting {
     /// current pose in the pose frame, the world otherwise).
     ///
     /// # Errors
-    /// [`KoopmanError::WindowTooShort`], [`KoopmanError::Dimension`] or
-    /// [`KoopmanError::NonFinite`].
+    /// [`KoopmanError::WindowTooShort`], [`CoreError::Dimension`](tracking_core::CoreError::Dimension) or
+    /// [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite).
     pub fn lift(
         &self,
         outputs: &[Vec<f64>],
@@ -346,11 +347,11 @@ impl Lifting {
         origin: Option<Pose>,
     ) -> Result<(Vec<f64>, Option<Pose>), KoopmanError> {
         if outputs.len() != inputs.len() + 1 {
-            return Err(KoopmanError::Dimension {
+            return Err(KoopmanError::Core(CoreError::Dimension {
                 what: "window outputs (one more than inputs)",
                 expected: inputs.len() + 1,
                 got: outputs.len(),
-            });
+            }));
         }
         if inputs.len() < self.history {
             return Err(KoopmanError::WindowTooShort {
@@ -362,11 +363,11 @@ impl Lifting {
         let inputs = &inputs[inputs.len() - self.history..];
         for output in outputs {
             if output.len() != self.output_dim {
-                return Err(KoopmanError::Dimension {
+                return Err(KoopmanError::Core(CoreError::Dimension {
                     what: "window output",
                     expected: self.output_dim,
                     got: output.len(),
-                });
+                }));
             }
             check_finite("window output", output)?;
         }
@@ -428,7 +429,7 @@ impl Lifting {
         };
         for observable in &self.observables {
             match observable {
-                Observable::State => current.iter().for_each(|&v| push(v)),
+                Observable::Output => current.iter().for_each(|&v| push(v)),
                 Observable::Constant => push(1.0),
                 Observable::SinCos { components } => {
                     for &c in components {

@@ -2,6 +2,7 @@
 //! least squares, KKT conditions), the planner's frames, disturbance and errors, and the
 //! periodic controller's fallback chain.
 
+use tracking_core::CoreError;
 mod support;
 
 use faer::linalg::solvers::SolveLstsq;
@@ -620,7 +621,7 @@ fn kinematic_instance(horizon: usize, z: &[f64], k: usize, previous: &[f64]) -> 
         horizon,
     )
     .expect("valid model");
-    let f = prediction.f(horizon);
+    let f = prediction.free_response(horizon);
     let reference = line_reference(0.1 * k as f64, horizon + 1, 5.0, 0.1);
     let diagonal = |values: &[f64]| {
         Mat::from_fn(values.len(), values.len(), |i, j| {
@@ -726,7 +727,7 @@ fn fast_path_and_solver_agree_where_both_apply() {
 
     let problem_input = |planner: &mut LiftedMpc| {
         // Same data as the planner forms: world-frame model, z = [x, y, yaw, 1].
-        let f = planner.prediction().f(20).to_owned();
+        let f = planner.prediction().free_response(20).to_owned();
         let z = [0.0, 4.97, 0.005, 1.0];
         let free: Vec<f64> = (0..60)
             .map(|r| (0..4).map(|c| f[(r, c)] * z[c]).sum())
@@ -928,11 +929,11 @@ fn bad_input_gives_typed_errors() {
     };
     assert!(matches!(
         short_q.validate(3, 2),
-        Err(MpcError::Dimension {
+        Err(MpcError::Core(CoreError::Dimension {
             expected: 3,
             got: 2,
             ..
-        })
+        }))
     ));
     let bad_radius = MpcConfig {
         terminal_radius: Some(-0.1),
@@ -940,27 +941,27 @@ fn bad_input_gives_typed_errors() {
     };
     assert!(matches!(
         bad_radius.validate(3, 2),
-        Err(MpcError::InvalidParameter {
+        Err(MpcError::Core(CoreError::InvalidParameter {
             name: "terminal_radius",
             ..
-        })
+        }))
     ));
     // Model dimensions.
     let mut two_outputs = model.clone();
     two_outputs.c = Mat::zeros(2, 4);
     assert!(matches!(
         LiftedMpc::new(Arc::new(two_outputs), MpcConfig::default()),
-        Err(MpcError::Dimension {
+        Err(MpcError::Core(CoreError::Dimension {
             expected: 3,
             got: 2,
             ..
-        })
+        }))
     ));
     let mut nan_model = model.clone();
     nan_model.a[(0, 1)] = f64::NAN;
     assert!(matches!(
         LiftedMpc::new(Arc::new(nan_model), MpcConfig::default()),
-        Err(MpcError::NonFinite { .. })
+        Err(MpcError::Core(CoreError::NonFinite { .. }))
     ));
 
     // Requests, through the Planner trait (boxed errors).
@@ -974,11 +975,11 @@ fn bad_input_gives_typed_errors() {
         .expect_err("non-finite state");
     assert!(matches!(
         downcast(&error),
-        MpcError::NonFinite {
+        MpcError::Core(CoreError::NonFinite {
             what: "window output",
             index: 1,
             ..
-        }
+        })
     ));
     let short_state = vec![vec![0.0, 0.0]];
     let error = planner
@@ -986,11 +987,11 @@ fn bad_input_gives_typed_errors() {
         .expect_err("short state");
     assert!(matches!(
         downcast(&error),
-        MpcError::Dimension {
+        MpcError::Core(CoreError::Dimension {
             expected: 3,
             got: 2,
             ..
-        }
+        })
     ));
     let error = planner
         .plan(&request(&good, &reference[..5], 10, previous, None))
@@ -1021,10 +1022,10 @@ fn bad_input_gives_typed_errors() {
         .expect_err("short disturbance");
     assert!(matches!(
         downcast(&error),
-        MpcError::Dimension {
+        MpcError::Core(CoreError::Dimension {
             what: "disturbance",
             ..
-        }
+        })
     ));
     let error = planner
         .plan(&request(
@@ -1037,10 +1038,10 @@ fn bad_input_gives_typed_errors() {
         .expect_err("non-finite previous command");
     assert!(matches!(
         downcast(&error),
-        MpcError::NonFinite {
+        MpcError::Core(CoreError::NonFinite {
             what: "previous command",
             ..
-        }
+        })
     ));
 }
 

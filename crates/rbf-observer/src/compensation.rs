@@ -8,7 +8,7 @@ use crate::residual::check_model_shapes;
 use faer::{Mat, MatRef};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
-use tracking_core::{Command, Compensator, DynError, InputBounds, LiftedModel, Window};
+use tracking_core::{Command, Compensator, CoreError, DynError, InputBounds, LiftedModel, Window};
 
 /// Which compensation [`DisturbanceCompensator`] applies.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -68,24 +68,24 @@ impl CompensationConfig {
     /// Checks damping and cut-off (finite, non-negative; cut-off below 1).
     ///
     /// # Errors
-    /// [`ObserverError::InvalidParameter`] naming the bad value.
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) naming the bad value.
     pub fn validate(&self) -> Result<(), ObserverError> {
         if !(self.damping.is_finite() && self.damping >= 0.0) {
-            return Err(ObserverError::InvalidParameter {
+            return Err(ObserverError::Core(CoreError::InvalidParameter {
                 name: "damping",
                 value: self.damping,
                 reason: "must be finite and non-negative",
-            });
+            }));
         }
         if !(self.relative_cutoff.is_finite()
             && self.relative_cutoff >= 0.0
             && self.relative_cutoff < 1.0)
         {
-            return Err(ObserverError::InvalidParameter {
+            return Err(ObserverError::Core(CoreError::InvalidParameter {
                 name: "relative_cutoff",
                 value: self.relative_cutoff,
                 reason: "must lie in [0, 1)",
-            });
+            }));
         }
         Ok(())
     }
@@ -97,7 +97,7 @@ impl CompensationConfig {
 /// rank it equals `(M' M)^-1 M'`.
 ///
 /// # Errors
-/// [`ObserverError::NonFinite`] for a non-finite entry, [`ObserverError::InvalidParameter`]
+/// [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for a non-finite entry, [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter)
 /// for a negative or non-finite damping or cut-off, [`ObserverError::Decomposition`] when the
 /// SVD does not converge.
 pub fn damped_pseudo_inverse(
@@ -115,11 +115,11 @@ pub fn damped_pseudo_inverse(
         for i in 0..matrix.nrows() {
             let value = matrix[(i, j)];
             if !value.is_finite() {
-                return Err(ObserverError::NonFinite {
+                return Err(ObserverError::Core(CoreError::NonFinite {
                     what: "matrix to invert",
                     index: i + j * matrix.nrows(),
                     value,
-                });
+                }));
             }
         }
     }
@@ -158,8 +158,9 @@ pub fn damped_pseudo_inverse(
 /// model the input matrix at the current lifted state, `B + [N_1 z, N_2 z]`, is used.
 ///
 /// # Errors
-/// [`ObserverError::Dimension`] or [`ObserverError::NonFinite`] for a bad `d_hat`;
-/// [`ObserverError::ModelShape`] or [`ObserverError::Lift`] from the model; errors of
+/// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) or [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for a bad `d_hat`;
+/// [`ObserverError::ModelShape`], [`ObserverError::Lift`] or a shape error of the shared crate
+/// from the model; errors of
 /// [`damped_pseudo_inverse`].
 pub fn input_correction(
     model: &dyn LiftedModel,
@@ -169,7 +170,7 @@ pub fn input_correction(
 ) -> Result<[f64; 2], ObserverError> {
     check_len("disturbance estimate", 3, disturbance.len())?;
     check_finite("disturbance estimate", disturbance)?;
-    let n = check_model_shapes(model)?;
+    let n = check_model_shapes(model)?.lifted_dim();
     let lifted = model.lift(window).map_err(ObserverError::Lift)?;
     check_len("lifted state", n, lifted.z.len())?;
     check_finite("lifted state", &lifted.z)?;
@@ -235,8 +236,9 @@ impl DisturbanceCompensator {
     /// The compensation of `config` on `model`.
     ///
     /// # Errors
-    /// [`ObserverError::InvalidParameter`] from [`CompensationConfig::validate`];
-    /// [`ObserverError::ModelShape`] when the model's matrices do not fit.
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) from [`CompensationConfig::validate`] or from
+    /// `bounds`; [`ObserverError::ModelShape`] or a shape error of the shared
+    /// crate when the model's matrices do not fit.
     pub fn new(
         model: Arc<dyn LiftedModel>,
         config: CompensationConfig,
@@ -339,15 +341,15 @@ mod tests {
         let matrix = Mat::from_fn(3, 2, |i, j| if i == j { f64::NAN } else { 0.0 });
         assert!(matches!(
             damped_pseudo_inverse(matrix.as_ref(), 0.0, 0.0),
-            Err(ObserverError::NonFinite { .. })
+            Err(ObserverError::Core(CoreError::NonFinite { .. }))
         ));
         let matrix = Mat::<f64>::identity(3, 2);
         assert!(matches!(
             damped_pseudo_inverse(matrix.as_ref(), 0.0, -1.0),
-            Err(ObserverError::InvalidParameter {
+            Err(ObserverError::Core(CoreError::InvalidParameter {
                 name: "damping",
                 ..
-            })
+            }))
         ));
     }
 }

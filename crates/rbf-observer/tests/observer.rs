@@ -13,9 +13,10 @@ use rbf_observer::{
     one_step_residual,
 };
 use std::sync::Arc;
+use tracking_core::CoreError;
 use tracking_core::{
-    Command, ControlContext, Controller, DynError, EveryStep, InputBounds, InputTransform, Lifted,
-    LiftedModel, Model, Plan, PlanRequest, PlanStatus, Planner, Pose, RecedingHorizon,
+    Command, ControlContext, Controller, DynError, EveryStep, InputBounds, InputTransform,
+    LiftedModel, LiftedState, Model, Plan, PlanRequest, PlanStatus, Planner, Pose, RecedingHorizon,
     ReferenceSample, Window,
 };
 
@@ -95,8 +96,12 @@ impl Model for HandModel {
     fn history(&self) -> usize {
         0
     }
-    fn predict(&self, _: Window<'_>, _: &[Vec<f64>]) -> Result<Vec<Vec<f64>>, DynError> {
-        Err("not used in these tests".into())
+    fn predict(
+        &self,
+        window: Window<'_>,
+        future_inputs: &[Vec<f64>],
+    ) -> Result<Vec<Vec<f64>>, DynError> {
+        self.predict_by_rollout(window, future_inputs)
     }
 }
 
@@ -120,7 +125,7 @@ impl LiftedModel for HandModel {
             InputTransform::Identity
         }
     }
-    fn lift(&self, window: Window<'_>) -> Result<Lifted, DynError> {
+    fn lift(&self, window: Window<'_>) -> Result<LiftedState, DynError> {
         let pose = window
             .current()
             .and_then(Pose::from_slice)
@@ -129,12 +134,12 @@ impl LiftedModel for HandModel {
             return Err("non-finite pose".into());
         }
         Ok(if self.local_frame {
-            Lifted {
+            LiftedState {
                 z: vec![0.0, 0.0, 0.0, 1.0],
                 frame: Some(pose),
             }
         } else {
-            Lifted {
+            LiftedState {
                 z: vec![pose.x, pose.y, pose.yaw, 1.0],
                 frame: None,
             }
@@ -215,7 +220,7 @@ fn residual_rejects_bad_inputs_with_typed_errors() {
     let nan = Pose::new(f64::NAN, 0.0, 0.0);
     assert!(matches!(
         one_step_residual(&model, window_of(&outputs), Command::new(1.0, 0.0), nan),
-        Err(ObserverError::NonFinite { .. })
+        Err(ObserverError::Core(CoreError::NonFinite { .. }))
     ));
     let bad_b = HandModel::with_b(Mat::zeros(4, 3));
     assert!(matches!(
@@ -581,7 +586,7 @@ fn prediction_side_passes_the_estimate_and_leaves_the_command() {
         .expect("skipped compensation reported");
     assert!(matches!(
         skipped.downcast_ref::<ObserverError>(),
-        Some(ObserverError::Dimension { .. })
+        Some(ObserverError::Core(CoreError::Dimension { .. }))
     ));
 }
 
@@ -594,10 +599,10 @@ fn bad_compensation_configs_are_typed_errors() {
     };
     assert!(matches!(
         DisturbanceCompensator::new(model, config),
-        Err(ObserverError::InvalidParameter {
+        Err(ObserverError::Core(CoreError::InvalidParameter {
             name: "damping",
             ..
-        })
+        }))
     ));
 }
 

@@ -7,7 +7,7 @@ use crate::integrate::{MAX_STATE_DIM, integrate};
 use crate::models::{BodyForces, KinematicBicycle, KinematicSingleTrack, SingleTrack};
 use crate::parameters::VehicleParameters;
 use std::fmt::Debug;
-use tracking_core::{Command, Pose};
+use tracking_core::{Command, CoreError, Pose};
 
 /// Longest internal integration step, s, whatever the sample time.
 pub const MAX_INTERNAL_STEP: f64 = 0.01;
@@ -123,19 +123,19 @@ fn check_lengths<M: VehicleModel + ?Sized>(
         });
     }
     if state_len != expected_state {
-        return Err(VehicleError::Dimension {
+        return Err(VehicleError::Core(CoreError::Dimension {
             what: "model state",
             expected: expected_state,
             got: state_len,
-        });
+        }));
     }
     let expected_input = model.input_names().len();
     if input_len != expected_input || input_len > MAX_INPUT_DIM {
-        return Err(VehicleError::Dimension {
+        return Err(VehicleError::Core(CoreError::Dimension {
             what: "model input",
             expected: expected_input.min(MAX_INPUT_DIM),
             got: input_len,
-        });
+        }));
     }
     Ok(())
 }

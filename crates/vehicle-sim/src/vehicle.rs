@@ -11,7 +11,7 @@ use crate::parameters::VehicleParameters;
 use serde::{Deserialize, Serialize};
 use std::str::FromStr;
 use std::sync::Arc;
-use tracking_core::{Command, InputBounds, Pose};
+use tracking_core::{Command, CoreError, InputBounds, Pose};
 
 /// The actuator layer in front of the CommonRoad ST model: a steering servo (proportional on
 /// the steering error, then CommonRoad's steering-rate limit), steering saturation, and a speed
@@ -369,11 +369,11 @@ impl Vehicle {
         let state = State::zeros(model.state_names().len())?;
         let inputs = model.input_names().len();
         if inputs > MAX_INPUT_DIM {
-            return Err(VehicleError::Dimension {
+            return Err(VehicleError::Core(CoreError::Dimension {
                 what: "model input",
                 expected: MAX_INPUT_DIM,
                 got: inputs,
-            });
+            }));
         }
         let mut vehicle = Self { model, state };
         vehicle.reset(Pose::default(), 0.0);
@@ -413,11 +413,11 @@ impl Vehicle {
     /// [`VehicleError::Dimension`] when `state` is not of the model's length.
     pub fn set_state(&mut self, state: State) -> Result<(), VehicleError> {
         if state.len() != self.state.len() {
-            return Err(VehicleError::Dimension {
+            return Err(VehicleError::Core(CoreError::Dimension {
                 what: "vehicle state",
                 expected: self.state.len(),
                 got: state.len(),
-            });
+            }));
         }
         self.state = state;
         Ok(())
@@ -505,19 +505,19 @@ mod tests {
         let wrong = State::zeros(7).unwrap();
         assert!(matches!(
             vehicle.set_state(wrong),
-            Err(VehicleError::Dimension {
+            Err(VehicleError::Core(CoreError::Dimension {
                 expected: 5,
                 got: 7,
                 ..
-            })
+            }))
         ));
         assert!(matches!(
             vehicle.simulate(&wrong, Command::new(1.0, 0.0), 0.0, 0.1, None),
-            Err(VehicleError::Dimension {
+            Err(VehicleError::Core(CoreError::Dimension {
                 expected: 5,
                 got: 7,
                 ..
-            })
+            }))
         ));
     }
 }
