@@ -1,13 +1,14 @@
 //! `cargo xtask`: the project's commands (data generation, simulation, training, evaluation,
-//! closed-loop tracking, the paper's reproduction, fixtures).
+//! closed-loop tracking, the paper's reproduction, fixtures). Each command module parses its
+//! arguments and calls the `experiments` or `tracking` library; no command imports another.
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+mod cli;
 mod evaluate;
 mod fixtures;
 mod generate_data;
-mod report;
 mod reproduce;
 mod simulate;
 mod sweep;
@@ -42,13 +43,6 @@ enum Command {
     Sweep(sweep::Args),
     /// Regenerate everything under `fixtures/`.
     Fixtures(fixtures::Args),
-}
-
-/// The workspace root (the parent of this crate's folder), so that default paths do not
-/// depend on the folder the command is run from.
-pub fn workspace_root() -> std::path::PathBuf {
-    let manifest = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
-    manifest.parent().unwrap_or(manifest).to_path_buf()
 }
 
 fn main() -> ExitCode {

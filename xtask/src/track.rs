@@ -1,18 +1,14 @@
 //! `cargo xtask track`: one controller on one scenario in closed loop, with its log, metrics
 //! and figures.
 
-use anyhow::{Context, Result};
-use std::path::{Path, PathBuf};
+use crate::cli;
+use anyhow::Result;
+use experiments::outputs::write_run;
+use std::path::PathBuf;
 use std::sync::Arc;
+use tracking::core::LiftedModel;
 use tracking::metrics::RunMetrics;
-use tracking::runner::RunLog;
-use tracking::{ControllerKind, Scenario, figures, output, plot};
-use tracking_core::LiftedModel;
-
-/// The control model used when `--model` is not given (fitted by `cargo xtask fixtures`).
-pub fn default_model() -> PathBuf {
-    crate::workspace_root().join(tracking::fixtures::CONTROL_MODEL_PATH)
-}
+use tracking::{ControllerKind, Scenario};
 
 /// Arguments of `cargo xtask track`.
 #[derive(Debug, clap::Args)]
@@ -34,37 +30,11 @@ pub struct Args {
     force: bool,
 }
 
-/// Writes the log, metrics and figures of one run into `dir`.
-pub fn write_run(dir: &Path, log: &RunLog, metrics: &RunMetrics, force: bool) -> Result<()> {
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    output::write_bytes(&dir.join("log.csv"), &output::log_to_csv(log)?, force)?;
-    output::write_json(&dir.join("metrics.json"), metrics, force)?;
-    let title = &log.controller;
-    let mut figures_to_write = vec![
-        ("path.svg", figures::path_figure(title, &[log])),
-        ("errors.svg", figures::errors_figure(title, &[log])),
-        ("inputs.svg", figures::inputs_figure(title, &[log])),
-        ("triggers.svg", figures::triggers_figure(title, &[log])),
-    ];
-    if log.records.iter().any(|r| r.d_hat.is_some()) {
-        figures_to_write.push(("disturbance.svg", figures::disturbance_figure(title, log)));
-    }
-    for (name, figure) in figures_to_write {
-        let path = dir.join(name);
-        if path.exists() && !force {
-            anyhow::bail!("{} exists; pass --force to overwrite it", path.display());
-        }
-        plot::write_svg(&path, &figure)?;
-    }
-    Ok(())
-}
-
 /// Runs the command.
 pub fn run(args: Args) -> Result<()> {
     let scenario = Scenario::from_file(&args.scenario)?;
     let kind = ControllerKind::by_name(&args.controller)?;
-    let model_path = args.model.unwrap_or_else(default_model);
-    let model: Arc<dyn LiftedModel> = Arc::new(crate::train::load_model(&model_path)?);
+    let model: Arc<dyn LiftedModel> = Arc::new(cli::load_model(args.model.as_deref())?);
     if !args.force && args.out.join("log.csv").exists() {
         anyhow::bail!(
             "{} exists; pass --force to overwrite it",

@@ -11,11 +11,9 @@ pub use tracking_core as core;
 pub use vehicle_sim;
 
 pub mod compose;
-pub mod control_model;
 pub mod dataset_csv;
 mod error;
 pub mod figures;
-pub mod fixtures;
 pub mod metrics;
 pub mod output;
 pub mod plot;

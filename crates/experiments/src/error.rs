@@ -1,0 +1,106 @@
+//! The experiments' error type: their own problems and the wrapped errors of the crates they
+//! run, with the step that failed.
+
+use std::path::PathBuf;
+
+/// Errors of the experiments.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ExperimentsError {
+    /// A step of an experiment failed; `cause` says why.
+    #[error("{step}: {cause}")]
+    Step {
+        /// What was being done, e.g. `evaluating the Koopman model`.
+        step: String,
+        /// Why it failed (shown in the message, so not also a `source`).
+        cause: Box<ExperimentsError>,
+    },
+    /// A lifting spec (TOML) does not parse.
+    #[error("unreadable lifting spec: {reason}")]
+    ModelSpec {
+        /// What is wrong.
+        reason: String,
+    },
+    /// The test data cannot be brought to the model's sample time.
+    #[error("model sample time {model_dt} s is not a multiple of the data's {data_dt} s")]
+    SampleTime {
+        /// The model's sample time, s.
+        model_dt: f64,
+        /// The data's sample time, s.
+        data_dt: f64,
+    },
+    /// A parameter is out of its range.
+    #[error("{name} must be {expected}, got {value}")]
+    InvalidParameter {
+        /// The parameter.
+        name: &'static str,
+        /// What it must be.
+        expected: &'static str,
+        /// The value given.
+        value: f64,
+    },
+    /// Sweep files of different experiments were merged.
+    #[error("{path} is {found}, the others {expected}")]
+    SweepMismatch {
+        /// The file that differs.
+        path: PathBuf,
+        /// Its controller and scenario.
+        found: String,
+        /// Those of the files before it.
+        expected: String,
+    },
+    /// A merge was asked for without files.
+    #[error("a merge needs at least one sweep file")]
+    NothingToMerge,
+    /// A model failed to predict.
+    #[error("prediction failed: {0}")]
+    Prediction(#[source] tracking::core::DynError),
+    /// A file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The facade failed (scenario, controller, output files).
+    #[error(transparent)]
+    Tracking(#[from] tracking::TrackingError),
+    /// The Koopman crate rejected a model or data.
+    #[error(transparent)]
+    Koopman(#[from] tracking::koopman_edmd::KoopmanError),
+    /// The simulator failed.
+    #[error(transparent)]
+    Vehicle(#[from] tracking::vehicle_sim::VehicleError),
+    /// A shared check of the core types failed.
+    #[error(transparent)]
+    Core(#[from] tracking::core::CoreError),
+    /// A data set file is invalid.
+    #[error(transparent)]
+    DatasetCsv(#[from] tracking::dataset_csv::DatasetCsvError),
+    /// A figure could not be drawn or written.
+    #[error(transparent)]
+    Plot(#[from] tracking::plot::PlotError),
+    /// JSON could not be read or written.
+    #[error("json: {0}")]
+    Json(#[from] serde_json::Error),
+}
+
+/// Names the step a fallible call belongs to.
+pub trait StepContext<T> {
+    /// On error, wraps it in [`ExperimentsError::Step`] with the step `step()` names.
+    ///
+    /// # Errors
+    /// The wrapped error.
+    fn step(self, step: impl FnOnce() -> String) -> Result<T, ExperimentsError>;
+}
+
+impl<T, E: Into<ExperimentsError>> StepContext<T> for Result<T, E> {
+    fn step(self, step: impl FnOnce() -> String) -> Result<T, ExperimentsError> {
+        self.map_err(|error| ExperimentsError::Step {
+            step: step(),
+            cause: Box::new(error.into()),
+        })
+    }
+}

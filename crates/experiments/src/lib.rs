@@ -1,0 +1,18 @@
+//! The paper's experiments as a library: model fits and their diagnostics, the Table 1
+//! evaluation against baselines, the reproduction pipeline, Monte Carlo sweeps and the report
+//! built from their results. `cargo xtask` parses arguments and calls these.
+//!
+//! Nothing here reads repository files: the lifting specs and scenarios are passed in.
+
+pub mod control_model;
+mod error;
+pub mod evaluation;
+pub mod models;
+pub mod outputs;
+pub mod report;
+pub mod reproduce;
+pub mod reproduction_figures;
+pub mod summary;
+pub mod sweep;
+
+pub use error::{ExperimentsError, StepContext};

@@ -1,0 +1,236 @@
+//! Koopman model fits as the commands run them: lifting specs from TOML, symmetry copies of
+//! the training data, the fit with a report of its diagnostics, the data-driven choice of a
+//! steering-rate limit, and model files.
+
+use crate::{ExperimentsError, StepContext};
+use std::path::{Path, PathBuf};
+use tracking::core::{Dataset, LiftedModel};
+use tracking::dataset_csv::write_atomically;
+use tracking::koopman_edmd::{
+    Augmentation, KoopmanModel, Mirror, ModelSpec, RateScore, RateSelection, augment_dataset,
+    select_rate_limit,
+};
+
+/// Parses and validates a lifting spec written in TOML (the Koopman crate reads JSON only).
+///
+/// # Errors
+/// [`ExperimentsError::ModelSpec`] naming the problem, or the Koopman crate's error for a
+/// spec that parses but is invalid.
+pub fn parse_spec_toml(text: &str) -> Result<ModelSpec, ExperimentsError> {
+    let spec: ModelSpec = toml::from_str(text).map_err(|error| ExperimentsError::ModelSpec {
+        reason: error.message().trim().replace('\n', " "),
+    })?;
+    spec.validate()?;
+    Ok(spec)
+}
+
+/// Symmetry copies added to training data: the plant is invariant under rotations of the
+/// world and under mirroring.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct SymmetryCopies {
+    /// Extra rotations of the world, evenly spaced over 2 pi.
+    pub rotations: usize,
+    /// Whether the mirror image (y -> -y, yaw -> -yaw, delta -> -delta) is added.
+    pub mirrored: bool,
+}
+
+/// The training data with the symmetry copies asked for.
+///
+/// # Errors
+/// When the data set is not poses and `(v, delta)` commands.
+pub fn with_symmetry_copies(
+    data: Dataset,
+    copies: SymmetryCopies,
+) -> Result<Dataset, ExperimentsError> {
+    if copies.rotations == 0 && !copies.mirrored {
+        return Ok(data);
+    }
+    let rotations = copies.rotations;
+    let augmentation = Augmentation {
+        rotations: (1..=rotations)
+            .map(|i| 2.0 * std::f64::consts::PI * i as f64 / (rotations + 1) as f64)
+            .collect(),
+        translations: Vec::new(),
+        mirror: if copies.mirrored {
+            Mirror::With
+        } else {
+            Mirror::Without
+        },
+    };
+    Ok(augment_dataset(&data, &augmentation)?)
+}
+
+/// Fits a model and returns it with a multi-line report of its diagnostics.
+///
+/// # Errors
+/// The fit's error (bad data, too few samples, rank deficiency, ...).
+pub fn train_model(
+    data: &Dataset,
+    spec: &ModelSpec,
+) -> Result<(KoopmanModel, String), ExperimentsError> {
+    let model = KoopmanModel::fit(data, spec).step(|| "fit failed".to_owned())?;
+    let report = fit_diagnostics(&model);
+    Ok((model, report))
+}
+
+/// A multi-line report of a fitted model's diagnostics.
+pub fn fit_diagnostics(model: &KoopmanModel) -> String {
+    let t = model.training();
+    let mut report = format!(
+        "lifted dimension {} (history {} steps{}), {} snapshot pairs from {} runs, dt {} s\n\
+         regressor {} columns, rank {}, condition number {}\n\
+         ridge {:e}, relative one-step residual {:.3e}, spectral radius of A {:.6}",
+        model.lifted_dim(),
+        model.lifting().history(),
+        if t.rate_limit_warmup > 0 {
+            format!(" + {} for the input rate limiter", t.rate_limit_warmup)
+        } else {
+            String::new()
+        },
+        t.samples,
+        t.runs,
+        t.dt,
+        t.columns,
+        t.rank,
+        t.condition_number
+            .map_or_else(|| "infinite".to_owned(), |c| format!("{c:.3e}")),
+        t.ridge,
+        t.residual,
+        t.spectral_radius,
+    );
+    for warning in &t.warnings {
+        report.push_str(&format!("\nwarning: {warning}"));
+    }
+    report
+}
+
+/// Writes `path` (binary) and `path` with extension `json`; returns the JSON path.
+///
+/// # Errors
+/// When a file exists and `force` is not set, or cannot be written.
+pub fn save_model(
+    model: &KoopmanModel,
+    path: &Path,
+    force: bool,
+) -> Result<PathBuf, ExperimentsError> {
+    let json_path = path.with_extension("json");
+    if !force {
+        for p in [path, json_path.as_path()] {
+            if p.exists() {
+                return Err(tracking::TrackingError::OutputExists { path: p.to_owned() }.into());
+            }
+        }
+    }
+    write_atomically(path, &model.to_bytes()?, true)?;
+    write_atomically(&json_path, model.to_json()?.as_bytes(), true)?;
+    Ok(json_path)
+}
+
+/// Reads a binary (`.bin`) or JSON (`.json`) model file.
+///
+/// # Errors
+/// When the file cannot be read or decoded.
+pub fn load_model(path: &Path) -> Result<KoopmanModel, ExperimentsError> {
+    let bytes = std::fs::read(path).map_err(|source| ExperimentsError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    let model = if path.extension().is_some_and(|e| e == "json") {
+        KoopmanModel::from_json(&String::from_utf8_lossy(&bytes))
+    } else {
+        KoopmanModel::from_bytes(&bytes)
+    };
+    model.step(|| format!("cannot load model {}", path.display()))
+}
+
+/// Chooses the rate limit of command `input` among `candidates` by the skill of 2 s
+/// predictions of the last `validation_runs` runs (default a quarter of them), returning the
+/// spec with the chosen limit and a report of every candidate's score.
+///
+/// # Errors
+/// The selection's error (bad candidates, too few runs, a failed fit).
+pub fn choose_rate_limit(
+    data: &Dataset,
+    spec: &ModelSpec,
+    input: usize,
+    candidates: Vec<f64>,
+    validation_runs: Option<usize>,
+) -> Result<(ModelSpec, String), ExperimentsError> {
+    let dt = data.runs.first().map_or(1.0, |run| run.dt) * spec.stride as f64;
+    let selection = RateSelection {
+        input,
+        candidates,
+        validation_runs: validation_runs.unwrap_or_else(|| (data.runs.len() / 4).max(1)),
+        horizon: ((2.0 / dt).round() as usize).max(1),
+    };
+    let choice = select_rate_limit(data, spec, &selection)
+        .step(|| "rate limit selection failed".to_owned())?;
+    let chosen = choice
+        .spec
+        .input_rate_limits
+        .iter()
+        .find(|limit| limit.input == input)
+        .map(|limit| limit.rate);
+    let report = rate_report(&choice.scores, &selection, chosen);
+    Ok((choice.spec, report))
+}
+
+/// The candidates' scores as lines of text, the chosen rate (`None`: no limit) marked.
+fn rate_report(scores: &[RateScore], selection: &RateSelection, chosen: Option<f64>) -> String {
+    let mut text = format!(
+        "rate limit of input {} chosen on {} held-out runs (mean skill at {} steps):\n",
+        selection.input, selection.validation_runs, selection.horizon
+    );
+    for score in scores {
+        let rate = score
+            .rate
+            .map_or_else(|| "none".to_owned(), |r| format!("{r}"));
+        let mark = if score.rate == chosen {
+            "  <- chosen"
+        } else {
+            ""
+        };
+        text.push_str(&format!(
+            "  rate {rate:>6}: skill {:7.2} %, one-step residual {:.3e}{mark}\n",
+            score.skill, score.residual
+        ));
+    }
+    text
+}
+
+/// Largest difference between the A, B and C matrices of two models, relative to the largest
+/// entry of each of the first model's matrices; `None` when the shapes differ.
+pub fn largest_relative_difference(a: &KoopmanModel, b: &KoopmanModel) -> Option<f64> {
+    let mut worst: f64 = 0.0;
+    for (x, y) in [(a.a(), b.a()), (a.b(), b.b()), (a.c(), b.c())] {
+        if x.nrows() != y.nrows() || x.ncols() != y.ncols() {
+            return None;
+        }
+        let scale = (0..x.nrows())
+            .flat_map(|i| (0..x.ncols()).map(move |j| (i, j)))
+            .map(|(i, j)| x[(i, j)].abs())
+            .fold(1e-12, f64::max);
+        for i in 0..x.nrows() {
+            for j in 0..x.ncols() {
+                worst = worst.max((x[(i, j)] - y[(i, j)]).abs() / scale);
+            }
+        }
+    }
+    Some(worst)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_spec_that_is_not_toml_is_a_typed_error_naming_the_problem() {
+        let error = parse_spec_toml("frame = ").expect_err("not TOML");
+        assert!(
+            matches!(error, ExperimentsError::ModelSpec { .. }),
+            "{error}"
+        );
+        let error = parse_spec_toml("no_such_key = 1").expect_err("unknown key");
+        assert!(error.to_string().contains("no_such_key"), "{error}");
+    }
+}

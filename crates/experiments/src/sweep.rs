@@ -1,0 +1,250 @@
+//! Monte Carlo over disturbance seeds and initial offsets, run on all cores: per-seed
+//! metrics, their statistics, and the merge of shards run apart (cluster job arrays).
+
+use crate::{ExperimentsError, StepContext};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::sync::Arc;
+use tracking::core::LiftedModel;
+use tracking::metrics::{RunMetrics, quantile};
+use tracking::vehicle_sim::Signal;
+use tracking::{ControllerKind, Scenario};
+
+/// One seed's result.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SeedResult {
+    /// The Monte Carlo seed.
+    pub seed: u64,
+    /// IAE of the lateral error.
+    pub iae: f64,
+    /// ITAE of the lateral error.
+    pub itae: f64,
+    /// Solves.
+    pub solves: usize,
+    /// Observer accuracy, when an observer ran against a disturbance.
+    pub observer_accuracy: Option<f64>,
+    /// Median solve time, us.
+    pub solve_us_median: f64,
+}
+
+/// Mean, 95th percentile and worst of one metric.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Statistic {
+    /// Mean.
+    pub mean: f64,
+    /// 95th percentile (5th for accuracy, where low is bad).
+    pub p95: f64,
+    /// Worst value (largest, smallest for accuracy).
+    pub worst: f64,
+}
+
+/// A sweep's JSON file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SweepFile {
+    /// Scenario name.
+    pub scenario: String,
+    /// Controller name.
+    pub controller: String,
+    /// Per-seed results, sorted by seed.
+    pub results: Vec<SeedResult>,
+    /// Statistics by metric name.
+    pub statistics: BTreeMap<String, Statistic>,
+}
+
+fn statistic(values: &[f64], high_is_bad: bool) -> Statistic {
+    let mean = values.iter().sum::<f64>() / values.len().max(1) as f64;
+    if high_is_bad {
+        Statistic {
+            mean,
+            p95: quantile(values, 0.95),
+            worst: values.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        }
+    } else {
+        Statistic {
+            mean,
+            p95: quantile(values, 0.05),
+            worst: values.iter().copied().fold(f64::INFINITY, f64::min),
+        }
+    }
+}
+
+fn statistics(results: &[SeedResult]) -> BTreeMap<String, Statistic> {
+    let mut out = BTreeMap::new();
+    let column = |f: &dyn Fn(&SeedResult) -> Option<f64>| -> Vec<f64> {
+        results.iter().filter_map(f).collect()
+    };
+    out.insert("iae".to_owned(), statistic(&column(&|r| Some(r.iae)), true));
+    out.insert(
+        "itae".to_owned(),
+        statistic(&column(&|r| Some(r.itae)), true),
+    );
+    out.insert(
+        "solves".to_owned(),
+        statistic(&column(&|r| Some(r.solves as f64)), true),
+    );
+    let accuracy = column(&|r| r.observer_accuracy);
+    if !accuracy.is_empty() {
+        out.insert("observer_accuracy".to_owned(), statistic(&accuracy, false));
+    }
+    out
+}
+
+/// The scenario of one Monte Carlo seed: every random disturbance and the measurement noise
+/// reseeded, and the initial pose offset laterally and in heading.
+pub fn seeded(base: &Scenario, seed: u64, offset_std: f64, heading_std: f64) -> Scenario {
+    let mut scenario = base.clone();
+    for (index, term) in scenario.plant.disturbance.terms.iter_mut().enumerate() {
+        if let Signal::BandLimited {
+            seed: term_seed, ..
+        } = &mut term.signal
+        {
+            *term_seed = term_seed.wrapping_add(seed.wrapping_mul(1_000_003) + index as u64);
+        }
+    }
+    scenario.plant.noise.seed = scenario.plant.noise.seed.wrapping_add(seed);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    // Box-Muller from two uniforms: a standard normal without another dependency.
+    let mut normal = || {
+        let u1: f64 = rng.random_range(f64::EPSILON..1.0);
+        let u2: f64 = rng.random_range(0.0..1.0);
+        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+    };
+    let [x, y, yaw] = scenario.run.initial_pose;
+    let (lateral, heading) = (offset_std * normal(), heading_std * normal());
+    scenario.run.initial_pose = [
+        x - lateral * yaw.sin(),
+        y + lateral * yaw.cos(),
+        yaw + heading,
+    ];
+    scenario
+}
+
+/// What a sweep varies.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SweepConfig {
+    /// The Monte Carlo seeds to run.
+    pub seeds: Vec<u64>,
+    /// Standard deviation of the initial lateral offset, m.
+    pub offset_std: f64,
+    /// Standard deviation of the initial heading offset, rad.
+    pub heading_std: f64,
+}
+
+/// Runs `kind` on `base` for every seed of `config`, in parallel.
+///
+/// # Errors
+/// [`ExperimentsError::InvalidParameter`] for a negative or non-finite standard deviation,
+/// or the first seed's failure.
+pub fn run(
+    base: &Scenario,
+    kind: ControllerKind,
+    model: &Arc<dyn LiftedModel>,
+    config: &SweepConfig,
+) -> Result<SweepFile, ExperimentsError> {
+    for (name, value) in [
+        ("offset-std", config.offset_std),
+        ("heading-std", config.heading_std),
+    ] {
+        if !(value.is_finite() && value >= 0.0) {
+            return Err(ExperimentsError::InvalidParameter {
+                name,
+                expected: "non-negative",
+                value,
+            });
+        }
+    }
+    let mut results = config
+        .seeds
+        .par_iter()
+        .map(|&seed| -> Result<SeedResult, ExperimentsError> {
+            let scenario = seeded(base, seed, config.offset_std, config.heading_std);
+            let log =
+                tracking::run_scenario(&scenario, kind, &scenario.controller, Arc::clone(model))
+                    .step(|| format!("seed {seed}"))?;
+            let metrics = RunMetrics::from_log(&log);
+            Ok(SeedResult {
+                seed,
+                iae: metrics.iae,
+                itae: metrics.itae,
+                solves: metrics.solves,
+                observer_accuracy: metrics.observer_accuracy,
+                solve_us_median: metrics.solve_us_median,
+            })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    results.sort_by_key(|r| r.seed);
+    Ok(SweepFile {
+        scenario: base.name.clone(),
+        controller: kind.name().to_owned(),
+        statistics: statistics(&results),
+        results,
+    })
+}
+
+/// Merges the shards `parts` (each with the file it came from) into one sweep, seeds sorted
+/// and counted once.
+///
+/// # Errors
+/// [`ExperimentsError::SweepMismatch`] when the shards are of different experiments,
+/// [`ExperimentsError::NothingToMerge`] without shards.
+pub fn merge(parts: Vec<(PathBuf, SweepFile)>) -> Result<SweepFile, ExperimentsError> {
+    let mut merged: Option<SweepFile> = None;
+    for (path, part) in parts {
+        match &mut merged {
+            None => merged = Some(part),
+            Some(all) => {
+                if all.scenario != part.scenario || all.controller != part.controller {
+                    return Err(ExperimentsError::SweepMismatch {
+                        path,
+                        found: format!("{} on {}", part.controller, part.scenario),
+                        expected: format!("{} on {}", all.controller, all.scenario),
+                    });
+                }
+                all.results.extend(part.results);
+            }
+        }
+    }
+    let mut merged = merged.ok_or(ExperimentsError::NothingToMerge)?;
+    merged.results.sort_by_key(|r| r.seed);
+    merged.results.dedup_by_key(|r| r.seed);
+    merged.statistics = statistics(&merged.results);
+    Ok(merged)
+}
+
+/// The sweep's statistics as a Markdown table under a title line.
+pub fn markdown(file: &SweepFile) -> String {
+    let mut out = format!(
+        "{} on {}: {} seeds\n| metric | mean | p95 | worst |\n|---|---:|---:|---:|\n",
+        file.controller,
+        file.scenario,
+        file.results.len()
+    );
+    for (name, s) in &file.statistics {
+        let _ = writeln!(
+            out,
+            "| {name} | {:.4} | {:.4} | {:.4} |",
+            s.mean, s.p95, s.worst
+        );
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn statistics_of_known_values() {
+        let values = [1.0, 2.0, 3.0, 4.0];
+        let high = statistic(&values, true);
+        assert_eq!((high.mean, high.worst), (2.5, 4.0));
+        let low = statistic(&values, false);
+        assert_eq!(low.worst, 1.0);
+        assert!(low.p95 <= high.p95);
+    }
+}

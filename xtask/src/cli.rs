@@ -1,0 +1,81 @@
+//! What the commands share: the repository's paths and built-in inputs (lifting specs,
+//! scenarios), and file reading with the file named in the error.
+
+use anyhow::Context;
+use experiments::models::parse_spec_toml;
+use std::path::{Path, PathBuf};
+use tracking::core::Dataset;
+use tracking::koopman_edmd::{KoopmanModel, ModelSpec};
+
+/// Path of the committed control model, relative to the repository root.
+pub const CONTROL_MODEL_PATH: &str = "fixtures/models/control_car.bin";
+
+/// The control lifting (`fixtures/liftings/control.toml`), built in.
+pub const CONTROL_LIFTING: &str = include_str!("../../fixtures/liftings/control.toml");
+
+/// The lifting of the model scored in Table 1 (fitted on the paper's wide data at 0.02 s).
+pub const TABLE1_LIFTING: &str = include_str!("../../fixtures/liftings/default.toml");
+
+/// The scenario files the reproduction runs, built in so that it needs nothing but the
+/// binary (the same files are in `fixtures/scenarios/`).
+pub const SCENARIOS: [(&str, &str); 4] = [
+    ("line", include_str!("../../fixtures/scenarios/line.toml")),
+    (
+        "line_disturbed",
+        include_str!("../../fixtures/scenarios/line_disturbed.toml"),
+    ),
+    (
+        "double_shift",
+        include_str!("../../fixtures/scenarios/double_shift.toml"),
+    ),
+    (
+        "double_shift_disturbed",
+        include_str!("../../fixtures/scenarios/double_shift_disturbed.toml"),
+    ),
+];
+
+/// The workspace root (the parent of this crate's folder), so that default paths do not
+/// depend on the folder the command is run from.
+pub fn workspace_root() -> PathBuf {
+    let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
+    manifest.parent().unwrap_or(manifest).to_path_buf()
+}
+
+/// A built-in lifting spec, parsed.
+///
+/// # Errors
+/// When the built-in text does not parse (a build defect).
+pub fn built_in_spec(text: &str, name: &str) -> anyhow::Result<ModelSpec> {
+    parse_spec_toml(text).with_context(|| format!("built-in lifting spec {name}"))
+}
+
+/// Reads a lifting spec from a TOML file, or the default spec when `path` is `None`.
+///
+/// # Errors
+/// When the file cannot be read or parsed, or the spec is invalid.
+pub fn load_spec(path: Option<&Path>) -> anyhow::Result<ModelSpec> {
+    let Some(path) = path else {
+        return Ok(ModelSpec::car_default());
+    };
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read lifting spec {}", path.display()))?;
+    parse_spec_toml(&text).with_context(|| format!("lifting spec {}", path.display()))
+}
+
+/// Reads a data set file.
+///
+/// # Errors
+/// Naming the file and the problem.
+pub fn read_data(path: &Path) -> anyhow::Result<Dataset> {
+    tracking::dataset_csv::read_dataset(path)
+        .with_context(|| format!("cannot read data set {}", path.display()))
+}
+
+/// Reads a model file, the committed control model when `path` is `None`.
+///
+/// # Errors
+/// Naming the file and the problem.
+pub fn load_model(path: Option<&Path>) -> anyhow::Result<KoopmanModel> {
+    let path = path.map_or_else(|| workspace_root().join(CONTROL_MODEL_PATH), Path::to_owned);
+    Ok(experiments::models::load_model(&path)?)
+}
