@@ -7,7 +7,6 @@ use anyhow::Context;
 use experiments::evaluation::{ComparisonConfig, at_model_rate, evaluate_models};
 use experiments::report::model_comparison_tables;
 use std::path::PathBuf;
-use tracking::dataset_csv::write_atomically;
 use tracking::core::Model;
 use tracking::vehicle_sim::Preset;
 
@@ -57,9 +56,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         std::fs::create_dir_all(&dir)
             .with_context(|| format!("cannot create {}", dir.display()))?;
         let path = dir.join("metrics.json");
-        let json = serde_json::to_string_pretty(&metrics)?;
-        write_atomically(&path, json.as_bytes(), true)
-            .with_context(|| format!("cannot write {}", path.display()))?;
+        tracking::output::write_json(&path, &metrics, true)?;
         println!("wrote {}", path.display());
     }
     Ok(())

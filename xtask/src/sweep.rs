@@ -3,7 +3,7 @@
 
 use crate::cli;
 use anyhow::{Context, Result};
-use experiments::sweep::{SweepConfig, SweepFile, markdown, merge};
+use experiments::sweep::{Shard, SweepConfig, SweepFile, markdown, merge};
 use std::path::PathBuf;
 use std::sync::Arc;
 use tracking::core::LiftedModel;
@@ -44,25 +44,6 @@ pub struct Args {
     force: bool,
 }
 
-fn shard(text: Option<&str>) -> Result<(u64, u64)> {
-    let Some(text) = text else {
-        return Ok((0, 1));
-    };
-    let (index, count) = text
-        .split_once('/')
-        .with_context(|| format!("--shard must be I/N, got {text:?}"))?;
-    let index: u64 = index
-        .parse()
-        .with_context(|| format!("--shard index {index:?}"))?;
-    let count: u64 = count
-        .parse()
-        .with_context(|| format!("--shard count {count:?}"))?;
-    if count == 0 || index >= count {
-        anyhow::bail!("--shard must satisfy 0 <= I < N, got {text}");
-    }
-    Ok((index, count))
-}
-
 fn read_shards(paths: &[PathBuf]) -> Result<Vec<(PathBuf, SweepFile)>> {
     paths
         .iter()
@@ -89,9 +70,12 @@ pub fn run(args: Args) -> Result<()> {
         let base = Scenario::from_file(&args.scenario.context("--scenario is required")?)?;
         let kind = ControllerKind::by_name(args.controller.as_deref().unwrap_or_default())?;
         let model: Arc<dyn LiftedModel> = Arc::new(cli::load_model(args.model.as_deref())?);
-        let (index, count) = shard(args.shard.as_deref())?;
+        let shard = match &args.shard {
+            Some(text) => text.parse::<Shard>().context("--shard")?,
+            None => Shard::ALL,
+        };
         let config = SweepConfig {
-            seeds: (0..args.seeds).filter(|s| s % count == index).collect(),
+            seeds: shard.seeds(args.seeds),
             offset_std: args.offset_std,
             heading_std: args.heading_std,
         };

@@ -2,8 +2,10 @@
 //! `MODEL.json`, printing the fit diagnostics.
 
 use crate::cli;
+use anyhow::Context;
 use experiments::models::{
-    SymmetryCopies, choose_rate_limit, save_model, train_model, with_symmetry_copies,
+    RateCandidates, SymmetryCopies, choose_rate_limit, save_model, train_model,
+    with_symmetry_copies,
 };
 use std::path::PathBuf;
 
@@ -44,30 +46,6 @@ pub struct Args {
     force: bool,
 }
 
-/// Parses `INPUT:RATE,RATE,...`.
-///
-/// # Errors
-/// Naming the part that is not a component index or a number.
-fn parse_rate_candidates(text: &str) -> anyhow::Result<(usize, Vec<f64>)> {
-    use anyhow::Context;
-    let (input, rates) = text.split_once(':').with_context(|| {
-        format!("--select-rate-limit {text:?}: expected INPUT:RATE,RATE,... (e.g. 1:0.2,0.4)")
-    })?;
-    let input = input
-        .trim()
-        .parse::<usize>()
-        .with_context(|| format!("--select-rate-limit: {input:?} is not a command index"))?;
-    let rates = rates
-        .split(',')
-        .map(|rate| {
-            rate.trim()
-                .parse::<f64>()
-                .with_context(|| format!("--select-rate-limit: {rate:?} is not a rate"))
-        })
-        .collect::<anyhow::Result<Vec<_>>>()?;
-    Ok((input, rates))
-}
-
 /// Runs the command.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let mut spec = cli::load_spec(args.lifting.as_deref())?;
@@ -78,9 +56,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let data = cli::read_data(&args.data)?;
     let mut selection_report = String::new();
     if let Some(text) = &args.select_rate_limit {
-        let (input, candidates) = parse_rate_candidates(text)?;
-        (spec, selection_report) =
-            choose_rate_limit(&data, &spec, input, candidates, args.validation_runs)?;
+        let candidates: RateCandidates = text.parse().context("--select-rate-limit")?;
+        (spec, selection_report) = choose_rate_limit(
+            &data,
+            &spec,
+            candidates.input,
+            candidates.rates,
+            args.validation_runs,
+        )?;
     }
     let copies = SymmetryCopies {
         rotations: args.rotations,
@@ -93,23 +76,4 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     println!("{report}");
     println!("wrote {} and {}", args.out.display(), json.display());
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn rate_candidates_parse_or_name_the_bad_part() {
-        let (input, rates) = parse_rate_candidates("1:0.2, 0.4,0.5").expect("valid");
-        assert_eq!((input, rates), (1, vec![0.2, 0.4, 0.5]));
-        for (text, named) in [
-            ("0.2,0.4", "expected INPUT:RATE"),
-            ("x:0.2", "\"x\" is not a command index"),
-            ("1:0.2,fast", "\"fast\" is not a rate"),
-        ] {
-            let error = parse_rate_candidates(text).expect_err(text).to_string();
-            assert!(error.contains(named), "{text}: {error}");
-        }
-    }
 }

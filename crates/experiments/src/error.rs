@@ -39,6 +39,16 @@ pub enum ExperimentsError {
         /// The value given.
         value: f64,
     },
+    /// A text value (rate candidates, a shard) does not parse.
+    #[error("{what} {text:?}: {reason}")]
+    Parse {
+        /// What the text should be.
+        what: &'static str,
+        /// The text given.
+        text: String,
+        /// What is wrong.
+        reason: String,
+    },
     /// Sweep files of different experiments were merged.
     #[error("{path} is {found}, the others {expected}")]
     SweepMismatch {

@@ -143,6 +143,45 @@ pub fn load_model(path: &Path) -> Result<KoopmanModel, ExperimentsError> {
     model.step(|| format!("cannot load model {}", path.display()))
 }
 
+/// Candidate rate limits of one command component, written `INPUT:RATE,RATE,...` (e.g.
+/// `1:0.2,0.4` for the steering, rad/s).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RateCandidates {
+    /// The command component.
+    pub input: usize,
+    /// The rates to try.
+    pub rates: Vec<f64>,
+}
+
+impl std::str::FromStr for RateCandidates {
+    type Err = ExperimentsError;
+
+    /// Parses `INPUT:RATE,RATE,...`, naming the part that is not an index or a number.
+    fn from_str(text: &str) -> Result<Self, ExperimentsError> {
+        let invalid = |reason: String| ExperimentsError::Parse {
+            what: "rate candidates",
+            text: text.to_owned(),
+            reason,
+        };
+        let (input, rates) = text
+            .split_once(':')
+            .ok_or_else(|| invalid("expected INPUT:RATE,RATE,... (e.g. 1:0.2,0.4)".to_owned()))?;
+        let input = input
+            .trim()
+            .parse::<usize>()
+            .map_err(|_| invalid(format!("{input:?} is not a command index")))?;
+        let rates = rates
+            .split(',')
+            .map(|rate| {
+                rate.trim()
+                    .parse::<f64>()
+                    .map_err(|_| invalid(format!("{rate:?} is not a rate")))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Self { input, rates })
+    }
+}
+
 /// Chooses the rate limit of command `input` among `candidates` by the skill of 2 s
 /// predictions of the last `validation_runs` runs (default a quarter of them), returning the
 /// spec with the chosen limit and a report of every candidate's score.
@@ -222,6 +261,26 @@ pub fn largest_relative_difference(a: &KoopmanModel, b: &KoopmanModel) -> Option
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn rate_candidates_parse_or_name_the_bad_part() {
+        let candidates: RateCandidates = "1:0.2, 0.4,0.5".parse().expect("valid");
+        assert_eq!(
+            candidates,
+            RateCandidates {
+                input: 1,
+                rates: vec![0.2, 0.4, 0.5]
+            }
+        );
+        for (text, named) in [
+            ("0.2,0.4", "expected INPUT:RATE"),
+            ("x:0.2", "\"x\" is not a command index"),
+            ("1:0.2,fast", "\"fast\" is not a rate"),
+        ] {
+            let error = text.parse::<RateCandidates>().expect_err(text).to_string();
+            assert!(error.contains(named), "{text}: {error}");
+        }
+    }
 
     #[test]
     fn a_spec_that_is_not_toml_is_a_typed_error_naming_the_problem() {

@@ -124,6 +124,49 @@ pub fn seeded(base: &Scenario, seed: u64, offset_std: f64, heading_std: f64) -> 
     scenario
 }
 
+/// One shard of a sweep's seeds, written `I/N` with `0 <= I < N`: the seeds `s` with
+/// `s % N == I`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    /// This shard, `I`.
+    pub index: u64,
+    /// The number of shards, `N`.
+    pub count: u64,
+}
+
+impl Shard {
+    /// The whole sweep as one shard.
+    pub const ALL: Self = Self { index: 0, count: 1 };
+
+    /// This shard's seeds among `0..seeds`.
+    pub fn seeds(self, seeds: u64) -> Vec<u64> {
+        (0..seeds)
+            .filter(|s| s % self.count == self.index)
+            .collect()
+    }
+}
+
+impl std::str::FromStr for Shard {
+    type Err = ExperimentsError;
+
+    fn from_str(text: &str) -> Result<Self, ExperimentsError> {
+        let invalid = |reason: &str| ExperimentsError::Parse {
+            what: "shard",
+            text: text.to_owned(),
+            reason: reason.to_owned(),
+        };
+        let (index, count) = text
+            .split_once('/')
+            .ok_or_else(|| invalid("expected I/N"))?;
+        let index = index.parse().map_err(|_| invalid("I is not a number"))?;
+        let count = count.parse().map_err(|_| invalid("N is not a number"))?;
+        if count == 0 || index >= count {
+            return Err(invalid("expected 0 <= I < N"));
+        }
+        Ok(Self { index, count })
+    }
+}
+
 /// What a sweep varies.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SweepConfig {
@@ -237,6 +280,22 @@ pub fn markdown(file: &SweepFile) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn shards_partition_the_seeds_and_bad_ones_are_named() {
+        let shards: Vec<Shard> = ["0/3", "1/3", "2/3"]
+            .iter()
+            .map(|text| text.parse().expect("valid"))
+            .collect();
+        let mut all: Vec<u64> = shards.iter().flat_map(|shard| shard.seeds(10)).collect();
+        all.sort_unstable();
+        assert_eq!(all, (0..10).collect::<Vec<_>>());
+        assert_eq!(shards[1].seeds(10), [1, 4, 7]);
+        for text in ["3/2", "1/0", "1", "a/2"] {
+            let error = text.parse::<Shard>().expect_err(text).to_string();
+            assert!(error.contains(text), "{error}");
+        }
+    }
 
     #[test]
     fn statistics_of_known_values() {

@@ -13,12 +13,6 @@ pub enum TrackingError {
         /// What is wrong.
         reason: String,
     },
-    /// A lifting spec (TOML) does not parse.
-    #[error("unreadable lifting spec: {reason}")]
-    ModelSpec {
-        /// What is wrong.
-        reason: String,
-    },
     /// An unknown controller name.
     #[error("unknown controller {name:?}: expected one of mpc, apet-mpc, rbf-mpc, rbf-apet-mpc")]
     UnknownController {
