@@ -1,7 +1,7 @@
 //! Facade of the workspace: re-exports the crates and composes them into closed-loop runs.
 //!
-//! This is the only crate that depends on every other one, and (with `xtask`) the only one
-//! that reads and writes files.
+//! This is the only crate that depends on every leaf; it, `experiments` and `xtask` are the
+//! only ones that read and write files.
 
 pub use event_trigger;
 pub use koopman_edmd;
