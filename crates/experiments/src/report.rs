@@ -463,3 +463,43 @@ pub fn console_summary(reproduction: &Reproduction, summary: &Summary) -> String
     let _ = write!(out, "total {:.1} s", reproduction.seconds);
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::collections::BTreeMap;
+
+    /// Scores whose yaw range NRMSE at horizons 2, 5, 10 are `yaw`.
+    fn scores(yaw: [f64; 3]) -> ModelScores {
+        let by_h: BTreeMap<String, f64> = ["2", "5", "10"]
+            .iter()
+            .zip(yaw)
+            .map(|(h, v)| ((*h).to_owned(), v))
+            .collect();
+        ModelScores {
+            nrmse_range: BTreeMap::from([("yaw".to_owned(), by_h)]),
+            nrmse_skill: BTreeMap::new(),
+            input_response: None,
+        }
+    }
+
+    fn comparison(persistence_yaw: [f64; 3]) -> ModelComparison {
+        ModelComparison {
+            koopman: scores([1.0; 3]),
+            local_linearization: scores([1.0; 3]),
+            persistence: scores(persistence_yaw),
+            horizons: vec![2, 5, 10],
+            dt: 0.02,
+        }
+    }
+
+    #[test]
+    fn the_persistence_sentence_says_what_the_numbers_show() {
+        // The paper's Koopman yaw errors are 3.15, 13.47 and 27.52 %.
+        let below = persistence_sentence(&comparison([3.0, 13.0, 27.0]));
+        assert!(below.contains("already scores below"), "{below}");
+        let above = persistence_sentence(&comparison([3.0, 14.0, 27.0]));
+        assert!(!above.contains("already scores below"), "{above}");
+        assert!(above.contains("3.00 %, 14.00 %, 27.00 %"), "{above}");
+    }
+}

@@ -167,3 +167,47 @@ pub fn cost_decrease_fraction(log: &RunLog) -> Option<f64> {
     let pairs = costs.len().checked_sub(1)?;
     (pairs > 0).then(|| costs.windows(2).filter(|w| w[1] < w[0]).count() as f64 / pairs as f64)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn summary() -> Summary {
+        Summary {
+            table1: Table1Summary {
+                koopman: BTreeMap::from([("2".to_owned(), 3.0)]),
+                local_linearization: BTreeMap::from([("2".to_owned(), 13.0)]),
+            },
+            runs: vec![RunSummary {
+                scenario: "line".to_owned(),
+                disturbed: false,
+                controller: "mpc".to_owned(),
+                settings: "default".to_owned(),
+                iae: 1.0,
+                itae: 2.0,
+                iae_position: 1.5,
+                solves: 301,
+                steps: 301,
+                solve_us_median: 10.0,
+                solve_us_p99: 100.0,
+                observer_accuracy: None,
+                cost_decrease_fraction: Some(0.5),
+                failed_solves: 0,
+            }],
+        }
+    }
+
+    #[test]
+    fn compare_ignores_timings_and_reports_a_changed_number() {
+        let previous = summary();
+        let mut timings = summary();
+        timings.runs[0].solve_us_median = 99.0;
+        assert!(compare(&previous, &timings).is_empty());
+        let mut changed = summary();
+        changed.runs[0].iae = 1.0 + 1e-6;
+        assert_eq!(compare(&previous, &changed).len(), 1);
+        let mut table1 = summary();
+        table1.table1.koopman.insert("2".to_owned(), 3.1);
+        assert_eq!(compare(&previous, &table1).len(), 1);
+    }
+}
