@@ -1,7 +1,7 @@
 //! Facade of the workspace: re-exports the crates and composes them into closed-loop runs.
 //!
-//! This is the only crate that depends on every other one, and (with `xtask`) the only one
-//! that reads and writes files.
+//! This is the only crate that depends on every leaf; it, `experiments` and `xtask` are the
+//! only ones that read and write files.
 
 pub use event_trigger;
 pub use koopman_edmd;
@@ -11,11 +11,9 @@ pub use tracking_core;
 pub use vehicle_sim;
 
 pub mod compose;
-pub mod control_model;
 pub mod dataset_csv;
 mod error;
 pub mod figures;
-pub mod fixtures;
 pub mod metrics;
 pub mod output;
 pub mod plot;
