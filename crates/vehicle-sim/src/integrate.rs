@@ -106,9 +106,22 @@ pub fn rk4_step(
     Ok(())
 }
 
-/// Integrates `x' = f(t, x)` in place from `t0` over `duration` with RK4 sub-steps no longer
-/// than `max_step(x)` (evaluated before each sub-step, so the step can shrink where the
-/// dynamics are stiff). The last sub-step is shortened to land exactly on `t0 + duration`.
+/// Relative tolerance of the sub-step count: a step within this fraction of a whole number of
+/// limits is cut into that number of sub-steps, not one more (`0.7 / 0.1` is
+/// `6.999999999999999` in floating point).
+pub const SUBSTEP_TOLERANCE: f64 = 1e-9;
+
+/// The number of equal sub-steps of at most `limit` that cover `length`: the ceiling of
+/// `length / limit` within [`SUBSTEP_TOLERANCE`], at least 1.
+pub fn substep_count(length: f64, limit: f64) -> usize {
+    let ratio = length / limit.max(1e-6);
+    (ratio - ratio * SUBSTEP_TOLERANCE).ceil().max(1.0) as usize
+}
+
+/// Integrates `x' = f(t, x)` in place from `t0` over `duration` with equal RK4 sub-steps no
+/// longer than `max_step(x)`. The sub-steps are counted once, from the whole step and the limit
+/// at its start ([`substep_count`]); only where the limit falls below the current sub-step
+/// (stiffer dynamics along the way) is the rest of the step counted again from there.
 /// Returns the number of sub-steps taken.
 ///
 /// # Errors
@@ -120,18 +133,30 @@ pub fn integrate(
     x: &mut [f64],
     duration: f64,
 ) -> Result<usize, VehicleError> {
-    let mut elapsed = 0.0;
+    if duration <= 1e-12 * duration.max(1.0) {
+        return Ok(0);
+    }
     let mut substeps = 0;
-    // Equal sub-steps when the limit is uniform, so results do not depend on rounding of a
-    // running sum; the adaptive limit only ever shortens them.
-    while duration - elapsed > 1e-12 * duration.max(1.0) {
-        let remaining = duration - elapsed;
-        let limit = max_step(x).max(1e-6);
-        let pieces = (remaining / limit).ceil().max(1.0);
-        let h = remaining / pieces;
-        rk4_step(derivative, t0 + elapsed, x, h)?;
-        elapsed += h;
+    // A segment is a run of equal sub-steps; sub-step times are `start + i h`, so they do
+    // not depend on the rounding of a running sum.
+    let mut start = 0.0;
+    let mut pieces = substep_count(duration, max_step(x));
+    let mut h = duration / pieces as f64;
+    let mut done = 0;
+    while done < pieces {
+        rk4_step(derivative, t0 + start + done as f64 * h, x, h)?;
+        done += 1;
         substeps += 1;
+        if done < pieces {
+            let limit = max_step(x);
+            if limit < h * (1.0 - SUBSTEP_TOLERANCE) {
+                start += done as f64 * h;
+                let remaining = duration - start;
+                pieces = substep_count(remaining, limit);
+                h = remaining / pieces as f64;
+                done = 0;
+            }
+        }
     }
     Ok(substeps)
 }
@@ -172,5 +197,35 @@ mod tests {
             State::zeros(MAX_STATE_DIM + 1),
             Err(VehicleError::StateTooLong { .. })
         ));
+    }
+
+    #[test]
+    fn substeps_are_counted_once_from_the_whole_step() {
+        // Constant limits: the count is ceil(duration / limit), not one more from rounding.
+        let clock = |_t: f64, _x: &[f64], rate: &mut [f64]| rate[0] = 1.0;
+        for (duration, limit, count) in [
+            (0.1, 0.01, 10),
+            (0.3, 0.1, 3),
+            (0.7, 0.1, 7),
+            (0.25, 0.1, 3),
+            (1.0, 0.3, 4),
+            (0.02, 0.01, 2),
+            (0.1, 0.2, 1),
+        ] {
+            let mut x = [0.0];
+            let taken = integrate(&clock, &|_| limit, 0.0, &mut x, duration).unwrap();
+            assert_eq!(taken, count, "{duration} s at most {limit} s");
+            assert!((x[0] - duration).abs() < 1e-12);
+            assert_eq!(substep_count(duration, limit), count);
+        }
+        // A limit that halves once the clock passes 0.25: three sub-steps of 0.1, then the
+        // remaining 0.7 in 0.7 / 0.05 = 14.
+        let mut x = [0.0];
+        let shrinking = |x: &[f64]| if x[0] < 0.25 { 0.1 } else { 0.05 };
+        let taken = integrate(&clock, &shrinking, 0.0, &mut x, 1.0).unwrap();
+        assert_eq!(taken, 3 + 14);
+        assert!((x[0] - 1.0).abs() < 1e-12);
+        // Nothing to integrate over a zero step.
+        assert_eq!(integrate(&clock, &|_| 0.1, 0.0, &mut x, 0.0).unwrap(), 0);
     }
 }

@@ -41,7 +41,7 @@ pub use dynamics::{
     VehicleModel, advance, undisturbed,
 };
 pub use error::VehicleError;
-pub use integrate::{MAX_STATE_DIM, State, integrate, rk4_step};
+pub use integrate::{MAX_STATE_DIM, SUBSTEP_TOLERANCE, State, integrate, rk4_step, substep_count};
 pub use linearization::{FixedPointLinearization, LocalLinearization};
 pub use models::{
     BodyForces, GRAVITY, KinematicBicycle, KinematicSingleTrack, MIN_INTERNAL_STEP,

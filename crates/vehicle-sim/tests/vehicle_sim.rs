@@ -666,3 +666,26 @@ fn an_eight_state_model_is_one_impl_and_one_name() {
         assert_eq!(vehicle.pose_of(&state), Pose::default());
     }
 }
+
+#[test]
+fn the_car_cuts_a_step_into_the_closed_form_number_of_substeps() {
+    // At or above 2 m/s the ST limit is 0.01 s: a 0.1 s step is 10 sub-steps. Below, the limit
+    // is 0.005 v at the step's start (never under 0.5 ms); the car accelerates towards 5 m/s,
+    // so the limit only grows and the count is ceil(0.1 / (0.005 v0)).
+    let model = Preset::Car.model();
+    for (v0, count) in [(5.0, 10), (2.0, 10), (1.5, 14), (1.0, 20), (0.0, 200)] {
+        let mut state = State::zeros(7).unwrap();
+        model.initial_state(Pose::default(), v0, &mut state);
+        let taken = advance(
+            &*model,
+            &[5.0, 0.0],
+            &undisturbed,
+            0.0,
+            &mut state,
+            0.1,
+            None,
+        )
+        .unwrap();
+        assert_eq!(taken, count, "from {v0} m/s");
+    }
+}
