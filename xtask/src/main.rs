@@ -7,6 +7,7 @@ use std::process::ExitCode;
 mod evaluate;
 mod fixtures;
 mod generate_data;
+mod import;
 mod report;
 mod reproduce;
 mod simulate;
@@ -42,6 +43,8 @@ enum Command {
     Sweep(sweep::Args),
     /// Regenerate everything under `fixtures/`.
     Fixtures(fixtures::Args),
+    /// Import a recording (rosbag2 MCAP or a logger's CSV) as a data set on a uniform grid.
+    Import(import::Args),
 }
 
 /// The workspace root (the parent of this crate's folder), so that default paths do not
@@ -62,6 +65,7 @@ fn main() -> ExitCode {
         Command::Reproduce(args) => reproduce::run(args),
         Command::Sweep(args) => sweep::run(args),
         Command::Fixtures(args) => fixtures::run(args),
+        Command::Import(args) => import::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -104,7 +104,9 @@ pub enum DatasetCsvError {
         previous: f64,
     },
     /// The sample time differs within a run, or between runs.
-    #[error("line {line}: run {run}: time step {dt} differs from {expected}")]
+    #[error(
+        "line {line}: run {run}: time step {dt} differs from {expected} (to resample a recording with uneven stamps onto a uniform grid, use `cargo xtask import`)"
+    )]
     NonUniformDt {
         /// Line of the problem.
         line: u64,

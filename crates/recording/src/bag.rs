@@ -1,0 +1,372 @@
+//! rosbag2 MCAP import: the pose and command topics of a bag, decoded from CDR and resampled.
+
+use crate::cdr::{COMMAND_TYPES, MessageType, POSE_TYPES, Turn, decode_command, decode_pose};
+use crate::cdr::{PoseMessage, yaw_from_quaternion};
+use crate::error::{RecordingError, positive_finite};
+use crate::report::{ImportReport, StampSource, StreamReport, TopicCount};
+use crate::resample::{ResampleConfig, TimedCommand, TimedPose, resample};
+use std::collections::BTreeMap;
+use tracking_core::Dataset;
+
+/// The MCAP magic that opens (and closes) every file.
+pub const MCAP_MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
+
+/// What a Twist's `angular.z` means.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum TwistAngular {
+    /// The steering angle itself, rad (common for Ackermann robots driven by a Twist).
+    #[default]
+    SteeringAngle,
+    /// A yaw rate, rad/s, turned into `delta = atan(L omega / v)` (the kinematic bicycle's
+    /// `omega = v tan(delta) / L`) with the wheelbase `L`.
+    YawRate,
+}
+
+/// Settings of a bag import.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BagImportConfig {
+    /// Topic of the pose (Odometry or PoseStamped).
+    pub pose_topic: String,
+    /// Topic of the command (AckermannDriveStamped, Twist or TwistStamped).
+    pub command_topic: String,
+    /// What a Twist's `angular.z` means (ignored for Ackermann commands).
+    pub twist_angular: TwistAngular,
+    /// Wheelbase `L`, m, needed for [`TwistAngular::YawRate`].
+    pub wheelbase: Option<f64>,
+    /// Below this speed (m/s) a yaw rate says nothing about the steering angle, and the
+    /// previous angle is held (0 before the first). Default 0.05 m/s.
+    pub min_speed: f64,
+    /// Grid and gap rule.
+    pub resample: ResampleConfig,
+}
+
+impl BagImportConfig {
+    /// Settings for two topics, with the defaults for the rest.
+    pub fn new(pose_topic: &str, command_topic: &str) -> Self {
+        Self {
+            pose_topic: pose_topic.to_owned(),
+            command_topic: command_topic.to_owned(),
+            twist_angular: TwistAngular::default(),
+            wheelbase: None,
+            min_speed: 0.05,
+            resample: ResampleConfig::default(),
+        }
+    }
+
+    /// Checks the settings.
+    ///
+    /// # Errors
+    /// [`RecordingError::InvalidSetting`] for a non-positive wheelbase, negative minimum speed
+    /// or a bad grid.
+    pub fn validate(&self) -> Result<(), RecordingError> {
+        self.resample.validate()?;
+        if let Some(wheelbase) = self.wheelbase {
+            positive_finite("wheelbase", wheelbase)?;
+        }
+        if !(self.min_speed.is_finite() && self.min_speed >= 0.0) {
+            return Err(RecordingError::InvalidSetting {
+                name: "min_speed",
+                value: self.min_speed,
+                reason: "must be non-negative and finite",
+            });
+        }
+        Ok(())
+    }
+}
+
+/// An imported recording: the data set (outputs `(x, y, yaw)`, inputs `(v, delta)`) and the
+/// report of what was read.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Import {
+    /// The resampled runs.
+    pub dataset: Dataset,
+    /// What was read and produced.
+    pub report: ImportReport,
+}
+
+/// Messages of one selected topic.
+struct Selected<T> {
+    message_type: Option<MessageType>,
+    samples: Vec<T>,
+    header_stamps: usize,
+}
+
+impl<T> Selected<T> {
+    fn new() -> Self {
+        Self {
+            message_type: None,
+            samples: Vec::new(),
+            header_stamps: 0,
+        }
+    }
+
+    fn stamp_source(&self) -> StampSource {
+        if self.header_stamps == self.samples.len() {
+            StampSource::Header
+        } else if self.header_stamps == 0 {
+            StampSource::LogTime
+        } else {
+            StampSource::Mixed
+        }
+    }
+}
+
+/// The message type of a channel for a role, or the error naming it.
+fn channel_type(
+    channel: &mcap::Channel<'_>,
+    role: &'static str,
+) -> Result<MessageType, RecordingError> {
+    if channel.message_encoding != "cdr" {
+        return Err(RecordingError::UnknownEncoding {
+            topic: channel.topic.clone(),
+            encoding: channel.message_encoding.clone(),
+        });
+    }
+    let name = channel
+        .schema
+        .as_ref()
+        .map_or(String::new(), |s| s.name.clone());
+    let (supported, fits): (&'static str, fn(MessageType) -> bool) = if role == "pose" {
+        (POSE_TYPES, MessageType::is_pose)
+    } else {
+        (COMMAND_TYPES, MessageType::is_command)
+    };
+    match MessageType::from_name(&name) {
+        Some(message_type) if fits(message_type) => Ok(message_type),
+        _ => Err(RecordingError::UnknownMessageType {
+            topic: channel.topic.clone(),
+            message_type: name,
+            role,
+            supported,
+        }),
+    }
+}
+
+/// A pose message as a sample, with the quaternion checked.
+fn pose_sample(
+    topic: &str,
+    index: usize,
+    message: PoseMessage,
+    t: f64,
+) -> Result<TimedPose, RecordingError> {
+    let [x, y, z, w] = message.orientation;
+    for (field, value) in [
+        ("orientation.x", x),
+        ("orientation.y", y),
+        ("orientation.z", z),
+        ("orientation.w", w),
+    ] {
+        if !value.is_finite() {
+            return Err(RecordingError::NonFinite {
+                stream: topic.to_owned(),
+                index,
+                field,
+                value,
+            });
+        }
+    }
+    if x * x + y * y + z * z + w * w < 1e-12 {
+        return Err(RecordingError::ZeroQuaternion {
+            stream: topic.to_owned(),
+            index,
+            x,
+            y,
+            z,
+            w,
+        });
+    }
+    Ok(TimedPose {
+        t,
+        x: message.x,
+        y: message.y,
+        yaw: yaw_from_quaternion(message.orientation),
+    })
+}
+
+/// Reads a rosbag2 MCAP recording (chunked or not, uncompressed or zstd) from its bytes, and
+/// resamples the pose and command topics into a data set.
+///
+/// Stamps are the header stamps where the message type has a header and the stamp is not
+/// zero, the log time otherwise. Messages are read in file order; each topic's stamps must
+/// not go backwards.
+///
+/// # Errors
+/// [`RecordingError::NotMcap`] for bytes without the MCAP magic; [`RecordingError::Truncated`]
+/// for a file that ends early or does not parse; [`RecordingError::Empty`] for a bag without
+/// messages; [`RecordingError::MissingTopic`]; [`RecordingError::UnknownMessageType`] and
+/// [`RecordingError::UnknownEncoding`] for a topic that is not a supported pose or command;
+/// [`RecordingError::MalformedMessage`] for a message that does not decode;
+/// [`RecordingError::MissingWheelbase`]; and every error of [`resample`].
+pub fn import_mcap(bytes: &[u8], config: &BagImportConfig) -> Result<Import, RecordingError> {
+    config.validate()?;
+    if bytes.len() < MCAP_MAGIC.len() || &bytes[..MCAP_MAGIC.len()] != MCAP_MAGIC {
+        let shown: Vec<String> = bytes.iter().take(8).map(|b| format!("{b:02x}")).collect();
+        return Err(RecordingError::NotMcap {
+            reason: format!(
+                "{} byte(s) starting {:?}, expected the magic 89 4d 43 41 50 30 0d 0a",
+                bytes.len(),
+                shown.join(" ")
+            ),
+        });
+    }
+    let truncated = |error: mcap::McapError| RecordingError::Truncated {
+        reason: error.to_string(),
+    };
+    let stream = mcap::MessageStream::new(bytes).map_err(truncated)?;
+
+    let mut topics: BTreeMap<String, TopicCount> = BTreeMap::new();
+    let mut poses: Selected<TimedPose> = Selected::new();
+    let mut commands: Selected<(f64, f64, Turn)> = Selected::new();
+    for message in stream {
+        let message = message.map_err(truncated)?;
+        let channel = &message.channel;
+        let entry = topics
+            .entry(channel.topic.clone())
+            .or_insert_with(|| TopicCount {
+                topic: channel.topic.clone(),
+                message_type: channel
+                    .schema
+                    .as_ref()
+                    .map_or(String::new(), |s| s.name.clone()),
+                messages: 0,
+            });
+        entry.messages += 1;
+        let log_time = message.log_time as f64 * 1e-9;
+        if channel.topic == config.pose_topic {
+            let message_type = match poses.message_type {
+                Some(message_type) => message_type,
+                None => *poses
+                    .message_type
+                    .insert(channel_type(channel, "pose")?),
+            };
+            let index = poses.samples.len();
+            let decoded = decode_pose(message_type, &message.data).map_err(|error| {
+                RecordingError::MalformedMessage {
+                    topic: channel.topic.clone(),
+                    index,
+                    reason: error.to_string(),
+                }
+            })?;
+            if decoded.stamp.is_some() {
+                poses.header_stamps += 1;
+            }
+            let t = decoded.stamp.unwrap_or(log_time);
+            poses
+                .samples
+                .push(pose_sample(&channel.topic, index, decoded, t)?);
+        } else if channel.topic == config.command_topic {
+            let message_type = match commands.message_type {
+                Some(message_type) => message_type,
+                None => *commands
+                    .message_type
+                    .insert(channel_type(channel, "command")?),
+            };
+            let index = commands.samples.len();
+            let decoded = decode_command(message_type, &message.data).map_err(|error| {
+                RecordingError::MalformedMessage {
+                    topic: channel.topic.clone(),
+                    index,
+                    reason: error.to_string(),
+                }
+            })?;
+            if decoded.stamp.is_some() {
+                commands.header_stamps += 1;
+            }
+            let t = decoded.stamp.unwrap_or(log_time);
+            commands.samples.push((t, decoded.speed, decoded.turn));
+        }
+    }
+    if topics.is_empty() {
+        return Err(RecordingError::Empty {
+            reason: "the bag has no messages".to_owned(),
+        });
+    }
+    let available = || {
+        topics
+            .values()
+            .map(|t| format!("{} ({})", t.topic, t.message_type))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    for topic in [&config.pose_topic, &config.command_topic] {
+        if !topics.contains_key(topic.as_str()) {
+            return Err(RecordingError::MissingTopic {
+                topic: topic.clone(),
+                available: available(),
+            });
+        }
+    }
+    let command_type = commands.message_type.unwrap_or(MessageType::Twist);
+    let timed_commands = steering_commands(&config.command_topic, &commands.samples, config)?;
+    let (dataset, summary) = resample(
+        &config.pose_topic,
+        &poses.samples,
+        &config.command_topic,
+        &timed_commands,
+        &config.resample,
+    )?;
+    let report = ImportReport {
+        topics: topics.into_values().collect(),
+        pose: StreamReport {
+            name: config.pose_topic.clone(),
+            message_type: poses
+                .message_type
+                .unwrap_or(MessageType::Odometry)
+                .name()
+                .to_owned(),
+            stamps: poses.stamp_source(),
+            stats: summary.pose,
+        },
+        command: StreamReport {
+            name: config.command_topic.clone(),
+            message_type: command_type.name().to_owned(),
+            stamps: commands.stamp_source(),
+            stats: summary.command,
+        },
+        resample: summary,
+    };
+    Ok(Import { dataset, report })
+}
+
+/// The commands as `(t, v, delta)`: an Ackermann angle as it is, a Twist's `angular.z` as the
+/// configuration says.
+fn steering_commands(
+    topic: &str,
+    samples: &[(f64, f64, Turn)],
+    config: &BagImportConfig,
+) -> Result<Vec<TimedCommand>, RecordingError> {
+    let yaw_rate = config.twist_angular == TwistAngular::YawRate
+        && samples
+            .iter()
+            .any(|(_, _, turn)| matches!(turn, Turn::AngularZ(_)));
+    let wheelbase = match (yaw_rate, config.wheelbase) {
+        (true, None) => return Err(RecordingError::MissingWheelbase),
+        (_, wheelbase) => wheelbase.unwrap_or(0.0),
+    };
+    let mut previous_delta = 0.0;
+    let mut out = Vec::with_capacity(samples.len());
+    for (index, &(t, v, turn)) in samples.iter().enumerate() {
+        let delta = match turn {
+            Turn::SteeringAngle(delta) => delta,
+            Turn::AngularZ(z) if config.twist_angular == TwistAngular::SteeringAngle => z,
+            Turn::AngularZ(omega) => {
+                if !omega.is_finite() {
+                    return Err(RecordingError::NonFinite {
+                        stream: topic.to_owned(),
+                        index,
+                        field: "angular.z",
+                        value: omega,
+                    });
+                }
+                if v.abs() >= config.min_speed && v.abs() > 0.0 {
+                    (wheelbase * omega / v).atan()
+                } else {
+                    previous_delta
+                }
+            }
+        };
+        previous_delta = delta;
+        out.push(TimedCommand { t, v, delta });
+    }
+    Ok(out)
+}

@@ -1,0 +1,429 @@
+//! Resampling of time-stamped poses and commands onto a uniform grid, split into runs at gaps.
+//!
+//! - The pose `(x, y, yaw)` is interpolated linearly between the two samples around a grid
+//!   time, yaw unwrapped first so that it never jumps by 2 pi.
+//! - The command is zero-order held: the value in force at a time is the latest command
+//!   stamped at or before it. The input of step `k` (held from `t_k` to `t_k + dt`, as in a
+//!   [`tracking_core::Run`]) is the command in force at the middle of the step, `t_k + dt/2`,
+//!   so that a command stamped a few milliseconds after a grid time, as jitter makes it, still
+//!   counts for the step it was meant for.
+//! - A gap is two consecutive samples of one stream further apart than `max_gap_steps * dt`.
+//!   Poses are never interpolated across a gap, and a command is not held across one; the last
+//!   command before a gap (or the end) stays in force for one median command period, its
+//!   nominal lifetime. Each stretch of grid times with a valid pose and command is a run.
+
+use crate::error::{RecordingError, positive_finite};
+use tracking_core::{Dataset, Run, unwrap_angle};
+
+/// A pose sample: stamp (s) and `(x, y, yaw)` (m, m, rad; yaw may be wrapped).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TimedPose {
+    /// Stamp, s.
+    pub t: f64,
+    /// Position x, m.
+    pub x: f64,
+    /// Position y, m.
+    pub y: f64,
+    /// Heading, rad.
+    pub yaw: f64,
+}
+
+/// A command sample: stamp (s), speed (m/s) and front steering angle (rad).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TimedCommand {
+    /// Stamp, s.
+    pub t: f64,
+    /// Speed, m/s.
+    pub v: f64,
+    /// Steering angle, rad.
+    pub delta: f64,
+}
+
+/// The grid and the gap rule.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ResampleConfig {
+    /// Grid step, s.
+    pub dt: f64,
+    /// A gap longer than this many grid steps splits the recording (at least 1).
+    pub max_gap_steps: usize,
+}
+
+impl Default for ResampleConfig {
+    /// 0.1 s (the control rate of the workspace's presets), gaps over 5 steps split.
+    fn default() -> Self {
+        Self {
+            dt: 0.1,
+            max_gap_steps: 5,
+        }
+    }
+}
+
+impl ResampleConfig {
+    /// Checks `dt > 0` finite and `max_gap_steps >= 1`.
+    ///
+    /// # Errors
+    /// [`RecordingError::InvalidSetting`].
+    pub fn validate(&self) -> Result<(), RecordingError> {
+        positive_finite("dt", self.dt)?;
+        if self.max_gap_steps == 0 {
+            return Err(RecordingError::InvalidSetting {
+                name: "max_gap_steps",
+                value: 0.0,
+                reason: "must be at least 1",
+            });
+        }
+        Ok(())
+    }
+
+    /// The longest spacing of two samples that is not a gap, s.
+    pub fn gap_limit(&self) -> f64 {
+        self.max_gap_steps as f64 * self.dt
+    }
+}
+
+/// A gap in one stream: the stamps of the samples on either side, s.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gap {
+    /// `pose` or `command`.
+    pub stream: &'static str,
+    /// Stamp of the last sample before the gap, s.
+    pub start: f64,
+    /// Stamp of the first sample after it, s.
+    pub end: f64,
+}
+
+/// One output run: its first grid time (s, on the recording's clock) and its sample count.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RunSpan {
+    /// Grid time of the first sample, s.
+    pub start: f64,
+    /// Number of pose samples (one more than inputs).
+    pub samples: usize,
+}
+
+/// Statistics of one stream after validation.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct StreamStats {
+    /// Samples given.
+    pub samples: usize,
+    /// Samples with the same stamp as the one before, dropped.
+    pub duplicates: usize,
+    /// First stamp, s.
+    pub first: f64,
+    /// Last stamp, s.
+    pub last: f64,
+    /// Median spacing of consecutive stamps, s (0 with fewer than 2 samples).
+    pub median_period: f64,
+    /// Largest spacing, s.
+    pub max_period: f64,
+}
+
+impl StreamStats {
+    /// Mean rate `(samples - 1) / (last - first)`, Hz (0 when undefined).
+    pub fn rate_hz(&self) -> f64 {
+        let kept = self.samples - self.duplicates;
+        if kept < 2 || self.last <= self.first {
+            0.0
+        } else {
+            (kept - 1) as f64 / (self.last - self.first)
+        }
+    }
+}
+
+/// What the resampling did, beside the data set.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ResampleSummary {
+    /// The grid and gap rule used.
+    pub config: ResampleConfig,
+    /// Pose stream statistics.
+    pub pose: StreamStats,
+    /// Command stream statistics.
+    pub command: StreamStats,
+    /// Every gap of either stream, in time order per stream.
+    pub gaps: Vec<Gap>,
+    /// The runs kept.
+    pub runs: Vec<RunSpan>,
+    /// Pose samples that fall in no run (before the first, in gaps, in a stretch shorter than
+    /// two grid samples), plus duplicates.
+    pub dropped_poses: usize,
+    /// Command samples that fall in no run and are in force at no step, plus duplicates.
+    pub dropped_commands: usize,
+}
+
+/// A stamp and its values.
+type Sample<const N: usize> = (f64, [f64; N]);
+
+/// Checks finiteness and order, and drops samples whose stamp equals the previous one.
+fn validate_stream<const N: usize>(
+    stream: &str,
+    samples: &[Sample<N>],
+    fields: [&'static str; N],
+) -> Result<(Vec<Sample<N>>, StreamStats), RecordingError> {
+    let mut kept: Vec<Sample<N>> = Vec::with_capacity(samples.len());
+    let mut duplicates = 0;
+    for (index, (t, values)) in samples.iter().enumerate() {
+        if !t.is_finite() {
+            return Err(RecordingError::NonFinite {
+                stream: stream.to_owned(),
+                index,
+                field: "t",
+                value: *t,
+            });
+        }
+        for (field, value) in fields.iter().zip(values) {
+            if !value.is_finite() {
+                return Err(RecordingError::NonFinite {
+                    stream: stream.to_owned(),
+                    index,
+                    field,
+                    value: *value,
+                });
+            }
+        }
+        if let Some((previous, _)) = kept.last() {
+            if *t < *previous {
+                return Err(RecordingError::StampsBackwards {
+                    stream: stream.to_owned(),
+                    index,
+                    stamp: *t,
+                    previous: *previous,
+                });
+            }
+            if *t == *previous {
+                duplicates += 1;
+                continue;
+            }
+        }
+        kept.push((*t, *values));
+    }
+    let mut periods: Vec<f64> = kept.windows(2).map(|pair| pair[1].0 - pair[0].0).collect();
+    let max_period = periods.iter().copied().fold(0.0, f64::max);
+    let median_period = if periods.is_empty() {
+        0.0
+    } else {
+        let middle = periods.len() / 2;
+        *periods
+            .select_nth_unstable_by(middle, f64::total_cmp)
+            .1
+    };
+    let stats = StreamStats {
+        samples: samples.len(),
+        duplicates,
+        first: kept.first().map_or(0.0, |s| s.0),
+        last: kept.last().map_or(0.0, |s| s.0),
+        median_period,
+        max_period,
+    };
+    Ok((kept, stats))
+}
+
+/// Resamples poses and commands onto a uniform grid (see the module documentation).
+///
+/// `pose_stream` and `command_stream` name the streams in errors and the report (a topic, or
+/// `csv`). Each run's grid starts at the first pose after a gap (or the first pose), so that
+/// grid times are pose stamps plus whole steps.
+///
+/// # Errors
+/// [`RecordingError::InvalidSetting`] for a bad configuration; [`RecordingError::NonFinite`]
+/// and [`RecordingError::StampsBackwards`] naming the stream and sample;
+/// [`RecordingError::Empty`] when a stream has no sample; [`RecordingError::NoRuns`] when no
+/// stretch of at least two grid samples has both a pose and a command.
+pub fn resample(
+    pose_stream: &str,
+    poses: &[TimedPose],
+    command_stream: &str,
+    commands: &[TimedCommand],
+    config: &ResampleConfig,
+) -> Result<(Dataset, ResampleSummary), RecordingError> {
+    config.validate()?;
+    let pose_samples: Vec<(f64, [f64; 3])> =
+        poses.iter().map(|p| (p.t, [p.x, p.y, p.yaw])).collect();
+    let command_samples: Vec<(f64, [f64; 2])> =
+        commands.iter().map(|c| (c.t, [c.v, c.delta])).collect();
+    let (mut pose_kept, pose_stats) =
+        validate_stream(pose_stream, &pose_samples, ["x", "y", "yaw"])?;
+    let (command_kept, command_stats) =
+        validate_stream(command_stream, &command_samples, ["v", "delta"])?;
+    if pose_kept.is_empty() {
+        return Err(RecordingError::Empty {
+            reason: format!("no pose sample in {pose_stream}"),
+        });
+    }
+    if command_kept.is_empty() {
+        return Err(RecordingError::Empty {
+            reason: format!("no command sample in {command_stream}"),
+        });
+    }
+    // Continuous yaw, so that interpolation between -pi + e and pi - e goes the short way.
+    for index in 1..pose_kept.len() {
+        let previous = pose_kept[index - 1].1[2];
+        pose_kept[index].1[2] = unwrap_angle(previous, pose_kept[index].1[2]);
+    }
+
+    let gap_limit = config.gap_limit();
+    let dt = config.dt;
+    let mut gaps = Vec::new();
+    let mut pose_segments = Vec::new();
+    let mut segment_start = 0;
+    for index in 1..pose_kept.len() {
+        if pose_kept[index].0 - pose_kept[index - 1].0 > gap_limit {
+            gaps.push(Gap {
+                stream: "pose",
+                start: pose_kept[index - 1].0,
+                end: pose_kept[index].0,
+            });
+            pose_segments.push((segment_start, index - 1));
+            segment_start = index;
+        }
+    }
+    pose_segments.push((segment_start, pose_kept.len() - 1));
+    // A command's lifetime: until the next command, or one median period (at most a gap) when
+    // the next is missing or beyond a gap.
+    let hold = command_stats.median_period.min(gap_limit);
+    let mut command_valid_until = vec![0.0; command_kept.len()];
+    for index in 0..command_kept.len() {
+        let t = command_kept[index].0;
+        command_valid_until[index] = match command_kept.get(index + 1) {
+            Some(next) if next.0 - t <= gap_limit => next.0,
+            Some(next) => {
+                gaps.push(Gap {
+                    stream: "command",
+                    start: t,
+                    end: next.0,
+                });
+                t + hold
+            }
+            None => t + hold,
+        };
+    }
+
+    // Tolerance on time comparisons: a stamp and a grid time computed as `start + k dt` agree
+    // to rounding, so a sample exactly on the grid is not lost to it.
+    let epsilon = 1e-9 * dt.max(1.0);
+    let mut runs = Vec::new();
+    let mut spans = Vec::new();
+    let mut pose_used = vec![false; pose_kept.len()];
+    let mut command_used = vec![false; command_kept.len()];
+    let mut command_cursor = 0usize;
+    for (first, last) in pose_segments {
+        let start = pose_kept[first].0;
+        let span = pose_kept[last].0 - start;
+        let steps = ((span + epsilon) / dt).floor() as usize;
+        if steps == 0 {
+            continue;
+        }
+        // Pose at every grid time of the segment.
+        let mut outputs: Vec<[f64; 3]> = Vec::with_capacity(steps + 1);
+        let mut cursor = first;
+        for k in 0..=steps {
+            let t = start + k as f64 * dt;
+            while cursor + 1 < last && pose_kept[cursor + 1].0 <= t {
+                cursor += 1;
+            }
+            let (t0, p0) = pose_kept[cursor];
+            let pose = if cursor == last || t <= t0 {
+                p0
+            } else {
+                let (t1, p1) = pose_kept[cursor + 1];
+                let weight = ((t - t0) / (t1 - t0)).clamp(0.0, 1.0);
+                [
+                    p0[0] + weight * (p1[0] - p0[0]),
+                    p0[1] + weight * (p1[1] - p0[1]),
+                    p0[2] + weight * (p1[2] - p0[2]),
+                ]
+            };
+            outputs.push(pose);
+        }
+        // Command in force at the middle of every step, or None where none is valid. Segments
+        // come in time order, so the cursor over the commands only moves forward.
+        let mut inputs: Vec<Option<(usize, [f64; 2])>> = Vec::with_capacity(steps);
+        for k in 0..steps {
+            let middle = start + (k as f64 + 0.5) * dt;
+            while command_cursor + 1 < command_kept.len()
+                && command_kept[command_cursor + 1].0 <= middle + epsilon
+            {
+                command_cursor += 1;
+            }
+            let (t_command, value) = command_kept[command_cursor];
+            let valid =
+                t_command <= middle + epsilon && middle <= command_valid_until[command_cursor];
+            inputs.push(valid.then_some((command_cursor, value)));
+        }
+        // Runs: maximal stretches of steps with a valid command.
+        let mut k = 0;
+        while k < steps {
+            if inputs[k].is_none() {
+                k += 1;
+                continue;
+            }
+            let run_first = k;
+            while k < steps && inputs[k].is_some() {
+                k += 1;
+            }
+            let run_steps = k - run_first;
+            let run_start = start + run_first as f64 * dt;
+            let run_end = start + k as f64 * dt;
+            let mut run_inputs = Vec::with_capacity(run_steps);
+            for (index, value) in inputs[run_first..k].iter().flatten() {
+                command_used[*index] = true;
+                run_inputs.push(value.to_vec());
+            }
+            for (used, (t, _)) in pose_used[first..=last]
+                .iter_mut()
+                .zip(&pose_kept[first..=last])
+            {
+                if *t >= run_start - epsilon && *t <= run_end + epsilon {
+                    *used = true;
+                }
+            }
+            runs.push(Run {
+                dt,
+                outputs: outputs[run_first..=k].iter().map(|p| p.to_vec()).collect(),
+                inputs: run_inputs,
+            });
+            spans.push(RunSpan {
+                start: run_start,
+                samples: run_steps + 1,
+            });
+        }
+    }
+    // Commands stamped inside a run are part of it even when another one is in force at every
+    // step midpoint (a command stream faster than the grid).
+    for (used, (t, _)) in command_used.iter_mut().zip(&command_kept) {
+        if !*used
+            && spans.iter().any(|span| {
+                *t >= span.start - epsilon
+                    && *t <= span.start + (span.samples - 1) as f64 * dt + epsilon
+            })
+        {
+            *used = true;
+        }
+    }
+    let dropped_poses = pose_used.iter().filter(|used| !**used).count() + pose_stats.duplicates;
+    let dropped_commands =
+        command_used.iter().filter(|used| !**used).count() + command_stats.duplicates;
+    if runs.is_empty() {
+        return Err(RecordingError::NoRuns {
+            reason: format!(
+                "poses {:.3} s to {:.3} s, commands {:.3} s to {:.3} s, dt {} s, {} gap(s) over {} steps",
+                pose_stats.first,
+                pose_stats.last,
+                command_stats.first,
+                command_stats.last,
+                dt,
+                gaps.len(),
+                config.max_gap_steps
+            ),
+        });
+    }
+    let summary = ResampleSummary {
+        config: *config,
+        pose: pose_stats,
+        command: command_stats,
+        gaps,
+        runs: spans,
+        dropped_poses,
+        dropped_commands,
+    };
+    Ok((Dataset { runs }, summary))
+}

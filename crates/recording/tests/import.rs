@@ -1,0 +1,653 @@
+//! The recording crate against numbers from outside it: hand-built CDR buffers, quaternions of
+//! known yaw, a circle driven at constant speed (closed form) recorded with jittered stamps,
+//! and every bad input as its typed error.
+
+use recording::cdr::{
+    CdrWriter, MessageType, decode_command, decode_pose, encode_ackermann, encode_odometry,
+    encode_pose_stamped, encode_twist, Turn,
+};
+use recording::synthetic::{CircleDrive, circle_bag, fixture_drive, recording_fixtures};
+use recording::{
+    BagCompression, BagImportConfig, BagWriter, ColumnMapping, Import, RecordingError,
+    ResampleConfig, TimedCommand, TimedPose, TwistAngular, import_csv, import_mcap, resample,
+    yaw_from_quaternion,
+};
+use std::path::{Path, PathBuf};
+
+fn repository_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn fixture(name: &str) -> Vec<u8> {
+    std::fs::read(repository_root().join("fixtures/recordings").join(name)).unwrap()
+}
+
+fn config(dt: f64) -> BagImportConfig {
+    BagImportConfig {
+        resample: ResampleConfig {
+            dt,
+            max_gap_steps: 5,
+        },
+        ..BagImportConfig::new("/odom", "/cmd")
+    }
+}
+
+// ---------------------------------------------------------------- decoding
+
+#[test]
+fn yaw_of_a_quaternion_with_roll_is_the_yaw_it_was_built_from() {
+    // q = q_yaw(psi) * q_roll(phi), multiplied out by hand: (cz sx, sz sx, cx sz, cz cx) with
+    // cz = cos(psi/2), sz = sin(psi/2), cx = cos(phi/2), sx = sin(phi/2). Its ZYX yaw is psi.
+    let (psi, phi) = (2.5_f64, 0.4_f64);
+    let (sz, cz) = (psi / 2.0).sin_cos();
+    let (sx, cx) = (phi / 2.0).sin_cos();
+    let q = [cz * sx, sz * sx, cx * sz, cz * cx];
+    assert!((yaw_from_quaternion(q) - psi).abs() < 1e-12);
+    // The yaw does not depend on the quaternion's scale.
+    assert!((yaw_from_quaternion(q.map(|c| 3.0 * c)) - psi).abs() < 1e-12);
+    // A yaw past pi comes back wrapped: -2.5 rad about z.
+    let (s, c) = (-1.25_f64).sin_cos();
+    assert!((yaw_from_quaternion([0.0, 0.0, s, c]) + 2.5).abs() < 1e-12);
+}
+
+/// A PoseStamped written byte by byte: stamp 1700000000.5 s, frame "map", position
+/// (1.5, -2.25, 0), yaw 0.5 rad.
+fn hand_built_pose_stamped(little_endian: bool) -> Vec<u8> {
+    let u32_bytes = |v: u32| {
+        if little_endian {
+            v.to_le_bytes()
+        } else {
+            v.to_be_bytes()
+        }
+    };
+    let f64_bytes = |v: f64| {
+        if little_endian {
+            v.to_le_bytes()
+        } else {
+            v.to_be_bytes()
+        }
+    };
+    let mut bytes = vec![0x00, if little_endian { 0x01 } else { 0x00 }, 0x00, 0x00];
+    bytes.extend_from_slice(&u32_bytes(1_700_000_000)); // stamp.sec (int32)
+    bytes.extend_from_slice(&u32_bytes(500_000_000)); // stamp.nanosec
+    bytes.extend_from_slice(&u32_bytes(4)); // frame_id length incl. NUL
+    bytes.extend_from_slice(b"map\0"); // body offset now 16: aligned for float64
+    for value in [1.5, -2.25, 0.0] {
+        bytes.extend_from_slice(&f64_bytes(value));
+    }
+    let (s, c) = 0.25_f64.sin_cos();
+    for value in [0.0, 0.0, s, c] {
+        bytes.extend_from_slice(&f64_bytes(value));
+    }
+    bytes
+}
+
+#[test]
+fn a_hand_built_pose_stamped_decodes_in_both_byte_orders() {
+    for little_endian in [true, false] {
+        let bytes = hand_built_pose_stamped(little_endian);
+        let pose = decode_pose(MessageType::PoseStamped, &bytes).unwrap();
+        assert_eq!(pose.stamp, Some(1_700_000_000.5));
+        assert_eq!((pose.x, pose.y), (1.5, -2.25));
+        assert!((yaw_from_quaternion(pose.orientation) - 0.5).abs() < 1e-15);
+    }
+    // The writer used by the fixtures produces the same bytes.
+    assert_eq!(
+        encode_pose_stamped(1_700_000_000.5, 1.5, -2.25, 0.5),
+        hand_built_pose_stamped(true)
+    );
+}
+
+#[test]
+fn a_hand_built_odometry_pads_after_both_frame_names() {
+    // "odom" (5 with NUL) ends the header at body offset 17; child "base_link" (10) needs its
+    // length at 20 and ends at 34; the first float64 is at 40.
+    let mut bytes = vec![0, 1, 0, 0];
+    bytes.extend_from_slice(&12i32.to_le_bytes());
+    bytes.extend_from_slice(&0u32.to_le_bytes());
+    bytes.extend_from_slice(&5u32.to_le_bytes());
+    bytes.extend_from_slice(b"odom\0");
+    bytes.extend_from_slice(&[0, 0, 0]);
+    bytes.extend_from_slice(&10u32.to_le_bytes());
+    bytes.extend_from_slice(b"base_link\0");
+    bytes.extend_from_slice(&[0; 6]);
+    assert_eq!(bytes.len() - 4, 40);
+    for value in [3.0, 4.0, 0.0, 0.0, 0.0, 1.0, 0.0] {
+        bytes.extend_from_slice(&f64::to_le_bytes(value));
+    }
+    let pose = decode_pose(MessageType::Odometry, &bytes).unwrap();
+    assert_eq!(pose.stamp, Some(12.0));
+    assert_eq!((pose.x, pose.y), (3.0, 4.0));
+    assert!((yaw_from_quaternion(pose.orientation) - std::f64::consts::PI).abs() < 1e-15);
+    // The full message written by the encoder decodes to the same numbers.
+    let full = encode_odometry(12.0, 3.0, 4.0, std::f64::consts::PI, 1.0);
+    assert_eq!(&full[..bytes.len() - 8 * 4], &bytes[..bytes.len() - 8 * 4]);
+}
+
+#[test]
+fn a_hand_built_ackermann_drive_reads_speed_and_steering() {
+    // Header: stamp 8 bytes, length 4, "ab\0" 3 bytes: 15, one byte of padding for float32.
+    let mut bytes = vec![0, 1, 0, 0];
+    bytes.extend_from_slice(&7i32.to_le_bytes());
+    bytes.extend_from_slice(&250_000_000u32.to_le_bytes());
+    bytes.extend_from_slice(&3u32.to_le_bytes());
+    bytes.extend_from_slice(b"ab\0");
+    bytes.push(0);
+    for value in [0.125f32, 9.0, 1.75, 0.0, 0.0] {
+        bytes.extend_from_slice(&value.to_le_bytes());
+    }
+    let command = decode_command(MessageType::AckermannDriveStamped, &bytes).unwrap();
+    assert_eq!(command.stamp, Some(7.25));
+    assert_eq!(command.speed, 1.75);
+    assert_eq!(command.turn, Turn::SteeringAngle(0.125));
+    // A Twist has no header: linear.x and angular.z at body offsets 0 and 40.
+    let twist = decode_command(MessageType::Twist, &encode_twist(1.5, -0.2)).unwrap();
+    assert_eq!((twist.stamp, twist.speed), (None, 1.5));
+    assert_eq!(twist.turn, Turn::AngularZ(-0.2));
+    assert_eq!(
+        encode_ackermann(7.25, 1.75, 0.125)[..4 + 16 + 4],
+        {
+            let mut writer = CdrWriter::new();
+            writer.header(7.25, "base_link").f32(0.125);
+            writer.finish()
+        }[..4 + 16 + 4]
+    );
+}
+
+#[test]
+fn short_or_foreign_cdr_buffers_are_typed_errors() {
+    let bytes = hand_built_pose_stamped(true);
+    let cut = decode_pose(MessageType::PoseStamped, &bytes[..40]);
+    assert!(matches!(cut, Err(RecordingError::MalformedCdr { .. })), "{cut:?}");
+    let mut foreign = bytes.clone();
+    foreign[1] = 0x0a;
+    let foreign = decode_pose(MessageType::PoseStamped, &foreign);
+    assert!(matches!(foreign, Err(RecordingError::MalformedCdr { .. })), "{foreign:?}");
+    let tiny = decode_command(MessageType::Twist, &[0, 1]);
+    assert!(matches!(tiny, Err(RecordingError::MalformedCdr { .. })), "{tiny:?}");
+}
+
+// ---------------------------------------------------------------- resampling
+
+/// Every output of every run against the drive's closed form at the grid times. Linear
+/// interpolation between samples `h` apart on a circle of radius R misses the arc by at most
+/// `R (1 - cos(omega h / 2)) <= v^2 h^2 / (8 R)`; yaw is linear in time, so interpolated
+/// exactly. Returns the largest position error.
+fn check_against_circle(import: &Import, drive: &CircleDrive, max_period: f64) -> f64 {
+    let bound = drive.speed * drive.speed * max_period * max_period / (8.0 * drive.radius());
+    let mut worst: f64 = 0.0;
+    for (run, span) in import.dataset.runs.iter().zip(&import.report.resample.runs) {
+        assert_eq!(run.outputs.len(), span.samples);
+        for (k, output) in run.outputs.iter().enumerate() {
+            let t = span.start + k as f64 * run.dt;
+            let [x, y, yaw] = drive.pose_at(t);
+            let error = (output[0] - x).hypot(output[1] - y);
+            assert!(error <= bound + 1e-9, "t {t}: position error {error} > {bound}");
+            assert!((output[2] - yaw).abs() < 1e-9, "t {t}: yaw {} vs {yaw}", output[2]);
+            worst = worst.max(error);
+        }
+    }
+    worst
+}
+
+#[test]
+fn a_jittered_circle_bag_resamples_onto_the_closed_form() {
+    let drive = fixture_drive();
+    let import = import_mcap(&fixture("circle_odometry_ackermann.mcap"), &config(0.1)).unwrap();
+    let report = &import.report;
+    assert_eq!(import.dataset.runs.len(), 1);
+    assert_eq!(report.pose.stats.samples, 501);
+    assert_eq!(report.command.stats.samples, 201);
+    assert!((report.pose.stats.rate_hz() - 50.0).abs() < 0.1);
+    assert!((report.command.stats.rate_hz() - 20.0).abs() < 0.1);
+    // 10 s less at most two jitters: 100 steps, or 99 when the last pose came early.
+    let samples = report.samples();
+    assert!((100..=101).contains(&samples), "{samples} samples");
+    assert!(report.resample.gaps.is_empty());
+    let worst = check_against_circle(&import, &drive, report.pose.stats.max_period);
+    assert!(worst > 0.0, "the interpolation error cannot be exactly zero on a circle");
+    // Ackermann fields are float32: the commands are the drive's, rounded to f32.
+    for input in &import.dataset.runs[0].inputs {
+        assert_eq!(input[0], f64::from(drive.speed as f32));
+        assert_eq!(input[1], f64::from(drive.steering as f32));
+    }
+    // Yaw goes past pi (omega = 0.2476 rad/s over 10 s) and stays continuous.
+    let last_yaw = import.dataset.runs[0].outputs.last().unwrap()[2];
+    assert!(last_yaw > std::f64::consts::PI / 2.0 + 0.8);
+}
+
+#[test]
+fn a_twist_yaw_rate_becomes_the_steering_angle_with_the_wheelbase() {
+    let drive = fixture_drive();
+    let bytes = fixture("circle_pose_twist_yaw_rate.mcap");
+    let config = BagImportConfig {
+        twist_angular: TwistAngular::YawRate,
+        wheelbase: Some(drive.wheelbase),
+        ..config(0.1)
+    };
+    let import = import_mcap(&bytes, &config).unwrap();
+    check_against_circle(&import, &drive, import.report.pose.stats.max_period);
+    for input in &import.dataset.runs[0].inputs {
+        assert_eq!(input[0], drive.speed);
+        // atan(L omega / v) = atan(tan(delta)) = delta.
+        assert!((input[1] - drive.steering).abs() < 1e-12, "{}", input[1]);
+    }
+    assert_eq!(import.report.command.stamps, recording::StampSource::LogTime);
+    assert_eq!(import.report.pose.stamps, recording::StampSource::Header);
+    // Without the wheelbase the yaw rate cannot be read.
+    let missing = import_mcap(
+        &bytes,
+        &BagImportConfig {
+            wheelbase: None,
+            ..config
+        },
+    );
+    assert!(matches!(missing, Err(RecordingError::MissingWheelbase)), "{missing:?}");
+}
+
+#[test]
+fn a_logger_csv_with_other_names_and_an_extra_column_resamples_the_same() {
+    let drive = fixture_drive();
+    let mapping =
+        ColumnMapping::parse("t=stamp, x=pos_x, y=pos_y, yaw=heading, v=speed, delta=steer")
+            .unwrap();
+    let text = fixture("circle_logger.csv");
+    let import = import_csv(text.as_slice(), &mapping, &ResampleConfig::default()).unwrap();
+    assert!(import.report.topics.is_empty());
+    check_against_circle(&import, &drive, import.report.pose.stats.max_period);
+    for input in &import.dataset.runs[0].inputs {
+        assert_eq!(input, &vec![drive.speed, drive.steering]);
+    }
+}
+
+#[test]
+fn the_committed_recordings_are_what_the_generator_makes() {
+    for fixture in recording_fixtures().unwrap() {
+        let committed = std::fs::read(repository_root().join(fixture.path)).unwrap();
+        assert!(
+            committed == fixture.bytes,
+            "{} is stale: run `cargo xtask import --write-fixtures`",
+            fixture.path
+        );
+    }
+}
+
+#[test]
+fn a_long_gap_splits_the_recording_and_a_short_one_is_bridged() {
+    let drive = CircleDrive {
+        jitter: 0.0,
+        ..fixture_drive()
+    };
+    let stamps = drive.pose_stamps();
+    let cut = |from: f64, to: f64| -> Vec<TimedPose> {
+        stamps
+            .iter()
+            .filter(|t| !(**t > drive.start_stamp + from && **t < drive.start_stamp + to))
+            .map(|&t| {
+                let [x, y, yaw] = drive.pose_at(t);
+                TimedPose { t, x, y, yaw }
+            })
+            .collect()
+    };
+    let commands: Vec<TimedCommand> = drive
+        .command_stamps()
+        .into_iter()
+        .map(|t| TimedCommand {
+            t,
+            v: drive.speed,
+            delta: drive.steering,
+        })
+        .collect();
+    let grid = ResampleConfig {
+        dt: 0.1,
+        max_gap_steps: 5,
+    };
+    // 1 s without poses (4 s to 5 s) is over 5 steps: two runs, 0..4 s and 5..10 s.
+    let (data, summary) = resample("pose", &cut(4.0, 5.0), "command", &commands, &grid).unwrap();
+    assert_eq!(data.runs.len(), 2);
+    assert_eq!(summary.gaps.len(), 1);
+    assert!((summary.gaps[0].end - summary.gaps[0].start - 1.0).abs() < 1e-6);
+    assert_eq!(summary.runs[0].samples, 41);
+    assert_eq!(summary.runs[1].samples, 51);
+    assert_eq!(summary.dropped_poses, 0);
+    // 0.3 s without poses is bridged by interpolation: one run, within the chord bound.
+    let (data, summary) = resample("pose", &cut(4.0, 4.3), "command", &commands, &grid).unwrap();
+    assert_eq!(data.runs.len(), 1);
+    assert_eq!(summary.runs[0].samples, 101);
+    let bound = drive.speed.powi(2) * 0.32_f64.powi(2) / (8.0 * drive.radius());
+    for (k, output) in data.runs[0].outputs.iter().enumerate() {
+        let [x, y, _] = drive.pose_at(summary.runs[0].start + k as f64 * 0.1);
+        assert!((output[0] - x).hypot(output[1] - y) <= bound + 1e-9);
+    }
+    // Commands stop at 5.95 s until 8 s: a command gap over 5 steps; the last command stays in
+    // force one command period (0.05 s), to 6.0 s, and the poses from 6 s to 8 s are dropped.
+    let early: Vec<TimedCommand> = commands
+        .iter()
+        .copied()
+        .filter(|c| c.t <= drive.start_stamp + 5.97 || c.t >= drive.start_stamp + 8.0 - 1e-6)
+        .collect();
+    let (data, summary) = resample("pose", &cut(0.0, 0.0), "command", &early, &grid).unwrap();
+    assert_eq!(data.runs.len(), 2);
+    assert_eq!(summary.gaps.len(), 1);
+    assert_eq!(summary.gaps[0].stream, "command");
+    // Steps whose middle is at most 6.0 s: k = 0..=59, so 61 samples from 0 s to 6 s; then
+    // steps from 8 s (middle 8.05 s) to 10 s.
+    assert_eq!(summary.runs[0].samples, 61);
+    assert_eq!(summary.runs[1].samples, 21);
+    assert!(summary.dropped_poses > 0);
+}
+
+#[test]
+fn commands_are_held_and_read_at_the_middle_of_each_step() {
+    let poses: Vec<TimedPose> = (0..=30)
+        .map(|k| TimedPose {
+            t: k as f64 * 0.1,
+            x: k as f64,
+            y: 0.0,
+            yaw: 0.0,
+        })
+        .collect();
+    // A steering step stamped 3 ms late for the step starting at 1.0 s, and one at 2.07 s.
+    let commands = [
+        TimedCommand {
+            t: 0.0,
+            v: 1.0,
+            delta: 0.0,
+        },
+        TimedCommand {
+            t: 1.003,
+            v: 1.0,
+            delta: 0.2,
+        },
+        TimedCommand {
+            t: 2.07,
+            v: 1.0,
+            delta: -0.1,
+        },
+    ];
+    let grid = ResampleConfig {
+        dt: 0.1,
+        max_gap_steps: 15,
+    };
+    let (data, _) = resample("pose", &poses, "command", &commands, &grid).unwrap();
+    let deltas: Vec<f64> = data.runs[0].inputs.iter().map(|u| u[1]).collect();
+    assert_eq!(deltas[9], 0.0);
+    assert_eq!(deltas[10], 0.2);
+    // 2.07 is after the middle of the step from 2.0 (2.05), so that step keeps 0.2.
+    assert_eq!(deltas[20], 0.2);
+    assert_eq!(deltas[21], -0.1);
+}
+
+#[test]
+fn yaw_is_unwrapped_before_interpolation() {
+    let poses = [
+        TimedPose {
+            t: 0.0,
+            x: 0.0,
+            y: 0.0,
+            yaw: 3.1,
+        },
+        TimedPose {
+            t: 0.2,
+            x: 0.0,
+            y: 0.0,
+            yaw: -3.1,
+        },
+    ];
+    let commands: Vec<TimedCommand> = (0..3)
+        .map(|k| TimedCommand {
+            t: k as f64 * 0.1,
+            v: 0.0,
+            delta: 0.0,
+        })
+        .collect();
+    let grid = ResampleConfig {
+        dt: 0.1,
+        max_gap_steps: 5,
+    };
+    let (data, _) = resample("pose", &poses, "command", &commands, &grid).unwrap();
+    // Halfway from 3.1 to 2 pi - 3.1 is pi, not 0.
+    let middle = data.runs[0].outputs[1][2];
+    assert!((middle - std::f64::consts::PI).abs() < 1e-12, "{middle}");
+}
+
+#[test]
+fn a_yaw_rate_at_standstill_holds_the_previous_steering_angle() {
+    let mut writer = BagWriter::new(BagCompression::None).unwrap();
+    let pose = writer.add_topic("/odom", MessageType::PoseStamped).unwrap();
+    let cmd = writer.add_topic("/cmd", MessageType::Twist).unwrap();
+    let wheelbase = 2.0;
+    for k in 0..=20u64 {
+        let t = 1.0 + k as f64 * 0.1;
+        writer
+            .write(pose, k * 100_000_000 + 1_000_000_000, &encode_pose_stamped(t, 0.0, 0.0, 0.0))
+            .unwrap();
+        // Moving at 1 m/s with omega = 0.5 until 1.5 s, then stopped with a spurious omega.
+        let (speed, omega) = if k < 5 { (1.0, 0.5) } else { (0.0, 0.3) };
+        writer
+            .write(cmd, k * 100_000_000 + 1_000_000_000, &encode_twist(speed, omega))
+            .unwrap();
+    }
+    let bytes = writer.finish().unwrap();
+    let config = BagImportConfig {
+        twist_angular: TwistAngular::YawRate,
+        wheelbase: Some(wheelbase),
+        ..config(0.1)
+    };
+    let import = import_mcap(&bytes, &config).unwrap();
+    let moving = (wheelbase * 0.5_f64 / 1.0).atan();
+    for (k, input) in import.dataset.runs[0].inputs.iter().enumerate() {
+        assert!((input[1] - moving).abs() < 1e-12, "step {k}: {}", input[1]);
+    }
+}
+
+// ---------------------------------------------------------------- bad input
+
+fn small_bag() -> Vec<u8> {
+    let drive = CircleDrive {
+        duration: 2.0,
+        ..fixture_drive()
+    };
+    circle_bag(
+        &drive,
+        MessageType::Odometry,
+        MessageType::AckermannDriveStamped,
+        TwistAngular::SteeringAngle,
+        BagCompression::Zstd,
+    )
+    .unwrap()
+}
+
+#[test]
+fn a_missing_topic_names_the_topics_there_are() {
+    let result = import_mcap(&small_bag(), &BagImportConfig::new("/odom", "/ackermann"));
+    match result {
+        Err(RecordingError::MissingTopic { topic, available }) => {
+            assert_eq!(topic, "/ackermann");
+            assert!(available.contains("/cmd (ackermann_msgs/msg/AckermannDriveStamped)"));
+        }
+        other => panic!("expected MissingTopic, got {other:?}"),
+    }
+}
+
+#[test]
+fn an_unknown_message_type_or_encoding_is_refused() {
+    let mut writer = BagWriter::new(BagCompression::None).unwrap();
+    let imu = writer
+        .add_topic_named("/odom", "sensor_msgs/msg/Imu", "", "cdr")
+        .unwrap();
+    writer.write(imu, 1, &[0, 1, 0, 0]).unwrap();
+    let bytes = writer.finish().unwrap();
+    let result = import_mcap(&bytes, &config(0.1));
+    assert!(
+        matches!(&result, Err(RecordingError::UnknownMessageType { message_type, role: "pose", .. }) if message_type == "sensor_msgs/msg/Imu"),
+        "{result:?}"
+    );
+    // A command type on the pose topic is the wrong role.
+    let swapped = import_mcap(&small_bag(), &BagImportConfig::new("/cmd", "/odom"));
+    assert!(
+        matches!(swapped, Err(RecordingError::UnknownMessageType { role: "pose", .. })),
+        "{swapped:?}"
+    );
+    let mut writer = BagWriter::new(BagCompression::None).unwrap();
+    let json = writer
+        .add_topic_named("/odom", "nav_msgs/msg/Odometry", "", "json")
+        .unwrap();
+    writer.write(json, 1, b"{}").unwrap();
+    let result = import_mcap(&writer.finish().unwrap(), &config(0.1));
+    assert!(matches!(result, Err(RecordingError::UnknownEncoding { .. })), "{result:?}");
+}
+
+/// A bag of PoseStamped on /odom and Ackermann on /cmd from explicit stamps and poses.
+fn bag_of(poses: &[(f64, f64)], command_stamps: &[f64]) -> Vec<u8> {
+    let mut writer = BagWriter::new(BagCompression::Zstd).unwrap();
+    let pose = writer.add_topic("/odom", MessageType::PoseStamped).unwrap();
+    let cmd = writer.add_topic("/cmd", MessageType::AckermannDriveStamped).unwrap();
+    for (index, &(t, x)) in poses.iter().enumerate() {
+        writer
+            .write(pose, 1_000 + index as u64, &encode_pose_stamped(t, x, 0.0, 0.0))
+            .unwrap();
+    }
+    for (index, &t) in command_stamps.iter().enumerate() {
+        writer
+            .write(cmd, 1_000 + index as u64, &encode_ackermann(t, 1.0, 0.0))
+            .unwrap();
+    }
+    writer.finish().unwrap()
+}
+
+#[test]
+fn stamps_going_backwards_name_the_topic_and_sample() {
+    let bytes = bag_of(
+        &[(10.0, 0.0), (10.1, 0.1), (10.05, 0.2), (10.3, 0.3)],
+        &[10.0, 10.1, 10.2],
+    );
+    match import_mcap(&bytes, &config(0.1)) {
+        Err(RecordingError::StampsBackwards {
+            stream,
+            index,
+            stamp,
+            previous,
+        }) => {
+            assert_eq!((stream.as_str(), index), ("/odom", 2));
+            assert!((stamp - 10.05).abs() < 1e-6 && (previous - 10.1).abs() < 1e-6);
+        }
+        other => panic!("expected StampsBackwards, got {other:?}"),
+    }
+}
+
+#[test]
+fn nan_in_a_message_is_a_typed_error() {
+    let bytes = bag_of(&[(10.0, 0.0), (10.1, f64::NAN), (10.2, 0.2)], &[10.0]);
+    let result = import_mcap(&bytes, &config(0.1));
+    assert!(
+        matches!(&result, Err(RecordingError::NonFinite { stream, index: 1, field: "x", .. }) if stream == "/odom"),
+        "{result:?}"
+    );
+    let text = "t,x,y,yaw,v,delta\n0,0,0,0,1,0\n0.1,NaN,0,0,1,0\n";
+    let result = import_csv(text.as_bytes(), &ColumnMapping::default(), &ResampleConfig::default());
+    assert!(matches!(result, Err(RecordingError::NonFinite { field: "x", .. })), "{result:?}");
+    // A zero quaternion has no yaw.
+    let mut writer = BagWriter::new(BagCompression::None).unwrap();
+    let pose = writer.add_topic("/odom", MessageType::PoseStamped).unwrap();
+    let mut zero = CdrWriter::new();
+    zero.header(1.0, "map");
+    for _ in 0..7 {
+        zero.f64(0.0);
+    }
+    writer.write(pose, 1, &zero.finish()).unwrap();
+    let result = import_mcap(&writer.finish().unwrap(), &config(0.1));
+    assert!(matches!(result, Err(RecordingError::ZeroQuaternion { .. })), "{result:?}");
+}
+
+#[test]
+fn empty_truncated_and_foreign_files_are_typed_errors() {
+    let mut writer = BagWriter::new(BagCompression::Zstd).unwrap();
+    writer.add_topic("/odom", MessageType::Odometry).unwrap();
+    let empty = import_mcap(&writer.finish().unwrap(), &config(0.1));
+    assert!(matches!(empty, Err(RecordingError::Empty { .. })), "{empty:?}");
+
+    let bag = fixture("circle_odometry_ackermann.mcap");
+    for cut in [9, bag.len() / 2, bag.len() - 3] {
+        let result = import_mcap(&bag[..cut], &config(0.1));
+        assert!(
+            matches!(result, Err(RecordingError::Truncated { .. })),
+            "cut at {cut}: {result:?}"
+        );
+    }
+    let csv = fixture("circle_logger.csv");
+    for bytes in [&csv[..], &[][..], &bag[..5]] {
+        let result = import_mcap(bytes, &config(0.1));
+        assert!(matches!(result, Err(RecordingError::NotMcap { .. })), "{result:?}");
+    }
+    // A message cut inside its CDR body.
+    let mut writer = BagWriter::new(BagCompression::None).unwrap();
+    let pose = writer.add_topic("/odom", MessageType::PoseStamped).unwrap();
+    let short = encode_pose_stamped(1.0, 0.0, 0.0, 0.0);
+    writer.write(pose, 1, &short[..30]).unwrap();
+    let result = import_mcap(&writer.finish().unwrap(), &config(0.1));
+    assert!(
+        matches!(result, Err(RecordingError::MalformedMessage { index: 0, .. })),
+        "{result:?}"
+    );
+}
+
+#[test]
+fn malformed_csv_and_mappings_are_typed_errors() {
+    let grid = ResampleConfig::default();
+    let default = ColumnMapping::default();
+    let cases: [(&str, fn(&RecordingError) -> bool); 5] = [
+        ("t,x,y,yaw,v,delta\n0,0,0,0,1\n", |e| matches!(e, RecordingError::Csv { line: 2, .. })),
+        ("t,x,y,yaw,v\n0,0,0,0,1\n", |e| {
+            matches!(e, RecordingError::MissingColumn { key: "delta", .. })
+        }),
+        ("t,x,y,yaw,v,delta\n0,0,zero,0,1,0\n", |e| {
+            matches!(e, RecordingError::MalformedNumber { line: 2, .. })
+        }),
+        ("", |e| matches!(e, RecordingError::Empty { .. })),
+        ("t,x,y,yaw,v,delta\n", |e| matches!(e, RecordingError::Empty { .. })),
+    ];
+    for (text, expected) in cases {
+        let result = import_csv(text.as_bytes(), &default, &grid);
+        match result {
+            Err(error) => assert!(expected(&error), "{text:?}: {error:?}"),
+            Ok(_) => panic!("{text:?} was accepted"),
+        }
+    }
+    let backwards = "t,x,y,yaw,v,delta\n0,0,0,0,1,0\n0.1,0,0,0,1,0\n0.05,0,0,0,1,0\n";
+    let result = import_csv(backwards.as_bytes(), &default, &grid);
+    assert!(matches!(result, Err(RecordingError::StampsBackwards { index: 2, .. })), "{result:?}");
+
+    let unknown = ColumnMapping::parse("t=stamp,heading=yaw_deg");
+    assert!(
+        matches!(&unknown, Err(RecordingError::UnknownMappingKey { key }) if key == "heading"),
+        "{unknown:?}"
+    );
+    for bad in ["t", "t=", "t=a,t=b", "x=y"] {
+        let result = ColumnMapping::parse(bad);
+        assert!(matches!(result, Err(RecordingError::BadMapping { .. })), "{bad:?}: {result:?}");
+    }
+}
+
+#[test]
+fn bad_settings_and_too_short_recordings_are_typed_errors() {
+    let bag = small_bag();
+    for dt in [0.0, -0.1, f64::NAN] {
+        let result = import_mcap(&bag, &config(dt));
+        assert!(
+            matches!(result, Err(RecordingError::InvalidSetting { name: "dt", .. })),
+            "{result:?}"
+        );
+    }
+    let result = import_mcap(
+        &bag,
+        &BagImportConfig {
+            wheelbase: Some(-1.0),
+            ..config(0.1)
+        },
+    );
+    assert!(matches!(result, Err(RecordingError::InvalidSetting { name: "wheelbase", .. })));
+    // A 2 s recording on a 5 s grid has no step.
+    let result = import_mcap(&bag, &config(5.0));
+    assert!(matches!(result, Err(RecordingError::NoRuns { .. })), "{result:?}");
+}
