@@ -153,8 +153,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let import: Import = match format {
         Format::Mcap => {
             let path = mcap_file(input)?;
-            let bytes = std::fs::read(&path)
-                .with_context(|| format!("cannot read {}", path.display()))?;
+            let bytes =
+                std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
             let config = BagImportConfig {
                 pose_topic: args.pose_topic.clone(),
                 command_topic: args.command_topic.clone(),

@@ -44,9 +44,8 @@ fn bench_import(c: &mut Criterion) {
         });
     }
     let csv = circle_csv(&drive);
-    let mapping =
-        ColumnMapping::parse("t=stamp,x=pos_x,y=pos_y,yaw=heading,v=speed,delta=steer")
-            .expect("mapping");
+    let mapping = ColumnMapping::parse("t=stamp,x=pos_x,y=pos_y,yaw=heading,v=speed,delta=steer")
+        .expect("mapping");
     let grid = ResampleConfig::default();
     group.bench_function("csv_dt_0.1", |b| {
         b.iter(|| import_csv(black_box(csv.as_bytes()), &mapping, &grid).expect("import"))

@@ -235,9 +235,7 @@ pub fn import_mcap(bytes: &[u8], config: &BagImportConfig) -> Result<Import, Rec
         if channel.topic == config.pose_topic {
             let message_type = match poses.message_type {
                 Some(message_type) => message_type,
-                None => *poses
-                    .message_type
-                    .insert(channel_type(channel, "pose")?),
+                None => *poses.message_type.insert(channel_type(channel, "pose")?),
             };
             let index = poses.samples.len();
             let decoded = decode_pose(message_type, &message.data).map_err(|error| {

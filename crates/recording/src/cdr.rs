@@ -392,7 +392,9 @@ impl CdrWriter {
     pub fn header(&mut self, stamp: f64, frame_id: &str) -> &mut Self {
         let seconds = stamp.floor();
         let nanoseconds = ((stamp - seconds) * 1e9).round().min(999_999_999.0);
-        self.i32(seconds as i32).u32(nanoseconds as u32).string(frame_id)
+        self.i32(seconds as i32)
+            .u32(nanoseconds as u32)
+            .string(frame_id)
     }
 
     /// The finished buffer.
@@ -420,7 +422,13 @@ pub fn encode_odometry(stamp: f64, x: f64, y: f64, yaw: f64, speed: f64) -> Vec<
     for _ in 0..36 {
         writer.f64(0.0);
     }
-    writer.f64(speed).f64(0.0).f64(0.0).f64(0.0).f64(0.0).f64(0.0);
+    writer
+        .f64(speed)
+        .f64(0.0)
+        .f64(0.0)
+        .f64(0.0)
+        .f64(0.0)
+        .f64(0.0);
     for _ in 0..36 {
         writer.f64(0.0);
     }

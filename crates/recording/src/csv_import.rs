@@ -1,10 +1,10 @@
 //! CSV import for other loggers: a column mapping onto `t, x, y, yaw, v, delta`, extra columns
 //! ignored, and the rows resampled like a bag's messages.
 
+use crate::Import;
 use crate::error::RecordingError;
 use crate::report::{ImportReport, StampSource, StreamReport};
 use crate::resample::{ResampleConfig, TimedCommand, TimedPose, resample};
-use crate::Import;
 use std::io::Read;
 
 /// The quantities a logger's CSV provides, in the order of [`ColumnMapping::columns`].
@@ -39,16 +39,17 @@ impl ColumnMapping {
         let mut mapping = Self::default();
         let mut given = [false; 6];
         for pair in text.split(',').map(str::trim).filter(|p| !p.is_empty()) {
-            let (key, column) = pair.split_once('=').ok_or_else(|| RecordingError::BadMapping {
-                reason: format!("{pair:?} is not key=column"),
-            })?;
-            let (key, column) = (key.trim(), column.trim());
-            let slot = MAPPING_KEYS
-                .iter()
-                .position(|k| *k == key)
-                .ok_or_else(|| RecordingError::UnknownMappingKey {
-                    key: key.to_owned(),
+            let (key, column) = pair
+                .split_once('=')
+                .ok_or_else(|| RecordingError::BadMapping {
+                    reason: format!("{pair:?} is not key=column"),
                 })?;
+            let (key, column) = (key.trim(), column.trim());
+            let slot = MAPPING_KEYS.iter().position(|k| *k == key).ok_or_else(|| {
+                RecordingError::UnknownMappingKey {
+                    key: key.to_owned(),
+                }
+            })?;
             if column.is_empty() {
                 return Err(RecordingError::BadMapping {
                     reason: format!("key {key} has an empty column name"),
@@ -109,12 +110,13 @@ pub fn import_csv(
     }
     let mut index = [0usize; 6];
     for (slot, column) in mapping.columns.iter().enumerate() {
-        index[slot] = header.iter().position(|name| name == column).ok_or_else(|| {
-            RecordingError::MissingColumn {
+        index[slot] = header
+            .iter()
+            .position(|name| name == column)
+            .ok_or_else(|| RecordingError::MissingColumn {
                 column: column.clone(),
                 key: MAPPING_KEYS[slot],
-            }
-        })?;
+            })?;
     }
     let mut poses = Vec::new();
     let mut commands = Vec::new();

@@ -33,7 +33,9 @@ pub enum RecordingError {
         available: String,
     },
     /// The topic's schema is not one of the message types this crate decodes for its role.
-    #[error("topic {topic:?} has message type {message_type:?}, which is not a {role} type (supported: {supported})")]
+    #[error(
+        "topic {topic:?} has message type {message_type:?}, which is not a {role} type (supported: {supported})"
+    )]
     UnknownMessageType {
         /// The topic.
         topic: String,
@@ -71,7 +73,9 @@ pub enum RecordingError {
         reason: String,
     },
     /// Time stamps that go backwards within one stream.
-    #[error("{stream}: sample {index} has stamp {stamp} s, before the previous one {previous} s (stamps must not go backwards)")]
+    #[error(
+        "{stream}: sample {index} has stamp {stamp} s, before the previous one {previous} s (stamps must not go backwards)"
+    )]
     StampsBackwards {
         /// The topic or the CSV stream.
         stream: String,
@@ -95,7 +99,9 @@ pub enum RecordingError {
         value: f64,
     },
     /// A quaternion of (near) zero norm, which has no yaw.
-    #[error("{stream}: sample {index}: quaternion ({x}, {y}, {z}, {w}) has no orientation (zero norm)")]
+    #[error(
+        "{stream}: sample {index}: quaternion ({x}, {y}, {z}, {w}) has no orientation (zero norm)"
+    )]
     ZeroQuaternion {
         /// The topic.
         stream: String,

@@ -202,9 +202,7 @@ fn validate_stream<const N: usize>(
         0.0
     } else {
         let middle = periods.len() / 2;
-        *periods
-            .select_nth_unstable_by(middle, f64::total_cmp)
-            .1
+        *periods.select_nth_unstable_by(middle, f64::total_cmp).1
     };
     let stats = StreamStats {
         samples: samples.len(),

@@ -164,10 +164,9 @@ pub fn circle_bag(
                 t + latency,
                 encode_ackermann(t, drive.speed, drive.steering),
             ),
-            MessageType::TwistStamped => (
-                t + latency,
-                encode_twist_stamped(t, drive.speed, angular_z),
-            ),
+            MessageType::TwistStamped => {
+                (t + latency, encode_twist_stamped(t, drive.speed, angular_z))
+            }
             _ => (t, encode_twist(drive.speed, angular_z)),
         };
         messages.push((nanoseconds(log_time), command_channel, data));

@@ -43,9 +43,7 @@ fn definition(message_type: MessageType) -> &'static str {
             "std_msgs/Header header\nstring child_frame_id\ngeometry_msgs/PoseWithCovariance pose\ngeometry_msgs/TwistWithCovariance twist\n"
         }
         MessageType::PoseStamped => "std_msgs/Header header\ngeometry_msgs/Pose pose\n",
-        MessageType::AckermannDriveStamped => {
-            "std_msgs/Header header\nAckermannDrive drive\n"
-        }
+        MessageType::AckermannDriveStamped => "std_msgs/Header header\nAckermannDrive drive\n",
         MessageType::Twist => "Vector3 linear\nVector3 angular\n",
         MessageType::TwistStamped => "std_msgs/Header header\nTwist twist\n",
     }

@@ -3,8 +3,8 @@
 //! and every bad input as its typed error.
 
 use recording::cdr::{
-    CdrWriter, MessageType, decode_command, decode_pose, encode_ackermann, encode_odometry,
-    encode_pose_stamped, encode_twist, Turn,
+    CdrWriter, MessageType, Turn, decode_command, decode_pose, encode_ackermann, encode_odometry,
+    encode_pose_stamped, encode_twist,
 };
 use recording::synthetic::{CircleDrive, circle_bag, fixture_drive, recording_fixtures};
 use recording::{
@@ -158,13 +158,22 @@ fn a_hand_built_ackermann_drive_reads_speed_and_steering() {
 fn short_or_foreign_cdr_buffers_are_typed_errors() {
     let bytes = hand_built_pose_stamped(true);
     let cut = decode_pose(MessageType::PoseStamped, &bytes[..40]);
-    assert!(matches!(cut, Err(RecordingError::MalformedCdr { .. })), "{cut:?}");
+    assert!(
+        matches!(cut, Err(RecordingError::MalformedCdr { .. })),
+        "{cut:?}"
+    );
     let mut foreign = bytes.clone();
     foreign[1] = 0x0a;
     let foreign = decode_pose(MessageType::PoseStamped, &foreign);
-    assert!(matches!(foreign, Err(RecordingError::MalformedCdr { .. })), "{foreign:?}");
+    assert!(
+        matches!(foreign, Err(RecordingError::MalformedCdr { .. })),
+        "{foreign:?}"
+    );
     let tiny = decode_command(MessageType::Twist, &[0, 1]);
-    assert!(matches!(tiny, Err(RecordingError::MalformedCdr { .. })), "{tiny:?}");
+    assert!(
+        matches!(tiny, Err(RecordingError::MalformedCdr { .. })),
+        "{tiny:?}"
+    );
 }
 
 // ---------------------------------------------------------------- resampling
@@ -182,8 +191,15 @@ fn check_against_circle(import: &Import, drive: &CircleDrive, max_period: f64) -
             let t = span.start + k as f64 * run.dt;
             let [x, y, yaw] = drive.pose_at(t);
             let error = (output[0] - x).hypot(output[1] - y);
-            assert!(error <= bound + 1e-9, "t {t}: position error {error} > {bound}");
-            assert!((output[2] - yaw).abs() < 1e-9, "t {t}: yaw {} vs {yaw}", output[2]);
+            assert!(
+                error <= bound + 1e-9,
+                "t {t}: position error {error} > {bound}"
+            );
+            assert!(
+                (output[2] - yaw).abs() < 1e-9,
+                "t {t}: yaw {} vs {yaw}",
+                output[2]
+            );
             worst = worst.max(error);
         }
     }
@@ -205,7 +221,10 @@ fn a_jittered_circle_bag_resamples_onto_the_closed_form() {
     assert!((100..=101).contains(&samples), "{samples} samples");
     assert!(report.resample.gaps.is_empty());
     let worst = check_against_circle(&import, &drive, report.pose.stats.max_period);
-    assert!(worst > 0.0, "the interpolation error cannot be exactly zero on a circle");
+    assert!(
+        worst > 0.0,
+        "the interpolation error cannot be exactly zero on a circle"
+    );
     // Ackermann fields are float32: the commands are the drive's, rounded to f32.
     for input in &import.dataset.runs[0].inputs {
         assert_eq!(input[0], f64::from(drive.speed as f32));
@@ -232,7 +251,10 @@ fn a_twist_yaw_rate_becomes_the_steering_angle_with_the_wheelbase() {
         // atan(L omega / v) = atan(tan(delta)) = delta.
         assert!((input[1] - drive.steering).abs() < 1e-12, "{}", input[1]);
     }
-    assert_eq!(import.report.command.stamps, recording::StampSource::LogTime);
+    assert_eq!(
+        import.report.command.stamps,
+        recording::StampSource::LogTime
+    );
     assert_eq!(import.report.pose.stamps, recording::StampSource::Header);
     // Without the wheelbase the yaw rate cannot be read.
     let missing = import_mcap(
@@ -242,7 +264,10 @@ fn a_twist_yaw_rate_becomes_the_steering_angle_with_the_wheelbase() {
             ..config
         },
     );
-    assert!(matches!(missing, Err(RecordingError::MissingWheelbase)), "{missing:?}");
+    assert!(
+        matches!(missing, Err(RecordingError::MissingWheelbase)),
+        "{missing:?}"
+    );
 }
 
 #[test]
@@ -420,12 +445,20 @@ fn a_yaw_rate_at_standstill_holds_the_previous_steering_angle() {
     for k in 0..=20u64 {
         let t = 1.0 + k as f64 * 0.1;
         writer
-            .write(pose, k * 100_000_000 + 1_000_000_000, &encode_pose_stamped(t, 0.0, 0.0, 0.0))
+            .write(
+                pose,
+                k * 100_000_000 + 1_000_000_000,
+                &encode_pose_stamped(t, 0.0, 0.0, 0.0),
+            )
             .unwrap();
         // Moving at 1 m/s with omega = 0.5 until 1.5 s, then stopped with a spurious omega.
         let (speed, omega) = if k < 5 { (1.0, 0.5) } else { (0.0, 0.3) };
         writer
-            .write(cmd, k * 100_000_000 + 1_000_000_000, &encode_twist(speed, omega))
+            .write(
+                cmd,
+                k * 100_000_000 + 1_000_000_000,
+                &encode_twist(speed, omega),
+            )
             .unwrap();
     }
     let bytes = writer.finish().unwrap();
@@ -483,10 +516,11 @@ fn an_unknown_message_type_or_encoding_is_refused() {
         matches!(&result, Err(RecordingError::UnknownMessageType { message_type, role: "pose", .. }) if message_type == "sensor_msgs/msg/Imu"),
         "{result:?}"
     );
-    // A command type on the pose topic is the wrong role.
+    // Topics swapped: whichever comes first in the file is the wrong role for its type.
     let swapped = import_mcap(&small_bag(), &BagImportConfig::new("/cmd", "/odom"));
     assert!(
-        matches!(swapped, Err(RecordingError::UnknownMessageType { role: "pose", .. })),
+        matches!(&swapped, Err(RecordingError::UnknownMessageType { role: "command", message_type, .. }) if message_type == "nav_msgs/msg/Odometry")
+            || matches!(&swapped, Err(RecordingError::UnknownMessageType { role: "pose", message_type, .. }) if message_type == "ackermann_msgs/msg/AckermannDriveStamped"),
         "{swapped:?}"
     );
     let mut writer = BagWriter::new(BagCompression::None).unwrap();
@@ -495,17 +529,26 @@ fn an_unknown_message_type_or_encoding_is_refused() {
         .unwrap();
     writer.write(json, 1, b"{}").unwrap();
     let result = import_mcap(&writer.finish().unwrap(), &config(0.1));
-    assert!(matches!(result, Err(RecordingError::UnknownEncoding { .. })), "{result:?}");
+    assert!(
+        matches!(result, Err(RecordingError::UnknownEncoding { .. })),
+        "{result:?}"
+    );
 }
 
 /// A bag of PoseStamped on /odom and Ackermann on /cmd from explicit stamps and poses.
 fn bag_of(poses: &[(f64, f64)], command_stamps: &[f64]) -> Vec<u8> {
     let mut writer = BagWriter::new(BagCompression::Zstd).unwrap();
     let pose = writer.add_topic("/odom", MessageType::PoseStamped).unwrap();
-    let cmd = writer.add_topic("/cmd", MessageType::AckermannDriveStamped).unwrap();
+    let cmd = writer
+        .add_topic("/cmd", MessageType::AckermannDriveStamped)
+        .unwrap();
     for (index, &(t, x)) in poses.iter().enumerate() {
         writer
-            .write(pose, 1_000 + index as u64, &encode_pose_stamped(t, x, 0.0, 0.0))
+            .write(
+                pose,
+                1_000 + index as u64,
+                &encode_pose_stamped(t, x, 0.0, 0.0),
+            )
             .unwrap();
     }
     for (index, &t) in command_stamps.iter().enumerate() {
@@ -545,8 +588,15 @@ fn nan_in_a_message_is_a_typed_error() {
         "{result:?}"
     );
     let text = "t,x,y,yaw,v,delta\n0,0,0,0,1,0\n0.1,NaN,0,0,1,0\n";
-    let result = import_csv(text.as_bytes(), &ColumnMapping::default(), &ResampleConfig::default());
-    assert!(matches!(result, Err(RecordingError::NonFinite { field: "x", .. })), "{result:?}");
+    let result = import_csv(
+        text.as_bytes(),
+        &ColumnMapping::default(),
+        &ResampleConfig::default(),
+    );
+    assert!(
+        matches!(result, Err(RecordingError::NonFinite { field: "x", .. })),
+        "{result:?}"
+    );
     // A zero quaternion has no yaw.
     let mut writer = BagWriter::new(BagCompression::None).unwrap();
     let pose = writer.add_topic("/odom", MessageType::PoseStamped).unwrap();
@@ -557,7 +607,10 @@ fn nan_in_a_message_is_a_typed_error() {
     }
     writer.write(pose, 1, &zero.finish()).unwrap();
     let result = import_mcap(&writer.finish().unwrap(), &config(0.1));
-    assert!(matches!(result, Err(RecordingError::ZeroQuaternion { .. })), "{result:?}");
+    assert!(
+        matches!(result, Err(RecordingError::ZeroQuaternion { .. })),
+        "{result:?}"
+    );
 }
 
 #[test]
@@ -565,7 +618,10 @@ fn empty_truncated_and_foreign_files_are_typed_errors() {
     let mut writer = BagWriter::new(BagCompression::Zstd).unwrap();
     writer.add_topic("/odom", MessageType::Odometry).unwrap();
     let empty = import_mcap(&writer.finish().unwrap(), &config(0.1));
-    assert!(matches!(empty, Err(RecordingError::Empty { .. })), "{empty:?}");
+    assert!(
+        matches!(empty, Err(RecordingError::Empty { .. })),
+        "{empty:?}"
+    );
 
     let bag = fixture("circle_odometry_ackermann.mcap");
     for cut in [9, bag.len() / 2, bag.len() - 3] {
@@ -578,7 +634,10 @@ fn empty_truncated_and_foreign_files_are_typed_errors() {
     let csv = fixture("circle_logger.csv");
     for bytes in [&csv[..], &[][..], &bag[..5]] {
         let result = import_mcap(bytes, &config(0.1));
-        assert!(matches!(result, Err(RecordingError::NotMcap { .. })), "{result:?}");
+        assert!(
+            matches!(result, Err(RecordingError::NotMcap { .. })),
+            "{result:?}"
+        );
     }
     // A message cut inside its CDR body.
     let mut writer = BagWriter::new(BagCompression::None).unwrap();
@@ -587,7 +646,10 @@ fn empty_truncated_and_foreign_files_are_typed_errors() {
     writer.write(pose, 1, &short[..30]).unwrap();
     let result = import_mcap(&writer.finish().unwrap(), &config(0.1));
     assert!(
-        matches!(result, Err(RecordingError::MalformedMessage { index: 0, .. })),
+        matches!(
+            result,
+            Err(RecordingError::MalformedMessage { index: 0, .. })
+        ),
         "{result:?}"
     );
 }
@@ -597,7 +659,9 @@ fn malformed_csv_and_mappings_are_typed_errors() {
     let grid = ResampleConfig::default();
     let default = ColumnMapping::default();
     let cases: [(&str, fn(&RecordingError) -> bool); 5] = [
-        ("t,x,y,yaw,v,delta\n0,0,0,0,1\n", |e| matches!(e, RecordingError::Csv { line: 2, .. })),
+        ("t,x,y,yaw,v,delta\n0,0,0,0,1\n", |e| {
+            matches!(e, RecordingError::Csv { line: 2, .. })
+        }),
         ("t,x,y,yaw,v\n0,0,0,0,1\n", |e| {
             matches!(e, RecordingError::MissingColumn { key: "delta", .. })
         }),
@@ -605,7 +669,9 @@ fn malformed_csv_and_mappings_are_typed_errors() {
             matches!(e, RecordingError::MalformedNumber { line: 2, .. })
         }),
         ("", |e| matches!(e, RecordingError::Empty { .. })),
-        ("t,x,y,yaw,v,delta\n", |e| matches!(e, RecordingError::Empty { .. })),
+        ("t,x,y,yaw,v,delta\n", |e| {
+            matches!(e, RecordingError::Empty { .. })
+        }),
     ];
     for (text, expected) in cases {
         let result = import_csv(text.as_bytes(), &default, &grid);
@@ -616,7 +682,13 @@ fn malformed_csv_and_mappings_are_typed_errors() {
     }
     let backwards = "t,x,y,yaw,v,delta\n0,0,0,0,1,0\n0.1,0,0,0,1,0\n0.05,0,0,0,1,0\n";
     let result = import_csv(backwards.as_bytes(), &default, &grid);
-    assert!(matches!(result, Err(RecordingError::StampsBackwards { index: 2, .. })), "{result:?}");
+    assert!(
+        matches!(
+            result,
+            Err(RecordingError::StampsBackwards { index: 2, .. })
+        ),
+        "{result:?}"
+    );
 
     let unknown = ColumnMapping::parse("t=stamp,heading=yaw_deg");
     assert!(
@@ -625,7 +697,10 @@ fn malformed_csv_and_mappings_are_typed_errors() {
     );
     for bad in ["t", "t=", "t=a,t=b", "x=y"] {
         let result = ColumnMapping::parse(bad);
-        assert!(matches!(result, Err(RecordingError::BadMapping { .. })), "{bad:?}: {result:?}");
+        assert!(
+            matches!(result, Err(RecordingError::BadMapping { .. })),
+            "{bad:?}: {result:?}"
+        );
     }
 }
 
@@ -635,7 +710,10 @@ fn bad_settings_and_too_short_recordings_are_typed_errors() {
     for dt in [0.0, -0.1, f64::NAN] {
         let result = import_mcap(&bag, &config(dt));
         assert!(
-            matches!(result, Err(RecordingError::InvalidSetting { name: "dt", .. })),
+            matches!(
+                result,
+                Err(RecordingError::InvalidSetting { name: "dt", .. })
+            ),
             "{result:?}"
         );
     }
@@ -646,8 +724,17 @@ fn bad_settings_and_too_short_recordings_are_typed_errors() {
             ..config(0.1)
         },
     );
-    assert!(matches!(result, Err(RecordingError::InvalidSetting { name: "wheelbase", .. })));
+    assert!(matches!(
+        result,
+        Err(RecordingError::InvalidSetting {
+            name: "wheelbase",
+            ..
+        })
+    ));
     // A 2 s recording on a 5 s grid has no step.
     let result = import_mcap(&bag, &config(5.0));
-    assert!(matches!(result, Err(RecordingError::NoRuns { .. })), "{result:?}");
+    assert!(
+        matches!(result, Err(RecordingError::NoRuns { .. })),
+        "{result:?}"
+    );
 }
