@@ -69,6 +69,7 @@ fn leaf_crates_depend_only_on_tracking_core() {
         "event-trigger",
         "vehicle-sim",
         "tracking",
+        "recording",
     ];
     for leaf in [
         "koopman-edmd",
@@ -76,6 +77,7 @@ fn leaf_crates_depend_only_on_tracking_core() {
         "mpc-qp",
         "event-trigger",
         "vehicle-sim",
+        "recording",
     ] {
         let manifest = std::fs::read_to_string(root().join("crates").join(leaf).join("Cargo.toml"))
             .expect("leaf manifest");
