@@ -9,6 +9,7 @@ mod cli;
 mod evaluate;
 mod fixtures;
 mod generate_data;
+mod import;
 mod reproduce;
 mod simulate;
 mod sweep;
@@ -43,6 +44,8 @@ enum Command {
     Sweep(sweep::Args),
     /// Regenerate everything under `fixtures/`.
     Fixtures(fixtures::Args),
+    /// Import a recording (rosbag2 MCAP or a logger's CSV) as a data set on a uniform grid.
+    Import(import::Args),
 }
 
 fn main() -> ExitCode {
@@ -56,6 +59,7 @@ fn main() -> ExitCode {
         Command::Reproduce(args) => reproduce::run(args),
         Command::Sweep(args) => sweep::run(args),
         Command::Fixtures(args) => fixtures::run(args),
+        Command::Import(args) => import::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
