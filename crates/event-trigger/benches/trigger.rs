@@ -2,7 +2,7 @@
 //! stored-plan lookup), against a planner that returns a fixed 20-step plan instantly.
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use event_trigger::{ApetConfig, apet_mpc};
+use event_trigger::{ApetConfig, TerminalRegion, apet_mpc};
 use std::hint::black_box;
 use std::time::Duration;
 use tracking_core::{
@@ -14,7 +14,7 @@ struct StraightPlanner;
 
 impl Planner for StraightPlanner {
     fn max_horizon(&self) -> usize {
-        30
+        20
     }
     fn bounds(&self) -> InputBounds {
         InputBounds::default()
@@ -47,7 +47,12 @@ fn bench_step(c: &mut Criterion) {
             curvature: 0.0,
         })
         .collect();
-    let mut apet = apet_mpc(StraightPlanner, ApetConfig::default(), 0).expect("valid config");
+    let terminal = TerminalRegion {
+        weight: [0.5; 3],
+        radius: 0.05,
+    };
+    let mut apet =
+        apet_mpc(StraightPlanner, ApetConfig::default(), terminal, 0).expect("valid config");
     let start = vec![vec![0.0, 0.0, 0.0]];
     fn context<'a>(
         step: usize,

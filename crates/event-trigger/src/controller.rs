@@ -4,7 +4,7 @@
 
 use crate::deviation::DeviationMeasure;
 use crate::error::TriggerError;
-use crate::horizon::HorizonPolicy;
+use crate::horizon::{HorizonPolicy, TerminalRegion};
 use crate::threshold::TriggerThreshold;
 use serde::{Deserialize, Serialize};
 use std::time::Duration;
@@ -14,17 +14,27 @@ use tracking_core::{
     SolveInfo, SolveReason, SolveSchedule,
 };
 
-/// Configuration of [`ApetMpc`].
+/// Configuration of [`ApetMpc`], under the paper's names in a scenario file (`sigma`,
+/// `N_min`; the threshold's `L_f`, `epsilon_bar`). The longest horizon `N_0` and the terminal
+/// region (P, lambda) are the planner's, given to [`apet_mpc`], not stored here again.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct ApetConfig {
     /// Threshold of eq. (37). Default: [`TriggerThreshold::default`].
     pub threshold: TriggerThreshold,
     /// Distance between measured and predicted pose. Default: the path-frame form.
     pub deviation: DeviationMeasure,
     /// `sigma`, the minimum number of steps between solves (Remark 1). Default: the paper's 4.
+    #[serde(rename = "sigma")]
     pub min_gap: usize,
-    /// Horizon rules. Default: [`HorizonPolicy::default`] (`N_0 = 20`, floor 15).
-    pub horizon: HorizonPolicy,
+    /// `N_min`, the lowest horizon. Default: 15 (at 0.1 s, a 1.5 s preview; the paper's text
+    /// says 5, see [`ApetConfig::paper`], which the field notes found too short a preview for
+    /// the double lane change at 5 m/s).
+    #[serde(rename = "N_min")]
+    pub floor: usize,
+    /// Steps added when the horizon grows back ([`HorizonPolicy::grown`]). Default: 20
+    /// (straight back to `N_0` for the paper's `N_0 = 20`).
+    pub growth_step: usize,
 }
 
 impl Default for ApetConfig {
@@ -33,20 +43,43 @@ impl Default for ApetConfig {
             threshold: TriggerThreshold::default(),
             deviation: DeviationMeasure::default(),
             min_gap: 4,
-            horizon: HorizonPolicy::default(),
+            floor: 15,
+            growth_step: 20,
         }
     }
 }
 
 impl ApetConfig {
-    /// The paper's literal settings: the Euclidean deviation, `sigma = 4`, horizon floor 5,
-    /// `N_0 = 20`, `P = diag(0.5, 0.5, 0.5)`, `lambda = 0.05`; the threshold, which the paper
-    /// does not give, stays at its default.
+    /// The paper's literal settings: the Euclidean deviation, `sigma = 4`, horizon floor 5;
+    /// the threshold, which the paper does not give, stays at its default.
     pub fn paper() -> Self {
         Self {
             deviation: DeviationMeasure::Euclidean,
-            horizon: HorizonPolicy::paper(),
+            floor: 5,
             ..Self::default()
+        }
+    }
+
+    /// `self` with the paper's literal trigger settings (deviation measure, `sigma`, floor),
+    /// the threshold and growth step kept.
+    pub fn with_paper_trigger(&self) -> Self {
+        let paper = Self::paper();
+        Self {
+            deviation: paper.deviation,
+            min_gap: paper.min_gap,
+            floor: paper.floor,
+            ..*self
+        }
+    }
+
+    /// The horizon policy for a planner whose longest horizon is `initial` (`N_0`) and whose
+    /// terminal region is `terminal`.
+    pub fn horizon_policy(&self, initial: usize, terminal: TerminalRegion) -> HorizonPolicy {
+        HorizonPolicy {
+            initial,
+            floor: self.floor,
+            terminal,
+            growth_step: self.growth_step,
         }
     }
 
@@ -58,12 +91,18 @@ impl ApetConfig {
     pub fn validate(&self) -> Result<(), TriggerError> {
         self.threshold.validate()?;
         self.deviation.validate()?;
-        self.horizon.validate()?;
-        if self.min_gap == 0 || self.min_gap > self.horizon.floor {
+        if self.growth_step == 0 {
             return Err(TriggerError::Core(CoreError::InvalidParameter {
-                name: "min_gap",
+                name: "growth_step",
+                value: 0.0,
+                reason: "must be at least 1",
+            }));
+        }
+        if self.min_gap == 0 || self.min_gap > self.floor {
+            return Err(TriggerError::Core(CoreError::InvalidParameter {
+                name: "sigma",
                 value: self.min_gap as f64,
-                reason: "must lie in [1, horizon floor]",
+                reason: "must lie in [1, N_min]",
             }));
         }
         Ok(())
@@ -139,20 +178,31 @@ struct PendingSolve {
 #[derive(Debug, Clone)]
 pub struct ApetSchedule {
     config: ApetConfig,
+    policy: HorizonPolicy,
     failed_horizon: Option<usize>,
     pending: Option<PendingSolve>,
     triggers: Vec<TriggerRecord>,
 }
 
 impl ApetSchedule {
-    /// The schedule of `config`.
+    /// The schedule of `config` for a planner whose longest horizon is `initial` (`N_0`)
+    /// and whose terminal region is `terminal`.
     ///
     /// # Errors
-    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) from [`ApetConfig::validate`].
-    pub fn new(config: ApetConfig) -> Result<Self, TriggerError> {
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) from
+    /// [`ApetConfig::validate`] and [`HorizonPolicy::validate`] (`N_min` above `N_0`, a bad
+    /// terminal region).
+    pub fn new(
+        config: ApetConfig,
+        initial: usize,
+        terminal: TerminalRegion,
+    ) -> Result<Self, TriggerError> {
         config.validate()?;
+        let policy = config.horizon_policy(initial, terminal);
+        policy.validate()?;
         Ok(Self {
             config,
+            policy,
             failed_horizon: None,
             pending: None,
             triggers: Vec::new(),
@@ -167,6 +217,12 @@ impl ApetSchedule {
     /// The configuration.
     pub fn config(&self) -> &ApetConfig {
         &self.config
+    }
+
+    /// The horizon policy (the configuration's floor and growth with the planner's `N_0` and
+    /// terminal region).
+    pub fn horizon_policy(&self) -> &HorizonPolicy {
+        &self.policy
     }
 
     /// Why to solve now, if at all: `(reason, interval, deviation, threshold)`.
@@ -213,7 +269,7 @@ impl ApetSchedule {
         context: &ScheduleContext<'_>,
         interval: Option<usize>,
     ) -> (usize, Option<usize>) {
-        let policy = &self.config.horizon;
+        let policy = &self.policy;
         let (mut horizon, n_hat) = match (context.plan, interval) {
             (Some(plan), Some(interval)) => {
                 let reference = context.reference.pose;
@@ -247,7 +303,7 @@ impl SolveSchedule for ApetSchedule {
     }
 
     fn max_horizon(&self) -> usize {
-        self.config.horizon.initial
+        self.policy.initial
     }
 
     fn decide(&mut self, context: &ScheduleContext<'_>) -> ScheduleDecision {
@@ -297,26 +353,19 @@ impl SolveSchedule for ApetSchedule {
 /// stored prediction carries it too; the fallback chain is `RecedingHorizon`'s.
 pub type ApetMpc<P> = RecedingHorizon<P, ApetSchedule>;
 
-/// An APET-MPC over `planner`; `history` is the number of past samples its model needs in
-/// the window.
+/// An APET-MPC over `planner`, whose longest horizon is `N_0` and whose terminal region is
+/// `terminal`; `history` is the number of past samples its model needs in the window.
 ///
 /// # Errors
-/// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) from [`ApetConfig::validate`]. or when the initial
-/// horizon exceeds the planner's `max_horizon`; [`TriggerError::Core`] when the planner's
-/// bounds are invalid.
+/// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) from
+/// [`ApetSchedule::new`]; [`TriggerError::Core`] when the planner's bounds are invalid.
 pub fn apet_mpc<P: Planner>(
     planner: P,
     config: ApetConfig,
+    terminal: TerminalRegion,
     history: usize,
 ) -> Result<ApetMpc<P>, TriggerError> {
-    let schedule = ApetSchedule::new(config)?;
-    if config.horizon.initial > planner.max_horizon() {
-        return Err(TriggerError::Core(CoreError::InvalidParameter {
-            name: "initial horizon",
-            value: config.horizon.initial as f64,
-            reason: "exceeds the planner's max_horizon",
-        }));
-    }
+    let schedule = ApetSchedule::new(config, planner.max_horizon(), terminal)?;
     planner.bounds().validate()?;
     Ok(RecedingHorizon::new(planner, schedule, history))
 }

@@ -24,30 +24,47 @@ use tracking_core::wrap_angle;
 /// near the path would stay there for good, however far a disturbance pushed the robot.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct HorizonPolicy {
-    /// `N_0 = N_p`, the horizon of the first solve and the ceiling of growth. Default: 20.
+    /// `N_0 = N_p`, the horizon of the first solve and the ceiling of growth: the planner's
+    /// longest horizon.
     pub initial: usize,
-    /// Lowest horizon. Default: 15 (at 0.1 s, a 1.5 s preview; the value the shipped scenarios
-    /// run with, chosen by the trigger sweep in the crate README; the paper's text says 5, see
-    /// [`HorizonPolicy::paper`], which the field notes found too short a preview for the
-    /// double lane change at 5 m/s).
+    /// Lowest horizon, `N_min` of [`ApetConfig`](crate::ApetConfig).
     pub floor: usize,
-    /// Diagonal of `P` in the terminal region. Default: the paper's `(0.5, 0.5, 0.5)`.
-    pub terminal_weight: [f64; 3],
-    /// `lambda` of the terminal region `||y_e||_P^2 <= lambda^2`. Default: the paper's 0.05.
-    pub terminal_radius: f64,
-    /// Steps added when the horizon grows back. Default: 20 (straight back to `initial`).
+    /// The terminal region of the planner's problem.
+    pub terminal: TerminalRegion,
+    /// Steps added when the horizon grows back.
     pub growth_step: usize,
 }
 
-impl Default for HorizonPolicy {
-    fn default() -> Self {
-        Self {
-            initial: 20,
-            floor: 15,
-            terminal_weight: [0.5; 3],
-            terminal_radius: 0.05,
-            growth_step: 20,
+/// The terminal region `||y_e||_P^2 <= lambda^2` of eq. (36) on the `(x, y, yaw)` error, with
+/// a diagonal `P`: the one the planner's problem constrains, so that the horizon policy's
+/// `N_hat` refers to the same set.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TerminalRegion {
+    /// Diagonal of `P`.
+    pub weight: [f64; 3],
+    /// `lambda`.
+    pub radius: f64,
+}
+
+impl TerminalRegion {
+    /// Checks positive finite weights and radius.
+    ///
+    /// # Errors
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) naming the bad value.
+    pub fn validate(&self) -> Result<(), TriggerError> {
+        for weight in self.weight {
+            positive_finite("terminal weight P", weight)?;
         }
+        positive_finite("terminal radius lambda", self.radius)
+    }
+
+    /// `||y_e||_P^2 <= lambda^2`, with the yaw error wrapped; false for a non-finite error.
+    pub fn contains(&self, error: [f64; 3]) -> bool {
+        let yaw = wrap_angle(error[2]);
+        let weighted = self.weight[0] * error[0] * error[0]
+            + self.weight[1] * error[1] * error[1]
+            + self.weight[2] * yaw * yaw;
+        weighted <= self.radius * self.radius
     }
 }
 
@@ -65,16 +82,7 @@ pub struct HorizonUpdate {
 }
 
 impl HorizonPolicy {
-    /// The paper's literal settings: floor 5, everything else as [`HorizonPolicy::default`].
-    pub fn paper() -> Self {
-        Self {
-            floor: 5,
-            ..Self::default()
-        }
-    }
-
-    /// Checks `1 <= floor <= initial`, a positive growth step, and positive finite terminal
-    /// weights and radius.
+    /// Checks `1 <= floor <= initial`, a positive growth step, and the terminal region.
     ///
     /// # Errors
     /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) naming the bad value.
@@ -93,19 +101,12 @@ impl HorizonPolicy {
                 reason: "must be at least 1",
             }));
         }
-        for weight in self.terminal_weight {
-            positive_finite("terminal_weight", weight)?;
-        }
-        positive_finite("terminal_radius", self.terminal_radius)
+        self.terminal.validate()
     }
 
     /// `||y_e||_P^2 <= lambda^2`, with the yaw error wrapped; false for a non-finite error.
     pub fn in_terminal_region(&self, error: [f64; 3]) -> bool {
-        let yaw = wrap_angle(error[2]);
-        let weighted = self.terminal_weight[0] * error[0] * error[0]
-            + self.terminal_weight[1] * error[1] * error[1]
-            + self.terminal_weight[2] * yaw * yaw;
-        weighted <= self.terminal_radius * self.terminal_radius
+        self.terminal.contains(error)
     }
 
     /// `N_hat`: the first step `i >= 1` with `predicted_errors[i - 1]` in the terminal region.
@@ -183,11 +184,24 @@ mod tests {
             .collect()
     }
 
+    /// The policy of the shipped scenarios: `N_0 = 20`, floor 15, the paper's P and lambda.
+    fn shipped_policy() -> HorizonPolicy {
+        HorizonPolicy {
+            initial: 20,
+            floor: 15,
+            terminal: TerminalRegion {
+                weight: [0.5; 3],
+                radius: 0.05,
+            },
+            growth_step: 20,
+        }
+    }
+
     #[test]
     fn shrinks_by_eq_38_and_stops_at_the_floor() {
         let policy = HorizonPolicy {
             floor: 5,
-            ..HorizonPolicy::default()
+            ..shipped_policy()
         };
         // Enters the region at step 12 of 20; triggered after 6 steps: L = min(5, 8) = 5.
         let update = policy.next(20, 6, &errors(12, 20), [0.0; 3]);
@@ -211,7 +225,7 @@ mod tests {
 
     #[test]
     fn grows_back_when_the_error_leaves_the_region() {
-        let policy = HorizonPolicy::default();
+        let policy = shipped_policy();
         // The prediction said inside at the trigger step (4), the measurement is outside.
         let update = policy.next(10, 4, &errors(1, 10), [0.5, 0.0, 0.0]);
         assert_eq!(
@@ -230,7 +244,7 @@ mod tests {
         let stepwise = HorizonPolicy {
             growth_step: 3,
             floor: 10,
-            ..HorizonPolicy::default()
+            ..shipped_policy()
         };
         assert_eq!(stepwise.next(10, 4, &errors(99, 10), [0.0; 3]).horizon, 13);
         assert_eq!(stepwise.grown(19), 20);
@@ -238,7 +252,7 @@ mod tests {
 
     #[test]
     fn terminal_region_uses_p_and_lambda() {
-        let policy = HorizonPolicy::default();
+        let policy = shipped_policy();
         // 0.5 e^2 <= 0.0025 <=> |e| <= 0.0707.
         assert!(policy.in_terminal_region([0.07, 0.0, 0.0]));
         assert!(!policy.in_terminal_region([0.072, 0.0, 0.0]));
@@ -250,7 +264,7 @@ mod tests {
     fn validate_rejects_a_floor_above_the_initial_horizon() {
         let policy = HorizonPolicy {
             floor: 25,
-            ..HorizonPolicy::default()
+            ..shipped_policy()
         };
         assert!(matches!(
             policy.validate(),

@@ -40,6 +40,6 @@ mod threshold;
 pub use controller::{ApetConfig, ApetMpc, ApetSchedule, TriggerRecord, apet_mpc};
 pub use deviation::DeviationMeasure;
 pub use error::TriggerError;
-pub use horizon::{HorizonPolicy, HorizonUpdate};
+pub use horizon::{HorizonPolicy, HorizonUpdate, TerminalRegion};
 pub use stability::{CostDecrease, cost_decrease};
 pub use threshold::{ErrorGrowth, TriggerThreshold, fit_error_growth, prediction_error_curves};

@@ -12,9 +12,11 @@ use tracking_core::{Model, Pose, Run};
 /// steps the deviation from the stored prediction is at most
 /// `sum_{i < T} L_f^i epsilon_bar = (L_f^T - 1) / (L_f - 1) epsilon_bar`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct TriggerThreshold {
-    /// `L_f > 0`. Default: 1.0 (errors add up without growing, the Lemma-1 bound of a
-    /// non-expansive one-step map; the threshold is then `T epsilon_bar`).
+    /// `L_f > 0` (`L_f` in a scenario file). Default: 1.0 (errors add up without growing, the
+    /// Lemma-1 bound of a non-expansive one-step map; the threshold is then `T epsilon_bar`).
+    #[serde(rename = "L_f")]
     pub lipschitz: f64,
     /// `epsilon_bar > 0`, in the units of the deviation measure. Default: 2e-5 (a 0.04 mm
     /// per-step bound at `L_f = 1`, 0.08 mm at the default minimum gap of 4 steps), the value

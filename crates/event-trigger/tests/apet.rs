@@ -2,8 +2,8 @@
 //! known, driven by hand-made measured sequences.
 
 use event_trigger::{
-    ApetConfig, ApetMpc, DeviationMeasure, HorizonPolicy, TriggerError, TriggerThreshold, apet_mpc,
-    cost_decrease, fit_error_growth, prediction_error_curves,
+    ApetConfig, ApetMpc, DeviationMeasure, HorizonPolicy, TerminalRegion, TriggerError,
+    TriggerThreshold, apet_mpc, cost_decrease, fit_error_growth, prediction_error_curves,
 };
 use proptest::prelude::*;
 use std::collections::HashSet;
@@ -28,6 +28,7 @@ struct MockPlanner {
     out_of_bounds: bool,
     solves: usize,
     requests: Vec<(usize, Option<Vec<f64>>)>,
+    max_horizon: usize,
 }
 
 impl MockPlanner {
@@ -38,13 +39,22 @@ impl MockPlanner {
             out_of_bounds: false,
             solves: 0,
             requests: Vec::new(),
+            max_horizon: 30,
+        }
+    }
+
+    /// The planner with `N_0 = max_horizon`.
+    fn with_max_horizon(self, max_horizon: usize) -> Self {
+        Self {
+            max_horizon,
+            ..self
         }
     }
 }
 
 impl Planner for MockPlanner {
     fn max_horizon(&self) -> usize {
-        30
+        self.max_horizon
     }
     fn bounds(&self) -> InputBounds {
         InputBounds::default()
@@ -138,13 +148,7 @@ fn solve_steps(outputs: &[ControlOutput]) -> Vec<usize> {
         .collect()
 }
 
-fn config(
-    lipschitz: f64,
-    epsilon_bar: f64,
-    min_gap: usize,
-    initial: usize,
-    floor: usize,
-) -> ApetConfig {
+fn config(lipschitz: f64, epsilon_bar: f64, min_gap: usize, floor: usize) -> ApetConfig {
     ApetConfig {
         threshold: TriggerThreshold {
             lipschitz,
@@ -152,18 +156,27 @@ fn config(
         },
         deviation: DeviationMeasure::default(),
         min_gap,
-        horizon: HorizonPolicy {
-            initial,
-            floor,
-            ..HorizonPolicy::default()
-        },
+        floor,
+        ..ApetConfig::default()
     }
 }
+
+/// The paper's terminal region: `P = diag(0.5, 0.5, 0.5)`, `lambda = 0.05`.
+const TERMINAL: TerminalRegion = TerminalRegion {
+    weight: [0.5; 3],
+    radius: 0.05,
+};
 
 #[test]
 fn threshold_crossing_fires_at_the_right_step() {
     // L_f = 1, eps = 0.01: threshold 0.05 at T = 5, 0.06 at T = 6.
-    let mut apet = apet_mpc(MockPlanner::new(), config(1.0, 0.01, 2, 20, 5), 0).unwrap();
+    let mut apet = apet_mpc(
+        MockPlanner::new().with_max_horizon(20),
+        config(1.0, 0.01, 2, 5),
+        TERMINAL,
+        0,
+    )
+    .unwrap();
     let offset = |k: usize| match k {
         0..=4 => 0.0,
         5 => 0.049,
@@ -198,9 +211,21 @@ fn lipschitz_above_one_raises_the_threshold() {
     // A constant 0.035 m offset from step 3: T eps = 0.03 fires at T = 3 for L_f = 1, while
     // (1.5^T - 1) / 0.5 eps is 0.0475 at T = 3 and grows, so L_f = 1.5 never fires.
     let offset = |k: usize| if k >= 3 { 0.035 } else { 0.0 };
-    let mut unit = apet_mpc(MockPlanner::new(), config(1.0, 0.01, 2, 20, 5), 0).unwrap();
+    let mut unit = apet_mpc(
+        MockPlanner::new().with_max_horizon(20),
+        config(1.0, 0.01, 2, 5),
+        TERMINAL,
+        0,
+    )
+    .unwrap();
     assert_eq!(solve_steps(&drive(&mut unit, 10, offset, None)), vec![0, 3]);
-    let mut growing = apet_mpc(MockPlanner::new(), config(1.5, 0.01, 2, 20, 5), 0).unwrap();
+    let mut growing = apet_mpc(
+        MockPlanner::new().with_max_horizon(20),
+        config(1.5, 0.01, 2, 5),
+        TERMINAL,
+        0,
+    )
+    .unwrap();
     let outputs = drive(&mut growing, 21, offset, None);
     assert_eq!(solve_steps(&outputs), vec![0, 20]);
     assert_eq!(
@@ -211,7 +236,13 @@ fn lipschitz_above_one_raises_the_threshold() {
 
 #[test]
 fn plan_exhaustion_forces_a_solve() {
-    let mut apet = apet_mpc(MockPlanner::new(), config(1.0, 0.01, 2, 6, 5), 0).unwrap();
+    let mut apet = apet_mpc(
+        MockPlanner::new().with_max_horizon(6),
+        config(1.0, 0.01, 2, 5),
+        TERMINAL,
+        0,
+    )
+    .unwrap();
     let outputs = drive(&mut apet, 17, |_| 0.0, None);
     // N = 6, then L = min(T - 1, N - N_hat) = 5 -> 1, floored to 5; then every 5 steps.
     assert_eq!(solve_steps(&outputs), vec![0, 6, 11, 16]);
@@ -231,7 +262,13 @@ fn plan_exhaustion_forces_a_solve() {
 
 #[test]
 fn minimum_gap_holds_under_a_huge_deviation() {
-    let mut apet = apet_mpc(MockPlanner::new(), config(1.0, 1e-4, 4, 20, 5), 0).unwrap();
+    let mut apet = apet_mpc(
+        MockPlanner::new().with_max_horizon(20),
+        config(1.0, 1e-4, 4, 5),
+        TERMINAL,
+        0,
+    )
+    .unwrap();
     let outputs = drive(&mut apet, 13, |k| 10.0 * k as f64, None);
     assert_eq!(solve_steps(&outputs), vec![0, 4, 8, 12]);
     assert!(
@@ -243,7 +280,13 @@ fn minimum_gap_holds_under_a_huge_deviation() {
 
 #[test]
 fn horizon_shrinks_to_the_floor_and_grows_back() {
-    let mut apet = apet_mpc(MockPlanner::new(), config(1.0, 0.01, 4, 20, 5), 0).unwrap();
+    let mut apet = apet_mpc(
+        MockPlanner::new().with_max_horizon(20),
+        config(1.0, 0.01, 4, 5),
+        TERMINAL,
+        0,
+    )
+    .unwrap();
     // On the path until step 21, then pushed 0.5 m out of the terminal region.
     let outputs = drive(&mut apet, 26, |k| if k >= 22 { 0.5 } else { 0.0 }, None);
     assert_eq!(solve_steps(&outputs), vec![0, 20, 24]);
@@ -259,7 +302,13 @@ fn failing_planner_uses_the_stored_plan_then_the_local_law() {
     let mut planner = MockPlanner::new();
     planner.fail = (1..=4).collect();
     planner.out_of_bounds = true;
-    let mut apet = apet_mpc(planner, config(1.0, 0.01, 2, 6, 5), 0).unwrap();
+    let mut apet = apet_mpc(
+        planner.with_max_horizon(6),
+        config(1.0, 0.01, 2, 5),
+        TERMINAL,
+        0,
+    )
+    .unwrap();
     let bounds = InputBounds::default();
     let outputs = drive(&mut apet, 9, |k| if k >= 3 { 0.5 } else { 0.0 }, None);
     // Solve 0 at step 0; threshold at 3, 4, 5 fails; exhausted at 6 fails; retry at 7 works.
@@ -296,7 +345,13 @@ fn failing_planner_uses_the_stored_plan_then_the_local_law() {
 
 #[test]
 fn disturbance_reaches_the_plan_request_and_reset_clears_the_log() {
-    let mut apet = apet_mpc(MockPlanner::new(), ApetConfig::default(), 0).unwrap();
+    let mut apet = apet_mpc(
+        MockPlanner::new().with_max_horizon(20),
+        ApetConfig::default(),
+        TERMINAL,
+        0,
+    )
+    .unwrap();
     let d_hat = [0.01, -0.02, 0.001];
     drive(&mut apet, 3, |_| 0.0, Some(&d_hat));
     assert_eq!(apet.planner().requests[0].1.as_deref(), Some(&d_hat[..]));
@@ -312,7 +367,13 @@ fn disturbance_reaches_the_plan_request_and_reset_clears_the_log() {
 fn cost_decrease_is_counted_over_the_log() {
     let mut planner = MockPlanner::new();
     planner.costs = vec![10.0, 8.0, 9.0, 3.0];
-    let mut apet = apet_mpc(planner, config(1.0, 0.01, 2, 5, 5), 0).unwrap();
+    let mut apet = apet_mpc(
+        planner.with_max_horizon(5),
+        config(1.0, 0.01, 2, 5),
+        TERMINAL,
+        0,
+    )
+    .unwrap();
     drive(&mut apet, 16, |_| 0.0, None);
     assert_eq!(apet.schedule().triggers().len(), 4);
     let count = cost_decrease(apet.schedule().triggers());
@@ -321,32 +382,48 @@ fn cost_decrease_is_counted_over_the_log() {
 
 #[test]
 fn bad_configurations_are_typed_errors() {
-    let too_long = config(1.0, 0.01, 4, 40, 10);
+    let floor_above_n0 = config(1.0, 0.01, 4, 25);
     assert!(matches!(
-        apet_mpc(MockPlanner::new(), too_long, 0),
+        apet_mpc(
+            MockPlanner::new().with_max_horizon(20),
+            floor_above_n0,
+            TERMINAL,
+            0
+        ),
         Err(TriggerError::Core(CoreError::InvalidParameter {
-            name: "initial horizon",
+            name: "floor",
             ..
         }))
     ));
-    let gap_above_floor = config(1.0, 0.01, 6, 20, 5);
+    let gap_above_floor = config(1.0, 0.01, 6, 5);
     assert!(matches!(
-        apet_mpc(MockPlanner::new(), gap_above_floor, 0),
+        apet_mpc(MockPlanner::new(), gap_above_floor, TERMINAL, 0),
         Err(TriggerError::Core(CoreError::InvalidParameter {
-            name: "min_gap",
+            name: "sigma",
             ..
         }))
     ));
-    let bad_epsilon = config(1.0, -0.01, 4, 20, 5);
+    let no_region = TerminalRegion {
+        radius: 0.0,
+        ..TERMINAL
+    };
     assert!(matches!(
-        apet_mpc(MockPlanner::new(), bad_epsilon, 0),
+        apet_mpc(MockPlanner::new(), ApetConfig::default(), no_region, 0),
+        Err(TriggerError::Core(CoreError::InvalidParameter {
+            name: "terminal radius lambda",
+            ..
+        }))
+    ));
+    let bad_epsilon = config(1.0, -0.01, 4, 5);
+    assert!(matches!(
+        apet_mpc(MockPlanner::new(), bad_epsilon, TERMINAL, 0),
         Err(TriggerError::Core(CoreError::InvalidParameter {
             name: "epsilon_bar",
             ..
         }))
     ));
     assert!(ApetConfig::paper().validate().is_ok());
-    assert_eq!(ApetConfig::paper().horizon.floor, 5);
+    assert_eq!(ApetConfig::paper().floor, 5);
 }
 
 proptest! {
@@ -359,7 +436,7 @@ proptest! {
         errors in proptest::collection::vec(proptest::array::uniform3(-0.2f64..0.2), 25),
         measured in proptest::array::uniform3(-0.2f64..0.2),
     ) {
-        let policy = HorizonPolicy { initial: floor + 10, floor, ..HorizonPolicy::default() };
+        let policy = HorizonPolicy { initial: floor + 10, floor, terminal: TERMINAL, growth_step: 20 };
         let current = floor + extra.min(10);
         let interval = 1 + interval_seed % current;
         let update = policy.next(current, interval, &errors[..current], measured);

@@ -11,7 +11,7 @@ use std::sync::Arc;
 use std::time::Instant;
 use tracking::koopman_edmd::{KoopmanModel, ModelSpec};
 use tracking::runner::RunLog;
-use tracking::scenario::ControllerSpec;
+use tracking::scenario::ControllerConfig;
 use tracking::tracking_core::{Dataset, LiftedModel};
 use tracking::vehicle_sim::{DataConfig, Preset, Profile, generate};
 use tracking::{ControllerKind, Scenario};
@@ -179,7 +179,7 @@ pub fn run_reporting(
     for scenario in &config.scenarios {
         let disturbed = !scenario.plant.disturbance.is_empty();
         let literal = scenario.controller.paper_literal();
-        let mut plan: Vec<(ControllerKind, &ControllerSpec, &str)> = ControllerKind::all()
+        let mut plan: Vec<(ControllerKind, &ControllerConfig, &str)> = ControllerKind::all()
             .map(|kind| (kind, &scenario.controller, "default"))
             .collect();
         plan.extend(

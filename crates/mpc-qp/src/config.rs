@@ -7,9 +7,10 @@ use serde::{Deserialize, Serialize};
 use tracking_core::CoreError;
 use tracking_core::{Command, InputBounds};
 
-/// A symmetric weight matrix, given by its diagonal or in full.
+/// A symmetric weight matrix, given by its diagonal or in full. In a scenario file a list of
+/// numbers is the diagonal (`Q = [1.0, 1.0, 0.5]`) and a list of rows the full matrix.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
+#[serde(untagged)]
 pub enum Weight {
     /// `diag(values)`.
     Diagonal(Vec<f64>),
@@ -107,6 +108,7 @@ impl Weight {
 /// is zero whenever the terminal set is reachable. A quadratic term trades some slack for
 /// tracking cost more smoothly when it is not.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct SlackPenalty {
     /// Weight of `s`, cost units per unit of `||.||_P`. Default `1e3`.
     pub linear: f64,
@@ -195,37 +197,77 @@ impl Default for SolverSettings {
 /// `u' = transform(u)` (R and the rate weight, `m x m`, `m = 2`): with the product transform
 /// `u' = (v, v tan delta)` the R weight penalises `v tan(delta) - v_r tan(delta_r)`, not the
 /// steering angle itself.
+///
+/// In a scenario file (`[controller.mpc]`) the fields carry the paper's names: `Q`, `R`, `P`,
+/// `lambda`, `N0`, and `S` for the rate weight; fields left out keep their defaults, and the
+/// nominal command is not read (the facade sets it from the reference speed).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct MpcConfig {
     /// Output weight `Q` on `y_e(k + i)`, `i = 0..N-1` (eq. 33). Positive semidefinite.
     /// Default `diag(1, 1, 0.5)` (the paper).
+    #[serde(rename = "Q")]
     pub output_weight: Weight,
     /// Input weight `R` on `u_e(k + i) = u'(k + i) - u'_r(k + i)`. Positive definite.
     /// Default `diag(0.4, 0.4)` (the paper).
+    #[serde(rename = "R")]
     pub input_weight: Weight,
     /// Terminal weight `P` on `y_e(k + N)`, also the shape of the terminal set. Positive
     /// definite. Default `diag(0.5, 0.5, 0.5)` (the paper).
+    #[serde(rename = "P")]
     pub terminal_weight: Weight,
     /// Radius `lambda` of the terminal set `||y_e(N)||_P^2 <= lambda^2` (eq. 36); `None`
     /// drops the terminal constraint. Default `Some(0.05)` (the paper).
+    #[serde(rename = "lambda")]
     pub terminal_radius: Option<f64>,
     /// Weight `S` on `u'(k + i) - u'(k + i - 1)`, `u'(k - 1)` the previous command; `None` for
     /// none. Positive semidefinite. Default `None` (the paper has no rate term).
+    #[serde(rename = "S")]
     pub rate_weight: Option<Weight>,
     /// Longest horizon, control steps. Default 20 (the paper's `N_0`).
+    #[serde(rename = "N0")]
     pub max_horizon: usize,
     /// Physical bounds and rate bounds per control step. Default: 0 to 10 m/s, 0.5 rad,
     /// at most 0.5 m/s and 0.03 rad of change per control step (0.1 s): a plant with
     /// rate-limited steering otherwise receives full-lock commands from a large initial offset.
+    #[serde(deserialize_with = "bounds_over_defaults")]
     pub bounds: InputBounds,
     /// The command the prediction is built around: bilinear terms are frozen at
     /// `u'_nom = transform(nominal_command)`, `A_eff = A + sum_i u'_nom,i N_i`, and the
     /// steering-rate bound is mapped to the product transform at its speed. Default `(5, 0)`.
+    #[serde(skip)]
     pub nominal_command: Command,
     /// Terminal-slack penalty.
     pub slack_penalty: SlackPenalty,
     /// clarabel's settings.
     pub solver: SolverSettings,
+}
+
+/// The bounds of a serialised configuration: each bound given replaces the one of
+/// [`MpcConfig::default`], so that a table with only `dv_max` keeps the default steering rate
+/// (serde's field default would take [`InputBounds::default`], which has no rate bounds). A
+/// file therefore cannot remove a default rate bound; set a large one instead.
+fn bounds_over_defaults<'de, D: serde::Deserializer<'de>>(
+    deserializer: D,
+) -> Result<InputBounds, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct GivenBounds {
+        v_min: Option<f64>,
+        v_max: Option<f64>,
+        delta_max: Option<f64>,
+        dv_max: Option<f64>,
+        ddelta_max: Option<f64>,
+    }
+    let given = GivenBounds::deserialize(deserializer)?;
+    let default = MpcConfig::default().bounds;
+    Ok(InputBounds {
+        v_min: given.v_min.unwrap_or(default.v_min),
+        v_max: given.v_max.unwrap_or(default.v_max),
+        delta_max: given.delta_max.unwrap_or(default.delta_max),
+        dv_max: given.dv_max.or(default.dv_max),
+        ddelta_max: given.ddelta_max.or(default.ddelta_max),
+    })
 }
 
 impl Default for MpcConfig {

@@ -40,6 +40,7 @@ impl Compensation {
 
 /// Configuration of [`DisturbanceCompensator`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct CompensationConfig {
     /// Which compensation to apply. Default: [`Compensation::PredictionSide`], the form that
     /// stays bounded when `C B` is nearly singular (lagged actuators).

@@ -34,6 +34,7 @@ impl Command {
 
 /// Bounds on the physical command, and on its change between two control steps.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct InputBounds {
     /// Lowest speed command, m/s (non-negative for the product transform).
     pub v_min: f64,

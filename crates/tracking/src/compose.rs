@@ -4,7 +4,7 @@
 
 use crate::error::TrackingError;
 use crate::runner::{LoopConfig, RunLog, run_closed_loop};
-use crate::scenario::{ControllerSpec, Scenario, reference_speed};
+use crate::scenario::{ControllerConfig, Scenario, reference_speed};
 use event_trigger::apet_mpc;
 use mpc_qp::{LiftedMpc, periodic_mpc};
 use rbf_observer::{DisturbanceCompensator, RbfDisturbanceObserver};
@@ -18,7 +18,7 @@ pub struct ControllerParts<'a> {
     /// The scenario (plant preset, reference, observer parameters).
     pub scenario: &'a Scenario,
     /// The controller parameters (normally `scenario.controller`).
-    pub spec: &'a ControllerSpec,
+    pub config: &'a ControllerConfig,
     /// The lifted model the controller predicts with.
     pub model: Arc<dyn LiftedModel>,
 }
@@ -31,7 +31,7 @@ impl ControllerParts<'_> {
     pub fn planner(&self) -> Result<LiftedMpc, TrackingError> {
         let nominal = Command::new(reference_speed(&self.scenario.reference), 0.0);
         let config = self
-            .spec
+            .config
             .mpc_config(self.scenario.plant.preset.input_bounds(), nominal);
         Ok(LiftedMpc::new(Arc::clone(&self.model), config)?)
     }
@@ -43,7 +43,7 @@ impl ControllerParts<'_> {
     pub fn compensator(&self) -> Result<Box<dyn Compensator>, TrackingError> {
         Ok(Box::new(DisturbanceCompensator::new(
             Arc::clone(&self.model),
-            self.spec.compensation_config(),
+            self.config.compensation,
         )?))
     }
 }
@@ -60,7 +60,7 @@ pub struct ControllerEntry {
     /// Whether it is event-triggered.
     pub event_triggered: bool,
     /// Whether the reproduction also runs it with the paper's literal trigger settings
-    /// ([`ControllerSpec::paper_literal`]).
+    /// ([`ControllerConfig::paper_literal`]).
     pub paper_literal_run: bool,
     /// Builds the controller.
     pub build: fn(&ControllerParts<'_>) -> Result<Box<dyn Controller>, TrackingError>,
@@ -80,7 +80,7 @@ fn build_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, Trackin
     let history = parts.model.history();
     Ok(Box::new(periodic_mpc(
         parts.planner()?,
-        parts.spec.n0,
+        parts.config.mpc.max_horizon,
         history,
     )?))
 }
@@ -90,14 +90,15 @@ fn build_apet_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, Tr
     let planner: Box<dyn Planner> = Box::new(parts.planner()?);
     Ok(Box::new(apet_mpc(
         planner,
-        parts.spec.apet_config()?,
+        parts.config.trigger,
+        parts.config.terminal_region()?,
         history,
     )?))
 }
 
 fn build_rbf_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, TrackingError> {
     let history = parts.model.history();
-    let controller = periodic_mpc(parts.planner()?, parts.spec.n0, history)?;
+    let controller = periodic_mpc(parts.planner()?, parts.config.mpc.max_horizon, history)?;
     Ok(Box::new(
         controller.with_compensator(parts.compensator()?, "rbf-"),
     ))
@@ -106,7 +107,12 @@ fn build_rbf_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, Tra
 fn build_rbf_apet_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, TrackingError> {
     let history = parts.model.history();
     let planner: Box<dyn Planner> = Box::new(parts.planner()?);
-    let controller = apet_mpc(planner, parts.spec.apet_config()?, history)?;
+    let controller = apet_mpc(
+        planner,
+        parts.config.trigger,
+        parts.config.terminal_region()?,
+        history,
+    )?;
     Ok(Box::new(
         controller.with_compensator(parts.compensator()?, "rbf-"),
     ))
@@ -219,7 +225,7 @@ pub struct ControlSetup {
     pub observer: Option<Box<dyn Observer>>,
 }
 
-/// Builds controller `kind` for `scenario` on `model`, with the controller parameters `spec`
+/// Builds controller `kind` for `scenario` on `model`, with the controller parameters `config`
 /// (normally `scenario.controller`; the reproduction also runs the paper's literal settings),
 /// and its observer from [`OBSERVERS`].
 ///
@@ -229,13 +235,13 @@ pub struct ControlSetup {
 pub fn build_controller(
     kind: ControllerKind,
     scenario: &Scenario,
-    spec: &ControllerSpec,
+    config: &ControllerConfig,
     model: Arc<dyn LiftedModel>,
 ) -> Result<ControlSetup, TrackingError> {
     let entry = kind.entry();
     let parts = ControllerParts {
         scenario,
-        spec,
+        config,
         model: Arc::clone(&model),
     };
     let controller = (entry.build)(&parts)?;
@@ -257,26 +263,26 @@ pub fn build_controller(
     })
 }
 
-/// Runs controller `kind` with parameters `spec` on `scenario` in closed loop.
+/// Runs controller `kind` with parameters `config` on `scenario` in closed loop.
 ///
 /// # Errors
 /// The wrapped error of the crate that rejected the plant, reference or controller.
 pub fn run_scenario(
     scenario: &Scenario,
     kind: ControllerKind,
-    spec: &ControllerSpec,
+    config: &ControllerConfig,
     model: Arc<dyn LiftedModel>,
 ) -> Result<RunLog, TrackingError> {
     let preset = scenario.plant.preset;
     let reference = scenario.reference.build(preset.wheelbase())?;
     let mut plant = VehiclePlant::new(scenario.plant.clone())?;
-    let mut setup = build_controller(kind, scenario, spec, model)?;
-    let config = LoopConfig {
+    let mut setup = build_controller(kind, scenario, config, model)?;
+    let loop_config = LoopConfig {
         control_dt: scenario.run.control_dt,
         steps: scenario.steps(),
         initial_pose: scenario.initial_pose(),
         initial_speed: scenario.initial_speed(),
-        preview: spec.n0 + 2,
+        preview: config.mpc.max_horizon + 2,
     };
     let mut log = run_closed_loop(
         &mut plant,
@@ -286,7 +292,7 @@ pub fn run_scenario(
             .as_mut()
             .map(|observer| &mut **observer as &mut dyn Observer),
         &|t| reference.sample(t),
-        &config,
+        &loop_config,
     );
     log.controller = kind.name().to_owned();
     Ok(log)

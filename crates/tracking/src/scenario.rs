@@ -6,11 +6,10 @@
 //! onto the configuration types of `mpc-qp`, `event-trigger` and `rbf-observer`.
 
 use crate::error::TrackingError;
-use event_trigger::{ApetConfig, DeviationMeasure, HorizonPolicy, TriggerThreshold};
+use event_trigger::{ApetConfig, TerminalRegion};
 use mpc_qp::{MpcConfig, Weight};
 use rbf_observer::{
-    Compensation, CompensationConfig, FeatureMap, RbfCentres, RbfObserverConfig, RbfWidths,
-    UpdateLaw,
+    CompensationConfig, FeatureMap, RbfCentres, RbfObserverConfig, RbfWidths, UpdateLaw,
 };
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -42,7 +41,7 @@ pub struct Scenario {
     pub run: RunSpec,
     /// Controller parameters.
     #[serde(default)]
-    pub controller: ControllerSpec,
+    pub controller: ControllerConfig,
     /// Observer parameters.
     #[serde(default)]
     pub observer: ObserverSpec,
@@ -73,141 +72,112 @@ impl Default for RunSpec {
     }
 }
 
-/// Controller parameters, named as in the paper.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// Controller parameters: the configuration types of the controller crates, each under its
+/// own table with the paper's names (`[controller.mpc]`: Q, R, P, lambda, N0, S;
+/// `[controller.trigger]`: sigma, N_min, growth_step, deviation, and
+/// `[controller.trigger.threshold]`: L_f, epsilon_bar; `[controller.compensation]`: mode,
+/// damping). Their defaults are the crates' `Default`s. P, lambda and N0 are stored once, in
+/// the MPC configuration: the event trigger's horizon policy takes them from the planner.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct ControllerSpec {
-    /// Diagonal of Q on `(x, y, yaw)` errors (eq. 33).
-    pub q: Vec<f64>,
-    /// Diagonal of R on model-input errors.
-    pub r: Vec<f64>,
-    /// Diagonal of P, the terminal weight and the terminal set's shape.
-    pub p: Vec<f64>,
-    /// Terminal radius lambda of `||y_e(N)||_P^2 <= lambda^2` (eq. 36).
-    pub lambda: f64,
-    /// Initial (and periodic) horizon N0.
-    pub n0: usize,
-    /// Minimum gap sigma between solves (Remark 1).
-    pub sigma: usize,
-    /// Horizon floor N_min.
-    pub n_min: usize,
-    /// Lipschitz constant L_f of the trigger threshold (eq. 37).
-    pub lipschitz: f64,
-    /// epsilon_bar of the trigger threshold (eq. 37).
-    pub epsilon_bar: f64,
-    /// Distance between the measured pose and the stored prediction.
-    pub deviation: DeviationMeasure,
-    /// Largest speed-command change per control step, m/s (`None`: no bound).
-    pub speed_rate: Option<f64>,
-    /// Largest steering-command change per control step, rad (`None`: no bound).
-    pub steering_rate: Option<f64>,
-    /// Optional weight on the change of the model input between steps (diagonal).
-    pub rate_weight: Option<Vec<f64>>,
+pub struct ControllerConfig {
+    /// The finite-horizon problem (eqs. 33 to 36) and its command bounds. The physical bounds
+    /// are met with the plant's: the planner uses the tighter of the two.
+    pub mpc: MpcConfig,
+    /// The event trigger of APET-MPC (eq. 37, Remark 1, the horizon floor).
+    pub trigger: ApetConfig,
     /// How the disturbance estimate is compensated (for `rbf-*` controllers).
-    pub compensation: Compensation,
-    /// Damping of the pseudo-inverse `(C B)^+` of the input-side compensation.
-    pub compensation_damping: f64,
+    pub compensation: CompensationConfig,
 }
 
-impl Default for ControllerSpec {
-    /// The paper's weights and horizons (Q, R, P, lambda, N0) with this project's trigger
-    /// defaults, chosen by a sweep of the nominal line and double-shift runs on the `car`
-    /// preset (sigma 1 to 4, epsilon_bar 2e-5 to 5e-4, floor 10 to 20; see the event-trigger
-    /// crate's README): the path-frame deviation, the paper's sigma = 4, floor 15, L_f = 1,
-    /// epsilon_bar = 2e-5 (a 0.04 mm per-step bound, so 0.1 mm after 5 steps), and command
-    /// rate bounds of 0.5 m/s and 0.03 rad per control step.
-    fn default() -> Self {
-        let apet = ApetConfig::default();
-        Self {
-            q: vec![1.0, 1.0, 0.5],
-            r: vec![0.4, 0.4],
-            p: vec![0.5, 0.5, 0.5],
-            lambda: 0.05,
-            n0: 20,
-            sigma: apet.min_gap,
-            n_min: apet.horizon.floor,
-            lipschitz: apet.threshold.lipschitz,
-            epsilon_bar: apet.threshold.epsilon_bar,
-            deviation: apet.deviation,
-            speed_rate: Some(0.5),
-            steering_rate: Some(0.03),
-            rate_weight: None,
-            compensation: Compensation::default(),
-            compensation_damping: CompensationConfig::default().damping,
-        }
-    }
-}
+/// Keys of the flat `[controller]` table of earlier scenario files, and where each went.
+const MOVED_CONTROLLER_KEYS: [(&str, &str); 15] = [
+    ("q", "controller.mpc.Q"),
+    ("r", "controller.mpc.R"),
+    ("p", "controller.mpc.P"),
+    ("lambda", "controller.mpc.lambda"),
+    ("n0", "controller.mpc.N0"),
+    ("rate_weight", "controller.mpc.S"),
+    ("speed_rate", "controller.mpc.bounds.dv_max"),
+    ("steering_rate", "controller.mpc.bounds.ddelta_max"),
+    ("sigma", "controller.trigger.sigma"),
+    ("n_min", "controller.trigger.N_min"),
+    ("deviation", "controller.trigger.deviation"),
+    ("lipschitz", "controller.trigger.threshold.L_f"),
+    ("epsilon_bar", "controller.trigger.threshold.epsilon_bar"),
+    // `compensation` was the mode; it is now a table of its own.
+    ("compensation_damping", "controller.compensation.damping"),
+    ("compensation", "controller.compensation.mode"),
+];
 
-impl ControllerSpec {
-    /// The paper's literal event-trigger settings (the Euclidean deviation, sigma = 4, floor
-    /// 5), everything else as `self`.
+impl ControllerConfig {
+    /// The paper's literal event-trigger settings ([`ApetConfig::with_paper_trigger`]: the
+    /// Euclidean deviation, sigma = 4, floor 5), everything else as `self`.
     pub fn paper_literal(&self) -> Self {
-        let paper = ApetConfig::paper();
         Self {
-            sigma: paper.min_gap,
-            n_min: paper.horizon.floor,
-            deviation: paper.deviation,
+            trigger: self.trigger.with_paper_trigger(),
             ..self.clone()
         }
     }
 
-    /// The MPC configuration for a plant with command bounds `bounds` driven around
-    /// `nominal` (the reference speed, straight ahead).
-    pub fn mpc_config(&self, bounds: InputBounds, nominal: Command) -> MpcConfig {
+    /// The MPC configuration for a plant with physical command bounds `plant` driven around
+    /// `nominal` (the reference speed, straight ahead): the configured bounds met with the
+    /// plant's, the configured rate bounds.
+    pub fn mpc_config(&self, plant: InputBounds, nominal: Command) -> MpcConfig {
+        let own = self.mpc.bounds;
         MpcConfig {
-            output_weight: Weight::Diagonal(self.q.clone()),
-            input_weight: Weight::Diagonal(self.r.clone()),
-            terminal_weight: Weight::Diagonal(self.p.clone()),
-            terminal_radius: Some(self.lambda),
-            rate_weight: self.rate_weight.clone().map(Weight::Diagonal),
-            max_horizon: self.n0,
             bounds: InputBounds {
-                dv_max: self.speed_rate,
-                ddelta_max: self.steering_rate,
-                ..bounds
+                v_min: own.v_min.max(plant.v_min),
+                v_max: own.v_max.min(plant.v_max),
+                delta_max: own.delta_max.min(plant.delta_max),
+                ..own
             },
             nominal_command: nominal,
-            ..MpcConfig::default()
+            ..self.mpc.clone()
         }
     }
 
-    /// The event-trigger configuration.
+    /// The terminal region of the MPC problem, for the event trigger's horizon policy.
     ///
     /// # Errors
-    /// [`TrackingError::Scenario`] when P does not have three entries.
-    pub fn apet_config(&self) -> Result<ApetConfig, TrackingError> {
-        let terminal_weight: [f64; 3] =
-            self.p
-                .as_slice()
-                .try_into()
-                .map_err(|_| TrackingError::Scenario {
-                    reason: format!("controller.p must have 3 entries, got {}", self.p.len()),
-                })?;
-        Ok(ApetConfig {
-            threshold: TriggerThreshold {
-                lipschitz: self.lipschitz,
-                epsilon_bar: self.epsilon_bar,
-            },
-            deviation: self.deviation,
-            min_gap: self.sigma,
-            horizon: HorizonPolicy {
-                initial: self.n0,
-                floor: self.n_min,
-                terminal_weight,
-                terminal_radius: self.lambda,
-                ..HorizonPolicy::default()
-            },
-        })
-    }
-
-    /// The compensation configuration.
-    pub fn compensation_config(&self) -> CompensationConfig {
-        CompensationConfig {
-            mode: self.compensation,
-            damping: self.compensation_damping,
-            ..CompensationConfig::default()
+    /// [`TrackingError::Scenario`] when P is not a diagonal of three entries or lambda is
+    /// absent (the horizon policy needs the region).
+    pub fn terminal_region(&self) -> Result<TerminalRegion, TrackingError> {
+        let weight = match &self.mpc.terminal_weight {
+            Weight::Diagonal(diagonal) => <[f64; 3]>::try_from(diagonal.as_slice()).ok(),
+            Weight::Full(_) => None,
         }
+        .ok_or_else(|| TrackingError::Scenario {
+            reason: format!(
+                "controller.mpc.P must be a diagonal of 3 entries for the event trigger, got {:?}",
+                self.mpc.terminal_weight
+            ),
+        })?;
+        let radius = self
+            .mpc
+            .terminal_radius
+            .ok_or_else(|| TrackingError::Scenario {
+                reason: "controller.mpc.lambda must be given for the event trigger".to_owned(),
+            })?;
+        Ok(TerminalRegion { weight, radius })
     }
+}
+
+/// The error for a key of the flat `[controller]` table of earlier scenario files, naming
+/// its new place; `None` when the table has none.
+fn moved_controller_key(text: &str) -> Option<TrackingError> {
+    let table: toml::Table = toml::from_str(text).ok()?;
+    let controller = table.get("controller")?.as_table()?;
+    MOVED_CONTROLLER_KEYS.iter().find_map(|(old, new)| {
+        let value = controller.get(*old)?;
+        // `compensation` is also the new table's name; only the old mode string is moved.
+        if *old == "compensation" && value.is_table() {
+            return None;
+        }
+        Some(TrackingError::Scenario {
+            reason: format!("controller.{old} has moved: write it as {new}"),
+        })
+    })
 }
 
 /// Observer parameters, named as in the paper.
@@ -263,7 +233,7 @@ impl Scenario {
     /// # Errors
     /// [`TrackingError::Scenario`] naming the problem (unknown keys included).
     pub fn from_toml(text: &str) -> Result<Self, TrackingError> {
-        let scenario: Self = toml::from_str(text).map_err(|error| toml_error(text, &error))?;
+        let scenario = parse(text)?;
         scenario.validate()?;
         Ok(scenario)
     }
@@ -283,8 +253,7 @@ impl Scenario {
             },
             other => other,
         };
-        let mut scenario: Self =
-            toml::from_str(&text).map_err(|error| name_file(toml_error(&text, &error)))?;
+        let mut scenario = parse(&text).map_err(name_file)?;
         if let Some(file) = &scenario.reference_file {
             let folder = path.parent().unwrap_or_else(|| Path::new("."));
             let points = read_path_points(&folder.join(file))?;
@@ -342,14 +311,17 @@ impl Scenario {
                 });
             }
         }
-        if self.controller.n0 == 0 || self.controller.n_min == 0 {
-            return Err(TrackingError::Scenario {
-                reason: "controller.n0 and controller.n_min must be positive".to_owned(),
-            });
-        }
         self.plant.validate()?;
         self.reference.build(self.plant.preset.wheelbase())?;
-        self.controller.apet_config()?.validate()?;
+        let controller = &self.controller;
+        let mpc = controller.mpc_config(self.plant.preset.input_bounds(), Command::default());
+        mpc.validate(3, 2)?;
+        controller.trigger.validate()?;
+        controller
+            .trigger
+            .horizon_policy(mpc.max_horizon, controller.terminal_region()?)
+            .validate()?;
+        controller.compensation.validate()?;
         self.observer.observer_config().validate()?;
         Ok(())
     }
@@ -378,6 +350,13 @@ impl Scenario {
         nominal.plant.disturbance.terms.clear();
         nominal
     }
+}
+
+/// Parses scenario text; a key of the earlier flat `[controller]` table is an error naming
+/// its new place.
+fn parse(text: &str) -> Result<Scenario, TrackingError> {
+    toml::from_str(text)
+        .map_err(|error| moved_controller_key(text).unwrap_or_else(|| toml_error(text, &error)))
 }
 
 /// A TOML error as one line: `line N: message`.

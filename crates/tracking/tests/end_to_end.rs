@@ -162,8 +162,8 @@ fn check_log_against_independent_sums(scenario: &Scenario, log: &RunLog) {
     assert!(log.records[0].solved, "the first step must solve");
 
     let bounds = Preset::Car.input_bounds();
-    let speed_rate = scenario.controller.speed_rate.unwrap();
-    let steering_rate = scenario.controller.steering_rate.unwrap();
+    let speed_rate = scenario.controller.mpc.bounds.dv_max.unwrap();
+    let steering_rate = scenario.controller.mpc.bounds.ddelta_max.unwrap();
     assert_eq!((speed_rate, steering_rate), (0.5, 0.03));
     // The runner holds the initial speed, straight ahead, before step 0.
     let mut previous = Command::new(scenario.initial_speed(), 0.0);

@@ -1,10 +1,12 @@
 //! Scenario files: the shipped ones parse and validate; unknown keys, bad run settings and
 //! unknown controller names are typed errors; TOML round trips; the paper's literal trigger
-//! settings.
+//! settings; keys of the earlier flat `[controller]` table name their new place.
 
 use std::path::{Path, PathBuf};
-use tracking::event_trigger::DeviationMeasure;
-use tracking::scenario::ControllerSpec;
+use tracking::event_trigger::{ApetConfig, DeviationMeasure, TerminalRegion};
+use tracking::mpc_qp::{MpcConfig, Weight};
+use tracking::rbf_observer::{Compensation, CompensationConfig};
+use tracking::scenario::ControllerConfig;
 use tracking::{ControllerKind, Scenario, TrackingError};
 
 fn scenario_dir() -> PathBuf {
@@ -95,11 +97,12 @@ fn every_shipped_scenario_parses_and_validates() {
             path.display()
         );
         // The paper's weights (section 5.2).
-        assert_eq!(scenario.controller.q, [1.0, 1.0, 0.5]);
-        assert_eq!(scenario.controller.r, [0.4, 0.4]);
-        assert_eq!(scenario.controller.p, [0.5, 0.5, 0.5]);
-        assert_eq!(scenario.controller.lambda, 0.05);
-        assert_eq!(scenario.controller.n0, 20);
+        let mpc = &scenario.controller.mpc;
+        assert_eq!(mpc.output_weight, Weight::Diagonal(vec![1.0, 1.0, 0.5]));
+        assert_eq!(mpc.input_weight, Weight::Diagonal(vec![0.4, 0.4]));
+        assert_eq!(mpc.terminal_weight, Weight::Diagonal(vec![0.5, 0.5, 0.5]));
+        assert_eq!(mpc.terminal_radius, Some(0.05));
+        assert_eq!(mpc.max_horizon, 20);
     }
 }
 
@@ -110,6 +113,11 @@ fn unknown_keys_are_scenario_errors_naming_the_key() {
         (None, "top_level_typo"),
         (Some("run"), "run_typo"),
         (Some("controller"), "controller_typo"),
+        (Some("controller.mpc"), "mpc_typo"),
+        (Some("controller.mpc.bounds"), "bounds_typo"),
+        (Some("controller.trigger"), "trigger_typo"),
+        (Some("controller.trigger.threshold"), "threshold_typo"),
+        (Some("controller.compensation"), "compensation_typo"),
         (Some("observer"), "observer_typo"),
         (Some("plant"), "plant_typo"),
         (Some("reference"), "reference_typo"),
@@ -145,9 +153,127 @@ fn invalid_run_settings_are_scenario_errors() {
     let reason = scenario_reason(Scenario::from_toml(&pose));
     assert!(reason.contains("initial_pose"), "{reason}");
 
-    let horizon = with_line(&text, Some("controller"), "n0 = 0");
-    let reason = scenario_reason(Scenario::from_toml(&horizon));
-    assert!(reason.contains("n0"), "{reason}");
+    let horizon = with_line(&text, Some("controller.mpc"), "N0 = 0");
+    let reason = match Scenario::from_toml(&horizon) {
+        Err(TrackingError::Mpc(error)) => error.to_string(),
+        other => panic!("expected an MPC configuration error, got {other:?}"),
+    };
+    assert!(reason.contains("max_horizon"), "{reason}");
+}
+
+#[test]
+fn the_paper_names_set_the_crates_configurations() {
+    let text = with_line(
+        &line_text(),
+        Some("controller.mpc"),
+        "Q = [2.0, 2.0, 1.0]\nR = [[0.4, 0.1], [0.1, 0.4]]\nP = [1.0, 1.0, 1.0]\nlambda = 0.1\nN0 = 25\nbounds = { dv_max = 0.4 }",
+    );
+    let text = with_line(&text, Some("controller.trigger"), "sigma = 3\nN_min = 12");
+    let text = with_line(
+        &text,
+        Some("controller.trigger.threshold"),
+        "L_f = 1.1\nepsilon_bar = 3e-4",
+    );
+    let text = with_line(
+        &text,
+        Some("controller.compensation"),
+        "mode = \"input_side\"\ndamping = 0.02",
+    );
+    let controller = Scenario::from_toml(&text).unwrap().controller;
+    let mpc = &controller.mpc;
+    assert_eq!(mpc.output_weight, Weight::Diagonal(vec![2.0, 2.0, 1.0]));
+    assert_eq!(
+        mpc.input_weight,
+        Weight::Full(vec![vec![0.4, 0.1], vec![0.1, 0.4]])
+    );
+    assert_eq!(mpc.terminal_radius, Some(0.1));
+    assert_eq!(mpc.max_horizon, 25);
+    assert_eq!(mpc.bounds.dv_max, Some(0.4));
+    // A bound left out keeps the crate's default.
+    assert_eq!(
+        mpc.bounds.ddelta_max,
+        MpcConfig::default().bounds.ddelta_max
+    );
+    assert_eq!(
+        (controller.trigger.min_gap, controller.trigger.floor),
+        (3, 12)
+    );
+    assert_eq!(controller.trigger.threshold.lipschitz, 1.1);
+    assert_eq!(controller.trigger.threshold.epsilon_bar, 3e-4);
+    assert_eq!(
+        controller.trigger.growth_step,
+        ApetConfig::default().growth_step
+    );
+    assert_eq!(controller.compensation.mode, Compensation::InputSide);
+    assert_eq!(controller.compensation.damping, 0.02);
+    assert_eq!(
+        controller.terminal_region().unwrap(),
+        TerminalRegion {
+            weight: [1.0; 3],
+            radius: 0.1
+        }
+    );
+}
+
+#[test]
+fn defaults_are_the_crates_defaults() {
+    let controller = ControllerConfig::default();
+    assert_eq!(controller.mpc, MpcConfig::default());
+    assert_eq!(controller.trigger, ApetConfig::default());
+    assert_eq!(controller.compensation, CompensationConfig::default());
+    // A scenario without a [controller] table gets them.
+    assert_eq!(
+        Scenario::from_toml(&line_text()).unwrap().controller,
+        controller
+    );
+}
+
+#[test]
+fn the_planner_bounds_are_the_tighter_of_plant_and_configuration() {
+    let controller = ControllerConfig::default();
+    let plant = tracking::vehicle_sim::Preset::Hunter.input_bounds();
+    let nominal = tracking::tracking_core::Command::new(1.5, 0.0);
+    let mpc = controller.mpc_config(plant, nominal);
+    assert_eq!(
+        mpc.bounds.v_max,
+        plant.v_max.min(controller.mpc.bounds.v_max)
+    );
+    assert_eq!(mpc.bounds.delta_max, 0.461);
+    assert_eq!(mpc.bounds.dv_max, controller.mpc.bounds.dv_max);
+    assert_eq!(mpc.nominal_command, nominal);
+}
+
+#[test]
+fn keys_of_the_flat_controller_table_name_their_new_place() {
+    let text = line_text();
+    for (old, value, new) in [
+        (
+            "epsilon_bar",
+            "1e-3",
+            "controller.trigger.threshold.epsilon_bar",
+        ),
+        ("q", "[1.0, 1.0, 0.5]", "controller.mpc.Q"),
+        ("n0", "20", "controller.mpc.N0"),
+        ("n_min", "15", "controller.trigger.N_min"),
+        ("speed_rate", "0.5", "controller.mpc.bounds.dv_max"),
+        (
+            "compensation",
+            "\"input_side\"",
+            "controller.compensation.mode",
+        ),
+        (
+            "compensation_damping",
+            "0.01",
+            "controller.compensation.damping",
+        ),
+    ] {
+        let old_file = with_line(&text, Some("controller"), &format!("{old} = {value}"));
+        let reason = scenario_reason(Scenario::from_toml(&old_file));
+        assert!(
+            reason.contains(&format!("controller.{old}")) && reason.contains(new),
+            "{old}: {reason}"
+        );
+    }
 }
 
 #[test]
@@ -166,16 +292,20 @@ fn invalid_values_set_in_code_fail_validation() {
         Err(TrackingError::Scenario { .. })
     ));
     let mut floor = base.clone();
-    floor.controller.n_min = 0;
+    floor.controller.trigger.floor = 0;
+    assert!(matches!(floor.validate(), Err(TrackingError::Trigger(_))));
+    let mut floor_above_n0 = base.clone();
+    floor_above_n0.controller.trigger.floor = 25;
     assert!(matches!(
-        floor.validate(),
-        Err(TrackingError::Scenario { .. })
+        floor_above_n0.validate(),
+        Err(TrackingError::Trigger(_))
     ));
     let mut terminal = base;
-    terminal.controller.p = vec![0.5, 0.5];
-    match terminal.validate() {
+    terminal.controller.mpc.terminal_weight = Weight::Diagonal(vec![0.5, 0.5]);
+    assert!(terminal.validate().is_err());
+    match terminal.controller.terminal_region() {
         Err(TrackingError::Scenario { reason }) => {
-            assert!(reason.contains("controller.p"), "{reason}")
+            assert!(reason.contains("controller.mpc.P"), "{reason}")
         }
         other => panic!("expected a scenario error, got {other:?}"),
     }
@@ -207,26 +337,25 @@ fn toml_round_trip_gives_an_equal_scenario() {
 
 #[test]
 fn paper_literal_settings_are_sigma_four_and_floor_five() {
-    let spec = ControllerSpec::default();
-    let literal = spec.paper_literal();
-    assert_eq!(literal.sigma, 4);
-    assert_eq!(literal.n_min, 5);
-    assert_eq!(literal.deviation, DeviationMeasure::Euclidean);
+    let config = ControllerConfig::default();
+    let literal = config.paper_literal();
+    assert_eq!(literal.trigger.min_gap, 4);
+    assert_eq!(literal.trigger.floor, 5);
+    assert_eq!(literal.trigger.deviation, DeviationMeasure::Euclidean);
     // Everything else is kept.
     assert_eq!(
-        ControllerSpec {
-            sigma: spec.sigma,
-            n_min: spec.n_min,
-            deviation: spec.deviation,
+        ControllerConfig {
+            trigger: ApetConfig {
+                min_gap: config.trigger.min_gap,
+                floor: config.trigger.floor,
+                deviation: config.trigger.deviation,
+                ..literal.trigger
+            },
             ..literal.clone()
         },
-        spec
+        config
     );
-    let apet = literal.apet_config().unwrap();
-    assert_eq!(apet.min_gap, 4);
-    assert_eq!(apet.horizon.floor, 5);
-    assert_eq!(apet.horizon.initial, 20);
-    apet.validate().unwrap();
+    literal.trigger.validate().unwrap();
 }
 
 #[test]
