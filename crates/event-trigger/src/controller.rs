@@ -163,6 +163,9 @@ struct PendingSolve {
     n_hat: Option<usize>,
 }
 
+/// Why a solve fires: `(reason, interval, deviation, threshold)`.
+type TriggerFired = (SolveReason, Option<usize>, Option<f64>, Option<f64>);
+
 /// APET-MPC's schedule, Algorithm 1: solve at `k_0`; while the trigger does not fire apply
 /// the stored plan's inputs `u*(k_j + i | k_j)` (eq. 40); re-solve, with the horizon of
 /// [`HorizonPolicy::next`], when
@@ -225,11 +228,8 @@ impl ApetSchedule {
         &self.policy
     }
 
-    /// Why to solve now, if at all: `(reason, interval, deviation, threshold)`.
-    fn trigger(
-        &self,
-        context: &ScheduleContext<'_>,
-    ) -> Option<(SolveReason, Option<usize>, Option<f64>, Option<f64>)> {
+    /// Why to solve now, if at all.
+    fn trigger(&self, context: &ScheduleContext<'_>) -> Option<TriggerFired> {
         let Some(plan) = context.plan else {
             let reason = if self.triggers.is_empty() {
                 SolveReason::Initial

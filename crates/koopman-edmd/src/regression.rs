@@ -293,7 +293,7 @@ impl BlockQr {
 }
 
 /// Solves the regression by a Householder QR of `[Phi | Y]` (blocked by rows, see
-/// [`QR_BLOCK_ROWS`]): `R11 K = R12` without ridge, and the small QR of
+/// `QR_BLOCK_ROWS`): `R11 K = R12` without ridge, and the small QR of
 /// `[R11; sqrt(N lambda) I]` with it.
 ///
 /// # Errors

@@ -302,7 +302,7 @@ impl RbfDisturbanceObserver {
     /// The observer of `config` learning the residual of `model`.
     ///
     /// # Errors
-    /// [`ObserverError::InvalidParameter`] from [`RbfObserverConfig::validate`].
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) from [`RbfObserverConfig::validate`].
     pub fn new(
         config: RbfObserverConfig,
         model: Arc<dyn LiftedModel>,

@@ -658,7 +658,8 @@ fn empty_truncated_and_foreign_files_are_typed_errors() {
 fn malformed_csv_and_mappings_are_typed_errors() {
     let grid = ResampleConfig::default();
     let default = ColumnMapping::default();
-    let cases: [(&str, fn(&RecordingError) -> bool); 5] = [
+    type IsExpected = fn(&RecordingError) -> bool;
+    let cases: [(&str, IsExpected); 5] = [
         ("t,x,y,yaw,v,delta\n0,0,0,0,1\n", |e| {
             matches!(e, RecordingError::Csv { line: 2, .. })
         }),

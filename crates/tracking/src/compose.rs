@@ -73,8 +73,12 @@ pub struct ObserverEntry {
     /// One line for people.
     pub description: &'static str,
     /// Builds the observer for a scenario on the controller's lifted model.
-    pub build: fn(&Scenario, Arc<dyn LiftedModel>) -> Result<Box<dyn Observer>, TrackingError>,
+    pub build: BuildObserver,
 }
+
+/// How an [`ObserverEntry`] builds its observer for a scenario on the controller's model.
+pub type BuildObserver =
+    fn(&Scenario, Arc<dyn LiftedModel>) -> Result<Box<dyn Observer>, TrackingError>;
 
 fn build_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, TrackingError> {
     let history = parts.model.history();

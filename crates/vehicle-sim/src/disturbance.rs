@@ -128,7 +128,7 @@ impl Signal {
 
 /// One disturbance term: a signal on a channel. In a file it is one flat table,
 /// `channel = "velocity_y"`, `kind = "sinusoid"` and the signal's fields; an unknown key is an
-/// error (the flat form is read through [`TermFields`], since serde cannot refuse unknown keys
+/// error (the flat form is read through a private mirror of its fields, since serde cannot refuse unknown keys
 /// of a flattened field).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(try_from = "TermFields")]

@@ -71,7 +71,7 @@ pub trait PlantModel: VehicleModel {
 /// `forces(t)` passed to the model. Returns the number of sub-steps.
 ///
 /// # Errors
-/// [`VehicleError::StateTooLong`] or [`VehicleError::Dimension`] when `state` or `input` do not
+/// [`VehicleError::StateTooLong`] or [`CoreError::Dimension`](tracking_core::CoreError::Dimension) when `state` or `input` do not
 /// fit the model; [`VehicleError::Diverged`] when the state becomes non-finite.
 pub fn advance<M: VehicleModel + ?Sized>(
     model: &M,

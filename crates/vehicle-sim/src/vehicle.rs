@@ -363,7 +363,7 @@ impl Vehicle {
     /// A vehicle of `model` at rest at the origin.
     ///
     /// # Errors
-    /// [`VehicleError::StateTooLong`] or [`VehicleError::Dimension`] when the model's state or
+    /// [`VehicleError::StateTooLong`] or [`CoreError::Dimension`](tracking_core::CoreError::Dimension) when the model's state or
     /// input is longer than the integrator's capacity.
     pub fn new(model: Arc<dyn PlantModel>) -> Result<Self, VehicleError> {
         let state = State::zeros(model.state_names().len())?;
@@ -410,7 +410,7 @@ impl Vehicle {
     /// Sets the state.
     ///
     /// # Errors
-    /// [`VehicleError::Dimension`] when `state` is not of the model's length.
+    /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) when `state` is not of the model's length.
     pub fn set_state(&mut self, state: State) -> Result<(), VehicleError> {
         if state.len() != self.state.len() {
             return Err(VehicleError::Core(CoreError::Dimension {
@@ -428,7 +428,7 @@ impl Vehicle {
     /// Integration: RK4 ([`advance`]), sub-steps of at most the model's `max_step`.
     ///
     /// # Errors
-    /// [`VehicleError::Dimension`] for a state of another length, [`VehicleError::Diverged`]
+    /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) for a state of another length, [`VehicleError::Diverged`]
     /// when the state becomes non-finite.
     pub fn simulate(
         &self,
