@@ -7,7 +7,7 @@ use anyhow::{Context, Result};
 use experiments::outputs::{holds_only_a_reproduction, write_reproduction};
 use experiments::report::console_summary;
 use experiments::reproduce::{ReproduceConfig, STAGES, TABLE1_RATE_CANDIDATES, run_reporting};
-use experiments::summary::{Summary, compare};
+use experiments::summary::differences_from_file;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::io::IsTerminal;
 use std::path::PathBuf;
@@ -94,7 +94,30 @@ pub fn run(args: Args) -> Result<()> {
         reproduction.seconds
     );
 
+    // Compared before anything is copied, so that `--update-docs --check` fails on a change
+    // instead of comparing the new numbers with themselves.
     let docs = &cli::workspace_root().join(DOCS_DIR);
+    let committed = docs.join("summary.json");
+    if committed.exists() {
+        let differences = differences_from_file(&committed, &summary)?;
+        for difference in &differences {
+            eprintln!("differs from {}: {difference}", committed.display());
+        }
+        if differences.is_empty() {
+            println!("the numbers match {} (timings aside)", committed.display());
+        } else if args.check {
+            anyhow::bail!(
+                "{} numbers differ from {} (nothing copied)",
+                differences.len(),
+                committed.display()
+            );
+        }
+    } else if args.check {
+        anyhow::bail!(
+            "{} does not exist; run with --update-docs first",
+            committed.display()
+        );
+    }
     if args.update_docs {
         std::fs::create_dir_all(docs)?;
         for entry in std::fs::read_dir(out)? {
@@ -102,34 +125,6 @@ pub fn run(args: Args) -> Result<()> {
             std::fs::copy(entry.path(), docs.join(entry.file_name()))?;
         }
         println!("copied the report to {}", docs.display());
-    }
-    let committed = docs.join("summary.json");
-    if !committed.exists() {
-        if args.check {
-            anyhow::bail!(
-                "{} does not exist; run with --update-docs first",
-                committed.display()
-            );
-        }
-        return Ok(());
-    }
-    let text = std::fs::read_to_string(&committed)?;
-    let previous: Summary = serde_json::from_str(&text)
-        .with_context(|| format!("cannot parse {}", committed.display()))?;
-    let differences = compare(&previous, &summary);
-    if differences.is_empty() {
-        println!("the numbers match {} (timings aside)", committed.display());
-        return Ok(());
-    }
-    for difference in &differences {
-        eprintln!("differs from {}: {difference}", committed.display());
-    }
-    if args.check {
-        anyhow::bail!(
-            "{} numbers differ from {}",
-            differences.len(),
-            committed.display()
-        );
     }
     Ok(())
 }

@@ -96,68 +96,100 @@ impl RunSummary {
     }
 }
 
-/// Differences between two summaries, timings aside (relative tolerance 1e-9).
+/// Relative tolerance of [`compare`] on real numbers (`|a - b| <= 1e-9 max(|a|, |b|)`, with an
+/// absolute floor of 1e-12); integers, strings, booleans and missing values must match exactly.
+pub const COMPARE_RELATIVE_TOLERANCE: f64 = 1e-9;
+
+/// Whether a field of `summary.json` is a machine-dependent timing, which [`compare`] skips: its
+/// name has a `us`, `ms` or `seconds` word (`solve_us_median`, `solve_ms_total`, `step_us_max`).
+pub fn is_timing_field(name: &str) -> bool {
+    name.split('_')
+        .any(|word| matches!(word, "us" | "ms" | "seconds"))
+}
+
+/// Differences between two summaries: every field of both, walked as JSON, timings aside
+/// ([`is_timing_field`]), reals within [`COMPARE_RELATIVE_TOLERANCE`]. Each difference names
+/// the field's path (`runs[3].iae: 1.0 -> 1.1`); a field present on one side only is one.
 pub fn compare(previous: &Summary, current: &Summary) -> Vec<String> {
-    let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * a.abs().max(b.abs()).max(1e-12);
     let mut differences = Vec::new();
-    for (name, old, new) in [
-        (
-            "table1 koopman",
-            &previous.table1.koopman,
-            &current.table1.koopman,
-        ),
-        (
-            "table1 local_linearization",
-            &previous.table1.local_linearization,
-            &current.table1.local_linearization,
-        ),
-    ] {
-        if old.len() != new.len()
-            || old
-                .iter()
-                .any(|(h, v)| new.get(h).is_none_or(|w| !close(*v, *w)))
-        {
-            differences.push(format!("{name}: {old:?} -> {new:?}"));
-        }
-    }
-    if previous.runs.len() != current.runs.len() {
-        differences.push(format!(
-            "{} runs -> {} runs",
-            previous.runs.len(),
-            current.runs.len()
-        ));
-    }
-    for (old, new) in previous.runs.iter().zip(&current.runs) {
-        let same = old.scenario == new.scenario
-            && old.disturbed == new.disturbed
-            && old.controller == new.controller
-            && old.settings == new.settings
-            && close(old.iae, new.iae)
-            && close(old.itae, new.itae)
-            && close(old.iae_position, new.iae_position)
-            && old.solves == new.solves
-            && old.steps == new.steps
-            && old.failed_solves == new.failed_solves
-            && match (old.observer_accuracy, new.observer_accuracy) {
-                (Some(a), Some(b)) => close(a, b),
-                (None, None) => true,
-                _ => false,
-            };
-        if !same {
-            differences.push(format!(
-                "{} {} disturbed={} {}: IAE {} -> {}, solves {} -> {}",
-                old.scenario,
-                old.settings,
-                old.disturbed,
-                old.controller,
-                old.iae,
-                new.iae,
-                old.solves,
-                new.solves
-            ));
+    match (
+        serde_json::to_value(previous),
+        serde_json::to_value(current),
+    ) {
+        (Ok(old), Ok(new)) => compare_values("", &old, &new, &mut differences),
+        (Err(error), _) | (_, Err(error)) => {
+            differences.push(format!("a summary cannot be serialised: {error}"));
         }
     }
     differences
+}
+
+fn compare_values(
+    path: &str,
+    old: &serde_json::Value,
+    new: &serde_json::Value,
+    out: &mut Vec<String>,
+) {
+    use serde_json::Value;
+    let close = |a: f64, b: f64| {
+        (a - b).abs() <= (COMPARE_RELATIVE_TOLERANCE * a.abs().max(b.abs())).max(1e-12)
+    };
+    match (old, new) {
+        (Value::Object(a), Value::Object(b)) => {
+            let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+            for key in keys {
+                if is_timing_field(key) {
+                    continue;
+                }
+                let field = if path.is_empty() {
+                    key.clone()
+                } else {
+                    format!("{path}.{key}")
+                };
+                match (a.get(key), b.get(key)) {
+                    (Some(x), Some(y)) => compare_values(&field, x, y, out),
+                    (x, y) => out.push(format!(
+                        "{field}: {} -> {}",
+                        x.map_or_else(|| "absent".to_owned(), Value::to_string),
+                        y.map_or_else(|| "absent".to_owned(), Value::to_string)
+                    )),
+                }
+            }
+        }
+        (Value::Array(a), Value::Array(b)) => {
+            if a.len() != b.len() {
+                out.push(format!("{path}: {} entries -> {}", a.len(), b.len()));
+            }
+            for (index, (x, y)) in a.iter().zip(b).enumerate() {
+                compare_values(&format!("{path}[{index}]"), x, y, out);
+            }
+        }
+        (Value::Number(a), Value::Number(b)) if a.is_f64() || b.is_f64() => {
+            match (a.as_f64(), b.as_f64()) {
+                (Some(x), Some(y)) if close(x, y) => {}
+                _ => out.push(format!("{path}: {a} -> {b}")),
+            }
+        }
+        (a, b) if a == b => {}
+        (a, b) => out.push(format!("{path}: {a} -> {b}")),
+    }
+}
+
+/// The differences of `current` from the summary committed at `path` ([`compare`]).
+///
+/// # Errors
+/// [`ExperimentsError::Io`] when the file cannot be read, [`ExperimentsError::Json`] when it
+/// is not a summary.
+pub fn differences_from_file(
+    path: &std::path::Path,
+    current: &Summary,
+) -> Result<Vec<String>, crate::ExperimentsError> {
+    let text = std::fs::read_to_string(path).map_err(|source| crate::ExperimentsError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    let previous: Summary = serde_json::from_str(&text)?;
+    Ok(compare(&previous, current))
 }
 
 /// Fraction of consecutive solves whose optimal cost fell (eq. 50); `None` with fewer than
@@ -198,16 +230,102 @@ mod tests {
     }
 
     #[test]
-    fn compare_ignores_timings_and_reports_a_changed_number() {
+    fn compare_ignores_timings_and_reports_every_other_changed_field() {
         let previous = summary();
         let mut timings = summary();
         timings.runs[0].solve_us_median = 99.0;
+        timings.runs[0].solve_us_p99 = 999.0;
         assert!(compare(&previous, &timings).is_empty());
-        let mut changed = summary();
-        changed.runs[0].iae = 1.0 + 1e-6;
-        assert_eq!(compare(&previous, &changed).len(), 1);
-        let mut table1 = summary();
-        table1.table1.koopman.insert("2".to_owned(), 3.1);
-        assert_eq!(compare(&previous, &table1).len(), 1);
+        // Every compared field, changed alone, is one difference naming it.
+        let changes: [(&str, fn(&mut Summary)); 10] = [
+            ("runs[0].iae", |s| s.runs[0].iae = 1.0 + 1e-6),
+            ("runs[0].itae", |s| s.runs[0].itae = 2.1),
+            ("runs[0].iae_position", |s| s.runs[0].iae_position = 1.6),
+            ("runs[0].solves", |s| s.runs[0].solves = 300),
+            ("runs[0].steps", |s| s.runs[0].steps = 300),
+            ("runs[0].failed_solves", |s| s.runs[0].failed_solves = 1),
+            ("runs[0].cost_decrease_fraction", |s| {
+                s.runs[0].cost_decrease_fraction = Some(0.6);
+            }),
+            ("runs[0].observer_accuracy", |s| {
+                s.runs[0].observer_accuracy = Some(0.9);
+            }),
+            ("runs[0].settings", |s| s.runs[0].settings = "x".to_owned()),
+            ("table1.koopman.2", |s| {
+                s.table1.koopman.insert("2".to_owned(), 3.1);
+            }),
+        ];
+        for (field, change) in changes {
+            let mut changed = summary();
+            change(&mut changed);
+            let differences = compare(&previous, &changed);
+            assert_eq!(differences.len(), 1, "{field}: {differences:?}");
+            assert!(
+                differences[0].starts_with(field),
+                "{field}: {differences:?}"
+            );
+        }
+        // Within the stated tolerance is no difference; a missing run is one.
+        let mut close = summary();
+        close.runs[0].iae = 1.0 + 1e-12;
+        assert!(compare(&previous, &close).is_empty());
+        let mut fewer = summary();
+        fewer.runs.clear();
+        assert_eq!(
+            compare(&previous, &fewer),
+            vec!["runs: 1 entries -> 0".to_owned()]
+        );
+    }
+
+    #[test]
+    fn timing_fields_are_named_by_their_unit() {
+        for name in [
+            "solve_us_median",
+            "solve_ms_total",
+            "step_us_max",
+            "seconds",
+        ] {
+            assert!(is_timing_field(name), "{name}");
+        }
+        for name in ["iae", "solves", "horizon_min", "observer_accuracy"] {
+            assert!(!is_timing_field(name), "{name}");
+        }
+    }
+
+    #[test]
+    fn a_doctored_committed_summary_fails_the_check() {
+        let committed = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../docs/reproduction/summary.json");
+        let text = std::fs::read_to_string(&committed).expect("the committed summary");
+        let original: Summary = serde_json::from_str(&text).expect("a summary");
+        assert!(
+            differences_from_file(&committed, &original)
+                .expect("readable")
+                .is_empty()
+        );
+        // The same file with one IAE changed by 1 %, written elsewhere.
+        let mut doctored = original.clone();
+        doctored.runs[0].iae *= 1.01;
+        let path = std::env::temp_dir().join(format!(
+            "experiments-doctored-summary-{}.json",
+            std::process::id()
+        ));
+        std::fs::write(&path, serde_json::to_string(&doctored).expect("json")).expect("write");
+        let differences = differences_from_file(&path, &original).expect("readable");
+        std::fs::remove_file(&path).expect("remove");
+        assert_eq!(differences.len(), 1, "{differences:?}");
+        assert!(
+            differences[0].starts_with("runs[0].iae:"),
+            "{differences:?}"
+        );
+        // A file that is not a summary is a typed error, not a pass.
+        let garbage = std::env::temp_dir().join(format!(
+            "experiments-garbage-summary-{}.json",
+            std::process::id()
+        ));
+        std::fs::write(&garbage, "{\"runs\": 3}").expect("write");
+        let result = differences_from_file(&garbage, &original);
+        std::fs::remove_file(&garbage).expect("remove");
+        assert!(matches!(result, Err(crate::ExperimentsError::Json(_))));
     }
 }
