@@ -16,6 +16,10 @@ pub const CONTROL_LIFTING: &str = include_str!("../../fixtures/liftings/control.
 /// The lifting of the model scored in Table 1 (fitted on the paper's wide data at 0.02 s).
 pub const TABLE1_LIFTING: &str = include_str!("../../fixtures/liftings/default.toml");
 
+/// The paper's model class (state, constant and thin-plate RBFs of the yaw, raw inputs),
+/// fitted beside ours in `reproduce`.
+pub const PAPER_LIFTING: &str = include_str!("../../fixtures/liftings/paper.toml");
+
 /// The scenario files the reproduction runs, built in so that it needs nothing but the
 /// binary (the same files are in `fixtures/scenarios/`).
 pub const SCENARIOS: [(&str, &str); 4] = [

@@ -47,7 +47,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         seed: args.seed,
         ..ComparisonConfig::default()
     };
-    let metrics = evaluate_models(&model, &test, &config)?;
+    let metrics = evaluate_models(&model, None, &test, &config)?;
     let horizons: Vec<String> = metrics.horizons.iter().map(usize::to_string).collect();
     let horizons: Vec<&str> = horizons.iter().map(String::as_str).collect();
     println!("dt = {} s", metrics.dt);

@@ -56,6 +56,7 @@ fn config(seed: u64) -> Result<ReproduceConfig> {
         seed,
         table1_lifting: cli::built_in_spec(cli::TABLE1_LIFTING, "default")?,
         table1_rate_candidates: TABLE1_RATE_CANDIDATES.to_vec(),
+        paper_lifting: cli::built_in_spec(cli::PAPER_LIFTING, "paper")?,
         control_lifting: cli::built_in_spec(cli::CONTROL_LIFTING, "control")?,
         scenarios,
     })
@@ -99,7 +100,12 @@ pub fn run(args: Args) -> Result<()> {
     let docs = &cli::workspace_root().join(DOCS_DIR);
     let committed = docs.join("summary.json");
     if committed.exists() {
-        let differences = differences_from_file(&committed, &summary)?;
+        // A committed summary of another shape is a difference, fatal only under --check.
+        let differences = match differences_from_file(&committed, &summary) {
+            Ok(differences) => differences,
+            Err(error) if !args.check => vec![format!("cannot be compared: {error}")],
+            Err(error) => return Err(error.into()),
+        };
         for difference in &differences {
             eprintln!("differs from {}: {difference}", committed.display());
         }

@@ -1,7 +1,9 @@
-//! Table 1 of the paper and more: scores h-step-ahead predictions of a Koopman model, the
-//! local linearization (with the preset's wheelbase) and persistence on held-out runs, in the
-//! paper's range normalisation and as a skill score, plus the error of the predicted response
-//! to steering and speed steps against the plant's true response.
+//! Table 1 of the paper and more: scores h-step-ahead predictions of a Koopman model (and
+//! optionally a second one, the paper's model class), the local linearization (with the
+//! preset's wheelbase) both once at each run's initial state as the paper does and at every
+//! prediction start, and persistence on held-out runs, in the paper's range normalisation and
+//! as a skill score, plus the error of the predicted response to steering and speed steps
+//! against the plant's true response.
 
 use crate::{ExperimentsError, StepContext};
 use rand::{RngExt, SeedableRng};
@@ -10,10 +12,21 @@ use serde::Serialize;
 use std::collections::BTreeMap;
 use tracking::koopman_edmd::{
     ComponentScore, EvaluationConfig, HorizonScores, KoopmanModel, Persistence, ResponseCase,
-    h_step_scores, input_response_error, resample_dataset,
+    h_step_scores, h_step_scores_per_run, input_response_error, input_response_error_per_case,
+    resample_dataset,
 };
-use tracking::tracking_core::{Command, Dataset, Model, Pose};
-use tracking::vehicle_sim::{LocalLinearization, Preset};
+use tracking::tracking_core::{Command, Dataset, Model, Pose, Run};
+use tracking::vehicle_sim::{FixedPointLinearization, LocalLinearization, Preset};
+
+/// Which start indices of a test run are scored, given that a model needs a history window.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StartIndices {
+    /// Every start index from t = 0: the runs start from rest, so the history before t = 0 is
+    /// the rest state (the first pose, zero commands), and the window is padded with it.
+    EveryFromRest,
+    /// Only the start indices with a full recorded history (runs that do not start at rest).
+    AfterHistory,
+}
 
 /// What [`evaluate_models`] compares: the horizons, the plant of the input-response truth and
 /// its experiments.
@@ -33,6 +46,8 @@ pub struct ComparisonConfig {
     pub steering_step: f64,
     /// Speed step, m/s.
     pub speed_step: f64,
+    /// Which start indices are scored.
+    pub starts: StartIndices,
 }
 
 impl Default for ComparisonConfig {
@@ -46,6 +61,7 @@ impl Default for ComparisonConfig {
             response_duration: 2.0,
             steering_step: 0.05,
             speed_step: 1.0,
+            starts: StartIndices::AfterHistory,
         }
     }
 }
@@ -71,13 +87,19 @@ pub struct ModelScores {
     pub input_response: Option<InputResponse>,
 }
 
-/// The three models' scores (`metrics.json`).
+/// The models' scores (`metrics.json`).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ModelComparison {
     /// The Koopman model.
     pub koopman: ModelScores,
-    /// The local linearization of the kinematic bicycle.
+    /// The second Koopman model (the paper's model class), when one was given.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub paper_koopman: Option<ModelScores>,
+    /// The local linearization of the kinematic bicycle, at every prediction start.
     pub local_linearization: ModelScores,
+    /// The local linearization once at each run's initial state and first command (the
+    /// paper's "it only linearizes at x0", section 5.1).
+    pub local_linearization_at_x0: ModelScores,
     /// Predicting no change.
     pub persistence: ModelScores,
     /// Horizons scored, model steps.
@@ -86,6 +108,28 @@ pub struct ModelComparison {
     /// Model sample time, s.
     #[serde(skip)]
     pub dt: f64,
+    /// Which start indices were scored.
+    #[serde(skip)]
+    pub starts: StartIndices,
+    /// The first scored start index of every run (0 when padded from rest).
+    #[serde(skip)]
+    pub first_start: usize,
+}
+
+/// `run` with `history` samples of the rest state before its first sample: the first pose
+/// repeated, zero commands.
+pub fn padded_with_rest(run: &Run, history: usize) -> Run {
+    let first = run.outputs.first().cloned().unwrap_or_default();
+    let input_dim = run.inputs.first().map_or(0, Vec::len);
+    let mut outputs = vec![first; history];
+    outputs.extend(run.outputs.iter().cloned());
+    let mut inputs = vec![vec![0.0; input_dim]; history];
+    inputs.extend(run.inputs.iter().cloned());
+    Run {
+        dt: run.dt,
+        outputs,
+        inputs,
+    }
 }
 
 /// The scored outputs, in the order of the pose.
@@ -197,13 +241,15 @@ pub fn response_cases(
     Ok(cases)
 }
 
-/// Evaluates the Koopman model, the local linearization and persistence on `test` (already
-/// at the model's sample time).
+/// Evaluates the Koopman model (and `paper_model`, when given), the local linearization at
+/// every start and once at each run's start, and persistence on `test` (already at the
+/// model's sample time), from the start indices `config.starts` says.
 ///
 /// # Errors
 /// When a model fails to predict or the data do not fit the models.
 pub fn evaluate_models(
     model: &KoopmanModel,
+    paper_model: Option<&KoopmanModel>,
     test: &Dataset,
     config: &ComparisonConfig,
 ) -> Result<ModelComparison, ExperimentsError> {
@@ -213,7 +259,47 @@ pub fn evaluate_models(
     if !horizons.contains(&two_seconds) {
         horizons.push(two_seconds);
     }
+    let history = model.history().max(paper_model.map_or(0, |m| m.history()));
+    // Padding by the longest history scores every model from t = 0 on the same starts.
+    let (test, first_start) = match config.starts {
+        StartIndices::EveryFromRest => (
+            Dataset {
+                runs: test
+                    .runs
+                    .iter()
+                    .map(|run| padded_with_rest(run, history))
+                    .collect(),
+            },
+            history,
+        ),
+        StartIndices::AfterHistory => (test.clone(), history),
+    };
     let baseline = LocalLinearization::new(config.preset.wheelbase(), dt)?;
+    let at_x0 = |outputs: &[Vec<f64>], inputs: &[Vec<f64>]| {
+        let pose = outputs.first().and_then(|y| Pose::from_slice(y));
+        let command = inputs.first().map(|u| Command::new(u[0], u[1]));
+        match (pose, command) {
+            (Some(pose), Some(command)) => Ok(FixedPointLinearization::new(
+                config.preset.wheelbase(),
+                pose,
+                command,
+                dt,
+            )?),
+            _ => Err(ExperimentsError::from(
+                tracking::tracking_core::CoreError::InvalidData {
+                    what: "linearization point",
+                    reason: "a run or case without a pose or a command".to_owned(),
+                },
+            )),
+        }
+    };
+    // The linearization point of a run is its state at t = 0 (after any padding) and its
+    // first command.
+    let x0_models = test
+        .runs
+        .iter()
+        .map(|run| at_x0(&run.outputs[first_start..], &run.inputs[first_start..]))
+        .collect::<Result<Vec<_>, _>>()?;
     let persistence = Persistence {
         dt,
         output_dim: 3,
@@ -221,27 +307,33 @@ pub fn evaluate_models(
     };
     let evaluation = EvaluationConfig {
         horizons: horizons.clone(),
-        first_start: model.history(),
+        first_start,
     };
     let score = |m: &dyn Model, name: &str| {
-        h_step_scores(m, test, &evaluation).step(|| format!("evaluating {name}"))
+        h_step_scores(m, &test, &evaluation).step(|| format!("evaluating {name}"))
     };
     let koopman_scores = score(model, "the Koopman model")?;
+    let paper_scores = paper_model
+        .map(|m| score(m, "the paper's Koopman model"))
+        .transpose()?;
     let baseline_scores = score(&baseline, "the local linearization")?;
+    let x0_refs: Vec<&dyn Model> = x0_models.iter().map(|m| m as &dyn Model).collect();
+    let x0_scores = h_step_scores_per_run(&x0_refs, &test, &evaluation)
+        .step(|| "evaluating the local linearization at x0".to_owned())?;
     let persistence_scores = score(&persistence, "persistence")?;
-    // Every model is scored on the same cases: the history that makes them is the Koopman
-    // model's (the baselines need none), so they are simulated once.
+    // Every model is scored on the same cases: the history that makes them is the longest
+    // (the baselines need none), so they are simulated once.
     let steering = response_cases(
         config.preset,
         dt,
-        model.history(),
+        history,
         config,
         Command::new(0.0, config.steering_step),
     )?;
     let speed = response_cases(
         config.preset,
         dt,
-        model.history(),
+        history,
         config,
         Command::new(config.speed_step, 0.0),
     )?;
@@ -251,11 +343,37 @@ pub fn evaluate_models(
             speed: input_response_error(m, &speed)?,
         })
     };
+    // At x0: each case linearised at its first recorded state and command.
+    let response_at_x0 = || -> Result<InputResponse, ExperimentsError> {
+        let mut errors = [0.0; 2];
+        for (slot, cases) in errors.iter_mut().zip([&steering, &speed]) {
+            let models = cases
+                .iter()
+                .map(|case| at_x0(&case.outputs, &case.inputs))
+                .collect::<Result<Vec<_>, _>>()?;
+            let refs: Vec<&dyn Model> = models.iter().map(|m| m as &dyn Model).collect();
+            *slot = input_response_error_per_case(&refs, cases)?;
+        }
+        Ok(InputResponse {
+            steering: errors[0],
+            speed: errors[1],
+        })
+    };
     Ok(ModelComparison {
         koopman: to_metrics(&koopman_scores, Some(response(model)?)),
+        paper_koopman: match (paper_model, paper_scores) {
+            (Some(m), Some(scores)) => Some(to_metrics(&scores, Some(response(m)?))),
+            _ => None,
+        },
         local_linearization: to_metrics(&baseline_scores, Some(response(&baseline)?)),
+        local_linearization_at_x0: to_metrics(&x0_scores, Some(response_at_x0()?)),
         persistence: to_metrics(&persistence_scores, None),
         horizons,
         dt,
+        starts: config.starts,
+        first_start: match config.starts {
+            StartIndices::EveryFromRest => 0,
+            StartIndices::AfterHistory => history,
+        },
     })
 }

@@ -30,11 +30,11 @@ const PAPER_TRIGGERS: [(&str, usize, usize, f64); 2] =
 /// The differences between this reproduction and the paper, one Markdown item each.
 const DIFFERENCES: [&str; 7] = [
     "- The plant is not CarSim: a CommonRoad single-track car behind a steering-rate limit of 0.4 rad/s and a speed loop. Its commands are not its states, which is what any data-driven model of it has to learn.",
-    "- Table 1: the paper does not say which observables it used; ours (pose-frame, delayed and filtered commands, speed x cos/sin yaw products, a bilinear term) were chosen by the skill score and the input response, not by the range NRMSE, which rewards holding still. The steering command passes through a rate limit before the model sees it, the rate chosen by the fit on held-out training runs (the table in the fit diagnostics); without it the model learns an averaged response to the rate-limited servo and its steering response error is about 45 %.",
+    "- Table 1: the paper does not say which observables it used; ours (pose-frame, delayed and filtered commands, speed x cos/sin yaw products, a bilinear term) were chosen by the skill score and the input response, not by the range NRMSE, which rewards holding still. The steering command passes through a rate limit before the model sees it, the rate chosen by the fit on held-out training runs (the table in the fit diagnostics).",
     "- IAE and ITAE: the paper does not define e_x; we integrate the lateral (cross-track) error by the trapezoid rule at 0.1 s. Our plant starts at 5 m/s; the paper's initial speed is not given.",
     "- The disturbance: the paper's \"random external disturbance\" is not specified; ours is a lateral drift velocity (bias, slow oscillation, band-limited noise) and an oscillating yaw rate, in the scenario files.",
-    "- The trigger: the paper gives neither L_f nor epsilon_bar of eq. (37); our defaults were chosen by sweeping them on the nominal runs (see the event-trigger crate's README). The paper's literal pairing (sigma = 4, floor 5, Euclidean deviation) is run beside them.",
-    "- The observer: the paper does not give its network input or weight update; ours (tracking errors as input, a bias neuron, normalised gradient with projection) are in the rbf-observer crate's README. Its estimate is carried in the prediction rather than subtracted from the input through (C B)^+ (eq. 41), which diverges when C B is nearly singular as it is behind lagged actuators; the compensation mode is a scenario setting.",
+    "- The trigger: the paper gives neither L_f nor epsilon_bar of eq. (37); our defaults were chosen by sweeping them on the nominal runs (see the event-trigger crate's README). The `paper_literal` runs take the paper's sigma = 4, floor 5 and Euclidean deviation, and still keep this project's L_f, epsilon_bar, command-rate bounds, soft terminal set and horizon regrowth (remaining differences, not yet run literally).",
+    "- The observer: the paper does not give its network input or weight update; ours (tracking errors as input, a bias neuron, normalised gradient with projection) are in the rbf-observer crate's README. By default its estimate is carried in the prediction rather than subtracted from the input through (C B)^+ (eq. 41); the paper's eq. (41) is run as `paper_eq41`, with the conditioning of C B, in its own section above.",
     "- Stability (eq. 50): the cost fell between consecutive solves only in the fraction of cases shown above; the linear model is not the plant, so the paper's monotonic-decrease argument does not carry over, and the terminal set guarantees nothing on the real plant.",
 ];
 
@@ -51,8 +51,12 @@ pub fn markdown(reproduction: &Reproduction, summary: &Summary) -> String {
         out.push_str(&tracking_section(summary, number, scenario, label));
     }
     out.push_str(&observer_section(summary));
+    out.push_str(&compensation_section(reproduction, summary));
+    out.push_str(&horizon_section(summary));
+    out.push_str(&nominal_observer_section(summary));
     out.push_str(&figures_section(reproduction));
     out.push_str(&differences_section());
+    out.push_str(&inconsistencies_section());
     out
 }
 
@@ -82,34 +86,49 @@ pub fn table1_section(reproduction: &Reproduction, summary: &Summary) -> String 
     let mut out = String::new();
     let data = &reproduction.data_sets;
     let _ = writeln!(out, "\n## Table 1: prediction error of the yaw angle\n");
+    let starts = if summary.table1.from_rest {
+        format!(
+            "from every start index from t = 0 (the runs start from rest, so the model's {}-step \
+             history before t = 0 is the rest state: the window is padded with the first pose \
+             and zero commands)",
+            reproduction.table1_model.history()
+        )
+    } else {
+        format!(
+            "from every start index from step {} on (the model's history)",
+            reproduction.table1.first_start
+        )
+    };
     let _ = writeln!(
         out,
-        "Model fitted on {} runs x {} s at {} s from rest with random commands (the paper's \
-         protocol), scored on {} fresh runs from every start index from step {} on (the model's \
-         history). Horizons in data steps.\n",
+        "Models fitted on {} runs x {} s at {} s from rest with random commands (the paper's \
+         protocol), scored on {} fresh runs {starts}. Horizons in data steps. \"ours\" is this \
+         project's lifting; \"paper class\" is the paper's (`fixtures/liftings/paper.toml`: \
+         state, constant, thin-plate RBFs of the yaw, raw inputs) fitted on the same data; local \
+         linearization \"at x0\" is linearised once at each run's initial state and first \
+         command, as the paper does, and \"per start\" at every prediction start.\n",
         data.train.runs,
         data.train.duration,
         data.train.dt,
         reproduction.test.runs.len(),
-        reproduction.table1_model.history(),
     );
     let _ = writeln!(
         out,
-        "| horizon | paper Koopman | ours Koopman | difference | paper local lin. | ours local lin. | difference |\n|---:|---:|---:|---:|---:|---:|---:|"
+        "| horizon | paper Koopman | ours Koopman | paper class Koopman | paper local lin. | ours local lin. at x0 | ours local lin. per start |\n|---:|---:|---:|---:|---:|---:|---:|"
     );
+    let t1 = &summary.table1;
+    let value = |map: &std::collections::BTreeMap<String, f64>, h: &str| {
+        map.get(h)
+            .map_or_else(|| "-".to_owned(), |v| format!("{v:.3} %"))
+    };
     for (h, paper_k, paper_l) in PAPER_TABLE1 {
-        let ours_k = summary.table1.koopman.get(h).copied().unwrap_or(f64::NAN);
-        let ours_l = summary
-            .table1
-            .local_linearization
-            .get(h)
-            .copied()
-            .unwrap_or(f64::NAN);
         let _ = writeln!(
             out,
-            "| {h} | {paper_k:.2} % | {ours_k:.3} % | {:+.2} | {paper_l:.2} % | {ours_l:.3} % | {:+.2} |",
-            ours_k - paper_k,
-            ours_l - paper_l
+            "| {h} | {paper_k:.2} % | {} | {} | {paper_l:.2} % | {} | {} |",
+            value(&t1.koopman, h),
+            value(&t1.paper_koopman, h),
+            value(&t1.local_linearization_at_x0, h),
+            value(&t1.local_linearization, h),
         );
     }
     let _ = writeln!(out, "\n{}\n", persistence_sentence(&reproduction.table1));
@@ -201,26 +220,44 @@ pub fn trigger_counts_section(summary: &Summary) -> String {
     );
     for (scenario, paper_mpc, paper_apet, _) in PAPER_TRIGGERS {
         for disturbed in [false, true] {
-            for settings in ["default", "paper_literal"] {
+            for settings in ["default", "paper_literal", "paper_eq41", "floor_5"] {
                 let mpc = get(summary, scenario, disturbed, "mpc", "default");
                 let apet = get(summary, scenario, disturbed, "apet-mpc", settings);
                 let rbf = get(summary, scenario, disturbed, "rbf-apet-mpc", settings);
-                if let (Some(mpc), Some(apet), Some(rbf)) = (mpc, apet, rbf) {
-                    let reduction = |n: usize| 100.0 * (1.0 - n as f64 / mpc.solves as f64);
-                    let _ = writeln!(
-                        out,
-                        "| {scenario} | {disturbed} | {settings} | {} | {} | {:.1} % | {paper_mpc} / {paper_apet} | {:.2} % | {} | {:.1} % |",
-                        mpc.solves,
-                        apet.solves,
-                        reduction(apet.solves),
-                        100.0 * (1.0 - paper_apet as f64 / paper_mpc as f64),
-                        rbf.solves,
-                        reduction(rbf.solves)
-                    );
+                let Some(mpc) = mpc else { continue };
+                if apet.is_none() && rbf.is_none() {
+                    continue;
                 }
+                let reduction = |n: usize| 100.0 * (1.0 - n as f64 / mpc.solves as f64);
+                let solves = |run: Option<&RunSummary>| {
+                    run.map_or_else(
+                        || ("-".to_owned(), "-".to_owned()),
+                        |r| {
+                            (
+                                r.solves.to_string(),
+                                format!("{:.1} %", reduction(r.solves)),
+                            )
+                        },
+                    )
+                };
+                let (apet_n, apet_r) = solves(apet);
+                let (rbf_n, rbf_r) = solves(rbf);
+                let _ = writeln!(
+                    out,
+                    "| {scenario} | {disturbed} | {settings} | {} | {apet_n} | {apet_r} | {paper_mpc} / {paper_apet} | {:.2} % | {rbf_n} | {rbf_r} |",
+                    mpc.solves,
+                    100.0 * (1.0 - paper_apet as f64 / paper_mpc as f64),
+                );
             }
         }
     }
+    let _ = writeln!(
+        out,
+        "\nSettings: `default` this project's trigger; `paper_literal` the paper's sigma = 4, floor 5 \
+         and Euclidean deviation; `paper_eq41` the paper's RBF-APET-MPC, the estimate subtracted \
+         from the input through (C B)^+ (eq. 41); `floor_5` the default with only the horizon \
+         floor lowered to 5."
+    );
     out
 }
 
@@ -243,19 +280,26 @@ pub fn tracking_section(summary: &Summary, number: usize, scenario: &str, label:
         if s != scenario {
             continue;
         }
-        let disturbed = get(summary, scenario, true, controller, "default");
-        let nominal = get(summary, scenario, false, controller, "default");
-        if let (Some(d), Some(n)) = (disturbed, nominal) {
-            let _ = writeln!(
-                out,
-                "| {controller} | {paper_iae:.4} | {:.4} | {} | {paper_itae:.4} | {:.4} | {} | {:.4} | {:.4} |",
-                d.iae,
-                percent_change(d.iae, paper_iae),
-                d.itae,
-                percent_change(d.itae, paper_itae),
-                n.iae,
-                n.itae
-            );
+        let settings_rows: &[(&str, &str)] = if controller == "rbf-apet-mpc" {
+            &[("default", ""), ("paper_eq41", " (eq. 41, paper's)")]
+        } else {
+            &[("default", "")]
+        };
+        for (settings, suffix) in settings_rows {
+            let disturbed = get(summary, scenario, true, controller, settings);
+            let nominal = get(summary, scenario, false, controller, settings);
+            if let (Some(d), Some(n)) = (disturbed, nominal) {
+                let _ = writeln!(
+                    out,
+                    "| {controller}{suffix} | {paper_iae:.4} | {:.4} | {} | {paper_itae:.4} | {:.4} | {} | {:.4} | {:.4} |",
+                    d.iae,
+                    percent_change(d.iae, paper_iae),
+                    d.itae,
+                    percent_change(d.itae, paper_itae),
+                    n.iae,
+                    n.itae
+                );
+            }
         }
     }
     let _ = writeln!(out, "\nEvery run of this path:\n");
@@ -319,6 +363,201 @@ pub fn observer_section(summary: &Summary) -> String {
     out
 }
 
+/// The paper's eq. (41) compensation: what it gave and the conditioning of C B it inverts.
+pub fn compensation_section(reproduction: &Reproduction, summary: &Summary) -> String {
+    let mut out = String::from("\n## The paper's compensation, eq. (41)\n\n");
+    let sv = &reproduction.cb_singular_values;
+    let condition = match sv.as_slice() {
+        [largest, .., smallest] if *smallest > 0.0 => format!("{:.3e}", largest / smallest),
+        _ => "infinite".to_owned(),
+    };
+    let values: Vec<String> = sv.iter().map(|v| format!("{v:.3e}")).collect();
+    let _ = writeln!(
+        out,
+        "C B of the control model has singular values {} (condition number {condition}); eq. (41) \
+         applies (C B)^+ to the estimate, so a component along the small direction is amplified by \
+         up to 1 / {}.\n",
+        values.join(", "),
+        sv.last()
+            .map_or_else(|| "-".to_owned(), |v| format!("{v:.3e}")),
+    );
+    let _ = writeln!(
+        out,
+        "| path | disturbed | IAE, eq. (41) | IAE, prediction-side (default) | change |\n|---|---|---:|---:|---:|"
+    );
+    for run in summary.runs.iter().filter(|r| r.settings == "paper_eq41") {
+        if let Some(ours) = get(
+            summary,
+            &run.scenario,
+            run.disturbed,
+            &run.controller,
+            "default",
+        ) {
+            let _ = writeln!(
+                out,
+                "| {} | {} | {:.4} | {:.4} | {} |",
+                run.scenario,
+                run.disturbed,
+                run.iae,
+                ours.iae,
+                percent_change(run.iae, ours.iae)
+            );
+        }
+    }
+    out
+}
+
+/// The distribution of the horizon N per run, and whether it adapts.
+pub fn horizon_section(summary: &Summary) -> String {
+    let mut out = String::from("\n## The adaptive horizon (eqs. 35, 38, 39)\n\n");
+    let _ = writeln!(
+        out,
+        "| path | disturbed | controller | settings | floor | N min | N median | N max | steps at the floor |\n|---|---|---|---|---:|---:|---:|---:|---:|"
+    );
+    let adaptive: Vec<&RunSummary> = summary
+        .runs
+        .iter()
+        .filter(|r| r.controller.contains("apet"))
+        .collect();
+    for run in &adaptive {
+        let h = &run.horizon;
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {:.0} % |",
+            run.scenario,
+            run.disturbed,
+            run.controller,
+            run.settings,
+            h.floor,
+            h.min,
+            h.median,
+            h.max,
+            100.0 * h.at_floor_fraction
+        );
+    }
+    out.push('\n');
+    out.push_str(&horizon_sentence(summary));
+    out.push('\n');
+    out
+}
+
+/// Whether the default APET-MPC runs sit at their floor most of the time, and what a lower
+/// floor measured.
+fn horizon_sentence(summary: &Summary) -> String {
+    let defaults: Vec<&RunSummary> = summary
+        .runs
+        .iter()
+        .filter(|r| r.controller == "apet-mpc" && r.settings == "default")
+        .collect();
+    if defaults.is_empty() {
+        return "No APET-MPC run to measure.".to_owned();
+    }
+    let mean_at_floor = defaults
+        .iter()
+        .map(|r| r.horizon.at_floor_fraction)
+        .sum::<f64>()
+        / defaults.len() as f64;
+    let mut comparisons = Vec::new();
+    for run in &defaults {
+        if let Some(low) = get(summary, &run.scenario, run.disturbed, "apet-mpc", "floor_5") {
+            comparisons.push(format!(
+                "{}{}: IAE {:.4} -> {:.4} ({}), solves {} -> {}",
+                run.scenario,
+                if run.disturbed { " disturbed" } else { "" },
+                run.iae,
+                low.iae,
+                percent_change(low.iae, run.iae),
+                run.solves,
+                low.solves
+            ));
+        }
+    }
+    let measured = if comparisons.is_empty() {
+        String::new()
+    } else {
+        format!(
+            " Lowering only the floor from {} to 5 measured: {}.",
+            defaults[0].horizon.floor,
+            comparisons.join("; ")
+        )
+    };
+    if mean_at_floor > 0.5 {
+        format!(
+            "The horizon is effectively fixed at the floor: the default APET-MPC runs follow a plan \
+             made at the floor in {:.0} % of their steps on average.{measured}",
+            100.0 * mean_at_floor
+        )
+    } else {
+        format!(
+            "The horizon adapts: the default APET-MPC runs follow a plan made at the floor in only \
+             {:.0} % of their steps on average.{measured}",
+            100.0 * mean_at_floor
+        )
+    }
+}
+
+/// Whether nominal RBF-APET-MPC beats periodic MPC on each path, said with the numbers.
+fn nominal_observer_section(summary: &Summary) -> String {
+    let mut out = String::from("\n## The observer without a disturbance\n\n");
+    for (scenario, _, _, _) in PAPER_TRIGGERS {
+        let mpc = get(summary, scenario, false, "mpc", "default");
+        let apet = get(summary, scenario, false, "apet-mpc", "default");
+        let rbf = get(summary, scenario, false, "rbf-apet-mpc", "default");
+        if let (Some(mpc), Some(apet), Some(rbf)) = (mpc, apet, rbf) {
+            let verdict = if rbf.iae < mpc.iae {
+                "below periodic MPC's: the observer absorbs model error"
+            } else {
+                "not below periodic MPC's"
+            };
+            let _ = writeln!(
+                out,
+                "- {scenario}: nominal RBF-APET-MPC IAE {:.4} vs periodic MPC {:.4} ({}), {verdict}; \
+                 APET-MPC without the observer {:.4} ({}), so the trigger accounts for {} of it and \
+                 the observer for {}.",
+                rbf.iae,
+                mpc.iae,
+                percent_change(rbf.iae, mpc.iae),
+                apet.iae,
+                percent_change(apet.iae, mpc.iae),
+                percent_change(apet.iae, mpc.iae),
+                percent_change(rbf.iae, apet.iae),
+            );
+        }
+    }
+    out
+}
+
+/// Where the paper's text and tables disagree, the table side computed from its tables.
+pub fn inconsistencies_section() -> String {
+    let mut out = String::from("\n## Where the paper is inconsistent\n\n");
+    let paper = |scenario: &str, controller: &str| {
+        PAPER_TRACKING
+            .iter()
+            .find(|(s, c, _, _)| *s == scenario && *c == controller)
+            .map_or((f64::NAN, f64::NAN), |(_, _, iae, itae)| (*iae, *itae))
+    };
+    let change = |new: f64, old: f64| 100.0 * (new - old) / old;
+    let (_, ds_mpc) = paper("double_shift", "mpc");
+    let (_, ds_apet) = paper("double_shift", "apet-mpc");
+    let (_, ds_rbf) = paper("double_shift", "rbf-apet-mpc");
+    let _ = writeln!(
+        out,
+        "- Table 3's text gives the ITAE change of APET-MPC and RBF-APET-MPC against MPC as \
+         +19.68 % and -85.59 %; its table gives {:+.2} % and {:+.2} %.",
+        change(ds_apet, ds_mpc),
+        change(ds_rbf, ds_mpc)
+    );
+    let (_, line_mpc) = paper("line", "mpc");
+    let (_, line_rbf) = paper("line", "rbf-apet-mpc");
+    let _ = writeln!(
+        out,
+        "- Section 5.2.1 calls RBF-APET-MPC's ITAE change against MPC on the line an increase of \
+         82.75 %; Table 2 gives {:+.2} %, a decrease.",
+        change(line_rbf, line_mpc)
+    );
+    out
+}
+
 /// The figures written, with their captions.
 pub fn figures_section(reproduction: &Reproduction) -> String {
     let mut out = String::new();
@@ -374,7 +613,19 @@ fn table_value(scores: &ModelScores, skill: bool, state: &str, horizon: &str) ->
         .map_or_else(|| "-".to_owned(), |v| format!("{v:.2}"))
 }
 
-/// The range and skill tables of the three models at `horizons` and their input-response
+/// The models of a comparison in table order, with their row names.
+fn model_rows(metrics: &ModelComparison) -> Vec<(&'static str, &ModelScores)> {
+    let mut rows = vec![("Koopman (ours)", &metrics.koopman)];
+    if let Some(paper) = &metrics.paper_koopman {
+        rows.push(("Koopman (paper class)", paper));
+    }
+    rows.push(("local lin. at x0", &metrics.local_linearization_at_x0));
+    rows.push(("local lin. per start", &metrics.local_linearization));
+    rows.push(("persistence", &metrics.persistence));
+    rows
+}
+
+/// The range and skill tables of the models at `horizons` and their input-response
 /// errors, as Markdown.
 pub fn model_comparison_tables(metrics: &ModelComparison, horizons: &[&str]) -> String {
     let mut text = String::new();
@@ -399,11 +650,7 @@ pub fn model_comparison_tables(metrics: &ModelComparison, horizons: &[&str]) -> 
             let _ = write!(out, "---:|");
         }
         out.push('\n');
-        for (name, model) in [
-            ("Koopman", &metrics.koopman),
-            ("local linearization", &metrics.local_linearization),
-            ("persistence", &metrics.persistence),
-        ] {
+        for (name, model) in model_rows(metrics) {
             for state in ["x", "y", "yaw"] {
                 let _ = write!(out, "| {name} | {state} |");
                 for h in horizons {
@@ -421,10 +668,7 @@ pub fn model_comparison_tables(metrics: &ModelComparison, horizons: &[&str]) -> 
         out,
         "| model | steering step | speed step |\n|---|---:|---:|"
     );
-    for (name, model) in [
-        ("Koopman", &metrics.koopman),
-        ("local linearization", &metrics.local_linearization),
-    ] {
+    for (name, model) in model_rows(metrics) {
         if let Some(response) = model.input_response {
             let _ = writeln!(
                 out,
@@ -486,10 +730,14 @@ mod tests {
     fn comparison(persistence_yaw: [f64; 3]) -> ModelComparison {
         ModelComparison {
             koopman: scores([1.0; 3]),
+            paper_koopman: None,
             local_linearization: scores([1.0; 3]),
+            local_linearization_at_x0: scores([1.0; 3]),
             persistence: scores(persistence_yaw),
             horizons: vec![2, 5, 10],
             dt: 0.02,
+            starts: crate::evaluation::StartIndices::EveryFromRest,
+            first_start: 0,
         }
     }
 
@@ -501,5 +749,85 @@ mod tests {
         let above = persistence_sentence(&comparison([3.0, 14.0, 27.0]));
         assert!(!above.contains("already scores below"), "{above}");
         assert!(above.contains("3.00 %, 14.00 %, 27.00 %"), "{above}");
+    }
+
+    fn run(controller: &str, settings: &str, iae: f64, at_floor: f64) -> RunSummary {
+        RunSummary {
+            scenario: "line".to_owned(),
+            disturbed: false,
+            controller: controller.to_owned(),
+            settings: settings.to_owned(),
+            iae,
+            itae: 1.0,
+            iae_position: 1.0,
+            solves: 100,
+            steps: 301,
+            solve_us_median: 1.0,
+            solve_us_p99: 1.0,
+            observer_accuracy: None,
+            cost_decrease_fraction: None,
+            failed_solves: 0,
+            horizon: crate::summary::HorizonDistribution {
+                floor: 15,
+                min: 15,
+                median: 15,
+                max: 20,
+                at_floor_fraction: at_floor,
+            },
+        }
+    }
+
+    fn made_up(runs: Vec<RunSummary>) -> Summary {
+        Summary {
+            table1: crate::summary::Table1Summary {
+                koopman: BTreeMap::new(),
+                paper_koopman: BTreeMap::new(),
+                local_linearization: BTreeMap::new(),
+                local_linearization_at_x0: BTreeMap::new(),
+                from_rest: true,
+            },
+            runs,
+        }
+    }
+
+    #[test]
+    fn the_horizon_sentence_follows_the_fraction_at_the_floor() {
+        let fixed = horizon_sentence(&made_up(vec![
+            run("apet-mpc", "default", 2.0, 0.9),
+            run("apet-mpc", "floor_5", 3.0, 0.9),
+        ]));
+        assert!(fixed.contains("effectively fixed at the floor"), "{fixed}");
+        assert!(fixed.contains("90 %"), "{fixed}");
+        assert!(fixed.contains("IAE 2.0000 -> 3.0000 (+50.0 %)"), "{fixed}");
+        let adapts = horizon_sentence(&made_up(vec![run("apet-mpc", "default", 2.0, 0.2)]));
+        assert!(adapts.contains("The horizon adapts"), "{adapts}");
+        assert!(!adapts.contains("Lowering"), "{adapts}");
+    }
+
+    #[test]
+    fn the_nominal_observer_verdict_follows_the_iae() {
+        let runs = |rbf_iae| {
+            made_up(vec![
+                run("mpc", "default", 10.0, 0.0),
+                run("apet-mpc", "default", 10.5, 0.9),
+                run("rbf-apet-mpc", "default", rbf_iae, 0.9),
+            ])
+        };
+        let below = nominal_observer_section(&runs(9.0));
+        assert!(below.contains("-10.0 %), below periodic MPC's"), "{below}");
+        let above = nominal_observer_section(&runs(11.0));
+        assert!(
+            above.contains("+10.0 %), not below periodic MPC's"),
+            "{above}"
+        );
+    }
+
+    #[test]
+    fn the_inconsistencies_are_computed_from_the_paper_tables() {
+        let text = inconsistencies_section();
+        // (67.2070 - 47.5305) / 47.5305 = +41.40 %, (7.0501 - 47.5305) / 47.5305 = -85.17 %,
+        // (8.3118 - 48.1824) / 48.1824 = -82.75 %.
+        assert!(text.contains("+41.40 % and -85.17 %"), "{text}");
+        assert!(text.contains("-82.75 %"), "{text}");
     }
 }

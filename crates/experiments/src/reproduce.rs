@@ -3,13 +3,16 @@
 //! Nothing is written here; [`crate::outputs`] writes the files.
 
 use crate::control_model::{CONTROL_SYMMETRY, control_data_config, fit_control_model};
-use crate::evaluation::{ComparisonConfig, ModelComparison, ModelScores, evaluate_models};
+use crate::evaluation::{
+    ComparisonConfig, ModelComparison, ModelScores, StartIndices, evaluate_models,
+};
 use crate::models::{SymmetryCopies, choose_rate_limit, fit_diagnostics, train_model};
 use crate::summary::{RunSummary, Summary, Table1Summary};
 use crate::{ExperimentsError, StepContext};
 use std::sync::Arc;
 use std::time::Instant;
 use tracking::koopman_edmd::{KoopmanModel, ModelSpec};
+use tracking::rbf_observer::Compensation;
 use tracking::runner::RunLog;
 use tracking::scenario::ControllerSpec;
 use tracking::tracking_core::{Dataset, LiftedModel};
@@ -30,6 +33,8 @@ pub struct ReproduceConfig {
     pub table1_lifting: ModelSpec,
     /// Steering-rate limits the Table 1 fit chooses among.
     pub table1_rate_candidates: Vec<f64>,
+    /// The paper's model class, fitted on the same data and scored beside ours.
+    pub paper_lifting: ModelSpec,
     /// The lifting of the controllers' model.
     pub control_lifting: ModelSpec,
     /// The closed-loop scenarios; a scenario with a disturbance is a disturbed run.
@@ -93,6 +98,8 @@ pub struct Reproduction {
     pub fit_notes: Vec<String>,
     /// The runs with their logs.
     pub runs: Vec<(RunSummary, RunLog)>,
+    /// Singular values of the control model's C B (largest first), which eq. (41) inverts.
+    pub cb_singular_values: Vec<f64>,
     /// The figures written, `(file name, caption)`.
     pub figures: Vec<(String, String)>,
     /// Wall time of the whole reproduction, s.
@@ -148,12 +155,19 @@ pub fn run_reporting(
         None,
     )?;
     let (table1_model, fit_notes) = train_model(&train, &table1_spec)?;
-    let table1_notes = format!("{selection_notes}{fit_notes}");
+    let (paper_model, paper_notes) = train_model(&train, &config.paper_lifting)?;
+    let table1_notes = format!(
+        "{selection_notes}{fit_notes}\nthe paper's model class (fixtures/liftings/paper.toml):\n{paper_notes}"
+    );
+    // The test runs start from rest: every start index is scored, the window padded with the
+    // rest state.
     let table1 = evaluate_models(
         &table1_model,
+        Some(&paper_model),
         &test,
         &ComparisonConfig {
             horizons: vec![2, 5, 10, 100],
+            starts: StartIndices::EveryFromRest,
             ..ComparisonConfig::default()
         },
     )?;
@@ -163,8 +177,10 @@ pub fn run_reporting(
     let control_model = fit_control_model(data_sets.control.seed, &config.control_lifting)
         .step(|| "fitting the control model".to_owned())?;
     let control_notes = fit_diagnostics(&control_model);
+    let cb_singular_values = cb_singular_values(&control_model);
     let control = evaluate_models(
         &control_model,
+        None,
         &control_test,
         &ComparisonConfig {
             horizons: vec![1, 5, 10, 20],
@@ -187,10 +203,34 @@ pub fn run_reporting(
                 .filter(|kind| kind.entry().paper_literal_run)
                 .map(|kind| (kind, &literal, "paper_literal")),
         );
+        // The paper's RBF-APET-MPC: the estimate subtracted from the input through (C B)^+
+        // (eq. 41), whatever it gives.
+        let input_side = ControllerSpec {
+            compensation: Compensation::InputSide,
+            ..scenario.controller.clone()
+        };
+        plan.extend(
+            ControllerKind::all()
+                .filter(|kind| kind.name() == "rbf-apet-mpc")
+                .map(|kind| (kind, &input_side, "paper_eq41")),
+        );
+        // The floor alone lowered to the paper's 5, to measure what the floor does.
+        let floor_5 = ControllerSpec {
+            n_min: 5,
+            ..scenario.controller.clone()
+        };
+        plan.extend(
+            ControllerKind::all()
+                .filter(|kind| kind.name() == "apet-mpc")
+                .map(|kind| (kind, &floor_5, "floor_5")),
+        );
         for (kind, spec, settings) in plan {
             let log = tracking::run_scenario(scenario, kind, spec, Arc::clone(&model))
                 .step(|| format!("{} on {}", kind.name(), scenario.name))?;
-            runs.push((RunSummary::of_run(scenario, disturbed, settings, &log), log));
+            runs.push((
+                RunSummary::of_run(scenario, disturbed, settings, spec.n_min, &log),
+                log,
+            ));
         }
     }
     stage("closed-loop runs", &mut since);
@@ -203,11 +243,37 @@ pub fn run_reporting(
         control,
         fit_notes: vec![table1_notes, control_notes],
         runs,
+        cb_singular_values,
         figures: Vec::new(),
         seconds: start.elapsed().as_secs_f64(),
         stage_seconds,
         cores: std::thread::available_parallelism().map_or(1, usize::from),
     })
+}
+
+/// Singular values of `C B` (outputs x inputs) of `model`, largest first, from the
+/// eigenvalues of the 2 x 2 Gram matrix `(C B)' (C B)` in closed form (one value per input).
+pub fn cb_singular_values(model: &dyn LiftedModel) -> Vec<f64> {
+    let (b, c) = (model.b(), model.c());
+    let (n_out, n_in, n_lift) = (c.nrows(), b.ncols(), b.nrows());
+    let cb: Vec<Vec<f64>> = (0..n_out)
+        .map(|i| {
+            (0..n_in)
+                .map(|j| (0..n_lift).map(|k| c[(i, k)] * b[(k, j)]).sum())
+                .collect()
+        })
+        .collect();
+    let gram = |p: usize, q: usize| (0..n_out).map(|i| cb[i][p] * cb[i][q]).sum::<f64>();
+    match n_in {
+        1 => vec![gram(0, 0).sqrt()],
+        2 => {
+            let (g00, g01, g11) = (gram(0, 0), gram(0, 1), gram(1, 1));
+            let mean = 0.5 * (g00 + g11);
+            let spread = (0.25 * (g00 - g11).powi(2) + g01 * g01).sqrt();
+            vec![(mean + spread).sqrt(), (mean - spread).max(0.0).sqrt()]
+        }
+        _ => Vec::new(),
+    }
 }
 
 impl Reproduction {
@@ -228,7 +294,15 @@ impl Reproduction {
         Summary {
             table1: Table1Summary {
                 koopman: yaw(&self.table1.koopman),
+                paper_koopman: self
+                    .table1
+                    .paper_koopman
+                    .as_ref()
+                    .map(yaw)
+                    .unwrap_or_default(),
                 local_linearization: yaw(&self.table1.local_linearization),
+                local_linearization_at_x0: yaw(&self.table1.local_linearization_at_x0),
+                from_rest: self.table1.starts == StartIndices::EveryFromRest,
             },
             runs: self.runs.iter().map(|(s, _)| s.clone()).collect(),
         }

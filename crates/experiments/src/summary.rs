@@ -38,6 +38,54 @@ pub struct RunSummary {
     pub cost_decrease_fraction: Option<f64>,
     /// Solves that failed and fell back.
     pub failed_solves: usize,
+    /// The horizon N of the solves (eqs. 35, 38, 39).
+    pub horizon: HorizonDistribution,
+}
+
+/// The distribution of the horizon N over a run's solves.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct HorizonDistribution {
+    /// The run's floor N_min.
+    pub floor: usize,
+    /// Smallest N solved with.
+    pub min: usize,
+    /// Median N.
+    pub median: usize,
+    /// Largest N.
+    pub max: usize,
+    /// Fraction of control steps whose stored plan was made at the floor.
+    pub at_floor_fraction: f64,
+}
+
+impl HorizonDistribution {
+    /// The distribution of `log`'s solve horizons; each step counts the horizon of the plan it
+    /// follows (the last solve's).
+    pub fn of_log(log: &RunLog, floor: usize) -> Self {
+        let mut solved: Vec<usize> = log
+            .records
+            .iter()
+            .filter(|r| r.solved)
+            .map(|r| r.horizon)
+            .collect();
+        solved.sort_unstable();
+        let mut current = None;
+        let mut at_floor = 0usize;
+        for record in &log.records {
+            if record.solved {
+                current = Some(record.horizon);
+            }
+            if current.is_some_and(|n| n <= floor) {
+                at_floor += 1;
+            }
+        }
+        Self {
+            floor,
+            min: solved.first().copied().unwrap_or(0),
+            median: solved.get(solved.len() / 2).copied().unwrap_or(0),
+            max: solved.last().copied().unwrap_or(0),
+            at_floor_fraction: at_floor as f64 / log.records.len().max(1) as f64,
+        }
+    }
 }
 
 impl RunSummary {
@@ -55,8 +103,14 @@ impl RunSummary {
 pub struct Table1Summary {
     /// The Koopman model, by horizon in data steps.
     pub koopman: BTreeMap<String, f64>,
-    /// Local linearization, by horizon.
+    /// Local linearization at every prediction start, by horizon.
     pub local_linearization: BTreeMap<String, f64>,
+    /// The paper's model class (`fixtures/liftings/paper.toml`), by horizon.
+    pub paper_koopman: BTreeMap<String, f64>,
+    /// Local linearization once at each run's x0 (the paper's), by horizon.
+    pub local_linearization_at_x0: BTreeMap<String, f64>,
+    /// Whether every start index from t = 0 was scored (history padded with the rest state).
+    pub from_rest: bool,
 }
 
 /// `summary.json`.
@@ -70,7 +124,13 @@ pub struct Summary {
 
 impl RunSummary {
     /// The summary of the run `log` of `scenario` with the trigger `settings` label.
-    pub fn of_run(scenario: &Scenario, disturbed: bool, settings: &str, log: &RunLog) -> Self {
+    pub fn of_run(
+        scenario: &Scenario,
+        disturbed: bool,
+        settings: &str,
+        floor: usize,
+        log: &RunLog,
+    ) -> Self {
         let metrics = RunMetrics::from_log(log);
         let base = scenario.name.trim_end_matches("_disturbed").to_owned();
         Self {
@@ -92,6 +152,7 @@ impl RunSummary {
             },
             cost_decrease_fraction: cost_decrease_fraction(log),
             failed_solves: metrics.failed_solves,
+            horizon: HorizonDistribution::of_log(log, floor),
         }
     }
 }
@@ -208,7 +269,10 @@ mod tests {
         Summary {
             table1: Table1Summary {
                 koopman: BTreeMap::from([("2".to_owned(), 3.0)]),
+                paper_koopman: BTreeMap::from([("2".to_owned(), 4.0)]),
                 local_linearization: BTreeMap::from([("2".to_owned(), 13.0)]),
+                local_linearization_at_x0: BTreeMap::from([("2".to_owned(), 14.0)]),
+                from_rest: true,
             },
             runs: vec![RunSummary {
                 scenario: "line".to_owned(),
@@ -225,6 +289,13 @@ mod tests {
                 observer_accuracy: None,
                 cost_decrease_fraction: Some(0.5),
                 failed_solves: 0,
+                horizon: HorizonDistribution {
+                    floor: 15,
+                    min: 15,
+                    median: 15,
+                    max: 20,
+                    at_floor_fraction: 0.9,
+                },
             }],
         }
     }
@@ -237,7 +308,14 @@ mod tests {
         timings.runs[0].solve_us_p99 = 999.0;
         assert!(compare(&previous, &timings).is_empty());
         // Every compared field, changed alone, is one difference naming it.
-        let changes: [(&str, fn(&mut Summary)); 10] = [
+        type Change = (&'static str, fn(&mut Summary));
+        let changes: [Change; 12] = [
+            ("runs[0].horizon.median", |s| s.runs[0].horizon.median = 16),
+            ("table1.local_linearization_at_x0.2", |s| {
+                s.table1
+                    .local_linearization_at_x0
+                    .insert("2".to_owned(), 1.0);
+            }),
             ("runs[0].iae", |s| s.runs[0].iae = 1.0 + 1e-6),
             ("runs[0].itae", |s| s.runs[0].itae = 2.1),
             ("runs[0].iae_position", |s| s.runs[0].iae_position = 1.6),

@@ -115,8 +115,38 @@ pub fn h_step_scores(
     test: &Dataset,
     config: &EvaluationConfig,
 ) -> Result<HorizonScores, KoopmanError> {
+    h_step_scores_per_run(&vec![model; test.runs.len()], test, config)
+}
+
+/// [`h_step_scores`] with one model per run (`models[i]` predicts `test.runs[i]`), for a model
+/// built from its run, such as a linearization at the run's initial state. The models must
+/// share the sample time, dimensions and history of the first.
+///
+/// # Errors
+/// As [`h_step_scores`], and [`CoreError::Dimension`] when there is not one model per run or
+/// the models differ in history.
+pub fn h_step_scores_per_run(
+    models: &[&dyn Model],
+    test: &Dataset,
+    config: &EvaluationConfig,
+) -> Result<HorizonScores, KoopmanError> {
     config.validate()?;
     test.validate()?;
+    if models.len() != test.runs.len() {
+        return Err(KoopmanError::Core(CoreError::Dimension {
+            what: "models (one per test run)",
+            expected: test.runs.len(),
+            got: models.len(),
+        }));
+    }
+    let model = models[0];
+    if let Some(other) = models.iter().find(|m| m.history() != model.history()) {
+        return Err(KoopmanError::Core(CoreError::Dimension {
+            what: "model history (every run's model)",
+            expected: model.history(),
+            got: other.history(),
+        }));
+    }
     let first = &test.runs[0];
     if (first.dt - model.sample_time()).abs() > 1e-9 {
         return Err(invalid(
@@ -160,7 +190,7 @@ pub fn h_step_scores(
                 needed: history,
                 got: k,
             })?;
-            let predicted = model
+            let predicted = models[run_index]
                 .predict(window, &run.inputs[k..k + steps])
                 .map_err(|error| KoopmanError::Prediction {
                     run: run_index,
@@ -251,6 +281,25 @@ pub fn input_response_error(
     model: &dyn Model,
     cases: &[ResponseCase],
 ) -> Result<f64, KoopmanError> {
+    input_response_error_per_case(&vec![model; cases.len()], cases)
+}
+
+/// [`input_response_error`] with one model per case (`models[i]` predicts `cases[i]`).
+///
+/// # Errors
+/// As [`input_response_error`], and [`CoreError::Dimension`] when there is not one model per
+/// case.
+pub fn input_response_error_per_case(
+    models: &[&dyn Model],
+    cases: &[ResponseCase],
+) -> Result<f64, KoopmanError> {
+    if models.len() != cases.len() {
+        return Err(KoopmanError::Core(CoreError::Dimension {
+            what: "models (one per response case)",
+            expected: cases.len(),
+            got: models.len(),
+        }));
+    }
     let (mut error2, mut truth2) = (0.0, 0.0);
     for (index, case) in cases.iter().enumerate() {
         let steps = case.base_inputs.len();
@@ -271,6 +320,7 @@ pub fn input_response_error(
             outputs: &case.outputs,
             inputs: &case.inputs,
         };
+        let model = models[index];
         let predict = |inputs: &[Vec<f64>]| {
             model
                 .predict(window, inputs)

@@ -40,7 +40,7 @@ pub use data::{Augmentation, Mirror, augment_dataset, resample_dataset};
 pub use error::KoopmanError;
 pub use evaluation::{
     ComponentScore, EvaluationConfig, HorizonScores, ResponseCase, h_step_predictions,
-    h_step_scores, input_response_error,
+    h_step_scores, h_step_scores_per_run, input_response_error, input_response_error_per_case,
 };
 pub use lifting::Lifting;
 pub use model::{KoopmanModel, Persistence, SPECTRAL_RADIUS_WARNING, TrainingMetadata};

@@ -5,7 +5,7 @@ use faer::Mat;
 use koopman_edmd::{
     EvaluationConfig, Frame, InputRateLimit, KoopmanError, KoopmanModel, ModelSpec, Observable,
     Persistence, RateSelection, ResponseCase, Scaling, Solver, Structure, h_step_scores,
-    input_response_error, select_rate_limit,
+    h_step_scores_per_run, input_response_error, select_rate_limit,
 };
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -828,4 +828,44 @@ fn the_true_rate_limit_is_chosen_from_held_out_runs() {
     ] {
         assert_eq!(name_of(bad), field);
     }
+}
+
+#[test]
+fn per_run_models_score_each_run_with_its_own_model() {
+    // Two runs of different linear systems; a model fitted on each run is exact on it.
+    let first = linear_data(15);
+    let second = simulate(4, 30, 2, 1, 16, |x, u| {
+        vec![0.5 * x[0] + u[0], 0.7 * x[1] - u[0]]
+    });
+    let spec = unscaled(vec![Observable::Output]);
+    let model_first = KoopmanModel::fit(&first, &spec).expect("fit");
+    let model_second = KoopmanModel::fit(&second, &spec).expect("fit");
+    let test = Dataset {
+        runs: vec![first.runs[0].clone(), second.runs[0].clone()],
+    };
+    let config = EvaluationConfig {
+        horizons: vec![1, 3],
+        first_start: 0,
+    };
+    let own =
+        h_step_scores_per_run(&[&model_first, &model_second], &test, &config).expect("scores");
+    for component in &own.scores {
+        for score in component {
+            assert!(score.rmse < 1e-9, "{}", score.rmse);
+        }
+    }
+    // One model for both runs is wrong on the second.
+    let shared = h_step_scores(&model_first, &test, &config).expect("scores");
+    assert!(
+        shared.scores[0][1].rmse > 1e-3,
+        "{}",
+        shared.scores[0][1].rmse
+    );
+    // Not one model per run is a typed error.
+    assert!(matches!(
+        h_step_scores_per_run(&[&model_first], &test, &config),
+        Err(KoopmanError::Core(
+            tracking_core::CoreError::Dimension { .. }
+        ))
+    ));
 }
