@@ -205,20 +205,16 @@ pub fn run_reporting(
         );
         // The paper's RBF-APET-MPC: the estimate subtracted from the input through (C B)^+
         // (eq. 41), whatever it gives.
-        let input_side = ControllerSpec {
-            compensation: Compensation::InputSide,
-            ..scenario.controller.clone()
-        };
+        let mut input_side = scenario.controller.clone();
+        input_side.compensation.mode = Compensation::InputSide;
         plan.extend(
             ControllerKind::all()
                 .filter(|kind| kind.name() == "rbf-apet-mpc")
                 .map(|kind| (kind, &input_side, "paper_eq41")),
         );
         // The floor alone lowered to the paper's 5, to measure what the floor does.
-        let floor_5 = ControllerSpec {
-            n_min: 5,
-            ..scenario.controller.clone()
-        };
+        let mut floor_5 = scenario.controller.clone();
+        floor_5.trigger.floor = 5;
         plan.extend(
             ControllerKind::all()
                 .filter(|kind| kind.name() == "apet-mpc")
@@ -228,7 +224,7 @@ pub fn run_reporting(
             let log = tracking::run_scenario(scenario, kind, spec, Arc::clone(&model))
                 .step(|| format!("{} on {}", kind.name(), scenario.name))?;
             runs.push((
-                RunSummary::of_run(scenario, disturbed, settings, spec.n_min, &log),
+                RunSummary::of_run(scenario, disturbed, settings, spec.trigger.floor, &log),
                 log,
             ));
         }
