@@ -122,6 +122,22 @@ pub enum KoopmanError {
         /// Version this build reads.
         supported: u32,
     },
+    /// A model file's payload is not as long as its header declares (truncated or extended).
+    #[error("model file payload is {found} bytes, its header declares {declared}")]
+    PayloadLength {
+        /// Payload length in the header.
+        declared: u64,
+        /// Payload bytes present.
+        found: u64,
+    },
+    /// A model file's payload does not match the checksum in its header (corrupted).
+    #[error("model file checksum mismatch: header {stored:#010x}, payload {computed:#010x}")]
+    ChecksumMismatch {
+        /// CRC-32 in the header.
+        stored: u32,
+        /// CRC-32 of the payload read.
+        computed: u32,
+    },
     /// A model file's payload could not be decoded (truncated, corrupted, or declaring sizes
     /// over the decoding limit).
     #[error("model file payload cannot be decoded: {reason}")]

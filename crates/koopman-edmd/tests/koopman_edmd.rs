@@ -392,13 +392,21 @@ fn bad_model_files_are_typed_errors() {
     let model = KoopmanModel::fit(&data, &ModelSpec::with_observables(vec![Observable::State]))
         .expect("fit");
     let bytes = model.to_bytes().expect("encode");
+    // Header: magic (8), version (4), payload length (8), CRC-32 of the payload (4).
     assert!(matches!(
         KoopmanModel::from_bytes(&bytes[..bytes.len() - 7]),
-        Err(KoopmanError::Decode { .. })
+        Err(KoopmanError::PayloadLength { .. })
     ));
     assert!(matches!(
         KoopmanModel::from_bytes(&bytes[..5]),
         Err(KoopmanError::FileTooShort { len: 5, .. })
+    ));
+    assert!(matches!(
+        KoopmanModel::from_bytes(&bytes[..20]),
+        Err(KoopmanError::FileTooShort {
+            len: 20,
+            needed: 24
+        })
     ));
     let mut foreign = bytes.clone();
     foreign[..4].copy_from_slice(b"\x89PNG");
@@ -407,37 +415,48 @@ fn bad_model_files_are_typed_errors() {
         Err(KoopmanError::BadMagic { .. })
     ));
     let mut newer = bytes.clone();
-    newer[8..12].copy_from_slice(&3u32.to_le_bytes());
+    newer[8..12].copy_from_slice(&4u32.to_le_bytes());
     assert!(matches!(
         KoopmanModel::from_bytes(&newer),
         Err(KoopmanError::UnsupportedVersion {
-            found: 3,
-            supported: 2
+            found: 4,
+            supported: 3
         })
     ));
-    // A file of the first format (before the spec had input rate limits).
-    let mut older = bytes.clone();
-    older[8..12].copy_from_slice(&1u32.to_le_bytes());
-    assert!(matches!(
-        KoopmanModel::from_bytes(&older),
-        Err(KoopmanError::UnsupportedVersion {
-            found: 1,
-            supported: 2
-        })
-    ));
-    // A header followed by a matrix declaring 2^40 values: refused by the decoding limit.
+    // Files of the first two formats (before input rate limits; before the checksum) are
+    // refused for their version, whatever follows.
+    for version in [1u32, 2] {
+        let mut older = bytes[..12].to_vec();
+        older[8..12].copy_from_slice(&version.to_le_bytes());
+        older.extend_from_slice(&[1, 1, 1]);
+        assert!(matches!(
+            KoopmanModel::from_bytes(&older),
+            Err(KoopmanError::UnsupportedVersion {
+                found,
+                supported: 3
+            }) if found == version
+        ));
+    }
+    // A framed payload (right length and checksum) with a matrix declaring 2^40 values:
+    // refused by the decoding limit.
+    let mut payload = vec![1, 1]; // rows, cols (varints)
+    payload.push(253); // u64 varint marker
+    payload.extend_from_slice(&(1u64 << 40).to_le_bytes());
     let mut huge = bytes[..12].to_vec();
-    huge.extend_from_slice(&[1, 1]); // rows, cols (varints)
-    huge.push(253); // u64 varint marker
-    huge.extend_from_slice(&(1u64 << 40).to_le_bytes());
+    huge.extend_from_slice(&(payload.len() as u64).to_le_bytes());
+    huge.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
+    huge.extend_from_slice(&payload);
     assert!(matches!(
         KoopmanModel::from_bytes(&huge),
         Err(KoopmanError::Decode { .. })
     ));
-    // A corrupted matrix shape is caught.
+    // A corrupted payload byte is caught by the checksum.
     let mut corrupted = bytes.clone();
-    corrupted[12] = 7;
-    assert!(KoopmanModel::from_bytes(&corrupted).is_err());
+    corrupted[24] ^= 0x10;
+    assert!(matches!(
+        KoopmanModel::from_bytes(&corrupted),
+        Err(KoopmanError::ChecksumMismatch { .. })
+    ));
     assert!(matches!(
         KoopmanModel::from_json("{\"A\": [[1.0]]}"),
         Err(KoopmanError::Decode { .. })

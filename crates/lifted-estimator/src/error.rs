@@ -1,0 +1,99 @@
+//! Error type of the lifted-estimator crate.
+
+/// Errors of the filter's construction and of its steps. A step that returns an error leaves
+/// the estimate as it was before the call.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum EstimatorError {
+    /// A matrix had the wrong shape.
+    #[error("{what} is {got_rows} x {got_cols}, expected {expected_rows} x {expected_cols}")]
+    Shape {
+        /// Which matrix.
+        what: &'static str,
+        /// Rows required.
+        expected_rows: usize,
+        /// Columns required.
+        expected_cols: usize,
+        /// Rows given.
+        got_rows: usize,
+        /// Columns given.
+        got_cols: usize,
+    },
+    /// A vector had the wrong length.
+    #[error("{what}: expected length {expected}, got {got}")]
+    Dimension {
+        /// What was being checked.
+        what: &'static str,
+        /// The length required.
+        expected: usize,
+        /// The length given.
+        got: usize,
+    },
+    /// A value was NaN or infinite.
+    #[error("{what}: non-finite value {value} at index {index}")]
+    NonFinite {
+        /// What was being checked.
+        what: &'static str,
+        /// Position of the offending value (row-major for matrices).
+        index: usize,
+        /// The offending value.
+        value: f64,
+    },
+    /// A scalar setting is outside its valid range.
+    #[error("invalid parameter {name} = {value}: {reason}")]
+    InvalidParameter {
+        /// Parameter name.
+        name: &'static str,
+        /// Offending value.
+        value: f64,
+        /// Why it is invalid.
+        reason: &'static str,
+    },
+    /// A covariance that must be symmetric positive (semi-)definite is not.
+    #[error("{what} is not {requirement} (at index {index})")]
+    NotPositiveDefinite {
+        /// Which covariance.
+        what: &'static str,
+        /// "symmetric", "positive semidefinite" or "positive definite".
+        requirement: &'static str,
+        /// The diagonal index where the factorisation failed, or the row of the asymmetry.
+        index: usize,
+    },
+    /// More disturbance channels than measured outputs: the augmented state cannot be
+    /// detectable.
+    #[error(
+        "{disturbances} disturbance channels with {outputs} outputs: at most {outputs} are detectable"
+    )]
+    TooManyDisturbances {
+        /// Disturbance channels `n_d`.
+        disturbances: usize,
+        /// Measured outputs `p`.
+        outputs: usize,
+    },
+    /// The augmented pair fails `rank [I - A, -B_d; C, C_d] = n + n_d`.
+    #[error(
+        "the disturbance model is not detectable: rank [I - A, -B_d; C, C_d] = {rank}, needs {needed} (smallest singular value {smallest_singular_value:e})"
+    )]
+    NotDetectable {
+        /// The numerical rank found.
+        rank: usize,
+        /// `n + n_d`.
+        needed: usize,
+        /// The smallest singular value of the test matrix.
+        smallest_singular_value: f64,
+    },
+    /// An output index to wrap as an angle is out of range or repeated.
+    #[error("wrapped output index {index} is out of range or repeated ({outputs} outputs)")]
+    WrappedOutput {
+        /// The offending index.
+        index: usize,
+        /// Number of outputs.
+        outputs: usize,
+    },
+    /// A numerical step failed (SVD did not converge, the estimate became non-finite).
+    #[error("numerical failure: {reason}")]
+    Numerical {
+        /// What failed.
+        reason: String,
+    },
+}

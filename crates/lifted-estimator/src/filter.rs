@@ -1,0 +1,639 @@
+//! [`LiftedKalmanFilter`]: the Kalman filter on the augmented state `x = (z, d)` of the
+//! lifted model and the offset-free disturbance model, with a fixed or innovation-estimated
+//! measurement noise. Every buffer is allocated at construction; `predict` and `update` only
+//! write into them.
+
+use crate::error::EstimatorError;
+use crate::linalg::{
+    asymmetry, cholesky_in_place, solve_lower_in_place, solve_upper_in_place, symmetrise,
+};
+use crate::model::{DisturbanceModel, LiftedSystem, check_finite, check_finite_slice, check_shape};
+use faer::linalg::matmul::matmul;
+use faer::{Accum, Mat, MatRef, Par};
+use tracking_core::wrap_angle;
+
+/// Relative asymmetry tolerated in a covariance given to the filter.
+const SYMMETRY_TOLERANCE: f64 = 1e-9;
+
+/// Where the measurement noise covariance `R` comes from.
+#[derive(Debug, Clone)]
+pub enum MeasurementNoise {
+    /// `R` is known (the sensor's datasheet, or a calibration), `p x p`, positive definite.
+    Fixed(Mat<f64>),
+    /// `R` is estimated from the post-update residuals with exponential forgetting
+    /// (Akhlaghi, Zhou and Huang 2017): after each update,
+    /// `R <- lambda R + (1 - lambda) (eps eps' + C_a P+ C_a')`, `eps = y - C_a x+`. With the
+    /// optimal gain `E[eps eps'] = R - C_a P+ C_a'`, so the true `R` is the fixed point; the
+    /// estimate is a sum of positive semidefinite terms and stays positive definite. The
+    /// memory is about `1 / (1 - lambda)` updates.
+    Estimated {
+        /// The starting `R`, `p x p`, positive definite (a generous guess is fine).
+        initial: Mat<f64>,
+        /// The forgetting factor `lambda`, in `(0, 1)`.
+        forgetting: f64,
+    },
+}
+
+/// What the filter is told about the noise and the starting uncertainty.
+#[derive(Debug, Clone)]
+pub struct FilterSettings {
+    /// Process noise `Q` of the lifted state, `n x n`, positive semidefinite: the covariance of
+    /// the model's one-step residual `z(k+1) - A z(k) - B u'(k)` (from the fit's held-out runs
+    /// when known).
+    pub process_noise: Mat<f64>,
+    /// Random-walk covariance `Q_d` of the disturbance, `n_d x n_d`, positive semidefinite:
+    /// how fast the disturbance may drift per step (zero freezes the estimate once it has
+    /// converged).
+    pub disturbance_noise: Mat<f64>,
+    /// The measurement noise `R`.
+    pub measurement_noise: MeasurementNoise,
+    /// Starting covariance of the lifted state, `n x n`, positive semidefinite.
+    pub initial_state_covariance: Mat<f64>,
+    /// Starting covariance of the disturbance, `n_d x n_d`, positive semidefinite.
+    pub initial_disturbance_covariance: Mat<f64>,
+    /// Outputs that are angles (the pose's yaw, index 2): their innovation and residual are
+    /// wrapped to `(-pi, pi]`.
+    pub wrapped_outputs: Vec<usize>,
+}
+
+/// The outcome of one measurement update.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Innovation<'a> {
+    /// The innovation `nu = y - C z- - C_d d-` (angles wrapped), length `p`.
+    pub residual: &'a [f64],
+    /// The normalised innovation squared `nu' S^-1 nu`, `S = C_a P- C_a' + R`: chi-square
+    /// with `p` degrees of freedom when the model and the noise covariances are right.
+    pub nis: f64,
+}
+
+/// A Kalman filter on `x = (z, d)`:
+///
+/// ```text
+/// x+ = A_a(u') x + B_a u' + w,   A_a(u') = [A + sum_i u'_i N_i, B_d; 0, I],  B_a = [B; 0]
+/// y  = C_a x + v,                C_a = [C, C_d]
+/// w ~ N(0, diag(Q, Q_d)),  v ~ N(0, R)
+/// ```
+///
+/// `predict(u')` propagates the estimate and its covariance; `update(y)` applies a
+/// measurement with the Joseph-form covariance update. Neither allocates.
+#[derive(Debug, Clone)]
+pub struct LiftedKalmanFilter {
+    n: usize,
+    n_d: usize,
+    p: usize,
+    a: Mat<f64>,
+    bilinear: Vec<Mat<f64>>,
+    /// `A_a(u')` of the last prediction; its top-left block is rebuilt for a bilinear model.
+    a_aug: Mat<f64>,
+    b_aug: Mat<f64>,
+    c_aug: Mat<f64>,
+    q_aug: Mat<f64>,
+    p0: Mat<f64>,
+    r: Mat<f64>,
+    forgetting: Option<f64>,
+    wrapped: Vec<bool>,
+    x: Vec<f64>,
+    covariance: Mat<f64>,
+    // Work buffers.
+    x_work: Vec<f64>,
+    nx_nx: Mat<f64>,
+    nx_nx_2: Mat<f64>,
+    nx_nx_3: Mat<f64>,
+    nx_p: Mat<f64>,
+    p_nx: Mat<f64>,
+    gain: Mat<f64>,
+    s: Mat<f64>,
+    s_factor: Mat<f64>,
+    r_work: Mat<f64>,
+    innovation: Vec<f64>,
+    p_work: Vec<f64>,
+    nis: f64,
+}
+
+impl LiftedKalmanFilter {
+    /// Builds the filter and starts it at `z0` (the lift of the first window) with zero
+    /// disturbance and the settings' starting covariances.
+    ///
+    /// # Errors
+    /// Shapes that do not conform, non-finite entries, a covariance that is not symmetric
+    /// positive (semi)definite, a forgetting factor outside `(0, 1)`, a wrapped output out of
+    /// range, more disturbance channels than outputs, or a disturbance model that fails the
+    /// detectability condition ([`EstimatorError::NotDetectable`]).
+    pub fn new(
+        system: LiftedSystem,
+        disturbance: DisturbanceModel,
+        settings: FilterSettings,
+        z0: &[f64],
+    ) -> Result<Self, EstimatorError> {
+        system.validate()?;
+        disturbance.validate(&system)?;
+        let (n, m, p) = (system.state_dim(), system.input_dim(), system.output_dim());
+        let n_d = disturbance.channels();
+        let nx = n + n_d;
+        check_covariance("process noise Q", &settings.process_noise, n, false)?;
+        check_covariance(
+            "disturbance noise Q_d",
+            &settings.disturbance_noise,
+            n_d,
+            false,
+        )?;
+        check_covariance(
+            "initial state covariance",
+            &settings.initial_state_covariance,
+            n,
+            false,
+        )?;
+        check_covariance(
+            "initial disturbance covariance",
+            &settings.initial_disturbance_covariance,
+            n_d,
+            false,
+        )?;
+        let (r, forgetting) = match settings.measurement_noise {
+            MeasurementNoise::Fixed(r) => (r, None),
+            MeasurementNoise::Estimated {
+                initial,
+                forgetting,
+            } => {
+                if !(forgetting > 0.0 && forgetting < 1.0) {
+                    return Err(EstimatorError::InvalidParameter {
+                        name: "forgetting",
+                        value: forgetting,
+                        reason: "must lie in (0, 1)",
+                    });
+                }
+                (initial, Some(forgetting))
+            }
+        };
+        check_covariance("measurement noise R", &r, p, true)?;
+        let mut wrapped = vec![false; p];
+        for &index in &settings.wrapped_outputs {
+            if index >= p || wrapped[index] {
+                return Err(EstimatorError::WrappedOutput { index, outputs: p });
+            }
+            wrapped[index] = true;
+        }
+        let mut a_aug = Mat::zeros(nx, nx);
+        for i in 0..n {
+            for j in 0..n {
+                a_aug[(i, j)] = system.a[(i, j)];
+            }
+            for j in 0..n_d {
+                a_aug[(i, n + j)] = disturbance.b_d[(i, j)];
+            }
+        }
+        for j in 0..n_d {
+            a_aug[(n + j, n + j)] = 1.0;
+        }
+        let b_aug = Mat::from_fn(nx, m, |i, j| if i < n { system.b[(i, j)] } else { 0.0 });
+        let c_aug = Mat::from_fn(p, nx, |i, j| {
+            if j < n {
+                system.c[(i, j)]
+            } else {
+                disturbance.c_d[(i, j - n)]
+            }
+        });
+        let block_diagonal = |top: &Mat<f64>, bottom: &Mat<f64>| {
+            Mat::from_fn(nx, nx, |i, j| match (i < n, j < n) {
+                (true, true) => top[(i, j)],
+                (false, false) => bottom[(i - n, j - n)],
+                _ => 0.0,
+            })
+        };
+        let q_aug = block_diagonal(&settings.process_noise, &settings.disturbance_noise);
+        let p0 = block_diagonal(
+            &settings.initial_state_covariance,
+            &settings.initial_disturbance_covariance,
+        );
+        let mut filter = Self {
+            n,
+            n_d,
+            p,
+            a: system.a,
+            bilinear: system.bilinear,
+            a_aug,
+            b_aug,
+            c_aug,
+            q_aug,
+            covariance: p0.clone(),
+            p0,
+            r,
+            forgetting,
+            wrapped,
+            x: vec![0.0; nx],
+            x_work: vec![0.0; nx],
+            nx_nx: Mat::zeros(nx, nx),
+            nx_nx_2: Mat::zeros(nx, nx),
+            nx_nx_3: Mat::zeros(nx, nx),
+            nx_p: Mat::zeros(nx, p),
+            p_nx: Mat::zeros(p, nx),
+            gain: Mat::zeros(nx, p),
+            s: Mat::zeros(p, p),
+            s_factor: Mat::zeros(p, p),
+            r_work: Mat::zeros(p, p),
+            innovation: vec![0.0; p],
+            p_work: vec![0.0; p],
+            nis: f64::NAN,
+        };
+        filter.reset(z0)?;
+        Ok(filter)
+    }
+
+    /// Restarts at `z0` with zero disturbance and the starting covariances (the measurement
+    /// noise estimate, if any, is kept).
+    ///
+    /// # Errors
+    /// [`EstimatorError::Dimension`] or [`EstimatorError::NonFinite`] for `z0`.
+    pub fn reset(&mut self, z0: &[f64]) -> Result<(), EstimatorError> {
+        check_length("initial lifted state", z0, self.n)?;
+        check_finite_slice("initial lifted state", z0)?;
+        self.x[..self.n].copy_from_slice(z0);
+        self.x[self.n..].iter_mut().for_each(|v| *v = 0.0);
+        self.covariance.copy_from(&self.p0);
+        self.nis = f64::NAN;
+        Ok(())
+    }
+
+    /// Restarts at `(z0, d0)` with the starting covariances.
+    ///
+    /// # Errors
+    /// [`EstimatorError::Dimension`] or [`EstimatorError::NonFinite`] for `z0` or `d0`.
+    pub fn reset_with_disturbance(&mut self, z0: &[f64], d0: &[f64]) -> Result<(), EstimatorError> {
+        check_length("initial lifted state", z0, self.n)?;
+        check_length("initial disturbance", d0, self.n_d)?;
+        check_finite_slice("initial lifted state", z0)?;
+        check_finite_slice("initial disturbance", d0)?;
+        self.x[..self.n].copy_from_slice(z0);
+        self.x[self.n..].copy_from_slice(d0);
+        self.covariance.copy_from(&self.p0);
+        self.nis = f64::NAN;
+        Ok(())
+    }
+
+    /// Time update with the model input `u'` applied over the step:
+    /// `x- = A_a(u') x + B_a u'`, `P- = A_a(u') P A_a(u')' + diag(Q, Q_d)`.
+    ///
+    /// # Errors
+    /// [`EstimatorError::Dimension`] or [`EstimatorError::NonFinite`] for `u'`;
+    /// [`EstimatorError::Numerical`] when the prediction is non-finite (the estimate is then
+    /// left as before the call).
+    pub fn predict(&mut self, input: &[f64]) -> Result<(), EstimatorError> {
+        check_length("model input u'", input, self.b_aug.ncols())?;
+        check_finite_slice("model input u'", input)?;
+        if !self.bilinear.is_empty() {
+            for i in 0..self.n {
+                for j in 0..self.n {
+                    let mut value = self.a[(i, j)];
+                    for (ni, &ui) in self.bilinear.iter().zip(input) {
+                        value += ui * ni[(i, j)];
+                    }
+                    self.a_aug[(i, j)] = value;
+                }
+            }
+        }
+        let nx = self.x.len();
+        for i in 0..nx {
+            let mut value = 0.0;
+            for j in 0..nx {
+                value += self.a_aug[(i, j)] * self.x[j];
+            }
+            for (j, &uj) in input.iter().enumerate() {
+                value += self.b_aug[(i, j)] * uj;
+            }
+            self.x_work[i] = value;
+        }
+        matmul(
+            self.nx_nx.as_mut(),
+            Accum::Replace,
+            self.a_aug.as_ref(),
+            self.covariance.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+        self.nx_nx_2.copy_from(&self.q_aug);
+        matmul(
+            self.nx_nx_2.as_mut(),
+            Accum::Add,
+            self.nx_nx.as_ref(),
+            self.a_aug.transpose(),
+            1.0,
+            Par::Seq,
+        );
+        symmetrise(&mut self.nx_nx_2);
+        if !self.x_work.iter().all(|v| v.is_finite()) || !self.nx_nx_2.is_all_finite() {
+            return Err(EstimatorError::Numerical {
+                reason: "the predicted estimate or covariance is non-finite".to_owned(),
+            });
+        }
+        self.x.copy_from_slice(&self.x_work);
+        std::mem::swap(&mut self.covariance, &mut self.nx_nx_2);
+        Ok(())
+    }
+
+    /// Measurement update with `y` (in the model's frame, see the crate docs):
+    /// `nu = y - C_a x-` (angles wrapped), `S = C_a P- C_a' + R`, `K = P- C_a' S^-1`,
+    /// `x+ = x- + K nu`, `P+ = (I - K C_a) P- (I - K C_a)' + K R K'` (Joseph form,
+    /// symmetrised). With [`MeasurementNoise::Estimated`], `R` is then updated from the
+    /// post-update residual.
+    ///
+    /// # Errors
+    /// [`EstimatorError::Dimension`] or [`EstimatorError::NonFinite`] for `y`;
+    /// [`EstimatorError::NotPositiveDefinite`] when `S` is not (the estimate is then left as
+    /// before the call); [`EstimatorError::Numerical`] when the update is non-finite.
+    pub fn update(&mut self, measurement: &[f64]) -> Result<Innovation<'_>, EstimatorError> {
+        check_length("measurement y", measurement, self.p)?;
+        check_finite_slice("measurement y", measurement)?;
+        let nx = self.x.len();
+        // Innovation.
+        for i in 0..self.p {
+            let mut predicted = 0.0;
+            for j in 0..nx {
+                predicted += self.c_aug[(i, j)] * self.x[j];
+            }
+            self.innovation[i] = self.wrap(i, measurement[i] - predicted);
+        }
+        // P C_a' (nx x p) and S = C_a P C_a' + R.
+        matmul(
+            self.nx_p.as_mut(),
+            Accum::Replace,
+            self.covariance.as_ref(),
+            self.c_aug.transpose(),
+            1.0,
+            Par::Seq,
+        );
+        self.s.copy_from(&self.r);
+        matmul(
+            self.s.as_mut(),
+            Accum::Add,
+            self.c_aug.as_ref(),
+            self.nx_p.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+        symmetrise(&mut self.s);
+        self.s_factor.copy_from(&self.s);
+        if let Err(index) = cholesky_in_place(&mut self.s_factor) {
+            return Err(EstimatorError::NotPositiveDefinite {
+                what: "innovation covariance S",
+                requirement: "positive definite",
+                index,
+            });
+        }
+        // NIS = |L^-1 nu|^2.
+        self.p_work.copy_from_slice(&self.innovation);
+        solve_lower_in_place(&self.s_factor, &mut self.p_work);
+        let nis: f64 = self.p_work.iter().map(|w| w * w).sum();
+        // K = P C_a' S^-1, row by row: S k_i' = (P C_a')_i'.
+        for i in 0..nx {
+            for j in 0..self.p {
+                self.p_work[j] = self.nx_p[(i, j)];
+            }
+            solve_lower_in_place(&self.s_factor, &mut self.p_work);
+            solve_upper_in_place(&self.s_factor, &mut self.p_work);
+            for j in 0..self.p {
+                self.gain[(i, j)] = self.p_work[j];
+            }
+        }
+        // x+ = x- + K nu.
+        for i in 0..nx {
+            let mut correction = 0.0;
+            for j in 0..self.p {
+                correction += self.gain[(i, j)] * self.innovation[j];
+            }
+            self.x_work[i] = self.x[i] + correction;
+        }
+        // I - K C_a.
+        matmul(
+            self.nx_nx.as_mut(),
+            Accum::Replace,
+            self.gain.as_ref(),
+            self.c_aug.as_ref(),
+            -1.0,
+            Par::Seq,
+        );
+        for i in 0..nx {
+            self.nx_nx[(i, i)] += 1.0;
+        }
+        // (I - K C_a) P- into nx_nx_2, then P+ = that (I - K C_a)' + K R K'.
+        matmul(
+            self.nx_nx_2.as_mut(),
+            Accum::Replace,
+            self.nx_nx.as_ref(),
+            self.covariance.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+        // K R into nx_p (P C_a' is no longer needed).
+        matmul(
+            self.nx_p.as_mut(),
+            Accum::Replace,
+            self.gain.as_ref(),
+            self.r.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+        // P+ goes to its own buffer so that the prior survives a non-finite update.
+        matmul(
+            self.nx_nx_3.as_mut(),
+            Accum::Replace,
+            self.nx_nx_2.as_ref(),
+            self.nx_nx.transpose(),
+            1.0,
+            Par::Seq,
+        );
+        matmul(
+            self.nx_nx_3.as_mut(),
+            Accum::Add,
+            self.nx_p.as_ref(),
+            self.gain.transpose(),
+            1.0,
+            Par::Seq,
+        );
+        symmetrise(&mut self.nx_nx_3);
+        if !self.x_work.iter().all(|v| v.is_finite()) || !self.nx_nx_3.is_all_finite() {
+            return Err(EstimatorError::Numerical {
+                reason: "the updated estimate or covariance is non-finite".to_owned(),
+            });
+        }
+        self.x.copy_from_slice(&self.x_work);
+        std::mem::swap(&mut self.covariance, &mut self.nx_nx_3);
+        self.nis = nis;
+        if let Some(forgetting) = self.forgetting {
+            self.update_measurement_noise(measurement, forgetting);
+        }
+        Ok(Innovation {
+            residual: &self.innovation,
+            nis,
+        })
+    }
+
+    /// `R <- lambda R + (1 - lambda) (eps eps' + C_a P+ C_a')` with the post-update residual
+    /// `eps = y - C_a x+` (angles wrapped).
+    fn update_measurement_noise(&mut self, measurement: &[f64], forgetting: f64) {
+        let nx = self.x.len();
+        for i in 0..self.p {
+            let mut predicted = 0.0;
+            for j in 0..nx {
+                predicted += self.c_aug[(i, j)] * self.x[j];
+            }
+            self.p_work[i] = self.wrap(i, measurement[i] - predicted);
+        }
+        matmul(
+            self.p_nx.as_mut(),
+            Accum::Replace,
+            self.c_aug.as_ref(),
+            self.covariance.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+        matmul(
+            self.r_work.as_mut(),
+            Accum::Replace,
+            self.p_nx.as_ref(),
+            self.c_aug.transpose(),
+            1.0,
+            Par::Seq,
+        );
+        for i in 0..self.p {
+            for j in 0..self.p {
+                let sample = self.p_work[i] * self.p_work[j] + self.r_work[(i, j)];
+                self.r[(i, j)] = forgetting * self.r[(i, j)] + (1.0 - forgetting) * sample;
+            }
+        }
+        symmetrise(&mut self.r);
+    }
+
+    fn wrap(&self, output: usize, value: f64) -> f64 {
+        if self.wrapped[output] {
+            wrap_angle(value)
+        } else {
+            value
+        }
+    }
+
+    /// The lifted state estimate `z`, length `n`.
+    pub fn state(&self) -> &[f64] {
+        &self.x[..self.n]
+    }
+
+    /// The disturbance estimate `d`, length `n_d`.
+    pub fn disturbance(&self) -> &[f64] {
+        &self.x[self.n..]
+    }
+
+    /// The full estimate `x = (z, d)`, length `n + n_d`.
+    pub fn augmented_state(&self) -> &[f64] {
+        &self.x
+    }
+
+    /// The covariance `P` of `(z, d)`, `(n + n_d) x (n + n_d)`: after `predict` the prior,
+    /// after `update` the posterior.
+    pub fn covariance(&self) -> MatRef<'_, f64> {
+        self.covariance.as_ref()
+    }
+
+    /// The measurement noise `R` in use (the current estimate with
+    /// [`MeasurementNoise::Estimated`]), `p x p`.
+    pub fn measurement_noise(&self) -> MatRef<'_, f64> {
+        self.r.as_ref()
+    }
+
+    /// The innovation covariance `S` of the last update, `p x p`.
+    pub fn innovation_covariance(&self) -> MatRef<'_, f64> {
+        self.s.as_ref()
+    }
+
+    /// The gain `K` of the last update, `(n + n_d) x p`.
+    pub fn gain(&self) -> MatRef<'_, f64> {
+        self.gain.as_ref()
+    }
+
+    /// The NIS of the last update (`NaN` before the first one).
+    pub fn last_nis(&self) -> f64 {
+        self.nis
+    }
+
+    /// Writes the output estimate `C z + C_d d` into `output` (length `p`).
+    ///
+    /// # Errors
+    /// [`EstimatorError::Dimension`] when `output` has the wrong length.
+    pub fn output_estimate(&self, output: &mut [f64]) -> Result<(), EstimatorError> {
+        if output.len() != self.p {
+            return Err(EstimatorError::Dimension {
+                what: "output buffer",
+                expected: self.p,
+                got: output.len(),
+            });
+        }
+        for (i, value) in output.iter_mut().enumerate() {
+            *value = (0..self.x.len())
+                .map(|j| self.c_aug[(i, j)] * self.x[j])
+                .sum();
+        }
+        Ok(())
+    }
+
+    /// Lifted dimension `n`.
+    pub fn state_dim(&self) -> usize {
+        self.n
+    }
+
+    /// Disturbance channels `n_d`.
+    pub fn disturbance_dim(&self) -> usize {
+        self.n_d
+    }
+
+    /// Output dimension `p`.
+    pub fn output_dim(&self) -> usize {
+        self.p
+    }
+}
+
+fn check_length(what: &'static str, values: &[f64], expected: usize) -> Result<(), EstimatorError> {
+    if values.len() != expected {
+        return Err(EstimatorError::Dimension {
+            what,
+            expected,
+            got: values.len(),
+        });
+    }
+    Ok(())
+}
+
+/// Checks a covariance: `size x size`, finite, symmetric, and positive definite (`strict`) or
+/// semidefinite (a Cholesky factor of `M + tau I` with `tau` a rounding-sized shift).
+fn check_covariance(
+    what: &'static str,
+    matrix: &Mat<f64>,
+    size: usize,
+    strict: bool,
+) -> Result<(), EstimatorError> {
+    check_shape(what, matrix, size, size)?;
+    check_finite(what, matrix)?;
+    let (relative, row) = asymmetry(matrix);
+    if relative > SYMMETRY_TOLERANCE {
+        return Err(EstimatorError::NotPositiveDefinite {
+            what,
+            requirement: "symmetric",
+            index: row,
+        });
+    }
+    let mut factor = matrix.clone();
+    symmetrise(&mut factor);
+    if !strict {
+        let scale = (0..size).map(|i| matrix[(i, i)].abs()).fold(1.0, f64::max);
+        let shift = scale * size as f64 * 1e3 * f64::EPSILON;
+        for i in 0..size {
+            factor[(i, i)] += shift;
+        }
+    }
+    cholesky_in_place(&mut factor).map_err(|index| EstimatorError::NotPositiveDefinite {
+        what,
+        requirement: if strict {
+            "positive definite"
+        } else {
+            "positive semidefinite"
+        },
+        index,
+    })
+}

@@ -1,0 +1,612 @@
+//! The filter against numbers from outside it: the closed-form scalar Riccati solution, a DARE
+//! solved by doubling, exact offset-free recovery of a constant disturbance, the chi-square
+//! mean of the NIS, the innovation-based noise estimate against the simulated noise, and the
+//! typed errors.
+
+use faer::Mat;
+use lifted_estimator::{
+    DisturbanceModel, EstimatorError, FilterSettings, LiftedKalmanFilter, LiftedSystem,
+    MeasurementNoise,
+};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn mat(rows: usize, cols: usize, values: &[f64]) -> Mat<f64> {
+    assert_eq!(values.len(), rows * cols);
+    Mat::from_fn(rows, cols, |i, j| values[i * cols + j])
+}
+
+fn system(a: Mat<f64>, b: Mat<f64>, c: Mat<f64>) -> LiftedSystem {
+    LiftedSystem {
+        a,
+        b,
+        c,
+        bilinear: Vec::new(),
+    }
+}
+
+fn settings(q: Mat<f64>, r: Mat<f64>, n_d: usize) -> FilterSettings {
+    let n = q.nrows();
+    FilterSettings {
+        process_noise: q,
+        disturbance_noise: Mat::zeros(n_d, n_d),
+        measurement_noise: MeasurementNoise::Fixed(r),
+        initial_state_covariance: Mat::identity(n, n),
+        initial_disturbance_covariance: Mat::identity(n_d, n_d),
+        wrapped_outputs: Vec::new(),
+    }
+}
+
+/// A standard normal sample (Box-Muller).
+fn normal(rng: &mut ChaCha8Rng) -> f64 {
+    let u1: f64 = 1.0 - rng.random::<f64>();
+    let u2: f64 = rng.random::<f64>();
+    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+}
+
+/// A sample of N(0, diag(variances)).
+fn diagonal_noise(rng: &mut ChaCha8Rng, variances: &[f64]) -> Vec<f64> {
+    variances.iter().map(|v| v.sqrt() * normal(rng)).collect()
+}
+
+fn inverse_2x2(m: &Mat<f64>) -> Mat<f64> {
+    let det = m[(0, 0)] * m[(1, 1)] - m[(0, 1)] * m[(1, 0)];
+    mat(
+        2,
+        2,
+        &[
+            m[(1, 1)] / det,
+            -m[(0, 1)] / det,
+            -m[(1, 0)] / det,
+            m[(0, 0)] / det,
+        ],
+    )
+}
+
+#[test]
+fn scalar_steady_state_matches_the_closed_form_riccati_solution() {
+    // x+ = a x + w, y = c x + v: the prior variance solves
+    // c^2 P^2 + (r (1 - a^2) - q c^2) P - q r = 0, and K = P c / (c^2 P + r).
+    for (a, c, q, r) in [
+        (0.95_f64, 2.0, 0.3, 0.5),
+        (1.2, 1.0, 0.01, 0.2),
+        (0.0, 0.5, 1.0, 4.0),
+    ] {
+        let linear = r * (1.0 - a * a) - q * c * c;
+        let prior = (-linear + (linear * linear + 4.0 * c * c * q * r).sqrt()) / (2.0 * c * c);
+        let gain = prior * c / (c * c * prior + r);
+        let mut filter = LiftedKalmanFilter::new(
+            system(mat(1, 1, &[a]), Mat::zeros(1, 1), mat(1, 1, &[c])),
+            DisturbanceModel::none(1, 1),
+            settings(mat(1, 1, &[q]), mat(1, 1, &[r]), 0),
+            &[0.0],
+        )
+        .expect("filter");
+        for _ in 0..400 {
+            filter.predict(&[0.0]).expect("predict");
+            filter.update(&[0.0]).expect("update");
+        }
+        assert!(
+            (filter.gain()[(0, 0)] - gain).abs() < 1e-12,
+            "a = {a}: gain {} against {gain}",
+            filter.gain()[(0, 0)]
+        );
+        // Posterior (1 - K c) P-, and the innovation variance c^2 P- + r.
+        assert!((filter.covariance()[(0, 0)] - (1.0 - gain * c) * prior).abs() < 1e-12);
+        assert!((filter.innovation_covariance()[(0, 0)] - (c * c * prior + r)).abs() < 1e-12);
+    }
+}
+
+/// The filter DARE `P = A P A' - A P C' (C P C' + R)^-1 C P A' + Q` by the structure-preserving
+/// doubling algorithm on the dual pair `(A', C')` (2 x 2, one output).
+fn dare_by_doubling(a: &Mat<f64>, c: &Mat<f64>, q: &Mat<f64>, r: f64) -> Mat<f64> {
+    let identity = Mat::<f64>::identity(2, 2);
+    let mut ak = a.transpose().to_owned();
+    let mut gk = c.transpose() * c * (1.0 / r);
+    let mut hk = q.clone();
+    for _ in 0..60 {
+        let w = inverse_2x2(&(&identity + &gk * &hk));
+        let a_next = &ak * &w * &ak;
+        let g_next = &gk + &ak * &w * &gk * ak.transpose();
+        let h_next = &hk + ak.transpose() * &hk * &w * &ak;
+        ak = a_next;
+        gk = g_next;
+        hk = h_next;
+    }
+    hk
+}
+
+#[test]
+fn two_state_covariance_converges_to_the_dare_solution() {
+    // A double integrator with damping: an eigenvalue at 1, observable through position.
+    let a = mat(2, 2, &[1.0, 0.1, 0.0, 0.95]);
+    let c = mat(1, 2, &[1.0, 0.0]);
+    let q = mat(2, 2, &[1e-3, 2e-4, 2e-4, 1e-2]);
+    let r = 0.04;
+    let dare = dare_by_doubling(&a, &c, &q, r);
+    // The doubling answer is a fixed point of the Riccati map (checked independently).
+    let s = (&c * &dare * c.transpose())[(0, 0)] + r;
+    let apc = &a * &dare * c.transpose();
+    let riccati = &a * &dare * a.transpose() - &apc * apc.transpose() * (1.0 / s) + &q;
+    for i in 0..2 {
+        for j in 0..2 {
+            assert!((riccati[(i, j)] - dare[(i, j)]).abs() < 1e-13);
+        }
+    }
+    let mut filter = LiftedKalmanFilter::new(
+        system(a, mat(2, 1, &[0.0, 0.1]), c),
+        DisturbanceModel::none(2, 1),
+        settings(q, mat(1, 1, &[r]), 0),
+        &[0.0, 0.0],
+    )
+    .expect("filter");
+    for k in 0..2000 {
+        filter.predict(&[(k as f64 * 0.1).sin()]).expect("predict");
+        filter.update(&[0.0]).expect("update");
+    }
+    filter.predict(&[0.0]).expect("predict");
+    for i in 0..2 {
+        for j in 0..2 {
+            let relative = (filter.covariance()[(i, j)] - dare[(i, j)]).abs() / dare[(i, j)].abs();
+            assert!(relative < 1e-9, "P[{i},{j}] off by {relative:e}");
+        }
+    }
+}
+
+#[test]
+fn a_constant_output_bias_is_recovered_exactly_and_the_state_is_unbiased() {
+    // x+ = 0.8 x + u, y = x + 0.3: with B_d = 0, C_d = 1 the steady-state filter error
+    // dynamics are stable and the true plant is the augmented model, so d -> 0.3 and
+    // x_hat -> x exactly.
+    let bias = 0.3;
+    let mut filter = LiftedKalmanFilter::new(
+        system(mat(1, 1, &[0.8]), mat(1, 1, &[1.0]), mat(1, 1, &[1.0])),
+        DisturbanceModel::output_bias(1, 1),
+        FilterSettings {
+            disturbance_noise: mat(1, 1, &[1e-4]),
+            ..settings(mat(1, 1, &[1e-3]), mat(1, 1, &[1e-2]), 1)
+        },
+        &[0.0],
+    )
+    .expect("filter");
+    let mut x = 1.0;
+    for k in 0..600 {
+        let u = 0.5 * (k as f64 * 0.05).cos();
+        x = 0.8 * x + u;
+        filter.predict(&[u]).expect("predict");
+        filter.update(&[x + bias]).expect("update");
+    }
+    assert!((filter.disturbance()[0] - bias).abs() < 1e-10);
+    assert!((filter.state()[0] - x).abs() < 1e-10);
+
+    // With noise, the time-averaged errors vanish (unbiased) within their sampling spread.
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let (mut d_error, mut x_error, steps) = (0.0, 0.0, 20_000);
+    for k in 0..steps {
+        let u = 0.5 * (k as f64 * 0.05).cos();
+        x = 0.8 * x + u + 1e-3_f64.sqrt() * normal(&mut rng);
+        filter.predict(&[u]).expect("predict");
+        filter
+            .update(&[x + bias + 0.1 * normal(&mut rng)])
+            .expect("update");
+        d_error += filter.disturbance()[0] - bias;
+        x_error += filter.state()[0] - x;
+    }
+    let (d_mean, x_mean) = (d_error / steps as f64, x_error / steps as f64);
+    // The single-step standard deviations are about sqrt(P_dd) ~ 0.03 and sqrt(P_xx) ~ 0.04;
+    // the bias of a wrong model would be of the order of the 0.3 offset.
+    assert!(d_mean.abs() < 0.01, "mean disturbance error {d_mean}");
+    assert!(x_mean.abs() < 0.01, "mean state error {x_mean}");
+}
+
+#[test]
+fn a_drift_through_the_dynamics_is_recovered_on_an_integrator() {
+    // Pose-like integrator x+ = x + u + d with y = x: an output bias is not detectable here,
+    // a drift through the dynamics (B_d = C') is.
+    let c = Mat::<f64>::identity(2, 2);
+    let plant = system(Mat::identity(2, 2), Mat::identity(2, 2), c.clone());
+    let undetectable = LiftedKalmanFilter::new(
+        plant.clone(),
+        DisturbanceModel::output_bias(2, 2),
+        settings(
+            Mat::<f64>::identity(2, 2) * 1e-4,
+            Mat::<f64>::identity(2, 2) * 1e-2,
+            2,
+        ),
+        &[0.0, 0.0],
+    );
+    assert!(matches!(
+        undetectable,
+        Err(EstimatorError::NotDetectable {
+            rank: 2,
+            needed: 4,
+            ..
+        })
+    ));
+    let drift = [0.02, -0.01];
+    let mut filter = LiftedKalmanFilter::new(
+        plant,
+        DisturbanceModel::output_drift(&c).expect("drift model"),
+        FilterSettings {
+            disturbance_noise: Mat::<f64>::identity(2, 2) * 1e-6,
+            ..settings(
+                Mat::<f64>::identity(2, 2) * 1e-4,
+                Mat::<f64>::identity(2, 2) * 1e-2,
+                2,
+            )
+        },
+        &[0.0, 0.0],
+    )
+    .expect("filter");
+    let mut x = [0.0, 0.0];
+    for k in 0..2000 {
+        let u = [0.1 * (k as f64 * 0.01).sin(), 0.05];
+        for i in 0..2 {
+            x[i] += u[i] + drift[i];
+        }
+        filter.predict(&u).expect("predict");
+        filter.update(&x).expect("update");
+    }
+    for i in 0..2 {
+        assert!((filter.disturbance()[i] - drift[i]).abs() < 1e-9);
+        assert!((filter.state()[i] - x[i]).abs() < 1e-9);
+    }
+}
+
+/// A 3-state system with 2 outputs, `Q` and `R` as used by the simulation.
+fn three_state() -> (Mat<f64>, Mat<f64>, Mat<f64>, [f64; 3], [f64; 2]) {
+    let a = mat(3, 3, &[0.9, 0.2, 0.0, -0.1, 0.8, 0.1, 0.0, 0.0, 0.7]);
+    let b = mat(3, 1, &[0.0, 0.1, 0.2]);
+    let c = mat(2, 3, &[1.0, 0.0, 0.0, 0.0, 0.5, 1.0]);
+    (a, b, c, [1e-2, 4e-3, 2e-3], [5e-2, 1e-2])
+}
+
+fn diagonal(values: &[f64]) -> Mat<f64> {
+    Mat::from_fn(values.len(), values.len(), |i, j| {
+        if i == j { values[i] } else { 0.0 }
+    })
+}
+
+/// Runs the filter on a simulation of `three_state` and returns the NIS of every update.
+fn simulate_nis(filter: &mut LiftedKalmanFilter, steps: usize, seed: u64) -> Vec<f64> {
+    let (a, b, c, q, r) = three_state();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut x = diagonal_noise(&mut rng, &[1.0; 3]);
+    filter.reset(&[0.0; 3]).expect("reset");
+    let mut nis = Vec::with_capacity(steps);
+    for k in 0..steps {
+        let u = (k as f64 * 0.03).sin();
+        let w = diagonal_noise(&mut rng, &q);
+        x = (0..3)
+            .map(|i| (0..3).map(|j| a[(i, j)] * x[j]).sum::<f64>() + b[(i, 0)] * u + w[i])
+            .collect();
+        let v = diagonal_noise(&mut rng, &r);
+        let y: Vec<f64> = (0..2)
+            .map(|i| (0..3).map(|j| c[(i, j)] * x[j]).sum::<f64>() + v[i])
+            .collect();
+        filter.predict(&[u]).expect("predict");
+        nis.push(filter.update(&y).expect("update").nis);
+    }
+    nis
+}
+
+#[test]
+fn the_nis_is_chi_square_with_p_degrees_of_freedom_on_gaussian_noise() {
+    let (a, b, c, q, r) = three_state();
+    let mut filter = LiftedKalmanFilter::new(
+        system(a, b, c),
+        DisturbanceModel::none(3, 2),
+        settings(diagonal(&q), diagonal(&r), 0),
+        &[0.0; 3],
+    )
+    .expect("filter");
+    let steps = 40_000;
+    let nis = simulate_nis(&mut filter, steps, 5);
+    // Chi-square with p = 2: mean 2, variance 4; innovations of the optimal filter are white,
+    // so the mean of N samples has standard deviation sqrt(4 / N) = 0.01.
+    let mean = nis.iter().sum::<f64>() / steps as f64;
+    assert!((mean - 2.0).abs() < 0.05, "NIS mean {mean}");
+    let variance = nis.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / steps as f64;
+    assert!((variance - 4.0).abs() < 0.4, "NIS variance {variance}");
+    // P(chi2_2 > 5.991) = 0.05.
+    let above = nis.iter().filter(|&&v| v > 5.991).count() as f64 / steps as f64;
+    assert!(
+        (above - 0.05).abs() < 0.006,
+        "fraction above the 95 % quantile {above}"
+    );
+
+    // With R four times too small the NIS mean is far above p: the statistic detects it.
+    let (a, b, c, _, _) = three_state();
+    let small_r: Vec<f64> = r.iter().map(|v| v / 4.0).collect();
+    let mut wrong = LiftedKalmanFilter::new(
+        system(a, b, c),
+        DisturbanceModel::none(3, 2),
+        settings(diagonal(&q), diagonal(&small_r), 0),
+        &[0.0; 3],
+    )
+    .expect("filter");
+    let wrong_mean = simulate_nis(&mut wrong, 5000, 6).iter().sum::<f64>() / 5000.0;
+    assert!(wrong_mean > 3.0, "NIS mean with a wrong R {wrong_mean}");
+}
+
+#[test]
+fn the_estimated_measurement_noise_converges_to_the_simulated_one() {
+    let (a, b, c, q, r) = three_state();
+    let mut filter = LiftedKalmanFilter::new(
+        system(a, b, c),
+        DisturbanceModel::none(3, 2),
+        FilterSettings {
+            measurement_noise: MeasurementNoise::Estimated {
+                initial: diagonal(&[1.0, 1.0]),
+                forgetting: 0.998,
+            },
+            ..settings(diagonal(&q), diagonal(&r), 0)
+        },
+        &[0.0; 3],
+    )
+    .expect("filter");
+    let steps = 40_000;
+    let mut rng_steps = 0;
+    let mut average = [0.0; 3];
+    let nis = simulate_nis(&mut filter, steps, 9);
+    // Average the estimate over a second run from the converged noise estimate.
+    let nis_second = {
+        let (a, b, c, q, r) = three_state();
+        let mut rng = ChaCha8Rng::seed_from_u64(10);
+        let mut x = vec![0.0; 3];
+        let mut values = Vec::new();
+        for k in 0..steps {
+            let u = (k as f64 * 0.03).sin();
+            let w = diagonal_noise(&mut rng, &q);
+            x = (0..3)
+                .map(|i| (0..3).map(|j| a[(i, j)] * x[j]).sum::<f64>() + b[(i, 0)] * u + w[i])
+                .collect();
+            let v = diagonal_noise(&mut rng, &r);
+            let y: Vec<f64> = (0..2)
+                .map(|i| (0..3).map(|j| c[(i, j)] * x[j]).sum::<f64>() + v[i])
+                .collect();
+            filter.predict(&[u]).expect("predict");
+            values.push(filter.update(&y).expect("update").nis);
+            let estimate = filter.measurement_noise();
+            average[0] += estimate[(0, 0)];
+            average[1] += estimate[(1, 1)];
+            average[2] += estimate[(0, 1)];
+            rng_steps += 1;
+        }
+        values
+    };
+    let n = rng_steps as f64;
+    let (r0, r1, r01) = (average[0] / n, average[1] / n, average[2] / n);
+    assert!(
+        (r0 / r[0] - 1.0).abs() < 0.1,
+        "R[0,0] {r0} against {}",
+        r[0]
+    );
+    assert!(
+        (r1 / r[1] - 1.0).abs() < 0.1,
+        "R[1,1] {r1} against {}",
+        r[1]
+    );
+    assert!(r01.abs() < 0.1 * (r[0] * r[1]).sqrt(), "R[0,1] {r01}");
+    // With the converged estimate the NIS is chi-square again.
+    let mean = nis_second.iter().sum::<f64>() / steps as f64;
+    assert!((mean - 2.0).abs() < 0.1, "NIS mean {mean}");
+    // The first run started with R 20 to 100 times too large: its NIS was far below p early.
+    let early = nis[..200].iter().sum::<f64>() / 200.0;
+    assert!(early < 1.5, "early NIS mean {early}");
+}
+
+#[test]
+fn the_yaw_innovation_is_wrapped() {
+    let mut filter = LiftedKalmanFilter::new(
+        system(Mat::identity(3, 3), Mat::zeros(3, 2), Mat::identity(3, 3)),
+        DisturbanceModel::none(3, 3),
+        FilterSettings {
+            wrapped_outputs: vec![2],
+            ..settings(
+                Mat::<f64>::identity(3, 3) * 1e-4,
+                Mat::<f64>::identity(3, 3) * 1e-4,
+                0,
+            )
+        },
+        &[0.0, 0.0, 3.1],
+    )
+    .expect("filter");
+    filter.predict(&[0.0, 0.0]).expect("predict");
+    // -3.1 rad is 2 pi - 3.1 = 3.1832 rad: 0.0832 rad ahead, not 6.2 rad behind.
+    let innovation = filter.update(&[0.0, 0.0, -3.1]).expect("update");
+    let expected = 2.0 * std::f64::consts::PI - 6.2;
+    assert!((innovation.residual[2] - expected).abs() < 1e-12);
+    assert!(filter.state()[2] > 3.1 && filter.state()[2] < 3.1 + expected);
+}
+
+#[test]
+fn a_bilinear_prediction_uses_a_plus_u_n() {
+    let n1 = mat(2, 2, &[0.0, 0.5, -0.5, 0.0]);
+    let mut filter = LiftedKalmanFilter::new(
+        LiftedSystem {
+            a: mat(2, 2, &[0.9, 0.0, 0.0, 0.8]),
+            b: mat(2, 1, &[1.0, 0.0]),
+            c: mat(1, 2, &[1.0, 0.0]),
+            bilinear: vec![n1],
+        },
+        DisturbanceModel::none(2, 1),
+        settings(Mat::zeros(2, 2), mat(1, 1, &[1.0]), 0),
+        &[1.0, 2.0],
+    )
+    .expect("filter");
+    filter.predict(&[0.4]).expect("predict");
+    // (A + 0.4 N) z + B u = [0.9 + 0.4 + 0.4, -0.2 + 1.6] = [1.7, 1.4]; P = A_u I A_u'.
+    assert!((filter.state()[0] - 1.7).abs() < 1e-14);
+    assert!((filter.state()[1] - 1.4).abs() < 1e-14);
+    let au = mat(2, 2, &[0.9, 0.2, -0.2, 0.8]);
+    let expected = &au * au.transpose();
+    for i in 0..2 {
+        for j in 0..2 {
+            assert!((filter.covariance()[(i, j)] - expected[(i, j)]).abs() < 1e-14);
+        }
+    }
+}
+
+#[test]
+fn the_covariance_stays_symmetric_and_positive_with_a_near_exact_sensor() {
+    let (a, b, c, q, _) = three_state();
+    let mut filter = LiftedKalmanFilter::new(
+        system(a, b, c),
+        DisturbanceModel::none(3, 2),
+        settings(diagonal(&q), diagonal(&[1e-14, 1e-14]), 0),
+        &[0.0; 3],
+    )
+    .expect("filter");
+    let _ = simulate_nis(&mut filter, 2000, 3);
+    let p = filter.covariance();
+    for i in 0..3 {
+        assert!(p[(i, i)] > 0.0);
+        for j in 0..3 {
+            assert_eq!(p[(i, j)].to_bits(), p[(j, i)].to_bits());
+        }
+    }
+    let eigenvalues = p
+        .to_owned()
+        .self_adjoint_eigenvalues(faer::Side::Lower)
+        .expect("eig");
+    assert!(eigenvalues.iter().all(|&e| e > -1e-15), "{eigenvalues:?}");
+}
+
+#[test]
+fn bad_input_gives_typed_errors_and_leaves_the_estimate() {
+    let (a, b, c, q, r) = three_state();
+    let build = |a: Mat<f64>, settings: FilterSettings, disturbance: DisturbanceModel| {
+        LiftedKalmanFilter::new(
+            system(a, b.clone(), c.clone()),
+            disturbance,
+            settings,
+            &[0.0; 3],
+        )
+    };
+    let good = || settings(diagonal(&q), diagonal(&r), 0);
+    let mut nan_a = a.clone();
+    nan_a[(1, 2)] = f64::NAN;
+    assert!(matches!(
+        build(nan_a, good(), DisturbanceModel::none(3, 2)),
+        Err(EstimatorError::NonFinite {
+            what: "A",
+            index: 5,
+            ..
+        })
+    ));
+    assert!(matches!(
+        build(
+            mat(2, 2, &[1.0, 0.0, 0.0, 1.0]),
+            good(),
+            DisturbanceModel::none(3, 2)
+        ),
+        Err(EstimatorError::Shape { what: "B", .. })
+    ));
+    let not_pd = FilterSettings {
+        measurement_noise: MeasurementNoise::Fixed(mat(2, 2, &[1.0, 2.0, 2.0, 1.0])),
+        ..good()
+    };
+    assert!(matches!(
+        build(a.clone(), not_pd, DisturbanceModel::none(3, 2)),
+        Err(EstimatorError::NotPositiveDefinite {
+            requirement: "positive definite",
+            ..
+        })
+    ));
+    let forgetting = FilterSettings {
+        measurement_noise: MeasurementNoise::Estimated {
+            initial: diagonal(&r),
+            forgetting: 1.0,
+        },
+        ..good()
+    };
+    assert!(matches!(
+        build(a.clone(), forgetting, DisturbanceModel::none(3, 2)),
+        Err(EstimatorError::InvalidParameter {
+            name: "forgetting",
+            ..
+        })
+    ));
+    let wrapped = FilterSettings {
+        wrapped_outputs: vec![2],
+        ..good()
+    };
+    assert!(matches!(
+        build(a.clone(), wrapped, DisturbanceModel::none(3, 2)),
+        Err(EstimatorError::WrappedOutput {
+            index: 2,
+            outputs: 2
+        })
+    ));
+    let three_channels = DisturbanceModel {
+        b_d: Mat::zeros(3, 3),
+        c_d: Mat::identity(2, 3),
+    };
+    assert!(matches!(
+        build(
+            a.clone(),
+            settings(diagonal(&q), diagonal(&r), 3),
+            three_channels
+        ),
+        Err(EstimatorError::TooManyDisturbances {
+            disturbances: 3,
+            outputs: 2
+        })
+    ));
+
+    let mut filter = build(a, good(), DisturbanceModel::none(3, 2)).expect("filter");
+    filter.predict(&[0.1]).expect("predict");
+    filter.update(&[0.2, -0.1]).expect("update");
+    let state = filter.state().to_vec();
+    let covariance = filter.covariance().to_owned();
+    assert!(matches!(
+        filter.update(&[f64::NAN, 0.0]),
+        Err(EstimatorError::NonFinite {
+            what: "measurement y",
+            index: 0,
+            ..
+        })
+    ));
+    assert!(matches!(
+        filter.update(&[0.0]),
+        Err(EstimatorError::Dimension {
+            expected: 2,
+            got: 1,
+            ..
+        })
+    ));
+    assert!(matches!(
+        filter.predict(&[f64::INFINITY]),
+        Err(EstimatorError::NonFinite {
+            what: "model input u'",
+            ..
+        })
+    ));
+    assert!(matches!(
+        filter.predict(&[0.0, 1.0]),
+        Err(EstimatorError::Dimension {
+            expected: 1,
+            got: 2,
+            ..
+        })
+    ));
+    assert!(matches!(
+        filter.reset(&[0.0; 4]),
+        Err(EstimatorError::Dimension {
+            expected: 3,
+            got: 4,
+            ..
+        })
+    ));
+    assert_eq!(filter.state(), state.as_slice());
+    assert_eq!(filter.covariance(), covariance.as_ref());
+    let mut output = [0.0; 3];
+    assert!(matches!(
+        filter.output_estimate(&mut output),
+        Err(EstimatorError::Dimension {
+            what: "output buffer",
+            ..
+        })
+    ));
+}
