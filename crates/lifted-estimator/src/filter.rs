@@ -155,7 +155,7 @@ impl LiftedKalmanFilter {
                 initial,
                 forgetting,
             } => {
-                if !(forgetting > 0.0 && forgetting < 1.0) {
+                if forgetting.is_nan() || forgetting <= 0.0 || forgetting >= 1.0 {
                     return Err(EstimatorError::InvalidParameter {
                         name: "forgetting",
                         value: forgetting,

@@ -13,8 +13,8 @@ pub(crate) fn cholesky_in_place(matrix: &mut Mat<f64>) -> Result<(), usize> {
         for k in 0..j {
             diagonal -= matrix[(j, k)] * matrix[(j, k)];
         }
-        // `!(x > 0)` also catches NaN.
-        if !(diagonal > 0.0) {
+        // NaN fails `> 0` too.
+        if diagonal.is_nan() || diagonal <= 0.0 {
             return Err(j);
         }
         let pivot = diagonal.sqrt();

@@ -253,12 +253,26 @@ fn a_drift_through_the_dynamics_is_recovered_on_an_integrator() {
     }
 }
 
-/// A 3-state system with 2 outputs, `Q` and `R` as used by the simulation.
-fn three_state() -> (Mat<f64>, Mat<f64>, Mat<f64>, [f64; 3], [f64; 2]) {
+/// A 3-state system with 2 outputs, with the diagonals of `Q` and `R` the simulation uses.
+struct ThreeState {
+    a: Mat<f64>,
+    b: Mat<f64>,
+    c: Mat<f64>,
+    q: [f64; 3],
+    r: [f64; 2],
+}
+
+fn three_state() -> ThreeState {
     let a = mat(3, 3, &[0.9, 0.2, 0.0, -0.1, 0.8, 0.1, 0.0, 0.0, 0.7]);
     let b = mat(3, 1, &[0.0, 0.1, 0.2]);
     let c = mat(2, 3, &[1.0, 0.0, 0.0, 0.0, 0.5, 1.0]);
-    (a, b, c, [1e-2, 4e-3, 2e-3], [5e-2, 1e-2])
+    ThreeState {
+        a,
+        b,
+        c,
+        q: [1e-2, 4e-3, 2e-3],
+        r: [5e-2, 1e-2],
+    }
 }
 
 fn diagonal(values: &[f64]) -> Mat<f64> {
@@ -269,7 +283,7 @@ fn diagonal(values: &[f64]) -> Mat<f64> {
 
 /// Runs the filter on a simulation of `three_state` and returns the NIS of every update.
 fn simulate_nis(filter: &mut LiftedKalmanFilter, steps: usize, seed: u64) -> Vec<f64> {
-    let (a, b, c, q, r) = three_state();
+    let ThreeState { a, b, c, q, r } = three_state();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut x = diagonal_noise(&mut rng, &[1.0; 3]);
     filter.reset(&[0.0; 3]).expect("reset");
@@ -292,7 +306,7 @@ fn simulate_nis(filter: &mut LiftedKalmanFilter, steps: usize, seed: u64) -> Vec
 
 #[test]
 fn the_nis_is_chi_square_with_p_degrees_of_freedom_on_gaussian_noise() {
-    let (a, b, c, q, r) = three_state();
+    let ThreeState { a, b, c, q, r } = three_state();
     let mut filter = LiftedKalmanFilter::new(
         system(a, b, c),
         DisturbanceModel::none(3, 2),
@@ -316,7 +330,7 @@ fn the_nis_is_chi_square_with_p_degrees_of_freedom_on_gaussian_noise() {
     );
 
     // With R four times too small the NIS mean is far above p: the statistic detects it.
-    let (a, b, c, _, _) = three_state();
+    let ThreeState { a, b, c, .. } = three_state();
     let small_r: Vec<f64> = r.iter().map(|v| v / 4.0).collect();
     let mut wrong = LiftedKalmanFilter::new(
         system(a, b, c),
@@ -331,7 +345,7 @@ fn the_nis_is_chi_square_with_p_degrees_of_freedom_on_gaussian_noise() {
 
 #[test]
 fn the_estimated_measurement_noise_converges_to_the_simulated_one() {
-    let (a, b, c, q, r) = three_state();
+    let ThreeState { a, b, c, q, r } = three_state();
     let mut filter = LiftedKalmanFilter::new(
         system(a, b, c),
         DisturbanceModel::none(3, 2),
@@ -351,7 +365,7 @@ fn the_estimated_measurement_noise_converges_to_the_simulated_one() {
     let nis = simulate_nis(&mut filter, steps, 9);
     // Average the estimate over a second run from the converged noise estimate.
     let nis_second = {
-        let (a, b, c, q, r) = three_state();
+        let ThreeState { a, b, c, q, r } = three_state();
         let mut rng = ChaCha8Rng::seed_from_u64(10);
         let mut x = vec![0.0; 3];
         let mut values = Vec::new();
@@ -450,7 +464,7 @@ fn a_bilinear_prediction_uses_a_plus_u_n() {
 
 #[test]
 fn the_covariance_stays_symmetric_and_positive_with_a_near_exact_sensor() {
-    let (a, b, c, q, _) = three_state();
+    let ThreeState { a, b, c, q, .. } = three_state();
     let mut filter = LiftedKalmanFilter::new(
         system(a, b, c),
         DisturbanceModel::none(3, 2),
@@ -475,7 +489,7 @@ fn the_covariance_stays_symmetric_and_positive_with_a_near_exact_sensor() {
 
 #[test]
 fn bad_input_gives_typed_errors_and_leaves_the_estimate() {
-    let (a, b, c, q, r) = three_state();
+    let ThreeState { a, b, c, q, r } = three_state();
     let build = |a: Mat<f64>, settings: FilterSettings, disturbance: DisturbanceModel| {
         LiftedKalmanFilter::new(
             system(a, b.clone(), c.clone()),
