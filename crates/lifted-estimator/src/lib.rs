@@ -16,7 +16,7 @@
 //! mapped into it, `Pose::from_slice(y).to_frame(origin)`; map estimates back with
 //! `from_frame(origin)`. The yaw innovation is wrapped, so the mapped yaw need not be.
 //!
-//! The crate depends on `tracking-core`, `faer`, `serde` and `thiserror` only.
+//! The crate depends on `tracking-core`, `faer` and `thiserror` only.
 //!
 //! ```
 //! use faer::Mat;
