@@ -390,7 +390,7 @@ mod tests {
             })
             .collect();
         let data = tracking_core::Dataset { runs };
-        KoopmanModel::fit(&data, &ModelSpec::with_observables(vec![Observable::State]))
+        KoopmanModel::fit(&data, &ModelSpec::with_observables(vec![Observable::Output]))
             .expect("fit of a linear system")
     }
 

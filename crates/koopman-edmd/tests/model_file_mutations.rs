@@ -31,7 +31,7 @@ fn model_bytes() -> Vec<u8> {
             }
         })
         .collect();
-    let spec = ModelSpec::with_observables(vec![Observable::State]);
+    let spec = ModelSpec::with_observables(vec![Observable::Output]);
     let model = KoopmanModel::fit(&Dataset { runs }, &spec).expect("fit");
     model.to_bytes().expect("encode")
 }
