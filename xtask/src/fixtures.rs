@@ -7,7 +7,7 @@
 
 use crate::cli::{self, CONTROL_LIFTING, CONTROL_MODEL_PATH};
 use anyhow::Context;
-use experiments::control_model::{CONTROL_SEED, fit_control_model};
+use experiments::control_model::{CONTROL_SEED, fit_control_model_with_residuals};
 use experiments::models::largest_relative_difference;
 use std::path::{Path, PathBuf};
 use tracking::dataset_csv::{write_atomically, write_dataset_to};
@@ -82,12 +82,21 @@ fn all_fixtures() -> anyhow::Result<Vec<Fixture>> {
         });
     }
     let lifting = cli::built_in_spec(CONTROL_LIFTING, "control")?;
-    let model = fit_control_model(CONTROL_SEED, &lifting)
+    // The residual covariance of the held-out runs goes into the file's reserved field: the
+    // process noise of the `kf-*` controllers' filter.
+    let (model, residuals) = fit_control_model_with_residuals(CONTROL_SEED, &lifting)
         .with_context(|| format!("fixture {CONTROL_MODEL_PATH}"))?;
+    eprintln!(
+        "control model: residual covariance from {} held-out pairs, trace {:.3e}",
+        residuals.samples,
+        (0..residuals.covariance.nrows())
+            .map(|i| residuals.covariance[(i, i)])
+            .sum::<f64>()
+    );
     fixtures.push(Fixture {
         path: CONTROL_MODEL_PATH.to_owned(),
         bytes: model
-            .to_bytes()
+            .to_bytes_with_residual_covariance(Some(residuals.covariance.as_ref()))
             .with_context(|| format!("fixture {CONTROL_MODEL_PATH}"))?,
         freshness: Freshness::ModelWithin(1e-9),
     });
@@ -102,12 +111,28 @@ fn is_stale(root: &Path, fixture: &Fixture) -> bool {
     match fixture.freshness {
         Freshness::Exact => committed != fixture.bytes,
         Freshness::ModelWithin(tolerance) => {
-            let decoded = KoopmanModel::from_bytes(&committed)
+            let decoded = KoopmanModel::from_bytes_with_residual_covariance(&committed)
                 .ok()
-                .zip(KoopmanModel::from_bytes(&fixture.bytes).ok());
-            decoded
-                .and_then(|(old, new)| largest_relative_difference(&old, &new))
-                .is_none_or(|difference| difference > tolerance)
+                .zip(KoopmanModel::from_bytes_with_residual_covariance(&fixture.bytes).ok());
+            let Some(((old, old_covariance), (new, new_covariance))) = decoded else {
+                return true;
+            };
+            let covariance_stale = match (old_covariance, new_covariance) {
+                (None, None) => false,
+                (Some(old), Some(new)) if old.shape() == new.shape() => {
+                    let scale = (0..new.nrows())
+                        .map(|i| new[(i, i)].abs())
+                        .fold(f64::MIN_POSITIVE, f64::max);
+                    (0..new.nrows()).any(|i| {
+                        (0..new.ncols())
+                            .any(|j| (old[(i, j)] - new[(i, j)]).abs() > tolerance * scale)
+                    })
+                }
+                _ => true,
+            };
+            covariance_stale
+                || largest_relative_difference(&old, &new)
+                    .is_none_or(|difference| difference > tolerance)
         }
     }
 }

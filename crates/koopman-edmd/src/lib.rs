@@ -33,6 +33,7 @@ mod model;
 mod model_file;
 mod rate_limit;
 mod regression;
+mod residual_covariance;
 mod selection;
 mod spec;
 
@@ -47,6 +48,7 @@ pub use model::{KoopmanModel, Persistence, SPECTRAL_RADIUS_WARNING, TrainingMeta
 pub use model_file::{DECODE_LIMIT, FORMAT_VERSION, MAGIC};
 pub use rate_limit::InputRateLimit;
 pub use regression::{NormalEquations, Regression, solve_qr, spectral_radius};
+pub use residual_covariance::ResidualStatistics;
 pub use selection::{RateChoice, RateScore, RateSelection, select_rate_limit};
 pub use spec::{
     CentreSelection, Frame, ModelSpec, Observable, OutputMap, RbfKernel, Scaling, Solver, Structure,

@@ -841,7 +841,10 @@ fn normal_equations_of(
 
 /// Every run's commands through the rate limits (each run's limiter starting settled at its
 /// first command).
-fn limit_dataset(data: &Dataset, limits: &[InputRateLimit]) -> Result<Dataset, KoopmanError> {
+pub(crate) fn limit_dataset(
+    data: &Dataset,
+    limits: &[InputRateLimit],
+) -> Result<Dataset, KoopmanError> {
     let input_dim = data.runs.first().map_or(0, |run| run.input_dim());
     rate_limit::check_inputs(limits, input_dim)?;
     let runs = data

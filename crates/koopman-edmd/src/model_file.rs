@@ -390,8 +390,11 @@ mod tests {
             })
             .collect();
         let data = tracking_core::Dataset { runs };
-        KoopmanModel::fit(&data, &ModelSpec::with_observables(vec![Observable::Output]))
-            .expect("fit of a linear system")
+        KoopmanModel::fit(
+            &data,
+            &ModelSpec::with_observables(vec![Observable::Output]),
+        )
+        .expect("fit of a linear system")
     }
 
     /// Re-encodes a payload edited by `edit` with a correct length and checksum, so only the
