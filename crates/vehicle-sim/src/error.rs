@@ -63,6 +63,15 @@ pub enum VehicleError {
         /// The preset.
         preset: &'static str,
     },
+    /// A plant variation option the preset has no part for (mass and friction need the
+    /// single-track model, actuator time constants an actuator model).
+    #[error("plant variation {option} is not supported by preset {preset}")]
+    UnsupportedVariation {
+        /// The option.
+        option: &'static str,
+        /// The preset.
+        preset: &'static str,
+    },
     /// The integrated state became non-finite.
     #[error("simulation diverged at t = {t} s")]
     Diverged {

@@ -1,5 +1,6 @@
 //! Vehicle simulator standing in for CarSim: the paper's kinematic bicycle, the CommonRoad KS
-//! and ST models with actuator layers, presets, disturbances and measurement noise, reference
+//! and ST models with actuator layers, presets, plant variations (mass, friction, actuators,
+//! steering bias, measurement delay), disturbances and measurement noise, reference
 //! trajectories, the local-linearization baseline of Table 1, and training-data generation.
 //!
 //! The crate depends on `tracking-core` only and never touches files.
@@ -29,6 +30,7 @@ mod models;
 mod parameters;
 mod plant;
 mod reference;
+mod variation;
 mod vehicle;
 
 pub use data::{DataConfig, generate, generate_run};
@@ -50,6 +52,7 @@ pub use models::{
 pub use parameters::{LongitudinalLimits, SteeringLimits, VehicleParameters};
 pub use plant::{PlantConfig, VehiclePlant};
 pub use reference::{Reference, ReferenceConfig, TurnDirection, double_shift_y};
+pub use variation::{MAX_MEASUREMENT_DELAY, PlantVariation};
 pub use vehicle::{
     ActuatedSingleTrack, ActuatorLags, ActuatorLayer, DataRanges, LaggedBicycle, Preset, Profile,
     Vehicle,

@@ -1,10 +1,12 @@
-//! [`VehiclePlant`]: a preset with disturbances and measurement noise, implementing
-//! `tracking_core::Plant`.
+//! [`VehiclePlant`]: a preset with its variation, disturbances and measurement noise (and
+//! delay), implementing `tracking_core::Plant`.
 
 use crate::disturbance::{Disturbance, DisturbanceConfig, MeasurementNoise, NoiseGenerator};
 use crate::error::{VehicleError, finite};
+use crate::variation::PlantVariation;
 use crate::vehicle::{Preset, Vehicle};
 use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
 use tracking_core::CoreError;
 use tracking_core::{Command, DynError, Plant, PlantStep, Pose};
 
@@ -21,6 +23,9 @@ pub struct PlantConfig {
     /// Measurement noise (none by default).
     #[serde(default)]
     pub noise: MeasurementNoise,
+    /// Departures from the preset (none by default; `[plant.variation]` in a scenario).
+    #[serde(default, skip_serializing_if = "PlantVariation::is_none")]
+    pub variation: PlantVariation,
 }
 
 impl Default for PlantConfig {
@@ -29,18 +34,22 @@ impl Default for PlantConfig {
             preset: Preset::Car,
             disturbance: DisturbanceConfig::default(),
             noise: MeasurementNoise::default(),
+            variation: PlantVariation::default(),
         }
     }
 }
 
 impl PlantConfig {
-    /// Checks the disturbance and noise, and that force disturbances only go to the ST model.
+    /// Checks the disturbance, noise and variation, and that force disturbances only go to the
+    /// ST model.
     ///
     /// # Errors
-    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) or [`VehicleError::UnsupportedDisturbance`].
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter),
+    /// [`VehicleError::UnsupportedDisturbance`] or [`VehicleError::UnsupportedVariation`].
     pub fn validate(&self) -> Result<(), VehicleError> {
         self.disturbance.validate()?;
         self.noise.validate()?;
+        self.variation.validate(self.preset)?;
         let takes_forces = self.preset.model().takes_body_forces();
         if let Some(term) = self
             .disturbance
@@ -60,7 +69,9 @@ impl PlantConfig {
 /// A simulated vehicle taking physical commands `(v, delta)`.
 ///
 /// Commands are clamped into the preset's [`Preset::input_bounds`] before they reach the
-/// actuators. Each [`Plant::step`] integrates the step twice from the same state, with and
+/// actuators (the variation's steering bias is added after the clamp, as a misaligned linkage
+/// would). With a measurement delay of `n` steps, each step reports the measurement taken `n`
+/// steps earlier (the initial pose, exact, until the delay has passed). Each [`Plant::step`] integrates the step twice from the same state, with and
 /// without the disturbance, and reports the difference of the two poses as the disturbance
 /// effect.
 #[derive(Debug, Clone)]
@@ -69,6 +80,8 @@ pub struct VehiclePlant {
     vehicle: Vehicle,
     disturbance: Disturbance,
     noise: NoiseGenerator,
+    /// Measurements taken but not yet reported (the delay line), oldest first.
+    delayed: VecDeque<Pose>,
     time: f64,
 }
 
@@ -79,13 +92,26 @@ impl VehiclePlant {
     /// As [`PlantConfig::validate`].
     pub fn new(config: PlantConfig) -> Result<Self, VehicleError> {
         config.validate()?;
-        Ok(Self {
-            vehicle: config.preset.vehicle(),
+        let vehicle = Vehicle::new(config.variation.model(config.preset)?)?;
+        let mut plant = Self {
+            vehicle,
             disturbance: Disturbance::new(config.disturbance.clone())?,
             noise: NoiseGenerator::new(config.noise)?,
+            delayed: VecDeque::new(),
             time: 0.0,
             config,
-        })
+        };
+        plant.fill_delay_line(Pose::default());
+        Ok(plant)
+    }
+
+    /// Fills the delay line with `pose`, so that the first reports are the exact initial pose.
+    fn fill_delay_line(&mut self, pose: Pose) {
+        self.delayed.clear();
+        self.delayed.extend(std::iter::repeat_n(
+            pose,
+            self.config.variation.measurement_delay,
+        ));
     }
 
     /// The configuration.
@@ -119,6 +145,10 @@ impl VehiclePlant {
             }));
         }
         let command = self.config.preset.input_bounds().clamp(command);
+        let command = Command::new(
+            command.v,
+            command.delta + self.config.variation.steering_bias,
+        );
         let start = self.vehicle.full_state();
         self.disturbance.prepare(self.time + duration);
         let disturbed = if self.config.disturbance.is_empty() {
@@ -149,8 +179,10 @@ impl VehiclePlant {
         };
         self.vehicle.set_state(disturbed)?;
         self.time += duration;
+        self.delayed.push_back(self.noise.measure(true_pose));
+        let measured = self.delayed.pop_front().unwrap_or(true_pose);
         Ok(PlantStep {
-            measured: self.noise.measure(true_pose),
+            measured,
             true_pose,
             disturbance_effect,
         })
@@ -166,6 +198,7 @@ impl Plant for VehiclePlant {
         self.vehicle.reset(pose, speed);
         self.disturbance.reset();
         self.noise.reset();
+        self.fill_delay_line(pose);
         self.time = 0.0;
     }
 
@@ -191,6 +224,7 @@ mod tests {
                 }],
             },
             noise: MeasurementNoise::default(),
+            variation: PlantVariation::default(),
         };
         assert!(matches!(
             VehiclePlant::new(config),

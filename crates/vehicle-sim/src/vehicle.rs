@@ -66,6 +66,18 @@ pub struct ActuatorLags {
     pub steering_max: f64,
 }
 
+impl ActuatorLags {
+    /// The `hunter` preset's lags: `tau_v` = 0.3 s, `tau_delta` = 0.15 s, steering saturation
+    /// 0.461 rad.
+    pub fn hunter() -> Self {
+        Self {
+            speed_time_constant: 0.3,
+            steering_time_constant: 0.15,
+            steering_max: 0.461,
+        }
+    }
+}
+
 /// The kinematic bicycle behind first-order lags ([`ActuatorLags`]): state
 /// `x, y, yaw, v, delta` (rear axle, actual speed and steering), input the command
 /// `v, delta` (the steering command saturated inside the model).
@@ -327,11 +339,7 @@ impl Preset {
             }),
             Self::Hunter => Arc::new(LaggedBicycle {
                 bicycle: KinematicBicycle::new(0.65).expect("positive literal wheelbase"),
-                lags: ActuatorLags {
-                    speed_time_constant: 0.3,
-                    steering_time_constant: 0.15,
-                    steering_max: 0.461,
-                },
+                lags: ActuatorLags::hunter(),
             }),
             Self::Kinematic => {
                 Arc::new(KinematicBicycle::new(2.6).expect("positive literal wheelbase"))

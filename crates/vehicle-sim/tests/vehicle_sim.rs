@@ -6,10 +6,10 @@ use std::sync::Arc;
 use tracking_core::{Command, Model, Plant, Pose, Window};
 use vehicle_sim::{
     BodyForces, DataConfig, DisturbanceChannel, DisturbanceConfig, DisturbanceTerm,
-    FixedPointLinearization, KinematicBicycle, KinematicSingleTrack, MeasurementNoise,
-    ModelOptions, ModelRegistry, PlantConfig, PlantModel, Preset, Profile, ReferenceConfig, Signal,
-    SingleTrack, State, Vehicle, VehicleError, VehicleModel, VehicleParameters, VehiclePlant,
-    advance, double_shift_y, generate, undisturbed,
+    FixedPointLinearization, GRAVITY, KinematicBicycle, KinematicSingleTrack, MeasurementNoise,
+    ModelOptions, ModelRegistry, PlantConfig, PlantModel, PlantVariation, Preset, Profile,
+    ReferenceConfig, Signal, SingleTrack, State, Vehicle, VehicleError, VehicleModel,
+    VehicleParameters, VehiclePlant, advance, double_shift_y, generate, undisturbed,
 };
 
 fn commonroad() -> Value {
@@ -300,7 +300,7 @@ fn constant_velocity_bias_moves_the_pose_by_bias_times_duration() {
         let mut plant = VehiclePlant::new(PlantConfig {
             preset,
             disturbance: DisturbanceConfig { terms },
-            noise: MeasurementNoise::default(),
+            ..PlantConfig::default()
         })
         .unwrap();
         plant.reset(Pose::new(1.0, 2.0, 0.4), preset.reference_speed());
@@ -323,7 +323,7 @@ fn constant_velocity_bias_moves_the_pose_by_bias_times_duration() {
                 signal: Signal::Constant { value: 0.05 },
             }],
         },
-        noise: MeasurementNoise::default(),
+        ..PlantConfig::default()
     })
     .unwrap();
     plant.reset(Pose::default(), 5.0);
@@ -349,6 +349,7 @@ fn reset_restarts_noise_and_disturbance() {
             std_dev: [0.01, 0.01, 0.001],
             seed: 9,
         },
+        ..PlantConfig::default()
     };
     let mut plant = VehiclePlant::new(config).unwrap();
     let record = |plant: &mut VehiclePlant| {
@@ -688,4 +689,161 @@ fn the_car_cuts_a_step_into_the_closed_form_number_of_substeps() {
         .unwrap();
         assert_eq!(taken, count, "from {v0} m/s");
     }
+}
+
+/// The ST derivative of the `car` preset under `variation` at speed `v`, steering `delta`,
+/// commanded to hold both (so the actuators ask for no change), with `forces`.
+fn varied_car_rate(variation: &PlantVariation, v: f64, delta: f64, forces: BodyForces) -> [f64; 7] {
+    let model = variation.model(Preset::Car).unwrap();
+    let state = [0.0, 0.0, delta, v, 0.0, 0.0, 0.0];
+    let mut rate = [0.0; 7];
+    model.derivative(&state, &[v, delta], forces, &mut rate);
+    rate
+}
+
+#[test]
+fn mass_and_friction_factors_scale_the_single_track_terms() {
+    let p = VehicleParameters::bmw_320i();
+    let (v, delta) = (5.0, 0.1);
+    // A lateral force F adds F / (m v) to the slip-angle rate: with 25 % more mass, F / (1.25 m v).
+    let heavy = PlantVariation {
+        mass_factor: 1.25,
+        ..PlantVariation::default()
+    };
+    let force = BodyForces {
+        lateral_force: 800.0,
+        yaw_moment: 0.0,
+    };
+    let with = varied_car_rate(&heavy, v, delta, force);
+    let without = varied_car_rate(&heavy, v, delta, BodyForces::default());
+    let expected = 800.0 / (1.25 * p.mass * v);
+    assert!((with[6] - without[6] - expected).abs() < 1e-12 * expected.abs().max(1.0));
+    // At zero yaw rate, slip and acceleration, the yaw acceleration is
+    // mu m / (I_z l_wb) l_f C_Sf g l_r delta: linear in mu and in m (I_z kept).
+    let yaw_acceleration = |mu: f64, m: f64| {
+        mu * m / (p.inertia_z * p.wheelbase())
+            * p.lf
+            * p.cornering_stiffness_front
+            * GRAVITY
+            * p.lr
+            * delta
+    };
+    let wet = PlantVariation {
+        friction_factor: 0.6,
+        ..PlantVariation::default()
+    };
+    let rate = varied_car_rate(&wet, v, delta, BodyForces::default());
+    let expected = yaw_acceleration(0.6 * p.friction, p.mass);
+    assert!(
+        (rate[5] - expected).abs() < 1e-9 * expected.abs(),
+        "{} {expected}",
+        rate[5]
+    );
+    let expected = yaw_acceleration(p.friction, 1.25 * p.mass);
+    assert!((without[5] - expected).abs() < 1e-9 * expected.abs());
+}
+
+#[test]
+fn actuator_time_constants_and_rate_limit_reach_the_actuators() {
+    // The servo asks for (target - delta) / tau; CommonRoad then clips to the rate limit.
+    let slow = PlantVariation {
+        steering_time_constant: Some(0.5),
+        speed_time_constant: Some(2.0),
+        ..PlantVariation::default()
+    };
+    let model = slow.model(Preset::Car).unwrap();
+    let state = [0.0, 0.0, 0.0, 5.0, 0.0, 0.0, 0.0];
+    let mut rate = [0.0; 7];
+    model.derivative(&state, &[6.0, 0.1], BodyForces::default(), &mut rate);
+    assert!((rate[2] - 0.1 / 0.5).abs() < 1e-12);
+    assert!((rate[3] - 1.0 / 2.0).abs() < 1e-12);
+    let limited = PlantVariation {
+        steering_rate_limit: Some(0.05),
+        ..PlantVariation::default()
+    };
+    let model = limited.model(Preset::Car).unwrap();
+    model.derivative(&state, &[5.0, 0.1], BodyForces::default(), &mut rate);
+    assert!((rate[2] - 0.05).abs() < 1e-12);
+    // The hunter's lags: delta' = (delta_cmd - delta) / tau_delta.
+    let model = slow.model(Preset::Hunter).unwrap();
+    let mut rate = [0.0; 5];
+    model.derivative(
+        &[0.0, 0.0, 0.0, 1.5, 0.0],
+        &[1.5, 0.1],
+        BodyForces::default(),
+        &mut rate,
+    );
+    assert!((rate[4] - 0.1 / 0.5).abs() < 1e-12);
+}
+
+#[test]
+fn steering_bias_turns_a_straight_command_into_a_circle() {
+    // The kinematic bicycle (L = 2.6 m) commanded straight at 5 m/s with a bias b turns at
+    // yaw rate v tan(b) / L.
+    let bias = 0.02;
+    let mut plant = VehiclePlant::new(PlantConfig {
+        preset: Preset::Kinematic,
+        variation: PlantVariation {
+            steering_bias: bias,
+            ..PlantVariation::default()
+        },
+        ..PlantConfig::default()
+    })
+    .unwrap();
+    plant.reset(Pose::default(), 5.0);
+    let mut last = Pose::default();
+    for _ in 0..10 {
+        last = plant.step(Command::new(5.0, 0.0), 0.1).unwrap().true_pose;
+    }
+    let expected = 5.0 * bias.tan() / 2.6 * 1.0;
+    assert!(
+        (last.yaw - expected).abs() < 1e-12,
+        "{} {expected}",
+        last.yaw
+    );
+}
+
+#[test]
+fn measurement_delay_reports_the_pose_of_one_step_earlier() {
+    let config = PlantConfig {
+        preset: Preset::Car,
+        variation: PlantVariation {
+            measurement_delay: 1,
+            ..PlantVariation::default()
+        },
+        ..PlantConfig::default()
+    };
+    let mut plant = VehiclePlant::new(config).unwrap();
+    let start = Pose::new(1.0, -2.0, 0.3);
+    plant.reset(start, 5.0);
+    let mut previous_true = start;
+    for k in 0..15 {
+        let step = plant
+            .step(Command::new(5.0, 0.05 * (k as f64).sin()), 0.1)
+            .unwrap();
+        assert_eq!(step.measured, previous_true, "step {k}");
+        assert_ne!(step.true_pose, previous_true);
+        previous_true = step.true_pose;
+    }
+}
+
+#[test]
+fn variation_in_a_plant_table_is_read_and_checked() {
+    let config: PlantConfig = toml::from_str(
+        "preset = \"car\"\n[variation]\nmass_factor = 1.25\nfriction_factor = 0.6\n",
+    )
+    .unwrap();
+    assert_eq!(config.variation.mass_factor, 1.25);
+    assert!(VehiclePlant::new(config).is_ok());
+    let unknown = toml::from_str::<PlantConfig>("preset = \"car\"\n[variation]\nmass = 1.25\n");
+    assert!(unknown.unwrap_err().to_string().contains("mass"));
+    let unsupported: PlantConfig =
+        toml::from_str("preset = \"kinematic\"\n[variation]\nfriction_factor = 0.6\n").unwrap();
+    assert!(matches!(
+        VehiclePlant::new(unsupported),
+        Err(VehicleError::UnsupportedVariation {
+            option: "friction_factor",
+            preset: "kinematic"
+        })
+    ));
 }
