@@ -10,6 +10,7 @@ mod evaluate;
 mod fixtures;
 mod generate_data;
 mod reproduce;
+mod robustness;
 mod simulate;
 mod sweep;
 mod track;
@@ -41,6 +42,8 @@ enum Command {
     Reproduce(reproduce::Args),
     /// Monte Carlo over disturbance seeds and initial offsets.
     Sweep(sweep::Args),
+    /// The robustness suite: every controller on noise, disturbance and plant-variation cases.
+    Robustness(robustness::Args),
     /// Regenerate everything under `fixtures/`.
     Fixtures(fixtures::Args),
 }
@@ -55,6 +58,7 @@ fn main() -> ExitCode {
         Command::Track(args) => track::run(args),
         Command::Reproduce(args) => reproduce::run(args),
         Command::Sweep(args) => sweep::run(args),
+        Command::Robustness(args) => robustness::run(args),
         Command::Fixtures(args) => fixtures::run(args),
     };
     match result {

@@ -12,6 +12,7 @@ pub mod outputs;
 pub mod report;
 pub mod reproduce;
 pub mod reproduction_figures;
+pub mod robustness;
 pub mod summary;
 pub mod sweep;
 

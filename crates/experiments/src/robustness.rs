@@ -1,0 +1,1094 @@
+//! The robustness suite: every controller of the registry on cases of pose noise, disturbances
+//! through the dynamics, plant variations, speeds and paths, over Monte Carlo seeds, on all
+//! cores. Per case and controller it reports the IAE ratio to periodic MPC paired by seed, the
+//! solve-count and solve-time ratios, the share of trigger intervals at the minimum gap, the
+//! disturbance estimate's accuracy and every failure (panics caught, errors, non-finite values,
+//! failed solves with their fallbacks). Cases are marked as tuning cases in their files; the
+//! report keeps them apart from the held-out cases and checks the issue's targets on the
+//! held-out ones.
+//!
+//! A case file is TOML with a `[case]` table (`class`, `tuning`, `slow_disturbance`) and a
+//! `[scenario]` table holding an ordinary scenario. Nothing here reads files: the caller passes
+//! the texts in.
+
+use crate::ExperimentsError;
+use crate::sweep::{Shard, seeded};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::sync::Arc;
+use std::time::Instant;
+use tracking::metrics::{RunMetrics, quantile};
+use tracking::plot::{Figure, Panel, Series};
+use tracking::runner::RunLog;
+use tracking::tracking_core::LiftedModel;
+use tracking::{ControllerKind, Scenario};
+
+/// The controller every ratio is taken against.
+pub const BASELINE: &str = "mpc";
+
+/// What a case tests, which decides the targets that apply to it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CaseClass {
+    /// The model's own plant, no noise, no disturbance (other paths and speeds included).
+    Nominal,
+    /// Pose noise only.
+    Noise,
+    /// An external disturbance (forces, moments), with or without noise.
+    Disturbed,
+    /// The plant departs from the one the model was fitted on (friction, mass).
+    Varied,
+}
+
+impl CaseClass {
+    /// The snake-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Nominal => "nominal",
+            Self::Noise => "noise",
+            Self::Disturbed => "disturbed",
+            Self::Varied => "varied",
+        }
+    }
+}
+
+/// The `[case]` table of a case file.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CaseSpec {
+    /// What the case tests.
+    pub class: CaseClass,
+    /// Whether settings may be chosen on this case (the report shows it apart).
+    #[serde(default)]
+    pub tuning: bool,
+    /// Whether its disturbance varies more slowly than 0.2 Hz (biases, steps, slow
+    /// sinusoids), where the accuracy target applies.
+    #[serde(default)]
+    pub slow_disturbance: bool,
+}
+
+/// One case: its spec and its scenario.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobustnessCase {
+    /// What the case tests.
+    pub case: CaseSpec,
+    /// The closed-loop scenario.
+    pub scenario: Scenario,
+}
+
+impl RobustnessCase {
+    /// The case's name (its scenario's).
+    pub fn name(&self) -> &str {
+        &self.scenario.name
+    }
+
+    /// The pose-noise standard deviation of `x`, m (0 without noise).
+    pub fn position_noise(&self) -> f64 {
+        self.scenario.plant.noise.std_dev[0]
+    }
+}
+
+/// Reads a case file's text; `origin` names it in errors.
+///
+/// # Errors
+/// [`ExperimentsError::Parse`] for TOML that is not a case (unknown keys included);
+/// the scenario's own error when it does not validate.
+pub fn parse_case(origin: &str, text: &str) -> Result<RobustnessCase, ExperimentsError> {
+    let case: RobustnessCase = toml::from_str(text).map_err(|error| ExperimentsError::Parse {
+        what: "robustness case",
+        text: origin.to_owned(),
+        reason: error.message().to_owned(),
+    })?;
+    if case.scenario.reference_file.is_some() {
+        return Err(ExperimentsError::Parse {
+            what: "robustness case",
+            text: origin.to_owned(),
+            reason: "a case holds its path points inline (no reference_file)".to_owned(),
+        });
+    }
+    case.scenario.validate()?;
+    Ok(case)
+}
+
+/// Settings of a suite run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SuiteConfig {
+    /// The Monte Carlo seeds (each reseeds the noise and the random disturbances).
+    pub seeds: Vec<u64>,
+    /// The controllers; every controller of the registry by default.
+    pub controllers: Vec<ControllerKind>,
+}
+
+impl SuiteConfig {
+    /// Every controller on the seeds of `shard` among `0..seeds`.
+    pub fn new(seeds: u64, shard: Shard) -> Self {
+        Self {
+            seeds: shard.seeds(seeds),
+            controllers: ControllerKind::all().collect(),
+        }
+    }
+}
+
+/// What one run measured.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunResult {
+    /// IAE of the lateral error, m s.
+    pub iae: f64,
+    /// Solves.
+    pub solves: usize,
+    /// Control steps.
+    pub steps: usize,
+    /// Total solve wall time, us.
+    pub solve_us_total: f64,
+    /// Disturbance estimate accuracy, when an observer ran against a disturbance.
+    pub observer_accuracy: Option<f64>,
+    /// Share of the intervals between consecutive solves that equal the minimum gap sigma
+    /// (event-triggered controllers only).
+    pub min_gap_share: Option<f64>,
+    /// Steps whose solve failed.
+    pub failed_solves: usize,
+    /// Fallbacks taken, by kind (`stored plan`, `local law`, `held command`,
+    /// `compensation skipped`).
+    pub fallbacks: BTreeMap<String, usize>,
+    /// Steps with a non-finite pose, command, error, cost or estimate.
+    pub non_finite_steps: usize,
+    /// Problems the runner recorded (plant or observer errors).
+    pub events: Vec<String>,
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "status", rename_all = "snake_case")]
+pub enum RunOutcome {
+    /// The run completed (it may still hold failed solves or non-finite values).
+    Completed(RunResult),
+    /// The run could not be set up or the controller could not be built.
+    Error {
+        /// The error.
+        message: String,
+    },
+    /// The run panicked (caught).
+    Panicked {
+        /// The panic's message.
+        message: String,
+    },
+}
+
+/// One run of the suite.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunRecord {
+    /// Case name.
+    pub case: String,
+    /// Controller name.
+    pub controller: String,
+    /// Monte Carlo seed.
+    pub seed: u64,
+    /// What happened.
+    pub outcome: RunOutcome,
+}
+
+fn fallback_kind(note: &str) -> &'static str {
+    if note.contains("stored plan") {
+        "stored plan"
+    } else if note.contains("local law") {
+        "local law"
+    } else if note.contains("holding the previous command") {
+        "held command"
+    } else if note.contains("compensation skipped") {
+        "compensation skipped"
+    } else {
+        "other"
+    }
+}
+
+/// The measurements of one run log; `min_gap` is sigma for an event-triggered controller.
+pub fn run_result(log: &RunLog, min_gap: Option<usize>) -> RunResult {
+    let metrics = RunMetrics::from_log(log);
+    let solved: Vec<usize> = log
+        .records
+        .iter()
+        .filter(|r| r.solved)
+        .map(|r| r.step)
+        .collect();
+    let min_gap_share = min_gap.and_then(|sigma| {
+        let gaps: Vec<usize> = solved.windows(2).map(|w| w[1] - w[0]).collect();
+        (!gaps.is_empty())
+            .then(|| gaps.iter().filter(|&&g| g <= sigma).count() as f64 / gaps.len() as f64)
+    });
+    let mut fallbacks = BTreeMap::new();
+    for note in log.records.iter().filter_map(|r| r.fallback.as_deref()) {
+        for part in note.split("; input-side") {
+            *fallbacks.entry(fallback_kind(part).to_owned()).or_insert(0) += 1;
+        }
+    }
+    let non_finite_steps = log
+        .records
+        .iter()
+        .filter(|r| {
+            let values = [
+                r.pose.x,
+                r.pose.y,
+                r.pose.yaw,
+                r.measured.x,
+                r.measured.y,
+                r.measured.yaw,
+                r.command.v,
+                r.command.delta,
+                r.lateral_error,
+                r.heading_error,
+                r.cost.unwrap_or(0.0),
+            ];
+            values.iter().any(|v| !v.is_finite())
+                || r.d_hat.is_some_and(|d| d.iter().any(|v| !v.is_finite()))
+        })
+        .count();
+    RunResult {
+        iae: metrics.iae,
+        solves: metrics.solves,
+        steps: metrics.steps,
+        solve_us_total: log
+            .records
+            .iter()
+            .filter(|r| r.solved)
+            .map(|r| r.solve_us)
+            .sum(),
+        observer_accuracy: metrics.observer_accuracy,
+        min_gap_share,
+        failed_solves: metrics.failed_solves,
+        fallbacks,
+        non_finite_steps,
+        events: log.events.clone(),
+    }
+}
+
+fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    payload
+        .downcast_ref::<&str>()
+        .map(|s| (*s).to_owned())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "panic without a message".to_owned())
+}
+
+/// One run, panics caught.
+fn run_one(
+    case: &RobustnessCase,
+    kind: ControllerKind,
+    seed: u64,
+    model: &Arc<dyn LiftedModel>,
+) -> RunRecord {
+    let outcome = catch_unwind(AssertUnwindSafe(|| {
+        let scenario = seeded(&case.scenario, seed, 0.0, 0.0);
+        let min_gap = kind
+            .is_event_triggered()
+            .then_some(scenario.controller.sigma);
+        match tracking::run_scenario(&scenario, kind, &scenario.controller, Arc::clone(model)) {
+            Ok(log) => RunOutcome::Completed(run_result(&log, min_gap)),
+            Err(error) => RunOutcome::Error {
+                message: error.to_string(),
+            },
+        }
+    }))
+    .unwrap_or_else(|payload| RunOutcome::Panicked {
+        message: panic_message(&*payload),
+    });
+    RunRecord {
+        case: case.name().to_owned(),
+        controller: kind.name().to_owned(),
+        seed,
+        outcome,
+    }
+}
+
+/// The raw runs of a suite (or of one shard), with the cases they ran.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SuiteRuns {
+    /// The cases, in file order.
+    pub cases: Vec<RobustnessCase>,
+    /// Every run, sorted by case, controller and seed.
+    pub runs: Vec<RunRecord>,
+    /// Wall time of the run, s (summed over merged shards).
+    pub wall_seconds: f64,
+    /// Threads rayon ran on.
+    pub threads: usize,
+}
+
+/// Runs every controller of `config` on every case for every seed, in parallel over all
+/// (case, controller, seed) triples.
+///
+/// # Errors
+/// [`ExperimentsError::Parse`] for two cases of the same name, no cases or no seeds.
+pub fn run_suite(
+    cases: &[RobustnessCase],
+    model: &Arc<dyn LiftedModel>,
+    config: &SuiteConfig,
+) -> Result<SuiteRuns, ExperimentsError> {
+    let invalid = |text: String, reason: &str| ExperimentsError::Parse {
+        what: "robustness suite",
+        text,
+        reason: reason.to_owned(),
+    };
+    if cases.is_empty() || config.seeds.is_empty() || config.controllers.is_empty() {
+        return Err(invalid(
+            format!(
+                "{} cases, {} seeds, {} controllers",
+                cases.len(),
+                config.seeds.len(),
+                config.controllers.len()
+            ),
+            "needs at least one case, seed and controller",
+        ));
+    }
+    for (index, case) in cases.iter().enumerate() {
+        if cases[..index].iter().any(|c| c.name() == case.name()) {
+            return Err(invalid(case.name().to_owned(), "two cases of this name"));
+        }
+    }
+    let start = Instant::now();
+    let jobs: Vec<(usize, ControllerKind, u64)> = (0..cases.len())
+        .flat_map(|c| {
+            config
+                .controllers
+                .iter()
+                .flat_map(move |&k| config.seeds.iter().map(move |&s| (c, k, s)))
+        })
+        .collect();
+    let runs: Vec<RunRecord> = jobs
+        .par_iter()
+        .map(|&(c, kind, seed)| run_one(&cases[c], kind, seed, model))
+        .collect();
+    Ok(SuiteRuns {
+        cases: cases.to_vec(),
+        runs,
+        wall_seconds: start.elapsed().as_secs_f64(),
+        threads: rayon::current_num_threads(),
+    })
+}
+
+/// Merges shards of one suite: the runs of every shard, each (case, controller, seed) once.
+///
+/// # Errors
+/// [`ExperimentsError::NothingToMerge`] without shards; [`ExperimentsError::Parse`] when the
+/// shards ran different cases.
+pub fn merge_runs(parts: Vec<SuiteRuns>) -> Result<SuiteRuns, ExperimentsError> {
+    let mut parts = parts.into_iter();
+    let mut merged = parts.next().ok_or(ExperimentsError::NothingToMerge)?;
+    for part in parts {
+        if part.cases != merged.cases {
+            return Err(ExperimentsError::Parse {
+                what: "robustness shard",
+                text: format!("{} cases", part.cases.len()),
+                reason: "ran other cases than the first shard".to_owned(),
+            });
+        }
+        merged.runs.extend(part.runs);
+        merged.wall_seconds += part.wall_seconds;
+    }
+    merged.runs.sort_by(|a, b| {
+        (a.case.as_str(), a.controller.as_str(), a.seed).cmp(&(
+            b.case.as_str(),
+            b.controller.as_str(),
+            b.seed,
+        ))
+    });
+    merged
+        .runs
+        .dedup_by(|a, b| a.case == b.case && a.controller == b.controller && a.seed == b.seed);
+    Ok(merged)
+}
+
+/// Failures of one case and controller over its seeds.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Failures {
+    /// Runs that panicked.
+    pub panics: usize,
+    /// Runs that could not be set up.
+    pub errors: usize,
+    /// Runs with at least one non-finite value.
+    pub non_finite_runs: usize,
+    /// Runs the runner stopped early or recorded an event in.
+    pub runs_with_events: usize,
+    /// Failed solves over all seeds.
+    pub failed_solves: usize,
+    /// Fallbacks over all seeds, by kind.
+    pub fallbacks: BTreeMap<String, usize>,
+    /// The first message of each kind, for the reader.
+    pub messages: Vec<String>,
+}
+
+impl Failures {
+    /// True when no run failed and no value was non-finite (fallbacks alone are not failures;
+    /// a failed solve is).
+    pub fn none(&self) -> bool {
+        self.panics == 0
+            && self.errors == 0
+            && self.non_finite_runs == 0
+            && self.runs_with_events == 0
+            && self.failed_solves == 0
+    }
+}
+
+/// The summary of one case and controller.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CaseSummary {
+    /// Case name.
+    pub case: String,
+    /// Controller name.
+    pub controller: String,
+    /// The case's class.
+    pub class: CaseClass,
+    /// Whether it is a tuning case.
+    pub tuning: bool,
+    /// Seeds that completed (paired with a completed baseline run for the ratios).
+    pub seeds: usize,
+    /// Median IAE, m s.
+    pub iae_median: f64,
+    /// Worst (largest) IAE, m s.
+    pub iae_worst: f64,
+    /// Median over seeds of IAE / IAE of periodic MPC on the same seed.
+    pub iae_ratio_median: Option<f64>,
+    /// Largest per-seed IAE ratio.
+    pub iae_ratio_worst: Option<f64>,
+    /// Worst IAE over the seeds / periodic MPC's worst IAE over the seeds.
+    pub worst_seed_ratio: Option<f64>,
+    /// Median per-seed ratio of solves to periodic MPC's.
+    pub solve_ratio_median: Option<f64>,
+    /// Median per-seed ratio of total solve time to periodic MPC's.
+    pub solve_time_ratio_median: Option<f64>,
+    /// Median share of trigger intervals at the minimum gap (event-triggered controllers).
+    pub min_gap_share_median: Option<f64>,
+    /// Median disturbance-estimate accuracy (controllers with an observer, disturbed cases).
+    pub accuracy_median: Option<f64>,
+    /// Worst (smallest) accuracy.
+    pub accuracy_worst: Option<f64>,
+    /// Failures.
+    pub failures: Failures,
+}
+
+fn ratio(a: f64, b: f64) -> Option<f64> {
+    (b > 0.0 && a.is_finite() && b.is_finite()).then(|| a / b)
+}
+
+fn median(values: &[f64]) -> Option<f64> {
+    (!values.is_empty()).then(|| quantile(values, 0.5))
+}
+
+fn largest(values: &[f64]) -> Option<f64> {
+    values.iter().copied().reduce(f64::max)
+}
+
+/// The summaries of every case and controller of `runs`, in case order, controllers in
+/// registry order.
+pub fn summarize(runs: &SuiteRuns) -> Vec<CaseSummary> {
+    let mut grouped: BTreeMap<(&str, &str), BTreeMap<u64, &RunOutcome>> = BTreeMap::new();
+    for run in &runs.runs {
+        grouped
+            .entry((run.case.as_str(), run.controller.as_str()))
+            .or_default()
+            .insert(run.seed, &run.outcome);
+    }
+    let controllers: Vec<&str> = {
+        let mut names: Vec<&str> = ControllerKind::all().map(ControllerKind::name).collect();
+        for run in &runs.runs {
+            if !names.contains(&run.controller.as_str()) {
+                names.push(run.controller.as_str());
+            }
+        }
+        names
+    };
+    let empty = BTreeMap::new();
+    let mut out = Vec::new();
+    for case in &runs.cases {
+        let baseline = grouped.get(&(case.name(), BASELINE)).unwrap_or(&empty);
+        for &controller in &controllers {
+            let Some(seeds) = grouped.get(&(case.name(), controller)) else {
+                continue;
+            };
+            let mut failures = Failures::default();
+            let mut iae = Vec::new();
+            let mut baseline_iae = Vec::new();
+            let (mut iae_ratios, mut solve_ratios, mut time_ratios) =
+                (Vec::new(), Vec::new(), Vec::new());
+            let (mut gap_shares, mut accuracies) = (Vec::new(), Vec::new());
+            for (seed, outcome) in seeds {
+                let result = match outcome {
+                    RunOutcome::Completed(result) => result,
+                    RunOutcome::Error { message } => {
+                        failures.errors += 1;
+                        failures.messages.push(format!("seed {seed}: {message}"));
+                        continue;
+                    }
+                    RunOutcome::Panicked { message } => {
+                        failures.panics += 1;
+                        failures
+                            .messages
+                            .push(format!("seed {seed}: panic: {message}"));
+                        continue;
+                    }
+                };
+                failures.failed_solves += result.failed_solves;
+                failures.non_finite_runs += usize::from(result.non_finite_steps > 0);
+                if !result.events.is_empty() {
+                    failures.runs_with_events += 1;
+                    failures
+                        .messages
+                        .push(format!("seed {seed}: {}", result.events[0]));
+                }
+                for (kind, count) in &result.fallbacks {
+                    *failures.fallbacks.entry(kind.clone()).or_insert(0) += count;
+                }
+                iae.push(result.iae);
+                gap_shares.extend(result.min_gap_share);
+                accuracies.extend(result.observer_accuracy);
+                if let Some(RunOutcome::Completed(base)) = baseline.get(seed) {
+                    baseline_iae.push(base.iae);
+                    iae_ratios.extend(ratio(result.iae, base.iae));
+                    solve_ratios.extend(ratio(result.solves as f64, base.solves as f64));
+                    time_ratios.extend(ratio(result.solve_us_total, base.solve_us_total));
+                }
+            }
+            failures.messages.truncate(5);
+            out.push(CaseSummary {
+                case: case.name().to_owned(),
+                controller: controller.to_owned(),
+                class: case.case.class,
+                tuning: case.case.tuning,
+                seeds: iae.len(),
+                iae_median: median(&iae).unwrap_or(f64::NAN),
+                iae_worst: largest(&iae).unwrap_or(f64::NAN),
+                iae_ratio_median: median(&iae_ratios),
+                iae_ratio_worst: largest(&iae_ratios),
+                worst_seed_ratio: largest(&iae)
+                    .zip(largest(&baseline_iae))
+                    .and_then(|(a, b)| ratio(a, b)),
+                solve_ratio_median: median(&solve_ratios),
+                solve_time_ratio_median: median(&time_ratios),
+                min_gap_share_median: median(&gap_shares),
+                accuracy_median: median(&accuracies),
+                accuracy_worst: accuracies.iter().copied().reduce(f64::min),
+                failures,
+            });
+        }
+    }
+    out
+}
+
+/// One of the issue's targets, checked on the held-out cases.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TargetCheck {
+    /// The target, in words.
+    pub target: String,
+    /// (case, controller) pairs it applies to.
+    pub applies: usize,
+    /// Pairs where it holds.
+    pub holds: usize,
+    /// The pairs where it does not, with the value.
+    pub misses: Vec<String>,
+}
+
+fn check(
+    target: &str,
+    summaries: &[&CaseSummary],
+    applies: impl Fn(&CaseSummary) -> bool,
+    value: impl Fn(&CaseSummary) -> Option<f64>,
+    holds: impl Fn(f64) -> bool,
+) -> TargetCheck {
+    let mut result = TargetCheck {
+        target: target.to_owned(),
+        applies: 0,
+        holds: 0,
+        misses: Vec::new(),
+    };
+    for summary in summaries.iter().filter(|s| applies(s)) {
+        result.applies += 1;
+        match value(summary) {
+            Some(v) if holds(v) => result.holds += 1,
+            Some(v) => result
+                .misses
+                .push(format!("{} {} {v:.3}", summary.controller, summary.case)),
+            None => result
+                .misses
+                .push(format!("{} {} n/a", summary.controller, summary.case)),
+        }
+    }
+    result
+}
+
+fn is_apet(name: &str) -> bool {
+    ControllerKind::by_name(name)
+        .is_ok_and(|kind| kind.is_event_triggered() && !kind.uses_observer())
+}
+
+fn is_compensated(name: &str) -> bool {
+    ControllerKind::by_name(name).is_ok_and(ControllerKind::uses_observer)
+}
+
+/// The issue's targets on the held-out cases of `summaries` (`cases` gives the noise level
+/// and which disturbances are slow).
+pub fn check_targets(cases: &[RobustnessCase], summaries: &[CaseSummary]) -> Vec<TargetCheck> {
+    let held_out: Vec<&CaseSummary> = summaries.iter().filter(|s| !s.tuning).collect();
+    let case_of = |name: &str| cases.iter().find(|c| c.name() == name);
+    let noisy = |s: &CaseSummary| case_of(&s.case).is_some_and(|c| c.position_noise() > 0.0);
+    let unperturbed = |s: &CaseSummary| matches!(s.class, CaseClass::Nominal | CaseClass::Noise);
+    let mut checks = vec![
+        check(
+            "APET-MPC: at most 0.5 x periodic MPC's solves (median)",
+            &held_out,
+            |s| is_apet(&s.controller),
+            |s| s.solve_ratio_median,
+            |v| v <= 0.5,
+        ),
+        check(
+            "APET-MPC: IAE at most 1.10 x periodic MPC's (median ratio)",
+            &held_out,
+            |s| is_apet(&s.controller),
+            |s| s.iae_ratio_median,
+            |v| v <= 1.10,
+        ),
+        check(
+            "event-triggered, noisy cases: under half the intervals at the minimum gap",
+            &held_out,
+            |s| {
+                ControllerKind::by_name(&s.controller).is_ok_and(ControllerKind::is_event_triggered)
+                    && noisy(s)
+            },
+            |s| s.min_gap_share_median,
+            |v| v < 0.5,
+        ),
+        check(
+            "compensated, nominal and noise-only: IAE at most 1.05 x (median ratio)",
+            &held_out,
+            |s| is_compensated(&s.controller) && unperturbed(s),
+            |s| s.iae_ratio_median,
+            |v| v <= 1.05,
+        ),
+        check(
+            "compensated, disturbed and varied: IAE at most 0.8 x (median ratio)",
+            &held_out,
+            |s| is_compensated(&s.controller) && !unperturbed(s),
+            |s| s.iae_ratio_median,
+            |v| v <= 0.8,
+        ),
+        check(
+            "compensated: worst seed at most 1.1 x periodic MPC's worst seed",
+            &held_out,
+            |s| is_compensated(&s.controller),
+            |s| s.worst_seed_ratio,
+            |v| v <= 1.1,
+        ),
+    ];
+    // Accuracy: the better estimator per slow disturbed case.
+    for (label, noise_ok, bound) in [
+        (
+            "noise-free",
+            &(|n: f64| n == 0.0) as &dyn Fn(f64) -> bool,
+            0.85,
+        ),
+        ("noise up to 2 cm", &(|n: f64| n > 0.0 && n <= 0.02), 0.60),
+    ] {
+        let mut result = TargetCheck {
+            target: format!(
+                "better estimator's accuracy at least {:.0} % on slow disturbances, {label}",
+                bound * 100.0
+            ),
+            applies: 0,
+            holds: 0,
+            misses: Vec::new(),
+        };
+        for case in cases
+            .iter()
+            .filter(|c| !c.case.tuning && c.case.slow_disturbance && noise_ok(c.position_noise()))
+        {
+            result.applies += 1;
+            let best = held_out
+                .iter()
+                .filter(|s| s.case == case.name())
+                .filter_map(|s| s.accuracy_median)
+                .reduce(f64::max);
+            match best {
+                Some(v) if v >= bound => result.holds += 1,
+                Some(v) => result
+                    .misses
+                    .push(format!("{} {:.1} %", case.name(), v * 100.0)),
+                None => result.misses.push(format!("{} n/a", case.name())),
+            }
+        }
+        checks.push(result);
+    }
+    let all: Vec<&CaseSummary> = summaries.iter().collect();
+    checks.push(check(
+        "zero panics, errors, non-finite values, early stops and failed solves (all cases)",
+        &all,
+        |_| true,
+        |s| Some(if s.failures.none() { 0.0 } else { 1.0 }),
+        |v| v == 0.0,
+    ));
+    checks
+}
+
+/// A suite's results: the summaries, the target checks and how long it took.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RobustnessReport {
+    /// Seeds per case and controller.
+    pub seeds: usize,
+    /// Wall time of the runs, s.
+    pub wall_seconds: f64,
+    /// Threads.
+    pub threads: usize,
+    /// Per case and controller.
+    pub summaries: Vec<CaseSummary>,
+    /// The targets on the held-out cases.
+    pub targets: Vec<TargetCheck>,
+}
+
+/// Summarises `runs` and checks the targets.
+pub fn report(runs: &SuiteRuns) -> RobustnessReport {
+    let summaries = summarize(runs);
+    let mut seeds: Vec<u64> = runs.runs.iter().map(|r| r.seed).collect();
+    seeds.sort_unstable();
+    seeds.dedup();
+    RobustnessReport {
+        seeds: seeds.len(),
+        wall_seconds: runs.wall_seconds,
+        threads: runs.threads,
+        targets: check_targets(&runs.cases, &summaries),
+        summaries,
+    }
+}
+
+fn cell(value: Option<f64>, digits: usize) -> String {
+    value.map_or_else(|| "n/a".to_owned(), |v| format!("{v:.digits$}"))
+}
+
+fn percent(value: Option<f64>) -> String {
+    value.map_or_else(|| "n/a".to_owned(), |v| format!("{:.1} %", v * 100.0))
+}
+
+fn failures_cell(failures: &Failures) -> String {
+    let mut parts = Vec::new();
+    for (name, count) in [
+        ("panics", failures.panics),
+        ("errors", failures.errors),
+        ("non-finite runs", failures.non_finite_runs),
+        ("runs with events", failures.runs_with_events),
+        ("failed solves", failures.failed_solves),
+    ] {
+        if count > 0 {
+            parts.push(format!("{count} {name}"));
+        }
+    }
+    if !failures.fallbacks.is_empty() {
+        let fallbacks: Vec<String> = failures
+            .fallbacks
+            .iter()
+            .map(|(kind, count)| format!("{count} {kind}"))
+            .collect();
+        parts.push(format!("fallbacks: {}", fallbacks.join(", ")));
+    }
+    if parts.is_empty() {
+        "none".to_owned()
+    } else {
+        parts.join("; ")
+    }
+}
+
+fn table(out: &mut String, summaries: &[&CaseSummary]) {
+    out.push_str(
+        "| case | class | controller | IAE median | IAE ratio median | IAE ratio worst | worst-seed ratio | solves ratio | solve-time ratio | at min gap | accuracy median (worst) | failures |\n\
+         |---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|\n",
+    );
+    for s in summaries {
+        let accuracy = match (s.accuracy_median, s.accuracy_worst) {
+            (Some(m), Some(w)) => format!("{:.1} % ({:.1} %)", m * 100.0, w * 100.0),
+            _ => "n/a".to_owned(),
+        };
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {:.3} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            s.case,
+            s.class.name(),
+            s.controller,
+            s.iae_median,
+            cell(s.iae_ratio_median, 3),
+            cell(s.iae_ratio_worst, 3),
+            cell(s.worst_seed_ratio, 3),
+            cell(s.solve_ratio_median, 3),
+            cell(s.solve_time_ratio_median, 3),
+            percent(s.min_gap_share_median),
+            accuracy,
+            failures_cell(&s.failures),
+        );
+    }
+}
+
+/// The full report as Markdown: the held-out table, the tuning table, the targets.
+pub fn markdown(report: &RobustnessReport) -> String {
+    let mut out = format!(
+        "Robustness suite: {} seeds per case and controller, ratios to periodic MPC paired by \
+         seed; {:.1} s of wall time on {} threads.\n\n",
+        report.seeds, report.wall_seconds, report.threads
+    );
+    let held_out: Vec<&CaseSummary> = report.summaries.iter().filter(|s| !s.tuning).collect();
+    let tuning: Vec<&CaseSummary> = report.summaries.iter().filter(|s| s.tuning).collect();
+    out.push_str("### Held-out cases (the targets are checked here)\n\n");
+    table(&mut out, &held_out);
+    out.push_str("\n### Tuning cases (settings may be chosen on these)\n\n");
+    table(&mut out, &tuning);
+    out.push_str(
+        "\n### Targets on the held-out cases\n\n| target | holds | misses |\n|---|---:|---|\n",
+    );
+    for target in &report.targets {
+        let _ = writeln!(
+            out,
+            "| {} | {} of {} | {} |",
+            target.target,
+            target.holds,
+            target.applies,
+            if target.misses.is_empty() {
+                "none".to_owned()
+            } else {
+                target.misses.join(", ")
+            }
+        );
+    }
+    out
+}
+
+/// The figure: the median IAE ratio to periodic MPC per case (markers), one series per
+/// controller, with the worst seed's ratio dashed, and the line 1.
+pub fn figure(report: &RobustnessReport) -> Figure {
+    let mut cases: Vec<&str> = Vec::new();
+    for s in &report.summaries {
+        if !cases.contains(&s.case.as_str()) {
+            cases.push(&s.case);
+        }
+    }
+    let index = |name: &str| cases.iter().position(|c| *c == name).unwrap_or(0) as f64;
+    let mut median_panel = Panel::new(
+        "median IAE ratio to periodic MPC (paired by seed)",
+        "case (numbered as in the table)",
+        "IAE / IAE of mpc",
+    );
+    let mut worst_panel = Panel::new(
+        "worst seed: largest IAE / mpc's largest IAE",
+        "case (numbered as in the table)",
+        "ratio",
+    );
+    let mut controllers: Vec<&str> = Vec::new();
+    for s in &report.summaries {
+        if s.controller != BASELINE && !controllers.contains(&s.controller.as_str()) {
+            controllers.push(&s.controller);
+        }
+    }
+    for controller in &controllers {
+        let of = |f: &dyn Fn(&CaseSummary) -> Option<f64>| -> Vec<(f64, f64)> {
+            report
+                .summaries
+                .iter()
+                .filter(|s| s.controller == *controller)
+                .filter_map(|s| f(s).map(|v| (index(&s.case), v)))
+                .collect()
+        };
+        median_panel =
+            median_panel.with_series(Series::markers(*controller, of(&|s| s.iae_ratio_median)));
+        worst_panel =
+            worst_panel.with_series(Series::markers(*controller, of(&|s| s.worst_seed_ratio)));
+    }
+    let one = vec![(0.0, 1.0), ((cases.len().max(1) - 1) as f64, 1.0)];
+    median_panel = median_panel.with_series(Series::dashed("periodic MPC", one.clone()));
+    worst_panel = worst_panel.with_series(Series::dashed("periodic MPC", one));
+    let title = format!(
+        "Robustness suite, {} seeds; cases: {}",
+        report.seeds,
+        cases
+            .iter()
+            .enumerate()
+            .map(|(i, c)| format!("{i} {c}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    Figure::grid(title, 1, vec![median_panel, worst_panel])
+}
+
+/// The section of `REPORT.md`: a small run's held-out table and targets, with its size.
+pub fn report_section(report: &RobustnessReport) -> String {
+    let mut out = String::from("## Robustness\n\n");
+    let _ = writeln!(
+        out,
+        "A small run of the robustness suite (`cargo xtask robustness` runs it in full): {} \
+         seeds per case and controller, {:.1} s on {} threads. Cases start on the path at the \
+         reference speed; ratios are to periodic MPC on the same seed.\n",
+        report.seeds, report.wall_seconds, report.threads
+    );
+    let held_out: Vec<&CaseSummary> = report.summaries.iter().filter(|s| !s.tuning).collect();
+    table(&mut out, &held_out);
+    out.push_str("\n| target | holds |\n|---|---:|\n");
+    for target in &report.targets {
+        let _ = writeln!(
+            out,
+            "| {} | {} of {} |",
+            target.target, target.holds, target.applies
+        );
+    }
+    out
+}
+
+/// The small run the reproduction includes: the held-out cases named in `names` (all
+/// held-out cases when empty), `seeds` seeds, every controller.
+///
+/// # Errors
+/// As [`run_suite`].
+pub fn small_run(
+    cases: &[RobustnessCase],
+    names: &[&str],
+    seeds: u64,
+    model: &Arc<dyn LiftedModel>,
+) -> Result<RobustnessReport, ExperimentsError> {
+    let chosen: Vec<RobustnessCase> = cases
+        .iter()
+        .filter(|c| !c.case.tuning && (names.is_empty() || names.contains(&c.name())))
+        .cloned()
+        .collect();
+    let runs = run_suite(&chosen, model, &SuiteConfig::new(seeds, Shard::ALL))?;
+    Ok(report(&runs))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn completed(iae: f64, solves: usize, accuracy: Option<f64>) -> RunOutcome {
+        RunOutcome::Completed(RunResult {
+            iae,
+            solves,
+            steps: 301,
+            solve_us_total: solves as f64 * 100.0,
+            observer_accuracy: accuracy,
+            min_gap_share: None,
+            failed_solves: 0,
+            fallbacks: BTreeMap::new(),
+            non_finite_steps: 0,
+            events: Vec::new(),
+        })
+    }
+
+    fn case(name: &str, class: CaseClass, tuning: bool) -> RobustnessCase {
+        let text = format!(
+            "[case]\nclass = \"{}\"\ntuning = {tuning}\n[scenario]\nname = \"{name}\"\n",
+            class.name()
+        );
+        parse_case(name, &text).unwrap()
+    }
+
+    #[test]
+    fn ratios_are_paired_by_seed() {
+        let cases = vec![case("a", CaseClass::Disturbed, false)];
+        let record = |controller: &str, seed, outcome| RunRecord {
+            case: "a".to_owned(),
+            controller: controller.to_owned(),
+            seed,
+            outcome,
+        };
+        // Seed 0: mpc 2, rbf-mpc 1 (ratio 0.5); seed 1: mpc 4, rbf-mpc 3 (0.75);
+        // seed 2: mpc 1, rbf-mpc 1.2 (1.2). Unpaired, the mean ratio would be 5.2 / 7.
+        let runs = SuiteRuns {
+            cases: cases.clone(),
+            runs: vec![
+                record("mpc", 0, completed(2.0, 301, None)),
+                record("mpc", 1, completed(4.0, 301, None)),
+                record("mpc", 2, completed(1.0, 301, None)),
+                record("rbf-mpc", 0, completed(1.0, 301, Some(0.9))),
+                record("rbf-mpc", 1, completed(3.0, 301, Some(0.7))),
+                record("rbf-mpc", 2, completed(1.2, 301, Some(0.8))),
+                record(
+                    "rbf-mpc",
+                    3,
+                    RunOutcome::Panicked {
+                        message: "boom".to_owned(),
+                    },
+                ),
+            ],
+            wall_seconds: 1.0,
+            threads: 1,
+        };
+        let summaries = summarize(&runs);
+        let rbf = summaries
+            .iter()
+            .find(|s| s.controller == "rbf-mpc")
+            .unwrap();
+        assert_eq!(rbf.iae_ratio_median, Some(0.75));
+        assert_eq!(rbf.iae_ratio_worst, Some(1.2));
+        assert_eq!(rbf.worst_seed_ratio, Some(0.75));
+        assert_eq!(rbf.accuracy_median, Some(0.8));
+        assert_eq!(rbf.accuracy_worst, Some(0.7));
+        assert_eq!(rbf.failures.panics, 1);
+        assert_eq!(rbf.seeds, 3);
+        let targets = check_targets(&cases, &summaries);
+        let disturbed = targets
+            .iter()
+            .find(|t| t.target.contains("at most 0.8 x"))
+            .unwrap();
+        // 0.75 <= 0.8 holds.
+        assert_eq!((disturbed.applies, disturbed.holds), (1, 1));
+        let failures = targets.last().unwrap();
+        assert_eq!(failures.applies, 2);
+        assert_eq!(failures.holds, 1);
+    }
+
+    #[test]
+    fn case_files_refuse_unknown_keys_and_bad_scenarios() {
+        let unknown = "[case]\nclass = \"noise\"\ntunning = true\n[scenario]\nname = \"x\"\n";
+        let error = parse_case("x.toml", unknown).unwrap_err().to_string();
+        assert!(
+            error.contains("x.toml") && error.contains("tunning"),
+            "{error}"
+        );
+        let bad_variation = "[case]\nclass = \"varied\"\n[scenario]\nname = \"x\"\n\
+                             [scenario.plant]\npreset = \"car\"\n\
+                             [scenario.plant.variation]\nfriction_factor = -1.0\n";
+        let error = parse_case("y.toml", bad_variation).unwrap_err().to_string();
+        assert!(error.contains("friction_factor"), "{error}");
+    }
+
+    #[test]
+    fn min_gap_share_counts_intervals_at_sigma() {
+        use tracking::runner::StepRecord;
+        use tracking::tracking_core::{Command, Pose};
+        let record = |step: usize, solved: bool| StepRecord {
+            step,
+            t: step as f64 * 0.1,
+            pose: Pose::default(),
+            measured: Pose::default(),
+            reference: Pose::default(),
+            reference_command: Command::new(5.0, 0.0),
+            lateral_error: 0.0,
+            heading_error: 0.0,
+            position_error: 0.0,
+            command: Command::new(5.0, 0.0),
+            solved,
+            reason: None,
+            solve_failed: false,
+            horizon: 20,
+            solve_us: if solved { 10.0 } else { 0.0 },
+            cost: None,
+            fallback: None,
+            d_hat: None,
+            d_true: [0.0; 3],
+        };
+        // Solves at 0, 4, 8, 20: gaps 4, 4, 12; two of three at sigma = 4.
+        let solved = [0, 4, 8, 20];
+        let log = RunLog {
+            controller: "apet-mpc".to_owned(),
+            control_dt: 0.1,
+            records: (0..30).map(|k| record(k, solved.contains(&k))).collect(),
+            events: Vec::new(),
+        };
+        let result = run_result(&log, Some(4));
+        assert!((result.min_gap_share.unwrap() - 2.0 / 3.0).abs() < 1e-12);
+        assert_eq!(result.solves, 4);
+        assert!((result.solve_us_total - 40.0).abs() < 1e-12);
+    }
+}
