@@ -828,7 +828,10 @@ fn table(out: &mut String, summaries: &[&CaseSummary]) {
 pub fn markdown(report: &RobustnessReport) -> String {
     let mut out = format!(
         "Robustness suite: {} seeds per case and controller, ratios to periodic MPC paired by \
-         seed; {:.1} s of wall time on {} threads.\n\n",
+         seed; {:.1} s of wall time on {} threads. A seed reseeds the pose noise and the \
+         band-limited disturbances: a case with neither is deterministic, so its median and \
+         worst agree. IAE in m s; \"at min gap\" is the median share of trigger intervals \
+         equal to sigma.\n\n",
         report.seeds, report.wall_seconds, report.threads
     );
     let held_out: Vec<&CaseSummary> = report.summaries.iter().filter(|s| !s.tuning).collect();
