@@ -145,10 +145,14 @@ impl VehiclePlant {
             }));
         }
         let command = self.config.preset.input_bounds().clamp(command);
-        let command = Command::new(
-            command.v,
-            command.delta + self.config.variation.steering_bias,
-        );
+        // Added only when set: `-0.0 + 0.0` is `+0.0`, and the unvaried plant must see the
+        // very command it was given.
+        let bias = self.config.variation.steering_bias;
+        let command = if bias == 0.0 {
+            command
+        } else {
+            Command::new(command.v, command.delta + bias)
+        };
         let start = self.vehicle.full_state();
         self.disturbance.prepare(self.time + duration);
         let disturbed = if self.config.disturbance.is_empty() {
