@@ -51,6 +51,10 @@ pub fn markdown(reproduction: &Reproduction, summary: &Summary) -> String {
         out.push_str(&tracking_section(summary, number, scenario, label));
     }
     out.push_str(&observer_section(summary));
+    if let Some(robustness) = &reproduction.robustness {
+        out.push('\n');
+        out.push_str(&crate::robustness::report_section(robustness));
+    }
     out.push_str(&figures_section(reproduction));
     out.push_str(&differences_section());
     out

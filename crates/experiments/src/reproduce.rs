@@ -34,7 +34,13 @@ pub struct ReproduceConfig {
     pub control_lifting: ModelSpec,
     /// The closed-loop scenarios; a scenario with a disturbance is a disturbed run.
     pub scenarios: Vec<Scenario>,
+    /// The robustness suite's cases; when not empty, a small run of the held-out ones
+    /// ([`ROBUSTNESS_SEEDS`] seeds, every controller) gives the report's robustness section.
+    pub robustness_cases: Vec<crate::robustness::RobustnessCase>,
 }
+
+/// Seeds of the reproduction's small robustness run.
+pub const ROBUSTNESS_SEEDS: u64 = 2;
 
 /// The data sets of a reproduction, as configured.
 #[derive(Debug, Clone, PartialEq)]
@@ -101,6 +107,8 @@ pub struct Reproduction {
     pub stage_seconds: Vec<(String, f64)>,
     /// Processor cores the machine offered the run.
     pub cores: usize,
+    /// The small robustness run, when cases were given.
+    pub robustness: Option<crate::robustness::RobustnessReport>,
 }
 
 /// The stages [`run_reporting`] announces, in order.
@@ -195,6 +203,16 @@ pub fn run_reporting(
     }
     stage("closed-loop runs", &mut since);
 
+    let robustness = if config.robustness_cases.is_empty() {
+        None
+    } else {
+        let report =
+            crate::robustness::small_run(&config.robustness_cases, &[], ROBUSTNESS_SEEDS, &model)
+                .step(|| "the small robustness run".to_owned())?;
+        stage("robustness suite (small run)", &mut since);
+        Some(report)
+    };
+
     Ok(Reproduction {
         data_sets,
         table1_model,
@@ -207,6 +225,7 @@ pub fn run_reporting(
         seconds: start.elapsed().as_secs_f64(),
         stage_seconds,
         cores: std::thread::available_parallelism().map_or(1, usize::from),
+        robustness,
     })
 }
 
