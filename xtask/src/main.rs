@@ -11,6 +11,7 @@ mod fixtures;
 mod generate_data;
 mod import;
 mod reproduce;
+mod robustness;
 mod simulate;
 mod sweep;
 mod track;
@@ -42,6 +43,8 @@ enum Command {
     Reproduce(reproduce::Args),
     /// Monte Carlo over disturbance seeds and initial offsets.
     Sweep(sweep::Args),
+    /// The robustness suite: every controller on noise, disturbance and plant-variation cases.
+    Robustness(robustness::Args),
     /// Regenerate everything under `fixtures/`.
     Fixtures(fixtures::Args),
     /// Import a recording (rosbag2 MCAP or a logger's CSV) as a data set on a uniform grid.
@@ -58,6 +61,7 @@ fn main() -> ExitCode {
         Command::Track(args) => track::run(args),
         Command::Reproduce(args) => reproduce::run(args),
         Command::Sweep(args) => sweep::run(args),
+        Command::Robustness(args) => robustness::run(args),
         Command::Fixtures(args) => fixtures::run(args),
         Command::Import(args) => import::run(args),
     };

@@ -54,6 +54,10 @@ pub fn markdown(reproduction: &Reproduction, summary: &Summary) -> String {
     out.push_str(&compensation_section(reproduction, summary));
     out.push_str(&horizon_section(summary));
     out.push_str(&nominal_observer_section(summary));
+    if let Some(robustness) = &reproduction.robustness {
+        out.push('\n');
+        out.push_str(&crate::robustness::report_section(robustness));
+    }
     out.push_str(&figures_section(reproduction));
     out.push_str(&differences_section());
     out.push_str(&inconsistencies_section());
