@@ -1,7 +1,7 @@
-//! The exact active-set path of [`crate::CondensedQp`]: the equality-constrained QP on a guessed
-//! set of active rows (the terminal cone included exactly), solved through precomputed
-//! products with the Cholesky factor of `H`, and accepted only when it satisfies the KKT
-//! conditions of the full problem.
+//! The dual active-set solver of [`crate::CondensedQp`]: a complete method (DAQP / Goldfarb-Idnani
+//! style) that starts at the unconstrained optimum, adds the most violated row, drops rows whose
+//! multiplier would turn negative, and stops with the KKT certificate of the full problem, the
+//! terminal cone and its penalised slack included exactly.
 //!
 //! Notation (module documentation of [`crate::CondensedQp`]): the objective is
 //! `f(U, sigma) = U' H U + 2 g' U + linear sigma + quadratic sigma^2`, the polyhedral rows are
@@ -9,58 +9,77 @@
 //! multiplier `z_s`, and the terminal cone is `(lambda + sigma, r(U)) in SOC`,
 //! `r(U) = M U + c` (`M = L' Theta_N`, `c = L'(Y_free,N - Y_r,N)`), with multiplier `(t, w)`.
 //!
-//! For an active set `A` the stationarity `2 H U + 2 g + A_A' nu + M' psi = 0` with
-//! `psi = -w = mu r(U)`, `mu = t / ||r||` gives `U = U0 - 1/2 H^-1 (A_A' nu + M' psi)`,
-//! `U0 = -H^-1 g`. With `J = [A_A; M]`, `S = J H^-1 J'` (every entry precomputed once as
-//! `Y' Y`, `Y = L_H^-1 J'`) and `rho = 1 / mu`, the active rows `A_A U = beta_A` and
-//! `rho psi = r(U)` become the small system
-//! `[S_AA/2, S_AM/2; S_MA/2, S_MM/2 + rho I] [nu; psi] = [A_A U0 - beta_A; M U0 + c]`.
-//! Eliminating `nu` leaves `(T + rho I) psi = d` with `T = (S_MM - S_MA S_AA^-1 S_AM) / 2`
-//! and `d = M U0 + c - S_MA S_AA^-1 (A_A U0 - beta_A)`; `d` is `r(U)` of the equality QP
-//! without the cone. So:
-//! - `||d|| <= lambda`: the cone is inactive, `psi = 0`, `sigma = 0`, `z_s = linear`;
-//! - otherwise `||r|| = rho ||(T + rho I)^-1 d||` increases with `rho` from its value at
-//!   `rho -> 0` to `||d||`, and `t = ||psi||` decreases: the cone is active with
-//!   `||r|| = lambda`, `sigma = 0`, `z_s = linear - t` when `t <= linear` at that root,
-//!   else `sigma = ||r|| - lambda > 0` with `t = linear + 2 quadratic sigma` and `z_s = 0`.
+//! # The dual problem
 //!
-//! Both roots are found by bisection on `log rho` to machine precision (each step is an
-//! `n_out x n_out` solve). The point is then stationary and complementary by construction;
-//! it is returned only if every multiplier is non-negative and every other row holds, so it
-//! is the optimum by convexity (and unique, `H` being positive definite).
+//! With `J = [A; M]`, `y = [nu; psi]` (`psi = -w`), `S = J H^-1 J'` and `U0 = -H^-1 g`, the
+//! stationarity `2 H U + 2 g + J' y = 0` gives `U = U0 - 1/2 H^-1 J' y`, and minimising the
+//! Lagrangian over `U` and `sigma` leaves the dual problem
+//! `min_y  1/4 y' S y - nu' (A U0 - beta) - psi' (M U0 + c) + h(||psi||)`, `nu >= 0`,
+//! with `h(s) = lambda s` for `s <= linear`, `+ (s - linear)^2 / (4 quadratic)` above it (and
+//! `s <= linear` a hard bound when `quadratic = 0`). Its gradient in `nu_r` is
+//! `beta_r - a_r' U`: a negative component is a violated row.
+//!
+//! The solver is a primal active-set method on this dual (the view of DAQP, Arnstrom, Bemporad
+//! and Axehill, IEEE TAC 2022): a free set `F` of multipliers (the others held at 0), each
+//! iteration minimising over `(nu_F, psi)`:
+//! - `nu_F` is eliminated through `S_FF = R' R`, `R` upper triangular, updated by one column on
+//!   an addition and by Givens rotations on a removal (never refactorised). With
+//!   `u = R'^-1 (A_F U0 - beta_F)` and `V = R'^-1 S_FM` kept updated the same way, the cone part
+//!   is the `n_out`-dimensional problem `min 1/2 psi' T psi - d' psi + h(||psi||)`,
+//!   `T = (S_MM - V'V) / 2`, `d = (M U0 + c) - V'u`, solved exactly: `psi = 0` when
+//!   `||d|| <= lambda`, else `(T + kappa I) psi = d` for the scalar `kappa` found by bisection
+//!   in the eigenbasis of `T` (`||r|| = kappa ||psi||` increases with `kappa`, `||psi||`
+//!   decreases), as the complementarity of the cone and the slack require. Then
+//!   `nu_F = R^-1 (2 u - V psi)`.
+//! - If some `nu_F` is negative, the iterate moves toward the subproblem's minimiser until the
+//!   first multiplier reaches 0 (convexity: the dual objective does not increase along the
+//!   way) and that row leaves `F`.
+//! - Otherwise the minimiser is taken, `U` is formed from the precomputed `H^-1 J'`, and the
+//!   most violated row enters `F`. A row linearly dependent on `F` (in `H^-1`) makes the dual
+//!   linear along a ray that keeps `U`: the iterate moves along it until a multiplier of `F`
+//!   reaches 0 and that row is swapped out; no such multiplier means the rows are infeasible.
+//! - No violated row left: the point is optimal; it is returned once the full KKT conditions
+//!   are checked (every row feasible, every multiplier non-negative, the cone's complementarity
+//!   and the slack's multiplier), stationarity holding by construction.
+//!
+//! Each iteration costs `O(k^2 + m N (k + n_out))` for `k` free rows; nothing is allocated
+//! after [`DualActiveSet::new`].
 
-use crate::qp::LinearRow;
+use crate::dense::{backward_solve, dot, forward_solve, norm, symmetric_eigen};
 
-/// Precomputed data and the active-set guess of one [`crate::CondensedQp`].
+/// One row `coefficients . U <= upper (+ sign u'_j(k-1))` of the polyhedral constraints.
 #[derive(Debug, Clone)]
-pub(crate) struct ActiveSetData {
-    /// `m N`.
-    n_u: usize,
-    /// Polyhedral rows (the slack row excluded).
-    n_rows: usize,
-    /// Cone directions (`n_out` with a terminal set, else 0).
-    n_cone: usize,
-    /// `y_j = L_H^-1 a_j` for the polyhedral rows, then `L_H^-1 M_k'` for the cone rows,
-    /// `(n_rows + n_cone) x m N`, one contiguous `y_j` per column `j`.
-    solves: Vec<f64>,
-    /// `S = Y' Y`, `(n_rows + n_cone)^2`, row-major.
-    gram: Vec<f64>,
-    /// Rows per step of the magnitude and rate blocks, to shift the guess by one step.
-    magnitude_per_step: usize,
-    rate_per_step: usize,
-    magnitude_rows: usize,
-    /// The rows the next solve starts from.
-    guess: Vec<usize>,
-    /// Rows implied by others of the same step (see [`implied_constraints`]): never held as
-    /// equalities, so that a vertex where they are also tight keeps unique multipliers; they
-    /// hold whenever the rows that imply them do.
-    implied: Vec<bool>,
+pub(crate) struct LinearRow {
+    /// Sparse coefficients `(column of U, value)`.
+    pub(crate) entries: Vec<(usize, f64)>,
+    /// The bound without the previous input.
+    pub(crate) upper: f64,
+    /// `Some((j, sign))`: the bound is `upper + sign u'_j(k-1)` (step-0 rate rows).
+    pub(crate) previous: Option<(usize, f64)>,
 }
 
-/// The problem data of one step, as the active-set path needs them.
+impl LinearRow {
+    /// `a_r' U`.
+    pub(crate) fn value(&self, inputs: &[f64]) -> f64 {
+        self.entries.iter().map(|&(c, a)| a * inputs[c]).sum()
+    }
+}
+
+/// Why the dual active-set solver stopped without a certified optimum; the caller then solves
+/// with clarabel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ActiveSetStop {
+    /// [`crate::SolverSettings::active_set_steps`] iterations were not enough.
+    IterationLimit,
+    /// A violated row depends on the free rows with no multiplier to give way: the rows
+    /// cannot all hold.
+    Infeasible,
+    /// The final point failed the KKT check (rounding on a nearly dependent set).
+    Uncertified,
+}
+
+/// The problem data of one step, as the solver needs them.
 pub(crate) struct StepProblem<'a> {
-    /// Lower Cholesky factor of `H`, row-major.
-    pub cholesky: &'a [f64],
     /// `U0 = -H^-1 g`.
     pub unconstrained: &'a [f64],
     /// Sparse rows `a_r`.
@@ -75,28 +94,80 @@ pub(crate) struct StepProblem<'a> {
     pub tolerance: f64,
 }
 
-/// An accepted KKT point.
-pub(crate) struct ActiveSetPoint {
-    pub inputs: Vec<f64>,
+/// The scalars of a certified optimum; the vectors stay in the solver (see the accessors).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct ActiveSetOutcome {
+    /// `sigma`.
     pub slack: f64,
-    /// `nu` per polyhedral row (0 off the active set).
-    pub row_duals: Vec<f64>,
     /// `z_s`.
     pub slack_dual: f64,
-    /// `(t, w)`.
-    pub cone_dual: Vec<f64>,
-    /// `r(U)`.
-    pub cone_residual: Vec<f64>,
-    /// Equality QPs solved.
-    pub steps: u32,
-    /// The rows held as equalities (the requested ones less those linearly dependent on
-    /// earlier ones, which then hold with a zero multiplier or are reported violated).
-    active: Vec<usize>,
+    /// `t = ||psi||`.
+    pub cone_scale: f64,
+    /// Iterations (rows added, dropped or swapped, plus the final check).
+    pub iterations: u32,
 }
 
-impl ActiveSetData {
-    /// Precomputes `Y` and `S` for the rows `rows` and the cone rows `cone_rows` (row-major
-    /// `n_cone x m N`, may be empty) with the factor `cholesky` (row-major lower, `m N`).
+/// The cone part of a subproblem's minimiser.
+#[derive(Debug, Clone, Copy, Default)]
+struct ConeState {
+    slack: f64,
+    scale: f64,
+    /// `kappa` when the cone is active.
+    kappa: f64,
+}
+
+/// Precomputed data, workspaces and the warm start of one [`crate::CondensedQp`].
+#[derive(Debug, Clone)]
+pub(crate) struct DualActiveSet {
+    /// `m N`.
+    n_u: usize,
+    /// Polyhedral rows (the slack row excluded).
+    n_rows: usize,
+    /// Cone directions (`n_out` with a terminal set, else 0).
+    n_cone: usize,
+    /// `H^-1 a_j` for the polyhedral rows, then `H^-1 M_k'`, one contiguous `m N` block each.
+    inverse_columns: Vec<f64>,
+    /// `S = J H^-1 J'`, `(n_rows + n_cone)^2`, row-major.
+    gram: Vec<f64>,
+    /// Rows per step of the magnitude and rate blocks, to shift the warm start.
+    magnitude_per_step: usize,
+    rate_per_step: usize,
+    magnitude_rows: usize,
+    /// Rows implied by others of the same step: never added, they hold when their
+    /// generators do (see [`implied_constraints`]).
+    implied: Vec<bool>,
+    /// The rows the next solve starts from.
+    guess: Vec<usize>,
+    /// The free rows at the end of the last solve (clarabel's active rows after a fallback).
+    last_active: Vec<usize>,
+    // Workspaces, sized once.
+    free: Vec<usize>,
+    in_free: Vec<bool>,
+    /// `R`, column-major with leading dimension `m N`: entry `(i, j)` at `j m N + i`, `i <= j`.
+    factor: Vec<f64>,
+    /// `u`, per free position.
+    residual_solve: Vec<f64>,
+    /// `V`, `k x n_cone` row-major per free position.
+    cone_solve: Vec<f64>,
+    duals: Vec<f64>,
+    target: Vec<f64>,
+    psi: Vec<f64>,
+    psi_target: Vec<f64>,
+    column: Vec<f64>,
+    inputs: Vec<f64>,
+    row_duals: Vec<f64>,
+    cone_excess: Vec<f64>,
+    cone_matrix: Vec<f64>,
+    cone_vectors: Vec<f64>,
+    cone_rhs: Vec<f64>,
+    cone_rotated: Vec<f64>,
+    cone_residual: Vec<f64>,
+}
+
+impl DualActiveSet {
+    /// Precomputes `H^-1 J'` and `S` for the rows `rows` and the cone rows `cone_rows`
+    /// (row-major `n_cone x m N`, may be empty) with the factor `cholesky` (row-major lower,
+    /// `m N`), and sizes every workspace.
     pub(crate) fn new(
         cholesky: &[f64],
         n_u: usize,
@@ -108,8 +179,9 @@ impl ActiveSetData {
         let n_rows = rows.len();
         let n_cone = cone_rows.len() / n_u.max(1);
         let n_cols = n_rows + n_cone;
-        let mut solves = vec![0.0; n_cols * n_u];
-        for (j, column) in solves.chunks_exact_mut(n_u).enumerate() {
+        // Y = L^-1 J' first, S = Y'Y, then H^-1 J' = L^-T Y in place.
+        let mut inverse_columns = vec![0.0; n_cols * n_u];
+        for (j, column) in inverse_columns.chunks_exact_mut(n_u).enumerate() {
             if j < n_rows {
                 for &(c, value) in &rows[j].entries {
                     column[c] += value;
@@ -123,23 +195,26 @@ impl ActiveSetData {
         for i in 0..n_cols {
             for j in 0..=i {
                 let value = dot(
-                    &solves[i * n_u..(i + 1) * n_u],
-                    &solves[j * n_u..(j + 1) * n_u],
+                    &inverse_columns[i * n_u..(i + 1) * n_u],
+                    &inverse_columns[j * n_u..(j + 1) * n_u],
                 );
                 gram[i * n_cols + j] = value;
                 gram[j * n_cols + i] = value;
             }
         }
+        for column in inverse_columns.chunks_exact_mut(n_u) {
+            backward_solve(cholesky, n_u, column);
+        }
+        let p = n_cone.max(1);
         Self {
             n_u,
             n_rows,
             n_cone,
-            solves,
+            inverse_columns,
             gram,
             magnitude_per_step,
             rate_per_step,
             magnitude_rows,
-            guess: Vec::new(),
             implied: (0..n_rows)
                 .map(|r| {
                     r < magnitude_rows
@@ -149,28 +224,38 @@ impl ActiveSetData {
                             .unwrap_or(false)
                 })
                 .collect(),
+            guess: Vec::with_capacity(n_rows),
+            last_active: Vec::with_capacity(n_rows),
+            free: Vec::with_capacity(n_u),
+            in_free: vec![false; n_rows],
+            factor: vec![0.0; n_u * n_u],
+            residual_solve: vec![0.0; n_u],
+            cone_solve: vec![0.0; n_u * p],
+            duals: Vec::with_capacity(n_u),
+            target: vec![0.0; n_u],
+            psi: vec![0.0; p],
+            psi_target: vec![0.0; p],
+            column: vec![0.0; n_u],
+            inputs: vec![0.0; n_u],
+            row_duals: vec![0.0; n_rows],
+            cone_excess: vec![0.0; p],
+            cone_matrix: vec![0.0; p * p],
+            cone_vectors: vec![0.0; p * p],
+            cone_rhs: vec![0.0; p],
+            cone_rotated: vec![0.0; p],
+            cone_residual: vec![0.0; p],
         }
     }
 
-    /// Records the active rows of a solve, moved one step earlier (row of step `i` to step
-    /// `i - 1`, step-0 rows dropped), as the next guess: consecutive closed-loop problems are
-    /// the previous one shifted by a step.
+    /// Records the active rows of a solve; the next guess is them moved one step earlier
+    /// (row of step `i` to step `i - 1`, step-0 rows dropped): consecutive closed-loop problems
+    /// are the previous one shifted by a step.
     pub(crate) fn remember(&mut self, active: &[usize]) {
-        self.guess = self.shifted(active);
-    }
-
-    /// Sets the next guess as given (rows beyond the polyhedral ones are ignored).
-    pub(crate) fn set_guess(&mut self, rows: &[usize]) {
-        self.guess = rows
-            .iter()
-            .copied()
-            .filter(|&r| r < self.n_rows && !self.implied[r])
-            .collect();
-    }
-
-    fn shifted(&self, active: &[usize]) -> Vec<usize> {
-        let mut shifted = Vec::with_capacity(active.len());
-        for &r in active {
+        self.last_active.clear();
+        self.last_active.extend_from_slice(active);
+        self.guess.clear();
+        for index in 0..self.last_active.len() {
+            let r = self.last_active[index];
             let moved = if r < self.magnitude_rows {
                 r.checked_sub(self.magnitude_per_step)
             } else {
@@ -178,326 +263,485 @@ impl ActiveSetData {
                     .filter(|&moved| moved >= self.magnitude_rows)
             };
             if let Some(moved) = moved {
-                shifted.push(moved);
+                self.guess.push(moved);
             }
         }
-        shifted
     }
 
-    /// Runs at most `max_steps` active-set steps from the guess, or from the rows `U0`
-    /// violates when there is none: the first step drops every negative multiplier and adds
-    /// every violated row, later steps change one row. Returns the first point that satisfies
-    /// the KKT conditions of the full problem (rows other than the implied ones checked to
-    /// `tolerance`, implied rows then hold to a small multiple of it), or `None`.
+    /// The active rows of the last solve, in row numbering.
+    pub(crate) fn last_active(&self) -> &[usize] {
+        &self.last_active
+    }
+
+    /// Sets the next guess as given (rows beyond the polyhedral ones are ignored).
+    pub(crate) fn set_guess(&mut self, rows: &[usize]) {
+        self.guess.clear();
+        self.guess
+            .extend(rows.iter().copied().filter(|&r| r < self.n_rows));
+    }
+
+    /// The inputs `U` of the last certified solve.
+    pub(crate) fn inputs(&self) -> &[f64] {
+        &self.inputs
+    }
+
+    /// `nu` per polyhedral row of the last certified solve.
+    pub(crate) fn row_duals(&self) -> &[f64] {
+        &self.row_duals
+    }
+
+    /// `psi` of the last certified solve (`n_cone`).
+    pub(crate) fn cone_multiplier(&self) -> &[f64] {
+        &self.psi[..self.n_cone]
+    }
+
+    /// `r(U)` of the last certified solve (`n_cone`).
+    pub(crate) fn cone_residual(&self) -> &[f64] {
+        &self.cone_residual[..self.n_cone]
+    }
+
+    /// Solves the step's QP from the guess (or from the unconstrained optimum when there is
+    /// none) in at most `max_iterations` iterations.
+    ///
+    /// # Errors
+    /// The [`ActiveSetStop`] reason when no certified optimum was found.
     pub(crate) fn solve(
         &mut self,
         problem: &StepProblem<'_>,
-        max_steps: u32,
-    ) -> Option<ActiveSetPoint> {
-        // Violated rows, most violated first.
-        let violated_at = |inputs: &[f64], active: &[usize]| -> Vec<usize> {
-            let mut violated: Vec<(usize, f64)> = (0..self.n_rows)
-                .filter(|&r| !self.implied[r] && active.binary_search(&r).is_err())
-                .filter_map(|r| {
-                    let value: f64 = problem.rows[r]
-                        .entries
-                        .iter()
-                        .map(|&(c, a)| a * inputs[c])
-                        .sum();
-                    let bound = problem.bounds[r];
-                    let excess = value - bound;
-                    (excess > problem.tolerance * bound.abs().max(1.0)).then_some((r, excess))
-                })
-                .collect();
-            violated.sort_by(|a, b| b.1.total_cmp(&a.1));
-            violated.into_iter().map(|(r, _)| r).collect()
-        };
-        let mut active = std::mem::take(&mut self.guess);
-        active.retain(|&r| !self.implied[r]);
-        if active.is_empty() {
-            active = violated_at(problem.unconstrained, &[]);
+        max_iterations: u32,
+    ) -> Result<ActiveSetOutcome, ActiveSetStop> {
+        let n_cols = self.n_rows + self.n_cone;
+        for &r in &self.free {
+            self.in_free[r] = false;
         }
-        active.sort_unstable();
-        active.dedup();
-        for step in 1..=max_steps {
-            let point = self.equality_qp(problem, &active)?;
-            active = point.active.clone();
-            let largest = point
-                .row_duals
-                .iter()
-                .fold(1.0_f64, |acc, value| acc.max(value.abs()));
-            let dual_tolerance = 1e-9 * largest;
-            let kept: Vec<usize> = active
-                .iter()
-                .copied()
-                .filter(|&r| point.row_duals[r] >= -dual_tolerance)
-                .collect();
-            let dropped = kept.len() != active.len();
-            let violated = violated_at(&point.inputs, &active);
-            if !dropped && violated.is_empty() {
-                let mut point = point;
-                for value in &mut point.row_duals {
-                    *value = value.max(0.0);
-                }
-                point.steps = step;
-                self.remember(&active);
-                return Some(point);
-            }
-            // The first step changes every wrong row at once (a good guess is off by a few);
-            // later steps change one (drop the most negative multiplier, else add the most
-            // violated row): on the closed-loop benchmarks the all-at-once rule cycled between
-            // two sets where a rate-limited ramp ends at a magnitude bound. New rows go
-            // first: when one depends on kept rows, a kept row gives way.
-            let mut next = if step == 1 {
-                violated
-            } else if dropped {
-                let worst = active
-                    .iter()
-                    .copied()
-                    .min_by(|&a, &b| point.row_duals[a].total_cmp(&point.row_duals[b]));
-                let mut next = active.clone();
-                next.retain(|&r| Some(r) != worst);
-                next
-            } else {
-                violated.into_iter().take(1).collect()
-            };
-            if step == 1 || !dropped {
-                next.extend(kept);
-            }
-            let mut sorted = next.clone();
-            sorted.sort_unstable();
-            if sorted == active {
-                return None;
-            }
-            active = next;
-        }
-        None
-    }
-
-    /// The KKT point of the QP with the rows `active` as equalities and the terminal cone
-    /// treated exactly; `None` when `S_AA` is singular (dependent rows).
-    fn equality_qp(&self, problem: &StepProblem<'_>, active: &[usize]) -> Option<ActiveSetPoint> {
-        let n_u = self.n_u;
-        let u0 = problem.unconstrained;
+        self.free.clear();
+        self.duals.clear();
         let p = if problem.terminal.is_some() {
             self.n_cone
         } else {
             0
         };
-        let n_cols = self.n_rows + self.n_cone;
-        let mut active = self.independent_rows(active);
+        if let Some((m_rows, offset, _)) = problem.terminal {
+            for a in 0..p {
+                self.cone_excess[a] =
+                    offset[a] + dot(&m_rows[a * self.n_u..(a + 1) * self.n_u], problem.unconstrained);
+            }
+        }
+        self.psi[..p].fill(0.0);
+        // Warm start: the guessed rows enter with zero multipliers (a feasible dual point);
+        // dependent and implied ones are left out.
+        for index in 0..self.guess.len() {
+            let r = self.guess[index];
+            if self.implied[r] || self.in_free[r] {
+                continue;
+            }
+            let excess = problem.rows[r].value(problem.unconstrained) - problem.bounds[r];
+            // A dependent guess is simply not used.
+            let _ = self.append(r, excess, 0.0, n_cols);
+        }
+        let mut cone;
+        let mut iterations = 0;
+        loop {
+            if iterations >= max_iterations {
+                return Err(ActiveSetStop::IterationLimit);
+            }
+            iterations += 1;
+            cone = self.subproblem(problem, p, n_cols).ok_or(ActiveSetStop::Uncertified)?;
+            let k = self.free.len();
+            let largest = self.target[..k]
+                .iter()
+                .fold(1.0_f64, |acc, v| acc.max(v.abs()));
+            let dual_tolerance = 1e-11 * largest;
+            // Blocking multiplier: the first to reach 0 on the way to the minimiser.
+            let mut blocking: Option<(usize, f64)> = None;
+            for i in 0..k {
+                if self.target[i] < -dual_tolerance {
+                    let step = self.duals[i] / (self.duals[i] - self.target[i]);
+                    if blocking.is_none_or(|(_, best)| step < best) {
+                        blocking = Some((i, step));
+                    }
+                }
+            }
+            if let Some((position, step)) = blocking {
+                for i in 0..k {
+                    self.duals[i] += step * (self.target[i] - self.duals[i]);
+                }
+                for a in 0..p {
+                    self.psi[a] += step * (self.psi_target[a] - self.psi[a]);
+                }
+                self.remove(position);
+                continue;
+            }
+            self.duals[..k].copy_from_slice(&self.target[..k]);
+            self.psi[..p].copy_from_slice(&self.psi_target[..p]);
+            self.form_inputs(problem.unconstrained, p);
+            // The most violated row outside F.
+            let mut entering: Option<(usize, f64)> = None;
+            for r in 0..self.n_rows {
+                if self.in_free[r] || self.implied[r] {
+                    continue;
+                }
+                let bound = problem.bounds[r];
+                let excess = problem.rows[r].value(&self.inputs) - bound;
+                if excess > problem.tolerance * bound.abs().max(1.0)
+                    && entering.is_none_or(|(_, best)| excess > best)
+                {
+                    entering = Some((r, excess));
+                }
+            }
+            let Some((row, _)) = entering else {
+                break;
+            };
+            let excess = problem.rows[row].value(problem.unconstrained) - problem.bounds[row];
+            if self.append(row, excess, 0.0, n_cols) {
+                continue;
+            }
+            // Dependent on F: the ray y_row = 1, y_F = -c with S_FF c = S_F,row keeps U and
+            // lowers the dual objective at the rate of the violation; it stops when the first
+            // multiplier with c_i > 0 reaches 0.
+            let k = self.free.len();
+            self.solve_factor(k);
+            let mut blocking: Option<(usize, f64)> = None;
+            for i in 0..k {
+                let c = self.column[i];
+                if c > 1e-12 {
+                    let step = self.duals[i] / c;
+                    if blocking.is_none_or(|(_, best)| step < best) {
+                        blocking = Some((i, step));
+                    }
+                }
+            }
+            let Some((position, step)) = blocking else {
+                return Err(ActiveSetStop::Infeasible);
+            };
+            for i in 0..k {
+                self.duals[i] -= step * self.column[i];
+            }
+            self.remove(position);
+            if !self.append(row, excess, step, n_cols) {
+                return Err(ActiveSetStop::Uncertified);
+            }
+        }
+        let outcome = self.certify(problem, p, cone, iterations)?;
+        // Remembered for the next step: the free rows (multipliers 0 included, they were
+        // needed on the way).
+        let mut active = std::mem::take(&mut self.last_active);
+        active.clear();
+        active.extend_from_slice(&self.free);
         active.sort_unstable();
-        let active = &active[..];
-        let k = active.len();
-        // S_AA and its Cholesky factor.
-        let mut s_aa = vec![0.0; k * k];
-        for (i, &ri) in active.iter().enumerate() {
-            for (j, &rj) in active.iter().enumerate() {
-                s_aa[i * k + j] = self.gram[ri * n_cols + rj];
-            }
-        }
-        if !cholesky_in_place(&mut s_aa, k) {
-            return None;
-        }
-        let residual_a: Vec<f64> = active
-            .iter()
-            .map(|&r| {
-                problem.rows[r]
-                    .entries
-                    .iter()
-                    .map(|&(c, a)| a * u0[c])
-                    .sum::<f64>()
-                    - problem.bounds[r]
-            })
-            .collect();
-        // w_a = S_AA^-1 r_A.
-        let mut solved_a = residual_a.clone();
-        cholesky_solve(&s_aa, k, &mut solved_a);
-        let mut psi = vec![0.0; p];
-        let mut slack = 0.0;
-        let mut cone_scale = 0.0; // t
-        let mut x_columns = vec![0.0; p * k]; // X = S_AA^-1 S_AM, column per cone direction
-        if let Some((m_rows, offset, radius)) = problem.terminal {
-            let mut d = vec![0.0; p];
-            let mut t_matrix = vec![0.0; p * p];
-            for a in 0..p {
-                let column = &mut x_columns[a * k..(a + 1) * k];
-                for (i, &r) in active.iter().enumerate() {
-                    column[i] = self.gram[r * n_cols + self.n_rows + a];
-                }
-                cholesky_solve(&s_aa, k, column);
-                let m_row = &m_rows[a * n_u..(a + 1) * n_u];
-                let r_m = offset[a] + dot(m_row, u0);
-                let coupling: f64 = active
-                    .iter()
-                    .zip(&solved_a)
-                    .map(|(&r, w)| self.gram[(self.n_rows + a) * n_cols + r] * w)
-                    .sum();
-                d[a] = r_m - coupling;
-            }
-            for a in 0..p {
-                for b in 0..p {
-                    let s_mm = self.gram[(self.n_rows + a) * n_cols + self.n_rows + b];
-                    let coupling: f64 = active
-                        .iter()
-                        .zip(&x_columns[b * k..(b + 1) * k])
-                        .map(|(&r, x)| self.gram[(self.n_rows + a) * n_cols + r] * x)
-                        .sum();
-                    t_matrix[a * p + b] = 0.5 * (s_mm - coupling);
-                }
-            }
-            let (linear, quadratic) = problem.penalty;
-            if norm(&d) > radius {
-                let cone = ConeSystem {
-                    t: &t_matrix,
-                    d: &d,
-                    p,
-                };
-                let trace: f64 = (0..p).map(|a| t_matrix[a * p + a]).sum();
-                let scale = trace.abs().max(norm(&d)).max(f64::MIN_POSITIVE);
-                // Below `1e-12 scale` the rounding in `T` (positive semidefinite, often
-                // singular when the active rows fix some terminal outputs) would dominate.
-                let low = scale * 1e-12;
-                let high = scale * 1e16 / radius.min(1.0);
-                // ||r(rho)|| = lambda, if attainable.
-                let on_boundary = if cone.residual_norm(low)? >= radius {
-                    None
-                } else {
-                    Some(bisect(low, high, |rho| {
-                        cone.residual_norm(rho).map(|value| value < radius)
-                    })?)
-                };
-                let rho = match on_boundary {
-                    Some(rho) if cone.multiplier_norm(rho)? <= linear => rho,
-                    _ => {
-                        let start = on_boundary.unwrap_or(low);
-                        bisect(start, high, |rho| {
-                            let excess = cone.residual_norm(rho)? - radius;
-                            Some(cone.multiplier_norm(rho)? > linear + 2.0 * quadratic * excess)
-                        })?
-                    }
-                };
-                psi = cone.multiplier(rho)?;
-                cone_scale = norm(&psi);
-                slack = (rho * cone_scale - radius).max(0.0);
-                if on_boundary.is_some_and(|boundary| boundary == rho) {
-                    slack = 0.0;
-                }
-            }
-        }
-        // nu = 2 S_AA^-1 r_A - X psi.
-        let mut nu_active = vec![0.0; k];
-        for i in 0..k {
-            nu_active[i] =
-                2.0 * solved_a[i] - (0..p).map(|a| x_columns[a * k + i] * psi[a]).sum::<f64>();
-        }
-        // U = U0 - 1/2 L^-T (Y_A nu + Y_M psi).
-        let mut combination = vec![0.0; n_u];
-        let columns = active
-            .iter()
-            .copied()
-            .zip(nu_active.iter().copied())
-            .chain((0..p).map(|a| (self.n_rows + a, psi[a])));
-        for (column, weight) in columns {
-            let y = &self.solves[column * n_u..(column + 1) * n_u];
-            for (out, value) in combination.iter_mut().zip(y) {
-                *out += weight * value;
-            }
-        }
-        backward_solve(problem.cholesky, n_u, &mut combination);
-        let inputs: Vec<f64> = u0
-            .iter()
-            .zip(&combination)
-            .map(|(u, delta)| u - 0.5 * delta)
-            .collect();
-        if !inputs.iter().all(|v| v.is_finite()) {
-            return None;
-        }
-        let mut row_duals = vec![0.0; self.n_rows];
-        for (&r, &nu) in active.iter().zip(&nu_active) {
-            row_duals[r] = nu;
-        }
-        let (cone_dual, cone_residual, slack_dual) = match problem.terminal {
-            Some((m_rows, offset, radius)) => {
-                let residual: Vec<f64> = (0..p)
-                    .map(|a| offset[a] + dot(&m_rows[a * n_u..(a + 1) * n_u], &inputs))
-                    .collect();
-                let (linear, quadratic) = problem.penalty;
-                let residual_norm = norm(&residual);
-                let tolerance = 1e-9 * (1.0 + radius + slack);
-                if cone_scale == 0.0 {
-                    // Cone inactive: r(U) inside the ball.
-                    if residual_norm > radius {
-                        return None;
-                    }
-                } else {
-                    // Complementarity: r = rho psi on the boundary ||r|| = lambda + sigma.
-                    let rho = (radius + slack) / cone_scale;
-                    let misfit: f64 = residual
-                        .iter()
-                        .zip(&psi)
-                        .map(|(r, v)| (r - rho * v).powi(2))
-                        .sum::<f64>()
-                        .sqrt();
-                    if misfit > tolerance || (residual_norm - radius - slack).abs() > tolerance {
-                        return None;
-                    }
-                    if slack > 0.0 {
-                        slack = residual_norm - radius;
-                    }
-                }
-                let slack_dual = linear + 2.0 * quadratic * slack - cone_scale;
-                // z_s >= 0, and z_s = 0 when sigma > 0.
-                let dual_tolerance = 1e-9 * (1.0 + linear);
-                if slack_dual < -dual_tolerance || (slack > 0.0 && slack_dual > dual_tolerance) {
-                    return None;
-                }
-                let mut dual = Vec::with_capacity(p + 1);
-                dual.push(cone_scale);
-                dual.extend(psi.iter().map(|v| -v));
-                (dual, residual, slack_dual)
-            }
-            None => (Vec::new(), Vec::new(), 0.0),
-        };
-        Some(ActiveSetPoint {
-            inputs,
-            slack,
-            row_duals,
-            slack_dual: slack_dual.max(0.0),
-            cone_dual,
-            cone_residual,
-            steps: 0,
-            active: active.to_vec(),
-        })
+        self.remember(&active);
+        self.last_active = active;
+        Ok(outcome)
     }
 
-    /// `rows` less each row whose `y_r = L_H^-1 a_r` lies (to `1e-10` relative in its
-    /// squared norm) in the span of the earlier ones: holding it as an equality would make
-    /// `S_AA` singular, and it either holds already or is reported as violated.
-    fn independent_rows(&self, rows: &[usize]) -> Vec<usize> {
-        let n_cols = self.n_rows + self.n_cone;
-        let k = rows.len();
-        let mut kept: Vec<usize> = Vec::with_capacity(k);
-        // Rows of the Cholesky factor of S over `kept`, stride k.
-        let mut factor = vec![0.0; k * k];
-        for &r in rows {
-            let i = kept.len();
-            let diagonal = self.gram[r * n_cols + r];
-            for (j, &rj) in kept.iter().enumerate() {
-                let sum = self.gram[r * n_cols + rj]
-                    - dot(&factor[i * k..i * k + j], &factor[j * k..j * k + j]);
-                factor[i * k + j] = sum / factor[j * k + j];
+    /// Minimises the dual over `(nu_F, psi)`: fills `target[..k]` and `psi_target[..p]`.
+    fn subproblem(&mut self, problem: &StepProblem<'_>, p: usize, n_cols: usize) -> Option<ConeState> {
+        let k = self.free.len();
+        let mut cone = ConeState::default();
+        self.psi_target[..p].fill(0.0);
+        if let Some((_, _, radius)) = problem.terminal {
+            for a in 0..p {
+                let ma = self.n_rows + a;
+                self.cone_rhs[a] = self.cone_excess[a]
+                    - (0..k)
+                        .map(|i| self.cone_solve[i * p + a] * self.residual_solve[i])
+                        .sum::<f64>();
+                for b in 0..p {
+                    let coupling: f64 = (0..k)
+                        .map(|i| self.cone_solve[i * p + a] * self.cone_solve[i * p + b])
+                        .sum();
+                    self.cone_matrix[a * p + b] =
+                        0.5 * (self.gram[ma * n_cols + self.n_rows + b] - coupling);
+                }
             }
-            let pivot = diagonal - dot(&factor[i * k..i * k + i], &factor[i * k..i * k + i]);
-            if pivot > 1e-10 * diagonal && diagonal > 0.0 {
-                factor[i * k + i] = pivot.sqrt();
-                kept.push(r);
-            } else {
-                factor[i * k..i * k + i].fill(0.0);
+            if norm(&self.cone_rhs[..p]) > radius {
+                cone = solve_cone(
+                    &mut self.cone_matrix[..p * p],
+                    &mut self.cone_vectors[..p * p],
+                    &self.cone_rhs[..p],
+                    &mut self.cone_rotated[..p],
+                    &mut self.psi_target[..p],
+                    radius,
+                    problem.penalty,
+                )?;
             }
         }
-        kept
+        // nu_F = R^-1 (2 u - V psi).
+        for i in 0..k {
+            self.target[i] = 2.0 * self.residual_solve[i]
+                - (0..p)
+                    .map(|a| self.cone_solve[i * p + a] * self.psi_target[a])
+                    .sum::<f64>();
+        }
+        let n = self.n_u;
+        for i in (0..k).rev() {
+            let mut sum = self.target[i];
+            for j in i + 1..k {
+                sum -= self.factor[j * n + i] * self.target[j];
+            }
+            self.target[i] = sum / self.factor[i * n + i];
+        }
+        self.target[..k]
+            .iter()
+            .all(|v| v.is_finite())
+            .then_some(cone)
     }
+
+    /// `U = U0 - 1/2 (H^-1 A_F' nu_F + H^-1 M' psi)` from the current iterate.
+    fn form_inputs(&mut self, unconstrained: &[f64], p: usize) {
+        let n = self.n_u;
+        self.inputs.copy_from_slice(unconstrained);
+        let columns = self
+            .free
+            .iter()
+            .copied()
+            .zip(self.duals.iter().copied())
+            .chain((0..p).map(|a| (self.n_rows + a, self.psi[a])));
+        for (column, weight) in columns {
+            if weight == 0.0 {
+                continue;
+            }
+            let z = &self.inverse_columns[column * n..(column + 1) * n];
+            for (out, value) in self.inputs.iter_mut().zip(z) {
+                *out -= 0.5 * weight * value;
+            }
+        }
+    }
+
+    /// Adds row `r` (with `A U0 - beta` entry `excess` and multiplier `dual`) to `F` by one
+    /// new column of `R`; false (nothing changed, the new column's solve `R'^-1 S_F,r` left in
+    /// `column`) when it depends on `F`.
+    fn append(&mut self, r: usize, excess: f64, dual: f64, n_cols: usize) -> bool {
+        let k = self.free.len();
+        let n = self.n_u;
+        if k == n {
+            // m N independent rows already: any further one is dependent.
+            for i in 0..k {
+                self.column[i] = self.gram[self.free[i] * n_cols + r];
+            }
+            self.forward_factor(k);
+            return false;
+        }
+        for i in 0..k {
+            self.column[i] = self.gram[self.free[i] * n_cols + r];
+        }
+        self.forward_factor(k);
+        let diagonal = self.gram[r * n_cols + r];
+        let pivot_squared = diagonal - dot(&self.column[..k], &self.column[..k]);
+        if !(diagonal > 0.0 && pivot_squared > 1e-10 * diagonal) {
+            return false;
+        }
+        let pivot = pivot_squared.sqrt();
+        let column_start = k * n;
+        self.factor[column_start..column_start + k].copy_from_slice(&self.column[..k]);
+        self.factor[column_start + k] = pivot;
+        self.residual_solve[k] =
+            (excess - dot(&self.column[..k], &self.residual_solve[..k])) / pivot;
+        let p = self.n_cone;
+        for a in 0..p {
+            let coupling: f64 = (0..k)
+                .map(|i| self.column[i] * self.cone_solve[i * p + a])
+                .sum();
+            self.cone_solve[k * p + a] =
+                (self.gram[r * n_cols + self.n_rows + a] - coupling) / pivot;
+        }
+        self.free.push(r);
+        self.in_free[r] = true;
+        self.duals.push(dual);
+        true
+    }
+
+    /// `column[..k] <- R'^-1 column[..k]`.
+    fn forward_factor(&mut self, k: usize) {
+        let n = self.n_u;
+        for i in 0..k {
+            let sum = dot(&self.factor[i * n..i * n + i], &self.column[..i]);
+            self.column[i] = (self.column[i] - sum) / self.factor[i * n + i];
+        }
+    }
+
+    /// `column[..k] <- R^-1 column[..k]`: after [`Self::forward_factor`], `S_FF^-1 S_F,r`.
+    fn solve_factor(&mut self, k: usize) {
+        let n = self.n_u;
+        for i in (0..k).rev() {
+            let mut sum = self.column[i];
+            for j in i + 1..k {
+                sum -= self.factor[j * n + i] * self.column[j];
+            }
+            self.column[i] = sum / self.factor[i * n + i];
+        }
+    }
+
+    /// Removes the free row at `position`: its column leaves `R`, and Givens rotations on
+    /// the rows below restore the triangle (applied to `u` and `V` as well).
+    fn remove(&mut self, position: usize) {
+        let k = self.free.len();
+        let n = self.n_u;
+        let p = self.n_cone;
+        for column in position..k - 1 {
+            let (to, from) = (column * n, (column + 1) * n);
+            self.factor.copy_within(from..from + column + 2, to);
+        }
+        for c in position..k - 1 {
+            let a = self.factor[c * n + c];
+            let b = self.factor[c * n + c + 1];
+            let radius = a.hypot(b);
+            let (cos, sin) = (a / radius, b / radius);
+            self.factor[c * n + c] = radius;
+            self.factor[c * n + c + 1] = 0.0;
+            for j in c + 1..k - 1 {
+                let x = self.factor[j * n + c];
+                let y = self.factor[j * n + c + 1];
+                self.factor[j * n + c] = cos * x + sin * y;
+                self.factor[j * n + c + 1] = -sin * x + cos * y;
+            }
+            let (x, y) = (self.residual_solve[c], self.residual_solve[c + 1]);
+            self.residual_solve[c] = cos * x + sin * y;
+            self.residual_solve[c + 1] = -sin * x + cos * y;
+            for a in 0..p {
+                let (x, y) = (self.cone_solve[c * p + a], self.cone_solve[(c + 1) * p + a]);
+                self.cone_solve[c * p + a] = cos * x + sin * y;
+                self.cone_solve[(c + 1) * p + a] = -sin * x + cos * y;
+            }
+        }
+        let row = self.free.remove(position);
+        self.in_free[row] = false;
+        self.duals.remove(position);
+    }
+
+    /// Checks the KKT conditions of the full problem at the final iterate and fills the
+    /// per-row multipliers and the cone residual.
+    fn certify(
+        &mut self,
+        problem: &StepProblem<'_>,
+        p: usize,
+        cone: ConeState,
+        iterations: u32,
+    ) -> Result<ActiveSetOutcome, ActiveSetStop> {
+        if !self.inputs.iter().all(|v| v.is_finite()) {
+            return Err(ActiveSetStop::Uncertified);
+        }
+        self.row_duals.fill(0.0);
+        for (&r, &nu) in self.free.iter().zip(&self.duals) {
+            // Multipliers within the dual tolerance of 0 are 0.
+            self.row_duals[r] = nu.max(0.0);
+        }
+        // Primal feasibility of the free rows (they hold as equalities by construction).
+        for &r in &self.free {
+            let bound = problem.bounds[r];
+            if problem.rows[r].value(&self.inputs) - bound
+                > problem.tolerance * bound.abs().max(1.0)
+            {
+                return Err(ActiveSetStop::Uncertified);
+            }
+        }
+        let mut slack = cone.slack;
+        let mut slack_dual = 0.0;
+        if let Some((m_rows, offset, radius)) = problem.terminal {
+            let n = self.n_u;
+            for a in 0..p {
+                self.cone_residual[a] = offset[a] + dot(&m_rows[a * n..(a + 1) * n], &self.inputs);
+            }
+            let (linear, quadratic) = problem.penalty;
+            let residual_norm = norm(&self.cone_residual[..p]);
+            let tolerance = 1e-9 * (1.0 + radius + slack);
+            if cone.scale == 0.0 {
+                if residual_norm > radius + tolerance {
+                    return Err(ActiveSetStop::Uncertified);
+                }
+            } else {
+                // Complementarity: r = kappa psi on the boundary ||r|| = lambda + sigma.
+                let misfit: f64 = self.cone_residual[..p]
+                    .iter()
+                    .zip(&self.psi[..p])
+                    .map(|(r, v)| (r - cone.kappa * v).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                if misfit > tolerance || (residual_norm - radius - slack).abs() > tolerance {
+                    return Err(ActiveSetStop::Uncertified);
+                }
+                if slack > 0.0 {
+                    slack = residual_norm - radius;
+                }
+            }
+            slack_dual = linear + 2.0 * quadratic * slack - cone.scale;
+            let dual_tolerance = 1e-9 * (1.0 + linear);
+            if slack_dual < -dual_tolerance || (slack > 0.0 && slack_dual > dual_tolerance) {
+                return Err(ActiveSetStop::Uncertified);
+            }
+        }
+        Ok(ActiveSetOutcome {
+            slack,
+            slack_dual: slack_dual.max(0.0),
+            cone_scale: cone.scale,
+            iterations,
+        })
+    }
+}
+
+/// The minimiser of `1/2 psi' T psi - d' psi + h(||psi||)` for `||d|| > lambda` (`T` in
+/// `matrix`, overwritten by its eigenvalues; `psi` written to `psi`): `(T + kappa I) psi = d`
+/// with `kappa` the root of the complementarity of the cone and the slack, by bisection on
+/// `log kappa` to rounding level. `None` when no finite root exists.
+fn solve_cone(
+    matrix: &mut [f64],
+    vectors: &mut [f64],
+    d: &[f64],
+    rotated: &mut [f64],
+    psi: &mut [f64],
+    radius: f64,
+    (linear, quadratic): (f64, f64),
+) -> Option<ConeState> {
+    let p = d.len();
+    let trace: f64 = (0..p).map(|a| matrix[a * p + a]).sum();
+    symmetric_eigen(matrix, p, vectors);
+    for (j, value) in rotated.iter_mut().enumerate() {
+        *value = (0..p).map(|i| vectors[i * p + j] * d[i]).sum();
+    }
+    // T is positive semidefinite; rounding may leave tiny negative eigenvalues.
+    let eigenvalue = |j: usize| matrix[j * p + j].max(0.0);
+    let multiplier_norm = |kappa: f64| -> f64 {
+        (0..p)
+            .map(|j| (rotated[j] / (eigenvalue(j) + kappa)).powi(2))
+            .sum::<f64>()
+            .sqrt()
+    };
+    let residual_norm = |kappa: f64| kappa * multiplier_norm(kappa);
+    let scale = trace.abs().max(norm(d)).max(f64::MIN_POSITIVE);
+    // Below `1e-12 scale` the rounding in `T` (often singular when the free rows fix some
+    // terminal outputs) would dominate.
+    let low = scale * 1e-12;
+    let high = scale * 1e16 / radius.min(1.0);
+    let on_boundary = if residual_norm(low) >= radius {
+        None
+    } else {
+        Some(bisect(low, high, |kappa| residual_norm(kappa) < radius))
+    };
+    let kappa = match on_boundary {
+        Some(kappa) if multiplier_norm(kappa) <= linear => kappa,
+        _ => {
+            let start = on_boundary.unwrap_or(low);
+            bisect(start, high, |kappa| {
+                let excess = residual_norm(kappa) - radius;
+                multiplier_norm(kappa) > linear + 2.0 * quadratic * excess
+            })
+        }
+    };
+    for (a, out) in psi.iter_mut().enumerate() {
+        *out = (0..p)
+            .map(|j| vectors[a * p + j] * rotated[j] / (eigenvalue(j) + kappa))
+            .sum();
+    }
+    let cone_scale = norm(psi);
+    let mut slack = (kappa * cone_scale - radius).max(0.0);
+    if on_boundary == Some(kappa) {
+        slack = 0.0;
+    }
+    (cone_scale.is_finite() && kappa.is_finite()).then_some(ConeState {
+        slack,
+        scale: cone_scale,
+        kappa,
+    })
 }
 
 /// Which of the per-step constraints `c_i . u <= upper_i` are implied by two others:
@@ -545,126 +789,27 @@ pub(crate) fn implied_constraints(coefficients: &[&[f64]], upper: &[f64]) -> Vec
     implied
 }
 
-/// `(T + rho I) psi = d`, `r = rho psi`, for the cone directions.
-struct ConeSystem<'a> {
-    t: &'a [f64],
-    d: &'a [f64],
-    p: usize,
-}
-
-impl ConeSystem<'_> {
-    fn multiplier(&self, rho: f64) -> Option<Vec<f64>> {
-        let p = self.p;
-        let mut matrix = self.t.to_vec();
-        for a in 0..p {
-            matrix[a * p + a] += rho;
-        }
-        if !cholesky_in_place(&mut matrix, p) {
-            return None;
-        }
-        let mut psi = self.d.to_vec();
-        cholesky_solve(&matrix, p, &mut psi);
-        Some(psi)
-    }
-
-    /// `t = ||psi(rho)||`, decreasing in `rho`.
-    fn multiplier_norm(&self, rho: f64) -> Option<f64> {
-        self.multiplier(rho).map(|psi| norm(&psi))
-    }
-
-    /// `||r(rho)|| = rho ||psi(rho)||`, increasing in `rho`.
-    fn residual_norm(&self, rho: f64) -> Option<f64> {
-        self.multiplier_norm(rho).map(|value| rho * value)
-    }
-}
-
 /// The point in `[low, high]` where the monotone predicate `below` switches from true to
-/// false, by bisection on `log rho` until the bracket is one rounding wide.
-fn bisect(low: f64, high: f64, below: impl Fn(f64) -> Option<bool>) -> Option<f64> {
+/// false, by bisection on `log` until the bracket is one rounding wide.
+fn bisect(low: f64, high: f64, below: impl Fn(f64) -> bool) -> f64 {
     let (mut low, mut high) = (low, high);
     for _ in 0..200 {
         let middle = (low * high).sqrt();
         if middle <= low || middle >= high {
             break;
         }
-        if below(middle)? {
+        if below(middle) {
             low = middle;
         } else {
             high = middle;
         }
     }
-    Some(high)
-}
-
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
-}
-
-fn norm(a: &[f64]) -> f64 {
-    dot(a, a).sqrt()
-}
-
-/// `L y = b` in place, `L` row-major lower `n x n`.
-pub(crate) fn forward_solve(l: &[f64], n: usize, values: &mut [f64]) {
-    for i in 0..n {
-        let sum = dot(&l[i * n..i * n + i], &values[..i]);
-        values[i] = (values[i] - sum) / l[i * n + i];
-    }
-}
-
-/// `L' x = y` in place, `L` row-major lower `n x n`.
-pub(crate) fn backward_solve(l: &[f64], n: usize, values: &mut [f64]) {
-    for i in (0..n).rev() {
-        let mut sum = values[i];
-        for k in i + 1..n {
-            sum -= l[k * n + i] * values[k];
-        }
-        values[i] = sum / l[i * n + i];
-    }
-}
-
-/// Cholesky factor of a symmetric row-major `n x n` matrix in place (lower triangle); false
-/// when a pivot is not above `1e-13` times the largest diagonal entry.
-fn cholesky_in_place(a: &mut [f64], n: usize) -> bool {
-    let largest = (0..n).map(|i| a[i * n + i].abs()).fold(0.0_f64, f64::max);
-    let floor = 1e-13 * largest.max(f64::MIN_POSITIVE);
-    for j in 0..n {
-        let pivot = a[j * n + j] - dot(&a[j * n..j * n + j], &a[j * n..j * n + j]);
-        // NaN pivots fail too.
-        if pivot.is_nan() || pivot <= floor {
-            return false;
-        }
-        let root = pivot.sqrt();
-        a[j * n + j] = root;
-        for i in j + 1..n {
-            let sum = a[i * n + j] - (0..j).map(|c| a[i * n + c] * a[j * n + c]).sum::<f64>();
-            a[i * n + j] = sum / root;
-        }
-    }
-    true
-}
-
-/// Solves `A x = b` in place with the factor of [`cholesky_in_place`].
-fn cholesky_solve(factor: &[f64], n: usize, values: &mut [f64]) {
-    forward_solve(factor, n, values);
-    backward_solve(factor, n, values);
+    high
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn small_cholesky_solves_a_known_system() {
-        // [[4, 2], [2, 3]] x = [2, 1] has x = [0.5, 0].
-        let mut a = vec![4.0, 2.0, 2.0, 3.0];
-        assert!(cholesky_in_place(&mut a, 2));
-        let mut x = vec![2.0, 1.0];
-        cholesky_solve(&a, 2, &mut x);
-        assert!((x[0] - 0.5).abs() < 1e-15 && x[1].abs() < 1e-15);
-        let mut singular = vec![1.0, 1.0, 1.0, 1.0];
-        assert!(!cholesky_in_place(&mut singular, 2));
-    }
 
     #[test]
     fn the_speed_row_is_implied_by_the_steering_rows() {
@@ -683,7 +828,91 @@ mod tests {
 
     #[test]
     fn bisection_finds_the_switch_of_a_monotone_predicate() {
-        let root = bisect(1e-10, 1e10, |rho| Some(rho * rho < 2.0)).expect("finite");
+        let root = bisect(1e-10, 1e10, |rho| rho * rho < 2.0);
         assert!((root - 2.0_f64.sqrt()).abs() < 1e-14);
+    }
+
+    /// `H = I` (2 variables), rows `u_0 <= 1`, `u_1 <= 1`, `u_0 + u_1 <= 1.5`, no cone,
+    /// `U0 = (2, 2)`: the optimum is the projection onto the polytope, `(0.75, 0.75)` with only
+    /// the sum row active, multiplier `2 (2 - 0.75) = 2.5` (stationarity `2 (U - U0) + nu = 0`).
+    #[test]
+    fn cold_start_reaches_the_projection_with_a_drop() {
+        let identity = [1.0, 0.0, 0.0, 1.0];
+        let rows = vec![
+            LinearRow {
+                entries: vec![(0, 1.0)],
+                upper: 1.0,
+                previous: None,
+            },
+            LinearRow {
+                entries: vec![(1, 1.0)],
+                upper: 1.0,
+                previous: None,
+            },
+            LinearRow {
+                entries: vec![(0, 1.0), (1, 1.0)],
+                upper: 1.5,
+                previous: None,
+            },
+        ];
+        let mut solver = DualActiveSet::new(&identity, 2, &rows, &[], (3, 0, 3), &[false; 3]);
+        let problem = StepProblem {
+            unconstrained: &[2.0, 2.5],
+            rows: &rows,
+            bounds: &[1.0, 1.0, 1.5],
+            terminal: None,
+            penalty: (1e3, 0.0),
+            tolerance: 1e-12,
+        };
+        // U0 = (2, 2.5): the projection onto u_0 + u_1 <= 1.5 is (0.5, 1.0), on the u_1 bound;
+        // with u_1 <= 1 and the sum row both active, U = (0.5, 1), nu_sum = 2 (2 - 0.5) = 3,
+        // nu_1 = 2 (2.5 - 1) - 3 = 0: a degenerate vertex. Any certified point must be U.
+        let outcome = solver.solve(&problem, 20).expect("certified");
+        assert!(outcome.iterations >= 2);
+        let u = solver.inputs();
+        assert!((u[0] - 0.5).abs() < 1e-12 && (u[1] - 1.0).abs() < 1e-12, "{u:?}");
+        let nu = solver.row_duals();
+        assert!(nu[0].abs() < 1e-12);
+        assert!((nu[2] - 3.0).abs() < 1e-10 && nu[1].abs() < 1e-10, "{nu:?}");
+        // U0 = (2, 2): the sum row is the most violated (by 2.5), and the projection onto it
+        // satisfies the bound rows: U = (0.75, 0.75), nu_sum = 2.5 and the others 0.
+        let problem = StepProblem {
+            unconstrained: &[2.0, 2.0],
+            ..problem
+        };
+        solver.set_guess(&[]);
+        solver.solve(&problem, 20).expect("certified");
+        let u = solver.inputs();
+        assert!((u[0] - 0.75).abs() < 1e-12 && (u[1] - 0.75).abs() < 1e-12, "{u:?}");
+        let nu = solver.row_duals();
+        assert!((nu[2] - 2.5).abs() < 1e-10 && nu[0] == 0.0 && nu[1] == 0.0, "{nu:?}");
+    }
+
+    #[test]
+    fn contradicting_rows_are_reported_infeasible() {
+        // u <= -1 and -u <= -1 (u >= 1) cannot both hold.
+        let rows = vec![
+            LinearRow {
+                entries: vec![(0, 1.0)],
+                upper: -1.0,
+                previous: None,
+            },
+            LinearRow {
+                entries: vec![(0, -1.0)],
+                upper: -1.0,
+                previous: None,
+            },
+        ];
+        let mut solver = DualActiveSet::new(&[1.0], 1, &rows, &[], (2, 0, 2), &[false; 2]);
+        let problem = StepProblem {
+            unconstrained: &[0.0],
+            rows: &rows,
+            bounds: &[-1.0, -1.0],
+            terminal: None,
+            penalty: (1e3, 0.0),
+            tolerance: 1e-12,
+        };
+        assert_eq!(solver.solve(&problem, 20).err(), Some(ActiveSetStop::Infeasible));
+        assert_eq!(solver.solve(&problem, 1).err(), Some(ActiveSetStop::IterationLimit));
     }
 }

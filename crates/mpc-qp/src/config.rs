@@ -164,8 +164,10 @@ pub struct SolverSettings {
     pub dynamic_regularization_eps: f64,
     /// See `dynamic_regularization_eps`.
     pub dynamic_regularization_delta: f64,
-    /// Most equality-constrained QPs the active-set path of [`crate::CondensedQp::solve`]
-    /// tries before clarabel is called; 0 turns the path off. Default 8.
+    /// Most iterations (a row added, dropped or swapped) of the dual active-set solver of
+    /// [`crate::CondensedQp::solve`] before clarabel is called; 0 turns the path off.
+    /// Default 400: the 10,000 random instances of the crate's property test (up to 90
+    /// variables and 390 rows) need at most a few dozen.
     pub active_set_steps: u32,
 }
 
@@ -183,7 +185,7 @@ impl Default for SolverSettings {
             static_regularization_proportional: f64::EPSILON * f64::EPSILON,
             dynamic_regularization_eps: 1e-13,
             dynamic_regularization_delta: 2e-7,
-            active_set_steps: 8,
+            active_set_steps: 400,
         }
     }
 }

@@ -4,8 +4,9 @@
 //!
 //! - [`Prediction`]: `F` and `Theta` of eq. (32), built once per model at the longest horizon.
 //! - [`CondensedQp`]: the QP of one horizon (`m N` variables whatever the lifted size), its
-//!   Cholesky fast path, an exact active-set path warm-started from the previous solve, and a
-//!   clarabel solver updated in place.
+//!   Cholesky fast path, a complete dual active-set solver (terminal cone exact, warm-started
+//!   from the previous solve or a stored [`ActiveSet`]) that certifies its optimum, and a
+//!   clarabel solver updated in place as the last resort.
 //! - [`LiftedMpc`]: the [`tracking_core::Planner`] that turns a [`tracking_core::PlanRequest`]
 //!   into a [`tracking_core::Plan`]: lifting, frames, yaw unwrapping, disturbance offsets,
 //!   physical commands.
@@ -17,6 +18,7 @@
 mod active_set;
 mod config;
 mod controller;
+mod dense;
 mod error;
 mod planner;
 mod prediction;
@@ -27,6 +29,8 @@ pub use controller::{PeriodicMpc, periodic_mpc};
 pub use error::MpcError;
 pub use planner::LiftedMpc;
 pub use prediction::Prediction;
+pub use active_set::ActiveSetStop;
 pub use qp::{
-    CondensedQp, ConstraintLayout, QpInput, QpParameters, QpSolution, SolvePath, TerminalSet,
+    ActiveConstraint, ActiveSet, CondensedQp, ConstraintLayout, QpInput, QpParameters,
+    QpSolution, SolvePath, StepRow, TerminalSet,
 };

@@ -5,8 +5,9 @@
 //! Math names (`H`, `G`, `Theta`, `L`) follow the module documentation of [`CondensedQp`].
 
 use crate::active_set::{
-    ActiveSetData, StepProblem, backward_solve, forward_solve, implied_constraints,
+    ActiveSetStop, DualActiveSet, LinearRow, StepProblem, implied_constraints,
 };
+use crate::dense::{backward_solve, forward_solve};
 use crate::config::{SlackPenalty, SolverSettings};
 use crate::error::{MpcError, check_finite};
 use clarabel::algebra::CscMatrix;
@@ -101,6 +102,9 @@ pub struct QpSolution {
     pub primal_slacks: Vec<f64>,
     /// Which of the three paths produced the solution.
     pub path: SolvePath,
+    /// Why the dual active-set solver gave way to clarabel (`None` unless
+    /// [`SolvePath::InteriorPoint`] followed a failed active-set solve): the caller logs it.
+    pub active_set_stop: Option<ActiveSetStop>,
 }
 
 /// How a [`QpSolution`] was obtained.
@@ -108,24 +112,61 @@ pub struct QpSolution {
 pub enum SolvePath {
     /// The unconstrained minimiser `-H^-1 g` satisfied every row (status `FastPath`).
     Unconstrained,
-    /// The equality-constrained QP on a guessed active set (previous solve's, shifted by one
-    /// step) satisfied the KKT conditions of the full problem: primal feasibility of every row
-    /// and of the terminal cone, non-negative multipliers, stationarity and complementarity by
-    /// construction. It is then the optimum by convexity. `steps` equality QPs were solved.
+    /// The dual active-set solver (module `active_set`) reached a point that satisfies the KKT
+    /// conditions of the full problem: primal feasibility of every row and of the terminal
+    /// cone, non-negative multipliers, stationarity and complementarity. It is then the
+    /// optimum by convexity.
     ActiveSet {
-        /// Equality QPs solved (primal-dual active-set steps), at least 1.
+        /// Iterations (rows added, dropped or swapped, and the final one), at least 1.
         steps: u32,
     },
     /// clarabel's interior-point method.
     InteriorPoint,
 }
 
-/// One row `coefficients . x <= upper (+ sign u'_j(k-1))` of the polyhedral constraints.
-#[derive(Debug, Clone)]
-pub(crate) struct LinearRow {
-    pub(crate) entries: Vec<(usize, f64)>,
-    upper: f64,
-    previous: Option<(usize, f64)>,
+/// The active constraints of a solve by step, independent of the horizon: what an
+/// event-triggered controller stores with its plan to warm-start the next solve (see
+/// [`CondensedQp::active_set`] and [`CondensedQp::warm_start`]).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct ActiveSet {
+    /// The active rows.
+    pub constraints: Vec<ActiveConstraint>,
+}
+
+/// One active row: which step of the horizon, and which of the step's rows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ActiveConstraint {
+    /// Step `i` of `u'(k+i)`.
+    pub step: usize,
+    /// The row within the step.
+    pub row: StepRow,
+}
+
+/// A row within one step, numbered as in [`ConstraintLayout`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StepRow {
+    /// The `i`-th magnitude constraint.
+    Magnitude(usize),
+    /// The `i`-th rate row of the step (per bounded input, `+` then `-`).
+    Rate(usize),
+}
+
+impl ActiveSet {
+    /// The set `elapsed` steps later: rows of step `i` move to step `i - elapsed`, earlier
+    /// ones are dropped (their inputs have been applied).
+    pub fn shifted(&self, elapsed: usize) -> Self {
+        Self {
+            constraints: self
+                .constraints
+                .iter()
+                .filter(|c| c.step >= elapsed)
+                .map(|c| ActiveConstraint {
+                    step: c.step - elapsed,
+                    row: c.row,
+                })
+                .collect(),
+        }
+    }
 }
 
 /// The condensed QP of one horizon `N`:
@@ -150,12 +191,15 @@ pub(crate) struct LinearRow {
 /// Fast path: the unconstrained minimiser `U* = -H^-1 g` (Cholesky `H = L_H L_H'`, computed
 /// once) is the solution whenever it satisfies every row; then clarabel is not called.
 ///
-/// Active-set path: otherwise the equality-constrained QP on the previous solve's active rows
-/// (shifted by one step), with the terminal cone handled exactly, is solved through products
-/// `J H^-1 J'` precomputed from `L_H`; its point is returned only when it satisfies the KKT
-/// conditions of the full problem (every row and the cone feasible, every multiplier
-/// non-negative), which makes it the optimum. Otherwise clarabel solves. See
-/// [`SolvePath::ActiveSet`].
+/// Active-set path: otherwise a dual active-set solver (module `active_set`, DAQP /
+/// Goldfarb-Idnani style, the terminal cone and its slack treated exactly) starts from the
+/// unconstrained optimum, or from a warm start (the previous solve's active rows shifted by one
+/// step, or those given to [`CondensedQp::warm_start`]), and stops with the KKT certificate of
+/// the full problem, using products `J H^-1 J'` precomputed from `L_H` and a factor of the
+/// free rows updated by one column or one Givens sweep per iteration. It is complete: only its
+/// iteration limit ([`SolverSettings::active_set_steps`]), rows that cannot all hold, or a
+/// failed final check hand the problem to clarabel, and [`QpSolution::active_set_stop`] says
+/// which. See [`SolvePath::ActiveSet`].
 ///
 /// # Example
 ///
@@ -214,10 +258,15 @@ pub struct CondensedQp {
     b: Vec<f64>,
     gradient: Vec<f64>,
     work: Vec<f64>,
+    /// `U0 = -H^-1 g` of the current step.
+    unconstrained: Vec<f64>,
     reference_inputs: Vec<f64>,
     /// `beta_r`: the right-hand side of each polyhedral row in `U` for the current step.
     row_bounds: Vec<f64>,
-    active_set: ActiveSetData,
+    /// Rows per step of the magnitude and the rate blocks, for [`ActiveSet`].
+    magnitude_per_step: usize,
+    rate_per_step: usize,
+    active_set: DualActiveSet,
     active_set_steps: u32,
 }
 
@@ -251,309 +300,39 @@ impl CondensedQp {
     /// entries, [`MpcError::NotPositiveDefinite`] when `H` has no Cholesky factor,
     /// [`MpcError::SolverSetup`] when clarabel refuses the problem.
     pub fn new(parameters: &QpParameters<'_>) -> Result<Self, MpcError> {
-        let n_out = parameters.n_out;
-        let n_in = parameters.n_in;
-        let theta = parameters.theta;
-        if n_out == 0 || n_in == 0 || theta.nrows() % n_out != 0 || theta.nrows() == 0 {
-            return Err(MpcError::Dimension {
-                what: "theta rows (multiple of n_out)",
-                expected: n_out.max(1),
-                got: theta.nrows(),
-            });
-        }
-        let horizon = theta.nrows() / n_out;
+        let horizon = check_parameters(parameters)?;
+        let (n_out, n_in) = (parameters.n_out, parameters.n_in);
         let n_u = n_in * horizon;
-        if theta.ncols() != n_u {
-            return Err(MpcError::Dimension {
-                what: "theta columns (m N)",
-                expected: n_u,
-                got: theta.ncols(),
-            });
-        }
-        let square = [
-            ("output weight Q", parameters.output_weight, n_out),
-            ("terminal weight P", parameters.terminal_weight, n_out),
-            ("input weight R", parameters.input_weight, n_in),
-        ];
-        for (what, matrix, dim) in square {
-            if matrix.nrows() != dim || matrix.ncols() != dim {
-                return Err(MpcError::Dimension {
-                    what,
-                    expected: dim,
-                    got: matrix.nrows(),
-                });
-            }
-        }
-        if let Some(rate) = parameters.rate_weight {
-            if rate.nrows() != n_in || rate.ncols() != n_in {
-                return Err(MpcError::Dimension {
-                    what: "rate weight S",
-                    expected: n_in,
-                    got: rate.nrows(),
-                });
-            }
-        }
-        if parameters.rate_bounds.len() != n_in {
-            return Err(MpcError::Dimension {
-                what: "rate bounds",
-                expected: n_in,
-                got: parameters.rate_bounds.len(),
-            });
-        }
-        for constraint in parameters.magnitude {
-            if constraint.coefficients.len() != n_in {
-                return Err(MpcError::Dimension {
-                    what: "input constraint coefficients",
-                    expected: n_in,
-                    got: constraint.coefficients.len(),
-                });
-            }
-            check_finite("input constraint coefficients", &constraint.coefficients)?;
-            check_finite("input constraint bound", &[constraint.upper])?;
-        }
-
-        // Qbar Theta, block row by block row.
-        let weight_of = |i: usize| {
-            if i + 1 == horizon {
-                parameters.terminal_weight
-            } else {
-                parameters.output_weight
-            }
-        };
-        let mut weighted_theta = Mat::<f64>::zeros(n_out * horizon, n_u);
-        for i in 0..horizon {
-            let block = theta.subrows(i * n_out, n_out);
-            let product = weight_of(i) * block;
-            weighted_theta
-                .as_mut()
-                .subrows_mut(i * n_out, n_out)
-                .copy_from(&product);
-        }
-        let mut hessian = theta.transpose() * &weighted_theta;
-        for i in 0..horizon {
-            for a in 0..n_in {
-                for b in 0..n_in {
-                    hessian[(i * n_in + a, i * n_in + b)] += parameters.input_weight[(a, b)];
-                }
-            }
-        }
-        if let Some(rate) = parameters.rate_weight {
-            for i in 0..horizon {
-                let diagonal_scale = if i + 1 == horizon { 1.0 } else { 2.0 };
-                for a in 0..n_in {
-                    for b in 0..n_in {
-                        hessian[(i * n_in + a, i * n_in + b)] += diagonal_scale * rate[(a, b)];
-                        if i + 1 < horizon {
-                            hessian[(i * n_in + a, (i + 1) * n_in + b)] -= rate[(a, b)];
-                            hessian[((i + 1) * n_in + a, i * n_in + b)] -= rate[(a, b)];
-                        }
-                    }
-                }
-            }
-        }
-        // Symmetrise against rounding in the products.
+        let (hessian, weighted_theta) = condensed_hessian(parameters, horizon)?;
+        let cholesky = cholesky_factor(&hessian)?;
+        let n_y = n_out * horizon;
+        // G = Theta' Qbar, row-major.
+        let mut gradient_map = vec![0.0; n_u * n_y];
         for i in 0..n_u {
-            for j in 0..i {
-                let mean = 0.5 * (hessian[(i, j)] + hessian[(j, i)]);
-                hessian[(i, j)] = mean;
-                hessian[(j, i)] = mean;
+            for r in 0..n_y {
+                gradient_map[i * n_y + r] = weighted_theta[(r, i)];
             }
         }
-        for j in 0..n_u {
-            for i in 0..n_u {
-                if !hessian[(i, j)].is_finite() {
-                    return Err(MpcError::NonFinite {
-                        what: "condensed hessian",
-                        index: i + j * n_u,
-                        value: hessian[(i, j)],
-                    });
-                }
-            }
-        }
-        let llt = hessian
-            .llt(Side::Lower)
-            .map_err(|_| MpcError::NotPositiveDefinite {
-                what: "condensed hessian H",
-                required: "definite",
-                min_eigenvalue: hessian
-                    .self_adjoint_eigenvalues(Side::Lower)
-                    .ok()
-                    .and_then(|values| values.first().copied())
-                    .unwrap_or(f64::NAN),
-            })?;
-        let factor = llt.L();
-        let mut cholesky = vec![0.0; n_u * n_u];
-        for i in 0..n_u {
-            for j in 0..=i {
-                cholesky[i * n_u + j] = factor[(i, j)];
-            }
-        }
-        let mut gradient_map = vec![0.0; n_u * n_out * horizon];
-        for i in 0..n_u {
-            for r in 0..n_out * horizon {
-                gradient_map[i * n_out * horizon + r] = weighted_theta[(r, i)];
-            }
-        }
-
-        // Polyhedral rows.
-        let mut rows = Vec::new();
-        for i in 0..horizon {
-            for constraint in parameters.magnitude {
-                rows.push(LinearRow {
-                    entries: (0..n_in)
-                        .map(|j| (i * n_in + j, constraint.coefficients[j]))
-                        .collect(),
-                    upper: constraint.upper,
-                    previous: None,
-                });
-            }
-        }
-        let magnitude = 0..rows.len();
-        for i in 0..horizon {
-            for (j, bound) in parameters.rate_bounds.iter().enumerate() {
-                let Some(bound) = *bound else { continue };
-                if !(bound.is_finite() && bound > 0.0) {
-                    return Err(MpcError::InvalidParameter {
-                        name: "rate bound",
-                        value: bound,
-                        reason: "must be positive and finite",
-                    });
-                }
-                for sign in [1.0, -1.0] {
-                    let mut entries = vec![(i * n_in + j, sign)];
-                    let previous = if i == 0 {
-                        Some((j, sign))
-                    } else {
-                        entries.push(((i - 1) * n_in + j, -sign));
-                        None
-                    };
-                    rows.push(LinearRow {
-                        entries,
-                        upper: bound,
-                        previous,
-                    });
-                }
-            }
-        }
-        let rate = magnitude.end..rows.len();
-
-        let n_slack = usize::from(parameters.terminal.is_some());
-        let n_var = n_u + n_slack;
-        let terminal = match parameters.terminal {
-            Some(set) => {
-                if set.factor_transpose.nrows() != n_out || set.factor_transpose.ncols() != n_out {
-                    return Err(MpcError::Dimension {
-                        what: "terminal factor L'",
-                        expected: n_out,
-                        got: set.factor_transpose.nrows(),
-                    });
-                }
-                if !(set.radius.is_finite() && set.radius > 0.0) {
-                    return Err(MpcError::InvalidParameter {
-                        name: "terminal radius",
-                        value: set.radius,
-                        reason: "must be positive and finite",
-                    });
-                }
-                let last = theta.subrows((horizon - 1) * n_out, n_out);
-                let mapped = &set.factor_transpose * last;
-                Some(TerminalData {
-                    factor_transpose: (0..n_out * n_out)
-                        .map(|k| set.factor_transpose[(k / n_out, k % n_out)])
-                        .collect(),
-                    rows: (0..n_out * n_u)
-                        .map(|k| mapped[(k / n_u, k % n_u)])
-                        .collect(),
-                    radius: set.radius,
-                    offset: vec![0.0; n_out],
-                })
-            }
-            None => None,
-        };
+        let (rows, magnitude, rate) = polyhedral_rows(parameters, horizon)?;
+        let terminal = terminal_data(parameters, horizon)?;
+        let n_slack = usize::from(terminal.is_some());
         let slack_row = terminal.as_ref().map(|_| rows.len());
         let n_linear = rows.len() + n_slack;
         let terminal_rows = terminal.as_ref().map(|_| n_linear..n_linear + 1 + n_out);
-        let n_rows = n_linear + terminal_rows.as_ref().map_or(0, |r| r.len());
         let layout = ConstraintLayout {
             magnitude,
             rate,
             slack: slack_row,
             terminal: terminal_rows,
         };
-
-        // clarabel's P: upper triangle of 2H, every entry kept; 2 * quadratic on the slack.
-        let mut p_rows = Vec::new();
-        let mut p_cols = Vec::new();
-        let mut p_values = Vec::new();
-        for j in 0..n_u {
-            for i in 0..=j {
-                p_rows.push(i);
-                p_cols.push(j);
-                p_values.push(2.0 * hessian[(i, j)]);
-            }
-        }
-        if n_slack == 1 {
-            p_rows.push(n_u);
-            p_cols.push(n_u);
-            p_values.push(2.0 * parameters.slack_penalty.quadratic);
-        }
-        let p_matrix = CscMatrix::new_from_triplets(n_var, n_var, p_rows, p_cols, p_values);
-
-        let mut a_rows = Vec::new();
-        let mut a_cols = Vec::new();
-        let mut a_values = Vec::new();
-        for (r, row) in rows.iter().enumerate() {
-            for &(c, value) in &row.entries {
-                a_rows.push(r);
-                a_cols.push(c);
-                a_values.push(value);
-            }
-        }
-        if let (Some(slack), Some(range), Some(data)) =
-            (layout.slack, layout.terminal.clone(), terminal.as_ref())
-        {
-            a_rows.push(slack);
-            a_cols.push(n_u);
-            a_values.push(-1.0);
-            a_rows.push(range.start);
-            a_cols.push(n_u);
-            a_values.push(-1.0);
-            for k in 0..n_out {
-                for c in 0..n_u {
-                    a_rows.push(range.start + 1 + k);
-                    a_cols.push(c);
-                    a_values.push(-data.rows[k * n_u + c]);
-                }
-            }
-        }
-        let a_matrix = CscMatrix::new_from_triplets(n_rows, n_var, a_rows, a_cols, a_values);
-        let mut cones = vec![SupportedConeT::NonnegativeConeT(n_linear)];
-        if terminal.is_some() {
-            cones.push(SupportedConeT::SecondOrderConeT(1 + n_out));
-        }
-        let mut q = vec![0.0; n_var];
-        if n_slack == 1 {
-            q[n_u] = parameters.slack_penalty.linear;
-        }
-        let mut b: Vec<f64> = rows.iter().map(|row| row.upper).collect();
-        b.resize(n_rows, 0.0);
-        if let (Some(range), Some(data)) = (layout.terminal.clone(), terminal.as_ref()) {
-            b[range.start] = data.radius;
-        }
-        let solver = DefaultSolver::new(
-            &p_matrix,
-            &q,
-            &a_matrix,
-            &b,
-            &cones,
-            clarabel_settings(&parameters.settings),
-        )
-        .map_err(|error| MpcError::SolverSetup(error.to_string()))?;
-        if !solver.is_data_update_allowed() {
-            return Err(MpcError::SolverSetup(
-                "clarabel does not allow data updates (presolve or dropped zeros)".to_owned(),
-            ));
-        }
+        let (solver, q, b) = clarabel_solver(
+            parameters,
+            &hessian,
+            &rows,
+            &layout,
+            terminal.as_ref(),
+            n_u,
+        )?;
         let n_rate_per_step = 2 * parameters.rate_bounds.iter().flatten().count();
         let coefficients: Vec<&[f64]> = parameters
             .magnitude
@@ -561,7 +340,7 @@ impl CondensedQp {
             .map(|c| &c.coefficients[..])
             .collect();
         let uppers: Vec<f64> = parameters.magnitude.iter().map(|c| c.upper).collect();
-        let active_set = ActiveSetData::new(
+        let active_set = DualActiveSet::new(
             &cholesky,
             n_u,
             &rows,
@@ -595,9 +374,12 @@ impl CondensedQp {
             q,
             b,
             gradient: vec![0.0; n_u],
-            work: vec![0.0; n_out * horizon],
+            work: vec![0.0; n_y],
+            unconstrained: vec![0.0; n_u],
             reference_inputs: vec![0.0; n_u],
             row_bounds: vec![0.0; rows.len()],
+            magnitude_per_step: parameters.magnitude.len(),
+            rate_per_step: n_rate_per_step,
             active_set,
             active_set_steps: parameters.settings.active_set_steps,
             rows,
@@ -625,108 +407,167 @@ impl CondensedQp {
     }
 
     /// Solves for `input`: the fast path when the unconstrained minimiser is feasible, else
-    /// the active-set path (at most [`SolverSettings::active_set_steps`] equality QPs from the
-    /// previous solve's active set shifted by one step) when it finds the KKT point, else
-    /// clarabel. All three return the same optimum (to clarabel's tolerance); the
-    /// [`QpSolution::path`] says which one ran.
+    /// the dual active-set solver (warm-started, at most [`SolverSettings::active_set_steps`]
+    /// iterations) when it certifies its point, else clarabel. All three return the same
+    /// optimum (to clarabel's tolerance); [`QpSolution::path`] says which one ran and
+    /// [`QpSolution::active_set_stop`] why the active-set solver gave way.
     ///
     /// # Errors
     /// See [`CondensedQp::solve_with_solver`].
     pub fn solve(&mut self, input: &QpInput<'_>) -> Result<QpSolution, MpcError> {
         self.update(input)?;
-        let unconstrained = self.unconstrained_minimiser();
-        if unconstrained.iter().all(|v| v.is_finite()) && self.is_feasible(&unconstrained) {
+        self.unconstrained_minimiser();
+        if self.unconstrained.iter().all(|v| v.is_finite()) && self.is_feasible(&self.unconstrained)
+        {
             self.active_set.remember(&[]);
             return Ok(QpSolution {
-                inputs: unconstrained,
+                inputs: self.unconstrained.clone(),
                 slack: 0.0,
                 status: PlanStatus::FastPath,
                 iterations: 0,
                 duals: Vec::new(),
                 primal_slacks: Vec::new(),
                 path: SolvePath::Unconstrained,
+                active_set_stop: None,
             });
         }
-        if let Some(solution) = self.active_set_path(&unconstrained) {
-            return Ok(solution);
+        match self.active_set_path() {
+            Ok(solution) => Ok(solution),
+            Err(stop) => {
+                let mut solution = self.run_solver()?;
+                solution.active_set_stop = Some(stop);
+                Ok(solution)
+            }
         }
-        self.run_solver()
     }
 
     /// Sets the rows (numbered as in [`ConstraintLayout`]; the slack and cone rows are
-    /// ignored, the cone's activity is decided exactly) the next active-set path starts from.
-    /// By default it starts from the previous solve's active rows shifted by one step, or
-    /// from the rows the unconstrained minimiser violates.
+    /// ignored, the cone is treated exactly) the next active-set solve starts from. By default
+    /// it starts from the previous solve's active rows shifted by one step, or from the
+    /// unconstrained optimum.
     pub fn set_active_set_guess(&mut self, rows: &[usize]) {
         self.active_set.set_guess(rows);
     }
 
-    /// The active-set path alone (no fast path, no clarabel): `None` when it does not find
-    /// the KKT point within [`SolverSettings::active_set_steps`] equality QPs. Starts from
-    /// the previous solve's active rows shifted by one step (or the guess of
-    /// [`CondensedQp::set_active_set_guess`]).
+    /// The rows active at the end of the last solve (the free rows of the active-set solver,
+    /// or the rows where clarabel's multiplier exceeds its slack), by step: stored with a plan,
+    /// [`ActiveSet::shifted`] by the steps elapsed and passed to [`CondensedQp::warm_start`] of
+    /// the problem at the next solve's horizon.
+    pub fn active_set(&self) -> ActiveSet {
+        let constraints = self
+            .active_set
+            .last_active()
+            .iter()
+            .filter_map(|&r| {
+                if r < self.layout.magnitude.end {
+                    let per_step = self.magnitude_per_step.max(1);
+                    Some(ActiveConstraint {
+                        step: r / per_step,
+                        row: StepRow::Magnitude(r % per_step),
+                    })
+                } else if r < self.layout.rate.end {
+                    let per_step = self.rate_per_step.max(1);
+                    let offset = r - self.layout.rate.start;
+                    Some(ActiveConstraint {
+                        step: offset / per_step,
+                        row: StepRow::Rate(offset % per_step),
+                    })
+                } else {
+                    None
+                }
+            })
+            .collect();
+        ActiveSet { constraints }
+    }
+
+    /// Starts the next active-set solve from `active` (steps at or beyond this horizon and
+    /// rows this problem does not have are left out). A dual active-set method needs no
+    /// primal point: the stored plan is not used, a wrong guess costs iterations, never the
+    /// optimum.
+    pub fn warm_start(&mut self, active: &ActiveSet) {
+        let rows: Vec<usize> = active
+            .constraints
+            .iter()
+            .filter(|c| c.step < self.horizon)
+            .filter_map(|c| match c.row {
+                StepRow::Magnitude(index) if index < self.magnitude_per_step => {
+                    Some(c.step * self.magnitude_per_step + index)
+                }
+                StepRow::Rate(index) if index < self.rate_per_step => {
+                    Some(self.layout.rate.start + c.step * self.rate_per_step + index)
+                }
+                _ => None,
+            })
+            .collect();
+        self.active_set.set_guess(&rows);
+    }
+
+    /// The active-set solver alone (no fast path, no clarabel), from the previous solve's
+    /// active rows shifted by one step or the guess of [`CondensedQp::set_active_set_guess`]
+    /// / [`CondensedQp::warm_start`]. The inner `Err` says why it stopped without a certified
+    /// optimum.
     ///
     /// # Errors
     /// See [`CondensedQp::solve_with_solver`].
     pub fn solve_active_set(
         &mut self,
         input: &QpInput<'_>,
-    ) -> Result<Option<QpSolution>, MpcError> {
+    ) -> Result<Result<QpSolution, ActiveSetStop>, MpcError> {
         self.update(input)?;
-        let unconstrained = self.unconstrained_minimiser();
-        Ok(self.active_set_path(&unconstrained))
+        self.unconstrained_minimiser();
+        Ok(self.active_set_path())
     }
 
-    fn active_set_path(&mut self, unconstrained: &[f64]) -> Option<QpSolution> {
-        if self.active_set_steps == 0 || !unconstrained.iter().all(|v| v.is_finite()) {
-            return None;
+    fn active_set_path(&mut self) -> Result<QpSolution, ActiveSetStop> {
+        if !self.unconstrained.iter().all(|v| v.is_finite()) {
+            return Err(ActiveSetStop::Uncertified);
         }
         let terminal = self
             .terminal
             .as_ref()
             .map(|data| (&data.rows[..], &data.offset[..], data.radius));
         let problem = StepProblem {
-            cholesky: &self.cholesky,
-            unconstrained,
+            unconstrained: &self.unconstrained,
             rows: &self.rows,
             bounds: &self.row_bounds,
             terminal,
             penalty: (self.slack_penalty.linear, self.slack_penalty.quadratic),
             tolerance: 1e-9,
         };
-        let point = self.active_set.solve(&problem, self.active_set_steps)?;
+        let outcome = self.active_set.solve(&problem, self.active_set_steps)?;
+        let solver = &self.active_set;
+        let inputs = solver.inputs().to_vec();
         let n_rows = self.rows.len();
-        let mut duals = point.row_duals;
-        let mut primal_slacks: Vec<f64> = (0..n_rows)
-            .map(|r| {
-                let value: f64 = self.rows[r]
-                    .entries
-                    .iter()
-                    .map(|&(c, a)| a * point.inputs[c])
-                    .sum();
-                self.row_bounds[r] - value
-            })
-            .collect();
+        let mut duals = Vec::with_capacity(self.b.len());
+        duals.extend_from_slice(solver.row_duals());
+        let mut primal_slacks = Vec::with_capacity(self.b.len());
+        primal_slacks.extend(
+            (0..n_rows).map(|r| self.row_bounds[r] - self.rows[r].value(&inputs)),
+        );
         if let Some(data) = &self.terminal {
-            duals.push(point.slack_dual);
-            duals.extend(&point.cone_dual);
-            primal_slacks.push(point.slack);
-            primal_slacks.push(data.radius + point.slack);
-            primal_slacks.extend(&point.cone_residual);
+            duals.push(outcome.slack_dual);
+            duals.push(outcome.cone_scale);
+            duals.extend(solver.cone_multiplier().iter().map(|v| -v));
+            primal_slacks.push(outcome.slack);
+            primal_slacks.push(data.radius + outcome.slack);
+            primal_slacks.extend_from_slice(solver.cone_residual());
         }
-        let status = if point.slack > self.slack_penalty.tolerance {
+        let status = if outcome.slack > self.slack_penalty.tolerance {
             PlanStatus::SolvedWithSlack
         } else {
             PlanStatus::Solved
         };
-        Some(QpSolution {
-            inputs: point.inputs,
-            slack: point.slack,
+        Ok(QpSolution {
+            inputs,
+            slack: outcome.slack,
             status,
             iterations: 0,
             duals,
             primal_slacks,
-            path: SolvePath::ActiveSet { steps: point.steps },
+            path: SolvePath::ActiveSet {
+                steps: outcome.iterations,
+            },
+            active_set_stop: None,
         })
     }
 
@@ -740,9 +581,9 @@ impl CondensedQp {
         input: &QpInput<'_>,
     ) -> Result<(Vec<f64>, bool), MpcError> {
         self.update(input)?;
-        let inputs = self.unconstrained_minimiser();
-        let feasible = self.is_feasible(&inputs);
-        Ok((inputs, feasible))
+        self.unconstrained_minimiser();
+        let feasible = self.is_feasible(&self.unconstrained);
+        Ok((self.unconstrained.clone(), feasible))
     }
 
     /// Solves for `input` with clarabel, without trying the fast path.
@@ -835,13 +676,14 @@ impl CondensedQp {
         Ok(())
     }
 
-    fn unconstrained_minimiser(&self) -> Vec<f64> {
+    /// `U0 = -H^-1 g` into `unconstrained`: `L y = -g`, then `L' U0 = y`.
+    fn unconstrained_minimiser(&mut self) {
         let n = self.n_in * self.horizon;
-        // L y = -g, then L' U = y.
-        let mut solution: Vec<f64> = self.gradient.iter().map(|g| -g).collect();
-        forward_solve(&self.cholesky, n, &mut solution);
-        backward_solve(&self.cholesky, n, &mut solution);
-        solution
+        for (out, g) in self.unconstrained.iter_mut().zip(&self.gradient) {
+            *out = -g;
+        }
+        forward_solve(&self.cholesky, n, &mut self.unconstrained);
+        backward_solve(&self.cholesky, n, &mut self.unconstrained);
     }
 
     fn is_feasible(&self, inputs: &[f64]) -> bool {
@@ -934,8 +776,346 @@ impl CondensedQp {
             duals,
             primal_slacks,
             path: SolvePath::InteriorPoint,
+            active_set_stop: None,
         })
     }
+}
+
+/// Checks the shapes and values of `parameters`; returns the horizon `N`.
+fn check_parameters(parameters: &QpParameters<'_>) -> Result<usize, MpcError> {
+    let n_out = parameters.n_out;
+    let n_in = parameters.n_in;
+    let theta = parameters.theta;
+    if n_out == 0 || n_in == 0 || theta.nrows() % n_out != 0 || theta.nrows() == 0 {
+        return Err(MpcError::Dimension {
+            what: "theta rows (multiple of n_out)",
+            expected: n_out.max(1),
+            got: theta.nrows(),
+        });
+    }
+    let horizon = theta.nrows() / n_out;
+    let n_u = n_in * horizon;
+    if theta.ncols() != n_u {
+        return Err(MpcError::Dimension {
+            what: "theta columns (m N)",
+            expected: n_u,
+            got: theta.ncols(),
+        });
+    }
+    let square = [
+        ("output weight Q", parameters.output_weight, n_out),
+        ("terminal weight P", parameters.terminal_weight, n_out),
+        ("input weight R", parameters.input_weight, n_in),
+    ];
+    for (what, matrix, dim) in square {
+        if matrix.nrows() != dim || matrix.ncols() != dim {
+            return Err(MpcError::Dimension {
+                what,
+                expected: dim,
+                got: matrix.nrows(),
+            });
+        }
+    }
+    if let Some(rate) = parameters.rate_weight {
+        if rate.nrows() != n_in || rate.ncols() != n_in {
+            return Err(MpcError::Dimension {
+                what: "rate weight S",
+                expected: n_in,
+                got: rate.nrows(),
+            });
+        }
+    }
+    if parameters.rate_bounds.len() != n_in {
+        return Err(MpcError::Dimension {
+            what: "rate bounds",
+            expected: n_in,
+            got: parameters.rate_bounds.len(),
+        });
+    }
+    for constraint in parameters.magnitude {
+        if constraint.coefficients.len() != n_in {
+            return Err(MpcError::Dimension {
+                what: "input constraint coefficients",
+                expected: n_in,
+                got: constraint.coefficients.len(),
+            });
+        }
+        check_finite("input constraint coefficients", &constraint.coefficients)?;
+        check_finite("input constraint bound", &[constraint.upper])?;
+    }
+    Ok(horizon)
+}
+
+/// `H = Theta' Qbar Theta + Rbar + D' Sbar D` (symmetrised) and `Qbar Theta`.
+fn condensed_hessian(
+    parameters: &QpParameters<'_>,
+    horizon: usize,
+) -> Result<(Mat<f64>, Mat<f64>), MpcError> {
+    let (n_out, n_in) = (parameters.n_out, parameters.n_in);
+    let n_u = n_in * horizon;
+    let theta = parameters.theta;
+    let weight_of = |i: usize| {
+        if i + 1 == horizon {
+            parameters.terminal_weight
+        } else {
+            parameters.output_weight
+        }
+    };
+    // Qbar Theta, block row by block row.
+    let mut weighted_theta = Mat::<f64>::zeros(n_out * horizon, n_u);
+    for i in 0..horizon {
+        let block = theta.subrows(i * n_out, n_out);
+        let product = weight_of(i) * block;
+        weighted_theta
+            .as_mut()
+            .subrows_mut(i * n_out, n_out)
+            .copy_from(&product);
+    }
+    let mut hessian = theta.transpose() * &weighted_theta;
+    for i in 0..horizon {
+        for a in 0..n_in {
+            for b in 0..n_in {
+                hessian[(i * n_in + a, i * n_in + b)] += parameters.input_weight[(a, b)];
+            }
+        }
+    }
+    if let Some(rate) = parameters.rate_weight {
+        for i in 0..horizon {
+            let diagonal_scale = if i + 1 == horizon { 1.0 } else { 2.0 };
+            for a in 0..n_in {
+                for b in 0..n_in {
+                    hessian[(i * n_in + a, i * n_in + b)] += diagonal_scale * rate[(a, b)];
+                    if i + 1 < horizon {
+                        hessian[(i * n_in + a, (i + 1) * n_in + b)] -= rate[(a, b)];
+                        hessian[((i + 1) * n_in + a, i * n_in + b)] -= rate[(a, b)];
+                    }
+                }
+            }
+        }
+    }
+    // Symmetrise against rounding in the products.
+    for i in 0..n_u {
+        for j in 0..i {
+            let mean = 0.5 * (hessian[(i, j)] + hessian[(j, i)]);
+            hessian[(i, j)] = mean;
+            hessian[(j, i)] = mean;
+        }
+    }
+    for j in 0..n_u {
+        for i in 0..n_u {
+            if !hessian[(i, j)].is_finite() {
+                return Err(MpcError::NonFinite {
+                    what: "condensed hessian",
+                    index: i + j * n_u,
+                    value: hessian[(i, j)],
+                });
+            }
+        }
+    }
+    Ok((hessian, weighted_theta))
+}
+
+/// The lower Cholesky factor `L_H` of `H`, row-major.
+fn cholesky_factor(hessian: &Mat<f64>) -> Result<Vec<f64>, MpcError> {
+    let n_u = hessian.nrows();
+    let llt = hessian
+        .llt(Side::Lower)
+        .map_err(|_| MpcError::NotPositiveDefinite {
+            what: "condensed hessian H",
+            required: "definite",
+            min_eigenvalue: hessian
+                .self_adjoint_eigenvalues(Side::Lower)
+                .ok()
+                .and_then(|values| values.first().copied())
+                .unwrap_or(f64::NAN),
+        })?;
+    let factor = llt.L();
+    let mut cholesky = vec![0.0; n_u * n_u];
+    for i in 0..n_u {
+        for j in 0..=i {
+            cholesky[i * n_u + j] = factor[(i, j)];
+        }
+    }
+    Ok(cholesky)
+}
+
+/// The magnitude rows (by step, then constraint) and the rate rows (by step, bounded input,
+/// `+` then `-`), with their ranges.
+fn polyhedral_rows(
+    parameters: &QpParameters<'_>,
+    horizon: usize,
+) -> Result<(Vec<LinearRow>, Range<usize>, Range<usize>), MpcError> {
+    let n_in = parameters.n_in;
+    let mut rows = Vec::new();
+    for i in 0..horizon {
+        for constraint in parameters.magnitude {
+            rows.push(LinearRow {
+                entries: (0..n_in)
+                    .map(|j| (i * n_in + j, constraint.coefficients[j]))
+                    .collect(),
+                upper: constraint.upper,
+                previous: None,
+            });
+        }
+    }
+    let magnitude = 0..rows.len();
+    for i in 0..horizon {
+        for (j, bound) in parameters.rate_bounds.iter().enumerate() {
+            let Some(bound) = *bound else { continue };
+            if !(bound.is_finite() && bound > 0.0) {
+                return Err(MpcError::InvalidParameter {
+                    name: "rate bound",
+                    value: bound,
+                    reason: "must be positive and finite",
+                });
+            }
+            for sign in [1.0, -1.0] {
+                let mut entries = vec![(i * n_in + j, sign)];
+                let previous = if i == 0 {
+                    Some((j, sign))
+                } else {
+                    entries.push(((i - 1) * n_in + j, -sign));
+                    None
+                };
+                rows.push(LinearRow {
+                    entries,
+                    upper: bound,
+                    previous,
+                });
+            }
+        }
+    }
+    let rate = magnitude.end..rows.len();
+    Ok((rows, magnitude, rate))
+}
+
+/// `L'` and `M = L' Theta_N` of the terminal set, checked.
+fn terminal_data(
+    parameters: &QpParameters<'_>,
+    horizon: usize,
+) -> Result<Option<TerminalData>, MpcError> {
+    let Some(set) = parameters.terminal else {
+        return Ok(None);
+    };
+    let n_out = parameters.n_out;
+    let n_u = parameters.n_in * horizon;
+    if set.factor_transpose.nrows() != n_out || set.factor_transpose.ncols() != n_out {
+        return Err(MpcError::Dimension {
+            what: "terminal factor L'",
+            expected: n_out,
+            got: set.factor_transpose.nrows(),
+        });
+    }
+    if !(set.radius.is_finite() && set.radius > 0.0) {
+        return Err(MpcError::InvalidParameter {
+            name: "terminal radius",
+            value: set.radius,
+            reason: "must be positive and finite",
+        });
+    }
+    let last = parameters.theta.subrows((horizon - 1) * n_out, n_out);
+    let mapped = &set.factor_transpose * last;
+    Ok(Some(TerminalData {
+        factor_transpose: (0..n_out * n_out)
+            .map(|k| set.factor_transpose[(k / n_out, k % n_out)])
+            .collect(),
+        rows: (0..n_out * n_u)
+            .map(|k| mapped[(k / n_u, k % n_u)])
+            .collect(),
+        radius: set.radius,
+        offset: vec![0.0; n_out],
+    }))
+}
+
+/// clarabel's solver for the QP in the deviation `x = U - U_r` (with placeholder `q` and `b`,
+/// returned for the in-place updates): `P` the upper triangle of `2H` with every entry kept
+/// and `2 quadratic` on the slack, `A` the rows of `layout`.
+fn clarabel_solver(
+    parameters: &QpParameters<'_>,
+    hessian: &Mat<f64>,
+    rows: &[LinearRow],
+    layout: &ConstraintLayout,
+    terminal: Option<&TerminalData>,
+    n_u: usize,
+) -> Result<(DefaultSolver<f64>, Vec<f64>, Vec<f64>), MpcError> {
+    let n_out = parameters.n_out;
+    let n_slack = usize::from(terminal.is_some());
+    let n_var = n_u + n_slack;
+    let n_linear = rows.len() + n_slack;
+    let n_rows = layout.terminal.as_ref().map_or(n_linear, |range| range.end);
+    let mut p_rows = Vec::new();
+    let mut p_cols = Vec::new();
+    let mut p_values = Vec::new();
+    for j in 0..n_u {
+        for i in 0..=j {
+            p_rows.push(i);
+            p_cols.push(j);
+            p_values.push(2.0 * hessian[(i, j)]);
+        }
+    }
+    if n_slack == 1 {
+        p_rows.push(n_u);
+        p_cols.push(n_u);
+        p_values.push(2.0 * parameters.slack_penalty.quadratic);
+    }
+    let p_matrix = CscMatrix::new_from_triplets(n_var, n_var, p_rows, p_cols, p_values);
+
+    let mut a_rows = Vec::new();
+    let mut a_cols = Vec::new();
+    let mut a_values = Vec::new();
+    for (r, row) in rows.iter().enumerate() {
+        for &(c, value) in &row.entries {
+            a_rows.push(r);
+            a_cols.push(c);
+            a_values.push(value);
+        }
+    }
+    if let (Some(slack), Some(range), Some(data)) =
+        (layout.slack, layout.terminal.clone(), terminal)
+    {
+        a_rows.push(slack);
+        a_cols.push(n_u);
+        a_values.push(-1.0);
+        a_rows.push(range.start);
+        a_cols.push(n_u);
+        a_values.push(-1.0);
+        for k in 0..n_out {
+            for c in 0..n_u {
+                a_rows.push(range.start + 1 + k);
+                a_cols.push(c);
+                a_values.push(-data.rows[k * n_u + c]);
+            }
+        }
+    }
+    let a_matrix = CscMatrix::new_from_triplets(n_rows, n_var, a_rows, a_cols, a_values);
+    let mut cones = vec![SupportedConeT::NonnegativeConeT(n_linear)];
+    if terminal.is_some() {
+        cones.push(SupportedConeT::SecondOrderConeT(1 + n_out));
+    }
+    let mut q = vec![0.0; n_var];
+    if n_slack == 1 {
+        q[n_u] = parameters.slack_penalty.linear;
+    }
+    let mut b: Vec<f64> = rows.iter().map(|row| row.upper).collect();
+    b.resize(n_rows, 0.0);
+    if let (Some(range), Some(data)) = (layout.terminal.clone(), terminal) {
+        b[range.start] = data.radius;
+    }
+    let solver = DefaultSolver::new(
+        &p_matrix,
+        &q,
+        &a_matrix,
+        &b,
+        &cones,
+        clarabel_settings(&parameters.settings),
+    )
+    .map_err(|error| MpcError::SolverSetup(error.to_string()))?;
+    if !solver.is_data_update_allowed() {
+        return Err(MpcError::SolverSetup(
+            "clarabel does not allow data updates (presolve or dropped zeros)".to_owned(),
+        ));
+    }
+    Ok((solver, q, b))
 }
 
 /// clarabel settings for in-place updates: presolve off, structural zeros kept, quiet.

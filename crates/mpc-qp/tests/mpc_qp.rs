@@ -579,7 +579,7 @@ fn active_set_path_from_clarabels_active_set_satisfies_kkt_conditions() {
         let solution = qp
             .solve_active_set(&input_of(&instance))
             .expect("input")
-            .unwrap_or_else(|| panic!("seed {seed}: active set {active:?} not accepted"));
+            .unwrap_or_else(|stop| panic!("seed {seed}: active set {active:?}: {stop:?}"));
         let SolvePath::ActiveSet { steps } = solution.path else {
             panic!("seed {seed}: path {:?}", solution.path);
         };

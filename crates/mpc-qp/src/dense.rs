@@ -1,0 +1,126 @@
+//! Small dense kernels on row-major slices for the condensed QP (sizes up to `m N = 60`):
+//! dot products, triangular solves, a Cholesky factor, and a cyclic Jacobi eigen-decomposition
+//! of the `n_out x n_out` terminal system. They work in place on caller-owned buffers, so a
+//! solve allocates nothing.
+
+/// `a . b` over the shorter of the two.
+pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// Euclidean norm.
+pub(crate) fn norm(a: &[f64]) -> f64 {
+    dot(a, a).sqrt()
+}
+
+/// `L y = b` in place, `L` row-major lower `n x n`.
+pub(crate) fn forward_solve(l: &[f64], n: usize, values: &mut [f64]) {
+    for i in 0..n {
+        let sum = dot(&l[i * n..i * n + i], &values[..i]);
+        values[i] = (values[i] - sum) / l[i * n + i];
+    }
+}
+
+/// `L' x = y` in place, `L` row-major lower `n x n`.
+pub(crate) fn backward_solve(l: &[f64], n: usize, values: &mut [f64]) {
+    for i in (0..n).rev() {
+        let mut sum = values[i];
+        for k in i + 1..n {
+            sum -= l[k * n + i] * values[k];
+        }
+        values[i] = sum / l[i * n + i];
+    }
+}
+
+/// Eigen-decomposition `A = V diag(values) V'` of a symmetric row-major `n x n` matrix by
+/// cyclic Jacobi rotations: `a` is overwritten (its diagonal holds the eigenvalues), `vectors`
+/// receives `V` row-major (column `j` the `j`-th eigenvector). For the `n_out x n_out` terminal
+/// system (`n_out = 3` here) a handful of sweeps reach rounding level.
+pub(crate) fn symmetric_eigen(a: &mut [f64], n: usize, vectors: &mut [f64]) {
+    vectors[..n * n].fill(0.0);
+    for i in 0..n {
+        vectors[i * n + i] = 1.0;
+    }
+    let scale: f64 = a[..n * n].iter().map(|v| v * v).sum::<f64>().sqrt();
+    for _ in 0..30 {
+        let off: f64 = (0..n)
+            .flat_map(|i| (0..n).filter(move |&j| j != i).map(move |j| (i, j)))
+            .map(|(i, j)| a[i * n + j] * a[i * n + j])
+            .sum::<f64>()
+            .sqrt();
+        if off <= 1e-17 * scale || off == 0.0 {
+            break;
+        }
+        for p in 0..n {
+            for q in p + 1..n {
+                let apq = a[p * n + q];
+                if apq == 0.0 {
+                    continue;
+                }
+                // The rotation that zeroes a_pq (Golub and Van Loan, algorithm 8.4.1).
+                let theta = (a[q * n + q] - a[p * n + p]) / (2.0 * apq);
+                let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+                let t = if theta == 0.0 { 1.0 } else { t };
+                let c = 1.0 / (t * t + 1.0).sqrt();
+                let s = t * c;
+                for k in 0..n {
+                    let akp = a[k * n + p];
+                    let akq = a[k * n + q];
+                    a[k * n + p] = c * akp - s * akq;
+                    a[k * n + q] = s * akp + c * akq;
+                }
+                for k in 0..n {
+                    let apk = a[p * n + k];
+                    let aqk = a[q * n + k];
+                    a[p * n + k] = c * apk - s * aqk;
+                    a[q * n + k] = s * apk + c * aqk;
+                }
+                for k in 0..n {
+                    let vkp = vectors[k * n + p];
+                    let vkq = vectors[k * n + q];
+                    vectors[k * n + p] = c * vkp - s * vkq;
+                    vectors[k * n + q] = s * vkp + c * vkq;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn triangular_solves_invert_a_known_factor() {
+        // L = [[2, 0], [1, 3]]: L y = [4, 7] gives y = [2, 5/3]; L' x = [2, 3] gives
+        // x = [(2 - 1) / 2, 1] = [0.5, 1].
+        let l = [2.0, 0.0, 1.0, 3.0];
+        let mut y = [4.0, 7.0];
+        forward_solve(&l, 2, &mut y);
+        assert!((y[0] - 2.0).abs() < 1e-15 && (y[1] - 5.0 / 3.0).abs() < 1e-15);
+        let mut x = [2.0, 3.0];
+        backward_solve(&l, 2, &mut x);
+        assert!((x[0] - 0.5).abs() < 1e-15 && (x[1] - 1.0).abs() < 1e-15);
+    }
+
+    #[test]
+    fn jacobi_recovers_the_spectrum_of_a_known_matrix() {
+        // [[2, 1, 0], [1, 2, 0], [0, 0, 5]] has eigenvalues 1, 3, 5.
+        let original = [2.0, 1.0, 0.0, 1.0, 2.0, 0.0, 0.0, 0.0, 5.0];
+        let mut a = original;
+        let mut v = [0.0; 9];
+        symmetric_eigen(&mut a, 3, &mut v);
+        let mut values = [a[0], a[4], a[8]];
+        values.sort_by(f64::total_cmp);
+        for (value, expected) in values.iter().zip([1.0, 3.0, 5.0]) {
+            assert!((value - expected).abs() < 1e-14, "{values:?}");
+        }
+        // A v_j = value_j v_j for every column.
+        for j in 0..3 {
+            for i in 0..3 {
+                let av: f64 = (0..3).map(|k| original[i * 3 + k] * v[k * 3 + j]).sum();
+                assert!((av - a[j * 4] * v[i * 3 + j]).abs() < 1e-13);
+            }
+        }
+    }
+}
