@@ -665,7 +665,9 @@ impl DualActiveSet {
                 }
             }
             slack_dual = linear + 2.0 * quadratic * slack - cone.scale;
-            let dual_tolerance = 1e-9 * (1.0 + linear);
+            // Relative to the multipliers: with a quadratic penalty t = linear + 2 quadratic
+            // sigma can be thousands.
+            let dual_tolerance = 1e-9 * (1.0 + linear + cone.scale);
             if slack_dual < -dual_tolerance || (slack > 0.0 && slack_dual > dual_tolerance) {
                 return Err(ActiveSetStop::Uncertified);
             }

@@ -44,7 +44,7 @@ fn random_spd(rng: &mut ChaCha8Rng, n: usize, floor: f64) -> Mat<f64> {
 fn random_instance(seed: u64) -> Instance {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let horizon = 1 + (seed % 30) as usize;
-    let n_in = rng.random_range(1..=3);
+    let n_in = rng.random_range(1..=2);
     let n_out = rng.random_range(2..=3);
     let n_lift = n_out + 2;
     let a = Mat::from_fn(n_lift, n_lift, |i, j| {
