@@ -121,6 +121,43 @@ fn solve(c: &mut Criterion) {
         });
     }
     group.finish();
+    // The dual active-set path on its own, per whole sequence (divide by its length for a
+    // solve): every constrained problem of the closed loop from 5 m off solved cold, in
+    // order warm (periodic MPC), and the APET-like sequence (a solve every 4 to 8 steps at a
+    // changing horizon, warm-started from the stored active set shifted by the gap).
+    let mut group = c.benchmark_group("dual_active_set");
+    for horizon in [10, 20, 30] {
+        let problems = closed_loop_problems(&mut planner, horizon, [0.0, 0.0, 0.0, 1.0], 100);
+        let problem = planner.problem(horizon).expect("qp");
+        group.bench_function(BenchmarkId::new("cold_sequence", horizon), |b| {
+            b.iter(|| {
+                for step in &problems {
+                    problem.set_active_set_guess(&[]);
+                    black_box(problem.solve(black_box(&qp_input(step))).expect("solved"));
+                }
+            })
+        });
+        group.bench_function(BenchmarkId::new("periodic_sequence", horizon), |b| {
+            b.iter(|| {
+                for step in &problems {
+                    black_box(problem.solve(black_box(&qp_input(step))).expect("solved"));
+                }
+            })
+        });
+        let triggered = apet_problems(&mut planner, horizon, [0.0, 0.0, 0.0, 1.0], 100);
+        group.bench_function(BenchmarkId::new("apet_sequence", horizon), |b| {
+            b.iter(|| {
+                let mut stored = mpc_qp::ActiveSet::default();
+                for (elapsed, step_horizon, step) in &triggered {
+                    let problem = planner.problem(*step_horizon).expect("qp");
+                    problem.warm_start(&stored.shifted(*elapsed));
+                    black_box(problem.solve(black_box(&qp_input(step))).expect("solved"));
+                    stored = problem.active_set();
+                }
+            })
+        });
+    }
+    group.finish();
 }
 
 /// Median time of repeated clarabel solves at N = 20 for a few settings (run with
@@ -318,6 +355,128 @@ fn closed_loop_problems(
     problems
 }
 
+/// The solves of an event-triggered run: the closed loop from `z0` at `max_horizon` (the
+/// model as the plant, clarabel's plan applied), a solve recorded after gaps of 4 to 8 steps
+/// (cycling 4, 6, 8, 5, 7) at horizons cycling `N`, `N - 3`, `N - 6` (at least 3), as APET-MPC
+/// shortens its horizon between events. Returns `(gap, horizon, problem)` in order.
+fn apet_problems(
+    planner: &mut LiftedMpc,
+    max_horizon: usize,
+    z0: [f64; 4],
+    steps: usize,
+) -> Vec<(usize, usize, Step)> {
+    let model = MatrixModel::kinematic_linearisation(5.0, 2.6, 0.1, Lifting::WorldPose);
+    let gaps = [4, 6, 8, 5, 7];
+    let mut z = z0.to_vec();
+    let mut previous = vec![5.0, 0.0];
+    let mut recorded = Vec::new();
+    let mut next = 0;
+    let mut last = 0;
+    for k in 0..steps {
+        if k == next {
+            let horizon = max_horizon.saturating_sub(3 * (recorded.len() % 3)).max(3);
+            let (free, outputs, inputs) = step_data_at(planner, &z, horizon, 0.1 * k as f64);
+            recorded.push((k - last, horizon, (free, outputs, inputs, previous.clone())));
+            last = k;
+            next = k + gaps[recorded.len() % gaps.len()];
+        }
+        let (free, outputs, inputs) = step_data_at(planner, &z, max_horizon, 0.1 * k as f64);
+        let problem = planner.problem(max_horizon).expect("qp");
+        let input = QpInput {
+            free_response: &free,
+            reference_outputs: &outputs,
+            reference_inputs: &inputs,
+            previous_input: &previous,
+        };
+        let solution = problem.solve_with_solver(&input).expect("solved");
+        let command = [solution.inputs[0], solution.inputs[1]];
+        z = model.simulate(&z, &[command])[0]
+            .iter()
+            .copied()
+            .chain([1.0])
+            .collect();
+        previous = command.to_vec();
+    }
+    recorded
+}
+
+/// Median, p99 and max of `times` (microseconds).
+fn quantiles(times: &mut [f64]) -> (f64, f64, f64) {
+    times.sort_by(f64::total_cmp);
+    let at = |q: f64| times[((times.len() - 1) as f64 * q).round() as usize];
+    (at(0.5), at(0.99), times[times.len() - 1])
+}
+
+/// Per-solve times of `CondensedQp::solve` (run with `MPC_QP_TABLE=1`): every constrained
+/// problem of the closed loops from 5 m and 0.5 m off, solved cold, in order warm (periodic
+/// MPC), and the APET-like sequence of [`apet_problems`]; each sequence repeated 30 times.
+/// Prints median, p99 and max per case, the solves clarabel took, and the most iterations.
+fn table() {
+    let model = bench_model();
+    let config = MpcConfig {
+        max_horizon: 30,
+        ..MpcConfig::default()
+    };
+    let mut planner = LiftedMpc::new(model, config).expect("valid planner");
+    println!(
+        "| N | start | sequence | solves | median us | p99 us | max us | clarabel | most iterations |"
+    );
+    println!("|---:|---|---|---:|---:|---:|---:|---:|---:|");
+    for horizon in [10, 20, 30] {
+        for (label, z0) in [
+            ("5 m", [0.0, 0.0, 0.0, 1.0]),
+            ("0.5 m", [0.0, 4.5, 0.0, 1.0]),
+        ] {
+            let problems = closed_loop_problems(&mut planner, horizon, z0, 100);
+            let triggered = apet_problems(&mut planner, horizon, z0, 100);
+            for sequence in ["cold", "periodic", "apet"] {
+                let mut times = Vec::new();
+                let mut fallbacks = 0;
+                let mut most = 0;
+                let mut record = |solution: &mpc_qp::QpSolution, seconds: f64, first: bool| {
+                    times.push(seconds * 1e6);
+                    if first {
+                        match solution.path {
+                            SolvePath::ActiveSet { steps } => most = most.max(steps),
+                            SolvePath::InteriorPoint => fallbacks += 1,
+                            SolvePath::Unconstrained => {}
+                        }
+                    }
+                };
+                for repeat in 0..30 {
+                    let first = repeat == 0;
+                    if sequence == "apet" {
+                        let mut stored = mpc_qp::ActiveSet::default();
+                        for (elapsed, step_horizon, step) in &triggered {
+                            let problem = planner.problem(*step_horizon).expect("qp");
+                            let start = std::time::Instant::now();
+                            problem.warm_start(&stored.shifted(*elapsed));
+                            let solution = problem.solve(&qp_input(step)).expect("solved");
+                            stored = problem.active_set();
+                            record(&black_box(solution), start.elapsed().as_secs_f64(), first);
+                        }
+                    } else {
+                        let problem = planner.problem(horizon).expect("qp");
+                        for step in &problems {
+                            let start = std::time::Instant::now();
+                            if sequence == "cold" {
+                                problem.set_active_set_guess(&[]);
+                            }
+                            let solution = problem.solve(&qp_input(step)).expect("solved");
+                            record(&black_box(solution), start.elapsed().as_secs_f64(), first);
+                        }
+                    }
+                }
+                let solves = times.len() / 30;
+                let (median, p99, max) = quantiles(&mut times);
+                println!(
+                    "| {horizon} | {label} | {sequence} | {solves} | {median:.1} | {p99:.1} | {max:.1} | {fallbacks} | {most} |"
+                );
+            }
+        }
+    }
+}
+
 /// Medians over a closed-loop sequence (run with `MPC_QP_SEQUENCE=1`): `solve` (fast path,
 /// active set, clarabel) against clarabel alone, each problem timed on its own, the sequence
 /// repeated `repeats` times in order.
@@ -448,6 +607,10 @@ fn main() {
     }
     if std::env::var_os("MPC_QP_SEQUENCE").is_some() {
         sequence();
+        return;
+    }
+    if std::env::var_os("MPC_QP_TABLE").is_some() {
+        table();
         return;
     }
     if std::env::var_os("MPC_QP_SWEEP").is_some() {

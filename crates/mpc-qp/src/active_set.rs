@@ -323,8 +323,11 @@ impl DualActiveSet {
         };
         if let Some((m_rows, offset, _)) = problem.terminal {
             for a in 0..p {
-                self.cone_excess[a] =
-                    offset[a] + dot(&m_rows[a * self.n_u..(a + 1) * self.n_u], problem.unconstrained);
+                self.cone_excess[a] = offset[a]
+                    + dot(
+                        &m_rows[a * self.n_u..(a + 1) * self.n_u],
+                        problem.unconstrained,
+                    );
             }
         }
         self.psi[..p].fill(0.0);
@@ -346,7 +349,9 @@ impl DualActiveSet {
                 return Err(ActiveSetStop::IterationLimit);
             }
             iterations += 1;
-            cone = self.subproblem(problem, p, n_cols).ok_or(ActiveSetStop::Uncertified)?;
+            cone = self
+                .subproblem(problem, p, n_cols)
+                .ok_or(ActiveSetStop::Uncertified)?;
             let k = self.free.len();
             let largest = self.target[..k]
                 .iter()
@@ -435,7 +440,12 @@ impl DualActiveSet {
     }
 
     /// Minimises the dual over `(nu_F, psi)`: fills `target[..k]` and `psi_target[..p]`.
-    fn subproblem(&mut self, problem: &StepProblem<'_>, p: usize, n_cols: usize) -> Option<ConeState> {
+    fn subproblem(
+        &mut self,
+        problem: &StepProblem<'_>,
+        p: usize,
+        n_cols: usize,
+    ) -> Option<ConeState> {
         let k = self.free.len();
         let mut cone = ConeState::default();
         self.psi_target[..p].fill(0.0);
@@ -872,7 +882,10 @@ mod tests {
         let outcome = solver.solve(&problem, 20).expect("certified");
         assert!(outcome.iterations >= 2);
         let u = solver.inputs();
-        assert!((u[0] - 0.5).abs() < 1e-12 && (u[1] - 1.0).abs() < 1e-12, "{u:?}");
+        assert!(
+            (u[0] - 0.5).abs() < 1e-12 && (u[1] - 1.0).abs() < 1e-12,
+            "{u:?}"
+        );
         let nu = solver.row_duals();
         assert!(nu[0].abs() < 1e-12);
         assert!((nu[2] - 3.0).abs() < 1e-10 && nu[1].abs() < 1e-10, "{nu:?}");
@@ -885,9 +898,15 @@ mod tests {
         solver.set_guess(&[]);
         solver.solve(&problem, 20).expect("certified");
         let u = solver.inputs();
-        assert!((u[0] - 0.75).abs() < 1e-12 && (u[1] - 0.75).abs() < 1e-12, "{u:?}");
+        assert!(
+            (u[0] - 0.75).abs() < 1e-12 && (u[1] - 0.75).abs() < 1e-12,
+            "{u:?}"
+        );
         let nu = solver.row_duals();
-        assert!((nu[2] - 2.5).abs() < 1e-10 && nu[0] == 0.0 && nu[1] == 0.0, "{nu:?}");
+        assert!(
+            (nu[2] - 2.5).abs() < 1e-10 && nu[0] == 0.0 && nu[1] == 0.0,
+            "{nu:?}"
+        );
     }
 
     #[test]
@@ -914,7 +933,13 @@ mod tests {
             penalty: (1e3, 0.0),
             tolerance: 1e-12,
         };
-        assert_eq!(solver.solve(&problem, 20).err(), Some(ActiveSetStop::Infeasible));
-        assert_eq!(solver.solve(&problem, 1).err(), Some(ActiveSetStop::IterationLimit));
+        assert_eq!(
+            solver.solve(&problem, 20).err(),
+            Some(ActiveSetStop::Infeasible)
+        );
+        assert_eq!(
+            solver.solve(&problem, 1).err(),
+            Some(ActiveSetStop::IterationLimit)
+        );
     }
 }

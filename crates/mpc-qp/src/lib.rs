@@ -24,13 +24,13 @@ mod planner;
 mod prediction;
 mod qp;
 
+pub use active_set::ActiveSetStop;
 pub use config::{MpcConfig, SlackPenalty, SolverSettings, Weight};
 pub use controller::{PeriodicMpc, periodic_mpc};
 pub use error::MpcError;
 pub use planner::LiftedMpc;
 pub use prediction::Prediction;
-pub use active_set::ActiveSetStop;
 pub use qp::{
-    ActiveConstraint, ActiveSet, CondensedQp, ConstraintLayout, QpInput, QpParameters,
-    QpSolution, SolvePath, StepRow, TerminalSet,
+    ActiveConstraint, ActiveSet, CondensedQp, ConstraintLayout, QpInput, QpParameters, QpSolution,
+    SolvePath, StepRow, TerminalSet,
 };

@@ -7,8 +7,8 @@
 use crate::active_set::{
     ActiveSetStop, DualActiveSet, LinearRow, StepProblem, implied_constraints,
 };
-use crate::dense::{backward_solve, forward_solve};
 use crate::config::{SlackPenalty, SolverSettings};
+use crate::dense::{backward_solve, forward_solve};
 use crate::error::{MpcError, check_finite};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
@@ -325,14 +325,8 @@ impl CondensedQp {
             slack: slack_row,
             terminal: terminal_rows,
         };
-        let (solver, q, b) = clarabel_solver(
-            parameters,
-            &hessian,
-            &rows,
-            &layout,
-            terminal.as_ref(),
-            n_u,
-        )?;
+        let (solver, q, b) =
+            clarabel_solver(parameters, &hessian, &rows, &layout, terminal.as_ref(), n_u)?;
         let n_rate_per_step = 2 * parameters.rate_bounds.iter().flatten().count();
         let coefficients: Vec<&[f64]> = parameters
             .magnitude
@@ -541,9 +535,7 @@ impl CondensedQp {
         let mut duals = Vec::with_capacity(self.b.len());
         duals.extend_from_slice(solver.row_duals());
         let mut primal_slacks = Vec::with_capacity(self.b.len());
-        primal_slacks.extend(
-            (0..n_rows).map(|r| self.row_bounds[r] - self.rows[r].value(&inputs)),
-        );
+        primal_slacks.extend((0..n_rows).map(|r| self.row_bounds[r] - self.rows[r].value(&inputs)));
         if let Some(data) = &self.terminal {
             duals.push(outcome.slack_dual);
             duals.push(outcome.cone_scale);

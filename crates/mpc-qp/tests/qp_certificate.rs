@@ -108,7 +108,9 @@ fn random_instance(seed: u64) -> Instance {
     };
     let q = random_spd(&mut rng, n_out, 0.05);
     let r = random_spd(&mut rng, n_in, 0.1);
-    let s = rng.random_bool(0.5).then(|| random_spd(&mut rng, n_in, 0.0));
+    let s = rng
+        .random_bool(0.5)
+        .then(|| random_spd(&mut rng, n_in, 0.0));
     let spread = rng.random_range(0.1..3.0);
     Instance {
         horizon,
@@ -179,7 +181,13 @@ fn dense(instance: &Instance) -> Dense {
     let n_u = n_in * horizon;
     let n_y = n_out * horizon;
     let theta = &instance.theta;
-    let weight = |i: usize| if i + 1 == horizon { &instance.p } else { &instance.q };
+    let weight = |i: usize| {
+        if i + 1 == horizon {
+            &instance.p
+        } else {
+            &instance.q
+        }
+    };
     // Qbar Theta and Qbar (Y_free - Y_r).
     let mut weighted = vec![0.0; n_y * n_u];
     let mut weighted_offset = vec![0.0; n_y];
@@ -200,7 +208,9 @@ fn dense(instance: &Instance) -> Dense {
     let mut g = vec![0.0; n_u];
     for c in 0..n_u {
         for d in 0..n_u {
-            h[c * n_u + d] = (0..n_y).map(|k| theta[(k, c)] * weighted[k * n_u + d]).sum();
+            h[c * n_u + d] = (0..n_y)
+                .map(|k| theta[(k, c)] * weighted[k * n_u + d])
+                .sum();
         }
         g[c] = (0..n_y).map(|k| theta[(k, c)] * weighted_offset[k]).sum();
     }
@@ -265,8 +275,8 @@ fn dense(instance: &Instance) -> Dense {
                 for col in 0..n_u {
                     m[k * n_u + col] += lt[(k, j)] * theta[(last + j, col)];
                 }
-                c[k] += lt[(k, j)]
-                    * (instance.free[last + j] - instance.reference_outputs[last + j]);
+                c[k] +=
+                    lt[(k, j)] * (instance.free[last + j] - instance.reference_outputs[last + j]);
             }
         }
         (m, c, set.radius)
@@ -293,7 +303,10 @@ impl Dense {
         let hu: Vec<f64> = (0..self.n_u)
             .map(|i| dot(&self.h[i * self.n_u..(i + 1) * self.n_u], u))
             .collect();
-        dot(u, &hu) + 2.0 * dot(&self.g, u) + penalty.linear * slack + penalty.quadratic * slack * slack
+        dot(u, &hu)
+            + 2.0 * dot(&self.g, u)
+            + penalty.linear * slack
+            + penalty.quadratic * slack * slack
     }
 
     /// The KKT conditions at `solution` (duals in clarabel's convention, see
@@ -353,7 +366,10 @@ impl Dense {
                 "seed {seed}: terminal cone violated, {residual_norm} > {radius} + {sigma}"
             );
             let w_norm = dot(w, w).sqrt();
-            assert!(w_norm <= t + 1e-6 * dual_scale, "seed {seed}: dual cone violated");
+            assert!(
+                w_norm <= t + 1e-6 * dual_scale,
+                "seed {seed}: dual cone violated"
+            );
             for (k, wk) in w.iter().enumerate() {
                 for i in 0..n {
                     stationarity[i] -= wk * m[k * n + i];
@@ -390,7 +406,10 @@ fn ten_thousand_random_instances_are_certified_and_match_clarabel() {
         let mut qp = build(&instance);
         let rate_rows = qp.layout().rate.clone();
         // Cold start: no earlier solve on this problem.
-        let solution = match qp.solve_active_set(&input_of(&instance)).expect("valid input") {
+        let solution = match qp
+            .solve_active_set(&input_of(&instance))
+            .expect("valid input")
+        {
             Ok(solution) => solution,
             Err(stop) => {
                 stops.push((seed, stop));
@@ -405,7 +424,9 @@ fn ten_thousand_random_instances_are_certified_and_match_clarabel() {
         // clarabel on the same problem: the objectives agree to clarabel's accuracy. clarabel
         // solves for the deviation from the reference inputs, so its relative gap tolerance
         // (1e-8) applies to `f(U) - f(U_r)`; the scale is the larger of that and `|f(U)|`.
-        let reference = qp.solve_with_solver(&input_of(&instance)).expect("clarabel");
+        let reference = qp
+            .solve_with_solver(&input_of(&instance))
+            .expect("clarabel");
         let (mine, theirs) = (
             problem.objective(&solution, instance.penalty),
             problem.objective(&reference, instance.penalty),
@@ -431,9 +452,15 @@ fn ten_thousand_random_instances_are_certified_and_match_clarabel() {
     // (its iteration limit is far above the iterations these sizes need).
     assert!(stops.is_empty(), "stops: {stops:?}");
     // The instances exercise what they claim to.
-    assert!(cone_active > instances as usize / 4, "cone active {cone_active}");
+    assert!(
+        cone_active > instances as usize / 4,
+        "cone active {cone_active}"
+    );
     assert!(with_slack > instances as usize / 20, "slack {with_slack}");
-    assert!(rate_active > instances as usize / 4, "rates active {rate_active}");
+    assert!(
+        rate_active > instances as usize / 4,
+        "rates active {rate_active}"
+    );
 }
 
 #[test]
@@ -509,6 +536,14 @@ fn an_iteration_limit_hands_over_to_clarabel_and_says_so() {
     .expect("valid qp");
     let solution = limited.solve(&input_of(&instance)).expect("solved");
     assert_eq!(solution.path, mpc_qp::SolvePath::InteriorPoint);
-    assert_eq!(solution.active_set_stop, Some(ActiveSetStop::IterationLimit));
-    dense(&instance).check_kkt(29, &solution, instance.penalty, limited.layout().rate.clone());
+    assert_eq!(
+        solution.active_set_stop,
+        Some(ActiveSetStop::IterationLimit)
+    );
+    dense(&instance).check_kkt(
+        29,
+        &solution,
+        instance.penalty,
+        limited.layout().rate.clone(),
+    );
 }
