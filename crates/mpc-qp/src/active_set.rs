@@ -253,6 +253,22 @@ impl DualActiveSet {
     pub(crate) fn remember(&mut self, active: &[usize]) {
         self.last_active.clear();
         self.last_active.extend_from_slice(active);
+        self.shift_guess();
+    }
+
+    /// [`Self::remember`] for the rows `r` where `active(r)` holds.
+    pub(crate) fn remember_where(&mut self, active: impl Fn(usize) -> bool) {
+        self.last_active.clear();
+        for r in 0..self.n_rows {
+            if active(r) {
+                self.last_active.push(r);
+            }
+        }
+        self.shift_guess();
+    }
+
+    /// The guess from `last_active`, one step earlier.
+    fn shift_guess(&mut self) {
         self.guess.clear();
         for index in 0..self.last_active.len() {
             let r = self.last_active[index];
@@ -430,12 +446,10 @@ impl DualActiveSet {
         let outcome = self.certify(problem, p, cone, iterations)?;
         // Remembered for the next step: the free rows (multipliers 0 included, they were
         // needed on the way).
-        let mut active = std::mem::take(&mut self.last_active);
-        active.clear();
-        active.extend_from_slice(&self.free);
-        active.sort_unstable();
-        self.remember(&active);
-        self.last_active = active;
+        self.last_active.clear();
+        self.last_active.extend_from_slice(&self.free);
+        self.last_active.sort_unstable();
+        self.shift_guess();
         Ok(outcome)
     }
 

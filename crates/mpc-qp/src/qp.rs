@@ -107,6 +107,23 @@ pub struct QpSolution {
     pub active_set_stop: Option<ActiveSetStop>,
 }
 
+impl QpSolution {
+    /// An empty solution to pass to [`CondensedQp::solve_into`] (its vectors grow on the
+    /// first solve and are reused after).
+    pub fn empty() -> Self {
+        Self {
+            inputs: Vec::new(),
+            slack: 0.0,
+            status: PlanStatus::FastPath,
+            iterations: 0,
+            duals: Vec::new(),
+            primal_slacks: Vec::new(),
+            path: SolvePath::Unconstrained,
+            active_set_stop: None,
+        }
+    }
+}
+
 /// How a [`QpSolution`] was obtained.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SolvePath {
@@ -313,7 +330,11 @@ impl CondensedQp {
                 gradient_map[i * n_y + r] = weighted_theta[(r, i)];
             }
         }
-        let (rows, magnitude, rate) = polyhedral_rows(parameters, horizon)?;
+        let PolyhedralRows {
+            rows,
+            magnitude,
+            rate,
+        } = polyhedral_rows(parameters, horizon)?;
         let terminal = terminal_data(parameters, horizon)?;
         let n_slack = usize::from(terminal.is_some());
         let slack_row = terminal.as_ref().map(|_| rows.len());
@@ -325,7 +346,7 @@ impl CondensedQp {
             slack: slack_row,
             terminal: terminal_rows,
         };
-        let (solver, q, b) =
+        let ClarabelParts { solver, q, b } =
             clarabel_solver(parameters, &hessian, &rows, &layout, terminal.as_ref(), n_u)?;
         let n_rate_per_step = 2 * parameters.rate_bounds.iter().flatten().count();
         let coefficients: Vec<&[f64]> = parameters
@@ -409,28 +430,43 @@ impl CondensedQp {
     /// # Errors
     /// See [`CondensedQp::solve_with_solver`].
     pub fn solve(&mut self, input: &QpInput<'_>) -> Result<QpSolution, MpcError> {
+        let mut out = QpSolution::empty();
+        self.solve_into(input, &mut out)?;
+        Ok(out)
+    }
+
+    /// [`CondensedQp::solve`] into `out`, reusing its vectors: after the first solve at a
+    /// horizon, the fast path and the active-set solver allocate nothing.
+    ///
+    /// # Errors
+    /// See [`CondensedQp::solve_with_solver`].
+    pub fn solve_into(
+        &mut self,
+        input: &QpInput<'_>,
+        out: &mut QpSolution,
+    ) -> Result<(), MpcError> {
         self.update(input)?;
         self.unconstrained_minimiser();
         if self.unconstrained.iter().all(|v| v.is_finite()) && self.is_feasible(&self.unconstrained)
         {
             self.active_set.remember(&[]);
-            return Ok(QpSolution {
-                inputs: self.unconstrained.clone(),
-                slack: 0.0,
-                status: PlanStatus::FastPath,
-                iterations: 0,
-                duals: Vec::new(),
-                primal_slacks: Vec::new(),
-                path: SolvePath::Unconstrained,
-                active_set_stop: None,
-            });
+            out.inputs.clear();
+            out.inputs.extend_from_slice(&self.unconstrained);
+            out.slack = 0.0;
+            out.status = PlanStatus::FastPath;
+            out.iterations = 0;
+            out.duals.clear();
+            out.primal_slacks.clear();
+            out.path = SolvePath::Unconstrained;
+            out.active_set_stop = None;
+            return Ok(());
         }
-        match self.active_set_path() {
-            Ok(solution) => Ok(solution),
+        match self.active_set_path_into(out) {
+            Ok(()) => Ok(()),
             Err(stop) => {
-                let mut solution = self.run_solver()?;
-                solution.active_set_stop = Some(stop);
-                Ok(solution)
+                self.run_solver_into(out)?;
+                out.active_set_stop = Some(stop);
+                Ok(())
             }
         }
     }
@@ -513,6 +549,12 @@ impl CondensedQp {
     }
 
     fn active_set_path(&mut self) -> Result<QpSolution, ActiveSetStop> {
+        let mut out = QpSolution::empty();
+        self.active_set_path_into(&mut out)?;
+        Ok(out)
+    }
+
+    fn active_set_path_into(&mut self, out: &mut QpSolution) -> Result<(), ActiveSetStop> {
         if !self.unconstrained.iter().all(|v| v.is_finite()) {
             return Err(ActiveSetStop::Uncertified);
         }
@@ -530,37 +572,39 @@ impl CondensedQp {
         };
         let outcome = self.active_set.solve(&problem, self.active_set_steps)?;
         let solver = &self.active_set;
-        let inputs = solver.inputs().to_vec();
-        let n_rows = self.rows.len();
-        let mut duals = Vec::with_capacity(self.b.len());
-        duals.extend_from_slice(solver.row_duals());
-        let mut primal_slacks = Vec::with_capacity(self.b.len());
-        primal_slacks.extend((0..n_rows).map(|r| self.row_bounds[r] - self.rows[r].value(&inputs)));
+        let inputs = solver.inputs();
+        out.inputs.clear();
+        out.inputs.extend_from_slice(inputs);
+        out.duals.clear();
+        out.duals.extend_from_slice(solver.row_duals());
+        out.primal_slacks.clear();
+        out.primal_slacks.extend(
+            self.rows
+                .iter()
+                .zip(&self.row_bounds)
+                .map(|(row, bound)| bound - row.value(inputs)),
+        );
         if let Some(data) = &self.terminal {
-            duals.push(outcome.slack_dual);
-            duals.push(outcome.cone_scale);
-            duals.extend(solver.cone_multiplier().iter().map(|v| -v));
-            primal_slacks.push(outcome.slack);
-            primal_slacks.push(data.radius + outcome.slack);
-            primal_slacks.extend_from_slice(solver.cone_residual());
+            out.duals.push(outcome.slack_dual);
+            out.duals.push(outcome.cone_scale);
+            out.duals
+                .extend(solver.cone_multiplier().iter().map(|v| -v));
+            out.primal_slacks.push(outcome.slack);
+            out.primal_slacks.push(data.radius + outcome.slack);
+            out.primal_slacks.extend_from_slice(solver.cone_residual());
         }
-        let status = if outcome.slack > self.slack_penalty.tolerance {
+        out.status = if outcome.slack > self.slack_penalty.tolerance {
             PlanStatus::SolvedWithSlack
         } else {
             PlanStatus::Solved
         };
-        Ok(QpSolution {
-            inputs,
-            slack: outcome.slack,
-            status,
-            iterations: 0,
-            duals,
-            primal_slacks,
-            path: SolvePath::ActiveSet {
-                steps: outcome.iterations,
-            },
-            active_set_stop: None,
-        })
+        out.slack = outcome.slack;
+        out.iterations = 0;
+        out.path = SolvePath::ActiveSet {
+            steps: outcome.iterations,
+        };
+        out.active_set_stop = None;
+        Ok(())
     }
 
     /// The unconstrained minimiser `-H^-1 g` for `input`, and whether it satisfies every
@@ -706,6 +750,12 @@ impl CondensedQp {
     }
 
     fn run_solver(&mut self) -> Result<QpSolution, MpcError> {
+        let mut out = QpSolution::empty();
+        self.run_solver_into(&mut out)?;
+        Ok(out)
+    }
+
+    fn run_solver_into(&mut self, out: &mut QpSolution) -> Result<(), MpcError> {
         let setup =
             |error: clarabel::solver::DataUpdateError| MpcError::SolverSetup(error.to_string());
         self.solver.update_q(&self.q).map_err(setup)?;
@@ -740,36 +790,34 @@ impl CondensedQp {
                 });
             }
         };
-        let inputs: Vec<f64> = solution.x[..n_u]
-            .iter()
-            .zip(&self.reference_inputs)
-            .map(|(deviation, reference)| deviation + reference)
-            .collect();
-        if let Some(index) = inputs.iter().position(|v| !v.is_finite()) {
+        if let Some(index) = solution.x[..n_u].iter().position(|v| !v.is_finite()) {
             return Err(MpcError::NonFinite {
                 what: "solver primal solution",
                 index,
-                value: inputs[index],
+                value: solution.x[index],
             });
         }
+        out.inputs.clear();
+        out.inputs.extend(
+            solution.x[..n_u]
+                .iter()
+                .zip(&self.reference_inputs)
+                .map(|(deviation, reference)| deviation + reference),
+        );
         // Rows whose multiplier exceeds their slack are taken as active: the next solve's
-        // active-set path starts from them.
-        let active: Vec<usize> = (0..self.rows.len())
-            .filter(|&r| solution.z[r] > solution.s[r])
-            .collect();
-        let duals = solution.z.clone();
-        let primal_slacks = solution.s.clone();
-        self.active_set.remember(&active);
-        Ok(QpSolution {
-            inputs,
-            slack,
-            status: plan_status,
-            iterations,
-            duals,
-            primal_slacks,
-            path: SolvePath::InteriorPoint,
-            active_set_stop: None,
-        })
+        // active-set solver starts from them.
+        self.active_set
+            .remember_where(|r| solution.z[r] > solution.s[r]);
+        out.duals.clear();
+        out.duals.extend_from_slice(&solution.z);
+        out.primal_slacks.clear();
+        out.primal_slacks.extend_from_slice(&solution.s);
+        out.slack = slack;
+        out.status = plan_status;
+        out.iterations = iterations;
+        out.path = SolvePath::InteriorPoint;
+        out.active_set_stop = None;
+        Ok(())
     }
 }
 
@@ -931,12 +979,26 @@ fn cholesky_factor(hessian: &Mat<f64>) -> Result<Vec<f64>, MpcError> {
     Ok(cholesky)
 }
 
+/// The rows of [`polyhedral_rows`] and the ranges of their two blocks.
+struct PolyhedralRows {
+    rows: Vec<LinearRow>,
+    magnitude: Range<usize>,
+    rate: Range<usize>,
+}
+
+/// clarabel's solver and the `q` and `b` it was set up with.
+struct ClarabelParts {
+    solver: DefaultSolver<f64>,
+    q: Vec<f64>,
+    b: Vec<f64>,
+}
+
 /// The magnitude rows (by step, then constraint) and the rate rows (by step, bounded input,
 /// `+` then `-`), with their ranges.
 fn polyhedral_rows(
     parameters: &QpParameters<'_>,
     horizon: usize,
-) -> Result<(Vec<LinearRow>, Range<usize>, Range<usize>), MpcError> {
+) -> Result<PolyhedralRows, MpcError> {
     let n_in = parameters.n_in;
     let mut rows = Vec::new();
     for i in 0..horizon {
@@ -978,7 +1040,11 @@ fn polyhedral_rows(
         }
     }
     let rate = magnitude.end..rows.len();
-    Ok((rows, magnitude, rate))
+    Ok(PolyhedralRows {
+        rows,
+        magnitude,
+        rate,
+    })
 }
 
 /// `L'` and `M = L' Theta_N` of the terminal set, checked.
@@ -1029,7 +1095,7 @@ fn clarabel_solver(
     layout: &ConstraintLayout,
     terminal: Option<&TerminalData>,
     n_u: usize,
-) -> Result<(DefaultSolver<f64>, Vec<f64>, Vec<f64>), MpcError> {
+) -> Result<ClarabelParts, MpcError> {
     let n_out = parameters.n_out;
     let n_slack = usize::from(terminal.is_some());
     let n_var = n_u + n_slack;
@@ -1107,7 +1173,7 @@ fn clarabel_solver(
             "clarabel does not allow data updates (presolve or dropped zeros)".to_owned(),
         ));
     }
-    Ok((solver, q, b))
+    Ok(ClarabelParts { solver, q, b })
 }
 
 /// clarabel settings for in-place updates: presolve off, structural zeros kept, quiet.
@@ -1201,6 +1267,37 @@ mod tests {
         let layout = qp.layout();
         assert_eq!(layout.slack, Some(0));
         assert_eq!(layout.terminal, Some(1..3));
+    }
+
+    #[test]
+    fn solve_into_matches_solve_and_reuses_the_vectors() {
+        let terminal = TerminalSet {
+            factor_transpose: Mat::from_fn(1, 1, |_, _| 1.0),
+            radius: 0.1,
+        };
+        let mut qp = scalar_qp(Some(&terminal));
+        let expected = qp.solve(&INPUT).expect("solved");
+        let mut out = QpSolution::empty();
+        qp.solve_into(&INPUT, &mut out).expect("solved");
+        let pointers = (
+            out.inputs.as_ptr(),
+            out.duals.as_ptr(),
+            out.primal_slacks.as_ptr(),
+        );
+        qp.solve_into(&INPUT, &mut out).expect("solved");
+        // The closed form of `active_terminal_set_matches_closed_form`, as `solve` gives it.
+        assert!((out.inputs[0] - 3.8 / 6.0).abs() < 1e-9);
+        for (a, b) in out.inputs.iter().zip(&expected.inputs) {
+            assert!((a - b).abs() < 1e-12);
+        }
+        assert_eq!(out.duals.len(), expected.duals.len());
+        assert!(matches!(out.path, SolvePath::ActiveSet { .. }));
+        let again = (
+            out.inputs.as_ptr(),
+            out.duals.as_ptr(),
+            out.primal_slacks.as_ptr(),
+        );
+        assert_eq!(pointers, again);
     }
 
     #[test]
