@@ -512,7 +512,7 @@ fn sequence() {
             let mut solver_times = Vec::new();
             let mut active_steps = Vec::new();
             let mut fallbacks = 0;
-            // Per problem in order: equality QPs of an accepted active set, or `c` for clarabel.
+            // Per problem in order: active-set iterations, or `c` for clarabel.
             let mut pattern = String::new();
             let mut largest_difference = 0.0_f64;
             for repeat in 0..20 {
@@ -548,7 +548,7 @@ fn sequence() {
             let steps_total: u32 = active_steps.iter().sum();
             println!(
                 "N={horizon} {label}: {} constrained problems of 100 steps; solve median {:.1} us \
-                 (active set {} with {} equality QPs in all, clarabel {fallbacks}); clarabel alone \
+                 (active set {} with {} iterations in all, clarabel {fallbacks}); clarabel alone \
                  median {:.1} us; max |dU| {largest_difference:.1e}",
                 problems.len(),
                 median(active_times),

@@ -562,7 +562,7 @@ fn objective(instance: &RandomInstance, solution: &mpc_qp::QpSolution) -> f64 {
 #[test]
 fn active_set_path_from_clarabels_active_set_satisfies_kkt_conditions() {
     // Started from the rows where clarabel's multiplier exceeds its slack, the active-set
-    // path solves one equality QP (the terminal cone's activity and the slack found exactly)
+    // solver needs one iteration (the terminal cone's activity and the slack found exactly)
     // and returns a point that passes the same KKT checks as clarabel's, with an objective
     // no worse than clarabel's (which is feasible to 1e-8).
     let mut slack_seen = 0;
@@ -583,7 +583,7 @@ fn active_set_path_from_clarabels_active_set_satisfies_kkt_conditions() {
         let SolvePath::ActiveSet { steps } = solution.path else {
             panic!("seed {seed}: path {:?}", solution.path);
         };
-        println!("seed {seed}: {steps} equality QPs");
+        println!("seed {seed}: {steps} iterations");
         one_step += usize::from(steps == 1);
         assert_eq!(solution.iterations, 0);
         assert_eq!(solution.status, reference.status, "seed {seed}");
@@ -604,7 +604,7 @@ fn active_set_path_from_clarabels_active_set_satisfies_kkt_conditions() {
         slack_seen > 0 && slack_seen < 12,
         "{slack_seen} of 12 used the slack"
     );
-    assert_eq!(one_step, 12, "{one_step} of 12 in one equality QP");
+    assert_eq!(one_step, 12, "{one_step} of 12 in one iteration");
 }
 
 /// The default problem (kinematic linearisation, identity transform, the paper's weights and
