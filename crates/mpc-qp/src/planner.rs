@@ -4,7 +4,7 @@
 use crate::config::{CheckedWeights, MpcConfig};
 use crate::error::{MpcError, check_finite};
 use crate::prediction::Prediction;
-use crate::qp::{CondensedQp, QpInput, QpParameters, QpSolution, TerminalSet};
+use crate::qp::{ActiveSet, CondensedQp, QpInput, QpParameters, QpSolution, TerminalSet};
 use faer::{Mat, Side};
 use std::sync::Arc;
 use std::time::Instant;
@@ -30,7 +30,12 @@ const N_IN: usize = 2;
 ///
 /// `F` and `Theta` are built once at the longest horizon (a shorter horizon uses their leading
 /// blocks); the QP of each horizon `1..=max_horizon` (Hessian, Cholesky factor, clarabel solver)
-/// is built on first use and kept.
+/// is built with the planner, so that no solve pays for it (APET-MPC's first solve at a new
+/// horizon would otherwise cost a build).
+///
+/// Warm start: with each successful plan the planner stores the solve's active rows by step
+/// ([`crate::ActiveSet`]); told by [`Planner::warm_start`] how many steps have passed since, it
+/// starts the next solve, at whatever horizon, from that set shifted by those steps.
 ///
 /// Frames: when the model lifts into the frame of the current pose (`LiftedState::frame` is
 /// `Some(origin)`), the reference poses are moved into that frame with [`Pose::to_frame`] and the
@@ -47,6 +52,10 @@ pub struct LiftedMpc {
     magnitude: Vec<LinearInputConstraint>,
     rate_bounds: [Option<f64>; N_IN],
     problems: Vec<Option<CondensedQp>>,
+    /// Active rows of the last successful solve, by step.
+    stored_active: Option<ActiveSet>,
+    /// Steps since the stored plan, told by [`Planner::warm_start`] for the next solve.
+    pending_warm_start: Option<Option<usize>>,
 }
 
 impl std::fmt::Debug for LiftedMpc {
@@ -126,7 +135,7 @@ impl LiftedMpc {
         let magnitude = transform.magnitude_constraints(&config.bounds);
         let rate_bounds = transform.rate_bounds(&config.bounds, config.nominal_command.v);
         let problems = (0..config.max_horizon).map(|_| None).collect();
-        Ok(Self {
+        let mut planner = Self {
             model,
             config,
             transform,
@@ -136,7 +145,13 @@ impl LiftedMpc {
             magnitude,
             rate_bounds,
             problems,
-        })
+            stored_active: None,
+            pending_warm_start: None,
+        };
+        for horizon in 1..=planner.config.max_horizon {
+            planner.problem(horizon)?;
+        }
+        Ok(planner)
     }
 
     /// The configuration the planner was built with.
@@ -166,7 +181,7 @@ impl LiftedMpc {
             .collect()
     }
 
-    /// The QP of `horizon`, built on first use.
+    /// The QP of `horizon` (built with the planner; rebuilt here only if missing).
     ///
     /// # Errors
     /// [`MpcError::HorizonOutOfRange`], or the errors of [`CondensedQp::new`].
@@ -219,10 +234,28 @@ impl LiftedMpc {
             reference_inputs: &prepared.reference_inputs,
             previous_input: &prepared.previous_input,
         };
+        let pending = self.pending_warm_start.take();
+        let stored = self.stored_active.take();
         let problem = self.problem(horizon)?;
+        match (pending, &stored) {
+            (Some(Some(elapsed)), Some(active)) => problem.warm_start(&active.shifted(elapsed)),
+            // No plan in force (a new run): start from the unconstrained optimum, not from
+            // whatever this horizon's problem remembers of an earlier run.
+            (Some(None), _) => problem.warm_start(&ActiveSet::default()),
+            // Called directly, not by a controller: the problem's own step-to-step warm start.
+            _ => {}
+        }
         let start = Instant::now();
-        let solution = problem.solve(&input)?;
+        let solved = problem.solve(&input);
         let solve_time = start.elapsed();
+        let solution = match solved {
+            Ok(solution) => solution,
+            Err(error) => {
+                self.stored_active = stored;
+                return Err(error);
+            }
+        };
+        self.stored_active = Some(problem.active_set());
         Ok(self.finish(&prepared, &solution, solve_time))
     }
 
@@ -465,6 +498,10 @@ impl Planner for LiftedMpc {
 
     fn bounds(&self) -> InputBounds {
         self.config.bounds
+    }
+
+    fn warm_start(&mut self, elapsed_steps: Option<usize>) {
+        self.pending_warm_start = Some(elapsed_steps);
     }
 
     fn plan(&mut self, request: &PlanRequest<'_>) -> Result<Plan, DynError> {

@@ -791,7 +791,11 @@ fn unreachable_terminal_set_gives_the_slack_status() {
         .solve(&request(&outputs, &reference, 20, previous, None))
         .expect("plan");
     assert_eq!(longer.commands.len(), 20);
-    assert_eq!(planner.built_horizons(), vec![5, 20]);
+    // Every horizon was built with the planner, none by a solve.
+    assert_eq!(
+        planner.built_horizons(),
+        (1..=planner.config().max_horizon).collect::<Vec<_>>()
+    );
 }
 
 #[test]

@@ -274,7 +274,14 @@ impl<P: Planner, S: SolveSchedule> RecedingHorizon<P, S> {
             previous_command: context.previous_command,
             disturbance,
         };
+        // The planner warm-starts from what it stored with the plan in force, shifted by the
+        // steps since it was solved (one for periodic MPC, the gap for APET-MPC).
+        let elapsed_steps = self
+            .stored
+            .as_ref()
+            .map(|plan| context.step.saturating_sub(plan.solved_at));
         let start = Instant::now();
+        self.planner.warm_start(elapsed_steps);
         let planned = self.planner.plan(&request);
         let elapsed = start.elapsed();
         let checked = planned

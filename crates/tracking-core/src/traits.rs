@@ -190,6 +190,13 @@ pub trait Planner: Send {
     /// A boxed error of the implementing crate when no usable plan was found (bad request,
     /// solver failure, infeasible problem); callers fall back.
     fn plan(&mut self, request: &PlanRequest<'_>) -> Result<Plan, DynError>;
+    /// Told before the next [`Planner::plan`] how many control steps have passed since the
+    /// plan the controller keeps was solved (`None` when it keeps none: the first solve of a
+    /// run), so that the planner can warm-start from what it stored with that plan, shifted
+    /// by those steps. The default ignores it.
+    fn warm_start(&mut self, elapsed_steps: Option<usize>) {
+        let _ = elapsed_steps;
+    }
 }
 
 impl<P: Planner + ?Sized> Planner for Box<P> {
@@ -201,6 +208,9 @@ impl<P: Planner + ?Sized> Planner for Box<P> {
     }
     fn plan(&mut self, request: &PlanRequest<'_>) -> Result<Plan, DynError> {
         (**self).plan(request)
+    }
+    fn warm_start(&mut self, elapsed_steps: Option<usize>) {
+        (**self).warm_start(elapsed_steps);
     }
 }
 
