@@ -563,7 +563,7 @@ fn objective(instance: &RandomInstance, solution: &mpc_qp::QpSolution) -> f64 {
 #[test]
 fn active_set_path_from_clarabels_active_set_satisfies_kkt_conditions() {
     // Started from the rows where clarabel's multiplier exceeds its slack, the active-set
-    // path solves one equality QP (the terminal cone's activity and the slack found exactly)
+    // solver needs one iteration (the terminal cone's activity and the slack found exactly)
     // and returns a point that passes the same KKT checks as clarabel's, with an objective
     // no worse than clarabel's (which is feasible to 1e-8).
     let mut slack_seen = 0;
@@ -580,11 +580,11 @@ fn active_set_path_from_clarabels_active_set_satisfies_kkt_conditions() {
         let solution = qp
             .solve_active_set(&input_of(&instance))
             .expect("input")
-            .unwrap_or_else(|| panic!("seed {seed}: active set {active:?} not accepted"));
+            .unwrap_or_else(|stop| panic!("seed {seed}: active set {active:?}: {stop:?}"));
         let SolvePath::ActiveSet { steps } = solution.path else {
             panic!("seed {seed}: path {:?}", solution.path);
         };
-        println!("seed {seed}: {steps} equality QPs");
+        println!("seed {seed}: {steps} iterations");
         one_step += usize::from(steps == 1);
         assert_eq!(solution.iterations, 0);
         assert_eq!(solution.status, reference.status, "seed {seed}");
@@ -605,7 +605,7 @@ fn active_set_path_from_clarabels_active_set_satisfies_kkt_conditions() {
         slack_seen > 0 && slack_seen < 12,
         "{slack_seen} of 12 used the slack"
     );
-    assert_eq!(one_step, 12, "{one_step} of 12 in one equality QP");
+    assert_eq!(one_step, 12, "{one_step} of 12 in one iteration");
 }
 
 /// The default problem (kinematic linearisation, identity transform, the paper's weights and
@@ -791,7 +791,11 @@ fn unreachable_terminal_set_gives_the_slack_status() {
         .solve(&request(&outputs, &reference, 20, previous, None))
         .expect("plan");
     assert_eq!(longer.commands.len(), 20);
-    assert_eq!(planner.built_horizons(), vec![5, 20]);
+    // Every horizon was built with the planner, none by a solve.
+    assert_eq!(
+        planner.built_horizons(),
+        (1..=planner.config().max_horizon).collect::<Vec<_>>()
+    );
 }
 
 #[test]
