@@ -239,7 +239,7 @@ fn compare_values(
 /// The differences of `current` from the summary committed at `path` ([`compare`]).
 ///
 /// # Errors
-/// [`ExperimentsError::Io`] when the file cannot be read, [`ExperimentsError::Json`] when it
+/// [`ExperimentsError::Io`](crate::ExperimentsError::Io) when the file cannot be read, [`ExperimentsError::Json`](crate::ExperimentsError::Json) when it
 /// is not a summary.
 pub fn differences_from_file(
     path: &std::path::Path,
