@@ -15,7 +15,7 @@
 //! The crate depends on `tracking-core` only.
 //!
 //! ```
-//! use event_trigger::{HorizonPolicy, TriggerThreshold};
+//! use event_trigger::{HorizonPolicy, TerminalRegion, TriggerThreshold};
 //!
 //! // Eq. (37) with L_f = 1: the threshold grows linearly with the interval T.
 //! let threshold = TriggerThreshold { lipschitz: 1.0, epsilon_bar: 5e-4 };
@@ -23,7 +23,9 @@
 //!
 //! // Eq. (38): the stored prediction reached the terminal region at step 3 of 20 and the
 //! // trigger fired after T = 6 steps, so L = min(T - 1, N - N_hat) = 5.
-//! let policy = HorizonPolicy::default();
+//! // The paper's N_0 = 20, P = diag(0.5, 0.5, 0.5) and lambda = 0.05; floor 10.
+//! let terminal = TerminalRegion { weight: [0.5; 3], radius: 0.05 };
+//! let policy = HorizonPolicy { initial: 20, floor: 10, terminal, growth_step: 1 };
 //! let mut errors = vec![[1.0, 0.0, 0.0]; 2];
 //! errors.extend(vec![[0.0; 3]; 18]);
 //! let update = policy.next(20, 6, &errors, [0.0; 3]);
