@@ -5,6 +5,9 @@
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]
 pub enum EstimatorError {
+    /// A shared check failed: a wrong length, a non-finite value or an invalid parameter.
+    #[error(transparent)]
+    Core(#[from] tracking_core::CoreError),
     /// A matrix had the wrong shape.
     #[error("{what} is {got_rows} x {got_cols}, expected {expected_rows} x {expected_cols}")]
     Shape {
@@ -18,36 +21,6 @@ pub enum EstimatorError {
         got_rows: usize,
         /// Columns given.
         got_cols: usize,
-    },
-    /// A vector had the wrong length.
-    #[error("{what}: expected length {expected}, got {got}")]
-    Dimension {
-        /// What was being checked.
-        what: &'static str,
-        /// The length required.
-        expected: usize,
-        /// The length given.
-        got: usize,
-    },
-    /// A value was NaN or infinite.
-    #[error("{what}: non-finite value {value} at index {index}")]
-    NonFinite {
-        /// What was being checked.
-        what: &'static str,
-        /// Position of the offending value (row-major for matrices).
-        index: usize,
-        /// The offending value.
-        value: f64,
-    },
-    /// A scalar setting is outside its valid range.
-    #[error("invalid parameter {name} = {value}: {reason}")]
-    InvalidParameter {
-        /// Parameter name.
-        name: &'static str,
-        /// Offending value.
-        value: f64,
-        /// Why it is invalid.
-        reason: &'static str,
     },
     /// A covariance that must be symmetric positive (semi-)definite is not.
     #[error("{what} is not {requirement} (at index {index})")]

@@ -10,6 +10,7 @@ use crate::linalg::{
 use crate::model::{DisturbanceModel, LiftedSystem, check_finite, check_finite_slice, check_shape};
 use faer::linalg::matmul::matmul;
 use faer::{Accum, Mat, MatRef, Par};
+use tracking_core::CoreError;
 use tracking_core::wrap_angle;
 
 /// Relative asymmetry tolerated in a covariance given to the filter.
@@ -156,11 +157,11 @@ impl LiftedKalmanFilter {
                 forgetting,
             } => {
                 if forgetting.is_nan() || forgetting <= 0.0 || forgetting >= 1.0 {
-                    return Err(EstimatorError::InvalidParameter {
+                    return Err(EstimatorError::Core(CoreError::InvalidParameter {
                         name: "forgetting",
                         value: forgetting,
                         reason: "must lie in (0, 1)",
-                    });
+                    }));
                 }
                 (initial, Some(forgetting))
             }
@@ -243,7 +244,7 @@ impl LiftedKalmanFilter {
     /// noise estimate, if any, is kept).
     ///
     /// # Errors
-    /// [`EstimatorError::Dimension`] or [`EstimatorError::NonFinite`] for `z0`.
+    /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) or [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for `z0`.
     pub fn reset(&mut self, z0: &[f64]) -> Result<(), EstimatorError> {
         check_length("initial lifted state", z0, self.n)?;
         check_finite_slice("initial lifted state", z0)?;
@@ -257,7 +258,7 @@ impl LiftedKalmanFilter {
     /// Restarts at `(z0, d0)` with the starting covariances.
     ///
     /// # Errors
-    /// [`EstimatorError::Dimension`] or [`EstimatorError::NonFinite`] for `z0` or `d0`.
+    /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) or [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for `z0` or `d0`.
     pub fn reset_with_disturbance(&mut self, z0: &[f64], d0: &[f64]) -> Result<(), EstimatorError> {
         check_length("initial lifted state", z0, self.n)?;
         check_length("initial disturbance", d0, self.n_d)?;
@@ -274,7 +275,7 @@ impl LiftedKalmanFilter {
     /// `x- = A_a(u') x + B_a u'`, `P- = A_a(u') P A_a(u')' + diag(Q, Q_d)`.
     ///
     /// # Errors
-    /// [`EstimatorError::Dimension`] or [`EstimatorError::NonFinite`] for `u'`;
+    /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) or [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for `u'`;
     /// [`EstimatorError::Numerical`] when the prediction is non-finite (the estimate is then
     /// left as before the call).
     pub fn predict(&mut self, input: &[f64]) -> Result<(), EstimatorError> {
@@ -337,7 +338,7 @@ impl LiftedKalmanFilter {
     /// post-update residual.
     ///
     /// # Errors
-    /// [`EstimatorError::Dimension`] or [`EstimatorError::NonFinite`] for `y`;
+    /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) or [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for `y`;
     /// [`EstimatorError::NotPositiveDefinite`] when `S` is not (the estimate is then left as
     /// before the call); [`EstimatorError::Numerical`] when the update is non-finite.
     pub fn update(&mut self, measurement: &[f64]) -> Result<Innovation<'_>, EstimatorError> {
@@ -556,14 +557,14 @@ impl LiftedKalmanFilter {
     /// Writes the output estimate `C z + C_d d` into `output` (length `p`).
     ///
     /// # Errors
-    /// [`EstimatorError::Dimension`] when `output` has the wrong length.
+    /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) when `output` has the wrong length.
     pub fn output_estimate(&self, output: &mut [f64]) -> Result<(), EstimatorError> {
         if output.len() != self.p {
-            return Err(EstimatorError::Dimension {
+            return Err(EstimatorError::Core(CoreError::Dimension {
                 what: "output buffer",
                 expected: self.p,
                 got: output.len(),
-            });
+            }));
         }
         for (i, value) in output.iter_mut().enumerate() {
             *value = (0..self.x.len())
@@ -591,11 +592,11 @@ impl LiftedKalmanFilter {
 
 fn check_length(what: &'static str, values: &[f64], expected: usize) -> Result<(), EstimatorError> {
     if values.len() != expected {
-        return Err(EstimatorError::Dimension {
+        return Err(EstimatorError::Core(CoreError::Dimension {
             what,
             expected,
             got: values.len(),
-        });
+        }));
     }
     Ok(())
 }

@@ -3,6 +3,7 @@
 
 use crate::error::EstimatorError;
 use faer::Mat;
+use tracking_core::CoreError;
 use tracking_core::LiftedModel;
 
 /// The lifted system `z+ = A z + B u' + sum_i u'_i N_i z`, `y = C z` (the paper's eqs. 12,
@@ -50,26 +51,26 @@ impl LiftedSystem {
     /// that every entry is finite.
     ///
     /// # Errors
-    /// [`EstimatorError::Shape`], [`EstimatorError::Dimension`] or
-    /// [`EstimatorError::NonFinite`] naming the matrix.
+    /// [`EstimatorError::Shape`], [`CoreError::Dimension`](tracking_core::CoreError::Dimension) or
+    /// [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) naming the matrix.
     pub fn validate(&self) -> Result<(), EstimatorError> {
         let n = self.a.nrows();
         check_shape("A", &self.a, n, n)?;
         check_shape("B", &self.b, n, self.b.ncols())?;
         check_shape("C", &self.c, self.c.nrows(), n)?;
         if n == 0 || self.c.nrows() == 0 {
-            return Err(EstimatorError::Dimension {
+            return Err(EstimatorError::Core(CoreError::Dimension {
                 what: "lifted state and output",
                 expected: 1,
                 got: 0,
-            });
+            }));
         }
         if !(self.bilinear.is_empty() || self.bilinear.len() == self.b.ncols()) {
-            return Err(EstimatorError::Dimension {
+            return Err(EstimatorError::Core(CoreError::Dimension {
                 what: "bilinear terms N_i (one per input, or none)",
                 expected: self.b.ncols(),
                 got: self.bilinear.len(),
-            });
+            }));
         }
         check_finite("A", &self.a)?;
         check_finite("B", &self.b)?;
@@ -146,7 +147,7 @@ impl DisturbanceModel {
     /// at `u' = 0` for a bilinear model (`A` alone).
     ///
     /// # Errors
-    /// [`EstimatorError::Shape`], [`EstimatorError::NonFinite`],
+    /// [`EstimatorError::Shape`], [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite),
     /// [`EstimatorError::TooManyDisturbances`], [`EstimatorError::NotDetectable`],
     /// [`EstimatorError::Numerical`] when the SVD fails.
     pub fn validate(&self, system: &LiftedSystem) -> Result<(), EstimatorError> {
@@ -214,11 +215,11 @@ pub(crate) fn check_finite(what: &'static str, matrix: &Mat<f64>) -> Result<(), 
         for j in 0..matrix.ncols() {
             let value = matrix[(i, j)];
             if !value.is_finite() {
-                return Err(EstimatorError::NonFinite {
+                return Err(EstimatorError::Core(CoreError::NonFinite {
                     what,
                     index: i * matrix.ncols() + j,
                     value,
-                });
+                }));
             }
         }
     }
@@ -227,11 +228,11 @@ pub(crate) fn check_finite(what: &'static str, matrix: &Mat<f64>) -> Result<(), 
 
 pub(crate) fn check_finite_slice(what: &'static str, values: &[f64]) -> Result<(), EstimatorError> {
     match values.iter().position(|v| !v.is_finite()) {
-        Some(index) => Err(EstimatorError::NonFinite {
+        Some(index) => Err(EstimatorError::Core(CoreError::NonFinite {
             what,
             index,
             value: values[index],
-        }),
+        })),
         None => Ok(()),
     }
 }

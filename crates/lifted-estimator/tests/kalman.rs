@@ -10,6 +10,7 @@ use lifted_estimator::{
 };
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use tracking_core::CoreError;
 
 fn mat(rows: usize, cols: usize, values: &[f64]) -> Mat<f64> {
     assert_eq!(values.len(), rows * cols);
@@ -503,11 +504,11 @@ fn bad_input_gives_typed_errors_and_leaves_the_estimate() {
     nan_a[(1, 2)] = f64::NAN;
     assert!(matches!(
         build(nan_a, good(), DisturbanceModel::none(3, 2)),
-        Err(EstimatorError::NonFinite {
+        Err(EstimatorError::Core(CoreError::NonFinite {
             what: "A",
             index: 5,
             ..
-        })
+        }))
     ));
     assert!(matches!(
         build(
@@ -537,10 +538,10 @@ fn bad_input_gives_typed_errors_and_leaves_the_estimate() {
     };
     assert!(matches!(
         build(a.clone(), forgetting, DisturbanceModel::none(3, 2)),
-        Err(EstimatorError::InvalidParameter {
+        Err(EstimatorError::Core(CoreError::InvalidParameter {
             name: "forgetting",
             ..
-        })
+        }))
     ));
     let wrapped = FilterSettings {
         wrapped_outputs: vec![2],
@@ -576,51 +577,51 @@ fn bad_input_gives_typed_errors_and_leaves_the_estimate() {
     let covariance = filter.covariance().to_owned();
     assert!(matches!(
         filter.update(&[f64::NAN, 0.0]),
-        Err(EstimatorError::NonFinite {
+        Err(EstimatorError::Core(CoreError::NonFinite {
             what: "measurement y",
             index: 0,
             ..
-        })
+        }))
     ));
     assert!(matches!(
         filter.update(&[0.0]),
-        Err(EstimatorError::Dimension {
+        Err(EstimatorError::Core(CoreError::Dimension {
             expected: 2,
             got: 1,
             ..
-        })
+        }))
     ));
     assert!(matches!(
         filter.predict(&[f64::INFINITY]),
-        Err(EstimatorError::NonFinite {
+        Err(EstimatorError::Core(CoreError::NonFinite {
             what: "model input u'",
             ..
-        })
+        }))
     ));
     assert!(matches!(
         filter.predict(&[0.0, 1.0]),
-        Err(EstimatorError::Dimension {
+        Err(EstimatorError::Core(CoreError::Dimension {
             expected: 1,
             got: 2,
             ..
-        })
+        }))
     ));
     assert!(matches!(
         filter.reset(&[0.0; 4]),
-        Err(EstimatorError::Dimension {
+        Err(EstimatorError::Core(CoreError::Dimension {
             expected: 3,
             got: 4,
             ..
-        })
+        }))
     ));
     assert_eq!(filter.state(), state.as_slice());
     assert_eq!(filter.covariance(), covariance.as_ref());
     let mut output = [0.0; 3];
     assert!(matches!(
         filter.output_estimate(&mut output),
-        Err(EstimatorError::Dimension {
+        Err(EstimatorError::Core(CoreError::Dimension {
             what: "output buffer",
             ..
-        })
+        }))
     ));
 }
