@@ -497,20 +497,7 @@ impl KoopmanModel {
     pub fn fit(dataset: &Dataset, spec: &ModelSpec) -> Result<Self, KoopmanError> {
         spec.validate()?;
         dataset.validate()?;
-        let resampled;
-        let data = if spec.stride > 1 {
-            resampled = resample_dataset(dataset, spec.stride)?;
-            &resampled
-        } else {
-            dataset
-        };
-        let limited;
-        let data = if spec.input_rate_limits.is_empty() {
-            data
-        } else {
-            limited = limit_dataset(data, &spec.input_rate_limits)?;
-            &limited
-        };
+        let data = &*model_rate_data(dataset, spec)?;
         let rate_limit_warmup = warmup_steps(dataset, &spec.input_rate_limits, data.runs[0].dt);
         let first = &data.runs[0];
         let mut prepared = prepare(data, spec, first.dt, first.output_dim(), first.input_dim())?;
@@ -837,6 +824,22 @@ fn normal_equations_of(
         )?;
     }
     Ok(normal)
+}
+
+/// The data as the model sees it: resampled to the model's rate (`spec.stride`) and the
+/// commands through the spec's rate limits; borrowed when neither applies.
+pub(crate) fn model_rate_data<'a>(
+    dataset: &'a Dataset,
+    spec: &ModelSpec,
+) -> Result<std::borrow::Cow<'a, Dataset>, KoopmanError> {
+    let mut data = std::borrow::Cow::Borrowed(dataset);
+    if spec.stride > 1 {
+        data = std::borrow::Cow::Owned(resample_dataset(&data, spec.stride)?);
+    }
+    if !spec.input_rate_limits.is_empty() {
+        data = std::borrow::Cow::Owned(limit_dataset(&data, &spec.input_rate_limits)?);
+    }
+    Ok(data)
 }
 
 /// Every run's commands through the rate limits (each run's limiter starting settled at its

@@ -3,10 +3,9 @@
 //! file's optional field.
 
 use crate::KoopmanError;
-use crate::data::resample_dataset;
 use crate::error::invalid;
 use crate::lifting::model_input;
-use crate::model::{KoopmanModel, limit_dataset};
+use crate::model::{KoopmanModel, model_rate_data};
 use faer::Mat;
 use tracking_core::{Dataset, LiftedModel, Model};
 
@@ -43,20 +42,7 @@ impl KoopmanModel {
     ) -> Result<ResidualStatistics, KoopmanError> {
         dataset.validate()?;
         let spec = self.spec();
-        let resampled;
-        let data = if spec.stride > 1 {
-            resampled = resample_dataset(dataset, spec.stride)?;
-            &resampled
-        } else {
-            dataset
-        };
-        let limited;
-        let data = if spec.input_rate_limits.is_empty() {
-            data
-        } else {
-            limited = limit_dataset(data, &spec.input_rate_limits)?;
-            &limited
-        };
+        let data = &*model_rate_data(dataset, spec)?;
         let dt = self.sample_time();
         if let Some(run) = data.runs.first()
             && (run.dt - dt).abs() > 1e-9
