@@ -348,3 +348,68 @@ fn track_writes_log_metrics_and_figures() {
     // No observer ran, so no disturbance figure.
     assert!(!out.join("disturbance.svg").exists());
 }
+
+#[test]
+fn simulate_writes_the_states_and_refuses_bad_inputs() {
+    let scratch = Scratch::new("simulate");
+    let inputs = text(&scratch.write("inputs.csv", "t,v,delta\n0,2,0\n0.5,2,0\n1,,\n"));
+    let out = text(&scratch.path("states.csv"));
+    let args = [
+        "simulate",
+        "--model",
+        "kinematic",
+        "--x0",
+        "0,0,0",
+        "--inputs",
+        &inputs,
+        "--out",
+        &out,
+    ];
+    let output = scratch.run(&args);
+    assert!(output.status.success(), "{output:?}");
+    // Straight at 2 m/s: x = 2 t exactly (RK4 integrates a constant rate exactly).
+    let states = std::fs::read_to_string(&out).unwrap();
+    let last: Vec<f64> = states
+        .lines()
+        .last()
+        .unwrap()
+        .split(',')
+        .map(|field| field.parse().unwrap())
+        .collect();
+    assert_eq!(states.lines().next(), Some("t,x,y,yaw"));
+    approx_eq(last[0], 1.0);
+    approx_eq(last[1], 2.0);
+    approx_eq(last[2], 0.0);
+    scratch.expect_failure(&args, &["already exists"]);
+    let bad_x0 = [
+        "simulate",
+        "--model",
+        "kinematic",
+        "--x0",
+        "0,0",
+        "--inputs",
+        &inputs,
+    ];
+    let other_out = text(&scratch.path("other.csv"));
+    scratch.expect_failure(
+        &[&bad_x0[..], &["--out", &other_out]].concat(),
+        &["initial state", "has 3"],
+    );
+    let nan = text(&scratch.write("nan.csv", "t,v,delta\n0,NaN,0\n1,,\n"));
+    let nan_args = [
+        "simulate",
+        "--model",
+        "kinematic",
+        "--x0",
+        "0,0,0",
+        "--inputs",
+        &nan,
+        "--out",
+        &other_out,
+    ];
+    scratch.expect_failure(&nan_args, &["line 2, column v", "non-finite"]);
+}
+
+fn approx_eq(value: f64, expected: f64) {
+    assert!((value - expected).abs() < 1e-12, "{value} != {expected}");
+}

@@ -13,6 +13,7 @@ pub mod report;
 pub mod reproduce;
 pub mod reproduction_figures;
 pub mod robustness;
+pub mod simulate;
 pub mod summary;
 pub mod sweep;
 

@@ -6,7 +6,7 @@ use crate::{ExperimentsError, StepContext};
 use std::path::{Path, PathBuf};
 use tracking::dataset_csv::write_atomically;
 use tracking::koopman_edmd::{
-    Augmentation, KoopmanModel, Mirror, ModelSpec, RateScore, RateSelection, augment_dataset,
+    Augmentation, KoopmanModel, ModelSpec, RateScore, RateSelection, augment_dataset,
     select_rate_limit,
 };
 use tracking::tracking_core::{Dataset, LiftedModel};
@@ -51,11 +51,7 @@ pub fn with_symmetry_copies(
             .map(|i| 2.0 * std::f64::consts::PI * i as f64 / (rotations + 1) as f64)
             .collect(),
         translations: Vec::new(),
-        mirror: if copies.mirrored {
-            Mirror::With
-        } else {
-            Mirror::Without
-        },
+        mirrored_copies: copies.mirrored,
     };
     Ok(augment_dataset(&data, &augmentation)?)
 }

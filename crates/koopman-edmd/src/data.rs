@@ -61,18 +61,9 @@ pub struct Augmentation {
     pub rotations: Vec<f64>,
     /// Translations `(dx, dy)`, m (each gives one copy of every run).
     pub translations: Vec<(f64, f64)>,
-    /// Add the mirror image of every run (and of every rotated and translated copy).
-    pub mirror: Mirror,
-}
-
-/// Whether mirrored copies are added.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum Mirror {
-    /// No mirrored copies.
-    #[default]
-    Without,
-    /// Mirrored copies of every run.
-    With,
+    /// Add the mirror image (`y -> -y`, `yaw -> -yaw`, `delta -> -delta`) of every run and of
+    /// every rotated and translated copy.
+    pub mirrored_copies: bool,
 }
 
 impl Default for Augmentation {
@@ -81,7 +72,7 @@ impl Default for Augmentation {
         Self {
             rotations: Vec::new(),
             translations: Vec::new(),
-            mirror: Mirror::Without,
+            mirrored_copies: false,
         }
     }
 }
@@ -157,7 +148,7 @@ pub fn augment_dataset(
             runs.push(map_run(run, |p| Pose::new(p.x + dx, p.y + dy, p.yaw), 1.0));
         }
     }
-    if augmentation.mirror == Mirror::With {
+    if augmentation.mirrored_copies {
         let count = runs.len();
         for index in 0..count {
             let mirrored = map_run(&runs[index], |p| Pose::new(p.x, -p.y, -p.yaw), -1.0);
@@ -201,7 +192,7 @@ mod tests {
         let augmentation = Augmentation {
             rotations: vec![std::f64::consts::FRAC_PI_2],
             translations: vec![(10.0, -5.0)],
-            mirror: Mirror::With,
+            mirrored_copies: true,
         };
         let augmented = augment_dataset(&data, &augmentation).expect("valid");
         assert_eq!(augmented.runs.len(), 6);

@@ -37,7 +37,7 @@ mod residual_covariance;
 mod selection;
 mod spec;
 
-pub use data::{Augmentation, Mirror, augment_dataset, resample_dataset};
+pub use data::{Augmentation, augment_dataset, resample_dataset};
 pub use error::KoopmanError;
 pub use evaluation::{
     ComponentScore, EvaluationConfig, HorizonScores, ResponseCase, h_step_predictions,
