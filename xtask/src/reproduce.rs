@@ -52,24 +52,9 @@ fn config(seed: u64) -> Result<ReproduceConfig> {
         .iter()
         .map(|(name, text)| Scenario::from_toml(text).with_context(|| format!("scenario {name}")))
         .collect::<Result<Vec<_>>>()?;
-    let robustness_folder = cli::workspace_root().join("fixtures/scenarios/robustness");
-    let mut case_paths: Vec<std::path::PathBuf> = std::fs::read_dir(&robustness_folder)
-        .with_context(|| format!("cannot read {}", robustness_folder.display()))?
-        .filter_map(|entry| entry.ok().map(|e| e.path()))
-        .filter(|path| path.extension().is_some_and(|e| e == "toml"))
-        .collect();
-    case_paths.sort();
-    let robustness_cases = case_paths
-        .iter()
-        .map(|path| {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("cannot read {}", path.display()))?;
-            Ok(experiments::robustness::parse_case(
-                &path.display().to_string(),
-                &text,
-            )?)
-        })
-        .collect::<Result<Vec<_>>>()?;
+    let robustness_cases = experiments::robustness::read_case_folder(
+        &cli::workspace_root().join("fixtures/scenarios/robustness"),
+    )?;
     Ok(ReproduceConfig {
         seed,
         table1_lifting: cli::built_in_spec(cli::TABLE1_LIFTING, "default")?,

@@ -5,11 +5,10 @@
 use crate::cli;
 use anyhow::{Context, Result};
 use experiments::robustness::{
-    RobustnessCase, SuiteConfig, SuiteRuns, figure, markdown, merge_runs, parse_case, report,
-    run_suite,
+    SuiteConfig, SuiteRuns, figure, markdown, merge_runs, read_case_folder, report, run_suite,
 };
 use experiments::sweep::Shard;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Arc;
 use tracking::tracking_core::LiftedModel;
 use tracking::{ControllerKind, output, plot};
@@ -41,24 +40,6 @@ pub struct Args {
     /// Overwrite existing outputs.
     #[arg(long)]
     force: bool,
-}
-
-fn read_cases(folder: &Path) -> Result<Vec<RobustnessCase>> {
-    let mut paths: Vec<PathBuf> = std::fs::read_dir(folder)
-        .with_context(|| format!("cannot read {}", folder.display()))?
-        .filter_map(|entry| entry.ok().map(|e| e.path()))
-        .filter(|path| path.extension().is_some_and(|e| e == "toml"))
-        .collect();
-    paths.sort();
-    anyhow::ensure!(!paths.is_empty(), "no case files in {}", folder.display());
-    paths
-        .iter()
-        .map(|path| {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("cannot read {}", path.display()))?;
-            Ok(parse_case(&path.display().to_string(), &text)?)
-        })
-        .collect()
 }
 
 fn read_runs(paths: &[PathBuf]) -> Result<Vec<SuiteRuns>> {
@@ -98,7 +79,7 @@ pub fn run(args: Args) -> Result<()> {
             .cases
             .clone()
             .unwrap_or_else(|| cli::workspace_root().join("fixtures/scenarios/robustness"));
-        let cases = read_cases(&folder)?;
+        let cases = read_case_folder(&folder)?;
         let model: Arc<dyn LiftedModel> = Arc::new(cli::load_model(args.model.as_deref())?);
         let mut config = SuiteConfig::new(args.seeds, shard);
         if !args.controller.is_empty() {

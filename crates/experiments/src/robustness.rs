@@ -18,6 +18,7 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
 use tracking::metrics::{RunMetrics, quantile};
@@ -112,6 +113,43 @@ pub fn parse_case(origin: &str, text: &str) -> Result<RobustnessCase, Experiment
     }
     case.scenario.validate()?;
     Ok(case)
+}
+
+/// Reads every `*.toml` case file of `folder`, in file-name order.
+///
+/// # Errors
+/// [`ExperimentsError::Io`] when the folder or a file cannot be read,
+/// [`ExperimentsError::Parse`] when it holds no case file, and [`parse_case`]'s errors.
+pub fn read_case_folder(folder: &Path) -> Result<Vec<RobustnessCase>, ExperimentsError> {
+    let io_error = |path: &Path| {
+        let path = path.to_owned();
+        move |source| ExperimentsError::Io { path, source }
+    };
+    let mut paths = Vec::new();
+    for entry in std::fs::read_dir(folder).map_err(io_error(folder))? {
+        let path = entry.map_err(io_error(folder))?.path();
+        if path
+            .extension()
+            .is_some_and(|extension| extension == "toml")
+        {
+            paths.push(path);
+        }
+    }
+    paths.sort();
+    if paths.is_empty() {
+        return Err(ExperimentsError::Parse {
+            what: "robustness case folder",
+            text: folder.display().to_string(),
+            reason: "it holds no .toml case file".to_owned(),
+        });
+    }
+    paths
+        .iter()
+        .map(|path| {
+            let text = std::fs::read_to_string(path).map_err(io_error(path))?;
+            parse_case(&path.display().to_string(), &text)
+        })
+        .collect()
 }
 
 /// Settings of a suite run.
