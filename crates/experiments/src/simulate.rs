@@ -3,7 +3,7 @@
 
 use crate::ExperimentsError;
 use std::io::Read;
-use tracking::dataset_csv::DatasetCsvError;
+use tracking::dataset_csv::{DatasetCsvError, parse_finite_field};
 use tracking::vehicle_sim::{State, VehicleError, VehicleModel, advance, undisturbed};
 
 /// Rows of an input file `t,<inputs>`: each row's inputs are held until the next row's `t`;
@@ -60,25 +60,8 @@ pub fn read_held_inputs(
         if let Some((line, column)) = pending_empty {
             return Err(DatasetCsvError::MissingValue { line, column }.into());
         }
-        let field = |index: usize, column: &'static str| -> Result<Option<f64>, DatasetCsvError> {
-            let text = record.get(index).unwrap_or("");
-            if text.is_empty() {
-                return Ok(None);
-            }
-            let value: f64 = text.parse().map_err(|_| DatasetCsvError::MalformedNumber {
-                line,
-                column,
-                value: text.to_owned(),
-            })?;
-            if value.is_finite() {
-                Ok(Some(value))
-            } else {
-                Err(DatasetCsvError::NonFinite {
-                    line,
-                    column,
-                    value,
-                })
-            }
+        let field = |index: usize, column: &'static str| {
+            parse_finite_field(record.get(index).unwrap_or(""), line, column)
         };
         let t = field(0, "t")?.ok_or(DatasetCsvError::MissingValue { line, column: "t" })?;
         if let Some(&previous) = inputs.times.last()

@@ -205,8 +205,22 @@ fn number(
     slot: usize,
     line: u64,
 ) -> Result<Option<f64>, DatasetCsvError> {
-    let column = COLUMNS[slot];
-    let text = record.get(columns.index[slot]).unwrap_or("").trim();
+    let text = record.get(columns.index[slot]).unwrap_or("");
+    parse_finite_field(text, line, COLUMNS[slot])
+}
+
+/// The text of field `column` on line `line` as a finite number, or `None` when it is empty
+/// (surrounding spaces ignored), for every CSV reader of the workspace.
+///
+/// # Errors
+/// [`DatasetCsvError::MalformedNumber`] or [`DatasetCsvError::NonFinite`], naming the line and
+/// column.
+pub fn parse_finite_field(
+    text: &str,
+    line: u64,
+    column: &'static str,
+) -> Result<Option<f64>, DatasetCsvError> {
+    let text = text.trim();
     if text.is_empty() {
         return Ok(None);
     }
