@@ -215,6 +215,119 @@ fn validate_stream<const N: usize>(
     Ok((kept, stats))
 }
 
+/// Splits the poses into segments `(first, last)` (indices, inclusive) at every gap longer
+/// than `gap_limit`, recording each gap.
+fn pose_segments(
+    poses: &[(f64, [f64; 3])],
+    gap_limit: f64,
+    gaps: &mut Vec<Gap>,
+) -> Vec<(usize, usize)> {
+    let mut segments = Vec::new();
+    let mut segment_start = 0;
+    for index in 1..poses.len() {
+        if poses[index].0 - poses[index - 1].0 > gap_limit {
+            gaps.push(Gap {
+                stream: "pose",
+                start: poses[index - 1].0,
+                end: poses[index].0,
+            });
+            segments.push((segment_start, index - 1));
+            segment_start = index;
+        }
+    }
+    segments.push((segment_start, poses.len() - 1));
+    segments
+}
+
+/// Until when each command is in force: until the next command, or `hold` (one median period,
+/// at most a gap) when the next is missing or beyond a gap, which is recorded.
+fn command_lifetimes(
+    commands: &[(f64, [f64; 2])],
+    gap_limit: f64,
+    hold: f64,
+    gaps: &mut Vec<Gap>,
+) -> Vec<f64> {
+    commands
+        .iter()
+        .enumerate()
+        .map(|(index, &(t, _))| match commands.get(index + 1) {
+            Some(next) if next.0 - t <= gap_limit => next.0,
+            Some(next) => {
+                gaps.push(Gap {
+                    stream: "command",
+                    start: t,
+                    end: next.0,
+                });
+                t + hold
+            }
+            None => t + hold,
+        })
+        .collect()
+}
+
+/// The pose at each of the `steps + 1` grid times `start + k dt` of one segment, interpolated
+/// linearly between the samples around it (yaw already unwrapped).
+fn interpolated_poses(
+    segment: &[(f64, [f64; 3])],
+    start: f64,
+    steps: usize,
+    dt: f64,
+) -> Vec<[f64; 3]> {
+    let last = segment.len() - 1;
+    let mut outputs = Vec::with_capacity(steps + 1);
+    let mut cursor = 0;
+    for k in 0..=steps {
+        let t = start + k as f64 * dt;
+        while cursor + 1 < last && segment[cursor + 1].0 <= t {
+            cursor += 1;
+        }
+        let (t0, p0) = segment[cursor];
+        let pose = if cursor == last || t <= t0 {
+            p0
+        } else {
+            let (t1, p1) = segment[cursor + 1];
+            let weight = ((t - t0) / (t1 - t0)).clamp(0.0, 1.0);
+            [
+                p0[0] + weight * (p1[0] - p0[0]),
+                p0[1] + weight * (p1[1] - p0[1]),
+                p0[2] + weight * (p1[2] - p0[2]),
+            ]
+        };
+        outputs.push(pose);
+    }
+    outputs
+}
+
+/// The steps of one segment's grid, and the tolerance on time comparisons.
+struct StepGrid {
+    start: f64,
+    steps: usize,
+    dt: f64,
+    epsilon: f64,
+}
+
+/// The command in force at the middle of every step of `grid` (with its index), or `None`
+/// where none is valid. Segments come in time order, so `cursor` over the commands only moves
+/// forward, across calls.
+fn commands_at_midpoints(
+    commands: &[(f64, [f64; 2])],
+    valid_until: &[f64],
+    grid: &StepGrid,
+    cursor: &mut usize,
+) -> Vec<Option<(usize, [f64; 2])>> {
+    let mut inputs = Vec::with_capacity(grid.steps);
+    for k in 0..grid.steps {
+        let middle = grid.start + (k as f64 + 0.5) * grid.dt;
+        while *cursor + 1 < commands.len() && commands[*cursor + 1].0 <= middle + grid.epsilon {
+            *cursor += 1;
+        }
+        let (t_command, value) = commands[*cursor];
+        let valid = t_command <= middle + grid.epsilon && middle <= valid_until[*cursor];
+        inputs.push(valid.then_some((*cursor, value)));
+    }
+    inputs
+}
+
 /// Resamples poses and commands onto a uniform grid (see the module documentation).
 ///
 /// `pose_stream` and `command_stream` name the streams in errors and the report (a topic, or
@@ -261,39 +374,9 @@ pub fn resample(
     let gap_limit = config.gap_limit();
     let dt = config.dt;
     let mut gaps = Vec::new();
-    let mut pose_segments = Vec::new();
-    let mut segment_start = 0;
-    for index in 1..pose_kept.len() {
-        if pose_kept[index].0 - pose_kept[index - 1].0 > gap_limit {
-            gaps.push(Gap {
-                stream: "pose",
-                start: pose_kept[index - 1].0,
-                end: pose_kept[index].0,
-            });
-            pose_segments.push((segment_start, index - 1));
-            segment_start = index;
-        }
-    }
-    pose_segments.push((segment_start, pose_kept.len() - 1));
-    // A command's lifetime: until the next command, or one median period (at most a gap) when
-    // the next is missing or beyond a gap.
+    let pose_segments = pose_segments(&pose_kept, gap_limit, &mut gaps);
     let hold = command_stats.median_period.min(gap_limit);
-    let mut command_valid_until = vec![0.0; command_kept.len()];
-    for index in 0..command_kept.len() {
-        let t = command_kept[index].0;
-        command_valid_until[index] = match command_kept.get(index + 1) {
-            Some(next) if next.0 - t <= gap_limit => next.0,
-            Some(next) => {
-                gaps.push(Gap {
-                    stream: "command",
-                    start: t,
-                    end: next.0,
-                });
-                t + hold
-            }
-            None => t + hold,
-        };
-    }
+    let command_valid_until = command_lifetimes(&command_kept, gap_limit, hold, &mut gaps);
 
     // Tolerance on time comparisons: a stamp and a grid time computed as `start + k dt` agree
     // to rounding, so a sample exactly on the grid is not lost to it.
@@ -310,43 +393,19 @@ pub fn resample(
         if steps == 0 {
             continue;
         }
-        // Pose at every grid time of the segment.
-        let mut outputs: Vec<[f64; 3]> = Vec::with_capacity(steps + 1);
-        let mut cursor = first;
-        for k in 0..=steps {
-            let t = start + k as f64 * dt;
-            while cursor + 1 < last && pose_kept[cursor + 1].0 <= t {
-                cursor += 1;
-            }
-            let (t0, p0) = pose_kept[cursor];
-            let pose = if cursor == last || t <= t0 {
-                p0
-            } else {
-                let (t1, p1) = pose_kept[cursor + 1];
-                let weight = ((t - t0) / (t1 - t0)).clamp(0.0, 1.0);
-                [
-                    p0[0] + weight * (p1[0] - p0[0]),
-                    p0[1] + weight * (p1[1] - p0[1]),
-                    p0[2] + weight * (p1[2] - p0[2]),
-                ]
-            };
-            outputs.push(pose);
-        }
-        // Command in force at the middle of every step, or None where none is valid. Segments
-        // come in time order, so the cursor over the commands only moves forward.
-        let mut inputs: Vec<Option<(usize, [f64; 2])>> = Vec::with_capacity(steps);
-        for k in 0..steps {
-            let middle = start + (k as f64 + 0.5) * dt;
-            while command_cursor + 1 < command_kept.len()
-                && command_kept[command_cursor + 1].0 <= middle + epsilon
-            {
-                command_cursor += 1;
-            }
-            let (t_command, value) = command_kept[command_cursor];
-            let valid =
-                t_command <= middle + epsilon && middle <= command_valid_until[command_cursor];
-            inputs.push(valid.then_some((command_cursor, value)));
-        }
+        let outputs = interpolated_poses(&pose_kept[first..=last], start, steps, dt);
+        let grid = StepGrid {
+            start,
+            steps,
+            dt,
+            epsilon,
+        };
+        let inputs = commands_at_midpoints(
+            &command_kept,
+            &command_valid_until,
+            &grid,
+            &mut command_cursor,
+        );
         // Runs: maximal stretches of steps with a valid command.
         let mut k = 0;
         while k < steps {
