@@ -48,7 +48,7 @@ pub fn run(args: Args) -> Result<()> {
         eprintln!("note: {event}");
     }
     println!(
-        "{} on {}: IAE {:.4} m s, ITAE {:.4} m s^2, {} solves in {} steps, solve median {:.0} us, p99 {:.0} us{}",
+        "{} on {}: IAE {:.4} m s, ITAE {:.4} m s^2, {} solves in {} steps, solve median {:.0} us, p99 {:.0} us, max {:.0} us, total {:.2} ms; controller total {:.2} ms, worst step {:.0} us{}",
         kind.name(),
         scenario.name,
         metrics.iae,
@@ -57,6 +57,10 @@ pub fn run(args: Args) -> Result<()> {
         metrics.steps,
         metrics.solve_us_median,
         metrics.solve_us_p99,
+        metrics.solve_us_max,
+        metrics.solve_ms_total,
+        metrics.controller_ms_total,
+        metrics.step_us_max,
         metrics
             .observer_accuracy
             .map(|a| format!(", observer accuracy {:.2} %", 100.0 * a))

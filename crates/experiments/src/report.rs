@@ -220,7 +220,7 @@ pub fn trigger_counts_section(summary: &Summary) -> String {
     let _ = writeln!(out, "\n## Trigger counts\n");
     let _ = writeln!(
         out,
-        "| path | disturbed | settings | MPC solves | APET-MPC solves | reduction | paper (301 / APET) | paper reduction | RBF-APET-MPC solves | reduction |\n|---|---|---|---:|---:|---:|---:|---:|---:|---:|"
+        "| path | disturbed | settings | MPC solves | APET-MPC solves | reduction | paper (301 / APET) | paper reduction | RBF-APET-MPC solves | reduction | MPC solve time, ms | APET-MPC solve time, ms | time ratio | RBF-APET-MPC solve time, ms | time ratio |\n|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
     );
     for (scenario, paper_mpc, paper_apet, _) in PAPER_TRIGGERS {
         for disturbed in [false, true] {
@@ -246,11 +246,20 @@ pub fn trigger_counts_section(summary: &Summary) -> String {
                 };
                 let (apet_n, apet_r) = solves(apet);
                 let (rbf_n, rbf_r) = solves(rbf);
+                let times = |run: Option<&RunSummary>| {
+                    run.map_or_else(
+                        || ("-".to_owned(), "-".to_owned()),
+                        |r| (format!("{:.2}", r.solve_ms_total), time_ratio(r, mpc)),
+                    )
+                };
+                let (apet_ms, apet_ratio) = times(apet);
+                let (rbf_ms, rbf_ratio) = times(rbf);
                 let _ = writeln!(
                     out,
-                    "| {scenario} | {disturbed} | {settings} | {} | {apet_n} | {apet_r} | {paper_mpc} / {paper_apet} | {:.2} % | {rbf_n} | {rbf_r} |",
+                    "| {scenario} | {disturbed} | {settings} | {} | {apet_n} | {apet_r} | {paper_mpc} / {paper_apet} | {:.2} % | {rbf_n} | {rbf_r} | {:.2} | {apet_ms} | {apet_ratio} | {rbf_ms} | {rbf_ratio} |",
                     mpc.solves,
                     100.0 * (1.0 - paper_apet as f64 / paper_mpc as f64),
+                    mpc.solve_ms_total,
                 );
             }
         }
@@ -260,9 +269,91 @@ pub fn trigger_counts_section(summary: &Summary) -> String {
         "\nSettings: `default` this project's trigger; `paper_literal` the paper's sigma = 4, floor 5 \
          and Euclidean deviation; `paper_eq41` the paper's RBF-APET-MPC, the estimate subtracted \
          from the input through (C B)^+ (eq. 41); `floor_5` the default with only the horizon \
-         floor lowered to 5."
+         floor lowered to 5. Solve time: the sum of the planner's solve times over the run \
+         (machine dependent, measured in this reproduction's run); time ratio: the \
+         event-triggered controller's total over periodic MPC's."
     );
+    let _ = writeln!(out, "\n{}", time_ratio_sentence(summary));
     out
+}
+
+/// The issue-11 targets of APET-MPC's total solve time against periodic MPC's: at most this
+/// fraction on a nominal run.
+pub const NOMINAL_TIME_RATIO_TARGET: f64 = 0.4;
+/// ... and on a disturbed run.
+pub const DISTURBED_TIME_RATIO_TARGET: f64 = 0.6;
+
+/// `run`'s total solve time as a percentage of `mpc`'s, or `-` when periodic MPC took no time.
+fn time_ratio(run: &RunSummary, mpc: &RunSummary) -> String {
+    if mpc.solve_ms_total > 0.0 {
+        format!("{:.0} %", 100.0 * run.solve_ms_total / mpc.solve_ms_total)
+    } else {
+        "-".to_owned()
+    }
+}
+
+/// APET-MPC's total solve time against periodic MPC's on each default run, with the targets
+/// ([`NOMINAL_TIME_RATIO_TARGET`], [`DISTURBED_TIME_RATIO_TARGET`]) met or missed, and the
+/// controller time (trigger, lifting, observer, QP) beside it.
+fn time_ratio_sentence(summary: &Summary) -> String {
+    let mut parts = Vec::new();
+    let mut missed = Vec::new();
+    for run in summary
+        .runs
+        .iter()
+        .filter(|r| r.controller == "apet-mpc" && r.settings == "default")
+    {
+        let Some(mpc) = get(summary, &run.scenario, run.disturbed, "mpc", "default") else {
+            continue;
+        };
+        if mpc.solve_ms_total <= 0.0 {
+            continue;
+        }
+        let ratio = run.solve_ms_total / mpc.solve_ms_total;
+        let target = if run.disturbed {
+            DISTURBED_TIME_RATIO_TARGET
+        } else {
+            NOMINAL_TIME_RATIO_TARGET
+        };
+        let label = format!(
+            "{}{}",
+            run.scenario,
+            if run.disturbed { " (disturbed)" } else { "" }
+        );
+        let controller_ratio = if mpc.controller_ms_total > 0.0 {
+            format!(
+                "; controller time {:.0} %",
+                100.0 * run.controller_ms_total / mpc.controller_ms_total
+            )
+        } else {
+            String::new()
+        };
+        parts.push(format!(
+            "{label} {:.0} % ({:.2} ms against {:.2} ms{controller_ratio})",
+            100.0 * ratio,
+            run.solve_ms_total,
+            mpc.solve_ms_total
+        ));
+        if ratio > target {
+            missed.push(format!("{label} (target {:.0} %)", 100.0 * target));
+        }
+    }
+    if parts.is_empty() {
+        return "No APET-MPC run has a periodic MPC run with solve times to compare.".to_owned();
+    }
+    let verdict = if missed.is_empty() {
+        format!(
+            "every run is within its target (at most {:.0} % nominal, {:.0} % disturbed)",
+            100.0 * NOMINAL_TIME_RATIO_TARGET,
+            100.0 * DISTURBED_TIME_RATIO_TARGET
+        )
+    } else {
+        format!("above its target: {}", missed.join(", "))
+    };
+    format!(
+        "APET-MPC's total solve time as a share of periodic MPC's: {}; {verdict}.",
+        parts.join(", ")
+    )
 }
 
 /// Table 2 or 3 (`number`) on `scenario`, beside the paper's, and every run of that path.
@@ -309,13 +400,13 @@ pub fn tracking_section(summary: &Summary, number: usize, scenario: &str, label:
     let _ = writeln!(out, "\nEvery run of this path:\n");
     let _ = writeln!(
         out,
-        "| controller | settings | disturbed | IAE | ITAE | IAE vs MPC | IAE of position error | solves | solve median, us | solve p99, us | observer accuracy | cost fell between solves (eq. 50) | failed solves |\n|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+        "| controller | settings | disturbed | IAE | ITAE | IAE vs MPC | IAE of position error | solves | solve time, ms | controller time, ms | solve median, us | solve p99, us | solve max, us | step max, us | observer accuracy | cost fell between solves (eq. 50) | failed solves |\n|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
     );
     for run in summary.runs.iter().filter(|r| r.scenario == scenario) {
         let mpc = get(summary, scenario, run.disturbed, "mpc", "default");
         let _ = writeln!(
             out,
-            "| {} | {} | {} | {:.4} | {:.4} | {} | {:.3} | {} | {:.0} | {:.0} | {} | {} | {} |",
+            "| {} | {} | {} | {:.4} | {:.4} | {} | {:.3} | {} | {:.2} | {:.2} | {:.0} | {:.0} | {:.0} | {:.0} | {} | {} | {} |",
             run.controller,
             run.settings,
             run.disturbed,
@@ -324,8 +415,12 @@ pub fn tracking_section(summary: &Summary, number: usize, scenario: &str, label:
             mpc.map_or_else(|| "-".to_owned(), |m| percent_change(run.iae, m.iae)),
             run.iae_position,
             run.solves,
+            run.solve_ms_total,
+            run.controller_ms_total,
             run.solve_us_median,
             run.solve_us_p99,
+            run.solve_us_max,
+            run.step_us_max,
             run.observer_accuracy
                 .map_or_else(|| "-".to_owned(), |a| format!("{:.2} %", 100.0 * a)),
             run.cost_decrease_fraction
@@ -695,7 +790,7 @@ pub fn console_summary(reproduction: &Reproduction, summary: &Summary) -> String
     for run in &summary.runs {
         let _ = writeln!(
             out,
-            "{:<13} {:<11} disturbed={:<5} {:<13} IAE {:>8.4} ITAE {:>9.4} solves {:>3}{}",
+            "{:<13} {:<11} disturbed={:<5} {:<13} IAE {:>8.4} ITAE {:>9.4} solves {:>3} solve {:>6.2} ms (p99 {:>4.0} us, max {:>5.0} us) controller {:>6.2} ms{}",
             run.scenario,
             run.settings,
             run.disturbed,
@@ -703,6 +798,10 @@ pub fn console_summary(reproduction: &Reproduction, summary: &Summary) -> String
             run.iae,
             run.itae,
             run.solves,
+            run.solve_ms_total,
+            run.solve_us_p99,
+            run.solve_us_max,
+            run.controller_ms_total,
             run.observer_accuracy
                 .map(|a| format!(" accuracy {:.2} %", 100.0 * a))
                 .unwrap_or_default()
@@ -768,6 +867,10 @@ mod tests {
             steps: 301,
             solve_us_median: 1.0,
             solve_us_p99: 1.0,
+            solve_us_max: 1.0,
+            solve_ms_total: 1.0,
+            controller_ms_total: 1.0,
+            step_us_max: 1.0,
             observer_accuracy: None,
             cost_decrease_fraction: None,
             failed_solves: 0,
@@ -792,6 +895,51 @@ mod tests {
             },
             runs,
         }
+    }
+
+    #[test]
+    fn the_time_ratio_sentence_follows_the_totals_and_the_targets() {
+        let timed = |controller: &str, disturbed: bool, solve_ms: f64, controller_ms: f64| {
+            let mut r = run(controller, "default", 1.0, 0.5);
+            r.disturbed = disturbed;
+            r.solve_ms_total = solve_ms;
+            r.controller_ms_total = controller_ms;
+            r
+        };
+        // Nominal 3/10 = 30 % (target 40 %), disturbed 5/10 = 50 % (target 60 %): both met.
+        let met = time_ratio_sentence(&made_up(vec![
+            timed("mpc", false, 10.0, 20.0),
+            timed("apet-mpc", false, 3.0, 5.0),
+            timed("mpc", true, 10.0, 20.0),
+            timed("apet-mpc", true, 5.0, 8.0),
+        ]));
+        assert!(
+            met.contains("line 30 % (3.00 ms against 10.00 ms; controller time 25 %)"),
+            "{met}"
+        );
+        assert!(met.contains("line (disturbed) 50 %"), "{met}");
+        assert!(met.contains("every run is within its target"), "{met}");
+        // Nominal 5/10 = 50 % misses its 40 %; disturbed 5/10 still meets 60 %.
+        let missed = time_ratio_sentence(&made_up(vec![
+            timed("mpc", false, 10.0, 20.0),
+            timed("apet-mpc", false, 5.0, 5.0),
+            timed("mpc", true, 10.0, 20.0),
+            timed("apet-mpc", true, 5.0, 8.0),
+        ]));
+        assert!(
+            missed.contains("above its target: line (target 40 %)"),
+            "{missed}"
+        );
+        assert!(!missed.contains("line (disturbed) (target"), "{missed}");
+        // The trigger table carries the same ratio per row.
+        let table = trigger_counts_section(&made_up(vec![
+            timed("mpc", false, 10.0, 20.0),
+            timed("apet-mpc", false, 5.0, 5.0),
+        ]));
+        assert!(table.contains("| 10.00 | 5.00 | 50 % |"), "{table}");
+        // Without periodic MPC there is nothing to compare.
+        let alone = time_ratio_sentence(&made_up(vec![timed("apet-mpc", false, 5.0, 5.0)]));
+        assert!(alone.starts_with("No APET-MPC run"), "{alone}");
     }
 
     #[test]

@@ -1076,6 +1076,7 @@ mod tests {
             solve_failed: false,
             horizon: 20,
             solve_us: if solved { 10.0 } else { 0.0 },
+            step_us: if solved { 12.0 } else { 1.0 },
             cost: None,
             fallback: None,
             d_hat: None,

@@ -32,6 +32,19 @@ pub struct RunSummary {
     pub solve_us_median: f64,
     /// 99th percentile solve time, us (machine dependent; not compared by `--check`).
     pub solve_us_p99: f64,
+    /// Largest solve time, us (machine dependent, like every timing below).
+    #[serde(default)]
+    pub solve_us_max: f64,
+    /// Sum of the solve times over the run, ms.
+    #[serde(default)]
+    pub solve_ms_total: f64,
+    /// Sum of the control-step times (observer and `Controller::control`: trigger, lifting,
+    /// QP, compensation), ms.
+    #[serde(default)]
+    pub controller_ms_total: f64,
+    /// Largest control-step time, us.
+    #[serde(default)]
+    pub step_us_max: f64,
     /// Observer accuracy after 2 s, when an observer ran against a disturbance.
     pub observer_accuracy: Option<f64>,
     /// Fraction of consecutive solves whose optimal cost fell (eq. 50).
@@ -145,6 +158,10 @@ impl RunSummary {
             steps: metrics.steps,
             solve_us_median: metrics.solve_us_median,
             solve_us_p99: metrics.solve_us_p99,
+            solve_us_max: metrics.solve_us_max,
+            solve_ms_total: metrics.solve_ms_total,
+            controller_ms_total: metrics.controller_ms_total,
+            step_us_max: metrics.step_us_max,
             observer_accuracy: if disturbed {
                 metrics.observer_accuracy
             } else {
@@ -286,6 +303,10 @@ mod tests {
                 steps: 301,
                 solve_us_median: 10.0,
                 solve_us_p99: 100.0,
+                solve_us_max: 200.0,
+                solve_ms_total: 5.0,
+                controller_ms_total: 7.0,
+                step_us_max: 250.0,
                 observer_accuracy: None,
                 cost_decrease_fraction: Some(0.5),
                 failed_solves: 0,
@@ -306,6 +327,10 @@ mod tests {
         let mut timings = summary();
         timings.runs[0].solve_us_median = 99.0;
         timings.runs[0].solve_us_p99 = 999.0;
+        timings.runs[0].solve_us_max = 9999.0;
+        timings.runs[0].solve_ms_total = 50.0;
+        timings.runs[0].controller_ms_total = 70.0;
+        timings.runs[0].step_us_max = 2500.0;
         assert!(compare(&previous, &timings).is_empty());
         // Every compared field, changed alone, is one difference naming it.
         type Change = (&'static str, fn(&mut Summary));

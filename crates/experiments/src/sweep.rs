@@ -30,6 +30,21 @@ pub struct SeedResult {
     pub observer_accuracy: Option<f64>,
     /// Median solve time, us.
     pub solve_us_median: f64,
+    /// 99th percentile of the solve time, us.
+    #[serde(default)]
+    pub solve_us_p99: f64,
+    /// Largest solve time, us.
+    #[serde(default)]
+    pub solve_us_max: f64,
+    /// Sum of the solve times, ms.
+    #[serde(default)]
+    pub solve_ms_total: f64,
+    /// Sum of the control-step times (observer and controller), ms.
+    #[serde(default)]
+    pub controller_ms_total: f64,
+    /// Largest control-step time, us.
+    #[serde(default)]
+    pub step_us_max: f64,
 }
 
 /// Mean, 95th percentile and worst of one metric.
@@ -87,6 +102,20 @@ fn statistics(results: &[SeedResult]) -> BTreeMap<String, Statistic> {
         "solves".to_owned(),
         statistic(&column(&|r| Some(r.solves as f64)), true),
     );
+    // Compute per run: the machine's timings, in the same table as the control metrics.
+    type Timing = (&'static str, fn(&SeedResult) -> f64);
+    let timings: [Timing; 4] = [
+        ("solve_ms_total", |r| r.solve_ms_total),
+        ("controller_ms_total", |r| r.controller_ms_total),
+        ("solve_us_p99", |r| r.solve_us_p99),
+        ("step_us_max", |r| r.step_us_max),
+    ];
+    for (name, value) in timings {
+        out.insert(
+            name.to_owned(),
+            statistic(&column(&|r| Some(value(r))), true),
+        );
+    }
     let accuracy = column(&|r| r.observer_accuracy);
     if !accuracy.is_empty() {
         out.insert("observer_accuracy".to_owned(), statistic(&accuracy, false));
@@ -217,6 +246,11 @@ pub fn run(
                 solves: metrics.solves,
                 observer_accuracy: metrics.observer_accuracy,
                 solve_us_median: metrics.solve_us_median,
+                solve_us_p99: metrics.solve_us_p99,
+                solve_us_max: metrics.solve_us_max,
+                solve_ms_total: metrics.solve_ms_total,
+                controller_ms_total: metrics.controller_ms_total,
+                step_us_max: metrics.step_us_max,
             })
         })
         .collect::<Result<Vec<_>, _>>()?;

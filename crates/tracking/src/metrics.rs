@@ -33,6 +33,13 @@ pub struct RunMetrics {
     pub solve_us_p99: f64,
     /// Largest solve time, us.
     pub solve_us_max: f64,
+    /// Sum of the solve times over the run, ms: the computation the paper's claim is about.
+    pub solve_ms_total: f64,
+    /// Sum of the control-step times over the run, ms: trigger, lifting, observer, QP and
+    /// compensation, every step ([`StepRecord::step_us`](crate::runner::StepRecord::step_us)).
+    pub controller_ms_total: f64,
+    /// Largest control-step time, us.
+    pub step_us_max: f64,
     /// `1 - ||d - d_hat|| / ||d||` over the run after 2 s (stacked over steps and the three
     /// channels), when an observer ran and the disturbance was not zero.
     pub observer_accuracy: Option<f64>,
@@ -114,6 +121,9 @@ impl RunMetrics {
             solve_us_median: quantile(&solve_times, 0.5),
             solve_us_p99: quantile(&solve_times, 0.99),
             solve_us_max: solve_times.iter().copied().fold(0.0, f64::max),
+            solve_ms_total: solve_times.iter().sum::<f64>() / 1e3,
+            controller_ms_total: records.iter().map(|r| r.step_us).sum::<f64>() / 1e3,
+            step_us_max: records.iter().map(|r| r.step_us).fold(0.0, f64::max),
             observer_accuracy: rbf_observer::observer_accuracy(&truth, &estimate).ok(),
         }
     }
@@ -128,6 +138,55 @@ mod tests {
         // Integral of t over [0, 3] sampled every 0.5 s is 4.5.
         let values = (0..=6).map(|k| k as f64 * 0.5);
         assert!((trapezoid(values, 0.5) - 4.5).abs() < 1e-12);
+    }
+
+    /// A record at step `k` with the given solve and step times (zero poses and errors).
+    fn record(step: usize, solve_us: Option<f64>, step_us: f64) -> crate::runner::StepRecord {
+        use tracking_core::{Command, Pose};
+        crate::runner::StepRecord {
+            step,
+            t: step as f64 * 0.1,
+            pose: Pose::default(),
+            measured: Pose::default(),
+            reference: Pose::default(),
+            reference_command: Command::new(0.0, 0.0),
+            lateral_error: 0.0,
+            heading_error: 0.0,
+            position_error: 0.0,
+            command: Command::new(0.0, 0.0),
+            solved: solve_us.is_some(),
+            reason: None,
+            solve_failed: false,
+            horizon: 0,
+            solve_us: solve_us.unwrap_or(0.0),
+            step_us,
+            cost: None,
+            fallback: None,
+            d_hat: None,
+            d_true: [0.0; 3],
+        }
+    }
+
+    #[test]
+    fn time_totals_sum_the_solves_and_every_step() {
+        let log = RunLog {
+            controller: "x".to_owned(),
+            control_dt: 0.1,
+            records: vec![
+                record(0, Some(300.0), 320.0),
+                record(1, None, 2.0),
+                record(2, Some(100.0), 130.0),
+                record(3, None, 4.0),
+            ],
+            events: Vec::new(),
+        };
+        let metrics = RunMetrics::from_log(&log);
+        assert_eq!(metrics.solves, 2);
+        assert!((metrics.solve_ms_total - 0.4).abs() < 1e-12);
+        assert!((metrics.controller_ms_total - 0.456).abs() < 1e-12);
+        assert!((metrics.step_us_max - 320.0).abs() < 1e-12);
+        assert!((metrics.solve_us_max - 300.0).abs() < 1e-12);
+        assert!((metrics.solve_us_median - 200.0).abs() < 1e-12);
     }
 
     #[test]

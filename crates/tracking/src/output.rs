@@ -7,7 +7,7 @@ use serde::Serialize;
 use std::path::Path;
 
 /// Columns of `log.csv`, one row per control step.
-pub const LOG_COLUMNS: [&str; 27] = [
+pub const LOG_COLUMNS: [&str; 28] = [
     "step",
     "t",
     "x",
@@ -30,6 +30,7 @@ pub const LOG_COLUMNS: [&str; 27] = [
     "reason",
     "horizon",
     "solve_us",
+    "step_us",
     "cost",
     "d_hat_x",
     "d_hat_y",
@@ -76,6 +77,7 @@ pub fn log_to_csv(log: &RunLog) -> Result<Vec<u8>, TrackingError> {
                 .unwrap_or_default(),
             r.horizon.to_string(),
             number(r.solve_us),
+            number(r.step_us),
             optional(r.cost),
             optional(d_hat.map(|d| d[0])),
             optional(d_hat.map(|d| d[1])),

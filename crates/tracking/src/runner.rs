@@ -1,7 +1,7 @@
 //! The closed-loop runner: plant + controller (+ observer) + reference -> a run log.
 
 use serde::Serialize;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 use tracking_core::{
     Command, ControlContext, ControlOutput, Controller, ObservedStep, Observer, Plant, Pose,
     ReferenceSample, SolveReason, Window, unwrap_angle,
@@ -69,6 +69,9 @@ pub struct StepRecord {
     pub horizon: usize,
     /// Wall time of the solve, microseconds (0 without a solve).
     pub solve_us: f64,
+    /// Wall time of the whole control step, microseconds: the observer's update (when one
+    /// runs) and `Controller::control` (trigger, lifting, QP, compensation).
+    pub step_us: f64,
     /// Optimal cost of the solve at this step.
     pub cost: Option<f64>,
     /// The fallback the controller took and a skipped compensation, if any, as text
@@ -149,6 +152,7 @@ pub fn run_closed_loop(
         let t = step as f64 * dt;
         let current = outputs.len() - 1;
 
+        let mut observer_time = Duration::ZERO;
         if let Some(observer) = observer.as_deref_mut() {
             if step == 0 {
                 d_hat = Some(first_three(&observer.initial_estimate()).unwrap_or([0.0; 3]));
@@ -167,7 +171,10 @@ pub fn run_closed_loop(
                     command: previous_command,
                     measured,
                 };
-                match observer.observe(&observed) {
+                let observe_start = Instant::now();
+                let observed = observer.observe(&observed);
+                observer_time = observe_start.elapsed();
+                match observed {
                     Ok(estimate) => match first_three(&estimate) {
                         Some(estimate) => d_hat = Some(estimate),
                         None => log.events.push(format!(
@@ -195,9 +202,12 @@ pub fn run_closed_loop(
             disturbance: d_hat.as_ref().map(|d| &d[..]),
             previous_command,
         };
+        let control_start = Instant::now();
         let output = controller.control(&context);
+        let step_time = observer_time + control_start.elapsed();
         let command = output.command;
         let mut record = step_record(&context, true_pose, measured, &output, d_hat);
+        record.step_us = duration_us(step_time);
 
         match plant.step(command, dt) {
             Ok(result) => {
@@ -233,7 +243,8 @@ fn first_three(estimate: &[f64]) -> Option<[f64; 3]> {
     }
 }
 
-/// The log record of one control step, before the plant moved (`d_true` still zero).
+/// The log record of one control step, before the plant moved (`d_true` still zero) and
+/// before its time is set (`step_us` zero).
 fn step_record(
     context: &ControlContext<'_>,
     true_pose: Pose,
@@ -262,6 +273,7 @@ fn step_record(
         solve_failed: solve.is_some_and(|s| s.outcome.is_err()),
         horizon: output.horizon,
         solve_us: solve.map_or(0.0, |s| duration_us(s.solve_time)),
+        step_us: 0.0,
         cost: solve.and_then(|s| s.cost),
         fallback: output.note(),
         d_hat,
