@@ -185,7 +185,14 @@ pub struct ApetSchedule {
     failed_horizon: Option<usize>,
     pending: Option<PendingSolve>,
     triggers: Vec<TriggerRecord>,
+    /// `y_e*` of the stored plan, reused at every solve (sized for `N_0`).
+    predicted_errors: Vec<[f64; 3]>,
 }
+
+/// Solves the trigger log has room for when the schedule is built: a control step allocates
+/// nothing until a run has solved this often (3000 control steps at APET-MPC's usual one
+/// solve in 4 to 8).
+pub const TRIGGER_LOG_CAPACITY: usize = 512;
 
 impl ApetSchedule {
     /// The schedule of `config` for a planner whose longest horizon is `initial` (`N_0`)
@@ -208,7 +215,8 @@ impl ApetSchedule {
             policy,
             failed_horizon: None,
             pending: None,
-            triggers: Vec::new(),
+            triggers: Vec::with_capacity(TRIGGER_LOG_CAPACITY),
+            predicted_errors: Vec::with_capacity(initial),
         })
     }
 
@@ -265,11 +273,12 @@ impl ApetSchedule {
 
     /// Horizon for a solve now, and `N_hat` of the plan in force.
     fn solve_horizon(
-        &self,
+        &mut self,
         context: &ScheduleContext<'_>,
         interval: Option<usize>,
     ) -> (usize, Option<usize>) {
         let policy = &self.policy;
+        let errors = &mut self.predicted_errors;
         let (mut horizon, n_hat) = match (context.plan, interval) {
             (Some(plan), Some(interval)) => {
                 let reference = context.reference.pose;
@@ -280,12 +289,8 @@ impl ApetSchedule {
                         pose.yaw - reference.yaw,
                     ]
                 });
-                let update = policy.next(
-                    plan.horizon(),
-                    interval,
-                    &plan.predicted_errors(),
-                    measured_error,
-                );
+                plan.predicted_errors_into(errors);
+                let update = policy.next(plan.horizon(), interval, errors, measured_error);
                 (update.horizon, update.n_hat)
             }
             _ => (policy.initial, None),

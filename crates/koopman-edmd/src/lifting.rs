@@ -50,6 +50,41 @@ pub(crate) fn model_input(
     }
 }
 
+/// [`model_input`] into `out`, reusing its capacity.
+fn model_input_into(
+    transform: InputTransform,
+    input: &[f64],
+    out: &mut Vec<f64>,
+) -> Result<(), KoopmanError> {
+    out.clear();
+    match transform {
+        InputTransform::Identity => out.extend_from_slice(input),
+        _ => match Command::from_slice(input) {
+            Some(command) if input.len() == 2 => out.extend(transform.forward(command)),
+            _ => {
+                return Err(KoopmanError::Core(CoreError::Dimension {
+                    what: "input for the product transform (v, delta)",
+                    expected: 2,
+                    got: input.len(),
+                }));
+            }
+        },
+    }
+    Ok(())
+}
+
+/// Buffers of [`Lifting::lift_into`]: kept by the caller so that lifting a window at every
+/// control step allocates nothing once they have grown to the window's size.
+#[derive(Debug, Clone, Default)]
+pub struct LiftBuffers {
+    /// Commands after the rate limits.
+    pub(crate) limited: Vec<Vec<f64>>,
+    /// Model inputs of the window.
+    pub(crate) model_inputs: Vec<Vec<f64>>,
+    /// Outputs in the lifting's frame, flat.
+    pub(crate) framed: Vec<f64>,
+}
+
 /// Arguments of an RBF or polynomial observable held on the stack while a row is lifted.
 const ARGUMENTS_ON_STACK: usize = 8;
 
@@ -331,6 +366,65 @@ impl Lifting {
         let model_inputs = &model_inputs[model_inputs.len() - h..];
         framed_outputs(outputs, origin, framed);
         self.raw_features(framed, model_inputs, z);
+    }
+
+    /// [`Lifting::lift`] into `z` with the caller's `buffers` (the inputs already through
+    /// the model's rate limits): nothing is allocated once `z` and the buffers have grown to
+    /// the window's size. Returns the frame origin.
+    ///
+    /// # Errors
+    /// As [`Lifting::lift`].
+    pub(crate) fn lift_into(
+        &self,
+        outputs: &[Vec<f64>],
+        inputs: &[Vec<f64>],
+        model_inputs: &mut Vec<Vec<f64>>,
+        framed: &mut Vec<f64>,
+        z: &mut Vec<f64>,
+    ) -> Result<Option<Pose>, KoopmanError> {
+        if outputs.len() != inputs.len() + 1 {
+            return Err(KoopmanError::Core(CoreError::Dimension {
+                what: "window outputs (one more than inputs)",
+                expected: inputs.len() + 1,
+                got: outputs.len(),
+            }));
+        }
+        if inputs.len() < self.history {
+            return Err(KoopmanError::WindowTooShort {
+                needed: self.history,
+                got: inputs.len(),
+            });
+        }
+        let outputs = &outputs[outputs.len() - 1 - self.history..];
+        let inputs = &inputs[inputs.len() - self.history..];
+        for output in outputs {
+            if output.len() != self.output_dim {
+                return Err(KoopmanError::Core(CoreError::Dimension {
+                    what: "window output",
+                    expected: self.output_dim,
+                    got: output.len(),
+                }));
+            }
+            check_finite("window output", output)?;
+        }
+        model_inputs.resize_with(inputs.len(), Vec::new);
+        for (input, out) in inputs.iter().zip(model_inputs.iter_mut()) {
+            if input.len() != self.input_dim {
+                return Err(KoopmanError::Core(CoreError::Dimension {
+                    what: "input",
+                    expected: self.input_dim,
+                    got: input.len(),
+                }));
+            }
+            check_finite("input", input)?;
+            model_input_into(self.input_transform, input, out)?;
+        }
+        let current = &outputs[outputs.len() - 1];
+        let origin = self.default_origin(current);
+        z.clear();
+        z.resize(self.lifted_dim, 0.0);
+        self.lift_checked(outputs, model_inputs, origin, framed, z);
+        Ok(origin)
     }
 
     /// Lifts a window of physical outputs and inputs (at least `history` past samples; only

@@ -3,7 +3,7 @@
 
 use crate::data::resample_dataset;
 use crate::error::{KoopmanError, check_finite, invalid};
-use crate::lifting::Lifting;
+use crate::lifting::{LiftBuffers, Lifting};
 use crate::rate_limit::{self, InputRateLimit, limit_commands};
 use crate::regression::{
     NormalEquations, RowSource, clear_upper_simd_state, second_thread_available, solve_qr_rows,
@@ -985,6 +985,14 @@ impl Model for KoopmanModel {
     }
 }
 
+thread_local! {
+    /// The buffers of [`LiftedModel::lift_into`], one set per thread: the model is shared
+    /// (`Arc`) between controllers running on several threads, and a control step must not
+    /// allocate once they have grown to the window's size.
+    static LIFT_BUFFERS: std::cell::RefCell<LiftBuffers> =
+        std::cell::RefCell::new(LiftBuffers::default());
+}
+
 impl LiftedModel for KoopmanModel {
     fn a(&self) -> MatRef<'_, f64> {
         self.a.as_ref()
@@ -1010,6 +1018,43 @@ impl LiftedModel for KoopmanModel {
         let (history, _) = self.limited_commands(window.inputs, &[])?;
         let (z, frame) = self.lifting.lift(window.outputs, &history, None)?;
         Ok(LiftedState { z, frame })
+    }
+
+    fn lift_into(&self, window: Window<'_>, state: &mut LiftedState) -> Result<(), DynError> {
+        LIFT_BUFFERS.with(|buffers| -> Result<(), DynError> {
+            let mut buffers = buffers.borrow_mut();
+            let LiftBuffers {
+                limited,
+                model_inputs,
+                framed,
+            } = &mut *buffers;
+            let limits = &self.spec.input_rate_limits;
+            let inputs: &[Vec<f64>] = if limits.is_empty() {
+                window.inputs
+            } else {
+                if let Some(command) = window
+                    .inputs
+                    .iter()
+                    .find(|u| u.len() != self.lifting.input_dim)
+                {
+                    return Err(Box::new(KoopmanError::Core(CoreError::Dimension {
+                        what: "history input",
+                        expected: self.lifting.input_dim,
+                        got: command.len(),
+                    })));
+                }
+                rate_limit::limit_commands_into(limits, self.lifting.dt, window.inputs, limited);
+                limited
+            };
+            state.frame = self.lifting.lift_into(
+                window.outputs,
+                inputs,
+                model_inputs,
+                framed,
+                &mut state.z,
+            )?;
+            Ok(())
+        })
     }
 }
 

@@ -65,6 +65,34 @@ pub(crate) fn check_inputs(
 /// The limiter starts from `start` (the last limited command before the sequence), or, without
 /// one, from the first command itself: an unknown actuator state is taken as settled. Components
 /// without a limit pass through unchanged; so does everything when `limits` is empty.
+/// [`limit_commands`] into `out`, reusing its vectors (no allocation once they have grown to
+/// the commands' size).
+pub(crate) fn limit_commands_into(
+    limits: &[InputRateLimit],
+    dt: f64,
+    commands: &[Vec<f64>],
+    out: &mut Vec<Vec<f64>>,
+) {
+    out.resize_with(commands.len(), Vec::new);
+    for (index, command) in commands.iter().enumerate() {
+        let (before, rest) = out.split_at_mut(index);
+        let next = &mut rest[0];
+        next.clear();
+        next.extend_from_slice(command);
+        if let Some(before) = before.last() {
+            for limit in limits {
+                let (Some(value), Some(&last)) =
+                    (next.get_mut(limit.input), before.get(limit.input))
+                else {
+                    continue;
+                };
+                let step = limit.rate * dt;
+                *value = last + (*value - last).clamp(-step, step);
+            }
+        }
+    }
+}
+
 pub(crate) fn limit_commands(
     limits: &[InputRateLimit],
     dt: f64,

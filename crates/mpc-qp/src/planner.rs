@@ -10,8 +10,8 @@ use std::sync::Arc;
 use std::time::Instant;
 use tracking_core::CoreError;
 use tracking_core::{
-    Command, DynError, InputBounds, InputTransform, LiftedModel, LinearInputConstraint, Plan,
-    PlanRequest, Planner, Pose, unwrap_angle,
+    Command, DynError, InputBounds, InputTransform, LiftedModel, LiftedState,
+    LinearInputConstraint, Plan, PlanRequest, Planner, Pose, unwrap_angle,
 };
 
 /// Output dimension the planner works with: the pose `(x, y, yaw)`.
@@ -56,6 +56,16 @@ pub struct LiftedMpc {
     stored_active: Option<ActiveSet>,
     /// Steps since the stored plan, told by [`Planner::warm_start`] for the next solve.
     pending_warm_start: Option<Option<usize>>,
+    /// `F` of the longest horizon, row-major `n_out N x n_lift` (a horizon `n` uses its first
+    /// `n_out n` rows).
+    free_map: Vec<f64>,
+    /// `Theta` of the longest horizon, row-major `n_out N x m N`.
+    theta_rows: Vec<f64>,
+    /// Buffers of one solve, sized for the longest horizon when the planner is built, so
+    /// that a solve allocates nothing.
+    work: Prepared,
+    solution: QpSolution,
+    shifted_active: ActiveSet,
 }
 
 impl std::fmt::Debug for LiftedMpc {
@@ -69,6 +79,7 @@ impl std::fmt::Debug for LiftedMpc {
 }
 
 /// One step of the planner's work, before the solve.
+#[derive(Default)]
 struct Prepared {
     horizon: usize,
     frame: Option<Pose>,
@@ -79,6 +90,10 @@ struct Prepared {
     reference_inputs: Vec<f64>,
     previous_input: [f64; N_IN],
     previous_command: Command,
+    /// The predicted outputs of the solution, `n_out N`.
+    outputs: Vec<f64>,
+    /// The lifted window.
+    lifted: LiftedState,
 }
 
 impl LiftedMpc {
@@ -135,6 +150,25 @@ impl LiftedMpc {
         let magnitude = transform.magnitude_constraints(&config.bounds);
         let rate_bounds = transform.rate_bounds(&config.bounds, config.nominal_command.v);
         let problems = (0..config.max_horizon).map(|_| None).collect();
+        let longest = config.max_horizon;
+        let (f, theta) = (prediction.free_response(longest), prediction.theta(longest));
+        let row_major = |m: faer::MatRef<'_, f64>| -> Vec<f64> {
+            (0..m.nrows())
+                .flat_map(|r| (0..m.ncols()).map(move |c| m[(r, c)]))
+                .collect()
+        };
+        let free_map = row_major(f);
+        let theta_rows = row_major(theta);
+        let work = Prepared {
+            references: Vec::with_capacity(longest + 1),
+            free_response: Vec::with_capacity(N_OUT * longest),
+            reference_outputs: Vec::with_capacity(N_OUT * longest),
+            reference_inputs: Vec::with_capacity(N_IN * longest),
+            outputs: Vec::with_capacity(N_OUT * longest),
+            ..Prepared::default()
+        };
+        let mut solution = QpSolution::empty();
+        solution.inputs.reserve(N_IN * longest);
         let mut planner = Self {
             model,
             config,
@@ -147,10 +181,28 @@ impl LiftedMpc {
             problems,
             stored_active: None,
             pending_warm_start: None,
+            free_map,
+            theta_rows,
+            work,
+            solution,
+            shifted_active: ActiveSet::default(),
         };
+        let mut rows = 0;
         for horizon in 1..=planner.config.max_horizon {
-            planner.problem(horizon)?;
+            let layout = planner.problem(horizon)?.layout();
+            let end = layout
+                .terminal
+                .as_ref()
+                .map_or(layout.rate.end + 1, |range| range.end);
+            rows = rows.max(end);
         }
+        // Room for every row's dual and slack, and every active row, at any horizon.
+        planner.solution.duals.reserve(rows);
+        planner.solution.primal_slacks.reserve(rows);
+        planner.shifted_active.constraints.reserve(rows);
+        planner.stored_active = Some(ActiveSet {
+            constraints: Vec::with_capacity(rows),
+        });
         Ok(planner)
     }
 
@@ -226,7 +278,42 @@ impl LiftedMpc {
     /// or [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for a bad request; [`MpcError::Lift`] when the model cannot
     /// lift the window; the solver errors of [`CondensedQp::solve_with_solver`].
     pub fn solve(&mut self, request: &PlanRequest<'_>) -> Result<Plan, MpcError> {
-        let prepared = self.prepare(request)?;
+        let mut plan = Plan {
+            commands: Vec::new(),
+            predicted: Vec::new(),
+            cost: 0.0,
+            status: tracking_core::PlanStatus::Solved,
+            iterations: 0,
+            solve_time: std::time::Duration::ZERO,
+        };
+        self.solve_into(request, &mut plan)?;
+        Ok(plan)
+    }
+
+    /// [`LiftedMpc::solve`] into `plan`, reusing its vectors and the planner's own buffers:
+    /// after the planner is built nothing is allocated on the fast path and the active-set
+    /// path (clarabel, the last resort, may allocate).
+    ///
+    /// # Errors
+    /// As [`LiftedMpc::solve`].
+    pub fn solve_into(
+        &mut self,
+        request: &PlanRequest<'_>,
+        plan: &mut Plan,
+    ) -> Result<(), MpcError> {
+        let mut prepared = std::mem::take(&mut self.work);
+        let outcome = self.solve_prepared(request, &mut prepared, plan);
+        self.work = prepared;
+        outcome
+    }
+
+    fn solve_prepared(
+        &mut self,
+        request: &PlanRequest<'_>,
+        prepared: &mut Prepared,
+        plan: &mut Plan,
+    ) -> Result<(), MpcError> {
+        self.prepare(request, prepared)?;
         let horizon = prepared.horizon;
         let input = QpInput {
             free_response: &prepared.free_response,
@@ -235,31 +322,39 @@ impl LiftedMpc {
             previous_input: &prepared.previous_input,
         };
         let pending = self.pending_warm_start.take();
-        let stored = self.stored_active.take();
+        let mut shifted = std::mem::take(&mut self.shifted_active);
+        let mut solution = std::mem::replace(&mut self.solution, QpSolution::empty());
+        let mut stored = self.stored_active.take();
         let problem = self.problem(horizon)?;
         match (pending, &stored) {
-            (Some(Some(elapsed)), Some(active)) => problem.warm_start(&active.shifted(elapsed)),
+            (Some(Some(elapsed)), Some(active)) => {
+                active.shifted_into(elapsed, &mut shifted);
+                problem.warm_start(&shifted);
+            }
             // No plan in force (a new run): start from the unconstrained optimum, not from
             // whatever this horizon's problem remembers of an earlier run.
-            (Some(None), _) => problem.warm_start(&ActiveSet::default()),
+            (Some(None), _) => {
+                shifted.constraints.clear();
+                problem.warm_start(&shifted);
+            }
             // Called directly, not by a controller: the problem's own step-to-step warm start.
             _ => {}
         }
         let start = Instant::now();
-        let solved = problem.solve(&input);
+        let solved = problem.solve_into(&input, &mut solution);
         let solve_time = start.elapsed();
-        let solution = match solved {
-            Ok(solution) => solution,
-            Err(error) => {
-                self.stored_active = stored;
-                return Err(error);
-            }
-        };
-        self.stored_active = Some(problem.active_set());
-        Ok(self.finish(&prepared, &solution, solve_time))
+        if solved.is_ok() {
+            let active = stored.get_or_insert_with(ActiveSet::default);
+            problem.active_set_into(active);
+        }
+        self.stored_active = stored;
+        self.shifted_active = shifted;
+        let finished = solved.map(|()| self.finish(prepared, &solution, solve_time, plan));
+        self.solution = solution;
+        finished
     }
 
-    fn prepare(&self, request: &PlanRequest<'_>) -> Result<Prepared, MpcError> {
+    fn prepare(&self, request: &PlanRequest<'_>, prepared: &mut Prepared) -> Result<(), MpcError> {
         let horizon = request.horizon;
         if horizon == 0 || horizon > self.config.max_horizon {
             return Err(MpcError::HorizonOutOfRange {
@@ -323,10 +418,11 @@ impl LiftedMpc {
             None => [0.0; N_OUT],
         };
 
-        let lifted = self
-            .model
-            .lift(request.window)
+        let lifted = &mut prepared.lifted;
+        self.model
+            .lift_into(request.window, lifted)
             .map_err(|error| MpcError::Lift(error.to_string()))?;
+        let lifted = &prepared.lifted;
         let n_lift = self.prediction.free_response(1).ncols();
         if lifted.z.len() != n_lift {
             return Err(MpcError::Core(CoreError::Dimension {
@@ -343,12 +439,15 @@ impl LiftedMpc {
             None => pose,
         };
         let current_pose = into_frame(measured);
-        let mut references: Vec<Pose> = request.reference[..=horizon]
-            .iter()
-            .map(|sample| into_frame(sample.pose))
-            .collect();
+        let references = &mut prepared.references;
+        references.clear();
+        references.extend(
+            request.reference[..=horizon]
+                .iter()
+                .map(|sample| into_frame(sample.pose)),
+        );
         let yaw_shift = unwrap_angle(current_pose.yaw, references[0].yaw) - references[0].yaw;
-        for pose in &mut references {
+        for pose in references.iter_mut() {
             pose.yaw += yaw_shift;
         }
         let disturbance = match lifted.frame {
@@ -359,86 +458,82 @@ impl LiftedMpc {
             None => disturbance,
         };
 
-        let f = self.prediction.free_response(horizon);
-        let mut free_response = vec![0.0; N_OUT * horizon];
-        for r in 0..N_OUT * horizon {
-            let mut sum = 0.0;
-            for c in 0..n_lift {
-                sum += f[(r, c)] * lifted.z[c];
-            }
-            let step = (r / N_OUT + 1) as f64;
-            free_response[r] = sum + step * disturbance[r % N_OUT];
-        }
-        let reference_outputs = references[1..]
-            .iter()
-            .flat_map(|pose| pose.to_array())
-            .collect();
-        let reference_inputs = request.reference[..horizon]
-            .iter()
-            .flat_map(|sample| self.transform.forward(sample.command))
-            .collect();
+        prepared.free_response.clear();
+        prepared.free_response.extend(
+            self.free_map[..N_OUT * horizon * n_lift]
+                .chunks_exact(n_lift)
+                .enumerate()
+                .map(|(r, row)| {
+                    let sum: f64 = row.iter().zip(&lifted.z).map(|(f, z)| f * z).sum();
+                    let step = (r / N_OUT + 1) as f64;
+                    sum + step * disturbance[r % N_OUT]
+                }),
+        );
+        prepared.reference_outputs.clear();
+        prepared
+            .reference_outputs
+            .extend(references[1..].iter().flat_map(|pose| pose.to_array()));
+        prepared.reference_inputs.clear();
+        prepared.reference_inputs.extend(
+            request.reference[..horizon]
+                .iter()
+                .flat_map(|sample| self.transform.forward(sample.command)),
+        );
         // Rate rows relative to a previous command outside the magnitude bounds could be
         // infeasible; the plant cannot have been given one by this planner anyway.
         let previous_command = self.config.bounds.clamp(previous);
-        Ok(Prepared {
-            horizon,
-            frame: lifted.frame,
-            current: current_pose,
-            references,
-            free_response,
-            reference_outputs,
-            reference_inputs,
-            previous_input: self.transform.forward(previous_command),
-            previous_command,
-        })
+        prepared.horizon = horizon;
+        prepared.frame = lifted.frame;
+        prepared.current = current_pose;
+        prepared.previous_input = self.transform.forward(previous_command);
+        prepared.previous_command = previous_command;
+        Ok(())
     }
 
     fn finish(
         &self,
-        prepared: &Prepared,
+        prepared: &mut Prepared,
         solution: &QpSolution,
         solve_time: std::time::Duration,
-    ) -> Plan {
+        plan: &mut Plan,
+    ) {
         let horizon = prepared.horizon;
-        let theta = self.prediction.theta(horizon);
-        let mut outputs = prepared.free_response.clone();
-        for r in 0..N_OUT * horizon {
-            let mut sum = 0.0;
-            for c in 0..N_IN * horizon {
-                sum += theta[(r, c)] * solution.inputs[c];
-            }
-            outputs[r] += sum;
-        }
-        let cost = self.cost(prepared, &outputs, &solution.inputs);
-        let predicted = outputs
-            .chunks_exact(N_OUT)
-            .map(|y| {
+        let stride = N_IN * self.config.max_horizon;
+        let n_u = N_IN * horizon;
+        prepared.outputs.clear();
+        prepared
+            .outputs
+            .extend(prepared.free_response.iter().enumerate().map(|(r, free)| {
+                let row = &self.theta_rows[r * stride..r * stride + n_u];
+                free + row
+                    .iter()
+                    .zip(&solution.inputs)
+                    .map(|(t, u)| t * u)
+                    .sum::<f64>()
+            }));
+        let cost = self.cost(prepared, &prepared.outputs, &solution.inputs);
+        plan.predicted.clear();
+        plan.predicted
+            .extend(prepared.outputs.chunks_exact(N_OUT).map(|y| {
                 let pose = Pose::new(y[0], y[1], y[2]);
                 match prepared.frame {
                     Some(origin) => pose.from_frame(origin),
                     None => pose,
                 }
-            })
-            .collect();
+            }));
         let bounds = &self.config.bounds;
         let mut previous = prepared.previous_command;
-        let commands = solution
-            .inputs
-            .chunks_exact(N_IN)
-            .map(|u| {
+        plan.commands.clear();
+        plan.commands
+            .extend(solution.inputs.chunks_exact(N_IN).map(|u| {
                 let command = bounds.clamp_with_rate(self.transform.inverse(u), previous);
                 previous = command;
                 command
-            })
-            .collect();
-        Plan {
-            commands,
-            predicted,
-            cost,
-            status: solution.status,
-            iterations: solution.iterations,
-            solve_time,
-        }
+            }));
+        plan.cost = cost;
+        plan.status = solution.status;
+        plan.iterations = solution.iterations;
+        plan.solve_time = solve_time;
     }
 
     /// Eq. (33) evaluated at the plan, plus the rate term when configured: the terminal
@@ -457,7 +552,7 @@ impl LiftedMpc {
         };
         let first = prepared.current.to_array();
         let reference = prepared.references[0].to_array();
-        let error: Vec<f64> = (0..N_OUT).map(|k| first[k] - reference[k]).collect();
+        let error: [f64; N_OUT] = std::array::from_fn(|k| first[k] - reference[k]);
         let mut cost = quadratic(&self.weights.q, &error);
         for i in 0..horizon {
             let weight = if i + 1 == horizon {
@@ -465,25 +560,23 @@ impl LiftedMpc {
             } else {
                 &self.weights.q
             };
-            let error: Vec<f64> = (0..N_OUT)
-                .map(|k| outputs[i * N_OUT + k] - prepared.reference_outputs[i * N_OUT + k])
-                .collect();
+            let error: [f64; N_OUT] = std::array::from_fn(|k| {
+                outputs[i * N_OUT + k] - prepared.reference_outputs[i * N_OUT + k]
+            });
             cost += quadratic(weight, &error);
-            let input_error: Vec<f64> = (0..N_IN)
-                .map(|k| inputs[i * N_IN + k] - prepared.reference_inputs[i * N_IN + k])
-                .collect();
+            let input_error: [f64; N_IN] = std::array::from_fn(|k| {
+                inputs[i * N_IN + k] - prepared.reference_inputs[i * N_IN + k]
+            });
             cost += quadratic(&self.weights.r, &input_error);
             if let Some(rate) = &self.weights.rate {
-                let change: Vec<f64> = (0..N_IN)
-                    .map(|k| {
-                        let before = if i == 0 {
-                            prepared.previous_input[k]
-                        } else {
-                            inputs[(i - 1) * N_IN + k]
-                        };
-                        inputs[i * N_IN + k] - before
-                    })
-                    .collect();
+                let change: [f64; N_IN] = std::array::from_fn(|k| {
+                    let before = if i == 0 {
+                        prepared.previous_input[k]
+                    } else {
+                        inputs[(i - 1) * N_IN + k]
+                    };
+                    inputs[i * N_IN + k] - before
+                });
                 cost += quadratic(rate, &change);
             }
         }
@@ -506,6 +599,11 @@ impl Planner for LiftedMpc {
 
     fn plan(&mut self, request: &PlanRequest<'_>) -> Result<Plan, DynError> {
         self.solve(request)
+            .map_err(|error| Box::new(error) as DynError)
+    }
+
+    fn plan_into(&mut self, request: &PlanRequest<'_>, plan: &mut Plan) -> Result<(), DynError> {
+        self.solve_into(request, plan)
             .map_err(|error| Box::new(error) as DynError)
     }
 }

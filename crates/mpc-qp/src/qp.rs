@@ -173,17 +173,23 @@ impl ActiveSet {
     /// The set `elapsed` steps later: rows of step `i` move to step `i - elapsed`, earlier
     /// ones are dropped (their inputs have been applied).
     pub fn shifted(&self, elapsed: usize) -> Self {
-        Self {
-            constraints: self
-                .constraints
+        let mut out = Self::default();
+        self.shifted_into(elapsed, &mut out);
+        out
+    }
+
+    /// [`ActiveSet::shifted`] into `out`, reusing its vector.
+    pub fn shifted_into(&self, elapsed: usize, out: &mut Self) {
+        out.constraints.clear();
+        out.constraints.extend(
+            self.constraints
                 .iter()
                 .filter(|c| c.step >= elapsed)
                 .map(|c| ActiveConstraint {
                     step: c.step - elapsed,
                     row: c.row,
-                })
-                .collect(),
-        }
+                }),
+        );
     }
 }
 
@@ -261,6 +267,10 @@ pub struct CondensedQp {
     n_in: usize,
     n_slack: usize,
     hessian: Mat<f64>,
+    /// `H`, row-major `m N x m N` (clarabel's linear term `q = 2 (g + H U_r)`).
+    hessian_rows: Vec<f64>,
+    /// Rows of the warm-start guess, sized for every row (no allocation per solve).
+    guess_rows: Vec<usize>,
     /// Lower Cholesky factor of `H`, row-major `m N x m N`.
     cholesky: Vec<f64>,
     /// `G = Theta' Qbar`, row-major `m N x n_out N`.
@@ -378,6 +388,10 @@ impl CondensedQp {
             n_out,
             n_in,
             n_slack,
+            hessian_rows: (0..n_u * n_u)
+                .map(|k| hessian[(k / n_u, k % n_u)])
+                .collect(),
+            guess_rows: Vec::with_capacity(rows.len()),
             hessian,
             cholesky,
             gradient_map,
@@ -485,11 +499,16 @@ impl CondensedQp {
     /// [`ActiveSet::shifted`] by the steps elapsed and passed to [`CondensedQp::warm_start`] of
     /// the problem at the next solve's horizon.
     pub fn active_set(&self) -> ActiveSet {
-        let constraints = self
-            .active_set
-            .last_active()
-            .iter()
-            .filter_map(|&r| {
+        let mut out = ActiveSet::default();
+        self.active_set_into(&mut out);
+        out
+    }
+
+    /// [`CondensedQp::active_set`] into `out`, reusing its vector.
+    pub fn active_set_into(&self, out: &mut ActiveSet) {
+        out.constraints.clear();
+        out.constraints
+            .extend(self.active_set.last_active().iter().filter_map(|&r| {
                 if r < self.layout.magnitude.end {
                     let per_step = self.magnitude_per_step.max(1);
                     Some(ActiveConstraint {
@@ -506,9 +525,7 @@ impl CondensedQp {
                 } else {
                     None
                 }
-            })
-            .collect();
-        ActiveSet { constraints }
+            }));
     }
 
     /// Starts the next active-set solve from `active` (steps at or beyond this horizon and
@@ -516,21 +533,25 @@ impl CondensedQp {
     /// primal point: the stored plan is not used, a wrong guess costs iterations, never the
     /// optimum.
     pub fn warm_start(&mut self, active: &ActiveSet) {
-        let rows: Vec<usize> = active
-            .constraints
-            .iter()
-            .filter(|c| c.step < self.horizon)
-            .filter_map(|c| match c.row {
-                StepRow::Magnitude(index) if index < self.magnitude_per_step => {
-                    Some(c.step * self.magnitude_per_step + index)
-                }
-                StepRow::Rate(index) if index < self.rate_per_step => {
-                    Some(self.layout.rate.start + c.step * self.rate_per_step + index)
-                }
-                _ => None,
-            })
-            .collect();
+        let mut rows = std::mem::take(&mut self.guess_rows);
+        rows.clear();
+        rows.extend(
+            active
+                .constraints
+                .iter()
+                .filter(|c| c.step < self.horizon)
+                .filter_map(|c| match c.row {
+                    StepRow::Magnitude(index) if index < self.magnitude_per_step => {
+                        Some(c.step * self.magnitude_per_step + index)
+                    }
+                    StepRow::Rate(index) if index < self.rate_per_step => {
+                        Some(self.layout.rate.start + c.step * self.rate_per_step + index)
+                    }
+                    _ => None,
+                }),
+        );
         self.active_set.set_guess(&rows);
+        self.guess_rows = rows;
     }
 
     /// The active-set solver alone (no fast path, no clarabel), from the previous solve's
@@ -684,10 +705,6 @@ impl CondensedQp {
         self.reference_inputs
             .copy_from_slice(input.reference_inputs);
         let u_r = &self.reference_inputs;
-        for i in 0..n_u {
-            let curvature: f64 = (0..n_u).map(|j| self.hessian[(i, j)] * u_r[j]).sum();
-            self.q[i] = 2.0 * (self.gradient[i] + curvature);
-        }
         for (r, row) in self.rows.iter().enumerate() {
             let upper = match row.previous {
                 Some((j, sign)) => row.upper + sign * input.previous_input[j],
@@ -759,13 +776,23 @@ impl CondensedQp {
     fn run_solver_into(&mut self, out: &mut QpSolution) -> Result<(), MpcError> {
         let setup =
             |error: clarabel::solver::DataUpdateError| MpcError::SolverSetup(error.to_string());
+        // clarabel's linear term in the deviation `U - U_r`, formed only when clarabel runs.
+        let n_u = self.n_in * self.horizon;
+        for i in 0..n_u {
+            let row = &self.hessian_rows[i * n_u..(i + 1) * n_u];
+            let curvature: f64 = row
+                .iter()
+                .zip(&self.reference_inputs)
+                .map(|(h, u)| h * u)
+                .sum();
+            self.q[i] = 2.0 * (self.gradient[i] + curvature);
+        }
         self.solver.update_q(&self.q).map_err(setup)?;
         self.solver.update_b(&self.b).map_err(setup)?;
         self.solver.solve();
         let solution = &self.solver.solution;
         let status = solution.status;
         let iterations = solution.iterations;
-        let n_u = self.n_in * self.horizon;
         let slack = if self.n_slack == 1 {
             solution.x[n_u].max(0.0)
         } else {

@@ -225,7 +225,7 @@ impl<'a> LiftedMatrices<'a> {
 }
 
 /// A lifted state and the frame its outputs are expressed in.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct LiftedState {
     /// The lifted state `z = psi(window)`, length `n_lift`.
     pub z: Vec<f64>,

@@ -34,11 +34,20 @@ impl StoredPlan {
 
     /// `y_e*(k_j + i | k_j)` (prediction minus reference, yaw not wrapped), `i = 1..=horizon`.
     pub fn predicted_errors(&self) -> Vec<[f64; 3]> {
-        self.predicted
-            .iter()
-            .zip(self.reference.iter().skip(1))
-            .map(|(p, r)| [p.x - r.pose.x, p.y - r.pose.y, p.yaw - r.pose.yaw])
-            .collect()
+        let mut errors = Vec::with_capacity(self.predicted.len());
+        self.predicted_errors_into(&mut errors);
+        errors
+    }
+
+    /// [`StoredPlan::predicted_errors`] into `out`, reusing its vector.
+    pub fn predicted_errors_into(&self, out: &mut Vec<[f64; 3]>) {
+        out.clear();
+        out.extend(
+            self.predicted
+                .iter()
+                .zip(self.reference.iter().skip(1))
+                .map(|(p, r)| [p.x - r.pose.x, p.y - r.pose.y, p.yaw - r.pose.yaw]),
+        );
     }
 
     /// Index of the plan's command for `step`, when the plan still covers it.
@@ -178,7 +187,35 @@ pub struct RecedingHorizon<P: Planner, S: SolveSchedule> {
     compensator: Option<Box<dyn Compensator>>,
     name: String,
     history: usize,
-    stored: Option<StoredPlan>,
+    /// The plan in force when `in_force`; its vectors are kept (and refilled by the next
+    /// successful solve) when it is not.
+    stored: StoredPlan,
+    in_force: bool,
+    /// The plan a solve writes into. Both buffers are sized for the longest horizon when
+    /// the controller is built, so that a control step allocates nothing.
+    scratch: Plan,
+}
+
+/// A plan with room for `horizon` steps.
+fn plan_with_capacity(horizon: usize) -> Plan {
+    Plan {
+        commands: Vec::with_capacity(horizon),
+        predicted: Vec::with_capacity(horizon),
+        cost: 0.0,
+        status: crate::traits::PlanStatus::Solved,
+        iterations: 0,
+        solve_time: std::time::Duration::ZERO,
+    }
+}
+
+/// A stored plan with room for `horizon` steps.
+fn stored_with_capacity(horizon: usize) -> StoredPlan {
+    StoredPlan {
+        solved_at: 0,
+        commands: Vec::with_capacity(horizon),
+        predicted: Vec::with_capacity(horizon),
+        reference: Vec::with_capacity(horizon + 1),
+    }
 }
 
 impl<P: Planner, S: SolveSchedule> RecedingHorizon<P, S> {
@@ -186,13 +223,16 @@ impl<P: Planner, S: SolveSchedule> RecedingHorizon<P, S> {
     /// past samples the planner's model needs in a window. Its name is the schedule's.
     pub fn new(planner: P, schedule: S, history: usize) -> Self {
         let name = schedule.name().to_owned();
+        let longest = planner.max_horizon().max(schedule.max_horizon());
         Self {
             planner,
             schedule,
             compensator: None,
             name,
             history,
-            stored: None,
+            stored: stored_with_capacity(longest),
+            in_force: false,
+            scratch: plan_with_capacity(longest),
         }
     }
 
@@ -216,12 +256,12 @@ impl<P: Planner, S: SolveSchedule> RecedingHorizon<P, S> {
 
     /// The plan in force.
     pub fn stored_plan(&self) -> Option<&StoredPlan> {
-        self.stored.as_ref()
+        self.in_force.then_some(&self.stored)
     }
 
     /// Horizon of the plan in force (0 when there is none).
     pub fn horizon(&self) -> usize {
-        self.stored.as_ref().map_or(0, StoredPlan::horizon)
+        self.stored_plan().map_or(0, StoredPlan::horizon)
     }
 
     /// The fallback for `step`: the stored plan's command, else the local law, else the
@@ -236,8 +276,7 @@ impl<P: Planner, S: SolveSchedule> RecedingHorizon<P, S> {
     ) -> (Command, Fallback) {
         let previous = context.previous_command;
         if let Some((plan, index)) = self
-            .stored
-            .as_ref()
+            .stored_plan()
             .and_then(|plan| plan.index_at(step).map(|index| (plan, index)))
         {
             return (
@@ -263,7 +302,7 @@ impl<P: Planner, S: SolveSchedule> RecedingHorizon<P, S> {
         context: &ControlContext<'_>,
         horizon: usize,
         disturbance: Option<&[f64]>,
-    ) -> (Result<Plan, SolveFailure>, std::time::Duration) {
+    ) -> (Result<(), SolveFailure>, std::time::Duration) {
         if horizon == 0 {
             return (Err(SolveFailure::NoHorizon), std::time::Duration::ZERO);
         }
@@ -277,16 +316,15 @@ impl<P: Planner, S: SolveSchedule> RecedingHorizon<P, S> {
         // The planner warm-starts from what it stored with the plan in force, shifted by the
         // steps since it was solved (one for periodic MPC, the gap for APET-MPC).
         let elapsed_steps = self
-            .stored
-            .as_ref()
+            .stored_plan()
             .map(|plan| context.step.saturating_sub(plan.solved_at));
         let start = Instant::now();
         self.planner.warm_start(elapsed_steps);
-        let planned = self.planner.plan(&request);
+        let planned = self.planner.plan_into(&request, &mut self.scratch);
         let elapsed = start.elapsed();
         let checked = planned
             .map_err(|error| SolveFailure::Planner(SharedError::from(error)))
-            .and_then(|plan| check_plan(&plan, context.reference.len()).map(|()| plan));
+            .and_then(|()| check_plan(&self.scratch, context.reference.len()));
         (checked, elapsed)
     }
 
@@ -314,11 +352,10 @@ impl<P: Planner, S: SolveSchedule> RecedingHorizon<P, S> {
             t: context.t,
             measured,
             reference: reference_now,
-            plan: self.stored.as_ref(),
+            plan: self.in_force.then_some(&self.stored),
         });
         let covered = self
-            .stored
-            .as_ref()
+            .stored_plan()
             .and_then(|plan| plan.index_at(context.step).map(|i| plan.commands[i]));
         let (reason, requested) = match (decision, covered) {
             (ScheduleDecision::ApplyStored, Some(command)) => {
@@ -342,18 +379,24 @@ impl<P: Planner, S: SolveSchedule> RecedingHorizon<P, S> {
             solve_time,
         };
         let (command, fallback) = match result {
-            Ok(plan) => {
+            Ok(()) => {
+                let plan = &self.scratch;
                 info.outcome = Ok(plan.status);
                 info.cost = Some(plan.cost);
                 info.iterations = plan.iterations;
                 let command = bounds.clamp_with_rate(plan.commands[0], previous);
                 let plan_horizon = plan.commands.len();
-                self.stored = Some(StoredPlan {
-                    solved_at: context.step,
-                    commands: plan.commands,
-                    predicted: plan.predicted,
-                    reference: context.reference[..=plan_horizon].to_vec(),
-                });
+                let stored = &mut self.stored;
+                stored.solved_at = context.step;
+                stored.commands.clear();
+                stored.commands.extend_from_slice(&plan.commands);
+                stored.predicted.clear();
+                stored.predicted.extend_from_slice(&plan.predicted);
+                stored.reference.clear();
+                stored
+                    .reference
+                    .extend_from_slice(&context.reference[..=plan_horizon]);
+                self.in_force = true;
                 (command, None)
             }
             Err(failure) => {
@@ -366,7 +409,7 @@ impl<P: Planner, S: SolveSchedule> RecedingHorizon<P, S> {
                     FallbackCause::SolveFailed(failure),
                 );
                 if !matches!(fallback, Fallback::StoredPlan { .. }) {
-                    self.stored = None;
+                    self.in_force = false;
                 }
                 (command, Some(fallback))
             }
@@ -463,7 +506,7 @@ impl<P: Planner, S: SolveSchedule> Controller for RecedingHorizon<P, S> {
     }
 
     fn reset(&mut self) {
-        self.stored = None;
+        self.in_force = false;
         self.schedule.reset();
         if let Some(compensator) = self.compensator.as_mut() {
             compensator.reset();

@@ -58,6 +58,16 @@ pub trait LiftedModel: Model + Send + Sync {
     /// A boxed error of the implementing crate for a window of the wrong shape or with
     /// non-finite values.
     fn lift(&self, window: Window<'_>) -> Result<LiftedState, DynError>;
+    /// [`LiftedModel::lift`] into `state`, reusing its vector: an implementor that overrides
+    /// it allocates nothing per call once `state.z` has the lifted size (the MPC lifts at
+    /// every solve). The default calls [`LiftedModel::lift`].
+    ///
+    /// # Errors
+    /// As [`LiftedModel::lift`].
+    fn lift_into(&self, window: Window<'_>, state: &mut LiftedState) -> Result<(), DynError> {
+        *state = self.lift(window)?;
+        Ok(())
+    }
 
     /// `A`, `B`, `C` and `N_i` checked to fit together and to be finite.
     ///
@@ -190,6 +200,16 @@ pub trait Planner: Send {
     /// A boxed error of the implementing crate when no usable plan was found (bad request,
     /// solver failure, infeasible problem); callers fall back.
     fn plan(&mut self, request: &PlanRequest<'_>) -> Result<Plan, DynError>;
+    /// [`Planner::plan`] into `plan`, reusing its vectors: a planner that overrides it
+    /// allocates nothing per solve once `plan` holds `max_horizon` entries of capacity. The
+    /// default calls [`Planner::plan`]. On an error `plan` is unspecified.
+    ///
+    /// # Errors
+    /// As [`Planner::plan`].
+    fn plan_into(&mut self, request: &PlanRequest<'_>, plan: &mut Plan) -> Result<(), DynError> {
+        *plan = self.plan(request)?;
+        Ok(())
+    }
     /// Told before the next [`Planner::plan`] how many control steps have passed since the
     /// plan the controller keeps was solved (`None` when it keeps none: the first solve of a
     /// run), so that the planner can warm-start from what it stored with that plan, shifted
@@ -208,6 +228,9 @@ impl<P: Planner + ?Sized> Planner for Box<P> {
     }
     fn plan(&mut self, request: &PlanRequest<'_>) -> Result<Plan, DynError> {
         (**self).plan(request)
+    }
+    fn plan_into(&mut self, request: &PlanRequest<'_>, plan: &mut Plan) -> Result<(), DynError> {
+        (**self).plan_into(request, plan)
     }
     fn warm_start(&mut self, elapsed_steps: Option<usize>) {
         (**self).warm_start(elapsed_steps);

@@ -1,0 +1,133 @@
+//! Zero heap allocations per control step: every registered controller
+//! (`tracking::compose::CONTROLLERS`), on the disturbed line and double-shift scenarios with the
+//! committed control model and its observer, makes no allocation in `Controller::control`
+//! after its first step, over 100 steps. A counting global allocator (`stats_alloc`) counts
+//! every allocation of the process; the one test of this binary keeps other tests from adding
+//! to the count, and only the calls of `control` are counted (the runner's logging and the
+//! observer's estimate, returned as a vector, may allocate).
+
+use stats_alloc::{INSTRUMENTED_SYSTEM, Region, StatsAlloc};
+use std::alloc::System;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use tracking::koopman_edmd::KoopmanModel;
+use tracking::runner::{LoopConfig, run_closed_loop};
+use tracking::tracking_core::{ControlContext, ControlOutput, Controller, LiftedModel, Observer};
+use tracking::vehicle_sim::VehiclePlant;
+use tracking::{CONTROLLERS, ControllerKind, Scenario, build_controller};
+
+#[global_allocator]
+static GLOBAL: &StatsAlloc<System> = &INSTRUMENTED_SYSTEM;
+
+/// Control steps checked (10 s at 0.1 s).
+const STEPS: usize = 100;
+
+fn repository_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn scenario(file: &str) -> Scenario {
+    let path = repository_root().join("fixtures/scenarios").join(file);
+    let text = std::fs::read_to_string(&path).expect("scenario file");
+    let mut scenario = Scenario::from_toml(&text).expect("a scenario");
+    scenario.run.duration = (STEPS - 1) as f64 * scenario.run.control_dt;
+    scenario.validate().expect("valid");
+    scenario
+}
+
+/// A controller whose `control` calls are counted: allocations (and reallocations) per call.
+struct Counted {
+    inner: Box<dyn Controller>,
+    allocations: Vec<usize>,
+    solves: usize,
+}
+
+impl Controller for Counted {
+    fn name(&self) -> &str {
+        self.inner.name()
+    }
+    fn history(&self) -> usize {
+        self.inner.history()
+    }
+    fn control(&mut self, context: &ControlContext<'_>) -> ControlOutput {
+        let region = Region::new(GLOBAL);
+        let output = self.inner.control(context);
+        let change = region.change();
+        // The log vector is sized before the run, so pushing here counts nothing.
+        self.allocations
+            .push(change.allocations + change.reallocations);
+        self.solves += usize::from(output.solve.is_some());
+        output
+    }
+    fn reset(&mut self) {
+        self.inner.reset();
+    }
+}
+
+#[test]
+fn no_controller_allocates_in_a_control_step_after_the_first() {
+    let bytes =
+        std::fs::read(repository_root().join("fixtures/models/control_car.bin")).expect("model");
+    let model: Arc<dyn LiftedModel> = Arc::new(KoopmanModel::from_bytes(&bytes).expect("model"));
+    let mut failures = Vec::new();
+    let mut checked = 0;
+    for file in ["line_disturbed.toml", "double_shift_disturbed.toml"] {
+        let scenario = scenario(file);
+        let reference = scenario
+            .reference
+            .build(scenario.plant.preset.wheelbase())
+            .expect("reference");
+        for kind in ControllerKind::all() {
+            let setup = build_controller(kind, &scenario, &scenario.controller, Arc::clone(&model))
+                .expect("controller");
+            let mut observer = setup.observer;
+            let mut counted = Counted {
+                inner: setup.controller,
+                allocations: Vec::with_capacity(STEPS),
+                solves: 0,
+            };
+            let mut plant = VehiclePlant::new(scenario.plant.clone()).expect("plant");
+            let config = LoopConfig {
+                control_dt: scenario.run.control_dt,
+                steps: STEPS,
+                initial_pose: scenario.initial_pose(),
+                initial_speed: scenario.initial_speed(),
+                preview: scenario.controller.mpc.max_horizon + 2,
+            };
+            let log = run_closed_loop(
+                &mut plant,
+                &mut counted,
+                observer.as_mut().map(|o| &mut **o as &mut dyn Observer),
+                &|t| reference.sample(t),
+                &config,
+            );
+            assert_eq!(log.records.len(), STEPS, "{:?}", log.events);
+            assert_eq!(counted.allocations.len(), STEPS);
+            // The runs solve often enough for the count to mean something: periodic MPC every
+            // step, APET-MPC on its triggers.
+            assert!(
+                counted.solves >= 10,
+                "{}: {} solves",
+                kind.name(),
+                counted.solves
+            );
+            let allocating: Vec<(usize, usize)> = counted
+                .allocations
+                .iter()
+                .enumerate()
+                .skip(1)
+                .filter(|&(_, &count)| count > 0)
+                .map(|(step, &count)| (step, count))
+                .collect();
+            if !allocating.is_empty() {
+                failures.push(format!(
+                    "{} on {file}: allocations at (step, count) {allocating:?}",
+                    kind.name()
+                ));
+            }
+            checked += 1;
+        }
+    }
+    assert_eq!(checked, 2 * CONTROLLERS.len());
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
