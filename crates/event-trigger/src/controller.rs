@@ -5,7 +5,11 @@
 use crate::deviation::DeviationMeasure;
 use crate::error::TriggerError;
 use crate::horizon::{HorizonPolicy, TerminalRegion};
-use crate::threshold::TriggerThreshold;
+use crate::noise::{
+    DEFAULT_SPREAD_WINDOW, MeasurementNoise, NoiseSpreadEstimator, PredictionNoise,
+    chi_square_quantile, normalised_deviation, path_frame_deviation,
+};
+use crate::threshold::{ThresholdRule, TriggerThreshold};
 use serde::{Deserialize, Serialize};
 use std::time::Duration;
 use tracking_core::CoreError;
@@ -15,15 +19,26 @@ use tracking_core::{
 };
 
 /// Configuration of [`ApetMpc`], under the paper's names in a scenario file (`sigma`,
-/// `N_min`; the threshold's `L_f`, `epsilon_bar`). The longest horizon `N_0` and the terminal
-/// region (P, lambda) are the planner's, given to [`apet_mpc`], not stored here again.
+/// `N_min`; the paper-form threshold's `L_f`, `epsilon_bar`). The longest horizon `N_0` and
+/// the terminal region (P, lambda) are the planner's, given to [`apet_mpc`], not stored here
+/// again.
+///
+/// The default trigger is noise-aware: the lateral and heading deviation from the stored
+/// prediction, normalised by its noise-only covariance, against a chi-square quantile
+/// (`deviation = "normalised"`, `threshold.kind = "chi_square"`). The paper's form is
+/// `deviation = "euclidean"` (or a weighted or path-frame metric) with
+/// `threshold.kind = "lipschitz"`; the two halves must match.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ApetConfig {
-    /// Threshold of eq. (37). Default: [`TriggerThreshold::default`].
-    pub threshold: TriggerThreshold,
-    /// Distance between measured and predicted pose. Default: the path-frame form.
+    /// What the deviation is compared with. Default: [`ThresholdRule::default`], chi-square
+    /// at a false-alarm probability of 0.01 per check.
+    pub threshold: ThresholdRule,
+    /// Distance between measured and predicted pose. Default: [`DeviationMeasure::Normalised`].
     pub deviation: DeviationMeasure,
+    /// The pose measurement noise the normalised deviation assumes. Default:
+    /// [`MeasurementNoise::Estimated`] online from the measured poses.
+    pub measurement_noise: MeasurementNoise,
     /// `sigma`, the minimum number of steps between solves (Remark 1). Default: the paper's 4.
     #[serde(rename = "sigma")]
     pub min_gap: usize,
@@ -40,8 +55,9 @@ pub struct ApetConfig {
 impl Default for ApetConfig {
     fn default() -> Self {
         Self {
-            threshold: TriggerThreshold::default(),
+            threshold: ThresholdRule::default(),
             deviation: DeviationMeasure::default(),
+            measurement_noise: MeasurementNoise::default(),
             min_gap: 4,
             floor: 15,
             growth_step: 20,
@@ -50,21 +66,29 @@ impl Default for ApetConfig {
 }
 
 impl ApetConfig {
-    /// The paper's literal settings: the Euclidean deviation, `sigma = 4`, horizon floor 5;
-    /// the threshold, which the paper does not give, stays at its default.
+    /// The paper's literal settings: the Euclidean deviation against eq. (37), `sigma = 4`,
+    /// horizon floor 5; `L_f` and `epsilon_bar`, which the paper does not give, are
+    /// [`TriggerThreshold::default`].
     pub fn paper() -> Self {
         Self {
+            threshold: ThresholdRule::Lipschitz(TriggerThreshold::default()),
             deviation: DeviationMeasure::Euclidean,
             floor: 5,
             ..Self::default()
         }
     }
 
-    /// `self` with the paper's literal trigger settings (deviation measure, `sigma`, floor),
-    /// the threshold and growth step kept.
+    /// `self` with the paper's literal trigger settings (Euclidean deviation, `sigma`,
+    /// floor); an eq. (37) threshold of `self` is kept, a chi-square one becomes
+    /// [`TriggerThreshold::default`]; the growth step is kept.
     pub fn with_paper_trigger(&self) -> Self {
         let paper = Self::paper();
+        let threshold = match self.threshold {
+            ThresholdRule::Lipschitz(_) => self.threshold,
+            ThresholdRule::ChiSquare { .. } => paper.threshold,
+        };
         Self {
+            threshold,
             deviation: paper.deviation,
             min_gap: paper.min_gap,
             floor: paper.floor,
@@ -91,6 +115,19 @@ impl ApetConfig {
     pub fn validate(&self) -> Result<(), TriggerError> {
         self.threshold.validate()?;
         self.deviation.validate()?;
+        self.measurement_noise.validate()?;
+        let normalised = matches!(self.deviation, DeviationMeasure::Normalised);
+        let chi_square = matches!(self.threshold, ThresholdRule::ChiSquare { .. });
+        if normalised != chi_square {
+            return Err(TriggerError::Mismatch {
+                deviation: if normalised { "normalised" } else { "a metric" },
+                threshold: if chi_square {
+                    "chi_square"
+                } else {
+                    "lipschitz"
+                },
+            });
+        }
         if self.growth_step == 0 {
             return Err(TriggerError::Core(CoreError::InvalidParameter {
                 name: "growth_step",
@@ -182,6 +219,9 @@ type TriggerFired = (SolveReason, Option<usize>, Option<f64>, Option<f64>);
 pub struct ApetSchedule {
     config: ApetConfig,
     policy: HorizonPolicy,
+    noise: PredictionNoise,
+    spread: NoiseSpreadEstimator,
+    quantile: f64,
     failed_horizon: Option<usize>,
     pending: Option<PendingSolve>,
     triggers: Vec<TriggerRecord>,
@@ -200,12 +240,48 @@ impl ApetSchedule {
         initial: usize,
         terminal: TerminalRegion,
     ) -> Result<Self, TriggerError> {
+        Self::with_prediction_noise(
+            config,
+            initial,
+            terminal,
+            PredictionNoise::measurement_only(initial),
+        )
+    }
+
+    /// As [`ApetSchedule::new`], with the noise-only covariance of the stored prediction's
+    /// error that the normalised deviation uses (from the model:
+    /// [`PredictionNoise::from_model`]). [`ApetSchedule::new`] takes
+    /// [`PredictionNoise::measurement_only`].
+    ///
+    /// # Errors
+    /// As [`ApetSchedule::new`]; [`CoreError::InvalidParameter`] when `noise` covers fewer
+    /// steps than `initial`.
+    pub fn with_prediction_noise(
+        config: ApetConfig,
+        initial: usize,
+        terminal: TerminalRegion,
+        noise: PredictionNoise,
+    ) -> Result<Self, TriggerError> {
         config.validate()?;
         let policy = config.horizon_policy(initial, terminal);
         policy.validate()?;
+        if noise.horizon() < initial {
+            return Err(TriggerError::Core(CoreError::InvalidParameter {
+                name: "prediction noise horizon",
+                value: noise.horizon() as f64,
+                reason: "must cover N_0",
+            }));
+        }
+        let quantile = match config.threshold {
+            ThresholdRule::ChiSquare { false_alarm } => chi_square_quantile(2, false_alarm)?,
+            ThresholdRule::Lipschitz(_) => f64::NAN,
+        };
         Ok(Self {
             config,
             policy,
+            noise,
+            spread: NoiseSpreadEstimator::new(DEFAULT_SPREAD_WINDOW),
+            quantile,
             failed_horizon: None,
             pending: None,
             triggers: Vec::new(),
@@ -228,8 +304,62 @@ impl ApetSchedule {
         &self.policy
     }
 
+    /// The estimated pose noise standard deviations `(position per axis, heading)` so far
+    /// (`None` before the fourth measured pose), or the fixed ones of the configuration.
+    pub fn measurement_noise(&mut self) -> Option<(f64, f64)> {
+        match self.config.measurement_noise {
+            MeasurementNoise::Estimated => self.spread.std_devs(),
+            MeasurementNoise::Fixed { position, heading } => Some((position, heading)),
+        }
+    }
+
+    /// The deviation of `measured` from the plan's prediction `interval` steps after its
+    /// solve and the threshold it is compared with.
+    fn deviation(
+        &mut self,
+        measured: tracking_core::Pose,
+        plan: &tracking_core::StoredPlan,
+        path: tracking_core::Pose,
+        interval: usize,
+    ) -> (f64, f64) {
+        let predicted = plan.predicted[interval - 1];
+        match self.config.threshold {
+            ThresholdRule::Lipschitz(threshold) => (
+                self.config.deviation.distance(measured, predicted, path),
+                threshold.at(interval),
+            ),
+            ThresholdRule::ChiSquare { .. } => {
+                let Some((position, heading)) = self.measurement_noise() else {
+                    // No noise estimate yet (fewer than four poses measured): the metric
+                    // deviation must be exactly zero not to fire.
+                    let distance = self.config.deviation.distance(measured, predicted, path);
+                    return (
+                        if distance > 0.0 { f64::INFINITY } else { 0.0 },
+                        self.quantile,
+                    );
+                };
+                let covariance =
+                    self.noise
+                        .covariance(interval, position * position, heading * heading);
+                let difference = [
+                    measured.x - predicted.x,
+                    measured.y - predicted.y,
+                    tracking_core::wrap_angle(measured.yaw - predicted.yaw),
+                ];
+                let frame_yaw = plan.reference.first().map_or(path.yaw, |r| r.pose.yaw);
+                let (e, mut s) = path_frame_deviation(difference, &covariance, path.yaw, frame_yaw);
+                // A relative floor keeps a noiseless run's covariance positive definite.
+                let floor = 1e-12 * (1.0 + s[0] + s[3]);
+                s[0] += floor;
+                s[3] += floor;
+                let statistic = normalised_deviation(&e, &s).unwrap_or(f64::INFINITY);
+                (statistic, self.quantile)
+            }
+        }
+    }
+
     /// Why to solve now, if at all.
-    fn trigger(&self, context: &ScheduleContext<'_>) -> Option<TriggerFired> {
+    fn trigger(&mut self, context: &ScheduleContext<'_>) -> Option<TriggerFired> {
         let Some(plan) = context.plan else {
             let reason = if self.triggers.is_empty() {
                 SolveReason::Initial
@@ -243,14 +373,10 @@ impl ApetSchedule {
             return Some((SolveReason::PlanExhausted, Some(interval), None, None));
         }
         if interval >= self.config.min_gap {
-            let deviation = context.measured.map_or(f64::INFINITY, |pose| {
-                self.config.deviation.distance(
-                    pose,
-                    plan.predicted[interval - 1],
-                    context.reference.pose,
-                )
-            });
-            let threshold = self.config.threshold.at(interval);
+            let (deviation, threshold) = match context.measured {
+                Some(pose) => self.deviation(pose, plan, context.reference.pose, interval),
+                None => (f64::INFINITY, 0.0),
+            };
             if deviation >= threshold {
                 return Some((
                     SolveReason::Threshold,
@@ -307,6 +433,11 @@ impl SolveSchedule for ApetSchedule {
     }
 
     fn decide(&mut self, context: &ScheduleContext<'_>) -> ScheduleDecision {
+        if let Some(pose) = context.measured {
+            self.spread.push(pose.to_array());
+        } else {
+            self.spread.push([f64::NAN; 3]);
+        }
         let Some((reason, interval, deviation, threshold)) = self.trigger(context) else {
             return ScheduleDecision::ApplyStored;
         };
@@ -344,6 +475,7 @@ impl SolveSchedule for ApetSchedule {
     fn reset(&mut self) {
         self.failed_horizon = None;
         self.pending = None;
+        self.spread.reset();
         self.triggers.clear();
     }
 }
@@ -365,7 +497,25 @@ pub fn apet_mpc<P: Planner>(
     terminal: TerminalRegion,
     history: usize,
 ) -> Result<ApetMpc<P>, TriggerError> {
-    let schedule = ApetSchedule::new(config, planner.max_horizon(), terminal)?;
+    let noise = PredictionNoise::measurement_only(planner.max_horizon());
+    apet_mpc_with_noise(planner, config, terminal, history, noise)
+}
+
+/// As [`apet_mpc`], with the noise-only covariance of the stored prediction's error that
+/// the normalised deviation uses ([`PredictionNoise::from_model`] for the planner's model).
+///
+/// # Errors
+/// As [`ApetSchedule::with_prediction_noise`]; [`TriggerError::Core`] when the planner's
+/// bounds are invalid.
+pub fn apet_mpc_with_noise<P: Planner>(
+    planner: P,
+    config: ApetConfig,
+    terminal: TerminalRegion,
+    history: usize,
+    noise: PredictionNoise,
+) -> Result<ApetMpc<P>, TriggerError> {
+    let schedule =
+        ApetSchedule::with_prediction_noise(config, planner.max_horizon(), terminal, noise)?;
     planner.bounds().validate()?;
     Ok(RecedingHorizon::new(planner, schedule, history))
 }

@@ -24,11 +24,24 @@ pub enum DeviationMeasure {
         /// Weight of the squared heading difference.
         heading_weight: f64,
     },
+    /// `normalised` (default): the lateral and heading difference of the path-frame form,
+    /// normalised by their noise-only covariance `S_j` (`e' S_j^-1 e`, see
+    /// `PredictionNoise`), for the chi-square threshold. [`DeviationMeasure::distance`]
+    /// gives its unweighted metric part.
+    Normalised,
 }
 
 impl Default for DeviationMeasure {
-    /// The path-frame form with unit weights.
+    /// The normalised form, for the default chi-square threshold.
     fn default() -> Self {
+        Self::Normalised
+    }
+}
+
+impl DeviationMeasure {
+    /// The path-frame form with unit weights (the metric deviation of the paper-form
+    /// threshold in the shipped settings before the noise-aware trigger).
+    pub fn path_frame() -> Self {
         Self::PathFrame {
             lateral_weight: 1.0,
             heading_weight: 1.0,
@@ -43,7 +56,7 @@ impl DeviationMeasure {
     /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) naming the bad weight.
     pub fn validate(&self) -> Result<(), TriggerError> {
         let weights: Vec<f64> = match self {
-            Self::Euclidean => return Ok(()),
+            Self::Euclidean | Self::Normalised => return Ok(()),
             Self::Weighted(weights) => weights.to_vec(),
             Self::PathFrame {
                 lateral_weight,
@@ -80,6 +93,10 @@ impl DeviationMeasure {
                 let (_, lateral) = path.rotate_into(dx, dy);
                 lateral_weight * lateral * lateral + heading_weight * dyaw * dyaw
             }
+            Self::Normalised => {
+                let (_, lateral) = path.rotate_into(dx, dy);
+                lateral * lateral + dyaw * dyaw
+            }
         };
         let distance = squared.sqrt();
         if distance.is_finite() {
@@ -101,7 +118,7 @@ mod tests {
         let predicted = Pose::new(1.0, 1.0, 0.0);
         // 0.5 m along the path (y) and 0.03 m across it (x).
         let measured = Pose::new(1.03, 1.5, 0.04);
-        let path_frame = DeviationMeasure::default().distance(measured, predicted, path);
+        let path_frame = DeviationMeasure::path_frame().distance(measured, predicted, path);
         assert_abs_diff_eq!(
             path_frame,
             (0.03f64.powi(2) + 0.04f64.powi(2)).sqrt(),

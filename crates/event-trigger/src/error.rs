@@ -9,6 +9,16 @@ pub enum TriggerError {
     /// The model failed to predict while error curves were being collected.
     #[error("model prediction failed: {0}")]
     Model(DynError),
+    /// The deviation measure and the threshold do not go together.
+    #[error(
+        "trigger deviation {deviation} does not go with threshold kind {threshold}: use deviation = \"normalised\" with kind = \"chi_square\", a metric deviation with kind = \"lipschitz\""
+    )]
+    Mismatch {
+        /// The deviation measure's kind.
+        deviation: &'static str,
+        /// The threshold's kind.
+        threshold: &'static str,
+    },
     /// A shape, finiteness or range check failed (wrong lengths, NaN/inf, a bad parameter,
     /// data that cannot support an estimate).
     #[error(transparent)]

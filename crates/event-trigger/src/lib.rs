@@ -5,7 +5,12 @@
 //!   with [`fit_error_growth`] and [`prediction_error_curves`] to estimate `L_f` and
 //!   `epsilon_bar` from a model's prediction errors;
 //! - [`DeviationMeasure`]: the distance between the measured pose and the stored prediction
-//!   (Euclidean, weighted, or lateral and heading in the path frame);
+//!   (Euclidean, weighted, lateral and heading in the path frame, or those normalised by
+//!   their noise-only covariance);
+//! - [`ThresholdRule`]: a chi-square quantile for the normalised deviation (default) or the
+//!   paper's eq. (37); [`PredictionNoise`], [`NoiseSpreadEstimator`],
+//!   [`normalised_deviation`], [`chi_square_quantile`]: the noise statistics behind it, also
+//!   for an estimator's innovation test;
 //! - [`HorizonPolicy`]: the horizon update of eqs. (35), (38), (39), with a floor and growth
 //!   back towards `N_0`;
 //! - [`ApetSchedule`]: Algorithm 1 as a `tracking_core::SolveSchedule`, with a trigger log
@@ -36,12 +41,23 @@ mod controller;
 mod deviation;
 mod error;
 mod horizon;
+mod noise;
 mod stability;
 mod threshold;
 
-pub use controller::{ApetConfig, ApetMpc, ApetSchedule, TriggerRecord, apet_mpc};
+pub use controller::{
+    ApetConfig, ApetMpc, ApetSchedule, TriggerRecord, apet_mpc, apet_mpc_with_noise,
+};
 pub use deviation::DeviationMeasure;
 pub use error::TriggerError;
 pub use horizon::{HorizonPolicy, HorizonUpdate, TerminalRegion};
+pub use noise::{
+    Covariance3, DEFAULT_SPREAD_WINDOW, MAX_CHI_SQUARE_DOF, MAX_NORMALISED_DIM, MeasurementNoise,
+    NoiseSpreadEstimator, PredictionNoise, chi_square_quantile, chi_square_survival, erfc,
+    measurement_block, normalised_deviation, path_frame_deviation,
+};
 pub use stability::{CostDecrease, cost_decrease};
-pub use threshold::{ErrorGrowth, TriggerThreshold, fit_error_growth, prediction_error_curves};
+pub use threshold::{
+    DEFAULT_FALSE_ALARM, ErrorGrowth, ThresholdRule, TriggerThreshold, fit_error_growth,
+    prediction_error_curves,
+};

@@ -57,6 +57,51 @@ impl TriggerThreshold {
     }
 }
 
+/// Default false-alarm probability of [`ThresholdRule::ChiSquare`] per check.
+pub const DEFAULT_FALSE_ALARM: f64 = 0.01;
+
+/// What the deviation is compared with (`[controller.trigger.threshold]`, `kind = ...`;
+/// unknown kinds and keys are refused).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ThresholdRule {
+    /// `kind = "chi_square"` (default): the normalised deviation `d' S_j^-1 d` (two degrees
+    /// of freedom: lateral and heading) against the `1 - false_alarm` quantile of the
+    /// chi-square distribution, `-2 ln(false_alarm)`. Noise alone fires a check with
+    /// probability `false_alarm`, whatever the noise level.
+    ChiSquare {
+        /// Probability that noise alone fires one check, in `(0, 1)`. Default: 0.01.
+        false_alarm: f64,
+    },
+    /// `kind = "lipschitz"`: the paper's eq. (37), `(L_f^T - 1) / (L_f - 1) epsilon_bar`,
+    /// with a metric deviation (Euclidean, weighted or path frame).
+    Lipschitz(TriggerThreshold),
+}
+
+impl Default for ThresholdRule {
+    fn default() -> Self {
+        Self::ChiSquare {
+            false_alarm: DEFAULT_FALSE_ALARM,
+        }
+    }
+}
+
+impl ThresholdRule {
+    /// Checks the parameters.
+    ///
+    /// # Errors
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) naming the
+    /// bad value.
+    pub fn validate(&self) -> Result<(), TriggerError> {
+        match self {
+            Self::ChiSquare { false_alarm } => {
+                crate::noise::chi_square_quantile(2, *false_alarm).map(|_| ())
+            }
+            Self::Lipschitz(threshold) => threshold.validate(),
+        }
+    }
+}
+
 /// `L_f` and `epsilon_bar` fitted to an error curve by [`fit_error_growth`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ErrorGrowth {

@@ -2,8 +2,10 @@
 //! known, driven by hand-made measured sequences.
 
 use event_trigger::{
-    ApetConfig, ApetMpc, DeviationMeasure, HorizonPolicy, TerminalRegion, TriggerError,
-    TriggerThreshold, apet_mpc, cost_decrease, fit_error_growth, prediction_error_curves,
+    ApetConfig, ApetMpc, DeviationMeasure, HorizonPolicy, MeasurementNoise, PredictionNoise,
+    TerminalRegion, ThresholdRule, TriggerError, TriggerThreshold, apet_mpc, apet_mpc_with_noise,
+    chi_square_quantile, cost_decrease, fit_error_growth, measurement_block, normalised_deviation,
+    path_frame_deviation, prediction_error_curves,
 };
 use proptest::prelude::*;
 use std::collections::HashSet;
@@ -150,11 +152,11 @@ fn solve_steps(outputs: &[ControlOutput]) -> Vec<usize> {
 
 fn config(lipschitz: f64, epsilon_bar: f64, min_gap: usize, floor: usize) -> ApetConfig {
     ApetConfig {
-        threshold: TriggerThreshold {
+        threshold: ThresholdRule::Lipschitz(TriggerThreshold {
             lipschitz,
             epsilon_bar,
-        },
-        deviation: DeviationMeasure::default(),
+        }),
+        deviation: DeviationMeasure::path_frame(),
         min_gap,
         floor,
         ..ApetConfig::default()
@@ -501,7 +503,7 @@ fn error_growth_of_a_model_with_a_speed_error_is_linear() {
         &curves_run(),
         5,
         5,
-        &DeviationMeasure::default(),
+        &DeviationMeasure::path_frame(),
     )
     .unwrap();
     assert!(lateral.iter().flatten().all(|e| e.abs() < 1e-12));
@@ -526,4 +528,282 @@ fn public_types_can_cross_threads() {
     send_sync::<TriggerError>();
     send::<ApetMpc<MockPlanner>>();
     send::<ApetMpc<Box<dyn tracking_core::Planner>>>();
+}
+
+/// Standard normal samples from a fixed-seed 64-bit LCG and the Box-Muller transform.
+struct Gaussian(u64);
+
+impl Gaussian {
+    fn uniform(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        ((self.0 >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    }
+    fn sample(&mut self) -> f64 {
+        let (u, v) = (self.uniform(), self.uniform());
+        (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
+    }
+}
+
+/// A planner that knows the true path: its plan predicts the reference `y = 0` straight on
+/// from the measured `x`, whatever noise the measured `y` and yaw carry.
+struct TruthPlanner;
+
+impl Planner for TruthPlanner {
+    fn max_horizon(&self) -> usize {
+        20
+    }
+    fn bounds(&self) -> InputBounds {
+        InputBounds::default()
+    }
+    fn plan(&mut self, request: &PlanRequest<'_>) -> Result<Plan, DynError> {
+        let pose = request
+            .window
+            .current()
+            .and_then(Pose::from_slice)
+            .ok_or("no pose")?;
+        Ok(Plan {
+            commands: vec![Command::new(5.0, 0.0); request.horizon],
+            predicted: (1..=request.horizon)
+                .map(|i| Pose::new(pose.x + i as f64 * STEP_LENGTH, 0.0, 0.0))
+                .collect(),
+            cost: 1.0,
+            status: PlanStatus::Solved,
+            iterations: 0,
+            solve_time: Duration::ZERO,
+        })
+    }
+}
+
+/// Drives `controller` with the measured pose `pose(k)`.
+fn drive_poses(
+    controller: &mut impl Controller,
+    steps: usize,
+    mut pose: impl FnMut(usize) -> [f64; 3],
+) -> Vec<ControlOutput> {
+    let mut previous = Command::new(5.0, 0.0);
+    (0..steps)
+        .map(|k| {
+            let window_outputs = vec![pose(k).to_vec()];
+            let reference = reference_from(k, 31);
+            let context = ControlContext {
+                step: k,
+                t: k as f64 * 0.1,
+                window: Window {
+                    outputs: &window_outputs,
+                    inputs: &[],
+                },
+                reference: &reference,
+                disturbance: None,
+                previous_command: previous,
+            };
+            let output = controller.control(&context);
+            previous = output.command;
+            output
+        })
+        .collect()
+}
+
+/// Checks and fires of the threshold over a trigger log: a plan that fired at interval `T`
+/// was checked at `sigma..=T`, one that was used up at `T` at `sigma..T`.
+fn checks_and_fires(apet: &ApetMpc<TruthPlanner>, sigma: usize) -> (usize, usize) {
+    let (mut checks, mut fires) = (0, 0);
+    for record in apet.schedule().triggers() {
+        match (record.reason, record.interval) {
+            (SolveReason::Threshold, Some(interval)) => {
+                checks += interval + 1 - sigma;
+                fires += 1;
+            }
+            (SolveReason::PlanExhausted, Some(interval)) => checks += interval - sigma,
+            _ => {}
+        }
+    }
+    (checks, fires)
+}
+
+/// The noise-aware trigger against a planner whose prediction has no error: the deviation is
+/// the measurement noise of the checked step alone, covariance `R`.
+fn noise_only_trigger(false_alarm: f64, noise: MeasurementNoise) -> ApetMpc<TruthPlanner> {
+    let config = ApetConfig {
+        threshold: ThresholdRule::ChiSquare { false_alarm },
+        measurement_noise: noise,
+        ..ApetConfig::default()
+    };
+    let only_the_checked_measurement = PredictionNoise::new(
+        vec![[0.0; 9]; 20],
+        vec![measurement_block(0); 20],
+        vec![measurement_block(2); 20],
+    )
+    .unwrap();
+    apet_mpc_with_noise(
+        TruthPlanner,
+        config,
+        TERMINAL,
+        0,
+        only_the_checked_measurement,
+    )
+    .unwrap()
+}
+
+#[test]
+fn the_normalised_deviation_of_gaussian_noise_exceeds_the_quantile_at_rate_alpha() {
+    // A 3 x 3 world-frame covariance with cross terms, projected on a path at 30 degrees:
+    // e' S^-1 e is chi-square with 2 degrees of freedom, so P(> chi2_2(1 - alpha)) = alpha.
+    let factor = [[0.02, 0.0, 0.0], [0.01, 0.015, 0.0], [0.002, -0.001, 0.004]];
+    let mut covariance = [0.0; 9];
+    for r in 0..3 {
+        for c in 0..3 {
+            covariance[3 * r + c] = (0..3).map(|p| factor[r][p] * factor[c][p]).sum();
+        }
+    }
+    let mut gaussian = Gaussian(7);
+    let samples = 200_000;
+    for alpha in [0.1, 0.01] {
+        let quantile = chi_square_quantile(2, alpha).unwrap();
+        let mut exceed = 0;
+        for _ in 0..samples {
+            let z = [gaussian.sample(), gaussian.sample(), gaussian.sample()];
+            let mut d = [0.0; 3];
+            for r in 0..3 {
+                d[r] = (0..3).map(|p| factor[r][p] * z[p]).sum();
+            }
+            let (e, s) = path_frame_deviation(d, &covariance, 0.5236, 0.0);
+            if normalised_deviation(&e, &s).unwrap() > quantile {
+                exceed += 1;
+            }
+        }
+        let rate = exceed as f64 / samples as f64;
+        let binomial = (alpha * (1.0 - alpha) / samples as f64).sqrt();
+        assert!(
+            (rate - alpha).abs() < 4.0 * binomial,
+            "alpha {alpha}: rate {rate}"
+        );
+    }
+}
+
+#[test]
+fn noise_alone_fires_a_check_with_probability_alpha() {
+    let (position, heading) = (0.02, 0.003);
+    let sigma = ApetConfig::default().min_gap;
+    for noise in [
+        MeasurementNoise::Fixed { position, heading },
+        MeasurementNoise::Estimated,
+    ] {
+        let alpha = 0.05;
+        let mut apet = noise_only_trigger(alpha, noise);
+        let mut gaussian = Gaussian(11);
+        drive_poses(&mut apet, 20_000, |k| {
+            [
+                k as f64 * STEP_LENGTH + position * gaussian.sample(),
+                position * gaussian.sample(),
+                heading * gaussian.sample(),
+            ]
+        });
+        let (checks, fires) = checks_and_fires(&apet, sigma);
+        let rate = fires as f64 / checks as f64;
+        let binomial = (alpha * (1.0 - alpha) / checks as f64).sqrt();
+        // Known noise: the closed form to 4 binomial standard deviations. Estimated noise: the
+        // median-based spread over 50 steps is itself uncertain by about 10 %, which moves
+        // the rate by a few tenths of alpha.
+        let tolerance = match noise {
+            MeasurementNoise::Fixed { .. } => 4.0 * binomial,
+            MeasurementNoise::Estimated => 0.4 * alpha,
+        };
+        assert!(
+            (rate - alpha).abs() < tolerance,
+            "{noise:?}: rate {rate} over {checks} checks"
+        );
+    }
+}
+
+#[test]
+fn a_lateral_drift_fires_after_the_closed_form_number_of_steps() {
+    // Noiseless measurements drifting sideways at w = 0.01 m per step; R assumed 2 cm. The
+    // deviation after j steps of a plan is w j, so the first check that fires is the first
+    // j >= sigma with (w j)^2 / sigma_p^2 >= chi2_2(1 - alpha) = -2 ln(alpha).
+    let (drift, position, alpha) = (0.01, 0.02, 0.01);
+    let mut apet = noise_only_trigger(
+        alpha,
+        MeasurementNoise::Fixed {
+            position,
+            heading: 0.003,
+        },
+    );
+    let expected = ((position * (-2.0 * f64::ln(alpha)).sqrt() / drift).ceil() as usize)
+        .max(ApetConfig::default().min_gap);
+    assert_eq!(expected, 7);
+    // The truth planner predicts y = 0, so after a solve at k_j the deviation at k is w k:
+    // plans drift from the solve on only when the measured y is carried, so use the mock
+    // planner that starts from the measured pose.
+    let config = ApetConfig {
+        threshold: ThresholdRule::ChiSquare { false_alarm: alpha },
+        measurement_noise: MeasurementNoise::Fixed {
+            position,
+            heading: 0.003,
+        },
+        ..ApetConfig::default()
+    };
+    let noise = PredictionNoise::new(
+        vec![[0.0; 9]; 20],
+        vec![measurement_block(0); 20],
+        vec![measurement_block(2); 20],
+    )
+    .unwrap();
+    let mut from_measured = apet_mpc_with_noise(
+        MockPlanner::new().with_max_horizon(20),
+        config,
+        TERMINAL,
+        0,
+        noise,
+    )
+    .unwrap();
+    let outputs = drive(&mut from_measured, 40, |k| drift * k as f64, None);
+    assert_eq!(solve_steps(&outputs), vec![0, 7, 14, 21, 28, 35]);
+    let record = &from_measured.schedule().triggers()[1];
+    assert_eq!(record.reason, SolveReason::Threshold);
+    let statistic = (drift * 7.0 / position).powi(2);
+    assert!((record.deviation.unwrap() - statistic).abs() < 1e-6 * statistic);
+    // Against the truth planner the deviation is the offset itself, w k: the first check
+    // at or after k = 7 fires.
+    let outputs = drive_poses(&mut apet, 12, |k| {
+        [k as f64 * STEP_LENGTH, drift * k as f64, 0.0]
+    });
+    assert_eq!(solve_steps(&outputs), vec![0, 7, 11]);
+}
+
+#[test]
+fn the_deviation_and_threshold_kinds_must_match() {
+    let mixed = ApetConfig {
+        deviation: DeviationMeasure::Euclidean,
+        ..ApetConfig::default()
+    };
+    assert!(matches!(
+        mixed.validate(),
+        Err(TriggerError::Mismatch {
+            deviation: "a metric",
+            threshold: "chi_square"
+        })
+    ));
+    let other = ApetConfig {
+        threshold: ThresholdRule::Lipschitz(TriggerThreshold::default()),
+        ..ApetConfig::default()
+    };
+    assert!(matches!(
+        other.validate(),
+        Err(TriggerError::Mismatch { .. })
+    ));
+    let bad_alpha = ApetConfig {
+        threshold: ThresholdRule::ChiSquare { false_alarm: 1.5 },
+        ..ApetConfig::default()
+    };
+    assert!(bad_alpha.validate().is_err());
+    assert!(ApetConfig::default().validate().is_ok());
+    assert!(
+        ApetConfig::default()
+            .with_paper_trigger()
+            .validate()
+            .is_ok()
+    );
 }

@@ -5,7 +5,7 @@
 use crate::error::TrackingError;
 use crate::runner::{LoopConfig, RunLog, run_closed_loop};
 use crate::scenario::{ControllerConfig, Scenario, reference_speed};
-use event_trigger::apet_mpc;
+use event_trigger::{PredictionNoise, apet_mpc_with_noise};
 use mpc_qp::{LiftedMpc, periodic_mpc};
 use rbf_observer::{DisturbanceCompensator, RbfDisturbanceObserver};
 use std::sync::Arc;
@@ -34,6 +34,23 @@ impl ControllerParts<'_> {
             .config
             .mpc_config(self.scenario.plant.preset.input_bounds(), nominal);
         Ok(LiftedMpc::new(Arc::clone(&self.model), config)?)
+    }
+
+    /// The noise-only covariance of a stored prediction's error that the noise-aware trigger
+    /// normalises its deviation with: the model's sensitivity to measurement noise at the
+    /// reference speed, for plans up to `N0` steps. The model's held-out residual covariance
+    /// is not carried by `LiftedModel`, so the model-error part is left out (zero).
+    ///
+    /// # Errors
+    /// [`TrackingError::Trigger`] when the model fails to predict.
+    pub fn prediction_noise(&self) -> Result<PredictionNoise, TrackingError> {
+        let nominal = Command::new(reference_speed(&self.scenario.reference), 0.0);
+        Ok(PredictionNoise::from_model(
+            &*self.model,
+            None,
+            nominal,
+            self.config.mpc.max_horizon,
+        )?)
     }
 
     /// The compensation of the RBF observer's estimate, per the controller parameters.
@@ -92,11 +109,12 @@ fn build_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, Trackin
 fn build_apet_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, TrackingError> {
     let history = parts.model.history();
     let planner: Box<dyn Planner> = Box::new(parts.planner()?);
-    Ok(Box::new(apet_mpc(
+    Ok(Box::new(apet_mpc_with_noise(
         planner,
         parts.config.trigger,
         parts.config.terminal_region()?,
         history,
+        parts.prediction_noise()?,
     )?))
 }
 
@@ -111,11 +129,12 @@ fn build_rbf_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, Tra
 fn build_rbf_apet_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, TrackingError> {
     let history = parts.model.history();
     let planner: Box<dyn Planner> = Box::new(parts.planner()?);
-    let controller = apet_mpc(
+    let controller = apet_mpc_with_noise(
         planner,
         parts.config.trigger,
         parts.config.terminal_region()?,
         history,
+        parts.prediction_noise()?,
     )?;
     Ok(Box::new(
         controller.with_compensator(parts.compensator()?, "rbf-"),

@@ -74,8 +74,9 @@ impl Default for RunSpec {
 
 /// Controller parameters: the configuration types of the controller crates, each under its
 /// own table with the paper's names (`[controller.mpc]`: Q, R, P, lambda, N0, S;
-/// `[controller.trigger]`: sigma, N_min, growth_step, deviation, and
-/// `[controller.trigger.threshold]`: L_f, epsilon_bar; `[controller.compensation]`: mode,
+/// `[controller.trigger]`: sigma, N_min, growth_step, deviation, measurement_noise, and
+/// `[controller.trigger.threshold]`: kind = "chi_square" (false_alarm) or "lipschitz" (L_f,
+/// epsilon_bar); `[controller.compensation]`: mode,
 /// damping). Their defaults are the crates' `Default`s. P, lambda and N0 are stored once, in
 /// the MPC configuration: the event trigger's horizon policy takes them from the planner.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]

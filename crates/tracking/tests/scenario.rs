@@ -3,7 +3,9 @@
 //! settings; keys of the earlier flat `[controller]` table name their new place.
 
 use std::path::{Path, PathBuf};
-use tracking::event_trigger::{ApetConfig, DeviationMeasure, TerminalRegion};
+use tracking::event_trigger::{
+    ApetConfig, DeviationMeasure, MeasurementNoise, TerminalRegion, ThresholdRule, TriggerThreshold,
+};
 use tracking::mpc_qp::{MpcConfig, Weight};
 use tracking::rbf_observer::{Compensation, CompensationConfig};
 use tracking::scenario::ControllerConfig;
@@ -122,7 +124,12 @@ fn unknown_keys_are_scenario_errors_naming_the_key() {
         (Some("plant"), "plant_typo"),
         (Some("reference"), "reference_typo"),
     ] {
-        let broken = with_line(&text, section, &format!("{key} = 1"));
+        // The threshold table is tagged by its kind; a typo beside a valid kind is refused.
+        let line = match section {
+            Some("controller.trigger.threshold") => format!("kind = \"chi_square\"\n{key} = 1"),
+            _ => format!("{key} = 1"),
+        };
+        let broken = with_line(&text, section, &line);
         let reason = scenario_reason(Scenario::from_toml(&broken));
         assert!(reason.contains(key), "{section:?}: {reason}");
         assert!(!reason.contains('\n'), "one line: {reason}");
@@ -168,11 +175,15 @@ fn the_paper_names_set_the_crates_configurations() {
         Some("controller.mpc"),
         "Q = [2.0, 2.0, 1.0]\nR = [[0.4, 0.1], [0.1, 0.4]]\nP = [1.0, 1.0, 1.0]\nlambda = 0.1\nN0 = 25\nbounds = { dv_max = 0.4 }",
     );
-    let text = with_line(&text, Some("controller.trigger"), "sigma = 3\nN_min = 12");
+    let text = with_line(
+        &text,
+        Some("controller.trigger"),
+        "sigma = 3\nN_min = 12\ndeviation = \"euclidean\"",
+    );
     let text = with_line(
         &text,
         Some("controller.trigger.threshold"),
-        "L_f = 1.1\nepsilon_bar = 3e-4",
+        "kind = \"lipschitz\"\nL_f = 1.1\nepsilon_bar = 3e-4",
     );
     let text = with_line(
         &text,
@@ -198,8 +209,14 @@ fn the_paper_names_set_the_crates_configurations() {
         (controller.trigger.min_gap, controller.trigger.floor),
         (3, 12)
     );
-    assert_eq!(controller.trigger.threshold.lipschitz, 1.1);
-    assert_eq!(controller.trigger.threshold.epsilon_bar, 3e-4);
+    assert_eq!(
+        controller.trigger.threshold,
+        ThresholdRule::Lipschitz(TriggerThreshold {
+            lipschitz: 1.1,
+            epsilon_bar: 3e-4
+        })
+    );
+    assert_eq!(controller.trigger.deviation, DeviationMeasure::Euclidean);
     assert_eq!(
         controller.trigger.growth_step,
         ApetConfig::default().growth_step
@@ -349,6 +366,7 @@ fn paper_literal_settings_are_sigma_four_and_floor_five() {
                 min_gap: config.trigger.min_gap,
                 floor: config.trigger.floor,
                 deviation: config.trigger.deviation,
+                threshold: config.trigger.threshold,
                 ..literal.trigger
             },
             ..literal.clone()
@@ -356,6 +374,50 @@ fn paper_literal_settings_are_sigma_four_and_floor_five() {
         config
     );
     literal.trigger.validate().unwrap();
+}
+
+#[test]
+fn the_trigger_kinds_are_named_and_unknown_kinds_are_refused() {
+    let text = with_line(
+        &line_text(),
+        Some("controller.trigger"),
+        "measurement_noise = { fixed = { position = 0.01, heading = 0.002 } }",
+    );
+    let text = with_line(
+        &text,
+        Some("controller.trigger.threshold"),
+        "kind = \"chi_square\"\nfalse_alarm = 0.05",
+    );
+    let trigger = Scenario::from_toml(&text).unwrap().controller.trigger;
+    assert_eq!(
+        trigger.threshold,
+        ThresholdRule::ChiSquare { false_alarm: 0.05 }
+    );
+    assert_eq!(
+        trigger.measurement_noise,
+        MeasurementNoise::Fixed {
+            position: 0.01,
+            heading: 0.002
+        }
+    );
+    assert_eq!(trigger.deviation, DeviationMeasure::Normalised);
+    let unknown_kind = with_line(
+        &line_text(),
+        Some("controller.trigger.threshold"),
+        "kind = \"bayes\"",
+    );
+    let reason = scenario_reason(Scenario::from_toml(&unknown_kind));
+    assert!(reason.contains("bayes"), "{reason}");
+    let mismatch = with_line(
+        &line_text(),
+        Some("controller.trigger"),
+        "deviation = \"euclidean\"",
+    );
+    let reason = Scenario::from_toml(&mismatch).unwrap_err().to_string();
+    assert!(
+        reason.contains("metric") && reason.contains("chi_square"),
+        "{reason}"
+    );
 }
 
 #[test]
