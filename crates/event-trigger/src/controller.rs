@@ -32,7 +32,7 @@ use tracking_core::{
 #[serde(default, deny_unknown_fields)]
 pub struct ApetConfig {
     /// What the deviation is compared with. Default: [`ThresholdRule::default`], chi-square
-    /// at a false-alarm probability of 0.01 per check.
+    /// at a false-alarm probability of 0.2 per check.
     pub threshold: ThresholdRule,
     /// Distance between measured and predicted pose. Default: [`DeviationMeasure::Normalised`].
     pub deviation: DeviationMeasure,

@@ -57,8 +57,11 @@ impl TriggerThreshold {
     }
 }
 
-/// Default false-alarm probability of [`ThresholdRule::ChiSquare`] per check.
-pub const DEFAULT_FALSE_ALARM: f64 = 0.01;
+/// Default false-alarm probability of [`ThresholdRule::ChiSquare`] per check: 0.2, chosen on
+/// the robustness suite's tuning cases among 0.01, 0.05 and 0.2 (the largest re-solves most
+/// often on noise and tracked best there, with about a third of the intervals at the minimum
+/// gap; see the crate README).
+pub const DEFAULT_FALSE_ALARM: f64 = 0.2;
 
 /// What the deviation is compared with (`[controller.trigger.threshold]`, `kind = ...`;
 /// unknown kinds and keys are refused).
@@ -70,7 +73,8 @@ pub enum ThresholdRule {
     /// chi-square distribution, `-2 ln(false_alarm)`. Noise alone fires a check with
     /// probability `false_alarm`, whatever the noise level.
     ChiSquare {
-        /// Probability that noise alone fires one check, in `(0, 1)`. Default: 0.01.
+        /// Probability that noise alone fires one check, in `(0, 1)`. Default:
+        /// [`DEFAULT_FALSE_ALARM`].
         false_alarm: f64,
     },
     /// `kind = "lipschitz"`: the paper's eq. (37), `(L_f^T - 1) / (L_f - 1) epsilon_bar`,

@@ -669,7 +669,7 @@ fn the_normalised_deviation_of_gaussian_noise_exceeds_the_quantile_at_rate_alpha
             for r in 0..3 {
                 d[r] = (0..3).map(|p| factor[r][p] * z[p]).sum();
             }
-            let (e, s) = path_frame_deviation(d, &covariance, 0.5236, 0.0);
+            let (e, s) = path_frame_deviation(d, &covariance, std::f64::consts::FRAC_PI_6, 0.0);
             if normalised_deviation(&e, &s).unwrap() > quantile {
                 exceed += 1;
             }

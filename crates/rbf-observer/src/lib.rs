@@ -15,7 +15,8 @@
 //!    ([`Compensation`]);
 //!
 //! [`RbfDisturbanceObserver`] chains 1 to 3 as the [`tracking_core::Observer`] the runner
-//! drives; [`observer_accuracy`] scores the estimate against the true disturbance.
+//! drives, with a dead-zone in the adaptation and a significance test on the estimate, both
+//! sized from the residual's measured noise spread ([`NoiseBand`]); [`observer_accuracy`] scores the estimate against the true disturbance.
 //!
 //! The crate depends on `tracking-core` (and faer for the SVD) only; the update law and its
 //! convergence are derived in the crate README.
@@ -38,6 +39,7 @@ mod compensation;
 mod error;
 mod features;
 mod metrics;
+mod noise_band;
 mod observer;
 mod rbf;
 mod residual;
@@ -49,6 +51,7 @@ pub use compensation::{
 pub use error::ObserverError;
 pub use features::{FEATURE_CLIP, FeatureMap};
 pub use metrics::observer_accuracy;
+pub use noise_band::{NoiseBand, ResidualSpread};
 pub use observer::{RbfDisturbanceObserver, RbfObserver, RbfObserverConfig, UpdateLaw};
 pub use rbf::{RbfCentres, RbfLayer, RbfWidths};
 pub use residual::{one_step_prediction, one_step_residual};

@@ -3,6 +3,7 @@
 
 use crate::error::{ObserverError, check_finite, check_len};
 use crate::features::FeatureMap;
+use crate::noise_band::{NoiseBand, ResidualSpread};
 use crate::rbf::{RbfCentres, RbfLayer, RbfWidths};
 use crate::residual::one_step_residual;
 use serde::{Deserialize, Serialize};
@@ -71,6 +72,10 @@ pub struct RbfObserverConfig {
     /// `M_w` of Assumption 2: every weight column stays in `||w_j|| <= M_w`. Default: 1.0
     /// (a disturbance of up to 1 m or 1 rad per control step per unit activation).
     pub weight_bound: f64,
+    /// The dead-zone and significance test of [`RbfDisturbanceObserver`], sized from the
+    /// residual's measured noise spread. Default: [`NoiseBand::default`].
+    #[serde(default)]
+    pub noise_band: NoiseBand,
 }
 
 impl Default for RbfObserverConfig {
@@ -83,6 +88,7 @@ impl Default for RbfObserverConfig {
             output_dim: 3,
             update: UpdateLaw::default(),
             weight_bound: 1.0,
+            noise_band: NoiseBand::default(),
         }
     }
 }
@@ -94,6 +100,7 @@ impl RbfObserverConfig {
     /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) naming the first bad value.
     pub fn validate(&self) -> Result<(), ObserverError> {
         self.feature_map.validate()?;
+        self.noise_band.validate()?;
         let invalid = |name, value, reason| {
             Err(ObserverError::Core(CoreError::InvalidParameter {
                 name,
@@ -239,7 +246,28 @@ impl RbfObserver {
         features: &[f64],
         residual: &[f64],
     ) -> Result<Vec<f64>, ObserverError> {
+        self.try_update_with_dead_zone(features, residual, &[])
+    }
+
+    /// [`RbfObserver::try_update`] with a dead-zone per channel: the a-priori error `e_j`
+    /// drives the update only beyond `dead_zone[j]`, as `sign(e_j) max(|e_j| - dead_zone[j],
+    /// 0)` (continuous, so that the weights do not jump at the band's edge). An empty
+    /// `dead_zone` is none.
+    ///
+    /// # Errors
+    /// As [`RbfObserver::try_update`]; [`CoreError::Dimension`] for a `dead_zone` that is
+    /// neither empty nor one entry per channel.
+    pub fn try_update_with_dead_zone(
+        &mut self,
+        features: &[f64],
+        residual: &[f64],
+        dead_zone: &[f64],
+    ) -> Result<Vec<f64>, ObserverError> {
         check_len("residual", self.config.output_dim, residual.len())?;
+        if !dead_zone.is_empty() {
+            check_len("dead zone", self.config.output_dim, dead_zone.len())?;
+            check_finite("dead zone", dead_zone)?;
+        }
         check_finite("residual", residual)?;
         let gamma = self.layer.activations(features)?;
         let energy: f64 = gamma.iter().map(|g| g * g).sum();
@@ -252,9 +280,11 @@ impl RbfObserver {
             UpdateLaw::Gradient { rate, leakage } => (rate, rate * leakage),
         };
         let bound = self.config.weight_bound;
-        for (column, target) in self.weights.iter_mut().zip(residual) {
+        for (channel, (column, target)) in self.weights.iter_mut().zip(residual).enumerate() {
             let prediction: f64 = column.iter().zip(&gamma).map(|(w, g)| w * g).sum();
-            let error = target - prediction;
+            let raw = target - prediction;
+            let band = dead_zone.get(channel).map_or(0.0, |b| b.abs());
+            let error = raw.signum() * (raw.abs() - band).max(0.0);
             let gaussians = self.layer.centres().len();
             for (index, (w, g)) in column.iter_mut().zip(&gamma).enumerate() {
                 // The bias is exempt from leakage, so a constant disturbance is not biased.
@@ -296,7 +326,13 @@ impl RbfObserver {
 pub struct RbfDisturbanceObserver {
     network: RbfObserver,
     model: Arc<dyn LiftedModel>,
+    spread: ResidualSpread,
+    dead_zone: Vec<f64>,
 }
+
+/// Residual differences needed before the observer adapts: its noise band is not known
+/// before.
+const SPREAD_WARM_UP: usize = 5;
 
 impl RbfDisturbanceObserver {
     /// The observer of `config` learning the residual of `model`.
@@ -307,10 +343,30 @@ impl RbfDisturbanceObserver {
         config: RbfObserverConfig,
         model: Arc<dyn LiftedModel>,
     ) -> Result<Self, ObserverError> {
+        let channels = config.output_dim;
+        let window = config.noise_band.window;
         Ok(Self {
             network: RbfObserver::new(config)?,
             model,
+            spread: ResidualSpread::new(channels, window),
+            dead_zone: vec![0.0; channels],
         })
+    }
+
+    /// The residual's noise spread per channel so far (0 before the first difference).
+    pub fn noise_spread(&mut self) -> Vec<f64> {
+        (0..self.network.config.output_dim)
+            .map(|j| self.spread.spread(j))
+            .collect()
+    }
+
+    /// The normalised step the estimate's noise spread is computed with: NLMS's `mu`, or the
+    /// plain rate times the layer's largest activation energy.
+    fn effective_step(&self) -> f64 {
+        match self.network.config.update {
+            UpdateLaw::Nlms { step, .. } => step,
+            UpdateLaw::Gradient { rate, .. } => rate * self.network.neurons() as f64,
+        }
     }
 
     /// The network.
@@ -344,11 +400,33 @@ impl Observer for RbfDisturbanceObserver {
                 .config
                 .feature_map
                 .features(step.pose, step.reference, step.command);
-        Ok(self.network.try_update(&features, &residual)?)
+        self.spread.push(&residual);
+        let band = self.network.config.noise_band;
+        if self.spread.samples() < SPREAD_WARM_UP {
+            // The noise band is not known yet: learn nothing, apply nothing.
+            return Ok(vec![0.0; self.network.config.output_dim]);
+        }
+        let step = self.effective_step();
+        for j in 0..self.dead_zone.len() {
+            self.dead_zone[j] = band.dead_zone * self.spread.spread(j);
+        }
+        let mut estimate =
+            self.network
+                .try_update_with_dead_zone(&features, &residual, &self.dead_zone)?;
+        if band.significance > 0.0 {
+            for (j, value) in estimate.iter_mut().enumerate() {
+                let noise = self.spread.spread(j);
+                if value.abs() <= band.significance * band.estimate_spread(step, noise) {
+                    *value = 0.0;
+                }
+            }
+        }
+        Ok(estimate)
     }
 
     fn reset(&mut self) {
         self.network.reset();
+        self.spread.reset();
     }
 }
 

@@ -8,9 +8,9 @@ use proptest::prelude::*;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rbf_observer::{
-    Compensation, CompensationConfig, DisturbanceCompensator, ObserverError, RbfObserver,
-    RbfObserverConfig, UpdateLaw, compensated_command, input_correction, observer_accuracy,
-    one_step_residual,
+    Compensation, CompensationConfig, DisturbanceCompensator, NoiseBand, ObserverError,
+    RbfDisturbanceObserver, RbfObserver, RbfObserverConfig, UpdateLaw, compensated_command,
+    input_correction, observer_accuracy, one_step_residual,
 };
 use std::sync::Arc;
 use tracking_core::CoreError;
@@ -19,6 +19,7 @@ use tracking_core::{
     LiftedModel, LiftedState, Model, Plan, PlanRequest, PlanStatus, Planner, Pose, RecedingHorizon,
     ReferenceSample, Window,
 };
+use tracking_core::{ObservedStep, Observer};
 
 const DT: f64 = 0.1;
 const WHEELBASE: f64 = 2.6;
@@ -614,4 +615,105 @@ fn public_types_can_cross_threads() {
     send_sync::<RbfObserverConfig>();
     send_sync::<ObserverError>();
     send::<DisturbanceCompensator>();
+}
+
+/// Drives an [`RbfDisturbanceObserver`] on the world hand model along `y = 0` at 5 m/s:
+/// the true pose moves by the model's step plus `disturbance` per step, and is measured with
+/// Gaussian noise of `noise` (x and y) and `noise / 10` (yaw). Returns the applied estimates.
+fn drive_banded(band: NoiseBand, disturbance: [f64; 3], noise: f64, steps: usize) -> Vec<Vec<f64>> {
+    let config = RbfObserverConfig {
+        noise_band: band,
+        ..RbfObserverConfig::default()
+    };
+    let mut observer = RbfDisturbanceObserver::new(config, Arc::new(HandModel::world())).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let mut gaussian = move || -> f64 {
+        // Sum of 12 uniforms: unit variance, close to Gaussian.
+        (0..12).map(|_| rng.random::<f64>()).sum::<f64>() - 6.0
+    };
+    let command = Command::new(5.0, 0.0);
+    let mut truth = Pose::new(0.0, 0.0, 0.0);
+    let mut measured = truth;
+    let mut estimates = Vec::with_capacity(steps);
+    for k in 0..steps {
+        let next_truth = Pose::new(
+            truth.x + DT * command.v + disturbance[0],
+            truth.y + disturbance[1],
+            truth.yaw + DT * command.delta + disturbance[2],
+        );
+        let next_measured = Pose::new(
+            next_truth.x + noise * gaussian(),
+            next_truth.y + noise * gaussian(),
+            next_truth.yaw + 0.1 * noise * gaussian(),
+        );
+        let outputs = vec![measured.to_vec()];
+        let reference = ReferenceSample {
+            t: k as f64 * DT,
+            pose: Pose::new(truth.x, 0.0, 0.0),
+            command,
+            curvature: 0.0,
+        };
+        let step = ObservedStep {
+            step: k + 1,
+            window: window_of(&outputs),
+            pose: measured,
+            reference: &reference,
+            command,
+            measured: next_measured,
+        };
+        estimates.push(observer.observe(&step).unwrap());
+        truth = next_truth;
+        measured = next_measured;
+    }
+    estimates
+}
+
+#[test]
+fn the_noise_band_keeps_a_noise_only_estimate_at_zero() {
+    // No disturbance, 2 cm pose noise: without the band the estimate chases the noise (its
+    // spread about sqrt(mu / (2 - mu)) of the residual's); with it, the estimate applied is
+    // zero at (nearly) every step.
+    let banded = drive_banded(NoiseBand::default(), [0.0; 3], 0.02, 300);
+    let plain = drive_banded(NoiseBand::off(), [0.0; 3], 0.02, 300);
+    let applied = banded[20..]
+        .iter()
+        .filter(|e| e.iter().any(|v| *v != 0.0))
+        .count();
+    assert!(applied <= 3, "{applied} of 280 steps applied an estimate");
+    let rms = |estimates: &[Vec<f64>]| {
+        let sum: f64 = estimates.iter().map(|e| e[1] * e[1]).sum();
+        (sum / estimates.len() as f64).sqrt()
+    };
+    // The residual's lateral noise is v(k+1) - v(k); at a fixed input NLMS is the exponential
+    // average d_hat = mu sum_i (1 - mu)^i d(k - i) of it, whose variance is
+    // mu^2 sigma^2 (1 + mu / (2 - mu)): 0.577 sigma at mu = 0.5.
+    let mu: f64 = 0.5;
+    let expected_plain = 0.02 * mu * (1.0 + mu / (2.0 - mu)).sqrt();
+    assert!(
+        (rms(&plain[20..]) / expected_plain - 1.0).abs() < 0.15,
+        "{}",
+        rms(&plain[20..])
+    );
+    assert!(rms(&banded[20..]) < 0.05 * rms(&plain[20..]));
+}
+
+#[test]
+fn the_noise_band_does_not_stop_a_noiseless_disturbance() {
+    // Noise-free measurements: the residual's spread is zero, so is the band, and the
+    // estimate converges on the constant disturbance as without it.
+    let truth = [0.03, -0.02, 0.005];
+    let estimates = drive_banded(NoiseBand::default(), truth, 0.0, 100);
+    let scored: Vec<[f64; 3]> = estimates[20..].iter().map(|e| [e[0], e[1], e[2]]).collect();
+    let truths = vec![truth; scored.len()];
+    let accuracy = observer_accuracy(&truths, &scored).unwrap();
+    assert!(accuracy > 0.99, "{accuracy}");
+    // A disturbance well above the noise band is learnt with noise too; the dead-zone leaves
+    // at most its width (2 spreads of the residual, about 2 sqrt(3) mm here) as a bias.
+    let noisy = drive_banded(NoiseBand::default(), [0.0, 0.05, 0.0], 0.001, 200);
+    let late = &noisy[100..];
+    let mean: f64 = late.iter().map(|e| e[1]).sum::<f64>() / late.len() as f64;
+    assert!(
+        (mean - 0.05).abs() < 2.0 * 3f64.sqrt() * 1e-3 + 1e-3,
+        "{mean}"
+    );
 }

@@ -38,8 +38,10 @@ impl ControllerParts<'_> {
 
     /// The noise-only covariance of a stored prediction's error that the noise-aware trigger
     /// normalises its deviation with: the model's sensitivity to measurement noise at the
-    /// reference speed, for plans up to `N0` steps. The model's held-out residual covariance
-    /// is not carried by `LiftedModel`, so the model-error part is left out (zero).
+    /// reference speed, for plans up to `N0` steps. The model-error part (the held-out
+    /// residual covariance `Q` propagated) is left out on purpose: model error is a deviation
+    /// a re-solve corrects, not noise (with it the circle's IAE went from 1.66 to 2.94 x
+    /// periodic MPC's, 0 % of the intervals at the minimum gap; see the event-trigger README).
     ///
     /// # Errors
     /// [`TrackingError::Trigger`] when the model fails to predict.

@@ -9,7 +9,7 @@ use crate::error::TrackingError;
 use event_trigger::{ApetConfig, TerminalRegion};
 use mpc_qp::{MpcConfig, Weight};
 use rbf_observer::{
-    CompensationConfig, FeatureMap, RbfCentres, RbfObserverConfig, RbfWidths, UpdateLaw,
+    CompensationConfig, FeatureMap, NoiseBand, RbfCentres, RbfObserverConfig, RbfWidths, UpdateLaw,
 };
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -197,6 +197,8 @@ pub struct ObserverSpec {
     pub weight_bound: f64,
     /// Weight update law.
     pub update: UpdateLaw,
+    /// Dead-zone and significance test, in measured noise spreads (`[observer.noise_band]`).
+    pub noise_band: NoiseBand,
 }
 
 impl Default for ObserverSpec {
@@ -209,6 +211,7 @@ impl Default for ObserverSpec {
             bias: config.bias,
             weight_bound: config.weight_bound,
             update: config.update,
+            noise_band: config.noise_band,
         }
     }
 }
@@ -223,6 +226,7 @@ impl ObserverSpec {
             bias: self.bias,
             update: self.update,
             weight_bound: self.weight_bound,
+            noise_band: self.noise_band,
             ..RbfObserverConfig::default()
         }
     }

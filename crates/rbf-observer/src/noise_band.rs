@@ -1,0 +1,265 @@
+//! Robust adaptation (Ioannou and Sun, Robust Adaptive Control, ch. 8): the residual's noise
+//! band estimated online, a dead-zone that stops the adaptation while the error lies inside
+//! it, and a significance test that applies the estimate only when it stands out of its own
+//! noise-only spread.
+
+use crate::error::ObserverError;
+use serde::{Deserialize, Serialize};
+use tracking_core::CoreError;
+
+/// `1 / (Phi^-1(3/4) sqrt(2))`: the median of `|v(k+1) - v(k)|` for white Gaussian `v` of
+/// unit variance is `Phi^-1(3/4) sqrt(2)`.
+const DIFFERENCE_MAD_SCALE: f64 = 1.0 / (0.674_489_750_196_081_7 * std::f64::consts::SQRT_2);
+
+/// The noise band of [`crate::RbfDisturbanceObserver`] (`[observer.noise_band]`).
+///
+/// Per output channel `j`, `s_j` is the residual's noise spread: the median absolute
+/// difference of consecutive residuals over the last `window` steps, scaled to a standard
+/// deviation for white Gaussian noise. A slow disturbance (a bias, a step, a slow sinusoid)
+/// hardly changes between consecutive steps, so `s_j` measures the noise (the sensor's and
+/// the step-to-step part of the model error), not the disturbance.
+///
+/// - Dead-zone: the a-priori error `e_j` drives the update only beyond `dead_zone * s_j`,
+///   continuously: `e_j <- sign(e_j) max(|e_j| - dead_zone s_j, 0)`.
+/// - Significance: `d_hat_j` is applied (returned) only when
+///   `|d_hat_j| > significance * spread_j`, with `spread_j` the noise-only spread of the
+///   estimate ([`NoiseBand::estimate_spread`]); otherwise 0.
+///
+/// Both widths are in units of measured spreads (like a quantile), not in metres.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NoiseBand {
+    /// Dead-zone half-width in residual noise spreads; 0 disables it. Default: 2 (95 % of
+    /// Gaussian noise-only errors lie inside).
+    pub dead_zone: f64,
+    /// Significance of an applied estimate, in its own noise-only spreads; 0 applies every
+    /// estimate. Default: 6 (chosen on the robustness suite's tuning cases against 3 and 5:
+    /// the features and the heading channel carry noise the closed form leaves out).
+    pub significance: f64,
+    /// Residual differences the spread is taken over. Default: 50 (5 s at 0.1 s).
+    pub window: usize,
+}
+
+impl Default for NoiseBand {
+    fn default() -> Self {
+        Self {
+            dead_zone: 2.0,
+            significance: 6.0,
+            window: 50,
+        }
+    }
+}
+
+impl NoiseBand {
+    /// No dead-zone and no significance test: the paper's plain adaptation.
+    pub fn off() -> Self {
+        Self {
+            dead_zone: 0.0,
+            significance: 0.0,
+            ..Self::default()
+        }
+    }
+
+    /// Checks the widths (finite, non-negative) and the window (at least 2).
+    ///
+    /// # Errors
+    /// [`CoreError::InvalidParameter`] naming the bad value.
+    pub fn validate(&self) -> Result<(), ObserverError> {
+        for (name, value) in [
+            ("noise_band.dead_zone", self.dead_zone),
+            ("noise_band.significance", self.significance),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(CoreError::InvalidParameter {
+                    name,
+                    value,
+                    reason: "must be finite and non-negative",
+                }
+                .into());
+            }
+        }
+        if self.window < 2 {
+            return Err(CoreError::InvalidParameter {
+                name: "noise_band.window",
+                value: self.window as f64,
+                reason: "must be at least 2",
+            }
+            .into());
+        }
+        Ok(())
+    }
+
+    /// The noise-only spread of an NLMS estimate with normalised step `step` whose error
+    /// passes this dead-zone, for a residual noise spread `noise`: the misadjustment
+    /// `step / (2 - step)` times the variance of the dead-zoned error,
+    /// `E[(|e| - a)_+^2] = 2 sigma^2 ((1 + a^2)(1 - Phi(a)) - a phi(a))` for Gaussian `e`
+    /// and `a` the dead-zone in spreads (`sigma^2` without a dead-zone).
+    pub fn estimate_spread(&self, step: f64, noise: f64) -> f64 {
+        let a = self.dead_zone;
+        let tail = 0.5 * erfc(a / std::f64::consts::SQRT_2);
+        let density = (-0.5 * a * a).exp() / (2.0 * std::f64::consts::PI).sqrt();
+        let passed = (2.0 * ((1.0 + a * a) * tail - a * density)).max(0.0);
+        let step = step.clamp(0.0, 1.999);
+        noise * (step / (2.0 - step) * passed).sqrt()
+    }
+}
+
+/// The complementary error function (Chebyshev fit, fractional error below 1.2e-7).
+fn erfc(x: f64) -> f64 {
+    let z = x.abs();
+    let t = 1.0 / (1.0 + 0.5 * z);
+    let polynomial = -z * z - 1.265_512_23
+        + t * (1.000_023_68
+            + t * (0.374_091_96
+                + t * (0.096_784_18
+                    + t * (-0.186_288_06
+                        + t * (0.278_868_07
+                            + t * (-1.135_203_98
+                                + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
+    let value = t * polynomial.exp();
+    if x >= 0.0 { value } else { 2.0 - value }
+}
+
+/// The running noise spread of a residual sequence, per channel (see [`NoiseBand`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ResidualSpread {
+    window: usize,
+    previous: Option<Vec<f64>>,
+    differences: Vec<Vec<f64>>,
+    next: usize,
+    filled: usize,
+    scratch: Vec<f64>,
+}
+
+impl ResidualSpread {
+    /// A spread over the last `window` differences of `channels` channels.
+    pub fn new(channels: usize, window: usize) -> Self {
+        let window = window.max(1);
+        Self {
+            window,
+            previous: None,
+            differences: vec![vec![0.0; window]; channels],
+            next: 0,
+            filled: 0,
+            scratch: Vec::with_capacity(window),
+        }
+    }
+
+    /// Adds a residual (finite, one entry per channel; others are ignored).
+    pub fn push(&mut self, residual: &[f64]) {
+        if residual.len() != self.differences.len() || residual.iter().any(|r| !r.is_finite()) {
+            return;
+        }
+        if let Some(previous) = &self.previous {
+            for (channel, (now, before)) in residual.iter().zip(previous).enumerate() {
+                self.differences[channel][self.next] = (now - before).abs();
+            }
+            self.next = (self.next + 1) % self.window;
+            self.filled = (self.filled + 1).min(self.window);
+        }
+        match &mut self.previous {
+            Some(previous) => previous.copy_from_slice(residual),
+            None => self.previous = Some(residual.to_vec()),
+        }
+    }
+
+    /// Differences seen so far (at most the window).
+    pub fn samples(&self) -> usize {
+        self.filled
+    }
+
+    /// The spread of channel `channel`, 0 before the first difference.
+    pub fn spread(&mut self, channel: usize) -> f64 {
+        if self.filled == 0 || channel >= self.differences.len() {
+            return 0.0;
+        }
+        self.scratch.clear();
+        self.scratch
+            .extend_from_slice(&self.differences[channel][..self.filled]);
+        let middle = self.scratch.len() / 2;
+        let (_, upper, _) = self.scratch.select_nth_unstable_by(middle, f64::total_cmp);
+        let upper = *upper;
+        let median = if self.scratch.len() % 2 == 1 {
+            upper
+        } else {
+            let lower = self.scratch[..middle]
+                .iter()
+                .copied()
+                .fold(f64::NEG_INFINITY, f64::max);
+            0.5 * (lower + upper)
+        };
+        median * DIFFERENCE_MAD_SCALE
+    }
+
+    /// Forgets every residual.
+    pub fn reset(&mut self) {
+        self.previous = None;
+        self.next = 0;
+        self.filled = 0;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_abs_diff_eq;
+
+    #[test]
+    fn the_estimate_spread_matches_the_closed_form() {
+        // Without a dead-zone: sqrt(mu / (2 - mu)) sigma, a third of the variance at 0.5.
+        let off = NoiseBand::off();
+        assert_abs_diff_eq!(
+            off.estimate_spread(0.5, 0.03),
+            0.03 / 3f64.sqrt(),
+            epsilon = 1e-7
+        );
+        // A dead-zone of 2 spreads passes 2 ((1 + 4) Q(2) - 2 phi(2)) = 0.011 54 of it.
+        let passed: f64 = 2.0 * (5.0 * 0.022_750_131_948_179_2 - 2.0 * 0.053_990_966_513_188_06);
+        assert_abs_diff_eq!(
+            NoiseBand::default().estimate_spread(0.5, 1.0),
+            (passed / 3.0).sqrt(),
+            epsilon = 1e-6
+        );
+    }
+
+    #[test]
+    fn the_spread_is_the_noise_and_not_a_slow_disturbance() {
+        let mut state = 99u64;
+        let mut uniform = || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut spread = ResidualSpread::new(2, 400);
+        for k in 0..401 {
+            let noise: f64 = (0..12).map(|_| uniform()).sum::<f64>() - 6.0;
+            // Channel 0: a 5 cm step at k = 200 plus 1 cm noise; channel 1: a slow sinusoid.
+            let step = if k >= 200 { 0.05 } else { 0.0 };
+            spread.push(&[step + 0.01 * noise, 0.1 * (0.01 * k as f64).sin()]);
+        }
+        assert!(
+            (spread.spread(0) / 0.01 - 1.0).abs() < 0.1,
+            "{}",
+            spread.spread(0)
+        );
+        assert!(spread.spread(1) < 1.1e-3, "{}", spread.spread(1));
+        spread.reset();
+        assert_eq!(spread.spread(0), 0.0);
+    }
+
+    #[test]
+    fn bad_widths_are_refused() {
+        let bad = NoiseBand {
+            dead_zone: -1.0,
+            ..NoiseBand::default()
+        };
+        assert!(bad.validate().is_err());
+        let short = NoiseBand {
+            window: 1,
+            ..NoiseBand::default()
+        };
+        assert!(short.validate().is_err());
+        assert!(NoiseBand::default().validate().is_ok());
+    }
+}
