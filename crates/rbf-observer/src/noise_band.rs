@@ -29,12 +29,14 @@ const DIFFERENCE_MAD_SCALE: f64 = 1.0 / (0.674_489_750_196_081_7 * std::f64::con
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct NoiseBand {
-    /// Dead-zone half-width in residual noise spreads; 0 disables it. Default: 2 (95 % of
-    /// Gaussian noise-only errors lie inside).
+    /// Dead-zone half-width in residual noise spreads; 0 disables it. Default: 5 (chosen on
+    /// the robustness suite's tuning cases among 2 to 6: from 5 on, the noisy case tracked
+    /// exactly as without the observer, and the noiseless ones were unchanged or better).
     pub dead_zone: f64,
     /// Significance of an applied estimate, in its own noise-only spreads; 0 applies every
-    /// estimate. Default: 6 (chosen on the robustness suite's tuning cases against 3 and 5:
-    /// the features and the heading channel carry noise the closed form leaves out).
+    /// estimate. Default: 6 (chosen on the tuning cases with the dead-zone; with a dead-zone
+    /// of 2 it had to be raised from 3 to 6, since the network input and the heading channel
+    /// carry noise the closed form leaves out).
     pub significance: f64,
     /// Residual differences the spread is taken over. Default: 50 (5 s at 0.1 s).
     pub window: usize,
@@ -43,7 +45,7 @@ pub struct NoiseBand {
 impl Default for NoiseBand {
     fn default() -> Self {
         Self {
-            dead_zone: 2.0,
+            dead_zone: 5.0,
             significance: 6.0,
             window: 50,
         }
@@ -215,8 +217,12 @@ mod tests {
         );
         // A dead-zone of 2 spreads passes 2 ((1 + 4) Q(2) - 2 phi(2)) = 0.011 54 of it.
         let passed: f64 = 2.0 * (5.0 * 0.022_750_131_948_179_2 - 2.0 * 0.053_990_966_513_188_06);
+        let two = NoiseBand {
+            dead_zone: 2.0,
+            ..NoiseBand::default()
+        };
         assert_abs_diff_eq!(
-            NoiseBand::default().estimate_spread(0.5, 1.0),
+            two.estimate_spread(0.5, 1.0),
             (passed / 3.0).sqrt(),
             epsilon = 1e-6
         );
