@@ -13,11 +13,11 @@ const DIFFERENCE_MAD_SCALE: f64 = 1.0 / (0.674_489_750_196_081_7 * std::f64::con
 
 /// The noise band of [`crate::RbfDisturbanceObserver`] (`[observer.noise_band]`).
 ///
-/// Per output channel `j`, `s_j` is the residual's noise spread: the median absolute
-/// difference of consecutive residuals over the last `window` steps, scaled to a standard
-/// deviation for white Gaussian noise. A slow disturbance (a bias, a step, a slow sinusoid)
-/// hardly changes between consecutive steps, so `s_j` measures the noise (the sensor's and
-/// the step-to-step part of the model error), not the disturbance.
+/// Per output channel `j`, `s_j` is the residual's noise spread ([`NoiseSource`]): by
+/// default from the measured poses' noise (their median absolute third difference over the
+/// last `window` steps, as the event trigger estimates it) mapped onto the residual; or the
+/// median absolute difference of consecutive residuals, scaled to a standard deviation for
+/// white Gaussian noise.
 ///
 /// - Dead-zone: the a-priori error `e_j` drives the update only beyond `dead_zone * s_j`,
 ///   continuously: `e_j <- sign(e_j) max(|e_j| - dead_zone s_j, 0)`.
@@ -29,9 +29,9 @@ const DIFFERENCE_MAD_SCALE: f64 = 1.0 / (0.674_489_750_196_081_7 * std::f64::con
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct NoiseBand {
-    /// Dead-zone half-width in residual noise spreads; 0 disables it. Default: 5 (chosen on
-    /// the robustness suite's tuning cases among 2 to 6: from 5 on, the noisy case tracked
-    /// exactly as without the observer, and the noiseless ones were unchanged or better).
+    /// Dead-zone half-width in noise spreads; 0 disables it. Default: 7 (chosen on the
+    /// robustness suite's tuning cases: with the measurement's spread, 7 was the smallest
+    /// width at which the noisy case tracked exactly as without the observer; see the README).
     pub dead_zone: f64,
     /// Significance of an applied estimate, in its own noise-only spreads; 0 applies every
     /// estimate. Default: 6 (chosen on the tuning cases with the dead-zone; with a dead-zone
@@ -40,14 +40,34 @@ pub struct NoiseBand {
     pub significance: f64,
     /// Residual differences the spread is taken over. Default: 50 (5 s at 0.1 s).
     pub window: usize,
+    /// What the noise spread is measured on. Default: [`NoiseSource::Measurement`].
+    pub source: NoiseSource,
+}
+
+/// What [`NoiseBand`]'s noise spread `s_j` is measured on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum NoiseSource {
+    /// Differences of consecutive residuals (the sensor's noise and the step-to-step part of
+    /// the model error and of the disturbance).
+    Residual,
+    /// The measured poses' noise, from their third differences (as the event trigger
+    /// estimates it), mapped onto the residual: `2 s_p^2 + (ds s_h)^2` per position axis
+    /// (the measured pose now and the one the prediction started from, and the heading
+    /// noise turning the step `ds`), `2 s_h^2` on the heading. The default: it measures the
+    /// sensor alone, so neither the model's error nor a disturbance's fast part widens the
+    /// band.
+    #[default]
+    Measurement,
 }
 
 impl Default for NoiseBand {
     fn default() -> Self {
         Self {
-            dead_zone: 5.0,
+            dead_zone: 7.0,
             significance: 6.0,
             window: 50,
+            source: NoiseSource::default(),
         }
     }
 }
@@ -122,6 +142,73 @@ fn erfc(x: f64) -> f64 {
     if x >= 0.0 { value } else { 2.0 - value }
 }
 
+/// `1 / (Phi^-1(3/4) sqrt(20))`: the third difference of white noise has variance
+/// `20 sigma^2`.
+const THIRD_DIFFERENCE_MAD_SCALE: f64 = 1.0 / (0.674_489_750_196_081_7 * 4.472_135_954_999_579);
+
+/// The running noise spread of measured poses: the median absolute third difference of `x`,
+/// `y` (pooled) and yaw over the last `window` steps, scaled to a standard deviation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PoseNoiseSpread {
+    recent: [[f64; 3]; 3],
+    consecutive: usize,
+    position: ResidualSpread,
+    heading: ResidualSpread,
+}
+
+impl PoseNoiseSpread {
+    /// A spread over the last `window` third differences.
+    pub fn new(window: usize) -> Self {
+        Self {
+            recent: [[0.0; 3]; 3],
+            consecutive: 0,
+            position: ResidualSpread::new(2, window),
+            heading: ResidualSpread::new(1, window),
+        }
+    }
+
+    /// Adds a measured pose `[x, y, yaw]` (a non-finite one restarts the chain).
+    pub fn push(&mut self, pose: [f64; 3]) {
+        if pose.iter().any(|v| !v.is_finite()) {
+            self.consecutive = 0;
+            return;
+        }
+        let mut pose = pose;
+        if self.consecutive > 0 {
+            pose[2] = tracking_core::unwrap_angle(self.recent[2][2], pose[2]);
+        }
+        if self.consecutive >= 3 {
+            let [p3, p2, p1] = self.recent;
+            let third = |i: usize| pose[i] - 3.0 * p1[i] + 3.0 * p2[i] - p3[i];
+            // Stored as "differences" of a running sum so that ResidualSpread's median of
+            // absolute differences is the median of |third difference|.
+            self.position.push_differences(&[third(0), third(1)]);
+            self.heading.push_differences(&[third(2)]);
+        }
+        self.recent = [self.recent[1], self.recent[2], pose];
+        self.consecutive = (self.consecutive + 1).min(3);
+    }
+
+    /// Third differences seen so far.
+    pub fn samples(&self) -> usize {
+        self.heading.samples()
+    }
+
+    /// `(position per axis, heading)` standard deviations, zeros before the first sample.
+    pub fn std_devs(&mut self) -> (f64, f64) {
+        let scale = THIRD_DIFFERENCE_MAD_SCALE / DIFFERENCE_MAD_SCALE;
+        let position = 0.5 * (self.position.spread(0) + self.position.spread(1)) * scale;
+        (position, self.heading.spread(0) * scale)
+    }
+
+    /// Forgets every pose.
+    pub fn reset(&mut self) {
+        self.consecutive = 0;
+        self.position.reset();
+        self.heading.reset();
+    }
+}
+
 /// The running noise spread of a residual sequence, per channel (see [`NoiseBand`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ResidualSpread {
@@ -163,6 +250,19 @@ impl ResidualSpread {
             Some(previous) => previous.copy_from_slice(residual),
             None => self.previous = Some(residual.to_vec()),
         }
+    }
+
+    /// Adds already-formed differences, one per channel (others are ignored).
+    pub fn push_differences(&mut self, differences: &[f64]) {
+        if differences.len() != self.differences.len() || differences.iter().any(|d| !d.is_finite())
+        {
+            return;
+        }
+        for (channel, difference) in differences.iter().enumerate() {
+            self.differences[channel][self.next] = difference.abs();
+        }
+        self.next = (self.next + 1) % self.window;
+        self.filled = (self.filled + 1).min(self.window);
     }
 
     /// Differences seen so far (at most the window).

@@ -3,7 +3,7 @@
 
 use crate::error::{ObserverError, check_finite, check_len};
 use crate::features::FeatureMap;
-use crate::noise_band::{NoiseBand, ResidualSpread};
+use crate::noise_band::{NoiseBand, NoiseSource, PoseNoiseSpread, ResidualSpread};
 use crate::rbf::{RbfCentres, RbfLayer, RbfWidths};
 use crate::residual::one_step_residual;
 use serde::{Deserialize, Serialize};
@@ -327,7 +327,9 @@ pub struct RbfDisturbanceObserver {
     network: RbfObserver,
     model: Arc<dyn LiftedModel>,
     spread: ResidualSpread,
+    pose_spread: PoseNoiseSpread,
     dead_zone: Vec<f64>,
+    noise: Vec<f64>,
 }
 
 /// Residual differences needed before the observer adapts: its noise band is not known
@@ -349,7 +351,9 @@ impl RbfDisturbanceObserver {
             network: RbfObserver::new(config)?,
             model,
             spread: ResidualSpread::new(channels, window),
+            pose_spread: PoseNoiseSpread::new(window),
             dead_zone: vec![0.0; channels],
+            noise: vec![0.0; channels],
         })
     }
 
@@ -401,21 +405,47 @@ impl Observer for RbfDisturbanceObserver {
                 .feature_map
                 .features(step.pose, step.reference, step.command);
         self.spread.push(&residual);
+        self.pose_spread.push(step.measured.to_array());
         let band = self.network.config.noise_band;
-        if self.spread.samples() < SPREAD_WARM_UP {
+        let samples = match band.source {
+            NoiseSource::Residual => self.spread.samples(),
+            NoiseSource::Measurement => self.pose_spread.samples(),
+        };
+        if samples < SPREAD_WARM_UP {
             // The noise band is not known yet: learn nothing, apply nothing.
             return Ok(vec![0.0; self.network.config.output_dim]);
         }
+        match band.source {
+            NoiseSource::Residual => {
+                for j in 0..self.noise.len() {
+                    self.noise[j] = self.spread.spread(j);
+                }
+            }
+            NoiseSource::Measurement => {
+                let (position, heading) = self.pose_spread.std_devs();
+                let travelled =
+                    (step.measured.x - step.pose.x).hypot(step.measured.y - step.pose.y);
+                let position_band =
+                    (2.0 * position * position + (travelled * heading).powi(2)).sqrt();
+                for (j, noise) in self.noise.iter_mut().enumerate() {
+                    *noise = if j == 2 {
+                        std::f64::consts::SQRT_2 * heading
+                    } else {
+                        position_band
+                    };
+                }
+            }
+        }
         let step = self.effective_step();
         for j in 0..self.dead_zone.len() {
-            self.dead_zone[j] = band.dead_zone * self.spread.spread(j);
+            self.dead_zone[j] = band.dead_zone * self.noise[j];
         }
         let mut estimate =
             self.network
                 .try_update_with_dead_zone(&features, &residual, &self.dead_zone)?;
         if band.significance > 0.0 {
             for (j, value) in estimate.iter_mut().enumerate() {
-                let noise = self.spread.spread(j);
+                let noise = self.noise[j];
                 if value.abs() <= band.significance * band.estimate_spread(step, noise) {
                     *value = 0.0;
                 }
@@ -427,6 +457,7 @@ impl Observer for RbfDisturbanceObserver {
     fn reset(&mut self) {
         self.network.reset();
         self.spread.reset();
+        self.pose_spread.reset();
     }
 }
 

@@ -713,12 +713,15 @@ fn the_noise_band_does_not_stop_a_noiseless_disturbance() {
     let accuracy = observer_accuracy(&truths, &scored).unwrap();
     assert!(accuracy > 0.99, "{accuracy}");
     // A disturbance well above the noise band is learnt with noise too; the dead-zone leaves
-    // at most its width (2 spreads of the residual, about 2 sqrt(3) mm here) as a bias.
-    let noisy = drive_banded(NoiseBand::default(), [0.0, 0.05, 0.0], 0.001, 200);
+    // at most its width as a bias: `dead_zone` spreads of the residual's position noise
+    // sqrt(2 s_p^2 + (ds s_h)^2), 1.41 mm here (s_p = 1 mm, s_h = 0.1 mrad, ds = 0.55 m).
+    let band = NoiseBand::default();
+    let noisy = drive_banded(band, [0.0, 0.05, 0.0], 0.001, 200);
     let late = &noisy[100..];
     let mean: f64 = late.iter().map(|e| e[1]).sum::<f64>() / late.len() as f64;
+    let bias_bound = band.dead_zone * (2e-6f64 + 0.55e-4f64.powi(2)).sqrt() * 1.1;
     assert!(
-        (mean - 0.05).abs() < 2.0 * 3f64.sqrt() * 1e-3 + 1e-3,
+        mean < 0.05 + 1e-3 && mean > 0.05 - bias_bound - 1e-3,
         "{mean}"
     );
 }
