@@ -9,7 +9,7 @@ use crate::error::TrackingError;
 use event_trigger::{ApetConfig, TerminalRegion};
 use mpc_qp::{MpcConfig, Weight};
 use rbf_observer::{
-    CompensationConfig, FeatureMap, RbfCentres, RbfObserverConfig, RbfWidths, UpdateLaw,
+    CompensationConfig, FeatureMap, NoiseBand, RbfCentres, RbfObserverConfig, RbfWidths, UpdateLaw,
 };
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -74,8 +74,9 @@ impl Default for RunSpec {
 
 /// Controller parameters: the configuration types of the controller crates, each under its
 /// own table with the paper's names (`[controller.mpc]`: Q, R, P, lambda, N0, S;
-/// `[controller.trigger]`: sigma, N_min, growth_step, deviation, and
-/// `[controller.trigger.threshold]`: L_f, epsilon_bar; `[controller.compensation]`: mode,
+/// `[controller.trigger]`: sigma, N_min, growth_step, deviation, measurement_noise, and
+/// `[controller.trigger.threshold]`: kind = "chi_square" (false_alarm) or "lipschitz" (L_f,
+/// epsilon_bar); `[controller.compensation]`: mode,
 /// damping). Their defaults are the crates' `Default`s. P, lambda and N0 are stored once, in
 /// the MPC configuration: the event trigger's horizon policy takes them from the planner.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -196,6 +197,8 @@ pub struct ObserverSpec {
     pub weight_bound: f64,
     /// Weight update law.
     pub update: UpdateLaw,
+    /// Dead-zone and significance test, in measured noise spreads (`[observer.noise_band]`).
+    pub noise_band: NoiseBand,
 }
 
 impl Default for ObserverSpec {
@@ -208,6 +211,7 @@ impl Default for ObserverSpec {
             bias: config.bias,
             weight_bound: config.weight_bound,
             update: config.update,
+            noise_band: config.noise_band,
         }
     }
 }
@@ -222,6 +226,7 @@ impl ObserverSpec {
             bias: self.bias,
             update: self.update,
             weight_bound: self.weight_bound,
+            noise_band: self.noise_band,
             ..RbfObserverConfig::default()
         }
     }
