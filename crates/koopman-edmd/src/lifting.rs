@@ -7,7 +7,7 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use tracking_core::CoreError;
-use tracking_core::{Command, InputTransform, Pose};
+use tracking_core::{Command, FrameEntry, FrameMap, InputTransform, Pose};
 
 /// A lifting fitted to data: the observables (with RBF centres filled in), the scaling, the
 /// frame and the input transform. Everything needed to rebuild `psi` elsewhere (the JSON model
@@ -266,6 +266,140 @@ impl Lifting {
             offset += observable_size(observable, self.output_dim, self.dt).0;
         }
         None
+    }
+
+    /// How the lifted state moves when its frame moves (see [`FrameMap`]): `Ok(None)` for a
+    /// world-frame lifting. In the pose frame, the current pose and past poses (output delays)
+    /// are poses: their positions are translated and rotated, their yaws shifted; differences
+    /// of positions, `(cos, sin)` of the yaw and the speed along the heading (`input_trig` on
+    /// the yaw) are vectors, rotated; inputs, their delays and filters, the constant,
+    /// differences of yaws and outputs beyond the pose do not depend on the frame.
+    ///
+    /// # Errors
+    /// [`KoopmanError::InvalidSetting`] naming the observable whose value is not one of these
+    /// in the frame (a polynomial or an RBF of the pose, `sin_cos` of a position, delays or
+    /// differences of one position component without the other): it has no such map.
+    pub fn frame_map(&self) -> Result<Option<FrameMap>, KoopmanError> {
+        if self.frame == Frame::World {
+            return Ok(None);
+        }
+        const POSE: [usize; 3] = [0, 1, 2];
+        let not_reframable = |index: usize, what: &str| {
+            invalid(
+                format!("observables[{index}]"),
+                format!("{what} cannot be moved to another frame (no state estimate for it)"),
+            )
+        };
+        let scale = |i: usize| self.column_scale[i];
+        let mut entries = Vec::new();
+        let mut offset = 0;
+        for (index, observable) in self.observables.iter().enumerate() {
+            let (size, _) = observable_size(observable, self.output_dim, self.dt);
+            match observable {
+                Observable::Output => {
+                    entries.push(FrameEntry::Position {
+                        x: offset,
+                        y: offset + 1,
+                        x_scale: scale(offset),
+                        y_scale: scale(offset + 1),
+                    });
+                    entries.push(FrameEntry::Angle {
+                        index: offset + 2,
+                        scale: scale(offset + 2),
+                    });
+                }
+                Observable::Constant
+                | Observable::InputDelays { .. }
+                | Observable::FilteredInputs { .. } => {}
+                Observable::SinCos { components } => {
+                    for (j, &c) in components.iter().enumerate() {
+                        match c {
+                            0 | 1 => return Err(not_reframable(index, "sin_cos of a position")),
+                            // Pushed as (sin, cos): (cos, sin) is the heading vector.
+                            2 => entries.push(FrameEntry::Vector {
+                                x: offset + 2 * j + 1,
+                                y: offset + 2 * j,
+                                x_scale: scale(offset + 2 * j + 1),
+                                y_scale: scale(offset + 2 * j),
+                            }),
+                            _ => {}
+                        }
+                    }
+                }
+                Observable::Polynomial { components, .. } | Observable::Rbf { components, .. } => {
+                    if components.iter().any(|c| POSE.contains(c)) {
+                        return Err(not_reframable(
+                            index,
+                            "a polynomial or RBF of pose components",
+                        ));
+                    }
+                }
+                Observable::OutputDelays { components, delays }
+                | Observable::OutputDifferences {
+                    components,
+                    lags: delays,
+                } => {
+                    let differences = matches!(observable, Observable::OutputDifferences { .. });
+                    let at = |component: usize| {
+                        components
+                            .iter()
+                            .position(|&c| c == component)
+                            .map(|j| offset + j * delays)
+                    };
+                    match (at(0), at(1)) {
+                        (Some(x), Some(y)) => {
+                            for i in 0..*delays {
+                                let (x, y) = (x + i, y + i);
+                                let (x_scale, y_scale) = (scale(x), scale(y));
+                                entries.push(if differences {
+                                    FrameEntry::Vector {
+                                        x,
+                                        y,
+                                        x_scale,
+                                        y_scale,
+                                    }
+                                } else {
+                                    FrameEntry::Position {
+                                        x,
+                                        y,
+                                        x_scale,
+                                        y_scale,
+                                    }
+                                });
+                            }
+                        }
+                        (None, None) => {}
+                        _ => {
+                            return Err(not_reframable(
+                                index,
+                                "delays or differences of one position component without the other",
+                            ));
+                        }
+                    }
+                    if let (Some(yaw), false) = (at(2), differences) {
+                        for i in 0..*delays {
+                            entries.push(FrameEntry::Angle {
+                                index: yaw + i,
+                                scale: scale(yaw + i),
+                            });
+                        }
+                    }
+                }
+                Observable::InputTrig { angle, .. } => match angle {
+                    0 | 1 => return Err(not_reframable(index, "input_trig of a position")),
+                    // Pushed as (speed cos, speed sin): a vector along the heading.
+                    2 => entries.push(FrameEntry::Vector {
+                        x: offset,
+                        y: offset + 1,
+                        x_scale: scale(offset),
+                        y_scale: scale(offset + 1),
+                    }),
+                    _ => {}
+                },
+            }
+            offset += size;
+        }
+        Ok(Some(FrameMap::new(self.lifted_dim, entries)?))
     }
 
     /// Per lifted coordinate, the divisor applied to its raw value.
@@ -738,6 +872,112 @@ fn choose_centres(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A pose-frame lifting with every reframable kind of observable, and column scales
+    /// other than 1 (as a fit leaves them).
+    fn reframable_lifting() -> Lifting {
+        let spec = ModelSpec {
+            frame: Frame::Pose,
+            frame_lags: vec![0],
+            ..ModelSpec::with_observables(vec![
+                Observable::Output,
+                Observable::Constant,
+                Observable::SinCos {
+                    components: vec![2],
+                },
+                Observable::OutputDelays {
+                    components: vec![1, 0, 2],
+                    delays: 2,
+                },
+                Observable::OutputDifferences {
+                    components: vec![0, 1, 2],
+                    lags: 2,
+                },
+                Observable::InputDelays {
+                    components: vec![1],
+                    delays: 3,
+                },
+                Observable::FilteredInputs {
+                    components: vec![0],
+                    time_constants: vec![0.2],
+                    window_factor: 3.0,
+                },
+                Observable::InputTrig {
+                    input: 0,
+                    angle: 2,
+                    time_constant: None,
+                    window_factor: 3.0,
+                },
+            ])
+        };
+        let mut lifting = Lifting::unfitted(&spec, 0.1, 3, 2).expect("valid");
+        lifting.column_scale = (0..lifting.lifted_dim())
+            .map(|i| 0.5 + 0.25 * i as f64)
+            .collect();
+        lifting
+    }
+
+    #[test]
+    fn moving_a_lift_to_another_frame_equals_lifting_in_that_frame() {
+        let lifting = reframable_lifting();
+        let map = lifting
+            .frame_map()
+            .expect("reframable")
+            .expect("pose frame");
+        let h = lifting.history();
+        let outputs: Vec<Vec<f64>> = (0..=h)
+            .map(|k| {
+                let k = k as f64;
+                vec![2.0 + 0.5 * k, -1.0 + 0.1 * k * k, 0.3 + 0.05 * k]
+            })
+            .collect();
+        let inputs: Vec<Vec<f64>> = (0..h).map(|k| vec![5.0, 0.02 * k as f64]).collect();
+        let (o1, o2) = (Pose::new(1.0, 2.0, 0.4), Pose::new(3.0, -0.5, -0.9));
+        let (mut z, _) = lifting.lift(&outputs, &inputs, Some(o1)).expect("lift");
+        let (expected, _) = lifting.lift(&outputs, &inputs, Some(o2)).expect("lift");
+        map.apply(o2.to_frame(o1), &mut z).expect("apply");
+        for (i, (a, b)) in z.iter().zip(&expected).enumerate() {
+            assert!((a - b).abs() < 1e-12, "coordinate {i}: {a} vs {b}");
+        }
+    }
+
+    #[test]
+    fn observables_without_a_frame_map_are_refused_by_name() {
+        let refused = [
+            Observable::SinCos {
+                components: vec![0],
+            },
+            Observable::Polynomial {
+                degree: 2,
+                components: vec![0, 1],
+            },
+            Observable::OutputDelays {
+                components: vec![0],
+                delays: 2,
+            },
+        ];
+        for observable in refused {
+            let spec = ModelSpec {
+                frame: Frame::Pose,
+                ..ModelSpec::with_observables(vec![Observable::Output, observable.clone()])
+            };
+            let lifting = Lifting::unfitted(&spec, 0.1, 3, 2).expect("valid");
+            match lifting.frame_map() {
+                Err(KoopmanError::InvalidSetting { name, .. }) => {
+                    assert_eq!(name, "observables[1]", "{observable:?}");
+                }
+                other => panic!("{observable:?}: {other:?}"),
+            }
+        }
+        let world = Lifting::unfitted(
+            &ModelSpec::with_observables(vec![Observable::Output]),
+            0.1,
+            3,
+            2,
+        )
+        .expect("valid");
+        assert_eq!(world.frame_map().expect("world"), None);
+    }
 
     #[test]
     fn monomials_count_matches_binomial() {

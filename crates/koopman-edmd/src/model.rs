@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 use std::borrow::Cow;
 use tracking_core::CoreError;
 use tracking_core::{
-    Dataset, DynError, InputTransform, LiftedModel, LiftedState, Model, Pose, Run, Window,
+    Dataset, DynError, FrameMap, InputTransform, LiftedModel, LiftedState, Model, Pose, Run, Window,
 };
 
 /// A sequence of commands, one `Vec` per step, borrowed when no rate limit changes it.
@@ -130,6 +130,10 @@ pub struct KoopmanModel {
     pub(crate) spec: ModelSpec,
     /// Fit metadata and diagnostics.
     pub(crate) training: TrainingMetadata,
+    /// The lifted one-step residual covariance on held-out runs, when known (the model file's
+    /// optional field; the JSON form does not carry it).
+    #[serde(skip)]
+    pub(crate) residual_covariance: Option<Mat<f64>>,
 }
 
 /// One snapshot pair: run, current index, frame origin index.
@@ -647,7 +651,38 @@ impl KoopmanModel {
             lifting: prepared.lifting,
             spec: spec.clone(),
             training,
+            residual_covariance: None,
         })
+    }
+
+    /// The model carrying `covariance` as its lifted one-step residual covariance (what
+    /// [`LiftedModel::process_noise`] returns), e.g. from
+    /// [`KoopmanModel::one_step_residual_statistics`] on held-out runs.
+    ///
+    /// # Errors
+    /// [`KoopmanError::InvalidModel`] for a covariance that is not `n_lift x n_lift`,
+    /// symmetric, finite, with a non-negative diagonal.
+    pub fn with_residual_covariance(mut self, covariance: Mat<f64>) -> Result<Self, KoopmanError> {
+        for j in 0..covariance.ncols() {
+            for i in 0..covariance.nrows() {
+                if !covariance[(i, j)].is_finite() {
+                    return Err(KoopmanError::InvalidModel {
+                        reason: format!(
+                            "residual covariance has the non-finite value {} at ({i}, {j})",
+                            covariance[(i, j)]
+                        ),
+                    });
+                }
+            }
+        }
+        crate::model_file::check_residual_covariance(&covariance, self.lifting.lifted_dim)?;
+        self.residual_covariance = Some(covariance);
+        Ok(self)
+    }
+
+    /// The lifted one-step residual covariance the model carries, when known.
+    pub fn residual_covariance(&self) -> Option<&Mat<f64>> {
+        self.residual_covariance.as_ref()
     }
 
     /// The fitted lifting.
@@ -1010,6 +1045,14 @@ impl LiftedModel for KoopmanModel {
         let (history, _) = self.limited_commands(window.inputs, &[])?;
         let (z, frame) = self.lifting.lift(window.outputs, &history, None)?;
         Ok(LiftedState { z, frame })
+    }
+
+    fn frame_map(&self) -> Result<Option<FrameMap>, DynError> {
+        Ok(self.lifting.frame_map()?)
+    }
+
+    fn process_noise(&self) -> Option<MatRef<'_, f64>> {
+        self.residual_covariance.as_ref().map(Mat::as_ref)
     }
 }
 

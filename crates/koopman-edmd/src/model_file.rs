@@ -177,7 +177,10 @@ fn verified_payload(bytes: &[u8]) -> Result<&[u8], KoopmanError> {
 }
 
 /// Checks a residual covariance: `n x n`, symmetric (finiteness is checked on decoding).
-fn check_residual_covariance(covariance: &Mat<f64>, n: usize) -> Result<(), KoopmanError> {
+pub(crate) fn check_residual_covariance(
+    covariance: &Mat<f64>,
+    n: usize,
+) -> Result<(), KoopmanError> {
     if (covariance.nrows(), covariance.ncols()) != (n, n) {
         return Err(KoopmanError::InvalidModel {
             reason: format!(
@@ -326,6 +329,7 @@ impl KoopmanModel {
             lifting: description.lifting,
             spec: description.spec,
             training: description.training,
+            residual_covariance: None,
         };
         model.check_consistency()?;
         let residual_covariance = match &binary.residual_covariance {
@@ -335,6 +339,10 @@ impl KoopmanModel {
                 Some(covariance)
             }
             None => None,
+        };
+        let model = Self {
+            residual_covariance: residual_covariance.clone(),
+            ..model
         };
         Ok((model, residual_covariance))
     }

@@ -37,6 +37,10 @@ const N_IN: usize = 2;
 /// ([`crate::ActiveSet`]); told by [`Planner::warm_start`] how many steps have passed since, it
 /// starts the next solve, at whatever horizon, from that set shifted by those steps.
 ///
+/// A request with a [`tracking_core::StateEstimate`] is planned from the estimated lifted
+/// state and pose instead of the lift of the window, with the estimate's disturbance
+/// response added to the free response.
+///
 /// Frames: when the model lifts into the frame of the current pose (`LiftedState::frame` is
 /// `Some(origin)`), the reference poses are moved into that frame with [`Pose::to_frame`] and the
 /// disturbance is rotated into it; predictions are moved back. Reference yaw is shifted by a
@@ -323,10 +327,30 @@ impl LiftedMpc {
             None => [0.0; N_OUT],
         };
 
-        let lifted = self
-            .model
-            .lift(request.window)
-            .map_err(|error| MpcError::Lift(error.to_string()))?;
+        // A state estimate replaces the lift of the raw window; its pose is the current one.
+        let lifted_window;
+        let (lifted, offsets, estimated_pose) = match &request.estimate {
+            Some(estimate) => (
+                estimate.lifted,
+                estimate.output_offsets,
+                Some(estimate.pose),
+            ),
+            None => {
+                lifted_window = self
+                    .model
+                    .lift(request.window)
+                    .map_err(|error| MpcError::Lift(error.to_string()))?;
+                (&lifted_window, &[][..], None)
+            }
+        };
+        if !offsets.is_empty() && offsets.len() < N_OUT * horizon {
+            return Err(MpcError::Core(CoreError::Dimension {
+                what: "disturbance output offsets of the estimate",
+                expected: N_OUT * horizon,
+                got: offsets.len(),
+            }));
+        }
+        check_finite("disturbance output offsets", offsets)?;
         let n_lift = self.prediction.free_response(1).ncols();
         if lifted.z.len() != n_lift {
             return Err(MpcError::Core(CoreError::Dimension {
@@ -337,7 +361,8 @@ impl LiftedMpc {
         }
         check_finite("lifted state", &lifted.z)?;
 
-        let measured = Pose::new(current[0], current[1], current[2]);
+        let measured =
+            estimated_pose.unwrap_or_else(|| Pose::new(current[0], current[1], current[2]));
         let into_frame = |pose: Pose| match lifted.frame {
             Some(origin) => pose.to_frame(origin),
             None => pose,
@@ -367,7 +392,8 @@ impl LiftedMpc {
                 sum += f[(r, c)] * lifted.z[c];
             }
             let step = (r / N_OUT + 1) as f64;
-            free_response[r] = sum + step * disturbance[r % N_OUT];
+            let offset = offsets.get(r).copied().unwrap_or(0.0);
+            free_response[r] = sum + step * disturbance[r % N_OUT] + offset;
         }
         let reference_outputs = references[1..]
             .iter()

@@ -42,6 +42,7 @@ fn request<'a>(
         horizon,
         previous_command: previous,
         disturbance,
+        estimate: None,
     }
 }
 

@@ -18,6 +18,7 @@
 
 mod data;
 mod error;
+mod frame_map;
 mod input;
 mod lifted;
 mod pose;
@@ -26,15 +27,17 @@ mod traits;
 
 pub use data::{Dataset, Run, Window};
 pub use error::{CoreError, DynError, check_finite};
+pub use frame_map::{FrameEntry, FrameMap};
 pub use input::{Command, InputBounds, InputTransform, LinearInputConstraint};
 pub use lifted::{LiftedMatrices, LiftedState};
 pub use pose::{Pose, unwrap_angle, wrap_angle};
 pub use receding::{
     Compensator, EveryStep, RecedingHorizon, ScheduleContext, ScheduleDecision, SolveSchedule,
-    StoredPlan,
+    StateEstimator, StoredPlan,
 };
 pub use traits::{
     ControlContext, ControlOutput, Controller, Fallback, FallbackCause, LiftedModel, Model,
     ObservedStep, Observer, Plan, PlanRequest, PlanStatus, Planner, Plant, PlantStep,
-    ReferenceSample, SharedError, SolveFailure, SolveInfo, SolveReason, saturated_local_law,
+    ReferenceSample, SharedError, SolveFailure, SolveInfo, SolveReason, StateEstimate,
+    saturated_local_law,
 };

@@ -9,7 +9,8 @@ use crate::input::{Command, InputBounds};
 use crate::pose::Pose;
 use crate::traits::{
     ControlContext, ControlOutput, Controller, Fallback, FallbackCause, Plan, PlanRequest, Planner,
-    ReferenceSample, SharedError, SolveFailure, SolveInfo, SolveReason, saturated_local_law,
+    ReferenceSample, SharedError, SolveFailure, SolveInfo, SolveReason, StateEstimate,
+    saturated_local_law,
 };
 use std::time::Instant;
 
@@ -162,6 +163,24 @@ pub trait Compensator: Send {
     fn reset(&mut self) {}
 }
 
+/// A state estimator run by [`RecedingHorizon`] at every control step, before the schedule
+/// decides: the planner then plans from its estimate instead of the lift of the measured
+/// window, and the schedule and the fallback law see the estimated pose.
+pub trait StateEstimator: Send {
+    /// Takes this step's measurement: `context.window`'s current sample is the measured pose
+    /// at `k`, `context.previous_command` the command applied over `k - 1 -> k`.
+    ///
+    /// # Errors
+    /// A boxed error of the implementing crate when no estimate can be formed at this step;
+    /// the controller then plans from the lift of the window and says so in
+    /// [`ControlOutput::estimation_failed`].
+    fn update(&mut self, context: &ControlContext<'_>) -> Result<(), DynError>;
+    /// The estimate after the last successful [`StateEstimator::update`].
+    fn estimate(&self) -> Option<StateEstimate<'_>>;
+    /// Forgets its state, for a new run.
+    fn reset(&mut self);
+}
+
 /// A receding-horizon controller over any [`Planner`], solving when its [`SolveSchedule`]
 /// says so and applying the stored plan in between.
 ///
@@ -176,6 +195,7 @@ pub struct RecedingHorizon<P: Planner, S: SolveSchedule> {
     planner: P,
     schedule: S,
     compensator: Option<Box<dyn Compensator>>,
+    estimator: Option<Box<dyn StateEstimator>>,
     name: String,
     history: usize,
     stored: Option<StoredPlan>,
@@ -190,6 +210,7 @@ impl<P: Planner, S: SolveSchedule> RecedingHorizon<P, S> {
             planner,
             schedule,
             compensator: None,
+            estimator: None,
             name,
             history,
             stored: None,
@@ -200,6 +221,14 @@ impl<P: Planner, S: SolveSchedule> RecedingHorizon<P, S> {
     /// `prefix` (`rbf-` for the RBF observer's).
     pub fn with_compensator(mut self, compensator: Box<dyn Compensator>, prefix: &str) -> Self {
         self.compensator = Some(compensator);
+        self.name = format!("{prefix}{}", self.schedule.name());
+        self
+    }
+
+    /// The same controller planning from a state estimate (see [`StateEstimator`]); its name
+    /// gets the prefix `prefix` (`kf-` for the Kalman filter's).
+    pub fn with_estimator(mut self, estimator: Box<dyn StateEstimator>, prefix: &str) -> Self {
+        self.estimator = Some(estimator);
         self.name = format!("{prefix}{}", self.schedule.name());
         self
     }
@@ -263,6 +292,7 @@ impl<P: Planner, S: SolveSchedule> RecedingHorizon<P, S> {
         context: &ControlContext<'_>,
         horizon: usize,
         disturbance: Option<&[f64]>,
+        estimate: Option<StateEstimate<'_>>,
     ) -> (Result<Plan, SolveFailure>, std::time::Duration) {
         if horizon == 0 {
             return (Err(SolveFailure::NoHorizon), std::time::Duration::ZERO);
@@ -273,6 +303,7 @@ impl<P: Planner, S: SolveSchedule> RecedingHorizon<P, S> {
             horizon,
             previous_command: context.previous_command,
             disturbance,
+            estimate,
         };
         // The planner warm-starts from what it stored with the plan in force, shifted by the
         // steps since it was solved (one for periodic MPC, the gap for APET-MPC).
@@ -297,6 +328,7 @@ impl<P: Planner, S: SolveSchedule> RecedingHorizon<P, S> {
         measured: Option<Pose>,
         bounds: &InputBounds,
         disturbance: Option<&[f64]>,
+        estimate: Option<StateEstimate<'_>>,
     ) -> (Command, Option<SolveInfo>, Option<Fallback>) {
         let previous = context.previous_command;
         let Some(reference_now) = context.reference.first() else {
@@ -332,7 +364,7 @@ impl<P: Planner, S: SolveSchedule> RecedingHorizon<P, S> {
         let horizon = requested
             .min(self.planner.max_horizon())
             .min(context.reference.len().saturating_sub(1));
-        let (result, solve_time) = self.solve(context, horizon, disturbance);
+        let (result, solve_time) = self.solve(context, horizon, disturbance, estimate);
         let mut info = SolveInfo {
             reason,
             horizon,
@@ -435,8 +467,28 @@ impl<P: Planner, S: SolveSchedule> Controller for RecedingHorizon<P, S> {
             Some(compensator) if !compensator.prediction_side() => None,
             _ => context.disturbance,
         };
+        // The estimator is taken out while the controller plans from its estimate, which
+        // borrows it (moving the box allocates nothing).
+        let mut estimator = self.estimator.take();
+        let mut estimation_failed = None;
+        let estimate = match estimator.as_mut() {
+            Some(estimator) => match estimator.update(context) {
+                Ok(()) => estimator.estimate(),
+                Err(error) => {
+                    estimation_failed = Some(SharedError::from(error));
+                    None
+                }
+            },
+            None => None,
+        };
+        let measured = estimate
+            .map(|estimate| estimate.pose)
+            .filter(|p| p.x.is_finite() && p.y.is_finite() && p.yaw.is_finite())
+            .or(measured);
+        let disturbance_estimate = estimate.and_then(|estimate| estimate.disturbance);
         let (mut command, solve, fallback) =
-            self.nominal(context, measured, &bounds, planner_disturbance);
+            self.nominal(context, measured, &bounds, planner_disturbance, estimate);
+        self.estimator = estimator;
         let mut compensation_skipped = None;
         if let (Some(compensator), Some(disturbance)) =
             (self.compensator.as_mut(), context.disturbance)
@@ -459,11 +511,16 @@ impl<P: Planner, S: SolveSchedule> Controller for RecedingHorizon<P, S> {
             horizon: self.horizon(),
             fallback,
             compensation_skipped,
+            disturbance_estimate,
+            estimation_failed,
         }
     }
 
     fn reset(&mut self) {
         self.stored = None;
+        if let Some(estimator) = self.estimator.as_mut() {
+            estimator.reset();
+        }
         self.schedule.reset();
         if let Some(compensator) = self.compensator.as_mut() {
             compensator.reset();

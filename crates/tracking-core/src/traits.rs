@@ -3,6 +3,7 @@
 
 use crate::data::Window;
 use crate::error::{CoreError, DynError};
+use crate::frame_map::FrameMap;
 use crate::input::{Command, InputBounds, InputTransform};
 use crate::lifted::{LiftedMatrices, LiftedState};
 use crate::pose::{Pose, wrap_angle};
@@ -58,6 +59,25 @@ pub trait LiftedModel: Model + Send + Sync {
     /// A boxed error of the implementing crate for a window of the wrong shape or with
     /// non-finite values.
     fn lift(&self, window: Window<'_>) -> Result<LiftedState, DynError>;
+
+    /// How the lifted state moves when its frame moves ([`FrameMap`]), for a model that
+    /// lifts in the frame of a pose (`LiftedState::frame` is `Some`): what a state estimator
+    /// needs to carry its estimate from one step's frame to the next. `Ok(None)` (the
+    /// default): the model lifts in the world frame, or does not say.
+    ///
+    /// # Errors
+    /// A boxed error of the implementing crate when the lifting has an observable that has no
+    /// such map (an RBF of positions, say).
+    fn frame_map(&self) -> Result<Option<FrameMap>, DynError> {
+        Ok(None)
+    }
+
+    /// The covariance `Q` (`n_lift x n_lift`) of the lifted one-step residual measured on runs
+    /// held out from the fit, when the model carries it (the process noise of a Kalman filter
+    /// on the model); `None` (the default) when unknown.
+    fn process_noise(&self) -> Option<MatRef<'_, f64>> {
+        None
+    }
 
     /// `A`, `B`, `C` and `N_i` checked to fit together and to be finite.
     ///
@@ -143,6 +163,26 @@ pub struct PlanRequest<'a> {
     /// Estimated per-step output disturbance `d_hat` (eq. 23), world frame, carried into the
     /// prediction as `y(k + i) += i d_hat`; `None` for the nominal prediction.
     pub disturbance: Option<&'a [f64]>,
+    /// A state estimate to plan from instead of the lift of `window` (a Kalman filter's);
+    /// `None`: lift the window.
+    pub estimate: Option<StateEstimate<'a>>,
+}
+
+/// A state estimate a planner plans from: the lifted state with its frame, the estimated pose
+/// and the predicted response of the estimated disturbance.
+#[derive(Debug, Clone, Copy)]
+pub struct StateEstimate<'a> {
+    /// The estimated lifted state, in the frame `lifted.frame` (as a lift would be).
+    pub lifted: &'a LiftedState,
+    /// The estimated pose, world frame.
+    pub pose: Pose,
+    /// The response of the estimated disturbance on the outputs, in the frame of `lifted`:
+    /// entries `(i - 1) n_out .. i n_out` are added to the prediction of `y(k + i)`, for `i`
+    /// up to `output_offsets.len() / n_out` (empty: no offset).
+    pub output_offsets: &'a [f64],
+    /// The estimated per-step output disturbance, world frame (what logs and metrics score),
+    /// when the estimator has one.
+    pub disturbance: Option<[f64; 3]>,
 }
 
 /// How a plan was obtained.
@@ -389,6 +429,12 @@ pub struct ControlOutput {
     /// Set when the input-side compensation of the disturbance estimate could not be
     /// computed at this step and the uncompensated command was applied.
     pub compensation_skipped: Option<SharedError>,
+    /// The controller's own disturbance estimate at this step (world frame, per control
+    /// step), when it runs a state estimator.
+    pub disturbance_estimate: Option<[f64; 3]>,
+    /// Set when the controller's state estimator failed at this step and it planned from the
+    /// lift of the measured window instead.
+    pub estimation_failed: Option<SharedError>,
 }
 
 impl ControlOutput {
@@ -399,11 +445,19 @@ impl ControlOutput {
             .compensation_skipped
             .as_ref()
             .map(|error| format!("input-side compensation skipped: {error}"));
-        match (&self.fallback, compensation) {
-            (Some(fallback), Some(note)) => Some(format!("{fallback}; {note}")),
-            (Some(fallback), None) => Some(fallback.to_string()),
-            (None, note) => note,
-        }
+        let estimation = self
+            .estimation_failed
+            .as_ref()
+            .map(|error| format!("state estimate not used: {error}"));
+        let notes: Vec<String> = self
+            .fallback
+            .as_ref()
+            .map(ToString::to_string)
+            .into_iter()
+            .chain(compensation)
+            .chain(estimation)
+            .collect();
+        (!notes.is_empty()).then(|| notes.join("; "))
     }
 }
 

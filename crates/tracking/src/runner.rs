@@ -74,7 +74,8 @@ pub struct StepRecord {
     /// The fallback the controller took and a skipped compensation, if any, as text
     /// ([`ControlOutput::note`]).
     pub fallback: Option<String>,
-    /// Disturbance estimate handed to the controller at this step (world frame, per step).
+    /// Disturbance estimate at this step (world frame, per step): the observer's, handed to
+    /// the controller, or the controller's own state estimator's.
     pub d_hat: Option<[f64; 3]>,
     /// True effect of the disturbance over `t -> t + dt` (world frame).
     pub d_true: [f64; 3],
@@ -197,7 +198,10 @@ pub fn run_closed_loop(
         };
         let output = controller.control(&context);
         let command = output.command;
-        let mut record = step_record(&context, true_pose, measured, &output, d_hat);
+        // A controller with its own estimator (kf-*) reports its estimate; an observer's
+        // takes precedence (the two do not run together).
+        let estimate = d_hat.or(output.disturbance_estimate);
+        let mut record = step_record(&context, true_pose, measured, &output, estimate);
 
         match plant.step(command, dt) {
             Ok(result) => {
@@ -328,6 +332,8 @@ mod tests {
                 horizon: 5,
                 fallback: None,
                 compensation_skipped: None,
+                disturbance_estimate: None,
+                estimation_failed: None,
             }
         }
         fn reset(&mut self) {}

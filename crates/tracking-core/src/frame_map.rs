@@ -1,0 +1,323 @@
+//! How a lifted state given in the frame of one pose is expressed in the frame of another:
+//! [`FrameMap`], the affine map `z' = J(m) z + o(m)` for a rigid motion `m` of the frame, as a
+//! lifting whose observables are poses, angles, rotating vectors and frame-free values
+//! defines it.
+
+use crate::error::CoreError;
+use crate::pose::Pose;
+use faer::MatMut;
+
+/// How one group of lifted coordinates moves when the frame moves. Indices are into `z`;
+/// `scale` is the divisor the lifting applies (`z_i = raw_i / scale_i`), so that the map is
+/// exact in the scaled coordinates the model works in.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FrameEntry {
+    /// The position `(x, y)` of a pose in the frame: translated and rotated.
+    Position {
+        /// Index of `x`.
+        x: usize,
+        /// Index of `y`.
+        y: usize,
+        /// Scale of `x`.
+        x_scale: f64,
+        /// Scale of `y`.
+        y_scale: f64,
+    },
+    /// A vector `(x, y)` in the frame (a difference of positions, `(cos, sin)` of the yaw, a
+    /// speed along the heading): rotated only.
+    Vector {
+        /// Index of the first component.
+        x: usize,
+        /// Index of the second component.
+        y: usize,
+        /// Scale of the first component.
+        x_scale: f64,
+        /// Scale of the second component.
+        y_scale: f64,
+    },
+    /// An angle in the frame (a yaw): shifted by the rotation.
+    Angle {
+        /// Index of the angle.
+        index: usize,
+        /// Its scale.
+        scale: f64,
+    },
+}
+
+/// The map of a lifted state between frames: every coordinate not named by an entry is
+/// frame-free (inputs, their delays and filters, the constant, outputs beyond the pose).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameMap {
+    dim: usize,
+    entries: Vec<FrameEntry>,
+}
+
+impl FrameMap {
+    /// A map of a lifted state of length `dim` with `entries`.
+    ///
+    /// # Errors
+    /// [`CoreError::Dimension`] for an index outside `dim` or an index named twice;
+    /// [`CoreError::InvalidParameter`] for a scale that is not finite and positive.
+    pub fn new(dim: usize, entries: Vec<FrameEntry>) -> Result<Self, CoreError> {
+        let mut seen = vec![false; dim];
+        for entry in &entries {
+            let coordinates: &[(usize, f64)] = &match *entry {
+                FrameEntry::Position {
+                    x,
+                    y,
+                    x_scale,
+                    y_scale,
+                }
+                | FrameEntry::Vector {
+                    x,
+                    y,
+                    x_scale,
+                    y_scale,
+                } => [(x, x_scale), (y, y_scale)],
+                FrameEntry::Angle { index, scale } => [(index, scale), (index, scale)],
+            };
+            let single = matches!(entry, FrameEntry::Angle { .. });
+            for &(index, scale) in &coordinates[..if single { 1 } else { 2 }] {
+                if index >= dim || seen[index] {
+                    return Err(CoreError::Dimension {
+                        what: "frame map index (inside the lifted state, named once)",
+                        expected: dim,
+                        got: index,
+                    });
+                }
+                seen[index] = true;
+                if !(scale.is_finite() && scale > 0.0) {
+                    return Err(CoreError::InvalidParameter {
+                        name: "frame map scale",
+                        value: scale,
+                        reason: "must be finite and positive",
+                    });
+                }
+            }
+        }
+        Ok(Self { dim, entries })
+    }
+
+    /// Length of the lifted state.
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    /// The entries.
+    pub fn entries(&self) -> &[FrameEntry] {
+        &self.entries
+    }
+
+    /// Moves `z`, given in the frame of a pose `o1`, into the frame of `o2`, where `motion` is
+    /// `o2` expressed in the frame of `o1` (`o2.to_frame(o1)`): positions become
+    /// `Pose::to_frame(motion)` of themselves, vectors are rotated by `-motion.yaw`, angles
+    /// shifted by it.
+    ///
+    /// # Errors
+    /// [`CoreError::Dimension`] when `z` is not of length [`FrameMap::dim`].
+    pub fn apply(&self, motion: Pose, z: &mut [f64]) -> Result<(), CoreError> {
+        if z.len() != self.dim {
+            return Err(CoreError::Dimension {
+                what: "lifted state to move to another frame",
+                expected: self.dim,
+                got: z.len(),
+            });
+        }
+        let (sin, cos) = motion.yaw.sin_cos();
+        for entry in &self.entries {
+            match *entry {
+                FrameEntry::Position {
+                    x,
+                    y,
+                    x_scale,
+                    y_scale,
+                } => {
+                    let moved = Pose::new(z[x] * x_scale, z[y] * y_scale, 0.0).to_frame(motion);
+                    z[x] = moved.x / x_scale;
+                    z[y] = moved.y / y_scale;
+                }
+                FrameEntry::Vector {
+                    x,
+                    y,
+                    x_scale,
+                    y_scale,
+                } => {
+                    let (rx, ry) = (z[x] * x_scale, z[y] * y_scale);
+                    z[x] = (cos * rx + sin * ry) / x_scale;
+                    z[y] = (-sin * rx + cos * ry) / y_scale;
+                }
+                FrameEntry::Angle { index, scale } => {
+                    z[index] = (z[index] * scale - motion.yaw) / scale;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Writes the Jacobian `J(motion)` of [`FrameMap::apply`] (a constant matrix for a fixed
+    /// motion: the map is affine in `z`) into `jacobian`, `dim x dim`, so that a covariance
+    /// moves as `J P J'`.
+    ///
+    /// # Errors
+    /// [`CoreError::Dimension`] when `jacobian` is not `dim x dim`.
+    pub fn jacobian_into(
+        &self,
+        motion: Pose,
+        mut jacobian: MatMut<'_, f64>,
+    ) -> Result<(), CoreError> {
+        if jacobian.nrows() != self.dim || jacobian.ncols() != self.dim {
+            return Err(CoreError::Dimension {
+                what: "frame map Jacobian (dim x dim)",
+                expected: self.dim,
+                got: if jacobian.nrows() == self.dim {
+                    jacobian.ncols()
+                } else {
+                    jacobian.nrows()
+                },
+            });
+        }
+        jacobian.fill(0.0);
+        for i in 0..self.dim {
+            jacobian[(i, i)] = 1.0;
+        }
+        let (sin, cos) = motion.yaw.sin_cos();
+        for entry in &self.entries {
+            match *entry {
+                FrameEntry::Position {
+                    x,
+                    y,
+                    x_scale,
+                    y_scale,
+                }
+                | FrameEntry::Vector {
+                    x,
+                    y,
+                    x_scale,
+                    y_scale,
+                } => {
+                    jacobian[(x, x)] = cos;
+                    jacobian[(x, y)] = sin * y_scale / x_scale;
+                    jacobian[(y, x)] = -sin * x_scale / y_scale;
+                    jacobian[(y, y)] = cos;
+                }
+                FrameEntry::Angle { .. } => {}
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use faer::Mat;
+
+    /// A lifting of `[x, y, yaw, 1, sin yaw, cos yaw, u]` with scales.
+    fn map() -> FrameMap {
+        FrameMap::new(
+            7,
+            vec![
+                FrameEntry::Position {
+                    x: 0,
+                    y: 1,
+                    x_scale: 2.0,
+                    y_scale: 0.5,
+                },
+                FrameEntry::Angle {
+                    index: 2,
+                    scale: 3.0,
+                },
+                // (cos, sin) rotate as a vector.
+                FrameEntry::Vector {
+                    x: 5,
+                    y: 4,
+                    x_scale: 1.0,
+                    y_scale: 1.0,
+                },
+            ],
+        )
+        .expect("map")
+    }
+
+    fn lift(pose: Pose, origin: Pose) -> Vec<f64> {
+        let p = pose.to_frame(origin);
+        vec![
+            p.x / 2.0,
+            p.y / 0.5,
+            p.yaw / 3.0,
+            1.0,
+            p.yaw.sin(),
+            p.yaw.cos(),
+            0.7,
+        ]
+    }
+
+    #[test]
+    fn moving_a_lift_between_frames_equals_lifting_in_the_new_frame() {
+        let pose = Pose::new(3.0, -1.0, 0.4);
+        let (o1, o2) = (Pose::new(1.0, 2.0, 0.3), Pose::new(-0.5, 0.7, -1.1));
+        let mut z = lift(pose, o1);
+        map().apply(o2.to_frame(o1), &mut z).expect("apply");
+        let expected = lift(pose, o2);
+        for (a, b) in z.iter().zip(&expected) {
+            assert!((a - b).abs() < 1e-12, "{z:?} vs {expected:?}");
+        }
+    }
+
+    #[test]
+    fn the_jacobian_matches_finite_differences_of_the_map() {
+        let motion = Pose::new(0.3, -0.2, 0.7);
+        let map = map();
+        let mut jacobian = Mat::<f64>::zeros(7, 7);
+        map.jacobian_into(motion, jacobian.as_mut())
+            .expect("jacobian");
+        let base = lift(Pose::new(1.0, 0.5, 0.2), Pose::default());
+        let mut moved = base.clone();
+        map.apply(motion, &mut moved).expect("apply");
+        for j in 0..7 {
+            let mut shifted = base.clone();
+            shifted[j] += 1e-6;
+            map.apply(motion, &mut shifted).expect("apply");
+            for i in 0..7 {
+                let derivative = (shifted[i] - moved[i]) / 1e-6;
+                assert!((derivative - jacobian[(i, j)]).abs() < 1e-8, "({i}, {j})");
+            }
+        }
+    }
+
+    #[test]
+    fn bad_maps_are_refused() {
+        let twice = FrameMap::new(
+            3,
+            vec![
+                FrameEntry::Angle {
+                    index: 1,
+                    scale: 1.0,
+                },
+                FrameEntry::Angle {
+                    index: 1,
+                    scale: 1.0,
+                },
+            ],
+        );
+        assert!(matches!(twice, Err(CoreError::Dimension { .. })));
+        let outside = FrameMap::new(
+            2,
+            vec![FrameEntry::Angle {
+                index: 2,
+                scale: 1.0,
+            }],
+        );
+        assert!(matches!(outside, Err(CoreError::Dimension { .. })));
+        let scale = FrameMap::new(
+            2,
+            vec![FrameEntry::Angle {
+                index: 0,
+                scale: 0.0,
+            }],
+        );
+        assert!(matches!(scale, Err(CoreError::InvalidParameter { .. })));
+        let mut short = vec![0.0; 1];
+        assert!(map().apply(Pose::default(), &mut short).is_err());
+    }
+}
