@@ -271,6 +271,56 @@ impl LiftedKalmanFilter {
         Ok(())
     }
 
+    /// Changes the coordinates of the augmented state by the affine map
+    /// `x <- T x + o`, `P <- T P T'` (symmetrised): e.g. a lifted state in the frame of one
+    /// pose moved into the frame of another ([`tracking_core::FrameMap`], with `T` its
+    /// Jacobian, and the disturbance rotated with it). `T` is `(n + n_d) x (n + n_d)`.
+    ///
+    /// # Errors
+    /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) or
+    /// [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for `T` or `o`;
+    /// [`EstimatorError::Numerical`] when the result is non-finite (the estimate is then left
+    /// as before the call).
+    pub fn transform(&mut self, map: &Mat<f64>, offset: &[f64]) -> Result<(), EstimatorError> {
+        let nx = self.x.len();
+        check_shape("coordinate map T", map, nx, nx)?;
+        check_finite("coordinate map T", map)?;
+        check_length("coordinate offset", offset, nx)?;
+        check_finite_slice("coordinate offset", offset)?;
+        for i in 0..nx {
+            let mut value = offset[i];
+            for j in 0..nx {
+                value += map[(i, j)] * self.x[j];
+            }
+            self.x_work[i] = value;
+        }
+        matmul(
+            self.nx_nx.as_mut(),
+            Accum::Replace,
+            map.as_ref(),
+            self.covariance.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+        matmul(
+            self.nx_nx_2.as_mut(),
+            Accum::Replace,
+            self.nx_nx.as_ref(),
+            map.transpose(),
+            1.0,
+            Par::Seq,
+        );
+        symmetrise(&mut self.nx_nx_2);
+        if !self.x_work.iter().all(|v| v.is_finite()) || !self.nx_nx_2.is_all_finite() {
+            return Err(EstimatorError::Numerical {
+                reason: "the transformed estimate or covariance is non-finite".to_owned(),
+            });
+        }
+        self.x.copy_from_slice(&self.x_work);
+        std::mem::swap(&mut self.covariance, &mut self.nx_nx_2);
+        Ok(())
+    }
+
     /// Time update with the model input `u'` applied over the step:
     /// `x- = A_a(u') x + B_a u'`, `P- = A_a(u') P A_a(u')' + diag(Q, Q_d)`.
     ///

@@ -1,15 +1,18 @@
 //! The registry of controllers ([`CONTROLLERS`]: `mpc`, `apet-mpc`, `rbf-mpc`,
-//! `rbf-apet-mpc`) and observers ([`OBSERVERS`]: `rbf`), built from a scenario and a lifted
+//! `rbf-apet-mpc`, `kf-mpc`, `kf-apet-mpc`) and observers ([`OBSERVERS`]: `rbf`), built from a scenario and a lifted
 //! model, and one-call scenario runs.
 
 use crate::error::TrackingError;
+use crate::kalman::KalmanEstimator;
 use crate::runner::{LoopConfig, RunLog, run_closed_loop};
 use crate::scenario::{ControllerConfig, Scenario, reference_speed};
 use event_trigger::apet_mpc;
 use mpc_qp::{LiftedMpc, periodic_mpc};
 use rbf_observer::{DisturbanceCompensator, RbfDisturbanceObserver};
 use std::sync::Arc;
-use tracking_core::{Command, Compensator, Controller, LiftedModel, Observer, Planner};
+use tracking_core::{
+    Command, Compensator, Controller, LiftedModel, Observer, Planner, StateEstimator,
+};
 use vehicle_sim::VehiclePlant;
 
 /// What a controller's build function gets: the scenario, the controller parameters and the
@@ -64,6 +67,20 @@ pub struct ControllerEntry {
     pub paper_literal_run: bool,
     /// Builds the controller.
     pub build: fn(&ControllerParts<'_>) -> Result<Box<dyn Controller>, TrackingError>,
+}
+
+impl ControllerParts<'_> {
+    /// The offset-free Kalman filter on the model, per `[controller.estimator]`.
+    ///
+    /// # Errors
+    /// As [`KalmanEstimator::new`].
+    pub fn estimator(&self) -> Result<Box<dyn StateEstimator>, TrackingError> {
+        Ok(Box::new(KalmanEstimator::new(
+            Arc::clone(&self.model),
+            &self.config.estimator,
+            self.config.mpc.max_horizon,
+        )?))
+    }
 }
 
 /// An observer of the registry: its name and how it is built.
@@ -122,6 +139,24 @@ fn build_rbf_apet_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>
     ))
 }
 
+fn build_kf_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, TrackingError> {
+    let history = parts.model.history();
+    let controller = periodic_mpc(parts.planner()?, parts.config.mpc.max_horizon, history)?;
+    Ok(Box::new(controller.with_estimator(parts.estimator()?, "kf-")))
+}
+
+fn build_kf_apet_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, TrackingError> {
+    let history = parts.model.history();
+    let planner: Box<dyn Planner> = Box::new(parts.planner()?);
+    let controller = apet_mpc(
+        planner,
+        parts.config.trigger,
+        parts.config.terminal_region()?,
+        history,
+    )?;
+    Ok(Box::new(controller.with_estimator(parts.estimator()?, "kf-")))
+}
+
 fn build_rbf_observer(
     scenario: &Scenario,
     model: Arc<dyn LiftedModel>,
@@ -134,7 +169,7 @@ fn build_rbf_observer(
 
 /// Every controller, in the order reports list them. Adding a controller is one entry here
 /// (see `docs/architecture.md`).
-pub static CONTROLLERS: [ControllerEntry; 4] = [
+pub static CONTROLLERS: [ControllerEntry; 6] = [
     ControllerEntry {
         name: "mpc",
         description: "periodic MPC: a solve at every step with the horizon N0",
@@ -166,6 +201,22 @@ pub static CONTROLLERS: [ControllerEntry; 4] = [
         event_triggered: true,
         paper_literal_run: true,
         build: build_rbf_apet_mpc,
+    },
+    ControllerEntry {
+        name: "kf-mpc",
+        description: "periodic MPC planning from the offset-free Kalman filter's estimate",
+        observer: None,
+        event_triggered: false,
+        paper_literal_run: false,
+        build: build_kf_mpc,
+    },
+    ControllerEntry {
+        name: "kf-apet-mpc",
+        description: "APET-MPC planning from the offset-free Kalman filter's estimate",
+        observer: None,
+        event_triggered: true,
+        paper_literal_run: false,
+        build: build_kf_apet_mpc,
     },
 ];
 

@@ -14,7 +14,7 @@ pub enum TrackingError {
         reason: String,
     },
     /// An unknown controller name.
-    #[error("unknown controller {name:?}: expected one of mpc, apet-mpc, rbf-mpc, rbf-apet-mpc")]
+    #[error("unknown controller {name:?}: expected one of mpc, apet-mpc, rbf-mpc, rbf-apet-mpc, kf-mpc, kf-apet-mpc")]
     UnknownController {
         /// The name given.
         name: String,
@@ -46,6 +46,9 @@ pub enum TrackingError {
     /// The observer rejected a configuration or model.
     #[error(transparent)]
     Observer(#[from] rbf_observer::ObserverError),
+    /// The state estimator rejected the model or its settings.
+    #[error(transparent)]
+    Estimator(#[from] lifted_estimator::EstimatorError),
     /// The Koopman crate rejected a model or data.
     #[error(transparent)]
     Koopman(#[from] koopman_edmd::KoopmanError),

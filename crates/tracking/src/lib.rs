@@ -5,6 +5,7 @@
 
 pub use event_trigger;
 pub use koopman_edmd;
+pub use lifted_estimator;
 pub use mpc_qp;
 pub use rbf_observer;
 pub use tracking_core;
@@ -14,6 +15,7 @@ pub mod compose;
 pub mod dataset_csv;
 mod error;
 pub mod figures;
+pub mod kalman;
 pub mod metrics;
 pub mod output;
 pub mod plot;

@@ -6,6 +6,7 @@
 //! onto the configuration types of `mpc-qp`, `event-trigger` and `rbf-observer`.
 
 use crate::error::TrackingError;
+use crate::kalman::EstimatorConfig;
 use event_trigger::{ApetConfig, TerminalRegion};
 use mpc_qp::{MpcConfig, Weight};
 use rbf_observer::{
@@ -76,7 +77,8 @@ impl Default for RunSpec {
 /// own table with the paper's names (`[controller.mpc]`: Q, R, P, lambda, N0, S;
 /// `[controller.trigger]`: sigma, N_min, growth_step, deviation, and
 /// `[controller.trigger.threshold]`: L_f, epsilon_bar; `[controller.compensation]`: mode,
-/// damping). Their defaults are the crates' `Default`s. P, lambda and N0 are stored once, in
+/// damping; `[controller.estimator]`: measurement_noise, initial_measurement_noise,
+/// forgetting, disturbance_noise_ratio, disturbance). Their defaults are the crates' `Default`s. P, lambda and N0 are stored once, in
 /// the MPC configuration: the event trigger's horizon policy takes them from the planner.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -88,6 +90,8 @@ pub struct ControllerConfig {
     pub trigger: ApetConfig,
     /// How the disturbance estimate is compensated (for `rbf-*` controllers).
     pub compensation: CompensationConfig,
+    /// The offset-free Kalman filter of the `kf-*` controllers.
+    pub estimator: EstimatorConfig,
 }
 
 /// Keys of the flat `[controller]` table of earlier scenario files, and where each went.
@@ -322,6 +326,7 @@ impl Scenario {
             .horizon_policy(mpc.max_horizon, controller.terminal_region()?)
             .validate()?;
         controller.compensation.validate()?;
+        controller.estimator.validate()?;
         self.observer.observer_config().validate()?;
         Ok(())
     }
