@@ -292,6 +292,7 @@ impl Lifting {
         };
         let scale = |i: usize| self.column_scale[i];
         let mut entries = Vec::new();
+        let mut input_only = Vec::new();
         let mut offset = 0;
         for (index, observable) in self.observables.iter().enumerate() {
             let (size, _) = observable_size(observable, self.output_dim, self.dt);
@@ -310,17 +311,17 @@ impl Lifting {
                 }
                 Observable::Constant
                 | Observable::InputDelays { .. }
-                | Observable::FilteredInputs { .. } => {}
+                | Observable::FilteredInputs { .. } => input_only.extend(offset..offset + size),
                 Observable::SinCos { components } => {
                     for (j, &c) in components.iter().enumerate() {
                         match c {
                             0 | 1 => return Err(not_reframable(index, "sin_cos of a position")),
                             // Pushed as (sin, cos): (cos, sin) is the heading vector.
-                            2 => entries.push(FrameEntry::Vector {
-                                x: offset + 2 * j + 1,
-                                y: offset + 2 * j,
-                                x_scale: scale(offset + 2 * j + 1),
-                                y_scale: scale(offset + 2 * j),
+                            2 => entries.push(FrameEntry::Heading {
+                                cos: offset + 2 * j + 1,
+                                sin: offset + 2 * j,
+                                cos_scale: scale(offset + 2 * j + 1),
+                                sin_scale: scale(offset + 2 * j),
                             }),
                             _ => {}
                         }
@@ -399,7 +400,9 @@ impl Lifting {
             }
             offset += size;
         }
-        Ok(Some(FrameMap::new(self.lifted_dim, entries)?))
+        Ok(Some(
+            FrameMap::new(self.lifted_dim, entries)?.with_input_only(input_only)?,
+        ))
     }
 
     /// Per lifted coordinate, the divisor applied to its raw value.
@@ -934,10 +937,22 @@ mod tests {
         let inputs: Vec<Vec<f64>> = (0..h).map(|k| vec![5.0, 0.02 * k as f64]).collect();
         let (o1, o2) = (Pose::new(1.0, 2.0, 0.4), Pose::new(3.0, -0.5, -0.9));
         let (mut z, _) = lifting.lift(&outputs, &inputs, Some(o1)).expect("lift");
+        let expected_in_o1 = z.clone();
         let (expected, _) = lifting.lift(&outputs, &inputs, Some(o2)).expect("lift");
         map.apply(o2.to_frame(o1), &mut z).expect("apply");
         for (i, (a, b)) in z.iter().zip(&expected).enumerate() {
             assert!((a - b).abs() < 1e-12, "coordinate {i}: {a} vs {b}");
+        }
+        // The constant (index 3), 3 steering delays and 1 filtered speed (indices 18..22)
+        // depend on the inputs alone: the lift does not change when the outputs do.
+        assert_eq!(map.input_only(), &[3, 18, 19, 20, 21]);
+        let moved: Vec<Vec<f64>> = outputs
+            .iter()
+            .map(|y| vec![y[0] + 1.0, -y[1], 2.0])
+            .collect();
+        let (other, _) = lifting.lift(&moved, &inputs, Some(o1)).expect("lift");
+        for &i in map.input_only() {
+            assert_eq!(other[i], expected_in_o1[i], "coordinate {i}");
         }
     }
 

@@ -35,6 +35,19 @@ pub enum FrameEntry {
         /// Scale of the second component.
         y_scale: f64,
     },
+    /// The unit vector `(cos, sin)` of an angle in the frame (the `sin_cos` of the yaw):
+    /// rotated like a vector; its length is 1 by construction, which an estimator may
+    /// restore ([`FrameMap::normalise_headings`]).
+    Heading {
+        /// Index of the cosine.
+        cos: usize,
+        /// Index of the sine.
+        sin: usize,
+        /// Scale of the cosine.
+        cos_scale: f64,
+        /// Scale of the sine.
+        sin_scale: f64,
+    },
     /// An angle in the frame (a yaw): shifted by the rotation.
     Angle {
         /// Index of the angle.
@@ -50,6 +63,7 @@ pub enum FrameEntry {
 pub struct FrameMap {
     dim: usize,
     entries: Vec<FrameEntry>,
+    input_only: Vec<usize>,
 }
 
 impl FrameMap {
@@ -73,6 +87,12 @@ impl FrameMap {
                     y,
                     x_scale,
                     y_scale,
+                }
+                | FrameEntry::Heading {
+                    cos: x,
+                    sin: y,
+                    cos_scale: x_scale,
+                    sin_scale: y_scale,
                 } => [(x, x_scale), (y, y_scale)],
                 FrameEntry::Angle { index, scale } => [(index, scale), (index, scale)],
             };
@@ -95,7 +115,43 @@ impl FrameMap {
                 }
             }
         }
-        Ok(Self { dim, entries })
+        Ok(Self {
+            dim,
+            entries,
+            input_only: Vec::new(),
+        })
+    }
+
+    /// The same map, stating which coordinates are functions of the past inputs alone (the
+    /// constant, input delays, filtered inputs): known exactly from the commands sent, so that
+    /// an estimator need not estimate them.
+    ///
+    /// # Errors
+    /// [`CoreError::Dimension`] for an index outside the lifted state or one that an entry
+    /// moves with the frame.
+    pub fn with_input_only(mut self, input_only: Vec<usize>) -> Result<Self, CoreError> {
+        let moved = |index: usize| {
+            self.entries.iter().any(|entry| match *entry {
+                FrameEntry::Position { x, y, .. }
+                | FrameEntry::Vector { x, y, .. }
+                | FrameEntry::Heading { cos: x, sin: y, .. } => index == x || index == y,
+                FrameEntry::Angle { index: i, .. } => index == i,
+            })
+        };
+        if let Some(&bad) = input_only.iter().find(|&&i| i >= self.dim || moved(i)) {
+            return Err(CoreError::Dimension {
+                what: "input-only coordinate (inside the lifted state, frame-free)",
+                expected: self.dim,
+                got: bad,
+            });
+        }
+        self.input_only = input_only;
+        Ok(self)
+    }
+
+    /// Coordinates that are functions of the past inputs alone.
+    pub fn input_only(&self) -> &[usize] {
+        &self.input_only
     }
 
     /// Length of the lifted state.
@@ -141,6 +197,12 @@ impl FrameMap {
                     y,
                     x_scale,
                     y_scale,
+                }
+                | FrameEntry::Heading {
+                    cos: x,
+                    sin: y,
+                    cos_scale: x_scale,
+                    sin_scale: y_scale,
                 } => {
                     let (rx, ry) = (z[x] * x_scale, z[y] * y_scale);
                     z[x] = (cos * rx + sin * ry) / x_scale;
@@ -148,6 +210,38 @@ impl FrameMap {
                 }
                 FrameEntry::Angle { index, scale } => {
                     z[index] = (z[index] * scale - motion.yaw) / scale;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Scales every [`FrameEntry::Heading`] of `z` back to unit length (its direction kept),
+    /// the value a lift gives it; a zero vector is left alone.
+    ///
+    /// # Errors
+    /// [`CoreError::Dimension`] when `z` is not of length [`FrameMap::dim`].
+    pub fn normalise_headings(&self, z: &mut [f64]) -> Result<(), CoreError> {
+        if z.len() != self.dim {
+            return Err(CoreError::Dimension {
+                what: "lifted state whose headings to normalise",
+                expected: self.dim,
+                got: z.len(),
+            });
+        }
+        for entry in &self.entries {
+            if let FrameEntry::Heading {
+                cos,
+                sin,
+                cos_scale,
+                sin_scale,
+            } = *entry
+            {
+                let (c, s) = (z[cos] * cos_scale, z[sin] * sin_scale);
+                let length = c.hypot(s);
+                if length > 0.0 && length.is_finite() {
+                    z[cos] = c / length / cos_scale;
+                    z[sin] = s / length / sin_scale;
                 }
             }
         }
@@ -194,6 +288,12 @@ impl FrameMap {
                     y,
                     x_scale,
                     y_scale,
+                }
+                | FrameEntry::Heading {
+                    cos: x,
+                    sin: y,
+                    cos_scale: x_scale,
+                    sin_scale: y_scale,
                 } => {
                     jacobian[(x, x)] = cos;
                     jacobian[(x, y)] = sin * y_scale / x_scale;
@@ -227,12 +327,11 @@ mod tests {
                     index: 2,
                     scale: 3.0,
                 },
-                // (cos, sin) rotate as a vector.
-                FrameEntry::Vector {
-                    x: 5,
-                    y: 4,
-                    x_scale: 1.0,
-                    y_scale: 1.0,
+                FrameEntry::Heading {
+                    cos: 5,
+                    sin: 4,
+                    cos_scale: 1.0,
+                    sin_scale: 1.0,
                 },
             ],
         )
@@ -283,6 +382,16 @@ mod tests {
                 assert!((derivative - jacobian[(i, j)]).abs() < 1e-8, "({i}, {j})");
             }
         }
+    }
+
+    #[test]
+    fn normalising_restores_the_unit_heading_of_the_same_direction() {
+        let mut z = lift(Pose::new(1.0, 0.5, 0.7), Pose::default());
+        z[4] *= 1.3;
+        z[5] *= 1.3;
+        map().normalise_headings(&mut z).expect("normalise");
+        assert!((z[4] - 0.7f64.sin()).abs() < 1e-12);
+        assert!((z[5] - 0.7f64.cos()).abs() < 1e-12);
     }
 
     #[test]

@@ -142,7 +142,9 @@ fn build_rbf_apet_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>
 fn build_kf_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, TrackingError> {
     let history = parts.model.history();
     let controller = periodic_mpc(parts.planner()?, parts.config.mpc.max_horizon, history)?;
-    Ok(Box::new(controller.with_estimator(parts.estimator()?, "kf-")))
+    Ok(Box::new(
+        controller.with_estimator(parts.estimator()?, "kf-"),
+    ))
 }
 
 fn build_kf_apet_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, TrackingError> {
@@ -154,7 +156,9 @@ fn build_kf_apet_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>,
         parts.config.terminal_region()?,
         history,
     )?;
-    Ok(Box::new(controller.with_estimator(parts.estimator()?, "kf-")))
+    Ok(Box::new(
+        controller.with_estimator(parts.estimator()?, "kf-"),
+    ))
 }
 
 fn build_rbf_observer(

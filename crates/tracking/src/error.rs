@@ -14,7 +14,9 @@ pub enum TrackingError {
         reason: String,
     },
     /// An unknown controller name.
-    #[error("unknown controller {name:?}: expected one of mpc, apet-mpc, rbf-mpc, rbf-apet-mpc, kf-mpc, kf-apet-mpc")]
+    #[error(
+        "unknown controller {name:?}: expected one of mpc, apet-mpc, rbf-mpc, rbf-apet-mpc, kf-mpc, kf-apet-mpc"
+    )]
     UnknownController {
         /// The name given.
         name: String,

@@ -267,6 +267,21 @@ impl KalmanEstimator {
                 p0[(j, l)] += sum;
             }
         }
+        // Coordinates the inputs alone determine are known from the commands sent: no
+        // process noise and no starting uncertainty, so that the filter never moves them to
+        // explain a pose innovation (they would otherwise drift with the disturbance, the
+        // two being only weakly distinguishable).
+        let mut q = q;
+        if let Some(map) = &frame_map {
+            for &i in map.input_only() {
+                for j in 0..n {
+                    q[(i, j)] = 0.0;
+                    q[(j, i)] = 0.0;
+                    p0[(i, j)] = 0.0;
+                    p0[(j, i)] = 0.0;
+                }
+            }
+        }
         let settings = FilterSettings {
             process_noise: q,
             disturbance_noise: q_d.clone(),
@@ -329,7 +344,11 @@ impl KalmanEstimator {
     }
 
     /// Predicts over the last step and updates with the measured pose, in the current frame.
-    fn filter_step(&mut self, context: &ControlContext<'_>, measured: Pose) -> Result<(), DynError> {
+    fn filter_step(
+        &mut self,
+        context: &ControlContext<'_>,
+        measured: Pose,
+    ) -> Result<(), DynError> {
         let input = self.transform.forward(context.previous_command);
         self.filter.predict(&input)?;
         let y = match self.lifted.frame {
@@ -354,13 +373,6 @@ impl KalmanEstimator {
         self.moved.copy_from_slice(self.filter.state());
         frame_map.apply(motion, &mut self.moved)?;
         let z = self.filter.state();
-        for i in 0..n {
-            let mut linear = 0.0;
-            for j in 0..n {
-                linear += self.map[(i, j)] * z[j];
-            }
-            self.map_offset[i] = self.moved[i] - linear;
-        }
         // The drift of (x, y) is a vector in the frame: rotated; the yaw drift is not.
         let (sin, cos) = motion.yaw.sin_cos();
         for i in 0..n_d {
@@ -374,6 +386,18 @@ impl KalmanEstimator {
             self.map[(n, n + 1)] = sin;
             self.map[(n + 1, n)] = -sin;
             self.map[(n + 1, n + 1)] = cos;
+        }
+        // The heading (cos, sin) back to unit length: the filter updates the two as
+        // independent coordinates, and a heading vector longer or shorter than 1 changes the
+        // predicted advance, which the drift estimate would then cancel (the two are only
+        // weakly distinguishable).
+        frame_map.normalise_headings(&mut self.moved)?;
+        for i in 0..n {
+            let mut linear = 0.0;
+            for j in 0..n {
+                linear += self.map[(i, j)] * z[j];
+            }
+            self.map_offset[i] = self.moved[i] - linear;
         }
         self.filter.transform(&self.map, &self.map_offset)?;
         self.lifted.frame = Some(motion.from_frame(origin));
@@ -437,10 +461,12 @@ impl StateEstimator for KalmanEstimator {
             .and_then(Pose::from_slice)
             .filter(|p| p.x.is_finite() && p.y.is_finite() && p.yaw.is_finite())
             .ok_or_else(|| {
-                Box::new(EstimatorError::Core(tracking_core::CoreError::InvalidData {
-                    what: "kf estimator measurement",
-                    reason: "no finite measured pose in the window".to_owned(),
-                })) as DynError
+                Box::new(EstimatorError::Core(
+                    tracking_core::CoreError::InvalidData {
+                        what: "kf estimator measurement",
+                        reason: "no finite measured pose in the window".to_owned(),
+                    },
+                )) as DynError
             })?;
         let stepped = if self.started {
             self.filter_step(context, measured)
