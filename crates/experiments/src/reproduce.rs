@@ -2,7 +2,9 @@
 //! every scenario, and the results the report, the figures and `summary.json` are made from.
 //! Nothing is written here; [`crate::outputs`] writes the files.
 
-use crate::control_model::{CONTROL_SYMMETRY, control_data_config, fit_control_model};
+use crate::control_model::{
+    CONTROL_SYMMETRY, control_data_config, fit_control_model_with_residuals,
+};
 use crate::evaluation::{
     ComparisonConfig, ModelComparison, ModelScores, StartIndices, evaluate_models,
 };
@@ -182,8 +184,13 @@ pub fn run_reporting(
     stage("Table 1 fit and evaluation", &mut since);
 
     on_stage(STAGES[2]);
-    let control_model = fit_control_model(data_sets.control.seed, &config.control_lifting)
-        .step(|| "fitting the control model".to_owned())?;
+    // The held-out residual covariance rides with the model: the kf-* controllers' Q.
+    let (control_model, control_residuals) =
+        fit_control_model_with_residuals(data_sets.control.seed, &config.control_lifting)
+            .step(|| "fitting the control model".to_owned())?;
+    let control_model = control_model
+        .with_residual_covariance(control_residuals.covariance)
+        .step(|| "the control model's residual covariance".to_owned())?;
     let control_notes = fit_diagnostics(&control_model);
     let cb_singular_values = cb_singular_values(&control_model);
     let control = evaluate_models(

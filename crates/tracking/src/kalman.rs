@@ -38,7 +38,10 @@ pub struct EstimatorConfig {
     /// Forgetting factor of the estimated `R`, in `(0, 1)`: 0.99 remembers about 100 steps.
     pub forgetting: f64,
     /// `Q_d = disturbance_noise_ratio * diag(C Q C')`: the per-step random walk of the
-    /// disturbance, as a fraction of the model's one-step output residual variance.
+    /// disturbance, as a fraction of the model's one-step output residual variance. The
+    /// default 0.003 was chosen on the robustness suite's tuning cases (circle,
+    /// s_curve_noise_1cm, line_side_wind_step; 20 seeds) among 0.001 to 100: larger values
+    /// follow a disturbance faster but pass the pose noise into the plan.
     pub disturbance_noise_ratio: f64,
     /// The disturbance model: `output_drift` (a per-step drift of the pose, `C B_d = I`) or
     /// `none` (a plain Kalman filter).
@@ -63,7 +66,7 @@ impl Default for EstimatorConfig {
             measurement_noise: None,
             initial_measurement_noise: [0.03, 0.03, 0.5_f64.to_radians()],
             forgetting: 0.99,
-            disturbance_noise_ratio: 0.01,
+            disturbance_noise_ratio: 0.003,
             disturbance: DisturbanceKind::OutputDrift,
         }
     }
