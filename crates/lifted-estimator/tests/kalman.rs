@@ -625,3 +625,79 @@ fn bad_input_gives_typed_errors_and_leaves_the_estimate() {
         }))
     ));
 }
+
+#[test]
+fn a_change_of_coordinates_equals_running_the_filter_in_the_new_coordinates() {
+    // Filter 1 runs on (A, B, C); filter 2 on the similar system (T A T^-1, T B, C T^-1)
+    // from T x0 and T P0 T'. After the same measurements, moving filter 1's estimate with
+    // `transform(T, 0)` must give filter 2's state and covariance.
+    let a = mat(2, 2, &[1.0, 0.1, -0.05, 0.95]);
+    let b = mat(2, 1, &[0.0, 0.1]);
+    let c = mat(1, 2, &[1.0, 0.0]);
+    let t = mat(2, 2, &[2.0, 0.5, -0.3, 1.5]);
+    let t_inverse = inverse_2x2(&t);
+    let q = mat(2, 2, &[0.01, 0.002, 0.002, 0.02]);
+    let r = mat(1, 1, &[0.04]);
+    let mut first = LiftedKalmanFilter::new(
+        system(a.clone(), b.clone(), c.clone()),
+        DisturbanceModel::none(2, 1),
+        FilterSettings {
+            initial_state_covariance: mat(2, 2, &[0.5, 0.1, 0.1, 0.3]),
+            ..settings(q.clone(), r.clone(), 0)
+        },
+        &[1.0, -0.5],
+    )
+    .expect("first filter");
+    let x0 = [1.0, -0.5];
+    let moved_x0: Vec<f64> = (0..2)
+        .map(|i| t[(i, 0)] * x0[0] + t[(i, 1)] * x0[1])
+        .collect();
+    let p0 = mat(2, 2, &[0.5, 0.1, 0.1, 0.3]);
+    let mut second = LiftedKalmanFilter::new(
+        system(&t * &a * &t_inverse, &t * &b, &c * &t_inverse),
+        DisturbanceModel::none(2, 1),
+        FilterSettings {
+            initial_state_covariance: &t * &p0 * t.transpose(),
+            ..settings(&t * &q * t.transpose(), r, 0)
+        },
+        &moved_x0,
+    )
+    .expect("second filter");
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    for k in 0..30 {
+        let u = [(0.2 * k as f64).sin()];
+        let y = [0.3 * k as f64 + 0.2 * normal(&mut rng)];
+        for filter in [&mut first, &mut second] {
+            filter.predict(&u).expect("predict");
+            filter.update(&y).expect("update");
+        }
+    }
+    first.transform(&t, &[0.0, 0.0]).expect("transform");
+    for i in 0..2 {
+        assert!((first.state()[i] - second.state()[i]).abs() < 1e-9);
+        for j in 0..2 {
+            assert!((first.covariance()[(i, j)] - second.covariance()[(i, j)]).abs() < 1e-9);
+        }
+    }
+    // The offset is added to the state and leaves the covariance alone.
+    let before = first.covariance().to_owned();
+    let state: Vec<f64> = first.state().to_vec();
+    first
+        .transform(&Mat::identity(2, 2), &[0.25, -1.0])
+        .expect("shift");
+    assert!((first.state()[0] - state[0] - 0.25).abs() < 1e-12);
+    assert!((first.state()[1] - state[1] + 1.0).abs() < 1e-12);
+    assert_eq!(first.covariance().to_owned(), before);
+    // A map of the wrong size or with a NaN is a typed error and changes nothing.
+    assert!(matches!(
+        first.transform(&Mat::identity(3, 3), &[0.0; 3]),
+        Err(EstimatorError::Shape { .. })
+    ));
+    let mut nan = Mat::<f64>::identity(2, 2);
+    nan[(0, 1)] = f64::NAN;
+    assert!(matches!(
+        first.transform(&nan, &[0.0; 2]),
+        Err(EstimatorError::Core(CoreError::NonFinite { .. }))
+    ));
+    assert!((first.state()[0] - state[0] - 0.25).abs() < 1e-12);
+}

@@ -1,0 +1,120 @@
+//! The `kf-*` controllers in closed loop against a disturbance known in closed form: a
+//! constant world-frame lateral drift of 0.15 m/s on the paper's line, started on the path. The
+//! offset-free filter must estimate the drift per step (0.015 m at 0.1 s) and remove the
+//! steady lateral offset that periodic MPC keeps; and `[controller.estimator]` refuses bad
+//! settings.
+
+use std::path::Path;
+use std::sync::Arc;
+use tracking::koopman_edmd::KoopmanModel;
+use tracking::runner::RunLog;
+use tracking::tracking_core::LiftedModel;
+use tracking::{ControllerKind, Scenario, run_scenario};
+
+const DRIFT: f64 = 0.15;
+
+fn model() -> Arc<dyn LiftedModel> {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/models/control_car.bin");
+    Arc::new(KoopmanModel::from_bytes(&std::fs::read(path).unwrap()).unwrap())
+}
+
+fn drift_scenario(extra: &str) -> Result<Scenario, tracking::TrackingError> {
+    let text = format!(
+        r#"
+name = "line_drift"
+description = "line y = 5 from the path, constant lateral drift"
+[plant]
+preset = "car"
+[[plant.disturbance.terms]]
+channel = "velocity_y"
+kind = "constant"
+value = {DRIFT}
+[reference]
+kind = "line"
+start = [0.0, 5.0]
+heading = 0.0
+speed = 5.0
+[run]
+duration = 20.0
+control_dt = 0.1
+initial_pose = [0.0, 5.0, 0.0]
+{extra}
+"#
+    );
+    let scenario = Scenario::from_toml(&text)?;
+    scenario.validate()?;
+    Ok(scenario)
+}
+
+fn run(name: &str) -> RunLog {
+    let scenario = drift_scenario("").unwrap();
+    run_scenario(
+        &scenario,
+        ControllerKind::by_name(name).unwrap(),
+        &scenario.controller,
+        model(),
+    )
+    .unwrap()
+}
+
+/// Mean lateral error over the last 5 s.
+fn steady_lateral(log: &RunLog) -> f64 {
+    let tail: Vec<f64> = log
+        .records
+        .iter()
+        .filter(|r| r.t >= 15.0)
+        .map(|r| r.lateral_error)
+        .collect();
+    tail.iter().sum::<f64>() / tail.len() as f64
+}
+
+#[test]
+fn the_kf_controllers_estimate_a_constant_drift_and_remove_the_offset() {
+    let mpc = run("mpc");
+    for name in ["kf-mpc", "kf-apet-mpc"] {
+        let log = run(name);
+        assert_eq!(log.controller, name);
+        assert!(log.events.is_empty(), "{name}: {:?}", log.events);
+        // The true per-step effect is the drift times the step (closed form).
+        let late: Vec<[f64; 3]> = log
+            .records
+            .iter()
+            .filter(|r| r.t >= 10.0)
+            .map(|r| r.d_hat.expect("kf controllers report their estimate"))
+            .collect();
+        let mean_y = late.iter().map(|d| d[1]).sum::<f64>() / late.len() as f64;
+        assert!(
+            (mean_y - DRIFT * 0.1).abs() < 0.15 * DRIFT * 0.1,
+            "{name}: estimated drift {mean_y} m per step against {}",
+            DRIFT * 0.1
+        );
+        for record in log.records.iter().filter(|r| r.t >= 10.0) {
+            assert!((record.d_true[1] - DRIFT * 0.1).abs() < 1e-9);
+        }
+        let (offset, baseline) = (steady_lateral(&log).abs(), steady_lateral(&mpc).abs());
+        assert!(
+            offset < 0.5 * baseline,
+            "{name}: steady lateral offset {offset} m against periodic MPC's {baseline} m"
+        );
+    }
+}
+
+#[test]
+fn estimator_settings_are_validated_and_unknown_keys_refused() {
+    assert!(
+        drift_scenario("[controller.estimator]\nmeasurement_noise = [0.01, 0.01, 0.002]").is_ok()
+    );
+    for bad in [
+        "[controller.estimator]\nmeasurement_noise = [0.01, -0.01, 0.002]",
+        "[controller.estimator]\nforgetting = 1.0",
+        "[controller.estimator]\ndisturbance_noise_ratio = -1.0",
+        "[controller.estimator]\ndisturbance = \"input_bias\"",
+        "[controller.estimator]\nprocess_noise_scale = 2.0",
+    ] {
+        let error = drift_scenario(bad).expect_err(bad).to_string();
+        assert!(
+            error.contains("estimator") || error.contains("unknown") || error.contains("variant"),
+            "{bad}: {error}"
+        );
+    }
+}
