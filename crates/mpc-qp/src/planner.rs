@@ -37,6 +37,10 @@ const N_IN: usize = 2;
 /// ([`crate::ActiveSet`]); told by [`Planner::warm_start`] how many steps have passed since, it
 /// starts the next solve, at whatever horizon, from that set shifted by those steps.
 ///
+/// A request with a [`tracking_core::StateEstimate`] is planned from the estimated lifted
+/// state and pose instead of the lift of the window, with the estimate's disturbance
+/// response added to the free response.
+///
 /// Frames: when the model lifts into the frame of the current pose (`LiftedState::frame` is
 /// `Some(origin)`), the reference poses are moved into that frame with [`Pose::to_frame`] and the
 /// disturbance is rotated into it; predictions are moved back. Reference yaw is shifted by a
@@ -418,11 +422,29 @@ impl LiftedMpc {
             None => [0.0; N_OUT],
         };
 
-        let lifted = &mut prepared.lifted;
-        self.model
-            .lift_into(request.window, lifted)
-            .map_err(|error| MpcError::Lift(error.to_string()))?;
-        let lifted = &prepared.lifted;
+        // A state estimate replaces the lift of the raw window; its pose is the current one.
+        let (lifted, offsets, estimated_pose): (&LiftedState, &[f64], Option<Pose>) =
+            match &request.estimate {
+                Some(estimate) => (
+                    estimate.lifted,
+                    estimate.output_offsets,
+                    Some(estimate.pose),
+                ),
+                None => {
+                    self.model
+                        .lift_into(request.window, &mut prepared.lifted)
+                        .map_err(|error| MpcError::Lift(error.to_string()))?;
+                    (&prepared.lifted, &[][..], None)
+                }
+            };
+        if !offsets.is_empty() && offsets.len() < N_OUT * horizon {
+            return Err(MpcError::Core(CoreError::Dimension {
+                what: "disturbance output offsets of the estimate",
+                expected: N_OUT * horizon,
+                got: offsets.len(),
+            }));
+        }
+        check_finite("disturbance output offsets", offsets)?;
         let n_lift = self.prediction.free_response(1).ncols();
         if lifted.z.len() != n_lift {
             return Err(MpcError::Core(CoreError::Dimension {
@@ -433,7 +455,8 @@ impl LiftedMpc {
         }
         check_finite("lifted state", &lifted.z)?;
 
-        let measured = Pose::new(current[0], current[1], current[2]);
+        let measured =
+            estimated_pose.unwrap_or_else(|| Pose::new(current[0], current[1], current[2]));
         let into_frame = |pose: Pose| match lifted.frame {
             Some(origin) => pose.to_frame(origin),
             None => pose,
@@ -466,7 +489,8 @@ impl LiftedMpc {
                 .map(|(r, row)| {
                     let sum: f64 = row.iter().zip(&lifted.z).map(|(f, z)| f * z).sum();
                     let step = (r / N_OUT + 1) as f64;
-                    sum + step * disturbance[r % N_OUT]
+                    let offset = offsets.get(r).copied().unwrap_or(0.0);
+                    sum + step * disturbance[r % N_OUT] + offset
                 }),
         );
         prepared.reference_outputs.clear();
