@@ -355,6 +355,33 @@ mod tests {
     }
 
     #[test]
+    fn the_pose_spread_recovers_the_sensor_noise_on_a_curve() {
+        let mut state = 7u64;
+        let mut uniform = || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut gaussian = || (0..12).map(|_| uniform()).sum::<f64>() - 6.0;
+        let mut spread = PoseNoiseSpread::new(400);
+        for k in 0..403 {
+            // A 20 m circle at 5 m/s, 2 cm and 3 mrad of noise.
+            let angle = 0.025 * k as f64;
+            spread.push([
+                20.0 * angle.sin() + 0.02 * gaussian(),
+                20.0 * (1.0 - angle.cos()) + 0.02 * gaussian(),
+                angle + 0.003 * gaussian(),
+            ]);
+        }
+        let (position, heading) = spread.std_devs();
+        assert!((position / 0.02 - 1.0).abs() < 0.1, "{position}");
+        assert!((heading / 0.003 - 1.0).abs() < 0.15, "{heading}");
+        spread.reset();
+        assert_eq!(spread.samples(), 0);
+    }
+
+    #[test]
     fn bad_widths_are_refused() {
         let bad = NoiseBand {
             dead_zone: -1.0,
