@@ -15,7 +15,7 @@ pub struct Args {
     /// Scenario file (TOML).
     #[arg(long, required_unless_present = "merge")]
     scenario: Option<PathBuf>,
-    /// Controller: mpc, apet-mpc, rbf-mpc or rbf-apet-mpc.
+    /// Controller: mpc, apet-mpc, rbf-mpc, rbf-apet-mpc, kf-mpc or kf-apet-mpc.
     #[arg(long, required_unless_present = "merge")]
     controller: Option<String>,
     /// Koopman model file (.bin); default: the committed control model.

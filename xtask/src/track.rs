@@ -16,7 +16,7 @@ pub struct Args {
     /// Scenario file (TOML), e.g. fixtures/scenarios/line.toml.
     #[arg(long)]
     scenario: PathBuf,
-    /// Controller: mpc, apet-mpc, rbf-mpc or rbf-apet-mpc.
+    /// Controller: mpc, apet-mpc, rbf-mpc, rbf-apet-mpc, kf-mpc or kf-apet-mpc.
     #[arg(long)]
     controller: String,
     /// Koopman model file (.bin); default: the committed control model of the `car` preset.
