@@ -179,8 +179,7 @@ impl KalmanEstimator {
     /// `Q` is the model's [`LiftedModel::process_noise`] (else [`DEFAULT_PROCESS_NOISE`]
     /// times the identity); `Q_d = ratio diag(C Q C')`; `R` as `config` says; the starting
     /// covariances are `P_0 = Q + G R_0 G'`, `G = C' (C C')^-1`, so that `C P_0 C' = C Q C' + R_0`
-    /// (the lift of the first window is one noisy measurement) and `P_d0 = diag(R_0)` (a drift
-    /// per step up to the measurement noise).
+    /// (the lift of the first window is one noisy measurement) and `P_d0 = 1e-3 diag(R_0)`.
     ///
     /// # Errors
     /// [`TrackingError::Scenario`] for a bad `config`, a model whose output is not the pose,
@@ -291,10 +290,11 @@ impl KalmanEstimator {
             disturbance_noise: q_d.clone(),
             measurement_noise,
             initial_state_covariance: p0,
-            // Nothing is known of the disturbance at the start: a drift per step as large as
-            // the measurement noise (`R_0`), so that a bias present from the start is learnt
-            // within a few steps; `Q_d` then only governs how fast it may change.
-            initial_disturbance_covariance: diagonal(&r0[..n_d]),
+            // A bias present from the start must be learnt faster than `Q_d` alone lets it:
+            // `P_d0 = 1e-3 diag(R_0)`, a drift per step of 3 % of the measurement noise's
+            // standard deviation. Chosen on the tuning cases among 1e-3 to 1 times `R_0`:
+            // larger values learn a bias faster but lock in the first steps' noise.
+            initial_disturbance_covariance: diagonal(&r0[..n_d]) * 1e-3,
             wrapped_outputs: vec![2],
         };
         let a = system.a.clone();
