@@ -35,6 +35,11 @@ pub struct ApetConfig {
     /// Steps added when the horizon grows back ([`HorizonPolicy::grown`]). Default: 20
     /// (straight back to `N_0` for the paper's `N_0 = 20`).
     pub growth_step: usize,
+    /// Whether the horizon may grow back at all. Default `true`. `false` is the paper's
+    /// literal rule: eq. (39)'s upper half, `N_{j+1} <= N_j`, always holds, so the horizon
+    /// only shrinks (where [`HorizonPolicy::next`] would grow it, or after a failed solve, it
+    /// stays, `L = 0`).
+    pub regrowth: bool,
 }
 
 impl Default for ApetConfig {
@@ -45,17 +50,20 @@ impl Default for ApetConfig {
             min_gap: 4,
             floor: 15,
             growth_step: 20,
+            regrowth: true,
         }
     }
 }
 
 impl ApetConfig {
-    /// The paper's literal settings: the Euclidean deviation, `sigma = 4`, horizon floor 5;
-    /// the threshold, which the paper does not give, stays at its default.
+    /// The paper's literal settings: the Euclidean deviation, `sigma = 4`, horizon floor 5, no
+    /// regrowth (eq. 39: the horizon only shrinks); the threshold, which the paper does not
+    /// give, stays at its default.
     pub fn paper() -> Self {
         Self {
             deviation: DeviationMeasure::Euclidean,
             floor: 5,
+            regrowth: false,
             ..Self::default()
         }
     }
@@ -272,6 +280,7 @@ impl ApetSchedule {
         let policy = &self.policy;
         let (mut horizon, n_hat) = match (context.plan, interval) {
             (Some(plan), Some(interval)) => {
+                let stored = plan.horizon();
                 let reference = context.reference.pose;
                 let measured_error = context.measured.map_or([f64::INFINITY; 3], |pose| {
                     [
@@ -280,18 +289,23 @@ impl ApetSchedule {
                         pose.yaw - reference.yaw,
                     ]
                 });
-                let update = policy.next(
-                    plan.horizon(),
-                    interval,
-                    &plan.predicted_errors(),
-                    measured_error,
-                );
-                (update.horizon, update.n_hat)
+                let update =
+                    policy.next(stored, interval, &plan.predicted_errors(), measured_error);
+                if self.config.regrowth {
+                    (update.horizon, update.n_hat)
+                } else {
+                    (update.horizon.min(stored), update.n_hat)
+                }
             }
             _ => (policy.initial, None),
         };
         if let Some(failed) = self.failed_horizon {
-            horizon = horizon.max(policy.grown(failed));
+            horizon = if self.config.regrowth {
+                horizon.max(policy.grown(failed))
+            } else {
+                // Without regrowth a failed solve's horizon is kept, not grown.
+                failed.clamp(policy.floor, policy.initial)
+            };
         }
         (horizon, n_hat)
     }

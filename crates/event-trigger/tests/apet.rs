@@ -298,6 +298,61 @@ fn horizon_shrinks_to_the_floor_and_grows_back() {
 }
 
 #[test]
+fn without_regrowth_the_horizon_only_shrinks() {
+    // The same run as `horizon_shrinks_to_the_floor_and_grows_back`, with the paper's rule.
+    let mut apet = apet_mpc(
+        MockPlanner::new().with_max_horizon(20),
+        ApetConfig {
+            regrowth: false,
+            ..config(1.0, 0.01, 4, 5)
+        },
+        TERMINAL,
+        0,
+    )
+    .unwrap();
+    let outputs = drive(&mut apet, 26, |k| if k >= 22 { 0.5 } else { 0.0 }, None);
+    assert_eq!(solve_steps(&outputs), vec![0, 20, 24]);
+    let horizons: Vec<usize> = apet
+        .schedule()
+        .triggers()
+        .iter()
+        .map(|r| r.horizon)
+        .collect();
+    assert_eq!(
+        horizons,
+        vec![20, 5, 5],
+        "pushed out, the horizon stays at 5"
+    );
+    assert!(
+        horizons.windows(2).all(|w| w[1] <= w[0]),
+        "eq. (39): N_(j+1) <= N_j"
+    );
+    // A failed solve keeps its horizon instead of growing it.
+    let mut planner = MockPlanner::new().with_max_horizon(20);
+    planner.fail.insert(1);
+    let mut failing = apet_mpc(
+        planner,
+        ApetConfig {
+            regrowth: false,
+            ..config(1.0, 0.01, 4, 5)
+        },
+        TERMINAL,
+        0,
+    )
+    .unwrap();
+    drive(&mut failing, 26, |_| 0.0, None);
+    let horizons: Vec<usize> = failing
+        .schedule()
+        .triggers()
+        .iter()
+        .map(|r| r.horizon)
+        .collect();
+    assert!(horizons.len() >= 3, "{horizons:?}");
+    assert_eq!(horizons[2], horizons[1], "{horizons:?}");
+    assert!(horizons.windows(2).all(|w| w[1] <= w[0]), "{horizons:?}");
+}
+
+#[test]
 fn failing_planner_uses_the_stored_plan_then_the_local_law() {
     let mut planner = MockPlanner::new();
     planner.fail = (1..=4).collect();

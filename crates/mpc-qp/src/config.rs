@@ -241,6 +241,13 @@ pub struct MpcConfig {
     pub nominal_command: Command,
     /// Terminal-slack penalty.
     pub slack_penalty: SlackPenalty,
+    /// The terminal set as a hard constraint (the paper's eq. 36): a solve that needed a
+    /// slack above `slack_penalty.tolerance` returns [`MpcError::Infeasible`] and the
+    /// controller falls back (stored plan, then local law) instead of applying it. The exact
+    /// linear penalty keeps the slack at zero whenever the set is reachable and the penalty
+    /// exceeds the constraint's multiplier, so a slack marks an out-of-reach set. Default
+    /// `false` (soft).
+    pub terminal_hard: bool,
     /// clarabel's settings.
     pub solver: SolverSettings,
 }
@@ -288,6 +295,7 @@ impl Default for MpcConfig {
             },
             nominal_command: Command::new(5.0, 0.0),
             slack_penalty: SlackPenalty::default(),
+            terminal_hard: false,
             solver: SolverSettings::default(),
         }
     }

@@ -11,7 +11,7 @@ use std::time::Instant;
 use tracking_core::CoreError;
 use tracking_core::{
     Command, DynError, InputBounds, InputTransform, LiftedModel, LinearInputConstraint, Plan,
-    PlanRequest, Planner, Pose, unwrap_angle,
+    PlanRequest, PlanStatus, Planner, Pose, unwrap_angle,
 };
 
 /// Output dimension the planner works with: the pose `(x, y, yaw)`.
@@ -236,6 +236,7 @@ impl LiftedMpc {
         };
         let pending = self.pending_warm_start.take();
         let stored = self.stored_active.take();
+        let terminal_hard = self.config.terminal_hard;
         let problem = self.problem(horizon)?;
         match (pending, &stored) {
             (Some(Some(elapsed)), Some(active)) => problem.warm_start(&active.shifted(elapsed)),
@@ -255,6 +256,16 @@ impl LiftedMpc {
                 return Err(error);
             }
         };
+        if terminal_hard && solution.status == PlanStatus::SolvedWithSlack {
+            // The plan the controller keeps stays the one its stored active set belongs to.
+            self.stored_active = stored;
+            return Err(MpcError::Infeasible {
+                status: format!(
+                    "TerminalSetOutOfReach (hard terminal constraint, slack {:.3e})",
+                    solution.slack
+                ),
+            });
+        }
         self.stored_active = Some(problem.active_set());
         Ok(self.finish(&prepared, &solution, solve_time))
     }

@@ -799,6 +799,32 @@ fn unreachable_terminal_set_gives_the_slack_status() {
 }
 
 #[test]
+fn a_hard_terminal_set_out_of_reach_is_an_error_and_in_reach_a_plan() {
+    // The unreachable problem of `unreachable_terminal_set_gives_the_slack_status`, hard.
+    let model = Arc::new(kinematic(Lifting::WorldPose));
+    let config = MpcConfig {
+        terminal_hard: true,
+        ..MpcConfig::default()
+    };
+    let mut planner = LiftedMpc::new(model, config).expect("valid planner");
+    let reference = line_reference(0.0, 21, 5.0, 0.1);
+    let previous = Command::new(5.0, 0.0);
+    let off = vec![vec![0.0, 0.0, 0.0]];
+    match planner.solve(&request(&off, &reference, 5, previous, None)) {
+        Err(MpcError::Infeasible { status }) => {
+            assert!(status.contains("TerminalSetOutOfReach"), "{status}");
+        }
+        other => panic!("expected an infeasible terminal set, got {other:?}"),
+    }
+    // On the line (y = 5) the set is reachable: a plan without slack.
+    let on = vec![vec![0.0, 5.0, 0.0]];
+    let plan = planner
+        .solve(&request(&on, &reference, 5, previous, None))
+        .expect("a plan");
+    assert_ne!(plan.status, PlanStatus::SolvedWithSlack);
+}
+
+#[test]
 fn predictions_carry_the_disturbance_and_match_a_simulation() {
     let model = kinematic(Lifting::WorldPose);
     let mut planner =
