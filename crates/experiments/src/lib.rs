@@ -8,6 +8,7 @@ pub mod control_model;
 mod error;
 pub mod evaluation;
 pub mod models;
+pub mod open_loop;
 pub mod outputs;
 pub mod report;
 pub mod reproduce;

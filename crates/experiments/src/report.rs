@@ -33,7 +33,7 @@ const DIFFERENCES: [&str; 7] = [
     "- Table 1: the paper does not say which observables it used; ours (pose-frame, delayed and filtered commands, speed x cos/sin yaw products, a bilinear term) were chosen by the skill score and the input response, not by the range NRMSE, which rewards holding still. The steering command passes through a rate limit before the model sees it, the rate chosen by the fit on held-out training runs (the table in the fit diagnostics).",
     "- IAE and ITAE: the paper does not define e_x; we integrate the lateral (cross-track) error by the trapezoid rule at 0.1 s. Our plant starts at 5 m/s; the paper's initial speed is not given.",
     "- The disturbance: the paper's \"random external disturbance\" is not specified; ours is a lateral drift velocity (bias, slow oscillation, band-limited noise) and an oscillating yaw rate, in the scenario files.",
-    "- The trigger: the paper gives neither L_f nor epsilon_bar of eq. (37); our defaults were chosen by sweeping them on the nominal runs (see the event-trigger crate's README). The `paper_literal` runs take the paper's sigma = 4, floor 5 and Euclidean deviation, and still keep this project's L_f, epsilon_bar, command-rate bounds, soft terminal set and horizon regrowth (remaining differences, not yet run literally).",
+    "- The trigger: the paper gives neither L_f nor epsilon_bar of eq. (37); our defaults were chosen by sweeping them on the nominal runs (see the event-trigger crate's README). The `paper_literal` runs take the paper's settings as far as this plant allows; \"The paper's literal settings\" above lists each one as configured and marks the differences that remain.",
     "- The observer: the paper does not give its network input or weight update; ours (tracking errors as input, a bias neuron, normalised gradient with projection) are in the rbf-observer crate's README. By default its estimate is carried in the prediction rather than subtracted from the input through (C B)^+ (eq. 41); the paper's eq. (41) is run as `paper_eq41`, with the singular values of C B it inverts, in its own section above.",
     "- Stability (eq. 50): the cost fell between consecutive solves only in the fraction of cases shown above; the linear model is not the plant, so the paper's monotonic-decrease argument does not carry over, and the terminal set guarantees nothing on the real plant.",
 ];
@@ -42,18 +42,25 @@ const DIFFERENCES: [&str; 7] = [
 pub fn markdown(reproduction: &Reproduction, summary: &Summary) -> String {
     let mut out = header_section(reproduction);
     out.push_str(&table1_section(reproduction, summary));
+    out.push_str(&open_loop_section(summary));
     out.push_str(&control_model_section(reproduction));
     out.push_str(&trigger_counts_section(summary));
+    out.push_str(&literal_settings_section(
+        reproduction.literal_settings.as_ref(),
+        summary,
+    ));
     for (number, scenario, label) in [
         (2, "line", "straight line"),
         (3, "double_shift", "double shift"),
     ] {
         out.push_str(&tracking_section(summary, number, scenario, label));
+        out.push_str(&monte_carlo_section(summary, number, scenario));
     }
     out.push_str(&observer_section(summary));
     out.push_str(&compensation_section(reproduction, summary));
     out.push_str(&horizon_section(summary));
     out.push_str(&nominal_observer_section(summary));
+    out.push_str(&observer_experiments_section(summary));
     if let Some(robustness) = &reproduction.robustness {
         out.push('\n');
         out.push_str(&crate::robustness::report_section(robustness));
@@ -224,7 +231,13 @@ pub fn trigger_counts_section(summary: &Summary) -> String {
     );
     for (scenario, paper_mpc, paper_apet, _) in PAPER_TRIGGERS {
         for disturbed in [false, true] {
-            for settings in ["default", "paper_literal", "paper_eq41", "floor_5"] {
+            for settings in [
+                "default",
+                "paper_trigger",
+                "paper_literal",
+                "paper_eq41",
+                "floor_5",
+            ] {
                 let mpc = get(summary, scenario, disturbed, "mpc", "default");
                 let apet = get(summary, scenario, disturbed, "apet-mpc", settings);
                 let rbf = get(summary, scenario, disturbed, "rbf-apet-mpc", settings);
@@ -257,8 +270,9 @@ pub fn trigger_counts_section(summary: &Summary) -> String {
     }
     let _ = writeln!(
         out,
-        "\nSettings: `default` this project's trigger; `paper_literal` the paper's sigma = 4, floor 5 \
-         and Euclidean deviation; `paper_eq41` the paper's RBF-APET-MPC, the estimate subtracted \
+        "\nSettings: `default` this project's trigger; `paper_trigger` the paper's sigma = 4, floor 5 \
+         and Euclidean deviation; `paper_literal` those with no horizon regrowth and a hard \
+         terminal set (the section below lists every setting); `paper_eq41` the paper's RBF-APET-MPC, the estimate subtracted \
          from the input through (C B)^+ (eq. 41); `floor_5` the default with only the horizon \
          floor lowered to 5."
     );
@@ -531,6 +545,658 @@ fn nominal_observer_section(summary: &Summary) -> String {
     out
 }
 
+/// Figures 4 and 5 as the paper draws them: each model's error at the end of the open-loop
+/// simulation of the test runs, and which ends closest.
+pub fn open_loop_section(summary: &Summary) -> String {
+    let mut out = String::from("\n## Figures 4 and 5: open-loop simulation of the test runs\n\n");
+    if summary.open_loop.is_empty() {
+        out.push_str("No open-loop simulation was run.\n");
+        return out;
+    }
+    let runs = summary
+        .open_loop
+        .values()
+        .map(|s| s.runs)
+        .max()
+        .unwrap_or(0);
+    let _ = writeln!(
+        out,
+        "Each test run simulated open loop from its initial state with its recorded inputs (the \
+         paper's Figures 4 and 5): the Koopman models rolled out once from the lift of the initial \
+         window, local linearization once at x0. Error at the end of the run (10 s):\n"
+    );
+    let _ = writeln!(
+        out,
+        "| model | first run (drawn): position error, m | yaw error, rad | median of {runs} runs: position error, m | yaw error, rad |\n|---|---:|---:|---:|---:|"
+    );
+    for (model, s) in &summary.open_loop {
+        let _ = writeln!(
+            out,
+            "| {model} | {:.3} | {:.3} | {:.3} | {:.3} |",
+            s.first_position, s.first_yaw, s.median_position, s.median_yaw
+        );
+    }
+    out.push('\n');
+    out.push_str(&open_loop_sentence(summary));
+    out.push('\n');
+    out
+}
+
+/// Which model's open-loop simulation ends closest to the plant (median position error), and
+/// whether ours ends closer than local linearization at x0, as the paper's figures show.
+fn open_loop_sentence(summary: &Summary) -> String {
+    let best = summary
+        .open_loop
+        .iter()
+        .filter(|(_, s)| s.median_position.is_finite())
+        .min_by(|a, b| a.1.median_position.total_cmp(&b.1.median_position));
+    let ours = summary.open_loop.get("Koopman (ours)");
+    let linear = summary.open_loop.get("local linearization at x0");
+    let mut text = match best {
+        Some((model, s)) => format!(
+            "Closest at the end of the run (median position error): {model}, {:.3} m.",
+            s.median_position
+        ),
+        None => "No model ended with a finite error.".to_owned(),
+    };
+    if let (Some(ours), Some(linear)) = (ours, linear) {
+        if ours.median_position < linear.median_position {
+            let _ = write!(
+                text,
+                " As in the paper's figures, our Koopman model ends closer to the plant than local \
+                 linearization at x0 ({:.3} m against {:.3} m).",
+                ours.median_position, linear.median_position
+            );
+        } else {
+            let _ = write!(
+                text,
+                " Unlike the paper's figures, our Koopman model does not end closer to the plant \
+                 than local linearization at x0 ({:.3} m against {:.3} m).",
+                ours.median_position, linear.median_position
+            );
+        }
+    }
+    text
+}
+
+/// One setting of the paper beside the value the `paper_literal` runs used.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LiteralRow {
+    /// The setting.
+    pub setting: &'static str,
+    /// The paper's value.
+    pub paper: String,
+    /// The value run.
+    pub run: String,
+    /// Whether the run took the paper's value (false where the paper gives none).
+    pub same: bool,
+}
+
+fn weight_text(weight: &tracking::mpc_qp::Weight) -> String {
+    match weight {
+        tracking::mpc_qp::Weight::Diagonal(values) => format!(
+            "diag({})",
+            values
+                .iter()
+                .map(|v| format!("{v}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+        tracking::mpc_qp::Weight::Full(rows) => format!("full {rows:?}"),
+    }
+}
+
+fn is_diagonal(weight: &tracking::mpc_qp::Weight, paper: &[f64]) -> bool {
+    matches!(weight, tracking::mpc_qp::Weight::Diagonal(values) if values.as_slice() == paper)
+}
+
+/// The paper's settings (section 5, eqs. 33-39, 41) beside those of `config`, one row each.
+pub fn literal_rows(config: &tracking::scenario::ControllerConfig) -> Vec<LiteralRow> {
+    use tracking::event_trigger::DeviationMeasure;
+    use tracking::rbf_observer::Compensation;
+    let (mpc, trigger) = (&config.mpc, &config.trigger);
+    let row = |setting, paper: &str, run: String, same| LiteralRow {
+        setting,
+        paper: paper.to_owned(),
+        run,
+        same,
+    };
+    vec![
+        row(
+            "sigma (minimum gap)",
+            "4",
+            trigger.min_gap.to_string(),
+            trigger.min_gap == 4,
+        ),
+        row(
+            "N_min (horizon floor)",
+            "5",
+            trigger.floor.to_string(),
+            trigger.floor == 5,
+        ),
+        row(
+            "deviation of eq. (37)",
+            "Euclidean",
+            match trigger.deviation {
+                DeviationMeasure::Euclidean => "Euclidean".to_owned(),
+                other => format!("{other:?}"),
+            },
+            trigger.deviation == DeviationMeasure::Euclidean,
+        ),
+        row(
+            "horizon regrowth",
+            "none (eq. 39: N_(j+1) <= N_j)",
+            if trigger.regrowth {
+                format!("grows back by {} steps", trigger.growth_step)
+            } else {
+                "none".to_owned()
+            },
+            !trigger.regrowth,
+        ),
+        row(
+            "terminal constraint (eq. 36)",
+            "hard",
+            match (mpc.terminal_radius, mpc.terminal_hard) {
+                (None, _) => "none".to_owned(),
+                (Some(_), true) => {
+                    "hard: a solve that needs a slack fails and falls back".to_owned()
+                }
+                (Some(_), false) => format!(
+                    "soft: slack penalised {} s + {} s^2",
+                    mpc.slack_penalty.linear, mpc.slack_penalty.quadratic
+                ),
+            },
+            mpc.terminal_radius.is_some() && mpc.terminal_hard,
+        ),
+        row(
+            "lambda",
+            "0.05",
+            mpc.terminal_radius
+                .map_or_else(|| "none".to_owned(), |r| format!("{r}")),
+            mpc.terminal_radius == Some(0.05),
+        ),
+        row(
+            "N_0",
+            "20",
+            mpc.max_horizon.to_string(),
+            mpc.max_horizon == 20,
+        ),
+        row(
+            "Q",
+            "diag(1, 1, 0.5)",
+            weight_text(&mpc.output_weight),
+            is_diagonal(&mpc.output_weight, &[1.0, 1.0, 0.5]),
+        ),
+        row(
+            "R",
+            "diag(0.4, 0.4)",
+            weight_text(&mpc.input_weight),
+            is_diagonal(&mpc.input_weight, &[0.4, 0.4]),
+        ),
+        row(
+            "P",
+            "diag(0.5, 0.5, 0.5)",
+            weight_text(&mpc.terminal_weight),
+            is_diagonal(&mpc.terminal_weight, &[0.5, 0.5, 0.5]),
+        ),
+        row(
+            "input-rate weight",
+            "none",
+            mpc.rate_weight
+                .as_ref()
+                .map_or_else(|| "none".to_owned(), weight_text),
+            mpc.rate_weight.is_none(),
+        ),
+        row(
+            "command-rate bounds per step",
+            "not given",
+            match (mpc.bounds.dv_max, mpc.bounds.ddelta_max) {
+                (None, None) => "none".to_owned(),
+                (dv, dd) => format!(
+                    "speed {}, steering {}",
+                    dv.map_or_else(|| "none".to_owned(), |v| format!("{v} m/s")),
+                    dd.map_or_else(|| "none".to_owned(), |v| format!("{v} rad"))
+                ),
+            },
+            mpc.bounds.dv_max.is_none() && mpc.bounds.ddelta_max.is_none(),
+        ),
+        row(
+            "L_f, epsilon_bar of eq. (37)",
+            "not given",
+            format!(
+                "{}, {}",
+                trigger.threshold.lipschitz, trigger.threshold.epsilon_bar
+            ),
+            false,
+        ),
+        row(
+            "compensation of RBF-APET-MPC",
+            "eq. (41): input side through (C B)^+",
+            format!("{:?}", config.compensation.mode),
+            config.compensation.mode == Compensation::InputSide,
+        ),
+    ]
+}
+
+/// The paper's settings beside those the `paper_literal` runs used, and what the hard
+/// terminal set and the shrink-only horizon measured.
+pub fn literal_settings_section(
+    literal: Option<&tracking::scenario::ControllerConfig>,
+    summary: &Summary,
+) -> String {
+    let mut out = String::from("\n## The paper's literal settings\n\n");
+    let Some(config) = literal else {
+        out.push_str("No `paper_literal` run was made.\n");
+        return out;
+    };
+    let rows = literal_rows(config);
+    let _ = writeln!(
+        out,
+        "The `paper_literal` runs, setting by setting, as configured (a remaining difference is \
+         marked):\n\n| setting | paper | run | |\n|---|---|---|---|"
+    );
+    for row in &rows {
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} |",
+            row.setting,
+            row.paper,
+            row.run,
+            if row.same {
+                "same"
+            } else if row.paper == "not given" {
+                "**difference** (the paper gives none)"
+            } else {
+                "**difference**"
+            }
+        );
+    }
+    let remaining: Vec<&str> = rows.iter().filter(|r| !r.same).map(|r| r.setting).collect();
+    let _ = writeln!(
+        out,
+        "\n{} of {} settings as the paper's; remaining differences: {}.\n",
+        rows.len() - remaining.len(),
+        rows.len(),
+        if remaining.is_empty() {
+            "none".to_owned()
+        } else {
+            remaining.join(", ")
+        }
+    );
+    out.push_str(&hard_terminal_sentence(summary));
+    out.push('\n');
+    out
+}
+
+/// How often the hard terminal set was out of reach in the `paper_literal` runs, and what the
+/// last two literal settings changed against the paper's trigger alone.
+fn hard_terminal_sentence(summary: &Summary) -> String {
+    let literal: Vec<&RunSummary> = summary
+        .runs
+        .iter()
+        .filter(|r| r.settings == "paper_literal")
+        .collect();
+    if literal.is_empty() {
+        return "No `paper_literal` run to measure.".to_owned();
+    }
+    let failed: usize = literal.iter().map(|r| r.failed_solves).sum();
+    let solves: usize = literal.iter().map(|r| r.solves).sum();
+    let per_run: Vec<String> = literal
+        .iter()
+        .map(|r| {
+            format!(
+                "{} {}{}: {} of {}",
+                r.controller,
+                r.scenario,
+                if r.disturbed { " disturbed" } else { "" },
+                r.failed_solves,
+                r.solves
+            )
+        })
+        .collect();
+    let mut text = if failed == 0 {
+        format!(
+            "The hard terminal set was within reach at every one of the {solves} solves of the \
+             literal runs: no solve fell back."
+        )
+    } else if failed == solves {
+        format!(
+            "The hard terminal set is infeasible here: it was out of reach at all {solves} solves \
+             of the literal runs, each falling back to the stored plan or the local law ({}).",
+            per_run.join("; ")
+        )
+    } else {
+        format!(
+            "The hard terminal set was out of reach in {failed} of {solves} solves ({:.1} %) of \
+             the literal runs, each falling back to the stored plan or the local law ({}).",
+            100.0 * failed as f64 / solves.max(1) as f64,
+            per_run.join("; ")
+        )
+    };
+    let mut changes = Vec::new();
+    for run in literal.iter().filter(|r| r.controller == "apet-mpc") {
+        if let Some(soft) = get(
+            summary,
+            &run.scenario,
+            run.disturbed,
+            "apet-mpc",
+            "paper_trigger",
+        ) {
+            changes.push(format!(
+                "{}{}: IAE {:.4} -> {:.4} ({}), solves {} -> {}",
+                run.scenario,
+                if run.disturbed { " disturbed" } else { "" },
+                soft.iae,
+                run.iae,
+                percent_change(run.iae, soft.iae),
+                soft.solves,
+                run.solves
+            ));
+        }
+    }
+    if !changes.is_empty() {
+        let _ = write!(
+            text,
+            " Against the paper's trigger alone (`paper_trigger`: soft terminal set, regrowth), \
+             the hard terminal set and the shrink-only horizon changed APET-MPC's {}.",
+            changes.join("; ")
+        );
+    }
+    text
+}
+
+/// The Monte Carlo column of Table 2 or 3: each row over the disturbance seeds beside its
+/// single run and the paper's.
+pub fn monte_carlo_section(summary: &Summary, number: usize, scenario: &str) -> String {
+    let rows: Vec<&crate::summary::MonteCarloSummary> = summary
+        .monte_carlo
+        .iter()
+        .filter(|m| m.scenario == scenario)
+        .collect();
+    let mut out = String::new();
+    let Some(first) = rows.first() else {
+        return out;
+    };
+    let _ = writeln!(
+        out,
+        "\nTable {number} over {} disturbance seeds (the disturbance's random parts and the \
+         measurement noise reseeded, same start), beside the single run above:\n",
+        first.seeds
+    );
+    let _ = writeln!(
+        out,
+        "| controller | settings | paper IAE | single run IAE | IAE mean | IAE std | IAE min - max | paper ITAE | single run ITAE | ITAE mean | ITAE std | ITAE min - max |\n|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+    );
+    let mut outside = Vec::new();
+    for m in &rows {
+        let paper = PAPER_TRACKING
+            .iter()
+            .find(|(s, c, _, _)| *s == scenario && *c == m.controller)
+            .map_or(("-".to_owned(), "-".to_owned()), |(_, _, iae, itae)| {
+                (format!("{iae:.4}"), format!("{itae:.4}"))
+            });
+        let single = get(summary, scenario, true, &m.controller, &m.settings);
+        let single_text = |pick: fn(&RunSummary) -> f64| {
+            single.map_or_else(|| "-".to_owned(), |r| format!("{:.4}", pick(r)))
+        };
+        if let Some(r) = single {
+            if r.iae < m.iae.min || r.iae > m.iae.max {
+                outside.push(format!("{} ({})", m.controller, m.settings));
+            }
+        }
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {:.4} | {:.4} | {:.4} - {:.4} | {} | {} | {:.4} | {:.4} | {:.4} - {:.4} |",
+            m.controller,
+            m.settings,
+            paper.0,
+            single_text(|r| r.iae),
+            m.iae.mean,
+            m.iae.std,
+            m.iae.min,
+            m.iae.max,
+            paper.1,
+            single_text(|r| r.itae),
+            m.itae.mean,
+            m.itae.std,
+            m.itae.min,
+            m.itae.max,
+        );
+    }
+    out.push('\n');
+    out.push_str(&monte_carlo_sentence(&rows, scenario, &outside));
+    out.push('\n');
+    out
+}
+
+/// The controllers ordered by mean IAE over the seeds against the paper's order, and the
+/// single runs that fall outside their seeds' range.
+fn monte_carlo_sentence(
+    rows: &[&crate::summary::MonteCarloSummary],
+    scenario: &str,
+    outside: &[String],
+) -> String {
+    let defaults: Vec<&&crate::summary::MonteCarloSummary> =
+        rows.iter().filter(|m| m.settings == "default").collect();
+    let mut ours: Vec<(&str, f64)> = defaults
+        .iter()
+        .map(|m| (m.controller.as_str(), m.iae.mean))
+        .collect();
+    ours.sort_by(|a, b| a.1.total_cmp(&b.1));
+    let mut paper: Vec<(&str, f64)> = PAPER_TRACKING
+        .iter()
+        .filter(|(s, c, _, _)| *s == scenario && ours.iter().any(|(o, _)| o == c))
+        .map(|(_, c, iae, _)| (*c, *iae))
+        .collect();
+    paper.sort_by(|a, b| a.1.total_cmp(&b.1));
+    let order = |list: &[(&str, f64)]| list.iter().map(|(c, _)| *c).collect::<Vec<_>>().join(" < ");
+    let same = ours
+        .iter()
+        .map(|(c, _)| *c)
+        .eq(paper.iter().map(|(c, _)| *c));
+    let mut text = format!(
+        "By mean IAE over the seeds: {}; the paper's: {} ({}).",
+        order(&ours),
+        order(&paper),
+        if same {
+            "the same order"
+        } else {
+            "a different order"
+        }
+    );
+    if outside.is_empty() {
+        text.push_str(" Every single run lies within its seeds' range.");
+    } else {
+        let _ = write!(
+            text,
+            " The single run lies outside its seeds' IAE range for {}.",
+            outside.join(", ")
+        );
+    }
+    text
+}
+
+/// What configuration can do for the observer without a disturbance: the model's own
+/// one-step error it would have to learn, how well its estimate predicted it, and the
+/// observer's variants nominal and disturbed.
+pub fn observer_experiments_section(summary: &Summary) -> String {
+    let mut out = String::from("\n### Can the observer absorb the model's error?\n\n");
+    for r in &summary.nominal_residuals {
+        out.push_str(&residual_item(r));
+        out.push('\n');
+    }
+    let variants: Vec<&str> = crate::reproduce::OBSERVER_VARIANTS
+        .iter()
+        .map(|(label, _)| *label)
+        .collect();
+    let _ = writeln!(
+        out,
+        "\nRBF-APET-MPC's IAE against periodic MPC's, by observer setting (configuration only):\n\n| setting | what | line nominal | line disturbed | double_shift nominal | double_shift disturbed |\n|---|---|---:|---:|---:|---:|"
+    );
+    let cell = |scenario: &str, disturbed: bool, settings: &str| match (
+        get(summary, scenario, disturbed, "rbf-apet-mpc", settings),
+        get(summary, scenario, disturbed, "mpc", "default"),
+    ) {
+        (Some(r), Some(m)) => format!("{:.4} ({})", r.iae, percent_change(r.iae, m.iae)),
+        _ => "-".to_owned(),
+    };
+    let mut labelled = vec![("default", "this project's observer")];
+    labelled.extend(crate::reproduce::OBSERVER_VARIANTS.iter().copied());
+    for (label, what) in &labelled {
+        let _ = writeln!(
+            out,
+            "| {label} | {what} | {} | {} | {} | {} |",
+            cell("line", false, label),
+            cell("line", true, label),
+            cell("double_shift", false, label),
+            cell("double_shift", true, label)
+        );
+    }
+    out.push('\n');
+    out.push_str(&observer_verdict(summary, &variants));
+    out.push('\n');
+    out
+}
+
+/// One path's nominal model error, the estimate's accuracy by lag and the IAE after the
+/// approach, as a Markdown item.
+fn residual_item(r: &crate::summary::NominalResidual) -> String {
+    // The map's keys sort as text ("10" before "2"): order the lags as numbers.
+    let mut by_lag: Vec<(usize, f64)> = r
+        .accuracy_by_lag
+        .iter()
+        .map(|(lag, a)| (lag.parse::<usize>().unwrap_or(usize::MAX), *a))
+        .collect();
+    by_lag.sort_by_key(|(lag, _)| *lag);
+    let lags: Vec<String> = by_lag
+        .iter()
+        .map(|(lag, a)| format!("lag {lag} {:.1} %", 100.0 * a))
+        .collect();
+    let mut text = format!(
+        "- {}: over {} steps of the nominal RBF-APET-MPC run the control model's own one-step \
+         error has an RMS of {:.2e} per step and the estimate an RMS of {:.2e}. The estimate at \
+         step k predicted the error at k + lag - 1 (1 = the next step) with an accuracy of {} \
+         (100 % exact, 0 % no better than estimating zero); the prediction-side compensation \
+         carries one estimate over the whole horizon.",
+        r.scenario,
+        r.steps,
+        r.rms_residual,
+        r.rms_estimate,
+        lags.join(", ")
+    );
+    match r.settle_t {
+        Some(t) => {
+            let after = |c: &str| r.iae_after_settle.get(c).copied().unwrap_or(f64::NAN);
+            let (mpc, apet, rbf) = (after("mpc"), after("apet-mpc"), after("rbf-apet-mpc"));
+            let _ = write!(
+                text,
+                " Periodic MPC's lateral error first fell within {} m at t = {t:.1} s; {:.1} % of \
+                 its IAE accrued before (the approach). After it, IAE: periodic MPC {mpc:.4}, \
+                 APET-MPC {apet:.4} ({}), RBF-APET-MPC {rbf:.4} ({}).",
+                r.settle_radius,
+                100.0 * r.iae_share_before_settle,
+                percent_change(apet, mpc),
+                percent_change(rbf, mpc),
+            );
+        }
+        None => {
+            let _ = write!(
+                text,
+                " Periodic MPC's lateral error never fell within {} m.",
+                r.settle_radius
+            );
+        }
+    }
+    text
+}
+
+/// Which observer settings beat periodic MPC nominal on both paths without raising the
+/// disturbed IAE above the default observer's; otherwise why not, from the measurements.
+fn observer_verdict(summary: &Summary, variants: &[&str]) -> String {
+    let paths = ["line", "double_shift"];
+    let meets = |settings: &str| {
+        paths.iter().all(|p| {
+            let nominal = get(summary, p, false, "rbf-apet-mpc", settings);
+            let mpc = get(summary, p, false, "mpc", "default");
+            let disturbed = get(summary, p, true, "rbf-apet-mpc", settings);
+            let default = get(summary, p, true, "rbf-apet-mpc", "default");
+            match (nominal, mpc, disturbed, default) {
+                (Some(n), Some(m), Some(d), Some(base)) => n.iae < m.iae && d.iae <= base.iae,
+                _ => false,
+            }
+        })
+    };
+    let passing: Vec<&str> = std::iter::once("default")
+        .chain(variants.iter().copied())
+        .filter(|s| meets(s))
+        .collect();
+    if !passing.is_empty() {
+        return format!(
+            "Below periodic MPC's nominal IAE on both paths without a higher disturbed IAE than \
+             the default observer's: {}.",
+            passing.join(", ")
+        );
+    }
+    let mut reasons = Vec::new();
+    for r in &summary.nominal_residuals {
+        let next = r.accuracy_by_lag.get("1").copied().unwrap_or(f64::NAN);
+        let last_lag = crate::reproduce::ESTIMATE_LAGS
+            .last()
+            .copied()
+            .unwrap_or(1)
+            .to_string();
+        let far = r
+            .accuracy_by_lag
+            .get(&last_lag)
+            .copied()
+            .unwrap_or(f64::NAN);
+        if r.iae_share_before_settle > 0.5 {
+            reasons.push(format!(
+                "on the {} {:.0} % of periodic MPC's IAE is the approach to the path, which the \
+                 rate bounds set and no estimate of a per-step error shortens",
+                r.scenario,
+                100.0 * r.iae_share_before_settle
+            ));
+        }
+        if next <= 0.0 {
+            reasons.push(format!(
+                "on the {} the estimate is no better than zero at predicting even the next \
+                 step's model error ({:.1} %)",
+                r.scenario,
+                100.0 * next
+            ));
+        } else if far <= 0.0 {
+            reasons.push(format!(
+                "on the {} the estimate predicts the next step's model error ({:.1} %) but is no \
+                 better than zero {last_lag} steps on ({:.1} %), and the prediction-side \
+                 compensation carries it unchanged over the horizon",
+                r.scenario,
+                100.0 * next,
+                100.0 * far
+            ));
+        } else {
+            let after = |c: &str| r.iae_after_settle.get(c).copied().unwrap_or(f64::NAN);
+            reasons.push(format!(
+                "on the {} the estimate predicts the model's error well even {last_lag} steps on \
+                 ({:.1} %), yet RBF-APET-MPC's IAE after the approach is {} against periodic \
+                 MPC's: these measurements do not find the cause",
+                r.scenario,
+                100.0 * far,
+                percent_change(after("rbf-apet-mpc"), after("mpc"))
+            ));
+        }
+    }
+    let reason = if reasons.is_empty() {
+        "the measurements above show no single cause".to_owned()
+    } else {
+        reasons.join("; ")
+    };
+    format!(
+        "No observer setting tried is below periodic MPC's nominal IAE on both paths without a \
+         higher disturbed IAE than the default observer's: {reason}."
+    )
+}
+
 /// Where the paper's text and tables disagree, the table side computed from its tables.
 pub fn inconsistencies_section() -> String {
     let mut out = String::from("\n## Where the paper is inconsistent\n\n");
@@ -791,7 +1457,219 @@ mod tests {
                 from_rest: true,
             },
             runs,
+            monte_carlo: Vec::new(),
+            open_loop: BTreeMap::new(),
+            nominal_residuals: Vec::new(),
         }
+    }
+
+    fn at(mut run: RunSummary, scenario: &str, disturbed: bool) -> RunSummary {
+        run.scenario = scenario.to_owned();
+        run.disturbed = disturbed;
+        run
+    }
+
+    #[test]
+    fn the_open_loop_sentence_names_the_closest_model_and_flips_with_the_numbers() {
+        let end = |median_position: f64| crate::summary::OpenLoopSummary {
+            first_position: 1.0,
+            first_yaw: 0.1,
+            median_position,
+            median_yaw: 0.1,
+            runs: 10,
+        };
+        let mut summary = made_up(Vec::new());
+        summary
+            .open_loop
+            .insert("Koopman (ours)".to_owned(), end(2.0));
+        summary
+            .open_loop
+            .insert("local linearization at x0".to_owned(), end(8.0));
+        let closer = open_loop_sentence(&summary);
+        assert!(closer.contains("Koopman (ours), 2.000 m"), "{closer}");
+        assert!(closer.contains("As in the paper's figures"), "{closer}");
+        summary
+            .open_loop
+            .insert("local linearization at x0".to_owned(), end(1.0));
+        let farther = open_loop_sentence(&summary);
+        assert!(
+            farther.contains("local linearization at x0, 1.000 m"),
+            "{farther}"
+        );
+        assert!(farther.contains("Unlike the paper's figures"), "{farther}");
+        assert!(open_loop_section(&made_up(Vec::new())).contains("No open-loop"));
+    }
+
+    #[test]
+    fn the_literal_rows_mark_exactly_the_settings_that_differ() {
+        use tracking::scenario::ControllerConfig;
+        let literal = crate::reproduce::paper_literal_config(&ControllerConfig::default());
+        let rows = literal_rows(&literal);
+        let differing: Vec<&str> = rows.iter().filter(|r| !r.same).map(|r| r.setting).collect();
+        assert_eq!(
+            differing,
+            [
+                "command-rate bounds per step",
+                "L_f, epsilon_bar of eq. (37)",
+                "compensation of RBF-APET-MPC"
+            ]
+        );
+        // The project's defaults differ in the floor, the deviation, regrowth and the soft set.
+        let defaults = literal_rows(&ControllerConfig::default());
+        for setting in [
+            "N_min (horizon floor)",
+            "deviation of eq. (37)",
+            "horizon regrowth",
+            "terminal constraint (eq. 36)",
+        ] {
+            let row = defaults
+                .iter()
+                .find(|r| r.setting == setting)
+                .expect(setting);
+            assert!(!row.same, "{row:?}");
+        }
+        let regrowth = defaults
+            .iter()
+            .find(|r| r.setting == "horizon regrowth")
+            .expect("row");
+        assert_eq!(regrowth.run, "grows back by 20 steps");
+        let section = literal_settings_section(Some(&literal), &made_up(Vec::new()));
+        assert!(
+            section.contains("11 of 14 settings as the paper's"),
+            "{section}"
+        );
+        assert!(
+            literal_settings_section(None, &made_up(Vec::new())).contains("No `paper_literal`")
+        );
+    }
+
+    #[test]
+    fn the_hard_terminal_sentence_follows_the_failed_solves() {
+        let literal = |failed: usize, solves: usize| {
+            let mut r = run("apet-mpc", "paper_literal", 5.0, 0.5);
+            r.failed_solves = failed;
+            r.solves = solves;
+            r
+        };
+        let reachable = hard_terminal_sentence(&made_up(vec![literal(0, 80)]));
+        assert!(
+            reachable.contains("within reach at every one of the 80 solves"),
+            "{reachable}"
+        );
+        let some = hard_terminal_sentence(&made_up(vec![
+            literal(20, 80),
+            run("apet-mpc", "paper_trigger", 4.0, 0.5),
+        ]));
+        assert!(
+            some.contains("out of reach in 20 of 80 solves (25.0 %)"),
+            "{some}"
+        );
+        assert!(some.contains("IAE 4.0000 -> 5.0000 (+25.0 %)"), "{some}");
+        let all = hard_terminal_sentence(&made_up(vec![literal(80, 80)]));
+        assert!(all.contains("infeasible here"), "{all}");
+    }
+
+    #[test]
+    fn the_monte_carlo_sentence_compares_orders_and_ranges() {
+        let spread = |mean: f64| crate::summary::Spread {
+            mean,
+            std: 0.1,
+            min: mean - 0.5,
+            max: mean + 0.5,
+        };
+        let row = |controller: &str, mean: f64| crate::summary::MonteCarloSummary {
+            scenario: "line".to_owned(),
+            controller: controller.to_owned(),
+            settings: "default".to_owned(),
+            seeds: 20,
+            iae: spread(mean),
+            itae: spread(mean),
+        };
+        // The paper's line: rbf-apet-mpc 15.01 < mpc 20.93 < apet-mpc 21.27.
+        let mut summary = made_up(vec![
+            at(run("mpc", "default", 10.0, 0.0), "line", true),
+            at(run("apet-mpc", "default", 11.0, 0.0), "line", true),
+            at(run("rbf-apet-mpc", "default", 8.0, 0.0), "line", true),
+        ]);
+        summary.monte_carlo = vec![
+            row("mpc", 10.0),
+            row("apet-mpc", 11.0),
+            row("rbf-apet-mpc", 8.0),
+        ];
+        let same = monte_carlo_section(&summary, 2, "line");
+        assert!(same.contains("(the same order)"), "{same}");
+        assert!(same.contains("Every single run lies within"), "{same}");
+        summary.monte_carlo[2] = row("rbf-apet-mpc", 10.5);
+        let different = monte_carlo_section(&summary, 2, "line");
+        assert!(
+            different.contains("mpc < rbf-apet-mpc < apet-mpc"),
+            "{different}"
+        );
+        assert!(different.contains("(a different order)"), "{different}");
+        // The single run at 8.0 lies below 10.5 - 0.5.
+        assert!(different.contains("outside its seeds' IAE range for rbf-apet-mpc (default)"));
+        assert!(monte_carlo_section(&summary, 3, "double_shift").is_empty());
+    }
+
+    #[test]
+    fn the_observer_verdict_names_a_passing_setting_or_the_measured_reasons() {
+        let runs = |nominal: f64| {
+            let mut all = Vec::new();
+            for path in ["line", "double_shift"] {
+                all.push(at(run("mpc", "default", 10.0, 0.0), path, false));
+                all.push(at(
+                    run("rbf-apet-mpc", "default", nominal, 0.0),
+                    path,
+                    false,
+                ));
+                all.push(at(run("rbf-apet-mpc", "default", 5.0, 0.0), path, true));
+            }
+            made_up(all)
+        };
+        let passing = observer_verdict(&runs(9.0), &[]);
+        assert!(
+            passing.starts_with("Below periodic MPC's nominal IAE"),
+            "{passing}"
+        );
+        assert!(passing.contains(": default."), "{passing}");
+        let residual = |share: f64, next: f64, far: f64| crate::summary::NominalResidual {
+            scenario: "line".to_owned(),
+            steps: 100,
+            rms_residual: 1e-3,
+            rms_estimate: 1e-3,
+            estimate_accuracy: next,
+            accuracy_by_lag: BTreeMap::from([("1".to_owned(), next), ("20".to_owned(), far)]),
+            settle_radius: 0.05,
+            settle_t: Some(3.0),
+            iae_share_before_settle: share,
+            iae_after_settle: BTreeMap::from([
+                ("mpc".to_owned(), 1.0),
+                ("rbf-apet-mpc".to_owned(), 1.2),
+            ]),
+        };
+        let mut failing = runs(11.0);
+        failing.nominal_residuals = vec![residual(0.9, 0.5, -0.2)];
+        let text = observer_verdict(&failing, &[]);
+        assert!(text.starts_with("No observer setting tried"), "{text}");
+        assert!(
+            text.contains("90 % of periodic MPC's IAE is the approach"),
+            "{text}"
+        );
+        assert!(
+            text.contains("no better than zero 20 steps on (-20.0 %)"),
+            "{text}"
+        );
+        failing.nominal_residuals = vec![residual(0.1, -0.1, -0.2)];
+        let text = observer_verdict(&failing, &[]);
+        assert!(!text.contains("approach"), "{text}");
+        assert!(
+            text.contains("even the next step's model error (-10.0 %)"),
+            "{text}"
+        );
+        failing.nominal_residuals = vec![residual(0.1, 0.9, 0.8)];
+        let text = observer_verdict(&failing, &[]);
+        assert!(text.contains("well even 20 steps on (80.0 %)"), "{text}");
+        assert!(text.contains("+20.0 % against periodic MPC's"), "{text}");
     }
 
     #[test]

@@ -7,15 +7,20 @@ use crate::evaluation::{
     ComparisonConfig, ModelComparison, ModelScores, StartIndices, evaluate_models,
 };
 use crate::models::{SymmetryCopies, choose_rate_limit, fit_diagnostics, train_model};
-use crate::summary::{RunSummary, Summary, Table1Summary};
+use crate::open_loop::{EndError, OpenLoop};
+use crate::summary::{
+    MonteCarloSummary, NominalResidual, OpenLoopSummary, RunSummary, Spread, Summary, Table1Summary,
+};
 use crate::{ExperimentsError, StepContext};
+use rayon::prelude::*;
+use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::Instant;
 use tracking::koopman_edmd::{KoopmanModel, ModelSpec};
-use tracking::rbf_observer::Compensation;
+use tracking::rbf_observer::{Compensation, UpdateLaw};
 use tracking::runner::RunLog;
 use tracking::scenario::ControllerConfig;
-use tracking::tracking_core::{Dataset, LiftedModel};
+use tracking::tracking_core::{Dataset, LiftedModel, Pose, Window};
 use tracking::vehicle_sim::{DataConfig, Preset, Profile, generate};
 use tracking::{ControllerKind, Scenario};
 
@@ -46,6 +51,81 @@ pub struct ReproduceConfig {
 
 /// Seeds of the reproduction's small robustness run.
 pub const ROBUSTNESS_SEEDS: u64 = 2;
+
+/// Disturbance seeds of the Monte Carlo column of Tables 2 and 3 ([`crate::sweep::seeded`]
+/// with no initial offset: only the disturbance's random parts and the noise are reseeded).
+pub const MONTE_CARLO_SEEDS: u64 = 20;
+
+/// The controllers of Tables 2 and 3, `(controller, settings)`, each run on every Monte Carlo
+/// seed.
+pub const TABLE_ROWS: [(&str, &str); 4] = [
+    ("mpc", "default"),
+    ("apet-mpc", "default"),
+    ("rbf-apet-mpc", "default"),
+    ("rbf-apet-mpc", "paper_eq41"),
+];
+
+/// The observer's variants run nominal and disturbed to see whether any absorbs the model's
+/// error without harm under the disturbance, `(settings label, what it changes)`.
+pub const OBSERVER_VARIANTS: [(&str, &str); 3] = [
+    (
+        "observer_no_bias",
+        "no bias neuron (a constant residual is not carried)",
+    ),
+    (
+        "observer_slow",
+        "NLMS step 0.1 instead of 0.5 (an estimate averaged over about 10 steps)",
+    ),
+    (
+        "observer_both",
+        "the estimate both in the prediction and through (C B)^+ on the input",
+    ),
+];
+
+/// The paper's literal settings, as far as this plant allows: its trigger (sigma = 4, floor 5,
+/// the Euclidean deviation), no horizon regrowth (eq. 39: `N_(j+1) <= N_j`) and the terminal
+/// set of eq. (36) as a hard constraint; everything else as `base`.
+pub fn paper_literal_config(base: &ControllerConfig) -> ControllerConfig {
+    let mut literal = base.paper_literal();
+    literal.trigger.regrowth = false;
+    literal.mpc.terminal_hard = true;
+    literal
+}
+
+/// The paper's trigger alone (sigma = 4, floor 5, the Euclidean deviation), regrowth and the
+/// soft terminal set kept: what the literal settings were before the last two were run.
+pub fn paper_trigger_config(base: &ControllerConfig) -> ControllerConfig {
+    base.paper_literal()
+}
+
+/// The observer variant `label` of [`OBSERVER_VARIANTS`] of `scenario`, `None` for another
+/// label.
+pub fn observer_variant(scenario: &Scenario, label: &str) -> Option<Scenario> {
+    let mut variant = scenario.clone();
+    match label {
+        "observer_no_bias" => variant.observer.bias = false,
+        "observer_slow" => {
+            variant.observer.update = match variant.observer.update {
+                UpdateLaw::Nlms {
+                    regularisation,
+                    leakage,
+                    ..
+                } => UpdateLaw::Nlms {
+                    step: 0.1,
+                    regularisation,
+                    leakage,
+                },
+                UpdateLaw::Gradient { rate, leakage } => UpdateLaw::Gradient {
+                    rate: rate / 5.0,
+                    leakage,
+                },
+            }
+        }
+        "observer_both" => variant.controller.compensation.mode = Compensation::Both,
+        _ => return None,
+    }
+    Some(variant)
+}
 
 /// The data sets of a reproduction, as configured.
 #[derive(Debug, Clone, PartialEq)]
@@ -116,10 +196,27 @@ pub struct Reproduction {
     pub cores: usize,
     /// The small robustness run, when cases were given.
     pub robustness: Option<crate::robustness::RobustnessReport>,
+    /// The open-loop simulation of the first test run (Figures 4 and 5 as the paper's).
+    pub open_loop: OpenLoop,
+    /// Each model's end-of-run open-loop error on every test run, by model name.
+    pub open_loop_all: BTreeMap<String, Vec<EndError>>,
+    /// The Monte Carlo column of Tables 2 and 3.
+    pub monte_carlo: Vec<MonteCarloSummary>,
+    /// The model's own one-step error in the nominal RBF-APET-MPC runs and how well the
+    /// observer's estimate predicted it.
+    pub nominal_residuals: Vec<NominalResidual>,
+    /// The controller settings the `paper_literal` runs used (of the first scenario).
+    pub literal_settings: Option<ControllerConfig>,
 }
 
 /// The stages [`run_reporting`] announces, in order.
-pub const STAGES: [&str; 4] = ["data", "Table 1 model", "control model", "closed loops"];
+pub const STAGES: [&str; 5] = [
+    "data",
+    "Table 1 model",
+    "control model",
+    "closed loops",
+    "Monte Carlo",
+];
 
 /// Runs every experiment (no files written).
 ///
@@ -179,6 +276,28 @@ pub fn run_reporting(
             ..ComparisonConfig::default()
         },
     )?;
+    let koopman_models = [
+        ("Koopman (ours)", &table1_model),
+        ("Koopman (paper class)", &paper_model),
+    ];
+    let open_loops = test
+        .runs
+        .iter()
+        .map(|run| crate::open_loop::simulate(run, &koopman_models, data_sets.test.preset))
+        .collect::<Result<Vec<_>, _>>()
+        .step(|| "the open-loop simulations of the test runs".to_owned())?;
+    let mut open_loop_all: BTreeMap<String, Vec<EndError>> = BTreeMap::new();
+    for simulation in &open_loops {
+        for (model, error) in simulation.end_errors() {
+            open_loop_all.entry(model).or_default().push(error);
+        }
+    }
+    let open_loop = open_loops.into_iter().next().ok_or_else(|| {
+        ExperimentsError::from(tracking::tracking_core::CoreError::InvalidData {
+            what: "test data",
+            reason: "no test run".to_owned(),
+        })
+    })?;
     stage("Table 1 fit and evaluation", &mut since);
 
     on_stage(STAGES[2]);
@@ -200,12 +319,19 @@ pub fn run_reporting(
     on_stage(STAGES[3]);
     let model: Arc<dyn LiftedModel> = Arc::new(control_model);
     let mut runs = Vec::new();
+    let mut literal_settings = None;
     for scenario in &config.scenarios {
         let disturbed = !scenario.plant.disturbance.is_empty();
-        let literal = scenario.controller.paper_literal();
+        let literal = paper_literal_config(&scenario.controller);
+        let paper_trigger = paper_trigger_config(&scenario.controller);
         let mut plan: Vec<(ControllerKind, &ControllerConfig, &str)> = ControllerKind::all()
             .map(|kind| (kind, &scenario.controller, "default"))
             .collect();
+        plan.extend(
+            ControllerKind::all()
+                .filter(|kind| kind.name() == "apet-mpc")
+                .map(|kind| (kind, &paper_trigger, "paper_trigger")),
+        );
         plan.extend(
             ControllerKind::all()
                 .filter(|kind| kind.entry().paper_literal_run)
@@ -228,6 +354,9 @@ pub fn run_reporting(
                 .filter(|kind| kind.name() == "apet-mpc")
                 .map(|kind| (kind, &floor_5, "floor_5")),
         );
+        if literal_settings.is_none() {
+            literal_settings = Some(literal.clone());
+        }
         for (kind, spec, settings) in plan {
             let log = tracking::run_scenario(scenario, kind, spec, Arc::clone(&model))
                 .step(|| format!("{} on {}", kind.name(), scenario.name))?;
@@ -236,8 +365,56 @@ pub fn run_reporting(
                 log,
             ));
         }
+        // The observer's variants (their own scenario: the observer is configured there).
+        for (label, _) in OBSERVER_VARIANTS {
+            let Some(variant) = observer_variant(scenario, label) else {
+                continue;
+            };
+            for kind in ControllerKind::all().filter(|kind| kind.name() == "rbf-apet-mpc") {
+                let log =
+                    tracking::run_scenario(&variant, kind, &variant.controller, Arc::clone(&model))
+                        .step(|| format!("{} ({label}) on {}", kind.name(), scenario.name))?;
+                runs.push((
+                    RunSummary::of_run(
+                        &variant,
+                        disturbed,
+                        label,
+                        variant.controller.trigger.floor,
+                        &log,
+                    ),
+                    log,
+                ));
+            }
+        }
+    }
+    let mut nominal_residuals = Vec::new();
+    for scenario in config
+        .scenarios
+        .iter()
+        .filter(|s| s.plant.disturbance.is_empty())
+    {
+        let base = scenario.name.trim_end_matches("_disturbed");
+        let find = |controller: &str| {
+            runs.iter()
+                .find(|(s, _)| s.is(base, false, controller, "default"))
+                .map(|(_, log)| log)
+        };
+        if let (Some(mpc), Some(apet), Some(rbf)) =
+            (find("mpc"), find("apet-mpc"), find("rbf-apet-mpc"))
+        {
+            nominal_residuals.push(nominal_residual(
+                base,
+                [("mpc", mpc), ("apet-mpc", apet), ("rbf-apet-mpc", rbf)],
+                model.as_ref(),
+                scenario.controller.mpc.terminal_radius.unwrap_or(0.05),
+            )?);
+        }
     }
     stage("closed-loop runs", &mut since);
+
+    on_stage(STAGES[4]);
+    let monte_carlo = monte_carlo(&config.scenarios, &model)?;
+    stage("Monte Carlo (Tables 2-3)", &mut since);
 
     let robustness = if config.robustness_cases.is_empty() {
         None
@@ -263,6 +440,191 @@ pub fn run_reporting(
         stage_seconds,
         cores: std::thread::available_parallelism().map_or(1, usize::from),
         robustness,
+        open_loop,
+        open_loop_all,
+        monte_carlo,
+        nominal_residuals,
+        literal_settings,
+    })
+}
+
+/// The controller configuration of the Tables 2-3 row `settings` of `base`.
+fn row_config(base: &ControllerConfig, settings: &str) -> ControllerConfig {
+    let mut config = base.clone();
+    if settings == "paper_eq41" {
+        config.compensation.mode = Compensation::InputSide;
+    }
+    config
+}
+
+/// The Monte Carlo column of Tables 2 and 3: every row of [`TABLE_ROWS`] on every disturbed
+/// scenario of `scenarios` over [`MONTE_CARLO_SEEDS`] disturbance seeds, in parallel. The
+/// results are collected in seed order before they are summed, so the numbers do not depend
+/// on the threads' order.
+///
+/// # Errors
+/// The first run's failure.
+pub fn monte_carlo(
+    scenarios: &[Scenario],
+    model: &Arc<dyn LiftedModel>,
+) -> Result<Vec<MonteCarloSummary>, ExperimentsError> {
+    let mut jobs = Vec::new();
+    for scenario in scenarios.iter().filter(|s| !s.plant.disturbance.is_empty()) {
+        for (controller, settings) in TABLE_ROWS {
+            if let Some(kind) = ControllerKind::all().find(|k| k.name() == controller) {
+                jobs.push((scenario, kind, settings));
+            }
+        }
+    }
+    jobs.into_iter()
+        .map(|(scenario, kind, settings)| {
+            let config = row_config(&scenario.controller, settings);
+            let results = (0..MONTE_CARLO_SEEDS)
+                .into_par_iter()
+                .map(|seed| {
+                    let seeded = crate::sweep::seeded(scenario, seed, 0.0, 0.0);
+                    let log = tracking::run_scenario(&seeded, kind, &config, Arc::clone(model))
+                        .step(|| format!("{} on {} (seed {seed})", kind.name(), scenario.name))?;
+                    let metrics = tracking::metrics::RunMetrics::from_log(&log);
+                    Ok((metrics.iae, metrics.itae))
+                })
+                .collect::<Result<Vec<(f64, f64)>, ExperimentsError>>()?;
+            let iae: Vec<f64> = results.iter().map(|r| r.0).collect();
+            let itae: Vec<f64> = results.iter().map(|r| r.1).collect();
+            Ok(MonteCarloSummary {
+                scenario: scenario.name.trim_end_matches("_disturbed").to_owned(),
+                controller: kind.name().to_owned(),
+                settings: settings.to_owned(),
+                seeds: MONTE_CARLO_SEEDS as usize,
+                iae: Spread::of(&iae),
+                itae: Spread::of(&itae),
+            })
+        })
+        .collect()
+}
+
+/// Lags (control steps) at which [`nominal_residual`] scores the estimate as a predictor of
+/// the model's later one-step error: the prediction-side compensation carries one estimate
+/// over the whole horizon (`y(k + i) += i d_hat`), up to the 20 steps of `N_0`.
+pub const ESTIMATE_LAGS: [usize; 5] = [1, 2, 5, 10, 20];
+
+/// Trapezoid integral of `|lateral error|` of `log` from record `from` on.
+fn iae_from(log: &RunLog, from: usize) -> f64 {
+    let dt = log.control_dt;
+    log.records
+        .get(from..)
+        .unwrap_or_default()
+        .windows(2)
+        .map(|w| 0.5 * (w[0].lateral_error.abs() + w[1].lateral_error.abs()) * dt)
+        .sum()
+}
+
+/// The control model's own one-step error along the nominal RBF-APET-MPC run `rbf` (no
+/// disturbance: the residual the observer learns from is model error alone), from its
+/// measured poses and applied commands after the first model history, and how well the
+/// estimate handed to the controller at step `k` predicted the error over `k + lag - 1 ->
+/// k + lag` for each of [`ESTIMATE_LAGS`]: `1 - ||d - d_hat|| / ||d||` over the stacked
+/// sequence, as the observer accuracy. With the nominal periodic MPC and APET-MPC runs, the
+/// IAE each accrues after periodic MPC's lateral error first enters `|e| <= radius` (the
+/// initial approach excluded).
+///
+/// # Errors
+/// When the model cannot predict a step.
+pub fn nominal_residual(
+    scenario: &str,
+    logs: [(&str, &RunLog); 3],
+    model: &dyn LiftedModel,
+    radius: f64,
+) -> Result<NominalResidual, ExperimentsError> {
+    let [(_, mpc), _, (_, rbf)] = logs;
+    let history = model.history();
+    let outputs: Vec<Vec<f64>> = rbf
+        .records
+        .iter()
+        .map(|r| r.measured.to_array().to_vec())
+        .collect();
+    let inputs: Vec<Vec<f64>> = rbf
+        .records
+        .iter()
+        .map(|r| vec![r.command.v, r.command.delta])
+        .collect();
+    let mut residuals = Vec::new();
+    for k in history..rbf.records.len().saturating_sub(1) {
+        let window = Window {
+            outputs: &outputs[k - history..=k],
+            inputs: &inputs[k - history..k],
+        };
+        let next: Pose = rbf.records[k + 1].measured;
+        let residual =
+            tracking::rbf_observer::one_step_residual(model, window, rbf.records[k].command, next)
+                .map_err(|error| ExperimentsError::Prediction(Box::new(error)))?;
+        residuals.push((k, residual));
+    }
+    let estimate_at = |k: usize| rbf.records[k].d_hat.unwrap_or([0.0; 3]);
+    let accuracy = |lag: usize| {
+        let (mut residual_sq, mut miss_sq) = (0.0, 0.0);
+        for (k, residual) in &residuals {
+            let Some(start) = (k + 1).checked_sub(lag) else {
+                continue;
+            };
+            if start < history {
+                continue;
+            }
+            let estimate = estimate_at(start);
+            for c in 0..3 {
+                residual_sq += residual[c] * residual[c];
+                miss_sq += (residual[c] - estimate[c]).powi(2);
+            }
+        }
+        if residual_sq > 0.0 {
+            1.0 - (miss_sq / residual_sq).sqrt()
+        } else {
+            0.0
+        }
+    };
+    let n = residuals.len().max(1) as f64;
+    let rms = |pick: &dyn Fn(usize, &[f64; 3]) -> [f64; 3]| {
+        (residuals
+            .iter()
+            .map(|(k, r)| pick(*k, r).iter().map(|v| v * v).sum::<f64>())
+            .sum::<f64>()
+            / n)
+            .sqrt()
+    };
+    let settle = mpc
+        .records
+        .iter()
+        .position(|r| r.lateral_error.abs() <= radius);
+    let (settle_t, before_share, after) = match settle {
+        Some(index) => {
+            let total = iae_from(mpc, 0);
+            let after: BTreeMap<String, f64> = logs
+                .iter()
+                .map(|(name, log)| ((*name).to_owned(), iae_from(log, index)))
+                .collect();
+            let share = if total > 0.0 {
+                1.0 - iae_from(mpc, index) / total
+            } else {
+                0.0
+            };
+            (Some(mpc.records[index].t), share, after)
+        }
+        None => (None, 1.0, BTreeMap::new()),
+    };
+    Ok(NominalResidual {
+        scenario: scenario.to_owned(),
+        steps: residuals.len(),
+        rms_residual: rms(&|_, r| *r),
+        rms_estimate: rms(&|k, _| estimate_at(k)),
+        estimate_accuracy: accuracy(1),
+        accuracy_by_lag: ESTIMATE_LAGS
+            .iter()
+            .map(|lag| (lag.to_string(), accuracy(*lag)))
+            .collect(),
+        settle_radius: radius,
+        settle_t,
+        iae_share_before_settle: before_share,
+        iae_after_settle: after,
     })
 }
 
@@ -320,6 +682,13 @@ impl Reproduction {
                 from_rest: self.table1.starts == StartIndices::EveryFromRest,
             },
             runs: self.runs.iter().map(|(s, _)| s.clone()).collect(),
+            monte_carlo: self.monte_carlo.clone(),
+            open_loop: self
+                .open_loop_all
+                .iter()
+                .map(|(model, errors)| (model.clone(), OpenLoopSummary::of(errors)))
+                .collect(),
+            nominal_residuals: self.nominal_residuals.clone(),
         }
     }
 

@@ -1,4 +1,5 @@
-//! The reproduction's figures: Figures 4 and 5 (a test run's inputs and h-step predictions)
+//! The reproduction's figures: Figures 4 and 5 (a test run's inputs and its open-loop
+//! simulation by every model, with h-step predictions as extras)
 //! and Figures 6-16 of the closed-loop runs, with the extras, drawn from a [`Reproduction`].
 
 use crate::ExperimentsError;
@@ -72,17 +73,24 @@ fn prediction_figures(
             )),
         ],
     );
-    let mut out = vec![(
-        "fig04_test_inputs.svg".to_owned(),
-        "Figure 4: the commands of the first held-out test run (random piecewise-constant speed and steering).".to_owned(),
-        inputs,
-    )];
+    let mut out = vec![
+        (
+            "fig04_test_inputs.svg".to_owned(),
+            "Figure 4: the commands of the first held-out test run (random piecewise-constant speed and steering), the same inputs for the plant and every model of Figure 5.".to_owned(),
+            inputs,
+        ),
+        (
+            "fig05_open_loop.svg".to_owned(),
+            "Figure 5 (the paper's): x, y and yaw of an open-loop simulation of the first test run from its initial state with its inputs: the plant, the Koopman models rolled out once from the lift of the initial window, and local linearization once at x0.".to_owned(),
+            reproduction.open_loop.figure("open-loop simulation of a test run"),
+        ),
+    ];
     let first = model.history();
     for (horizon, file, caption) in [
         (
             10,
-            "fig05_predictions_h10.svg",
-            "Figure 5: x, y and yaw of the first test run against 10-step (0.2 s) predictions of the Koopman model and of local linearization, from every start.",
+            "extra_predictions_h10.svg",
+            "Extra: x, y and yaw of the first test run against 10-step (0.2 s) predictions of the Koopman model and of local linearization, from every start.",
         ),
         (
             100,

@@ -120,6 +120,133 @@ pub struct Summary {
     pub table1: Table1Summary,
     /// Every closed-loop run.
     pub runs: Vec<RunSummary>,
+    /// The Monte Carlo column of Tables 2 and 3 (absent from summaries written before it).
+    #[serde(default)]
+    pub monte_carlo: Vec<MonteCarloSummary>,
+    /// End-of-run open-loop errors of each model on the test runs (Figures 4 and 5), by model.
+    #[serde(default)]
+    pub open_loop: BTreeMap<String, OpenLoopSummary>,
+    /// The model's own one-step error in the nominal RBF-APET-MPC runs.
+    #[serde(default)]
+    pub nominal_residuals: Vec<NominalResidual>,
+}
+
+/// Mean, standard deviation and range of one metric over Monte Carlo seeds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Spread {
+    /// Mean.
+    pub mean: f64,
+    /// Sample standard deviation (`n - 1`; 0 for one value).
+    pub std: f64,
+    /// Smallest value.
+    pub min: f64,
+    /// Largest value.
+    pub max: f64,
+}
+
+impl Spread {
+    /// The spread of `values`, summed in their order (NaN for none).
+    pub fn of(values: &[f64]) -> Self {
+        let n = values.len();
+        if n == 0 {
+            return Self {
+                mean: f64::NAN,
+                std: f64::NAN,
+                min: f64::NAN,
+                max: f64::NAN,
+            };
+        }
+        let mean = values.iter().sum::<f64>() / n as f64;
+        let variance = if n > 1 {
+            values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64
+        } else {
+            0.0
+        };
+        Self {
+            mean,
+            std: variance.sqrt(),
+            min: values.iter().copied().fold(f64::INFINITY, f64::min),
+            max: values.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        }
+    }
+}
+
+/// One row of Tables 2-3 over Monte Carlo disturbance seeds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MonteCarloSummary {
+    /// `line` or `double_shift` (always disturbed).
+    pub scenario: String,
+    /// Controller name.
+    pub controller: String,
+    /// Settings label, as in [`RunSummary::settings`].
+    pub settings: String,
+    /// Number of seeds.
+    pub seeds: usize,
+    /// IAE of the lateral error over the seeds, m s.
+    pub iae: Spread,
+    /// ITAE of the lateral error over the seeds, m s^2.
+    pub itae: Spread,
+}
+
+/// A model's end-of-run open-loop error over the test runs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct OpenLoopSummary {
+    /// On the first test run (the one drawn), position error, m.
+    pub first_position: f64,
+    /// On the first test run, absolute yaw error, rad.
+    pub first_yaw: f64,
+    /// Median over the test runs, position error, m.
+    pub median_position: f64,
+    /// Median over the test runs, absolute yaw error, rad.
+    pub median_yaw: f64,
+    /// Number of test runs.
+    pub runs: usize,
+}
+
+impl OpenLoopSummary {
+    /// The summary of one model's end errors on the test runs, the first run first.
+    pub fn of(errors: &[crate::open_loop::EndError]) -> Self {
+        let median = |pick: fn(&crate::open_loop::EndError) -> f64| {
+            let values: Vec<f64> = errors.iter().map(pick).collect();
+            tracking::metrics::quantile(&values, 0.5)
+        };
+        Self {
+            first_position: errors.first().map_or(f64::NAN, |e| e.position),
+            first_yaw: errors.first().map_or(f64::NAN, |e| e.yaw),
+            median_position: median(|e| e.position),
+            median_yaw: median(|e| e.yaw),
+            runs: errors.len(),
+        }
+    }
+}
+
+/// The control model's own one-step error along a nominal RBF-APET-MPC run, and how well the
+/// observer's estimate predicted it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NominalResidual {
+    /// `line` or `double_shift`.
+    pub scenario: String,
+    /// Steps scored.
+    pub steps: usize,
+    /// RMS over steps of the residual's norm (x, y in m, yaw in rad stacked).
+    pub rms_residual: f64,
+    /// RMS over steps of the estimate's norm.
+    pub rms_estimate: f64,
+    /// `1 - ||d - d_hat|| / ||d||` over the stacked sequence (1 perfect, 0 no better than
+    /// estimating zero, below 0 worse).
+    pub estimate_accuracy: f64,
+    /// The same accuracy of the estimate at step `k` as a predictor of the error `lag` steps
+    /// on, by lag.
+    pub accuracy_by_lag: BTreeMap<String, f64>,
+    /// The lateral error below which periodic MPC counts as having reached the path, m (the
+    /// terminal radius lambda).
+    pub settle_radius: f64,
+    /// When periodic MPC's lateral error first fell within `settle_radius`, s.
+    pub settle_t: Option<f64>,
+    /// Share of periodic MPC's nominal IAE accrued before `settle_t`.
+    pub iae_share_before_settle: f64,
+    /// IAE after `settle_t`, by controller (`mpc`, `apet-mpc`, `rbf-apet-mpc`).
+    pub iae_after_settle: BTreeMap<String, f64>,
 }
 
 impl RunSummary {
@@ -297,7 +424,27 @@ mod tests {
                     at_floor_fraction: 0.9,
                 },
             }],
+            monte_carlo: vec![MonteCarloSummary {
+                scenario: "line".to_owned(),
+                controller: "mpc".to_owned(),
+                settings: "default".to_owned(),
+                seeds: 20,
+                iae: Spread::of(&[1.0, 2.0, 3.0]),
+                itae: Spread::of(&[2.0, 4.0]),
+            }],
+            open_loop: BTreeMap::new(),
+            nominal_residuals: Vec::new(),
         }
+    }
+
+    #[test]
+    fn spread_of_known_values() {
+        let spread = Spread::of(&[1.0, 2.0, 3.0, 6.0]);
+        // mean 3, squared deviations 4 + 1 + 0 + 9 = 14 over n - 1 = 3.
+        assert_eq!((spread.mean, spread.min, spread.max), (3.0, 1.0, 6.0));
+        assert!((spread.std - (14.0_f64 / 3.0).sqrt()).abs() < 1e-15);
+        assert_eq!(Spread::of(&[2.0]).std, 0.0);
+        assert!(Spread::of(&[]).mean.is_nan());
     }
 
     #[test]
@@ -309,7 +456,8 @@ mod tests {
         assert!(compare(&previous, &timings).is_empty());
         // Every compared field, changed alone, is one difference naming it.
         type Change = (&'static str, fn(&mut Summary));
-        let changes: [Change; 12] = [
+        let changes: [Change; 13] = [
+            ("monte_carlo[0].iae.std", |s| s.monte_carlo[0].iae.std = 0.5),
             ("runs[0].horizon.median", |s| s.runs[0].horizon.median = 16),
             ("table1.local_linearization_at_x0.2", |s| {
                 s.table1
