@@ -11,7 +11,7 @@ use std::time::Instant;
 use tracking_core::CoreError;
 use tracking_core::{
     Command, DynError, InputBounds, InputTransform, LiftedModel, LiftedState,
-    LinearInputConstraint, Plan, PlanRequest, Planner, Pose, unwrap_angle,
+    LinearInputConstraint, Plan, PlanRequest, PlanStatus, Planner, Pose, unwrap_angle,
 };
 
 /// Output dimension the planner works with: the pose `(x, y, yaw)`.
@@ -329,6 +329,7 @@ impl LiftedMpc {
         let mut shifted = std::mem::take(&mut self.shifted_active);
         let mut solution = std::mem::replace(&mut self.solution, QpSolution::empty());
         let mut stored = self.stored_active.take();
+        let terminal_hard = self.config.terminal_hard;
         let problem = self.problem(horizon)?;
         match (pending, &stored) {
             (Some(Some(elapsed)), Some(active)) => {
@@ -347,15 +348,30 @@ impl LiftedMpc {
         let start = Instant::now();
         let solved = problem.solve_into(&input, &mut solution);
         let solve_time = start.elapsed();
-        if solved.is_ok() {
-            let active = stored.get_or_insert_with(ActiveSet::default);
-            problem.active_set_into(active);
+        if let Err(error) = solved {
+            self.stored_active = stored;
+            self.shifted_active = shifted;
+            self.solution = solution;
+            return Err(error);
         }
+        if terminal_hard && solution.status == PlanStatus::SolvedWithSlack {
+            // The plan the controller keeps stays the one its stored active set belongs to.
+            let status = format!(
+                "TerminalSetOutOfReach (hard terminal constraint, slack {:.3e})",
+                solution.slack
+            );
+            self.stored_active = stored;
+            self.shifted_active = shifted;
+            self.solution = solution;
+            return Err(MpcError::Infeasible { status });
+        }
+        let active = stored.get_or_insert_with(ActiveSet::default);
+        problem.active_set_into(active);
         self.stored_active = stored;
         self.shifted_active = shifted;
-        let finished = solved.map(|()| self.finish(prepared, &solution, solve_time, plan));
+        self.finish(prepared, &solution, solve_time, plan);
         self.solution = solution;
-        finished
+        Ok(())
     }
 
     fn prepare(&self, request: &PlanRequest<'_>, prepared: &mut Prepared) -> Result<(), MpcError> {
