@@ -1,13 +1,16 @@
 //! `cargo xtask train`: fits a Koopman model to a CSV data set and writes `MODEL.bin` and
-//! `MODEL.json`, printing the fit diagnostics.
+//! `MODEL.json`, printing the fit diagnostics; `--for-control` fits the controllers' model by
+//! the control recipe (control lifting, mirror image, 0.1 s, `rho(A) <= 1`).
 
 use crate::cli;
 use anyhow::Context;
+use experiments::control_model::{CONTROL_DT, CONTROL_STABILITY, CONTROL_SYMMETRY, control_spec};
 use experiments::models::{
     RateCandidates, SymmetryCopies, choose_rate_limit, save_model, train_model,
     with_symmetry_copies,
 };
 use std::path::PathBuf;
+use tracking::koopman_edmd::Stability;
 
 /// Arguments of the command.
 #[derive(Debug, clap::Args)]
@@ -16,9 +19,21 @@ pub struct Args {
     #[arg(long)]
     data: PathBuf,
     /// Model spec (TOML, e.g. `fixtures/liftings/control.toml`); without it the crate's
-    /// default lifting (`fixtures/liftings/default.toml`).
+    /// default lifting (`fixtures/liftings/default.toml`), or with `--for-control` the control
+    /// lifting (`fixtures/liftings/control.toml`).
     #[arg(long)]
     lifting: Option<PathBuf>,
+    /// Fit the model the controllers use, by the control recipe: the control lifting (unless
+    /// `--lifting` names another), the data brought to the 0.1 s control step by a stride
+    /// (the data step must divide 0.1 s), the mirror image added, and `rho(A) <= 1`
+    /// (`--stability constrained`, unless `--stability` says otherwise).
+    #[arg(long)]
+    for_control: bool,
+    /// Stability option overriding the spec's (and the recipe's): `constrained` makes
+    /// `rho(A) <= 1` (unstable eigenvalues and their split partners set to 1 in a Schur form
+    /// of `A`, then `B` refitted with `A` fixed), `unconstrained` is plain least squares.
+    #[arg(long, value_parser = parse_stability)]
+    stability: Option<Stability>,
     /// Ridge lambda, overriding the spec's.
     #[arg(long)]
     ridge: Option<f64>,
@@ -48,12 +63,22 @@ pub struct Args {
 
 /// Runs the command.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let mut spec = cli::load_spec(args.lifting.as_deref())?;
+    let mut spec = match (&args.lifting, args.for_control) {
+        (None, true) => cli::built_in_spec(cli::CONTROL_LIFTING, "control")?,
+        (lifting, _) => cli::load_spec(lifting.as_deref())?,
+    };
     if let Some(ridge) = args.ridge {
         spec.ridge = ridge;
         spec.validate()?;
     }
     let data = cli::read_data(&args.data)?;
+    if args.for_control {
+        let data_dt = data.runs.first().map_or(CONTROL_DT, |run| run.dt);
+        spec = control_spec(&spec, data_dt, CONTROL_STABILITY)?;
+    }
+    if let Some(stability) = args.stability {
+        spec.stability = stability;
+    }
     let mut selection_report = String::new();
     if let Some(text) = &args.select_rate_limit {
         let candidates: RateCandidates = text.parse().context("--select-rate-limit")?;
@@ -67,7 +92,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let copies = SymmetryCopies {
         rotations: args.rotations,
-        mirrored: args.mirror,
+        mirrored: args.mirror || (args.for_control && CONTROL_SYMMETRY.mirrored),
     };
     let data = with_symmetry_copies(data, copies)?;
     let (model, report) = train_model(&data, &spec)?;
@@ -76,4 +101,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     println!("{report}");
     println!("wrote {} and {}", args.out.display(), json.display());
     Ok(())
+}
+
+/// Parses `--stability`.
+fn parse_stability(text: &str) -> Result<Stability, String> {
+    match text {
+        "constrained" => Ok(Stability::Constrained),
+        "unconstrained" => Ok(Stability::Unconstrained),
+        other => Err(format!(
+            "unknown stability option {other:?} (constrained or unconstrained)"
+        )),
+    }
 }

@@ -1,10 +1,13 @@
-//! The recipe of the model the controllers use on the `car` preset: near-operation data at
-//! the control rate, mirrored, fitted with a lifting the caller passes in (the repository's is
-//! `fixtures/liftings/control.toml`, which `cargo xtask` reads).
+//! The recipe of the model the controllers use, for any car-like robot: data at the control
+//! rate (0.1 s), mirrored, fitted with a lifting the caller passes in (the repository's is
+//! `fixtures/liftings/control.toml`, which `cargo xtask` reads) under the stability
+//! constraint (`rho(A) <= 1`); and the committed control model of the `car` preset, that
+//! recipe on generated near-operation data.
 
 use crate::ExperimentsError;
 use crate::models::{SymmetryCopies, with_symmetry_copies};
-use tracking::koopman_edmd::{KoopmanModel, ModelSpec, ResidualStatistics};
+use tracking::koopman_edmd::{KoopmanModel, ModelSpec, ResidualStatistics, Stability};
+use tracking::tracking_core::Dataset;
 use tracking::vehicle_sim::{DataConfig, Preset, Profile, generate};
 
 /// Seed of the committed control model `fixtures/models/control_car.bin` (the reproduction
@@ -32,15 +35,73 @@ pub const CONTROL_SYMMETRY: SymmetryCopies = SymmetryCopies {
     mirrored: true,
 };
 
-/// Generates the control data for `seed`, adds [`CONTROL_SYMMETRY`] and fits the control
-/// model with `lifting`.
+/// Generates the control data for `seed` and fits the control model to it with `lifting` by
+/// the control recipe ([`fit_control_model_to`]).
 ///
 /// # Errors
 /// The wrapped error of data generation or of the fit.
 pub fn fit_control_model(seed: u64, lifting: &ModelSpec) -> Result<KoopmanModel, ExperimentsError> {
-    let data = generate(&control_data_config(seed))?;
+    fit_control_model_to(generate(&control_data_config(seed))?, lifting)
+}
+
+/// Model sample time of the controllers' model, s (horizon 20 = 2 s).
+pub const CONTROL_DT: f64 = 0.1;
+
+/// Relative tolerance on a data step that divides [`CONTROL_DT`] (a logged 0.02 s is
+/// 0.019999... after the subtraction of stamps).
+const STRIDE_TOLERANCE: f64 = 1e-6;
+
+/// Stability option of the control recipe: `rho(A) <= 1` by construction (the least-squares
+/// fit of the control lifting has `rho(A)` 1.011 on the `car` preset and 1.029 on `hunter`;
+/// cost measured in crates/koopman-edmd/README.md, "Stable fits").
+pub const CONTROL_STABILITY: Stability = Stability::Constrained;
+
+/// The control recipe applied to a lifting for data sampled at `data_dt`: the stride that
+/// brings the data to [`CONTROL_DT`] (the inputs averaged over each block) and the stability
+/// option. The data step must divide the control step.
+///
+/// # Errors
+/// [`ExperimentsError::SampleTime`] when `data_dt` does not divide [`CONTROL_DT`], and the
+/// spec's validation error.
+pub fn control_spec(
+    lifting: &ModelSpec,
+    data_dt: f64,
+    stability: Stability,
+) -> Result<ModelSpec, ExperimentsError> {
+    let ratio = CONTROL_DT / data_dt;
+    let stride = ratio.round();
+    if !(data_dt.is_finite() && data_dt > 0.0)
+        || stride < 1.0
+        || (ratio - stride).abs() > STRIDE_TOLERANCE * ratio
+    {
+        return Err(ExperimentsError::SampleTime {
+            model_dt: CONTROL_DT,
+            data_dt,
+        });
+    }
+    let spec = ModelSpec {
+        stride: stride as usize,
+        stability,
+        ..lifting.clone()
+    };
+    spec.validate()?;
+    Ok(spec)
+}
+
+/// Fits a controller model to a robot's data by the control recipe: [`control_spec`] with
+/// [`CONTROL_STABILITY`], and [`CONTROL_SYMMETRY`] (the mirror image, for a left-right
+/// symmetric robot).
+///
+/// # Errors
+/// As [`control_spec`], and the wrapped error of the augmentation or the fit.
+pub fn fit_control_model_to(
+    data: Dataset,
+    lifting: &ModelSpec,
+) -> Result<KoopmanModel, ExperimentsError> {
+    let data_dt = data.runs.first().map_or(CONTROL_DT, |run| run.dt);
+    let spec = control_spec(lifting, data_dt, CONTROL_STABILITY)?;
     let data = with_symmetry_copies(data, CONTROL_SYMMETRY)?;
-    Ok(KoopmanModel::fit(&data, lifting)?)
+    Ok(KoopmanModel::fit(&data, &spec)?)
 }
 
 /// Seed offset of the held-out runs the control model's residual covariance is measured on:
@@ -70,4 +131,31 @@ pub fn fit_control_model_with_residuals(
     let held_out = generate(&held_out_data_config(seed))?;
     let statistics = model.one_step_residual_statistics(&held_out)?;
     Ok((model, statistics))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn control_spec_strides_to_the_control_rate_and_refuses_other_steps() {
+        let lifting = ModelSpec::default();
+        let constrained = Stability::Constrained;
+        let spec = control_spec(&lifting, 0.02, constrained).expect("0.02 divides 0.1");
+        assert_eq!((spec.stride, spec.stability), (5, Stability::Constrained));
+        let same_rate = control_spec(&lifting, 0.1, constrained).expect("same rate");
+        assert_eq!(same_rate.stride, 1);
+        // 0.1 - 0.08 in floating point is not exactly 0.02.
+        let round_off = control_spec(&lifting, 0.1 - 0.08, constrained).expect("round-off");
+        assert_eq!(round_off.stride, 5);
+        for bad in [0.03, 0.2, 0.0, -0.1, f64::NAN] {
+            assert!(
+                matches!(
+                    control_spec(&lifting, bad, constrained),
+                    Err(ExperimentsError::SampleTime { .. })
+                ),
+                "{bad}"
+            );
+        }
+    }
 }

@@ -98,6 +98,21 @@ pub fn fit_diagnostics(model: &KoopmanModel) -> String {
         t.residual,
         t.spectral_radius,
     );
+    if let Some(stability) = &t.stability {
+        report.push_str(&format!(
+            "\nstability constrained: spectral radius {:.6} -> {:.9} ({} unstable and {} \
+             partner eigenvalues moved to 1 - {:e}), one-step residual {:.3e} -> {:.3e} \
+             ({:+.1} %)",
+            stability.radius_before,
+            stability.radius_after,
+            stability.unstable_moved,
+            stability.partners,
+            stability.shift,
+            stability.residual_before,
+            stability.residual_after,
+            100.0 * (stability.residual_after / stability.residual_before - 1.0),
+        ));
+    }
     for warning in &t.warnings {
         report.push_str(&format!("\nwarning: {warning}"));
     }

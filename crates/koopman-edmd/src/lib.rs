@@ -36,6 +36,7 @@ mod regression;
 mod residual_covariance;
 mod selection;
 mod spec;
+mod stability;
 
 pub use data::{Augmentation, Mirror, augment_dataset, resample_dataset};
 pub use error::KoopmanError;
@@ -51,5 +52,9 @@ pub use regression::{NormalEquations, Regression, solve_qr, spectral_radius};
 pub use residual_covariance::ResidualStatistics;
 pub use selection::{RateChoice, RateScore, RateSelection, select_rate_limit};
 pub use spec::{
-    CentreSelection, Frame, ModelSpec, Observable, OutputMap, RbfKernel, Scaling, Solver, Structure,
+    CentreSelection, Frame, ModelSpec, Observable, OutputMap, RbfKernel, Scaling, Solver,
+    Stability, Structure,
+};
+pub use stability::{
+    MAX_PARTNERS, PartialSchur, STABILITY_SHIFTS, StabilityReport, partial_schur, stable_projection,
 };

@@ -6,10 +6,11 @@ use crate::error::{KoopmanError, check_finite, invalid};
 use crate::lifting::Lifting;
 use crate::rate_limit::{self, InputRateLimit, limit_commands};
 use crate::regression::{
-    NormalEquations, RowSource, clear_upper_simd_state, second_thread_available, solve_qr_rows,
-    spectral_radius,
+    NormalEquations, RowSource, clear_upper_simd_state, second_thread_available,
+    solve_qr_rows_with_gram, spectral_radius,
 };
-use crate::spec::{Frame, ModelSpec, OutputMap, Scaling, Solver, Structure};
+use crate::spec::{Frame, ModelSpec, OutputMap, Scaling, Solver, Stability, Structure};
+use crate::stability::{StabilityReport, constrain_regression};
 use faer::reborrow::{Reborrow, ReborrowMut};
 use faer::{Mat, MatMut, MatRef};
 use serde::{Deserialize, Serialize};
@@ -57,6 +58,11 @@ pub struct TrainingMetadata {
     /// held for this long guarantees.
     #[serde(default)]
     pub rate_limit_warmup: usize,
+    /// What `stability = "constrained"` did (`None` for an unconstrained fit): the spectral
+    /// radius and the one-step residual before and after. Optional in the file's JSON
+    /// description, so the format stays version 3.
+    #[serde(default)]
+    pub stability: Option<StabilityReport>,
 }
 
 /// Serialises a faer matrix as row-major nested arrays.
@@ -558,30 +564,48 @@ impl KoopmanModel {
             regressor: n_lift,
             ..rows
         };
-        let (regression, output_regression) = match spec.solver {
+        let constrained = spec.stability == Stability::Constrained;
+        let (regression, output_regression, gram) = match spec.solver {
             Solver::Qr => {
-                let solve = |rows: &FitRows<'_>| {
-                    solve_qr_rows(
+                let solve = |rows: &FitRows<'_>, want_gram: bool| {
+                    solve_qr_rows_with_gram(
                         n_samples,
                         rows.regressor,
                         rows.sources.len() - rows.regressor,
                         spec.ridge,
                         rows,
+                        want_gram,
                     )
                 };
-                let regression = solve(&rows)?;
+                let (regression, gram) = solve(&rows, constrained)?;
                 (
                     regression,
-                    needs_c_fit.then(|| solve(&output_rows)).transpose()?,
+                    needs_c_fit
+                        .then(|| solve(&output_rows, false).map(|(fit, _)| fit))
+                        .transpose()?,
+                    gram,
                 )
             }
             Solver::NormalEquations => {
-                let regression = normal_equations(&rows, n_samples)?.solve(spec.ridge)?;
+                let equations = normal_equations(&rows, n_samples)?;
+                let regression = equations.solve(spec.ridge)?;
                 let output_regression = needs_c_fit
                     .then(|| normal_equations(&output_rows, n_samples)?.solve(spec.ridge))
                     .transpose()?;
-                (regression, output_regression)
+                (
+                    regression,
+                    output_regression,
+                    constrained.then(|| equations.gram()),
+                )
             }
+        };
+        let (regression, stability) = match gram {
+            Some(gram) => {
+                let (regression, report) =
+                    constrain_regression(regression, &gram, n_lift, spec.ridge)?;
+                (regression, Some(report))
+            }
+            None => (regression, None),
         };
         drop(states);
         let k = &regression.coefficients;
@@ -638,6 +662,7 @@ impl KoopmanModel {
             stride: spec.stride,
             warnings,
             rate_limit_warmup,
+            stability,
         };
         Ok(Self {
             a,
@@ -1063,6 +1088,7 @@ impl Model for Persistence {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::regression::solve_qr_rows;
     use crate::spec::{CentreSelection, Observable, RbfKernel};
     use rand::{RngExt, SeedableRng};
     use tracking_core::Run;

@@ -4,6 +4,7 @@
 //! accumulated in blocks), with ridge and rank diagnostics.
 
 use crate::error::KoopmanError;
+use crate::stability::Gram;
 use faer::linalg::householder;
 use faer::linalg::qr::no_pivoting::factor as qr_factor;
 use faer::linalg::solvers::Solve;
@@ -327,6 +328,22 @@ pub(crate) fn solve_qr_rows(
     ridge: f64,
     source: &dyn RowSource,
 ) -> Result<Regression, KoopmanError> {
+    Ok(solve_qr_rows_with_gram(n_rows, p, q, ridge, source, false)?.0)
+}
+
+/// [`solve_qr_rows`], and with `want_gram` the quadratic form of the problem from the same
+/// triangular factor (for a refit with some coefficients fixed, [`crate::stability`]).
+///
+/// # Errors
+/// As [`solve_qr_rows`].
+pub(crate) fn solve_qr_rows_with_gram(
+    n_rows: usize,
+    p: usize,
+    q: usize,
+    ridge: f64,
+    source: &dyn RowSource,
+    want_gram: bool,
+) -> Result<(Regression, Option<Gram>), KoopmanError> {
     check_shape(n_rows, p, ridge)?;
     let factor = triangular_factor(n_rows, p, q, source)?;
     let r11 = factor.r.submatrix(0, 0, p, p);
@@ -363,18 +380,22 @@ pub(crate) fn solve_qr_rows(
     };
     let fit = r12 - r11 * &coefficients;
     let residual2 = fit.squared_norm_l2() + factor.residual_squared;
+    let gram = want_gram.then(|| Gram::from_triangular(r11, r12, factor.targets_squared, n_rows));
     clear_upper_simd_state();
-    Ok(Regression {
-        residual: relative(residual2, factor.targets_squared),
-        coefficients,
-        rank,
-        condition_number: if s_min > 0.0 {
-            s_max / s_min
-        } else {
-            f64::INFINITY
+    Ok((
+        Regression {
+            residual: relative(residual2, factor.targets_squared),
+            coefficients,
+            rank,
+            condition_number: if s_min > 0.0 {
+                s_max / s_min
+            } else {
+                f64::INFINITY
+            },
+            samples: n_rows,
         },
-        samples: n_rows,
-    })
+        gram,
+    ))
 }
 
 /// The too-few-rows and ridge checks of [`checks`] for rows not held as a matrix.
@@ -618,6 +639,17 @@ impl NormalEquations {
             pending: 0,
             g,
             v,
+        }
+    }
+
+    /// The quadratic form of the rows added (for a refit with some coefficients fixed).
+    pub(crate) fn gram(&self) -> Gram {
+        let (g, v) = self.totals();
+        Gram {
+            g,
+            v,
+            targets_squared: self.targets_squared,
+            samples: self.samples,
         }
     }
 

@@ -220,13 +220,28 @@ pub enum OutputMap {
     Selection,
 }
 
+/// Whether the fit constrains the spectrum of `A`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Stability {
+    /// Plain least squares: `A` as the data give it (warned about when unstable).
+    #[default]
+    Unconstrained,
+    /// `rho(A) <= 1` by construction: the least-squares `A` is put in a partial real Schur
+    /// form, its eigenvalues outside the unit circle moved onto it and their split partners
+    /// (the stable eigenvalues nearest to 1, as many as lower the one-step residual) set to 1,
+    /// the couplings between them kept; then `B` and the `N_i` are refitted with that `A`
+    /// fixed (`crate::stability`). A stable least-squares `A` is kept as it is.
+    Constrained,
+}
+
 /// Everything that defines a model before it sees data: the lifting and the fit options.
 ///
 /// The default (`ModelSpec::default()`) is the crate's default lifting for the car-like robot;
 /// see [`ModelSpec::car_default`]. A TOML file only needs `observables`; other fields default
 /// to: `scaling = "range"`, `frame = "world"`, `input_transform = "identity"`,
 /// `structure = "linear"`, `solver = "qr"`, `output_map = "auto"`, `ridge = 0`, `stride = 1`,
-/// `frame_lags = [0]`.
+/// `frame_lags = [0]`, `input_rate_limits = []`, `stability = "unconstrained"`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelSpec {
@@ -269,6 +284,9 @@ pub struct ModelSpec {
     /// actuators can follow them (see [`InputRateLimit`]). Empty: commands as sent.
     #[serde(default)]
     pub input_rate_limits: Vec<InputRateLimit>,
+    /// Whether `A` is constrained to be stable (`rho(A) <= 1`); an unknown value is refused.
+    #[serde(default)]
+    pub stability: Stability,
 }
 
 fn default_stride() -> usize {
@@ -301,6 +319,7 @@ impl ModelSpec {
             stride: 1,
             frame_lags: vec![0],
             input_rate_limits: Vec::new(),
+            stability: Stability::Unconstrained,
         }
     }
 

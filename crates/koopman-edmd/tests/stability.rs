@@ -1,0 +1,216 @@
+//! The stability-constrained fit (`stability = "constrained"`) against closed forms and known
+//! systems: a Jordan block kept, the Schur-vector projection of a diagonalisable `A`, the
+//! refitted `B` of a scalar system, and `rho(A) <= 1` of the stored matrices of random
+//! unstable fits.
+
+use faer::Mat;
+use koopman_edmd::{
+    KoopmanModel, ModelSpec, Observable, STABILITY_SHIFTS, Scaling, Stability, spectral_radius,
+    stable_projection,
+};
+use proptest::prelude::*;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use tracking_core::{Dataset, LiftedModel, Run};
+
+/// Runs of `x+ = A x + B u + noise` (noise uniform in `+-noise`) from random states under
+/// random inputs in [-1, 1].
+fn linear_runs(
+    a: &Mat<f64>,
+    b: &Mat<f64>,
+    runs: usize,
+    steps: usize,
+    noise: f64,
+    seed: u64,
+) -> Dataset {
+    let (n, m) = (a.nrows(), b.ncols());
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let runs = (0..runs)
+        .map(|_| {
+            let mut outputs = vec![
+                (0..n)
+                    .map(|_| rng.random_range(-1.0..1.0))
+                    .collect::<Vec<f64>>(),
+            ];
+            let mut inputs = Vec::new();
+            for _ in 0..steps {
+                let u: Vec<f64> = (0..m).map(|_| rng.random_range(-1.0..1.0)).collect();
+                let x = outputs.last().expect("non-empty");
+                let next = (0..n)
+                    .map(|i| {
+                        (0..n).map(|j| a[(i, j)] * x[j]).sum::<f64>()
+                            + (0..m).map(|j| b[(i, j)] * u[j]).sum::<f64>()
+                            + noise * rng.random_range(-1.0..1.0)
+                    })
+                    .collect();
+                outputs.push(next);
+                inputs.push(u);
+            }
+            Run {
+                dt: 0.1,
+                outputs,
+                inputs,
+            }
+        })
+        .collect();
+    Dataset { runs }
+}
+
+fn constrained_state_spec() -> ModelSpec {
+    ModelSpec {
+        scaling: Scaling::None,
+        stability: Stability::Constrained,
+        ..ModelSpec::with_observables(vec![Observable::Output])
+    }
+}
+
+fn matrix(rows: &[&[f64]]) -> Mat<f64> {
+    Mat::from_fn(rows.len(), rows[0].len(), |i, j| rows[i][j])
+}
+
+#[test]
+fn a_jordan_block_at_one_is_kept_with_its_coupling() {
+    // A double integrator (defective eigenvalue 1, coupling 0.2) in skewed coordinates, so
+    // that least squares returns it only to round-off and its eigenvalues compute as
+    // 1 +- 1e-8: the constrained fit must keep the chain (A within the shift of the truth).
+    let s = matrix(&[&[1.0, 0.4], &[-0.3, 1.0]]);
+    let jordan = matrix(&[&[1.0, 0.2], &[0.0, 1.0]]);
+    let s_inverse = {
+        use faer::linalg::solvers::DenseSolveCore;
+        s.partial_piv_lu().inverse()
+    };
+    let a_true = &s * &jordan * &s_inverse;
+    let b_true = &s * matrix(&[&[0.0], &[0.1]]);
+    let data = linear_runs(&a_true, &b_true, 8, 40, 0.0, 3);
+    let model = KoopmanModel::fit(&data, &constrained_state_spec()).expect("fit");
+    let report = model
+        .training()
+        .stability
+        .clone()
+        .expect("constrained fit reports");
+    assert!(STABILITY_SHIFTS.contains(&report.shift) || report.shift == 0.0);
+    assert!(report.shift <= 1e-6, "{report:?}");
+    assert!((model.a() - &a_true).norm_max() <= 1e-5, "{:?}", model.a());
+    assert!((model.b() - &b_true).norm_max() <= 1e-5, "{:?}", model.b());
+    // Still an integrator chain: (A - I)^2 ~ 0 while A - I is not.
+    let offset = model.a() - Mat::<f64>::identity(2, 2);
+    assert!((&offset * &offset).norm_max() <= 1e-5);
+    assert!(offset.norm_max() > 0.1);
+    assert!(spectral_radius(model.a()).expect("eigenvalues") <= 1.0);
+}
+
+#[test]
+fn the_projection_of_a_diagonalisable_unstable_a_is_its_schur_vector_update() {
+    // A = S diag(1.2, 0.5) S^-1. The unstable eigenvalue is moved in the Schur basis whose
+    // first vector is its unit eigenvector q: the closed form is A - (1.2 - (1 - shift)) q q'.
+    let s = matrix(&[&[1.0, 0.6], &[0.3, 1.0]]);
+    let s_inverse = {
+        use faer::linalg::solvers::DenseSolveCore;
+        s.partial_piv_lu().inverse()
+    };
+    let a = &s * matrix(&[&[1.2, 0.0], &[0.0, 0.5]]) * &s_inverse;
+    let (projected, shift, moved, partners) = stable_projection(a.as_ref(), 0).expect("projection");
+    assert_eq!((moved, partners), (1, 0));
+    let norm = (1.0f64 + 0.3 * 0.3).sqrt();
+    let q = [1.0 / norm, 0.3 / norm];
+    let step = 1.2 - (1.0 - shift);
+    let expected = Mat::from_fn(2, 2, |i, j| a[(i, j)] - step * q[i] * q[j]);
+    assert!((&projected - &expected).norm_max() < 1e-12);
+    let values = projected.eigenvalues().expect("eigenvalues");
+    let mut moduli: Vec<f64> = values.iter().map(|z| z.norm()).collect();
+    moduli.sort_by(f64::total_cmp);
+    assert!((moduli[0] - 0.5).abs() < 1e-12 && (moduli[1] - (1.0 - shift)).abs() < 1e-12);
+    // With the stable eigenvalue as the split partner both are set to 1 - shift.
+    let (both, shift, _, partners) = stable_projection(a.as_ref(), 1).expect("projection");
+    assert_eq!(partners, 1);
+    let values = both.eigenvalues().expect("eigenvalues");
+    assert!(
+        values
+            .iter()
+            .all(|z| (z.norm() - (1.0 - shift)).abs() < 1e-6)
+    );
+    // A stable matrix without partners is returned as it is.
+    let (same, none, _, _) = stable_projection(expected.as_ref(), 0).expect("stable");
+    assert_eq!(none, 0.0);
+    assert!((&same - &expected).norm_max() < 1e-14);
+}
+
+#[test]
+fn the_refitted_b_of_a_scalar_system_is_its_closed_form() {
+    // x+ = 1.05 x + 0.5 u + noise: the constrained A is 1 - shift and B the least-squares fit
+    // of x+ - A x on u, sum u (x+ - A x) / sum u^2 (no ridge).
+    let data = linear_runs(&matrix(&[&[1.05]]), &matrix(&[&[0.5]]), 3, 100, 0.01, 5);
+    let model = KoopmanModel::fit(&data, &constrained_state_spec()).expect("fit");
+    let report = model.training().stability.clone().expect("report");
+    assert!(report.radius_before > 1.04);
+    let a = model.a()[(0, 0)];
+    assert_eq!(a, 1.0 - report.shift);
+    assert_eq!(report.radius_after, a);
+    let (mut uu, mut ur, mut squares) = (0.0, 0.0, 0.0);
+    for run in &data.runs {
+        for k in 0..run.inputs.len() {
+            let u = run.inputs[k][0];
+            uu += u * u;
+            ur += u * (run.outputs[k + 1][0] - a * run.outputs[k][0]);
+            squares += run.outputs[k + 1][0].powi(2);
+        }
+    }
+    let b = ur / uu;
+    assert!((model.b()[(0, 0)] - b).abs() < 1e-10 * b.abs());
+    let mut residual = 0.0;
+    for run in &data.runs {
+        for k in 0..run.inputs.len() {
+            let e = run.outputs[k + 1][0] - a * run.outputs[k][0] - b * run.inputs[k][0];
+            residual += e * e;
+        }
+    }
+    assert!((report.residual_after / (residual / squares).sqrt() - 1.0).abs() < 1e-6);
+    assert!(report.residual_after > report.residual_before);
+    assert_eq!(model.training().residual, report.residual_after);
+}
+
+#[test]
+fn an_unknown_stability_option_is_refused_and_the_report_survives_the_file() {
+    let error = ModelSpec::from_json(r#"{"observables": ["state"], "stability": "sometimes"}"#)
+        .expect_err("unknown option");
+    assert!(error.to_string().contains("sometimes"), "{error}");
+    let data = linear_runs(&matrix(&[&[1.05]]), &matrix(&[&[0.5]]), 3, 60, 0.01, 6);
+    let model = KoopmanModel::fit(&data, &constrained_state_spec()).expect("fit");
+    let loaded = KoopmanModel::from_bytes(&model.to_bytes().expect("bytes")).expect("load");
+    assert_eq!(loaded.training().stability, model.training().stability);
+    assert_eq!(loaded.spec().stability, Stability::Constrained);
+    let unconstrained = KoopmanModel::fit(
+        &data,
+        &ModelSpec {
+            stability: Stability::Unconstrained,
+            ..constrained_state_spec()
+        },
+    )
+    .expect("fit");
+    assert!(unconstrained.training().stability.is_none());
+    assert!(unconstrained.training().spectral_radius > 1.0);
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(24))]
+
+    #[test]
+    fn random_unstable_fits_store_a_stable_a(seed in 0u64..10_000, growth in 1.01f64..1.4) {
+        // A random 3 x 3 A scaled to spectral radius `growth`, two inputs, small noise.
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let raw = Mat::from_fn(3, 3, |_, _| rng.random_range(-1.0..1.0));
+        let radius = spectral_radius(raw.as_ref()).expect("eigenvalues");
+        prop_assume!(radius > 1e-3);
+        let a = Mat::from_fn(3, 3, |i, j| raw[(i, j)] * growth / radius);
+        let b = Mat::from_fn(3, 2, |_, _| rng.random_range(-1.0..1.0));
+        // Short runs, so that the unstable modes stay within floating-point range.
+        let data = linear_runs(&a, &b, 12, 15, 1e-3, seed);
+        let model = KoopmanModel::fit(&data, &constrained_state_spec()).expect("fit");
+        let stored = KoopmanModel::from_bytes(&model.to_bytes().expect("bytes")).expect("load");
+        let rho = spectral_radius(stored.a()).expect("eigenvalues");
+        prop_assert!(rho <= 1.0, "rho {rho}");
+        let report = stored.training().stability.clone().expect("report");
+        prop_assert!(report.radius_before > 1.0);
+        prop_assert_eq!(report.radius_after, rho);
+    }
+}
