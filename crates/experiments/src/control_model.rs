@@ -2,7 +2,8 @@
 //! rate (0.1 s), mirrored, fitted with a lifting the caller passes in (the repository's is
 //! `fixtures/liftings/control.toml`, which `cargo xtask` reads) under the stability
 //! constraint (`rho(A) <= 1`); and the committed control model of the `car` preset, that
-//! recipe on generated near-operation data.
+//! recipe on generated near-operation data (unconstrained for now,
+//! [`SHIPPED_CONTROL_STABILITY`]).
 
 use crate::ExperimentsError;
 use crate::models::{SymmetryCopies, with_symmetry_copies};
@@ -41,8 +42,21 @@ pub const CONTROL_SYMMETRY: SymmetryCopies = SymmetryCopies {
 /// # Errors
 /// The wrapped error of data generation or of the fit.
 pub fn fit_control_model(seed: u64, lifting: &ModelSpec) -> Result<KoopmanModel, ExperimentsError> {
-    fit_control_model_to(generate(&control_data_config(seed))?, lifting)
+    fit_control_model_with(
+        generate(&control_data_config(seed))?,
+        lifting,
+        SHIPPED_CONTROL_STABILITY,
+    )
 }
+
+/// Stability option of the committed control model `fixtures/models/control_car.bin` (and of
+/// the reproduction, which fits the same model). Unconstrained for now: with
+/// [`CONTROL_STABILITY`] the reproduction's IAE rises by +4.7 % (mpc) to +21 % (rbf-apet-mpc)
+/// on the line, the observer accuracy falls from 90 to 80 %, and the end-to-end test of the
+/// `tracking` crate fails (rbf-apet-mpc leaves 0.57 m of the 5 m offset after 5 s, against its
+/// 0.5 m bound); crates/koopman-edmd/README.md, "Stable fits". Set it to
+/// [`CONTROL_STABILITY`] and run `cargo xtask fixtures` to ship the constrained model.
+pub const SHIPPED_CONTROL_STABILITY: Stability = Stability::Unconstrained;
 
 /// Model sample time of the controllers' model, s (horizon 20 = 2 s).
 pub const CONTROL_DT: f64 = 0.1;
@@ -98,8 +112,20 @@ pub fn fit_control_model_to(
     data: Dataset,
     lifting: &ModelSpec,
 ) -> Result<KoopmanModel, ExperimentsError> {
+    fit_control_model_with(data, lifting, CONTROL_STABILITY)
+}
+
+/// [`fit_control_model_to`] with another stability option.
+///
+/// # Errors
+/// As [`fit_control_model_to`].
+pub fn fit_control_model_with(
+    data: Dataset,
+    lifting: &ModelSpec,
+    stability: Stability,
+) -> Result<KoopmanModel, ExperimentsError> {
     let data_dt = data.runs.first().map_or(CONTROL_DT, |run| run.dt);
-    let spec = control_spec(lifting, data_dt, CONTROL_STABILITY)?;
+    let spec = control_spec(lifting, data_dt, stability)?;
     let data = with_symmetry_copies(data, CONTROL_SYMMETRY)?;
     Ok(KoopmanModel::fit(&data, &spec)?)
 }

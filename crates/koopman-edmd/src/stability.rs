@@ -280,7 +280,7 @@ fn eigenvalue_count(schur: &PartialSchur, blocks: usize) -> usize {
 /// set to `1 - shift`, in a partial real Schur form; the smallest of [`STABILITY_SHIFTS`]
 /// that computes with `rho <= 1 - shift / 2`. Returns the matrix, the shift, and the numbers
 /// of unstable and partner eigenvalues moved. A stable `A` (`rho <= 1`) with no partners is
-/// returned as it is, with shift 0.
+/// returned rebuilt from its Schur form (equal to round-off), with shift 0.
 ///
 /// # Errors
 /// [`KoopmanError::Numerical`] for a failed eigen-decomposition or when no shift computes as
