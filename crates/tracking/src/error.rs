@@ -34,6 +34,59 @@ pub enum TrackingError {
         /// The file.
         path: PathBuf,
     },
+    /// A measurement handed to the step API ([`crate::live`]) holds a NaN or infinite value.
+    #[error("non-finite {what} in the measurement: {value}")]
+    NonFiniteMeasurement {
+        /// Which value (`time stamp`, `x`, `y`, `yaw`, `speed`).
+        what: &'static str,
+        /// The value.
+        value: f64,
+    },
+    /// A measurement's time stamp repeats the previous one.
+    #[error("time stamp {t} s repeats the previous one: stamps must increase")]
+    StampRepeated {
+        /// The stamp, s.
+        t: f64,
+    },
+    /// A measurement's time stamp is earlier than the previous one.
+    #[error("time stamp {t} s goes back from {previous} s: stamps must increase")]
+    StampBackwards {
+        /// The previous stamp, s.
+        previous: f64,
+        /// The stamp given, s.
+        t: f64,
+    },
+    /// A model file could not be decoded (not a model file, corrupted, another format).
+    #[error("model file {path}: {source}")]
+    ModelFile {
+        /// The file.
+        path: PathBuf,
+        /// The model crate's error.
+        #[source]
+        source: koopman_edmd::KoopmanError,
+    },
+    /// The model does not fit the controller's loop (sample time, dimensions).
+    #[error("the model does not fit the loop: {reason}")]
+    ModelMismatch {
+        /// What does not fit.
+        reason: String,
+    },
+    /// A reference given as samples is invalid.
+    #[error("invalid reference: {reason}")]
+    Reference {
+        /// What is wrong.
+        reason: String,
+    },
+    /// A setting of the step API is out of its range.
+    #[error("invalid live setting {name} = {value}: {reason}")]
+    LiveSetting {
+        /// The setting.
+        name: &'static str,
+        /// The value given.
+        value: f64,
+        /// The range.
+        reason: &'static str,
+    },
     /// The vehicle simulator rejected a configuration.
     #[error(transparent)]
     Vehicle(#[from] vehicle_sim::VehicleError),

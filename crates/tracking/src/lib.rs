@@ -14,6 +14,7 @@ pub mod compose;
 pub mod dataset_csv;
 mod error;
 pub mod figures;
+pub mod live;
 pub mod metrics;
 pub mod output;
 pub mod plot;
@@ -25,4 +26,5 @@ pub use compose::{
     run_scenario,
 };
 pub use error::TrackingError;
+pub use live::{LiveConfig, LiveController, LiveOutput, LiveReference, LiveStatus, Measurement};
 pub use scenario::Scenario;
