@@ -77,6 +77,17 @@ pub enum TrackingError {
         /// What is wrong.
         reason: String,
     },
+    /// A line of a pose stream (`t,x,y,yaw[,v]`) is malformed.
+    #[error("pose line {line}: {reason}")]
+    PoseLine {
+        /// Line number, from 1.
+        line: usize,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A pose stream could not be read or its commands written.
+    #[error("pose stream: {0}")]
+    PoseStream(#[source] std::io::Error),
     /// A setting of the step API is out of its range.
     #[error("invalid live setting {name} = {value}: {reason}")]
     LiveSetting {

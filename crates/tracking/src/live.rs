@@ -708,3 +708,180 @@ fn first_three(estimate: &[f64]) -> Option<[f64; 3]> {
         _ => None,
     }
 }
+
+/// What [`run_pose_stream`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct StreamSummary {
+    /// Poses read.
+    pub poses: usize,
+    /// Poses that computed a command (the first one and restarts included).
+    pub computed: usize,
+    /// Poses between grid instants, answered with the command in force.
+    pub holding: usize,
+    /// Restarts of the history (gaps, stamps off the grid).
+    pub restarts: usize,
+    /// Computed commands that came from a fallback.
+    pub fallbacks: usize,
+}
+
+/// The header a pose stream may start with, without and with the speed.
+const POSE_HEADERS: [&str; 2] = ["t,x,y,yaw", "t,x,y,yaw,v"];
+
+/// Parses one line `t,x,y,yaw[,v]` of a pose stream (`number` from 1, for the error); `None`
+/// for a blank line, a `#` comment, or a header when `header_allowed` (before any pose).
+///
+/// # Errors
+/// [`TrackingError::PoseLine`] naming the line for a wrong number of fields or a field that
+/// is not a number, or a header other than `t,x,y,yaw[,v]`.
+pub fn parse_pose_line(
+    line: &str,
+    number: usize,
+    header_allowed: bool,
+) -> Result<Option<Measurement>, TrackingError> {
+    let line = line.trim();
+    if line.is_empty() || line.starts_with('#') {
+        return Ok(None);
+    }
+    let invalid = |reason: String| TrackingError::PoseLine {
+        line: number,
+        reason,
+    };
+    let starts_with_number = line
+        .split(',')
+        .next()
+        .is_some_and(|field| field.trim().parse::<f64>().is_ok());
+    if header_allowed && !starts_with_number {
+        let header: String = line.split(',').map(str::trim).collect::<Vec<_>>().join(",");
+        return if POSE_HEADERS.contains(&header.as_str()) {
+            Ok(None)
+        } else {
+            Err(invalid(format!(
+                "header {line:?}: expected t,x,y,yaw or t,x,y,yaw,v"
+            )))
+        };
+    }
+    let mut values = [0.0; 5];
+    let mut count = 0;
+    for (index, field) in line.split(',').enumerate() {
+        if index >= values.len() {
+            count = index + 1;
+            continue;
+        }
+        values[index] = field.trim().parse::<f64>().map_err(|_| {
+            invalid(format!(
+                "field {} ({}) = {:?} is not a number",
+                index + 1,
+                ["t", "x", "y", "yaw", "v"][index],
+                field.trim()
+            ))
+        })?;
+        count = index + 1;
+    }
+    if !(4..=5).contains(&count) {
+        return Err(invalid(format!(
+            "{count} fields; expected t,x,y,yaw or t,x,y,yaw,v"
+        )));
+    }
+    let [t, x, y, yaw, v] = values;
+    Ok(Some(Measurement {
+        t,
+        pose: Pose::new(x, y, yaw),
+        speed: (count == 5).then_some(v),
+    }))
+}
+
+/// The `status` field of a command line: `started`, `computed`, `computed;missed=N`,
+/// `holding`, `restarted;gap=N` or `restarted;off_grid=S`, followed by `;fallback=KIND`
+/// (`stored_plan`, `local_law`, `held_command`) when the controller fell back.
+pub fn status_text(output: &LiveOutput) -> impl std::fmt::Display + '_ {
+    struct Status<'a>(&'a LiveOutput);
+    impl std::fmt::Display for Status<'_> {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            match self.0.status {
+                LiveStatus::Started => f.write_str("started")?,
+                LiveStatus::Computed { missed: 0 } => f.write_str("computed")?,
+                LiveStatus::Computed { missed } => write!(f, "computed;missed={missed}")?,
+                LiveStatus::Holding => f.write_str("holding")?,
+                LiveStatus::Restarted {
+                    cause: RestartCause::Gap { steps },
+                } => write!(f, "restarted;gap={steps}")?,
+                LiveStatus::Restarted {
+                    cause: RestartCause::OffGrid { offset },
+                } => write!(f, "restarted;off_grid={offset:.4}")?,
+            }
+            match &self.0.fallback {
+                None => Ok(()),
+                Some(Fallback::StoredPlan { .. }) => f.write_str(";fallback=stored_plan"),
+                Some(Fallback::LocalLaw { .. }) => f.write_str(";fallback=local_law"),
+                Some(Fallback::HeldCommand { .. }) => f.write_str(";fallback=held_command"),
+            }
+        }
+    }
+    Status(output)
+}
+
+/// A robot node's loop over text: reads `t,x,y,yaw[,v]` lines from `input` (an optional
+/// header, blank lines and `#` comments skipped), steps `controller` with each, and writes
+/// `t,v,delta,status` (after a header line) to `output`, flushed line by line.
+///
+/// # Errors
+/// [`TrackingError::PoseLine`] naming the first bad line (malformed, non-finite, a stamp
+/// that repeats or goes back); the commands of the lines before it are written.
+/// [`TrackingError::PoseStream`] when reading or writing fails.
+pub fn run_pose_stream(
+    controller: &mut LiveController,
+    mut input: impl std::io::BufRead,
+    mut output: impl std::io::Write,
+) -> Result<StreamSummary, TrackingError> {
+    let mut summary = StreamSummary::default();
+    writeln!(output, "t,v,delta,status").map_err(TrackingError::PoseStream)?;
+    let mut line = String::new();
+    let mut number = 0;
+    let mut header_seen = false;
+    loop {
+        line.clear();
+        if input
+            .read_line(&mut line)
+            .map_err(TrackingError::PoseStream)?
+            == 0
+        {
+            break;
+        }
+        number += 1;
+        let header_allowed = summary.poses == 0 && !header_seen;
+        let Some(measurement) = parse_pose_line(&line, number, header_allowed)? else {
+            header_seen |=
+                header_allowed && !line.trim().is_empty() && !line.trim().starts_with('#');
+            continue;
+        };
+        let result = controller
+            .step(&measurement)
+            .map_err(|error| TrackingError::PoseLine {
+                line: number,
+                reason: error.to_string(),
+            })?;
+        summary.poses += 1;
+        match result.status {
+            LiveStatus::Holding => summary.holding += 1,
+            LiveStatus::Restarted { .. } => {
+                summary.restarts += 1;
+                summary.computed += 1;
+            }
+            LiveStatus::Started | LiveStatus::Computed { .. } => summary.computed += 1,
+        }
+        if result.fallback.is_some() {
+            summary.fallbacks += 1;
+        }
+        writeln!(
+            output,
+            "{},{},{},{}",
+            measurement.t,
+            result.command.v,
+            result.command.delta,
+            status_text(&result)
+        )
+        .and_then(|()| output.flush())
+        .map_err(TrackingError::PoseStream)?;
+    }
+    Ok(summary)
+}

@@ -1,0 +1,107 @@
+//! The controller in your own loop, as a robot's node would run it: reads `t,x,y,yaw[,v]`
+//! pose lines (a file or stdin) and writes `t,v,delta,status` command lines to stdout.
+//!
+//! ```sh
+//! cargo run -p tracking --example own_loop -- --scenario fixtures/scenarios/line.toml \
+//!     --model fixtures/models/control_car.bin --poses fixtures/poses/line_jittered.csv
+//! ```
+//!
+//! Options: `--controller NAME` (default `rbf-apet-mpc`), `--jitter-tolerance F` (fraction of
+//! a step, default 0.15), `--max-gap-steps N` (default 5). A bad line or file prints one
+//! `error:` line and exits with status 1.
+
+use std::io::{BufReader, Write};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use tracking::live::{LiveConfig, LiveController, run_pose_stream};
+
+const USAGE: &str = "usage: own_loop --scenario S.toml --model M.bin [--controller NAME] \
+[--poses POSES.csv] [--jitter-tolerance F] [--max-gap-steps N]";
+
+/// The command line.
+struct Args {
+    scenario: PathBuf,
+    model: PathBuf,
+    controller: Option<String>,
+    poses: Option<PathBuf>,
+    config: LiveConfig,
+}
+
+fn parse_args(mut args: impl Iterator<Item = String>) -> Result<Args, String> {
+    let (mut scenario, mut model, mut controller, mut poses) = (None, None, None, None);
+    let mut config = LiveConfig::default();
+    while let Some(flag) = args.next() {
+        let mut value = || args.next().ok_or_else(|| format!("{flag} needs a value"));
+        match flag.as_str() {
+            "--scenario" => scenario = Some(PathBuf::from(value()?)),
+            "--model" => model = Some(PathBuf::from(value()?)),
+            "--controller" => controller = Some(value()?),
+            "--poses" => poses = Some(PathBuf::from(value()?)),
+            "--jitter-tolerance" => {
+                let text = value()?;
+                config.jitter_tolerance = text
+                    .parse()
+                    .map_err(|_| format!("--jitter-tolerance {text:?} is not a number"))?;
+            }
+            "--max-gap-steps" => {
+                let text = value()?;
+                config.max_gap_steps = text
+                    .parse()
+                    .map_err(|_| format!("--max-gap-steps {text:?} is not a count"))?;
+            }
+            "--help" | "-h" => return Err(USAGE.to_owned()),
+            other => return Err(format!("unknown option {other:?}; {USAGE}")),
+        }
+    }
+    Ok(Args {
+        scenario: scenario.ok_or_else(|| format!("--scenario is required; {USAGE}"))?,
+        model: model.ok_or_else(|| format!("--model is required; {USAGE}"))?,
+        controller,
+        poses,
+        config,
+    })
+}
+
+fn run() -> Result<(), String> {
+    let args = parse_args(std::env::args().skip(1))?;
+    let mut controller = LiveController::from_files(
+        &args.scenario,
+        &args.model,
+        args.controller.as_deref(),
+        args.config,
+    )
+    .map_err(|error| error.to_string())?;
+    let stdout = std::io::stdout().lock();
+    let summary = match &args.poses {
+        Some(path) => {
+            let file = std::fs::File::open(path)
+                .map_err(|error| format!("{}: {error}", path.display()))?;
+            run_pose_stream(&mut controller, BufReader::new(file), stdout)
+        }
+        None => run_pose_stream(&mut controller, std::io::stdin().lock(), stdout),
+    }
+    .map_err(|error| error.to_string())?;
+    let mut stderr = std::io::stderr().lock();
+    // The summary goes to stderr so that stdout stays the command stream.
+    let _ = writeln!(
+        stderr,
+        "{}: {} poses, {} commands computed, {} held, {} restarts, {} fallbacks",
+        controller.kind().name(),
+        summary.poses,
+        summary.computed,
+        summary.holding,
+        summary.restarts,
+        summary.fallbacks
+    );
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(message) => {
+            eprintln!("error: {message}");
+            ExitCode::FAILURE
+        }
+    }
+}
