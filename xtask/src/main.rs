@@ -10,6 +10,7 @@ mod evaluate;
 mod fixtures;
 mod generate_data;
 mod import;
+mod own_robot;
 mod reproduce;
 mod robustness;
 mod simulate;
@@ -49,6 +50,8 @@ enum Command {
     Fixtures(fixtures::Args),
     /// Import a recording (rosbag2 MCAP or a logger's CSV) as a data set on a uniform grid.
     Import(import::Args),
+    /// A robot's jittered recording imported, fitted and compared with its clean data.
+    OwnRobot(own_robot::Args),
 }
 
 fn main() -> ExitCode {
@@ -64,6 +67,7 @@ fn main() -> ExitCode {
         Command::Robustness(args) => robustness::run(args),
         Command::Fixtures(args) => fixtures::run(args),
         Command::Import(args) => import::run(args),
+        Command::OwnRobot(args) => own_robot::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

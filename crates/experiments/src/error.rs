@@ -80,6 +80,9 @@ pub enum ExperimentsError {
     /// The Koopman crate rejected a model or data.
     #[error(transparent)]
     Koopman(#[from] tracking::koopman_edmd::KoopmanError),
+    /// The recording crate rejected a bag or a setting.
+    #[error(transparent)]
+    Recording(#[from] recording::RecordingError),
     /// The simulator failed.
     #[error(transparent)]
     Vehicle(#[from] tracking::vehicle_sim::VehicleError),

@@ -9,6 +9,7 @@ mod error;
 pub mod evaluation;
 pub mod models;
 pub mod outputs;
+pub mod own_robot;
 pub mod report;
 pub mod reproduce;
 pub mod reproduction_figures;
