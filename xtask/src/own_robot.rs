@@ -67,7 +67,11 @@ fn scenarios(preset: Preset) -> anyhow::Result<Vec<Scenario>> {
 /// Runs the command.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let preset: Preset = args.preset.parse()?;
-    if let Some(path) = args.bag.as_ref().filter(|path| path.exists() && !args.force) {
+    if let Some(path) = args
+        .bag
+        .as_ref()
+        .filter(|path| path.exists() && !args.force)
+    {
         anyhow::bail!("{} exists; pass --force to overwrite it", path.display());
     }
     let config = OwnRobotConfig {
