@@ -10,6 +10,7 @@ pub mod evaluation;
 pub mod models;
 pub mod open_loop;
 pub mod outputs;
+pub mod own_robot;
 pub mod report;
 pub mod reproduce;
 pub mod reproduction_figures;

@@ -16,6 +16,7 @@ pub mod dataset_csv;
 mod error;
 pub mod figures;
 pub mod kalman;
+pub mod live;
 pub mod metrics;
 pub mod output;
 pub mod plot;
@@ -27,4 +28,5 @@ pub use compose::{
     run_scenario,
 };
 pub use error::TrackingError;
+pub use live::{LiveConfig, LiveController, LiveOutput, LiveReference, LiveStatus, Measurement};
 pub use scenario::Scenario;
