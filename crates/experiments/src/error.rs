@@ -82,7 +82,7 @@ pub enum ExperimentsError {
     Koopman(#[from] tracking::koopman_edmd::KoopmanError),
     /// The recording crate rejected a bag or a setting.
     #[error(transparent)]
-    Recording(#[from] recording::RecordingError),
+    Recording(#[from] tracking::recording::RecordingError),
     /// The simulator failed.
     #[error(transparent)]
     Vehicle(#[from] tracking::vehicle_sim::VehicleError),

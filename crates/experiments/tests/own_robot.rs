@@ -15,7 +15,7 @@ fn the_recorded_bag_imports_back_to_the_generated_drives() {
     };
     let clean = generate(&config.data_config()).expect("drives");
     let bag = record_bag(&clean, &config).expect("bag");
-    let imported = recording::import_mcap(&bag, &import_config(&config)).expect("import");
+    let imported = tracking::recording::import_mcap(&bag, &import_config(&config)).expect("import");
     let runs = &imported.dataset.runs;
     assert_eq!(runs.len(), 3, "{}", imported.report);
     let mut worst_position: f64 = 0.0;

@@ -7,6 +7,7 @@ pub use event_trigger;
 pub use koopman_edmd;
 pub use mpc_qp;
 pub use rbf_observer;
+pub use recording;
 pub use tracking_core;
 pub use vehicle_sim;
 
