@@ -1619,7 +1619,7 @@ mod tests {
             differing,
             [
                 "command-rate bounds per step",
-                "L_f, epsilon_bar of eq. (37)",
+                "threshold of eq. (37) (L_f, epsilon_bar)",
                 "compensation of RBF-APET-MPC"
             ]
         );

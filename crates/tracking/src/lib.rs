@@ -8,6 +8,7 @@ pub use koopman_edmd;
 pub use lifted_estimator;
 pub use mpc_qp;
 pub use rbf_observer;
+pub use recording;
 pub use tracking_core;
 pub use vehicle_sim;
 

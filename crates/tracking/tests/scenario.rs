@@ -338,7 +338,17 @@ fn unknown_controller_name_is_a_typed_error() {
         assert_eq!(ControllerKind::by_name(kind.name()).unwrap(), kind);
     }
     let names: Vec<&str> = ControllerKind::all().map(|k| k.name()).collect();
-    assert_eq!(names, ["mpc", "apet-mpc", "rbf-mpc", "rbf-apet-mpc"]);
+    assert_eq!(
+        names,
+        [
+            "mpc",
+            "apet-mpc",
+            "rbf-mpc",
+            "rbf-apet-mpc",
+            "kf-mpc",
+            "kf-apet-mpc"
+        ]
+    );
 }
 
 #[test]
