@@ -656,12 +656,11 @@ fn check(
 }
 
 fn is_apet(name: &str) -> bool {
-    ControllerKind::by_name(name)
-        .is_ok_and(|kind| kind.is_event_triggered() && !kind.uses_observer())
+    ControllerKind::by_name(name).is_ok_and(|kind| kind.is_event_triggered() && !kind.compensates())
 }
 
 fn is_compensated(name: &str) -> bool {
-    ControllerKind::by_name(name).is_ok_and(ControllerKind::uses_observer)
+    ControllerKind::by_name(name).is_ok_and(ControllerKind::compensates)
 }
 
 /// The targets on the held-out cases of `summaries` (`cases` gives the noise level

@@ -79,6 +79,9 @@ pub struct ControllerEntry {
     pub description: &'static str,
     /// Name of the observer (an [`ObserverEntry`]) whose estimate it compensates, if any.
     pub observer: Option<&'static str>,
+    /// Whether it compensates a disturbance estimate: its observer's, or that of its own state
+    /// estimator (the `kf-*` controllers).
+    pub compensates: bool,
     /// Whether it is event-triggered.
     pub event_triggered: bool,
     /// Whether the reproduction also runs it with the paper's literal trigger settings
@@ -200,6 +203,7 @@ pub static CONTROLLERS: [ControllerEntry; 6] = [
         name: "mpc",
         description: "periodic MPC: a solve at every step with the horizon N0",
         observer: None,
+        compensates: false,
         event_triggered: false,
         paper_literal_run: false,
         build: build_mpc,
@@ -208,6 +212,7 @@ pub static CONTROLLERS: [ControllerEntry; 6] = [
         name: "apet-mpc",
         description: "event-triggered MPC with adaptive horizon (Algorithm 1)",
         observer: None,
+        compensates: false,
         event_triggered: true,
         paper_literal_run: true,
         build: build_apet_mpc,
@@ -216,6 +221,7 @@ pub static CONTROLLERS: [ControllerEntry; 6] = [
         name: "rbf-mpc",
         description: "periodic MPC compensating the RBF observer's estimate",
         observer: Some("rbf"),
+        compensates: true,
         event_triggered: false,
         paper_literal_run: false,
         build: build_rbf_mpc,
@@ -224,6 +230,7 @@ pub static CONTROLLERS: [ControllerEntry; 6] = [
         name: "rbf-apet-mpc",
         description: "APET-MPC compensating the RBF observer's estimate (the paper's proposal)",
         observer: Some("rbf"),
+        compensates: true,
         event_triggered: true,
         paper_literal_run: true,
         build: build_rbf_apet_mpc,
@@ -232,6 +239,7 @@ pub static CONTROLLERS: [ControllerEntry; 6] = [
         name: "kf-mpc",
         description: "periodic MPC planning from the offset-free Kalman filter's estimate",
         observer: None,
+        compensates: true,
         event_triggered: false,
         paper_literal_run: false,
         build: build_kf_mpc,
@@ -240,6 +248,7 @@ pub static CONTROLLERS: [ControllerEntry; 6] = [
         name: "kf-apet-mpc",
         description: "APET-MPC planning from the offset-free Kalman filter's estimate",
         observer: None,
+        compensates: true,
         event_triggered: true,
         paper_literal_run: false,
         build: build_kf_apet_mpc,
@@ -290,6 +299,12 @@ impl ControllerKind {
     /// Whether the controller runs a disturbance observer.
     pub fn uses_observer(self) -> bool {
         self.entry().observer.is_some()
+    }
+
+    /// Whether the controller compensates a disturbance estimate (an observer's or its own
+    /// estimator's).
+    pub fn compensates(self) -> bool {
+        self.entry().compensates
     }
 
     /// Whether the controller is event-triggered.
