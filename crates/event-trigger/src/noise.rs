@@ -9,7 +9,9 @@
 
 use crate::error::TriggerError;
 use serde::{Deserialize, Serialize};
-use tracking_core::{Command, CoreError, LiftedModel, Window, unwrap_angle};
+use tracking_core::{
+    Command, CoreError, LiftedModel, PoseThirdDifferences, THIRD_DIFFERENCE_MAD_SCALE, Window,
+};
 
 /// Largest vector [`normalised_deviation`] takes (stack buffers, no allocation).
 pub const MAX_NORMALISED_DIM: usize = 6;
@@ -224,10 +226,6 @@ impl MeasurementNoise {
     }
 }
 
-/// `1 / (Phi^-1(3/4) sqrt(20))`: the median of `|Delta^3 v|` for white Gaussian noise `v` of
-/// unit variance is `Phi^-1(3/4) sqrt(20)` (the third difference has variance `1 + 9 + 9 + 1`).
-const THIRD_DIFFERENCE_MAD_SCALE: f64 = 1.0 / (0.674_489_750_196_081_7 * 4.472_135_954_999_579);
-
 /// Number of third differences [`NoiseSpreadEstimator`] keeps by default (5 s at 0.1 s).
 pub const DEFAULT_SPREAD_WINDOW: usize = 50;
 
@@ -240,8 +238,7 @@ pub const DEFAULT_SPREAD_WINDOW: usize = 50;
 #[derive(Debug, Clone)]
 pub struct NoiseSpreadEstimator {
     window: usize,
-    recent: [[f64; 3]; 3],
-    consecutive: usize,
+    chain: PoseThirdDifferences,
     position: Vec<f64>,
     heading: Vec<f64>,
     next: usize,
@@ -255,8 +252,7 @@ impl NoiseSpreadEstimator {
         let window = window.max(1);
         Self {
             window,
-            recent: [[0.0; 3]; 3],
-            consecutive: 0,
+            chain: PoseThirdDifferences::default(),
             position: vec![0.0; 2 * window],
             heading: vec![0.0; window],
             next: 0,
@@ -268,25 +264,13 @@ impl NoiseSpreadEstimator {
     /// Adds a measured pose `[x, y, yaw]`; a non-finite pose (a dropped measurement)
     /// restarts the difference chain.
     pub fn push(&mut self, pose: [f64; 3]) {
-        if !pose.iter().all(|v| v.is_finite()) {
-            self.consecutive = 0;
-            return;
-        }
-        let mut pose = pose;
-        if self.consecutive > 0 {
-            pose[2] = unwrap_angle(self.recent[2][2], pose[2]);
-        }
-        if self.consecutive >= 3 {
-            let [p3, p2, p1] = self.recent;
-            let third = |i: usize| (pose[i] - 3.0 * p1[i] + 3.0 * p2[i] - p3[i]).abs();
-            self.position[2 * self.next] = third(0);
-            self.position[2 * self.next + 1] = third(1);
-            self.heading[self.next] = third(2);
+        if let Some(third) = self.chain.push(pose) {
+            self.position[2 * self.next] = third[0].abs();
+            self.position[2 * self.next + 1] = third[1].abs();
+            self.heading[self.next] = third[2].abs();
             self.next = (self.next + 1) % self.window;
             self.filled = (self.filled + 1).min(self.window);
         }
-        self.recent = [self.recent[1], self.recent[2], pose];
-        self.consecutive = (self.consecutive + 1).min(3);
     }
 
     /// Third differences seen so far (at most the window).
@@ -310,7 +294,7 @@ impl NoiseSpreadEstimator {
 
     /// Forgets every sample.
     pub fn reset(&mut self) {
-        self.consecutive = 0;
+        self.chain.reset();
         self.next = 0;
         self.filled = 0;
     }

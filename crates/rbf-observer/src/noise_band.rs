@@ -5,7 +5,7 @@
 
 use crate::error::ObserverError;
 use serde::{Deserialize, Serialize};
-use tracking_core::CoreError;
+use tracking_core::{CoreError, PoseThirdDifferences, THIRD_DIFFERENCE_MAD_SCALE};
 
 /// `1 / (Phi^-1(3/4) sqrt(2))`: the median of `|v(k+1) - v(k)|` for white Gaussian `v` of
 /// unit variance is `Phi^-1(3/4) sqrt(2)`.
@@ -142,16 +142,11 @@ fn erfc(x: f64) -> f64 {
     if x >= 0.0 { value } else { 2.0 - value }
 }
 
-/// `1 / (Phi^-1(3/4) sqrt(20))`: the third difference of white noise has variance
-/// `20 sigma^2`.
-const THIRD_DIFFERENCE_MAD_SCALE: f64 = 1.0 / (0.674_489_750_196_081_7 * 4.472_135_954_999_579);
-
 /// The running noise spread of measured poses: the median absolute third difference of `x`,
 /// `y` (pooled) and yaw over the last `window` steps, scaled to a standard deviation.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PoseNoiseSpread {
-    recent: [[f64; 3]; 3],
-    consecutive: usize,
+    chain: PoseThirdDifferences,
     position: ResidualSpread,
     heading: ResidualSpread,
 }
@@ -160,8 +155,7 @@ impl PoseNoiseSpread {
     /// A spread over the last `window` third differences.
     pub fn new(window: usize) -> Self {
         Self {
-            recent: [[0.0; 3]; 3],
-            consecutive: 0,
+            chain: PoseThirdDifferences::default(),
             position: ResidualSpread::new(2, window),
             heading: ResidualSpread::new(1, window),
         }
@@ -169,24 +163,12 @@ impl PoseNoiseSpread {
 
     /// Adds a measured pose `[x, y, yaw]` (a non-finite one restarts the chain).
     pub fn push(&mut self, pose: [f64; 3]) {
-        if pose.iter().any(|v| !v.is_finite()) {
-            self.consecutive = 0;
-            return;
-        }
-        let mut pose = pose;
-        if self.consecutive > 0 {
-            pose[2] = tracking_core::unwrap_angle(self.recent[2][2], pose[2]);
-        }
-        if self.consecutive >= 3 {
-            let [p3, p2, p1] = self.recent;
-            let third = |i: usize| pose[i] - 3.0 * p1[i] + 3.0 * p2[i] - p3[i];
+        if let Some(third) = self.chain.push(pose) {
             // Stored as "differences" of a running sum so that ResidualSpread's median of
             // absolute differences is the median of |third difference|.
-            self.position.push_differences(&[third(0), third(1)]);
-            self.heading.push_differences(&[third(2)]);
+            self.position.push_differences(&third[..2]);
+            self.heading.push_differences(&third[2..]);
         }
-        self.recent = [self.recent[1], self.recent[2], pose];
-        self.consecutive = (self.consecutive + 1).min(3);
     }
 
     /// Third differences seen so far.
@@ -203,7 +185,7 @@ impl PoseNoiseSpread {
 
     /// Forgets every pose.
     pub fn reset(&mut self) {
-        self.consecutive = 0;
+        self.chain.reset();
         self.position.reset();
         self.heading.reset();
     }

@@ -23,6 +23,7 @@ mod input;
 mod lifted;
 mod pose;
 mod receding;
+mod third_difference;
 mod traits;
 
 pub use data::{Dataset, Run, Window};
@@ -35,6 +36,7 @@ pub use receding::{
     Compensator, EveryStep, RecedingHorizon, ScheduleContext, ScheduleDecision, SolveSchedule,
     StateEstimator, StoredPlan,
 };
+pub use third_difference::{PoseThirdDifferences, THIRD_DIFFERENCE_MAD_SCALE};
 pub use traits::{
     ControlContext, ControlOutput, Controller, Fallback, FallbackCause, LiftedModel, Model,
     ObservedStep, Observer, Plan, PlanRequest, PlanStatus, Planner, Plant, PlantStep,
