@@ -6,8 +6,8 @@ use crate::error::TrackingError;
 use crate::kalman::KalmanEstimator;
 use crate::runner::{LoopConfig, RunLog, run_closed_loop};
 use crate::scenario::{ControllerConfig, Scenario, reference_speed};
-use event_trigger::{PredictionNoise, apet_mpc_with_noise};
-use mpc_qp::{LiftedMpc, periodic_mpc};
+use event_trigger::{ApetMpc, PredictionNoise, apet_mpc_with_noise};
+use mpc_qp::{LiftedMpc, PeriodicMpc, periodic_mpc};
 use rbf_observer::{DisturbanceCompensator, RbfDisturbanceObserver};
 use std::sync::Arc;
 use tracking_core::{
@@ -119,68 +119,63 @@ pub struct ObserverEntry {
 pub type BuildObserver =
     fn(&Scenario, Arc<dyn LiftedModel>) -> Result<Box<dyn Observer>, TrackingError>;
 
-fn build_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, TrackingError> {
+/// Periodic MPC on the scenario's planner: the base of `mpc`, `rbf-mpc` and `kf-mpc`.
+fn periodic(parts: &ControllerParts<'_>) -> Result<PeriodicMpc<LiftedMpc>, TrackingError> {
     let history = parts.model.history();
-    Ok(Box::new(periodic_mpc(
+    Ok(periodic_mpc(
         parts.planner()?,
         parts.config.mpc.max_horizon,
         history,
-    )?))
+    )?)
 }
 
-fn build_apet_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, TrackingError> {
+/// APET-MPC on the scenario's planner with the model's prediction noise: the base of
+/// `apet-mpc`, `rbf-apet-mpc` and `kf-apet-mpc`.
+fn event_triggered(
+    parts: &ControllerParts<'_>,
+) -> Result<ApetMpc<Box<dyn Planner>>, TrackingError> {
     let history = parts.model.history();
     let planner: Box<dyn Planner> = Box::new(parts.planner()?);
-    Ok(Box::new(apet_mpc_with_noise(
+    Ok(apet_mpc_with_noise(
         planner,
         parts.config.trigger,
         parts.config.terminal_region()?,
         history,
         parts.prediction_noise()?,
-    )?))
+    )?)
+}
+
+fn build_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, TrackingError> {
+    Ok(Box::new(periodic(parts)?))
+}
+
+fn build_apet_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, TrackingError> {
+    Ok(Box::new(event_triggered(parts)?))
 }
 
 fn build_rbf_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, TrackingError> {
-    let history = parts.model.history();
-    let controller = periodic_mpc(parts.planner()?, parts.config.mpc.max_horizon, history)?;
+    let controller = periodic(parts)?;
     Ok(Box::new(
         controller.with_compensator(parts.compensator()?, "rbf-"),
     ))
 }
 
 fn build_rbf_apet_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, TrackingError> {
-    let history = parts.model.history();
-    let planner: Box<dyn Planner> = Box::new(parts.planner()?);
-    let controller = apet_mpc_with_noise(
-        planner,
-        parts.config.trigger,
-        parts.config.terminal_region()?,
-        history,
-        parts.prediction_noise()?,
-    )?;
+    let controller = event_triggered(parts)?;
     Ok(Box::new(
         controller.with_compensator(parts.compensator()?, "rbf-"),
     ))
 }
 
 fn build_kf_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, TrackingError> {
-    let history = parts.model.history();
-    let controller = periodic_mpc(parts.planner()?, parts.config.mpc.max_horizon, history)?;
+    let controller = periodic(parts)?;
     Ok(Box::new(
         controller.with_estimator(parts.estimator()?, "kf-"),
     ))
 }
 
 fn build_kf_apet_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, TrackingError> {
-    let history = parts.model.history();
-    let planner: Box<dyn Planner> = Box::new(parts.planner()?);
-    let controller = apet_mpc_with_noise(
-        planner,
-        parts.config.trigger,
-        parts.config.terminal_region()?,
-        history,
-        parts.prediction_noise()?,
-    )?;
+    let controller = event_triggered(parts)?;
     Ok(Box::new(
         controller.with_estimator(parts.estimator()?, "kf-"),
     ))
