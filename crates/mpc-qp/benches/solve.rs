@@ -591,6 +591,30 @@ fn profile(near: bool) {
     println!("50 solves, {iterations} iterations");
 }
 
+/// 200 cold active-set solves of the far case (5 m off) at N = 20, for
+/// `valgrind --tool=callgrind` (run with `MPC_QP_PROFILE=cold`): the first solve of a run.
+fn profile_cold() {
+    let model = bench_model();
+    let mut planner = LiftedMpc::new(model, MpcConfig::default()).expect("valid planner");
+    let (free, outputs, inputs) = step_data(&planner, &[0.0, 0.0, 0.0, 1.0], 20);
+    let problem = planner.problem(20).expect("qp");
+    let input = QpInput {
+        free_response: &free,
+        reference_outputs: &outputs,
+        reference_inputs: &inputs,
+        previous_input: &[5.0, 0.0],
+    };
+    let mut steps = 0;
+    for _ in 0..200 {
+        problem.set_active_set_guess(&[]);
+        let solution = problem.solve(black_box(&input)).expect("solved");
+        if let SolvePath::ActiveSet { steps: s } = solution.path {
+            steps += s;
+        }
+    }
+    println!("200 cold solves, {steps} active-set iterations");
+}
+
 criterion_group! {
     name = benches;
     config = Criterion::default()
@@ -602,7 +626,10 @@ criterion_group! {
 /// criterion's main, or the settings sweep when `MPC_QP_SWEEP` is set.
 fn main() {
     if let Some(case) = std::env::var_os("MPC_QP_PROFILE") {
-        profile(case.to_str() == Some("near"));
+        match case.to_str() {
+            Some("cold") => profile_cold(),
+            other => profile(other == Some("near")),
+        }
         return;
     }
     if std::env::var_os("MPC_QP_SEQUENCE").is_some() {

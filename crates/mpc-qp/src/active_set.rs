@@ -27,8 +27,8 @@
 //!   `u = R'^-1 (A_F U0 - beta_F)` and `V = R'^-1 S_FM` kept updated the same way, the cone part
 //!   is the `n_out`-dimensional problem `min 1/2 psi' T psi - d' psi + h(||psi||)`,
 //!   `T = (S_MM - V'V) / 2`, `d = (M U0 + c) - V'u`, solved exactly: `psi = 0` when
-//!   `||d|| <= lambda`, else `(T + kappa I) psi = d` for the scalar `kappa` found by bisection
-//!   in the eigenbasis of `T` (`||r|| = kappa ||psi||` increases with `kappa`, `||psi||`
+//!   `||d|| <= lambda`, else `(T + kappa I) psi = d` for the scalar `kappa` found by Newton steps
+//!   on `log kappa` in the eigenbasis of `T` (`||r|| = kappa ||psi||` increases with `kappa`, `||psi||`
 //!   decreases), as the complementarity of the cone and the slack require. Then
 //!   `nu_F = R^-1 (2 u - V psi)`.
 //! - If some `nu_F` is negative, the iterate moves toward the subproblem's minimiser until the
@@ -707,8 +707,13 @@ impl DualActiveSet {
 
 /// The minimiser of `1/2 psi' T psi - d' psi + h(||psi||)` for `||d|| > lambda` (`T` in
 /// `matrix`, overwritten by its eigenvalues; `psi` written to `psi`): `(T + kappa I) psi = d`
-/// with `kappa` the root of the complementarity of the cone and the slack, by bisection on
-/// `log kappa` to rounding level. `None` when no finite root exists.
+/// with `kappa` the root of the complementarity of the cone and the slack, found by
+/// [`log_newton`] to rounding level. `None` when no finite root exists.
+///
+/// In the eigenbasis of `T` (eigenvalues `e_j`, `d` rotated to `r_j`) everything is a sum of
+/// `p` terms: `m(kappa) = ||psi|| = sqrt(sum r_j^2 / (e_j + kappa)^2)` decreases,
+/// `R(kappa) = kappa m(kappa)` (the norm of the cone residual) increases, and
+/// `dm/dkappa = -sum r_j^2 / (e_j + kappa)^3 / m`.
 fn solve_cone(
     matrix: &mut [f64],
     vectors: &mut [f64],
@@ -722,41 +727,64 @@ fn solve_cone(
     let trace: f64 = (0..p).map(|a| matrix[a * p + a]).sum();
     symmetric_eigen(matrix, p, vectors);
     for (j, value) in rotated.iter_mut().enumerate() {
-        *value = (0..p).map(|i| vectors[i * p + j] * d[i]).sum();
+        let mut sum = 0.0;
+        for i in 0..p {
+            sum += vectors[i * p + j] * d[i];
+        }
+        *value = sum;
     }
     // T is positive semidefinite; rounding may leave tiny negative eigenvalues.
-    let eigenvalue = |j: usize| matrix[j * p + j].max(0.0);
-    let multiplier_norm = |kappa: f64| -> f64 {
-        (0..p)
-            .map(|j| (rotated[j] / (eigenvalue(j) + kappa)).powi(2))
-            .sum::<f64>()
-            .sqrt()
+    for j in 0..p {
+        matrix[j * p + j] = matrix[j * p + j].max(0.0);
+    }
+    let eigenvalues = &*matrix;
+    let rotated = &*rotated;
+    // (m, R, dm/dlog kappa, dR/dlog kappa) at kappa.
+    let norms = |kappa: f64| -> (f64, f64, f64, f64) {
+        let (mut squared, mut cubed) = (0.0, 0.0);
+        for j in 0..p {
+            let inverse = 1.0 / (eigenvalues[j * p + j] + kappa);
+            let term = rotated[j] * rotated[j] * inverse * inverse;
+            squared += term;
+            cubed += term * inverse;
+        }
+        let m = squared.sqrt();
+        let dm = if m > 0.0 { -kappa * cubed / m } else { 0.0 };
+        (m, kappa * m, dm, kappa * (m + dm))
     };
-    let residual_norm = |kappa: f64| kappa * multiplier_norm(kappa);
     let scale = trace.abs().max(norm(d)).max(f64::MIN_POSITIVE);
     // Below `1e-12 scale` the rounding in `T` (often singular when the free rows fix some
     // terminal outputs) would dominate.
     let low = scale * 1e-12;
     let high = scale * 1e16 / radius.min(1.0);
-    let on_boundary = if residual_norm(low) >= radius {
+    let on_boundary = if norms(low).1 >= radius {
         None
     } else {
-        Some(bisect(low, high, |kappa| residual_norm(kappa) < radius))
+        Some(log_newton(low, high, |kappa| {
+            let (_, r, _, dr) = norms(kappa);
+            (r - radius, dr)
+        }))
     };
     let kappa = match on_boundary {
-        Some(kappa) if multiplier_norm(kappa) <= linear => kappa,
+        Some(kappa) if norms(kappa).0 <= linear => kappa,
         _ => {
             let start = on_boundary.unwrap_or(low);
-            bisect(start, high, |kappa| {
-                let excess = residual_norm(kappa) - radius;
-                multiplier_norm(kappa) > linear + 2.0 * quadratic * excess
+            // The slack's complementarity: ||psi|| = linear + 2 quadratic (R - lambda).
+            log_newton(start, high, |kappa| {
+                let (m, r, dm, dr) = norms(kappa);
+                (
+                    linear + 2.0 * quadratic * (r - radius) - m,
+                    2.0 * quadratic * dr - dm,
+                )
             })
         }
     };
     for (a, out) in psi.iter_mut().enumerate() {
-        *out = (0..p)
-            .map(|j| vectors[a * p + j] * rotated[j] / (eigenvalue(j) + kappa))
-            .sum();
+        let mut sum = 0.0;
+        for j in 0..p {
+            sum += vectors[a * p + j] * rotated[j] / (eigenvalues[j * p + j] + kappa);
+        }
+        *out = sum;
     }
     let cone_scale = norm(psi);
     let mut slack = (kappa * cone_scale - radius).max(0.0);
@@ -815,20 +843,39 @@ pub(crate) fn implied_constraints(coefficients: &[&[f64]], upper: &[f64]) -> Vec
     implied
 }
 
-/// The point in `[low, high]` where the monotone predicate `below` switches from true to
-/// false, by bisection on `log` until the bracket is one rounding wide.
-fn bisect(low: f64, high: f64, below: impl Fn(f64) -> bool) -> f64 {
+/// The root in `[low, high]` of an increasing `h` with `h(low) < 0 <= h(high)`, given as
+/// `kappa -> (h, dh / dlog kappa)`: Newton steps on `log kappa`, kept inside the bracket (a
+/// step that leaves it is replaced by the bracket's geometric midpoint), the bracket narrowed
+/// by the sign at every point, until the step or the bracket is one rounding wide. The
+/// functions of [`solve_cone`] are smooth and monotone in `log kappa`, so a handful of steps
+/// replace the sixty halvings a bisection needs over the bracket's 28 decades.
+fn log_newton(low: f64, high: f64, h: impl Fn(f64) -> (f64, f64)) -> f64 {
     let (mut low, mut high) = (low, high);
+    let mut kappa = (low * high).sqrt();
     for _ in 0..200 {
-        let middle = (low * high).sqrt();
-        if middle <= low || middle >= high {
-            break;
+        let (value, slope) = h(kappa);
+        if value == 0.0 {
+            return kappa;
         }
-        if below(middle) {
-            low = middle;
+        if value < 0.0 {
+            low = kappa;
         } else {
-            high = middle;
+            high = kappa;
         }
+        let midpoint = (low * high).sqrt();
+        if midpoint <= low || midpoint >= high {
+            return high;
+        }
+        let newton = kappa * (-value / slope).exp();
+        let next = if slope > 0.0 && newton > low && newton < high {
+            newton
+        } else {
+            midpoint
+        };
+        if (next - kappa).abs() <= 4.0 * f64::EPSILON * kappa {
+            return next;
+        }
+        kappa = next;
     }
     high
 }
@@ -853,8 +900,12 @@ mod tests {
     }
 
     #[test]
-    fn bisection_finds_the_switch_of_a_monotone_predicate() {
-        let root = bisect(1e-10, 1e10, |rho| rho * rho < 2.0);
+    fn log_newton_finds_the_root_of_a_monotone_function() {
+        // h = rho^2 - 2, dh/dlog rho = 2 rho^2: the root sqrt(2).
+        let root = log_newton(1e-10, 1e10, |rho| (rho * rho - 2.0, 2.0 * rho * rho));
+        assert!((root - 2.0_f64.sqrt()).abs() < 1e-14);
+        // A wrong slope (0) falls back to halving the bracket and still converges.
+        let root = log_newton(1e-10, 1e10, |rho| (rho * rho - 2.0, 0.0));
         assert!((root - 2.0_f64.sqrt()).abs() < 1e-14);
     }
 

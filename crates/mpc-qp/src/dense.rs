@@ -41,14 +41,19 @@ pub(crate) fn symmetric_eigen(a: &mut [f64], n: usize, vectors: &mut [f64]) {
     for i in 0..n {
         vectors[i * n + i] = 1.0;
     }
-    let scale: f64 = a[..n * n].iter().map(|v| v * v).sum::<f64>().sqrt();
+    let mut scale_squared = 0.0;
+    for value in &a[..n * n] {
+        scale_squared += value * value;
+    }
+    // Cyclic Jacobi converges quadratically: 30 sweeps is a bound never reached at this size.
     for _ in 0..30 {
-        let off: f64 = (0..n)
-            .flat_map(|i| (0..n).filter(move |&j| j != i).map(move |j| (i, j)))
-            .map(|(i, j)| a[i * n + j] * a[i * n + j])
-            .sum::<f64>()
-            .sqrt();
-        if off <= 1e-17 * scale || off == 0.0 {
+        let mut off_squared = 0.0;
+        for i in 0..n {
+            for j in i + 1..n {
+                off_squared += 2.0 * a[i * n + j] * a[i * n + j];
+            }
+        }
+        if off_squared <= 1e-34 * scale_squared || off_squared == 0.0 {
             break;
         }
         for p in 0..n {
@@ -59,8 +64,11 @@ pub(crate) fn symmetric_eigen(a: &mut [f64], n: usize, vectors: &mut [f64]) {
                 }
                 // The rotation that zeroes a_pq (Golub and Van Loan, algorithm 8.4.1).
                 let theta = (a[q * n + q] - a[p * n + p]) / (2.0 * apq);
-                let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
-                let t = if theta == 0.0 { 1.0 } else { t };
+                let t = if theta == 0.0 {
+                    1.0
+                } else {
+                    theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt())
+                };
                 let c = 1.0 / (t * t + 1.0).sqrt();
                 let s = t * c;
                 for k in 0..n {

@@ -584,11 +584,28 @@ pub trait Plant: Send {
     fn step(&mut self, command: Command, duration: f64) -> Result<PlantStep, DynError>;
 }
 
-/// A saturated local feedback law, the last fallback of every controller: the reference
-/// steering plus proportional feedback on the lateral and heading errors,
-/// `delta = delta_r - 0.5 e_lat - 1.0 e_yaw` at the reference speed, clamped into `bounds`
-/// (and its rate bounds relative to `previous`). It needs no model and no solver, so it is
-/// always available.
+/// Lookahead of [`saturated_local_law`], in seconds of travel at the reference speed.
+pub const LOCAL_LAW_LOOKAHEAD_S: f64 = 2.0;
+
+/// The shortest lookahead distance of [`saturated_local_law`], m: keeps the guidance angle
+/// defined at standstill.
+pub const LOCAL_LAW_MIN_LOOKAHEAD_M: f64 = 1.0;
+
+/// A saturated local feedback law, the last fallback of every controller: line-of-sight
+/// guidance (Fossen, *Handbook of Marine Craft Hydrodynamics and Motion Control*, 2011,
+/// section 10.3). The vehicle heads for the path point a lookahead `Delta` ahead of the
+/// reference, `yaw_d = -atan(e_lat / Delta)` relative to the reference heading, with
+/// `Delta = max(LOCAL_LAW_LOOKAHEAD_S v_r, LOCAL_LAW_MIN_LOOKAHEAD_M)`, and steers on the
+/// heading error with a unit gain: `delta = delta_r - (e_yaw - yaw_d)` at the reference speed,
+/// clamped into `bounds` (and its rate bounds relative to `previous`). It needs no model and
+/// no solver, so it is always available.
+///
+/// Why this form: the lateral term is bounded by the geometry (`|yaw_d| < pi / 2`), so a
+/// large offset asks for a bounded approach angle instead of full lock. A proportional law on
+/// the lateral and heading errors (`0.5 e_lat + 1.0 e_yaw`, the earlier form) demands steering
+/// faster than the default rate bound of 0.03 rad per 0.1 s can deliver and, rate-limited,
+/// settles into a limit cycle of +-1.4 rad in heading from 5 m off a line (test
+/// `local_law_converges_under_the_steering_rate_bound`).
 pub fn saturated_local_law(
     pose: Pose,
     reference: &ReferenceSample,
@@ -596,17 +613,20 @@ pub fn saturated_local_law(
     bounds: &InputBounds,
 ) -> Command {
     let (lateral, heading) = pose.tracking_errors(reference.pose);
-    let lateral = if lateral.is_finite() {
-        lateral.clamp(-2.0, 2.0)
-    } else {
-        0.0
-    };
+    let lateral = if lateral.is_finite() { lateral } else { 0.0 };
     let heading = if heading.is_finite() {
         wrap_angle(heading)
     } else {
         0.0
     };
-    let delta = reference.command.delta - 0.5 * lateral - 1.0 * heading;
+    let speed = if reference.command.v.is_finite() {
+        reference.command.v.abs()
+    } else {
+        0.0
+    };
+    let lookahead = (LOCAL_LAW_LOOKAHEAD_S * speed).max(LOCAL_LAW_MIN_LOOKAHEAD_M);
+    let desired_heading = -(lateral / lookahead).atan();
+    let delta = reference.command.delta - wrap_angle(heading - desired_heading);
     bounds.clamp_with_rate(Command::new(reference.command.v, delta), previous)
 }
 
@@ -642,5 +662,78 @@ mod tests {
             &bounds,
         );
         assert!(nan.delta.is_finite());
+    }
+
+    #[test]
+    fn local_law_on_the_path_returns_the_reference_command() {
+        let reference = ReferenceSample {
+            t: 0.0,
+            pose: Pose::new(3.0, 4.0, 0.7),
+            command: Command::new(4.0, 0.12),
+            curvature: 0.0,
+        };
+        let command = saturated_local_law(
+            reference.pose,
+            &reference,
+            Command::new(4.0, 0.1),
+            &InputBounds::default(),
+        );
+        assert!((command.v - 4.0).abs() < 1e-12);
+        assert!((command.delta - 0.12).abs() < 1e-12);
+        // 1 m to the left of the path at 4 m/s: the guidance angle is atan(1 / 8) to the right.
+        let left = Pose::new(3.0 - 0.7_f64.sin(), 4.0 + 0.7_f64.cos(), 0.7);
+        let command = saturated_local_law(
+            left,
+            &reference,
+            Command::new(4.0, 0.0),
+            &InputBounds::default(),
+        );
+        assert!((command.delta - (0.12 - (1.0_f64 / 8.0).atan())).abs() < 1e-12);
+    }
+
+    /// A kinematic bicycle (wheelbase 2.6 m) under the law, commands held for 0.1 s with the
+    /// default steering-rate bound of 0.03 rad per step and 0.5 rad of lock, from 5 m off a
+    /// straight line and from 0.5 rad of heading error, at 3, 5 and 8 m/s: the path is reached
+    /// (lateral error below 5 cm after 20 s) and stays reached.
+    #[test]
+    fn local_law_converges_under_the_steering_rate_bound() {
+        let bounds = InputBounds {
+            delta_max: 0.5,
+            ddelta_max: Some(0.03),
+            ..InputBounds::default()
+        };
+        let wheelbase = 2.6;
+        for speed in [3.0, 5.0, 8.0] {
+            for (offset, heading) in [(-5.0, 0.0), (5.0, 0.0), (0.0, 0.5)] {
+                let (mut x, mut y, mut yaw) = (0.0_f64, offset, heading);
+                let mut previous = Command::new(speed, 0.0);
+                let mut worst_late: f64 = 0.0;
+                for step in 0..400 {
+                    let t = f64::from(step) * 0.1;
+                    let reference = ReferenceSample {
+                        t,
+                        pose: Pose::new(speed * t, 0.0, 0.0),
+                        command: Command::new(speed, 0.0),
+                        curvature: 0.0,
+                    };
+                    let command =
+                        saturated_local_law(Pose::new(x, y, yaw), &reference, previous, &bounds);
+                    assert!((command.delta - previous.delta).abs() <= 0.03 + 1e-12);
+                    previous = command;
+                    for _ in 0..10 {
+                        x += 0.01 * command.v * yaw.cos();
+                        y += 0.01 * command.v * yaw.sin();
+                        yaw += 0.01 * command.v / wheelbase * command.delta.tan();
+                    }
+                    if t >= 20.0 {
+                        worst_late = worst_late.max(y.abs());
+                    }
+                }
+                assert!(
+                    worst_late < 0.05,
+                    "speed {speed}, offset {offset}, heading {heading}: {worst_late} m late"
+                );
+            }
+        }
     }
 }
