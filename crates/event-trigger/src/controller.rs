@@ -39,7 +39,11 @@ pub struct ApetConfig {
     /// The pose measurement noise the normalised deviation assumes. Default:
     /// [`MeasurementNoise::Estimated`] online from the measured poses.
     pub measurement_noise: MeasurementNoise,
-    /// `sigma`, the minimum number of steps between solves (Remark 1). Default: the paper's 4.
+    /// `sigma`, the minimum number of steps between solves (Remark 1). Default: 3, the
+    /// smallest gap that keeps the solves at most a third of periodic MPC's even when every
+    /// check fires (at 2 they reach half); the paper's 4 is [`ApetConfig::paper`]. On
+    /// noise-free runs with model error every check fires, so the gap, not the threshold,
+    /// sets the open-loop stretch the tracking pays for (crate README, "Diagnosis").
     #[serde(rename = "sigma")]
     pub min_gap: usize,
     /// `N_min`, the lowest horizon. Default: 15 (at 0.1 s, a 1.5 s preview; the paper's text
@@ -63,7 +67,7 @@ impl Default for ApetConfig {
             threshold: ThresholdRule::default(),
             deviation: DeviationMeasure::default(),
             measurement_noise: MeasurementNoise::default(),
-            min_gap: 4,
+            min_gap: 3,
             floor: 15,
             growth_step: 20,
             regrowth: true,
@@ -79,6 +83,7 @@ impl ApetConfig {
         Self {
             threshold: ThresholdRule::Lipschitz(TriggerThreshold::default()),
             deviation: DeviationMeasure::Euclidean,
+            min_gap: 4,
             floor: 5,
             regrowth: false,
             ..Self::default()

@@ -19,7 +19,7 @@ pub struct TriggerThreshold {
     #[serde(rename = "L_f")]
     pub lipschitz: f64,
     /// `epsilon_bar > 0`, in the units of the deviation measure. Default: 2e-5 (a 0.04 mm
-    /// per-step bound at `L_f = 1`, 0.08 mm at the default minimum gap of 4 steps), the value
+    /// per-step bound at `L_f = 1`, 0.08 mm at the paper's minimum gap of 4 steps), the value
     /// the shipped scenarios run with, chosen by the trigger sweep in the crate README.
     pub epsilon_bar: f64,
 }

@@ -822,10 +822,44 @@ fn a_lateral_drift_fires_after_the_closed_form_number_of_steps() {
     assert!((record.deviation.unwrap() - statistic).abs() < 1e-6 * statistic);
     // Against the truth planner the deviation is the offset itself, w k: the first check
     // at or after k = 7 fires.
-    let outputs = drive_poses(&mut apet, 12, |k| {
+    let sigma = ApetConfig::default().min_gap;
+    let outputs = drive_poses(&mut apet, 7 + sigma + 1, |k| {
         [k as f64 * STEP_LENGTH, drift * k as f64, 0.0]
     });
-    assert_eq!(solve_steps(&outputs), vec![0, 7, 11]);
+    assert_eq!(solve_steps(&outputs), vec![0, 7, 7 + sigma]);
+}
+
+#[test]
+fn an_exact_model_without_noise_solves_only_when_the_plan_is_used_up() {
+    // Noiseless poses on the path and a planner whose prediction is exact: the deviation is
+    // zero at every check, so with the noise estimated (it is zero) or given, no threshold
+    // solve may fire; every solve after the first is a used-up plan, at the end of its horizon.
+    for noise in [
+        MeasurementNoise::Estimated,
+        MeasurementNoise::Fixed {
+            position: 0.02,
+            heading: 0.003,
+        },
+    ] {
+        let mut apet = noise_only_trigger(0.2, noise);
+        drive_poses(&mut apet, 300, |k| [k as f64 * STEP_LENGTH, 0.0, 0.0]);
+        let triggers = apet.schedule().triggers();
+        assert!(
+            triggers.len() >= 300 / 20,
+            "{noise:?}: {} solves",
+            triggers.len()
+        );
+        assert_eq!(triggers[0].reason, SolveReason::Initial);
+        for pair in triggers.windows(2) {
+            let (plan, next) = (&pair[0], &pair[1]);
+            assert_eq!(
+                next.reason,
+                SolveReason::PlanExhausted,
+                "{noise:?}: {next:?}"
+            );
+            assert_eq!(next.step - plan.step, plan.horizon, "{noise:?}: {next:?}");
+        }
+    }
 }
 
 #[test]
