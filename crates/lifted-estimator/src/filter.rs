@@ -35,6 +35,24 @@ pub enum MeasurementNoise {
     },
 }
 
+/// Covariance matching of the disturbance noise `Q_d` on the innovations (Akhlaghi, Zhou
+/// and Huang 2017, restricted to the disturbance block): after each update,
+/// `Q_d <- lambda Q_d + (1 - lambda) K_d nu nu' K_d'` with `K_d` the disturbance rows of the
+/// gain, then each diagonal entry raised to at least the settings' `Q_d` (the floor).
+///
+/// Why it converges to the right value: `d+ = d + w_d`, so the disturbance block of the
+/// covariance obeys `P_d-(k+1) = P_d+(k) + Q_d` and `P_d+ = P_d- - K_d S K_d'`; in steady state
+/// `K_d S K_d' = Q_d`. When the innovations are consistent (`E[nu nu'] = S`) the true `Q_d`
+/// is the fixed point; when the disturbance moves faster than `Q_d` allows, the innovations
+/// exceed `S` and `Q_d` grows; when it moves slower, they fall short and `Q_d` shrinks to the
+/// floor. Raising a diagonal entry of a positive semidefinite matrix keeps it so.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DisturbanceAdaptation {
+    /// The forgetting factor `lambda`, in `(0, 1)`: a memory of about `1 / (1 - lambda)`
+    /// updates.
+    pub forgetting: f64,
+}
+
 /// What the filter is told about the noise and the starting uncertainty.
 #[derive(Debug, Clone)]
 pub struct FilterSettings {
@@ -44,8 +62,11 @@ pub struct FilterSettings {
     pub process_noise: Mat<f64>,
     /// Random-walk covariance `Q_d` of the disturbance, `n_d x n_d`, positive semidefinite:
     /// how fast the disturbance may drift per step (zero freezes the estimate once it has
-    /// converged).
+    /// converged). With [`FilterSettings::disturbance_adaptation`] it is the starting value
+    /// and the floor of the adapted one.
     pub disturbance_noise: Mat<f64>,
+    /// Adapts `Q_d` to the innovations ([`DisturbanceAdaptation`]); `None` keeps it fixed.
+    pub disturbance_adaptation: Option<DisturbanceAdaptation>,
     /// The measurement noise `R`.
     pub measurement_noise: MeasurementNoise,
     /// Starting covariance of the lifted state, `n x n`, positive semidefinite.
@@ -88,7 +109,11 @@ pub struct LiftedKalmanFilter {
     a_aug: Mat<f64>,
     b_aug: Mat<f64>,
     c_aug: Mat<f64>,
+    /// `diag(Q, Q_d)`; with an adaptation its bottom-right block is the adapted `Q_d`.
     q_aug: Mat<f64>,
+    /// The settings' `Q_d`: the start and the floor of the adapted one.
+    q_d_floor: Mat<f64>,
+    adaptation: Option<f64>,
     p0: Mat<f64>,
     r: Mat<f64>,
     forgetting: Option<f64>,
@@ -108,7 +133,116 @@ pub struct LiftedKalmanFilter {
     r_work: Mat<f64>,
     innovation: Vec<f64>,
     p_work: Vec<f64>,
+    d_work: Vec<f64>,
     nis: f64,
+}
+
+/// The augmented matrices `A_a(0)`, `B_a`, `C_a` of the filter.
+struct AugmentedMatrices {
+    a: Mat<f64>,
+    b: Mat<f64>,
+    c: Mat<f64>,
+}
+
+impl AugmentedMatrices {
+    /// `A_a = [A, B_d; 0, I]`, `B_a = [B; 0]`, `C_a = [C, C_d]`.
+    fn new(system: &LiftedSystem, disturbance: &DisturbanceModel) -> Self {
+        let (n, n_d) = (system.state_dim(), disturbance.channels());
+        let nx = n + n_d;
+        let a = Mat::from_fn(nx, nx, |i, j| match (i < n, j < n) {
+            (true, true) => system.a[(i, j)],
+            (true, false) => disturbance.b_d[(i, j - n)],
+            (false, false) if i == j => 1.0,
+            _ => 0.0,
+        });
+        let b = Mat::from_fn(nx, system.input_dim(), |i, j| {
+            if i < n { system.b[(i, j)] } else { 0.0 }
+        });
+        let c = Mat::from_fn(system.output_dim(), nx, |i, j| {
+            if j < n {
+                system.c[(i, j)]
+            } else {
+                disturbance.c_d[(i, j - n)]
+            }
+        });
+        Self { a, b, c }
+    }
+}
+
+/// `blockdiag(top, bottom)`.
+fn block_diagonal(top: &Mat<f64>, bottom: &Mat<f64>) -> Mat<f64> {
+    let n = top.nrows();
+    let nx = n + bottom.nrows();
+    Mat::from_fn(nx, nx, |i, j| match (i < n, j < n) {
+        (true, true) => top[(i, j)],
+        (false, false) => bottom[(i - n, j - n)],
+        _ => 0.0,
+    })
+}
+
+/// Checks every covariance of `settings` against the dimensions `n`, `n_d`, `p`.
+fn check_settings(
+    settings: &FilterSettings,
+    n: usize,
+    n_d: usize,
+    p: usize,
+) -> Result<(), EstimatorError> {
+    check_covariance("process noise Q", &settings.process_noise, n, false)?;
+    check_covariance(
+        "disturbance noise Q_d",
+        &settings.disturbance_noise,
+        n_d,
+        false,
+    )?;
+    check_covariance(
+        "initial state covariance",
+        &settings.initial_state_covariance,
+        n,
+        false,
+    )?;
+    check_covariance(
+        "initial disturbance covariance",
+        &settings.initial_disturbance_covariance,
+        n_d,
+        false,
+    )?;
+    if let Some(adaptation) = settings.disturbance_adaptation {
+        check_forgetting("disturbance_adaptation.forgetting", adaptation.forgetting)?;
+    }
+    let r = match &settings.measurement_noise {
+        MeasurementNoise::Fixed(r) => r,
+        MeasurementNoise::Estimated {
+            initial,
+            forgetting,
+        } => {
+            check_forgetting("forgetting", *forgetting)?;
+            initial
+        }
+    };
+    check_covariance("measurement noise R", r, p, true)
+}
+
+fn check_forgetting(name: &'static str, value: f64) -> Result<(), EstimatorError> {
+    if value.is_nan() || value <= 0.0 || value >= 1.0 {
+        return Err(EstimatorError::Core(CoreError::InvalidParameter {
+            name,
+            value,
+            reason: "must lie in (0, 1)",
+        }));
+    }
+    Ok(())
+}
+
+/// The mask of the angle outputs among `p`.
+fn wrapped_mask(indices: &[usize], p: usize) -> Result<Vec<bool>, EstimatorError> {
+    let mut wrapped = vec![false; p];
+    for &index in indices {
+        if index >= p || wrapped[index] {
+            return Err(EstimatorError::WrappedOutput { index, outputs: p });
+        }
+        wrapped[index] = true;
+    }
+    Ok(wrapped)
 }
 
 impl LiftedKalmanFilter {
@@ -128,79 +262,19 @@ impl LiftedKalmanFilter {
     ) -> Result<Self, EstimatorError> {
         system.validate()?;
         disturbance.validate(&system)?;
-        let (n, m, p) = (system.state_dim(), system.input_dim(), system.output_dim());
+        let (n, p) = (system.state_dim(), system.output_dim());
         let n_d = disturbance.channels();
         let nx = n + n_d;
-        check_covariance("process noise Q", &settings.process_noise, n, false)?;
-        check_covariance(
-            "disturbance noise Q_d",
-            &settings.disturbance_noise,
-            n_d,
-            false,
-        )?;
-        check_covariance(
-            "initial state covariance",
-            &settings.initial_state_covariance,
-            n,
-            false,
-        )?;
-        check_covariance(
-            "initial disturbance covariance",
-            &settings.initial_disturbance_covariance,
-            n_d,
-            false,
-        )?;
+        check_settings(&settings, n, n_d, p)?;
+        let wrapped = wrapped_mask(&settings.wrapped_outputs, p)?;
         let (r, forgetting) = match settings.measurement_noise {
             MeasurementNoise::Fixed(r) => (r, None),
             MeasurementNoise::Estimated {
                 initial,
                 forgetting,
-            } => {
-                if forgetting.is_nan() || forgetting <= 0.0 || forgetting >= 1.0 {
-                    return Err(EstimatorError::Core(CoreError::InvalidParameter {
-                        name: "forgetting",
-                        value: forgetting,
-                        reason: "must lie in (0, 1)",
-                    }));
-                }
-                (initial, Some(forgetting))
-            }
+            } => (initial, Some(forgetting)),
         };
-        check_covariance("measurement noise R", &r, p, true)?;
-        let mut wrapped = vec![false; p];
-        for &index in &settings.wrapped_outputs {
-            if index >= p || wrapped[index] {
-                return Err(EstimatorError::WrappedOutput { index, outputs: p });
-            }
-            wrapped[index] = true;
-        }
-        let mut a_aug = Mat::zeros(nx, nx);
-        for i in 0..n {
-            for j in 0..n {
-                a_aug[(i, j)] = system.a[(i, j)];
-            }
-            for j in 0..n_d {
-                a_aug[(i, n + j)] = disturbance.b_d[(i, j)];
-            }
-        }
-        for j in 0..n_d {
-            a_aug[(n + j, n + j)] = 1.0;
-        }
-        let b_aug = Mat::from_fn(nx, m, |i, j| if i < n { system.b[(i, j)] } else { 0.0 });
-        let c_aug = Mat::from_fn(p, nx, |i, j| {
-            if j < n {
-                system.c[(i, j)]
-            } else {
-                disturbance.c_d[(i, j - n)]
-            }
-        });
-        let block_diagonal = |top: &Mat<f64>, bottom: &Mat<f64>| {
-            Mat::from_fn(nx, nx, |i, j| match (i < n, j < n) {
-                (true, true) => top[(i, j)],
-                (false, false) => bottom[(i - n, j - n)],
-                _ => 0.0,
-            })
-        };
+        let augmented = AugmentedMatrices::new(&system, &disturbance);
         let q_aug = block_diagonal(&settings.process_noise, &settings.disturbance_noise);
         let p0 = block_diagonal(
             &settings.initial_state_covariance,
@@ -212,10 +286,12 @@ impl LiftedKalmanFilter {
             p,
             a: system.a,
             bilinear: system.bilinear,
-            a_aug,
-            b_aug,
-            c_aug,
+            a_aug: augmented.a,
+            b_aug: augmented.b,
+            c_aug: augmented.c,
             q_aug,
+            q_d_floor: settings.disturbance_noise,
+            adaptation: settings.disturbance_adaptation.map(|a| a.forgetting),
             covariance: p0.clone(),
             p0,
             r,
@@ -234,14 +310,15 @@ impl LiftedKalmanFilter {
             r_work: Mat::zeros(p, p),
             innovation: vec![0.0; p],
             p_work: vec![0.0; p],
+            d_work: vec![0.0; n_d],
             nis: f64::NAN,
         };
         filter.reset(z0)?;
         Ok(filter)
     }
 
-    /// Restarts at `z0` with zero disturbance and the starting covariances (the measurement
-    /// noise estimate, if any, is kept).
+    /// Restarts at `z0` with zero disturbance, the starting covariances and the settings'
+    /// `Q_d` (the measurement noise estimate, if any, is kept).
     ///
     /// # Errors
     /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) or [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for `z0`.
@@ -250,8 +327,7 @@ impl LiftedKalmanFilter {
         check_finite_slice("initial lifted state", z0)?;
         self.x[..self.n].copy_from_slice(z0);
         self.x[self.n..].iter_mut().for_each(|v| *v = 0.0);
-        self.covariance.copy_from(&self.p0);
-        self.nis = f64::NAN;
+        self.restart_covariances();
         Ok(())
     }
 
@@ -266,9 +342,20 @@ impl LiftedKalmanFilter {
         check_finite_slice("initial disturbance", d0)?;
         self.x[..self.n].copy_from_slice(z0);
         self.x[self.n..].copy_from_slice(d0);
-        self.covariance.copy_from(&self.p0);
-        self.nis = f64::NAN;
+        self.restart_covariances();
         Ok(())
+    }
+
+    /// The starting covariance, `Q_d` back to the settings' value (a new run has its own
+    /// disturbance), no NIS yet.
+    fn restart_covariances(&mut self) {
+        self.covariance.copy_from(&self.p0);
+        let (n, n_d) = (self.n, self.n_d);
+        self.q_aug
+            .as_mut()
+            .submatrix_mut(n, n, n_d, n_d)
+            .copy_from(&self.q_d_floor);
+        self.nis = f64::NAN;
     }
 
     /// Changes the coordinates of the augmented state by the affine map
@@ -385,7 +472,7 @@ impl LiftedKalmanFilter {
     /// `nu = y - C_a x-` (angles wrapped), `S = C_a P- C_a' + R`, `K = P- C_a' S^-1`,
     /// `x+ = x- + K nu`, `P+ = (I - K C_a) P- (I - K C_a)' + K R K'` (Joseph form,
     /// symmetrised). With [`MeasurementNoise::Estimated`], `R` is then updated from the
-    /// post-update residual.
+    /// post-update residual; with a [`DisturbanceAdaptation`], `Q_d` from the innovation.
     ///
     /// # Errors
     /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) or [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for `y`;
@@ -394,8 +481,33 @@ impl LiftedKalmanFilter {
     pub fn update(&mut self, measurement: &[f64]) -> Result<Innovation<'_>, EstimatorError> {
         check_length("measurement y", measurement, self.p)?;
         check_finite_slice("measurement y", measurement)?;
+        let nis = self.innovate(measurement)?;
+        self.compute_gain();
+        self.joseph_update();
+        if !self.x_work.iter().all(|v| v.is_finite()) || !self.nx_nx_3.is_all_finite() {
+            return Err(EstimatorError::Numerical {
+                reason: "the updated estimate or covariance is non-finite".to_owned(),
+            });
+        }
+        self.x.copy_from_slice(&self.x_work);
+        std::mem::swap(&mut self.covariance, &mut self.nx_nx_3);
+        self.nis = nis;
+        if let Some(forgetting) = self.forgetting {
+            self.update_measurement_noise(measurement, forgetting);
+        }
+        if let Some(forgetting) = self.adaptation {
+            self.adapt_disturbance_noise(forgetting);
+        }
+        Ok(Innovation {
+            residual: &self.innovation,
+            nis,
+        })
+    }
+
+    /// The innovation `nu` (angles wrapped), `P C_a'` (into `nx_p`), `S = C_a P C_a' + R`
+    /// and its Cholesky factor; returns the NIS `|L^-1 nu|^2`.
+    fn innovate(&mut self, measurement: &[f64]) -> Result<f64, EstimatorError> {
         let nx = self.x.len();
-        // Innovation.
         for i in 0..self.p {
             let mut predicted = 0.0;
             for j in 0..nx {
@@ -403,7 +515,6 @@ impl LiftedKalmanFilter {
             }
             self.innovation[i] = self.wrap(i, measurement[i] - predicted);
         }
-        // P C_a' (nx x p) and S = C_a P C_a' + R.
         matmul(
             self.nx_p.as_mut(),
             Accum::Replace,
@@ -430,29 +541,34 @@ impl LiftedKalmanFilter {
                 index,
             });
         }
-        // NIS = |L^-1 nu|^2.
         self.p_work.copy_from_slice(&self.innovation);
         solve_lower_in_place(&self.s_factor, &mut self.p_work);
-        let nis: f64 = self.p_work.iter().map(|w| w * w).sum();
-        // K = P C_a' S^-1, row by row: S k_i' = (P C_a')_i'.
+        Ok(self.p_work.iter().map(|w| w * w).sum())
+    }
+
+    /// `K = P C_a' S^-1` row by row (`S k_i' = (P C_a')_i'`) and the corrected estimate
+    /// `x+ = x- + K nu` into `x_work`.
+    fn compute_gain(&mut self) {
+        let nx = self.x.len();
         for i in 0..nx {
             for j in 0..self.p {
                 self.p_work[j] = self.nx_p[(i, j)];
             }
             solve_lower_in_place(&self.s_factor, &mut self.p_work);
             solve_upper_in_place(&self.s_factor, &mut self.p_work);
-            for j in 0..self.p {
-                self.gain[(i, j)] = self.p_work[j];
-            }
-        }
-        // x+ = x- + K nu.
-        for i in 0..nx {
             let mut correction = 0.0;
             for j in 0..self.p {
-                correction += self.gain[(i, j)] * self.innovation[j];
+                self.gain[(i, j)] = self.p_work[j];
+                correction += self.p_work[j] * self.innovation[j];
             }
             self.x_work[i] = self.x[i] + correction;
         }
+    }
+
+    /// The Joseph-form posterior `P+ = (I - K C_a) P- (I - K C_a)' + K R K'` into `nx_nx_3`
+    /// (its own buffer, so that the prior survives a non-finite update).
+    fn joseph_update(&mut self) {
+        let nx = self.x.len();
         // I - K C_a.
         matmul(
             self.nx_nx.as_mut(),
@@ -465,7 +581,6 @@ impl LiftedKalmanFilter {
         for i in 0..nx {
             self.nx_nx[(i, i)] += 1.0;
         }
-        // (I - K C_a) P- into nx_nx_2, then P+ = that (I - K C_a)' + K R K'.
         matmul(
             self.nx_nx_2.as_mut(),
             Accum::Replace,
@@ -483,7 +598,6 @@ impl LiftedKalmanFilter {
             1.0,
             Par::Seq,
         );
-        // P+ goes to its own buffer so that the prior survives a non-finite update.
         matmul(
             self.nx_nx_3.as_mut(),
             Accum::Replace,
@@ -501,21 +615,25 @@ impl LiftedKalmanFilter {
             Par::Seq,
         );
         symmetrise(&mut self.nx_nx_3);
-        if !self.x_work.iter().all(|v| v.is_finite()) || !self.nx_nx_3.is_all_finite() {
-            return Err(EstimatorError::Numerical {
-                reason: "the updated estimate or covariance is non-finite".to_owned(),
-            });
+    }
+
+    /// `Q_d <- lambda Q_d + (1 - lambda) (K_d nu)(K_d nu)'`, each diagonal entry then raised
+    /// to at least the floor ([`DisturbanceAdaptation`]).
+    fn adapt_disturbance_noise(&mut self, forgetting: f64) {
+        let n = self.n;
+        for i in 0..self.n_d {
+            self.d_work[i] = (0..self.p)
+                .map(|j| self.gain[(n + i, j)] * self.innovation[j])
+                .sum();
         }
-        self.x.copy_from_slice(&self.x_work);
-        std::mem::swap(&mut self.covariance, &mut self.nx_nx_3);
-        self.nis = nis;
-        if let Some(forgetting) = self.forgetting {
-            self.update_measurement_noise(measurement, forgetting);
+        for i in 0..self.n_d {
+            for j in 0..self.n_d {
+                let entry = &mut self.q_aug[(n + i, n + j)];
+                *entry = forgetting * *entry + (1.0 - forgetting) * self.d_work[i] * self.d_work[j];
+            }
+            let diagonal = &mut self.q_aug[(n + i, n + i)];
+            *diagonal = diagonal.max(self.q_d_floor[(i, i)]);
         }
-        Ok(Innovation {
-            residual: &self.innovation,
-            nis,
-        })
     }
 
     /// `R <- lambda R + (1 - lambda) (eps eps' + C_a P+ C_a')` with the post-update residual
@@ -587,6 +705,54 @@ impl LiftedKalmanFilter {
     /// [`MeasurementNoise::Estimated`]), `p x p`.
     pub fn measurement_noise(&self) -> MatRef<'_, f64> {
         self.r.as_ref()
+    }
+
+    /// The disturbance noise `Q_d` in use (the adapted one with a
+    /// [`DisturbanceAdaptation`]), `n_d x n_d`.
+    pub fn disturbance_noise(&self) -> MatRef<'_, f64> {
+        self.q_aug
+            .as_ref()
+            .submatrix(self.n, self.n, self.n_d, self.n_d)
+    }
+
+    /// Replaces the measurement noise `R` (`p x p`, symmetric positive definite), e.g. with
+    /// one measured from the poses themselves; with [`MeasurementNoise::Estimated`] the
+    /// estimate continues from it. Allocates nothing.
+    ///
+    /// # Errors
+    /// [`EstimatorError::Shape`], [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite)
+    /// or [`EstimatorError::NotPositiveDefinite`]; `R` is then left as it was.
+    pub fn set_measurement_noise(&mut self, r: MatRef<'_, f64>) -> Result<(), EstimatorError> {
+        if r.nrows() != self.p || r.ncols() != self.p {
+            return Err(EstimatorError::Shape {
+                what: "measurement noise R",
+                expected_rows: self.p,
+                expected_cols: self.p,
+                got_rows: r.nrows(),
+                got_cols: r.ncols(),
+            });
+        }
+        self.r_work.copy_from(r);
+        check_finite("measurement noise R", &self.r_work)?;
+        let (relative, row) = asymmetry(&self.r_work);
+        if relative > SYMMETRY_TOLERANCE {
+            return Err(EstimatorError::NotPositiveDefinite {
+                what: "measurement noise R",
+                requirement: "symmetric",
+                index: row,
+            });
+        }
+        symmetrise(&mut self.r_work);
+        self.s_factor.copy_from(&self.r_work);
+        if let Err(index) = cholesky_in_place(&mut self.s_factor) {
+            return Err(EstimatorError::NotPositiveDefinite {
+                what: "measurement noise R",
+                requirement: "positive definite",
+                index,
+            });
+        }
+        self.r.copy_from(&self.r_work);
+        Ok(())
     }
 
     /// The innovation covariance `S` of the last update, `p x p`.

@@ -35,6 +35,7 @@
 //! let settings = FilterSettings {
 //!     process_noise: Mat::identity(1, 1),
 //!     disturbance_noise: Mat::zeros(0, 0),
+//!     disturbance_adaptation: None,
 //!     measurement_noise: MeasurementNoise::Fixed(Mat::identity(1, 1)),
 //!     initial_state_covariance: Mat::identity(1, 1),
 //!     initial_disturbance_covariance: Mat::zeros(0, 0),
@@ -58,5 +59,7 @@ mod linalg;
 mod model;
 
 pub use error::EstimatorError;
-pub use filter::{FilterSettings, Innovation, LiftedKalmanFilter, MeasurementNoise};
+pub use filter::{
+    DisturbanceAdaptation, FilterSettings, Innovation, LiftedKalmanFilter, MeasurementNoise,
+};
 pub use model::{DisturbanceModel, LiftedSystem};

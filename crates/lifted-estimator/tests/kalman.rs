@@ -1,12 +1,12 @@
 //! The filter against numbers from outside it: the closed-form scalar Riccati solution, a DARE
 //! solved by doubling, exact offset-free recovery of a constant disturbance, the chi-square
-//! mean of the NIS, the innovation-based noise estimate against the simulated noise, and the
-//! typed errors.
+//! mean of the NIS, the innovation-based noise estimates (`R`, and `Q_d` by covariance
+//! matching) against the simulated noise, and the typed errors.
 
 use faer::Mat;
 use lifted_estimator::{
-    DisturbanceModel, EstimatorError, FilterSettings, LiftedKalmanFilter, LiftedSystem,
-    MeasurementNoise,
+    DisturbanceAdaptation, DisturbanceModel, EstimatorError, FilterSettings, LiftedKalmanFilter,
+    LiftedSystem, MeasurementNoise,
 };
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -31,6 +31,7 @@ fn settings(q: Mat<f64>, r: Mat<f64>, n_d: usize) -> FilterSettings {
     FilterSettings {
         process_noise: q,
         disturbance_noise: Mat::zeros(n_d, n_d),
+        disturbance_adaptation: None,
         measurement_noise: MeasurementNoise::Fixed(r),
         initial_state_covariance: Mat::identity(n, n),
         initial_disturbance_covariance: Mat::identity(n_d, n_d),
@@ -165,6 +166,7 @@ fn a_constant_output_bias_is_recovered_exactly_and_the_state_is_unbiased() {
         DisturbanceModel::output_bias(1, 1),
         FilterSettings {
             disturbance_noise: mat(1, 1, &[1e-4]),
+            disturbance_adaptation: None,
             ..settings(mat(1, 1, &[1e-3]), mat(1, 1, &[1e-2]), 1)
         },
         &[0.0],
@@ -230,6 +232,7 @@ fn a_drift_through_the_dynamics_is_recovered_on_an_integrator() {
         DisturbanceModel::output_drift(&c).expect("drift model"),
         FilterSettings {
             disturbance_noise: Mat::<f64>::identity(2, 2) * 1e-6,
+            disturbance_adaptation: None,
             ..settings(
                 Mat::<f64>::identity(2, 2) * 1e-4,
                 Mat::<f64>::identity(2, 2) * 1e-2,
@@ -700,4 +703,87 @@ fn a_change_of_coordinates_equals_running_the_filter_in_the_new_coordinates() {
         Err(EstimatorError::Core(CoreError::NonFinite { .. }))
     ));
     assert!((first.state()[0] - state[0] - 0.25).abs() < 1e-12);
+}
+
+/// Runs `x+ = 0.8 x + w`, `y = x + d + v` with a random-walk output bias `d+ = d + w_d` of
+/// variance `true_q_d`, through a filter whose `Q_d` starts at the floor `1e-6` and is
+/// adapted with forgetting 0.995; returns the time-averaged adapted `Q_d` over the second half.
+fn adapted_disturbance_noise(true_q_d: f64, seed: u64) -> f64 {
+    let (q, r) = (1e-3, 1e-2);
+    let mut filter = LiftedKalmanFilter::new(
+        system(mat(1, 1, &[0.8]), mat(1, 1, &[0.0]), mat(1, 1, &[1.0])),
+        DisturbanceModel::output_bias(1, 1),
+        FilterSettings {
+            disturbance_noise: mat(1, 1, &[1e-6]),
+            disturbance_adaptation: Some(DisturbanceAdaptation { forgetting: 0.995 }),
+            ..settings(mat(1, 1, &[q]), mat(1, 1, &[r]), 1)
+        },
+        &[0.0],
+    )
+    .expect("filter");
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (mut x, mut d) = (0.0, 0.0);
+    let (steps, mut sum) = (40_000, 0.0);
+    for k in 0..steps {
+        x = 0.8 * x + q.sqrt() * normal(&mut rng);
+        d += true_q_d.sqrt() * normal(&mut rng);
+        filter.predict(&[0.0]).expect("predict");
+        filter
+            .update(&[x + d + r.sqrt() * normal(&mut rng)])
+            .expect("update");
+        if k >= steps / 2 {
+            sum += filter.disturbance_noise()[(0, 0)];
+        }
+    }
+    sum / (steps / 2) as f64
+}
+
+#[test]
+fn the_adapted_disturbance_noise_converges_to_the_simulated_random_walk() {
+    // Covariance matching has the true Q_d as its fixed point (K_d S K_d' = Q_d in steady
+    // state): started 1000 x too low, the adapted value must reach the simulated 1e-3.
+    let adapted = adapted_disturbance_noise(1e-3, 21);
+    assert!(
+        (adapted / 1e-3 - 1.0).abs() < 0.2,
+        "adapted Q_d {adapted}, simulated 1e-3"
+    );
+    // A constant bias (true Q_d = 0): the innovations fall short of S and Q_d stays near its
+    // floor, at least 50 times below the moving disturbance's 1e-3 (the decay towards the
+    // floor slows as the gain shrinks with Q_d).
+    let still = adapted_disturbance_noise(0.0, 22);
+    assert!(still < 2e-5, "adapted Q_d {still} for a constant bias");
+}
+
+#[test]
+fn a_replaced_measurement_noise_is_used_and_bad_ones_are_refused() {
+    let mut filter = LiftedKalmanFilter::new(
+        system(mat(1, 1, &[0.8]), mat(1, 1, &[1.0]), mat(1, 1, &[1.0])),
+        DisturbanceModel::none(1, 1),
+        settings(mat(1, 1, &[1e-3]), mat(1, 1, &[1e-2]), 0),
+        &[0.0],
+    )
+    .expect("filter");
+    filter
+        .set_measurement_noise(mat(1, 1, &[0.25]).as_ref())
+        .expect("a valid R");
+    filter.predict(&[0.0]).expect("predict");
+    let prior = filter.covariance()[(0, 0)];
+    filter.update(&[1.0]).expect("update");
+    // S = P- + R with the new R (closed form for a scalar).
+    assert!((filter.innovation_covariance()[(0, 0)] - (prior + 0.25)).abs() < 1e-15);
+    for (bad, what) in [
+        (mat(1, 1, &[-1.0]), "negative"),
+        (mat(1, 1, &[f64::NAN]), "NaN"),
+        (mat(2, 2, &[1.0, 0.0, 0.0, 1.0]), "2 x 2"),
+    ] {
+        assert!(
+            filter.set_measurement_noise(bad.as_ref()).is_err(),
+            "{what} R accepted"
+        );
+        assert_eq!(
+            filter.measurement_noise()[(0, 0)],
+            0.25,
+            "{what} R changed R"
+        );
+    }
 }

@@ -7,10 +7,11 @@
 //! `[controller.estimator]` table.
 
 use crate::error::TrackingError;
+use event_trigger::{DEFAULT_SPREAD_WINDOW, NoiseSpreadEstimator};
 use faer::Mat;
 use lifted_estimator::{
-    DisturbanceModel, EstimatorError, FilterSettings, LiftedKalmanFilter, LiftedSystem,
-    MeasurementNoise,
+    DisturbanceAdaptation, DisturbanceModel, EstimatorError, FilterSettings, LiftedKalmanFilter,
+    LiftedSystem, MeasurementNoise,
 };
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
@@ -28,24 +29,48 @@ const POSE_DIM: usize = 3;
 #[serde(deny_unknown_fields, default)]
 pub struct EstimatorConfig {
     /// Standard deviations of the pose measurement `[sx, sy, syaw]` (m, m, rad), when known:
-    /// `R = diag(s^2)`. `None` (the default): `R` is estimated from the residuals, starting at
-    /// `initial_measurement_noise`.
+    /// `R = diag(s^2)`. `None` (the default): `R` is estimated as
+    /// `measurement_noise_estimate` says, starting at `initial_measurement_noise`.
     pub measurement_noise: Option<[f64; 3]>,
+    /// How `R` is estimated when `measurement_noise` is unset. Default:
+    /// [`MeasurementNoiseEstimate::PoseDifferences`].
+    pub measurement_noise_estimate: MeasurementNoiseEstimate,
     /// Starting standard deviations of the estimated `R`: 3 cm and 0.5 degrees, the upper
     /// end of RTK-GNSS and lidar localisation, so that the filter starts cautious and the
-    /// estimate shrinks towards the actual noise (about 10 s of memory, see `forgetting`).
+    /// estimate shrinks towards the actual noise.
     pub initial_measurement_noise: [f64; 3],
-    /// Forgetting factor of the estimated `R`, in `(0, 1)`: 0.99 remembers about 100 steps.
+    /// Forgetting factor of `R` estimated from the residuals
+    /// ([`MeasurementNoiseEstimate::Residuals`]), in `(0, 1)`: 0.99 remembers about 100 steps.
     pub forgetting: f64,
     /// `Q_d = disturbance_noise_ratio * diag(C Q C')`: the per-step random walk of the
-    /// disturbance, as a fraction of the model's one-step output residual variance. The
-    /// default 0.003 was chosen on the robustness suite's tuning cases (circle,
-    /// s_curve_noise_1cm, line_side_wind_step; 20 seeds) among 0.001 to 100: larger values
-    /// follow a disturbance faster but pass the pose noise into the plan.
+    /// disturbance, as a fraction of the model's one-step output residual variance; with
+    /// `disturbance_forgetting` set, the floor and start of the adapted `Q_d`.
     pub disturbance_noise_ratio: f64,
+    /// Forgetting factor of the covariance matching of `Q_d` on the innovations
+    /// ([`lifted_estimator::DisturbanceAdaptation`]), in `(0, 1)`, or `0` to keep `Q_d`
+    /// fixed.
+    pub disturbance_forgetting: f64,
     /// The disturbance model: `output_drift` (a per-step drift of the pose, `C B_d = I`) or
     /// `none` (a plain Kalman filter).
     pub disturbance: DisturbanceKind,
+}
+
+/// Where the `kf-*` estimator's measurement noise `R` comes from when it is not given.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MeasurementNoiseEstimate {
+    /// From the measured poses alone: the median absolute third difference of the last
+    /// 50 poses (`event_trigger::NoiseSpreadEstimator`, as the trigger and the RBF observer
+    /// measure the sensor). The third difference of a smooth path is its jerk times `dt^3`,
+    /// so neither the model's error nor a disturbance widens it; the filter's own residuals
+    /// cannot tell a disturbance from noise, and an `R` learnt from them grows with every
+    /// unexplained drift until the filter stops trusting the measurement.
+    #[default]
+    PoseDifferences,
+    /// From the filter's post-update residuals with forgetting (Akhlaghi, Zhou and Huang
+    /// 2017, [`lifted_estimator::MeasurementNoise::Estimated`]): right when the model and
+    /// `Q`, `Q_d` are, which a disturbance breaks.
+    Residuals,
 }
 
 /// The disturbance model of the `kf-*` estimator.
@@ -64,9 +89,11 @@ impl Default for EstimatorConfig {
     fn default() -> Self {
         Self {
             measurement_noise: None,
+            measurement_noise_estimate: MeasurementNoiseEstimate::PoseDifferences,
             initial_measurement_noise: [0.03, 0.03, 0.5_f64.to_radians()],
             forgetting: 0.99,
             disturbance_noise_ratio: 0.003,
+            disturbance_forgetting: 0.95,
             disturbance: DisturbanceKind::OutputDrift,
         }
     }
@@ -77,6 +104,12 @@ impl Default for EstimatorConfig {
 /// position). Stated, not measured: a model file from `cargo xtask train` carries the
 /// measured one.
 pub const DEFAULT_PROCESS_NOISE: f64 = 1e-6;
+
+/// The floor of `R` measured from the poses, as a fraction of the model's one-step output
+/// residual variance `diag(C Q C')`: a sensor that much more accurate than the model's
+/// one-step prediction is followed either way (the gain on the pose is then close to 1),
+/// and the floor keeps `S` well conditioned when the poses are exact.
+pub const MEASUREMENT_NOISE_FLOOR: f64 = 1e-2;
 
 impl EstimatorConfig {
     /// Checks the values.
@@ -108,6 +141,14 @@ impl EstimatorConfig {
             return Err(scenario(format!(
                 "controller.estimator.disturbance_noise_ratio must be finite and non-negative, got {}",
                 self.disturbance_noise_ratio
+            )));
+        }
+        if !(self.disturbance_forgetting == 0.0
+            || (self.disturbance_forgetting > 0.0 && self.disturbance_forgetting < 1.0))
+        {
+            return Err(scenario(format!(
+                "controller.estimator.disturbance_forgetting must be 0 (off) or lie in (0, 1), got {}",
+                self.disturbance_forgetting
             )));
         }
         Ok(())
@@ -148,6 +189,11 @@ pub struct KalmanEstimator {
     n_d: usize,
     /// Whether the filter runs from a lift of this run.
     started: bool,
+    /// The measured poses' noise spread, when `R` is measured from them.
+    noise_spread: Option<NoiseSpreadEstimator>,
+    /// `R` as measured from the poses (diagonal), and the variances it is floored at.
+    measured_noise: Mat<f64>,
+    noise_floor: [f64; POSE_DIM],
     /// The estimate handed out: its `frame` is the frame of the filter's state.
     lifted: LiftedState,
     pose: Pose,
@@ -173,13 +219,113 @@ impl std::fmt::Debug for KalmanEstimator {
     }
 }
 
+/// Third differences the measured-pose noise spread needs before it replaces the starting
+/// `R` (the median of fewer is too coarse).
+const NOISE_SPREAD_MIN_SAMPLES: usize = 5;
+
+/// The model's frame map, or the typed error of a lifting that cannot be moved.
+fn frame_map_of(model: &dyn LiftedModel) -> Result<Option<FrameMap>, TrackingError> {
+    model.frame_map().map_err(
+        |error| match error.downcast::<koopman_edmd::KoopmanError>() {
+            Ok(error) => TrackingError::Koopman(*error),
+            Err(error) => scenario(format!("the model has no frame map: {error}")),
+        },
+    )
+}
+
+/// The model's process noise `Q` (`n x n`), [`DEFAULT_PROCESS_NOISE`] times the identity
+/// when it has none.
+fn process_noise_of(model: &dyn LiftedModel, n: usize) -> Result<Mat<f64>, TrackingError> {
+    match model.process_noise() {
+        Some(q) if q.nrows() == n && q.ncols() == n => Ok(q.to_owned()),
+        Some(q) => Err(scenario(format!(
+            "the model's process noise is {} x {}, expected {n} x {n}",
+            q.nrows(),
+            q.ncols()
+        ))),
+        None => Ok(Mat::<f64>::identity(n, n) * DEFAULT_PROCESS_NOISE),
+    }
+}
+
+/// `diag(C Q C')`: the model's one-step output residual variance, per output.
+fn output_variance(c: &Mat<f64>, q: &Mat<f64>) -> Vec<f64> {
+    let n = q.nrows();
+    (0..c.nrows())
+        .map(|i| {
+            let mut sum = 0.0;
+            for j in 0..n {
+                for l in 0..n {
+                    sum += c[(i, j)] * q[(j, l)] * c[(i, l)];
+                }
+            }
+            sum.max(f64::MIN_POSITIVE)
+        })
+        .collect()
+}
+
+/// `R_0 = diag(s^2)` of the configured (or starting) standard deviations, and the filter's
+/// measurement-noise setting: fixed when given, else estimated from the residuals or (the
+/// default) fixed at `R_0` until the poses' spread replaces it.
+fn measurement_noise_of(config: &EstimatorConfig) -> (Vec<f64>, MeasurementNoise) {
+    let r0: Vec<f64> = config
+        .measurement_noise
+        .unwrap_or(config.initial_measurement_noise)
+        .iter()
+        .map(|s| s * s)
+        .collect();
+    let setting = match (config.measurement_noise, config.measurement_noise_estimate) {
+        (None, MeasurementNoiseEstimate::Residuals) => MeasurementNoise::Estimated {
+            initial: diagonal(&r0),
+            forgetting: config.forgetting,
+        },
+        _ => MeasurementNoise::Fixed(diagonal(&r0)),
+    };
+    (r0, setting)
+}
+
+/// `P_0 = Q + G R_0 G'`, `G = C' (C C')^-1` (the right inverse of `C`): `C P_0 C' = C Q C' + R_0`,
+/// the first lift being one noisy measurement of the pose.
+fn initial_state_covariance(q: &Mat<f64>, right_inverse: &Mat<f64>, r0: &[f64]) -> Mat<f64> {
+    let n = q.nrows();
+    let mut p0 = q.clone();
+    for j in 0..n {
+        for l in 0..n {
+            let mut sum = 0.0;
+            for (i, r) in r0.iter().enumerate() {
+                sum += right_inverse[(j, i)] * r * right_inverse[(l, i)];
+            }
+            p0[(j, l)] += sum;
+        }
+    }
+    p0
+}
+
+/// Coordinates the inputs alone determine are known from the commands sent: no process
+/// noise and no starting uncertainty, so that the filter never moves them to explain a pose
+/// innovation (they would otherwise drift with the disturbance, the two being only weakly
+/// distinguishable).
+fn clear_input_only(frame_map: Option<&FrameMap>, q: &mut Mat<f64>, p0: &mut Mat<f64>) {
+    let Some(map) = frame_map else { return };
+    let n = q.nrows();
+    for &i in map.input_only() {
+        for j in 0..n {
+            q[(i, j)] = 0.0;
+            q[(j, i)] = 0.0;
+            p0[(i, j)] = 0.0;
+            p0[(j, i)] = 0.0;
+        }
+    }
+}
+
 impl KalmanEstimator {
     /// The estimator on `model` for horizons up to `max_horizon`.
     ///
     /// `Q` is the model's [`LiftedModel::process_noise`] (else [`DEFAULT_PROCESS_NOISE`]
-    /// times the identity); `Q_d = ratio diag(C Q C')`; `R` as `config` says; the starting
-    /// covariances are `P_0 = Q + G R_0 G'`, `G = C' (C C')^-1`, so that `C P_0 C' = C Q C' + R_0`
-    /// (the lift of the first window is one noisy measurement) and `P_d0 = 1e-3 diag(R_0)`.
+    /// times the identity); `Q_d = ratio diag(C Q C')`, adapted by covariance matching on the
+    /// innovations unless `disturbance_forgetting = 0`; `R` as `config` says (by default the
+    /// measured poses' own noise spread); the starting covariances are
+    /// `P_0 = Q + G R_0 G'`, `G = C' (C C')^-1`, so that `C P_0 C' = C Q C' + R_0` (the lift of
+    /// the first window is one noisy measurement) and `P_d0 = 1e-3 diag(R_0)`.
     ///
     /// # Errors
     /// [`TrackingError::Scenario`] for a bad `config`, a model whose output is not the pose,
@@ -200,94 +346,33 @@ impl KalmanEstimator {
                 "the kf estimator needs a model whose output is the pose (3 components), got {p}"
             )));
         }
-        let frame_map = match model.frame_map() {
-            Ok(map) => map,
-            Err(error) => {
-                return Err(match error.downcast::<koopman_edmd::KoopmanError>() {
-                    Ok(error) => TrackingError::Koopman(*error),
-                    Err(error) => scenario(format!("the model has no frame map: {error}")),
-                });
-            }
-        };
+        let frame_map = frame_map_of(&*model)?;
         let disturbance = match config.disturbance {
             DisturbanceKind::OutputDrift => DisturbanceModel::output_drift(&system.c)?,
             DisturbanceKind::None => DisturbanceModel::none(n, p),
         };
         let n_d = disturbance.b_d.ncols();
-        let q = match model.process_noise() {
-            Some(q) if q.nrows() == n && q.ncols() == n => q.to_owned(),
-            Some(q) => {
-                return Err(scenario(format!(
-                    "the model's process noise is {} x {}, expected {n} x {n}",
-                    q.nrows(),
-                    q.ncols()
-                )));
-            }
-            None => Mat::<f64>::identity(n, n) * DEFAULT_PROCESS_NOISE,
-        };
-        // diag(C Q C'): the one-step output residual variance of the model.
+        let mut q = process_noise_of(&*model, n)?;
         let c = system.c.clone();
-        let output_variance: Vec<f64> = (0..p)
-            .map(|i| {
-                let mut sum = 0.0;
-                for j in 0..n {
-                    for l in 0..n {
-                        sum += c[(i, j)] * q[(j, l)] * c[(i, l)];
-                    }
-                }
-                sum.max(f64::MIN_POSITIVE)
-            })
-            .collect();
+        let output_variance = output_variance(&c, &q);
         let q_d = diagonal(
             &output_variance[..n_d]
                 .iter()
                 .map(|v| config.disturbance_noise_ratio * v)
                 .collect::<Vec<_>>(),
         );
-        let r0: Vec<f64> = config
-            .measurement_noise
-            .unwrap_or(config.initial_measurement_noise)
-            .iter()
-            .map(|s| s * s)
-            .collect();
-        let measurement_noise = match config.measurement_noise {
-            Some(_) => MeasurementNoise::Fixed(diagonal(&r0)),
-            None => MeasurementNoise::Estimated {
-                initial: diagonal(&r0),
-                forgetting: config.forgetting,
-            },
-        };
-        // P_0 = Q + G R_0 G', G = C' (C C')^-1: C P_0 C' = C Q C' + R_0, the first lift being
-        // one noisy measurement of the pose.
-        let mut p0 = q.clone();
+        let (r0, measurement_noise) = measurement_noise_of(config);
         let right_inverse = DisturbanceModel::output_drift(&system.c)?.b_d;
-        for j in 0..n {
-            for l in 0..n {
-                let mut sum = 0.0;
-                for (i, r) in r0.iter().enumerate() {
-                    sum += right_inverse[(j, i)] * r * right_inverse[(l, i)];
-                }
-                p0[(j, l)] += sum;
-            }
-        }
-        // Coordinates the inputs alone determine are known from the commands sent: no
-        // process noise and no starting uncertainty, so that the filter never moves them to
-        // explain a pose innovation (they would otherwise drift with the disturbance, the
-        // two being only weakly distinguishable).
-        let mut q = q;
-        if let Some(map) = &frame_map {
-            for &i in map.input_only() {
-                for j in 0..n {
-                    q[(i, j)] = 0.0;
-                    q[(j, i)] = 0.0;
-                    p0[(i, j)] = 0.0;
-                    p0[(j, i)] = 0.0;
-                }
-            }
-        }
+        let mut p0 = initial_state_covariance(&q, &right_inverse, &r0);
+        clear_input_only(frame_map.as_ref(), &mut q, &mut p0);
         let settings = FilterSettings {
             process_noise: q,
-            disturbance_noise: q_d.clone(),
+            disturbance_noise: q_d,
+            disturbance_adaptation: (config.disturbance_forgetting > 0.0).then_some(
+                DisturbanceAdaptation {
+                    forgetting: config.disturbance_forgetting,
+                },
+            ),
             measurement_noise,
             initial_state_covariance: p0,
             // A bias present from the start must be learnt faster than `Q_d` alone lets it:
@@ -300,6 +385,8 @@ impl KalmanEstimator {
         let a = system.a.clone();
         let b_d = disturbance.b_d.clone();
         let filter = LiftedKalmanFilter::new(system, disturbance, settings, &vec![0.0; n])?;
+        let measures_noise = config.measurement_noise.is_none()
+            && config.measurement_noise_estimate == MeasurementNoiseEstimate::PoseDifferences;
         let nx = n + n_d;
         Ok(Self {
             transform: model.input_transform(),
@@ -312,6 +399,9 @@ impl KalmanEstimator {
             n,
             n_d,
             started: false,
+            noise_spread: measures_noise.then(|| NoiseSpreadEstimator::new(DEFAULT_SPREAD_WINDOW)),
+            measured_noise: diagonal(&r0),
+            noise_floor: std::array::from_fn(|i| MEASUREMENT_NOISE_FLOOR * output_variance[i]),
             lifted: LiftedState {
                 z: vec![0.0; n],
                 frame: None,
@@ -345,6 +435,12 @@ impl KalmanEstimator {
             )));
         }
         self.filter.reset(&lifted.z)?;
+        if let Some(spread) = self.noise_spread.as_mut() {
+            spread.reset();
+            if let Some(pose) = context.window.current().and_then(Pose::from_slice) {
+                spread.push(pose.to_array());
+            }
+        }
         self.lifted.frame = lifted.frame;
         self.started = true;
         Ok(())
@@ -356,6 +452,7 @@ impl KalmanEstimator {
         context: &ControlContext<'_>,
         measured: Pose,
     ) -> Result<(), DynError> {
+        self.measure_noise(measured)?;
         let input = self.transform.forward(context.previous_command);
         self.filter.predict(&input)?;
         let y = match self.lifted.frame {
@@ -363,6 +460,29 @@ impl KalmanEstimator {
             None => measured,
         };
         self.filter.update(&y.to_array())?;
+        Ok(())
+    }
+
+    /// With `R` measured from the poses: adds `measured` to the spread and, once it has
+    /// enough third differences, sets `R = diag(s_p^2, s_p^2, s_h^2)` floored at
+    /// [`MEASUREMENT_NOISE_FLOOR`] times the model's output residual variance.
+    fn measure_noise(&mut self, measured: Pose) -> Result<(), DynError> {
+        let Some(spread) = self.noise_spread.as_mut() else {
+            return Ok(());
+        };
+        spread.push(measured.to_array());
+        if spread.samples() < NOISE_SPREAD_MIN_SAMPLES {
+            return Ok(());
+        }
+        let Some((position, heading)) = spread.std_devs() else {
+            return Ok(());
+        };
+        for (i, s) in [position, position, heading].into_iter().enumerate() {
+            self.measured_noise[(i, i)] = (s * s).max(self.noise_floor[i]);
+        }
+        self.filter
+            .set_measurement_noise(self.measured_noise.as_ref())?;
+
         Ok(())
     }
 
