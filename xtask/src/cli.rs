@@ -2,13 +2,14 @@
 //! scenarios), and file reading with the file named in the error.
 
 use anyhow::Context;
+use experiments::fixtures::CONTROL_MODEL_PATH;
 use experiments::models::parse_spec_toml;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
+use tracking::Scenario;
 use tracking::koopman_edmd::{KoopmanModel, ModelSpec};
 use tracking::tracking_core::Dataset;
-
-/// Path of the committed control model, relative to the repository root.
-pub const CONTROL_MODEL_PATH: &str = "fixtures/models/control_car.bin";
 
 /// The control lifting (`fixtures/liftings/control.toml`), built in.
 pub const CONTROL_LIFTING: &str = include_str!("../../fixtures/liftings/control.toml");
@@ -53,17 +54,19 @@ pub fn built_in_spec(text: &str, name: &str) -> anyhow::Result<ModelSpec> {
     parse_spec_toml(text).with_context(|| format!("built-in lifting spec {name}"))
 }
 
-/// Reads a lifting spec from a TOML file, or the default spec when `path` is `None`.
+/// The built-in scenarios named in `names` (all of them when empty), parsed, in
+/// [`SCENARIOS`]' order.
 ///
 /// # Errors
-/// When the file cannot be read or parsed, or the spec is invalid.
-pub fn load_spec(path: Option<&Path>) -> anyhow::Result<ModelSpec> {
-    let Some(path) = path else {
-        return Ok(ModelSpec::car_default());
-    };
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read lifting spec {}", path.display()))?;
-    parse_spec_toml(&text).with_context(|| format!("lifting spec {}", path.display()))
+/// When a built-in text does not parse (a build defect).
+pub fn built_in_scenarios(names: &[&str]) -> anyhow::Result<Vec<Scenario>> {
+    SCENARIOS
+        .iter()
+        .filter(|(name, _)| names.is_empty() || names.contains(name))
+        .map(|(name, text)| {
+            Scenario::from_toml(text).with_context(|| format!("built-in scenario {name}"))
+        })
+        .collect()
 }
 
 /// Reads a data set file.
@@ -82,4 +85,29 @@ pub fn read_data(path: &Path) -> anyhow::Result<Dataset> {
 pub fn load_model(path: Option<&Path>) -> anyhow::Result<KoopmanModel> {
     let path = path.map_or_else(|| workspace_root().join(CONTROL_MODEL_PATH), Path::to_owned);
     Ok(experiments::models::load_model(&path)?)
+}
+
+/// Writes a generated repository file at `relative` under `root`, creating its folder.
+///
+/// # Errors
+/// When the folder cannot be created or the file written.
+pub fn write_repository_file(root: &Path, relative: &str, bytes: &[u8]) -> anyhow::Result<()> {
+    let path = root.join(relative);
+    if let Some(parent) = path.parent() {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("cannot create {}", parent.display()))?;
+    }
+    Ok(tracking::dataset_csv::write_atomically(&path, bytes, true)?)
+}
+
+/// A progress bar of `length` steps drawn with `template` on a terminal, hidden otherwise.
+pub fn progress_bar(length: u64, template: &str) -> ProgressBar {
+    if !std::io::stderr().is_terminal() {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(length);
+    if let Ok(style) = ProgressStyle::with_template(template) {
+        bar.set_style(style);
+    }
+    bar
 }

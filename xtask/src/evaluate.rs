@@ -3,8 +3,8 @@
 //! linearization and persistence, and the input-response errors.
 
 use crate::cli;
-use anyhow::Context;
 use experiments::evaluation::{ComparisonConfig, at_model_rate, evaluate_models};
+use experiments::outputs::write_json_into;
 use experiments::report::model_comparison_tables;
 use std::path::PathBuf;
 use tracking::tracking_core::Model;
@@ -53,10 +53,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     println!("dt = {} s", metrics.dt);
     println!("{}", model_comparison_tables(&metrics, &horizons));
     if let Some(dir) = args.out {
-        std::fs::create_dir_all(&dir)
-            .with_context(|| format!("cannot create {}", dir.display()))?;
-        let path = dir.join("metrics.json");
-        tracking::output::write_json(&path, &metrics, true)?;
+        let path = write_json_into(&dir, "metrics.json", &metrics)?;
         println!("wrote {}", path.display());
     }
     Ok(())

@@ -2,8 +2,6 @@
 //! CSV `run,t,x,y,yaw,v,delta`.
 
 use anyhow::Context;
-use indicatif::{ProgressBar, ProgressStyle};
-use std::io::IsTerminal;
 use std::path::PathBuf;
 use tracking::dataset_csv::write_dataset;
 use tracking::vehicle_sim::{DataConfig, Preset, Profile, generate_run};
@@ -56,20 +54,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             args.out
         );
     }
-    let progress = if std::io::stderr().is_terminal() {
-        let bar = ProgressBar::new(config.runs as u64);
-        if let Ok(style) = ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} runs") {
-            bar.set_style(style);
-        }
-        bar.set_message(format!(
-            "{} {}",
-            config.preset.name(),
-            config.profile.name()
-        ));
-        bar
-    } else {
-        ProgressBar::hidden()
-    };
+    let progress =
+        crate::cli::progress_bar(config.runs as u64, "{msg} [{bar:40}] {pos}/{len} runs");
+    progress.set_message(format!(
+        "{} {}",
+        config.preset.name(),
+        config.profile.name()
+    ));
     let mut runs = Vec::with_capacity(config.runs);
     for index in 0..config.runs {
         runs.push(generate_run(&config, index).with_context(|| format!("run {index}"))?);

@@ -3,11 +3,10 @@
 //! `cargo xtask import --write-fixtures`, which regenerates `fixtures/recordings/`.
 
 use anyhow::Context;
-use recording::{
-    BagImportConfig, ColumnMapping, Import, ResampleConfig, TwistAngular, import_csv, import_mcap,
-};
-use std::path::{Path, PathBuf};
-use tracking::dataset_csv::{write_atomically, write_dataset};
+use experiments::import::{RecordingFormat, RecordingImport, import_recording};
+use recording::ResampleConfig;
+use std::path::PathBuf;
+use tracking::dataset_csv::write_dataset;
 
 /// Arguments of the command.
 #[derive(Debug, clap::Args)]
@@ -55,72 +54,11 @@ pub struct Args {
     write_fixtures: bool,
 }
 
-/// The recording's format.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Format {
-    Mcap,
-    Csv,
-}
-
-fn format_of(input: &Path, given: Option<&str>) -> anyhow::Result<Format> {
-    match given {
-        Some("mcap") => return Ok(Format::Mcap),
-        Some("csv") => return Ok(Format::Csv),
-        Some(other) => anyhow::bail!("unknown --format {other:?} (expected mcap or csv)"),
-        None => {}
-    }
-    if input.is_dir() {
-        return Ok(Format::Mcap);
-    }
-    match input.extension().and_then(|e| e.to_str()) {
-        Some("mcap") => Ok(Format::Mcap),
-        Some("csv") => Ok(Format::Csv),
-        _ => anyhow::bail!(
-            "cannot tell the format of {} from its name: pass --format mcap or --format csv",
-            input.display()
-        ),
-    }
-}
-
-/// The `.mcap` file of a rosbag2 folder (the only one in it), or the path itself.
-fn mcap_file(input: &Path) -> anyhow::Result<PathBuf> {
-    if !input.is_dir() {
-        return Ok(input.to_owned());
-    }
-    let mut found: Vec<PathBuf> = std::fs::read_dir(input)
-        .with_context(|| format!("cannot read folder {}", input.display()))?
-        .filter_map(|entry| entry.ok().map(|e| e.path()))
-        .filter(|path| path.extension().is_some_and(|e| e == "mcap"))
-        .collect();
-    found.sort();
-    match found.len() {
-        1 => Ok(found.remove(0)),
-        0 => anyhow::bail!("folder {} holds no .mcap file", input.display()),
-        n => anyhow::bail!(
-            "folder {} holds {n} .mcap files: name one of them",
-            input.display()
-        ),
-    }
-}
-
-fn twist_angular(text: &str) -> anyhow::Result<TwistAngular> {
-    match text {
-        "steering" => Ok(TwistAngular::SteeringAngle),
-        "yaw-rate" => Ok(TwistAngular::YawRate),
-        other => anyhow::bail!("unknown --twist-angular {other:?} (expected steering or yaw-rate)"),
-    }
-}
-
 fn write_fixtures() -> anyhow::Result<()> {
     let root = crate::cli::workspace_root();
     let fixtures = recording::synthetic::recording_fixtures()?;
     for fixture in &fixtures {
-        let path = root.join(fixture.path);
-        if let Some(parent) = path.parent() {
-            std::fs::create_dir_all(parent)
-                .with_context(|| format!("cannot create {}", parent.display()))?;
-        }
-        write_atomically(&path, &fixture.bytes, true)?;
+        crate::cli::write_repository_file(&root, fixture.path, &fixture.bytes)?;
         eprintln!("wrote {} ({} bytes)", fixture.path, fixture.bytes.len());
     }
     Ok(())
@@ -145,34 +83,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             out.display()
         );
     }
-    let resample = ResampleConfig {
-        dt: args.dt,
-        max_gap_steps: args.max_gap_steps,
+    let format = RecordingFormat::of(input, args.format.as_deref())?;
+    let settings = RecordingImport {
+        pose_topic: args.pose_topic,
+        command_topic: args.command_topic,
+        twist_angular: args.twist_angular,
+        wheelbase: args.wheelbase,
+        min_speed: args.min_speed,
+        columns: args.columns,
+        resample: ResampleConfig {
+            dt: args.dt,
+            max_gap_steps: args.max_gap_steps,
+        },
     };
-    let format = format_of(input, args.format.as_deref())?;
-    let import: Import = match format {
-        Format::Mcap => {
-            let path = mcap_file(input)?;
-            let bytes =
-                std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
-            let config = BagImportConfig {
-                pose_topic: args.pose_topic.clone(),
-                command_topic: args.command_topic.clone(),
-                twist_angular: twist_angular(&args.twist_angular)?,
-                wheelbase: args.wheelbase,
-                min_speed: args.min_speed,
-                resample,
-            };
-            import_mcap(&bytes, &config).with_context(|| path.display().to_string())?
-        }
-        Format::Csv => {
-            let mapping = ColumnMapping::parse(&args.columns)?;
-            let file = std::fs::File::open(input)
-                .with_context(|| format!("cannot read {}", input.display()))?;
-            import_csv(std::io::BufReader::new(file), &mapping, &resample)
-                .with_context(|| input.display().to_string())?
-        }
-    };
+    let import = import_recording(input, format, &settings)?;
     println!("{}", import.report);
     write_dataset(out, &import.dataset, args.force)?;
     println!(

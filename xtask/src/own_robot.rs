@@ -6,10 +6,10 @@
 
 use crate::cli;
 use anyhow::Context;
-use experiments::own_robot::{OwnRobotConfig, run_study};
+use experiments::outputs::refuse_to_overwrite;
+use experiments::own_robot::{OwnRobotConfig, console_report, robot_scenario, run_study};
 use std::path::PathBuf;
-use tracking::Scenario;
-use tracking::vehicle_sim::{Preset, ReferenceConfig};
+use tracking::vehicle_sim::Preset;
 
 /// Arguments of the command.
 #[derive(Debug, clap::Args)]
@@ -31,49 +31,10 @@ pub struct Args {
     force: bool,
 }
 
-/// The scenarios of the study for `preset`: the repository's line and double shift, driven by
-/// that preset at its reference speed, the line starting 1 m off.
-fn scenarios(preset: Preset) -> anyhow::Result<Vec<Scenario>> {
-    let speed = preset.reference_speed();
-    let mut out = Vec::new();
-    for (name, text) in cli::SCENARIOS {
-        if name != "line" && name != "double_shift" {
-            continue;
-        }
-        let mut scenario =
-            Scenario::from_toml(text).with_context(|| format!("built-in scenario {name}"))?;
-        scenario.plant.preset = preset;
-        scenario.run.initial_speed = Some(speed);
-        scenario.reference = match scenario.reference {
-            ReferenceConfig::Line { heading, .. } => ReferenceConfig::Line {
-                start: [0.0, 1.0],
-                heading,
-                speed,
-            },
-            ReferenceConfig::DoubleShift { x_start, x_end, .. } => ReferenceConfig::DoubleShift {
-                x_start,
-                x_end,
-                speed,
-            },
-            other => other,
-        };
-        scenario.name = format!("{name}_{}", preset.name());
-        scenario.validate()?;
-        out.push(scenario);
-    }
-    Ok(out)
-}
-
 /// Runs the command.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let preset: Preset = args.preset.parse()?;
-    if let Some(path) = args
-        .bag
-        .as_ref()
-        .filter(|path| path.exists() && !args.force)
-    {
-        anyhow::bail!("{} exists; pass --force to overwrite it", path.display());
-    }
+    refuse_to_overwrite(args.bag.as_deref(), args.force)?;
     let config = OwnRobotConfig {
         preset,
         jitter: args.jitter,
@@ -81,23 +42,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ..OwnRobotConfig::default()
     };
     let spec = cli::built_in_spec(cli::CONTROL_LIFTING, "control.toml")?;
-    let scenarios = scenarios(preset)?;
+    // The repository's line and double shift, driven by the robot.
+    let scenarios = cli::built_in_scenarios(&["line", "double_shift"])?
+        .iter()
+        .map(|scenario| robot_scenario(scenario, preset))
+        .collect::<Result<Vec<_>, _>>()?;
     let (study, bag) = run_study(&config, &spec, &scenarios, &["mpc", "apet-mpc"])?;
-    println!(
-        "{} runs of {} s of the {} preset recorded: Odometry at {} Hz, commands every {} s, stamps jittered by +-{} ms",
-        config.training_runs + config.held_out_runs,
-        config.duration,
-        preset.name(),
-        config.pose_rate_hz,
-        config.dt,
-        1e3 * config.jitter
-    );
-    println!("{}", study.import);
-    println!(
-        "{} runs imported; {} fitted, {} held out\n",
-        study.imported_runs, config.training_runs, config.held_out_runs
-    );
-    print!("{}", study.table());
+    print!("{}", console_report(&config, &study));
     if let Some(path) = &args.bag {
         std::fs::write(path, &bag).with_context(|| format!("cannot write {}", path.display()))?;
         println!("wrote {} ({} bytes)", path.display(), bag.len());

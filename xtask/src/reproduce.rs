@@ -3,15 +3,12 @@
 //! the committed numbers in `docs/reproduction/`.
 
 use crate::cli;
-use anyhow::{Context, Result};
-use experiments::outputs::{holds_only_a_reproduction, write_reproduction};
+use anyhow::Result;
+use experiments::outputs::{copy_folder, holds_only_a_reproduction, write_reproduction};
 use experiments::report::console_summary;
 use experiments::reproduce::{ReproduceConfig, STAGES, TABLE1_RATE_CANDIDATES, run_reporting};
-use experiments::summary::differences_from_file;
-use indicatif::{ProgressBar, ProgressStyle};
-use std::io::IsTerminal;
+use experiments::summary::compare_with_committed;
 use std::path::PathBuf;
-use tracking::Scenario;
 
 /// Where the committed copy of the report lives.
 const DOCS_DIR: &str = "docs/reproduction";
@@ -36,22 +33,7 @@ pub struct Args {
     force: bool,
 }
 
-fn progress(stages: u64) -> ProgressBar {
-    if !std::io::stderr().is_terminal() {
-        return ProgressBar::hidden();
-    }
-    let bar = ProgressBar::new(stages);
-    if let Ok(style) = ProgressStyle::with_template("{bar:30} {pos}/{len} {msg}") {
-        bar.set_style(style);
-    }
-    bar
-}
-
 fn config(seed: u64) -> Result<ReproduceConfig> {
-    let scenarios = cli::SCENARIOS
-        .iter()
-        .map(|(name, text)| Scenario::from_toml(text).with_context(|| format!("scenario {name}")))
-        .collect::<Result<Vec<_>>>()?;
     let robustness_cases = experiments::robustness::read_case_folder(
         &cli::workspace_root().join("fixtures/scenarios/robustness"),
     )?;
@@ -61,7 +43,7 @@ fn config(seed: u64) -> Result<ReproduceConfig> {
         table1_rate_candidates: TABLE1_RATE_CANDIDATES.to_vec(),
         paper_lifting: cli::built_in_spec(cli::PAPER_LIFTING, "paper")?,
         control_lifting: cli::built_in_spec(cli::CONTROL_LIFTING, "control")?,
-        scenarios,
+        scenarios: cli::built_in_scenarios(&[])?,
         robustness_cases,
     })
 }
@@ -78,7 +60,7 @@ pub fn run(args: Args) -> Result<()> {
             out.display()
         );
     }
-    let bar = progress(STAGES.len() as u64 + 1);
+    let bar = cli::progress_bar(STAGES.len() as u64 + 1, "{bar:30} {pos}/{len} {msg}");
     let mut on_stage = |stage: &str| {
         if stage != STAGES[0] {
             bar.inc(1);
@@ -103,37 +85,29 @@ pub fn run(args: Args) -> Result<()> {
     // instead of comparing the new numbers with themselves.
     let docs = &cli::workspace_root().join(DOCS_DIR);
     let committed = docs.join("summary.json");
-    if committed.exists() {
-        // A committed summary of another shape is a difference, fatal only under --check.
-        let differences = match differences_from_file(&committed, &summary) {
-            Ok(differences) => differences,
-            Err(error) if !args.check => vec![format!("cannot be compared: {error}")],
-            Err(error) => return Err(error.into()),
-        };
-        for difference in &differences {
-            eprintln!("differs from {}: {difference}", committed.display());
+    match compare_with_committed(&committed, &summary, args.check)? {
+        Some(differences) => {
+            for difference in &differences {
+                eprintln!("differs from {}: {difference}", committed.display());
+            }
+            if differences.is_empty() {
+                println!("the numbers match {} (timings aside)", committed.display());
+            } else if args.check {
+                anyhow::bail!(
+                    "{} numbers differ from {} (nothing copied)",
+                    differences.len(),
+                    committed.display()
+                );
+            }
         }
-        if differences.is_empty() {
-            println!("the numbers match {} (timings aside)", committed.display());
-        } else if args.check {
-            anyhow::bail!(
-                "{} numbers differ from {} (nothing copied)",
-                differences.len(),
-                committed.display()
-            );
-        }
-    } else if args.check {
-        anyhow::bail!(
+        None if args.check => anyhow::bail!(
             "{} does not exist; run with --update-docs first",
             committed.display()
-        );
+        ),
+        None => {}
     }
     if args.update_docs {
-        std::fs::create_dir_all(docs)?;
-        for entry in std::fs::read_dir(out)? {
-            let entry = entry?;
-            std::fs::copy(entry.path(), docs.join(entry.file_name()))?;
-        }
+        copy_folder(out, docs)?;
         println!("copied the report to {}", docs.display());
     }
     Ok(())

@@ -3,15 +3,13 @@
 //! the raw runs and the summary as JSON, the tables as Markdown and the IAE-ratio figure as SVG.
 
 use crate::cli;
-use anyhow::{Context, Result};
-use experiments::robustness::{
-    SuiteConfig, SuiteRuns, figure, markdown, merge_runs, read_case_folder, report, run_suite,
-};
+use anyhow::Result;
+use experiments::outputs::{RobustnessOutputs, read_json_files, refuse_to_overwrite};
+use experiments::robustness::{SuiteConfig, merge_runs, read_case_folder, run_suite};
 use experiments::sweep::Shard;
 use std::path::PathBuf;
 use std::sync::Arc;
 use tracking::tracking_core::LiftedModel;
-use tracking::{ControllerKind, output, plot};
 
 /// Arguments of `cargo xtask robustness`.
 #[derive(Debug, clap::Args)]
@@ -42,38 +40,11 @@ pub struct Args {
     force: bool,
 }
 
-fn read_runs(paths: &[PathBuf]) -> Result<Vec<SuiteRuns>> {
-    paths
-        .iter()
-        .map(|path| {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("cannot read {}", path.display()))?;
-            serde_json::from_str(&text)
-                .with_context(|| format!("{} is not a robustness run file", path.display()))
-        })
-        .collect()
-}
-
 /// Runs the command.
 pub fn run(args: Args) -> Result<()> {
-    let shard = match &args.shard {
-        Some(text) => text.parse::<Shard>().context("--shard")?,
-        None => Shard::ALL,
-    };
-    let runs_name = if shard == Shard::ALL {
-        "runs.json".to_owned()
-    } else {
-        format!("runs-{}-of-{}.json", shard.index, shard.count)
-    };
-    let outputs = [
-        args.out.join(&runs_name),
-        args.out.join("summary.json"),
-        args.out.join("robustness.md"),
-        args.out.join("robustness.svg"),
-    ];
-    if let Some(path) = outputs.iter().find(|path| path.exists() && !args.force) {
-        anyhow::bail!("{} exists; pass --force to overwrite it", path.display());
-    }
+    let shard = Shard::from_option(args.shard.as_deref())?;
+    let outputs = RobustnessOutputs::new(&args.out, shard);
+    refuse_to_overwrite(outputs.paths(), args.force)?;
     let runs = if args.merge.is_empty() {
         let folder = args
             .cases
@@ -81,40 +52,16 @@ pub fn run(args: Args) -> Result<()> {
             .unwrap_or_else(|| cli::workspace_root().join("fixtures/scenarios/robustness"));
         let cases = read_case_folder(&folder)?;
         let model: Arc<dyn LiftedModel> = Arc::new(cli::load_model(args.model.as_deref())?);
-        let mut config = SuiteConfig::new(args.seeds, shard);
-        if !args.controller.is_empty() {
-            config.controllers = args
-                .controller
-                .iter()
-                .map(|name| ControllerKind::by_name(name))
-                .collect::<Result<_, _>>()?;
-        }
-        eprintln!(
-            "{} cases x {} controllers x {} seeds on {} threads",
-            cases.len(),
-            config.controllers.len(),
-            config.seeds.len(),
-            rayon_threads()
-        );
+        let config = SuiteConfig::new(args.seeds, shard).with_controllers(&args.controller)?;
+        eprintln!("{}", config.describe(cases.len()));
         run_suite(&cases, &model, &config)?
     } else {
-        merge_runs(read_runs(&args.merge)?)?
+        let parts = read_json_files(&args.merge, "robustness run file")?;
+        merge_runs(parts.into_iter().map(|(_, runs)| runs).collect())?
     };
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
-    output::write_json(&outputs[0], &runs, args.force)?;
-    let summary = report(&runs);
-    output::write_json(&outputs[1], &summary, args.force)?;
-    let text = markdown(&summary);
-    output::write_bytes(&outputs[2], text.as_bytes(), args.force)?;
-    plot::write_svg(&outputs[3], &figure(&summary))?;
-    print!("{text}");
-    for path in &outputs {
+    print!("{}", outputs.write(&runs, args.force)?);
+    for path in outputs.paths() {
         println!("wrote {}", path.display());
     }
     Ok(())
-}
-
-fn rayon_threads() -> usize {
-    std::thread::available_parallelism().map_or(1, usize::from)
 }

@@ -2,11 +2,11 @@
 //! bicycle, CommonRoad KS or ST) over a CSV of held inputs and writes the states at the input
 //! rows' times.
 
-use anyhow::{Context, bail};
-use experiments::simulate::{parse_state, read_held_inputs, simulate_held_inputs, states_csv};
+use anyhow::bail;
+use experiments::simulate::simulate_input_file;
 use std::path::PathBuf;
 use tracking::dataset_csv::write_atomically;
-use tracking::vehicle_sim::{ModelOptions, ModelRegistry, VehicleError, VehicleParameters};
+use tracking::vehicle_sim::{ModelOptions, ModelRegistry, VehicleParameters};
 
 /// Arguments of the command.
 #[derive(Debug, clap::Args)]
@@ -56,22 +56,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.substeps == Some(0) {
         bail!("--substeps must be at least 1");
     }
-    let x0 = parse_state(&args.x0, model.state_names())?;
-    let file = std::fs::File::open(&args.inputs)
-        .with_context(|| format!("cannot open input file {}", args.inputs.display()))?;
-    let inputs = read_held_inputs(std::io::BufReader::new(file), model.input_names())
-        .with_context(|| format!("input file {}", args.inputs.display()))?;
-    let states =
-        simulate_held_inputs(&*model, &x0, &inputs, args.substeps).map_err(
-            |error| match error {
-                VehicleError::Diverged { t } => {
-                    anyhow::anyhow!("the state became non-finite at t = {t}")
-                }
-                other => other.into(),
-            },
-        )?;
-    let text = states_csv(model.state_names(), &inputs.times, &states);
+    let (text, rows) = simulate_input_file(&*model, &args.x0, &args.inputs, args.substeps)?;
     write_atomically(&args.out, text.as_bytes(), args.force)?;
-    eprintln!("wrote {} rows to {}", states.len(), args.out.display());
+    eprintln!("wrote {} rows to {}", rows, args.out.display());
     Ok(())
 }

@@ -3,7 +3,8 @@
 
 use crate::cli;
 use anyhow::{Context, Result};
-use experiments::sweep::{Shard, SweepConfig, SweepFile, markdown, merge};
+use experiments::outputs::{read_json_files, refuse_to_overwrite};
+use experiments::sweep::{Shard, SweepConfig, markdown, merge};
 use std::path::PathBuf;
 use std::sync::Arc;
 use tracking::tracking_core::LiftedModel;
@@ -44,36 +45,14 @@ pub struct Args {
     force: bool,
 }
 
-fn read_shards(paths: &[PathBuf]) -> Result<Vec<(PathBuf, SweepFile)>> {
-    paths
-        .iter()
-        .map(|path| {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("cannot read {}", path.display()))?;
-            let part: SweepFile = serde_json::from_str(&text)
-                .with_context(|| format!("{} is not a sweep file", path.display()))?;
-            Ok((path.clone(), part))
-        })
-        .collect()
-}
-
 /// Runs the command.
 pub fn run(args: Args) -> Result<()> {
     let file = if args.merge.is_empty() {
-        if let Some(path) = args
-            .out
-            .as_ref()
-            .filter(|path| path.exists() && !args.force)
-        {
-            anyhow::bail!("{} exists; pass --force to overwrite it", path.display());
-        }
+        refuse_to_overwrite(args.out.as_deref(), args.force)?;
         let base = Scenario::from_file(&args.scenario.context("--scenario is required")?)?;
         let kind = ControllerKind::by_name(args.controller.as_deref().unwrap_or_default())?;
         let model: Arc<dyn LiftedModel> = Arc::new(cli::load_model(args.model.as_deref())?);
-        let shard = match &args.shard {
-            Some(text) => text.parse::<Shard>().context("--shard")?,
-            None => Shard::ALL,
-        };
+        let shard = Shard::from_option(args.shard.as_deref())?;
         let config = SweepConfig {
             seeds: shard.seeds(args.seeds),
             offset_std: args.offset_std,
@@ -81,7 +60,7 @@ pub fn run(args: Args) -> Result<()> {
         };
         experiments::sweep::run(&base, kind, &model, &config)?
     } else {
-        merge(read_shards(&args.merge)?)?
+        merge(read_json_files(&args.merge, "sweep file")?)?
     };
     print!("{}", markdown(&file));
     if let Some(path) = &args.out {

@@ -3,7 +3,7 @@
 
 use crate::cli;
 use anyhow::Result;
-use experiments::outputs::write_run;
+use experiments::outputs::{metrics_line, refuse_to_overwrite, write_run};
 use std::path::PathBuf;
 use std::sync::Arc;
 use tracking::metrics::RunMetrics;
@@ -35,37 +35,14 @@ pub fn run(args: Args) -> Result<()> {
     let scenario = Scenario::from_file(&args.scenario)?;
     let kind = ControllerKind::by_name(&args.controller)?;
     let model: Arc<dyn LiftedModel> = Arc::new(cli::load_model(args.model.as_deref())?);
-    if !args.force && args.out.join("log.csv").exists() {
-        anyhow::bail!(
-            "{} exists; pass --force to overwrite it",
-            args.out.join("log.csv").display()
-        );
-    }
+    refuse_to_overwrite([args.out.join("log.csv").as_path()], args.force)?;
     let log = tracking::run_scenario(&scenario, kind, &scenario.controller, model)?;
     let metrics = RunMetrics::from_log(&log);
     write_run(&args.out, &log, &metrics, args.force)?;
     for event in &log.events {
         eprintln!("note: {event}");
     }
-    println!(
-        "{} on {}: IAE {:.4} m s, ITAE {:.4} m s^2, {} solves in {} steps, solve median {:.0} us, p99 {:.0} us, max {:.0} us, total {:.2} ms; controller total {:.2} ms, worst step {:.0} us{}",
-        kind.name(),
-        scenario.name,
-        metrics.iae,
-        metrics.itae,
-        metrics.solves,
-        metrics.steps,
-        metrics.solve_us_median,
-        metrics.solve_us_p99,
-        metrics.solve_us_max,
-        metrics.solve_ms_total,
-        metrics.controller_ms_total,
-        metrics.step_us_max,
-        metrics
-            .observer_accuracy
-            .map(|a| format!(", observer accuracy {:.2} %", 100.0 * a))
-            .unwrap_or_default()
-    );
+    println!("{}", metrics_line(kind.name(), &scenario.name, &metrics));
     println!("wrote {}", args.out.display());
     Ok(())
 }

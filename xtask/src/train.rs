@@ -3,14 +3,11 @@
 //! the control recipe (control lifting, mirror image, 0.1 s, `rho(A) <= 1`).
 
 use crate::cli;
-use anyhow::Context;
-use experiments::control_model::{CONTROL_DT, CONTROL_STABILITY, CONTROL_SYMMETRY, control_spec};
 use experiments::models::{
-    RateCandidates, SymmetryCopies, choose_rate_limit, save_model, train_model,
-    with_symmetry_copies,
+    TrainRecipe, parse_stability, read_spec_file, save_model, train_by_recipe,
 };
 use std::path::PathBuf;
-use tracking::koopman_edmd::Stability;
+use tracking::koopman_edmd::{ModelSpec, Stability};
 
 /// Arguments of the command.
 #[derive(Debug, clap::Args)]
@@ -65,51 +62,25 @@ pub struct Args {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let mut spec = match (&args.lifting, args.for_control) {
         (None, true) => cli::built_in_spec(cli::CONTROL_LIFTING, "control")?,
-        (lifting, _) => cli::load_spec(lifting.as_deref())?,
+        (Some(path), _) => read_spec_file(path)?,
+        (None, false) => ModelSpec::car_default(),
     };
     if let Some(ridge) = args.ridge {
         spec.ridge = ridge;
         spec.validate()?;
     }
     let data = cli::read_data(&args.data)?;
-    if args.for_control {
-        let data_dt = data.runs.first().map_or(CONTROL_DT, |run| run.dt);
-        spec = control_spec(&spec, data_dt, CONTROL_STABILITY)?;
-    }
-    if let Some(stability) = args.stability {
-        spec.stability = stability;
-    }
-    let mut selection_report = String::new();
-    if let Some(text) = &args.select_rate_limit {
-        let candidates: RateCandidates = text.parse().context("--select-rate-limit")?;
-        (spec, selection_report) = choose_rate_limit(
-            &data,
-            &spec,
-            candidates.input,
-            candidates.rates,
-            args.validation_runs,
-        )?;
-    }
-    let copies = SymmetryCopies {
+    let recipe = TrainRecipe {
+        for_control: args.for_control,
+        stability: args.stability,
         rotations: args.rotations,
-        mirrored: args.mirror || (args.for_control && CONTROL_SYMMETRY.mirrored),
+        mirror: args.mirror,
+        select_rate_limit: args.select_rate_limit,
+        validation_runs: args.validation_runs,
     };
-    let data = with_symmetry_copies(data, copies)?;
-    let (model, report) = train_model(&data, &spec)?;
+    let (model, report) = train_by_recipe(data, spec, &recipe)?;
     let json = save_model(&model, &args.out, args.force)?;
-    print!("{selection_report}");
     println!("{report}");
     println!("wrote {} and {}", args.out.display(), json.display());
     Ok(())
-}
-
-/// Parses `--stability`.
-fn parse_stability(text: &str) -> Result<Stability, String> {
-    match text {
-        "constrained" => Ok(Stability::Constrained),
-        "unconstrained" => Ok(Stability::Unconstrained),
-        other => Err(format!(
-            "unknown stability option {other:?} (constrained or unconstrained)"
-        )),
-    }
 }

@@ -159,6 +159,29 @@ pub fn fit_control_model_with_residuals(
     Ok((model, statistics))
 }
 
+/// The committed control model's file: [`fit_control_model_with_residuals`] with the residual
+/// covariance in the file's reserved field (the process noise of the `kf-*` controllers'
+/// filter), and a line saying what the covariance was measured on.
+///
+/// # Errors
+/// As [`fit_control_model_with_residuals`], or when the model cannot be encoded.
+pub fn control_model_file(
+    seed: u64,
+    lifting: &ModelSpec,
+) -> Result<(Vec<u8>, String), ExperimentsError> {
+    let (model, residuals) = fit_control_model_with_residuals(seed, lifting)?;
+    let covariance = &residuals.covariance;
+    let note = format!(
+        "control model: residual covariance from {} held-out pairs, trace {:.3e}",
+        residuals.samples,
+        (0..covariance.nrows())
+            .map(|i| covariance[(i, i)])
+            .sum::<f64>()
+    );
+    let bytes = model.to_bytes_with_residual_covariance(Some(covariance.as_ref()))?;
+    Ok((bytes, note))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -74,6 +74,62 @@ pub enum ExperimentsError {
         #[source]
         source: std::io::Error,
     },
+    /// An option's value that is none of the known ones.
+    #[error("unknown {option} {value:?} ({expected})")]
+    UnknownOption {
+        /// The option, as the command line spells it.
+        option: &'static str,
+        /// The value given.
+        value: String,
+        /// The values it takes (`expected mcap or csv`).
+        expected: &'static str,
+    },
+    /// A recording whose name says neither format.
+    #[error(
+        "cannot tell the format of {} from its name: pass --format mcap or --format csv",
+        path.display()
+    )]
+    UnknownFormat {
+        /// The recording.
+        path: PathBuf,
+    },
+    /// A rosbag2 folder without exactly one `.mcap` file.
+    #[error("{}", mcap_folder_message(path, *found))]
+    McapFolder {
+        /// The folder.
+        path: PathBuf,
+        /// How many `.mcap` files it holds.
+        found: usize,
+    },
+    /// A file or folder that cannot be read, opened or created (the cause is the error's
+    /// source).
+    #[error("cannot {action} {}", path.display())]
+    CannotAccess {
+        /// What was tried: `read`, `read folder`, `open input file`, `create`, ...
+        action: &'static str,
+        /// The path.
+        path: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// An integration whose state became NaN or infinite.
+    #[error("the state became non-finite at t = {t}")]
+    Diverged {
+        /// Simulation time, s.
+        t: f64,
+    },
+    /// A JSON file that is not what it should be (the cause is the error's source).
+    #[error("{} is not a {what}", path.display())]
+    NotA {
+        /// What it should be (`sweep file`, `robustness run file`).
+        what: &'static str,
+        /// The file.
+        path: PathBuf,
+        /// The parser's error.
+        #[source]
+        source: serde_json::Error,
+    },
     /// The facade failed (scenario, controller, output files).
     #[error(transparent)]
     Tracking(#[from] tracking::TrackingError),
@@ -98,6 +154,17 @@ pub enum ExperimentsError {
     /// JSON could not be read or written.
     #[error("json: {0}")]
     Json(#[from] serde_json::Error),
+}
+
+fn mcap_folder_message(path: &std::path::Path, found: usize) -> String {
+    if found == 0 {
+        format!("folder {} holds no .mcap file", path.display())
+    } else {
+        format!(
+            "folder {} holds {found} .mcap files: name one of them",
+            path.display()
+        )
+    }
 }
 
 /// Names the step a fallible call belongs to.

@@ -7,6 +7,8 @@
 pub mod control_model;
 mod error;
 pub mod evaluation;
+pub mod fixtures;
+pub mod import;
 pub mod models;
 pub mod open_loop;
 pub mod outputs;

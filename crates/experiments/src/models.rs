@@ -6,7 +6,7 @@ use crate::{ExperimentsError, StepContext};
 use std::path::{Path, PathBuf};
 use tracking::dataset_csv::write_atomically;
 use tracking::koopman_edmd::{
-    Augmentation, KoopmanModel, ModelSpec, RateScore, RateSelection, augment_dataset,
+    Augmentation, KoopmanModel, ModelSpec, RateScore, RateSelection, Stability, augment_dataset,
     select_rate_limit,
 };
 use tracking::tracking_core::{Dataset, LiftedModel};
@@ -22,6 +22,19 @@ pub fn parse_spec_toml(text: &str) -> Result<ModelSpec, ExperimentsError> {
     })?;
     spec.validate()?;
     Ok(spec)
+}
+
+/// Reads a lifting spec from a TOML file.
+///
+/// # Errors
+/// When the file cannot be read, or as [`parse_spec_toml`] after the file's name.
+pub fn read_spec_file(path: &Path) -> Result<ModelSpec, ExperimentsError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ExperimentsError::CannotAccess {
+        action: "read lifting spec",
+        path: path.to_owned(),
+        source,
+    })?;
+    parse_spec_toml(&text).step(|| format!("lifting spec {}", path.display()))
 }
 
 /// Symmetry copies added to training data: the plant is invariant under rotations of the
@@ -113,6 +126,81 @@ pub fn fit_diagnostics(model: &KoopmanModel) -> String {
         report.push_str(&format!("\nwarning: {warning}"));
     }
     report
+}
+
+/// How `cargo xtask train` fits a model beyond its lifting spec.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct TrainRecipe {
+    /// The control recipe: the data brought to the 0.1 s control step by a stride, the
+    /// mirror image added, `rho(A) <= 1` (unless `stability` says otherwise).
+    pub for_control: bool,
+    /// Stability option overriding the spec's (and the recipe's).
+    pub stability: Option<Stability>,
+    /// Extra rotations of the world added to the data.
+    pub rotations: usize,
+    /// Whether the mirror image is added.
+    pub mirror: bool,
+    /// A rate limit chosen from the data among candidates, `INPUT:RATE,RATE,...`
+    /// ([`RateCandidates`]).
+    pub select_rate_limit: Option<String>,
+    /// Runs held out by the rate-limit choice (default a quarter).
+    pub validation_runs: Option<usize>,
+}
+
+/// A stability option by name: `constrained` (`rho(A) <= 1`) or `unconstrained` (plain
+/// least squares).
+///
+/// # Errors
+/// [`ExperimentsError::UnknownOption`] for another name.
+pub fn parse_stability(text: &str) -> Result<Stability, ExperimentsError> {
+    match text {
+        "constrained" => Ok(Stability::Constrained),
+        "unconstrained" => Ok(Stability::Unconstrained),
+        other => Err(ExperimentsError::UnknownOption {
+            option: "stability option",
+            value: other.to_owned(),
+            expected: "constrained or unconstrained",
+        }),
+    }
+}
+
+/// Fits `spec` to `data` by `recipe`; returns the model with the report of the rate-limit
+/// choice (if any) followed by the fit's diagnostics.
+///
+/// # Errors
+/// A data step that does not divide the control step, malformed rate candidates, or the
+/// fit's error.
+pub fn train_by_recipe(
+    data: Dataset,
+    mut spec: ModelSpec,
+    recipe: &TrainRecipe,
+) -> Result<(KoopmanModel, String), ExperimentsError> {
+    use crate::control_model::{CONTROL_DT, CONTROL_STABILITY, CONTROL_SYMMETRY, control_spec};
+    if recipe.for_control {
+        let data_dt = data.runs.first().map_or(CONTROL_DT, |run| run.dt);
+        spec = control_spec(&spec, data_dt, CONTROL_STABILITY)?;
+    }
+    if let Some(stability) = recipe.stability {
+        spec.stability = stability;
+    }
+    let mut selection_report = String::new();
+    if let Some(text) = &recipe.select_rate_limit {
+        let candidates: RateCandidates = text.parse().step(|| "--select-rate-limit".to_owned())?;
+        (spec, selection_report) = choose_rate_limit(
+            &data,
+            &spec,
+            candidates.input,
+            candidates.rates,
+            recipe.validation_runs,
+        )?;
+    }
+    let copies = SymmetryCopies {
+        rotations: recipe.rotations,
+        mirrored: recipe.mirror || (recipe.for_control && CONTROL_SYMMETRY.mirrored),
+    };
+    let data = with_symmetry_copies(data, copies)?;
+    let (model, report) = train_model(&data, &spec)?;
+    Ok((model, format!("{selection_report}{report}")))
 }
 
 /// Writes `path` (binary) and `path` with extension `json`; returns the JSON path.
@@ -267,6 +355,33 @@ pub fn largest_relative_difference(a: &KoopmanModel, b: &KoopmanModel) -> Option
         }
     }
     Some(worst)
+}
+
+/// Whether two model files (format with the optional residual covariance) hold the same
+/// model to the relative `tolerance`: the matrices by [`largest_relative_difference`], the
+/// covariance relative to its largest diagonal entry. A file that does not decode agrees
+/// with nothing.
+pub fn model_files_agree(a: &[u8], b: &[u8], tolerance: f64) -> bool {
+    let decoded = KoopmanModel::from_bytes_with_residual_covariance(a)
+        .ok()
+        .zip(KoopmanModel::from_bytes_with_residual_covariance(b).ok());
+    let Some(((old, old_covariance), (new, new_covariance))) = decoded else {
+        return false;
+    };
+    let covariances_agree = match (old_covariance, new_covariance) {
+        (None, None) => true,
+        (Some(old), Some(new)) if old.shape() == new.shape() => {
+            let scale = (0..new.nrows())
+                .map(|i| new[(i, i)].abs())
+                .fold(f64::MIN_POSITIVE, f64::max);
+            (0..new.nrows()).all(|i| {
+                (0..new.ncols()).all(|j| (old[(i, j)] - new[(i, j)]).abs() <= tolerance * scale)
+            })
+        }
+        _ => false,
+    };
+    covariances_agree
+        && largest_relative_difference(&old, &new).is_some_and(|difference| difference <= tolerance)
 }
 
 #[cfg(test)]

@@ -5,8 +5,10 @@ use crate::ExperimentsError;
 use crate::report;
 use crate::reproduce::Reproduction;
 use crate::reproduction_figures::write_figures;
+use crate::robustness::{self, SuiteRuns};
 use crate::summary::Summary;
-use std::path::Path;
+use crate::sweep::Shard;
+use std::path::{Path, PathBuf};
 use tracking::metrics::RunMetrics;
 use tracking::runner::RunLog;
 use tracking::{TrackingError, figures, output, plot};
@@ -90,4 +92,168 @@ pub fn write_reproduction(
     let text = report::markdown(reproduction, &summary);
     output::write_bytes(&dir.join("REPORT.md"), text.as_bytes(), true)?;
     Ok(summary)
+}
+
+/// Refuses to go on when one of `paths` exists and `force` is not set, before anything is
+/// computed.
+///
+/// # Errors
+/// [`TrackingError::OutputExists`] naming the first that exists.
+pub fn refuse_to_overwrite<'a>(
+    paths: impl IntoIterator<Item = &'a Path>,
+    force: bool,
+) -> Result<(), ExperimentsError> {
+    match paths.into_iter().find(|path| path.exists() && !force) {
+        Some(path) => Err(TrackingError::OutputExists {
+            path: path.to_owned(),
+        }
+        .into()),
+        None => Ok(()),
+    }
+}
+
+/// Writes `value` as `dir/name` (JSON, overwriting), creating `dir`; returns the path.
+///
+/// # Errors
+/// When the folder cannot be created or the file written.
+pub fn write_json_into<T: serde::Serialize>(
+    dir: &Path,
+    name: &str,
+    value: &T,
+) -> Result<PathBuf, ExperimentsError> {
+    std::fs::create_dir_all(dir).map_err(|source| ExperimentsError::CannotAccess {
+        action: "create",
+        path: dir.to_owned(),
+        source,
+    })?;
+    let path = dir.join(name);
+    output::write_json(&path, value, true)?;
+    Ok(path)
+}
+
+/// Copies every file of `from` into `to` (created if needed), overwriting: a reproduction
+/// copied to the committed `docs/reproduction/`.
+///
+/// # Errors
+/// When a folder cannot be read or created, or a file cannot be copied.
+pub fn copy_folder(from: &Path, to: &Path) -> Result<(), ExperimentsError> {
+    let io = |path: &Path| {
+        let path = path.to_owned();
+        move |source| ExperimentsError::Io { path, source }
+    };
+    std::fs::create_dir_all(to).map_err(io(to))?;
+    for entry in std::fs::read_dir(from).map_err(io(from))? {
+        let entry = entry.map_err(io(from))?;
+        std::fs::copy(entry.path(), to.join(entry.file_name())).map_err(io(&entry.path()))?;
+    }
+    Ok(())
+}
+
+/// Reads JSON files of one kind (sweep shards, robustness runs), each with its path.
+///
+/// # Errors
+/// [`ExperimentsError::CannotAccess`] or [`ExperimentsError::NotA`] (`what` it should be)
+/// naming the file.
+pub fn read_json_files<T: serde::de::DeserializeOwned>(
+    paths: &[PathBuf],
+    what: &'static str,
+) -> Result<Vec<(PathBuf, T)>, ExperimentsError> {
+    paths
+        .iter()
+        .map(|path| {
+            let text =
+                std::fs::read_to_string(path).map_err(|source| ExperimentsError::CannotAccess {
+                    action: "read",
+                    path: path.clone(),
+                    source,
+                })?;
+            let value = serde_json::from_str(&text).map_err(|source| ExperimentsError::NotA {
+                what,
+                path: path.clone(),
+                source,
+            })?;
+            Ok((path.clone(), value))
+        })
+        .collect()
+}
+
+/// The files of `cargo xtask robustness` in its output folder: the raw runs (one file per
+/// shard), the summary, the tables and the IAE-ratio figure.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobustnessOutputs {
+    /// `runs.json`, or `runs-I-of-N.json` for a shard.
+    pub runs: PathBuf,
+    /// `summary.json`.
+    pub summary: PathBuf,
+    /// `robustness.md`.
+    pub markdown: PathBuf,
+    /// `robustness.svg`.
+    pub figure: PathBuf,
+}
+
+impl RobustnessOutputs {
+    /// The files in `dir` for `shard`.
+    pub fn new(dir: &Path, shard: Shard) -> Self {
+        let runs = if shard == Shard::ALL {
+            "runs.json".to_owned()
+        } else {
+            format!("runs-{}-of-{}.json", shard.index, shard.count)
+        };
+        Self {
+            runs: dir.join(runs),
+            summary: dir.join("summary.json"),
+            markdown: dir.join("robustness.md"),
+            figure: dir.join("robustness.svg"),
+        }
+    }
+
+    /// The four paths, in the order written.
+    pub fn paths(&self) -> [&Path; 4] {
+        [&self.runs, &self.summary, &self.markdown, &self.figure]
+    }
+
+    /// Writes `runs`, their summary, tables and figure; returns the tables (Markdown).
+    ///
+    /// # Errors
+    /// When a file exists and `force` is not set, or cannot be written.
+    pub fn write(&self, runs: &SuiteRuns, force: bool) -> Result<String, ExperimentsError> {
+        if let Some(dir) = self.runs.parent() {
+            std::fs::create_dir_all(dir).map_err(|source| ExperimentsError::CannotAccess {
+                action: "create",
+                path: dir.to_owned(),
+                source,
+            })?;
+        }
+        output::write_json(&self.runs, runs, force)?;
+        let summary = robustness::report(runs);
+        output::write_json(&self.summary, &summary, force)?;
+        let text = robustness::markdown(&summary);
+        output::write_bytes(&self.markdown, text.as_bytes(), force)?;
+        plot::write_svg(&self.figure, &robustness::figure(&summary))?;
+        Ok(text)
+    }
+}
+
+/// The one-line account of a closed-loop run `cargo xtask track` prints: the errors, the
+/// solves and the timings (and the observer's accuracy when there is one).
+pub fn metrics_line(controller: &str, scenario: &str, metrics: &RunMetrics) -> String {
+    format!(
+        "{} on {}: IAE {:.4} m s, ITAE {:.4} m s^2, {} solves in {} steps, solve median {:.0} us, p99 {:.0} us, max {:.0} us, total {:.2} ms; controller total {:.2} ms, worst step {:.0} us{}",
+        controller,
+        scenario,
+        metrics.iae,
+        metrics.itae,
+        metrics.solves,
+        metrics.steps,
+        metrics.solve_us_median,
+        metrics.solve_us_p99,
+        metrics.solve_us_max,
+        metrics.solve_ms_total,
+        metrics.controller_ms_total,
+        metrics.step_us_max,
+        metrics
+            .observer_accuracy
+            .map(|a| format!(", observer accuracy {:.2} %", 100.0 * a))
+            .unwrap_or_default()
+    )
 }

@@ -15,7 +15,9 @@ use tracking::metrics::RunMetrics;
 use tracking::recording::cdr::{MessageType, encode_ackermann, encode_odometry};
 use tracking::recording::{BagCompression, BagImportConfig, BagWriter, ImportReport, import_mcap};
 use tracking::tracking_core::{Command, Dataset, Plant, Pose};
-use tracking::vehicle_sim::{DataConfig, PlantConfig, Preset, Profile, VehiclePlant, generate};
+use tracking::vehicle_sim::{
+    DataConfig, PlantConfig, Preset, Profile, ReferenceConfig, VehiclePlant, generate,
+};
 use tracking::{ControllerKind, Scenario, run_scenario};
 
 /// What the study records and compares.
@@ -321,4 +323,51 @@ impl OwnRobotStudy {
         ));
         text
     }
+}
+
+/// `scenario` driven by `preset` at its reference speed, a line starting 1 m off, named
+/// `<name>_<preset>`: the study's scenarios made from the repository's line and double shift.
+///
+/// # Errors
+/// When the changed scenario does not validate.
+pub fn robot_scenario(scenario: &Scenario, preset: Preset) -> Result<Scenario, ExperimentsError> {
+    let speed = preset.reference_speed();
+    let mut scenario = scenario.clone();
+    scenario.plant.preset = preset;
+    scenario.run.initial_speed = Some(speed);
+    scenario.reference = match scenario.reference {
+        ReferenceConfig::Line { heading, .. } => ReferenceConfig::Line {
+            start: [0.0, 1.0],
+            heading,
+            speed,
+        },
+        ReferenceConfig::DoubleShift { x_start, x_end, .. } => ReferenceConfig::DoubleShift {
+            x_start,
+            x_end,
+            speed,
+        },
+        other => other,
+    };
+    scenario.name = format!("{}_{}", scenario.name, preset.name());
+    scenario.validate()?;
+    Ok(scenario)
+}
+
+/// What `cargo xtask own-robot` prints: the recording, the import's report, the split and the
+/// [`OwnRobotStudy::table`].
+pub fn console_report(config: &OwnRobotConfig, study: &OwnRobotStudy) -> String {
+    format!(
+        "{} runs of {} s of the {} preset recorded: Odometry at {} Hz, commands every {} s, stamps jittered by +-{} ms\n{}\n{} runs imported; {} fitted, {} held out\n\n{}",
+        config.training_runs + config.held_out_runs,
+        config.duration,
+        config.preset.name(),
+        config.pose_rate_hz,
+        config.dt,
+        1e3 * config.jitter,
+        study.import,
+        study.imported_runs,
+        config.training_runs,
+        config.held_out_runs,
+        study.table()
+    )
 }

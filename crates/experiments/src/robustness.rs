@@ -162,6 +162,31 @@ pub struct SuiteConfig {
 }
 
 impl SuiteConfig {
+    /// Only the controllers `names` (all of them when empty).
+    ///
+    /// # Errors
+    /// An unknown controller name.
+    pub fn with_controllers(mut self, names: &[String]) -> Result<Self, ExperimentsError> {
+        if !names.is_empty() {
+            self.controllers = names
+                .iter()
+                .map(|name| ControllerKind::by_name(name))
+                .collect::<Result<_, _>>()?;
+        }
+        Ok(self)
+    }
+
+    /// What a run of `cases` cases is, for the console: cases x controllers x seeds on the
+    /// machine's threads.
+    pub fn describe(&self, cases: usize) -> String {
+        format!(
+            "{cases} cases x {} controllers x {} seeds on {} threads",
+            self.controllers.len(),
+            self.seeds.len(),
+            std::thread::available_parallelism().map_or(1, usize::from)
+        )
+    }
+
     /// Every controller on the seeds of `shard` among `0..seeds`.
     pub fn new(seeds: u64, shard: Shard) -> Self {
         Self {

@@ -178,6 +178,39 @@ pub fn states_csv(names: &[&str], times: &[f64], states: &[State]) -> String {
     text
 }
 
+/// What `cargo xtask simulate` runs: `model` from the state written `x0` (comma-separated,
+/// in the model's state order) over the held-input CSV at `inputs`; returns the states as
+/// CSV text ([`states_csv`]) and their number of rows.
+///
+/// # Errors
+/// A malformed state or input file (named), or [`ExperimentsError::Diverged`] when the state
+/// becomes non-finite.
+pub fn simulate_input_file(
+    model: &dyn VehicleModel,
+    x0: &str,
+    inputs: &std::path::Path,
+    substeps: Option<usize>,
+) -> Result<(String, usize), ExperimentsError> {
+    use crate::StepContext;
+    let x0 = parse_state(x0, model.state_names())?;
+    let file = std::fs::File::open(inputs).map_err(|source| ExperimentsError::CannotAccess {
+        action: "open input file",
+        path: inputs.to_owned(),
+        source,
+    })?;
+    let held = read_held_inputs(std::io::BufReader::new(file), model.input_names())
+        .step(|| format!("input file {}", inputs.display()))?;
+    let states =
+        simulate_held_inputs(model, &x0, &held, substeps).map_err(|error| match error {
+            VehicleError::Diverged { t } => ExperimentsError::Diverged { t },
+            other => other.into(),
+        })?;
+    Ok((
+        states_csv(model.state_names(), &held.times, &states),
+        states.len(),
+    ))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -397,6 +397,27 @@ pub fn differences_from_file(
     Ok(compare(&previous, current))
 }
 
+/// The differences of `current` from the summary committed at `path`; `None` when there is
+/// no committed summary. A committed file of another shape is, unless `strict`, one
+/// difference that says so.
+///
+/// # Errors
+/// Under `strict`, as [`differences_from_file`].
+pub fn compare_with_committed(
+    path: &std::path::Path,
+    current: &Summary,
+    strict: bool,
+) -> Result<Option<Vec<String>>, crate::ExperimentsError> {
+    if !path.exists() {
+        return Ok(None);
+    }
+    match differences_from_file(path, current) {
+        Ok(differences) => Ok(Some(differences)),
+        Err(error) if !strict => Ok(Some(vec![format!("cannot be compared: {error}")])),
+        Err(error) => Err(error),
+    }
+}
+
 /// Fraction of consecutive solves whose optimal cost fell (eq. 50); `None` with fewer than
 /// two solves.
 pub fn cost_decrease_fraction(log: &RunLog) -> Option<f64> {

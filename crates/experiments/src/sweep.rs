@@ -167,6 +167,16 @@ impl Shard {
     /// The whole sweep as one shard.
     pub const ALL: Self = Self { index: 0, count: 1 };
 
+    /// The shard written in `--shard` (`I/N`), the whole sweep without one.
+    ///
+    /// # Errors
+    /// A malformed shard, after the option's name.
+    pub fn from_option(text: Option<&str>) -> Result<Self, ExperimentsError> {
+        text.map_or(Ok(Self::ALL), |text| {
+            text.parse().step(|| "--shard".to_owned())
+        })
+    }
+
     /// This shard's seeds among `0..seeds`.
     pub fn seeds(self, seeds: u64) -> Vec<u64> {
         (0..seeds)

@@ -1,0 +1,156 @@
+//! A recording file imported as a data set: its format told from the name (or given), the
+//! `.mcap` file of a rosbag2 folder found, the file read and handed to
+//! [`tracking::recording`]'s importers. What `cargo xtask import` runs.
+
+use crate::{ExperimentsError, StepContext};
+use std::path::{Path, PathBuf};
+use tracking::recording::{
+    BagImportConfig, ColumnMapping, Import, ResampleConfig, TwistAngular, import_csv, import_mcap,
+};
+
+/// A recording's format.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RecordingFormat {
+    /// A rosbag2 MCAP bag (a `.mcap` file or the folder holding one).
+    Mcap,
+    /// A logger's CSV file.
+    Csv,
+}
+
+impl RecordingFormat {
+    /// `given` (`mcap` or `csv`) when there is one, else told from `input`: a folder is a
+    /// rosbag2 bag, otherwise the file's extension decides.
+    ///
+    /// # Errors
+    /// An unknown `given`, or a name that says neither.
+    pub fn of(input: &Path, given: Option<&str>) -> Result<Self, ExperimentsError> {
+        match given {
+            Some("mcap") => return Ok(Self::Mcap),
+            Some("csv") => return Ok(Self::Csv),
+            Some(other) => return Err(unknown_option("--format", other, "expected mcap or csv")),
+            None => {}
+        }
+        if input.is_dir() {
+            return Ok(Self::Mcap);
+        }
+        match input.extension().and_then(|e| e.to_str()) {
+            Some("mcap") => Ok(Self::Mcap),
+            Some("csv") => Ok(Self::Csv),
+            _ => Err(ExperimentsError::UnknownFormat {
+                path: input.to_owned(),
+            }),
+        }
+    }
+}
+
+fn unknown_option(option: &'static str, value: &str, expected: &'static str) -> ExperimentsError {
+    ExperimentsError::UnknownOption {
+        option,
+        value: value.to_owned(),
+        expected,
+    }
+}
+
+/// What a Twist's `angular.z` is, by its option name: `steering` or `yaw-rate`.
+///
+/// # Errors
+/// Another name.
+pub fn parse_twist_angular(text: &str) -> Result<TwistAngular, ExperimentsError> {
+    match text {
+        "steering" => Ok(TwistAngular::SteeringAngle),
+        "yaw-rate" => Ok(TwistAngular::YawRate),
+        other => Err(unknown_option(
+            "--twist-angular",
+            other,
+            "expected steering or yaw-rate",
+        )),
+    }
+}
+
+/// The `.mcap` file of a rosbag2 folder (the only one in it), or the path itself.
+///
+/// # Errors
+/// A folder that cannot be read, or holds no or several `.mcap` files.
+pub fn mcap_file(input: &Path) -> Result<PathBuf, ExperimentsError> {
+    if !input.is_dir() {
+        return Ok(input.to_owned());
+    }
+    let entries = std::fs::read_dir(input).map_err(|source| ExperimentsError::CannotAccess {
+        action: "read folder",
+        path: input.to_owned(),
+        source,
+    })?;
+    let mut found: Vec<PathBuf> = entries
+        .filter_map(|entry| entry.ok().map(|e| e.path()))
+        .filter(|path| path.extension().is_some_and(|e| e == "mcap"))
+        .collect();
+    found.sort();
+    if found.len() == 1 {
+        return Ok(found.remove(0));
+    }
+    Err(ExperimentsError::McapFolder {
+        path: input.to_owned(),
+        found: found.len(),
+    })
+}
+
+/// How a recording file is read, as the command's options give it: the bag's topics and
+/// command reading, or the CSV's columns, and the grid both are resampled onto.
+#[derive(Debug, Clone)]
+pub struct RecordingImport {
+    /// Topic of the pose.
+    pub pose_topic: String,
+    /// Topic of the command.
+    pub command_topic: String,
+    /// What a Twist's `angular.z` is, `steering` or `yaw-rate` ([`parse_twist_angular`]).
+    pub twist_angular: String,
+    /// Wheelbase, m (needed for a yaw rate).
+    pub wheelbase: Option<f64>,
+    /// Below this speed (m/s) a yaw rate gives no steering angle.
+    pub min_speed: f64,
+    /// CSV column mapping, `key=column` pairs ([`ColumnMapping::parse`]).
+    pub columns: String,
+    /// The grid both formats are resampled onto.
+    pub resample: ResampleConfig,
+}
+
+/// Imports the recording at `input` in `format` (a rosbag2 folder: its one `.mcap` file).
+///
+/// # Errors
+/// A setting that does not parse, a file that cannot be read, or the importer's error after
+/// the file's name.
+pub fn import_recording(
+    input: &Path,
+    format: RecordingFormat,
+    settings: &RecordingImport,
+) -> Result<Import, ExperimentsError> {
+    let cannot_read = |path: &Path| {
+        let path = path.to_owned();
+        move |source| ExperimentsError::CannotAccess {
+            action: "read",
+            path,
+            source,
+        }
+    };
+    match format {
+        RecordingFormat::Mcap => {
+            let path = mcap_file(input)?;
+            let bytes = std::fs::read(&path).map_err(cannot_read(&path))?;
+            let config = BagImportConfig {
+                pose_topic: settings.pose_topic.clone(),
+                command_topic: settings.command_topic.clone(),
+                twist_angular: parse_twist_angular(&settings.twist_angular)?,
+                wheelbase: settings.wheelbase,
+                min_speed: settings.min_speed,
+                resample: settings.resample,
+            };
+            import_mcap(&bytes, &config).step(|| path.display().to_string())
+        }
+        RecordingFormat::Csv => {
+            let mapping = ColumnMapping::parse(&settings.columns)?;
+            let file = std::fs::File::open(input).map_err(cannot_read(input))?;
+            import_csv(std::io::BufReader::new(file), &mapping, &settings.resample)
+                .step(|| input.display().to_string())
+        }
+    }
+}
