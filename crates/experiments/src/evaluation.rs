@@ -260,45 +260,22 @@ pub fn evaluate_models(
         horizons.push(two_seconds);
     }
     let history = model.history().max(paper_model.map_or(0, |m| m.history()));
-    // Padding by the longest history scores every model from t = 0 on the same starts.
-    let (test, first_start) = match config.starts {
-        StartIndices::EveryFromRest => (
-            Dataset {
-                runs: test
-                    .runs
-                    .iter()
-                    .map(|run| padded_with_rest(run, history))
-                    .collect(),
-            },
-            history,
-        ),
-        StartIndices::AfterHistory => (test.clone(), history),
-    };
-    let baseline = LocalLinearization::new(config.preset.wheelbase(), dt)?;
-    let at_x0 = |outputs: &[Vec<f64>], inputs: &[Vec<f64>]| {
-        let pose = outputs.first().and_then(|y| Pose::from_slice(y));
-        let command = inputs.first().map(|u| Command::new(u[0], u[1]));
-        match (pose, command) {
-            (Some(pose), Some(command)) => Ok(FixedPointLinearization::new(
-                config.preset.wheelbase(),
-                pose,
-                command,
-                dt,
-            )?),
-            _ => Err(ExperimentsError::from(
-                tracking::tracking_core::CoreError::InvalidData {
-                    what: "linearization point",
-                    reason: "a run or case without a pose or a command".to_owned(),
-                },
-            )),
-        }
-    };
+    let (test, first_start) = scored_test_data(test, config.starts, history);
+    let wheelbase = config.preset.wheelbase();
+    let baseline = LocalLinearization::new(wheelbase, dt)?;
     // The linearization point of a run is its state at t = 0 (after any padding) and its
     // first command.
     let x0_models = test
         .runs
         .iter()
-        .map(|run| at_x0(&run.outputs[first_start..], &run.inputs[first_start..]))
+        .map(|run| {
+            linearization_at_x0(
+                wheelbase,
+                dt,
+                &run.outputs[first_start..],
+                &run.inputs[first_start..],
+            )
+        })
         .collect::<Result<Vec<_>, _>>()?;
     let persistence = Persistence {
         dt,
@@ -321,52 +298,18 @@ pub fn evaluate_models(
     let x0_scores = h_step_scores_per_run(&x0_refs, &test, &evaluation)
         .step(|| "evaluating the local linearization at x0".to_owned())?;
     let persistence_scores = score(&persistence, "persistence")?;
-    // Every model is scored on the same cases: the history that makes them is the longest
-    // (the baselines need none), so they are simulated once.
-    let steering = response_cases(
-        config.preset,
-        dt,
-        history,
-        config,
-        Command::new(0.0, config.steering_step),
-    )?;
-    let speed = response_cases(
-        config.preset,
-        dt,
-        history,
-        config,
-        Command::new(config.speed_step, 0.0),
-    )?;
-    let response = |m: &dyn Model| -> Result<InputResponse, ExperimentsError> {
-        Ok(InputResponse {
-            steering: input_response_error(m, &steering)?,
-            speed: input_response_error(m, &speed)?,
-        })
-    };
-    // At x0: each case linearised at its first recorded state and command.
-    let response_at_x0 = || -> Result<InputResponse, ExperimentsError> {
-        let mut errors = [0.0; 2];
-        for (slot, cases) in errors.iter_mut().zip([&steering, &speed]) {
-            let models = cases
-                .iter()
-                .map(|case| at_x0(&case.outputs, &case.inputs))
-                .collect::<Result<Vec<_>, _>>()?;
-            let refs: Vec<&dyn Model> = models.iter().map(|m| m as &dyn Model).collect();
-            *slot = input_response_error_per_case(&refs, cases)?;
-        }
-        Ok(InputResponse {
-            steering: errors[0],
-            speed: errors[1],
-        })
-    };
+    let responses = ResponseExperiments::new(config, dt, history)?;
     Ok(ModelComparison {
-        koopman: to_metrics(&koopman_scores, Some(response(model)?)),
+        koopman: to_metrics(&koopman_scores, Some(responses.errors(model)?)),
         paper_koopman: match (paper_model, paper_scores) {
-            (Some(m), Some(scores)) => Some(to_metrics(&scores, Some(response(m)?))),
+            (Some(m), Some(scores)) => Some(to_metrics(&scores, Some(responses.errors(m)?))),
             _ => None,
         },
-        local_linearization: to_metrics(&baseline_scores, Some(response(&baseline)?)),
-        local_linearization_at_x0: to_metrics(&x0_scores, Some(response_at_x0()?)),
+        local_linearization: to_metrics(&baseline_scores, Some(responses.errors(&baseline)?)),
+        local_linearization_at_x0: to_metrics(
+            &x0_scores,
+            Some(responses.errors_at_x0(wheelbase, dt)?),
+        ),
         persistence: to_metrics(&persistence_scores, None),
         horizons,
         dt,
@@ -376,4 +319,90 @@ pub fn evaluate_models(
             StartIndices::AfterHistory => history,
         },
     })
+}
+
+/// The test data as scored and the first start index: padded with `history` samples of the
+/// rest state for [`StartIndices::EveryFromRest`] (so every model is scored from t = 0 on the
+/// same starts), as given otherwise.
+fn scored_test_data(test: &Dataset, starts: StartIndices, history: usize) -> (Dataset, usize) {
+    match starts {
+        StartIndices::EveryFromRest => (
+            Dataset {
+                runs: test
+                    .runs
+                    .iter()
+                    .map(|run| padded_with_rest(run, history))
+                    .collect(),
+            },
+            history,
+        ),
+        StartIndices::AfterHistory => (test.clone(), history),
+    }
+}
+
+/// The kinematic bicycle linearised once at the first pose of `outputs` and the first
+/// command of `inputs`.
+fn linearization_at_x0(
+    wheelbase: f64,
+    dt: f64,
+    outputs: &[Vec<f64>],
+    inputs: &[Vec<f64>],
+) -> Result<FixedPointLinearization, ExperimentsError> {
+    let pose = outputs.first().and_then(|y| Pose::from_slice(y));
+    let command = inputs.first().map(|u| Command::new(u[0], u[1]));
+    match (pose, command) {
+        (Some(pose), Some(command)) => {
+            Ok(FixedPointLinearization::new(wheelbase, pose, command, dt)?)
+        }
+        _ => Err(ExperimentsError::from(
+            tracking::tracking_core::CoreError::InvalidData {
+                what: "linearization point",
+                reason: "a run or case without a pose or a command".to_owned(),
+            },
+        )),
+    }
+}
+
+/// The input-response experiments every model is scored on: a steering step and a speed
+/// step. The history that makes them is the longest of the models' (the baselines need
+/// none), so they are simulated once.
+struct ResponseExperiments {
+    steering: Vec<ResponseCase>,
+    speed: Vec<ResponseCase>,
+}
+
+impl ResponseExperiments {
+    fn new(config: &ComparisonConfig, dt: f64, history: usize) -> Result<Self, ExperimentsError> {
+        let cases = |step| response_cases(config.preset, dt, history, config, step);
+        Ok(Self {
+            steering: cases(Command::new(0.0, config.steering_step))?,
+            speed: cases(Command::new(config.speed_step, 0.0))?,
+        })
+    }
+
+    /// The response errors of `model`.
+    fn errors(&self, model: &dyn Model) -> Result<InputResponse, ExperimentsError> {
+        Ok(InputResponse {
+            steering: input_response_error(model, &self.steering)?,
+            speed: input_response_error(model, &self.speed)?,
+        })
+    }
+
+    /// The response errors of the linearization at x0: each case linearised at its first
+    /// recorded state and command.
+    fn errors_at_x0(&self, wheelbase: f64, dt: f64) -> Result<InputResponse, ExperimentsError> {
+        let mut errors = [0.0; 2];
+        for (slot, cases) in errors.iter_mut().zip([&self.steering, &self.speed]) {
+            let models = cases
+                .iter()
+                .map(|case| linearization_at_x0(wheelbase, dt, &case.outputs, &case.inputs))
+                .collect::<Result<Vec<_>, _>>()?;
+            let refs: Vec<&dyn Model> = models.iter().map(|m| m as &dyn Model).collect();
+            *slot = input_response_error_per_case(&refs, cases)?;
+        }
+        Ok(InputResponse {
+            steering: errors[0],
+            speed: errors[1],
+        })
+    }
 }

@@ -748,15 +748,49 @@ fn is_diagonal(weight: &tracking::mpc_qp::Weight, paper: &[f64]) -> bool {
 
 /// The paper's settings (section 5, eqs. 33-39, 41) beside those of `config`, one row each.
 pub fn literal_rows(config: &tracking::scenario::ControllerConfig) -> Vec<LiteralRow> {
-    use tracking::event_trigger::DeviationMeasure;
     use tracking::rbf_observer::Compensation;
-    let (mpc, trigger) = (&config.mpc, &config.trigger);
-    let row = |setting, paper: &str, run: String, same| LiteralRow {
+    let trigger = &config.trigger;
+    let mut rows = trigger_literal_rows(trigger);
+    rows.extend(terminal_literal_rows(&config.mpc));
+    rows.extend(weight_literal_rows(&config.mpc));
+    rows.extend([
+        row(
+            "threshold of eq. (37) (L_f, epsilon_bar)",
+            "eq. (37), L_f and epsilon_bar not given",
+            match &trigger.threshold {
+                ThresholdRule::Lipschitz(threshold) => format!(
+                    "eq. (37), L_f = {}, epsilon_bar = {}",
+                    threshold.lipschitz, threshold.epsilon_bar
+                ),
+                ThresholdRule::ChiSquare { false_alarm } => {
+                    format!("chi-square quantile, false alarm {false_alarm}")
+                }
+            },
+            false,
+        ),
+        row(
+            "compensation of RBF-APET-MPC",
+            "eq. (41): input side through (C B)^+",
+            format!("{:?}", config.compensation.mode),
+            config.compensation.mode == Compensation::InputSide,
+        ),
+    ]);
+    rows
+}
+
+/// A [`LiteralRow`] of `setting`: the paper's value, the value run, and whether they agree.
+fn row(setting: &'static str, paper: &str, run: String, same: bool) -> LiteralRow {
+    LiteralRow {
         setting,
         paper: paper.to_owned(),
         run,
         same,
-    };
+    }
+}
+
+/// The trigger's rows: the minimum gap, the horizon floor, the deviation and the regrowth.
+fn trigger_literal_rows(trigger: &tracking::event_trigger::ApetConfig) -> Vec<LiteralRow> {
+    use tracking::event_trigger::DeviationMeasure;
     vec![
         row(
             "sigma (minimum gap)",
@@ -789,6 +823,12 @@ pub fn literal_rows(config: &tracking::scenario::ControllerConfig) -> Vec<Litera
             },
             !trigger.regrowth,
         ),
+    ]
+}
+
+/// The terminal set's rows: the constraint of eq. (36), its radius lambda and `N_0`.
+fn terminal_literal_rows(mpc: &tracking::mpc_qp::MpcConfig) -> Vec<LiteralRow> {
+    vec![
         row(
             "terminal constraint (eq. 36)",
             "hard",
@@ -817,6 +857,12 @@ pub fn literal_rows(config: &tracking::scenario::ControllerConfig) -> Vec<Litera
             mpc.max_horizon.to_string(),
             mpc.max_horizon == 20,
         ),
+    ]
+}
+
+/// The cost's rows: Q, R, P, the input-rate weight and the command-rate bounds.
+fn weight_literal_rows(mpc: &tracking::mpc_qp::MpcConfig) -> Vec<LiteralRow> {
+    vec![
         row(
             "Q",
             "diag(1, 1, 0.5)",
@@ -855,26 +901,6 @@ pub fn literal_rows(config: &tracking::scenario::ControllerConfig) -> Vec<Litera
                 ),
             },
             mpc.bounds.dv_max.is_none() && mpc.bounds.ddelta_max.is_none(),
-        ),
-        row(
-            "threshold of eq. (37) (L_f, epsilon_bar)",
-            "eq. (37), L_f and epsilon_bar not given",
-            match &trigger.threshold {
-                ThresholdRule::Lipschitz(threshold) => format!(
-                    "eq. (37), L_f = {}, epsilon_bar = {}",
-                    threshold.lipschitz, threshold.epsilon_bar
-                ),
-                ThresholdRule::ChiSquare { false_alarm } => {
-                    format!("chi-square quantile, false alarm {false_alarm}")
-                }
-            },
-            false,
-        ),
-        row(
-            "compensation of RBF-APET-MPC",
-            "eq. (41): input side through (C B)^+",
-            format!("{:?}", config.compensation.mode),
-            config.compensation.mode == Compensation::InputSide,
         ),
     ]
 }

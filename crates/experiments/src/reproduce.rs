@@ -228,6 +228,28 @@ pub fn run(config: &ReproduceConfig) -> Result<Reproduction, ExperimentsError> {
     run_reporting(config, &mut |_| {})
 }
 
+/// Wall times of the stages, each measured from the end of the one before.
+struct StageClock {
+    since: Instant,
+    seconds: Vec<(String, f64)>,
+}
+
+impl StageClock {
+    fn new() -> Self {
+        Self {
+            since: Instant::now(),
+            seconds: Vec::new(),
+        }
+    }
+
+    /// Records the stage `name` as ending now.
+    fn lap(&mut self, name: &str) {
+        self.seconds
+            .push((name.to_owned(), self.since.elapsed().as_secs_f64()));
+        self.since = Instant::now();
+    }
+}
+
 /// [`run`], calling `on_stage` with each stage's name of [`STAGES`] as it starts.
 ///
 /// # Errors
@@ -237,12 +259,7 @@ pub fn run_reporting(
     on_stage: &mut dyn FnMut(&str),
 ) -> Result<Reproduction, ExperimentsError> {
     let start = Instant::now();
-    let mut stage_seconds = Vec::new();
-    let mut stage = |name: &str, since: &mut Instant| {
-        stage_seconds.push((name.to_owned(), since.elapsed().as_secs_f64()));
-        *since = Instant::now();
-    };
-    let mut since = Instant::now();
+    let mut clock = StageClock::new();
 
     on_stage(STAGES[0]);
     let data_sets = DataSets::for_seed(config.seed);
@@ -250,28 +267,99 @@ pub fn run_reporting(
     let test = generate(&data_sets.test).step(|| "generating the test data".to_owned())?;
     let control_test =
         generate(&data_sets.control_test).step(|| "generating the control test data".to_owned())?;
-    stage("data generation", &mut since);
+    clock.lap("data generation");
 
     on_stage(STAGES[1]);
+    let table1 = table1_stage(config, &data_sets, &train, &test)?;
+    clock.lap("Table 1 fit and evaluation");
+
+    on_stage(STAGES[2]);
+    let control = control_stage(config, &data_sets, &control_test)?;
+    clock.lap("control model fit and evaluation");
+
+    on_stage(STAGES[3]);
+    let model: Arc<dyn LiftedModel> = Arc::new(control.model);
+    let runs = closed_loop_runs(&config.scenarios, &model)?;
+    let nominal_residuals = nominal_residuals(&config.scenarios, &runs, model.as_ref())?;
+    clock.lap("closed-loop runs");
+
+    on_stage(STAGES[4]);
+    let monte_carlo = monte_carlo(&config.scenarios, &model)?;
+    clock.lap("Monte Carlo (Tables 2-3)");
+
+    let robustness = if config.robustness_cases.is_empty() {
+        None
+    } else {
+        let report =
+            crate::robustness::small_run(&config.robustness_cases, &[], ROBUSTNESS_SEEDS, &model)
+                .step(|| "the small robustness run".to_owned())?;
+        clock.lap("robustness suite (small run)");
+        Some(report)
+    };
+
+    Ok(Reproduction {
+        data_sets,
+        table1_model: table1.model,
+        test,
+        table1: table1.metrics,
+        control: control.metrics,
+        fit_notes: vec![table1.notes, control.notes],
+        runs,
+        cb_singular_values: control.cb_singular_values,
+        figures: Vec::new(),
+        seconds: start.elapsed().as_secs_f64(),
+        stage_seconds: clock.seconds,
+        cores: std::thread::available_parallelism().map_or(1, usize::from),
+        robustness,
+        open_loop: table1.open_loop,
+        open_loop_all: table1.open_loop_all,
+        monte_carlo,
+        nominal_residuals,
+        // The settings the `paper_literal` runs used, of the first scenario.
+        literal_settings: config
+            .scenarios
+            .first()
+            .map(|scenario| paper_literal_config(&scenario.controller)),
+    })
+}
+
+/// What the Table 1 stage gives: the model scored, its metrics beside the baselines and the
+/// paper's class, the fits' notes and the open-loop simulations of the test runs.
+struct Table1Stage {
+    model: KoopmanModel,
+    metrics: ModelComparison,
+    notes: String,
+    open_loop: OpenLoop,
+    open_loop_all: BTreeMap<String, Vec<EndError>>,
+}
+
+/// Table 1: our lifting with its steering-rate limit chosen from the training data, and the
+/// paper's class, fitted on `train`, scored and simulated open loop on `test`.
+fn table1_stage(
+    config: &ReproduceConfig,
+    data_sets: &DataSets,
+    train: &Dataset,
+    test: &Dataset,
+) -> Result<Table1Stage, ExperimentsError> {
     // The steering-rate limit is chosen from the training data, not taken from the spec.
     let (table1_spec, selection_notes) = choose_rate_limit(
-        &train,
+        train,
         &config.table1_lifting,
         1,
         config.table1_rate_candidates.clone(),
         None,
     )?;
-    let (table1_model, fit_notes) = train_model(&train, &table1_spec)?;
-    let (paper_model, paper_notes) = train_model(&train, &config.paper_lifting)?;
-    let table1_notes = format!(
+    let (model, fit_notes) = train_model(train, &table1_spec)?;
+    let (paper_model, paper_notes) = train_model(train, &config.paper_lifting)?;
+    let notes = format!(
         "{selection_notes}{fit_notes}\nthe paper's model class (fixtures/liftings/paper.toml):\n{paper_notes}"
     );
     // The test runs start from rest: every start index is scored, the window padded with the
     // rest state.
-    let table1 = evaluate_models(
-        &table1_model,
+    let metrics = evaluate_models(
+        &model,
         Some(&paper_model),
-        &test,
+        test,
         &ComparisonConfig {
             horizons: vec![2, 5, 10, 100],
             starts: StartIndices::EveryFromRest,
@@ -279,7 +367,7 @@ pub fn run_reporting(
         },
     )?;
     let koopman_models = [
-        ("Koopman (ours)", &table1_model),
+        ("Koopman (ours)", &model),
         ("Koopman (paper class)", &paper_model),
     ];
     let open_loops = test
@@ -300,72 +388,105 @@ pub fn run_reporting(
             reason: "no test run".to_owned(),
         })
     })?;
-    stage("Table 1 fit and evaluation", &mut since);
+    Ok(Table1Stage {
+        model,
+        metrics,
+        notes,
+        open_loop,
+        open_loop_all,
+    })
+}
 
-    on_stage(STAGES[2]);
+/// What the control-model stage gives: the controllers' model (with its held-out residual
+/// covariance), its metrics, its fit's notes and the singular values of its C B.
+struct ControlStage {
+    model: KoopmanModel,
+    metrics: ModelComparison,
+    notes: String,
+    cb_singular_values: Vec<f64>,
+}
+
+/// The controllers' model fitted by the control recipe and scored on `control_test`.
+fn control_stage(
+    config: &ReproduceConfig,
+    data_sets: &DataSets,
+    control_test: &Dataset,
+) -> Result<ControlStage, ExperimentsError> {
     // The held-out residual covariance rides with the model: the kf-* controllers' Q.
-    let (control_model, control_residuals) =
+    let (model, residuals) =
         fit_control_model_with_residuals(data_sets.control.seed, &config.control_lifting)
             .step(|| "fitting the control model".to_owned())?;
-    let control_model = control_model
-        .with_residual_covariance(control_residuals.covariance)
+    let model = model
+        .with_residual_covariance(residuals.covariance)
         .step(|| "the control model's residual covariance".to_owned())?;
-    let control_notes = fit_diagnostics(&control_model);
-    let cb_singular_values = cb_singular_values(&control_model);
-    let control = evaluate_models(
-        &control_model,
+    let notes = fit_diagnostics(&model);
+    let cb_singular_values = cb_singular_values(&model);
+    let metrics = evaluate_models(
+        &model,
         None,
-        &control_test,
+        control_test,
         &ComparisonConfig {
             horizons: vec![1, 5, 10, 20],
             ..ComparisonConfig::default()
         },
     )?;
-    stage("control model fit and evaluation", &mut since);
+    Ok(ControlStage {
+        model,
+        metrics,
+        notes,
+        cb_singular_values,
+    })
+}
 
-    on_stage(STAGES[3]);
-    let model: Arc<dyn LiftedModel> = Arc::new(control_model);
+/// The runs of one scenario, `(controller, settings, label)`: every controller with the
+/// scenario's settings, then APET-MPC with the paper's trigger, the paper-literal runs,
+/// RBF-APET-MPC compensating through (C B)^+ (eq. 41) and APET-MPC with the floor at 5.
+fn scenario_plan(scenario: &Scenario) -> Vec<(ControllerKind, ControllerConfig, &'static str)> {
+    let named = |name: &'static str, config: ControllerConfig, label: &'static str| {
+        ControllerKind::all()
+            .filter(move |kind| kind.name() == name)
+            .map(move |kind| (kind, config.clone(), label))
+    };
+    let base = &scenario.controller;
+    let mut plan: Vec<(ControllerKind, ControllerConfig, &str)> = ControllerKind::all()
+        .map(|kind| (kind, base.clone(), "default"))
+        .collect();
+    plan.extend(named(
+        "apet-mpc",
+        paper_trigger_config(base),
+        "paper_trigger",
+    ));
+    let literal = paper_literal_config(base);
+    plan.extend(
+        ControllerKind::all()
+            .filter(|kind| kind.entry().paper_literal_run)
+            .map(|kind| (kind, literal.clone(), "paper_literal")),
+    );
+    // The paper's RBF-APET-MPC: the estimate subtracted from the input through (C B)^+
+    // (eq. 41), whatever it gives.
+    let mut input_side = base.clone();
+    input_side.compensation.mode = Compensation::InputSide;
+    plan.extend(named("rbf-apet-mpc", input_side, "paper_eq41"));
+    // The floor alone lowered to the paper's 5, to measure what the floor does.
+    let mut floor_5 = base.clone();
+    floor_5.trigger.floor = 5;
+    plan.extend(named("apet-mpc", floor_5, "floor_5"));
+    plan
+}
+
+/// Every scenario's [`scenario_plan`] and the observer's variants in closed loop.
+///
+/// # Errors
+/// The first run's failure, naming the controller and the scenario.
+fn closed_loop_runs(
+    scenarios: &[Scenario],
+    model: &Arc<dyn LiftedModel>,
+) -> Result<Vec<(RunSummary, RunLog)>, ExperimentsError> {
     let mut runs = Vec::new();
-    let mut literal_settings = None;
-    for scenario in &config.scenarios {
+    for scenario in scenarios {
         let disturbed = !scenario.plant.disturbance.is_empty();
-        let literal = paper_literal_config(&scenario.controller);
-        let paper_trigger = paper_trigger_config(&scenario.controller);
-        let mut plan: Vec<(ControllerKind, &ControllerConfig, &str)> = ControllerKind::all()
-            .map(|kind| (kind, &scenario.controller, "default"))
-            .collect();
-        plan.extend(
-            ControllerKind::all()
-                .filter(|kind| kind.name() == "apet-mpc")
-                .map(|kind| (kind, &paper_trigger, "paper_trigger")),
-        );
-        plan.extend(
-            ControllerKind::all()
-                .filter(|kind| kind.entry().paper_literal_run)
-                .map(|kind| (kind, &literal, "paper_literal")),
-        );
-        // The paper's RBF-APET-MPC: the estimate subtracted from the input through (C B)^+
-        // (eq. 41), whatever it gives.
-        let mut input_side = scenario.controller.clone();
-        input_side.compensation.mode = Compensation::InputSide;
-        plan.extend(
-            ControllerKind::all()
-                .filter(|kind| kind.name() == "rbf-apet-mpc")
-                .map(|kind| (kind, &input_side, "paper_eq41")),
-        );
-        // The floor alone lowered to the paper's 5, to measure what the floor does.
-        let mut floor_5 = scenario.controller.clone();
-        floor_5.trigger.floor = 5;
-        plan.extend(
-            ControllerKind::all()
-                .filter(|kind| kind.name() == "apet-mpc")
-                .map(|kind| (kind, &floor_5, "floor_5")),
-        );
-        if literal_settings.is_none() {
-            literal_settings = Some(literal.clone());
-        }
-        for (kind, spec, settings) in plan {
-            let log = tracking::run_scenario(scenario, kind, spec, Arc::clone(&model))
+        for (kind, spec, settings) in scenario_plan(scenario) {
+            let log = tracking::run_scenario(scenario, kind, &spec, Arc::clone(model))
                 .step(|| format!("{} on {}", kind.name(), scenario.name))?;
             runs.push((
                 RunSummary::of_run(scenario, disturbed, settings, spec.trigger.floor, &log),
@@ -379,27 +500,31 @@ pub fn run_reporting(
             };
             for kind in ControllerKind::all().filter(|kind| kind.name() == "rbf-apet-mpc") {
                 let log =
-                    tracking::run_scenario(&variant, kind, &variant.controller, Arc::clone(&model))
+                    tracking::run_scenario(&variant, kind, &variant.controller, Arc::clone(model))
                         .step(|| format!("{} ({label}) on {}", kind.name(), scenario.name))?;
+                let floor = variant.controller.trigger.floor;
                 runs.push((
-                    RunSummary::of_run(
-                        &variant,
-                        disturbed,
-                        label,
-                        variant.controller.trigger.floor,
-                        &log,
-                    ),
+                    RunSummary::of_run(&variant, disturbed, label, floor, &log),
                     log,
                 ));
             }
         }
     }
-    let mut nominal_residuals = Vec::new();
-    for scenario in config
-        .scenarios
-        .iter()
-        .filter(|s| s.plant.disturbance.is_empty())
-    {
+    Ok(runs)
+}
+
+/// [`nominal_residual`] of every nominal scenario whose default MPC, APET-MPC and
+/// RBF-APET-MPC runs are among `runs`.
+///
+/// # Errors
+/// As [`nominal_residual`].
+fn nominal_residuals(
+    scenarios: &[Scenario],
+    runs: &[(RunSummary, RunLog)],
+    model: &dyn LiftedModel,
+) -> Result<Vec<NominalResidual>, ExperimentsError> {
+    let mut residuals = Vec::new();
+    for scenario in scenarios.iter().filter(|s| s.plant.disturbance.is_empty()) {
         let base = scenario.name.trim_end_matches("_disturbed");
         let find = |controller: &str| {
             runs.iter()
@@ -409,50 +534,15 @@ pub fn run_reporting(
         if let (Some(mpc), Some(apet), Some(rbf)) =
             (find("mpc"), find("apet-mpc"), find("rbf-apet-mpc"))
         {
-            nominal_residuals.push(nominal_residual(
+            residuals.push(nominal_residual(
                 base,
                 [("mpc", mpc), ("apet-mpc", apet), ("rbf-apet-mpc", rbf)],
-                model.as_ref(),
+                model,
                 scenario.controller.mpc.terminal_radius.unwrap_or(0.05),
             )?);
         }
     }
-    stage("closed-loop runs", &mut since);
-
-    on_stage(STAGES[4]);
-    let monte_carlo = monte_carlo(&config.scenarios, &model)?;
-    stage("Monte Carlo (Tables 2-3)", &mut since);
-
-    let robustness = if config.robustness_cases.is_empty() {
-        None
-    } else {
-        let report =
-            crate::robustness::small_run(&config.robustness_cases, &[], ROBUSTNESS_SEEDS, &model)
-                .step(|| "the small robustness run".to_owned())?;
-        stage("robustness suite (small run)", &mut since);
-        Some(report)
-    };
-
-    Ok(Reproduction {
-        data_sets,
-        table1_model,
-        test,
-        table1,
-        control,
-        fit_notes: vec![table1_notes, control_notes],
-        runs,
-        cb_singular_values,
-        figures: Vec::new(),
-        seconds: start.elapsed().as_secs_f64(),
-        stage_seconds,
-        cores: std::thread::available_parallelism().map_or(1, usize::from),
-        robustness,
-        open_loop,
-        open_loop_all,
-        monte_carlo,
-        nominal_residuals,
-        literal_settings,
-    })
+    Ok(residuals)
 }
 
 /// The controller configuration of the Tables 2-3 row `settings` of `base`.

@@ -8,7 +8,7 @@ use std::path::Path;
 use tracking::figures;
 use tracking::plot::{self, Figure, Panel, Series, SeriesStyle};
 use tracking::runner::RunLog;
-use tracking::tracking_core::{Dataset, Model};
+use tracking::tracking_core::{Dataset, Model, Run};
 use tracking::vehicle_sim::{LocalLinearization, Preset};
 
 /// Predictions of `model` `horizon` steps ahead from every start of `run` of `data`:
@@ -50,29 +50,7 @@ fn prediction_figures(
     let run_index = 0;
     let run = &test.runs[run_index];
     let times: Vec<f64> = (0..run.outputs.len()).map(|k| k as f64 * run.dt).collect();
-    let commands = |component: usize| -> Vec<(f64, f64)> {
-        run.inputs
-            .iter()
-            .zip(&times)
-            .map(|(u, t)| (*t, u[component]))
-            .collect()
-    };
-    let inputs = Figure::grid(
-        "test run inputs",
-        2,
-        vec![
-            Panel::new("speed command", "t, s", "v, m/s").with_series(Series::new(
-                "command",
-                commands(0),
-                SeriesStyle::Step,
-            )),
-            Panel::new("steering command", "t, s", "delta, rad").with_series(Series::new(
-                "command",
-                commands(1),
-                SeriesStyle::Step,
-            )),
-        ],
-    );
+    let inputs = test_inputs_figure(run, &times);
     let mut out = vec![
         (
             "fig04_test_inputs.svg".to_owned(),
@@ -100,32 +78,7 @@ fn prediction_figures(
     ] {
         let koopman = h_step_track(model, test, run_index, horizon, first)?;
         let linear = h_step_track(&baseline, test, run_index, horizon, first)?;
-        let panels = ["x, m", "y, m", "yaw, rad"]
-            .iter()
-            .enumerate()
-            .map(|(c, unit)| {
-                let name = ["x", "y", "yaw"][c];
-                Panel::new(name, "t, s", *unit)
-                    .with_series(Series::line(
-                        "plant",
-                        run.outputs
-                            .iter()
-                            .zip(&times)
-                            .map(|(y, t)| (*t, y[c]))
-                            .collect(),
-                    ))
-                    .with_series(Series::new(
-                        "Koopman",
-                        koopman.iter().map(|(t, y)| (*t, y[c])).collect(),
-                        SeriesStyle::Dashed,
-                    ))
-                    .with_series(Series::new(
-                        "local linearization",
-                        linear.iter().map(|(t, y)| (*t, y[c])).collect(),
-                        SeriesStyle::Dashed,
-                    ))
-            })
-            .collect();
+        let panels = prediction_panels(run, &times, &koopman, &linear);
         out.push((
             file.to_owned(),
             caption.to_owned(),
@@ -133,6 +86,76 @@ fn prediction_figures(
         ));
     }
     Ok(out)
+}
+
+/// The speed and steering commands of a test run.
+fn test_inputs_figure(run: &Run, times: &[f64]) -> Figure {
+    let commands = |component: usize| -> Vec<(f64, f64)> {
+        run.inputs
+            .iter()
+            .zip(times)
+            .map(|(u, t)| (*t, u[component]))
+            .collect()
+    };
+    Figure::grid(
+        "test run inputs",
+        2,
+        vec![
+            Panel::new("speed command", "t, s", "v, m/s").with_series(Series::new(
+                "command",
+                commands(0),
+                SeriesStyle::Step,
+            )),
+            Panel::new("steering command", "t, s", "delta, rad").with_series(Series::new(
+                "command",
+                commands(1),
+                SeriesStyle::Step,
+            )),
+        ],
+    )
+}
+
+/// x, y and yaw of `run` (the plant) against the Koopman model's and local linearization's
+/// predictions `(t, output)`.
+fn prediction_panels(
+    run: &Run,
+    times: &[f64],
+    koopman: &[(f64, Vec<f64>)],
+    linear: &[(f64, Vec<f64>)],
+) -> Vec<Panel> {
+    ["x, m", "y, m", "yaw, rad"]
+        .iter()
+        .enumerate()
+        .map(|(c, unit)| {
+            let name = ["x", "y", "yaw"][c];
+            Panel::new(name, "t, s", *unit)
+                .with_series(Series::line(
+                    "plant",
+                    run.outputs
+                        .iter()
+                        .zip(times)
+                        .map(|(y, t)| (*t, y[c]))
+                        .collect(),
+                ))
+                .with_series(Series::new(
+                    "Koopman",
+                    koopman.iter().map(|(t, y)| (*t, y[c])).collect(),
+                    SeriesStyle::Dashed,
+                ))
+                .with_series(Series::new(
+                    "local linearization",
+                    linear.iter().map(|(t, y)| (*t, y[c])).collect(),
+                    SeriesStyle::Dashed,
+                ))
+        })
+        .collect()
+}
+
+/// A figure to write: `(file name, caption, figure)`.
+type Drawn = (String, String, Figure);
+
+fn drawn(file: impl Into<String>, caption: impl Into<String>, figure: Figure) -> Drawn {
+    (file.into(), caption.into(), figure)
 }
 
 /// Draws Figures 4-16 (and the extras) into `dir`; returns `(file, caption)` pairs.
@@ -143,108 +166,142 @@ pub fn write_figures(
     dir: &Path,
     reproduction: &Reproduction,
 ) -> Result<Vec<(String, String)>, ExperimentsError> {
-    let mut written = Vec::new();
-    let mut emit = |file: &str, caption: &str, figure: Figure| -> Result<(), ExperimentsError> {
-        plot::write_svg(&dir.join(file), &figure)?;
-        written.push((file.to_owned(), caption.to_owned()));
-        Ok(())
-    };
-    for (file, caption, figure) in prediction_figures(reproduction)? {
-        emit(&file, &caption, figure)?;
-    }
+    let mut all = prediction_figures(reproduction)?;
     for (scenario, label, first) in [
         ("line", "straight line", 6),
         ("double_shift", "double shift", 12),
     ] {
-        let pair: Vec<&RunLog> = ["mpc", "apet-mpc"]
-            .iter()
-            .filter_map(|c| reproduction.log(scenario, false, c, "default"))
-            .collect();
-        let triple: Vec<&RunLog> = ["mpc", "apet-mpc", "rbf-apet-mpc"]
-            .iter()
-            .filter_map(|c| reproduction.log(scenario, true, c, "default"))
-            .collect();
-        let fig = |n: usize| format!("fig{n:02}");
-        emit(
-            &format!("{}_{scenario}_path.svg", fig(first)),
-            &format!("Figure {first}: tracking of the {label}, MPC and APET-MPC, no disturbance."),
-            figures::path_figure(&format!("{label}: MPC and APET-MPC"), &pair),
-        )?;
-        if scenario == "line" {
-            emit(
-                "fig07_line_errors.svg",
-                "Figure 7: lateral and heading errors on the straight line.",
-                figures::errors_figure("straight line: errors", &pair),
-            )?;
-            emit(
-                "fig08_09_line_triggers.svg",
-                "Figures 8 and 9: triggering instants with the prediction horizon, and accumulated solves, on the straight line.",
-                figures::triggers_figure("straight line: triggers", &pair),
-            )?;
-            emit(
-                "fig10_line_disturbed_paths.svg",
-                "Figure 10: tracking of the straight line under the disturbance, MPC, APET-MPC and RBF-APET-MPC.",
-                figures::path_figure("straight line, disturbed", &triple),
-            )?;
-        } else {
-            emit(
-                "fig13_double_shift_inputs.svg",
-                "Figure 13 (inputs): speed and steering commands on the double shift.",
-                figures::inputs_figure("double shift: commands", &pair),
-            )?;
-            emit(
-                "fig13_double_shift_errors.svg",
-                "Figure 13 (states): lateral and heading errors on the double shift.",
-                figures::errors_figure("double shift: errors", &pair),
-            )?;
-            emit(
-                "fig14_double_shift_triggers.svg",
-                "Figure 14: triggering instants with the prediction horizon, and accumulated solves, on the double shift.",
-                figures::triggers_figure("double shift: triggers", &pair),
-            )?;
-            emit(
-                "fig15_double_shift_disturbed_paths.svg",
-                "Figure 15: tracking of the double shift under the disturbance, MPC, APET-MPC and RBF-APET-MPC.",
-                figures::path_figure("double shift, disturbed", &triple),
-            )?;
-        }
-        if let Some(log) = reproduction.log(scenario, true, "rbf-apet-mpc", "default") {
-            let (n, file) = if scenario == "line" {
-                (11, "fig11_line_disturbance.svg")
-            } else {
-                (16, "fig16_double_shift_disturbance.svg")
-            };
-            emit(
-                file,
-                &format!(
-                    "Figure {n}: true disturbance effect per control step and the RBF observer's estimate ({label}, RBF-APET-MPC)."
-                ),
-                figures::disturbance_figure(&format!("{label}: disturbance and estimate"), log),
-            )?;
-        }
-        let literal: Vec<RunLog> = [("apet-mpc", "default"), ("apet-mpc", "paper_literal")]
-            .iter()
-            .filter_map(|(c, settings)| {
-                reproduction
-                    .log(scenario, false, c, settings)
-                    .map(|log| RunLog {
-                        controller: format!("{c} ({})", settings.replace('_', " ")),
-                        ..log.clone()
-                    })
-            })
-            .collect();
-        if literal.len() == 2 {
-            emit(
-                &format!("extra_{scenario}_literal_triggers.svg"),
-                &format!(
-                    "Extra: APET-MPC triggers and horizon on the {label}, this project's default settings against the paper's literal ones (sigma = 4, floor 5, Euclidean deviation)."
-                ),
-                figures::triggers_figure(
-                    &format!("{label}: APET-MPC, default and paper-literal settings"),
-                    &literal.iter().collect::<Vec<_>>(),
-                ),
-            )?;
-        }
+        all.extend(closed_loop_figures(reproduction, scenario, label, first));
+    }
+    let mut written = Vec::new();
+    for (file, caption, figure) in all {
+        plot::write_svg(&dir.join(&file), &figure)?;
+        written.push((file, caption));
     }
     Ok(written)
+}
+
+/// The closed-loop figures of `scenario` (`label` in captions, numbered from `first`): the
+/// paths, errors, commands and triggers of MPC and APET-MPC, the disturbed paths, the
+/// observer's estimate and APET-MPC's triggers with the paper-literal settings.
+fn closed_loop_figures(
+    reproduction: &Reproduction,
+    scenario: &str,
+    label: &str,
+    first: usize,
+) -> Vec<Drawn> {
+    let pair: Vec<&RunLog> = ["mpc", "apet-mpc"]
+        .iter()
+        .filter_map(|c| reproduction.log(scenario, false, c, "default"))
+        .collect();
+    let triple: Vec<&RunLog> = ["mpc", "apet-mpc", "rbf-apet-mpc"]
+        .iter()
+        .filter_map(|c| reproduction.log(scenario, true, c, "default"))
+        .collect();
+    let mut out = vec![drawn(
+        format!("fig{first:02}_{scenario}_path.svg"),
+        format!("Figure {first}: tracking of the {label}, MPC and APET-MPC, no disturbance."),
+        figures::path_figure(&format!("{label}: MPC and APET-MPC"), &pair),
+    )];
+    if scenario == "line" {
+        out.extend(line_figures(&pair, &triple));
+    } else {
+        out.extend(double_shift_figures(&pair, &triple));
+    }
+    if let Some(log) = reproduction.log(scenario, true, "rbf-apet-mpc", "default") {
+        let (n, file) = if scenario == "line" {
+            (11, "fig11_line_disturbance.svg")
+        } else {
+            (16, "fig16_double_shift_disturbance.svg")
+        };
+        out.push(drawn(
+            file,
+            format!(
+                "Figure {n}: true disturbance effect per control step and the RBF observer's estimate ({label}, RBF-APET-MPC)."
+            ),
+            figures::disturbance_figure(&format!("{label}: disturbance and estimate"), log),
+        ));
+    }
+    out.extend(literal_triggers_figure(reproduction, scenario, label));
+    out
+}
+
+/// Figures 7-10: errors and triggers on the straight line, and the disturbed paths.
+fn line_figures(pair: &[&RunLog], triple: &[&RunLog]) -> Vec<Drawn> {
+    vec![
+        drawn(
+            "fig07_line_errors.svg",
+            "Figure 7: lateral and heading errors on the straight line.",
+            figures::errors_figure("straight line: errors", pair),
+        ),
+        drawn(
+            "fig08_09_line_triggers.svg",
+            "Figures 8 and 9: triggering instants with the prediction horizon, and accumulated solves, on the straight line.",
+            figures::triggers_figure("straight line: triggers", pair),
+        ),
+        drawn(
+            "fig10_line_disturbed_paths.svg",
+            "Figure 10: tracking of the straight line under the disturbance, MPC, APET-MPC and RBF-APET-MPC.",
+            figures::path_figure("straight line, disturbed", triple),
+        ),
+    ]
+}
+
+/// Figures 13-15: commands, errors and triggers on the double shift, and the disturbed
+/// paths.
+fn double_shift_figures(pair: &[&RunLog], triple: &[&RunLog]) -> Vec<Drawn> {
+    vec![
+        drawn(
+            "fig13_double_shift_inputs.svg",
+            "Figure 13 (inputs): speed and steering commands on the double shift.",
+            figures::inputs_figure("double shift: commands", pair),
+        ),
+        drawn(
+            "fig13_double_shift_errors.svg",
+            "Figure 13 (states): lateral and heading errors on the double shift.",
+            figures::errors_figure("double shift: errors", pair),
+        ),
+        drawn(
+            "fig14_double_shift_triggers.svg",
+            "Figure 14: triggering instants with the prediction horizon, and accumulated solves, on the double shift.",
+            figures::triggers_figure("double shift: triggers", pair),
+        ),
+        drawn(
+            "fig15_double_shift_disturbed_paths.svg",
+            "Figure 15: tracking of the double shift under the disturbance, MPC, APET-MPC and RBF-APET-MPC.",
+            figures::path_figure("double shift, disturbed", triple),
+        ),
+    ]
+}
+
+/// APET-MPC's triggers on `scenario` with the default and the paper-literal settings, when
+/// both ran.
+fn literal_triggers_figure(
+    reproduction: &Reproduction,
+    scenario: &str,
+    label: &str,
+) -> Option<Drawn> {
+    let literal: Vec<RunLog> = [("apet-mpc", "default"), ("apet-mpc", "paper_literal")]
+        .iter()
+        .filter_map(|(c, settings)| {
+            reproduction
+                .log(scenario, false, c, settings)
+                .map(|log| RunLog {
+                    controller: format!("{c} ({})", settings.replace('_', " ")),
+                    ..log.clone()
+                })
+        })
+        .collect();
+    (literal.len() == 2).then(|| {
+        drawn(
+            format!("extra_{scenario}_literal_triggers.svg"),
+            format!(
+                "Extra: APET-MPC triggers and horizon on the {label}, this project's default settings against the paper's literal ones (sigma = 4, floor 5, Euclidean deviation)."
+            ),
+            figures::triggers_figure(
+                &format!("{label}: APET-MPC, default and paper-literal settings"),
+                &literal.iter().collect::<Vec<_>>(),
+            ),
+        )
+    })
 }
