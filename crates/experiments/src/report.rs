@@ -263,7 +263,12 @@ pub fn trigger_counts_section(summary: &Summary) -> String {
                 let times = |run: Option<&RunSummary>| {
                     run.map_or_else(
                         || ("-".to_owned(), "-".to_owned()),
-                        |r| (format!("{:.2}", r.solve_ms_total), time_ratio(r, mpc)),
+                        |r| {
+                            (
+                                format!("{:.2}", r.timings.solve_ms_total),
+                                time_ratio(r, mpc),
+                            )
+                        },
                     )
                 };
                 let (apet_ms, apet_ratio) = times(apet);
@@ -273,7 +278,7 @@ pub fn trigger_counts_section(summary: &Summary) -> String {
                     "| {scenario} | {disturbed} | {settings} | {} | {apet_n} | {apet_r} | {paper_mpc} / {paper_apet} | {:.2} % | {rbf_n} | {rbf_r} | {:.2} | {apet_ms} | {apet_ratio} | {rbf_ms} | {rbf_ratio} |",
                     mpc.solves,
                     100.0 * (1.0 - paper_apet as f64 / paper_mpc as f64),
-                    mpc.solve_ms_total,
+                    mpc.timings.solve_ms_total,
                 );
             }
         }
@@ -300,8 +305,11 @@ pub const DISTURBED_TIME_RATIO_TARGET: f64 = 0.6;
 
 /// `run`'s total solve time as a percentage of `mpc`'s, or `-` when periodic MPC took no time.
 fn time_ratio(run: &RunSummary, mpc: &RunSummary) -> String {
-    if mpc.solve_ms_total > 0.0 {
-        format!("{:.0} %", 100.0 * run.solve_ms_total / mpc.solve_ms_total)
+    if mpc.timings.solve_ms_total > 0.0 {
+        format!(
+            "{:.0} %",
+            100.0 * run.timings.solve_ms_total / mpc.timings.solve_ms_total
+        )
     } else {
         "-".to_owned()
     }
@@ -321,10 +329,10 @@ fn time_ratio_sentence(summary: &Summary) -> String {
         let Some(mpc) = get(summary, &run.scenario, run.disturbed, "mpc", "default") else {
             continue;
         };
-        if mpc.solve_ms_total <= 0.0 {
+        if mpc.timings.solve_ms_total <= 0.0 {
             continue;
         }
-        let ratio = run.solve_ms_total / mpc.solve_ms_total;
+        let ratio = run.timings.solve_ms_total / mpc.timings.solve_ms_total;
         let target = if run.disturbed {
             DISTURBED_TIME_RATIO_TARGET
         } else {
@@ -335,10 +343,10 @@ fn time_ratio_sentence(summary: &Summary) -> String {
             run.scenario,
             if run.disturbed { " (disturbed)" } else { "" }
         );
-        let controller_ratio = if mpc.controller_ms_total > 0.0 {
+        let controller_ratio = if mpc.timings.controller_ms_total > 0.0 {
             format!(
                 "; controller time {:.0} %",
-                100.0 * run.controller_ms_total / mpc.controller_ms_total
+                100.0 * run.timings.controller_ms_total / mpc.timings.controller_ms_total
             )
         } else {
             String::new()
@@ -346,8 +354,8 @@ fn time_ratio_sentence(summary: &Summary) -> String {
         parts.push(format!(
             "{label} {:.0} % ({:.2} ms against {:.2} ms{controller_ratio})",
             100.0 * ratio,
-            run.solve_ms_total,
-            mpc.solve_ms_total
+            run.timings.solve_ms_total,
+            mpc.timings.solve_ms_total
         ));
         if ratio > target {
             missed.push(format!("{label} (target {:.0} %)", 100.0 * target));
@@ -430,12 +438,12 @@ pub fn tracking_section(summary: &Summary, number: usize, scenario: &str, label:
             mpc.map_or_else(|| "-".to_owned(), |m| percent_change(run.iae, m.iae)),
             run.iae_position,
             run.solves,
-            run.solve_ms_total,
-            run.controller_ms_total,
-            run.solve_us_median,
-            run.solve_us_p99,
-            run.solve_us_max,
-            run.step_us_max,
+            run.timings.solve_ms_total,
+            run.timings.controller_ms_total,
+            run.timings.solve_us_median,
+            run.timings.solve_us_p99,
+            run.timings.solve_us_max,
+            run.timings.step_us_max,
             run.observer_accuracy
                 .map_or_else(|| "-".to_owned(), |a| format!("{:.2} %", 100.0 * a)),
             run.cost_decrease_fraction
@@ -1496,10 +1504,10 @@ pub fn console_summary(reproduction: &Reproduction, summary: &Summary) -> String
             run.iae,
             run.itae,
             run.solves,
-            run.solve_ms_total,
-            run.solve_us_p99,
-            run.solve_us_max,
-            run.controller_ms_total,
+            run.timings.solve_ms_total,
+            run.timings.solve_us_p99,
+            run.timings.solve_us_max,
+            run.timings.controller_ms_total,
             run.observer_accuracy
                 .map(|a| format!(" accuracy {:.2} %", 100.0 * a))
                 .unwrap_or_default()
@@ -1563,12 +1571,14 @@ mod tests {
             iae_position: 1.0,
             solves: 100,
             steps: 301,
-            solve_us_median: 1.0,
-            solve_us_p99: 1.0,
-            solve_us_max: 1.0,
-            solve_ms_total: 1.0,
-            controller_ms_total: 1.0,
-            step_us_max: 1.0,
+            timings: crate::summary::RunTimings {
+                solve_us_median: 1.0,
+                solve_us_p99: 1.0,
+                solve_us_max: 1.0,
+                solve_ms_total: 1.0,
+                controller_ms_total: 1.0,
+                step_us_max: 1.0,
+            },
             observer_accuracy: None,
             cost_decrease_fraction: None,
             failed_solves: 0,
@@ -1812,8 +1822,8 @@ mod tests {
         let timed = |controller: &str, disturbed: bool, solve_ms: f64, controller_ms: f64| {
             let mut r = run(controller, "default", 1.0, 0.5);
             r.disturbed = disturbed;
-            r.solve_ms_total = solve_ms;
-            r.controller_ms_total = controller_ms;
+            r.timings.solve_ms_total = solve_ms;
+            r.timings.controller_ms_total = controller_ms;
             r
         };
         // Nominal 3/10 = 30 % (target 40 %), disturbed 5/10 = 50 % (target 60 %): both met.

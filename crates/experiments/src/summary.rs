@@ -7,6 +7,44 @@ use tracking::Scenario;
 use tracking::metrics::RunMetrics;
 use tracking::runner::RunLog;
 
+/// The timings of one closed-loop run, as `summary.json` and the sweep files hold them
+/// (machine dependent: `--check` does not compare them).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct RunTimings {
+    /// Median solve time, us.
+    pub solve_us_median: f64,
+    /// 99th percentile solve time, us.
+    #[serde(default)]
+    pub solve_us_p99: f64,
+    /// Largest solve time, us.
+    #[serde(default)]
+    pub solve_us_max: f64,
+    /// Sum of the solve times over the run, ms.
+    #[serde(default)]
+    pub solve_ms_total: f64,
+    /// Sum of the control-step times (observer and `Controller::control`: trigger, lifting,
+    /// QP, compensation), ms.
+    #[serde(default)]
+    pub controller_ms_total: f64,
+    /// Largest control-step time, us.
+    #[serde(default)]
+    pub step_us_max: f64,
+}
+
+impl RunTimings {
+    /// The timings of a run's metrics.
+    pub fn of(metrics: &RunMetrics) -> Self {
+        Self {
+            solve_us_median: metrics.solve_us_median,
+            solve_us_p99: metrics.solve_us_p99,
+            solve_us_max: metrics.solve_us_max,
+            solve_ms_total: metrics.solve_ms_total,
+            controller_ms_total: metrics.controller_ms_total,
+            step_us_max: metrics.step_us_max,
+        }
+    }
+}
+
 /// One closed-loop run in `summary.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunSummary {
@@ -28,23 +66,10 @@ pub struct RunSummary {
     pub solves: usize,
     /// Number of control steps.
     pub steps: usize,
-    /// Median solve time, us (machine dependent; not compared by `--check`).
-    pub solve_us_median: f64,
-    /// 99th percentile solve time, us (machine dependent; not compared by `--check`).
-    pub solve_us_p99: f64,
-    /// Largest solve time, us (machine dependent, like every timing below).
-    #[serde(default)]
-    pub solve_us_max: f64,
-    /// Sum of the solve times over the run, ms.
-    #[serde(default)]
-    pub solve_ms_total: f64,
-    /// Sum of the control-step times (observer and `Controller::control`: trigger, lifting,
-    /// QP, compensation), ms.
-    #[serde(default)]
-    pub controller_ms_total: f64,
-    /// Largest control-step time, us.
-    #[serde(default)]
-    pub step_us_max: f64,
+    /// The run's timings (machine dependent; not compared by `--check`), their fields at this
+    /// level of the JSON.
+    #[serde(flatten)]
+    pub timings: RunTimings,
     /// Observer accuracy after 2 s, when an observer ran against a disturbance.
     pub observer_accuracy: Option<f64>,
     /// Fraction of consecutive solves whose optimal cost fell (eq. 50).
@@ -283,12 +308,7 @@ impl RunSummary {
             iae_position: metrics.iae_position,
             solves: metrics.solves,
             steps: metrics.steps,
-            solve_us_median: metrics.solve_us_median,
-            solve_us_p99: metrics.solve_us_p99,
-            solve_us_max: metrics.solve_us_max,
-            solve_ms_total: metrics.solve_ms_total,
-            controller_ms_total: metrics.controller_ms_total,
-            step_us_max: metrics.step_us_max,
+            timings: RunTimings::of(&metrics),
             observer_accuracy: if disturbed {
                 metrics.observer_accuracy
             } else {
@@ -449,12 +469,14 @@ mod tests {
                 iae_position: 1.5,
                 solves: 301,
                 steps: 301,
-                solve_us_median: 10.0,
-                solve_us_p99: 100.0,
-                solve_us_max: 200.0,
-                solve_ms_total: 5.0,
-                controller_ms_total: 7.0,
-                step_us_max: 250.0,
+                timings: RunTimings {
+                    solve_us_median: 10.0,
+                    solve_us_p99: 100.0,
+                    solve_us_max: 200.0,
+                    solve_ms_total: 5.0,
+                    controller_ms_total: 7.0,
+                    step_us_max: 250.0,
+                },
                 observer_accuracy: None,
                 cost_decrease_fraction: Some(0.5),
                 failed_solves: 0,
@@ -493,12 +515,12 @@ mod tests {
     fn compare_ignores_timings_and_reports_every_other_changed_field() {
         let previous = summary();
         let mut timings = summary();
-        timings.runs[0].solve_us_median = 99.0;
-        timings.runs[0].solve_us_p99 = 999.0;
-        timings.runs[0].solve_us_max = 9999.0;
-        timings.runs[0].solve_ms_total = 50.0;
-        timings.runs[0].controller_ms_total = 70.0;
-        timings.runs[0].step_us_max = 2500.0;
+        timings.runs[0].timings.solve_us_median = 99.0;
+        timings.runs[0].timings.solve_us_p99 = 999.0;
+        timings.runs[0].timings.solve_us_max = 9999.0;
+        timings.runs[0].timings.solve_ms_total = 50.0;
+        timings.runs[0].timings.controller_ms_total = 70.0;
+        timings.runs[0].timings.step_us_max = 2500.0;
         assert!(compare(&previous, &timings).is_empty());
         // Every compared field, changed alone, is one difference naming it.
         type Change = (&'static str, fn(&mut Summary));

@@ -1,6 +1,7 @@
 //! Monte Carlo over disturbance seeds and initial offsets, run on all cores: per-seed
 //! metrics, their statistics, and the merge of shards run apart (cluster job arrays).
 
+use crate::summary::RunTimings;
 use crate::{ExperimentsError, StepContext};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -28,23 +29,9 @@ pub struct SeedResult {
     pub solves: usize,
     /// Observer accuracy, when an observer ran against a disturbance.
     pub observer_accuracy: Option<f64>,
-    /// Median solve time, us.
-    pub solve_us_median: f64,
-    /// 99th percentile of the solve time, us.
-    #[serde(default)]
-    pub solve_us_p99: f64,
-    /// Largest solve time, us.
-    #[serde(default)]
-    pub solve_us_max: f64,
-    /// Sum of the solve times, ms.
-    #[serde(default)]
-    pub solve_ms_total: f64,
-    /// Sum of the control-step times (observer and controller), ms.
-    #[serde(default)]
-    pub controller_ms_total: f64,
-    /// Largest control-step time, us.
-    #[serde(default)]
-    pub step_us_max: f64,
+    /// The run's timings, their fields at this level of the JSON.
+    #[serde(flatten)]
+    pub timings: RunTimings,
 }
 
 /// Mean, 95th percentile and worst of one metric.
@@ -105,10 +92,10 @@ fn statistics(results: &[SeedResult]) -> BTreeMap<String, Statistic> {
     // Compute per run: the machine's timings, in the same table as the control metrics.
     type Timing = (&'static str, fn(&SeedResult) -> f64);
     let timings: [Timing; 4] = [
-        ("solve_ms_total", |r| r.solve_ms_total),
-        ("controller_ms_total", |r| r.controller_ms_total),
-        ("solve_us_p99", |r| r.solve_us_p99),
-        ("step_us_max", |r| r.step_us_max),
+        ("solve_ms_total", |r| r.timings.solve_ms_total),
+        ("controller_ms_total", |r| r.timings.controller_ms_total),
+        ("solve_us_p99", |r| r.timings.solve_us_p99),
+        ("step_us_max", |r| r.timings.step_us_max),
     ];
     for (name, value) in timings {
         out.insert(
@@ -255,12 +242,7 @@ pub fn run(
                 itae: metrics.itae,
                 solves: metrics.solves,
                 observer_accuracy: metrics.observer_accuracy,
-                solve_us_median: metrics.solve_us_median,
-                solve_us_p99: metrics.solve_us_p99,
-                solve_us_max: metrics.solve_us_max,
-                solve_ms_total: metrics.solve_ms_total,
-                controller_ms_total: metrics.controller_ms_total,
-                step_us_max: metrics.step_us_max,
+                timings: RunTimings::of(&metrics),
             })
         })
         .collect::<Result<Vec<_>, _>>()?;
