@@ -154,3 +154,64 @@ pub fn import_recording(
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A fresh scratch folder for one test.
+    fn scratch(case: &str) -> PathBuf {
+        let dir =
+            std::env::temp_dir().join(format!("experiments-import-{case}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("scratch folder");
+        dir
+    }
+
+    #[test]
+    fn the_format_is_given_or_told_from_the_name() {
+        let csv = Path::new("drive.csv");
+        assert_eq!(
+            RecordingFormat::of(csv, None).ok(),
+            Some(RecordingFormat::Csv)
+        );
+        assert_eq!(
+            RecordingFormat::of(Path::new("bag.mcap"), None).ok(),
+            Some(RecordingFormat::Mcap)
+        );
+        assert_eq!(
+            RecordingFormat::of(csv, Some("mcap")).ok(),
+            Some(RecordingFormat::Mcap)
+        );
+        let unknown = RecordingFormat::of(csv, Some("bag")).expect_err("unknown format");
+        assert_eq!(
+            unknown.to_string(),
+            "unknown --format \"bag\" (expected mcap or csv)"
+        );
+        let unnamed = RecordingFormat::of(Path::new("drive.txt"), None).expect_err("no format");
+        assert!(unnamed.to_string().contains("drive.txt"), "{unnamed}");
+        assert!(matches!(
+            parse_twist_angular("yaw-rate"),
+            Ok(TwistAngular::YawRate)
+        ));
+        assert!(parse_twist_angular("angle").is_err());
+    }
+
+    #[test]
+    fn a_rosbag_folder_must_hold_exactly_one_mcap_file() {
+        let dir = scratch("folder");
+        let none = mcap_file(&dir).expect_err("empty folder");
+        assert!(none.to_string().ends_with("holds no .mcap file"), "{none}");
+        std::fs::write(dir.join("a.mcap"), b"").expect("write");
+        std::fs::write(dir.join("metadata.yaml"), b"").expect("write");
+        assert_eq!(mcap_file(&dir).ok(), Some(dir.join("a.mcap")));
+        assert_eq!(
+            RecordingFormat::of(&dir, None).ok(),
+            Some(RecordingFormat::Mcap)
+        );
+        std::fs::write(dir.join("b.mcap"), b"").expect("write");
+        let two = mcap_file(&dir).expect_err("two bags");
+        assert!(two.to_string().contains("holds 2 .mcap files"), "{two}");
+        std::fs::remove_dir_all(&dir).expect("clean up");
+    }
+}

@@ -418,4 +418,40 @@ mod tests {
         let error = parse_spec_toml("no_such_key = 1").expect_err("unknown key");
         assert!(error.to_string().contains("no_such_key"), "{error}");
     }
+
+    #[test]
+    fn two_model_files_agree_only_when_their_matrices_do() {
+        use tracking::vehicle_sim::{DataConfig, generate};
+        let data = generate(&DataConfig {
+            runs: 8,
+            duration: 5.0,
+            ..DataConfig::default()
+        })
+        .expect("data");
+        let spec = ModelSpec::car_default();
+        let model = KoopmanModel::fit(&data, &spec).expect("fit");
+        let bytes = model.to_bytes().expect("encodes");
+        assert!(model_files_agree(&bytes, &bytes, 0.0));
+        // A ridge a million times larger moves the matrices well beyond 1e-9.
+        let stiffer = ModelSpec {
+            ridge: spec.ridge.max(1e-9) * 1e6,
+            ..spec.clone()
+        };
+        let other = KoopmanModel::fit(&data, &stiffer).expect("fit");
+        let other_bytes = other.to_bytes().expect("encodes");
+        let difference = largest_relative_difference(&model, &other).expect("same shapes");
+        assert!(difference > 1e-9, "{difference}");
+        assert!(!model_files_agree(&bytes, &other_bytes, 1e-9));
+        assert!(model_files_agree(&bytes, &other_bytes, difference));
+        assert!(!model_files_agree(&bytes, b"not a model", 1.0));
+        assert_eq!(
+            parse_stability("constrained").ok(),
+            Some(Stability::Constrained)
+        );
+        let error = parse_stability("stable").expect_err("unknown");
+        assert_eq!(
+            error.to_string(),
+            "unknown stability option \"stable\" (constrained or unconstrained)"
+        );
+    }
 }

@@ -8,6 +8,8 @@ use crate::reproduction_figures::write_figures;
 use crate::robustness::{self, SuiteRuns};
 use crate::summary::Summary;
 use crate::sweep::Shard;
+#[cfg(test)]
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use tracking::metrics::RunMetrics;
 use tracking::runner::RunLog;
@@ -256,4 +258,51 @@ pub fn metrics_line(controller: &str, scenario: &str, metrics: &RunMetrics) -> S
             .map(|a| format!(", observer accuracy {:.2} %", 100.0 * a))
             .unwrap_or_default()
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_existing_output_is_refused_without_force_and_json_files_are_named() {
+        let dir = std::env::temp_dir().join(format!("experiments-outputs-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("scratch folder");
+        let taken = dir.join("taken.json");
+        std::fs::write(&taken, "{\"a\": 1}").expect("write");
+        let free = dir.join("free.json");
+        let refused = refuse_to_overwrite([free.as_path(), taken.as_path()], false)
+            .expect_err("taken exists");
+        assert!(
+            matches!(&refused, ExperimentsError::Tracking(TrackingError::OutputExists { path }) if *path == taken),
+            "{refused}"
+        );
+        assert!(refuse_to_overwrite([taken.as_path()], true).is_ok());
+        assert!(refuse_to_overwrite([free.as_path()], false).is_ok());
+
+        let read: Vec<(PathBuf, BTreeMap<String, u32>)> =
+            read_json_files(std::slice::from_ref(&taken), "map").expect("a JSON map");
+        assert_eq!(read[0].1["a"], 1);
+        std::fs::write(&free, "not json").expect("write");
+        let bad = read_json_files::<BTreeMap<String, u32>>(std::slice::from_ref(&free), "map")
+            .expect_err("not JSON");
+        assert_eq!(bad.to_string(), format!("{} is not a map", free.display()));
+        let missing = read_json_files::<BTreeMap<String, u32>>(&[dir.join("none.json")], "map")
+            .expect_err("missing");
+        assert!(missing.to_string().starts_with("cannot read "), "{missing}");
+        std::fs::remove_dir_all(&dir).expect("clean up");
+    }
+
+    #[test]
+    fn a_shard_writes_its_own_runs_file() {
+        let dir = Path::new("out");
+        assert_eq!(
+            RobustnessOutputs::new(dir, Shard::ALL).runs,
+            dir.join("runs.json")
+        );
+        let shard = Shard { index: 1, count: 3 };
+        let outputs = RobustnessOutputs::new(dir, shard);
+        assert_eq!(outputs.runs, dir.join("runs-1-of-3.json"));
+        assert_eq!(outputs.paths()[1], dir.join("summary.json"));
+    }
 }

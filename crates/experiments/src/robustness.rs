@@ -1023,6 +1023,26 @@ pub fn small_run(
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn the_suite_runs_the_controllers_named() {
+        let all = SuiteConfig::new(4, Shard::ALL);
+        assert_eq!(all.controllers.len(), ControllerKind::all().count());
+        let same = all.clone().with_controllers(&[]).expect("no names: all");
+        assert_eq!(same.controllers.len(), all.controllers.len());
+        let one = all
+            .clone()
+            .with_controllers(&["apet-mpc".to_owned()])
+            .expect("a known name");
+        assert_eq!(one.controllers.len(), 1);
+        assert_eq!(one.controllers[0].name(), "apet-mpc");
+        assert!(
+            one.describe(3)
+                .starts_with("3 cases x 1 controllers x 4 seeds on ")
+        );
+        assert!(all.with_controllers(&["pid".to_owned()]).is_err());
+    }
+
     use super::*;
 
     fn completed(iae: f64, solves: usize, accuracy: Option<f64>) -> RunOutcome {

@@ -305,6 +305,48 @@ pub fn markdown(file: &SweepFile) -> String {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn the_shard_option_defaults_to_the_whole_sweep_and_names_itself() {
+        assert_eq!(Shard::from_option(None).ok(), Some(Shard::ALL));
+        assert_eq!(
+            Shard::from_option(Some("1/3")).ok(),
+            Some(Shard { index: 1, count: 3 })
+        );
+        let error = Shard::from_option(Some("3/3")).expect_err("I >= N");
+        assert!(
+            error.to_string().starts_with("--shard: shard \"3/3\""),
+            "{error}"
+        );
+    }
+
+    #[test]
+    fn a_seed_result_keeps_its_timing_fields_at_the_top_of_the_json() {
+        let result = SeedResult {
+            seed: 4,
+            iae: 1.0,
+            itae: 2.0,
+            solves: 3,
+            observer_accuracy: None,
+            timings: RunTimings {
+                solve_us_median: 5.0,
+                step_us_max: 6.0,
+                ..RunTimings::default()
+            },
+        };
+        let json = serde_json::to_value(&result).expect("serialises");
+        assert_eq!(json["solve_us_median"], 5.0);
+        assert_eq!(json["step_us_max"], 6.0);
+        assert!(json.get("timings").is_none(), "{json}");
+        // An older file without the later timing fields still reads.
+        let old: SeedResult = serde_json::from_str(
+            r#"{"seed": 4, "iae": 1.0, "itae": 2.0, "solves": 3, "observer_accuracy": null, "solve_us_median": 5.0}"#,
+        )
+        .expect("reads");
+        assert_eq!(old.timings.solve_us_median, 5.0);
+        assert_eq!(old.timings.step_us_max, 0.0);
+    }
+
     use super::*;
 
     #[test]
