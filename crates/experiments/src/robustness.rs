@@ -162,6 +162,31 @@ pub struct SuiteConfig {
 }
 
 impl SuiteConfig {
+    /// Only the controllers `names` (all of them when empty).
+    ///
+    /// # Errors
+    /// An unknown controller name.
+    pub fn with_controllers(mut self, names: &[String]) -> Result<Self, ExperimentsError> {
+        if !names.is_empty() {
+            self.controllers = names
+                .iter()
+                .map(|name| ControllerKind::by_name(name))
+                .collect::<Result<_, _>>()?;
+        }
+        Ok(self)
+    }
+
+    /// What a run of `cases` cases is, for the console: cases x controllers x seeds on the
+    /// machine's threads.
+    pub fn describe(&self, cases: usize) -> String {
+        format!(
+            "{cases} cases x {} controllers x {} seeds on {} threads",
+            self.controllers.len(),
+            self.seeds.len(),
+            std::thread::available_parallelism().map_or(1, usize::from)
+        )
+    }
+
     /// Every controller on the seeds of `shard` among `0..seeds`.
     pub fn new(seeds: u64, shard: Shard) -> Self {
         Self {
@@ -998,6 +1023,26 @@ pub fn small_run(
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn the_suite_runs_the_controllers_named() {
+        let all = SuiteConfig::new(4, Shard::ALL);
+        assert_eq!(all.controllers.len(), ControllerKind::all().count());
+        let same = all.clone().with_controllers(&[]).expect("no names: all");
+        assert_eq!(same.controllers.len(), all.controllers.len());
+        let one = all
+            .clone()
+            .with_controllers(&["apet-mpc".to_owned()])
+            .expect("a known name");
+        assert_eq!(one.controllers.len(), 1);
+        assert_eq!(one.controllers[0].name(), "apet-mpc");
+        assert!(
+            one.describe(3)
+                .starts_with("3 cases x 1 controllers x 4 seeds on ")
+        );
+        assert!(all.with_controllers(&["pid".to_owned()]).is_err());
+    }
+
     use super::*;
 
     fn completed(iae: f64, solves: usize, accuracy: Option<f64>) -> RunOutcome {

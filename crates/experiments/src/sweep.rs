@@ -1,6 +1,7 @@
 //! Monte Carlo over disturbance seeds and initial offsets, run on all cores: per-seed
 //! metrics, their statistics, and the merge of shards run apart (cluster job arrays).
 
+use crate::summary::RunTimings;
 use crate::{ExperimentsError, StepContext};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -28,23 +29,9 @@ pub struct SeedResult {
     pub solves: usize,
     /// Observer accuracy, when an observer ran against a disturbance.
     pub observer_accuracy: Option<f64>,
-    /// Median solve time, us.
-    pub solve_us_median: f64,
-    /// 99th percentile of the solve time, us.
-    #[serde(default)]
-    pub solve_us_p99: f64,
-    /// Largest solve time, us.
-    #[serde(default)]
-    pub solve_us_max: f64,
-    /// Sum of the solve times, ms.
-    #[serde(default)]
-    pub solve_ms_total: f64,
-    /// Sum of the control-step times (observer and controller), ms.
-    #[serde(default)]
-    pub controller_ms_total: f64,
-    /// Largest control-step time, us.
-    #[serde(default)]
-    pub step_us_max: f64,
+    /// The run's timings, their fields at this level of the JSON.
+    #[serde(flatten)]
+    pub timings: RunTimings,
 }
 
 /// Mean, 95th percentile and worst of one metric.
@@ -105,10 +92,10 @@ fn statistics(results: &[SeedResult]) -> BTreeMap<String, Statistic> {
     // Compute per run: the machine's timings, in the same table as the control metrics.
     type Timing = (&'static str, fn(&SeedResult) -> f64);
     let timings: [Timing; 4] = [
-        ("solve_ms_total", |r| r.solve_ms_total),
-        ("controller_ms_total", |r| r.controller_ms_total),
-        ("solve_us_p99", |r| r.solve_us_p99),
-        ("step_us_max", |r| r.step_us_max),
+        ("solve_ms_total", |r| r.timings.solve_ms_total),
+        ("controller_ms_total", |r| r.timings.controller_ms_total),
+        ("solve_us_p99", |r| r.timings.solve_us_p99),
+        ("step_us_max", |r| r.timings.step_us_max),
     ];
     for (name, value) in timings {
         out.insert(
@@ -166,6 +153,16 @@ pub struct Shard {
 impl Shard {
     /// The whole sweep as one shard.
     pub const ALL: Self = Self { index: 0, count: 1 };
+
+    /// The shard written in `--shard` (`I/N`), the whole sweep without one.
+    ///
+    /// # Errors
+    /// A malformed shard, after the option's name.
+    pub fn from_option(text: Option<&str>) -> Result<Self, ExperimentsError> {
+        text.map_or(Ok(Self::ALL), |text| {
+            text.parse().step(|| "--shard".to_owned())
+        })
+    }
 
     /// This shard's seeds among `0..seeds`.
     pub fn seeds(self, seeds: u64) -> Vec<u64> {
@@ -245,12 +242,7 @@ pub fn run(
                 itae: metrics.itae,
                 solves: metrics.solves,
                 observer_accuracy: metrics.observer_accuracy,
-                solve_us_median: metrics.solve_us_median,
-                solve_us_p99: metrics.solve_us_p99,
-                solve_us_max: metrics.solve_us_max,
-                solve_ms_total: metrics.solve_ms_total,
-                controller_ms_total: metrics.controller_ms_total,
-                step_us_max: metrics.step_us_max,
+                timings: RunTimings::of(&metrics),
             })
         })
         .collect::<Result<Vec<_>, _>>()?;
@@ -313,6 +305,48 @@ pub fn markdown(file: &SweepFile) -> String {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn the_shard_option_defaults_to_the_whole_sweep_and_names_itself() {
+        assert_eq!(Shard::from_option(None).ok(), Some(Shard::ALL));
+        assert_eq!(
+            Shard::from_option(Some("1/3")).ok(),
+            Some(Shard { index: 1, count: 3 })
+        );
+        let error = Shard::from_option(Some("3/3")).expect_err("I >= N");
+        assert!(
+            error.to_string().starts_with("--shard: shard \"3/3\""),
+            "{error}"
+        );
+    }
+
+    #[test]
+    fn a_seed_result_keeps_its_timing_fields_at_the_top_of_the_json() {
+        let result = SeedResult {
+            seed: 4,
+            iae: 1.0,
+            itae: 2.0,
+            solves: 3,
+            observer_accuracy: None,
+            timings: RunTimings {
+                solve_us_median: 5.0,
+                step_us_max: 6.0,
+                ..RunTimings::default()
+            },
+        };
+        let json = serde_json::to_value(&result).expect("serialises");
+        assert_eq!(json["solve_us_median"], 5.0);
+        assert_eq!(json["step_us_max"], 6.0);
+        assert!(json.get("timings").is_none(), "{json}");
+        // An older file without the later timing fields still reads.
+        let old: SeedResult = serde_json::from_str(
+            r#"{"seed": 4, "iae": 1.0, "itae": 2.0, "solves": 3, "observer_accuracy": null, "solve_us_median": 5.0}"#,
+        )
+        .expect("reads");
+        assert_eq!(old.timings.solve_us_median, 5.0);
+        assert_eq!(old.timings.step_us_max, 0.0);
+    }
+
     use super::*;
 
     #[test]
