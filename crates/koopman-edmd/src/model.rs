@@ -6,11 +6,11 @@ use crate::error::{KoopmanError, check_finite, invalid};
 use crate::lifting::{LiftBuffers, Lifting};
 use crate::rate_limit::{self, InputRateLimit, limit_commands};
 use crate::regression::{
-    NormalEquations, RowSource, clear_upper_simd_state, second_thread_available,
+    NormalEquations, Regression, RowSource, clear_upper_simd_state, second_thread_available,
     solve_qr_rows_with_gram, spectral_radius,
 };
 use crate::spec::{Frame, ModelSpec, OutputMap, Scaling, Solver, Stability, Structure};
-use crate::stability::{StabilityReport, constrain_regression};
+use crate::stability::{Gram, StabilityReport, constrain_regression};
 use faer::reborrow::{Reborrow, ReborrowMut};
 use faer::{Mat, MatMut, MatRef};
 use serde::{Deserialize, Serialize};
@@ -510,16 +510,11 @@ impl KoopmanModel {
         let data = &*model_rate_data(dataset, spec)?;
         let rate_limit_warmup = warmup_steps(dataset, &spec.input_rate_limits, data.runs[0].dt);
         let first = &data.runs[0];
-        let mut prepared = prepare(data, spec, first.dt, first.output_dim(), first.input_dim())?;
+        let n_out = first.output_dim();
+        let mut prepared = prepare(data, spec, first.dt, n_out, first.input_dim())?;
         let n_lift = prepared.lifting.lifted_dim;
         let m = prepared.input_scale.len();
-        let columns = n_lift
-            + m
-            + if spec.structure == Structure::Bilinear {
-                m * n_lift
-            } else {
-                0
-            };
+        let columns = regressor_columns(n_lift, m, spec.structure);
         let n_samples = prepared.samples.len();
         if n_samples < columns {
             return Err(KoopmanError::TooFewSamples {
@@ -527,31 +522,8 @@ impl KoopmanModel {
                 columns,
             });
         }
-        for input in 0..m {
-            let value =
-                prepared.model_inputs[prepared.samples[0].run][prepared.samples[0].k][input];
-            let constant = prepared.samples.iter().all(|s| {
-                let v = prepared.model_inputs[s.run][s.k][input];
-                (v - value).abs() <= 1e-12 * value.abs().max(1e-300)
-            });
-            if constant {
-                return Err(KoopmanError::ConstantInput {
-                    index: input,
-                    value,
-                });
-            }
-        }
-        let mut states = prepared.lift_states();
-        // Column scales from the raw z(k) of every pair; each cached state is then scaled once.
-        let mut largest = vec![0.0f64; n_lift];
-        for &row in &states.start {
-            for (l, v) in largest.iter_mut().zip(states.row(row)) {
-                *l = l.max(v.abs());
-            }
-        }
-        prepared.lifting.fit_column_scale(&largest);
-        states.scale(&prepared.lifting.column_scale);
-        let n_out = first.output_dim();
+        check_inputs_vary(&prepared)?;
+        let states = lift_and_scale_states(&mut prepared);
         let needs_c_fit = match spec.output_map {
             OutputMap::LeastSquares => true,
             OutputMap::Selection => false,
@@ -569,90 +541,29 @@ impl KoopmanModel {
             ..rows
         };
         let constrained = spec.stability == Stability::Constrained;
-        let (regression, output_regression, gram) = match spec.solver {
-            Solver::Qr => {
-                let solve = |rows: &FitRows<'_>, want_gram: bool| {
-                    solve_qr_rows_with_gram(
-                        n_samples,
-                        rows.regressor,
-                        rows.sources.len() - rows.regressor,
-                        spec.ridge,
-                        rows,
-                        want_gram,
-                    )
-                };
-                let (regression, gram) = solve(&rows, constrained)?;
-                (
-                    regression,
-                    needs_c_fit
-                        .then(|| solve(&output_rows, false).map(|(fit, _)| fit))
-                        .transpose()?,
-                    gram,
-                )
-            }
-            Solver::NormalEquations => {
-                let equations = normal_equations(&rows, n_samples)?;
-                let regression = equations.solve(spec.ridge)?;
-                let output_regression = needs_c_fit
-                    .then(|| normal_equations(&output_rows, n_samples)?.solve(spec.ridge))
-                    .transpose()?;
-                (
-                    regression,
-                    output_regression,
-                    constrained.then(|| equations.gram()),
-                )
-            }
-        };
-        let (regression, stability) = match gram {
+        let solved = solve_regressions(
+            spec,
+            &rows,
+            needs_c_fit.then_some(&output_rows),
+            constrained,
+        )?;
+        let (regression, stability) = match solved.gram {
             Some(gram) => {
                 let (regression, report) =
-                    constrain_regression(regression, &gram, n_lift, spec.ridge)?;
+                    constrain_regression(solved.dynamics, &gram, n_lift, spec.ridge)?;
                 (regression, Some(report))
             }
-            None => (regression, None),
+            None => (solved.dynamics, None),
         };
         drop(states);
-        let k = &regression.coefficients;
-        let a = k.subrows(0, n_lift).transpose().to_owned();
-        let b = Mat::from_fn(n_lift, m, |i, j| {
-            k[(n_lift + j, i)] / prepared.input_scale[j]
-        });
-        let n = if spec.structure == Structure::Bilinear {
-            (0..m)
-                .map(|input| {
-                    let offset = n_lift + m + input * n_lift;
-                    Mat::from_fn(n_lift, n_lift, |i, j| {
-                        k[(offset + j, i)] / prepared.input_scale[input]
-                    })
-                })
-                .collect()
-        } else {
-            Vec::new()
-        };
-        let c = match output_regression {
-            Some(output) => output.coefficients.transpose().to_owned(),
-            None => {
-                let offset = prepared.lifting.state_offset().ok_or_else(|| {
-                    invalid("output_map", "\"selection\" needs the \"state\" observable")
-                })?;
-                let scale = prepared.lifting.column_scale.clone();
-                Mat::from_fn(
-                    n_out,
-                    n_lift,
-                    |i, j| {
-                        if j == offset + i { scale[j] } else { 0.0 }
-                    },
-                )
-            }
-        };
+        let (a, b, n) = dynamics_matrices(
+            &regression.coefficients,
+            n_lift,
+            &prepared.input_scale,
+            spec.structure,
+        );
+        let c = output_matrix(solved.output, &prepared.lifting, n_out)?;
         let rho = spectral_radius(a.as_ref())?;
-        let mut warnings = Vec::new();
-        if rho > SPECTRAL_RADIUS_WARNING {
-            warnings.push(format!(
-                "spectral radius of A is {rho:.6} > {SPECTRAL_RADIUS_WARNING}: long rollouts may \
-                 diverge; consider a ridge"
-            ));
-        }
         let training = TrainingMetadata {
             samples: regression.samples,
             runs: dataset.runs.len(),
@@ -664,7 +575,7 @@ impl KoopmanModel {
             spectral_radius: rho,
             dt: prepared.lifting.dt,
             stride: spec.stride,
-            warnings,
+            warnings: spectral_radius_warnings(rho),
             rate_limit_warmup,
             stability,
         };
@@ -823,6 +734,164 @@ impl KoopmanModel {
         }
         Ok(())
     }
+}
+
+/// Columns of the dynamics regressor `[z(k), u'(k), u'_i(k) z(k)]`.
+fn regressor_columns(n_lift: usize, m: usize, structure: Structure) -> usize {
+    n_lift
+        + m
+        + if structure == Structure::Bilinear {
+            m * n_lift
+        } else {
+            0
+        }
+}
+
+/// A model input that is constant over the snapshot pairs cannot be identified, whatever the
+/// ridge: refused, naming it.
+fn check_inputs_vary(prepared: &Prepared<'_>) -> Result<(), KoopmanError> {
+    let Some(&reference) = prepared.samples.first() else {
+        return Ok(());
+    };
+    for input in 0..prepared.input_scale.len() {
+        let value = prepared.model_inputs[reference.run][reference.k][input];
+        let constant = prepared.samples.iter().all(|s| {
+            let v = prepared.model_inputs[s.run][s.k][input];
+            (v - value).abs() <= 1e-12 * value.abs().max(1e-300)
+        });
+        if constant {
+            return Err(KoopmanError::ConstantInput {
+                index: input,
+                value,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Lifts every distinct state once, fits the lifting's column scale from the raw `z(k)` of
+/// every pair, and scales each cached state once.
+fn lift_and_scale_states(prepared: &mut Prepared<'_>) -> LiftedStates {
+    let mut states = prepared.lift_states();
+    let mut largest = vec![0.0f64; states.n_lift];
+    for &row in &states.start {
+        for (l, v) in largest.iter_mut().zip(states.row(row)) {
+            *l = l.max(v.abs());
+        }
+    }
+    prepared.lifting.fit_column_scale(&largest);
+    states.scale(&prepared.lifting.column_scale);
+    states
+}
+
+/// The regressions of a fit: the dynamics `K`, the output map when it is fitted, and the
+/// quadratic form of the dynamics problem when a stability constraint needs it.
+struct SolvedRegressions {
+    dynamics: Regression,
+    output: Option<Regression>,
+    gram: Option<Gram>,
+}
+
+/// Solves the dynamics regression (and the output one, when given) by the spec's solver.
+fn solve_regressions(
+    spec: &ModelSpec,
+    rows: &FitRows<'_>,
+    output_rows: Option<&FitRows<'_>>,
+    want_gram: bool,
+) -> Result<SolvedRegressions, KoopmanError> {
+    let n_samples = rows.prepared.samples.len();
+    match spec.solver {
+        Solver::Qr => {
+            let solve = |rows: &FitRows<'_>, want_gram: bool| {
+                solve_qr_rows_with_gram(
+                    n_samples,
+                    rows.regressor,
+                    rows.sources.len() - rows.regressor,
+                    spec.ridge,
+                    rows,
+                    want_gram,
+                )
+            };
+            let (dynamics, gram) = solve(rows, want_gram)?;
+            let output = output_rows
+                .map(|rows| solve(rows, false).map(|(fit, _)| fit))
+                .transpose()?;
+            Ok(SolvedRegressions {
+                dynamics,
+                output,
+                gram,
+            })
+        }
+        Solver::NormalEquations => {
+            let equations = normal_equations(rows, n_samples)?;
+            let dynamics = equations.solve(spec.ridge)?;
+            let output = output_rows
+                .map(|rows| normal_equations(rows, n_samples)?.solve(spec.ridge))
+                .transpose()?;
+            Ok(SolvedRegressions {
+                dynamics,
+                output,
+                gram: want_gram.then(|| equations.gram()),
+            })
+        }
+    }
+}
+
+/// `A`, `B` and the `N_i` from the coefficients `K` of the scaled regression (`B` and `N_i`
+/// divided by the input scale, so they act on the unscaled `u'`).
+fn dynamics_matrices(
+    k: &Mat<f64>,
+    n_lift: usize,
+    input_scale: &[f64],
+    structure: Structure,
+) -> (Mat<f64>, Mat<f64>, Vec<Mat<f64>>) {
+    let m = input_scale.len();
+    let a = k.subrows(0, n_lift).transpose().to_owned();
+    let b = Mat::from_fn(n_lift, m, |i, j| k[(n_lift + j, i)] / input_scale[j]);
+    let n = if structure == Structure::Bilinear {
+        (0..m)
+            .map(|input| {
+                let offset = n_lift + m + input * n_lift;
+                Mat::from_fn(n_lift, n_lift, |i, j| {
+                    k[(offset + j, i)] / input_scale[input]
+                })
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
+    (a, b, n)
+}
+
+/// `C`: the fitted output map, or the selection of the `state` observable (undoing its
+/// column scale).
+fn output_matrix(
+    output_regression: Option<Regression>,
+    lifting: &Lifting,
+    n_out: usize,
+) -> Result<Mat<f64>, KoopmanError> {
+    if let Some(output) = output_regression {
+        return Ok(output.coefficients.transpose().to_owned());
+    }
+    let offset = lifting
+        .state_offset()
+        .ok_or_else(|| invalid("output_map", "\"selection\" needs the \"state\" observable"))?;
+    let scale = &lifting.column_scale;
+    Ok(Mat::from_fn(n_out, lifting.lifted_dim, |i, j| {
+        if j == offset + i { scale[j] } else { 0.0 }
+    }))
+}
+
+/// The fit's warnings about a spectral radius `rho` of `A`.
+fn spectral_radius_warnings(rho: f64) -> Vec<String> {
+    let mut warnings = Vec::new();
+    if rho > SPECTRAL_RADIUS_WARNING {
+        warnings.push(format!(
+            "spectral radius of A is {rho:.6} > {SPECTRAL_RADIUS_WARNING}: long rollouts may \
+             diverge; consider a ridge"
+        ));
+    }
+    warnings
 }
 
 /// Rows gathered per `NormalEquations::add` (its own block size, so each block is multiplied
