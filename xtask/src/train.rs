@@ -108,8 +108,10 @@ fn parse_stability(text: &str) -> Result<Stability, String> {
     match text {
         "constrained" => Ok(Stability::Constrained),
         "unconstrained" => Ok(Stability::Unconstrained),
+        "constrained_least_squares" => Ok(Stability::ConstrainedLeastSquares),
         other => Err(format!(
-            "unknown stability option {other:?} (constrained or unconstrained)"
+            "unknown stability option {other:?} (constrained, constrained_least_squares or \
+             unconstrained)"
         )),
     }
 }

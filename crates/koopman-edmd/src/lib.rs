@@ -56,5 +56,7 @@ pub use spec::{
     Stability, Structure,
 };
 pub use stability::{
-    MAX_PARTNERS, PartialSchur, STABILITY_SHIFTS, StabilityReport, partial_schur, stable_projection,
+    CONSTRAINED_LS_MARGIN, GainConstraint, MAX_GAIN_CONSTRAINTS, MAX_PARTNERS, PartialSchur,
+    STABILITY_SHIFTS, StabilityReport, constraint_generation, gain_constrained_least_squares,
+    partial_schur, stable_projection,
 };

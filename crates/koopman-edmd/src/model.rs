@@ -10,7 +10,9 @@ use crate::regression::{
     solve_qr_rows_with_gram, spectral_radius,
 };
 use crate::spec::{Frame, ModelSpec, OutputMap, Scaling, Solver, Stability, Structure};
-use crate::stability::{Gram, StabilityReport, constrain_regression};
+use crate::stability::{
+    Gram, StabilityReport, constrain_regression, constrained_least_squares_regression,
+};
 use faer::reborrow::{Reborrow, ReborrowMut};
 use faer::{Mat, MatMut, MatRef};
 use serde::{Deserialize, Serialize};
@@ -540,7 +542,7 @@ impl KoopmanModel {
             regressor: n_lift,
             ..rows
         };
-        let constrained = spec.stability == Stability::Constrained;
+        let constrained = spec.stability != Stability::Unconstrained;
         let solved = solve_regressions(
             spec,
             &rows,
@@ -549,8 +551,16 @@ impl KoopmanModel {
         )?;
         let (regression, stability) = match solved.gram {
             Some(gram) => {
-                let (regression, report) =
-                    constrain_regression(solved.dynamics, &gram, n_lift, spec.ridge)?;
+                let (regression, report) = if spec.stability == Stability::ConstrainedLeastSquares {
+                    constrained_least_squares_regression(
+                        solved.dynamics,
+                        &gram,
+                        n_lift,
+                        spec.ridge,
+                    )?
+                } else {
+                    constrain_regression(solved.dynamics, &gram, n_lift, spec.ridge)?
+                };
                 (regression, Some(report))
             }
             None => (solved.dynamics, None),

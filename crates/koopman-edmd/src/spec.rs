@@ -233,6 +233,12 @@ pub enum Stability {
     /// the couplings between them kept; then `B` and the `N_i` are refitted with that `A`
     /// fixed (`crate::stability`). A stable least-squares `A` is kept as it is.
     Constrained,
+    /// `rho(A) <= 1` by the least squares over the whole `[A B N_i]` under gain constraints
+    /// `u' A v <= 1` from the top singular pairs of `A`, added one at a time until `A` is
+    /// stable (constraint generation, Boots et al. 2007), then refined towards the
+    /// unconstrained fit while it stays stable (`crate::stability::constraint_generation`). A
+    /// stable least-squares `A` is kept as it is.
+    ConstrainedLeastSquares,
 }
 
 /// Everything that defines a model before it sees data: the lifting and the fit options.

@@ -44,8 +44,12 @@ pub struct StabilityReport {
     /// Stable eigenvalues nearest to 1 set to `1 - shift` with them (the split partners; the
     /// count that gave the smallest one-step residual among `0..=MAX_PARTNERS`).
     pub partners: usize,
-    /// The shift used (one of [`STABILITY_SHIFTS`]; 0 when `A` was stable as fitted).
+    /// The shift used (one of [`STABILITY_SHIFTS`], or [`CONSTRAINED_LS_MARGIN`] for the
+    /// constrained least squares; 0 when `A` was stable as fitted).
     pub shift: f64,
+    /// Gain constraints added by constraint generation (0 for the Schur projection).
+    #[serde(default)]
+    pub constraints: usize,
 }
 
 /// The quadratic form of a least-squares problem `min (1/N) ||Y - Phi K||^2 + lambda ||K||^2`:
@@ -392,6 +396,7 @@ pub(crate) fn constrain_regression(
             unstable_moved: 0,
             partners: 0,
             shift: 0.0,
+            constraints: 0,
         };
         return Ok((unconstrained, report));
     }
@@ -429,6 +434,350 @@ pub(crate) fn constrain_regression(
         unstable_moved,
         partners,
         shift,
+        constraints: 0,
+    };
+    Ok((
+        Regression {
+            coefficients,
+            residual,
+            ..unconstrained
+        },
+        report,
+    ))
+}
+
+/// Margin of the constrained least squares: the gain constraints ask `u' A v <= 1 - margin`,
+/// and constraint generation stops, and the refinement settles, at a computed
+/// `rho(A) <= 1 - margin / 2`, so the round-off of the stored matrix's eigenvalues stays
+/// inside the disc. Over a 20-step horizon it scales a mode by `0.99998`.
+pub const CONSTRAINED_LS_MARGIN: f64 = 1e-6;
+
+/// Most gain constraints constraint generation adds before it gives up (each is one top
+/// singular pair of the current `A`; the lifted dimension is a few tens).
+pub const MAX_GAIN_CONSTRAINTS: usize = 400;
+
+/// Bisection steps of the refinement along a segment (the step along it is `2^-steps`).
+const REFINEMENT_STEPS: usize = 40;
+
+/// A linear constraint `left' A right <= bound` on the `A` of a fit (`left`, `right` of length
+/// `n`). With `left`, `right` the top singular pair of `A` it bounds the gain along that pair,
+/// which is how constraint generation (Boots, Siddiqi and Gordon, NIPS 2007) approaches
+/// `sigma_max(A) <= 1` one cut at a time.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GainConstraint {
+    /// The left vector `u`.
+    pub left: Vec<f64>,
+    /// The right vector `v`.
+    pub right: Vec<f64>,
+    /// The bound on `u' A v`.
+    pub bound: f64,
+}
+
+/// The least squares over the whole of `K = [A'; B'; N_i']` (`p x n`) subject to gain
+/// constraints on its first `n` rows, `A = K[0..n]'`:
+/// `min tr(K' H K) - 2 tr(V' K)` s.t. `u_i' A v_i <= d_i`, with `H` (`p x p`, positive
+/// definite: `G + N lambda I`) and `V` (`p x n`). Solved through its dual, which has one
+/// variable per constraint: with `w_i = H^-1 [v_i; 0]`, the optimum is
+/// `K = K0 - sum_i mu_i w_i u_i'` (`K0 = H^-1 V`), where `mu >= 0` minimises
+/// `mu' M mu / 2 - mu' (g - d)` with `M_ij = ([v_i; 0]' w_j) (u_i' u_j)` and
+/// `g_i = u_i' A0 v_i` (a QP of `r` variables solved by clarabel). Returns `K` and `mu`.
+///
+/// # Errors
+/// [`KoopmanError::Numerical`] when `H` is not positive definite or the dual QP fails;
+/// [`KoopmanError::InvalidParameter`]-style shape errors as `Numerical` too (the callers
+/// build the shapes).
+pub fn gain_constrained_least_squares(
+    h: MatRef<'_, f64>,
+    v: MatRef<'_, f64>,
+    constraints: &[GainConstraint],
+) -> Result<(Mat<f64>, Vec<f64>), KoopmanError> {
+    use faer::linalg::solvers::Solve;
+    let p = h.nrows();
+    let n = v.ncols();
+    if h.ncols() != p || v.nrows() != p || n > p {
+        return Err(KoopmanError::Numerical {
+            what: "shapes of the constrained least squares",
+        });
+    }
+    if constraints
+        .iter()
+        .any(|c| c.left.len() != n || c.right.len() != n || !c.bound.is_finite())
+    {
+        return Err(KoopmanError::Numerical {
+            what: "gain constraint of the wrong length or with a non-finite bound",
+        });
+    }
+    let llt = h.llt(Side::Lower).map_err(|_| KoopmanError::Numerical {
+        what: "cholesky of the constrained least squares' quadratic form",
+    })?;
+    let mut k = llt.solve(v);
+    let r = constraints.len();
+    if r == 0 {
+        return Ok((k, Vec::new()));
+    }
+    let extended = Mat::from_fn(
+        p,
+        r,
+        |i, j| {
+            if i < n { constraints[j].right[i] } else { 0.0 }
+        },
+    );
+    let w = llt.solve(&extended);
+    let vw = extended.transpose() * &w;
+    let lefts = Mat::from_fn(n, r, |i, j| constraints[j].left[i]);
+    let uu = lefts.transpose() * &lefts;
+    // g_i - d_i: how far the unconstrained optimum violates each constraint.
+    let kv = k.subrows(0, n).transpose() * extended.subrows(0, n);
+    let violation: Vec<f64> = (0..r)
+        .map(|i| {
+            let gain: f64 = (0..n).map(|a| lefts[(a, i)] * kv[(a, i)]).sum();
+            gain - constraints[i].bound
+        })
+        .collect();
+    let multipliers = solve_dual(
+        r,
+        |i, j| 0.5 * (vw[(i, j)] * uu[(i, j)] + vw[(j, i)] * uu[(j, i)]),
+        &violation,
+    )?;
+    for (i, &mu) in multipliers.iter().enumerate() {
+        if mu == 0.0 {
+            continue;
+        }
+        for a in 0..n {
+            let scale = mu * lefts[(a, i)];
+            for row in 0..p {
+                k[(row, a)] -= scale * w[(row, i)];
+            }
+        }
+    }
+    Ok((k, multipliers))
+}
+
+/// `min mu' M mu / 2 - mu' c` over `mu >= 0` by clarabel (`M` PSD, `r x r`, from `entry`).
+fn solve_dual(
+    r: usize,
+    entry: impl Fn(usize, usize) -> f64,
+    c: &[f64],
+) -> Result<Vec<f64>, KoopmanError> {
+    use clarabel::algebra::CscMatrix;
+    use clarabel::solver::{
+        DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
+    };
+    // Scaled so that the diagonal of M is about one: clarabel's tolerances are absolute.
+    let scale = (0..r).map(|i| entry(i, i)).fold(0.0f64, f64::max);
+    if !(scale.is_finite() && scale > 0.0) {
+        return Err(KoopmanError::Numerical {
+            what: "dual of the constrained least squares (zero or non-finite curvature)",
+        });
+    }
+    let (mut rows, mut cols, mut values) = (Vec::new(), Vec::new(), Vec::new());
+    for j in 0..r {
+        for i in 0..=j {
+            rows.push(i);
+            cols.push(j);
+            values.push(entry(i, j) / scale);
+        }
+    }
+    let p = CscMatrix::new_from_triplets(r, r, rows, cols, values);
+    let q: Vec<f64> = c.iter().map(|x| -x / scale).collect();
+    let a = CscMatrix::new_from_triplets(r, r, (0..r).collect(), (0..r).collect(), vec![-1.0; r]);
+    let b = vec![0.0; r];
+    let cones = [SupportedConeT::NonnegativeConeT(r)];
+    let settings = DefaultSettings {
+        verbose: false,
+        max_iter: 200,
+        tol_gap_abs: 1e-10,
+        tol_gap_rel: 1e-10,
+        tol_feas: 1e-10,
+        ..DefaultSettings::default()
+    };
+    let mut solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings).map_err(|_| {
+        KoopmanError::Numerical {
+            what: "setup of the dual of the constrained least squares",
+        }
+    })?;
+    solver.solve();
+    // Near-duplicate cuts make `M` nearly singular and the interior point may stop short of
+    // its tolerances; its iterate is still a feasible `mu`, and the caller checks the
+    // stability of what it gives, so only a failure without a finite iterate is an error.
+    let finite = solver.solution.x.iter().all(|x| x.is_finite());
+    match solver.solution.status {
+        SolverStatus::Solved
+        | SolverStatus::AlmostSolved
+        | SolverStatus::MaxIterations
+        | SolverStatus::InsufficientProgress
+            if finite =>
+        {
+            Ok(solver.solution.x.iter().map(|x| x.max(0.0)).collect())
+        }
+        _ => Err(KoopmanError::Numerical {
+            what: "dual of the constrained least squares (clarabel did not solve it)",
+        }),
+    }
+}
+
+/// The top singular pair `(u, sigma, v)` of `A` (`A v = sigma u`).
+fn top_singular_pair(a: MatRef<'_, f64>) -> Result<(Vec<f64>, f64, Vec<f64>), KoopmanError> {
+    let svd = a
+        .svd()
+        .map_err(|_| KoopmanError::Numerical { what: "svd of A" })?;
+    let values = svd.S().column_vector();
+    let top = (0..values.nrows())
+        .max_by(|&x, &y| values[x].total_cmp(&values[y]))
+        .ok_or(KoopmanError::Numerical {
+            what: "svd of an empty A",
+        })?;
+    let u = svd.U().col(top).iter().copied().collect();
+    let v = svd.V().col(top).iter().copied().collect();
+    Ok((u, values[top], v))
+}
+
+/// The stability-constrained least squares by constraint generation: from the least-squares
+/// `K0`, while the computed `rho(A) > 1 - margin / 2`, the top singular pair `(u, v)` of the
+/// current `A` adds the constraint `u' A v <= 1 - margin` and the whole `[A B N]` is refitted
+/// under all constraints so far ([`gain_constrained_least_squares`]). Each cut is a
+/// supporting half-space of the convex set `sigma_max(A) <= 1 - margin`, inside the stable
+/// set, so the iterates' objective only grows and the loop stops at the first stable one,
+/// long before `sigma_max` is reached. Then the refinement: along the segments from `K0` and
+/// from the last unstable iterate to that stable one, the point nearest the unstable end that
+/// still computes with `rho <= 1 - margin / 2` (bisection), and the best of the three by
+/// objective is kept. Returns `K` and the number of constraints.
+///
+/// # Errors
+/// As [`gain_constrained_least_squares`], and [`KoopmanError::Numerical`] when
+/// [`MAX_GAIN_CONSTRAINTS`] cuts do not make `A` stable.
+pub fn constraint_generation(
+    h: MatRef<'_, f64>,
+    v: MatRef<'_, f64>,
+    margin: f64,
+) -> Result<(Mat<f64>, usize), KoopmanError> {
+    let n = v.ncols();
+    let stable = |k: &Mat<f64>| -> Result<bool, KoopmanError> {
+        let a = k.subrows(0, n).transpose().to_owned();
+        Ok(spectral_radius(a.as_ref())? <= 1.0 - 0.5 * margin)
+    };
+    let (k0, _) = gain_constrained_least_squares(h, v, &[])?;
+    if stable(&k0)? {
+        return Ok((k0, 0));
+    }
+    let mut constraints = Vec::new();
+    let mut last_unstable = k0.clone();
+    let mut current = k0.clone();
+    while !stable(&current)? {
+        if constraints.len() >= MAX_GAIN_CONSTRAINTS {
+            return Err(KoopmanError::Numerical {
+                what: "constraint generation (no stable A within the constraint budget)",
+            });
+        }
+        last_unstable = current.clone();
+        let a = current.subrows(0, n).transpose().to_owned();
+        let (left, _, right) = top_singular_pair(a.as_ref())?;
+        constraints.push(GainConstraint {
+            left,
+            right,
+            bound: 1.0 - margin,
+        });
+        current = gain_constrained_least_squares(h, v, &constraints)?.0;
+    }
+    let objective = |k: &Mat<f64>| -> f64 {
+        let hk = h * k;
+        let mut total = 0.0;
+        for j in 0..n {
+            for i in 0..k.nrows() {
+                total += k[(i, j)] * (hk[(i, j)] - 2.0 * v[(i, j)]);
+            }
+        }
+        total
+    };
+    let mut best = (objective(&current), current.clone());
+    for start in [&k0, &last_unstable] {
+        let refined = refine_along_segment(start, &current, &stable)?;
+        let value = objective(&refined);
+        if value < best.0 {
+            best = (value, refined);
+        }
+    }
+    Ok((best.1, constraints.len()))
+}
+
+/// The point `start + t (end - start)` with the smallest `t` in `[0, 1]` found by bisection
+/// that is `stable` (`end` is; `start` is not), so the returned point is stable.
+fn refine_along_segment(
+    start: &Mat<f64>,
+    end: &Mat<f64>,
+    stable: &impl Fn(&Mat<f64>) -> Result<bool, KoopmanError>,
+) -> Result<Mat<f64>, KoopmanError> {
+    let at = |t: f64| start + (end - start) * faer::Scale(t);
+    let (mut low, mut high) = (0.0, 1.0);
+    let mut best = end.clone();
+    for _ in 0..REFINEMENT_STEPS {
+        let middle = 0.5 * (low + high);
+        let candidate = at(middle);
+        if stable(&candidate)? {
+            high = middle;
+            best = candidate;
+        } else {
+            low = middle;
+        }
+    }
+    Ok(best)
+}
+
+/// The stability-constrained regression by constraint generation ([`constraint_generation`]
+/// on the fit's quadratic form, the ridge included). A stable least-squares `A` is kept.
+///
+/// # Errors
+/// As [`constraint_generation`].
+pub(crate) fn constrained_least_squares_regression(
+    unconstrained: Regression,
+    gram: &Gram,
+    n: usize,
+    ridge: f64,
+) -> Result<(Regression, StabilityReport), KoopmanError> {
+    let a = unconstrained
+        .coefficients
+        .subrows(0, n)
+        .transpose()
+        .to_owned();
+    let radius_before = spectral_radius(a.as_ref())?;
+    let unstable_moved = a
+        .eigenvalues()
+        .map_err(|_| KoopmanError::Numerical {
+            what: "eigenvalues of A",
+        })?
+        .iter()
+        .filter(|z: &&c64| z.norm() > 1.0)
+        .count();
+    if radius_before <= 1.0 {
+        let report = StabilityReport {
+            radius_before,
+            radius_after: radius_before,
+            residual_before: unconstrained.residual,
+            residual_after: unconstrained.residual,
+            unstable_moved: 0,
+            partners: 0,
+            shift: 0.0,
+            constraints: 0,
+        };
+        return Ok((unconstrained, report));
+    }
+    let mut h = gram.g.clone();
+    for i in 0..h.nrows() {
+        h[(i, i)] += gram.samples as f64 * ridge;
+    }
+    let (coefficients, constraints) =
+        constraint_generation(h.as_ref(), gram.v.as_ref(), CONSTRAINED_LS_MARGIN)?;
+    let residual = gram.relative_residual(coefficients.as_ref());
+    let stored_a = coefficients.subrows(0, n).transpose().to_owned();
+    let report = StabilityReport {
+        radius_before,
+        radius_after: spectral_radius(stored_a.as_ref())?,
+        residual_before: unconstrained.residual,
+        residual_after: residual,
+        unstable_moved,
+        partners: 0,
+        shift: CONSTRAINED_LS_MARGIN,
+        constraints,
     };
     Ok((
         Regression {
