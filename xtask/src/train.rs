@@ -26,12 +26,14 @@ pub struct Args {
     /// Fit the model the controllers use, by the control recipe: the control lifting (unless
     /// `--lifting` names another), the data brought to the 0.1 s control step by a stride
     /// (the data step must divide 0.1 s), the mirror image added, and `rho(A) <= 1`
-    /// (`--stability constrained`, unless `--stability` says otherwise).
+    /// (`--stability constrained_least_squares`, unless `--stability` says otherwise).
     #[arg(long)]
     for_control: bool,
-    /// Stability option overriding the spec's (and the recipe's): `constrained` makes
-    /// `rho(A) <= 1` (unstable eigenvalues and their split partners set to 1 in a Schur form
-    /// of `A`, then `B` refitted with `A` fixed), `unconstrained` is plain least squares.
+    /// Stability option overriding the spec's (and the recipe's): `constrained_least_squares`
+    /// makes `rho(A) <= 1` by a least squares over the whole `[A B]` under gain constraints
+    /// (constraint generation), `constrained` by a Schur-form projection of `A` (unstable
+    /// eigenvalues and their split partners set to 1, then `B` refitted with `A` fixed),
+    /// `unconstrained` is plain least squares.
     #[arg(long, value_parser = parse_stability)]
     stability: Option<Stability>,
     /// Ridge lambda, overriding the spec's.

@@ -2,8 +2,7 @@
 //! rate (0.1 s), mirrored, fitted with a lifting the caller passes in (the repository's is
 //! `fixtures/liftings/control.toml`, which `cargo xtask` reads) under the stability
 //! constraint (`rho(A) <= 1`); and the committed control model of the `car` preset, that
-//! recipe on generated near-operation data (unconstrained for now,
-//! [`SHIPPED_CONTROL_STABILITY`]).
+//! recipe on generated near-operation data ([`SHIPPED_CONTROL_STABILITY`]).
 
 use crate::ExperimentsError;
 use crate::models::{SymmetryCopies, with_symmetry_copies};
@@ -50,13 +49,11 @@ pub fn fit_control_model(seed: u64, lifting: &ModelSpec) -> Result<KoopmanModel,
 }
 
 /// Stability option of the committed control model `fixtures/models/control_car.bin` (and of
-/// the reproduction, which fits the same model). Unconstrained for now: with
-/// [`CONTROL_STABILITY`] the reproduction's IAE rises by +4.7 % (mpc) to +21 % (rbf-apet-mpc)
-/// on the line, the observer accuracy falls from 90 to 80 %, and the end-to-end test of the
-/// `tracking` crate fails (rbf-apet-mpc leaves 0.57 m of the 5 m offset after 5 s, against its
-/// 0.5 m bound); crates/koopman-edmd/README.md, "Stable fits". Set it to
-/// [`CONTROL_STABILITY`] and run `cargo xtask fixtures` to ship the constrained model.
-pub const SHIPPED_CONTROL_STABILITY: Stability = Stability::Unconstrained;
+/// the reproduction, which fits the same model): the control recipe's [`CONTROL_STABILITY`],
+/// the constrained least squares (spectral radius 1.010904 -> 0.9999995, one-step residual
+/// +0.8 %, line IAE with mpc -0.05 % and apet-mpc +1.0 %; crates/koopman-edmd/README.md,
+/// "Stable fits"). `cargo xtask fixtures` writes the model.
+pub const SHIPPED_CONTROL_STABILITY: Stability = CONTROL_STABILITY;
 
 /// Model sample time of the controllers' model, s (horizon 20 = 2 s).
 pub const CONTROL_DT: f64 = 0.1;
@@ -65,10 +62,12 @@ pub const CONTROL_DT: f64 = 0.1;
 /// 0.019999... after the subtraction of stamps).
 const STRIDE_TOLERANCE: f64 = 1e-6;
 
-/// Stability option of the control recipe: `rho(A) <= 1` by construction (the least-squares
-/// fit of the control lifting has `rho(A)` 1.011 on the `car` preset and 1.029 on `hunter`;
-/// cost measured in crates/koopman-edmd/README.md, "Stable fits").
-pub const CONTROL_STABILITY: Stability = Stability::Constrained;
+/// Stability option of the control recipe: `rho(A) <= 1` by construction, by the constrained
+/// least squares over the whole `[A B]` (constraint generation; the least-squares fit of the
+/// control lifting has `rho(A)` 1.011 on the `car` preset and 1.029 on `hunter`). It costs
+/// +0.2 to +4.2 % one-step residual where the Schur projection (`Stability::Constrained`)
+/// cost +6.5 to +48.6 %; crates/koopman-edmd/README.md, "Stable fits".
+pub const CONTROL_STABILITY: Stability = Stability::ConstrainedLeastSquares;
 
 /// The control recipe applied to a lifting for data sampled at `data_dt`: the stride that
 /// brings the data to [`CONTROL_DT`] (the inputs averaged over each block) and the stability
