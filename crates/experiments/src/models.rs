@@ -108,14 +108,19 @@ pub fn fit_diagnostics(model: &KoopmanModel) -> String {
         t.spectral_radius,
     );
     if let Some(stability) = &t.stability {
+        let how = if stability.constraints > 0 {
+            format!("{} gain constraints, margin", stability.constraints)
+        } else {
+            format!(
+                "{} unstable and {} partner eigenvalues moved to 1 - shift,",
+                stability.unstable_moved, stability.partners
+            )
+        };
         report.push_str(&format!(
-            "\nstability constrained: spectral radius {:.6} -> {:.9} ({} unstable and {} \
-             partner eigenvalues moved to 1 - {:e}), one-step residual {:.3e} -> {:.3e} \
-             ({:+.1} %)",
+            "\nstability constrained: spectral radius {:.6} -> {:.9} ({how} {:e}), one-step \
+             residual {:.3e} -> {:.3e} ({:+.1} %)",
             stability.radius_before,
             stability.radius_after,
-            stability.unstable_moved,
-            stability.partners,
             stability.shift,
             stability.residual_before,
             stability.residual_after,
@@ -156,10 +161,11 @@ pub fn parse_stability(text: &str) -> Result<Stability, ExperimentsError> {
     match text {
         "constrained" => Ok(Stability::Constrained),
         "unconstrained" => Ok(Stability::Unconstrained),
+        "constrained_least_squares" => Ok(Stability::ConstrainedLeastSquares),
         other => Err(ExperimentsError::UnknownOption {
             option: "stability option",
             value: other.to_owned(),
-            expected: "constrained or unconstrained",
+            expected: "constrained, constrained_least_squares or unconstrained",
         }),
     }
 }
@@ -451,7 +457,7 @@ mod tests {
         let error = parse_stability("stable").expect_err("unknown");
         assert_eq!(
             error.to_string(),
-            "unknown stability option \"stable\" (constrained or unconstrained)"
+            "unknown stability option \"stable\" (constrained, constrained_least_squares or unconstrained)"
         );
     }
 }
