@@ -5,10 +5,16 @@
 
 use crate::error::{ObserverError, check_finite, check_len};
 use crate::residual::check_model_shapes;
-use faer::{Mat, MatRef};
+use faer::diag::Diag;
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::linalg::matmul::matmul;
+use faer::linalg::svd::{self, ComputeSvdVectors};
+use faer::{Accum, ColMut, ColRef, Mat, MatRef, Par};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
-use tracking_core::{Command, Compensator, CoreError, DynError, InputBounds, LiftedModel, Window};
+use tracking_core::{
+    Command, Compensator, CoreError, DynError, InputBounds, LiftedModel, LiftedState, Window,
+};
 
 /// Which compensation [`DisturbanceCompensator`] applies.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -106,50 +112,125 @@ pub fn damped_pseudo_inverse(
     relative_cutoff: f64,
     damping: f64,
 ) -> Result<Mat<f64>, ObserverError> {
-    CompensationConfig {
-        mode: Compensation::None,
-        damping,
-        relative_cutoff,
+    let mut workspace = PseudoInverseWorkspace::new(matrix.nrows(), matrix.ncols());
+    workspace.compute(matrix, relative_cutoff, damping)?;
+    Ok(workspace.inverse)
+}
+
+/// The storage of [`damped_pseudo_inverse`] for one shape, made once: the thin SVD's factors
+/// and scratch, the scaled right factor and the result, so that repeated inversions (one per
+/// control step) allocate nothing.
+struct PseudoInverseWorkspace {
+    u: Mat<f64>,
+    v: Mat<f64>,
+    singular: Diag<f64>,
+    scratch: MemBuffer,
+    inverse: Mat<f64>,
+}
+
+impl PseudoInverseWorkspace {
+    fn new(rows: usize, cols: usize) -> Self {
+        let rank_dim = rows.min(cols);
+        let scratch = svd::svd_scratch::<f64>(
+            rows,
+            cols,
+            ComputeSvdVectors::Thin,
+            ComputeSvdVectors::Thin,
+            Par::Seq,
+            Default::default(),
+        );
+        Self {
+            u: Mat::zeros(rows, rank_dim),
+            v: Mat::zeros(cols, rank_dim),
+            singular: Diag::zeros(rank_dim),
+            scratch: MemBuffer::new(scratch),
+            inverse: Mat::zeros(cols, rows),
+        }
     }
-    .validate()?;
+
+    /// Writes the damped pseudo-inverse of `matrix` (of the workspace's shape) into
+    /// `self.inverse`.
+    fn compute(
+        &mut self,
+        matrix: MatRef<'_, f64>,
+        relative_cutoff: f64,
+        damping: f64,
+    ) -> Result<(), ObserverError> {
+        CompensationConfig {
+            mode: Compensation::None,
+            damping,
+            relative_cutoff,
+        }
+        .validate()?;
+        check_len(
+            "rows of the matrix to invert",
+            self.u.nrows(),
+            matrix.nrows(),
+        )?;
+        check_len(
+            "columns of the matrix to invert",
+            self.v.nrows(),
+            matrix.ncols(),
+        )?;
+        check_matrix_finite("matrix to invert", matrix)?;
+        if matrix.nrows() == 0 || matrix.ncols() == 0 {
+            self.inverse.fill(0.0);
+            return Ok(());
+        }
+        svd::svd(
+            matrix,
+            self.singular.as_mut(),
+            Some(self.u.as_mut()),
+            Some(self.v.as_mut()),
+            Par::Seq,
+            MemStack::new(&mut self.scratch),
+            Default::default(),
+        )
+        .map_err(|e| ObserverError::Decomposition(format!("{e:?}")))?;
+        let singular = self.singular.column_vector();
+        let s_max = singular.iter().copied().fold(0.0, f64::max);
+        // V diag(f(s)) U': the columns of V (no longer needed) are scaled by f(s) in place.
+        for (r, &s) in singular.iter().enumerate() {
+            let gain = if s_max > 0.0 && s > relative_cutoff * s_max {
+                s / (s * s + damping * damping)
+            } else {
+                0.0
+            };
+            self.v
+                .col_mut(r)
+                .iter_mut()
+                .for_each(|entry| *entry *= gain);
+        }
+        matmul(
+            self.inverse.as_mut(),
+            Accum::Replace,
+            self.v.as_ref(),
+            self.u.transpose(),
+            1.0,
+            Par::Seq,
+        );
+        Ok(())
+    }
+}
+
+/// [`CoreError::NonFinite`] naming the first non-finite entry of `matrix`, column-major.
+fn check_matrix_finite(what: &'static str, matrix: MatRef<'_, f64>) -> Result<(), ObserverError> {
+    if matrix.is_all_finite() {
+        return Ok(());
+    }
     for j in 0..matrix.ncols() {
         for i in 0..matrix.nrows() {
             let value = matrix[(i, j)];
             if !value.is_finite() {
                 return Err(ObserverError::Core(CoreError::NonFinite {
-                    what: "matrix to invert",
+                    what,
                     index: i + j * matrix.nrows(),
                     value,
                 }));
             }
         }
     }
-    let (rows, cols) = (matrix.nrows(), matrix.ncols());
-    if rows == 0 || cols == 0 {
-        return Ok(Mat::zeros(cols, rows));
-    }
-    let svd = matrix
-        .thin_svd()
-        .map_err(|e| ObserverError::Decomposition(format!("{e:?}")))?;
-    let (u, v) = (svd.U(), svd.V());
-    let singular = svd.S().column_vector();
-    let rank_dim = singular.nrows();
-    let s_max = (0..rank_dim).map(|i| singular[i]).fold(0.0, f64::max);
-    let inverted: Vec<f64> = (0..rank_dim)
-        .map(|i| {
-            let s = singular[i];
-            if s_max > 0.0 && s > relative_cutoff * s_max {
-                s / (s * s + damping * damping)
-            } else {
-                0.0
-            }
-        })
-        .collect();
-    Ok(Mat::from_fn(cols, rows, |i, j| {
-        (0..rank_dim)
-            .map(|r| v[(i, r)] * inverted[r] * u[(j, r)])
-            .sum()
-    }))
+    Ok(())
 }
 
 /// The input-side correction `u'_d = (C B)^+ d_hat` of eq. (30), in model-input space
@@ -169,38 +250,93 @@ pub fn input_correction(
     disturbance: &[f64],
     config: &CompensationConfig,
 ) -> Result<[f64; 2], ObserverError> {
-    check_len("disturbance estimate", 3, disturbance.len())?;
-    check_finite("disturbance estimate", disturbance)?;
     let n = check_model_shapes(model)?.lifted_dim();
-    let lifted = model.lift(window).map_err(ObserverError::Lift)?;
-    check_len("lifted state", n, lifted.z.len())?;
-    check_finite("lifted state", &lifted.z)?;
-    let (b, c) = (model.b(), model.c());
-    let bilinear = model.bilinear();
-    // Effective input matrix at z: column i is B e_i + N_i z.
-    let effective_b = Mat::from_fn(n, 2, |row, input| {
-        b[(row, input)]
-            + bilinear.get(input).map_or(0.0, |n_i| {
-                (0..n).map(|col| n_i[(row, col)] * lifted.z[col]).sum()
-            })
-    });
-    let cb = Mat::from_fn(3, 2, |row, input| {
-        (0..n).map(|k| c[(row, k)] * effective_b[(k, input)]).sum()
-    });
-    let pinv = damped_pseudo_inverse(cb.as_ref(), config.relative_cutoff, config.damping)?;
-    let local = match lifted.frame {
-        Some(origin) => {
-            let (dx, dy) = origin.rotate_into(disturbance[0], disturbance[1]);
-            [dx, dy, disturbance[2]]
+    InputCorrectionWorkspace::new(n).correction(model, window, disturbance, config)
+}
+
+/// The storage of [`input_correction`] for a model of lifted dimension `n`, made once by
+/// [`DisturbanceCompensator::new`]: the lifted state, `B + [N_1 z, N_2 z]`, `C B` and the
+/// pseudo-inverse's workspace.
+struct InputCorrectionWorkspace {
+    lifted: LiftedState,
+    effective_b: Mat<f64>,
+    cb: Mat<f64>,
+    pseudo_inverse: PseudoInverseWorkspace,
+}
+
+impl InputCorrectionWorkspace {
+    fn new(lifted_dim: usize) -> Self {
+        Self {
+            lifted: LiftedState {
+                z: vec![0.0; lifted_dim],
+                frame: None,
+            },
+            effective_b: Mat::zeros(lifted_dim, 2),
+            cb: Mat::zeros(3, 2),
+            pseudo_inverse: PseudoInverseWorkspace::new(3, 2),
         }
-        None => [disturbance[0], disturbance[1], disturbance[2]],
-    };
-    let mut correction = [0.0; 2];
-    for (i, out) in correction.iter_mut().enumerate() {
-        *out = (0..3).map(|j| pinv[(i, j)] * local[j]).sum();
     }
-    check_finite("input correction", &correction)?;
-    Ok(correction)
+
+    /// [`input_correction`] with this storage.
+    fn correction(
+        &mut self,
+        model: &dyn LiftedModel,
+        window: Window<'_>,
+        disturbance: &[f64],
+        config: &CompensationConfig,
+    ) -> Result<[f64; 2], ObserverError> {
+        check_len("disturbance estimate", 3, disturbance.len())?;
+        check_finite("disturbance estimate", disturbance)?;
+        let matrices = check_model_shapes(model)?;
+        let n = matrices.lifted_dim();
+        check_len("lifted dimension of the model", self.effective_b.nrows(), n)?;
+        model
+            .lift_into(window, &mut self.lifted)
+            .map_err(ObserverError::Lift)?;
+        check_len("lifted state", n, self.lifted.z.len())?;
+        check_finite("lifted state", &self.lifted.z)?;
+        // Effective input matrix at z: column i is B e_i + N_i z.
+        self.effective_b.copy_from(matrices.b());
+        let z = ColRef::from_slice(&self.lifted.z);
+        for (input, n_i) in matrices.bilinear().iter().enumerate() {
+            matmul(
+                self.effective_b.col_mut(input),
+                Accum::Add,
+                n_i.as_ref(),
+                z,
+                1.0,
+                Par::Seq,
+            );
+        }
+        matmul(
+            self.cb.as_mut(),
+            Accum::Replace,
+            matrices.c().subrows(0, 3),
+            self.effective_b.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+        self.pseudo_inverse
+            .compute(self.cb.as_ref(), config.relative_cutoff, config.damping)?;
+        let local = match self.lifted.frame {
+            Some(origin) => {
+                let (dx, dy) = origin.rotate_into(disturbance[0], disturbance[1]);
+                [dx, dy, disturbance[2]]
+            }
+            None => [disturbance[0], disturbance[1], disturbance[2]],
+        };
+        let mut correction = [0.0; 2];
+        matmul(
+            ColMut::from_slice_mut(&mut correction),
+            Accum::Replace,
+            self.pseudo_inverse.inverse.as_ref(),
+            ColRef::from_slice(&local),
+            1.0,
+            Par::Seq,
+        );
+        check_finite("input correction", &correction)?;
+        Ok(correction)
+    }
 }
 
 /// `u = u_n - u_d` (eq. 29) for a physical nominal command: the correction is subtracted in
@@ -231,6 +367,7 @@ pub struct DisturbanceCompensator {
     model: Arc<dyn LiftedModel>,
     config: CompensationConfig,
     last_correction: Option<[f64; 2]>,
+    workspace: InputCorrectionWorkspace,
 }
 
 impl DisturbanceCompensator {
@@ -245,11 +382,12 @@ impl DisturbanceCompensator {
         config: CompensationConfig,
     ) -> Result<Self, ObserverError> {
         config.validate()?;
-        check_model_shapes(model.as_ref())?;
+        let lifted_dim = check_model_shapes(model.as_ref())?.lifted_dim();
         Ok(Self {
             model,
             config,
             last_correction: None,
+            workspace: InputCorrectionWorkspace::new(lifted_dim),
         })
     }
 
@@ -281,7 +419,9 @@ impl Compensator for DisturbanceCompensator {
         if !self.config.mode.input_side() {
             return Ok(None);
         }
-        let correction = input_correction(self.model.as_ref(), window, disturbance, &self.config)?;
+        let correction =
+            self.workspace
+                .correction(self.model.as_ref(), window, disturbance, &self.config)?;
         self.last_correction = Some(correction);
         Ok(Some(compensated_command(
             self.model.as_ref(),

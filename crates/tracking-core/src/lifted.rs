@@ -37,19 +37,25 @@ impl<'a> LiftedMatrices<'a> {
     ) -> Result<Self, CoreError> {
         let n_lift = a.nrows();
         let n_in = b.ncols();
-        let mut checks = vec![
+        // The checks in the order their errors are reported, without allocating (the
+        // observer and the compensation check the model at every control step).
+        let fixed = [
             ("columns of A (A is square)", n_lift, a.ncols()),
             ("rows of B", n_lift, b.nrows()),
             ("columns of C", n_lift, c.ncols()),
         ];
-        if !bilinear.is_empty() {
-            checks.push(("number of bilinear terms N_i", n_in, bilinear.len()));
-        }
-        for n_i in bilinear {
-            checks.push(("rows of a bilinear term N_i", n_lift, n_i.nrows()));
-            checks.push(("columns of a bilinear term N_i", n_lift, n_i.ncols()));
-        }
-        for (what, expected, got) in checks {
+        let count = (!bilinear.is_empty()).then_some((
+            "number of bilinear terms N_i",
+            n_in,
+            bilinear.len(),
+        ));
+        let terms = bilinear.iter().flat_map(|n_i| {
+            [
+                ("rows of a bilinear term N_i", n_lift, n_i.nrows()),
+                ("columns of a bilinear term N_i", n_lift, n_i.ncols()),
+            ]
+        });
+        for (what, expected, got) in fixed.into_iter().chain(count).chain(terms) {
             if expected != got {
                 return Err(CoreError::Dimension {
                     what,

@@ -11,6 +11,7 @@ use std::alloc::System;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use tracking::koopman_edmd::KoopmanModel;
+use tracking::rbf_observer::Compensation;
 use tracking::runner::{LoopConfig, run_closed_loop};
 use tracking::tracking_core::{ControlContext, ControlOutput, Controller, LiftedModel, Observer};
 use tracking::vehicle_sim::VehiclePlant;
@@ -77,8 +78,20 @@ fn no_controller_allocates_in_a_control_step_after_the_first() {
             .reference
             .build(scenario.plant.preset.wheelbase())
             .expect("reference");
-        for kind in ControllerKind::all() {
-            let setup = build_controller(kind, &scenario, &scenario.controller, Arc::clone(&model))
+        // Every controller as configured, and those that compensate an observer's estimate
+        // once more with the input-side correction `(C B)^+ d_hat` as well (its SVD and
+        // products run in preallocated storage).
+        let mut both_sides = scenario.controller.clone();
+        both_sides.compensation.mode = Compensation::Both;
+        let runs = ControllerKind::all()
+            .map(|kind| (kind, &scenario.controller))
+            .chain(
+                ControllerKind::all()
+                    .filter(|kind| kind.uses_observer())
+                    .map(|kind| (kind, &both_sides)),
+            );
+        for (kind, controller_config) in runs {
+            let setup = build_controller(kind, &scenario, controller_config, Arc::clone(&model))
                 .expect("controller");
             let mut observer = setup.observer;
             let mut counted = Counted {
@@ -121,13 +134,21 @@ fn no_controller_allocates_in_a_control_step_after_the_first() {
                 .collect();
             if !allocating.is_empty() {
                 failures.push(format!(
-                    "{} on {file}: allocations at (step, count) {allocating:?}",
-                    kind.name()
+                    "{} ({:?} compensation) on {file}: allocations at (step, count) {allocating:?}",
+                    kind.name(),
+                    controller_config.compensation.mode
                 ));
             }
             checked += 1;
         }
     }
-    assert_eq!(checked, 2 * CONTROLLERS.len());
+    let with_observer = ControllerKind::all()
+        .filter(|kind| kind.uses_observer())
+        .count();
+    assert!(
+        with_observer >= 2,
+        "{with_observer} controllers with an observer"
+    );
+    assert_eq!(checked, 2 * (CONTROLLERS.len() + with_observer));
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
