@@ -299,6 +299,7 @@ fn interpolated_poses(
 }
 
 /// The steps of one segment's grid, and the tolerance on time comparisons.
+#[derive(Clone, Copy)]
 struct StepGrid {
     start: f64,
     steps: usize,
@@ -347,10 +348,8 @@ pub fn resample(
     config: &ResampleConfig,
 ) -> Result<(Dataset, ResampleSummary), RecordingError> {
     config.validate()?;
-    let pose_samples: Vec<(f64, [f64; 3])> =
-        poses.iter().map(|p| (p.t, [p.x, p.y, p.yaw])).collect();
-    let command_samples: Vec<(f64, [f64; 2])> =
-        commands.iter().map(|c| (c.t, [c.v, c.delta])).collect();
+    let pose_samples: Vec<Sample<3>> = poses.iter().map(|p| (p.t, [p.x, p.y, p.yaw])).collect();
+    let command_samples: Vec<Sample<2>> = commands.iter().map(|c| (c.t, [c.v, c.delta])).collect();
     let (mut pose_kept, pose_stats) =
         validate_stream(pose_stream, &pose_samples, ["x", "y", "yaw"])?;
     let (command_kept, command_stats) =
@@ -372,94 +371,21 @@ pub fn resample(
     }
 
     let gap_limit = config.gap_limit();
-    let dt = config.dt;
     let mut gaps = Vec::new();
     let pose_segments = pose_segments(&pose_kept, gap_limit, &mut gaps);
     let hold = command_stats.median_period.min(gap_limit);
     let command_valid_until = command_lifetimes(&command_kept, gap_limit, hold, &mut gaps);
-
-    // Tolerance on time comparisons: a stamp and a grid time computed as `start + k dt` agree
-    // to rounding, so a sample exactly on the grid is not lost to it.
-    let epsilon = 1e-9 * dt.max(1.0);
-    let mut runs = Vec::new();
-    let mut spans = Vec::new();
-    let mut pose_used = vec![false; pose_kept.len()];
-    let mut command_used = vec![false; command_kept.len()];
-    let mut command_cursor = 0usize;
-    for (first, last) in pose_segments {
-        let start = pose_kept[first].0;
-        let span = pose_kept[last].0 - start;
-        let steps = ((span + epsilon) / dt).floor() as usize;
-        if steps == 0 {
-            continue;
-        }
-        let outputs = interpolated_poses(&pose_kept[first..=last], start, steps, dt);
-        let grid = StepGrid {
-            start,
-            steps,
-            dt,
-            epsilon,
-        };
-        let inputs = commands_at_midpoints(
-            &command_kept,
-            &command_valid_until,
-            &grid,
-            &mut command_cursor,
-        );
-        // Runs: maximal stretches of steps with a valid command.
-        let mut k = 0;
-        while k < steps {
-            if inputs[k].is_none() {
-                k += 1;
-                continue;
-            }
-            let run_first = k;
-            while k < steps && inputs[k].is_some() {
-                k += 1;
-            }
-            let run_steps = k - run_first;
-            let run_start = start + run_first as f64 * dt;
-            let run_end = start + k as f64 * dt;
-            let mut run_inputs = Vec::with_capacity(run_steps);
-            for (index, value) in inputs[run_first..k].iter().flatten() {
-                command_used[*index] = true;
-                run_inputs.push(value.to_vec());
-            }
-            for (used, (t, _)) in pose_used[first..=last]
-                .iter_mut()
-                .zip(&pose_kept[first..=last])
-            {
-                if *t >= run_start - epsilon && *t <= run_end + epsilon {
-                    *used = true;
-                }
-            }
-            runs.push(Run {
-                dt,
-                outputs: outputs[run_first..=k].iter().map(|p| p.to_vec()).collect(),
-                inputs: run_inputs,
-            });
-            spans.push(RunSpan {
-                start: run_start,
-                samples: run_steps + 1,
-            });
-        }
-    }
-    // Commands stamped inside a run are part of it even when another one is in force at every
-    // step midpoint (a command stream faster than the grid).
-    for (used, (t, _)) in command_used.iter_mut().zip(&command_kept) {
-        if !*used
-            && spans.iter().any(|span| {
-                *t >= span.start - epsilon
-                    && *t <= span.start + (span.samples - 1) as f64 * dt + epsilon
-            })
-        {
-            *used = true;
-        }
-    }
-    let dropped_poses = pose_used.iter().filter(|used| !**used).count() + pose_stats.duplicates;
+    let cut = cut_into_runs(
+        &pose_kept,
+        &pose_segments,
+        &command_kept,
+        &command_valid_until,
+        config.dt,
+    );
+    let dropped_poses = cut.pose_used.iter().filter(|used| !**used).count() + pose_stats.duplicates;
     let dropped_commands =
-        command_used.iter().filter(|used| !**used).count() + command_stats.duplicates;
-    if runs.is_empty() {
+        cut.command_used.iter().filter(|used| !**used).count() + command_stats.duplicates;
+    if cut.runs.is_empty() {
         return Err(RecordingError::NoRuns {
             reason: format!(
                 "poses {:.3} s to {:.3} s, commands {:.3} s to {:.3} s, dt {} s, {} gap(s) over {} steps",
@@ -467,7 +393,7 @@ pub fn resample(
                 pose_stats.last,
                 command_stats.first,
                 command_stats.last,
-                dt,
+                config.dt,
                 gaps.len(),
                 config.max_gap_steps
             ),
@@ -478,9 +404,120 @@ pub fn resample(
         pose: pose_stats,
         command: command_stats,
         gaps,
-        runs: spans,
+        runs: cut.spans,
         dropped_poses,
         dropped_commands,
     };
-    Ok((Dataset { runs }, summary))
+    Ok((Dataset { runs: cut.runs }, summary))
+}
+
+/// The runs cut from the pose segments, and which samples of each stream they use.
+struct RunCut {
+    runs: Vec<Run>,
+    spans: Vec<RunSpan>,
+    pose_used: Vec<bool>,
+    command_used: Vec<bool>,
+}
+
+impl RunCut {
+    /// Adds the runs of one segment (its poses start at index `first`): maximal stretches of
+    /// the grid's steps with a command, and marks the samples they use.
+    fn add_runs_of_segment(
+        &mut self,
+        segment: &[Sample<3>],
+        first: usize,
+        outputs: &[[f64; 3]],
+        inputs: &[Option<(usize, [f64; 2])>],
+        grid: &StepGrid,
+    ) {
+        let StepGrid {
+            start,
+            steps,
+            dt,
+            epsilon,
+        } = *grid;
+        let mut k = 0;
+        while k < steps {
+            if inputs[k].is_none() {
+                k += 1;
+                continue;
+            }
+            let run_first = k;
+            while k < steps && inputs[k].is_some() {
+                k += 1;
+            }
+            let run_inputs = inputs[run_first..k]
+                .iter()
+                .flatten()
+                .map(|(index, value)| {
+                    self.command_used[*index] = true;
+                    value.to_vec()
+                })
+                .collect();
+            let (run_start, run_end) = (start + run_first as f64 * dt, start + k as f64 * dt);
+            let pose_used = &mut self.pose_used[first..first + segment.len()];
+            for (used, (t, _)) in pose_used.iter_mut().zip(segment) {
+                if *t >= run_start - epsilon && *t <= run_end + epsilon {
+                    *used = true;
+                }
+            }
+            self.runs.push(Run {
+                dt,
+                outputs: outputs[run_first..=k].iter().map(|p| p.to_vec()).collect(),
+                inputs: run_inputs,
+            });
+            self.spans.push(RunSpan {
+                start: run_start,
+                samples: k - run_first + 1,
+            });
+        }
+    }
+}
+
+/// Puts each pose segment on its grid of step `dt` and cuts it into runs: maximal stretches of
+/// steps with a valid command at the step's midpoint.
+fn cut_into_runs(
+    poses: &[Sample<3>],
+    pose_segments: &[(usize, usize)],
+    commands: &[Sample<2>],
+    command_valid_until: &[f64],
+    dt: f64,
+) -> RunCut {
+    // Tolerance on time comparisons: a stamp and a grid time computed as `start + k dt` agree
+    // to rounding, so a sample exactly on the grid is not lost to it.
+    let epsilon = 1e-9 * dt.max(1.0);
+    let mut cut = RunCut {
+        runs: Vec::new(),
+        spans: Vec::new(),
+        pose_used: vec![false; poses.len()],
+        command_used: vec![false; commands.len()],
+    };
+    let mut command_cursor = 0usize;
+    for &(first, last) in pose_segments {
+        let start = poses[first].0;
+        let span = poses[last].0 - start;
+        let steps = ((span + epsilon) / dt).floor() as usize;
+        if steps == 0 {
+            continue;
+        }
+        let grid = StepGrid {
+            start,
+            steps,
+            dt,
+            epsilon,
+        };
+        let outputs = interpolated_poses(&poses[first..=last], start, steps, dt);
+        let inputs =
+            commands_at_midpoints(commands, command_valid_until, &grid, &mut command_cursor);
+        cut.add_runs_of_segment(&poses[first..=last], first, &outputs, &inputs, &grid);
+    }
+    // Commands stamped inside a run are part of it even when another one is in force at every
+    // step midpoint (a command stream faster than the grid).
+    for (used, (t, _)) in cut.command_used.iter_mut().zip(commands) {
+        *used |= cut.spans.iter().any(|span| {
+            *t >= span.start - epsilon
+                && *t <= span.start + (span.samples - 1) as f64 * dt + epsilon
+        });
+    }
+    cut
 }
