@@ -100,6 +100,33 @@ impl<T> Selected<T> {
         }
     }
 
+    /// Decodes the `index`-th message of the topic (`index` = samples so far) with `decode`,
+    /// the topic's type fixed by its channel at the first message, and counts a header
+    /// stamp; returns the decoded message and its time (the header stamp, else `log_time`).
+    fn decode<M>(
+        &mut self,
+        channel: &mcap::Channel<'_>,
+        role: &'static str,
+        data: &[u8],
+        log_time: f64,
+        decode: fn(MessageType, &[u8]) -> Result<M, RecordingError>,
+        stamp: fn(&M) -> Option<f64>,
+    ) -> Result<(M, f64), RecordingError> {
+        let message_type = match self.message_type {
+            Some(message_type) => message_type,
+            None => *self.message_type.insert(channel_type(channel, role)?),
+        };
+        let decoded =
+            decode(message_type, data).map_err(|error| RecordingError::MalformedMessage {
+                topic: channel.topic.clone(),
+                index: self.samples.len(),
+                reason: error.to_string(),
+            })?;
+        let header_stamp = stamp(&decoded);
+        self.header_stamps += usize::from(header_stamp.is_some());
+        Ok((decoded, header_stamp.unwrap_or(log_time)))
+    }
+
     fn stamp_source(&self) -> StampSource {
         if self.header_stamps == self.samples.len() {
             StampSource::Header
@@ -183,6 +210,58 @@ fn pose_sample(
     })
 }
 
+/// Every topic of a bag counted, and the messages of the two selected topics decoded.
+struct SelectedStreams {
+    topics: BTreeMap<String, TopicCount>,
+    poses: Selected<TimedPose>,
+    commands: Selected<(f64, f64, Turn)>,
+}
+
+impl SelectedStreams {
+    /// Counts `message` under its topic and decodes it when its topic is selected.
+    fn take(
+        &mut self,
+        message: &mcap::Message<'_>,
+        config: &BagImportConfig,
+    ) -> Result<(), RecordingError> {
+        let channel = &message.channel;
+        let entry = self
+            .topics
+            .entry(channel.topic.clone())
+            .or_insert_with(|| TopicCount {
+                topic: channel.topic.clone(),
+                message_type: channel
+                    .schema
+                    .as_ref()
+                    .map_or(String::new(), |s| s.name.clone()),
+                messages: 0,
+            });
+        entry.messages += 1;
+        let log_time = message.log_time as f64 * 1e-9;
+        if channel.topic == config.pose_topic {
+            let index = self.poses.samples.len();
+            let (decoded, t) =
+                self.poses
+                    .decode(channel, "pose", &message.data, log_time, decode_pose, |m| {
+                        m.stamp
+                    })?;
+            let sample = pose_sample(&channel.topic, index, decoded, t)?;
+            self.poses.samples.push(sample);
+        } else if channel.topic == config.command_topic {
+            let (decoded, t) = self.commands.decode(
+                channel,
+                "command",
+                &message.data,
+                log_time,
+                decode_command,
+                |m| m.stamp,
+            )?;
+            self.commands.samples.push((t, decoded.speed, decoded.turn));
+        }
+        Ok(())
+    }
+}
+
 /// Reads a rosbag2 MCAP recording (chunked or not, uncompressed or zstd) from its bytes, and
 /// resamples the pose and command topics into a data set.
 ///
@@ -213,67 +292,19 @@ pub fn import_mcap(bytes: &[u8], config: &BagImportConfig) -> Result<Import, Rec
         reason: error.to_string(),
     };
     let stream = mcap::MessageStream::new(bytes).map_err(truncated)?;
-
-    let mut topics: BTreeMap<String, TopicCount> = BTreeMap::new();
-    let mut poses: Selected<TimedPose> = Selected::new();
-    let mut commands: Selected<(f64, f64, Turn)> = Selected::new();
+    let mut streams = SelectedStreams {
+        topics: BTreeMap::new(),
+        poses: Selected::new(),
+        commands: Selected::new(),
+    };
     for message in stream {
-        let message = message.map_err(truncated)?;
-        let channel = &message.channel;
-        let entry = topics
-            .entry(channel.topic.clone())
-            .or_insert_with(|| TopicCount {
-                topic: channel.topic.clone(),
-                message_type: channel
-                    .schema
-                    .as_ref()
-                    .map_or(String::new(), |s| s.name.clone()),
-                messages: 0,
-            });
-        entry.messages += 1;
-        let log_time = message.log_time as f64 * 1e-9;
-        if channel.topic == config.pose_topic {
-            let message_type = match poses.message_type {
-                Some(message_type) => message_type,
-                None => *poses.message_type.insert(channel_type(channel, "pose")?),
-            };
-            let index = poses.samples.len();
-            let decoded = decode_pose(message_type, &message.data).map_err(|error| {
-                RecordingError::MalformedMessage {
-                    topic: channel.topic.clone(),
-                    index,
-                    reason: error.to_string(),
-                }
-            })?;
-            if decoded.stamp.is_some() {
-                poses.header_stamps += 1;
-            }
-            let t = decoded.stamp.unwrap_or(log_time);
-            poses
-                .samples
-                .push(pose_sample(&channel.topic, index, decoded, t)?);
-        } else if channel.topic == config.command_topic {
-            let message_type = match commands.message_type {
-                Some(message_type) => message_type,
-                None => *commands
-                    .message_type
-                    .insert(channel_type(channel, "command")?),
-            };
-            let index = commands.samples.len();
-            let decoded = decode_command(message_type, &message.data).map_err(|error| {
-                RecordingError::MalformedMessage {
-                    topic: channel.topic.clone(),
-                    index,
-                    reason: error.to_string(),
-                }
-            })?;
-            if decoded.stamp.is_some() {
-                commands.header_stamps += 1;
-            }
-            let t = decoded.stamp.unwrap_or(log_time);
-            commands.samples.push((t, decoded.speed, decoded.turn));
-        }
+        streams.take(&message.map_err(truncated)?, config)?;
     }
+    let SelectedStreams {
+        topics,
+        poses,
+        commands,
+    } = streams;
     if topics.is_empty() {
         return Err(RecordingError::Empty {
             reason: "the bag has no messages".to_owned(),

@@ -79,6 +79,47 @@ impl ColumnMapping {
     }
 }
 
+/// The position in `header` of each mapped column, in [`MAPPING_KEYS`] order.
+fn column_indices(
+    header: &csv::StringRecord,
+    mapping: &ColumnMapping,
+) -> Result<[usize; 6], RecordingError> {
+    let mut index = [0usize; 6];
+    for (slot, column) in mapping.columns.iter().enumerate() {
+        index[slot] = header
+            .iter()
+            .position(|name| name == column)
+            .ok_or_else(|| RecordingError::MissingColumn {
+                column: column.clone(),
+                key: MAPPING_KEYS[slot],
+            })?;
+    }
+    Ok(index)
+}
+
+/// The mapped columns of one row as numbers (`None` for an empty field).
+fn row_values(
+    record: &csv::StringRecord,
+    index: &[usize; 6],
+    mapping: &ColumnMapping,
+    line: u64,
+) -> Result<[Option<f64>; 6], RecordingError> {
+    let mut values = [None; 6];
+    for slot in 0..6 {
+        let text = record.get(index[slot]).unwrap_or("");
+        if text.is_empty() {
+            continue;
+        }
+        let value: f64 = text.parse().map_err(|_| RecordingError::MalformedNumber {
+            line,
+            column: mapping.columns[slot].clone(),
+            value: text.to_owned(),
+        })?;
+        values[slot] = Some(value);
+    }
+    Ok(values)
+}
+
 /// Reads a logger's CSV (header row, any columns, comma-separated) through a mapping and
 /// resamples it. Each row is a pose sample; its `v` and `delta` (when both are present) are a
 /// command sample at the same time. A row whose pose fields are empty gives only a command.
@@ -108,16 +149,7 @@ pub fn import_csv(
             reason: "the csv has no header".to_owned(),
         });
     }
-    let mut index = [0usize; 6];
-    for (slot, column) in mapping.columns.iter().enumerate() {
-        index[slot] = header
-            .iter()
-            .position(|name| name == column)
-            .ok_or_else(|| RecordingError::MissingColumn {
-                column: column.clone(),
-                key: MAPPING_KEYS[slot],
-            })?;
-    }
+    let index = column_indices(&header, mapping)?;
     let mut poses = Vec::new();
     let mut commands = Vec::new();
     let mut rows = 0usize;
@@ -125,19 +157,7 @@ pub fn import_csv(
         let record = record.map_err(csv_error)?;
         let line = record.position().map_or(0, csv::Position::line);
         rows += 1;
-        let mut values = [None; 6];
-        for slot in 0..6 {
-            let text = record.get(index[slot]).unwrap_or("");
-            if text.is_empty() {
-                continue;
-            }
-            let value: f64 = text.parse().map_err(|_| RecordingError::MalformedNumber {
-                line,
-                column: mapping.columns[slot].clone(),
-                value: text.to_owned(),
-            })?;
-            values[slot] = Some(value);
-        }
+        let values = row_values(&record, &index, mapping, line)?;
         let t = values[0].ok_or_else(|| RecordingError::Csv {
             line,
             reason: format!("empty time column {:?}", mapping.columns[0]),
