@@ -351,32 +351,31 @@ impl CdrWriter {
         }
     }
 
+    /// Appends a primitive's little-endian bytes at its CDR alignment.
+    fn aligned(&mut self, alignment: usize, bytes: &[u8]) -> &mut Self {
+        self.align(alignment);
+        self.bytes.extend_from_slice(bytes);
+        self
+    }
+
     /// Appends a `float64`.
     pub fn f64(&mut self, value: f64) -> &mut Self {
-        self.align(8);
-        self.bytes.extend_from_slice(&value.to_le_bytes());
-        self
+        self.aligned(8, &value.to_le_bytes())
     }
 
     /// Appends a `float32`.
     pub fn f32(&mut self, value: f32) -> &mut Self {
-        self.align(4);
-        self.bytes.extend_from_slice(&value.to_le_bytes());
-        self
+        self.aligned(4, &value.to_le_bytes())
     }
 
     /// Appends a `uint32`.
     pub fn u32(&mut self, value: u32) -> &mut Self {
-        self.align(4);
-        self.bytes.extend_from_slice(&value.to_le_bytes());
-        self
+        self.aligned(4, &value.to_le_bytes())
     }
 
     /// Appends an `int32`.
     pub fn i32(&mut self, value: i32) -> &mut Self {
-        self.align(4);
-        self.bytes.extend_from_slice(&value.to_le_bytes());
-        self
+        self.aligned(4, &value.to_le_bytes())
     }
 
     /// Appends a string (length with the NUL, bytes, NUL).

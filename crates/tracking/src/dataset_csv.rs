@@ -287,36 +287,7 @@ pub fn read_dataset_from(reader: impl Read) -> Result<Dataset, DatasetCsvError> 
     let mut finished = HashSet::new();
     for record in csv_reader.records() {
         let record = record.map_err(csv_error)?;
-        let line = record.position().map_or(0, csv::Position::line);
-        let run_text = record.get(columns.index[0]).unwrap_or("").trim();
-        if run_text.is_empty() {
-            return Err(DatasetCsvError::MissingValue {
-                line,
-                column: "run",
-            });
-        }
-        let run: u64 = run_text
-            .parse()
-            .map_err(|_| DatasetCsvError::MalformedNumber {
-                line,
-                column: "run",
-                value: run_text.to_owned(),
-            })?;
-        let t = required(&record, &columns, 1, line)?;
-        let pose = [
-            required(&record, &columns, 2, line)?,
-            required(&record, &columns, 3, line)?,
-            required(&record, &columns, 4, line)?,
-        ];
-        let v = number(&record, &columns, 5, line)?;
-        let delta = number(&record, &columns, 6, line)?;
-        let row = Row {
-            line,
-            t,
-            pose,
-            v,
-            delta,
-        };
+        let (run, row) = parse_row(&record, &columns)?;
         match groups.last_mut() {
             Some((id, rows)) if *id == run => rows.push(row),
             _ => {
@@ -324,7 +295,10 @@ pub fn read_dataset_from(reader: impl Read) -> Result<Dataset, DatasetCsvError> 
                     finished.insert(*id);
                 }
                 if finished.contains(&run) {
-                    return Err(DatasetCsvError::RunNotContiguous { line, run });
+                    return Err(DatasetCsvError::RunNotContiguous {
+                        line: row.line,
+                        run,
+                    });
                 }
                 groups.push((run, vec![row]));
             }
@@ -339,34 +313,7 @@ pub fn read_dataset_from(reader: impl Read) -> Result<Dataset, DatasetCsvError> 
     let mut runs = Vec::with_capacity(groups.len());
     let mut common_dt: Option<f64> = None;
     for (run, rows) in groups {
-        if rows.len() < 2 {
-            return Err(DatasetCsvError::ShortRun {
-                run,
-                rows: rows.len(),
-            });
-        }
-        let first_dt = rows[1].t - rows[0].t;
-        for pair in rows.windows(2) {
-            let step = pair[1].t - pair[0].t;
-            if step <= 0.0 {
-                return Err(DatasetCsvError::TimeNotIncreasing {
-                    line: pair[1].line,
-                    run,
-                    t: pair[1].t,
-                    previous: pair[0].t,
-                });
-            }
-            if (step - first_dt).abs() > dt_tolerance(first_dt) {
-                return Err(DatasetCsvError::NonUniformDt {
-                    line: pair[1].line,
-                    run,
-                    dt: step,
-                    expected: first_dt,
-                });
-            }
-        }
-        let last = rows.len() - 1;
-        let dt = (rows[last].t - rows[0].t) / last as f64;
+        let dt = uniform_dt(run, &rows)?;
         match common_dt {
             Some(expected) if (dt - expected).abs() > dt_tolerance(expected) => {
                 return Err(DatasetCsvError::NonUniformDt {
@@ -379,23 +326,101 @@ pub fn read_dataset_from(reader: impl Read) -> Result<Dataset, DatasetCsvError> 
             None => common_dt = Some(dt),
             _ => {}
         }
-        let mut inputs = Vec::with_capacity(last);
-        for row in &rows[..last] {
-            let missing = |column| DatasetCsvError::MissingValue {
-                line: row.line,
-                column,
-            };
-            let v = row.v.ok_or_else(|| missing("v"))?;
-            let delta = row.delta.ok_or_else(|| missing("delta"))?;
-            inputs.push(vec![v, delta]);
-        }
-        runs.push(Run {
-            dt,
-            outputs: rows.iter().map(|row| row.pose.to_vec()).collect(),
-            inputs,
-        });
+        runs.push(run_of_rows(dt, &rows)?);
     }
     Ok(Dataset { runs })
+}
+
+/// One data row: its run id and its values.
+fn parse_row(record: &csv::StringRecord, columns: &Columns) -> Result<(u64, Row), DatasetCsvError> {
+    let line = record.position().map_or(0, csv::Position::line);
+    let run_text = record.get(columns.index[0]).unwrap_or("").trim();
+    if run_text.is_empty() {
+        return Err(DatasetCsvError::MissingValue {
+            line,
+            column: "run",
+        });
+    }
+    let run: u64 = run_text
+        .parse()
+        .map_err(|_| DatasetCsvError::MalformedNumber {
+            line,
+            column: "run",
+            value: run_text.to_owned(),
+        })?;
+    let t = required(record, columns, 1, line)?;
+    let pose = [
+        required(record, columns, 2, line)?,
+        required(record, columns, 3, line)?,
+        required(record, columns, 4, line)?,
+    ];
+    let v = number(record, columns, 5, line)?;
+    let delta = number(record, columns, 6, line)?;
+    Ok((
+        run,
+        Row {
+            line,
+            t,
+            pose,
+            v,
+            delta,
+        },
+    ))
+}
+
+/// The sample time of one run, `(t_last - t_first) / steps`, after checking that it has two
+/// rows at least and that its time steps increase and agree with the first to
+/// [`dt_tolerance`].
+fn uniform_dt(run: u64, rows: &[Row]) -> Result<f64, DatasetCsvError> {
+    if rows.len() < 2 {
+        return Err(DatasetCsvError::ShortRun {
+            run,
+            rows: rows.len(),
+        });
+    }
+    let first_dt = rows[1].t - rows[0].t;
+    for pair in rows.windows(2) {
+        let step = pair[1].t - pair[0].t;
+        if step <= 0.0 {
+            return Err(DatasetCsvError::TimeNotIncreasing {
+                line: pair[1].line,
+                run,
+                t: pair[1].t,
+                previous: pair[0].t,
+            });
+        }
+        if (step - first_dt).abs() > dt_tolerance(first_dt) {
+            return Err(DatasetCsvError::NonUniformDt {
+                line: pair[1].line,
+                run,
+                dt: step,
+                expected: first_dt,
+            });
+        }
+    }
+    let last = rows.len() - 1;
+    Ok((rows[last].t - rows[0].t) / last as f64)
+}
+
+/// The run of `rows`: every pose, and the command of every row but the last (which must be
+/// there).
+fn run_of_rows(dt: f64, rows: &[Row]) -> Result<Run, DatasetCsvError> {
+    let last = rows.len() - 1;
+    let mut inputs = Vec::with_capacity(last);
+    for row in &rows[..last] {
+        let missing = |column| DatasetCsvError::MissingValue {
+            line: row.line,
+            column,
+        };
+        let v = row.v.ok_or_else(|| missing("v"))?;
+        let delta = row.delta.ok_or_else(|| missing("delta"))?;
+        inputs.push(vec![v, delta]);
+    }
+    Ok(Run {
+        dt,
+        outputs: rows.iter().map(|row| row.pose.to_vec()).collect(),
+        inputs,
+    })
 }
 
 /// Writes a data set to any writer, with the header and one row per sample; run ids count

@@ -3,8 +3,8 @@
 use serde::Serialize;
 use std::time::{Duration, Instant};
 use tracking_core::{
-    Command, ControlContext, ControlOutput, Controller, ObservedStep, Observer, Plant, Pose,
-    ReferenceSample, SolveReason, Window, unwrap_angle,
+    Command, ControlContext, ControlOutput, Controller, ObservedStep, Observer, Plant, PlantStep,
+    Pose, ReferenceSample, SolveReason, Window, unwrap_angle,
 };
 
 /// Settings of one closed-loop run.
@@ -114,6 +114,80 @@ fn padded_history(config: &LoopConfig, pad: usize) -> (Vec<Vec<f64>>, Vec<Vec<f6
     (outputs, inputs)
 }
 
+/// What the closed loop carries from step to step: the measured history (outputs with a
+/// continuous yaw, inputs), the true and measured pose, the last command and the observer's
+/// last estimate.
+struct LoopState {
+    outputs: Vec<Vec<f64>>,
+    inputs: Vec<Vec<f64>>,
+    true_pose: Pose,
+    measured: Pose,
+    previous_command: Command,
+    d_hat: Option<[f64; 3]>,
+}
+
+impl LoopState {
+    /// The observer's part of step `step`: its initial estimate at step 0, afterwards what it
+    /// makes of the step before (from `t_previous`); a failure or a wrong length keeps the last
+    /// estimate and is logged in `events`. Returns the time the observer took.
+    fn observe(
+        &mut self,
+        observer: &mut dyn Observer,
+        step: usize,
+        reference: &dyn Fn(f64) -> ReferenceSample,
+        t_previous: f64,
+        events: &mut Vec<String>,
+    ) -> Duration {
+        if step == 0 {
+            self.d_hat = Some(first_three(&observer.initial_estimate()).unwrap_or([0.0; 3]));
+            return Duration::ZERO;
+        }
+        let previous = self.outputs.len() - 2;
+        let history = observer.history();
+        let last_reference = reference(t_previous);
+        let observed = ObservedStep {
+            step,
+            window: Window {
+                outputs: &self.outputs[previous - history..=previous],
+                inputs: &self.inputs[previous - history..previous],
+            },
+            pose: Pose::from_slice(&self.outputs[previous]).unwrap_or_default(),
+            reference: &last_reference,
+            command: self.previous_command,
+            measured: self.measured,
+        };
+        let observe_start = Instant::now();
+        let observed = observer.observe(&observed);
+        let observer_time = observe_start.elapsed();
+        match observed {
+            Ok(estimate) => match first_three(&estimate) {
+                Some(estimate) => self.d_hat = Some(estimate),
+                None => events.push(format!(
+                    "step {step}: observer returned {} values, expected 3",
+                    estimate.len()
+                )),
+            },
+            Err(error) => events.push(format!("step {step}: observer: {error}")),
+        }
+        observer_time
+    }
+
+    /// Takes the plant's step under `command`: the new true pose, and the measured one appended
+    /// to the history with its yaw unwrapped next to the last.
+    fn advance(&mut self, result: &PlantStep, command: Command) {
+        self.true_pose = result.true_pose;
+        let last_yaw = self.outputs[self.outputs.len() - 1][2];
+        self.measured = Pose::new(
+            result.measured.x,
+            result.measured.y,
+            unwrap_angle(last_yaw, result.measured.yaw),
+        );
+        self.outputs.push(self.measured.to_vec());
+        self.inputs.push(command.to_vec());
+        self.previous_command = command;
+    }
+}
+
 /// Runs one closed loop. The plant integrates with its own internal steps over each control
 /// step; the controller sees the measured pose; the observer (if any) learns from the last
 /// step ([`Observer::observe`]) before the controller is asked for the next command.
@@ -131,7 +205,7 @@ pub fn run_closed_loop(
     let dt = config.control_dt;
     let observer_history = observer.as_ref().map_or(0, |o| o.history());
     let pad = controller.history().max(observer_history);
-    let (mut outputs, mut inputs) = padded_history(config, pad);
+    let (outputs, inputs) = padded_history(config, pad);
     plant.reset(config.initial_pose, config.initial_speed);
     controller.reset();
     if let Some(observer) = observer.as_deref_mut() {
@@ -144,64 +218,37 @@ pub fn run_closed_loop(
         records: Vec::with_capacity(config.steps),
         events: Vec::new(),
     };
-    let mut true_pose = config.initial_pose;
-    let mut measured = config.initial_pose;
-    let mut previous_command = Command::new(config.initial_speed, 0.0);
-    let mut d_hat: Option<[f64; 3]> = None;
+    let mut state = LoopState {
+        outputs,
+        inputs,
+        true_pose: config.initial_pose,
+        measured: config.initial_pose,
+        previous_command: Command::new(config.initial_speed, 0.0),
+        d_hat: None,
+    };
 
     for step in 0..config.steps {
         let t = step as f64 * dt;
-        let current = outputs.len() - 1;
-
-        let mut observer_time = Duration::ZERO;
-        if let Some(observer) = observer.as_deref_mut() {
-            if step == 0 {
-                d_hat = Some(first_three(&observer.initial_estimate()).unwrap_or([0.0; 3]));
-            } else {
-                let previous = current - 1;
-                let history = observer.history();
-                let last_reference = reference(t - dt);
-                let observed = ObservedStep {
-                    step,
-                    window: Window {
-                        outputs: &outputs[previous - history..=previous],
-                        inputs: &inputs[previous - history..previous],
-                    },
-                    pose: Pose::from_slice(&outputs[previous]).unwrap_or_default(),
-                    reference: &last_reference,
-                    command: previous_command,
-                    measured,
-                };
-                let observe_start = Instant::now();
-                let observed = observer.observe(&observed);
-                observer_time = observe_start.elapsed();
-                match observed {
-                    Ok(estimate) => match first_three(&estimate) {
-                        Some(estimate) => d_hat = Some(estimate),
-                        None => log.events.push(format!(
-                            "step {step}: observer returned {} values, expected 3",
-                            estimate.len()
-                        )),
-                    },
-                    Err(error) => log.events.push(format!("step {step}: observer: {error}")),
-                }
-            }
-        }
+        let current = state.outputs.len() - 1;
+        let observer_time = match observer.as_deref_mut() {
+            Some(observer) => state.observe(observer, step, reference, t - dt, &mut log.events),
+            None => Duration::ZERO,
+        };
 
         let preview: Vec<ReferenceSample> = (0..config.preview)
             .map(|i| reference(t + i as f64 * dt))
             .collect();
         let window = Window {
-            outputs: &outputs[current - controller.history()..=current],
-            inputs: &inputs[current - controller.history()..current],
+            outputs: &state.outputs[current - controller.history()..=current],
+            inputs: &state.inputs[current - controller.history()..current],
         };
         let context = ControlContext {
             step,
             t,
             window,
             reference: &preview,
-            disturbance: d_hat.as_ref().map(|d| &d[..]),
-            previous_command,
+            disturbance: state.d_hat.as_ref().map(|d| &d[..]),
+            previous_command: state.previous_command,
         };
         let control_start = Instant::now();
         let output = controller.control(&context);
@@ -209,23 +256,14 @@ pub fn run_closed_loop(
         let command = output.command;
         // A controller with its own estimator (kf-*) reports its estimate; an observer's
         // takes precedence (the two do not run together).
-        let estimate = d_hat.or(output.disturbance_estimate);
-        let mut record = step_record(&context, true_pose, measured, &output, estimate);
+        let estimate = state.d_hat.or(output.disturbance_estimate);
+        let mut record = step_record(&context, state.true_pose, state.measured, &output, estimate);
         record.step_us = duration_us(step_time);
 
         match plant.step(command, dt) {
             Ok(result) => {
                 record.d_true = result.disturbance_effect;
-                true_pose = result.true_pose;
-                let last_yaw = outputs[current][2];
-                measured = Pose::new(
-                    result.measured.x,
-                    result.measured.y,
-                    unwrap_angle(last_yaw, result.measured.yaw),
-                );
-                outputs.push(measured.to_vec());
-                inputs.push(command.to_vec());
-                previous_command = command;
+                state.advance(&result, command);
                 log.records.push(record);
             }
             Err(error) => {
