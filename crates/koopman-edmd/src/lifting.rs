@@ -93,6 +93,63 @@ fn filter_length(tau: f64, window_factor: f64, dt: f64) -> usize {
     ((window_factor * tau / dt - 1e-9).ceil() as usize).max(1)
 }
 
+/// The most recent outputs and inputs of a window, as [`Lifting`] uses them.
+type RecentWindow<'w> = (&'w [Vec<f64>], &'w [Vec<f64>]);
+
+/// The frame entries of `delays` delays (or differences, `differences`) of the output
+/// `components` starting at lifted index `offset`: positions (or vectors) where both x and y
+/// are delayed, angles where the yaw is (delays only); the error names what cannot be moved to
+/// another frame (one position component without the other).
+fn delayed_pose_entries(
+    components: &[usize],
+    delays: usize,
+    differences: bool,
+    offset: usize,
+    scale: &dyn Fn(usize) -> f64,
+) -> Result<Vec<FrameEntry>, &'static str> {
+    let at = |component: usize| {
+        components
+            .iter()
+            .position(|&c| c == component)
+            .map(|j| offset + j * delays)
+    };
+    let mut entries = Vec::new();
+    match (at(0), at(1)) {
+        (Some(x), Some(y)) => {
+            for i in 0..delays {
+                let (x, y) = (x + i, y + i);
+                let (x_scale, y_scale) = (scale(x), scale(y));
+                entries.push(if differences {
+                    FrameEntry::Vector {
+                        x,
+                        y,
+                        x_scale,
+                        y_scale,
+                    }
+                } else {
+                    FrameEntry::Position {
+                        x,
+                        y,
+                        x_scale,
+                        y_scale,
+                    }
+                });
+            }
+        }
+        (None, None) => {}
+        _ => return Err("delays or differences of one position component without the other"),
+    }
+    if let (Some(yaw), false) = (at(2), differences) {
+        for i in 0..delays {
+            entries.push(FrameEntry::Angle {
+                index: yaw + i,
+                scale: scale(yaw + i),
+            });
+        }
+    }
+    Ok(entries)
+}
+
 /// Number of lifted coordinates and past samples of one observable.
 fn observable_size(observable: &Observable, output_dim: usize, dt: f64) -> (usize, usize) {
     match observable {
@@ -376,50 +433,9 @@ impl Lifting {
                     lags: delays,
                 } => {
                     let differences = matches!(observable, Observable::OutputDifferences { .. });
-                    let at = |component: usize| {
-                        components
-                            .iter()
-                            .position(|&c| c == component)
-                            .map(|j| offset + j * delays)
-                    };
-                    match (at(0), at(1)) {
-                        (Some(x), Some(y)) => {
-                            for i in 0..*delays {
-                                let (x, y) = (x + i, y + i);
-                                let (x_scale, y_scale) = (scale(x), scale(y));
-                                entries.push(if differences {
-                                    FrameEntry::Vector {
-                                        x,
-                                        y,
-                                        x_scale,
-                                        y_scale,
-                                    }
-                                } else {
-                                    FrameEntry::Position {
-                                        x,
-                                        y,
-                                        x_scale,
-                                        y_scale,
-                                    }
-                                });
-                            }
-                        }
-                        (None, None) => {}
-                        _ => {
-                            return Err(not_reframable(
-                                index,
-                                "delays or differences of one position component without the other",
-                            ));
-                        }
-                    }
-                    if let (Some(yaw), false) = (at(2), differences) {
-                        for i in 0..*delays {
-                            entries.push(FrameEntry::Angle {
-                                index: yaw + i,
-                                scale: scale(yaw + i),
-                            });
-                        }
-                    }
+                    delayed_pose_entries(components, *delays, differences, offset, &scale)
+                        .map(|new| entries.extend(new))
+                        .map_err(|what| not_reframable(index, what))?;
                 }
                 Observable::InputTrig { angle, .. } => match angle {
                     0 | 1 => return Err(not_reframable(index, "input_trig of a position")),
@@ -505,6 +521,42 @@ impl Lifting {
         self.raw_features(framed, model_inputs, z);
     }
 
+    /// The most recent `history + 1` outputs and `history` inputs of a window, after checking
+    /// that it has one more output than inputs, enough history, and finite outputs of the
+    /// output dimension (the inputs are checked where they are transformed).
+    fn checked_window<'w>(
+        &self,
+        outputs: &'w [Vec<f64>],
+        inputs: &'w [Vec<f64>],
+    ) -> Result<RecentWindow<'w>, KoopmanError> {
+        if outputs.len() != inputs.len() + 1 {
+            return Err(KoopmanError::Core(CoreError::Dimension {
+                what: "window outputs (one more than inputs)",
+                expected: inputs.len() + 1,
+                got: outputs.len(),
+            }));
+        }
+        if inputs.len() < self.history {
+            return Err(KoopmanError::WindowTooShort {
+                needed: self.history,
+                got: inputs.len(),
+            });
+        }
+        let recent_outputs = &outputs[outputs.len() - 1 - self.history..];
+        let recent_inputs = &inputs[inputs.len() - self.history..];
+        for output in recent_outputs {
+            if output.len() != self.output_dim {
+                return Err(KoopmanError::Core(CoreError::Dimension {
+                    what: "window output",
+                    expected: self.output_dim,
+                    got: output.len(),
+                }));
+            }
+            check_finite("window output", output)?;
+        }
+        Ok((recent_outputs, recent_inputs))
+    }
+
     /// [`Lifting::lift`] into `z` with the caller's `buffers` (the inputs already through
     /// the model's rate limits): nothing is allocated once `z` and the buffers have grown to
     /// the window's size. Returns the frame origin.
@@ -519,31 +571,7 @@ impl Lifting {
         framed: &mut Vec<f64>,
         z: &mut Vec<f64>,
     ) -> Result<Option<Pose>, KoopmanError> {
-        if outputs.len() != inputs.len() + 1 {
-            return Err(KoopmanError::Core(CoreError::Dimension {
-                what: "window outputs (one more than inputs)",
-                expected: inputs.len() + 1,
-                got: outputs.len(),
-            }));
-        }
-        if inputs.len() < self.history {
-            return Err(KoopmanError::WindowTooShort {
-                needed: self.history,
-                got: inputs.len(),
-            });
-        }
-        let outputs = &outputs[outputs.len() - 1 - self.history..];
-        let inputs = &inputs[inputs.len() - self.history..];
-        for output in outputs {
-            if output.len() != self.output_dim {
-                return Err(KoopmanError::Core(CoreError::Dimension {
-                    what: "window output",
-                    expected: self.output_dim,
-                    got: output.len(),
-                }));
-            }
-            check_finite("window output", output)?;
-        }
+        let (outputs, inputs) = self.checked_window(outputs, inputs)?;
         model_inputs.resize_with(inputs.len(), Vec::new);
         for (input, out) in inputs.iter().zip(model_inputs.iter_mut()) {
             if input.len() != self.input_dim {
@@ -577,31 +605,7 @@ impl Lifting {
         inputs: &[Vec<f64>],
         origin: Option<Pose>,
     ) -> Result<(Vec<f64>, Option<Pose>), KoopmanError> {
-        if outputs.len() != inputs.len() + 1 {
-            return Err(KoopmanError::Core(CoreError::Dimension {
-                what: "window outputs (one more than inputs)",
-                expected: inputs.len() + 1,
-                got: outputs.len(),
-            }));
-        }
-        if inputs.len() < self.history {
-            return Err(KoopmanError::WindowTooShort {
-                needed: self.history,
-                got: inputs.len(),
-            });
-        }
-        let outputs = &outputs[outputs.len() - 1 - self.history..];
-        let inputs = &inputs[inputs.len() - self.history..];
-        for output in outputs {
-            if output.len() != self.output_dim {
-                return Err(KoopmanError::Core(CoreError::Dimension {
-                    what: "window output",
-                    expected: self.output_dim,
-                    got: output.len(),
-                }));
-            }
-            check_finite("window output", output)?;
-        }
+        let (outputs, inputs) = self.checked_window(outputs, inputs)?;
         let model_inputs = self.model_inputs(inputs)?;
         let current = &outputs[outputs.len() - 1];
         let origin = origin.or_else(|| self.default_origin(current));

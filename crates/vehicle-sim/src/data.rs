@@ -4,12 +4,12 @@
 use crate::disturbance::MeasurementNoise;
 use crate::error::VehicleError;
 use crate::plant::{PlantConfig, VehiclePlant};
-use crate::vehicle::{Preset, Profile};
+use crate::vehicle::{DataRanges, Preset, Profile};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use tracking_core::CoreError;
-use tracking_core::{Command, Dataset, Plant, Pose, Run};
+use tracking_core::{Command, Dataset, InputBounds, Plant, Pose, Run};
 
 /// How to generate a data set.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -103,6 +103,69 @@ pub fn generate(config: &DataConfig) -> Result<Dataset, VehicleError> {
     Ok(Dataset { runs })
 }
 
+/// A uniform draw from `[low, high)`.
+fn uniform(rng: &mut ChaCha8Rng, low: f64, high: f64) -> f64 {
+    low + (high - low) * rng.random::<f64>()
+}
+
+/// The excitation of one run, a command per step: held random commands over the whole input
+/// range ([`Profile::Wide`]), or targets around the reference speed that the command follows
+/// at the operation rate limits ([`Profile::Operation`]).
+struct Excitation {
+    profile: Profile,
+    dt: f64,
+    ranges: DataRanges,
+    bounds: InputBounds,
+    v_ref: f64,
+    command: Command,
+    target: Command,
+    remaining: usize,
+}
+
+impl Excitation {
+    /// The next step's command (saturated into the bounds), drawing a new command or target
+    /// from `rng` when the last one has been held for its time.
+    fn next(&mut self, rng: &mut ChaCha8Rng) -> Command {
+        let (ranges, bounds) = (&self.ranges, &self.bounds);
+        if self.remaining == 0 {
+            match self.profile {
+                Profile::Wide => {
+                    self.command = Command::new(
+                        uniform(rng, 0.0, ranges.wide_speed_max.min(bounds.v_max)),
+                        uniform(rng, -ranges.wide_steering_max, ranges.wide_steering_max),
+                    );
+                }
+                Profile::Operation => {
+                    let (v_low, v_high) = (
+                        (self.v_ref * (1.0 - ranges.operation_speed_fraction)).max(bounds.v_min),
+                        (self.v_ref * (1.0 + ranges.operation_speed_fraction)).min(bounds.v_max),
+                    );
+                    let steer_op = ranges.operation_steering_max.min(bounds.delta_max);
+                    self.target = Command::new(
+                        uniform(rng, v_low, v_high),
+                        uniform(rng, -steer_op, steer_op),
+                    );
+                }
+            }
+            let hold = uniform(rng, ranges.hold_min, ranges.hold_max);
+            self.remaining = ((hold / self.dt).round() as usize).max(1);
+        }
+        if self.profile == Profile::Operation {
+            let scale = self.dt / 0.1;
+            let dv = ranges.operation_speed_rate * scale;
+            let dd = ranges.operation_steering_rate * scale;
+            let (command, target) = (self.command, self.target);
+            self.command = Command::new(
+                command.v + (target.v - command.v).clamp(-dv, dv),
+                command.delta + (target.delta - command.delta).clamp(-dd, dd),
+            );
+        }
+        self.command = bounds.clamp(self.command);
+        self.remaining -= 1;
+        self.command
+    }
+}
+
 /// Generates run `index` of the data set (what [`generate`] collects), so that callers can
 /// report progress.
 ///
@@ -111,8 +174,6 @@ pub fn generate(config: &DataConfig) -> Result<Dataset, VehicleError> {
 pub fn generate_run(config: &DataConfig, index: usize) -> Result<Run, VehicleError> {
     config.validate()?;
     let preset = config.preset;
-    let ranges = preset.data_ranges();
-    let bounds = preset.input_bounds();
     let transitions = config.transitions_per_run();
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
     rng.set_stream(index as u64);
@@ -124,12 +185,6 @@ pub fn generate_run(config: &DataConfig, index: usize) -> Result<Run, VehicleErr
         },
         ..PlantConfig::default()
     })?;
-    let uniform =
-        |rng: &mut ChaCha8Rng, low: f64, high: f64| low + (high - low) * rng.random::<f64>();
-    let hold_samples = |rng: &mut ChaCha8Rng, low: f64, high: f64| {
-        ((uniform(rng, low, high) / config.dt).round() as usize).max(1)
-    };
-
     let v_ref = preset.reference_speed();
     let (start_pose, start_speed) = match config.profile {
         Profile::Wide => (Pose::default(), 0.0),
@@ -144,48 +199,18 @@ pub fn generate_run(config: &DataConfig, index: usize) -> Result<Run, VehicleErr
     // The start pose is recorded exactly (it is known), later poses with the configured noise.
     outputs.push(plant.pose().to_vec());
 
-    let mut command = Command::new(start_speed, 0.0);
-    let mut target = command;
-    let mut remaining = 0usize;
-    let scale = config.dt / 0.1;
-    let (v_low, v_high) = (
-        (v_ref * (1.0 - ranges.operation_speed_fraction)).max(bounds.v_min),
-        (v_ref * (1.0 + ranges.operation_speed_fraction)).min(bounds.v_max),
-    );
-    let steer_op = ranges.operation_steering_max.min(bounds.delta_max);
+    let mut excitation = Excitation {
+        profile: config.profile,
+        dt: config.dt,
+        ranges: preset.data_ranges(),
+        bounds: preset.input_bounds(),
+        v_ref,
+        command: Command::new(start_speed, 0.0),
+        target: Command::new(start_speed, 0.0),
+        remaining: 0,
+    };
     for _ in 0..transitions {
-        if remaining == 0 {
-            match config.profile {
-                Profile::Wide => {
-                    command = Command::new(
-                        uniform(&mut rng, 0.0, ranges.wide_speed_max.min(bounds.v_max)),
-                        uniform(
-                            &mut rng,
-                            -ranges.wide_steering_max,
-                            ranges.wide_steering_max,
-                        ),
-                    );
-                    remaining = hold_samples(&mut rng, ranges.hold_min, ranges.hold_max);
-                }
-                Profile::Operation => {
-                    target = Command::new(
-                        uniform(&mut rng, v_low, v_high),
-                        uniform(&mut rng, -steer_op, steer_op),
-                    );
-                    remaining = hold_samples(&mut rng, ranges.hold_min, ranges.hold_max);
-                }
-            }
-        }
-        if config.profile == Profile::Operation {
-            let dv = ranges.operation_speed_rate * scale;
-            let dd = ranges.operation_steering_rate * scale;
-            command = Command::new(
-                command.v + (target.v - command.v).clamp(-dv, dv),
-                command.delta + (target.delta - command.delta).clamp(-dd, dd),
-            );
-        }
-        command = bounds.clamp(command);
-        remaining -= 1;
+        let command = excitation.next(&mut rng);
         let step = plant.advance(command, config.dt)?;
         inputs.push(command.to_vec());
         outputs.push(step.measured.to_vec());
