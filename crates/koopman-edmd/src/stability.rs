@@ -483,9 +483,8 @@ pub struct GainConstraint {
 /// `g_i = u_i' A0 v_i` (a QP of `r` variables solved by clarabel). Returns `K` and `mu`.
 ///
 /// # Errors
-/// [`KoopmanError::Numerical`] when `H` is not positive definite or the dual QP fails;
-/// [`KoopmanError::InvalidParameter`]-style shape errors as `Numerical` too (the callers
-/// build the shapes).
+/// [`KoopmanError::Numerical`] when `H` is not positive definite or the dual QP fails, and
+/// for inconsistent shapes too (the callers build the shapes).
 pub fn gain_constrained_least_squares(
     h: MatRef<'_, f64>,
     v: MatRef<'_, f64>,
