@@ -374,7 +374,13 @@ impl LiftedMpc {
         Ok(())
     }
 
-    fn prepare(&self, request: &PlanRequest<'_>, prepared: &mut Prepared) -> Result<(), MpcError> {
+    /// The checks of a request: horizon, reference length, the window's shapes and values, the
+    /// previous command and the disturbance. Returns the horizon, the current output and the
+    /// disturbance (zero when none is given).
+    fn checked_request(
+        &self,
+        request: &PlanRequest<'_>,
+    ) -> Result<(usize, [f64; N_OUT], [f64; N_OUT]), MpcError> {
         let horizon = request.horizon;
         if horizon == 0 || horizon > self.config.max_horizon {
             return Err(MpcError::HorizonOutOfRange {
@@ -438,6 +444,11 @@ impl LiftedMpc {
             None => [0.0; N_OUT],
         };
 
+        Ok((horizon, [current[0], current[1], current[2]], disturbance))
+    }
+
+    fn prepare(&self, request: &PlanRequest<'_>, prepared: &mut Prepared) -> Result<(), MpcError> {
+        let (horizon, current, disturbance) = self.checked_request(request)?;
         // A state estimate replaces the lift of the raw window; its pose is the current one.
         let (lifted, offsets, estimated_pose): (&LiftedState, &[f64], Option<Pose>) =
             match &request.estimate {
@@ -473,22 +484,12 @@ impl LiftedMpc {
 
         let measured =
             estimated_pose.unwrap_or_else(|| Pose::new(current[0], current[1], current[2]));
-        let into_frame = |pose: Pose| match lifted.frame {
-            Some(origin) => pose.to_frame(origin),
-            None => pose,
-        };
-        let current_pose = into_frame(measured);
-        let references = &mut prepared.references;
-        references.clear();
-        references.extend(
-            request.reference[..=horizon]
-                .iter()
-                .map(|sample| into_frame(sample.pose)),
+        let current_pose = frame_references(
+            lifted.frame,
+            measured,
+            &request.reference[..=horizon],
+            &mut prepared.references,
         );
-        let yaw_shift = unwrap_angle(current_pose.yaw, references[0].yaw) - references[0].yaw;
-        for pose in references.iter_mut() {
-            pose.yaw += yaw_shift;
-        }
         let disturbance = match lifted.frame {
             Some(origin) => {
                 let (dx, dy) = origin.rotate_into(disturbance[0], disturbance[1]);
@@ -496,19 +497,14 @@ impl LiftedMpc {
             }
             None => disturbance,
         };
-
-        prepared.free_response.clear();
-        prepared.free_response.extend(
-            self.free_map[..N_OUT * horizon * n_lift]
-                .chunks_exact(n_lift)
-                .enumerate()
-                .map(|(r, row)| {
-                    let sum: f64 = row.iter().zip(&lifted.z).map(|(f, z)| f * z).sum();
-                    let step = (r / N_OUT + 1) as f64;
-                    let offset = offsets.get(r).copied().unwrap_or(0.0);
-                    sum + step * disturbance[r % N_OUT] + offset
-                }),
+        self.free_response_into(
+            horizon,
+            &lifted.z,
+            offsets,
+            disturbance,
+            &mut prepared.free_response,
         );
+        let references = &prepared.references;
         prepared.reference_outputs.clear();
         prepared
             .reference_outputs
@@ -521,13 +517,38 @@ impl LiftedMpc {
         );
         // Rate rows relative to a previous command outside the magnitude bounds could be
         // infeasible; the plant cannot have been given one by this planner anyway.
-        let previous_command = self.config.bounds.clamp(previous);
+        let previous_command = self.config.bounds.clamp(request.previous_command);
         prepared.horizon = horizon;
         prepared.frame = lifted.frame;
         prepared.current = current_pose;
         prepared.previous_input = self.transform.forward(previous_command);
         prepared.previous_command = previous_command;
         Ok(())
+    }
+
+    /// `F z + i d + offsets` over `horizon` steps into `out` (row-major `F` of the longest
+    /// horizon, the disturbance `d` in the lifting's frame).
+    fn free_response_into(
+        &self,
+        horizon: usize,
+        z: &[f64],
+        offsets: &[f64],
+        disturbance: [f64; N_OUT],
+        out: &mut Vec<f64>,
+    ) {
+        let n_lift = z.len();
+        out.clear();
+        out.extend(
+            self.free_map[..N_OUT * horizon * n_lift]
+                .chunks_exact(n_lift)
+                .enumerate()
+                .map(|(r, row)| {
+                    let sum: f64 = row.iter().zip(z).map(|(f, z)| f * z).sum();
+                    let step = (r / N_OUT + 1) as f64;
+                    let offset = offsets.get(r).copied().unwrap_or(0.0);
+                    sum + step * disturbance[r % N_OUT] + offset
+                }),
+        );
     }
 
     fn finish(
@@ -622,6 +643,29 @@ impl LiftedMpc {
         }
         cost
     }
+}
+
+/// The reference poses moved into the lifting's frame (`frame`, when it has one) into
+/// `references`, their yaw shifted by a multiple of `2 pi` to be continuous with the current
+/// yaw; returns the current pose in that frame.
+fn frame_references(
+    frame: Option<Pose>,
+    measured: Pose,
+    reference: &[tracking_core::ReferenceSample],
+    references: &mut Vec<Pose>,
+) -> Pose {
+    let into_frame = |pose: Pose| match frame {
+        Some(origin) => pose.to_frame(origin),
+        None => pose,
+    };
+    let current_pose = into_frame(measured);
+    references.clear();
+    references.extend(reference.iter().map(|sample| into_frame(sample.pose)));
+    let yaw_shift = unwrap_angle(current_pose.yaw, references[0].yaw) - references[0].yaw;
+    for pose in references.iter_mut() {
+        pose.yaw += yaw_shift;
+    }
+    current_pose
 }
 
 impl Planner for LiftedMpc {
