@@ -347,17 +347,7 @@ impl DualActiveSet {
             }
         }
         self.psi[..p].fill(0.0);
-        // Warm start: the guessed rows enter with zero multipliers (a feasible dual point);
-        // dependent and implied ones are left out.
-        for index in 0..self.guess.len() {
-            let r = self.guess[index];
-            if self.implied[r] || self.in_free[r] {
-                continue;
-            }
-            let excess = problem.rows[r].value(problem.unconstrained) - problem.bounds[r];
-            // A dependent guess is simply not used.
-            let _ = self.append(r, excess, 0.0, n_cols);
-        }
+        self.enter_guess(problem, n_cols);
         let mut cone;
         let mut iterations = 0;
         loop {
@@ -373,17 +363,7 @@ impl DualActiveSet {
                 .iter()
                 .fold(1.0_f64, |acc, v| acc.max(v.abs()));
             let dual_tolerance = 1e-11 * largest;
-            // Blocking multiplier: the first to reach 0 on the way to the minimiser.
-            let mut blocking: Option<(usize, f64)> = None;
-            for i in 0..k {
-                if self.target[i] < -dual_tolerance {
-                    let step = self.duals[i] / (self.duals[i] - self.target[i]);
-                    if blocking.is_none_or(|(_, best)| step < best) {
-                        blocking = Some((i, step));
-                    }
-                }
-            }
-            if let Some((position, step)) = blocking {
+            if let Some((position, step)) = self.blocking_multiplier(k, dual_tolerance) {
                 for i in 0..k {
                     self.duals[i] += step * (self.target[i] - self.duals[i]);
                 }
@@ -396,52 +376,14 @@ impl DualActiveSet {
             self.duals[..k].copy_from_slice(&self.target[..k]);
             self.psi[..p].copy_from_slice(&self.psi_target[..p]);
             self.form_inputs(problem.unconstrained, p);
-            // The most violated row outside F.
-            let mut entering: Option<(usize, f64)> = None;
-            for r in 0..self.n_rows {
-                if self.in_free[r] || self.implied[r] {
-                    continue;
-                }
-                let bound = problem.bounds[r];
-                let excess = problem.rows[r].value(&self.inputs) - bound;
-                if excess > problem.tolerance * bound.abs().max(1.0)
-                    && entering.is_none_or(|(_, best)| excess > best)
-                {
-                    entering = Some((r, excess));
-                }
-            }
-            let Some((row, _)) = entering else {
+            let Some(row) = self.most_violated_row(problem) else {
                 break;
             };
             let excess = problem.rows[row].value(problem.unconstrained) - problem.bounds[row];
             if self.append(row, excess, 0.0, n_cols) {
                 continue;
             }
-            // Dependent on F: the ray y_row = 1, y_F = -c with S_FF c = S_F,row keeps U and
-            // lowers the dual objective at the rate of the violation; it stops when the first
-            // multiplier with c_i > 0 reaches 0.
-            let k = self.free.len();
-            self.solve_factor(k);
-            let mut blocking: Option<(usize, f64)> = None;
-            for i in 0..k {
-                let c = self.column[i];
-                if c > 1e-12 {
-                    let step = self.duals[i] / c;
-                    if blocking.is_none_or(|(_, best)| step < best) {
-                        blocking = Some((i, step));
-                    }
-                }
-            }
-            let Some((position, step)) = blocking else {
-                return Err(ActiveSetStop::Infeasible);
-            };
-            for i in 0..k {
-                self.duals[i] -= step * self.column[i];
-            }
-            self.remove(position);
-            if !self.append(row, excess, step, n_cols) {
-                return Err(ActiveSetStop::Uncertified);
-            }
+            self.swap_in_dependent(row, excess, n_cols)?;
         }
         let outcome = self.certify(problem, p, cone, iterations)?;
         // Remembered for the next step: the free rows (multipliers 0 included, they were
@@ -451,6 +393,89 @@ impl DualActiveSet {
         self.last_active.sort_unstable();
         self.shift_guess();
         Ok(outcome)
+    }
+
+    /// Warm start: the guessed rows enter with zero multipliers (a feasible dual point);
+    /// dependent and implied ones are left out.
+    fn enter_guess(&mut self, problem: &StepProblem<'_>, n_cols: usize) {
+        for index in 0..self.guess.len() {
+            let r = self.guess[index];
+            if self.implied[r] || self.in_free[r] {
+                continue;
+            }
+            let excess = problem.rows[r].value(problem.unconstrained) - problem.bounds[r];
+            // A dependent guess is simply not used.
+            let _ = self.append(r, excess, 0.0, n_cols);
+        }
+    }
+
+    /// The blocking multiplier: the first of `F` to reach 0 on the way from `duals` to the
+    /// subproblem's minimiser `target`, as `(position, step)`.
+    fn blocking_multiplier(&self, k: usize, dual_tolerance: f64) -> Option<(usize, f64)> {
+        let mut blocking: Option<(usize, f64)> = None;
+        for i in 0..k {
+            if self.target[i] < -dual_tolerance {
+                let step = self.duals[i] / (self.duals[i] - self.target[i]);
+                if blocking.is_none_or(|(_, best)| step < best) {
+                    blocking = Some((i, step));
+                }
+            }
+        }
+        blocking
+    }
+
+    /// The most violated row outside `F` at the current inputs, if any.
+    fn most_violated_row(&self, problem: &StepProblem<'_>) -> Option<usize> {
+        let mut entering: Option<(usize, f64)> = None;
+        for r in 0..self.n_rows {
+            if self.in_free[r] || self.implied[r] {
+                continue;
+            }
+            let bound = problem.bounds[r];
+            let excess = problem.rows[r].value(&self.inputs) - bound;
+            if excess > problem.tolerance * bound.abs().max(1.0)
+                && entering.is_none_or(|(_, best)| excess > best)
+            {
+                entering = Some((r, excess));
+            }
+        }
+        entering.map(|(row, _)| row)
+    }
+
+    /// Row `row` depends on `F` (its solve `R'^-1 S_F,row` is in `column`): the ray
+    /// `y_row = 1, y_F = -c` with `S_FF c = S_F,row` keeps `U` and lowers the dual objective at
+    /// the rate of the violation; it stops when the first multiplier with `c_i > 0` reaches 0,
+    /// and that row is swapped for `row`. No such multiplier: the rows are infeasible.
+    fn swap_in_dependent(
+        &mut self,
+        row: usize,
+        excess: f64,
+        n_cols: usize,
+    ) -> Result<(), ActiveSetStop> {
+        let k = self.free.len();
+        self.solve_factor(k);
+        let mut blocking: Option<(usize, f64)> = None;
+        for i in 0..k {
+            let c = self.column[i];
+            if c > 1e-12 {
+                let step = self.duals[i] / c;
+                if blocking.is_none_or(|(_, best)| step < best) {
+                    blocking = Some((i, step));
+                }
+            }
+        }
+        let Some((position, step)) = blocking else {
+            return Err(ActiveSetStop::Infeasible);
+        };
+        for i in 0..k {
+            self.duals[i] -= step * self.column[i];
+        }
+        self.remove(position);
+        if self.append(row, excess, step, n_cols) {
+            Ok(())
+        } else {
+            Err(ActiveSetStop::Uncertified)
+        }
     }
 
     /// Minimises the dual over `(nu_F, psi)`: fills `target[..k]` and `psi_target[..p]`.
