@@ -52,6 +52,22 @@ pub struct StabilityReport {
     pub constraints: usize,
 }
 
+impl StabilityReport {
+    /// The report of a least-squares fit that was already stable and is kept as it is.
+    fn unchanged(radius: f64, residual: f64) -> Self {
+        Self {
+            radius_before: radius,
+            radius_after: radius,
+            residual_before: residual,
+            residual_after: residual,
+            unstable_moved: 0,
+            partners: 0,
+            shift: 0.0,
+            constraints: 0,
+        }
+    }
+}
+
 /// The quadratic form of a least-squares problem `min (1/N) ||Y - Phi K||^2 + lambda ||K||^2`:
 /// `G = Phi' Phi`, `V = Phi' Y`, `||Y||^2` and `N`, from which a fit with some rows of `K`
 /// held fixed is solved without the data.
@@ -388,16 +404,7 @@ pub(crate) fn constrain_regression(
         .to_owned();
     let radius_before = spectral_radius(a.as_ref())?;
     if radius_before <= 1.0 {
-        let report = StabilityReport {
-            radius_before,
-            radius_after: radius_before,
-            residual_before: unconstrained.residual,
-            residual_after: unconstrained.residual,
-            unstable_moved: 0,
-            partners: 0,
-            shift: 0.0,
-            constraints: 0,
-        };
+        let report = StabilityReport::unchanged(radius_before, unconstrained.residual);
         return Ok((unconstrained, report));
     }
     let (schur, moved, partner_blocks) = schur_for_projection(a.as_ref(), MAX_PARTNERS)?;
@@ -748,16 +755,7 @@ pub(crate) fn constrained_least_squares_regression(
         .filter(|z: &&c64| z.norm() > 1.0)
         .count();
     if radius_before <= 1.0 {
-        let report = StabilityReport {
-            radius_before,
-            radius_after: radius_before,
-            residual_before: unconstrained.residual,
-            residual_after: unconstrained.residual,
-            unstable_moved: 0,
-            partners: 0,
-            shift: 0.0,
-            constraints: 0,
-        };
+        let report = StabilityReport::unchanged(radius_before, unconstrained.residual);
         return Ok((unconstrained, report));
     }
     let mut h = gram.g.clone();
