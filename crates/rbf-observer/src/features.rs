@@ -123,8 +123,21 @@ impl FeatureMap {
     /// rejects with a typed error.
     pub fn features(&self, pose: Pose, reference: &ReferenceSample, command: Command) -> Vec<f64> {
         let mut xi = Vec::with_capacity(self.dim());
-        self.push_features(pose, reference, command, &mut xi);
+        self.features_into(pose, reference, command, &mut xi);
         xi
+    }
+
+    /// [`FeatureMap::features`] into `xi`, reusing its vector (no allocation once it holds
+    /// [`FeatureMap::dim`] entries of capacity).
+    pub fn features_into(
+        &self,
+        pose: Pose,
+        reference: &ReferenceSample,
+        command: Command,
+        xi: &mut Vec<f64>,
+    ) {
+        xi.clear();
+        self.push_features(pose, reference, command, xi);
     }
 
     fn push_features(

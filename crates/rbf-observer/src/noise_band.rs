@@ -195,7 +195,10 @@ impl PoseNoiseSpread {
 #[derive(Debug, Clone, PartialEq)]
 pub struct ResidualSpread {
     window: usize,
-    previous: Option<Vec<f64>>,
+    /// The last residual (meaningful when `has_previous`): kept in place, so that pushing
+    /// allocates nothing.
+    previous: Vec<f64>,
+    has_previous: bool,
     differences: Vec<Vec<f64>>,
     next: usize,
     filled: usize,
@@ -208,7 +211,8 @@ impl ResidualSpread {
         let window = window.max(1);
         Self {
             window,
-            previous: None,
+            previous: vec![0.0; channels],
+            has_previous: false,
             differences: vec![vec![0.0; window]; channels],
             next: 0,
             filled: 0,
@@ -221,17 +225,15 @@ impl ResidualSpread {
         if residual.len() != self.differences.len() || residual.iter().any(|r| !r.is_finite()) {
             return;
         }
-        if let Some(previous) = &self.previous {
-            for (channel, (now, before)) in residual.iter().zip(previous).enumerate() {
+        if self.has_previous {
+            for (channel, (now, before)) in residual.iter().zip(&self.previous).enumerate() {
                 self.differences[channel][self.next] = (now - before).abs();
             }
             self.next = (self.next + 1) % self.window;
             self.filled = (self.filled + 1).min(self.window);
         }
-        match &mut self.previous {
-            Some(previous) => previous.copy_from_slice(residual),
-            None => self.previous = Some(residual.to_vec()),
-        }
+        self.previous.copy_from_slice(residual);
+        self.has_previous = true;
     }
 
     /// Adds already-formed differences, one per channel (others are ignored).
@@ -277,7 +279,7 @@ impl ResidualSpread {
 
     /// Forgets every residual.
     pub fn reset(&mut self) {
-        self.previous = None;
+        self.has_previous = false;
         self.next = 0;
         self.filled = 0;
     }

@@ -5,7 +5,7 @@ use crate::error::{ObserverError, check_finite, check_len};
 use crate::features::FeatureMap;
 use crate::noise_band::{NoiseBand, NoiseSource, PoseNoiseSpread, ResidualSpread};
 use crate::rbf::{RbfCentres, RbfLayer, RbfWidths};
-use crate::residual::one_step_residual;
+use crate::residual::{ResidualScratch, one_step_residual_with};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use tracking_core::{CoreError, DynError, LiftedModel, ObservedStep, Observer};
@@ -263,13 +263,32 @@ impl RbfObserver {
         residual: &[f64],
         dead_zone: &[f64],
     ) -> Result<Vec<f64>, ObserverError> {
+        let mut gamma = Vec::with_capacity(self.neurons());
+        let mut estimate = vec![0.0; self.config.output_dim];
+        self.update_into(features, residual, dead_zone, &mut gamma, &mut estimate)?;
+        Ok(estimate)
+    }
+
+    /// [`RbfObserver::try_update_with_dead_zone`] with the activations in `gamma` and the
+    /// estimate written into `estimate` (length `output_dim`): no allocation once `gamma` has
+    /// the capacity of [`RbfObserver::neurons`].
+    pub(crate) fn update_into(
+        &mut self,
+        features: &[f64],
+        residual: &[f64],
+        dead_zone: &[f64],
+        gamma: &mut Vec<f64>,
+        estimate: &mut [f64],
+    ) -> Result<(), ObserverError> {
         check_len("residual", self.config.output_dim, residual.len())?;
+        check_len("estimate", self.config.output_dim, estimate.len())?;
         if !dead_zone.is_empty() {
             check_len("dead zone", self.config.output_dim, dead_zone.len())?;
             check_finite("dead zone", dead_zone)?;
         }
         check_finite("residual", residual)?;
-        let gamma = self.layer.activations(features)?;
+        self.layer.activations_into(features, gamma)?;
+        let gamma = &gamma[..];
         let energy: f64 = gamma.iter().map(|g| g * g).sum();
         let (gain, leak) = match self.config.update {
             UpdateLaw::Nlms {
@@ -281,12 +300,12 @@ impl RbfObserver {
         };
         let bound = self.config.weight_bound;
         for (channel, (column, target)) in self.weights.iter_mut().zip(residual).enumerate() {
-            let prediction: f64 = column.iter().zip(&gamma).map(|(w, g)| w * g).sum();
+            let prediction: f64 = column.iter().zip(gamma).map(|(w, g)| w * g).sum();
             let raw = target - prediction;
             let band = dead_zone.get(channel).map_or(0.0, |b| b.abs());
             let error = raw.signum() * (raw.abs() - band).max(0.0);
             let gaussians = self.layer.centres().len();
-            for (index, (w, g)) in column.iter_mut().zip(&gamma).enumerate() {
+            for (index, (w, g)) in column.iter_mut().zip(gamma).enumerate() {
                 // The bias is exempt from leakage, so a constant disturbance is not biased.
                 let decay = if index < gaussians { leak * *w } else { 0.0 };
                 *w += gain * error * g - decay;
@@ -299,14 +318,20 @@ impl RbfObserver {
                 column.iter_mut().for_each(|w| *w *= scale);
             }
         }
-        Ok(self.combine(&gamma))
+        self.combine_into(gamma, estimate);
+        Ok(())
     }
 
     fn combine(&self, gamma: &[f64]) -> Vec<f64> {
-        self.weights
-            .iter()
-            .map(|column| column.iter().zip(gamma).map(|(w, g)| w * g).sum())
-            .collect()
+        let mut estimate = vec![0.0; self.weights.len()];
+        self.combine_into(gamma, &mut estimate);
+        estimate
+    }
+
+    fn combine_into(&self, gamma: &[f64], estimate: &mut [f64]) {
+        for (value, column) in estimate.iter_mut().zip(&self.weights) {
+            *value = column.iter().zip(gamma).map(|(w, g)| w * g).sum();
+        }
     }
 }
 
@@ -321,7 +346,7 @@ impl RbfObserver {
 
 /// The RBF observer as the closed-loop runner drives it (a [`tracking_core::Observer`]): at
 /// each step it computes the residual of eq. (23) with the controller's lifted model
-/// ([`one_step_residual`]), the network input with its [`FeatureMap`], learns, and returns
+/// ([`one_step_residual`](crate::one_step_residual)), the network input with its [`FeatureMap`], learns, and returns
 /// the estimate of eq. (27).
 pub struct RbfDisturbanceObserver {
     network: RbfObserver,
@@ -330,6 +355,11 @@ pub struct RbfDisturbanceObserver {
     pose_spread: PoseNoiseSpread,
     dead_zone: Vec<f64>,
     noise: Vec<f64>,
+    /// Buffers of one step (the residual's, the features, the activations), so that a step
+    /// allocates nothing after the first.
+    residual_scratch: ResidualScratch,
+    features: Vec<f64>,
+    gamma: Vec<f64>,
 }
 
 /// Residual differences needed before the observer adapts: its noise band is not known
@@ -347,13 +377,19 @@ impl RbfDisturbanceObserver {
     ) -> Result<Self, ObserverError> {
         let channels = config.output_dim;
         let window = config.noise_band.window;
+        let network = RbfObserver::new(config)?;
+        let (features, gamma) = (network.feature_map().dim(), network.neurons());
+        let residual_scratch = ResidualScratch::for_model(model.as_ref());
         Ok(Self {
-            network: RbfObserver::new(config)?,
+            network,
             model,
             spread: ResidualSpread::new(channels, window),
             pose_spread: PoseNoiseSpread::new(window),
             dead_zone: vec![0.0; channels],
             noise: vec![0.0; channels],
+            residual_scratch,
+            features: Vec::with_capacity(features),
+            gamma: Vec::with_capacity(gamma),
         })
     }
 
@@ -393,17 +429,30 @@ impl Observer for RbfDisturbanceObserver {
     }
 
     fn observe(&mut self, step: &ObservedStep<'_>) -> Result<Vec<f64>, DynError> {
-        let residual = one_step_residual(
+        let mut estimate = vec![0.0; self.network.config.output_dim];
+        self.observe_into(step, &mut estimate)?;
+        Ok(estimate)
+    }
+
+    fn observe_into(
+        &mut self,
+        step: &ObservedStep<'_>,
+        estimate: &mut [f64],
+    ) -> Result<(), DynError> {
+        check_len("estimate", self.network.config.output_dim, estimate.len())?;
+        let residual = one_step_residual_with(
             self.model.as_ref(),
             step.window,
             step.command,
             step.measured,
+            &mut self.residual_scratch,
         )?;
-        let features =
-            self.network
-                .config
-                .feature_map
-                .features(step.pose, step.reference, step.command);
+        self.network.config.feature_map.features_into(
+            step.pose,
+            step.reference,
+            step.command,
+            &mut self.features,
+        );
         self.spread.push(&residual);
         self.pose_spread.push(step.measured.to_array());
         let band = self.network.config.noise_band;
@@ -413,7 +462,8 @@ impl Observer for RbfDisturbanceObserver {
         };
         if samples < SPREAD_WARM_UP {
             // The noise band is not known yet: learn nothing, apply nothing.
-            return Ok(vec![0.0; self.network.config.output_dim]);
+            estimate.fill(0.0);
+            return Ok(());
         }
         match band.source {
             NoiseSource::Residual => {
@@ -440,9 +490,13 @@ impl Observer for RbfDisturbanceObserver {
         for j in 0..self.dead_zone.len() {
             self.dead_zone[j] = band.dead_zone * self.noise[j];
         }
-        let mut estimate =
-            self.network
-                .try_update_with_dead_zone(&features, &residual, &self.dead_zone)?;
+        self.network.update_into(
+            &self.features,
+            &residual,
+            &self.dead_zone,
+            &mut self.gamma,
+            estimate,
+        )?;
         if band.significance > 0.0 {
             for (j, value) in estimate.iter_mut().enumerate() {
                 let noise = self.noise[j];
@@ -451,7 +505,7 @@ impl Observer for RbfDisturbanceObserver {
                 }
             }
         }
-        Ok(estimate)
+        Ok(())
     }
 
     fn reset(&mut self) {

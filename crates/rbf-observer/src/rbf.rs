@@ -145,25 +145,38 @@ impl RbfLayer {
     /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) for a wrong input length, [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite)
     /// for a non-finite input.
     pub fn activations(&self, features: &[f64]) -> Result<Vec<f64>, ObserverError> {
+        let mut gamma = Vec::with_capacity(self.neurons());
+        self.activations_into(features, &mut gamma)?;
+        Ok(gamma)
+    }
+
+    /// [`RbfLayer::activations`] into `gamma`, reusing its vector (no allocation once it
+    /// holds [`RbfLayer::neurons`] entries of capacity).
+    ///
+    /// # Errors
+    /// As [`RbfLayer::activations`].
+    pub fn activations_into(
+        &self,
+        features: &[f64],
+        gamma: &mut Vec<f64>,
+    ) -> Result<(), ObserverError> {
         check_len("network input", self.input_dim, features.len())?;
         check_finite("network input", features)?;
-        let mut gamma: Vec<f64> = self
-            .centres
-            .iter()
-            .zip(&self.widths_squared)
-            .map(|(centre, width_squared)| {
+        gamma.clear();
+        gamma.extend(self.centres.iter().zip(&self.widths_squared).map(
+            |(centre, width_squared)| {
                 let distance_squared: f64 = centre
                     .iter()
                     .zip(features)
                     .map(|(c, x)| (x - c) * (x - c))
                     .sum();
                 (-distance_squared / width_squared).exp()
-            })
-            .collect();
+            },
+        ));
         if self.bias {
             gamma.push(1.0);
         }
-        Ok(gamma)
+        Ok(())
     }
 }
 

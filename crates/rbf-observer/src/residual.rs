@@ -2,7 +2,9 @@
 //! model's nominal one-step prediction.
 
 use crate::error::{ObserverError, check_finite};
-use tracking_core::{Command, CoreError, LiftedMatrices, LiftedModel, Pose, Window, unwrap_angle};
+use tracking_core::{
+    Command, CoreError, LiftedMatrices, LiftedModel, LiftedState, Pose, Window, unwrap_angle,
+};
 
 /// The model's matrices, checked to fit together and to be finite
 /// ([`LiftedModel::matrices`]), with the two facts the residual needs beyond that: `B` has two
@@ -37,10 +39,50 @@ pub fn one_step_prediction(
     window: Window<'_>,
     command: Command,
 ) -> Result<Pose, ObserverError> {
+    one_step_prediction_with(model, window, command, &mut ResidualScratch::default())
+}
+
+/// The buffers of one residual: the lifted window, the next lifted state, a product and the
+/// output. They grow to the model's sizes on the first call and are reused after it, so that
+/// the observer's step allocates nothing.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub(crate) struct ResidualScratch {
+    lifted: LiftedState,
+    next: Vec<f64>,
+    product: Vec<f64>,
+    output: Vec<f64>,
+}
+
+impl ResidualScratch {
+    /// Buffers sized for `model`, so that not even the first residual allocates.
+    pub(crate) fn for_model(model: &dyn LiftedModel) -> Self {
+        let n_lift = model.a().nrows();
+        Self {
+            lifted: LiftedState {
+                z: vec![0.0; n_lift],
+                frame: None,
+            },
+            next: vec![0.0; n_lift],
+            product: vec![0.0; n_lift],
+            output: vec![0.0; model.c().nrows()],
+        }
+    }
+}
+
+/// [`one_step_prediction`] with the buffers of `scratch`.
+pub(crate) fn one_step_prediction_with(
+    model: &dyn LiftedModel,
+    window: Window<'_>,
+    command: Command,
+    scratch: &mut ResidualScratch,
+) -> Result<Pose, ObserverError> {
     check_finite("command", &[command.v, command.delta])?;
     let matrices = check_model_shapes(model)?;
     let n = matrices.lifted_dim();
-    let lifted = model.lift(window).map_err(ObserverError::Lift)?;
+    model
+        .lift_into(window, &mut scratch.lifted)
+        .map_err(ObserverError::Lift)?;
+    let lifted = &scratch.lifted;
     if lifted.z.len() != n {
         return Err(ObserverError::Core(CoreError::Dimension {
             what: "lifted state",
@@ -50,9 +92,18 @@ pub fn one_step_prediction(
     }
     check_finite("lifted state", &lifted.z)?;
     let model_input = model.input_transform().forward(command);
-    let z_next = matrices.step(&lifted.z, &model_input)?;
-    let output = matrices.output(&z_next)?;
-    check_finite("predicted output", &output)?;
+    scratch.next.resize(n, 0.0);
+    scratch.product.resize(n, 0.0);
+    scratch.output.resize(matrices.output_dim(), 0.0);
+    matrices.step_into(
+        &lifted.z,
+        &model_input,
+        &mut scratch.next,
+        &mut scratch.product,
+    )?;
+    matrices.output_into(&scratch.next, &mut scratch.output)?;
+    let output = &scratch.output;
+    check_finite("predicted output", output)?;
     let local = Pose::new(output[0], output[1], output[2]);
     Ok(match lifted.frame {
         Some(origin) => local.from_frame(origin),
@@ -80,8 +131,25 @@ pub fn one_step_residual(
     command: Command,
     measured_next: Pose,
 ) -> Result<[f64; 3], ObserverError> {
+    one_step_residual_with(
+        model,
+        window,
+        command,
+        measured_next,
+        &mut ResidualScratch::default(),
+    )
+}
+
+/// [`one_step_residual`] with the buffers of `scratch`.
+pub(crate) fn one_step_residual_with(
+    model: &dyn LiftedModel,
+    window: Window<'_>,
+    command: Command,
+    measured_next: Pose,
+    scratch: &mut ResidualScratch,
+) -> Result<[f64; 3], ObserverError> {
     check_finite("measured pose", &measured_next.to_array())?;
-    let predicted = one_step_prediction(model, window, command)?;
+    let predicted = one_step_prediction_with(model, window, command, scratch)?;
     Ok([
         measured_next.x - predicted.x,
         measured_next.y - predicted.y,

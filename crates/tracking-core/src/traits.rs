@@ -551,6 +551,29 @@ pub trait Observer: Send {
     /// A boxed error of the implementing crate for wrong lengths or non-finite values; the
     /// runner logs it and keeps the last estimate.
     fn observe(&mut self, step: &ObservedStep<'_>) -> Result<Vec<f64>, DynError>;
+    /// [`Observer::observe`] into `estimate` (length [`Observer::output_dim`]): the runner and
+    /// the live loop call this one, so an observer that overrides it allocates nothing per step.
+    /// The default calls [`Observer::observe`] and copies.
+    ///
+    /// # Errors
+    /// As [`Observer::observe`]; [`CoreError::Dimension`] when the estimate and `estimate`
+    /// differ in length. On an error `estimate` is unchanged.
+    fn observe_into(
+        &mut self,
+        step: &ObservedStep<'_>,
+        estimate: &mut [f64],
+    ) -> Result<(), DynError> {
+        let values = self.observe(step)?;
+        if values.len() != estimate.len() {
+            return Err(Box::new(CoreError::Dimension {
+                what: "observer estimate",
+                expected: estimate.len(),
+                got: values.len(),
+            }));
+        }
+        estimate.copy_from_slice(&values);
+        Ok(())
+    }
     /// Forgets what was learnt, for a new run.
     fn reset(&mut self);
 }

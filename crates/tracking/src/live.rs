@@ -293,6 +293,8 @@ pub struct LiveController {
     inputs: Vec<Vec<f64>>,
     /// The reference preview, refilled at every computed instant.
     preview: Vec<ReferenceSample>,
+    /// The observer's estimate, written in place at every step (its output dimension).
+    estimate: Vec<f64>,
     state: Option<LoopState>,
 }
 
@@ -350,6 +352,7 @@ impl LiveController {
         };
         let setup = build_controller(kind, scenario, &scenario.controller, model)?;
         let observer_history = setup.observer.as_ref().map_or(0, |o| o.history());
+        let estimate_len = setup.observer.as_ref().map_or(0, |o| o.output_dim());
         let pad = setup.controller.history().max(observer_history);
         let preview_len = scenario.controller.mpc.max_horizon + 2;
         Ok(Self {
@@ -362,6 +365,7 @@ impl LiveController {
             config,
             outputs: vec![vec![0.0; 3]; pad + 2],
             inputs: vec![vec![0.0; 2]; pad + 1],
+            estimate: vec![0.0; estimate_len],
             preview: vec![
                 ReferenceSample {
                     t: 0.0,
@@ -621,8 +625,8 @@ impl LiveController {
             measured: Pose::from_slice(&self.outputs[current]).unwrap_or_default(),
         };
         // An observer error keeps the last estimate, as in the closed-loop runner.
-        if let Ok(estimate) = observer.observe(&observed) {
-            if let Some(estimate) = first_three(&estimate) {
+        if observer.observe_into(&observed, &mut self.estimate).is_ok() {
+            if let Some(estimate) = first_three(&self.estimate) {
                 state.d_hat = Some(estimate);
             }
         }

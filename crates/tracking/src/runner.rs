@@ -124,6 +124,8 @@ struct LoopState {
     measured: Pose,
     previous_command: Command,
     d_hat: Option<[f64; 3]>,
+    /// The observer's estimate, written in place at every step (its output dimension).
+    estimate: Vec<f64>,
 }
 
 impl LoopState {
@@ -157,14 +159,14 @@ impl LoopState {
             measured: self.measured,
         };
         let observe_start = Instant::now();
-        let observed = observer.observe(&observed);
+        let observed = observer.observe_into(&observed, &mut self.estimate);
         let observer_time = observe_start.elapsed();
         match observed {
-            Ok(estimate) => match first_three(&estimate) {
+            Ok(()) => match first_three(&self.estimate) {
                 Some(estimate) => self.d_hat = Some(estimate),
                 None => events.push(format!(
                     "step {step}: observer returned {} values, expected 3",
-                    estimate.len()
+                    self.estimate.len()
                 )),
             },
             Err(error) => events.push(format!("step {step}: observer: {error}")),
@@ -225,6 +227,7 @@ pub fn run_closed_loop(
         measured: config.initial_pose,
         previous_command: Command::new(config.initial_speed, 0.0),
         d_hat: None,
+        estimate: vec![0.0; observer.as_ref().map_or(0, |o| o.output_dim())],
     };
 
     for step in 0..config.steps {

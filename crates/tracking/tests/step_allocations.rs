@@ -1,19 +1,24 @@
 //! Zero heap allocations per control step: every registered controller
 //! (`tracking::compose::CONTROLLERS`), on the disturbed line and double-shift scenarios with the
 //! committed control model and its observer, makes no allocation in `Controller::control`
-//! after its first step, over 100 steps. A counting global allocator (`stats_alloc`) counts
-//! every allocation of the process; the one test of this binary keeps other tests from adding
-//! to the count, and only the calls of `control` are counted (the runner's logging and the
-//! observer's estimate, returned as a vector, may allocate).
+//! after its first step, over 100 steps, and neither does its observer in
+//! `Observer::observe_into`, the call the runner and the live loop make. A counting global
+//! allocator (`stats_alloc`) counts every allocation of the process; the one test of this
+//! binary keeps other tests from adding to the count, and only those two calls are counted
+//! (the runner's logging may allocate). The step API (`tracking::live::LiveController::step`),
+//! which a robot's own loop calls, is counted whole: measurement in, command out.
 
 use stats_alloc::{INSTRUMENTED_SYSTEM, Region, StatsAlloc};
 use std::alloc::System;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use tracking::koopman_edmd::KoopmanModel;
+use tracking::live::{LiveConfig, LiveController, LiveReference, Measurement};
 use tracking::rbf_observer::Compensation;
 use tracking::runner::{LoopConfig, run_closed_loop};
-use tracking::tracking_core::{ControlContext, ControlOutput, Controller, LiftedModel, Observer};
+use tracking::tracking_core::{
+    ControlContext, ControlOutput, Controller, DynError, LiftedModel, ObservedStep, Observer, Plant,
+};
 use tracking::vehicle_sim::VehiclePlant;
 use tracking::{CONTROLLERS, ControllerKind, Scenario, build_controller};
 
@@ -65,6 +70,92 @@ impl Controller for Counted {
     }
 }
 
+/// An observer whose `observe_into` calls are counted: allocations (and reallocations) per call.
+struct CountedObserver {
+    inner: Box<dyn Observer>,
+    allocations: Vec<usize>,
+}
+
+impl Observer for CountedObserver {
+    fn name(&self) -> &str {
+        self.inner.name()
+    }
+    fn output_dim(&self) -> usize {
+        self.inner.output_dim()
+    }
+    fn history(&self) -> usize {
+        self.inner.history()
+    }
+    fn initial_estimate(&self) -> Vec<f64> {
+        self.inner.initial_estimate()
+    }
+    fn observe(&mut self, step: &ObservedStep<'_>) -> Result<Vec<f64>, DynError> {
+        self.inner.observe(step)
+    }
+    fn observe_into(
+        &mut self,
+        step: &ObservedStep<'_>,
+        estimate: &mut [f64],
+    ) -> Result<(), DynError> {
+        let region = Region::new(GLOBAL);
+        let result = self.inner.observe_into(step, estimate);
+        let change = region.change();
+        self.allocations
+            .push(change.allocations + change.reallocations);
+        result
+    }
+    fn reset(&mut self) {
+        self.inner.reset();
+    }
+}
+
+/// The (step, count) pairs of `allocations` after the first call that allocated.
+fn allocating_after_first(allocations: &[usize]) -> Vec<(usize, usize)> {
+    allocations
+        .iter()
+        .enumerate()
+        .skip(1)
+        .filter(|&(_, &count)| count > 0)
+        .map(|(step, &count)| (step, count))
+        .collect()
+}
+
+/// Drives `kind` through the step API on `scenario`'s plant for [`STEPS`] measurements and
+/// returns the allocations of each `step` call.
+fn live_step_allocations(
+    scenario: &Scenario,
+    kind: ControllerKind,
+    model: &Arc<dyn LiftedModel>,
+) -> Vec<usize> {
+    let mut live = LiveController::new(
+        scenario,
+        Arc::clone(model),
+        kind,
+        LiveReference::Scenario,
+        LiveConfig::default(),
+    )
+    .expect("live controller");
+    let mut plant = VehiclePlant::new(scenario.plant.clone()).expect("plant");
+    plant.reset(scenario.initial_pose(), scenario.initial_speed());
+    let dt = scenario.run.control_dt;
+    let mut measured = scenario.initial_pose();
+    let mut allocations = Vec::with_capacity(STEPS);
+    for k in 0..STEPS {
+        let measurement = Measurement {
+            t: k as f64 * dt,
+            pose: measured,
+            speed: (k == 0).then(|| scenario.initial_speed()),
+        };
+        let region = Region::new(GLOBAL);
+        let output = live.step(&measurement);
+        let change = region.change();
+        allocations.push(change.allocations + change.reallocations);
+        let command = output.expect("valid measurement").command;
+        measured = plant.step(command, dt).expect("plant step").measured;
+    }
+    allocations
+}
+
 #[test]
 fn no_controller_allocates_in_a_control_step_after_the_first() {
     let bytes =
@@ -93,7 +184,10 @@ fn no_controller_allocates_in_a_control_step_after_the_first() {
         for (kind, controller_config) in runs {
             let setup = build_controller(kind, &scenario, controller_config, Arc::clone(&model))
                 .expect("controller");
-            let mut observer = setup.observer;
+            let mut observer = setup.observer.map(|inner| CountedObserver {
+                inner,
+                allocations: Vec::with_capacity(STEPS),
+            });
             let mut counted = Counted {
                 inner: setup.controller,
                 allocations: Vec::with_capacity(STEPS),
@@ -110,7 +204,7 @@ fn no_controller_allocates_in_a_control_step_after_the_first() {
             let log = run_closed_loop(
                 &mut plant,
                 &mut counted,
-                observer.as_mut().map(|o| &mut **o as &mut dyn Observer),
+                observer.as_mut().map(|o| o as &mut dyn Observer),
                 &|t| reference.sample(t),
                 &config,
             );
@@ -124,19 +218,38 @@ fn no_controller_allocates_in_a_control_step_after_the_first() {
                 kind.name(),
                 counted.solves
             );
-            let allocating: Vec<(usize, usize)> = counted
-                .allocations
-                .iter()
-                .enumerate()
-                .skip(1)
-                .filter(|&(_, &count)| count > 0)
-                .map(|(step, &count)| (step, count))
-                .collect();
+            let allocating = allocating_after_first(&counted.allocations);
             if !allocating.is_empty() {
                 failures.push(format!(
                     "{} ({:?} compensation) on {file}: allocations at (step, count) {allocating:?}",
                     kind.name(),
                     controller_config.compensation.mode
+                ));
+            }
+            if let Some(observer) = &observer {
+                // The observer sees every step after the first.
+                assert_eq!(observer.allocations.len(), STEPS - 1, "{}", kind.name());
+                let allocating = allocating_after_first(&observer.allocations);
+                if !allocating.is_empty() {
+                    failures.push(format!(
+                        "{}'s observer on {file}: allocations at (step, count) {allocating:?}",
+                        kind.name()
+                    ));
+                }
+            }
+            checked += 1;
+        }
+    }
+    // The step API, measurement to command, for every controller.
+    for file in ["line_disturbed.toml", "double_shift_disturbed.toml"] {
+        let scenario = scenario(file);
+        for kind in ControllerKind::all() {
+            let allocating =
+                allocating_after_first(&live_step_allocations(&scenario, kind, &model));
+            if !allocating.is_empty() {
+                failures.push(format!(
+                    "{} through the step API on {file}: allocations at (step, count) {allocating:?}",
+                    kind.name()
                 ));
             }
             checked += 1;
@@ -149,6 +262,6 @@ fn no_controller_allocates_in_a_control_step_after_the_first() {
         with_observer >= 2,
         "{with_observer} controllers with an observer"
     );
-    assert_eq!(checked, 2 * (CONTROLLERS.len() + with_observer));
+    assert_eq!(checked, 2 * (2 * CONTROLLERS.len() + with_observer));
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
