@@ -193,6 +193,68 @@ impl Default for SolverSettings {
     }
 }
 
+/// What the planner does at the steps between two solves, when the controller applies its
+/// stored plan (APET-MPC; periodic MPC solves at every step and never gets there). In a
+/// scenario file: `[controller.mpc] between_solves = "feedback"` or `"open_loop"`; another
+/// value is refused with [`MpcError::UnknownSetting`] naming the key.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub enum BetweenSolvesMode {
+    /// The stored plan's commands as they are (the paper: no feedback between solves).
+    OpenLoop,
+    /// The stored command corrected by the first-move gain of the plan's own unconstrained
+    /// problem on the deviation of the current lifted state from the plan's prediction (see
+    /// [`crate::LiftedMpc`]).
+    #[default]
+    Feedback,
+}
+
+impl BetweenSolvesMode {
+    /// The setting's key in a scenario file's `[controller.mpc]` table.
+    pub const KEY: &'static str = "between_solves";
+    /// The values accepted, quoted, as the error lists them.
+    const EXPECTED: &'static str = "\"feedback\", \"open_loop\"";
+
+    /// The value's name in a scenario file.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::OpenLoop => "open_loop",
+            Self::Feedback => "feedback",
+        }
+    }
+}
+
+impl std::str::FromStr for BetweenSolvesMode {
+    type Err = MpcError;
+
+    /// # Errors
+    /// [`MpcError::UnknownSetting`] for a name other than `feedback` and `open_loop`.
+    fn from_str(text: &str) -> Result<Self, MpcError> {
+        match text {
+            "open_loop" => Ok(Self::OpenLoop),
+            "feedback" => Ok(Self::Feedback),
+            other => Err(MpcError::UnknownSetting {
+                key: Self::KEY,
+                value: other.to_owned(),
+                expected: Self::EXPECTED,
+            }),
+        }
+    }
+}
+
+impl TryFrom<String> for BetweenSolvesMode {
+    type Error = MpcError;
+    fn try_from(text: String) -> Result<Self, MpcError> {
+        text.parse()
+    }
+}
+
+impl From<BetweenSolvesMode> for String {
+    fn from(mode: BetweenSolvesMode) -> Self {
+        mode.name().to_owned()
+    }
+}
+
 /// Configuration of [`crate::LiftedMpc`].
 ///
 /// Weights act on the output `y = (x, y, yaw)` (Q, P, `3 x 3`) and on the model input
@@ -250,6 +312,10 @@ pub struct MpcConfig {
     pub terminal_hard: bool,
     /// clarabel's settings.
     pub solver: SolverSettings,
+    /// What the planner does between two solves (APET-MPC). Default
+    /// [`BetweenSolvesMode::Feedback`], chosen on the robustness suite's tuning cases
+    /// (crates/mpc-qp/README.md, "Feedback between solves").
+    pub between_solves: BetweenSolvesMode,
 }
 
 /// The bounds of a serialised configuration: each bound given replaces the one of
@@ -297,6 +363,7 @@ impl Default for MpcConfig {
             slack_penalty: SlackPenalty::default(),
             terminal_hard: false,
             solver: SolverSettings::default(),
+            between_solves: BetweenSolvesMode::default(),
         }
     }
 }

@@ -68,6 +68,16 @@ pub enum MpcError {
         /// Iterations performed.
         iterations: u32,
     },
+    /// A setting given by name has a value the crate does not know.
+    #[error("{key} must be one of {expected}; got \"{value}\"")]
+    UnknownSetting {
+        /// The setting's key, as a configuration file names it.
+        key: &'static str,
+        /// The value given.
+        value: String,
+        /// The values accepted, quoted and comma-separated.
+        expected: &'static str,
+    },
     /// A shape, finiteness or range check failed (wrong lengths, NaN/inf, a bad scalar).
     #[error(transparent)]
     Core(#[from] CoreError),

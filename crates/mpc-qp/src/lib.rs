@@ -20,12 +20,13 @@ mod config;
 mod controller;
 mod dense;
 mod error;
+mod feedback;
 mod planner;
 mod prediction;
 mod qp;
 
 pub use active_set::ActiveSetStop;
-pub use config::{MpcConfig, SlackPenalty, SolverSettings, Weight};
+pub use config::{BetweenSolvesMode, MpcConfig, SlackPenalty, SolverSettings, Weight};
 pub use controller::{PeriodicMpc, periodic_mpc};
 pub use error::MpcError;
 pub use planner::LiftedMpc;

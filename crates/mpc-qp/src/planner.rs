@@ -1,8 +1,9 @@
 //! `LiftedMpc`: the condensed MPC of eqs. (32)-(36) on a lifted model, as a
 //! [`tracking_core::Planner`].
 
-use crate::config::{CheckedWeights, MpcConfig};
+use crate::config::{BetweenSolvesMode, CheckedWeights, MpcConfig};
 use crate::error::{MpcError, check_finite};
+use crate::feedback::PlanFeedback;
 use crate::prediction::Prediction;
 use crate::qp::{ActiveSet, CondensedQp, QpInput, QpParameters, QpSolution, TerminalSet};
 use faer::{Mat, Side};
@@ -10,7 +11,7 @@ use std::sync::Arc;
 use std::time::Instant;
 use tracking_core::CoreError;
 use tracking_core::{
-    Command, DynError, InputBounds, InputTransform, LiftedModel, LiftedState,
+    BetweenSolves, Command, DynError, InputBounds, InputTransform, LiftedModel, LiftedState,
     LinearInputConstraint, Plan, PlanRequest, PlanStatus, Planner, Pose, unwrap_angle,
 };
 
@@ -36,6 +37,17 @@ const N_IN: usize = 2;
 /// Warm start: with each successful plan the planner stores the solve's active rows by step
 /// ([`crate::ActiveSet`]); told by [`Planner::warm_start`] how many steps have passed since, it
 /// starts the next solve, at whatever horizon, from that set shifted by those steps.
+///
+/// Between solves ([`Planner::between_solves`], with [`MpcConfig::between_solves`] =
+/// [`BetweenSolvesMode::Feedback`]): the stored plan's command `u*(i)` at step `i` after the
+/// solve becomes `u*(i) + K_(N-i) (z - z*_i) + K^u_(N-i) (u'(i-1) - u*(i-1))` in the model
+/// input, mapped back to `(v, delta)`: `z` the lift of the current window (or the state
+/// estimate) moved into the plan's frame ([`LiftedModel::frame_map`]), `z*_i` the plan's
+/// predicted lifted state, `K` the first-move gains of the unconstrained problem of the
+/// remaining horizon `N - i`, precomputed per horizon when the planner is built. Without
+/// active constraints that is the first move of a fresh solve of the plan's remaining
+/// problem from the current state (module `feedback` gives the reasons). A model that lifts
+/// in a pose frame but has no frame map gets no feedback.
 ///
 /// A request with a [`tracking_core::StateEstimate`] is planned from the estimated lifted
 /// state and pose instead of the lift of the window, with the estimate's disturbance
@@ -70,6 +82,8 @@ pub struct LiftedMpc {
     work: Prepared,
     solution: QpSolution,
     shifted_active: ActiveSet,
+    /// The feedback between solves, when configured.
+    feedback: Option<PlanFeedback>,
 }
 
 impl std::fmt::Debug for LiftedMpc {
@@ -98,6 +112,8 @@ struct Prepared {
     outputs: Vec<f64>,
     /// The lifted window.
     lifted: LiftedState,
+    /// The lifted state the solve started from (the lift's or the estimate's).
+    initial: Vec<f64>,
 }
 
 impl LiftedMpc {
@@ -169,6 +185,7 @@ impl LiftedMpc {
             reference_outputs: Vec::with_capacity(N_OUT * longest),
             reference_inputs: Vec::with_capacity(N_IN * longest),
             outputs: Vec::with_capacity(N_OUT * longest),
+            initial: Vec::with_capacity(model.a().nrows()),
             ..Prepared::default()
         };
         let mut solution = QpSolution::empty();
@@ -190,6 +207,7 @@ impl LiftedMpc {
             work,
             solution,
             shifted_active: ActiveSet::default(),
+            feedback: None,
         };
         let mut rows = 0;
         for horizon in 1..=planner.config.max_horizon {
@@ -207,6 +225,21 @@ impl LiftedMpc {
         planner.stored_active = Some(ActiveSet {
             constraints: Vec::with_capacity(rows),
         });
+        if planner.config.between_solves == BetweenSolvesMode::Feedback {
+            let hessians: Vec<_> = planner
+                .problems
+                .iter()
+                .flatten()
+                .map(CondensedQp::hessian)
+                .collect();
+            planner.feedback = Some(PlanFeedback::new(
+                &*planner.model,
+                &nominal_input,
+                &planner.prediction,
+                &planner.weights,
+                &hessians,
+            )?);
+        }
         Ok(planner)
     }
 
@@ -370,6 +403,14 @@ impl LiftedMpc {
         self.stored_active = stored;
         self.shifted_active = shifted;
         self.finish(prepared, &solution, solve_time, plan);
+        if let Some(feedback) = self.feedback.as_mut() {
+            feedback.remember(
+                prepared.frame,
+                &prepared.initial,
+                &solution.inputs,
+                &plan.commands,
+            );
+        }
         self.solution = solution;
         Ok(())
     }
@@ -481,6 +522,8 @@ impl LiftedMpc {
             }));
         }
         check_finite("lifted state", &lifted.z)?;
+        prepared.initial.clear();
+        prepared.initial.extend_from_slice(&lifted.z);
 
         let measured =
             estimated_pose.unwrap_or_else(|| Pose::new(current[0], current[1], current[2]));
@@ -689,5 +732,10 @@ impl Planner for LiftedMpc {
     fn plan_into(&mut self, request: &PlanRequest<'_>, plan: &mut Plan) -> Result<(), DynError> {
         self.solve_into(request, plan)
             .map_err(|error| Box::new(error) as DynError)
+    }
+
+    fn between_solves(&mut self, request: &BetweenSolves<'_>) -> Option<Command> {
+        let feedback = self.feedback.as_mut()?;
+        feedback.command(&*self.model, self.transform, &self.config.bounds, request)
     }
 }

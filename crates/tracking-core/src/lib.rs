@@ -38,8 +38,8 @@ pub use receding::{
 };
 pub use third_difference::{PoseThirdDifferences, THIRD_DIFFERENCE_MAD_SCALE};
 pub use traits::{
-    ControlContext, ControlOutput, Controller, Fallback, FallbackCause, LOCAL_LAW_LOOKAHEAD_S,
-    LOCAL_LAW_MIN_LOOKAHEAD_M, LiftedModel, Model, ObservedStep, Observer, Plan, PlanRequest,
-    PlanStatus, Planner, Plant, PlantStep, ReferenceSample, SharedError, SolveFailure, SolveInfo,
-    SolveReason, StateEstimate, saturated_local_law,
+    BetweenSolves, ControlContext, ControlOutput, Controller, Fallback, FallbackCause,
+    LOCAL_LAW_LOOKAHEAD_S, LOCAL_LAW_MIN_LOOKAHEAD_M, LiftedModel, Model, ObservedStep, Observer,
+    Plan, PlanRequest, PlanStatus, Planner, Plant, PlantStep, ReferenceSample, SharedError,
+    SolveFailure, SolveInfo, SolveReason, StateEstimate, saturated_local_law,
 };

@@ -8,9 +8,9 @@ use crate::error::DynError;
 use crate::input::{Command, InputBounds};
 use crate::pose::Pose;
 use crate::traits::{
-    ControlContext, ControlOutput, Controller, Fallback, FallbackCause, Plan, PlanRequest, Planner,
-    ReferenceSample, SharedError, SolveFailure, SolveInfo, SolveReason, StateEstimate,
-    saturated_local_law,
+    BetweenSolves, ControlContext, ControlOutput, Controller, Fallback, FallbackCause, Plan,
+    PlanRequest, Planner, ReferenceSample, SharedError, SolveFailure, SolveInfo, SolveReason,
+    StateEstimate, saturated_local_law,
 };
 use std::time::Instant;
 
@@ -359,6 +359,25 @@ impl<P: Planner, S: SolveSchedule> RecedingHorizon<P, S> {
         (checked, elapsed)
     }
 
+    /// The planner's correction of the stored plan's command at a step between solves
+    /// ([`Planner::between_solves`]), when it gives a finite one.
+    fn between_solves(
+        &mut self,
+        context: &ControlContext<'_>,
+        estimate: Option<StateEstimate<'_>>,
+    ) -> Option<Command> {
+        let request = BetweenSolves {
+            index: context.step.checked_sub(self.stored.solved_at)?,
+            window: context.window,
+            estimate,
+            planned: &self.stored.commands,
+            previous_command: context.previous_command,
+        };
+        self.planner
+            .between_solves(&request)
+            .filter(|command| command.v.is_finite() && command.delta.is_finite())
+    }
+
     /// The command of this step before compensation.
     fn nominal(
         &mut self,
@@ -391,6 +410,7 @@ impl<P: Planner, S: SolveSchedule> RecedingHorizon<P, S> {
             .and_then(|plan| plan.index_at(context.step).map(|i| plan.commands[i]));
         let (reason, requested) = match (decision, covered) {
             (ScheduleDecision::ApplyStored, Some(command)) => {
+                let command = self.between_solves(context, estimate).unwrap_or(command);
                 return (bounds.clamp_with_rate(command, previous), None, None);
             }
             (ScheduleDecision::ApplyStored, None) => {

@@ -227,6 +227,24 @@ pub struct Plan {
     pub solve_time: Duration,
 }
 
+/// What a [`Planner`] is told at a step where the controller applies its stored plan instead
+/// of solving (APET-MPC between two solves): enough to correct the plan's command for the
+/// deviation of the current state from the one the plan predicted for this step.
+#[derive(Debug, Clone, Copy)]
+pub struct BetweenSolves<'a> {
+    /// Steps since the plan was solved, `i >= 1`: the plan's command `i` is due.
+    pub index: usize,
+    /// Measured history at the control sample time, as a [`PlanRequest`] has it.
+    pub window: Window<'a>,
+    /// The controller's state estimate, when it runs an estimator (the planner then uses it
+    /// instead of the lift of `window`, as a solve would).
+    pub estimate: Option<StateEstimate<'a>>,
+    /// The stored plan's commands (the planner checks that they are those of its last solve).
+    pub planned: &'a [Command],
+    /// The command applied over the last step.
+    pub previous_command: Command,
+}
+
 /// Solves the finite-horizon problem of eq. (36) on demand: the part of an MPC that
 /// periodic and event-triggered controllers share.
 pub trait Planner: Send {
@@ -257,6 +275,15 @@ pub trait Planner: Send {
     fn warm_start(&mut self, elapsed_steps: Option<usize>) {
         let _ = elapsed_steps;
     }
+    /// The command to apply at a step between two solves in place of the stored plan's
+    /// `request.planned[request.index]` (a feedback on the deviation from the plan's
+    /// prediction), or `None` to apply the stored command as it is. The controller clamps
+    /// it into the bounds and rate bounds like any command. It must not allocate once the
+    /// planner is built. The default: `None` (the plan open loop, as the paper has it).
+    fn between_solves(&mut self, request: &BetweenSolves<'_>) -> Option<Command> {
+        let _ = request;
+        None
+    }
 }
 
 impl<P: Planner + ?Sized> Planner for Box<P> {
@@ -274,6 +301,9 @@ impl<P: Planner + ?Sized> Planner for Box<P> {
     }
     fn warm_start(&mut self, elapsed_steps: Option<usize>) {
         (**self).warm_start(elapsed_steps);
+    }
+    fn between_solves(&mut self, request: &BetweenSolves<'_>) -> Option<Command> {
+        (**self).between_solves(request)
     }
 }
 
