@@ -19,6 +19,7 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::Instant;
 use tracking::koopman_edmd::{KoopmanModel, ModelSpec};
+use tracking::mpc_qp::BetweenSolvesMode;
 use tracking::rbf_observer::{Compensation, UpdateLaw};
 use tracking::runner::RunLog;
 use tracking::scenario::ControllerConfig;
@@ -85,12 +86,14 @@ pub const OBSERVER_VARIANTS: [(&str, &str); 3] = [
 ];
 
 /// The paper's literal settings, as far as this plant allows: its trigger (sigma = 4, floor 5,
-/// the Euclidean deviation), no horizon regrowth (eq. 39: `N_(j+1) <= N_j`) and the terminal
-/// set of eq. (36) as a hard constraint; everything else as `base`.
+/// the Euclidean deviation), no horizon regrowth (eq. 39: `N_(j+1) <= N_j`), the terminal
+/// set of eq. (36) as a hard constraint and the stored plan applied open loop between solves
+/// (the paper has no feedback there); everything else as `base`.
 pub fn paper_literal_config(base: &ControllerConfig) -> ControllerConfig {
     let mut literal = base.paper_literal();
     literal.trigger.regrowth = false;
     literal.mpc.terminal_hard = true;
+    literal.mpc.between_solves = BetweenSolvesMode::OpenLoop;
     literal
 }
 

@@ -191,7 +191,8 @@ pub trait StateEstimator: Send {
 }
 
 /// A receding-horizon controller over any [`Planner`], solving when its [`SolveSchedule`]
-/// says so and applying the stored plan in between.
+/// says so and applying the stored plan in between, each stored command corrected by
+/// [`Planner::between_solves`] when the planner gives a correction (a finite one).
 ///
 /// Plans are checked (non-empty, as many predictions as commands, inside the reference,
 /// finite). When a solve gives no usable plan the controller applies the rest of the stored

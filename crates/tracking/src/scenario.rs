@@ -74,7 +74,8 @@ impl Default for RunSpec {
 }
 
 /// Controller parameters: the configuration types of the controller crates, each under its
-/// own table with the paper's names (`[controller.mpc]`: Q, R, P, lambda, N0, S;
+/// own table with the paper's names (`[controller.mpc]`: Q, R, P, lambda, N0, S, and
+/// between_solves = "feedback" or "open_loop";
 /// `[controller.trigger]`: sigma, N_min, growth_step, deviation, measurement_noise, and
 /// `[controller.trigger.threshold]`: kind = "chi_square" (false_alarm) or "lipschitz" (L_f,
 /// epsilon_bar); `[controller.compensation]`: mode, damping; `[controller.estimator]`:
@@ -478,6 +479,47 @@ mod tests {
             read_path_points(&one_point),
             Err(TrackingError::Scenario { .. })
         ));
+    }
+
+    #[test]
+    fn between_solves_is_read_and_an_unknown_value_refused_naming_the_key() {
+        let folder = std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../fixtures/scenarios"
+        ));
+        let text = std::fs::read_to_string(folder.join("line.toml")).expect("shipped scenario");
+        assert_eq!(
+            Scenario::from_toml(&text)
+                .expect("valid")
+                .controller
+                .mpc
+                .between_solves,
+            mpc_qp::BetweenSolvesMode::default()
+        );
+        let with = |value: &str| {
+            let table = format!("[controller.mpc]\nbetween_solves = \"{value}\"\n");
+            let edited = if text.contains("[controller.mpc]\n") {
+                text.replacen("[controller.mpc]\n", &table, 1)
+            } else {
+                format!("{text}\n{table}")
+            };
+            Scenario::from_toml(&edited)
+        };
+        assert_eq!(
+            with("open_loop")
+                .expect("valid")
+                .controller
+                .mpc
+                .between_solves,
+            mpc_qp::BetweenSolvesMode::OpenLoop
+        );
+        match with("closed") {
+            Err(TrackingError::Scenario { reason }) => {
+                assert!(reason.contains("between_solves"), "{reason}");
+                assert!(reason.contains("closed"), "{reason}");
+            }
+            other => panic!("expected a scenario error, got {other:?}"),
+        }
     }
 
     #[test]

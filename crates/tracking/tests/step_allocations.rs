@@ -1,7 +1,8 @@
 //! Zero heap allocations per control step: every registered controller
 //! (`tracking::compose::CONTROLLERS`), on the disturbed line and double-shift scenarios with the
 //! committed control model and its observer, makes no allocation in `Controller::control`
-//! after its first step, over 100 steps. A counting global allocator (`stats_alloc`) counts
+//! after its first step, over 100 steps (the event-triggered ones on the steps between solves
+//! too, where the planner corrects the stored command). A counting global allocator (`stats_alloc`) counts
 //! every allocation of the process; the one test of this binary keeps other tests from adding
 //! to the count, and only the calls of `control` are counted (the runner's logging and the
 //! observer's estimate, returned as a vector, may allocate).
@@ -124,6 +125,20 @@ fn no_controller_allocates_in_a_control_step_after_the_first() {
                 kind.name(),
                 counted.solves
             );
+            // The event-triggered ones also apply stored plans, each command corrected by the
+            // planner's feedback between solves (the scenarios keep its default, on).
+            assert_eq!(
+                scenario.controller.mpc.between_solves,
+                tracking::mpc_qp::BetweenSolvesMode::Feedback
+            );
+            if kind.is_event_triggered() {
+                assert!(
+                    counted.solves <= STEPS - 10,
+                    "{}: {} solves",
+                    kind.name(),
+                    counted.solves
+                );
+            }
             let allocating: Vec<(usize, usize)> = counted
                 .allocations
                 .iter()
