@@ -214,14 +214,6 @@ impl PlanFeedback {
         })
     }
 
-    /// The gains of horizon `n` (`dU_0/dz` row-major `m x n_lift`, `dU_0/du'(k-1)` row-major
-    /// `m x m`), for tests.
-    #[cfg(test)]
-    pub(crate) fn gain(&self, n: usize) -> (&[f64], &[f64; N_IN * N_IN]) {
-        let gain = &self.gains[n - 1];
-        (&gain.state, &gain.previous_input)
-    }
-
     /// Keeps the plan just solved: its frame, start state `initial`, model inputs and
     /// commands.
     pub(crate) fn remember(
