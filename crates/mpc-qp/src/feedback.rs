@@ -44,6 +44,8 @@ struct FirstMoveGain {
     state: Vec<f64>,
     /// `dU_0/du'(k-1)`, row-major `m x m` (zero without a rate weight).
     previous_input: [f64; N_IN * N_IN],
+    /// `dU_0/dD`, the free response's disturbance part, row-major `m x n_out n`.
+    offsets: Vec<f64>,
 }
 
 /// What the feedback keeps of the last successful solve.
@@ -57,6 +59,8 @@ struct SolvedPlan {
     commands: Vec<Command>,
     /// The lifted state the plan started from, `z*_0`.
     initial: Vec<f64>,
+    /// The disturbance part `D` of the plan's free response, `n_out N`, in its frame.
+    offsets: Vec<f64>,
     /// `z*_index`, the plan's predicted lifted state at step `index`.
     nominal: Vec<f64>,
     index: usize,
@@ -124,11 +128,15 @@ fn first_move_gain(
             0.0
         }
     });
-    let weighted_free = theta.transpose() * stacked_weight.as_ref() * free;
-    let mut rhs = Mat::<f64>::zeros(N_IN * n, n_lift + N_IN);
+    let weighted_theta = theta.transpose() * stacked_weight.as_ref();
+    let weighted_free = &weighted_theta * free;
+    let mut rhs = Mat::<f64>::zeros(N_IN * n, n_lift + N_IN + n_out * n);
     rhs.as_mut()
         .submatrix_mut(0, 0, N_IN * n, n_lift)
         .copy_from(&weighted_free);
+    rhs.as_mut()
+        .submatrix_mut(0, n_lift + N_IN, N_IN * n, n_out * n)
+        .copy_from(&weighted_theta);
     if let Some(rate) = &weights.rate {
         rhs.as_mut()
             .submatrix_mut(0, n_lift, N_IN, N_IN)
@@ -147,9 +155,14 @@ fn first_move_gain(
         .map(|(r, c)| -solved[(r, c)])
         .collect();
     let previous_input = std::array::from_fn(|k| solved[(k / N_IN, n_lift + k % N_IN)]);
+    let offsets = (0..N_IN)
+        .flat_map(|r| (0..n_out * n).map(move |c| (r, c)))
+        .map(|(r, c)| -solved[(r, n_lift + N_IN + c)])
+        .collect();
     Ok(FirstMoveGain {
         state,
         previous_input,
+        offsets,
     })
 }
 
@@ -193,6 +206,7 @@ impl PlanFeedback {
             inputs: Vec::with_capacity(N_IN * horizon),
             commands: Vec::with_capacity(horizon),
             initial: Vec::with_capacity(n_lift),
+            offsets: Vec::with_capacity(3 * horizon),
             nominal: Vec::with_capacity(n_lift),
             ..SolvedPlan::default()
         };
@@ -214,17 +228,20 @@ impl PlanFeedback {
         })
     }
 
-    /// Keeps the plan just solved: its frame, start state `initial`, model inputs and
-    /// commands.
+    /// Keeps the plan just solved: its frame, start state `initial`, the disturbance part of
+    /// its free response `offsets`, model inputs and commands.
     pub(crate) fn remember(
         &mut self,
         frame: Option<Pose>,
         initial: &[f64],
+        offsets: &[f64],
         inputs: &[f64],
         commands: &[Command],
     ) {
         let plan = &mut self.plan;
         plan.frame = frame;
+        plan.offsets.clear();
+        plan.offsets.extend_from_slice(offsets);
         plan.initial.clear();
         plan.initial.extend_from_slice(initial);
         plan.nominal.clear();
@@ -333,6 +350,61 @@ impl PlanFeedback {
                 .sum();
             inputs[N_IN * index + r] + state_term + input_term
         });
+        let offset_term = self.offset_term(gain, request, horizon - index)?;
+        let input: [f64; N_IN] = std::array::from_fn(|r| input[r] + offset_term[r]);
         Some(transform.inverse(&input))
+    }
+
+    /// `dU_0/dD (D_now - D_plan)`: the change of the first move from the disturbance part of a
+    /// fresh solve of `n` steps at step `request.index` (the request's disturbance and the
+    /// estimate's offsets, moved into the plan's frame) against the plan's own for those
+    /// steps. Without it a drift the plan already predicted (`i d`) would be corrected again.
+    fn offset_term(
+        &self,
+        gain: &FirstMoveGain,
+        request: &BetweenSolves<'_>,
+        n: usize,
+    ) -> Option<[f64; N_IN]> {
+        let index = request.index;
+        let current_frame = request.estimate.and_then(|e| e.lifted.frame);
+        let (disturbance, estimate_offsets): ([f64; 3], &[f64]) = (
+            match request.disturbance {
+                Some(&[dx, dy, dyaw]) => match self.plan.frame {
+                    Some(origin) => {
+                        let (dx, dy) = origin.rotate_into(dx, dy);
+                        [dx, dy, dyaw]
+                    }
+                    None => [dx, dy, dyaw],
+                },
+                Some(_) => return None,
+                None => [0.0; 3],
+            },
+            request.estimate.map_or(&[][..], |e| e.output_offsets),
+        );
+        // The estimate's offsets are in the frame of its lift: rotate them into the plan's.
+        let turn = match (current_frame, self.plan.frame) {
+            (Some(now), Some(plan)) => wrap_angle(now.yaw - plan.yaw),
+            _ => 0.0,
+        };
+        let (sin, cos) = turn.sin_cos();
+        let estimate_offset = |r: usize| -> f64 {
+            let at = |k: usize| estimate_offsets.get(k).copied().unwrap_or(0.0);
+            let base = r - r % 3;
+            match r % 3 {
+                0 => cos * at(base) - sin * at(base + 1),
+                1 => sin * at(base) + cos * at(base + 1),
+                _ => at(r),
+            }
+        };
+        let plan_offsets = self.plan.offsets.get(3 * index..3 * (index + n))?;
+        let mut term = [0.0; N_IN];
+        for (r, planned) in plan_offsets.iter().enumerate() {
+            let step = (r / 3 + 1) as f64;
+            let change = step * disturbance[r % 3] + estimate_offset(r) - planned;
+            for (k, value) in term.iter_mut().enumerate() {
+                *value += gain.offsets[k * 3 * n + r] * change;
+            }
+        }
+        Some(term)
     }
 }

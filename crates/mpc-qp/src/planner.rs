@@ -114,6 +114,8 @@ struct Prepared {
     lifted: LiftedState,
     /// The lifted state the solve started from (the lift's or the estimate's).
     initial: Vec<f64>,
+    /// The free response's disturbance part `D` (`i d` plus the estimate's offsets), `n_out N`.
+    offsets: Vec<f64>,
 }
 
 impl LiftedMpc {
@@ -186,6 +188,7 @@ impl LiftedMpc {
             reference_inputs: Vec::with_capacity(N_IN * longest),
             outputs: Vec::with_capacity(N_OUT * longest),
             initial: Vec::with_capacity(model.a().nrows()),
+            offsets: Vec::with_capacity(N_OUT * longest),
             ..Prepared::default()
         };
         let mut solution = QpSolution::empty();
@@ -407,6 +410,7 @@ impl LiftedMpc {
             feedback.remember(
                 prepared.frame,
                 &prepared.initial,
+                &prepared.offsets,
                 &solution.inputs,
                 &plan.commands,
             );
@@ -547,6 +551,10 @@ impl LiftedMpc {
             disturbance,
             &mut prepared.free_response,
         );
+        prepared.offsets.clear();
+        prepared
+            .offsets
+            .extend((0..N_OUT * horizon).map(|r| disturbance_offset(r, disturbance, offsets)));
         let references = &prepared.references;
         prepared.reference_outputs.clear();
         prepared
@@ -587,9 +595,7 @@ impl LiftedMpc {
                 .enumerate()
                 .map(|(r, row)| {
                     let sum: f64 = row.iter().zip(z).map(|(f, z)| f * z).sum();
-                    let step = (r / N_OUT + 1) as f64;
-                    let offset = offsets.get(r).copied().unwrap_or(0.0);
-                    sum + step * disturbance[r % N_OUT] + offset
+                    sum + disturbance_offset(r, disturbance, offsets)
                 }),
         );
     }
@@ -686,6 +692,13 @@ impl LiftedMpc {
         }
         cost
     }
+}
+
+/// Row `r` of the free response's disturbance part: `i d` for the output of step `i`
+/// (`i = r / n_out + 1`) plus the estimate's offset of that row (0 past its end).
+pub(crate) fn disturbance_offset(r: usize, disturbance: [f64; N_OUT], offsets: &[f64]) -> f64 {
+    let step = (r / N_OUT + 1) as f64;
+    step * disturbance[r % N_OUT] + offsets.get(r).copied().unwrap_or(0.0)
 }
 
 /// The reference poses moved into the lifting's frame (`frame`, when it has one) into

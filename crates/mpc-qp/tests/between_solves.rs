@@ -95,6 +95,7 @@ fn between(
             inputs: &[],
         },
         estimate: None,
+        disturbance: None,
         planned,
         previous_command: previous,
     })
@@ -457,4 +458,67 @@ fn an_unknown_setting_is_refused_naming_the_key() {
     );
     let pushed = Pose::new(plan.predicted[0].x, plan.predicted[0].y + 0.5, 0.0);
     assert!(between(&mut planner, pushed, 1, &plan.commands, plan.commands[0]).is_none());
+}
+
+#[test]
+fn a_drift_the_plan_predicted_is_not_corrected_again() {
+    // Planned with a disturbance estimate d (prediction `y(k + i) += i d`), corrected at step
+    // i with the estimate d' of that step: the first move of a fresh solve of the remaining
+    // problem with d', from the perturbed pose and the applied previous command.
+    let model = kinematic(Lifting::WorldPose);
+    let horizon = 9;
+    let planner_config = config(horizon, BetweenSolvesMode::Feedback);
+    let mut planner = LiftedMpc::new(Arc::new(model.clone()), planner_config.clone()).expect("ok");
+    let mut fresh = LiftedMpc::new(Arc::new(model), planner_config).expect("ok");
+    let reference = curved_reference(horizon + 1);
+    let planned_with = [0.01, -0.02, 0.003];
+    let now = [0.015, -0.01, 0.001];
+    let request = |planner: &mut LiftedMpc, pose: Pose, from: usize, d: &[f64], prev: Command| {
+        let outputs = vec![pose.to_array().to_vec()];
+        planner
+            .solve(&PlanRequest {
+                window: Window {
+                    outputs: &outputs,
+                    inputs: &[],
+                },
+                reference: &reference[from..],
+                horizon: horizon - from,
+                previous_command: prev,
+                disturbance: Some(d),
+                estimate: None,
+            })
+            .expect("plan")
+    };
+    let plan = request(
+        &mut planner,
+        Pose::new(0.0, 0.1, 0.02),
+        0,
+        &planned_with,
+        Command::new(5.0, 0.0),
+    );
+    for index in [2, 6] {
+        let predicted = plan.predicted[index - 1];
+        let perturbed = Pose::new(predicted.x + 0.04, predicted.y - 0.05, predicted.yaw + 0.01);
+        let previous = plan.commands[index - 1];
+        let outputs = vec![perturbed.to_array().to_vec()];
+        let command = planner
+            .between_solves(&BetweenSolves {
+                index,
+                window: Window {
+                    outputs: &outputs,
+                    inputs: &[],
+                },
+                estimate: None,
+                disturbance: Some(&now),
+                planned: &plan.commands,
+                previous_command: previous,
+            })
+            .expect("correction");
+        let first = request(&mut fresh, perturbed, index, &now, previous).commands[0];
+        assert!((command.v - first.v).abs() < 1e-9, "v at {index}");
+        assert!(
+            (command.delta - first.delta).abs() < 1e-9,
+            "delta at {index}"
+        );
+    }
 }

@@ -365,12 +365,14 @@ impl<P: Planner, S: SolveSchedule> RecedingHorizon<P, S> {
     fn between_solves(
         &mut self,
         context: &ControlContext<'_>,
+        disturbance: Option<&[f64]>,
         estimate: Option<StateEstimate<'_>>,
     ) -> Option<Command> {
         let request = BetweenSolves {
             index: context.step.checked_sub(self.stored.solved_at)?,
             window: context.window,
             estimate,
+            disturbance,
             planned: &self.stored.commands,
             previous_command: context.previous_command,
         };
@@ -411,7 +413,9 @@ impl<P: Planner, S: SolveSchedule> RecedingHorizon<P, S> {
             .and_then(|plan| plan.index_at(context.step).map(|i| plan.commands[i]));
         let (reason, requested) = match (decision, covered) {
             (ScheduleDecision::ApplyStored, Some(command)) => {
-                let command = self.between_solves(context, estimate).unwrap_or(command);
+                let command = self
+                    .between_solves(context, disturbance, estimate)
+                    .unwrap_or(command);
                 return (bounds.clamp_with_rate(command, previous), None, None);
             }
             (ScheduleDecision::ApplyStored, None) => {

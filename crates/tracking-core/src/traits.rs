@@ -239,6 +239,10 @@ pub struct BetweenSolves<'a> {
     /// The controller's state estimate, when it runs an estimator (the planner then uses it
     /// instead of the lift of `window`, as a solve would).
     pub estimate: Option<StateEstimate<'a>>,
+    /// The disturbance estimate a solve at this step would be given
+    /// ([`PlanRequest::disturbance`]), so that the correction can tell the drift the plan
+    /// already predicted from the one it did not.
+    pub disturbance: Option<&'a [f64]>,
     /// The stored plan's commands (the planner checks that they are those of its last solve).
     pub planned: &'a [Command],
     /// The command applied over the last step.
