@@ -19,6 +19,11 @@
 //! the current state, for any reference, while no constraint is active; the gain of the full
 //! horizon `N` would not be, because `u*(i)` is not the first move of a horizon-`N` problem.
 //!
+//! The disturbance part `D` of the free response (`i d`, a state estimate's offsets) enters
+//! the minimiser affinely as well: the correction adds `dU_0/dD (D_now - D_plan)`, the fresh
+//! solve's disturbance part against the plan's for the remaining steps, so that a drift the
+//! plan already predicted is not corrected a second time.
+//!
 //! `z*_i` is advanced one model step per control step with the plan's own inputs (the nominal
 //! trajectory of tube MPC), not with the commands applied: the deviation must be what the
 //! feedback has not corrected yet; advanced with the applied commands it would leave out the
