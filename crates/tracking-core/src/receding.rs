@@ -8,9 +8,9 @@ use crate::error::DynError;
 use crate::input::{Command, InputBounds};
 use crate::pose::Pose;
 use crate::traits::{
-    ControlContext, ControlOutput, Controller, Fallback, FallbackCause, Plan, PlanRequest, Planner,
-    ReferenceSample, SharedError, SolveFailure, SolveInfo, SolveReason, StateEstimate,
-    saturated_local_law,
+    BetweenSolves, ControlContext, ControlOutput, Controller, Fallback, FallbackCause, Plan,
+    PlanRequest, Planner, ReferenceSample, SharedError, SolveFailure, SolveInfo, SolveReason,
+    StateEstimate, saturated_local_law,
 };
 use std::time::Instant;
 
@@ -191,7 +191,8 @@ pub trait StateEstimator: Send {
 }
 
 /// A receding-horizon controller over any [`Planner`], solving when its [`SolveSchedule`]
-/// says so and applying the stored plan in between.
+/// says so and applying the stored plan in between, each stored command corrected by
+/// [`Planner::between_solves`] when the planner gives a correction (a finite one).
 ///
 /// Plans are checked (non-empty, as many predictions as commands, inside the reference,
 /// finite). When a solve gives no usable plan the controller applies the rest of the stored
@@ -359,6 +360,27 @@ impl<P: Planner, S: SolveSchedule> RecedingHorizon<P, S> {
         (checked, elapsed)
     }
 
+    /// The planner's correction of the stored plan's command at a step between solves
+    /// ([`Planner::between_solves`]), when it gives a finite one.
+    fn between_solves(
+        &mut self,
+        context: &ControlContext<'_>,
+        disturbance: Option<&[f64]>,
+        estimate: Option<StateEstimate<'_>>,
+    ) -> Option<Command> {
+        let request = BetweenSolves {
+            index: context.step.checked_sub(self.stored.solved_at)?,
+            window: context.window,
+            estimate,
+            disturbance,
+            planned: &self.stored.commands,
+            previous_command: context.previous_command,
+        };
+        self.planner
+            .between_solves(&request)
+            .filter(|command| command.v.is_finite() && command.delta.is_finite())
+    }
+
     /// The command of this step before compensation.
     fn nominal(
         &mut self,
@@ -391,6 +413,9 @@ impl<P: Planner, S: SolveSchedule> RecedingHorizon<P, S> {
             .and_then(|plan| plan.index_at(context.step).map(|i| plan.commands[i]));
         let (reason, requested) = match (decision, covered) {
             (ScheduleDecision::ApplyStored, Some(command)) => {
+                let command = self
+                    .between_solves(context, disturbance, estimate)
+                    .unwrap_or(command);
                 return (bounds.clamp_with_rate(command, previous), None, None);
             }
             (ScheduleDecision::ApplyStored, None) => {
