@@ -63,6 +63,15 @@ pub enum EstimatorError {
         /// Number of outputs.
         outputs: usize,
     },
+    /// A coordinate declared known (carried outside the covariance) cannot be: out of range,
+    /// repeated, or moved by the disturbance or a coordinate map through an estimated one.
+    #[error("known coordinate {index}: {reason}")]
+    KnownCoordinate {
+        /// The lifted coordinate.
+        index: usize,
+        /// Why it cannot be known.
+        reason: &'static str,
+    },
     /// A numerical step failed (SVD did not converge, the estimate became non-finite).
     #[error("numerical failure: {reason}")]
     Numerical {

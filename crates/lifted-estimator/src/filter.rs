@@ -98,6 +98,11 @@ pub struct Innovation<'a> {
 ///
 /// `predict(u')` propagates the estimate and its covariance; `update(y)` applies a
 /// measurement with the Joseph-form covariance update. Neither allocates.
+///
+/// Built with [`LiftedKalmanFilter::with_known_coordinates`], coordinates of `z` that the
+/// applied inputs determine (a lifting's constant, input delays and filtered inputs) are
+/// propagated through the model but carried outside the covariance: `P`, `K` and every
+/// covariance product run on the estimated coordinates and `d` only (the "reduced state").
 #[derive(Debug, Clone)]
 pub struct LiftedKalmanFilter {
     n: usize,
@@ -105,12 +110,22 @@ pub struct LiftedKalmanFilter {
     p: usize,
     a: Mat<f64>,
     bilinear: Vec<Mat<f64>>,
-    /// `A_a(u')` of the last prediction; its top-left block is rebuilt for a bilinear model.
+    /// `A_a(u')` of the last prediction (full); its top-left block is rebuilt for a bilinear
+    /// model.
     a_aug: Mat<f64>,
     b_aug: Mat<f64>,
     c_aug: Mat<f64>,
-    /// `diag(Q, Q_d)`; with an adaptation its bottom-right block is the adapted `Q_d`.
-    q_aug: Mat<f64>,
+    /// The coordinates of `x` the covariance covers, increasing: the estimated lifted
+    /// coordinates, then the `n_d` disturbance channels (`n..n + n_d`).
+    estimated: Vec<usize>,
+    /// The lifted coordinates carried outside the covariance.
+    known: Vec<usize>,
+    /// `A_a(u')`, `C_a` restricted to the estimated coordinates.
+    a_reduced: Mat<f64>,
+    c_reduced: Mat<f64>,
+    /// `diag(Q, Q_d)` on the estimated coordinates; with an adaptation its bottom-right block
+    /// is the adapted `Q_d`.
+    q_reduced: Mat<f64>,
     /// The settings' `Q_d`: the start and the floor of the adapted one.
     q_d_floor: Mat<f64>,
     adaptation: Option<f64>,
@@ -119,14 +134,16 @@ pub struct LiftedKalmanFilter {
     forgetting: Option<f64>,
     wrapped: Vec<bool>,
     x: Vec<f64>,
+    /// The covariance of the estimated coordinates of `x`.
     covariance: Mat<f64>,
     // Work buffers.
     x_work: Vec<f64>,
-    nx_nx: Mat<f64>,
-    nx_nx_2: Mat<f64>,
-    nx_nx_3: Mat<f64>,
-    nx_p: Mat<f64>,
-    p_nx: Mat<f64>,
+    nr_nr: Mat<f64>,
+    nr_nr_2: Mat<f64>,
+    nr_nr_3: Mat<f64>,
+    nr_p: Mat<f64>,
+    gain_s: Mat<f64>,
+    p_nr: Mat<f64>,
     gain: Mat<f64>,
     s: Mat<f64>,
     s_factor: Mat<f64>,
@@ -169,15 +186,25 @@ impl AugmentedMatrices {
     }
 }
 
-/// `blockdiag(top, bottom)`.
-fn block_diagonal(top: &Mat<f64>, bottom: &Mat<f64>) -> Mat<f64> {
+/// `blockdiag(top, bottom)` restricted to the rows and columns `indices`.
+fn block_diagonal_on(top: &Mat<f64>, bottom: &Mat<f64>, indices: &[usize]) -> Mat<f64> {
     let n = top.nrows();
-    let nx = n + bottom.nrows();
-    Mat::from_fn(nx, nx, |i, j| match (i < n, j < n) {
-        (true, true) => top[(i, j)],
-        (false, false) => bottom[(i - n, j - n)],
-        _ => 0.0,
+    Mat::from_fn(indices.len(), indices.len(), |i, j| {
+        match (indices[i] < n, indices[j] < n) {
+            (true, true) => top[(indices[i], indices[j])],
+            (false, false) => bottom[(indices[i] - n, indices[j] - n)],
+            _ => 0.0,
+        }
     })
+}
+
+/// `matrix` restricted to the rows and columns `indices`, into `out`.
+fn gather_square(matrix: &Mat<f64>, indices: &[usize], out: &mut Mat<f64>) {
+    for (i, &row) in indices.iter().enumerate() {
+        for (j, &col) in indices.iter().enumerate() {
+            out[(i, j)] = matrix[(row, col)];
+        }
+    }
 }
 
 /// Checks every covariance of `settings` against the dimensions `n`, `n_d`, `p`.
@@ -245,6 +272,35 @@ fn wrapped_mask(indices: &[usize], p: usize) -> Result<Vec<bool>, EstimatorError
     Ok(wrapped)
 }
 
+/// The estimated coordinates of `x = (z, d)` (every one but `known`, increasing, `d` last),
+/// after checking that each known index is in range, not repeated, and not moved by the
+/// disturbance (a zero row of `B_d`: else the disturbance's uncertainty would reach it).
+fn estimated_coordinates(
+    known: &[usize],
+    n: usize,
+    disturbance: &DisturbanceModel,
+) -> Result<Vec<usize>, EstimatorError> {
+    let mut is_known = vec![false; n];
+    for &index in known {
+        if index >= n || is_known[index] {
+            return Err(EstimatorError::KnownCoordinate {
+                index,
+                reason: "out of range or repeated",
+            });
+        }
+        if (0..disturbance.channels()).any(|j| disturbance.b_d[(index, j)] != 0.0) {
+            return Err(EstimatorError::KnownCoordinate {
+                index,
+                reason: "the disturbance model moves it (a non-zero row of B_d)",
+            });
+        }
+        is_known[index] = true;
+    }
+    Ok((0..n + disturbance.channels())
+        .filter(|&i| i >= n || !is_known[i])
+        .collect())
+}
+
 impl LiftedKalmanFilter {
     /// Builds the filter and starts it at `z0` (the lift of the first window) with zero
     /// disturbance and the settings' starting covariances.
@@ -260,13 +316,38 @@ impl LiftedKalmanFilter {
         settings: FilterSettings,
         z0: &[f64],
     ) -> Result<Self, EstimatorError> {
+        Self::with_known_coordinates(system, disturbance, settings, &[], z0)
+    }
+
+    /// As [`LiftedKalmanFilter::new`], with the lifted coordinates `known` carried outside the
+    /// covariance: they are propagated through the model rows like the rest of `z` but have
+    /// no uncertainty, so `P` (and with it every product of a step) covers only the other
+    /// coordinates and `d`. For coordinates the applied inputs determine (a lifting's
+    /// constant, input delays and filtered inputs). The settings' `Q` and `P_0` stay
+    /// `n x n`; their rows and columns of the known coordinates are not used.
+    ///
+    /// When the model has no coupling from the estimated coordinates or `d` into the known
+    /// ones (`A_ke = 0`, `N_i,ke = 0`, `B_d` zero on them), this is the full filter with `Q`
+    /// and `P_0` zero on the known block, exactly; otherwise it treats the known coordinates
+    /// as exact where the full filter would let the others' uncertainty leak into them.
+    ///
+    /// # Errors
+    /// As [`LiftedKalmanFilter::new`]; [`EstimatorError::KnownCoordinate`] for an index out
+    /// of range, repeated, or moved by the disturbance model.
+    pub fn with_known_coordinates(
+        system: LiftedSystem,
+        disturbance: DisturbanceModel,
+        settings: FilterSettings,
+        known: &[usize],
+        z0: &[f64],
+    ) -> Result<Self, EstimatorError> {
         system.validate()?;
         disturbance.validate(&system)?;
         let (n, p) = (system.state_dim(), system.output_dim());
         let n_d = disturbance.channels();
-        let nx = n + n_d;
         check_settings(&settings, n, n_d, p)?;
         let wrapped = wrapped_mask(&settings.wrapped_outputs, p)?;
+        let estimated = estimated_coordinates(known, n, &disturbance)?;
         let (r, forgetting) = match settings.measurement_noise {
             MeasurementNoise::Fixed(r) => (r, None),
             MeasurementNoise::Estimated {
@@ -275,10 +356,19 @@ impl LiftedKalmanFilter {
             } => (initial, Some(forgetting)),
         };
         let augmented = AugmentedMatrices::new(&system, &disturbance);
-        let q_aug = block_diagonal(&settings.process_noise, &settings.disturbance_noise);
-        let p0 = block_diagonal(
+        let n_r = estimated.len();
+        let mut a_reduced = Mat::zeros(n_r, n_r);
+        gather_square(&augmented.a, &estimated, &mut a_reduced);
+        let c_reduced = Mat::from_fn(p, n_r, |i, j| augmented.c[(i, estimated[j])]);
+        let q_reduced = block_diagonal_on(
+            &settings.process_noise,
+            &settings.disturbance_noise,
+            &estimated,
+        );
+        let p0 = block_diagonal_on(
             &settings.initial_state_covariance,
             &settings.initial_disturbance_covariance,
+            &estimated,
         );
         let mut filter = Self {
             n,
@@ -289,7 +379,11 @@ impl LiftedKalmanFilter {
             a_aug: augmented.a,
             b_aug: augmented.b,
             c_aug: augmented.c,
-            q_aug,
+            estimated,
+            known: known.to_vec(),
+            a_reduced,
+            c_reduced,
+            q_reduced,
             q_d_floor: settings.disturbance_noise,
             adaptation: settings.disturbance_adaptation.map(|a| a.forgetting),
             covariance: p0.clone(),
@@ -297,14 +391,15 @@ impl LiftedKalmanFilter {
             r,
             forgetting,
             wrapped,
-            x: vec![0.0; nx],
-            x_work: vec![0.0; nx],
-            nx_nx: Mat::zeros(nx, nx),
-            nx_nx_2: Mat::zeros(nx, nx),
-            nx_nx_3: Mat::zeros(nx, nx),
-            nx_p: Mat::zeros(nx, p),
-            p_nx: Mat::zeros(p, nx),
-            gain: Mat::zeros(nx, p),
+            x: vec![0.0; n + n_d],
+            x_work: vec![0.0; n + n_d],
+            nr_nr: Mat::zeros(n_r, n_r),
+            nr_nr_2: Mat::zeros(n_r, n_r),
+            nr_nr_3: Mat::zeros(n_r, n_r),
+            nr_p: Mat::zeros(n_r, p),
+            gain_s: Mat::zeros(n_r, p),
+            p_nr: Mat::zeros(p, n_r),
+            gain: Mat::zeros(n_r, p),
             s: Mat::zeros(p, p),
             s_factor: Mat::zeros(p, p),
             r_work: Mat::zeros(p, p),
@@ -346,14 +441,19 @@ impl LiftedKalmanFilter {
         Ok(())
     }
 
+    /// The first row of the disturbance block in the covariance's coordinates.
+    fn disturbance_offset(&self) -> usize {
+        self.estimated.len() - self.n_d
+    }
+
     /// The starting covariance, `Q_d` back to the settings' value (a new run has its own
     /// disturbance), no NIS yet.
     fn restart_covariances(&mut self) {
         self.covariance.copy_from(&self.p0);
-        let (n, n_d) = (self.n, self.n_d);
-        self.q_aug
+        let (base, n_d) = (self.disturbance_offset(), self.n_d);
+        self.q_reduced
             .as_mut()
-            .submatrix_mut(n, n, n_d, n_d)
+            .submatrix_mut(base, base, n_d, n_d)
             .copy_from(&self.q_d_floor);
         self.nis = f64::NAN;
     }
@@ -361,19 +461,30 @@ impl LiftedKalmanFilter {
     /// Changes the coordinates of the augmented state by the affine map
     /// `x <- T x + o`, `P <- T P T'` (symmetrised): e.g. a lifted state in the frame of one
     /// pose moved into the frame of another ([`tracking_core::FrameMap`], with `T` its
-    /// Jacobian, and the disturbance rotated with it). `T` is `(n + n_d) x (n + n_d)`.
+    /// Jacobian, and the disturbance rotated with it). `T` is `(n + n_d) x (n + n_d)`; the
+    /// covariance moves with its estimated rows and columns, so a known coordinate's row of
+    /// `T` must be zero on the estimated coordinates (it stays known).
     ///
     /// # Errors
     /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) or
     /// [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for `T` or `o`;
-    /// [`EstimatorError::Numerical`] when the result is non-finite (the estimate is then left
-    /// as before the call).
+    /// [`EstimatorError::KnownCoordinate`] when `T` moves a known coordinate by an estimated
+    /// one; [`EstimatorError::Numerical`] when the result is non-finite (the estimate is then
+    /// left as before the call).
     pub fn transform(&mut self, map: &Mat<f64>, offset: &[f64]) -> Result<(), EstimatorError> {
         let nx = self.x.len();
         check_shape("coordinate map T", map, nx, nx)?;
         check_finite("coordinate map T", map)?;
         check_length("coordinate offset", offset, nx)?;
         check_finite_slice("coordinate offset", offset)?;
+        for &row in &self.known {
+            if self.estimated.iter().any(|&col| map[(row, col)] != 0.0) {
+                return Err(EstimatorError::KnownCoordinate {
+                    index: row,
+                    reason: "the coordinate map moves it by an estimated coordinate",
+                });
+            }
+        }
         for i in 0..nx {
             let mut value = offset[i];
             for j in 0..nx {
@@ -381,35 +492,37 @@ impl LiftedKalmanFilter {
             }
             self.x_work[i] = value;
         }
+        gather_square(map, &self.estimated, &mut self.nr_nr_3);
         matmul(
-            self.nx_nx.as_mut(),
+            self.nr_nr.as_mut(),
             Accum::Replace,
-            map.as_ref(),
+            self.nr_nr_3.as_ref(),
             self.covariance.as_ref(),
             1.0,
             Par::Seq,
         );
         matmul(
-            self.nx_nx_2.as_mut(),
+            self.nr_nr_2.as_mut(),
             Accum::Replace,
-            self.nx_nx.as_ref(),
-            map.transpose(),
+            self.nr_nr.as_ref(),
+            self.nr_nr_3.transpose(),
             1.0,
             Par::Seq,
         );
-        symmetrise(&mut self.nx_nx_2);
-        if !self.x_work.iter().all(|v| v.is_finite()) || !self.nx_nx_2.is_all_finite() {
+        symmetrise(&mut self.nr_nr_2);
+        if !self.x_work.iter().all(|v| v.is_finite()) || !self.nr_nr_2.is_all_finite() {
             return Err(EstimatorError::Numerical {
                 reason: "the transformed estimate or covariance is non-finite".to_owned(),
             });
         }
+        std::mem::swap(&mut self.covariance, &mut self.nr_nr_2);
         self.x.copy_from_slice(&self.x_work);
-        std::mem::swap(&mut self.covariance, &mut self.nx_nx_2);
         Ok(())
     }
 
     /// Time update with the model input `u'` applied over the step:
-    /// `x- = A_a(u') x + B_a u'`, `P- = A_a(u') P A_a(u')' + diag(Q, Q_d)`.
+    /// `x- = A_a(u') x + B_a u'`, `P- = A_a(u') P A_a(u')' + diag(Q, Q_d)` (on the estimated
+    /// coordinates).
     ///
     /// # Errors
     /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) or [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for `u'`;
@@ -428,6 +541,7 @@ impl LiftedKalmanFilter {
                     self.a_aug[(i, j)] = value;
                 }
             }
+            gather_square(&self.a_aug, &self.estimated, &mut self.a_reduced);
         }
         let nx = self.x.len();
         for i in 0..nx {
@@ -441,30 +555,30 @@ impl LiftedKalmanFilter {
             self.x_work[i] = value;
         }
         matmul(
-            self.nx_nx.as_mut(),
+            self.nr_nr.as_mut(),
             Accum::Replace,
-            self.a_aug.as_ref(),
+            self.a_reduced.as_ref(),
             self.covariance.as_ref(),
             1.0,
             Par::Seq,
         );
-        self.nx_nx_2.copy_from(&self.q_aug);
+        self.nr_nr_2.copy_from(&self.q_reduced);
         matmul(
-            self.nx_nx_2.as_mut(),
+            self.nr_nr_2.as_mut(),
             Accum::Add,
-            self.nx_nx.as_ref(),
-            self.a_aug.transpose(),
+            self.nr_nr.as_ref(),
+            self.a_reduced.transpose(),
             1.0,
             Par::Seq,
         );
-        symmetrise(&mut self.nx_nx_2);
-        if !self.x_work.iter().all(|v| v.is_finite()) || !self.nx_nx_2.is_all_finite() {
+        symmetrise(&mut self.nr_nr_2);
+        if !self.x_work.iter().all(|v| v.is_finite()) || !self.nr_nr_2.is_all_finite() {
             return Err(EstimatorError::Numerical {
                 reason: "the predicted estimate or covariance is non-finite".to_owned(),
             });
         }
         self.x.copy_from_slice(&self.x_work);
-        std::mem::swap(&mut self.covariance, &mut self.nx_nx_2);
+        std::mem::swap(&mut self.covariance, &mut self.nr_nr_2);
         Ok(())
     }
 
@@ -484,13 +598,13 @@ impl LiftedKalmanFilter {
         let nis = self.innovate(measurement)?;
         self.compute_gain();
         self.joseph_update();
-        if !self.x_work.iter().all(|v| v.is_finite()) || !self.nx_nx_3.is_all_finite() {
+        if !self.x_work.iter().all(|v| v.is_finite()) || !self.nr_nr_2.is_all_finite() {
             return Err(EstimatorError::Numerical {
                 reason: "the updated estimate or covariance is non-finite".to_owned(),
             });
         }
         self.x.copy_from_slice(&self.x_work);
-        std::mem::swap(&mut self.covariance, &mut self.nx_nx_3);
+        std::mem::swap(&mut self.covariance, &mut self.nr_nr_2);
         self.nis = nis;
         if let Some(forgetting) = self.forgetting {
             self.update_measurement_noise(measurement, forgetting);
@@ -504,7 +618,7 @@ impl LiftedKalmanFilter {
         })
     }
 
-    /// The innovation `nu` (angles wrapped), `P C_a'` (into `nx_p`), `S = C_a P C_a' + R`
+    /// The innovation `nu` (angles wrapped), `P C_a'` (into `nr_p`), `S = C_a P C_a' + R`
     /// and its Cholesky factor; returns the NIS `|L^-1 nu|^2`.
     fn innovate(&mut self, measurement: &[f64]) -> Result<f64, EstimatorError> {
         let nx = self.x.len();
@@ -516,10 +630,10 @@ impl LiftedKalmanFilter {
             self.innovation[i] = self.wrap(i, measurement[i] - predicted);
         }
         matmul(
-            self.nx_p.as_mut(),
+            self.nr_p.as_mut(),
             Accum::Replace,
             self.covariance.as_ref(),
-            self.c_aug.transpose(),
+            self.c_reduced.transpose(),
             1.0,
             Par::Seq,
         );
@@ -527,8 +641,8 @@ impl LiftedKalmanFilter {
         matmul(
             self.s.as_mut(),
             Accum::Add,
-            self.c_aug.as_ref(),
-            self.nx_p.as_ref(),
+            self.c_reduced.as_ref(),
+            self.nr_p.as_ref(),
             1.0,
             Par::Seq,
         );
@@ -547,12 +661,12 @@ impl LiftedKalmanFilter {
     }
 
     /// `K = P C_a' S^-1` row by row (`S k_i' = (P C_a')_i'`) and the corrected estimate
-    /// `x+ = x- + K nu` into `x_work`.
+    /// `x+ = x- + K nu` into `x_work` (the known coordinates unchanged).
     fn compute_gain(&mut self) {
-        let nx = self.x.len();
-        for i in 0..nx {
+        self.x_work.copy_from_slice(&self.x);
+        for (i, &coordinate) in self.estimated.iter().enumerate() {
             for j in 0..self.p {
-                self.p_work[j] = self.nx_p[(i, j)];
+                self.p_work[j] = self.nr_p[(i, j)];
             }
             solve_lower_in_place(&self.s_factor, &mut self.p_work);
             solve_upper_in_place(&self.s_factor, &mut self.p_work);
@@ -561,77 +675,67 @@ impl LiftedKalmanFilter {
                 self.gain[(i, j)] = self.p_work[j];
                 correction += self.p_work[j] * self.innovation[j];
             }
-            self.x_work[i] = self.x[i] + correction;
+            self.x_work[coordinate] += correction;
         }
     }
 
-    /// The Joseph-form posterior `P+ = (I - K C_a) P- (I - K C_a)' + K R K'` into `nx_nx_3`
-    /// (its own buffer, so that the prior survives a non-finite update).
+    /// The Joseph-form posterior `P+ = (I - K C_a) P- (I - K C_a)' + K R K'` into `nr_nr_2`
+    /// (its own buffer, so that the prior survives a non-finite update), multiplied out as
+    /// `P- - K (P- C_a')' - (P- C_a') K' + (K S) K'` with `S = C_a P- C_a' + R`: the same
+    /// matrix for any gain, in three products of `n_r x p` by `p x n_r` instead of three of
+    /// `n_r x n_r` matrices.
     fn joseph_update(&mut self) {
-        let nx = self.x.len();
-        // I - K C_a.
         matmul(
-            self.nx_nx.as_mut(),
+            self.gain_s.as_mut(),
             Accum::Replace,
             self.gain.as_ref(),
-            self.c_aug.as_ref(),
+            self.s.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+        self.nr_nr_2.copy_from(&self.covariance);
+        matmul(
+            self.nr_nr_2.as_mut(),
+            Accum::Add,
+            self.gain.as_ref(),
+            self.nr_p.transpose(),
             -1.0,
             Par::Seq,
         );
-        for i in 0..nx {
-            self.nx_nx[(i, i)] += 1.0;
-        }
         matmul(
-            self.nx_nx_2.as_mut(),
-            Accum::Replace,
-            self.nx_nx.as_ref(),
-            self.covariance.as_ref(),
-            1.0,
-            Par::Seq,
-        );
-        // K R into nx_p (P C_a' is no longer needed).
-        matmul(
-            self.nx_p.as_mut(),
-            Accum::Replace,
-            self.gain.as_ref(),
-            self.r.as_ref(),
-            1.0,
-            Par::Seq,
-        );
-        matmul(
-            self.nx_nx_3.as_mut(),
-            Accum::Replace,
-            self.nx_nx_2.as_ref(),
-            self.nx_nx.transpose(),
-            1.0,
-            Par::Seq,
-        );
-        matmul(
-            self.nx_nx_3.as_mut(),
+            self.nr_nr_2.as_mut(),
             Accum::Add,
-            self.nx_p.as_ref(),
+            self.nr_p.as_ref(),
+            self.gain.transpose(),
+            -1.0,
+            Par::Seq,
+        );
+        matmul(
+            self.nr_nr_2.as_mut(),
+            Accum::Add,
+            self.gain_s.as_ref(),
             self.gain.transpose(),
             1.0,
             Par::Seq,
         );
-        symmetrise(&mut self.nx_nx_3);
+        symmetrise(&mut self.nr_nr_2);
     }
 
     /// `Q_d <- lambda Q_d + (1 - lambda) (K_d nu)(K_d nu)'`, each diagonal entry then raised
     /// to at least the floor ([`DisturbanceAdaptation`]).
     fn adapt_disturbance_noise(&mut self, forgetting: f64) {
-        let n = self.n;
+        let base = self.disturbance_offset();
         for i in 0..self.n_d {
             self.d_work[i] = (0..self.p)
-                .map(|j| self.gain[(n + i, j)] * self.innovation[j])
+                .map(|j| self.gain[(base + i, j)] * self.innovation[j])
                 .sum();
         }
         for i in 0..self.n_d {
             for j in 0..self.n_d {
-                let entry = &mut self.q_aug[(n + i, n + j)];
+                let entry = &mut self.q_reduced[(base + i, base + j)];
                 *entry = forgetting * *entry + (1.0 - forgetting) * self.d_work[i] * self.d_work[j];
             }
-            let diagonal = &mut self.q_aug[(n + i, n + i)];
+            let diagonal = &mut self.q_reduced[(base + i, base + i)];
             *diagonal = diagonal.max(self.q_d_floor[(i, i)]);
         }
     }
@@ -648,9 +752,9 @@ impl LiftedKalmanFilter {
             self.p_work[i] = self.wrap(i, measurement[i] - predicted);
         }
         matmul(
-            self.p_nx.as_mut(),
+            self.p_nr.as_mut(),
             Accum::Replace,
-            self.c_aug.as_ref(),
+            self.c_reduced.as_ref(),
             self.covariance.as_ref(),
             1.0,
             Par::Seq,
@@ -658,8 +762,8 @@ impl LiftedKalmanFilter {
         matmul(
             self.r_work.as_mut(),
             Accum::Replace,
-            self.p_nx.as_ref(),
-            self.c_aug.transpose(),
+            self.p_nr.as_ref(),
+            self.c_reduced.transpose(),
             1.0,
             Par::Seq,
         );
@@ -695,8 +799,9 @@ impl LiftedKalmanFilter {
         &self.x
     }
 
-    /// The covariance `P` of `(z, d)`, `(n + n_d) x (n + n_d)`: after `predict` the prior,
-    /// after `update` the posterior.
+    /// The covariance `P` of the estimated coordinates of `(z, d)`
+    /// ([`LiftedKalmanFilter::estimated_coordinates`]; all `n + n_d` of them unless built with
+    /// known coordinates): after `predict` the prior, after `update` the posterior.
     pub fn covariance(&self) -> MatRef<'_, f64> {
         self.covariance.as_ref()
     }
@@ -710,9 +815,10 @@ impl LiftedKalmanFilter {
     /// The disturbance noise `Q_d` in use (the adapted one with a
     /// [`DisturbanceAdaptation`]), `n_d x n_d`.
     pub fn disturbance_noise(&self) -> MatRef<'_, f64> {
-        self.q_aug
+        let base = self.disturbance_offset();
+        self.q_reduced
             .as_ref()
-            .submatrix(self.n, self.n, self.n_d, self.n_d)
+            .submatrix(base, base, self.n_d, self.n_d)
     }
 
     /// Replaces the measurement noise `R` (`p x p`, symmetric positive definite), e.g. with
@@ -760,7 +866,8 @@ impl LiftedKalmanFilter {
         self.s.as_ref()
     }
 
-    /// The gain `K` of the last update, `(n + n_d) x p`.
+    /// The gain `K` of the last update, one row per estimated coordinate
+    /// ([`LiftedKalmanFilter::estimated_coordinates`]), `p` columns.
     pub fn gain(&self) -> MatRef<'_, f64> {
         self.gain.as_ref()
     }
@@ -788,6 +895,12 @@ impl LiftedKalmanFilter {
                 .sum();
         }
         Ok(())
+    }
+
+    /// The coordinates of `x = (z, d)` that the covariance and the gain cover, increasing:
+    /// the lifted coordinates not declared known, then `n..n + n_d`.
+    pub fn estimated_coordinates(&self) -> &[usize] {
+        &self.estimated
     }
 
     /// Lifted dimension `n`.
