@@ -207,6 +207,41 @@ fn gather_square(matrix: &Mat<f64>, indices: &[usize], out: &mut Mat<f64>) {
     }
 }
 
+/// `out = T P T'` through `tp = T P`, skipping the zero entries of `T`: a frame change's
+/// Jacobian has at most two non-zero entries per row (rotations of position pairs and
+/// heading vectors, shifts of angles, identity elsewhere), so this costs `O(nnz(T) n)`
+/// instead of the `2 n^3` of two dense products, with the same sums in the same order for
+/// the non-zero terms.
+fn sparse_congruence(t: &Mat<f64>, p: &Mat<f64>, tp: &mut Mat<f64>, out: &mut Mat<f64>) {
+    let n = t.nrows();
+    for i in 0..n {
+        for l in 0..n {
+            tp[(i, l)] = 0.0;
+        }
+        for j in 0..n {
+            let tij = t[(i, j)];
+            if tij != 0.0 {
+                for l in 0..n {
+                    tp[(i, l)] += tij * p[(j, l)];
+                }
+            }
+        }
+    }
+    for i in 0..n {
+        for l in 0..n {
+            out[(l, i)] = 0.0;
+        }
+        for j in 0..n {
+            let tij = t[(i, j)];
+            if tij != 0.0 {
+                for l in 0..n {
+                    out[(l, i)] += tp[(l, j)] * tij;
+                }
+            }
+        }
+    }
+}
+
 /// Checks every covariance of `settings` against the dimensions `n`, `n_d`, `p`.
 fn check_settings(
     settings: &FilterSettings,
@@ -441,6 +476,32 @@ impl LiftedKalmanFilter {
         Ok(())
     }
 
+    /// Overwrites the known coordinates ([`LiftedKalmanFilter::with_known_coordinates`]) with
+    /// their values in `lifted` (a full lifted state, length `n`, e.g. the lift of the
+    /// current window: the applied inputs determine them), leaving every other coordinate and
+    /// the covariance alone. Allocates nothing.
+    ///
+    /// # Errors
+    /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) or
+    /// [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for `lifted` (the
+    /// estimate is then left as it was).
+    pub fn assign_known_coordinates(&mut self, lifted: &[f64]) -> Result<(), EstimatorError> {
+        check_length("lifted state", lifted, self.n)?;
+        for &i in &self.known {
+            if !lifted[i].is_finite() {
+                return Err(EstimatorError::Core(CoreError::NonFinite {
+                    what: "lifted state",
+                    index: i,
+                    value: lifted[i],
+                }));
+            }
+        }
+        for &i in &self.known {
+            self.x[i] = lifted[i];
+        }
+        Ok(())
+    }
+
     /// The first row of the disturbance block in the covariance's coordinates.
     fn disturbance_offset(&self) -> usize {
         self.estimated.len() - self.n_d
@@ -493,21 +554,11 @@ impl LiftedKalmanFilter {
             self.x_work[i] = value;
         }
         gather_square(map, &self.estimated, &mut self.nr_nr_3);
-        matmul(
-            self.nr_nr.as_mut(),
-            Accum::Replace,
-            self.nr_nr_3.as_ref(),
-            self.covariance.as_ref(),
-            1.0,
-            Par::Seq,
-        );
-        matmul(
-            self.nr_nr_2.as_mut(),
-            Accum::Replace,
-            self.nr_nr.as_ref(),
-            self.nr_nr_3.transpose(),
-            1.0,
-            Par::Seq,
+        sparse_congruence(
+            &self.nr_nr_3,
+            &self.covariance,
+            &mut self.nr_nr,
+            &mut self.nr_nr_2,
         );
         symmetrise(&mut self.nr_nr_2);
         if !self.x_work.iter().all(|v| v.is_finite()) || !self.nr_nr_2.is_all_finite() {

@@ -50,6 +50,19 @@ pub struct EstimatorConfig {
     /// ([`lifted_estimator::DisturbanceAdaptation`]), in `(0, 1)`, or `0` to keep `Q_d`
     /// fixed.
     pub disturbance_forgetting: f64,
+    /// False-alarm probability `alpha` of the significance test on the disturbance estimate
+    /// before the planner extrapolates it: the prediction adds the response of `d` only when
+    /// `d' P_d^-1 d` (`P_d` the filter's covariance of `d`) exceeds the chi-square quantile
+    /// with `n_d` degrees of freedom at `1 - alpha`; else it plans as if `d = 0` (the
+    /// filter keeps estimating it). In `[0, 1)`; `0` turns the test off.
+    pub disturbance_significance: f64,
+    /// Carry the lifting's input-only coordinates (constant, input delays, filtered inputs:
+    /// `FrameMap::input_only`) outside the filter's covariance, their values taken from the
+    /// lift of each window (the reduced filter,
+    /// [`lifted_estimator::LiftedKalmanFilter::with_known_coordinates`]): 8 of 43 augmented
+    /// coordinates estimated instead of 43. Default `false`: on the shipped model it changes
+    /// the closed loop (see the crate README).
+    pub known_input_coordinates: bool,
     /// The disturbance model: `output_drift` (a per-step drift of the pose, `C B_d = I`) or
     /// `none` (a plain Kalman filter).
     pub disturbance: DisturbanceKind,
@@ -94,6 +107,8 @@ impl Default for EstimatorConfig {
             forgetting: 0.99,
             disturbance_noise_ratio: 0.003,
             disturbance_forgetting: 0.95,
+            disturbance_significance: 0.01,
+            known_input_coordinates: false,
             disturbance: DisturbanceKind::OutputDrift,
         }
     }
@@ -151,6 +166,12 @@ impl EstimatorConfig {
                 self.disturbance_forgetting
             )));
         }
+        if !(self.disturbance_significance >= 0.0 && self.disturbance_significance < 1.0) {
+            return Err(scenario(format!(
+                "controller.estimator.disturbance_significance must lie in [0, 1), got {}",
+                self.disturbance_significance
+            )));
+        }
         Ok(())
     }
 }
@@ -182,9 +203,9 @@ pub struct KalmanEstimator {
     transform: InputTransform,
     frame_map: Option<FrameMap>,
     filter: LiftedKalmanFilter,
-    a: Mat<f64>,
-    c: Mat<f64>,
-    b_d: Mat<f64>,
+    /// `M_i = C sum_{j < i} A^j B_d`, `i = 1..=max_horizon`: the predicted output response
+    /// to a unit disturbance, `3 x n_d` each, flat and row-major.
+    response_gains: Vec<f64>,
     n: usize,
     n_d: usize,
     /// Whether the filter runs from a lift of this run.
@@ -197,12 +218,18 @@ pub struct KalmanEstimator {
     /// The estimate handed out: its `frame` is the frame of the filter's state.
     lifted: LiftedState,
     pose: Pose,
+    /// Whether the filter carries the input-only coordinates outside its covariance.
+    known_inputs: bool,
+    /// The lift of the current window, for the input-only coordinates.
+    window_lift: LiftedState,
     disturbance_world: Option<[f64; 3]>,
-    /// `C sum_{j < i} A^j B_d d`, `i = 1..=max_horizon`, flat.
+    /// The chi-square quantile the disturbance's statistic must exceed to be used, `None`
+    /// without the test (`disturbance_significance = 0` or no disturbance channel).
+    significance_threshold: Option<f64>,
+    /// The disturbance the planner extrapolates: the estimate, or zero when not significant.
+    disturbance_used: [f64; POSE_DIM],
+    /// `M_i d`, `i = 1..=max_horizon`, flat.
     offsets: Vec<f64>,
-    response: Vec<f64>,
-    response_next: Vec<f64>,
-    drift: Vec<f64>,
     /// The augmented frame map `blockdiag(J, rotation of d)` and its offset.
     map: Mat<f64>,
     map_offset: Vec<f64>,
@@ -303,7 +330,9 @@ fn initial_state_covariance(q: &Mat<f64>, right_inverse: &Mat<f64>, r0: &[f64]) 
 /// Coordinates the inputs alone determine are known from the commands sent: no process
 /// noise and no starting uncertainty, so that the filter never moves them to explain a pose
 /// innovation (they would otherwise drift with the disturbance, the two being only weakly
-/// distinguishable).
+/// distinguishable). The full filter still lets the other coordinates' uncertainty reach them
+/// through the model's rows for them (on the shipped model they are not exact delays: up to
+/// 0.045 from the heading, 0.952 on the constant's own row).
 fn clear_input_only(frame_map: Option<&FrameMap>, q: &mut Mat<f64>, p0: &mut Mat<f64>) {
     let Some(map) = frame_map else { return };
     let n = q.nrows();
@@ -315,6 +344,68 @@ fn clear_input_only(frame_map: Option<&FrameMap>, q: &mut Mat<f64>, p0: &mut Mat
             p0[(j, i)] = 0.0;
         }
     }
+}
+
+fn frame_map_has_input_only(frame_map: Option<&FrameMap>) -> bool {
+    frame_map.is_some_and(|map| !map.input_only().is_empty())
+}
+
+/// `v' M^-1 v` for a small symmetric positive definite `M` (`v.len()` squared entries,
+/// row-major, overwritten by its Cholesky factor); `None` when `M` is not positive definite.
+fn mahalanobis_squared(matrix: &mut [f64], v: &[f64]) -> Option<f64> {
+    let n = v.len();
+    for j in 0..n {
+        let mut diagonal = matrix[j * n + j];
+        for k in 0..j {
+            diagonal -= matrix[j * n + k] * matrix[j * n + k];
+        }
+        if diagonal.is_nan() || diagonal <= 0.0 {
+            return None;
+        }
+        let pivot = diagonal.sqrt();
+        matrix[j * n + j] = pivot;
+        for i in j + 1..n {
+            let mut value = matrix[i * n + j];
+            for k in 0..j {
+                value -= matrix[i * n + k] * matrix[j * n + k];
+            }
+            matrix[i * n + j] = value / pivot;
+        }
+    }
+    // |L^-1 v|^2 by forward substitution.
+    let mut w = [0.0; POSE_DIM];
+    let mut sum = 0.0;
+    for i in 0..n {
+        let mut value = v[i];
+        for k in 0..i {
+            value -= matrix[i * n + k] * w[k];
+        }
+        w[i] = value / matrix[i * n + i];
+        sum += w[i] * w[i];
+    }
+    Some(sum)
+}
+
+/// `M_i = C W_i`, `W_i = A W_{i-1} + B_d`, `W_0 = 0`, for `i = 1..=max_horizon`: the
+/// predicted response `C sum_{j < i} A^j B_d d` of the outputs to a disturbance `d` is
+/// `M_i d`. Flat: `max_horizon` blocks of `3 x n_d`, row-major.
+fn disturbance_response_gains(
+    a: &Mat<f64>,
+    c: &Mat<f64>,
+    b_d: &Mat<f64>,
+    max_horizon: usize,
+) -> Vec<f64> {
+    let n_d = b_d.ncols();
+    let mut w = Mat::<f64>::zeros(a.nrows(), n_d);
+    let mut gains = Vec::with_capacity(max_horizon * c.nrows() * n_d);
+    for _ in 0..max_horizon {
+        w = a * &w + b_d;
+        let m = c * &w;
+        for r in 0..c.nrows() {
+            gains.extend((0..n_d).map(|j| m[(r, j)]));
+        }
+    }
+    gains
 }
 
 impl KalmanEstimator {
@@ -364,7 +455,12 @@ impl KalmanEstimator {
         let (r0, measurement_noise) = measurement_noise_of(config);
         let right_inverse = DisturbanceModel::output_drift(&system.c)?.b_d;
         let mut p0 = initial_state_covariance(&q, &right_inverse, &r0);
-        clear_input_only(frame_map.as_ref(), &mut q, &mut p0);
+        let known = if config.known_input_coordinates {
+            frame_map.as_ref().map_or(&[][..], FrameMap::input_only)
+        } else {
+            clear_input_only(frame_map.as_ref(), &mut q, &mut p0);
+            &[][..]
+        };
         let settings = FilterSettings {
             process_noise: q,
             disturbance_noise: q_d,
@@ -382,20 +478,34 @@ impl KalmanEstimator {
             initial_disturbance_covariance: diagonal(&r0[..n_d]) * 1e-3,
             wrapped_outputs: vec![2],
         };
-        let a = system.a.clone();
-        let b_d = disturbance.b_d.clone();
-        let filter = LiftedKalmanFilter::new(system, disturbance, settings, &vec![0.0; n])?;
+        let significance_threshold = if config.disturbance_significance > 0.0 && n_d > 0 {
+            Some(
+                event_trigger::chi_square_quantile(n_d, config.disturbance_significance)
+                    .map_err(|error| scenario(format!("disturbance_significance: {error}")))?,
+            )
+        } else {
+            None
+        };
+        let response_gains =
+            disturbance_response_gains(&system.a, &system.c, &disturbance.b_d, max_horizon);
+        let filter = LiftedKalmanFilter::with_known_coordinates(
+            system,
+            disturbance,
+            settings,
+            known,
+            &vec![0.0; n],
+        )?;
         let measures_noise = config.measurement_noise.is_none()
             && config.measurement_noise_estimate == MeasurementNoiseEstimate::PoseDifferences;
         let nx = n + n_d;
+        let known_inputs =
+            config.known_input_coordinates && frame_map_has_input_only(frame_map.as_ref());
         Ok(Self {
             transform: model.input_transform(),
             model,
             frame_map,
             filter,
-            a,
-            c,
-            b_d,
+            response_gains,
             n,
             n_d,
             started: false,
@@ -407,11 +517,15 @@ impl KalmanEstimator {
                 frame: None,
             },
             pose: Pose::default(),
+            known_inputs,
+            window_lift: LiftedState {
+                z: vec![0.0; n],
+                frame: None,
+            },
             disturbance_world: None,
             offsets: vec![0.0; POSE_DIM * max_horizon],
-            response: vec![0.0; n],
-            response_next: vec![0.0; n],
-            drift: vec![0.0; n],
+            significance_threshold,
+            disturbance_used: [0.0; POSE_DIM],
             map: Mat::zeros(nx, nx),
             map_offset: vec![0.0; nx],
             moved: vec![0.0; n],
@@ -455,6 +569,13 @@ impl KalmanEstimator {
         self.measure_noise(measured)?;
         let input = self.transform.forward(context.previous_command);
         self.filter.predict(&input)?;
+        // The input-only coordinates are known functions of the commands sent: taken from the
+        // lift of this window (frame-free, so its frame does not matter), not propagated.
+        if self.known_inputs {
+            self.model
+                .lift_into(context.window, &mut self.window_lift)?;
+            self.filter.assign_known_coordinates(&self.window_lift.z)?;
+        }
         let y = match self.lifted.frame {
             Some(origin) => measured.to_frame(origin),
             None => measured,
@@ -531,6 +652,31 @@ impl KalmanEstimator {
         Ok(())
     }
 
+    /// The disturbance the planner uses: the filter's estimate when the significance test is
+    /// off or passes (`d' P_d^-1 d` above the chi-square quantile), else zero.
+    fn select_disturbance(&mut self) {
+        let n_d = self.n_d;
+        let d = self.filter.disturbance();
+        self.disturbance_used[..n_d].copy_from_slice(d);
+        let Some(threshold) = self.significance_threshold else {
+            return;
+        };
+        let p = self.filter.covariance();
+        let base = p.nrows() - n_d;
+        let mut block = [0.0; POSE_DIM * POSE_DIM];
+        for i in 0..n_d {
+            for j in 0..n_d {
+                block[i * n_d + j] = p[(base + i, base + j)];
+            }
+        }
+        // A covariance that is not positive definite gives no test: keep the estimate.
+        if let Some(statistic) = mahalanobis_squared(&mut block[..n_d * n_d], d)
+            && statistic < threshold
+        {
+            self.disturbance_used.iter_mut().for_each(|v| *v = 0.0);
+        }
+    }
+
     /// Writes the estimate handed to the planner: the state, the pose, the world-frame
     /// disturbance and its predicted response.
     fn publish(&mut self) -> Result<(), DynError> {
@@ -542,39 +688,22 @@ impl KalmanEstimator {
             Some(origin) => local.from_frame(origin),
             None => local,
         };
-        let d = self.filter.disturbance();
-        self.disturbance_world = (self.n_d == POSE_DIM).then(|| {
+        self.select_disturbance();
+        let n_d = self.n_d;
+        let d = &self.disturbance_used[..n_d];
+        self.disturbance_world = (n_d == POSE_DIM).then(|| {
             let (dx, dy) = match self.lifted.frame {
                 Some(origin) => origin.rotate_out_of(d[0], d[1]),
                 None => (d[0], d[1]),
             };
             [dx, dy, d[2]]
         });
-        // w_i = A w_{i-1} + B_d d, w_0 = 0; offset_i = C w_i.
-        for i in 0..self.n {
-            let mut value = 0.0;
-            for (j, dj) in d.iter().enumerate() {
-                value += self.b_d[(i, j)] * dj;
-            }
-            self.drift[i] = value;
-        }
-        self.response.iter_mut().for_each(|v| *v = 0.0);
-        for step in 0..self.offsets.len() / POSE_DIM {
-            for i in 0..self.n {
-                let mut value = self.drift[i];
-                for j in 0..self.n {
-                    value += self.a[(i, j)] * self.response[j];
-                }
-                self.response_next[i] = value;
-            }
-            std::mem::swap(&mut self.response, &mut self.response_next);
-            for r in 0..POSE_DIM {
-                let mut value = 0.0;
-                for j in 0..self.n {
-                    value += self.c[(r, j)] * self.response[j];
-                }
-                self.offsets[step * POSE_DIM + r] = value;
-            }
+        for (offset, gains) in self
+            .offsets
+            .iter_mut()
+            .zip(self.response_gains.chunks_exact(n_d.max(1)))
+        {
+            *offset = gains.iter().zip(d).map(|(g, dj)| g * dj).sum();
         }
         Ok(())
     }
@@ -622,5 +751,27 @@ impl StateEstimator for KalmanEstimator {
     fn reset(&mut self) {
         self.started = false;
         self.disturbance_world = None;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::mahalanobis_squared;
+
+    /// `v' M^-1 v` against the closed-form inverse of a 2 x 2 and a diagonal 3 x 3.
+    #[test]
+    fn the_statistic_matches_the_closed_form_inverse() {
+        let (a, b, c) = (4.0, 1.0, 2.0);
+        let v = [0.5, -1.5];
+        let det = a * c - b * b;
+        let expected = (c * v[0] * v[0] - 2.0 * b * v[0] * v[1] + a * v[1] * v[1]) / det;
+        let mut m = [a, b, b, c];
+        let got = mahalanobis_squared(&mut m, &v).expect("positive definite");
+        assert!((got - expected).abs() < 1e-12, "{got} vs {expected}");
+        let mut diagonal = [4.0, 0.0, 0.0, 0.0, 0.25, 0.0, 0.0, 0.0, 1.0];
+        let got = mahalanobis_squared(&mut diagonal, &[2.0, 1.0, -3.0]).expect("diagonal");
+        assert!((got - (1.0 + 4.0 + 9.0)).abs() < 1e-12);
+        let mut indefinite = [1.0, 2.0, 2.0, 1.0];
+        assert!(mahalanobis_squared(&mut indefinite, &v).is_none());
     }
 }

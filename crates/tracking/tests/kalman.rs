@@ -47,7 +47,11 @@ initial_pose = [0.0, 5.0, 0.0]
 }
 
 fn run(name: &str) -> RunLog {
-    let scenario = drift_scenario("").unwrap();
+    run_with(name, "")
+}
+
+fn run_with(name: &str, extra: &str) -> RunLog {
+    let scenario = drift_scenario(extra).unwrap();
     run_scenario(
         &scenario,
         ControllerKind::by_name(name).unwrap(),
@@ -110,6 +114,8 @@ fn estimator_settings_are_validated_and_unknown_keys_refused() {
         "[controller.estimator]\ndisturbance_noise_ratio = -1.0",
         "[controller.estimator]\ndisturbance = \"input_bias\"",
         "[controller.estimator]\nprocess_noise_scale = 2.0",
+        "[controller.estimator]\ndisturbance_significance = 1.0",
+        "[controller.estimator]\ndisturbance_significance = -0.1",
     ] {
         let error = drift_scenario(bad).expect_err(bad).to_string();
         assert!(
@@ -117,4 +123,26 @@ fn estimator_settings_are_validated_and_unknown_keys_refused() {
             "{bad}: {error}"
         );
     }
+}
+
+/// A drift of 0.015 m per step against a filter whose `P_d` settles near 1e-3 m: far above
+/// any chi-square quantile, so the significance test passes it and the offset is still
+/// removed; and the reduced filter (input-only coordinates from the lift) runs the same
+/// scenario without an error.
+#[test]
+fn a_significant_drift_passes_the_test_and_the_reduced_filter_runs() {
+    let mpc = steady_lateral(&run("mpc")).abs();
+    let gated = run_with(
+        "kf-mpc",
+        "[controller.estimator]\ndisturbance_significance = 0.01",
+    );
+    assert!(gated.events.is_empty(), "{:?}", gated.events);
+    let offset = steady_lateral(&gated).abs();
+    assert!(offset < 0.5 * mpc, "gated: {offset} m against {mpc} m");
+    let reduced = run_with(
+        "kf-mpc",
+        "[controller.estimator]\nknown_input_coordinates = true",
+    );
+    assert!(reduced.events.is_empty(), "{:?}", reduced.events);
+    assert!(reduced.records.iter().all(|r| r.d_hat.is_some()));
 }
