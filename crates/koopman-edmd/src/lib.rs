@@ -50,13 +50,16 @@ pub use model_file::{DECODE_LIMIT, FORMAT_VERSION, MAGIC};
 pub use rate_limit::InputRateLimit;
 pub use regression::{NormalEquations, Regression, solve_qr, spectral_radius};
 pub use residual_covariance::ResidualStatistics;
-pub use selection::{RateChoice, RateScore, RateSelection, select_rate_limit};
+pub use selection::{
+    RateChoice, RateScore, RateSelection, StabilityChoice, StabilityScore, select_rate_limit,
+    select_stability,
+};
 pub use spec::{
     CentreSelection, Frame, ModelSpec, Observable, OutputMap, RbfKernel, Scaling, Solver,
     Stability, Structure,
 };
 pub use stability::{
     CONSTRAINED_LS_MARGIN, GainConstraint, MAX_GAIN_CONSTRAINTS, MAX_PARTNERS, PartialSchur,
-    STABILITY_SHIFTS, StabilityReport, constraint_generation, gain_constrained_least_squares,
-    partial_schur, stable_projection,
+    STABILITY_SHIFTS, StabilityReport, constrained_state_matrix, constraint_generation,
+    gain_constrained_least_squares, partial_schur, stable_projection,
 };

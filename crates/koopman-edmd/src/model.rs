@@ -11,7 +11,7 @@ use crate::regression::{
 };
 use crate::spec::{Frame, ModelSpec, OutputMap, Scaling, Solver, Stability, Structure};
 use crate::stability::{
-    Gram, StabilityReport, constrain_regression, constrained_least_squares_regression,
+    Gram, InputTerms, StabilityReport, constrain_regression, constrained_least_squares_regression,
 };
 use faer::reborrow::{Reborrow, ReborrowMut};
 use faer::{Mat, MatMut, MatRef};
@@ -551,15 +551,24 @@ impl KoopmanModel {
         )?;
         let (regression, stability) = match solved.gram {
             Some(gram) => {
-                let (regression, report) = if spec.stability == Stability::ConstrainedLeastSquares {
-                    constrained_least_squares_regression(
+                let (regression, report) = match spec.stability {
+                    Stability::ConstrainedLeastSquares => constrained_least_squares_regression(
                         solved.dynamics,
                         &gram,
                         n_lift,
                         spec.ridge,
-                    )?
-                } else {
-                    constrain_regression(solved.dynamics, &gram, n_lift, spec.ridge)?
+                        InputTerms::Refitted,
+                    )?,
+                    Stability::ConstrainedLeastSquaresKeepInputs => {
+                        constrained_least_squares_regression(
+                            solved.dynamics,
+                            &gram,
+                            n_lift,
+                            spec.ridge,
+                            InputTerms::Kept,
+                        )?
+                    }
+                    _ => constrain_regression(solved.dynamics, &gram, n_lift, spec.ridge)?,
                 };
                 (regression, Some(report))
             }

@@ -239,6 +239,12 @@ pub enum Stability {
     /// unconstrained fit while it stays stable (`crate::stability::constraint_generation`). A
     /// stable least-squares `A` is kept as it is.
     ConstrainedLeastSquares,
+    /// The constrained least squares of `ConstrainedLeastSquares` over `A` alone, with `B`
+    /// and the `N_i` kept as the unconstrained least squares gives them
+    /// (`crate::stability::constrained_state_matrix`): the input response the data fit
+    /// best stays, and only the free response is made stable. A stable least-squares `A`
+    /// is kept as it is.
+    ConstrainedLeastSquaresKeepInputs,
 }
 
 /// Everything that defines a model before it sees data: the lifting and the fit options.

@@ -729,8 +729,48 @@ fn refine_along_segment(
     Ok(best)
 }
 
+/// Which rows of `K` the constrained least squares refits with `A`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum InputTerms {
+    /// `[A B N_i]` together (`Stability::ConstrainedLeastSquares`).
+    Refitted,
+    /// `A` alone, `B` and the `N_i` kept from the least squares
+    /// (`Stability::ConstrainedLeastSquaresKeepInputs`).
+    Kept,
+}
+
+/// The constrained least squares over `A` alone with the input rows `K0[n..p]` of the
+/// least-squares `K0` held fixed: the same problem as [`constraint_generation`] on the
+/// quadratic form restricted to the first `n` rows, `H_zz` and `V_z - H_zu K0_u`. Returns the
+/// whole `K` (the kept input rows below the constrained `A'`) and the number of constraints.
+///
+/// # Errors
+/// As [`constraint_generation`]; [`KoopmanError::Numerical`] for `n` above the rows of `K0`.
+pub fn constrained_state_matrix(
+    h: MatRef<'_, f64>,
+    v: MatRef<'_, f64>,
+    k0: MatRef<'_, f64>,
+    margin: f64,
+) -> Result<(Mat<f64>, usize), KoopmanError> {
+    let n = v.ncols();
+    let p = h.nrows();
+    if n > p || k0.nrows() != p || k0.ncols() != n || h.ncols() != p || v.nrows() != p {
+        return Err(KoopmanError::Numerical {
+            what: "shapes of the constrained least squares over A alone",
+        });
+    }
+    let free = p - n;
+    let h_zz = h.submatrix(0, 0, n, n).to_owned();
+    let v_z = v.subrows(0, n) - h.submatrix(0, n, n, free) * k0.subrows(n, free);
+    let (a_rows, constraints) = constraint_generation(h_zz.as_ref(), v_z.as_ref(), margin)?;
+    let mut k = k0.to_owned();
+    k.as_mut().subrows_mut(0, n).copy_from(&a_rows);
+    Ok((k, constraints))
+}
+
 /// The stability-constrained regression by constraint generation ([`constraint_generation`]
-/// on the fit's quadratic form, the ridge included). A stable least-squares `A` is kept.
+/// on the fit's quadratic form, the ridge included; with [`InputTerms::Kept`] over `A` alone,
+/// [`constrained_state_matrix`]). A stable least-squares `A` is kept.
 ///
 /// # Errors
 /// As [`constraint_generation`].
@@ -739,6 +779,7 @@ pub(crate) fn constrained_least_squares_regression(
     gram: &Gram,
     n: usize,
     ridge: f64,
+    input_terms: InputTerms,
 ) -> Result<(Regression, StabilityReport), KoopmanError> {
     let a = unconstrained
         .coefficients
@@ -762,8 +803,17 @@ pub(crate) fn constrained_least_squares_regression(
     for i in 0..h.nrows() {
         h[(i, i)] += gram.samples as f64 * ridge;
     }
-    let (coefficients, constraints) =
-        constraint_generation(h.as_ref(), gram.v.as_ref(), CONSTRAINED_LS_MARGIN)?;
+    let (coefficients, constraints) = match input_terms {
+        InputTerms::Refitted => {
+            constraint_generation(h.as_ref(), gram.v.as_ref(), CONSTRAINED_LS_MARGIN)?
+        }
+        InputTerms::Kept => constrained_state_matrix(
+            h.as_ref(),
+            gram.v.as_ref(),
+            unconstrained.coefficients.as_ref(),
+            CONSTRAINED_LS_MARGIN,
+        )?,
+    };
     let residual = gram.relative_residual(coefficients.as_ref());
     let stored_a = coefficients.subrows(0, n).transpose().to_owned();
     let report = StabilityReport {

@@ -1,26 +1,32 @@
 //! The constrained least squares by constraint generation
 //! (`stability = "constrained_least_squares"`) against closed forms: the KKT conditions of the
 //! gain-constrained problem, the constrained optimum of a scalar system (`a` on the bound, `b`
-//! refitted), a stable fit kept, and `rho(A) <= 1` of the stored matrices of random unstable
-//! fits.
+//! refitted; with `constrained_least_squares_keep_inputs`, `b` kept), a stable fit kept,
+//! `rho(A) <= 1` of the stored matrices of random unstable fits (and their least-squares `B`
+//! kept by the keep-inputs option), and the stability option chosen by held-out prediction.
 
 use faer::Mat;
 use koopman_edmd::{
-    CONSTRAINED_LS_MARGIN, GainConstraint, KoopmanModel, ModelSpec, Observable, Scaling, Stability,
-    gain_constrained_least_squares, spectral_radius,
+    CONSTRAINED_LS_MARGIN, GainConstraint, KoopmanError, KoopmanModel, ModelSpec, Observable,
+    Scaling, Stability, gain_constrained_least_squares, select_stability, spectral_radius,
 };
 use proptest::prelude::*;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use tracking_core::Dataset;
 use tracking_core::LiftedModel;
 
 mod common;
 use common::{linear_runs, matrix};
 
 fn spec() -> ModelSpec {
+    spec_with(Stability::ConstrainedLeastSquares)
+}
+
+fn spec_with(stability: Stability) -> ModelSpec {
     ModelSpec {
         scaling: Scaling::None,
-        stability: Stability::ConstrainedLeastSquares,
+        stability,
         ..ModelSpec::with_observables(vec![Observable::Output])
     }
 }
@@ -129,6 +135,80 @@ fn a_scalar_unstable_system_gets_a_on_the_bound_and_b_refitted() {
 }
 
 #[test]
+fn keeping_the_inputs_puts_a_on_the_bound_and_leaves_b_as_least_squares_gives_it() {
+    // x+ = 1.05 x + 0.5 u + noise. With b fixed at the least-squares b0, the objective in a is
+    // a parabola with its minimum at sum x (x+ - b0 u) / sum x^2, which is the least-squares
+    // a0 > 1 (the normal equation of a), so the constrained a is on the bound and b = b0.
+    let data = linear_runs(&matrix(&[&[1.05]]), &matrix(&[&[0.5]]), 3, 100, 0.01, 5);
+    let free = KoopmanModel::fit(&data, &spec_with(Stability::Unconstrained)).expect("fit");
+    let (a0, b0) = (free.a()[(0, 0)], free.b()[(0, 0)]);
+    let (mut xx, mut xr) = (0.0, 0.0);
+    for run in &data.runs {
+        for k in 0..run.inputs.len() {
+            let x = run.outputs[k][0];
+            xx += x * x;
+            xr += x * (run.outputs[k + 1][0] - b0 * run.inputs[k][0]);
+        }
+    }
+    assert!((xr / xx - a0).abs() < 1e-9 && a0 > 1.04, "{a0} {}", xr / xx);
+    let kept = Stability::ConstrainedLeastSquaresKeepInputs;
+    let model = KoopmanModel::fit(&data, &spec_with(kept)).expect("fit");
+    let a = model.a()[(0, 0)];
+    assert!(
+        (1.0 - CONSTRAINED_LS_MARGIN..=1.0 - 0.5 * CONSTRAINED_LS_MARGIN).contains(&a),
+        "{a}"
+    );
+    assert_eq!(model.b()[(0, 0)], b0);
+    let report = model.training().stability.clone().expect("report");
+    assert_eq!((report.unstable_moved, report.constraints), (1, 1));
+    assert!(report.residual_after > report.residual_before);
+}
+
+#[test]
+fn an_unstable_fit_is_not_chosen_even_where_it_predicts_best() {
+    // Data of an unstable system (rho 1.05): the least squares recovers it and predicts the
+    // held-out runs best, but only a stable option may be chosen.
+    let a = matrix(&[&[1.05, 0.1], &[0.0, 0.6]]);
+    let b = matrix(&[&[0.5], &[0.2]]);
+    let data = linear_runs(&a, &b, 12, 40, 1e-3, 21);
+    let training = Dataset {
+        runs: data.runs[..9].to_vec(),
+    };
+    let validation = Dataset {
+        runs: data.runs[9..].to_vec(),
+    };
+    let candidates = [
+        Stability::Unconstrained,
+        Stability::ConstrainedLeastSquares,
+        Stability::Constrained,
+    ];
+    let choice =
+        select_stability(&training, &validation, &spec(), &candidates, 10).expect("choice");
+    let scores = &choice.scores;
+    assert_eq!(scores.len(), 3);
+    assert!(scores[0].spectral_radius > 1.04);
+    assert!(
+        scores[0].skill < scores[1].skill.min(scores[2].skill),
+        "{scores:?}"
+    );
+    assert!(scores[1].spectral_radius <= 1.0 && scores[2].spectral_radius <= 1.0);
+    let best_stable = if scores[1].skill <= scores[2].skill {
+        1
+    } else {
+        2
+    };
+    assert_eq!(choice.spec.stability, candidates[best_stable]);
+    for (candidates, horizon, validation) in [
+        (&[][..], 10, &validation),
+        (&candidates[..], 0, &validation),
+        (&candidates[..], 10, &Dataset { runs: Vec::new() }),
+    ] {
+        let refused = select_stability(&training, validation, &spec(), candidates, horizon);
+        assert!(matches!(refused, Err(KoopmanError::InvalidSetting { .. })));
+    }
+}
+
+#[test]
 fn a_stable_fit_is_kept_as_least_squares_gives_it() {
     let a = matrix(&[&[0.9, 0.2], &[-0.1, 0.7]]);
     let b = matrix(&[&[0.0], &[0.3]]);
@@ -163,5 +243,12 @@ proptest! {
         prop_assert!(report.radius_before > 1.0);
         prop_assert_eq!(report.radius_after, rho);
         prop_assert!(report.residual_after >= report.residual_before);
+        let kept = spec_with(Stability::ConstrainedLeastSquaresKeepInputs);
+        let model = KoopmanModel::fit(&data, &kept).expect("fit");
+        let free = KoopmanModel::fit(&data, &spec_with(Stability::Unconstrained)).expect("fit");
+        let stored = KoopmanModel::from_bytes(&model.to_bytes().expect("bytes")).expect("load");
+        let rho = spectral_radius(stored.a()).expect("eigenvalues");
+        prop_assert!(rho <= 1.0, "rho {rho}");
+        prop_assert_eq!(stored.b(), free.b());
     }
 }
