@@ -46,8 +46,14 @@ pub struct Args {
     /// predictions of those; the best goes into the spec for the final fit on all the data.
     #[arg(long, value_name = "INPUT:RATES")]
     select_rate_limit: Option<String>,
-    /// Runs held out by `--select-rate-limit` (the last ones of the data set, before any
-    /// augmentation); default a quarter of the runs.
+    /// Choose the stability option from the data among these (comma-separated names as for
+    /// `--stability`): one fit per option on all but the validation runs (with their mirror
+    /// image when the recipe adds it), scored by the mean skill of 2 s predictions of those;
+    /// options whose fit has `rho(A) > 1` are not chosen.
+    #[arg(long, value_delimiter = ',', value_parser = parse_stability)]
+    select_stability: Vec<Stability>,
+    /// Runs held out by `--select-rate-limit` and `--select-stability` (the last ones of the
+    /// data set, before any augmentation); default a quarter of the runs.
     #[arg(long)]
     validation_runs: Option<usize>,
     /// Output model file (`.bin`); the JSON form is written next to it (`.json`).
@@ -77,6 +83,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         mirror: args.mirror,
         select_rate_limit: args.select_rate_limit,
         validation_runs: args.validation_runs,
+        select_stability: args.select_stability,
     };
     let (model, report) = train_by_recipe(data, spec, &recipe)?;
     let json = save_model(&model, &args.out, args.force)?;

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use tracking::dataset_csv::write_atomically;
 use tracking::koopman_edmd::{
     Augmentation, KoopmanModel, ModelSpec, RateScore, RateSelection, Stability, augment_dataset,
-    select_rate_limit,
+    select_rate_limit, select_stability,
 };
 use tracking::tracking_core::{Dataset, LiftedModel};
 
@@ -150,6 +150,9 @@ pub struct TrainRecipe {
     pub select_rate_limit: Option<String>,
     /// Runs held out by the rate-limit choice (default a quarter).
     pub validation_runs: Option<usize>,
+    /// Stability options to choose among by the skill of 2 s predictions of held-out runs
+    /// ([`choose_stability`]); empty: no choice, the recipe's or `stability`'s option.
+    pub select_stability: Vec<Stability>,
 }
 
 /// A stability option by name: `constrained` (`rho(A) <= 1`) or `unconstrained` (plain
@@ -162,10 +165,11 @@ pub fn parse_stability(text: &str) -> Result<Stability, ExperimentsError> {
         "constrained" => Ok(Stability::Constrained),
         "unconstrained" => Ok(Stability::Unconstrained),
         "constrained_least_squares" => Ok(Stability::ConstrainedLeastSquares),
+        "constrained_least_squares_keep_inputs" => Ok(Stability::ConstrainedLeastSquaresKeepInputs),
         other => Err(ExperimentsError::UnknownOption {
             option: "stability option",
             value: other.to_owned(),
-            expected: "constrained, constrained_least_squares or unconstrained",
+            expected: "constrained, constrained_least_squares, constrained_least_squares_keep_inputs or unconstrained",
         }),
     }
 }
@@ -204,6 +208,17 @@ pub fn train_by_recipe(
         rotations: recipe.rotations,
         mirrored: recipe.mirror || (recipe.for_control && CONTROL_SYMMETRY.mirrored),
     };
+    if !recipe.select_stability.is_empty() {
+        let (chosen, report) = choose_stability(
+            &data,
+            &spec,
+            &recipe.select_stability,
+            copies,
+            recipe.validation_runs,
+        )?;
+        spec = chosen;
+        selection_report.push_str(&report);
+    }
     let data = with_symmetry_copies(data, copies)?;
     let (model, report) = train_model(&data, &spec)?;
     Ok((model, format!("{selection_report}{report}")))
@@ -317,6 +332,73 @@ pub fn choose_rate_limit(
         .map(|limit| limit.rate);
     let report = rate_report(&choice.scores, &selection, chosen);
     Ok((choice.spec, report))
+}
+
+/// Chooses the stability option among `candidates` by the skill of 2 s predictions of the
+/// last `validation_runs` runs (default a quarter of them) by fits to the other runs with
+/// their symmetry `copies` (the held-out runs get none, so no mirror image of a training run
+/// is scored), returning the spec with the chosen option and a report of every score.
+///
+/// # Errors
+/// A split that leaves no run on either side, and the selection's error.
+pub fn choose_stability(
+    data: &Dataset,
+    spec: &ModelSpec,
+    candidates: &[Stability],
+    copies: SymmetryCopies,
+    validation_runs: Option<usize>,
+) -> Result<(ModelSpec, String), ExperimentsError> {
+    let runs = data.runs.len();
+    let held_out = validation_runs.unwrap_or_else(|| (runs / 4).max(1));
+    if held_out == 0 || held_out >= runs {
+        return Err(ExperimentsError::InvalidParameter {
+            name: "validation runs of the stability choice",
+            expected: "at least 1 and fewer than the runs",
+            value: held_out as f64,
+        });
+    }
+    let split = runs - held_out;
+    let training = with_symmetry_copies(
+        Dataset {
+            runs: data.runs[..split].to_vec(),
+        },
+        copies,
+    )?;
+    let validation = Dataset {
+        runs: data.runs[split..].to_vec(),
+    };
+    let dt = data.runs.first().map_or(1.0, |run| run.dt) * spec.stride as f64;
+    let horizon = ((2.0 / dt).round() as usize).max(1);
+    let choice = select_stability(&training, &validation, spec, candidates, horizon)
+        .step(|| "stability selection failed".to_owned())?;
+    let mut report = format!(
+        "stability option chosen on {held_out} held-out runs (mean skill at {horizon} steps):\n"
+    );
+    for score in &choice.scores {
+        let mark = if score.stability == choice.spec.stability {
+            "  <- chosen"
+        } else {
+            ""
+        };
+        report.push_str(&format!(
+            "  {:<38} skill {:7.3} %, one-step residual {:.4e}, rho(A) {:.7}{mark}\n",
+            stability_name(score.stability),
+            score.skill,
+            score.residual,
+            score.spectral_radius
+        ));
+    }
+    Ok((choice.spec, report))
+}
+
+/// The name [`parse_stability`] reads for an option.
+pub fn stability_name(stability: Stability) -> &'static str {
+    match stability {
+        Stability::Unconstrained => "unconstrained",
+        Stability::Constrained => "constrained",
+        Stability::ConstrainedLeastSquares => "constrained_least_squares",
+        Stability::ConstrainedLeastSquaresKeepInputs => "constrained_least_squares_keep_inputs",
+    }
 }
 
 /// The candidates' scores as lines of text, the chosen rate (`None`: no limit) marked.
