@@ -477,6 +477,28 @@ mod tests {
     use super::*;
 
     #[test]
+    fn every_stability_name_parses_back_to_its_option() {
+        for stability in [
+            Stability::Unconstrained,
+            Stability::Constrained,
+            Stability::ConstrainedLeastSquares,
+            Stability::ConstrainedLeastSquaresKeepInputs,
+        ] {
+            let name = stability_name(stability);
+            assert_eq!(parse_stability(name).expect(name), stability);
+            // The spec's serde name is the same word.
+            assert_eq!(
+                serde_json::to_string(&stability).expect("json"),
+                format!("{name:?}")
+            );
+        }
+        assert!(matches!(
+            parse_stability("stable"),
+            Err(ExperimentsError::UnknownOption { .. })
+        ));
+    }
+
+    #[test]
     fn rate_candidates_parse_or_name_the_bad_part() {
         let candidates: RateCandidates = "1:0.2, 0.4,0.5".parse().expect("valid");
         assert_eq!(
