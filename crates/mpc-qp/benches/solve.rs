@@ -9,6 +9,7 @@ use mpc_qp::{LiftedMpc, MpcConfig, QpInput, SolvePath};
 use std::hint::black_box;
 use std::sync::Arc;
 use std::time::Duration;
+use support::captured::{CapturedRun, EQ41_LINE_DISTURBED};
 use support::{Lifting, MatrixModel, line_reference};
 
 /// Free response, reference outputs and reference inputs for lifted state `z` at `horizon`.
@@ -158,6 +159,86 @@ fn solve(c: &mut Criterion) {
         });
     }
     group.finish();
+}
+
+/// The captured QPs of a diverging run (rbf-apet-mpc with eq. (41) compensation on
+/// line_disturbed, N = 20: far off the path, inputs saturated, terminal slack 20 to 90), one
+/// iteration the whole set: each from the warm start the planner gave it, and each cold.
+fn diverging(c: &mut Criterion) {
+    let run = CapturedRun::parse(EQ41_LINE_DISTURBED);
+    let mut problem = run.problem(mpc_qp::SolverSettings::default());
+    let mut group = c.benchmark_group("eq41_diverging");
+    for (name, warm) in [("captured_warm_start", true), ("cold", false)] {
+        group.bench_function(BenchmarkId::new(name, run.horizon), |b| {
+            b.iter(|| {
+                for solve in &run.solves {
+                    problem.set_active_set_guess(if warm { &solve.guess } else { &[] });
+                    black_box(problem.solve(black_box(&solve.input())).expect("solved"));
+                }
+            })
+        });
+    }
+    group.finish();
+}
+
+/// Per-solve times and iterations of the captured diverging QPs (run with `MPC_QP_TABLE=1`),
+/// each from its captured warm start and cold, 200 repeats.
+fn diverging_table() {
+    let run = CapturedRun::parse(EQ41_LINE_DISTURBED);
+    let mut problem = run.problem(mpc_qp::SolverSettings::default());
+    println!(
+        "| start | solves | median us | p99 us | max us | clarabel | median iterations | most iterations |"
+    );
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|");
+    for (label, warm) in [("captured warm start", true), ("cold", false)] {
+        let mut times = Vec::new();
+        let mut steps = Vec::new();
+        let mut fallbacks = 0;
+        for repeat in 0..200 {
+            for solve in &run.solves {
+                let start = std::time::Instant::now();
+                problem.set_active_set_guess(if warm { &solve.guess } else { &[] });
+                let solution = black_box(problem.solve(&solve.input()).expect("solved"));
+                times.push(start.elapsed().as_secs_f64() * 1e6);
+                if repeat == 0 {
+                    match solution.path {
+                        SolvePath::ActiveSet { steps: s } => steps.push(s as f64),
+                        SolvePath::InteriorPoint => fallbacks += 1,
+                        SolvePath::Unconstrained => steps.push(0.0),
+                    }
+                }
+            }
+        }
+        let (median, p99, max) = quantiles(&mut times);
+        let most = steps.iter().copied().fold(0.0, f64::max);
+        let (median_steps, _, _) = quantiles(&mut steps);
+        println!(
+            "| {label} | {} | {median:.1} | {p99:.1} | {max:.1} | {fallbacks} | {median_steps} | {most} |",
+            run.solves.len()
+        );
+    }
+}
+
+/// 50 passes over the captured diverging QPs from their warm starts, for
+/// `valgrind --tool=callgrind` (run with `MPC_QP_PROFILE=eq41`, or `eq41_cold` from cold).
+fn profile_diverging(warm: bool) {
+    let run = CapturedRun::parse(EQ41_LINE_DISTURBED);
+    let mut problem = run.problem(mpc_qp::SolverSettings::default());
+    let mut steps = 0;
+    for _ in 0..50 {
+        for solve in &run.solves {
+            problem.set_active_set_guess(if warm { &solve.guess } else { &[] });
+            let solution = problem.solve(black_box(&solve.input())).expect("solved");
+            match solution.path {
+                SolvePath::ActiveSet { steps: s } => steps += s,
+                other => println!("path {other:?}"),
+            }
+        }
+    }
+    println!(
+        "50 x {} solves, {steps} active-set iterations",
+        run.solves.len()
+    );
 }
 
 /// Median time of repeated clarabel solves at N = 20 for a few settings (run with
@@ -621,13 +702,15 @@ criterion_group! {
         .measurement_time(Duration::from_secs(3))
         .warm_up_time(Duration::from_millis(500))
         .sample_size(20);
-    targets = solve
+    targets = solve, diverging
 }
 /// criterion's main, or the settings sweep when `MPC_QP_SWEEP` is set.
 fn main() {
     if let Some(case) = std::env::var_os("MPC_QP_PROFILE") {
         match case.to_str() {
             Some("cold") => profile_cold(),
+            Some("eq41") => profile_diverging(true),
+            Some("eq41_cold") => profile_diverging(false),
             other => profile(other == Some("near")),
         }
         return;
@@ -637,6 +720,10 @@ fn main() {
         return;
     }
     if std::env::var_os("MPC_QP_TABLE").is_some() {
+        diverging_table();
+        if std::env::var("MPC_QP_TABLE").as_deref() == Ok("eq41") {
+            return;
+        }
         table();
         return;
     }

@@ -19,6 +19,8 @@ pub enum Lifting {
     PoseAndTrig,
 }
 
+pub mod captured;
+
 /// A lifted model given by its matrices.
 #[derive(Debug, Clone)]
 pub struct MatrixModel {
