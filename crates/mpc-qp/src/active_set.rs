@@ -364,6 +364,12 @@ impl DualActiveSet {
                 .fold(1.0_f64, |acc, v| acc.max(v.abs()));
             let dual_tolerance = 1e-11 * largest;
             if let Some((position, step)) = self.blocking_multiplier(k, dual_tolerance) {
+                if step == 0.0 {
+                    // The iterate does not move: every row of F at a zero multiplier that the
+                    // subproblem wants negative leaves at once (a stale warm start's rows).
+                    self.drop_zero_blocking(dual_tolerance);
+                    continue;
+                }
                 for i in 0..k {
                     self.duals[i] += step * (self.target[i] - self.duals[i]);
                 }
@@ -422,6 +428,17 @@ impl DualActiveSet {
             }
         }
         blocking
+    }
+
+    /// Removes every row of `F` whose multiplier is 0 and whose subproblem multiplier is
+    /// below `-dual_tolerance`: a step of length 0 toward the subproblem's minimiser, so the
+    /// iterate (zero on those rows) stays where it is and stays dual feasible.
+    fn drop_zero_blocking(&mut self, dual_tolerance: f64) {
+        for position in (0..self.free.len()).rev() {
+            if self.duals[position] == 0.0 && self.target[position] < -dual_tolerance {
+                self.remove(position);
+            }
+        }
     }
 
     /// The most violated row outside `F` at the current inputs, if any.
@@ -489,20 +506,7 @@ impl DualActiveSet {
         let mut cone = ConeState::default();
         self.psi_target[..p].fill(0.0);
         if let Some((_, _, radius)) = problem.terminal {
-            for a in 0..p {
-                let ma = self.n_rows + a;
-                self.cone_rhs[a] = self.cone_excess[a]
-                    - (0..k)
-                        .map(|i| self.cone_solve[i * p + a] * self.residual_solve[i])
-                        .sum::<f64>();
-                for b in 0..p {
-                    let coupling: f64 = (0..k)
-                        .map(|i| self.cone_solve[i * p + a] * self.cone_solve[i * p + b])
-                        .sum();
-                    self.cone_matrix[a * p + b] =
-                        0.5 * (self.gram[ma * n_cols + self.n_rows + b] - coupling);
-                }
-            }
+            self.cone_system(k, p, n_cols);
             if norm(&self.cone_rhs[..p]) > radius {
                 cone = solve_cone(
                     &mut self.cone_matrix[..p * p],
@@ -516,24 +520,48 @@ impl DualActiveSet {
             }
         }
         // nu_F = R^-1 (2 u - V psi).
-        for i in 0..k {
-            self.target[i] = 2.0 * self.residual_solve[i]
-                - (0..p)
-                    .map(|a| self.cone_solve[i * p + a] * self.psi_target[a])
-                    .sum::<f64>();
+        let psi = &self.psi_target[..p];
+        for (i, (target, &u)) in self.target[..k]
+            .iter_mut()
+            .zip(&self.residual_solve[..k])
+            .enumerate()
+        {
+            *target = 2.0 * u - dot(&self.cone_solve[i * p..i * p + p], psi);
         }
-        let n = self.n_u;
-        for i in (0..k).rev() {
-            let mut sum = self.target[i];
-            for j in i + 1..k {
-                sum -= self.factor[j * n + i] * self.target[j];
-            }
-            self.target[i] = sum / self.factor[i * n + i];
-        }
+        upper_solve(&self.factor, self.n_u, &mut self.target[..k]);
         self.target[..k]
             .iter()
             .all(|v| v.is_finite())
             .then_some(cone)
+    }
+
+    /// The cone part of the subproblem for `k` free rows: `cone_rhs = d = (M U0 + c) - V'u`
+    /// and `cone_matrix = T = (S_MM - V'V) / 2`, in one pass over the rows of `V`.
+    fn cone_system(&mut self, k: usize, p: usize, n_cols: usize) {
+        let rhs = &mut self.cone_rhs[..p];
+        let matrix = &mut self.cone_matrix[..p * p];
+        rhs.copy_from_slice(&self.cone_excess[..p]);
+        matrix.fill(0.0);
+        for (row, &u) in self.cone_solve[..k * p]
+            .chunks_exact(p)
+            .zip(&self.residual_solve[..k])
+        {
+            for (a, (&va, coupling)) in row.iter().zip(matrix.chunks_exact_mut(p)).enumerate() {
+                rhs[a] -= va * u;
+                for (entry, &vb) in coupling[a..].iter_mut().zip(&row[a..]) {
+                    *entry += va * vb;
+                }
+            }
+        }
+        let gram_start = self.n_rows * n_cols + self.n_rows;
+        for a in 0..p {
+            let gram = &self.gram[gram_start + a * n_cols..gram_start + a * n_cols + p];
+            for b in a..p {
+                let value = 0.5 * (gram[b] - matrix[a * p + b]);
+                matrix[a * p + b] = value;
+                matrix[b * p + a] = value;
+            }
+        }
     }
 
     /// `U = U0 - 1/2 (H^-1 A_F' nu_F + H^-1 M' psi)` from the current iterate.
@@ -587,12 +615,16 @@ impl DualActiveSet {
         self.residual_solve[k] =
             (excess - dot(&self.column[..k], &self.residual_solve[..k])) / pivot;
         let p = self.n_cone;
-        for a in 0..p {
-            let coupling: f64 = (0..k)
-                .map(|i| self.column[i] * self.cone_solve[i * p + a])
-                .sum();
-            self.cone_solve[k * p + a] =
-                (self.gram[r * n_cols + self.n_rows + a] - coupling) / pivot;
+        let (solved, new_row) = self.cone_solve.split_at_mut(k * p);
+        let new_row = &mut new_row[..p];
+        new_row.copy_from_slice(&self.gram[r * n_cols + self.n_rows..r * n_cols + self.n_rows + p]);
+        for (row, &c) in solved.chunks_exact(p.max(1)).zip(&self.column[..k]) {
+            for (out, &v) in new_row.iter_mut().zip(row) {
+                *out -= c * v;
+            }
+        }
+        for out in new_row.iter_mut() {
+            *out /= pivot;
         }
         self.free.push(r);
         self.in_free[r] = true;
@@ -611,14 +643,7 @@ impl DualActiveSet {
 
     /// `column[..k] <- R^-1 column[..k]`: after [`Self::forward_factor`], `S_FF^-1 S_F,r`.
     fn solve_factor(&mut self, k: usize) {
-        let n = self.n_u;
-        for i in (0..k).rev() {
-            let mut sum = self.column[i];
-            for j in i + 1..k {
-                sum -= self.factor[j * n + i] * self.column[j];
-            }
-            self.column[i] = sum / self.factor[i * n + i];
-        }
+        upper_solve(&self.factor, self.n_u, &mut self.column[..k]);
     }
 
     /// Removes the free row at `position`: its column leaves `R`, and Givens rotations on
@@ -638,11 +663,14 @@ impl DualActiveSet {
             let (cos, sin) = (a / radius, b / radius);
             self.factor[c * n + c] = radius;
             self.factor[c * n + c + 1] = 0.0;
-            for j in c + 1..k - 1 {
-                let x = self.factor[j * n + c];
-                let y = self.factor[j * n + c + 1];
-                self.factor[j * n + c] = cos * x + sin * y;
-                self.factor[j * n + c + 1] = -sin * x + cos * y;
+            // Columns c + 1 .. k - 2 (each contiguous from its row 0).
+            for column in self.factor[(c + 1) * n..]
+                .chunks_exact_mut(n)
+                .take(k - 2 - c)
+            {
+                let (x, y) = (column[c], column[c + 1]);
+                column[c] = cos * x + sin * y;
+                column[c + 1] = -sin * x + cos * y;
             }
             let (x, y) = (self.residual_solve[c], self.residual_solve[c + 1]);
             self.residual_solve[c] = cos * x + sin * y;
@@ -727,6 +755,21 @@ impl DualActiveSet {
             cone_scale: cone.scale,
             iterations,
         })
+    }
+}
+
+/// `x <- R^-1 x` for the upper triangle `R` stored column-major with leading dimension `n`
+/// (column `j` contiguous from `j n`), `k = x.len()`: column-oriented back substitution, so
+/// that the inner loop runs over a contiguous column.
+fn upper_solve(factor: &[f64], n: usize, x: &mut [f64]) {
+    for j in (0..x.len()).rev() {
+        let column = &factor[j * n..j * n + j + 1];
+        let (head, tail) = x.split_at_mut(j);
+        let value = tail[0] / column[j];
+        tail[0] = value;
+        for (entry, &r) in head.iter_mut().zip(&column[..j]) {
+            *entry -= value * r;
+        }
     }
 }
 

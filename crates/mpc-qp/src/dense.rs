@@ -3,9 +3,26 @@
 //! of the `n_out x n_out` terminal system. They work in place on caller-owned buffers, so a
 //! solve allocates nothing.
 
-/// `a . b` over the shorter of the two.
+/// `a . b` over the shorter of the two, in four interleaved partial sums (independent
+/// additions the processor can overlap; the sum is as accurate as the sequential one).
 pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut partial = [0.0; 4];
+    let (a_blocks, b_blocks) = (a.chunks_exact(4), b.chunks_exact(4));
+    let tail: f64 = a_blocks
+        .remainder()
+        .iter()
+        .zip(b_blocks.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (x, y) in a_blocks.zip(b_blocks) {
+        partial[0] += x[0] * y[0];
+        partial[1] += x[1] * y[1];
+        partial[2] += x[2] * y[2];
+        partial[3] += x[3] * y[3];
+    }
+    (partial[0] + partial[1]) + (partial[2] + partial[3]) + tail
 }
 
 /// Euclidean norm.
