@@ -161,18 +161,38 @@ fn solve(c: &mut Criterion) {
     group.finish();
 }
 
+/// The warm starts of the captured solves: `(label, guess per solve)` for the captured guess
+/// (the planner's before the last step was held), the captured guess with its last step held
+/// (the planner's now), and none.
+fn diverging_starts(run: &CapturedRun) -> [(&'static str, Vec<Vec<usize>>); 3] {
+    [
+        (
+            "captured",
+            run.solves.iter().map(|s| s.guess.clone()).collect(),
+        ),
+        (
+            "held",
+            run.solves
+                .iter()
+                .map(|s| run.held_guess(&s.guess))
+                .collect(),
+        ),
+        ("cold", run.solves.iter().map(|_| Vec::new()).collect()),
+    ]
+}
+
 /// The captured QPs of a diverging run (rbf-apet-mpc with eq. (41) compensation on
 /// line_disturbed, N = 20: far off the path, inputs saturated, terminal slack 20 to 90), one
-/// iteration the whole set: each from the warm start the planner gave it, and each cold.
+/// iteration the whole set, from each start of [`diverging_starts`].
 fn diverging(c: &mut Criterion) {
     let run = CapturedRun::parse(EQ41_LINE_DISTURBED);
     let mut problem = run.problem(mpc_qp::SolverSettings::default());
     let mut group = c.benchmark_group("eq41_diverging");
-    for (name, warm) in [("captured_warm_start", true), ("cold", false)] {
+    for (name, guesses) in diverging_starts(&run) {
         group.bench_function(BenchmarkId::new(name, run.horizon), |b| {
             b.iter(|| {
-                for solve in &run.solves {
-                    problem.set_active_set_guess(if warm { &solve.guess } else { &[] });
+                for (solve, guess) in run.solves.iter().zip(&guesses) {
+                    problem.set_active_set_guess(guess);
                     black_box(problem.solve(black_box(&solve.input())).expect("solved"));
                 }
             })
@@ -190,14 +210,14 @@ fn diverging_table() {
         "| start | solves | median us | p99 us | max us | clarabel | median iterations | most iterations |"
     );
     println!("|---|---:|---:|---:|---:|---:|---:|---:|");
-    for (label, warm) in [("captured warm start", true), ("cold", false)] {
+    for (label, guesses) in diverging_starts(&run) {
         let mut times = Vec::new();
         let mut steps = Vec::new();
         let mut fallbacks = 0;
         for repeat in 0..200 {
-            for solve in &run.solves {
+            for (solve, guess) in run.solves.iter().zip(&guesses) {
                 let start = std::time::Instant::now();
-                problem.set_active_set_guess(if warm { &solve.guess } else { &[] });
+                problem.set_active_set_guess(guess);
                 let solution = black_box(problem.solve(&solve.input()).expect("solved"));
                 times.push(start.elapsed().as_secs_f64() * 1e6);
                 if repeat == 0 {
@@ -219,15 +239,21 @@ fn diverging_table() {
     }
 }
 
-/// 50 passes over the captured diverging QPs from their warm starts, for
-/// `valgrind --tool=callgrind` (run with `MPC_QP_PROFILE=eq41`, or `eq41_cold` from cold).
-fn profile_diverging(warm: bool) {
+/// 50 passes over the captured diverging QPs from the start `start` of [`diverging_starts`],
+/// for `valgrind --tool=callgrind` (run with `MPC_QP_PROFILE=eq41` for the captured guesses,
+/// `eq41_held` or `eq41_cold`).
+fn profile_diverging(start: &str) {
     let run = CapturedRun::parse(EQ41_LINE_DISTURBED);
     let mut problem = run.problem(mpc_qp::SolverSettings::default());
+    let guesses = diverging_starts(&run)
+        .into_iter()
+        .find(|(label, _)| *label == start)
+        .map(|(_, guesses)| guesses)
+        .unwrap_or_default();
     let mut steps = 0;
     for _ in 0..50 {
-        for solve in &run.solves {
-            problem.set_active_set_guess(if warm { &solve.guess } else { &[] });
+        for (solve, guess) in run.solves.iter().zip(&guesses) {
+            problem.set_active_set_guess(guess);
             let solution = problem.solve(black_box(&solve.input())).expect("solved");
             match solution.path {
                 SolvePath::ActiveSet { steps: s } => steps += s,
@@ -709,8 +735,9 @@ fn main() {
     if let Some(case) = std::env::var_os("MPC_QP_PROFILE") {
         match case.to_str() {
             Some("cold") => profile_cold(),
-            Some("eq41") => profile_diverging(true),
-            Some("eq41_cold") => profile_diverging(false),
+            Some("eq41") => profile_diverging("captured"),
+            Some("eq41_held") => profile_diverging("held"),
+            Some("eq41_cold") => profile_diverging("cold"),
             other => profile(other == Some("near")),
         }
         return;

@@ -133,6 +133,8 @@ pub(crate) struct DualActiveSet {
     magnitude_per_step: usize,
     rate_per_step: usize,
     magnitude_rows: usize,
+    /// `N`, from the row counts (0 without per-step rows).
+    horizon: usize,
     /// Rows implied by others of the same step: never added, they hold when their
     /// generators do (see [`implied_constraints`]).
     implied: Vec<bool>,
@@ -215,6 +217,11 @@ impl DualActiveSet {
             magnitude_per_step,
             rate_per_step,
             magnitude_rows,
+            horizon: if magnitude_per_step > 0 {
+                magnitude_rows / magnitude_per_step
+            } else {
+                (n_rows - magnitude_rows) / rate_per_step.max(1)
+            },
             implied: (0..n_rows)
                 .map(|r| {
                     r < magnitude_rows
@@ -267,19 +274,30 @@ impl DualActiveSet {
         self.shift_guess();
     }
 
-    /// The guess from `last_active`, one step earlier.
+    /// The guess from `last_active`, one step earlier, the rows of the last step held there
+    /// as well (as [`crate::ActiveSet::shifted`] does).
     fn shift_guess(&mut self) {
         self.guess.clear();
+        let last = self.horizon.saturating_sub(1);
         for index in 0..self.last_active.len() {
             let r = self.last_active[index];
-            let moved = if r < self.magnitude_rows {
-                r.checked_sub(self.magnitude_per_step)
+            let (moved, step) = if r < self.magnitude_rows {
+                (
+                    r.checked_sub(self.magnitude_per_step),
+                    r / self.magnitude_per_step.max(1),
+                )
             } else {
-                r.checked_sub(self.rate_per_step)
-                    .filter(|&moved| moved >= self.magnitude_rows)
+                (
+                    r.checked_sub(self.rate_per_step)
+                        .filter(|&moved| moved >= self.magnitude_rows),
+                    (r - self.magnitude_rows) / self.rate_per_step.max(1),
+                )
             };
             if let Some(moved) = moved {
                 self.guess.push(moved);
+            }
+            if step == last {
+                self.guess.push(r);
             }
         }
     }

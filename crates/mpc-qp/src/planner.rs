@@ -206,6 +206,7 @@ impl LiftedMpc {
         planner.shifted_active.constraints.reserve(rows);
         planner.stored_active = Some(ActiveSet {
             constraints: Vec::with_capacity(rows),
+            horizon: 0,
         });
         Ok(planner)
     }

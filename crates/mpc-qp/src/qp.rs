@@ -149,6 +149,9 @@ pub enum SolvePath {
 pub struct ActiveSet {
     /// The active rows.
     pub constraints: Vec<ActiveConstraint>,
+    /// The horizon of the solve the rows come from (0: not known, nothing is held by
+    /// [`ActiveSet::shifted`]).
+    pub horizon: usize,
 }
 
 /// One active row: which step of the horizon, and which of the step's rows.
@@ -171,7 +174,9 @@ pub enum StepRow {
 
 impl ActiveSet {
     /// The set `elapsed` steps later: rows of step `i` move to step `i - elapsed`, earlier
-    /// ones are dropped (their inputs have been applied).
+    /// ones are dropped (their inputs have been applied), and the rows of the last step
+    /// (`horizon - 1`) are held over the `elapsed` steps the shift uncovers, the way a shifted
+    /// plan holds its last input: a plan saturated to its end usually still is.
     pub fn shifted(&self, elapsed: usize) -> Self {
         let mut out = Self::default();
         self.shifted_into(elapsed, &mut out);
@@ -190,6 +195,17 @@ impl ActiveSet {
                     row: c.row,
                 }),
         );
+        out.horizon = self.horizon;
+        let Some(last) = self.horizon.checked_sub(1) else {
+            return;
+        };
+        // Steps `last - elapsed + 1 ..= last` after the shift (all of them when the whole
+        // horizon has elapsed).
+        let first_held = (last + 1).saturating_sub(elapsed);
+        for held in self.constraints.iter().filter(|c| c.step == last) {
+            out.constraints
+                .extend((first_held..=last).map(|step| ActiveConstraint { step, ..*held }));
+        }
     }
 }
 
@@ -506,6 +522,7 @@ impl CondensedQp {
 
     /// [`CondensedQp::active_set`] into `out`, reusing its vector.
     pub fn active_set_into(&self, out: &mut ActiveSet) {
+        out.horizon = self.horizon;
         out.constraints.clear();
         out.constraints
             .extend(self.active_set.last_active().iter().filter_map(|&r| {
@@ -1295,6 +1312,48 @@ mod tests {
         let layout = qp.layout();
         assert_eq!(layout.slack, Some(0));
         assert_eq!(layout.terminal, Some(1..3));
+    }
+
+    #[test]
+    fn a_shift_holds_the_rows_of_the_last_step() {
+        let row = |step, row| ActiveConstraint { step, row };
+        // Horizon 5: a rate row on steps 1..=4, a magnitude row on steps 2 and 4.
+        let stored = ActiveSet {
+            constraints: vec![
+                row(1, StepRow::Rate(2)),
+                row(2, StepRow::Rate(2)),
+                row(2, StepRow::Magnitude(0)),
+                row(3, StepRow::Rate(2)),
+                row(4, StepRow::Rate(2)),
+                row(4, StepRow::Magnitude(0)),
+            ],
+            horizon: 5,
+        };
+        // Two steps later: steps 1..=4 become -1..=2 (step 1 dropped), and step 4's rows are
+        // held on the two uncovered steps 3 and 4.
+        let mut shifted = stored.shifted(2).constraints;
+        shifted.sort_by_key(|c| (c.step, c.row == StepRow::Magnitude(0)));
+        let expected = vec![
+            row(0, StepRow::Rate(2)),
+            row(0, StepRow::Magnitude(0)),
+            row(1, StepRow::Rate(2)),
+            row(2, StepRow::Rate(2)),
+            row(2, StepRow::Magnitude(0)),
+            row(3, StepRow::Rate(2)),
+            row(3, StepRow::Magnitude(0)),
+            row(4, StepRow::Rate(2)),
+            row(4, StepRow::Magnitude(0)),
+        ];
+        assert_eq!(shifted, expected);
+        // The whole horizon elapsed: only the held rows, on every step.
+        assert_eq!(stored.shifted(7).constraints.len(), 2 * 5);
+        // No shift changes nothing; an unknown horizon holds nothing.
+        assert_eq!(stored.shifted(0), stored);
+        let unknown = ActiveSet {
+            horizon: 0,
+            ..stored.clone()
+        };
+        assert_eq!(unknown.shifted(2).constraints.len(), 5);
     }
 
     #[test]

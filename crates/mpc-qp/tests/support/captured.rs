@@ -162,6 +162,32 @@ impl CapturedRun {
         });
     }
 
+    /// `guess` with the rows of its last step repeated over the steps after it: what
+    /// `ActiveSet::shifted` gives now that it holds the last step of a stored set (every
+    /// captured guess is a stored set that reached the end of its horizon, shifted by the steps
+    /// elapsed, without that hold).
+    pub fn held_guess(&self, guess: &[usize]) -> Vec<usize> {
+        let magnitude_per_step = self.magnitude.len();
+        let rate_per_step = 2 * self.rate_bounds.iter().flatten().count();
+        let magnitude_rows = magnitude_per_step * self.horizon;
+        let step_of = |r: usize| {
+            if r < magnitude_rows {
+                (r / magnitude_per_step, magnitude_per_step)
+            } else {
+                ((r - magnitude_rows) / rate_per_step, rate_per_step)
+            }
+        };
+        let mut held = guess.to_vec();
+        let Some(last) = guess.iter().map(|&r| step_of(r).0).max() else {
+            return held;
+        };
+        for &r in guess.iter().filter(|&&r| step_of(r).0 == last) {
+            let per_step = step_of(r).1;
+            held.extend((1..self.horizon - last).map(|extra| r + extra * per_step));
+        }
+        held
+    }
+
     /// The QP of the captured horizon with `settings`.
     pub fn problem(&self, settings: SolverSettings) -> CondensedQp {
         CondensedQp::new(&QpParameters {
