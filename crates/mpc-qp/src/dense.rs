@@ -5,6 +5,7 @@
 
 /// `a . b` over the shorter of the two, in four interleaved partial sums (independent
 /// additions the processor can overlap; the sum is as accurate as the sequential one).
+#[inline]
 pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
