@@ -217,11 +217,9 @@ impl DualActiveSet {
             magnitude_per_step,
             rate_per_step,
             magnitude_rows,
-            horizon: if magnitude_per_step > 0 {
-                magnitude_rows / magnitude_per_step
-            } else {
-                (n_rows - magnitude_rows) / rate_per_step.max(1)
-            },
+            horizon: magnitude_rows
+                .checked_div(magnitude_per_step)
+                .unwrap_or_else(|| (n_rows - magnitude_rows) / rate_per_step.max(1)),
             implied: (0..n_rows)
                 .map(|r| {
                     r < magnitude_rows
@@ -385,7 +383,7 @@ impl DualActiveSet {
                 if step == 0.0 {
                     // The iterate does not move: every row of F at a zero multiplier that the
                     // subproblem wants negative leaves at once (a stale warm start's rows).
-                    self.drop_zero_blocking(dual_tolerance);
+                    self.drop_zero_blocking(position, dual_tolerance);
                     continue;
                 }
                 for i in 0..k {
@@ -448,12 +446,15 @@ impl DualActiveSet {
         blocking
     }
 
-    /// Removes every row of `F` whose multiplier is 0 and whose subproblem multiplier is
-    /// below `-dual_tolerance`: a step of length 0 toward the subproblem's minimiser, so the
-    /// iterate (zero on those rows) stays where it is and stays dual feasible.
-    fn drop_zero_blocking(&mut self, dual_tolerance: f64) {
+    /// Removes the blocking row `blocking` and every row of `F` whose multiplier is 0 and
+    /// whose subproblem multiplier is below `-dual_tolerance`: a step of length 0 toward the
+    /// subproblem's minimiser, so the iterate (zero on those rows) stays where it is and stays
+    /// dual feasible.
+    fn drop_zero_blocking(&mut self, blocking: usize, dual_tolerance: f64) {
         for position in (0..self.free.len()).rev() {
-            if self.duals[position] == 0.0 && self.target[position] < -dual_tolerance {
+            if position == blocking
+                || (self.duals[position] == 0.0 && self.target[position] < -dual_tolerance)
+            {
                 self.remove(position);
             }
         }
