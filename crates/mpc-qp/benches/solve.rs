@@ -9,6 +9,7 @@ use mpc_qp::{LiftedMpc, MpcConfig, QpInput, SolvePath};
 use std::hint::black_box;
 use std::sync::Arc;
 use std::time::Duration;
+use support::captured::{CapturedRun, EQ41_LINE_DISTURBED};
 use support::{Lifting, MatrixModel, line_reference};
 
 /// Free response, reference outputs and reference inputs for lifted state `z` at `horizon`.
@@ -158,6 +159,112 @@ fn solve(c: &mut Criterion) {
         });
     }
     group.finish();
+}
+
+/// The warm starts of the captured solves: `(label, guess per solve)` for the captured guess
+/// (the planner's before the last step was held), the captured guess with its last step held
+/// (the planner's now), and none.
+fn diverging_starts(run: &CapturedRun) -> [(&'static str, Vec<Vec<usize>>); 3] {
+    [
+        (
+            "captured",
+            run.solves.iter().map(|s| s.guess.clone()).collect(),
+        ),
+        (
+            "held",
+            run.solves
+                .iter()
+                .map(|s| run.held_guess(&s.guess))
+                .collect(),
+        ),
+        ("cold", run.solves.iter().map(|_| Vec::new()).collect()),
+    ]
+}
+
+/// The captured QPs of a diverging run (rbf-apet-mpc with eq. (41) compensation on
+/// line_disturbed, N = 20: far off the path, inputs saturated, terminal slack 20 to 90), one
+/// iteration the whole set, from each start of [`diverging_starts`].
+fn diverging(c: &mut Criterion) {
+    let run = CapturedRun::parse(EQ41_LINE_DISTURBED);
+    let mut problem = run.problem(mpc_qp::SolverSettings::default());
+    let mut group = c.benchmark_group("eq41_diverging");
+    for (name, guesses) in diverging_starts(&run) {
+        group.bench_function(BenchmarkId::new(name, run.horizon), |b| {
+            b.iter(|| {
+                for (solve, guess) in run.solves.iter().zip(&guesses) {
+                    problem.set_active_set_guess(guess);
+                    black_box(problem.solve(black_box(&solve.input())).expect("solved"));
+                }
+            })
+        });
+    }
+    group.finish();
+}
+
+/// Per-solve times and iterations of the captured diverging QPs (run with `MPC_QP_TABLE=1`),
+/// each from its captured warm start and cold, 200 repeats.
+fn diverging_table() {
+    let run = CapturedRun::parse(EQ41_LINE_DISTURBED);
+    let mut problem = run.problem(mpc_qp::SolverSettings::default());
+    println!(
+        "| start | solves | median us | p99 us | max us | clarabel | median iterations | most iterations |"
+    );
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|");
+    for (label, guesses) in diverging_starts(&run) {
+        let mut times = Vec::new();
+        let mut steps = Vec::new();
+        let mut fallbacks = 0;
+        for repeat in 0..200 {
+            for (solve, guess) in run.solves.iter().zip(&guesses) {
+                let start = std::time::Instant::now();
+                problem.set_active_set_guess(guess);
+                let solution = black_box(problem.solve(&solve.input()).expect("solved"));
+                times.push(start.elapsed().as_secs_f64() * 1e6);
+                if repeat == 0 {
+                    match solution.path {
+                        SolvePath::ActiveSet { steps: s } => steps.push(s as f64),
+                        SolvePath::InteriorPoint => fallbacks += 1,
+                        SolvePath::Unconstrained => steps.push(0.0),
+                    }
+                }
+            }
+        }
+        let (median, p99, max) = quantiles(&mut times);
+        let most = steps.iter().copied().fold(0.0, f64::max);
+        let (median_steps, _, _) = quantiles(&mut steps);
+        println!(
+            "| {label} | {} | {median:.1} | {p99:.1} | {max:.1} | {fallbacks} | {median_steps} | {most} |",
+            run.solves.len()
+        );
+    }
+}
+
+/// 50 passes over the captured diverging QPs from the start `start` of [`diverging_starts`],
+/// for `valgrind --tool=callgrind` (run with `MPC_QP_PROFILE=eq41` for the captured guesses,
+/// `eq41_held` or `eq41_cold`).
+fn profile_diverging(start: &str) {
+    let run = CapturedRun::parse(EQ41_LINE_DISTURBED);
+    let mut problem = run.problem(mpc_qp::SolverSettings::default());
+    let guesses = diverging_starts(&run)
+        .into_iter()
+        .find(|(label, _)| *label == start)
+        .map(|(_, guesses)| guesses)
+        .unwrap_or_default();
+    let mut steps = 0;
+    for _ in 0..50 {
+        for (solve, guess) in run.solves.iter().zip(&guesses) {
+            problem.set_active_set_guess(guess);
+            let solution = problem.solve(black_box(&solve.input())).expect("solved");
+            match solution.path {
+                SolvePath::ActiveSet { steps: s } => steps += s,
+                other => println!("path {other:?}"),
+            }
+        }
+    }
+    println!(
+        "50 x {} solves, {steps} active-set iterations",
+        run.solves.len()
+    );
 }
 
 /// Median time of repeated clarabel solves at N = 20 for a few settings (run with
@@ -621,13 +728,16 @@ criterion_group! {
         .measurement_time(Duration::from_secs(3))
         .warm_up_time(Duration::from_millis(500))
         .sample_size(20);
-    targets = solve
+    targets = solve, diverging
 }
 /// criterion's main, or the settings sweep when `MPC_QP_SWEEP` is set.
 fn main() {
     if let Some(case) = std::env::var_os("MPC_QP_PROFILE") {
         match case.to_str() {
             Some("cold") => profile_cold(),
+            Some("eq41") => profile_diverging("captured"),
+            Some("eq41_held") => profile_diverging("held"),
+            Some("eq41_cold") => profile_diverging("cold"),
             other => profile(other == Some("near")),
         }
         return;
@@ -637,6 +747,10 @@ fn main() {
         return;
     }
     if std::env::var_os("MPC_QP_TABLE").is_some() {
+        diverging_table();
+        if std::env::var("MPC_QP_TABLE").as_deref() == Ok("eq41") {
+            return;
+        }
         table();
         return;
     }

@@ -227,6 +227,7 @@ impl LiftedMpc {
         planner.shifted_active.constraints.reserve(rows);
         planner.stored_active = Some(ActiveSet {
             constraints: Vec::with_capacity(rows),
+            horizon: 0,
         });
         if planner.config.between_solves == BetweenSolvesMode::Feedback {
             let hessians: Vec<_> = planner
