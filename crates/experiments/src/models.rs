@@ -561,7 +561,7 @@ mod tests {
         let error = parse_stability("stable").expect_err("unknown");
         assert_eq!(
             error.to_string(),
-            "unknown stability option \"stable\" (constrained, constrained_least_squares or unconstrained)"
+            "unknown stability option \"stable\" (constrained, constrained_least_squares, constrained_least_squares_keep_inputs or unconstrained)"
         );
     }
 }
