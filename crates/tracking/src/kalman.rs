@@ -350,42 +350,6 @@ fn frame_map_has_input_only(frame_map: Option<&FrameMap>) -> bool {
     frame_map.is_some_and(|map| !map.input_only().is_empty())
 }
 
-/// `v' M^-1 v` for a small symmetric positive definite `M` (`v.len()` squared entries,
-/// row-major, overwritten by its Cholesky factor); `None` when `M` is not positive definite.
-fn mahalanobis_squared(matrix: &mut [f64], v: &[f64]) -> Option<f64> {
-    let n = v.len();
-    for j in 0..n {
-        let mut diagonal = matrix[j * n + j];
-        for k in 0..j {
-            diagonal -= matrix[j * n + k] * matrix[j * n + k];
-        }
-        if diagonal.is_nan() || diagonal <= 0.0 {
-            return None;
-        }
-        let pivot = diagonal.sqrt();
-        matrix[j * n + j] = pivot;
-        for i in j + 1..n {
-            let mut value = matrix[i * n + j];
-            for k in 0..j {
-                value -= matrix[i * n + k] * matrix[j * n + k];
-            }
-            matrix[i * n + j] = value / pivot;
-        }
-    }
-    // |L^-1 v|^2 by forward substitution.
-    let mut w = [0.0; POSE_DIM];
-    let mut sum = 0.0;
-    for i in 0..n {
-        let mut value = v[i];
-        for k in 0..i {
-            value -= matrix[i * n + k] * w[k];
-        }
-        w[i] = value / matrix[i * n + i];
-        sum += w[i] * w[i];
-    }
-    Some(sum)
-}
-
 /// `M_i = C W_i`, `W_i = A W_{i-1} + B_d`, `W_0 = 0`, for `i = 1..=max_horizon`: the
 /// predicted response `C sum_{j < i} A^j B_d d` of the outputs to a disturbance `d` is
 /// `M_i d`. Flat: `max_horizon` blocks of `3 x n_d`, row-major.
@@ -670,7 +634,7 @@ impl KalmanEstimator {
             }
         }
         // A covariance that is not positive definite gives no test: keep the estimate.
-        if let Some(statistic) = mahalanobis_squared(&mut block[..n_d * n_d], d)
+        if let Ok(statistic) = event_trigger::normalised_deviation(d, &block[..n_d * n_d])
             && statistic < threshold
         {
             self.disturbance_used.iter_mut().for_each(|v| *v = 0.0);
@@ -751,27 +715,5 @@ impl StateEstimator for KalmanEstimator {
     fn reset(&mut self) {
         self.started = false;
         self.disturbance_world = None;
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::mahalanobis_squared;
-
-    /// `v' M^-1 v` against the closed-form inverse of a 2 x 2 and a diagonal 3 x 3.
-    #[test]
-    fn the_statistic_matches_the_closed_form_inverse() {
-        let (a, b, c) = (4.0, 1.0, 2.0);
-        let v = [0.5, -1.5];
-        let det = a * c - b * b;
-        let expected = (c * v[0] * v[0] - 2.0 * b * v[0] * v[1] + a * v[1] * v[1]) / det;
-        let mut m = [a, b, b, c];
-        let got = mahalanobis_squared(&mut m, &v).expect("positive definite");
-        assert!((got - expected).abs() < 1e-12, "{got} vs {expected}");
-        let mut diagonal = [4.0, 0.0, 0.0, 0.0, 0.25, 0.0, 0.0, 0.0, 1.0];
-        let got = mahalanobis_squared(&mut diagonal, &[2.0, 1.0, -3.0]).expect("diagonal");
-        assert!((got - (1.0 + 4.0 + 9.0)).abs() < 1e-12);
-        let mut indefinite = [1.0, 2.0, 2.0, 1.0];
-        assert!(mahalanobis_squared(&mut indefinite, &v).is_none());
     }
 }
