@@ -286,8 +286,9 @@ pub fn trigger_counts_section(summary: &Summary) -> String {
     let _ = writeln!(
         out,
         "\nSettings: `default` this project's trigger; `paper_trigger` the paper's sigma = 4, floor 5 \
-         and Euclidean deviation; `paper_literal` those with no horizon regrowth and a hard \
-         terminal set (the section below lists every setting); `paper_eq41` the paper's RBF-APET-MPC, the estimate subtracted \
+         and Euclidean deviation (with this project's feedback between solves); `paper_literal` \
+         those with no horizon regrowth, a hard terminal set and the stored plan applied as solved \
+         between solves (the section below lists every setting); `paper_eq41` the paper's RBF-APET-MPC, the estimate subtracted \
          from the input through (C B)^+ (eq. 41); `floor_5` the default with only the horizon \
          floor lowered to 5. Solve time: the sum of the planner's solve times over the run \
          (machine dependent, measured in this reproduction's run); time ratio: the \
@@ -775,6 +776,17 @@ pub fn literal_rows(config: &tracking::scenario::ControllerConfig) -> Vec<Litera
                 }
             },
             false,
+        ),
+        row(
+            "commands between solves",
+            "the stored plan's, as solved (eq. 40)",
+            match config.mpc.between_solves {
+                tracking::mpc_qp::BetweenSolvesMode::OpenLoop => "the stored plan's".to_owned(),
+                tracking::mpc_qp::BetweenSolvesMode::Feedback => {
+                    "the stored plan's, corrected by the first-move feedback gain".to_owned()
+                }
+            },
+            config.mpc.between_solves == tracking::mpc_qp::BetweenSolvesMode::OpenLoop,
         ),
         row(
             "compensation of RBF-APET-MPC",
@@ -1659,13 +1671,15 @@ mod tests {
                 "compensation of RBF-APET-MPC"
             ]
         );
-        // The project's defaults differ in the floor, the deviation, regrowth and the soft set.
+        // The project's defaults differ in the floor, the deviation, regrowth, the soft set and
+        // the feedback between solves.
         let defaults = literal_rows(&ControllerConfig::default());
         for setting in [
             "N_min (horizon floor)",
             "deviation of eq. (37)",
             "horizon regrowth",
             "terminal constraint (eq. 36)",
+            "commands between solves",
         ] {
             let row = defaults
                 .iter()
@@ -1680,7 +1694,7 @@ mod tests {
         assert_eq!(regrowth.run, "grows back by 20 steps");
         let section = literal_settings_section(Some(&literal), &made_up(Vec::new()));
         assert!(
-            section.contains("11 of 14 settings as the paper's"),
+            section.contains("12 of 15 settings as the paper's"),
             "{section}"
         );
         assert!(
