@@ -9,7 +9,7 @@ use crate::linalg::{
 };
 use crate::model::{DisturbanceModel, LiftedSystem, check_finite, check_finite_slice, check_shape};
 use faer::linalg::matmul::matmul;
-use faer::{Accum, Mat, MatRef, Par};
+use faer::{Accum, Mat, MatMut, MatRef, Par};
 use tracking_core::CoreError;
 use tracking_core::wrap_angle;
 
@@ -213,29 +213,24 @@ fn gather_square(matrix: &Mat<f64>, indices: &[usize], out: &mut Mat<f64>) {
 /// instead of the `2 n^3` of two dense products, with the same sums in the same order for
 /// the non-zero terms.
 fn sparse_congruence(t: &Mat<f64>, p: &Mat<f64>, tp: &mut Mat<f64>, out: &mut Mat<f64>) {
+    sparse_left_product(t, p.as_ref(), tp.as_mut());
+    // `out' = T (T P)'`, written through the transposed view: the same products, summed in
+    // the same order, as `(T P) T'` entry by entry.
+    sparse_left_product(t, tp.transpose(), out.as_mut().transpose_mut());
+}
+
+/// `out = T m`, skipping the zero entries of `T` (`n x n`).
+fn sparse_left_product(t: &Mat<f64>, m: MatRef<'_, f64>, mut out: MatMut<'_, f64>) {
     let n = t.nrows();
     for i in 0..n {
         for l in 0..n {
-            tp[(i, l)] = 0.0;
+            out[(i, l)] = 0.0;
         }
         for j in 0..n {
             let tij = t[(i, j)];
             if tij != 0.0 {
                 for l in 0..n {
-                    tp[(i, l)] += tij * p[(j, l)];
-                }
-            }
-        }
-    }
-    for i in 0..n {
-        for l in 0..n {
-            out[(l, i)] = 0.0;
-        }
-        for j in 0..n {
-            let tij = t[(i, j)];
-            if tij != 0.0 {
-                for l in 0..n {
-                    out[(l, i)] += tp[(l, j)] * tij;
+                    out[(i, l)] += tij * m[(j, l)];
                 }
             }
         }
