@@ -246,21 +246,13 @@ pub fn save_model(
     Ok(json_path)
 }
 
-/// Reads a binary (`.bin`) or JSON (`.json`) model file.
+/// Reads a binary (`.bin`) or JSON (`.json`) model file, through the facade's
+/// [`tracking::live::read_model`] (one place decides the format by the extension).
 ///
 /// # Errors
-/// When the file cannot be read or decoded.
+/// When the file cannot be read or decoded (the error names the file).
 pub fn load_model(path: &Path) -> Result<KoopmanModel, ExperimentsError> {
-    let bytes = std::fs::read(path).map_err(|source| ExperimentsError::Io {
-        path: path.to_owned(),
-        source,
-    })?;
-    let model = if path.extension().is_some_and(|e| e == "json") {
-        KoopmanModel::from_json(&String::from_utf8_lossy(&bytes))
-    } else {
-        KoopmanModel::from_bytes(&bytes)
-    };
-    model.step(|| format!("cannot load model {}", path.display()))
+    Ok(tracking::live::read_model(path)?)
 }
 
 /// Candidate rate limits of one command component, written `INPUT:RATE,RATE,...` (e.g.

@@ -9,24 +9,13 @@ use faer::Mat;
 use faer::linalg::solvers::DenseSolveCore;
 use mpc_qp::{BetweenSolvesMode, LiftedMpc, MpcConfig, MpcError, Weight};
 use std::sync::Arc;
-use support::{Lifting, MatrixModel};
+use support::{Lifting, MatrixModel, loose_bounds};
 use tracking_core::{
     BetweenSolves, Command, ControlContext, Controller, DynError, FrameEntry, FrameMap,
-    InputBounds, InputTransform, LiftedModel, LiftedState, Model, Plan, PlanRequest, Planner, Pose,
+    InputTransform, LiftedModel, LiftedState, Model, Plan, PlanRequest, Planner, Pose,
     RecedingHorizon, ReferenceSample, ScheduleContext, ScheduleDecision, SolveInfo, SolveReason,
     SolveSchedule, Window,
 };
-
-/// Bounds no test here reaches: the unconstrained problem.
-fn loose_bounds() -> InputBounds {
-    InputBounds {
-        v_min: -1e3,
-        v_max: 1e3,
-        delta_max: 1.5,
-        dv_max: None,
-        ddelta_max: None,
-    }
-}
 
 fn config(horizon: usize, mode: BetweenSolvesMode) -> MpcConfig {
     MpcConfig {
@@ -64,6 +53,18 @@ fn solve(
     horizon: usize,
     previous: Command,
 ) -> Plan {
+    solve_with_disturbance(planner, pose, reference, horizon, previous, None)
+}
+
+/// A plan from the single-sample window at `pose`, predicting with `disturbance` when given.
+fn solve_with_disturbance(
+    planner: &mut LiftedMpc,
+    pose: Pose,
+    reference: &[ReferenceSample],
+    horizon: usize,
+    previous: Command,
+    disturbance: Option<&[f64]>,
+) -> Plan {
     let outputs = vec![pose.to_array().to_vec()];
     planner
         .solve(&PlanRequest {
@@ -74,7 +75,7 @@ fn solve(
             reference,
             horizon,
             previous_command: previous,
-            disturbance: None,
+            disturbance,
             estimate: None,
         })
         .expect("plan")
@@ -474,20 +475,14 @@ fn a_drift_the_plan_predicted_is_not_corrected_again() {
     let planned_with = [0.01, -0.02, 0.003];
     let now = [0.015, -0.01, 0.001];
     let request = |planner: &mut LiftedMpc, pose: Pose, from: usize, d: &[f64], prev: Command| {
-        let outputs = vec![pose.to_array().to_vec()];
-        planner
-            .solve(&PlanRequest {
-                window: Window {
-                    outputs: &outputs,
-                    inputs: &[],
-                },
-                reference: &reference[from..],
-                horizon: horizon - from,
-                previous_command: prev,
-                disturbance: Some(d),
-                estimate: None,
-            })
-            .expect("plan")
+        solve_with_disturbance(
+            planner,
+            pose,
+            &reference[from..],
+            horizon - from,
+            prev,
+            Some(d),
+        )
     };
     let plan = request(
         &mut planner,

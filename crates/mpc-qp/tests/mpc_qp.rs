@@ -15,7 +15,7 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::f64::consts::PI;
 use std::sync::Arc;
-use support::{Lifting, MatrixModel, line_reference};
+use support::{Lifting, MatrixModel, line_reference, loose_bounds};
 use tracking_core::{
     Command, ControlContext, Controller, DynError, Fallback, FallbackCause, InputBounds,
     InputTransform, Plan, PlanRequest, PlanStatus, Planner, Pose, ReferenceSample, SolveFailure,
@@ -43,17 +43,6 @@ fn request<'a>(
         previous_command: previous,
         disturbance,
         estimate: None,
-    }
-}
-
-/// Bounds that no test in this file reaches: the unconstrained problem.
-fn loose_bounds() -> InputBounds {
-    InputBounds {
-        v_min: -1e3,
-        v_max: 1e3,
-        delta_max: 1.5,
-        dv_max: None,
-        ddelta_max: None,
     }
 }
 

@@ -4,8 +4,8 @@
 
 use faer::{Mat, MatRef};
 use tracking_core::{
-    Command, DynError, InputTransform, LiftedModel, LiftedState, Model, Pose, ReferenceSample,
-    Window,
+    Command, DynError, InputBounds, InputTransform, LiftedModel, LiftedState, Model, Pose,
+    ReferenceSample, Window,
 };
 
 /// How a [`MatrixModel`] lifts a window.
@@ -20,6 +20,17 @@ pub enum Lifting {
 }
 
 pub mod captured;
+
+/// Bounds that no test using them reaches: the unconstrained problem.
+pub fn loose_bounds() -> InputBounds {
+    InputBounds {
+        v_min: -1e3,
+        v_max: 1e3,
+        delta_max: 1.5,
+        dv_max: None,
+        ddelta_max: None,
+    }
+}
 
 /// A lifted model given by its matrices.
 #[derive(Debug, Clone)]
