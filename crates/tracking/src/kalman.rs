@@ -54,7 +54,9 @@ pub struct EstimatorConfig {
     /// before the planner extrapolates it: the prediction adds the response of `d` only when
     /// `d' P_d^-1 d` (`P_d` the filter's covariance of `d`) exceeds the chi-square quantile
     /// with `n_d` degrees of freedom at `1 - alpha`; else it plans as if `d = 0` (the
-    /// filter keeps estimating it). In `[0, 1)`; `0` turns the test off.
+    /// filter keeps estimating it). In `[0, 1)`; `0` turns the test off. Default 0.2, the
+    /// trigger's false-alarm probability too, chosen on the tuning cases (crate README of
+    /// `lifted-estimator`).
     pub disturbance_significance: f64,
     /// Carry the lifting's input-only coordinates (constant, input delays, filtered inputs:
     /// `FrameMap::input_only`) outside the filter's covariance, their values taken from the
@@ -107,7 +109,7 @@ impl Default for EstimatorConfig {
             forgetting: 0.99,
             disturbance_noise_ratio: 0.003,
             disturbance_forgetting: 0.95,
-            disturbance_significance: 0.01,
+            disturbance_significance: 0.2,
             known_input_coordinates: false,
             disturbance: DisturbanceKind::OutputDrift,
         }
