@@ -610,18 +610,16 @@ impl DualActiveSet {
     fn append(&mut self, r: usize, excess: f64, dual: f64, n_cols: usize) -> bool {
         let k = self.free.len();
         let n = self.n_u;
-        if k == n {
-            // m N independent rows already: any further one is dependent.
-            for i in 0..k {
-                self.column[i] = self.gram[self.free[i] * n_cols + r];
-            }
-            self.forward_factor(k);
-            return false;
-        }
-        for i in 0..k {
-            self.column[i] = self.gram[self.free[i] * n_cols + r];
+        // S_F,r gathered from row r of the symmetric S: one contiguous row, not k strided ones.
+        let gram_row = &self.gram[r * n_cols..(r + 1) * n_cols];
+        for (entry, &f) in self.column[..k].iter_mut().zip(&self.free) {
+            *entry = gram_row[f];
         }
         self.forward_factor(k);
+        if k == n {
+            // m N independent rows already: any further one is dependent.
+            return false;
+        }
         let diagonal = self.gram[r * n_cols + r];
         let pivot_squared = diagonal - dot(&self.column[..k], &self.column[..k]);
         if !(diagonal > 0.0 && pivot_squared > 1e-10 * diagonal) {
