@@ -6,7 +6,7 @@ use crate::deviation::DeviationMeasure;
 use crate::error::TriggerError;
 use crate::horizon::{HorizonPolicy, TerminalRegion};
 use crate::noise::{
-    DEFAULT_SPREAD_WINDOW, MeasurementNoise, NoiseSpreadEstimator, PredictionNoise,
+    Covariance3, DEFAULT_SPREAD_WINDOW, MeasurementNoise, NoiseSpreadEstimator, PredictionNoise,
     chi_square_quantile, normalised_deviation, path_frame_deviation,
 };
 use crate::threshold::{ThresholdRule, TriggerThreshold};
@@ -334,13 +334,16 @@ impl ApetSchedule {
     }
 
     /// The deviation of `measured` from the plan's prediction `interval` steps after its
-    /// solve and the threshold it is compared with.
+    /// solve and the threshold it is compared with. With `estimated` (the state estimator's
+    /// covariance of its pose's deviation from the plan, world frame) the normalised form
+    /// uses it in place of the prediction noise and the measurement noise.
     fn deviation(
         &mut self,
         measured: tracking_core::Pose,
         plan: &tracking_core::StoredPlan,
         path: tracking_core::Pose,
         interval: usize,
+        estimated: Option<&Covariance3>,
     ) -> (f64, f64) {
         let predicted = plan.predicted[interval - 1];
         match self.config.threshold {
@@ -349,6 +352,12 @@ impl ApetSchedule {
                 threshold.at(interval),
             ),
             ThresholdRule::ChiSquare { .. } => {
+                if let Some(covariance) = estimated {
+                    return (
+                        self.normalised(measured, predicted, covariance, path.yaw, 0.0),
+                        self.quantile,
+                    );
+                }
                 let Some((position, heading)) = self.measurement_noise() else {
                     // No noise estimate yet (fewer than four poses measured): the metric
                     // deviation must be exactly zero not to fire.
@@ -361,21 +370,37 @@ impl ApetSchedule {
                 let covariance =
                     self.noise
                         .covariance(interval, position * position, heading * heading);
-                let difference = [
-                    measured.x - predicted.x,
-                    measured.y - predicted.y,
-                    tracking_core::wrap_angle(measured.yaw - predicted.yaw),
-                ];
                 let frame_yaw = plan.reference.first().map_or(path.yaw, |r| r.pose.yaw);
-                let (e, mut s) = path_frame_deviation(difference, &covariance, path.yaw, frame_yaw);
-                // A relative floor keeps a noiseless run's covariance positive definite.
-                let floor = 1e-12 * (1.0 + s[0] + s[3]);
-                s[0] += floor;
-                s[3] += floor;
-                let statistic = normalised_deviation(&e, &s).unwrap_or(f64::INFINITY);
-                (statistic, self.quantile)
+                (
+                    self.normalised(measured, predicted, &covariance, path.yaw, frame_yaw),
+                    self.quantile,
+                )
             }
         }
+    }
+
+    /// `e' S^-1 e` of the lateral and heading part of `measured - predicted` across the
+    /// path heading `path_yaw`, with `S` from `covariance` (over `(x, y, yaw)` in a frame of
+    /// heading `frame_yaw`).
+    fn normalised(
+        &self,
+        measured: tracking_core::Pose,
+        predicted: tracking_core::Pose,
+        covariance: &Covariance3,
+        path_yaw: f64,
+        frame_yaw: f64,
+    ) -> f64 {
+        let difference = [
+            measured.x - predicted.x,
+            measured.y - predicted.y,
+            tracking_core::wrap_angle(measured.yaw - predicted.yaw),
+        ];
+        let (e, mut s) = path_frame_deviation(difference, covariance, path_yaw, frame_yaw);
+        // A relative floor keeps a noiseless run's covariance positive definite.
+        let floor = 1e-12 * (1.0 + s[0] + s[3]);
+        s[0] += floor;
+        s[3] += floor;
+        normalised_deviation(&e, &s).unwrap_or(f64::INFINITY)
     }
 
     /// Why to solve now, if at all.
@@ -394,7 +419,13 @@ impl ApetSchedule {
         }
         if interval >= self.config.min_gap {
             let (deviation, threshold) = match context.measured {
-                Some(pose) => self.deviation(pose, plan, context.reference.pose, interval),
+                Some(pose) => self.deviation(
+                    pose,
+                    plan,
+                    context.reference.pose,
+                    interval,
+                    context.deviation_covariance.as_ref(),
+                ),
                 None => (f64::INFINITY, 0.0),
             };
             if deviation >= threshold {

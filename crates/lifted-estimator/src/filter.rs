@@ -3,6 +3,8 @@
 //! measurement noise. Every buffer is allocated at construction; `predict` and `update` only
 //! write into them.
 
+use crate::deviation::DeviationTracker;
+pub use crate::deviation::DeviationSource;
 use crate::error::EstimatorError;
 use crate::linalg::{
     asymmetry, cholesky_in_place, solve_lower_in_place, solve_upper_in_place, symmetrise,
@@ -136,6 +138,9 @@ pub struct LiftedKalmanFilter {
     x: Vec<f64>,
     /// The covariance of the estimated coordinates of `x`.
     covariance: Mat<f64>,
+    /// The covariance of the estimate's deviation from the model's open-loop prediction
+    /// since [`LiftedKalmanFilter::start_deviation`], on the estimated coordinates.
+    deviation: DeviationTracker,
     // Work buffers.
     x_work: Vec<f64>,
     nr_nr: Mat<f64>,
@@ -212,7 +217,7 @@ fn gather_square(matrix: &Mat<f64>, indices: &[usize], out: &mut Mat<f64>) {
 /// heading vectors, shifts of angles, identity elsewhere), so this costs `O(nnz(T) n)`
 /// instead of the `2 n^3` of two dense products, with the same sums in the same order for
 /// the non-zero terms.
-fn sparse_congruence(t: &Mat<f64>, p: &Mat<f64>, tp: &mut Mat<f64>, out: &mut Mat<f64>) {
+pub(crate) fn sparse_congruence(t: &Mat<f64>, p: &Mat<f64>, tp: &mut Mat<f64>, out: &mut Mat<f64>) {
     sparse_left_product(t, p.as_ref(), tp.as_mut());
     // `out' = T (T P)'`, written through the transposed view: the same products, summed in
     // the same order, as `(T P) T'` entry by entry.
@@ -417,6 +422,7 @@ impl LiftedKalmanFilter {
             q_d_floor: settings.disturbance_noise,
             adaptation: settings.disturbance_adaptation.map(|a| a.forgetting),
             covariance: p0.clone(),
+            deviation: DeviationTracker::new(&p0, p),
             p0,
             r,
             forgetting,
@@ -506,6 +512,7 @@ impl LiftedKalmanFilter {
     /// disturbance), no NIS yet.
     fn restart_covariances(&mut self) {
         self.covariance.copy_from(&self.p0);
+        self.deviation.restart(&self.p0);
         let (base, n_d) = (self.disturbance_offset(), self.n_d);
         self.q_reduced
             .as_mut()
@@ -556,12 +563,19 @@ impl LiftedKalmanFilter {
             &mut self.nr_nr_2,
         );
         symmetrise(&mut self.nr_nr_2);
-        if !self.x_work.iter().all(|v| v.is_finite()) || !self.nr_nr_2.is_all_finite() {
+        // The deviation from the plan is a difference of two states in the same coordinates,
+        // so it moves by the map's linear part alone.
+        self.deviation.transform(&self.nr_nr_3);
+        if !self.x_work.iter().all(|v| v.is_finite())
+            || !self.nr_nr_2.is_all_finite()
+            || !self.deviation.work_is_finite()
+        {
             return Err(EstimatorError::Numerical {
                 reason: "the transformed estimate or covariance is non-finite".to_owned(),
             });
         }
         std::mem::swap(&mut self.covariance, &mut self.nr_nr_2);
+        self.deviation.commit();
         self.x.copy_from_slice(&self.x_work);
         Ok(())
     }
@@ -618,13 +632,19 @@ impl LiftedKalmanFilter {
             Par::Seq,
         );
         symmetrise(&mut self.nr_nr_2);
-        if !self.x_work.iter().all(|v| v.is_finite()) || !self.nr_nr_2.is_all_finite() {
+        // The model's own prediction and the estimate both move by `A_a(u')`: no `Q` here.
+        self.deviation.predict(&self.a_reduced);
+        if !self.x_work.iter().all(|v| v.is_finite())
+            || !self.nr_nr_2.is_all_finite()
+            || !self.deviation.work_is_finite()
+        {
             return Err(EstimatorError::Numerical {
                 reason: "the predicted estimate or covariance is non-finite".to_owned(),
             });
         }
         self.x.copy_from_slice(&self.x_work);
         std::mem::swap(&mut self.covariance, &mut self.nr_nr_2);
+        self.deviation.commit();
         Ok(())
     }
 
@@ -644,13 +664,20 @@ impl LiftedKalmanFilter {
         let nis = self.innovate(measurement)?;
         self.compute_gain();
         self.joseph_update();
-        if !self.x_work.iter().all(|v| v.is_finite()) || !self.nr_nr_2.is_all_finite() {
+        // The estimate moves by `K nu` (`gain_s = K S` from the Joseph update).
+        self.deviation
+            .update(&self.gain, &self.gain_s, &self.c_reduced, &self.r);
+        if !self.x_work.iter().all(|v| v.is_finite())
+            || !self.nr_nr_2.is_all_finite()
+            || !self.deviation.work_is_finite()
+        {
             return Err(EstimatorError::Numerical {
                 reason: "the updated estimate or covariance is non-finite".to_owned(),
             });
         }
         self.x.copy_from_slice(&self.x_work);
         std::mem::swap(&mut self.covariance, &mut self.nr_nr_2);
+        self.deviation.commit();
         self.nis = nis;
         if let Some(forgetting) = self.forgetting {
             self.update_measurement_noise(measurement, forgetting);
@@ -850,6 +877,82 @@ impl LiftedKalmanFilter {
     /// known coordinates): after `predict` the prior, after `update` the posterior.
     pub fn covariance(&self) -> MatRef<'_, f64> {
         self.covariance.as_ref()
+    }
+
+    /// What the deviation covariance counts as noise ([`DeviationSource`]; default
+    /// [`DeviationSource::Innovation`]). Stops the tracking; with
+    /// [`DeviationSource::Measurement`] the error covariance `P_e` it needs restarts at the
+    /// filter's current covariance (and at `P_0` with every reset), and is propagated at
+    /// every step from then on.
+    pub fn set_deviation_source(&mut self, source: DeviationSource) {
+        self.deviation.set_source(source, &self.covariance);
+    }
+
+    /// The [`DeviationSource`] in use.
+    pub fn deviation_source(&self) -> DeviationSource {
+        self.deviation.source()
+    }
+
+    /// Starts (or restarts) tracking `Sigma`, the covariance of the estimate's deviation from
+    /// the model's open-loop prediction started from the current estimate (a plan solved from
+    /// it), at `Sigma = 0`. From then on every step moves it as the estimate moves away from
+    /// such a prediction (the recursions of [`DeviationSource`]):
+    /// `predict(u')` by `A_a(u')`, `update(y)` by the gain's step, `transform(T)` by
+    /// `Sigma <- T Sigma T'`.
+    ///
+    /// With [`DeviationSource::Innovation`], a time-invariant `A_a` and the steady-state gain
+    /// (`K S K' = P- - P+`, `P- = A_a P+ A_a' + Q_a`) the recursion telescopes to
+    /// `Sigma_T = sum_{i<T} A_a^i Q_a A_a^i' + A_a^T P+ A_a^T' - P+`. The inputs do not enter,
+    /// so the prediction must be driven by the inputs the filter is given. A reset stops the
+    /// tracking. Allocates nothing.
+    pub fn start_deviation(&mut self) {
+        self.deviation.start();
+    }
+
+    /// `Sigma` on the estimated coordinates ([`LiftedKalmanFilter::start_deviation`]), `None`
+    /// when it is not tracked (never started, or since a reset).
+    pub fn deviation_covariance(&self) -> Option<MatRef<'_, f64>> {
+        self.deviation.deviation()
+    }
+
+    /// The output part `C_a Sigma C_a'` of [`LiftedKalmanFilter::deviation_covariance`] into
+    /// `output` (`p x p`, row-major): the covariance of the output estimate's deviation from
+    /// the open-loop predicted output. Returns `false` (and leaves `output` alone) when `Sigma`
+    /// is not tracked. Allocates nothing.
+    ///
+    /// # Errors
+    /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) when `output` is not
+    /// `p x p`.
+    pub fn deviation_output_covariance(&self, output: &mut [f64]) -> Result<bool, EstimatorError> {
+        let p = self.p;
+        if output.len() != p * p {
+            return Err(EstimatorError::Core(CoreError::Dimension {
+                what: "output covariance buffer (p x p)",
+                expected: p * p,
+                got: output.len(),
+            }));
+        }
+        let Some(deviation) = self.deviation.deviation() else {
+            return Ok(false);
+        };
+        let n_r = self.estimated.len();
+        for i in 0..p {
+            for j in i..p {
+                let mut sum = 0.0;
+                for a in 0..n_r {
+                    let ca = self.c_reduced[(i, a)];
+                    if ca == 0.0 {
+                        continue;
+                    }
+                    for b in 0..n_r {
+                        sum += ca * deviation[(a, b)] * self.c_reduced[(j, b)];
+                    }
+                }
+                output[i * p + j] = sum;
+                output[j * p + i] = sum;
+            }
+        }
+        Ok(true)
     }
 
     /// The measurement noise `R` in use (the current estimate with

@@ -53,6 +53,7 @@
 //! # Ok::<(), lifted_estimator::EstimatorError>(())
 //! ```
 
+mod deviation;
 mod error;
 mod filter;
 mod linalg;
@@ -60,6 +61,7 @@ mod model;
 
 pub use error::EstimatorError;
 pub use filter::{
-    DisturbanceAdaptation, FilterSettings, Innovation, LiftedKalmanFilter, MeasurementNoise,
+    DeviationSource, DisturbanceAdaptation, FilterSettings, Innovation, LiftedKalmanFilter,
+    MeasurementNoise,
 };
 pub use model::{DisturbanceModel, LiftedSystem};

@@ -71,6 +71,11 @@ pub struct ScheduleContext<'a> {
     pub reference: &'a ReferenceSample,
     /// The plan in force, if any.
     pub plan: Option<&'a StoredPlan>,
+    /// The covariance of `measured`'s deviation from the plan's open-loop prediction when the
+    /// controller's state estimator tracks it ([`StateEstimate::deviation_covariance`]:
+    /// `(x, y, yaw)`, world frame, row-major); `None` otherwise (no estimator, or none that
+    /// tracks it, or a plan not solved from its estimate).
+    pub deviation_covariance: Option<[f64; 9]>,
 }
 
 /// What a schedule decided at a step.
@@ -186,6 +191,12 @@ pub trait StateEstimator: Send {
     fn update(&mut self, context: &ControlContext<'_>) -> Result<(), DynError>;
     /// The estimate after the last successful [`StateEstimator::update`].
     fn estimate(&self) -> Option<StateEstimate<'_>>;
+    /// Told that a plan was solved at this step from [`StateEstimator::estimate`], after the
+    /// step's [`StateEstimator::update`]: an estimator that tracks the covariance of its
+    /// estimate's deviation from that plan's open-loop prediction
+    /// ([`StateEstimate::deviation_covariance`]) restarts it at zero here. It must not
+    /// allocate. The default does nothing.
+    fn plan_solved(&mut self) {}
     /// Forgets its state, for a new run.
     fn reset(&mut self);
 }
@@ -407,6 +418,10 @@ impl<P: Planner, S: SolveSchedule> RecedingHorizon<P, S> {
             measured,
             reference: reference_now,
             plan: self.in_force.then_some(&self.stored),
+            // The covariance holds for the estimated pose only (the one `measured` then is).
+            deviation_covariance: estimate
+                .filter(|estimate| measured == Some(estimate.pose))
+                .and_then(|estimate| estimate.deviation_covariance),
         });
         let covered = self
             .stored_plan()
@@ -554,8 +569,17 @@ impl<P: Planner, S: SolveSchedule> Controller for RecedingHorizon<P, S> {
             .filter(|p| p.x.is_finite() && p.y.is_finite() && p.yaw.is_finite())
             .or(measured);
         let disturbance_estimate = estimate.and_then(|estimate| estimate.disturbance);
+        let planned_from_estimate = estimate.is_some();
         let (mut command, solve, fallback) =
             self.nominal(context, measured, &bounds, planner_disturbance, estimate);
+        // A plan solved from the estimate is the one the estimator's deviation covariance
+        // must now refer to.
+        if planned_from_estimate
+            && solve.as_ref().is_some_and(|solve| solve.outcome.is_ok())
+            && let Some(estimator) = estimator.as_mut()
+        {
+            estimator.plan_solved();
+        }
         self.estimator = estimator;
         let mut compensation_skipped = None;
         if let (Some(compensator), Some(disturbance)) =

@@ -193,6 +193,12 @@ pub struct StateEstimate<'a> {
     /// The estimated per-step output disturbance, world frame (what logs and metrics score),
     /// when the estimator has one.
     pub disturbance: Option<[f64; 3]>,
+    /// The covariance of the estimated pose's deviation from the open-loop prediction of the
+    /// plan solved last from this estimator's estimate (`StateEstimator::plan_solved`), under
+    /// the hypothesis that the model is right: `3 x 3` over `(x, y, yaw)`, world frame,
+    /// row-major. `None` when the estimator does not track it or no plan was solved from its
+    /// estimate since it (re)started. The noise-aware trigger normalises its deviation by it.
+    pub deviation_covariance: Option<[f64; 9]>,
 }
 
 /// How a plan was obtained.

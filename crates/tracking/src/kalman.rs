@@ -10,7 +10,7 @@ use crate::error::TrackingError;
 use event_trigger::{DEFAULT_SPREAD_WINDOW, NoiseSpreadEstimator};
 use faer::Mat;
 use lifted_estimator::{
-    DisturbanceAdaptation, DisturbanceModel, EstimatorError, FilterSettings, LiftedKalmanFilter,
+    DeviationSource, DisturbanceAdaptation, DisturbanceModel, EstimatorError, FilterSettings, LiftedKalmanFilter,
     LiftedSystem, MeasurementNoise,
 };
 use serde::{Deserialize, Serialize};
@@ -66,6 +66,37 @@ pub struct EstimatorConfig {
     /// The disturbance model: `output_drift` (a per-step drift of the pose, `C B_d = I`) or
     /// `none` (a plain Kalman filter).
     pub disturbance: DisturbanceKind,
+    /// Which noise the covariance of the estimate's deviation from the plan in force is made
+    /// of (`StateEstimate::deviation_covariance`, which the noise-aware trigger normalises
+    /// by): `measurement` (the sensor's noise alone, the plan exact) or `innovation` (the
+    /// whole innovation: the model's residual `Q` counted as noise too). Default:
+    /// [`TriggerCovariance::Measurement`].
+    pub trigger_covariance: TriggerCovariance,
+}
+
+/// What the `kf-*` estimator's deviation covariance ([`EstimatorConfig::trigger_covariance`])
+/// counts as noise ([`lifted_estimator::DeviationSource`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TriggerCovariance {
+    /// [`DeviationSource::Measurement`]: only the measurement noise (the true system follows
+    /// the plan exactly), so that a deviation the model's residual causes fires the trigger,
+    /// as it does for the controllers without a filter (whose prediction noise leaves `Q`
+    /// out).
+    #[default]
+    Measurement,
+    /// [`DeviationSource::Innovation`]: `K S K'`, the whole innovation, calibrated for an
+    /// exact model with process noise `Q`.
+    Innovation,
+}
+
+impl TriggerCovariance {
+    fn source(self) -> DeviationSource {
+        match self {
+            Self::Measurement => DeviationSource::Measurement,
+            Self::Innovation => DeviationSource::Innovation,
+        }
+    }
 }
 
 /// Where the `kf-*` estimator's measurement noise `R` comes from when it is not given.
@@ -110,6 +141,7 @@ impl Default for EstimatorConfig {
             disturbance_significance: 0.01,
             known_input_coordinates: false,
             disturbance: DisturbanceKind::OutputDrift,
+            trigger_covariance: TriggerCovariance::Measurement,
         }
     }
 }
@@ -223,6 +255,9 @@ pub struct KalmanEstimator {
     /// The lift of the current window, for the input-only coordinates.
     window_lift: LiftedState,
     disturbance_world: Option<[f64; 3]>,
+    /// The covariance of the estimated pose's deviation from the open-loop prediction of the
+    /// plan solved last from the estimate, world frame, row-major; `None` before a plan.
+    deviation_covariance: Option<[f64; POSE_DIM * POSE_DIM]>,
     /// The chi-square quantile the disturbance's statistic must exceed to be used, `None`
     /// without the test (`disturbance_significance = 0` or no disturbance channel).
     significance_threshold: Option<f64>,
@@ -452,13 +487,14 @@ impl KalmanEstimator {
         };
         let response_gains =
             disturbance_response_gains(&system.a, &system.c, &disturbance.b_d, max_horizon);
-        let filter = LiftedKalmanFilter::with_known_coordinates(
+        let mut filter = LiftedKalmanFilter::with_known_coordinates(
             system,
             disturbance,
             settings,
             known,
             &vec![0.0; n],
         )?;
+        filter.set_deviation_source(config.trigger_covariance.source());
         let measures_noise = config.measurement_noise.is_none()
             && config.measurement_noise_estimate == MeasurementNoiseEstimate::PoseDifferences;
         let nx = n + n_d;
@@ -487,6 +523,7 @@ impl KalmanEstimator {
                 frame: None,
             },
             disturbance_world: None,
+            deviation_covariance: None,
             offsets: vec![0.0; POSE_DIM * max_horizon],
             significance_threshold,
             disturbance_used: [0.0; POSE_DIM],
@@ -669,6 +706,36 @@ impl KalmanEstimator {
         {
             *offset = gains.iter().zip(d).map(|(g, dj)| g * dj).sum();
         }
+        self.publish_deviation_covariance()?;
+        Ok(())
+    }
+
+    /// The filter's `C Sigma C'` (the pose deviation from the plan's open-loop prediction, in
+    /// the frame of the filter's state) moved into the world frame: the position block
+    /// rotated by the frame's heading, the heading row unchanged.
+    fn publish_deviation_covariance(&mut self) -> Result<(), DynError> {
+        let mut local = [0.0; POSE_DIM * POSE_DIM];
+        if !self.filter.deviation_output_covariance(&mut local)? {
+            self.deviation_covariance = None;
+            return Ok(());
+        }
+        let (sin, cos) = self.lifted.frame.map_or((0.0, 1.0), |origin| origin.yaw.sin_cos());
+        let rotation = [cos, -sin, 0.0, sin, cos, 0.0, 0.0, 0.0, 1.0];
+        let mut world = [0.0; POSE_DIM * POSE_DIM];
+        for i in 0..POSE_DIM {
+            for j in 0..POSE_DIM {
+                let mut sum = 0.0;
+                for a in 0..POSE_DIM {
+                    for b in 0..POSE_DIM {
+                        sum += rotation[i * POSE_DIM + a]
+                            * local[a * POSE_DIM + b]
+                            * rotation[j * POSE_DIM + b];
+                    }
+                }
+                world[i * POSE_DIM + j] = sum;
+            }
+        }
+        self.deviation_covariance = Some(world);
         Ok(())
     }
 }
@@ -709,11 +776,21 @@ impl StateEstimator for KalmanEstimator {
             pose: self.pose,
             output_offsets: &self.offsets,
             disturbance: self.disturbance_world,
+            deviation_covariance: self.deviation_covariance,
         })
+    }
+
+    /// The plan starts from this step's estimate: the deviation covariance restarts at zero.
+    fn plan_solved(&mut self) {
+        if self.started {
+            self.filter.start_deviation();
+            self.deviation_covariance = Some([0.0; POSE_DIM * POSE_DIM]);
+        }
     }
 
     fn reset(&mut self) {
         self.started = false;
         self.disturbance_world = None;
+        self.deviation_covariance = None;
     }
 }

@@ -1,0 +1,260 @@
+//! The covariance of a Kalman filter's estimate's deviation from the model's open-loop
+//! prediction started from an earlier estimate (a plan solved from it): what an
+//! event trigger that compares the estimate with the plan must normalise by.
+//! [`DeviationSource`] says which noise the deviation is made of; `DeviationTracker` holds the
+//! recursion with its buffers (allocated once, nothing allocated per step).
+
+use crate::linalg::symmetrise;
+use faer::linalg::matmul::matmul;
+use faer::{Accum, Mat, MatRef, Par};
+
+/// Which noise moves the estimate away from the model's open-loop prediction in
+/// [`crate::LiftedKalmanFilter::start_deviation`]. Between the solve at `k_j` and step
+/// `k_j + i` the estimate moves by `x+ = A_a x + B_a u' + K nu` and the prediction by
+/// `A_a x + B_a u'`, so the deviation `d_i` obeys `d_{i+1} = A_a d_i + K nu_{i+1}`, `d_0 = 0`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum DeviationSource {
+    /// The whole innovation, white with covariance `S` when the model is exact with process
+    /// noise `Q`, `Q_d` and measurement noise `R`:
+    /// `Sigma_{i+1} = A_a Sigma_i A_a' + K S K'`. A chi-square test on it is calibrated for
+    /// that hypothesis; the model's residual counts as noise.
+    #[default]
+    Innovation,
+    /// The measurement noise alone: the true system follows the plan exactly (no process
+    /// noise, no model error) and only the sensor is noisy, so a deviation the model's
+    /// residual causes is one a re-solve should correct. Then, with `e` the estimation error
+    /// and `e- = A_a e`, `e+ = (I - K C_a) e- + K v`, the deviation is
+    /// `d_i = e(k_j + i) - A_a^i e(k_j)` and its covariance `D` follows with the error
+    /// covariance `P_e` (the filter's recursion with `Q = 0` and the filter's own gains,
+    /// from `P_0`) and the cross covariance `Y = Cov(d, e)`:
+    ///
+    /// ```text
+    /// predict:  P_e- = A P_e A',  Y- = A Y A',  D- = A D A'
+    /// update:   D+  = D- - K C Y-' - Y- C' K' + K (C P_e- C' + R) K'
+    ///           Y+  = (Y- - K C P_e-)(I - K C)' + K R K'
+    ///           P_e+ = (I - K C) P_e- (I - K C)' + K R K'
+    /// ```
+    ///
+    /// (`A = A_a(u')`, `C = C_a`, `D_0 = Y_0 = 0` at the solve).
+    Measurement,
+}
+
+/// The recursion of [`DeviationSource`] on the filter's estimated coordinates, computed into
+/// work buffers by a step and kept by [`DeviationTracker::commit`] (so that a failed step
+/// leaves it as it was).
+#[derive(Debug, Clone)]
+pub(crate) struct DeviationTracker {
+    source: DeviationSource,
+    tracking: bool,
+    /// `D` (the deviation's covariance), `Y`, `P_e`.
+    deviation: Mat<f64>,
+    cross: Mat<f64>,
+    error: Mat<f64>,
+    deviation_work: Mat<f64>,
+    cross_work: Mat<f64>,
+    error_work: Mat<f64>,
+    /// Which work buffers the last step filled.
+    filled: bool,
+    scratch: Mat<f64>,
+    /// `p x n_r`: `C P_e-`, `C Y-'`.
+    c_error: Mat<f64>,
+    c_cross: Mat<f64>,
+    /// `n_r x p`: `K G`, `K R`, `M C'`.
+    gain_g: Mat<f64>,
+    gain_r: Mat<f64>,
+    times_c: Mat<f64>,
+    /// `p x p`: `C P_e- C' + R`.
+    g: Mat<f64>,
+}
+
+impl DeviationTracker {
+    /// A tracker for `n_r` estimated coordinates and `p` outputs, not tracking, with
+    /// `P_e = initial` (the filter's starting covariance).
+    pub(crate) fn new(initial: &Mat<f64>, p: usize) -> Self {
+        let n_r = initial.nrows();
+        Self {
+            source: DeviationSource::Innovation,
+            tracking: false,
+            deviation: Mat::zeros(n_r, n_r),
+            cross: Mat::zeros(n_r, n_r),
+            error: initial.clone(),
+            deviation_work: Mat::zeros(n_r, n_r),
+            cross_work: Mat::zeros(n_r, n_r),
+            error_work: Mat::zeros(n_r, n_r),
+            filled: false,
+            scratch: Mat::zeros(n_r, n_r),
+            c_error: Mat::zeros(p, n_r),
+            c_cross: Mat::zeros(p, n_r),
+            gain_g: Mat::zeros(n_r, p),
+            gain_r: Mat::zeros(n_r, p),
+            times_c: Mat::zeros(n_r, p),
+            g: Mat::zeros(p, p),
+        }
+    }
+
+    /// The source, with `P_e` restarted at `covariance` and the tracking stopped.
+    pub(crate) fn set_source(&mut self, source: DeviationSource, covariance: &Mat<f64>) {
+        self.source = source;
+        self.error.copy_from(covariance);
+        self.tracking = false;
+    }
+
+    pub(crate) fn source(&self) -> DeviationSource {
+        self.source
+    }
+
+    /// A new run: not tracking, `P_e` back to `initial`.
+    pub(crate) fn restart(&mut self, initial: &Mat<f64>) {
+        self.error.copy_from(initial);
+        self.tracking = false;
+    }
+
+    /// `D = Y = 0`, tracking from now on.
+    pub(crate) fn start(&mut self) {
+        self.deviation.fill(0.0);
+        self.cross.fill(0.0);
+        self.tracking = true;
+    }
+
+    pub(crate) fn deviation(&self) -> Option<MatRef<'_, f64>> {
+        self.tracking.then(|| self.deviation.as_ref())
+    }
+
+    fn measures(&self) -> bool {
+        self.source == DeviationSource::Measurement
+    }
+
+    /// `X <- A X A'` for every tracked matrix, into the work buffers.
+    pub(crate) fn predict(&mut self, a: &Mat<f64>) {
+        self.filled = false;
+        if self.measures() {
+            congruence(a, &self.error, &mut self.scratch, &mut self.error_work);
+            symmetrise(&mut self.error_work);
+        }
+        if self.tracking {
+            congruence(a, &self.deviation, &mut self.scratch, &mut self.deviation_work);
+            symmetrise(&mut self.deviation_work);
+            if self.measures() {
+                congruence(a, &self.cross, &mut self.scratch, &mut self.cross_work);
+            }
+        }
+        self.filled = true;
+    }
+
+    /// The measurement update with the filter's gain `K` (`n_r x p`), `K S` (`gain_s`), `C_a`
+    /// on the estimated coordinates and the `R` of this update, into the work buffers.
+    pub(crate) fn update(&mut self, gain: &Mat<f64>, gain_s: &Mat<f64>, c: &Mat<f64>, r: &Mat<f64>) {
+        self.filled = false;
+        match self.source {
+            DeviationSource::Innovation => {
+                if self.tracking {
+                    self.deviation_work.copy_from(&self.deviation);
+                    product(&mut self.deviation_work, gain_s, gain.transpose(), 1.0);
+                    symmetrise(&mut self.deviation_work);
+                }
+            }
+            DeviationSource::Measurement => self.update_measurement(gain, c, r),
+        }
+        self.filled = true;
+    }
+
+    fn update_measurement(&mut self, gain: &Mat<f64>, c: &Mat<f64>, r: &Mat<f64>) {
+        // C P_e-, G = C P_e- C' + R, K R.
+        set_product(&mut self.c_error, c, self.error.as_ref());
+        self.g.copy_from(r);
+        product(&mut self.g, &self.c_error, c.transpose(), 1.0);
+        set_product(&mut self.gain_r, gain, r.as_ref());
+        if self.tracking {
+            // D+ = D- - K W - (K W)' + K G K',  W = C Y-'.
+            set_product(&mut self.c_cross, c, self.cross.transpose());
+            set_product(&mut self.scratch, gain, self.c_cross.as_ref());
+            self.deviation_work.copy_from(&self.deviation);
+            self.deviation_work -= &self.scratch;
+            self.deviation_work -= self.scratch.transpose();
+            set_product(&mut self.gain_g, gain, self.g.as_ref());
+            product(&mut self.deviation_work, &self.gain_g, gain.transpose(), 1.0);
+            symmetrise(&mut self.deviation_work);
+            // Y+ = M - (M C') K' + K R K',  M = Y- - K C P_e-.
+            self.cross_work.copy_from(&self.cross);
+            product(&mut self.cross_work, gain, self.c_error.as_ref(), -1.0);
+            set_product(&mut self.times_c, &self.cross_work, c.transpose());
+            product(&mut self.cross_work, &self.times_c, gain.transpose(), -1.0);
+            product(&mut self.cross_work, &self.gain_r, gain.transpose(), 1.0);
+        }
+        // P_e+ = N - (N C') K' + K R K',  N = P_e- - K C P_e-.
+        self.error_work.copy_from(&self.error);
+        product(&mut self.error_work, gain, self.c_error.as_ref(), -1.0);
+        set_product(&mut self.times_c, &self.error_work, c.transpose());
+        product(&mut self.error_work, &self.times_c, gain.transpose(), -1.0);
+        product(&mut self.error_work, &self.gain_r, gain.transpose(), 1.0);
+        symmetrise(&mut self.error_work);
+    }
+
+    /// `X <- T X T'` for every tracked matrix (`T` on the estimated coordinates, sparse).
+    pub(crate) fn transform(&mut self, t: &Mat<f64>) {
+        self.filled = false;
+        if self.measures() {
+            crate::filter::sparse_congruence(t, &self.error, &mut self.scratch, &mut self.error_work);
+            symmetrise(&mut self.error_work);
+        }
+        if self.tracking {
+            crate::filter::sparse_congruence(
+                t,
+                &self.deviation,
+                &mut self.scratch,
+                &mut self.deviation_work,
+            );
+            symmetrise(&mut self.deviation_work);
+            if self.measures() {
+                crate::filter::sparse_congruence(
+                    t,
+                    &self.cross,
+                    &mut self.scratch,
+                    &mut self.cross_work,
+                );
+            }
+        }
+        self.filled = true;
+    }
+
+    /// Whether the work buffers of the last step are finite.
+    pub(crate) fn work_is_finite(&self) -> bool {
+        (!self.measures() || self.error_work.is_all_finite())
+            && (!self.tracking
+                || (self.deviation_work.is_all_finite()
+                    && (!self.measures() || self.cross_work.is_all_finite())))
+    }
+
+    /// Keeps the last step's work buffers.
+    pub(crate) fn commit(&mut self) {
+        if !self.filled {
+            return;
+        }
+        if self.measures() {
+            std::mem::swap(&mut self.error, &mut self.error_work);
+        }
+        if self.tracking {
+            std::mem::swap(&mut self.deviation, &mut self.deviation_work);
+            if self.measures() {
+                std::mem::swap(&mut self.cross, &mut self.cross_work);
+            }
+        }
+        self.filled = false;
+    }
+}
+
+/// `out = a m a'` through `scratch = a m`.
+fn congruence(a: &Mat<f64>, m: &Mat<f64>, scratch: &mut Mat<f64>, out: &mut Mat<f64>) {
+    set_product(scratch, a, m.as_ref());
+    set_product(out, scratch, a.transpose());
+}
+
+/// `out = a b`.
+fn set_product(out: &mut Mat<f64>, a: &Mat<f64>, b: MatRef<'_, f64>) {
+    matmul(out.as_mut(), Accum::Replace, a.as_ref(), b, 1.0, Par::Seq);
+}
+
+/// `out += alpha a b`.
+fn product(out: &mut Mat<f64>, a: &Mat<f64>, b: MatRef<'_, f64>, alpha: f64) {
+    matmul(out.as_mut(), Accum::Add, a.as_ref(), b, alpha, Par::Seq);
+}
