@@ -26,7 +26,9 @@ pub enum DeviationSource {
     /// and `e- = A_a e`, `e+ = (I - K C_a) e- + K v`, the deviation is
     /// `d_i = e(k_j + i) - A_a^i e(k_j)` and its covariance `D` follows with the error
     /// covariance `P_e` (the filter's recursion with `Q = 0` and the filter's own gains,
-    /// from `P_0`) and the cross covariance `Y = Cov(d, e)`:
+    /// from `P_e = 0` at a (re)start: the error the sensor noise alone causes, not the
+    /// starting uncertainty of coordinates the outputs barely observe, which would never
+    /// decay) and the cross covariance `Y = Cov(d, e)`:
     ///
     /// ```text
     /// predict:  P_e- = A P_e A',  Y- = A Y A',  D- = A D A'
@@ -68,16 +70,14 @@ pub(crate) struct DeviationTracker {
 }
 
 impl DeviationTracker {
-    /// A tracker for `n_r` estimated coordinates and `p` outputs, not tracking, with
-    /// `P_e = initial` (the filter's starting covariance).
-    pub(crate) fn new(initial: &Mat<f64>, p: usize) -> Self {
-        let n_r = initial.nrows();
+    /// A tracker for `n_r` estimated coordinates and `p` outputs, not tracking, `P_e = 0`.
+    pub(crate) fn new(n_r: usize, p: usize) -> Self {
         Self {
             source: DeviationSource::Innovation,
             tracking: false,
             deviation: Mat::zeros(n_r, n_r),
             cross: Mat::zeros(n_r, n_r),
-            error: initial.clone(),
+            error: Mat::zeros(n_r, n_r),
             deviation_work: Mat::zeros(n_r, n_r),
             cross_work: Mat::zeros(n_r, n_r),
             error_work: Mat::zeros(n_r, n_r),
@@ -92,20 +92,19 @@ impl DeviationTracker {
         }
     }
 
-    /// The source, with `P_e` restarted at `covariance` and the tracking stopped.
-    pub(crate) fn set_source(&mut self, source: DeviationSource, covariance: &Mat<f64>) {
+    /// The source, with `P_e` restarted at zero and the tracking stopped.
+    pub(crate) fn set_source(&mut self, source: DeviationSource) {
         self.source = source;
-        self.error.copy_from(covariance);
-        self.tracking = false;
+        self.restart();
     }
 
     pub(crate) fn source(&self) -> DeviationSource {
         self.source
     }
 
-    /// A new run: not tracking, `P_e` back to `initial`.
-    pub(crate) fn restart(&mut self, initial: &Mat<f64>) {
-        self.error.copy_from(initial);
+    /// A new run: not tracking, `P_e = 0`.
+    pub(crate) fn restart(&mut self) {
+        self.error.fill(0.0);
         self.tracking = false;
     }
 

@@ -422,7 +422,7 @@ impl LiftedKalmanFilter {
             q_d_floor: settings.disturbance_noise,
             adaptation: settings.disturbance_adaptation.map(|a| a.forgetting),
             covariance: p0.clone(),
-            deviation: DeviationTracker::new(&p0, p),
+            deviation: DeviationTracker::new(n_r, p),
             p0,
             r,
             forgetting,
@@ -512,7 +512,7 @@ impl LiftedKalmanFilter {
     /// disturbance), no NIS yet.
     fn restart_covariances(&mut self) {
         self.covariance.copy_from(&self.p0);
-        self.deviation.restart(&self.p0);
+        self.deviation.restart();
         let (base, n_d) = (self.disturbance_offset(), self.n_d);
         self.q_reduced
             .as_mut()
@@ -881,11 +881,10 @@ impl LiftedKalmanFilter {
 
     /// What the deviation covariance counts as noise ([`DeviationSource`]; default
     /// [`DeviationSource::Innovation`]). Stops the tracking; with
-    /// [`DeviationSource::Measurement`] the error covariance `P_e` it needs restarts at the
-    /// filter's current covariance (and at `P_0` with every reset), and is propagated at
-    /// every step from then on.
+    /// [`DeviationSource::Measurement`] the error covariance `P_e` it needs restarts at zero
+    /// (and with every reset), and is propagated at every step from then on.
     pub fn set_deviation_source(&mut self, source: DeviationSource) {
-        self.deviation.set_source(source, &self.covariance);
+        self.deviation.set_source(source);
     }
 
     /// The [`DeviationSource`] in use.
