@@ -222,6 +222,11 @@ type TriggerFired = (SolveReason, Option<usize>, Option<f64>, Option<f64>);
 /// - `i >= sigma` and the deviation of the measured pose from `y*(k_j + i | k_j)` reaches the
 ///   threshold of eq. (37) with `T = i` (a non-finite measured pose counts as reaching it).
 ///
+/// The normalised deviation's covariance is the context's `deviation_covariance` when the
+/// controller's state estimator gives one (the `kf-*` controllers: the filter's own covariance
+/// of its estimate's deviation from the plan); otherwise the [`PredictionNoise`] with the
+/// measurement noise of [`ApetConfig::measurement_noise`].
+///
 /// Checks happen only at control steps, and no threshold solve comes sooner than `sigma`
 /// steps after the plan in force was solved, so there is no Zeno behaviour (Remark 1). After
 /// a failed solve the next attempt comes at the next step the trigger fires (the gap counts

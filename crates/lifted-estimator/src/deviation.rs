@@ -131,7 +131,12 @@ impl DeviationTracker {
             symmetrise(&mut self.error_work);
         }
         if self.tracking {
-            congruence(a, &self.deviation, &mut self.scratch, &mut self.deviation_work);
+            congruence(
+                a,
+                &self.deviation,
+                &mut self.scratch,
+                &mut self.deviation_work,
+            );
             symmetrise(&mut self.deviation_work);
             if self.measures() {
                 congruence(a, &self.cross, &mut self.scratch, &mut self.cross_work);
@@ -142,7 +147,13 @@ impl DeviationTracker {
 
     /// The measurement update with the filter's gain `K` (`n_r x p`), `K S` (`gain_s`), `C_a`
     /// on the estimated coordinates and the `R` of this update, into the work buffers.
-    pub(crate) fn update(&mut self, gain: &Mat<f64>, gain_s: &Mat<f64>, c: &Mat<f64>, r: &Mat<f64>) {
+    pub(crate) fn update(
+        &mut self,
+        gain: &Mat<f64>,
+        gain_s: &Mat<f64>,
+        c: &Mat<f64>,
+        r: &Mat<f64>,
+    ) {
         self.filled = false;
         match self.source {
             DeviationSource::Innovation => {
@@ -171,7 +182,12 @@ impl DeviationTracker {
             self.deviation_work -= &self.scratch;
             self.deviation_work -= self.scratch.transpose();
             set_product(&mut self.gain_g, gain, self.g.as_ref());
-            product(&mut self.deviation_work, &self.gain_g, gain.transpose(), 1.0);
+            product(
+                &mut self.deviation_work,
+                &self.gain_g,
+                gain.transpose(),
+                1.0,
+            );
             symmetrise(&mut self.deviation_work);
             // Y+ = M - (M C') K' + K R K',  M = Y- - K C P_e-.
             self.cross_work.copy_from(&self.cross);
@@ -193,7 +209,12 @@ impl DeviationTracker {
     pub(crate) fn transform(&mut self, t: &Mat<f64>) {
         self.filled = false;
         if self.measures() {
-            crate::filter::sparse_congruence(t, &self.error, &mut self.scratch, &mut self.error_work);
+            crate::filter::sparse_congruence(
+                t,
+                &self.error,
+                &mut self.scratch,
+                &mut self.error_work,
+            );
             symmetrise(&mut self.error_work);
         }
         if self.tracking {

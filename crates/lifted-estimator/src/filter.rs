@@ -3,8 +3,8 @@
 //! measurement noise. Every buffer is allocated at construction; `predict` and `update` only
 //! write into them.
 
-use crate::deviation::DeviationTracker;
 pub use crate::deviation::DeviationSource;
+use crate::deviation::DeviationTracker;
 use crate::error::EstimatorError;
 use crate::linalg::{
     asymmetry, cholesky_in_place, solve_lower_in_place, solve_upper_in_place, symmetrise,

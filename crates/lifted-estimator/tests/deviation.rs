@@ -171,12 +171,19 @@ fn normalised_deviation_means(
                 .collect();
             let estimate = filter.state();
             let d: Vec<f64> = (0..2)
-                .map(|i| (0..3).map(|j| c[(i, j)] * (estimate[j] - predicted[j])).sum())
+                .map(|i| {
+                    (0..3)
+                        .map(|j| c[(i, j)] * (estimate[j] - predicted[j]))
+                        .sum()
+                })
                 .collect();
             let mut s = [0.0; 4];
-            filter.deviation_output_covariance(&mut s).expect("covariance");
+            filter
+                .deviation_output_covariance(&mut s)
+                .expect("covariance");
             let det = s[0] * s[3] - s[1] * s[2];
-            let statistic = (s[3] * d[0] * d[0] - 2.0 * s[1] * d[0] * d[1] + s[0] * d[1] * d[1]) / det;
+            let statistic =
+                (s[3] * d[0] * d[0] - 2.0 * s[1] * d[0] * d[1] + s[0] * d[1] * d[1]) / det;
             sums[interval] += statistic;
         }
     }
@@ -228,7 +235,9 @@ fn a_change_of_coordinates_moves_the_deviation_covariance_by_congruence() {
         // A rotation of the first two coordinates and a shift.
         let (sin, cos) = 0.4_f64.sin_cos();
         let map = mat(3, 3, &[cos, sin, 0.0, -sin, cos, 0.0, 0.0, 0.0, 1.0]);
-        filter.transform(&map, &[1.0, -2.0, 0.5]).expect("transform");
+        filter
+            .transform(&map, &[1.0, -2.0, 0.5])
+            .expect("transform");
         let expected = &map * &before * map.transpose();
         let after = filter.deviation_covariance().expect("tracked");
         for i in 0..3 {

@@ -10,8 +10,8 @@ use crate::error::TrackingError;
 use event_trigger::{DEFAULT_SPREAD_WINDOW, NoiseSpreadEstimator};
 use faer::Mat;
 use lifted_estimator::{
-    DeviationSource, DisturbanceAdaptation, DisturbanceModel, EstimatorError, FilterSettings, LiftedKalmanFilter,
-    LiftedSystem, MeasurementNoise,
+    DeviationSource, DisturbanceAdaptation, DisturbanceModel, EstimatorError, FilterSettings,
+    LiftedKalmanFilter, LiftedSystem, MeasurementNoise,
 };
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
@@ -228,6 +228,16 @@ fn diagonal(values: &[f64]) -> Mat<f64> {
 /// a run initialises it. The estimate then replaces the lift for the planner, and the
 /// disturbance enters the prediction through `B_d`: the planner adds
 /// `C sum_{j < i} A^j B_d d` to the prediction of `y(k + i)`.
+///
+/// When a plan is solved from the estimate ([`StateEstimator::plan_solved`]) the filter starts
+/// the covariance of its estimate's deviation from that plan's open-loop prediction
+/// ([`lifted_estimator::LiftedKalmanFilter::start_deviation`], of the source
+/// [`EstimatorConfig::trigger_covariance`] says); the estimate carries its pose block, moved
+/// into the world frame, as `StateEstimate::deviation_covariance`. It assumes the plan's
+/// commands are applied: the feedback between solves (`Planner::between_solves`) makes the
+/// real deviation contract faster, so the covariance is on the large side (on
+/// s_curve_noise_1cm the share of first checks that fire, nominally 0.2, was 0.203 with the
+/// plan applied open loop and 0.167 with the feedback).
 ///
 /// Nothing is allocated after construction except the first step's lift.
 pub struct KalmanEstimator {
@@ -719,7 +729,10 @@ impl KalmanEstimator {
             self.deviation_covariance = None;
             return Ok(());
         }
-        let (sin, cos) = self.lifted.frame.map_or((0.0, 1.0), |origin| origin.yaw.sin_cos());
+        let (sin, cos) = self
+            .lifted
+            .frame
+            .map_or((0.0, 1.0), |origin| origin.yaw.sin_cos());
         let rotation = [cos, -sin, 0.0, sin, cos, 0.0, 0.0, 0.0, 1.0];
         let mut world = [0.0; POSE_DIM * POSE_DIM];
         for i in 0..POSE_DIM {

@@ -5,15 +5,15 @@
 //! binomial tolerance; with the earlier normalisation (the prediction noise and `R` estimated
 //! from the spread of the poses it is given, the filtered ones) it is far off.
 
+use faer::{Mat, MatRef};
 use std::sync::Arc;
 use tracking::event_trigger::{ApetConfig, ApetSchedule, PredictionNoise, TerminalRegion};
 use tracking::kalman::{DisturbanceKind, EstimatorConfig, KalmanEstimator, TriggerCovariance};
 use tracking::tracking_core::{
     Command, ControlContext, DynError, InputTransform, LiftedModel, LiftedState, Model, Pose,
-    ReferenceSample, ScheduleContext, ScheduleDecision, SolveReason, SolveSchedule,
-    StateEstimator, StoredPlan, Window,
+    ReferenceSample, ScheduleContext, ScheduleDecision, SolveReason, SolveSchedule, StateEstimator,
+    StoredPlan, Window,
 };
-use faer::{Mat, MatRef};
 
 const DT: f64 = 0.1;
 /// Lateral, heading and yaw-rate dynamics of a car at 5 m/s, linearised on a straight line
@@ -165,8 +165,10 @@ fn false_alarm_shares(source: TriggerCovariance, process_noise: bool, seed: u64)
         radius: 0.05,
     };
     let mut calibrated = ApetSchedule::new(trigger, HORIZON, terminal).unwrap();
-    let noise = PredictionNoise::from_model(&*model, None, Command::new(5.0, 0.0), HORIZON).unwrap();
-    let mut spread = ApetSchedule::with_prediction_noise(trigger, HORIZON, terminal, noise).unwrap();
+    let noise =
+        PredictionNoise::from_model(&*model, None, Command::new(5.0, 0.0), HORIZON).unwrap();
+    let mut spread =
+        ApetSchedule::with_prediction_noise(trigger, HORIZON, terminal, noise).unwrap();
     let mut rng = Gaussian(seed);
     let mut truth = [0.0; 4];
     let mut previous = command(0);
@@ -185,7 +187,9 @@ fn false_alarm_shares(source: TriggerCovariance, process_noise: bool, seed: u64)
                 }
             }
         }
-        let measured: Vec<f64> = (0..3).map(|i| truth[i] + SENSOR[i] * rng.sample()).collect();
+        let measured: Vec<f64> = (0..3)
+            .map(|i| truth[i] + SENSOR[i] * rng.sample())
+            .collect();
         let outputs = [measured];
         let references: Vec<ReferenceSample> = (k..=k + HORIZON).map(reference).collect();
         let context = ControlContext {
@@ -254,7 +258,10 @@ fn false_alarm_shares(source: TriggerCovariance, process_noise: bool, seed: u64)
         k += 1;
     }
     let shares = |fires: &[usize]| -> Vec<f64> {
-        fires[1..].iter().map(|&f| f as f64 / PLANS as f64).collect()
+        fires[1..]
+            .iter()
+            .map(|&f| f as f64 / PLANS as f64)
+            .collect()
     };
     Shares {
         filter_covariance: shares(&fires[0]),
@@ -282,7 +289,11 @@ fn the_filter_covariance_fires_at_the_configured_false_alarm_rate() {
     // The earlier normalisation on the same filtered poses: `R` from their spread is far too
     // small, so nearly every check fires (the bug of issue 12).
     let pooled = shares.spread.iter().sum::<f64>() / shares.spread.len() as f64;
-    assert!(pooled > 0.6, "spread-based share {pooled} ({:?})", shares.spread);
+    assert!(
+        pooled > 0.6,
+        "spread-based share {pooled} ({:?})",
+        shares.spread
+    );
 
     // The whole innovation with the process noise the model declares present.
     let shares = false_alarm_shares(TriggerCovariance::Innovation, true, 8);
