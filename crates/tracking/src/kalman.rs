@@ -235,9 +235,10 @@ fn diagonal(values: &[f64]) -> Mat<f64> {
 /// [`EstimatorConfig::trigger_covariance`] says); the estimate carries its pose block, moved
 /// into the world frame, as `StateEstimate::deviation_covariance`. It assumes the plan's
 /// commands are applied: the feedback between solves (`Planner::between_solves`) makes the
-/// real deviation contract faster, so the covariance is on the large side (on
-/// s_curve_noise_1cm the share of first checks that fire, nominally 0.2, was 0.203 with the
-/// plan applied open loop and 0.167 with the feedback).
+/// real deviation contract faster, so the covariance is on the large side: on
+/// s_curve_noise_1cm (20 seeds) the median share of intervals that end at the first check,
+/// nominally the false-alarm probability 0.2, was 0.206 with the plan applied open loop
+/// (`between_solves = "open_loop"`) and 0.182 with the feedback.
 ///
 /// Nothing is allocated after construction except the first step's lift.
 pub struct KalmanEstimator {
