@@ -92,16 +92,27 @@ pub struct ControllerEntry {
 }
 
 impl ControllerParts<'_> {
-    /// The offset-free Kalman filter on the model, per `[controller.estimator]`.
+    /// The offset-free Kalman filter on the model, per `[controller.estimator]`; with
+    /// `deviation_covariance` it tracks the covariance of its estimate's deviation from the
+    /// plan in force (for an event trigger), else not (periodic MPC has no use for it, and it
+    /// costs six `n x n` products per step).
     ///
     /// # Errors
     /// As [`KalmanEstimator::new`].
-    pub fn estimator(&self) -> Result<Box<dyn StateEstimator>, TrackingError> {
-        Ok(Box::new(KalmanEstimator::new(
+    pub fn estimator(
+        &self,
+        deviation_covariance: bool,
+    ) -> Result<Box<dyn StateEstimator>, TrackingError> {
+        let estimator = KalmanEstimator::new(
             Arc::clone(&self.model),
             &self.config.estimator,
             self.config.mpc.max_horizon,
-        )?))
+        )?;
+        Ok(Box::new(if deviation_covariance {
+            estimator
+        } else {
+            estimator.without_deviation_covariance()
+        }))
     }
 }
 
@@ -170,14 +181,14 @@ fn build_rbf_apet_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>
 fn build_kf_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, TrackingError> {
     let controller = periodic(parts)?;
     Ok(Box::new(
-        controller.with_estimator(parts.estimator()?, "kf-"),
+        controller.with_estimator(parts.estimator(false)?, "kf-"),
     ))
 }
 
 fn build_kf_apet_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, TrackingError> {
     let controller = event_triggered(parts)?;
     Ok(Box::new(
-        controller.with_estimator(parts.estimator()?, "kf-"),
+        controller.with_estimator(parts.estimator(true)?, "kf-"),
     ))
 }
 

@@ -263,6 +263,8 @@ pub struct KalmanEstimator {
     pose: Pose,
     /// Whether the filter carries the input-only coordinates outside its covariance.
     known_inputs: bool,
+    /// Whether a solve starts the deviation covariance ([`StateEstimator::plan_solved`]).
+    tracks_deviation: bool,
     /// The lift of the current window, for the input-only coordinates.
     window_lift: LiftedState,
     disturbance_world: Option<[f64; 3]>,
@@ -529,6 +531,7 @@ impl KalmanEstimator {
             },
             pose: Pose::default(),
             known_inputs,
+            tracks_deviation: true,
             window_lift: LiftedState {
                 z: vec![0.0; n],
                 frame: None,
@@ -542,6 +545,16 @@ impl KalmanEstimator {
             map_offset: vec![0.0; nx],
             moved: vec![0.0; n],
         })
+    }
+
+    /// The same estimator without the deviation covariance: [`StateEstimator::plan_solved`]
+    /// does nothing and `StateEstimate::deviation_covariance` stays `None` (for a controller
+    /// whose schedule does not use it; the filter then propagates nothing extra).
+    pub fn without_deviation_covariance(mut self) -> Self {
+        self.tracks_deviation = false;
+        self.filter
+            .set_deviation_source(DeviationSource::Innovation);
+        self
     }
 
     /// The underlying filter (covariances, NIS, estimated `R`).
@@ -796,7 +809,7 @@ impl StateEstimator for KalmanEstimator {
 
     /// The plan starts from this step's estimate: the deviation covariance restarts at zero.
     fn plan_solved(&mut self) {
-        if self.started {
+        if self.started && self.tracks_deviation {
             self.filter.start_deviation();
             self.deviation_covariance = Some([0.0; POSE_DIM * POSE_DIM]);
         }
