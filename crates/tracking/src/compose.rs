@@ -92,16 +92,33 @@ pub struct ControllerEntry {
 }
 
 impl ControllerParts<'_> {
-    /// The offset-free Kalman filter on the model, per `[controller.estimator]`.
+    /// The offset-free Kalman filter on the model, per `[controller.estimator]`, for an event
+    /// trigger: it tracks the covariance of its estimate's deviation from the plan in force
+    /// when `trigger_covariance` asks for it.
     ///
     /// # Errors
     /// As [`KalmanEstimator::new`].
     pub fn estimator(&self) -> Result<Box<dyn StateEstimator>, TrackingError> {
-        Ok(Box::new(KalmanEstimator::new(
+        Ok(Box::new(self.kalman_estimator()?))
+    }
+
+    /// [`ControllerParts::estimator`] for periodic MPC, which has no use for the deviation
+    /// covariance (it costs six `n x n` products per step): never tracked.
+    ///
+    /// # Errors
+    /// As [`KalmanEstimator::new`].
+    pub fn periodic_estimator(&self) -> Result<Box<dyn StateEstimator>, TrackingError> {
+        Ok(Box::new(
+            self.kalman_estimator()?.without_deviation_covariance(),
+        ))
+    }
+
+    fn kalman_estimator(&self) -> Result<KalmanEstimator, TrackingError> {
+        Ok(KalmanEstimator::new(
             Arc::clone(&self.model),
             &self.config.estimator,
             self.config.mpc.max_horizon,
-        )?))
+        )?)
     }
 }
 
@@ -170,7 +187,7 @@ fn build_rbf_apet_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>
 fn build_kf_mpc(parts: &ControllerParts<'_>) -> Result<Box<dyn Controller>, TrackingError> {
     let controller = periodic(parts)?;
     Ok(Box::new(
-        controller.with_estimator(parts.estimator()?, "kf-"),
+        controller.with_estimator(parts.periodic_estimator()?, "kf-"),
     ))
 }
 

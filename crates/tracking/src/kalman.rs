@@ -10,8 +10,8 @@ use crate::error::TrackingError;
 use event_trigger::{DEFAULT_SPREAD_WINDOW, NoiseSpreadEstimator};
 use faer::Mat;
 use lifted_estimator::{
-    DisturbanceAdaptation, DisturbanceModel, EstimatorError, FilterSettings, LiftedKalmanFilter,
-    LiftedSystem, MeasurementNoise,
+    DeviationSource, DisturbanceAdaptation, DisturbanceModel, EstimatorError, FilterSettings,
+    LiftedKalmanFilter, LiftedSystem, MeasurementNoise,
 };
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
@@ -68,6 +68,46 @@ pub struct EstimatorConfig {
     /// The disturbance model: `output_drift` (a per-step drift of the pose, `C B_d = I`) or
     /// `none` (a plain Kalman filter).
     pub disturbance: DisturbanceKind,
+    /// What `kf-apet-mpc`'s noise-aware trigger normalises the estimated pose's deviation from
+    /// the plan by: `pose_spread` (as for every APET controller: the model's prediction noise
+    /// and the spread of the poses the trigger is given, here the estimated ones), or the
+    /// filter's own covariance of that deviation (`StateEstimate::deviation_covariance`) made
+    /// of `measurement` noise alone or of the whole `innovation`. Default
+    /// [`TriggerCovariance::PoseSpread`], chosen on the tuning cases (crate README of
+    /// `lifted-estimator`, "The trigger on the filter's covariance").
+    pub trigger_covariance: TriggerCovariance,
+}
+
+/// What `kf-apet-mpc`'s trigger normalises by ([`EstimatorConfig::trigger_covariance`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TriggerCovariance {
+    /// No covariance from the filter: the trigger's own prediction noise and the spread of
+    /// the estimated poses. The estimated poses are smoothed, so this under-states their
+    /// deviation's covariance and the trigger fires more often than its false-alarm
+    /// probability (`tracking/tests/trigger_covariance.rs`); on the tuning cases that bought
+    /// lower IAE than either calibrated form.
+    #[default]
+    PoseSpread,
+    /// [`DeviationSource::Measurement`]: only the measurement noise (the true system follows
+    /// the plan exactly), so that a deviation the model's residual causes fires the trigger,
+    /// as it does for the controllers without a filter (whose prediction noise leaves `Q`
+    /// out).
+    Measurement,
+    /// [`DeviationSource::Innovation`]: `K S K'`, the whole innovation, calibrated for an
+    /// exact model with process noise `Q`.
+    Innovation,
+}
+
+impl TriggerCovariance {
+    /// The filter's deviation source, `None` for [`TriggerCovariance::PoseSpread`].
+    fn source(self) -> Option<DeviationSource> {
+        match self {
+            Self::PoseSpread => None,
+            Self::Measurement => Some(DeviationSource::Measurement),
+            Self::Innovation => Some(DeviationSource::Innovation),
+        }
+    }
 }
 
 /// Where the `kf-*` estimator's measurement noise `R` comes from when it is not given.
@@ -112,6 +152,7 @@ impl Default for EstimatorConfig {
             disturbance_significance: 0.2,
             known_input_coordinates: false,
             disturbance: DisturbanceKind::OutputDrift,
+            trigger_covariance: TriggerCovariance::PoseSpread,
         }
     }
 }
@@ -199,6 +240,17 @@ fn diagonal(values: &[f64]) -> Mat<f64> {
 /// disturbance enters the prediction through `B_d`: the planner adds
 /// `C sum_{j < i} A^j B_d d` to the prediction of `y(k + i)`.
 ///
+/// When a plan is solved from the estimate ([`StateEstimator::plan_solved`]) the filter starts
+/// the covariance of its estimate's deviation from that plan's open-loop prediction
+/// ([`lifted_estimator::LiftedKalmanFilter::start_deviation`], of the source
+/// [`EstimatorConfig::trigger_covariance`] says); the estimate carries its pose block, moved
+/// into the world frame, as `StateEstimate::deviation_covariance`. It assumes the plan's
+/// commands are applied: the feedback between solves (`Planner::between_solves`) makes the
+/// real deviation contract faster, so the covariance is on the large side: on
+/// s_curve_noise_1cm (20 seeds) the median share of intervals that end at the first check,
+/// nominally the false-alarm probability 0.2, was 0.206 with the plan applied open loop
+/// (`between_solves = "open_loop"`) and 0.182 with the feedback.
+///
 /// Nothing is allocated after construction except the first step's lift.
 pub struct KalmanEstimator {
     model: Arc<dyn LiftedModel>,
@@ -222,9 +274,14 @@ pub struct KalmanEstimator {
     pose: Pose,
     /// Whether the filter carries the input-only coordinates outside its covariance.
     known_inputs: bool,
+    /// Whether a solve starts the deviation covariance ([`StateEstimator::plan_solved`]).
+    tracks_deviation: bool,
     /// The lift of the current window, for the input-only coordinates.
     window_lift: LiftedState,
     disturbance_world: Option<[f64; 3]>,
+    /// The covariance of the estimated pose's deviation from the open-loop prediction of the
+    /// plan solved last from the estimate, world frame, row-major; `None` before a plan.
+    deviation_covariance: Option<[f64; POSE_DIM * POSE_DIM]>,
     /// The chi-square quantile the disturbance's statistic must exceed to be used, `None`
     /// without the test (`disturbance_significance = 0` or no disturbance channel).
     significance_threshold: Option<f64>,
@@ -454,13 +511,17 @@ impl KalmanEstimator {
         };
         let response_gains =
             disturbance_response_gains(&system.a, &system.c, &disturbance.b_d, max_horizon);
-        let filter = LiftedKalmanFilter::with_known_coordinates(
+        let mut filter = LiftedKalmanFilter::with_known_coordinates(
             system,
             disturbance,
             settings,
             known,
             &vec![0.0; n],
         )?;
+        let deviation_source = config.trigger_covariance.source();
+        if let Some(source) = deviation_source {
+            filter.set_deviation_source(source);
+        }
         let measures_noise = config.measurement_noise.is_none()
             && config.measurement_noise_estimate == MeasurementNoiseEstimate::PoseDifferences;
         let nx = n + n_d;
@@ -484,11 +545,13 @@ impl KalmanEstimator {
             },
             pose: Pose::default(),
             known_inputs,
+            tracks_deviation: deviation_source.is_some(),
             window_lift: LiftedState {
                 z: vec![0.0; n],
                 frame: None,
             },
             disturbance_world: None,
+            deviation_covariance: None,
             offsets: vec![0.0; POSE_DIM * max_horizon],
             significance_threshold,
             disturbance_used: [0.0; POSE_DIM],
@@ -496,6 +559,16 @@ impl KalmanEstimator {
             map_offset: vec![0.0; nx],
             moved: vec![0.0; n],
         })
+    }
+
+    /// The same estimator without the deviation covariance: [`StateEstimator::plan_solved`]
+    /// does nothing and `StateEstimate::deviation_covariance` stays `None` (for a controller
+    /// whose schedule does not use it; the filter then propagates nothing extra).
+    pub fn without_deviation_covariance(mut self) -> Self {
+        self.tracks_deviation = false;
+        self.filter
+            .set_deviation_source(DeviationSource::Innovation);
+        self
     }
 
     /// The underlying filter (covariances, NIS, estimated `R`).
@@ -671,6 +744,39 @@ impl KalmanEstimator {
         {
             *offset = gains.iter().zip(d).map(|(g, dj)| g * dj).sum();
         }
+        self.publish_deviation_covariance()?;
+        Ok(())
+    }
+
+    /// The filter's `C Sigma C'` (the pose deviation from the plan's open-loop prediction, in
+    /// the frame of the filter's state) moved into the world frame: the position block
+    /// rotated by the frame's heading, the heading row unchanged.
+    fn publish_deviation_covariance(&mut self) -> Result<(), DynError> {
+        let mut local = [0.0; POSE_DIM * POSE_DIM];
+        if !self.filter.deviation_output_covariance(&mut local)? {
+            self.deviation_covariance = None;
+            return Ok(());
+        }
+        let (sin, cos) = self
+            .lifted
+            .frame
+            .map_or((0.0, 1.0), |origin| origin.yaw.sin_cos());
+        let rotation = [cos, -sin, 0.0, sin, cos, 0.0, 0.0, 0.0, 1.0];
+        let mut world = [0.0; POSE_DIM * POSE_DIM];
+        for i in 0..POSE_DIM {
+            for j in 0..POSE_DIM {
+                let mut sum = 0.0;
+                for a in 0..POSE_DIM {
+                    for b in 0..POSE_DIM {
+                        sum += rotation[i * POSE_DIM + a]
+                            * local[a * POSE_DIM + b]
+                            * rotation[j * POSE_DIM + b];
+                    }
+                }
+                world[i * POSE_DIM + j] = sum;
+            }
+        }
+        self.deviation_covariance = Some(world);
         Ok(())
     }
 }
@@ -711,11 +817,21 @@ impl StateEstimator for KalmanEstimator {
             pose: self.pose,
             output_offsets: &self.offsets,
             disturbance: self.disturbance_world,
+            deviation_covariance: self.deviation_covariance,
         })
+    }
+
+    /// The plan starts from this step's estimate: the deviation covariance restarts at zero.
+    fn plan_solved(&mut self) {
+        if self.started && self.tracks_deviation {
+            self.filter.start_deviation();
+            self.deviation_covariance = Some([0.0; POSE_DIM * POSE_DIM]);
+        }
     }
 
     fn reset(&mut self) {
         self.started = false;
         self.disturbance_world = None;
+        self.deviation_covariance = None;
     }
 }
