@@ -109,7 +109,12 @@ pub fn fit_diagnostics(model: &KoopmanModel) -> String {
     );
     if let Some(stability) = &t.stability {
         let how = if stability.constraints > 0 {
-            format!("{} gain constraints, margin", stability.constraints)
+            let steps = if stability.linearised_steps > 0 {
+                format!(" and {} linearised steps", stability.linearised_steps)
+            } else {
+                String::new()
+            };
+            format!("{} gain constraints{steps}, margin", stability.constraints)
         } else {
             format!(
                 "{} unstable and {} partner eigenvalues moved to 1 - shift,",
@@ -166,10 +171,14 @@ pub fn parse_stability(text: &str) -> Result<Stability, ExperimentsError> {
         "unconstrained" => Ok(Stability::Unconstrained),
         "constrained_least_squares" => Ok(Stability::ConstrainedLeastSquares),
         "constrained_least_squares_keep_inputs" => Ok(Stability::ConstrainedLeastSquaresKeepInputs),
+        "constrained_least_squares_optimum" => Ok(Stability::ConstrainedLeastSquaresOptimum),
+        "constrained_least_squares_optimum_keep_inputs" => {
+            Ok(Stability::ConstrainedLeastSquaresOptimumKeepInputs)
+        }
         other => Err(ExperimentsError::UnknownOption {
             option: "stability option",
             value: other.to_owned(),
-            expected: "constrained, constrained_least_squares, constrained_least_squares_keep_inputs or unconstrained",
+            expected: "constrained, constrained_least_squares, constrained_least_squares_keep_inputs, constrained_least_squares_optimum, constrained_least_squares_optimum_keep_inputs or unconstrained",
         }),
     }
 }
@@ -398,6 +407,10 @@ pub fn stability_name(stability: Stability) -> &'static str {
         Stability::Constrained => "constrained",
         Stability::ConstrainedLeastSquares => "constrained_least_squares",
         Stability::ConstrainedLeastSquaresKeepInputs => "constrained_least_squares_keep_inputs",
+        Stability::ConstrainedLeastSquaresOptimum => "constrained_least_squares_optimum",
+        Stability::ConstrainedLeastSquaresOptimumKeepInputs => {
+            "constrained_least_squares_optimum_keep_inputs"
+        }
     }
 }
 
@@ -483,6 +496,8 @@ mod tests {
             Stability::Constrained,
             Stability::ConstrainedLeastSquares,
             Stability::ConstrainedLeastSquaresKeepInputs,
+            Stability::ConstrainedLeastSquaresOptimum,
+            Stability::ConstrainedLeastSquaresOptimumKeepInputs,
         ] {
             let name = stability_name(stability);
             assert_eq!(parse_stability(name).expect(name), stability);
@@ -561,7 +576,7 @@ mod tests {
         let error = parse_stability("stable").expect_err("unknown");
         assert_eq!(
             error.to_string(),
-            "unknown stability option \"stable\" (constrained, constrained_least_squares, constrained_least_squares_keep_inputs or unconstrained)"
+            "unknown stability option \"stable\" (constrained, constrained_least_squares, constrained_least_squares_keep_inputs, constrained_least_squares_optimum, constrained_least_squares_optimum_keep_inputs or unconstrained)"
         );
     }
 }

@@ -60,6 +60,7 @@ pub use spec::{
 };
 pub use stability::{
     CONSTRAINED_LS_MARGIN, GainConstraint, MAX_GAIN_CONSTRAINTS, MAX_PARTNERS, PartialSchur,
-    STABILITY_SHIFTS, StabilityReport, constrained_state_matrix, constraint_generation,
+    MAX_LINEARISED_STEPS, STABILITY_SHIFTS, StabilityReport, constrained_optimum,
+    constrained_state_matrix, constraint_generation,
     gain_constrained_least_squares, partial_schur, stable_projection,
 };

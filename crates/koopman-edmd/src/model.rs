@@ -11,7 +11,7 @@ use crate::regression::{
 };
 use crate::spec::{Frame, ModelSpec, OutputMap, Scaling, Solver, Stability, Structure};
 use crate::stability::{
-    Gram, InputTerms, StabilityReport, constrain_regression, constrained_least_squares_regression,
+    ConstrainedSolver, Gram, InputTerms, StabilityReport, constrain_regression, constrained_least_squares_regression,
 };
 use faer::reborrow::{Reborrow, ReborrowMut};
 use faer::{Mat, MatMut, MatRef};
@@ -551,24 +551,31 @@ impl KoopmanModel {
         )?;
         let (regression, stability) = match solved.gram {
             Some(gram) => {
-                let (regression, report) = match spec.stability {
-                    Stability::ConstrainedLeastSquares => constrained_least_squares_regression(
+                let least_squares = match spec.stability {
+                    Stability::ConstrainedLeastSquares => {
+                        Some((InputTerms::Refitted, ConstrainedSolver::FirstStable))
+                    }
+                    Stability::ConstrainedLeastSquaresKeepInputs => {
+                        Some((InputTerms::Kept, ConstrainedSolver::FirstStable))
+                    }
+                    Stability::ConstrainedLeastSquaresOptimum => {
+                        Some((InputTerms::Refitted, ConstrainedSolver::Optimum))
+                    }
+                    Stability::ConstrainedLeastSquaresOptimumKeepInputs => {
+                        Some((InputTerms::Kept, ConstrainedSolver::Optimum))
+                    }
+                    Stability::Constrained | Stability::Unconstrained => None,
+                };
+                let (regression, report) = match least_squares {
+                    Some((input_terms, solver)) => constrained_least_squares_regression(
                         solved.dynamics,
                         &gram,
                         n_lift,
                         spec.ridge,
-                        InputTerms::Refitted,
+                        input_terms,
+                        solver,
                     )?,
-                    Stability::ConstrainedLeastSquaresKeepInputs => {
-                        constrained_least_squares_regression(
-                            solved.dynamics,
-                            &gram,
-                            n_lift,
-                            spec.ridge,
-                            InputTerms::Kept,
-                        )?
-                    }
-                    _ => constrain_regression(solved.dynamics, &gram, n_lift, spec.ridge)?,
+                    None => constrain_regression(solved.dynamics, &gram, n_lift, spec.ridge)?,
                 };
                 (regression, Some(report))
             }

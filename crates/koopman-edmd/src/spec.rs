@@ -245,6 +245,14 @@ pub enum Stability {
     /// best stays, and only the free response is made stable. A stable least-squares `A`
     /// is kept as it is.
     ConstrainedLeastSquaresKeepInputs,
+    /// The constrained least squares of `ConstrainedLeastSquares` continued past the first
+    /// stable iterate to a local optimum over the stable set, by steps under the linearised
+    /// moduli of the eigenvalues near the unit circle, each kept stable
+    /// (`crate::stability::constrained_optimum`). A stable least-squares `A` is kept as it is.
+    ConstrainedLeastSquaresOptimum,
+    /// `ConstrainedLeastSquaresOptimum` over `A` alone, `B` and the `N_i` kept as the
+    /// unconstrained least squares gives them.
+    ConstrainedLeastSquaresOptimumKeepInputs,
 }
 
 /// Everything that defines a model before it sees data: the lifting and the fit options.

@@ -50,6 +50,16 @@ pub struct StabilityReport {
     /// Gain constraints added by constraint generation (0 for the Schur projection).
     #[serde(default)]
     pub constraints: usize,
+    /// Steps of the linearised-radius continuation past the first stable iterate
+    /// ([`constrained_optimum`]; 0 for the other options, and then not written, so the
+    /// description of a model fitted by them is unchanged).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub linearised_steps: usize,
+}
+
+/// `skip_serializing_if` of a count that is absent when zero.
+fn is_zero(count: &usize) -> bool {
+    *count == 0
 }
 
 impl StabilityReport {
@@ -64,6 +74,7 @@ impl StabilityReport {
             partners: 0,
             shift: 0.0,
             constraints: 0,
+            linearised_steps: 0,
         }
     }
 }
@@ -442,6 +453,7 @@ pub(crate) fn constrain_regression(
         partners,
         shift,
         constraints: 0,
+        linearised_steps: 0,
     };
     Ok((
         Regression {
@@ -729,6 +741,253 @@ fn refine_along_segment(
     Ok(best)
 }
 
+/// Most linearised steps [`constrained_optimum`] takes past the first stable iterate.
+pub const MAX_LINEARISED_STEPS: usize = 200;
+
+/// Eigenvalues of modulus above `1 - LINEARISED_BAND` are linearised at each step: the ones
+/// the step can push out of the disc (one further inside that crosses is caught by the
+/// stability check of the line search and is in the band at the next step).
+const LINEARISED_BAND: f64 = 0.05;
+
+/// The continuation stops when a step lowers the objective's excess over the unconstrained
+/// optimum by less than this fraction of it.
+const LINEARISED_TOLERANCE: f64 = 1e-6;
+
+/// Halvings of the line search of a linearised step before the continuation stops.
+const LINE_SEARCH_HALVINGS: usize = 30;
+
+/// Iterations of the Newton start of [`constrained_optimum`] from the unconstrained optimum.
+const NEWTON_STEPS: usize = 12;
+
+/// A linear constraint `<C, A> = sum_ab C_ab A_ab <= bound` on the `A` of a fit (`C` is
+/// `n x n`): a gain constraint is `C = u v'`, a linearised eigenvalue modulus has rank 2.
+#[derive(Debug, Clone)]
+struct LinearConstraint {
+    matrix: Mat<f64>,
+    bound: f64,
+}
+
+/// The least squares of [`gain_constrained_least_squares`] under general linear
+/// constraints, by the same dual: with `E_i = [C_i'; 0]` (`p x n`) and `W_i = H^-1 E_i`,
+/// `K = K0 - sum_i mu_i W_i`, `mu >= 0` minimising `mu' M mu / 2 - mu' (g - d)` with
+/// `M_ij = <E_i, W_j>` and `g_i = <E_i, K0>`.
+fn linearly_constrained_least_squares(
+    llt: &faer::linalg::solvers::Llt<f64>,
+    k0: &Mat<f64>,
+    constraints: &[LinearConstraint],
+) -> Result<Mat<f64>, KoopmanError> {
+    use faer::linalg::solvers::Solve;
+    let (p, n) = (k0.nrows(), k0.ncols());
+    if constraints.is_empty() {
+        return Ok(k0.clone());
+    }
+    let extended: Vec<Mat<f64>> = constraints
+        .iter()
+        .map(|c| Mat::from_fn(p, n, |i, j| if i < n { c.matrix[(j, i)] } else { 0.0 }))
+        .collect();
+    let solved: Vec<Mat<f64>> = extended.iter().map(|e| llt.solve(e)).collect();
+    let inner = |x: &Mat<f64>, y: &Mat<f64>| -> f64 {
+        let mut total = 0.0;
+        for j in 0..n {
+            for i in 0..n {
+                total += x[(i, j)] * y[(i, j)];
+            }
+        }
+        total
+    };
+    let violation: Vec<f64> = extended
+        .iter()
+        .zip(constraints)
+        .map(|(e, c)| inner(e, k0) - c.bound)
+        .collect();
+    let r = constraints.len();
+    let curvature = Mat::from_fn(r, r, |i, j| inner(&extended[i], &solved[j]));
+    let multipliers = solve_dual(
+        r,
+        |i, j| 0.5 * (curvature[(i, j)] + curvature[(j, i)]),
+        &violation,
+    )?;
+    let mut k = k0.clone();
+    for (mu, w) in multipliers.iter().zip(&solved) {
+        if *mu != 0.0 {
+            k -= w * faer::Scale(*mu);
+        }
+    }
+    Ok(k)
+}
+
+/// The first-order constraints on the eigenvalues of `A` of modulus above
+/// `1 - LINEARISED_BAND`: `|lambda(A)| ~ |lambda_c| + Re(conj(lambda_c) / |lambda_c| z' (A -
+/// A_c) x) <= 1 - margin` at the current `A_c`, with `x` the right eigenvector and `z'` the
+/// matching row of the inverse of the eigenvector matrix (`z' x = 1`); one per complex pair,
+/// each scaled to a unit `C` (the dual QP's tolerances are absolute).
+fn linearised_radius_constraints(
+    a: MatRef<'_, f64>,
+    margin: f64,
+) -> Result<Vec<LinearConstraint>, KoopmanError> {
+    use faer::linalg::solvers::Solve;
+    let n = a.nrows();
+    let eigen = a.eigen().map_err(|_| KoopmanError::Numerical {
+        what: "eigen-decomposition of A in the linearised continuation",
+    })?;
+    let values = eigen.S();
+    let vectors = eigen.U();
+    let lu = vectors.transpose().to_owned().partial_piv_lu();
+    let mut constraints = Vec::new();
+    for index in 0..n {
+        let value = values[index];
+        let modulus = value.norm();
+        if value.im < 0.0 || modulus <= 1.0 - LINEARISED_BAND || modulus == 0.0 {
+            continue;
+        }
+        let unit = Mat::from_fn(n, 1, |i, _| {
+            if i == index {
+                c64::new(1.0, 0.0)
+            } else {
+                c64::new(0.0, 0.0)
+            }
+        });
+        let row = lu.solve(&unit);
+        let phase = value.conj() * (1.0 / modulus);
+        let right = vectors.col(index);
+        let matrix = Mat::from_fn(n, n, |i, j| (phase * row[(i, 0)] * right[j]).re);
+        let size = matrix.norm_l2();
+        if !(size.is_finite() && size > 0.0) {
+            continue;
+        }
+        let at_current: f64 = (0..n)
+            .flat_map(|j| (0..n).map(move |i| (i, j)))
+            .map(|(i, j)| matrix[(i, j)] * a[(i, j)])
+            .sum();
+        constraints.push(LinearConstraint {
+            bound: (1.0 - margin - modulus + at_current) / size,
+            matrix: matrix * faer::Scale(1.0 / size),
+        });
+    }
+    Ok(constraints)
+}
+
+/// The constrained least squares continued past the first stable iterate towards a local
+/// optimum over the stable set: from the result of [`constraint_generation`] (stable), each
+/// step linearises the moduli of the eigenvalues near the unit circle at the current `A`
+/// (exact to first order where the gain cuts are only supporting half-spaces of the much
+/// smaller set `sigma_max(A) <= 1`), solves the least squares under those linear
+/// constraints, and moves towards it by the longest of `1, 1/2, 1/4, ...` of the way that
+/// lowers the objective and still computes with `rho(A) <= 1 - margin / 2`. So every iterate
+/// is stable, the objective only falls, and the result is never worse than constraint
+/// generation's. It stops when a step gains less than `LINEARISED_TOLERANCE` of the excess
+/// over the unconstrained optimum, when no fraction of a step is accepted, or after
+/// [`MAX_LINEARISED_STEPS`]. Returns `K`, the gain constraints and the accepted steps.
+///
+/// # Errors
+/// As [`constraint_generation`], and [`KoopmanError::Numerical`] when an eigen-decomposition
+/// fails.
+pub fn constrained_optimum(
+    h: MatRef<'_, f64>,
+    v: MatRef<'_, f64>,
+    margin: f64,
+) -> Result<(Mat<f64>, usize, usize), KoopmanError> {
+    use faer::linalg::solvers::Solve;
+    let n = v.ncols();
+    let (first_stable, constraints) = constraint_generation(h, v, margin)?;
+    if constraints == 0 {
+        return Ok((first_stable, 0, 0));
+    }
+    let stable = |k: &Mat<f64>| -> Result<bool, KoopmanError> {
+        let a = k.subrows(0, n).transpose().to_owned();
+        Ok(spectral_radius(a.as_ref())? <= 1.0 - 0.5 * margin)
+    };
+    let objective = |k: &Mat<f64>| -> f64 {
+        let hk = h * k;
+        let mut total = 0.0;
+        for j in 0..n {
+            for i in 0..k.nrows() {
+                total += k[(i, j)] * (hk[(i, j)] - 2.0 * v[(i, j)]);
+            }
+        }
+        total
+    };
+    let llt = h.llt(Side::Lower).map_err(|_| KoopmanError::Numerical {
+        what: "cholesky of the constrained least squares' quadratic form",
+    })?;
+    let k0 = llt.solve(v);
+    let optimum = objective(&k0);
+    let mut value = objective(&first_stable);
+    let mut current = first_stable;
+    // Newton's iteration on the linearised moduli from the unconstrained optimum: each
+    // iterate is the least squares under the constraints linearised at the one before, so it
+    // converges (quadratically, for simple eigenvalues) to the boundary point nearest `K0`,
+    // which the gain cuts may have left for another, more costly one. Its iterates need not
+    // be stable; the best stable one, if better, is where the descent starts.
+    let mut newton = k0.clone();
+    for _ in 0..NEWTON_STEPS {
+        let a = newton.subrows(0, n).transpose().to_owned();
+        let linearised = linearised_radius_constraints(a.as_ref(), margin)?;
+        newton = linearly_constrained_least_squares(&llt, &k0, &linearised)?;
+        let newton_value = objective(&newton);
+        if newton_value < value && stable(&newton)? {
+            value = newton_value;
+            current = newton.clone();
+        }
+    }
+    let mut steps = 0;
+    while steps < MAX_LINEARISED_STEPS {
+        let a = current.subrows(0, n).transpose().to_owned();
+        let linearised = linearised_radius_constraints(a.as_ref(), margin)?;
+        let target = linearly_constrained_least_squares(&llt, &k0, &linearised)?;
+        let direction = &target - &current;
+        let mut fraction = 1.0;
+        let mut accepted = None;
+        for _ in 0..LINE_SEARCH_HALVINGS {
+            let candidate = &current + &direction * faer::Scale(fraction);
+            let candidate_value = objective(&candidate);
+            if candidate_value < value && stable(&candidate)? {
+                accepted = Some((candidate, candidate_value));
+                break;
+            }
+            fraction *= 0.5;
+        }
+        let Some((candidate, candidate_value)) = accepted else {
+            break;
+        };
+        let gain = value - candidate_value;
+        let excess = value - optimum;
+        current = candidate;
+        value = candidate_value;
+        steps += 1;
+        if gain <= LINEARISED_TOLERANCE * excess {
+            break;
+        }
+    }
+    Ok((current, constraints, steps))
+}
+
+/// Which solver of the constrained least squares.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum ConstrainedSolver {
+    /// [`constraint_generation`]: the first stable iterate, refined along two segments.
+    FirstStable,
+    /// [`constrained_optimum`]: continued to a local optimum over the stable set.
+    Optimum,
+}
+
+impl ConstrainedSolver {
+    /// `K`, the gain constraints and the linearised steps of the problem `(h, v)`.
+    fn solve(
+        self,
+        h: MatRef<'_, f64>,
+        v: MatRef<'_, f64>,
+        margin: f64,
+    ) -> Result<(Mat<f64>, usize, usize), KoopmanError> {
+        match self {
+            Self::FirstStable => {
+                constraint_generation(h, v, margin).map(|(k, constraints)| (k, constraints, 0))
+            }
+            Self::Optimum => constrained_optimum(h, v, margin),
+        }
+    }
+}
+
 /// Which rows of `K` the constrained least squares refits with `A`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum InputTerms {
@@ -759,13 +1018,26 @@ pub fn constrained_state_matrix(
             what: "shapes of the constrained least squares over A alone",
         });
     }
-    let free = p - n;
+    state_matrix_by(h, v, k0, margin, ConstrainedSolver::FirstStable)
+        .map(|(k, constraints, _)| (k, constraints))
+}
+
+/// [`constrained_state_matrix`] by either solver (shapes checked by the caller).
+fn state_matrix_by(
+    h: MatRef<'_, f64>,
+    v: MatRef<'_, f64>,
+    k0: MatRef<'_, f64>,
+    margin: f64,
+    solver: ConstrainedSolver,
+) -> Result<(Mat<f64>, usize, usize), KoopmanError> {
+    let n = v.ncols();
+    let free = h.nrows() - n;
     let h_zz = h.submatrix(0, 0, n, n).to_owned();
     let v_z = v.subrows(0, n) - h.submatrix(0, n, n, free) * k0.subrows(n, free);
-    let (a_rows, constraints) = constraint_generation(h_zz.as_ref(), v_z.as_ref(), margin)?;
+    let (a_rows, constraints, steps) = solver.solve(h_zz.as_ref(), v_z.as_ref(), margin)?;
     let mut k = k0.to_owned();
     k.as_mut().subrows_mut(0, n).copy_from(&a_rows);
-    Ok((k, constraints))
+    Ok((k, constraints, steps))
 }
 
 /// The stability-constrained regression by constraint generation ([`constraint_generation`]
@@ -780,6 +1052,7 @@ pub(crate) fn constrained_least_squares_regression(
     n: usize,
     ridge: f64,
     input_terms: InputTerms,
+    solver: ConstrainedSolver,
 ) -> Result<(Regression, StabilityReport), KoopmanError> {
     let a = unconstrained
         .coefficients
@@ -803,15 +1076,14 @@ pub(crate) fn constrained_least_squares_regression(
     for i in 0..h.nrows() {
         h[(i, i)] += gram.samples as f64 * ridge;
     }
-    let (coefficients, constraints) = match input_terms {
-        InputTerms::Refitted => {
-            constraint_generation(h.as_ref(), gram.v.as_ref(), CONSTRAINED_LS_MARGIN)?
-        }
-        InputTerms::Kept => constrained_state_matrix(
+    let (coefficients, constraints, linearised_steps) = match input_terms {
+        InputTerms::Refitted => solver.solve(h.as_ref(), gram.v.as_ref(), CONSTRAINED_LS_MARGIN)?,
+        InputTerms::Kept => state_matrix_by(
             h.as_ref(),
             gram.v.as_ref(),
             unconstrained.coefficients.as_ref(),
             CONSTRAINED_LS_MARGIN,
+            solver,
         )?,
     };
     let residual = gram.relative_residual(coefficients.as_ref());
@@ -825,6 +1097,7 @@ pub(crate) fn constrained_least_squares_regression(
         partners: 0,
         shift: CONSTRAINED_LS_MARGIN,
         constraints,
+        linearised_steps,
     };
     Ok((
         Regression {
