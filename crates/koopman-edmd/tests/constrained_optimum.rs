@@ -1,0 +1,188 @@
+//! The constrained least squares continued past the first stable iterate
+//! (`stability = "constrained_least_squares_optimum"`, `constrained_optimum`) against closed
+//! forms: the nearest stable matrix of a non-normal 2 x 2 (the smallest singular triple of
+//! `A0 - (1 - margin) I`, where constraint generation's first stable iterate is far from it),
+//! the scalar system's optimum (`a` on the bound, `b` refitted, or kept with the keep-inputs
+//! option), and `rho(A) <= 1` of the stored matrices of random unstable fits, never with a
+//! larger one-step residual than constraint generation's.
+
+use faer::Mat;
+use koopman_edmd::{
+    CONSTRAINED_LS_MARGIN, KoopmanModel, ModelSpec, Observable, Scaling, Stability,
+    constrained_optimum, constraint_generation, spectral_radius,
+};
+use proptest::prelude::*;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use tracking_core::LiftedModel;
+
+mod common;
+use common::{linear_runs, matrix};
+
+fn spec_with(stability: Stability) -> ModelSpec {
+    ModelSpec {
+        scaling: Scaling::None,
+        stability,
+        ..ModelSpec::with_observables(vec![Observable::Output])
+    }
+}
+
+/// The smallest singular value of a complex 2 x 2 `[[a, b], [c, d]]` from its Frobenius norm
+/// and determinant: `sigma_min^2 = (F - sqrt(F^2 - 4 |det|^2)) / 2`.
+fn smallest_singular_value(entries: [(f64, f64); 4]) -> f64 {
+    let [a, b, c, d] = entries;
+    let frobenius: f64 = entries.iter().map(|(re, im)| re * re + im * im).sum();
+    let det = (
+        a.0 * d.0 - a.1 * d.1 - (b.0 * c.0 - b.1 * c.1),
+        a.0 * d.1 + a.1 * d.0 - (b.0 * c.1 + b.1 * c.0),
+    );
+    let det2 = det.0 * det.0 + det.1 * det.1;
+    (0.5 * (frobenius - (frobenius * frobenius - 4.0 * det2).max(0.0).sqrt())).sqrt()
+}
+
+#[test]
+fn a_non_normal_2x2_gets_its_nearest_stable_matrix() {
+    // min ||A - A0||_F^2 over rho(A) <= 1 - margin (H = I, no inputs: K = A', V = A0'). Any
+    // A = A0 + E with an eigenvalue z has A0 - z I + E singular, so ||E||_F >= sigma_min(A0 -
+    // z I); on the circle |z| = 1 - margin that bound is smallest at z = 1 - margin (checked
+    // on a grid below), where the real rank-one E = -sigma u v' of the smallest singular triple
+    // attains it with the other eigenvalue inside: the optimum in closed form.
+    let margin = CONSTRAINED_LS_MARGIN;
+    let a0 = matrix(&[&[1.05, 0.6], &[0.0, 0.5]]);
+    let bound = 1.0 - margin;
+    let m = [
+        a0[(0, 0)] - bound,
+        a0[(0, 1)],
+        a0[(1, 0)],
+        a0[(1, 1)] - bound,
+    ];
+    // M'M = [[s11, s12], [s12, s22]], its smaller eigenvalue sigma^2 and eigenvector v.
+    let s11 = m[0] * m[0] + m[2] * m[2];
+    let s12 = m[0] * m[1] + m[2] * m[3];
+    let s22 = m[1] * m[1] + m[3] * m[3];
+    let trace = s11 + s22;
+    let det = s11 * s22 - s12 * s12;
+    let sigma2 = 0.5 * (trace - (trace * trace - 4.0 * det).sqrt());
+    let sigma = sigma2.sqrt();
+    let (v0, v1) = (s12, sigma2 - s11);
+    let norm = (v0 * v0 + v1 * v1).sqrt();
+    let (v0, v1) = (v0 / norm, v1 / norm);
+    let (u0, u1) = ((m[0] * v0 + m[1] * v1) / sigma, (m[2] * v0 + m[3] * v1) / sigma);
+    let nearest = Mat::from_fn(2, 2, |i, j| {
+        a0[(i, j)] - sigma * [u0, u1][i] * [v0, v1][j]
+    });
+    for step in 1..=720 {
+        let angle = std::f64::consts::PI * f64::from(step) / 720.0;
+        let z = (bound * angle.cos(), bound * angle.sin());
+        let shifted = [
+            (a0[(0, 0)] - z.0, -z.1),
+            (a0[(0, 1)], 0.0),
+            (a0[(1, 0)], 0.0),
+            (a0[(1, 1)] - z.0, -z.1),
+        ];
+        assert!(smallest_singular_value(shifted) > sigma, "angle {angle}");
+    }
+    let eigenvalues = spectral_radius(nearest.as_ref()).expect("eigenvalues");
+    assert!((eigenvalues - bound).abs() < 1e-12, "{eigenvalues}");
+
+    let h = Mat::<f64>::identity(2, 2);
+    let v = a0.transpose().to_owned();
+    let (k, constraints, steps) =
+        constrained_optimum(h.as_ref(), v.as_ref(), margin).expect("optimum");
+    let a = k.transpose().to_owned();
+    assert!(constraints >= 1, "{constraints} {steps}");
+    assert!(
+        (&a - &nearest).norm_max() < 1e-7,
+        "{a:?} against {nearest:?}"
+    );
+    assert!(spectral_radius(a.as_ref()).expect("eigenvalues") <= 1.0 - 0.5 * margin);
+    // Constraint generation alone stops far from it: this case tells the two apart.
+    let (first, _) = constraint_generation(h.as_ref(), v.as_ref(), margin).expect("cuts");
+    let first_distance = (first.transpose() - &a0).norm_l2();
+    assert!(first_distance > 1.5 * sigma, "{first_distance} {sigma}");
+}
+
+#[test]
+fn a_scalar_unstable_system_gets_a_on_the_bound_by_both_optimum_options() {
+    // x+ = 1.05 x + 0.5 u + noise. The objective is convex in (a, b) with its minimum at
+    // a > 1, so the optimum over a <= 1 - margin has a on the bound and b = sum u (x+ - a x) /
+    // sum u^2; with b kept at the least-squares b0, a on the bound and b = b0.
+    let data = linear_runs(&matrix(&[&[1.05]]), &matrix(&[&[0.5]]), 3, 100, 0.01, 5);
+    let free = KoopmanModel::fit(&data, &spec_with(Stability::Unconstrained)).expect("fit");
+    for stability in [
+        Stability::ConstrainedLeastSquaresOptimum,
+        Stability::ConstrainedLeastSquaresOptimumKeepInputs,
+    ] {
+        let model = KoopmanModel::fit(&data, &spec_with(stability)).expect("fit");
+        let a = model.a()[(0, 0)];
+        assert!(
+            (1.0 - CONSTRAINED_LS_MARGIN..=1.0 - 0.5 * CONSTRAINED_LS_MARGIN).contains(&a),
+            "{stability:?} {a}"
+        );
+        let b = if stability == Stability::ConstrainedLeastSquaresOptimum {
+            let (mut uu, mut ur) = (0.0, 0.0);
+            for run in &data.runs {
+                for k in 0..run.inputs.len() {
+                    let u = run.inputs[k][0];
+                    uu += u * u;
+                    ur += u * (run.outputs[k + 1][0] - a * run.outputs[k][0]);
+                }
+            }
+            ur / uu
+        } else {
+            free.b()[(0, 0)]
+        };
+        assert!(
+            (model.b()[(0, 0)] - b).abs() < 1e-9 * b.abs(),
+            "{stability:?} {} {b}",
+            model.b()[(0, 0)]
+        );
+        let report = model.training().stability.clone().expect("report");
+        assert!(report.radius_before > 1.04 && report.residual_after > report.residual_before);
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(24))]
+
+    #[test]
+    fn random_unstable_fits_store_a_stable_a_no_worse_than_constraint_generation(
+        seed in 0u64..10_000,
+        growth in 1.01f64..1.4,
+    ) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let raw = Mat::from_fn(3, 3, |_, _| rng.random_range(-1.0..1.0));
+        let radius = spectral_radius(raw.as_ref()).expect("eigenvalues");
+        prop_assume!(radius > 1e-3);
+        let a = Mat::from_fn(3, 3, |i, j| raw[(i, j)] * growth / radius);
+        let b = Mat::from_fn(3, 2, |_, _| rng.random_range(-1.0..1.0));
+        let data = linear_runs(&a, &b, 12, 15, 1e-3, seed);
+        let free = KoopmanModel::fit(&data, &spec_with(Stability::Unconstrained)).expect("fit");
+        for (optimum, first_stable) in [
+            (Stability::ConstrainedLeastSquaresOptimum, Stability::ConstrainedLeastSquares),
+            (
+                Stability::ConstrainedLeastSquaresOptimumKeepInputs,
+                Stability::ConstrainedLeastSquaresKeepInputs,
+            ),
+        ] {
+            let model = KoopmanModel::fit(&data, &spec_with(optimum)).expect("fit");
+            let stored =
+                KoopmanModel::from_bytes(&model.to_bytes().expect("bytes")).expect("load");
+            let rho = spectral_radius(stored.a()).expect("eigenvalues");
+            prop_assert!(rho <= 1.0, "{optimum:?} rho {rho}");
+            let report = stored.training().stability.clone().expect("report");
+            prop_assert!(report.radius_before > 1.0);
+            prop_assert_eq!(report.radius_after, rho);
+            let cuts = KoopmanModel::fit(&data, &spec_with(first_stable)).expect("fit");
+            let cut_residual = cuts.training().stability.clone().expect("report").residual_after;
+            prop_assert!(
+                report.residual_after <= cut_residual * (1.0 + 1e-12),
+                "{optimum:?} {} > {cut_residual}",
+                report.residual_after
+            );
+            if optimum == Stability::ConstrainedLeastSquaresOptimumKeepInputs {
+                prop_assert_eq!(stored.b(), free.b());
+            }
+        }
+    }
+}
