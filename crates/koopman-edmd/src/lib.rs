@@ -59,8 +59,8 @@ pub use spec::{
     Stability, Structure,
 };
 pub use stability::{
-    CONSTRAINED_LS_MARGIN, GainConstraint, MAX_GAIN_CONSTRAINTS, MAX_PARTNERS, PartialSchur,
-    MAX_LINEARISED_STEPS, STABILITY_SHIFTS, StabilityReport, constrained_optimum,
-    constrained_state_matrix, constraint_generation,
-    gain_constrained_least_squares, partial_schur, stable_projection,
+    CONSTRAINED_LS_MARGIN, GainConstraint, MAX_GAIN_CONSTRAINTS, MAX_LINEARISED_STEPS,
+    MAX_PARTNERS, PartialSchur, STABILITY_SHIFTS, StabilityReport, constrained_optimum,
+    constrained_state_matrix, constraint_generation, gain_constrained_least_squares, partial_schur,
+    stable_projection,
 };

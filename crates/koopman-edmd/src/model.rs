@@ -11,7 +11,8 @@ use crate::regression::{
 };
 use crate::spec::{Frame, ModelSpec, OutputMap, Scaling, Solver, Stability, Structure};
 use crate::stability::{
-    ConstrainedSolver, Gram, InputTerms, StabilityReport, constrain_regression, constrained_least_squares_regression,
+    ConstrainedSolver, Gram, InputTerms, StabilityReport, constrain_regression,
+    constrained_least_squares_regression,
 };
 use faer::reborrow::{Reborrow, ReborrowMut};
 use faer::{Mat, MatMut, MatRef};

@@ -67,10 +67,11 @@ fn a_non_normal_2x2_gets_its_nearest_stable_matrix() {
     let (v0, v1) = (s12, sigma2 - s11);
     let norm = (v0 * v0 + v1 * v1).sqrt();
     let (v0, v1) = (v0 / norm, v1 / norm);
-    let (u0, u1) = ((m[0] * v0 + m[1] * v1) / sigma, (m[2] * v0 + m[3] * v1) / sigma);
-    let nearest = Mat::from_fn(2, 2, |i, j| {
-        a0[(i, j)] - sigma * [u0, u1][i] * [v0, v1][j]
-    });
+    let (u0, u1) = (
+        (m[0] * v0 + m[1] * v1) / sigma,
+        (m[2] * v0 + m[3] * v1) / sigma,
+    );
+    let nearest = Mat::from_fn(2, 2, |i, j| a0[(i, j)] - sigma * [u0, u1][i] * [v0, v1][j]);
     for step in 1..=720 {
         let angle = std::f64::consts::PI * f64::from(step) / 720.0;
         let z = (bound * angle.cos(), bound * angle.sin());
