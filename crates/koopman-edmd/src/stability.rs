@@ -1108,3 +1108,40 @@ pub(crate) fn constrained_least_squares_regression(
         report,
     ))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_linearised_modulus_of_a_complex_pair_matches_the_change_of_its_eigenvalues() {
+        // A non-normal 3 x 3 with one complex pair of modulus sqrt(1.04) (the third eigenvalue,
+        // 0.5, is outside the band): one constraint. Its first-order change of |lambda| under
+        // a small perturbation E is compared with the moduli that faer's eigenvalues give for
+        // A and A + E; the difference is second order in E.
+        let a = Mat::from_fn(3, 3, |i, j| {
+            [[1.0, -0.2, 0.7], [0.2, 1.0, -0.4], [0.0, 0.0, 0.5]][i][j]
+        });
+        let perturbation = Mat::from_fn(3, 3, |i, j| 1e-6 * ((3 * i + j) as f64 - 3.7).sin());
+        let (first, second) = (
+            linearised_radius_constraints(a.as_ref(), 0.0).expect("constraints"),
+            linearised_radius_constraints(a.as_ref(), 1e-3).expect("constraints"),
+        );
+        assert_eq!((first.len(), second.len()), (1, 1));
+        // The constraint is stored scaled to a unit C: its scale from the two margins' bounds.
+        let size = 1e-3 / (first[0].bound - second[0].bound);
+        let inner: f64 = (0..3)
+            .flat_map(|i| (0..3).map(move |j| (i, j)))
+            .map(|(i, j)| first[0].matrix[(i, j)] * perturbation[(i, j)])
+            .sum();
+        let predicted = size * inner;
+        let modulus = |m: &Mat<f64>| spectral_radius(m.as_ref()).expect("eigenvalues");
+        let actual = modulus(&(&a + &perturbation)) - modulus(&a);
+        assert!((modulus(&a) - 1.04f64.sqrt()).abs() < 1e-12);
+        assert!(predicted.abs() > 1e-7, "{predicted}");
+        assert!(
+            (actual - predicted).abs() < 1e-3 * predicted.abs(),
+            "{actual} {predicted}"
+        );
+    }
+}
