@@ -114,11 +114,11 @@ impl ControllerParts<'_> {
     }
 
     fn kalman_estimator(&self) -> Result<KalmanEstimator, TrackingError> {
-        Ok(KalmanEstimator::new(
+        KalmanEstimator::new(
             Arc::clone(&self.model),
             &self.config.estimator,
             self.config.mpc.max_horizon,
-        )?)
+        )
     }
 }
 
