@@ -697,16 +697,7 @@ pub fn constraint_generation(
         });
         current = gain_constrained_least_squares(h, v, &constraints)?.0;
     }
-    let objective = |k: &Mat<f64>| -> f64 {
-        let hk = h * k;
-        let mut total = 0.0;
-        for j in 0..n {
-            for i in 0..k.nrows() {
-                total += k[(i, j)] * (hk[(i, j)] - 2.0 * v[(i, j)]);
-            }
-        }
-        total
-    };
+    let objective = |k: &Mat<f64>| quadratic_objective(h, v, k, n);
     let mut best = (objective(&current), current.clone());
     for start in [&k0, &last_unstable] {
         let refined = refine_along_segment(start, &current, &stable)?;
@@ -897,16 +888,7 @@ pub fn constrained_optimum(
         let a = k.subrows(0, n).transpose().to_owned();
         Ok(spectral_radius(a.as_ref())? <= 1.0 - 0.5 * margin)
     };
-    let objective = |k: &Mat<f64>| -> f64 {
-        let hk = h * k;
-        let mut total = 0.0;
-        for j in 0..n {
-            for i in 0..k.nrows() {
-                total += k[(i, j)] * (hk[(i, j)] - 2.0 * v[(i, j)]);
-            }
-        }
-        total
-    };
+    let objective = |k: &Mat<f64>| quadratic_objective(h, v, k, n);
     let llt = h.llt(Side::Lower).map_err(|_| KoopmanError::Numerical {
         what: "cholesky of the constrained least squares' quadratic form",
     })?;
@@ -1107,6 +1089,19 @@ pub(crate) fn constrained_least_squares_regression(
         },
         report,
     ))
+}
+
+/// `tr(K' H K) - 2 tr(K' V)` over the first `n` columns of `K`: the least-squares objective
+/// of the constrained fits, up to its constant.
+fn quadratic_objective(h: MatRef<'_, f64>, v: MatRef<'_, f64>, k: &Mat<f64>, n: usize) -> f64 {
+    let hk = h * k;
+    let mut total = 0.0;
+    for j in 0..n {
+        for i in 0..k.nrows() {
+            total += k[(i, j)] * (hk[(i, j)] - 2.0 * v[(i, j)]);
+        }
+    }
+    total
 }
 
 #[cfg(test)]
