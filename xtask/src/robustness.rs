@@ -1,11 +1,15 @@
 //! `cargo xtask robustness`: the robustness suite of [`experiments::robustness`] on the case
 //! files of `fixtures/scenarios/robustness/`, on all cores, with shards and their merge; writes
-//! the raw runs and the summary as JSON, the tables as Markdown and the IAE-ratio figure as SVG.
+//! the raw runs and the summary as JSON, the tables as Markdown and the IAE-ratio figure as SVG;
+//! or compares two results (`--compare`).
 
 use crate::cli;
 use anyhow::Result;
 use experiments::outputs::{RobustnessOutputs, read_json_files, refuse_to_overwrite};
-use experiments::robustness::{SuiteConfig, merge_runs, read_case_folder, run_suite};
+use experiments::robustness::{
+    RobustnessReport, SuiteConfig, merge_runs, read_case_folder, run_suite,
+};
+use experiments::suite_comparison;
 use experiments::sweep::Shard;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -32,6 +36,11 @@ pub struct Args {
     /// Merge these run files (runs.json of earlier shards) instead of running.
     #[arg(long, num_args = 1..)]
     merge: Vec<PathBuf>,
+    /// Compare two results instead of running: `REFERENCE OTHER` (their summary.json files,
+    /// e.g. of runs with two models); prints each controller's IAE ratios other / reference
+    /// over the cases.
+    #[arg(long, num_args = 2, value_names = ["REFERENCE", "OTHER"], conflicts_with = "merge")]
+    compare: Vec<PathBuf>,
     /// Output folder (runs.json, summary.json, robustness.md, robustness.svg).
     #[arg(long, default_value = "target/robustness")]
     out: PathBuf,
@@ -42,6 +51,20 @@ pub struct Args {
 
 /// Runs the command.
 pub fn run(args: Args) -> Result<()> {
+    if let [reference, other] = args.compare.as_slice() {
+        let reports = read_json_files::<RobustnessReport>(
+            &[reference.clone(), other.clone()],
+            "robustness summary file",
+        )?;
+        let rows = suite_comparison::compare(&reports[0].1, &reports[1].1)?;
+        println!(
+            "IAE of {} over IAE of {}, per case (median over seeds):",
+            other.display(),
+            reference.display()
+        );
+        print!("{}", suite_comparison::markdown(&rows));
+        return Ok(());
+    }
     let shard = Shard::from_option(args.shard.as_deref())?;
     let outputs = RobustnessOutputs::new(&args.out, shard);
     refuse_to_overwrite(outputs.paths(), args.force)?;

@@ -23,11 +23,13 @@ pub struct Args {
     /// Fit the model the controllers use, by the control recipe: the control lifting (unless
     /// `--lifting` names another), the data brought to the 0.1 s control step by a stride
     /// (the data step must divide 0.1 s), the mirror image added, and `rho(A) <= 1`
-    /// (`--stability constrained_least_squares`, unless `--stability` says otherwise).
+    /// (`--stability constrained_least_squares_optimum`, unless `--stability` says otherwise).
     #[arg(long)]
     for_control: bool,
     /// Stability option overriding the spec's and the recipe's: `constrained_least_squares`
-    /// (least squares of `[A B]` under gain constraints), `constrained` (a Schur-form
+    /// (least squares of `[A B]` under gain constraints, to the first stable iterate),
+    /// `constrained_least_squares_optimum` (continued to the optimum over the stable set),
+    /// either with `_keep_inputs` (`A` alone constrained), `constrained` (a Schur-form
     /// projection of `A`, then `B` refitted) or `unconstrained`.
     #[arg(long, value_parser = parse_stability)]
     stability: Option<Stability>,

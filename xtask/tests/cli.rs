@@ -413,3 +413,36 @@ fn simulate_writes_the_states_and_refuses_bad_inputs() {
 fn approx_eq(value: f64, expected: f64) {
     assert!((value - expected).abs() < 1e-12, "{value} != {expected}");
 }
+
+#[test]
+fn robustness_compare_of_a_result_with_itself_gives_ratio_one_everywhere() {
+    let scratch = Scratch::new("robustness-compare-self");
+    let summary = text(&repository_root().join("docs/robustness/summary.json"));
+    let output = scratch.run(&["robustness", "--compare", &summary, &summary]);
+    let stdout = String::from_utf8(output.stdout).unwrap();
+    assert!(output.status.success(), "{stdout}");
+    let rows: Vec<&str> = stdout
+        .lines()
+        .filter(|l| l.starts_with("| "))
+        .skip(1)
+        .collect();
+    assert!(!rows.is_empty(), "{stdout}");
+    for row in rows {
+        let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+        // controller, cases, median, geometric mean, worst, best, within.
+        assert_eq!(cells[3], "1.000", "{row}");
+        assert_eq!(cells[4], "1.000", "{row}");
+        assert_eq!(cells[7], format!("{} of {}", cells[2], cells[2]), "{row}");
+    }
+}
+
+#[test]
+fn robustness_compare_with_a_foreign_file_fails_naming_it() {
+    let scratch = Scratch::new("robustness-compare-foreign");
+    let summary = text(&repository_root().join("docs/robustness/summary.json"));
+    let foreign = scratch.write("not-a-summary.json", "{\"runs\": []}");
+    scratch.expect_failure(
+        &["robustness", "--compare", &summary, &text(&foreign)],
+        &["not-a-summary.json"],
+    );
+}

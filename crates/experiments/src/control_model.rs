@@ -1,8 +1,9 @@
 //! The recipe of the model the controllers use, for any car-like robot: data at the control
 //! rate (0.1 s), mirrored, fitted with a lifting the caller passes in (the repository's is
 //! `fixtures/liftings/control.toml`, which `cargo xtask` reads) under the stability
-//! constraint (`rho(A) <= 1`); and the committed control model of the `car` preset, that
-//! recipe on generated near-operation data ([`SHIPPED_CONTROL_STABILITY`]).
+//! constraint (`rho(A) <= 1`); and the committed control model of the `car` preset, fitted
+//! the same way on generated near-operation data but with the stability option the
+//! reproduction was measured with ([`SHIPPED_CONTROL_STABILITY`]).
 
 use crate::ExperimentsError;
 use crate::models::{SymmetryCopies, with_symmetry_copies};
@@ -49,11 +50,14 @@ pub fn fit_control_model(seed: u64, lifting: &ModelSpec) -> Result<KoopmanModel,
 }
 
 /// Stability option of the committed control model `fixtures/models/control_car.bin` (and of
-/// the reproduction, which fits the same model): the control recipe's [`CONTROL_STABILITY`],
-/// the constrained least squares (spectral radius 1.010904 -> 0.9999995, one-step residual
-/// +0.8 %, line IAE with mpc -0.05 % and apet-mpc +1.0 %; crates/koopman-edmd/README.md,
-/// "Stable fits"). `cargo xtask fixtures` writes the model.
-pub const SHIPPED_CONTROL_STABILITY: Stability = CONTROL_STABILITY;
+/// the reproduction, which fits the same model): the constrained least squares stopped at its
+/// first stable iterate (spectral radius 1.010904 -> 0.9999995, one-step residual +0.8 %).
+/// It is not the recipe's [`CONTROL_STABILITY`]: on the robustness suite this fit's
+/// closed-loop IAE departs from the unconstrained fit's by -93 % to +101 % (the circle and
+/// the noise-free S-curve), which the reproduction's and the suite's tuning results were
+/// measured with; crates/koopman-edmd/README.md, "The optimum over the stable set".
+/// `cargo xtask fixtures` writes the model.
+pub const SHIPPED_CONTROL_STABILITY: Stability = Stability::ConstrainedLeastSquares;
 
 /// Model sample time of the controllers' model, s (horizon 20 = 2 s).
 pub const CONTROL_DT: f64 = 0.1;
@@ -62,12 +66,15 @@ pub const CONTROL_DT: f64 = 0.1;
 /// 0.019999... after the subtraction of stamps).
 const STRIDE_TOLERANCE: f64 = 1e-6;
 
-/// Stability option of the control recipe: `rho(A) <= 1` by construction, by the constrained
-/// least squares over the whole `[A B]` (constraint generation; the least-squares fit of the
-/// control lifting has `rho(A)` 1.011 on the `car` preset and 1.029 on `hunter`). It costs
-/// +0.2 to +4.2 % one-step residual where the Schur projection (`Stability::Constrained`)
-/// cost +6.5 to +48.6 %; crates/koopman-edmd/README.md, "Stable fits".
-pub const CONTROL_STABILITY: Stability = Stability::ConstrainedLeastSquares;
+/// Stability option of the control recipe (`cargo xtask train --for-control`): `rho(A) <= 1`
+/// by the constrained least squares over the whole `[A B]`, continued past the first stable
+/// iterate to the optimum over the stable set. The least-squares fit of the control lifting
+/// has `rho(A)` 1.011 on the `car` preset and 1.029 on `hunter`. Chosen because it is what the
+/// held-out 2 s skill picks on all 15 data sets (three presets, five seeds) and because its
+/// closed loop stays with the unconstrained fit's: on the robustness suite, car, within +5 %
+/// on 97 of 102 case-controller pairs (median ratio 1.000); crates/koopman-edmd/README.md,
+/// "The optimum over the stable set".
+pub const CONTROL_STABILITY: Stability = Stability::ConstrainedLeastSquaresOptimum;
 
 /// The control recipe applied to a lifting for data sampled at `data_dt`: the stride that
 /// brings the data to [`CONTROL_DT`] (the inputs averaged over each block) and the stability

@@ -59,6 +59,12 @@ pub enum ExperimentsError {
         /// Those of the files before it.
         expected: String,
     },
+    /// Two robustness-suite results that do not hold the same cases and controllers.
+    #[error("the two suite results differ: {reason}")]
+    SuiteMismatch {
+        /// Which pair is missing, or how many each has.
+        reason: String,
+    },
     /// A merge was asked for without files.
     #[error("a merge needs at least one sweep file")]
     NothingToMerge,

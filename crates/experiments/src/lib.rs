@@ -18,6 +18,7 @@ pub mod reproduce;
 pub mod reproduction_figures;
 pub mod robustness;
 pub mod simulate;
+pub mod suite_comparison;
 pub mod summary;
 pub mod sweep;
 

@@ -5,8 +5,7 @@
 //! closed-loop IAE on the scenarios passed in.
 
 use crate::ExperimentsError;
-use crate::control_model::CONTROL_SYMMETRY;
-use crate::models::with_symmetry_copies;
+use crate::control_model::fit_control_model_to;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::sync::Arc;
@@ -186,8 +185,9 @@ fn split(data: &Dataset, training: usize) -> (Dataset, Dataset) {
     (Dataset { runs: a.to_vec() }, Dataset { runs: b.to_vec() })
 }
 
-/// Fits `spec` on `training` with the control recipe's mirror copies, scores the 2 s yaw on
-/// `held_out` and runs `controllers` on `scenarios`.
+/// Fits `spec` on `training` by the control recipe ([`fit_control_model_to`]: the stride to
+/// the control step, the mirror copies and the recipe's stability option), scores the 2 s yaw
+/// on `held_out` and runs `controllers` on `scenarios`.
 fn figures(
     name: &'static str,
     training: Dataset,
@@ -196,8 +196,7 @@ fn figures(
     scenarios: &[Scenario],
     controllers: &[&'static str],
 ) -> Result<(KoopmanModel, ModelFigures), ExperimentsError> {
-    let training = with_symmetry_copies(training, CONTROL_SYMMETRY)?;
-    let model = KoopmanModel::fit(&training, spec)?;
+    let model = fit_control_model_to(training, spec)?;
     let horizon = (2.0 / tracking::tracking_core::Model::sample_time(&model)).round() as usize;
     let scores = h_step_scores(
         &model,
