@@ -251,7 +251,10 @@ fn profile_diverging(start: &str) {
         .map(|(_, guesses)| guesses)
         .unwrap_or_default();
     let mut steps = 0;
-    for _ in 0..50 {
+    // The first pass's solutions, written to `MPC_QP_DUMP` when set: a change of the solver's
+    // arithmetic is compared on them (same iterates to rounding).
+    let mut first_pass = String::new();
+    for pass in 0..50 {
         for (solve, guess) in run.solves.iter().zip(&guesses) {
             problem.set_active_set_guess(guess);
             let solution = problem.solve(black_box(&solve.input())).expect("solved");
@@ -259,7 +262,16 @@ fn profile_diverging(start: &str) {
                 SolvePath::ActiveSet { steps: s } => steps += s,
                 other => println!("path {other:?}"),
             }
+            if pass == 0 {
+                for value in solution.inputs.iter().chain(&solution.duals) {
+                    first_pass.push_str(&format!("{value:e} "));
+                }
+                first_pass.push('\n');
+            }
         }
+    }
+    if let Some(path) = std::env::var_os("MPC_QP_DUMP") {
+        std::fs::write(path, first_pass).expect("the dump is written");
     }
     println!(
         "50 x {} solves, {steps} active-set iterations",

@@ -82,8 +82,6 @@ pub enum ActiveSetStop {
 pub(crate) struct StepProblem<'a> {
     /// `U0 = -H^-1 g`.
     pub unconstrained: &'a [f64],
-    /// Sparse rows `a_r`.
-    pub rows: &'a [LinearRow],
     /// `beta_r`.
     pub bounds: &'a [f64],
     /// `(M row-major n_cone x m N, c, lambda)`.
@@ -107,6 +105,17 @@ pub(crate) struct ActiveSetOutcome {
     pub iterations: u32,
 }
 
+/// Where a polyhedral row stands in the solver.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum RowState {
+    /// Outside `F`: may enter.
+    Candidate,
+    /// In `F`.
+    Free,
+    /// Implied by other rows of its step: never enters.
+    Implied,
+}
+
 /// The cone part of a subproblem's minimiser.
 #[derive(Debug, Clone, Copy, Default)]
 struct ConeState {
@@ -123,6 +132,14 @@ pub(crate) struct DualActiveSet {
     n_u: usize,
     /// Polyhedral rows (the slack row excluded).
     n_rows: usize,
+    /// Most entries of a row (at least 1).
+    row_width: usize,
+    /// The rows `a_r`, `row_width` entries each (shorter rows padded with coefficient 0 on
+    /// column 0): row `r`'s columns and coefficients are `row_columns[r w..(r + 1) w]` and the
+    /// same range of `row_coefficients`, one contiguous array each, so the search for the
+    /// entering row runs over fixed-size rows.
+    row_columns: Vec<usize>,
+    row_coefficients: Vec<f64>,
     /// Cone directions (`n_out` with a terminal set, else 0).
     n_cone: usize,
     /// `H^-1 a_j` for the polyhedral rows, then `H^-1 M_k'`, one contiguous `m N` block each.
@@ -135,16 +152,30 @@ pub(crate) struct DualActiveSet {
     magnitude_rows: usize,
     /// `N`, from the row counts (0 without per-step rows).
     horizon: usize,
-    /// Rows implied by others of the same step: never added, they hold when their
-    /// generators do (see [`implied_constraints`]).
-    implied: Vec<bool>,
+    /// Per row: [`RowState::Candidate`], [`RowState::Free`] or [`RowState::Implied`] (implied
+    /// by others of the same step: never added, it holds when its generators do, see
+    /// [`implied_constraints`]). One array, so the search for the entering row tests one flag.
+    row_state: Vec<RowState>,
     /// The rows the next solve starts from.
     guess: Vec<usize>,
     /// The free rows at the end of the last solve (clarabel's active rows after a fallback).
     last_active: Vec<usize>,
     // Workspaces, sized once.
     free: Vec<usize>,
-    in_free: Vec<bool>,
+    /// `a_r' U0 - beta_r` per row, formed once per solve.
+    unconstrained_excess: Vec<f64>,
+    /// `tolerance max(1, |beta_r|)` per row, formed once per solve.
+    row_tolerance: Vec<f64>,
+    /// [`Self::row_tolerance`] for the rows that may enter, infinite for the others: the
+    /// search for the entering row needs no flag.
+    entry_tolerance: Vec<f64>,
+    /// `a_r' U` per row, for [`Self::most_violated_row`].
+    row_values: Vec<f64>,
+    /// `(offset of H^-1 J_j' in inverse_columns, weight / 2)` of the nonzero multipliers, for
+    /// [`Self::form_inputs`].
+    weighted_columns: Vec<(usize, f64)>,
+    /// `(cos, sin)` of the Givens rotations of one [`Self::remove`].
+    rotations: Vec<(f64, f64)>,
     /// `R`, column-major with leading dimension `m N`: entry `(i, j)` at `j m N + i`, `i <= j`.
     factor: Vec<f64>,
     /// `u`, per free position.
@@ -208,9 +239,21 @@ impl DualActiveSet {
             backward_solve(cholesky, n_u, column);
         }
         let p = n_cone.max(1);
+        let row_width = rows
+            .iter()
+            .map(|row| row.entries.len())
+            .max()
+            .unwrap_or(0)
+            .max(1);
+        let padded = rows.iter().flat_map(|row| {
+            (0..row_width).map(|i| row.entries.get(i).copied().unwrap_or((0, 0.0)))
+        });
         Self {
             n_u,
             n_rows,
+            row_width,
+            row_columns: padded.clone().map(|(c, _)| c).collect(),
+            row_coefficients: padded.map(|(_, a)| a).collect(),
             n_cone,
             inverse_columns,
             gram,
@@ -220,19 +263,29 @@ impl DualActiveSet {
             horizon: magnitude_rows
                 .checked_div(magnitude_per_step)
                 .unwrap_or_else(|| (n_rows - magnitude_rows) / rate_per_step.max(1)),
-            implied: (0..n_rows)
+            row_state: (0..n_rows)
                 .map(|r| {
-                    r < magnitude_rows
+                    let implied = r < magnitude_rows
                         && implied_magnitude
                             .get(r % magnitude_per_step.max(1))
                             .copied()
-                            .unwrap_or(false)
+                            .unwrap_or(false);
+                    if implied {
+                        RowState::Implied
+                    } else {
+                        RowState::Candidate
+                    }
                 })
                 .collect(),
             guess: Vec::with_capacity(n_rows),
             last_active: Vec::with_capacity(n_rows),
             free: Vec::with_capacity(n_u),
-            in_free: vec![false; n_rows],
+            unconstrained_excess: vec![0.0; n_rows],
+            row_tolerance: vec![0.0; n_rows],
+            entry_tolerance: vec![0.0; n_rows],
+            row_values: vec![0.0; n_rows],
+            weighted_columns: Vec::with_capacity(n_u + n_cone),
+            rotations: Vec::with_capacity(n_u),
             factor: vec![0.0; n_u * n_u],
             residual_solve: vec![0.0; n_u],
             cone_solve: vec![0.0; n_u * p],
@@ -300,6 +353,16 @@ impl DualActiveSet {
         }
     }
 
+    /// `a_r' x`.
+    fn row_value(&self, r: usize, x: &[f64]) -> f64 {
+        let range = r * self.row_width..(r + 1) * self.row_width;
+        sparse_dot(
+            &self.row_columns[range.clone()],
+            &self.row_coefficients[range],
+            x,
+        )
+    }
+
     /// The active rows of the last solve, in row numbering.
     pub(crate) fn last_active(&self) -> &[usize] {
         &self.last_active
@@ -344,10 +407,20 @@ impl DualActiveSet {
     ) -> Result<ActiveSetOutcome, ActiveSetStop> {
         let n_cols = self.n_rows + self.n_cone;
         for &r in &self.free {
-            self.in_free[r] = false;
+            self.row_state[r] = RowState::Candidate;
         }
         self.free.clear();
         self.duals.clear();
+        for r in 0..self.n_rows {
+            let bound = problem.bounds[r];
+            self.unconstrained_excess[r] = self.row_value(r, problem.unconstrained) - bound;
+            self.row_tolerance[r] = problem.tolerance * bound.abs().max(1.0);
+            self.entry_tolerance[r] = if self.row_state[r] == RowState::Candidate {
+                self.row_tolerance[r]
+            } else {
+                f64::INFINITY
+            };
+        }
         let p = if problem.terminal.is_some() {
             self.n_cone
         } else {
@@ -363,7 +436,7 @@ impl DualActiveSet {
             }
         }
         self.psi[..p].fill(0.0);
-        self.enter_guess(problem, n_cols);
+        self.enter_guess(n_cols);
         let mut cone;
         let mut iterations = 0;
         loop {
@@ -401,7 +474,7 @@ impl DualActiveSet {
             let Some(row) = self.most_violated_row(problem) else {
                 break;
             };
-            let excess = problem.rows[row].value(problem.unconstrained) - problem.bounds[row];
+            let excess = self.unconstrained_excess[row];
             if self.append(row, excess, 0.0, n_cols) {
                 continue;
             }
@@ -419,15 +492,14 @@ impl DualActiveSet {
 
     /// Warm start: the guessed rows enter with zero multipliers (a feasible dual point);
     /// dependent and implied ones are left out.
-    fn enter_guess(&mut self, problem: &StepProblem<'_>, n_cols: usize) {
+    fn enter_guess(&mut self, n_cols: usize) {
         for index in 0..self.guess.len() {
             let r = self.guess[index];
-            if self.implied[r] || self.in_free[r] {
+            if self.row_state[r] != RowState::Candidate {
                 continue;
             }
-            let excess = problem.rows[r].value(problem.unconstrained) - problem.bounds[r];
             // A dependent guess is simply not used.
-            let _ = self.append(r, excess, 0.0, n_cols);
+            let _ = self.append(r, self.unconstrained_excess[r], 0.0, n_cols);
         }
     }
 
@@ -461,21 +533,33 @@ impl DualActiveSet {
     }
 
     /// The most violated row outside `F` at the current inputs, if any.
-    fn most_violated_row(&self, problem: &StepProblem<'_>) -> Option<usize> {
-        let mut entering: Option<(usize, f64)> = None;
-        for r in 0..self.n_rows {
-            if self.in_free[r] || self.implied[r] {
-                continue;
-            }
-            let bound = problem.bounds[r];
-            let excess = problem.rows[r].value(&self.inputs) - bound;
-            if excess > problem.tolerance * bound.abs().max(1.0)
-                && entering.is_none_or(|(_, best)| excess > best)
-            {
-                entering = Some((r, excess));
+    fn most_violated_row(&mut self, problem: &StepProblem<'_>) -> Option<usize> {
+        let (columns, coefficients) = (&self.row_columns[..], &self.row_coefficients[..]);
+        let (bounds, tolerances) = (problem.bounds, &self.entry_tolerance[..]);
+        let rows = (bounds, tolerances);
+        let (x, values) = (&self.inputs[..], &mut self.row_values[..]);
+        match self.row_width {
+            1 => most_violated::<1>(columns, coefficients, x, rows, values),
+            2 => most_violated::<2>(columns, coefficients, x, rows, values),
+            3 => most_violated::<3>(columns, coefficients, x, rows, values),
+            4 => most_violated::<4>(columns, coefficients, x, rows, values),
+            width => {
+                let mut entering = None;
+                let mut largest = f64::NEG_INFINITY;
+                let rows = columns
+                    .chunks_exact(width)
+                    .zip(coefficients.chunks_exact(width))
+                    .zip(bounds.iter().zip(tolerances));
+                for (r, ((columns, coefficients), (&bound, &tolerance))) in rows.enumerate() {
+                    let excess = sparse_dot(columns, coefficients, &self.inputs) - bound;
+                    if excess > tolerance && excess > largest {
+                        largest = excess;
+                        entering = Some(r);
+                    }
+                }
+                entering
             }
         }
-        entering.map(|(row, _)| row)
     }
 
     /// Row `row` depends on `F` (its solve `R'^-1 S_F,row` is in `column`): the ray
@@ -545,7 +629,7 @@ impl DualActiveSet {
             .zip(&self.residual_solve[..k])
             .enumerate()
         {
-            *target = 2.0 * u - dot(&self.cone_solve[i * p..i * p + p], psi);
+            *target = 2.0 * u - short_dot(&self.cone_solve[i * p..i * p + p], psi);
         }
         upper_solve(&self.factor, self.n_u, &mut self.target[..k]);
         self.target[..k]
@@ -560,15 +644,23 @@ impl DualActiveSet {
         let rhs = &mut self.cone_rhs[..p];
         let matrix = &mut self.cone_matrix[..p * p];
         rhs.copy_from_slice(&self.cone_excess[..p]);
-        matrix.fill(0.0);
-        for (row, &u) in self.cone_solve[..k * p]
-            .chunks_exact(p)
-            .zip(&self.residual_solve[..k])
-        {
-            for (a, (&va, coupling)) in row.iter().zip(matrix.chunks_exact_mut(p)).enumerate() {
-                rhs[a] -= va * u;
-                for (entry, &vb) in coupling[a..].iter_mut().zip(&row[a..]) {
-                    *entry += va * vb;
+        let (solved, residual) = (&self.cone_solve[..k * p], &self.residual_solve[..k]);
+        match p {
+            1 => cone_sums::<1>(solved, residual, rhs, matrix),
+            2 => cone_sums::<2>(solved, residual, rhs, matrix),
+            3 => cone_sums::<3>(solved, residual, rhs, matrix),
+            4 => cone_sums::<4>(solved, residual, rhs, matrix),
+            _ => {
+                matrix.fill(0.0);
+                for (row, &u) in solved.chunks_exact(p).zip(residual) {
+                    for (a, (&va, coupling)) in
+                        row.iter().zip(matrix.chunks_exact_mut(p)).enumerate()
+                    {
+                        rhs[a] -= va * u;
+                        for (entry, &vb) in coupling[a..].iter_mut().zip(&row[a..]) {
+                            *entry += va * vb;
+                        }
+                    }
                 }
             }
         }
@@ -584,9 +676,13 @@ impl DualActiveSet {
     }
 
     /// `U = U0 - 1/2 (H^-1 A_F' nu_F + H^-1 M' psi)` from the current iterate.
+    ///
+    /// Eight entries of `U` at a time stay in registers while every column is subtracted
+    /// (each entry sees the same operations in the same order as one column at a time).
     fn form_inputs(&mut self, unconstrained: &[f64], p: usize) {
+        const BLOCK: usize = 8;
         let n = self.n_u;
-        self.inputs.copy_from_slice(unconstrained);
+        self.weighted_columns.clear();
         let columns = self
             .free
             .iter()
@@ -594,13 +690,32 @@ impl DualActiveSet {
             .zip(self.duals.iter().copied())
             .chain((0..p).map(|a| (self.n_rows + a, self.psi[a])));
         for (column, weight) in columns {
-            if weight == 0.0 {
-                continue;
+            if weight != 0.0 {
+                self.weighted_columns.push((column * n, 0.5 * weight));
             }
-            let z = &self.inverse_columns[column * n..(column + 1) * n];
-            for (out, value) in self.inputs.iter_mut().zip(z) {
-                *out -= 0.5 * weight * value;
+        }
+        let columns = &self.weighted_columns;
+        let blocked = n - n % BLOCK;
+        for start in (0..blocked).step_by(BLOCK) {
+            let mut block: [f64; BLOCK] = unconstrained[start..start + BLOCK]
+                .try_into()
+                .expect("a block of BLOCK entries");
+            for &(offset, half_weight) in columns {
+                let z: &[f64; BLOCK] = self.inverse_columns[offset + start..offset + start + BLOCK]
+                    .try_into()
+                    .expect("a block of BLOCK entries");
+                for (out, value) in block.iter_mut().zip(z) {
+                    *out -= half_weight * value;
+                }
             }
+            self.inputs[start..start + BLOCK].copy_from_slice(&block);
+        }
+        for i in blocked..n {
+            let mut value = unconstrained[i];
+            for &(offset, half_weight) in columns {
+                value -= half_weight * self.inverse_columns[offset + i];
+            }
+            self.inputs[i] = value;
         }
     }
 
@@ -635,16 +750,27 @@ impl DualActiveSet {
         let (solved, new_row) = self.cone_solve.split_at_mut(k * p);
         let new_row = &mut new_row[..p];
         new_row.copy_from_slice(&self.gram[r * n_cols + self.n_rows..r * n_cols + self.n_rows + p]);
-        for (row, &c) in solved.chunks_exact(p.max(1)).zip(&self.column[..k]) {
-            for (out, &v) in new_row.iter_mut().zip(row) {
-                *out -= c * v;
+        let column = &self.column[..k];
+        match p {
+            0 => {}
+            1 => subtract_rows::<1>(solved, column, new_row),
+            2 => subtract_rows::<2>(solved, column, new_row),
+            3 => subtract_rows::<3>(solved, column, new_row),
+            4 => subtract_rows::<4>(solved, column, new_row),
+            _ => {
+                for (row, &c) in solved.chunks_exact(p).zip(column) {
+                    for (out, &v) in new_row.iter_mut().zip(row) {
+                        *out -= c * v;
+                    }
+                }
             }
         }
         for out in new_row.iter_mut() {
             *out /= pivot;
         }
         self.free.push(r);
-        self.in_free[r] = true;
+        self.row_state[r] = RowState::Free;
+        self.entry_tolerance[r] = f64::INFINITY;
         self.duals.push(dual);
         true
     }
@@ -665,41 +791,51 @@ impl DualActiveSet {
 
     /// Removes the free row at `position`: its column leaves `R`, and Givens rotations on
     /// the rows below restore the triangle (applied to `u` and `V` as well).
+    ///
+    /// One column at a time: old column `j + 1` moves to slot `j` and passes through the
+    /// rotations already found (rows `position..=j`, carried down the column in registers),
+    /// and its last two entries give the next rotation. Every entry sees the rotations in the
+    /// same order as row pair by row pair over all columns, with contiguous memory.
     fn remove(&mut self, position: usize) {
         let k = self.free.len();
         let n = self.n_u;
         let p = self.n_cone;
-        for column in position..k - 1 {
-            let (to, from) = (column * n, (column + 1) * n);
-            self.factor.copy_within(from..from + column + 2, to);
-        }
-        for c in position..k - 1 {
-            let a = self.factor[c * n + c];
-            let b = self.factor[c * n + c + 1];
-            let radius = a.hypot(b);
-            let (cos, sin) = (a / radius, b / radius);
-            self.factor[c * n + c] = radius;
-            self.factor[c * n + c + 1] = 0.0;
-            // Columns c + 1 .. k - 2 (each contiguous from its row 0).
-            for column in self.factor[(c + 1) * n..]
-                .chunks_exact_mut(n)
-                .take(k - 2 - c)
+        self.rotations.clear();
+        for j in position..k - 1 {
+            let (head, tail) = self.factor.split_at_mut((j + 1) * n);
+            let from = &tail[..j + 2];
+            let to = &mut head[j * n..j * n + j + 2];
+            to[..position].copy_from_slice(&from[..position]);
+            let mut carried = from[position];
+            for ((out, &below), &(cos, sin)) in to[position..j]
+                .iter_mut()
+                .zip(&from[position + 1..=j])
+                .zip(&self.rotations)
             {
-                let (x, y) = (column[c], column[c + 1]);
-                column[c] = cos * x + sin * y;
-                column[c + 1] = -sin * x + cos * y;
+                *out = cos * carried + sin * below;
+                carried = -sin * carried + cos * below;
             }
+            let (a, b) = (carried, from[j + 1]);
+            // A plain square root: the entries of R are far from overflow or underflow.
+            let radius = a.hypot(b);
+            self.rotations.push((a / radius, b / radius));
+            to[j] = radius;
+            to[j + 1] = 0.0;
+        }
+        for (c, &(cos, sin)) in (position..).zip(&self.rotations) {
             let (x, y) = (self.residual_solve[c], self.residual_solve[c + 1]);
             self.residual_solve[c] = cos * x + sin * y;
             self.residual_solve[c + 1] = -sin * x + cos * y;
-            for a in 0..p {
-                let (x, y) = (self.cone_solve[c * p + a], self.cone_solve[(c + 1) * p + a]);
-                self.cone_solve[c * p + a] = cos * x + sin * y;
-                self.cone_solve[(c + 1) * p + a] = -sin * x + cos * y;
+            let (upper, lower) = self.cone_solve[c * p..(c + 2) * p].split_at_mut(p);
+            for (x, y) in upper.iter_mut().zip(lower.iter_mut()) {
+                let (a, b) = (*x, *y);
+                *x = cos * a + sin * b;
+                *y = -sin * a + cos * b;
             }
         }
         let row = self.free.remove(position);
-        self.in_free[row] = false;
+        self.row_state[row] = RowState::Candidate;
+        self.entry_tolerance[row] = self.row_tolerance[row];
         self.duals.remove(position);
     }
 
@@ -723,9 +859,7 @@ impl DualActiveSet {
         // Primal feasibility of the free rows (they hold as equalities by construction).
         for &r in &self.free {
             let bound = problem.bounds[r];
-            if problem.rows[r].value(&self.inputs) - bound
-                > problem.tolerance * bound.abs().max(1.0)
-            {
+            if self.row_value(r, &self.inputs) - bound > self.row_tolerance[r] {
                 return Err(ActiveSetStop::Uncertified);
             }
         }
@@ -773,6 +907,108 @@ impl DualActiveSet {
             iterations,
         })
     }
+}
+
+/// `rhs -= V'u` and `matrix = V'V` (the upper triangle, row-major `P x P`) over the rows of
+/// `V` (`solved`, `P` per row) and the entries of `u`, for the cone size `P` known at compile
+/// time: the sums stay in registers, added in the same order as the general loop.
+fn cone_sums<const P: usize>(solved: &[f64], u: &[f64], rhs: &mut [f64], matrix: &mut [f64]) {
+    let mut excess: [f64; P] = rhs[..P].try_into().expect("P entries");
+    let mut coupling = [[0.0; P]; P];
+    for (row, &weight) in solved.chunks_exact(P).zip(u) {
+        for a in 0..P {
+            excess[a] -= row[a] * weight;
+            for b in a..P {
+                coupling[a][b] += row[a] * row[b];
+            }
+        }
+    }
+    rhs[..P].copy_from_slice(&excess);
+    for a in 0..P {
+        for b in a..P {
+            matrix[a * P + b] = coupling[a][b];
+        }
+    }
+}
+
+/// `out -= sum_i c_i V_i` over the rows `V_i` of `solved` (`P` per row), in row order, with
+/// `out` in registers.
+fn subtract_rows<const P: usize>(solved: &[f64], c: &[f64], out: &mut [f64]) {
+    let mut sum: [f64; P] = out[..P].try_into().expect("P entries");
+    for (row, &weight) in solved.chunks_exact(P).zip(c) {
+        for a in 0..P {
+            sum[a] -= weight * row[a];
+        }
+    }
+    out[..P].copy_from_slice(&sum);
+}
+
+/// `a . b`: in order for fewer than four entries (what [`dot`] does with them, without its
+/// setup), else [`dot`].
+#[inline]
+fn short_dot(a: &[f64], b: &[f64]) -> f64 {
+    if a.len() < 4 {
+        let mut sum = 0.0;
+        for (x, y) in a.iter().zip(b) {
+            sum += x * y;
+        }
+        sum
+    } else {
+        dot(a, b)
+    }
+}
+
+/// The first row of the largest excess `a_r' x - bound_r` above `tolerance_r` (rows of `W`
+/// entries, `W` known at compile time), if any.
+fn most_violated<const W: usize>(
+    columns: &[usize],
+    coefficients: &[f64],
+    x: &[f64],
+    (bounds, tolerances): (&[f64], &[f64]),
+    values: &mut [f64],
+) -> Option<usize> {
+    // Two simple passes (the row values, then the comparisons) compile to far fewer
+    // instructions than one loop doing both.
+    for ((value, columns), coefficients) in values
+        .iter_mut()
+        .zip(columns.chunks_exact(W))
+        .zip(coefficients.chunks_exact(W))
+    {
+        let mut sum = 0.0;
+        for i in 0..W {
+            sum += coefficients[i] * x[columns[i]];
+        }
+        *value = sum;
+    }
+    let mut entering = None;
+    let mut largest = f64::NEG_INFINITY;
+    for (r, (&value, (&bound, &tolerance))) in
+        values.iter().zip(bounds.iter().zip(tolerances)).enumerate()
+    {
+        let excess = value - bound;
+        // `excess > tolerance && excess > largest`, neither being NaN (a plain comparison,
+        // not `f64::max` and its NaN handling).
+        let threshold = if tolerance > largest {
+            tolerance
+        } else {
+            largest
+        };
+        if excess > threshold {
+            largest = excess;
+            entering = Some(r);
+        }
+    }
+    entering
+}
+
+/// `sum_i coefficients_i x[columns_i]`, in order (as [`LinearRow::value`]).
+#[inline]
+fn sparse_dot(columns: &[usize], coefficients: &[f64], x: &[f64]) -> f64 {
+    let mut sum = 0.0;
+    for (&c, &a) in columns.iter().zip(coefficients) {
+        sum += a * x[c];
+    }
+    sum
 }
 
 /// `x <- R^-1 x` for the upper triangle `R` stored column-major with leading dimension `n`
@@ -1020,7 +1256,6 @@ mod tests {
         let mut solver = DualActiveSet::new(&identity, 2, &rows, &[], (3, 0, 3), &[false; 3]);
         let problem = StepProblem {
             unconstrained: &[2.0, 2.5],
-            rows: &rows,
             bounds: &[1.0, 1.0, 1.5],
             terminal: None,
             penalty: (1e3, 0.0),
@@ -1077,7 +1312,6 @@ mod tests {
         let mut solver = DualActiveSet::new(&[1.0], 1, &rows, &[], (2, 0, 2), &[false; 2]);
         let problem = StepProblem {
             unconstrained: &[0.0],
-            rows: &rows,
             bounds: &[-1.0, -1.0],
             terminal: None,
             penalty: (1e3, 0.0),

@@ -55,6 +55,12 @@ pub(crate) fn backward_solve(l: &[f64], n: usize, values: &mut [f64]) {
 /// receives `V` row-major (column `j` the `j`-th eigenvector). For the `n_out x n_out` terminal
 /// system (`n_out = 3` here) a handful of sweeps reach rounding level.
 pub(crate) fn symmetric_eigen(a: &mut [f64], n: usize, vectors: &mut [f64]) {
+    match n {
+        2 => return symmetric_eigen_fixed::<2>(a, vectors),
+        3 => return symmetric_eigen_fixed::<3>(a, vectors),
+        4 => return symmetric_eigen_fixed::<4>(a, vectors),
+        _ => {}
+    }
     vectors[..n * n].fill(0.0);
     for i in 0..n {
         vectors[i * n + i] = 1.0;
@@ -109,6 +115,72 @@ pub(crate) fn symmetric_eigen(a: &mut [f64], n: usize, vectors: &mut [f64]) {
                 }
             }
         }
+    }
+}
+
+/// [`symmetric_eigen`] for `N` known at compile time, on arrays in registers: the same
+/// rotations in the same order (identical results), without the index arithmetic and bounds
+/// checks of the general loops.
+fn symmetric_eigen_fixed<const N: usize>(matrix: &mut [f64], eigenvectors: &mut [f64]) {
+    let mut a = [[0.0; N]; N];
+    for (i, row) in a.iter_mut().enumerate() {
+        row.copy_from_slice(&matrix[i * N..(i + 1) * N]);
+    }
+    let mut vectors = [[0.0; N]; N];
+    for (i, row) in vectors.iter_mut().enumerate() {
+        row[i] = 1.0;
+    }
+    let mut scale_squared = 0.0;
+    for row in &a {
+        for value in row {
+            scale_squared += value * value;
+        }
+    }
+    for _ in 0..30 {
+        let mut off_squared = 0.0;
+        for i in 0..N {
+            for j in i + 1..N {
+                off_squared += 2.0 * a[i][j] * a[i][j];
+            }
+        }
+        if off_squared <= 1e-34 * scale_squared || off_squared == 0.0 {
+            break;
+        }
+        for p in 0..N {
+            for q in p + 1..N {
+                let apq = a[p][q];
+                if apq == 0.0 {
+                    continue;
+                }
+                let theta = (a[q][q] - a[p][p]) / (2.0 * apq);
+                let t = if theta == 0.0 {
+                    1.0
+                } else {
+                    theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt())
+                };
+                let c = 1.0 / (t * t + 1.0).sqrt();
+                let s = t * c;
+                for row in a.iter_mut() {
+                    let (akp, akq) = (row[p], row[q]);
+                    row[p] = c * akp - s * akq;
+                    row[q] = s * akp + c * akq;
+                }
+                for k in 0..N {
+                    let (apk, aqk) = (a[p][k], a[q][k]);
+                    a[p][k] = c * apk - s * aqk;
+                    a[q][k] = s * apk + c * aqk;
+                }
+                for row in vectors.iter_mut() {
+                    let (vkp, vkq) = (row[p], row[q]);
+                    row[p] = c * vkp - s * vkq;
+                    row[q] = s * vkp + c * vkq;
+                }
+            }
+        }
+    }
+    for i in 0..N {
+        matrix[i * N..(i + 1) * N].copy_from_slice(&a[i]);
+        eigenvectors[i * N..(i + 1) * N].copy_from_slice(&vectors[i]);
     }
 }
 

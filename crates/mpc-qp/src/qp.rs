@@ -603,7 +603,6 @@ impl CondensedQp {
             .map(|data| (&data.rows[..], &data.offset[..], data.radius));
         let problem = StepProblem {
             unconstrained: &self.unconstrained,
-            rows: &self.rows,
             bounds: &self.row_bounds,
             terminal,
             penalty: (self.slack_penalty.linear, self.slack_penalty.quadratic),
