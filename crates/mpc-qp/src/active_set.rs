@@ -174,6 +174,9 @@ pub(crate) struct DualActiveSet {
     /// `(offset of H^-1 J_j' in inverse_columns, weight / 2)` of the nonzero multipliers, for
     /// [`Self::form_inputs`].
     weighted_columns: Vec<(usize, f64)>,
+    /// The last boundary and slack roots `kappa` of [`solve_cone`] in this solve (0: none),
+    /// where its Newton iterations start.
+    cone_hints: [f64; 2],
     /// `(cos, sin)` of the Givens rotations of one [`Self::remove`].
     rotations: Vec<(f64, f64)>,
     /// `R`, column-major with leading dimension `m N`: entry `(i, j)` at `j m N + i`, `i <= j`.
@@ -285,6 +288,7 @@ impl DualActiveSet {
             entry_tolerance: vec![0.0; n_rows],
             row_values: vec![0.0; n_rows],
             weighted_columns: Vec::with_capacity(n_u + n_cone),
+            cone_hints: [0.0; 2],
             rotations: Vec::with_capacity(n_u),
             factor: vec![0.0; n_u * n_u],
             residual_solve: vec![0.0; n_u],
@@ -436,6 +440,7 @@ impl DualActiveSet {
             }
         }
         self.psi[..p].fill(0.0);
+        self.cone_hints = [0.0; 2];
         self.enter_guess(n_cols);
         let mut cone;
         let mut iterations = 0;
@@ -619,6 +624,7 @@ impl DualActiveSet {
                     &mut self.psi_target[..p],
                     radius,
                     problem.penalty,
+                    &mut self.cone_hints,
                 )?;
             }
         }
@@ -677,8 +683,9 @@ impl DualActiveSet {
 
     /// `U = U0 - 1/2 (H^-1 A_F' nu_F + H^-1 M' psi)` from the current iterate.
     ///
-    /// Eight entries of `U` at a time stay in registers while every column is subtracted
-    /// (each entry sees the same operations in the same order as one column at a time).
+    /// Sixteen (or eight) entries of `U` at a time stay in registers while every column is
+    /// subtracted (each entry sees the same operations in the same order as one column at a
+    /// time).
     fn form_inputs(&mut self, unconstrained: &[f64], p: usize) {
         const BLOCK: usize = 8;
         let n = self.n_u;
@@ -695,21 +702,26 @@ impl DualActiveSet {
             }
         }
         let columns = &self.weighted_columns;
-        let blocked = n - n % BLOCK;
-        for start in (0..blocked).step_by(BLOCK) {
-            let mut block: [f64; BLOCK] = unconstrained[start..start + BLOCK]
-                .try_into()
-                .expect("a block of BLOCK entries");
-            for &(offset, half_weight) in columns {
-                let z: &[f64; BLOCK] = self.inverse_columns[offset + start..offset + start + BLOCK]
-                    .try_into()
-                    .expect("a block of BLOCK entries");
-                for (out, value) in block.iter_mut().zip(z) {
-                    *out -= half_weight * value;
-                }
-            }
-            self.inputs[start..start + BLOCK].copy_from_slice(&block);
+        let mut start = 0;
+        while start + 2 * BLOCK <= n {
+            subtract_columns::<{ 2 * BLOCK }>(
+                &unconstrained[start..],
+                &self.inverse_columns[start..],
+                columns,
+                &mut self.inputs[start..],
+            );
+            start += 2 * BLOCK;
         }
+        if start + BLOCK <= n {
+            subtract_columns::<BLOCK>(
+                &unconstrained[start..],
+                &self.inverse_columns[start..],
+                columns,
+                &mut self.inputs[start..],
+            );
+            start += BLOCK;
+        }
+        let blocked = start;
         for i in blocked..n {
             let mut value = unconstrained[i];
             for &(offset, half_weight) in columns {
@@ -777,11 +789,7 @@ impl DualActiveSet {
 
     /// `column[..k] <- R'^-1 column[..k]`.
     fn forward_factor(&mut self, k: usize) {
-        let n = self.n_u;
-        for i in 0..k {
-            let sum = dot(&self.factor[i * n..i * n + i], &self.column[..i]);
-            self.column[i] = (self.column[i] - sum) / self.factor[i * n + i];
-        }
+        transpose_solve(&self.factor, self.n_u, &mut self.column[..k]);
     }
 
     /// `column[..k] <- R^-1 column[..k]`: after [`Self::forward_factor`], `S_FF^-1 S_F,r`.
@@ -909,6 +917,25 @@ impl DualActiveSet {
     }
 }
 
+/// `out[..B] = start[..B] - sum_c half_weight_c columns[offset_c..offset_c + B]` over the
+/// weighted columns in order, the `B` sums in registers.
+#[inline]
+fn subtract_columns<const B: usize>(
+    start: &[f64],
+    columns: &[f64],
+    weighted: &[(usize, f64)],
+    out: &mut [f64],
+) {
+    let mut block: [f64; B] = start[..B].try_into().expect("B entries");
+    for &(offset, half_weight) in weighted {
+        let z: &[f64; B] = columns[offset..offset + B].try_into().expect("B entries");
+        for (entry, value) in block.iter_mut().zip(z) {
+            *entry -= half_weight * value;
+        }
+    }
+    out[..B].copy_from_slice(&block);
+}
+
 /// `rhs -= V'u` and `matrix = V'V` (the upper triangle, row-major `P x P`) over the rows of
 /// `V` (`solved`, `P` per row) and the entries of `u`, for the cone size `P` known at compile
 /// time: the sums stay in registers, added in the same order as the general loop.
@@ -1011,11 +1038,103 @@ fn sparse_dot(columns: &[usize], coefficients: &[f64], x: &[f64]) -> f64 {
     sum
 }
 
+/// `x <- R'^-1 x` for the upper triangle `R` stored as in [`upper_solve`] (`k = x.len()`):
+/// `x_i = (x_i - R(0..i, i) . x(0..i)) / R(i, i)`, the dot product with column `i`.
+///
+/// Two rows at a time: rows `i` and `i + 1` share `x(0..i)`, loaded once for both dot
+/// products ([`dot_pair`]); row `i + 1` then adds its entry on `x_i`.
+fn transpose_solve(factor: &[f64], n: usize, x: &mut [f64]) {
+    let k = x.len();
+    let mut i = 0;
+    while i + 1 < k {
+        let (solved, rest) = x.split_at_mut(i);
+        let (first, second) = dot_pair(
+            &factor[i * n..i * n + i],
+            &factor[(i + 1) * n..(i + 1) * n + i],
+            solved,
+        );
+        let value = (rest[0] - first) / factor[i * n + i];
+        rest[0] = value;
+        let second = second + factor[(i + 1) * n + i] * value;
+        rest[1] = (rest[1] - second) / factor[(i + 1) * n + i + 1];
+        i += 2;
+    }
+    if i < k {
+        let sum = dot(&factor[i * n..i * n + i], &x[..i]);
+        x[i] = (x[i] - sum) / factor[i * n + i];
+    }
+}
+
+/// `(a . x, b . x)` for `a`, `b` and `x` of one length, each in four interleaved partial sums
+/// (as [`dot`]), `x` loaded once for both.
+#[inline]
+fn dot_pair(a: &[f64], b: &[f64], x: &[f64]) -> (f64, f64) {
+    let n = x.len().min(a.len()).min(b.len());
+    let (a, b, x) = (&a[..n], &b[..n], &x[..n]);
+    let (mut first, mut second) = ([0.0; 4], [0.0; 4]);
+    let blocks = n / 4;
+    for c in 0..blocks {
+        let xs: &[f64; 4] = x[4 * c..4 * c + 4].try_into().expect("four entries");
+        let aa: &[f64; 4] = a[4 * c..4 * c + 4].try_into().expect("four entries");
+        let bb: &[f64; 4] = b[4 * c..4 * c + 4].try_into().expect("four entries");
+        for l in 0..4 {
+            first[l] += aa[l] * xs[l];
+            second[l] += bb[l] * xs[l];
+        }
+    }
+    let (mut first_tail, mut second_tail) = (0.0, 0.0);
+    for l in 4 * blocks..n {
+        first_tail += a[l] * x[l];
+        second_tail += b[l] * x[l];
+    }
+    (
+        (first[0] + first[1]) + (first[2] + first[3]) + first_tail,
+        (second[0] + second[1]) + (second[2] + second[3]) + second_tail,
+    )
+}
+
 /// `x <- R^-1 x` for the upper triangle `R` stored column-major with leading dimension `n`
 /// (column `j` contiguous from `j n`), `k = x.len()`: column-oriented back substitution, so
 /// that the inner loop runs over a contiguous column.
+///
+/// Four columns at a time: their 4 x 4 triangle first, then the rows above take the four
+/// columns in one pass (loaded and stored once instead of four times). Every entry sees the
+/// same subtractions in the same order as column by column.
 fn upper_solve(factor: &[f64], n: usize, x: &mut [f64]) {
-    for j in (0..x.len()).rev() {
+    let mut end = x.len();
+    while end >= 4 {
+        let start = end - 4;
+        let (head, block) = x.split_at_mut(start);
+        let block: &mut [f64; 4] = (&mut block[..4]).try_into().expect("four entries");
+        // R(start + i, start + j) for the 4 x 4 triangle.
+        let entry = |i: usize, j: usize| factor[(start + j) * n + start + i];
+        block[3] /= entry(3, 3);
+        block[2] -= block[3] * entry(2, 3);
+        block[1] -= block[3] * entry(1, 3);
+        block[0] -= block[3] * entry(0, 3);
+        block[2] /= entry(2, 2);
+        block[1] -= block[2] * entry(1, 2);
+        block[0] -= block[2] * entry(0, 2);
+        block[1] /= entry(1, 1);
+        block[0] -= block[1] * entry(0, 1);
+        block[0] /= entry(0, 0);
+        let values = [block[3], block[2], block[1], block[0]];
+        let columns = [
+            &factor[(start + 3) * n..(start + 3) * n + start],
+            &factor[(start + 2) * n..(start + 2) * n + start],
+            &factor[(start + 1) * n..(start + 1) * n + start],
+            &factor[start * n..start * n + start],
+        ];
+        for (i, entry) in head.iter_mut().enumerate() {
+            *entry = *entry
+                - values[0] * columns[0][i]
+                - values[1] * columns[1][i]
+                - values[2] * columns[2][i]
+                - values[3] * columns[3][i];
+        }
+        end = start;
+    }
+    for j in (0..end).rev() {
         let column = &factor[j * n..j * n + j + 1];
         let (head, tail) = x.split_at_mut(j);
         let value = tail[0] / column[j];
@@ -1029,7 +1148,8 @@ fn upper_solve(factor: &[f64], n: usize, x: &mut [f64]) {
 /// The minimiser of `1/2 psi' T psi - d' psi + h(||psi||)` for `||d|| > lambda` (`T` in
 /// `matrix`, overwritten by its eigenvalues; `psi` written to `psi`): `(T + kappa I) psi = d`
 /// with `kappa` the root of the complementarity of the cone and the slack, found by
-/// [`log_newton`] to rounding level. `None` when no finite root exists.
+/// [`log_newton`] to rounding level, starting from `hints` (the boundary and slack roots of
+/// the previous call, updated here). `None` when no finite root exists.
 ///
 /// In the eigenbasis of `T` (eigenvalues `e_j`, `d` rotated to `r_j`) everything is a sum of
 /// `p` terms: `m(kappa) = ||psi|| = sqrt(sum r_j^2 / (e_j + kappa)^2)` decreases,
@@ -1043,6 +1163,7 @@ fn solve_cone(
     psi: &mut [f64],
     radius: f64,
     (linear, quadratic): (f64, f64),
+    hints: &mut [f64; 2],
 ) -> Option<ConeState> {
     let p = d.len();
     let trace: f64 = (0..p).map(|a| matrix[a * p + a]).sum();
@@ -1081,23 +1202,28 @@ fn solve_cone(
     let on_boundary = if norms(low).1 >= radius {
         None
     } else {
-        Some(log_newton(low, high, |kappa| {
+        Some(log_newton(low, high, hints[0], |kappa| {
             let (_, r, _, dr) = norms(kappa);
             (r - radius, dr)
         }))
     };
+    if let Some(kappa) = on_boundary {
+        hints[0] = kappa;
+    }
     let kappa = match on_boundary {
         Some(kappa) if norms(kappa).0 <= linear => kappa,
         _ => {
             let start = on_boundary.unwrap_or(low);
             // The slack's complementarity: ||psi|| = linear + 2 quadratic (R - lambda).
-            log_newton(start, high, |kappa| {
+            let kappa = log_newton(start, high, hints[1], |kappa| {
                 let (m, r, dm, dr) = norms(kappa);
                 (
                     linear + 2.0 * quadratic * (r - radius) - m,
                     2.0 * quadratic * dr - dm,
                 )
-            })
+            });
+            hints[1] = kappa;
+            kappa
         }
     };
     for (a, out) in psi.iter_mut().enumerate() {
@@ -1170,9 +1296,16 @@ pub(crate) fn implied_constraints(coefficients: &[&[f64]], upper: &[f64]) -> Vec
 /// by the sign at every point, until the step or the bracket is one rounding wide. The
 /// functions of [`solve_cone`] are smooth and monotone in `log kappa`, so a handful of steps
 /// replace the sixty halvings a bisection needs over the bracket's 28 decades.
-fn log_newton(low: f64, high: f64, h: impl Fn(f64) -> (f64, f64)) -> f64 {
+///
+/// `start`, when inside the bracket, is the first point instead of the geometric midpoint
+/// (the root of the previous iteration's system, usually close).
+fn log_newton(low: f64, high: f64, start: f64, h: impl Fn(f64) -> (f64, f64)) -> f64 {
     let (mut low, mut high) = (low, high);
-    let mut kappa = (low * high).sqrt();
+    let mut kappa = if start > low && start < high {
+        start
+    } else {
+        (low * high).sqrt()
+    };
     for _ in 0..200 {
         let (value, slope) = h(kappa);
         if value == 0.0 {
@@ -1223,10 +1356,15 @@ mod tests {
     #[test]
     fn log_newton_finds_the_root_of_a_monotone_function() {
         // h = rho^2 - 2, dh/dlog rho = 2 rho^2: the root sqrt(2).
-        let root = log_newton(1e-10, 1e10, |rho| (rho * rho - 2.0, 2.0 * rho * rho));
+        let root = log_newton(1e-10, 1e10, 0.0, |rho| (rho * rho - 2.0, 2.0 * rho * rho));
         assert!((root - 2.0_f64.sqrt()).abs() < 1e-14);
+        // From a start inside the bracket, on either side of the root.
+        for start in [1e-3, 1.0, 1.5, 1e6] {
+            let root = log_newton(1e-10, 1e10, start, |rho| (rho * rho - 2.0, 2.0 * rho * rho));
+            assert!((root - 2.0_f64.sqrt()).abs() < 1e-14);
+        }
         // A wrong slope (0) falls back to halving the bracket and still converges.
-        let root = log_newton(1e-10, 1e10, |rho| (rho * rho - 2.0, 0.0));
+        let root = log_newton(1e-10, 1e10, 0.0, |rho| (rho * rho - 2.0, 0.0));
         assert!((root - 2.0_f64.sqrt()).abs() < 1e-14);
     }
 
