@@ -824,8 +824,9 @@ impl DualActiveSet {
                 carried = -sin * carried + cos * below;
             }
             let (a, b) = (carried, from[j + 1]);
-            // A plain square root: the entries of R are far from overflow or underflow.
-            let radius = a.hypot(b);
+            // A plain square root, not `hypot` (a tenth of the rotation's cost): the entries
+            // of R are the square roots of Gram entries, far from overflow or underflow.
+            let radius = (a * a + b * b).sqrt();
             self.rotations.push((a / radius, b / radius));
             to[j] = radius;
             to[j + 1] = 0.0;
