@@ -1042,56 +1042,55 @@ fn sparse_dot(columns: &[usize], coefficients: &[f64], x: &[f64]) -> f64 {
 /// `x <- R'^-1 x` for the upper triangle `R` stored as in [`upper_solve`] (`k = x.len()`):
 /// `x_i = (x_i - R(0..i, i) . x(0..i)) / R(i, i)`, the dot product with column `i`.
 ///
-/// Two rows at a time: rows `i` and `i + 1` share `x(0..i)`, loaded once for both dot
-/// products ([`dot_pair`]); row `i + 1` then adds its entry on `x_i`.
+/// Four rows at a time: rows `i..i + 4` share `x(0..i)`, loaded once for the four dot
+/// products ([`dot_quad`]); their `4 x 4` triangle follows.
 fn transpose_solve(factor: &[f64], n: usize, x: &mut [f64]) {
     let k = x.len();
     let mut i = 0;
-    while i + 1 < k {
+    while i + 3 < k {
         let (solved, rest) = x.split_at_mut(i);
-        let (first, second) = dot_pair(
-            &factor[i * n..i * n + i],
-            &factor[(i + 1) * n..(i + 1) * n + i],
-            solved,
-        );
-        let value = (rest[0] - first) / factor[i * n + i];
-        rest[0] = value;
-        let second = second + factor[(i + 1) * n + i] * value;
-        rest[1] = (rest[1] - second) / factor[(i + 1) * n + i + 1];
-        i += 2;
+        let column = |j: usize| &factor[(i + j) * n..(i + j) * n + i];
+        let sums = dot_quad([column(0), column(1), column(2), column(3)], solved);
+        // R(i + a, i + b) for the 4 x 4 triangle.
+        let entry = |a: usize, b: usize| factor[(i + b) * n + i + a];
+        let x0 = (rest[0] - sums[0]) / entry(0, 0);
+        let x1 = (rest[1] - (sums[1] + entry(0, 1) * x0)) / entry(1, 1);
+        let x2 = (rest[2] - (sums[2] + entry(0, 2) * x0 + entry(1, 2) * x1)) / entry(2, 2);
+        let x3 = (rest[3] - (sums[3] + entry(0, 3) * x0 + entry(1, 3) * x1 + entry(2, 3) * x2))
+            / entry(3, 3);
+        rest[..4].copy_from_slice(&[x0, x1, x2, x3]);
+        i += 4;
     }
-    if i < k {
+    while i < k {
         let sum = dot(&factor[i * n..i * n + i], &x[..i]);
         x[i] = (x[i] - sum) / factor[i * n + i];
+        i += 1;
     }
 }
 
-/// `(a . x, b . x)` for `a`, `b` and `x` of one length, each in four interleaved partial sums
-/// (as [`dot`]), `x` loaded once for both.
+/// `columns[r] . x` for four columns of `x`'s length, each in two interleaved partial sums,
+/// `x` loaded once for all four.
 #[inline]
-fn dot_pair(a: &[f64], b: &[f64], x: &[f64]) -> (f64, f64) {
-    let n = x.len().min(a.len()).min(b.len());
-    let (a, b, x) = (&a[..n], &b[..n], &x[..n]);
-    let (mut first, mut second) = ([0.0; 4], [0.0; 4]);
-    let blocks = n / 4;
-    for c in 0..blocks {
-        let xs: &[f64; 4] = x[4 * c..4 * c + 4].try_into().expect("four entries");
-        let aa: &[f64; 4] = a[4 * c..4 * c + 4].try_into().expect("four entries");
-        let bb: &[f64; 4] = b[4 * c..4 * c + 4].try_into().expect("four entries");
-        for l in 0..4 {
-            first[l] += aa[l] * xs[l];
-            second[l] += bb[l] * xs[l];
+fn dot_quad(columns: [&[f64]; 4], x: &[f64]) -> [f64; 4] {
+    let n = x.len();
+    let columns = columns.map(|c| &c[..n]);
+    let mut sums = [[0.0; 2]; 4];
+    for c in 0..n / 2 {
+        let xs: &[f64; 2] = x[2 * c..2 * c + 2].try_into().expect("two entries");
+        for (sum, column) in sums.iter_mut().zip(&columns) {
+            let a: &[f64; 2] = column[2 * c..2 * c + 2].try_into().expect("two entries");
+            sum[0] += a[0] * xs[0];
+            sum[1] += a[1] * xs[1];
         }
     }
-    let (mut first_tail, mut second_tail) = (0.0, 0.0);
-    for l in 4 * blocks..n {
-        first_tail += a[l] * x[l];
-        second_tail += b[l] * x[l];
+    let mut out = [0.0; 4];
+    for ((out, sum), column) in out.iter_mut().zip(&sums).zip(&columns) {
+        *out = sum[0] + sum[1];
+        if n % 2 == 1 {
+            *out += column[n - 1] * x[n - 1];
+        }
     }
-    (
-        (first[0] + first[1]) + (first[2] + first[3]) + first_tail,
-        (second[0] + second[1]) + (second[2] + second[3]) + second_tail,
-    )
+    out
 }
 
 /// `x <- R^-1 x` for the upper triangle `R` stored column-major with leading dimension `n`
