@@ -241,7 +241,8 @@ fn diverging_table() {
 
 /// 50 passes over the captured diverging QPs from the start `start` of [`diverging_starts`],
 /// for `valgrind --tool=callgrind` (run with `MPC_QP_PROFILE=eq41` for the captured guesses,
-/// `eq41_held` or `eq41_cold`).
+/// `eq41_held` or `eq41_cold`; with `MPC_QP_DUMP=<file>` the first pass's inputs and duals are
+/// written there, one solve a line, to compare two builds of the solver).
 fn profile_diverging(start: &str) {
     let run = CapturedRun::parse(EQ41_LINE_DISTURBED);
     let mut problem = run.problem(mpc_qp::SolverSettings::default());
