@@ -241,7 +241,8 @@ fn diverging_table() {
 
 /// 50 passes over the captured diverging QPs from the start `start` of [`diverging_starts`],
 /// for `valgrind --tool=callgrind` (run with `MPC_QP_PROFILE=eq41` for the captured guesses,
-/// `eq41_held` or `eq41_cold`).
+/// `eq41_held` or `eq41_cold`; with `MPC_QP_DUMP=<file>` the first pass's inputs and duals are
+/// written there, one solve a line, to compare two builds of the solver).
 fn profile_diverging(start: &str) {
     let run = CapturedRun::parse(EQ41_LINE_DISTURBED);
     let mut problem = run.problem(mpc_qp::SolverSettings::default());
@@ -251,7 +252,10 @@ fn profile_diverging(start: &str) {
         .map(|(_, guesses)| guesses)
         .unwrap_or_default();
     let mut steps = 0;
-    for _ in 0..50 {
+    // The first pass's solutions, written to `MPC_QP_DUMP` when set: a change of the solver's
+    // arithmetic is compared on them (same iterates to rounding).
+    let mut first_pass = String::new();
+    for pass in 0..50 {
         for (solve, guess) in run.solves.iter().zip(&guesses) {
             problem.set_active_set_guess(guess);
             let solution = problem.solve(black_box(&solve.input())).expect("solved");
@@ -259,7 +263,16 @@ fn profile_diverging(start: &str) {
                 SolvePath::ActiveSet { steps: s } => steps += s,
                 other => println!("path {other:?}"),
             }
+            if pass == 0 {
+                for value in solution.inputs.iter().chain(&solution.duals) {
+                    first_pass.push_str(&format!("{value:e} "));
+                }
+                first_pass.push('\n');
+            }
         }
+    }
+    if let Some(path) = std::env::var_os("MPC_QP_DUMP") {
+        std::fs::write(path, first_pass).expect("the dump is written");
     }
     println!(
         "50 x {} solves, {steps} active-set iterations",
