@@ -76,6 +76,27 @@ pub struct EstimatorConfig {
     /// [`TriggerCovariance::PoseSpread`], chosen on the tuning cases (crate README of
     /// `lifted-estimator`, "The trigger on the filter's covariance").
     pub trigger_covariance: TriggerCovariance,
+    /// The frame the position drift `(d_x, d_y)` is constant in: `world` (the default) or
+    /// `body`, the frame of the estimated pose, so that the drift turns with the vehicle, in
+    /// the filter from step to step and in the planner's prediction along the reference's
+    /// heading. Default [`DisturbanceFrame::World`], chosen on the tuning cases (crate README
+    /// of `lifted-estimator`, "The disturbance's frame").
+    pub disturbance_frame: DisturbanceFrame,
+}
+
+/// The frame the `kf-*` estimator's position drift is constant in
+/// ([`EstimatorConfig::disturbance_frame`]). The yaw drift is frame-free either way.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DisturbanceFrame {
+    /// Constant in the world: a frame change rotates `(d_x, d_y)` by the change of heading,
+    /// and the planner adds `M_i d` with `d` fixed in the frame of the current pose.
+    #[default]
+    World,
+    /// Constant in the vehicle's frame (a model error or a body force): a frame change leaves
+    /// `(d_x, d_y)` as it is, and the planner adds `sum_{j < i} G_{i-1-j} R(psi_j) d`, with
+    /// `G_m = C A^m B_d` and `psi_j` the reference's change of heading from now to step `j`.
+    Body,
 }
 
 /// What `kf-apet-mpc`'s trigger normalises by ([`EstimatorConfig::trigger_covariance`]).
@@ -153,6 +174,7 @@ impl Default for EstimatorConfig {
             known_input_coordinates: false,
             disturbance: DisturbanceKind::OutputDrift,
             trigger_covariance: TriggerCovariance::PoseSpread,
+            disturbance_frame: DisturbanceFrame::World,
         }
     }
 }
@@ -289,6 +311,14 @@ pub struct KalmanEstimator {
     disturbance_used: [f64; POSE_DIM],
     /// `M_i d`, `i = 1..=max_horizon`, flat.
     offsets: Vec<f64>,
+    /// The frame the position drift is constant in.
+    disturbance_frame: DisturbanceFrame,
+    /// `G_m = C A^m B_d`, `m = 0..max_horizon`: the impulse responses, `3 x n_d` each, flat
+    /// and row-major (`M_i = sum_{m < i} G_m`).
+    impulse_gains: Vec<f64>,
+    /// With a body-frame drift: the drift at each step of the horizon in the frame of the
+    /// current pose, `n_d` each, flat.
+    turned_disturbance: Vec<f64>,
     /// The augmented frame map `blockdiag(J, rotation of d)` and its offset.
     map: Mat<f64>,
     map_offset: Vec<f64>,
@@ -407,6 +437,58 @@ fn clear_input_only(frame_map: Option<&FrameMap>, q: &mut Mat<f64>, p0: &mut Mat
 
 fn frame_map_has_input_only(frame_map: Option<&FrameMap>) -> bool {
     frame_map.is_some_and(|map| !map.input_only().is_empty())
+}
+
+/// `G_m = M_{m+1} - M_m` (`M_0 = 0`): the impulse responses `C A^m B_d` of the outputs to a
+/// disturbance applied at one step, from the step responses `M_i`, in the same layout.
+fn impulse_gains_of(response_gains: &[f64], block: usize) -> Vec<f64> {
+    (0..response_gains.len())
+        .map(|i| match i.checked_sub(block) {
+            Some(previous) => response_gains[i] - response_gains[previous],
+            None => response_gains[i],
+        })
+        .collect()
+}
+
+/// `o_i = sum_{j < i} G_{i-1-j} d_j` for `i = 1..=horizon` (`o` flat, 3 per step), with
+/// `d_j` the disturbance at step `j` in the frame of the current pose: `d` with its position
+/// drift `(d_x, d_y)` turned by `turn(j)` (a drift constant in the vehicle's frame, the
+/// vehicle's heading then `turn(j)` from the current one). `gains` are the impulse
+/// responses `G_m`, `3 x n_d` each; `turned` holds the `d_j`, `n_d` each. With `turn = 0`
+/// this is `M_i d`. No allocation.
+fn turning_disturbance_offsets(
+    gains: &[f64],
+    d: &[f64],
+    turn: impl Fn(usize) -> f64,
+    turned: &mut [f64],
+    offsets: &mut [f64],
+) {
+    let n_d = d.len();
+    let horizon = offsets.len() / POSE_DIM;
+    if n_d == 0 {
+        offsets.iter_mut().for_each(|o| *o = 0.0);
+        return;
+    }
+    for (j, dj) in turned.chunks_exact_mut(n_d).take(horizon).enumerate() {
+        dj.copy_from_slice(d);
+        if n_d >= 2 {
+            let (sin, cos) = turn(j).sin_cos();
+            dj[0] = cos * d[0] - sin * d[1];
+            dj[1] = sin * d[0] + cos * d[1];
+        }
+    }
+    let block = POSE_DIM * n_d;
+    for i in 1..=horizon {
+        for r in 0..POSE_DIM {
+            let mut sum = 0.0;
+            for j in 0..i {
+                let g = &gains[(i - 1 - j) * block + r * n_d..][..n_d];
+                let dj = &turned[j * n_d..(j + 1) * n_d];
+                sum += g.iter().zip(dj).map(|(a, b)| a * b).sum::<f64>();
+            }
+            offsets[(i - 1) * POSE_DIM + r] = sum;
+        }
+    }
 }
 
 /// `M_i = C W_i`, `W_i = A W_{i-1} + B_d`, `W_0 = 0`, for `i = 1..=max_horizon`: the
@@ -532,6 +614,7 @@ impl KalmanEstimator {
             model,
             frame_map,
             filter,
+            impulse_gains: impulse_gains_of(&response_gains, POSE_DIM * n_d),
             response_gains,
             n,
             n_d,
@@ -553,6 +636,8 @@ impl KalmanEstimator {
             disturbance_world: None,
             deviation_covariance: None,
             offsets: vec![0.0; POSE_DIM * max_horizon],
+            disturbance_frame: config.disturbance_frame,
+            turned_disturbance: vec![0.0; n_d * max_horizon],
             significance_threshold,
             disturbance_used: [0.0; POSE_DIM],
             map: Mat::zeros(nx, nx),
@@ -668,7 +753,9 @@ impl KalmanEstimator {
             }
             self.map_offset[n + i] = 0.0;
         }
-        if n_d >= 2 {
+        // A world-fixed drift is seen turned by minus the change of heading in the new frame;
+        // a body-fixed one is the same in every frame of the vehicle.
+        if n_d >= 2 && self.disturbance_frame == DisturbanceFrame::World {
             self.map[(n, n)] = cos;
             self.map[(n, n + 1)] = sin;
             self.map[(n + 1, n)] = -sin;
@@ -718,7 +805,7 @@ impl KalmanEstimator {
 
     /// Writes the estimate handed to the planner: the state, the pose, the world-frame
     /// disturbance and its predicted response.
-    fn publish(&mut self) -> Result<(), DynError> {
+    fn publish(&mut self, reference: &[tracking_core::ReferenceSample]) -> Result<(), DynError> {
         self.lifted.z.copy_from_slice(self.filter.state());
         let mut y = [0.0; POSE_DIM];
         self.filter.output_estimate(&mut y)?;
@@ -737,12 +824,29 @@ impl KalmanEstimator {
             };
             [dx, dy, d[2]]
         });
-        for (offset, gains) in self
-            .offsets
-            .iter_mut()
-            .zip(self.response_gains.chunks_exact(n_d.max(1)))
-        {
-            *offset = gains.iter().zip(d).map(|(g, dj)| g * dj).sum();
+        match (self.disturbance_frame, reference.first()) {
+            // The vehicle is expected to turn as the reference does: the heading at step `j`
+            // of the horizon is the current one plus the reference's change of heading
+            // (the reference's yaw is continuous, and its samples are one step apart).
+            (DisturbanceFrame::Body, Some(now)) => {
+                let last = reference.len() - 1;
+                turning_disturbance_offsets(
+                    &self.impulse_gains,
+                    d,
+                    |j| reference[j.min(last)].pose.yaw - now.pose.yaw,
+                    &mut self.turned_disturbance,
+                    &mut self.offsets,
+                );
+            }
+            _ => {
+                for (offset, gains) in self
+                    .offsets
+                    .iter_mut()
+                    .zip(self.response_gains.chunks_exact(n_d.max(1)))
+                {
+                    *offset = gains.iter().zip(d).map(|(g, dj)| g * dj).sum();
+                }
+            }
         }
         self.publish_deviation_covariance()?;
         Ok(())
@@ -804,7 +908,7 @@ impl StateEstimator for KalmanEstimator {
         };
         // A failed step restarts the filter from the next lift rather than carrying on from
         // a state that may be half updated.
-        if let Err(error) = stepped.and_then(|()| self.publish()) {
+        if let Err(error) = stepped.and_then(|()| self.publish(context.reference)) {
             self.started = false;
             return Err(error);
         }
@@ -833,5 +937,88 @@ impl StateEstimator for KalmanEstimator {
         self.started = false;
         self.disturbance_world = None;
         self.deviation_covariance = None;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A drift turned by `j omega` at step `j` through gains `G_m = I` (the pose integrates
+    /// the drift) sums to the arc `sum_{j < i} R(j omega) d`, whose closed form is
+    /// `sin(i omega / 2) / sin(omega / 2)` times the unit vector at `(i - 1) omega / 2`.
+    #[test]
+    fn a_turning_drift_through_an_integrator_sums_to_the_closed_form_arc() {
+        let (horizon, omega) = (12, 0.07);
+        let identity = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+        let gains: Vec<f64> = (0..horizon).flat_map(|_| identity).collect();
+        let d = [0.011, -0.004, 2e-4];
+        let mut turned = vec![0.0; 3 * horizon];
+        let mut offsets = vec![0.0; 3 * horizon];
+        turning_disturbance_offsets(&gains, &d, |j| j as f64 * omega, &mut turned, &mut offsets);
+        for i in 1..=horizon {
+            let length = (i as f64 * omega / 2.0).sin() / (omega / 2.0).sin();
+            let (sin, cos) = ((i - 1) as f64 * omega / 2.0).sin_cos();
+            let (along, across) = (length * cos, length * sin);
+            let expected = [
+                along * d[0] - across * d[1],
+                across * d[0] + along * d[1],
+                i as f64 * d[2],
+            ];
+            for r in 0..3 {
+                let got = offsets[(i - 1) * 3 + r];
+                assert!(
+                    (got - expected[r]).abs() < 1e-14,
+                    "step {i}, output {r}: {got} against {}",
+                    expected[r]
+                );
+            }
+        }
+    }
+
+    /// On a 4-state system with a coupled disturbance: the impulse responses recovered from
+    /// the step responses are `C A^m B_d` computed by matrix powers, and without a turn the
+    /// summed offsets are the step responses times `d`, `M_i d`.
+    #[test]
+    fn without_a_turn_the_offsets_are_the_step_responses_of_the_disturbance() {
+        let a = Mat::from_fn(4, 4, |i, j| match (i, j) {
+            (0, 0) | (1, 1) => 1.0,
+            (0, 3) => 0.1,
+            (2, 2) => 0.9,
+            (1, 2) => 0.05,
+            (3, 3) => 0.8,
+            (3, 1) => -0.02,
+            _ => 0.0,
+        });
+        let c = Mat::from_fn(3, 4, |i, j| if i == j { 1.0 } else { 0.0 });
+        let b_d = Mat::from_fn(4, 3, |i, j| match (i, j) {
+            (0, 0) | (1, 1) | (2, 2) => 1.0,
+            (3, 0) => 0.3,
+            _ => 0.0,
+        });
+        let horizon = 8;
+        let response = disturbance_response_gains(&a, &c, &b_d, horizon);
+        let impulse = impulse_gains_of(&response, 9);
+        let mut power = Mat::<f64>::identity(4, 4);
+        for m in 0..horizon {
+            let g = &c * &power * &b_d;
+            for r in 0..3 {
+                for k in 0..3 {
+                    let got = impulse[m * 9 + r * 3 + k];
+                    assert!((got - g[(r, k)]).abs() < 1e-12, "G_{m}[{r}, {k}]: {got}");
+                }
+            }
+            power = &a * &power;
+        }
+        let d = [0.02, -0.01, 0.003];
+        let mut turned = vec![0.0; 3 * horizon];
+        let mut offsets = vec![0.0; 3 * horizon];
+        turning_disturbance_offsets(&impulse, &d, |_| 0.0, &mut turned, &mut offsets);
+        for i in 0..horizon {
+            for r in 0..3 {
+                let expected: f64 = (0..3).map(|k| response[i * 9 + r * 3 + k] * d[k]).sum();
+                assert!((offsets[i * 3 + r] - expected).abs() < 1e-12);
+            }
+        }
     }
 }

@@ -1,8 +1,9 @@
 //! The `kf-*` controllers in closed loop against a disturbance known in closed form: a
 //! constant world-frame lateral drift of 0.15 m/s on the paper's line, started on the path. The
 //! offset-free filter must estimate the drift per step (0.015 m at 0.1 s) and remove the
-//! steady lateral offset that periodic MPC keeps; and `[controller.estimator]` refuses bad
-//! settings.
+//! steady lateral offset that periodic MPC keeps, with the drift held in the world frame or in
+//! the vehicle's (on a straight line the two are the same drift); without a disturbance state
+//! the frame changes nothing; and `[controller.estimator]` refuses bad settings.
 
 use std::path::Path;
 use std::sync::Arc;
@@ -116,6 +117,7 @@ fn estimator_settings_are_validated_and_unknown_keys_refused() {
         "[controller.estimator]\nprocess_noise_scale = 2.0",
         "[controller.estimator]\ndisturbance_significance = 1.0",
         "[controller.estimator]\ndisturbance_significance = -0.1",
+        "[controller.estimator]\ndisturbance_frame = \"vehicle\"",
     ] {
         let error = drift_scenario(bad).expect_err(bad).to_string();
         assert!(
@@ -145,4 +147,52 @@ fn a_significant_drift_passes_the_test_and_the_reduced_filter_runs() {
     );
     assert!(reduced.events.is_empty(), "{:?}", reduced.events);
     assert!(reduced.records.iter().all(|r| r.d_hat.is_some()));
+}
+
+/// On the straight line the vehicle's heading stays near 0, so a world-frame drift is also a
+/// body-frame one: with `disturbance_frame = "body"` the filter must find the same 0.015 m
+/// per step and remove the offset.
+#[test]
+fn a_body_frame_drift_on_a_straight_line_is_the_world_drift() {
+    let mpc = steady_lateral(&run("mpc")).abs();
+    for name in ["kf-mpc", "kf-apet-mpc"] {
+        let log = run_with(name, "[controller.estimator]\ndisturbance_frame = \"body\"");
+        assert!(log.events.is_empty(), "{name}: {:?}", log.events);
+        let late: Vec<f64> = log
+            .records
+            .iter()
+            .filter(|r| r.t >= 10.0)
+            .map(|r| r.d_hat.expect("kf controllers report their estimate")[1])
+            .collect();
+        let mean_y = late.iter().sum::<f64>() / late.len() as f64;
+        assert!(
+            (mean_y - DRIFT * 0.1).abs() < 0.15 * DRIFT * 0.1,
+            "{name}: estimated drift {mean_y} m per step against {}",
+            DRIFT * 0.1
+        );
+        let offset = steady_lateral(&log).abs();
+        assert!(offset < 0.5 * mpc, "{name}: {offset} m against {mpc} m");
+    }
+}
+
+/// A plain Kalman filter (`disturbance = "none"`) has no drift to turn: the two frames give
+/// the same run to the last bit.
+#[test]
+fn without_a_disturbance_state_the_frame_changes_nothing() {
+    let runs: Vec<RunLog> = ["world", "body"]
+        .iter()
+        .map(|frame| {
+            run_with(
+                "kf-mpc",
+                &format!(
+                    "[controller.estimator]\ndisturbance = \"none\"\ndisturbance_frame = \"{frame}\""
+                ),
+            )
+        })
+        .collect();
+    assert_eq!(runs[0].records.len(), runs[1].records.len());
+    for (world, body) in runs[0].records.iter().zip(&runs[1].records) {
+        assert_eq!(world.lateral_error.to_bits(), body.lateral_error.to_bits());
+        assert_eq!(world.command, body.command);
+    }
 }

@@ -1,8 +1,9 @@
 //! Zero heap allocations per control step: every registered controller
 //! (`tracking::compose::CONTROLLERS`), on the disturbed line and double-shift scenarios with the
 //! committed control model and its observer, makes no allocation in `Controller::control`
-//! after its first step, over 100 steps (the event-triggered ones on the steps between solves
-//! too, where the planner corrects the stored command), and neither does its observer in
+//! after its first step, over 100 steps (the `kf-*` ones with either frame of their drift, the
+//! event-triggered ones on the steps between solves too, where the planner corrects the
+//! stored command), and neither does its observer in
 //! `Observer::observe_into`, the call the runner and the live loop make. A counting global
 //! allocator (`stats_alloc`) counts every allocation of the process; the one test of this
 //! binary keeps other tests from adding to the count, and only those two calls are counted
@@ -13,6 +14,7 @@ use stats_alloc::{INSTRUMENTED_SYSTEM, Region, StatsAlloc};
 use std::alloc::System;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use tracking::kalman::DisturbanceFrame;
 use tracking::koopman_edmd::KoopmanModel;
 use tracking::live::{LiveConfig, LiveController, LiveReference, Measurement};
 use tracking::rbf_observer::Compensation;
@@ -111,6 +113,11 @@ impl Observer for CountedObserver {
 }
 
 /// The (step, count) pairs of `allocations` after the first call that allocated.
+/// The controllers that run the offset-free Kalman filter.
+fn kalman_kinds() -> impl Iterator<Item = ControllerKind> {
+    ControllerKind::all().filter(|kind| kind.name().starts_with("kf-"))
+}
+
 fn allocating_after_first(allocations: &[usize]) -> Vec<(usize, usize)> {
     allocations
         .iter()
@@ -175,13 +182,18 @@ fn no_controller_allocates_in_a_control_step_after_the_first() {
         // products run in preallocated storage).
         let mut both_sides = scenario.controller.clone();
         both_sides.compensation.mode = Compensation::Both;
+        // The `kf-*` controllers once more with the body-frame drift, whose predicted response
+        // is summed over the horizon at every step (in preallocated storage).
+        let mut body_frame = scenario.controller.clone();
+        body_frame.estimator.disturbance_frame = DisturbanceFrame::Body;
         let runs = ControllerKind::all()
             .map(|kind| (kind, &scenario.controller))
             .chain(
                 ControllerKind::all()
                     .filter(|kind| kind.uses_observer())
                     .map(|kind| (kind, &both_sides)),
-            );
+            )
+            .chain(kalman_kinds().map(|kind| (kind, &body_frame)));
         for (kind, controller_config) in runs {
             let setup = build_controller(kind, &scenario, controller_config, Arc::clone(&model))
                 .expect("controller");
@@ -277,6 +289,14 @@ fn no_controller_allocates_in_a_control_step_after_the_first() {
         with_observer >= 2,
         "{with_observer} controllers with an observer"
     );
-    assert_eq!(checked, 2 * (2 * CONTROLLERS.len() + with_observer));
+    let with_estimator = kalman_kinds().count();
+    assert!(
+        with_estimator >= 2,
+        "{with_estimator} controllers with the Kalman filter"
+    );
+    assert_eq!(
+        checked,
+        2 * (2 * CONTROLLERS.len() + with_observer + with_estimator)
+    );
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
