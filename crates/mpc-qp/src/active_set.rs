@@ -183,6 +183,8 @@ pub(crate) struct DualActiveSet {
     factor: Vec<f64>,
     /// `u`, per free position.
     residual_solve: Vec<f64>,
+    /// `R'^-1 S_F,r` of a dependent row `r` during [`Self::swap_in_dependent`].
+    dependent_solve: Vec<f64>,
     /// `V`, `k x n_cone` row-major per free position.
     cone_solve: Vec<f64>,
     duals: Vec<f64>,
@@ -292,6 +294,7 @@ impl DualActiveSet {
             rotations: Vec::with_capacity(n_u),
             factor: vec![0.0; n_u * n_u],
             residual_solve: vec![0.0; n_u],
+            dependent_solve: vec![0.0; n_u],
             cone_solve: vec![0.0; n_u * p],
             duals: Vec::with_capacity(n_u),
             target: vec![0.0; n_u],
@@ -578,6 +581,9 @@ impl DualActiveSet {
         n_cols: usize,
     ) -> Result<(), ActiveSetStop> {
         let k = self.free.len();
+        // `w = R'^-1 S_F,row` (left by the failed append) is kept: after the removal it is
+        // rotated into the entering column's forward solve instead of being solved anew.
+        self.dependent_solve[..k].copy_from_slice(&self.column[..k]);
         self.solve_factor(k);
         let mut blocking: Option<(usize, f64)> = None;
         for i in 0..k {
@@ -596,7 +602,16 @@ impl DualActiveSet {
             self.duals[i] -= step * self.column[i];
         }
         self.remove(position);
-        if self.append(row, excess, step, n_cols) {
+        // With `R` minus column `position` equal to `Q' [R_new; 0]` (the rotations `Q` of
+        // the removal), `S_F',row = R_new' (Q w)[..k - 1]`: the new forward solve is `w`
+        // rotated the same way.
+        for (c, &(cos, sin)) in (position..).zip(&self.rotations) {
+            let (x, y) = (self.dependent_solve[c], self.dependent_solve[c + 1]);
+            self.dependent_solve[c] = cos * x + sin * y;
+            self.dependent_solve[c + 1] = -sin * x + cos * y;
+        }
+        self.column[..k - 1].copy_from_slice(&self.dependent_solve[..k - 1]);
+        if self.append_solved(row, excess, step, n_cols) {
             Ok(())
         } else {
             Err(ActiveSetStop::Uncertified)
@@ -736,13 +751,20 @@ impl DualActiveSet {
     /// `column`) when it depends on `F`.
     fn append(&mut self, r: usize, excess: f64, dual: f64, n_cols: usize) -> bool {
         let k = self.free.len();
-        let n = self.n_u;
         // S_F,r gathered from row r of the symmetric S: one contiguous row, not k strided ones.
         let gram_row = &self.gram[r * n_cols..(r + 1) * n_cols];
         for (entry, &f) in self.column[..k].iter_mut().zip(&self.free) {
             *entry = gram_row[f];
         }
         self.forward_factor(k);
+        self.append_solved(r, excess, dual, n_cols)
+    }
+
+    /// [`Self::append`] with `column[..k]` already `R'^-1 S_F,r`.
+    #[inline]
+    fn append_solved(&mut self, r: usize, excess: f64, dual: f64, n_cols: usize) -> bool {
+        let k = self.free.len();
+        let n = self.n_u;
         if k == n {
             // m N independent rows already: any further one is dependent.
             return false;
@@ -1430,6 +1452,58 @@ mod tests {
             (nu[2] - 2.5).abs() < 1e-10 && nu[0] == 0.0 && nu[1] == 0.0,
             "{nu:?}"
         );
+    }
+
+    #[test]
+    fn a_wrong_vertex_guess_is_left_by_a_swap() {
+        // H = I, U0 = (2, 2.2): the projection onto u_0 + u_1 <= 1.5 is (0.65, 0.85), inside
+        // the bounds u_0 <= 1 and u_1 <= 1, so the optimum has the sum row alone, nu_sum =
+        // 2 (2 - 0.65) = 2.7. The guess is the vertex of the two bounds (1, 1), whose
+        // multipliers 2 and 2.4 are positive while the sum row is violated: the sum row
+        // depends on them and is swapped in for u_0's bound (the ratio 2 / 1 < 2.4 / 1) at
+        // position 0, the removal's rotation carried to its forward solve; then u_1's bound
+        // leaves by a positive step.
+        let identity = [1.0, 0.0, 0.0, 1.0];
+        let rows = vec![
+            LinearRow {
+                entries: vec![(0, 1.0)],
+                upper: 1.0,
+                previous: None,
+            },
+            LinearRow {
+                entries: vec![(1, 1.0)],
+                upper: 1.0,
+                previous: None,
+            },
+            LinearRow {
+                entries: vec![(0, 1.0), (1, 1.0)],
+                upper: 1.5,
+                previous: None,
+            },
+        ];
+        let mut solver = DualActiveSet::new(&identity, 2, &rows, &[], (3, 0, 3), &[false; 3]);
+        let problem = StepProblem {
+            unconstrained: &[2.0, 2.2],
+            bounds: &[1.0, 1.0, 1.5],
+            terminal: None,
+            penalty: (1e3, 0.0),
+            tolerance: 1e-12,
+        };
+        solver.set_guess(&[0, 1]);
+        let outcome = solver.solve(&problem, 20).expect("certified");
+        // The guess's subproblem and the swap, the removal, the final check.
+        assert_eq!(outcome.iterations, 3);
+        let u = solver.inputs();
+        assert!(
+            (u[0] - 0.65).abs() < 1e-12 && (u[1] - 0.85).abs() < 1e-12,
+            "{u:?}"
+        );
+        let nu = solver.row_duals();
+        assert!(
+            (nu[2] - 2.7).abs() < 1e-12 && nu[0] == 0.0 && nu[1] == 0.0,
+            "{nu:?}"
+        );
+        assert_eq!(solver.last_active(), &[2]);
     }
 
     #[test]
