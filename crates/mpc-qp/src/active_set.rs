@@ -1456,13 +1456,13 @@ mod tests {
 
     #[test]
     fn a_wrong_vertex_guess_is_left_by_a_swap() {
-        // H = I, U0 = (2, 2.2): the projection onto u_0 + u_1 <= 1.5 is (0.65, 0.85), inside
-        // the bounds u_0 <= 1 and u_1 <= 1, so the optimum has the sum row alone, nu_sum =
-        // 2 (2 - 0.65) = 2.7. The guess is the vertex of the two bounds (1, 1), whose
-        // multipliers 2 and 2.4 are positive while the sum row is violated: the sum row
-        // depends on them and is swapped in for u_0's bound (the ratio 2 / 1 < 2.4 / 1) at
-        // position 0, the removal's rotation carried to its forward solve; then u_1's bound
-        // leaves by a positive step.
+        // H = I, U0 = (1.1, 1.6): the projection onto u_0 + 2 u_1 <= 2.5 is U0 - 0.36 (1, 2) =
+        // (0.74, 0.88), inside the bounds u_0 <= 1 and u_1 <= 1, so the optimum has the sum
+        // row alone, nu_sum = 0.72 (stationarity 2 (U - U0) + nu a = 0). The guess is the
+        // vertex of the two bounds (1, 1), multipliers 0.2 and 1.2, where the sum row is
+        // violated: it depends on them (S_FF^-1 S_F,sum = (1, 2)) and is swapped in for u_0's
+        // bound (ratio 0.2 / 1 < 1.2 / 2) at position 0, the removal's rotation carried to its
+        // forward solve ((1, 2) rotated to (2, .)); then u_1's bound leaves by a positive step.
         let identity = [1.0, 0.0, 0.0, 1.0];
         let rows = vec![
             LinearRow {
@@ -1476,15 +1476,15 @@ mod tests {
                 previous: None,
             },
             LinearRow {
-                entries: vec![(0, 1.0), (1, 1.0)],
-                upper: 1.5,
+                entries: vec![(0, 1.0), (1, 2.0)],
+                upper: 2.5,
                 previous: None,
             },
         ];
         let mut solver = DualActiveSet::new(&identity, 2, &rows, &[], (3, 0, 3), &[false; 3]);
         let problem = StepProblem {
-            unconstrained: &[2.0, 2.2],
-            bounds: &[1.0, 1.0, 1.5],
+            unconstrained: &[1.1, 1.6],
+            bounds: &[1.0, 1.0, 2.5],
             terminal: None,
             penalty: (1e3, 0.0),
             tolerance: 1e-12,
@@ -1495,12 +1495,12 @@ mod tests {
         assert_eq!(outcome.iterations, 3);
         let u = solver.inputs();
         assert!(
-            (u[0] - 0.65).abs() < 1e-12 && (u[1] - 0.85).abs() < 1e-12,
+            (u[0] - 0.74).abs() < 1e-12 && (u[1] - 0.88).abs() < 1e-12,
             "{u:?}"
         );
         let nu = solver.row_duals();
         assert!(
-            (nu[2] - 2.7).abs() < 1e-12 && nu[0] == 0.0 && nu[1] == 0.0,
+            (nu[2] - 0.72).abs() < 1e-12 && nu[0] == 0.0 && nu[1] == 0.0,
             "{nu:?}"
         );
         assert_eq!(solver.last_active(), &[2]);
