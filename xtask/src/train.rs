@@ -23,7 +23,9 @@ pub struct Args {
     /// Fit the model the controllers use, by the control recipe: the control lifting (unless
     /// `--lifting` names another), the data brought to the 0.1 s control step by a stride
     /// (the data step must divide 0.1 s), the mirror image added, and `rho(A) <= 1`
-    /// (`--stability constrained_least_squares_optimum`, unless `--stability` says otherwise).
+    /// (`--stability constrained_least_squares_optimum`, unless `--stability` says otherwise);
+    /// the file carries the one-step residual covariance on the held-out runs (a fit to the
+    /// others), the process noise of the `kf-*` controllers' filter.
     #[arg(long)]
     for_control: bool,
     /// Stability option overriding the spec's and the recipe's: `constrained_least_squares`
@@ -54,8 +56,9 @@ pub struct Args {
     /// options whose fit has `rho(A) > 1` are not chosen.
     #[arg(long, value_delimiter = ',', value_parser = parse_stability)]
     select_stability: Vec<Stability>,
-    /// Runs held out by `--select-rate-limit` and `--select-stability` (the last ones of the
-    /// data set, before any augmentation); default a quarter of the runs.
+    /// Runs held out by `--select-rate-limit`, `--select-stability` and, with
+    /// `--for-control`, the residual covariance (the last ones of the data set, before any
+    /// augmentation); default a quarter of the runs.
     #[arg(long)]
     validation_runs: Option<usize>,
     /// Output model file (`.bin`); the JSON form is written next to it (`.json`).

@@ -72,7 +72,7 @@ const STRIDE_TOLERANCE: f64 = 1e-6;
 /// has `rho(A)` 1.011 on the `car` preset and 1.029 on `hunter`. Chosen because it is what the
 /// held-out 2 s skill picks on all 15 data sets (three presets, five seeds) and because its
 /// closed loop stays with the unconstrained fit's: on the robustness suite, car, within +5 %
-/// on 97 of 102 case-controller pairs (median ratio 1.000); crates/koopman-edmd/README.md,
+/// on 101 of 102 case-controller pairs (median ratio 1.000); crates/koopman-edmd/README.md,
 /// "The optimum over the stable set".
 pub const CONTROL_STABILITY: Stability = Stability::ConstrainedLeastSquaresOptimum;
 

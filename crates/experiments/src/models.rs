@@ -6,8 +6,8 @@ use crate::{ExperimentsError, StepContext};
 use std::path::{Path, PathBuf};
 use tracking::dataset_csv::write_atomically;
 use tracking::koopman_edmd::{
-    Augmentation, KoopmanModel, ModelSpec, RateScore, RateSelection, Stability, augment_dataset,
-    select_rate_limit, select_stability,
+    Augmentation, KoopmanModel, ModelSpec, RateScore, RateSelection, ResidualStatistics, Stability,
+    augment_dataset, select_rate_limit, select_stability,
 };
 use tracking::tracking_core::{Dataset, LiftedModel};
 
@@ -228,9 +228,71 @@ pub fn train_by_recipe(
         spec = chosen;
         selection_report.push_str(&report);
     }
+    let residual = if recipe.for_control {
+        Some(held_out_residual_covariance(
+            &data,
+            &spec,
+            copies,
+            recipe.validation_runs,
+        )?)
+    } else {
+        None
+    };
     let data = with_symmetry_copies(data, copies)?;
-    let (model, report) = train_model(&data, &spec)?;
+    let (mut model, mut report) = train_model(&data, &spec)?;
+    if let Some((statistics, line)) = residual {
+        model = model.with_residual_covariance(statistics.covariance)?;
+        report.push('\n');
+        report.push_str(&line);
+    }
     Ok((model, format!("{selection_report}{report}")))
+}
+
+/// The lifted one-step residual covariance the control recipe stores with the model (the
+/// process noise `Q` of the `kf-*` filters): measured on the last `validation_runs` runs
+/// (default a quarter) by a fit of `spec` to the other runs with their symmetry `copies`, so
+/// that it is the error on runs the fit has not seen. The final model is fitted on all runs;
+/// its error on unseen runs is at most this one's, so the stored `Q` errs on the side of
+/// trusting the model less. Returns the statistics and a line saying what they were measured
+/// on.
+///
+/// # Errors
+/// A split that leaves no run on either side, and the wrapped error of the fit or of the
+/// residual statistics.
+pub fn held_out_residual_covariance(
+    data: &Dataset,
+    spec: &ModelSpec,
+    copies: SymmetryCopies,
+    validation_runs: Option<usize>,
+) -> Result<(ResidualStatistics, String), ExperimentsError> {
+    let runs = data.runs.len();
+    let held_out = validation_runs.unwrap_or_else(|| (runs / 4).max(1));
+    if held_out == 0 || held_out >= runs {
+        return Err(ExperimentsError::InvalidParameter {
+            name: "held-out runs of the residual covariance (--validation-runs)",
+            expected: "at least 1 and fewer than the runs",
+            value: held_out as f64,
+        });
+    }
+    let split = runs - held_out;
+    let training = with_symmetry_copies(
+        Dataset {
+            runs: data.runs[..split].to_vec(),
+        },
+        copies,
+    )?;
+    let validation = Dataset {
+        runs: data.runs[split..].to_vec(),
+    };
+    let partial = KoopmanModel::fit(&training, spec)?;
+    let statistics = partial.one_step_residual_statistics(&validation)?;
+    let covariance = &statistics.covariance;
+    let trace: f64 = (0..covariance.nrows()).map(|i| covariance[(i, i)]).sum();
+    let line = format!(
+        "residual covariance (process noise of the kf-* filters): {} pairs of the last {held_out} runs, predicted by a fit to the other {split}; trace {trace:.3e}",
+        statistics.samples
+    );
+    Ok((statistics, line))
 }
 
 /// Writes `path` (binary) and `path` with extension `json`; returns the JSON path.
@@ -250,7 +312,14 @@ pub fn save_model(
             }
         }
     }
-    write_atomically(path, &model.to_bytes()?, true)?;
+    let residual = model
+        .residual_covariance()
+        .map(|covariance| covariance.as_ref());
+    write_atomically(
+        path,
+        &model.to_bytes_with_residual_covariance(residual)?,
+        true,
+    )?;
     write_atomically(&json_path, model.to_json()?.as_bytes(), true)?;
     Ok(json_path)
 }
@@ -480,6 +549,107 @@ pub fn model_files_agree(a: &[u8], b: &[u8], tolerance: f64) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    use tracking::koopman_edmd::{Observable, Scaling};
+    use tracking::tracking_core::Run;
+
+    /// Runs of `x+ = 0.9 x + 0.5 u + w` in each of three channels, `w` uniform in `+-h`.
+    fn scalar_runs(runs: usize, steps: usize, h: f64, seed: u64) -> Dataset {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let runs = (0..runs)
+            .map(|_| {
+                let mut x: Vec<f64> = (0..3).map(|_| rng.random_range(-1.0..1.0)).collect();
+                let mut outputs = vec![x.clone()];
+                let mut inputs = Vec::new();
+                for _ in 0..steps {
+                    let u: Vec<f64> = (0..2).map(|_| rng.random_range(-1.0..1.0)).collect();
+                    x = (0..3)
+                        .map(|i| 0.9 * x[i] + 0.5 * u[i % 2] + h * rng.random_range(-1.0..1.0))
+                        .collect();
+                    outputs.push(x.clone());
+                    inputs.push(u);
+                }
+                Run {
+                    dt: 0.1,
+                    outputs,
+                    inputs,
+                }
+            })
+            .collect();
+        Dataset { runs }
+    }
+
+    #[test]
+    fn held_out_residual_covariance_is_the_process_noise_of_a_known_linear_system() {
+        // Uniform noise in +-h has variance h^2 / 3, independent across channels.
+        let h = 0.03;
+        let data = scalar_runs(12, 400, h, 7);
+        let spec = ModelSpec {
+            scaling: Scaling::None,
+            ..ModelSpec::with_observables(vec![Observable::Output])
+        };
+        let (statistics, line) =
+            held_out_residual_covariance(&data, &spec, SymmetryCopies::default(), None)
+                .expect("fits");
+        assert_eq!(statistics.samples, 3 * 400, "the last quarter of 12 runs");
+        let variance = h * h / 3.0;
+        let q = &statistics.covariance;
+        for i in 0..3 {
+            // 1,200 samples: the sample variance is within about 10 % (4 standard errors).
+            assert!(
+                (q[(i, i)] / variance - 1.0).abs() < 0.12,
+                "{i}: {}",
+                q[(i, i)]
+            );
+            for j in 0..i {
+                assert!(q[(i, j)].abs() < 0.15 * variance, "{i},{j}: {}", q[(i, j)]);
+            }
+        }
+        assert!(line.contains("last 3 runs"), "{line}");
+        for bad in [Some(0), Some(12)] {
+            assert!(matches!(
+                held_out_residual_covariance(&data, &spec, SymmetryCopies::default(), bad),
+                Err(ExperimentsError::InvalidParameter { .. })
+            ));
+        }
+    }
+
+    #[test]
+    fn a_control_model_keeps_its_residual_covariance_through_its_file() {
+        let data = scalar_runs(8, 200, 0.03, 8);
+        let spec = ModelSpec {
+            scaling: Scaling::None,
+            ..ModelSpec::with_observables(vec![Observable::Output])
+        };
+        let (model, report) = train_by_recipe(
+            data,
+            spec,
+            &TrainRecipe {
+                for_control: true,
+                ..TrainRecipe::default()
+            },
+        )
+        .expect("trains");
+        assert!(report.contains("residual covariance"), "{report}");
+        let stored = model
+            .residual_covariance()
+            .expect("the recipe stores Q")
+            .clone();
+        let dir = std::env::temp_dir().join(format!("experiments-q-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let path = dir.join("model.bin");
+        save_model(&model, &path, true).expect("saved");
+        let read = load_model(&path).expect("read back");
+        let _ = std::fs::remove_dir_all(&dir);
+        let noise = LiftedModel::process_noise(&read).expect("the file carries Q");
+        assert_eq!(noise.nrows(), stored.nrows());
+        for i in 0..stored.nrows() {
+            for j in 0..stored.ncols() {
+                assert_eq!(noise[(i, j)], stored[(i, j)]);
+            }
+        }
+    }
 
     #[test]
     fn every_stability_name_parses_back_to_its_option() {
