@@ -248,6 +248,52 @@ pub fn train_by_recipe(
     Ok((model, format!("{selection_report}{report}")))
 }
 
+/// A data set split into the runs a fit sees (with their symmetry copies) and the last
+/// `held_out` runs it is scored on (no copies, so no mirror image of a training run is scored).
+struct HeldOutSplit {
+    training: Dataset,
+    validation: Dataset,
+    held_out: usize,
+    split: usize,
+}
+
+impl HeldOutSplit {
+    /// The last `validation_runs` runs held out (default a quarter, at least one); `what`
+    /// names the setting in the error.
+    fn new(
+        data: &Dataset,
+        copies: SymmetryCopies,
+        validation_runs: Option<usize>,
+        what: &'static str,
+    ) -> Result<Self, ExperimentsError> {
+        let runs = data.runs.len();
+        let held_out = validation_runs.unwrap_or_else(|| (runs / 4).max(1));
+        if held_out == 0 || held_out >= runs {
+            return Err(ExperimentsError::InvalidParameter {
+                name: what,
+                expected: "at least 1 and fewer than the runs",
+                value: held_out as f64,
+            });
+        }
+        let split = runs - held_out;
+        let training = with_symmetry_copies(
+            Dataset {
+                runs: data.runs[..split].to_vec(),
+            },
+            copies,
+        )?;
+        let validation = Dataset {
+            runs: data.runs[split..].to_vec(),
+        };
+        Ok(Self {
+            training,
+            validation,
+            held_out,
+            split,
+        })
+    }
+}
+
 /// The lifted one-step residual covariance the control recipe stores with the model (the
 /// process noise `Q` of the `kf-*` filters): measured on the last `validation_runs` runs
 /// (default a quarter) by a fit of `spec` to the other runs with their symmetry `copies`, so
@@ -265,25 +311,17 @@ pub fn held_out_residual_covariance(
     copies: SymmetryCopies,
     validation_runs: Option<usize>,
 ) -> Result<(ResidualStatistics, String), ExperimentsError> {
-    let runs = data.runs.len();
-    let held_out = validation_runs.unwrap_or_else(|| (runs / 4).max(1));
-    if held_out == 0 || held_out >= runs {
-        return Err(ExperimentsError::InvalidParameter {
-            name: "held-out runs of the residual covariance (--validation-runs)",
-            expected: "at least 1 and fewer than the runs",
-            value: held_out as f64,
-        });
-    }
-    let split = runs - held_out;
-    let training = with_symmetry_copies(
-        Dataset {
-            runs: data.runs[..split].to_vec(),
-        },
+    let HeldOutSplit {
+        training,
+        validation,
+        held_out,
+        split,
+    } = HeldOutSplit::new(
+        data,
         copies,
+        validation_runs,
+        "held-out runs of the residual covariance (--validation-runs)",
     )?;
-    let validation = Dataset {
-        runs: data.runs[split..].to_vec(),
-    };
     let partial = KoopmanModel::fit(&training, spec)?;
     let statistics = partial.one_step_residual_statistics(&validation)?;
     let covariance = &statistics.covariance;
@@ -418,25 +456,17 @@ pub fn choose_stability(
     copies: SymmetryCopies,
     validation_runs: Option<usize>,
 ) -> Result<(ModelSpec, String), ExperimentsError> {
-    let runs = data.runs.len();
-    let held_out = validation_runs.unwrap_or_else(|| (runs / 4).max(1));
-    if held_out == 0 || held_out >= runs {
-        return Err(ExperimentsError::InvalidParameter {
-            name: "validation runs of the stability choice",
-            expected: "at least 1 and fewer than the runs",
-            value: held_out as f64,
-        });
-    }
-    let split = runs - held_out;
-    let training = with_symmetry_copies(
-        Dataset {
-            runs: data.runs[..split].to_vec(),
-        },
+    let HeldOutSplit {
+        training,
+        validation,
+        held_out,
+        ..
+    } = HeldOutSplit::new(
+        data,
         copies,
+        validation_runs,
+        "validation runs of the stability choice",
     )?;
-    let validation = Dataset {
-        runs: data.runs[split..].to_vec(),
-    };
     let dt = data.runs.first().map_or(1.0, |run| run.dt) * spec.stride as f64;
     let horizon = ((2.0 / dt).round() as usize).max(1);
     let choice = select_stability(&training, &validation, spec, candidates, horizon)
