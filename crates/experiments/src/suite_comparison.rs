@@ -7,6 +7,7 @@ use crate::ExperimentsError;
 use crate::robustness::RobustnessReport;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
+use tracking::metrics::quantile;
 
 /// The tolerance of the closed-loop target the comparison counts against: IAE at most 5 %
 /// above the reference's (issue 14's stability-cost target).
@@ -90,11 +91,8 @@ pub fn compare(
             let mut values = ratios.remove(&controller).unwrap_or_default();
             values.sort_by(|a, b| a.0.total_cmp(&b.0));
             let n = values.len();
-            let median = if n % 2 == 1 {
-                values[n / 2].0
-            } else {
-                0.5 * (values[n / 2 - 1].0 + values[n / 2].0)
-            };
+            let ratios_only: Vec<f64> = values.iter().map(|(r, _)| *r).collect();
+            let median = quantile(&ratios_only, 0.5);
             let geometric_mean = (values.iter().map(|(r, _)| r.ln()).sum::<f64>() / n as f64).exp();
             ControllerComparison {
                 controller,
