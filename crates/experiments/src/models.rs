@@ -254,7 +254,6 @@ struct HeldOutSplit {
     training: Dataset,
     validation: Dataset,
     held_out: usize,
-    split: usize,
 }
 
 impl HeldOutSplit {
@@ -289,7 +288,6 @@ impl HeldOutSplit {
             training,
             validation,
             held_out,
-            split,
         })
     }
 }
@@ -315,7 +313,6 @@ pub fn held_out_residual_covariance(
         training,
         validation,
         held_out,
-        split,
     } = HeldOutSplit::new(
         data,
         copies,
@@ -327,8 +324,9 @@ pub fn held_out_residual_covariance(
     let covariance = &statistics.covariance;
     let trace: f64 = (0..covariance.nrows()).map(|i| covariance[(i, i)]).sum();
     let line = format!(
-        "residual covariance (process noise of the kf-* filters): {} pairs of the last {held_out} runs, predicted by a fit to the other {split}; trace {trace:.3e}",
-        statistics.samples
+        "residual covariance (process noise of the kf-* filters): {} pairs of the last {held_out} runs, predicted by a fit to the other {}; trace {trace:.3e}",
+        statistics.samples,
+        data.runs.len() - held_out
     );
     Ok((statistics, line))
 }
@@ -460,7 +458,6 @@ pub fn choose_stability(
         training,
         validation,
         held_out,
-        ..
     } = HeldOutSplit::new(
         data,
         copies,
