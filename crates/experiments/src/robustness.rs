@@ -209,6 +209,10 @@ pub struct RunResult {
     pub solve_us_total: f64,
     /// Disturbance estimate accuracy, when an observer ran against a disturbance.
     pub observer_accuracy: Option<f64>,
+    /// The same against the disturbance's output-equivalent effect
+    /// (`tracking::metrics::RunMetrics::observer_accuracy_equivalent`).
+    #[serde(default)]
+    pub observer_accuracy_equivalent: Option<f64>,
     /// Share of the intervals between consecutive solves that equal the minimum gap sigma
     /// (event-triggered controllers only).
     pub min_gap_share: Option<f64>,
@@ -320,6 +324,7 @@ pub fn run_result(log: &RunLog, min_gap: Option<usize>) -> RunResult {
             .map(|r| r.solve_us)
             .sum(),
         observer_accuracy: metrics.observer_accuracy,
+        observer_accuracy_equivalent: metrics.observer_accuracy_equivalent,
         min_gap_share,
         failed_solves: metrics.failed_solves,
         fallbacks,
@@ -527,6 +532,12 @@ pub struct CaseSummary {
     pub accuracy_median: Option<f64>,
     /// Worst (smallest) accuracy.
     pub accuracy_worst: Option<f64>,
+    /// Median accuracy against the output-equivalent effect of the disturbance.
+    #[serde(default)]
+    pub equivalent_accuracy_median: Option<f64>,
+    /// Worst (smallest) of those.
+    #[serde(default)]
+    pub equivalent_accuracy_worst: Option<f64>,
     /// Failures.
     pub failures: Failures,
 }
@@ -576,6 +587,7 @@ pub fn summarize(runs: &SuiteRuns) -> Vec<CaseSummary> {
             let (mut iae_ratios, mut solve_ratios, mut time_ratios) =
                 (Vec::new(), Vec::new(), Vec::new());
             let (mut gap_shares, mut accuracies) = (Vec::new(), Vec::new());
+            let mut equivalent_accuracies = Vec::new();
             for (seed, outcome) in seeds {
                 let result = match outcome {
                     RunOutcome::Completed(result) => result,
@@ -606,6 +618,7 @@ pub fn summarize(runs: &SuiteRuns) -> Vec<CaseSummary> {
                 iae.push(result.iae);
                 gap_shares.extend(result.min_gap_share);
                 accuracies.extend(result.observer_accuracy);
+                equivalent_accuracies.extend(result.observer_accuracy_equivalent);
                 if let Some(RunOutcome::Completed(base)) = baseline.get(seed) {
                     baseline_iae.push(base.iae);
                     iae_ratios.extend(ratio(result.iae, base.iae));
@@ -632,6 +645,8 @@ pub fn summarize(runs: &SuiteRuns) -> Vec<CaseSummary> {
                 min_gap_share_median: median(&gap_shares),
                 accuracy_median: median(&accuracies),
                 accuracy_worst: accuracies.iter().copied().reduce(f64::min),
+                equivalent_accuracy_median: median(&equivalent_accuracies),
+                equivalent_accuracy_worst: equivalent_accuracies.iter().copied().reduce(f64::min),
                 failures,
             });
         }
@@ -742,18 +757,27 @@ pub fn check_targets(cases: &[RobustnessCase], summaries: &[CaseSummary]) -> Vec
             |v| v <= 1.1,
         ),
     ];
-    // Accuracy: the better estimator per slow disturbed case.
-    for (label, noise_ok, bound) in [
+    // Accuracy: the better estimator per slow disturbed case, against either truth.
+    type Accuracy = fn(&CaseSummary) -> Option<f64>;
+    let truths: [(&str, Accuracy); 2] = [
+        ("one-step effect", |s| s.accuracy_median),
+        ("output-equivalent effect", |s| s.equivalent_accuracy_median),
+    ];
+    for ((label, noise_ok, bound), (truth, accuracy_of)) in [
         (
             "noise-free",
             &(|n: f64| n == 0.0) as &dyn Fn(f64) -> bool,
             0.85,
         ),
         ("noise up to 2 cm", &(|n: f64| n > 0.0 && n <= 0.02), 0.60),
-    ] {
+    ]
+    .into_iter()
+    .flat_map(|bound| truths.map(|truth| (bound, truth)))
+    {
         let mut result = TargetCheck {
             target: format!(
-                "better estimator's accuracy at least {:.0} % on slow disturbances, {label}",
+                "better estimator's accuracy at least {:.0} % on slow disturbances, {label} \
+                 (truth: the {truth})",
                 bound * 100.0
             ),
             applies: 0,
@@ -768,7 +792,7 @@ pub fn check_targets(cases: &[RobustnessCase], summaries: &[CaseSummary]) -> Vec
             let best = held_out
                 .iter()
                 .filter(|s| s.case == case.name())
-                .filter_map(|s| s.accuracy_median)
+                .filter_map(|s| accuracy_of(s))
                 .reduce(f64::max);
             match best {
                 Some(v) if v >= bound => result.holds += 1,
@@ -859,17 +883,17 @@ fn failures_cell(failures: &Failures) -> String {
 
 fn table(out: &mut String, summaries: &[&CaseSummary]) {
     out.push_str(
-        "| case | class | controller | IAE median | IAE ratio median | IAE ratio worst | worst-seed ratio | solves ratio | solve-time ratio | at min gap | accuracy median (worst) | failures |\n\
-         |---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|\n",
+        "| case | class | controller | IAE median | IAE ratio median | IAE ratio worst | worst-seed ratio | solves ratio | solve-time ratio | at min gap | accuracy median (worst) | equivalent accuracy median (worst) | failures |\n\
+         |---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n",
     );
     for s in summaries {
-        let accuracy = match (s.accuracy_median, s.accuracy_worst) {
+        let accuracy = |median: Option<f64>, worst: Option<f64>| match (median, worst) {
             (Some(m), Some(w)) => format!("{:.1} % ({:.1} %)", m * 100.0, w * 100.0),
             _ => "n/a".to_owned(),
         };
         let _ = writeln!(
             out,
-            "| {} | {} | {} | {:.3} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {:.3} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             s.case,
             s.class.name(),
             s.controller,
@@ -880,7 +904,8 @@ fn table(out: &mut String, summaries: &[&CaseSummary]) {
             cell(s.solve_ratio_median, 3),
             cell(s.solve_time_ratio_median, 3),
             percent(s.min_gap_share_median),
-            accuracy,
+            accuracy(s.accuracy_median, s.accuracy_worst),
+            accuracy(s.equivalent_accuracy_median, s.equivalent_accuracy_worst),
             failures_cell(&s.failures),
         );
     }
@@ -1052,6 +1077,8 @@ mod tests {
             steps: 301,
             solve_us_total: solves as f64 * 100.0,
             observer_accuracy: accuracy,
+            // A second truth scored apart from the first: half of it here.
+            observer_accuracy_equivalent: accuracy.map(|a| a / 2.0),
             min_gap_share: None,
             failed_solves: 0,
             fallbacks: BTreeMap::new(),
@@ -1109,6 +1136,8 @@ mod tests {
         assert_eq!(rbf.worst_seed_ratio, Some(0.75));
         assert_eq!(rbf.accuracy_median, Some(0.8));
         assert_eq!(rbf.accuracy_worst, Some(0.7));
+        assert_eq!(rbf.equivalent_accuracy_median, Some(0.4));
+        assert_eq!(rbf.equivalent_accuracy_worst, Some(0.35));
         assert_eq!(rbf.failures.panics, 1);
         assert_eq!(rbf.seeds, 3);
         let targets = check_targets(&cases, &summaries);
@@ -1163,6 +1192,7 @@ mod tests {
             fallback: None,
             d_hat: None,
             d_true: [0.0; 3],
+            d_equivalent: [0.0; 3],
         };
         // Solves at 0, 4, 8, 20: gaps 4, 4, 12; two of three at sigma = 4.
         let solved = [0, 4, 8, 20];

@@ -156,6 +156,8 @@ mod tests {
             min_gap_share_median: None,
             accuracy_median: None,
             accuracy_worst: None,
+            equivalent_accuracy_median: None,
+            equivalent_accuracy_worst: None,
             failures: Failures::default(),
         }
     }

@@ -629,6 +629,15 @@ pub struct PlantStep {
     /// the same step reaches from the same state without the disturbance (yaw difference not
     /// wrapped), world frame.
     pub disturbance_effect: [f64; 3],
+    /// The injected disturbance's effect as an output disturbance over this step: this step's
+    /// pose change minus that of an undisturbed twin of the plant (the same vehicle, started
+    /// with it at the last reset and driven by the same commands, without the disturbance),
+    /// each displacement taken in its vehicle's frame at the step's start and turned into the
+    /// world by the plant's heading there; yaw, the difference of the two yaw changes. It
+    /// includes what the disturbance has built up in the velocities (the drift a side force
+    /// has caused), which [`PlantStep::disturbance_effect`] from the same state leaves out;
+    /// for a disturbance that moves only the pose the two agree.
+    pub equivalent_disturbance_effect: [f64; 3],
 }
 
 /// A simulated or real vehicle that takes physical commands.

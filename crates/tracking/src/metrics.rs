@@ -43,6 +43,12 @@ pub struct RunMetrics {
     /// `1 - ||d - d_hat|| / ||d||` over the run after 2 s (stacked over steps and the three
     /// channels), when an observer ran and the disturbance was not zero.
     pub observer_accuracy: Option<f64>,
+    /// The same accuracy against the disturbance's output-equivalent effect
+    /// ([`StepRecord::d_equivalent`](crate::runner::StepRecord::d_equivalent)): what an
+    /// estimate of a lumped disturbance on the model's outputs should converge to when the
+    /// disturbance acts through the dynamics. Equal to `observer_accuracy` (to rounding) for a
+    /// disturbance that moves only the pose.
+    pub observer_accuracy_equivalent: Option<f64>,
 }
 
 /// Trapezoid integral of `values` sampled every `dt`.
@@ -102,11 +108,14 @@ impl RunMetrics {
             .filter(|r| r.solved)
             .map(|r| r.solve_us)
             .collect();
-        let (truth, estimate): (Vec<[f64; 3]>, Vec<[f64; 3]>) = records
-            .iter()
-            .filter(|r| r.t >= 2.0 - 1e-9)
+        let scored = || records.iter().filter(|r| r.t >= 2.0 - 1e-9);
+        let (truth, estimate): (Vec<[f64; 3]>, Vec<[f64; 3]>) = scored()
             .filter_map(|r| r.d_hat.map(|d_hat| (r.d_true, d_hat)))
             .unzip();
+        let equivalent: Vec<[f64; 3]> = scored()
+            .filter(|r| r.d_hat.is_some())
+            .map(|r| r.d_equivalent)
+            .collect();
         Self {
             iae,
             itae,
@@ -125,6 +134,8 @@ impl RunMetrics {
             controller_ms_total: records.iter().map(|r| r.step_us).sum::<f64>() / 1e3,
             step_us_max: records.iter().map(|r| r.step_us).fold(0.0, f64::max),
             observer_accuracy: rbf_observer::observer_accuracy(&truth, &estimate).ok(),
+            observer_accuracy_equivalent: rbf_observer::observer_accuracy(&equivalent, &estimate)
+                .ok(),
         }
     }
 }
@@ -164,6 +175,7 @@ mod tests {
             fallback: None,
             d_hat: None,
             d_true: [0.0; 3],
+            d_equivalent: [0.0; 3],
         }
     }
 

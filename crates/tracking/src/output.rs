@@ -39,14 +39,22 @@ pub const LOG_COLUMNS: [&str; 28] = [
 ];
 
 /// The run log as CSV text (`LOG_COLUMNS`, then the yaw channels of the disturbance as
-/// `d_hat_yaw,d_true_yaw,fallback`).
+/// `d_hat_yaw,d_true_yaw,fallback`, then the disturbance's output-equivalent effect
+/// `d_equivalent_x,d_equivalent_y,d_equivalent_yaw`).
 ///
 /// # Errors
 /// [`TrackingError::Csv`] if the CSV writer fails.
 pub fn log_to_csv(log: &RunLog) -> Result<Vec<u8>, TrackingError> {
     let mut writer = csv::Writer::from_writer(Vec::new());
     let mut header: Vec<&str> = LOG_COLUMNS.to_vec();
-    header.extend(["d_hat_yaw", "d_true_yaw", "fallback"]);
+    header.extend([
+        "d_hat_yaw",
+        "d_true_yaw",
+        "fallback",
+        "d_equivalent_x",
+        "d_equivalent_y",
+        "d_equivalent_yaw",
+    ]);
     writer.write_record(&header)?;
     let number = |value: f64| value.to_string();
     let optional = |value: Option<f64>| value.map_or_else(String::new, |v| v.to_string());
@@ -86,6 +94,9 @@ pub fn log_to_csv(log: &RunLog) -> Result<Vec<u8>, TrackingError> {
             optional(d_hat.map(|d| d[2])),
             number(r.d_true[2]),
             r.fallback.clone().unwrap_or_default(),
+            number(r.d_equivalent[0]),
+            number(r.d_equivalent[1]),
+            number(r.d_equivalent[2]),
         ];
         writer.write_record(&row)?;
     }

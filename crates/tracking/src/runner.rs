@@ -80,8 +80,12 @@ pub struct StepRecord {
     /// Disturbance estimate at this step (world frame, per step): the observer's, handed to
     /// the controller, or the controller's own state estimator's.
     pub d_hat: Option<[f64; 3]>,
-    /// True effect of the disturbance over `t -> t + dt` (world frame).
+    /// True effect of the disturbance over `t -> t + dt` (world frame), from the same state
+    /// ([`PlantStep::disturbance_effect`]).
     pub d_true: [f64; 3],
+    /// The disturbance's effect over `t -> t + dt` as an output disturbance, against the
+    /// plant's undisturbed twin ([`PlantStep::equivalent_disturbance_effect`]).
+    pub d_equivalent: [f64; 3],
 }
 
 /// The log of one closed-loop run.
@@ -266,6 +270,7 @@ pub fn run_closed_loop(
         match plant.step(command, dt) {
             Ok(result) => {
                 record.d_true = result.disturbance_effect;
+                record.d_equivalent = result.equivalent_disturbance_effect;
                 state.advance(&result, command);
                 log.records.push(record);
             }
@@ -323,6 +328,7 @@ fn step_record(
         fallback: output.note(),
         d_hat,
         d_true: [0.0; 3],
+        d_equivalent: [0.0; 3],
     }
 }
 
@@ -356,6 +362,7 @@ mod tests {
                 measured: self.pose,
                 true_pose: self.pose,
                 disturbance_effect: [0.0, self.drift_y * duration, 0.0],
+                equivalent_disturbance_effect: [0.0, self.drift_y * duration, 0.0],
             })
         }
     }

@@ -263,6 +263,13 @@ fn rbf_apet_mpc_log_matches_independent_metrics_and_solves_less_than_every_step(
     // Estimating zero scores 0; the observer must recover most of the disturbance, even in
     // a window that includes the closing of the 5 m offset.
     assert!(accuracy > 0.5, "observer accuracy {accuracy}");
+    // The scenario's disturbance drifts the pose alone, so the output-equivalent truth is the
+    // one-step one and both accuracies agree.
+    let equivalent = metrics.observer_accuracy_equivalent.unwrap();
+    assert!(
+        (equivalent - reported).abs() < 1e-9,
+        "{equivalent} against {reported}"
+    );
 }
 
 #[test]
@@ -276,11 +283,18 @@ fn csv_log_reads_back_with_one_row_per_step() {
             .iter()
             .map(str::to_owned)
             .collect();
-        assert_eq!(header.len(), output::LOG_COLUMNS.len() + 3);
+        assert_eq!(header.len(), output::LOG_COLUMNS.len() + 6);
         assert_eq!(&header[..output::LOG_COLUMNS.len()], output::LOG_COLUMNS);
         assert_eq!(
             &header[output::LOG_COLUMNS.len()..],
-            ["d_hat_yaw", "d_true_yaw", "fallback"]
+            [
+                "d_hat_yaw",
+                "d_true_yaw",
+                "fallback",
+                "d_equivalent_x",
+                "d_equivalent_y",
+                "d_equivalent_yaw"
+            ]
         );
         let column = |name: &str| header.iter().position(|h| h == name).unwrap();
         let rows: Vec<csv::StringRecord> = reader.records().map(Result::unwrap).collect();
@@ -295,6 +309,7 @@ fn csv_log_reads_back_with_one_row_per_step() {
             assert_eq!(number(row, "lateral_error"), record.lateral_error);
             assert_eq!(number(row, "delta"), record.command.delta);
             assert_eq!(number(row, "d_true_y"), record.d_true[1]);
+            assert_eq!(number(row, "d_equivalent_y"), record.d_equivalent[1]);
             assert_eq!(
                 &row[column("solved")],
                 if record.solved { "1" } else { "0" }

@@ -3,6 +3,7 @@
 
 use crate::disturbance::{Disturbance, DisturbanceConfig, MeasurementNoise, NoiseGenerator};
 use crate::error::{VehicleError, finite};
+use crate::integrate::State;
 use crate::variation::PlantVariation;
 use crate::vehicle::{Preset, Vehicle};
 use serde::{Deserialize, Serialize};
@@ -82,6 +83,9 @@ pub struct VehiclePlant {
     noise: NoiseGenerator,
     /// Measurements taken but not yet reported (the delay line), oldest first.
     delayed: VecDeque<Pose>,
+    /// The undisturbed twin's state ([`PlantStep::equivalent_disturbance_effect`]): started
+    /// with the plant at each reset, stepped with the same commands, without the disturbance.
+    twin: State,
     time: f64,
 }
 
@@ -94,6 +98,7 @@ impl VehiclePlant {
         config.validate()?;
         let vehicle = Vehicle::new(config.variation.model(config.preset)?)?;
         let mut plant = Self {
+            twin: vehicle.full_state(),
             vehicle,
             disturbance: Disturbance::new(config.disturbance.clone())?,
             noise: NoiseGenerator::new(config.noise)?,
@@ -168,19 +173,34 @@ impl VehiclePlant {
             )?
         };
         let true_pose = self.vehicle.pose_of(&disturbed);
-        let disturbance_effect = if self.config.disturbance.is_empty() {
-            [0.0; 3]
-        } else {
-            let nominal = self
-                .vehicle
-                .simulate(&start, command, self.time, duration, None)?;
-            let nominal = self.vehicle.pose_of(&nominal);
-            [
-                true_pose.x - nominal.x,
-                true_pose.y - nominal.y,
-                true_pose.yaw - nominal.yaw,
-            ]
-        };
+        let (disturbance_effect, equivalent_disturbance_effect) =
+            if self.config.disturbance.is_empty() {
+                ([0.0; 3], [0.0; 3])
+            } else {
+                let nominal = self
+                    .vehicle
+                    .simulate(&start, command, self.time, duration, None)?;
+                let nominal = self.vehicle.pose_of(&nominal);
+                let twin_end = self
+                    .vehicle
+                    .simulate(&self.twin, command, self.time, duration, None)?;
+                let equivalent = equivalent_effect(
+                    [self.vehicle.pose_of(&start), true_pose],
+                    [
+                        self.vehicle.pose_of(&self.twin),
+                        self.vehicle.pose_of(&twin_end),
+                    ],
+                );
+                self.twin = twin_end;
+                (
+                    [
+                        true_pose.x - nominal.x,
+                        true_pose.y - nominal.y,
+                        true_pose.yaw - nominal.yaw,
+                    ],
+                    equivalent,
+                )
+            };
         self.vehicle.set_state(disturbed)?;
         self.time += duration;
         self.delayed.push_back(self.noise.measure(true_pose));
@@ -189,8 +209,30 @@ impl VehiclePlant {
             measured,
             true_pose,
             disturbance_effect,
+            equivalent_disturbance_effect,
         })
     }
+}
+
+/// [`PlantStep::equivalent_disturbance_effect`] from the plant's poses at the start and end of
+/// a step and the twin's: the difference of the two displacements, each in its own vehicle's
+/// frame at the start, turned into the world by the plant's heading; the difference of the yaw
+/// changes (not wrapped: a step turns by far less than pi).
+fn equivalent_effect(plant: [Pose; 2], twin: [Pose; 2]) -> [f64; 3] {
+    let in_own_frame = |[start, end]: [Pose; 2]| {
+        let (sin, cos) = start.yaw.sin_cos();
+        let (dx, dy) = (end.x - start.x, end.y - start.y);
+        [cos * dx + sin * dy, -sin * dx + cos * dy]
+    };
+    let plant_move = in_own_frame(plant);
+    let twin_move = in_own_frame(twin);
+    let (ex, ey) = (plant_move[0] - twin_move[0], plant_move[1] - twin_move[1]);
+    let (sin, cos) = plant[0].yaw.sin_cos();
+    [
+        cos * ex - sin * ey,
+        sin * ex + cos * ey,
+        (plant[1].yaw - plant[0].yaw) - (twin[1].yaw - twin[0].yaw),
+    ]
 }
 
 impl Plant for VehiclePlant {
@@ -200,6 +242,7 @@ impl Plant for VehiclePlant {
 
     fn reset(&mut self, pose: Pose, speed: f64) {
         self.vehicle.reset(pose, speed);
+        self.twin = self.vehicle.full_state();
         self.disturbance.reset();
         self.noise.reset();
         self.fill_delay_line(pose);

@@ -847,3 +847,110 @@ fn variation_in_a_plant_table_is_read_and_checked() {
         })
     ));
 }
+
+/// A plant with `terms` on the `car` preset, reset at `pose` at the reference speed.
+fn disturbed_car(terms: Vec<DisturbanceTerm>, pose: Pose) -> VehiclePlant {
+    let mut plant = VehiclePlant::new(PlantConfig {
+        preset: Preset::Car,
+        disturbance: DisturbanceConfig { terms },
+        ..PlantConfig::default()
+    })
+    .unwrap();
+    plant.reset(pose, Preset::Car.reference_speed());
+    plant
+}
+
+/// A steering sequence that turns both ways (the commands the twin must see too).
+fn weaving_command(k: usize) -> Command {
+    Command::new(Preset::Car.reference_speed(), 0.05 * (0.3 * k as f64).sin())
+}
+
+#[test]
+fn equivalent_effect_is_the_one_step_effect_for_a_pose_disturbance() {
+    // A drift of the pose leaves the velocities alone, so the undisturbed twin moves as the
+    // same state would without the drift: the two truths agree to rounding.
+    let terms = vec![
+        DisturbanceTerm {
+            channel: DisturbanceChannel::VelocityY,
+            signal: Signal::Sinusoid {
+                amplitude: 0.2,
+                frequency: 0.7,
+                phase: 0.3,
+            },
+        },
+        DisturbanceTerm {
+            channel: DisturbanceChannel::YawRate,
+            signal: Signal::Constant { value: 0.02 },
+        },
+    ];
+    let mut plant = disturbed_car(terms, Pose::new(1.0, -2.0, 0.4));
+    for k in 0..200 {
+        let step = plant.step(weaving_command(k), 0.1).unwrap();
+        for c in 0..3 {
+            let (one_step, equivalent) = (
+                step.disturbance_effect[c],
+                step.equivalent_disturbance_effect[c],
+            );
+            assert!(
+                (one_step - equivalent).abs() < 1e-12,
+                "step {k}, channel {c}: {one_step} against {equivalent}"
+            );
+        }
+    }
+}
+
+#[test]
+fn equivalent_effect_telescopes_to_the_twin_and_carries_what_a_force_built_up() {
+    // A lateral force: against an undisturbed plant driven by the same commands, the equivalent
+    // yaw effects sum to the difference of the yaws (exactly, by construction of a
+    // difference of yaw changes), and each step's position effect is the difference of the two
+    // displacements in their own frames. The one-step effect from the same state leaves out
+    // the velocities the force has built up, so the two truths part (they agree to rounding
+    // for a pose disturbance, above).
+    let terms = vec![DisturbanceTerm {
+        channel: DisturbanceChannel::LateralForce,
+        signal: Signal::Step {
+            t0: 1.0,
+            value: 800.0,
+        },
+    }];
+    let start = Pose::new(0.0, 0.0, 0.1);
+    let mut plant = disturbed_car(terms, start);
+    let mut twin = disturbed_car(Vec::new(), start);
+    let (mut yaw_sum, mut gap_norm, mut equivalent_norm) = (0.0, 0.0, 0.0);
+    for k in 0..100 {
+        let (plant_start, twin_start) = (plant.pose(), twin.pose());
+        let step = plant.step(weaving_command(k), 0.1).unwrap();
+        let twin_end = twin.step(weaving_command(k), 0.1).unwrap().true_pose;
+        let own = |from: Pose, to: Pose| {
+            let (sin, cos) = from.yaw.sin_cos();
+            let (dx, dy) = (to.x - from.x, to.y - from.y);
+            (cos * dx + sin * dy, -sin * dx + cos * dy)
+        };
+        let (px, py) = own(plant_start, step.true_pose);
+        let (tx, ty) = own(twin_start, twin_end);
+        let (sin, cos) = plant_start.yaw.sin_cos();
+        let expected = [
+            cos * (px - tx) - sin * (py - ty),
+            sin * (px - tx) + cos * (py - ty),
+        ];
+        for c in 0..2 {
+            assert!((step.equivalent_disturbance_effect[c] - expected[c]).abs() < 1e-12);
+        }
+        yaw_sum += step.equivalent_disturbance_effect[2];
+        let yaw_gap = step.true_pose.yaw - twin_end.yaw;
+        assert!((yaw_sum - yaw_gap).abs() < 1e-10, "step {k}");
+        if k >= 30 {
+            for c in 0..3 {
+                gap_norm +=
+                    (step.disturbance_effect[c] - step.equivalent_disturbance_effect[c]).powi(2);
+                equivalent_norm += step.equivalent_disturbance_effect[c].powi(2);
+            }
+        }
+    }
+    assert!(equivalent_norm > 0.0);
+    assert!(
+        gap_norm > 0.01 * equivalent_norm,
+        "the truths differ by {gap_norm:e} against {equivalent_norm:e}"
+    );
+}
