@@ -203,9 +203,23 @@ fn diverging(c: &mut Criterion) {
 
 /// Per-solve times and iterations of the captured diverging QPs (run with `MPC_QP_TABLE=1`),
 /// each from its captured warm start and cold, 200 repeats.
+fn guess_rule() -> mpc_qp::GuessRule {
+    match std::env::var("MPC_QP_RULE").as_deref() {
+        Ok("projected") => mpc_qp::GuessRule::Projected,
+        Ok("agree") => mpc_qp::GuessRule::Agree,
+        Ok("fill") => mpc_qp::GuessRule::Fill,
+        Ok("coldprojected") => mpc_qp::GuessRule::ColdProjected,
+        _ => mpc_qp::GuessRule::Given,
+    }
+}
+
 fn diverging_table() {
     let run = CapturedRun::parse(EQ41_LINE_DISTURBED);
     let mut problem = run.problem(mpc_qp::SolverSettings::default());
+    problem.set_guess_rule(guess_rule());
+    problem.set_pricing_candidates(
+        std::env::var("MPC_QP_PRICE").ok().map_or(1, |v| if v == "diag" { usize::MAX } else if v == "step" { usize::MAX - 1 } else { v.parse().unwrap_or(1) }),
+    );
     println!(
         "| start | solves | median us | p99 us | max us | clarabel | median iterations | most iterations |"
     );
@@ -229,6 +243,7 @@ fn diverging_table() {
                 }
             }
         }
+        println!("{label} iterations per problem: {steps:?}");
         let (median, p99, max) = quantiles(&mut times);
         let most = steps.iter().copied().fold(0.0, f64::max);
         let (median_steps, _, _) = quantiles(&mut steps);
@@ -251,12 +266,20 @@ fn profile_diverging(start: &str) {
         .find(|(label, _)| *label == start)
         .map(|(_, guesses)| guesses)
         .unwrap_or_default();
+    problem.set_guess_rule(guess_rule());
+    problem.set_pricing_candidates(
+        std::env::var("MPC_QP_PRICE").ok().map_or(1, |v| if v == "diag" { usize::MAX } else if v == "step" { usize::MAX - 1 } else { v.parse().unwrap_or(1) }),
+    );
     let mut steps = 0;
     // The first pass's solutions, written to `MPC_QP_DUMP` when set: a change of the solver's
     // arithmetic is compared on them (same iterates to rounding).
     let mut first_pass = String::new();
+    let only: Option<usize> = std::env::var("MPC_QP_ONLY").ok().and_then(|v| v.parse().ok());
     for pass in 0..50 {
-        for (solve, guess) in run.solves.iter().zip(&guesses) {
+        for (index, (solve, guess)) in run.solves.iter().zip(&guesses).enumerate() {
+            if only.is_some_and(|only| only != index) {
+                continue;
+            }
             problem.set_active_set_guess(guess);
             let solution = problem.solve(black_box(&solve.input())).expect("solved");
             match solution.path {
