@@ -203,23 +203,9 @@ fn diverging(c: &mut Criterion) {
 
 /// Per-solve times and iterations of the captured diverging QPs (run with `MPC_QP_TABLE=1`),
 /// each from its captured warm start and cold, 200 repeats.
-fn guess_rule() -> mpc_qp::GuessRule {
-    match std::env::var("MPC_QP_RULE").as_deref() {
-        Ok("projected") => mpc_qp::GuessRule::Projected,
-        Ok("agree") => mpc_qp::GuessRule::Agree,
-        Ok("fill") => mpc_qp::GuessRule::Fill,
-        Ok("coldprojected") => mpc_qp::GuessRule::ColdProjected,
-        _ => mpc_qp::GuessRule::Given,
-    }
-}
-
 fn diverging_table() {
     let run = CapturedRun::parse(EQ41_LINE_DISTURBED);
     let mut problem = run.problem(mpc_qp::SolverSettings::default());
-    problem.set_guess_rule(guess_rule());
-    problem.set_pricing_candidates(
-        std::env::var("MPC_QP_PRICE").ok().map_or(1, |v| if v == "diag" { usize::MAX } else if v == "step" { usize::MAX - 1 } else { v.parse().unwrap_or(1) }),
-    );
     println!(
         "| start | solves | median us | p99 us | max us | clarabel | median iterations | most iterations |"
     );
@@ -243,6 +229,7 @@ fn diverging_table() {
                 }
             }
         }
+        // Per problem, in the fixture's order: which solves set the p99.
         println!("{label} iterations per problem: {steps:?}");
         let (median, p99, max) = quantiles(&mut times);
         let most = steps.iter().copied().fold(0.0, f64::max);
@@ -257,7 +244,8 @@ fn diverging_table() {
 /// 50 passes over the captured diverging QPs from the start `start` of [`diverging_starts`],
 /// for `valgrind --tool=callgrind` (run with `MPC_QP_PROFILE=eq41` for the captured guesses,
 /// `eq41_held` or `eq41_cold`; with `MPC_QP_DUMP=<file>` the first pass's inputs and duals are
-/// written there, one solve a line, to compare two builds of the solver).
+/// written there, one solve a line, to compare two builds of the solver; with
+/// `MPC_QP_ONLY=<index>` only that problem of the fixture is solved, 50 times).
 fn profile_diverging(start: &str) {
     let run = CapturedRun::parse(EQ41_LINE_DISTURBED);
     let mut problem = run.problem(mpc_qp::SolverSettings::default());
@@ -266,15 +254,14 @@ fn profile_diverging(start: &str) {
         .find(|(label, _)| *label == start)
         .map(|(_, guesses)| guesses)
         .unwrap_or_default();
-    problem.set_guess_rule(guess_rule());
-    problem.set_pricing_candidates(
-        std::env::var("MPC_QP_PRICE").ok().map_or(1, |v| if v == "diag" { usize::MAX } else if v == "step" { usize::MAX - 1 } else { v.parse().unwrap_or(1) }),
-    );
     let mut steps = 0;
     // The first pass's solutions, written to `MPC_QP_DUMP` when set: a change of the solver's
     // arithmetic is compared on them (same iterates to rounding).
     let mut first_pass = String::new();
-    let only: Option<usize> = std::env::var("MPC_QP_ONLY").ok().and_then(|v| v.parse().ok());
+    // `MPC_QP_ONLY=<index>`: only that problem of the fixture (its instructions per solve).
+    let only: Option<usize> = std::env::var("MPC_QP_ONLY")
+        .ok()
+        .and_then(|v| v.parse().ok());
     for pass in 0..50 {
         for (index, (solve, guess)) in run.solves.iter().zip(&guesses).enumerate() {
             if only.is_some_and(|only| only != index) {
@@ -299,7 +286,7 @@ fn profile_diverging(start: &str) {
     }
     println!(
         "50 x {} solves, {steps} active-set iterations",
-        run.solves.len()
+        if only.is_some() { 1 } else { run.solves.len() }
     );
 }
 

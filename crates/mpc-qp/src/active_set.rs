@@ -105,21 +105,6 @@ pub(crate) struct ActiveSetOutcome {
     pub iterations: u32,
 }
 
-/// How a solve's starting rows are formed (experimental).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum GuessRule {
-    /// The guess as given or shifted.
-    Given,
-    /// The rows tight at the sequential projection of `U0`.
-    Projected,
-    /// The given rows that are tight at the projection.
-    Agree,
-    /// Per step: the projection's rows when it has `m` there, else the given rows of that step.
-    Fill,
-    /// The projection's rows when there is no guess, else the guess.
-    ColdProjected,
-}
-
 /// Where a polyhedral row stands in the solver.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum RowState {
@@ -173,18 +158,6 @@ pub(crate) struct DualActiveSet {
     row_state: Vec<RowState>,
     /// The rows the next solve starts from.
     guess: Vec<usize>,
-    /// How the next solve's guess is formed from [`Self::guess`] and the current problem.
-    pub(crate) guess_rule: GuessRule,
-    /// Candidates priced by `excess^2 / (1 + ||S_FF^-1 S_F,r||^2)` (1: most violated).
-    pub(crate) pricing_candidates: usize,
-    /// Experimental pricing workspace: `(row, excess)` of the most violated candidates.
-    candidates: Vec<(usize, f64)>,
-    /// `R'^-1 S_F,r` of the priced row.
-    priced_forward: Vec<f64>,
-    /// The sequential projection of `U0` of [`Self::project_unconstrained`], `m N`.
-    projected: Vec<f64>,
-    /// Per row: tight at [`Self::projected`].
-    projected_tight: Vec<bool>,
     /// The free rows at the end of the last solve (clarabel's active rows after a fallback).
     last_active: Vec<usize>,
     // Workspaces, sized once.
@@ -310,12 +283,6 @@ impl DualActiveSet {
                 })
                 .collect(),
             guess: Vec::with_capacity(n_rows),
-            guess_rule: GuessRule::Given,
-            pricing_candidates: 1,
-            candidates: Vec::with_capacity(16),
-            priced_forward: vec![0.0; n_u],
-            projected: vec![0.0; n_u],
-            projected_tight: vec![false; n_rows],
             last_active: Vec::with_capacity(n_rows),
             free: Vec::with_capacity(n_u),
             unconstrained_excess: vec![0.0; n_rows],
@@ -477,11 +444,6 @@ impl DualActiveSet {
         }
         self.psi[..p].fill(0.0);
         self.cone_hints = [0.0; 2];
-        if self.guess_rule != GuessRule::Given {
-            self.project_unconstrained(problem);
-            self.apply_guess_rule();
-        }
-        let warm = !self.guess.is_empty();
         self.enter_guess(n_cols);
         let mut cone;
         let mut iterations = 0;
@@ -520,21 +482,8 @@ impl DualActiveSet {
             let Some(row) = self.most_violated_row(problem) else {
                 break;
             };
-            let (row, solved) = if self.pricing_candidates == usize::MAX && warm {
-                (self.diagonal_priced_row(problem, row), false)
-            } else if self.pricing_candidates > 1 && warm {
-                self.priced_row(problem, row)
-            } else {
-                (row, false)
-            };
             let excess = self.unconstrained_excess[row];
-            if solved {
-                let k = self.free.len();
-                self.column[..k].copy_from_slice(&self.priced_forward[..k]);
-                if self.append_solved(row, excess, 0.0, n_cols) {
-                    continue;
-                }
-            } else if self.append(row, excess, 0.0, n_cols) {
+            if self.append(row, excess, 0.0, n_cols) {
                 continue;
             }
             self.swap_in_dependent(row, excess, n_cols)?;
@@ -547,166 +496,6 @@ impl DualActiveSet {
         self.last_active.sort_unstable();
         self.shift_guess();
         Ok(outcome)
-    }
-
-    /// The step of row `r` and the range of its step's rows of the same block.
-    fn row_step(&self, r: usize) -> usize {
-        if r < self.magnitude_rows {
-            r / self.magnitude_per_step.max(1)
-        } else {
-            (r - self.magnitude_rows) / self.rate_per_step.max(1)
-        }
-    }
-
-    /// Combines [`Self::guess`] with [`Self::projected_tight`] by [`Self::guess_rule`].
-    fn apply_guess_rule(&mut self) {
-        match self.guess_rule {
-            GuessRule::Given => {}
-            GuessRule::ColdProjected if !self.guess.is_empty() => {}
-            GuessRule::Projected | GuessRule::ColdProjected => {
-                self.guess.clear();
-                for r in 0..self.n_rows {
-                    if self.projected_tight[r] {
-                        self.guess.push(r);
-                    }
-                }
-            }
-            GuessRule::Agree => {
-                let tight = &self.projected_tight;
-                self.guess.retain(|&r| tight[r]);
-            }
-            GuessRule::Fill => {
-                let n_in = self.n_u / self.horizon.max(1);
-                let mut per_step = vec![0usize; self.horizon];
-                for r in 0..self.n_rows {
-                    if self.projected_tight[r] && self.row_state[r] == RowState::Candidate {
-                        per_step[self.row_step(r)] += 1;
-                    }
-                }
-                let old = std::mem::take(&mut self.guess);
-                for &r in &old {
-                    if per_step[self.row_step(r)] < n_in {
-                        self.guess.push(r);
-                    }
-                }
-                for r in 0..self.n_rows {
-                    if self.projected_tight[r] && per_step[self.row_step(r)] >= n_in {
-                        self.guess.push(r);
-                    }
-                }
-            }
-        }
-    }
-
-    /// `U0` projected step by step onto the rows of each step, the earlier steps' projected
-    /// inputs fixed (the rate rows then bound the step's inputs alone), with the rows tight
-    /// there marked in [`Self::projected_tight`]. Two inputs or fewer per step (the
-    /// projection onto a polygon: the nearest feasible point among the point, its projections
-    /// on single rows and the vertices of row pairs); with more, nothing is marked.
-    fn project_unconstrained(&mut self, problem: &StepProblem<'_>) {
-        self.projected_tight.fill(false);
-        let horizon = self.horizon;
-        if horizon == 0 || self.n_u % horizon != 0 {
-            return;
-        }
-        let n_in = self.n_u / horizon;
-        if n_in > 2 {
-            return;
-        }
-        let w = self.row_width;
-        // Per row of the step: coefficients on the step's inputs, the bound less the earlier
-        // inputs' part.
-        let mut coefficients = [[0.0f64; 2]; 16];
-        let mut bounds = [0.0f64; 16];
-        let mut rows = [0usize; 16];
-        for i in 0..horizon {
-            let mut count = 0;
-            let ranges = [
-                i * self.magnitude_per_step..(i + 1) * self.magnitude_per_step,
-                self.magnitude_rows + i * self.rate_per_step
-                    ..self.magnitude_rows + (i + 1) * self.rate_per_step,
-            ];
-            for r in ranges.into_iter().flatten() {
-                if r >= self.n_rows || count == 16 {
-                    continue;
-                }
-                let mut c = [0.0; 2];
-                let mut b = problem.bounds[r];
-                for e in 0..w {
-                    let (column, a) = (self.row_columns[r * w + e], self.row_coefficients[r * w + e]);
-                    if a == 0.0 {
-                        continue;
-                    }
-                    if column >= i * n_in && column < (i + 1) * n_in {
-                        c[column - i * n_in] += a;
-                    } else {
-                        b -= a * self.projected[column];
-                    }
-                }
-                coefficients[count] = c;
-                bounds[count] = b;
-                rows[count] = r;
-                count += 1;
-            }
-            let x = [
-                problem.unconstrained[i * n_in],
-                if n_in == 2 { problem.unconstrained[i * n_in + 1] } else { 0.0 },
-            ];
-            let feasible = |u: [f64; 2]| {
-                (0..count).all(|k| {
-                    coefficients[k][0] * u[0] + coefficients[k][1] * u[1]
-                        <= bounds[k] + 1e-9 * bounds[k].abs().max(1.0)
-                })
-            };
-            let distance = |u: [f64; 2]| (u[0] - x[0]).powi(2) + (u[1] - x[1]).powi(2);
-            let mut best: Option<([f64; 2], f64)> = None;
-            let mut consider = |u: [f64; 2], best: &mut Option<([f64; 2], f64)>| {
-                if u.iter().all(|v| v.is_finite()) && feasible(u) {
-                    let d = distance(u);
-                    if best.is_none_or(|(_, e)| d < e) {
-                        *best = Some((u, d));
-                    }
-                }
-            };
-            consider(x, &mut best);
-            if best.is_none() {
-                for k in 0..count {
-                    let c = coefficients[k];
-                    let cc = c[0] * c[0] + c[1] * c[1];
-                    if cc == 0.0 {
-                        continue;
-                    }
-                    let excess = (c[0] * x[0] + c[1] * x[1] - bounds[k]) / cc;
-                    consider([x[0] - excess * c[0], x[1] - excess * c[1]], &mut best);
-                }
-                if n_in == 2 {
-                    for k in 0..count {
-                        for l in k + 1..count {
-                            let (a, b) = (coefficients[k], coefficients[l]);
-                            let det = a[0] * b[1] - a[1] * b[0];
-                            if det.abs() <= 1e-12 * (a[0].abs() + a[1].abs()) * (b[0].abs() + b[1].abs()) {
-                                continue;
-                            }
-                            let u = [
-                                (bounds[k] * b[1] - a[1] * bounds[l]) / det,
-                                (a[0] * bounds[l] - bounds[k] * b[0]) / det,
-                            ];
-                            consider(u, &mut best);
-                        }
-                    }
-                }
-            }
-            let u = best.map_or(x, |(u, _)| u);
-            for j in 0..n_in {
-                self.projected[i * n_in + j] = u[j];
-            }
-            for k in 0..count {
-                let value = coefficients[k][0] * u[0] + coefficients[k][1] * u[1];
-                if (value - bounds[k]).abs() <= 1e-9 * bounds[k].abs().max(1.0) {
-                    self.projected_tight[rows[k]] = true;
-                }
-            }
-        }
     }
 
     /// Warm start: the guessed rows enter with zero multipliers (a feasible dual point);
@@ -779,88 +568,6 @@ impl DualActiveSet {
                 entering
             }
         }
-    }
-
-    /// The violated row of the largest `excess^2 / S_rr`.
-    fn diagonal_priced_row(&mut self, problem: &StepProblem<'_>, most: usize) -> usize {
-        let n_cols = self.n_rows + self.n_cone;
-        let mut best = (most, f64::NEG_INFINITY);
-        for r in 0..self.n_rows {
-            let excess = self.row_values[r] - problem.bounds[r];
-            if excess > self.entry_tolerance[r] {
-                let score = excess * excess / self.gram[r * n_cols + r];
-                if score > best.1 {
-                    best = (r, score);
-                }
-            }
-        }
-        best.0
-    }
-
-    /// Among the `pricing_candidates` most violated rows (values in `row_values`), the one of
-    /// the largest `excess^2 / (1 + ||c||^2)`, `c = S_FF^-1 S_F,r` (dual steepest edge).
-    fn priced_row(&mut self, problem: &StepProblem<'_>, most: usize) -> (usize, bool) {
-        let limit = self.pricing_candidates;
-        self.candidates.clear();
-        if limit == usize::MAX - 1 {
-            // The violated rows of the most violated row's step.
-            let step = self.row_step(most);
-            let ranges = [
-                step * self.magnitude_per_step..(step + 1) * self.magnitude_per_step,
-                self.magnitude_rows + step * self.rate_per_step
-                    ..self.magnitude_rows + (step + 1) * self.rate_per_step,
-            ];
-            for r in ranges.into_iter().flatten() {
-                if r < self.n_rows {
-                    let excess = self.row_values[r] - problem.bounds[r];
-                    if excess > self.entry_tolerance[r] {
-                        self.candidates.push((r, excess));
-                    }
-                }
-            }
-        } else {
-            for r in 0..self.n_rows {
-                let excess = self.row_values[r] - problem.bounds[r];
-                if excess > self.entry_tolerance[r] {
-                    if self.candidates.len() < limit {
-                        self.candidates.push((r, excess));
-                    } else {
-                        let (worst, _) = self
-                            .candidates
-                            .iter()
-                            .enumerate()
-                            .min_by(|a, b| a.1.1.total_cmp(&b.1.1))
-                            .expect("candidates");
-                        if excess > self.candidates[worst].1 {
-                            self.candidates[worst] = (r, excess);
-                        }
-                    }
-                }
-            }
-        }
-        if self.candidates.len() <= 1 {
-            return (most, false);
-        }
-        let k = self.free.len();
-        let n_cols = self.n_rows + self.n_cone;
-        let mut best = (most, f64::NEG_INFINITY);
-        for index in 0..self.candidates.len() {
-            let (r, excess) = self.candidates[index];
-            let gram_row = &self.gram[r * n_cols..(r + 1) * n_cols];
-            for (entry, &f) in self.column[..k].iter_mut().zip(&self.free) {
-                *entry = gram_row[f];
-            }
-            self.forward_factor(k);
-            self.dependent_solve[..k].copy_from_slice(&self.column[..k]);
-            self.solve_factor(k);
-            let weight = 1.0 + dot(&self.column[..k], &self.column[..k]);
-            let score = excess * excess / weight;
-            if score > best.1 {
-                best = (r, score);
-                self.priced_forward[..k].copy_from_slice(&self.dependent_solve[..k]);
-            }
-        }
-        (best.0, true)
     }
 
     /// Row `row` depends on `F` (its solve `R'^-1 S_F,row` is in `column`): the ray

@@ -25,7 +25,7 @@ mod planner;
 mod prediction;
 mod qp;
 
-pub use active_set::{ActiveSetStop, GuessRule};
+pub use active_set::ActiveSetStop;
 pub use config::{BetweenSolvesMode, MpcConfig, SlackPenalty, SolverSettings, Weight};
 pub use controller::{PeriodicMpc, periodic_mpc};
 pub use error::MpcError;

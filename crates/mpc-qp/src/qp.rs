@@ -510,16 +510,6 @@ impl CondensedQp {
         self.active_set.set_guess(rows);
     }
 
-    /// How the guess is combined with the current problem (experimental).
-    pub fn set_guess_rule(&mut self, rule: crate::GuessRule) {
-        self.active_set.guess_rule = rule;
-    }
-
-    /// Candidates of the entering row's pricing (experimental; 1: most violated).
-    pub fn set_pricing_candidates(&mut self, count: usize) {
-        self.active_set.pricing_candidates = count.max(1);
-    }
-
     /// The rows active at the end of the last solve (the free rows of the active-set solver,
     /// or the rows where clarabel's multiplier exceeds its slack), by step: stored with a plan,
     /// [`ActiveSet::shifted`] by the steps elapsed and passed to [`CondensedQp::warm_start`] of
