@@ -229,6 +229,8 @@ fn diverging_table() {
                 }
             }
         }
+        // Per problem, in the fixture's order: which solves set the p99.
+        println!("{label} iterations per problem: {steps:?}");
         let (median, p99, max) = quantiles(&mut times);
         let most = steps.iter().copied().fold(0.0, f64::max);
         let (median_steps, _, _) = quantiles(&mut steps);
@@ -242,7 +244,8 @@ fn diverging_table() {
 /// 50 passes over the captured diverging QPs from the start `start` of [`diverging_starts`],
 /// for `valgrind --tool=callgrind` (run with `MPC_QP_PROFILE=eq41` for the captured guesses,
 /// `eq41_held` or `eq41_cold`; with `MPC_QP_DUMP=<file>` the first pass's inputs and duals are
-/// written there, one solve a line, to compare two builds of the solver).
+/// written there, one solve a line, to compare two builds of the solver; with
+/// `MPC_QP_ONLY=<index>` only that problem of the fixture is solved, 50 times).
 fn profile_diverging(start: &str) {
     let run = CapturedRun::parse(EQ41_LINE_DISTURBED);
     let mut problem = run.problem(mpc_qp::SolverSettings::default());
@@ -255,8 +258,15 @@ fn profile_diverging(start: &str) {
     // The first pass's solutions, written to `MPC_QP_DUMP` when set: a change of the solver's
     // arithmetic is compared on them (same iterates to rounding).
     let mut first_pass = String::new();
+    // `MPC_QP_ONLY=<index>`: only that problem of the fixture (its instructions per solve).
+    let only: Option<usize> = std::env::var("MPC_QP_ONLY")
+        .ok()
+        .and_then(|v| v.parse().ok());
     for pass in 0..50 {
-        for (solve, guess) in run.solves.iter().zip(&guesses) {
+        for (index, (solve, guess)) in run.solves.iter().zip(&guesses).enumerate() {
+            if only.is_some_and(|only| only != index) {
+                continue;
+            }
             problem.set_active_set_guess(guess);
             let solution = problem.solve(black_box(&solve.input())).expect("solved");
             match solution.path {
@@ -276,7 +286,7 @@ fn profile_diverging(start: &str) {
     }
     println!(
         "50 x {} solves, {steps} active-set iterations",
-        run.solves.len()
+        if only.is_some() { 1 } else { run.solves.len() }
     );
 }
 
