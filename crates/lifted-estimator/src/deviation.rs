@@ -4,9 +4,9 @@
 //! [`DeviationSource`] says which noise the deviation is made of; `DeviationTracker` holds the
 //! recursion with its buffers (allocated once, nothing allocated per step).
 
-use crate::linalg::symmetrise;
+use crate::linalg::{SparseRows, Square};
 use faer::linalg::matmul::matmul;
-use faer::{Accum, Mat, MatRef, Par};
+use faer::{Accum, Mat, MatMut, MatRef, Par};
 
 /// Which noise moves the estimate away from the model's open-loop prediction in
 /// [`crate::LiftedKalmanFilter::start_deviation`]. Between the solve at `k_j` and step
@@ -49,15 +49,15 @@ pub(crate) struct DeviationTracker {
     source: DeviationSource,
     tracking: bool,
     /// `D` (the deviation's covariance), `Y`, `P_e`.
-    deviation: Mat<f64>,
-    cross: Mat<f64>,
-    error: Mat<f64>,
-    deviation_work: Mat<f64>,
-    cross_work: Mat<f64>,
-    error_work: Mat<f64>,
+    deviation: Square,
+    cross: Square,
+    error: Square,
+    deviation_work: Square,
+    cross_work: Square,
+    error_work: Square,
     /// Which work buffers the last step filled.
     filled: bool,
-    scratch: Mat<f64>,
+    scratch: Square,
     /// `p x n_r`: `C P_e-`, `C Y-'`.
     c_error: Mat<f64>,
     c_cross: Mat<f64>,
@@ -75,14 +75,14 @@ impl DeviationTracker {
         Self {
             source: DeviationSource::Innovation,
             tracking: false,
-            deviation: Mat::zeros(n_r, n_r),
-            cross: Mat::zeros(n_r, n_r),
-            error: Mat::zeros(n_r, n_r),
-            deviation_work: Mat::zeros(n_r, n_r),
-            cross_work: Mat::zeros(n_r, n_r),
-            error_work: Mat::zeros(n_r, n_r),
+            deviation: Square::zeros(n_r),
+            cross: Square::zeros(n_r),
+            error: Square::zeros(n_r),
+            deviation_work: Square::zeros(n_r),
+            cross_work: Square::zeros(n_r),
+            error_work: Square::zeros(n_r),
             filled: false,
-            scratch: Mat::zeros(n_r, n_r),
+            scratch: Square::zeros(n_r),
             c_error: Mat::zeros(p, n_r),
             c_cross: Mat::zeros(p, n_r),
             gain_g: Mat::zeros(n_r, p),
@@ -115,8 +115,8 @@ impl DeviationTracker {
         self.tracking = true;
     }
 
-    pub(crate) fn deviation(&self) -> Option<MatRef<'_, f64>> {
-        self.tracking.then(|| self.deviation.as_ref())
+    pub(crate) fn deviation(&self) -> Option<&Square> {
+        self.tracking.then_some(&self.deviation)
     }
 
     fn measures(&self) -> bool {
@@ -124,11 +124,11 @@ impl DeviationTracker {
     }
 
     /// `X <- A X A'` for every tracked matrix, into the work buffers.
-    pub(crate) fn predict(&mut self, a: &Mat<f64>) {
+    pub(crate) fn predict(&mut self, a: &Square) {
         self.filled = false;
         if self.measures() {
             congruence(a, &self.error, &mut self.scratch, &mut self.error_work);
-            symmetrise(&mut self.error_work);
+            self.error_work.symmetrise();
         }
         if self.tracking {
             congruence(
@@ -137,7 +137,7 @@ impl DeviationTracker {
                 &mut self.scratch,
                 &mut self.deviation_work,
             );
-            symmetrise(&mut self.deviation_work);
+            self.deviation_work.symmetrise();
             if self.measures() {
                 congruence(a, &self.cross, &mut self.scratch, &mut self.cross_work);
             }
@@ -159,8 +159,8 @@ impl DeviationTracker {
             DeviationSource::Innovation => {
                 if self.tracking {
                     self.deviation_work.copy_from(&self.deviation);
-                    product(&mut self.deviation_work, gain_s, gain.transpose(), 1.0);
-                    symmetrise(&mut self.deviation_work);
+                    product(self.deviation_work.as_mut(), gain_s, gain.transpose(), 1.0);
+                    self.deviation_work.symmetrise();
                 }
             }
             DeviationSource::Measurement => self.update_measurement(gain, c, r),
@@ -170,68 +170,83 @@ impl DeviationTracker {
 
     fn update_measurement(&mut self, gain: &Mat<f64>, c: &Mat<f64>, r: &Mat<f64>) {
         // C P_e-, G = C P_e- C' + R, K R.
-        set_product(&mut self.c_error, c, self.error.as_ref());
+        set_product(self.c_error.as_mut(), c, self.error.as_ref());
         self.g.copy_from(r);
-        product(&mut self.g, &self.c_error, c.transpose(), 1.0);
-        set_product(&mut self.gain_r, gain, r.as_ref());
+        product(self.g.as_mut(), &self.c_error, c.transpose(), 1.0);
+        set_product(self.gain_r.as_mut(), gain, r.as_ref());
         if self.tracking {
             // D+ = D- - K W - (K W)' + K G K',  W = C Y-'.
-            set_product(&mut self.c_cross, c, self.cross.transpose());
-            set_product(&mut self.scratch, gain, self.c_cross.as_ref());
+            set_product(self.c_cross.as_mut(), c, self.cross.as_ref().transpose());
+            set_product(self.scratch.as_mut(), gain, self.c_cross.as_ref());
             self.deviation_work.copy_from(&self.deviation);
-            self.deviation_work -= &self.scratch;
-            self.deviation_work -= self.scratch.transpose();
-            set_product(&mut self.gain_g, gain, self.g.as_ref());
+            let mut deviation_work = self.deviation_work.as_mut();
+            deviation_work -= self.scratch.as_ref();
+            deviation_work -= self.scratch.as_ref().transpose();
+            set_product(self.gain_g.as_mut(), gain, self.g.as_ref());
             product(
-                &mut self.deviation_work,
+                self.deviation_work.as_mut(),
                 &self.gain_g,
                 gain.transpose(),
                 1.0,
             );
-            symmetrise(&mut self.deviation_work);
+            self.deviation_work.symmetrise();
             // Y+ = M - (M C') K' + K R K',  M = Y- - K C P_e-.
             self.cross_work.copy_from(&self.cross);
-            product(&mut self.cross_work, gain, self.c_error.as_ref(), -1.0);
-            set_product(&mut self.times_c, &self.cross_work, c.transpose());
-            product(&mut self.cross_work, &self.times_c, gain.transpose(), -1.0);
-            product(&mut self.cross_work, &self.gain_r, gain.transpose(), 1.0);
+            product(self.cross_work.as_mut(), gain, self.c_error.as_ref(), -1.0);
+            set_product_ref(
+                self.times_c.as_mut(),
+                self.cross_work.as_ref(),
+                c.transpose(),
+            );
+            product(
+                self.cross_work.as_mut(),
+                &self.times_c,
+                gain.transpose(),
+                -1.0,
+            );
+            product(
+                self.cross_work.as_mut(),
+                &self.gain_r,
+                gain.transpose(),
+                1.0,
+            );
         }
         // P_e+ = N - (N C') K' + K R K',  N = P_e- - K C P_e-.
         self.error_work.copy_from(&self.error);
-        product(&mut self.error_work, gain, self.c_error.as_ref(), -1.0);
-        set_product(&mut self.times_c, &self.error_work, c.transpose());
-        product(&mut self.error_work, &self.times_c, gain.transpose(), -1.0);
-        product(&mut self.error_work, &self.gain_r, gain.transpose(), 1.0);
-        symmetrise(&mut self.error_work);
+        product(self.error_work.as_mut(), gain, self.c_error.as_ref(), -1.0);
+        set_product_ref(
+            self.times_c.as_mut(),
+            self.error_work.as_ref(),
+            c.transpose(),
+        );
+        product(
+            self.error_work.as_mut(),
+            &self.times_c,
+            gain.transpose(),
+            -1.0,
+        );
+        product(
+            self.error_work.as_mut(),
+            &self.gain_r,
+            gain.transpose(),
+            1.0,
+        );
+        self.error_work.symmetrise();
     }
 
-    /// `X <- T X T'` for every tracked matrix (`T` on the estimated coordinates, sparse).
-    pub(crate) fn transform(&mut self, t: &Mat<f64>) {
+    /// `X <- T X T'` for every tracked matrix (`T` on the estimated coordinates, by its
+    /// non-zero entries).
+    pub(crate) fn transform(&mut self, t: &SparseRows) {
         self.filled = false;
         if self.measures() {
-            crate::filter::sparse_congruence(
-                t,
-                &self.error,
-                &mut self.scratch,
-                &mut self.error_work,
-            );
-            symmetrise(&mut self.error_work);
+            t.congruence(&self.error, &mut self.scratch, &mut self.error_work);
+            self.error_work.symmetrise();
         }
         if self.tracking {
-            crate::filter::sparse_congruence(
-                t,
-                &self.deviation,
-                &mut self.scratch,
-                &mut self.deviation_work,
-            );
-            symmetrise(&mut self.deviation_work);
+            t.congruence(&self.deviation, &mut self.scratch, &mut self.deviation_work);
+            self.deviation_work.symmetrise();
             if self.measures() {
-                crate::filter::sparse_congruence(
-                    t,
-                    &self.cross,
-                    &mut self.scratch,
-                    &mut self.cross_work,
-                );
+                t.congruence(&self.cross, &mut self.scratch, &mut self.cross_work);
             }
         }
         self.filled = true;
@@ -264,17 +279,22 @@ impl DeviationTracker {
 }
 
 /// `out = a m a'` through `scratch = a m`.
-fn congruence(a: &Mat<f64>, m: &Mat<f64>, scratch: &mut Mat<f64>, out: &mut Mat<f64>) {
-    set_product(scratch, a, m.as_ref());
-    set_product(out, scratch, a.transpose());
+fn congruence(a: &Square, m: &Square, scratch: &mut Square, out: &mut Square) {
+    set_product_ref(scratch.as_mut(), a.as_ref(), m.as_ref());
+    set_product_ref(out.as_mut(), scratch.as_ref(), a.as_ref().transpose());
 }
 
 /// `out = a b`.
-fn set_product(out: &mut Mat<f64>, a: &Mat<f64>, b: MatRef<'_, f64>) {
-    matmul(out.as_mut(), Accum::Replace, a.as_ref(), b, 1.0, Par::Seq);
+fn set_product(out: MatMut<'_, f64>, a: &Mat<f64>, b: MatRef<'_, f64>) {
+    set_product_ref(out, a.as_ref(), b);
+}
+
+/// `out = a b` on views.
+fn set_product_ref(out: MatMut<'_, f64>, a: MatRef<'_, f64>, b: MatRef<'_, f64>) {
+    matmul(out, Accum::Replace, a, b, 1.0, Par::Seq);
 }
 
 /// `out += alpha a b`.
-fn product(out: &mut Mat<f64>, a: &Mat<f64>, b: MatRef<'_, f64>, alpha: f64) {
-    matmul(out.as_mut(), Accum::Add, a.as_ref(), b, alpha, Par::Seq);
+fn product(out: MatMut<'_, f64>, a: &Mat<f64>, b: MatRef<'_, f64>, alpha: f64) {
+    matmul(out, Accum::Add, a.as_ref(), b, alpha, Par::Seq);
 }

@@ -7,11 +7,12 @@ pub use crate::deviation::DeviationSource;
 use crate::deviation::DeviationTracker;
 use crate::error::EstimatorError;
 use crate::linalg::{
-    asymmetry, cholesky_in_place, solve_lower_in_place, solve_upper_in_place, symmetrise,
+    SparseRows, Square, asymmetry, cholesky_in_place, solve_lower_flat, solve_lower_in_place,
+    solve_upper_flat, symmetrise,
 };
 use crate::model::{DisturbanceModel, LiftedSystem, check_finite, check_finite_slice, check_shape};
 use faer::linalg::matmul::matmul;
-use faer::{Accum, Mat, MatMut, MatRef, Par};
+use faer::{Accum, Mat, MatRef, Par};
 use tracking_core::CoreError;
 use tracking_core::wrap_angle;
 
@@ -114,44 +115,49 @@ pub struct LiftedKalmanFilter {
     bilinear: Vec<Mat<f64>>,
     /// `A_a(u')` of the last prediction (full); its top-left block is rebuilt for a bilinear
     /// model.
-    a_aug: Mat<f64>,
+    a_aug: Square,
     b_aug: Mat<f64>,
     c_aug: Mat<f64>,
+    /// `C_a` row-major, for the step's output products.
+    c_rows: Vec<f64>,
     /// The coordinates of `x` the covariance covers, increasing: the estimated lifted
     /// coordinates, then the `n_d` disturbance channels (`n..n + n_d`).
     estimated: Vec<usize>,
     /// The lifted coordinates carried outside the covariance.
     known: Vec<usize>,
     /// `A_a(u')`, `C_a` restricted to the estimated coordinates.
-    a_reduced: Mat<f64>,
+    a_reduced: Square,
     c_reduced: Mat<f64>,
     /// `diag(Q, Q_d)` on the estimated coordinates; with an adaptation its bottom-right block
     /// is the adapted `Q_d`.
-    q_reduced: Mat<f64>,
+    q_reduced: Square,
     /// The settings' `Q_d`: the start and the floor of the adapted one.
     q_d_floor: Mat<f64>,
     adaptation: Option<f64>,
-    p0: Mat<f64>,
+    p0: Square,
     r: Mat<f64>,
     forgetting: Option<f64>,
     wrapped: Vec<bool>,
     x: Vec<f64>,
     /// The covariance of the estimated coordinates of `x`.
-    covariance: Mat<f64>,
+    covariance: Square,
     /// The covariance of the estimate's deviation from the model's open-loop prediction
     /// since [`LiftedKalmanFilter::start_deviation`], on the estimated coordinates.
     deviation: DeviationTracker,
     // Work buffers.
     x_work: Vec<f64>,
-    nr_nr: Mat<f64>,
-    nr_nr_2: Mat<f64>,
-    nr_nr_3: Mat<f64>,
+    nr_nr: Square,
+    nr_nr_2: Square,
+    /// The coordinate map of the last `transform` on the estimated coordinates, by rows.
+    map_rows: SparseRows,
     nr_p: Mat<f64>,
     gain_s: Mat<f64>,
     p_nr: Mat<f64>,
     gain: Mat<f64>,
     s: Mat<f64>,
     s_factor: Mat<f64>,
+    /// The Cholesky factor of `S`, row-major, for the gain's `2 n_r` triangular solves.
+    factor_rows: Vec<f64>,
     r_work: Mat<f64>,
     innovation: Vec<f64>,
     p_work: Vec<f64>,
@@ -192,52 +198,23 @@ impl AugmentedMatrices {
 }
 
 /// `blockdiag(top, bottom)` restricted to the rows and columns `indices`.
-fn block_diagonal_on(top: &Mat<f64>, bottom: &Mat<f64>, indices: &[usize]) -> Mat<f64> {
+fn block_diagonal_on(top: &Mat<f64>, bottom: &Mat<f64>, indices: &[usize]) -> Square {
     let n = top.nrows();
-    Mat::from_fn(indices.len(), indices.len(), |i, j| {
+    Square::from_mat(&Mat::from_fn(indices.len(), indices.len(), |i, j| {
         match (indices[i] < n, indices[j] < n) {
             (true, true) => top[(indices[i], indices[j])],
             (false, false) => bottom[(indices[i] - n, indices[j] - n)],
             _ => 0.0,
         }
-    })
+    }))
 }
 
 /// `matrix` restricted to the rows and columns `indices`, into `out`.
-fn gather_square(matrix: &Mat<f64>, indices: &[usize], out: &mut Mat<f64>) {
-    for (i, &row) in indices.iter().enumerate() {
-        for (j, &col) in indices.iter().enumerate() {
-            out[(i, j)] = matrix[(row, col)];
-        }
-    }
-}
-
-/// `out = T P T'` through `tp = T P`, skipping the zero entries of `T`: a frame change's
-/// Jacobian has at most two non-zero entries per row (rotations of position pairs and
-/// heading vectors, shifts of angles, identity elsewhere), so this costs `O(nnz(T) n)`
-/// instead of the `2 n^3` of two dense products, with the same sums in the same order for
-/// the non-zero terms.
-pub(crate) fn sparse_congruence(t: &Mat<f64>, p: &Mat<f64>, tp: &mut Mat<f64>, out: &mut Mat<f64>) {
-    sparse_left_product(t, p.as_ref(), tp.as_mut());
-    // `out' = T (T P)'`, written through the transposed view: the same products, summed in
-    // the same order, as `(T P) T'` entry by entry.
-    sparse_left_product(t, tp.transpose(), out.as_mut().transpose_mut());
-}
-
-/// `out = T m`, skipping the zero entries of `T` (`n x n`).
-fn sparse_left_product(t: &Mat<f64>, m: MatRef<'_, f64>, mut out: MatMut<'_, f64>) {
-    let n = t.nrows();
-    for i in 0..n {
-        for l in 0..n {
-            out[(i, l)] = 0.0;
-        }
-        for j in 0..n {
-            let tij = t[(i, j)];
-            if tij != 0.0 {
-                for l in 0..n {
-                    out[(i, l)] += tij * m[(j, l)];
-                }
-            }
+fn gather_square(matrix: &Square, indices: &[usize], out: &mut Square) {
+    for (j, &col) in indices.iter().enumerate() {
+        let source = matrix.col(col);
+        for (o, &row) in out.col_mut(j).iter_mut().zip(indices) {
+            *o = source[row];
         }
     }
 }
@@ -392,8 +369,9 @@ impl LiftedKalmanFilter {
         };
         let augmented = AugmentedMatrices::new(&system, &disturbance);
         let n_r = estimated.len();
-        let mut a_reduced = Mat::zeros(n_r, n_r);
-        gather_square(&augmented.a, &estimated, &mut a_reduced);
+        let a_aug = Square::from_mat(&augmented.a);
+        let mut a_reduced = Square::zeros(n_r);
+        gather_square(&a_aug, &estimated, &mut a_reduced);
         let c_reduced = Mat::from_fn(p, n_r, |i, j| augmented.c[(i, estimated[j])]);
         let q_reduced = block_diagonal_on(
             &settings.process_noise,
@@ -411,8 +389,12 @@ impl LiftedKalmanFilter {
             p,
             a: system.a,
             bilinear: system.bilinear,
-            a_aug: augmented.a,
+            a_aug,
             b_aug: augmented.b,
+            c_rows: (0..p)
+                .flat_map(|i| (0..n + n_d).map(move |j| (i, j)))
+                .map(|(i, j)| augmented.c[(i, j)])
+                .collect(),
             c_aug: augmented.c,
             estimated,
             known: known.to_vec(),
@@ -429,15 +411,16 @@ impl LiftedKalmanFilter {
             wrapped,
             x: vec![0.0; n + n_d],
             x_work: vec![0.0; n + n_d],
-            nr_nr: Mat::zeros(n_r, n_r),
-            nr_nr_2: Mat::zeros(n_r, n_r),
-            nr_nr_3: Mat::zeros(n_r, n_r),
+            nr_nr: Square::zeros(n_r),
+            nr_nr_2: Square::zeros(n_r),
+            map_rows: SparseRows::new(n_r),
             nr_p: Mat::zeros(n_r, p),
             gain_s: Mat::zeros(n_r, p),
             p_nr: Mat::zeros(p, n_r),
             gain: Mat::zeros(n_r, p),
             s: Mat::zeros(p, p),
             s_factor: Mat::zeros(p, p),
+            factor_rows: vec![0.0; p * p],
             r_work: Mat::zeros(p, p),
             innovation: vec![0.0; p],
             p_work: vec![0.0; p],
@@ -514,10 +497,11 @@ impl LiftedKalmanFilter {
         self.covariance.copy_from(&self.p0);
         self.deviation.restart();
         let (base, n_d) = (self.disturbance_offset(), self.n_d);
-        self.q_reduced
-            .as_mut()
-            .submatrix_mut(base, base, n_d, n_d)
-            .copy_from(&self.q_d_floor);
+        for j in 0..n_d {
+            for i in 0..n_d {
+                *self.q_reduced.at_mut(base + i, base + j) = self.q_d_floor[(i, j)];
+            }
+        }
         self.nis = f64::NAN;
     }
 
@@ -541,31 +525,31 @@ impl LiftedKalmanFilter {
         check_length("coordinate offset", offset, nx)?;
         check_finite_slice("coordinate offset", offset)?;
         for &row in &self.known {
-            if self.estimated.iter().any(|&col| map[(row, col)] != 0.0) {
+            if self
+                .estimated
+                .iter()
+                .any(|&col| map.col_as_slice(col)[row] != 0.0)
+            {
                 return Err(EstimatorError::KnownCoordinate {
                     index: row,
                     reason: "the coordinate map moves it by an estimated coordinate",
                 });
             }
         }
-        for i in 0..nx {
-            let mut value = offset[i];
-            for j in 0..nx {
-                value += map[(i, j)] * self.x[j];
+        // x <- T x + o, column by column of T: each entry summed from `o` in increasing `j`.
+        self.x_work.copy_from_slice(offset);
+        for (j, &xj) in self.x.iter().enumerate() {
+            for (value, &t) in self.x_work.iter_mut().zip(map.col_as_slice(j)) {
+                *value += t * xj;
             }
-            self.x_work[i] = value;
         }
-        gather_square(map, &self.estimated, &mut self.nr_nr_3);
-        sparse_congruence(
-            &self.nr_nr_3,
-            &self.covariance,
-            &mut self.nr_nr,
-            &mut self.nr_nr_2,
-        );
-        symmetrise(&mut self.nr_nr_2);
+        self.map_rows.gather(map, &self.estimated);
+        self.map_rows
+            .congruence(&self.covariance, &mut self.nr_nr, &mut self.nr_nr_2);
+        self.nr_nr_2.symmetrise();
         // The deviation from the plan is a difference of two states in the same coordinates,
         // so it moves by the map's linear part alone.
-        self.deviation.transform(&self.nr_nr_3);
+        self.deviation.transform(&self.map_rows);
         if !self.x_work.iter().all(|v| v.is_finite())
             || !self.nr_nr_2.is_all_finite()
             || !self.deviation.work_is_finite()
@@ -592,27 +576,30 @@ impl LiftedKalmanFilter {
         check_length("model input u'", input, self.b_aug.ncols())?;
         check_finite_slice("model input u'", input)?;
         if !self.bilinear.is_empty() {
-            for i in 0..self.n {
-                for j in 0..self.n {
-                    let mut value = self.a[(i, j)];
-                    for (ni, &ui) in self.bilinear.iter().zip(input) {
-                        value += ui * ni[(i, j)];
+            // A(u') = A + sum_i u'_i N_i, entry by entry in the order of the terms.
+            for j in 0..self.n {
+                let column = &mut self.a_aug.col_mut(j)[..self.n];
+                column.copy_from_slice(self.a.col_as_slice(j));
+                for (ni, &ui) in self.bilinear.iter().zip(input) {
+                    for (value, &nij) in column.iter_mut().zip(ni.col_as_slice(j)) {
+                        *value += ui * nij;
                     }
-                    self.a_aug[(i, j)] = value;
                 }
             }
             gather_square(&self.a_aug, &self.estimated, &mut self.a_reduced);
         }
-        let nx = self.x.len();
-        for i in 0..nx {
-            let mut value = 0.0;
-            for j in 0..nx {
-                value += self.a_aug[(i, j)] * self.x[j];
+        // x- = A_a x + B_a u', column by column: each entry summed from 0 in increasing `j`,
+        // the input terms last.
+        self.x_work.iter_mut().for_each(|v| *v = 0.0);
+        for (j, &xj) in self.x.iter().enumerate() {
+            for (value, &a) in self.x_work.iter_mut().zip(self.a_aug.col(j)) {
+                *value += a * xj;
             }
-            for (j, &uj) in input.iter().enumerate() {
-                value += self.b_aug[(i, j)] * uj;
+        }
+        for (j, &uj) in input.iter().enumerate() {
+            for (value, &b) in self.x_work.iter_mut().zip(self.b_aug.col_as_slice(j)) {
+                *value += b * uj;
             }
-            self.x_work[i] = value;
         }
         matmul(
             self.nr_nr.as_mut(),
@@ -627,11 +614,11 @@ impl LiftedKalmanFilter {
             self.nr_nr_2.as_mut(),
             Accum::Add,
             self.nr_nr.as_ref(),
-            self.a_reduced.transpose(),
+            self.a_reduced.as_ref().transpose(),
             1.0,
             Par::Seq,
         );
-        symmetrise(&mut self.nr_nr_2);
+        self.nr_nr_2.symmetrise();
         // The model's own prediction and the estimate both move by `A_a(u')`: no `Q` here.
         self.deviation.predict(&self.a_reduced);
         if !self.x_work.iter().all(|v| v.is_finite())
@@ -697,8 +684,8 @@ impl LiftedKalmanFilter {
         let nx = self.x.len();
         for i in 0..self.p {
             let mut predicted = 0.0;
-            for j in 0..nx {
-                predicted += self.c_aug[(i, j)] * self.x[j];
+            for (&c, &x) in self.c_rows[i * nx..(i + 1) * nx].iter().zip(&self.x) {
+                predicted += c * x;
             }
             self.innovation[i] = self.wrap(i, measurement[i] - predicted);
         }
@@ -737,12 +724,18 @@ impl LiftedKalmanFilter {
     /// `x+ = x- + K nu` into `x_work` (the known coordinates unchanged).
     fn compute_gain(&mut self) {
         self.x_work.copy_from_slice(&self.x);
+        let p = self.p;
+        for (i, row) in self.factor_rows.chunks_exact_mut(p).enumerate() {
+            for (k, value) in row.iter_mut().enumerate() {
+                *value = self.s_factor[(i, k)];
+            }
+        }
         for (i, &coordinate) in self.estimated.iter().enumerate() {
-            for j in 0..self.p {
+            for j in 0..p {
                 self.p_work[j] = self.nr_p[(i, j)];
             }
-            solve_lower_in_place(&self.s_factor, &mut self.p_work);
-            solve_upper_in_place(&self.s_factor, &mut self.p_work);
+            solve_lower_flat(&self.factor_rows, &mut self.p_work);
+            solve_upper_flat(&self.factor_rows, &mut self.p_work);
             let mut correction = 0.0;
             for j in 0..self.p {
                 self.gain[(i, j)] = self.p_work[j];
@@ -791,7 +784,7 @@ impl LiftedKalmanFilter {
             1.0,
             Par::Seq,
         );
-        symmetrise(&mut self.nr_nr_2);
+        self.nr_nr_2.symmetrise();
     }
 
     /// `Q_d <- lambda Q_d + (1 - lambda) (K_d nu)(K_d nu)'`, each diagonal entry then raised
@@ -805,10 +798,10 @@ impl LiftedKalmanFilter {
         }
         for i in 0..self.n_d {
             for j in 0..self.n_d {
-                let entry = &mut self.q_reduced[(base + i, base + j)];
+                let entry = self.q_reduced.at_mut(base + i, base + j);
                 *entry = forgetting * *entry + (1.0 - forgetting) * self.d_work[i] * self.d_work[j];
             }
-            let diagonal = &mut self.q_reduced[(base + i, base + i)];
+            let diagonal = self.q_reduced.at_mut(base + i, base + i);
             *diagonal = diagonal.max(self.q_d_floor[(i, i)]);
         }
     }
@@ -911,7 +904,7 @@ impl LiftedKalmanFilter {
     /// `Sigma` on the estimated coordinates ([`LiftedKalmanFilter::start_deviation`]), `None`
     /// when it is not tracked (never started, or since a reset).
     pub fn deviation_covariance(&self) -> Option<MatRef<'_, f64>> {
-        self.deviation.deviation()
+        self.deviation.deviation().map(Square::as_ref)
     }
 
     /// The output part `C_a Sigma C_a'` of [`LiftedKalmanFilter::deviation_covariance`] into
@@ -944,7 +937,7 @@ impl LiftedKalmanFilter {
                         continue;
                     }
                     for b in 0..n_r {
-                        sum += ca * deviation[(a, b)] * self.c_reduced[(j, b)];
+                        sum += ca * deviation.get(a, b) * self.c_reduced[(j, b)];
                     }
                 }
                 output[i * p + j] = sum;
@@ -1037,9 +1030,12 @@ impl LiftedKalmanFilter {
                 got: output.len(),
             }));
         }
+        let nx = self.x.len();
         for (i, value) in output.iter_mut().enumerate() {
-            *value = (0..self.x.len())
-                .map(|j| self.c_aug[(i, j)] * self.x[j])
+            *value = self.c_rows[i * nx..(i + 1) * nx]
+                .iter()
+                .zip(&self.x)
+                .map(|(c, x)| c * x)
                 .sum();
         }
         Ok(())

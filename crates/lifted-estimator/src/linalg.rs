@@ -1,7 +1,7 @@
 //! Small dense kernels the filter runs every step without allocating: a Cholesky factor of
 //! the innovation covariance in place, its triangular solves, and symmetrisation.
 
-use faer::Mat;
+use faer::{Mat, MatMut, MatRef};
 
 /// Overwrites the lower triangle of `matrix` (symmetric, `p x p`) with its Cholesky factor
 /// `L` (`matrix = L L'`) and zeroes the strict upper triangle. Returns the index of the first
@@ -55,6 +55,32 @@ pub(crate) fn solve_upper_in_place(factor: &Mat<f64>, values: &mut [f64]) {
     }
 }
 
+/// [`solve_lower_in_place`] with the factor row-major in a slice (`p x p`, `p` the length of
+/// `values`): the same arithmetic without `faer`'s checked element access.
+pub(crate) fn solve_lower_flat(factor: &[f64], values: &mut [f64]) {
+    let p = values.len();
+    for i in 0..p {
+        let row = &factor[i * p..(i + 1) * p];
+        let mut value = values[i];
+        for k in 0..i {
+            value -= row[k] * values[k];
+        }
+        values[i] = value / row[i];
+    }
+}
+
+/// [`solve_upper_in_place`] with the factor row-major in a slice.
+pub(crate) fn solve_upper_flat(factor: &[f64], values: &mut [f64]) {
+    let p = values.len();
+    for i in (0..p).rev() {
+        let mut value = values[i];
+        for k in i + 1..p {
+            value -= factor[k * p + i] * values[k];
+        }
+        values[i] = value / factor[i * p + i];
+    }
+}
+
 /// Replaces `matrix` by `(matrix + matrix') / 2`, which removes the rounding asymmetry a
 /// covariance picks up in products.
 pub(crate) fn symmetrise(matrix: &mut Mat<f64>) {
@@ -102,4 +128,195 @@ pub(crate) fn asymmetry(matrix: &Mat<f64>) -> (f64, usize) {
         }
     }
     worst
+}
+
+/// A square matrix in one flat column-major buffer (entry `(i, j)` at `i + j n`): the
+/// covariances and the work buffers of a step. A control step reads and writes them entry by
+/// entry, and through plain slices that costs a fraction of `faer`'s checked element access
+/// in the workspace's dev profile (the profile the closed loops run in); `faer`'s products
+/// take them as views ([`Square::as_ref`], [`Square::as_mut`]).
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Square {
+    n: usize,
+    data: Vec<f64>,
+}
+
+impl Square {
+    /// The `n x n` zero matrix.
+    pub(crate) fn zeros(n: usize) -> Self {
+        Self {
+            n,
+            data: vec![0.0; n * n],
+        }
+    }
+
+    /// A copy of a square `faer` matrix (construction only: allocates).
+    pub(crate) fn from_mat(matrix: &Mat<f64>) -> Self {
+        let n = matrix.nrows();
+        let mut square = Self::zeros(n);
+        for j in 0..n {
+            square.col_mut(j).copy_from_slice(matrix.col_as_slice(j));
+        }
+        square
+    }
+
+    /// The dimension `n`.
+    pub(crate) fn dim(&self) -> usize {
+        self.n
+    }
+
+    /// Entry `(i, j)`.
+    #[inline]
+    pub(crate) fn get(&self, i: usize, j: usize) -> f64 {
+        self.data[i + j * self.n]
+    }
+
+    /// Entry `(i, j)`, writable.
+    #[inline]
+    pub(crate) fn at_mut(&mut self, i: usize, j: usize) -> &mut f64 {
+        &mut self.data[i + j * self.n]
+    }
+
+    /// Column `j`.
+    #[inline]
+    pub(crate) fn col(&self, j: usize) -> &[f64] {
+        &self.data[j * self.n..(j + 1) * self.n]
+    }
+
+    /// Column `j`, writable.
+    #[inline]
+    pub(crate) fn col_mut(&mut self, j: usize) -> &mut [f64] {
+        &mut self.data[j * self.n..(j + 1) * self.n]
+    }
+
+    /// `self <- other` (same dimension).
+    pub(crate) fn copy_from(&mut self, other: &Square) {
+        self.data.copy_from_slice(&other.data);
+    }
+
+    /// Every entry set to `value`.
+    pub(crate) fn fill(&mut self, value: f64) {
+        self.data.iter_mut().for_each(|v| *v = value);
+    }
+
+    /// Whether every entry is finite.
+    pub(crate) fn is_all_finite(&self) -> bool {
+        self.data.iter().all(|v| v.is_finite())
+    }
+
+    /// A `faer` view.
+    pub(crate) fn as_ref(&self) -> MatRef<'_, f64> {
+        MatRef::from_column_major_slice(&self.data, self.n, self.n)
+    }
+
+    /// A writable `faer` view.
+    pub(crate) fn as_mut(&mut self) -> MatMut<'_, f64> {
+        MatMut::from_column_major_slice_mut(&mut self.data, self.n, self.n)
+    }
+
+    /// Replaces the matrix by `(M + M') / 2` ([`symmetrise`], the same arithmetic).
+    pub(crate) fn symmetrise(&mut self) {
+        let n = self.n;
+        for j in 0..n {
+            for i in j + 1..n {
+                let mean = 0.5 * (self.data[i + j * n] + self.data[j + i * n]);
+                self.data[i + j * n] = mean;
+                self.data[j + i * n] = mean;
+            }
+        }
+    }
+}
+
+/// A square matrix's non-zero entries by rows (each row's in increasing column order), kept
+/// in buffers sized at construction: a frame change's Jacobian has at most two non-zero
+/// entries per row, so products with it cost `O(nnz n)` instead of `O(n^3)`.
+#[derive(Debug, Clone)]
+pub(crate) struct SparseRows {
+    row_start: Vec<usize>,
+    columns: Vec<usize>,
+    values: Vec<f64>,
+    cursor: Vec<usize>,
+}
+
+impl SparseRows {
+    /// Storage for an `n x n` matrix (any number of non-zero entries).
+    pub(crate) fn new(n: usize) -> Self {
+        Self {
+            row_start: vec![0; n + 1],
+            columns: Vec::with_capacity(n * n),
+            values: Vec::with_capacity(n * n),
+            cursor: vec![0; n],
+        }
+    }
+
+    /// The non-zero entries of `matrix` restricted to the rows and columns `indices`
+    /// (`indices.len()` of them, the dimension given to [`SparseRows::new`]). Allocates
+    /// nothing.
+    pub(crate) fn gather(&mut self, matrix: &Mat<f64>, indices: &[usize]) {
+        let n = indices.len();
+        self.row_start.iter_mut().for_each(|v| *v = 0);
+        for &col in indices {
+            let column = matrix.col_as_slice(col);
+            for (r, &row) in indices.iter().enumerate() {
+                if column[row] != 0.0 {
+                    self.row_start[r + 1] += 1;
+                }
+            }
+        }
+        for r in 0..n {
+            self.row_start[r + 1] += self.row_start[r];
+        }
+        let nnz = self.row_start[n];
+        self.columns.clear();
+        self.columns.resize(nnz, 0);
+        self.values.clear();
+        self.values.resize(nnz, 0.0);
+        self.cursor.copy_from_slice(&self.row_start[..n]);
+        // Columns in increasing order, so each row's entries come out in increasing column
+        // order.
+        for (c, &col) in indices.iter().enumerate() {
+            let column = matrix.col_as_slice(col);
+            for (r, &row) in indices.iter().enumerate() {
+                let value = column[row];
+                if value != 0.0 {
+                    let at = self.cursor[r];
+                    self.columns[at] = c;
+                    self.values[at] = value;
+                    self.cursor[r] += 1;
+                }
+            }
+        }
+    }
+
+    /// `out = T M T'` through `tm = T M`, `T` this matrix: each entry
+    /// summed from `0` over `T`'s non-zero entries in increasing column order, `T`'s entry
+    /// times `M`'s (then `tm`'s), so every sum is the one of the dense product with the zero
+    /// terms left out.
+    pub(crate) fn congruence(&self, m: &Square, tm: &mut Square, out: &mut Square) {
+        let n = m.dim();
+        let (starts, columns, values) = (&self.row_start, &self.columns, &self.values);
+        // tm(i, l) = sum_j T(i, j) M(j, l), column by column of M.
+        for l in 0..n {
+            let m_col = m.col(l);
+            let tm_col = tm.col_mut(l);
+            for i in 0..n {
+                let mut sum = 0.0;
+                for k in starts[i]..starts[i + 1] {
+                    sum += values[k] * m_col[columns[k]];
+                }
+                tm_col[i] = sum;
+            }
+        }
+        // out(l, i) = sum_j T(i, j) tm(l, j): column i of `out` from the columns of `tm`.
+        for i in 0..n {
+            let column = out.col_mut(i);
+            column.iter_mut().for_each(|v| *v = 0.0);
+            for k in starts[i]..starts[i + 1] {
+                let t = values[k];
+                for (o, &value) in column.iter_mut().zip(tm.col(columns[k])) {
+                    *o += t * value;
+                }
+            }
+        }
+    }
 }

@@ -211,6 +211,11 @@ pub(crate) fn check_shape(
 }
 
 pub(crate) fn check_finite(what: &'static str, matrix: &Mat<f64>) -> Result<(), EstimatorError> {
+    // Column by column first (what a control step pays); the row-major search below only
+    // names the first non-finite entry.
+    if (0..matrix.ncols()).all(|j| matrix.col_as_slice(j).iter().all(|v| v.is_finite())) {
+        return Ok(());
+    }
     for i in 0..matrix.nrows() {
         for j in 0..matrix.ncols() {
             let value = matrix[(i, j)];

@@ -766,12 +766,18 @@ impl KalmanEstimator {
         // predicted advance, which the drift estimate would then cancel (the two are only
         // weakly distinguishable).
         frame_map.normalise_headings(&mut self.moved)?;
-        for i in 0..n {
-            let mut linear = 0.0;
-            for j in 0..n {
-                linear += self.map[(i, j)] * z[j];
+        // The offset F(z) - J z, with J z summed column by column of J (plain slices: the
+        // checked element access of `faer` costs several times the product itself in the
+        // dev profile the closed loops run in); each entry's sum runs over `j` in order.
+        let linear = &mut self.map_offset[..n];
+        linear.iter_mut().for_each(|v| *v = 0.0);
+        for (j, &zj) in z.iter().enumerate() {
+            for (value, &jacobian) in linear.iter_mut().zip(&self.map.col_as_slice(j)[..n]) {
+                *value += jacobian * zj;
             }
-            self.map_offset[i] = self.moved[i] - linear;
+        }
+        for (offset, &moved) in linear.iter_mut().zip(&self.moved) {
+            *offset = moved - *offset;
         }
         self.filter.transform(&self.map, &self.map_offset)?;
         self.lifted.frame = Some(motion.from_frame(origin));
