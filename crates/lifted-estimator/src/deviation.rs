@@ -4,7 +4,7 @@
 //! [`DeviationSource`] says which noise the deviation is made of; `DeviationTracker` holds the
 //! recursion with its buffers (allocated once, nothing allocated per step).
 
-use crate::linalg::{SparseRows, Square};
+use crate::linalg::{SparseColumns, Square};
 use faer::linalg::matmul::matmul;
 use faer::{Accum, Mat, MatMut, MatRef, Par};
 
@@ -236,7 +236,7 @@ impl DeviationTracker {
 
     /// `X <- T X T'` for every tracked matrix (`T` on the estimated coordinates, by its
     /// non-zero entries).
-    pub(crate) fn transform(&mut self, t: &SparseRows) {
+    pub(crate) fn transform(&mut self, t: &SparseColumns) {
         self.filled = false;
         if self.measures() {
             t.congruence(&self.error, &mut self.scratch, &mut self.error_work);

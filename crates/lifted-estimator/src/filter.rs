@@ -7,7 +7,7 @@ pub use crate::deviation::DeviationSource;
 use crate::deviation::DeviationTracker;
 use crate::error::EstimatorError;
 use crate::linalg::{
-    SparseRows, Square, asymmetry, cholesky_in_place, solve_lower_flat, solve_lower_in_place,
+    SparseColumns, Square, asymmetry, cholesky_in_place, solve_lower_flat, solve_lower_in_place,
     solve_upper_flat, symmetrise,
 };
 use crate::model::{DisturbanceModel, LiftedSystem, check_finite, check_finite_slice, check_shape};
@@ -148,8 +148,8 @@ pub struct LiftedKalmanFilter {
     x_work: Vec<f64>,
     nr_nr: Square,
     nr_nr_2: Square,
-    /// The coordinate map of the last `transform` on the estimated coordinates, by rows.
-    map_rows: SparseRows,
+    /// The coordinate map of the last `transform` on the estimated coordinates, by columns.
+    map_columns: SparseColumns,
     nr_p: Mat<f64>,
     gain_s: Mat<f64>,
     p_nr: Mat<f64>,
@@ -413,7 +413,7 @@ impl LiftedKalmanFilter {
             x_work: vec![0.0; n + n_d],
             nr_nr: Square::zeros(n_r),
             nr_nr_2: Square::zeros(n_r),
-            map_rows: SparseRows::new(n_r),
+            map_columns: SparseColumns::new(n_r),
             nr_p: Mat::zeros(n_r, p),
             gain_s: Mat::zeros(n_r, p),
             p_nr: Mat::zeros(p, n_r),
@@ -543,13 +543,13 @@ impl LiftedKalmanFilter {
                 *value += t * xj;
             }
         }
-        self.map_rows.gather(map, &self.estimated);
-        self.map_rows
+        self.map_columns.gather(map, &self.estimated);
+        self.map_columns
             .congruence(&self.covariance, &mut self.nr_nr, &mut self.nr_nr_2);
         self.nr_nr_2.symmetrise();
         // The deviation from the plan is a difference of two states in the same coordinates,
         // so it moves by the map's linear part alone.
-        self.deviation.transform(&self.map_rows);
+        self.deviation.transform(&self.map_columns);
         if !self.x_work.iter().all(|v| v.is_finite())
             || !self.nr_nr_2.is_all_finite()
             || !self.deviation.work_is_finite()

@@ -218,73 +218,66 @@ impl Square {
     pub(crate) fn symmetrise(&mut self) {
         let n = self.n;
         for j in 0..n {
-            for i in j + 1..n {
-                let mean = 0.5 * (self.data[i + j * n] + self.data[j + i * n]);
-                self.data[i + j * n] = mean;
-                self.data[j + i * n] = mean;
+            // Column j's entries below the diagonal against row j of the later columns.
+            let (head, tail) = self.data.split_at_mut((j + 1) * n);
+            let column = &mut head[j * n + j + 1..];
+            for (lower, later) in column.iter_mut().zip(tail.chunks_exact_mut(n)) {
+                let mean = 0.5 * (*lower + later[j]);
+                *lower = mean;
+                later[j] = mean;
             }
         }
     }
 }
 
-/// A square matrix's non-zero entries by rows (each row's in increasing column order), kept
-/// in buffers sized at construction: a frame change's Jacobian has at most two non-zero
+/// A square matrix's non-zero entries by columns (each column's in increasing row order),
+/// kept in buffers sized at construction: a frame change's Jacobian has at most two non-zero
 /// entries per row, so products with it cost `O(nnz n)` instead of `O(n^3)`.
 #[derive(Debug, Clone)]
-pub(crate) struct SparseRows {
-    row_start: Vec<usize>,
-    columns: Vec<usize>,
+pub(crate) struct SparseColumns {
+    col_start: Vec<usize>,
+    rows: Vec<usize>,
     values: Vec<f64>,
-    cursor: Vec<usize>,
 }
 
-impl SparseRows {
+impl SparseColumns {
     /// Storage for an `n x n` matrix (any number of non-zero entries).
     pub(crate) fn new(n: usize) -> Self {
         Self {
-            row_start: vec![0; n + 1],
-            columns: Vec::with_capacity(n * n),
+            col_start: vec![0; n + 1],
+            rows: Vec::with_capacity(n * n),
             values: Vec::with_capacity(n * n),
-            cursor: vec![0; n],
         }
     }
 
     /// The non-zero entries of `matrix` restricted to the rows and columns `indices`
-    /// (`indices.len()` of them, the dimension given to [`SparseRows::new`]). Allocates
-    /// nothing.
+    /// (increasing; `indices.len()` of them, the dimension given to [`SparseColumns::new`]).
+    /// Allocates nothing.
     pub(crate) fn gather(&mut self, matrix: &Mat<f64>, indices: &[usize]) {
-        let n = indices.len();
-        self.row_start.iter_mut().for_each(|v| *v = 0);
-        for &col in indices {
-            let column = matrix.col_as_slice(col);
-            for (r, &row) in indices.iter().enumerate() {
-                if column[row] != 0.0 {
-                    self.row_start[r + 1] += 1;
-                }
-            }
-        }
-        for r in 0..n {
-            self.row_start[r + 1] += self.row_start[r];
-        }
-        let nnz = self.row_start[n];
-        self.columns.clear();
-        self.columns.resize(nnz, 0);
+        self.rows.clear();
         self.values.clear();
-        self.values.resize(nnz, 0.0);
-        self.cursor.copy_from_slice(&self.row_start[..n]);
-        // Columns in increasing order, so each row's entries come out in increasing column
-        // order.
+        self.col_start[0] = 0;
+        let all = indices.len() == matrix.nrows();
         for (c, &col) in indices.iter().enumerate() {
             let column = matrix.col_as_slice(col);
-            for (r, &row) in indices.iter().enumerate() {
-                let value = column[row];
-                if value != 0.0 {
-                    let at = self.cursor[r];
-                    self.columns[at] = c;
-                    self.values[at] = value;
-                    self.cursor[r] += 1;
+            if all {
+                // Every coordinate: no indirection.
+                for (r, &value) in column.iter().enumerate() {
+                    if value != 0.0 {
+                        self.rows.push(r);
+                        self.values.push(value);
+                    }
+                }
+            } else {
+                for (r, &row) in indices.iter().enumerate() {
+                    let value = column[row];
+                    if value != 0.0 {
+                        self.rows.push(r);
+                        self.values.push(value);
+                    }
                 }
             }
+            self.col_start[c + 1] = self.rows.len();
         }
     }
 
@@ -294,26 +287,27 @@ impl SparseRows {
     /// terms left out.
     pub(crate) fn congruence(&self, m: &Square, tm: &mut Square, out: &mut Square) {
         let n = m.dim();
-        let (starts, columns, values) = (&self.row_start, &self.columns, &self.values);
-        // tm(i, l) = sum_j T(i, j) M(j, l), column by column of M.
+        let (starts, rows, values) = (&self.col_start, &self.rows, &self.values);
+        // tm(i, l) = sum_j T(i, j) M(j, l): for each column l of M, the columns j of T in
+        // increasing order scattered into tm's column l.
         for l in 0..n {
             let m_col = m.col(l);
             let tm_col = tm.col_mut(l);
-            for i in 0..n {
-                let mut sum = 0.0;
-                for k in starts[i]..starts[i + 1] {
-                    sum += values[k] * m_col[columns[k]];
+            tm_col.iter_mut().for_each(|v| *v = 0.0);
+            for (j, &mjl) in m_col.iter().enumerate() {
+                for k in starts[j]..starts[j + 1] {
+                    tm_col[rows[k]] += values[k] * mjl;
                 }
-                tm_col[i] = sum;
             }
         }
-        // out(l, i) = sum_j T(i, j) tm(l, j): column i of `out` from the columns of `tm`.
-        for i in 0..n {
-            let column = out.col_mut(i);
-            column.iter_mut().for_each(|v| *v = 0.0);
-            for k in starts[i]..starts[i + 1] {
+        // out(l, i) = sum_j T(i, j) tm(l, j): column i of `out` gathers T(i, j) times
+        // column j of `tm`, over j increasing.
+        out.fill(0.0);
+        for j in 0..n {
+            let tm_col = tm.col(j);
+            for k in starts[j]..starts[j + 1] {
                 let t = values[k];
-                for (o, &value) in column.iter_mut().zip(tm.col(columns[k])) {
+                for (o, &value) in out.col_mut(rows[k]).iter_mut().zip(tm_col) {
                     *o += t * value;
                 }
             }

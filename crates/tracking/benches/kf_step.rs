@@ -137,8 +137,33 @@ fn quantile(sorted: &[Duration], q: f64) -> Duration {
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
+/// The structure the step's products can use: the non-zero entries of the shipped `A`, and of
+/// the frame map's Jacobian for a generic motion.
+fn print_structure(model: &dyn LiftedModel) {
+    let system = tracking::lifted_estimator::LiftedSystem::from_model(model);
+    let n = system.state_dim();
+    let nonzero = |m: &faer::Mat<f64>| {
+        (0..m.ncols())
+            .map(|j| m.col_as_slice(j).iter().filter(|v| **v != 0.0).count())
+            .sum::<usize>()
+    };
+    let mut jacobian = faer::Mat::<f64>::zeros(n, n);
+    if let Ok(Some(map)) = model.frame_map() {
+        map.jacobian_into(Pose::new(0.3, -0.1, 0.2), jacobian.as_mut())
+            .expect("jacobian");
+    }
+    println!(
+        "shipped model: n = {n}, A has {} of {} entries non-zero, {} bilinear terms; the frame map's Jacobian {} non-zero",
+        nonzero(&system.a),
+        n * n,
+        system.bilinear.len(),
+        nonzero(&jacobian),
+    );
+}
+
 fn main() {
     let replay = Replay::record();
+    print_structure(&*replay.model);
     let passes: usize = std::env::var("KF_STEP_PASSES")
         .ok()
         .and_then(|v| v.parse().ok())
