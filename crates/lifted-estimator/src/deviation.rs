@@ -191,46 +191,22 @@ impl DeviationTracker {
             );
             self.deviation_work.symmetrise();
             // Y+ = M - (M C') K' + K R K',  M = Y- - K C P_e-.
-            self.cross_work.copy_from(&self.cross);
-            product(self.cross_work.as_mut(), gain, self.c_error.as_ref(), -1.0);
-            set_product_ref(
-                self.times_c.as_mut(),
-                self.cross_work.as_ref(),
-                c.transpose(),
-            );
-            product(
-                self.cross_work.as_mut(),
-                &self.times_c,
-                gain.transpose(),
-                -1.0,
-            );
-            product(
-                self.cross_work.as_mut(),
-                &self.gain_r,
-                gain.transpose(),
-                1.0,
-            );
+            let factors = SensorUpdate {
+                gain,
+                c,
+                c_error: &self.c_error,
+                gain_r: &self.gain_r,
+            };
+            factors.apply(&self.cross, &mut self.cross_work, &mut self.times_c);
         }
         // P_e+ = N - (N C') K' + K R K',  N = P_e- - K C P_e-.
-        self.error_work.copy_from(&self.error);
-        product(self.error_work.as_mut(), gain, self.c_error.as_ref(), -1.0);
-        set_product_ref(
-            self.times_c.as_mut(),
-            self.error_work.as_ref(),
-            c.transpose(),
-        );
-        product(
-            self.error_work.as_mut(),
-            &self.times_c,
-            gain.transpose(),
-            -1.0,
-        );
-        product(
-            self.error_work.as_mut(),
-            &self.gain_r,
-            gain.transpose(),
-            1.0,
-        );
+        let factors = SensorUpdate {
+            gain,
+            c,
+            c_error: &self.c_error,
+            gain_r: &self.gain_r,
+        };
+        factors.apply(&self.error, &mut self.error_work, &mut self.times_c);
         self.error_work.symmetrise();
     }
 
@@ -285,6 +261,28 @@ fn congruence(a: &Square, m: &Square, scratch: &mut Square, out: &mut Square) {
 }
 
 /// `out = a b`.
+/// The factors of a sensor-driven update `X+ = M - (M C') K' + K R K'`, `M = X- - K C P_e-`,
+/// which moves both the cross covariance `Y` and the error covariance `P_e`.
+struct SensorUpdate<'a> {
+    gain: &'a Mat<f64>,
+    c: &'a Mat<f64>,
+    /// `C P_e-`.
+    c_error: &'a Mat<f64>,
+    /// `K R`.
+    gain_r: &'a Mat<f64>,
+}
+
+impl SensorUpdate<'_> {
+    /// `out <- X+` from `prior = X-`, with `times_c` (`n_r x p`) as scratch for `M C'`.
+    fn apply(&self, prior: &Square, out: &mut Square, times_c: &mut Mat<f64>) {
+        out.copy_from(prior);
+        product(out.as_mut(), self.gain, self.c_error.as_ref(), -1.0);
+        set_product_ref(times_c.as_mut(), out.as_ref(), self.c.transpose());
+        product(out.as_mut(), times_c, self.gain.transpose(), -1.0);
+        product(out.as_mut(), self.gain_r, self.gain.transpose(), 1.0);
+    }
+}
+
 fn set_product(out: MatMut<'_, f64>, a: &Mat<f64>, b: MatRef<'_, f64>) {
     set_product_ref(out, a.as_ref(), b);
 }
