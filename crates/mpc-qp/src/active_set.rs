@@ -1360,6 +1360,15 @@ fn log_newton(low: f64, high: f64, start: f64, h: impl Fn(f64) -> (f64, f64)) ->
 mod tests {
     use super::*;
 
+    /// A row `a' U <= upper` with the coefficients `entries` and no previous-input term.
+    fn row(entries: &[(usize, f64)], upper: f64) -> LinearRow {
+        LinearRow {
+            entries: entries.to_vec(),
+            upper,
+            previous: None,
+        }
+    }
+
     #[test]
     fn the_speed_row_is_implied_by_the_steering_rows() {
         // -v <= 0 = (r3 + r4) / (2 t) with r3,4 = (-t, +-1) . u <= 0; v <= 10 is not implied.
@@ -1397,21 +1406,9 @@ mod tests {
     fn cold_start_reaches_the_projection_with_a_drop() {
         let identity = [1.0, 0.0, 0.0, 1.0];
         let rows = vec![
-            LinearRow {
-                entries: vec![(0, 1.0)],
-                upper: 1.0,
-                previous: None,
-            },
-            LinearRow {
-                entries: vec![(1, 1.0)],
-                upper: 1.0,
-                previous: None,
-            },
-            LinearRow {
-                entries: vec![(0, 1.0), (1, 1.0)],
-                upper: 1.5,
-                previous: None,
-            },
+            row(&[(0, 1.0)], 1.0),
+            row(&[(1, 1.0)], 1.0),
+            row(&[(0, 1.0), (1, 1.0)], 1.5),
         ];
         let mut solver = DualActiveSet::new(&identity, 2, &rows, &[], (3, 0, 3), &[false; 3]);
         let problem = StepProblem {
@@ -1465,21 +1462,9 @@ mod tests {
         // forward solve ((1, 2) rotated to (2, .)); then u_1's bound leaves by a positive step.
         let identity = [1.0, 0.0, 0.0, 1.0];
         let rows = vec![
-            LinearRow {
-                entries: vec![(0, 1.0)],
-                upper: 1.0,
-                previous: None,
-            },
-            LinearRow {
-                entries: vec![(1, 1.0)],
-                upper: 1.0,
-                previous: None,
-            },
-            LinearRow {
-                entries: vec![(0, 1.0), (1, 2.0)],
-                upper: 2.5,
-                previous: None,
-            },
+            row(&[(0, 1.0)], 1.0),
+            row(&[(1, 1.0)], 1.0),
+            row(&[(0, 1.0), (1, 2.0)], 2.5),
         ];
         let mut solver = DualActiveSet::new(&identity, 2, &rows, &[], (3, 0, 3), &[false; 3]);
         let problem = StepProblem {
@@ -1509,18 +1494,7 @@ mod tests {
     #[test]
     fn contradicting_rows_are_reported_infeasible() {
         // u <= -1 and -u <= -1 (u >= 1) cannot both hold.
-        let rows = vec![
-            LinearRow {
-                entries: vec![(0, 1.0)],
-                upper: -1.0,
-                previous: None,
-            },
-            LinearRow {
-                entries: vec![(0, -1.0)],
-                upper: -1.0,
-                previous: None,
-            },
-        ];
+        let rows = vec![row(&[(0, 1.0)], -1.0), row(&[(0, -1.0)], -1.0)];
         let mut solver = DualActiveSet::new(&[1.0], 1, &rows, &[], (2, 0, 2), &[false; 2]);
         let problem = StepProblem {
             unconstrained: &[0.0],
