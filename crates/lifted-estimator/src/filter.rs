@@ -7,7 +7,7 @@ pub use crate::deviation::DeviationSource;
 use crate::deviation::DeviationTracker;
 use crate::error::EstimatorError;
 use crate::linalg::{
-    SparseColumns, Square, asymmetry, cholesky_in_place, solve_lower_flat, solve_lower_in_place,
+    SparseColumns, Square, asymmetry, cholesky_in_place, factor_rows_into, solve_lower_flat,
     solve_upper_flat, symmetrise,
 };
 use crate::model::{DisturbanceModel, LiftedSystem, check_finite, check_finite_slice, check_shape};
@@ -156,7 +156,8 @@ pub struct LiftedKalmanFilter {
     gain: Mat<f64>,
     s: Mat<f64>,
     s_factor: Mat<f64>,
-    /// The Cholesky factor of `S`, row-major, for the gain's `2 n_r` triangular solves.
+    /// The Cholesky factor of `S`, row-major (copied at each innovation), for the NIS and the
+    /// gain's `2 n_r` triangular solves.
     factor_rows: Vec<f64>,
     r_work: Mat<f64>,
     innovation: Vec<f64>,
@@ -679,7 +680,7 @@ impl LiftedKalmanFilter {
     }
 
     /// The innovation `nu` (angles wrapped), `P C_a'` (into `nr_p`), `S = C_a P C_a' + R`
-    /// and its Cholesky factor; returns the NIS `|L^-1 nu|^2`.
+    /// and its Cholesky factor (also into `factor_rows`); returns the NIS `|L^-1 nu|^2`.
     fn innovate(&mut self, measurement: &[f64]) -> Result<f64, EstimatorError> {
         let nx = self.x.len();
         for i in 0..self.p {
@@ -715,8 +716,9 @@ impl LiftedKalmanFilter {
                 index,
             });
         }
+        factor_rows_into(&self.s_factor, &mut self.factor_rows);
         self.p_work.copy_from_slice(&self.innovation);
-        solve_lower_in_place(&self.s_factor, &mut self.p_work);
+        solve_lower_flat(&self.factor_rows, &mut self.p_work);
         Ok(self.p_work.iter().map(|w| w * w).sum())
     }
 
@@ -725,11 +727,6 @@ impl LiftedKalmanFilter {
     fn compute_gain(&mut self) {
         self.x_work.copy_from_slice(&self.x);
         let p = self.p;
-        for (i, row) in self.factor_rows.chunks_exact_mut(p).enumerate() {
-            for (k, value) in row.iter_mut().enumerate() {
-                *value = self.s_factor[(i, k)];
-            }
-        }
         for (i, &coordinate) in self.estimated.iter().enumerate() {
             for j in 0..p {
                 self.p_work[j] = self.nr_p[(i, j)];

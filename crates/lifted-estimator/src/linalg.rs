@@ -33,30 +33,20 @@ pub(crate) fn cholesky_in_place(matrix: &mut Mat<f64>) -> Result<(), usize> {
     Ok(())
 }
 
-/// Solves `L w = b` in place (`L` lower triangular from [`cholesky_in_place`]).
-pub(crate) fn solve_lower_in_place(factor: &Mat<f64>, values: &mut [f64]) {
-    for i in 0..values.len() {
-        let mut value = values[i];
-        for k in 0..i {
-            value -= factor[(i, k)] * values[k];
+/// Copies a factor from [`cholesky_in_place`] (`p x p`) into `rows`, row-major, the layout
+/// [`solve_lower_flat`] and [`solve_upper_flat`] take.
+pub(crate) fn factor_rows_into(factor: &Mat<f64>, rows: &mut [f64]) {
+    let p = factor.nrows();
+    for (i, row) in rows.chunks_exact_mut(p).enumerate() {
+        for (k, value) in row.iter_mut().enumerate() {
+            *value = factor[(i, k)];
         }
-        values[i] = value / factor[(i, i)];
     }
 }
 
-/// Solves `L' w = b` in place.
-pub(crate) fn solve_upper_in_place(factor: &Mat<f64>, values: &mut [f64]) {
-    for i in (0..values.len()).rev() {
-        let mut value = values[i];
-        for k in i + 1..values.len() {
-            value -= factor[(k, i)] * values[k];
-        }
-        values[i] = value / factor[(i, i)];
-    }
-}
-
-/// [`solve_lower_in_place`] with the factor row-major in a slice (`p x p`, `p` the length of
-/// `values`): the same arithmetic without `faer`'s checked element access.
+/// Solves `L w = b` in place, `L` lower triangular from [`cholesky_in_place`], row-major in a
+/// slice (`p x p`, `p` the length of `values`; [`factor_rows_into`]): plain slices, without
+/// `faer`'s checked element access.
 pub(crate) fn solve_lower_flat(factor: &[f64], values: &mut [f64]) {
     let p = values.len();
     for i in 0..p {
@@ -69,7 +59,7 @@ pub(crate) fn solve_lower_flat(factor: &[f64], values: &mut [f64]) {
     }
 }
 
-/// [`solve_upper_in_place`] with the factor row-major in a slice.
+/// Solves `L' w = b` in place, `L` as for [`solve_lower_flat`].
 pub(crate) fn solve_upper_flat(factor: &[f64], values: &mut [f64]) {
     let p = values.len();
     for i in (0..p).rev() {
@@ -100,13 +90,15 @@ pub(crate) fn spd_inverse(matrix: &Mat<f64>) -> Option<Mat<f64>> {
     let p = matrix.nrows();
     let mut factor = matrix.clone();
     cholesky_in_place(&mut factor).ok()?;
+    let mut rows = vec![0.0; p * p];
+    factor_rows_into(&factor, &mut rows);
     let mut inverse = Mat::zeros(p, p);
     let mut column = vec![0.0; p];
     for j in 0..p {
         column.iter_mut().for_each(|v| *v = 0.0);
         column[j] = 1.0;
-        solve_lower_in_place(&factor, &mut column);
-        solve_upper_in_place(&factor, &mut column);
+        solve_lower_flat(&rows, &mut column);
+        solve_upper_flat(&rows, &mut column);
         for i in 0..p {
             inverse[(i, j)] = column[i];
         }
