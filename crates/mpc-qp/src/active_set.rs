@@ -58,13 +58,6 @@ pub(crate) struct LinearRow {
     pub(crate) previous: Option<(usize, f64)>,
 }
 
-impl LinearRow {
-    /// `a_r' U`.
-    pub(crate) fn value(&self, inputs: &[f64]) -> f64 {
-        self.entries.iter().map(|&(c, a)| a * inputs[c]).sum()
-    }
-}
-
 /// Why the dual active-set solver stopped without a certified optimum; the caller then solves
 /// with clarabel.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -204,10 +197,10 @@ pub(crate) struct DualActiveSet {
 
 impl DualActiveSet {
     /// Precomputes `H^-1 J'` and `S` for the rows `rows` and the cone rows `cone_rows`
-    /// (row-major `n_cone x m N`, may be empty) with the factor `cholesky` (row-major lower,
-    /// `m N`), and sizes every workspace.
+    /// (row-major `n_cone x m N`, may be empty) with the factor `(L, L')` of `H = L L'` (each
+    /// row-major, `m N`), and sizes every workspace.
     pub(crate) fn new(
-        cholesky: &[f64],
+        (cholesky, cholesky_upper): (&[f64], &[f64]),
         n_u: usize,
         rows: &[LinearRow],
         cone_rows: &[f64],
@@ -241,7 +234,7 @@ impl DualActiveSet {
             }
         }
         for column in inverse_columns.chunks_exact_mut(n_u) {
-            backward_solve(cholesky, n_u, column);
+            backward_solve(cholesky_upper, n_u, column);
         }
         let p = n_cone.max(1);
         let row_width = rows
@@ -387,6 +380,12 @@ impl DualActiveSet {
         &self.inputs
     }
 
+    /// `a_r' U` per row at the last solve's point (the search for the entering row forms them
+    /// at every iterate; the optimum's are the last).
+    pub(crate) fn row_values(&self) -> &[f64] {
+        &self.row_values
+    }
+
     /// `nu` per polyhedral row of the last certified solve.
     pub(crate) fn row_duals(&self) -> &[f64] {
         &self.row_duals
@@ -418,12 +417,36 @@ impl DualActiveSet {
         }
         self.free.clear();
         self.duals.clear();
-        for r in 0..self.n_rows {
-            let bound = problem.bounds[r];
-            self.unconstrained_excess[r] = self.row_value(r, problem.unconstrained) - bound;
-            self.row_tolerance[r] = problem.tolerance * bound.abs().max(1.0);
-            self.entry_tolerance[r] = if self.row_state[r] == RowState::Candidate {
-                self.row_tolerance[r]
+        let (columns, coefficients) = (&self.row_columns[..], &self.row_coefficients[..]);
+        let (x, excess) = (problem.unconstrained, &mut self.unconstrained_excess[..]);
+        match self.row_width {
+            1 => row_values::<1>(columns, coefficients, x, excess),
+            2 => row_values::<2>(columns, coefficients, x, excess),
+            3 => row_values::<3>(columns, coefficients, x, excess),
+            4 => row_values::<4>(columns, coefficients, x, excess),
+            width => {
+                let rows = columns
+                    .chunks_exact(width)
+                    .zip(coefficients.chunks_exact(width));
+                for (value, (columns, coefficients)) in excess.iter_mut().zip(rows) {
+                    *value = sparse_dot(columns, coefficients, x);
+                }
+            }
+        }
+        let rows = self
+            .unconstrained_excess
+            .iter_mut()
+            .zip(problem.bounds)
+            .zip(
+                self.row_tolerance
+                    .iter_mut()
+                    .zip(self.entry_tolerance.iter_mut().zip(&self.row_state)),
+            );
+        for ((excess, &bound), (tolerance, (entry, state))) in rows {
+            *excess -= bound;
+            *tolerance = problem.tolerance * bound.abs().max(1.0);
+            *entry = if *state == RowState::Candidate {
+                *tolerance
             } else {
                 f64::INFINITY
             };
@@ -557,9 +580,13 @@ impl DualActiveSet {
                 let rows = columns
                     .chunks_exact(width)
                     .zip(coefficients.chunks_exact(width))
-                    .zip(bounds.iter().zip(tolerances));
-                for (r, ((columns, coefficients), (&bound, &tolerance))) in rows.enumerate() {
-                    let excess = sparse_dot(columns, coefficients, &self.inputs) - bound;
+                    .zip(bounds.iter().zip(tolerances))
+                    .zip(values.iter_mut());
+                for (r, (((columns, coefficients), (&bound, &tolerance)), value)) in
+                    rows.enumerate()
+                {
+                    *value = sparse_dot(columns, coefficients, x);
+                    let excess = *value - bound;
                     if excess > tolerance && excess > largest {
                         largest = excess;
                         entering = Some(r);
@@ -1019,17 +1046,7 @@ fn most_violated<const W: usize>(
 ) -> Option<usize> {
     // Two simple passes (the row values, then the comparisons) compile to far fewer
     // instructions than one loop doing both.
-    for ((value, columns), coefficients) in values
-        .iter_mut()
-        .zip(columns.chunks_exact(W))
-        .zip(coefficients.chunks_exact(W))
-    {
-        let mut sum = 0.0;
-        for i in 0..W {
-            sum += coefficients[i] * x[columns[i]];
-        }
-        *value = sum;
-    }
+    row_values::<W>(columns, coefficients, x, values);
     let mut entering = None;
     let mut largest = f64::NEG_INFINITY;
     for (r, (&value, (&bound, &tolerance))) in
@@ -1051,7 +1068,28 @@ fn most_violated<const W: usize>(
     entering
 }
 
-/// `sum_i coefficients_i x[columns_i]`, in order (as [`LinearRow::value`]).
+/// `values_r = a_r' x` for rows of `W` entries (the products added in entry order, as
+/// [`sparse_dot`]), the row width known at compile time.
+fn row_values<const W: usize>(
+    columns: &[usize],
+    coefficients: &[f64],
+    x: &[f64],
+    values: &mut [f64],
+) {
+    for ((value, columns), coefficients) in values
+        .iter_mut()
+        .zip(columns.chunks_exact(W))
+        .zip(coefficients.chunks_exact(W))
+    {
+        let mut sum = 0.0;
+        for i in 0..W {
+            sum += coefficients[i] * x[columns[i]];
+        }
+        *value = sum;
+    }
+}
+
+/// `sum_i coefficients_i x[columns_i]`, in order.
 #[inline]
 fn sparse_dot(columns: &[usize], coefficients: &[f64], x: &[f64]) -> f64 {
     let mut sum = 0.0;
@@ -1410,7 +1448,14 @@ mod tests {
             row(&[(1, 1.0)], 1.0),
             row(&[(0, 1.0), (1, 1.0)], 1.5),
         ];
-        let mut solver = DualActiveSet::new(&identity, 2, &rows, &[], (3, 0, 3), &[false; 3]);
+        let mut solver = DualActiveSet::new(
+            (&identity, &identity),
+            2,
+            &rows,
+            &[],
+            (3, 0, 3),
+            &[false; 3],
+        );
         let problem = StepProblem {
             unconstrained: &[2.0, 2.5],
             bounds: &[1.0, 1.0, 1.5],
@@ -1466,7 +1511,14 @@ mod tests {
             row(&[(1, 1.0)], 1.0),
             row(&[(0, 1.0), (1, 2.0)], 2.5),
         ];
-        let mut solver = DualActiveSet::new(&identity, 2, &rows, &[], (3, 0, 3), &[false; 3]);
+        let mut solver = DualActiveSet::new(
+            (&identity, &identity),
+            2,
+            &rows,
+            &[],
+            (3, 0, 3),
+            &[false; 3],
+        );
         let problem = StepProblem {
             unconstrained: &[1.1, 1.6],
             bounds: &[1.0, 1.0, 2.5],
@@ -1495,7 +1547,8 @@ mod tests {
     fn contradicting_rows_are_reported_infeasible() {
         // u <= -1 and -u <= -1 (u >= 1) cannot both hold.
         let rows = vec![row(&[(0, 1.0)], -1.0), row(&[(0, -1.0)], -1.0)];
-        let mut solver = DualActiveSet::new(&[1.0], 1, &rows, &[], (2, 0, 2), &[false; 2]);
+        let mut solver =
+            DualActiveSet::new((&[1.0], &[1.0]), 1, &rows, &[], (2, 0, 2), &[false; 2]);
         let problem = StepProblem {
             unconstrained: &[0.0],
             bounds: &[-1.0, -1.0],

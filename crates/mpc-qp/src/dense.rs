@@ -39,14 +39,73 @@ pub(crate) fn forward_solve(l: &[f64], n: usize, values: &mut [f64]) {
     }
 }
 
-/// `L' x = y` in place, `L` row-major lower `n x n`.
-pub(crate) fn backward_solve(l: &[f64], n: usize, values: &mut [f64]) {
+/// `U x = y` in place, `U` row-major upper `n x n` (the transpose `L'` of
+/// [`forward_solve`]'s factor, stored on its own so that each row's sum reads contiguous
+/// memory): `x_i = (y_i - sum_{k > i} U_ik x_k) / U_ii`, the terms subtracted in the order
+/// `k = i + 1, ..., n - 1`.
+pub(crate) fn backward_solve(u: &[f64], n: usize, values: &mut [f64]) {
     for i in (0..n).rev() {
+        let row = &u[i * n..(i + 1) * n];
         let mut sum = values[i];
-        for k in i + 1..n {
-            sum -= l[k * n + i] * values[k];
+        for (coefficient, value) in row[i + 1..].iter().zip(&values[i + 1..n]) {
+            sum -= coefficient * value;
         }
-        values[i] = sum / l[i * n + i];
+        values[i] = sum / row[i];
+    }
+}
+
+/// The row-major transpose of a row-major `n x n` matrix.
+pub(crate) fn transposed(a: &[f64], n: usize) -> Vec<f64> {
+    (0..n * n).map(|k| a[(k % n) * n + k / n]).collect()
+}
+
+/// `out = G x` for `G` stored by columns (column `c` is `columns[c m..(c + 1) m]`, `m =
+/// out.len()`). Each entry's products are added in column order, the order of a sequential
+/// dot product of row `i` with `x`. Eight entries at a time stay in registers while every
+/// column is added: eight independent chains of additions overlap instead of one dependent
+/// chain per row.
+pub(crate) fn columns_times(columns: &[f64], x: &[f64], out: &mut [f64]) {
+    const BLOCK: usize = 8;
+    let m = out.len();
+    if x.is_empty() || m == 0 {
+        out.fill(0.0);
+        return;
+    }
+    let mut blocks = out.chunks_exact_mut(BLOCK);
+    let mut start = 0;
+    for block in &mut blocks {
+        let mut sums = [0.0; BLOCK];
+        let mut terms = columns.chunks_exact(m).zip(x);
+        if let Some((column, &value)) = terms.next() {
+            let g: &[f64; BLOCK] = column[start..start + BLOCK]
+                .try_into()
+                .expect("BLOCK entries");
+            for (sum, g) in sums.iter_mut().zip(g) {
+                *sum = g * value;
+            }
+        }
+        for (column, &value) in terms {
+            let g: &[f64; BLOCK] = column[start..start + BLOCK]
+                .try_into()
+                .expect("BLOCK entries");
+            for (sum, g) in sums.iter_mut().zip(g) {
+                *sum += g * value;
+            }
+        }
+        block.copy_from_slice(&sums);
+        start += BLOCK;
+    }
+    for (offset, entry) in blocks.into_remainder().iter_mut().enumerate() {
+        let row = start + offset;
+        let mut terms = columns.chunks_exact(m).zip(x);
+        let mut sum = 0.0;
+        if let Some((column, &value)) = terms.next() {
+            sum = column[row] * value;
+        }
+        for (column, &value) in terms {
+            sum += column[row] * value;
+        }
+        *entry = sum;
     }
 }
 
@@ -197,8 +256,66 @@ mod tests {
         forward_solve(&l, 2, &mut y);
         assert!((y[0] - 2.0).abs() < 1e-15 && (y[1] - 5.0 / 3.0).abs() < 1e-15);
         let mut x = [2.0, 3.0];
-        backward_solve(&l, 2, &mut x);
+        backward_solve(&transposed(&l, 2), 2, &mut x);
         assert!((x[0] - 0.5).abs() < 1e-15 && (x[1] - 1.0).abs() < 1e-15);
+    }
+
+    #[test]
+    fn the_upper_backward_solve_matches_the_transposed_lower_one() {
+        // A 5 x 5 lower factor with no structure; L' x = y solved by the row-major upper
+        // copy and by hand from L (the sequential column sums of the old form).
+        let n = 5;
+        let l: Vec<f64> = (0..n * n)
+            .map(|k| {
+                let (i, j) = (k / n, k % n);
+                if j > i {
+                    0.0
+                } else if i == j {
+                    1.5 + i as f64 * 0.25
+                } else {
+                    ((i * 7 + j * 3) % 11) as f64 / 7.0 - 0.6
+                }
+            })
+            .collect();
+        let y = [0.3, -1.2, 2.5, 0.7, -0.4];
+        let mut by_hand = y;
+        for i in (0..n).rev() {
+            let mut sum = by_hand[i];
+            for k in i + 1..n {
+                sum -= l[k * n + i] * by_hand[k];
+            }
+            by_hand[i] = sum / l[i * n + i];
+        }
+        let mut x = y;
+        backward_solve(&transposed(&l, n), n, &mut x);
+        assert_eq!(x, by_hand);
+        // And it solves the system: L' x = y.
+        for i in 0..n {
+            let value: f64 = (0..n).map(|k| l[k * n + i] * x[k]).sum();
+            assert!((value - y[i]).abs() < 1e-13, "{value} against {}", y[i]);
+        }
+    }
+
+    #[test]
+    fn columns_times_adds_each_row_in_column_order() {
+        // 13 rows (a block of 8 and a remainder of 5), 7 columns: every entry equals the
+        // sequential dot product of its row, bit for bit.
+        let (m, n) = (13, 7);
+        let g = |i: usize, c: usize| ((i * 5 + c * 11) % 17) as f64 / 3.0 - 2.7 + 1e-9 * c as f64;
+        let columns: Vec<f64> = (0..n * m).map(|k| g(k % m, k / m)).collect();
+        let x: Vec<f64> = (0..n)
+            .map(|c| 0.1 + c as f64 * 0.37 - (c % 3) as f64)
+            .collect();
+        let mut out = vec![f64::NAN; m];
+        columns_times(&columns, &x, &mut out);
+        for (i, value) in out.iter().enumerate() {
+            let sequential: f64 = (0..n).map(|c| g(i, c) * x[c]).sum();
+            assert_eq!(value.to_bits(), sequential.to_bits(), "row {i}");
+        }
+        // A known product: [[1, 2], [3, 4]] [5, 6] = [17, 39].
+        let mut small = [0.0; 2];
+        columns_times(&[1.0, 3.0, 2.0, 4.0], &[5.0, 6.0], &mut small);
+        assert_eq!(small, [17.0, 39.0]);
     }
 
     #[test]

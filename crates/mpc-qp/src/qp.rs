@@ -8,7 +8,7 @@ use crate::active_set::{
     ActiveSetStop, DualActiveSet, LinearRow, StepProblem, implied_constraints,
 };
 use crate::config::{SlackPenalty, SolverSettings};
-use crate::dense::{backward_solve, forward_solve};
+use crate::dense::{backward_solve, columns_times, forward_solve, transposed};
 use crate::error::{MpcError, check_finite};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
@@ -287,13 +287,15 @@ pub struct CondensedQp {
     hessian_rows: Vec<f64>,
     /// Rows of the warm-start guess, sized for every row (no allocation per solve).
     guess_rows: Vec<usize>,
-    /// Lower Cholesky factor of `H`, row-major `m N x m N`.
+    /// Lower Cholesky factor `L` of `H`, row-major `m N x m N`.
     cholesky: Vec<f64>,
-    /// `G = Theta' Qbar`, row-major `m N x n_out N`.
+    /// `L'`, row-major: the backward solve reads its rows.
+    cholesky_upper: Vec<f64>,
+    /// `G = Theta' Qbar` (`m N x n_out N`) by columns: column `r` at `r m N..(r + 1) m N`.
     gradient_map: Vec<f64>,
     input_weight: Vec<f64>,
     rate_weight: Option<Vec<f64>>,
-    rows: Vec<LinearRow>,
+    rows: RowTable,
     layout: ConstraintLayout,
     terminal: Option<TerminalData>,
     slack_penalty: SlackPenalty,
@@ -349,12 +351,13 @@ impl CondensedQp {
         let n_u = n_in * horizon;
         let (hessian, weighted_theta) = condensed_hessian(parameters, horizon)?;
         let cholesky = cholesky_factor(&hessian)?;
+        let cholesky_upper = transposed(&cholesky, n_u);
         let n_y = n_out * horizon;
-        // G = Theta' Qbar, row-major.
+        // G = Theta' Qbar by columns: column r of G is row r of Qbar Theta.
         let mut gradient_map = vec![0.0; n_u * n_y];
-        for i in 0..n_u {
-            for r in 0..n_y {
-                gradient_map[i * n_y + r] = weighted_theta[(r, i)];
+        for r in 0..n_y {
+            for i in 0..n_u {
+                gradient_map[r * n_u + i] = weighted_theta[(r, i)];
             }
         }
         let PolyhedralRows {
@@ -383,7 +386,7 @@ impl CondensedQp {
             .collect();
         let uppers: Vec<f64> = parameters.magnitude.iter().map(|c| c.upper).collect();
         let active_set = DualActiveSet::new(
-            &cholesky,
+            (&cholesky, &cholesky_upper),
             n_u,
             &rows,
             terminal.as_ref().map_or(&[][..], |data| &data.rows[..]),
@@ -410,6 +413,7 @@ impl CondensedQp {
             guess_rows: Vec::with_capacity(rows.len()),
             hessian,
             cholesky,
+            cholesky_upper,
             gradient_map,
             input_weight: to_row_major(parameters.input_weight),
             rate_weight: parameters.rate_weight.map(to_row_major),
@@ -423,12 +427,12 @@ impl CondensedQp {
             work: vec![0.0; n_y],
             unconstrained: vec![0.0; n_u],
             reference_inputs: vec![0.0; n_u],
-            row_bounds: vec![0.0; rows.len()],
+            row_bounds: rows.iter().map(|row| row.upper).collect(),
             magnitude_per_step: parameters.magnitude.len(),
             rate_per_step: n_rate_per_step,
             active_set,
             active_set_steps: parameters.settings.active_set_steps,
-            rows,
+            rows: RowTable::new(&rows),
         })
     }
 
@@ -617,10 +621,10 @@ impl CondensedQp {
         out.duals.extend_from_slice(solver.row_duals());
         out.primal_slacks.clear();
         out.primal_slacks.extend(
-            self.rows
+            self.row_bounds
                 .iter()
-                .zip(&self.row_bounds)
-                .map(|(row, bound)| bound - row.value(inputs)),
+                .zip(solver.row_values())
+                .map(|(bound, value)| bound - value),
         );
         if let Some(data) = &self.terminal {
             out.duals.push(outcome.slack_dual);
@@ -695,18 +699,25 @@ impl CondensedQp {
         for r in 0..n_y {
             self.work[r] = input.free_response[r] - input.reference_outputs[r];
         }
-        for i in 0..n_u {
-            let row = &self.gradient_map[i * n_y..(i + 1) * n_y];
-            self.gradient[i] = row.iter().zip(&self.work).map(|(a, b)| a * b).sum();
-        }
+        columns_times(
+            &self.gradient_map,
+            &self.work[..n_y],
+            &mut self.gradient[..n_u],
+        );
         let n_in = self.n_in;
-        for i in 0..self.horizon {
-            for a in 0..n_in {
+        let steps = self.gradient[..n_u]
+            .chunks_exact_mut(n_in)
+            .zip(input.reference_inputs.chunks_exact(n_in));
+        for (gradient, reference) in steps {
+            for (entry, weights) in gradient
+                .iter_mut()
+                .zip(self.input_weight.chunks_exact(n_in))
+            {
                 let mut sum = 0.0;
-                for b in 0..n_in {
-                    sum += self.input_weight[a * n_in + b] * input.reference_inputs[i * n_in + b];
+                for (weight, value) in weights.iter().zip(reference) {
+                    sum += weight * value;
                 }
-                self.gradient[i * n_in + a] -= sum;
+                *entry -= sum;
             }
         }
         if let Some(rate) = &self.rate_weight {
@@ -721,14 +732,10 @@ impl CondensedQp {
         self.reference_inputs
             .copy_from_slice(input.reference_inputs);
         let u_r = &self.reference_inputs;
-        for (r, row) in self.rows.iter().enumerate() {
-            let upper = match row.previous {
-                Some((j, sign)) => row.upper + sign * input.previous_input[j],
-                None => row.upper,
-            };
-            let at_reference: f64 = row.entries.iter().map(|&(c, a)| a * u_r[c]).sum();
-            self.b[r] = upper - at_reference;
-            self.row_bounds[r] = upper;
+        // Only the step-0 rate rows' bounds move with the input; `b` of the rows is formed
+        // where it is read (the feasibility test, clarabel).
+        for &(r, j, sign) in &self.rows.moving {
+            self.row_bounds[r] = self.rows.upper[r] + sign * input.previous_input[j];
         }
         if let (Some(range), Some(data)) = (self.layout.terminal.clone(), self.terminal.as_mut()) {
             let n_out = self.n_out;
@@ -753,20 +760,12 @@ impl CondensedQp {
             *out = -g;
         }
         forward_solve(&self.cholesky, n, &mut self.unconstrained);
-        backward_solve(&self.cholesky, n, &mut self.unconstrained);
+        backward_solve(&self.cholesky_upper, n, &mut self.unconstrained);
     }
 
+    /// The cone is tested first: in a steady state on the path it is the one constraint the
+    /// unconstrained minimiser breaks, and its test is three short dot products.
     fn is_feasible(&self, inputs: &[f64]) -> bool {
-        for (r, row) in self.rows.iter().enumerate() {
-            let value: f64 = row
-                .entries
-                .iter()
-                .map(|&(c, a)| a * (inputs[c] - self.reference_inputs[c]))
-                .sum();
-            if value > self.b[r] + 1e-9 * self.b[r].abs().max(1.0) {
-                return false;
-            }
-        }
         if let Some(data) = &self.terminal {
             let n_u = inputs.len();
             let mut norm_squared = 0.0;
@@ -780,7 +779,23 @@ impl CondensedQp {
                 return false;
             }
         }
+        for (r, &bound) in self.row_bounds.iter().enumerate() {
+            let row = self.rows.row(r);
+            let value = row.deviation_value(inputs, &self.reference_inputs);
+            let offset = bound - row.value(&self.reference_inputs);
+            if value > offset + 1e-9 * offset.abs().max(1.0) {
+                return false;
+            }
+        }
         true
+    }
+
+    /// clarabel's right-hand side of the polyhedral rows in the deviation `U - U_r`:
+    /// `b_r = beta_r - a_r' U_r`.
+    fn fill_row_offsets(&mut self) {
+        for (r, &bound) in self.row_bounds.iter().enumerate() {
+            self.b[r] = bound - self.rows.row(r).value(&self.reference_inputs);
+        }
     }
 
     fn run_solver(&mut self) -> Result<QpSolution, MpcError> {
@@ -804,6 +819,7 @@ impl CondensedQp {
             self.q[i] = 2.0 * (self.gradient[i] + curvature);
         }
         self.solver.update_q(&self.q).map_err(setup)?;
+        self.fill_row_offsets();
         self.solver.update_b(&self.b).map_err(setup)?;
         self.solver.solve();
         let solution = &self.solver.solution;
@@ -1028,6 +1044,85 @@ struct PolyhedralRows {
     rows: Vec<LinearRow>,
     magnitude: Range<usize>,
     rate: Range<usize>,
+}
+
+/// The polyhedral rows as one compressed table for the loops over every row that each solve
+/// runs (the bounds, the feasibility test, the primal slacks): row `r`'s entries are
+/// `starts[r]..starts[r + 1]` of `columns` and `coefficients`, so a pass reads contiguous
+/// arrays instead of one heap vector per row.
+#[derive(Debug, Clone)]
+struct RowTable {
+    starts: Vec<usize>,
+    columns: Vec<usize>,
+    coefficients: Vec<f64>,
+    /// The bound without the previous input.
+    upper: Vec<f64>,
+    /// `(row, j, sign)` of the rows bounded by `upper + sign u'_j(k-1)` (step 0's rate rows).
+    moving: Vec<(usize, usize, f64)>,
+}
+
+/// One row of a [`RowTable`].
+struct RowView<'a> {
+    columns: &'a [usize],
+    coefficients: &'a [f64],
+}
+
+impl RowView<'_> {
+    /// `a_r' x`, the products added in entry order.
+    #[inline(always)]
+    fn value(&self, x: &[f64]) -> f64 {
+        self.columns
+            .iter()
+            .zip(self.coefficients)
+            .map(|(&c, &a)| a * x[c])
+            .sum()
+    }
+
+    /// `a_r' (x - reference)`, the products added in entry order.
+    #[inline(always)]
+    fn deviation_value(&self, x: &[f64], reference: &[f64]) -> f64 {
+        self.columns
+            .iter()
+            .zip(self.coefficients)
+            .map(|(&c, &a)| a * (x[c] - reference[c]))
+            .sum()
+    }
+}
+
+impl RowTable {
+    fn new(rows: &[LinearRow]) -> Self {
+        let mut starts = Vec::with_capacity(rows.len() + 1);
+        starts.push(0);
+        for row in rows {
+            starts.push(starts[starts.len() - 1] + row.entries.len());
+        }
+        Self {
+            starts,
+            columns: rows
+                .iter()
+                .flat_map(|row| row.entries.iter().map(|&(c, _)| c))
+                .collect(),
+            coefficients: rows
+                .iter()
+                .flat_map(|row| row.entries.iter().map(|&(_, a)| a))
+                .collect(),
+            upper: rows.iter().map(|row| row.upper).collect(),
+            moving: rows
+                .iter()
+                .enumerate()
+                .filter_map(|(r, row)| row.previous.map(|(j, sign)| (r, j, sign)))
+                .collect(),
+        }
+    }
+
+    #[inline(always)]
+    fn row(&self, r: usize) -> RowView<'_> {
+        let range = self.starts[r]..self.starts[r + 1];
+        RowView {
+            columns: &self.columns[range.clone()],
+            coefficients: &self.coefficients[range],
+        }
+    }
 }
 
 /// clarabel's solver and the `q` and `b` it was set up with.
