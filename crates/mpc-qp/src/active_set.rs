@@ -1407,6 +1407,12 @@ mod tests {
         }
     }
 
+    /// The solver of three rows on two variables with `H = I` (no cone, no rate rows).
+    fn identity_solver(rows: &[LinearRow]) -> DualActiveSet {
+        let identity = [1.0, 0.0, 0.0, 1.0];
+        DualActiveSet::new((&identity, &identity), 2, rows, &[], (3, 0, 3), &[false; 3])
+    }
+
     #[test]
     fn the_speed_row_is_implied_by_the_steering_rows() {
         // -v <= 0 = (r3 + r4) / (2 t) with r3,4 = (-t, +-1) . u <= 0; v <= 10 is not implied.
@@ -1442,20 +1448,12 @@ mod tests {
     /// the sum row active, multiplier `2 (2 - 0.75) = 2.5` (stationarity `2 (U - U0) + nu = 0`).
     #[test]
     fn cold_start_reaches_the_projection_with_a_drop() {
-        let identity = [1.0, 0.0, 0.0, 1.0];
         let rows = vec![
             row(&[(0, 1.0)], 1.0),
             row(&[(1, 1.0)], 1.0),
             row(&[(0, 1.0), (1, 1.0)], 1.5),
         ];
-        let mut solver = DualActiveSet::new(
-            (&identity, &identity),
-            2,
-            &rows,
-            &[],
-            (3, 0, 3),
-            &[false; 3],
-        );
+        let mut solver = identity_solver(&rows);
         let problem = StepProblem {
             unconstrained: &[2.0, 2.5],
             bounds: &[1.0, 1.0, 1.5],
@@ -1505,20 +1503,12 @@ mod tests {
         // violated: it depends on them (S_FF^-1 S_F,sum = (1, 2)) and is swapped in for u_0's
         // bound (ratio 0.2 / 1 < 1.2 / 2) at position 0, the removal's rotation carried to its
         // forward solve ((1, 2) rotated to (2, .)); then u_1's bound leaves by a positive step.
-        let identity = [1.0, 0.0, 0.0, 1.0];
         let rows = vec![
             row(&[(0, 1.0)], 1.0),
             row(&[(1, 1.0)], 1.0),
             row(&[(0, 1.0), (1, 2.0)], 2.5),
         ];
-        let mut solver = DualActiveSet::new(
-            (&identity, &identity),
-            2,
-            &rows,
-            &[],
-            (3, 0, 3),
-            &[false; 3],
-        );
+        let mut solver = identity_solver(&rows);
         let problem = StepProblem {
             unconstrained: &[1.1, 1.6],
             bounds: &[1.0, 1.0, 2.5],
