@@ -31,8 +31,11 @@ pub struct Args {
     /// Stability option overriding the spec's and the recipe's: `constrained_least_squares`
     /// (least squares of `[A B]` under gain constraints, to the first stable iterate),
     /// `constrained_least_squares_optimum` (continued to the optimum over the stable set),
-    /// either with `_keep_inputs` (`A` alone constrained), `constrained` (a Schur-form
-    /// projection of `A`, then `B` refitted) or `unconstrained`.
+    /// either with `_keep_inputs` (`A` alone constrained),
+    /// `constrained_least_squares_optimum_clusters` (the optimum's descent with a second
+    /// linearisation, clusters of two eigenvalues by trace and determinant; the better end
+    /// kept), `constrained` (a Schur-form projection of `A`, then `B` refitted) or
+    /// `unconstrained`.
     #[arg(long, value_parser = parse_stability)]
     stability: Option<Stability>,
     /// Ridge lambda, overriding the spec's.

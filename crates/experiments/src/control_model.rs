@@ -73,7 +73,10 @@ const STRIDE_TOLERANCE: f64 = 1e-6;
 /// held-out 2 s skill picks on all 15 data sets (three presets, five seeds) and because its
 /// closed loop stays with the unconstrained fit's: on the robustness suite, car, within +5 %
 /// on 101 of 102 case-controller pairs (median ratio 1.000); crates/koopman-edmd/README.md,
-/// "The optimum over the stable set".
+/// "The optimum over the stable set". The clusters option
+/// (`ConstrainedLeastSquaresOptimumClusters`, a second linearisation of the descent) lowers
+/// the objective on 4 of the 5 hunter data sets but its held-out 2 s skill is worse on 3, so
+/// it is not the recipe (same README, "Clusters of two eigenvalues").
 pub const CONTROL_STABILITY: Stability = Stability::ConstrainedLeastSquaresOptimum;
 
 /// The control recipe applied to a lifting for data sampled at `data_dt`: the stride that

@@ -175,10 +175,13 @@ pub fn parse_stability(text: &str) -> Result<Stability, ExperimentsError> {
         "constrained_least_squares_optimum_keep_inputs" => {
             Ok(Stability::ConstrainedLeastSquaresOptimumKeepInputs)
         }
+        "constrained_least_squares_optimum_clusters" => {
+            Ok(Stability::ConstrainedLeastSquaresOptimumClusters)
+        }
         other => Err(ExperimentsError::UnknownOption {
             option: "stability option",
             value: other.to_owned(),
-            expected: "constrained, constrained_least_squares, constrained_least_squares_keep_inputs, constrained_least_squares_optimum, constrained_least_squares_optimum_keep_inputs or unconstrained",
+            expected: "constrained, constrained_least_squares, constrained_least_squares_keep_inputs, constrained_least_squares_optimum, constrained_least_squares_optimum_keep_inputs, constrained_least_squares_optimum_clusters or unconstrained",
         }),
     }
 }
@@ -499,6 +502,9 @@ pub fn stability_name(stability: Stability) -> &'static str {
         Stability::ConstrainedLeastSquaresOptimumKeepInputs => {
             "constrained_least_squares_optimum_keep_inputs"
         }
+        Stability::ConstrainedLeastSquaresOptimumClusters => {
+            "constrained_least_squares_optimum_clusters"
+        }
     }
 }
 
@@ -687,6 +693,7 @@ mod tests {
             Stability::ConstrainedLeastSquaresKeepInputs,
             Stability::ConstrainedLeastSquaresOptimum,
             Stability::ConstrainedLeastSquaresOptimumKeepInputs,
+            Stability::ConstrainedLeastSquaresOptimumClusters,
         ] {
             let name = stability_name(stability);
             assert_eq!(parse_stability(name).expect(name), stability);
@@ -765,7 +772,7 @@ mod tests {
         let error = parse_stability("stable").expect_err("unknown");
         assert_eq!(
             error.to_string(),
-            "unknown stability option \"stable\" (constrained, constrained_least_squares, constrained_least_squares_keep_inputs, constrained_least_squares_optimum, constrained_least_squares_optimum_keep_inputs or unconstrained)"
+            "unknown stability option \"stable\" (constrained, constrained_least_squares, constrained_least_squares_keep_inputs, constrained_least_squares_optimum, constrained_least_squares_optimum_keep_inputs, constrained_least_squares_optimum_clusters or unconstrained)"
         );
     }
 }

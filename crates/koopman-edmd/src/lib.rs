@@ -61,6 +61,6 @@ pub use spec::{
 pub use stability::{
     CONSTRAINED_LS_MARGIN, GainConstraint, MAX_GAIN_CONSTRAINTS, MAX_LINEARISED_STEPS,
     MAX_PARTNERS, PartialSchur, STABILITY_SHIFTS, StabilityReport, constrained_optimum,
-    constrained_state_matrix, constraint_generation, gain_constrained_least_squares, partial_schur,
-    stable_projection,
+    constrained_optimum_clusters, constrained_state_matrix, constraint_generation,
+    gain_constrained_least_squares, partial_schur, stable_projection,
 };

@@ -565,6 +565,9 @@ impl KoopmanModel {
                     Stability::ConstrainedLeastSquaresOptimumKeepInputs => {
                         Some((InputTerms::Kept, ConstrainedSolver::Optimum))
                     }
+                    Stability::ConstrainedLeastSquaresOptimumClusters => {
+                        Some((InputTerms::Refitted, ConstrainedSolver::OptimumClusters))
+                    }
                     Stability::Constrained | Stability::Unconstrained => None,
                 };
                 let (regression, report) = match least_squares {

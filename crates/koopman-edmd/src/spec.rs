@@ -253,6 +253,13 @@ pub enum Stability {
     /// `ConstrainedLeastSquaresOptimum` over `A` alone, `B` and the `N_i` kept as the
     /// unconstrained least squares gives them.
     ConstrainedLeastSquaresOptimumKeepInputs,
+    /// `ConstrainedLeastSquaresOptimum` with a second linearisation, where two eigenvalues
+    /// near the circle that may meet are constrained by the trace and determinant of `A` on
+    /// their invariant subspace (Jury's conditions), and the better end of the two orders of
+    /// descents kept, so never worse by the objective
+    /// (`crate::stability::constrained_optimum_clusters`). A stable least-squares `A` is kept
+    /// as it is.
+    ConstrainedLeastSquaresOptimumClusters,
 }
 
 /// Everything that defines a model before it sees data: the lifting and the fit options.

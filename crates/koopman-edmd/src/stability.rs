@@ -858,6 +858,183 @@ fn linearised_radius_constraints(
     Ok(constraints)
 }
 
+/// Two real eigenvalues of `A` in the band closer than this are linearised together, as one
+/// cluster of two (see [`linearised_cluster_constraints`]).
+const PAIR_DISTANCE: f64 = 0.02;
+
+/// The first-order constraints on the eigenvalues of `A` of modulus above
+/// `1 - LINEARISED_BAND`, with two eigenvalues that may meet (a complex pair, or two real ones
+/// within [`PAIR_DISTANCE`]) constrained through the trace `t` and determinant `d` of `A`
+/// restricted to their invariant subspace: both are inside the circle of radius
+/// `r = 1 - margin` if and only if (Jury) `d <= r^2` and `|t| <= r + d / r`, a triangle in
+/// `(t, d)`, and `t`, `d` are smooth in `A` where two eigenvalues meet (where `|lambda|` is
+/// not). The subspace is the null space of `p(A) = A^2 - t A + d I` (right singular vectors
+/// `X` of its two smallest singular values, left ones `W`), so with `Y' = (W' X)^-1 W'`
+/// (`Y' X = I`) the restricted matrix is `M = Y' A X`, and to first order
+/// `dt = <Y X', dA>`, `dd = <Y adj(M)' X', dA>`. A lone real eigenvalue keeps the constraint
+/// of [`linearised_radius_constraints`]. Each constraint is scaled to a unit `C`.
+fn linearised_cluster_constraints(
+    a: MatRef<'_, f64>,
+    margin: f64,
+) -> Result<Vec<LinearConstraint>, KoopmanError> {
+    use faer::linalg::solvers::Solve;
+    let n = a.nrows();
+    let eigen = a.eigen().map_err(|_| KoopmanError::Numerical {
+        what: "eigen-decomposition of A in the linearised continuation",
+    })?;
+    let values = eigen.S();
+    let vectors = eigen.U();
+    let mut pairs: Vec<(f64, f64)> = Vec::new();
+    let mut reals: Vec<(usize, f64)> = Vec::new();
+    for index in 0..n {
+        let value = values[index];
+        if value.norm() <= 1.0 - LINEARISED_BAND {
+            continue;
+        }
+        if value.im > 0.0 {
+            pairs.push((2.0 * value.re, value.norm_sqr()));
+        } else if value.im == 0.0 {
+            reals.push((index, value.re));
+        }
+    }
+    reals.sort_by(|x, y| y.1.total_cmp(&x.1));
+    let mut singles = Vec::new();
+    let mut position = 0;
+    while position < reals.len() {
+        let (index, value) = reals[position];
+        match reals.get(position + 1) {
+            Some(&(_, next)) if value - next < PAIR_DISTANCE => {
+                pairs.push((value + next, value * next));
+                position += 2;
+            }
+            _ => {
+                singles.push(index);
+                position += 1;
+            }
+        }
+    }
+    let inner = |c: &Mat<f64>, m: MatRef<'_, f64>| -> f64 {
+        let mut total = 0.0;
+        for j in 0..n {
+            for i in 0..n {
+                total += c[(i, j)] * m[(i, j)];
+            }
+        }
+        total
+    };
+    let mut constraints = Vec::new();
+    let mut push = |matrix: Mat<f64>, value_at_current: f64, bound: f64| {
+        let size = matrix.norm_l2();
+        if size.is_finite() && size > 0.0 {
+            let at_current = inner(&matrix, a);
+            constraints.push(LinearConstraint {
+                bound: (bound - value_at_current + at_current) / size,
+                matrix: matrix * faer::Scale(1.0 / size),
+            });
+        }
+    };
+    if !singles.is_empty() {
+        let lu = vectors.transpose().to_owned().partial_piv_lu();
+        for index in singles {
+            let value = values[index];
+            let modulus = value.norm();
+            let unit = Mat::from_fn(n, 1, |i, _| {
+                if i == index {
+                    c64::new(1.0, 0.0)
+                } else {
+                    c64::new(0.0, 0.0)
+                }
+            });
+            let row = lu.solve(&unit);
+            let phase = value.conj() * (1.0 / modulus);
+            let right = vectors.col(index);
+            let matrix = Mat::from_fn(n, n, |i, j| (phase * row[(i, 0)] * right[j]).re);
+            push(matrix, modulus, 1.0 - margin);
+        }
+    }
+    let radius = 1.0 - margin;
+    for (trace, determinant) in pairs {
+        let Some(cluster) = cluster_trace_and_determinant(a, trace, determinant)? else {
+            continue;
+        };
+        push(
+            cluster.c_determinant.clone(),
+            cluster.determinant,
+            radius * radius,
+        );
+        push(
+            &cluster.c_trace - &cluster.c_determinant * faer::Scale(1.0 / radius),
+            cluster.trace - cluster.determinant / radius,
+            radius,
+        );
+        push(
+            &cluster.c_trace * faer::Scale(-1.0)
+                - &cluster.c_determinant * faer::Scale(1.0 / radius),
+            -cluster.trace - cluster.determinant / radius,
+            radius,
+        );
+    }
+    Ok(constraints)
+}
+
+/// The trace and determinant of `A` on the invariant subspace of a cluster of two
+/// eigenvalues, and their gradients (`dt = <c_trace, dA>`, `dd = <c_determinant, dA>`).
+struct ClusterLinearisation {
+    trace: f64,
+    determinant: f64,
+    c_trace: Mat<f64>,
+    c_determinant: Mat<f64>,
+}
+
+/// [`ClusterLinearisation`] of the two eigenvalues whose sum and product are about `trace`
+/// and `determinant`: `X`, `W` the right and left singular vectors of the two smallest
+/// singular values of `p(A) = A^2 - trace A + determinant I` (the cluster's right and left
+/// invariant subspaces), `Y = W (W' X)^-T` so that `Y' X = I`, `M = Y' A X`; to first order
+/// the cluster's block changes by `Y' dA X`, so `dt = tr(Y' dA X)` (`c_trace = Y X'`) and
+/// `dd = tr(adj(M) Y' dA X)` (`c_determinant = Y adj(M)' X'`). `None` when `W' X` is
+/// singular (the subspaces are not complementary).
+fn cluster_trace_and_determinant(
+    a: MatRef<'_, f64>,
+    trace: f64,
+    determinant: f64,
+) -> Result<Option<ClusterLinearisation>, KoopmanError> {
+    let n = a.nrows();
+    let polynomial = Mat::from_fn(n, n, |i, j| {
+        let mut total = if i == j { determinant } else { 0.0 };
+        for k in 0..n {
+            total += a[(i, k)] * a[(k, j)];
+        }
+        total - trace * a[(i, j)]
+    });
+    let svd = polynomial.svd().map_err(|_| KoopmanError::Numerical {
+        what: "svd of the cluster polynomial of A",
+    })?;
+    let singular = svd.S().column_vector();
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&x, &y| singular[x].total_cmp(&singular[y]));
+    let x = Mat::from_fn(n, 2, |i, c| svd.V()[(i, order[c])]);
+    let w = Mat::from_fn(n, 2, |i, c| svd.U()[(i, order[c])]);
+    let wx = w.transpose() * &x;
+    let det_wx = wx[(0, 0)] * wx[(1, 1)] - wx[(0, 1)] * wx[(1, 0)];
+    if !(det_wx.is_finite() && det_wx.abs() > 1e-12) {
+        return Ok(None);
+    }
+    let inverse_transposed = Mat::from_fn(2, 2, |i, j| {
+        [[wx[(1, 1)], -wx[(1, 0)]], [-wx[(0, 1)], wx[(0, 0)]]][i][j] / det_wx
+    });
+    let y = &w * &inverse_transposed;
+    let m = y.transpose() * a * &x;
+    let adjugate_transposed = Mat::from_fn(2, 2, |i, j| {
+        [[m[(1, 1)], -m[(1, 0)]], [-m[(0, 1)], m[(0, 0)]]][i][j]
+    });
+    Ok(Some(ClusterLinearisation {
+        trace: m[(0, 0)] + m[(1, 1)],
+        determinant: m[(0, 0)] * m[(1, 1)] - m[(0, 1)] * m[(1, 0)],
+        c_trace: &y * x.transpose(),
+        c_determinant: &y * &adjugate_transposed * x.transpose(),
+    }))
+}
+
 /// The constrained least squares continued past the first stable iterate towards a local
 /// optimum over the stable set: from the result of [`constraint_generation`] (stable), each
 /// step linearises the moduli of the eigenvalues near the unit circle at the current `A`
@@ -878,70 +1055,188 @@ pub fn constrained_optimum(
     v: MatRef<'_, f64>,
     margin: f64,
 ) -> Result<(Mat<f64>, usize, usize), KoopmanError> {
-    use faer::linalg::solvers::Solve;
-    let n = v.ncols();
     let (first_stable, constraints) = constraint_generation(h, v, margin)?;
     if constraints == 0 {
         return Ok((first_stable, 0, 0));
     }
-    let stable = |k: &Mat<f64>| -> Result<bool, KoopmanError> {
-        let a = k.subrows(0, n).transpose().to_owned();
-        Ok(spectral_radius(a.as_ref())? <= 1.0 - 0.5 * margin)
-    };
-    let objective = |k: &Mat<f64>| quadratic_objective(h, v, k, n);
-    let llt = h.llt(Side::Lower).map_err(|_| KoopmanError::Numerical {
-        what: "cholesky of the constrained least squares' quadratic form",
-    })?;
-    let k0 = llt.solve(v);
-    let optimum = objective(&k0);
-    let mut value = objective(&first_stable);
-    let mut current = first_stable;
-    // Newton's iteration on the linearised moduli from the unconstrained optimum: each
-    // iterate is the least squares under the constraints linearised at the one before, so it
-    // converges (quadratically, for simple eigenvalues) to the boundary point nearest `K0`,
-    // which the gain cuts may have left for another, more costly one. Its iterates need not
-    // be stable; the best stable one, if better, is where the descent starts.
-    let mut newton = k0.clone();
-    for _ in 0..NEWTON_STEPS {
-        let a = newton.subrows(0, n).transpose().to_owned();
-        let linearised = linearised_radius_constraints(a.as_ref(), margin)?;
-        newton = linearly_constrained_least_squares(&llt, &k0, &linearised)?;
-        let newton_value = objective(&newton);
-        if newton_value < value && stable(&newton)? {
-            value = newton_value;
-            current = newton.clone();
+    let problem = LinearisedProblem::new(h, v, margin)?;
+    let start = problem.newton_start(first_stable)?;
+    let (k, steps) = problem.descend(start, Linearisation::Moduli)?;
+    Ok((k, constraints, steps))
+}
+
+/// [`constrained_optimum`] with a second linearisation: from the same start (constraint
+/// generation's result or the Newton start), one descent under the linearised moduli
+/// ([`linearised_radius_constraints`], as [`constrained_optimum`]) continued by one under the
+/// clusters' trace and determinant ([`linearised_cluster_constraints`]), and one the other way
+/// round; the end with the smaller objective is kept. Each descent stops at a point where its
+/// own linearisation finds no better stable step, which the other may still find (where two
+/// eigenvalues meet the moduli are not smooth; a lone eigenvalue is linearised the same way by
+/// both). The first descent is [`constrained_optimum`]'s, so the result is never worse than
+/// it by the objective. Returns `K`, the gain constraints and the accepted steps of the kept
+/// pair of descents.
+///
+/// # Errors
+/// As [`constrained_optimum`].
+pub fn constrained_optimum_clusters(
+    h: MatRef<'_, f64>,
+    v: MatRef<'_, f64>,
+    margin: f64,
+) -> Result<(Mat<f64>, usize, usize), KoopmanError> {
+    let (first_stable, constraints) = constraint_generation(h, v, margin)?;
+    if constraints == 0 {
+        return Ok((first_stable, 0, 0));
+    }
+    let problem = LinearisedProblem::new(h, v, margin)?;
+    let start = problem.newton_start(first_stable)?;
+    let mut best: Option<(f64, Mat<f64>, usize)> = None;
+    for order in [
+        [Linearisation::Moduli, Linearisation::Clusters],
+        [Linearisation::Clusters, Linearisation::Moduli],
+    ] {
+        let (middle, first_steps) = problem.descend(start.clone(), order[0])?;
+        let (end, second_steps) = problem.descend(middle, order[1])?;
+        let value = problem.objective(&end);
+        if best.as_ref().is_none_or(|b| value < b.0) {
+            best = Some((value, end, first_steps + second_steps));
         }
     }
-    let mut steps = 0;
-    while steps < MAX_LINEARISED_STEPS {
-        let a = current.subrows(0, n).transpose().to_owned();
-        let linearised = linearised_radius_constraints(a.as_ref(), margin)?;
-        let target = linearly_constrained_least_squares(&llt, &k0, &linearised)?;
-        let direction = &target - &current;
-        let mut fraction = 1.0;
-        let mut accepted = None;
-        for _ in 0..LINE_SEARCH_HALVINGS {
-            let candidate = &current + &direction * faer::Scale(fraction);
-            let candidate_value = objective(&candidate);
-            if candidate_value < value && stable(&candidate)? {
-                accepted = Some((candidate, candidate_value));
+    let (_, k, steps) = best.ok_or(KoopmanError::Numerical {
+        what: "descents of the constrained optimum",
+    })?;
+    Ok((k, constraints, steps))
+}
+
+/// How the eigenvalues of `A` near the unit circle are linearised by a descent step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Linearisation {
+    /// Each modulus on its own ([`linearised_radius_constraints`]).
+    Moduli,
+    /// Two eigenvalues that may meet by their trace and determinant
+    /// ([`linearised_cluster_constraints`]).
+    Clusters,
+}
+
+impl Linearisation {
+    fn constraints(
+        self,
+        a: MatRef<'_, f64>,
+        margin: f64,
+    ) -> Result<Vec<LinearConstraint>, KoopmanError> {
+        match self {
+            Self::Moduli => linearised_radius_constraints(a, margin),
+            Self::Clusters => linearised_cluster_constraints(a, margin),
+        }
+    }
+}
+
+/// The quadratic form of a constrained least squares with its factor and unconstrained
+/// optimum `K0`, shared by the Newton start and the descents.
+struct LinearisedProblem<'a> {
+    h: MatRef<'a, f64>,
+    v: MatRef<'a, f64>,
+    margin: f64,
+    llt: faer::linalg::solvers::Llt<f64>,
+    k0: Mat<f64>,
+    optimum: f64,
+}
+
+impl<'a> LinearisedProblem<'a> {
+    fn new(h: MatRef<'a, f64>, v: MatRef<'a, f64>, margin: f64) -> Result<Self, KoopmanError> {
+        use faer::linalg::solvers::Solve;
+        let llt = h.llt(Side::Lower).map_err(|_| KoopmanError::Numerical {
+            what: "cholesky of the constrained least squares' quadratic form",
+        })?;
+        let k0 = llt.solve(v);
+        let optimum = quadratic_objective(h, v, &k0, v.ncols());
+        Ok(Self {
+            h,
+            v,
+            margin,
+            llt,
+            k0,
+            optimum,
+        })
+    }
+
+    fn objective(&self, k: &Mat<f64>) -> f64 {
+        quadratic_objective(self.h, self.v, k, self.v.ncols())
+    }
+
+    fn stable(&self, k: &Mat<f64>) -> Result<bool, KoopmanError> {
+        let n = self.v.ncols();
+        let a = k.subrows(0, n).transpose().to_owned();
+        Ok(spectral_radius(a.as_ref())? <= 1.0 - 0.5 * self.margin)
+    }
+
+    /// The better of `first_stable` and the stable iterates of Newton's iteration on the
+    /// linearised moduli from the unconstrained optimum: each iterate is the least squares
+    /// under the constraints linearised at the one before, so it converges (quadratically,
+    /// for simple eigenvalues) to the boundary point nearest `K0`, which the gain cuts may
+    /// have left for another, more costly one. Its iterates need not be stable.
+    fn newton_start(&self, first_stable: Mat<f64>) -> Result<Mat<f64>, KoopmanError> {
+        let n = self.v.ncols();
+        let mut value = self.objective(&first_stable);
+        let mut current = first_stable;
+        let mut newton = self.k0.clone();
+        for _ in 0..NEWTON_STEPS {
+            let a = newton.subrows(0, n).transpose().to_owned();
+            let linearised = linearised_radius_constraints(a.as_ref(), self.margin)?;
+            newton = linearly_constrained_least_squares(&self.llt, &self.k0, &linearised)?;
+            let newton_value = self.objective(&newton);
+            if newton_value < value && self.stable(&newton)? {
+                value = newton_value;
+                current = newton.clone();
+            }
+        }
+        Ok(current)
+    }
+
+    /// Descent steps from the stable `start`: each solves the least squares under the
+    /// constraints linearised at the current point and moves towards it by the longest of
+    /// `1, 1/2, 1/4, ...` of the way that lowers the objective and still computes with
+    /// `rho(A) <= 1 - margin / 2`; stops when a step gains less than `LINEARISED_TOLERANCE`
+    /// of the excess over the unconstrained optimum, when no fraction is accepted, or after
+    /// [`MAX_LINEARISED_STEPS`]. Returns the end and the accepted steps.
+    fn descend(
+        &self,
+        start: Mat<f64>,
+        linearisation: Linearisation,
+    ) -> Result<(Mat<f64>, usize), KoopmanError> {
+        let n = self.v.ncols();
+        let mut value = self.objective(&start);
+        let mut current = start;
+        let mut steps = 0;
+        while steps < MAX_LINEARISED_STEPS {
+            let a = current.subrows(0, n).transpose().to_owned();
+            let linearised = linearisation.constraints(a.as_ref(), self.margin)?;
+            let target = linearly_constrained_least_squares(&self.llt, &self.k0, &linearised)?;
+            let direction = &target - &current;
+            let mut fraction = 1.0;
+            let mut accepted = None;
+            for _ in 0..LINE_SEARCH_HALVINGS {
+                let candidate = &current + &direction * faer::Scale(fraction);
+                let candidate_value = self.objective(&candidate);
+                if candidate_value < value && self.stable(&candidate)? {
+                    accepted = Some((candidate, candidate_value));
+                    break;
+                }
+                fraction *= 0.5;
+            }
+            let Some((candidate, candidate_value)) = accepted else {
+                break;
+            };
+            let gain = value - candidate_value;
+            let excess = value - self.optimum;
+            current = candidate;
+            value = candidate_value;
+            steps += 1;
+            if gain <= LINEARISED_TOLERANCE * excess {
                 break;
             }
-            fraction *= 0.5;
         }
-        let Some((candidate, candidate_value)) = accepted else {
-            break;
-        };
-        let gain = value - candidate_value;
-        let excess = value - optimum;
-        current = candidate;
-        value = candidate_value;
-        steps += 1;
-        if gain <= LINEARISED_TOLERANCE * excess {
-            break;
-        }
+        Ok((current, steps))
     }
-    Ok((current, constraints, steps))
 }
 
 /// Which solver of the constrained least squares.
@@ -951,6 +1246,8 @@ pub(crate) enum ConstrainedSolver {
     FirstStable,
     /// [`constrained_optimum`]: continued to a local optimum over the stable set.
     Optimum,
+    /// [`constrained_optimum_clusters`]: the same with the clusters' linearisation too.
+    OptimumClusters,
 }
 
 impl ConstrainedSolver {
@@ -966,6 +1263,7 @@ impl ConstrainedSolver {
                 constraint_generation(h, v, margin).map(|(k, constraints)| (k, constraints, 0))
             }
             Self::Optimum => constrained_optimum(h, v, margin),
+            Self::OptimumClusters => constrained_optimum_clusters(h, v, margin),
         }
     }
 }
@@ -1138,5 +1436,93 @@ mod tests {
             (actual - predicted).abs() < 1e-3 * predicted.abs(),
             "{actual} {predicted}"
         );
+    }
+
+    /// The sum and product of the two eigenvalues of `a` nearest to `centre`.
+    fn nearest_pair(a: &Mat<f64>, centre: f64) -> (f64, f64) {
+        let mut values: Vec<c64> = a.eigenvalues().expect("eigenvalues");
+        values.sort_by(|x, y| (x - centre).norm().total_cmp(&(y - centre).norm()));
+        let (sum, product) = (values[0] + values[1], values[0] * values[1]);
+        assert!(sum.im.abs() < 1e-12 && product.im.abs() < 1e-12);
+        (sum.re, product.re)
+    }
+
+    #[test]
+    fn the_cluster_trace_and_determinant_are_first_order_exact_where_two_eigenvalues_meet() {
+        // A defective double eigenvalue 1.01 (a Jordan block in skewed coordinates) and 0.5,
+        // where |lambda| is not differentiable: under E (~1e-5) the pair splits by about
+        // sqrt(1e-5), but its sum and product move smoothly. Their first-order change, from
+        // the gradients, is compared with faer's eigenvalues of A + E; the error is second
+        // order in E. A complex pair (modulus sqrt(1.04)) is checked the same way.
+        let jordan = Mat::from_fn(3, 3, |i, j| {
+            [[1.01, 1.0, 0.3], [0.0, 1.01, -0.2], [0.0, 0.0, 0.5]][i][j]
+        });
+        let skew = Mat::from_fn(3, 3, |i, j| {
+            [[1.0, 0.4, 0.0], [0.0, 1.0, 0.7], [0.2, 0.0, 1.0]][i][j]
+        });
+        let inverse = {
+            use faer::linalg::solvers::DenseSolveCore;
+            skew.partial_piv_lu().inverse()
+        };
+        let defective = &skew * &jordan * &inverse;
+        let complex = Mat::from_fn(3, 3, |i, j| {
+            [[1.0, -0.2, 0.7], [0.2, 1.0, -0.4], [0.0, 0.0, 0.5]][i][j]
+        });
+        let perturbation = Mat::from_fn(3, 3, |i, j| 1e-5 * ((3 * i + j) as f64 - 3.7).sin());
+        for (a, centre, trace, determinant) in
+            [(&defective, 1.01, 2.02, 1.0201), (&complex, 1.0, 2.0, 1.04)]
+        {
+            let cluster = cluster_trace_and_determinant(a.as_ref(), trace, determinant)
+                .expect("svd")
+                .expect("complementary subspaces");
+            assert!((cluster.trace - trace).abs() < 1e-9, "{}", cluster.trace);
+            assert!(
+                (cluster.determinant - determinant).abs() < 1e-9,
+                "{}",
+                cluster.determinant
+            );
+            let inner = |c: &Mat<f64>| -> f64 {
+                (0..3)
+                    .flat_map(|i| (0..3).map(move |j| (i, j)))
+                    .map(|(i, j)| c[(i, j)] * perturbation[(i, j)])
+                    .sum()
+            };
+            let (sum, product) = nearest_pair(&(a + &perturbation), centre);
+            let (sum0, product0) = nearest_pair(a, centre);
+            for (actual, predicted) in [
+                (sum - sum0, inner(&cluster.c_trace)),
+                (product - product0, inner(&cluster.c_determinant)),
+            ] {
+                assert!(predicted.abs() > 1e-7, "{predicted}");
+                assert!(
+                    (actual - predicted).abs() < 1e-3 * predicted.abs(),
+                    "{actual} {predicted}"
+                );
+            }
+        }
+        // The defective pair gives the three Jury constraints (d <= r^2, +-t <= r + d / r),
+        // the first violated by exactly d - r^2 (here 1.0201 - r^2) in the unit scaling.
+        let margin = 1e-3;
+        let constraints = linearised_cluster_constraints(defective.as_ref(), margin).expect("lin");
+        assert_eq!(constraints.len(), 3);
+        let value = |c: &LinearConstraint| -> f64 {
+            (0..3)
+                .flat_map(|i| (0..3).map(move |j| (i, j)))
+                .map(|(i, j)| c.matrix[(i, j)] * defective[(i, j)])
+                .sum::<f64>()
+                - c.bound
+        };
+        let cluster = cluster_trace_and_determinant(defective.as_ref(), 2.02, 1.0201)
+            .expect("svd")
+            .expect("cluster");
+        let size = cluster.c_determinant.norm_l2();
+        let r = 1.0 - margin;
+        assert!(
+            (value(&constraints[0]) * size - (1.0201 - r * r)).abs() < 1e-9,
+            "{}",
+            value(&constraints[0]) * size
+        );
+        // t - d / r <= r reads (r - l1)(r - l2) / r >= 0: here (r - 1.01)^2 / r, satisfied.
+        assert!(value(&constraints[1]) < 0.0 && value(&constraints[2]) < 0.0);
     }
 }

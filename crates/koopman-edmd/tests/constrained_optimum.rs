@@ -4,12 +4,13 @@
 //! `A0 - (1 - margin) I`, where constraint generation's first stable iterate is far from it),
 //! the scalar system's optimum (`a` on the bound, `b` refitted, or kept with the keep-inputs
 //! option), and `rho(A) <= 1` of the stored matrices of random unstable fits, never with a
-//! larger one-step residual than constraint generation's.
+//! larger one-step residual than constraint generation's (the clusters option
+//! `constrained_optimum_clusters`: than the optimum's).
 
 use faer::Mat;
 use koopman_edmd::{
     CONSTRAINED_LS_MARGIN, KoopmanModel, ModelSpec, Observable, Scaling, Stability,
-    constrained_optimum, constraint_generation, spectral_radius,
+    constrained_optimum, constrained_optimum_clusters, constraint_generation, spectral_radius,
 };
 use proptest::prelude::*;
 use rand::{RngExt, SeedableRng};
@@ -88,23 +89,24 @@ fn a_non_normal_2x2_gets_its_nearest_stable_matrix() {
 
     let h = Mat::<f64>::identity(2, 2);
     let v = a0.transpose().to_owned();
-    let (k, constraints, steps) =
-        constrained_optimum(h.as_ref(), v.as_ref(), margin).expect("optimum");
-    let a = k.transpose().to_owned();
-    assert!(constraints >= 1, "{constraints} {steps}");
-    assert!(
-        (&a - &nearest).norm_max() < 1e-7,
-        "{a:?} against {nearest:?}"
-    );
-    assert!(spectral_radius(a.as_ref()).expect("eigenvalues") <= 1.0 - 0.5 * margin);
-    // Constraint generation alone stops far from it: this case tells the two apart.
+    for solver in [constrained_optimum, constrained_optimum_clusters] {
+        let (k, constraints, steps) = solver(h.as_ref(), v.as_ref(), margin).expect("optimum");
+        let a = k.transpose().to_owned();
+        assert!(constraints >= 1, "{constraints} {steps}");
+        assert!(
+            (&a - &nearest).norm_max() < 1e-7,
+            "{a:?} against {nearest:?}"
+        );
+        assert!(spectral_radius(a.as_ref()).expect("eigenvalues") <= 1.0 - 0.5 * margin);
+    }
+    // Constraint generation alone stops far from it: this case tells the solvers apart.
     let (first, _) = constraint_generation(h.as_ref(), v.as_ref(), margin).expect("cuts");
     let first_distance = (first.transpose() - &a0).norm_l2();
     assert!(first_distance > 1.5 * sigma, "{first_distance} {sigma}");
 }
 
 #[test]
-fn a_scalar_unstable_system_gets_a_on_the_bound_by_both_optimum_options() {
+fn a_scalar_unstable_system_gets_a_on_the_bound_by_every_optimum_option() {
     // x+ = 1.05 x + 0.5 u + noise. The objective is convex in (a, b) with its minimum at
     // a > 1, so the optimum over a <= 1 - margin has a on the bound and b = sum u (x+ - a x) /
     // sum u^2; with b kept at the least-squares b0, a on the bound and b = b0.
@@ -113,6 +115,7 @@ fn a_scalar_unstable_system_gets_a_on_the_bound_by_both_optimum_options() {
     for stability in [
         Stability::ConstrainedLeastSquaresOptimum,
         Stability::ConstrainedLeastSquaresOptimumKeepInputs,
+        Stability::ConstrainedLeastSquaresOptimumClusters,
     ] {
         let model = KoopmanModel::fit(&data, &spec_with(stability)).expect("fit");
         let a = model.a()[(0, 0)];
@@ -120,7 +123,7 @@ fn a_scalar_unstable_system_gets_a_on_the_bound_by_both_optimum_options() {
             (1.0 - CONSTRAINED_LS_MARGIN..=1.0 - 0.5 * CONSTRAINED_LS_MARGIN).contains(&a),
             "{stability:?} {a}"
         );
-        let b = if stability == Stability::ConstrainedLeastSquaresOptimum {
+        let b = if stability != Stability::ConstrainedLeastSquaresOptimumKeepInputs {
             let (mut uu, mut ur) = (0.0, 0.0);
             for run in &data.runs {
                 for k in 0..run.inputs.len() {
@@ -147,7 +150,7 @@ proptest! {
     #![proptest_config(ProptestConfig::with_cases(24))]
 
     #[test]
-    fn random_unstable_fits_store_a_stable_a_no_worse_than_constraint_generation(
+    fn random_unstable_fits_store_a_stable_a_no_worse_than_the_option_they_continue(
         seed in 0u64..10_000,
         growth in 1.01f64..1.4,
     ) {
@@ -159,11 +162,17 @@ proptest! {
         let b = Mat::from_fn(3, 2, |_, _| rng.random_range(-1.0..1.0));
         let data = linear_runs(&a, &b, 12, 15, 1e-3, seed);
         let free = KoopmanModel::fit(&data, &spec_with(Stability::Unconstrained)).expect("fit");
+        // The clusters option is checked against the optimum it continues, which it must
+        // never be worse than.
         for (optimum, first_stable) in [
             (Stability::ConstrainedLeastSquaresOptimum, Stability::ConstrainedLeastSquares),
             (
                 Stability::ConstrainedLeastSquaresOptimumKeepInputs,
                 Stability::ConstrainedLeastSquaresKeepInputs,
+            ),
+            (
+                Stability::ConstrainedLeastSquaresOptimumClusters,
+                Stability::ConstrainedLeastSquaresOptimum,
             ),
         ] {
             let model = KoopmanModel::fit(&data, &spec_with(optimum)).expect("fit");
