@@ -807,6 +807,31 @@ fn linearly_constrained_least_squares(
     Ok(k)
 }
 
+/// The gradient `C` of `|lambda|` for the eigenvalue `value` (number `index`) of `A`:
+/// `d|lambda| = <C, dA>` with `C_ij = Re(conj(lambda) / |lambda| z_i x_j)`, `x` the right
+/// eigenvector and `z'` the matching row of the inverse of the eigenvector matrix `U`
+/// (`lu` factors `U'`).
+fn modulus_gradient(
+    lu: &faer::linalg::solvers::PartialPivLu<c64>,
+    vectors: MatRef<'_, c64>,
+    index: usize,
+    value: c64,
+) -> Mat<f64> {
+    use faer::linalg::solvers::Solve;
+    let n = vectors.nrows();
+    let unit = Mat::from_fn(n, 1, |i, _| {
+        if i == index {
+            c64::new(1.0, 0.0)
+        } else {
+            c64::new(0.0, 0.0)
+        }
+    });
+    let row = lu.solve(&unit);
+    let phase = value.conj() * (1.0 / value.norm());
+    let right = vectors.col(index);
+    Mat::from_fn(n, n, |i, j| (phase * row[(i, 0)] * right[j]).re)
+}
+
 /// The first-order constraints on the eigenvalues of `A` of modulus above
 /// `1 - LINEARISED_BAND`: `|lambda(A)| ~ |lambda_c| + Re(conj(lambda_c) / |lambda_c| z' (A -
 /// A_c) x) <= 1 - margin` at the current `A_c`, with `x` the right eigenvector and `z'` the
@@ -816,7 +841,6 @@ fn linearised_radius_constraints(
     a: MatRef<'_, f64>,
     margin: f64,
 ) -> Result<Vec<LinearConstraint>, KoopmanError> {
-    use faer::linalg::solvers::Solve;
     let n = a.nrows();
     let eigen = a.eigen().map_err(|_| KoopmanError::Numerical {
         what: "eigen-decomposition of A in the linearised continuation",
@@ -831,17 +855,7 @@ fn linearised_radius_constraints(
         if value.im < 0.0 || modulus <= 1.0 - LINEARISED_BAND || modulus == 0.0 {
             continue;
         }
-        let unit = Mat::from_fn(n, 1, |i, _| {
-            if i == index {
-                c64::new(1.0, 0.0)
-            } else {
-                c64::new(0.0, 0.0)
-            }
-        });
-        let row = lu.solve(&unit);
-        let phase = value.conj() * (1.0 / modulus);
-        let right = vectors.col(index);
-        let matrix = Mat::from_fn(n, n, |i, j| (phase * row[(i, 0)] * right[j]).re);
+        let matrix = modulus_gradient(&lu, vectors, index, value);
         let size = matrix.norm_l2();
         if !(size.is_finite() && size > 0.0) {
             continue;
@@ -877,7 +891,6 @@ fn linearised_cluster_constraints(
     a: MatRef<'_, f64>,
     margin: f64,
 ) -> Result<Vec<LinearConstraint>, KoopmanError> {
-    use faer::linalg::solvers::Solve;
     let n = a.nrows();
     let eigen = a.eigen().map_err(|_| KoopmanError::Numerical {
         what: "eigen-decomposition of A in the linearised continuation",
@@ -937,19 +950,8 @@ fn linearised_cluster_constraints(
         let lu = vectors.transpose().to_owned().partial_piv_lu();
         for index in singles {
             let value = values[index];
-            let modulus = value.norm();
-            let unit = Mat::from_fn(n, 1, |i, _| {
-                if i == index {
-                    c64::new(1.0, 0.0)
-                } else {
-                    c64::new(0.0, 0.0)
-                }
-            });
-            let row = lu.solve(&unit);
-            let phase = value.conj() * (1.0 / modulus);
-            let right = vectors.col(index);
-            let matrix = Mat::from_fn(n, n, |i, j| (phase * row[(i, 0)] * right[j]).re);
-            push(matrix, modulus, 1.0 - margin);
+            let matrix = modulus_gradient(&lu, vectors, index, value);
+            push(matrix, value.norm(), 1.0 - margin);
         }
     }
     let radius = 1.0 - margin;
