@@ -1069,8 +1069,8 @@ pub fn constrained_optimum(
 
 /// [`constrained_optimum`] with a second linearisation: from the same start (constraint
 /// generation's result or the Newton start), one descent under the linearised moduli
-/// ([`linearised_radius_constraints`], as [`constrained_optimum`]) continued by one under the
-/// clusters' trace and determinant ([`linearised_cluster_constraints`]), and one the other way
+/// (as [`constrained_optimum`]) continued by one under the clusters' trace and determinant
+/// (two eigenvalues that may meet, by Jury's conditions on their block), and one the other way
 /// round; the end with the smaller objective is kept. Each descent stops at a point where its
 /// own linearisation finds no better stable step, which the other may still find (where two
 /// eigenvalues meet the moduli are not smooth; a lone eigenvalue is linearised the same way by
