@@ -1057,14 +1057,7 @@ pub fn constrained_optimum(
     v: MatRef<'_, f64>,
     margin: f64,
 ) -> Result<(Mat<f64>, usize, usize), KoopmanError> {
-    let (first_stable, constraints) = constraint_generation(h, v, margin)?;
-    if constraints == 0 {
-        return Ok((first_stable, 0, 0));
-    }
-    let problem = LinearisedProblem::new(h, v, margin)?;
-    let start = problem.newton_start(first_stable)?;
-    let (k, steps) = problem.descend(start, Linearisation::Moduli)?;
-    Ok((k, constraints, steps))
+    continued_optimum(h, v, margin, &[&[Linearisation::Moduli]])
 }
 
 /// [`constrained_optimum`] with a second linearisation: from the same start (constraint
@@ -1085,6 +1078,26 @@ pub fn constrained_optimum_clusters(
     v: MatRef<'_, f64>,
     margin: f64,
 ) -> Result<(Mat<f64>, usize, usize), KoopmanError> {
+    continued_optimum(
+        h,
+        v,
+        margin,
+        &[
+            &[Linearisation::Moduli, Linearisation::Clusters],
+            &[Linearisation::Clusters, Linearisation::Moduli],
+        ],
+    )
+}
+
+/// Constraint generation, the Newton start, then for each of `orders` its descents one after
+/// the other from that start; the end with the smallest objective (the first of equals) is
+/// kept. Returns `K`, the gain constraints and the accepted steps of the kept order.
+fn continued_optimum(
+    h: MatRef<'_, f64>,
+    v: MatRef<'_, f64>,
+    margin: f64,
+    orders: &[&[Linearisation]],
+) -> Result<(Mat<f64>, usize, usize), KoopmanError> {
     let (first_stable, constraints) = constraint_generation(h, v, margin)?;
     if constraints == 0 {
         return Ok((first_stable, 0, 0));
@@ -1092,15 +1105,17 @@ pub fn constrained_optimum_clusters(
     let problem = LinearisedProblem::new(h, v, margin)?;
     let start = problem.newton_start(first_stable)?;
     let mut best: Option<(f64, Mat<f64>, usize)> = None;
-    for order in [
-        [Linearisation::Moduli, Linearisation::Clusters],
-        [Linearisation::Clusters, Linearisation::Moduli],
-    ] {
-        let (middle, first_steps) = problem.descend(start.clone(), order[0])?;
-        let (end, second_steps) = problem.descend(middle, order[1])?;
+    for order in orders {
+        let mut end = start.clone();
+        let mut steps = 0;
+        for &linearisation in *order {
+            let (next, taken) = problem.descend(end, linearisation)?;
+            end = next;
+            steps += taken;
+        }
         let value = problem.objective(&end);
         if best.as_ref().is_none_or(|b| value < b.0) {
-            best = Some((value, end, first_steps + second_steps));
+            best = Some((value, end, steps));
         }
     }
     let (_, k, steps) = best.ok_or(KoopmanError::Numerical {
