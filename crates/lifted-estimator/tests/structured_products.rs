@@ -3,7 +3,7 @@
 //! disturbance, and a frame change `T P T'` with a block-structured `T` (rotation blocks,
 //! a shifted angle, identity elsewhere, known zero blocks), each to `1e-12`.
 
-use faer::Mat;
+use faer::{Mat, MatRef};
 use lifted_estimator::{
     DisturbanceModel, FilterSettings, LiftedKalmanFilter, LiftedSystem, MeasurementNoise,
 };
@@ -99,6 +99,20 @@ fn setup(seed: u64) -> Setup {
     }
 }
 
+/// Every entry of `got` within [`assert_close`]'s tolerance of `expected`'s.
+fn assert_matrix_close(what: &str, got: MatRef<'_, f64>, expected: &Mat<f64>) {
+    assert_eq!(
+        (got.nrows(), got.ncols()),
+        (expected.nrows(), expected.ncols()),
+        "{what}"
+    );
+    for i in 0..expected.nrows() {
+        for j in 0..expected.ncols() {
+            assert_close(&format!("{what}[{i}, {j}]"), got[(i, j)], expected[(i, j)]);
+        }
+    }
+}
+
 fn assert_close(what: &str, got: f64, expected: f64) {
     assert!(
         (got - expected).abs() <= 1e-12 * expected.abs().max(1.0),
@@ -129,16 +143,7 @@ fn the_prediction_equals_the_dense_product_of_the_bilinear_augmented_model() {
             };
         }
     }
-    let covariance = s.filter.covariance();
-    for i in 0..nx {
-        for j in 0..nx {
-            assert_close(
-                &format!("P-[{i}, {j}]"),
-                covariance[(i, j)],
-                expected[(i, j)],
-            );
-        }
-    }
+    assert_matrix_close("P-", s.filter.covariance(), &expected);
     for i in 0..N {
         let value: f64 = (0..N).map(|j| a_u[(i, j)] * s.z0[j]).sum::<f64>()
             + (0..M).map(|j| s.b[(i, j)] * u[j]).sum::<f64>();
@@ -173,15 +178,7 @@ fn a_block_structured_frame_change_equals_the_dense_congruence() {
     s.filter.transform(&t, &offset).expect("transform");
     let expected = dense_product(&dense_product(&t, &before), &transpose(&t));
     let covariance = s.filter.covariance();
-    for i in 0..nx {
-        for j in 0..nx {
-            assert_close(
-                &format!("T P T'[{i}, {j}]"),
-                covariance[(i, j)],
-                expected[(i, j)],
-            );
-        }
-    }
+    assert_matrix_close("T P T'", covariance, &expected);
     for i in 0..nx {
         let value = offset[i] + (0..nx).map(|j| t[(i, j)] * x_before[j]).sum::<f64>();
         assert_close(&format!("x[{i}]"), s.filter.augmented_state()[i], value);
