@@ -856,20 +856,34 @@ fn linearised_radius_constraints(
             continue;
         }
         let matrix = modulus_gradient(&lu, vectors, index, value);
-        let size = matrix.norm_l2();
-        if !(size.is_finite() && size > 0.0) {
-            continue;
-        }
-        let at_current: f64 = (0..n)
-            .flat_map(|j| (0..n).map(move |i| (i, j)))
-            .map(|(i, j)| matrix[(i, j)] * a[(i, j)])
-            .sum();
-        constraints.push(LinearConstraint {
-            bound: (1.0 - margin - modulus + at_current) / size,
-            matrix: matrix * faer::Scale(1.0 / size),
-        });
+        constraints.extend(scaled_constraint(matrix, modulus, 1.0 - margin, a));
     }
     Ok(constraints)
+}
+
+/// The linearised constraint `g(A_c) + <C, A - A_c> <= bound` of a function `g` with value
+/// `value_at_current` and gradient `C = matrix` at the current `A_c = a`, as `<C, A> <= d`
+/// scaled to a unit `C` (the dual QP's tolerances are absolute); `None` for a zero or
+/// non-finite gradient.
+fn scaled_constraint(
+    matrix: Mat<f64>,
+    value_at_current: f64,
+    bound: f64,
+    a: MatRef<'_, f64>,
+) -> Option<LinearConstraint> {
+    let n = a.nrows();
+    let size = matrix.norm_l2();
+    if !(size.is_finite() && size > 0.0) {
+        return None;
+    }
+    let at_current: f64 = (0..n)
+        .flat_map(|j| (0..n).map(move |i| (i, j)))
+        .map(|(i, j)| matrix[(i, j)] * a[(i, j)])
+        .sum();
+    Some(LinearConstraint {
+        bound: (bound - value_at_current + at_current) / size,
+        matrix: matrix * faer::Scale(1.0 / size),
+    })
 }
 
 /// Two real eigenvalues of `A` in the band closer than this are linearised together, as one
@@ -926,25 +940,9 @@ fn linearised_cluster_constraints(
             }
         }
     }
-    let inner = |c: &Mat<f64>, m: MatRef<'_, f64>| -> f64 {
-        let mut total = 0.0;
-        for j in 0..n {
-            for i in 0..n {
-                total += c[(i, j)] * m[(i, j)];
-            }
-        }
-        total
-    };
     let mut constraints = Vec::new();
     let mut push = |matrix: Mat<f64>, value_at_current: f64, bound: f64| {
-        let size = matrix.norm_l2();
-        if size.is_finite() && size > 0.0 {
-            let at_current = inner(&matrix, a);
-            constraints.push(LinearConstraint {
-                bound: (bound - value_at_current + at_current) / size,
-                matrix: matrix * faer::Scale(1.0 / size),
-            });
-        }
+        constraints.extend(scaled_constraint(matrix, value_at_current, bound, a));
     };
     if !singles.is_empty() {
         let lu = vectors.transpose().to_owned().partial_piv_lu();
