@@ -354,13 +354,26 @@ impl DualActiveSet {
     }
 
     /// `a_r' x`.
-    fn row_value(&self, r: usize, x: &[f64]) -> f64 {
+    pub(crate) fn row_value(&self, r: usize, x: &[f64]) -> f64 {
         let range = r * self.row_width..(r + 1) * self.row_width;
         sparse_dot(
             &self.row_columns[range.clone()],
             &self.row_coefficients[range],
             x,
         )
+    }
+
+    /// `a_r' (x - reference)`, the products added in entry order.
+    pub(crate) fn row_deviation_value(&self, r: usize, x: &[f64], reference: &[f64]) -> f64 {
+        let range = r * self.row_width..(r + 1) * self.row_width;
+        let mut sum = 0.0;
+        for (&c, &a) in self.row_columns[range.clone()]
+            .iter()
+            .zip(&self.row_coefficients[range])
+        {
+            sum += a * (x[c] - reference[c]);
+        }
+        sum
     }
 
     /// The active rows of the last solve, in row numbering.

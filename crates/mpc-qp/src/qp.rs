@@ -295,7 +295,11 @@ pub struct CondensedQp {
     gradient_map: Vec<f64>,
     input_weight: Vec<f64>,
     rate_weight: Option<Vec<f64>>,
-    rows: RowTable,
+    /// Per polyhedral row, its bound without the previous input (the rows themselves are the
+    /// active-set solver's: [`DualActiveSet::row_value`]).
+    row_upper: Vec<f64>,
+    /// `(row, j, sign)` of the rows bounded by `upper + sign u'_j(k-1)` (step 0's rate rows).
+    moving_rows: Vec<(usize, usize, f64)>,
     layout: ConstraintLayout,
     terminal: Option<TerminalData>,
     slack_penalty: SlackPenalty,
@@ -397,6 +401,7 @@ impl CondensedQp {
             ),
             &implied_constraints(&coefficients, &uppers),
         );
+        let row_upper: Vec<f64> = rows.iter().map(|row| row.upper).collect();
         let to_row_major = |matrix: MatRef<'_, f64>| -> Vec<f64> {
             (0..n_in * n_in)
                 .map(|k| matrix[(k / n_in, k % n_in)])
@@ -427,12 +432,17 @@ impl CondensedQp {
             work: vec![0.0; n_y],
             unconstrained: vec![0.0; n_u],
             reference_inputs: vec![0.0; n_u],
-            row_bounds: rows.iter().map(|row| row.upper).collect(),
+            row_bounds: row_upper.clone(),
             magnitude_per_step: parameters.magnitude.len(),
             rate_per_step: n_rate_per_step,
             active_set,
             active_set_steps: parameters.settings.active_set_steps,
-            rows: RowTable::new(&rows),
+            row_upper,
+            moving_rows: rows
+                .iter()
+                .enumerate()
+                .filter_map(|(r, row)| row.previous.map(|(j, sign)| (r, j, sign)))
+                .collect(),
         })
     }
 
@@ -734,8 +744,8 @@ impl CondensedQp {
         let u_r = &self.reference_inputs;
         // Only the step-0 rate rows' bounds move with the input; `b` of the rows is formed
         // where it is read (the feasibility test, clarabel).
-        for &(r, j, sign) in &self.rows.moving {
-            self.row_bounds[r] = self.rows.upper[r] + sign * input.previous_input[j];
+        for &(r, j, sign) in &self.moving_rows {
+            self.row_bounds[r] = self.row_upper[r] + sign * input.previous_input[j];
         }
         if let (Some(range), Some(data)) = (self.layout.terminal.clone(), self.terminal.as_mut()) {
             let n_out = self.n_out;
@@ -779,10 +789,10 @@ impl CondensedQp {
                 return false;
             }
         }
+        let rows = &self.active_set;
         for (r, &bound) in self.row_bounds.iter().enumerate() {
-            let row = self.rows.row(r);
-            let value = row.deviation_value(inputs, &self.reference_inputs);
-            let offset = bound - row.value(&self.reference_inputs);
+            let value = rows.row_deviation_value(r, inputs, &self.reference_inputs);
+            let offset = bound - rows.row_value(r, &self.reference_inputs);
             if value > offset + 1e-9 * offset.abs().max(1.0) {
                 return false;
             }
@@ -794,7 +804,7 @@ impl CondensedQp {
     /// `b_r = beta_r - a_r' U_r`.
     fn fill_row_offsets(&mut self) {
         for (r, &bound) in self.row_bounds.iter().enumerate() {
-            self.b[r] = bound - self.rows.row(r).value(&self.reference_inputs);
+            self.b[r] = bound - self.active_set.row_value(r, &self.reference_inputs);
         }
     }
 
@@ -1044,85 +1054,6 @@ struct PolyhedralRows {
     rows: Vec<LinearRow>,
     magnitude: Range<usize>,
     rate: Range<usize>,
-}
-
-/// The polyhedral rows as one compressed table for the loops over every row that each solve
-/// runs (the bounds, the feasibility test, the primal slacks): row `r`'s entries are
-/// `starts[r]..starts[r + 1]` of `columns` and `coefficients`, so a pass reads contiguous
-/// arrays instead of one heap vector per row.
-#[derive(Debug, Clone)]
-struct RowTable {
-    starts: Vec<usize>,
-    columns: Vec<usize>,
-    coefficients: Vec<f64>,
-    /// The bound without the previous input.
-    upper: Vec<f64>,
-    /// `(row, j, sign)` of the rows bounded by `upper + sign u'_j(k-1)` (step 0's rate rows).
-    moving: Vec<(usize, usize, f64)>,
-}
-
-/// One row of a [`RowTable`].
-struct RowView<'a> {
-    columns: &'a [usize],
-    coefficients: &'a [f64],
-}
-
-impl RowView<'_> {
-    /// `a_r' x`, the products added in entry order.
-    #[inline(always)]
-    fn value(&self, x: &[f64]) -> f64 {
-        self.columns
-            .iter()
-            .zip(self.coefficients)
-            .map(|(&c, &a)| a * x[c])
-            .sum()
-    }
-
-    /// `a_r' (x - reference)`, the products added in entry order.
-    #[inline(always)]
-    fn deviation_value(&self, x: &[f64], reference: &[f64]) -> f64 {
-        self.columns
-            .iter()
-            .zip(self.coefficients)
-            .map(|(&c, &a)| a * (x[c] - reference[c]))
-            .sum()
-    }
-}
-
-impl RowTable {
-    fn new(rows: &[LinearRow]) -> Self {
-        let mut starts = Vec::with_capacity(rows.len() + 1);
-        starts.push(0);
-        for row in rows {
-            starts.push(starts[starts.len() - 1] + row.entries.len());
-        }
-        Self {
-            starts,
-            columns: rows
-                .iter()
-                .flat_map(|row| row.entries.iter().map(|&(c, _)| c))
-                .collect(),
-            coefficients: rows
-                .iter()
-                .flat_map(|row| row.entries.iter().map(|&(_, a)| a))
-                .collect(),
-            upper: rows.iter().map(|row| row.upper).collect(),
-            moving: rows
-                .iter()
-                .enumerate()
-                .filter_map(|(r, row)| row.previous.map(|(j, sign)| (r, j, sign)))
-                .collect(),
-        }
-    }
-
-    #[inline(always)]
-    fn row(&self, r: usize) -> RowView<'_> {
-        let range = self.starts[r]..self.starts[r + 1];
-        RowView {
-            columns: &self.columns[range.clone()],
-            coefficients: &self.coefficients[range],
-        }
-    }
 }
 
 /// clarabel's solver and the `q` and `b` it was set up with.
