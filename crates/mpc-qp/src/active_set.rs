@@ -325,6 +325,14 @@ impl DualActiveSet {
         self.shift_guess();
     }
 
+    /// [`Self::remember`] for the free rows of a solve that stopped without its certificate.
+    pub(crate) fn remember_free(&mut self) {
+        self.last_active.clear();
+        self.last_active.extend_from_slice(&self.free);
+        self.last_active.sort_unstable();
+        self.shift_guess();
+    }
+
     /// The guess from `last_active`, one step earlier, the rows of the last step held there
     /// as well (as [`crate::ActiveSet::shifted`] does).
     fn shift_guess(&mut self) {

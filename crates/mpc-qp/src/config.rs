@@ -139,7 +139,7 @@ impl Default for SlackPenalty {
 /// the tracking problems of the paper. Fields missing from a serialised configuration take
 /// their defaults.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct SolverSettings {
     /// Iteration limit. Default 50.
     pub max_iter: u32,
@@ -172,6 +172,14 @@ pub struct SolverSettings {
     /// Default 400: the 10,000 random instances of the crate's property test (up to 90
     /// variables and 390 rows) need at most a few dozen.
     pub active_set_steps: u32,
+    /// Whether clarabel solves a problem the active-set solver stopped on without its
+    /// certificate ([`crate::ActiveSetStop`]: the iteration limit, rows that cannot all hold,
+    /// a failed final check). Default `true`. `false` bounds every solve by
+    /// `active_set_steps` active-set iterations: the planner returns
+    /// [`crate::MpcError::ActiveSetStopped`] instead, and the controller falls back (the
+    /// stored plan, then the local law) and logs it (crates/mpc-qp/README.md, "A bounded
+    /// solve").
+    pub interior_point_fallback: bool,
 }
 
 impl Default for SolverSettings {
@@ -189,6 +197,7 @@ impl Default for SolverSettings {
             dynamic_regularization_eps: 1e-13,
             dynamic_regularization_delta: 2e-7,
             active_set_steps: 400,
+            interior_point_fallback: true,
         }
     }
 }
@@ -462,6 +471,13 @@ impl MpcConfig {
                 name: "solver.max_step_fraction",
                 value: solver.max_step_fraction,
                 reason: "must be in (0, 1]",
+            }));
+        }
+        if solver.active_set_steps == 0 && !solver.interior_point_fallback {
+            return Err(MpcError::Core(CoreError::InvalidParameter {
+                name: "solver.active_set_steps",
+                value: 0.0,
+                reason: "must be at least 1 when interior_point_fallback is false (no solver would run)",
             }));
         }
         if solver.max_iter == 0 {

@@ -68,6 +68,15 @@ pub enum MpcError {
         /// Iterations performed.
         iterations: u32,
     },
+    /// The active-set solver stopped without its certificate and
+    /// [`crate::SolverSettings::interior_point_fallback`] is off: no control returned.
+    #[error("active-set solver stopped ({stop:?}) within {limit} iterations; clarabel is off")]
+    ActiveSetStopped {
+        /// Why it stopped.
+        stop: crate::ActiveSetStop,
+        /// [`crate::SolverSettings::active_set_steps`].
+        limit: u32,
+    },
     /// A setting given by name has a value the crate does not know.
     #[error("{key} must be one of {expected}; got \"{value}\"")]
     UnknownSetting {

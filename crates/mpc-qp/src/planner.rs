@@ -82,6 +82,13 @@ pub struct LiftedMpc {
     work: Prepared,
     solution: QpSolution,
     shifted_active: ActiveSet,
+    /// With `interior_point_fallback` off: the free rows a solve stopped at (its iteration
+    /// limit) and the steps since the stored plan then (`None`: no plan in force). The next
+    /// attempt starts from them, shifted by the steps between the two, so that a run of
+    /// stopped solves carries its work on instead of starting each from the stored set or
+    /// from nothing again.
+    stopped_active: ActiveSet,
+    stopped_elapsed: Option<Option<usize>>,
     /// The feedback between solves, when configured.
     feedback: Option<PlanFeedback>,
 }
@@ -210,6 +217,8 @@ impl LiftedMpc {
             work,
             solution,
             shifted_active: ActiveSet::default(),
+            stopped_active: ActiveSet::default(),
+            stopped_elapsed: None,
             feedback: None,
         };
         let mut rows = 0;
@@ -225,6 +234,7 @@ impl LiftedMpc {
         planner.solution.duals.reserve(rows);
         planner.solution.primal_slacks.reserve(rows);
         planner.shifted_active.constraints.reserve(rows);
+        planner.stopped_active.constraints.reserve(rows);
         planner.stored_active = Some(ActiveSet {
             constraints: Vec::with_capacity(rows),
             horizon: 0,
@@ -367,15 +377,29 @@ impl LiftedMpc {
         let mut solution = std::mem::replace(&mut self.solution, QpSolution::empty());
         let mut stored = self.stored_active.take();
         let terminal_hard = self.config.terminal_hard;
+        // A stopped attempt `since` steps ago, after the same stored plan or with none in
+        // force (a controller with no plan then attempts at every step): go on from it.
+        let stopped_since = match (pending, self.stopped_elapsed.take()) {
+            (Some(Some(elapsed)), Some(Some(stopped))) if elapsed > stopped => {
+                Some(elapsed - stopped)
+            }
+            (Some(None), Some(None)) => Some(1),
+            _ => None,
+        };
+        let mut stopped = std::mem::take(&mut self.stopped_active);
         let problem = self.problem(horizon)?;
-        match (pending, &stored) {
-            (Some(Some(elapsed)), Some(active)) => {
+        match (pending, &stored, stopped_since) {
+            (_, _, Some(since)) => {
+                stopped.shifted_into(since, &mut shifted);
+                problem.warm_start(&shifted);
+            }
+            (Some(Some(elapsed)), Some(active), None) => {
                 active.shifted_into(elapsed, &mut shifted);
                 problem.warm_start(&shifted);
             }
             // No plan in force (a new run): start from the unconstrained optimum, not from
             // whatever this horizon's problem remembers of an earlier run.
-            (Some(None), _) => {
+            (Some(None), _, None) => {
                 shifted.constraints.clear();
                 problem.warm_start(&shifted);
             }
@@ -386,6 +410,11 @@ impl LiftedMpc {
         let solved = problem.solve_into(&input, &mut solution);
         let solve_time = start.elapsed();
         if let Err(error) = solved {
+            if let (MpcError::ActiveSetStopped { .. }, Some(elapsed)) = (&error, pending) {
+                problem.active_set_into(&mut stopped);
+                self.stopped_elapsed = Some(elapsed);
+            }
+            self.stopped_active = stopped;
             self.stored_active = stored;
             self.shifted_active = shifted;
             self.solution = solution;
@@ -397,6 +426,7 @@ impl LiftedMpc {
                 "TerminalSetOutOfReach (hard terminal constraint, slack {:.3e})",
                 solution.slack
             );
+            self.stopped_active = stopped;
             self.stored_active = stored;
             self.shifted_active = shifted;
             self.solution = solution;
@@ -404,6 +434,7 @@ impl LiftedMpc {
         }
         let active = stored.get_or_insert_with(ActiveSet::default);
         problem.active_set_into(active);
+        self.stopped_active = stopped;
         self.stored_active = stored;
         self.shifted_active = shifted;
         self.finish(prepared, &solution, solve_time, plan);

@@ -239,7 +239,9 @@ impl ActiveSet {
 /// free rows updated by one column or one Givens sweep per iteration. It is complete: only its
 /// iteration limit ([`SolverSettings::active_set_steps`]), rows that cannot all hold, or a
 /// failed final check hand the problem to clarabel, and [`QpSolution::active_set_stop`] says
-/// which. See [`SolvePath::ActiveSet`].
+/// which. See [`SolvePath::ActiveSet`]. With [`SolverSettings::interior_point_fallback`] off,
+/// such a stop is [`MpcError::ActiveSetStopped`] instead, and every solve is bounded by the
+/// iteration limit.
 ///
 /// # Example
 ///
@@ -318,6 +320,8 @@ pub struct CondensedQp {
     rate_per_step: usize,
     active_set: DualActiveSet,
     active_set_steps: u32,
+    /// [`SolverSettings::interior_point_fallback`].
+    interior_point_fallback: bool,
 }
 
 #[derive(Debug, Clone)]
@@ -437,6 +441,7 @@ impl CondensedQp {
             rate_per_step: n_rate_per_step,
             active_set,
             active_set_steps: parameters.settings.active_set_steps,
+            interior_point_fallback: parameters.settings.interior_point_fallback,
             row_upper,
             moving_rows: rows
                 .iter()
@@ -473,7 +478,8 @@ impl CondensedQp {
     /// [`QpSolution::active_set_stop`] why the active-set solver gave way.
     ///
     /// # Errors
-    /// See [`CondensedQp::solve_with_solver`].
+    /// See [`CondensedQp::solve_with_solver`]; [`MpcError::ActiveSetStopped`] instead of a
+    /// clarabel solve when [`SolverSettings::interior_point_fallback`] is off.
     pub fn solve(&mut self, input: &QpInput<'_>) -> Result<QpSolution, MpcError> {
         let mut out = QpSolution::empty();
         self.solve_into(input, &mut out)?;
@@ -484,7 +490,7 @@ impl CondensedQp {
     /// horizon, the fast path and the active-set solver allocate nothing.
     ///
     /// # Errors
-    /// See [`CondensedQp::solve_with_solver`].
+    /// See [`CondensedQp::solve`].
     pub fn solve_into(
         &mut self,
         input: &QpInput<'_>,
@@ -508,6 +514,15 @@ impl CondensedQp {
         }
         match self.active_set_path_into(out) {
             Ok(()) => Ok(()),
+            Err(stop) if !self.interior_point_fallback => {
+                // The rows it stopped at are what [`CondensedQp::active_set`] reports: the
+                // next attempt can go on from them.
+                self.active_set.remember_free();
+                Err(MpcError::ActiveSetStopped {
+                    stop,
+                    limit: self.active_set_steps,
+                })
+            }
             Err(stop) => {
                 self.run_solver_into(out)?;
                 out.active_set_stop = Some(stop);

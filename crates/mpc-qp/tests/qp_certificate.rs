@@ -139,6 +139,10 @@ fn random_instance(seed: u64) -> Instance {
 }
 
 fn build(instance: &Instance) -> CondensedQp {
+    build_with(instance, SolverSettings::default())
+}
+
+fn build_with(instance: &Instance, settings: SolverSettings) -> CondensedQp {
     CondensedQp::new(&QpParameters {
         theta: instance.theta.as_ref(),
         n_out: instance.n_out,
@@ -151,7 +155,7 @@ fn build(instance: &Instance) -> CondensedQp {
         rate_bounds: &instance.rate_bounds,
         terminal: instance.terminal.as_ref(),
         slack_penalty: instance.penalty,
-        settings: SolverSettings::default(),
+        settings,
     })
     .expect("valid qp")
 }
@@ -295,6 +299,20 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
 }
 
 impl Dense {
+    /// The two solutions' objectives agree to `1e-9` relative.
+    fn assert_same_objective(
+        &self,
+        (a, b): (&QpSolution, &QpSolution),
+        penalty: SlackPenalty,
+        context: &str,
+    ) {
+        let (a, b) = (self.objective(a, penalty), self.objective(b, penalty));
+        assert!(
+            (a - b).abs() < 1e-9 * b.abs().max(1.0),
+            "{context}: {a} and {b}"
+        );
+    }
+
     fn objective(&self, solution: &QpSolution, penalty: SlackPenalty) -> f64 {
         self.objective_at(&solution.inputs, solution.slack, penalty)
     }
@@ -498,13 +516,10 @@ fn warm_starts_from_wrong_and_shifted_sets_reach_the_same_optimum() {
             };
             let problem = dense(&instance);
             problem.check_kkt(seed, &warm, instance.penalty, qp.layout().rate.clone());
-            let (a, b) = (
-                problem.objective(&warm, instance.penalty),
-                problem.objective(&reference, instance.penalty),
-            );
-            assert!(
-                (a - b).abs() < 1e-9 * b.abs().max(1.0),
-                "seed {seed} step {step}: warm {a}, cold {b}"
+            problem.assert_same_objective(
+                (&warm, &reference),
+                instance.penalty,
+                &format!("seed {seed} step {step}: warm against cold"),
             );
             stored = qp.active_set();
         }
@@ -516,24 +531,13 @@ fn an_iteration_limit_hands_over_to_clarabel_and_says_so() {
     // Seed 29 (N = 30) needs more than one iteration; with a limit of 1 the solve still
     // returns clarabel's optimum and records why.
     let instance = random_instance(29);
-    let mut limited = CondensedQp::new(&QpParameters {
-        theta: instance.theta.as_ref(),
-        n_out: instance.n_out,
-        n_in: instance.n_in,
-        output_weight: instance.q.as_ref(),
-        terminal_weight: instance.p.as_ref(),
-        input_weight: instance.r.as_ref(),
-        rate_weight: instance.s.as_ref().map(|s| s.as_ref()),
-        magnitude: &instance.magnitude,
-        rate_bounds: &instance.rate_bounds,
-        terminal: instance.terminal.as_ref(),
-        slack_penalty: instance.penalty,
-        settings: SolverSettings {
+    let mut limited = build_with(
+        &instance,
+        SolverSettings {
             active_set_steps: 1,
             ..SolverSettings::default()
         },
-    })
-    .expect("valid qp");
+    );
     let solution = limited.solve(&input_of(&instance)).expect("solved");
     assert_eq!(solution.path, mpc_qp::SolvePath::InteriorPoint);
     assert_eq!(
@@ -546,4 +550,97 @@ fn an_iteration_limit_hands_over_to_clarabel_and_says_so() {
         instance.penalty,
         limited.layout().rate.clone(),
     );
+}
+
+#[test]
+fn a_bounded_solve_stops_at_its_limit_and_the_next_attempt_goes_on_from_its_rows() {
+    // Without clarabel, a solve that needs more than the limit is an error naming the stop;
+    // `active_set()` then holds the rows it stopped at, and attempts started from them reach
+    // the unbounded solve's optimum (its KKT point and objective) in about the iterations one
+    // attempt from scratch needs.
+    let mut checked = 0;
+    for seed in 0..400 {
+        let instance = random_instance(seed);
+        let input = input_of(&instance);
+        let mut unbounded = build(&instance);
+        unbounded.set_active_set_guess(&[]);
+        let reference = unbounded.solve(&input).expect("solved");
+        let mpc_qp::SolvePath::ActiveSet { steps: cold_steps } = reference.path else {
+            continue;
+        };
+        if cold_steps < 6 {
+            continue;
+        }
+        let limit = cold_steps / 2;
+        let mut bounded = build_with(
+            &instance,
+            SolverSettings {
+                active_set_steps: limit,
+                interior_point_fallback: false,
+                ..SolverSettings::default()
+            },
+        );
+        bounded.set_active_set_guess(&[]);
+        assert_eq!(
+            bounded.solve(&input).err(),
+            Some(mpc_qp::MpcError::ActiveSetStopped {
+                stop: ActiveSetStop::IterationLimit,
+                limit
+            }),
+            "seed {seed}: {cold_steps} iterations needed, limit {limit}"
+        );
+        let mut spent = limit;
+        let solution = loop {
+            bounded.warm_start(&bounded.active_set());
+            match bounded.solve(&input) {
+                Ok(solution) => break solution,
+                Err(mpc_qp::MpcError::ActiveSetStopped { .. }) => spent += limit,
+                Err(other) => panic!("seed {seed}: {other}"),
+            }
+            assert!(spent < 4 * cold_steps, "seed {seed}: no progress");
+        };
+        let mpc_qp::SolvePath::ActiveSet { steps } = solution.path else {
+            panic!("seed {seed}: {:?}", solution.path);
+        };
+        spent += steps;
+        let problem = dense(&instance);
+        problem.check_kkt(
+            seed,
+            &solution,
+            instance.penalty,
+            bounded.layout().rate.clone(),
+        );
+        problem.assert_same_objective(
+            (&solution, &reference),
+            instance.penalty,
+            &format!("seed {seed}: bounded against unbounded"),
+        );
+        // Over these instances the attempts took at most 1.3 times one attempt's iterations
+        // (321 of 324 no more): the rows entering again at zero multipliers cost little. An
+        // attempt that forgot them would start over and never finish within half the need.
+        assert!(
+            2 * spent <= 3 * cold_steps,
+            "seed {seed}: {spent} iterations over the attempts against {cold_steps} in one"
+        );
+        checked += 1;
+    }
+    assert!(
+        checked >= 20,
+        "only {checked} instances needed 6 or more iterations"
+    );
+}
+
+#[test]
+fn a_bounded_solver_needs_an_iteration_limit_and_unknown_solver_keys_are_refused() {
+    let off: mpc_qp::MpcConfig =
+        toml::from_str("[solver]\nactive_set_steps = 0\ninterior_point_fallback = false\n")
+            .expect("parses");
+    let error = off.validate(3, 2).expect_err("no solver would run");
+    assert!(
+        error.to_string().contains("solver.active_set_steps"),
+        "{error}"
+    );
+    let unknown: Result<mpc_qp::MpcConfig, _> = toml::from_str("[solver]\nactive_set_step = 20\n");
+    let message = unknown.expect_err("a misspelt key").to_string();
+    assert!(message.contains("active_set_step"), "{message}");
 }

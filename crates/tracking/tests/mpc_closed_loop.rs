@@ -2,17 +2,26 @@
 //! L = 2.6 m) with the exact linearization along the paper's line reference as the model.
 
 use std::sync::Arc;
-use tracking::mpc_qp::{LiftedMpc, MpcConfig, Weight, periodic_mpc};
+use tracking::mpc_qp::{LiftedMpc, MpcConfig, SolverSettings, Weight, periodic_mpc};
 use tracking::tracking_core::{
-    Command, ControlContext, Controller, InputBounds, PlanStatus, Plant, Pose, ReferenceSample,
-    Window,
+    Command, ControlContext, Controller, Fallback, InputBounds, PlanStatus, Plant, Pose,
+    ReferenceSample, Window,
 };
 use tracking::vehicle_sim::{
     FixedPointLinearization, PlantConfig, Preset, ReferenceConfig, VehiclePlant,
 };
 
-#[test]
-fn periodic_mpc_brings_the_line_case_under_five_centimetres_within_ten_seconds() {
+/// What one run of the line case gives per step.
+struct LineRun {
+    lateral_errors: Vec<f64>,
+    statuses: Vec<Option<PlanStatus>>,
+    /// The planner's error and the fallback of every step whose solve failed.
+    failures: Vec<(usize, String, Fallback)>,
+}
+
+/// The kinematic line case from a 5 m offset, 30 s, with the solver settings `solver`; checks
+/// every command against the bounds and the rate limit.
+fn run_line_case(solver: SolverSettings) -> LineRun {
     let dt = 0.1;
     let horizon = 20;
     let preset = Preset::Kinematic;
@@ -36,6 +45,7 @@ fn periodic_mpc_brings_the_line_case_under_five_centimetres_within_ten_seconds()
             ddelta_max: Some(0.03),
             ..preset.input_bounds()
         },
+        solver,
         ..MpcConfig::default()
     };
     let bounds = config.bounds;
@@ -55,17 +65,16 @@ fn periodic_mpc_brings_the_line_case_under_five_centimetres_within_ten_seconds()
     let steps = 300;
     let mut pose = plant.pose();
     let mut previous = Command::new(5.0, 0.0);
-    let mut lateral_after_ten_seconds: f64 = 0.0;
-    let mut statuses = Vec::new();
-    let mut lateral_errors = Vec::new();
+    let mut run = LineRun {
+        lateral_errors: Vec::new(),
+        statuses: Vec::new(),
+        failures: Vec::new(),
+    };
     for step in 0..=steps {
         let t = step as f64 * dt;
         let samples: Vec<ReferenceSample> = reference.samples(t, dt, horizon + 1);
         let (lateral, _) = pose.tracking_errors(samples[0].pose);
-        lateral_errors.push(lateral);
-        if t >= 10.0 - 1e-9 {
-            lateral_after_ten_seconds = lateral_after_ten_seconds.max(lateral.abs());
-        }
+        run.lateral_errors.push(lateral);
         if step == steps {
             break;
         }
@@ -81,35 +90,95 @@ fn periodic_mpc_brings_the_line_case_under_five_centimetres_within_ten_seconds()
             disturbance: None,
             previous_command: previous,
         });
-        assert!(
-            output.fallback.is_none(),
-            "step {step}: {:?}",
-            output.fallback
-        );
         let command = output.command;
         assert!(bounds.contains(command, 1e-9), "step {step}: {command:?}");
         assert!((command.delta - previous.delta).abs() <= 0.03 + 1e-9);
-        statuses.push(output.solve.and_then(|solve| solve.outcome.ok()));
+        let solve = output
+            .solve
+            .as_ref()
+            .expect("periodic MPC solves at every step");
+        match (&solve.outcome, output.fallback) {
+            (Ok(status), None) => run.statuses.push(Some(*status)),
+            (Err(failure), Some(fallback)) => {
+                run.statuses.push(None);
+                run.failures.push((step, failure.to_string(), fallback));
+            }
+            (outcome, fallback) => panic!("step {step}: {outcome:?} with {fallback:?}"),
+        }
         pose = plant.step(command, dt).expect("plant step").measured;
         previous = command;
     }
-    // Settling time: after the last sample at or above 5 cm.
+    run
+}
+
+/// The time after the last sample at or above 5 cm, and the largest error after 10 s.
+fn settling(lateral_errors: &[f64], dt: f64) -> (f64, f64) {
     let settle = lateral_errors
         .iter()
         .rposition(|e| e.abs() >= 0.05)
         .map_or(0.0, |k| (k + 1) as f64 * dt);
+    let after_ten_seconds = lateral_errors[100..]
+        .iter()
+        .fold(0.0_f64, |acc, e| acc.max(e.abs()));
+    (settle, after_ten_seconds)
+}
+
+#[test]
+fn periodic_mpc_brings_the_line_case_under_five_centimetres_within_ten_seconds() {
+    let run = run_line_case(SolverSettings::default());
+    assert!(run.failures.is_empty(), "{:?}", run.failures);
+    let (settle, after_ten_seconds) = settling(&run.lateral_errors, 0.1);
     assert!(
         settle <= 10.0,
         "lateral error settles under 5 cm at {settle} s"
     );
     assert!(
-        lateral_after_ten_seconds < 0.05,
-        "largest lateral error after 10 s: {lateral_after_ten_seconds} m"
+        after_ten_seconds < 0.05,
+        "largest lateral error after 10 s: {after_ten_seconds} m"
     );
+    let statuses = run.statuses;
     // The 5 m start puts the terminal set out of reach at first: the slack is used, and the
     // solver is used rather than the fast path while the bounds are active.
     assert_eq!(statuses[0], Some(PlanStatus::SolvedWithSlack));
     assert!(statuses.iter().all(Option::is_some));
     // Once on the line the unconstrained minimiser is feasible and clarabel is skipped.
     assert_eq!(statuses.last(), Some(&Some(PlanStatus::FastPath)));
+}
+
+#[test]
+fn a_bounded_solver_falls_back_while_it_goes_on_and_the_loop_still_settles() {
+    // Four active-set iterations a solve, no clarabel: the 5 m start needs more, so the first
+    // attempts stop, the controller falls back (no plan yet: the local law; then the stored
+    // plan) and says so, and each attempt goes on from the rows the last one stopped at.
+    let limit = 4;
+    let run = run_line_case(SolverSettings {
+        active_set_steps: limit,
+        interior_point_fallback: false,
+        ..SolverSettings::default()
+    });
+    let (first, message, fallback) = run.failures.first().expect("the limit binds");
+    assert_eq!(
+        *first, 0,
+        "the cold 5 m start needs more than {limit} iterations"
+    );
+    assert!(message.contains("active-set solver stopped"), "{message}");
+    assert!(
+        matches!(fallback, Fallback::LocalLaw { .. }),
+        "{fallback:?}"
+    );
+    for (step, message, _) in &run.failures {
+        assert!(
+            message.contains("active-set solver stopped"),
+            "step {step}: {message}"
+        );
+    }
+    // The attempts carry their work on: solves succeed again within the first second.
+    assert!(
+        run.statuses[..10].iter().any(Option::is_some),
+        "failures {:?}",
+        run.failures.iter().map(|f| f.0).collect::<Vec<_>>()
+    );
+    let (settle, after_ten_seconds) = settling(&run.lateral_errors, 0.1);
+    assert!(settle <= 10.0, "settles under 5 cm at {settle} s");
+    assert!(after_ten_seconds < 0.05, "{after_ten_seconds} m after 10 s");
 }
