@@ -59,12 +59,13 @@ pub(crate) fn transposed(a: &[f64], n: usize) -> Vec<f64> {
     (0..n * n).map(|k| a[(k % n) * n + k / n]).collect()
 }
 
-/// `out = G x` for `G` stored by columns (column `c` is `columns[c m..(c + 1) m]`, `m =
-/// out.len()`). Each entry's products are added in column order, the order of a sequential
-/// dot product of row `i` with `x`. Eight entries at a time stay in registers while every
-/// column is added: eight independent chains of additions overlap instead of one dependent
-/// chain per row.
-pub(crate) fn columns_times(columns: &[f64], x: &[f64], out: &mut [f64]) {
+/// `out = G x` for the first `out.len()` rows of `G` stored by columns, `stride` entries a
+/// column (column `c` starts at `columns[c stride]`; `stride >= out.len()`, and
+/// `columns.len()` a multiple of `stride`). Each entry's
+/// products are added in column order, the order of a sequential dot product of row `i` with
+/// `x`. Eight entries at a time stay in registers while every column is added: eight
+/// independent chains of additions overlap instead of one dependent chain per row.
+pub(crate) fn columns_times(columns: &[f64], stride: usize, x: &[f64], out: &mut [f64]) {
     const BLOCK: usize = 8;
     let m = out.len();
     if x.is_empty() || m == 0 {
@@ -75,7 +76,7 @@ pub(crate) fn columns_times(columns: &[f64], x: &[f64], out: &mut [f64]) {
     let mut start = 0;
     for block in &mut blocks {
         let mut sums = [0.0; BLOCK];
-        let mut terms = columns.chunks_exact(m).zip(x);
+        let mut terms = columns.chunks_exact(stride).zip(x);
         if let Some((column, &value)) = terms.next() {
             let g: &[f64; BLOCK] = column[start..start + BLOCK]
                 .try_into()
@@ -97,7 +98,7 @@ pub(crate) fn columns_times(columns: &[f64], x: &[f64], out: &mut [f64]) {
     }
     for (offset, entry) in blocks.into_remainder().iter_mut().enumerate() {
         let row = start + offset;
-        let mut terms = columns.chunks_exact(m).zip(x);
+        let mut terms = columns.chunks_exact(stride).zip(x);
         let mut sum = 0.0;
         if let Some((column, &value)) = terms.next() {
             sum = column[row] * value;
@@ -307,14 +308,18 @@ mod tests {
             .map(|c| 0.1 + c as f64 * 0.37 - (c % 3) as f64)
             .collect();
         let mut out = vec![f64::NAN; m];
-        columns_times(&columns, &x, &mut out);
+        columns_times(&columns, m, &x, &mut out);
         for (i, value) in out.iter().enumerate() {
             let sequential: f64 = (0..n).map(|c| g(i, c) * x[c]).sum();
             assert_eq!(value.to_bits(), sequential.to_bits(), "row {i}");
         }
+        // The first 11 rows only, the columns still 13 apart: the same sums.
+        let mut first = vec![f64::NAN; 11];
+        columns_times(&columns, m, &x, &mut first);
+        assert_eq!(first, out[..11]);
         // A known product: [[1, 2], [3, 4]] [5, 6] = [17, 39].
         let mut small = [0.0; 2];
-        columns_times(&[1.0, 3.0, 2.0, 4.0], &[5.0, 6.0], &mut small);
+        columns_times(&[1.0, 3.0, 2.0, 4.0], 2, &[5.0, 6.0], &mut small);
         assert_eq!(small, [17.0, 39.0]);
     }
 

@@ -2,6 +2,7 @@
 //! [`tracking_core::Planner`].
 
 use crate::config::{BetweenSolvesMode, CheckedWeights, MpcConfig};
+use crate::dense::columns_times;
 use crate::error::{MpcError, check_finite};
 use crate::feedback::PlanFeedback;
 use crate::prediction::Prediction;
@@ -64,6 +65,8 @@ pub struct LiftedMpc {
     transform: InputTransform,
     prediction: Prediction,
     weights: CheckedWeights,
+    /// The same weights as fixed-size arrays, for the plan's cost.
+    cost_weights: CostWeights,
     terminal: Option<TerminalSet>,
     magnitude: Vec<LinearInputConstraint>,
     rate_bounds: [Option<f64>; N_IN],
@@ -72,11 +75,12 @@ pub struct LiftedMpc {
     stored_active: Option<ActiveSet>,
     /// Steps since the stored plan, told by [`Planner::warm_start`] for the next solve.
     pending_warm_start: Option<Option<usize>>,
-    /// `F` of the longest horizon, row-major `n_out N x n_lift` (a horizon `n` uses its first
-    /// `n_out n` rows).
+    /// `F` of the longest horizon, `n_out N x n_lift` by columns (a horizon `n` uses the
+    /// first `n_out n` entries of each): [`columns_times`] forms `F z` with eight rows'
+    /// sums in registers at once, each in the order of a sequential dot product.
     free_map: Vec<f64>,
-    /// `Theta` of the longest horizon, row-major `n_out N x m N`.
-    theta_rows: Vec<f64>,
+    /// `Theta` of the longest horizon, `n_out N x m N` by columns, the same way.
+    theta_columns: Vec<f64>,
     /// Buffers of one solve, sized for the longest horizon when the planner is built, so
     /// that a solve allocates nothing.
     work: Prepared,
@@ -181,13 +185,13 @@ impl LiftedMpc {
         let problems = (0..config.max_horizon).map(|_| None).collect();
         let longest = config.max_horizon;
         let (f, theta) = (prediction.free_response(longest), prediction.theta(longest));
-        let row_major = |m: faer::MatRef<'_, f64>| -> Vec<f64> {
-            (0..m.nrows())
-                .flat_map(|r| (0..m.ncols()).map(move |c| m[(r, c)]))
+        let column_major = |m: faer::MatRef<'_, f64>| -> Vec<f64> {
+            (0..m.ncols())
+                .flat_map(|c| (0..m.nrows()).map(move |r| m[(r, c)]))
                 .collect()
         };
-        let free_map = row_major(f);
-        let theta_rows = row_major(theta);
+        let free_map = column_major(f);
+        let theta_columns = column_major(theta);
         let work = Prepared {
             references: Vec::with_capacity(longest + 1),
             free_response: Vec::with_capacity(N_OUT * longest),
@@ -205,6 +209,7 @@ impl LiftedMpc {
             config,
             transform,
             prediction,
+            cost_weights: CostWeights::new(&weights),
             weights,
             terminal,
             magnitude,
@@ -213,7 +218,7 @@ impl LiftedMpc {
             stored_active: None,
             pending_warm_start: None,
             free_map,
-            theta_rows,
+            theta_columns,
             work,
             solution,
             shifted_active: ActiveSet::default(),
@@ -619,17 +624,13 @@ impl LiftedMpc {
         disturbance: [f64; N_OUT],
         out: &mut Vec<f64>,
     ) {
-        let n_lift = z.len();
+        let stride = N_OUT * self.config.max_horizon;
         out.clear();
-        out.extend(
-            self.free_map[..N_OUT * horizon * n_lift]
-                .chunks_exact(n_lift)
-                .enumerate()
-                .map(|(r, row)| {
-                    let sum: f64 = row.iter().zip(z).map(|(f, z)| f * z).sum();
-                    sum + disturbance_offset(r, disturbance, offsets)
-                }),
-        );
+        out.resize(N_OUT * horizon, 0.0);
+        columns_times(&self.free_map, stride, z, out);
+        for (r, value) in out.iter_mut().enumerate() {
+            *value += disturbance_offset(r, disturbance, offsets);
+        }
     }
 
     fn finish(
@@ -639,20 +640,18 @@ impl LiftedMpc {
         solve_time: std::time::Duration,
         plan: &mut Plan,
     ) {
-        let horizon = prepared.horizon;
-        let stride = N_IN * self.config.max_horizon;
-        let n_u = N_IN * horizon;
+        let stride = N_OUT * self.config.max_horizon;
         prepared.outputs.clear();
-        prepared
-            .outputs
-            .extend(prepared.free_response.iter().enumerate().map(|(r, free)| {
-                let row = &self.theta_rows[r * stride..r * stride + n_u];
-                free + row
-                    .iter()
-                    .zip(&solution.inputs)
-                    .map(|(t, u)| t * u)
-                    .sum::<f64>()
-            }));
+        prepared.outputs.resize(prepared.free_response.len(), 0.0);
+        columns_times(
+            &self.theta_columns,
+            stride,
+            &solution.inputs,
+            &mut prepared.outputs,
+        );
+        for (output, free) in prepared.outputs.iter_mut().zip(&prepared.free_response) {
+            *output += free;
+        }
         let cost = self.cost(prepared, &prepared.outputs, &solution.inputs);
         plan.predicted.clear();
         plan.predicted
@@ -682,25 +681,16 @@ impl LiftedMpc {
     /// slack's penalty is not part of it.
     fn cost(&self, prepared: &Prepared, outputs: &[f64], inputs: &[f64]) -> f64 {
         let horizon = prepared.horizon;
-        let quadratic = |weight: &Mat<f64>, e: &[f64]| -> f64 {
-            let n = e.len();
-            let mut sum = 0.0;
-            for i in 0..n {
-                for j in 0..n {
-                    sum += e[i] * weight[(i, j)] * e[j];
-                }
-            }
-            sum
-        };
+        let weights = &self.cost_weights;
         let first = prepared.current.to_array();
         let reference = prepared.references[0].to_array();
         let error: [f64; N_OUT] = std::array::from_fn(|k| first[k] - reference[k]);
-        let mut cost = quadratic(&self.weights.q, &error);
+        let mut cost = quadratic(&weights.q, &error);
         for i in 0..horizon {
             let weight = if i + 1 == horizon {
-                &self.weights.p
+                &weights.p
             } else {
-                &self.weights.q
+                &weights.q
             };
             let error: [f64; N_OUT] = std::array::from_fn(|k| {
                 outputs[i * N_OUT + k] - prepared.reference_outputs[i * N_OUT + k]
@@ -709,8 +699,8 @@ impl LiftedMpc {
             let input_error: [f64; N_IN] = std::array::from_fn(|k| {
                 inputs[i * N_IN + k] - prepared.reference_inputs[i * N_IN + k]
             });
-            cost += quadratic(&self.weights.r, &input_error);
-            if let Some(rate) = &self.weights.rate {
+            cost += quadratic(&weights.r, &input_error);
+            if let Some(rate) = &weights.rate {
                 let change: [f64; N_IN] = std::array::from_fn(|k| {
                     let before = if i == 0 {
                         prepared.previous_input[k]
@@ -724,6 +714,41 @@ impl LiftedMpc {
         }
         cost
     }
+}
+
+/// `Q`, `P`, `R` and the rate weight as arrays: the cost of a plan reads them at every step of
+/// the horizon, without a matrix type's bounds checks.
+#[derive(Debug, Clone)]
+struct CostWeights {
+    q: [[f64; N_OUT]; N_OUT],
+    p: [[f64; N_OUT]; N_OUT],
+    r: [[f64; N_IN]; N_IN],
+    rate: Option<[[f64; N_IN]; N_IN]>,
+}
+
+impl CostWeights {
+    fn new(weights: &CheckedWeights) -> Self {
+        fn array<const N: usize>(weight: &Mat<f64>) -> [[f64; N]; N] {
+            std::array::from_fn(|i| std::array::from_fn(|j| weight[(i, j)]))
+        }
+        Self {
+            q: array(&weights.q),
+            p: array(&weights.p),
+            r: array(&weights.r),
+            rate: weights.rate.as_ref().map(array),
+        }
+    }
+}
+
+/// `e' W e`, the products added row by row.
+fn quadratic<const N: usize>(weight: &[[f64; N]; N], e: &[f64; N]) -> f64 {
+    let mut sum = 0.0;
+    for i in 0..N {
+        for j in 0..N {
+            sum += e[i] * weight[i][j] * e[j];
+        }
+    }
+    sum
 }
 
 /// Row `r` of the free response's disturbance part: `i d` for the output of step `i`

@@ -726,6 +726,7 @@ impl CondensedQp {
         }
         columns_times(
             &self.gradient_map,
+            n_u,
             &self.work[..n_y],
             &mut self.gradient[..n_u],
         );
