@@ -29,7 +29,11 @@ fn is_stale(root: &Path, fixture: &Fixture) -> bool {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let root = args.root.unwrap_or_else(cli::workspace_root);
     let lifting = cli::built_in_spec(CONTROL_LIFTING, "control")?;
-    let (fixtures, note) = all_fixtures(&lifting)?;
+    let scenarios = cli::built_in_scenarios(&["line_disturbed"])?;
+    let scenario = scenarios
+        .first()
+        .ok_or_else(|| anyhow::anyhow!("no built-in scenario line_disturbed"))?;
+    let (fixtures, note) = all_fixtures(&lifting, scenario)?;
     eprintln!("{note}");
     let stale: Vec<&Fixture> = fixtures.iter().filter(|f| is_stale(&root, f)).collect();
     if args.check {

@@ -179,6 +179,17 @@ pub fn control_model_file(
     lifting: &ModelSpec,
 ) -> Result<(Vec<u8>, String), ExperimentsError> {
     let (model, residuals) = fit_control_model_with_residuals(seed, lifting)?;
+    control_model_file_of(&model, &residuals)
+}
+
+/// [`control_model_file`] of a model already fitted, with its residual statistics.
+///
+/// # Errors
+/// When the model cannot be encoded.
+pub fn control_model_file_of(
+    model: &KoopmanModel,
+    residuals: &ResidualStatistics,
+) -> Result<(Vec<u8>, String), ExperimentsError> {
     let covariance = &residuals.covariance;
     let note = format!(
         "control model: residual covariance from {} held-out pairs, trace {:.3e}",

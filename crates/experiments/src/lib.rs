@@ -4,6 +4,7 @@
 //!
 //! Nothing here reads repository files: the lifting specs and scenarios are passed in.
 
+pub mod captured_qps;
 pub mod control_model;
 mod error;
 pub mod evaluation;

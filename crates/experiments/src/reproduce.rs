@@ -549,7 +549,7 @@ fn nominal_residuals(
 }
 
 /// The controller configuration of the Tables 2-3 row `settings` of `base`.
-fn row_config(base: &ControllerConfig, settings: &str) -> ControllerConfig {
+pub(crate) fn row_config(base: &ControllerConfig, settings: &str) -> ControllerConfig {
     let mut config = base.clone();
     if settings == "paper_eq41" {
         config.compensation.mode = Compensation::InputSide;

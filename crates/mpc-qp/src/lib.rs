@@ -29,7 +29,7 @@ pub use active_set::ActiveSetStop;
 pub use config::{BetweenSolvesMode, MpcConfig, SlackPenalty, SolverSettings, Weight};
 pub use controller::{PeriodicMpc, periodic_mpc};
 pub use error::MpcError;
-pub use planner::LiftedMpc;
+pub use planner::{LiftedMpc, SolveRecord, SolveRecorder};
 pub use prediction::Prediction;
 pub use qp::{
     ActiveConstraint, ActiveSet, CondensedQp, ConstraintLayout, QpInput, QpParameters, QpSolution,

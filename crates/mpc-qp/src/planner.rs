@@ -5,7 +5,7 @@ use crate::config::{BetweenSolvesMode, CheckedWeights, MpcConfig};
 use crate::error::{MpcError, check_finite};
 use crate::feedback::PlanFeedback;
 use crate::prediction::Prediction;
-use crate::qp::{ActiveSet, CondensedQp, QpInput, QpParameters, QpSolution, TerminalSet};
+use crate::qp::{ActiveSet, CondensedQp, QpInput, QpParameters, QpSolution, StepRow, TerminalSet};
 use faer::{Mat, Side};
 use std::sync::Arc;
 use std::time::Instant;
@@ -84,6 +84,37 @@ pub struct LiftedMpc {
     shifted_active: ActiveSet,
     /// The feedback between solves, when configured.
     feedback: Option<PlanFeedback>,
+    /// Told of every solve when set ([`LiftedMpc::set_recorder`]; only the fixture generator
+    /// sets one): with none, a solve pays one branch for it.
+    recorder: Option<Box<dyn SolveRecorder>>,
+    /// The rows the last warm start gave the solver, filled only for the recorder.
+    recorded_guess: Vec<usize>,
+}
+
+/// One solve of a [`LiftedMpc`] as its QP saw it, handed to a [`SolveRecorder`]: enough to
+/// rebuild the QP ([`CondensedQp::new`] of `parameters`) and solve it again from the same start.
+pub struct SolveRecord<'a> {
+    /// The horizon `N` of the solve.
+    pub horizon: usize,
+    /// The QP of that horizon (`Theta` its block Toeplitz prediction matrix).
+    pub parameters: QpParameters<'a>,
+    /// The rows (numbered as in [`crate::ConstraintLayout`], in the order given) the planner's
+    /// warm start gave the solver ([`CondensedQp::set_active_set_guess`] with them starts the
+    /// same solve); `None` when no [`Planner::warm_start`] preceded the solve and the problem
+    /// used its own step-to-step warm start.
+    pub guess: Option<&'a [usize]>,
+    /// The solve's input.
+    pub input: QpInput<'a>,
+    /// What the solve gave.
+    pub solution: &'a QpSolution,
+}
+
+/// Told of every solve of the [`LiftedMpc`] it is set on ([`LiftedMpc::set_recorder`]), after
+/// the QP is solved and before the plan is formed: how `cargo xtask fixtures` captures the
+/// QPs of a closed-loop run. It only reads.
+pub trait SolveRecorder: Send {
+    /// One solve.
+    fn record(&mut self, solve: &SolveRecord<'_>);
 }
 
 impl std::fmt::Debug for LiftedMpc {
@@ -211,6 +242,8 @@ impl LiftedMpc {
             solution,
             shifted_active: ActiveSet::default(),
             feedback: None,
+            recorder: None,
+            recorded_guess: Vec::new(),
         };
         let mut rows = 0;
         for horizon in 1..=planner.config.max_horizon {
@@ -245,6 +278,12 @@ impl LiftedMpc {
             )?);
         }
         Ok(planner)
+    }
+
+    /// Sets the recorder told of every later solve ([`SolveRecorder`]), replacing any earlier
+    /// one. A recorder allocates what it keeps; the planner's own buffers stay as they are.
+    pub fn set_recorder(&mut self, recorder: Box<dyn SolveRecorder>) {
+        self.recorder = Some(recorder);
     }
 
     /// The configuration the planner was built with.
@@ -368,20 +407,23 @@ impl LiftedMpc {
         let mut stored = self.stored_active.take();
         let terminal_hard = self.config.terminal_hard;
         let problem = self.problem(horizon)?;
-        match (pending, &stored) {
+        // Whether the solve starts from `shifted` (for the recorder).
+        let warm_started = match (pending, &stored) {
             (Some(Some(elapsed)), Some(active)) => {
                 active.shifted_into(elapsed, &mut shifted);
                 problem.warm_start(&shifted);
+                true
             }
             // No plan in force (a new run): start from the unconstrained optimum, not from
             // whatever this horizon's problem remembers of an earlier run.
             (Some(None), _) => {
                 shifted.constraints.clear();
                 problem.warm_start(&shifted);
+                true
             }
             // Called directly, not by a controller: the problem's own step-to-step warm start.
-            _ => {}
-        }
+            _ => false,
+        };
         let start = Instant::now();
         let solved = problem.solve_into(&input, &mut solution);
         let solve_time = start.elapsed();
@@ -391,6 +433,11 @@ impl LiftedMpc {
             self.solution = solution;
             return Err(error);
         }
+        if self.recorder.is_some() {
+            let guess = warm_started.then_some(&shifted);
+            self.record(horizon, guess, &input, &solution);
+        }
+        let problem = self.problem(horizon)?;
         if terminal_hard && solution.status == PlanStatus::SolvedWithSlack {
             // The plan the controller keeps stays the one its stored active set belongs to.
             let status = format!(
@@ -418,6 +465,48 @@ impl LiftedMpc {
         }
         self.solution = solution;
         Ok(())
+    }
+
+    /// Tells the recorder of the solve at `horizon` that started from `guess` (the shifted
+    /// stored set, or none for the problem's own warm start).
+    fn record(
+        &mut self,
+        horizon: usize,
+        guess: Option<&ActiveSet>,
+        input: &QpInput<'_>,
+        solution: &QpSolution,
+    ) {
+        let Some(mut recorder) = self.recorder.take() else {
+            return;
+        };
+        let mut rows = std::mem::take(&mut self.recorded_guess);
+        rows.clear();
+        if let (Some(active), Some(Some(problem))) = (guess, self.problems.get(horizon - 1)) {
+            warm_start_rows(problem.layout(), horizon, active, &mut rows);
+        }
+        let parameters = QpParameters {
+            theta: self.prediction.theta(horizon),
+            n_out: N_OUT,
+            n_in: N_IN,
+            output_weight: self.weights.q.as_ref(),
+            terminal_weight: self.weights.p.as_ref(),
+            input_weight: self.weights.r.as_ref(),
+            rate_weight: self.weights.rate.as_ref().map(Mat::as_ref),
+            magnitude: &self.magnitude,
+            rate_bounds: &self.rate_bounds,
+            terminal: self.terminal.as_ref(),
+            slack_penalty: self.config.slack_penalty,
+            settings: self.config.solver,
+        };
+        recorder.record(&SolveRecord {
+            horizon,
+            parameters,
+            guess: guess.map(|_| rows.as_slice()),
+            input: *input,
+            solution,
+        });
+        self.recorded_guess = rows;
+        self.recorder = Some(recorder);
     }
 
     /// The checks of a request: horizon, reference length, the window's shapes and values, the
@@ -693,6 +782,35 @@ impl LiftedMpc {
         }
         cost
     }
+}
+
+/// The rows [`CondensedQp::warm_start`] gives the solver for `active` on the problem of
+/// `horizon` with `layout`, in its order: steps past the horizon and rows the problem does not
+/// have left out. The recorder's copy of that mapping (the problem keeps its rows to itself);
+/// the fixture generator checks it by solving each captured QP again from these rows.
+fn warm_start_rows(
+    layout: &crate::ConstraintLayout,
+    horizon: usize,
+    active: &ActiveSet,
+    rows: &mut Vec<usize>,
+) {
+    let magnitude_per_step = layout.magnitude.len() / horizon;
+    let rate_per_step = layout.rate.len() / horizon;
+    rows.extend(
+        active
+            .constraints
+            .iter()
+            .filter(|c| c.step < horizon)
+            .filter_map(|c| match c.row {
+                StepRow::Magnitude(index) if index < magnitude_per_step => {
+                    Some(c.step * magnitude_per_step + index)
+                }
+                StepRow::Rate(index) if index < rate_per_step => {
+                    Some(layout.rate.start + c.step * rate_per_step + index)
+                }
+                _ => None,
+            }),
+    );
 }
 
 /// Row `r` of the free response's disturbance part: `i d` for the output of step `i`

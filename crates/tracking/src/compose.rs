@@ -7,7 +7,7 @@ use crate::kalman::KalmanEstimator;
 use crate::runner::{LoopConfig, RunLog, run_closed_loop};
 use crate::scenario::{ControllerConfig, Scenario, reference_speed};
 use event_trigger::{ApetMpc, PredictionNoise, apet_mpc_with_noise};
-use mpc_qp::{LiftedMpc, PeriodicMpc, periodic_mpc};
+use mpc_qp::{LiftedMpc, PeriodicMpc, SolveRecorder, periodic_mpc};
 use rbf_observer::{DisturbanceCompensator, RbfDisturbanceObserver};
 use std::sync::Arc;
 use tracking_core::{
@@ -24,7 +24,13 @@ pub struct ControllerParts<'a> {
     pub config: &'a ControllerConfig,
     /// The lifted model the controller predicts with.
     pub model: Arc<dyn LiftedModel>,
+    /// Makes the recorder set on the MPC planner ([`LiftedMpc::set_recorder`]); `None` but
+    /// for the fixture generator's capture ([`run_scenario_recording`]).
+    pub recorder: Option<&'a MakeRecorder>,
 }
+
+/// Makes a [`SolveRecorder`] for a planner being built.
+pub type MakeRecorder = dyn Fn() -> Box<dyn SolveRecorder>;
 
 impl ControllerParts<'_> {
     /// The MPC planner on the model, with the scenario's bounds and reference speed.
@@ -36,7 +42,11 @@ impl ControllerParts<'_> {
         let config = self
             .config
             .mpc_config(self.scenario.plant.preset.input_bounds(), nominal);
-        Ok(LiftedMpc::new(Arc::clone(&self.model), config)?)
+        let mut planner = LiftedMpc::new(Arc::clone(&self.model), config)?;
+        if let Some(make_recorder) = self.recorder {
+            planner.set_recorder(make_recorder());
+        }
+        Ok(planner)
     }
 
     /// The noise-only covariance of a stored prediction's error that the noise-aware trigger
@@ -346,11 +356,26 @@ pub fn build_controller(
     config: &ControllerConfig,
     model: Arc<dyn LiftedModel>,
 ) -> Result<ControlSetup, TrackingError> {
+    build_controller_recording(kind, scenario, config, model, None)
+}
+
+/// [`build_controller`] with the recorder `recorder` makes set on its MPC planner.
+///
+/// # Errors
+/// As [`build_controller`].
+pub fn build_controller_recording(
+    kind: ControllerKind,
+    scenario: &Scenario,
+    config: &ControllerConfig,
+    model: Arc<dyn LiftedModel>,
+    recorder: Option<&MakeRecorder>,
+) -> Result<ControlSetup, TrackingError> {
     let entry = kind.entry();
     let parts = ControllerParts {
         scenario,
         config,
         model: Arc::clone(&model),
+        recorder,
     };
     let controller = (entry.build)(&parts)?;
     let observer = match entry.observer {
@@ -381,10 +406,25 @@ pub fn run_scenario(
     config: &ControllerConfig,
     model: Arc<dyn LiftedModel>,
 ) -> Result<RunLog, TrackingError> {
+    run_scenario_recording(scenario, kind, config, model, None)
+}
+
+/// [`run_scenario`] with a recorder made by `recorder` told of every solve of the controller's
+/// MPC planner: how `cargo xtask fixtures` captures the QPs of a run.
+///
+/// # Errors
+/// As [`run_scenario`].
+pub fn run_scenario_recording(
+    scenario: &Scenario,
+    kind: ControllerKind,
+    config: &ControllerConfig,
+    model: Arc<dyn LiftedModel>,
+    recorder: Option<&MakeRecorder>,
+) -> Result<RunLog, TrackingError> {
     let preset = scenario.plant.preset;
     let reference = scenario.reference.build(preset.wheelbase())?;
     let mut plant = VehiclePlant::new(scenario.plant.clone())?;
-    let mut setup = build_controller(kind, scenario, config, model)?;
+    let mut setup = build_controller_recording(kind, scenario, config, model, recorder)?;
     let loop_config = LoopConfig {
         control_dt: scenario.run.control_dt,
         steps: scenario.steps(),

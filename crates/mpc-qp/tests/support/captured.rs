@@ -1,5 +1,6 @@
-//! QPs captured from a closed-loop run of the reproduction (`tests/fixtures/*.txt`, the format
-//! in the file's header), rebuilt as a [`CondensedQp`] and its inputs.
+//! QPs captured from a closed-loop run of the reproduction (`tests/fixtures/*.txt`, written by
+//! `cargo xtask fixtures`, the format in the file's header), rebuilt as a [`CondensedQp`] and
+//! its inputs.
 
 use faer::Mat;
 use mpc_qp::{CondensedQp, QpInput, QpParameters, SlackPenalty, SolverSettings, TerminalSet};
@@ -162,10 +163,11 @@ impl CapturedRun {
         });
     }
 
-    /// `guess` with the rows of its last step repeated over the steps after it: what
-    /// `ActiveSet::shifted` gives now that it holds the last step of a stored set (every
-    /// captured guess is a stored set that reached the end of its horizon, shifted by the steps
-    /// elapsed, without that hold).
+    /// `guess` with the rows of its last step repeated over the steps after it, to the end of
+    /// the horizon: what `ActiveSet::shifted` does to a stored set of the full horizon. The
+    /// captured guesses already have that hold (they were captured after it was introduced;
+    /// the capture of commit e327569 had not), so this changes only a guess whose stored set
+    /// came from a shorter horizon.
     pub fn held_guess(&self, guess: &[usize]) -> Vec<usize> {
         let magnitude_per_step = self.magnitude.len();
         let rate_per_step = 2 * self.rate_bounds.iter().flatten().count();
