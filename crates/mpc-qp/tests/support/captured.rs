@@ -167,7 +167,7 @@ impl CapturedRun {
     /// the horizon: what `ActiveSet::shifted` does to a stored set of the full horizon. The
     /// captured guesses already have that hold (they were captured after it was introduced;
     /// the capture of commit e327569 had not), so this changes only a guess whose stored set
-    /// came from a shorter horizon.
+    /// came from a shorter horizon or had no row at its last step.
     pub fn held_guess(&self, guess: &[usize]) -> Vec<usize> {
         let magnitude_per_step = self.magnitude.len();
         let rate_per_step = 2 * self.rate_bounds.iter().flatten().count();
