@@ -55,6 +55,76 @@ pub struct QpParameters<'a> {
     pub settings: SolverSettings,
 }
 
+/// [`QpParameters`] that own their data: a QP kept past the planner that made it (a captured
+/// problem, a test's instance), [`OwnedQpParameters::as_parameters`] to build it again.
+#[derive(Debug, Clone)]
+pub struct OwnedQpParameters {
+    /// See [`QpParameters::theta`].
+    pub theta: Mat<f64>,
+    /// See [`QpParameters::n_out`].
+    pub n_out: usize,
+    /// See [`QpParameters::n_in`].
+    pub n_in: usize,
+    /// See [`QpParameters::output_weight`].
+    pub output_weight: Mat<f64>,
+    /// See [`QpParameters::terminal_weight`].
+    pub terminal_weight: Mat<f64>,
+    /// See [`QpParameters::input_weight`].
+    pub input_weight: Mat<f64>,
+    /// See [`QpParameters::rate_weight`].
+    pub rate_weight: Option<Mat<f64>>,
+    /// See [`QpParameters::magnitude`].
+    pub magnitude: Vec<LinearInputConstraint>,
+    /// See [`QpParameters::rate_bounds`].
+    pub rate_bounds: Vec<Option<f64>>,
+    /// See [`QpParameters::terminal`].
+    pub terminal: Option<TerminalSet>,
+    /// See [`QpParameters::slack_penalty`].
+    pub slack_penalty: SlackPenalty,
+    /// See [`QpParameters::settings`].
+    pub settings: SolverSettings,
+}
+
+impl QpParameters<'_> {
+    /// A copy that owns its data.
+    pub fn to_owned_parameters(&self) -> OwnedQpParameters {
+        OwnedQpParameters {
+            theta: self.theta.to_owned(),
+            n_out: self.n_out,
+            n_in: self.n_in,
+            output_weight: self.output_weight.to_owned(),
+            terminal_weight: self.terminal_weight.to_owned(),
+            input_weight: self.input_weight.to_owned(),
+            rate_weight: self.rate_weight.map(|s| s.to_owned()),
+            magnitude: self.magnitude.to_vec(),
+            rate_bounds: self.rate_bounds.to_vec(),
+            terminal: self.terminal.cloned(),
+            slack_penalty: self.slack_penalty,
+            settings: self.settings,
+        }
+    }
+}
+
+impl OwnedQpParameters {
+    /// The borrowed form [`CondensedQp::new`] takes.
+    pub fn as_parameters(&self) -> QpParameters<'_> {
+        QpParameters {
+            theta: self.theta.as_ref(),
+            n_out: self.n_out,
+            n_in: self.n_in,
+            output_weight: self.output_weight.as_ref(),
+            terminal_weight: self.terminal_weight.as_ref(),
+            input_weight: self.input_weight.as_ref(),
+            rate_weight: self.rate_weight.as_ref().map(Mat::as_ref),
+            magnitude: &self.magnitude,
+            rate_bounds: &self.rate_bounds,
+            terminal: self.terminal.as_ref(),
+            slack_penalty: self.slack_penalty,
+            settings: self.settings,
+        }
+    }
+}
+
 /// What changes from one control step to the next.
 #[derive(Debug, Clone, Copy)]
 pub struct QpInput<'a> {
@@ -581,6 +651,15 @@ impl CondensedQp {
     pub fn warm_start(&mut self, active: &ActiveSet) {
         let mut rows = std::mem::take(&mut self.guess_rows);
         rows.clear();
+        self.warm_start_rows(active, &mut rows);
+        self.active_set.set_guess(&rows);
+        self.guess_rows = rows;
+    }
+
+    /// Appends to `rows` the rows (numbered as in [`ConstraintLayout`]) that
+    /// [`CondensedQp::warm_start`] gives the solver for `active`, in its order:
+    /// [`CondensedQp::set_active_set_guess`] with them starts the same solve.
+    pub fn warm_start_rows(&self, active: &ActiveSet, rows: &mut Vec<usize>) {
         rows.extend(
             active
                 .constraints
@@ -596,8 +675,6 @@ impl CondensedQp {
                     _ => None,
                 }),
         );
-        self.active_set.set_guess(&rows);
-        self.guess_rows = rows;
     }
 
     /// The active-set solver alone (no fast path, no clarabel), from the previous solve's

@@ -1,8 +1,9 @@
-//! QPs captured from a closed-loop run of the reproduction (`tests/fixtures/*.txt`, the format
-//! in the file's header), rebuilt as a [`CondensedQp`] and its inputs.
+//! QPs captured from a closed-loop run of the reproduction (`tests/fixtures/*.txt`, written by
+//! `cargo xtask fixtures`, the format in the file's header), rebuilt as a [`CondensedQp`] and
+//! its inputs.
 
 use faer::Mat;
-use mpc_qp::{CondensedQp, QpInput, QpParameters, SlackPenalty, SolverSettings, TerminalSet};
+use mpc_qp::{CondensedQp, OwnedQpParameters, QpInput, SlackPenalty, SolverSettings, TerminalSet};
 use tracking_core::LinearInputConstraint;
 
 /// The QPs of rbf-apet-mpc with eq. (41) compensation on line_disturbed, which diverges.
@@ -33,17 +34,9 @@ impl CapturedSolve {
 #[derive(Debug, Clone)]
 pub struct CapturedRun {
     pub horizon: usize,
-    pub n_out: usize,
-    pub n_in: usize,
-    pub theta: Mat<f64>,
-    pub output_weight: Mat<f64>,
-    pub terminal_weight: Mat<f64>,
-    pub input_weight: Mat<f64>,
-    pub rate_weight: Option<Mat<f64>>,
-    pub magnitude: Vec<LinearInputConstraint>,
-    pub rate_bounds: Vec<Option<f64>>,
-    pub terminal: Option<TerminalSet>,
-    pub slack_penalty: SlackPenalty,
+    /// The QP of the captured horizon (its `settings` the defaults; [`CapturedRun::problem`]
+    /// takes others).
+    pub parameters: OwnedQpParameters,
     pub solves: Vec<CapturedSolve>,
 }
 
@@ -57,17 +50,20 @@ impl CapturedRun {
     pub fn parse(text: &str) -> Self {
         let mut run = Self {
             horizon: 0,
-            n_out: 0,
-            n_in: 0,
-            theta: Mat::zeros(0, 0),
-            output_weight: Mat::zeros(0, 0),
-            terminal_weight: Mat::zeros(0, 0),
-            input_weight: Mat::zeros(0, 0),
-            rate_weight: None,
-            magnitude: Vec::new(),
-            rate_bounds: Vec::new(),
-            terminal: None,
-            slack_penalty: SlackPenalty::default(),
+            parameters: OwnedQpParameters {
+                theta: Mat::zeros(0, 0),
+                n_out: 0,
+                n_in: 0,
+                output_weight: Mat::zeros(0, 0),
+                terminal_weight: Mat::zeros(0, 0),
+                input_weight: Mat::zeros(0, 0),
+                rate_weight: None,
+                magnitude: Vec::new(),
+                rate_bounds: Vec::new(),
+                terminal: None,
+                slack_penalty: SlackPenalty::default(),
+                settings: SolverSettings::default(),
+            },
             solves: Vec::new(),
         };
         for line in text
@@ -88,17 +84,17 @@ impl CapturedRun {
         let square = |values: &[f64]| matrix(values[0] as usize, values[1] as usize, &values[2..]);
         match tag {
             "dims" => {
-                self.n_out = values[0] as usize;
-                self.n_in = values[1] as usize;
+                self.parameters.n_out = values[0] as usize;
+                self.parameters.n_in = values[1] as usize;
             }
             "markov" => self.theta_from_markov(values),
-            "q" => self.output_weight = square(values),
-            "p" => self.terminal_weight = square(values),
-            "r" => self.input_weight = square(values),
-            "s" => self.rate_weight = (values[0] > 0.0).then(|| square(values)),
+            "q" => self.parameters.output_weight = square(values),
+            "p" => self.parameters.terminal_weight = square(values),
+            "r" => self.parameters.input_weight = square(values),
+            "s" => self.parameters.rate_weight = (values[0] > 0.0).then(|| square(values)),
             "mag" => {
-                let m = self.n_in;
-                self.magnitude = values[1..]
+                let m = self.parameters.n_in;
+                self.parameters.magnitude = values[1..]
                     .chunks_exact(m + 1)
                     .map(|c| LinearInputConstraint {
                         coefficients: c[..m].to_vec(),
@@ -107,20 +103,20 @@ impl CapturedRun {
                     .collect();
             }
             "rate" => {
-                self.rate_bounds = values[1..]
+                self.parameters.rate_bounds = values[1..]
                     .iter()
                     .map(|&r| (!r.is_nan()).then_some(r))
                     .collect();
             }
             "term" => {
-                let n = self.n_out;
-                self.terminal = Some(TerminalSet {
+                let n = self.parameters.n_out;
+                self.parameters.terminal = Some(TerminalSet {
                     factor_transpose: matrix(n, n, &values[1..]),
                     radius: values[0],
                 });
             }
             "pen" => {
-                self.slack_penalty = SlackPenalty {
+                self.parameters.slack_penalty = SlackPenalty {
                     linear: values[0],
                     quadratic: values[1],
                     tolerance: values[2],
@@ -152,7 +148,7 @@ impl CapturedRun {
         let (n, m) = (values[0] as usize, values[1] as usize);
         let blocks = &values[2..];
         self.horizon = blocks.len() / (n * m);
-        self.theta = Mat::from_fn(n * self.horizon, m * self.horizon, |r, c| {
+        self.parameters.theta = Mat::from_fn(n * self.horizon, m * self.horizon, |r, c| {
             let (i, a, j, b) = (r / n, r % n, c / m, c % m);
             if i >= j {
                 blocks[((i - j) * n + a) * m + b]
@@ -162,13 +158,14 @@ impl CapturedRun {
         });
     }
 
-    /// `guess` with the rows of its last step repeated over the steps after it: what
-    /// `ActiveSet::shifted` gives now that it holds the last step of a stored set (every
-    /// captured guess is a stored set that reached the end of its horizon, shifted by the steps
-    /// elapsed, without that hold).
+    /// `guess` with the rows of its last step repeated over the steps after it, to the end of
+    /// the horizon: what `ActiveSet::shifted` does to a stored set of the full horizon. The
+    /// captured guesses already have that hold (they were captured after it was introduced;
+    /// the capture of commit e327569 had not), so this changes only a guess whose stored set
+    /// came from a shorter horizon or had no row at its last step.
     pub fn held_guess(&self, guess: &[usize]) -> Vec<usize> {
-        let magnitude_per_step = self.magnitude.len();
-        let rate_per_step = 2 * self.rate_bounds.iter().flatten().count();
+        let magnitude_per_step = self.parameters.magnitude.len();
+        let rate_per_step = 2 * self.parameters.rate_bounds.iter().flatten().count();
         let magnitude_rows = magnitude_per_step * self.horizon;
         let step_of = |r: usize| {
             if r < magnitude_rows {
@@ -190,20 +187,8 @@ impl CapturedRun {
 
     /// The QP of the captured horizon with `settings`.
     pub fn problem(&self, settings: SolverSettings) -> CondensedQp {
-        CondensedQp::new(&QpParameters {
-            theta: self.theta.as_ref(),
-            n_out: self.n_out,
-            n_in: self.n_in,
-            output_weight: self.output_weight.as_ref(),
-            terminal_weight: self.terminal_weight.as_ref(),
-            input_weight: self.input_weight.as_ref(),
-            rate_weight: self.rate_weight.as_ref().map(|s| s.as_ref()),
-            magnitude: &self.magnitude,
-            rate_bounds: &self.rate_bounds,
-            terminal: self.terminal.as_ref(),
-            slack_penalty: self.slack_penalty,
-            settings,
-        })
-        .expect("captured problem")
+        let mut parameters = self.parameters.as_parameters();
+        parameters.settings = settings;
+        CondensedQp::new(&parameters).expect("captured problem")
     }
 }
