@@ -162,8 +162,9 @@ fn solve(c: &mut Criterion) {
 }
 
 /// The warm starts of the captured solves: `(label, guess per solve)` for the captured guess
-/// (the planner's before the last step was held), the captured guess with its last step held
-/// (the planner's now), and none.
+/// (the planner's), the captured guess with its last step held to the end of the horizon
+/// (`CapturedRun::held_guess`: different only where the stored set came from a shorter
+/// horizon or had no row at its last step), and none.
 fn diverging_starts(run: &CapturedRun) -> [(&'static str, Vec<Vec<usize>>); 3] {
     [
         (
