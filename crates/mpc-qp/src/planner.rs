@@ -13,7 +13,7 @@ use std::time::Instant;
 use tracking_core::CoreError;
 use tracking_core::{
     BetweenSolves, Command, DynError, InputBounds, InputTransform, LiftedModel, LiftedState,
-    LinearInputConstraint, Plan, PlanRequest, PlanStatus, Planner, Pose, unwrap_angle,
+    LinearInputConstraint, Plan, PlanRequest, PlanStatus, Planner, Pose, SharedError, unwrap_angle,
 };
 
 /// Output dimension the planner works with: the pose `(x, y, yaw)`.
@@ -100,6 +100,8 @@ pub struct LiftedMpc {
     recorder: Option<Box<dyn SolveRecorder>>,
     /// The rows the last warm start gave the solver, filled only for the recorder.
     recorded_guess: Vec<usize>,
+    /// The last error [`Planner::plan_into`] handed out, given again for the same error.
+    last_error: Option<SharedError>,
 }
 
 /// One solve of a [`LiftedMpc`] as its QP saw it, handed to a [`SolveRecorder`]: enough to
@@ -258,6 +260,7 @@ impl LiftedMpc {
             feedback: None,
             recorder: None,
             recorded_guess: Vec::new(),
+            last_error: None,
         };
         let mut rows = 0;
         for horizon in 1..=planner.config.max_horizon {
@@ -488,6 +491,21 @@ impl LiftedMpc {
         }
         self.solution = solution;
         Ok(())
+    }
+
+    /// `error` shared: the last one handed out again when it is the same error (a bounded
+    /// solver stopping at its limit step after step allocates nothing), else a new one.
+    fn shared_error(&mut self, error: MpcError) -> SharedError {
+        let repeated = self
+            .last_error
+            .as_ref()
+            .filter(|last| last.downcast_ref::<MpcError>() == Some(&error));
+        if let Some(last) = repeated {
+            return last.clone();
+        }
+        let shared = SharedError(Arc::new(error));
+        self.last_error = Some(shared.clone());
+        shared
     }
 
     /// The QP of `horizon` (`1..=max_horizon`) as [`CondensedQp::new`] takes it.
@@ -879,9 +897,11 @@ impl Planner for LiftedMpc {
             .map_err(|error| Box::new(error) as DynError)
     }
 
-    fn plan_into(&mut self, request: &PlanRequest<'_>, plan: &mut Plan) -> Result<(), DynError> {
-        self.solve_into(request, plan)
-            .map_err(|error| Box::new(error) as DynError)
+    fn plan_into(&mut self, request: &PlanRequest<'_>, plan: &mut Plan) -> Result<(), SharedError> {
+        match self.solve_into(request, plan) {
+            Ok(()) => Ok(()),
+            Err(error) => Err(self.shared_error(error)),
+        }
     }
 
     fn between_solves(&mut self, request: &BetweenSolves<'_>) -> Option<Command> {

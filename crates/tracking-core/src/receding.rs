@@ -366,7 +366,7 @@ impl<P: Planner, S: SolveSchedule> RecedingHorizon<P, S> {
         let planned = self.planner.plan_into(&request, &mut self.scratch);
         let elapsed = start.elapsed();
         let checked = planned
-            .map_err(|error| SolveFailure::Planner(SharedError::from(error)))
+            .map_err(SolveFailure::Planner)
             .and_then(|()| check_plan(&self.scratch, context.reference.len()));
         (checked, elapsed)
     }

@@ -273,9 +273,10 @@ pub trait Planner: Send {
     /// default calls [`Planner::plan`]. On an error `plan` is unspecified.
     ///
     /// # Errors
-    /// As [`Planner::plan`].
-    fn plan_into(&mut self, request: &PlanRequest<'_>, plan: &mut Plan) -> Result<(), DynError> {
-        *plan = self.plan(request)?;
+    /// As [`Planner::plan`], shared: a planner that fails the same way again (a bounded
+    /// solver's iteration limit) can hand out the same [`SharedError`] without allocating.
+    fn plan_into(&mut self, request: &PlanRequest<'_>, plan: &mut Plan) -> Result<(), SharedError> {
+        *plan = self.plan(request).map_err(SharedError::from)?;
         Ok(())
     }
     /// Told before the next [`Planner::plan`] how many control steps have passed since the
@@ -306,7 +307,7 @@ impl<P: Planner + ?Sized> Planner for Box<P> {
     fn plan(&mut self, request: &PlanRequest<'_>) -> Result<Plan, DynError> {
         (**self).plan(request)
     }
-    fn plan_into(&mut self, request: &PlanRequest<'_>, plan: &mut Plan) -> Result<(), DynError> {
+    fn plan_into(&mut self, request: &PlanRequest<'_>, plan: &mut Plan) -> Result<(), SharedError> {
         (**self).plan_into(request, plan)
     }
     fn warm_start(&mut self, elapsed_steps: Option<usize>) {

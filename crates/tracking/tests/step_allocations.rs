@@ -3,7 +3,8 @@
 //! committed control model and its observer, makes no allocation in `Controller::control`
 //! after its first step, over 100 steps (the `kf-*` ones with either frame of their drift, the
 //! event-triggered ones on the steps between solves too, where the planner corrects the
-//! stored command), and neither does its observer in
+//! stored command; and every one once more with a bounded solver whose stopped solves fall
+//! back, so that the failed steps are counted too), and neither does its observer in
 //! `Observer::observe_into`, the call the runner and the live loop make. A counting global
 //! allocator (`stats_alloc`) counts every allocation of the process; the one test of this
 //! binary keeps other tests from adding to the count, and only those two calls are counted
@@ -49,6 +50,8 @@ struct Counted {
     inner: Box<dyn Controller>,
     allocations: Vec<usize>,
     solves: usize,
+    /// Steps after the first whose solve failed and fell back.
+    fallbacks: usize,
 }
 
 impl Controller for Counted {
@@ -66,6 +69,7 @@ impl Controller for Counted {
         self.allocations
             .push(change.allocations + change.reallocations);
         self.solves += usize::from(output.solve.is_some());
+        self.fallbacks += usize::from(context.step > 0 && output.fallback.is_some());
         output
     }
     fn reset(&mut self) {
@@ -186,6 +190,12 @@ fn no_controller_allocates_in_a_control_step_after_the_first() {
         // is summed over the horizon at every step (in preallocated storage).
         let mut body_frame = scenario.controller.clone();
         body_frame.estimator.disturbance_frame = DisturbanceFrame::Body;
+        // On the line, every controller with a bounded solver of 3 active-set iterations and
+        // no clarabel: the 5 m start stops solves after the first step, and the failed steps,
+        // which fall back and log the error, must not allocate either.
+        let mut bounded = scenario.controller.clone();
+        bounded.mpc.solver.active_set_steps = 3;
+        bounded.mpc.solver.interior_point_fallback = false;
         let runs = ControllerKind::all()
             .map(|kind| (kind, &scenario.controller))
             .chain(
@@ -193,7 +203,12 @@ fn no_controller_allocates_in_a_control_step_after_the_first() {
                     .filter(|kind| kind.uses_observer())
                     .map(|kind| (kind, &both_sides)),
             )
-            .chain(kalman_kinds().map(|kind| (kind, &body_frame)));
+            .chain(kalman_kinds().map(|kind| (kind, &body_frame)))
+            .chain(
+                ControllerKind::all()
+                    .filter(|_| file == "line_disturbed.toml")
+                    .map(|kind| (kind, &bounded)),
+            );
         for (kind, controller_config) in runs {
             let setup = build_controller(kind, &scenario, controller_config, Arc::clone(&model))
                 .expect("controller");
@@ -205,6 +220,7 @@ fn no_controller_allocates_in_a_control_step_after_the_first() {
                 inner: setup.controller,
                 allocations: Vec::with_capacity(STEPS),
                 solves: 0,
+                fallbacks: 0,
             };
             let mut plant = VehiclePlant::new(scenario.plant.clone()).expect("plant");
             let config = LoopConfig {
@@ -237,7 +253,9 @@ fn no_controller_allocates_in_a_control_step_after_the_first() {
                 scenario.controller.mpc.between_solves,
                 tracking::mpc_qp::BetweenSolvesMode::Feedback
             );
-            if kind.is_event_triggered() {
+            let is_bounded = std::ptr::eq(controller_config, &bounded);
+            // (A bounded run without a plan in force attempts at every step.)
+            if kind.is_event_triggered() && !is_bounded {
                 assert!(
                     counted.solves <= STEPS - 10,
                     "{}: {} solves",
@@ -245,12 +263,21 @@ fn no_controller_allocates_in_a_control_step_after_the_first() {
                     counted.solves
                 );
             }
+            if is_bounded {
+                assert!(
+                    counted.fallbacks >= 2,
+                    "{} bounded on {file}: {} failed steps after the first",
+                    kind.name(),
+                    counted.fallbacks
+                );
+            }
             let allocating = allocating_after_first(&counted.allocations);
             if !allocating.is_empty() {
                 failures.push(format!(
-                    "{} ({:?} compensation) on {file}: allocations at (step, count) {allocating:?}",
+                    "{} ({:?} compensation{}) on {file}: allocations at (step, count) {allocating:?}",
                     kind.name(),
-                    controller_config.compensation.mode
+                    controller_config.compensation.mode,
+                    if is_bounded { ", bounded solver" } else { "" }
                 ));
             }
             if let Some(observer) = &observer {
@@ -296,7 +323,7 @@ fn no_controller_allocates_in_a_control_step_after_the_first() {
     );
     assert_eq!(
         checked,
-        2 * (2 * CONTROLLERS.len() + with_observer + with_estimator)
+        2 * (2 * CONTROLLERS.len() + with_observer + with_estimator) + CONTROLLERS.len()
     );
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
