@@ -17,7 +17,7 @@ fn committed_fixtures_are_fresh() {
         .expect("xtask runs");
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(output.status.success(), "{stderr}");
-    assert!(stderr.contains("3 fixtures are fresh"), "{stderr}");
+    assert!(stderr.contains("4 fixtures are fresh"), "{stderr}");
 }
 
 #[test]

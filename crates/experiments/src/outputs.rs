@@ -237,16 +237,21 @@ impl RobustnessOutputs {
 }
 
 /// The one-line account of a closed-loop run `cargo xtask track` prints: the errors, the
-/// solves and the timings (and the observer's accuracy when there is one).
+/// solves (and the failed ones, each of which fell back) and the timings (and the observer's
+/// accuracy when there is one).
 pub fn metrics_line(controller: &str, scenario: &str, metrics: &RunMetrics) -> String {
     format!(
-        "{} on {}: IAE {:.4} m s, ITAE {:.4} m s^2, {} solves in {} steps, solve median {:.0} us, p99 {:.0} us, max {:.0} us, total {:.2} ms; controller total {:.2} ms, worst step {:.0} us{}",
+        "{} on {}: IAE {:.4} m s, ITAE {:.4} m s^2, {} solves in {} steps{}, solve median {:.0} us, p99 {:.0} us, max {:.0} us, total {:.2} ms; controller total {:.2} ms, worst step {:.0} us{}",
         controller,
         scenario,
         metrics.iae,
         metrics.itae,
         metrics.solves,
         metrics.steps,
+        match metrics.failed_solves {
+            0 => String::new(),
+            failed => format!(" ({failed} failed, each fell back)"),
+        },
         metrics.solve_us_median,
         metrics.solve_us_p99,
         metrics.solve_us_max,
