@@ -842,9 +842,7 @@ fn linearised_radius_constraints(
     margin: f64,
 ) -> Result<Vec<LinearConstraint>, KoopmanError> {
     let n = a.nrows();
-    let eigen = a.eigen().map_err(|_| KoopmanError::Numerical {
-        what: "eigen-decomposition of A in the linearised continuation",
-    })?;
+    let eigen = linearisation_eigen(a)?;
     let values = eigen.S();
     let vectors = eigen.U();
     let lu = vectors.transpose().to_owned().partial_piv_lu();
@@ -859,6 +857,15 @@ fn linearised_radius_constraints(
         constraints.extend(scaled_constraint(matrix, modulus, 1.0 - margin, a));
     }
     Ok(constraints)
+}
+
+/// The eigen-decomposition of the current `A` the linearised constraints are taken at.
+fn linearisation_eigen(
+    a: MatRef<'_, f64>,
+) -> Result<faer::linalg::solvers::Eigen<f64>, KoopmanError> {
+    a.eigen().map_err(|_| KoopmanError::Numerical {
+        what: "eigen-decomposition of A in the linearised continuation",
+    })
 }
 
 /// The linearised constraint `g(A_c) + <C, A - A_c> <= bound` of a function `g` with value
@@ -906,9 +913,7 @@ fn linearised_cluster_constraints(
     margin: f64,
 ) -> Result<Vec<LinearConstraint>, KoopmanError> {
     let n = a.nrows();
-    let eigen = a.eigen().map_err(|_| KoopmanError::Numerical {
-        what: "eigen-decomposition of A in the linearised continuation",
-    })?;
+    let eigen = linearisation_eigen(a)?;
     let values = eigen.S();
     let vectors = eigen.U();
     let mut pairs: Vec<(f64, f64)> = Vec::new();
