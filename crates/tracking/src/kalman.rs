@@ -55,15 +55,15 @@ pub struct EstimatorConfig {
     /// `d' P_d^-1 d` (`P_d` the filter's covariance of `d`) exceeds the chi-square quantile
     /// with `n_d` degrees of freedom at `1 - alpha`; else it plans as if `d = 0` (the
     /// filter keeps estimating it). In `[0, 1)`; `0` turns the test off. Default 0.2, the
-    /// trigger's false-alarm probability too, chosen on the tuning cases (crate README of
-    /// `lifted-estimator`).
+    /// trigger's false-alarm probability too, chosen on the tuning cases
+    /// (docs/notes/lifted-estimator-tuning.md, "How each setting was chosen").
     pub disturbance_significance: f64,
     /// Carry the lifting's input-only coordinates (constant, input delays, filtered inputs:
     /// `FrameMap::input_only`) outside the filter's covariance, their values taken from the
     /// lift of each window (the reduced filter,
     /// [`lifted_estimator::LiftedKalmanFilter::with_known_coordinates`]): 8 of 43 augmented
     /// coordinates estimated instead of 43. Default `false`: on the shipped model it changes
-    /// the closed loop (see the crate README).
+    /// the closed loop (docs/notes/lifted-estimator-tuning.md, "How each setting was chosen").
     pub known_input_coordinates: bool,
     /// The disturbance model: `output_drift` (a per-step drift of the pose, `C B_d = I`) or
     /// `none` (a plain Kalman filter).
@@ -73,14 +73,14 @@ pub struct EstimatorConfig {
     /// and the spread of the poses the trigger is given, here the estimated ones), or the
     /// filter's own covariance of that deviation (`StateEstimate::deviation_covariance`) made
     /// of `measurement` noise alone or of the whole `innovation`. Default
-    /// [`TriggerCovariance::PoseSpread`], chosen on the tuning cases (crate README of
-    /// `lifted-estimator`, "The trigger on the filter's covariance").
+    /// [`TriggerCovariance::PoseSpread`], chosen on the tuning cases
+    /// (docs/notes/lifted-estimator-tuning.md, "The trigger on the filter's covariance").
     pub trigger_covariance: TriggerCovariance,
     /// The frame the position drift `(d_x, d_y)` is constant in: `world` (the default) or
     /// `body`, the frame of the estimated pose, so that the drift turns with the vehicle, in
     /// the filter from step to step and in the planner's prediction along the reference's
-    /// heading. Default [`DisturbanceFrame::World`], chosen on the tuning cases (crate README
-    /// of `lifted-estimator`, "The disturbance's frame").
+    /// heading. Default [`DisturbanceFrame::World`], chosen on the tuning cases
+    /// (docs/notes/lifted-estimator-tuning.md, "The disturbance's frame").
     pub disturbance_frame: DisturbanceFrame,
 }
 
