@@ -55,7 +55,7 @@ pub fn fit_control_model(seed: u64, lifting: &ModelSpec) -> Result<KoopmanModel,
 /// It is not the recipe's [`CONTROL_STABILITY`]: on the robustness suite this fit's
 /// closed-loop IAE departs from the unconstrained fit's by -93 % to +101 % (the circle and
 /// the noise-free S-curve), which the reproduction's and the suite's tuning results were
-/// measured with; crates/koopman-edmd/README.md, "The optimum over the stable set".
+/// measured with; docs/notes/koopman-edmd-stable-fits.md, "The optimum over the stable set".
 /// `cargo xtask fixtures` writes the model.
 pub const SHIPPED_CONTROL_STABILITY: Stability = Stability::ConstrainedLeastSquares;
 
@@ -72,11 +72,11 @@ const STRIDE_TOLERANCE: f64 = 1e-6;
 /// has `rho(A)` 1.011 on the `car` preset and 1.029 on `hunter`. Chosen because it is what the
 /// held-out 2 s skill picks on all 15 data sets (three presets, five seeds) and because its
 /// closed loop stays with the unconstrained fit's: on the robustness suite, car, within +5 %
-/// on 101 of 102 case-controller pairs (median ratio 1.000); crates/koopman-edmd/README.md,
-/// "The optimum over the stable set". The clusters option
+/// on 101 of 102 case-controller pairs (median ratio 1.000);
+/// docs/notes/koopman-edmd-stable-fits.md, "The optimum over the stable set". The clusters option
 /// (`ConstrainedLeastSquaresOptimumClusters`, a second linearisation of the descent) lowers
 /// the objective on 4 of the 5 hunter data sets but its held-out 2 s skill is worse on 3, so
-/// it is not the recipe (same README, "Clusters of two eigenvalues").
+/// it is not the recipe (same note, "Clusters of two eigenvalues").
 pub const CONTROL_STABILITY: Stability = Stability::ConstrainedLeastSquaresOptimum;
 
 /// The control recipe applied to a lifting for data sampled at `data_dt`: the stride that

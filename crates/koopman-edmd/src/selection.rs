@@ -4,7 +4,8 @@
 //!
 //! The one-step residual cannot make these choices: a wrong rate changes each step's input by
 //! little, and the residual hardly moves, while the error of a 2 s rollout, which integrates
-//! the wrong ramps, changes by a factor of several (the crate README has a sweep).
+//! the wrong ramps, changes by a factor of several (docs/notes/koopman-edmd-lifting-study.md,
+//! "The steering-rate limit of `default.toml`", has a sweep).
 
 use crate::error::{KoopmanError, invalid};
 use crate::evaluation::{EvaluationConfig, h_step_scores};
