@@ -43,7 +43,8 @@ pub struct ApetConfig {
     /// smallest gap that keeps the solves at most a third of periodic MPC's even when every
     /// check fires (at 2 they reach half); the paper's 4 is [`ApetConfig::paper`]. On
     /// noise-free runs with model error every check fires, so the gap, not the threshold,
-    /// sets the open-loop stretch the tracking pays for (crate README, "Diagnosis").
+    /// sets the open-loop stretch the tracking pays for (docs/notes/event-trigger-tuning.md,
+    /// "Diagnosis: what fires, and what the trigger cannot fix").
     #[serde(rename = "sigma")]
     pub min_gap: usize,
     /// `N_min`, the lowest horizon. Default: 15 (at 0.1 s, a 1.5 s preview; the paper's text

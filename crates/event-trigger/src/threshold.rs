@@ -19,8 +19,9 @@ pub struct TriggerThreshold {
     #[serde(rename = "L_f")]
     pub lipschitz: f64,
     /// `epsilon_bar > 0`, in the units of the deviation measure. Default: 2e-5 (a 0.04 mm
-    /// per-step bound at `L_f = 1`, 0.08 mm at the paper's minimum gap of 4 steps), the value
-    /// the shipped scenarios run with, chosen by the trigger sweep in the crate README.
+    /// per-step bound at `L_f = 1`, 0.08 mm at the paper's minimum gap of 4 steps), the
+    /// paper-form rule's default, chosen by the sweep in docs/notes/event-trigger-tuning.md
+    /// ("The paper-form threshold's sweep").
     pub epsilon_bar: f64,
 }
 
@@ -60,7 +61,7 @@ impl TriggerThreshold {
 /// Default false-alarm probability of [`ThresholdRule::ChiSquare`] per check: 0.2, chosen on
 /// the robustness suite's tuning cases among 0.01, 0.05 and 0.2 (the largest re-solves most
 /// often on noise and tracked best there, with about a third of the intervals at the minimum
-/// gap; see the crate README).
+/// gap; see docs/notes/event-trigger-tuning.md, "The false-alarm probability `alpha`").
 pub const DEFAULT_FALSE_ALARM: f64 = 0.2;
 
 /// What the deviation is compared with (`[controller.trigger.threshold]`, `kind = ...`;

@@ -31,7 +31,8 @@ const DIFFERENCE_MAD_SCALE: f64 = 1.0 / (0.674_489_750_196_081_7 * std::f64::con
 pub struct NoiseBand {
     /// Dead-zone half-width in noise spreads; 0 disables it. Default: 7 (chosen on the
     /// robustness suite's tuning cases: with the measurement's spread, 7 was the smallest
-    /// width at which the noisy case tracked exactly as without the observer; see the README).
+    /// width at which the noisy case tracked exactly as without the observer; see
+    /// docs/notes/rbf-observer-tuning.md, "Choosing the noise band on the tuning cases").
     pub dead_zone: f64,
     /// Significance of an applied estimate, in its own noise-only spreads; 0 applies every
     /// estimate. Default: 6 (chosen on the tuning cases with the dead-zone; with a dead-zone

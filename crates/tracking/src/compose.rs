@@ -54,7 +54,8 @@ impl ControllerParts<'_> {
     /// reference speed, for plans up to `N0` steps. The model-error part (the held-out
     /// residual covariance `Q` propagated) is left out on purpose: model error is a deviation
     /// a re-solve corrects, not noise (with it the circle's IAE went from 1.66 to 2.94 x
-    /// periodic MPC's, 0 % of the intervals at the minimum gap; see the event-trigger README).
+    /// periodic MPC's, 0 % of the intervals at the minimum gap; see
+    /// docs/notes/event-trigger-tuning.md, "The model's residual covariance `Sigma_i` in `S_i`").
     ///
     /// # Errors
     /// [`TrackingError::Trigger`] when the model fails to predict.
