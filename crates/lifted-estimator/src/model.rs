@@ -133,6 +133,42 @@ impl DisturbanceModel {
         })
     }
 
+    /// A constant offset of each model input, `B_d = B`, plus a drift of output
+    /// `drift_output` per step (that column of [`DisturbanceModel::output_drift`]); `C_d = 0`,
+    /// `n_d = m + 1`. The input offsets act as the inputs do, through the model's own
+    /// dynamics (a speed or steering calibration error, or a force the vehicle answers as it
+    /// answers a steering offset); the drift takes what no input explains (a side force).
+    ///
+    /// # Errors
+    /// As [`DisturbanceModel::output_drift`];
+    /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) for a `drift_output`
+    /// that is not an output.
+    pub fn input_offset_and_drift(
+        system: &LiftedSystem,
+        drift_output: usize,
+    ) -> Result<Self, EstimatorError> {
+        if drift_output >= system.output_dim() {
+            return Err(tracking_core::CoreError::Dimension {
+                what: "drifting output (an index below the output count)",
+                expected: system.output_dim(),
+                got: drift_output,
+            }
+            .into());
+        }
+        let drift = Self::output_drift(&system.c)?.b_d;
+        let (n, m) = (system.state_dim(), system.input_dim());
+        Ok(Self {
+            b_d: Mat::from_fn(n, m + 1, |i, j| {
+                if j < m {
+                    system.b[(i, j)]
+                } else {
+                    drift[(i, drift_output)]
+                }
+            }),
+            c_d: Mat::zeros(system.output_dim(), m + 1),
+        })
+    }
+
     /// Disturbance channels `n_d`.
     pub fn channels(&self) -> usize {
         self.b_d.ncols()

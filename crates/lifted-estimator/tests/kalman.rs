@@ -1,5 +1,6 @@
 //! The filter against numbers from outside it: the closed-form scalar Riccati solution, a DARE
-//! solved by doubling, exact offset-free recovery of a constant disturbance, the chi-square
+//! solved by doubling, exact offset-free recovery of a constant disturbance (an output drift,
+//! and an input offset beside a drift), the chi-square
 //! mean of the NIS, the innovation-based noise estimates (`R`, and `Q_d` by covariance
 //! matching) against the simulated noise, and the typed errors.
 
@@ -36,6 +37,20 @@ fn settings(q: Mat<f64>, r: Mat<f64>, n_d: usize) -> FilterSettings {
         initial_state_covariance: Mat::identity(n, n),
         initial_disturbance_covariance: Mat::identity(n_d, n_d),
         wrapped_outputs: Vec::new(),
+    }
+}
+
+/// Two states, two outputs and two disturbance channels: `Q = 1e-4 I`, `R = 1e-2 I`, a
+/// fixed `Q_d = 1e-6 I`.
+fn two_state_drift_settings() -> FilterSettings {
+    FilterSettings {
+        disturbance_noise: Mat::<f64>::identity(2, 2) * 1e-6,
+        disturbance_adaptation: None,
+        ..settings(
+            Mat::<f64>::identity(2, 2) * 1e-4,
+            Mat::<f64>::identity(2, 2) * 1e-2,
+            2,
+        )
     }
 }
 
@@ -230,15 +245,7 @@ fn a_drift_through_the_dynamics_is_recovered_on_an_integrator() {
     let mut filter = LiftedKalmanFilter::new(
         plant,
         DisturbanceModel::output_drift(&c).expect("drift model"),
-        FilterSettings {
-            disturbance_noise: Mat::<f64>::identity(2, 2) * 1e-6,
-            disturbance_adaptation: None,
-            ..settings(
-                Mat::<f64>::identity(2, 2) * 1e-4,
-                Mat::<f64>::identity(2, 2) * 1e-2,
-                2,
-            )
-        },
+        two_state_drift_settings(),
         &[0.0, 0.0],
     )
     .expect("filter");
@@ -254,6 +261,48 @@ fn a_drift_through_the_dynamics_is_recovered_on_an_integrator() {
     for i in 0..2 {
         assert!((filter.disturbance()[i] - drift[i]).abs() < 1e-9);
         assert!((filter.state()[i] - x[i]).abs() < 1e-9);
+    }
+}
+
+#[test]
+fn an_input_offset_and_a_lateral_drift_are_recovered_on_a_path_integrator() {
+    // Straight-line lateral dynamics: y+ = y + v dt psi + d_y, psi+ = psi + k (u + d_u),
+    // both measured. The steering offset d_u acts through the dynamics (B_d's first column
+    // is B), the drift d_y enters the lateral position (the drift column of output 0).
+    let (v_dt, k) = (0.5, 0.2);
+    let a = mat(2, 2, &[1.0, v_dt, 0.0, 1.0]);
+    let b = mat(2, 1, &[0.0, k]);
+    let c = Mat::<f64>::identity(2, 2);
+    let plant = system(a, b, c);
+    let disturbance = DisturbanceModel::input_offset_and_drift(&plant, 0).expect("model");
+    assert_eq!(disturbance.channels(), 2);
+    assert_eq!(disturbance.b_d[(1, 0)], k);
+    assert_eq!(disturbance.b_d[(0, 1)], 1.0);
+    assert!(matches!(
+        DisturbanceModel::input_offset_and_drift(&plant, 2),
+        Err(EstimatorError::Core(CoreError::Dimension { got: 2, .. }))
+    ));
+    let mut filter = LiftedKalmanFilter::new(
+        plant,
+        disturbance,
+        two_state_drift_settings(),
+        &[0.0, 0.0],
+    )
+    .expect("filter");
+    let (offset, drift) = (0.03, -0.004);
+    let mut x = [0.0, 0.0];
+    for step in 0..3000 {
+        // A stabilising law plus a probing term, so the inputs keep the two apart.
+        let u = [-0.5 * x[1] - 0.1 * x[0] + 0.05 * (step as f64 * 0.05).sin()];
+        x = [x[0] + v_dt * x[1] + drift, x[1] + k * (u[0] + offset)];
+        filter.predict(&u).expect("predict");
+        filter.update(&x).expect("update");
+    }
+    let estimate = filter.disturbance();
+    assert!((estimate[0] - offset).abs() < 1e-9, "{estimate:?}");
+    assert!((estimate[1] - drift).abs() < 1e-9, "{estimate:?}");
+    for (estimated, true_state) in filter.state().iter().zip(x) {
+        assert!((estimated - true_state).abs() < 1e-9);
     }
 }
 

@@ -157,6 +157,15 @@ pub enum DisturbanceKind {
     /// paper's `d_hat`.
     #[default]
     OutputDrift,
+    /// `B_d = [B, C' (C C')^-1 e_y]`, `C_d = 0`: a constant offset of each model input
+    /// (speed and steering), acting through the model's own dynamics and so turning with the
+    /// vehicle as its response does, plus a lateral drift per step held in the vehicle's
+    /// frame (a side force); frame-free, `n_d = m + 1`. Its `Q_d` and `P_d0` are those of
+    /// the pose drift per step each channel amounts to over the horizon
+    /// (`horizon_equivalent_variances`). Not the default: on the tuning cases it loses on the
+    /// circle and the noisy S-curve (docs/notes/lifted-estimator-tuning.md, "An input-offset
+    /// disturbance model").
+    InputOffsetAndLateralDrift,
     /// No disturbance state.
     None,
 }
@@ -313,6 +322,9 @@ pub struct KalmanEstimator {
     offsets: Vec<f64>,
     /// The frame the position drift is constant in.
     disturbance_frame: DisturbanceFrame,
+    /// Whether `d` is a pose drift whose `(x, y)` part turns with the frame (the output
+    /// drift); an input offset is frame-free.
+    drift_rotates: bool,
     /// `G_m = C A^m B_d`, `m = 0..max_horizon`: the impulse responses, `3 x n_d` each, flat
     /// and row-major (`M_i = sum_{m < i} G_m`).
     impulse_gains: Vec<f64>,
@@ -493,6 +505,31 @@ fn turning_disturbance_offsets(
 
 /// `M_i = C W_i`, `W_i = A W_{i-1} + B_d`, `W_0 = 0`, for `i = 1..=max_horizon`: the
 /// predicted response `C sum_{j < i} A^j B_d d` of the outputs to a disturbance `d` is
+/// Per disturbance channel `i`, the variance in the channel's units of a pose drift per step
+/// of variance `pose_variance` (per pose component) along `g_i = M_N e_i / N`, the pose drift
+/// per step a unit of the channel amounts to over `N = horizon` steps:
+/// `g_i' diag(pose_variance) g_i / (g_i' g_i)^2` (0 for a channel with no effect).
+fn horizon_equivalent_variances(
+    response_gains: &[f64],
+    n_d: usize,
+    horizon: usize,
+    pose_variance: &[f64],
+) -> Vec<f64> {
+    let block = &response_gains[(horizon - 1) * POSE_DIM * n_d..horizon * POSE_DIM * n_d];
+    (0..n_d)
+        .map(|i| {
+            let g: [f64; POSE_DIM] = std::array::from_fn(|r| block[r * n_d + i] / horizon as f64);
+            let norm_squared: f64 = g.iter().map(|x| x * x).sum();
+            let weighted: f64 = g.iter().zip(pose_variance).map(|(x, v)| x * x * v).sum();
+            if norm_squared > 0.0 {
+                weighted / (norm_squared * norm_squared)
+            } else {
+                0.0
+            }
+        })
+        .collect()
+}
+
 /// `M_i d`. Flat: `max_horizon` blocks of `3 x n_d`, row-major.
 fn disturbance_response_gains(
     a: &Mat<f64>,
@@ -545,19 +582,37 @@ impl KalmanEstimator {
         let frame_map = frame_map_of(&*model)?;
         let disturbance = match config.disturbance {
             DisturbanceKind::OutputDrift => DisturbanceModel::output_drift(&system.c)?,
+            DisturbanceKind::InputOffsetAndLateralDrift => {
+                DisturbanceModel::input_offset_and_drift(&system, 1)?
+            }
             DisturbanceKind::None => DisturbanceModel::none(n, p),
         };
         let n_d = disturbance.b_d.ncols();
         let mut q = process_noise_of(&*model, n)?;
         let c = system.c.clone();
         let output_variance = output_variance(&c, &q);
+        let (r0, measurement_noise) = measurement_noise_of(config);
+        let response_gains =
+            disturbance_response_gains(&system.a, &system.c, &disturbance.b_d, max_horizon);
+        // `Q_d` and `P_d0` in the disturbance's units. The output drift's are the pose
+        // variances (`d` is a pose drift per step). An input offset's are those of the pose
+        // drift per step it amounts to over the horizon, `g_i = M_N e_i / N`: the variance
+        // `v` of a drift spread over the pose as `g_i` is `g_i' diag(v) g_i / (g_i' g_i)^2` in
+        // the channel's units, so the random walk of every channel moves the planned poses
+        // as the output drift's would.
+        let (disturbance_variance, disturbance_start) = match config.disturbance {
+            DisturbanceKind::InputOffsetAndLateralDrift => (
+                horizon_equivalent_variances(&response_gains, n_d, max_horizon, &output_variance),
+                horizon_equivalent_variances(&response_gains, n_d, max_horizon, &r0),
+            ),
+            _ => (output_variance[..n_d].to_vec(), r0[..n_d].to_vec()),
+        };
         let q_d = diagonal(
-            &output_variance[..n_d]
+            &disturbance_variance
                 .iter()
                 .map(|v| config.disturbance_noise_ratio * v)
                 .collect::<Vec<_>>(),
         );
-        let (r0, measurement_noise) = measurement_noise_of(config);
         let right_inverse = DisturbanceModel::output_drift(&system.c)?.b_d;
         let mut p0 = initial_state_covariance(&q, &right_inverse, &r0);
         let known = if config.known_input_coordinates {
@@ -580,7 +635,7 @@ impl KalmanEstimator {
             // `P_d0 = 1e-3 diag(R_0)`, a drift per step of 3 % of the measurement noise's
             // standard deviation. Chosen on the tuning cases among 1e-3 to 1 times `R_0`:
             // larger values learn a bias faster but lock in the first steps' noise.
-            initial_disturbance_covariance: diagonal(&r0[..n_d]) * 1e-3,
+            initial_disturbance_covariance: diagonal(&disturbance_start) * 1e-3,
             wrapped_outputs: vec![2],
         };
         let significance_threshold = if config.disturbance_significance > 0.0 && n_d > 0 {
@@ -591,8 +646,6 @@ impl KalmanEstimator {
         } else {
             None
         };
-        let response_gains =
-            disturbance_response_gains(&system.a, &system.c, &disturbance.b_d, max_horizon);
         let mut filter = LiftedKalmanFilter::with_known_coordinates(
             system,
             disturbance,
@@ -637,6 +690,7 @@ impl KalmanEstimator {
             deviation_covariance: None,
             offsets: vec![0.0; POSE_DIM * max_horizon],
             disturbance_frame: config.disturbance_frame,
+            drift_rotates: config.disturbance == DisturbanceKind::OutputDrift,
             turned_disturbance: vec![0.0; n_d * max_horizon],
             significance_threshold,
             disturbance_used: [0.0; POSE_DIM],
@@ -755,7 +809,7 @@ impl KalmanEstimator {
         }
         // A world-fixed drift is seen turned by minus the change of heading in the new frame;
         // a body-fixed one is the same in every frame of the vehicle.
-        if n_d >= 2 && self.disturbance_frame == DisturbanceFrame::World {
+        if self.drift_rotates && self.disturbance_frame == DisturbanceFrame::World {
             self.map[(n, n)] = cos;
             self.map[(n, n + 1)] = sin;
             self.map[(n + 1, n)] = -sin;
@@ -823,14 +877,35 @@ impl KalmanEstimator {
         self.select_disturbance();
         let n_d = self.n_d;
         let d = &self.disturbance_used[..n_d];
-        self.disturbance_world = (n_d == POSE_DIM).then(|| {
+        // The pose drift per step the disturbance is: itself for the output drift, its
+        // one-step response `M_1 d = C B_d d` for the input offsets.
+        let pose_drift = if self.drift_rotates {
+            (n_d == POSE_DIM).then(|| [d[0], d[1], d[2]])
+        } else {
+            (n_d > 0).then(|| {
+                std::array::from_fn(|r| {
+                    let gains = &self.response_gains[r * n_d..(r + 1) * n_d];
+                    gains.iter().zip(d).map(|(g, dj)| g * dj).sum()
+                })
+            })
+        };
+        self.disturbance_world = pose_drift.map(|[dx, dy, dyaw]| {
             let (dx, dy) = match self.lifted.frame {
-                Some(origin) => origin.rotate_out_of(d[0], d[1]),
-                None => (d[0], d[1]),
+                Some(origin) => origin.rotate_out_of(dx, dy),
+                None => (dx, dy),
             };
-            [dx, dy, d[2]]
+            [dx, dy, dyaw]
         });
         match (self.disturbance_frame, reference.first()) {
+            _ if !self.drift_rotates => {
+                for (offset, gains) in self
+                    .offsets
+                    .iter_mut()
+                    .zip(self.response_gains.chunks_exact(n_d.max(1)))
+                {
+                    *offset = gains.iter().zip(d).map(|(g, dj)| g * dj).sum();
+                }
+            }
             // The vehicle is expected to turn as the reference does: the heading at step `j`
             // of the horizon is the current one plus the reference's change of heading
             // (the reference's yaw is continuous, and its samples are one step apart).
@@ -949,6 +1024,41 @@ impl StateEstimator for KalmanEstimator {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Two channels whose pose drift over the horizon is known: channel 0 moves the lateral
+    /// position by `i` after `i` steps (the output drift itself: its variance is the lateral
+    /// one), channel 1 moves `x` by `2 i` and the heading by `i` (a unit of it is the drift
+    /// `(2, 0, 1)` per step, so its variance is `(4 v_x + v_yaw) / 25`).
+    #[test]
+    fn the_horizon_equivalent_variances_are_the_least_squares_drift_variances() {
+        let (horizon, n_d) = (7, 2);
+        let mut gains = vec![0.0; horizon * 3 * n_d];
+        for i in 1..=horizon {
+            let block = &mut gains[(i - 1) * 3 * n_d..i * 3 * n_d];
+            block[n_d] = i as f64; // row y, channel 0
+            block[1] = 2.0 * i as f64; // row x, channel 1
+            block[2 * n_d + 1] = i as f64; // row yaw, channel 1
+        }
+        let pose_variance = [4e-6, 9e-6, 1e-7];
+        let variances = horizon_equivalent_variances(&gains, n_d, horizon, &pose_variance);
+        assert!((variances[0] - 9e-6).abs() < 1e-20);
+        assert!((variances[1] - (4.0 * 4e-6 + 1e-7) / 25.0).abs() < 1e-20);
+        // A channel with no effect on the pose gets no noise.
+        let none =
+            horizon_equivalent_variances(&vec![0.0; horizon * 3], 1, horizon, &pose_variance);
+        assert_eq!(none, vec![0.0]);
+    }
+
+    #[test]
+    fn the_input_offset_model_is_a_setting() {
+        let config: EstimatorConfig =
+            toml::from_str("disturbance = \"input_offset_and_lateral_drift\"").expect("parses");
+        assert_eq!(
+            config.disturbance,
+            DisturbanceKind::InputOffsetAndLateralDrift
+        );
+        assert!(toml::from_str::<EstimatorConfig>("disturbance = \"input_drift\"").is_err());
+    }
 
     /// A drift turned by `j omega` at step `j` through gains `G_m = I` (the pose integrates
     /// the drift) sums to the arc `sum_{j < i} R(j omega) d`, whose closed form is
