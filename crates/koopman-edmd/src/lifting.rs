@@ -7,7 +7,7 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use tracking_core::CoreError;
-use tracking_core::{Command, FrameEntry, FrameMap, InputTransform, Pose};
+use tracking_core::{Command, FrameEntry, FrameMap, InputTransform, Pose, PoseFrame};
 
 /// A lifting fitted to data: the observables (with RBF centres filled in), the scaling, the
 /// frame and the input transform. Everything needed to rebuild `psi` elsewhere (the JSON model
@@ -216,10 +216,11 @@ pub(crate) fn monomials(variables: usize, degree: u32) -> Vec<Vec<u32>> {
 /// buffer, oldest first.
 fn framed_outputs(outputs: &[Vec<f64>], origin: Option<Pose>, buffer: &mut Vec<f64>) {
     buffer.clear();
+    let frame = origin.map(PoseFrame::new);
     for output in outputs {
-        match origin {
-            Some(origin) => {
-                let pose = Pose::new(output[0], output[1], output[2]).to_frame(origin);
+        match frame {
+            Some(frame) => {
+                let pose = frame.to_frame(Pose::new(output[0], output[1], output[2]));
                 buffer.extend_from_slice(&pose.to_array());
                 buffer.extend_from_slice(&output[3..]);
             }

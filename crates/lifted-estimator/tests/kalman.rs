@@ -282,13 +282,9 @@ fn an_input_offset_and_a_lateral_drift_are_recovered_on_a_path_integrator() {
         DisturbanceModel::input_offset_and_drift(&plant, 2),
         Err(EstimatorError::Core(CoreError::Dimension { got: 2, .. }))
     ));
-    let mut filter = LiftedKalmanFilter::new(
-        plant,
-        disturbance,
-        two_state_drift_settings(),
-        &[0.0, 0.0],
-    )
-    .expect("filter");
+    let mut filter =
+        LiftedKalmanFilter::new(plant, disturbance, two_state_drift_settings(), &[0.0, 0.0])
+            .expect("filter");
     let (offset, drift) = (0.03, -0.004);
     let mut x = [0.0, 0.0];
     for step in 0..3000 {

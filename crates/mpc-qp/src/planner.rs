@@ -13,7 +13,8 @@ use std::time::Instant;
 use tracking_core::CoreError;
 use tracking_core::{
     BetweenSolves, Command, DynError, InputBounds, InputTransform, LiftedModel, LiftedState,
-    LinearInputConstraint, Plan, PlanRequest, PlanStatus, Planner, Pose, SharedError, unwrap_angle,
+    LinearInputConstraint, Plan, PlanRequest, PlanStatus, Planner, Pose, PoseFrame, SharedError,
+    unwrap_angle,
 };
 
 /// Output dimension the planner works with: the pose `(x, y, yaw)`.
@@ -752,11 +753,12 @@ impl LiftedMpc {
         }
         let cost = self.cost(prepared, &prepared.outputs, &solution.inputs);
         plan.predicted.clear();
+        let frame = prepared.frame.map(PoseFrame::new);
         plan.predicted
             .extend(prepared.outputs.chunks_exact(N_OUT).map(|y| {
                 let pose = Pose::new(y[0], y[1], y[2]);
-                match prepared.frame {
-                    Some(origin) => pose.from_frame(origin),
+                match frame {
+                    Some(frame) => frame.from_frame(pose),
                     None => pose,
                 }
             }));
@@ -865,8 +867,9 @@ fn frame_references(
     reference: &[tracking_core::ReferenceSample],
     references: &mut Vec<Pose>,
 ) -> Pose {
+    let frame = frame.map(PoseFrame::new);
     let into_frame = |pose: Pose| match frame {
-        Some(origin) => pose.to_frame(origin),
+        Some(frame) => frame.to_frame(pose),
         None => pose,
     };
     let current_pose = into_frame(measured);

@@ -53,7 +53,22 @@ pub enum CoreError {
 ///
 /// # Errors
 /// [`CoreError::NonFinite`] naming the first offending value.
+// Inlined: the control step checks a few hundred short slices (window poses and inputs,
+// reference samples), where a call per slice costs more than the test itself.
+#[inline]
 pub fn check_finite(what: &'static str, values: &[f64]) -> Result<(), CoreError> {
+    // `0 * v` is 0 for a finite `v` and NaN otherwise, so one branch-free pass decides the
+    // common case; the position is looked for only when something is not finite.
+    let all_finite = values.iter().fold(0.0, |sum, v| sum + 0.0 * v) == 0.0;
+    if all_finite {
+        return Ok(());
+    }
+    first_non_finite(what, values)
+}
+
+/// The error of [`check_finite`] for the first non-finite value (none: `Ok`).
+#[cold]
+fn first_non_finite(what: &'static str, values: &[f64]) -> Result<(), CoreError> {
     match values.iter().position(|v| !v.is_finite()) {
         Some(index) => Err(CoreError::NonFinite {
             what,
@@ -61,5 +76,31 @@ pub fn check_finite(what: &'static str, values: &[f64]) -> Result<(), CoreError>
             value: values[index],
         }),
         None => Ok(()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn check_finite_names_the_first_non_finite_value() {
+        assert!(check_finite("empty", &[]).is_ok());
+        // Large, tiny and signed-zero values are finite.
+        assert!(check_finite("finite", &[1e308, -1e308, -0.0, 5e-324, 0.25]).is_ok());
+        for (values, index) in [
+            (vec![0.0, 1.0, f64::NAN, f64::INFINITY], 2),
+            (vec![f64::NEG_INFINITY], 0),
+            (vec![1.0, 2.0, 3.0, f64::INFINITY], 3),
+        ] {
+            match check_finite("window", &values) {
+                Err(CoreError::NonFinite {
+                    what: "window",
+                    index: got,
+                    ..
+                }) => assert_eq!(got, index),
+                other => panic!("{values:?}: {other:?}"),
+            }
+        }
     }
 }

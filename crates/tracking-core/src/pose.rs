@@ -58,25 +58,13 @@ impl Pose {
     /// This pose expressed in the frame whose origin is `origin` (translation by the origin's
     /// position, rotation by minus its yaw). Yaw is relative and not wrapped.
     pub fn to_frame(self, origin: Pose) -> Pose {
-        let (sin, cos) = origin.yaw.sin_cos();
-        let dx = self.x - origin.x;
-        let dy = self.y - origin.y;
-        Pose::new(
-            cos * dx + sin * dy,
-            -sin * dx + cos * dy,
-            self.yaw - origin.yaw,
-        )
+        PoseFrame::new(origin).to_frame(self)
     }
 
     /// The inverse of [`Pose::to_frame`]: a pose given in the frame of `origin`, back in the
     /// world frame.
     pub fn from_frame(self, origin: Pose) -> Pose {
-        let (sin, cos) = origin.yaw.sin_cos();
-        Pose::new(
-            origin.x + cos * self.x - sin * self.y,
-            origin.y + sin * self.x + cos * self.y,
-            origin.yaw + self.yaw,
-        )
+        PoseFrame::new(origin).from_frame(self)
     }
 
     /// Rotates a world-frame vector `(dx, dy)` into the frame of this pose (no translation).
@@ -97,6 +85,53 @@ impl Pose {
     pub fn tracking_errors(self, reference: Pose) -> (f64, f64) {
         let local = self.to_frame(reference);
         (local.y, wrap_angle(self.yaw - reference.yaw))
+    }
+}
+
+/// The frame of a pose with its heading's sine and cosine computed once: for moving many
+/// poses into or out of one frame (a window, a reference, a plan), with the same arithmetic
+/// as [`Pose::to_frame`] and [`Pose::from_frame`], so the results are the same to the bit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseFrame {
+    origin: Pose,
+    sin: f64,
+    cos: f64,
+}
+
+impl PoseFrame {
+    /// The frame of `origin`.
+    pub fn new(origin: Pose) -> Self {
+        let (sin, cos) = origin.yaw.sin_cos();
+        Self { origin, sin, cos }
+    }
+
+    /// The pose whose frame this is.
+    pub fn origin(&self) -> Pose {
+        self.origin
+    }
+
+    /// `pose` (world frame) in this frame: [`Pose::to_frame`].
+    #[inline]
+    pub fn to_frame(&self, pose: Pose) -> Pose {
+        let (sin, cos, origin) = (self.sin, self.cos, self.origin);
+        let dx = pose.x - origin.x;
+        let dy = pose.y - origin.y;
+        Pose::new(
+            cos * dx + sin * dy,
+            -sin * dx + cos * dy,
+            pose.yaw - origin.yaw,
+        )
+    }
+
+    /// `pose` (given in this frame) in the world frame: [`Pose::from_frame`].
+    #[inline]
+    pub fn from_frame(&self, pose: Pose) -> Pose {
+        let (sin, cos, origin) = (self.sin, self.cos, self.origin);
+        Pose::new(
+            origin.x + cos * pose.x - sin * pose.y,
+            origin.y + sin * pose.x + cos * pose.y,
+            origin.yaw + pose.yaw,
+        )
     }
 }
 
@@ -133,6 +168,16 @@ mod tests {
         assert_abs_diff_eq!(back.x, point.x, epsilon = 1e-12);
         assert_abs_diff_eq!(back.y, point.y, epsilon = 1e-12);
         assert_abs_diff_eq!(back.yaw, point.yaw, epsilon = 1e-12);
+        // The same frame, once, for several poses: one metre to the left of the origin.
+        let frame = PoseFrame::new(origin);
+        assert_eq!(frame.origin(), origin);
+        let left = frame.to_frame(Pose::new(0.0, 2.0, PI / 2.0));
+        assert_abs_diff_eq!(left.x, 0.0, epsilon = 1e-12);
+        assert_abs_diff_eq!(left.y, 1.0, epsilon = 1e-12);
+        assert_abs_diff_eq!(left.yaw, 0.0, epsilon = 1e-12);
+        let world = frame.from_frame(left);
+        assert_abs_diff_eq!(world.x, 0.0, epsilon = 1e-12);
+        assert_abs_diff_eq!(world.y, 2.0, epsilon = 1e-12);
     }
 
     #[test]
