@@ -85,7 +85,9 @@ pub struct EstimatorConfig {
 }
 
 /// The frame the `kf-*` estimator's position drift is constant in
-/// ([`EstimatorConfig::disturbance_frame`]). The yaw drift is frame-free either way.
+/// ([`EstimatorConfig::disturbance_frame`]). The yaw drift is frame-free either way, and so is
+/// every channel of [`DisturbanceKind::InputOffsetAndLateralDrift`], which this setting leaves
+/// alone.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum DisturbanceFrame {
