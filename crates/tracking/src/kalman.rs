@@ -560,10 +560,13 @@ impl KalmanEstimator {
     /// innovations unless `disturbance_forgetting = 0`; `R` as `config` says (by default the
     /// measured poses' own noise spread); the starting covariances are
     /// `P_0 = Q + G R_0 G'`, `G = C' (C C')^-1`, so that `C P_0 C' = C Q C' + R_0` (the lift of
-    /// the first window is one noisy measurement) and `P_d0 = 1e-3 diag(R_0)`.
+    /// the first window is one noisy measurement) and `P_d0 = 1e-3 diag(R_0)` (for the
+    /// input-offset model, `Q_d` and `P_d0` of the pose drift each channel amounts to over
+    /// `max_horizon` steps, [`DisturbanceKind::InputOffsetAndLateralDrift`]).
     ///
     /// # Errors
-    /// [`TrackingError::Scenario`] for a bad `config`, a model whose output is not the pose,
+    /// [`TrackingError::Scenario`] for a bad `config`, `max_horizon = 0`, a model whose output
+    /// is not the pose,
     /// or a model that lifts in a pose frame without a [`FrameMap`];
     /// [`TrackingError::Koopman`] when its lifting has an observable that cannot be moved to
     /// another frame; [`TrackingError::Estimator`] when the filter refuses the matrices
@@ -574,6 +577,11 @@ impl KalmanEstimator {
         max_horizon: usize,
     ) -> Result<Self, TrackingError> {
         config.validate()?;
+        if max_horizon == 0 {
+            return Err(scenario(
+                "the kf estimator needs a horizon of at least one step, got 0".to_owned(),
+            ));
+        }
         let system = LiftedSystem::from_model(&*model);
         let (n, p) = (system.state_dim(), system.output_dim());
         if p != POSE_DIM {

@@ -3,7 +3,8 @@
 //! with: on a known linear system with an exact model and Gaussian noise (fixed seed) the
 //! share of checks that fire, per interval since the solve, is the configured 0.2 within a
 //! binomial tolerance; with the earlier normalisation (the prediction noise and `R` estimated
-//! from the spread of the poses it is given, the filtered ones) it is far off.
+//! from the spread of the poses it is given, the filtered ones) it is far off. On the same
+//! system the estimator builds its input-offset disturbance model and refuses a zero horizon.
 
 use faer::{Mat, MatRef};
 use std::sync::Arc;
@@ -304,5 +305,23 @@ fn the_filter_covariance_fires_at_the_configured_false_alarm_rate() {
             i + 1,
             shares.filter_covariance
         );
+    }
+}
+
+#[test]
+fn the_input_offset_model_builds_and_a_zero_horizon_is_refused() {
+    let model: Arc<dyn LiftedModel> = Arc::new(Linear::new());
+    let config = EstimatorConfig {
+        disturbance: DisturbanceKind::InputOffsetAndLateralDrift,
+        ..EstimatorConfig::default()
+    };
+    let estimator = KalmanEstimator::new(Arc::clone(&model), &config, HORIZON).expect("builds");
+    // Two input offsets and the lateral drift, behind the four lifted coordinates.
+    assert_eq!(estimator.filter().disturbance().len(), 3);
+    match KalmanEstimator::new(model, &config, 0) {
+        Err(tracking::TrackingError::Scenario { reason }) => {
+            assert!(reason.contains("horizon"), "{reason}")
+        }
+        other => panic!("{:?}", other.map(|_| ())),
     }
 }
