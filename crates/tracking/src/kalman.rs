@@ -65,7 +65,8 @@ pub struct EstimatorConfig {
     /// coordinates estimated instead of 43. Default `false`: on the shipped model it changes
     /// the closed loop (docs/notes/lifted-estimator-tuning.md, "How each setting was chosen").
     pub known_input_coordinates: bool,
-    /// The disturbance model: `output_drift` (a per-step drift of the pose, `C B_d = I`) or
+    /// The disturbance model: `output_drift` (a per-step drift of the pose, `C B_d = I`),
+    /// `input_offset_and_lateral_drift` ([`DisturbanceKind::InputOffsetAndLateralDrift`]) or
     /// `none` (a plain Kalman filter).
     pub disturbance: DisturbanceKind,
     /// What `kf-apet-mpc`'s noise-aware trigger normalises the estimated pose's deviation from
@@ -505,8 +506,6 @@ fn turning_disturbance_offsets(
     }
 }
 
-/// `M_i = C W_i`, `W_i = A W_{i-1} + B_d`, `W_0 = 0`, for `i = 1..=max_horizon`: the
-/// predicted response `C sum_{j < i} A^j B_d d` of the outputs to a disturbance `d` is
 /// Per disturbance channel `i`, the variance in the channel's units of a pose drift per step
 /// of variance `pose_variance` (per pose component) along `g_i = M_N e_i / N`, the pose drift
 /// per step a unit of the channel amounts to over `N = horizon` steps:
@@ -532,6 +531,8 @@ fn horizon_equivalent_variances(
         .collect()
 }
 
+/// `M_i = C W_i`, `W_i = A W_{i-1} + B_d`, `W_0 = 0`, for `i = 1..=max_horizon`: the
+/// predicted response `C sum_{j < i} A^j B_d d` of the outputs to a disturbance `d` is
 /// `M_i d`. Flat: `max_horizon` blocks of `3 x n_d`, row-major.
 fn disturbance_response_gains(
     a: &Mat<f64>,
@@ -907,19 +908,11 @@ impl KalmanEstimator {
             [dx, dy, dyaw]
         });
         match (self.disturbance_frame, reference.first()) {
-            _ if !self.drift_rotates => {
-                for (offset, gains) in self
-                    .offsets
-                    .iter_mut()
-                    .zip(self.response_gains.chunks_exact(n_d.max(1)))
-                {
-                    *offset = gains.iter().zip(d).map(|(g, dj)| g * dj).sum();
-                }
-            }
             // The vehicle is expected to turn as the reference does: the heading at step `j`
             // of the horizon is the current one plus the reference's change of heading
             // (the reference's yaw is continuous, and its samples are one step apart).
-            (DisturbanceFrame::Body, Some(now)) => {
+            // (An input offset is frame-free: its response already turns with the vehicle.)
+            (DisturbanceFrame::Body, Some(now)) if self.drift_rotates => {
                 let last = reference.len() - 1;
                 turning_disturbance_offsets(
                     &self.impulse_gains,
