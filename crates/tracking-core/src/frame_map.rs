@@ -4,7 +4,7 @@
 //! defines it.
 
 use crate::error::CoreError;
-use crate::pose::Pose;
+use crate::pose::{Pose, PoseFrame};
 use faer::MatMut;
 
 /// How one group of lifted coordinates moves when the frame moves. Indices are into `z`;
@@ -180,6 +180,7 @@ impl FrameMap {
             });
         }
         let (sin, cos) = motion.yaw.sin_cos();
+        let frame = PoseFrame::new(motion);
         for entry in &self.entries {
             match *entry {
                 FrameEntry::Position {
@@ -188,7 +189,7 @@ impl FrameMap {
                     x_scale,
                     y_scale,
                 } => {
-                    let moved = Pose::new(z[x] * x_scale, z[y] * y_scale, 0.0).to_frame(motion);
+                    let moved = frame.to_frame(Pose::new(z[x] * x_scale, z[y] * y_scale, 0.0));
                     z[x] = moved.x / x_scale;
                     z[y] = moved.y / y_scale;
                 }
