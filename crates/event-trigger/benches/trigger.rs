@@ -32,7 +32,7 @@ impl Planner for StraightPlanner {
                 .collect(),
             cost: 1.0,
             status: PlanStatus::Solved,
-            iterations: 0,
+            method: tracking_core::SolveMethod::Direct,
             solve_time: Duration::ZERO,
         })
     }

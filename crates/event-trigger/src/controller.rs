@@ -15,7 +15,7 @@ use std::time::Duration;
 use tracking_core::CoreError;
 use tracking_core::{
     PlanStatus, Planner, RecedingHorizon, ScheduleContext, ScheduleDecision, SolveFailure,
-    SolveInfo, SolveReason, SolveSchedule,
+    SolveInfo, SolveMethod, SolveReason, SolveSchedule,
 };
 
 /// Configuration of [`ApetMpc`], under the paper's names in a scenario file (`sigma`,
@@ -182,8 +182,8 @@ pub struct TriggerRecord {
     pub outcome: Result<PlanStatus, SolveFailure>,
     /// Optimal cost `V(k_j)` when solved.
     pub cost: Option<f64>,
-    /// Solver iterations.
-    pub iterations: u32,
+    /// The method that computed the plan, and its iterations.
+    pub method: SolveMethod,
     /// Wall time of the planner call.
     pub solve_time: Duration,
 }
@@ -196,7 +196,7 @@ impl TriggerRecord {
             horizon: self.horizon,
             outcome: self.outcome.clone(),
             cost: self.cost,
-            iterations: self.iterations,
+            method: self.method,
             solve_time: self.solve_time,
         }
     }
@@ -531,7 +531,7 @@ impl SolveSchedule for ApetSchedule {
             horizon: solve.horizon,
             outcome: solve.outcome.clone(),
             cost: solve.cost,
-            iterations: solve.iterations,
+            method: solve.method,
             solve_time: solve.solve_time,
         });
     }

@@ -60,7 +60,7 @@ mod tests {
                 Err(tracking_core::SolveFailure::EmptyPlan)
             },
             cost,
-            iterations: 0,
+            method: tracking_core::SolveMethod::Direct,
             solve_time: Duration::ZERO,
         }
     }

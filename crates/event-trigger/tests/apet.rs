@@ -91,7 +91,7 @@ impl Planner for MockPlanner {
             predicted,
             cost: self.costs[index % self.costs.len()],
             status: PlanStatus::Solved,
-            iterations: 7,
+            method: tracking_core::SolveMethod::ActiveSet { iterations: 7 },
             solve_time: Duration::from_micros(10),
         })
     }
@@ -626,7 +626,7 @@ impl Planner for TruthPlanner {
                 .collect(),
             cost: 1.0,
             status: PlanStatus::Solved,
-            iterations: 0,
+            method: tracking_core::SolveMethod::Direct,
             solve_time: Duration::ZERO,
         })
     }

@@ -237,11 +237,12 @@ impl RobustnessOutputs {
 }
 
 /// The one-line account of a closed-loop run `cargo xtask track` prints: the errors, the
-/// solves (and the failed ones, each of which fell back) and the timings (and the observer's
-/// accuracy when there is one).
+/// solves (and the failed ones, each of which fell back), the timings, the active-set
+/// iterations and interior-point solves behind them (and the observer's accuracy when there
+/// is one).
 pub fn metrics_line(controller: &str, scenario: &str, metrics: &RunMetrics) -> String {
     format!(
-        "{} on {}: IAE {:.4} m s, ITAE {:.4} m s^2, {} solves in {} steps{}, solve median {:.0} us, p99 {:.0} us, max {:.0} us, total {:.2} ms; controller total {:.2} ms, worst step {:.0} us{}",
+        "{} on {}: IAE {:.4} m s, ITAE {:.4} m s^2, {} solves in {} steps{}, solve median {:.0} us, p99 {:.0} us, max {:.0} us, total {:.2} ms; controller total {:.2} ms, worst step {:.0} us; active-set iterations median {}, most {}, {} interior-point solves{}",
         controller,
         scenario,
         metrics.iae,
@@ -258,6 +259,9 @@ pub fn metrics_line(controller: &str, scenario: &str, metrics: &RunMetrics) -> S
         metrics.solve_ms_total,
         metrics.controller_ms_total,
         metrics.step_us_max,
+        metrics.active_set_iterations_median,
+        metrics.active_set_iterations_max,
+        metrics.interior_point_solves,
         metrics
             .observer_accuracy
             .map(|a| format!(", observer accuracy {:.2} %", 100.0 * a))

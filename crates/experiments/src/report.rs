@@ -424,13 +424,13 @@ pub fn tracking_section(summary: &Summary, number: usize, scenario: &str, label:
     let _ = writeln!(out, "\nEvery run of this path:\n");
     let _ = writeln!(
         out,
-        "| controller | settings | disturbed | IAE | ITAE | IAE vs MPC | IAE of position error | solves | solve time, ms | controller time, ms | solve median, us | solve p99, us | solve max, us | step max, us | observer accuracy | cost fell between solves (eq. 50) | failed solves |\n|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+        "| controller | settings | disturbed | IAE | ITAE | IAE vs MPC | IAE of position error | solves | solve time, ms | controller time, ms | solve median, us | solve p99, us | solve max, us | step max, us | active-set iterations, median / most | interior-point solves | observer accuracy | cost fell between solves (eq. 50) | failed solves |\n|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
     );
     for run in summary.runs.iter().filter(|r| r.scenario == scenario) {
         let mpc = get(summary, scenario, run.disturbed, "mpc", "default");
         let _ = writeln!(
             out,
-            "| {} | {} | {} | {:.4} | {:.4} | {} | {:.3} | {} | {:.2} | {:.2} | {:.0} | {:.0} | {:.0} | {:.0} | {} | {} | {} |",
+            "| {} | {} | {} | {:.4} | {:.4} | {} | {:.3} | {} | {:.2} | {:.2} | {:.0} | {:.0} | {:.0} | {:.0} | {} / {} | {} | {} | {} | {} |",
             run.controller,
             run.settings,
             run.disturbed,
@@ -445,6 +445,9 @@ pub fn tracking_section(summary: &Summary, number: usize, scenario: &str, label:
             run.timings.solve_us_p99,
             run.timings.solve_us_max,
             run.timings.step_us_max,
+            run.active_set_iterations_median,
+            run.active_set_iterations_max,
+            run.interior_point_solves,
             run.observer_accuracy
                 .map_or_else(|| "-".to_owned(), |a| format!("{:.2} %", 100.0 * a)),
             run.cost_decrease_fraction
@@ -1594,6 +1597,9 @@ mod tests {
             observer_accuracy: None,
             cost_decrease_fraction: None,
             failed_solves: 0,
+            active_set_iterations_median: 1.0,
+            active_set_iterations_max: 1,
+            interior_point_solves: 0,
             horizon: crate::summary::HorizonDistribution {
                 floor: 15,
                 min: 15,

@@ -522,6 +522,12 @@ pub struct CaseSummary {
     pub iae_ratio_worst: Option<f64>,
     /// Worst IAE over the seeds / periodic MPC's worst IAE over the seeds.
     pub worst_seed_ratio: Option<f64>,
+    /// For a compensated controller, the median over seeds of its IAE / the IAE of the same
+    /// controller without its compensation on the same seed ([`uncompensated_twin`]:
+    /// `rbf-mpc` and `kf-mpc` against `mpc`, `rbf-apet-mpc` and `kf-apet-mpc` against
+    /// `apet-mpc`): the harm or gain of the observer or estimator alone.
+    #[serde(default)]
+    pub twin_iae_ratio_median: Option<f64>,
     /// Median per-seed ratio of solves to periodic MPC's.
     pub solve_ratio_median: Option<f64>,
     /// Median per-seed ratio of total solve time to periodic MPC's.
@@ -540,6 +546,18 @@ pub struct CaseSummary {
     pub equivalent_accuracy_worst: Option<f64>,
     /// Failures.
     pub failures: Failures,
+}
+
+/// The controller that `name` is without its compensation: the uncompensated controller with
+/// the same schedule (periodic or event-triggered); `None` for an uncompensated one.
+pub fn uncompensated_twin(name: &str) -> Option<&'static str> {
+    let kind = ControllerKind::by_name(name).ok()?;
+    if !kind.compensates() {
+        return None;
+    }
+    ControllerKind::all()
+        .find(|k| !k.compensates() && k.is_event_triggered() == kind.is_event_triggered())
+        .map(ControllerKind::name)
 }
 
 fn ratio(a: f64, b: f64) -> Option<f64> {
@@ -581,6 +599,10 @@ pub fn summarize(runs: &SuiteRuns) -> Vec<CaseSummary> {
             let Some(seeds) = grouped.get(&(case.name(), controller)) else {
                 continue;
             };
+            let twin = uncompensated_twin(controller)
+                .and_then(|twin| grouped.get(&(case.name(), twin)))
+                .unwrap_or(&empty);
+            let mut twin_ratios = Vec::new();
             let mut failures = Failures::default();
             let mut iae = Vec::new();
             let mut baseline_iae = Vec::new();
@@ -619,6 +641,9 @@ pub fn summarize(runs: &SuiteRuns) -> Vec<CaseSummary> {
                 gap_shares.extend(result.min_gap_share);
                 accuracies.extend(result.observer_accuracy);
                 equivalent_accuracies.extend(result.observer_accuracy_equivalent);
+                if let Some(RunOutcome::Completed(twin)) = twin.get(seed) {
+                    twin_ratios.extend(ratio(result.iae, twin.iae));
+                }
                 if let Some(RunOutcome::Completed(base)) = baseline.get(seed) {
                     baseline_iae.push(base.iae);
                     iae_ratios.extend(ratio(result.iae, base.iae));
@@ -640,6 +665,7 @@ pub fn summarize(runs: &SuiteRuns) -> Vec<CaseSummary> {
                 worst_seed_ratio: largest(&iae)
                     .zip(largest(&baseline_iae))
                     .and_then(|(a, b)| ratio(a, b)),
+                twin_iae_ratio_median: median(&twin_ratios),
                 solve_ratio_median: median(&solve_ratios),
                 solve_time_ratio_median: median(&time_ratios),
                 min_gap_share_median: median(&gap_shares),
@@ -740,6 +766,14 @@ pub fn check_targets(cases: &[RobustnessCase], summaries: &[CaseSummary]) -> Vec
             &held_out,
             |s| is_compensated(&s.controller) && unperturbed(s),
             |s| s.iae_ratio_median,
+            |v| v <= 1.05,
+        ),
+        check(
+            "compensated, nominal and noise-only: IAE at most 1.05 x the same controller \
+             without its compensation (median ratio; the observer or estimator does no harm)",
+            &held_out,
+            |s| is_compensated(&s.controller) && unperturbed(s),
+            |s| s.twin_iae_ratio_median,
             |v| v <= 1.05,
         ),
         check(
@@ -883,8 +917,8 @@ fn failures_cell(failures: &Failures) -> String {
 
 fn table(out: &mut String, summaries: &[&CaseSummary]) {
     out.push_str(
-        "| case | class | controller | IAE median | IAE ratio median | IAE ratio worst | worst-seed ratio | solves ratio | solve-time ratio | at min gap | accuracy median (worst) | equivalent accuracy median (worst) | failures |\n\
-         |---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n",
+        "| case | class | controller | IAE median | IAE ratio median | IAE ratio worst | worst-seed ratio | IAE ratio to uncompensated | solves ratio | solve-time ratio | at min gap | accuracy median (worst) | equivalent accuracy median (worst) | failures |\n\
+         |---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n",
     );
     for s in summaries {
         let accuracy = |median: Option<f64>, worst: Option<f64>| match (median, worst) {
@@ -893,7 +927,7 @@ fn table(out: &mut String, summaries: &[&CaseSummary]) {
         };
         let _ = writeln!(
             out,
-            "| {} | {} | {} | {:.3} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {:.3} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             s.case,
             s.class.name(),
             s.controller,
@@ -901,6 +935,7 @@ fn table(out: &mut String, summaries: &[&CaseSummary]) {
             cell(s.iae_ratio_median, 3),
             cell(s.iae_ratio_worst, 3),
             cell(s.worst_seed_ratio, 3),
+            cell(s.twin_iae_ratio_median, 3),
             cell(s.solve_ratio_median, 3),
             cell(s.solve_time_ratio_median, 3),
             percent(s.min_gap_share_median),
@@ -1153,6 +1188,60 @@ mod tests {
     }
 
     #[test]
+    fn compensated_controllers_are_paired_with_their_uncompensated_twin() {
+        assert_eq!(uncompensated_twin("rbf-mpc"), Some("mpc"));
+        assert_eq!(uncompensated_twin("kf-mpc"), Some("mpc"));
+        assert_eq!(uncompensated_twin("rbf-apet-mpc"), Some("apet-mpc"));
+        assert_eq!(uncompensated_twin("kf-apet-mpc"), Some("apet-mpc"));
+        assert_eq!(uncompensated_twin("apet-mpc"), None);
+        assert_eq!(uncompensated_twin("pid"), None);
+        let cases = vec![case("n", CaseClass::Nominal, false)];
+        let record = |controller: &str, seed, iae| RunRecord {
+            case: "n".to_owned(),
+            controller: controller.to_owned(),
+            seed,
+            outcome: completed(iae, 100, None),
+        };
+        // apet-mpc is 1.1 x mpc on both seeds; rbf-apet-mpc 1.12 x and 1.155 x mpc, so
+        // 1.12 / 1.1 and 1.155 / 1.1 = 1.018 and 1.05 x its twin apet-mpc (median 1.034).
+        let runs = SuiteRuns {
+            cases: cases.clone(),
+            runs: vec![
+                record("mpc", 0, 1.0),
+                record("mpc", 1, 2.0),
+                record("apet-mpc", 0, 1.1),
+                record("apet-mpc", 1, 2.2),
+                record("rbf-apet-mpc", 0, 1.12),
+                record("rbf-apet-mpc", 1, 2.31),
+            ],
+            wall_seconds: 1.0,
+            threads: 1,
+        };
+        let summaries = summarize(&runs);
+        let of = |name: &str| summaries.iter().find(|s| s.controller == name).unwrap();
+        let rbf = of("rbf-apet-mpc");
+        let expected = 0.5 * (1.12 / 1.1 + 2.31 / 2.2);
+        assert!((rbf.twin_iae_ratio_median.unwrap() - expected).abs() < 1e-12);
+        assert!((rbf.iae_ratio_median.unwrap() - 0.5 * (1.12 + 1.155)).abs() < 1e-12);
+        assert_eq!(of("apet-mpc").twin_iae_ratio_median, None);
+        let targets = check_targets(&cases, &summaries);
+        let against_mpc = targets
+            .iter()
+            .find(|t| {
+                t.target
+                    .starts_with("compensated, nominal and noise-only: IAE at most 1.05 x (median")
+            })
+            .unwrap();
+        let against_twin = targets
+            .iter()
+            .find(|t| t.target.contains("without its compensation"))
+            .unwrap();
+        // 1.1375 x periodic MPC misses; 1.034 x its twin holds.
+        assert_eq!((against_mpc.applies, against_mpc.holds), (1, 0));
+        assert_eq!((against_twin.applies, against_twin.holds), (1, 1));
+    }
+
+    #[test]
     fn case_files_refuse_unknown_keys_and_bad_scenarios() {
         let unknown = "[case]\nclass = \"noise\"\ntunning = true\n[scenario]\nname = \"x\"\n";
         let error = parse_case("x.toml", unknown).unwrap_err().to_string();
@@ -1185,6 +1274,7 @@ mod tests {
             solved,
             reason: None,
             solve_failed: false,
+            method: None,
             horizon: 20,
             solve_us: if solved { 10.0 } else { 0.0 },
             step_us: if solved { 12.0 } else { 1.0 },

@@ -151,6 +151,7 @@ mod tests {
             iae_ratio_median: None,
             iae_ratio_worst: None,
             worst_seed_ratio: None,
+            twin_iae_ratio_median: None,
             solve_ratio_median: None,
             solve_time_ratio_median: None,
             min_gap_share_median: None,

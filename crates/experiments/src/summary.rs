@@ -76,6 +76,13 @@ pub struct RunSummary {
     pub cost_decrease_fraction: Option<f64>,
     /// Solves that failed and fell back.
     pub failed_solves: usize,
+    /// Median active-set iterations of a solve, over the solves the active set finished
+    /// (deterministic, unlike the times, so `--check` compares it).
+    pub active_set_iterations_median: f64,
+    /// Most active-set iterations of one solve.
+    pub active_set_iterations_max: u32,
+    /// Solves the interior-point fallback finished.
+    pub interior_point_solves: usize,
     /// The horizon N of the solves (eqs. 35, 38, 39).
     pub horizon: HorizonDistribution,
 }
@@ -316,6 +323,9 @@ impl RunSummary {
             },
             cost_decrease_fraction: cost_decrease_fraction(log),
             failed_solves: metrics.failed_solves,
+            active_set_iterations_median: metrics.active_set_iterations_median,
+            active_set_iterations_max: metrics.active_set_iterations_max,
+            interior_point_solves: metrics.interior_point_solves,
             horizon: HorizonDistribution::of_log(log, floor),
         }
     }
@@ -480,6 +490,9 @@ mod tests {
                 observer_accuracy: None,
                 cost_decrease_fraction: Some(0.5),
                 failed_solves: 0,
+                active_set_iterations_median: 2.0,
+                active_set_iterations_max: 9,
+                interior_point_solves: 0,
                 horizon: HorizonDistribution {
                     floor: 15,
                     min: 15,

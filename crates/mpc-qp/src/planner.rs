@@ -6,7 +6,9 @@ use crate::dense::columns_times;
 use crate::error::{MpcError, check_finite};
 use crate::feedback::PlanFeedback;
 use crate::prediction::Prediction;
-use crate::qp::{ActiveSet, CondensedQp, QpInput, QpParameters, QpSolution, TerminalSet};
+use crate::qp::{
+    ActiveSet, CondensedQp, QpInput, QpParameters, QpSolution, SolvePath, TerminalSet,
+};
 use faer::{Mat, Side};
 use std::sync::Arc;
 use std::time::Instant;
@@ -14,7 +16,7 @@ use tracking_core::CoreError;
 use tracking_core::{
     BetweenSolves, Command, DynError, InputBounds, InputTransform, LiftedModel, LiftedState,
     LinearInputConstraint, Plan, PlanRequest, PlanStatus, Planner, Pose, PoseFrame, SharedError,
-    unwrap_angle,
+    SolveMethod, unwrap_angle,
 };
 
 /// Output dimension the planner works with: the pose `(x, y, yaw)`.
@@ -368,7 +370,7 @@ impl LiftedMpc {
             predicted: Vec::new(),
             cost: 0.0,
             status: tracking_core::PlanStatus::Solved,
-            iterations: 0,
+            method: tracking_core::SolveMethod::Direct,
             solve_time: std::time::Duration::ZERO,
         };
         self.solve_into(request, &mut plan)?;
@@ -773,7 +775,13 @@ impl LiftedMpc {
             }));
         plan.cost = cost;
         plan.status = solution.status;
-        plan.iterations = solution.iterations;
+        plan.method = match solution.path {
+            SolvePath::Unconstrained => SolveMethod::Direct,
+            SolvePath::ActiveSet { steps } => SolveMethod::ActiveSet { iterations: steps },
+            SolvePath::InteriorPoint => SolveMethod::InteriorPoint {
+                iterations: solution.iterations,
+            },
+        };
         plan.solve_time = solve_time;
     }
 

@@ -19,7 +19,7 @@ use support::{Lifting, MatrixModel, line_reference, loose_bounds};
 use tracking_core::{
     Command, ControlContext, Controller, DynError, Fallback, FallbackCause, InputBounds,
     InputTransform, Plan, PlanRequest, PlanStatus, Planner, Pose, ReferenceSample, SolveFailure,
-    Window,
+    SolveMethod, Window,
 };
 
 fn window_at(outputs: &[Vec<f64>]) -> Window<'_> {
@@ -713,7 +713,7 @@ fn fast_path_and_solver_agree_where_both_apply() {
         .solve(&request(&outputs, &reference, 20, previous, None))
         .expect("plan");
     assert_eq!(plan.status, PlanStatus::FastPath);
-    assert_eq!(plan.iterations, 0);
+    assert_eq!(plan.method, SolveMethod::Direct);
 
     let problem_input = |planner: &mut LiftedMpc| {
         // Same data as the planner forms: world-frame model, z = [x, y, yaw, 1].
@@ -750,6 +750,41 @@ fn fast_path_and_solver_agree_where_both_apply() {
     for (i, command) in plan.commands.iter().enumerate() {
         assert!((command.v - unconstrained[2 * i]).abs() < 1e-12);
         assert!((command.delta - unconstrained[2 * i + 1]).abs() < 1e-12);
+    }
+}
+
+/// The plan names the method that computed it: the active set by default (from a cold start,
+/// at least one iteration per binding row), the interior point when the active set is off,
+/// the same plan either way.
+#[test]
+fn the_plan_names_its_method_and_iterations() {
+    let reference = line_reference(0.0, 21, 5.0, 0.1);
+    let outputs = vec![vec![0.0, 0.0, 0.0]];
+    let previous = Command::new(5.0, 0.0);
+    let plan_with = |active_set_steps: u32| {
+        let model = Arc::new(kinematic(Lifting::WorldPose));
+        let mut config = MpcConfig::default();
+        config.solver.active_set_steps = active_set_steps;
+        let mut planner = LiftedMpc::new(model, config).expect("valid planner");
+        planner
+            .solve(&request(&outputs, &reference, 5, previous, None))
+            .expect("plan")
+    };
+    let active = plan_with(400);
+    let interior = plan_with(0);
+    let SolveMethod::ActiveSet { iterations } = active.method else {
+        panic!("expected the active set, got {:?}", active.method);
+    };
+    // 5 m off the line at N = 5: the rate bounds of the steering bind on every step, so the
+    // active set needs at least one row a step.
+    assert!(iterations >= 5, "{iterations} iterations");
+    assert!(
+        matches!(interior.method, SolveMethod::InteriorPoint { iterations } if iterations > 0),
+        "{:?}",
+        interior.method
+    );
+    for (a, b) in active.commands.iter().zip(&interior.commands) {
+        assert!((a.v - b.v).abs() < 1e-6 && (a.delta - b.delta).abs() < 1e-6);
     }
 }
 
@@ -1090,7 +1125,7 @@ impl Planner for FlakyPlanner {
             predicted: vec![Pose::default(); 3],
             cost: 1.0,
             status: PlanStatus::Solved,
-            iterations: 7,
+            method: SolveMethod::ActiveSet { iterations: 7 },
             solve_time: std::time::Duration::from_micros(1),
         })
     }

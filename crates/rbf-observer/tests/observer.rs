@@ -410,7 +410,7 @@ impl Planner for FixedPlanner {
             predicted: vec![Pose::default()],
             cost: 0.0,
             status: PlanStatus::Solved,
-            iterations: 0,
+            method: tracking_core::SolveMethod::Direct,
             solve_time: std::time::Duration::ZERO,
         })
     }

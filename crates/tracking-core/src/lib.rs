@@ -41,5 +41,5 @@ pub use traits::{
     BetweenSolves, ControlContext, ControlOutput, Controller, Fallback, FallbackCause,
     LOCAL_LAW_LOOKAHEAD_S, LOCAL_LAW_MIN_LOOKAHEAD_M, LiftedModel, Model, ObservedStep, Observer,
     Plan, PlanRequest, PlanStatus, Planner, Plant, PlantStep, ReferenceSample, SharedError,
-    SolveFailure, SolveInfo, SolveReason, StateEstimate, saturated_local_law,
+    SolveFailure, SolveInfo, SolveMethod, SolveReason, StateEstimate, saturated_local_law,
 };

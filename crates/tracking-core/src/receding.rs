@@ -235,7 +235,7 @@ fn plan_with_capacity(horizon: usize) -> Plan {
         predicted: Vec::with_capacity(horizon),
         cost: 0.0,
         status: crate::traits::PlanStatus::Solved,
-        iterations: 0,
+        method: crate::traits::SolveMethod::Direct,
         solve_time: std::time::Duration::ZERO,
     }
 }
@@ -447,7 +447,7 @@ impl<P: Planner, S: SolveSchedule> RecedingHorizon<P, S> {
             horizon,
             outcome: Err(SolveFailure::NoHorizon),
             cost: None,
-            iterations: 0,
+            method: crate::traits::SolveMethod::Direct,
             solve_time,
         };
         let (command, fallback) = match result {
@@ -455,7 +455,7 @@ impl<P: Planner, S: SolveSchedule> RecedingHorizon<P, S> {
                 let plan = &self.scratch;
                 info.outcome = Ok(plan.status);
                 info.cost = Some(plan.cost);
-                info.iterations = plan.iterations;
+                info.method = plan.method;
                 let command = bounds.clamp_with_rate(plan.commands[0], previous);
                 let plan_horizon = plan.commands.len();
                 let stored = &mut self.stored;

@@ -205,7 +205,7 @@ pub struct StateEstimate<'a> {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum PlanStatus {
-    /// Solved by the conic solver.
+    /// Solved (by any of the planner's methods, [`SolveMethod`]).
     Solved,
     /// The unconstrained minimiser satisfied every constraint and was used directly.
     FastPath,
@@ -213,6 +213,46 @@ pub enum PlanStatus {
     SolvedWithSlack,
     /// The solver stopped early with a usable but inaccurate solution.
     Inaccurate,
+}
+
+/// Which of a planner's methods computed a plan, with its iterations: what a solve's time is
+/// made of (a bounded solve's limit, `active_set_steps` in `mpc-qp`, is chosen from these).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SolveMethod {
+    /// No iterations: the unconstrained minimiser satisfied every constraint.
+    #[default]
+    Direct,
+    /// An active-set method, after this many iterations (rows added, dropped or swapped).
+    ActiveSet {
+        /// Iterations, at least 1.
+        iterations: u32,
+    },
+    /// An interior-point method (the fallback when the active-set method could not certify
+    /// its point), after this many iterations.
+    InteriorPoint {
+        /// Iterations.
+        iterations: u32,
+    },
+}
+
+impl SolveMethod {
+    /// The method's name as logs write it: `direct`, `active_set` or `interior_point`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Direct => "direct",
+            Self::ActiveSet { .. } => "active_set",
+            Self::InteriorPoint { .. } => "interior_point",
+        }
+    }
+
+    /// The iterations (0 for [`SolveMethod::Direct`]).
+    pub fn iterations(self) -> u32 {
+        match self {
+            Self::Direct => 0,
+            Self::ActiveSet { iterations } | Self::InteriorPoint { iterations } => iterations,
+        }
+    }
 }
 
 /// An optimal plan over the horizon.
@@ -227,8 +267,8 @@ pub struct Plan {
     pub cost: f64,
     /// How the plan was obtained.
     pub status: PlanStatus,
-    /// Solver iterations (0 on the fast path).
-    pub iterations: u32,
+    /// Which method computed it, and its iterations.
+    pub method: SolveMethod,
     /// Wall time of the update and solve.
     pub solve_time: Duration,
 }
@@ -456,8 +496,9 @@ pub struct SolveInfo {
     pub outcome: Result<PlanStatus, SolveFailure>,
     /// Optimal cost `V(k_j)`, when solved.
     pub cost: Option<f64>,
-    /// Solver iterations.
-    pub iterations: u32,
+    /// The method that computed the plan and its iterations, when solved
+    /// ([`SolveMethod::Direct`] for a failed solve).
+    pub method: SolveMethod,
     /// Wall time of the planner call.
     pub solve_time: Duration,
 }

@@ -3,6 +3,7 @@
 
 use crate::runner::RunLog;
 use serde::Serialize;
+use tracking_core::SolveMethod;
 
 /// Metrics of one run. Integrals use the trapezoid rule over the control samples.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -40,6 +41,15 @@ pub struct RunMetrics {
     pub controller_ms_total: f64,
     /// Largest control-step time, us.
     pub step_us_max: f64,
+    /// Median active-set iterations over the solves the active-set method finished (0 when
+    /// there were none): with [`Self::active_set_iterations_max`], what the solve times are
+    /// made of.
+    pub active_set_iterations_median: f64,
+    /// Most active-set iterations of one solve (0 when there were none); a bounded solve's
+    /// limit below it stops that solve.
+    pub active_set_iterations_max: u32,
+    /// Solves that the interior-point fallback finished.
+    pub interior_point_solves: usize,
     /// `1 - ||d - d_hat|| / ||d||` over the run after 2 s (stacked over steps and the three
     /// channels), when an observer ran and the disturbance was not zero.
     pub observer_accuracy: Option<f64>,
@@ -108,6 +118,20 @@ impl RunMetrics {
             .filter(|r| r.solved)
             .map(|r| r.solve_us)
             .collect();
+        let active_set_iterations: Vec<u32> = records
+            .iter()
+            .filter_map(|r| match r.method {
+                Some(SolveMethod::ActiveSet { iterations }) => Some(iterations),
+                _ => None,
+            })
+            .collect();
+        let active_set_iterations_median = quantile(
+            &active_set_iterations
+                .iter()
+                .map(|&i| f64::from(i))
+                .collect::<Vec<_>>(),
+            0.5,
+        );
         let scored = || records.iter().filter(|r| r.t >= 2.0 - 1e-9);
         let (truth, estimate): (Vec<[f64; 3]>, Vec<[f64; 3]>) = scored()
             .filter_map(|r| r.d_hat.map(|d_hat| (r.d_true, d_hat)))
@@ -133,6 +157,12 @@ impl RunMetrics {
             solve_ms_total: solve_times.iter().sum::<f64>() / 1e3,
             controller_ms_total: records.iter().map(|r| r.step_us).sum::<f64>() / 1e3,
             step_us_max: records.iter().map(|r| r.step_us).fold(0.0, f64::max),
+            active_set_iterations_median,
+            active_set_iterations_max: active_set_iterations.iter().copied().max().unwrap_or(0),
+            interior_point_solves: records
+                .iter()
+                .filter(|r| matches!(r.method, Some(SolveMethod::InteriorPoint { .. })))
+                .count(),
             observer_accuracy: rbf_observer::observer_accuracy(&truth, &estimate).ok(),
             observer_accuracy_equivalent: rbf_observer::observer_accuracy(&equivalent, &estimate)
                 .ok(),
@@ -168,6 +198,7 @@ mod tests {
             solved: solve_us.is_some(),
             reason: None,
             solve_failed: false,
+            method: None,
             horizon: 0,
             solve_us: solve_us.unwrap_or(0.0),
             step_us,
@@ -199,6 +230,34 @@ mod tests {
         assert!((metrics.step_us_max - 320.0).abs() < 1e-12);
         assert!((metrics.solve_us_max - 300.0).abs() < 1e-12);
         assert!((metrics.solve_us_median - 200.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn solve_methods_are_counted_by_kind() {
+        let with = |step: usize, method: Option<SolveMethod>| crate::runner::StepRecord {
+            method,
+            ..record(step, method.map(|_| 10.0), 12.0)
+        };
+        let log = RunLog {
+            controller: "x".to_owned(),
+            control_dt: 0.1,
+            records: vec![
+                with(0, Some(SolveMethod::ActiveSet { iterations: 7 })),
+                with(1, Some(SolveMethod::Direct)),
+                with(2, Some(SolveMethod::InteriorPoint { iterations: 12 })),
+                with(3, None),
+                with(4, Some(SolveMethod::ActiveSet { iterations: 2 })),
+                with(5, Some(SolveMethod::ActiveSet { iterations: 3 })),
+            ],
+            events: Vec::new(),
+        };
+        let metrics = RunMetrics::from_log(&log);
+        // Active-set solves 7, 2 and 3: median 3, most 7; the interior-point solve's 12
+        // iterations are not active-set iterations.
+        assert_eq!(metrics.active_set_iterations_max, 7);
+        assert!((metrics.active_set_iterations_median - 3.0).abs() < 1e-12);
+        assert_eq!(metrics.interior_point_solves, 1);
+        assert_eq!(metrics.solves, 5);
     }
 
     #[test]

@@ -40,7 +40,9 @@ pub const LOG_COLUMNS: [&str; 28] = [
 
 /// The run log as CSV text (`LOG_COLUMNS`, then the yaw channels of the disturbance as
 /// `d_hat_yaw,d_true_yaw,fallback`, then the disturbance's output-equivalent effect
-/// `d_equivalent_x,d_equivalent_y,d_equivalent_yaw`).
+/// `d_equivalent_x,d_equivalent_y,d_equivalent_yaw`, then the solve's method
+/// `solve_method` (`direct`, `active_set` or `interior_point`) and its `solve_iterations`,
+/// both empty without a successful solve).
 ///
 /// # Errors
 /// [`TrackingError::Csv`] if the CSV writer fails.
@@ -54,6 +56,8 @@ pub fn log_to_csv(log: &RunLog) -> Result<Vec<u8>, TrackingError> {
         "d_equivalent_x",
         "d_equivalent_y",
         "d_equivalent_yaw",
+        "solve_method",
+        "solve_iterations",
     ]);
     writer.write_record(&header)?;
     let number = |value: f64| value.to_string();
@@ -97,6 +101,10 @@ pub fn log_to_csv(log: &RunLog) -> Result<Vec<u8>, TrackingError> {
             number(r.d_equivalent[0]),
             number(r.d_equivalent[1]),
             number(r.d_equivalent[2]),
+            r.method.map(|m| m.name().to_owned()).unwrap_or_default(),
+            r.method
+                .map(|m| m.iterations().to_string())
+                .unwrap_or_default(),
         ];
         writer.write_record(&row)?;
     }

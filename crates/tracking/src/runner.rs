@@ -4,7 +4,7 @@ use serde::Serialize;
 use std::time::{Duration, Instant};
 use tracking_core::{
     Command, ControlContext, ControlOutput, Controller, ObservedStep, Observer, Plant, PlantStep,
-    Pose, ReferenceSample, SolveReason, Window, unwrap_angle,
+    Pose, ReferenceSample, SolveMethod, SolveReason, Window, unwrap_angle,
 };
 
 /// Settings of one closed-loop run.
@@ -65,6 +65,9 @@ pub struct StepRecord {
     pub reason: Option<SolveReason>,
     /// Whether the solve failed (the controller fell back).
     pub solve_failed: bool,
+    /// The method that computed this step's plan and its iterations (`None` without a solve
+    /// or when it failed).
+    pub method: Option<SolveMethod>,
     /// Horizon of the plan in force after this step.
     pub horizon: usize,
     /// Wall time of the solve, microseconds (0 without a solve).
@@ -321,6 +324,7 @@ fn step_record(
         solved: solve.is_some(),
         reason: solve.map(|s| s.reason),
         solve_failed: solve.is_some_and(|s| s.outcome.is_err()),
+        method: solve.filter(|s| s.outcome.is_ok()).map(|s| s.method),
         horizon: output.horizon,
         solve_us: solve.map_or(0.0, |s| duration_us(s.solve_time)),
         step_us: 0.0,
@@ -386,7 +390,7 @@ mod tests {
                     horizon: 5,
                     outcome: Ok(tracking_core::PlanStatus::Solved),
                     cost: Some(1.0),
-                    iterations: 1,
+                    method: tracking_core::SolveMethod::ActiveSet { iterations: 1 },
                     solve_time: Duration::from_micros(10),
                 }),
                 horizon: 5,
@@ -426,6 +430,12 @@ mod tests {
         assert!((last.pose.y - 0.1).abs() < 1e-12);
         assert!((last.lateral_error - (0.1 - 1.0)).abs() < 1e-12);
         assert_eq!(log.records.iter().filter(|r| r.solved).count(), 4);
+        // The controller's solve method reaches the log on the steps it solved, only there.
+        for record in &log.records {
+            let expected = (record.step % 3 == 0)
+                .then_some(tracking_core::SolveMethod::ActiveSet { iterations: 1 });
+            assert_eq!(record.method, expected, "step {}", record.step);
+        }
         assert!((last.d_true[1] - 0.01).abs() < 1e-12);
     }
 }

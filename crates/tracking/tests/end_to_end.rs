@@ -283,7 +283,7 @@ fn csv_log_reads_back_with_one_row_per_step() {
             .iter()
             .map(str::to_owned)
             .collect();
-        assert_eq!(header.len(), output::LOG_COLUMNS.len() + 6);
+        assert_eq!(header.len(), output::LOG_COLUMNS.len() + 8);
         assert_eq!(&header[..output::LOG_COLUMNS.len()], output::LOG_COLUMNS);
         assert_eq!(
             &header[output::LOG_COLUMNS.len()..],
@@ -293,7 +293,9 @@ fn csv_log_reads_back_with_one_row_per_step() {
                 "fallback",
                 "d_equivalent_x",
                 "d_equivalent_y",
-                "d_equivalent_yaw"
+                "d_equivalent_yaw",
+                "solve_method",
+                "solve_iterations"
             ]
         );
         let column = |name: &str| header.iter().position(|h| h == name).unwrap();
@@ -318,7 +320,22 @@ fn csv_log_reads_back_with_one_row_per_step() {
                 Some(d_hat) => assert_eq!(number(row, "d_hat_yaw"), d_hat[2]),
                 None => assert_eq!(&row[column("d_hat_yaw")], ""),
             }
+            match record.method {
+                Some(method) => {
+                    assert_eq!(&row[column("solve_method")], method.name());
+                    assert_eq!(
+                        row[column("solve_iterations")].parse::<u32>().unwrap(),
+                        method.iterations()
+                    );
+                }
+                None => {
+                    assert_eq!(&row[column("solve_method")], "");
+                    assert_eq!(&row[column("solve_iterations")], "");
+                }
+            }
         }
         assert_eq!(&rows[0][column("reason")], "initial");
+        // From the 5 m start the first solve's bounds bind: the active set computed it.
+        assert_eq!(&rows[0][column("solve_method")], "active_set");
     }
 }
