@@ -295,7 +295,56 @@ pub fn trigger_counts_section(summary: &Summary) -> String {
          event-triggered controller's total over periodic MPC's."
     );
     let _ = writeln!(out, "\n{}", time_ratio_sentence(summary));
+    let _ = writeln!(out, "\n{}", per_solve_sentence(summary));
     out
+}
+
+/// The issue-11 target on the solve time of every run: at most this p99 per solve, us.
+pub const SOLVE_P99_TARGET_US: f64 = 150.0;
+
+/// Which runs keep the per-solve p99 within [`SOLVE_P99_TARGET_US`], and for the others their
+/// p99 and the most active-set iterations one of their solves took, beside the most any run
+/// within the target took: what the slow solves are made of.
+fn per_solve_sentence(summary: &Summary) -> String {
+    let (within, above): (Vec<&RunSummary>, Vec<&RunSummary>) = summary
+        .runs
+        .iter()
+        .partition(|r| r.timings.solve_us_p99 <= SOLVE_P99_TARGET_US);
+    let most_within = within
+        .iter()
+        .map(|r| r.active_set_iterations_max)
+        .max()
+        .unwrap_or(0);
+    let interior_point: usize = summary.runs.iter().map(|r| r.interior_point_solves).sum();
+    let mut sentence = format!(
+        "Per solve: the p99 is at most {SOLVE_P99_TARGET_US:.0} us in {} of {} runs, whose solves \
+         took at most {most_within} active-set iterations each",
+        within.len(),
+        summary.runs.len()
+    );
+    if above.is_empty() {
+        sentence.push('.');
+    } else {
+        let listed: Vec<String> = above
+            .iter()
+            .map(|r| {
+                format!(
+                    "{}{} {} {} ({:.1} us, up to {} iterations)",
+                    r.scenario,
+                    if r.disturbed { " (disturbed)" } else { "" },
+                    r.controller,
+                    r.settings,
+                    r.timings.solve_us_p99,
+                    r.active_set_iterations_max
+                )
+            })
+            .collect();
+        sentence.push_str(&format!("; above it: {}.", listed.join(", ")));
+    }
+    sentence.push_str(&format!(
+        " {interior_point} solves of the reproduction fell through to the interior-point solver."
+    ));
+    sentence
 }
 
 /// The issue-11 targets of APET-MPC's total solve time against periodic MPC's: at most this
@@ -1880,6 +1929,41 @@ mod tests {
         // Without periodic MPC there is nothing to compare.
         let alone = time_ratio_sentence(&made_up(vec![timed("apet-mpc", false, 5.0, 5.0)]));
         assert!(alone.starts_with("No APET-MPC run"), "{alone}");
+    }
+
+    #[test]
+    fn the_per_solve_sentence_names_the_runs_above_the_target() {
+        let timed = |controller: &str, p99: f64, iterations: u32, interior_point: usize| {
+            let mut r = run(controller, "default", 1.0, 0.5);
+            r.timings.solve_us_p99 = p99;
+            r.active_set_iterations_max = iterations;
+            r.interior_point_solves = interior_point;
+            r
+        };
+        let text = per_solve_sentence(&made_up(vec![
+            timed("mpc", 40.0, 12, 0),
+            timed("apet-mpc", 150.0, 30, 1),
+            timed("rbf-apet-mpc", 210.0, 66, 2),
+        ]));
+        assert!(
+            text.contains("at most 150 us in 2 of 3 runs, whose solves took at most 30"),
+            "{text}"
+        );
+        assert!(
+            text.contains("above it: line rbf-apet-mpc default (210.0 us, up to 66 iterations)."),
+            "{text}"
+        );
+        assert!(
+            text.contains(" 3 solves of the reproduction fell through"),
+            "{text}"
+        );
+        let all = per_solve_sentence(&made_up(vec![timed("mpc", 40.0, 12, 0)]));
+        assert!(
+            all.contains(
+                "in 1 of 1 runs, whose solves took at most 12 active-set iterations each."
+            ),
+            "{all}"
+        );
     }
 
     #[test]
