@@ -125,13 +125,10 @@ impl RunMetrics {
                 _ => None,
             })
             .collect();
-        let active_set_iterations_median = quantile(
-            &active_set_iterations
-                .iter()
-                .map(|&i| f64::from(i))
-                .collect::<Vec<_>>(),
-            0.5,
-        );
+        let iterations_as_reals: Vec<f64> = active_set_iterations
+            .iter()
+            .map(|&i| f64::from(i))
+            .collect();
         let scored = || records.iter().filter(|r| r.t >= 2.0 - 1e-9);
         let (truth, estimate): (Vec<[f64; 3]>, Vec<[f64; 3]>) = scored()
             .filter_map(|r| r.d_hat.map(|d_hat| (r.d_true, d_hat)))
@@ -157,7 +154,7 @@ impl RunMetrics {
             solve_ms_total: solve_times.iter().sum::<f64>() / 1e3,
             controller_ms_total: records.iter().map(|r| r.step_us).sum::<f64>() / 1e3,
             step_us_max: records.iter().map(|r| r.step_us).fold(0.0, f64::max),
-            active_set_iterations_median,
+            active_set_iterations_median: quantile(&iterations_as_reals, 0.5),
             active_set_iterations_max: active_set_iterations.iter().copied().max().unwrap_or(0),
             interior_point_solves: records
                 .iter()
