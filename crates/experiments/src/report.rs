@@ -329,9 +329,8 @@ fn per_solve_sentence(summary: &Summary) -> String {
             .iter()
             .map(|r| {
                 format!(
-                    "{}{} {} {} ({:.1} us, up to {} iterations)",
-                    r.scenario,
-                    if r.disturbed { " (disturbed)" } else { "" },
+                    "{} {} {} ({:.1} us, up to {} iterations)",
+                    path_label(r),
                     r.controller,
                     r.settings,
                     r.timings.solve_us_p99,
@@ -365,6 +364,15 @@ fn time_ratio(run: &RunSummary, mpc: &RunSummary) -> String {
     }
 }
 
+/// A run's path as the report's sentences name it: `line`, `line (disturbed)`.
+fn path_label(run: &RunSummary) -> String {
+    format!(
+        "{}{}",
+        run.scenario,
+        if run.disturbed { " (disturbed)" } else { "" }
+    )
+}
+
 /// APET-MPC's total solve time against periodic MPC's on each default run, with the targets
 /// ([`NOMINAL_TIME_RATIO_TARGET`], [`DISTURBED_TIME_RATIO_TARGET`]) met or missed, and the
 /// controller time (trigger, lifting, observer, QP) beside it.
@@ -388,11 +396,7 @@ fn time_ratio_sentence(summary: &Summary) -> String {
         } else {
             NOMINAL_TIME_RATIO_TARGET
         };
-        let label = format!(
-            "{}{}",
-            run.scenario,
-            if run.disturbed { " (disturbed)" } else { "" }
-        );
+        let label = path_label(run);
         let controller_ratio = if mpc.timings.controller_ms_total > 0.0 {
             format!(
                 "; controller time {:.0} %",
