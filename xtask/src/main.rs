@@ -72,9 +72,78 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(error) => {
-            // One line naming the problem, with its causes.
-            eprintln!("error: {error:#}");
+            eprintln!("error: {}", one_line_report(&error));
             ExitCode::FAILURE
         }
+    }
+}
+
+/// One line naming the problem with its causes, each cause once. The library crates' messages
+/// end with their source's message (so a caller printing `{}` sees the whole reason) and also
+/// return it from `source()`; `anyhow`'s `{:#}` would print that tail twice, so a cause whose
+/// message the line already ends with is left out.
+fn one_line_report(error: &anyhow::Error) -> String {
+    let mut line = String::new();
+    let mut previous = String::new();
+    for cause in error.chain() {
+        let message = cause.to_string();
+        if !previous.ends_with(&message) {
+            if !line.is_empty() {
+                line.push_str(": ");
+            }
+            line.push_str(&message);
+        }
+        previous = message;
+    }
+    line
+}
+
+#[cfg(test)]
+mod tests {
+    use super::one_line_report;
+
+    /// A library-style error: its message ends with its source's, which it also returns.
+    #[derive(Debug)]
+    struct Outer(Inner);
+
+    #[derive(Debug)]
+    struct Inner;
+
+    impl std::fmt::Display for Outer {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            write!(f, "model file m.bin: {}", self.0)
+        }
+    }
+
+    impl std::fmt::Display for Inner {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            f.write_str("payload is 76 bytes, its header declares 29569")
+        }
+    }
+
+    impl std::error::Error for Outer {
+        fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+            Some(&self.0)
+        }
+    }
+
+    impl std::error::Error for Inner {}
+
+    #[test]
+    fn a_cause_the_message_already_ends_with_is_printed_once() {
+        let error = anyhow::Error::new(Outer(Inner)).context("cannot load the model");
+        assert_eq!(
+            one_line_report(&error),
+            "cannot load the model: model file m.bin: payload is 76 bytes, its header declares 29569"
+        );
+    }
+
+    #[test]
+    fn a_cause_the_message_does_not_repeat_is_kept() {
+        let error = anyhow::anyhow!("missing column \"run\"").context("cannot read data set d.csv");
+        assert_eq!(
+            one_line_report(&error),
+            "cannot read data set d.csv: missing column \"run\""
+        );
     }
 }

@@ -101,6 +101,21 @@ impl Drop for Scratch {
     }
 }
 
+/// The arguments of `xtask track` with `mpc` on `scenario` and `model`, writing to `out`.
+fn track_with_model<'a>(scenario: &'a str, model: &'a str, out: &'a str) -> [&'a str; 9] {
+    [
+        "track",
+        "--scenario",
+        scenario,
+        "--controller",
+        "mpc",
+        "--model",
+        model,
+        "--out",
+        out,
+    ]
+}
+
 fn text(path: &Path) -> String {
     path.to_str().unwrap().to_owned()
 }
@@ -121,6 +136,26 @@ fn track_with_a_missing_scenario_file_fails_naming_it() {
             &out,
         ],
         &["no_such_scenario.toml"],
+    );
+}
+
+#[test]
+fn track_with_a_truncated_model_file_names_the_reason_once() {
+    let scratch = Scratch::new("track-truncated-model");
+    let scenario = text(&scratch.write("line.toml", &line_scenario_text()));
+    let bytes = std::fs::read(model_path()).unwrap();
+    let truncated = scratch.path("truncated.bin");
+    std::fs::write(&truncated, &bytes[..100]).unwrap();
+    let out = text(&scratch.path("out"));
+    let model = text(&truncated);
+    let stderr = scratch.expect_failure(
+        &track_with_model(&scenario, &model, &out),
+        &["truncated.bin", "its header declares"],
+    );
+    assert_eq!(
+        stderr.matches("its header declares").count(),
+        1,
+        "the cause is repeated: {stderr:?}"
     );
 }
 
@@ -154,17 +189,7 @@ fn track_with_an_unknown_scenario_key_fails_naming_it() {
     let model = text(&model_path());
     let out = text(&scratch.path("out"));
     scratch.expect_failure(
-        &[
-            "track",
-            "--scenario",
-            &scenario,
-            "--controller",
-            "mpc",
-            "--model",
-            &model,
-            "--out",
-            &out,
-        ],
+        &track_with_model(&scenario, &model, &out),
         &["mystery_setting", "broken.toml"],
     );
 }
