@@ -2,8 +2,7 @@
 //! rate (0.1 s), mirrored, fitted with a lifting the caller passes in (the repository's is
 //! `fixtures/liftings/control.toml`, which `cargo xtask` reads) under the stability
 //! constraint (`rho(A) <= 1`); and the committed control model of the `car` preset, fitted
-//! the same way on generated near-operation data but with the stability option the
-//! reproduction was measured with ([`SHIPPED_CONTROL_STABILITY`]).
+//! by the same recipe on generated near-operation data.
 
 use crate::ExperimentsError;
 use crate::models::{SymmetryCopies, with_symmetry_copies};
@@ -42,22 +41,8 @@ pub const CONTROL_SYMMETRY: SymmetryCopies = SymmetryCopies {
 /// # Errors
 /// The wrapped error of data generation or of the fit.
 pub fn fit_control_model(seed: u64, lifting: &ModelSpec) -> Result<KoopmanModel, ExperimentsError> {
-    fit_control_model_with(
-        generate(&control_data_config(seed))?,
-        lifting,
-        SHIPPED_CONTROL_STABILITY,
-    )
+    fit_control_model_to(generate(&control_data_config(seed))?, lifting)
 }
-
-/// Stability option of the committed control model `fixtures/models/control_car.bin` (and of
-/// the reproduction, which fits the same model): the constrained least squares stopped at its
-/// first stable iterate (spectral radius 1.010904 -> 0.9999995, one-step residual +0.8 %).
-/// It is not the recipe's [`CONTROL_STABILITY`]: on the robustness suite this fit's
-/// closed-loop IAE departs from the unconstrained fit's by -93 % to +101 % (the circle and
-/// the noise-free S-curve), which the reproduction's and the suite's tuning results were
-/// measured with; docs/notes/koopman-edmd-stable-fits.md, "The optimum over the stable set".
-/// `cargo xtask fixtures` writes the model.
-pub const SHIPPED_CONTROL_STABILITY: Stability = Stability::ConstrainedLeastSquares;
 
 /// Model sample time of the controllers' model, s (horizon 20 = 2 s).
 pub const CONTROL_DT: f64 = 0.1;
