@@ -185,8 +185,12 @@ proptest! {
             prop_assert_eq!(report.radius_after, rho);
             let cuts = KoopmanModel::fit(&data, &spec_with(first_stable)).expect("fit");
             let cut_residual = cuts.training().stability.clone().expect("report").residual_after;
+            // To rounding: the clusters descent starts at the optimum and reaches the same
+            // point by another sequence of operations (seed 1692, growth 1.0100124574116087:
+            // 2.3e-11 relative above it), so the bound is 1e-9 relative, far below any real
+            // loss of a stable fit.
             prop_assert!(
-                report.residual_after <= cut_residual * (1.0 + 1e-12),
+                report.residual_after <= cut_residual * (1.0 + 1e-9),
                 "{optimum:?} {} > {cut_residual}",
                 report.residual_after
             );

@@ -262,6 +262,35 @@ impl SelectedStreams {
     }
 }
 
+/// Longest record, and longest decompressed chunk, that [`import_mcap`] reads: 256 MiB. A
+/// rosbag2 recording's chunks are a few MiB and its messages smaller; a length beyond this is a
+/// damaged file.
+pub const MCAP_RECORD_LIMIT: usize = 1 << 28;
+
+/// Walks every record of `bytes` with the record and decompressed chunk lengths capped at
+/// [`MCAP_RECORD_LIMIT`] and each chunk's CRC (when it has one) checked before its records are
+/// read. The `mcap` crate's `MessageStream` sizes its buffers from the lengths the file
+/// declares, so a corrupted length would otherwise make it allocate without bound (a capacity
+/// overflow panic, or an aborted allocation) instead of reporting the damage.
+fn check_record_lengths(bytes: &[u8]) -> Result<(), mcap::McapError> {
+    use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_record_length_limit(MCAP_RECORD_LIMIT)
+            .with_prevalidate_chunk_crcs(true),
+    );
+    let mut rest = bytes;
+    while let Some(event) = reader.next_event() {
+        if let LinearReadEvent::ReadRequest(need) = event? {
+            let len = need.min(rest.len());
+            reader.insert(len).copy_from_slice(&rest[..len]);
+            reader.notify_read(len);
+            rest = &rest[len..];
+        }
+    }
+    Ok(())
+}
+
 /// Reads a rosbag2 MCAP recording (chunked or not, uncompressed or zstd) from its bytes, and
 /// resamples the pose and command topics into a data set.
 ///
@@ -271,7 +300,8 @@ impl SelectedStreams {
 ///
 /// # Errors
 /// [`RecordingError::NotMcap`] for bytes without the MCAP magic; [`RecordingError::Truncated`]
-/// for a file that ends early or does not parse; [`RecordingError::Empty`] for a bag without
+/// for a file that ends early or does not parse, a chunk whose CRC does not match its records,
+/// or a record or decompressed chunk longer than [`MCAP_RECORD_LIMIT`]; [`RecordingError::Empty`] for a bag without
 /// messages; [`RecordingError::MissingTopic`]; [`RecordingError::UnknownMessageType`] and
 /// [`RecordingError::UnknownEncoding`] for a topic that is not a supported pose or command;
 /// [`RecordingError::MalformedMessage`] for a message that does not decode;
@@ -291,6 +321,7 @@ pub fn import_mcap(bytes: &[u8], config: &BagImportConfig) -> Result<Import, Rec
     let truncated = |error: mcap::McapError| RecordingError::Truncated {
         reason: error.to_string(),
     };
+    check_record_lengths(bytes).map_err(truncated)?;
     let stream = mcap::MessageStream::new(bytes).map_err(truncated)?;
     let mut streams = SelectedStreams {
         topics: BTreeMap::new(),

@@ -739,3 +739,82 @@ fn bad_settings_and_too_short_recordings_are_typed_errors() {
         "{result:?}"
     );
 }
+
+/// A small deterministic generator for the mutation test (xorshift64*), so the test needs no
+/// random-number crate and every run mutates the same way.
+struct Mutator(u64);
+
+impl Mutator {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
+    }
+
+    fn below(&mut self, n: usize) -> usize {
+        (self.next() % n as u64) as usize
+    }
+
+    /// `bag` with one of: up to four bytes flipped, a truncation, up to 16 random bytes
+    /// inserted, or up to 16 bytes deleted.
+    fn mutate(&mut self, bag: &[u8]) -> Vec<u8> {
+        let mut bytes = bag.to_vec();
+        match self.below(4) {
+            0 => {
+                for _ in 0..=self.below(4) {
+                    let at = self.below(bytes.len());
+                    bytes[at] ^= (1 + self.below(255)) as u8;
+                }
+            }
+            1 => bytes.truncate(self.below(bytes.len())),
+            2 => {
+                let at = self.below(bytes.len());
+                let inserted: Vec<u8> = (0..=self.below(16)).map(|_| self.next() as u8).collect();
+                bytes.splice(at..at, inserted);
+            }
+            _ => {
+                let at = self.below(bytes.len());
+                let end = (at + 1 + self.below(16)).min(bytes.len());
+                bytes.drain(at..end);
+            }
+        }
+        bytes
+    }
+}
+
+#[test]
+fn ten_thousand_damaged_bags_are_refused_or_read_as_the_original() {
+    // A damaged length field used to make the mcap reader allocate what the file declared (a
+    // capacity-overflow panic or an aborted allocation) and a flipped message byte was imported
+    // as data; now every chunk's CRC and every record length is checked first.
+    let mut mutator = Mutator(0x9e37_79b9_7f4a_7c15);
+    let mut refused = 0;
+    for compression in [BagCompression::Zstd, BagCompression::None] {
+        let drive = CircleDrive {
+            duration: 1.0,
+            ..fixture_drive()
+        };
+        let bag = circle_bag(
+            &drive,
+            MessageType::Odometry,
+            MessageType::AckermannDriveStamped,
+            TwistAngular::SteeringAngle,
+            compression,
+        )
+        .unwrap();
+        let original = import_mcap(&bag, &config(0.1)).unwrap();
+        for _ in 0..5_000 {
+            let damaged = mutator.mutate(&bag);
+            match import_mcap(&damaged, &config(0.1)) {
+                Ok(import) => assert_eq!(
+                    import.dataset, original.dataset,
+                    "a damaged bag was read as other data"
+                ),
+                Err(_) => refused += 1,
+            }
+        }
+    }
+    // Most damage is refused; what is read (a byte of the summary or of padding) is the original.
+    assert!(refused > 9_000, "only {refused} of 10,000 refused");
+}

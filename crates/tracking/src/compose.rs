@@ -397,6 +397,33 @@ pub fn build_controller_recording(
     })
 }
 
+/// Whether `model` can drive the controllers on `scenario`: its sample time is the scenario's
+/// `run.control_dt` and it maps `(v, delta)` to `(x, y, yaw)`.
+///
+/// # Errors
+/// [`TrackingError::ModelMismatch`] naming what does not fit.
+pub fn check_model_fits(scenario: &Scenario, model: &dyn LiftedModel) -> Result<(), TrackingError> {
+    let dt = scenario.run.control_dt;
+    let model_dt = model.sample_time();
+    if (model_dt - dt).abs() > 1e-9 * dt {
+        return Err(TrackingError::ModelMismatch {
+            reason: format!(
+                "model sample time {model_dt} s differs from the scenario's run.control_dt {dt} s"
+            ),
+        });
+    }
+    if model.output_dim() != 3 || model.input_dim() != 2 {
+        return Err(TrackingError::ModelMismatch {
+            reason: format!(
+                "the controllers need a model from (v, delta) to (x, y, yaw); this one has {} inputs and {} outputs",
+                model.input_dim(),
+                model.output_dim()
+            ),
+        });
+    }
+    Ok(())
+}
+
 /// Runs controller `kind` with parameters `config` on `scenario` in closed loop.
 ///
 /// # Errors
@@ -422,6 +449,7 @@ pub fn run_scenario_recording(
     model: Arc<dyn LiftedModel>,
     recorder: Option<&MakeRecorder>,
 ) -> Result<RunLog, TrackingError> {
+    check_model_fits(scenario, model.as_ref())?;
     let preset = scenario.plant.preset;
     let reference = scenario.reference.build(preset.wheelbase())?;
     let mut plant = VehiclePlant::new(scenario.plant.clone())?;

@@ -317,24 +317,8 @@ impl LiveController {
     ) -> Result<Self, TrackingError> {
         config.validate()?;
         scenario.validate()?;
+        crate::compose::check_model_fits(scenario, model.as_ref())?;
         let dt = scenario.run.control_dt;
-        let model_dt = model.sample_time();
-        if (model_dt - dt).abs() > 1e-9 * dt {
-            return Err(TrackingError::ModelMismatch {
-                reason: format!(
-                    "model sample time {model_dt} s differs from the scenario's run.control_dt {dt} s"
-                ),
-            });
-        }
-        if model.output_dim() != 3 || model.input_dim() != 2 {
-            return Err(TrackingError::ModelMismatch {
-                reason: format!(
-                    "the controllers need a model from (v, delta) to (x, y, yaw); this one has {} inputs and {} outputs",
-                    model.input_dim(),
-                    model.output_dim()
-                ),
-            });
-        }
         let (reference, reference_speed) = match reference {
             LiveReference::Scenario => (
                 ReferenceSource::Path(

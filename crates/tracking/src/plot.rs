@@ -77,8 +77,10 @@ pub enum PlotError {
         /// Height of one grid cell in pixels.
         cell_height: u32,
     },
-    /// A fixed y range must be finite with `lower < upper`.
-    #[error("panel {panel:?} has y range ({lower}, {upper}); it must be finite with lower < upper")]
+    /// A fixed y range must lie within `-/+` [`PLOT_LIMIT`] with `lower < upper`.
+    #[error(
+        "panel {panel:?} has y range ({lower}, {upper}); it must lie within -/+ 1e15 with lower < upper"
+    )]
     InvalidYRange {
         /// Title of the offending panel.
         panel: String,
@@ -174,11 +176,12 @@ impl Series {
         Self::new(label, points, SeriesStyle::Markers)
     }
 
+    /// The points a figure draws: finite, and within [`PLOT_LIMIT`] in both coordinates.
     fn finite_points(&self) -> impl Iterator<Item = (f64, f64)> + '_ {
         self.points
             .iter()
             .copied()
-            .filter(|(x, y)| x.is_finite() && y.is_finite())
+            .filter(|(x, y)| x.abs() <= PLOT_LIMIT && y.abs() <= PLOT_LIMIT)
     }
 }
 
@@ -455,7 +458,7 @@ fn validate(figure: &Figure) -> Result<(), PlotError> {
         let Some((lower, upper)) = panel.y_range else {
             continue;
         };
-        if !(lower.is_finite() && upper.is_finite() && lower < upper) {
+        if !(lower.abs() <= PLOT_LIMIT && upper.abs() <= PLOT_LIMIT && lower < upper) {
             return Err(PlotError::InvalidYRange {
                 panel: panel.title.clone(),
                 lower,
@@ -781,6 +784,12 @@ fn clip_polyline(
     pieces
 }
 
+/// Largest coordinate magnitude a figure draws, 1e15 (a diverged run's log can hold values up
+/// to `f64::MAX`; padding such a range overflows to infinity, on which plotters' tick search
+/// does not end). Points beyond it are left out of the figure as non-finite ones are; the log
+/// keeps them.
+pub const PLOT_LIMIT: f64 = 1e15;
+
 /// `(min, max)` of the values, or `None` if there are none; callers pass finite values only.
 fn finite_extent(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
     values.fold(None, |extent, value| match extent {
@@ -1017,6 +1026,20 @@ fn legend_placement(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn points_beyond_the_plot_limit_are_left_out_and_such_a_range_is_refused() {
+        let series = Series::line("far", vec![(0.0, 1.0), (1.0, 1e308), (2.0, -1e308)]);
+        let mut panel = Panel::new("diverged", "t [s]", "y [m]").with_series(series);
+        let figure = |panel: &Panel| Figure::grid("far", 1, vec![panel.clone()]);
+        // Drawn from the one point within the limit (before the limit this did not return).
+        assert!(render_svg(&figure(&panel)).unwrap().contains("<svg"));
+        panel.y_range = Some((-1e308, 1e308));
+        assert!(matches!(
+            render_svg(&figure(&panel)),
+            Err(PlotError::InvalidYRange { .. })
+        ));
+    }
 
     #[test]
     fn padded_range_adds_five_percent_per_side() {

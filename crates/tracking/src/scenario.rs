@@ -238,6 +238,11 @@ impl ObserverSpec {
     }
 }
 
+/// Most control steps one run takes, 1,000,000 (28 hours at 0.1 s): the log is allocated for
+/// the whole run up front, so a duration or step that gives more is refused when the scenario
+/// is read rather than failing an allocation.
+pub const MAX_RUN_STEPS: usize = 1_000_000;
+
 impl Scenario {
     /// Parses a scenario from TOML text.
     ///
@@ -307,6 +312,14 @@ impl Scenario {
                 reason: format!(
                     "run.control_dt must lie in (0, duration], got {}",
                     run.control_dt
+                ),
+            });
+        }
+        let steps = run.duration / run.control_dt;
+        if steps > MAX_RUN_STEPS as f64 {
+            return Err(TrackingError::Scenario {
+                reason: format!(
+                    "run.duration / run.control_dt gives {steps:.3e} steps; a run takes at most {MAX_RUN_STEPS}"
                 ),
             });
         }

@@ -339,3 +339,28 @@ fn csv_log_reads_back_with_one_row_per_step() {
         assert_eq!(&rows[0][column("solve_method")], "active_set");
     }
 }
+
+#[test]
+fn a_control_step_other_than_the_models_is_refused_before_the_plant_runs() {
+    // 1e6 s steps used to integrate the plant for 1e6 s per step before anything checked the
+    // model's 0.1 s.
+    let mut scenario = scenario("line.toml");
+    scenario.run.duration = 1e6;
+    scenario.run.control_dt = 1e6;
+    scenario.validate().unwrap();
+    let result = run_scenario(
+        &scenario,
+        ControllerKind::by_name("mpc").unwrap(),
+        &scenario.controller,
+        model(),
+    );
+    match result {
+        Err(tracking::TrackingError::ModelMismatch { reason }) => {
+            assert!(
+                reason.contains("0.1") && reason.contains("1000000"),
+                "{reason}"
+            )
+        }
+        other => panic!("expected a model mismatch, got {:?}", other.map(|_| ())),
+    }
+}

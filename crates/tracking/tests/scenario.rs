@@ -152,6 +152,21 @@ fn invalid_run_settings_are_scenario_errors() {
     let reason = scenario_reason(Scenario::from_toml(&control_dt));
     assert!(reason.contains("control_dt"), "{reason}");
 
+    // More steps than a run's log can hold: refused when read (it used to abort the process
+    // on the log's allocation).
+    for (from, to) in [
+        ("duration = 30.0", "duration = 1e12"),
+        ("control_dt = 0.1", "control_dt = 1e-9"),
+    ] {
+        let long = text.replace(from, to);
+        assert_ne!(long, text);
+        let reason = scenario_reason(Scenario::from_toml(&long));
+        assert!(
+            reason.contains("steps") && reason.contains("1000000"),
+            "{reason}"
+        );
+    }
+
     let pose = text.replace(
         "initial_pose = [0.0, 0.0, 0.0]",
         "initial_pose = [0.0, nan, 0.0]",
