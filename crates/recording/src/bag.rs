@@ -301,9 +301,10 @@ fn check_record_lengths(bytes: &[u8]) -> Result<(), mcap::McapError> {
 /// # Errors
 /// [`RecordingError::NotMcap`] for bytes without the MCAP magic; [`RecordingError::Truncated`]
 /// for a file that ends early or does not parse, a chunk whose CRC does not match its records,
-/// or a record or decompressed chunk longer than [`MCAP_RECORD_LIMIT`]; [`RecordingError::Empty`] for a bag without
-/// messages; [`RecordingError::MissingTopic`]; [`RecordingError::UnknownMessageType`] and
-/// [`RecordingError::UnknownEncoding`] for a topic that is not a supported pose or command;
+/// or a record or decompressed chunk longer than [`MCAP_RECORD_LIMIT`];
+/// [`RecordingError::Empty`] for a bag without messages; [`RecordingError::MissingTopic`];
+/// [`RecordingError::UnknownMessageType`] and [`RecordingError::UnknownEncoding`] for a topic
+/// that is not a supported pose or command;
 /// [`RecordingError::MalformedMessage`] for a message that does not decode;
 /// [`RecordingError::MissingWheelbase`]; and every error of [`resample`].
 pub fn import_mcap(bytes: &[u8], config: &BagImportConfig) -> Result<Import, RecordingError> {

@@ -79,7 +79,8 @@ pub enum PlotError {
     },
     /// A fixed y range must lie within `-/+` [`PLOT_LIMIT`] with `lower < upper`.
     #[error(
-        "panel {panel:?} has y range ({lower}, {upper}); it must lie within -/+ 1e15 with lower < upper"
+        "panel {panel:?} has y range ({lower}, {upper}); it must lie within -/+ {limit:e} with lower < upper",
+        limit = PLOT_LIMIT
     )]
     InvalidYRange {
         /// Title of the offending panel.
@@ -177,7 +178,7 @@ impl Series {
     }
 
     /// The points a figure draws: finite, and within [`PLOT_LIMIT`] in both coordinates.
-    fn finite_points(&self) -> impl Iterator<Item = (f64, f64)> + '_ {
+    fn drawable_points(&self) -> impl Iterator<Item = (f64, f64)> + '_ {
         self.points
             .iter()
             .copied()
@@ -516,18 +517,18 @@ fn draw_panel(
     let has_data = panel
         .series
         .iter()
-        .any(|series| series.finite_points().next().is_some());
+        .any(|series| series.drawable_points().next().is_some());
     let x_data = finite_extent(
         panel
             .series
             .iter()
-            .flat_map(|series| series.finite_points().map(|(x, _)| x)),
+            .flat_map(|series| series.drawable_points().map(|(x, _)| x)),
     );
     let y_data = finite_extent(
         panel
             .series
             .iter()
-            .flat_map(|series| series.finite_points().map(|(_, y)| y)),
+            .flat_map(|series| series.drawable_points().map(|(_, y)| y)),
     );
     let mut x_range = x_data.map_or((0.0, 1.0), padded_range);
     let mut y_range = panel
@@ -620,7 +621,7 @@ fn draw_series(
     (x_range, y_range): ((f64, f64), (f64, f64)),
     legend: Option<&LegendPlacement>,
 ) -> PanelResult {
-    let points: Vec<(f64, f64)> = series.finite_points().collect();
+    let points: Vec<(f64, f64)> = series.drawable_points().collect();
     if points.is_empty() {
         return Ok(());
     }
@@ -939,7 +940,7 @@ fn legend_placement(
     let labelled: Vec<&Series> = panel
         .series
         .iter()
-        .filter(|series| !series.label.is_empty() && series.finite_points().next().is_some())
+        .filter(|series| !series.label.is_empty() && series.drawable_points().next().is_some())
         .collect();
     if labelled.is_empty() {
         return None;
@@ -961,7 +962,7 @@ fn legend_placement(
     };
     let mut samples: Vec<(f64, f64)> = Vec::new();
     for series in &panel.series {
-        let points: Vec<(f64, f64)> = series.finite_points().map(to_unit).collect();
+        let points: Vec<(f64, f64)> = series.drawable_points().map(to_unit).collect();
         let path = match series.style {
             SeriesStyle::Step => step_path(&points),
             _ => points,
