@@ -8,7 +8,7 @@
 
 use crate::error::TrackingError;
 use event_trigger::{DEFAULT_SPREAD_WINDOW, NoiseSpreadEstimator};
-use faer::Mat;
+use faer::{Mat, MatMut, MatRef};
 use lifted_estimator::{
     DeviationSource, DisturbanceAdaptation, DisturbanceModel, EstimatorError, FilterSettings,
     LiftedKalmanFilter, LiftedSystem, MeasurementNoise,
@@ -16,7 +16,7 @@ use lifted_estimator::{
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use tracking_core::{
-    ControlContext, DynError, FrameMap, InputTransform, LiftedModel, LiftedState, Pose,
+    ControlContext, DynError, FrameEntry, FrameMap, InputTransform, LiftedModel, LiftedState, Pose,
     StateEstimate, StateEstimator,
 };
 
@@ -83,6 +83,29 @@ pub struct EstimatorConfig {
     /// heading. Default [`DisturbanceFrame::World`], chosen on the tuning cases
     /// (docs/notes/lifted-estimator-tuning.md, "The disturbance's frame").
     pub disturbance_frame: DisturbanceFrame,
+    /// What the heading coordinates `(cos yaw, sin yaw)` of the filter's state are after each
+    /// frame change: `filtered` (the default: rotated into the new frame and scaled back to
+    /// unit length, their direction the filter's own) or `from_yaw` (set to the cosine and
+    /// sine of the estimated yaw, the values a lift gives them, with their covariance that of
+    /// the yaw). Default [`HeadingCoordinates::FromYaw`], chosen on the tuning cases
+    /// (docs/notes/lifted-estimator-tuning.md, "The heading coordinates from the yaw").
+    pub heading: HeadingCoordinates,
+}
+
+/// What the `kf-*` filter's heading coordinates are after a frame change
+/// ([`EstimatorConfig::heading`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HeadingCoordinates {
+    /// Estimated as coordinates of their own: rotated with the frame and scaled back to unit
+    /// length, so that their direction may part from the estimated yaw's.
+    Filtered,
+    /// The cosine and sine of the estimated yaw in the new frame, the map's rows for them the
+    /// derivatives `(-sin yaw, cos yaw)` with respect to the yaw: the direction can no longer
+    /// part from the yaw and stand in for a drift along the heading. Needs a lifting with one
+    /// angle and one heading (`state` and `sin_cos` of its yaw).
+    #[default]
+    FromYaw,
 }
 
 /// The frame the `kf-*` estimator's position drift is constant in
@@ -187,6 +210,7 @@ impl Default for EstimatorConfig {
             disturbance: DisturbanceKind::OutputDrift,
             trigger_covariance: TriggerCovariance::PoseSpread,
             disturbance_frame: DisturbanceFrame::World,
+            heading: HeadingCoordinates::FromYaw,
         }
     }
 }
@@ -250,6 +274,74 @@ impl EstimatorConfig {
             )));
         }
         Ok(())
+    }
+}
+
+/// The coordinates of the yaw and of its headings `(cos, sin)` in a lifted state, with their
+/// scales, for [`HeadingCoordinates::FromYaw`].
+#[derive(Debug, Clone, PartialEq)]
+struct HeadingOfYaw {
+    yaw: (usize, f64),
+    /// `((cos, cos_scale), (sin, sin_scale))` of each heading (`sin_cos` of the yaw).
+    headings: Vec<((usize, f64), (usize, f64))>,
+}
+
+impl HeadingOfYaw {
+    /// The headings of `frame_map` and the yaw they belong to: the angle the model's yaw
+    /// output reads (row 2 of `c`, a single coordinate). `None` for a lifting without a
+    /// heading (nothing to set).
+    fn of(frame_map: Option<&FrameMap>, c: MatRef<'_, f64>) -> Result<Option<Self>, TrackingError> {
+        let entries = frame_map.map_or(&[][..], FrameMap::entries);
+        let headings: Vec<_> = entries
+            .iter()
+            .filter_map(|entry| match *entry {
+                FrameEntry::Heading {
+                    cos,
+                    sin,
+                    cos_scale,
+                    sin_scale,
+                } => Some(((cos, cos_scale), (sin, sin_scale))),
+                _ => None,
+            })
+            .collect();
+        if headings.is_empty() {
+            return Ok(None);
+        }
+        let read: Vec<usize> = (0..c.ncols()).filter(|&j| c[(2, j)] != 0.0).collect();
+        let yaw = match read.as_slice() {
+            &[index] => entries.iter().find_map(|entry| match *entry {
+                FrameEntry::Angle {
+                    index: angle,
+                    scale,
+                } if angle == index => Some((index, scale)),
+                _ => None,
+            }),
+            _ => None,
+        };
+        yaw.map(|yaw| Some(Self { yaw, headings })).ok_or_else(|| {
+            scenario(
+                "controller.estimator.heading = \"from_yaw\" needs a model whose yaw output is one angle coordinate of its lifting (the yaw of `state`)"
+                    .to_owned(),
+            )
+        })
+    }
+
+    /// Sets each heading of `moved` (a state in its new frame) to the cosine and sine of its
+    /// yaw, and the heading's rows of the frame map `jacobian` to their derivatives with
+    /// respect to the old yaw coordinate (the new yaw is the old one shifted).
+    fn assign(&self, moved: &mut [f64], mut jacobian: MatMut<'_, f64>) {
+        let (yaw, yaw_scale) = self.yaw;
+        let (sine, cosine) = (moved[yaw] * yaw_scale).sin_cos();
+        for &((cos, cos_scale), (sin, sin_scale)) in &self.headings {
+            moved[cos] = cosine / cos_scale;
+            moved[sin] = sine / sin_scale;
+            for j in 0..jacobian.ncols() {
+                jacobian[(cos, j)] = 0.0;
+                jacobian[(sin, j)] = 0.0;
+            }
+            jacobian[(cos, yaw)] = -sine * yaw_scale / cos_scale;
+            jacobian[(sin, yaw)] = cosine * yaw_scale / sin_scale;
+        }
     }
 }
 
@@ -328,6 +420,8 @@ pub struct KalmanEstimator {
     /// Whether `d` is a pose drift whose `(x, y)` part turns with the frame (the output
     /// drift); an input offset is frame-free.
     drift_rotates: bool,
+    /// With [`HeadingCoordinates::FromYaw`]: the yaw's and the heading's coordinates.
+    heading_from_yaw: Option<HeadingOfYaw>,
     /// `G_m = C A^m B_d`, `m = 0..max_horizon`: the impulse responses, `3 x n_d` each, flat
     /// and row-major (`M_i = sum_{m < i} G_m`).
     impulse_gains: Vec<f64>,
@@ -591,6 +685,10 @@ impl KalmanEstimator {
             )));
         }
         let frame_map = frame_map_of(&*model)?;
+        let heading_from_yaw = match config.heading {
+            HeadingCoordinates::Filtered => None,
+            HeadingCoordinates::FromYaw => HeadingOfYaw::of(frame_map.as_ref(), system.c.as_ref())?,
+        };
         let disturbance = match config.disturbance {
             DisturbanceKind::OutputDrift => DisturbanceModel::output_drift(&system.c)?,
             DisturbanceKind::InputOffsetAndLateralDrift => {
@@ -702,6 +800,7 @@ impl KalmanEstimator {
             offsets: vec![0.0; POSE_DIM * max_horizon],
             disturbance_frame: config.disturbance_frame,
             drift_rotates: config.disturbance == DisturbanceKind::OutputDrift,
+            heading_from_yaw,
             turned_disturbance: vec![0.0; n_d * max_horizon],
             significance_threshold,
             disturbance_used: [0.0; POSE_DIM],
@@ -831,6 +930,9 @@ impl KalmanEstimator {
         // predicted advance, which the drift estimate would then cancel (the two are only
         // weakly distinguishable).
         frame_map.normalise_headings(&mut self.moved)?;
+        if let Some(heading) = &self.heading_from_yaw {
+            heading.assign(&mut self.moved, self.map.as_mut().submatrix_mut(0, 0, n, n));
+        }
         // The offset F(z) - J z, with J z summed column by column of J (plain slices: the
         // checked element access of `faer` costs several times the product itself in the
         // dev profile the closed loops run in); each entry's sum runs over `j` in order.
@@ -1050,6 +1152,102 @@ mod tests {
         let none =
             horizon_equivalent_variances(&vec![0.0; horizon * 3], 1, horizon, &pose_variance);
         assert_eq!(none, vec![0.0]);
+    }
+
+    /// A lifted state `[x, y, yaw, cos, sin, c]` with scales `[2, 3, 0.5, 1, 0.25, 1]`: after
+    /// a frame change the heading is the cosine and sine of the new yaw, and the map's rows
+    /// for it are their derivatives with respect to the old yaw coordinate, the new yaw
+    /// being the old one minus the motion's.
+    #[test]
+    fn the_heading_from_the_yaw_is_its_cosine_and_sine_with_their_derivatives() {
+        let entries = vec![
+            FrameEntry::Position {
+                x: 0,
+                y: 1,
+                x_scale: 2.0,
+                y_scale: 3.0,
+            },
+            FrameEntry::Angle {
+                index: 2,
+                scale: 0.5,
+            },
+            FrameEntry::Heading {
+                cos: 3,
+                sin: 4,
+                cos_scale: 1.0,
+                sin_scale: 0.25,
+            },
+        ];
+        let map = FrameMap::new(6, entries).expect("map");
+        // The yaw output reads coordinate 2.
+        let c = Mat::from_fn(3, 6, |i, j| if i == j { 1.0 } else { 0.0 });
+        let heading = HeadingOfYaw::of(Some(&map), c.as_ref())
+            .expect("valid")
+            .expect("a heading");
+        let motion = Pose::new(0.4, -0.2, 0.3);
+        // The heading's direction (0.9 rad) has parted from the yaw's (0.5 rad).
+        let yaw_of = |z: &[f64]| z[2] * 0.5;
+        let old = [1.0, 2.0, 1.0, 0.9_f64.cos(), 0.9_f64.sin() / 0.25, 1.0];
+        let moved_of = |z: &[f64]| {
+            let mut moved = z.to_vec();
+            map.apply(motion, &mut moved).expect("apply");
+            let mut jacobian = Mat::<f64>::zeros(6, 6);
+            map.jacobian_into(motion, jacobian.as_mut())
+                .expect("jacobian");
+            heading.assign(&mut moved, jacobian.as_mut());
+            (moved, jacobian)
+        };
+        let (moved, jacobian) = moved_of(&old);
+        let new_yaw = yaw_of(&old) - 0.3;
+        assert!((moved[3] - new_yaw.cos()).abs() < 1e-15);
+        assert!((moved[4] * 0.25 - new_yaw.sin()).abs() < 1e-15);
+        // Central differences of the moved heading in each old coordinate.
+        for j in 0..6 {
+            let step = 1e-6;
+            let (mut up, mut down) = (old, old);
+            up[j] += step;
+            down[j] -= step;
+            let (moved_up, _) = moved_of(&up);
+            let (moved_down, _) = moved_of(&down);
+            for row in [3, 4] {
+                let difference = (moved_up[row] - moved_down[row]) / (2.0 * step);
+                assert!(
+                    (jacobian[(row, j)] - difference).abs() < 1e-8,
+                    "row {row}, column {j}: {} against {difference}",
+                    jacobian[(row, j)]
+                );
+            }
+        }
+        // A lifting without a heading has nothing to set; a yaw output that reads no angle
+        // coordinate (here the heading's cosine) is refused.
+        let no_heading = FrameMap::new(
+            3,
+            vec![FrameEntry::Angle {
+                index: 2,
+                scale: 1.0,
+            }],
+        )
+        .expect("map");
+        let c3 = Mat::<f64>::identity(3, 3);
+        assert_eq!(
+            HeadingOfYaw::of(Some(&no_heading), c3.as_ref()).expect("valid"),
+            None
+        );
+        let reads_cos = Mat::from_fn(3, 6, |i, j| {
+            if (i, j) == (2, 3) || (i < 2 && i == j) {
+                1.0
+            } else {
+                0.0
+            }
+        });
+        let error = HeadingOfYaw::of(Some(&map), reads_cos.as_ref()).expect_err("no angle");
+        assert!(
+            error.to_string().contains("one angle coordinate"),
+            "{error}"
+        );
+        let config: EstimatorConfig = toml::from_str("heading = \"from_yaw\"").expect("parses");
+        assert_eq!(config.heading, HeadingCoordinates::FromYaw);
+        assert!(toml::from_str::<EstimatorConfig>("heading = \"sideways\"").is_err());
     }
 
     #[test]
