@@ -132,6 +132,16 @@ pub fn fit_diagnostics(model: &KoopmanModel) -> String {
             100.0 * (stability.residual_after / stability.residual_before - 1.0),
         ));
     }
+    if t.exact_rows > 0 {
+        report.push_str(&format!(
+            "\ninput rows exact: {} of {} rows of [A B] (the constant and the input delays) set, \
+             not fitted; the fit and its stability constraint act on the other {} coordinates' block, \
+             the exact block's eigenvalues being the constant's 1 and the delays' 0",
+            t.exact_rows,
+            model.lifted_dim(),
+            model.lifted_dim() - t.exact_rows,
+        ));
+    }
     for warning in &t.warnings {
         report.push_str(&format!("\nwarning: {warning}"));
     }

@@ -55,8 +55,8 @@ pub use selection::{
     select_stability,
 };
 pub use spec::{
-    CentreSelection, Frame, ModelSpec, Observable, OutputMap, RbfKernel, Scaling, Solver,
-    Stability, Structure,
+    CentreSelection, Frame, InputRows, ModelSpec, Observable, OutputMap, RbfKernel, Scaling,
+    Solver, Stability, Structure,
 };
 pub use stability::{
     CONSTRAINED_LS_MARGIN, GainConstraint, MAX_GAIN_CONSTRAINTS, MAX_LINEARISED_STEPS,

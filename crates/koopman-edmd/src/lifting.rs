@@ -150,6 +150,40 @@ fn delayed_pose_entries(
     Ok(entries)
 }
 
+impl Lifting {
+    /// The coordinates whose next value the lifting itself fixes, each with its exact row of
+    /// the scaled regression `z(k+1) = K' [z(k); u'(k) / input_scale]`: the constant (itself)
+    /// and the input delays (`d_1(k+1) = u'_c(k)`, `d_i(k+1) = d_(i-1)(k)`), as
+    /// `(coordinate, [(regressor column, coefficient)])`.
+    pub(crate) fn exact_rows(&self, input_scale: &[f64]) -> Vec<(usize, Vec<(usize, f64)>)> {
+        let scale = |i: usize| self.column_scale[i];
+        let mut rows = Vec::new();
+        let mut offset = 0;
+        for observable in &self.observables {
+            let (size, _) = observable_size(observable, self.output_dim, self.dt);
+            match observable {
+                Observable::Constant => rows.push((offset, vec![(offset, 1.0)])),
+                Observable::InputDelays { components, delays } => {
+                    for (j, &c) in components.iter().enumerate() {
+                        let first = offset + j * delays;
+                        rows.push((
+                            first,
+                            vec![(self.lifted_dim + c, input_scale[c] / scale(first))],
+                        ));
+                        for i in 1..*delays {
+                            let (to, from) = (first + i, first + i - 1);
+                            rows.push((to, vec![(from, scale(from) / scale(to))]));
+                        }
+                    }
+                }
+                _ => {}
+            }
+            offset += size;
+        }
+        rows
+    }
+}
+
 /// Number of lifted coordinates and past samples of one observable.
 fn observable_size(observable: &Observable, output_dim: usize, dt: f64) -> (usize, usize) {
     match observable {

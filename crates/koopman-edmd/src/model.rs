@@ -9,7 +9,7 @@ use crate::regression::{
     NormalEquations, Regression, RowSource, clear_upper_simd_state, second_thread_available,
     solve_qr_rows_with_gram, spectral_radius,
 };
-use crate::spec::{Frame, ModelSpec, OutputMap, Scaling, Solver, Stability, Structure};
+use crate::spec::{Frame, InputRows, ModelSpec, OutputMap, Scaling, Solver, Stability, Structure};
 use crate::stability::{
     ConstrainedSolver, Gram, InputTerms, StabilityReport, constrain_regression,
     constrained_least_squares_regression,
@@ -66,6 +66,10 @@ pub struct TrainingMetadata {
     /// description, so the format stays version 3.
     #[serde(default)]
     pub stability: Option<StabilityReport>,
+    /// Rows of `[A B]` set exactly rather than fitted ([`crate::InputRows::Exact`]: the
+    /// constant and the input delays); 0 when every row was fitted.
+    #[serde(default)]
+    pub exact_rows: usize,
 }
 
 /// Serialises a faer matrix as row-major nested arrays.
@@ -544,43 +548,38 @@ impl KoopmanModel {
             ..rows
         };
         let constrained = spec.stability != Stability::Unconstrained;
+        let exact_rows = match spec.input_rows {
+            InputRows::Fitted => Vec::new(),
+            InputRows::Exact => prepared.lifting.exact_rows(&prepared.input_scale),
+        };
         let solved = solve_regressions(
             spec,
             &rows,
             needs_c_fit.then_some(&output_rows),
-            constrained,
+            constrained || !exact_rows.is_empty(),
         )?;
         let (regression, stability) = match solved.gram {
+            Some(gram) if !exact_rows.is_empty() => {
+                let split = ExactRows::new(&gram, &exact_rows, n_lift);
+                let reduced = split.reduced_gram(&gram);
+                let fitted = split.fitted_least_squares(&reduced, solved.dynamics, spec.ridge)?;
+                if constrained {
+                    let before = split.full(fitted.coefficients.as_ref());
+                    let (fitted, mut report) =
+                        constrain(spec, fitted, &reduced, split.fitted.len())?;
+                    let after = split.full(fitted.coefficients.as_ref());
+                    report.radius_before = spectral_radius(state_matrix(&before, n_lift).as_ref())?;
+                    report.radius_after = spectral_radius(state_matrix(&after, n_lift).as_ref())?;
+                    report.residual_before = gram.relative_residual(before.as_ref());
+                    report.residual_after = gram.relative_residual(after.as_ref());
+                    (split.regression(&gram, fitted, after), Some(report))
+                } else {
+                    let full = split.full(fitted.coefficients.as_ref());
+                    (split.regression(&gram, fitted, full), None)
+                }
+            }
             Some(gram) => {
-                let least_squares = match spec.stability {
-                    Stability::ConstrainedLeastSquares => {
-                        Some((InputTerms::Refitted, ConstrainedSolver::FirstStable))
-                    }
-                    Stability::ConstrainedLeastSquaresKeepInputs => {
-                        Some((InputTerms::Kept, ConstrainedSolver::FirstStable))
-                    }
-                    Stability::ConstrainedLeastSquaresOptimum => {
-                        Some((InputTerms::Refitted, ConstrainedSolver::Optimum))
-                    }
-                    Stability::ConstrainedLeastSquaresOptimumKeepInputs => {
-                        Some((InputTerms::Kept, ConstrainedSolver::Optimum))
-                    }
-                    Stability::ConstrainedLeastSquaresOptimumClusters => {
-                        Some((InputTerms::Refitted, ConstrainedSolver::OptimumClusters))
-                    }
-                    Stability::Constrained | Stability::Unconstrained => None,
-                };
-                let (regression, report) = match least_squares {
-                    Some((input_terms, solver)) => constrained_least_squares_regression(
-                        solved.dynamics,
-                        &gram,
-                        n_lift,
-                        spec.ridge,
-                        input_terms,
-                        solver,
-                    )?,
-                    None => constrain_regression(solved.dynamics, &gram, n_lift, spec.ridge)?,
-                };
+                let (regression, report) = constrain(spec, solved.dynamics, &gram, n_lift)?;
                 (regression, Some(report))
             }
             None => (solved.dynamics, None),
@@ -608,6 +607,7 @@ impl KoopmanModel {
             warnings: spectral_radius_warnings(rho),
             rate_limit_warmup,
             stability,
+            exact_rows: exact_rows.len(),
         };
         Ok(Self {
             a,
@@ -812,6 +812,157 @@ fn lift_and_scale_states(prepared: &mut Prepared<'_>) -> LiftedStates {
     prepared.lifting.fit_column_scale(&largest);
     states.scale(&prepared.lifting.column_scale);
     states
+}
+
+/// The stability option of `spec` applied to the regression `unconstrained` of the form
+/// `gram`, whose first `n` regressors are the state coordinates of its `A`.
+fn constrain(
+    spec: &ModelSpec,
+    unconstrained: Regression,
+    gram: &Gram,
+    n: usize,
+) -> Result<(Regression, StabilityReport), KoopmanError> {
+    let least_squares = match spec.stability {
+        Stability::ConstrainedLeastSquares => {
+            Some((InputTerms::Refitted, ConstrainedSolver::FirstStable))
+        }
+        Stability::ConstrainedLeastSquaresKeepInputs => {
+            Some((InputTerms::Kept, ConstrainedSolver::FirstStable))
+        }
+        Stability::ConstrainedLeastSquaresOptimum => {
+            Some((InputTerms::Refitted, ConstrainedSolver::Optimum))
+        }
+        Stability::ConstrainedLeastSquaresOptimumKeepInputs => {
+            Some((InputTerms::Kept, ConstrainedSolver::Optimum))
+        }
+        Stability::ConstrainedLeastSquaresOptimumClusters => {
+            Some((InputTerms::Refitted, ConstrainedSolver::OptimumClusters))
+        }
+        Stability::Constrained | Stability::Unconstrained => None,
+    };
+    match least_squares {
+        Some((input_terms, solver)) => constrained_least_squares_regression(
+            unconstrained,
+            gram,
+            n,
+            spec.ridge,
+            input_terms,
+            solver,
+        ),
+        None => constrain_regression(unconstrained, gram, n, spec.ridge),
+    }
+}
+
+/// [`InputRows::Exact`]: the coordinates whose rows are exact, and the regression of the
+/// others with those coordinates moved among the regressors of the input's kind. The
+/// regressors are reordered as `[fitted coordinates, exact coordinates, inputs and the rest]`
+/// and only the fitted coordinates are targets, so the reduced problem's `A` is the block of
+/// the fitted coordinates: the full `A` is block triangular (an exact row reads exact
+/// coordinates and inputs only) and its other eigenvalues are the exact block's.
+struct ExactRows {
+    /// Coordinates fitted by the regression, in order.
+    fitted: Vec<usize>,
+    /// Regressor `i` of the reduced problem is regressor `order[i]` of the full one.
+    order: Vec<usize>,
+    /// The exact columns of `K` (`p x n`, zero in the fitted coordinates' columns).
+    exact: Mat<f64>,
+}
+
+impl ExactRows {
+    fn new(gram: &Gram, rows: &[(usize, Vec<(usize, f64)>)], n: usize) -> Self {
+        let p = gram.g.nrows();
+        let mut is_exact = vec![false; n];
+        let mut exact = Mat::<f64>::zeros(p, n);
+        for (target, entries) in rows {
+            is_exact[*target] = true;
+            for &(column, value) in entries {
+                exact[(column, *target)] = value;
+            }
+        }
+        let fitted: Vec<usize> = (0..n).filter(|&i| !is_exact[i]).collect();
+        let order = fitted
+            .iter()
+            .copied()
+            .chain((0..n).filter(|&i| is_exact[i]))
+            .chain(n..p)
+            .collect();
+        Self {
+            fitted,
+            order,
+            exact,
+        }
+    }
+
+    /// The quadratic form of the fitted coordinates' regression. The exact coordinates'
+    /// targets are linear in the regressors (`Y_e = Phi K_e`), so their share of `||Y||^2`
+    /// is `tr(K_e' G K_e)`.
+    fn reduced_gram(&self, gram: &Gram) -> Gram {
+        let p = self.order.len();
+        let gk = &gram.g * &self.exact;
+        let mut exact_squared = 0.0;
+        for j in 0..self.exact.ncols() {
+            for i in 0..p {
+                exact_squared += self.exact[(i, j)] * gk[(i, j)];
+            }
+        }
+        Gram {
+            g: Mat::from_fn(p, p, |i, j| gram.g[(self.order[i], self.order[j])]),
+            v: Mat::from_fn(p, self.fitted.len(), |i, j| {
+                gram.v[(self.order[i], self.fitted[j])]
+            }),
+            targets_squared: (gram.targets_squared - exact_squared).max(0.0),
+            samples: gram.samples,
+        }
+    }
+
+    /// The ridge least squares of the reduced problem, `(G + N lambda I) K = V`.
+    fn fitted_least_squares(
+        &self,
+        reduced: &Gram,
+        full: Regression,
+        ridge: f64,
+    ) -> Result<Regression, KoopmanError> {
+        let mut h = reduced.g.clone();
+        for i in 0..h.nrows() {
+            h[(i, i)] += reduced.samples as f64 * ridge;
+        }
+        let llt = h.llt(faer::Side::Lower).map_err(|_| KoopmanError::Numerical {
+            what: "cholesky of the normal equations of the fitted rows (input_rows = \"exact\"; a ridge > 0 makes them definite)",
+        })?;
+        use faer::linalg::solvers::Solve;
+        let coefficients = llt.solve(&reduced.v);
+        Ok(Regression {
+            residual: reduced.relative_residual(coefficients.as_ref()),
+            coefficients,
+            ..full
+        })
+    }
+
+    /// The full `K` from the reduced problem's coefficients and the exact columns.
+    fn full(&self, reduced: MatRef<'_, f64>) -> Mat<f64> {
+        let mut k = self.exact.clone();
+        for (j, &target) in self.fitted.iter().enumerate() {
+            for (i, &column) in self.order.iter().enumerate() {
+                k[(column, target)] = reduced[(i, j)];
+            }
+        }
+        k
+    }
+
+    /// The fit with the full coefficients `full` of `fitted` and their residual over every
+    /// target.
+    fn regression(&self, gram: &Gram, fitted: Regression, full: Mat<f64>) -> Regression {
+        Regression {
+            residual: gram.relative_residual(full.as_ref()),
+            coefficients: full,
+            ..fitted
+        }
+    }
+}
+
+/// `A` of the coefficients `k` of a regression over `n` state coordinates.
+fn state_matrix(k: &Mat<f64>, n: usize) -> Mat<f64> {
+    k.subrows(0, n).transpose().to_owned()
 }
 
 /// The regressions of a fit: the dynamics `K`, the output map when it is fitted, and the

@@ -194,6 +194,24 @@ pub enum Structure {
     Bilinear,
 }
 
+/// How the rows of `[A B]` for the coordinates whose next value the lifting itself fixes are
+/// obtained: the constant (`1` next step too) and the input delays (the first is the input of
+/// this step, each later one the one before it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InputRows {
+    /// Fitted by the regression like every other row: near the exact rows, but only near
+    /// (the ridge and the regressor's collinearities choose among equivalent rows), and part
+    /// of the stability constraint's problem.
+    #[default]
+    Fitted,
+    /// Set to the exact rows; the other rows are fitted with those coordinates as regressors
+    /// of the input's kind, so that the stability constraint acts on the fitted block alone
+    /// (`A` is block triangular: the exact block's eigenvalues are the constant's 1 and the
+    /// delays' 0).
+    Exact,
+}
+
 /// How the normal equations of eq. (17) are solved.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -314,6 +332,9 @@ pub struct ModelSpec {
     /// Whether `A` is constrained to be stable (`rho(A) <= 1`); an unknown value is refused.
     #[serde(default)]
     pub stability: Stability,
+    /// Whether the constant's and the input delays' rows are fitted or exact ([`InputRows`]).
+    #[serde(default)]
+    pub input_rows: InputRows,
 }
 
 fn default_stride() -> usize {
@@ -347,6 +368,7 @@ impl ModelSpec {
             frame_lags: vec![0],
             input_rate_limits: Vec::new(),
             stability: Stability::Unconstrained,
+            input_rows: InputRows::Fitted,
         }
     }
 

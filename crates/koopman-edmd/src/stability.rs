@@ -108,7 +108,7 @@ impl Gram {
     }
 
     /// Relative residual `||Y - Phi K|| / ||Y||` of coefficients `K`.
-    fn relative_residual(&self, k: MatRef<'_, f64>) -> f64 {
+    pub(crate) fn relative_residual(&self, k: MatRef<'_, f64>) -> f64 {
         let gk = &self.g * k;
         let mut cross = 0.0;
         let mut quadratic = 0.0;

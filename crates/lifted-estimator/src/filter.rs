@@ -314,6 +314,46 @@ fn estimated_coordinates(
         .collect())
 }
 
+/// The coordinates the filter knows exactly: the `known` ones, and those with no process
+/// noise, no starting uncertainty and no disturbance channel whose rows of `A` (and of every
+/// `N_i`) read only such coordinates, so that no uncertainty ever reaches them. Found by
+/// removing, until none is left to remove, every candidate whose row reads another
+/// coordinate.
+fn deterministic_coordinates(
+    system: &LiftedSystem,
+    disturbance: &DisturbanceModel,
+    settings: &FilterSettings,
+    known: &[usize],
+) -> Vec<usize> {
+    let n = system.state_dim();
+    let quiet = |i: usize| {
+        (0..n).all(|j| {
+            settings.process_noise[(i, j)] == 0.0
+                && settings.initial_state_covariance[(i, j)] == 0.0
+        }) && (0..disturbance.channels()).all(|j| disturbance.b_d[(i, j)] == 0.0)
+    };
+    let mut candidate: Vec<bool> = (0..n).map(|i| known.contains(&i) || quiet(i)).collect();
+    loop {
+        let reads_other = |i: usize| {
+            (0..n).any(|j| {
+                !candidate[j]
+                    && (system.a[(i, j)] != 0.0
+                        || system.bilinear.iter().any(|term| term[(i, j)] != 0.0))
+            })
+        };
+        let leaving: Vec<usize> = (0..n)
+            .filter(|&i| candidate[i] && !known.contains(&i) && reads_other(i))
+            .collect();
+        if leaving.is_empty() {
+            break;
+        }
+        for i in leaving {
+            candidate[i] = false;
+        }
+    }
+    (0..n).filter(|&i| candidate[i]).collect()
+}
+
 impl LiftedKalmanFilter {
     /// Builds the filter and starts it at `z0` (the lift of the first window) with zero
     /// disturbance and the settings' starting covariances.
@@ -355,12 +395,15 @@ impl LiftedKalmanFilter {
         z0: &[f64],
     ) -> Result<Self, EstimatorError> {
         system.validate()?;
-        disturbance.validate(&system)?;
         let (n, p) = (system.state_dim(), system.output_dim());
         let n_d = disturbance.channels();
         check_settings(&settings, n, n_d, p)?;
-        let wrapped = wrapped_mask(&settings.wrapped_outputs, p)?;
         let estimated = estimated_coordinates(known, n, &disturbance)?;
+        disturbance.validate_excluding(
+            &system,
+            &deterministic_coordinates(&system, &disturbance, &settings, known),
+        )?;
+        let wrapped = wrapped_mask(&settings.wrapped_outputs, p)?;
         let (r, forgetting) = match settings.measurement_noise {
             MeasurementNoise::Fixed(r) => (r, None),
             MeasurementNoise::Estimated {

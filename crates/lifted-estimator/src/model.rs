@@ -187,6 +187,22 @@ impl DisturbanceModel {
     /// [`EstimatorError::TooManyDisturbances`], [`EstimatorError::NotDetectable`],
     /// [`EstimatorError::Numerical`] when the SVD fails.
     pub fn validate(&self, system: &LiftedSystem) -> Result<(), EstimatorError> {
+        self.validate_excluding(system, &[])
+    }
+
+    /// [`DisturbanceModel::validate`] with the coordinates `deterministic` left out of the
+    /// detectability condition: coordinates the filter knows exactly (no uncertainty, their
+    /// rows reading only each other and the inputs), which act on the rest as inputs do. A
+    /// lifting's constant is such a coordinate: its eigenvalue 1 is neither observable nor
+    /// uncertain.
+    ///
+    /// # Errors
+    /// As [`DisturbanceModel::validate`].
+    pub(crate) fn validate_excluding(
+        &self,
+        system: &LiftedSystem,
+        deterministic: &[usize],
+    ) -> Result<(), EstimatorError> {
         let (n, p) = (system.state_dim(), system.output_dim());
         let n_d = self.b_d.ncols();
         check_shape("B_d", &self.b_d, n, n_d)?;
@@ -199,10 +215,12 @@ impl DisturbanceModel {
                 outputs: p,
             });
         }
+        let kept: Vec<usize> = (0..n).filter(|i| !deterministic.contains(i)).collect();
+        let n = kept.len();
         let test = Mat::from_fn(n + p, n + n_d, |i, j| match (i < n, j < n) {
-            (true, true) => f64::from(u8::from(i == j)) - system.a[(i, j)],
-            (true, false) => -self.b_d[(i, j - n)],
-            (false, true) => system.c[(i - n, j)],
+            (true, true) => f64::from(u8::from(i == j)) - system.a[(kept[i], kept[j])],
+            (true, false) => -self.b_d[(kept[i], j - n)],
+            (false, true) => system.c[(i - n, kept[j])],
             (false, false) => self.c_d[(i - n, j - n)],
         });
         let singular_values =

@@ -210,3 +210,39 @@ fn coordinates_that_cannot_be_known_are_typed_errors() {
     ));
     assert_eq!(reduced.augmented_state(), &before[..]);
 }
+
+/// The decoupled system with its delay replaced by a constant (`z3+ = z3`, eigenvalue 1,
+/// neither measured nor moved by the drift): the augmented pair `[I - A, -B_d; C, C_d]` has a
+/// zero row there, so the offset-free model is not detectable as a whole. The constant has no
+/// noise and no starting uncertainty and its row reads only itself: the filter knows it
+/// exactly, and the test on the other coordinates passes, for the full filter and the reduced
+/// one; given process noise it is uncertain and unobservable, and the filter is refused.
+#[test]
+fn a_constant_the_filter_knows_exactly_is_left_out_of_the_detectability_test() {
+    let mut system = decoupled_system();
+    system.a[(3, 2)] = 0.0;
+    system.a[(3, 3)] = 1.0;
+    let drift = DisturbanceModel::output_drift(&system.c).expect("drift");
+    assert!(matches!(
+        drift.validate(&system),
+        Err(EstimatorError::NotDetectable { .. })
+    ));
+    let z0 = [0.5, -0.2, 0.3, 1.0];
+    let build = |settings: FilterSettings, known: &[usize]| {
+        LiftedKalmanFilter::with_known_coordinates(
+            system.clone(),
+            drift.clone(),
+            settings,
+            known,
+            &z0,
+        )
+    };
+    assert!(build(decoupled_settings(), &[]).is_ok());
+    assert!(build(decoupled_settings(), &[2, 3]).is_ok());
+    let mut noisy = decoupled_settings();
+    noisy.process_noise[(3, 3)] = 1e-6;
+    assert!(matches!(
+        build(noisy, &[]),
+        Err(EstimatorError::NotDetectable { .. })
+    ));
+}

@@ -62,8 +62,10 @@ pub struct EstimatorConfig {
     /// `FrameMap::input_only`) outside the filter's covariance, their values taken from the
     /// lift of each window (the reduced filter,
     /// [`lifted_estimator::LiftedKalmanFilter::with_known_coordinates`]): 8 of 43 augmented
-    /// coordinates estimated instead of 43. Default `false`: on the shipped model it changes
-    /// the closed loop (docs/notes/lifted-estimator-tuning.md, "How each setting was chosen").
+    /// coordinates estimated instead of 43. Default `true`, chosen on the tuning cases with the
+    /// shipped model, whose rows for the constant and the input delays are exact
+    /// (docs/notes/lifted-estimator-tuning.md, "The settings on the model with exact input
+    /// rows"); with fitted rows the full filter (`false`) let them drift with the heading.
     pub known_input_coordinates: bool,
     /// The disturbance model: `output_drift` (a per-step drift of the pose, `C B_d = I`),
     /// `input_offset_and_lateral_drift` ([`DisturbanceKind::InputOffsetAndLateralDrift`]) or
@@ -87,8 +89,9 @@ pub struct EstimatorConfig {
     /// frame change: `filtered` (the default: rotated into the new frame and scaled back to
     /// unit length, their direction the filter's own) or `from_yaw` (set to the cosine and
     /// sine of the estimated yaw, the values a lift gives them, with their covariance that of
-    /// the yaw). Default [`HeadingCoordinates::FromYaw`], chosen on the tuning cases
-    /// (docs/notes/lifted-estimator-tuning.md, "The heading coordinates from the yaw").
+    /// the yaw). Default [`HeadingCoordinates::Filtered`], chosen on the tuning cases
+    /// (docs/notes/lifted-estimator-tuning.md, "The heading coordinates from the yaw" and
+    /// "The settings on the model with exact input rows").
     pub heading: HeadingCoordinates,
 }
 
@@ -99,12 +102,12 @@ pub struct EstimatorConfig {
 pub enum HeadingCoordinates {
     /// Estimated as coordinates of their own: rotated with the frame and scaled back to unit
     /// length, so that their direction may part from the estimated yaw's.
+    #[default]
     Filtered,
     /// The cosine and sine of the estimated yaw in the new frame, the map's rows for them the
     /// derivatives `(-sin yaw, cos yaw)` with respect to the yaw: the direction can no longer
     /// part from the yaw and stand in for a drift along the heading. Needs a lifting with one
     /// angle and one heading (`state` and `sin_cos` of its yaw).
-    #[default]
     FromYaw,
 }
 
@@ -206,11 +209,11 @@ impl Default for EstimatorConfig {
             disturbance_noise_ratio: 0.003,
             disturbance_forgetting: 0.95,
             disturbance_significance: 0.2,
-            known_input_coordinates: false,
+            known_input_coordinates: true,
             disturbance: DisturbanceKind::OutputDrift,
             trigger_covariance: TriggerCovariance::PoseSpread,
             disturbance_frame: DisturbanceFrame::World,
-            heading: HeadingCoordinates::FromYaw,
+            heading: HeadingCoordinates::Filtered,
         }
     }
 }
@@ -1247,6 +1250,10 @@ mod tests {
         );
         let config: EstimatorConfig = toml::from_str("heading = \"from_yaw\"").expect("parses");
         assert_eq!(config.heading, HeadingCoordinates::FromYaw);
+        assert_eq!(
+            EstimatorConfig::default().heading,
+            HeadingCoordinates::Filtered
+        );
         assert!(toml::from_str::<EstimatorConfig>("heading = \"sideways\"").is_err());
     }
 

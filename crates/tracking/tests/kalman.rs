@@ -129,10 +129,10 @@ fn estimator_settings_are_validated_and_unknown_keys_refused() {
 
 /// A drift of 0.015 m per step against a filter whose `P_d` settles near 1e-3 m: far above
 /// any chi-square quantile, so the significance test passes it and the offset is still
-/// removed; and the reduced filter (input-only coordinates from the lift) runs the same
-/// scenario without an error.
+/// removed; and the full filter (the input-only coordinates estimated too, not taken from the
+/// lift as by the default reduced one) runs the same scenario without an error.
 #[test]
-fn a_significant_drift_passes_the_test_and_the_reduced_filter_runs() {
+fn a_significant_drift_passes_the_test_and_the_full_filter_runs() {
     let mpc = steady_lateral(&run("mpc")).abs();
     let gated = run_with(
         "kf-mpc",
@@ -141,12 +141,12 @@ fn a_significant_drift_passes_the_test_and_the_reduced_filter_runs() {
     assert!(gated.events.is_empty(), "{:?}", gated.events);
     let offset = steady_lateral(&gated).abs();
     assert!(offset < 0.5 * mpc, "gated: {offset} m against {mpc} m");
-    let reduced = run_with(
+    let full = run_with(
         "kf-mpc",
-        "[controller.estimator]\nknown_input_coordinates = true",
+        "[controller.estimator]\nknown_input_coordinates = false",
     );
-    assert!(reduced.events.is_empty(), "{:?}", reduced.events);
-    assert!(reduced.records.iter().all(|r| r.d_hat.is_some()));
+    assert!(full.events.is_empty(), "{:?}", full.events);
+    assert!(full.records.iter().all(|r| r.d_hat.is_some()));
 }
 
 /// On the straight line the vehicle's heading stays near 0, so a world-frame drift is also a
