@@ -135,10 +135,15 @@ pub fn fit_diagnostics(model: &KoopmanModel) -> String {
     if t.exact_rows > 0 {
         report.push_str(&format!(
             "\ninput rows exact: {} of {} rows of [A B] (the constant and the input delays) set, \
-             not fitted; the fit and its stability constraint act on the other {} coordinates' block, \
-             the exact block's eigenvalues being the constant's 1 and the delays' 0",
+             not fitted; the fit{} acts on the other {} coordinates' block, the exact block's \
+             eigenvalues being the constant's 1 and the delays' 0",
             t.exact_rows,
             model.lifted_dim(),
+            if t.stability.is_some() {
+                " with its stability constraint"
+            } else {
+                ""
+            },
             model.lifted_dim() - t.exact_rows,
         ));
     }
