@@ -568,8 +568,10 @@ impl KoopmanModel {
                     let (fitted, mut report) =
                         constrain(spec, fitted, &reduced, split.fitted.len())?;
                     let after = split.full(fitted.coefficients.as_ref());
-                    report.radius_before = spectral_radius(state_matrix(&before, n_lift).as_ref())?;
-                    report.radius_after = spectral_radius(state_matrix(&after, n_lift).as_ref())?;
+                    report.radius_before =
+                        split.spectral_radius(state_matrix(&before, n_lift).as_ref())?;
+                    report.radius_after =
+                        split.spectral_radius(state_matrix(&after, n_lift).as_ref())?;
                     report.residual_before = gram.relative_residual(before.as_ref());
                     report.residual_after = gram.relative_residual(after.as_ref());
                     (split.regression(&gram, fitted, after), Some(report))
@@ -592,7 +594,12 @@ impl KoopmanModel {
             spec.structure,
         );
         let c = output_matrix(solved.output, &prepared.lifting, n_out)?;
-        let rho = spectral_radius(a.as_ref())?;
+        let rho = match spec.input_rows {
+            InputRows::Exact if !exact_rows.is_empty() => {
+                exact_block_radius(a.as_ref(), &exact_rows)?
+            }
+            _ => spectral_radius(a.as_ref())?,
+        };
         let training = TrainingMetadata {
             samples: regression.samples,
             runs: dataset.runs.len(),
@@ -938,6 +945,12 @@ impl ExactRows {
         })
     }
 
+    /// `rho(A)` of a block triangular `A` as the larger of its two blocks' radii
+    /// ([`exact_block_radius`]).
+    fn spectral_radius(&self, a: MatRef<'_, f64>) -> Result<f64, KoopmanError> {
+        block_radius(a, &self.fitted)
+    }
+
     /// The full `K` from the reduced problem's coefficients and the exact columns.
     fn full(&self, reduced: MatRef<'_, f64>) -> Mat<f64> {
         let mut k = self.exact.clone();
@@ -958,6 +971,38 @@ impl ExactRows {
             ..fitted
         }
     }
+}
+
+/// `rho(A)` of a fit with exact rows `exact_rows`, from its two diagonal blocks. `A` is block
+/// triangular, so its eigenvalues are the blocks' in exact arithmetic; computed from the whole
+/// matrix, the constant's exact 1 sits next to the fitted block's eigenvalues just inside the
+/// circle and rounds to either side of 1 (by 1e-8 and more for a defective cluster), which the
+/// blocks do not.
+fn exact_block_radius(
+    a: MatRef<'_, f64>,
+    exact_rows: &[(usize, Vec<(usize, f64)>)],
+) -> Result<f64, KoopmanError> {
+    let fitted: Vec<usize> = (0..a.nrows())
+        .filter(|i| !exact_rows.iter().any(|(row, _)| row == i))
+        .collect();
+    block_radius(a, &fitted)
+}
+
+/// The larger spectral radius of `A`'s diagonal blocks on `fitted` and on the other indices.
+fn block_radius(a: MatRef<'_, f64>, fitted: &[usize]) -> Result<f64, KoopmanError> {
+    let others: Vec<usize> = (0..a.nrows()).filter(|i| !fitted.contains(i)).collect();
+    let block = |indices: &[usize]| {
+        Mat::from_fn(indices.len(), indices.len(), |i, j| {
+            a[(indices[i], indices[j])]
+        })
+    };
+    let mut radius = 0.0_f64;
+    for indices in [fitted, &others[..]] {
+        if !indices.is_empty() {
+            radius = radius.max(spectral_radius(block(indices).as_ref())?);
+        }
+    }
+    Ok(radius)
 }
 
 /// `A` of the coefficients `k` of a regression over `n` state coordinates.

@@ -115,7 +115,9 @@ fn an_unstable_system_gets_a_stable_fitted_block_and_the_exact_rows_kept() {
     .expect("fit");
     let a = model.a();
     assert!(a[(0, 0)] <= 1.0 && a[(0, 0)] > 0.99, "a = {}", a[(0, 0)]);
-    assert!(model.training().spectral_radius <= 1.0);
+    // rho(A) is the larger of the blocks' radii: the fitted scalar's |a| < 1 and the
+    // constant's 1, exactly (computed from the whole matrix it could round past 1).
+    assert_eq!(model.training().spectral_radius, 1.0);
     assert_eq!(a[(1, 1)], 1.0);
     assert_eq!(model.b()[(2, 0)], 1.0);
     let report = model.training().stability.as_ref().expect("constrained");
