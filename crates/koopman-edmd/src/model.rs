@@ -548,19 +548,21 @@ impl KoopmanModel {
             ..rows
         };
         let constrained = spec.stability != Stability::Unconstrained;
-        let exact_rows = match spec.input_rows {
-            InputRows::Fitted => Vec::new(),
-            InputRows::Exact => prepared.lifting.exact_rows(&prepared.input_scale),
+        let split = match spec.input_rows {
+            InputRows::Fitted => None,
+            InputRows::Exact => {
+                let exact_rows = prepared.lifting.exact_rows(&prepared.input_scale);
+                (!exact_rows.is_empty()).then(|| ExactRows::new(columns, &exact_rows, n_lift))
+            }
         };
         let solved = solve_regressions(
             spec,
             &rows,
             needs_c_fit.then_some(&output_rows),
-            constrained || !exact_rows.is_empty(),
+            constrained || split.is_some(),
         )?;
-        let (regression, stability) = match solved.gram {
-            Some(gram) if !exact_rows.is_empty() => {
-                let split = ExactRows::new(&gram, &exact_rows, n_lift);
+        let (regression, stability) = match (solved.gram, &split) {
+            (Some(gram), Some(split)) => {
                 let reduced = split.reduced_gram(&gram);
                 let fitted = split.fitted_least_squares(&reduced, solved.dynamics, spec.ridge)?;
                 if constrained {
@@ -580,11 +582,11 @@ impl KoopmanModel {
                     (split.regression(&gram, fitted, full), None)
                 }
             }
-            Some(gram) => {
+            (Some(gram), None) => {
                 let (regression, report) = constrain(spec, solved.dynamics, &gram, n_lift)?;
                 (regression, Some(report))
             }
-            None => (solved.dynamics, None),
+            (None, _) => (solved.dynamics, None),
         };
         drop(states);
         let (a, b, n) = dynamics_matrices(
@@ -594,11 +596,9 @@ impl KoopmanModel {
             spec.structure,
         );
         let c = output_matrix(solved.output, &prepared.lifting, n_out)?;
-        let rho = match spec.input_rows {
-            InputRows::Exact if !exact_rows.is_empty() => {
-                exact_block_radius(a.as_ref(), &exact_rows)?
-            }
-            _ => spectral_radius(a.as_ref())?,
+        let rho = match &split {
+            Some(split) => split.spectral_radius(a.as_ref())?,
+            None => spectral_radius(a.as_ref())?,
         };
         let training = TrainingMetadata {
             samples: regression.samples,
@@ -614,7 +614,9 @@ impl KoopmanModel {
             warnings: spectral_radius_warnings(rho),
             rate_limit_warmup,
             stability,
-            exact_rows: exact_rows.len(),
+            exact_rows: split
+                .as_ref()
+                .map_or(0, |split| n_lift - split.fitted.len()),
         };
         Ok(Self {
             a,
@@ -876,8 +878,8 @@ struct ExactRows {
 }
 
 impl ExactRows {
-    fn new(gram: &Gram, rows: &[(usize, Vec<(usize, f64)>)], n: usize) -> Self {
-        let p = gram.g.nrows();
+    /// The split of `n` state coordinates among `p` regressors by the exact `rows`.
+    fn new(p: usize, rows: &[(usize, Vec<(usize, f64)>)], n: usize) -> Self {
         let mut is_exact = vec![false; n];
         let mut exact = Mat::<f64>::zeros(p, n);
         for (target, entries) in rows {
@@ -945,8 +947,10 @@ impl ExactRows {
         })
     }
 
-    /// `rho(A)` of a block triangular `A` as the larger of its two blocks' radii
-    /// ([`exact_block_radius`]).
+    /// `rho(A)` of the block triangular `A` of such a fit, from its two diagonal blocks: their
+    /// eigenvalues are `A`'s in exact arithmetic, while computed from the whole matrix the
+    /// constant's exact 1 sits next to the fitted block's eigenvalues just inside the circle
+    /// and rounds to either side of 1 (by 1e-8 and more for a defective cluster).
     fn spectral_radius(&self, a: MatRef<'_, f64>) -> Result<f64, KoopmanError> {
         block_radius(a, &self.fitted)
     }
@@ -971,21 +975,6 @@ impl ExactRows {
             ..fitted
         }
     }
-}
-
-/// `rho(A)` of a fit with exact rows `exact_rows`, from its two diagonal blocks. `A` is block
-/// triangular, so its eigenvalues are the blocks' in exact arithmetic; computed from the whole
-/// matrix, the constant's exact 1 sits next to the fitted block's eigenvalues just inside the
-/// circle and rounds to either side of 1 (by 1e-8 and more for a defective cluster), which the
-/// blocks do not.
-fn exact_block_radius(
-    a: MatRef<'_, f64>,
-    exact_rows: &[(usize, Vec<(usize, f64)>)],
-) -> Result<f64, KoopmanError> {
-    let fitted: Vec<usize> = (0..a.nrows())
-        .filter(|i| !exact_rows.iter().any(|(row, _)| row == i))
-        .collect();
-    block_radius(a, &fitted)
 }
 
 /// The larger spectral radius of `A`'s diagonal blocks on `fitted` and on the other indices.
