@@ -466,10 +466,12 @@ fn scenario_plan(scenario: &Scenario) -> Vec<(ControllerKind, ControllerConfig, 
             .map(|kind| (kind, literal.clone(), "paper_literal")),
     );
     // The paper's RBF-APET-MPC: the estimate subtracted from the input through (C B)^+
-    // (eq. 41), whatever it gives.
-    let mut input_side = base.clone();
-    input_side.compensation.mode = Compensation::InputSide;
-    plan.extend(named("rbf-apet-mpc", input_side, "paper_eq41"));
+    // (eq. 41), whatever it gives (its observer: `row_scenario`).
+    plan.extend(named(
+        "rbf-apet-mpc",
+        row_config(base, "paper_eq41"),
+        "paper_eq41",
+    ));
     // The floor alone lowered to the paper's 5, to measure what the floor does.
     let mut floor_5 = base.clone();
     floor_5.trigger.floor = 5;
@@ -489,6 +491,7 @@ fn closed_loop_runs(
     for scenario in scenarios {
         let disturbed = !scenario.plant.disturbance.is_empty();
         for (kind, spec, settings) in scenario_plan(scenario) {
+            let scenario = &row_scenario(scenario, settings);
             let log = tracking::run_scenario(scenario, kind, &spec, Arc::clone(model))
                 .step(|| format!("{} on {}", kind.name(), scenario.name))?;
             runs.push((
@@ -557,6 +560,17 @@ pub(crate) fn row_config(base: &ControllerConfig, settings: &str) -> ControllerC
     config
 }
 
+/// The scenario of the Tables 2-3 row `settings` of `scenario`: for the paper's eq. (41) row
+/// the observer applies every estimate the noise band lets through, as the paper's does (no
+/// model-error threshold, `NoiseBand::model_error = 0`); the other rows run it as it is.
+pub(crate) fn row_scenario(scenario: &Scenario, settings: &str) -> Scenario {
+    let mut row = scenario.clone();
+    if settings == "paper_eq41" {
+        row.observer.noise_band.model_error = 0.0;
+    }
+    row
+}
+
 /// The Monte Carlo column of Tables 2 and 3: every row of [`TABLE_ROWS`] on every disturbed
 /// scenario of `scenarios` over [`MONTE_CARLO_SEEDS`] disturbance seeds, in parallel. The
 /// results are collected in seed order before they are summed, so the numbers do not depend
@@ -579,10 +593,11 @@ pub fn monte_carlo(
     jobs.into_iter()
         .map(|(scenario, kind, settings)| {
             let config = row_config(&scenario.controller, settings);
+            let row = row_scenario(scenario, settings);
             let results = (0..MONTE_CARLO_SEEDS)
                 .into_par_iter()
                 .map(|seed| {
-                    let seeded = crate::sweep::seeded(scenario, seed, 0.0, 0.0);
+                    let seeded = crate::sweep::seeded(&row, seed, 0.0, 0.0);
                     let log = tracking::run_scenario(&seeded, kind, &config, Arc::clone(model))
                         .step(|| format!("{} on {} (seed {seed})", kind.name(), scenario.name))?;
                     let metrics = tracking::metrics::RunMetrics::from_log(&log);

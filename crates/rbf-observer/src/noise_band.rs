@@ -25,7 +25,16 @@ const DIFFERENCE_MAD_SCALE: f64 = 1.0 / (0.674_489_750_196_081_7 * std::f64::con
 ///   `|d_hat_j| > significance * spread_j`, with `spread_j` the noise-only spread of the
 ///   estimate ([`NoiseBand::estimate_spread`]); otherwise 0.
 ///
-/// Both widths are in units of measured spreads (like a quantile), not in metres.
+/// - Model error: `d_hat_j` is firm-thresholded at `f_j = model_error * e_j` as well: 0 while
+///   `|d_hat_j| <= f_j`, itself from `2 f_j` on, `sign(d_hat_j) 2 (|d_hat_j| - f_j)` between;
+///   `e_j` is the standard deviation of the model's own one-step error on channel `j`
+///   (its held-out residual covariance, [`tracking_core::LiftedModel::process_noise`], mapped
+///   onto the pose and into the world frame); a model file without that covariance skips
+///   the test. A residual the model makes on ordinary data is not evidence of a
+///   disturbance: the noise band cannot tell the two apart on a noiseless run, where its
+///   spreads are zero.
+///
+/// Every width is in units of measured spreads (like a quantile), not in metres.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct NoiseBand {
@@ -39,6 +48,11 @@ pub struct NoiseBand {
     /// of 2 it had to be raised from 3 to 6, since the network input and the heading channel
     /// carry noise the closed form leaves out).
     pub significance: f64,
+    /// Model-error threshold of an applied estimate, in standard deviations of the model's
+    /// held-out one-step error on that channel; 0 disables it. Default: 1 (chosen on the
+    /// robustness suite's tuning cases, docs/notes/rbf-observer-tuning.md, "The model's own
+    /// error").
+    pub model_error: f64,
     /// Residual differences the spread is taken over. Default: 50 (5 s at 0.1 s).
     pub window: usize,
     /// What the noise spread is measured on. Default: [`NoiseSource::Measurement`].
@@ -67,6 +81,7 @@ impl Default for NoiseBand {
         Self {
             dead_zone: 7.0,
             significance: 6.0,
+            model_error: 1.0,
             window: 50,
             source: NoiseSource::default(),
         }
@@ -74,11 +89,13 @@ impl Default for NoiseBand {
 }
 
 impl NoiseBand {
-    /// No dead-zone and no significance test: the paper's plain adaptation.
+    /// No dead-zone, no significance test and no model-error floor: the paper's plain
+    /// adaptation.
     pub fn off() -> Self {
         Self {
             dead_zone: 0.0,
             significance: 0.0,
+            model_error: 0.0,
             ..Self::default()
         }
     }
@@ -91,6 +108,7 @@ impl NoiseBand {
         for (name, value) in [
             ("noise_band.dead_zone", self.dead_zone),
             ("noise_band.significance", self.significance),
+            ("noise_band.model_error", self.model_error),
         ] {
             if !(value.is_finite() && value >= 0.0) {
                 return Err(CoreError::InvalidParameter {

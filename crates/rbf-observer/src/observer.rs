@@ -355,6 +355,10 @@ pub struct RbfDisturbanceObserver {
     pose_spread: PoseNoiseSpread,
     dead_zone: Vec<f64>,
     noise: Vec<f64>,
+    /// The model's one-step error covariance on the pose, in its prediction frame, as
+    /// `[xx, xy, yy, yaw]`: `C Sigma C'` of the held-out residual covariance `Sigma` the model
+    /// file carries; `None` without it (the model-error floor of [`NoiseBand`] is then off).
+    model_error: Option<[f64; 4]>,
     /// Buffers of one step (the residual's, the features, the activations), so that a step
     /// allocates nothing after the first.
     residual_scratch: ResidualScratch,
@@ -380,9 +384,11 @@ impl RbfDisturbanceObserver {
         let network = RbfObserver::new(config)?;
         let (features, gamma) = (network.feature_map().dim(), network.neurons());
         let residual_scratch = ResidualScratch::for_model(model.as_ref());
+        let model_error = pose_error_covariance(model.as_ref());
         Ok(Self {
             network,
             model,
+            model_error,
             spread: ResidualSpread::new(channels, window),
             pose_spread: PoseNoiseSpread::new(window),
             dead_zone: vec![0.0; channels],
@@ -505,6 +511,15 @@ impl Observer for RbfDisturbanceObserver {
                 }
             }
         }
+        if let Some(covariance) = self.model_error.filter(|_| band.model_error > 0.0) {
+            // The residual is in the world frame; the model's error is in the frame of the
+            // pose its prediction started from, rotated here by that pose's heading.
+            let heading = self.residual_scratch.frame_heading();
+            let floors = world_frame_deviations(covariance, heading);
+            for (value, floor) in estimate.iter_mut().zip(floors) {
+                *value = firm_threshold(*value, band.model_error * floor);
+            }
+        }
         Ok(())
     }
 
@@ -515,10 +530,95 @@ impl Observer for RbfDisturbanceObserver {
     }
 }
 
+/// `[xx, xy, yy, yaw]` of `C Sigma C'` on the pose rows of `C`, for the model's held-out
+/// residual covariance `Sigma`; `None` when the model carries none or its shapes do not fit.
+fn pose_error_covariance(model: &dyn LiftedModel) -> Option<[f64; 4]> {
+    let sigma = model.process_noise()?;
+    let c = model.c();
+    let n = sigma.nrows();
+    if c.nrows() < 3 || c.ncols() != n || sigma.ncols() != n {
+        return None;
+    }
+    let entry = |i: usize, j: usize| -> f64 {
+        let mut sum = 0.0;
+        for a in 0..n {
+            let mut row = 0.0;
+            for b in 0..n {
+                row += sigma[(a, b)] * c[(j, b)];
+            }
+            sum += c[(i, a)] * row;
+        }
+        sum
+    };
+    let covariance = [entry(0, 0), entry(0, 1), entry(1, 1), entry(2, 2)];
+    covariance
+        .iter()
+        .all(|v| v.is_finite())
+        .then_some(covariance)
+}
+
+/// Firm thresholding (Gao and Bruce, 1997) at `floor`: 0 up to `floor`, the value itself
+/// from `2 floor` on, and the line between, `sign(v) 2 (|v| - floor)`. Continuous, so the
+/// applied estimate (and the command) does not step as an estimate crosses the floor, as a
+/// hard cut's would, and unbiased beyond `2 floor` (soft thresholding would leave a
+/// persistent disturbance's estimate short by `floor`).
+fn firm_threshold(value: f64, floor: f64) -> f64 {
+    let size = value.abs();
+    if size >= 2.0 * floor {
+        value
+    } else {
+        value.signum() * 2.0 * (size - floor).max(0.0)
+    }
+}
+
+/// The standard deviations of `(x, y, yaw)` in the world frame of an error with covariance
+/// `[xx, xy, yy, yaw]` in a frame turned by `heading`.
+fn world_frame_deviations([xx, xy, yy, yaw]: [f64; 4], heading: f64) -> [f64; 3] {
+    let (sin, cos) = heading.sin_cos();
+    let x = cos * cos * xx - 2.0 * cos * sin * xy + sin * sin * yy;
+    let y = sin * sin * xx + 2.0 * cos * sin * xy + cos * cos * yy;
+    [x.max(0.0).sqrt(), y.max(0.0).sqrt(), yaw.max(0.0).sqrt()]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use approx::assert_abs_diff_eq;
+
+    #[test]
+    fn firm_thresholding_is_zero_then_a_ramp_then_the_identity() {
+        for (value, expected) in [
+            (0.5, 0.0),
+            (-1.0, 0.0),
+            (1.25, 0.5),
+            (-1.5, -1.0),
+            (2.0, 2.0),
+            (-3.0, -3.0),
+        ] {
+            assert_eq!(firm_threshold(value, 1.0), expected, "{value}");
+        }
+        // No floor: every estimate as it is.
+        assert_eq!(firm_threshold(1e-9, 0.0), 1e-9);
+    }
+
+    #[test]
+    fn the_models_error_is_rotated_into_the_world_frame() {
+        // Along-track 3 mm and lateral 1 mm standard deviations, uncorrelated, 2 mrad on yaw.
+        let covariance = [9e-6, 0.0, 1e-6, 4e-6];
+        let straight = world_frame_deviations(covariance, 0.0);
+        assert_abs_diff_eq!(straight[0], 3e-3, epsilon = 1e-15);
+        assert_abs_diff_eq!(straight[1], 1e-3, epsilon = 1e-15);
+        assert_abs_diff_eq!(straight[2], 2e-3, epsilon = 1e-15);
+        // Heading north: the along-track error is on the world's y.
+        let north = world_frame_deviations(covariance, std::f64::consts::FRAC_PI_2);
+        assert_abs_diff_eq!(north[0], 1e-3, epsilon = 1e-12);
+        assert_abs_diff_eq!(north[1], 3e-3, epsilon = 1e-12);
+        // At 45 degrees each world axis carries half of each variance; a correlation of the
+        // frame's axes moves it to one side: x = (a - l) / sqrt 2 has xx/2 + yy/2 - xy.
+        let diagonal = world_frame_deviations([9e-6, 2e-6, 1e-6, 0.0], std::f64::consts::FRAC_PI_4);
+        assert_abs_diff_eq!(diagonal[0], (5e-6f64 - 2e-6).sqrt(), epsilon = 1e-12);
+        assert_abs_diff_eq!(diagonal[1], (5e-6f64 + 2e-6).sqrt(), epsilon = 1e-12);
+    }
 
     #[test]
     fn nlms_removes_the_step_fraction_of_the_error() {

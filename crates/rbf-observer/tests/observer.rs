@@ -35,6 +35,8 @@ struct HandModel {
     c: Mat<f64>,
     bilinear: Vec<Mat<f64>>,
     local_frame: bool,
+    /// The held-out residual covariance a model file would carry (`None`: none).
+    process_noise: Option<Mat<f64>>,
 }
 
 impl HandModel {
@@ -50,6 +52,7 @@ impl HandModel {
             c: Mat::from_fn(3, 4, |i, j| if i == j { 1.0 } else { 0.0 }),
             bilinear: Vec::new(),
             local_frame: false,
+            process_noise: None,
         }
     }
 
@@ -118,6 +121,9 @@ impl LiftedModel for HandModel {
     }
     fn bilinear(&self) -> &[Mat<f64>] {
         &self.bilinear
+    }
+    fn process_noise(&self) -> Option<MatRef<'_, f64>> {
+        self.process_noise.as_ref().map(Mat::as_ref)
     }
     fn input_transform(&self) -> InputTransform {
         if self.local_frame {
@@ -621,11 +627,23 @@ fn public_types_can_cross_threads() {
 /// the true pose moves by the model's step plus `disturbance` per step, and is measured with
 /// Gaussian noise of `noise` (x and y) and `noise / 10` (yaw). Returns the applied estimates.
 fn drive_banded(band: NoiseBand, disturbance: [f64; 3], noise: f64, steps: usize) -> Vec<Vec<f64>> {
+    drive_banded_model(band, HandModel::world(), disturbance, noise, steps)
+}
+
+/// [`drive_banded`] with the observer learning the residual of `model` (a world-frame model
+/// with the hand model's dynamics).
+fn drive_banded_model(
+    band: NoiseBand,
+    model: HandModel,
+    disturbance: [f64; 3],
+    noise: f64,
+    steps: usize,
+) -> Vec<Vec<f64>> {
     let config = RbfObserverConfig {
         noise_band: band,
         ..RbfObserverConfig::default()
     };
-    let mut observer = RbfDisturbanceObserver::new(config, Arc::new(HandModel::world())).unwrap();
+    let mut observer = RbfDisturbanceObserver::new(config, Arc::new(model)).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let mut gaussian = move || -> f64 {
         // Sum of 12 uniforms: unit variance, close to Gaussian.
@@ -724,4 +742,52 @@ fn the_noise_band_does_not_stop_a_noiseless_disturbance() {
         mean < 0.05 + 1e-3 && mean > 0.05 - bias_bound - 1e-3,
         "{mean}"
     );
+}
+
+#[test]
+fn an_estimate_inside_the_models_own_error_is_not_applied() {
+    // The model file's held-out residual covariance: 1 cm per step on x and y, 1 mrad on the
+    // yaw (C = [I 0], so C Sigma C' is its pose block).
+    let sigma = Mat::from_fn(4, 4, |i, j| match (i, j) {
+        (0, 0) | (1, 1) => 1e-4,
+        (2, 2) => 1e-6,
+        _ => 0.0,
+    });
+    let model = || HandModel {
+        process_noise: Some(sigma.clone()),
+        ..HandModel::world()
+    };
+    // Noise-free: the noise band is zero, and the default model-error floor (one standard
+    // deviation) holds back a disturbance of half the model's error on every channel.
+    let band = NoiseBand::default();
+    assert_eq!(band.model_error, 1.0);
+    let inside = drive_banded_model(band, model(), [0.005, -0.005, 0.0005], 0.0, 100);
+    assert!(
+        inside.iter().all(|e| e.iter().all(|&v| v == 0.0)),
+        "{:?}",
+        inside[50]
+    );
+    // The same disturbance is learnt and applied without the floor, or without the
+    // covariance in the model.
+    let off = NoiseBand {
+        model_error: 0.0,
+        ..band
+    };
+    for estimates in [
+        drive_banded_model(off, model(), [0.005, -0.005, 0.0005], 0.0, 100),
+        drive_banded(band, [0.005, -0.005, 0.0005], 0.0, 100),
+    ] {
+        let last = &estimates[99];
+        assert_abs_diff_eq!(last[0], 0.005, epsilon = 1e-4);
+        assert_abs_diff_eq!(last[1], -0.005, epsilon = 1e-4);
+        assert_abs_diff_eq!(last[2], 0.0005, epsilon = 1e-5);
+    }
+    // Three times the model's error stands out and is applied in full, 1.5 times it at
+    // half the excess over the floor's double (the firm threshold's ramp), half of it not
+    // at all: channel by channel.
+    let outside = drive_banded_model(band, model(), [0.03, -0.015, 0.0005], 0.0, 100);
+    let last = &outside[99];
+    assert_abs_diff_eq!(last[0], 0.03, epsilon = 1e-4);
+    assert_abs_diff_eq!(last[1], -0.01, epsilon = 2e-4);
+    assert_eq!(last[2], 0.0);
 }
