@@ -517,7 +517,7 @@ impl Observer for RbfDisturbanceObserver {
             let heading = self.residual_scratch.frame_heading();
             let floors = world_frame_deviations(covariance, heading);
             for (value, floor) in estimate.iter_mut().zip(floors) {
-                *value = firm_threshold(*value, band.model_error * floor);
+                *value = tracking_core::firm_threshold(*value, band.model_error * floor);
             }
         }
         Ok(())
@@ -557,20 +557,6 @@ fn pose_error_covariance(model: &dyn LiftedModel) -> Option<[f64; 4]> {
         .then_some(covariance)
 }
 
-/// Firm thresholding (Gao and Bruce, 1997) at `floor`: 0 up to `floor`, the value itself
-/// from `2 floor` on, and the line between, `sign(v) 2 (|v| - floor)`. Continuous, so the
-/// applied estimate (and the command) does not step as an estimate crosses the floor, as a
-/// hard cut's would, and unbiased beyond `2 floor` (soft thresholding would leave a
-/// persistent disturbance's estimate short by `floor`).
-fn firm_threshold(value: f64, floor: f64) -> f64 {
-    let size = value.abs();
-    if size >= 2.0 * floor {
-        value
-    } else {
-        value.signum() * 2.0 * (size - floor).max(0.0)
-    }
-}
-
 /// The standard deviations of `(x, y, yaw)` in the world frame of an error with covariance
 /// `[xx, xy, yy, yaw]` in a frame turned by `heading`.
 fn world_frame_deviations([xx, xy, yy, yaw]: [f64; 4], heading: f64) -> [f64; 3] {
@@ -584,22 +570,6 @@ fn world_frame_deviations([xx, xy, yy, yaw]: [f64; 4], heading: f64) -> [f64; 3]
 mod tests {
     use super::*;
     use approx::assert_abs_diff_eq;
-
-    #[test]
-    fn firm_thresholding_is_zero_then_a_ramp_then_the_identity() {
-        for (value, expected) in [
-            (0.5, 0.0),
-            (-1.0, 0.0),
-            (1.25, 0.5),
-            (-1.5, -1.0),
-            (2.0, 2.0),
-            (-3.0, -3.0),
-        ] {
-            assert_eq!(firm_threshold(value, 1.0), expected, "{value}");
-        }
-        // No floor: every estimate as it is.
-        assert_eq!(firm_threshold(1e-9, 0.0), 1e-9);
-    }
 
     #[test]
     fn the_models_error_is_rotated_into_the_world_frame() {

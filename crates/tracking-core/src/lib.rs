@@ -23,6 +23,7 @@ mod input;
 mod lifted;
 mod pose;
 mod receding;
+mod shrinkage;
 mod third_difference;
 mod traits;
 
@@ -36,6 +37,7 @@ pub use receding::{
     Compensator, EveryStep, RecedingHorizon, ScheduleContext, ScheduleDecision, SolveSchedule,
     StateEstimator, StoredPlan,
 };
+pub use shrinkage::firm_threshold;
 pub use third_difference::{PoseThirdDifferences, THIRD_DIFFERENCE_MAD_SCALE};
 pub use traits::{
     BetweenSolves, ControlContext, ControlOutput, Controller, Fallback, FallbackCause,

@@ -58,6 +58,17 @@ pub struct EstimatorConfig {
     /// trigger's false-alarm probability too, chosen on the tuning cases
     /// (docs/notes/lifted-estimator-tuning.md, "How each setting was chosen").
     pub disturbance_significance: f64,
+    /// Model-error threshold of the output drift the planner extrapolates, in standard
+    /// deviations of the model's own one-step error on each pose channel (`diag(C Q C')`, `Q`
+    /// the held-out residual covariance of the model file): each component of `d` that
+    /// passes the significance test is firm-thresholded at that floor
+    /// ([`tracking_core::firm_threshold`]: 0 up to it, itself from twice it on), as the RBF
+    /// observer's estimate is (`[observer.noise_band] model_error`). A drift the size of the
+    /// model's ordinary error is not evidence of a disturbance. `0` turns it off, as do a
+    /// model without the covariance and the input-offset disturbance model. Default 0.5,
+    /// chosen on the tuning cases among 0, 0.5, 1 and 2 (docs/notes/lifted-estimator-tuning.md,
+    /// "The model's own error").
+    pub model_error: f64,
     /// Carry the lifting's input-only coordinates (constant, input delays, filtered inputs:
     /// `FrameMap::input_only`) outside the filter's covariance, their values taken from the
     /// lift of each window (the reduced filter,
@@ -209,6 +220,7 @@ impl Default for EstimatorConfig {
             disturbance_noise_ratio: 0.003,
             disturbance_forgetting: 0.95,
             disturbance_significance: 0.2,
+            model_error: 0.5,
             known_input_coordinates: true,
             disturbance: DisturbanceKind::OutputDrift,
             trigger_covariance: TriggerCovariance::PoseSpread,
@@ -268,6 +280,12 @@ impl EstimatorConfig {
             return Err(scenario(format!(
                 "controller.estimator.disturbance_forgetting must be 0 (off) or lie in (0, 1), got {}",
                 self.disturbance_forgetting
+            )));
+        }
+        if !(self.model_error.is_finite() && self.model_error >= 0.0) {
+            return Err(scenario(format!(
+                "controller.estimator.model_error must be finite and non-negative, got {}",
+                self.model_error
             )));
         }
         if !(self.disturbance_significance >= 0.0 && self.disturbance_significance < 1.0) {
@@ -416,6 +434,9 @@ pub struct KalmanEstimator {
     significance_threshold: Option<f64>,
     /// The disturbance the planner extrapolates: the estimate, or zero when not significant.
     disturbance_used: [f64; POSE_DIM],
+    /// The output drift's floors of [`EstimatorConfig::model_error`] per pose channel, `None`
+    /// when the threshold is off.
+    model_error_floor: Option<[f64; POSE_DIM]>,
     /// `M_i d`, `i = 1..=max_horizon`, flat.
     offsets: Vec<f64>,
     /// The frame the position drift is constant in.
@@ -703,6 +724,10 @@ impl KalmanEstimator {
         let mut q = process_noise_of(&*model, n)?;
         let c = system.c.clone();
         let output_variance = output_variance(&c, &q);
+        let model_error_floor = (config.model_error > 0.0
+            && config.disturbance == DisturbanceKind::OutputDrift
+            && model.process_noise().is_some())
+        .then(|| std::array::from_fn(|i| config.model_error * output_variance[i].max(0.0).sqrt()));
         let (r0, measurement_noise) = measurement_noise_of(config);
         let response_gains =
             disturbance_response_gains(&system.a, &system.c, &disturbance.b_d, max_horizon);
@@ -807,6 +832,7 @@ impl KalmanEstimator {
             turned_disturbance: vec![0.0; n_d * max_horizon],
             significance_threshold,
             disturbance_used: [0.0; POSE_DIM],
+            model_error_floor,
             map: Mat::zeros(nx, nx),
             map_offset: vec![0.0; nx],
             moved: vec![0.0; n],
@@ -955,8 +981,20 @@ impl KalmanEstimator {
     }
 
     /// The disturbance the planner uses: the filter's estimate when the significance test is
-    /// off or passes (`d' P_d^-1 d` above the chi-square quantile), else zero.
+    /// off or passes (`d' P_d^-1 d` above the chi-square quantile), else zero; then
+    /// firm-thresholded at the model-error floors when they are set.
     fn select_disturbance(&mut self) {
+        self.test_significance();
+        if let Some(floors) = self.model_error_floor {
+            for (value, floor) in self.disturbance_used.iter_mut().zip(floors) {
+                *value = tracking_core::firm_threshold(*value, floor);
+            }
+        }
+    }
+
+    /// [`Self::select_disturbance`]'s significance test: `disturbance_used` is the filter's
+    /// estimate, or zero when the test fails.
+    fn test_significance(&mut self) {
         let n_d = self.n_d;
         let d = self.filter.disturbance();
         self.disturbance_used[..n_d].copy_from_slice(d);

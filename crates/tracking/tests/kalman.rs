@@ -20,6 +20,10 @@ fn model() -> Arc<dyn LiftedModel> {
 }
 
 fn drift_scenario(extra: &str) -> Result<Scenario, tracking::TrackingError> {
+    drift_scenario_of(DRIFT, extra)
+}
+
+fn drift_scenario_of(drift: f64, extra: &str) -> Result<Scenario, tracking::TrackingError> {
     let text = format!(
         r#"
 name = "line_drift"
@@ -29,7 +33,7 @@ preset = "car"
 [[plant.disturbance.terms]]
 channel = "velocity_y"
 kind = "constant"
-value = {DRIFT}
+value = {drift}
 [reference]
 kind = "line"
 start = [0.0, 5.0]
@@ -60,6 +64,17 @@ fn run_with(name: &str, extra: &str) -> RunLog {
         model(),
     )
     .unwrap()
+}
+
+/// Mean lateral drift per step the estimator handed the planner from 10 s on.
+fn late_lateral_drift(log: &RunLog) -> f64 {
+    let late: Vec<f64> = log
+        .records
+        .iter()
+        .filter(|r| r.t >= 10.0)
+        .map(|r| r.d_hat.expect("kf controllers report their estimate")[1])
+        .collect();
+    late.iter().sum::<f64>() / late.len() as f64
 }
 
 /// Mean lateral error over the last 5 s.
@@ -118,6 +133,7 @@ fn estimator_settings_are_validated_and_unknown_keys_refused() {
         "[controller.estimator]\ndisturbance_significance = 1.0",
         "[controller.estimator]\ndisturbance_significance = -0.1",
         "[controller.estimator]\ndisturbance_frame = \"vehicle\"",
+        "[controller.estimator]\nmodel_error = -0.5",
     ] {
         let error = drift_scenario(bad).expect_err(bad).to_string();
         assert!(
@@ -158,13 +174,7 @@ fn a_body_frame_drift_on_a_straight_line_is_the_world_drift() {
     for name in ["kf-mpc", "kf-apet-mpc"] {
         let log = run_with(name, "[controller.estimator]\ndisturbance_frame = \"body\"");
         assert!(log.events.is_empty(), "{name}: {:?}", log.events);
-        let late: Vec<f64> = log
-            .records
-            .iter()
-            .filter(|r| r.t >= 10.0)
-            .map(|r| r.d_hat.expect("kf controllers report their estimate")[1])
-            .collect();
-        let mean_y = late.iter().sum::<f64>() / late.len() as f64;
+        let mean_y = late_lateral_drift(&log);
         assert!(
             (mean_y - DRIFT * 0.1).abs() < 0.15 * DRIFT * 0.1,
             "{name}: estimated drift {mean_y} m per step against {}",
@@ -195,4 +205,40 @@ fn without_a_disturbance_state_the_frame_changes_nothing() {
         assert_eq!(world.lateral_error.to_bits(), body.lateral_error.to_bits());
         assert_eq!(world.command, body.command);
     }
+}
+
+/// A drift of 0.2 mm per step (0.002 m/s), under half the shipped model's own one-step lateral
+/// error (0.68 mm), with the significance test off so that the threshold alone decides: the
+/// default model-error threshold holds it back, so the planner is handed no lateral drift at
+/// any step, while without the threshold the filter's estimate of it is handed on; a drift of
+/// 15 mm per step (the tests above) passes it unchanged.
+#[test]
+fn a_drift_inside_the_models_own_error_is_not_extrapolated() {
+    let small = 0.002;
+    let run_small = |extra: &str| {
+        let scenario = drift_scenario_of(small, extra).unwrap();
+        run_scenario(
+            &scenario,
+            ControllerKind::by_name("kf-mpc").unwrap(),
+            &scenario.controller,
+            model(),
+        )
+        .unwrap()
+    };
+    let held = run_small("[controller.estimator]\ndisturbance_significance = 0.0");
+    assert!(held.events.is_empty(), "{:?}", held.events);
+    assert!(
+        held.records
+            .iter()
+            .all(|r| r.d_hat.is_some_and(|d| d[1] == 0.0)),
+        "a lateral drift was handed on"
+    );
+    let plain =
+        run_small("[controller.estimator]\ndisturbance_significance = 0.0\nmodel_error = 0.0");
+    let mean = late_lateral_drift(&plain);
+    assert!(
+        (mean - small * 0.1).abs() < 0.3 * small * 0.1,
+        "without the threshold the late drift handed on is {mean} m per step against {}",
+        small * 0.1
+    );
 }
