@@ -1362,7 +1362,13 @@ fn observer_verdict(summary: &Summary, variants: &[&str]) -> String {
                 100.0 * r.iae_share_before_settle
             ));
         }
-        if next <= 0.0 {
+        if r.rms_estimate == 0.0 {
+            reasons.push(format!(
+                "on the {} the applied estimate is zero at every step (the observer's noise band \
+                 and model-error threshold let none of it through)",
+                r.scenario
+            ));
+        } else if next <= 0.0 {
             reasons.push(format!(
                 "on the {} the estimate is no better than zero at predicting even the next \
                  step's model error ({:.1} %)",
