@@ -494,6 +494,9 @@ mod tests {
             read_path_points(&one_point),
             Err(TrackingError::Scenario { .. })
         ));
+        // The test's own files go with it.
+        let dir = one_point.parent().expect("the files' folder");
+        std::fs::remove_dir_all(dir).expect("remove the test's files");
     }
 
     #[test]

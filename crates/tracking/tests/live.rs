@@ -503,4 +503,6 @@ fn bad_files_and_names_are_typed_errors() {
         })
     ));
     let _ = KoopmanModel::from_bytes(&std::fs::read(&model).expect("model")).expect("intact");
+    // The test's own files go with it.
+    std::fs::remove_dir_all(&dir).expect("remove the test's files");
 }
