@@ -54,12 +54,12 @@ pub(crate) struct ResidualScratch {
 }
 
 impl ResidualScratch {
-    /// Buffers sized for `model`, so that not even the first residual allocates.
     /// The heading of the frame the last prediction was made in (0: the world frame).
     pub(crate) fn frame_heading(&self) -> f64 {
         self.lifted.frame.map_or(0.0, |origin| origin.yaw)
     }
 
+    /// Buffers sized for `model`, so that not even the first residual allocates.
     pub(crate) fn for_model(model: &dyn LiftedModel) -> Self {
         let n_lift = model.a().nrows();
         Self {
