@@ -260,8 +260,8 @@ pub fn eq41_qps_file(
     model: &Arc<dyn LiftedModel>,
 ) -> Result<(Vec<u8>, String), ExperimentsError> {
     let kind = ControllerKind::by_name(CAPTURED_CONTROLLER)?;
-    let config = crate::reproduce::row_config(&scenario.controller, "paper_eq41");
-    let scenario = &crate::reproduce::row_scenario(scenario, "paper_eq41");
+    let scenario = &*crate::reproduce::row_scenario(scenario, crate::reproduce::PAPER_EQ41);
+    let config = scenario.controller.clone();
     debug_assert_eq!(config.compensation.mode, Compensation::InputSide);
     let capture = SharedCapture::default();
     let make_recorder = {

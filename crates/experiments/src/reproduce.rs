@@ -15,6 +15,7 @@ use crate::summary::{
 };
 use crate::{ExperimentsError, StepContext};
 use rayon::prelude::*;
+use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::Instant;
@@ -65,7 +66,7 @@ pub const TABLE_ROWS: [(&str, &str); 4] = [
     ("mpc", "default"),
     ("apet-mpc", "default"),
     ("rbf-apet-mpc", "default"),
-    ("rbf-apet-mpc", "paper_eq41"),
+    ("rbf-apet-mpc", PAPER_EQ41),
 ];
 
 /// The observer's variants run nominal and disturbed to see whether any absorbs the model's
@@ -466,11 +467,11 @@ fn scenario_plan(scenario: &Scenario) -> Vec<(ControllerKind, ControllerConfig, 
             .map(|kind| (kind, literal.clone(), "paper_literal")),
     );
     // The paper's RBF-APET-MPC: the estimate subtracted from the input through (C B)^+
-    // (eq. 41), whatever it gives (its observer: `row_scenario`).
+    // (eq. 41), whatever it gives (its observer and its configuration: `row_scenario`).
     plan.extend(named(
         "rbf-apet-mpc",
-        row_config(base, "paper_eq41"),
-        "paper_eq41",
+        row_scenario(scenario, PAPER_EQ41).controller.clone(),
+        PAPER_EQ41,
     ));
     // The floor alone lowered to the paper's 5, to measure what the floor does.
     let mut floor_5 = base.clone();
@@ -551,24 +552,23 @@ fn nominal_residuals(
     Ok(residuals)
 }
 
-/// The controller configuration of the Tables 2-3 row `settings` of `base`.
-pub(crate) fn row_config(base: &ControllerConfig, settings: &str) -> ControllerConfig {
-    let mut config = base.clone();
-    if settings == "paper_eq41" {
-        config.compensation.mode = Compensation::InputSide;
-    }
-    config
-}
+/// The settings label of the paper's RBF-APET-MPC row of Tables 2-3: the estimate subtracted
+/// from the input through `(C B)^+` (eq. 41).
+pub const PAPER_EQ41: &str = "paper_eq41";
 
-/// The scenario of the Tables 2-3 row `settings` of `scenario`: for the paper's eq. (41) row
-/// the observer applies every estimate the noise band lets through, as the paper's does (no
-/// model-error threshold, `NoiseBand::model_error = 0`); the other rows run it as it is.
-pub(crate) fn row_scenario(scenario: &Scenario, settings: &str) -> Scenario {
-    let mut row = scenario.clone();
-    if settings == "paper_eq41" {
-        row.observer.noise_band.model_error = 0.0;
+/// The scenario of the Tables 2-3 row `settings` of `scenario`. For the paper's eq. (41) row
+/// ([`PAPER_EQ41`]) a copy whose controller compensates on the input side and whose observer
+/// applies every estimate the noise band lets through, as the paper's does (no model-error
+/// threshold, `NoiseBand::model_error = 0`); every other row runs the scenario as it is,
+/// borrowed.
+pub(crate) fn row_scenario<'a>(scenario: &'a Scenario, settings: &str) -> Cow<'a, Scenario> {
+    if settings != PAPER_EQ41 {
+        return Cow::Borrowed(scenario);
     }
-    row
+    let mut row = scenario.clone();
+    row.controller.compensation.mode = Compensation::InputSide;
+    row.observer.noise_band.model_error = 0.0;
+    Cow::Owned(row)
 }
 
 /// The Monte Carlo column of Tables 2 and 3: every row of [`TABLE_ROWS`] on every disturbed
@@ -592,13 +592,13 @@ pub fn monte_carlo(
     }
     jobs.into_iter()
         .map(|(scenario, kind, settings)| {
-            let config = row_config(&scenario.controller, settings);
             let row = row_scenario(scenario, settings);
+            let config = &row.controller;
             let results = (0..MONTE_CARLO_SEEDS)
                 .into_par_iter()
                 .map(|seed| {
                     let seeded = crate::sweep::seeded(&row, seed, 0.0, 0.0);
-                    let log = tracking::run_scenario(&seeded, kind, &config, Arc::clone(model))
+                    let log = tracking::run_scenario(&seeded, kind, config, Arc::clone(model))
                         .step(|| format!("{} on {} (seed {seed})", kind.name(), scenario.name))?;
                     let metrics = tracking::metrics::RunMetrics::from_log(&log);
                     Ok((metrics.iae, metrics.itae))

@@ -535,22 +535,16 @@ impl Observer for RbfDisturbanceObserver {
 fn pose_error_covariance(model: &dyn LiftedModel) -> Option<[f64; 4]> {
     let sigma = model.process_noise()?;
     let c = model.c();
-    let n = sigma.nrows();
-    if c.nrows() < 3 || c.ncols() != n || sigma.ncols() != n {
+    if c.nrows() < 3 {
         return None;
     }
-    let entry = |i: usize, j: usize| -> f64 {
-        let mut sum = 0.0;
-        for a in 0..n {
-            let mut row = 0.0;
-            for b in 0..n {
-                row += sigma[(a, b)] * c[(j, b)];
-            }
-            sum += c[(i, a)] * row;
-        }
-        sum
-    };
-    let covariance = [entry(0, 0), entry(0, 1), entry(1, 1), entry(2, 2)];
+    let covariance = tracking_core::output_covariance(c, sigma).ok()?;
+    let covariance = [
+        covariance[(0, 0)],
+        covariance[(0, 1)],
+        covariance[(1, 1)],
+        covariance[(2, 2)],
+    ];
     covariance
         .iter()
         .all(|v| v.is_finite())

@@ -31,7 +31,7 @@ pub use data::{Dataset, Run, Window};
 pub use error::{CoreError, DynError, check_finite};
 pub use frame_map::{FrameEntry, FrameMap};
 pub use input::{Command, InputBounds, InputTransform, LinearInputConstraint};
-pub use lifted::{LiftedMatrices, LiftedState};
+pub use lifted::{LiftedMatrices, LiftedState, output_covariance};
 pub use pose::{Pose, PoseFrame, unwrap_angle, wrap_angle};
 pub use receding::{
     Compensator, EveryStep, RecedingHorizon, ScheduleContext, ScheduleDecision, SolveSchedule,

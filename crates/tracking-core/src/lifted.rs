@@ -241,6 +241,28 @@ pub struct LiftedState {
     pub frame: Option<crate::Pose>,
 }
 
+/// `C Q C'`: the covariance of the outputs `y = C z` of a lifted error with covariance `Q`
+/// (for a model, its held-out one-step residual covariance, [`crate::LiftedModel::process_noise`]),
+/// `n_out x n_out`. Every crate that thresholds against the model's own output error takes it
+/// from here, so that they agree to the last bit.
+///
+/// # Errors
+/// [`CoreError::Dimension`] when `Q` is not square with as many rows as `C` has columns.
+pub fn output_covariance(c: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Result<Mat<f64>, CoreError> {
+    let n = c.ncols();
+    check_len("rows of the lifted error covariance", n, q.nrows())?;
+    check_len("columns of the lifted error covariance", n, q.ncols())?;
+    Ok(Mat::from_fn(c.nrows(), c.nrows(), |i, k| {
+        let mut sum = 0.0;
+        for j in 0..n {
+            for l in 0..n {
+                sum += c[(i, j)] * q[(j, l)] * c[(k, l)];
+            }
+        }
+        sum
+    }))
+}
+
 fn check_len(what: &'static str, expected: usize, got: usize) -> Result<(), CoreError> {
     if expected == got {
         Ok(())
@@ -299,6 +321,31 @@ mod tests {
             .rollout(&[2.0, 4.0], &[vec![1.0, -2.0], vec![0.0, 0.0]])
             .unwrap();
         assert_eq!(outputs, vec![vec![7.0], vec![2.5]]);
+    }
+
+    #[test]
+    fn output_covariance_is_c_q_c_transposed() {
+        // C = [[1, 0, 2], [0, 3, 0]], Q = [[4, 1, 0], [1, 2, 0], [0, 0, 0.5]]:
+        // C Q = [[4, 1, 1], [3, 6, 0]], C Q C' = [[4 + 2, 3], [3, 18]].
+        let c = Mat::from_fn(2, 3, |i, j| [[1.0, 0.0, 2.0], [0.0, 3.0, 0.0]][i][j]);
+        let q = Mat::from_fn(3, 3, |i, j| {
+            [[4.0, 1.0, 0.0], [1.0, 2.0, 0.0], [0.0, 0.0, 0.5]][i][j]
+        });
+        let covariance = output_covariance(c.as_ref(), q.as_ref()).unwrap();
+        assert_eq!(covariance.nrows(), 2);
+        assert_eq!(covariance.ncols(), 2);
+        for (i, j, expected) in [(0, 0, 6.0), (0, 1, 3.0), (1, 0, 3.0), (1, 1, 18.0)] {
+            assert_eq!(covariance[(i, j)], expected, "entry ({i}, {j})");
+        }
+        let short = Mat::<f64>::zeros(2, 3);
+        assert_eq!(
+            output_covariance(c.as_ref(), short.as_ref()).unwrap_err(),
+            CoreError::Dimension {
+                what: "rows of the lifted error covariance",
+                expected: 3,
+                got: 2
+            }
+        );
     }
 
     #[test]

@@ -497,19 +497,12 @@ fn process_noise_of(model: &dyn LiftedModel, n: usize) -> Result<Mat<f64>, Track
 }
 
 /// `diag(C Q C')`: the model's one-step output residual variance, per output.
-fn output_variance(c: &Mat<f64>, q: &Mat<f64>) -> Vec<f64> {
-    let n = q.nrows();
-    (0..c.nrows())
-        .map(|i| {
-            let mut sum = 0.0;
-            for j in 0..n {
-                for l in 0..n {
-                    sum += c[(i, j)] * q[(j, l)] * c[(i, l)];
-                }
-            }
-            sum.max(f64::MIN_POSITIVE)
-        })
-        .collect()
+fn output_variance(c: &Mat<f64>, q: &Mat<f64>) -> Result<Vec<f64>, TrackingError> {
+    let covariance = tracking_core::output_covariance(c.as_ref(), q.as_ref())
+        .map_err(|error| scenario(format!("the model's process noise: {error}")))?;
+    Ok((0..c.nrows())
+        .map(|i| covariance[(i, i)].max(f64::MIN_POSITIVE))
+        .collect())
 }
 
 /// `R_0 = diag(s^2)` of the configured (or starting) standard deviations, and the filter's
@@ -723,7 +716,7 @@ impl KalmanEstimator {
         let n_d = disturbance.b_d.ncols();
         let mut q = process_noise_of(&*model, n)?;
         let c = system.c.clone();
-        let output_variance = output_variance(&c, &q);
+        let output_variance = output_variance(&c, &q)?;
         let model_error_floor = (config.model_error > 0.0
             && config.disturbance == DisturbanceKind::OutputDrift
             && model.process_noise().is_some())
