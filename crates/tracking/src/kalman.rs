@@ -58,6 +58,18 @@ pub struct EstimatorConfig {
     /// trigger's false-alarm probability too, chosen on the tuning cases
     /// (docs/notes/lifted-estimator-tuning.md, "How each setting was chosen").
     pub disturbance_significance: f64,
+    /// False-alarm probability of the test that keeps an estimate in use once it has passed
+    /// [`Self::disturbance_significance`]'s: while the planner extrapolates `d`, it goes on
+    /// doing so as long as `d' P_d^-1 d` exceeds the chi-square quantile at `1 -
+    /// disturbance_release`, a lower one, so that a disturbance near the test's edge is not
+    /// switched on and off from step to step by the noise (hysteresis). In `[0, 1)`: `0`
+    /// releases at the entry test's own quantile (no hysteresis); otherwise at least
+    /// `disturbance_significance`. Default 0.99 (for the three pose channels a release at
+    /// 0.115, against the entry's 4.64), chosen on the tuning cases among 0, 0.35, 0.5, 0.65,
+    /// 0.8, 0.95 and 0.99 (docs/notes/lifted-estimator-tuning.md, "Hysteresis in the
+    /// significance test"); the model-error threshold after it still removes an estimate
+    /// that has decayed to the model's own error.
+    pub disturbance_release: f64,
     /// Model-error threshold of the output drift the planner extrapolates, in standard
     /// deviations of the model's own one-step error on each pose channel (`diag(C Q C')`, `Q`
     /// the held-out residual covariance of the model file): each component of `d` that
@@ -220,6 +232,7 @@ impl Default for EstimatorConfig {
             disturbance_noise_ratio: 0.003,
             disturbance_forgetting: 0.95,
             disturbance_significance: 0.2,
+            disturbance_release: 0.99,
             model_error: 0.5,
             known_input_coordinates: true,
             disturbance: DisturbanceKind::OutputDrift,
@@ -292,6 +305,16 @@ impl EstimatorConfig {
             return Err(scenario(format!(
                 "controller.estimator.disturbance_significance must lie in [0, 1), got {}",
                 self.disturbance_significance
+            )));
+        }
+        if !(self.disturbance_release == 0.0
+            || (self.disturbance_release >= self.disturbance_significance
+                && self.disturbance_release < 1.0))
+        {
+            return Err(scenario(format!(
+                "controller.estimator.disturbance_release must be 0 (no hysteresis) or lie in \
+                 [disturbance_significance, 1) = [{}, 1), got {}",
+                self.disturbance_significance, self.disturbance_release
             )));
         }
         Ok(())
@@ -432,6 +455,11 @@ pub struct KalmanEstimator {
     /// The chi-square quantile the disturbance's statistic must exceed to be used, `None`
     /// without the test (`disturbance_significance = 0` or no disturbance channel).
     significance_threshold: Option<f64>,
+    /// The lower quantile an estimate in use must stay above to remain in use
+    /// ([`EstimatorConfig::disturbance_release`]; the entry quantile without hysteresis).
+    release_threshold: Option<f64>,
+    /// Whether the last test let the estimate through.
+    disturbance_in_use: bool,
     /// The disturbance the planner extrapolates: the estimate, or zero when not significant.
     disturbance_used: [f64; POSE_DIM],
     /// The output drift's floors of [`EstimatorConfig::model_error`] per pose channel, `None`
@@ -494,6 +522,13 @@ fn process_noise_of(model: &dyn LiftedModel, n: usize) -> Result<Mat<f64>, Track
         ))),
         None => Ok(Mat::<f64>::identity(n, n) * DEFAULT_PROCESS_NOISE),
     }
+}
+
+/// The significance test with hysteresis: a disturbance whose statistic `d' P_d^-1 d` is
+/// `statistic` is used when it reaches the `entry` quantile, or when it was in use at the
+/// last step (`in_use`) and still reaches the lower `release` one.
+fn significant(statistic: f64, in_use: bool, entry: f64, release: f64) -> bool {
+    statistic >= if in_use { release } else { entry }
 }
 
 /// `diag(C Q C')`: the model's one-step output residual variance, per output.
@@ -776,6 +811,13 @@ impl KalmanEstimator {
         } else {
             None
         };
+        let release_threshold = match significance_threshold {
+            Some(_) if config.disturbance_release > 0.0 => Some(
+                event_trigger::chi_square_quantile(n_d, config.disturbance_release)
+                    .map_err(|error| scenario(format!("disturbance_release: {error}")))?,
+            ),
+            entry => entry,
+        };
         let mut filter = LiftedKalmanFilter::with_known_coordinates(
             system,
             disturbance,
@@ -824,6 +866,8 @@ impl KalmanEstimator {
             heading_from_yaw,
             turned_disturbance: vec![0.0; n_d * max_horizon],
             significance_threshold,
+            release_threshold,
+            disturbance_in_use: false,
             disturbance_used: [0.0; POSE_DIM],
             model_error_floor,
             map: Mat::zeros(nx, nx),
@@ -991,7 +1035,8 @@ impl KalmanEstimator {
         let n_d = self.n_d;
         let d = self.filter.disturbance();
         self.disturbance_used[..n_d].copy_from_slice(d);
-        let Some(threshold) = self.significance_threshold else {
+        let (Some(entry), Some(release)) = (self.significance_threshold, self.release_threshold)
+        else {
             return;
         };
         let p = self.filter.covariance();
@@ -1003,9 +1048,12 @@ impl KalmanEstimator {
             }
         }
         // A covariance that is not positive definite gives no test: keep the estimate.
-        if let Ok(statistic) = event_trigger::normalised_deviation(d, &block[..n_d * n_d])
-            && statistic < threshold
+        self.disturbance_in_use = match event_trigger::normalised_deviation(d, &block[..n_d * n_d])
         {
+            Ok(statistic) => significant(statistic, self.disturbance_in_use, entry, release),
+            Err(_) => true,
+        };
+        if !self.disturbance_in_use {
             self.disturbance_used.iter_mut().for_each(|v| *v = 0.0);
         }
     }
@@ -1155,6 +1203,7 @@ impl StateEstimator for KalmanEstimator {
 
     fn reset(&mut self) {
         self.started = false;
+        self.disturbance_in_use = false;
         self.disturbance_world = None;
         self.deviation_covariance = None;
     }
@@ -1168,6 +1217,25 @@ mod tests {
     /// position by `i` after `i` steps (the output drift itself: its variance is the lateral
     /// one), channel 1 moves `x` by `2 i` and the heading by `i` (a unit of it is the drift
     /// `(2, 0, 1)` per step, so its variance is `(4 v_x + v_yaw) / 25`).
+    /// The test's two quantiles for three channels, against the published chi-square table
+    /// (3 degrees of freedom: 4.642 at 0.80, 0.115 at 0.01), and the hysteresis between them.
+    #[test]
+    fn the_significance_test_enters_at_its_quantile_and_releases_at_the_lower_one() {
+        let entry = event_trigger::chi_square_quantile(3, 0.2).unwrap();
+        let release = event_trigger::chi_square_quantile(3, 0.99).unwrap();
+        assert!((entry - 4.642).abs() < 1e-3, "{entry}");
+        assert!((release - 0.115).abs() < 1e-3, "{release}");
+        // Out of use, only the entry quantile lets an estimate in.
+        assert!(!significant(3.0, false, entry, release));
+        assert!(significant(5.0, false, entry, release));
+        // In use, it stays so down to the release quantile.
+        assert!(significant(3.0, true, entry, release));
+        assert!(significant(0.2, true, entry, release));
+        assert!(!significant(0.1, true, entry, release));
+        // Without hysteresis the two quantiles are the same.
+        assert!(!significant(3.0, true, entry, entry));
+    }
+
     #[test]
     fn the_horizon_equivalent_variances_are_the_least_squares_drift_variances() {
         let (horizon, n_d) = (7, 2);

@@ -134,6 +134,10 @@ fn estimator_settings_are_validated_and_unknown_keys_refused() {
         "[controller.estimator]\ndisturbance_significance = -0.1",
         "[controller.estimator]\ndisturbance_frame = \"vehicle\"",
         "[controller.estimator]\nmodel_error = -0.5",
+        "[controller.estimator]\ndisturbance_release = 1.0",
+        // A release below the entry's false-alarm probability would release above the
+        // entry quantile.
+        "[controller.estimator]\ndisturbance_release = 0.1",
     ] {
         let error = drift_scenario(bad).expect_err(bad).to_string();
         assert!(
