@@ -264,6 +264,70 @@ impl From<BetweenSolvesMode> for String {
     }
 }
 
+/// How the planner predicts the response of a per-step output disturbance `d` (the RBF
+/// observer's `d_hat`, [`tracking_core::PlanRequest::disturbance`]) over its horizon. In a
+/// scenario file: `[controller.mpc] disturbance_response = "ramp"` or `"lifted"`; another
+/// value is refused with [`MpcError::UnknownSetting`] naming the key.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub enum DisturbanceResponse {
+    /// `y(k + i) += i d` (the paper's prediction with `d_hat`): each channel drifts on its own.
+    #[default]
+    Ramp,
+    /// `y(k + i) += sum_{j < i} C A^j B_d d`: the drift enters the lifted state as the pose's
+    /// change would (its position and yaw, and the heading `(cos, sin)` of the yaw turned
+    /// with it, linearised at the frame's origin) and is carried by the model's own dynamics,
+    /// so that a yaw drift turns the predicted path and moves it sideways as a turned vehicle
+    /// moves. Needs a model lifting in the frame of the pose, with a frame map.
+    Lifted,
+}
+
+impl DisturbanceResponse {
+    /// The setting's key in a scenario file's `[controller.mpc]` table.
+    pub const KEY: &'static str = "disturbance_response";
+    /// The values accepted, quoted, as the error lists them.
+    const EXPECTED: &'static str = "\"ramp\", \"lifted\"";
+
+    /// The value's name in a scenario file.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Ramp => "ramp",
+            Self::Lifted => "lifted",
+        }
+    }
+}
+
+impl std::str::FromStr for DisturbanceResponse {
+    type Err = MpcError;
+
+    /// # Errors
+    /// [`MpcError::UnknownSetting`] for a name other than `ramp` and `lifted`.
+    fn from_str(text: &str) -> Result<Self, MpcError> {
+        match text {
+            "ramp" => Ok(Self::Ramp),
+            "lifted" => Ok(Self::Lifted),
+            other => Err(MpcError::UnknownSetting {
+                key: Self::KEY,
+                value: other.to_owned(),
+                expected: Self::EXPECTED,
+            }),
+        }
+    }
+}
+
+impl TryFrom<String> for DisturbanceResponse {
+    type Error = MpcError;
+    fn try_from(text: String) -> Result<Self, MpcError> {
+        text.parse()
+    }
+}
+
+impl From<DisturbanceResponse> for String {
+    fn from(response: DisturbanceResponse) -> Self {
+        response.name().to_owned()
+    }
+}
+
 /// Configuration of [`crate::LiftedMpc`].
 ///
 /// Weights act on the output `y = (x, y, yaw)` (Q, P, `3 x 3`) and on the model input
@@ -325,6 +389,9 @@ pub struct MpcConfig {
     /// [`BetweenSolvesMode::Feedback`], chosen on the robustness suite's tuning cases
     /// (crates/mpc-qp/README.md, "Feedback between solves").
     pub between_solves: BetweenSolvesMode,
+    /// How a per-step output disturbance is carried over the horizon. Default
+    /// [`DisturbanceResponse::Ramp`].
+    pub disturbance_response: DisturbanceResponse,
 }
 
 /// The bounds of a serialised configuration: each bound given replaces the one of
@@ -373,6 +440,7 @@ impl Default for MpcConfig {
             terminal_hard: false,
             solver: SolverSettings::default(),
             between_solves: BetweenSolvesMode::default(),
+            disturbance_response: DisturbanceResponse::default(),
         }
     }
 }

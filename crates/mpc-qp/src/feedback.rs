@@ -327,6 +327,7 @@ impl PlanFeedback {
         model: &dyn LiftedModel,
         transform: InputTransform,
         bounds: &InputBounds,
+        drift_response: Option<&[f64]>,
         request: &BetweenSolves<'_>,
     ) -> Option<Command> {
         let horizon = self.plan.commands.len();
@@ -355,7 +356,7 @@ impl PlanFeedback {
                 .sum();
             inputs[N_IN * index + r] + state_term + input_term
         });
-        let offset_term = self.offset_term(gain, request, horizon - index)?;
+        let offset_term = self.offset_term(gain, request, drift_response, horizon - index)?;
         let input: [f64; N_IN] = std::array::from_fn(|r| input[r] + offset_term[r]);
         Some(transform.inverse(&input))
     }
@@ -368,6 +369,7 @@ impl PlanFeedback {
         &self,
         gain: &FirstMoveGain,
         request: &BetweenSolves<'_>,
+        drift_response: Option<&[f64]>,
         n: usize,
     ) -> Option<[f64; N_IN]> {
         let index = request.index;
@@ -404,8 +406,9 @@ impl PlanFeedback {
         let plan_offsets = self.plan.offsets.get(3 * index..3 * (index + n))?;
         let mut term = [0.0; N_IN];
         for (r, planned) in plan_offsets.iter().enumerate() {
-            let step = (r / 3 + 1) as f64;
-            let change = step * disturbance[r % 3] + estimate_offset(r) - planned;
+            let change = crate::planner::disturbance_offset(r, disturbance, drift_response, &[])
+                + estimate_offset(r)
+                - planned;
             for (k, value) in term.iter_mut().enumerate() {
                 *value += gain.offsets[k * 3 * n + r] * change;
             }

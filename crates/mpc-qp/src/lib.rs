@@ -26,7 +26,9 @@ mod prediction;
 mod qp;
 
 pub use active_set::ActiveSetStop;
-pub use config::{BetweenSolvesMode, MpcConfig, SlackPenalty, SolverSettings, Weight};
+pub use config::{
+    BetweenSolvesMode, DisturbanceResponse, MpcConfig, SlackPenalty, SolverSettings, Weight,
+};
 pub use controller::{PeriodicMpc, periodic_mpc};
 pub use error::MpcError;
 pub use planner::{LiftedMpc, SolveRecord, SolveRecorder};

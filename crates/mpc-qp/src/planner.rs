@@ -1,7 +1,7 @@
 //! `LiftedMpc`: the condensed MPC of eqs. (32)-(36) on a lifted model, as a
 //! [`tracking_core::Planner`].
 
-use crate::config::{BetweenSolvesMode, CheckedWeights, MpcConfig};
+use crate::config::{BetweenSolvesMode, CheckedWeights, DisturbanceResponse, MpcConfig};
 use crate::dense::columns_times;
 use crate::error::{MpcError, check_finite};
 use crate::feedback::PlanFeedback;
@@ -9,14 +9,15 @@ use crate::prediction::Prediction;
 use crate::qp::{
     ActiveSet, CondensedQp, QpInput, QpParameters, QpSolution, SolvePath, TerminalSet,
 };
-use faer::{Mat, Side};
+use faer::linalg::solvers::DenseSolveCore;
+use faer::{Mat, MatRef, Side};
 use std::sync::Arc;
 use std::time::Instant;
 use tracking_core::CoreError;
 use tracking_core::{
-    BetweenSolves, Command, DynError, InputBounds, InputTransform, LiftedModel, LiftedState,
-    LinearInputConstraint, Plan, PlanRequest, PlanStatus, Planner, Pose, PoseFrame, SharedError,
-    SolveMethod, unwrap_angle,
+    BetweenSolves, Command, DynError, FrameEntry, InputBounds, InputTransform, LiftedModel,
+    LiftedState, LinearInputConstraint, Plan, PlanRequest, PlanStatus, Planner, Pose, PoseFrame,
+    SharedError, SolveMethod, unwrap_angle,
 };
 
 /// Output dimension the planner works with: the pose `(x, y, yaw)`.
@@ -84,6 +85,10 @@ pub struct LiftedMpc {
     free_map: Vec<f64>,
     /// `Theta` of the longest horizon, `n_out N x m N` by columns, the same way.
     theta_columns: Vec<f64>,
+    /// With [`DisturbanceResponse::Lifted`]: `G_i = sum_{j < i} C A^j B_d`, `i = 1..=N` of the
+    /// longest horizon, row-major `n_out N x n_out`, the free response's disturbance part being
+    /// `G d`; `None`: the ramp `i d`.
+    drift_response: Option<Vec<f64>>,
     /// Buffers of one solve, sized for the longest horizon when the planner is built, so
     /// that a solve allocates nothing.
     work: Prepared,
@@ -228,6 +233,10 @@ impl LiftedMpc {
         };
         let free_map = column_major(f);
         let theta_columns = column_major(theta);
+        let drift_response = match config.disturbance_response {
+            DisturbanceResponse::Ramp => None,
+            DisturbanceResponse::Lifted => Some(lifted_drift_response(&*model, f)?),
+        };
         let work = Prepared {
             references: Vec::with_capacity(longest + 1),
             free_response: Vec::with_capacity(N_OUT * longest),
@@ -255,6 +264,7 @@ impl LiftedMpc {
             pending_warm_start: None,
             free_map,
             theta_columns,
+            drift_response,
             work,
             solution,
             shifted_active: ActiveSet::default(),
@@ -690,9 +700,10 @@ impl LiftedMpc {
             &mut prepared.free_response,
         );
         prepared.offsets.clear();
-        prepared
-            .offsets
-            .extend((0..N_OUT * horizon).map(|r| disturbance_offset(r, disturbance, offsets)));
+        let response = self.drift_response.as_deref();
+        prepared.offsets.extend(
+            (0..N_OUT * horizon).map(|r| disturbance_offset(r, disturbance, response, offsets)),
+        );
         let references = &prepared.references;
         prepared.reference_outputs.clear();
         prepared
@@ -729,8 +740,9 @@ impl LiftedMpc {
         out.clear();
         out.resize(N_OUT * horizon, 0.0);
         columns_times(&self.free_map, stride, z, out);
+        let response = self.drift_response.as_deref();
         for (r, value) in out.iter_mut().enumerate() {
-            *value += disturbance_offset(r, disturbance, offsets);
+            *value += disturbance_offset(r, disturbance, response, offsets);
         }
     }
 
@@ -860,10 +872,78 @@ fn quadratic<const N: usize>(weight: &[[f64; N]; N], e: &[f64; N]) -> f64 {
 }
 
 /// Row `r` of the free response's disturbance part: `i d` for the output of step `i`
-/// (`i = r / n_out + 1`) plus the estimate's offset of that row (0 past its end).
-pub(crate) fn disturbance_offset(r: usize, disturbance: [f64; N_OUT], offsets: &[f64]) -> f64 {
-    let step = (r / N_OUT + 1) as f64;
-    step * disturbance[r % N_OUT] + offsets.get(r).copied().unwrap_or(0.0)
+/// (`i = r / n_out + 1`), or row `r` of `G d` with a lifted `response` `G` (row-major,
+/// `n_out` columns), plus the estimate's offset of that row (0 past its end).
+pub(crate) fn disturbance_offset(
+    r: usize,
+    disturbance: [f64; N_OUT],
+    response: Option<&[f64]>,
+    offsets: &[f64],
+) -> f64 {
+    let drift = match response {
+        None => (r / N_OUT + 1) as f64 * disturbance[r % N_OUT],
+        Some(response) => {
+            let row = &response[N_OUT * r..N_OUT * (r + 1)];
+            row.iter().zip(&disturbance).map(|(g, d)| g * d).sum()
+        }
+    };
+    drift + offsets.get(r).copied().unwrap_or(0.0)
+}
+
+/// `G_i = sum_{j < i} C A^j B_d` for `i = 1..=N` (`free_map` is `F = [C A; ...; C A^N]`),
+/// row-major `n_out N x n_out`. `B_d` enters a drift of the pose `(x, y, yaw)` into the
+/// lifted state of a vehicle at the frame's origin (where a lift in the pose's frame puts
+/// it): the coordinates `C` reads, through `C' (C C')^-1`, and for the yaw also the sine of
+/// each heading `(cos, sin)` (at a yaw of 0 its derivative is 1, the cosine's 0), so that a
+/// yaw drift turns the predicted direction of travel.
+///
+/// # Errors
+/// [`CoreError::InvalidData`] when the model has no frame map (it does not lift in the
+/// pose's frame) or `C C'` is singular.
+fn lifted_drift_response(
+    model: &dyn LiftedModel,
+    free_map: MatRef<'_, f64>,
+) -> Result<Vec<f64>, MpcError> {
+    let invalid = |reason: String| {
+        MpcError::Core(CoreError::InvalidData {
+            what: "mpc.disturbance_response = \"lifted\"",
+            reason,
+        })
+    };
+    let frame_map = model
+        .frame_map()
+        .map_err(|error| invalid(format!("the model has no frame map: {error}")))?
+        .ok_or_else(|| invalid("the model does not lift in the frame of the pose".to_owned()))?;
+    let c = model.c();
+    let n = c.ncols();
+    let gram = c * c.transpose();
+    let gram_inverse = gram
+        .llt(Side::Lower)
+        .map_err(|_| invalid("C C' is singular".to_owned()))?
+        .inverse();
+    let mut injection: Mat<f64> = c.transpose() * gram_inverse.as_ref();
+    for entry in frame_map.entries() {
+        if let FrameEntry::Heading { sin, sin_scale, .. } = *entry {
+            injection[(sin, 2)] += 1.0 / sin_scale;
+        }
+    }
+    let steps = free_map.nrows() / N_OUT;
+    let mut response = vec![0.0; N_OUT * steps * N_OUT];
+    // G_1 = C B_d, G_(i+1) = G_i + (C A^i) B_d.
+    let mut sum: Mat<f64> = c * injection.as_ref();
+    for i in 0..steps {
+        for r in 0..N_OUT {
+            for k in 0..N_OUT {
+                response[N_OUT * (N_OUT * i + r) + k] = sum[(r, k)];
+            }
+        }
+        if i + 1 < steps {
+            let power = free_map.subrows(N_OUT * i, N_OUT);
+            sum += power * injection.as_ref();
+        }
+    }
+    debug_assert_eq!(n, injection.nrows());
+    Ok(response)
 }
 
 /// The reference poses moved into the lifting's frame (`frame`, when it has one) into
@@ -917,6 +997,174 @@ impl Planner for LiftedMpc {
 
     fn between_solves(&mut self, request: &BetweenSolves<'_>) -> Option<Command> {
         let feedback = self.feedback.as_mut()?;
-        feedback.command(&*self.model, self.transform, &self.config.bounds, request)
+        feedback.command(
+            &*self.model,
+            self.transform,
+            &self.config.bounds,
+            self.drift_response.as_deref(),
+            request,
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tracking_core::{FrameMap, Model, Window};
+
+    /// The kinematic car linearised at the frame's origin with its heading as coordinates:
+    /// `z = (x, y, yaw, cos, sin)`, `x+ = x + a cos`, `y+ = y + a sin` (`a = v dt`), the rest
+    /// held; `C` reads the pose. `with_frame` gives it its frame map.
+    struct Heading {
+        a: Mat<f64>,
+        b: Mat<f64>,
+        c: Mat<f64>,
+        with_frame: bool,
+    }
+
+    const ADVANCE: f64 = 0.5;
+
+    fn heading_model(with_frame: bool) -> Heading {
+        let mut a = Mat::<f64>::identity(5, 5);
+        a[(0, 3)] = ADVANCE;
+        a[(1, 4)] = ADVANCE;
+        let mut b = Mat::<f64>::zeros(5, 2);
+        b[(0, 0)] = 0.1;
+        b[(2, 1)] = 0.1;
+        let c = Mat::from_fn(3, 5, |i, j| if i == j { 1.0 } else { 0.0 });
+        Heading {
+            a,
+            b,
+            c,
+            with_frame,
+        }
+    }
+
+    impl Model for Heading {
+        fn sample_time(&self) -> f64 {
+            0.1
+        }
+        fn output_dim(&self) -> usize {
+            3
+        }
+        fn input_dim(&self) -> usize {
+            2
+        }
+        fn history(&self) -> usize {
+            0
+        }
+        fn predict(
+            &self,
+            window: Window<'_>,
+            inputs: &[Vec<f64>],
+        ) -> Result<Vec<Vec<f64>>, DynError> {
+            self.predict_by_rollout(window, inputs)
+        }
+    }
+
+    impl LiftedModel for Heading {
+        fn a(&self) -> MatRef<'_, f64> {
+            self.a.as_ref()
+        }
+        fn b(&self) -> MatRef<'_, f64> {
+            self.b.as_ref()
+        }
+        fn c(&self) -> MatRef<'_, f64> {
+            self.c.as_ref()
+        }
+        fn input_transform(&self) -> InputTransform {
+            InputTransform::Identity
+        }
+        fn lift(&self, _window: Window<'_>) -> Result<LiftedState, DynError> {
+            Ok(LiftedState {
+                z: vec![0.0, 0.0, 0.0, 1.0, 0.0],
+                frame: None,
+            })
+        }
+        fn frame_map(&self) -> Result<Option<FrameMap>, DynError> {
+            if !self.with_frame {
+                return Ok(None);
+            }
+            let entries = vec![
+                FrameEntry::Position {
+                    x: 0,
+                    y: 1,
+                    x_scale: 1.0,
+                    y_scale: 1.0,
+                },
+                FrameEntry::Angle {
+                    index: 2,
+                    scale: 1.0,
+                },
+                FrameEntry::Heading {
+                    cos: 3,
+                    sin: 4,
+                    cos_scale: 1.0,
+                    sin_scale: 1.0,
+                },
+            ];
+            Ok(Some(FrameMap::new(5, entries)?))
+        }
+    }
+
+    /// A drift of the position per step adds up to `i d` after `i` steps; a yaw drift of `e`
+    /// per step turns the heading by `i e` and so, by the kinematics, moves the path sideways
+    /// by `a sum_{j < i} j e = a i (i - 1) / 2 e`: the closed forms against `G_i`.
+    #[test]
+    fn the_lifted_response_turns_a_yaw_drift_into_the_kinematic_sideways_drift() {
+        let model = heading_model(true);
+        let steps = 6;
+        let prediction = Prediction::new(
+            model.a(),
+            model.b(),
+            model.c(),
+            model.bilinear(),
+            &[0.0, 0.0],
+            steps,
+        )
+        .unwrap();
+        let response = lifted_drift_response(&model, prediction.free_response(steps)).unwrap();
+        assert_eq!(response.len(), N_OUT * steps * N_OUT);
+        for i in 1..=steps {
+            let g = |r: usize, k: usize| response[N_OUT * (N_OUT * (i - 1) + r) + k];
+            let step = i as f64;
+            let expected = [
+                [step, 0.0, 0.0],
+                [0.0, step, ADVANCE * step * (step - 1.0) / 2.0],
+                [0.0, 0.0, step],
+            ];
+            for (r, row) in expected.iter().enumerate() {
+                for (k, value) in row.iter().enumerate() {
+                    assert!(
+                        (g(r, k) - value).abs() < 1e-12,
+                        "G_{i}[{r}][{k}] = {}",
+                        g(r, k)
+                    );
+                }
+            }
+        }
+        // Row r of the disturbance part is row r of G d; the ramp is i d.
+        let d = [0.01, -0.02, 0.003];
+        let r = N_OUT * 3 + 1;
+        let lifted = disturbance_offset(r, d, Some(&response), &[]);
+        assert!((lifted - (4.0 * d[1] + ADVANCE * 6.0 * d[2])).abs() < 1e-15);
+        assert_eq!(disturbance_offset(r, d, None, &[]), 4.0 * d[1]);
+    }
+
+    #[test]
+    fn the_lifted_response_needs_a_frame_map() {
+        let config = MpcConfig {
+            disturbance_response: DisturbanceResponse::Lifted,
+            max_horizon: 4,
+            ..MpcConfig::default()
+        };
+        match LiftedMpc::new(Arc::new(heading_model(false)), config.clone()) {
+            Err(MpcError::Core(CoreError::InvalidData { what, reason })) => {
+                assert!(what.contains("disturbance_response"), "{what}");
+                assert!(reason.contains("frame"), "{reason}");
+            }
+            other => panic!("expected the typed error, got {other:?}"),
+        }
+        assert!(LiftedMpc::new(Arc::new(heading_model(true)), config).is_ok());
     }
 }

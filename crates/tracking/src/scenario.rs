@@ -74,14 +74,14 @@ impl Default for RunSpec {
 }
 
 /// Controller parameters: the configuration types of the controller crates, each under its
-/// own table with the paper's names (`[controller.mpc]`: Q, R, P, lambda, N0, S, and
-/// between_solves = "feedback" or "open_loop";
+/// own table with the paper's names (`[controller.mpc]`: Q, R, P, lambda, N0, S,
+/// between_solves = "feedback" or "open_loop", and disturbance_response = "ramp" or "lifted";
 /// `[controller.trigger]`: sigma, N_min, growth_step, deviation, measurement_noise, and
 /// `[controller.trigger.threshold]`: kind = "chi_square" (false_alarm) or "lipschitz" (L_f,
 /// epsilon_bar); `[controller.compensation]`: mode, damping; `[controller.estimator]`:
 /// measurement_noise, measurement_noise_estimate, initial_measurement_noise, forgetting,
 /// disturbance_noise_ratio, disturbance_forgetting, disturbance_significance,
-/// known_input_coordinates, disturbance, trigger_covariance, disturbance_frame, heading). Their
+/// disturbance_release, model_error, known_input_coordinates, disturbance, trigger_covariance, disturbance_frame, heading). Their
 /// defaults are the crates' `Default`s. P, lambda and N0 are stored once, in
 /// the MPC configuration: the event trigger's horizon policy takes them from the planner.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -535,6 +535,30 @@ mod tests {
             Err(TrackingError::Scenario { reason }) => {
                 assert!(reason.contains("between_solves"), "{reason}");
                 assert!(reason.contains("closed"), "{reason}");
+            }
+            other => panic!("expected a scenario error, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn disturbance_response_is_read_and_an_unknown_value_refused_naming_the_key() {
+        let read = |value: &str| {
+            Scenario::from_toml(&format!(
+                "name = \"s\"\n[reference]\nkind = \"line\"\nstart = [0.0, 0.0]\nheading = 0.0\nspeed = 5.0\n[controller.mpc]\ndisturbance_response = \"{value}\"\n"
+            ))
+        };
+        assert_eq!(
+            read("lifted")
+                .expect("valid")
+                .controller
+                .mpc
+                .disturbance_response,
+            mpc_qp::DisturbanceResponse::Lifted
+        );
+        match read("curved") {
+            Err(TrackingError::Scenario { reason }) => {
+                assert!(reason.contains("disturbance_response"), "{reason}");
+                assert!(reason.contains("curved"), "{reason}");
             }
             other => panic!("expected a scenario error, got {other:?}"),
         }
