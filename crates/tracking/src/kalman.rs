@@ -70,6 +70,15 @@ pub struct EstimatorConfig {
     /// significance test"); the model-error threshold after it still removes an estimate
     /// that has decayed to the model's own error.
     pub disturbance_release: f64,
+    /// With the output drift: its yaw channel also turns the heading coordinates `(cos, sin)`
+    /// of the filter's state (`B_d`'s yaw column gets the sine's derivative at the frame's
+    /// origin, `1 / sin_scale`), so that a yaw drift moves the filter's and the planner's
+    /// predicted path sideways as a turned vehicle moves (a yaw moment, a steering bias).
+    /// Default `false`: the settings rule's score picks `true` (the circle), but on the noise-only
+    /// tuning case it raises kf-mpc's IAE over periodic MPC's from 1.059 to 1.104, harm where
+    /// there is nothing to compensate (docs/notes/lifted-estimator-tuning.md, "A yaw drift
+    /// that turns the heading").
+    pub drift_turns_heading: bool,
     /// Model-error threshold of the output drift the planner extrapolates, in standard
     /// deviations of the model's own one-step error on each pose channel (`diag(C Q C')`, `Q`
     /// the held-out residual covariance of the model file): each component of `d` that
@@ -233,6 +242,7 @@ impl Default for EstimatorConfig {
             disturbance_forgetting: 0.95,
             disturbance_significance: 0.2,
             disturbance_release: 0.99,
+            drift_turns_heading: false,
             model_error: 0.5,
             known_input_coordinates: true,
             disturbance: DisturbanceKind::OutputDrift,
@@ -524,6 +534,22 @@ fn process_noise_of(model: &dyn LiftedModel, n: usize) -> Result<Mat<f64>, Track
     }
 }
 
+/// [`DisturbanceModel::output_drift`] whose yaw channel (output 2) also turns every heading
+/// `(cos, sin)` of `frame_map`: at the frame's origin, where a lift in the pose's frame puts the
+/// vehicle, the sine's derivative with respect to the yaw is 1 and the cosine's 0.
+fn turning_output_drift(
+    c: &Mat<f64>,
+    frame_map: Option<&FrameMap>,
+) -> Result<DisturbanceModel, TrackingError> {
+    let mut model = DisturbanceModel::output_drift(c)?;
+    for entry in frame_map.map_or(&[][..], FrameMap::entries) {
+        if let FrameEntry::Heading { sin, sin_scale, .. } = *entry {
+            model.b_d[(sin, 2)] += 1.0 / sin_scale;
+        }
+    }
+    Ok(model)
+}
+
 /// The significance test with hysteresis: a disturbance whose statistic `d' P_d^-1 d` is
 /// `statistic` is used when it reaches the `entry` quantile, or when it was in use at the
 /// last step (`in_use`) and still reaches the lower `release` one.
@@ -742,6 +768,9 @@ impl KalmanEstimator {
             HeadingCoordinates::FromYaw => HeadingOfYaw::of(frame_map.as_ref(), system.c.as_ref())?,
         };
         let disturbance = match config.disturbance {
+            DisturbanceKind::OutputDrift if config.drift_turns_heading => {
+                turning_output_drift(&system.c, frame_map.as_ref())?
+            }
             DisturbanceKind::OutputDrift => DisturbanceModel::output_drift(&system.c)?,
             DisturbanceKind::InputOffsetAndLateralDrift => {
                 DisturbanceModel::input_offset_and_drift(&system, 1)?
@@ -1217,6 +1246,59 @@ mod tests {
     /// position by `i` after `i` steps (the output drift itself: its variance is the lateral
     /// one), channel 1 moves `x` by `2 i` and the heading by `i` (a unit of it is the drift
     /// `(2, 0, 1)` per step, so its variance is `(4 v_x + v_yaw) / 25`).
+    /// The kinematic car linearised at the frame's origin, `z = (x, y, yaw, cos, sin)`,
+    /// `y+ = y + a sin`: a yaw drift `e` per step that turns the heading moves the predicted
+    /// path sideways by `a sum_{j < i} j e = a i (i - 1) / 2 e` after `i` steps (the response
+    /// gains `M_i`), and by nothing with the plain output drift.
+    #[test]
+    fn a_turning_yaw_drift_moves_the_prediction_sideways_as_the_kinematics_do() {
+        let advance = 0.5;
+        let mut a = Mat::<f64>::identity(5, 5);
+        a[(0, 3)] = advance;
+        a[(1, 4)] = advance;
+        let c = Mat::from_fn(3, 5, |i, j| if i == j { 1.0 } else { 0.0 });
+        let entries = vec![
+            FrameEntry::Position {
+                x: 0,
+                y: 1,
+                x_scale: 1.0,
+                y_scale: 1.0,
+            },
+            FrameEntry::Angle {
+                index: 2,
+                scale: 1.0,
+            },
+            FrameEntry::Heading {
+                cos: 3,
+                sin: 4,
+                cos_scale: 1.0,
+                sin_scale: 1.0,
+            },
+        ];
+        let map = FrameMap::new(5, entries).expect("map");
+        let horizon = 6;
+        let turning = turning_output_drift(&c, Some(&map)).expect("drift");
+        let plain = DisturbanceModel::output_drift(&c).expect("drift");
+        for (model, turns) in [(&turning, true), (&plain, false)] {
+            let gains = disturbance_response_gains(&a, &c, &model.b_d, horizon);
+            for i in 1..=horizon {
+                // M_i row 1 (y), column 2 (the yaw drift); rows and columns of 3 x 3 blocks.
+                let sideways = gains[(i - 1) * 9 + 3 + 2];
+                let step = i as f64;
+                let expected = if turns {
+                    advance * step * (step - 1.0) / 2.0
+                } else {
+                    0.0
+                };
+                assert!((sideways - expected).abs() < 1e-12, "M_{i}: {sideways}");
+                assert!(
+                    (gains[(i - 1) * 9 + 8] - step).abs() < 1e-12,
+                    "yaw of M_{i}"
+                );
+            }
+        }
+    }
+
     /// The test's two quantiles for three channels, against the published chi-square table
     /// (3 degrees of freedom: 4.642 at 0.80, 0.115 at 0.01), and the hysteresis between them.
     #[test]

@@ -81,7 +81,7 @@ impl Default for RunSpec {
 /// epsilon_bar); `[controller.compensation]`: mode, damping; `[controller.estimator]`:
 /// measurement_noise, measurement_noise_estimate, initial_measurement_noise, forgetting,
 /// disturbance_noise_ratio, disturbance_forgetting, disturbance_significance,
-/// disturbance_release, model_error, known_input_coordinates, disturbance, trigger_covariance, disturbance_frame, heading). Their
+/// disturbance_release, drift_turns_heading, model_error, known_input_coordinates, disturbance, trigger_covariance, disturbance_frame, heading). Their
 /// defaults are the crates' `Default`s. P, lambda and N0 are stored once, in
 /// the MPC configuration: the event trigger's horizon policy takes them from the planner.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
