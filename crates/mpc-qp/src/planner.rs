@@ -15,9 +15,9 @@ use std::sync::Arc;
 use std::time::Instant;
 use tracking_core::CoreError;
 use tracking_core::{
-    BetweenSolves, Command, DynError, FrameEntry, InputBounds, InputTransform, LiftedModel,
-    LiftedState, LinearInputConstraint, Plan, PlanRequest, PlanStatus, Planner, Pose, PoseFrame,
-    SharedError, SolveMethod, unwrap_angle,
+    BetweenSolves, Command, DynError, InputBounds, InputTransform, LiftedModel, LiftedState,
+    LinearInputConstraint, Plan, PlanRequest, PlanStatus, Planner, Pose, PoseFrame, SharedError,
+    SolveMethod, unwrap_angle,
 };
 
 /// Output dimension the planner works with: the pose `(x, y, yaw)`.
@@ -922,10 +922,8 @@ fn lifted_drift_response(
         .map_err(|_| invalid("C C' is singular".to_owned()))?
         .inverse();
     let mut injection: Mat<f64> = c.transpose() * gram_inverse.as_ref();
-    for entry in frame_map.entries() {
-        if let FrameEntry::Heading { sin, sin_scale, .. } = *entry {
-            injection[(sin, 2)] += 1.0 / sin_scale;
-        }
+    for (sin, derivative) in frame_map.heading_yaw_derivatives_at_origin() {
+        injection[(sin, 2)] += derivative;
     }
     let steps = free_map.nrows() / N_OUT;
     let mut response = vec![0.0; N_OUT * steps * N_OUT];
@@ -1010,7 +1008,7 @@ impl Planner for LiftedMpc {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use tracking_core::{FrameMap, Model, Window};
+    use tracking_core::{FrameEntry, FrameMap, Model, Window};
 
     /// The kinematic car linearised at the frame's origin with its heading as coordinates:
     /// `z = (x, y, yaw, cos, sin)`, `x+ = x + a cos`, `y+ = y + a sin` (`a = v dt`), the rest

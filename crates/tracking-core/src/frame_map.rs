@@ -217,6 +217,19 @@ impl FrameMap {
         Ok(())
     }
 
+    /// The derivative of the lifted state with respect to the yaw of a vehicle at the frame's
+    /// origin, on its headings: every [`FrameEntry::Heading`] is `(1, 0)` there, so its sine
+    /// moves by `1 / sin_scale` per radian (in the scaled coordinates) and its cosine not at
+    /// all. Yields `(index of the sine, derivative)`: how a yaw drift turns the headings, which
+    /// a disturbance model that enters the drift into the lifted state adds to its yaw
+    /// column.
+    pub fn heading_yaw_derivatives_at_origin(&self) -> impl Iterator<Item = (usize, f64)> + '_ {
+        self.entries.iter().filter_map(|entry| match *entry {
+            FrameEntry::Heading { sin, sin_scale, .. } => Some((sin, 1.0 / sin_scale)),
+            _ => None,
+        })
+    }
+
     /// Scales every [`FrameEntry::Heading`] of `z` back to unit length (its direction kept),
     /// the value a lift gives it; a zero vector is left alone.
     ///
@@ -393,6 +406,35 @@ mod tests {
         map().normalise_headings(&mut z).expect("normalise");
         assert!((z[4] - 0.7f64.sin()).abs() < 1e-12);
         assert!((z[5] - 0.7f64.cos()).abs() < 1e-12);
+    }
+
+    /// Against the lift itself: a vehicle at the origin turned by a small yaw `e` lifts with
+    /// its sine `sin(e) / sin_scale`, so the central difference of the lift in the yaw is the
+    /// derivative the map yields (here `sin_scale = 1`; scaled by 4 on a second map).
+    #[test]
+    fn the_headings_derivative_at_the_origin_is_the_lifts() {
+        let e = 1e-5;
+        let turned = |yaw: f64| lift(Pose::new(0.0, 0.0, yaw), Pose::default());
+        let (plus, minus) = (turned(e), turned(-e));
+        let derivatives: Vec<(usize, f64)> = map().heading_yaw_derivatives_at_origin().collect();
+        assert_eq!(derivatives.len(), 1);
+        let (sin, derivative) = derivatives[0];
+        assert_eq!(sin, 4);
+        assert!(((plus[4] - minus[4]) / (2.0 * e) - derivative).abs() < 1e-9);
+        // The cosine does not move to first order.
+        assert!(((plus[5] - minus[5]) / (2.0 * e)).abs() < 1e-9);
+        let scaled = FrameMap::new(
+            2,
+            vec![FrameEntry::Heading {
+                cos: 0,
+                sin: 1,
+                cos_scale: 1.0,
+                sin_scale: 0.25,
+            }],
+        )
+        .expect("map");
+        let derivatives: Vec<(usize, f64)> = scaled.heading_yaw_derivatives_at_origin().collect();
+        assert_eq!(derivatives, vec![(1, 4.0)]);
     }
 
     #[test]

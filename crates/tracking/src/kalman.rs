@@ -542,9 +542,9 @@ fn turning_output_drift(
     frame_map: Option<&FrameMap>,
 ) -> Result<DisturbanceModel, TrackingError> {
     let mut model = DisturbanceModel::output_drift(c)?;
-    for entry in frame_map.map_or(&[][..], FrameMap::entries) {
-        if let FrameEntry::Heading { sin, sin_scale, .. } = *entry {
-            model.b_d[(sin, 2)] += 1.0 / sin_scale;
+    if let Some(frame_map) = frame_map {
+        for (sin, derivative) in frame_map.heading_yaw_derivatives_at_origin() {
+            model.b_d[(sin, 2)] += derivative;
         }
     }
     Ok(model)
