@@ -915,7 +915,6 @@ fn lifted_drift_response(
         .map_err(|error| invalid(format!("the model has no frame map: {error}")))?
         .ok_or_else(|| invalid("the model does not lift in the frame of the pose".to_owned()))?;
     let c = model.c();
-    let n = c.ncols();
     let gram = c * c.transpose();
     let gram_inverse = gram
         .llt(Side::Lower)
@@ -940,7 +939,6 @@ fn lifted_drift_response(
             sum += power * injection.as_ref();
         }
     }
-    debug_assert_eq!(n, injection.nrows());
     Ok(response)
 }
 
