@@ -692,17 +692,16 @@ impl LiftedMpc {
             }
             None => disturbance,
         };
-        self.free_response_into(
-            horizon,
-            &lifted.z,
-            offsets,
-            disturbance,
-            &mut prepared.free_response,
-        );
         prepared.offsets.clear();
         let response = self.drift_response.as_deref();
         prepared.offsets.extend(
             (0..N_OUT * horizon).map(|r| disturbance_offset(r, disturbance, response, offsets)),
+        );
+        self.free_response_into(
+            horizon,
+            &lifted.z,
+            &prepared.offsets,
+            &mut prepared.free_response,
         );
         let references = &prepared.references;
         prepared.reference_outputs.clear();
@@ -726,23 +725,21 @@ impl LiftedMpc {
         Ok(())
     }
 
-    /// `F z + i d + offsets` over `horizon` steps into `out` (row-major `F` of the longest
-    /// horizon, the disturbance `d` in the lifting's frame).
+    /// `F z + D` over `horizon` steps into `out` (row-major `F` of the longest horizon; `D`
+    /// the disturbance part, `n_out horizon` rows, formed once per solve by `prepare`).
     fn free_response_into(
         &self,
         horizon: usize,
         z: &[f64],
-        offsets: &[f64],
-        disturbance: [f64; N_OUT],
+        disturbance_part: &[f64],
         out: &mut Vec<f64>,
     ) {
         let stride = N_OUT * self.config.max_horizon;
         out.clear();
         out.resize(N_OUT * horizon, 0.0);
         columns_times(&self.free_map, stride, z, out);
-        let response = self.drift_response.as_deref();
-        for (r, value) in out.iter_mut().enumerate() {
-            *value += disturbance_offset(r, disturbance, response, offsets);
+        for (value, offset) in out.iter_mut().zip(disturbance_part) {
+            *value += offset;
         }
     }
 
