@@ -10,7 +10,7 @@ use std::hint::black_box;
 use std::sync::Arc;
 use std::time::Duration;
 use support::captured::{CapturedRun, EQ41_LINE_DISTURBED};
-use support::{Lifting, MatrixModel, line_reference};
+use support::{Lifting, MatrixModel, kinematic_linearisation, line_reference, simulate};
 
 /// Free response, reference outputs and reference inputs for lifted state `z` at `horizon`.
 fn step_data(planner: &LiftedMpc, z: &[f64], horizon: usize) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
@@ -43,12 +43,7 @@ fn step_data_at(
 /// The kinematic bicycle linearised along the line `y = 5` at 5 m/s, 0.1 s, world-pose
 /// lifting: the model every case here plans with.
 fn bench_model() -> Arc<MatrixModel> {
-    Arc::new(MatrixModel::kinematic_linearisation(
-        5.0,
-        2.6,
-        0.1,
-        Lifting::WorldPose,
-    ))
+    Arc::new(kinematic_linearisation(5.0, 2.6, 0.1, Lifting::WorldPose))
 }
 
 fn solve(c: &mut Criterion) {
@@ -457,7 +452,7 @@ fn closed_loop_problems(
     z0: [f64; 4],
     steps: usize,
 ) -> Vec<Step> {
-    let model = MatrixModel::kinematic_linearisation(5.0, 2.6, 0.1, Lifting::WorldPose);
+    let model = kinematic_linearisation(5.0, 2.6, 0.1, Lifting::WorldPose);
     let mut z = z0.to_vec();
     let mut previous = vec![5.0, 0.0];
     let mut problems = Vec::new();
@@ -476,7 +471,7 @@ fn closed_loop_problems(
         if !feasible {
             problems.push((free, outputs, inputs, previous.clone()));
         }
-        z = model.simulate(&z, &[command])[0]
+        z = simulate(&model, &z, &[command])[0]
             .iter()
             .copied()
             .chain([1.0])
@@ -496,7 +491,7 @@ fn apet_problems(
     z0: [f64; 4],
     steps: usize,
 ) -> Vec<(usize, usize, Step)> {
-    let model = MatrixModel::kinematic_linearisation(5.0, 2.6, 0.1, Lifting::WorldPose);
+    let model = kinematic_linearisation(5.0, 2.6, 0.1, Lifting::WorldPose);
     let gaps = [4, 6, 8, 5, 7];
     let mut z = z0.to_vec();
     let mut previous = vec![5.0, 0.0];
@@ -521,7 +516,7 @@ fn apet_problems(
         };
         let solution = problem.solve_with_solver(&input).expect("solved");
         let command = [solution.inputs[0], solution.inputs[1]];
-        z = model.simulate(&z, &[command])[0]
+        z = simulate(&model, &z, &[command])[0]
             .iter()
             .copied()
             .chain([1.0])

@@ -1003,21 +1003,14 @@ impl Planner for LiftedMpc {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use tracking_core::{FrameEntry, FrameMap, Model, Window};
+    use tracking_core::{FrameMap, MatrixModel, Window};
 
     /// The kinematic car linearised at the frame's origin with its heading as coordinates:
     /// `z = (x, y, yaw, cos, sin)`, `x+ = x + a cos`, `y+ = y + a sin` (`a = v dt`), the rest
     /// held; `C` reads the pose. `with_frame` gives it its frame map.
-    struct Heading {
-        a: Mat<f64>,
-        b: Mat<f64>,
-        c: Mat<f64>,
-        with_frame: bool,
-    }
-
     const ADVANCE: f64 = 0.5;
 
-    fn heading_model(with_frame: bool) -> Heading {
+    fn heading_model(with_frame: bool) -> MatrixModel {
         let mut a = Mat::<f64>::identity(5, 5);
         a[(0, 3)] = ADVANCE;
         a[(1, 4)] = ADVANCE;
@@ -1025,78 +1018,15 @@ mod tests {
         b[(0, 0)] = 0.1;
         b[(2, 1)] = 0.1;
         let c = Mat::from_fn(3, 5, |i, j| if i == j { 1.0 } else { 0.0 });
-        Heading {
-            a,
-            b,
-            c,
-            with_frame,
-        }
-    }
-
-    impl Model for Heading {
-        fn sample_time(&self) -> f64 {
-            0.1
-        }
-        fn output_dim(&self) -> usize {
-            3
-        }
-        fn input_dim(&self) -> usize {
-            2
-        }
-        fn history(&self) -> usize {
-            0
-        }
-        fn predict(
-            &self,
-            window: Window<'_>,
-            inputs: &[Vec<f64>],
-        ) -> Result<Vec<Vec<f64>>, DynError> {
-            self.predict_by_rollout(window, inputs)
-        }
-    }
-
-    impl LiftedModel for Heading {
-        fn a(&self) -> MatRef<'_, f64> {
-            self.a.as_ref()
-        }
-        fn b(&self) -> MatRef<'_, f64> {
-            self.b.as_ref()
-        }
-        fn c(&self) -> MatRef<'_, f64> {
-            self.c.as_ref()
-        }
-        fn input_transform(&self) -> InputTransform {
-            InputTransform::Identity
-        }
-        fn lift(&self, _window: Window<'_>) -> Result<LiftedState, DynError> {
-            Ok(LiftedState {
-                z: vec![0.0, 0.0, 0.0, 1.0, 0.0],
-                frame: None,
+        MatrixModel {
+            frame_map: with_frame
+                .then(|| FrameMap::unscaled_pose(5, Some((3, 4))).expect("frame map")),
+            ..MatrixModel::linear(a, b, c, 0.1, |_window: Window<'_>| {
+                Ok(LiftedState {
+                    z: vec![0.0, 0.0, 0.0, 1.0, 0.0],
+                    frame: None,
+                })
             })
-        }
-        fn frame_map(&self) -> Result<Option<FrameMap>, DynError> {
-            if !self.with_frame {
-                return Ok(None);
-            }
-            let entries = vec![
-                FrameEntry::Position {
-                    x: 0,
-                    y: 1,
-                    x_scale: 1.0,
-                    y_scale: 1.0,
-                },
-                FrameEntry::Angle {
-                    index: 2,
-                    scale: 1.0,
-                },
-                FrameEntry::Heading {
-                    cos: 3,
-                    sin: 4,
-                    cos_scale: 1.0,
-                    sin_scale: 1.0,
-                },
-            ];
-            Ok(Some(FrameMap::new(5, entries)?))
         }
     }
 

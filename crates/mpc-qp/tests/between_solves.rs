@@ -9,10 +9,9 @@ use faer::Mat;
 use faer::linalg::solvers::DenseSolveCore;
 use mpc_qp::{BetweenSolvesMode, LiftedMpc, MpcConfig, MpcError, Weight};
 use std::sync::Arc;
-use support::{Lifting, MatrixModel, loose_bounds};
+use support::{Lifting, MatrixModel, kinematic_linearisation, loose_bounds, simulate};
 use tracking_core::{
-    BetweenSolves, Command, ControlContext, Controller, DynError, FrameEntry, FrameMap,
-    InputTransform, LiftedModel, LiftedState, Model, Plan, PlanRequest, Planner, Pose,
+    BetweenSolves, Command, ControlContext, Controller, FrameMap, Plan, PlanRequest, Planner, Pose,
     RecedingHorizon, ReferenceSample, ScheduleContext, ScheduleDecision, SolveInfo, SolveReason,
     SolveSchedule, Window,
 };
@@ -28,7 +27,7 @@ fn config(horizon: usize, mode: BetweenSolvesMode) -> MpcConfig {
 }
 
 fn kinematic(lifting: Lifting) -> MatrixModel {
-    MatrixModel::kinematic_linearisation(5.0, 2.6, 0.1, lifting)
+    kinematic_linearisation(5.0, 2.6, 0.1, lifting)
 }
 
 /// A curved reference (time-varying in every component), from the origin heading `+x`.
@@ -229,56 +228,10 @@ fn the_corrected_command_is_the_first_move_of_a_fresh_solve_of_the_remaining_pro
 
 /// The kinematic linearisation lifting `[0, 0, 0, 1]` in the frame of the current pose, with
 /// its frame map (the pose moves with the frame).
-struct LocalFrame(MatrixModel);
-
-impl Model for LocalFrame {
-    fn sample_time(&self) -> f64 {
-        self.0.sample_time()
-    }
-    fn output_dim(&self) -> usize {
-        3
-    }
-    fn input_dim(&self) -> usize {
-        2
-    }
-    fn history(&self) -> usize {
-        0
-    }
-    fn predict(&self, window: Window<'_>, inputs: &[Vec<f64>]) -> Result<Vec<Vec<f64>>, DynError> {
-        self.predict_by_rollout(window, inputs)
-    }
-}
-
-impl LiftedModel for LocalFrame {
-    fn a(&self) -> faer::MatRef<'_, f64> {
-        self.0.a.as_ref()
-    }
-    fn b(&self) -> faer::MatRef<'_, f64> {
-        self.0.b.as_ref()
-    }
-    fn c(&self) -> faer::MatRef<'_, f64> {
-        self.0.c.as_ref()
-    }
-    fn input_transform(&self) -> InputTransform {
-        InputTransform::Identity
-    }
-    fn lift(&self, window: Window<'_>) -> Result<LiftedState, DynError> {
-        self.0.lift(window)
-    }
-    fn frame_map(&self) -> Result<Option<FrameMap>, DynError> {
-        let entries = vec![
-            FrameEntry::Position {
-                x: 0,
-                y: 1,
-                x_scale: 1.0,
-                y_scale: 1.0,
-            },
-            FrameEntry::Angle {
-                index: 2,
-                scale: 1.0,
-            },
-        ];
-        Ok(Some(FrameMap::new(4, entries)?))
+fn local_frame() -> MatrixModel {
+    MatrixModel {
+        frame_map: Some(FrameMap::unscaled_pose(4, None).expect("frame map")),
+        ..kinematic(Lifting::LocalPose)
     }
 }
 
@@ -289,11 +242,8 @@ fn a_plan_in_the_frame_of_its_pose_is_corrected_in_that_frame() {
     // moved pose, must equal the world-frame model's.
     let horizon = 8;
     let mode = BetweenSolvesMode::Feedback;
-    let mut local = LiftedMpc::new(
-        Arc::new(LocalFrame(kinematic(Lifting::LocalPose))),
-        config(horizon, mode),
-    )
-    .expect("planner");
+    let mut local =
+        LiftedMpc::new(Arc::new(local_frame()), config(horizon, mode)).expect("planner");
     let mut world = LiftedMpc::new(
         Arc::new(kinematic(Lifting::WorldPose)),
         config(horizon, mode),
@@ -390,7 +340,7 @@ fn closed_loop(mode: BetweenSolvesMode, kick: [f64; 3], steps: usize) -> Vec<Com
         });
         previous = output.command;
         commands.push(output.command);
-        let next = model.simulate(&z, &[[output.command.v, output.command.delta]]);
+        let next = simulate(&model, &z, &[[output.command.v, output.command.delta]]);
         z[..3].copy_from_slice(&next[0]);
         if step == 3 {
             for (z, k) in z.iter_mut().zip(kick) {

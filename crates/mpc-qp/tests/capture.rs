@@ -13,7 +13,7 @@ use mpc_qp::{
 };
 use std::sync::{Arc, Mutex};
 use support::captured::{CapturedRun, EQ41_LINE_DISTURBED};
-use support::{Lifting, MatrixModel, line_reference};
+use support::{Lifting, MatrixModel, kinematic_linearisation, line_reference};
 use tracking_core::{Command, PlanRequest, Planner, ReferenceSample, Window};
 
 /// What the test's recorder keeps of a solve.
@@ -85,7 +85,7 @@ fn markov_block(model: &MatrixModel, k: usize) -> Mat<f64> {
 
 #[test]
 fn the_recorder_sees_each_solve_as_its_qp_and_its_start() {
-    let model = MatrixModel::kinematic_linearisation(5.0, 2.6, 0.1, Lifting::WorldPose);
+    let model = kinematic_linearisation(5.0, 2.6, 0.1, Lifting::WorldPose);
     let mut planner =
         LiftedMpc::new(Arc::new(model.clone()), MpcConfig::default()).expect("valid planner");
     let keep = Keep::default();

@@ -15,7 +15,9 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::f64::consts::PI;
 use std::sync::Arc;
-use support::{Lifting, MatrixModel, line_reference, loose_bounds};
+use support::{
+    Lifting, MatrixModel, kinematic_linearisation, line_reference, loose_bounds, simulate,
+};
 use tracking_core::{
     Command, ControlContext, Controller, DynError, Fallback, FallbackCause, InputBounds,
     InputTransform, Plan, PlanRequest, PlanStatus, Planner, Pose, ReferenceSample, SolveFailure,
@@ -56,14 +58,14 @@ fn unconstrained_config(horizon: usize) -> MpcConfig {
 }
 
 fn kinematic(lifting: Lifting) -> MatrixModel {
-    MatrixModel::kinematic_linearisation(5.0, 2.6, 0.1, lifting)
+    kinematic_linearisation(5.0, 2.6, 0.1, lifting)
 }
 
 #[test]
 fn unconstrained_plan_equals_dense_least_squares() {
     // Independent solve: the cost of eq. (33) written as one stacked least-squares problem
     // ||W (M U - t)||^2, with M built by simulating unit input pulses through the model.
-    let model = MatrixModel::kinematic_linearisation(5.0, 2.6, 0.1, Lifting::PoseAndTrig);
+    let model = kinematic_linearisation(5.0, 2.6, 0.1, Lifting::PoseAndTrig);
     // Give the trig observables some dynamics so that A is not just the kinematic one.
     let mut model = model;
     model.a = Mat::from_fn(6, 6, |i, j| {
@@ -116,12 +118,12 @@ fn unconstrained_plan_equals_dense_least_squares() {
         1.0,
     ];
     let n_u = 2 * horizon;
-    let free = model.simulate(&z0, &vec![[0.0, 0.0]; horizon]);
+    let free = simulate(&model, &z0, &vec![[0.0, 0.0]; horizon]);
     let mut columns = Vec::new();
     for c in 0..n_u {
         let mut inputs = vec![[0.0, 0.0]; horizon];
         inputs[c / 2][c % 2] = 1.0;
-        let response = model.simulate(&z0, &inputs);
+        let response = simulate(&model, &z0, &inputs);
         columns.push(
             (0..horizon)
                 .flat_map(|i| (0..3).map(move |k| (i, k)))
@@ -683,7 +685,7 @@ fn active_set_path_in_a_closed_loop_satisfies_kkt_conditions() {
             SolvePath::InteriorPoint => paths[2] += 1,
         }
         let command = [solution.inputs[0], solution.inputs[1]];
-        z = model.simulate(&z, &[command])[0]
+        z = simulate(&model, &z, &[command])[0]
             .iter()
             .copied()
             .chain([1.0])
@@ -867,7 +869,7 @@ fn predictions_carry_the_disturbance_and_match_a_simulation() {
         ))
         .expect("plan");
     let inputs: Vec<[f64; 2]> = plan.commands.iter().map(|c| [c.v, c.delta]).collect();
-    let simulated = model.simulate(&[0.0, 3.0, 0.1, 1.0], &inputs);
+    let simulated = simulate(&model, &[0.0, 3.0, 0.1, 1.0], &inputs);
     for (i, (predicted, y)) in plan.predicted.iter().zip(&simulated).enumerate() {
         let steps = (i + 1) as f64;
         assert!((predicted.x - (y[0] + steps * d[0])).abs() < 1e-7);

@@ -3,7 +3,7 @@
 //! model, and compensation inside the input bounds.
 
 use approx::assert_abs_diff_eq;
-use faer::{Mat, MatRef};
+use faer::Mat;
 use proptest::prelude::*;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -16,142 +16,89 @@ use std::sync::Arc;
 use tracking_core::CoreError;
 use tracking_core::{
     Command, ControlContext, Controller, DynError, EveryStep, InputBounds, InputTransform,
-    LiftedModel, LiftedState, Model, Plan, PlanRequest, PlanStatus, Planner, Pose, RecedingHorizon,
-    ReferenceSample, Window,
+    LiftedModel, LiftedState, MatrixModel, Plan, PlanRequest, PlanStatus, Planner, Pose,
+    RecedingHorizon, ReferenceSample, Window,
 };
 use tracking_core::{ObservedStep, Observer};
 
 const DT: f64 = 0.1;
 const WHEELBASE: f64 = 2.6;
 
-/// A hand-written lifted model, `z = [x, y, yaw, 1]`, `A = I`, `C = [I 0]`:
+/// Hand-written lifted models, `z = [x, y, yaw, 1]`, `A = I`, `C = [I 0]`:
 /// - world frame with identity transform: `x += dt v`, `yaw += dt delta` (B known);
 /// - local frame with the product transform: `z` is the pose in the frame of the current
 ///   pose (so zero), and `x_local += dt v`, `yaw += dt v tan(delta) / L`, exact for a unicycle
 ///   moving straight and turning at the held yaw rate over a short step.
-struct HandModel {
-    a: Mat<f64>,
-    b: Mat<f64>,
-    c: Mat<f64>,
-    bilinear: Vec<Mat<f64>>,
-    local_frame: bool,
-    /// The held-out residual covariance a model file would carry (`None`: none).
-    process_noise: Option<Mat<f64>>,
+///
+/// The world model with the identity transform.
+fn world_model() -> MatrixModel {
+    let b = Mat::from_fn(4, 2, |i, j| match (i, j) {
+        (0, 0) => DT,
+        (2, 1) => DT,
+        _ => 0.0,
+    });
+    model_with_b(b)
 }
 
-impl HandModel {
-    fn world() -> Self {
-        let b = Mat::from_fn(4, 2, |i, j| match (i, j) {
-            (0, 0) => DT,
-            (2, 1) => DT,
-            _ => 0.0,
-        });
-        Self {
-            a: Mat::identity(4, 4),
-            b,
-            c: Mat::from_fn(3, 4, |i, j| if i == j { 1.0 } else { 0.0 }),
-            bilinear: Vec::new(),
-            local_frame: false,
-            process_noise: None,
-        }
-    }
-
-    fn local() -> Self {
-        let b = Mat::from_fn(4, 2, |i, j| match (i, j) {
-            (0, 0) => DT,
-            (2, 1) => DT / WHEELBASE,
-            _ => 0.0,
-        });
-        Self {
-            local_frame: true,
-            b,
-            ..Self::world()
-        }
-    }
-
-    fn with_b(b: Mat<f64>) -> Self {
-        Self { b, ..Self::world() }
-    }
-
-    /// The world model with the steering's effect on yaw moved from `B` into the bilinear
-    /// term: `N_2 z` has `dt z_4 = dt` in the yaw row, so `B + [N_1 z, N_2 z]` equals the
-    /// world model's `B`.
-    fn bilinear_world() -> Self {
-        let b = Mat::from_fn(4, 2, |i, j| if (i, j) == (0, 0) { DT } else { 0.0 });
-        let n_2 = Mat::from_fn(4, 4, |i, j| if (i, j) == (2, 3) { DT } else { 0.0 });
-        Self {
-            b,
-            bilinear: vec![Mat::zeros(4, 4), n_2],
-            ..Self::world()
-        }
-    }
-}
-
-impl Model for HandModel {
-    fn sample_time(&self) -> f64 {
-        DT
-    }
-    fn output_dim(&self) -> usize {
-        3
-    }
-    fn input_dim(&self) -> usize {
-        2
-    }
-    fn history(&self) -> usize {
-        0
-    }
-    fn predict(
-        &self,
-        window: Window<'_>,
-        future_inputs: &[Vec<f64>],
-    ) -> Result<Vec<Vec<f64>>, DynError> {
-        self.predict_by_rollout(window, future_inputs)
-    }
-}
-
-impl LiftedModel for HandModel {
-    fn a(&self) -> MatRef<'_, f64> {
-        self.a.as_ref()
-    }
-    fn b(&self) -> MatRef<'_, f64> {
-        self.b.as_ref()
-    }
-    fn c(&self) -> MatRef<'_, f64> {
-        self.c.as_ref()
-    }
-    fn bilinear(&self) -> &[Mat<f64>] {
-        &self.bilinear
-    }
-    fn process_noise(&self) -> Option<MatRef<'_, f64>> {
-        self.process_noise.as_ref().map(Mat::as_ref)
-    }
-    fn input_transform(&self) -> InputTransform {
-        if self.local_frame {
-            InputTransform::SpeedTimesTanSteer
-        } else {
-            InputTransform::Identity
-        }
-    }
-    fn lift(&self, window: Window<'_>) -> Result<LiftedState, DynError> {
-        let pose = window
-            .current()
-            .and_then(Pose::from_slice)
-            .ok_or("window has no current pose")?;
-        if !pose.x.is_finite() {
-            return Err("non-finite pose".into());
-        }
-        Ok(if self.local_frame {
-            LiftedState {
-                z: vec![0.0, 0.0, 0.0, 1.0],
-                frame: Some(pose),
-            }
-        } else {
-            LiftedState {
+/// The world model's lift with another `B`.
+fn model_with_b(b: Mat<f64>) -> MatrixModel {
+    MatrixModel::linear(
+        Mat::identity(4, 4),
+        b,
+        Mat::from_fn(3, 4, |i, j| if i == j { 1.0 } else { 0.0 }),
+        DT,
+        |window: Window<'_>| {
+            let pose = finite_current_pose(window)?;
+            Ok(LiftedState {
                 z: vec![pose.x, pose.y, pose.yaw, 1.0],
                 frame: None,
-            }
-        })
+            })
+        },
+    )
+}
+
+/// The local-frame model with the product transform.
+fn local_model() -> MatrixModel {
+    let b = Mat::from_fn(4, 2, |i, j| match (i, j) {
+        (0, 0) => DT,
+        (2, 1) => DT / WHEELBASE,
+        _ => 0.0,
+    });
+    MatrixModel {
+        input_transform: InputTransform::SpeedTimesTanSteer,
+        lift: Arc::new(|window: Window<'_>| {
+            let pose = finite_current_pose(window)?;
+            Ok(LiftedState {
+                z: vec![0.0, 0.0, 0.0, 1.0],
+                frame: Some(pose),
+            })
+        }),
+        ..model_with_b(b)
     }
+}
+
+/// The world model with the steering's effect on yaw moved from `B` into the bilinear
+/// term: `N_2 z` has `dt z_4 = dt` in the yaw row, so `B + [N_1 z, N_2 z]` equals the
+/// world model's `B`.
+fn bilinear_world_model() -> MatrixModel {
+    let b = Mat::from_fn(4, 2, |i, j| if (i, j) == (0, 0) { DT } else { 0.0 });
+    let n_2 = Mat::from_fn(4, 4, |i, j| if (i, j) == (2, 3) { DT } else { 0.0 });
+    MatrixModel {
+        bilinear: vec![Mat::zeros(4, 4), n_2],
+        ..model_with_b(b)
+    }
+}
+
+/// The window's current pose, refused when missing or not finite.
+fn finite_current_pose(window: Window<'_>) -> Result<Pose, DynError> {
+    let pose = window
+        .current()
+        .and_then(Pose::from_slice)
+        .ok_or("window has no current pose")?;
+    if !pose.x.is_finite() {
+        return Err("non-finite pose".into());
+    }
+    Ok(pose)
 }
 
 fn window_of(outputs: &[Vec<f64>]) -> Window<'_> {
@@ -163,7 +110,7 @@ fn window_of(outputs: &[Vec<f64>]) -> Window<'_> {
 
 #[test]
 fn residual_is_zero_when_the_model_is_exact_world_frame() {
-    let model = HandModel::world();
+    let model = world_model();
     let outputs = vec![vec![1.0, 2.0, 0.3]];
     let command = Command::new(5.0, 0.2);
     let exact = Pose::new(1.0 + DT * 5.0, 2.0, 0.3 + DT * 0.2);
@@ -181,7 +128,7 @@ fn residual_is_zero_when_the_model_is_exact_world_frame() {
 
 #[test]
 fn bilinear_terms_enter_the_residual_and_the_correction() {
-    let model = HandModel::bilinear_world();
+    let model = bilinear_world_model();
     let outputs = vec![vec![1.0, 2.0, 0.3]];
     let command = Command::new(5.0, 0.2);
     let exact = Pose::new(1.0 + DT * 5.0, 2.0, 0.3 + DT * 0.2);
@@ -201,7 +148,7 @@ fn bilinear_terms_enter_the_residual_and_the_correction() {
 
 #[test]
 fn residual_maps_a_local_frame_prediction_back_to_the_world() {
-    let model = HandModel::local();
+    let model = local_model();
     // Heading close to pi, so the measured yaw wraps to the other side.
     let origin = Pose::new(3.0, -1.0, 3.1);
     let outputs = vec![origin.to_vec()];
@@ -223,13 +170,13 @@ fn residual_maps_a_local_frame_prediction_back_to_the_world() {
 #[test]
 fn residual_rejects_bad_inputs_with_typed_errors() {
     let outputs = vec![vec![0.0, 0.0, 0.0]];
-    let model = HandModel::world();
+    let model = world_model();
     let nan = Pose::new(f64::NAN, 0.0, 0.0);
     assert!(matches!(
         one_step_residual(&model, window_of(&outputs), Command::new(1.0, 0.0), nan),
         Err(ObserverError::Core(CoreError::NonFinite { .. }))
     ));
-    let bad_b = HandModel::with_b(Mat::zeros(4, 3));
+    let bad_b = model_with_b(Mat::zeros(4, 3));
     assert!(matches!(
         one_step_residual(
             &bad_b,
@@ -468,7 +415,7 @@ fn reference() -> Vec<ReferenceSample> {
 
 #[test]
 fn input_side_correction_is_the_pseudo_inverse_of_cb() {
-    let model: Arc<dyn LiftedModel> = Arc::new(HandModel::world());
+    let model: Arc<dyn LiftedModel> = Arc::new(world_model());
     let config = CompensationConfig {
         mode: Compensation::InputSide,
         damping: 0.0,
@@ -506,7 +453,7 @@ fn compensation_keeps_commands_inside_bounds() {
     let reference = reference();
     let previous = Command::new(5.0, 0.1);
     let mut rng = ChaCha8Rng::seed_from_u64(21);
-    for model in [HandModel::world(), HandModel::local()] {
+    for model in [world_model(), local_model()] {
         let model: Arc<dyn LiftedModel> = Arc::new(model);
         for mode in [Compensation::InputSide, Compensation::Both] {
             let config = CompensationConfig {
@@ -549,7 +496,7 @@ fn compensation_keeps_commands_inside_bounds() {
 
 #[test]
 fn prediction_side_passes_the_estimate_and_leaves_the_command() {
-    let model: Arc<dyn LiftedModel> = Arc::new(HandModel::world());
+    let model: Arc<dyn LiftedModel> = Arc::new(world_model());
     let mut controller = compensated(
         Command::new(5.0, 0.1),
         InputBounds::default(),
@@ -572,7 +519,7 @@ fn prediction_side_passes_the_estimate_and_leaves_the_command() {
         mode: Compensation::InputSide,
         ..CompensationConfig::default()
     };
-    let model: Arc<dyn LiftedModel> = Arc::new(HandModel::world());
+    let model: Arc<dyn LiftedModel> = Arc::new(world_model());
     let mut controller = compensated(
         Command::new(5.0, 0.1),
         InputBounds::default(),
@@ -599,7 +546,7 @@ fn prediction_side_passes_the_estimate_and_leaves_the_command() {
 
 #[test]
 fn bad_compensation_configs_are_typed_errors() {
-    let model: Arc<dyn LiftedModel> = Arc::new(HandModel::world());
+    let model: Arc<dyn LiftedModel> = Arc::new(world_model());
     let config = CompensationConfig {
         damping: f64::NAN,
         ..CompensationConfig::default()
@@ -627,14 +574,14 @@ fn public_types_can_cross_threads() {
 /// the true pose moves by the model's step plus `disturbance` per step, and is measured with
 /// Gaussian noise of `noise` (x and y) and `noise / 10` (yaw). Returns the applied estimates.
 fn drive_banded(band: NoiseBand, disturbance: [f64; 3], noise: f64, steps: usize) -> Vec<Vec<f64>> {
-    drive_banded_model(band, HandModel::world(), disturbance, noise, steps)
+    drive_banded_model(band, world_model(), disturbance, noise, steps)
 }
 
 /// [`drive_banded`] with the observer learning the residual of `model` (a world-frame model
 /// with the hand model's dynamics).
 fn drive_banded_model(
     band: NoiseBand,
-    model: HandModel,
+    model: MatrixModel,
     disturbance: [f64; 3],
     noise: f64,
     steps: usize,
@@ -753,9 +700,9 @@ fn an_estimate_inside_the_models_own_error_is_not_applied() {
         (2, 2) => 1e-6,
         _ => 0.0,
     });
-    let model = || HandModel {
+    let model = || MatrixModel {
         process_noise: Some(sigma.clone()),
-        ..HandModel::world()
+        ..world_model()
     };
     // Noise-free: the noise band is zero, and the default model-error floor (one standard
     // deviation) holds back a disturbance of half the model's error on every channel.

@@ -67,6 +67,37 @@ pub struct FrameMap {
 }
 
 impl FrameMap {
+    /// The map of a state of length `dim` whose first three coordinates are the pose
+    /// `(x, y, yaw)` unscaled, with the unscaled `(cos, sin)` of the yaw at `heading` when
+    /// given; every other coordinate frame-free (a hand-written [`crate::MatrixModel`] on
+    /// `z = (x, y, yaw, ...)`).
+    ///
+    /// # Errors
+    /// As [`FrameMap::new`]: `dim < 3`, or a heading index outside `dim` or among the pose's.
+    pub fn unscaled_pose(dim: usize, heading: Option<(usize, usize)>) -> Result<Self, CoreError> {
+        let mut entries = vec![
+            FrameEntry::Position {
+                x: 0,
+                y: 1,
+                x_scale: 1.0,
+                y_scale: 1.0,
+            },
+            FrameEntry::Angle {
+                index: 2,
+                scale: 1.0,
+            },
+        ];
+        if let Some((cos, sin)) = heading {
+            entries.push(FrameEntry::Heading {
+                cos,
+                sin,
+                cos_scale: 1.0,
+                sin_scale: 1.0,
+            });
+        }
+        Self::new(dim, entries)
+    }
+
     /// A map of a lifted state of length `dim` with `entries`.
     ///
     /// # Errors
@@ -435,6 +466,33 @@ mod tests {
         .expect("map");
         let derivatives: Vec<(usize, f64)> = scaled.heading_yaw_derivatives_at_origin().collect();
         assert_eq!(derivatives, vec![(1, 4.0)]);
+    }
+
+    /// The unscaled pose map moves `(x, y, yaw, cos, sin, 1)` as the pose itself moves between
+    /// frames, and leaves the constant; a heading on a pose coordinate is refused.
+    #[test]
+    fn the_unscaled_pose_map_moves_the_pose_as_the_pose_moves() {
+        let map = FrameMap::unscaled_pose(6, Some((3, 4))).expect("map");
+        let (pose, origin, new_origin) = (
+            Pose::new(3.0, -1.0, 0.4),
+            Pose::new(1.0, 2.0, -0.3),
+            Pose::new(0.5, 2.5, 0.2),
+        );
+        let lift = |origin: Pose| {
+            let p = pose.to_frame(origin);
+            vec![p.x, p.y, p.yaw, p.yaw.cos(), p.yaw.sin(), 1.0]
+        };
+        let mut z = lift(origin);
+        map.apply(new_origin.to_frame(origin), &mut z)
+            .expect("apply");
+        for (got, want) in z.iter().zip(lift(new_origin)) {
+            assert!((got - want).abs() < 1e-12, "{z:?}");
+        }
+        assert!(matches!(
+            FrameMap::unscaled_pose(6, Some((2, 4))),
+            Err(CoreError::Dimension { .. })
+        ));
+        assert!(FrameMap::unscaled_pose(2, None).is_err());
     }
 
     #[test]

@@ -1,7 +1,8 @@
 //! Shared vocabulary of the workspace: the traits `Model`, `LiftedModel`, `Planner`,
 //! `Controller`, `Observer` and `Plant`, the plain data they exchange, the mechanics of a
-//! lifted model (`LiftedMatrices`: validated `A`, `B`, `C`, `N_i`, step and rollout), and the
-//! one receding-horizon controller ([`RecedingHorizon`]) with its [`SolveSchedule`] seam.
+//! lifted model (`LiftedMatrices`: validated `A`, `B`, `C`, `N_i`, step and rollout;
+//! `MatrixModel`: a lifted model given by its matrices and its lift), and the one
+//! receding-horizon controller ([`RecedingHorizon`]) with its [`SolveSchedule`] seam.
 //!
 //! Every leaf crate depends on this crate and on no other workspace crate, so that the
 //! controller side (`koopman-edmd`, `rbf-observer`, `mpc-qp`, `event-trigger`) can be composed
@@ -21,6 +22,7 @@ mod error;
 mod frame_map;
 mod input;
 mod lifted;
+mod matrix_model;
 mod pose;
 mod receding;
 mod shrinkage;
@@ -32,6 +34,7 @@ pub use error::{CoreError, DynError, check_finite};
 pub use frame_map::{FrameEntry, FrameMap};
 pub use input::{Command, InputBounds, InputTransform, LinearInputConstraint};
 pub use lifted::{LiftedMatrices, LiftedState, output_covariance};
+pub use matrix_model::{LiftFn, MatrixModel};
 pub use pose::{Pose, PoseFrame, unwrap_angle, wrap_angle};
 pub use receding::{
     Compensator, EveryStep, RecedingHorizon, ScheduleContext, ScheduleDecision, SolveSchedule,

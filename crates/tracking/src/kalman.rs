@@ -1257,25 +1257,7 @@ mod tests {
         a[(0, 3)] = advance;
         a[(1, 4)] = advance;
         let c = Mat::from_fn(3, 5, |i, j| if i == j { 1.0 } else { 0.0 });
-        let entries = vec![
-            FrameEntry::Position {
-                x: 0,
-                y: 1,
-                x_scale: 1.0,
-                y_scale: 1.0,
-            },
-            FrameEntry::Angle {
-                index: 2,
-                scale: 1.0,
-            },
-            FrameEntry::Heading {
-                cos: 3,
-                sin: 4,
-                cos_scale: 1.0,
-                sin_scale: 1.0,
-            },
-        ];
-        let map = FrameMap::new(5, entries).expect("map");
+        let map = FrameMap::unscaled_pose(5, Some((3, 4))).expect("map");
         let horizon = 6;
         let turning = turning_output_drift(&c, Some(&map)).expect("drift");
         let plain = DisturbanceModel::output_drift(&c).expect("drift");

@@ -6,14 +6,14 @@
 //! from the spread of the poses it is given, the filtered ones) it is far off. On the same
 //! system the estimator builds its input-offset disturbance model and refuses a zero horizon.
 
-use faer::{Mat, MatRef};
+use faer::Mat;
 use std::sync::Arc;
 use tracking::event_trigger::{ApetConfig, ApetSchedule, PredictionNoise, TerminalRegion};
 use tracking::kalman::{DisturbanceKind, EstimatorConfig, KalmanEstimator, TriggerCovariance};
 use tracking::tracking_core::{
-    Command, ControlContext, DynError, InputTransform, LiftedModel, LiftedState, Model, Pose,
-    ReferenceSample, ScheduleContext, ScheduleDecision, SolveReason, SolveSchedule, StateEstimator,
-    StoredPlan, Window,
+    Command, ControlContext, LiftedModel, LiftedState, MatrixModel, Pose, ReferenceSample,
+    ScheduleContext, ScheduleDecision, SolveReason, SolveSchedule, StateEstimator, StoredPlan,
+    Window,
 };
 
 const DT: f64 = 0.1;
@@ -35,69 +35,24 @@ const HORIZON: usize = 12;
 const PLANS: usize = 1500;
 
 /// The linear system as a lifted model: the lift of a window is its current pose with zero
-/// yaw rate (history 0, world frame).
-struct Linear {
-    a: Mat<f64>,
-    b: Mat<f64>,
-    c: Mat<f64>,
-    q: Mat<f64>,
-}
-
-impl Linear {
-    fn new() -> Self {
-        Self {
-            a: Mat::from_fn(4, 4, |i, j| A[i][j]),
-            b: Mat::from_fn(4, 2, |i, j| B[i][j]),
-            c: Mat::from_fn(3, 4, |i, j| if i == j { 1.0 } else { 0.0 }),
-            q: Mat::from_fn(4, 4, |i, j| if i == j { Q[i] } else { 0.0 }),
-        }
-    }
-}
-
-impl Model for Linear {
-    fn sample_time(&self) -> f64 {
-        DT
-    }
-    fn output_dim(&self) -> usize {
-        3
-    }
-    fn input_dim(&self) -> usize {
-        2
-    }
-    fn history(&self) -> usize {
-        0
-    }
-    fn predict(
-        &self,
-        window: Window<'_>,
-        future_inputs: &[Vec<f64>],
-    ) -> Result<Vec<Vec<f64>>, DynError> {
-        self.predict_by_rollout(window, future_inputs)
-    }
-}
-
-impl LiftedModel for Linear {
-    fn a(&self) -> MatRef<'_, f64> {
-        self.a.as_ref()
-    }
-    fn b(&self) -> MatRef<'_, f64> {
-        self.b.as_ref()
-    }
-    fn c(&self) -> MatRef<'_, f64> {
-        self.c.as_ref()
-    }
-    fn input_transform(&self) -> InputTransform {
-        InputTransform::Identity
-    }
-    fn lift(&self, window: Window<'_>) -> Result<LiftedState, DynError> {
-        let pose = window.current().ok_or("empty window")?;
-        Ok(LiftedState {
-            z: vec![pose[0], pose[1], pose[2], 0.0],
-            frame: None,
-        })
-    }
-    fn process_noise(&self) -> Option<MatRef<'_, f64>> {
-        Some(self.q.as_ref())
+/// yaw rate (history 0, world frame), and `Q` its one-step residual covariance.
+fn linear_model() -> MatrixModel {
+    let model = MatrixModel::linear(
+        Mat::from_fn(4, 4, |i, j| A[i][j]),
+        Mat::from_fn(4, 2, |i, j| B[i][j]),
+        Mat::from_fn(3, 4, |i, j| if i == j { 1.0 } else { 0.0 }),
+        DT,
+        |window: Window<'_>| {
+            let pose = window.current().ok_or("empty window")?;
+            Ok(LiftedState {
+                z: vec![pose[0], pose[1], pose[2], 0.0],
+                frame: None,
+            })
+        },
+    );
+    MatrixModel {
+        process_noise: Some(Mat::from_fn(4, 4, |i, j| if i == j { Q[i] } else { 0.0 })),
+        ..model
     }
 }
 
@@ -148,7 +103,7 @@ struct Shares {
 }
 
 fn false_alarm_shares(source: TriggerCovariance, process_noise: bool, seed: u64) -> Shares {
-    let model: Arc<dyn LiftedModel> = Arc::new(Linear::new());
+    let model: Arc<dyn LiftedModel> = Arc::new(linear_model());
     let config = EstimatorConfig {
         measurement_noise: Some(SENSOR),
         disturbance: DisturbanceKind::None,
@@ -310,7 +265,7 @@ fn the_filter_covariance_fires_at_the_configured_false_alarm_rate() {
 
 #[test]
 fn the_input_offset_model_builds_and_a_zero_horizon_is_refused() {
-    let model: Arc<dyn LiftedModel> = Arc::new(Linear::new());
+    let model: Arc<dyn LiftedModel> = Arc::new(linear_model());
     let config = EstimatorConfig {
         disturbance: DisturbanceKind::InputOffsetAndLateralDrift,
         ..EstimatorConfig::default()

@@ -2,11 +2,8 @@
 
 #![allow(dead_code)]
 
-use faer::{Mat, MatRef};
-use tracking_core::{
-    Command, DynError, InputBounds, InputTransform, LiftedModel, LiftedState, Model, Pose,
-    ReferenceSample, Window,
-};
+use faer::Mat;
+use tracking_core::{Command, DynError, InputBounds, LiftedState, Pose, ReferenceSample, Window};
 
 /// How a [`MatrixModel`] lifts a window.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -32,116 +29,14 @@ pub fn loose_bounds() -> InputBounds {
     }
 }
 
-/// A lifted model given by its matrices.
-#[derive(Debug, Clone)]
-pub struct MatrixModel {
-    pub a: Mat<f64>,
-    pub b: Mat<f64>,
-    pub c: Mat<f64>,
-    pub bilinear: Vec<Mat<f64>>,
-    pub transform: InputTransform,
-    pub lifting: Lifting,
-}
+pub use tracking_core::MatrixModel;
 
-impl MatrixModel {
-    /// The exact discretisation (dt) of the kinematic bicycle (wheelbase `l`) linearised at
-    /// yaw 0 and `(v, delta) = (v0, 0)`: `x+ = x + dt v`, `y+ = y + v0 dt yaw + v0^2 dt^2 /
-    /// (2 l) delta`, `yaw+ = yaw + v0 dt / l delta`, on `z = [x, y, yaw, 1]`.
-    pub fn kinematic_linearisation(v0: f64, l: f64, dt: f64, lifting: Lifting) -> Self {
-        let mut a = Mat::<f64>::identity(4, 4);
-        a[(1, 2)] = v0 * dt;
-        let mut b = Mat::<f64>::zeros(4, 2);
-        b[(0, 0)] = dt;
-        b[(1, 1)] = v0 * v0 * dt * dt / (2.0 * l);
-        b[(2, 1)] = v0 * dt / l;
-        let mut c = Mat::<f64>::zeros(3, 4);
-        for i in 0..3 {
-            c[(i, i)] = 1.0;
-        }
-        Self {
-            a,
-            b,
-            c,
-            bilinear: Vec::new(),
-            transform: InputTransform::Identity,
-            lifting,
-        }
-    }
-
-    /// Simulates `z+ = A z + B u' + sum_i u'_i N_i z`, `y = C z` from `z0` with model inputs
-    /// `inputs` (one per step); returns `y(1..=len)`.
-    pub fn simulate(&self, z0: &[f64], inputs: &[[f64; 2]]) -> Vec<[f64; 3]> {
-        let n = z0.len();
-        let mut z = z0.to_vec();
-        let mut outputs = Vec::new();
-        for u in inputs {
-            let mut next = vec![0.0; n];
-            for i in 0..n {
-                for j in 0..n {
-                    next[i] += self.a[(i, j)] * z[j];
-                    for (k, term) in self.bilinear.iter().enumerate() {
-                        next[i] += u[k] * term[(i, j)] * z[j];
-                    }
-                }
-                for k in 0..2 {
-                    next[i] += self.b[(i, k)] * u[k];
-                }
-            }
-            z = next;
-            let mut y = [0.0; 3];
-            for r in 0..3 {
-                for j in 0..n {
-                    y[r] += self.c[(r, j)] * z[j];
-                }
-            }
-            outputs.push(y);
-        }
-        outputs
-    }
-}
-
-impl Model for MatrixModel {
-    fn sample_time(&self) -> f64 {
-        0.1
-    }
-    fn output_dim(&self) -> usize {
-        3
-    }
-    fn input_dim(&self) -> usize {
-        2
-    }
-    fn history(&self) -> usize {
-        0
-    }
-    fn predict(
-        &self,
-        window: Window<'_>,
-        future_inputs: &[Vec<f64>],
-    ) -> Result<Vec<Vec<f64>>, DynError> {
-        self.predict_by_rollout(window, future_inputs)
-    }
-}
-
-impl LiftedModel for MatrixModel {
-    fn a(&self) -> MatRef<'_, f64> {
-        self.a.as_ref()
-    }
-    fn b(&self) -> MatRef<'_, f64> {
-        self.b.as_ref()
-    }
-    fn c(&self) -> MatRef<'_, f64> {
-        self.c.as_ref()
-    }
-    fn bilinear(&self) -> &[Mat<f64>] {
-        &self.bilinear
-    }
-    fn input_transform(&self) -> InputTransform {
-        self.transform
-    }
-    fn lift(&self, window: Window<'_>) -> Result<LiftedState, DynError> {
+impl Lifting {
+    /// The lift of a window's current pose.
+    pub fn lift(self, window: Window<'_>) -> Result<LiftedState, DynError> {
         let current = window.current().ok_or("empty window")?;
         let pose = Pose::from_slice(current).ok_or("short output")?;
-        Ok(match self.lifting {
+        Ok(match self {
             Lifting::WorldPose => LiftedState {
                 z: vec![pose.x, pose.y, pose.yaw, 1.0],
                 frame: None,
@@ -163,6 +58,54 @@ impl LiftedModel for MatrixModel {
             },
         })
     }
+}
+
+/// The exact discretisation (dt) of the kinematic bicycle (wheelbase `l`) linearised at yaw 0
+/// and `(v, delta) = (v0, 0)`: `x+ = x + dt v`, `y+ = y + v0 dt yaw + v0^2 dt^2 / (2 l)
+/// delta`, `yaw+ = yaw + v0 dt / l delta`, on `z = [x, y, yaw, 1]`, lifted as `lifting` says.
+pub fn kinematic_linearisation(v0: f64, l: f64, dt: f64, lifting: Lifting) -> MatrixModel {
+    let mut a = Mat::<f64>::identity(4, 4);
+    a[(1, 2)] = v0 * dt;
+    let mut b = Mat::<f64>::zeros(4, 2);
+    b[(0, 0)] = dt;
+    b[(1, 1)] = v0 * v0 * dt * dt / (2.0 * l);
+    b[(2, 1)] = v0 * dt / l;
+    let mut c = Mat::<f64>::zeros(3, 4);
+    for i in 0..3 {
+        c[(i, i)] = 1.0;
+    }
+    MatrixModel::linear(a, b, c, dt, move |window: Window<'_>| lifting.lift(window))
+}
+
+/// Simulates `z+ = A z + B u' + sum_i u'_i N_i z`, `y = C z` of `model` from `z0` with model
+/// inputs `inputs` (one per step), entry by entry; returns `y(1..=len)`.
+pub fn simulate(model: &MatrixModel, z0: &[f64], inputs: &[[f64; 2]]) -> Vec<[f64; 3]> {
+    let n = z0.len();
+    let mut z = z0.to_vec();
+    let mut outputs = Vec::new();
+    for u in inputs {
+        let mut next = vec![0.0; n];
+        for i in 0..n {
+            for j in 0..n {
+                next[i] += model.a[(i, j)] * z[j];
+                for (k, term) in model.bilinear.iter().enumerate() {
+                    next[i] += u[k] * term[(i, j)] * z[j];
+                }
+            }
+            for k in 0..2 {
+                next[i] += model.b[(i, k)] * u[k];
+            }
+        }
+        z = next;
+        let mut y = [0.0; 3];
+        for r in 0..3 {
+            for j in 0..n {
+                y[r] += model.c[(r, j)] * z[j];
+            }
+        }
+        outputs.push(y);
+    }
+    outputs
 }
 
 /// The paper's line case: `y = 5` heading `+x` at `speed`, sampled every `dt` from `t0`.
