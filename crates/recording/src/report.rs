@@ -81,6 +81,18 @@ impl ImportReport {
     }
 }
 
+/// Gaps and runs listed one a line; the rest are summed up in one line (a long recording has
+/// a gap between every drive).
+const LISTED: usize = 5;
+
+/// The smallest and largest of `values`, `None` when there are none.
+fn range(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
+    values.fold(None, |range, value| match range {
+        None => Some((value, value)),
+        Some((low, high)) => Some((low.min(value), high.max(value))),
+    })
+}
+
 fn stream_line(f: &mut fmt::Formatter<'_>, role: &str, stream: &StreamReport) -> fmt::Result {
     let stats = &stream.stats;
     writeln!(
@@ -128,7 +140,7 @@ impl fmt::Display for ImportReport {
             summary.config.gap_limit()
         )?;
         writeln!(f, "gaps: {}", summary.gaps.len())?;
-        for gap in &summary.gaps {
+        for gap in summary.gaps.iter().take(LISTED) {
             writeln!(
                 f,
                 "  {} {:.3} s to {:.3} s ({:.3} s)",
@@ -138,13 +150,26 @@ impl fmt::Display for ImportReport {
                 gap.end - gap.start
             )?;
         }
+        if let Some((shortest, longest)) = range(
+            summary
+                .gaps
+                .iter()
+                .skip(LISTED)
+                .map(|gap| gap.end - gap.start),
+        ) {
+            writeln!(
+                f,
+                "  ... {} more, {shortest:.3} s to {longest:.3} s long",
+                summary.gaps.len() - LISTED
+            )?;
+        }
         writeln!(
             f,
             "runs: {} ({} samples)",
             summary.runs.len(),
             self.samples()
         )?;
-        for (index, run) in summary.runs.iter().enumerate() {
+        for (index, run) in summary.runs.iter().enumerate().take(LISTED) {
             writeln!(
                 f,
                 "  run {index}: from {:.3} s, {} samples ({:.3} s)",
@@ -153,10 +178,95 @@ impl fmt::Display for ImportReport {
                 (run.samples - 1) as f64 * summary.config.dt
             )?;
         }
+        if let Some((fewest, most)) = range(
+            summary
+                .runs
+                .iter()
+                .skip(LISTED)
+                .map(|run| run.samples as f64),
+        ) {
+            writeln!(
+                f,
+                "  ... {} more, {fewest} to {most} samples each",
+                summary.runs.len() - LISTED
+            )?;
+        }
         write!(
             f,
             "dropped: {} pose and {} command samples (outside every run, or duplicate stamps)",
             summary.dropped_poses, summary.dropped_commands
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::resample::{Gap, ResampleConfig, RunSpan};
+
+    fn report(gaps: usize, runs: usize) -> ImportReport {
+        let stats = StreamStats {
+            samples: 100,
+            duplicates: 0,
+            first: 10.0,
+            last: 20.0,
+            median_period: 0.1,
+            max_period: 0.3,
+        };
+        let stream = |name: &str| StreamReport {
+            name: name.to_owned(),
+            message_type: "csv".to_owned(),
+            stamps: StampSource::Column,
+            stats,
+        };
+        ImportReport {
+            topics: Vec::new(),
+            pose: stream("x,y,yaw"),
+            command: stream("v,delta"),
+            resample: ResampleSummary {
+                config: ResampleConfig {
+                    dt: 0.1,
+                    max_gap_steps: 5,
+                },
+                pose: stats,
+                command: stats,
+                gaps: (0..gaps)
+                    .map(|i| Gap {
+                        stream: "pose",
+                        start: 11.0 + i as f64,
+                        end: 11.6 + i as f64 + 0.1 * i as f64,
+                    })
+                    .collect(),
+                runs: (0..runs)
+                    .map(|i| RunSpan {
+                        start: 10.0 + i as f64,
+                        samples: 3 + i,
+                    })
+                    .collect(),
+                dropped_poses: 0,
+                dropped_commands: 0,
+            },
+        }
+    }
+
+    /// Up to five gaps and runs are listed; beyond that one line gives how many more there
+    /// are and their range.
+    #[test]
+    fn long_lists_of_gaps_and_runs_are_summed_up() {
+        let short = report(2, 3).to_string();
+        assert!(short.contains("gaps: 2\n  pose 1.000 s to 1.600 s (0.600 s)\n"));
+        assert!(short.contains("  run 2: from 2.000 s, 5 samples (0.400 s)\ndropped"));
+        assert!(!short.contains("more"), "{short}");
+        let long = report(8, 9).to_string();
+        assert_eq!(long.matches("\n  pose ").count(), 5, "{long}");
+        assert!(
+            long.contains("  ... 3 more, 1.100 s to 1.300 s long\n"),
+            "{long}"
+        );
+        assert_eq!(long.matches("\n  run ").count(), 5, "{long}");
+        assert!(
+            long.contains("  ... 4 more, 8 to 11 samples each\n"),
+            "{long}"
+        );
     }
 }
