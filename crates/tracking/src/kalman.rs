@@ -167,7 +167,7 @@ pub enum TriggerCovariance {
     /// No covariance from the filter: the trigger's own prediction noise and the spread of
     /// the estimated poses. The estimated poses are smoothed, so this under-states their
     /// deviation's covariance and the trigger fires more often than its false-alarm
-    /// probability (`tracking/tests/trigger_covariance.rs`); on the tuning cases that bought
+    /// probability (`tracking/tests/integration/trigger_covariance.rs`); on the tuning cases that bought
     /// lower IAE than either calibrated form.
     #[default]
     PoseSpread,

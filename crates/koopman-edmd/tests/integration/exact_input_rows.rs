@@ -8,7 +8,7 @@ use faer::Mat;
 use koopman_edmd::{InputRows, KoopmanModel, ModelSpec, Observable, Scaling, Stability};
 use tracking_core::LiftedModel;
 
-mod common;
+use crate::common;
 use common::{linear_runs, matrix};
 
 const DELAYS: usize = 3;

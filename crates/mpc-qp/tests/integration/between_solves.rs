@@ -3,7 +3,7 @@
 //! of a fresh solve of the plan's remaining problem from a perturbed state, and a closed loop
 //! on the exact model without noise (no correction at all).
 
-mod support;
+use crate::support;
 
 use faer::Mat;
 use faer::linalg::solvers::DenseSolveCore;

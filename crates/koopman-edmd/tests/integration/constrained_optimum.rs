@@ -17,7 +17,7 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tracking_core::LiftedModel;
 
-mod common;
+use crate::common;
 use common::{linear_runs, matrix};
 
 fn spec_with(stability: Stability) -> ModelSpec {

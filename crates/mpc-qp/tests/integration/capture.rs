@@ -5,7 +5,7 @@
 //! states, each solving from its captured guess to the optimum of a cold start, inside the
 //! file's bounds.
 
-mod support;
+use crate::support;
 
 use faer::Mat;
 use mpc_qp::{

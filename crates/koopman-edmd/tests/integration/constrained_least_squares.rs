@@ -16,7 +16,7 @@ use rand_chacha::ChaCha8Rng;
 use tracking_core::Dataset;
 use tracking_core::LiftedModel;
 
-mod common;
+use crate::common;
 use common::{linear_runs, matrix};
 
 fn spec() -> ModelSpec {

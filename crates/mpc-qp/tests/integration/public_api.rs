@@ -2,8 +2,8 @@
 //! least squares, KKT conditions), the planner's frames, disturbance and errors, and the
 //! periodic controller's fallback chain.
 
+use crate::support;
 use tracking_core::CoreError;
-mod support;
 
 use faer::linalg::solvers::SolveLstsq;
 use faer::{Mat, Side};
