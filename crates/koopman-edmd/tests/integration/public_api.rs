@@ -1,6 +1,7 @@
 //! Integration tests of the public API: exact recovery of known systems, model files, the
 //! rollout, evaluation, and every bad-input error.
 
+use crate::common;
 use faer::Mat;
 use koopman_edmd::{
     EvaluationConfig, Frame, InputRateLimit, KoopmanError, KoopmanModel, ModelSpec, Observable,
@@ -10,40 +11,6 @@ use koopman_edmd::{
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tracking_core::{Dataset, InputTransform, LiftedModel, Model, Pose, Run, Window};
-
-/// Runs of `x+ = step(x, u)` from random states under random inputs in [-1, 1].
-fn simulate(
-    runs: usize,
-    steps: usize,
-    n: usize,
-    m: usize,
-    seed: u64,
-    step: impl Fn(&[f64], &[f64]) -> Vec<f64>,
-) -> Dataset {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let runs = (0..runs)
-        .map(|_| {
-            let mut outputs = vec![
-                (0..n)
-                    .map(|_| rng.random_range(-1.0..1.0))
-                    .collect::<Vec<_>>(),
-            ];
-            let mut inputs = Vec::new();
-            for _ in 0..steps {
-                let u: Vec<f64> = (0..m).map(|_| rng.random_range(-1.0..1.0)).collect();
-                let next = step(outputs.last().expect("non-empty"), &u);
-                outputs.push(next);
-                inputs.push(u);
-            }
-            Run {
-                dt: 0.1,
-                outputs,
-                inputs,
-            }
-        })
-        .collect();
-    Dataset { runs }
-}
 
 fn unscaled(observables: Vec<Observable>) -> ModelSpec {
     ModelSpec {
@@ -56,7 +23,7 @@ const A_TRUE: [[f64; 2]; 2] = [[0.9, 0.2], [-0.1, 0.8]];
 const B_TRUE: [f64; 2] = [0.5, -0.3];
 
 fn linear_data(seed: u64) -> Dataset {
-    simulate(4, 30, 2, 1, seed, |x, u| {
+    common::simulate(4, 30, 2, 1, seed, |x, u, _| {
         (0..2)
             .map(|i| A_TRUE[i][0] * x[0] + A_TRUE[i][1] * x[1] + B_TRUE[i] * u[0])
             .collect()
@@ -112,7 +79,7 @@ fn system_linear_in_chosen_observables_is_recovered_exactly() {
     // x1+ = a x1, x2+ = b x2 + c x1^2 + u is linear in z = [x1, x2, x1^2]:
     // A = [[a, 0, 0], [0, b, c], [0, 0, a^2]], B = [0, 1, 0]'.
     let (a, b, c) = (0.9, 0.5, -0.7);
-    let data = simulate(3, 40, 2, 1, 3, |x, u| {
+    let data = common::simulate(3, 40, 2, 1, 3, |x, u, _| {
         vec![a * x[0], b * x[1] + c * x[0] * x[0] + u[0]]
     });
     let spec = unscaled(vec![
@@ -142,7 +109,7 @@ fn system_linear_in_chosen_observables_is_recovered_exactly() {
 #[test]
 fn bilinear_system_is_recovered_exactly() {
     // x+ = 0.9 x + 0.2 u + 0.3 u x (scalar): A = 0.9, B = 0.2, N = 0.3.
-    let data = simulate(3, 30, 1, 1, 4, |x, u| {
+    let data = common::simulate(3, 30, 1, 1, 4, |x, u, _| {
         vec![0.9 * x[0] + 0.2 * u[0] + 0.3 * u[0] * x[0]]
     });
     let spec = ModelSpec {
@@ -159,7 +126,7 @@ fn bilinear_system_is_recovered_exactly() {
 fn coarser_stride_fits_the_two_step_map() {
     // Inputs held over pairs of steps: x(k+2) = a^2 x(k) + (a + 1) b u.
     let (a, b) = (0.8, 0.5);
-    let mut data = simulate(2, 40, 1, 1, 5, |x, u| vec![a * x[0] + b * u[0]]);
+    let mut data = common::simulate(2, 40, 1, 1, 5, |x, u, _| vec![a * x[0] + b * u[0]]);
     for run in &mut data.runs {
         for k in (1..run.inputs.len()).step_by(2) {
             run.inputs[k] = run.inputs[k - 1].clone();
@@ -587,7 +554,7 @@ fn unreadable_specs_are_typed_errors() {
 
 #[test]
 fn unstable_fit_is_a_warning_not_an_error() {
-    let data = simulate(2, 20, 1, 1, 11, |x, u| vec![1.05 * x[0] + u[0]]);
+    let data = common::simulate(2, 20, 1, 1, 11, |x, u, _| vec![1.05 * x[0] + u[0]]);
     let model = KoopmanModel::fit(
         &data,
         &ModelSpec::with_observables(vec![Observable::Output]),
@@ -853,7 +820,7 @@ fn the_true_rate_limit_is_chosen_from_held_out_runs() {
 fn per_run_models_score_each_run_with_its_own_model() {
     // Two runs of different linear systems; a model fitted on each run is exact on it.
     let first = linear_data(15);
-    let second = simulate(4, 30, 2, 1, 16, |x, u| {
+    let second = common::simulate(4, 30, 2, 1, 16, |x, u, _| {
         vec![0.5 * x[0] + u[0], 0.7 * x[1] - u[0]]
     });
     let spec = unscaled(vec![Observable::Output]);

@@ -1,10 +1,45 @@
-//! Test fixtures shared by the stability tests: runs of a known linear system and a matrix
-//! from rows.
+//! Test fixtures shared by the integration tests: runs of a known system (any step, or a
+//! linear one with noise) and a matrix from rows.
 
 use faer::Mat;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tracking_core::{Dataset, Run};
+
+/// Runs of `x+ = step(x, u, rng)` from random states under random inputs in [-1, 1], every
+/// draw (states, inputs, and what `step` draws) from one seeded generator.
+pub fn simulate(
+    runs: usize,
+    steps: usize,
+    n: usize,
+    m: usize,
+    seed: u64,
+    step: impl Fn(&[f64], &[f64], &mut ChaCha8Rng) -> Vec<f64>,
+) -> Dataset {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let runs = (0..runs)
+        .map(|_| {
+            let mut outputs = vec![
+                (0..n)
+                    .map(|_| rng.random_range(-1.0..1.0))
+                    .collect::<Vec<f64>>(),
+            ];
+            let mut inputs = Vec::new();
+            for _ in 0..steps {
+                let u: Vec<f64> = (0..m).map(|_| rng.random_range(-1.0..1.0)).collect();
+                let next = step(outputs.last().expect("non-empty"), &u, &mut rng);
+                outputs.push(next);
+                inputs.push(u);
+            }
+            Run {
+                dt: 0.1,
+                outputs,
+                inputs,
+            }
+        })
+        .collect();
+    Dataset { runs }
+}
 
 /// Runs of `x+ = A x + B u + noise` (noise uniform in `+-noise`) from random states under
 /// random inputs in [-1, 1].
@@ -17,36 +52,15 @@ pub fn linear_runs(
     seed: u64,
 ) -> Dataset {
     let (n, m) = (a.nrows(), b.ncols());
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let runs = (0..runs)
-        .map(|_| {
-            let mut outputs = vec![
-                (0..n)
-                    .map(|_| rng.random_range(-1.0..1.0))
-                    .collect::<Vec<f64>>(),
-            ];
-            let mut inputs = Vec::new();
-            for _ in 0..steps {
-                let u: Vec<f64> = (0..m).map(|_| rng.random_range(-1.0..1.0)).collect();
-                let x = outputs.last().expect("non-empty");
-                let next = (0..n)
-                    .map(|i| {
-                        (0..n).map(|j| a[(i, j)] * x[j]).sum::<f64>()
-                            + (0..m).map(|j| b[(i, j)] * u[j]).sum::<f64>()
-                            + noise * rng.random_range(-1.0..1.0)
-                    })
-                    .collect();
-                outputs.push(next);
-                inputs.push(u);
-            }
-            Run {
-                dt: 0.1,
-                outputs,
-                inputs,
-            }
-        })
-        .collect();
-    Dataset { runs }
+    simulate(runs, steps, n, m, seed, |x, u, rng| {
+        (0..n)
+            .map(|i| {
+                (0..n).map(|j| a[(i, j)] * x[j]).sum::<f64>()
+                    + (0..m).map(|j| b[(i, j)] * u[j]).sum::<f64>()
+                    + noise * rng.random_range(-1.0..1.0)
+            })
+            .collect()
+    })
 }
 
 pub fn matrix(rows: &[&[f64]]) -> Mat<f64> {
