@@ -13,8 +13,6 @@ use koopman_edmd::{
     constrained_optimum, constrained_optimum_clusters, constraint_generation, spectral_radius,
 };
 use proptest::prelude::*;
-use rand::{RngExt, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use tracking_core::LiftedModel;
 
 use crate::common;
@@ -154,13 +152,9 @@ proptest! {
         seed in 0u64..10_000,
         growth in 1.01f64..1.4,
     ) {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let raw = Mat::from_fn(3, 3, |_, _| rng.random_range(-1.0..1.0));
-        let radius = spectral_radius(raw.as_ref()).expect("eigenvalues");
-        prop_assume!(radius > 1e-3);
-        let a = Mat::from_fn(3, 3, |i, j| raw[(i, j)] * growth / radius);
-        let b = Mat::from_fn(3, 2, |_, _| rng.random_range(-1.0..1.0));
-        let data = linear_runs(&a, &b, 12, 15, 1e-3, seed);
+        let runs = common::random_unstable_runs(seed, growth);
+        prop_assume!(runs.is_some());
+        let (_, _, data) = runs.expect("assumed");
         let free = KoopmanModel::fit(&data, &spec_with(Stability::Unconstrained)).expect("fit");
         // The clusters option is checked against the optimum it continues, which it must
         // never be worse than.

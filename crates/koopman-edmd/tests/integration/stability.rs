@@ -9,8 +9,6 @@ use koopman_edmd::{
     stable_projection,
 };
 use proptest::prelude::*;
-use rand::{RngExt, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use tracking_core::LiftedModel;
 
 use crate::common;
@@ -152,15 +150,9 @@ proptest! {
 
     #[test]
     fn random_unstable_fits_store_a_stable_a(seed in 0u64..10_000, growth in 1.01f64..1.4) {
-        // A random 3 x 3 A scaled to spectral radius `growth`, two inputs, small noise.
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let raw = Mat::from_fn(3, 3, |_, _| rng.random_range(-1.0..1.0));
-        let radius = spectral_radius(raw.as_ref()).expect("eigenvalues");
-        prop_assume!(radius > 1e-3);
-        let a = Mat::from_fn(3, 3, |i, j| raw[(i, j)] * growth / radius);
-        let b = Mat::from_fn(3, 2, |_, _| rng.random_range(-1.0..1.0));
-        // Short runs, so that the unstable modes stay within floating-point range.
-        let data = linear_runs(&a, &b, 12, 15, 1e-3, seed);
+        let runs = common::random_unstable_runs(seed, growth);
+        prop_assume!(runs.is_some());
+        let (_, _, data) = runs.expect("assumed");
         let model = KoopmanModel::fit(&data, &constrained_state_spec()).expect("fit");
         let stored = KoopmanModel::from_bytes(&model.to_bytes().expect("bytes")).expect("load");
         let rho = spectral_radius(stored.a()).expect("eigenvalues");

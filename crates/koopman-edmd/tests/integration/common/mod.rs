@@ -2,6 +2,7 @@
 //! linear one with noise) and a matrix from rows.
 
 use faer::Mat;
+use koopman_edmd::spectral_radius;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tracking_core::{Dataset, Run};
@@ -61,6 +62,22 @@ pub fn linear_runs(
             })
             .collect()
     })
+}
+
+/// A random `3 x 3` `A` scaled to spectral radius `growth`, a random `3 x 2` `B`, and 12 short
+/// runs of them (15 steps, so that the unstable modes stay within floating-point range; noise
+/// 1e-3); `None` when the drawn matrix has a radius too small to scale.
+pub fn random_unstable_runs(seed: u64, growth: f64) -> Option<(Mat<f64>, Mat<f64>, Dataset)> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let raw = Mat::from_fn(3, 3, |_, _| rng.random_range(-1.0..1.0));
+    let radius = spectral_radius(raw.as_ref()).expect("eigenvalues");
+    if radius <= 1e-3 {
+        return None;
+    }
+    let a = Mat::from_fn(3, 3, |i, j| raw[(i, j)] * growth / radius);
+    let b = Mat::from_fn(3, 2, |_, _| rng.random_range(-1.0..1.0));
+    let data = linear_runs(&a, &b, 12, 15, 1e-3, seed);
+    Some((a, b, data))
 }
 
 pub fn matrix(rows: &[&[f64]]) -> Mat<f64> {
