@@ -210,15 +210,6 @@ struct RandomInstance {
     transform: InputTransform,
 }
 
-fn random_spd(rng: &mut ChaCha8Rng, n: usize, floor: f64) -> Mat<f64> {
-    let g = Mat::from_fn(n, n, |_, _| rng.random_range(-1.0..1.0));
-    let mut spd = &g * g.transpose();
-    for i in 0..n {
-        spd[(i, i)] += floor;
-    }
-    spd
-}
-
 fn random_instance(seed: u64) -> RandomInstance {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let n_lift = 5;
@@ -238,7 +229,7 @@ fn random_instance(seed: u64) -> RandomInstance {
     )
     .expect("valid model");
     let theta = prediction.theta(horizon).to_owned();
-    let p = random_spd(&mut rng, 3, 0.2);
+    let p = support::random_spd(&mut rng, 3, 0.2);
     let terminal = TerminalSet {
         factor_transpose: p.llt(Side::Lower).expect("spd").L().transpose().to_owned(),
         radius: rng.random_range(0.05..0.5),
@@ -253,9 +244,9 @@ fn random_instance(seed: u64) -> RandomInstance {
     let transform = InputTransform::SpeedTimesTanSteer;
     let previous_command = Command::new(rng.random_range(1.0..3.0), rng.random_range(-0.1..0.1));
     RandomInstance {
-        q: random_spd(&mut rng, 3, 0.05),
-        r: random_spd(&mut rng, 2, 0.1),
-        s: random_spd(&mut rng, 2, 0.0),
+        q: support::random_spd(&mut rng, 3, 0.05),
+        r: support::random_spd(&mut rng, 2, 0.1),
+        s: support::random_spd(&mut rng, 2, 0.0),
         p,
         terminal,
         magnitude: transform.magnitude_constraints(&bounds),

@@ -3,6 +3,7 @@
 //! cones with and without an active slack) every point it returns satisfies the KKT conditions
 //! of the full problem, rebuilt here from its definition, and its objective matches clarabel's.
 
+use crate::support;
 use faer::{Mat, Side};
 use mpc_qp::{
     ActiveSetStop, CondensedQp, Prediction, QpInput, QpParameters, QpSolution, SlackPenalty,
@@ -30,15 +31,6 @@ struct Instance {
     reference_outputs: Vec<f64>,
     reference_inputs: Vec<f64>,
     previous: Vec<f64>,
-}
-
-fn random_spd(rng: &mut ChaCha8Rng, n: usize, floor: f64) -> Mat<f64> {
-    let g = Mat::from_fn(n, n, |_, _| rng.random_range(-1.0..1.0));
-    let mut spd = &g * g.transpose();
-    for i in 0..n {
-        spd[(i, i)] += floor;
-    }
-    spd
 }
 
 fn random_instance(seed: u64) -> Instance {
@@ -92,7 +84,7 @@ fn random_instance(seed: u64) -> Instance {
     let rate_bounds = (0..n_in)
         .map(|_| rng.random_bool(0.8).then(|| rng.random_range(0.05..0.5)))
         .collect();
-    let p = random_spd(&mut rng, n_out, 0.2);
+    let p = support::random_spd(&mut rng, n_out, 0.2);
     let terminal = rng.random_bool(0.8).then(|| TerminalSet {
         factor_transpose: p.llt(Side::Lower).expect("spd").L().transpose().to_owned(),
         radius: rng.random_range(0.01..1.0),
@@ -106,11 +98,11 @@ fn random_instance(seed: u64) -> Instance {
         },
         tolerance: 1e-6,
     };
-    let q = random_spd(&mut rng, n_out, 0.05);
-    let r = random_spd(&mut rng, n_in, 0.1);
+    let q = support::random_spd(&mut rng, n_out, 0.05);
+    let r = support::random_spd(&mut rng, n_in, 0.1);
     let s = rng
         .random_bool(0.5)
-        .then(|| random_spd(&mut rng, n_in, 0.0));
+        .then(|| support::random_spd(&mut rng, n_in, 0.0));
     let spread = rng.random_range(0.1..3.0);
     Instance {
         horizon,

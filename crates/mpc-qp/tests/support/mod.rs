@@ -3,6 +3,8 @@
 #![allow(dead_code)]
 
 use faer::Mat;
+use rand::RngExt;
+use rand_chacha::ChaCha8Rng;
 use tracking_core::{Command, DynError, InputBounds, LiftedState, Pose, ReferenceSample, Window};
 
 /// How a [`MatrixModel`] lifts a window.
@@ -17,6 +19,17 @@ pub enum Lifting {
 }
 
 pub mod captured;
+
+/// A random symmetric positive definite `n x n` matrix, `G G' + floor I` with `G` uniform in
+/// `[-1, 1]`.
+pub fn random_spd(rng: &mut ChaCha8Rng, n: usize, floor: f64) -> Mat<f64> {
+    let g = Mat::from_fn(n, n, |_, _| rng.random_range(-1.0..1.0));
+    let mut spd = &g * g.transpose();
+    for i in 0..n {
+        spd[(i, i)] += floor;
+    }
+    spd
+}
 
 /// Bounds that no test using them reaches: the unconstrained problem.
 pub fn loose_bounds() -> InputBounds {
