@@ -10,7 +10,9 @@ use std::hint::black_box;
 use std::sync::Arc;
 use std::time::Duration;
 use support::captured::{CapturedRun, EQ41_LINE_DISTURBED};
-use support::{Lifting, MatrixModel, kinematic_linearisation, line_reference, simulate};
+use support::{
+    Lifting, MatrixModel, kinematic_linearisation, line_reference, next_world_pose_lift,
+};
 
 /// Free response, reference outputs and reference inputs for lifted state `z` at `horizon`.
 fn step_data(planner: &LiftedMpc, z: &[f64], horizon: usize) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
@@ -471,11 +473,7 @@ fn closed_loop_problems(
         if !feasible {
             problems.push((free, outputs, inputs, previous.clone()));
         }
-        z = simulate(&model, &z, &[command])[0]
-            .iter()
-            .copied()
-            .chain([1.0])
-            .collect();
+        z = next_world_pose_lift(&model, &z, command);
         previous = command.to_vec();
     }
     problems
@@ -516,11 +514,7 @@ fn apet_problems(
         };
         let solution = problem.solve_with_solver(&input).expect("solved");
         let command = [solution.inputs[0], solution.inputs[1]];
-        z = simulate(&model, &z, &[command])[0]
-            .iter()
-            .copied()
-            .chain([1.0])
-            .collect();
+        z = next_world_pose_lift(&model, &z, command);
         previous = command.to_vec();
     }
     recorded

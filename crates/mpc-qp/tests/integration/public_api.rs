@@ -16,7 +16,8 @@ use rand_chacha::ChaCha8Rng;
 use std::f64::consts::PI;
 use std::sync::Arc;
 use support::{
-    Lifting, MatrixModel, kinematic_linearisation, line_reference, loose_bounds, simulate,
+    Lifting, MatrixModel, kinematic_linearisation, line_reference, loose_bounds,
+    next_world_pose_lift, simulate,
 };
 use tracking_core::{
     Command, ControlContext, Controller, DynError, Fallback, FallbackCause, InputBounds,
@@ -676,11 +677,7 @@ fn active_set_path_in_a_closed_loop_satisfies_kkt_conditions() {
             SolvePath::InteriorPoint => paths[2] += 1,
         }
         let command = [solution.inputs[0], solution.inputs[1]];
-        z = simulate(&model, &z, &[command])[0]
-            .iter()
-            .copied()
-            .chain([1.0])
-            .collect();
+        z = next_world_pose_lift(&model, &z, command);
         previous = command.to_vec();
     }
     // Measured: the first problems need clarabel, most constrained ones then take the path.

@@ -121,6 +121,16 @@ pub fn simulate(model: &MatrixModel, z0: &[f64], inputs: &[[f64; 2]]) -> Vec<[f6
     outputs
 }
 
+/// The next lifted state `[x, y, yaw, 1]` of a [`Lifting::WorldPose`] model from `z` under the
+/// model input `command`: the simulated pose with the constant.
+pub fn next_world_pose_lift(model: &MatrixModel, z: &[f64], command: [f64; 2]) -> Vec<f64> {
+    simulate(model, z, &[command])[0]
+        .iter()
+        .copied()
+        .chain([1.0])
+        .collect()
+}
+
 /// The paper's line case: `y = 5` heading `+x` at `speed`, sampled every `dt` from `t0`.
 pub fn line_reference(t0: f64, samples: usize, speed: f64, dt: f64) -> Vec<ReferenceSample> {
     (0..samples)
