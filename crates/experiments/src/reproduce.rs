@@ -111,7 +111,7 @@ pub fn observer_variant(scenario: &Scenario, label: &str) -> Option<Scenario> {
     match label {
         "observer_no_bias" => variant.observer.bias = false,
         "observer_slow" => {
-            variant.observer.update = match variant.observer.update {
+            variant.observer.update = Some(match variant.observer.update_law() {
                 UpdateLaw::Nlms {
                     regularisation,
                     leakage,
@@ -125,7 +125,7 @@ pub fn observer_variant(scenario: &Scenario, label: &str) -> Option<Scenario> {
                     rate: rate / 5.0,
                     leakage,
                 },
-            }
+            })
         }
         "observer_both" => variant.controller.compensation.mode = Compensation::Both,
         _ => return None,
@@ -567,7 +567,7 @@ pub(crate) fn row_scenario<'a>(scenario: &'a Scenario, settings: &str) -> Cow<'a
     }
     let mut row = scenario.clone();
     row.controller.compensation.mode = Compensation::InputSide;
-    row.observer.noise_band.model_error = 0.0;
+    row.observer.noise_band.model_error = Some(0.0);
     Cow::Owned(row)
 }
 

@@ -608,6 +608,30 @@ impl LiftedKalmanFilter {
         Ok(())
     }
 
+    /// Adds `offset` to the lifted state estimate, `z <- z + o`, the covariance unchanged:
+    /// the effect over the step of an input the filter's model does not carry but the caller
+    /// knows (a disturbance estimated elsewhere), added to the prior between
+    /// [`LiftedKalmanFilter::predict`] and [`LiftedKalmanFilter::update`].
+    ///
+    /// # Errors
+    /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) or
+    /// [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for `o` (length `n`);
+    /// [`EstimatorError::KnownCoordinate`] when `o` moves a known coordinate.
+    pub fn shift_state(&mut self, offset: &[f64]) -> Result<(), EstimatorError> {
+        check_length("state offset", offset, self.n)?;
+        check_finite_slice("state offset", offset)?;
+        if let Some(&index) = self.known.iter().find(|&&row| offset[row] != 0.0) {
+            return Err(EstimatorError::KnownCoordinate {
+                index,
+                reason: "the state offset moves it",
+            });
+        }
+        for (value, &o) in self.x[..self.n].iter_mut().zip(offset) {
+            *value += o;
+        }
+        Ok(())
+    }
+
     /// Time update with the model input `u'` applied over the step:
     /// `x- = A_a(u') x + B_a u'`, `P- = A_a(u') P A_a(u')' + diag(Q, Q_d)` (on the estimated
     /// coordinates).

@@ -419,47 +419,35 @@ impl RbfDisturbanceObserver {
     pub fn network(&self) -> &RbfObserver {
         &self.network
     }
-}
 
-impl Observer for RbfDisturbanceObserver {
-    fn name(&self) -> &str {
-        "rbf"
-    }
-
-    fn output_dim(&self) -> usize {
-        self.network.config.output_dim
-    }
-
-    fn history(&self) -> usize {
-        self.model.history()
-    }
-
-    fn observe(&mut self, step: &ObservedStep<'_>) -> Result<Vec<f64>, DynError> {
-        let mut estimate = vec![0.0; self.network.config.output_dim];
-        self.observe_into(step, &mut estimate)?;
-        Ok(estimate)
-    }
-
-    fn observe_into(
+    /// Learns from `residual`, the one-step residual of `step` computed elsewhere (world
+    /// frame, `[dx, dy, dyaw]`), and writes the estimate: what
+    /// [`Observer::observe_into`] does after forming eq. (23) from the lift of the measured
+    /// window. A caller that forms the residual from a state estimate instead (the facade's
+    /// `residual = "estimate"`) hands it here; `frame_heading` is the heading of the frame
+    /// the residual's prediction was made in (0 for the world frame), by which the model's
+    /// own error is turned into the world frame.
+    ///
+    /// # Errors
+    /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) for an `estimate` of
+    /// the wrong length, [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for a
+    /// non-finite residual or network input.
+    pub fn learn_into(
         &mut self,
         step: &ObservedStep<'_>,
+        residual: &[f64; 3],
+        frame_heading: f64,
         estimate: &mut [f64],
-    ) -> Result<(), DynError> {
+    ) -> Result<(), ObserverError> {
         check_len("estimate", self.network.config.output_dim, estimate.len())?;
-        let residual = one_step_residual_with(
-            self.model.as_ref(),
-            step.window,
-            step.command,
-            step.measured,
-            &mut self.residual_scratch,
-        )?;
+        check_finite("residual", residual)?;
         self.network.config.feature_map.features_into(
             step.pose,
             step.reference,
             step.command,
             &mut self.features,
         );
-        self.spread.push(&residual);
+        self.spread.push(residual);
         self.pose_spread.push(step.measured.to_array());
         let band = self.network.config.noise_band;
         let samples = match band.source {
@@ -498,7 +486,7 @@ impl Observer for RbfDisturbanceObserver {
         }
         self.network.update_into(
             &self.features,
-            &residual,
+            residual,
             &self.dead_zone,
             &mut self.gamma,
             estimate,
@@ -514,13 +502,49 @@ impl Observer for RbfDisturbanceObserver {
         if let Some(covariance) = self.model_error.filter(|_| band.model_error > 0.0) {
             // The residual is in the world frame; the model's error is in the frame of the
             // pose its prediction started from, rotated here by that pose's heading.
-            let heading = self.residual_scratch.frame_heading();
-            let floors = world_frame_deviations(covariance, heading);
+            let floors = world_frame_deviations(covariance, frame_heading);
             for (value, floor) in estimate.iter_mut().zip(floors) {
                 *value = tracking_core::firm_threshold(*value, band.model_error * floor);
             }
         }
         Ok(())
+    }
+}
+
+impl Observer for RbfDisturbanceObserver {
+    fn name(&self) -> &str {
+        "rbf"
+    }
+
+    fn output_dim(&self) -> usize {
+        self.network.config.output_dim
+    }
+
+    fn history(&self) -> usize {
+        self.model.history()
+    }
+
+    fn observe(&mut self, step: &ObservedStep<'_>) -> Result<Vec<f64>, DynError> {
+        let mut estimate = vec![0.0; self.network.config.output_dim];
+        self.observe_into(step, &mut estimate)?;
+        Ok(estimate)
+    }
+
+    fn observe_into(
+        &mut self,
+        step: &ObservedStep<'_>,
+        estimate: &mut [f64],
+    ) -> Result<(), DynError> {
+        check_len("estimate", self.network.config.output_dim, estimate.len())?;
+        let residual = one_step_residual_with(
+            self.model.as_ref(),
+            step.window,
+            step.command,
+            step.measured,
+            &mut self.residual_scratch,
+        )?;
+        let heading = self.residual_scratch.frame_heading();
+        Ok(self.learn_into(step, &residual, heading, estimate)?)
     }
 
     fn reset(&mut self) {

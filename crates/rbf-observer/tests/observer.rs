@@ -570,6 +570,35 @@ fn public_types_can_cross_threads() {
     send::<DisturbanceCompensator>();
 }
 
+/// The reference sample of step `k` at `pose` under `command`, straight (no curvature).
+fn reference_at(k: usize, pose: Pose, command: Command) -> ReferenceSample {
+    ReferenceSample {
+        t: k as f64 * DT,
+        pose,
+        command,
+        curvature: 0.0,
+    }
+}
+
+/// What the observer sees of step `k -> k + 1` on a memoryless model: the window `outputs`
+/// (the pose at `k`), the pose measured at `k` and at `k + 1`, the reference's command.
+fn observed_step<'a>(
+    k: usize,
+    outputs: &'a [Vec<f64>],
+    reference: &'a ReferenceSample,
+    pose: Pose,
+    measured: Pose,
+) -> ObservedStep<'a> {
+    ObservedStep {
+        step: k + 1,
+        window: window_of(outputs),
+        pose,
+        reference,
+        command: reference.command,
+        measured,
+    }
+}
+
 /// Drives an [`RbfDisturbanceObserver`] on the world hand model along `y = 0` at 5 m/s:
 /// the true pose moves by the model's step plus `disturbance` per step, and is measured with
 /// Gaussian noise of `noise` (x and y) and `noise / 10` (yaw). Returns the applied estimates.
@@ -612,20 +641,8 @@ fn drive_banded_model(
             next_truth.yaw + 0.1 * noise * gaussian(),
         );
         let outputs = vec![measured.to_vec()];
-        let reference = ReferenceSample {
-            t: k as f64 * DT,
-            pose: Pose::new(truth.x, 0.0, 0.0),
-            command,
-            curvature: 0.0,
-        };
-        let step = ObservedStep {
-            step: k + 1,
-            window: window_of(&outputs),
-            pose: measured,
-            reference: &reference,
-            command,
-            measured: next_measured,
-        };
+        let reference = reference_at(k, Pose::new(truth.x, 0.0, 0.0), command);
+        let step = observed_step(k, &outputs, &reference, measured, next_measured);
         estimates.push(observer.observe(&step).unwrap());
         truth = next_truth;
         measured = next_measured;
@@ -737,4 +754,61 @@ fn an_estimate_inside_the_models_own_error_is_not_applied() {
     assert_abs_diff_eq!(last[0], 0.03, epsilon = 1e-4);
     assert_abs_diff_eq!(last[1], -0.01, epsilon = 2e-4);
     assert_eq!(last[2], 0.0);
+}
+
+/// `learn_into` is the observer's step after its residual: two observers on the local-frame
+/// hand model, one driven by `observe_into` and the other handed the same residual
+/// (`one_step_residual`) and the heading of the frame it was predicted in, give the same
+/// estimates bit for bit on a noisy, disturbed drive; a non-finite residual is a typed error.
+#[test]
+fn learning_from_a_residual_formed_elsewhere_is_the_observers_own_step() {
+    let model = Arc::new(local_model());
+    let mut driven =
+        RbfDisturbanceObserver::new(RbfObserverConfig::default(), model.clone()).expect("observer");
+    let mut handed =
+        RbfDisturbanceObserver::new(RbfObserverConfig::default(), model.clone()).expect("observer");
+    let mut rng = ChaCha8Rng::seed_from_u64(23);
+    let command = Command::new(5.0, 0.05);
+    let mut truth = Pose::new(0.0, 0.0, 0.3);
+    let mut measured = truth;
+    let (mut a, mut b) = (vec![0.0; 3], vec![0.0; 3]);
+    let mut applied = 0;
+    for k in 0..200 {
+        let turn = DT * command.v * command.delta.tan() / WHEELBASE;
+        let (sin, cos) = truth.yaw.sin_cos();
+        let next_truth = Pose::new(
+            truth.x + DT * command.v * cos,
+            truth.y + DT * command.v * sin + 0.02,
+            truth.yaw + turn,
+        );
+        let noise = |rng: &mut ChaCha8Rng| 0.002 * (rng.random::<f64>() - 0.5);
+        let next_measured = Pose::new(
+            next_truth.x + noise(&mut rng),
+            next_truth.y + noise(&mut rng),
+            next_truth.yaw + 0.1 * noise(&mut rng),
+        );
+        let outputs = vec![measured.to_vec()];
+        let reference = reference_at(k, truth, command);
+        let step = observed_step(k, &outputs, &reference, measured, next_measured);
+        driven.observe_into(&step, &mut a).expect("observe");
+        let residual =
+            one_step_residual(&*model, step.window, command, next_measured).expect("residual");
+        // The local model predicts in the frame of the measured pose the step starts from.
+        handed
+            .learn_into(&step, &residual, measured.yaw, &mut b)
+            .expect("learn");
+        assert_eq!(a, b, "step {k}");
+        applied += usize::from(a.iter().any(|v| *v != 0.0));
+        truth = next_truth;
+        measured = next_measured;
+    }
+    // The drift is well above the noise: most steps apply an estimate.
+    assert!(applied > 150, "{applied} of 200 steps applied an estimate");
+    let outputs = vec![measured.to_vec()];
+    let reference = reference_at(200, truth, command);
+    let step = observed_step(200, &outputs, &reference, measured, measured);
+    assert!(matches!(
+        handed.learn_into(&step, &[0.0, f64::NAN, 0.0], 0.0, &mut b),
+        Err(ObserverError::Core(CoreError::NonFinite { .. }))
+    ));
 }

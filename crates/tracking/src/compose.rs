@@ -3,9 +3,10 @@
 //! model, and one-call scenario runs.
 
 use crate::error::TrackingError;
+use crate::estimated_residual::EstimatedResidualObserver;
 use crate::kalman::KalmanEstimator;
 use crate::runner::{LoopConfig, RunLog, run_closed_loop};
-use crate::scenario::{ControllerConfig, Scenario, reference_speed};
+use crate::scenario::{ControllerConfig, ResidualSource, Scenario, reference_speed};
 use event_trigger::{ApetMpc, PredictionNoise, apet_mpc_with_noise};
 use mpc_qp::{LiftedMpc, PeriodicMpc, SolveRecorder, periodic_mpc};
 use rbf_observer::{DisturbanceCompensator, RbfDisturbanceObserver};
@@ -213,10 +214,16 @@ fn build_rbf_observer(
     scenario: &Scenario,
     model: Arc<dyn LiftedModel>,
 ) -> Result<Box<dyn Observer>, TrackingError> {
-    Ok(Box::new(RbfDisturbanceObserver::new(
-        scenario.observer.observer_config(),
-        model,
-    )?))
+    let config = scenario.observer.observer_config();
+    Ok(match scenario.observer.residual {
+        ResidualSource::Lift => Box::new(RbfDisturbanceObserver::new(config, model)?),
+        ResidualSource::Estimate => Box::new(EstimatedResidualObserver::new(
+            config,
+            &scenario.controller.estimator,
+            scenario.controller.mpc.max_horizon,
+            model,
+        )?),
+    })
 }
 
 /// Every controller, in the order reports list them. Adding a controller is one entry here

@@ -494,6 +494,13 @@ pub struct KalmanEstimator {
     map: Mat<f64>,
     map_offset: Vec<f64>,
     moved: Vec<f64>,
+    /// A pose drift per step, world frame, known from elsewhere and added to every prior
+    /// ([`KalmanEstimator::set_prior_drift`]); `None`: none.
+    prior_drift: Option<[f64; POSE_DIM]>,
+    /// A pose drift into the lifted state (`C' (C C')^-1`, its yaw column turning the
+    /// headings as [`turning_output_drift`]'s), and the state offset it gives.
+    drift_into_state: Mat<f64>,
+    drift_offset: Vec<f64>,
 }
 
 impl std::fmt::Debug for KalmanEstimator {
@@ -861,6 +868,8 @@ impl KalmanEstimator {
         let measures_noise = config.measurement_noise.is_none()
             && config.measurement_noise_estimate == MeasurementNoiseEstimate::PoseDifferences;
         let nx = n + n_d;
+        // A known drift turns the headings with the yaw, as the vehicle does.
+        let prior_drift = turning_output_drift(&c, frame_map.as_ref())?;
         let known_inputs =
             config.known_input_coordinates && frame_map_has_input_only(frame_map.as_ref());
         Ok(Self {
@@ -902,6 +911,9 @@ impl KalmanEstimator {
             map: Mat::zeros(nx, nx),
             map_offset: vec![0.0; nx],
             moved: vec![0.0; n],
+            prior_drift: None,
+            drift_into_state: prior_drift.b_d,
+            drift_offset: vec![0.0; n],
         })
     }
 
@@ -913,6 +925,15 @@ impl KalmanEstimator {
         self.filter
             .set_deviation_source(DeviationSource::Innovation);
         self
+    }
+
+    /// Sets the pose drift per step (world frame) that every following prior is moved by
+    /// through `C' (C C')^-1` (a yaw drift turning the headings with it, as the vehicle
+    /// turns), before the measurement update: a disturbance estimated
+    /// outside the filter (the RBF observer's, for `[observer] residual = "estimate"`), so
+    /// that the filter's estimate does not lag behind it. `None` (the default) adds nothing.
+    pub fn set_prior_drift(&mut self, drift: Option<[f64; 3]>) {
+        self.prior_drift = drift.filter(|d| d.iter().all(|v| v.is_finite()));
     }
 
     /// The underlying filter (covariances, NIS, estimated `R`).
@@ -958,6 +979,17 @@ impl KalmanEstimator {
             self.model
                 .lift_into(context.window, &mut self.window_lift)?;
             self.filter.assign_known_coordinates(&self.window_lift.z)?;
+        }
+        if let Some([dx, dy, dyaw]) = self.prior_drift {
+            let (dx, dy) = match self.lifted.frame {
+                Some(origin) => origin.rotate_into(dx, dy),
+                None => (dx, dy),
+            };
+            for (i, offset) in self.drift_offset.iter_mut().enumerate() {
+                let g = &self.drift_into_state;
+                *offset = g[(i, 0)] * dx + g[(i, 1)] * dy + g[(i, 2)] * dyaw;
+            }
+            self.filter.shift_state(&self.drift_offset)?;
         }
         let y = match self.lifted.frame {
             Some(origin) => measured.to_frame(origin),

@@ -15,6 +15,7 @@ pub use vehicle_sim;
 pub mod compose;
 pub mod dataset_csv;
 mod error;
+pub mod estimated_residual;
 pub mod figures;
 pub mod kalman;
 pub mod live;

@@ -10,7 +10,8 @@ use crate::kalman::EstimatorConfig;
 use event_trigger::{ApetConfig, TerminalRegion};
 use mpc_qp::{MpcConfig, Weight};
 use rbf_observer::{
-    CompensationConfig, FeatureMap, NoiseBand, RbfCentres, RbfObserverConfig, RbfWidths, UpdateLaw,
+    CompensationConfig, FeatureMap, NoiseBand, NoiseSource, RbfCentres, RbfObserverConfig,
+    RbfWidths, UpdateLaw,
 };
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -202,10 +203,69 @@ pub struct ObserverSpec {
     pub bias: bool,
     /// Weight bound M_w of Assumption 2.
     pub weight_bound: f64,
-    /// Weight update law.
-    pub update: UpdateLaw,
-    /// Dead-zone and significance test, in measured noise spreads (`[observer.noise_band]`).
-    pub noise_band: NoiseBand,
+    /// Weight update law; unset, that of the residual's source
+    /// ([`ObserverSpec::update_law`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub update: Option<UpdateLaw>,
+    /// Dead-zone and significance test, in measured noise spreads (`[observer.noise_band]`);
+    /// a key left out takes the default of the residual's source
+    /// ([`ObserverSpec::noise_band`]).
+    pub noise_band: NoiseBandSpec,
+    /// What the residual of eq. (23) is formed from (`residual = "lift"` or `"estimate"`).
+    pub residual: ResidualSource,
+}
+
+/// What the RBF observer's residual of eq. (23) is formed from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ResidualSource {
+    /// The lift of the measured window and the next measured pose, as the paper writes it.
+    /// Its defaults are [`UpdateLaw::default`] and [`NoiseBand::default`].
+    #[default]
+    Lift,
+    /// A plain Kalman filter's estimates on the controller's model, the filter's prior moved
+    /// by the observer's own estimate
+    /// ([`crate::estimated_residual::EstimatedResidualObserver`], its filter per
+    /// `[controller.estimator]` without the disturbance state). Its defaults are
+    /// [`crate::estimated_residual::ESTIMATE_UPDATE`] and
+    /// [`crate::estimated_residual::ESTIMATE_NOISE_BAND`]; the noise band is always
+    /// measured on the residual itself ([`NoiseSource::Residual`]).
+    Estimate,
+}
+
+/// `[observer.noise_band]`: each key of [`NoiseBand`], left out to take the default of the
+/// residual's source.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NoiseBandSpec {
+    /// [`NoiseBand::dead_zone`].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub dead_zone: Option<f64>,
+    /// [`NoiseBand::significance`].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub significance: Option<f64>,
+    /// [`NoiseBand::model_error`].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub model_error: Option<f64>,
+    /// [`NoiseBand::window`].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub window: Option<usize>,
+    /// [`NoiseBand::source`] (with `residual = "estimate"` only `"residual"` is accepted).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub source: Option<NoiseSource>,
+}
+
+impl NoiseBandSpec {
+    /// The band with every key given here, the rest from `base`.
+    pub fn resolve(&self, base: NoiseBand) -> NoiseBand {
+        NoiseBand {
+            dead_zone: self.dead_zone.unwrap_or(base.dead_zone),
+            significance: self.significance.unwrap_or(base.significance),
+            model_error: self.model_error.unwrap_or(base.model_error),
+            window: self.window.unwrap_or(base.window),
+            source: self.source.unwrap_or(base.source),
+        }
+    }
 }
 
 impl Default for ObserverSpec {
@@ -217,13 +277,30 @@ impl Default for ObserverSpec {
             width: 0.2,
             bias: config.bias,
             weight_bound: config.weight_bound,
-            update: config.update,
-            noise_band: config.noise_band,
+            update: None,
+            noise_band: NoiseBandSpec::default(),
+            residual: ResidualSource::default(),
         }
     }
 }
 
 impl ObserverSpec {
+    /// The weight update law: the one given, else the default of the residual's source.
+    pub fn update_law(&self) -> UpdateLaw {
+        self.update.unwrap_or(match self.residual {
+            ResidualSource::Lift => UpdateLaw::default(),
+            ResidualSource::Estimate => crate::estimated_residual::ESTIMATE_UPDATE,
+        })
+    }
+
+    /// The noise band: the keys given, the rest from the default of the residual's source.
+    pub fn noise_band(&self) -> NoiseBand {
+        self.noise_band.resolve(match self.residual {
+            ResidualSource::Lift => NoiseBand::default(),
+            ResidualSource::Estimate => crate::estimated_residual::ESTIMATE_NOISE_BAND,
+        })
+    }
+
     /// The observer configuration.
     pub fn observer_config(&self) -> RbfObserverConfig {
         RbfObserverConfig {
@@ -231,11 +308,32 @@ impl ObserverSpec {
             centres: RbfCentres::UniformGrid(self.centres.clone()),
             widths: RbfWidths::Shared(self.width),
             bias: self.bias,
-            update: self.update,
+            update: self.update_law(),
             weight_bound: self.weight_bound,
-            noise_band: self.noise_band,
+            noise_band: self.noise_band(),
             ..RbfObserverConfig::default()
         }
+    }
+
+    /// Checks what the observer's own validation cannot: the estimate's residual is measured
+    /// on itself.
+    ///
+    /// # Errors
+    /// [`TrackingError::Scenario`] for `residual = "estimate"` with `noise_band.source =
+    /// "measurement"`.
+    pub fn validate(&self) -> Result<(), TrackingError> {
+        if self.residual == ResidualSource::Estimate
+            && self.noise_band.source == Some(NoiseSource::Measurement)
+        {
+            return Err(TrackingError::Scenario {
+                reason: "observer.noise_band.source = \"measurement\" describes the raw residual; \
+                         with observer.residual = \"estimate\" the band is measured on the \
+                         residual (\"residual\")"
+                    .to_owned(),
+            });
+        }
+        self.observer_config().validate()?;
+        Ok(())
     }
 }
 
@@ -348,7 +446,7 @@ impl Scenario {
             .validate()?;
         controller.compensation.validate()?;
         controller.estimator.validate()?;
-        self.observer.observer_config().validate()?;
+        self.observer.validate()?;
         Ok(())
     }
 

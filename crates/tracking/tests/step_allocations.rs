@@ -5,7 +5,8 @@
 //! event-triggered ones on the steps between solves too, where the planner corrects the
 //! stored command; and every one once more with a bounded solver whose stopped solves fall
 //! back, so that the failed steps are counted too), and neither does its observer in
-//! `Observer::observe_into`, the call the runner and the live loop make. A counting global
+//! `Observer::observe_into`, the call the runner and the live loop make (the RBF observer also
+//! with its residual formed from a Kalman filter's estimate, `residual = "estimate"`). A counting global
 //! allocator (`stats_alloc`) counts every allocation of the process; the one test of this
 //! binary keeps other tests from adding to the count, and only those two calls are counted
 //! (the runner's logging may allocate). The step API (`tracking::live::LiveController::step`),
@@ -20,6 +21,7 @@ use tracking::koopman_edmd::KoopmanModel;
 use tracking::live::{LiveConfig, LiveController, LiveReference, Measurement};
 use tracking::rbf_observer::Compensation;
 use tracking::runner::{LoopConfig, run_closed_loop};
+use tracking::scenario::ResidualSource;
 use tracking::tracking_core::{
     ControlContext, ControlOutput, Controller, DynError, LiftedModel, ObservedStep, Observer, Plant,
 };
@@ -196,21 +198,30 @@ fn no_controller_allocates_in_a_control_step_after_the_first() {
         let mut bounded = scenario.controller.clone();
         bounded.mpc.solver.active_set_steps = 3;
         bounded.mpc.solver.interior_point_fallback = false;
+        // The controllers with an observer once more with the observer learning from the
+        // residual of a Kalman filter's estimate (`[observer] residual = "estimate"`).
+        let mut estimate_residual = scenario.clone();
+        estimate_residual.observer.residual = ResidualSource::Estimate;
         let runs = ControllerKind::all()
-            .map(|kind| (kind, &scenario.controller))
+            .map(|kind| (kind, &scenario, &scenario.controller))
             .chain(
                 ControllerKind::all()
                     .filter(|kind| kind.uses_observer())
-                    .map(|kind| (kind, &both_sides)),
+                    .map(|kind| (kind, &scenario, &both_sides)),
             )
-            .chain(kalman_kinds().map(|kind| (kind, &body_frame)))
+            .chain(
+                ControllerKind::all()
+                    .filter(|kind| kind.uses_observer())
+                    .map(|kind| (kind, &estimate_residual, &scenario.controller)),
+            )
+            .chain(kalman_kinds().map(|kind| (kind, &scenario, &body_frame)))
             .chain(
                 ControllerKind::all()
                     .filter(|_| file == "line_disturbed.toml")
-                    .map(|kind| (kind, &bounded)),
+                    .map(|kind| (kind, &scenario, &bounded)),
             );
-        for (kind, controller_config) in runs {
-            let setup = build_controller(kind, &scenario, controller_config, Arc::clone(&model))
+        for (kind, run_scenario, controller_config) in runs {
+            let setup = build_controller(kind, run_scenario, controller_config, Arc::clone(&model))
                 .expect("controller");
             let mut observer = setup.observer.map(|inner| CountedObserver {
                 inner,
@@ -286,8 +297,10 @@ fn no_controller_allocates_in_a_control_step_after_the_first() {
                 let allocating = allocating_after_first(&observer.allocations);
                 if !allocating.is_empty() {
                     failures.push(format!(
-                        "{}'s observer on {file}: allocations at (step, count) {allocating:?}",
-                        kind.name()
+                        "{}'s observer ({:?} residual) on {file}: allocations at (step, count) \
+                         {allocating:?}",
+                        kind.name(),
+                        run_scenario.observer.residual
                     ));
                 }
             }
@@ -323,7 +336,7 @@ fn no_controller_allocates_in_a_control_step_after_the_first() {
     );
     assert_eq!(
         checked,
-        2 * (2 * CONTROLLERS.len() + with_observer + with_estimator) + CONTROLLERS.len()
+        2 * (2 * CONTROLLERS.len() + 2 * with_observer + with_estimator) + CONTROLLERS.len()
     );
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }

@@ -246,3 +246,81 @@ fn a_constant_the_filter_knows_exactly_is_left_out_of_the_detectability_test() {
         Err(EstimatorError::NotDetectable { .. })
     ));
 }
+
+/// `shift_state` is a known input the model does not carry: the decoupled system with its
+/// input column `B` removed, the prior shifted by `B u` at every step, follows the filter that
+/// has `B` step for step (state, disturbance, covariance and NIS to rounding), on the full
+/// filter and the reduced one. An offset on a known coordinate, a non-finite one and one of
+/// the wrong length are typed errors that leave the estimate as it was.
+#[test]
+fn a_shifted_prior_equals_the_same_input_through_b() {
+    let z0 = [0.5, -0.2, 0.3, 0.1];
+    let with_b = decoupled_system();
+    let mut without_b = decoupled_system();
+    // Only the estimated coordinates' input entry is shifted in; the known coordinate's input
+    // row stays in `B` for both (a shift may not move a known coordinate).
+    without_b.b[(0, 0)] = 0.0;
+    let build = |system: LiftedSystem, known: &[usize]| {
+        let drift = DisturbanceModel::output_drift(&system.c).expect("drift");
+        LiftedKalmanFilter::with_known_coordinates(system, drift, decoupled_settings(), known, &z0)
+            .expect("filter")
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(17);
+    for known in [&[][..], &[2, 3][..]] {
+        let mut reference = build(with_b.clone(), known);
+        let mut shifted = build(without_b.clone(), known);
+        let mut truth = z0.to_vec();
+        for step in 0..60 {
+            let u = (0.07 * step as f64).sin();
+            truth = (0..4)
+                .map(|i| {
+                    (0..4).map(|j| with_b.a[(i, j)] * truth[j]).sum::<f64>() + with_b.b[(i, 0)] * u
+                })
+                .collect();
+            let y = [
+                truth[0] + 0.05 * normal(&mut rng),
+                truth[1] + 0.05 * normal(&mut rng),
+            ];
+            reference.predict(&[u]).expect("predict");
+            shifted.predict(&[u]).expect("predict");
+            shifted
+                .shift_state(&[with_b.b[(0, 0)] * u, 0.0, 0.0, 0.0])
+                .expect("shift");
+            reference.update(&y).expect("update");
+            shifted.update(&y).expect("update");
+            for (a, b) in reference
+                .augmented_state()
+                .iter()
+                .zip(shifted.augmented_state())
+            {
+                assert!((a - b).abs() < 1e-12, "state at step {step}: {a} vs {b}");
+            }
+            let (p, q) = (reference.covariance(), shifted.covariance());
+            for i in 0..p.nrows() {
+                for j in 0..p.ncols() {
+                    assert!((p[(i, j)] - q[(i, j)]).abs() < 1e-14, "P at step {step}");
+                }
+            }
+            assert!((reference.last_nis() - shifted.last_nis()).abs() < 1e-9);
+        }
+    }
+    let mut reduced = build(with_b, &[2, 3]);
+    let before = reduced.augmented_state().to_vec();
+    assert!(matches!(
+        reduced.shift_state(&[0.0, 0.0, 0.1, 0.0]),
+        Err(EstimatorError::KnownCoordinate { index: 2, .. })
+    ));
+    assert!(matches!(
+        reduced.shift_state(&[f64::NAN, 0.0, 0.0, 0.0]),
+        Err(EstimatorError::Core(
+            tracking_core::CoreError::NonFinite { .. }
+        ))
+    ));
+    assert!(matches!(
+        reduced.shift_state(&[0.0, 0.0]),
+        Err(EstimatorError::Core(
+            tracking_core::CoreError::Dimension { .. }
+        ))
+    ));
+    assert_eq!(reduced.augmented_state(), &before[..]);
+}

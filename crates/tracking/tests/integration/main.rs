@@ -4,6 +4,7 @@
 
 mod dataset_csv;
 mod end_to_end;
+mod estimated_residual;
 mod kalman;
 mod live;
 mod live_stream;

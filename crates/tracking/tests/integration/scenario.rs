@@ -457,3 +457,87 @@ fn unknown_keys_inside_a_disturbance_term_are_scenario_errors() {
     let reason = scenario_reason(Scenario::from_toml(&wrong_field));
     assert!(reason.contains("amplitude"), "{reason}");
 }
+
+/// `[observer] residual`: the lift by default, with the crate's band and update law; the
+/// estimate with its own defaults, each key of `[observer.noise_band]` and `update` given
+/// overriding only itself; the measured poses' spread refused for the estimate; an unknown
+/// source and an unknown band key named.
+#[test]
+fn the_observers_residual_source_sets_its_own_defaults() {
+    use tracking::estimated_residual::{ESTIMATE_NOISE_BAND, ESTIMATE_UPDATE};
+    use tracking::rbf_observer::{NoiseBand, NoiseSource, UpdateLaw};
+    use tracking::scenario::ResidualSource;
+    let text = line_text();
+    let lift = Scenario::from_toml(&text).unwrap();
+    assert_eq!(lift.observer.residual, ResidualSource::Lift);
+    assert_eq!(
+        lift.observer.observer_config().noise_band,
+        NoiseBand::default()
+    );
+    assert_eq!(lift.observer.observer_config().update, UpdateLaw::default());
+    let estimate = Scenario::from_toml(&with_line(
+        &text,
+        Some("observer"),
+        "residual = \"estimate\"",
+    ))
+    .unwrap();
+    assert_eq!(estimate.observer.residual, ResidualSource::Estimate);
+    let config = estimate.observer.observer_config();
+    assert_eq!(config.noise_band, ESTIMATE_NOISE_BAND);
+    assert_eq!(config.update, ESTIMATE_UPDATE);
+    assert_eq!(config.noise_band.source, NoiseSource::Residual);
+    // One key given: the rest stay the estimate's.
+    let widened = with_line(
+        &with_line(&text, Some("observer"), "residual = \"estimate\""),
+        Some("observer.noise_band"),
+        "significance = 3.5",
+    );
+    let band = Scenario::from_toml(&widened).unwrap().observer.noise_band();
+    assert_eq!(
+        band,
+        NoiseBand {
+            significance: 3.5,
+            ..ESTIMATE_NOISE_BAND
+        }
+    );
+    // The same key on the lift keeps the lift's other defaults.
+    let lift_band = Scenario::from_toml(&with_line(
+        &text,
+        Some("observer.noise_band"),
+        "significance = 3.5",
+    ))
+    .unwrap()
+    .observer
+    .noise_band();
+    assert_eq!(
+        lift_band,
+        NoiseBand {
+            significance: 3.5,
+            ..NoiseBand::default()
+        }
+    );
+    let measured = with_line(
+        &with_line(&text, Some("observer"), "residual = \"estimate\""),
+        Some("observer.noise_band"),
+        "source = \"measurement\"",
+    );
+    let reason = scenario_reason(Scenario::from_toml(&measured));
+    assert!(
+        reason.contains("observer.residual") && reason.contains("measurement"),
+        "{reason}"
+    );
+    let unknown = with_line(&text, Some("observer"), "residual = \"filtered\"");
+    let reason = scenario_reason(Scenario::from_toml(&unknown));
+    assert!(reason.contains("filtered"), "{reason}");
+    let typo = with_line(&text, Some("observer.noise_band"), "dead_zones = 1");
+    let reason = scenario_reason(Scenario::from_toml(&typo));
+    assert!(reason.contains("dead_zones"), "{reason}");
+    // A round trip keeps what was given and nothing more.
+    let round =
+        Scenario::from_toml(&toml::to_string(&Scenario::from_toml(&widened).unwrap()).unwrap())
+            .unwrap();
+    assert_eq!(
+        round.observer,
+        Scenario::from_toml(&widened).unwrap().observer
+    );
+}
