@@ -78,7 +78,9 @@ impl EstimatedResidualObserver {
     /// ([`NoiseSource::Residual`]) whatever `config` says.
     ///
     /// # Errors
-    /// As [`KalmanEstimator::new`] and [`RbfDisturbanceObserver::new`].
+    /// As [`KalmanEstimator::new`] and [`RbfDisturbanceObserver::new`];
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) for an
+    /// `output_dim` other than 3.
     pub fn new(
         mut config: RbfObserverConfig,
         estimator: &EstimatorConfig,
@@ -91,6 +93,16 @@ impl EstimatedResidualObserver {
         };
         let estimator = KalmanEstimator::new(Arc::clone(&model), &plain, max_horizon)?
             .without_deviation_covariance();
+        if config.output_dim != 3 {
+            return Err(
+                ObserverError::Core(tracking_core::CoreError::InvalidParameter {
+                    name: "output_dim",
+                    value: config.output_dim as f64,
+                    reason: "the filter's correction is a pose: 3 channels",
+                })
+                .into(),
+            );
+        }
         // The measured poses' spread describes the raw residual, not the filter's correction.
         config.noise_band.source = NoiseSource::Residual;
         let observer = RbfDisturbanceObserver::new(config, Arc::clone(&model))?;
@@ -198,6 +210,13 @@ impl Observer for EstimatedResidualObserver {
         step: &ObservedStep<'_>,
         estimate: &mut [f64],
     ) -> Result<(), DynError> {
+        if estimate.len() != self.applied.len() {
+            return Err(Box::new(tracking_core::CoreError::Dimension {
+                what: "observer estimate",
+                expected: self.applied.len(),
+                got: estimate.len(),
+            }));
+        }
         self.fill_window(step)?;
         let predicted = if self.has_previous {
             Some(self.predicted_pose(step.command))
@@ -208,6 +227,8 @@ impl Observer for EstimatedResidualObserver {
             outputs: &self.outputs,
             inputs: &self.inputs,
         };
+        // The filter reads the window and the command; the time and the reference matter to
+        // it only through a disturbance state, which this one has not.
         let context = ControlContext {
             step: step.step,
             t: 0.0,
@@ -224,7 +245,7 @@ impl Observer for EstimatedResidualObserver {
         }
         let Some(current) = self.estimator.estimate() else {
             self.has_previous = false;
-            estimate.fill(0.0);
+            estimate.copy_from_slice(&self.applied);
             return Ok(());
         };
         let posterior = current.pose;
@@ -239,8 +260,9 @@ impl Observer for EstimatedResidualObserver {
         self.previous_pose = posterior;
         self.has_previous = true;
         let Some(predicted) = predicted.filter(|_| had_previous) else {
-            // The first estimate of a run (or after a restart): no correction yet.
-            estimate.fill(0.0);
+            // The first estimate of a run (or after the filter restarted): no correction yet,
+            // so the last estimate stands (zero at the start of a run).
+            estimate.copy_from_slice(&self.applied);
             return Ok(());
         };
         let predicted = predicted?;

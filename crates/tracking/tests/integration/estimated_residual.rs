@@ -157,3 +157,56 @@ fn under_noise_alone_it_applies_next_to_nothing() {
     // Against the 1 cm of noise on each axis.
     assert!(rms < 1e-3, "{rms}");
 }
+
+#[test]
+fn bad_shapes_are_typed_errors_not_panics() {
+    let config = RbfObserverConfig {
+        output_dim: 2,
+        ..ObserverSpec::default().observer_config()
+    };
+    assert!(
+        EstimatedResidualObserver::new(config, &EstimatorConfig::default(), 20, Arc::new(model()))
+            .is_err()
+    );
+    let mut observer = observer(ResidualSource::Estimate);
+    let outputs = vec![vec![0.0, 0.0, 0.0]];
+    let reference = ReferenceSample {
+        t: 0.0,
+        pose: Pose::default(),
+        command: Command::new(5.0, 0.0),
+        curvature: 0.0,
+    };
+    let step = ObservedStep {
+        step: 1,
+        window: Window {
+            outputs: &outputs,
+            inputs: &[],
+        },
+        pose: Pose::default(),
+        reference: &reference,
+        command: reference.command,
+        measured: Pose::new(0.5, 0.0, 0.0),
+    };
+    // An estimate buffer of the wrong length, a window of the wrong length, a non-finite pose.
+    assert!(observer.observe_into(&step, &mut [0.0; 2]).is_err());
+    let long = vec![vec![0.0; 3], vec![0.0; 3]];
+    let wrong = ObservedStep {
+        window: Window {
+            outputs: &long,
+            inputs: &[],
+        },
+        ..step
+    };
+    assert!(observer.observe_into(&wrong, &mut [0.0; 3]).is_err());
+    let nan = ObservedStep {
+        measured: Pose::new(f64::NAN, 0.0, 0.0),
+        ..step
+    };
+    assert!(observer.observe_into(&nan, &mut [0.0; 3]).is_err());
+    // And it goes on from a good step after them.
+    let mut estimate = [1.0; 3];
+    observer
+        .observe_into(&step, &mut estimate)
+        .expect("a good step");
+    assert_eq!(estimate, [0.0; 3]);
+}
