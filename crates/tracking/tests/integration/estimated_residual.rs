@@ -154,8 +154,8 @@ fn under_noise_alone_it_applies_next_to_nothing() {
     let late = &estimates[50..];
     let rms =
         (late.iter().map(|e| e[0] * e[0] + e[1] * e[1]).sum::<f64>() / late.len() as f64).sqrt();
-    // Against the 1 cm of noise on each axis.
-    assert!(rms < 1e-3, "{rms}");
+    // A hundredth of the 1 cm of noise on each axis.
+    assert!(rms < 1e-4, "{rms}");
 }
 
 #[test]
