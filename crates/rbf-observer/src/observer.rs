@@ -524,12 +524,6 @@ impl Observer for RbfDisturbanceObserver {
         self.model.history()
     }
 
-    fn observe(&mut self, step: &ObservedStep<'_>) -> Result<Vec<f64>, DynError> {
-        let mut estimate = vec![0.0; self.network.config.output_dim];
-        self.observe_into(step, &mut estimate)?;
-        Ok(estimate)
-    }
-
     fn observe_into(
         &mut self,
         step: &ObservedStep<'_>,

@@ -627,34 +627,27 @@ pub trait Observer: Send {
     fn initial_estimate(&self) -> Vec<f64> {
         vec![0.0; self.output_dim()]
     }
-    /// Learns from one step and returns the updated estimate.
+    /// Learns from one step and writes the updated estimate into `estimate` (length
+    /// [`Observer::output_dim`]): the call the runner and the live loop make, so that an
+    /// observer allocates nothing per step.
     ///
     /// # Errors
-    /// A boxed error of the implementing crate for wrong lengths or non-finite values; the
-    /// runner logs it and keeps the last estimate.
-    fn observe(&mut self, step: &ObservedStep<'_>) -> Result<Vec<f64>, DynError>;
-    /// [`Observer::observe`] into `estimate` (length [`Observer::output_dim`]): the runner and
-    /// the live loop call this one, so an observer that overrides it allocates nothing per step.
-    /// The default calls [`Observer::observe`] and copies.
-    ///
-    /// # Errors
-    /// As [`Observer::observe`]; [`CoreError::Dimension`] when the estimate and `estimate`
-    /// differ in length. On an error `estimate` is unchanged.
+    /// A boxed error of the implementing crate for wrong lengths (of `estimate` too, as
+    /// [`CoreError::Dimension`]) or non-finite values; the runner logs it and keeps the last
+    /// estimate.
     fn observe_into(
         &mut self,
         step: &ObservedStep<'_>,
         estimate: &mut [f64],
-    ) -> Result<(), DynError> {
-        let values = self.observe(step)?;
-        if values.len() != estimate.len() {
-            return Err(Box::new(CoreError::Dimension {
-                what: "observer estimate",
-                expected: estimate.len(),
-                got: values.len(),
-            }));
-        }
-        estimate.copy_from_slice(&values);
-        Ok(())
+    ) -> Result<(), DynError>;
+    /// [`Observer::observe_into`] into a new vector of [`Observer::output_dim`] values.
+    ///
+    /// # Errors
+    /// As [`Observer::observe_into`].
+    fn observe(&mut self, step: &ObservedStep<'_>) -> Result<Vec<f64>, DynError> {
+        let mut estimate = vec![0.0; self.output_dim()];
+        self.observe_into(step, &mut estimate)?;
+        Ok(estimate)
     }
     /// Forgets what was learnt, for a new run.
     fn reset(&mut self);

@@ -199,12 +199,6 @@ impl Observer for EstimatedResidualObserver {
         self.model.history()
     }
 
-    fn observe(&mut self, step: &ObservedStep<'_>) -> Result<Vec<f64>, DynError> {
-        let mut estimate = vec![0.0; self.output_dim()];
-        self.observe_into(step, &mut estimate)?;
-        Ok(estimate)
-    }
-
     fn observe_into(
         &mut self,
         step: &ObservedStep<'_>,

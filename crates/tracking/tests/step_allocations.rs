@@ -98,9 +98,6 @@ impl Observer for CountedObserver {
     fn initial_estimate(&self) -> Vec<f64> {
         self.inner.initial_estimate()
     }
-    fn observe(&mut self, step: &ObservedStep<'_>) -> Result<Vec<f64>, DynError> {
-        self.inner.observe(step)
-    }
     fn observe_into(
         &mut self,
         step: &ObservedStep<'_>,
