@@ -2,15 +2,17 @@
 //! "estimate"`): a plain Kalman filter on the controller's lifted model smooths the measured
 //! poses, and eq. (23) is formed from its estimates instead of from the lift of the raw window.
 //!
-//! The residual is the filter's correction at `k + 1`: its posterior pose against its own
-//! prediction from the posterior at `k` under the command applied,
+//! The residual is the filter's correction at `k + 1`: its posterior pose against the
+//! model's prediction from the posterior at `k` under the command applied,
 //! `r(k) = y_hat(k+1|k+1) - C (A z_hat(k|k) + B u'(k))`, world frame. The filter has no
-//! disturbance state, so a constant disturbance `d` per step leaves its estimate lagging by a
-//! constant amount, and the correction then averages `d` (with gain `K` the lag is
-//! `(1 - K) d / K`, and the correction `K (lag + d) = d`); its noise is the innovation's times
-//! the gain, a fraction of the raw residual's, which carries the sensor's noise at `k` and at
-//! `k + 1`. The network, its dead-zone and its significance test are those of
-//! [`RbfDisturbanceObserver`]; the noise band is measured on this residual
+//! disturbance state; its prior is moved by the observer's last estimate `d_hat`
+//! ([`KalmanEstimator::set_prior_drift`]), so that `r = d_hat + K nu` with `nu` the
+//! innovation: the network's error is the filter's correction `K nu`, whose mean vanishes only
+//! when `d_hat` is the disturbance. (Without the moved prior, the filter would take part of a
+//! disturbance into its state and the correction would fall short of it.) Its noise is the
+//! innovation's times the gain, a fraction of the raw residual's, which carries the sensor's
+//! noise at `k` and at `k + 1`. The network, its dead-zone and its significance test are
+//! those of [`RbfDisturbanceObserver`]; the noise band is measured on this residual
 //! ([`NoiseSource::Residual`]), since the measured poses' spread describes the raw residual
 //! only.
 
