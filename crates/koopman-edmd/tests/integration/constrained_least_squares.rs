@@ -231,13 +231,7 @@ proptest! {
         let runs = common::random_unstable_runs(seed, growth);
         prop_assume!(runs.is_some());
         let (_, _, data) = runs.expect("assumed");
-        let model = KoopmanModel::fit(&data, &spec()).expect("fit");
-        let stored = KoopmanModel::from_bytes(&model.to_bytes().expect("bytes")).expect("load");
-        let rho = spectral_radius(stored.a()).expect("eigenvalues");
-        prop_assert!(rho <= 1.0, "rho {rho}");
-        let report = stored.training().stability.clone().expect("report");
-        prop_assert!(report.radius_before > 1.0);
-        prop_assert_eq!(report.radius_after, rho);
+        let report = common::stored_fit_is_stable(&data, &spec())?;
         prop_assert!(report.residual_after >= report.residual_before);
         let kept = spec_with(Stability::ConstrainedLeastSquaresKeepInputs);
         let model = KoopmanModel::fit(&data, &kept).expect("fit");

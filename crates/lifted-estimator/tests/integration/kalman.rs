@@ -332,23 +332,38 @@ fn diagonal(values: &[f64]) -> Mat<f64> {
 
 /// Runs the filter on a simulation of `three_state` and returns the NIS of every update.
 fn simulate_nis(filter: &mut LiftedKalmanFilter, steps: usize, seed: u64) -> Vec<f64> {
-    let ThreeState { a, b, c, q, r } = three_state();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut x = diagonal_noise(&mut rng, &[1.0; 3]);
+    let x0 = diagonal_noise(&mut rng, &[1.0; 3]);
     filter.reset(&[0.0; 3]).expect("reset");
+    simulate_three_state(filter, steps, &mut rng, x0, |_| {})
+}
+
+/// `steps` steps of `three_state` from `x0` under `u = sin(0.03 k)` with noise from `rng`,
+/// the filter predicting and updating at each; `after_update` sees the filter after each
+/// update. Returns the NIS of every update.
+fn simulate_three_state(
+    filter: &mut LiftedKalmanFilter,
+    steps: usize,
+    rng: &mut ChaCha8Rng,
+    x0: Vec<f64>,
+    mut after_update: impl FnMut(&LiftedKalmanFilter),
+) -> Vec<f64> {
+    let ThreeState { a, b, c, q, r } = three_state();
+    let mut x = x0;
     let mut nis = Vec::with_capacity(steps);
     for k in 0..steps {
         let u = (k as f64 * 0.03).sin();
-        let w = diagonal_noise(&mut rng, &q);
+        let w = diagonal_noise(rng, &q);
         x = (0..3)
             .map(|i| (0..3).map(|j| a[(i, j)] * x[j]).sum::<f64>() + b[(i, 0)] * u + w[i])
             .collect();
-        let v = diagonal_noise(&mut rng, &r);
+        let v = diagonal_noise(rng, &r);
         let y: Vec<f64> = (0..2)
             .map(|i| (0..3).map(|j| c[(i, j)] * x[j]).sum::<f64>() + v[i])
             .collect();
         filter.predict(&[u]).expect("predict");
         nis.push(filter.update(&y).expect("update").nis);
+        after_update(filter);
     }
     nis
 }
@@ -413,31 +428,14 @@ fn the_estimated_measurement_noise_converges_to_the_simulated_one() {
     let mut average = [0.0; 3];
     let nis = simulate_nis(&mut filter, steps, 9);
     // Average the estimate over a second run from the converged noise estimate.
-    let nis_second = {
-        let ThreeState { a, b, c, q, r } = three_state();
-        let mut rng = ChaCha8Rng::seed_from_u64(10);
-        let mut x = vec![0.0; 3];
-        let mut values = Vec::new();
-        for k in 0..steps {
-            let u = (k as f64 * 0.03).sin();
-            let w = diagonal_noise(&mut rng, &q);
-            x = (0..3)
-                .map(|i| (0..3).map(|j| a[(i, j)] * x[j]).sum::<f64>() + b[(i, 0)] * u + w[i])
-                .collect();
-            let v = diagonal_noise(&mut rng, &r);
-            let y: Vec<f64> = (0..2)
-                .map(|i| (0..3).map(|j| c[(i, j)] * x[j]).sum::<f64>() + v[i])
-                .collect();
-            filter.predict(&[u]).expect("predict");
-            values.push(filter.update(&y).expect("update").nis);
-            let estimate = filter.measurement_noise();
-            average[0] += estimate[(0, 0)];
-            average[1] += estimate[(1, 1)];
-            average[2] += estimate[(0, 1)];
-            rng_steps += 1;
-        }
-        values
-    };
+    let mut rng = ChaCha8Rng::seed_from_u64(10);
+    let nis_second = simulate_three_state(&mut filter, steps, &mut rng, vec![0.0; 3], |filter| {
+        let estimate = filter.measurement_noise();
+        average[0] += estimate[(0, 0)];
+        average[1] += estimate[(1, 1)];
+        average[2] += estimate[(0, 1)];
+        rng_steps += 1;
+    });
     let n = rng_steps as f64;
     let (r0, r1, r01) = (average[0] / n, average[1] / n, average[2] / n);
     assert!(

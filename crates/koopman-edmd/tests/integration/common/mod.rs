@@ -1,5 +1,6 @@
 //! Test fixtures shared by the integration tests: runs of a known system (any step, or a
-//! linear one with noise) and a matrix from rows.
+//! linear one with noise), a matrix from rows, and the check every stable fit of an unstable
+//! system must pass.
 
 use faer::Mat;
 use koopman_edmd::spectral_radius;
@@ -82,4 +83,28 @@ pub fn random_unstable_runs(seed: u64, growth: f64) -> Option<(Mat<f64>, Mat<f64
 
 pub fn matrix(rows: &[&[f64]]) -> Mat<f64> {
     Mat::from_fn(rows.len(), rows[0].len(), |i, j| rows[i][j])
+}
+
+/// Fits `data` with `spec`, stores the model and loads it back, and checks what every stable
+/// option promises of an unstable system: the stored `A` has `rho <= 1`, and its report gives
+/// a least-squares radius above 1 and the stored radius. Returns the loaded model's report.
+pub fn stored_fit_is_stable(
+    data: &Dataset,
+    spec: &koopman_edmd::ModelSpec,
+) -> Result<koopman_edmd::StabilityReport, proptest::test_runner::TestCaseError> {
+    use koopman_edmd::KoopmanModel;
+    use proptest::prop_assert;
+    use tracking_core::LiftedModel;
+    let model = KoopmanModel::fit(data, spec).expect("fit");
+    let stored = KoopmanModel::from_bytes(&model.to_bytes().expect("bytes")).expect("load");
+    let rho = spectral_radius(stored.a()).expect("eigenvalues");
+    prop_assert!(rho <= 1.0, "rho {rho}");
+    let report = stored.training().stability.clone().expect("report");
+    prop_assert!(report.radius_before > 1.0);
+    prop_assert!(
+        report.radius_after == rho,
+        "{} against {rho}",
+        report.radius_after
+    );
+    Ok(report)
 }
