@@ -549,12 +549,18 @@ fn turning_output_drift(
     frame_map: Option<&FrameMap>,
 ) -> Result<DisturbanceModel, TrackingError> {
     let mut model = DisturbanceModel::output_drift(c)?;
+    turn_headings_with_yaw(&mut model.b_d, frame_map);
+    Ok(model)
+}
+
+/// Adds to the yaw column (2) of a pose drift's map into the lifted state `b_d` the
+/// derivative of every heading `(cos, sin)` of `frame_map` at the frame's origin.
+fn turn_headings_with_yaw(b_d: &mut Mat<f64>, frame_map: Option<&FrameMap>) {
     if let Some(frame_map) = frame_map {
         for (sin, derivative) in frame_map.heading_yaw_derivatives_at_origin() {
-            model.b_d[(sin, 2)] += derivative;
+            b_d[(sin, 2)] += derivative;
         }
     }
-    Ok(model)
 }
 
 /// The significance test with hysteresis: a disturbance whose statistic `d' P_d^-1 d` is
@@ -869,7 +875,8 @@ impl KalmanEstimator {
             && config.measurement_noise_estimate == MeasurementNoiseEstimate::PoseDifferences;
         let nx = n + n_d;
         // A known drift turns the headings with the yaw, as the vehicle does.
-        let prior_drift = turning_output_drift(&c, frame_map.as_ref())?;
+        let mut drift_into_state = right_inverse;
+        turn_headings_with_yaw(&mut drift_into_state, frame_map.as_ref());
         let known_inputs =
             config.known_input_coordinates && frame_map_has_input_only(frame_map.as_ref());
         Ok(Self {
@@ -912,7 +919,7 @@ impl KalmanEstimator {
             map_offset: vec![0.0; nx],
             moved: vec![0.0; n],
             prior_drift: None,
-            drift_into_state: prior_drift.b_d,
+            drift_into_state,
             drift_offset: vec![0.0; n],
         })
     }
