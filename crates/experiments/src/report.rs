@@ -35,7 +35,7 @@ const DIFFERENCES: [&str; 7] = [
     "- IAE and ITAE: the paper does not define e_x; we integrate the lateral (cross-track) error by the trapezoid rule at 0.1 s. Our plant starts at 5 m/s; the paper's initial speed is not given.",
     "- The disturbance: the paper's \"random external disturbance\" is not specified; ours is a lateral drift velocity (bias, slow oscillation, band-limited noise) and an oscillating yaw rate, in the scenario files.",
     "- The trigger: the paper gives neither L_f nor epsilon_bar of eq. (37), and a fixed metric threshold either fires on sensor noise alone or misses what matters; our default normalises the lateral and heading deviation by the covariance measurement noise alone would give it (the noise estimated online) and compares it with a chi-square quantile, one setting for every scenario (see the event-trigger crate's README). The `paper_literal` runs take the paper's settings as far as this plant allows; \"The paper's literal settings\" above lists each one as configured and marks the differences that remain.",
-    "- The observer: the paper does not give its network input or weight update; ours (tracking errors as input, a bias neuron, normalised gradient with projection) are in the rbf-observer crate's README. By default its estimate is carried in the prediction rather than subtracted from the input through (C B)^+ (eq. 41), and applied only where it stands out of the model's own held-out one-step error; the paper's eq. (41) is run as `paper_eq41` (every estimate applied), with the singular values of C B it inverts, in its own section above.",
+    "- The observer: the paper does not give its network input or weight update; ours (tracking errors as input, a bias neuron, normalised gradient with projection) are in the rbf-observer crate's README. By default its estimate is carried in the prediction rather than subtracted from the input through (C B)^+ (eq. 41), and applied only where it stands out of the model's own held-out one-step error; its residual is the lift's of eq. (23) while the measured poses' noise is below the model's own one-step error and a Kalman filter's where the noise is above it (`residual = \"auto\"`, for noisy sensors). The paper's eq. (41) is run as `paper_eq41` (the lift's residual, every estimate applied), with the singular values of C B it inverts, in its own section above.",
     "- Stability (eq. 50): the cost fell between consecutive solves only in the fraction of cases shown above; the linear model is not the plant, so the paper's monotonic-decrease argument does not carry over, and the terminal set guarantees nothing on the real plant.",
 ];
 
@@ -289,8 +289,8 @@ pub fn trigger_counts_section(summary: &Summary) -> String {
          and Euclidean deviation (with this project's feedback between solves); `paper_literal` \
          those with no horizon regrowth, a hard terminal set and the stored plan applied as solved \
          between solves (the section below lists every setting); `paper_eq41` the paper's RBF-APET-MPC, the estimate subtracted \
-         from the input through (C B)^+ (eq. 41), every estimate the noise band lets through \
-         applied (no model-error threshold, as in the paper); `floor_5` the default with only the horizon \
+         from the input through (C B)^+ (eq. 41), the observer on the lift's residual (eq. 23) and every \
+         estimate the noise band lets through applied (no model-error threshold, as in the paper); `floor_5` the default with only the horizon \
          floor lowered to 5. Solve time: the sum of the planner's solve times over the run \
          (machine dependent, measured in this reproduction's run); time ratio: the \
          event-triggered controller's total over periodic MPC's."

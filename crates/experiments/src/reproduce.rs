@@ -23,7 +23,7 @@ use tracking::koopman_edmd::{KoopmanModel, ModelSpec};
 use tracking::mpc_qp::BetweenSolvesMode;
 use tracking::rbf_observer::{Compensation, UpdateLaw};
 use tracking::runner::RunLog;
-use tracking::scenario::ControllerConfig;
+use tracking::scenario::{ControllerConfig, ResidualSource};
 use tracking::tracking_core::{Dataset, LiftedModel, Pose, Window};
 use tracking::vehicle_sim::{DataConfig, Preset, Profile, generate};
 use tracking::{ControllerKind, Scenario};
@@ -558,15 +558,16 @@ pub const PAPER_EQ41: &str = "paper_eq41";
 
 /// The scenario of the Tables 2-3 row `settings` of `scenario`. For the paper's eq. (41) row
 /// ([`PAPER_EQ41`]) a copy whose controller compensates on the input side and whose observer
-/// applies every estimate the noise band lets through, as the paper's does (no model-error
-/// threshold, `NoiseBand::model_error = 0`); every other row runs the scenario as it is,
-/// borrowed.
+/// learns from the lift's residual (eq. 23) and applies every estimate the noise band lets
+/// through, as the paper's does (`residual = "lift"`, no model-error threshold:
+/// `NoiseBand::model_error = 0`); every other row runs the scenario as it is, borrowed.
 pub(crate) fn row_scenario<'a>(scenario: &'a Scenario, settings: &str) -> Cow<'a, Scenario> {
     if settings != PAPER_EQ41 {
         return Cow::Borrowed(scenario);
     }
     let mut row = scenario.clone();
     row.controller.compensation.mode = Compensation::InputSide;
+    row.observer.residual = ResidualSource::Lift;
     row.observer.noise_band.model_error = Some(0.0);
     Cow::Owned(row)
 }

@@ -406,6 +406,26 @@ impl RbfDisturbanceObserver {
             .collect()
     }
 
+    /// How much of the raw residual the sensor's noise accounts for, against the model's own
+    /// error: `2 s_p^2 / ((Sigma_xx + Sigma_yy) / 2)`, with `s_p` the measured poses' noise
+    /// spread per position axis (the median absolute third difference, scaled) and `Sigma`
+    /// the model's one-step position error covariance (`C Sigma C'` of the held-out residual
+    /// covariance the model file carries). The residual of eq. (23) compares two measured
+    /// poses, so its noise variance per axis is `2 s_p^2`; above 1 the residual is more noise
+    /// than model error. `None` until the spread's window ([`NoiseBand::window`] third
+    /// differences) is full, since a median of fewer is too uncertain to decide on and the
+    /// start of a run (a manoeuvre from rest or back onto the path) puts its jerk into them;
+    /// and `None` for a model without a residual covariance.
+    pub fn measurement_noise_ratio(&mut self) -> Option<f64> {
+        let [xx, _, yy, _] = self.model_error?;
+        let model = 0.5 * (xx + yy);
+        if self.pose_spread.samples() < self.network.config.noise_band.window || model <= 0.0 {
+            return None;
+        }
+        let (position, _) = self.pose_spread.std_devs();
+        Some(2.0 * position * position / model)
+    }
+
     /// The normalised step the estimate's noise spread is computed with: NLMS's `mu`, or the
     /// plain rate times the layer's largest activation energy.
     fn effective_step(&self) -> f64 {

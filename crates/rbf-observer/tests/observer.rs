@@ -620,6 +620,16 @@ fn drive_banded_model(
         ..RbfObserverConfig::default()
     };
     let mut observer = RbfDisturbanceObserver::new(config, Arc::new(model)).unwrap();
+    drive_observer(&mut observer, disturbance, noise, steps)
+}
+
+/// The drive of [`drive_banded`] on an observer built by the caller, which can read it after.
+fn drive_observer(
+    observer: &mut RbfDisturbanceObserver,
+    disturbance: [f64; 3],
+    noise: f64,
+    steps: usize,
+) -> Vec<Vec<f64>> {
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let mut gaussian = move || -> f64 {
         // Sum of 12 uniforms: unit variance, close to Gaussian.
@@ -811,4 +821,42 @@ fn learning_from_a_residual_formed_elsewhere_is_the_observers_own_step() {
         handed.learn_into(&step, &[0.0, f64::NAN, 0.0], 0.0, &mut b),
         Err(ObserverError::Core(CoreError::NonFinite { .. }))
     ));
+}
+
+/// The sensor's share of the residual against the model's own error: `2 s_p^2 / Sigma_pos`.
+/// On a straight drive (whose third differences vanish) with Gaussian pose noise of 3 mm and a
+/// model whose one-step position error is 1 mm per axis, the ratio is `2 * 9 = 18`; noise-free
+/// it is 0; before the spread's window (2,000 third differences here) is full, and for a model
+/// without a residual covariance, it is `None`.
+#[test]
+fn the_measurement_noise_ratio_is_the_sensors_share_of_the_residual() {
+    let sigma = Mat::from_fn(4, 4, |i, j| match (i, j) {
+        (0, 0) | (1, 1) => 1e-6,
+        (2, 2) => 1e-8,
+        _ => 0.0,
+    });
+    let ratio_after = |model: MatrixModel, noise: f64, steps: usize| {
+        let config = RbfObserverConfig {
+            noise_band: NoiseBand {
+                window: 2000,
+                ..NoiseBand::default()
+            },
+            ..RbfObserverConfig::default()
+        };
+        let mut observer = RbfDisturbanceObserver::new(config, Arc::new(model)).unwrap();
+        drive_observer(&mut observer, [0.0; 3], noise, steps);
+        observer.measurement_noise_ratio()
+    };
+    let with_covariance = || MatrixModel {
+        process_noise: Some(sigma.clone()),
+        ..world_model()
+    };
+    let noisy = ratio_after(with_covariance(), 0.003, 2050).expect("ratio");
+    assert!((noisy / 18.0 - 1.0).abs() < 0.15, "{noisy}");
+    let clean = ratio_after(with_covariance(), 0.0, 2050).expect("ratio");
+    assert!(clean < 1e-12, "{clean}");
+    assert_eq!(ratio_after(with_covariance(), 0.003, 4), None);
+    assert_eq!(ratio_after(with_covariance(), 0.003, 2000), None);
+    assert!(ratio_after(with_covariance(), 0.003, 2004).is_some());
+    assert_eq!(ratio_after(world_model(), 0.003, 2050), None);
 }

@@ -2,6 +2,7 @@
 //! `rbf-apet-mpc`, `kf-mpc`, `kf-apet-mpc`) and observers ([`OBSERVERS`]: `rbf`), built from a scenario and a lifted
 //! model, and one-call scenario runs.
 
+use crate::auto_residual::AutoResidualObserver;
 use crate::error::TrackingError;
 use crate::estimated_residual::EstimatedResidualObserver;
 use crate::kalman::KalmanEstimator;
@@ -214,11 +215,19 @@ fn build_rbf_observer(
     scenario: &Scenario,
     model: Arc<dyn LiftedModel>,
 ) -> Result<Box<dyn Observer>, TrackingError> {
-    let config = scenario.observer.observer_config();
-    Ok(match scenario.observer.residual {
+    let spec = &scenario.observer;
+    let config = spec.observer_config();
+    Ok(match spec.residual {
         ResidualSource::Lift => Box::new(RbfDisturbanceObserver::new(config, model)?),
         ResidualSource::Estimate => Box::new(EstimatedResidualObserver::new(
             config,
+            &scenario.controller.estimator,
+            scenario.controller.mpc.max_horizon,
+            model,
+        )?),
+        ResidualSource::Auto => Box::new(AutoResidualObserver::new(
+            spec.observer_config_for(ResidualSource::Lift),
+            spec.observer_config_for(ResidualSource::Estimate),
             &scenario.controller.estimator,
             scenario.controller.mpc.max_horizon,
             model,

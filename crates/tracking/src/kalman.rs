@@ -948,9 +948,13 @@ impl KalmanEstimator {
         &self.filter
     }
 
-    /// Starts from the lift of the window.
+    /// Starts from the lift of the window (into the preallocated buffer: a filter that
+    /// starts after the controller's first step, as the observer's of `residual =
+    /// "estimate"` does, allocates nothing either).
     fn start(&mut self, context: &ControlContext<'_>) -> Result<(), DynError> {
-        let lifted = self.model.lift(context.window)?;
+        self.model
+            .lift_into(context.window, &mut self.window_lift)?;
+        let lifted = &self.window_lift;
         if lifted.frame.is_some() && self.frame_map.is_none() {
             return Err(Box::new(EstimatorError::Core(
                 tracking_core::CoreError::InvalidData {

@@ -12,6 +12,7 @@ pub use recording;
 pub use tracking_core;
 pub use vehicle_sim;
 
+pub mod auto_residual;
 pub mod compose;
 pub mod dataset_csv;
 mod error;

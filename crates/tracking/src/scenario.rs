@@ -211,7 +211,8 @@ pub struct ObserverSpec {
     /// a key left out takes the default of the residual's source
     /// ([`ObserverSpec::noise_band`]).
     pub noise_band: NoiseBandSpec,
-    /// What the residual of eq. (23) is formed from (`residual = "lift"` or `"estimate"`).
+    /// What the residual of eq. (23) is formed from (`residual = "lift"`, `"estimate"` or
+    /// `"auto"`).
     pub residual: ResidualSource,
 }
 
@@ -221,7 +222,6 @@ pub struct ObserverSpec {
 pub enum ResidualSource {
     /// The lift of the measured window and the next measured pose, as the paper writes it.
     /// Its defaults are [`UpdateLaw::default`] and [`NoiseBand::default`].
-    #[default]
     Lift,
     /// A plain Kalman filter's estimates on the controller's model, the filter's prior moved
     /// by the observer's own estimate
@@ -231,6 +231,11 @@ pub enum ResidualSource {
     /// [`crate::estimated_residual::ESTIMATE_NOISE_BAND`]; the noise band is always
     /// measured on the residual itself ([`NoiseSource::Residual`]).
     Estimate,
+    /// Both observers run, each with its source's defaults; the estimate applied is the
+    /// lift's while the measured poses' noise is no larger than the model's own error, the
+    /// filter's above it ([`crate::auto_residual::AutoResidualObserver`]).
+    #[default]
+    Auto,
 }
 
 /// `[observer.noise_band]`: each key of [`NoiseBand`], left out to take the default of the
@@ -250,7 +255,8 @@ pub struct NoiseBandSpec {
     /// [`NoiseBand::window`].
     #[serde(skip_serializing_if = "Option::is_none")]
     pub window: Option<usize>,
-    /// [`NoiseBand::source`] (with `residual = "estimate"` only `"residual"` is accepted).
+    /// [`NoiseBand::source`] (with `residual = "estimate"` or `"auto"` only `"residual"` is
+    /// accepted).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub source: Option<NoiseSource>,
 }
@@ -285,32 +291,51 @@ impl Default for ObserverSpec {
 }
 
 impl ObserverSpec {
-    /// The weight update law: the one given, else the default of the residual's source.
+    /// The weight update law: the one given, else the default of the residual's source (with
+    /// `residual = "auto"`, the lift's; see [`ObserverSpec::update_law_for`]).
     pub fn update_law(&self) -> UpdateLaw {
-        self.update.unwrap_or(match self.residual {
-            ResidualSource::Lift => UpdateLaw::default(),
+        self.update_law_for(self.residual)
+    }
+
+    /// The weight update law of the observer learning from `source`: the one given, else
+    /// that source's default (`Auto` reads as `Lift`).
+    pub fn update_law_for(&self, source: ResidualSource) -> UpdateLaw {
+        self.update.unwrap_or(match source {
+            ResidualSource::Lift | ResidualSource::Auto => UpdateLaw::default(),
             ResidualSource::Estimate => crate::estimated_residual::ESTIMATE_UPDATE,
         })
     }
 
-    /// The noise band: the keys given, the rest from the default of the residual's source.
+    /// The noise band: the keys given, the rest from the default of the residual's source
+    /// (with `residual = "auto"`, the lift's; see [`ObserverSpec::noise_band_for`]).
     pub fn noise_band(&self) -> NoiseBand {
-        self.noise_band.resolve(match self.residual {
-            ResidualSource::Lift => NoiseBand::default(),
+        self.noise_band_for(self.residual)
+    }
+
+    /// The noise band of the observer learning from `source`: the keys given, the rest from
+    /// that source's default (`Auto` reads as `Lift`).
+    pub fn noise_band_for(&self, source: ResidualSource) -> NoiseBand {
+        self.noise_band.resolve(match source {
+            ResidualSource::Lift | ResidualSource::Auto => NoiseBand::default(),
             ResidualSource::Estimate => crate::estimated_residual::ESTIMATE_NOISE_BAND,
         })
     }
 
-    /// The observer configuration.
+    /// The observer configuration (with `residual = "auto"`, the lift's observer's).
     pub fn observer_config(&self) -> RbfObserverConfig {
+        self.observer_config_for(self.residual)
+    }
+
+    /// The configuration of the observer learning from `source` (`Auto` reads as `Lift`).
+    pub fn observer_config_for(&self, source: ResidualSource) -> RbfObserverConfig {
         RbfObserverConfig {
             feature_map: self.features.clone(),
             centres: RbfCentres::UniformGrid(self.centres.clone()),
             widths: RbfWidths::Shared(self.width),
             bias: self.bias,
-            update: self.update_law(),
+            update: self.update_law_for(source),
             weight_bound: self.weight_bound,
-            noise_band: self.noise_band(),
+            noise_band: self.noise_band_for(source),
             ..RbfObserverConfig::default()
         }
     }
@@ -319,20 +344,29 @@ impl ObserverSpec {
     /// on itself.
     ///
     /// # Errors
-    /// [`TrackingError::Scenario`] for `residual = "estimate"` with `noise_band.source =
-    /// "measurement"`.
+    /// [`TrackingError::Scenario`] for `residual = "estimate"` or `"auto"` with
+    /// `noise_band.source = "measurement"`.
     pub fn validate(&self) -> Result<(), TrackingError> {
-        if self.residual == ResidualSource::Estimate
+        if self.residual != ResidualSource::Lift
             && self.noise_band.source == Some(NoiseSource::Measurement)
         {
+            let residual = match self.residual {
+                ResidualSource::Auto => "auto",
+                _ => "estimate",
+            };
             return Err(TrackingError::Scenario {
-                reason: "observer.noise_band.source = \"measurement\" describes the raw residual; \
-                         with observer.residual = \"estimate\" the band is measured on the \
-                         residual (\"residual\")"
-                    .to_owned(),
+                reason: format!(
+                    "observer.noise_band.source = \"measurement\" describes the raw residual; \
+                     with observer.residual = \"{residual}\" the band of the filter's residual \
+                     is measured on that residual (\"residual\")"
+                ),
             });
         }
-        self.observer_config().validate()?;
+        self.observer_config_for(ResidualSource::Lift).validate()?;
+        if self.residual != ResidualSource::Lift {
+            self.observer_config_for(ResidualSource::Estimate)
+                .validate()?;
+        }
         Ok(())
     }
 }

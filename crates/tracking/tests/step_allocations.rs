@@ -25,7 +25,7 @@ use tracking::scenario::ResidualSource;
 use tracking::tracking_core::{
     ControlContext, ControlOutput, Controller, DynError, LiftedModel, ObservedStep, Observer, Plant,
 };
-use tracking::vehicle_sim::VehiclePlant;
+use tracking::vehicle_sim::{MeasurementNoise, VehiclePlant};
 use tracking::{CONTROLLERS, ControllerKind, Scenario, build_controller};
 
 #[global_allocator]
@@ -196,9 +196,19 @@ fn no_controller_allocates_in_a_control_step_after_the_first() {
         bounded.mpc.solver.active_set_steps = 3;
         bounded.mpc.solver.interior_point_fallback = false;
         // The controllers with an observer once more with the observer learning from the
-        // residual of a Kalman filter's estimate (`[observer] residual = "estimate"`).
+        // residual of a Kalman filter's estimate (`[observer] residual = "estimate"`), once
+        // from the lift's alone (`"lift"`; the default `"auto"` runs both), and once with
+        // 1 cm of pose noise, where `"auto"` applies the filter's estimate once the noise
+        // spread's window is full (after 52 of the 100 steps).
         let mut estimate_residual = scenario.clone();
         estimate_residual.observer.residual = ResidualSource::Estimate;
+        let mut lift_residual = scenario.clone();
+        lift_residual.observer.residual = ResidualSource::Lift;
+        let mut noisy = scenario.clone();
+        noisy.plant.noise = MeasurementNoise {
+            std_dev: [0.01, 0.01, 0.001745],
+            seed: 3,
+        };
         let runs = ControllerKind::all()
             .map(|kind| (kind, &scenario, &scenario.controller))
             .chain(
@@ -207,9 +217,13 @@ fn no_controller_allocates_in_a_control_step_after_the_first() {
                     .map(|kind| (kind, &scenario, &both_sides)),
             )
             .chain(
-                ControllerKind::all()
-                    .filter(|kind| kind.uses_observer())
-                    .map(|kind| (kind, &estimate_residual, &scenario.controller)),
+                [&estimate_residual, &lift_residual, &noisy]
+                    .into_iter()
+                    .flat_map(|variant| {
+                        ControllerKind::all()
+                            .filter(|kind| kind.uses_observer())
+                            .map(move |kind| (kind, variant, &variant.controller))
+                    }),
             )
             .chain(kalman_kinds().map(|kind| (kind, &scenario, &body_frame)))
             .chain(
@@ -230,7 +244,7 @@ fn no_controller_allocates_in_a_control_step_after_the_first() {
                 solves: 0,
                 fallbacks: 0,
             };
-            let mut plant = VehiclePlant::new(scenario.plant.clone()).expect("plant");
+            let mut plant = VehiclePlant::new(run_scenario.plant.clone()).expect("plant");
             let config = LoopConfig {
                 control_dt: scenario.run.control_dt,
                 steps: STEPS,
@@ -333,7 +347,7 @@ fn no_controller_allocates_in_a_control_step_after_the_first() {
     );
     assert_eq!(
         checked,
-        2 * (2 * CONTROLLERS.len() + 2 * with_observer + with_estimator) + CONTROLLERS.len()
+        2 * (2 * CONTROLLERS.len() + 4 * with_observer + with_estimator) + CONTROLLERS.len()
     );
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }

@@ -3,12 +3,14 @@
 //! driven along a line with a known drift per step: noise-free it converges on the drift (the
 //! fixed point of the filter's prior moved by the estimate); with 1 cm of pose noise it learns
 //! a drift that the lift's residual cannot tell from the noise, and with noise alone it
-//! applies next to nothing.
+//! applies next to nothing. With `residual = "auto"` the observer applies the lift's estimate
+//! where the measured noise is below the model's own error and the filter's above it.
 
 use faer::Mat;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::sync::Arc;
+use tracking::auto_residual::{AppliedResidual, AutoResidualObserver};
 use tracking::estimated_residual::EstimatedResidualObserver;
 use tracking::kalman::EstimatorConfig;
 use tracking::rbf_observer::{RbfDisturbanceObserver, RbfObserverConfig};
@@ -44,18 +46,35 @@ fn model() -> MatrixModel {
     )
 }
 
-/// The observer `residual` selects, with that source's default band and update law.
+/// The observer `residual` selects on [`model`], with that source's default band and update
+/// law.
 fn observer(residual: ResidualSource) -> Box<dyn Observer> {
+    observer_on(residual, model())
+}
+
+/// The observer `residual` selects on `model`.
+fn observer_on(residual: ResidualSource, model: MatrixModel) -> Box<dyn Observer> {
     let spec = ObserverSpec {
         residual,
         ..ObserverSpec::default()
     };
     let config: RbfObserverConfig = spec.observer_config();
-    let model = Arc::new(model());
+    let model = Arc::new(model);
+    let estimator = EstimatorConfig::default();
     match residual {
         ResidualSource::Lift => Box::new(RbfDisturbanceObserver::new(config, model).unwrap()),
-        ResidualSource::Estimate => Box::new(
-            EstimatedResidualObserver::new(config, &EstimatorConfig::default(), 20, model).unwrap(),
+        ResidualSource::Estimate => {
+            Box::new(EstimatedResidualObserver::new(config, &estimator, 20, model).unwrap())
+        }
+        ResidualSource::Auto => Box::new(
+            AutoResidualObserver::new(
+                spec.observer_config_for(ResidualSource::Lift),
+                spec.observer_config_for(ResidualSource::Estimate),
+                &estimator,
+                20,
+                model,
+            )
+            .unwrap(),
         ),
     }
 }
@@ -158,6 +177,35 @@ fn under_noise_alone_it_applies_next_to_nothing() {
     assert!(rms < 1e-4, "{rms}");
 }
 
+/// A first step from the origin at 5 m/s (the window the pose at 0, the next pose 0.5 m
+/// ahead) over `outputs` and `reference` ([`first_step_parts`]).
+fn first_step<'a>(outputs: &'a [Vec<f64>], reference: &'a ReferenceSample) -> ObservedStep<'a> {
+    ObservedStep {
+        step: 1,
+        window: Window {
+            outputs,
+            inputs: &[],
+        },
+        pose: Pose::default(),
+        reference,
+        command: reference.command,
+        measured: Pose::new(0.5, 0.0, 0.0),
+    }
+}
+
+/// The window and the reference [`first_step`] borrows.
+fn first_step_parts() -> (Vec<Vec<f64>>, ReferenceSample) {
+    (
+        vec![vec![0.0, 0.0, 0.0]],
+        ReferenceSample {
+            t: 0.0,
+            pose: Pose::default(),
+            command: Command::new(5.0, 0.0),
+            curvature: 0.0,
+        },
+    )
+}
+
 #[test]
 fn bad_shapes_are_typed_errors_not_panics() {
     let config = RbfObserverConfig {
@@ -168,27 +216,9 @@ fn bad_shapes_are_typed_errors_not_panics() {
         EstimatedResidualObserver::new(config, &EstimatorConfig::default(), 20, Arc::new(model()))
             .is_err()
     );
-    let mut observer = observer(ResidualSource::Estimate);
-    let outputs = vec![vec![0.0, 0.0, 0.0]];
-    let reference = ReferenceSample {
-        t: 0.0,
-        pose: Pose::default(),
-        command: Command::new(5.0, 0.0),
-        curvature: 0.0,
-    };
-    let step = ObservedStep {
-        step: 1,
-        window: Window {
-            outputs: &outputs,
-            inputs: &[],
-        },
-        pose: Pose::default(),
-        reference: &reference,
-        command: reference.command,
-        measured: Pose::new(0.5, 0.0, 0.0),
-    };
-    // An estimate buffer of the wrong length, a window of the wrong length, a non-finite pose.
-    assert!(observer.observe_into(&step, &mut [0.0; 2]).is_err());
+    let (outputs, reference) = first_step_parts();
+    let step = first_step(&outputs, &reference);
+    // The filter's window must have the model's length.
     let long = vec![vec![0.0; 3], vec![0.0; 3]];
     let wrong = ObservedStep {
         window: Window {
@@ -197,16 +227,85 @@ fn bad_shapes_are_typed_errors_not_panics() {
         },
         ..step
     };
-    assert!(observer.observe_into(&wrong, &mut [0.0; 3]).is_err());
-    let nan = ObservedStep {
-        measured: Pose::new(f64::NAN, 0.0, 0.0),
-        ..step
+    assert!(
+        observer(ResidualSource::Estimate)
+            .observe_into(&wrong, &mut [0.0; 3])
+            .is_err()
+    );
+    // Both the filter's observer and "auto": an estimate buffer of the wrong length and a
+    // non-finite pose are errors, and each goes on from a good step after them.
+    for mut observer in [
+        observer(ResidualSource::Estimate),
+        observer_on(ResidualSource::Auto, model_with_error()),
+    ] {
+        assert!(observer.observe_into(&step, &mut [0.0; 2]).is_err());
+        let nan = ObservedStep {
+            measured: Pose::new(f64::NAN, 0.0, 0.0),
+            ..step
+        };
+        assert!(observer.observe_into(&nan, &mut [0.0; 3]).is_err());
+        let mut estimate = [1.0; 3];
+        observer
+            .observe_into(&step, &mut estimate)
+            .expect("a good step");
+        assert_eq!(estimate, [0.0; 3]);
+    }
+}
+
+/// [`model`] with a one-step residual covariance of 1 mm per position axis (and 0.1 mrad on
+/// the yaw): the model's own error the `auto` rule weighs the measured noise against.
+fn model_with_error() -> MatrixModel {
+    let sigma = Mat::from_fn(3, 3, |i, j| match (i, j) {
+        (0, 0) | (1, 1) => 1e-6,
+        (2, 2) => 1e-8,
+        _ => 0.0,
+    });
+    MatrixModel {
+        process_noise: Some(sigma),
+        ..model()
+    }
+}
+
+#[test]
+fn auto_applies_the_lifts_estimate_noise_free_and_the_filters_under_noise() {
+    let drift = [0.0, 0.003, 0.0];
+    let run = |residual: ResidualSource, noise: f64, steps: usize| {
+        drive(
+            &mut *observer_on(residual, model_with_error()),
+            drift,
+            noise,
+            steps,
+        )
     };
-    assert!(observer.observe_into(&nan, &mut [0.0; 3]).is_err());
-    // And it goes on from a good step after them.
-    let mut estimate = [1.0; 3];
-    observer
-        .observe_into(&step, &mut estimate)
-        .expect("a good step");
-    assert_eq!(estimate, [0.0; 3]);
+    // Noise-free, the measured poses' third differences vanish: the lift's estimates, bit for
+    // bit, at every step.
+    assert_eq!(
+        run(ResidualSource::Auto, 0.0, 200),
+        run(ResidualSource::Lift, 0.0, 200)
+    );
+    // Under 1 cm of noise (twice 1 cm^2 against the model's 1 mm^2): the lift's estimates
+    // until the spread's window of 50 third differences is full (the first 52 steps: the
+    // 53rd measured pose gives the 50th), the filter's from then on, bit for bit.
+    let lift = run(ResidualSource::Lift, 0.01, 300);
+    let estimate = run(ResidualSource::Estimate, 0.01, 300);
+    let mut auto = AutoResidualObserver::new(
+        ObserverSpec::default().observer_config_for(ResidualSource::Lift),
+        ObserverSpec::default().observer_config_for(ResidualSource::Estimate),
+        &EstimatorConfig::default(),
+        20,
+        Arc::new(model_with_error()),
+    )
+    .unwrap();
+    let chosen = drive(&mut auto, drift, 0.01, 300);
+    assert_eq!(chosen[..52], lift[..52]);
+    assert_eq!(chosen[52..], estimate[52..]);
+    assert_eq!(auto.applied(), AppliedResidual::Estimate);
+    assert_eq!(auto.estimate_share(), (248, 300));
+    // And the filter's estimate is the one that finds the drift (the previous test).
+    assert!((mean_lateral(&chosen[200..]) - drift[1]).abs() < 0.25 * drift[1]);
+    // Without the model's error in the file there is nothing to weigh the noise against:
+    // the lift's estimates throughout.
+    let lift = drive(&mut *observer(ResidualSource::Lift), drift, 0.01, 300);
+    let auto = drive(&mut *observer(ResidualSource::Auto), drift, 0.01, 300);
+    assert_eq!(auto, lift);
 }

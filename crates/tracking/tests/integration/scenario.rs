@@ -458,23 +458,54 @@ fn unknown_keys_inside_a_disturbance_term_are_scenario_errors() {
     assert!(reason.contains("amplitude"), "{reason}");
 }
 
-/// `[observer] residual`: the lift by default, with the crate's band and update law; the
-/// estimate with its own defaults, each key of `[observer.noise_band]` and `update` given
-/// overriding only itself; the measured poses' spread refused for the estimate; an unknown
-/// source and an unknown band key named.
+/// `[observer] residual`: `"auto"` by default, its lift's observer with the crate's band and
+/// update law and its filter's with the estimate's; the lift with the crate's; the estimate
+/// with its own defaults, each key of `[observer.noise_band]` and `update` given overriding
+/// only itself; the measured poses' spread refused for the estimate and for `"auto"`; an
+/// unknown source and an unknown band key named.
 #[test]
 fn the_observers_residual_source_sets_its_own_defaults() {
     use tracking::estimated_residual::{ESTIMATE_NOISE_BAND, ESTIMATE_UPDATE};
     use tracking::rbf_observer::{NoiseBand, NoiseSource, UpdateLaw};
     use tracking::scenario::ResidualSource;
     let text = line_text();
-    let lift = Scenario::from_toml(&text).unwrap();
+    let auto = Scenario::from_toml(&text).unwrap();
+    assert_eq!(auto.observer.residual, ResidualSource::Auto);
+    for config in [
+        auto.observer.observer_config(),
+        auto.observer.observer_config_for(ResidualSource::Lift),
+    ] {
+        assert_eq!(config.noise_band, NoiseBand::default());
+        assert_eq!(config.update, UpdateLaw::default());
+    }
+    let filtered = auto.observer.observer_config_for(ResidualSource::Estimate);
+    assert_eq!(filtered.noise_band, ESTIMATE_NOISE_BAND);
+    assert_eq!(filtered.update, ESTIMATE_UPDATE);
+    let lift =
+        Scenario::from_toml(&with_line(&text, Some("observer"), "residual = \"lift\"")).unwrap();
     assert_eq!(lift.observer.residual, ResidualSource::Lift);
     assert_eq!(
         lift.observer.observer_config().noise_band,
         NoiseBand::default()
     );
     assert_eq!(lift.observer.observer_config().update, UpdateLaw::default());
+    // A key given with "auto" sets both observers' value, each keeping its other defaults.
+    let auto_band = Scenario::from_toml(&with_line(
+        &text,
+        Some("observer.noise_band"),
+        "significance = 3.5",
+    ))
+    .unwrap();
+    assert_eq!(
+        auto_band
+            .observer
+            .observer_config_for(ResidualSource::Estimate)
+            .noise_band,
+        NoiseBand {
+            significance: 3.5,
+            ..ESTIMATE_NOISE_BAND
+        }
+    );
     let estimate = Scenario::from_toml(&with_line(
         &text,
         Some("observer"),
@@ -516,16 +547,31 @@ fn the_observers_residual_source_sets_its_own_defaults() {
             ..NoiseBand::default()
         }
     );
-    let measured = with_line(
-        &with_line(&text, Some("observer"), "residual = \"estimate\""),
+    for residual in ["estimate", "auto"] {
+        let measured = with_line(
+            &with_line(
+                &text,
+                Some("observer"),
+                &format!("residual = \"{residual}\""),
+            ),
+            Some("observer.noise_band"),
+            "source = \"measurement\"",
+        );
+        let reason = scenario_reason(Scenario::from_toml(&measured));
+        assert!(
+            reason.contains("observer.residual")
+                && reason.contains("measurement")
+                && reason.contains(residual),
+            "{reason}"
+        );
+    }
+    // The lift's residual may take its band from the measured poses.
+    let lift_measured = with_line(
+        &with_line(&text, Some("observer"), "residual = \"lift\""),
         Some("observer.noise_band"),
         "source = \"measurement\"",
     );
-    let reason = scenario_reason(Scenario::from_toml(&measured));
-    assert!(
-        reason.contains("observer.residual") && reason.contains("measurement"),
-        "{reason}"
-    );
+    assert!(Scenario::from_toml(&lift_measured).is_ok());
     let unknown = with_line(&text, Some("observer"), "residual = \"filtered\"");
     let reason = scenario_reason(Scenario::from_toml(&unknown));
     assert!(reason.contains("filtered"), "{reason}");
