@@ -14,9 +14,11 @@
 //! drift by the filter's time constant. The ratio is measured, not set: on noise-free runs the
 //! measured poses' third differences are the path's jerk and the drift's (tenths of a
 //! millimetre against the model's millimetre), so the lift's estimate is applied at every step
-//! and the run is the lift's to the bit. Before the spread has its first samples, and for a
-//! model file without a residual covariance, the lift's is applied. Neither observer's
-//! learning depends on which estimate is applied, so a change of source is no transient.
+//! and the run is the lift's to the bit (a run that diverges, far off its path, can read its
+//! jerk as noise). Until the spread's window is full, and for a model file without a residual
+//! covariance, the lift's is applied (without the covariance the filter's observer is not
+//! built). Neither observer's learning depends on which estimate is applied, so a change of
+//! source is no transient.
 
 use crate::error::TrackingError;
 use crate::estimated_residual::EstimatedResidualObserver;
@@ -38,7 +40,9 @@ pub enum AppliedResidual {
 /// documentation). A step allocates nothing after the first.
 pub struct AutoResidualObserver {
     lift: RbfDisturbanceObserver,
-    estimate: EstimatedResidualObserver,
+    /// The filter's observer; `None` for a model file without a residual covariance, whose
+    /// ratio is never known, so that the lift's is applied without the filter's cost.
+    estimate: Option<EstimatedResidualObserver>,
     /// The filter's observer's estimate of the step, before the choice.
     filtered: Vec<f64>,
     applied: AppliedResidual,
@@ -61,9 +65,20 @@ impl AutoResidualObserver {
         model: Arc<dyn LiftedModel>,
     ) -> Result<Self, TrackingError> {
         let channels = lift.output_dim;
+        let lift = RbfDisturbanceObserver::new(lift, Arc::clone(&model))?;
+        let estimate = if model.process_noise().is_some() {
+            Some(EstimatedResidualObserver::new(
+                estimate,
+                estimator,
+                max_horizon,
+                model,
+            )?)
+        } else {
+            None
+        };
         Ok(Self {
-            lift: RbfDisturbanceObserver::new(lift, Arc::clone(&model))?,
-            estimate: EstimatedResidualObserver::new(estimate, estimator, max_horizon, model)?,
+            lift,
+            estimate,
             filtered: vec![0.0; channels],
             applied: AppliedResidual::Lift,
             estimate_steps: 0,
@@ -86,9 +101,9 @@ impl AutoResidualObserver {
         &self.lift
     }
 
-    /// The filter's observer.
-    pub fn estimate_observer(&self) -> &EstimatedResidualObserver {
-        &self.estimate
+    /// The filter's observer (`None` for a model without a residual covariance).
+    pub fn estimate_observer(&self) -> Option<&EstimatedResidualObserver> {
+        self.estimate.as_ref()
     }
 }
 
@@ -119,7 +134,10 @@ impl Observer for AutoResidualObserver {
         }
         // Both learn at every step, whichever estimate is applied.
         let lift = self.lift.observe_into(step, estimate);
-        let filtered = self.estimate.observe_into(step, &mut self.filtered);
+        let filtered = self
+            .estimate
+            .as_mut()
+            .map(|observer| observer.observe_into(step, &mut self.filtered));
         lift?;
         self.steps += 1;
         let noisy = self
@@ -131,8 +149,11 @@ impl Observer for AutoResidualObserver {
             return Ok(());
         }
         // Noise-dominated: the filter's estimate, or its error (the caller keeps the last
-        // estimate and logs it).
-        filtered?;
+        // estimate and logs it). A ratio is known only with the model's covariance, so the
+        // filter's observer is there.
+        if let Some(result) = filtered {
+            result?;
+        }
         estimate.copy_from_slice(&self.filtered);
         self.applied = AppliedResidual::Estimate;
         self.estimate_steps += 1;
@@ -141,7 +162,9 @@ impl Observer for AutoResidualObserver {
 
     fn reset(&mut self) {
         self.lift.reset();
-        self.estimate.reset();
+        if let Some(observer) = self.estimate.as_mut() {
+            observer.reset();
+        }
         self.filtered.fill(0.0);
         self.applied = AppliedResidual::Lift;
         self.estimate_steps = 0;

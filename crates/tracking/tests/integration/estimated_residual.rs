@@ -59,23 +59,15 @@ fn observer_on(residual: ResidualSource, model: MatrixModel) -> Box<dyn Observer
         ..ObserverSpec::default()
     };
     let config: RbfObserverConfig = spec.observer_config();
-    let model = Arc::new(model);
     let estimator = EstimatorConfig::default();
     match residual {
-        ResidualSource::Lift => Box::new(RbfDisturbanceObserver::new(config, model).unwrap()),
-        ResidualSource::Estimate => {
-            Box::new(EstimatedResidualObserver::new(config, &estimator, 20, model).unwrap())
+        ResidualSource::Lift => {
+            Box::new(RbfDisturbanceObserver::new(config, Arc::new(model)).unwrap())
         }
-        ResidualSource::Auto => Box::new(
-            AutoResidualObserver::new(
-                spec.observer_config_for(ResidualSource::Lift),
-                spec.observer_config_for(ResidualSource::Estimate),
-                &estimator,
-                20,
-                model,
-            )
-            .unwrap(),
+        ResidualSource::Estimate => Box::new(
+            EstimatedResidualObserver::new(config, &estimator, 20, Arc::new(model)).unwrap(),
         ),
+        ResidualSource::Auto => Box::new(auto_on(model)),
     }
 }
 
@@ -266,6 +258,19 @@ fn model_with_error() -> MatrixModel {
     }
 }
 
+/// `"auto"` with each source's default settings on `model`, as the concrete type.
+fn auto_on(model: MatrixModel) -> AutoResidualObserver {
+    let spec = ObserverSpec::default();
+    AutoResidualObserver::new(
+        spec.observer_config_for(ResidualSource::Lift),
+        spec.observer_config_for(ResidualSource::Estimate),
+        &EstimatorConfig::default(),
+        20,
+        Arc::new(model),
+    )
+    .unwrap()
+}
+
 #[test]
 fn auto_applies_the_lifts_estimate_noise_free_and_the_filters_under_noise() {
     let drift = [0.0, 0.003, 0.0];
@@ -288,14 +293,7 @@ fn auto_applies_the_lifts_estimate_noise_free_and_the_filters_under_noise() {
     // 53rd measured pose gives the 50th), the filter's from then on, bit for bit.
     let lift = run(ResidualSource::Lift, 0.01, 300);
     let estimate = run(ResidualSource::Estimate, 0.01, 300);
-    let mut auto = AutoResidualObserver::new(
-        ObserverSpec::default().observer_config_for(ResidualSource::Lift),
-        ObserverSpec::default().observer_config_for(ResidualSource::Estimate),
-        &EstimatorConfig::default(),
-        20,
-        Arc::new(model_with_error()),
-    )
-    .unwrap();
+    let mut auto = auto_on(model_with_error());
     let chosen = drive(&mut auto, drift, 0.01, 300);
     assert_eq!(chosen[..52], lift[..52]);
     assert_eq!(chosen[52..], estimate[52..]);
@@ -303,9 +301,11 @@ fn auto_applies_the_lifts_estimate_noise_free_and_the_filters_under_noise() {
     assert_eq!(auto.estimate_share(), (248, 300));
     // And the filter's estimate is the one that finds the drift (the previous test).
     assert!((mean_lateral(&chosen[200..]) - drift[1]).abs() < 0.25 * drift[1]);
+    assert!(auto.estimate_observer().is_some());
     // Without the model's error in the file there is nothing to weigh the noise against:
-    // the lift's estimates throughout.
+    // the lift's estimates throughout, and no filter is built.
     let lift = drive(&mut *observer(ResidualSource::Lift), drift, 0.01, 300);
     let auto = drive(&mut *observer(ResidualSource::Auto), drift, 0.01, 300);
     assert_eq!(auto, lift);
+    assert!(auto_on(model()).estimate_observer().is_none());
 }
