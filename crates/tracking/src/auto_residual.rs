@@ -2,13 +2,16 @@
 //! "auto"`): the lift's residual where the sensor's noise is small against the model's own
 //! error, the Kalman filter's where it is not.
 //!
-//! Both observers run at every step, each learning from its own residual: the paper's
-//! ([`RbfDisturbanceObserver`] on the lift of the measured window) and
-//! [`EstimatedResidualObserver`] (on a plain Kalman filter's estimates). The estimate applied
-//! is the lift's while [`RbfDisturbanceObserver::measurement_noise_ratio`] is at most 1, that
-//! is while the noise the raw residual carries from its two measured poses, `2 s_p^2` per
-//! axis, is no larger than the model's one-step position error variance from the model file;
-//! above 1 it is the filter's. Why: the lift's residual passes the sensor's noise straight
+//! Two observers, each learning from its own residual: the paper's ([`RbfDisturbanceObserver`]
+//! on the lift of the measured window), at every step, and [`EstimatedResidualObserver`] (on a
+//! plain Kalman filter's estimates) while it may be needed. The estimate applied is the lift's
+//! while [`RbfDisturbanceObserver::measurement_noise_ratio`] is at most 1, that is while the
+//! noise the raw residual carries from its two measured poses, `2 s_p^2` per axis, is no larger
+//! than the model's one-step position error variance from the model file; above 1 it is the
+//! filter's. The filter's observer runs through the first window (until the ratio is known) and
+//! while the ratio is above 1; at or below 1 it pauses, so that a noise-free run pays for it
+//! only over its first window, and when the ratio rises above 1 again it starts afresh and its
+//! estimate is applied once it has run a window of its own (the lift's until then). Why: the lift's residual passes the sensor's noise straight
 //! into the network, so its noise band grows with the noise and a disturbance under it is
 //! never significant; the filter's residual holds a fraction of that noise but lags a fast
 //! drift by the filter's time constant. The ratio is measured, not set: on noise-free runs the
@@ -17,8 +20,7 @@
 //! and the run is the lift's to the bit (a run that diverges, far off its path, can read its
 //! jerk as noise). Until the spread's window is full, and for a model file without a residual
 //! covariance, the lift's is applied (without the covariance the filter's observer is not
-//! built). Neither observer's learning depends on which estimate is applied, so a change of
-//! source is no transient.
+//! built). Neither observer's learning depends on which estimate is applied.
 
 use crate::error::TrackingError;
 use crate::estimated_residual::EstimatedResidualObserver;
@@ -45,6 +47,15 @@ pub struct AutoResidualObserver {
     estimate: Option<EstimatedResidualObserver>,
     /// The filter's observer's estimate of the step, before the choice.
     filtered: Vec<f64>,
+    /// The lift's `measurement_noise_ratio` after the last step.
+    ratio: Option<f64>,
+    /// Whether the filter's observer ran at the last step, and how many steps it has run
+    /// since it (re)started.
+    filter_running: bool,
+    filter_steps: usize,
+    /// Steps the filter's observer runs before its estimate is applied: the noise spread's
+    /// window, the time the lift's observer takes to trust its ratio.
+    warm_up: usize,
     applied: AppliedResidual,
     /// Steps whose applied estimate was the filter's, and all steps, since the last reset.
     estimate_steps: usize,
@@ -65,6 +76,7 @@ impl AutoResidualObserver {
         model: Arc<dyn LiftedModel>,
     ) -> Result<Self, TrackingError> {
         let channels = lift.output_dim;
+        let warm_up = lift.noise_band.window;
         let lift = RbfDisturbanceObserver::new(lift, Arc::clone(&model))?;
         let estimate = if model.process_noise().is_some() {
             Some(EstimatedResidualObserver::new(
@@ -80,6 +92,10 @@ impl AutoResidualObserver {
             lift,
             estimate,
             filtered: vec![0.0; channels],
+            ratio: None,
+            filter_running: false,
+            filter_steps: 0,
+            warm_up,
             applied: AppliedResidual::Lift,
             estimate_steps: 0,
             steps: 0,
@@ -89,6 +105,11 @@ impl AutoResidualObserver {
     /// The residual whose estimate the last step applied.
     pub fn applied(&self) -> AppliedResidual {
         self.applied
+    }
+
+    /// Whether the filter's observer ran at the last step.
+    pub fn filter_running(&self) -> bool {
+        self.filter_running
     }
 
     /// `(steps that applied the filter's estimate, steps)` since the last reset.
@@ -132,28 +153,35 @@ impl Observer for AutoResidualObserver {
                 got: estimate.len(),
             }));
         }
-        // Both learn at every step, whichever estimate is applied.
+        // The filter's observer runs while the ratio is unknown (the first window) or above
+        // 1; below, it pauses, and it starts afresh when the ratio rises above 1 again.
+        let run_filter = self.estimate.is_some() && self.ratio.is_none_or(|ratio| ratio > 1.0);
+        if run_filter && !self.filter_running {
+            if let Some(observer) = self.estimate.as_mut() {
+                observer.reset();
+            }
+            self.filter_steps = 0;
+        }
+        self.filter_running = run_filter;
         let lift = self.lift.observe_into(step, estimate);
-        let filtered = self
-            .estimate
-            .as_mut()
-            .map(|observer| observer.observe_into(step, &mut self.filtered));
+        let filtered = match self.estimate.as_mut() {
+            Some(observer) if run_filter => {
+                self.filter_steps += 1;
+                Some(observer.observe_into(step, &mut self.filtered))
+            }
+            _ => None,
+        };
         lift?;
         self.steps += 1;
-        let noisy = self
-            .lift
-            .measurement_noise_ratio()
-            .is_some_and(|ratio| ratio > 1.0);
-        if !noisy {
+        self.ratio = self.lift.measurement_noise_ratio();
+        let noisy = self.ratio.is_some_and(|ratio| ratio > 1.0);
+        let Some(filtered) = filtered.filter(|_| noisy && self.filter_steps >= self.warm_up) else {
             self.applied = AppliedResidual::Lift;
             return Ok(());
-        }
-        // Noise-dominated: the filter's estimate, or its error (the caller keeps the last
-        // estimate and logs it). A ratio is known only with the model's covariance, so the
-        // filter's observer is there.
-        if let Some(result) = filtered {
-            result?;
-        }
+        };
+        // Noise-dominated and the filter warmed up: its estimate, or its error (the caller
+        // keeps the last estimate and logs it).
+        filtered?;
         estimate.copy_from_slice(&self.filtered);
         self.applied = AppliedResidual::Estimate;
         self.estimate_steps += 1;
@@ -166,6 +194,9 @@ impl Observer for AutoResidualObserver {
             observer.reset();
         }
         self.filtered.fill(0.0);
+        self.ratio = None;
+        self.filter_running = false;
+        self.filter_steps = 0;
         self.applied = AppliedResidual::Lift;
         self.estimate_steps = 0;
         self.steps = 0;

@@ -75,6 +75,18 @@ fn observer_on(residual: ResidualSource, model: MatrixModel) -> Box<dyn Observer
 /// model's step plus `drift` per step and is measured with Gaussian noise of `noise` on x
 /// and y (a tenth of it in radians on the yaw). Returns the estimates applied.
 fn drive(observer: &mut dyn Observer, drift: [f64; 3], noise: f64, steps: usize) -> Vec<[f64; 3]> {
+    drive_with_noise(observer, drift, &|_| noise, steps, &mut |_| {})
+}
+
+/// [`drive`] with the noise's standard deviation `noise(k)` at step `k` (the same draws),
+/// `inspect` called with the observer after each step.
+fn drive_with_noise<O: Observer + ?Sized>(
+    observer: &mut O,
+    drift: [f64; 3],
+    noise: &dyn Fn(usize) -> f64,
+    steps: usize,
+    inspect: &mut dyn FnMut(&O),
+) -> Vec<[f64; 3]> {
     let mut rng = ChaCha8Rng::seed_from_u64(41);
     let mut gaussian = move || -> f64 { (0..12).map(|_| rng.random::<f64>()).sum::<f64>() - 6.0 };
     let command = Command::new(5.0, 0.0);
@@ -88,6 +100,7 @@ fn drive(observer: &mut dyn Observer, drift: [f64; 3], noise: f64, steps: usize)
             truth.y + drift[1],
             truth.yaw + drift[2],
         );
+        let noise = noise(k);
         let next_measured = Pose::new(
             next_truth.x + noise * gaussian(),
             next_truth.y + noise * gaussian(),
@@ -114,6 +127,7 @@ fn drive(observer: &mut dyn Observer, drift: [f64; 3], noise: f64, steps: usize)
         observer
             .observe_into(&step, &mut estimate)
             .expect("observe");
+        inspect(observer);
         estimates.push([estimate[0], estimate[1], estimate[2]]);
         truth = next_truth;
         measured = next_measured;
@@ -308,4 +322,53 @@ fn auto_applies_the_lifts_estimate_noise_free_and_the_filters_under_noise() {
     let auto = drive(&mut *observer(ResidualSource::Auto), drift, 0.01, 300);
     assert_eq!(auto, lift);
     assert!(auto_on(model()).estimate_observer().is_none());
+}
+
+/// Noise that appears in the middle of a run: the filter's observer pauses once the first
+/// window shows a noise-free sensor, starts afresh when the noise shows, and its estimate is
+/// applied only after it has run a window of its own; until then the lift's, bit for bit.
+#[test]
+fn auto_restarts_the_filter_when_noise_appears() {
+    let drift = [0.0, 0.003, 0.0];
+    let noise = |k: usize| if k < 100 { 0.0 } else { 0.01 };
+    let lift = drive_with_noise(
+        &mut *observer_on(ResidualSource::Lift, model_with_error()),
+        drift,
+        &noise,
+        400,
+        &mut |_| {},
+    );
+    let mut auto = auto_on(model_with_error());
+    let mut states = Vec::with_capacity(400);
+    let chosen = drive_with_noise(&mut auto, drift, &noise, 400, &mut |observer| {
+        states.push((observer.filter_running(), observer.applied()));
+    });
+    // The first window: the filter runs; then it pauses, noise-free.
+    assert!(states[..52].iter().all(|&(running, _)| running));
+    let paused = states
+        .iter()
+        .position(|&(running, _)| !running)
+        .expect("a pause");
+    assert_eq!(paused, 53);
+    // It starts again once the noise dominates the window's median, some 25 noisy steps in.
+    let restart = paused
+        + states[paused..]
+            .iter()
+            .position(|&(running, _)| running)
+            .expect("a restart");
+    assert!((110..=140).contains(&restart), "restarted at {restart}");
+    // Its estimate is applied after a window of its own (50 steps), the lift's before, bit
+    // for bit.
+    let first = states
+        .iter()
+        .position(|&(_, applied)| applied == AppliedResidual::Estimate)
+        .expect("the filter's estimate applied");
+    assert_eq!(first, restart + 49);
+    assert_eq!(chosen[..first], lift[..first]);
+    assert!(
+        states[first..]
+            .iter()
+            .all(|&(running, applied)| running && applied == AppliedResidual::Estimate)
+    );
+    assert_eq!(auto.estimate_share(), (400 - first, 400));
 }
