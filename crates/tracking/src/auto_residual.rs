@@ -8,19 +8,23 @@
 //! while [`RbfDisturbanceObserver::measurement_noise_ratio`] is at most 1, that is while the
 //! noise the raw residual carries from its two measured poses, `2 s_p^2` per axis, is no larger
 //! than the model's one-step position error variance from the model file; above 1 it is the
-//! filter's. The filter's observer runs through the first window (until the ratio is known) and
-//! while the ratio is above 1; at or below 1 it pauses, so that a noise-free run pays for it
-//! only over its first window, and when the ratio rises above 1 again it starts afresh and its
-//! estimate is applied once it has run a window of its own (the lift's until then). Why: the lift's residual passes the sensor's noise straight
-//! into the network, so its noise band grows with the noise and a disturbance under it is
-//! never significant; the filter's residual holds a fraction of that noise but lags a fast
-//! drift by the filter's time constant. The ratio is measured, not set: on noise-free runs the
-//! measured poses' third differences are the path's jerk and the drift's (tenths of a
-//! millimetre against the model's millimetre), so the lift's estimate is applied at every step
-//! and the run is the lift's to the bit (a run that diverges, far off its path, can read its
-//! jerk as noise). Until the spread's window is full, and for a model file without a residual
-//! covariance, the lift's is applied (without the covariance the filter's observer is not
-//! built). Neither observer's learning depends on which estimate is applied.
+//! filter's.
+//!
+//! Why: the lift's residual passes the sensor's noise straight into the network, so its noise
+//! band grows with the noise and a disturbance under it is never significant; the filter's
+//! residual holds a fraction of that noise but lags a fast drift by the filter's time constant.
+//! The ratio is measured, not set: on noise-free runs the measured poses' third differences are
+//! the path's jerk and the drift's (tenths of a millimetre against the model's millimetre), so
+//! the lift's estimate is applied at every step and the run is the lift's to the bit (a run
+//! that diverges, far off its path, can read its jerk as noise). Until the spread's window is
+//! full, and for a model file without a residual covariance, the lift's is applied (without the
+//! covariance the filter's observer is not built).
+//!
+//! The filter's observer runs through the first window (until the ratio is known) and while the
+//! ratio is above 1; at or below 1 it pauses, so that a noise-free run pays for it only over its
+//! first window, and when the ratio rises above 1 again it starts afresh and its estimate is
+//! applied once it has run a window of its own (the lift's until then). Neither observer's
+//! learning depends on which estimate is applied.
 
 use crate::error::TrackingError;
 use crate::estimated_residual::EstimatedResidualObserver;
