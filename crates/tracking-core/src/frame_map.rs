@@ -57,6 +57,34 @@ pub enum FrameEntry {
     },
 }
 
+impl FrameEntry {
+    /// The coordinates an entry names with their scales: two for a position, a vector or a
+    /// heading (`(x, y)`, `(cos, sin)`), one for an angle.
+    fn coordinates(&self) -> ([(usize, f64); 2], usize) {
+        match *self {
+            FrameEntry::Position {
+                x,
+                y,
+                x_scale,
+                y_scale,
+            }
+            | FrameEntry::Vector {
+                x,
+                y,
+                x_scale,
+                y_scale,
+            }
+            | FrameEntry::Heading {
+                cos: x,
+                sin: y,
+                cos_scale: x_scale,
+                sin_scale: y_scale,
+            } => ([(x, x_scale), (y, y_scale)], 2),
+            FrameEntry::Angle { index, scale } => ([(index, scale), (index, scale)], 1),
+        }
+    }
+}
+
 /// The map of a lifted state between frames: every coordinate not named by an entry is
 /// frame-free (inputs, their delays and filters, the constant, outputs beyond the pose).
 #[derive(Debug, Clone, PartialEq)]
@@ -106,29 +134,8 @@ impl FrameMap {
     pub fn new(dim: usize, entries: Vec<FrameEntry>) -> Result<Self, CoreError> {
         let mut seen = vec![false; dim];
         for entry in &entries {
-            let coordinates: &[(usize, f64)] = &match *entry {
-                FrameEntry::Position {
-                    x,
-                    y,
-                    x_scale,
-                    y_scale,
-                }
-                | FrameEntry::Vector {
-                    x,
-                    y,
-                    x_scale,
-                    y_scale,
-                }
-                | FrameEntry::Heading {
-                    cos: x,
-                    sin: y,
-                    cos_scale: x_scale,
-                    sin_scale: y_scale,
-                } => [(x, x_scale), (y, y_scale)],
-                FrameEntry::Angle { index, scale } => [(index, scale), (index, scale)],
-            };
-            let single = matches!(entry, FrameEntry::Angle { .. });
-            for &(index, scale) in &coordinates[..if single { 1 } else { 2 }] {
+            let (coordinates, count) = entry.coordinates();
+            for &(index, scale) in &coordinates[..count] {
                 if index >= dim || seen[index] {
                     return Err(CoreError::Dimension {
                         what: "frame map index (inside the lifted state, named once)",
@@ -162,11 +169,9 @@ impl FrameMap {
     /// moves with the frame.
     pub fn with_input_only(mut self, input_only: Vec<usize>) -> Result<Self, CoreError> {
         let moved = |index: usize| {
-            self.entries.iter().any(|entry| match *entry {
-                FrameEntry::Position { x, y, .. }
-                | FrameEntry::Vector { x, y, .. }
-                | FrameEntry::Heading { cos: x, sin: y, .. } => index == x || index == y,
-                FrameEntry::Angle { index: i, .. } => index == i,
+            self.entries.iter().any(|entry| {
+                let (coordinates, count) = entry.coordinates();
+                coordinates[..count].iter().any(|&(i, _)| i == index)
             })
         };
         if let Some(&bad) = input_only.iter().find(|&&i| i >= self.dim || moved(i)) {
@@ -213,35 +218,21 @@ impl FrameMap {
         let (sin, cos) = motion.yaw.sin_cos();
         let frame = PoseFrame::new(motion);
         for entry in &self.entries {
-            match *entry {
-                FrameEntry::Position {
-                    x,
-                    y,
-                    x_scale,
-                    y_scale,
-                } => {
+            // An angle names its one coordinate as `x` (and again as `y`).
+            let ([(x, x_scale), (y, y_scale)], _) = entry.coordinates();
+            match entry {
+                FrameEntry::Position { .. } => {
                     let moved = frame.to_frame(Pose::new(z[x] * x_scale, z[y] * y_scale, 0.0));
                     z[x] = moved.x / x_scale;
                     z[y] = moved.y / y_scale;
                 }
-                FrameEntry::Vector {
-                    x,
-                    y,
-                    x_scale,
-                    y_scale,
-                }
-                | FrameEntry::Heading {
-                    cos: x,
-                    sin: y,
-                    cos_scale: x_scale,
-                    sin_scale: y_scale,
-                } => {
+                FrameEntry::Vector { .. } | FrameEntry::Heading { .. } => {
                     let (rx, ry) = (z[x] * x_scale, z[y] * y_scale);
                     z[x] = (cos * rx + sin * ry) / x_scale;
                     z[y] = (-sin * rx + cos * ry) / y_scale;
                 }
-                FrameEntry::Angle { index, scale } => {
-                    z[index] = (z[index] * scale - motion.yaw) / scale;
+                FrameEntry::Angle { .. } => {
+                    z[x] = (z[x] * x_scale - motion.yaw) / x_scale;
                 }
             }
         }
@@ -321,31 +312,12 @@ impl FrameMap {
         }
         let (sin, cos) = motion.yaw.sin_cos();
         for entry in &self.entries {
-            match *entry {
-                FrameEntry::Position {
-                    x,
-                    y,
-                    x_scale,
-                    y_scale,
-                }
-                | FrameEntry::Vector {
-                    x,
-                    y,
-                    x_scale,
-                    y_scale,
-                }
-                | FrameEntry::Heading {
-                    cos: x,
-                    sin: y,
-                    cos_scale: x_scale,
-                    sin_scale: y_scale,
-                } => {
-                    jacobian[(x, x)] = cos;
-                    jacobian[(x, y)] = sin * y_scale / x_scale;
-                    jacobian[(y, x)] = -sin * x_scale / y_scale;
-                    jacobian[(y, y)] = cos;
-                }
-                FrameEntry::Angle { .. } => {}
+            // Positions, vectors and headings turn alike; an angle's derivative is 1.
+            if let ([(x, x_scale), (y, y_scale)], 2) = entry.coordinates() {
+                jacobian[(x, x)] = cos;
+                jacobian[(x, y)] = sin * y_scale / x_scale;
+                jacobian[(y, x)] = -sin * x_scale / y_scale;
+                jacobian[(y, y)] = cos;
             }
         }
         Ok(())
