@@ -26,20 +26,11 @@ pub enum ObserverError {
     Core(#[from] CoreError),
 }
 
-/// Checks a length.
+/// Checks a length, as the core's [`tracking_core::check_len`], in this crate's error.
 pub(crate) fn check_len(
     what: &'static str,
     expected: usize,
     got: usize,
 ) -> Result<(), ObserverError> {
-    if expected == got {
-        Ok(())
-    } else {
-        Err(CoreError::Dimension {
-            what,
-            expected,
-            got,
-        }
-        .into())
-    }
+    Ok(tracking_core::check_len(what, expected, got)?)
 }

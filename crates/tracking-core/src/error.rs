@@ -49,6 +49,23 @@ pub enum CoreError {
     },
 }
 
+/// Checks that a length `got` is the `expected` one.
+///
+/// # Errors
+/// [`CoreError::Dimension`] naming `what`.
+#[inline]
+pub fn check_len(what: &'static str, expected: usize, got: usize) -> Result<(), CoreError> {
+    if expected == got {
+        Ok(())
+    } else {
+        Err(CoreError::Dimension {
+            what,
+            expected,
+            got,
+        })
+    }
+}
+
 /// Checks that every value of `values` is finite.
 ///
 /// # Errors

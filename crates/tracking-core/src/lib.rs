@@ -30,7 +30,7 @@ mod third_difference;
 mod traits;
 
 pub use data::{Dataset, Run, Window};
-pub use error::{CoreError, DynError, check_finite};
+pub use error::{CoreError, DynError, check_finite, check_len};
 pub use frame_map::{FrameEntry, FrameMap};
 pub use input::{Command, InputBounds, InputTransform, LinearInputConstraint};
 pub use lifted::{LiftedMatrices, LiftedState, output_covariance};

@@ -7,7 +7,7 @@
 //! order), which is the order the fit's rollout has always used: callers that switch to this
 //! type keep their numbers.
 
-use crate::error::{CoreError, check_finite};
+use crate::error::{CoreError, check_finite, check_len};
 use faer::linalg::matmul::matmul;
 use faer::{Accum, ColMut, ColRef, Mat, MatRef, get_global_parallelism};
 
@@ -261,18 +261,6 @@ pub fn output_covariance(c: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Result<Mat<f
         }
         sum
     }))
-}
-
-fn check_len(what: &'static str, expected: usize, got: usize) -> Result<(), CoreError> {
-    if expected == got {
-        Ok(())
-    } else {
-        Err(CoreError::Dimension {
-            what,
-            expected,
-            got,
-        })
-    }
 }
 
 fn check_matrix_finite(what: &'static str, matrix: MatRef<'_, f64>) -> Result<(), CoreError> {

@@ -150,13 +150,7 @@ impl Observer for AutoResidualObserver {
         step: &ObservedStep<'_>,
         estimate: &mut [f64],
     ) -> Result<(), DynError> {
-        if estimate.len() != self.filtered.len() {
-            return Err(Box::new(tracking_core::CoreError::Dimension {
-                what: "observer estimate",
-                expected: self.filtered.len(),
-                got: estimate.len(),
-            }));
-        }
+        tracking_core::check_len("observer estimate", self.filtered.len(), estimate.len())?;
         // The filter's observer runs while the ratio is unknown (the first window) or above
         // 1; below, it pauses, and it starts afresh when the ratio rises above 1 again.
         let run_filter = self.estimate.is_some() && self.ratio.is_none_or(|ratio| ratio > 1.0);

@@ -206,13 +206,7 @@ impl Observer for EstimatedResidualObserver {
         step: &ObservedStep<'_>,
         estimate: &mut [f64],
     ) -> Result<(), DynError> {
-        if estimate.len() != self.applied.len() {
-            return Err(Box::new(tracking_core::CoreError::Dimension {
-                what: "observer estimate",
-                expected: self.applied.len(),
-                got: estimate.len(),
-            }));
-        }
+        tracking_core::check_len("observer estimate", self.applied.len(), estimate.len())?;
         self.fill_window(step)?;
         let predicted = if self.has_previous {
             Some(self.predicted_pose(step.command))
