@@ -1257,6 +1257,22 @@ mod tests {
     }
 
     #[test]
+    fn the_shipped_case_folders_read_and_the_cases_beyond_the_suite_tune_nothing() {
+        let scenarios = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/scenarios");
+        let suite = read_case_folder(&scenarios.join("robustness")).unwrap();
+        let beyond = read_case_folder(&scenarios.join("beyond_suite")).unwrap();
+        assert!(suite.iter().any(|case| case.case.tuning));
+        assert!(beyond.iter().all(|case| !case.case.tuning));
+        // No case beyond the suite repeats one of the suite's names.
+        for case in &beyond {
+            assert!(
+                suite.iter().all(|s| s.name() != case.name()),
+                "{}",
+                case.name()
+            );
+        }
+    }
+    #[test]
     fn min_gap_share_counts_intervals_at_sigma() {
         use tracking::runner::StepRecord;
         use tracking::tracking_core::{Command, Pose};
