@@ -6,13 +6,13 @@ use crate::deviation::DeviationMeasure;
 use crate::error::TriggerError;
 use crate::horizon::{HorizonPolicy, TerminalRegion};
 use crate::noise::{
-    Covariance3, DEFAULT_SPREAD_WINDOW, MeasurementNoise, NoiseSpreadEstimator, PredictionNoise,
-    chi_square_quantile, normalised_deviation, path_frame_deviation,
+    Covariance3, DEFAULT_SPREAD_WINDOW, MeasurementNoise, PredictionNoise, chi_square_quantile,
+    normalised_deviation, path_frame_deviation,
 };
 use crate::threshold::{ThresholdRule, TriggerThreshold};
 use serde::{Deserialize, Serialize};
 use std::time::Duration;
-use tracking_core::CoreError;
+use tracking_core::{CoreError, PoseNoiseSpread};
 use tracking_core::{
     PlanStatus, Planner, RecedingHorizon, ScheduleContext, ScheduleDecision, SolveFailure,
     SolveInfo, SolveMethod, SolveReason, SolveSchedule,
@@ -238,7 +238,7 @@ pub struct ApetSchedule {
     config: ApetConfig,
     policy: HorizonPolicy,
     noise: PredictionNoise,
-    spread: NoiseSpreadEstimator,
+    spread: PoseNoiseSpread,
     quantile: f64,
     failed_horizon: Option<usize>,
     pending: Option<PendingSolve>,
@@ -305,7 +305,7 @@ impl ApetSchedule {
             config,
             policy,
             noise,
-            spread: NoiseSpreadEstimator::new(DEFAULT_SPREAD_WINDOW),
+            spread: PoseNoiseSpread::new(DEFAULT_SPREAD_WINDOW),
             quantile,
             failed_horizon: None,
             pending: None,
@@ -334,7 +334,7 @@ impl ApetSchedule {
     /// (`None` before the fourth measured pose), or the fixed ones of the configuration.
     pub fn measurement_noise(&mut self) -> Option<(f64, f64)> {
         match self.config.measurement_noise {
-            MeasurementNoise::Estimated => self.spread.std_devs(),
+            MeasurementNoise::Estimated => self.spread.pooled_std_devs(),
             MeasurementNoise::Fixed { position, heading } => Some((position, heading)),
         }
     }

@@ -8,7 +8,7 @@
 //!   (Euclidean, weighted, lateral and heading in the path frame, or those normalised by
 //!   their noise-only covariance);
 //! - [`ThresholdRule`]: a chi-square quantile for the normalised deviation (default) or the
-//!   paper's eq. (37); [`PredictionNoise`], [`NoiseSpreadEstimator`],
+//!   paper's eq. (37); [`PredictionNoise`],
 //!   [`normalised_deviation`], [`chi_square_quantile`]: the noise statistics behind it, also
 //!   for an estimator's innovation test;
 //! - [`HorizonPolicy`]: the horizon update of eqs. (35), (38), (39), with a floor and growth
@@ -53,8 +53,8 @@ pub use error::TriggerError;
 pub use horizon::{HorizonPolicy, HorizonUpdate, TerminalRegion};
 pub use noise::{
     Covariance3, DEFAULT_SPREAD_WINDOW, MAX_CHI_SQUARE_DOF, MAX_NORMALISED_DIM, MeasurementNoise,
-    NoiseSpreadEstimator, PredictionNoise, chi_square_quantile, chi_square_survival, erfc,
-    measurement_block, normalised_deviation, path_frame_deviation,
+    PredictionNoise, chi_square_quantile, chi_square_survival, erfc, measurement_block,
+    normalised_deviation, path_frame_deviation,
 };
 pub use stability::{CostDecrease, cost_decrease};
 pub use threshold::{

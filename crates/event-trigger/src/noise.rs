@@ -1,7 +1,7 @@
 //! The noise-aware trigger's statistics: a deviation normalised by its noise-only covariance
 //! (`d' S^-1 d`), chi-square tail probabilities and quantiles, the covariance of a stored
-//! prediction's error `j` steps after the solve ([`PredictionNoise`]), and a robust running
-//! estimate of the pose measurement noise ([`NoiseSpreadEstimator`]).
+//! prediction's error `j` steps after the solve ([`PredictionNoise`]); the robust running
+//! estimate of the pose measurement noise it reads is [`tracking_core::PoseNoiseSpread`].
 //!
 //! These are plain functions and types so that any estimator can use them: a Kalman filter
 //! tests its innovation `nu` against `chi_square_quantile(3, alpha)` with
@@ -9,9 +9,7 @@
 
 use crate::error::TriggerError;
 use serde::{Deserialize, Serialize};
-use tracking_core::{
-    Command, CoreError, LiftedModel, PoseThirdDifferences, THIRD_DIFFERENCE_MAD_SCALE, Window,
-};
+use tracking_core::{Command, CoreError, LiftedModel, Window};
 
 /// Largest vector [`normalised_deviation`] takes (stack buffers, no allocation).
 pub const MAX_NORMALISED_DIM: usize = 6;
@@ -198,7 +196,8 @@ pub fn chi_square_quantile(dof: usize, alpha: f64) -> Result<f64, TriggerError> 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub enum MeasurementNoise {
-    /// Estimated online from the measured poses by [`NoiseSpreadEstimator`] (default: the
+    /// Estimated online from the measured poses by [`tracking_core::PoseNoiseSpread`] (the
+    /// median over both position axes; default: the
     /// same setting then serves a noiseless simulation and a 5 cm sensor, and a sensor whose
     /// noise changes).
     #[default]
@@ -226,97 +225,9 @@ impl MeasurementNoise {
     }
 }
 
-/// Number of third differences [`NoiseSpreadEstimator`] keeps by default (5 s at 0.1 s).
+/// Number of third differences the trigger's [`tracking_core::PoseNoiseSpread`] keeps by
+/// default (5 s at 0.1 s).
 pub const DEFAULT_SPREAD_WINDOW: usize = 50;
-
-/// A robust running estimate of the pose measurement noise: the median absolute third
-/// difference of the measured `x`, `y` (pooled) and unwrapped yaw over the last `window`
-/// steps, scaled to a standard deviation for white Gaussian noise. The third difference of a
-/// smooth trajectory is its jerk times `dt^3` (0.07 mm per step for the S-curve at 5 m/s),
-/// so what remains is the noise; the median ignores the few steps a disturbance step or a
-/// kink adds. Buffers are sized at construction: pushing allocates nothing.
-#[derive(Debug, Clone)]
-pub struct NoiseSpreadEstimator {
-    window: usize,
-    chain: PoseThirdDifferences,
-    position: Vec<f64>,
-    heading: Vec<f64>,
-    next: usize,
-    filled: usize,
-    scratch: Vec<f64>,
-}
-
-impl NoiseSpreadEstimator {
-    /// An estimator over the last `window` third differences (at least 1).
-    pub fn new(window: usize) -> Self {
-        let window = window.max(1);
-        Self {
-            window,
-            chain: PoseThirdDifferences::default(),
-            position: vec![0.0; 2 * window],
-            heading: vec![0.0; window],
-            next: 0,
-            filled: 0,
-            scratch: Vec::with_capacity(2 * window),
-        }
-    }
-
-    /// Adds a measured pose `[x, y, yaw]`; a non-finite pose (a dropped measurement)
-    /// restarts the difference chain.
-    pub fn push(&mut self, pose: [f64; 3]) {
-        if let Some(third) = self.chain.push(pose) {
-            self.position[2 * self.next] = third[0].abs();
-            self.position[2 * self.next + 1] = third[1].abs();
-            self.heading[self.next] = third[2].abs();
-            self.next = (self.next + 1) % self.window;
-            self.filled = (self.filled + 1).min(self.window);
-        }
-    }
-
-    /// Third differences seen so far (at most the window).
-    pub fn samples(&self) -> usize {
-        self.filled
-    }
-
-    /// The estimated standard deviations `(position per axis, heading)`, `None` before the
-    /// first third difference.
-    pub fn std_devs(&mut self) -> Option<(f64, f64)> {
-        if self.filled == 0 {
-            return None;
-        }
-        let position = median(&mut self.scratch, &self.position[..2 * self.filled]);
-        let heading = median(&mut self.scratch, &self.heading[..self.filled]);
-        Some((
-            position * THIRD_DIFFERENCE_MAD_SCALE,
-            heading * THIRD_DIFFERENCE_MAD_SCALE,
-        ))
-    }
-
-    /// Forgets every sample.
-    pub fn reset(&mut self) {
-        self.chain.reset();
-        self.next = 0;
-        self.filled = 0;
-    }
-}
-
-/// The median of `values`, sorted in `scratch` (whose capacity is kept).
-fn median(scratch: &mut Vec<f64>, values: &[f64]) -> f64 {
-    scratch.clear();
-    scratch.extend_from_slice(values);
-    let middle = scratch.len() / 2;
-    let (_, upper, _) = scratch.select_nth_unstable_by(middle, f64::total_cmp);
-    let upper = *upper;
-    if scratch.len() % 2 == 1 {
-        upper
-    } else {
-        let lower = scratch[..middle]
-            .iter()
-            .copied()
-            .fold(f64::NEG_INFINITY, f64::max);
-        0.5 * (lower + upper)
-    }
-}
 
 /// A 3 x 3 matrix, row-major, over `(x, y, yaw)`.
 pub type Covariance3 = [f64; 9];
@@ -676,34 +587,6 @@ mod tests {
             normalised_deviation(&[f64::NAN], &[1.0]),
             Err(TriggerError::Core(CoreError::NonFinite { .. }))
         ));
-    }
-
-    #[test]
-    fn spread_estimator_recovers_white_noise_on_a_smooth_path() {
-        // A deterministic pseudo-Gaussian sequence (sum of 12 uniforms) on a circle of radius
-        // 20 m at 5 m/s, position noise 0.02 m, heading noise 0.003 rad.
-        let mut state = 12_345u64;
-        let mut uniform = || {
-            state = state
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
-        let mut gaussian = || (0..12).map(|_| uniform()).sum::<f64>() - 6.0;
-        let mut estimator = NoiseSpreadEstimator::new(400);
-        for k in 0..403 {
-            let angle = 0.025 * k as f64;
-            estimator.push([
-                20.0 * angle.sin() + 0.02 * gaussian(),
-                20.0 * (1.0 - angle.cos()) + 0.02 * gaussian(),
-                angle + 0.003 * gaussian(),
-            ]);
-        }
-        let (position, heading) = estimator.std_devs().unwrap();
-        assert!((position / 0.02 - 1.0).abs() < 0.08, "{position}");
-        assert!((heading / 0.003 - 1.0).abs() < 0.12, "{heading}");
-        estimator.reset();
-        assert_eq!(estimator.std_devs(), None);
     }
 
     #[test]

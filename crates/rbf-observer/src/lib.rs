@@ -51,7 +51,7 @@ pub use compensation::{
 pub use error::ObserverError;
 pub use features::{FEATURE_CLIP, FeatureMap};
 pub use metrics::observer_accuracy;
-pub use noise_band::{NoiseBand, NoiseSource, PoseNoiseSpread, ResidualSpread};
+pub use noise_band::{NoiseBand, NoiseSource, ResidualSpread, pose_std_devs};
 pub use observer::{RbfDisturbanceObserver, RbfObserver, RbfObserverConfig, UpdateLaw};
 pub use rbf::{RbfCentres, RbfLayer, RbfWidths};
 pub use residual::{one_step_prediction, one_step_residual};

@@ -5,7 +5,7 @@
 
 use crate::error::ObserverError;
 use serde::{Deserialize, Serialize};
-use tracking_core::{CoreError, PoseThirdDifferences, THIRD_DIFFERENCE_MAD_SCALE};
+use tracking_core::{CoreError, PoseNoiseSpread, THIRD_DIFFERENCE_MAD_SCALE, median_in};
 
 /// `1 / (Phi^-1(3/4) sqrt(2))`: the median of `|v(k+1) - v(k)|` for white Gaussian `v` of
 /// unit variance is `Phi^-1(3/4) sqrt(2)`.
@@ -161,53 +161,18 @@ fn erfc(x: f64) -> f64 {
     if x >= 0.0 { value } else { 2.0 - value }
 }
 
-/// The running noise spread of measured poses: the median absolute third difference of `x`,
-/// `y` (pooled) and yaw over the last `window` steps, scaled to a standard deviation.
-#[derive(Debug, Clone, PartialEq)]
-pub struct PoseNoiseSpread {
-    chain: PoseThirdDifferences,
-    position: ResidualSpread,
-    heading: ResidualSpread,
-}
-
-impl PoseNoiseSpread {
-    /// A spread over the last `window` third differences.
-    pub fn new(window: usize) -> Self {
-        Self {
-            chain: PoseThirdDifferences::default(),
-            position: ResidualSpread::new(2, window),
-            heading: ResidualSpread::new(1, window),
-        }
-    }
-
-    /// Adds a measured pose `[x, y, yaw]` (a non-finite one restarts the chain).
-    pub fn push(&mut self, pose: [f64; 3]) {
-        if let Some(third) = self.chain.push(pose) {
-            // Stored as "differences" of a running sum so that ResidualSpread's median of
-            // absolute differences is the median of |third difference|.
-            self.position.push_differences(&third[..2]);
-            self.heading.push_differences(&third[2..]);
-        }
-    }
-
-    /// Third differences seen so far.
-    pub fn samples(&self) -> usize {
-        self.heading.samples()
-    }
-
-    /// `(position per axis, heading)` standard deviations, zeros before the first sample.
-    pub fn std_devs(&mut self) -> (f64, f64) {
-        let scale = THIRD_DIFFERENCE_MAD_SCALE / DIFFERENCE_MAD_SCALE;
-        let position = 0.5 * (self.position.spread(0) + self.position.spread(1)) * scale;
-        (position, self.heading.spread(0) * scale)
-    }
-
-    /// Forgets every pose.
-    pub fn reset(&mut self) {
-        self.chain.reset();
-        self.position.reset();
-        self.heading.reset();
-    }
+/// `(position per axis, heading)` standard deviations of the measured poses' noise from
+/// `spread`: the mean of the `x` and `y` medians of its absolute third differences, and the
+/// yaw's, scaled to standard deviations; zeros before the first third difference.
+pub fn pose_std_devs(spread: &mut PoseNoiseSpread) -> (f64, f64) {
+    let Some([x, y, yaw]) = spread.axis_medians() else {
+        return (0.0, 0.0);
+    };
+    // The scaling of the residual spreads, then the ratio of the two scales: the order the
+    // observer's band was chosen with.
+    let scale = THIRD_DIFFERENCE_MAD_SCALE / DIFFERENCE_MAD_SCALE;
+    let position = 0.5 * (x * DIFFERENCE_MAD_SCALE + y * DIFFERENCE_MAD_SCALE) * scale;
+    (position, yaw * DIFFERENCE_MAD_SCALE * scale)
 }
 
 /// The running noise spread of a residual sequence, per channel (see [`NoiseBand`]).
@@ -278,21 +243,7 @@ impl ResidualSpread {
         if self.filled == 0 || channel >= self.differences.len() {
             return 0.0;
         }
-        self.scratch.clear();
-        self.scratch
-            .extend_from_slice(&self.differences[channel][..self.filled]);
-        let middle = self.scratch.len() / 2;
-        let (_, upper, _) = self.scratch.select_nth_unstable_by(middle, f64::total_cmp);
-        let upper = *upper;
-        let median = if self.scratch.len() % 2 == 1 {
-            upper
-        } else {
-            let lower = self.scratch[..middle]
-                .iter()
-                .copied()
-                .fold(f64::NEG_INFINITY, f64::max);
-            0.5 * (lower + upper)
-        };
+        let median = median_in(&mut self.scratch, &self.differences[channel][..self.filled]);
         median * DIFFERENCE_MAD_SCALE
     }
 
@@ -358,30 +309,19 @@ mod tests {
     }
 
     #[test]
-    fn the_pose_spread_recovers_the_sensor_noise_on_a_curve() {
-        let mut state = 7u64;
-        let mut uniform = || {
-            state = state
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
-        let mut gaussian = || (0..12).map(|_| uniform()).sum::<f64>() - 6.0;
-        let mut spread = PoseNoiseSpread::new(400);
-        for k in 0..403 {
-            // A 20 m circle at 5 m/s, 2 cm and 3 mrad of noise.
-            let angle = 0.025 * k as f64;
-            spread.push([
-                20.0 * angle.sin() + 0.02 * gaussian(),
-                20.0 * (1.0 - angle.cos()) + 0.02 * gaussian(),
-                angle + 0.003 * gaussian(),
-            ]);
+    fn the_pose_spread_is_the_mean_of_the_two_axes() {
+        // Poses alternating by +-a about a fixed point have the third difference +-8a (closed
+        // form: 1 + 3 + 3 + 1), so each axis's median |third difference| is 8a.
+        let mut spread = PoseNoiseSpread::new(20);
+        assert_eq!(pose_std_devs(&mut spread), (0.0, 0.0));
+        for k in 0..30 {
+            let sign = if k % 2 == 0 { 1.0 } else { -1.0 };
+            spread.push([1.0 + 0.001 * sign, 2.0 + 0.003 * sign, 0.5 + 0.0002 * sign]);
         }
-        let (position, heading) = spread.std_devs();
-        assert!((position / 0.02 - 1.0).abs() < 0.1, "{position}");
-        assert!((heading / 0.003 - 1.0).abs() < 0.15, "{heading}");
-        spread.reset();
-        assert_eq!(spread.samples(), 0);
+        let (position, heading) = pose_std_devs(&mut spread);
+        let third = THIRD_DIFFERENCE_MAD_SCALE;
+        assert_abs_diff_eq!(position, 0.5 * (0.008 + 0.024) * third, epsilon = 1e-12);
+        assert_abs_diff_eq!(heading, 0.0016 * third, epsilon = 1e-12);
     }
 
     #[test]

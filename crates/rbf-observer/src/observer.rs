@@ -3,12 +3,12 @@
 
 use crate::error::{ObserverError, check_finite, check_len};
 use crate::features::FeatureMap;
-use crate::noise_band::{NoiseBand, NoiseSource, PoseNoiseSpread, ResidualSpread};
+use crate::noise_band::{NoiseBand, NoiseSource, ResidualSpread, pose_std_devs};
 use crate::rbf::{RbfCentres, RbfLayer, RbfWidths};
 use crate::residual::{ResidualScratch, one_step_residual_with};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
-use tracking_core::{CoreError, DynError, LiftedModel, ObservedStep, Observer};
+use tracking_core::{CoreError, DynError, LiftedModel, ObservedStep, Observer, PoseNoiseSpread};
 
 /// How the weights follow the residual of eq. (23). Both are gradient steps on the
 /// instantaneous squared error `1/2 (d_j - w_j' gamma)^2` per output channel `j`, followed by
@@ -422,7 +422,7 @@ impl RbfDisturbanceObserver {
         if self.pose_spread.samples() < self.network.config.noise_band.window || model <= 0.0 {
             return None;
         }
-        let (position, _) = self.pose_spread.std_devs();
+        let (position, _) = pose_std_devs(&mut self.pose_spread);
         Some(2.0 * position * position / model)
     }
 
@@ -486,7 +486,7 @@ impl RbfDisturbanceObserver {
                 }
             }
             NoiseSource::Measurement => {
-                let (position, heading) = self.pose_spread.std_devs();
+                let (position, heading) = pose_std_devs(&mut self.pose_spread);
                 let travelled =
                     (step.measured.x - step.pose.x).hypot(step.measured.y - step.pose.y);
                 let position_band =

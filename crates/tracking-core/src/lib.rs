@@ -41,7 +41,9 @@ pub use receding::{
     StateEstimator, StoredPlan,
 };
 pub use shrinkage::firm_threshold;
-pub use third_difference::{PoseThirdDifferences, THIRD_DIFFERENCE_MAD_SCALE};
+pub use third_difference::{
+    PoseNoiseSpread, PoseThirdDifferences, THIRD_DIFFERENCE_MAD_SCALE, median_in,
+};
 pub use traits::{
     BetweenSolves, ControlContext, ControlOutput, Controller, Fallback, FallbackCause,
     LOCAL_LAW_LOOKAHEAD_S, LOCAL_LAW_MIN_LOOKAHEAD_M, LiftedModel, Model, ObservedStep, Observer,

@@ -7,7 +7,7 @@
 //! `[controller.estimator]` table.
 
 use crate::error::TrackingError;
-use event_trigger::{DEFAULT_SPREAD_WINDOW, NoiseSpreadEstimator};
+use event_trigger::DEFAULT_SPREAD_WINDOW;
 use faer::{Mat, MatMut, MatRef};
 use lifted_estimator::{
     DeviationSource, DisturbanceAdaptation, DisturbanceModel, EstimatorError, FilterSettings,
@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use tracking_core::{
     ControlContext, DynError, FrameEntry, FrameMap, InputTransform, LiftedModel, LiftedState, Pose,
-    StateEstimate, StateEstimator,
+    PoseNoiseSpread, StateEstimate, StateEstimator,
 };
 
 /// Output dimension of the pose `(x, y, yaw)`.
@@ -197,7 +197,7 @@ impl TriggerCovariance {
 #[serde(rename_all = "snake_case")]
 pub enum MeasurementNoiseEstimate {
     /// From the measured poses alone: the median absolute third difference of the last
-    /// 50 poses (`event_trigger::NoiseSpreadEstimator`, as the trigger and the RBF observer
+    /// 50 poses (`tracking_core::PoseNoiseSpread`, as the trigger and the RBF observer
     /// measure the sensor). The third difference of a smooth path is its jerk times `dt^3`,
     /// so neither the model's error nor a disturbance widens it; the filter's own residuals
     /// cannot tell a disturbance from noise, and an `R` learnt from them grows with every
@@ -445,7 +445,7 @@ pub struct KalmanEstimator {
     /// Whether the filter runs from a lift of this run.
     started: bool,
     /// The measured poses' noise spread, when `R` is measured from them.
-    noise_spread: Option<NoiseSpreadEstimator>,
+    noise_spread: Option<PoseNoiseSpread>,
     /// `R` as measured from the poses (diagonal), and the variances it is floored at.
     measured_noise: Mat<f64>,
     noise_floor: [f64; POSE_DIM],
@@ -889,7 +889,7 @@ impl KalmanEstimator {
             n,
             n_d,
             started: false,
-            noise_spread: measures_noise.then(|| NoiseSpreadEstimator::new(DEFAULT_SPREAD_WINDOW)),
+            noise_spread: measures_noise.then(|| PoseNoiseSpread::new(DEFAULT_SPREAD_WINDOW)),
             measured_noise: diagonal(&r0),
             noise_floor: std::array::from_fn(|i| MEASUREMENT_NOISE_FLOOR * output_variance[i]),
             lifted: LiftedState {
@@ -1021,7 +1021,7 @@ impl KalmanEstimator {
         if spread.samples() < NOISE_SPREAD_MIN_SAMPLES {
             return Ok(());
         }
-        let Some((position, heading)) = spread.std_devs() else {
+        let Some((position, heading)) = spread.pooled_std_devs() else {
             return Ok(());
         };
         for (i, s) in [position, position, heading].into_iter().enumerate() {
