@@ -53,7 +53,7 @@ pub use error::TriggerError;
 pub use horizon::{HorizonPolicy, HorizonUpdate, TerminalRegion};
 pub use noise::{
     Covariance3, DEFAULT_SPREAD_WINDOW, MAX_CHI_SQUARE_DOF, MAX_NORMALISED_DIM, MeasurementNoise,
-    PredictionNoise, chi_square_quantile, chi_square_survival, erfc, measurement_block,
+    PredictionNoise, chi_square_quantile, chi_square_survival, measurement_block,
     normalised_deviation, path_frame_deviation,
 };
 pub use stability::{CostDecrease, cost_decrease};

@@ -9,7 +9,7 @@
 
 use crate::error::TriggerError;
 use serde::{Deserialize, Serialize};
-use tracking_core::{Command, CoreError, LiftedModel, Window};
+use tracking_core::{Command, CoreError, LiftedModel, Window, erfc};
 
 /// Largest vector [`normalised_deviation`] takes (stack buffers, no allocation).
 pub const MAX_NORMALISED_DIM: usize = 6;
@@ -84,23 +84,6 @@ pub fn normalised_deviation(deviation: &[f64], covariance: &[f64]) -> Result<f64
         statistic += solved[i] * solved[i];
     }
     Ok(statistic)
-}
-
-/// The complementary error function, `erfc(x) = 2/sqrt(pi) int_x^inf e^(-t^2) dt`, by the
-/// Chebyshev fit of W. J. Cody's form (fractional error below 1.2e-7 everywhere).
-pub fn erfc(x: f64) -> f64 {
-    let z = x.abs();
-    let t = 1.0 / (1.0 + 0.5 * z);
-    let polynomial = -z * z - 1.265_512_23
-        + t * (1.000_023_68
-            + t * (0.374_091_96
-                + t * (0.096_784_18
-                    + t * (-0.186_288_06
-                        + t * (0.278_868_07
-                            + t * (-1.135_203_98
-                                + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
-    let value = t * polynomial.exp();
-    if x >= 0.0 { value } else { 2.0 - value }
 }
 
 /// Largest number of degrees of freedom [`chi_square_survival`] takes.
@@ -565,9 +548,6 @@ mod tests {
         );
         assert!(chi_square_quantile(2, 0.0).is_err());
         assert!(chi_square_quantile(13, 0.1).is_err());
-        assert_abs_diff_eq!(erfc(0.0), 1.0, epsilon = 1e-7);
-        assert_abs_diff_eq!(erfc(1.0), 0.157_299_207_050_285_1, epsilon = 1e-7);
-        assert_abs_diff_eq!(erfc(-1.0), 1.842_700_792_949_715, epsilon = 1e-7);
     }
 
     #[test]

@@ -5,7 +5,7 @@
 
 use crate::error::ObserverError;
 use serde::{Deserialize, Serialize};
-use tracking_core::{CoreError, PoseNoiseSpread, THIRD_DIFFERENCE_MAD_SCALE, median_in};
+use tracking_core::{CoreError, PoseNoiseSpread, THIRD_DIFFERENCE_MAD_SCALE, erfc, median_in};
 
 /// `1 / (Phi^-1(3/4) sqrt(2))`: the median of `|v(k+1) - v(k)|` for white Gaussian `v` of
 /// unit variance is `Phi^-1(3/4) sqrt(2)`.
@@ -143,22 +143,6 @@ impl NoiseBand {
         let step = step.clamp(0.0, 1.999);
         noise * (step / (2.0 - step) * passed).sqrt()
     }
-}
-
-/// The complementary error function (Chebyshev fit, fractional error below 1.2e-7).
-fn erfc(x: f64) -> f64 {
-    let z = x.abs();
-    let t = 1.0 / (1.0 + 0.5 * z);
-    let polynomial = -z * z - 1.265_512_23
-        + t * (1.000_023_68
-            + t * (0.374_091_96
-                + t * (0.096_784_18
-                    + t * (-0.186_288_06
-                        + t * (0.278_868_07
-                            + t * (-1.135_203_98
-                                + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
-    let value = t * polynomial.exp();
-    if x >= 0.0 { value } else { 2.0 - value }
 }
 
 /// `(position per axis, heading)` standard deviations of the measured poses' noise from

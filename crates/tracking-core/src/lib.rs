@@ -20,6 +20,7 @@
 mod data;
 mod error;
 mod frame_map;
+mod gaussian;
 mod input;
 mod lifted;
 mod matrix_model;
@@ -32,6 +33,7 @@ mod traits;
 pub use data::{Dataset, Run, Window};
 pub use error::{CoreError, DynError, check_finite, check_len};
 pub use frame_map::{FrameEntry, FrameMap};
+pub use gaussian::erfc;
 pub use input::{Command, InputBounds, InputTransform, LinearInputConstraint};
 pub use lifted::{LiftedMatrices, LiftedState, output_covariance};
 pub use matrix_model::{LiftFn, MatrixModel};
