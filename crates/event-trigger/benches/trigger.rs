@@ -2,57 +2,19 @@
 //! stored-plan lookup), against a planner that returns a fixed 20-step plan instantly.
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use event_trigger::{ApetConfig, TerminalRegion, apet_mpc};
+use event_trigger::{ApetConfig, apet_mpc};
 use std::hint::black_box;
 use std::time::Duration;
-use tracking_core::{
-    Command, ControlContext, Controller, DynError, InputBounds, Plan, PlanRequest, PlanStatus,
-    Planner, Pose, ReferenceSample, Window,
-};
+use tracking_core::{Command, ControlContext, Controller, ReferenceSample, Window};
 
-struct StraightPlanner;
-
-impl Planner for StraightPlanner {
-    fn max_horizon(&self) -> usize {
-        20
-    }
-    fn bounds(&self) -> InputBounds {
-        InputBounds::default()
-    }
-    fn plan(&mut self, request: &PlanRequest<'_>) -> Result<Plan, DynError> {
-        let pose = request
-            .window
-            .current()
-            .and_then(Pose::from_slice)
-            .ok_or("no pose")?;
-        Ok(Plan {
-            commands: vec![Command::new(5.0, 0.0); request.horizon],
-            predicted: (1..=request.horizon)
-                .map(|i| Pose::new(pose.x + 0.5 * i as f64, pose.y, pose.yaw))
-                .collect(),
-            cost: 1.0,
-            status: PlanStatus::Solved,
-            method: tracking_core::SolveMethod::Direct,
-            solve_time: Duration::ZERO,
-        })
-    }
-}
+#[path = "../tests/support/mod.rs"]
+mod support;
+use support::{TERMINAL, TruthPlanner, reference_from};
 
 fn bench_step(c: &mut Criterion) {
-    let reference: Vec<ReferenceSample> = (0..60)
-        .map(|s| ReferenceSample {
-            t: s as f64 * 0.1,
-            pose: Pose::new(0.5 * s as f64, 0.0, 0.0),
-            command: Command::new(5.0, 0.0),
-            curvature: 0.0,
-        })
-        .collect();
-    let terminal = TerminalRegion {
-        weight: [0.5; 3],
-        radius: 0.05,
-    };
+    let reference = reference_from(0, 60);
     let mut apet =
-        apet_mpc(StraightPlanner, ApetConfig::default(), terminal, 0).expect("valid config");
+        apet_mpc(TruthPlanner, ApetConfig::default(), TERMINAL, 0).expect("valid config");
     let start = vec![vec![0.0, 0.0, 0.0]];
     fn context<'a>(
         step: usize,

@@ -13,12 +13,12 @@ use std::time::Duration;
 use tracking_core::CoreError;
 use tracking_core::{
     Command, ControlContext, ControlOutput, Controller, DynError, Fallback, FallbackCause,
-    InputBounds, Model, Plan, PlanRequest, PlanStatus, Planner, Pose, ReferenceSample, Run,
-    SolveFailure, SolveReason, Window,
+    InputBounds, Model, Plan, PlanRequest, PlanStatus, Planner, Pose, Run, SolveFailure,
+    SolveReason, Window,
 };
 
-/// Distance travelled per control step, m (5 m/s at 0.1 s).
-const STEP_LENGTH: f64 = 0.5;
+mod support;
+use support::{STEP_LENGTH, TERMINAL, TruthPlanner, reference_from};
 
 /// A planner whose plan from pose `p` predicts a straight run along +x,
 /// `y*(k + i) = p + (i STEP_LENGTH, 0, 0)`, with commands `(5, 0.01 i + 0.1 j)` for solve `j`
@@ -97,18 +97,6 @@ impl Planner for MockPlanner {
     }
 }
 
-/// The straight reference `y = 0` along +x at `STEP_LENGTH` per step, from step `k` on.
-fn reference_from(k: usize, samples: usize) -> Vec<ReferenceSample> {
-    (k..k + samples)
-        .map(|s| ReferenceSample {
-            t: s as f64 * 0.1,
-            pose: Pose::new(s as f64 * STEP_LENGTH, 0.0, 0.0),
-            command: Command::new(5.0, 0.0),
-            curvature: 0.0,
-        })
-        .collect()
-}
-
 /// Drives `controller` for `steps` steps; the measured pose at step `k` is on the reference
 /// shifted sideways by `offset(k)`. Returns the outputs.
 fn drive(
@@ -117,28 +105,43 @@ fn drive(
     offset: impl Fn(usize) -> f64,
     disturbance: Option<&[f64]>,
 ) -> Vec<ControlOutput> {
+    drive_poses(
+        controller,
+        steps,
+        |k| [k as f64 * STEP_LENGTH, offset(k), 0.0],
+        disturbance,
+    )
+}
+
+/// Drives `controller` with the measured pose `pose(k)` and the disturbance estimate
+/// `disturbance` at every step. Returns the outputs.
+fn drive_poses(
+    controller: &mut impl Controller,
+    steps: usize,
+    mut pose: impl FnMut(usize) -> [f64; 3],
+    disturbance: Option<&[f64]>,
+) -> Vec<ControlOutput> {
     let mut previous = Command::new(5.0, 0.0);
-    let mut outputs = Vec::new();
-    for k in 0..steps {
-        let pose = vec![k as f64 * STEP_LENGTH, offset(k), 0.0];
-        let window_outputs = vec![pose];
-        let reference = reference_from(k, 31);
-        let context = ControlContext {
-            step: k,
-            t: k as f64 * 0.1,
-            window: Window {
-                outputs: &window_outputs,
-                inputs: &[],
-            },
-            reference: &reference,
-            disturbance,
-            previous_command: previous,
-        };
-        let output = controller.control(&context);
-        previous = output.command;
-        outputs.push(output);
-    }
-    outputs
+    (0..steps)
+        .map(|k| {
+            let window_outputs = vec![pose(k).to_vec()];
+            let reference = reference_from(k, 31);
+            let context = ControlContext {
+                step: k,
+                t: k as f64 * 0.1,
+                window: Window {
+                    outputs: &window_outputs,
+                    inputs: &[],
+                },
+                reference: &reference,
+                disturbance,
+                previous_command: previous,
+            };
+            let output = controller.control(&context);
+            previous = output.command;
+            output
+        })
+        .collect()
 }
 
 fn solve_steps(outputs: &[ControlOutput]) -> Vec<usize> {
@@ -163,22 +166,37 @@ fn config(lipschitz: f64, epsilon_bar: f64, min_gap: usize, floor: usize) -> Ape
     }
 }
 
-/// The paper's terminal region: `P = diag(0.5, 0.5, 0.5)`, `lambda = 0.05`.
-const TERMINAL: TerminalRegion = TerminalRegion {
-    weight: [0.5; 3],
-    radius: 0.05,
-};
+/// APET-MPC over `planner` with `config` and the paper's terminal region, on windows of the
+/// current pose alone.
+fn apet_over(planner: MockPlanner, config: ApetConfig) -> ApetMpc<MockPlanner> {
+    apet_mpc(planner, config, TERMINAL, 0).unwrap()
+}
+
+/// [`apet_over`] with a fresh [`MockPlanner`] of `N_0 = max_horizon`.
+fn mock_apet(max_horizon: usize, config: ApetConfig) -> ApetMpc<MockPlanner> {
+    apet_over(MockPlanner::new().with_max_horizon(max_horizon), config)
+}
+
+/// The horizon of every solve in the trigger log.
+fn solve_horizons(apet: &ApetMpc<MockPlanner>) -> Vec<usize> {
+    apet.schedule()
+        .triggers()
+        .iter()
+        .map(|r| r.horizon)
+        .collect()
+}
+
+/// Whether every solve after the first in the trigger log was made for `reason`.
+fn later_solves_are_all(apet: &ApetMpc<MockPlanner>, reason: SolveReason) -> bool {
+    apet.schedule().triggers()[1..]
+        .iter()
+        .all(|r| r.reason == reason)
+}
 
 #[test]
 fn threshold_crossing_fires_at_the_right_step() {
     // L_f = 1, eps = 0.01: threshold 0.05 at T = 5, 0.06 at T = 6.
-    let mut apet = apet_mpc(
-        MockPlanner::new().with_max_horizon(20),
-        config(1.0, 0.01, 2, 5),
-        TERMINAL,
-        0,
-    )
-    .unwrap();
+    let mut apet = mock_apet(20, config(1.0, 0.01, 2, 5));
     let offset = |k: usize| match k {
         0..=4 => 0.0,
         5 => 0.049,
@@ -213,21 +231,9 @@ fn lipschitz_above_one_raises_the_threshold() {
     // A constant 0.035 m offset from step 3: T eps = 0.03 fires at T = 3 for L_f = 1, while
     // (1.5^T - 1) / 0.5 eps is 0.0475 at T = 3 and grows, so L_f = 1.5 never fires.
     let offset = |k: usize| if k >= 3 { 0.035 } else { 0.0 };
-    let mut unit = apet_mpc(
-        MockPlanner::new().with_max_horizon(20),
-        config(1.0, 0.01, 2, 5),
-        TERMINAL,
-        0,
-    )
-    .unwrap();
+    let mut unit = mock_apet(20, config(1.0, 0.01, 2, 5));
     assert_eq!(solve_steps(&drive(&mut unit, 10, offset, None)), vec![0, 3]);
-    let mut growing = apet_mpc(
-        MockPlanner::new().with_max_horizon(20),
-        config(1.5, 0.01, 2, 5),
-        TERMINAL,
-        0,
-    )
-    .unwrap();
+    let mut growing = mock_apet(20, config(1.5, 0.01, 2, 5));
     let outputs = drive(&mut growing, 21, offset, None);
     assert_eq!(solve_steps(&outputs), vec![0, 20]);
     assert_eq!(
@@ -238,57 +244,25 @@ fn lipschitz_above_one_raises_the_threshold() {
 
 #[test]
 fn plan_exhaustion_forces_a_solve() {
-    let mut apet = apet_mpc(
-        MockPlanner::new().with_max_horizon(6),
-        config(1.0, 0.01, 2, 5),
-        TERMINAL,
-        0,
-    )
-    .unwrap();
+    let mut apet = mock_apet(6, config(1.0, 0.01, 2, 5));
     let outputs = drive(&mut apet, 17, |_| 0.0, None);
     // N = 6, then L = min(T - 1, N - N_hat) = 5 -> 1, floored to 5; then every 5 steps.
     assert_eq!(solve_steps(&outputs), vec![0, 6, 11, 16]);
-    let horizons: Vec<usize> = apet
-        .schedule()
-        .triggers()
-        .iter()
-        .map(|r| r.horizon)
-        .collect();
-    assert_eq!(horizons, vec![6, 5, 5, 5]);
-    assert!(
-        apet.schedule().triggers()[1..]
-            .iter()
-            .all(|r| r.reason == SolveReason::PlanExhausted)
-    );
+    assert_eq!(solve_horizons(&apet), vec![6, 5, 5, 5]);
+    assert!(later_solves_are_all(&apet, SolveReason::PlanExhausted));
 }
 
 #[test]
 fn minimum_gap_holds_under_a_huge_deviation() {
-    let mut apet = apet_mpc(
-        MockPlanner::new().with_max_horizon(20),
-        config(1.0, 1e-4, 4, 5),
-        TERMINAL,
-        0,
-    )
-    .unwrap();
+    let mut apet = mock_apet(20, config(1.0, 1e-4, 4, 5));
     let outputs = drive(&mut apet, 13, |k| 10.0 * k as f64, None);
     assert_eq!(solve_steps(&outputs), vec![0, 4, 8, 12]);
-    assert!(
-        apet.schedule().triggers()[1..]
-            .iter()
-            .all(|r| r.reason == SolveReason::Threshold)
-    );
+    assert!(later_solves_are_all(&apet, SolveReason::Threshold));
 }
 
 #[test]
 fn horizon_shrinks_to_the_floor_and_grows_back() {
-    let mut apet = apet_mpc(
-        MockPlanner::new().with_max_horizon(20),
-        config(1.0, 0.01, 4, 5),
-        TERMINAL,
-        0,
-    )
-    .unwrap();
+    let mut apet = mock_apet(20, config(1.0, 0.01, 4, 5));
     // On the path until step 21, then pushed 0.5 m out of the terminal region.
     let outputs = drive(&mut apet, 26, |k| if k >= 22 { 0.5 } else { 0.0 }, None);
     assert_eq!(solve_steps(&outputs), vec![0, 20, 24]);
@@ -302,24 +276,14 @@ fn horizon_shrinks_to_the_floor_and_grows_back() {
 #[test]
 fn without_regrowth_the_horizon_only_shrinks() {
     // The same run as `horizon_shrinks_to_the_floor_and_grows_back`, with the paper's rule.
-    let mut apet = apet_mpc(
-        MockPlanner::new().with_max_horizon(20),
-        ApetConfig {
-            regrowth: false,
-            ..config(1.0, 0.01, 4, 5)
-        },
-        TERMINAL,
-        0,
-    )
-    .unwrap();
+    let without_regrowth = ApetConfig {
+        regrowth: false,
+        ..config(1.0, 0.01, 4, 5)
+    };
+    let mut apet = mock_apet(20, without_regrowth);
     let outputs = drive(&mut apet, 26, |k| if k >= 22 { 0.5 } else { 0.0 }, None);
     assert_eq!(solve_steps(&outputs), vec![0, 20, 24]);
-    let horizons: Vec<usize> = apet
-        .schedule()
-        .triggers()
-        .iter()
-        .map(|r| r.horizon)
-        .collect();
+    let horizons = solve_horizons(&apet);
     assert_eq!(
         horizons,
         vec![20, 5, 5],
@@ -332,23 +296,9 @@ fn without_regrowth_the_horizon_only_shrinks() {
     // A failed solve keeps its horizon instead of growing it.
     let mut planner = MockPlanner::new().with_max_horizon(20);
     planner.fail.insert(1);
-    let mut failing = apet_mpc(
-        planner,
-        ApetConfig {
-            regrowth: false,
-            ..config(1.0, 0.01, 4, 5)
-        },
-        TERMINAL,
-        0,
-    )
-    .unwrap();
+    let mut failing = apet_over(planner, without_regrowth);
     drive(&mut failing, 26, |_| 0.0, None);
-    let horizons: Vec<usize> = failing
-        .schedule()
-        .triggers()
-        .iter()
-        .map(|r| r.horizon)
-        .collect();
+    let horizons = solve_horizons(&failing);
     assert!(horizons.len() >= 3, "{horizons:?}");
     assert_eq!(horizons[2], horizons[1], "{horizons:?}");
     assert!(horizons.windows(2).all(|w| w[1] <= w[0]), "{horizons:?}");
@@ -359,13 +309,7 @@ fn failing_planner_uses_the_stored_plan_then_the_local_law() {
     let mut planner = MockPlanner::new();
     planner.fail = (1..=4).collect();
     planner.out_of_bounds = true;
-    let mut apet = apet_mpc(
-        planner.with_max_horizon(6),
-        config(1.0, 0.01, 2, 5),
-        TERMINAL,
-        0,
-    )
-    .unwrap();
+    let mut apet = apet_over(planner.with_max_horizon(6), config(1.0, 0.01, 2, 5));
     let bounds = InputBounds::default();
     let outputs = drive(&mut apet, 9, |k| if k >= 3 { 0.5 } else { 0.0 }, None);
     // Solve 0 at step 0; threshold at 3, 4, 5 fails; exhausted at 6 fails; retry at 7 works.
@@ -402,13 +346,7 @@ fn failing_planner_uses_the_stored_plan_then_the_local_law() {
 
 #[test]
 fn disturbance_reaches_the_plan_request_and_reset_clears_the_log() {
-    let mut apet = apet_mpc(
-        MockPlanner::new().with_max_horizon(20),
-        ApetConfig::default(),
-        TERMINAL,
-        0,
-    )
-    .unwrap();
+    let mut apet = mock_apet(20, ApetConfig::default());
     let d_hat = [0.01, -0.02, 0.001];
     drive(&mut apet, 3, |_| 0.0, Some(&d_hat));
     assert_eq!(apet.planner().requests[0].1.as_deref(), Some(&d_hat[..]));
@@ -424,13 +362,7 @@ fn disturbance_reaches_the_plan_request_and_reset_clears_the_log() {
 fn cost_decrease_is_counted_over_the_log() {
     let mut planner = MockPlanner::new();
     planner.costs = vec![10.0, 8.0, 9.0, 3.0];
-    let mut apet = apet_mpc(
-        planner.with_max_horizon(5),
-        config(1.0, 0.01, 2, 5),
-        TERMINAL,
-        0,
-    )
-    .unwrap();
+    let mut apet = apet_over(planner.with_max_horizon(5), config(1.0, 0.01, 2, 5));
     drive(&mut apet, 16, |_| 0.0, None);
     assert_eq!(apet.schedule().triggers().len(), 4);
     let count = cost_decrease(apet.schedule().triggers());
@@ -602,65 +534,6 @@ impl Gaussian {
     }
 }
 
-/// A planner that knows the true path: its plan predicts the reference `y = 0` straight on
-/// from the measured `x`, whatever noise the measured `y` and yaw carry.
-struct TruthPlanner;
-
-impl Planner for TruthPlanner {
-    fn max_horizon(&self) -> usize {
-        20
-    }
-    fn bounds(&self) -> InputBounds {
-        InputBounds::default()
-    }
-    fn plan(&mut self, request: &PlanRequest<'_>) -> Result<Plan, DynError> {
-        let pose = request
-            .window
-            .current()
-            .and_then(Pose::from_slice)
-            .ok_or("no pose")?;
-        Ok(Plan {
-            commands: vec![Command::new(5.0, 0.0); request.horizon],
-            predicted: (1..=request.horizon)
-                .map(|i| Pose::new(pose.x + i as f64 * STEP_LENGTH, 0.0, 0.0))
-                .collect(),
-            cost: 1.0,
-            status: PlanStatus::Solved,
-            method: tracking_core::SolveMethod::Direct,
-            solve_time: Duration::ZERO,
-        })
-    }
-}
-
-/// Drives `controller` with the measured pose `pose(k)`.
-fn drive_poses(
-    controller: &mut impl Controller,
-    steps: usize,
-    mut pose: impl FnMut(usize) -> [f64; 3],
-) -> Vec<ControlOutput> {
-    let mut previous = Command::new(5.0, 0.0);
-    (0..steps)
-        .map(|k| {
-            let window_outputs = vec![pose(k).to_vec()];
-            let reference = reference_from(k, 31);
-            let context = ControlContext {
-                step: k,
-                t: k as f64 * 0.1,
-                window: Window {
-                    outputs: &window_outputs,
-                    inputs: &[],
-                },
-                reference: &reference,
-                disturbance: None,
-                previous_command: previous,
-            };
-            let output = controller.control(&context);
-            previous = output.command;
-            output
-        })
-        .collect()
-}
-
 /// Checks and fires of the threshold over a trigger log: a plan that fired at interval `T`
 /// was checked at `sigma..=T`, one that was used up at `T` at `sigma..T`.
 fn checks_and_fires(apet: &ApetMpc<TruthPlanner>, sigma: usize) -> (usize, usize) {
@@ -678,9 +551,14 @@ fn checks_and_fires(apet: &ApetMpc<TruthPlanner>, sigma: usize) -> (usize, usize
     (checks, fires)
 }
 
-/// The noise-aware trigger against a planner whose prediction has no error: the deviation is
-/// the measurement noise of the checked step alone, covariance `R`.
-fn noise_only_trigger(false_alarm: f64, noise: MeasurementNoise) -> ApetMpc<TruthPlanner> {
+/// The noise-aware trigger over `planner` (20 steps) taking the stored prediction as exact:
+/// the deviation's covariance is the measurement noise of the checked step alone, `R`. Over
+/// the [`TruthPlanner`], whose prediction has no error, the deviation is that noise.
+fn noise_only_trigger<P: Planner>(
+    planner: P,
+    false_alarm: f64,
+    noise: MeasurementNoise,
+) -> ApetMpc<P> {
     let config = ApetConfig {
         threshold: ThresholdRule::ChiSquare { false_alarm },
         measurement_noise: noise,
@@ -692,14 +570,7 @@ fn noise_only_trigger(false_alarm: f64, noise: MeasurementNoise) -> ApetMpc<Trut
         vec![measurement_block(2); 20],
     )
     .unwrap();
-    apet_mpc_with_noise(
-        TruthPlanner,
-        config,
-        TERMINAL,
-        0,
-        only_the_checked_measurement,
-    )
-    .unwrap()
+    apet_mpc_with_noise(planner, config, TERMINAL, 0, only_the_checked_measurement).unwrap()
 }
 
 #[test]
@@ -747,15 +618,16 @@ fn noise_alone_fires_a_check_with_probability_alpha() {
         MeasurementNoise::Estimated,
     ] {
         let alpha = 0.05;
-        let mut apet = noise_only_trigger(alpha, noise);
+        let mut apet = noise_only_trigger(TruthPlanner, alpha, noise);
         let mut gaussian = Gaussian(11);
-        drive_poses(&mut apet, 20_000, |k| {
+        let noisy_pose = |k: usize| {
             [
                 k as f64 * STEP_LENGTH + position * gaussian.sample(),
                 position * gaussian.sample(),
                 heading * gaussian.sample(),
             ]
-        });
+        };
+        drive_poses(&mut apet, 20_000, noisy_pose, None);
         let (checks, fires) = checks_and_fires(&apet, sigma);
         let rate = fires as f64 / checks as f64;
         let binomial = (alpha * (1.0 - alpha) / checks as f64).sqrt();
@@ -779,41 +651,19 @@ fn a_lateral_drift_fires_after_the_closed_form_number_of_steps() {
     // deviation after j steps of a plan is w j, so the first check that fires is the first
     // j >= sigma with (w j)^2 / sigma_p^2 >= chi2_2(1 - alpha) = -2 ln(alpha).
     let (drift, position, alpha) = (0.01, 0.02, 0.01);
-    let mut apet = noise_only_trigger(
-        alpha,
-        MeasurementNoise::Fixed {
-            position,
-            heading: 0.003,
-        },
-    );
+    let noise = MeasurementNoise::Fixed {
+        position,
+        heading: 0.003,
+    };
+    let mut apet = noise_only_trigger(TruthPlanner, alpha, noise);
     let expected = ((position * (-2.0 * f64::ln(alpha)).sqrt() / drift).ceil() as usize)
         .max(ApetConfig::default().min_gap);
     assert_eq!(expected, 7);
     // The truth planner predicts y = 0, so after a solve at k_j the deviation at k is w k:
     // plans drift from the solve on only when the measured y is carried, so use the mock
     // planner that starts from the measured pose.
-    let config = ApetConfig {
-        threshold: ThresholdRule::ChiSquare { false_alarm: alpha },
-        measurement_noise: MeasurementNoise::Fixed {
-            position,
-            heading: 0.003,
-        },
-        ..ApetConfig::default()
-    };
-    let noise = PredictionNoise::new(
-        vec![[0.0; 9]; 20],
-        vec![measurement_block(0); 20],
-        vec![measurement_block(2); 20],
-    )
-    .unwrap();
-    let mut from_measured = apet_mpc_with_noise(
-        MockPlanner::new().with_max_horizon(20),
-        config,
-        TERMINAL,
-        0,
-        noise,
-    )
-    .unwrap();
+    let mut from_measured =
+        noise_only_trigger(MockPlanner::new().with_max_horizon(20), alpha, noise);
     let outputs = drive(&mut from_measured, 40, |k| drift * k as f64, None);
     assert_eq!(solve_steps(&outputs), vec![0, 7, 14, 21, 28, 35]);
     let record = &from_measured.schedule().triggers()[1];
@@ -823,9 +673,8 @@ fn a_lateral_drift_fires_after_the_closed_form_number_of_steps() {
     // Against the truth planner the deviation is the offset itself, w k: the first check
     // at or after k = 7 fires.
     let sigma = ApetConfig::default().min_gap;
-    let outputs = drive_poses(&mut apet, 7 + sigma + 1, |k| {
-        [k as f64 * STEP_LENGTH, drift * k as f64, 0.0]
-    });
+    let drifting = |k: usize| [k as f64 * STEP_LENGTH, drift * k as f64, 0.0];
+    let outputs = drive_poses(&mut apet, 7 + sigma + 1, drifting, None);
     assert_eq!(solve_steps(&outputs), vec![0, 7, 7 + sigma]);
 }
 
@@ -841,8 +690,8 @@ fn an_exact_model_without_noise_solves_only_when_the_plan_is_used_up() {
             heading: 0.003,
         },
     ] {
-        let mut apet = noise_only_trigger(0.2, noise);
-        drive_poses(&mut apet, 300, |k| [k as f64 * STEP_LENGTH, 0.0, 0.0]);
+        let mut apet = noise_only_trigger(TruthPlanner, 0.2, noise);
+        drive_poses(&mut apet, 300, |k| [k as f64 * STEP_LENGTH, 0.0, 0.0], None);
         let triggers = apet.schedule().triggers();
         assert!(
             triggers.len() >= 300 / 20,

@@ -14,18 +14,27 @@ use support::{
     Lifting, MatrixModel, kinematic_linearisation, line_reference, next_world_pose_lift,
 };
 
-/// Free response, reference outputs and reference inputs for lifted state `z` at `horizon`.
-fn step_data(planner: &LiftedMpc, z: &[f64], horizon: usize) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
-    step_data_at(planner, z, horizon, 0.0)
+/// One problem on the line: free response, reference outputs, reference inputs, previous input.
+type Step = (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>);
+
+/// The QP input of a step.
+fn qp_input(step: &Step) -> QpInput<'_> {
+    let (free, outputs, inputs, previous) = step;
+    QpInput {
+        free_response: free,
+        reference_outputs: outputs,
+        reference_inputs: inputs,
+        previous_input: previous,
+    }
+}
+
+/// The problem of lifted state `z` at `horizon` after the model input `previous`.
+fn step_data(planner: &LiftedMpc, z: &[f64], horizon: usize, previous: &[f64]) -> Step {
+    step_data_at(planner, z, horizon, 0.0, previous)
 }
 
 /// [`step_data`] with the reference starting at time `t0`.
-fn step_data_at(
-    planner: &LiftedMpc,
-    z: &[f64],
-    horizon: usize,
-    t0: f64,
-) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+fn step_data_at(planner: &LiftedMpc, z: &[f64], horizon: usize, t0: f64, previous: &[f64]) -> Step {
     let f = planner.prediction().free_response(horizon);
     let reference = line_reference(t0, horizon + 1, 5.0, 0.1);
     let free = (0..3 * horizon)
@@ -39,7 +48,7 @@ fn step_data_at(
         .iter()
         .flat_map(|s| s.command.to_vec())
         .collect();
-    (free, outputs, inputs)
+    (free, outputs, inputs, previous.to_vec())
 }
 
 /// The kinematic bicycle linearised along the line `y = 5` at 5 m/s, 0.1 s, world-pose
@@ -65,14 +74,9 @@ fn solve(c: &mut Criterion) {
     let mut group = c.benchmark_group("condensed_qp");
     for horizon in [10, 20, 30] {
         for (name, z) in [("clarabel_far", far), ("clarabel_near", near)] {
-            let (free, outputs, inputs) = step_data(&planner, &z, horizon);
+            let step = step_data(&planner, &z, horizon, &previous);
             let problem = planner.problem(horizon).expect("qp");
-            let input = QpInput {
-                free_response: &free,
-                reference_outputs: &outputs,
-                reference_inputs: &inputs,
-                previous_input: &previous,
-            };
+            let input = qp_input(&step);
             let first = problem.solve_with_solver(&input).expect("solved");
             println!(
                 "{name} N={horizon}: status {:?}, {} iterations",
@@ -82,14 +86,9 @@ fn solve(c: &mut Criterion) {
                 b.iter(|| black_box(problem.solve_with_solver(black_box(input)).expect("solved")))
             });
         }
-        let (free, outputs, inputs) = step_data(&planner, &close, horizon);
+        let step = step_data(&planner, &close, horizon, &previous);
         let problem = planner.problem(horizon).expect("qp");
-        let input = QpInput {
-            free_response: &free,
-            reference_outputs: &outputs,
-            reference_inputs: &inputs,
-            previous_input: &previous,
-        };
+        let input = qp_input(&step);
         let first = problem.solve(&input).expect("solved");
         println!("fast_path N={horizon}: status {:?}", first.status);
         group.bench_with_input(
@@ -390,14 +389,9 @@ fn sweep() {
             .iter()
             .enumerate()
         {
-            let (free, outputs, inputs) = step_data(&planner, z, 20);
+            let step = step_data(&planner, z, 20, &previous);
             let problem = planner.problem(20).expect("qp");
-            let input = QpInput {
-                free_response: &free,
-                reference_outputs: &outputs,
-                reference_inputs: &inputs,
-                previous_input: &previous,
-            };
+            let input = qp_input(&step);
             let first = match problem.solve_with_solver(&input) {
                 Ok(first) => first,
                 Err(error) => {
@@ -430,20 +424,6 @@ fn sweep() {
     }
 }
 
-/// One closed-loop problem: free response, reference outputs, reference inputs, previous input.
-type Step = (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>);
-
-/// The QP input of a recorded step.
-fn qp_input(step: &Step) -> QpInput<'_> {
-    let (free, outputs, inputs, previous) = step;
-    QpInput {
-        free_response: free,
-        reference_outputs: outputs,
-        reference_inputs: inputs,
-        previous_input: previous,
-    }
-}
-
 /// The consecutive problems of a closed loop at `horizon`: the model itself as the plant,
 /// from `z0` on the line `y = 5` at 5 m/s, first command of each plan applied, `steps` steps.
 /// Returns the problems whose unconstrained minimiser is infeasible (the others take the fast
@@ -459,19 +439,14 @@ fn closed_loop_problems(
     let mut previous = vec![5.0, 0.0];
     let mut problems = Vec::new();
     for k in 0..steps {
-        let (free, outputs, inputs) = step_data_at(planner, &z, horizon, 0.1 * k as f64);
+        let step = step_data_at(planner, &z, horizon, 0.1 * k as f64, &previous);
         let problem = planner.problem(horizon).expect("qp");
-        let input = QpInput {
-            free_response: &free,
-            reference_outputs: &outputs,
-            reference_inputs: &inputs,
-            previous_input: &previous,
-        };
+        let input = qp_input(&step);
         let (_, feasible) = problem.solve_unconstrained(&input).expect("input");
         let solution = problem.solve_with_solver(&input).expect("solved");
         let command = [solution.inputs[0], solution.inputs[1]];
         if !feasible {
-            problems.push((free, outputs, inputs, previous.clone()));
+            problems.push(step);
         }
         z = next_world_pose_lift(&model, &z, command);
         previous = command.to_vec();
@@ -499,20 +474,14 @@ fn apet_problems(
     for k in 0..steps {
         if k == next {
             let horizon = max_horizon.saturating_sub(3 * (recorded.len() % 3)).max(3);
-            let (free, outputs, inputs) = step_data_at(planner, &z, horizon, 0.1 * k as f64);
-            recorded.push((k - last, horizon, (free, outputs, inputs, previous.clone())));
+            let step = step_data_at(planner, &z, horizon, 0.1 * k as f64, &previous);
+            recorded.push((k - last, horizon, step));
             last = k;
             next = k + gaps[recorded.len() % gaps.len()];
         }
-        let (free, outputs, inputs) = step_data_at(planner, &z, max_horizon, 0.1 * k as f64);
+        let step = step_data_at(planner, &z, max_horizon, 0.1 * k as f64, &previous);
         let problem = planner.problem(max_horizon).expect("qp");
-        let input = QpInput {
-            free_response: &free,
-            reference_outputs: &outputs,
-            reference_inputs: &inputs,
-            previous_input: &previous,
-        };
-        let solution = problem.solve_with_solver(&input).expect("solved");
+        let solution = problem.solve_with_solver(&qp_input(&step)).expect("solved");
         let command = [solution.inputs[0], solution.inputs[1]];
         z = next_world_pose_lift(&model, &z, command);
         previous = command.to_vec();
@@ -691,14 +660,9 @@ fn profile(near: bool) {
     } else {
         [0.0, 0.0, 0.0, 1.0]
     };
-    let (free, outputs, inputs) = step_data(&planner, &z, 20);
+    let step = step_data(&planner, &z, 20, &[5.0, 0.0]);
     let problem = planner.problem(20).expect("qp");
-    let input = QpInput {
-        free_response: &free,
-        reference_outputs: &outputs,
-        reference_inputs: &inputs,
-        previous_input: &[5.0, 0.0],
-    };
+    let input = qp_input(&step);
     let mut iterations = 0;
     for _ in 0..50 {
         iterations += black_box(
@@ -716,14 +680,9 @@ fn profile(near: bool) {
 fn profile_cold() {
     let model = bench_model();
     let mut planner = LiftedMpc::new(model, MpcConfig::default()).expect("valid planner");
-    let (free, outputs, inputs) = step_data(&planner, &[0.0, 0.0, 0.0, 1.0], 20);
+    let step = step_data(&planner, &[0.0, 0.0, 0.0, 1.0], 20, &[5.0, 0.0]);
     let problem = planner.problem(20).expect("qp");
-    let input = QpInput {
-        free_response: &free,
-        reference_outputs: &outputs,
-        reference_inputs: &inputs,
-        previous_input: &[5.0, 0.0],
-    };
+    let input = qp_input(&step);
     let mut steps = 0;
     for _ in 0..200 {
         problem.set_active_set_guess(&[]);

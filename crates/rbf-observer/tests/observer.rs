@@ -15,9 +15,9 @@ use rbf_observer::{
 use std::sync::Arc;
 use tracking_core::CoreError;
 use tracking_core::{
-    Command, ControlContext, Controller, DynError, EveryStep, InputBounds, InputTransform,
-    LiftedModel, LiftedState, MatrixModel, Plan, PlanRequest, PlanStatus, Planner, Pose,
-    RecedingHorizon, ReferenceSample, Window,
+    Command, ControlContext, ControlOutput, Controller, DynError, EveryStep, InputBounds,
+    InputTransform, LiftedModel, LiftedState, MatrixModel, Plan, PlanRequest, PlanStatus, Planner,
+    Pose, RecedingHorizon, ReferenceSample, Window,
 };
 use tracking_core::{ObservedStep, Observer};
 
@@ -55,6 +55,20 @@ fn model_with_b(b: Mat<f64>) -> MatrixModel {
             })
         },
     )
+}
+
+/// The world model with the held-out one-step residual covariance of its lift `diag(position,
+/// position, yaw, 0)`, as a model file carries it.
+fn world_model_with_residual_covariance(position: f64, yaw: f64) -> MatrixModel {
+    let sigma = Mat::from_fn(4, 4, |i, j| match (i, j) {
+        (0, 0) | (1, 1) => position,
+        (2, 2) => yaw,
+        _ => 0.0,
+    });
+    MatrixModel {
+        process_noise: Some(sigma),
+        ..world_model()
+    }
 }
 
 /// The local-frame model with the product transform.
@@ -108,12 +122,19 @@ fn window_of(outputs: &[Vec<f64>]) -> Window<'_> {
     }
 }
 
-#[test]
-fn residual_is_zero_when_the_model_is_exact_world_frame() {
-    let model = world_model();
+/// One world-frame step: the window at `(1, 2, 0.3)`, the command `(5, 0.2)`, and the pose
+/// the world model predicts from them.
+fn world_step() -> (Vec<Vec<f64>>, Command, Pose) {
     let outputs = vec![vec![1.0, 2.0, 0.3]];
     let command = Command::new(5.0, 0.2);
     let exact = Pose::new(1.0 + DT * 5.0, 2.0, 0.3 + DT * 0.2);
+    (outputs, command, exact)
+}
+
+#[test]
+fn residual_is_zero_when_the_model_is_exact_world_frame() {
+    let model = world_model();
+    let (outputs, command, exact) = world_step();
     let residual = one_step_residual(&model, window_of(&outputs), command, exact).unwrap();
     for r in residual {
         assert_abs_diff_eq!(r, 0.0, epsilon = 1e-14);
@@ -129,9 +150,7 @@ fn residual_is_zero_when_the_model_is_exact_world_frame() {
 #[test]
 fn bilinear_terms_enter_the_residual_and_the_correction() {
     let model = bilinear_world_model();
-    let outputs = vec![vec![1.0, 2.0, 0.3]];
-    let command = Command::new(5.0, 0.2);
-    let exact = Pose::new(1.0 + DT * 5.0, 2.0, 0.3 + DT * 0.2);
+    let (outputs, command, exact) = world_step();
     let residual = one_step_residual(&model, window_of(&outputs), command, exact).unwrap();
     for r in residual {
         assert_abs_diff_eq!(r, 0.0, epsilon = 1e-14);
@@ -413,26 +432,32 @@ fn reference() -> Vec<ReferenceSample> {
         .collect()
 }
 
+/// One step of the controller over a [`FixedPlanner`] that plans `(5, 0.1)` within the
+/// default bounds, compensating with `config` on the world model: at the origin, after
+/// `(5, 0.1)`, with the estimate `d_hat`. Returns the controller (to read its planner) and
+/// the step's output.
+fn compensated_world_step(
+    config: CompensationConfig,
+    d_hat: &[f64],
+) -> (RecedingHorizon<FixedPlanner, EveryStep>, ControlOutput) {
+    let planned = Command::new(5.0, 0.1);
+    let model: Arc<dyn LiftedModel> = Arc::new(world_model());
+    let mut controller = compensated(planned, InputBounds::default(), model, config);
+    let outputs = vec![vec![0.0, 0.0, 0.0]];
+    let reference = reference();
+    let output = controller.control(&context(&outputs, &reference, Some(d_hat), planned));
+    (controller, output)
+}
+
 #[test]
 fn input_side_correction_is_the_pseudo_inverse_of_cb() {
-    let model: Arc<dyn LiftedModel> = Arc::new(world_model());
     let config = CompensationConfig {
         mode: Compensation::InputSide,
         damping: 0.0,
         ..CompensationConfig::default()
     };
-    let bounds = InputBounds::default();
-    let mut controller = compensated(Command::new(5.0, 0.1), bounds, model, config);
+    let (controller, output) = compensated_world_step(config, &[0.01, 0.0, 0.002]);
     assert_eq!(controller.name(), "rbf-mpc");
-    let outputs = vec![vec![0.0, 0.0, 0.0]];
-    let reference = reference();
-    let d_hat = [0.01, 0.0, 0.002];
-    let output = controller.control(&context(
-        &outputs,
-        &reference,
-        Some(&d_hat),
-        Command::new(5.0, 0.1),
-    ));
     // C B = [[dt, 0], [0, 0], [0, dt]]: u_d = (d_x / dt, d_yaw / dt) = (0.1, 0.02).
     assert_abs_diff_eq!(output.command.v, 4.9, epsilon = 1e-12);
     assert_abs_diff_eq!(output.command.delta, 0.08, epsilon = 1e-12);
@@ -496,22 +521,8 @@ fn compensation_keeps_commands_inside_bounds() {
 
 #[test]
 fn prediction_side_passes_the_estimate_and_leaves_the_command() {
-    let model: Arc<dyn LiftedModel> = Arc::new(world_model());
-    let mut controller = compensated(
-        Command::new(5.0, 0.1),
-        InputBounds::default(),
-        model,
-        CompensationConfig::default(),
-    );
-    let outputs = vec![vec![0.0, 0.0, 0.0]];
-    let reference = reference();
     let d_hat = [0.01, 0.02, 0.003];
-    let output = controller.control(&context(
-        &outputs,
-        &reference,
-        Some(&d_hat),
-        Command::new(5.0, 0.1),
-    ));
+    let (controller, output) = compensated_world_step(CompensationConfig::default(), &d_hat);
     assert_eq!(output.command, Command::new(5.0, 0.1));
     assert_eq!(controller.planner().seen.as_deref(), Some(&d_hat[..]));
     // A malformed estimate on the input side is reported, not applied.
@@ -519,20 +530,8 @@ fn prediction_side_passes_the_estimate_and_leaves_the_command() {
         mode: Compensation::InputSide,
         ..CompensationConfig::default()
     };
-    let model: Arc<dyn LiftedModel> = Arc::new(world_model());
-    let mut controller = compensated(
-        Command::new(5.0, 0.1),
-        InputBounds::default(),
-        model,
-        config,
-    );
     let short = [0.01];
-    let output = controller.control(&context(
-        &outputs,
-        &reference,
-        Some(&short),
-        Command::new(5.0, 0.1),
-    ));
+    let (_, output) = compensated_world_step(config, &short);
     assert_eq!(output.command, Command::new(5.0, 0.1));
     assert!(output.fallback.is_none());
     let skipped = output
@@ -722,15 +721,7 @@ fn the_noise_band_does_not_stop_a_noiseless_disturbance() {
 fn an_estimate_inside_the_models_own_error_is_not_applied() {
     // The model file's held-out residual covariance: 1 cm per step on x and y, 1 mrad on the
     // yaw (C = [I 0], so C Sigma C' is its pose block).
-    let sigma = Mat::from_fn(4, 4, |i, j| match (i, j) {
-        (0, 0) | (1, 1) => 1e-4,
-        (2, 2) => 1e-6,
-        _ => 0.0,
-    });
-    let model = || MatrixModel {
-        process_noise: Some(sigma.clone()),
-        ..world_model()
-    };
+    let model = || world_model_with_residual_covariance(1e-4, 1e-6);
     // Noise-free: the noise band is zero, and the default model-error floor (one standard
     // deviation) holds back a disturbance of half the model's error on every channel.
     let band = NoiseBand::default();
@@ -830,11 +821,6 @@ fn learning_from_a_residual_formed_elsewhere_is_the_observers_own_step() {
 /// without a residual covariance, it is `None`.
 #[test]
 fn the_measurement_noise_ratio_is_the_sensors_share_of_the_residual() {
-    let sigma = Mat::from_fn(4, 4, |i, j| match (i, j) {
-        (0, 0) | (1, 1) => 1e-6,
-        (2, 2) => 1e-8,
-        _ => 0.0,
-    });
     let ratio_after = |model: MatrixModel, noise: f64, steps: usize| {
         let config = RbfObserverConfig {
             noise_band: NoiseBand {
@@ -847,10 +833,7 @@ fn the_measurement_noise_ratio_is_the_sensors_share_of_the_residual() {
         drive_observer(&mut observer, [0.0; 3], noise, steps);
         observer.measurement_noise_ratio()
     };
-    let with_covariance = || MatrixModel {
-        process_noise: Some(sigma.clone()),
-        ..world_model()
-    };
+    let with_covariance = || world_model_with_residual_covariance(1e-6, 1e-8);
     let noisy = ratio_after(with_covariance(), 0.003, 2050).expect("ratio");
     assert!((noisy / 18.0 - 1.0).abs() < 0.15, "{noisy}");
     let clean = ratio_after(with_covariance(), 0.0, 2050).expect("ratio");

@@ -14,6 +14,11 @@ fn model_path() -> PathBuf {
     repository_root().join("fixtures/models/control_car.bin")
 }
 
+/// The committed model's path, as an argument for `xtask`.
+fn model_arg() -> String {
+    text(&model_path())
+}
+
 fn line_scenario_text() -> String {
     std::fs::read_to_string(repository_root().join("fixtures/scenarios/line.toml")).unwrap()
 }
@@ -35,10 +40,20 @@ impl Scratch {
         self.0.join(name)
     }
 
+    /// The path of `name` in the folder, as an argument for `xtask`.
+    fn arg(&self, name: &str) -> String {
+        text(&self.path(name))
+    }
+
     fn write(&self, name: &str, contents: &str) -> PathBuf {
         let path = self.path(name);
         std::fs::write(&path, contents).unwrap();
         path
+    }
+
+    /// Writes the committed line scenario as `line.toml`; returns its path as an argument.
+    fn line_scenario(&self) -> String {
+        text(&self.write("line.toml", &line_scenario_text()))
     }
 
     /// Every file and folder under the scratch folder, relative to it.
@@ -101,16 +116,37 @@ impl Drop for Scratch {
     }
 }
 
-/// The arguments of `xtask track` with `mpc` on `scenario` and `model`, writing to `out`.
-fn track_with_model<'a>(scenario: &'a str, model: &'a str, out: &'a str) -> [&'a str; 9] {
+/// The arguments of `xtask track` with `controller` on `scenario` and `model`, writing to `out`.
+fn track_args<'a>(
+    scenario: &'a str,
+    controller: &'a str,
+    model: &'a str,
+    out: &'a str,
+) -> [&'a str; 9] {
     [
         "track",
         "--scenario",
         scenario,
         "--controller",
-        "mpc",
+        controller,
         "--model",
         model,
+        "--out",
+        out,
+    ]
+}
+
+/// The arguments of `xtask simulate` of the kinematic model from `x0` under `inputs`, writing
+/// to `out`.
+fn simulate_args<'a>(x0: &'a str, inputs: &'a str, out: &'a str) -> [&'a str; 9] {
+    [
+        "simulate",
+        "--model",
+        "kinematic",
+        "--x0",
+        x0,
+        "--inputs",
+        inputs,
         "--out",
         out,
     ]
@@ -123,8 +159,8 @@ fn text(path: &Path) -> String {
 #[test]
 fn track_with_a_missing_scenario_file_fails_naming_it() {
     let scratch = Scratch::new("track-missing");
-    let missing = text(&scratch.path("no_such_scenario.toml"));
-    let out = text(&scratch.path("out"));
+    let missing = scratch.arg("no_such_scenario.toml");
+    let out = scratch.arg("out");
     scratch.expect_failure(
         &[
             "track",
@@ -142,14 +178,14 @@ fn track_with_a_missing_scenario_file_fails_naming_it() {
 #[test]
 fn track_with_a_truncated_model_file_names_the_reason_once() {
     let scratch = Scratch::new("track-truncated-model");
-    let scenario = text(&scratch.write("line.toml", &line_scenario_text()));
+    let scenario = scratch.line_scenario();
     let bytes = std::fs::read(model_path()).unwrap();
     let truncated = scratch.path("truncated.bin");
     std::fs::write(&truncated, &bytes[..100]).unwrap();
-    let out = text(&scratch.path("out"));
+    let out = scratch.arg("out");
     let model = text(&truncated);
     let stderr = scratch.expect_failure(
-        &track_with_model(&scenario, &model, &out),
+        &track_args(&scenario, "mpc", &model, &out),
         &["truncated.bin", "its header declares"],
     );
     assert_eq!(
@@ -162,21 +198,10 @@ fn track_with_a_truncated_model_file_names_the_reason_once() {
 #[test]
 fn track_with_an_unknown_controller_fails_naming_it() {
     let scratch = Scratch::new("track-controller");
-    let scenario = text(&scratch.write("line.toml", &line_scenario_text()));
-    let model = text(&model_path());
-    let out = text(&scratch.path("out"));
+    let scenario = scratch.line_scenario();
+    let out = scratch.arg("out");
     scratch.expect_failure(
-        &[
-            "track",
-            "--scenario",
-            &scenario,
-            "--controller",
-            "no-such-controller",
-            "--model",
-            &model,
-            "--out",
-            &out,
-        ],
+        &track_args(&scenario, "no-such-controller", &model_arg(), &out),
         &["no-such-controller"],
     );
 }
@@ -186,10 +211,9 @@ fn track_with_an_unknown_scenario_key_fails_naming_it() {
     let scratch = Scratch::new("track-key");
     let broken = line_scenario_text().replace("[run]\n", "[run]\nmystery_setting = 3\n");
     let scenario = text(&scratch.write("broken.toml", &broken));
-    let model = text(&model_path());
-    let out = text(&scratch.path("out"));
+    let out = scratch.arg("out");
     scratch.expect_failure(
-        &track_with_model(&scenario, &model, &out),
+        &track_args(&scenario, "mpc", &model_arg(), &out),
         &["mystery_setting", "broken.toml"],
     );
 }
@@ -197,23 +221,12 @@ fn track_with_an_unknown_scenario_key_fails_naming_it() {
 #[test]
 fn track_refuses_to_overwrite_an_existing_log_without_force() {
     let scratch = Scratch::new("track-exists");
-    let scenario = text(&scratch.write("line.toml", &line_scenario_text()));
-    let model = text(&model_path());
+    let scenario = scratch.line_scenario();
     std::fs::create_dir(scratch.path("out")).unwrap();
     let log = scratch.write("out/log.csv", "an earlier run\n");
-    let out = text(&scratch.path("out"));
+    let out = scratch.arg("out");
     scratch.expect_failure(
-        &[
-            "track",
-            "--scenario",
-            &scenario,
-            "--controller",
-            "mpc",
-            "--model",
-            &model,
-            "--out",
-            &out,
-        ],
+        &track_args(&scenario, "mpc", &model_arg(), &out),
         &["log.csv", "--force"],
     );
     assert_eq!(std::fs::read_to_string(log).unwrap(), "an earlier run\n");
@@ -248,7 +261,7 @@ fn train_on_a_data_set_with_nan_fails_naming_the_value() {
          0,0.1,0.5,NaN,0,5,0\n\
          0,0.2,1.0,0,0,5,0\n",
     );
-    let out = text(&scratch.path("model.bin"));
+    let out = scratch.arg("model.bin");
     scratch.expect_failure(
         &["train", "--data", &text(&data), "--out", &out],
         &["nan.csv", "NaN"],
@@ -265,7 +278,7 @@ fn train_with_a_malformed_rate_candidate_fails_naming_it() {
          0,0.1,0.5,0,0,5,0.1\n\
          0,0.2,1.0,0,0,5,0\n",
     );
-    let out = text(&scratch.path("model.bin"));
+    let out = scratch.arg("model.bin");
     scratch.expect_failure(
         &[
             "train",
@@ -283,8 +296,8 @@ fn train_with_a_malformed_rate_candidate_fails_naming_it() {
 #[test]
 fn train_on_a_missing_data_set_fails_naming_it() {
     let scratch = Scratch::new("train-missing");
-    let data = text(&scratch.path("no_such_data.csv"));
-    let out = text(&scratch.path("model.bin"));
+    let data = scratch.arg("no_such_data.csv");
+    let out = scratch.arg("model.bin");
     scratch.expect_failure(
         &["train", "--data", &data, "--out", &out],
         &["no_such_data.csv"],
@@ -294,9 +307,9 @@ fn train_on_a_missing_data_set_fails_naming_it() {
 #[test]
 fn sweep_with_a_shard_index_out_of_range_fails_naming_it() {
     let scratch = Scratch::new("sweep-shard");
-    let scenario = text(&scratch.write("line.toml", &line_scenario_text()));
-    let model = text(&model_path());
-    let out = text(&scratch.path("sweep.json"));
+    let scenario = scratch.line_scenario();
+    let model = model_arg();
+    let out = scratch.arg("sweep.json");
     scratch.expect_failure(
         &[
             "sweep",
@@ -323,19 +336,8 @@ fn track_writes_log_metrics_and_figures() {
     let short = line_scenario_text().replace("duration = 30.0", "duration = 3.0");
     assert!(short.contains("duration = 3.0"));
     let scenario = text(&scratch.write("line_3s.toml", &short));
-    let model = text(&model_path());
     let out = scratch.path("out");
-    let output = scratch.run(&[
-        "track",
-        "--scenario",
-        &scenario,
-        "--controller",
-        "mpc",
-        "--model",
-        &model,
-        "--out",
-        &text(&out),
-    ]);
+    let output = scratch.run(&track_args(&scenario, "mpc", &model_arg(), &text(&out)));
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(output.status.success(), "stderr: {stderr}");
     let stdout = String::from_utf8(output.stdout).unwrap();
@@ -378,18 +380,8 @@ fn track_writes_log_metrics_and_figures() {
 fn simulate_writes_the_states_and_refuses_bad_inputs() {
     let scratch = Scratch::new("simulate");
     let inputs = text(&scratch.write("inputs.csv", "t,v,delta\n0,2,0\n0.5,2,0\n1,,\n"));
-    let out = text(&scratch.path("states.csv"));
-    let args = [
-        "simulate",
-        "--model",
-        "kinematic",
-        "--x0",
-        "0,0,0",
-        "--inputs",
-        &inputs,
-        "--out",
-        &out,
-    ];
+    let out = scratch.arg("states.csv");
+    let args = simulate_args("0,0,0", &inputs, &out);
     let output = scratch.run(&args);
     assert!(output.status.success(), "{output:?}");
     // Straight at 2 m/s: x = 2 t exactly (RK4 integrates a constant rate exactly).
@@ -406,33 +398,16 @@ fn simulate_writes_the_states_and_refuses_bad_inputs() {
     approx_eq(last[1], 2.0);
     approx_eq(last[2], 0.0);
     scratch.expect_failure(&args, &["already exists"]);
-    let bad_x0 = [
-        "simulate",
-        "--model",
-        "kinematic",
-        "--x0",
-        "0,0",
-        "--inputs",
-        &inputs,
-    ];
-    let other_out = text(&scratch.path("other.csv"));
+    let other_out = scratch.arg("other.csv");
     scratch.expect_failure(
-        &[&bad_x0[..], &["--out", &other_out]].concat(),
+        &simulate_args("0,0", &inputs, &other_out),
         &["initial state", "has 3"],
     );
     let nan = text(&scratch.write("nan.csv", "t,v,delta\n0,NaN,0\n1,,\n"));
-    let nan_args = [
-        "simulate",
-        "--model",
-        "kinematic",
-        "--x0",
-        "0,0,0",
-        "--inputs",
-        &nan,
-        "--out",
-        &other_out,
-    ];
-    scratch.expect_failure(&nan_args, &["line 2, column v", "non-finite"]);
+    scratch.expect_failure(
+        &simulate_args("0,0,0", &nan, &other_out),
+        &["line 2, column v", "non-finite"],
+    );
 }
 
 fn approx_eq(value: f64, expected: f64) {

@@ -26,15 +26,43 @@ fn xtask(args: &[&str]) -> Output {
         .unwrap()
 }
 
-fn one_error_line(output: &Output, mention: &str) {
+/// Runs `xtask import` with `args` expecting success; returns its stdout.
+fn import_succeeds(args: &[&str]) -> String {
+    let output = xtask(args);
+    assert!(
+        output.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    String::from_utf8_lossy(&output.stdout).into_owned()
+}
+
+/// Runs `xtask import` with `args` expecting a failure: non-zero exit and exactly one stderr
+/// line, starting with `error:` and containing `mention`.
+fn import_fails(args: &[&str], mention: &str) {
+    let output = xtask(args);
     let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(!output.status.success(), "succeeded: {stderr}");
+    assert!(!output.status.success(), "{args:?} succeeded: {stderr}");
     let lines: Vec<&str> = stderr.lines().collect();
-    assert_eq!(lines.len(), 1, "not one line: {stderr:?}");
+    assert_eq!(lines.len(), 1, "{args:?}: not one line: {stderr:?}");
     assert!(
         lines[0].starts_with("error:") && lines[0].contains(mention),
-        "{stderr:?}"
+        "{args:?}: {stderr:?}"
     );
+}
+
+/// The arguments of `xtask import` of `bag`'s `/odom` poses and `command_topic` commands,
+/// writing to `out`.
+fn bag_import<'a>(bag: &'a str, command_topic: &'a str, out: &'a str) -> [&'a str; 7] {
+    [
+        bag,
+        "--pose-topic",
+        "/odom",
+        "--command-topic",
+        command_topic,
+        "--out",
+        out,
+    ]
 }
 
 #[test]
@@ -44,21 +72,8 @@ fn a_bag_imports_and_bad_inputs_leave_no_file() {
     let out_text = out.to_str().unwrap();
     let bag = recording("circle_odometry_ackermann.mcap");
     let bag_text = bag.to_str().unwrap();
-    let ok = xtask(&[
-        bag_text,
-        "--pose-topic",
-        "/odom",
-        "--command-topic",
-        "/cmd",
-        "--out",
-        out_text,
-    ]);
-    let stdout = String::from_utf8_lossy(&ok.stdout);
-    assert!(
-        ok.status.success(),
-        "{}",
-        String::from_utf8_lossy(&ok.stderr)
-    );
+    let import = bag_import(bag_text, "/cmd", out_text);
+    let stdout = import_succeeds(&import);
     assert!(
         stdout.contains("runs: 1")
             && stdout.contains("/odom (nav_msgs/msg/Odometry): 501 messages"),
@@ -67,72 +82,39 @@ fn a_bag_imports_and_bad_inputs_leave_no_file() {
     let written = std::fs::read_to_string(&out).unwrap();
     assert!(written.starts_with("run,t,x,y,yaw,v,delta\n"));
     // The same command again is refused, and the file is kept.
-    one_error_line(
-        &xtask(&[
-            bag_text,
-            "--pose-topic",
-            "/odom",
-            "--command-topic",
-            "/cmd",
-            "--out",
-            out_text,
-        ]),
-        "--force",
-    );
+    import_fails(&import, "--force");
     assert_eq!(std::fs::read_to_string(&out).unwrap(), written);
 
     let missing_out = dir.join("missing.csv");
     let missing_text = missing_out.to_str().unwrap();
     // A missing topic.
-    one_error_line(
-        &xtask(&[
-            bag_text,
-            "--pose-topic",
-            "/odom",
-            "--command-topic",
-            "/nope",
-            "--out",
-            missing_text,
-        ]),
+    import_fails(
+        &bag_import(bag_text, "/nope", missing_text),
         "\"/nope\" not found",
     );
-    // A truncated bag.
+    // A truncated bag, and a file that is not MCAP at all.
     let bytes = std::fs::read(&bag).unwrap();
     let truncated = dir.join("cut.mcap");
     std::fs::write(&truncated, &bytes[..bytes.len() / 2]).unwrap();
-    one_error_line(
-        &xtask(&[
-            truncated.to_str().unwrap(),
-            "--command-topic",
-            "/cmd",
-            "--out",
-            missing_text,
-        ]),
-        "truncated",
-    );
-    // Not an MCAP file.
     let foreign = dir.join("foreign.mcap");
     std::fs::write(&foreign, b"run,t,x\n").unwrap();
-    one_error_line(
-        &xtask(&[
-            foreign.to_str().unwrap(),
-            "--command-topic",
-            "/cmd",
-            "--out",
-            missing_text,
-        ]),
-        "not an mcap file",
-    );
+    for (file, mention) in [(&truncated, "truncated"), (&foreign, "not an mcap file")] {
+        let file = file.to_str().unwrap();
+        import_fails(
+            &[file, "--command-topic", "/cmd", "--out", missing_text],
+            mention,
+        );
+    }
     // A CSV mapping with an unknown key.
     let csv = recording("circle_logger.csv");
-    one_error_line(
-        &xtask(&[
+    import_fails(
+        &[
             csv.to_str().unwrap(),
             "--columns",
             "t=stamp,speed=v",
             "--out",
             missing_text,
-        ]),
+        ],
         "unknown key \"speed\"",
     );
     assert!(!missing_out.exists());
@@ -150,18 +132,13 @@ fn a_logger_csv_imports_and_train_names_import_for_a_jittered_file() {
     let dir = scratch("csv");
     let out = dir.join("data.csv");
     let csv = recording("circle_logger.csv");
-    let ok = xtask(&[
+    import_succeeds(&[
         csv.to_str().unwrap(),
         "--columns",
         "t=stamp,x=pos_x,y=pos_y,yaw=heading,v=speed,delta=steer",
         "--out",
         out.to_str().unwrap(),
     ]);
-    assert!(
-        ok.status.success(),
-        "{}",
-        String::from_utf8_lossy(&ok.stderr)
-    );
     assert!(out.exists());
     // The raw logger file renamed to the data-set columns is jittered: train refuses it and
     // names the import command.

@@ -7,8 +7,8 @@
 
 use faer::Mat;
 use koopman_edmd::{
-    CONSTRAINED_LS_MARGIN, GainConstraint, KoopmanError, KoopmanModel, ModelSpec, Observable,
-    Scaling, Stability, gain_constrained_least_squares, select_stability, spectral_radius,
+    GainConstraint, KoopmanError, KoopmanModel, ModelSpec, Stability,
+    gain_constrained_least_squares, select_stability, spectral_radius,
 };
 use proptest::prelude::*;
 use rand::{RngExt, SeedableRng};
@@ -17,18 +17,10 @@ use tracking_core::Dataset;
 use tracking_core::LiftedModel;
 
 use crate::common;
-use common::{linear_runs, matrix};
+use common::{linear_runs, matrix, output_spec};
 
 fn spec() -> ModelSpec {
-    spec_with(Stability::ConstrainedLeastSquares)
-}
-
-fn spec_with(stability: Stability) -> ModelSpec {
-    ModelSpec {
-        scaling: Scaling::None,
-        stability,
-        ..ModelSpec::with_observables(vec![Observable::Output])
-    }
+    output_spec(Stability::ConstrainedLeastSquares)
 }
 
 /// `u' A v` with `A = K[0..n]'`.
@@ -106,26 +98,13 @@ fn a_scalar_unstable_system_gets_a_on_the_bound_and_b_refitted() {
     // b = sum u (x+ - a x) / sum u^2; the refinement's a lies between the constraint's bound
     // (1 - margin) and the stopping radius (1 - margin / 2), and along a segment between two
     // such optima b stays the refit of its a (both are linear in the segment's parameter).
-    let data = linear_runs(&matrix(&[&[1.05]]), &matrix(&[&[0.5]]), 3, 100, 0.01, 5);
-    let model = KoopmanModel::fit(&data, &spec()).expect("fit");
-    let report = model.training().stability.clone().expect("report");
+    let (data, model, report) = common::fit_scalar_unstable(&spec());
     assert!(report.radius_before > 1.04);
     let a = model.a()[(0, 0)];
-    assert!(
-        (1.0 - CONSTRAINED_LS_MARGIN..=1.0 - 0.5 * CONSTRAINED_LS_MARGIN).contains(&a),
-        "{a}"
-    );
+    assert!(common::refined_scalar_a().contains(&a), "{a}");
     assert_eq!(report.radius_after, a);
     assert_eq!((report.unstable_moved, report.constraints), (1, 1));
-    let (mut uu, mut ur) = (0.0, 0.0);
-    for run in &data.runs {
-        for k in 0..run.inputs.len() {
-            let u = run.inputs[k][0];
-            uu += u * u;
-            ur += u * (run.outputs[k + 1][0] - a * run.outputs[k][0]);
-        }
-    }
-    let b = ur / uu;
+    let b = common::scalar_least_squares(&data, |x, u, next| (u, next - a * x));
     assert!(
         (model.b()[(0, 0)] - b).abs() < 1e-9 * b.abs(),
         "{} {b}",
@@ -139,25 +118,18 @@ fn keeping_the_inputs_puts_a_on_the_bound_and_leaves_b_as_least_squares_gives_it
     // x+ = 1.05 x + 0.5 u + noise. With b fixed at the least-squares b0, the objective in a is
     // a parabola with its minimum at sum x (x+ - b0 u) / sum x^2, which is the least-squares
     // a0 > 1 (the normal equation of a), so the constrained a is on the bound and b = b0.
-    let data = linear_runs(&matrix(&[&[1.05]]), &matrix(&[&[0.5]]), 3, 100, 0.01, 5);
-    let free = KoopmanModel::fit(&data, &spec_with(Stability::Unconstrained)).expect("fit");
+    let data = common::scalar_unstable_runs();
+    let free = KoopmanModel::fit(&data, &output_spec(Stability::Unconstrained)).expect("fit");
     let (a0, b0) = (free.a()[(0, 0)], free.b()[(0, 0)]);
-    let (mut xx, mut xr) = (0.0, 0.0);
-    for run in &data.runs {
-        for k in 0..run.inputs.len() {
-            let x = run.outputs[k][0];
-            xx += x * x;
-            xr += x * (run.outputs[k + 1][0] - b0 * run.inputs[k][0]);
-        }
-    }
-    assert!((xr / xx - a0).abs() < 1e-9 && a0 > 1.04, "{a0} {}", xr / xx);
-    let kept = Stability::ConstrainedLeastSquaresKeepInputs;
-    let model = KoopmanModel::fit(&data, &spec_with(kept)).expect("fit");
-    let a = model.a()[(0, 0)];
+    let a_given_b0 = common::scalar_least_squares(&data, |x, u, next| (x, next - b0 * u));
     assert!(
-        (1.0 - CONSTRAINED_LS_MARGIN..=1.0 - 0.5 * CONSTRAINED_LS_MARGIN).contains(&a),
-        "{a}"
+        (a_given_b0 - a0).abs() < 1e-9 && a0 > 1.04,
+        "{a0} {a_given_b0}"
     );
+    let kept = Stability::ConstrainedLeastSquaresKeepInputs;
+    let model = KoopmanModel::fit(&data, &output_spec(kept)).expect("fit");
+    let a = model.a()[(0, 0)];
+    assert!(common::refined_scalar_a().contains(&a), "{a}");
     assert_eq!(model.b()[(0, 0)], b0);
     let report = model.training().stability.clone().expect("report");
     assert_eq!((report.unstable_moved, report.constraints), (1, 1));
@@ -228,14 +200,12 @@ proptest! {
 
     #[test]
     fn random_unstable_fits_store_a_stable_a(seed in 0u64..10_000, growth in 1.01f64..1.4) {
-        let runs = common::random_unstable_runs(seed, growth);
-        prop_assume!(runs.is_some());
-        let (_, _, data) = runs.expect("assumed");
+        let data = common::random_unstable_runs(seed, growth)?;
         let report = common::stored_fit_is_stable(&data, &spec())?;
         prop_assert!(report.residual_after >= report.residual_before);
-        let kept = spec_with(Stability::ConstrainedLeastSquaresKeepInputs);
+        let kept = output_spec(Stability::ConstrainedLeastSquaresKeepInputs);
         let model = KoopmanModel::fit(&data, &kept).expect("fit");
-        let free = KoopmanModel::fit(&data, &spec_with(Stability::Unconstrained)).expect("fit");
+        let free = KoopmanModel::fit(&data, &output_spec(Stability::Unconstrained)).expect("fit");
         let stored = KoopmanModel::from_bytes(&model.to_bytes().expect("bytes")).expect("load");
         let rho = spectral_radius(stored.a()).expect("eigenvalues");
         prop_assert!(rho <= 1.0, "rho {rho}");

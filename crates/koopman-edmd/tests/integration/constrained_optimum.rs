@@ -9,22 +9,14 @@
 
 use faer::Mat;
 use koopman_edmd::{
-    CONSTRAINED_LS_MARGIN, KoopmanModel, ModelSpec, Observable, Scaling, Stability,
-    constrained_optimum, constrained_optimum_clusters, constraint_generation, spectral_radius,
+    CONSTRAINED_LS_MARGIN, KoopmanModel, Stability, constrained_optimum,
+    constrained_optimum_clusters, constraint_generation, spectral_radius,
 };
 use proptest::prelude::*;
 use tracking_core::LiftedModel;
 
 use crate::common;
-use common::{linear_runs, matrix};
-
-fn spec_with(stability: Stability) -> ModelSpec {
-    ModelSpec {
-        scaling: Scaling::None,
-        stability,
-        ..ModelSpec::with_observables(vec![Observable::Output])
-    }
-}
+use common::{matrix, output_spec};
 
 /// The smallest singular value of a complex 2 x 2 `[[a, b], [c, d]]` from its Frobenius norm
 /// and determinant: `sigma_min^2 = (F - sqrt(F^2 - 4 |det|^2)) / 2`.
@@ -108,29 +100,18 @@ fn a_scalar_unstable_system_gets_a_on_the_bound_by_every_optimum_option() {
     // x+ = 1.05 x + 0.5 u + noise. The objective is convex in (a, b) with its minimum at
     // a > 1, so the optimum over a <= 1 - margin has a on the bound and b = sum u (x+ - a x) /
     // sum u^2; with b kept at the least-squares b0, a on the bound and b = b0.
-    let data = linear_runs(&matrix(&[&[1.05]]), &matrix(&[&[0.5]]), 3, 100, 0.01, 5);
-    let free = KoopmanModel::fit(&data, &spec_with(Stability::Unconstrained)).expect("fit");
+    let data = common::scalar_unstable_runs();
+    let free = KoopmanModel::fit(&data, &output_spec(Stability::Unconstrained)).expect("fit");
     for stability in [
         Stability::ConstrainedLeastSquaresOptimum,
         Stability::ConstrainedLeastSquaresOptimumKeepInputs,
         Stability::ConstrainedLeastSquaresOptimumClusters,
     ] {
-        let model = KoopmanModel::fit(&data, &spec_with(stability)).expect("fit");
+        let model = KoopmanModel::fit(&data, &output_spec(stability)).expect("fit");
         let a = model.a()[(0, 0)];
-        assert!(
-            (1.0 - CONSTRAINED_LS_MARGIN..=1.0 - 0.5 * CONSTRAINED_LS_MARGIN).contains(&a),
-            "{stability:?} {a}"
-        );
+        assert!(common::refined_scalar_a().contains(&a), "{stability:?} {a}");
         let b = if stability != Stability::ConstrainedLeastSquaresOptimumKeepInputs {
-            let (mut uu, mut ur) = (0.0, 0.0);
-            for run in &data.runs {
-                for k in 0..run.inputs.len() {
-                    let u = run.inputs[k][0];
-                    uu += u * u;
-                    ur += u * (run.outputs[k + 1][0] - a * run.outputs[k][0]);
-                }
-            }
-            ur / uu
+            common::scalar_least_squares(&data, |x, u, next| (u, next - a * x))
         } else {
             free.b()[(0, 0)]
         };
@@ -152,10 +133,8 @@ proptest! {
         seed in 0u64..10_000,
         growth in 1.01f64..1.4,
     ) {
-        let runs = common::random_unstable_runs(seed, growth);
-        prop_assume!(runs.is_some());
-        let (_, _, data) = runs.expect("assumed");
-        let free = KoopmanModel::fit(&data, &spec_with(Stability::Unconstrained)).expect("fit");
+        let data = common::random_unstable_runs(seed, growth)?;
+        let free = KoopmanModel::fit(&data, &output_spec(Stability::Unconstrained)).expect("fit");
         // The clusters option is checked against the optimum it continues, which it must
         // never be worse than.
         for (optimum, first_stable) in [
@@ -169,7 +148,7 @@ proptest! {
                 Stability::ConstrainedLeastSquaresOptimum,
             ),
         ] {
-            let model = KoopmanModel::fit(&data, &spec_with(optimum)).expect("fit");
+            let model = KoopmanModel::fit(&data, &output_spec(optimum)).expect("fit");
             let stored =
                 KoopmanModel::from_bytes(&model.to_bytes().expect("bytes")).expect("load");
             let rho = spectral_radius(stored.a()).expect("eigenvalues");
@@ -177,7 +156,7 @@ proptest! {
             let report = stored.training().stability.clone().expect("report");
             prop_assert!(report.radius_before > 1.0);
             prop_assert_eq!(report.radius_after, rho);
-            let cuts = KoopmanModel::fit(&data, &spec_with(first_stable)).expect("fit");
+            let cuts = KoopmanModel::fit(&data, &output_spec(first_stable)).expect("fit");
             let cut_residual = cuts.training().stability.clone().expect("report").residual_after;
             // To rounding: the clusters descent starts at the optimum and reaches the same
             // point by another sequence of operations (seed 1692, growth 1.0100124574116087:

@@ -6,45 +6,38 @@
 use koopman_edmd::{
     CentreSelection, InputRateLimit, KoopmanModel, ModelSpec, Observable, RbfKernel,
 };
-use rand::{RngExt, SeedableRng};
-use rand_chacha::ChaCha8Rng;
+use rand::RngExt;
 use std::path::PathBuf;
 use std::process::Command as Process;
-use tracking_core::{Dataset, Model, Run, Window};
+use tracking_core::{Dataset, Model, Window};
+
+use crate::common;
 
 const SCRIPT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/model_json.py");
 
 /// Kinematic-bicycle runs (wheelbase 2.5 m, dt 0.02 s) under piecewise-constant random
 /// commands, so that every observable sees a varied pose and command history.
 fn bicycle_runs(seed: u64) -> Dataset {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let dt = 0.02;
-    let runs = (0..4)
-        .map(|_| {
-            let mut pose: [f64; 3] = [0.0, 0.0, rng.random_range(-3.0..3.0)];
-            let (mut outputs, mut inputs) = (vec![pose.to_vec()], Vec::new());
-            let mut command = [5.0, 0.0];
-            for k in 0..600 {
-                if k % 25 == 0 {
-                    command = [rng.random_range(1.0..10.0), rng.random_range(-0.4..0.4)];
-                }
-                let [v, delta] = command;
-                pose = [
-                    pose[0] + dt * v * pose[2].cos(),
-                    pose[1] + dt * v * pose[2].sin(),
-                    pose[2] + dt * v * f64::tan(delta) / 2.5,
-                ];
-                inputs.push(command.to_vec());
-                outputs.push(pose.to_vec());
+    common::seeded_runs(4, dt, seed, |rng| {
+        let mut pose: [f64; 3] = [0.0, 0.0, rng.random_range(-3.0..3.0)];
+        let (mut outputs, mut inputs) = (vec![pose.to_vec()], Vec::new());
+        let mut command = [5.0, 0.0];
+        for k in 0..600 {
+            if k % 25 == 0 {
+                command = [rng.random_range(1.0..10.0), rng.random_range(-0.4..0.4)];
             }
-            Run {
-                dt,
-                outputs,
-                inputs,
-            }
-        })
-        .collect();
-    Dataset { runs }
+            let [v, delta] = command;
+            pose = [
+                pose[0] + dt * v * pose[2].cos(),
+                pose[1] + dt * v * pose[2].sin(),
+                pose[2] + dt * v * f64::tan(delta) / 2.5,
+            ];
+            inputs.push(command.to_vec());
+            outputs.push(pose.to_vec());
+        }
+        (outputs, inputs)
+    })
 }
 
 fn spec_with_every_observable() -> ModelSpec {

@@ -8,8 +8,7 @@ use koopman_edmd::{
     Persistence, RateSelection, ResponseCase, Scaling, Solver, Structure, h_step_scores,
     h_step_scores_per_run, input_response_error, select_rate_limit,
 };
-use rand::{RngExt, SeedableRng};
-use rand_chacha::ChaCha8Rng;
+use rand::RngExt;
 use tracking_core::{Dataset, InputTransform, LiftedModel, Model, Pose, Run, Window};
 
 fn unscaled(observables: Vec<Observable>) -> ModelSpec {
@@ -17,6 +16,11 @@ fn unscaled(observables: Vec<Observable>) -> ModelSpec {
         scaling: Scaling::None,
         ..ModelSpec::with_observables(observables)
     }
+}
+
+/// Fits `data` with the default spec on the outputs alone.
+fn fit_on_outputs(data: &Dataset) -> KoopmanModel {
+    KoopmanModel::fit(data, &ModelSpec::with_observables(vec![Observable::Output])).expect("fit")
 }
 
 const A_TRUE: [[f64; 2]; 2] = [[0.9, 0.2], [-0.1, 0.8]];
@@ -61,11 +65,7 @@ fn range_scaling_does_not_change_the_recovered_system() {
     // Scaling is a pure column scaling of linear observables, folded back into A, B, C: the
     // predictor is the same.
     let data = linear_data(2);
-    let model = KoopmanModel::fit(
-        &data,
-        &ModelSpec::with_observables(vec![Observable::Output]),
-    )
-    .expect("fit");
+    let model = fit_on_outputs(&data);
     let predicted = model
         .predict_outputs(&[vec![0.3, -0.2]], &[], &[vec![1.0]])
         .expect("predict");
@@ -169,46 +169,38 @@ fn coarser_stride_fits_the_two_step_map() {
 
 /// Kinematic unicycle data `(x, y, yaw)` with inputs `(v, delta)`, yaw rate `v tan(delta)`.
 fn car_data(runs: usize, steps: usize, seed: u64) -> Dataset {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let dt = 0.05;
-    let runs = (0..runs)
-        .map(|_| {
-            let mut pose = [
-                rng.random_range(-5.0..5.0),
-                rng.random_range(-5.0..5.0),
-                0.0,
-            ];
-            pose[2] = rng.random_range(-3.0..3.0);
-            let mut outputs = vec![pose.to_vec()];
-            let mut inputs = Vec::new();
-            let mut command = [1.0, 0.0];
-            for k in 0..steps {
-                if k % 10 == 0 {
-                    command = [rng.random_range(0.5..2.0), rng.random_range(-0.4..0.4)];
-                }
-                let (v, delta) = (command[0], command[1]);
-                let yaw_rate = v * f64::tan(delta);
-                // Exact arc over the step.
-                let yaw_next = pose[2] + yaw_rate * dt;
-                if yaw_rate.abs() > 1e-12 {
-                    pose[0] += v / yaw_rate * (yaw_next.sin() - pose[2].sin());
-                    pose[1] -= v / yaw_rate * (yaw_next.cos() - pose[2].cos());
-                } else {
-                    pose[0] += v * dt * pose[2].cos();
-                    pose[1] += v * dt * pose[2].sin();
-                }
-                pose[2] = yaw_next;
-                outputs.push(pose.to_vec());
-                inputs.push(command.to_vec());
+    common::seeded_runs(runs, dt, seed, |rng| {
+        let mut pose = [
+            rng.random_range(-5.0..5.0),
+            rng.random_range(-5.0..5.0),
+            0.0,
+        ];
+        pose[2] = rng.random_range(-3.0..3.0);
+        let mut outputs = vec![pose.to_vec()];
+        let mut inputs = Vec::new();
+        let mut command = [1.0, 0.0];
+        for k in 0..steps {
+            if k % 10 == 0 {
+                command = [rng.random_range(0.5..2.0), rng.random_range(-0.4..0.4)];
             }
-            Run {
-                dt,
-                outputs,
-                inputs,
+            let (v, delta) = (command[0], command[1]);
+            let yaw_rate = v * f64::tan(delta);
+            // Exact arc over the step.
+            let yaw_next = pose[2] + yaw_rate * dt;
+            if yaw_rate.abs() > 1e-12 {
+                pose[0] += v / yaw_rate * (yaw_next.sin() - pose[2].sin());
+                pose[1] -= v / yaw_rate * (yaw_next.cos() - pose[2].cos());
+            } else {
+                pose[0] += v * dt * pose[2].cos();
+                pose[1] += v * dt * pose[2].sin();
             }
-        })
-        .collect();
-    Dataset { runs }
+            pose[2] = yaw_next;
+            outputs.push(pose.to_vec());
+            inputs.push(command.to_vec());
+        }
+        (outputs, inputs)
+    })
 }
 
 fn car_spec(frame: Frame) -> ModelSpec {
@@ -359,11 +351,7 @@ fn model_file_round_trip_is_bit_exact() {
 #[test]
 fn bad_model_files_are_typed_errors() {
     let data = linear_data(9);
-    let model = KoopmanModel::fit(
-        &data,
-        &ModelSpec::with_observables(vec![Observable::Output]),
-    )
-    .expect("fit");
+    let model = fit_on_outputs(&data);
     let bytes = model.to_bytes().expect("encode");
     // Header: magic (8), version (4), payload length (8), CRC-32 of the payload (4).
     assert!(matches!(
@@ -555,11 +543,7 @@ fn unreadable_specs_are_typed_errors() {
 #[test]
 fn unstable_fit_is_a_warning_not_an_error() {
     let data = common::simulate(2, 20, 1, 1, 11, |x, u, _| vec![1.05 * x[0] + u[0]]);
-    let model = KoopmanModel::fit(
-        &data,
-        &ModelSpec::with_observables(vec![Observable::Output]),
-    )
-    .expect("fit");
+    let model = fit_on_outputs(&data);
     assert!((model.training().spectral_radius - 1.05).abs() < 1e-9);
     assert_eq!(model.training().warnings.len(), 1);
 }
@@ -604,11 +588,7 @@ fn persistence_scores_match_their_definitions() {
 #[test]
 fn exact_model_has_zero_input_response_error() {
     let data = linear_data(13);
-    let model = KoopmanModel::fit(
-        &data,
-        &ModelSpec::with_observables(vec![Observable::Output]),
-    )
-    .expect("fit");
+    let model = fit_on_outputs(&data);
     let step = |x: &[f64], u: f64| {
         (0..2)
             .map(|i| A_TRUE[i][0] * x[0] + A_TRUE[i][1] * x[1] + B_TRUE[i] * u)
@@ -674,30 +654,22 @@ fn h_step_predictions_of_an_exact_model_match_the_data() {
 /// 0.2 units/s (0.02 per 0.1 s step), from a settled start; commands uniform in
 /// `[-amplitude, amplitude]`, each held for `hold` steps.
 fn rate_limited_data(seed: u64, runs: usize, hold: usize, amplitude: f64) -> Dataset {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let runs = (0..runs)
-        .map(|_| {
-            let mut command: f64 = rng.random_range(-amplitude..amplitude);
-            let mut actuator = command;
-            let mut outputs = vec![vec![rng.random_range(-1.0..1.0)]];
-            let mut inputs = Vec::new();
-            for k in 0..300 {
-                if k % hold == hold - 1 {
-                    command = rng.random_range(-amplitude..amplitude);
-                }
-                actuator += (command - actuator).clamp(-0.02, 0.02);
-                let x = outputs.last().expect("non-empty")[0];
-                outputs.push(vec![0.9 * x + 0.5 * actuator]);
-                inputs.push(vec![command]);
+    common::seeded_runs(runs, 0.1, seed, |rng| {
+        let mut command: f64 = rng.random_range(-amplitude..amplitude);
+        let mut actuator = command;
+        let mut outputs = vec![vec![rng.random_range(-1.0..1.0)]];
+        let mut inputs = Vec::new();
+        for k in 0..300 {
+            if k % hold == hold - 1 {
+                command = rng.random_range(-amplitude..amplitude);
             }
-            Run {
-                dt: 0.1,
-                outputs,
-                inputs,
-            }
-        })
-        .collect();
-    Dataset { runs }
+            actuator += (command - actuator).clamp(-0.02, 0.02);
+            let x = outputs.last().expect("non-empty")[0];
+            outputs.push(vec![0.9 * x + 0.5 * actuator]);
+            inputs.push(vec![command]);
+        }
+        (outputs, inputs)
+    })
 }
 
 #[test]

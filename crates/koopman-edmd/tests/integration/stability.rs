@@ -5,8 +5,7 @@
 
 use faer::Mat;
 use koopman_edmd::{
-    KoopmanModel, ModelSpec, Observable, STABILITY_SHIFTS, Scaling, Stability, spectral_radius,
-    stable_projection,
+    KoopmanModel, ModelSpec, STABILITY_SHIFTS, Stability, spectral_radius, stable_projection,
 };
 use proptest::prelude::*;
 use tracking_core::LiftedModel;
@@ -15,11 +14,7 @@ use crate::common;
 use common::{linear_runs, matrix};
 
 fn constrained_state_spec() -> ModelSpec {
-    ModelSpec {
-        scaling: Scaling::None,
-        stability: Stability::Constrained,
-        ..ModelSpec::with_observables(vec![Observable::Output])
-    }
+    common::output_spec(Stability::Constrained)
 }
 
 #[test]
@@ -93,29 +88,19 @@ fn the_projection_of_a_diagonalisable_unstable_a_is_its_schur_vector_update() {
 fn the_refitted_b_of_a_scalar_system_is_its_closed_form() {
     // x+ = 1.05 x + 0.5 u + noise: the constrained A is 1 - shift and B the least-squares fit
     // of x+ - A x on u, sum u (x+ - A x) / sum u^2 (no ridge).
-    let data = linear_runs(&matrix(&[&[1.05]]), &matrix(&[&[0.5]]), 3, 100, 0.01, 5);
-    let model = KoopmanModel::fit(&data, &constrained_state_spec()).expect("fit");
-    let report = model.training().stability.clone().expect("report");
+    let (data, model, report) = common::fit_scalar_unstable(&constrained_state_spec());
     assert!(report.radius_before > 1.04);
     let a = model.a()[(0, 0)];
     assert_eq!(a, 1.0 - report.shift);
     assert_eq!(report.radius_after, a);
-    let (mut uu, mut ur, mut squares) = (0.0, 0.0, 0.0);
-    for run in &data.runs {
-        for k in 0..run.inputs.len() {
-            let u = run.inputs[k][0];
-            uu += u * u;
-            ur += u * (run.outputs[k + 1][0] - a * run.outputs[k][0]);
-            squares += run.outputs[k + 1][0].powi(2);
-        }
-    }
-    let b = ur / uu;
+    let b = common::scalar_least_squares(&data, |x, u, next| (u, next - a * x));
     assert!((model.b()[(0, 0)] - b).abs() < 1e-10 * b.abs());
-    let mut residual = 0.0;
+    let (mut residual, mut squares) = (0.0, 0.0);
     for run in &data.runs {
         for k in 0..run.inputs.len() {
             let e = run.outputs[k + 1][0] - a * run.outputs[k][0] - b * run.inputs[k][0];
             residual += e * e;
+            squares += run.outputs[k + 1][0].powi(2);
         }
     }
     assert!((report.residual_after / (residual / squares).sqrt() - 1.0).abs() < 1e-6);
@@ -150,9 +135,7 @@ proptest! {
 
     #[test]
     fn random_unstable_fits_store_a_stable_a(seed in 0u64..10_000, growth in 1.01f64..1.4) {
-        let runs = common::random_unstable_runs(seed, growth);
-        prop_assume!(runs.is_some());
-        let (_, _, data) = runs.expect("assumed");
+        let data = common::random_unstable_runs(seed, growth)?;
         common::stored_fit_is_stable(&data, &constrained_state_spec())?;
     }
 }

@@ -87,6 +87,19 @@ fn between(
     planned: &[Command],
     previous: Command,
 ) -> Option<Command> {
+    between_with_disturbance(planner, pose, index, planned, previous, None)
+}
+
+/// The command at step `index` of `planned` from the single-sample window at `pose`, with
+/// the disturbance estimate `disturbance` of that step when given.
+fn between_with_disturbance(
+    planner: &mut LiftedMpc,
+    pose: Pose,
+    index: usize,
+    planned: &[Command],
+    previous: Command,
+    disturbance: Option<&[f64]>,
+) -> Option<Command> {
     let outputs = vec![pose.to_array().to_vec()];
     planner.between_solves(&BetweenSolves {
         index,
@@ -95,7 +108,7 @@ fn between(
             inputs: &[],
         },
         estimate: None,
-        disturbance: None,
+        disturbance,
         planned,
         previous_command: previous,
     })
@@ -145,15 +158,10 @@ fn the_correction_is_the_riccati_first_move_gain_of_the_remaining_horizon() {
             predicted.y + deviation[1],
             predicted.yaw + deviation[2],
         );
-        let planned_previous = plan.commands[index - 1];
-        let command = between(
-            &mut planner,
-            perturbed,
-            index,
-            &plan.commands,
-            planned_previous,
-        )
-        .expect("a correction");
+        // The plan was followed up to this step.
+        let applied = plan.commands[index - 1];
+        let command =
+            between(&mut planner, perturbed, index, &plan.commands, applied).expect("a correction");
         let gain = riccati_first_move_gain(&model, horizon - index);
         let expected: [f64; 2] = std::array::from_fn(|r| {
             plan.commands[index].to_vec()[r]
@@ -165,14 +173,8 @@ fn the_correction_is_the_riccati_first_move_gain_of_the_remaining_horizon() {
             "delta at {index}"
         );
         // At the predicted state itself there is nothing to correct.
-        let exact = between(
-            &mut planner,
-            predicted,
-            index,
-            &plan.commands,
-            planned_previous,
-        )
-        .expect("a command");
+        let exact =
+            between(&mut planner, predicted, index, &plan.commands, applied).expect("a command");
         assert!((exact.v - plan.commands[index].v).abs() < 1e-12);
         assert!((exact.delta - plan.commands[index].delta).abs() < 1e-12);
     }
@@ -257,23 +259,11 @@ fn a_plan_in_the_frame_of_its_pose_is_corrected_in_that_frame() {
     for index in [2, 5] {
         let predicted = world_plan.predicted[index - 1];
         let perturbed = Pose::new(predicted.x + 0.1, predicted.y - 0.08, predicted.yaw + 0.3);
-        let planned_previous = world_plan.commands[index - 1];
-        let from_local = between(
-            &mut local,
-            perturbed,
-            index,
-            &local_plan.commands,
-            planned_previous,
-        )
-        .expect("correction");
-        let from_world = between(
-            &mut world,
-            perturbed,
-            index,
-            &world_plan.commands,
-            planned_previous,
-        )
-        .expect("correction");
+        let applied = world_plan.commands[index - 1];
+        let from_local = between(&mut local, perturbed, index, &local_plan.commands, applied)
+            .expect("correction");
+        let from_world = between(&mut world, perturbed, index, &world_plan.commands, applied)
+            .expect("correction");
         assert!((from_local.v - from_world.v).abs() < 1e-9, "v at {index}");
         assert!((from_local.delta - from_world.delta).abs() < 1e-9);
         assert!((from_world.delta - world_plan.commands[index].delta).abs() > 1e-3);
@@ -445,20 +435,15 @@ fn a_drift_the_plan_predicted_is_not_corrected_again() {
         let predicted = plan.predicted[index - 1];
         let perturbed = Pose::new(predicted.x + 0.04, predicted.y - 0.05, predicted.yaw + 0.01);
         let previous = plan.commands[index - 1];
-        let outputs = vec![perturbed.to_array().to_vec()];
-        let command = planner
-            .between_solves(&BetweenSolves {
-                index,
-                window: Window {
-                    outputs: &outputs,
-                    inputs: &[],
-                },
-                estimate: None,
-                disturbance: Some(&now),
-                planned: &plan.commands,
-                previous_command: previous,
-            })
-            .expect("correction");
+        let command = between_with_disturbance(
+            &mut planner,
+            perturbed,
+            index,
+            &plan.commands,
+            previous,
+            Some(&now),
+        )
+        .expect("correction");
         let first = request(&mut fresh, perturbed, index, &now, previous).commands[0];
         assert!((command.v - first.v).abs() < 1e-9, "v at {index}");
         assert!(

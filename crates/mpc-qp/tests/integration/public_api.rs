@@ -8,8 +8,8 @@ use tracking_core::CoreError;
 use faer::linalg::solvers::SolveLstsq;
 use faer::{Mat, Side};
 use mpc_qp::{
-    CondensedQp, LiftedMpc, MpcConfig, MpcError, PeriodicMpc, Prediction, QpInput, QpParameters,
-    SlackPenalty, SolvePath, SolverSettings, TerminalSet, Weight, periodic_mpc,
+    CondensedQp, LiftedMpc, MpcConfig, MpcError, PeriodicMpc, QpInput, QpParameters, SlackPenalty,
+    SolvePath, SolverSettings, TerminalSet, Weight, periodic_mpc,
 };
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -110,14 +110,10 @@ fn unconstrained_plan_equals_dense_least_squares() {
     assert_eq!(plan.status, PlanStatus::FastPath);
 
     let pose = Pose::new(0.3, 4.8, 0.02);
-    let z0 = vec![
-        pose.x,
-        pose.y,
-        pose.yaw,
-        pose.yaw.sin(),
-        pose.yaw.cos(),
-        1.0,
-    ];
+    let z0 = Lifting::PoseAndTrig
+        .lift(window_at(&outputs))
+        .expect("lifted")
+        .z;
     let n_u = 2 * horizon;
     let free = simulate(&model, &z0, &vec![[0.0, 0.0]; horizon]);
     let mut columns = Vec::new();
@@ -220,16 +216,9 @@ fn random_instance(seed: u64) -> RandomInstance {
     });
     let b = Mat::from_fn(n_lift, 2, |_, _| rng.random_range(-0.3..0.3));
     let c = Mat::from_fn(3, n_lift, |_, _| rng.random_range(-1.0..1.0));
-    let prediction = Prediction::new(
-        a.as_ref(),
-        b.as_ref(),
-        c.as_ref(),
-        &[],
-        &[0.0, 0.0],
-        horizon,
-    )
-    .expect("valid model");
-    let theta = prediction.theta(horizon).to_owned();
+    let theta = support::linear_prediction(&a, &b, &c, horizon)
+        .theta(horizon)
+        .to_owned();
     let p = support::random_spd(&mut rng, 3, 0.2);
     let terminal = TerminalSet {
         factor_transpose: p.llt(Side::Lower).expect("spd").L().transpose().to_owned(),
@@ -596,15 +585,7 @@ fn active_set_path_from_clarabels_active_set_satisfies_kkt_conditions() {
 /// lambda, default bounds) at horizon `horizon` for lifted state `z` at step `k` of the line.
 fn kinematic_instance(horizon: usize, z: &[f64], k: usize, previous: &[f64]) -> RandomInstance {
     let model = kinematic(Lifting::WorldPose);
-    let prediction = Prediction::new(
-        model.a.as_ref(),
-        model.b.as_ref(),
-        model.c.as_ref(),
-        &[],
-        &[0.0, 0.0],
-        horizon,
-    )
-    .expect("valid model");
+    let prediction = support::linear_prediction(&model.a, &model.b, &model.c, horizon);
     let f = prediction.free_response(horizon);
     let reference = line_reference(0.1 * k as f64, horizon + 1, 5.0, 0.1);
     let diagonal = |values: &[f64]| {

@@ -6,8 +6,8 @@
 use crate::support;
 use faer::{Mat, Side};
 use mpc_qp::{
-    ActiveSetStop, CondensedQp, Prediction, QpInput, QpParameters, QpSolution, SlackPenalty,
-    SolverSettings, TerminalSet,
+    ActiveSetStop, CondensedQp, QpInput, QpParameters, QpSolution, SlackPenalty, SolverSettings,
+    TerminalSet,
 };
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -44,16 +44,9 @@ fn random_instance(seed: u64) -> Instance {
     });
     let b = Mat::from_fn(n_lift, n_in, |_, _| rng.random_range(-0.3..0.3));
     let c = Mat::from_fn(n_out, n_lift, |_, _| rng.random_range(-1.0..1.0));
-    let prediction = Prediction::new(
-        a.as_ref(),
-        b.as_ref(),
-        c.as_ref(),
-        &[],
-        &vec![0.0; n_in],
-        horizon,
-    )
-    .expect("valid model");
-    let theta = prediction.theta(horizon).to_owned();
+    let theta = support::linear_prediction(&a, &b, &c, horizon)
+        .theta(horizon)
+        .to_owned();
     // A box per input and, on half the instances, one general row; the previous input lies
     // inside every row, so holding it is feasible and so is the problem.
     let lower: Vec<f64> = (0..n_in).map(|_| rng.random_range(-2.0..-0.2)).collect();

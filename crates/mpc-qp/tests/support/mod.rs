@@ -3,6 +3,7 @@
 #![allow(dead_code)]
 
 use faer::Mat;
+use mpc_qp::Prediction;
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 use tracking_core::{Command, DynError, InputBounds, LiftedState, Pose, ReferenceSample, Window};
@@ -43,6 +44,20 @@ pub fn loose_bounds() -> InputBounds {
 }
 
 pub use tracking_core::MatrixModel;
+
+/// The prediction of the linear model `z+ = A z + B u`, `y = C z` over `horizon`: without
+/// bilinear terms the nominal input (zero) does not enter.
+pub fn linear_prediction(a: &Mat<f64>, b: &Mat<f64>, c: &Mat<f64>, horizon: usize) -> Prediction {
+    Prediction::new(
+        a.as_ref(),
+        b.as_ref(),
+        c.as_ref(),
+        &[],
+        &vec![0.0; b.ncols()],
+        horizon,
+    )
+    .expect("valid model")
+}
 
 impl Lifting {
     /// The lift of a window's current pose.
