@@ -275,19 +275,19 @@ struct HeldOutSplit {
 }
 
 impl HeldOutSplit {
-    /// The last `validation_runs` runs held out (default a quarter, at least one); `what`
-    /// names the setting in the error.
+    /// The last `validation_runs` runs held out (default a quarter, at least one); `setting`
+    /// names the option in the error.
     fn new(
         data: &Dataset,
         copies: SymmetryCopies,
         validation_runs: Option<usize>,
-        what: &'static str,
+        setting: &'static str,
     ) -> Result<Self, ExperimentsError> {
         let runs = data.runs.len();
         let held_out = validation_runs.unwrap_or_else(|| (runs / 4).max(1));
         if held_out == 0 || held_out >= runs {
             return Err(ExperimentsError::InvalidParameter {
-                name: what,
+                name: setting,
                 expected: "at least 1 and fewer than the runs",
                 value: held_out as f64,
             });
@@ -327,18 +327,11 @@ pub fn held_out_residual_covariance(
     copies: SymmetryCopies,
     validation_runs: Option<usize>,
 ) -> Result<(ResidualStatistics, String), ExperimentsError> {
-    let HeldOutSplit {
-        training,
-        validation,
-        held_out,
-    } = HeldOutSplit::new(
-        data,
-        copies,
-        validation_runs,
-        "held-out runs of the residual covariance (--validation-runs)",
-    )?;
-    let partial = KoopmanModel::fit(&training, spec)?;
-    let statistics = partial.one_step_residual_statistics(&validation)?;
+    let setting = "held-out runs of the residual covariance (--validation-runs)";
+    let runs = HeldOutSplit::new(data, copies, validation_runs, setting)?;
+    let held_out = runs.held_out;
+    let partial = KoopmanModel::fit(&runs.training, spec)?;
+    let statistics = partial.one_step_residual_statistics(&runs.validation)?;
     let covariance = &statistics.covariance;
     let trace: f64 = (0..covariance.nrows()).map(|i| covariance[(i, i)]).sum();
     let line = format!(
@@ -426,6 +419,13 @@ impl std::str::FromStr for RateCandidates {
     }
 }
 
+/// The number of model steps (at least one) in the 2 s over which the rate and stability
+/// choices score predictions: the data's sample time times the spec's stride.
+fn two_second_horizon(data: &Dataset, spec: &ModelSpec) -> usize {
+    let dt = data.runs.first().map_or(1.0, |run| run.dt) * spec.stride as f64;
+    ((2.0 / dt).round() as usize).max(1)
+}
+
 /// Chooses the rate limit of command `input` among `candidates` by the skill of 2 s
 /// predictions of the last `validation_runs` runs (default a quarter of them), returning the
 /// spec with the chosen limit and a report of every candidate's score.
@@ -439,12 +439,11 @@ pub fn choose_rate_limit(
     candidates: Vec<f64>,
     validation_runs: Option<usize>,
 ) -> Result<(ModelSpec, String), ExperimentsError> {
-    let dt = data.runs.first().map_or(1.0, |run| run.dt) * spec.stride as f64;
     let selection = RateSelection {
         input,
         candidates,
         validation_runs: validation_runs.unwrap_or_else(|| (data.runs.len() / 4).max(1)),
-        horizon: ((2.0 / dt).round() as usize).max(1),
+        horizon: two_second_horizon(data, spec),
     };
     let choice = select_rate_limit(data, spec, &selection)
         .step(|| "rate limit selection failed".to_owned())?;
@@ -472,22 +471,14 @@ pub fn choose_stability(
     copies: SymmetryCopies,
     validation_runs: Option<usize>,
 ) -> Result<(ModelSpec, String), ExperimentsError> {
-    let HeldOutSplit {
-        training,
-        validation,
-        held_out,
-    } = HeldOutSplit::new(
-        data,
-        copies,
-        validation_runs,
-        "validation runs of the stability choice",
-    )?;
-    let dt = data.runs.first().map_or(1.0, |run| run.dt) * spec.stride as f64;
-    let horizon = ((2.0 / dt).round() as usize).max(1);
-    let choice = select_stability(&training, &validation, spec, candidates, horizon)
+    let setting = "validation runs of the stability choice";
+    let runs = HeldOutSplit::new(data, copies, validation_runs, setting)?;
+    let horizon = two_second_horizon(data, spec);
+    let choice = select_stability(&runs.training, &runs.validation, spec, candidates, horizon)
         .step(|| "stability selection failed".to_owned())?;
     let mut report = format!(
-        "stability option chosen on {held_out} held-out runs (mean skill at {horizon} steps):\n"
+        "stability option chosen on {} held-out runs (mean skill at {horizon} steps):\n",
+        runs.held_out
     );
     for score in &choice.scores {
         let mark = if score.stability == choice.spec.stability {

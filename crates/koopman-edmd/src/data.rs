@@ -1,7 +1,7 @@
 //! Data preparation: resampling at a coarser stride and augmentation by the symmetries of a
 //! planar vehicle (rotation, translation, mirror).
 
-use crate::error::{KoopmanError, invalid};
+use crate::error::{KoopmanError, check_len, invalid};
 use tracking_core::CoreError;
 use tracking_core::{Dataset, Pose, Run};
 
@@ -120,13 +120,7 @@ pub fn augment_dataset(
             got: first.output_dim(),
         }));
     }
-    if first.input_dim() != 2 {
-        return Err(KoopmanError::Core(CoreError::Dimension {
-            what: "augmented inputs (v, delta)",
-            expected: 2,
-            got: first.input_dim(),
-        }));
-    }
+    check_len("augmented inputs (v, delta)", 2, first.input_dim())?;
     let values: Vec<f64> = augmentation
         .rotations
         .iter()

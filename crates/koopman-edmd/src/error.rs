@@ -2,8 +2,9 @@
 
 use tracking_core::CoreError;
 
-/// The workspace's one finiteness check, re-exported for the crate's modules.
-pub(crate) use tracking_core::check_finite;
+/// The workspace's one finiteness check and one length check, re-exported for the crate's
+/// modules.
+pub(crate) use tracking_core::{check_finite, check_len};
 
 /// Everything that can go wrong when building a lifting, fitting, predicting, evaluating or
 /// loading a model. Numerical outcomes that still give a usable model (an unstable `A`) are

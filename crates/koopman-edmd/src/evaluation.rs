@@ -2,7 +2,7 @@
 //! runs, scored by the paper's range-normalised RMSE (eq. 51) and by a skill score, and the
 //! error of the predicted response to an input step.
 
-use crate::error::{KoopmanError, invalid};
+use crate::error::{KoopmanError, check_len, invalid};
 use serde::{Deserialize, Serialize};
 use tracking_core::CoreError;
 use tracking_core::{Dataset, Model, Run};
@@ -132,13 +132,7 @@ pub fn h_step_scores_per_run(
 ) -> Result<HorizonScores, KoopmanError> {
     config.validate()?;
     test.validate()?;
-    if models.len() != test.runs.len() {
-        return Err(KoopmanError::Core(CoreError::Dimension {
-            what: "models (one per test run)",
-            expected: test.runs.len(),
-            got: models.len(),
-        }));
-    }
+    check_len("models (one per test run)", test.runs.len(), models.len())?;
     let model = models[0];
     if let Some(other) = models.iter().find(|m| m.history() != model.history()) {
         return Err(KoopmanError::Core(CoreError::Dimension {
@@ -293,13 +287,7 @@ pub fn input_response_error_per_case(
     models: &[&dyn Model],
     cases: &[ResponseCase],
 ) -> Result<f64, KoopmanError> {
-    if models.len() != cases.len() {
-        return Err(KoopmanError::Core(CoreError::Dimension {
-            what: "models (one per response case)",
-            expected: cases.len(),
-            got: models.len(),
-        }));
-    }
+    check_len("models (one per response case)", cases.len(), models.len())?;
     let (mut error2, mut truth2) = (0.0, 0.0);
     for (index, case) in cases.iter().enumerate() {
         let steps = case.base_inputs.len();
@@ -308,13 +296,7 @@ pub fn input_response_error_per_case(
             ("true base response", case.true_base.len()),
             ("true perturbed response", case.true_perturbed.len()),
         ] {
-            if len != steps {
-                return Err(KoopmanError::Core(CoreError::Dimension {
-                    what,
-                    expected: steps,
-                    got: len,
-                }));
-            }
+            check_len(what, steps, len)?;
         }
         let window = tracking_core::Window {
             outputs: &case.outputs,

@@ -1,7 +1,7 @@
 //! The fitted lifting `z = psi(window)`: observables evaluated on a window of outputs and
 //! model inputs, in the world frame or the frame of a pose, with scaling from training data.
 
-use crate::error::{KoopmanError, check_finite, invalid};
+use crate::error::{KoopmanError, check_finite, check_len, invalid};
 use crate::spec::{CentreSelection, Frame, ModelSpec, Observable, RbfKernel, Scaling};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -37,17 +37,9 @@ pub(crate) fn model_input(
     transform: InputTransform,
     input: &[f64],
 ) -> Result<Vec<f64>, KoopmanError> {
-    match transform {
-        InputTransform::Identity => Ok(input.to_vec()),
-        _ => match Command::from_slice(input) {
-            Some(command) if input.len() == 2 => Ok(transform.forward(command).to_vec()),
-            _ => Err(KoopmanError::Core(CoreError::Dimension {
-                what: "input for the product transform (v, delta)",
-                expected: 2,
-                got: input.len(),
-            })),
-        },
-    }
+    let mut out = Vec::new();
+    model_input_into(transform, input, &mut out)?;
+    Ok(out)
 }
 
 /// [`model_input`] into `out`, reusing its capacity.
@@ -501,17 +493,17 @@ impl Lifting {
         inputs
             .iter()
             .map(|input| {
-                if input.len() != self.input_dim {
-                    return Err(KoopmanError::Core(CoreError::Dimension {
-                        what: "input",
-                        expected: self.input_dim,
-                        got: input.len(),
-                    }));
-                }
-                check_finite("input", input)?;
+                self.check_input(input)?;
                 model_input(self.input_transform, input)
             })
             .collect()
+    }
+
+    /// Checks that a physical input has the input dimension and finite components.
+    fn check_input(&self, input: &[f64]) -> Result<(), KoopmanError> {
+        check_len("input", self.input_dim, input.len())?;
+        check_finite("input", input)?;
+        Ok(())
     }
 
     /// Default frame origin of a window: its current pose in the pose frame.
@@ -564,13 +556,11 @@ impl Lifting {
         outputs: &'w [Vec<f64>],
         inputs: &'w [Vec<f64>],
     ) -> Result<RecentWindow<'w>, KoopmanError> {
-        if outputs.len() != inputs.len() + 1 {
-            return Err(KoopmanError::Core(CoreError::Dimension {
-                what: "window outputs (one more than inputs)",
-                expected: inputs.len() + 1,
-                got: outputs.len(),
-            }));
-        }
+        check_len(
+            "window outputs (one more than inputs)",
+            inputs.len() + 1,
+            outputs.len(),
+        )?;
         if inputs.len() < self.history {
             return Err(KoopmanError::WindowTooShort {
                 needed: self.history,
@@ -580,13 +570,7 @@ impl Lifting {
         let recent_outputs = &outputs[outputs.len() - 1 - self.history..];
         let recent_inputs = &inputs[inputs.len() - self.history..];
         for output in recent_outputs {
-            if output.len() != self.output_dim {
-                return Err(KoopmanError::Core(CoreError::Dimension {
-                    what: "window output",
-                    expected: self.output_dim,
-                    got: output.len(),
-                }));
-            }
+            check_len("window output", self.output_dim, output.len())?;
             check_finite("window output", output)?;
         }
         Ok((recent_outputs, recent_inputs))
@@ -609,14 +593,7 @@ impl Lifting {
         let (outputs, inputs) = self.checked_window(outputs, inputs)?;
         model_inputs.resize_with(inputs.len(), Vec::new);
         for (input, out) in inputs.iter().zip(model_inputs.iter_mut()) {
-            if input.len() != self.input_dim {
-                return Err(KoopmanError::Core(CoreError::Dimension {
-                    what: "input",
-                    expected: self.input_dim,
-                    got: input.len(),
-                }));
-            }
-            check_finite("input", input)?;
+            self.check_input(input)?;
             model_input_into(self.input_transform, input, out)?;
         }
         let current = &outputs[outputs.len() - 1];

@@ -2,12 +2,12 @@
 //! 22), its EDMD fit (eqs. 17-21), prediction, and the persistence baseline.
 
 use crate::data::resample_dataset;
-use crate::error::{KoopmanError, check_finite, invalid};
+use crate::error::{KoopmanError, check_finite, check_len, invalid};
 use crate::lifting::{LiftBuffers, Lifting};
 use crate::rate_limit::{self, InputRateLimit, limit_commands};
 use crate::regression::{
     NormalEquations, Regression, RowSource, clear_upper_simd_state, second_thread_available,
-    solve_qr_rows_with_gram, spectral_radius,
+    solve_qr_rows_with_gram, spectral_radius, state_matrix,
 };
 use crate::spec::{Frame, InputRows, ModelSpec, OutputMap, Scaling, Solver, Stability, Structure};
 use crate::stability::{
@@ -464,7 +464,23 @@ struct FitRows<'a> {
     regressor: usize,
 }
 
-impl FitRows<'_> {
+impl<'a> FitRows<'a> {
+    /// The rows of the regression on the first `regressor` columns of `prepared`'s rows over
+    /// `states` (with the output fit's sources when `output_fit`).
+    fn new(
+        prepared: &'a Prepared<'a>,
+        states: &'a LiftedStates,
+        regressor: usize,
+        output_fit: bool,
+    ) -> Self {
+        Self {
+            prepared,
+            states,
+            sources: prepared.column_sources(regressor, output_fit),
+            regressor,
+        }
+    }
+
     /// A NaN or infinity in rows from `first` on: in the regressor, indexed row-major over
     /// the whole regressor as the assembled matrix would be; in the targets likewise.
     fn check_finite(&self, first: usize, block: MatRef<'_, f64>) -> Result<(), KoopmanError> {
@@ -536,17 +552,8 @@ impl KoopmanModel {
             OutputMap::Selection => false,
             OutputMap::Auto => prepared.lifting.state_offset().is_none(),
         };
-        let rows = FitRows {
-            prepared: &prepared,
-            states: &states,
-            sources: prepared.column_sources(columns, false),
-            regressor: columns,
-        };
-        let output_rows = FitRows {
-            sources: prepared.column_sources(n_lift, true),
-            regressor: n_lift,
-            ..rows
-        };
+        let rows = FitRows::new(&prepared, &states, columns, false);
+        let output_rows = FitRows::new(&prepared, &states, n_lift, true);
         let constrained = spec.stability != Stability::Unconstrained;
         let split = match spec.input_rows {
             InputRows::Fitted => None,
@@ -730,18 +737,25 @@ impl KoopmanModel {
             return Ok((Cow::Borrowed(history), Cow::Borrowed(future)));
         }
         for (what, commands) in [("history input", history), ("future input", future)] {
-            if let Some(command) = commands.iter().find(|u| u.len() != self.lifting.input_dim) {
-                return Err(KoopmanError::Core(CoreError::Dimension {
-                    what,
-                    expected: self.lifting.input_dim,
-                    got: command.len(),
-                }));
-            }
+            self.check_command_lengths(what, commands)?;
         }
         let dt = self.lifting.dt;
         let history = limit_commands(limits, dt, None, history);
         let future = limit_commands(limits, dt, history.last().map(Vec::as_slice), future);
         Ok((Cow::Owned(history), Cow::Owned(future)))
+    }
+
+    /// Checks that every command of `commands` has the input dimension; the error for the
+    /// first that has not is named `what`.
+    fn check_command_lengths(
+        &self,
+        what: &'static str,
+        commands: &[Vec<f64>],
+    ) -> Result<(), KoopmanError> {
+        for command in commands {
+            check_len(what, self.lifting.input_dim, command.len())?;
+        }
+        Ok(())
     }
 
     /// Checks matrix sizes against the lifting and finiteness (after decoding a file).
@@ -994,11 +1008,6 @@ fn block_radius(a: MatRef<'_, f64>, fitted: &[usize]) -> Result<f64, KoopmanErro
     Ok(radius)
 }
 
-/// `A` of the coefficients `k` of a regression over `n` state coordinates.
-fn state_matrix(k: &Mat<f64>, n: usize) -> Mat<f64> {
-    k.subrows(0, n).transpose().to_owned()
-}
-
 /// The regressions of a fit: the dynamics `K`, the output map when it is fitted, and the
 /// quadratic form of the dynamics problem when a stability constraint needs it.
 struct SolvedRegressions {
@@ -1061,7 +1070,7 @@ fn dynamics_matrices(
     structure: Structure,
 ) -> (Mat<f64>, Mat<f64>, Vec<Mat<f64>>) {
     let m = input_scale.len();
-    let a = k.subrows(0, n_lift).transpose().to_owned();
+    let a = state_matrix(k, n_lift);
     let b = Mat::from_fn(n_lift, m, |i, j| k[(n_lift + j, i)] / input_scale[j]);
     let n = if structure == Structure::Bilinear {
         (0..m)
@@ -1376,17 +1385,7 @@ impl LiftedModel for KoopmanModel {
             let inputs: &[Vec<f64>] = if limits.is_empty() {
                 window.inputs
             } else {
-                if let Some(command) = window
-                    .inputs
-                    .iter()
-                    .find(|u| u.len() != self.lifting.input_dim)
-                {
-                    return Err(Box::new(KoopmanError::Core(CoreError::Dimension {
-                        what: "history input",
-                        expected: self.lifting.input_dim,
-                        got: command.len(),
-                    })));
-                }
+                self.check_command_lengths("history input", window.inputs)?;
                 rate_limit::limit_commands_into(limits, self.lifting.dt, window.inputs, limited);
                 limited
             };
@@ -1446,13 +1445,9 @@ impl Model for Persistence {
         let current = window
             .current()
             .ok_or(KoopmanError::WindowTooShort { needed: 0, got: 0 })?;
-        if current.len() != self.output_dim {
-            return Err(Box::new(KoopmanError::Core(CoreError::Dimension {
-                what: "window output",
-                expected: self.output_dim,
-                got: current.len(),
-            })));
-        }
+        // Boxed as a `KoopmanError::Core` like the crate's other errors, not as a bare
+        // `CoreError`.
+        check_len("window output", self.output_dim, current.len()).map_err(KoopmanError::Core)?;
         Ok(vec![current.to_vec(); future_inputs.len()])
     }
 }
@@ -1674,12 +1669,7 @@ mod tests {
         let close = |a: f64, b: f64| (a - b).abs() <= 1e-10 * b.max(1e-2);
         for output_fit in [false, true] {
             let regressor = if output_fit { states.n_lift } else { columns };
-            let rows = FitRows {
-                prepared: &prepared,
-                states: &states,
-                sources: prepared.column_sources(regressor, output_fit),
-                regressor,
-            };
+            let rows = FitRows::new(&prepared, &states, regressor, output_fit);
             let width = rows.sources.len();
             // The reference: the whole [Phi | Y] assembled, then solved by the public paths.
             let mut assembled = Mat::<f64>::zeros(samples, width);
@@ -1722,12 +1712,7 @@ mod tests {
         let (sample, coordinate) = (3100, 2);
         let row = states.start[sample];
         states.raw[row * states.n_lift + coordinate] = f64::NAN;
-        let rows = FitRows {
-            prepared: &prepared,
-            states: &states,
-            sources: prepared.column_sources(columns, false),
-            regressor: columns,
-        };
+        let rows = FitRows::new(&prepared, &states, columns, false);
         let samples = prepared.samples.len();
         let qr = solve_qr_rows(samples, columns, states.n_lift, 0.0, &rows).map(|_| ());
         let normal = normal_equations(&rows, samples).map(|_| ());
@@ -1749,12 +1734,7 @@ mod tests {
     fn a_rank_deficient_block_fed_regressor_names_its_constant_column() {
         let data = poses_of(8, &[2600, 2500]);
         let (prepared, states, columns) = long_fit_rows(&data, true);
-        let rows = FitRows {
-            prepared: &prepared,
-            states: &states,
-            sources: prepared.column_sources(columns, false),
-            regressor: columns,
-        };
+        let rows = FitRows::new(&prepared, &states, columns, false);
         let samples = prepared.samples.len();
         let n_lift = states.n_lift;
         match solve_qr_rows(samples, columns, n_lift, 0.0, &rows) {

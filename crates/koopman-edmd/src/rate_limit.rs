@@ -60,11 +60,6 @@ pub(crate) fn check_inputs(
     }
 }
 
-/// Rate-limits `commands` sampled every `dt` seconds.
-///
-/// The limiter starts from `start` (the last limited command before the sequence), or, without
-/// one, from the first command itself: an unknown actuator state is taken as settled. Components
-/// without a limit pass through unchanged; so does everything when `limits` is empty.
 /// [`limit_commands`] into `out`, reusing its vectors (no allocation once they have grown to
 /// the commands' size).
 pub(crate) fn limit_commands_into(
@@ -80,19 +75,16 @@ pub(crate) fn limit_commands_into(
         next.clear();
         next.extend_from_slice(command);
         if let Some(before) = before.last() {
-            for limit in limits {
-                let (Some(value), Some(&last)) =
-                    (next.get_mut(limit.input), before.get(limit.input))
-                else {
-                    continue;
-                };
-                let step = limit.rate * dt;
-                *value = last + (*value - last).clamp(-step, step);
-            }
+            limit_step(limits, dt, before, next);
         }
     }
 }
 
+/// Rate-limits `commands` sampled every `dt` seconds.
+///
+/// The limiter starts from `start` (the last limited command before the sequence), or, without
+/// one, from the first command itself: an unknown actuator state is taken as settled. Components
+/// without a limit pass through unchanged; so does everything when `limits` is empty.
 pub(crate) fn limit_commands(
     limits: &[InputRateLimit],
     dt: f64,
@@ -107,20 +99,25 @@ pub(crate) fn limit_commands(
     for command in commands {
         let mut next = command.clone();
         if let Some(before) = &previous {
-            for limit in limits {
-                let (Some(value), Some(&last)) =
-                    (next.get_mut(limit.input), before.get(limit.input))
-                else {
-                    continue;
-                };
-                let step = limit.rate * dt;
-                *value = last + (*value - last).clamp(-step, step);
-            }
+            limit_step(limits, dt, before, &mut next);
         }
         previous = Some(next.clone());
         limited.push(next);
     }
     limited
+}
+
+/// Moves each limited component of `next` to within `rate dt` of its value in `before`, the
+/// command one step earlier (a component either lacks is left as it is).
+fn limit_step(limits: &[InputRateLimit], dt: f64, before: &[f64], next: &mut [f64]) {
+    for limit in limits {
+        let (Some(value), Some(&last)) = (next.get_mut(limit.input), before.get(limit.input))
+        else {
+            continue;
+        };
+        let step = limit.rate * dt;
+        *value = last + (*value - last).clamp(-step, step);
+    }
 }
 
 #[cfg(test)]

@@ -3,14 +3,13 @@
 //! into its work matrix by a [`RowSource`], and a streaming normal-equation path (`G`, `V`
 //! accumulated in blocks), with ridge and rank diagnostics.
 
-use crate::error::KoopmanError;
+use crate::error::{KoopmanError, check_len};
 use crate::stability::Gram;
 use faer::linalg::householder;
 use faer::linalg::qr::no_pivoting::factor as qr_factor;
 use faer::linalg::solvers::Solve;
 use faer::reborrow::{Reborrow, ReborrowMut};
 use faer::{Mat, MatMut, MatRef, Par, Side};
-use tracking_core::CoreError;
 
 /// The solution of `min_K (1/N) ||Y - Phi K||_F^2 + lambda ||K||_F^2` and its diagnostics.
 #[derive(Debug, Clone)]
@@ -41,13 +40,7 @@ fn rank_error(rank: usize, columns: usize, constant_columns: &[usize]) -> Koopma
 }
 
 fn checks(phi: MatRef<'_, f64>, y: MatRef<'_, f64>, ridge: f64) -> Result<(), KoopmanError> {
-    if phi.nrows() != y.nrows() {
-        return Err(KoopmanError::Core(CoreError::Dimension {
-            what: "targets (rows)",
-            expected: phi.nrows(),
-            got: y.nrows(),
-        }));
-    }
+    check_len("targets (rows)", phi.nrows(), y.nrows())?;
     if !(ridge.is_finite() && ridge >= 0.0) {
         return Err(crate::error::invalid(
             "ridge",
@@ -536,27 +529,21 @@ impl NormalEquations {
     /// # Errors
     /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) when the block's shapes do not match.
     pub fn add(&mut self, phi: MatRef<'_, f64>, y: MatRef<'_, f64>) -> Result<(), KoopmanError> {
-        if phi.ncols() != self.g.ncols() {
-            return Err(KoopmanError::Core(CoreError::Dimension {
-                what: "normal-equation block (regressor columns)",
-                expected: self.g.ncols(),
-                got: phi.ncols(),
-            }));
-        }
-        if y.ncols() != self.v.ncols() {
-            return Err(KoopmanError::Core(CoreError::Dimension {
-                what: "normal-equation block (target columns)",
-                expected: self.v.ncols(),
-                got: y.ncols(),
-            }));
-        }
-        if y.nrows() != phi.nrows() {
-            return Err(KoopmanError::Core(CoreError::Dimension {
-                what: "normal-equation block (target rows)",
-                expected: phi.nrows(),
-                got: y.nrows(),
-            }));
-        }
+        check_len(
+            "normal-equation block (regressor columns)",
+            self.g.ncols(),
+            phi.ncols(),
+        )?;
+        check_len(
+            "normal-equation block (target columns)",
+            self.v.ncols(),
+            y.ncols(),
+        )?;
+        check_len(
+            "normal-equation block (target rows)",
+            phi.nrows(),
+            y.nrows(),
+        )?;
         let rows = phi.nrows();
         self.targets_squared += y.squared_norm_l2();
         self.samples += rows;
@@ -753,6 +740,11 @@ impl NormalEquations {
     }
 }
 
+/// `A` of the coefficients `k` of a regression over `n` state coordinates (`K = [A'; ..]`).
+pub(crate) fn state_matrix(k: &Mat<f64>, n: usize) -> Mat<f64> {
+    k.subrows(0, n).transpose().to_owned()
+}
+
 /// Spectral radius of a square matrix (largest eigenvalue modulus).
 ///
 /// # Errors
@@ -770,6 +762,7 @@ pub fn spectral_radius(a: MatRef<'_, f64>) -> Result<f64, KoopmanError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use tracking_core::CoreError;
 
     fn problem() -> (Mat<f64>, Mat<f64>, Mat<f64>) {
         // Deterministic, well-conditioned regressor and exact targets Y = Phi K.

@@ -10,7 +10,7 @@
 //! to 1 in an orthonormal (Schur) basis keeps the coupling, so `A` keeps the integrator.
 
 use crate::error::KoopmanError;
-use crate::regression::{Regression, spectral_radius};
+use crate::regression::{Regression, spectral_radius, state_matrix};
 use faer::{Mat, MatRef, Side, c64};
 use serde::{Deserialize, Serialize};
 
@@ -63,7 +63,8 @@ fn is_zero(count: &usize) -> bool {
 }
 
 impl StabilityReport {
-    /// The report of a least-squares fit that was already stable and is kept as it is.
+    /// The report of a least-squares fit that was already stable and is kept as it is; for a
+    /// constrained fit, the fields its method did not change (see [`replace_fit`]).
     fn unchanged(radius: f64, residual: f64) -> Self {
         Self {
             radius_before: radius,
@@ -408,11 +409,7 @@ pub(crate) fn constrain_regression(
     n: usize,
     ridge: f64,
 ) -> Result<(Regression, StabilityReport), KoopmanError> {
-    let a = unconstrained
-        .coefficients
-        .subrows(0, n)
-        .transpose()
-        .to_owned();
+    let a = state_matrix(&unconstrained.coefficients, n);
     let radius_before = spectral_radius(a.as_ref())?;
     if radius_before <= 1.0 {
         let report = StabilityReport::unchanged(radius_before, unconstrained.residual);
@@ -443,26 +440,13 @@ pub(crate) fn constrain_regression(
             what: "stability projection",
         }));
     };
-    let stored_a = coefficients.subrows(0, n).transpose().to_owned();
-    let report = StabilityReport {
-        radius_before,
-        radius_after: spectral_radius(stored_a.as_ref())?,
-        residual_before: unconstrained.residual,
-        residual_after: residual,
+    let moved = StabilityReport {
         unstable_moved,
         partners,
         shift,
-        constraints: 0,
-        linearised_steps: 0,
+        ..StabilityReport::unchanged(radius_before, unconstrained.residual)
     };
-    Ok((
-        Regression {
-            coefficients,
-            residual,
-            ..unconstrained
-        },
-        report,
-    ))
+    replace_fit(unconstrained, coefficients, residual, n, moved)
 }
 
 /// Margin of the constrained least squares: the gain constraints ask `u' A v <= 1 - margin`,
@@ -671,7 +655,7 @@ pub fn constraint_generation(
 ) -> Result<(Mat<f64>, usize), KoopmanError> {
     let n = v.ncols();
     let stable = |k: &Mat<f64>| -> Result<bool, KoopmanError> {
-        let a = k.subrows(0, n).transpose().to_owned();
+        let a = state_matrix(k, n);
         Ok(spectral_radius(a.as_ref())? <= 1.0 - 0.5 * margin)
     };
     let (k0, _) = gain_constrained_least_squares(h, v, &[])?;
@@ -688,7 +672,7 @@ pub fn constraint_generation(
             });
         }
         last_unstable = current.clone();
-        let a = current.subrows(0, n).transpose().to_owned();
+        let a = state_matrix(&current, n);
         let (left, _, right) = top_singular_pair(a.as_ref())?;
         constraints.push(GainConstraint {
             left,
@@ -1185,7 +1169,7 @@ impl<'a> LinearisedProblem<'a> {
 
     fn stable(&self, k: &Mat<f64>) -> Result<bool, KoopmanError> {
         let n = self.v.ncols();
-        let a = k.subrows(0, n).transpose().to_owned();
+        let a = state_matrix(k, n);
         Ok(spectral_radius(a.as_ref())? <= 1.0 - 0.5 * self.margin)
     }
 
@@ -1200,7 +1184,7 @@ impl<'a> LinearisedProblem<'a> {
         let mut current = first_stable;
         let mut newton = self.k0.clone();
         for _ in 0..NEWTON_STEPS {
-            let a = newton.subrows(0, n).transpose().to_owned();
+            let a = state_matrix(&newton, n);
             let linearised = linearised_radius_constraints(a.as_ref(), self.margin)?;
             newton = linearly_constrained_least_squares(&self.llt, &self.k0, &linearised)?;
             let newton_value = self.objective(&newton);
@@ -1228,7 +1212,7 @@ impl<'a> LinearisedProblem<'a> {
         let mut current = start;
         let mut steps = 0;
         while steps < MAX_LINEARISED_STEPS {
-            let a = current.subrows(0, n).transpose().to_owned();
+            let a = state_matrix(&current, n);
             let linearised = linearisation.constraints(a.as_ref(), self.margin)?;
             let target = linearly_constrained_least_squares(&self.llt, &self.k0, &linearised)?;
             let direction = &target - &current;
@@ -1354,11 +1338,7 @@ pub(crate) fn constrained_least_squares_regression(
     input_terms: InputTerms,
     solver: ConstrainedSolver,
 ) -> Result<(Regression, StabilityReport), KoopmanError> {
-    let a = unconstrained
-        .coefficients
-        .subrows(0, n)
-        .transpose()
-        .to_owned();
+    let a = state_matrix(&unconstrained.coefficients, n);
     let radius_before = spectral_radius(a.as_ref())?;
     let unstable_moved = a
         .eigenvalues()
@@ -1387,17 +1367,33 @@ pub(crate) fn constrained_least_squares_regression(
         )?,
     };
     let residual = gram.relative_residual(coefficients.as_ref());
-    let stored_a = coefficients.subrows(0, n).transpose().to_owned();
-    let report = StabilityReport {
-        radius_before,
-        radius_after: spectral_radius(stored_a.as_ref())?,
-        residual_before: unconstrained.residual,
-        residual_after: residual,
+    let moved = StabilityReport {
         unstable_moved,
-        partners: 0,
         shift: CONSTRAINED_LS_MARGIN,
         constraints,
         linearised_steps,
+        ..StabilityReport::unchanged(radius_before, unconstrained.residual)
+    };
+    replace_fit(unconstrained, coefficients, residual, n, moved)
+}
+
+/// The constrained fit in place of `unconstrained`: its `coefficients` and one-step
+/// `residual`, and the report `moved` (what the method changed, over the unchanged fit's
+/// report) with the residual after and the radius after, computed on the stored `A`.
+///
+/// # Errors
+/// As [`spectral_radius`].
+fn replace_fit(
+    unconstrained: Regression,
+    coefficients: Mat<f64>,
+    residual: f64,
+    n: usize,
+    moved: StabilityReport,
+) -> Result<(Regression, StabilityReport), KoopmanError> {
+    let report = StabilityReport {
+        radius_after: spectral_radius(state_matrix(&coefficients, n).as_ref())?,
+        residual_after: residual,
+        ..moved
     };
     Ok((
         Regression {

@@ -396,6 +396,35 @@ impl CdrWriter {
             .string(frame_id)
     }
 
+    /// Appends a `geometry_msgs/Pose` in the plane: position `(x, y, 0)` and the quaternion
+    /// of a rotation by `yaw` about z.
+    fn planar_pose(&mut self, x: f64, y: f64, yaw: f64) -> &mut Self {
+        self.f64(x).f64(y).f64(0.0);
+        for component in quaternion_from_yaw(yaw) {
+            self.f64(component);
+        }
+        self
+    }
+
+    /// Appends a `geometry_msgs/Twist` with `linear = (linear_x, 0, 0)` and
+    /// `angular = (0, 0, angular_z)`.
+    fn planar_twist(&mut self, linear_x: f64, angular_z: f64) -> &mut Self {
+        self.f64(linear_x)
+            .f64(0.0)
+            .f64(0.0)
+            .f64(0.0)
+            .f64(0.0)
+            .f64(angular_z)
+    }
+
+    /// Appends a 6x6 covariance of zeros (36 `float64`s, row-major).
+    fn zero_covariance(&mut self) -> &mut Self {
+        for _ in 0..36 {
+            self.f64(0.0);
+        }
+        self
+    }
+
     /// The finished buffer.
     pub fn finish(self) -> Vec<u8> {
         self.bytes
@@ -412,36 +441,20 @@ pub fn quaternion_from_yaw(yaw: f64) -> [f64; 4] {
 /// speed in `twist.linear.x`; covariances zero.
 pub fn encode_odometry(stamp: f64, x: f64, y: f64, yaw: f64, speed: f64) -> Vec<u8> {
     let mut writer = CdrWriter::new();
-    writer.header(stamp, "odom").string("base_link");
-    let q = quaternion_from_yaw(yaw);
-    writer.f64(x).f64(y).f64(0.0);
-    for component in q {
-        writer.f64(component);
-    }
-    for _ in 0..36 {
-        writer.f64(0.0);
-    }
     writer
-        .f64(speed)
-        .f64(0.0)
-        .f64(0.0)
-        .f64(0.0)
-        .f64(0.0)
-        .f64(0.0);
-    for _ in 0..36 {
-        writer.f64(0.0);
-    }
+        .header(stamp, "odom")
+        .string("base_link")
+        .planar_pose(x, y, yaw)
+        .zero_covariance()
+        .planar_twist(speed, 0.0)
+        .zero_covariance();
     writer.finish()
 }
 
 /// CDR bytes of a `geometry_msgs/msg/PoseStamped`.
 pub fn encode_pose_stamped(stamp: f64, x: f64, y: f64, yaw: f64) -> Vec<u8> {
     let mut writer = CdrWriter::new();
-    writer.header(stamp, "map");
-    writer.f64(x).f64(y).f64(0.0);
-    for component in quaternion_from_yaw(yaw) {
-        writer.f64(component);
-    }
+    writer.header(stamp, "map").planar_pose(x, y, yaw);
     writer.finish()
 }
 
@@ -462,27 +475,16 @@ pub fn encode_ackermann(stamp: f64, speed: f64, steering_angle: f64) -> Vec<u8> 
 /// CDR bytes of a `geometry_msgs/msg/Twist` with `linear.x = speed`, `angular.z`.
 pub fn encode_twist(speed: f64, angular_z: f64) -> Vec<u8> {
     let mut writer = CdrWriter::new();
-    writer
-        .f64(speed)
-        .f64(0.0)
-        .f64(0.0)
-        .f64(0.0)
-        .f64(0.0)
-        .f64(angular_z);
+    writer.planar_twist(speed, angular_z);
     writer.finish()
 }
 
 /// CDR bytes of a `geometry_msgs/msg/TwistStamped`.
 pub fn encode_twist_stamped(stamp: f64, speed: f64, angular_z: f64) -> Vec<u8> {
     let mut writer = CdrWriter::new();
-    writer.header(stamp, "base_link");
     writer
-        .f64(speed)
-        .f64(0.0)
-        .f64(0.0)
-        .f64(0.0)
-        .f64(0.0)
-        .f64(angular_z);
+        .header(stamp, "base_link")
+        .planar_twist(speed, angular_z);
     writer.finish()
 }
 

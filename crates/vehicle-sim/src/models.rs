@@ -131,6 +131,16 @@ impl PlantModel for KinematicBicycle {
     }
 }
 
+/// Writes `pose` and `speed` into a CommonRoad single-track state, KS or ST, both of which
+/// begin `(x, y, delta, v, yaw)`; the steering (and ST's yaw rate and slip angle) stay as
+/// they arrive, zero.
+fn single_track_initial_state(pose: Pose, speed: f64, state: &mut [f64]) {
+    state[0] = pose.x;
+    state[1] = pose.y;
+    state[3] = speed;
+    state[4] = pose.yaw;
+}
+
 /// The CommonRoad kinematic single-track model "KS" (reference point on the rear axle):
 /// state `(x, y, delta, v, yaw)`, input `(steering rate, acceleration)`, both passed through
 /// CommonRoad's steering and acceleration constraints.
@@ -176,10 +186,7 @@ impl VehicleModel for KinematicSingleTrack {
         [0, 1, 4]
     }
     fn initial_state(&self, pose: Pose, speed: f64, state: &mut [f64]) {
-        state[0] = pose.x;
-        state[1] = pose.y;
-        state[3] = speed;
-        state[4] = pose.yaw;
+        single_track_initial_state(pose, speed, state);
     }
 }
 
@@ -295,10 +302,7 @@ impl VehicleModel for SingleTrack {
     }
     /// Speed `speed`, steering, yaw rate and slip angle 0.
     fn initial_state(&self, pose: Pose, speed: f64, state: &mut [f64]) {
-        state[0] = pose.x;
-        state[1] = pose.y;
-        state[3] = speed;
-        state[4] = pose.yaw;
+        single_track_initial_state(pose, speed, state);
     }
     fn takes_body_forces(&self) -> bool {
         true
