@@ -34,13 +34,14 @@
 
 use crate::compose::{ControllerKind, build_controller};
 use crate::error::TrackingError;
+use crate::runner::{first_three, observed_step};
 use crate::scenario::{Scenario, reference_speed};
 use koopman_edmd::KoopmanModel;
 use std::path::Path;
 use std::sync::Arc;
 use tracking_core::{
-    Command, ControlContext, Controller, Fallback, LiftedModel, ObservedStep, Observer, Pose,
-    ReferenceSample, SolveInfo, Window, unwrap_angle,
+    Command, ControlContext, Controller, Fallback, LiftedModel, Observer, Pose, ReferenceSample,
+    SolveInfo, Window, unwrap_angle,
 };
 use vehicle_sim::Reference;
 
@@ -593,21 +594,17 @@ impl LiveController {
         let Some(observer) = self.observer.as_deref_mut() else {
             return;
         };
-        let current = self.outputs.len() - 1;
-        let previous = current - 1;
-        let history = observer.history();
         let last_reference = self.reference.sample(t - self.dt);
-        let observed = ObservedStep {
+        let measured = self.outputs.last().and_then(|pose| Pose::from_slice(pose));
+        let observed = observed_step(
             step,
-            window: Window {
-                outputs: &self.outputs[previous - history..=previous],
-                inputs: &self.inputs[previous - history..previous],
-            },
-            pose: Pose::from_slice(&self.outputs[previous]).unwrap_or_default(),
-            reference: &last_reference,
-            command: state.command,
-            measured: Pose::from_slice(&self.outputs[current]).unwrap_or_default(),
-        };
+            &self.outputs,
+            &self.inputs,
+            observer.history(),
+            &last_reference,
+            state.command,
+            measured.unwrap_or_default(),
+        );
         // An observer error keeps the last estimate, as in the closed-loop runner.
         if observer.observe_into(&observed, &mut self.estimate).is_ok() {
             if let Some(estimate) = first_three(&self.estimate) {
@@ -686,14 +683,6 @@ fn check_measurement(measurement: &Measurement) -> Result<(), TrackingError> {
     match values.iter().find(|(_, value)| !value.is_finite()) {
         Some(&(what, value)) => Err(TrackingError::NonFiniteMeasurement { what, value }),
         None => Ok(()),
-    }
-}
-
-/// The first three entries of an estimate, when it has them.
-fn first_three(estimate: &[f64]) -> Option<[f64; 3]> {
-    match estimate {
-        [a, b, c, ..] => Some([*a, *b, *c]),
-        _ => None,
     }
 }
 

@@ -151,20 +151,16 @@ impl LoopState {
             self.d_hat = Some(first_three(&observer.initial_estimate()).unwrap_or([0.0; 3]));
             return Duration::ZERO;
         }
-        let previous = self.outputs.len() - 2;
-        let history = observer.history();
         let last_reference = reference(t_previous);
-        let observed = ObservedStep {
+        let observed = observed_step(
             step,
-            window: Window {
-                outputs: &self.outputs[previous - history..=previous],
-                inputs: &self.inputs[previous - history..previous],
-            },
-            pose: Pose::from_slice(&self.outputs[previous]).unwrap_or_default(),
-            reference: &last_reference,
-            command: self.previous_command,
-            measured: self.measured,
-        };
+            &self.outputs,
+            &self.inputs,
+            observer.history(),
+            &last_reference,
+            self.previous_command,
+            self.measured,
+        );
         let observe_start = Instant::now();
         let observed = observer.observe_into(&observed, &mut self.estimate);
         let observer_time = observe_start.elapsed();
@@ -289,10 +285,36 @@ pub fn run_closed_loop(
 }
 
 /// The first three entries of an estimate, when it has them.
-fn first_three(estimate: &[f64]) -> Option<[f64; 3]> {
+pub(crate) fn first_three(estimate: &[f64]) -> Option<[f64; 3]> {
     match estimate {
         [a, b, c, ..] => Some([*a, *b, *c]),
         _ => None,
+    }
+}
+
+/// The step that ended at `measured` as an observer sees it (the runner's and the live loop's
+/// one form): the window of `history` steps up to the pose before it, which is the
+/// second-to-last of `outputs` (the last is the new measurement), `command` applied from there.
+pub(crate) fn observed_step<'a>(
+    step: usize,
+    outputs: &'a [Vec<f64>],
+    inputs: &'a [Vec<f64>],
+    history: usize,
+    reference: &'a ReferenceSample,
+    command: Command,
+    measured: Pose,
+) -> ObservedStep<'a> {
+    let previous = outputs.len() - 2;
+    ObservedStep {
+        step,
+        window: Window {
+            outputs: &outputs[previous - history..=previous],
+            inputs: &inputs[previous - history..previous],
+        },
+        pose: Pose::from_slice(&outputs[previous]).unwrap_or_default(),
+        reference,
+        command,
+        measured,
     }
 }
 
