@@ -30,6 +30,25 @@ use tracking::{ControllerKind, Scenario};
 /// The controller every ratio is taken against.
 pub const BASELINE: &str = "mpc";
 
+/// The label of the baseline's runs on a case's undisturbed twin ([`undisturbed`]): periodic
+/// MPC with the case's disturbance and plant variation removed, its noise, path and seeds kept.
+/// Its IAE ratio to the baseline on the case itself is what a compensator that removed the
+/// disturbance's whole effect would be near, so it says how much there is to compensate.
+pub const UNDISTURBED: &str = "mpc-undisturbed";
+
+/// `scenario` without its disturbance and plant variation (noise, path, run and controller
+/// kept), or `None` when it has neither.
+pub fn undisturbed(scenario: &Scenario) -> Option<Scenario> {
+    let plant = &scenario.plant;
+    if plant.disturbance.terms.is_empty() && plant.variation.is_none() {
+        return None;
+    }
+    let mut twin = scenario.clone();
+    twin.plant.disturbance = Default::default();
+    twin.plant.variation = Default::default();
+    Some(twin)
+}
+
 /// What a case tests, which decides the targets that apply to it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -341,15 +360,27 @@ fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
         .unwrap_or_else(|| "panic without a message".to_owned())
 }
 
+/// What one job of a suite runs: a controller on the case, or the baseline on the case's
+/// undisturbed twin.
+#[derive(Debug, Clone, Copy)]
+enum Job {
+    Case(ControllerKind),
+    Undisturbed(ControllerKind),
+}
+
 /// One run, panics caught.
-fn run_one(
-    case: &RobustnessCase,
-    kind: ControllerKind,
-    seed: u64,
-    model: &Arc<dyn LiftedModel>,
-) -> RunRecord {
+fn run_one(case: &RobustnessCase, job: Job, seed: u64, model: &Arc<dyn LiftedModel>) -> RunRecord {
+    let (kind, label, base) = match job {
+        Job::Case(kind) => (kind, kind.name(), Some(case.scenario.clone())),
+        Job::Undisturbed(kind) => (kind, UNDISTURBED, undisturbed(&case.scenario)),
+    };
     let outcome = catch_unwind(AssertUnwindSafe(|| {
-        let scenario = seeded(&case.scenario, seed, 0.0, 0.0);
+        let Some(base) = base else {
+            return RunOutcome::Error {
+                message: "the case has no disturbance or plant variation to remove".to_owned(),
+            };
+        };
+        let scenario = seeded(&base, seed, 0.0, 0.0);
         let min_gap = kind
             .is_event_triggered()
             .then_some(scenario.controller.trigger.min_gap);
@@ -365,7 +396,7 @@ fn run_one(
     });
     RunRecord {
         case: case.name().to_owned(),
-        controller: kind.name().to_owned(),
+        controller: label.to_owned(),
         seed,
         outcome,
     }
@@ -416,17 +447,24 @@ pub fn run_suite(
         }
     }
     let start = Instant::now();
-    let jobs: Vec<(usize, ControllerKind, u64)> = (0..cases.len())
+    // The undisturbed twin runs wherever the baseline runs on a case that has one.
+    let baseline = config.controllers.iter().find(|k| k.name() == BASELINE);
+    let jobs: Vec<(usize, Job, u64)> = (0..cases.len())
         .flat_map(|c| {
+            let twin = baseline
+                .filter(|_| undisturbed(&cases[c].scenario).is_some())
+                .map(|&k| Job::Undisturbed(k));
             config
                 .controllers
                 .iter()
-                .flat_map(move |&k| config.seeds.iter().map(move |&s| (c, k, s)))
+                .map(|&k| Job::Case(k))
+                .chain(twin)
+                .flat_map(move |job| config.seeds.iter().map(move |&s| (c, job, s)))
         })
         .collect();
     let runs: Vec<RunRecord> = jobs
         .par_iter()
-        .map(|&(c, kind, seed)| run_one(&cases[c], kind, seed, model))
+        .map(|&(c, job, seed)| run_one(&cases[c], job, seed, model))
         .collect();
     Ok(SuiteRuns {
         cases: cases.to_vec(),
@@ -700,6 +738,18 @@ fn check(
     value: impl Fn(&CaseSummary) -> Option<f64>,
     holds: impl Fn(f64) -> bool,
 ) -> TargetCheck {
+    check_with_context(target, summaries, applies, value, holds, |_| String::new())
+}
+
+/// [`check`], each miss followed by `context` of its summary.
+fn check_with_context(
+    target: &str,
+    summaries: &[&CaseSummary],
+    applies: impl Fn(&CaseSummary) -> bool,
+    value: impl Fn(&CaseSummary) -> Option<f64>,
+    holds: impl Fn(f64) -> bool,
+    context: impl Fn(&CaseSummary) -> String,
+) -> TargetCheck {
     let mut result = TargetCheck {
         target: target.to_owned(),
         applies: 0,
@@ -710,12 +760,18 @@ fn check(
         result.applies += 1;
         match value(summary) {
             Some(v) if holds(v) => result.holds += 1,
-            Some(v) => result
-                .misses
-                .push(format!("{} {} {v:.3}", summary.controller, summary.case)),
-            None => result
-                .misses
-                .push(format!("{} {} n/a", summary.controller, summary.case)),
+            Some(v) => result.misses.push(format!(
+                "{} {} {v:.3}{}",
+                summary.controller,
+                summary.case,
+                context(summary)
+            )),
+            None => result.misses.push(format!(
+                "{} {} n/a{}",
+                summary.controller,
+                summary.case,
+                context(summary)
+            )),
         }
     }
     result
@@ -776,12 +832,20 @@ pub fn check_targets(cases: &[RobustnessCase], summaries: &[CaseSummary]) -> Vec
             |s| s.twin_iae_ratio_median,
             |v| v <= 1.05,
         ),
-        check(
-            "compensated, disturbed and varied: IAE at most 0.8 x (median ratio)",
+        check_with_context(
+            "compensated, disturbed and varied: IAE at most 0.8 x (median ratio; in brackets \
+             periodic MPC's on the undisturbed twin, where it ran)",
             &held_out,
             |s| is_compensated(&s.controller) && !unperturbed(s),
             |s| s.iae_ratio_median,
             |v| v <= 0.8,
+            |s| {
+                summaries
+                    .iter()
+                    .find(|u| u.case == s.case && u.controller == UNDISTURBED)
+                    .and_then(|u| u.iae_ratio_median)
+                    .map_or_else(String::new, |r| format!(" ({r:.3})"))
+            },
         ),
         check(
             "compensated: worst seed at most 1.1 x periodic MPC's worst seed",
@@ -953,7 +1017,9 @@ pub fn markdown(report: &RobustnessReport) -> String {
          seed; {:.1} s of wall time on {} threads. A seed reseeds the pose noise and the \
          band-limited disturbances: a case with neither is deterministic, so its median and \
          worst agree. IAE in m s; \"at min gap\" is the median share of trigger intervals \
-         equal to sigma.\n\n",
+         equal to sigma. `{UNDISTURBED}` is periodic MPC on the case with its disturbance and \
+         plant variation removed (noise and seeds kept): its IAE ratio is about what removing \
+         the disturbance's whole effect would reach.\n\n",
         report.seeds, report.wall_seconds, report.threads
     );
     let held_out: Vec<&CaseSummary> = report.summaries.iter().filter(|s| !s.tuning).collect();
@@ -1045,7 +1111,8 @@ pub fn report_section(report: &RobustnessReport) -> String {
         out,
         "A small run of the robustness suite (`cargo xtask robustness` runs it in full): {} \
          seeds per case and controller, {:.1} s on {} threads. Cases start on the path at the \
-         reference speed; ratios are to periodic MPC on the same seed.\n",
+         reference speed; ratios are to periodic MPC on the same seed; `{UNDISTURBED}` is \
+         periodic MPC with the case's disturbance and plant variation removed.\n",
         report.seeds, report.wall_seconds, report.threads
     );
     let held_out: Vec<&CaseSummary> = report.summaries.iter().filter(|s| !s.tuning).collect();
@@ -1239,6 +1306,86 @@ mod tests {
         // 1.1375 x periodic MPC misses; 1.034 x its twin holds.
         assert_eq!((against_mpc.applies, against_mpc.holds), (1, 0));
         assert_eq!((against_twin.applies, against_twin.holds), (1, 1));
+    }
+
+    /// A case on the line with 2 cm of noise, and with an 800 N side-wind step at 1 s when
+    /// `wind`.
+    fn line_case(name: &str, wind: bool) -> RobustnessCase {
+        let wind = if wind {
+            "[[scenario.plant.disturbance.terms]]\nchannel = \"lateral_force\"\nkind = \"step\"\n\
+             t0 = 1.0\nvalue = 800.0\n"
+        } else {
+            ""
+        };
+        let text = format!(
+            "[case]\nclass = \"disturbed\"\n[scenario]\nname = \"{name}\"\n\
+             [scenario.plant]\npreset = \"car\"\n{wind}\
+             [scenario.plant.noise]\nstd_dev = [0.02, 0.02, 0.003]\nseed = 7\n\
+             [scenario.reference]\nkind = \"line\"\nstart = [0.0, 0.0]\nheading = 0.0\n\
+             speed = 5.0\n[scenario.run]\nduration = 4.0\ncontrol_dt = 0.1\n\
+             initial_pose = [0.0, 0.0, 0.0]\n"
+        );
+        parse_case(name, &text).unwrap()
+    }
+
+    #[test]
+    fn the_undisturbed_twin_drops_the_disturbance_and_keeps_the_noise() {
+        let windy = line_case("windy", true);
+        let calm = line_case("calm", false);
+        assert!(undisturbed(&calm.scenario).is_none());
+        let twin = undisturbed(&windy.scenario).unwrap();
+        assert!(twin.plant.disturbance.terms.is_empty());
+        assert_eq!(twin.plant.noise, windy.scenario.plant.noise);
+        let mut varied = calm.scenario.clone();
+        varied.plant.variation.mass_factor = 1.25;
+        let twin = undisturbed(&varied).unwrap();
+        assert!(twin.plant.variation.is_none());
+    }
+
+    #[test]
+    fn the_baseline_on_the_undisturbed_twin_runs_as_the_case_without_its_disturbance() {
+        let model: Arc<dyn LiftedModel> = Arc::new(
+            crate::models::load_model(
+                &Path::new(env!("CARGO_MANIFEST_DIR"))
+                    .join("../..")
+                    .join(crate::fixtures::CONTROL_MODEL_PATH),
+            )
+            .unwrap(),
+        );
+        let cases = vec![line_case("windy", true), line_case("calm", false)];
+        let config = SuiteConfig::new(2, Shard::ALL)
+            .with_controllers(&[BASELINE.to_owned()])
+            .unwrap();
+        let runs = run_suite(&cases, &model, &config).unwrap();
+        let iae = |case: &str, controller: &str, seed: u64| {
+            let run = runs
+                .runs
+                .iter()
+                .find(|r| r.case == case && r.controller == controller && r.seed == seed)
+                .unwrap_or_else(|| panic!("{controller} on {case}, seed {seed}"));
+            match &run.outcome {
+                RunOutcome::Completed(result) => result.iae,
+                other => panic!("{other:?}"),
+            }
+        };
+        // Only the case with a disturbance has a twin: 2 x 2 baseline runs and 2 twin runs.
+        assert_eq!(runs.runs.len(), 6);
+        assert!(
+            runs.runs
+                .iter()
+                .all(|r| r.case == "windy" || r.controller == BASELINE)
+        );
+        for seed in 0..2 {
+            // The same noise, path and controller without the wind: the same run to the bit.
+            assert_eq!(iae("windy", UNDISTURBED, seed), iae("calm", BASELINE, seed));
+            assert!(iae("windy", BASELINE, seed) > 1.5 * iae("calm", BASELINE, seed));
+        }
+        let summaries = summarize(&runs);
+        let twin = summaries
+            .iter()
+            .find(|s| s.case == "windy" && s.controller == UNDISTURBED)
+            .unwrap();
+        assert!(twin.iae_ratio_median.unwrap() < 1.0 / 1.5);
     }
 
     #[test]
