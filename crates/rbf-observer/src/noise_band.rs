@@ -89,6 +89,11 @@ impl Default for NoiseBand {
 }
 
 impl NoiseBand {
+    /// Longest [`NoiseBand::window`], 1,000,000 steps: the most a run takes (the cap the
+    /// scenario loader puts on a run, `tracking::scenario::MAX_RUN_STEPS`), so a longer
+    /// window never fills. Its differences are allocated up front, per channel.
+    pub const MAX_WINDOW: usize = 1_000_000;
+
     /// No dead-zone, no significance test and no model-error floor: the paper's plain
     /// adaptation.
     pub fn off() -> Self {
@@ -100,7 +105,8 @@ impl NoiseBand {
         }
     }
 
-    /// Checks the widths (finite, non-negative) and the window (at least 2).
+    /// Checks the widths (finite, non-negative) and the window (at least 2, at most
+    /// [`NoiseBand::MAX_WINDOW`]).
     ///
     /// # Errors
     /// [`CoreError::InvalidParameter`] naming the bad value.
@@ -124,6 +130,15 @@ impl NoiseBand {
                 name: "noise_band.window",
                 value: self.window as f64,
                 reason: "must be at least 2",
+            }
+            .into());
+        }
+        if self.window > Self::MAX_WINDOW {
+            return Err(CoreError::InvalidParameter {
+                name: "noise_band.window",
+                value: self.window as f64,
+                reason: "must be at most 1000000, the most steps a run takes (the scenario \
+                         loader's cap): a longer window never fills",
             }
             .into());
         }

@@ -4,7 +4,7 @@
 use crate::error::{ObserverError, check_finite, check_len};
 use crate::features::FeatureMap;
 use crate::noise_band::{NoiseBand, NoiseSource, ResidualSpread, pose_std_devs};
-use crate::rbf::{RbfCentres, RbfLayer, RbfWidths};
+use crate::rbf::{RbfCentres, RbfLayer, RbfWidths, check_layer_size};
 use crate::residual::{ResidualScratch, one_step_residual_with};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
@@ -94,13 +94,21 @@ impl Default for RbfObserverConfig {
 }
 
 impl RbfObserverConfig {
-    /// Checks every parameter (the layer itself is checked when built).
+    /// Most output channels, 12: a channel is one measured output of the robot (the pose's
+    /// `x, y, yaw` in this workspace), and no vehicle model of the workspace has more than 12
+    /// states (`vehicle_sim::MAX_STATE_DIM`). The weights (channels times neurons) and the
+    /// noise band's windows (channels times [`NoiseBand::window`]) are allocated up front.
+    pub const MAX_OUTPUT_DIM: usize = 12;
+
+    /// Checks every parameter, the layer's size included (its centres and widths are checked
+    /// when it is built).
     ///
     /// # Errors
     /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) naming the first bad value.
     pub fn validate(&self) -> Result<(), ObserverError> {
         self.feature_map.validate()?;
         self.noise_band.validate()?;
+        check_layer_size(self.feature_map.dim(), &self.centres, self.bias)?;
         let invalid = |name, value, reason| {
             Err(ObserverError::Core(CoreError::InvalidParameter {
                 name,
@@ -110,6 +118,13 @@ impl RbfObserverConfig {
         };
         if self.output_dim == 0 {
             return invalid("output_dim", 0.0, "must be at least 1");
+        }
+        if self.output_dim > Self::MAX_OUTPUT_DIM {
+            return invalid(
+                "output_dim",
+                self.output_dim as f64,
+                "must be at most 12, the most states of any vehicle model of the workspace",
+            );
         }
         if !(self.weight_bound.is_finite() && self.weight_bound > 0.0) {
             return invalid(

@@ -55,11 +55,25 @@ pub struct RbfLayer {
 }
 
 impl RbfLayer {
+    /// Most neurons of a layer, 1,000,000: each neuron has a weight per channel, and a run
+    /// gives one residual per step, at most 1,000,000 (the cap the scenario loader puts on a
+    /// run, `tracking::scenario::MAX_RUN_STEPS`); no run can determine a larger network. The
+    /// centres and weights are allocated up front, so a grid beyond it (the paper's 3
+    /// coordinates along 13 input dimensions already) is refused before it is built.
+    pub const MAX_NEURONS: usize = 1_000_000;
+
+    /// Most centre coordinates (neurons times the input dimension) of a layer, 20,000,000:
+    /// [`RbfLayer::MAX_NEURONS`] centres of 20 dimensions, past the 19 a grid of two
+    /// coordinates per dimension can span within that cap. Each is stored (160 MB at the cap)
+    /// and evaluated at every step.
+    pub const MAX_COORDINATES: usize = 20_000_000;
+
     /// Builds the layer for network inputs of dimension `input_dim`.
     ///
     /// # Errors
     /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) for a zero input dimension, an empty grid,
-    /// non-positive or non-finite widths, or a layer with no neuron at all;
+    /// non-positive or non-finite widths, a layer with no neuron at all, or one larger than
+    /// [`RbfLayer::MAX_NEURONS`] or [`RbfLayer::MAX_COORDINATES`] (named `centres`);
     /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) when grid or centre dimensions or the number of widths do
     /// not match; [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for a non-finite centre.
     pub fn new(
@@ -75,14 +89,15 @@ impl RbfLayer {
                 reason: "the network needs at least one input",
             }));
         }
+        if let RbfCentres::Grid(per_dimension) = centres {
+            check_len("rbf grid dimensions", input_dim, per_dimension.len())?;
+        }
+        check_layer_size(input_dim, centres, bias)?;
         let centre_list = match centres {
             RbfCentres::UniformGrid(coordinates) => {
                 tensor_grid(&vec![coordinates.clone(); input_dim])?
             }
-            RbfCentres::Grid(per_dimension) => {
-                check_len("rbf grid dimensions", input_dim, per_dimension.len())?;
-                tensor_grid(per_dimension)?
-            }
+            RbfCentres::Grid(per_dimension) => tensor_grid(per_dimension)?,
             RbfCentres::Explicit(list) => {
                 for centre in list {
                     check_len("rbf centre", input_dim, centre.len())?;
@@ -178,6 +193,45 @@ impl RbfLayer {
         }
         Ok(())
     }
+}
+
+/// Checks that `centres` on an input of `input_dim` dimensions (and the bias neuron when
+/// `bias`) stay within [`RbfLayer::MAX_NEURONS`] and [`RbfLayer::MAX_COORDINATES`], from the
+/// counts alone: nothing is built.
+///
+/// # Errors
+/// [`CoreError::InvalidParameter`] named `centres`, its value the neurons or coordinates.
+pub(crate) fn check_layer_size(
+    input_dim: usize,
+    centres: &RbfCentres,
+    bias: bool,
+) -> Result<(), ObserverError> {
+    // Counted in floating point, where a grid of astronomically many neurons is a large
+    // (or infinite) number rather than an overflow.
+    let gaussians = match centres {
+        RbfCentres::UniformGrid(coordinates) => (coordinates.len() as f64).powf(input_dim as f64),
+        RbfCentres::Grid(per_dimension) => per_dimension.iter().map(|c| c.len() as f64).product(),
+        RbfCentres::Explicit(list) => list.len() as f64,
+    };
+    let neurons = gaussians + f64::from(u8::from(bias));
+    if neurons > RbfLayer::MAX_NEURONS as f64 {
+        return Err(ObserverError::Core(CoreError::InvalidParameter {
+            name: "centres",
+            value: neurons,
+            reason: "give more than 1000000 neurons, more weights per channel than the steps \
+                     of the longest run (the scenario loader's cap) can determine",
+        }));
+    }
+    let coordinates = gaussians * input_dim as f64;
+    if coordinates > RbfLayer::MAX_COORDINATES as f64 {
+        return Err(ObserverError::Core(CoreError::InvalidParameter {
+            name: "centres",
+            value: coordinates,
+            reason: "give more than 20000000 centre coordinates (neurons times the input \
+                     dimension, 160 MB) to store and evaluate at every step",
+        }));
+    }
+    Ok(())
 }
 
 fn check_width(width: f64) -> Result<(), ObserverError> {

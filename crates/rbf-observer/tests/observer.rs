@@ -843,3 +843,130 @@ fn the_measurement_noise_ratio_is_the_sensors_share_of_the_residual() {
     assert!(ratio_after(with_covariance(), 0.003, 2004).is_some());
     assert_eq!(ratio_after(world_model(), 0.003, 2050), None);
 }
+
+/// The name and message of a refused parameter, asserting it is an invalid parameter.
+fn refused<T>(result: Result<T, ObserverError>) -> (&'static str, String) {
+    match result {
+        Err(error @ ObserverError::Core(CoreError::InvalidParameter { name, .. })) => {
+            (name, error.to_string())
+        }
+        Err(other) => panic!("expected an invalid parameter, got {other}"),
+        Ok(_) => panic!("expected an invalid parameter, got a built observer"),
+    }
+}
+
+#[test]
+fn a_noise_band_window_longer_than_any_run_is_refused_naming_window() {
+    // 1e12 aborted allocating 8 TB of differences, 1e8 took 3 GB: the window is refused
+    // before the observer allocates it.
+    for window in [1_000_000_000_000, 100_000_000, NoiseBand::MAX_WINDOW + 1] {
+        let config = RbfObserverConfig {
+            noise_band: NoiseBand {
+                window,
+                ..NoiseBand::default()
+            },
+            ..RbfObserverConfig::default()
+        };
+        let (name, message) = refused(config.validate());
+        assert_eq!(name, "noise_band.window");
+        assert!(message.contains("window"), "{message}");
+        assert!(message.contains("1000000"), "{message}");
+        let (name, _) = refused(RbfDisturbanceObserver::new(config, Arc::new(world_model())));
+        assert_eq!(name, "noise_band.window");
+    }
+}
+
+#[test]
+fn a_noise_band_window_of_a_whole_run_still_builds() {
+    for window in [50, 2_000, NoiseBand::MAX_WINDOW] {
+        let config = RbfObserverConfig {
+            noise_band: NoiseBand {
+                window,
+                ..NoiseBand::default()
+            },
+            ..RbfObserverConfig::default()
+        };
+        let observer = RbfDisturbanceObserver::new(config, Arc::new(world_model()));
+        assert!(observer.is_ok(), "window {window}");
+    }
+}
+
+#[test]
+fn a_network_too_large_to_learn_is_refused_naming_centres() {
+    use rbf_observer::{FeatureMap, RbfCentres, RbfLayer, RbfWidths};
+    let stacked = |maps: usize| {
+        FeatureMap::Stacked(
+            (0..maps)
+                .map(|_| FeatureMap::Heading { radius: 0.5 })
+                .collect(),
+        )
+    };
+    let too_large = [
+        // Ten coordinates along six dimensions: 1e6 Gaussians and the bias.
+        (stacked(3), RbfCentres::UniformGrid(vec![0.0; 10])),
+        // A hundred coordinates along eight: 1e16, which used to exhaust memory building it.
+        (stacked(4), RbfCentres::UniformGrid(vec![0.0; 100])),
+        (
+            FeatureMap::default(),
+            RbfCentres::Grid(vec![vec![0.0; 100_000], vec![0.0; 100_000]]),
+        ),
+    ];
+    for (feature_map, centres) in too_large {
+        let config = RbfObserverConfig {
+            feature_map: feature_map.clone(),
+            centres: centres.clone(),
+            ..RbfObserverConfig::default()
+        };
+        let (name, message) = refused(config.validate());
+        assert_eq!(name, "centres", "{message}");
+        assert!(message.contains("centres"), "{message}");
+        refused(RbfObserver::new(config));
+        let layer = RbfLayer::new(feature_map.dim(), &centres, &RbfWidths::Shared(0.2), true);
+        assert_eq!(refused(layer).0, "centres");
+    }
+    // One centre of 25,000,000 coordinates: under the neuron cap, not the coordinates'.
+    let layer = RbfLayer::new(
+        25_000_000,
+        &RbfCentres::UniformGrid(vec![0.0]),
+        &RbfWidths::Shared(0.2),
+        true,
+    );
+    let (name, message) = refused(layer);
+    assert_eq!(name, "centres");
+    assert!(message.contains("20000000 centre coordinates"), "{message}");
+}
+
+#[test]
+fn a_large_network_within_the_caps_still_builds() {
+    use rbf_observer::{FeatureMap, RbfCentres};
+    // The paper's three coordinates along six dimensions: 729 Gaussians and the bias.
+    let config = RbfObserverConfig {
+        feature_map: FeatureMap::Stacked(vec![
+            FeatureMap::default(),
+            FeatureMap::Heading { radius: 0.5 },
+            FeatureMap::Heading { radius: 0.25 },
+        ]),
+        centres: RbfCentres::UniformGrid(vec![-0.5, 0.0, 0.5]),
+        ..RbfObserverConfig::default()
+    };
+    let observer = RbfObserver::new(config).unwrap();
+    assert_eq!(observer.neurons(), 730);
+}
+
+#[test]
+fn more_output_channels_than_any_robot_measures_are_refused_naming_output_dim() {
+    for output_dim in [1_000_000_000_000, RbfObserverConfig::MAX_OUTPUT_DIM + 1] {
+        let config = RbfObserverConfig {
+            output_dim,
+            ..RbfObserverConfig::default()
+        };
+        let (name, message) = refused(RbfObserver::new(config));
+        assert_eq!(name, "output_dim");
+        assert!(message.contains("output_dim"), "{message}");
+    }
+    let config = RbfObserverConfig {
+        output_dim: RbfObserverConfig::MAX_OUTPUT_DIM,
+        ..RbfObserverConfig::default()
+    };
+    assert_eq!(RbfObserver::new(config).unwrap().weights().len(), 12);
+}

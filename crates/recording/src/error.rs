@@ -117,7 +117,7 @@ pub enum RecordingError {
         w: f64,
     },
     /// A setting outside its valid range.
-    #[error("invalid setting {name} = {value}: {reason}")]
+    #[error("invalid setting {name} = {}: {reason}", tracking_core::ReadableNumber(*.value))]
     InvalidSetting {
         /// The setting.
         name: &'static str,

@@ -11,6 +11,10 @@
 //!   Poses are never interpolated across a gap, and a command is not held across one; the last
 //!   command before a gap (or the end) stays in force for one median command period, its
 //!   nominal lifetime. Each stretch of grid times with a valid pose and command is a run.
+//! - The grid is bounded before it is allocated: `dt` must be coarse enough for the stamps to
+//!   carry ([`ResampleConfig::MIN_STEP_IN_RESOLUTIONS`]) and give at most
+//!   [`ResampleConfig::MAX_RUN_STEPS`] steps per stretch of poses and
+//!   [`ResampleConfig::MAX_TOTAL_STEPS`] in all.
 
 use crate::error::{RecordingError, positive_finite};
 use tracking_core::{Dataset, Run, unwrap_angle};
@@ -59,6 +63,24 @@ impl Default for ResampleConfig {
 }
 
 impl ResampleConfig {
+    /// Most grid steps one stretch of poses without a gap may span, 1,000,000: the cap the
+    /// scenario loader puts on a run (`tracking::scenario::MAX_RUN_STEPS`, 28 hours at
+    /// 0.1 s). Every step of a stretch is allocated before it is cut into runs, so a `dt`
+    /// that gives more is refused instead of exhausting memory.
+    pub const MAX_RUN_STEPS: usize = 1_000_000;
+
+    /// Most grid steps of all stretches together, 10,000,000: ten runs of
+    /// [`ResampleConfig::MAX_RUN_STEPS`]. A data set takes some 100 bytes a step (a pose and
+    /// a command, each its own vector), so this keeps an import near 1 GB.
+    pub const MAX_TOTAL_STEPS: usize = 10_000_000;
+
+    /// The least `dt` in units of the grid's time resolution, 100: grid times
+    /// `start + k dt` are rounded to the spacing of `f64` at the recording's largest stamp
+    /// (at most `|t| f64::EPSILON`, 0.4 us at a 2025 ROS stamp), and compared with a
+    /// tolerance of 1 ns; with a step of at least a hundred times the larger of the two,
+    /// neither moves a grid time by more than 1 % of a step.
+    pub const MIN_STEP_IN_RESOLUTIONS: f64 = 100.0;
+
     /// Checks `dt > 0` finite and `max_gap_steps >= 1`.
     ///
     /// # Errors
@@ -79,6 +101,35 @@ impl ResampleConfig {
     pub fn gap_limit(&self) -> f64 {
         self.max_gap_steps as f64 * self.dt
     }
+
+    /// Checks that the stamps, whose largest magnitude is `largest_stamp` (s), can carry the
+    /// grid: `dt` at least [`ResampleConfig::MIN_STEP_IN_RESOLUTIONS`] times the grid's time
+    /// resolution (the larger of the `f64` spacing at `largest_stamp` and the tolerance of
+    /// time comparisons).
+    ///
+    /// # Errors
+    /// [`RecordingError::InvalidSetting`] naming `dt`.
+    pub fn check_stamp_resolution(&self, largest_stamp: f64) -> Result<(), RecordingError> {
+        let resolution = (largest_stamp.abs() * f64::EPSILON).max(time_tolerance(self.dt));
+        if self.dt >= Self::MIN_STEP_IN_RESOLUTIONS * resolution {
+            Ok(())
+        } else {
+            Err(RecordingError::InvalidSetting {
+                name: "dt",
+                value: self.dt,
+                reason: "is finer than the stamps can carry: a step must be at least 100 \
+                         times the larger of the f64 spacing at the largest stamp \
+                         (|t| * 2.2e-16 s, so 40 us at a 2025 ROS stamp) and the 1 ns time \
+                         tolerance, or grid times are off by over 1 % of a step",
+            })
+        }
+    }
+}
+
+/// Tolerance on time comparisons, s: a stamp and a grid time computed as `start + k dt` agree
+/// to rounding, so a sample exactly on the grid is not lost to it.
+fn time_tolerance(dt: f64) -> f64 {
+    1e-9 * dt.max(1.0)
 }
 
 /// A gap in one stream: the stamps of the samples on either side, s.
@@ -336,7 +387,10 @@ fn commands_at_midpoints(
 /// grid times are pose stamps plus whole steps.
 ///
 /// # Errors
-/// [`RecordingError::InvalidSetting`] for a bad configuration; [`RecordingError::NonFinite`]
+/// [`RecordingError::InvalidSetting`] for a bad configuration, and naming `dt` for a grid finer
+/// than the stamps can carry ([`ResampleConfig::check_stamp_resolution`]) or with more steps
+/// than [`ResampleConfig::MAX_RUN_STEPS`] in one stretch of poses or
+/// [`ResampleConfig::MAX_TOTAL_STEPS`] in all; [`RecordingError::NonFinite`]
 /// and [`RecordingError::StampsBackwards`] naming the stream and sample;
 /// [`RecordingError::Empty`] when a stream has no sample; [`RecordingError::NoRuns`] when no
 /// stretch of at least two grid samples has both a pose and a command.
@@ -364,6 +418,15 @@ pub fn resample(
             reason: format!("no command sample in {command_stream}"),
         });
     }
+    let largest_stamp = [
+        pose_stats.first,
+        pose_stats.last,
+        command_stats.first,
+        command_stats.last,
+    ]
+    .into_iter()
+    .fold(0.0, |largest: f64, t| largest.max(t.abs()));
+    config.check_stamp_resolution(largest_stamp)?;
     // Continuous yaw, so that interpolation between -pi + e and pi - e goes the short way.
     for index in 1..pose_kept.len() {
         let previous = pose_kept[index - 1].1[2];
@@ -381,7 +444,7 @@ pub fn resample(
         &command_kept,
         &command_valid_until,
         config.dt,
-    );
+    )?;
     let dropped_poses = cut.pose_used.iter().filter(|used| !**used).count() + pose_stats.duplicates;
     let dropped_commands =
         cut.command_used.iter().filter(|used| !**used).count() + command_stats.duplicates;
@@ -474,18 +537,61 @@ impl RunCut {
     }
 }
 
+/// The number of grid steps of each pose segment, checked against
+/// [`ResampleConfig::MAX_RUN_STEPS`] per segment and [`ResampleConfig::MAX_TOTAL_STEPS`] in
+/// all before any grid is allocated.
+fn segment_steps(
+    poses: &[Sample<3>],
+    pose_segments: &[(usize, usize)],
+    dt: f64,
+    epsilon: f64,
+) -> Result<Vec<usize>, RecordingError> {
+    let too_many_steps = |reason| RecordingError::InvalidSetting {
+        name: "dt",
+        value: dt,
+        reason,
+    };
+    let mut total = 0usize;
+    let mut steps_of_segments = Vec::with_capacity(pose_segments.len());
+    for &(first, last) in pose_segments {
+        let span = poses[last].0 - poses[first].0;
+        let steps = ((span + epsilon) / dt).floor();
+        // Compared as a float before the cast, which would saturate an infinite or huge count.
+        if !steps.is_finite() || steps > ResampleConfig::MAX_RUN_STEPS as f64 {
+            return Err(too_many_steps(
+                "gives a stretch of poses without a gap more than 1000000 grid steps (or a \
+                 count that is not finite), the most a run takes (as the scenario loader caps a \
+                 run); use a coarser dt or a smaller max_gap_steps",
+            ));
+        }
+        let steps = steps as usize;
+        total += steps;
+        if total > ResampleConfig::MAX_TOTAL_STEPS {
+            return Err(too_many_steps(
+                "gives the recording more than 10000000 grid steps in all (ten runs of the \
+                 longest, about 1 GB of data set); use a coarser dt",
+            ));
+        }
+        steps_of_segments.push(steps);
+    }
+    Ok(steps_of_segments)
+}
+
 /// Puts each pose segment on its grid of step `dt` and cuts it into runs: maximal stretches of
 /// steps with a valid command at the step's midpoint.
+///
+/// # Errors
+/// [`RecordingError::InvalidSetting`] naming `dt` when the grid would be too large
+/// ([`segment_steps`]).
 fn cut_into_runs(
     poses: &[Sample<3>],
     pose_segments: &[(usize, usize)],
     commands: &[Sample<2>],
     command_valid_until: &[f64],
     dt: f64,
-) -> RunCut {
-    // Tolerance on time comparisons: a stamp and a grid time computed as `start + k dt` agree
-    // to rounding, so a sample exactly on the grid is not lost to it.
-    let epsilon = 1e-9 * dt.max(1.0);
+) -> Result<RunCut, RecordingError> {
+    let epsilon = time_tolerance(dt);
+    let steps_of_segments = segment_steps(poses, pose_segments, dt, epsilon)?;
     let mut cut = RunCut {
         runs: Vec::new(),
         spans: Vec::new(),
@@ -493,10 +599,8 @@ fn cut_into_runs(
         command_used: vec![false; commands.len()],
     };
     let mut command_cursor = 0usize;
-    for &(first, last) in pose_segments {
+    for (&(first, last), &steps) in pose_segments.iter().zip(&steps_of_segments) {
         let start = poses[first].0;
-        let span = poses[last].0 - start;
-        let steps = ((span + epsilon) / dt).floor() as usize;
         if steps == 0 {
             continue;
         }
@@ -519,5 +623,5 @@ fn cut_into_runs(
                 && *t <= span.start + (span.samples - 1) as f64 * dt + epsilon
         });
     }
-    cut
+    Ok(cut)
 }

@@ -818,3 +818,138 @@ fn ten_thousand_damaged_bags_are_refused_or_read_as_the_original() {
     // Most damage is refused; what is read (a byte of the summary or of padding) is the original.
     assert!(refused > 9_000, "only {refused} of 10,000 refused");
 }
+
+// ---------------------------------------------------------------- grid size
+
+/// The message of `result`'s error, asserting it is the setting `dt` refused.
+fn refused_dt<T: std::fmt::Debug>(result: Result<T, RecordingError>) -> String {
+    match result {
+        Err(error @ RecordingError::InvalidSetting { name: "dt", .. }) => error.to_string(),
+        other => panic!("expected dt refused, got {other:?}"),
+    }
+}
+
+fn logger_mapping() -> ColumnMapping {
+    ColumnMapping::parse("t=stamp, x=pos_x, y=pos_y, yaw=heading, v=speed, delta=steer").unwrap()
+}
+
+#[test]
+fn a_dt_finer_than_the_stamps_carry_is_refused_naming_dt() {
+    // 1e-300 overflowed `steps + 1` in the resampler, 1e-20 aborted allocating, 1e-15 grew to
+    // 24 GB, and 1e-12 read the logger CSV as 500 runs: every pose spacing was a gap, and the
+    // 1 ns time tolerance gave each lone pose some 1000 steps. At a 2025 stamp an f64
+    // resolves 0.4 us, so the least dt is 40 us.
+    let bag = fixture("circle_odometry_ackermann.mcap");
+    let csv = fixture("circle_logger.csv");
+    for dt in [1e-300, 1e-20, 1e-15, 1e-12, 1e-6, 3e-5] {
+        let message = refused_dt(import_mcap(&bag, &config(dt)));
+        assert!(message.contains("dt = "), "{message}");
+        assert!(message.contains("finer than the stamps"), "{message}");
+        let grid = ResampleConfig {
+            dt,
+            max_gap_steps: 5,
+        };
+        refused_dt(import_csv(csv.as_slice(), &logger_mapping(), &grid));
+    }
+    // Near t = 0 the 1 ns tolerance bounds the resolution: a step of 100 ns at least.
+    let poses = [0.0, 1.0].map(|t| TimedPose {
+        t,
+        x: t,
+        y: 0.0,
+        yaw: 0.0,
+    });
+    let commands = [TimedCommand {
+        t: 0.0,
+        v: 1.0,
+        delta: 0.0,
+    }];
+    let grid = ResampleConfig {
+        dt: 5e-8,
+        max_gap_steps: 5,
+    };
+    refused_dt(resample("pose", &poses, "command", &commands, &grid));
+}
+
+#[test]
+fn an_ordinary_fine_dt_still_resamples() {
+    // 1 kHz is as fine as a car-like robot's control goes: 25 times the floor at a 2025 stamp
+    // (gaps over 100 steps, so that 50 Hz poses and 20 Hz commands are bridged).
+    let drive = fixture_drive();
+    let config = BagImportConfig {
+        resample: ResampleConfig {
+            dt: 0.001,
+            max_gap_steps: 100,
+        },
+        ..config(0.001)
+    };
+    let import = import_mcap(&fixture("circle_odometry_ackermann.mcap"), &config).unwrap();
+    assert_eq!(import.dataset.runs.len(), 1);
+    let samples = import.report.samples();
+    assert!((9_990..=10_001).contains(&samples), "{samples} samples");
+    // Grid times near 1.765e9 s are rounded to 0.24 us, which the 0.25 rad/s turn makes
+    // 6e-8 rad of yaw: 0.02 % of this step, within the 1 % the floor on dt allows.
+    let span = import.report.resample.runs[0];
+    for (k, output) in import.dataset.runs[0].outputs.iter().enumerate() {
+        let yaw = drive.pose_at(span.start + k as f64 * 0.001)[2];
+        assert!((output[2] - yaw).abs() < 1e-6, "step {k}: {}", output[2]);
+    }
+}
+
+/// Poses `(t, x = t)` and commands at `stamps`, on a grid of `dt` bridging any spacing up to
+/// `max_gap_steps` steps.
+fn grid_of(
+    stamps: &[f64],
+    dt: f64,
+    max_gap_steps: usize,
+) -> Result<(tracking_core::Dataset, recording::ResampleSummary), RecordingError> {
+    let poses: Vec<TimedPose> = stamps
+        .iter()
+        .map(|&t| TimedPose {
+            t,
+            x: t,
+            y: 0.0,
+            yaw: 0.0,
+        })
+        .collect();
+    let commands: Vec<TimedCommand> = stamps
+        .iter()
+        .map(|&t| TimedCommand {
+            t,
+            v: 1.0,
+            delta: 0.0,
+        })
+        .collect();
+    let config = ResampleConfig { dt, max_gap_steps };
+    resample("pose", &poses, "command", &commands, &config)
+}
+
+#[test]
+fn a_grid_of_too_many_steps_is_refused_naming_dt_before_it_is_allocated() {
+    // A span that is not finite (stamps of opposite sign near f64::MAX): no step count.
+    let message = refused_dt(grid_of(&[-1.5e308, 1.5e308], 1e300, usize::MAX));
+    assert!(message.contains("1000000 grid steps"), "{message}");
+    // One stretch of 2,000,000 steps: twice what a run takes.
+    let message = refused_dt(grid_of(&[0.0, 2e5], 0.1, 10_000_000));
+    assert!(message.contains("1000000 grid steps"), "{message}");
+    assert!(message.contains("dt = 0.1"), "{message}");
+    // Eleven stretches of 1,000,000 steps each, split by gaps: 11,000,000 in all (this used
+    // to allocate some 2 GB).
+    let stamps: Vec<f64> = (0..11)
+        .flat_map(|k| {
+            let start = k as f64 * 3e5;
+            [start, start + 1e5]
+        })
+        .collect();
+    let message = refused_dt(grid_of(&stamps, 0.1, 1_000_001));
+    assert!(message.contains("10000000 grid steps in all"), "{message}");
+}
+
+#[test]
+fn a_long_stretch_within_the_caps_still_resamples() {
+    // Two poses 10,000 s apart bridged by the gap rule: 100,000 steps, one run.
+    let (dataset, summary) = grid_of(&[0.0, 1e4], 0.1, 200_000).unwrap();
+    assert_eq!(dataset.runs.len(), 1);
+    assert_eq!(summary.runs[0].samples, 100_001);
+    let last = dataset.runs[0].outputs.last().unwrap();
+    assert!((last[0] - 1e4).abs() < 1e-6, "{last:?}");
+}

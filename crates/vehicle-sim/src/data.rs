@@ -11,6 +11,18 @@ use serde::{Deserialize, Serialize};
 use tracking_core::CoreError;
 use tracking_core::{Command, Dataset, InputBounds, Plant, Pose, Run};
 
+/// Most transitions of one run, 1,000,000: the cap the scenario loader puts on a run's control
+/// steps (`MAX_RUN_STEPS` of `tracking::scenario`), 5.6 hours at the default 0.02 s. A run's
+/// samples are allocated up front, so a `duration / dt` that gives more is refused by
+/// [`DataConfig::validate`] rather than failing an allocation.
+pub const MAX_DATA_RUN_TRANSITIONS: usize = 1_000_000;
+
+/// Most transitions of a whole data set, 10,000,000: ten runs of [`MAX_DATA_RUN_TRANSITIONS`], the
+/// cap the recording importer puts on an imported data set (`ResampleConfig::MAX_TOTAL_STEPS`
+/// of `recording`). A transition takes some 110 bytes (a pose and a command, each its own
+/// vector), so a data set stays near 1 GB.
+pub const MAX_DATA_TRANSITIONS: usize = 10_000_000;
+
 /// How to generate a data set.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DataConfig {
@@ -57,8 +69,9 @@ impl DataConfig {
     ///
     /// # Errors
     /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) for no runs, a duration or sample time that is not
-    /// positive and finite, a duration that is not a whole number of samples (to 1e-9), or bad
-    /// noise.
+    /// positive and finite, a `duration / dt` over [`MAX_DATA_RUN_TRANSITIONS`] (name
+    /// `"duration / dt"`), a duration that is not a whole number of samples (to 1e-9), more
+    /// than [`MAX_DATA_TRANSITIONS`] transitions over all runs (name `"runs"`), or bad noise.
     pub fn validate(&self) -> Result<(), VehicleError> {
         if self.runs == 0 {
             return Err(VehicleError::Core(CoreError::InvalidParameter {
@@ -70,11 +83,28 @@ impl DataConfig {
         crate::error::positive("duration", self.duration)?;
         crate::error::positive("dt", self.dt)?;
         let samples = self.duration / self.dt;
+        // Before the whole-number test, which an infinite ratio passes (`inf - inf` is NaN);
+        // the ratio of two positive finite numbers may still overflow to infinity.
+        if samples.round() > MAX_DATA_RUN_TRANSITIONS as f64 {
+            return Err(VehicleError::Core(CoreError::InvalidParameter {
+                name: "duration / dt",
+                value: samples,
+                reason: "must be at most 1000000 transitions per run",
+            }));
+        }
         if samples.round() < 1.0 || (samples - samples.round()).abs() > 1e-9 * samples.max(1.0) {
             return Err(VehicleError::Core(CoreError::InvalidParameter {
                 name: "duration",
                 value: self.duration,
                 reason: "must be a positive whole number of sample times dt",
+            }));
+        }
+        let total = self.runs.checked_mul(self.transitions_per_run());
+        if total.is_none_or(|total| total > MAX_DATA_TRANSITIONS) {
+            return Err(VehicleError::Core(CoreError::InvalidParameter {
+                name: "runs",
+                value: self.runs as f64,
+                reason: "times duration / dt must be at most 10000000 transitions in all",
             }));
         }
         self.noise.validate()
@@ -252,5 +282,118 @@ mod tests {
                 ..
             }))
         ));
+    }
+
+    /// The value and message of the `InvalidParameter` error named `name` that `config`
+    /// fails with.
+    fn parameter_error(config: &DataConfig, name: &str) -> (f64, String) {
+        match config.validate() {
+            Err(VehicleError::Core(
+                error @ CoreError::InvalidParameter {
+                    name: got, value, ..
+                },
+            )) if got == name => (value, error.to_string()),
+            other => panic!("{config:?}: expected {name}, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn runs_of_too_many_steps_are_refused_naming_duration_over_dt() {
+        // 1e308 s and 1e-300 s used to overflow `transitions + 1`, 1e9 s at 0.1 s to try to
+        // allocate 240 GB.
+        for (duration, dt) in [(1e308, 0.1), (10.0, 1e-300), (1e9, 0.1), (100_000.1, 0.1)] {
+            let config = DataConfig {
+                runs: 1,
+                duration,
+                dt,
+                ..DataConfig::default()
+            };
+            let (steps, message) = parameter_error(&config, "duration / dt");
+            assert_eq!(steps, duration / dt);
+            assert!(
+                message.contains("duration / dt")
+                    && message.contains("at most 1000000 transitions per run"),
+                "{message}"
+            );
+            // Refused where every run is made, not only by `generate`.
+            assert_eq!(
+                generate_run(&config, 0).unwrap_err(),
+                config.validate().unwrap_err()
+            );
+        }
+        let (_, message) = parameter_error(
+            &DataConfig {
+                duration: 1e9,
+                ..DataConfig::default()
+            },
+            "duration / dt",
+        );
+        assert!(message.contains(&MAX_DATA_RUN_TRANSITIONS.to_string()));
+    }
+
+    #[test]
+    fn data_sets_of_too_many_transitions_are_refused_naming_runs() {
+        // Over the total of 1e7: eleven of the longest runs (1e6 transitions each), 20,001 of
+        // the paper's runs (500 each), and a count of runs whose product with the transitions
+        // overflows `usize`.
+        for (runs, duration, dt) in [
+            (11, 100_000.0, 0.1),
+            (20_001, 10.0, 0.02),
+            (usize::MAX, 10.0, 0.02),
+        ] {
+            let config = DataConfig {
+                runs,
+                duration,
+                dt,
+                ..DataConfig::default()
+            };
+            let (value, message) = parameter_error(&config, "runs");
+            assert_eq!(value, runs as f64);
+            assert!(
+                message.contains("runs")
+                    && message.contains(&format!(
+                        "at most {MAX_DATA_TRANSITIONS} transitions in all"
+                    )),
+                "{message}"
+            );
+        }
+    }
+
+    #[test]
+    fn data_sets_at_the_caps_are_accepted() {
+        // Ten runs of the longest (1e6 transitions each) are the total cap, 1e7.
+        for (runs, duration, dt) in [(10, 100_000.0, 0.1), (20_000, 10.0, 0.02), (1, 1.0, 1e-6)] {
+            let config = DataConfig {
+                runs,
+                duration,
+                dt,
+                ..DataConfig::default()
+            };
+            assert_eq!(config.validate(), Ok(()), "{config:?}");
+            assert!(runs * config.transitions_per_run() <= MAX_DATA_TRANSITIONS);
+        }
+        // The longest run is generated in full: 1e6 held commands and 1e6 + 1 poses.
+        let longest = DataConfig {
+            preset: Preset::Kinematic,
+            runs: 1,
+            duration: 100_000.0,
+            dt: 0.1,
+            ..DataConfig::default()
+        };
+        assert_eq!(longest.transitions_per_run(), MAX_DATA_RUN_TRANSITIONS);
+        let run = generate_run(&longest, 0).unwrap();
+        assert_eq!(run.inputs.len(), MAX_DATA_RUN_TRANSITIONS);
+        assert_eq!(run.outputs.len(), MAX_DATA_RUN_TRANSITIONS + 1);
+        // Its start is the short run's: run 0 draws the same commands from the same stream.
+        let short = generate_run(
+            &DataConfig {
+                duration: 10.0,
+                ..longest.clone()
+            },
+            0,
+        )
+        .unwrap();
+        assert_eq!(run.inputs[..100], short.inputs[..]);
+        assert_eq!(run.outputs[..101], short.outputs[..]);
     }
 }

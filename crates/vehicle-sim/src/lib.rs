@@ -33,7 +33,9 @@ mod reference;
 mod variation;
 mod vehicle;
 
-pub use data::{DataConfig, generate, generate_run};
+pub use data::{
+    DataConfig, MAX_DATA_RUN_TRANSITIONS, MAX_DATA_TRANSITIONS, generate, generate_run,
+};
 pub use disturbance::{
     Disturbance, DisturbanceChannel, DisturbanceConfig, DisturbanceTerm, DisturbanceValue,
     MeasurementNoise, NoiseGenerator, Signal,
@@ -51,7 +53,9 @@ pub use models::{
 };
 pub use parameters::{LongitudinalLimits, SteeringLimits, VehicleParameters};
 pub use plant::{PlantConfig, VehiclePlant};
-pub use reference::{Reference, ReferenceConfig, TurnDirection, double_shift_y};
+pub use reference::{
+    MAX_DOUBLE_SHIFT_CELLS, Reference, ReferenceConfig, TurnDirection, double_shift_y,
+};
 pub use variation::{MAX_MEASUREMENT_DELAY, PlantVariation};
 pub use vehicle::{
     ActuatedSingleTrack, ActuatorLags, ActuatorLayer, DataRanges, LaggedBicycle, Preset, Profile,

@@ -2,7 +2,7 @@
 //! and a smooth path through given points, each followed at constant speed along its arc
 //! length and extrapolated straight past its end.
 
-use crate::error::{VehicleError, positive};
+use crate::error::{VehicleError, finite, positive};
 use serde::{Deserialize, Serialize};
 use tracking_core::CoreError;
 use tracking_core::{Command, Pose, ReferenceSample, unwrap_angle};
@@ -15,7 +15,18 @@ mod double_shift {
     pub const DY2: f64 = 5.7;
     pub const X1: f64 = 27.19;
     pub const X2: f64 = 56.46;
+    /// Width in `X` of a cell of the arc-length grid, m.
+    pub const CELL: f64 = 0.5;
 }
+
+/// Most cells of the arc-length grid a double shift is tabulated on, 1,000,000: as many as the
+/// control steps of the longest run the scenario loader accepts (`MAX_RUN_STEPS` of
+/// `tracking::scenario`, 28 hours at 0.1 s). At a cell per 0.5 m of `X` that admits
+/// `x_end - x_start` up to 500 km, what the longest run covers at the default 5 m/s and 0.1 s
+/// step (0.5 m a step), in a table of 24 MB (three `f64` a cell). The grid grows with the
+/// range, so a longer one is refused before the table is allocated. A path's grid has eight
+/// cells a segment: it grows with the points given, not with a length, and is not capped.
+pub const MAX_DOUBLE_SHIFT_CELLS: usize = 1_000_000;
 
 /// Which way a circle turns.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -109,9 +120,13 @@ impl ReferenceConfig {
     /// `delta_r = atan(L kappa)`).
     ///
     /// # Errors
-    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) for a non-positive speed, radius or wheelbase, or an
-    /// empty `X` range; [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite); [`VehicleError::InvalidPath`] for fewer than
-    /// two points or repeated consecutive points.
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) for a non-positive speed, radius or wheelbase, an
+    /// empty `X` range or one of more than [`MAX_DOUBLE_SHIFT_CELLS`] grid cells (500 km), or a
+    /// circle whose points or curvature are beyond the range of `f64`;
+    /// [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite); [`VehicleError::InvalidPath`]
+    /// for fewer than two points, repeated consecutive points, or points so far apart or so
+    /// unevenly spaced that the path's length or its spline's arithmetic overflows (naming the
+    /// points).
     pub fn build(&self, wheelbase: f64) -> Result<Reference, VehicleError> {
         let wheelbase = positive("wheelbase", wheelbase)?;
         let (shape, speed) = match self {
@@ -121,7 +136,7 @@ impl ReferenceConfig {
                 speed,
             } => {
                 for v in [start[0], start[1], *heading] {
-                    crate::error::finite("line start", v)?;
+                    finite("line start", v)?;
                 }
                 (
                     Shape::Line {
@@ -135,8 +150,8 @@ impl ReferenceConfig {
                 x_end,
                 speed,
             } => {
-                crate::error::finite("x_start", *x_start)?;
-                crate::error::finite("x_end", *x_end)?;
+                finite("x_start", *x_start)?;
+                finite("x_end", *x_end)?;
                 if x_end <= x_start {
                     return Err(VehicleError::Core(CoreError::InvalidParameter {
                         name: "x_end",
@@ -144,11 +159,30 @@ impl ReferenceConfig {
                         reason: "must exceed x_start",
                     }));
                 }
-                let curve = Curve::DoubleShift;
-                (
-                    Shape::Curve(ArcTable::new(curve, *x_start, *x_end, 0.5)),
-                    *speed,
-                )
+                // `x_end - x_start` may even overflow to infinity; either way the grid would
+                // hold more cells than a run can use, or than memory holds.
+                let cells = ArcTable::cell_count(*x_start, *x_end, double_shift::CELL);
+                if cells > MAX_DOUBLE_SHIFT_CELLS as f64 {
+                    return Err(VehicleError::Core(CoreError::InvalidParameter {
+                        name: "x_end",
+                        value: *x_end,
+                        reason: DOUBLE_SHIFT_TOO_LONG,
+                    }));
+                }
+                let table = ArcTable::new(Curve::DoubleShift, *x_start, *x_end, double_shift::CELL);
+                // A range of at most 500 km above `x_start` exists only for `|x_start|` below
+                // about 2e21 (past it the spacing of `f64` exceeds the range), where the grid and
+                // eq. (53) are finite (tanh saturates, sech^2 underflows to 0). But from 2^52
+                // (about 4.5e15) that spacing reaches 1 m and swallows the 0.5 m cells.
+                if table.first_unusable().is_some() {
+                    return Err(VehicleError::Core(CoreError::InvalidParameter {
+                        name: "x_start",
+                        value: *x_start,
+                        reason: "is too large in magnitude: the double shift's grid cells of \
+                                 0.5 m in X are lost in rounding",
+                    }));
+                }
+                (Shape::Curve(table), *speed)
             }
             Self::Circle {
                 start,
@@ -157,16 +191,20 @@ impl ReferenceConfig {
                 speed,
             } => {
                 for v in start {
-                    crate::error::finite("circle start", *v)?;
+                    finite("circle start", *v)?;
                 }
+                let start = Pose::new(start[0], start[1], start[2]);
+                let radius = positive("radius", *radius)?;
+                let sign = match direction {
+                    TurnDirection::Left => 1.0,
+                    TurnDirection::Right => -1.0,
+                };
+                check_circle_in_range(start, radius, sign)?;
                 (
                     Shape::Circle {
-                        start: Pose::new(start[0], start[1], start[2]),
-                        radius: positive("radius", *radius)?,
-                        sign: match direction {
-                            TurnDirection::Left => 1.0,
-                            TurnDirection::Right => -1.0,
-                        },
+                        start,
+                        radius,
+                        sign,
                     },
                     *speed,
                 )
@@ -175,10 +213,23 @@ impl ReferenceConfig {
                 let spline = Spline::new(points)?;
                 let end = spline.knots[spline.knots.len() - 1];
                 let cell = end / (8.0 * (points.len() - 1) as f64);
-                (
-                    Shape::Curve(ArcTable::new(Curve::Spline(spline), 0.0, end, cell)),
-                    *speed,
-                )
+                let table = ArcTable::new(Curve::Spline(spline), 0.0, end, cell);
+                // The spline's checks leave one overflow: a length within a factor of the
+                // cell count of `f64::MAX` overflows the grid's arithmetic, whose NaN or
+                // infinite parameters would reach `f64::clamp` as bounds when sampled.
+                if let (Some(index), Curve::Spline(spline)) = (table.first_unusable(), &table.curve)
+                {
+                    let segment = spline.segment(table.grid[index.saturating_sub(1)]);
+                    return Err(VehicleError::InvalidPath {
+                        reason: format!(
+                            "the arc-length table is not finite and increasing between points \
+                             {segment} and {}: the path's length, {end:e} m, is too large to \
+                             tabulate",
+                            segment + 1
+                        ),
+                    });
+                }
+                (Shape::Curve(table), *speed)
             }
         };
         Ok(Reference {
@@ -187,6 +238,34 @@ impl ReferenceConfig {
             wheelbase,
         })
     }
+}
+
+/// Why a double shift's `x_end` is refused when its grid would exceed
+/// [`MAX_DOUBLE_SHIFT_CELLS`] cells of `double_shift::CELL`.
+const DOUBLE_SHIFT_TOO_LONG: &str = "must be at most 500000 m past x_start: the double shift is \
+     tabulated on a grid of 0.5 m cells in X, at most 1000000 of them";
+
+/// Checks that every point of the circle entered at `start` with `radius` (turning by `sign`)
+/// and its curvature are finite: a finite start and radius can still put the far side of the
+/// circle, or `1 / radius`, beyond the range of `f64`.
+fn check_circle_in_range(start: Pose, radius: f64, sign: f64) -> Result<(), VehicleError> {
+    let (sin, cos) = start.yaw.sin_cos();
+    // The centre as `Reference::at_arc_length` computes it; every point lies within `radius`
+    // of it in each coordinate.
+    let centre = [start.x - sign * radius * sin, start.y + sign * radius * cos];
+    let reach = centre.map(|c| c.abs() + radius);
+    let reason = if !(reach[0].is_finite() && reach[1].is_finite()) {
+        "puts points of the circle beyond the range of f64 (|centre| + radius must be finite)"
+    } else if !(1.0 / radius).is_finite() {
+        "is too small: the curvature 1 / radius is not finite"
+    } else {
+        return Ok(());
+    };
+    Err(VehicleError::Core(CoreError::InvalidParameter {
+        name: "radius",
+        value: radius,
+        reason,
+    }))
 }
 
 /// Point, first and second derivative of a parametric curve.
@@ -216,7 +295,7 @@ impl Spline {
         let mut knots = vec![0.0];
         for (index, pair) in points.windows(2).enumerate() {
             for v in pair[1].iter().chain(pair[0].iter()) {
-                crate::error::finite("path point", *v)?;
+                finite("path point", *v)?;
             }
             let chord = (pair[1][0] - pair[0][0]).hypot(pair[1][1] - pair[0][1]);
             if chord < 1e-9 {
@@ -224,7 +303,44 @@ impl Spline {
                     reason: format!("points {index} and {} coincide", index + 1),
                 });
             }
-            knots.push(knots[index] + chord);
+            // Finite coordinates of opposite signs near `f64::MAX` differ by more than it.
+            if !chord.is_finite() {
+                return Err(VehicleError::InvalidPath {
+                    reason: format!(
+                        "the distance between points {index} and {} is not finite",
+                        index + 1
+                    ),
+                });
+            }
+            let knot = knots[index] + chord;
+            if !knot.is_finite() {
+                return Err(VehicleError::InvalidPath {
+                    reason: format!(
+                        "the path's length up to point {} is not finite: {:e} m up to point \
+                         {index}, then {chord:e} m",
+                        index + 1,
+                        knots[index]
+                    ),
+                });
+            }
+            // A chord under half the spacing of `f64` at the length so far leaves two equal
+            // knots, a segment of no parameter length that the spline divides by. A knot step
+            // that survives is close to its chord (at least about 2/3 of it), so the slopes
+            // `(y1 - y0) / h` stay within about 1.5 and the moments, the solution of a
+            // diagonally dominant system with those slopes on the right, stay finite. What can
+            // still overflow is the arc-length table over the whole length, which
+            // `ReferenceConfig::build` checks.
+            if knot <= knots[index] {
+                return Err(VehicleError::InvalidPath {
+                    reason: format!(
+                        "points {index} and {} are {chord:e} m apart, which is lost in rounding \
+                         against the path's length {:e} m up to point {index}",
+                        index + 1,
+                        knots[index]
+                    ),
+                });
+            }
+            knots.push(knot);
         }
         // Natural spline: tridiagonal system for the interior moments (Thomas algorithm).
         let n = points.len();
@@ -267,12 +383,17 @@ impl Spline {
         })
     }
 
-    fn eval(&self, u: f64) -> CurvePoint {
+    /// The segment (index of its first point) that [`Spline::eval`] evaluates at `u`.
+    fn segment(&self, u: f64) -> usize {
         let last = self.knots.len() - 2;
-        let segment = match self.knots.binary_search_by(|k| k.total_cmp(&u)) {
+        match self.knots.binary_search_by(|k| k.total_cmp(&u)) {
             Ok(i) => i.min(last),
             Err(i) => i.saturating_sub(1).min(last),
-        };
+        }
+    }
+
+    fn eval(&self, u: f64) -> CurvePoint {
+        let segment = self.segment(u);
         let (u0, u1) = (self.knots[segment], self.knots[segment + 1]);
         let h = u1 - u0;
         let (a, b) = ((u1 - u) / h, (u - u0) / h);
@@ -367,8 +488,14 @@ struct ArcTable {
 }
 
 impl ArcTable {
+    /// The number of grid cells [`ArcTable::new`] makes, before its conversion to `usize` (so
+    /// that a caller can refuse a count too large to allocate; infinite for an infinite range).
+    fn cell_count(u_start: f64, u_end: f64, cell: f64) -> f64 {
+        ((u_end - u_start) / cell).ceil().max(1.0)
+    }
+
     fn new(curve: Curve, u_start: f64, u_end: f64, cell: f64) -> Self {
-        let cells = ((u_end - u_start) / cell).ceil().max(1.0) as usize;
+        let cells = Self::cell_count(u_start, u_end, cell) as usize;
         let grid: Vec<f64> = (0..=cells)
             .map(|i| u_start + (u_end - u_start) * i as f64 / cells as f64)
             .collect();
@@ -396,6 +523,20 @@ impl ArcTable {
 
     fn length(&self) -> f64 {
         self.arc[self.arc.len() - 1]
+    }
+
+    /// The first grid index whose parameter, arc length or heading is not finite, or whose
+    /// parameter or arc length does not exceed the previous one's. [`ArcTable::parameter`]
+    /// clamps to the grid's parameters, which panics on a NaN bound, and divides by a cell's
+    /// arc length, which gives NaN samples for an empty cell.
+    fn first_unusable(&self) -> Option<usize> {
+        (0..self.grid.len()).find(|&i| {
+            let all_finite =
+                self.grid[i].is_finite() && self.arc[i].is_finite() && self.heading[i].is_finite();
+            let increasing =
+                i == 0 || (self.grid[i] > self.grid[i - 1] && self.arc[i] > self.arc[i - 1]);
+            !(all_finite && increasing)
+        })
     }
 
     /// Parameter `u` at arc length `s` in `[0, length]`, with its cell index.
@@ -596,5 +737,260 @@ mod tests {
             single.build(1.0),
             Err(VehicleError::InvalidPath { .. })
         ));
+    }
+
+    /// The reason of the `InvalidPath` error of a path through `points`.
+    fn path_error(points: &[[f64; 2]]) -> String {
+        let config = ReferenceConfig::Path {
+            points: points.to_vec(),
+            speed: 1.0,
+        };
+        match config.build(2.6) {
+            Err(VehicleError::InvalidPath { reason }) => reason,
+            other => panic!("{points:?}: {other:?}"),
+        }
+    }
+
+    /// The reference of a path through `points` at 1 m/s, for a wheelbase of 2.6 m.
+    fn path(points: &[[f64; 2]]) -> Reference {
+        ReferenceConfig::Path {
+            points: points.to_vec(),
+            speed: 1.0,
+        }
+        .build(2.6)
+        .unwrap()
+    }
+
+    /// Whether the pose and curvature at `count + 1` even arc lengths over the whole path are
+    /// all finite.
+    fn finite_along(reference: &Reference, count: usize) -> bool {
+        (0..=count).all(|k| {
+            // The fraction first: `length * k` may overflow for a length near `f64::MAX`.
+            let (pose, curvature) =
+                reference.at_arc_length(reference.length() * (k as f64 / count as f64));
+            [pose.x, pose.y, pose.yaw, curvature]
+                .iter()
+                .all(|v| v.is_finite())
+        })
+    }
+
+    #[test]
+    fn paths_whose_arithmetic_overflows_are_refused_naming_the_points() {
+        // A point at 1e308 among ordinary ones (this used to panic in `f64::clamp` on a NaN
+        // bound): each chord is finite, but the length after the next one is 2e308.
+        let reason = path_error(&[[0.0, 0.0], [1.0, 0.0], [1e308, 0.0], [2.0, 0.0]]);
+        assert!(
+            reason.contains("length up to point 3 is not finite"),
+            "{reason}"
+        );
+        let reason = path_error(&[[0.0, 0.0], [1e308, 0.0], [0.0, 1.0]]);
+        assert!(
+            reason.contains("length up to point 2 is not finite"),
+            "{reason}"
+        );
+        // Finite coordinates whose difference is not.
+        let reason = path_error(&[[-1e308, 0.0], [1e308, 0.0]]);
+        assert!(
+            reason.contains("distance between points 0 and 1 is not finite"),
+            "{reason}"
+        );
+        // A 5 m chord after 2e154 m adds nothing: two equal knots, which used to give NaN
+        // samples.
+        let reason = path_error(&[[0.0, 0.0], [1e154, 0.0], [0.0, 1.0], [5.0, 1.0]]);
+        assert!(
+            reason.contains("points 2 and 3 are 5e0 m apart, which is lost in rounding"),
+            "{reason}"
+        );
+        // A finite length of 1e308 m on 16 grid cells: the grid's `length * i` overflows.
+        let reason = path_error(&[[0.0, 0.0], [5e307, 0.0], [0.0, 1.0]]);
+        assert!(
+            reason.contains("arc-length table is not finite and increasing between points 0 and 1")
+                && reason.contains("1e308 m"),
+            "{reason}"
+        );
+    }
+
+    #[test]
+    fn paths_of_huge_but_finite_arithmetic_are_scaled_copies() {
+        // Chord-length splines scale with their points: the path through the points times
+        // 1e200 is the unit path times 1e200, to rounding.
+        let unit = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [3.0, 2.0]];
+        let scale = 1e200;
+        let huge: Vec<[f64; 2]> = unit.iter().map(|p| [p[0] * scale, p[1] * scale]).collect();
+        let (unit, huge) = (path(&unit), path(&huge));
+        assert!((huge.length() / scale - unit.length()).abs() < 1e-12 * unit.length());
+        for k in 0..=100 {
+            let s = unit.length() * k as f64 / 100.0;
+            let (small, kappa) = unit.at_arc_length(s);
+            let (large, huge_kappa) = huge.at_arc_length(s * scale);
+            assert!((large.x / scale - small.x).abs() < 1e-9, "{k}");
+            assert!((large.y / scale - small.y).abs() < 1e-9, "{k}");
+            assert!((large.yaw - small.yaw).abs() < 1e-9, "{k}");
+            assert!(
+                (huge_kappa * scale - kappa).abs() < 1e-9 * (1.0 + kappa.abs()),
+                "{k}"
+            );
+        }
+        // One point at 1e200 among ordinary ones, as in the 1e308 case that is refused.
+        let mixed = path(&[[0.0, 0.0], [1.0, 0.0], [1e200, 0.0], [2.0, 0.0]]);
+        assert!(mixed.length() > 1.9e200 && mixed.length().is_finite());
+        assert!(finite_along(&mixed, 1000));
+    }
+
+    #[test]
+    fn a_path_just_inside_the_grid_arithmetic_works() {
+        // Two points give 8 grid cells, whose `length * i` reaches 8 x length: 2e307 m fits,
+        // 2.5e307 m does not.
+        let long = path(&[[0.0, 0.0], [2e307, 0.0]]);
+        assert_eq!(long.length(), 2e307);
+        assert!(finite_along(&long, 1000));
+        let (middle, _) = long.at_arc_length(1e307);
+        assert!((middle.x - 1e307).abs() < 1e-12 * 1e307 && middle.y == 0.0);
+        let reason = path_error(&[[0.0, 0.0], [2.5e307, 0.0]]);
+        assert!(reason.contains("between points 0 and 1"), "{reason}");
+    }
+
+    /// The double shift over `[x_start, x_end]` at 5 m/s, for a wheelbase of 2.6 m.
+    fn double_shift(x_start: f64, x_end: f64) -> Result<Reference, VehicleError> {
+        ReferenceConfig::DoubleShift {
+            x_start,
+            x_end,
+            speed: 5.0,
+        }
+        .build(2.6)
+    }
+
+    #[test]
+    fn a_double_shift_longer_than_its_grid_cap_is_refused_before_allocating() {
+        // 1e308 used to overflow the capacity, 1e11 to abort on a 1.6 TB allocation, 1e9 to
+        // take 18 GB; an infinite range (1e308 - -1e308) is refused the same way.
+        for (x_start, x_end) in [
+            (0.0, 1e308),
+            (0.0, 1e11),
+            (0.0, 1e9),
+            (-1e308, 1e308),
+            (0.0, 500_000.5),
+        ] {
+            match double_shift(x_start, x_end) {
+                Err(VehicleError::Core(
+                    error @ CoreError::InvalidParameter { name: "x_end", .. },
+                )) => {
+                    let message = error.to_string();
+                    assert!(
+                        message.contains("x_end") && message.contains("500000 m past x_start"),
+                        "{message}"
+                    );
+                }
+                other => panic!("{x_start} to {x_end}: {other:?}"),
+            }
+        }
+        // The reason quotes the cap and the cell width.
+        assert!(DOUBLE_SHIFT_TOO_LONG.contains(&MAX_DOUBLE_SHIFT_CELLS.to_string()));
+        let range = MAX_DOUBLE_SHIFT_CELLS as f64 * double_shift::CELL;
+        assert!(DOUBLE_SHIFT_TOO_LONG.contains(&format!("at most {range} m")));
+        assert!(DOUBLE_SHIFT_TOO_LONG.contains(&format!("{} m cells", double_shift::CELL)));
+    }
+
+    #[test]
+    fn a_double_shift_at_its_grid_cap_follows_the_default_one() {
+        // 500 km is exactly the cap, 1,000,000 cells of 0.5 m; the grid and the arc length
+        // over the first 200 m are those of the default double shift, so are its samples.
+        let longest = double_shift(0.0, 500_000.0).unwrap();
+        let default = double_shift(0.0, 200.0).unwrap();
+        assert!(longest.length() > 500_000.0 && longest.length() < 500_001.0);
+        for k in 0..=400 {
+            let t = 0.1 * k as f64;
+            assert_eq!(longest.sample(t), default.sample(t), "t = {t}");
+        }
+        let end = longest.sample(longest.length() / 5.0);
+        assert!((end.pose.x - longest.length()).abs() < 1.0 && end.pose.yaw.abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_double_shift_far_out_in_x_keeps_or_refuses_its_grid() {
+        // At 1e15 the spacing of `f64` is 0.125 m, fine for the 0.5 m cells. Eq. (53) is
+        // fixed in X, so far past its shifts it is the straight line Y = dy1 - dy2.
+        let far = double_shift(1e15, 1e15 + 200.0).unwrap();
+        assert!((far.length() - 200.0).abs() < 1e-9, "{}", far.length());
+        for k in 0..=40 {
+            let pose = far.sample(k as f64).pose;
+            let along = 5.0 * k as f64;
+            assert!((pose.x - (1e15 + along)).abs() <= 0.125, "{k}: {pose:?}");
+            let y = double_shift::DY1 - double_shift::DY2;
+            assert!(
+                (pose.y - y).abs() < 1e-12 && pose.yaw == 0.0,
+                "{k}: {pose:?}"
+            );
+        }
+        // At 1e16 it is 2 m: the cells collapse into empty ones, which gave a NaN pose at the
+        // end of the table and so at every sample past it.
+        match double_shift(1e16, 1e16 + 1000.0) {
+            Err(VehicleError::Core(
+                error @ CoreError::InvalidParameter {
+                    name: "x_start",
+                    value,
+                    ..
+                },
+            )) => {
+                assert_eq!(value, 1e16);
+                let message = error.to_string();
+                assert!(
+                    message.contains("x_start") && message.contains("lost in rounding"),
+                    "{message}"
+                );
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    /// The circle entered at `start` with `radius`, turning left at 1 m/s.
+    fn circle(start: [f64; 3], radius: f64) -> Result<Reference, VehicleError> {
+        ReferenceConfig::Circle {
+            start,
+            radius,
+            direction: TurnDirection::Left,
+            speed: 1.0,
+        }
+        .build(2.6)
+    }
+
+    #[test]
+    fn circles_beyond_the_range_of_f64_are_refused() {
+        // From the origin heading +x, a left circle of radius 1e308 has its centre at
+        // y = 1e308 and its far side at 2e308; from x = 1e308 heading -y, its centre is at
+        // x = 2e308.
+        for (start, radius, words) in [
+            ([0.0, 0.0, 0.0], 1e308, "beyond the range of f64"),
+            (
+                [1e308, 0.0, -std::f64::consts::FRAC_PI_2],
+                1e308,
+                "beyond the range of f64",
+            ),
+            (
+                [0.0, 0.0, 0.0],
+                5e-324,
+                "curvature 1 / radius is not finite",
+            ),
+        ] {
+            match circle(start, radius) {
+                Err(VehicleError::Core(
+                    error @ CoreError::InvalidParameter { name: "radius", .. },
+                )) => {
+                    let message = error.to_string();
+                    assert!(
+                        message.contains("radius") && message.contains(words),
+                        "{message}"
+                    );
+                }
+                other => panic!("{start:?}, {radius}: {other:?}"),
+            }
+        }
+        // 1e300 is far inside: every sample is finite and on the circle.
+        let huge = circle([0.0, 0.0, 0.0], 1e300).unwrap();
+        for k in 0..100 {
+            let pose = huge.sample(k as f64 * 1e299).pose;
+            let distance = pose.x.hypot(pose.y - 1e300);
+            assert!((distance / 1e300 - 1.0).abs() < 1e-12, "{k}: {pose:?}");
+        }
     }
 }

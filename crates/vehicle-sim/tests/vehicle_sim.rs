@@ -3,7 +3,7 @@
 
 use serde_json::Value;
 use std::sync::Arc;
-use tracking_core::{Command, Model, Plant, Pose, Window};
+use tracking_core::{Command, CoreError, Model, Plant, Pose, Window};
 use vehicle_sim::{
     BodyForces, DataConfig, DisturbanceChannel, DisturbanceConfig, DisturbanceTerm,
     FixedPointLinearization, GRAVITY, KinematicBicycle, KinematicSingleTrack, MeasurementNoise,
@@ -485,6 +485,97 @@ fn plant_and_reference_configs_read_from_toml() {
     );
     let unknown = toml::from_str::<PlantConfig>("preset = \"truck\"");
     assert!(unknown.is_err());
+}
+
+#[test]
+fn references_and_data_sets_too_large_for_f64_or_memory_are_typed_errors() {
+    // A path read from a file may hold one wild point; 1e308 used to panic in `f64::clamp`.
+    let wild: ReferenceConfig = toml::from_str(
+        "kind = \"path\"\npoints = [[0.0, 0.0], [1.0, 0.0], [1e308, 0.0], [2.0, 0.0]]",
+    )
+    .unwrap();
+    match wild.build(2.6) {
+        Err(error @ VehicleError::InvalidPath { .. }) => {
+            let message = error.to_string();
+            assert!(
+                message.starts_with("invalid path:") && message.contains("up to point 3"),
+                "{message}"
+            );
+        }
+        other => panic!("{other:?}"),
+    }
+    // 1e200 in its place keeps every length finite, and the path works.
+    let far: ReferenceConfig = toml::from_str(
+        "kind = \"path\"\npoints = [[0.0, 0.0], [1.0, 0.0], [1e200, 0.0], [2.0, 0.0]]",
+    )
+    .unwrap();
+    let far = far.build(2.6).unwrap();
+    let middle = far.at_arc_length(0.5 * far.length()).0;
+    assert!(middle.x > 1e199 && middle.x.is_finite() && middle.y.abs() < 1e190);
+
+    // A double shift to 1e308 used to overflow the capacity of its table.
+    let long: ReferenceConfig = toml::from_str("kind = \"double_shift\"\nx_end = 1e308").unwrap();
+    match long.build(2.6) {
+        Err(VehicleError::Core(error @ CoreError::InvalidParameter { name: "x_end", .. })) => {
+            assert!(
+                error.to_string().contains("at most 500000 m past x_start"),
+                "{error}"
+            );
+        }
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(vehicle_sim::MAX_DOUBLE_SHIFT_CELLS, 1_000_000);
+
+    // `generate-data --duration 1e308` used to overflow, `--duration 1e9 --dt 0.1` to try to
+    // allocate 240 GB.
+    for (duration, dt) in [(1e308, 0.02), (10.0, 1e-300), (1e9, 0.1)] {
+        let config = DataConfig {
+            runs: 1,
+            duration,
+            dt,
+            ..DataConfig::default()
+        };
+        match generate(&config) {
+            Err(VehicleError::Core(
+                error @ CoreError::InvalidParameter {
+                    name: "duration / dt",
+                    ..
+                },
+            )) => {
+                let message = error.to_string();
+                assert!(
+                    message.contains("duration / dt") && message.contains("1000000"),
+                    "{message}"
+                );
+            }
+            other => panic!("{duration} s at {dt} s: {other:?}"),
+        }
+    }
+    let at_caps = DataConfig {
+        runs: 10,
+        duration: 100_000.0,
+        dt: 0.1,
+        ..DataConfig::default()
+    };
+    assert_eq!(at_caps.validate(), Ok(()));
+    let over = DataConfig {
+        runs: 11,
+        ..at_caps
+    };
+    assert!(matches!(
+        over.validate(),
+        Err(VehicleError::Core(CoreError::InvalidParameter {
+            name: "runs",
+            ..
+        }))
+    ));
+    assert_eq!(
+        (
+            vehicle_sim::MAX_DATA_RUN_TRANSITIONS,
+            vehicle_sim::MAX_DATA_TRANSITIONS
+        ),
+        (1_000_000, 10_000_000)
+    );
 }
 
 proptest::proptest! {
