@@ -69,6 +69,27 @@ pub fn built_in_scenarios(names: &[&str]) -> anyhow::Result<Vec<Scenario>> {
         .collect()
 }
 
+/// Checks an output file before the work that makes it: it does not exist (unless `force`),
+/// is not a folder, and the folder it goes into exists, so that a refused output costs nothing.
+pub fn check_output_file(path: &Path, force: bool) -> anyhow::Result<()> {
+    if path.is_dir() {
+        anyhow::bail!("output {} is a folder, not a file", path.display());
+    }
+    experiments::outputs::refuse_to_overwrite([path], force)?;
+    if let Some(folder) = path
+        .parent()
+        .filter(|folder| !folder.as_os_str().is_empty())
+        && !folder.is_dir()
+    {
+        anyhow::bail!(
+            "output {}: the folder {} does not exist",
+            path.display(),
+            folder.display()
+        );
+    }
+    Ok(())
+}
+
 /// Reads a data set file.
 ///
 /// # Errors

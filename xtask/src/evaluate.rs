@@ -4,7 +4,7 @@
 
 use crate::cli;
 use experiments::evaluation::{ComparisonConfig, at_model_rate, evaluate_models};
-use experiments::outputs::write_json_into;
+use experiments::outputs::{refuse_to_overwrite, write_json_into};
 use experiments::report::model_comparison_tables;
 use std::path::PathBuf;
 use tracking::tracking_core::Model;
@@ -34,10 +34,23 @@ pub struct Args {
     /// Directory for `metrics.json`.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Overwrite an existing `metrics.json` in `--out`.
+    #[arg(long)]
+    force: bool,
 }
 
 /// Runs the command.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    // Checked before the work, so that a refused output costs nothing and leaves nothing.
+    let metrics_path = args.out.as_ref().map(|dir| dir.join("metrics.json"));
+    refuse_to_overwrite(metrics_path.as_deref(), args.force)?;
+    if let Some(dir) = args
+        .out
+        .as_ref()
+        .filter(|dir| dir.exists() && !dir.is_dir())
+    {
+        anyhow::bail!("--out {} is a file, not a folder", dir.display());
+    }
     let model = cli::load_model(Some(&args.model))?;
     let test = at_model_rate(cli::read_data(&args.data)?, model.sample_time())?;
     let config = ComparisonConfig {

@@ -48,12 +48,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ..DataConfig::default()
     };
     config.validate()?;
-    if args.out.exists() && !args.force {
-        anyhow::bail!(
-            "output file {:?} already exists (pass --force to overwrite)",
-            args.out
-        );
-    }
+    crate::cli::check_output_file(&args.out, args.force)?;
     let progress =
         crate::cli::progress_bar(config.runs as u64, "{msg} [{bar:40}] {pos}/{len} runs");
     progress.set_message(format!(

@@ -77,12 +77,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .out
         .as_deref()
         .context("no output file given (--out DATA.csv)")?;
-    if out.exists() && !args.force {
-        anyhow::bail!(
-            "output file {} already exists (pass --force to overwrite)",
-            out.display()
-        );
-    }
+    crate::cli::check_output_file(out, args.force)?;
     let format = RecordingFormat::of(input, args.format.as_deref())?;
     let settings = RecordingImport {
         pose_topic: args.pose_topic,

@@ -55,7 +55,15 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        // Help and version are what was asked for; they print as clap writes them.
+        Err(error) if !error.use_stderr() => error.exit(),
+        Err(error) => {
+            eprintln!("error: {}", one_line_usage_error(&error.to_string()));
+            return ExitCode::from(2);
+        }
+    };
     let result = match cli.command {
         Command::GenerateData(args) => generate_data::run(args),
         Command::Simulate(args) => simulate::run(args),
@@ -75,6 +83,22 @@ fn main() -> ExitCode {
             eprintln!("error: {}", one_line_report(&error));
             ExitCode::FAILURE
         }
+    }
+}
+
+/// clap's message in one line: its first line without clap's own `error: `, and the tip
+/// that follows it (the usage and the pointer to `--help` are left out).
+fn one_line_usage_error(message: &str) -> String {
+    let mut lines = message
+        .lines()
+        .map(str::trim)
+        .filter(|line| !line.is_empty() && !line.starts_with("Usage:"))
+        .filter(|line| !line.starts_with("For more information"));
+    let first = lines.next().unwrap_or("bad arguments");
+    let first = first.strip_prefix("error: ").unwrap_or(first);
+    match lines.next() {
+        Some(tip) => format!("{first} ({tip}); see --help"),
+        None => format!("{first}; see --help"),
     }
 }
 

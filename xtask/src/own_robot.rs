@@ -6,7 +6,6 @@
 
 use crate::cli;
 use anyhow::Context;
-use experiments::outputs::refuse_to_overwrite;
 use experiments::own_robot::{OwnRobotConfig, console_report, robot_scenario, run_study};
 use std::path::PathBuf;
 use tracking::vehicle_sim::Preset;
@@ -34,7 +33,9 @@ pub struct Args {
 /// Runs the command.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let preset: Preset = args.preset.parse()?;
-    refuse_to_overwrite(args.bag.as_deref(), args.force)?;
+    if let Some(bag) = &args.bag {
+        crate::cli::check_output_file(bag, args.force)?;
+    }
     let config = OwnRobotConfig {
         preset,
         jitter: args.jitter,

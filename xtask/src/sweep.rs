@@ -3,7 +3,7 @@
 
 use crate::cli;
 use anyhow::{Context, Result};
-use experiments::outputs::{read_json_files, refuse_to_overwrite};
+use experiments::outputs::read_json_files;
 use experiments::sweep::{Shard, SweepConfig, markdown, merge};
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -48,7 +48,9 @@ pub struct Args {
 /// Runs the command.
 pub fn run(args: Args) -> Result<()> {
     let file = if args.merge.is_empty() {
-        refuse_to_overwrite(args.out.as_deref(), args.force)?;
+        if let Some(out) = &args.out {
+            cli::check_output_file(out, args.force)?;
+        }
         let base = Scenario::from_file(&args.scenario.context("--scenario is required")?)?;
         let kind = ControllerKind::by_name(args.controller.as_deref().unwrap_or_default())?;
         let model: Arc<dyn LiftedModel> = Arc::new(cli::load_model(args.model.as_deref())?);

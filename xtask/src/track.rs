@@ -3,7 +3,7 @@
 
 use crate::cli;
 use anyhow::Result;
-use experiments::outputs::{metrics_line, refuse_to_overwrite, write_run};
+use experiments::outputs::{RUN_OUTPUTS, metrics_line, refuse_to_overwrite, write_run};
 use std::path::PathBuf;
 use std::sync::Arc;
 use tracking::metrics::RunMetrics;
@@ -35,8 +35,16 @@ pub fn run(args: Args) -> Result<()> {
     let scenario = Scenario::from_file(&args.scenario)?;
     let kind = ControllerKind::by_name(&args.controller)?;
     let model: Arc<dyn LiftedModel> = Arc::new(cli::load_model(args.model.as_deref())?);
-    refuse_to_overwrite([args.out.join("log.csv").as_path()], args.force)?;
+    let outputs: Vec<_> = RUN_OUTPUTS.iter().map(|name| args.out.join(name)).collect();
+    refuse_to_overwrite(outputs.iter().map(|path| path.as_path()), args.force)?;
     let log = tracking::run_scenario(&scenario, kind, &scenario.controller, model)?;
+    if let Some(event) = log.stopped_by() {
+        // Its IAE would cover only the steps before the stop: not a result to write.
+        anyhow::bail!(
+            "the run ended early, after {} steps: {event}; nothing written",
+            log.records.len()
+        );
+    }
     let metrics = RunMetrics::from_log(&log);
     write_run(&args.out, &log, &metrics, args.force)?;
     for event in &log.events {

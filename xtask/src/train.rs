@@ -4,7 +4,7 @@
 
 use crate::cli;
 use experiments::models::{
-    TrainRecipe, parse_stability, read_spec_file, save_model, train_by_recipe,
+    TrainRecipe, check_model_outputs, parse_stability, read_spec_file, save_model, train_by_recipe,
 };
 use std::path::PathBuf;
 use tracking::koopman_edmd::{ModelSpec, Stability};
@@ -74,6 +74,8 @@ pub struct Args {
 
 /// Runs the command.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    // Before the fit, so that a refused output costs nothing.
+    check_model_outputs(&args.out, args.force)?;
     let mut spec = match (&args.lifting, args.for_control) {
         (None, true) => cli::built_in_spec(cli::CONTROL_LIFTING, "control")?,
         (Some(path), _) => read_spec_file(path)?,

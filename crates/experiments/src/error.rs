@@ -30,7 +30,7 @@ pub enum ExperimentsError {
         data_dt: f64,
     },
     /// A parameter is out of its range.
-    #[error("{name} must be {expected}, got {value}")]
+    #[error("{name} must be {expected}, got {}", tracking::tracking_core::ReadableNumber(*.value))]
     InvalidParameter {
         /// The parameter.
         name: &'static str,
@@ -68,6 +68,16 @@ pub enum ExperimentsError {
     /// A merge was asked for without files.
     #[error("a merge needs at least one sweep file")]
     NothingToMerge,
+    /// A run of a sweep ended before its end (the plant stopped it), so it has no result.
+    #[error("seed {seed}: the run ended early, after {steps} steps: {event}")]
+    RunStopped {
+        /// The seed.
+        seed: u64,
+        /// Steps recorded before the stop.
+        steps: usize,
+        /// The event that stopped it.
+        event: String,
+    },
     /// A model failed to predict.
     #[error("prediction failed: {0}")]
     Prediction(#[source] tracking::tracking_core::DynError),

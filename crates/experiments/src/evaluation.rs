@@ -261,6 +261,26 @@ pub fn evaluate_models(
     }
     let history = model.history().max(paper_model.map_or(0, |m| m.history()));
     let (test, first_start) = scored_test_data(test, config.starts, history);
+    // Every run is scored from `first_start` on: one that ends before it has nothing to score
+    // and no first pose to linearise at.
+    if let Some((index, run)) = test
+        .runs
+        .iter()
+        .enumerate()
+        .find(|(_, run)| run.inputs.len() <= first_start)
+    {
+        return Err(ExperimentsError::from(
+            tracking::tracking_core::CoreError::InvalidData {
+                what: "test data",
+                reason: format!(
+                    "run {index} (in file order, from 0) has {} steps; the models' history of \
+                     {history} steps needs at least {} to score one start",
+                    run.inputs.len(),
+                    first_start + 1
+                ),
+            },
+        ));
+    }
     let wheelbase = config.preset.wheelbase();
     let baseline = LocalLinearization::new(wheelbase, dt)?;
     // The linearization point of a run is its state at t = 0 (after any padding) and its

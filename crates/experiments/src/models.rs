@@ -47,10 +47,16 @@ pub struct SymmetryCopies {
     pub mirrored: bool,
 }
 
+/// The most extra rotations [`with_symmetry_copies`] adds: one copy a degree. Each copy is the
+/// whole data set again, so more only multiplies the fit's memory by copies less than a
+/// degree apart.
+pub const MAX_ROTATIONS: usize = 359;
+
 /// The training data with the symmetry copies asked for.
 ///
 /// # Errors
-/// When the data set is not poses and `(v, delta)` commands.
+/// When the data set is not poses and `(v, delta)` commands, or for more than
+/// [`MAX_ROTATIONS`] rotations.
 pub fn with_symmetry_copies(
     data: Dataset,
     copies: SymmetryCopies,
@@ -59,6 +65,13 @@ pub fn with_symmetry_copies(
         return Ok(data);
     }
     let rotations = copies.rotations;
+    if rotations > MAX_ROTATIONS {
+        return Err(ExperimentsError::InvalidParameter {
+            name: "rotations",
+            expected: "at most 359 (MAX_ROTATIONS)",
+            value: rotations as f64,
+        });
+    }
     let augmentation = Augmentation {
         rotations: (1..=rotations)
             .map(|i| 2.0 * std::f64::consts::PI * i as f64 / (rotations + 1) as f64)
@@ -351,23 +364,64 @@ pub fn save_model(
     path: &Path,
     force: bool,
 ) -> Result<PathBuf, ExperimentsError> {
-    let json_path = path.with_extension("json");
-    if !force {
-        for p in [path, json_path.as_path()] {
-            if p.exists() {
-                return Err(tracking::TrackingError::OutputExists { path: p.to_owned() }.into());
-            }
-        }
-    }
+    let json_path = check_model_outputs(path, force)?;
     let residual = model
         .residual_covariance()
         .map(|covariance| covariance.as_ref());
-    write_atomically(
-        path,
-        &model.to_bytes_with_residual_covariance(residual)?,
-        true,
-    )?;
-    write_atomically(&json_path, model.to_json()?.as_bytes(), true)?;
+    // Both forms are encoded before either is written, so that a model the encoder refuses
+    // leaves no file.
+    let binary = model.to_bytes_with_residual_covariance(residual)?;
+    let json = model.to_json()?;
+    write_atomically(&json_path, json.as_bytes(), true)?;
+    if let Err(error) = write_atomically(path, &binary, true) {
+        // Not one form without the other (the JSON may have replaced an older one under
+        // --force; the binary it belonged to is then gone as well).
+        let _ = std::fs::remove_file(&json_path);
+        return Err(error.into());
+    }
+    Ok(json_path)
+}
+
+/// Checks the outputs of [`save_model`] before any work: `path` is the binary form (not
+/// `.json`, which is the name of its JSON form beside it), neither output is a folder or
+/// exists without `force`, and the folder they go into exists. Returns the JSON form's path.
+///
+/// # Errors
+/// [`ExperimentsError::Parse`] for a `.json` path or a missing folder,
+/// [`tracking::TrackingError::OutputExists`] for an existing output without `force`.
+pub fn check_model_outputs(path: &Path, force: bool) -> Result<PathBuf, ExperimentsError> {
+    let refuse = |reason: &str| ExperimentsError::Parse {
+        what: "model output",
+        text: path.display().to_string(),
+        reason: reason.to_owned(),
+    };
+    if path
+        .extension()
+        .is_some_and(|extension| extension == "json")
+    {
+        return Err(refuse(
+            "name the binary file (.bin); its JSON form is written beside it",
+        ));
+    }
+    let json_path = path.with_extension("json");
+    for p in [path, json_path.as_path()] {
+        if p.is_dir() {
+            return Err(refuse(&format!("{} is a folder", p.display())));
+        }
+        if p.exists() && !force {
+            return Err(tracking::TrackingError::OutputExists { path: p.to_owned() }.into());
+        }
+    }
+    if let Some(folder) = path
+        .parent()
+        .filter(|folder| !folder.as_os_str().is_empty())
+        && !folder.is_dir()
+    {
+        return Err(refuse(&format!(
+            "the folder {} does not exist",
+            folder.display()
+        )));
+    }
     Ok(json_path)
 }
 

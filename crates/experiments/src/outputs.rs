@@ -15,7 +15,22 @@ use tracking::metrics::RunMetrics;
 use tracking::runner::RunLog;
 use tracking::{TrackingError, figures, output, plot};
 
-/// Writes the log, metrics and figures of one run into `dir`.
+/// The files [`write_run`] writes, in order; `disturbance.svg` only for a run with an
+/// estimate.
+pub const RUN_OUTPUTS: [&str; 7] = [
+    "log.csv",
+    "metrics.json",
+    "path.svg",
+    "errors.svg",
+    "inputs.svg",
+    "triggers.svg",
+    "disturbance.svg",
+];
+
+/// Writes the log, metrics and figures of one run into `dir`. Every output is checked before
+/// the first is written, so a refusal leaves the folder as it was; with `force`, an output of
+/// an earlier run that this run does not write (its `disturbance.svg`) is removed, so the
+/// folder holds one run.
 ///
 /// # Errors
 /// When a file exists and `force` is not set, or cannot be written.
@@ -25,28 +40,39 @@ pub fn write_run(
     metrics: &RunMetrics,
     force: bool,
 ) -> Result<(), ExperimentsError> {
+    let with_estimate = log.records.iter().any(|r| r.d_hat.is_some());
+    let written = if with_estimate {
+        &RUN_OUTPUTS[..]
+    } else {
+        &RUN_OUTPUTS[..RUN_OUTPUTS.len() - 1]
+    };
+    let paths: Vec<PathBuf> = written.iter().map(|name| dir.join(name)).collect();
+    refuse_to_overwrite(paths.iter().map(PathBuf::as_path), force)?;
     std::fs::create_dir_all(dir).map_err(|source| ExperimentsError::Io {
         path: dir.to_owned(),
         source,
     })?;
-    output::write_bytes(&dir.join("log.csv"), &output::log_to_csv(log)?, force)?;
-    output::write_json(&dir.join("metrics.json"), metrics, force)?;
+    let stale = dir.join(RUN_OUTPUTS[RUN_OUTPUTS.len() - 1]);
+    if force && !with_estimate && stale.is_file() {
+        std::fs::remove_file(&stale).map_err(|source| ExperimentsError::Io {
+            path: stale.clone(),
+            source,
+        })?;
+    }
+    output::write_bytes(&paths[0], &output::log_to_csv(log)?, true)?;
+    output::write_json(&paths[1], metrics, true)?;
     let title = &log.controller;
     let mut figures_to_write = vec![
-        ("path.svg", figures::path_figure(title, &[log])),
-        ("errors.svg", figures::errors_figure(title, &[log])),
-        ("inputs.svg", figures::inputs_figure(title, &[log])),
-        ("triggers.svg", figures::triggers_figure(title, &[log])),
+        figures::path_figure(title, &[log]),
+        figures::errors_figure(title, &[log]),
+        figures::inputs_figure(title, &[log]),
+        figures::triggers_figure(title, &[log]),
     ];
-    if log.records.iter().any(|r| r.d_hat.is_some()) {
-        figures_to_write.push(("disturbance.svg", figures::disturbance_figure(title, log)));
+    if with_estimate {
+        figures_to_write.push(figures::disturbance_figure(title, log));
     }
-    for (name, figure) in figures_to_write {
-        let path = dir.join(name);
-        if path.exists() && !force {
-            return Err(TrackingError::OutputExists { path }.into());
-        }
-        plot::write_svg(&path, &figure)?;
+    for (path, figure) in paths[2..].iter().zip(figures_to_write) {
+        plot::write_svg(path, &figure)?;
     }
     Ok(())
 }

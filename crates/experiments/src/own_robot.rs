@@ -243,6 +243,16 @@ pub fn run_study(
     scenarios: &[Scenario],
     controllers: &[&'static str],
 ) -> Result<(OwnRobotStudy, Vec<u8>), ExperimentsError> {
+    // A stamp jitter of half a pose period or more reorders the samples: the study measures
+    // the import on a recording whose stamps still tell the order.
+    let half_pose_period = 0.5 / config.pose_rate_hz;
+    if !(config.jitter.is_finite() && config.jitter >= 0.0 && config.jitter < half_pose_period) {
+        return Err(ExperimentsError::InvalidParameter {
+            name: "jitter",
+            expected: "non-negative and below half the pose period",
+            value: config.jitter,
+        });
+    }
     let clean = generate(&config.data_config())?;
     let bag = record_bag(&clean, config)?;
     let imported = import_mcap(&bag, &import_config(config))?;

@@ -227,6 +227,13 @@ pub fn run(
             });
         }
     }
+    if config.seeds.is_empty() {
+        return Err(ExperimentsError::InvalidParameter {
+            name: "seeds",
+            expected: "at least one seed (in this shard)",
+            value: 0.0,
+        });
+    }
     let mut results = config
         .seeds
         .par_iter()
@@ -235,6 +242,13 @@ pub fn run(
             let log =
                 tracking::run_scenario(&scenario, kind, &scenario.controller, Arc::clone(model))
                     .step(|| format!("seed {seed}"))?;
+            if let Some(event) = log.stopped_by() {
+                return Err(ExperimentsError::RunStopped {
+                    seed,
+                    steps: log.records.len(),
+                    event: event.to_owned(),
+                });
+            }
             let metrics = RunMetrics::from_log(&log);
             Ok(SeedResult {
                 seed,

@@ -873,13 +873,21 @@ impl Lifting {
         if !(self.dt.is_finite() && self.dt > 0.0) {
             return bad(format!("sample time {} is not positive", self.dt));
         }
-        if self
-            .column_scale
-            .iter()
-            .chain(&self.argument_half_range)
-            .any(|s| !(s.is_finite() && *s > 0.0))
-        {
-            return bad("scales must be positive and finite".to_owned());
+        for (what, scales) in [
+            ("column scale", &self.column_scale),
+            ("output half-range", &self.argument_half_range),
+        ] {
+            if let Some((index, scale)) = scales
+                .iter()
+                .enumerate()
+                .find(|(_, s)| !(s.is_finite() && **s > 0.0))
+            {
+                // An infinite one comes from data whose range overflows (a glitch of 1e308).
+                return bad(format!(
+                    "scales must be positive and finite: {what} {index} is {scale} (from data \
+                     whose values or range are not finite?)"
+                ));
+            }
         }
         for observable in &self.observables {
             if let Observable::Rbf {

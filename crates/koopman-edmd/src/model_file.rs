@@ -220,6 +220,7 @@ impl KoopmanModel {
     /// bit-identical model.
     ///
     /// # Errors
+    /// [`KoopmanError::InvalidModel`] for a model the loader would refuse;
     /// [`KoopmanError::Encode`] when the encoder fails.
     pub fn to_bytes(&self) -> Result<Vec<u8>, KoopmanError> {
         self.to_bytes_with_residual_covariance(None)
@@ -234,13 +235,17 @@ impl KoopmanModel {
     /// `z(k+1) - A z(k) - B u'(k) (- sum_i u'_i N_i z(k))`, `n_lift x n_lift`, symmetric.
     ///
     /// # Errors
-    /// [`KoopmanError::InvalidModel`] for a residual covariance of the wrong shape, not
-    /// symmetric, with a negative variance or non-finite values; [`KoopmanError::Encode`]
-    /// when the encoder fails.
+    /// [`KoopmanError::InvalidModel`] for a model the loader would refuse (a non-finite
+    /// value or scale, matrices that do not match the lifting) or a residual covariance of
+    /// the wrong shape, not symmetric, with a negative variance or non-finite values;
+    /// [`KoopmanError::Encode`] when the encoder fails.
     pub fn to_bytes_with_residual_covariance(
         &self,
         residual_covariance: Option<MatRef<'_, f64>>,
     ) -> Result<Vec<u8>, KoopmanError> {
+        // What the loader would refuse is not written: a file that cannot be read back is
+        // worse than no file.
+        self.check_consistency()?;
         let residual_covariance = match residual_covariance {
             Some(covariance) => {
                 let stored = BinaryMatrix::from_mat(covariance);
@@ -352,8 +357,10 @@ impl KoopmanModel {
     /// sample time), `"spec"` and `"training"`. The JSON form carries no residual covariance.
     ///
     /// # Errors
-    /// [`KoopmanError::Encode`] (non-finite numbers cannot be written as JSON).
+    /// [`KoopmanError::InvalidModel`] for a model the loader would refuse (non-finite
+    /// numbers cannot be written as JSON).
     pub fn to_json(&self) -> Result<String, KoopmanError> {
+        self.check_consistency()?;
         serde_json::to_string_pretty(self).map_err(|error| KoopmanError::Encode {
             reason: error.to_string(),
         })

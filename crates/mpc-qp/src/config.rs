@@ -411,6 +411,20 @@ fn bounds_over_defaults<'de, D: serde::Deserializer<'de>>(
         ddelta_max: Option<f64>,
     }
     let given = GivenBounds::deserialize(deserializer)?;
+    // Met with the plant's bounds by `min` / `max`, a NaN would be dropped in silence.
+    for (name, value) in [
+        ("v_min", given.v_min),
+        ("v_max", given.v_max),
+        ("delta_max", given.delta_max),
+        ("dv_max", given.dv_max),
+        ("ddelta_max", given.ddelta_max),
+    ] {
+        if let Some(value) = value.filter(|value| !value.is_finite()) {
+            return Err(serde::de::Error::custom(format!(
+                "bounds: {name} = {value} is not a finite number"
+            )));
+        }
+    }
     let default = MpcConfig::default().bounds;
     Ok(InputBounds {
         v_min: given.v_min.unwrap_or(default.v_min),
@@ -453,11 +467,18 @@ pub(crate) struct CheckedWeights {
     pub rate: Option<Mat<f64>>,
 }
 
+/// The longest horizon a configuration may ask for. The condensed problem is dense: its
+/// matrices grow as `(m N)^2` and `n N x m N`, so at `N = 1000` they already hold about 100 MB
+/// for the shipped model and a solve takes seconds, far beyond any control period; a larger
+/// `N` is a typing error, refused before it allocates gigabytes.
+pub const MAX_HORIZON_LIMIT: usize = 1000;
+
 impl MpcConfig {
     /// Checks every field for `n_out` outputs and `n_in` model inputs.
     ///
     /// # Errors
-    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) for a horizon of 0, a radius that is not positive and
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) for a horizon of 0 or above
+    /// [`MAX_HORIZON_LIMIT`], a radius that is not positive and
     /// finite, penalties that are negative or non-finite, tolerances that are not positive;
     /// the errors of [`Weight::to_matrix`]; bound errors of the shared crate.
     pub fn validate(&self, n_out: usize, n_in: usize) -> Result<(), MpcError> {
@@ -465,11 +486,11 @@ impl MpcConfig {
     }
 
     pub(crate) fn checked(&self, n_out: usize, n_in: usize) -> Result<CheckedWeights, MpcError> {
-        if self.max_horizon == 0 {
+        if self.max_horizon == 0 || self.max_horizon > MAX_HORIZON_LIMIT {
             return Err(MpcError::Core(CoreError::InvalidParameter {
                 name: "max_horizon",
-                value: 0.0,
-                reason: "must be at least 1",
+                value: self.max_horizon as f64,
+                reason: "must be at least 1 and at most 1000 (MAX_HORIZON_LIMIT)",
             }));
         }
         if let Some(radius) = self.terminal_radius {
@@ -622,17 +643,24 @@ mod tests {
                 ..
             }))
         ));
-        let zero_horizon = MpcConfig {
-            max_horizon: 0,
+        for horizon in [0, MAX_HORIZON_LIMIT + 1] {
+            let bad_horizon = MpcConfig {
+                max_horizon: horizon,
+                ..MpcConfig::default()
+            };
+            assert!(matches!(
+                bad_horizon.validate(3, 2),
+                Err(MpcError::Core(CoreError::InvalidParameter {
+                    name: "max_horizon",
+                    ..
+                }))
+            ));
+        }
+        let longest = MpcConfig {
+            max_horizon: MAX_HORIZON_LIMIT,
             ..MpcConfig::default()
         };
-        assert!(matches!(
-            zero_horizon.validate(3, 2),
-            Err(MpcError::Core(CoreError::InvalidParameter {
-                name: "max_horizon",
-                ..
-            }))
-        ));
+        assert!(longest.validate(3, 2).is_ok());
         let overlong_step = MpcConfig {
             solver: SolverSettings {
                 max_step_fraction: 1.5,

@@ -27,7 +27,8 @@ mod qp;
 
 pub use active_set::ActiveSetStop;
 pub use config::{
-    BetweenSolvesMode, DisturbanceResponse, MpcConfig, SlackPenalty, SolverSettings, Weight,
+    BetweenSolvesMode, DisturbanceResponse, MAX_HORIZON_LIMIT, MpcConfig, SlackPenalty,
+    SolverSettings, Weight,
 };
 pub use controller::{PeriodicMpc, periodic_mpc};
 pub use error::MpcError;

@@ -30,7 +30,7 @@ pub enum CoreError {
         value: f64,
     },
     /// A parameter is outside its valid range.
-    #[error("invalid parameter {name} = {value}: {reason}")]
+    #[error("invalid parameter {name} = {}: {reason}", ReadableNumber(*.value))]
     InvalidParameter {
         /// Parameter name.
         name: &'static str,
@@ -47,6 +47,22 @@ pub enum CoreError {
         /// Why it is invalid.
         reason: String,
     },
+}
+
+/// A number as a message shows it: plainly when it reads so, in scientific notation when it
+/// is very large or very small (a given `1e308` would otherwise fill the line with 309 digits).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReadableNumber(pub f64);
+
+impl std::fmt::Display for ReadableNumber {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let magnitude = self.0.abs();
+        if self.0 == 0.0 || !self.0.is_finite() || (1e-4..1e7).contains(&magnitude) {
+            write!(f, "{}", self.0)
+        } else {
+            write!(f, "{:e}", self.0)
+        }
+    }
 }
 
 /// Checks that a length `got` is the `expected` one.
@@ -119,5 +135,31 @@ mod tests {
                 other => panic!("{values:?}: {other:?}"),
             }
         }
+    }
+
+    #[test]
+    fn messages_show_huge_and_tiny_numbers_in_scientific_notation() {
+        for (value, shown) in [
+            (0.5, "0.5"),
+            (-3.0, "-3"),
+            (0.0, "0"),
+            (1e-4, "0.0001"),
+            (2.5e6, "2500000"),
+            (1e308, "1e308"),
+            (-1.5e-300, "-1.5e-300"),
+            (f64::NAN, "NaN"),
+            (f64::NEG_INFINITY, "-inf"),
+        ] {
+            assert_eq!(ReadableNumber(value).to_string(), shown);
+        }
+        let error = CoreError::InvalidParameter {
+            name: "dt",
+            value: 1e-300,
+            reason: "must be positive",
+        };
+        assert_eq!(
+            error.to_string(),
+            "invalid parameter dt = 1e-300: must be positive"
+        );
     }
 }

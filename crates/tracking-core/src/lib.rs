@@ -31,7 +31,7 @@ mod third_difference;
 mod traits;
 
 pub use data::{Dataset, Run, Window};
-pub use error::{CoreError, DynError, check_finite, check_len};
+pub use error::{CoreError, DynError, ReadableNumber, check_finite, check_len};
 pub use frame_map::{FrameEntry, FrameMap};
 pub use gaussian::erfc;
 pub use input::{Command, InputBounds, InputTransform, LinearInputConstraint};

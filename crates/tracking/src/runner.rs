@@ -104,6 +104,20 @@ pub struct RunLog {
     pub events: Vec<String>,
 }
 
+/// How an event that ended the run early ends (a plant error: the simulation diverged).
+const RUN_STOPPED: &str = "; run stopped";
+
+impl RunLog {
+    /// The event that stopped the run before its end, if one did: its metrics then cover only
+    /// the steps before it, so a caller should not report them as the run's.
+    pub fn stopped_by(&self) -> Option<&str> {
+        self.events
+            .iter()
+            .map(String::as_str)
+            .find(|event| event.ends_with(RUN_STOPPED))
+    }
+}
+
 /// Poses and commands before the start of a run, so that models with memory have a full
 /// window at step 0: the vehicle is taken to have driven straight at the initial speed.
 fn padded_history(config: &LoopConfig, pad: usize) -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
@@ -275,7 +289,7 @@ pub fn run_closed_loop(
             }
             Err(error) => {
                 log.events
-                    .push(format!("step {step}: plant: {error}; run stopped"));
+                    .push(format!("step {step}: plant: {error}{RUN_STOPPED}"));
                 log.records.push(record);
                 break;
             }

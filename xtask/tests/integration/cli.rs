@@ -446,3 +446,120 @@ fn robustness_compare_with_a_foreign_file_fails_naming_it() {
         &["not-a-summary.json"],
     );
 }
+
+#[test]
+fn a_refused_output_is_refused_before_the_work_and_leaves_the_folder_as_it_was() {
+    let scratch = Scratch::new("refused-outputs");
+    let model = text(&repository_root().join("fixtures/models/control_car.bin"));
+    let data = text(&repository_root().join("fixtures/data/car_operation_small.csv"));
+    let line = scratch.line_scenario();
+    // A figure of an earlier run: track refuses it before writing its log.
+    std::fs::create_dir_all(scratch.path("run")).unwrap();
+    scratch.write("run/path.svg", "mine");
+    scratch.expect_failure(
+        &[
+            "track",
+            "--scenario",
+            &line,
+            "--controller",
+            "mpc",
+            "--out",
+            "run",
+        ],
+        &["path.svg", "--force"],
+    );
+    // evaluate's metrics.json is not replaced without --force.
+    std::fs::create_dir_all(scratch.path("eval")).unwrap();
+    scratch.write("eval/metrics.json", "precious");
+    scratch.expect_failure(
+        &[
+            "evaluate", "--model", &model, "--data", &data, "--out", "eval",
+        ],
+        &["metrics.json", "--force"],
+    );
+    assert_eq!(
+        std::fs::read_to_string(scratch.path("eval/metrics.json")).unwrap(),
+        "precious"
+    );
+    // A file output into a folder that does not exist is refused before the data are made.
+    scratch.expect_failure(
+        &["generate-data", "--runs", "1", "--out", "missing/data.csv"],
+        &["missing", "does not exist"],
+    );
+    // train: the JSON form's name for the binary, a missing folder, a folder in the way.
+    std::fs::create_dir_all(scratch.path("taken.json")).unwrap();
+    for (out, mention) in [
+        ("model.json", "(.bin)"),
+        ("missing/model.bin", "does not exist"),
+        ("taken.bin", "is a folder"),
+    ] {
+        scratch.expect_failure(
+            &["train", "--for-control", "--data", &data, "--out", out],
+            &[mention],
+        );
+    }
+}
+
+#[test]
+fn runs_that_end_early_or_have_no_seed_are_errors_not_results() {
+    let scratch = Scratch::new("early-end");
+    // At 1e308 m/s the plant diverges at the first step.
+    let fast = text(&scratch.write(
+        "fast.toml",
+        &line_scenario_text().replace(
+            "initial_pose = [0.0, 0.0, 0.0]",
+            "initial_pose = [0.0, 0.0, 0.0]\ninitial_speed = 1e308",
+        ),
+    ));
+    scratch.expect_failure(
+        &[
+            "track",
+            "--scenario",
+            &fast,
+            "--controller",
+            "mpc",
+            "--out",
+            "run",
+        ],
+        &["ended early", "diverged", "nothing written"],
+    );
+    scratch.expect_failure(
+        &[
+            "sweep",
+            "--scenario",
+            &fast,
+            "--controller",
+            "mpc",
+            "--seeds",
+            "2",
+            "--out",
+            "s.json",
+        ],
+        &["ended early", "seed"],
+    );
+    let line = scratch.line_scenario();
+    scratch.expect_failure(
+        &[
+            "sweep",
+            "--scenario",
+            &line,
+            "--controller",
+            "mpc",
+            "--seeds",
+            "0",
+            "--out",
+            "s.json",
+        ],
+        &["seeds", "at least one seed"],
+    );
+    // A test run shorter than the model's history.
+    let model = text(&repository_root().join("fixtures/models/control_car.bin"));
+    let short = text(&scratch.write(
+        "short.csv",
+        "run,t,x,y,yaw,v,delta\n0,0,0,0,0,5,0\n0,0.1,0.5,0,0,5,0\n0,0.2,1.0,0,0,5,0\n",
+    ));
+    scratch.expect_failure(
+        &["evaluate", "--model", &model, "--data", &short],
+        &["run 0", "2 steps", "history"],
+    );
+}
