@@ -474,6 +474,17 @@ impl Scenario {
         let mpc = controller.mpc_config(self.plant.preset.input_bounds(), Command::default());
         mpc.validate(3, 2)?;
         controller.trigger.validate()?;
+        // The policy's own error would speak of its fields (`floor`, `initial`); the file's
+        // names are N_min and N0.
+        if controller.trigger.floor > mpc.max_horizon {
+            return Err(TrackingError::Scenario {
+                reason: format!(
+                    "controller.trigger.N_min = {} (the event-triggered controllers' horizon \
+                     floor) exceeds controller.mpc.N0 = {}: set N_min to at most N0",
+                    controller.trigger.floor, mpc.max_horizon
+                ),
+            });
+        }
         controller
             .trigger
             .horizon_policy(mpc.max_horizon, controller.terminal_region()?)
@@ -694,6 +705,22 @@ mod tests {
             }
             other => panic!("expected a scenario error, got {other:?}"),
         }
+    }
+
+    #[test]
+    fn a_horizon_floor_above_n0_is_refused_in_the_file_s_names() {
+        let read = |n0: usize| {
+            Scenario::from_toml(&format!(
+                "name = \"s\"\n[reference]\nkind = \"line\"\nstart = [0.0, 0.0]\nheading = 0.0\nspeed = 5.0\n[controller.mpc]\nN0 = {n0}\n"
+            ))
+        };
+        // The default floor is 15.
+        assert!(read(15).is_ok());
+        let error = read(10).unwrap_err().to_string();
+        assert!(
+            error.contains("N_min = 15") && error.contains("N0 = 10"),
+            "{error}"
+        );
     }
 
     #[test]
