@@ -10,7 +10,7 @@ use experiments::robustness::{
     RobustnessReport, SuiteConfig, merge_runs, read_case_folder, run_suite,
 };
 use experiments::suite_comparison;
-use experiments::sweep::Shard;
+use experiments::sweep::{Shard, model_fingerprint};
 use std::path::PathBuf;
 use std::sync::Arc;
 use tracking::tracking_core::LiftedModel;
@@ -74,13 +74,17 @@ pub fn run(args: Args) -> Result<()> {
             .clone()
             .unwrap_or_else(|| cli::workspace_root().join("fixtures/scenarios/robustness"));
         let cases = read_case_folder(&folder)?;
-        let model: Arc<dyn LiftedModel> = Arc::new(cli::load_model(args.model.as_deref())?);
-        let config = SuiteConfig::new(args.seeds, shard).with_controllers(&args.controller)?;
+        let koopman = cli::load_model(args.model.as_deref())?;
+        let fingerprint = model_fingerprint(&koopman.to_bytes()?);
+        let model: Arc<dyn LiftedModel> = Arc::new(koopman);
+        let config = SuiteConfig::new(args.seeds, shard)
+            .with_controllers(&args.controller)?
+            .with_model_fingerprint(fingerprint);
         eprintln!("{}", config.describe(cases.len()));
         run_suite(&cases, &model, &config)?
     } else {
         let parts = read_json_files(&args.merge, "robustness run file")?;
-        merge_runs(parts.into_iter().map(|(_, runs)| runs).collect())?
+        merge_runs(parts)?
     };
     print!("{}", outputs.write(&runs, args.force)?);
     for path in outputs.paths() {

@@ -4,7 +4,7 @@
 use crate::cli;
 use anyhow::{Context, Result};
 use experiments::outputs::read_json_files;
-use experiments::sweep::{Shard, SweepConfig, markdown, merge};
+use experiments::sweep::{Shard, ShardSetup, SweepConfig, markdown, merge, model_fingerprint};
 use std::path::PathBuf;
 use std::sync::Arc;
 use tracking::tracking_core::LiftedModel;
@@ -53,12 +53,23 @@ pub fn run(args: Args) -> Result<()> {
         }
         let base = Scenario::from_file(&args.scenario.context("--scenario is required")?)?;
         let kind = ControllerKind::by_name(args.controller.as_deref().unwrap_or_default())?;
-        let model: Arc<dyn LiftedModel> = Arc::new(cli::load_model(args.model.as_deref())?);
+        let koopman = cli::load_model(args.model.as_deref())?;
+        let fingerprint = model_fingerprint(&koopman.to_bytes()?);
+        let model: Arc<dyn LiftedModel> = Arc::new(koopman);
         let shard = Shard::from_option(args.shard.as_deref())?;
         let config = SweepConfig {
             seeds: shard.seeds(args.seeds),
             offset_std: args.offset_std,
             heading_std: args.heading_std,
+            setup: Some(ShardSetup {
+                model: fingerprint,
+                seeds: args.seeds,
+                shard,
+                settings: format!(
+                    "offset-std {}, heading-std {}",
+                    args.offset_std, args.heading_std
+                ),
+            }),
         };
         experiments::sweep::run(&base, kind, &model, &config)?
     } else {

@@ -65,6 +65,14 @@ pub enum ExperimentsError {
         /// Which pair is missing, or how many each has.
         reason: String,
     },
+    /// The shards of a merge are not the shards of one run.
+    #[error("cannot merge: {}: {reason}", path.display())]
+    ShardMismatch {
+        /// The file (or the missing shard).
+        path: std::path::PathBuf,
+        /// How it differs.
+        reason: String,
+    },
     /// A merge was asked for without files.
     #[error("a merge needs at least one sweep file")]
     NothingToMerge,

@@ -12,13 +12,13 @@
 //! the texts in.
 
 use crate::ExperimentsError;
-use crate::sweep::{Shard, seeded};
+use crate::sweep::{Shard, ShardSetup, check_shards, seeded};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::panic::{AssertUnwindSafe, catch_unwind};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 use tracking::metrics::{RunMetrics, quantile};
@@ -178,6 +178,13 @@ pub struct SuiteConfig {
     pub seeds: Vec<u64>,
     /// The controllers; every controller of the registry by default.
     pub controllers: Vec<ControllerKind>,
+    /// The run's seeds over all shards (`0..total_seeds`) and this shard, for the file.
+    pub total_seeds: u64,
+    /// This shard.
+    pub shard: Shard,
+    /// [`crate::sweep::model_fingerprint`] of the model, when known: recorded in the runs'
+    /// file, so that a merge refuses shards of other models.
+    pub model_fingerprint: Option<String>,
 }
 
 impl SuiteConfig {
@@ -211,7 +218,16 @@ impl SuiteConfig {
         Self {
             seeds: shard.seeds(seeds),
             controllers: ControllerKind::all().collect(),
+            total_seeds: seeds,
+            shard,
+            model_fingerprint: None,
         }
+    }
+
+    /// The same, recording `fingerprint` as the model's.
+    pub fn with_model_fingerprint(mut self, fingerprint: String) -> Self {
+        self.model_fingerprint = Some(fingerprint);
+        self
     }
 }
 
@@ -413,6 +429,9 @@ pub struct SuiteRuns {
     pub wall_seconds: f64,
     /// Threads rayon ran on.
     pub threads: usize,
+    /// What the shard ran, when its model was known (merged runs keep the first shard's).
+    #[serde(default)]
+    pub setup: Option<ShardSetup>,
 }
 
 /// Runs every controller of `config` on every case for every seed, in parallel over all
@@ -466,22 +485,48 @@ pub fn run_suite(
         .par_iter()
         .map(|&(c, job, seed)| run_one(&cases[c], job, seed, model))
         .collect();
+    let setup = config.model_fingerprint.as_ref().map(|model| ShardSetup {
+        model: model.clone(),
+        seeds: config.total_seeds,
+        shard: config.shard,
+        settings: format!(
+            "controllers {}",
+            config
+                .controllers
+                .iter()
+                .map(|k| k.name())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    });
     Ok(SuiteRuns {
         cases: cases.to_vec(),
         runs,
         wall_seconds: start.elapsed().as_secs_f64(),
         threads: rayon::current_num_threads(),
+        setup,
     })
 }
 
-/// Merges shards of one suite: the runs of every shard, each (case, controller, seed) once.
+/// Merges shards of one suite (each with the file it came from): the runs of every shard,
+/// each (case, controller, seed) once.
 ///
 /// # Errors
-/// [`ExperimentsError::NothingToMerge`] without shards; [`ExperimentsError::Parse`] when the
-/// shards ran different cases.
-pub fn merge_runs(parts: Vec<SuiteRuns>) -> Result<SuiteRuns, ExperimentsError> {
-    let mut parts = parts.into_iter();
+/// [`ExperimentsError::NothingToMerge`] without shards; [`ExperimentsError::ShardMismatch`]
+/// when the shards ran another model, seeds or controllers, or one is given twice or
+/// missing; [`ExperimentsError::Parse`] when the shards ran different cases.
+pub fn merge_runs(parts: Vec<(PathBuf, SuiteRuns)>) -> Result<SuiteRuns, ExperimentsError> {
+    check_shards(
+        parts
+            .iter()
+            .map(|(path, part)| (path.as_path(), part.setup.as_ref())),
+    )?;
+    let mut parts = parts.into_iter().map(|(_, part)| part);
     let mut merged = parts.next().ok_or(ExperimentsError::NothingToMerge)?;
+    // The merge is the whole run.
+    if let Some(setup) = &mut merged.setup {
+        setup.shard = Shard::ALL;
+    }
     for part in parts {
         if part.cases != merged.cases {
             return Err(ExperimentsError::Parse {
@@ -1227,6 +1272,7 @@ mod tests {
             ],
             wall_seconds: 1.0,
             threads: 1,
+            setup: None,
         };
         let summaries = summarize(&runs);
         let rbf = summaries
@@ -1283,6 +1329,7 @@ mod tests {
             ],
             wall_seconds: 1.0,
             threads: 1,
+            setup: None,
         };
         let summaries = summarize(&runs);
         let of = |name: &str| summaries.iter().find(|s| s.controller == name).unwrap();

@@ -9,7 +9,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use tracking::metrics::{RunMetrics, quantile};
 use tracking::tracking_core::LiftedModel;
@@ -56,6 +56,9 @@ pub struct SweepFile {
     pub results: Vec<SeedResult>,
     /// Statistics by metric name.
     pub statistics: BTreeMap<String, Statistic>,
+    /// What the shard ran (merged files keep the first shard's, as the whole run's).
+    #[serde(default)]
+    pub setup: Option<ShardSetup>,
 }
 
 fn statistic(values: &[f64], high_is_bad: bool) -> Statistic {
@@ -142,7 +145,7 @@ pub fn seeded(base: &Scenario, seed: u64, offset_std: f64, heading_std: f64) -> 
 
 /// One shard of a sweep's seeds, written `I/N` with `0 <= I < N`: the seeds `s` with
 /// `s % N == I`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Shard {
     /// This shard, `I`.
     pub index: u64,
@@ -193,6 +196,96 @@ impl std::str::FromStr for Shard {
     }
 }
 
+/// What a shard of a sweep or of the robustness suite ran, recorded in its file so that a
+/// merge joins only the shards of one run, all of them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ShardSetup {
+    /// [`model_fingerprint`] of the model the runs used.
+    pub model: String,
+    /// The run's seeds, `0..seeds`, over all shards.
+    pub seeds: u64,
+    /// This shard.
+    pub shard: Shard,
+    /// Every other setting the results depend on, as text (a sweep's initial spreads, a
+    /// suite's controllers).
+    pub settings: String,
+}
+
+/// A fingerprint of a model's encoded bytes (64-bit FNV-1a, hex): the same model gives the
+/// same text on every machine, so shards run with different models are told apart.
+pub fn model_fingerprint(bytes: &[u8]) -> String {
+    let hash = bytes.iter().fold(0xcbf2_9ce4_8422_2325_u64, |hash, &byte| {
+        (hash ^ u64::from(byte)).wrapping_mul(0x0000_0100_0000_01b3)
+    });
+    format!("{hash:016x}")
+}
+
+/// Checks that `setups`, one per shard file (`None`: a file that records none), are the
+/// shards of one run, each once and none missing.
+///
+/// # Errors
+/// [`ExperimentsError::ShardMismatch`] naming the first file that differs, the repeated shard
+/// or the missing one.
+pub fn check_shards<'a>(
+    setups: impl IntoIterator<Item = (&'a Path, Option<&'a ShardSetup>)>,
+) -> Result<(), ExperimentsError> {
+    let mismatch = |path: &Path, reason: String| ExperimentsError::ShardMismatch {
+        path: path.to_owned(),
+        reason,
+    };
+    let mut first: Option<&ShardSetup> = None;
+    let mut seen = Vec::new();
+    for (path, setup) in setups {
+        let Some(setup) = setup else {
+            return Err(mismatch(
+                path,
+                "records no setup (written before shards recorded theirs): run it again".to_owned(),
+            ));
+        };
+        let reference = *first.get_or_insert(setup);
+        let same = |a: &ShardSetup| ShardSetup {
+            shard: Shard::ALL,
+            ..a.clone()
+        };
+        if same(setup) != same(reference) || setup.shard.count != reference.shard.count {
+            return Err(mismatch(
+                path,
+                format!(
+                    "ran model {}, seeds 0..{}, {} shards, {}; the first file ran model {}, \
+                     seeds 0..{}, {} shards, {}",
+                    setup.model,
+                    setup.seeds,
+                    setup.shard.count,
+                    setup.settings,
+                    reference.model,
+                    reference.seeds,
+                    reference.shard.count,
+                    reference.settings
+                ),
+            ));
+        }
+        if seen.contains(&setup.shard.index) {
+            return Err(mismatch(
+                path,
+                format!(
+                    "shard {}/{} is given twice",
+                    setup.shard.index, setup.shard.count
+                ),
+            ));
+        }
+        seen.push(setup.shard.index);
+    }
+    if let Some(reference) = first
+        && let Some(missing) = (0..reference.shard.count).find(|index| !seen.contains(index))
+    {
+        return Err(ExperimentsError::ShardMismatch {
+            path: PathBuf::from(format!("shard {missing}/{}", reference.shard.count)),
+            reason: "no file given holds it".to_owned(),
+        });
+    }
+    Ok(())
+}
+
 /// What a sweep varies.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SweepConfig {
@@ -202,6 +295,8 @@ pub struct SweepConfig {
     pub offset_std: f64,
     /// Standard deviation of the initial heading offset, rad.
     pub heading_std: f64,
+    /// What the run is, for its file ([`SweepFile::setup`]).
+    pub setup: Option<ShardSetup>,
 }
 
 /// Runs `kind` on `base` for every seed of `config`, in parallel.
@@ -266,6 +361,7 @@ pub fn run(
         controller: kind.name().to_owned(),
         statistics: statistics(&results),
         results,
+        setup: config.setup.clone(),
     })
 }
 
@@ -273,9 +369,15 @@ pub fn run(
 /// and counted once.
 ///
 /// # Errors
-/// [`ExperimentsError::SweepMismatch`] when the shards are of different experiments,
-/// [`ExperimentsError::NothingToMerge`] without shards.
+/// [`ExperimentsError::ShardMismatch`] when the shards ran another model, seeds or settings,
+/// or one is given twice or missing; [`ExperimentsError::SweepMismatch`] when the shards are
+/// of different experiments; [`ExperimentsError::NothingToMerge`] without shards.
 pub fn merge(parts: Vec<(PathBuf, SweepFile)>) -> Result<SweepFile, ExperimentsError> {
+    check_shards(
+        parts
+            .iter()
+            .map(|(path, part)| (path.as_path(), part.setup.as_ref())),
+    )?;
     let mut merged: Option<SweepFile> = None;
     for (path, part) in parts {
         match &mut merged {
@@ -293,6 +395,10 @@ pub fn merge(parts: Vec<(PathBuf, SweepFile)>) -> Result<SweepFile, ExperimentsE
         }
     }
     let mut merged = merged.ok_or(ExperimentsError::NothingToMerge)?;
+    // The merge is the whole run.
+    if let Some(setup) = &mut merged.setup {
+        setup.shard = Shard::ALL;
+    }
     merged.results.sort_by_key(|r| r.seed);
     merged.results.dedup_by_key(|r| r.seed);
     merged.statistics = statistics(&merged.results);
@@ -319,6 +425,51 @@ pub fn markdown(file: &SweepFile) -> String {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn a_merge_takes_only_every_shard_of_one_run_once() {
+        let setup = |model: &str, index, count, settings: &str| ShardSetup {
+            model: model.to_owned(),
+            seeds: 10,
+            shard: Shard { index, count },
+            settings: settings.to_owned(),
+        };
+        let check = |setups: &[Option<ShardSetup>]| {
+            let paths: Vec<PathBuf> = (0..setups.len())
+                .map(|i| PathBuf::from(format!("part{i}.json")))
+                .collect();
+            check_shards(
+                paths
+                    .iter()
+                    .zip(setups)
+                    .map(|(path, setup)| (path.as_path(), setup.as_ref())),
+            )
+            .map_err(|error| error.to_string())
+        };
+        let a = Some(setup("m", 0, 2, "s"));
+        let b = Some(setup("m", 1, 2, "s"));
+        assert_eq!(check(&[b.clone(), a.clone()]), Ok(()));
+        let missing = check(std::slice::from_ref(&a)).unwrap_err();
+        assert!(missing.contains("shard 1/2"), "{missing}");
+        let twice = check(&[a.clone(), a.clone()]).unwrap_err();
+        assert!(
+            twice.contains("part1.json") && twice.contains("twice"),
+            "{twice}"
+        );
+        for other in [
+            setup("n", 1, 2, "s"),
+            setup("m", 1, 2, "t"),
+            setup("m", 1, 3, "s"),
+        ] {
+            let error = check(&[a.clone(), Some(other)]).unwrap_err();
+            assert!(error.contains("part1.json"), "{error}");
+        }
+        let unrecorded = check(&[a, None]).unwrap_err();
+        assert!(unrecorded.contains("records no setup"), "{unrecorded}");
+        // FNV-1a 64 of the empty input and of "a" (the published offset basis and vector).
+        assert_eq!(model_fingerprint(b""), "cbf29ce484222325");
+        assert_eq!(model_fingerprint(b"a"), "af63dc4c8601ec8c");
+    }
 
     #[test]
     fn the_shard_option_defaults_to_the_whole_sweep_and_names_itself() {
