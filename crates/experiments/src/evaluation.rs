@@ -255,6 +255,15 @@ pub fn evaluate_models(
 ) -> Result<ModelComparison, ExperimentsError> {
     let dt = model.sample_time();
     let mut horizons = config.horizons.clone();
+    for (index, &horizon) in horizons.iter().enumerate() {
+        if horizon == 0 || horizons[..index].contains(&horizon) {
+            return Err(ExperimentsError::InvalidParameter {
+                name: "horizons",
+                expected: "each at least 1 step and named once",
+                value: horizon as f64,
+            });
+        }
+    }
     let two_seconds = (config.response_duration / dt).round() as usize;
     if !horizons.contains(&two_seconds) {
         horizons.push(two_seconds);

@@ -298,6 +298,17 @@ impl HeldOutSplit {
     ) -> Result<Self, ExperimentsError> {
         let runs = data.runs.len();
         let held_out = validation_runs.unwrap_or_else(|| (runs / 4).max(1));
+        if runs < 2 {
+            // Whatever the option says: a held-out run needs another to fit on.
+            return Err(ExperimentsError::from(
+                tracking::tracking_core::CoreError::InvalidData {
+                    what: "training data",
+                    reason: format!(
+                        "{runs} run, but the {setting} need one run held out and another to fit on"
+                    ),
+                },
+            ));
+        }
         if held_out == 0 || held_out >= runs {
             return Err(ExperimentsError::InvalidParameter {
                 name: setting,

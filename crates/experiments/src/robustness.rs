@@ -199,6 +199,15 @@ impl SuiteConfig {
                 .map(|name| ControllerKind::by_name(name))
                 .collect::<Result<_, _>>()?;
         }
+        for (index, kind) in self.controllers.iter().enumerate() {
+            if self.controllers[..index].contains(kind) {
+                return Err(ExperimentsError::Parse {
+                    what: "--controller",
+                    text: kind.name().to_owned(),
+                    reason: "is named twice".to_owned(),
+                });
+            }
+        }
         Ok(self)
     }
 
@@ -1211,6 +1220,11 @@ mod tests {
         assert!(
             one.describe(3)
                 .starts_with("3 cases x 1 controllers x 4 seeds on ")
+        );
+        assert!(
+            all.clone()
+                .with_controllers(&["mpc".to_owned(), "mpc".to_owned()])
+                .is_err_and(|error| error.to_string().contains("twice"))
         );
         assert!(all.with_controllers(&["pid".to_owned()]).is_err());
     }

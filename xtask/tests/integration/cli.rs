@@ -562,4 +562,16 @@ fn runs_that_end_early_or_have_no_seed_are_errors_not_results() {
         &["evaluate", "--model", &model, "--data", &short],
         &["run 0", "2 steps", "history"],
     );
+    scratch.expect_failure(
+        &[
+            "evaluate",
+            "--model",
+            &model,
+            "--data",
+            &short,
+            "--horizons",
+            "2,2",
+        ],
+        &["horizons", "named once"],
+    );
 }
