@@ -854,10 +854,14 @@ impl Lifting {
 
     /// Checks the fitted lifting's internal consistency (after decoding a file).
     pub(crate) fn check_consistency(&self) -> Result<(), KoopmanError> {
+        let bad = |reason: String| Err(KoopmanError::InvalidModel { reason });
+        // First: the sizes below are counted in steps of `dt`.
+        if !(self.dt.is_finite() && self.dt > 0.0) {
+            return bad(format!("sample time {} is not positive", self.dt));
+        }
         let mut copy = self.clone();
         copy.column_scale.clear();
         copy.refresh_sizes();
-        let bad = |reason: String| Err(KoopmanError::InvalidModel { reason });
         if copy.lifted_dim != self.lifted_dim || copy.history != self.history {
             return bad(format!(
                 "lifting declares {} coordinates and history {}, its observables give {} and {}",
@@ -869,9 +873,6 @@ impl Lifting {
             || self.argument_half_range.len() != self.output_dim
         {
             return bad("scaling vectors do not match the lifting".to_owned());
-        }
-        if !(self.dt.is_finite() && self.dt > 0.0) {
-            return bad(format!("sample time {} is not positive", self.dt));
         }
         for (what, scales) in [
             ("column scale", &self.column_scale),

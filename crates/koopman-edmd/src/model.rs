@@ -539,6 +539,23 @@ impl KoopmanModel {
         let m = prepared.input_scale.len();
         let columns = regressor_columns(n_lift, m, spec.structure);
         let n_samples = prepared.samples.len();
+        let history = prepared.lifting.history();
+        let longest = data
+            .runs
+            .iter()
+            .map(|run| run.outputs.len())
+            .max()
+            .unwrap_or(0);
+        if n_samples == 0 && history + 1 >= longest {
+            // Not "too few samples": no run is long enough for one lift, whatever the data.
+            return Err(KoopmanError::InvalidSetting {
+                name: "lifting history".to_owned(),
+                reason: format!(
+                    "the observables look {history} steps back, but the longest run has {longest} \
+                     samples at the model's rate: shorten the lags or delays, or use longer runs"
+                ),
+            });
+        }
         if n_samples < columns {
             return Err(KoopmanError::TooFewSamples {
                 samples: n_samples,

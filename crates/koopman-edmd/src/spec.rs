@@ -449,6 +449,18 @@ impl ModelSpec {
         if self.observables.is_empty() {
             return Err(invalid("observables", "the lifting has no observables"));
         }
+        for (index, observable) in self.observables.iter().enumerate() {
+            // A copy adds columns equal to others: a rank-deficient fit and nothing more.
+            if let Some(first) = self.observables[..index]
+                .iter()
+                .position(|o| o == observable)
+            {
+                return Err(invalid(
+                    format!("observables[{index}]"),
+                    format!("repeats observables[{first}]"),
+                ));
+            }
+        }
         if !(self.ridge.is_finite() && self.ridge >= 0.0) {
             return Err(invalid(
                 "ridge",

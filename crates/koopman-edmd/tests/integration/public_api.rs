@@ -459,6 +459,35 @@ fn bad_training_data_are_typed_errors() {
             columns: 4
         })
     ));
+    // A lifting that looks further back than any run is long: named as such, not as too few
+    // samples.
+    let deep = ModelSpec::with_observables(vec![
+        Observable::Output,
+        Observable::OutputDelays {
+            components: vec![0],
+            delays: 40,
+        },
+    ]);
+    match KoopmanModel::fit(&linear_data(10), &deep) {
+        Err(KoopmanError::InvalidSetting { name, reason }) => {
+            assert_eq!(name, "lifting history");
+            assert!(reason.contains("40 steps back"), "{reason}");
+        }
+        other => panic!("{other:?}"),
+    }
+    // The same observable twice adds only equal columns.
+    let twice = ModelSpec::with_observables(vec![
+        Observable::Output,
+        Observable::Constant,
+        Observable::Constant,
+    ]);
+    match KoopmanModel::fit(&linear_data(10), &twice) {
+        Err(KoopmanError::InvalidSetting { name, reason }) => {
+            assert_eq!(name, "observables[2]");
+            assert!(reason.contains("observables[1]"), "{reason}");
+        }
+        other => panic!("{other:?}"),
+    }
     // A constant input column cannot be identified, with or without a ridge.
     let mut constant = linear_data(10);
     for run in &mut constant.runs {
@@ -474,18 +503,22 @@ fn bad_training_data_are_typed_errors() {
             Err(KoopmanError::ConstantInput { index: 0, value }) if value == 0.4
         ));
     }
-    // Exactly dependent observables without a ridge: rank deficiency naming the columns and
-    // suggesting a ridge; a ridge makes it fit.
+    // Exactly dependent columns without a ridge (one component delayed twice in one
+    // observable; the same observable twice is refused above): rank deficiency naming the
+    // columns and suggesting a ridge; a ridge makes it fit.
     let duplicated = ModelSpec::with_observables(vec![
         Observable::Output,
         Observable::Constant,
-        Observable::Constant,
+        Observable::OutputDelays {
+            components: vec![0, 0],
+            delays: 1,
+        },
     ]);
     match KoopmanModel::fit(&linear_data(10), &duplicated) {
         Err(error @ KoopmanError::RankDeficient { .. }) => {
             let message = error.to_string();
             assert!(
-                message.contains("ridge") && message.contains("[2, 3]"),
+                message.contains("ridge") && message.contains("rank 5 of 6"),
                 "{message}"
             );
         }
