@@ -28,6 +28,9 @@ fn is_stale(root: &Path, fixture: &Fixture) -> bool {
 /// Runs the command.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let root = args.root.unwrap_or_else(cli::workspace_root);
+    if !root.is_dir() {
+        anyhow::bail!("--root {} is not a folder", root.display());
+    }
     let lifting = cli::built_in_spec(CONTROL_LIFTING, "control")?;
     let scenarios = cli::built_in_scenarios(&["line_disturbed"])?;
     let scenario = scenarios

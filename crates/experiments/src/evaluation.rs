@@ -190,6 +190,13 @@ pub fn response_cases(
     config: &ComparisonConfig,
     step: Command,
 ) -> Result<Vec<ResponseCase>, ExperimentsError> {
+    if config.response_cases == 0 {
+        return Err(ExperimentsError::InvalidParameter {
+            name: "response-cases",
+            expected: "at least 1",
+            value: 0.0,
+        });
+    }
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
     let v_ref = preset.reference_speed();
     let steps = (config.response_duration / dt).round() as usize;

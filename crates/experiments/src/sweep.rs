@@ -317,7 +317,7 @@ pub fn run(
         if !(value.is_finite() && value >= 0.0) {
             return Err(ExperimentsError::InvalidParameter {
                 name,
-                expected: "non-negative",
+                expected: "non-negative and finite",
                 value,
             });
         }
