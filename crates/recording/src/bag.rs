@@ -291,6 +291,45 @@ fn check_record_lengths(bytes: &[u8]) -> Result<(), mcap::McapError> {
     Ok(())
 }
 
+/// Length of a record's framing: opcode `u8`, then the body's length `u64`.
+const RECORD_FRAMING: usize = 9;
+
+/// What a file that ended early lacks, when it ends exactly between two top-level records
+/// (walked by their framing from the opening magic): its footer (a recording that was not
+/// closed: the recorder stopped before writing the summary), or, after the footer, the closing
+/// magic. `None` when it ends inside a record or the magic, whose message the reader's is.
+fn end_between_records(bytes: &[u8]) -> Option<String> {
+    let mut start = MCAP_MAGIC.len();
+    loop {
+        if start == bytes.len() {
+            let after = if start == MCAP_MAGIC.len() {
+                "right after the opening magic"
+            } else {
+                "between two whole records"
+            };
+            return Some(format!(
+                "the file ends at byte {start}, {after}, without its footer \
+                 (a recording that was not closed: cut short or its recorder stopped)"
+            ));
+        }
+        let framing = bytes.get(start..start.checked_add(RECORD_FRAMING)?)?;
+        let length = u64::from_le_bytes(framing[1..].try_into().ok()?);
+        let end = usize::try_from(length)
+            .ok()?
+            .checked_add(start + RECORD_FRAMING)
+            .filter(|end| *end <= bytes.len())?;
+        if framing[0] == mcap::records::op::FOOTER {
+            return (end == bytes.len()).then(|| {
+                format!(
+                    "the file ends at byte {end}, after its footer, without the closing magic \
+                     (a recording that was not closed: cut short)"
+                )
+            });
+        }
+        start = end;
+    }
+}
+
 /// Reads a rosbag2 MCAP recording (chunked or not, uncompressed or zstd) from its bytes, and
 /// resamples the pose and command topics into a data set.
 ///
@@ -300,7 +339,8 @@ fn check_record_lengths(bytes: &[u8]) -> Result<(), mcap::McapError> {
 ///
 /// # Errors
 /// [`RecordingError::NotMcap`] for bytes without the MCAP magic; [`RecordingError::Truncated`]
-/// for a file that ends early or does not parse, a chunk whose CRC does not match its records,
+/// for a file that ends early (one that ends between two records, without its footer, is told
+/// so with the byte it ends at) or does not parse, a chunk whose CRC does not match its records,
 /// or a record or decompressed chunk longer than [`MCAP_RECORD_LIMIT`];
 /// [`RecordingError::Empty`] for a bag without messages; [`RecordingError::MissingTopic`];
 /// [`RecordingError::UnknownMessageType`] and [`RecordingError::UnknownEncoding`] for a topic
@@ -322,7 +362,15 @@ pub fn import_mcap(bytes: &[u8], config: &BagImportConfig) -> Result<Import, Rec
     let truncated = |error: mcap::McapError| RecordingError::Truncated {
         reason: error.to_string(),
     };
-    check_record_lengths(bytes).map_err(truncated)?;
+    check_record_lengths(bytes).map_err(|error| match error {
+        // The reader says "ended in the middle of a record" for any early end; a file whose
+        // records are all whole is a recording that was not closed, which the user should hear.
+        mcap::McapError::UnexpectedEof => match end_between_records(bytes) {
+            Some(reason) => RecordingError::Truncated { reason },
+            None => truncated(error),
+        },
+        other => truncated(other),
+    })?;
     let stream = mcap::MessageStream::new(bytes).map_err(truncated)?;
     let mut streams = SelectedStreams {
         topics: BTreeMap::new(),

@@ -219,6 +219,16 @@ impl<'a> CdrReader<'a> {
     fn header(&mut self) -> Result<Option<f64>, RecordingError> {
         let seconds = self.i32("header.stamp.sec")?;
         let nanoseconds = self.u32("header.stamp.nanosec")?;
+        // A builtin_interfaces/Time keeps nanosec below one second; a larger one is damage,
+        // not a carry into the seconds.
+        if nanoseconds >= 1_000_000_000 {
+            return Err(RecordingError::MalformedCdr {
+                message_type: self.message_type,
+                reason: format!(
+                    "header.stamp.nanosec = {nanoseconds} is not below 1000000000 (a builtin_interfaces/Time holds nanosec < 1e9)"
+                ),
+            });
+        }
         self.skip_string("header.frame_id")?;
         if seconds == 0 && nanoseconds == 0 {
             Ok(None)
@@ -260,8 +270,9 @@ impl<'a> CdrReader<'a> {
 /// Decodes a pose message (Odometry or PoseStamped) from its CDR bytes.
 ///
 /// # Errors
-/// [`RecordingError::MalformedCdr`] for a buffer too short for the fields read or an unknown
-/// encapsulation; [`RecordingError::UnknownMessageType`] when `message_type` is a command type.
+/// [`RecordingError::MalformedCdr`] for a buffer too short for the fields read, an unknown
+/// encapsulation or a header stamp whose `nanosec` is not below 1e9;
+/// [`RecordingError::UnknownMessageType`] when `message_type` is a command type.
 pub fn decode_pose(message_type: MessageType, bytes: &[u8]) -> Result<PoseMessage, RecordingError> {
     let mut reader = CdrReader::new(bytes, message_type.name())?;
     match message_type {

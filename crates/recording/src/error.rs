@@ -54,7 +54,7 @@ pub enum RecordingError {
         /// The encoding found.
         encoding: String,
     },
-    /// A CDR buffer that is too short or has an unknown encapsulation.
+    /// A CDR buffer that is too short, has an unknown encapsulation or a field out of its range.
     #[error("malformed {message_type} message: {reason}")]
     MalformedCdr {
         /// The message type being decoded.

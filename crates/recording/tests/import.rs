@@ -953,3 +953,139 @@ fn a_long_stretch_within_the_caps_still_resamples() {
     let last = dataset.runs[0].outputs.last().unwrap();
     assert!((last[0] - 1e4).abs() < 1e-6, "{last:?}");
 }
+
+// ---------------------------------------------------------------- bad input, reviewed
+
+/// Start offset and opcode of every top-level record of an MCAP file, read from the record
+/// framing (opcode `u8`, length `u64` little endian, body) after the opening magic, up to and
+/// including the footer.
+fn top_level_records(bytes: &[u8]) -> Vec<(usize, u8)> {
+    let mut records = Vec::new();
+    let mut start = 8;
+    while start + 9 <= bytes.len() {
+        let opcode = bytes[start];
+        let length = u64::from_le_bytes(bytes[start + 1..start + 9].try_into().unwrap());
+        records.push((start, opcode));
+        if opcode == 0x02 {
+            break;
+        }
+        start += 9 + length as usize;
+    }
+    records
+}
+
+#[test]
+fn a_bag_cut_between_two_records_is_said_to_lack_its_footer() {
+    // A recorder killed before it closes the bag leaves whole records and no footer; this was
+    // reported as a file that "ended in the middle of a record".
+    for bag in [small_bag(), fixture("circle_odometry_ackermann.mcap")] {
+        let records = top_level_records(&bag);
+        let footer = records.last().copied().unwrap();
+        assert_eq!(footer.1, 0x02, "the last record read is the footer");
+        assert!(records.len() > 3, "{records:?}");
+        for &(start, opcode) in &records {
+            let result = import_mcap(&bag[..start], &config(0.1));
+            let message = match result {
+                Err(error @ RecordingError::Truncated { .. }) => error.to_string(),
+                other => panic!("cut before record {opcode:#04x} at {start}: {other:?}"),
+            };
+            assert!(message.contains("without its footer"), "{message}");
+            assert!(message.contains(&format!("byte {start}")), "{message}");
+            assert!(message.contains("not closed"), "{message}");
+            assert!(!message.contains('\n'), "one line: {message}");
+        }
+        // Cut after the footer record, before the closing magic.
+        let end = bag.len() - 8;
+        let message = match import_mcap(&bag[..end], &config(0.1)) {
+            Err(error @ RecordingError::Truncated { .. }) => error.to_string(),
+            other => panic!("cut before the closing magic: {other:?}"),
+        };
+        assert!(message.contains("closing magic"), "{message}");
+        assert!(message.contains(&format!("byte {end}")), "{message}");
+        // Every other cut keeps the reader's message: inside a record's framing or body, or
+        // inside the closing magic.
+        let inside: Vec<usize> = records
+            .iter()
+            .flat_map(|&(start, _)| [start + 1, start + 9, start + 12])
+            .chain([bag.len() - 3])
+            .collect();
+        for cut in inside {
+            match import_mcap(&bag[..cut], &config(0.1)) {
+                Err(error @ RecordingError::Truncated { .. }) => {
+                    let message = error.to_string();
+                    assert!(!message.contains("footer"), "cut at {cut}: {message}");
+                }
+                other => panic!("cut at {cut}: {other:?}"),
+            }
+        }
+        // The whole file still reads.
+        import_mcap(&bag, &config(0.1)).unwrap();
+    }
+}
+
+/// A PoseStamped at the origin whose header stamp is `sec`, `nanosec` as written.
+fn pose_stamped_with_stamp(sec: i32, nanosec: u32) -> Vec<u8> {
+    let mut writer = CdrWriter::new();
+    writer.i32(sec).u32(nanosec).string("map");
+    for value in [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0] {
+        writer.f64(value);
+    }
+    writer.finish()
+}
+
+#[test]
+fn a_header_nanosec_of_a_second_or_more_is_refused_naming_the_field() {
+    // A builtin_interfaces/Time has nanosec < 1e9; 2e9 used to be carried into the seconds.
+    let valid = decode_pose(
+        MessageType::PoseStamped,
+        &pose_stamped_with_stamp(3, 999_999_999),
+    )
+    .unwrap();
+    assert_eq!(valid.stamp, Some(3.0 + 999_999_999e-9));
+    for nanosec in [1_000_000_000, 2_000_000_000, u32::MAX] {
+        let result = decode_pose(
+            MessageType::PoseStamped,
+            &pose_stamped_with_stamp(3, nanosec),
+        );
+        let message = match result {
+            Err(error @ RecordingError::MalformedCdr { .. }) => error.to_string(),
+            other => panic!("nanosec {nanosec}: {other:?}"),
+        };
+        assert!(message.contains("header.stamp.nanosec"), "{message}");
+        assert!(message.contains(&nanosec.to_string()), "{message}");
+    }
+    // The same for a command with a header.
+    let mut ackermann = CdrWriter::new();
+    ackermann.i32(3).u32(2_000_000_000).string("base_link");
+    for value in [0.0f32; 5] {
+        ackermann.f32(value);
+    }
+    let result = decode_command(MessageType::AckermannDriveStamped, &ackermann.finish());
+    assert!(
+        matches!(result, Err(RecordingError::MalformedCdr { .. })),
+        "{result:?}"
+    );
+
+    // In a bag, the error names the topic and the message's index.
+    let mut writer = BagWriter::new(BagCompression::None).unwrap();
+    let pose = writer.add_topic("/odom", MessageType::PoseStamped).unwrap();
+    writer
+        .write(pose, 1, &pose_stamped_with_stamp(1, 0))
+        .unwrap();
+    writer
+        .write(pose, 2, &pose_stamped_with_stamp(1, 100_000_000))
+        .unwrap();
+    writer
+        .write(pose, 3, &pose_stamped_with_stamp(1, 2_000_000_000))
+        .unwrap();
+    let result = import_mcap(&writer.finish().unwrap(), &config(0.1));
+    match result {
+        Err(error @ RecordingError::MalformedMessage { index: 2, .. }) => {
+            let message = error.to_string();
+            assert!(message.contains("\"/odom\""), "{message}");
+            assert!(message.contains("header.stamp.nanosec"), "{message}");
+            assert!(!message.contains('\n'), "one line: {message}");
+        }
+        other => panic!("{other:?}"),
+    }
+}

@@ -7,30 +7,50 @@
 //! ```
 //!
 //! Options: `--controller NAME` (default `rbf-apet-mpc`), `--jitter-tolerance F` (fraction of
-//! a step, default 0.15), `--max-gap-steps N` (default 5). A bad line or file prints one
-//! `error:` line and exits with status 1.
+//! a step, default 0.15), `--max-gap-steps N` (default 5); each at most once. A bad line or
+//! file prints one `error:` line and exits with status 1.
 
-use std::io::{BufReader, Write};
+use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use tracking::live::{LiveConfig, LiveController, run_pose_stream};
+use tracking::live::{LiveConfig, LiveController, open_pose_file, run_pose_stream};
 
 const USAGE: &str = "usage: own_loop --scenario S.toml --model M.bin [--controller NAME] \
 [--poses POSES.csv] [--jitter-tolerance F] [--max-gap-steps N]";
 
+/// The options, each taking a value.
+const OPTIONS: [&str; 6] = [
+    "--scenario",
+    "--model",
+    "--controller",
+    "--poses",
+    "--jitter-tolerance",
+    "--max-gap-steps",
+];
+
 /// The command line.
-struct Args {
-    scenario: PathBuf,
-    model: PathBuf,
-    controller: Option<String>,
-    poses: Option<PathBuf>,
-    config: LiveConfig,
+pub(crate) struct Args {
+    pub(crate) scenario: PathBuf,
+    pub(crate) model: PathBuf,
+    pub(crate) controller: Option<String>,
+    pub(crate) poses: Option<PathBuf>,
+    pub(crate) config: LiveConfig,
 }
 
-fn parse_args(mut args: impl Iterator<Item = String>) -> Result<Args, String> {
+/// Reads the options (the tests of `tracking` compile this file in to call it).
+pub(crate) fn parse_args(mut args: impl Iterator<Item = String>) -> Result<Args, String> {
     let (mut scenario, mut model, mut controller, mut poses) = (None, None, None, None);
     let mut config = LiveConfig::default();
+    let mut given: Vec<String> = Vec::new();
     while let Some(flag) = args.next() {
+        // A repeated option would silently take its last value (`--model a --model b` runs
+        // b): which one was meant is the user's to say.
+        if OPTIONS.contains(&flag.as_str()) {
+            if given.contains(&flag) {
+                return Err(format!("{flag} is given twice; give each option once"));
+            }
+            given.push(flag.clone());
+        }
         let mut value = || args.next().ok_or_else(|| format!("{flag} needs a value"));
         match flag.as_str() {
             "--scenario" => scenario = Some(PathBuf::from(value()?)),
@@ -61,11 +81,11 @@ fn parse_args(mut args: impl Iterator<Item = String>) -> Result<Args, String> {
     })
 }
 
-fn run() -> Result<(), String> {
-    let arguments: Vec<String> = std::env::args().skip(1).collect();
+/// Runs the loop for `arguments`, writing the command lines to `stdout` (the tests pass a
+/// buffer).
+pub(crate) fn run(arguments: Vec<String>, mut stdout: impl Write) -> Result<(), String> {
     if arguments.iter().any(|a| a == "--help" || a == "-h") {
-        println!("{USAGE}");
-        return Ok(());
+        return writeln!(stdout, "{USAGE}").map_err(|error| format!("stdout: {error}"));
     }
     let args = parse_args(arguments.into_iter())?;
     let mut controller = LiveController::from_files(
@@ -75,12 +95,11 @@ fn run() -> Result<(), String> {
         args.config,
     )
     .map_err(|error| error.to_string())?;
-    let stdout = std::io::stdout().lock();
     let summary = match &args.poses {
         Some(path) => {
-            let file = std::fs::File::open(path)
-                .map_err(|error| format!("{}: {error}", path.display()))?;
-            run_pose_stream(&mut controller, BufReader::new(file), stdout)
+            // Opened (and a directory refused) before the command header is written.
+            let file = open_pose_file(path).map_err(|error| error.to_string())?;
+            run_pose_stream(&mut controller, file, stdout)
         }
         None => run_pose_stream(&mut controller, std::io::stdin().lock(), stdout),
     }
@@ -101,7 +120,7 @@ fn run() -> Result<(), String> {
 }
 
 fn main() -> ExitCode {
-    match run() {
+    match run(std::env::args().skip(1).collect(), std::io::stdout().lock()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(message) => {
             eprintln!("error: {message}");

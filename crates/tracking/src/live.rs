@@ -704,33 +704,81 @@ pub struct StreamSummary {
 /// The header a pose stream may start with, without and with the speed.
 const POSE_HEADERS: [&str; 2] = ["t,x,y,yaw", "t,x,y,yaw,v"];
 
-/// Parses one line `t,x,y,yaw[,v]` of a pose stream (`number` from 1, for the error); `None`
-/// for a blank line, a `#` comment, or a header when `header_allowed` (before any pose).
-///
-/// # Errors
-/// [`TrackingError::PoseLine`] naming the line for a wrong number of fields or a field that
-/// is not a number, or a header other than `t,x,y,yaw[,v]`.
-pub fn parse_pose_line(
+/// The UTF-8 byte-order mark, which spreadsheet exports put at the start of a file. The
+/// data-set reader (the `csv` crate) skips it there only, and so does the pose stream.
+const BYTE_ORDER_MARK: char = '\u{feff}';
+
+/// What one line of a pose stream is.
+enum PoseLine {
+    /// Blank or a `#` comment.
+    Skipped,
+    /// The header.
+    Header,
+    /// A pose.
+    Pose(Measurement),
+}
+
+/// The fields of one line (already trimmed, without its newline), split as the data-set
+/// reader splits a row: by the `csv` crate, so that a quoted field (`"t"`, `"0.1"`, `""`
+/// for a quote) reads as the data-set reader reads it, each field trimmed of whitespace (the
+/// crate trims a `StringRecord` as `str::trim` does). A line is one record: a quoted field
+/// does not run on into the next line.
+fn split_fields(line: &str) -> Result<csv::StringRecord, String> {
+    let mut reader = csv::ReaderBuilder::new()
+        .has_headers(false)
+        .flexible(true)
+        .trim(csv::Trim::All)
+        // Only a newline ends a record, as `read_line` splits the stream; a lone `\r` stays in
+        // its field (and is trimmed at the end of a line).
+        .terminator(csv::Terminator::Any(b'\n'))
+        .buffer_capacity(line.len() + 1)
+        .from_reader(line.as_bytes());
+    let mut record = csv::StringRecord::new();
+    reader
+        .read_record(&mut record)
+        .map_err(|error| format!("malformed csv: {error}"))?;
+    if reader
+        .read_record(&mut csv::StringRecord::new())
+        .map_err(|error| format!("malformed csv: {error}"))?
+    {
+        return Err("holds more than one line".to_owned());
+    }
+    Ok(record)
+}
+
+/// Reads one line of a pose stream (see [`parse_pose_line`]).
+fn classify_pose_line(
     line: &str,
     number: usize,
     header_allowed: bool,
-) -> Result<Option<Measurement>, TrackingError> {
+) -> Result<PoseLine, TrackingError> {
+    // Only the stream's first byte may be the mark, as for the data-set reader.
+    let line = match number {
+        1 => line.strip_prefix(BYTE_ORDER_MARK).unwrap_or(line),
+        _ => line,
+    };
     let line = line.trim();
     if line.is_empty() || line.starts_with('#') {
-        return Ok(None);
+        return Ok(PoseLine::Skipped);
     }
     let invalid = |reason: String| TrackingError::PoseLine {
         line: number,
         reason,
     };
-    let starts_with_number = line
-        .split(',')
-        .next()
-        .is_some_and(|field| field.trim().parse::<f64>().is_ok());
+    if line.starts_with(BYTE_ORDER_MARK) {
+        return Err(invalid(
+            "starts with a byte-order mark (U+FEFF), which only the first byte of the stream may be"
+                .to_owned(),
+        ));
+    }
+    let fields = split_fields(line).map_err(invalid)?;
+    let starts_with_number = fields
+        .get(0)
+        .is_some_and(|field| field.parse::<f64>().is_ok());
     if header_allowed && !starts_with_number {
-        let header: String = line.split(',').map(str::trim).collect::<Vec<_>>().join(",");
+        let header: String = fields.iter().collect::<Vec<_>>().join(",");
         return if POSE_HEADERS.contains(&header.as_str()) {
-            Ok(None)
+            Ok(PoseLine::Header)
         } else {
             Err(invalid(format!(
                 "header {line:?}: expected t,x,y,yaw or t,x,y,yaw,v"
@@ -738,33 +786,70 @@ pub fn parse_pose_line(
         };
     }
     let mut values = [0.0; 5];
-    let mut count = 0;
-    for (index, field) in line.split(',').enumerate() {
-        if index >= values.len() {
-            count = index + 1;
-            continue;
-        }
-        values[index] = field.trim().parse::<f64>().map_err(|_| {
+    for (index, field) in fields.iter().enumerate().take(values.len()) {
+        values[index] = field.parse::<f64>().map_err(|_| {
             invalid(format!(
                 "field {} ({}) = {:?} is not a number",
                 index + 1,
                 ["t", "x", "y", "yaw", "v"][index],
-                field.trim()
+                field
             ))
         })?;
-        count = index + 1;
     }
+    let count = fields.len();
     if !(4..=5).contains(&count) {
         return Err(invalid(format!(
             "{count} fields; expected t,x,y,yaw or t,x,y,yaw,v"
         )));
     }
     let [t, x, y, yaw, v] = values;
-    Ok(Some(Measurement {
+    Ok(PoseLine::Pose(Measurement {
         t,
         pose: Pose::new(x, y, yaw),
         speed: (count == 5).then_some(v),
     }))
+}
+
+/// Parses one line `t,x,y,yaw[,v]` of a pose stream (`number` from 1, for the error); `None`
+/// for a blank line, a `#` comment, or a header when `header_allowed` (before any pose).
+///
+/// Fields are split and unquoted as the data-set reader ([`crate::dataset_csv`]) does: a
+/// field may be quoted (`"t","x",...`, `"0.1"`), and spaces around a field are ignored. Line
+/// 1 may open with a UTF-8 byte-order mark.
+///
+/// # Errors
+/// [`TrackingError::PoseLine`] naming the line for a wrong number of fields or a field that
+/// is not a number, a header other than `t,x,y,yaw[,v]`, or a byte-order mark past line 1.
+pub fn parse_pose_line(
+    line: &str,
+    number: usize,
+    header_allowed: bool,
+) -> Result<Option<Measurement>, TrackingError> {
+    Ok(match classify_pose_line(line, number, header_allowed)? {
+        PoseLine::Pose(measurement) => Some(measurement),
+        PoseLine::Skipped | PoseLine::Header => None,
+    })
+}
+
+/// Opens a pose file for [`run_pose_stream`].
+///
+/// # Errors
+/// [`TrackingError::Io`] naming the path when it cannot be opened or is a directory. A
+/// directory opens on Unix and fails only at the first read, after the command header is
+/// written, and without the path: it is refused here, before anything is written.
+pub fn open_pose_file(path: &Path) -> Result<std::io::BufReader<std::fs::File>, TrackingError> {
+    let io = |source: std::io::Error| TrackingError::Io {
+        path: path.to_owned(),
+        source,
+    };
+    let file = std::fs::File::open(path).map_err(io)?;
+    if file.metadata().map_err(io)?.is_dir() {
+        return Err(io(std::io::Error::new(
+            std::io::ErrorKind::IsADirectory,
+            "is a directory, not a pose file",
+        )));
+    }
+    Ok(std::io::BufReader::new(file))
 }
 
 /// The `status` field of a command line: `started`, `computed`, `computed;missed=N`,
@@ -798,7 +883,8 @@ pub fn status_text(output: &LiveOutput) -> impl std::fmt::Display + '_ {
 }
 
 /// A robot node's loop over text: reads `t,x,y,yaw[,v]` lines from `input` (an optional
-/// header, blank lines and `#` comments skipped), steps `controller` with each, and writes
+/// header, blank lines and `#` comments skipped; fields read as [`parse_pose_line`] reads
+/// them), steps `controller` with each, and writes
 /// `t,v,delta,status` (after a header line) to `output`, flushed line by line.
 ///
 /// # Errors
@@ -826,10 +912,13 @@ pub fn run_pose_stream(
         }
         number += 1;
         let header_allowed = summary.poses == 0 && !header_seen;
-        let Some(measurement) = parse_pose_line(&line, number, header_allowed)? else {
-            header_seen |=
-                header_allowed && !line.trim().is_empty() && !line.trim().starts_with('#');
-            continue;
+        let measurement = match classify_pose_line(&line, number, header_allowed)? {
+            PoseLine::Pose(measurement) => measurement,
+            PoseLine::Header => {
+                header_seen = true;
+                continue;
+            }
+            PoseLine::Skipped => continue,
         };
         let result = controller
             .step(&measurement)

@@ -103,6 +103,17 @@ fn failing(text: &str) -> (TrackingError, Vec<String>) {
     (error, lines)
 }
 
+/// `error` is the one-line error of line `line` of `text`, naming `needle`.
+fn assert_pose_line_error(error: &TrackingError, text: &str, line: usize, needle: &str) {
+    match error {
+        TrackingError::PoseLine { line: got, .. } => assert_eq!(*got, line, "{text:?}"),
+        other => panic!("{text:?}: {other:?}"),
+    }
+    let message = error.to_string();
+    assert!(message.contains(needle), "{text:?}: {message}");
+    assert!(!message.contains('\n'), "one line: {message}");
+}
+
 #[test]
 fn every_bad_line_is_one_error_naming_it() {
     let cases = [
@@ -116,13 +127,7 @@ fn every_bad_line_is_one_error_naming_it() {
     ];
     for (text, line, needle) in cases {
         let (error, written) = failing(text);
-        match &error {
-            TrackingError::PoseLine { line: got, .. } => assert_eq!(*got, line, "{text:?}"),
-            other => panic!("{text:?}: {other:?}"),
-        }
-        let message = error.to_string();
-        assert!(message.contains(needle), "{text:?}: {message}");
-        assert!(!message.contains('\n'), "one line: {message}");
+        assert_pose_line_error(&error, text, line, needle);
         // The header, and a command for each good pose before the bad line.
         let good_poses = text
             .lines()
@@ -131,4 +136,93 @@ fn every_bad_line_is_one_error_naming_it() {
             .count();
         assert_eq!(written.len(), 1 + good_poses, "{text:?}: {written:?}");
     }
+}
+
+/// What the stream core writes for `text`, which must be read without an error.
+fn commands_of(text: &str) -> String {
+    let mut written = Vec::new();
+    run_pose_stream(
+        &mut controller(),
+        Cursor::new(text.as_bytes()),
+        &mut written,
+    )
+    .unwrap_or_else(|error| panic!("{text:?}: {error}"));
+    String::from_utf8(written).expect("utf-8")
+}
+
+#[test]
+fn a_byte_order_mark_and_quotes_are_read_as_the_data_set_reader_reads_them() {
+    // A spreadsheet's CSV export opens with a UTF-8 byte-order mark and may quote every
+    // field; the data-set reader (the csv crate) takes both, the pose stream refused them.
+    let plain = "t,x,y,yaw,v\n0,0,0,0.46365,5\n0.1005,0.5025,0.2450,0.44385,5\n";
+    let expected = commands_of(plain);
+    assert_eq!(expected.lines().count(), 3, "{expected}");
+    let quoted_header = "\"t\",\"x\",\"y\",\"yaw\",\"v\"\n0,0,0,0.46365,5\n\
+                         0.1005,0.5025,0.2450,0.44385,5\n";
+    let quoted_fields = "\"t\",\"x\",\"y\",\"yaw\",\"v\"\r\n\"0\",\"0\",\"0\",\"0.46365\",\"5\"\r\n\
+                         \" 0.1005\",0.5025,\"0.2450\",0.44385,\"5\"\r\n";
+    let variants = [
+        format!("\u{feff}{plain}"),
+        quoted_header.to_owned(),
+        format!("\u{feff}{quoted_header}"),
+        quoted_fields.to_owned(),
+        format!("\u{feff}# a comment first\n{plain}"),
+        // No header: the mark opens the first pose.
+        format!("\u{feff}{}", &plain["t,x,y,yaw,v\n".len()..]),
+    ];
+    for text in &variants {
+        assert_eq!(commands_of(text), expected, "{text:?}");
+    }
+    // The data-set reader reads the same mark and quotes.
+    let dataset = "\u{feff}\"run\",\"t\",\"x\",\"y\",\"yaw\",\"v\",\"delta\"\n\
+                   \"0\",\"0\",0,0,0,1,0\n0,0.1,0.1,0,0,,\n";
+    tracking::dataset_csv::read_dataset_from(dataset.as_bytes()).expect("data-set reader");
+}
+
+#[test]
+fn a_byte_order_mark_past_the_start_or_a_bad_quoted_field_is_one_error_naming_the_line() {
+    let cases = [
+        ("0,0,0,0\n\u{feff}0.1,0.5,0,0\n", 2, "byte-order mark"),
+        ("\u{feff}\u{feff}t,x,y,yaw\n0,0,0,0\n", 1, "byte-order mark"),
+        ("\"t\",\"x\",\"y\",\"heading\"\n0,0,0,0\n", 1, "header"),
+        (
+            "0,0,0,0\n0.1,\"0.5\",\"zero\",0\n",
+            2,
+            "field 3 (y) = \"zero\"",
+        ),
+        ("0,0,0,0\n\"0.1,0.5\",0,0\n", 2, "field 1 (t)"),
+    ];
+    for (text, line, needle) in cases {
+        let (error, _) = failing(text);
+        assert_pose_line_error(&error, text, line, needle);
+    }
+}
+
+#[test]
+fn a_directory_given_as_the_pose_file_is_an_error_naming_it() {
+    // A directory opens on Unix and fails only when read, after the command header was out,
+    // as "pose stream: Is a directory" without the path.
+    let directory = repository_root().join("fixtures/poses");
+    match tracking::live::open_pose_file(&directory) {
+        Err(error @ TrackingError::Io { .. }) => {
+            let message = error.to_string();
+            assert!(
+                message.contains(&directory.display().to_string()),
+                "{message}"
+            );
+            assert!(message.contains("directory"), "{message}");
+        }
+        Err(other) => panic!("{other:?}"),
+        Ok(_) => panic!("a directory was opened as a pose file"),
+    }
+    let missing = directory.join("no such file.csv");
+    assert!(matches!(
+        tracking::live::open_pose_file(&missing),
+        Err(TrackingError::Io { path, .. }) if path == missing
+    ));
+    // A pose file opens and streams as before.
+    let file = tracking::live::open_pose_file(&directory.join("line_jittered.csv")).unwrap();
+    let mut written = Vec::new();
+    let summary = run_pose_stream(&mut controller(), file, &mut written).unwrap();
+    assert_eq!(summary.poses, 30);
 }

@@ -9,6 +9,7 @@ mod kalman;
 mod live;
 mod live_stream;
 mod mpc_closed_loop;
+mod own_loop;
 mod plot;
 mod repository;
 mod scenario;

@@ -328,10 +328,16 @@ fn invalid_values_set_in_code_fail_validation() {
     assert!(matches!(floor.validate(), Err(TrackingError::Trigger(_))));
     let mut floor_above_n0 = base.clone();
     floor_above_n0.controller.trigger.floor = 25;
-    assert!(matches!(
-        floor_above_n0.validate(),
-        Err(TrackingError::Trigger(_))
-    ));
+    // Named in the file's keys, N_min and N0.
+    match floor_above_n0.validate() {
+        Err(TrackingError::Scenario { reason }) => {
+            assert!(
+                reason.contains("N_min = 25") && reason.contains("N0 = 20"),
+                "{reason}"
+            );
+        }
+        other => panic!("{other:?}"),
+    }
     let mut terminal = base;
     terminal.controller.mpc.terminal_weight = Weight::Diagonal(vec![0.5, 0.5]);
     assert!(terminal.validate().is_err());
