@@ -118,6 +118,11 @@ pub fn substep_count(length: f64, limit: f64) -> usize {
     (ratio - ratio * SUBSTEP_TOLERANCE).ceil().max(1.0) as usize
 }
 
+/// Most RK4 sub-steps one held step may take, 10,000,000: at the models' sub-step limits
+/// (milliseconds) that is hours of simulated time in one step, beyond any sample time; a
+/// longer step (a `dt` of 1e299 s) would otherwise run for ever.
+pub const MAX_SUBSTEPS: f64 = 1e7;
+
 /// Integrates `x' = f(t, x)` in place from `t0` over `duration` with equal RK4 sub-steps no
 /// longer than `max_step(x)`. The sub-steps are counted once, from the whole step and the limit
 /// at its start ([`substep_count`]); only where the limit falls below the current sub-step
@@ -125,7 +130,9 @@ pub fn substep_count(length: f64, limit: f64) -> usize {
 /// Returns the number of sub-steps taken.
 ///
 /// # Errors
-/// [`VehicleError::StateTooLong`] when `x` has more than [`MAX_STATE_DIM`] entries.
+/// [`VehicleError::StateTooLong`] when `x` has more than [`MAX_STATE_DIM`] entries;
+/// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) named
+/// `"step duration"` when the step needs more than [`MAX_SUBSTEPS`] sub-steps.
 pub fn integrate(
     derivative: &impl Fn(f64, &[f64], &mut [f64]),
     max_step: &impl Fn(&[f64]) -> f64,
@@ -133,6 +140,18 @@ pub fn integrate(
     x: &mut [f64],
     duration: f64,
 ) -> Result<usize, VehicleError> {
+    let first_limit = max_step(x);
+    // Before the test for an empty step, which an infinite one passes (`inf <= inf`).
+    let ratio = duration / first_limit.max(1e-6);
+    if ratio.is_nan() || ratio > MAX_SUBSTEPS {
+        return Err(VehicleError::Core(
+            tracking_core::CoreError::InvalidParameter {
+                name: "step duration",
+                value: duration,
+                reason: "needs more than 10000000 RK4 sub-steps (MAX_SUBSTEPS): use a shorter dt",
+            },
+        ));
+    }
     if duration <= 1e-12 * duration.max(1.0) {
         return Ok(0);
     }
@@ -140,7 +159,7 @@ pub fn integrate(
     // A segment is a run of equal sub-steps; sub-step times are `start + i h`, so they do
     // not depend on the rounding of a running sum.
     let mut start = 0.0;
-    let mut pieces = substep_count(duration, max_step(x));
+    let mut pieces = substep_count(duration, first_limit);
     let mut h = duration / pieces as f64;
     let mut done = 0;
     while done < pieces {
@@ -164,6 +183,26 @@ pub fn integrate(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_step_of_too_many_sub_steps_is_refused() {
+        let f = |_t: f64, _x: &[f64], rate: &mut [f64]| rate[0] = 1.0;
+        for duration in [1e299, f64::INFINITY, 0.3 * (MAX_SUBSTEPS + 10.0)] {
+            let mut x = [0.0];
+            match integrate(&f, &|_| 0.3, 0.0, &mut x, duration) {
+                Err(VehicleError::Core(tracking_core::CoreError::InvalidParameter {
+                    name: "step duration",
+                    ..
+                })) => {}
+                other => panic!("{duration}: {other:?}"),
+            }
+        }
+        // At the cap it still integrates (x' = 1: x = t exactly).
+        let mut x = [0.0];
+        let steps = integrate(&f, &|_| 0.3, 0.0, &mut x, 0.3 * 1000.0).unwrap();
+        assert_eq!(steps, 1000);
+        assert!((x[0] - 300.0).abs() < 1e-9);
+    }
 
     #[test]
     fn rk4_is_exact_for_cubic_in_time() {
