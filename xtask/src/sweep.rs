@@ -47,10 +47,11 @@ pub struct Args {
 
 /// Runs the command.
 pub fn run(args: Args) -> Result<()> {
+    // Before the work, a run or a merge alike: a refused output costs nothing.
+    if let Some(out) = &args.out {
+        cli::check_output_file(out, args.force)?;
+    }
     let file = if args.merge.is_empty() {
-        if let Some(out) = &args.out {
-            cli::check_output_file(out, args.force)?;
-        }
         let base = Scenario::from_file(&args.scenario.context("--scenario is required")?)?;
         let kind = ControllerKind::by_name(args.controller.as_deref().unwrap_or_default())?;
         let koopman = cli::load_model(args.model.as_deref())?;

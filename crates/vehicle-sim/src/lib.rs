@@ -45,7 +45,9 @@ pub use dynamics::{
     VehicleModel, advance, undisturbed,
 };
 pub use error::VehicleError;
-pub use integrate::{MAX_STATE_DIM, SUBSTEP_TOLERANCE, State, integrate, rk4_step, substep_count};
+pub use integrate::{
+    MAX_STATE_DIM, MAX_SUBSTEPS, SUBSTEP_TOLERANCE, State, integrate, rk4_step, substep_count,
+};
 pub use linearization::{FixedPointLinearization, LocalLinearization};
 pub use models::{
     BodyForces, GRAVITY, KinematicBicycle, KinematicSingleTrack, MIN_INTERNAL_STEP,

@@ -481,6 +481,12 @@ fn a_refused_output_is_refused_before_the_work_and_leaves_the_folder_as_it_was()
         std::fs::read_to_string(scratch.path("eval/metrics.json")).unwrap(),
         "precious"
     );
+    // A merge's output is checked before its inputs are read.
+    scratch.write("merged.json", "mine");
+    scratch.expect_failure(
+        &["sweep", "--merge", "absent.json", "--out", "merged.json"],
+        &["merged.json", "--force"],
+    );
     // A file output into a folder that does not exist is refused before the data are made.
     scratch.expect_failure(
         &["generate-data", "--runs", "1", "--out", "missing/data.csv"],
