@@ -148,6 +148,14 @@ impl ApetConfig {
                 reason: "must be at least 1",
             }));
         }
+        // The floor first: the gap's range is given by it.
+        if self.floor == 0 {
+            return Err(TriggerError::Core(CoreError::InvalidParameter {
+                name: "floor",
+                value: 0.0,
+                reason: "must be at least 1",
+            }));
+        }
         if self.min_gap == 0 || self.min_gap > self.floor {
             return Err(TriggerError::Core(CoreError::InvalidParameter {
                 name: "sigma",

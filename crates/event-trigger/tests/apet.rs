@@ -384,6 +384,15 @@ fn bad_configurations_are_typed_errors() {
             ..
         }))
     ));
+    // A floor of 0 is named as the floor, not as the gap it leaves no room for.
+    let no_floor = config(1.0, 0.01, 3, 0);
+    assert!(matches!(
+        no_floor.validate(),
+        Err(TriggerError::Core(CoreError::InvalidParameter {
+            name: "floor",
+            ..
+        }))
+    ));
     let gap_above_floor = config(1.0, 0.01, 6, 5);
     assert!(matches!(
         apet_mpc(MockPlanner::new(), gap_above_floor, TERMINAL, 0),

@@ -130,7 +130,13 @@ pub fn parse_case(origin: &str, text: &str) -> Result<RobustnessCase, Experiment
             reason: "a case holds its path points inline (no reference_file)".to_owned(),
         });
     }
-    case.scenario.validate()?;
+    case.scenario
+        .validate()
+        .map_err(|error| ExperimentsError::Parse {
+            what: "robustness case",
+            text: origin.to_owned(),
+            reason: error.to_string(),
+        })?;
     Ok(case)
 }
 
@@ -1461,7 +1467,10 @@ mod tests {
                              [scenario.plant]\npreset = \"car\"\n\
                              [scenario.plant.variation]\nfriction_factor = -1.0\n";
         let error = parse_case("y.toml", bad_variation).unwrap_err().to_string();
-        assert!(error.contains("friction_factor"), "{error}");
+        assert!(
+            error.contains("y.toml") && error.contains("friction_factor"),
+            "{error}"
+        );
     }
 
     #[test]

@@ -99,6 +99,41 @@ pub struct ControllerConfig {
     pub estimator: EstimatorConfig,
 }
 
+/// The controller crates' names of parameters a scenario file spells otherwise, with the
+/// file's key: an error about one of them names the key the user wrote.
+const FILE_KEYS: [(&str, &str); 5] = [
+    ("max_horizon", "controller.mpc.N0"),
+    ("terminal_radius", "controller.mpc.lambda"),
+    ("sigma", "controller.trigger.sigma"),
+    ("floor", "controller.trigger.N_min"),
+    ("growth_step", "controller.trigger.growth_step"),
+];
+
+/// `error`, with a controller crate's parameter name replaced by the scenario file's key
+/// ([`FILE_KEYS`]) where it is one of those.
+fn in_file_keys(error: TrackingError) -> TrackingError {
+    let core = match &error {
+        TrackingError::Mpc(mpc_qp::MpcError::Core(core))
+        | TrackingError::Trigger(event_trigger::TriggerError::Core(core)) => core,
+        _ => return error,
+    };
+    if let tracking_core::CoreError::InvalidParameter {
+        name,
+        value,
+        reason,
+    } = core
+        && let Some((_, key)) = FILE_KEYS.iter().find(|(crate_name, _)| crate_name == name)
+    {
+        return TrackingError::Scenario {
+            reason: format!(
+                "{key} = {}: {reason}",
+                tracking_core::ReadableNumber(*value)
+            ),
+        };
+    }
+    error
+}
+
 /// Keys of the flat `[controller]` table of earlier scenario files, and where each went.
 const MOVED_CONTROLLER_KEYS: [(&str, &str); 15] = [
     ("q", "controller.mpc.Q"),
@@ -472,8 +507,12 @@ impl Scenario {
         self.reference.build(self.plant.preset.wheelbase())?;
         let controller = &self.controller;
         let mpc = controller.mpc_config(self.plant.preset.input_bounds(), Command::default());
-        mpc.validate(3, 2)?;
-        controller.trigger.validate()?;
+        mpc.validate(3, 2)
+            .map_err(|error| in_file_keys(error.into()))?;
+        controller
+            .trigger
+            .validate()
+            .map_err(|error| in_file_keys(error.into()))?;
         // The policy's own error would speak of its fields (`floor`, `initial`); the file's
         // names are N_min and N0.
         if controller.trigger.floor > mpc.max_horizon {
@@ -488,7 +527,8 @@ impl Scenario {
         controller
             .trigger
             .horizon_policy(mpc.max_horizon, controller.terminal_region()?)
-            .validate()?;
+            .validate()
+            .map_err(|error| in_file_keys(error.into()))?;
         controller.compensation.validate()?;
         controller.estimator.validate()?;
         self.observer.validate()?;

@@ -175,12 +175,10 @@ fn invalid_run_settings_are_scenario_errors() {
     let reason = scenario_reason(Scenario::from_toml(&pose));
     assert!(reason.contains("initial_pose"), "{reason}");
 
+    // Named as the file writes it, not as the MPC crate calls it (max_horizon).
     let horizon = with_line(&text, Some("controller.mpc"), "N0 = 0");
-    let reason = match Scenario::from_toml(&horizon) {
-        Err(TrackingError::Mpc(error)) => error.to_string(),
-        other => panic!("expected an MPC configuration error, got {other:?}"),
-    };
-    assert!(reason.contains("max_horizon"), "{reason}");
+    let reason = scenario_reason(Scenario::from_toml(&horizon));
+    assert!(reason.contains("controller.mpc.N0 = 0"), "{reason}");
 }
 
 #[test]
@@ -325,7 +323,12 @@ fn invalid_values_set_in_code_fail_validation() {
     ));
     let mut floor = base.clone();
     floor.controller.trigger.floor = 0;
-    assert!(matches!(floor.validate(), Err(TrackingError::Trigger(_))));
+    match floor.validate() {
+        Err(TrackingError::Scenario { reason }) => {
+            assert!(reason.contains("controller.trigger.N_min = 0"), "{reason}");
+        }
+        other => panic!("{other:?}"),
+    }
     let mut floor_above_n0 = base.clone();
     floor_above_n0.controller.trigger.floor = 25;
     // Named in the file's keys, N_min and N0.
