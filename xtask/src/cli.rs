@@ -69,6 +69,18 @@ pub fn built_in_scenarios(names: &[&str]) -> anyhow::Result<Vec<Scenario>> {
         .collect()
 }
 
+/// The fingerprint a shard's file records of `model`: of its whole encoded file, the residual
+/// covariance included (the `kf-*` filters' process noise), so that models differing only in it
+/// are told apart.
+pub fn model_fingerprint(model: &KoopmanModel) -> anyhow::Result<String> {
+    let residual = model
+        .residual_covariance()
+        .map(|covariance| covariance.as_ref());
+    Ok(experiments::sweep::model_fingerprint(
+        &model.to_bytes_with_residual_covariance(residual)?,
+    ))
+}
+
 /// Checks an output file before the work that makes it: it does not exist (unless `force`),
 /// is not a folder, and the folder it goes into exists, so that a refused output costs nothing.
 pub fn check_output_file(path: &Path, force: bool) -> anyhow::Result<()> {

@@ -10,7 +10,7 @@ use experiments::robustness::{
     RobustnessReport, SuiteConfig, merge_runs, read_case_folder, run_suite,
 };
 use experiments::suite_comparison;
-use experiments::sweep::{Shard, model_fingerprint};
+use experiments::sweep::Shard;
 use std::path::PathBuf;
 use std::sync::Arc;
 use tracking::tracking_core::LiftedModel;
@@ -75,7 +75,7 @@ pub fn run(args: Args) -> Result<()> {
             .unwrap_or_else(|| cli::workspace_root().join("fixtures/scenarios/robustness"));
         let cases = read_case_folder(&folder)?;
         let koopman = cli::load_model(args.model.as_deref())?;
-        let fingerprint = model_fingerprint(&koopman.to_bytes()?);
+        let fingerprint = cli::model_fingerprint(&koopman)?;
         let model: Arc<dyn LiftedModel> = Arc::new(koopman);
         let config = SuiteConfig::new(args.seeds, shard)
             .with_controllers(&args.controller)?

@@ -4,7 +4,7 @@
 use crate::cli;
 use anyhow::{Context, Result};
 use experiments::outputs::read_json_files;
-use experiments::sweep::{Shard, ShardSetup, SweepConfig, markdown, merge, model_fingerprint};
+use experiments::sweep::{Shard, ShardSetup, SweepConfig, markdown, merge};
 use std::path::PathBuf;
 use std::sync::Arc;
 use tracking::tracking_core::LiftedModel;
@@ -55,7 +55,7 @@ pub fn run(args: Args) -> Result<()> {
         let base = Scenario::from_file(&args.scenario.context("--scenario is required")?)?;
         let kind = ControllerKind::by_name(args.controller.as_deref().unwrap_or_default())?;
         let koopman = cli::load_model(args.model.as_deref())?;
-        let fingerprint = model_fingerprint(&koopman.to_bytes()?);
+        let fingerprint = cli::model_fingerprint(&koopman)?;
         let model: Arc<dyn LiftedModel> = Arc::new(koopman);
         let shard = Shard::from_option(args.shard.as_deref())?;
         let config = SweepConfig {
