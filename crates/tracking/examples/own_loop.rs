@@ -8,7 +8,7 @@
 //!
 //! Options: `--controller NAME` (default `rbf-apet-mpc`), `--jitter-tolerance F` (fraction of
 //! a step, default 0.15), `--max-gap-steps N` (default 5); each at most once. A bad line or
-//! file prints one `error:` line and exits with status 1.
+//! file, or a stream that ends without a pose, prints one `error:` line and exits with status 1.
 
 use std::io::Write;
 use std::path::PathBuf;

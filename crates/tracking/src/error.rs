@@ -90,6 +90,13 @@ pub enum TrackingError {
     /// A pose stream could not be read or its commands written.
     #[error("pose stream: {0}")]
     PoseStream(#[source] std::io::Error),
+    /// A pose stream ended without a pose: empty, or only a header, blank lines and
+    /// comments.
+    #[error("the pose stream holds no pose (lines read: {lines}); expected t,x,y,yaw[,v] lines")]
+    NoPoses {
+        /// Lines read.
+        lines: usize,
+    },
     /// A setting of the step API is out of its range.
     #[error("invalid live setting {name} = {value}: {reason}")]
     LiveSetting {

@@ -891,6 +891,8 @@ pub fn status_text(output: &LiveOutput) -> impl std::fmt::Display + '_ {
 /// [`TrackingError::PoseLine`] naming the first bad line (malformed, non-finite, a stamp
 /// that repeats or goes back); the commands of the lines before it are written.
 /// [`TrackingError::PoseStream`] when reading or writing fails.
+/// [`TrackingError::NoPoses`] when the stream ends without a pose (an empty file is a
+/// mistake to name, not a run of no steps).
 pub fn run_pose_stream(
     controller: &mut LiveController,
     mut input: impl std::io::BufRead,
@@ -948,6 +950,9 @@ pub fn run_pose_stream(
         )
         .and_then(|()| output.flush())
         .map_err(TrackingError::PoseStream)?;
+    }
+    if summary.poses == 0 {
+        return Err(TrackingError::NoPoses { lines: number });
     }
     Ok(summary)
 }

@@ -115,6 +115,24 @@ fn assert_pose_line_error(error: &TrackingError, text: &str, line: usize, needle
 }
 
 #[test]
+fn a_stream_without_a_pose_is_an_error() {
+    for (text, lines) in [
+        ("", 0),
+        ("t,x,y,yaw\n", 1),
+        ("\u{feff}t,x,y,yaw,v\n\n# no poses yet\n", 3),
+    ] {
+        let (error, written) = failing(text);
+        assert!(
+            matches!(error, TrackingError::NoPoses { lines: got } if got == lines),
+            "{text:?}: {error:?}"
+        );
+        assert!(error.to_string().contains("no pose"), "{error}");
+        // Only the command header was written.
+        assert_eq!(written, ["t,v,delta,status"], "{text:?}");
+    }
+}
+
+#[test]
 fn every_bad_line_is_one_error_naming_it() {
     let cases = [
         ("t,x,y,yaw\n0,0,0,0\n0.1,0.5,zero,0\n", 3, "field 3 (y)"),
