@@ -16,11 +16,16 @@
 //! - One command is computed per call, for the latest due instant; due instants before it
 //!   (a dropped pose) enter the history with the command that was held over them
 //!   ([`LiveStatus::Computed`] with `missed > 0`), and the observer sees each of them.
-//! - More than `max_gap_steps` due instants (a gap in the stream), or a stamp more than `tol`
-//!   after the latest due instant (a stream that drifted off the grid), restart the history
-//!   at this pose ([`LiveStatus::Restarted`]): the grid starts again at its stamp, the history
-//!   is seeded as if the robot had driven straight at its speed, and the controller and
-//!   observer are reset. The reference keeps its time origin (the first pose's stamp).
+//! - A stamp more than `tol` after the latest due instant (a stream whose rate is not a
+//!   multiple of the grid's, such as 25 Hz poses on a 10 Hz grid, or a clock that drifts)
+//!   still brackets that instant with the previous pose: its pose is interpolated as above and
+//!   its command computed now, late by the stamp's offset ([`LiveStatus::Computed`] with
+//!   `late > 0`). The lateness is at most the pose period.
+//! - More than `max_gap_steps` due instants (a gap in the stream) restart the history at this
+//!   pose ([`LiveStatus::Restarted`]): the grid starts again at its stamp, the history is
+//!   seeded as if the robot had driven straight at its speed with the command in force held
+//!   (the steering is not reset to zero), and the controller and observer are reset. The
+//!   reference keeps its time origin (the first pose's stamp).
 //!
 //! With stamps exactly on the grid the step API hands the controller the same contexts as
 //! [`crate::runner::run_closed_loop`] (tested to agree on a closed loop).
@@ -215,11 +220,6 @@ pub enum RestartCause {
         /// Grid instants it made due.
         steps: usize,
     },
-    /// The stamp lay more than the jitter tolerance after the latest due grid instant.
-    OffGrid {
-        /// Stamp minus that instant, s.
-        offset: f64,
-    },
 }
 
 /// What a step did.
@@ -232,6 +232,9 @@ pub enum LiveStatus {
         /// Due instants before it that no pose came for; the held command entered the
         /// history over them.
         missed: usize,
+        /// How late the command is, s: the stamp minus the instant when that is more than
+        /// the jitter tolerance, else 0.
+        late: f64,
     },
     /// No grid instant was due: the command in force is returned again.
     Holding,
@@ -462,11 +465,10 @@ impl LiveController {
             let cause = RestartCause::Gap { steps: crossed };
             return Ok(self.restart(measurement, state.origin, Some(state), cause.into()));
         }
+        // The previous stamp lies before the instant (it was not due then), so the instant's
+        // pose is interpolated between the two even when this stamp is late.
         let offset = t - (state.grid_start + due as f64 * self.dt);
-        if offset > tolerance {
-            let cause = RestartCause::OffGrid { offset };
-            return Ok(self.restart(measurement, state.origin, Some(state), cause.into()));
-        }
+        let late = if offset > tolerance { offset } else { 0.0 };
 
         let mut state = state;
         let mut output = None;
@@ -495,6 +497,7 @@ impl LiveController {
             command: state.command,
             status: LiveStatus::Computed {
                 missed: crossed - 1,
+                late,
             },
             fallback,
             solve,
@@ -535,7 +538,10 @@ impl LiveController {
                 })
             })
             .unwrap_or(self.reference_speed);
-        self.seed_history(pose, speed);
+        // The steering in force is kept through a restart: the actuator is still there, and a
+        // history seeded at zero steering would make the controller ramp back from zero.
+        let steering = previous.map_or(0.0, |state| state.command.delta);
+        self.seed_history(pose, Command::new(speed, steering));
         self.controller.reset();
         let mut d_hat = None;
         if let Some(observer) = self.observer.as_deref_mut() {
@@ -548,7 +554,7 @@ impl LiveController {
             step: 0,
             last_t: t,
             last_pose: pose,
-            command: Command::new(speed, 0.0),
+            command: Command::new(speed, steering),
             instant: t - origin,
             d_hat,
         };
@@ -564,17 +570,18 @@ impl LiveController {
         }
     }
 
-    /// Fills the history as if the robot had driven straight into `pose` at `speed`, as the
-    /// closed-loop runner pads the start of a run.
-    fn seed_history(&mut self, pose: Pose, speed: f64) {
+    /// Fills the history as if the robot had driven straight into `pose` at `held.v` with
+    /// `held` applied throughout, as the closed-loop runner pads the start of a run (with
+    /// zero steering there).
+    fn seed_history(&mut self, pose: Pose, held: Command) {
         let (sin, cos) = pose.yaw.sin_cos();
         let last = self.outputs.len() - 1;
         for (i, output) in self.outputs.iter_mut().enumerate() {
-            let back = (last - i) as f64 * self.dt * speed;
+            let back = (last - i) as f64 * self.dt * held.v;
             output.copy_from_slice(&[pose.x - back * cos, pose.y - back * sin, pose.yaw]);
         }
         for input in &mut self.inputs {
-            input.copy_from_slice(&[speed, 0.0]);
+            input.copy_from_slice(&[held.v, held.delta]);
         }
     }
 
@@ -695,7 +702,7 @@ pub struct StreamSummary {
     pub computed: usize,
     /// Poses between grid instants, answered with the command in force.
     pub holding: usize,
-    /// Restarts of the history (gaps, stamps off the grid).
+    /// Restarts of the history (gaps in the stream).
     pub restarts: usize,
     /// Computed commands that came from a fallback.
     pub fallbacks: usize,
@@ -853,7 +860,8 @@ pub fn open_pose_file(path: &Path) -> Result<std::io::BufReader<std::fs::File>, 
 }
 
 /// The `status` field of a command line: `started`, `computed`, `computed;missed=N`,
-/// `holding`, `restarted;gap=N` or `restarted;off_grid=S`, followed by `;fallback=KIND`
+/// `computed;late=S` (or `computed;missed=N;late=S`), `holding` or `restarted;gap=N`,
+/// followed by `;fallback=KIND`
 /// (`stored_plan`, `local_law`, `held_command`) when the controller fell back.
 pub fn status_text(output: &LiveOutput) -> impl std::fmt::Display + '_ {
     struct Status<'a>(&'a LiveOutput);
@@ -861,15 +869,19 @@ pub fn status_text(output: &LiveOutput) -> impl std::fmt::Display + '_ {
         fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
             match self.0.status {
                 LiveStatus::Started => f.write_str("started")?,
-                LiveStatus::Computed { missed: 0 } => f.write_str("computed")?,
-                LiveStatus::Computed { missed } => write!(f, "computed;missed={missed}")?,
+                LiveStatus::Computed { missed, late } => {
+                    f.write_str("computed")?;
+                    if missed > 0 {
+                        write!(f, ";missed={missed}")?;
+                    }
+                    if late > 0.0 {
+                        write!(f, ";late={late:.4}")?;
+                    }
+                }
                 LiveStatus::Holding => f.write_str("holding")?,
                 LiveStatus::Restarted {
                     cause: RestartCause::Gap { steps },
                 } => write!(f, "restarted;gap={steps}")?,
-                LiveStatus::Restarted {
-                    cause: RestartCause::OffGrid { offset },
-                } => write!(f, "restarted;off_grid={offset:.4}")?,
             }
             match &self.0.fallback {
                 None => Ok(()),

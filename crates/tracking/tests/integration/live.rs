@@ -1,7 +1,8 @@
 //! The step API (`tracking::live`) in closed loop with vehicle-sim: on-grid stamps give the
 //! closed-loop runner's commands exactly, jittered stamps (2 ms at 0.1 s) track with an IAE
-//! close to the runner's, the time rule's statuses (holding, missed instants, gaps, off-grid
-//! stamps), caller-given reference samples, and every bad input's typed error.
+//! close to the runner's, the time rule's statuses (holding, missed instants, gaps, late
+//! stamps), streams at rates that are not the grid's, a restart's held steering,
+//! caller-given reference samples, and every bad input's typed error.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -97,7 +98,11 @@ fn closed_loop(scenario: &Scenario, controller: &mut LiveController, jitter: &[f
         assert!(
             matches!(
                 output.status,
-                LiveStatus::Started | LiveStatus::Computed { missed: 0 }
+                LiveStatus::Started
+                    | LiveStatus::Computed {
+                        missed: 0,
+                        late: 0.0
+                    }
             ),
             "step {k}: {:?}",
             output.status
@@ -258,7 +263,11 @@ fn a_faster_stream_holds_between_instants_and_dropped_poses_are_missed_instants(
             })
             .expect("valid");
         match output.status {
-            LiveStatus::Started | LiveStatus::Computed { missed: 0 } => {
+            LiveStatus::Started
+            | LiveStatus::Computed {
+                missed: 0,
+                late: 0.0,
+            } => {
                 assert_eq!(j % 5, 0, "pose {j}");
                 computed += 1;
             }
@@ -279,7 +288,13 @@ fn a_faster_stream_holds_between_instants_and_dropped_poses_are_missed_instants(
             speed: None,
         })
         .expect("valid");
-    assert_eq!(output.status, LiveStatus::Computed { missed: 2 });
+    assert_eq!(
+        output.status,
+        LiveStatus::Computed {
+            missed: 2,
+            late: 0.0
+        }
+    );
     assert_eq!(output.step, 8);
     // A gap of 0.7 s (7 instants, more than the 5 allowed) restarts the grid at the pose.
     let output = controller
@@ -300,7 +315,9 @@ fn a_faster_stream_holds_between_instants_and_dropped_poses_are_missed_instants(
         (output.instant - 1.5).abs() < 1e-12,
         "the reference clock runs on"
     );
-    // A stamp 50 ms after the next instant (a stream that drifted off the grid) restarts it.
+    // A stamp 50 ms after the next instant (a stream off the grid's phase) computes that
+    // instant late, from the pose interpolated between it and the previous one; the history
+    // runs on.
     let output = controller
         .step(&Measurement {
             t: 1.65,
@@ -309,11 +326,11 @@ fn a_faster_stream_holds_between_instants_and_dropped_poses_are_missed_instants(
         })
         .expect("valid");
     match output.status {
-        LiveStatus::Restarted {
-            cause: RestartCause::OffGrid { offset },
-        } => assert!((offset - 0.05).abs() < 1e-9, "{offset}"),
+        LiveStatus::Computed { missed: 0, late } => assert!((late - 0.05).abs() < 1e-9, "{late}"),
         other => panic!("{other:?}"),
     }
+    assert_eq!(output.step, 1);
+    assert!((output.instant - 1.6).abs() < 1e-9, "{}", output.instant);
 }
 
 #[test]
@@ -412,7 +429,13 @@ fn bad_measurements_are_typed_errors_and_leave_the_loop_as_it_was() {
     }
     // Nothing of that moved the loop: the next instant is still 0.2 s, step 2.
     let output = controller.step(&at(0.2)).expect("valid");
-    assert_eq!(output.status, LiveStatus::Computed { missed: 0 });
+    assert_eq!(
+        output.status,
+        LiveStatus::Computed {
+            missed: 0,
+            late: 0.0
+        }
+    );
     assert_eq!(output.step, 2);
 }
 
@@ -505,4 +528,146 @@ fn bad_files_and_names_are_typed_errors() {
     let _ = KoopmanModel::from_bytes(&std::fs::read(&model).expect("model")).expect("intact");
     // The test's own files go with it.
     std::fs::remove_dir_all(&dir).expect("remove the test's files");
+}
+
+/// A left circle of radius 30 m at 5 m/s on the car, started on it: a steady steering of
+/// about 0.086 rad (`atan(L / R)`), so that a command reset to zero would show.
+fn circle() -> Scenario {
+    Scenario::from_toml(
+        r#"
+name = "circle"
+description = "circle of radius 30 m at 5 m/s from the path"
+[plant]
+preset = "car"
+[reference]
+kind = "circle"
+start = [0.0, 0.0, 0.0]
+radius = 30.0
+direction = "left"
+speed = 5.0
+[run]
+duration = 20.0
+control_dt = 0.1
+initial_pose = [0.0, 0.0, 0.0]
+"#,
+    )
+    .expect("valid scenario")
+}
+
+/// The plant of `scenario` driven through `controller` with a pose measured at each of
+/// `stamps` (the command returned held until the next stamp): the statuses, the commands and
+/// the IAE of the true lateral error over the stamps.
+fn stamped_loop(
+    scenario: &Scenario,
+    controller: &mut LiveController,
+    stamps: &[f64],
+) -> (Vec<LiveStatus>, Vec<Command>, f64) {
+    let reference = scenario
+        .reference
+        .build(scenario.plant.preset.wheelbase())
+        .expect("reference");
+    let mut plant = VehiclePlant::new(scenario.plant.clone()).expect("plant");
+    plant.reset(scenario.initial_pose(), scenario.initial_speed());
+    let (mut measured, mut true_pose) = (scenario.initial_pose(), scenario.initial_pose());
+    let (mut statuses, mut commands, mut iae, mut last_error) = (vec![], vec![], 0.0, 0.0);
+    for (k, &t) in stamps.iter().enumerate() {
+        let output = controller
+            .step(&Measurement {
+                t,
+                pose: measured,
+                speed: (k == 0).then(|| scenario.initial_speed()),
+            })
+            .expect("valid measurement");
+        statuses.push(output.status);
+        commands.push(output.command);
+        let error = true_pose
+            .tracking_errors(reference.sample(t - stamps[0]).pose)
+            .0
+            .abs();
+        if k > 0 {
+            iae += 0.5 * (last_error + error) * (t - stamps[k - 1]);
+        }
+        last_error = error;
+        if let Some(next) = stamps.get(k + 1) {
+            let step = plant.step(output.command, next - t).expect("plant step");
+            measured = step.measured;
+            true_pose = step.true_pose;
+        }
+    }
+    (statuses, commands, iae)
+}
+
+#[test]
+fn a_stream_off_the_grids_rate_computes_late_instead_of_restarting() {
+    let scenario = circle();
+    let grid: Vec<f64> = (0..200).map(|k| k as f64 * 0.1).collect();
+    let (_, _, iae_grid) = stamped_loop(&scenario, &mut live(&scenario, "mpc"), &grid);
+    // 25 Hz and 8 Hz poses over the same 20 s: neither rate is a multiple of the grid's.
+    for rate in [25.0, 8.0] {
+        let stamps: Vec<f64> = (0..(20.0 * rate) as usize)
+            .map(|j| j as f64 / rate)
+            .collect();
+        let (statuses, commands, iae) =
+            stamped_loop(&scenario, &mut live(&scenario, "mpc"), &stamps);
+        let period = 1.0 / rate;
+        for (status, command) in statuses.iter().zip(&commands) {
+            match *status {
+                LiveStatus::Computed { late, .. } => {
+                    assert!(
+                        (0.0..period + 1e-9).contains(&late),
+                        "{rate} Hz: late {late}"
+                    );
+                }
+                LiveStatus::Started | LiveStatus::Holding => {}
+                LiveStatus::Restarted { cause } => panic!("{rate} Hz restarted: {cause:?}"),
+            }
+            assert!(command.delta.is_finite());
+        }
+        // The steady steering of the circle, not a command ramping from zero.
+        let steady = commands[commands.len() / 2..]
+            .iter()
+            .map(|c| c.delta)
+            .sum::<f64>()
+            / (commands.len() - commands.len() / 2) as f64;
+        let expected = (scenario.plant.preset.wheelbase() / 30.0).atan();
+        assert!(
+            (steady - expected).abs() < 0.1 * expected,
+            "{rate} Hz: {steady}"
+        );
+        // Late commands cost little against the grid's own stream (the 8 Hz one also holds
+        // some commands for two steps).
+        assert!(
+            iae < 1.5 * iae_grid + 0.05,
+            "{rate} Hz: IAE {iae} against {iae_grid}"
+        );
+    }
+}
+
+#[test]
+fn a_restart_keeps_the_steering_in_force() {
+    let scenario = circle();
+    // 10 Hz poses with 0.7 s missing at 10 s: a gap of 7 instants, more than the 5 allowed.
+    let stamps: Vec<f64> = (0..200)
+        .map(|k| k as f64 * 0.1)
+        .filter(|t| !(10.05..10.65).contains(t))
+        .collect();
+    let (statuses, commands, _) = stamped_loop(&scenario, &mut live(&scenario, "mpc"), &stamps);
+    let restart = statuses
+        .iter()
+        .position(|s| matches!(s, LiveStatus::Restarted { .. }))
+        .expect("the gap restarts the history");
+    assert_eq!(
+        statuses[restart],
+        LiveStatus::Restarted {
+            cause: RestartCause::Gap { steps: 7 }
+        }
+    );
+    let before = commands[restart - 1].delta;
+    let expected = (scenario.plant.preset.wheelbase() / 30.0).atan();
+    assert!((before - expected).abs() < 0.1 * expected, "{before}");
+    // The MPC's steering-rate bound (0.03 rad a step) holds against the command in force:
+    // from a history seeded at zero it could not command more than 0.03 rad.
+    let after = commands[restart].delta;
+    assert!((after - before).abs() < 0.035, "{before} -> {after}");
+    assert!(after > 0.5 * expected, "{after}");
 }

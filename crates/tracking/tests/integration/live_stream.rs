@@ -71,8 +71,14 @@ fn the_pose_file_gives_one_command_line_per_pose() {
         assert_eq!(fields[2].parse::<f64>().unwrap(), output.command.delta);
         let expected = match output.status {
             LiveStatus::Started => "started",
-            LiveStatus::Computed { missed: 0 } => "computed",
-            LiveStatus::Computed { missed: 1 } => "computed;missed=1",
+            LiveStatus::Computed {
+                missed: 0,
+                late: 0.0,
+            } => "computed",
+            LiveStatus::Computed {
+                missed: 1,
+                late: 0.0,
+            } => "computed;missed=1",
             other => panic!("t = {t}: {other:?}"),
         };
         assert_eq!(fields[3], expected, "t = {t}");
