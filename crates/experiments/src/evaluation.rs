@@ -114,6 +114,9 @@ pub struct ModelComparison {
     /// The first scored start index of every run (0 when padded from rest).
     #[serde(skip)]
     pub first_start: usize,
+    /// How long the input responses were scored over, s ([`ComparisonConfig::response_duration`]).
+    #[serde(skip)]
+    pub response_duration: f64,
 }
 
 /// `run` with `history` samples of the rest state before its first sample: the first pose
@@ -349,6 +352,7 @@ pub fn evaluate_models(
         persistence: to_metrics(&persistence_scores, None),
         horizons,
         dt,
+        response_duration: config.response_duration,
         starts: config.starts,
         first_start: match config.starts {
             StartIndices::EveryFromRest => 0,

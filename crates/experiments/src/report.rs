@@ -43,7 +43,10 @@ const DIFFERENCES: [&str; 7] = [
 pub fn markdown(reproduction: &Reproduction, summary: &Summary) -> String {
     let mut out = header_section(reproduction);
     out.push_str(&table1_section(reproduction, summary));
-    out.push_str(&open_loop_section(summary));
+    out.push_str(&open_loop_section(
+        summary,
+        reproduction.data_sets.test.duration,
+    ));
     out.push_str(&control_model_section(reproduction));
     out.push_str(&trigger_counts_section(summary));
     out.push_str(&literal_settings_section(
@@ -80,7 +83,9 @@ pub fn header_section(reproduction: &Reproduction) -> String {
     let _ = writeln!(
         out,
         "Made by `cargo xtask reproduce` in {:.1} s on this machine ({} cores). Every number below \
-         was computed by that run; `summary.json` holds the same numbers. The plant is this \
+         that is not the paper's was computed by that run; `summary.json` holds Table 1's yaw \
+         rows, every closed-loop run, the Monte Carlo, the open-loop end errors and the nominal \
+         model errors (what `--check` compares, timings aside). The plant is this \
          project's `car` preset (CommonRoad single-track model of a BMW 320i behind rate-limited \
          steering and a speed loop), not CarSim, so the paper's numbers are shown beside ours, not \
          expected to equal them.\n",
@@ -113,8 +118,7 @@ pub fn table1_section(reproduction: &Reproduction, summary: &Summary) -> String 
     };
     let _ = writeln!(
         out,
-        "Models fitted on {} runs x {} s at {} s from rest with random commands (the paper's \
-         protocol), scored on {} fresh runs {starts}. Horizons in data steps. \"ours\" is this \
+        "Models fitted on {} runs x {} s at {} s {}, scored on {} fresh runs {starts}. Horizons in data steps. \"ours\" is this \
          project's lifting; \"paper class\" is the paper's (`fixtures/liftings/paper.toml`: \
          state, constant, thin-plate RBFs of the yaw, raw inputs) fitted on the same data; local \
          linearization \"at x0\" is linearised once at each run's initial state and first \
@@ -122,6 +126,14 @@ pub fn table1_section(reproduction: &Reproduction, summary: &Summary) -> String 
         data.train.runs,
         data.train.duration,
         data.train.dt,
+        match data.train.profile {
+            tracking::vehicle_sim::Profile::Wide => {
+                "from rest with random commands (the paper's protocol)"
+            }
+            tracking::vehicle_sim::Profile::Operation => {
+                "near the operating point (the `operation` profile, not the paper's protocol)"
+            }
+        },
         reproduction.test.runs.len(),
     );
     let _ = writeln!(
@@ -285,15 +297,16 @@ pub fn trigger_counts_section(summary: &Summary) -> String {
     }
     let _ = writeln!(
         out,
-        "\nSettings: `default` this project's trigger; `paper_trigger` the paper's sigma = 4, floor 5 \
-         and Euclidean deviation (with this project's feedback between solves); `paper_literal` \
+        "\nSettings: `default` this project's trigger; `paper_trigger` {} (with this project's \
+         horizon regrowth, soft terminal set and feedback between solves); `paper_literal` \
          those with no horizon regrowth, a hard terminal set and the stored plan applied as solved \
          between solves (the section below lists every setting); `paper_eq41` the paper's RBF-APET-MPC, the estimate subtracted \
          from the input through (C B)^+ (eq. 41), the observer on the lift's residual (eq. 23) and every \
          estimate the noise band lets through applied (no model-error threshold, as in the paper); `floor_5` the default with only the horizon \
          floor lowered to 5. Solve time: the sum of the planner's solve times over the run \
          (machine dependent, measured in this reproduction's run); time ratio: the \
-         event-triggered controller's total over periodic MPC's."
+         event-triggered controller's total over periodic MPC's.",
+        paper_trigger_words()
     );
     let _ = writeln!(out, "\n{}", time_ratio_sentence(summary));
     let _ = writeln!(out, "\n{}", per_solve_sentence(summary));
@@ -371,6 +384,25 @@ fn path_label(run: &RunSummary) -> String {
         "{}{}",
         run.scenario,
         if run.disturbed { " (disturbed)" } else { "" }
+    )
+}
+
+/// What the `paper_trigger` settings are, read from [`ApetConfig::paper`] (the trigger the
+/// runs use), not restated.
+///
+/// [`ApetConfig::paper`]: tracking::event_trigger::ApetConfig::paper
+fn paper_trigger_words() -> String {
+    let paper = tracking::event_trigger::ApetConfig::paper();
+    let threshold = match paper.threshold {
+        ThresholdRule::Lipschitz(t) => format!(
+            "eq. (37)'s threshold with L_f = {} and epsilon_bar = {:e} (the paper gives neither)",
+            t.lipschitz, t.epsilon_bar
+        ),
+        ThresholdRule::ChiSquare { .. } => "this project's chi-square threshold".to_owned(),
+    };
+    format!(
+        "the paper's sigma = {}, floor {}, Euclidean deviation and {threshold}",
+        paper.min_gap, paper.floor
     )
 }
 
@@ -518,10 +550,11 @@ pub fn observer_section(summary: &Summary) -> String {
     let _ = writeln!(out, "\n## Observer accuracy\n");
     let _ = writeln!(
         out,
-        "Accuracy = 1 - ||d - d_hat|| / ||d|| over the run after 2 s, stacked over the three \
+        "Accuracy = 1 - ||d - d_hat|| / ||d|| over the run after {} s, stacked over the three \
          channels, where d is the simulator's true effect of the disturbance over each control \
          step and d_hat the estimate the controller used for that step (so the one-step delay of \
-         any residual-based observer counts against it).\n"
+         any residual-based observer counts against it).\n",
+        tracking::metrics::ACCURACY_SCORED_FROM
     );
     let _ = writeln!(
         out,
@@ -641,9 +674,11 @@ fn horizon_sentence(summary: &Summary) -> String {
     for run in &defaults {
         if let Some(low) = get(summary, &run.scenario, run.disturbed, "apet-mpc", "floor_5") {
             comparisons.push(format!(
-                "{}{}: IAE {:.4} -> {:.4} ({}), solves {} -> {}",
+                "{}{}: floor {} -> {}, IAE {:.4} -> {:.4} ({}), solves {} -> {}",
                 run.scenario,
                 if run.disturbed { " disturbed" } else { "" },
+                run.horizon.floor,
+                low.horizon.floor,
                 run.iae,
                 low.iae,
                 percent_change(low.iae, run.iae),
@@ -656,22 +691,33 @@ fn horizon_sentence(summary: &Summary) -> String {
         String::new()
     } else {
         format!(
-            " Lowering only the floor from {} to 5 measured: {}.",
-            defaults[0].horizon.floor,
+            " Lowering only the floor measured: {}.",
             comparisons.join("; ")
         )
     };
+    let (least, most) = defaults
+        .iter()
+        .fold((f64::INFINITY, 0.0_f64), |(lo, hi), r| {
+            let share = r.horizon.at_floor_fraction;
+            (lo.min(share), hi.max(share))
+        });
+    let longest = defaults.iter().map(|r| r.horizon.max).max().unwrap_or(0);
+    let spread = format!(
+        "{:.0} % of their steps on average ({:.0} to {:.0} % per run; the longest horizon any of \
+         them used is {longest})",
+        100.0 * mean_at_floor,
+        100.0 * least,
+        100.0 * most
+    );
     if mean_at_floor > 0.5 {
         format!(
-            "The horizon is effectively fixed at the floor: the default APET-MPC runs follow a plan \
-             made at the floor in {:.0} % of their steps on average.{measured}",
-            100.0 * mean_at_floor
+            "Most steps follow a plan made at the floor: the default APET-MPC runs do so in \
+             {spread}.{measured}"
         )
     } else {
         format!(
             "The horizon adapts: the default APET-MPC runs follow a plan made at the floor in only \
-             {:.0} % of their steps on average.{measured}",
-            100.0 * mean_at_floor
+             {spread}.{measured}"
         )
     }
 }
@@ -684,10 +730,18 @@ fn nominal_observer_section(summary: &Summary) -> String {
         let apet = get(summary, scenario, false, "apet-mpc", "default");
         let rbf = get(summary, scenario, false, "rbf-apet-mpc", "default");
         if let (Some(mpc), Some(apet), Some(rbf)) = (mpc, apet, rbf) {
-            let verdict = if rbf.iae < mpc.iae {
-                "below periodic MPC's: the observer absorbs model error"
-            } else {
-                "not below periodic MPC's"
+            // The cause is named only where the numbers show it: the observer's own share is
+            // its run against APET-MPC without it.
+            let verdict = match (rbf.iae < mpc.iae, rbf.iae < apet.iae) {
+                (true, true) => {
+                    "below periodic MPC's and below APET-MPC's without the observer: the \
+                     observer absorbs model error"
+                }
+                (true, false) => {
+                    "below periodic MPC's, but not below APET-MPC's without the observer: the \
+                     gain is the trigger's"
+                }
+                (false, _) => "not below periodic MPC's",
             };
             let _ = writeln!(
                 out,
@@ -708,8 +762,8 @@ fn nominal_observer_section(summary: &Summary) -> String {
 }
 
 /// Figures 4 and 5 as the paper draws them: each model's error at the end of the open-loop
-/// simulation of the test runs, and which ends closest.
-pub fn open_loop_section(summary: &Summary) -> String {
+/// simulation of the test runs (each `duration` s long), and which ends closest.
+pub fn open_loop_section(summary: &Summary, duration: f64) -> String {
     let mut out = String::from("\n## Figures 4 and 5: open-loop simulation of the test runs\n\n");
     if summary.open_loop.is_empty() {
         out.push_str("No open-loop simulation was run.\n");
@@ -725,7 +779,7 @@ pub fn open_loop_section(summary: &Summary) -> String {
         out,
         "Each test run simulated open loop from its initial state with its recorded inputs (the \
          paper's Figures 4 and 5): the Koopman models rolled out once from the lift of the initial \
-         window, local linearization once at x0. Error at the end of the run (10 s):\n"
+         window, local linearization once at x0. Error at the end of the run ({duration} s):\n"
     );
     let _ = writeln!(
         out,
@@ -1101,8 +1155,9 @@ fn hard_terminal_sentence(summary: &Summary) -> String {
     if !changes.is_empty() {
         let _ = write!(
             text,
-            " Against the paper's trigger alone (`paper_trigger`: soft terminal set, regrowth), \
-             the hard terminal set and the shrink-only horizon changed APET-MPC's {}.",
+            " Against the paper's trigger alone (`paper_trigger`: soft terminal set, regrowth, \
+             feedback between solves), the hard terminal set, the shrink-only horizon and the \
+             stored plan applied open loop between solves together changed APET-MPC's {}.",
             changes.join("; ")
         );
     }
@@ -1209,7 +1264,7 @@ fn monte_carlo_sentence(
         }
     );
     if outside.is_empty() {
-        text.push_str(" Every single run lies within its seeds' range.");
+        text.push_str(" Every single run's IAE lies within its seeds' range.");
     } else {
         let _ = write!(
             text,
@@ -1281,7 +1336,7 @@ fn residual_item(r: &crate::summary::NominalResidual) -> String {
          error has an RMS of {:.2e} per step and the estimate an RMS of {:.2e}. The estimate at \
          step k predicted the error at k + lag - 1 (1 = the next step) with an accuracy of {} \
          (100 % exact, 0 % no better than estimating zero); the prediction-side compensation \
-         carries one estimate over the whole horizon.",
+         uses the one estimate of its solve for the whole horizon.",
         r.scenario,
         r.steps,
         r.rms_residual,
@@ -1356,16 +1411,16 @@ fn observer_verdict(summary: &Summary, variants: &[&str]) -> String {
             .unwrap_or(f64::NAN);
         if r.iae_share_before_settle > 0.5 {
             reasons.push(format!(
-                "on the {} {:.0} % of periodic MPC's IAE is the approach to the path, which the \
-                 rate bounds set and no estimate of a per-step error shortens",
+                "on the {} {:.0} % of periodic MPC's IAE is accrued before the run settles on the \
+                 path",
                 r.scenario,
                 100.0 * r.iae_share_before_settle
             ));
         }
         if r.rms_estimate == 0.0 {
             reasons.push(format!(
-                "on the {} the applied estimate is zero at every step (the observer's noise band \
-                 and model-error threshold let none of it through)",
+                "on the {} the applied estimate is zero at every step, so the observer changes \
+                 nothing there",
                 r.scenario
             ));
         } else if next <= 0.0 {
@@ -1379,7 +1434,7 @@ fn observer_verdict(summary: &Summary, variants: &[&str]) -> String {
             reasons.push(format!(
                 "on the {} the estimate predicts the next step's model error ({:.1} %) but is no \
                  better than zero {last_lag} steps on ({:.1} %), and the prediction-side \
-                 compensation carries it unchanged over the horizon",
+                 compensation uses that one estimate for the whole horizon",
                 r.scenario,
                 100.0 * next,
                 100.0 * far
@@ -1542,7 +1597,8 @@ pub fn model_comparison_tables(metrics: &ModelComparison, horizons: &[&str]) -> 
     }
     let _ = writeln!(
         out,
-        "\ninput-response error over 2 s, % (||d_pred - d_true|| / ||d_true||)\n"
+        "\ninput-response error over {} s, % (||d_pred - d_true|| / ||d_true||)\n",
+        metrics.response_duration
     );
     let _ = writeln!(
         out,
@@ -1622,6 +1678,7 @@ mod tests {
             dt: 0.02,
             starts: crate::evaluation::StartIndices::EveryFromRest,
             first_start: 0,
+            response_duration: 2.0,
         }
     }
 
@@ -1720,7 +1777,7 @@ mod tests {
             "{farther}"
         );
         assert!(farther.contains("Unlike the paper's figures"), "{farther}");
-        assert!(open_loop_section(&made_up(Vec::new())).contains("No open-loop"));
+        assert!(open_loop_section(&made_up(Vec::new()), 10.0).contains("No open-loop"));
     }
 
     #[test]
@@ -1823,7 +1880,10 @@ mod tests {
         ];
         let same = monte_carlo_section(&summary, 2, "line");
         assert!(same.contains("(the same order)"), "{same}");
-        assert!(same.contains("Every single run lies within"), "{same}");
+        assert!(
+            same.contains("Every single run's IAE lies within"),
+            "{same}"
+        );
         summary.monte_carlo[2] = row("rbf-apet-mpc", 10.5);
         let different = monte_carlo_section(&summary, 2, "line");
         assert!(
@@ -1877,7 +1937,7 @@ mod tests {
         let text = observer_verdict(&failing, &[]);
         assert!(text.starts_with("No observer setting tried"), "{text}");
         assert!(
-            text.contains("90 % of periodic MPC's IAE is the approach"),
+            text.contains("90 % of periodic MPC's IAE is accrued before the run settles"),
             "{text}"
         );
         assert!(
@@ -1983,7 +2043,10 @@ mod tests {
             run("apet-mpc", "default", 2.0, 0.9),
             run("apet-mpc", "floor_5", 3.0, 0.9),
         ]));
-        assert!(fixed.contains("effectively fixed at the floor"), "{fixed}");
+        assert!(
+            fixed.contains("Most steps follow a plan made at the floor"),
+            "{fixed}"
+        );
         assert!(fixed.contains("90 %"), "{fixed}");
         assert!(fixed.contains("IAE 2.0000 -> 3.0000 (+50.0 %)"), "{fixed}");
         let adapts = horizon_sentence(&made_up(vec![run("apet-mpc", "default", 2.0, 0.2)]));

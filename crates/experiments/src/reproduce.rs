@@ -78,7 +78,8 @@ pub const OBSERVER_VARIANTS: [(&str, &str); 3] = [
     ),
     (
         "observer_slow",
-        "NLMS step 0.1 instead of 0.5 (an estimate averaged over about 10 steps)",
+        "the adaptation step a fifth of the scenario's (an estimate averaged over five times as \
+         many steps)",
     ),
     (
         "observer_both",
@@ -98,8 +99,11 @@ pub fn paper_literal_config(base: &ControllerConfig) -> ControllerConfig {
     literal
 }
 
-/// The paper's trigger alone (sigma = 4, floor 5, the Euclidean deviation), regrowth and the
-/// soft terminal set kept: what the literal settings were before the last two were run.
+/// The paper's trigger alone ([`ApetConfig::with_paper_trigger`]: sigma = 4, floor 5, the
+/// Euclidean deviation, eq. (37)'s threshold), with this project's regrowth, soft terminal set
+/// and feedback between solves: [`paper_literal_config`] without its other three settings.
+///
+/// [`ApetConfig::with_paper_trigger`]: tracking::event_trigger::ApetConfig::with_paper_trigger
 pub fn paper_trigger_config(base: &ControllerConfig) -> ControllerConfig {
     base.paper_literal()
 }
@@ -113,11 +117,11 @@ pub fn observer_variant(scenario: &Scenario, label: &str) -> Option<Scenario> {
         "observer_slow" => {
             variant.observer.update = Some(match variant.observer.update_law() {
                 UpdateLaw::Nlms {
+                    step,
                     regularisation,
                     leakage,
-                    ..
                 } => UpdateLaw::Nlms {
-                    step: 0.1,
+                    step: step / 5.0,
                     regularisation,
                     leakage,
                 },

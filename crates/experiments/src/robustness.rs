@@ -986,6 +986,46 @@ pub struct RobustnessReport {
     pub summaries: Vec<CaseSummary>,
     /// The targets on the held-out cases.
     pub targets: Vec<TargetCheck>,
+    /// The cases that do not start on the path at the reference speed, in file order.
+    #[serde(default)]
+    pub off_path_starts: Vec<OffPathStart>,
+}
+
+/// A case whose run starts away from its reference: where, and how fast.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OffPathStart {
+    /// The case.
+    pub case: String,
+    /// Distance from the initial pose to the reference's first point, m.
+    pub offset: f64,
+    /// Initial speed minus the reference speed, m/s.
+    pub speed_difference: f64,
+}
+
+/// How far each case starts from its path and its speed, for the cases that do not start on
+/// it (more than 1 cm, a sensor's noise, or 1 cm/s off: the double shift's reference begins 2 mm
+/// from its straight's start).
+fn off_path_starts(cases: &[RobustnessCase]) -> Vec<OffPathStart> {
+    cases
+        .iter()
+        .filter_map(|case| {
+            let scenario = &case.scenario;
+            let reference = scenario
+                .reference
+                .build(scenario.plant.preset.wheelbase())
+                .ok()?;
+            let first = reference.sample(0.0).pose;
+            let start = scenario.initial_pose();
+            let offset = (start.x - first.x).hypot(start.y - first.y);
+            let speed_difference =
+                scenario.initial_speed() - tracking::scenario::reference_speed(&scenario.reference);
+            (offset > 1e-2 || speed_difference.abs() > 1e-2).then(|| OffPathStart {
+                case: case.name().to_owned(),
+                offset,
+                speed_difference,
+            })
+        })
+        .collect()
 }
 
 /// Summarises `runs` and checks the targets.
@@ -1000,6 +1040,7 @@ pub fn report(runs: &SuiteRuns) -> RobustnessReport {
         threads: runs.threads,
         targets: check_targets(&runs.cases, &summaries),
         summaries,
+        off_path_starts: off_path_starts(&runs.cases),
     }
 }
 
@@ -1164,16 +1205,41 @@ pub fn figure(report: &RobustnessReport) -> Figure {
     Figure::grid(title, 1, vec![median_panel, worst_panel])
 }
 
+/// Where the cases start: on the path at the reference speed, but for the ones named.
+pub fn starts_sentence(off_path: &[OffPathStart]) -> String {
+    if off_path.is_empty() {
+        return "Every case starts on its path at the reference speed.".to_owned();
+    }
+    let named: Vec<String> = off_path
+        .iter()
+        .map(|s| {
+            let speed = if s.speed_difference.abs() > 1e-2 {
+                format!(", {:+.2} m/s from the reference speed", s.speed_difference)
+            } else {
+                String::new()
+            };
+            format!("{} {:.2} m from its path{speed}", s.case, s.offset)
+        })
+        .collect();
+    format!(
+        "Cases start on the path at the reference speed, except {}.",
+        named.join(", ")
+    )
+}
+
 /// The section of `REPORT.md`: a small run's held-out table and targets, with its size.
 pub fn report_section(report: &RobustnessReport) -> String {
     let mut out = String::from("## Robustness\n\n");
     let _ = writeln!(
         out,
         "A small run of the robustness suite (`cargo xtask robustness` runs it in full): {} \
-         seeds per case and controller, {:.1} s on {} threads. Cases start on the path at the \
-         reference speed; ratios are to periodic MPC on the same seed; `{UNDISTURBED}` is \
-         periodic MPC with the case's disturbance and plant variation removed.\n",
-        report.seeds, report.wall_seconds, report.threads
+         seeds per case and controller, {:.1} s on {} threads. {} Ratios are to periodic MPC on \
+         the same seed; `{UNDISTURBED}` is periodic MPC with the case's disturbance and plant \
+         variation removed.\n",
+        report.seeds,
+        report.wall_seconds,
+        report.threads,
+        starts_sentence(&report.off_path_starts)
     );
     let held_out: Vec<&CaseSummary> = report.summaries.iter().filter(|s| !s.tuning).collect();
     table(&mut out, &held_out);
@@ -1252,6 +1318,29 @@ mod tests {
             non_finite_steps: 0,
             events: Vec::new(),
         })
+    }
+
+    #[test]
+    fn the_suite_names_the_cases_that_start_off_their_path() {
+        let folder =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/scenarios/robustness");
+        let cases = read_case_folder(&folder).expect("the shipped suite");
+        let off = off_path_starts(&cases);
+        // The paper's line y = 5 is started at the origin (5 m off); every other case on its
+        // path at its speed (the double shift starts on its first straight, y = 0).
+        assert_eq!(off.len(), 1, "{off:?}");
+        assert_eq!(off[0].case, "paper_line");
+        assert!((off[0].offset - 5.0).abs() < 1e-9, "{off:?}");
+        assert!(off[0].speed_difference.abs() < 1e-9, "{off:?}");
+        let sentence = starts_sentence(&off);
+        assert!(
+            sentence.contains("except paper_line 5.00 m from its path"),
+            "{sentence}"
+        );
+        assert_eq!(
+            starts_sentence(&[]),
+            "Every case starts on its path at the reference speed."
+        );
     }
 
     fn case(name: &str, class: CaseClass, tuning: bool) -> RobustnessCase {

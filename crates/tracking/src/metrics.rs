@@ -5,6 +5,10 @@ use crate::runner::RunLog;
 use serde::Serialize;
 use tracking_core::SolveMethod;
 
+/// The time from which the observer's accuracy is scored, s: the paper's estimates settle
+/// within about 2 s, so the start's transient is left out.
+pub const ACCURACY_SCORED_FROM: f64 = 2.0;
+
 /// Metrics of one run. Integrals use the trapezoid rule over the control samples.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RunMetrics {
@@ -50,7 +54,7 @@ pub struct RunMetrics {
     pub active_set_iterations_max: u32,
     /// Solves that the interior-point fallback finished.
     pub interior_point_solves: usize,
-    /// `1 - ||d - d_hat|| / ||d||` over the run after 2 s (stacked over steps and the three
+    /// `1 - ||d - d_hat|| / ||d||` over the run after [`ACCURACY_SCORED_FROM`] (stacked over steps and the three
     /// channels), when an observer ran and the disturbance was not zero.
     pub observer_accuracy: Option<f64>,
     /// The same accuracy against the disturbance's output-equivalent effect
@@ -129,7 +133,11 @@ impl RunMetrics {
             .iter()
             .map(|&i| f64::from(i))
             .collect();
-        let scored = || records.iter().filter(|r| r.t >= 2.0 - 1e-9);
+        let scored = || {
+            records
+                .iter()
+                .filter(|r| r.t >= ACCURACY_SCORED_FROM - 1e-9)
+        };
         let (truth, estimate): (Vec<[f64; 3]>, Vec<[f64; 3]>) = scored()
             .filter_map(|r| r.d_hat.map(|d_hat| (r.d_true, d_hat)))
             .unzip();
