@@ -266,8 +266,8 @@ impl ApetSchedule {
     ///
     /// # Errors
     /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) from
-    /// [`ApetConfig::validate`] and [`HorizonPolicy::validate`] (`N_min` above `N_0`, a bad
-    /// terminal region).
+    /// [`ApetConfig::validate`] and [`HorizonPolicy::validate`] (`N_0` of 0, `N_min` above
+    /// `N_0`, a bad terminal region).
     pub fn new(
         config: ApetConfig,
         initial: usize,

@@ -27,7 +27,9 @@ pub struct HorizonPolicy {
     /// `N_0 = N_p`, the horizon of the first solve and the ceiling of growth: the planner's
     /// longest horizon.
     pub initial: usize,
-    /// Lowest horizon, `N_min` of [`ApetConfig`](crate::ApetConfig).
+    /// Lowest horizon, `N_min` of [`ApetConfig`](crate::ApetConfig). [`validate`](Self::validate)
+    /// refuses one above `initial`; [`next`](Self::next) and [`grown`](Self::grown), which do
+    /// not validate, read such a floor as `initial`, so that no horizon exceeds `initial`.
     pub floor: usize,
     /// The terminal region of the planner's problem.
     pub terminal: TerminalRegion,
@@ -87,6 +89,14 @@ impl HorizonPolicy {
     /// # Errors
     /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) naming the bad value.
     pub fn validate(&self) -> Result<(), TriggerError> {
+        // Before the floor, which a horizon of 0 would otherwise be blamed on.
+        if self.initial == 0 {
+            return Err(TriggerError::Core(CoreError::InvalidParameter {
+                name: "initial",
+                value: 0.0,
+                reason: "the planner's longest horizon N_0 must be at least 1",
+            }));
+        }
         if self.floor == 0 || self.floor > self.initial {
             return Err(TriggerError::Core(CoreError::InvalidParameter {
                 name: "floor",
@@ -118,18 +128,24 @@ impl HorizonPolicy {
     }
 
     /// The horizon after growing back from `current`: `min(current + growth_step, initial)`,
-    /// and at least the floor.
+    /// and at least the floor (a floor above `initial` read as `initial`).
     pub fn grown(&self, current: usize) -> usize {
         current
             .saturating_add(self.growth_step)
             .min(self.initial)
-            .max(self.floor)
+            .max(self.effective_floor())
+    }
+
+    /// The floor, but never above `initial`: `next` and `grown` take unvalidated policies,
+    /// and `usize::clamp` panics on a floor above its ceiling.
+    fn effective_floor(&self) -> usize {
+        self.floor.min(self.initial)
     }
 
     /// The horizon for the solve at `k_{j+1} = k_j + interval`, from the plan solved at `k_j`
     /// with horizon `current`: `predicted_errors[i - 1] = y_e*(k_j + i | k_j)` for
     /// `i = 1..=current`, and `measured_error = y_e(k_{j+1})` (measured pose minus reference).
-    /// An `interval` of 0 is treated as 1.
+    /// An `interval` of 0 is treated as 1, a floor above `initial` as `initial`.
     pub fn next(
         &self,
         current: usize,
@@ -149,7 +165,7 @@ impl HorizonPolicy {
                 HorizonUpdate {
                     horizon: current
                         .saturating_sub(shrink)
-                        .clamp(self.floor, self.initial),
+                        .clamp(self.effective_floor(), self.initial),
                     n_hat: Some(n_hat),
                     shrink,
                     grew: false,
@@ -258,6 +274,20 @@ mod tests {
         assert!(!policy.in_terminal_region([0.072, 0.0, 0.0]));
         assert!(policy.in_terminal_region([0.0, 0.0, 2.0 * std::f64::consts::PI]));
         assert!(!policy.in_terminal_region([f64::NAN, 0.0, 0.0]));
+    }
+
+    #[test]
+    fn a_floor_above_the_initial_horizon_is_read_as_initial_without_panicking() {
+        // `next` does not validate; such a floor once panicked in `usize::clamp`.
+        let policy = HorizonPolicy {
+            floor: 25,
+            ..shipped_policy()
+        };
+        let shrunk = policy.next(20, 20, &errors(1, 20), [0.0; 3]);
+        assert_eq!((shrunk.horizon, shrunk.grew), (20, false));
+        let grown = policy.next(10, 4, &errors(99, 10), [0.5, 0.0, 0.0]);
+        assert_eq!((grown.horizon, grown.grew), (20, true));
+        assert_eq!(policy.grown(3), 20);
     }
 
     #[test]

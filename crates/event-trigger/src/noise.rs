@@ -26,9 +26,10 @@ pub const MAX_NORMALISED_DIM: usize = 6;
 pub fn normalised_deviation(deviation: &[f64], covariance: &[f64]) -> Result<f64, TriggerError> {
     let k = deviation.len();
     if k == 0 || k > MAX_NORMALISED_DIM {
+        // The nearest allowed length, so that an empty deviation is not told to have 6.
         return Err(CoreError::Dimension {
-            what: "normalised deviation length (1 to 6)",
-            expected: MAX_NORMALISED_DIM,
+            what: "normalised deviation (its length must lie in 1..=MAX_NORMALISED_DIM = 6)",
+            expected: k.clamp(1, MAX_NORMALISED_DIM),
             got: k,
         }
         .into());
@@ -91,7 +92,8 @@ pub const MAX_CHI_SQUARE_DOF: usize = 12;
 
 /// `P(X > x)` for `X` chi-square with `dof` degrees of freedom (`1..=12`), in closed form:
 /// `erfc(sqrt(x/2))` for one, `e^(-x/2)` for two, and the recurrence
-/// `Q(k + 2, x) = Q(k, x) + (x/2)^(k/2) e^(-x/2) / Gamma(k/2 + 1)`. One for `x <= 0`.
+/// `Q(k + 2, x) = Q(k, x) + (x/2)^(k/2) e^(-x/2) / Gamma(k/2 + 1)`. One for `x <= 0`
+/// (minus infinity included), zero for `x = +inf`.
 ///
 /// # Errors
 /// [`CoreError::InvalidParameter`] for `dof` outside `1..=12` or a NaN `x`.
@@ -114,6 +116,10 @@ pub fn chi_square_survival(dof: usize, x: f64) -> Result<f64, TriggerError> {
     }
     if x <= 0.0 {
         return Ok(1.0);
+    }
+    if x == f64::INFINITY {
+        // The series would multiply (x/2)^(k/2) = inf by e^(-x/2) = 0: NaN.
+        return Ok(0.0);
     }
     let half = 0.5 * x;
     let decay = (-half).exp();
@@ -139,7 +145,13 @@ pub fn chi_square_survival(dof: usize, x: f64) -> Result<f64, TriggerError> {
 /// The `1 - alpha` quantile of the chi-square distribution with `dof` degrees of freedom:
 /// the threshold a statistic exceeds with probability `alpha` under the noise-only
 /// hypothesis. `-2 ln(alpha)` in closed form for two degrees of freedom, bisection on
-/// [`chi_square_survival`] otherwise (to 1e-12 relative).
+/// [`chi_square_survival`] otherwise.
+///
+/// The bisection stops at 1e-12 relative, but on the survival function as computed: for odd
+/// `dof` that carries the error of [`erfc`] (fractional error below 1.2e-7), so the quantile
+/// is accurate to about 2e-7 relative for `alpha <= 0.5` (about 4e-8 at one degree of
+/// freedom and `alpha = 0.05`), and less as `alpha` nears 1 (about 5e-5 at `alpha = 0.999`).
+/// For even `dof`, without `erfc`, it is accurate to about 1e-12 relative.
 ///
 /// # Errors
 /// [`CoreError::InvalidParameter`] for `alpha` outside `(0, 1)` or `dof` outside `1..=12`.
@@ -551,6 +563,30 @@ mod tests {
     }
 
     #[test]
+    fn chi_square_survival_is_zero_at_infinity_and_one_from_zero_down() {
+        // Odd dof >= 3 and even dof >= 4 once gave NaN at infinity (inf * 0 in the series).
+        for dof in 1..=MAX_CHI_SQUARE_DOF {
+            assert_eq!(
+                chi_square_survival(dof, f64::INFINITY).unwrap(),
+                0.0,
+                "{dof}"
+            );
+            for x in [0.0, -0.0, -1.0, f64::NEG_INFINITY] {
+                assert_eq!(chi_square_survival(dof, x).unwrap(), 1.0, "{dof} {x}");
+            }
+            // The largest finite argument underflows to zero without NaN.
+            assert_eq!(chi_square_survival(dof, f64::MAX).unwrap(), 0.0, "{dof}");
+        }
+        assert!(matches!(
+            chi_square_survival(3, f64::NAN),
+            Err(TriggerError::Core(CoreError::InvalidParameter {
+                name: "chi-square argument",
+                ..
+            }))
+        ));
+    }
+
+    #[test]
     fn normalised_deviation_is_the_mahalanobis_form() {
         // S = [[4, 1], [1, 2]], S^-1 = [[2, -1], [-1, 4]] / 7.
         let statistic = normalised_deviation(&[1.0, 2.0], &[4.0, 1.0, 1.0, 2.0]).unwrap();
@@ -567,6 +603,20 @@ mod tests {
             normalised_deviation(&[f64::NAN], &[1.0]),
             Err(TriggerError::Core(CoreError::NonFinite { .. }))
         ));
+    }
+
+    #[test]
+    fn a_deviation_of_a_length_outside_1_to_6_names_the_allowed_range() {
+        // An empty one was once told "expected length 6, got 0".
+        let message = normalised_deviation(&[], &[]).unwrap_err().to_string();
+        assert!(
+            message.contains("1..=MAX_NORMALISED_DIM = 6") && message.contains("length 1, got 0"),
+            "{message}"
+        );
+        let message = normalised_deviation(&[0.0; 7], &[0.0; 49])
+            .unwrap_err()
+            .to_string();
+        assert!(message.contains("length 6, got 7"), "{message}");
     }
 
     #[test]

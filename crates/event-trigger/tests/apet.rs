@@ -2,10 +2,10 @@
 //! known, driven by hand-made measured sequences.
 
 use event_trigger::{
-    ApetConfig, ApetMpc, DeviationMeasure, HorizonPolicy, MeasurementNoise, PredictionNoise,
-    TerminalRegion, ThresholdRule, TriggerError, TriggerThreshold, apet_mpc, apet_mpc_with_noise,
-    chi_square_quantile, cost_decrease, fit_error_growth, measurement_block, normalised_deviation,
-    path_frame_deviation, prediction_error_curves,
+    ApetConfig, ApetMpc, ApetSchedule, DeviationMeasure, HorizonPolicy, MeasurementNoise,
+    PredictionNoise, TerminalRegion, ThresholdRule, TriggerError, TriggerThreshold, apet_mpc,
+    apet_mpc_with_noise, chi_square_quantile, cost_decrease, fit_error_growth, measurement_block,
+    normalised_deviation, path_frame_deviation, prediction_error_curves,
 };
 use proptest::prelude::*;
 use std::collections::HashSet;
@@ -422,6 +422,13 @@ fn bad_configurations_are_typed_errors() {
     ));
     assert!(ApetConfig::paper().validate().is_ok());
     assert_eq!(ApetConfig::paper().floor, 5);
+    // A planner horizon of 0 is named as such, not as the floor above it.
+    match ApetSchedule::new(ApetConfig::default(), 0, TERMINAL) {
+        Err(TriggerError::Core(CoreError::InvalidParameter { name, value, .. })) => {
+            assert_eq!((name, value), ("initial", 0.0));
+        }
+        other => panic!("{other:?}"),
+    }
 }
 
 proptest! {

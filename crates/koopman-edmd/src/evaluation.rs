@@ -108,8 +108,8 @@ pub fn h_step_predictions(
 /// # Errors
 /// [`KoopmanError::Core`] for an invalid data set, [`KoopmanError::InvalidSetting`] for a
 /// sample time that differs from the model's or invalid horizons,
-/// [`KoopmanError::Prediction`] when the model fails, [`KoopmanError::TooFewSamples`] when no
-/// start index is left.
+/// [`KoopmanError::Prediction`] when the model fails, [`KoopmanError::InvalidSetting`]
+/// naming the run length needed when no run is long enough for a horizon.
 pub fn h_step_scores(
     model: &dyn Model,
     test: &Dataset,
@@ -207,11 +207,22 @@ pub fn h_step_scores_per_run(
             }
         }
     }
-    if pairs.contains(&0) {
-        return Err(KoopmanError::TooFewSamples {
-            samples: pairs.iter().copied().min().unwrap_or(0),
-            columns: 1,
-        });
+    if let Some(h_index) = pairs.iter().position(|&count| count == 0) {
+        // Not a fit's "too few samples": the runs are too short for this horizon after the
+        // model's history (or the first start), and how long they must be is what to say.
+        let h = config.horizons[h_index];
+        let first_start = config.first_start.max(history);
+        let longest = test.runs.iter().map(|run| run.outputs.len()).max();
+        return Err(invalid(
+            "horizons",
+            format!(
+                "no run is long enough to score h = {h} steps: a run needs at least {} samples \
+                 ({first_start} steps before the first start, for the model's history, then \
+                 {h}), but the longest has {}: use longer runs or shorter horizons",
+                first_start + h + 1,
+                longest.unwrap_or(0)
+            ),
+        ));
     }
     let scores = (0..n_out)
         .map(|c| {

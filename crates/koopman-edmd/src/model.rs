@@ -530,6 +530,15 @@ impl KoopmanModel {
     pub fn fit(dataset: &Dataset, spec: &ModelSpec) -> Result<Self, KoopmanError> {
         spec.validate()?;
         dataset.validate()?;
+        if dataset.runs[0].output_dim() == 0 {
+            // Otherwise it fails later as a constant input, or fits a model that predicts
+            // nothing.
+            return Err(KoopmanError::Core(CoreError::InvalidData {
+                what: "data set",
+                reason: "the runs have no outputs (dimension 0): there is nothing to model"
+                    .to_owned(),
+            }));
+        }
         let data = &*model_rate_data(dataset, spec)?;
         let rate_limit_warmup = warmup_steps(dataset, &spec.input_rate_limits, data.runs[0].dt);
         let first = &data.runs[0];
@@ -546,6 +555,16 @@ impl KoopmanModel {
             .map(|run| run.outputs.len())
             .max()
             .unwrap_or(0);
+        if longest < 2 {
+            // No transition at all: the lifting is not to blame, whatever it looks back.
+            return Err(KoopmanError::Core(CoreError::InvalidData {
+                what: "data set",
+                reason: format!(
+                    "the longest run has {longest} sample(s): a run needs at least 2 samples \
+                     (one transition) to fit on"
+                ),
+            }));
+        }
         if n_samples == 0 && history + 1 >= longest {
             // Not "too few samples": no run is long enough for one lift, whatever the data.
             return Err(KoopmanError::InvalidSetting {
@@ -1205,6 +1224,21 @@ pub(crate) fn model_rate_data<'a>(
     let mut data = std::borrow::Cow::Borrowed(dataset);
     if spec.stride > 1 {
         data = std::borrow::Cow::Owned(resample_dataset(&data, spec.stride)?);
+        // Every run shorter than one model step is dropped; with none left there is nothing
+        // to fit, and the callers read the first run.
+        if data.runs.is_empty() {
+            let longest = dataset.runs.iter().map(|run| run.outputs.len()).max();
+            return Err(invalid(
+                "stride",
+                format!(
+                    "{} data steps per model step needs runs of at least {} samples, but the \
+                     longest run has {} samples: use a smaller stride or longer runs",
+                    spec.stride,
+                    spec.stride + 1,
+                    longest.unwrap_or(0)
+                ),
+            ));
+        }
     }
     if !spec.input_rate_limits.is_empty() {
         data = std::borrow::Cow::Owned(limit_dataset(&data, &spec.input_rate_limits)?);

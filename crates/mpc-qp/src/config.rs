@@ -130,6 +130,38 @@ impl Default for SlackPenalty {
     }
 }
 
+impl SlackPenalty {
+    /// Checks non-negative finite penalties, not both zero (a free slack would void the
+    /// terminal set), and a positive finite tolerance. The names are the fields' paths in an
+    /// [`MpcConfig`] (`slack_penalty.linear`).
+    ///
+    /// # Errors
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) naming the
+    /// first bad field and its value.
+    pub fn validate(&self) -> Result<(), MpcError> {
+        for (name, value) in [
+            ("slack_penalty.linear", self.linear),
+            ("slack_penalty.quadratic", self.quadratic),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(MpcError::Core(CoreError::InvalidParameter {
+                    name,
+                    value,
+                    reason: "must be non-negative and finite",
+                }));
+            }
+        }
+        if self.linear + self.quadratic <= 0.0 {
+            return Err(MpcError::Core(CoreError::InvalidParameter {
+                name: "slack_penalty.linear",
+                value: self.linear,
+                reason: "linear and quadratic penalties must not both be zero",
+            }));
+        }
+        positive_finite("slack_penalty.tolerance", self.tolerance)
+    }
+}
+
 /// clarabel's settings that the planner exposes (the rest are clarabel's defaults, with
 /// `presolve_enable = false`, `input_sparse_dropzeros = false` so that the problem data can be
 /// updated in place, and `verbose = false`).
@@ -199,6 +231,73 @@ impl Default for SolverSettings {
             active_set_steps: 400,
             interior_point_fallback: true,
         }
+    }
+}
+
+impl SolverSettings {
+    /// Checks positive finite tolerances and regularisations, a step fraction in `(0, 1]`,
+    /// at least one iteration, and that some solver runs. The names are the fields' paths in
+    /// an [`MpcConfig`] (`solver.tol_feas`).
+    ///
+    /// # Errors
+    /// [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter) naming the
+    /// first bad field and its value.
+    pub fn validate(&self) -> Result<(), MpcError> {
+        for (name, value) in [
+            ("solver.tol_gap_abs", self.tol_gap_abs),
+            ("solver.tol_gap_rel", self.tol_gap_rel),
+            ("solver.tol_feas", self.tol_feas),
+            ("solver.static_regularization", self.static_regularization),
+            (
+                "solver.static_regularization_proportional",
+                self.static_regularization_proportional,
+            ),
+            (
+                "solver.dynamic_regularization_eps",
+                self.dynamic_regularization_eps,
+            ),
+            (
+                "solver.dynamic_regularization_delta",
+                self.dynamic_regularization_delta,
+            ),
+        ] {
+            positive_finite(name, value)?;
+        }
+        if !(self.max_step_fraction > 0.0 && self.max_step_fraction <= 1.0) {
+            return Err(MpcError::Core(CoreError::InvalidParameter {
+                name: "solver.max_step_fraction",
+                value: self.max_step_fraction,
+                reason: "must be in (0, 1]",
+            }));
+        }
+        if self.active_set_steps == 0 && !self.interior_point_fallback {
+            return Err(MpcError::Core(CoreError::InvalidParameter {
+                name: "solver.active_set_steps",
+                value: 0.0,
+                reason: "must be at least 1 when interior_point_fallback is false (no solver would run)",
+            }));
+        }
+        if self.max_iter == 0 {
+            return Err(MpcError::Core(CoreError::InvalidParameter {
+                name: "solver.max_iter",
+                value: 0.0,
+                reason: "must be at least 1",
+            }));
+        }
+        Ok(())
+    }
+}
+
+/// `value` positive and finite, or the invalid-parameter error naming it.
+fn positive_finite(name: &'static str, value: f64) -> Result<(), MpcError> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(MpcError::Core(CoreError::InvalidParameter {
+            name,
+            value,
+            reason: "must be positive and finite",
+        }))
     }
 }
 
@@ -507,75 +606,8 @@ impl MpcConfig {
             "nominal_command",
             &[self.nominal_command.v, self.nominal_command.delta],
         )?;
-        let penalty = &self.slack_penalty;
-        for (name, value) in [
-            ("slack_penalty.linear", penalty.linear),
-            ("slack_penalty.quadratic", penalty.quadratic),
-        ] {
-            if !(value.is_finite() && value >= 0.0) {
-                return Err(MpcError::Core(CoreError::InvalidParameter {
-                    name,
-                    value,
-                    reason: "must be non-negative and finite",
-                }));
-            }
-        }
-        if penalty.linear + penalty.quadratic <= 0.0 {
-            return Err(MpcError::Core(CoreError::InvalidParameter {
-                name: "slack_penalty.linear",
-                value: penalty.linear,
-                reason: "linear and quadratic penalties must not both be zero",
-            }));
-        }
-        let solver = &self.solver;
-        for (name, value) in [
-            ("slack_penalty.tolerance", penalty.tolerance),
-            ("solver.tol_gap_abs", solver.tol_gap_abs),
-            ("solver.tol_gap_rel", solver.tol_gap_rel),
-            ("solver.tol_feas", solver.tol_feas),
-            ("solver.static_regularization", solver.static_regularization),
-            (
-                "solver.static_regularization_proportional",
-                solver.static_regularization_proportional,
-            ),
-            (
-                "solver.dynamic_regularization_eps",
-                solver.dynamic_regularization_eps,
-            ),
-            (
-                "solver.dynamic_regularization_delta",
-                solver.dynamic_regularization_delta,
-            ),
-        ] {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(MpcError::Core(CoreError::InvalidParameter {
-                    name,
-                    value,
-                    reason: "must be positive and finite",
-                }));
-            }
-        }
-        if !(solver.max_step_fraction > 0.0 && solver.max_step_fraction <= 1.0) {
-            return Err(MpcError::Core(CoreError::InvalidParameter {
-                name: "solver.max_step_fraction",
-                value: solver.max_step_fraction,
-                reason: "must be in (0, 1]",
-            }));
-        }
-        if solver.active_set_steps == 0 && !solver.interior_point_fallback {
-            return Err(MpcError::Core(CoreError::InvalidParameter {
-                name: "solver.active_set_steps",
-                value: 0.0,
-                reason: "must be at least 1 when interior_point_fallback is false (no solver would run)",
-            }));
-        }
-        if solver.max_iter == 0 {
-            return Err(MpcError::Core(CoreError::InvalidParameter {
-                name: "solver.max_iter",
-                value: 0.0,
-                reason: "must be at least 1",
-            }));
-        }
+        self.slack_penalty.validate()?;
+        self.solver.validate()?;
         Ok(CheckedWeights {
             q: self
                 .output_weight

@@ -176,7 +176,9 @@ impl LiftedMpc {
     /// # Errors
     /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) when the model's output dimension is not 3, its input dimension
     /// not 2, or its matrices are inconsistent; [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for non-finite model
-    /// entries; the errors of [`MpcConfig::validate`].
+    /// entries; [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter)
+    /// for a sample time that is not positive and finite; the errors of
+    /// [`MpcConfig::validate`].
     pub fn new(model: Arc<dyn LiftedModel>, config: MpcConfig) -> Result<Self, MpcError> {
         if model.c().nrows() != N_OUT {
             return Err(MpcError::Core(CoreError::Dimension {
@@ -190,6 +192,16 @@ impl LiftedMpc {
                 what: "model input dimension (columns of B)",
                 expected: N_IN,
                 got: model.b().ncols(),
+            }));
+        }
+        // The planner's steps are the model's: a model without a real sample time is broken
+        // even when its matrices are finite.
+        let sample_time = model.sample_time();
+        if !(sample_time.is_finite() && sample_time > 0.0) {
+            return Err(MpcError::Core(CoreError::InvalidParameter {
+                name: "model sample time",
+                value: sample_time,
+                reason: "must be positive and finite",
             }));
         }
         let weights = config.checked(N_OUT, N_IN)?;

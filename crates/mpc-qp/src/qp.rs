@@ -421,8 +421,10 @@ impl CondensedQp {
     ///
     /// # Errors
     /// [`CoreError::Dimension`](tracking_core::CoreError::Dimension) for inconsistent shapes, [`CoreError::NonFinite`](tracking_core::CoreError::NonFinite) for non-finite
-    /// entries, [`MpcError::NotPositiveDefinite`] when `H` has no Cholesky factor,
-    /// [`MpcError::SolverSetup`] when clarabel refuses the problem.
+    /// entries, [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter)
+    /// for a bad terminal radius or rate bound and from [`SlackPenalty::validate`] and
+    /// [`SolverSettings::validate`], [`MpcError::NotPositiveDefinite`] when `H` has no
+    /// Cholesky factor, [`MpcError::SolverSetup`] when clarabel refuses the problem.
     pub fn new(parameters: &QpParameters<'_>) -> Result<Self, MpcError> {
         let horizon = check_parameters(parameters)?;
         let (n_out, n_in) = (parameters.n_out, parameters.n_in);
@@ -1046,6 +1048,10 @@ fn check_parameters(parameters: &QpParameters<'_>) -> Result<usize, MpcError> {
         check_finite("input constraint coefficients", &constraint.coefficients)?;
         check_finite("input constraint bound", &[constraint.upper])?;
     }
+    // The same checks as MpcConfig::validate: unchecked, a negative penalty came back as
+    // DualInfeasible and a NaN one or a NaN tolerance as a solve.
+    parameters.slack_penalty.validate()?;
+    parameters.settings.validate()?;
     Ok(horizon)
 }
 

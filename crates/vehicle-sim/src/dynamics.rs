@@ -2,7 +2,7 @@
 //! pose, initial state), [`PlantModel`] (how a command `(v, delta)` becomes the model's input),
 //! the RK4 step of a model ([`advance`]), and [`ModelRegistry`], the models by name.
 
-use crate::error::VehicleError;
+use crate::error::{VehicleError, positive};
 use crate::integrate::{MAX_STATE_DIM, integrate};
 use crate::models::{BodyForces, KinematicBicycle, KinematicSingleTrack, SingleTrack};
 use crate::parameters::VehicleParameters;
@@ -72,7 +72,9 @@ pub trait PlantModel: VehicleModel {
 ///
 /// # Errors
 /// [`VehicleError::StateTooLong`] or [`CoreError::Dimension`](tracking_core::CoreError::Dimension) when `state` or `input` do not
-/// fit the model; [`VehicleError::Diverged`] when the state becomes non-finite.
+/// fit the model; [`CoreError::InvalidParameter`](tracking_core::CoreError::InvalidParameter)
+/// for a duration that is not positive and finite (as [`crate::VehiclePlant::advance`]),
+/// `state` left as it was; [`VehicleError::Diverged`] when the state becomes non-finite.
 pub fn advance<M: VehicleModel + ?Sized>(
     model: &M,
     input: &[f64],
@@ -83,6 +85,9 @@ pub fn advance<M: VehicleModel + ?Sized>(
     substeps: Option<usize>,
 ) -> Result<usize, VehicleError> {
     check_lengths(model, state.len(), input.len())?;
+    // As the plant does: a negative duration would otherwise integrate nothing and say Ok,
+    // and a NaN one be blamed on the sub-step limit.
+    positive("duration", duration)?;
     let [ix, iy, iyaw] = model.pose_indices();
     let derivative = |t: f64, x: &[f64], rate: &mut [f64]| {
         let (pose_rates, forces) = disturbance(t);

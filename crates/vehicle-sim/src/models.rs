@@ -86,8 +86,9 @@ impl KinematicBicycle {
     pub fn step(&self, pose: Pose, command: Command, duration: f64, substeps: usize) -> Pose {
         let mut state = pose.to_array();
         let input = [command.v, command.delta];
-        // The lengths are the model's own, so the only possible error is divergence, which
-        // leaves the non-finite pose for the caller to see.
+        // The lengths are the model's own, so the only possible errors are divergence, which
+        // leaves the non-finite pose for the caller to see, and a duration that is not
+        // positive and finite, which leaves the pose as it was.
         let _ = advance(
             self,
             &input,

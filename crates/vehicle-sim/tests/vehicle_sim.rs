@@ -760,6 +760,37 @@ fn an_eight_state_model_is_one_impl_and_one_name() {
 }
 
 #[test]
+fn advance_refuses_the_durations_the_plant_refuses() {
+    // The free function once integrated nothing for a negative or zero duration (Ok(0)) and
+    // blamed a NaN one on too many sub-steps; it now gives the plant's error.
+    let model = Preset::Car.model();
+    let mut plant = VehiclePlant::new(PlantConfig::default()).unwrap();
+    for duration in [-0.1, 0.0, -0.0, f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+        let mut state = State::zeros(7).unwrap();
+        model.initial_state(Pose::default(), 2.0, &mut state);
+        let before = state;
+        let free = advance(
+            &*model,
+            &[5.0, 0.0],
+            &undisturbed,
+            0.0,
+            &mut state,
+            duration,
+            None,
+        );
+        let expected = plant.advance(Command::new(1.0, 0.0), duration).unwrap_err();
+        match free {
+            Err(error @ VehicleError::Core(CoreError::InvalidParameter { name, .. })) => {
+                assert_eq!(name, "duration", "{error}");
+                assert_eq!(error.to_string(), expected.to_string());
+            }
+            other => panic!("{duration}: {other:?}"),
+        }
+        assert_eq!(state, before, "{duration}: the state is left as it was");
+    }
+}
+
+#[test]
 fn the_car_cuts_a_step_into_the_closed_form_number_of_substeps() {
     // At or above 2 m/s the ST limit is 0.01 s: a 0.1 s step is 10 sub-steps. Below, the limit
     // is 0.005 v at the step's start (never under 0.5 ms); the car accelerates towards 5 m/s,

@@ -582,6 +582,36 @@ fn unstable_fit_is_a_warning_not_an_error() {
 }
 
 #[test]
+fn a_horizon_longer_than_the_runs_names_the_run_length_it_needs() {
+    // Runs of 40 transitions (41 samples); a start 5 steps in leaves at most 35 steps.
+    let data = car_data(3, 40, 12);
+    let persistence = Persistence {
+        dt: 0.05,
+        output_dim: 3,
+        input_dim: 2,
+    };
+    let fits = EvaluationConfig {
+        horizons: vec![35],
+        first_start: 5,
+    };
+    assert!(h_step_scores(&persistence, &data, &fits).is_ok());
+    let too_long = EvaluationConfig {
+        horizons: vec![2, 36],
+        first_start: 5,
+    };
+    match h_step_scores(&persistence, &data, &too_long) {
+        Err(error @ KoopmanError::InvalidSetting { .. }) => {
+            let message = error.to_string();
+            assert!(message.contains("horizons"), "{message}");
+            assert!(message.contains("h = 36"), "{message}");
+            assert!(message.contains("at least 42 samples"), "{message}");
+            assert!(message.contains("the longest has 41"), "{message}");
+        }
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
 fn persistence_scores_match_their_definitions() {
     let data = car_data(3, 40, 12);
     let persistence = Persistence {
@@ -859,4 +889,50 @@ fn per_run_models_score_each_run_with_its_own_model() {
             tracking_core::CoreError::Dimension { .. }
         ))
     ));
+}
+
+#[test]
+fn degenerate_training_data_name_their_problem() {
+    // A stride longer than every run leaves no model step: named, not an index panic.
+    let spec = ModelSpec {
+        stride: 31,
+        ..ModelSpec::with_observables(vec![Observable::Output])
+    };
+    match KoopmanModel::fit(&linear_data(10), &spec) {
+        Err(KoopmanError::InvalidSetting { name, reason }) => {
+            assert_eq!(name, "stride");
+            assert!(
+                reason.contains("31") && reason.contains("31 samples"),
+                "{reason}"
+            );
+        }
+        other => panic!("{other:?}"),
+    }
+    // Outputs of dimension zero: there is nothing to predict.
+    let empty_outputs = Dataset {
+        runs: vec![Run {
+            dt: 0.1,
+            outputs: vec![Vec::new(); 11],
+            inputs: (0..10).map(|k| vec![0.1 * k as f64]).collect(),
+        }],
+    };
+    let outputs_only = ModelSpec::with_observables(vec![Observable::Output]);
+    let result = KoopmanModel::fit(&empty_outputs, &outputs_only);
+    assert!(
+        matches!(&result, Err(e) if e.to_string().contains("no outputs")),
+        "{result:?}"
+    );
+    // A run of one sample has no transition.
+    let single = Dataset {
+        runs: vec![Run {
+            dt: 0.1,
+            outputs: vec![vec![0.3, -0.2]],
+            inputs: Vec::new(),
+        }],
+    };
+    let result = KoopmanModel::fit(&single, &outputs_only);
+    assert!(
+        matches!(&result, Err(e) if e.to_string().contains("at least 2 samples")),
+        "{result:?}"
+    );
 }

@@ -989,6 +989,18 @@ fn bad_input_gives_typed_errors() {
         LiftedMpc::new(Arc::new(nan_model), MpcConfig::default()),
         Err(MpcError::Core(CoreError::NonFinite { .. }))
     ));
+    // A sample time that is not a positive finite number (A, B, C themselves finite).
+    for sample_time in [f64::NAN, f64::INFINITY, 0.0, -0.1] {
+        let mut timeless = model.clone();
+        timeless.sample_time = sample_time;
+        match LiftedMpc::new(Arc::new(timeless), MpcConfig::default()) {
+            Err(MpcError::Core(CoreError::InvalidParameter { name, value, .. })) => {
+                assert_eq!(name, "model sample time");
+                assert!(value.total_cmp(&sample_time).is_eq(), "{value}");
+            }
+            other => panic!("{sample_time}: {other:?}"),
+        }
+    }
 
     // Requests, through the Planner trait (boxed errors).
     let mut planner = LiftedMpc::new(Arc::new(model), MpcConfig::default()).expect("valid");
@@ -1069,6 +1081,124 @@ fn bad_input_gives_typed_errors() {
             ..
         })
     ));
+}
+
+#[test]
+fn bad_slack_penalties_and_solver_settings_are_refused_by_the_qp() {
+    // CondensedQp::new once took them unchecked: a negative linear penalty came back as
+    // DualInfeasible, a NaN tolerance as Solved with a nonzero slack.
+    let instance = random_instance(3);
+    let build = |slack_penalty: SlackPenalty, settings: SolverSettings| {
+        CondensedQp::new(&QpParameters {
+            theta: instance.theta.as_ref(),
+            n_out: 3,
+            n_in: 2,
+            output_weight: instance.q.as_ref(),
+            terminal_weight: instance.p.as_ref(),
+            input_weight: instance.r.as_ref(),
+            rate_weight: Some(instance.s.as_ref()),
+            magnitude: &instance.magnitude,
+            rate_bounds: &instance.rate_bounds,
+            terminal: Some(&instance.terminal),
+            slack_penalty,
+            settings,
+        })
+    };
+    let penalty = SlackPenalty::default();
+    let settings = SolverSettings::default();
+    let cases = [
+        (
+            SlackPenalty {
+                linear: f64::NAN,
+                ..penalty
+            },
+            settings,
+            "slack_penalty.linear",
+            f64::NAN,
+        ),
+        (
+            SlackPenalty {
+                linear: -1.0,
+                ..penalty
+            },
+            settings,
+            "slack_penalty.linear",
+            -1.0,
+        ),
+        (
+            SlackPenalty {
+                linear: 0.0,
+                quadratic: 0.0,
+                ..penalty
+            },
+            settings,
+            "slack_penalty.linear",
+            0.0,
+        ),
+        (
+            SlackPenalty {
+                quadratic: f64::INFINITY,
+                ..penalty
+            },
+            settings,
+            "slack_penalty.quadratic",
+            f64::INFINITY,
+        ),
+        (
+            SlackPenalty {
+                tolerance: f64::NAN,
+                ..penalty
+            },
+            settings,
+            "slack_penalty.tolerance",
+            f64::NAN,
+        ),
+        (
+            penalty,
+            SolverSettings {
+                tol_feas: f64::NAN,
+                ..settings
+            },
+            "solver.tol_feas",
+            f64::NAN,
+        ),
+        (
+            penalty,
+            SolverSettings {
+                max_step_fraction: 1.5,
+                ..settings
+            },
+            "solver.max_step_fraction",
+            1.5,
+        ),
+        (
+            penalty,
+            SolverSettings {
+                max_iter: 0,
+                ..settings
+            },
+            "solver.max_iter",
+            0.0,
+        ),
+    ];
+    for (slack_penalty, settings, field, bad) in cases {
+        match build(slack_penalty, settings) {
+            Err(error @ MpcError::Core(CoreError::InvalidParameter { name, value, .. })) => {
+                assert_eq!(name, field, "{error}");
+                assert!(value.total_cmp(&bad).is_eq(), "{error}");
+                assert!(error.to_string().contains(field), "{error}");
+            }
+            other => panic!("{field} = {bad}: {other:?}"),
+        }
+    }
+    // The defaults, and a quadratic penalty alone, build.
+    assert!(build(penalty, settings).is_ok());
+    let quadratic_only = SlackPenalty {
+        linear: 0.0,
+        quadratic: 10.0,
+        ..penalty
+    };
+    assert!(build(quadratic_only, settings).is_ok());
 }
 
 /// A planner that succeeds on its first `successes` calls (with a fixed plan) and fails after.
