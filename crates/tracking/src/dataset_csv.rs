@@ -125,6 +125,20 @@ pub enum DatasetCsvError {
         /// The run id.
         run: u64,
     },
+    /// The yaw jumps by more than pi between two samples of a run: an angle wrapped to
+    /// `[-pi, pi]` (as odometry and loggers write it), which the format does not take (its
+    /// yaw is continuous, and a model fitted across the jump learns it as a turn).
+    #[error(
+        "line {line}: run {run}: yaw jumps by {jump:.3} rad from the previous sample, more than pi: a wrapped angle? the yaw must be continuous (unwrap it, or import the log with `cargo xtask import`, which does)"
+    )]
+    YawWrapped {
+        /// Line of the problem.
+        line: u64,
+        /// The run id.
+        run: u64,
+        /// The jump, rad.
+        jump: f64,
+    },
     /// A run with fewer than two rows (no transition).
     #[error("run {run} has {rows} row(s); at least 2 are needed")]
     ShortRun {
@@ -326,6 +340,7 @@ pub fn read_dataset_from(reader: impl Read) -> Result<Dataset, DatasetCsvError> 
             None => common_dt = Some(dt),
             _ => {}
         }
+        check_continuous_yaw(run, &rows)?;
         runs.push(run_of_rows(dt, &rows)?);
     }
     Ok(Dataset { runs })
@@ -400,6 +415,22 @@ fn uniform_dt(run: u64, rows: &[Row]) -> Result<f64, DatasetCsvError> {
     }
     let last = rows.len() - 1;
     Ok((rows[last].t - rows[0].t) / last as f64)
+}
+
+/// Refuses a yaw that jumps by more than pi between two samples of `run`: no car turns half a
+/// circle in one sample period, so such a jump is a wrap.
+fn check_continuous_yaw(run: u64, rows: &[Row]) -> Result<(), DatasetCsvError> {
+    for pair in rows.windows(2) {
+        let jump = pair[1].pose[2] - pair[0].pose[2];
+        if jump.abs() > std::f64::consts::PI {
+            return Err(DatasetCsvError::YawWrapped {
+                line: pair[1].line,
+                run,
+                jump,
+            });
+        }
+    }
+    Ok(())
 }
 
 /// The run of `rows`: every pose, and the command of every row but the last (which must be
@@ -536,5 +567,40 @@ mod tests {
             read_dataset_from(text.as_bytes()),
             Err(DatasetCsvError::MissingValue { line: 2, .. })
         ));
+    }
+
+    #[test]
+    fn a_wrapped_yaw_is_refused_naming_its_line_and_a_turn_is_not() {
+        // A left turn through pi at 1.0 rad a step: continuous, then wrapped to [-pi, pi].
+        let yaws = [2.5_f64, 3.0, 3.5, 4.0];
+        let row = |k: usize, yaw: f64| format!("0,{},{k},0,{yaw},1,0.1\n", k as f64 * 0.1);
+        let mut continuous = String::from("run,t,x,y,yaw,v,delta\n");
+        let mut wrapped = continuous.clone();
+        for (k, yaw) in yaws.iter().enumerate() {
+            continuous.push_str(&row(k, *yaw));
+            let wrapped_yaw = (yaw + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                - std::f64::consts::PI;
+            wrapped.push_str(&row(k, wrapped_yaw));
+        }
+        let data = read_dataset_from(continuous.as_bytes()).expect("a continuous yaw");
+        assert_eq!(data.runs[0].outputs[3][2], 4.0);
+        let error = read_dataset_from(wrapped.as_bytes()).expect_err("the wrap at 3.5 rad");
+        match &error {
+            // 3.5 - 2 pi - 3.0: the line of the third sample (the header is line 1).
+            DatasetCsvError::YawWrapped {
+                line: 4,
+                run: 0,
+                jump,
+            } => {
+                assert!(
+                    (jump - (0.5 - std::f64::consts::TAU)).abs() < 1e-12,
+                    "{jump}"
+                );
+            }
+            other => panic!("{other:?}"),
+        }
+        let message = error.to_string();
+        assert!(message.contains("cargo xtask import"), "{message}");
+        assert!(!message.contains('\n'), "{message}");
     }
 }

@@ -31,5 +31,7 @@ pub use compose::{
     run_scenario,
 };
 pub use error::TrackingError;
-pub use live::{LiveConfig, LiveController, LiveOutput, LiveReference, LiveStatus, Measurement};
+pub use live::{
+    LiveConfig, LiveController, LiveOutput, LiveReference, LiveStatus, Measurement, RestartCause,
+};
 pub use scenario::Scenario;

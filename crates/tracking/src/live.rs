@@ -207,8 +207,9 @@ pub struct Measurement {
     pub t: f64,
     /// Measured pose (world frame; the yaw may wrap, it is unwrapped against the last one).
     pub pose: Pose,
-    /// Measured speed, m/s, when known: it seeds the history at a start or restart (the
-    /// reference speed otherwise, or the speed between the last two poses at a restart).
+    /// Measured speed, m/s, when known (not negative): it seeds the history at a start or
+    /// restart (the reference speed otherwise, or the speed between the last two poses at a
+    /// restart).
     pub speed: Option<f64>,
 }
 
@@ -300,6 +301,23 @@ pub struct LiveController {
     /// The observer's estimate, written in place at every step (its output dimension).
     estimate: Vec<f64>,
     state: Option<LoopState>,
+}
+
+// The controller and observer are trait objects without `Debug`: what a user inspecting the
+// loop needs is which controller it is and where its grid stands.
+impl std::fmt::Debug for LiveController {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let state = self
+            .state
+            .map(|state| (state.grid_start, state.step, state.command));
+        f.debug_struct("LiveController")
+            .field("controller", &self.kind.name())
+            .field("observer", &self.observer.is_some())
+            .field("dt", &self.dt)
+            .field("config", &self.config)
+            .field("grid_start_step_command", &state)
+            .finish_non_exhaustive()
+    }
 }
 
 impl LiveController {
@@ -418,6 +436,7 @@ impl LiveController {
     ///
     /// # Errors
     /// [`TrackingError::NonFiniteMeasurement`] for a NaN or infinite stamp, pose or speed;
+    /// [`TrackingError::NegativeSpeed`] for a negative speed;
     /// [`TrackingError::StampRepeated`] and [`TrackingError::StampBackwards`] for a stamp
     /// that does not follow the previous one. The loop's state is unchanged by an error.
     pub fn step(&mut self, measurement: &Measurement) -> Result<LiveOutput, TrackingError> {
@@ -687,9 +706,12 @@ fn check_measurement(measurement: &Measurement) -> Result<(), TrackingError> {
         ("yaw", pose.yaw),
         ("speed", speed.unwrap_or(0.0)),
     ];
-    match values.iter().find(|(_, value)| !value.is_finite()) {
-        Some(&(what, value)) => Err(TrackingError::NonFiniteMeasurement { what, value }),
-        None => Ok(()),
+    if let Some(&(what, value)) = values.iter().find(|(_, value)| !value.is_finite()) {
+        return Err(TrackingError::NonFiniteMeasurement { what, value });
+    }
+    match speed {
+        Some(speed) if speed < 0.0 => Err(TrackingError::NegativeSpeed { speed }),
+        _ => Ok(()),
     }
 }
 

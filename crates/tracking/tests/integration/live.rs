@@ -407,6 +407,17 @@ fn bad_measurements_are_typed_errors_and_leave_the_loop_as_it_was() {
         controller.step(&infinite_speed),
         Err(TrackingError::NonFiniteMeasurement { what: "speed", .. })
     ));
+    let reversing = Measurement {
+        speed: Some(-100.0),
+        ..at(0.2)
+    };
+    match controller.step(&reversing) {
+        Err(error @ TrackingError::NegativeSpeed { speed }) => {
+            assert_eq!(speed, -100.0);
+            assert!(error.to_string().contains("negative"), "{error}");
+        }
+        other => panic!("{other:?}"),
+    }
     assert!(matches!(
         controller.step(&at(f64::NAN)),
         Err(TrackingError::NonFiniteMeasurement {
@@ -670,4 +681,21 @@ fn a_restart_keeps_the_steering_in_force() {
     let after = commands[restart].delta;
     assert!((after - before).abs() < 0.035, "{before} -> {after}");
     assert!(after > 0.5 * expected, "{after}");
+}
+
+#[test]
+fn the_loop_prints_which_controller_it_runs_and_where_its_grid_stands() {
+    let scenario = scenario("line.toml", 30.0);
+    let mut controller = live(&scenario, "kf-apet-mpc");
+    assert!(format!("{controller:?}").contains("grid_start_step_command: None"));
+    controller
+        .step(&Measurement {
+            t: 0.0,
+            pose: straight_pose(0.0),
+            speed: None,
+        })
+        .expect("valid");
+    let printed = format!("{controller:?}");
+    assert!(printed.contains("\"kf-apet-mpc\""), "{printed}");
+    assert!(printed.contains("Some((0.0, 0,"), "{printed}");
 }
