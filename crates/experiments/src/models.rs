@@ -284,7 +284,30 @@ pub fn train_by_recipe(
 struct HeldOutSplit {
     training: Dataset,
     validation: Dataset,
-    held_out: usize,
+    /// What was held out and what was fitted, for the report: "the last 10 runs" and "the
+    /// other 30", or the parts of a lone run.
+    held_out_words: String,
+    fitted_words: String,
+}
+
+/// Parts a lone run is cut into for a held-out split: a recording without gaps imports as one
+/// run, and its last quarter is held out as the last quarter of the runs would be.
+const LONE_RUN_PARTS: usize = 4;
+
+/// `run` cut into `parts` consecutive runs of (nearly) equal length, each ending on the
+/// sample the next starts on, so that no transition is lost.
+fn cut_run(run: &tracking::tracking_core::Run, parts: usize) -> Vec<tracking::tracking_core::Run> {
+    let steps = run.inputs.len();
+    (0..parts)
+        .map(|part| {
+            let (start, end) = (part * steps / parts, (part + 1) * steps / parts);
+            tracking::tracking_core::Run {
+                dt: run.dt,
+                outputs: run.outputs[start..=end].to_vec(),
+                inputs: run.inputs[start..end].to_vec(),
+            }
+        })
+        .collect()
 }
 
 impl HeldOutSplit {
@@ -296,6 +319,17 @@ impl HeldOutSplit {
         validation_runs: Option<usize>,
         setting: &'static str,
     ) -> Result<Self, ExperimentsError> {
+        let lone = data.runs.len() == 1;
+        let cut;
+        let data = match data.runs.as_slice() {
+            [run] if run.inputs.len() >= LONE_RUN_PARTS => {
+                cut = Dataset {
+                    runs: cut_run(run, LONE_RUN_PARTS),
+                };
+                &cut
+            }
+            _ => data,
+        };
         let runs = data.runs.len();
         let held_out = validation_runs.unwrap_or_else(|| (runs / 4).max(1));
         if runs < 2 {
@@ -304,7 +338,8 @@ impl HeldOutSplit {
                 tracking::tracking_core::CoreError::InvalidData {
                     what: "training data",
                     reason: format!(
-                        "{runs} run, but the {setting} need one run held out and another to fit on"
+                        "{runs} run of {} steps, but the {setting} need a part held out and another to fit on",
+                        data.runs.first().map_or(0, |run| run.inputs.len())
                     ),
                 },
             ));
@@ -326,10 +361,22 @@ impl HeldOutSplit {
         let validation = Dataset {
             runs: data.runs[split..].to_vec(),
         };
+        let (held_out_words, fitted_words) = if lone {
+            (
+                format!("the last {held_out} of {runs} equal parts of the one run"),
+                format!("the other {split}"),
+            )
+        } else {
+            (
+                format!("the last {held_out} runs"),
+                format!("the other {split}"),
+            )
+        };
         Ok(Self {
+            held_out_words,
+            fitted_words,
             training,
             validation,
-            held_out,
         })
     }
 }
@@ -353,15 +400,13 @@ pub fn held_out_residual_covariance(
 ) -> Result<(ResidualStatistics, String), ExperimentsError> {
     let setting = "held-out runs of the residual covariance (--validation-runs)";
     let runs = HeldOutSplit::new(data, copies, validation_runs, setting)?;
-    let held_out = runs.held_out;
     let partial = KoopmanModel::fit(&runs.training, spec)?;
     let statistics = partial.one_step_residual_statistics(&runs.validation)?;
     let covariance = &statistics.covariance;
     let trace: f64 = (0..covariance.nrows()).map(|i| covariance[(i, i)]).sum();
     let line = format!(
-        "residual covariance (process noise of the kf-* filters): {} pairs of the last {held_out} runs, predicted by a fit to the other {}; trace {trace:.3e}",
-        statistics.samples,
-        data.runs.len() - held_out
+        "residual covariance (process noise of the kf-* filters): {} pairs of {}, predicted by a fit to {}; trace {trace:.3e}",
+        statistics.samples, runs.held_out_words, runs.fitted_words
     );
     Ok((statistics, line))
 }
@@ -542,8 +587,8 @@ pub fn choose_stability(
     let choice = select_stability(&runs.training, &runs.validation, spec, candidates, horizon)
         .step(|| "stability selection failed".to_owned())?;
     let mut report = format!(
-        "stability option chosen on {} held-out runs (mean skill at {horizon} steps):\n",
-        runs.held_out
+        "stability option chosen on {} (mean skill at {horizon} steps):\n",
+        runs.held_out_words
     );
     for score in &choice.scores {
         let mark = if score.stability == choice.spec.stability {
@@ -717,6 +762,43 @@ mod tests {
                 Err(ExperimentsError::InvalidParameter { .. })
             ));
         }
+    }
+
+    #[test]
+    fn a_lone_run_is_held_out_by_its_last_quarter() {
+        // One continuous recording of the same system: its last quarter is held out.
+        let h = 0.03;
+        let data = scalar_runs(1, 4800, h, 9);
+        let spec = ModelSpec {
+            scaling: Scaling::None,
+            ..ModelSpec::with_observables(vec![Observable::Output])
+        };
+        let (statistics, line) =
+            held_out_residual_covariance(&data, &spec, SymmetryCopies::default(), None)
+                .expect("fits on the first three quarters");
+        assert_eq!(statistics.samples, 1200, "{line}");
+        for i in 0..3 {
+            let ratio = statistics.covariance[(i, i)] / (h * h / 3.0);
+            assert!((ratio - 1.0).abs() < 0.12, "{i}: {ratio}");
+        }
+        assert!(
+            line.contains("the last 1 of 4 equal parts of the one run"),
+            "{line}"
+        );
+        // The parts share their boundary samples and lose no transition.
+        let parts = cut_run(&data.runs[0], 4);
+        assert_eq!(parts.iter().map(|p| p.inputs.len()).sum::<usize>(), 4800);
+        assert_eq!(parts[1].outputs[0], parts[0].outputs[1200]);
+        assert_eq!(parts[3].outputs[1200], data.runs[0].outputs[4800]);
+        // A run too short to part is refused naming its length.
+        let error = held_out_residual_covariance(
+            &scalar_runs(1, 3, h, 9),
+            &spec,
+            SymmetryCopies::default(),
+            None,
+        )
+        .expect_err("3 steps");
+        assert!(error.to_string().contains("1 run of 3 steps"), "{error}");
     }
 
     #[test]

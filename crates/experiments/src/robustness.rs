@@ -986,9 +986,10 @@ pub struct RobustnessReport {
     pub summaries: Vec<CaseSummary>,
     /// The targets on the held-out cases.
     pub targets: Vec<TargetCheck>,
-    /// The cases that do not start on the path at the reference speed, in file order.
+    /// The cases that do not start on the path at the reference speed, in file order
+    /// (`None` in a file written before they were recorded).
     #[serde(default)]
-    pub off_path_starts: Vec<OffPathStart>,
+    pub off_path_starts: Option<Vec<OffPathStart>>,
 }
 
 /// A case whose run starts away from its reference: where, and how fast.
@@ -1040,7 +1041,7 @@ pub fn report(runs: &SuiteRuns) -> RobustnessReport {
         threads: runs.threads,
         targets: check_targets(&runs.cases, &summaries),
         summaries,
-        off_path_starts: off_path_starts(&runs.cases),
+        off_path_starts: Some(off_path_starts(&runs.cases)),
     }
 }
 
@@ -1120,8 +1121,11 @@ pub fn markdown(report: &RobustnessReport) -> String {
          worst agree. IAE in m s; \"at min gap\" is the median share of trigger intervals \
          equal to sigma. `{UNDISTURBED}` is periodic MPC on the case with its disturbance and \
          plant variation removed (noise and seeds kept): its IAE ratio is about what removing \
-         the disturbance's whole effect would reach.\n\n",
-        report.seeds, report.wall_seconds, report.threads
+         the disturbance's whole effect would reach. {}\n\n",
+        report.seeds,
+        report.wall_seconds,
+        report.threads,
+        starts_sentence(report.off_path_starts.as_deref())
     );
     let held_out: Vec<&CaseSummary> = report.summaries.iter().filter(|s| !s.tuning).collect();
     let tuning: Vec<&CaseSummary> = report.summaries.iter().filter(|s| s.tuning).collect();
@@ -1205,8 +1209,12 @@ pub fn figure(report: &RobustnessReport) -> Figure {
     Figure::grid(title, 1, vec![median_panel, worst_panel])
 }
 
-/// Where the cases start: on the path at the reference speed, but for the ones named.
-pub fn starts_sentence(off_path: &[OffPathStart]) -> String {
+/// Where the cases start: on the path at the reference speed, but for the ones named; nothing
+/// when the report does not know (a file written before the starts were recorded).
+pub fn starts_sentence(off_path: Option<&[OffPathStart]>) -> String {
+    let Some(off_path) = off_path else {
+        return String::new();
+    };
     if off_path.is_empty() {
         return "Every case starts on its path at the reference speed.".to_owned();
     }
@@ -1233,13 +1241,13 @@ pub fn report_section(report: &RobustnessReport) -> String {
     let _ = writeln!(
         out,
         "A small run of the robustness suite (`cargo xtask robustness` runs it in full): {} \
-         seeds per case and controller, {:.1} s on {} threads. {} Ratios are to periodic MPC on \
+         seeds per case and controller, {:.1} s on {} threads. Ratios are to periodic MPC on \
          the same seed; `{UNDISTURBED}` is periodic MPC with the case's disturbance and plant \
-         variation removed.\n",
+         variation removed. {}\n",
         report.seeds,
         report.wall_seconds,
         report.threads,
-        starts_sentence(&report.off_path_starts)
+        starts_sentence(report.off_path_starts.as_deref())
     );
     let held_out: Vec<&CaseSummary> = report.summaries.iter().filter(|s| !s.tuning).collect();
     table(&mut out, &held_out);
@@ -1332,13 +1340,13 @@ mod tests {
         assert_eq!(off[0].case, "paper_line");
         assert!((off[0].offset - 5.0).abs() < 1e-9, "{off:?}");
         assert!(off[0].speed_difference.abs() < 1e-9, "{off:?}");
-        let sentence = starts_sentence(&off);
+        let sentence = starts_sentence(Some(&off));
         assert!(
             sentence.contains("except paper_line 5.00 m from its path"),
             "{sentence}"
         );
         assert_eq!(
-            starts_sentence(&[]),
+            starts_sentence(Some(&[])),
             "Every case starts on its path at the reference speed."
         );
     }

@@ -170,7 +170,7 @@ mod tests {
             threads: 1,
             summaries,
             targets: Vec::new(),
-            off_path_starts: Vec::new(),
+            off_path_starts: None,
         }
     }
 
