@@ -39,6 +39,21 @@ pub const SCENARIOS: [(&str, &str); 4] = [
     ),
 ];
 
+/// Writes one line to stdout (the `say!` macro). A reader that went away (`| head`) is not
+/// the command's failure: the line is dropped and the command goes on to write its files,
+/// where `println!` would panic with exit status 101 and leave them unwritten. Another
+/// error of stdout is said once on stderr per line.
+pub fn say(line: std::fmt::Arguments<'_>) {
+    use std::io::Write as _;
+    let mut stdout = std::io::stdout().lock();
+    match writeln!(stdout, "{line}").and_then(|()| stdout.flush()) {
+        Err(error) if error.kind() != std::io::ErrorKind::BrokenPipe => {
+            let _ = writeln!(std::io::stderr(), "warning: stdout: {error}");
+        }
+        _ => {}
+    }
+}
+
 /// The workspace root (the parent of this crate's folder), so that default paths do not
 /// depend on the folder the command is run from.
 pub fn workspace_root() -> PathBuf {

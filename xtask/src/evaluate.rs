@@ -22,7 +22,8 @@ pub struct Args {
     /// Horizons in model steps; the 2 s horizon of the input response is always added.
     #[arg(long, value_delimiter = ',', default_value = "2,5,10")]
     horizons: Vec<usize>,
-    /// Vehicle preset of the truth for the input response and of the baseline's wheelbase.
+    /// Vehicle preset of the truth for the input response and of the baseline's wheelbase
+    /// (name the one nearest your robot: the default is the paper's car).
     #[arg(long, default_value = "car")]
     preset: String,
     /// Number of input-response experiments.
@@ -63,11 +64,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let metrics = evaluate_models(&model, None, &test, &config)?;
     let horizons: Vec<String> = metrics.horizons.iter().map(usize::to_string).collect();
     let horizons: Vec<&str> = horizons.iter().map(String::as_str).collect();
-    println!("dt = {} s", metrics.dt);
-    println!("{}", model_comparison_tables(&metrics, &horizons));
+    say!(
+        "dt = {} s; the local linearization and the input response's truth are the `{}` \
+         preset's (--preset)",
+        metrics.dt,
+        args.preset
+    );
+    say!("{}", model_comparison_tables(&metrics, &horizons));
     if let Some(dir) = args.out {
         let path = write_json_into(&dir, "metrics.json", &metrics)?;
-        println!("wrote {}", path.display());
+        say!("wrote {}", path.display());
     }
     Ok(())
 }

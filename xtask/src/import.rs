@@ -24,10 +24,12 @@ pub struct Args {
     #[arg(long, default_value = "/cmd_vel")]
     command_topic: String,
     /// What a Twist's angular.z is: `steering` (an angle, rad) or `yaw-rate` (rad/s, turned
-    /// into delta = atan(L omega / v) with --wheelbase).
-    #[arg(long, default_value = "steering")]
-    twist_angular: String,
-    /// Wheelbase, m (needed for --twist-angular yaw-rate).
+    /// into delta = atan(L omega / v) with --wheelbase). Required for a Twist or TwistStamped
+    /// command topic (ROS means a yaw rate, some robots send the angle); refused for an
+    /// Ackermann one.
+    #[arg(long)]
+    twist_angular: Option<String>,
+    /// Wheelbase, m (needed for --twist-angular yaw-rate; refused for an Ackermann topic).
     #[arg(long)]
     wheelbase: Option<f64>,
     /// Below this speed (m/s) a yaw rate gives no steering angle and the previous one is held.
@@ -92,9 +94,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         },
     };
     let import = import_recording(input, format, &settings)?;
-    println!("{}", import.report);
+    say!("{}", import.report);
     write_dataset(out, &import.dataset, args.force)?;
-    println!(
+    say!(
         "wrote {} ({} runs, {} samples at dt {} s)",
         out.display(),
         import.dataset.runs.len(),

@@ -5,6 +5,14 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+/// `println!` that does not panic when the reader has gone (`cargo xtask evaluate ... | head`):
+/// see [`cli::say`]. Defined before the modules so that each of them can use it.
+macro_rules! say {
+    ($($arg:tt)*) => {
+        $crate::cli::say(format_args!($($arg)*))
+    };
+}
+
 mod cli;
 mod evaluate;
 mod fixtures;

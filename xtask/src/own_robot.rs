@@ -52,7 +52,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     print!("{}", console_report(&config, &study));
     if let Some(path) = &args.bag {
         std::fs::write(path, &bag).with_context(|| format!("cannot write {}", path.display()))?;
-        println!("wrote {} ({} bytes)", path.display(), bag.len());
+        say!("wrote {} ({} bytes)", path.display(), bag.len());
     }
     Ok(())
 }

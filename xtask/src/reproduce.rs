@@ -73,8 +73,8 @@ pub fn run(args: Args) -> Result<()> {
     let summary = write_reproduction(out, &mut reproduction)?;
     bar.inc(1);
     bar.finish_and_clear();
-    println!("{}", console_summary(&reproduction, &summary));
-    println!(
+    say!("{}", console_summary(&reproduction, &summary));
+    say!(
         "wrote {} (REPORT.md, summary.json, {} figures) in {:.1} s",
         out.display(),
         reproduction.figures.len(),
@@ -91,7 +91,7 @@ pub fn run(args: Args) -> Result<()> {
                 eprintln!("differs from {}: {difference}", committed.display());
             }
             if differences.is_empty() {
-                println!("the numbers match {} (timings aside)", committed.display());
+                say!("the numbers match {} (timings aside)", committed.display());
             } else if args.check {
                 anyhow::bail!(
                     "{} numbers differ from {} (nothing copied)",
@@ -108,7 +108,7 @@ pub fn run(args: Args) -> Result<()> {
     }
     if args.update_docs {
         copy_folder(out, docs)?;
-        println!("copied the report to {}", docs.display());
+        say!("copied the report to {}", docs.display());
     }
     Ok(())
 }

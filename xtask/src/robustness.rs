@@ -57,7 +57,7 @@ pub fn run(args: Args) -> Result<()> {
             "robustness summary file",
         )?;
         let rows = suite_comparison::compare(&reports[0].1, &reports[1].1)?;
-        println!(
+        say!(
             "IAE of {} over IAE of {}, per case (median over seeds):",
             other.display(),
             reference.display()
@@ -88,7 +88,7 @@ pub fn run(args: Args) -> Result<()> {
     };
     print!("{}", outputs.write(&runs, args.force)?);
     for path in outputs.paths() {
-        println!("wrote {}", path.display());
+        say!("wrote {}", path.display());
     }
     Ok(())
 }

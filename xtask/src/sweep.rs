@@ -79,7 +79,7 @@ pub fn run(args: Args) -> Result<()> {
     print!("{}", markdown(&file));
     if let Some(path) = &args.out {
         output::write_json(path, &file, args.force)?;
-        println!("wrote {}", path.display());
+        say!("wrote {}", path.display());
     }
     Ok(())
 }

@@ -50,7 +50,7 @@ pub fn run(args: Args) -> Result<()> {
     for event in &log.events {
         eprintln!("note: {event}");
     }
-    println!("{}", metrics_line(kind.name(), &scenario.name, &metrics));
-    println!("wrote {}", args.out.display());
+    say!("{}", metrics_line(kind.name(), &scenario.name, &metrics));
+    say!("wrote {}", args.out.display());
     Ok(())
 }

@@ -61,7 +61,9 @@ pub struct Args {
     select_stability: Vec<Stability>,
     /// Runs held out by `--select-rate-limit`, `--select-stability` and, with
     /// `--for-control`, the residual covariance (the last ones of the data set, before any
-    /// augmentation); default a quarter of the runs.
+    /// augmentation); default a quarter of the runs. A data set of one run (a recording
+    /// without gaps) is cut into 4 equal parts for the stability choice and the residual
+    /// covariance, and the last part held out.
     #[arg(long)]
     validation_runs: Option<usize>,
     /// Output model file (`.bin`); the JSON form is written next to it (`.json`).
@@ -97,7 +99,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let (model, report) = train_by_recipe(data, spec, &recipe)?;
     let json = save_model(&model, &args.out, args.force)?;
-    println!("{report}");
-    println!("wrote {} and {}", args.out.display(), json.display());
+    say!("{report}");
+    say!("wrote {} and {}", args.out.display(), json.display());
     Ok(())
 }

@@ -5,7 +5,8 @@
 use crate::{ExperimentsError, StepContext};
 use std::path::{Path, PathBuf};
 use tracking::recording::{
-    BagImportConfig, ColumnMapping, Import, ResampleConfig, TwistAngular, import_csv, import_mcap,
+    BagImportConfig, ColumnMapping, Import, ResampleConfig, TwistAngular, check_twist_options,
+    import_csv, import_mcap,
 };
 
 /// A recording's format.
@@ -102,8 +103,10 @@ pub struct RecordingImport {
     pub pose_topic: String,
     /// Topic of the command.
     pub command_topic: String,
-    /// What a Twist's `angular.z` is, `steering` or `yaw-rate` ([`parse_twist_angular`]).
-    pub twist_angular: String,
+    /// What a Twist's `angular.z` is, `steering` or `yaw-rate` ([`parse_twist_angular`]):
+    /// required for a Twist or TwistStamped command topic (ROS means a yaw rate, some robots
+    /// send the angle), refused for an Ackermann one (`None`: not given).
+    pub twist_angular: Option<String>,
     /// Wheelbase, m (needed for a yaw rate).
     pub wheelbase: Option<f64>,
     /// Below this speed (m/s) a yaw rate gives no steering angle.
@@ -136,15 +139,25 @@ pub fn import_recording(
         RecordingFormat::Mcap => {
             let path = mcap_file(input)?;
             let bytes = std::fs::read(&path).map_err(cannot_read(&path))?;
+            let stated = settings
+                .twist_angular
+                .as_deref()
+                .map(parse_twist_angular)
+                .transpose()?;
             let config = BagImportConfig {
                 pose_topic: settings.pose_topic.clone(),
                 command_topic: settings.command_topic.clone(),
-                twist_angular: parse_twist_angular(&settings.twist_angular)?,
+                // Not stated, it is read only for a Twist, which the check below refuses.
+                twist_angular: stated.unwrap_or_default(),
                 wheelbase: settings.wheelbase,
                 min_speed: settings.min_speed,
                 resample: settings.resample,
             };
-            import_mcap(&bytes, &config).step(|| path.display().to_string())
+            let import = import_mcap(&bytes, &config).step(|| path.display().to_string())?;
+            // The command topic's type is known once the bag is read.
+            check_twist_options(&import.report.command, stated, settings.wheelbase)
+                .step(|| path.display().to_string())?;
+            Ok(import)
         }
         RecordingFormat::Csv => {
             let mapping = ColumnMapping::parse(&settings.columns)?;

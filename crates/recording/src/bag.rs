@@ -11,7 +11,10 @@ use tracking_core::Dataset;
 /// The MCAP magic that opens (and closes) every file.
 pub const MCAP_MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
 
-/// What a Twist's `angular.z` means.
+/// What a Twist's `angular.z` means. ROS means a yaw rate; some Ackermann robots send the
+/// steering angle in it. The default (and [`BagImportConfig::new`]'s) is the steering angle,
+/// which reads a yaw-rate Twist wrongly without a word: a caller whose user did not say
+/// which should refuse a Twist topic ([`check_twist_options`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum TwistAngular {
     /// The steering angle itself, rad (common for Ackermann robots driven by a Twist).
@@ -247,7 +250,11 @@ impl SelectedStreams {
                     })?;
             let sample = pose_sample(&channel.topic, index, decoded, t)?;
             self.poses.samples.push(sample);
-        } else if channel.topic == config.command_topic {
+        }
+        // Not `else`: a topic given as both pose and command is decoded for each role, so that
+        // the role its type does not fit is refused naming the type (with `else` the command
+        // side saw no message and said only that it had no sample).
+        if channel.topic == config.command_topic {
             let (decoded, t) = self.commands.decode(
                 channel,
                 "command",
@@ -435,6 +442,50 @@ pub fn import_mcap(bytes: &[u8], config: &BagImportConfig) -> Result<Import, Rec
         resample: summary,
     };
     Ok(Import { dataset, report })
+}
+
+/// Checks a command line's options for reading a Twist's `angular.z` against the command
+/// topic's type, which the import found (`command`, the report's command stream): a Twist
+/// needs its reading stated, since `angular.z` is a yaw rate by ROS convention but a steering
+/// angle on some Ackermann robots and the two give different data sets; an
+/// AckermannDriveStamped has no `angular.z`, so options for it would be silently ignored.
+/// `twist_angular` and `wheelbase` are what was given (`None`: not given). A stream that is no
+/// bag topic (a CSV's) passes.
+///
+/// # Errors
+/// [`RecordingError::TwistReadingUnstated`] for a Twist or TwistStamped without
+/// `twist_angular`; [`RecordingError::TwistOptionsForAckermann`] for an AckermannDriveStamped
+/// with either option.
+pub fn check_twist_options(
+    command: &StreamReport,
+    twist_angular: Option<TwistAngular>,
+    wheelbase: Option<f64>,
+) -> Result<(), RecordingError> {
+    let Some(message_type) = MessageType::from_name(&command.message_type) else {
+        return Ok(());
+    };
+    match message_type {
+        MessageType::Twist | MessageType::TwistStamped if twist_angular.is_none() => {
+            Err(RecordingError::TwistReadingUnstated {
+                topic: command.name.clone(),
+                message_type: message_type.name(),
+            })
+        }
+        MessageType::AckermannDriveStamped => {
+            let options = match (twist_angular.is_some(), wheelbase.is_some()) {
+                (false, false) => return Ok(()),
+                (true, false) => "--twist-angular",
+                (false, true) => "--wheelbase",
+                (true, true) => "--twist-angular and --wheelbase",
+            };
+            Err(RecordingError::TwistOptionsForAckermann {
+                options,
+                topic: command.name.clone(),
+                message_type: message_type.name(),
+            })
+        }
+        _ => Ok(()),
+    }
 }
 
 /// The commands as `(t, v, delta)`: an Ackermann angle as it is, a Twist's `angular.z` as the

@@ -92,9 +92,49 @@ fn column_indices(
             .ok_or_else(|| RecordingError::MissingColumn {
                 column: column.clone(),
                 key: MAPPING_KEYS[slot],
+                header: header_as_read(header),
             })?;
     }
     Ok(index)
+}
+
+/// Fields of a header shown in an error, and characters of each: enough to recognise a
+/// comment line or a foreign separator, short enough for one line.
+const SHOWN_FIELDS: usize = 8;
+const SHOWN_CHARS: usize = 40;
+
+/// The header's fields as read, for an error that says a column is missing from it: the first
+/// [`SHOWN_FIELDS`], each cut at [`SHOWN_CHARS`], and a hint when the one line read looks like
+/// a comment or uses another separator (the two ways a good file reads as a bad header).
+fn header_as_read(header: &csv::StringRecord) -> String {
+    let cut = |field: &str| {
+        if field.chars().count() > SHOWN_CHARS {
+            format!(
+                "{:?}...",
+                field.chars().take(SHOWN_CHARS).collect::<String>()
+            )
+        } else {
+            format!("{field:?}")
+        }
+    };
+    let mut shown: Vec<String> = header.iter().take(SHOWN_FIELDS).map(cut).collect();
+    if header.len() > SHOWN_FIELDS {
+        shown.push(format!("and {} more", header.len() - SHOWN_FIELDS));
+    }
+    let plural = if header.len() == 1 { "" } else { "s" };
+    let mut text = format!("{} field{plural}: {}", header.len(), shown.join(", "));
+    let first = header.get(0).unwrap_or("");
+    if first.starts_with('#') {
+        text.push_str(" (a comment line? the header must be the file's first line)");
+    } else if let Some(separator) = [';', '\t', '|']
+        .into_iter()
+        .find(|separator| header.len() == 1 && first.contains(*separator))
+    {
+        text.push_str(&format!(
+            " (separated by {separator:?}? the fields must be separated by commas)"
+        ));
+    }
+    text
 }
 
 /// The mapped columns of one row as numbers (`None` for an empty field).
@@ -120,6 +160,144 @@ fn row_values(
     Ok(values)
 }
 
+/// Stream names of a CSV's samples for [`resample`], which its errors carry.
+const POSE_STREAM: &str = "csv pose";
+const COMMAND_STREAM: &str = "csv command";
+
+/// The file line of every pose and command sample of a CSV, in stream order.
+#[derive(Default)]
+struct StreamLines {
+    pose: Vec<u64>,
+    command: Vec<u64>,
+}
+
+impl StreamLines {
+    /// `error` of [`resample`] told in the file's terms: a sample's index becomes its line and
+    /// field its column, and a grid the stamps cannot carry gets a hint when the time column
+    /// looks like another unit than seconds.
+    fn locate(
+        &self,
+        error: RecordingError,
+        mapping: &ColumnMapping,
+        stamps: &[f64],
+        config: &ResampleConfig,
+    ) -> RecordingError {
+        let line_of = |stream: &str, index: usize| {
+            let lines = match stream {
+                POSE_STREAM => &self.pose,
+                COMMAND_STREAM => &self.command,
+                _ => return None,
+            };
+            lines.get(index).copied()
+        };
+        let column_of = |key: &str| {
+            let slot = MAPPING_KEYS.iter().position(|k| *k == key).unwrap_or(0);
+            mapping.columns[slot].clone()
+        };
+        match error {
+            RecordingError::NonFinite {
+                ref stream,
+                index,
+                field,
+                value,
+            } => match line_of(stream, index) {
+                Some(line) => RecordingError::CsvNonFinite {
+                    line,
+                    column: column_of(field),
+                    key: field,
+                    value,
+                },
+                None => error,
+            },
+            RecordingError::StampsBackwards {
+                ref stream,
+                index,
+                stamp,
+                previous,
+            } => match line_of(stream, index) {
+                Some(line) => RecordingError::CsvStampsBackwards {
+                    line,
+                    column: column_of("t"),
+                    stamp,
+                    previous,
+                },
+                None => error,
+            },
+            RecordingError::InvalidSetting { name: "dt", .. } | RecordingError::NoRuns { .. } => {
+                match time_unit_hint(stamps, config) {
+                    Some(hint) => RecordingError::CsvTimeUnit {
+                        error: Box::new(error),
+                        hint,
+                    },
+                    None => error,
+                }
+            }
+            other => other,
+        }
+    }
+}
+
+/// What unit the time column looks like when it is not seconds, for a file the grid refused.
+///
+/// In seconds a car-like robot's logger steps a fraction of a second, a fraction of a grid
+/// step or a few; in milliseconds, microseconds or nanoseconds it is 1e3, 1e6 or 1e9 times
+/// that. So a median step of a second or more that is also over 30 grid steps is read as the
+/// unit whose factor brings it nearest one grid step, when the stamps so converted would not
+/// be gaps. (The second is what keeps a seconds file with a very fine `dt` from the hint.)
+/// Failing that, stamps beyond 1e17 are nanoseconds since the epoch (1.7e18 in 2025; seconds
+/// are 1.7e9, milliseconds 1.7e12).
+fn time_unit_hint(stamps: &[f64], config: &ResampleConfig) -> Option<String> {
+    const UNITS: [(&str, f64); 3] = [
+        ("milliseconds", 3.0),
+        ("microseconds", 6.0),
+        ("nanoseconds", 9.0),
+    ];
+    let mut steps: Vec<f64> = stamps
+        .windows(2)
+        .map(|pair| pair[1] - pair[0])
+        .filter(|step| step.is_finite() && *step > 0.0)
+        .collect();
+    if !steps.is_empty() {
+        let middle = steps.len() / 2;
+        let median = *steps.select_nth_unstable_by(middle, f64::total_cmp).1;
+        let steps_per_grid = median / config.dt;
+        let exponent = steps_per_grid.log10();
+        let (unit, unit_exponent) = UNITS
+            .into_iter()
+            .min_by(|a, b| (exponent - a.1).abs().total_cmp(&(exponent - b.1).abs()))
+            .unwrap_or(UNITS[0]);
+        if median >= 1.0
+            && (1.5..=12.0).contains(&exponent)
+            && median / 10f64.powf(unit_exponent) <= config.gap_limit()
+        {
+            return Some(format!(
+                "the time column's median step is {}, {} grid steps: are the stamps {unit}? \
+                 the time column must be in seconds",
+                two_digits(median),
+                two_digits(steps_per_grid)
+            ));
+        }
+    }
+    let largest = stamps
+        .iter()
+        .filter(|t| t.is_finite())
+        .fold(0.0, |largest: f64, t| largest.max(t.abs()));
+    (largest > 1e17).then(|| {
+        format!(
+            "the stamps reach {}: are they nanoseconds since the epoch? the time column must \
+             be in seconds",
+            two_digits(largest)
+        )
+    })
+}
+
+/// `value` to two significant digits, as a message shows it (`20`, `2e7`): the hint's figures
+/// are orders of magnitude, and a stamp's digits would hide that.
+fn two_digits(value: f64) -> tracking_core::ReadableNumber {
+    let rounded = format!("{value:.1e}").parse().unwrap_or(value);
+    tracking_core::ReadableNumber(rounded)
+}
+
 /// Reads a logger's CSV (header row, any columns, comma-separated) through a mapping and
 /// resamples it. Each row is a pose sample; its `v` and `delta` (when both are present) are a
 /// command sample at the same time. A row whose pose fields are empty gives only a command.
@@ -127,8 +305,10 @@ fn row_values(
 /// # Errors
 /// [`RecordingError::Csv`] for malformed CSV or no header; [`RecordingError::MissingColumn`];
 /// [`RecordingError::MalformedNumber`]; [`RecordingError::Empty`] for a file without data
-/// rows; [`RecordingError::NonFinite`] and [`RecordingError::StampsBackwards`] (stream `csv`);
-/// and every error of [`resample`].
+/// rows; [`RecordingError::CsvNonFinite`] and [`RecordingError::CsvStampsBackwards`] naming the
+/// file line; every other error of [`resample`], a grid the stamps cannot carry or no run
+/// left as [`RecordingError::CsvTimeUnit`] when the time column looks like milliseconds,
+/// microseconds or nanoseconds.
 pub fn import_csv(
     reader: impl Read,
     mapping: &ColumnMapping,
@@ -152,29 +332,34 @@ pub fn import_csv(
     let index = column_indices(&header, mapping)?;
     let mut poses = Vec::new();
     let mut commands = Vec::new();
-    let mut rows = 0usize;
+    // The file line of each pose and command, so that an error of the grid names the line.
+    let mut lines = StreamLines::default();
+    let mut stamps = Vec::new();
     for record in csv_reader.records() {
         let record = record.map_err(csv_error)?;
         let line = record.position().map_or(0, csv::Position::line);
-        rows += 1;
         let values = row_values(&record, &index, mapping, line)?;
         let t = values[0].ok_or_else(|| RecordingError::Csv {
             line,
             reason: format!("empty time column {:?}", mapping.columns[0]),
         })?;
+        stamps.push(t);
         if let [Some(x), Some(y), Some(yaw)] = [values[1], values[2], values[3]] {
             poses.push(TimedPose { t, x, y, yaw });
+            lines.pose.push(line);
         }
         if let [Some(v), Some(delta)] = [values[4], values[5]] {
             commands.push(TimedCommand { t, v, delta });
+            lines.command.push(line);
         }
     }
-    if rows == 0 {
+    if stamps.is_empty() {
         return Err(RecordingError::Empty {
             reason: "the csv has no data rows".to_owned(),
         });
     }
-    let (dataset, summary) = resample("csv pose", &poses, "csv command", &commands, config)?;
+    let (dataset, summary) = resample(POSE_STREAM, &poses, COMMAND_STREAM, &commands, config)
+        .map_err(|error| lines.locate(error, mapping, &stamps, config))?;
     let name = |slots: &[usize]| {
         slots
             .iter()

@@ -129,6 +129,29 @@ pub enum RecordingError {
     /// A yaw-rate interpretation of a Twist without a wheelbase.
     #[error("a twist's angular.z read as a yaw rate needs the wheelbase (--wheelbase)")]
     MissingWheelbase,
+    /// A Twist command topic whose `angular.z` reading was not stated: ROS means a yaw rate,
+    /// some Ackermann robots send the steering angle, and the two give different data sets.
+    #[error(
+        "command topic {topic:?} is {message_type}, whose angular.z is a yaw rate by ROS convention or a steering angle on some robots: say which with --twist-angular yaw-rate (with --wheelbase) or --twist-angular steering"
+    )]
+    TwistReadingUnstated {
+        /// The command topic.
+        topic: String,
+        /// Its message type.
+        message_type: &'static str,
+    },
+    /// A Twist reading option given for a command type that has no `angular.z`.
+    #[error(
+        "{options} given, but command topic {topic:?} is {message_type}, whose steering_angle is read as it is: drop {options}"
+    )]
+    TwistOptionsForAckermann {
+        /// The options given (`--twist-angular`, `--wheelbase`, or both).
+        options: &'static str,
+        /// The command topic.
+        topic: String,
+        /// Its message type.
+        message_type: &'static str,
+    },
     /// Nothing survives the resampling: every stretch is shorter than two grid samples.
     #[error("no run left after resampling: {reason}")]
     NoRuns {
@@ -148,12 +171,15 @@ pub enum RecordingError {
         key: String,
     },
     /// The CSV header lacks a column the mapping names.
-    #[error("csv: column {column:?} (mapped to {key}) is not in the header")]
+    #[error("csv: column {column:?} (mapped to {key}) is not in the header, which reads {header}")]
     MissingColumn {
         /// The CSV column.
         column: String,
         /// The mapping key.
         key: &'static str,
+        /// The header's fields as read (the first few, each cut short), with a hint when they
+        /// look like a comment line or another separator.
+        header: String,
     },
     /// Malformed CSV (a row with the wrong number of fields, bad UTF-8, no header).
     #[error("csv line {line}: {reason}")]
@@ -172,6 +198,40 @@ pub enum RecordingError {
         column: String,
         /// The text found.
         value: String,
+    },
+    /// A NaN or infinite value in a CSV row.
+    #[error("csv line {line}, column {column:?}: non-finite {key} = {value}")]
+    CsvNonFinite {
+        /// Line of the row in the file, from 1 (the header).
+        line: u64,
+        /// The CSV column.
+        column: String,
+        /// The mapping key it is read as.
+        key: &'static str,
+        /// The value.
+        value: f64,
+    },
+    /// CSV time stamps that go backwards.
+    #[error(
+        "csv line {line}, column {column:?}: stamp {stamp} s is before an earlier row's {previous} s (stamps must not go backwards)"
+    )]
+    CsvStampsBackwards {
+        /// Line of the row in the file, from 1 (the header).
+        line: u64,
+        /// The time column.
+        column: String,
+        /// Its stamp, s.
+        stamp: f64,
+        /// The previous stamp of the same stream, s.
+        previous: f64,
+    },
+    /// A CSV whose time column looks like another unit than seconds, refused by the grid.
+    #[error("{error}; hint: {hint}")]
+    CsvTimeUnit {
+        /// What the grid refused.
+        error: Box<RecordingError>,
+        /// The unit the stamps look like, and why.
+        hint: String,
     },
     /// Writing a bag failed (the `mcap` writer's message).
     #[error("cannot write mcap: {reason}")]

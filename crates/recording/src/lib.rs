@@ -28,7 +28,10 @@ mod resample;
 pub mod synthetic;
 mod writer;
 
-pub use bag::{BagImportConfig, Import, MCAP_MAGIC, MCAP_RECORD_LIMIT, TwistAngular, import_mcap};
+pub use bag::{
+    BagImportConfig, Import, MCAP_MAGIC, MCAP_RECORD_LIMIT, TwistAngular, check_twist_options,
+    import_mcap,
+};
 pub use cdr::{MessageType, yaw_from_quaternion};
 pub use csv_import::{ColumnMapping, MAPPING_KEYS, import_csv};
 pub use error::RecordingError;

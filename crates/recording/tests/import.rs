@@ -9,8 +9,8 @@ use recording::cdr::{
 use recording::synthetic::{CircleDrive, circle_bag, fixture_drive, recording_fixtures};
 use recording::{
     BagCompression, BagImportConfig, BagWriter, ColumnMapping, Import, RecordingError,
-    ResampleConfig, TimedCommand, TimedPose, TwistAngular, import_csv, import_mcap, resample,
-    yaw_from_quaternion,
+    ResampleConfig, TimedCommand, TimedPose, TwistAngular, check_twist_options, import_csv,
+    import_mcap, resample, yaw_from_quaternion,
 };
 use std::path::{Path, PathBuf};
 
@@ -594,7 +594,7 @@ fn nan_in_a_message_is_a_typed_error() {
         &ResampleConfig::default(),
     );
     assert!(
-        matches!(result, Err(RecordingError::NonFinite { field: "x", .. })),
+        matches!(&result, Err(RecordingError::CsvNonFinite { line: 3, column, key: "x", .. }) if column == "x"),
         "{result:?}"
     );
     // A zero quaternion has no yaw.
@@ -686,7 +686,7 @@ fn malformed_csv_and_mappings_are_typed_errors() {
     assert!(
         matches!(
             result,
-            Err(RecordingError::StampsBackwards { index: 2, .. })
+            Err(RecordingError::CsvStampsBackwards { line: 4, .. })
         ),
         "{result:?}"
     );
@@ -1087,5 +1087,278 @@ fn a_header_nanosec_of_a_second_or_more_is_refused_naming_the_field() {
             assert!(!message.contains('\n'), "one line: {message}");
         }
         other => panic!("{other:?}"),
+    }
+}
+
+// ---------------------------------------------------------------- import review: messages
+
+/// The one-line message of `result`'s error.
+fn message<T: std::fmt::Debug>(result: Result<T, RecordingError>) -> String {
+    result.expect_err("the input was accepted").to_string()
+}
+
+#[test]
+fn a_twist_command_needs_its_reading_said_and_an_ackermann_one_takes_no_twist_option() {
+    let drive = fixture_drive();
+    let twist = import_mcap(
+        &fixture("circle_pose_twist_yaw_rate.mcap"),
+        &BagImportConfig {
+            twist_angular: TwistAngular::YawRate,
+            wheelbase: Some(drive.wheelbase),
+            ..config(0.1)
+        },
+    )
+    .unwrap()
+    .report
+    .command;
+    assert_eq!(
+        message(check_twist_options(&twist, None, None)),
+        "command topic \"/cmd\" is geometry_msgs/msg/Twist, whose angular.z is a yaw rate by ROS \
+         convention or a steering angle on some robots: say which with --twist-angular yaw-rate \
+         (with --wheelbase) or --twist-angular steering"
+    );
+    // A wheelbase alone does not say it either.
+    assert!(matches!(
+        check_twist_options(&twist, None, Some(2.5)),
+        Err(RecordingError::TwistReadingUnstated { .. })
+    ));
+    assert!(check_twist_options(&twist, Some(TwistAngular::YawRate), Some(2.5)).is_ok());
+    assert!(check_twist_options(&twist, Some(TwistAngular::SteeringAngle), None).is_ok());
+    // A TwistStamped is read the same way.
+    let short = CircleDrive {
+        duration: 2.0,
+        ..drive
+    };
+    let stamped_bag = circle_bag(
+        &short,
+        MessageType::Odometry,
+        MessageType::TwistStamped,
+        TwistAngular::SteeringAngle,
+        BagCompression::None,
+    )
+    .unwrap();
+    let stamped = import_mcap(&stamped_bag, &config(0.1))
+        .unwrap()
+        .report
+        .command;
+    assert!(
+        matches!(check_twist_options(&stamped, None, None), Err(RecordingError::TwistReadingUnstated { message_type, .. }) if message_type == "geometry_msgs/msg/TwistStamped")
+    );
+
+    let ackermann = import_mcap(&fixture("circle_odometry_ackermann.mcap"), &config(0.1))
+        .unwrap()
+        .report
+        .command;
+    assert!(check_twist_options(&ackermann, None, None).is_ok());
+    assert_eq!(
+        message(check_twist_options(
+            &ackermann,
+            Some(TwistAngular::SteeringAngle),
+            None
+        )),
+        "--twist-angular given, but command topic \"/cmd\" is \
+         ackermann_msgs/msg/AckermannDriveStamped, whose steering_angle is read as it is: drop \
+         --twist-angular"
+    );
+    for (twist_angular, wheelbase, options) in [
+        (None, Some(2.5), "--wheelbase"),
+        (
+            Some(TwistAngular::YawRate),
+            Some(2.5),
+            "--twist-angular and --wheelbase",
+        ),
+    ] {
+        let result = check_twist_options(&ackermann, twist_angular, wheelbase);
+        assert!(
+            matches!(&result, Err(RecordingError::TwistOptionsForAckermann { options: found, .. }) if *found == options),
+            "{result:?}"
+        );
+    }
+    // A CSV has no command type to check.
+    let csv = import_csv(
+        fixture("circle_logger.csv").as_slice(),
+        &logger_mapping(),
+        &ResampleConfig::default(),
+    )
+    .unwrap()
+    .report
+    .command;
+    assert!(check_twist_options(&csv, None, Some(2.5)).is_ok());
+}
+
+#[test]
+fn a_pose_topic_given_as_the_command_topic_names_its_type() {
+    // The pose topic is /odom as well: its messages went to the pose side only, and the
+    // command side said "empty recording: no command sample in /odom".
+    let result = import_mcap(
+        &fixture("circle_odometry_ackermann.mcap"),
+        &BagImportConfig::new("/odom", "/odom"),
+    );
+    assert_eq!(
+        message(result),
+        "topic \"/odom\" has message type \"nav_msgs/msg/Odometry\", which is not a command type \
+         (supported: ackermann_msgs/msg/AckermannDriveStamped, geometry_msgs/msg/Twist, \
+         geometry_msgs/msg/TwistStamped)"
+    );
+    // A command topic given as the pose topic too is refused on the pose side.
+    let result = import_mcap(
+        &fixture("circle_pose_twist_yaw_rate.mcap"),
+        &BagImportConfig::new("/cmd", "/cmd"),
+    );
+    assert!(
+        matches!(&result, Err(RecordingError::UnknownMessageType { role: "pose", message_type, .. }) if message_type == "geometry_msgs/msg/Twist"),
+        "{result:?}"
+    );
+}
+
+/// The committed logger CSV with its time column (the first) rewritten by `stamp`.
+fn logger_csv_with_stamps(stamp: impl Fn(f64) -> String) -> String {
+    let text = String::from_utf8(fixture("circle_logger.csv")).unwrap();
+    let mut lines = text.lines();
+    let mut out = format!("{}\n", lines.next().unwrap());
+    for line in lines {
+        let (t, rest) = line.split_once(',').unwrap();
+        out.push_str(&format!("{},{rest}\n", stamp(t.parse().unwrap())));
+    }
+    out
+}
+
+#[test]
+fn a_csv_time_column_in_milliseconds_or_nanoseconds_is_named() {
+    let grid = ResampleConfig::default();
+    let start = fixture_drive().start_stamp;
+    // Milliseconds since the start: every 20 ms step is a gap of 200 grid steps.
+    let millis = logger_csv_with_stamps(|t| format!("{:.0}", (t - start) * 1e3));
+    let result = import_csv(millis.as_bytes(), &logger_mapping(), &grid);
+    let text = message(result);
+    assert!(text.starts_with("no run left after resampling: "), "{text}");
+    assert!(
+        text.ends_with(
+            "; hint: the time column's median step is 20, 200 grid steps: are the stamps \
+             milliseconds? the time column must be in seconds"
+        ),
+        "{text}"
+    );
+    // Epoch nanoseconds: a 0.1 s grid is finer than stamps near 1.8e18 can carry.
+    let nanos = logger_csv_with_stamps(|t| format!("{:.0}", t * 1e9));
+    let result = import_csv(nanos.as_bytes(), &logger_mapping(), &grid);
+    assert!(
+        matches!(&result, Err(RecordingError::CsvTimeUnit { error, .. }) if matches!(**error, RecordingError::InvalidSetting { name: "dt", .. })),
+        "{result:?}"
+    );
+    let text = message(result);
+    assert!(
+        text.ends_with(
+            "; hint: the time column's median step is 2e7, 2e8 grid steps: are the stamps \
+             nanoseconds? the time column must be in seconds"
+        ),
+        "{text}"
+    );
+    // One row has no step: its size says epoch nanoseconds.
+    let single = "t,x,y,yaw,v,delta\n1765000000000000000,0,0,0,1,0\n";
+    let text = message(import_csv(
+        single.as_bytes(),
+        &ColumnMapping::default(),
+        &grid,
+    ));
+    assert!(
+        text.ends_with(
+            "; hint: the stamps reach 1.8e18: are they nanoseconds since the epoch? the time \
+             column must be in seconds"
+        ),
+        "{text}"
+    );
+    // Seconds that the grid refuses get no hint: too fine a dt, too short a file.
+    for (text, dt) in [
+        (fixture("circle_logger.csv"), 3e-5),
+        (fixture("circle_logger.csv"), 20.0),
+    ] {
+        let grid = ResampleConfig {
+            dt,
+            max_gap_steps: 5,
+        };
+        let result = import_csv(text.as_slice(), &logger_mapping(), &grid);
+        assert!(
+            matches!(
+                result,
+                Err(RecordingError::InvalidSetting { name: "dt", .. }
+                    | RecordingError::NoRuns { .. })
+            ),
+            "dt {dt}: {result:?}"
+        );
+    }
+}
+
+#[test]
+fn a_csv_header_that_is_not_the_columns_is_shown_as_read() {
+    let logger = String::from_utf8(fixture("circle_logger.csv")).unwrap();
+    let grid = ResampleConfig::default();
+    let commented = format!("# logger v2\n{logger}");
+    assert_eq!(
+        message(import_csv(commented.as_bytes(), &logger_mapping(), &grid)),
+        "csv: column \"stamp\" (mapped to t) is not in the header, which reads 1 field: \
+         \"# logger v2\" (a comment line? the header must be the file's first line)"
+    );
+    let semicolons = logger.replace(',', ";");
+    assert_eq!(
+        message(import_csv(semicolons.as_bytes(), &logger_mapping(), &grid)),
+        "csv: column \"stamp\" (mapped to t) is not in the header, which reads 1 field: \
+         \"stamp;pos_x;pos_y;heading;battery;speed;\"... (separated by ';'? the fields must be \
+         separated by commas)"
+    );
+    // A wide header shows its first eight fields, each cut at 40 characters.
+    let long = "a".repeat(50);
+    let wide = format!("{long},b,c,d,e,f,g,h,i,j\n1,2,3,4,5,6,7,8,9,10\n");
+    let text = message(import_csv(
+        wide.as_bytes(),
+        &ColumnMapping::default(),
+        &grid,
+    ));
+    assert!(
+        text.ends_with(&format!(
+            "which reads 10 fields: \"{}\"..., \"b\", \"c\", \"d\", \"e\", \"f\", \"g\", \"h\", and 2 more",
+            "a".repeat(40)
+        )),
+        "{text}"
+    );
+}
+
+#[test]
+fn a_nan_or_backwards_stamp_in_a_csv_names_its_file_line() {
+    let logger = String::from_utf8(fixture("circle_logger.csv")).unwrap();
+    let grid = ResampleConfig::default();
+    // `line` (from 1, the header) with its field `field` (from 0) replaced by `value`.
+    let with_field = |line: usize, field: usize, value: &str| {
+        let mut lines: Vec<String> = logger.lines().map(str::to_owned).collect();
+        let mut fields: Vec<&str> = lines[line - 1].split(',').collect();
+        fields[field] = value;
+        lines[line - 1] = fields.join(",");
+        lines.join("\n") + "\n"
+    };
+    let cases = [
+        // The 99th data row: the review's "sample 98" of the pose stream.
+        (
+            with_field(100, 1, "NaN"),
+            "csv line 100, column \"pos_x\": non-finite x = NaN",
+        ),
+        (
+            with_field(50, 6, "inf"),
+            "csv line 50, column \"steer\": non-finite delta = inf",
+        ),
+        (
+            with_field(10, 0, "-inf"),
+            "csv line 10, column \"stamp\": non-finite t = -inf",
+        ),
+        (
+            with_field(20, 0, "1765000000"),
+            "csv line 20, column \"stamp\": stamp 1765000000 s is before an earlier row's \
+             1765000000.3411012 s (stamps must not go backwards)",
+        ),
+    ];
+    for (text, expected) in cases {
+        assert_eq!(
+            message(import_csv(text.as_bytes(), &logger_mapping(), &grid)),
+            expected
+        );
     }
 }

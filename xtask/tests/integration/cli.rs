@@ -581,3 +581,33 @@ fn runs_that_end_early_or_have_no_seed_are_errors_not_results() {
         &["horizons", "named once"],
     );
 }
+
+#[test]
+fn a_reader_that_goes_away_does_not_stop_the_command() {
+    let scratch = Scratch::new("closed-stdout");
+    let line = scratch.line_scenario();
+    // `| head -0`: the pipe's reader is closed before track prints its metrics line.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_xtask"))
+        .args([
+            "track",
+            "--scenario",
+            &line,
+            "--controller",
+            "mpc",
+            "--out",
+            "run",
+        ])
+        .current_dir(&scratch.0)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let output = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8(output.stderr).unwrap();
+    // `println!` panicked here with exit status 101.
+    assert!(output.status.success(), "{:?}: {stderr}", output.status);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    let metrics = std::fs::read_to_string(scratch.path("run/metrics.json")).unwrap();
+    assert!(metrics.contains("\"iae\""), "{metrics}");
+}

@@ -168,3 +168,144 @@ fn a_logger_csv_imports_and_train_names_import_for_a_jittered_file() {
     assert!(stderr.contains("cargo xtask import"), "{stderr}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The `delta` of the first data-set row of `path`.
+fn first_delta(path: &Path) -> f64 {
+    let text = std::fs::read_to_string(path).unwrap();
+    let row = text.lines().nth(1).unwrap();
+    row.rsplit(',').next().unwrap().parse().unwrap()
+}
+
+#[test]
+fn a_twist_command_topic_needs_its_reading_said_and_an_ackermann_one_refuses_it() {
+    let dir = scratch("twist");
+    let out = dir.join("data.csv");
+    let out_text = out.to_str().unwrap();
+    let twist = recording("circle_pose_twist_yaw_rate.mcap");
+    let twist_text = twist.to_str().unwrap();
+    // The review's command: it wrote delta = 0.247 (the yaw rate) without a word.
+    import_fails(
+        &bag_import(twist_text, "/cmd", out_text),
+        "circle_pose_twist_yaw_rate.mcap: command topic \"/cmd\" is geometry_msgs/msg/Twist, \
+         whose angular.z is a yaw rate by ROS convention or a steering angle on some robots: say \
+         which with --twist-angular yaw-rate (with --wheelbase) or --twist-angular steering",
+    );
+    assert!(!out.exists());
+    // Said, each reading gives its own angle: the drive's 0.3 rad from the yaw rate, the yaw
+    // rate's value itself read as an angle.
+    let mut yaw_rate = bag_import(twist_text, "/cmd", out_text).to_vec();
+    yaw_rate.extend(["--twist-angular", "yaw-rate", "--wheelbase", "2.5"]);
+    import_succeeds(&yaw_rate);
+    assert!(
+        (first_delta(&out) - 0.3).abs() < 1e-9,
+        "{}",
+        first_delta(&out)
+    );
+    let mut steering = bag_import(twist_text, "/cmd", out_text).to_vec();
+    steering.extend(["--twist-angular", "steering", "--force"]);
+    import_succeeds(&steering);
+    assert!(
+        (first_delta(&out) - 0.2475).abs() < 1e-3,
+        "{}",
+        first_delta(&out)
+    );
+
+    let ackermann = recording("circle_odometry_ackermann.mcap");
+    let missing = dir.join("missing.csv");
+    for (extra, options) in [
+        (&["--twist-angular", "steering"][..], "--twist-angular"),
+        (&["--wheelbase", "2.5"][..], "--wheelbase"),
+    ] {
+        let mut args = bag_import(
+            ackermann.to_str().unwrap(),
+            "/cmd",
+            missing.to_str().unwrap(),
+        )
+        .to_vec();
+        args.extend(extra);
+        import_fails(
+            &args,
+            &format!(
+                "{options} given, but command topic \"/cmd\" is \
+                 ackermann_msgs/msg/AckermannDriveStamped, whose steering_angle is read as it \
+                 is: drop {options}"
+            ),
+        );
+    }
+    assert!(!missing.exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn an_odometry_command_topic_names_its_type() {
+    let dir = scratch("odom-command");
+    let out = dir.join("data.csv");
+    let bag = recording("circle_odometry_ackermann.mcap");
+    // It said "empty recording: no command sample in /odom".
+    import_fails(
+        &bag_import(bag.to_str().unwrap(), "/odom", out.to_str().unwrap()),
+        "topic \"/odom\" has message type \"nav_msgs/msg/Odometry\", which is not a command type \
+         (supported: ackermann_msgs/msg/AckermannDriveStamped, geometry_msgs/msg/Twist, \
+         geometry_msgs/msg/TwistStamped)",
+    );
+    assert!(!out.exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_csv_in_milliseconds_with_a_comment_line_or_a_nan_is_named() {
+    let dir = scratch("csv-review");
+    let out = dir.join("data.csv");
+    let logger = std::fs::read_to_string(recording("circle_logger.csv")).unwrap();
+    let mut lines: Vec<String> = logger.lines().map(str::to_owned).collect();
+    let millis: Vec<String> = lines
+        .iter()
+        .enumerate()
+        .map(|(index, line)| match (index, line.split_once(',')) {
+            (0, _) | (_, None) => line.clone(),
+            (_, Some((t, rest))) => {
+                let t: f64 = t.parse().unwrap();
+                format!("{:.0},{rest}", t * 1e3)
+            }
+        })
+        .collect();
+    let commented = format!("# logger v2\n{logger}");
+    let mut fields: Vec<String> = lines[99].split(',').map(str::to_owned).collect();
+    fields[1] = "NaN".to_owned();
+    lines[99] = fields.join(",");
+    let cases = [
+        (
+            "millis.csv",
+            millis.join("\n") + "\n",
+            "hint: the time column's median step is 20, 200 grid steps: are the stamps \
+             milliseconds? the time column must be in seconds",
+        ),
+        (
+            "commented.csv",
+            commented,
+            "csv: column \"stamp\" (mapped to t) is not in the header, which reads 1 field: \
+             \"# logger v2\" (a comment line? the header must be the file's first line)",
+        ),
+        (
+            "nan.csv",
+            lines.join("\n") + "\n",
+            "nan.csv: csv line 100, column \"pos_x\": non-finite x = NaN",
+        ),
+    ];
+    for (name, text, mention) in cases {
+        let input = dir.join(name);
+        std::fs::write(&input, text).unwrap();
+        import_fails(
+            &[
+                input.to_str().unwrap(),
+                "--columns",
+                "t=stamp,x=pos_x,y=pos_y,yaw=heading,v=speed,delta=steer",
+                "--out",
+                out.to_str().unwrap(),
+            ],
+            mention,
+        );
+    }
+    assert!(!out.exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
