@@ -297,8 +297,8 @@ pub fn trigger_counts_section(summary: &Summary) -> String {
     }
     let _ = writeln!(
         out,
-        "\nSettings: `default` this project's trigger; `paper_trigger` {} (with this project's \
-         horizon regrowth, soft terminal set and feedback between solves); `paper_literal` \
+        "\nSettings: `default` this project's trigger; `paper_trigger` {}, with this project's \
+         horizon regrowth, soft terminal set and feedback between solves; `paper_literal` \
          those with no horizon regrowth, a hard terminal set and the stored plan applied as solved \
          between solves (the section below lists every setting); `paper_eq41` the paper's RBF-APET-MPC, the estimate subtracted \
          from the input through (C B)^+ (eq. 41), the observer on the lift's residual (eq. 23) and every \
