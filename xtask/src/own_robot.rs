@@ -49,7 +49,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .map(|scenario| robot_scenario(scenario, preset))
         .collect::<Result<Vec<_>, _>>()?;
     let (study, bag) = run_study(&config, &spec, &scenarios, &["mpc", "apet-mpc"])?;
-    print!("{}", console_report(&config, &study));
+    say!("{}", console_report(&config, &study).trim_end_matches('\n'));
     if let Some(path) = &args.bag {
         std::fs::write(path, &bag).with_context(|| format!("cannot write {}", path.display()))?;
         say!("wrote {} ({} bytes)", path.display(), bag.len());

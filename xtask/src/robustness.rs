@@ -62,7 +62,10 @@ pub fn run(args: Args) -> Result<()> {
             other.display(),
             reference.display()
         );
-        print!("{}", suite_comparison::markdown(&rows));
+        say!(
+            "{}",
+            suite_comparison::markdown(&rows).trim_end_matches('\n')
+        );
         return Ok(());
     }
     let shard = Shard::from_option(args.shard.as_deref())?;
@@ -75,6 +78,11 @@ pub fn run(args: Args) -> Result<()> {
             .unwrap_or_else(|| cli::workspace_root().join("fixtures/scenarios/robustness"));
         let cases = read_case_folder(&folder)?;
         let koopman = cli::load_model(args.model.as_deref())?;
+        for case in &cases {
+            for warning in tracking::scenario::model_warnings(&case.scenario, &koopman) {
+                eprintln!("note: case {}: {warning}", case.name());
+            }
+        }
         let fingerprint = cli::model_fingerprint(&koopman)?;
         let model: Arc<dyn LiftedModel> = Arc::new(koopman);
         let config = SuiteConfig::new(args.seeds, shard)
@@ -86,7 +94,10 @@ pub fn run(args: Args) -> Result<()> {
         let parts = read_json_files(&args.merge, "robustness run file")?;
         merge_runs(parts)?
     };
-    print!("{}", outputs.write(&runs, args.force)?);
+    say!(
+        "{}",
+        outputs.write(&runs, args.force)?.trim_end_matches('\n')
+    );
     for path in outputs.paths() {
         say!("wrote {}", path.display());
     }

@@ -76,7 +76,7 @@ pub fn run(args: Args) -> Result<()> {
     } else {
         merge(read_json_files(&args.merge, "sweep file")?)?
     };
-    print!("{}", markdown(&file));
+    say!("{}", markdown(&file).trim_end_matches('\n'));
     if let Some(path) = &args.out {
         output::write_json(path, &file, args.force)?;
         say!("wrote {}", path.display());

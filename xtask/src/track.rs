@@ -34,7 +34,11 @@ pub struct Args {
 pub fn run(args: Args) -> Result<()> {
     let scenario = Scenario::from_file(&args.scenario)?;
     let kind = ControllerKind::by_name(&args.controller)?;
-    let model: Arc<dyn LiftedModel> = Arc::new(cli::load_model(args.model.as_deref())?);
+    let model = cli::load_model(args.model.as_deref())?;
+    for warning in tracking::scenario::model_warnings(&scenario, &model) {
+        eprintln!("warning: {warning}");
+    }
+    let model: Arc<dyn LiftedModel> = Arc::new(model);
     let outputs: Vec<_> = RUN_OUTPUTS.iter().map(|name| args.out.join(name)).collect();
     refuse_to_overwrite(outputs.iter().map(|path| path.as_path()), args.force)?;
     let log = tracking::run_scenario(&scenario, kind, &scenario.controller, model)?;

@@ -670,7 +670,8 @@ pub fn largest_relative_difference(a: &KoopmanModel, b: &KoopmanModel) -> Option
 
 /// Whether two model files (format with the optional residual covariance) hold the same
 /// model to the relative `tolerance`: the matrices by [`largest_relative_difference`], the
-/// covariance relative to its largest diagonal entry. A file that does not decode agrees
+/// covariance relative to its largest diagonal entry, the training commands' ranges to it
+/// relative to each bound (at least 1). A file that does not decode agrees
 /// with nothing.
 pub fn model_files_agree(a: &[u8], b: &[u8], tolerance: f64) -> bool {
     let decoded = KoopmanModel::from_bytes_with_residual_covariance(a)
@@ -691,7 +692,20 @@ pub fn model_files_agree(a: &[u8], b: &[u8], tolerance: f64) -> bool {
         }
         _ => false,
     };
+    // The training commands' ranges too: a file without them (written before they were
+    // recorded) is not a fresh copy of one with them.
+    let (old_ranges, new_ranges) = (
+        &old.training().command_ranges,
+        &new.training().command_ranges,
+    );
+    let ranges_agree = old_ranges.len() == new_ranges.len()
+        && old_ranges.iter().zip(new_ranges).all(|(a, b)| {
+            a.iter()
+                .zip(b)
+                .all(|(x, y)| (x - y).abs() <= tolerance * x.abs().max(y.abs()).max(1.0))
+        });
     covariances_agree
+        && ranges_agree
         && largest_relative_difference(&old, &new).is_some_and(|difference| difference <= tolerance)
 }
 

@@ -70,6 +70,28 @@ pub struct TrainingMetadata {
     /// constant and the input delays); 0 when every row was fitted.
     #[serde(default)]
     pub exact_rows: usize,
+    /// Each command component's range over the training data, `[min, max]`, in the data's
+    /// units (before any input transform): a controller driven outside it asks the model to
+    /// extrapolate. Empty in a file written before it was recorded.
+    #[serde(default)]
+    pub command_ranges: Vec<[f64; 2]>,
+}
+
+/// Each command component's `[min, max]` over every run of `dataset` (validated: finite).
+fn command_ranges(dataset: &Dataset) -> Vec<[f64; 2]> {
+    let inputs = dataset.runs.first().map_or(0, Run::input_dim);
+    let mut ranges = vec![[f64::INFINITY, f64::NEG_INFINITY]; inputs];
+    for u in dataset.runs.iter().flat_map(|run| &run.inputs) {
+        for (range, &value) in ranges.iter_mut().zip(u) {
+            range[0] = range[0].min(value);
+            range[1] = range[1].max(value);
+        }
+    }
+    // A component without a value would be no range at all: then none is recorded.
+    if ranges.iter().any(|[low, high]| low > high) {
+        return Vec::new();
+    }
+    ranges
 }
 
 /// Serialises a faer matrix as row-major nested arrays.
@@ -660,6 +682,7 @@ impl KoopmanModel {
             exact_rows: split
                 .as_ref()
                 .map_or(0, |split| n_lift - split.fitted.len()),
+            command_ranges: command_ranges(dataset),
         };
         Ok(Self {
             a,
@@ -818,6 +841,19 @@ impl KoopmanModel {
                 reason: format!(
                     "(lifted, input, output) dimensions of A, B, C are {got:?}, the lifting \
                      needs {expected:?}"
+                ),
+            });
+        }
+        let ranges = &self.training.command_ranges;
+        let ordered = |[low, high]: &[f64; 2]| low.is_finite() && high.is_finite() && low <= high;
+        if !ranges.is_empty()
+            && (ranges.len() != self.lifting.input_dim || !ranges.iter().all(ordered))
+        {
+            return Err(KoopmanError::InvalidModel {
+                reason: format!(
+                    "the training command ranges {ranges:?} are not one finite [min, max] per \
+                     command ({} commands)",
+                    self.lifting.input_dim
                 ),
             });
         }

@@ -95,6 +95,9 @@ pub(crate) fn run(arguments: Vec<String>, mut stdout: impl Write) -> Result<(), 
         args.config,
     )
     .map_err(|error| error.to_string())?;
+    for warning in controller.model_warnings() {
+        let _ = writeln!(std::io::stderr(), "warning: {warning}");
+    }
     let summary = match &args.poses {
         Some(path) => {
             // Opened (and a directory refused) before the command header is written.

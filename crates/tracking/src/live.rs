@@ -301,6 +301,9 @@ pub struct LiveController {
     /// The observer's estimate, written in place at every step (its output dimension).
     estimate: Vec<f64>,
     state: Option<LoopState>,
+    /// What the scenario asks of the model beyond its training data
+    /// ([`crate::scenario::model_warnings`]; known when built from files).
+    model_warnings: Vec<String>,
 }
 
 // The controller and observer are trait objects without `Debug`: what a user inspecting the
@@ -382,6 +385,7 @@ impl LiveController {
                 preview_len
             ],
             state: None,
+            model_warnings: Vec::new(),
         })
     }
 
@@ -403,13 +407,23 @@ impl LiveController {
         let kind = ControllerKind::by_name(controller.unwrap_or(DEFAULT_CONTROLLER))?;
         let scenario = Scenario::from_file(scenario)?;
         let model = read_model(model)?;
-        Self::new(
+        let model_warnings = crate::scenario::model_warnings(&scenario, &model);
+        let mut live = Self::new(
             &scenario,
             Arc::new(model),
             kind,
             LiveReference::Scenario,
             config,
-        )
+        )?;
+        live.model_warnings = model_warnings;
+        Ok(live)
+    }
+
+    /// What the scenario asks of the model beyond the data it was fitted on (a reference
+    /// speed outside its training speeds), for the caller to show; empty when built by
+    /// [`LiveController::new`], which gets the model without its training record.
+    pub fn model_warnings(&self) -> &[String] {
+        &self.model_warnings
     }
 
     /// The controller's registry entry.

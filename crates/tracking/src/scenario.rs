@@ -641,6 +641,26 @@ pub fn reference_speed(reference: &ReferenceConfig) -> f64 {
     }
 }
 
+/// What `scenario` asks of `model` beyond the data it was fitted on: a reference speed outside
+/// the training commands' speeds, where the model's predictions extrapolate (a model of
+/// another robot, or of the same one at other speeds). Empty when inside, and for a model file
+/// that does not record its training commands.
+pub fn model_warnings(scenario: &Scenario, model: &koopman_edmd::KoopmanModel) -> Vec<String> {
+    let speed = reference_speed(&scenario.reference);
+    match model.training().command_ranges.first() {
+        Some(&[low, high])
+            if tracking_core::Model::input_dim(model) == 2 && !(low..=high).contains(&speed) =>
+        {
+            vec![format!(
+                "the reference speed {speed} m/s lies outside the speeds the model was fitted \
+                 on ({low:.2} to {high:.2} m/s): its predictions there extrapolate; fit it on \
+                 data that covers this speed"
+            )]
+        }
+        _ => Vec::new(),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

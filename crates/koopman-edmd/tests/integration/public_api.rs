@@ -331,6 +331,25 @@ fn model_file_round_trip_is_bit_exact() {
     }
     let from_json = KoopmanModel::from_json(&model.to_json().expect("json")).expect("parse");
     assert_eq!(from_json.to_bytes().expect("encode"), bytes);
+    // The commands' ranges over the training data, each its min and max, kept by the file.
+    let mut expected = [[f64::INFINITY, f64::NEG_INFINITY]; 2];
+    for u in data.runs.iter().flat_map(|run| &run.inputs) {
+        for (range, &value) in expected.iter_mut().zip(u) {
+            *range = [range[0].min(value), range[1].max(value)];
+        }
+    }
+    assert_eq!(model.training().command_ranges, expected);
+    assert_eq!(loaded.training().command_ranges, expected);
+    // A description written before the ranges were recorded reads with none.
+    let mut older: serde_json::Value =
+        serde_json::from_str(&model.to_json().expect("json")).expect("v");
+    older["training"]
+        .as_object_mut()
+        .expect("the training metadata")
+        .remove("command_ranges")
+        .expect("recorded");
+    let older = KoopmanModel::from_json(&older.to_string()).expect("an older description");
+    assert!(older.training().command_ranges.is_empty());
     // The JSON carries A, B, C and the centres for other languages.
     let value: serde_json::Value =
         serde_json::from_str(&model.to_json().expect("json")).expect("v");

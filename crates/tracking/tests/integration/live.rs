@@ -699,3 +699,48 @@ fn the_loop_prints_which_controller_it_runs_and_where_its_grid_stands() {
     assert!(printed.contains("\"kf-apet-mpc\""), "{printed}");
     assert!(printed.contains("Some((0.0, 0,"), "{printed}");
 }
+
+#[test]
+fn a_reference_speed_outside_the_models_training_speeds_is_warned_of() {
+    // The committed model was fitted on the car near 5 m/s (its file records 4 to 6 m/s).
+    let model = read_model(&model_path()).expect("committed model");
+    let [low, high] = model.training().command_ranges[0];
+    assert!(
+        (low - 4.0).abs() < 0.01 && (high - 6.0).abs() < 0.01,
+        "{low} to {high}"
+    );
+    let inside = LiveController::from_files(
+        &scenario_path("line.toml"),
+        &model_path(),
+        Some("mpc"),
+        LiveConfig::default(),
+    )
+    .expect("builds");
+    assert!(
+        inside.model_warnings().is_empty(),
+        "{:?}",
+        inside.model_warnings()
+    );
+    let outside = LiveController::from_files(
+        &scenario_path("presets/line_hunter.toml"),
+        &model_path(),
+        Some("mpc"),
+        LiveConfig::default(),
+    )
+    .expect("builds");
+    assert_eq!(outside.model_warnings().len(), 1);
+    let warning = &outside.model_warnings()[0];
+    assert!(warning.contains("1.5 m/s"), "{warning}");
+    assert!(warning.contains("4.00 to 6.00 m/s"), "{warning}");
+    // A model file written before the ranges were recorded warns of nothing.
+    let mut older: serde_json::Value =
+        serde_json::from_str(&model.to_json().expect("json")).expect("json");
+    older["training"]
+        .as_object_mut()
+        .expect("training")
+        .remove("command_ranges");
+    let older = tracking::koopman_edmd::KoopmanModel::from_json(&older.to_string()).expect("older");
+    let hunter = Scenario::from_file(&scenario_path("presets/line_hunter.toml")).expect("scenario");
+    assert!(tracking::scenario::model_warnings(&hunter, &older).is_empty());
+    assert_eq!(tracking::scenario::model_warnings(&hunter, &model).len(), 1);
+}
