@@ -247,11 +247,17 @@ pub fn run_study(
     // the import on a recording whose stamps still tell the order.
     let half_pose_period = 0.5 / config.pose_rate_hz;
     if !(config.jitter.is_finite() && config.jitter >= 0.0 && config.jitter < half_pose_period) {
-        return Err(ExperimentsError::InvalidParameter {
-            name: "jitter",
-            expected: "non-negative and below half the pose period",
-            value: config.jitter,
-        });
+        return Err(ExperimentsError::Core(
+            tracking::tracking_core::CoreError::InvalidData {
+                what: "jitter",
+                reason: format!(
+                    "{} s must be non-negative and below half the pose period, {} s at {} Hz",
+                    tracking::tracking_core::ReadableNumber(config.jitter),
+                    tracking::tracking_core::ReadableNumber(half_pose_period),
+                    config.pose_rate_hz
+                ),
+            },
+        ));
     }
     let clean = generate(&config.data_config())?;
     let bag = record_bag(&clean, config)?;

@@ -614,17 +614,31 @@ impl LiftedMpc {
                 got: current.len(),
             }));
         }
-        for output in request.window.outputs {
-            check_finite("window output", output)?;
+        // The index an error names is the sample's (which pose or command of the window, which
+        // reference sample), not the component's within it.
+        let at_sample = |what: &'static str, k: usize, values: &[f64]| match values
+            .iter()
+            .position(|v| !v.is_finite())
+        {
+            Some(i) => Err(MpcError::Core(CoreError::NonFinite {
+                what,
+                index: k,
+                value: values[i],
+            })),
+            None => Ok(()),
+        };
+        for (k, output) in request.window.outputs.iter().enumerate() {
+            at_sample("window output (index: the sample)", k, output)?;
         }
-        for input in request.window.inputs {
-            check_finite("window input", input)?;
+        for (k, input) in request.window.inputs.iter().enumerate() {
+            at_sample("window input (index: the sample)", k, input)?;
         }
         let previous = request.previous_command;
         check_finite("previous command", &[previous.v, previous.delta])?;
-        for sample in &request.reference[..=horizon] {
-            check_finite(
-                "reference sample",
+        for (k, sample) in request.reference[..=horizon].iter().enumerate() {
+            at_sample(
+                "reference sample (index: the sample)",
+                k,
                 &[
                     sample.pose.x,
                     sample.pose.y,

@@ -218,8 +218,8 @@ pub(crate) fn check_layer_size(
         return Err(ObserverError::Core(CoreError::InvalidParameter {
             name: "centres",
             value: neurons,
-            reason: "give more than 1000000 neurons, more weights per channel than the steps \
-                     of the longest run (the scenario loader's cap) can determine",
+            reason: "make more than 1000000 neurons (the cap): more weights per channel than \
+                     the steps of the longest run (the scenario loader's cap) can determine",
         }));
     }
     let coordinates = gaussians * input_dim as f64;
@@ -227,8 +227,8 @@ pub(crate) fn check_layer_size(
         return Err(ObserverError::Core(CoreError::InvalidParameter {
             name: "centres",
             value: coordinates,
-            reason: "give more than 20000000 centre coordinates (neurons times the input \
-                     dimension, 160 MB) to store and evaluate at every step",
+            reason: "make more than 20000000 centre coordinates (the cap: neurons times the \
+                     input dimension, 160 MB to store and evaluate at every step)",
         }));
     }
     Ok(())

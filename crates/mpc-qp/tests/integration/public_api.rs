@@ -1014,11 +1014,28 @@ fn bad_input_gives_typed_errors() {
     assert!(matches!(
         downcast(&error),
         MpcError::Core(CoreError::NonFinite {
-            what: "window output",
-            index: 1,
+            what: "window output (index: the sample)",
+            index: 0,
             ..
         })
     ));
+    // A NaN in reference sample 3 is named as sample 3 (not as the component within it).
+    let mut nan_reference = reference.clone();
+    nan_reference[3].pose.yaw = f64::NAN;
+    let error = planner
+        .plan(&request(&good, &nan_reference, 10, previous, None))
+        .expect_err("non-finite reference");
+    assert!(
+        matches!(
+            downcast(&error),
+            MpcError::Core(CoreError::NonFinite {
+                what: "reference sample (index: the sample)",
+                index: 3,
+                ..
+            })
+        ),
+        "{error}"
+    );
     let short_state = vec![vec![0.0, 0.0]];
     let error = planner
         .plan(&request(&short_state, &reference, 10, previous, None))
