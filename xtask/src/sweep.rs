@@ -55,6 +55,9 @@ pub fn run(args: Args) -> Result<()> {
         let base = Scenario::from_file(&args.scenario.context("--scenario is required")?)?;
         let kind = ControllerKind::by_name(args.controller.as_deref().unwrap_or_default())?;
         let koopman = cli::load_model(args.model.as_deref())?;
+        for warning in tracking::scenario::model_warnings(&base, &koopman) {
+            eprintln!("warning: {warning}");
+        }
         let fingerprint = cli::model_fingerprint(&koopman)?;
         let model: Arc<dyn LiftedModel> = Arc::new(koopman);
         let shard = Shard::from_option(args.shard.as_deref())?;

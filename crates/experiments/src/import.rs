@@ -160,6 +160,28 @@ pub fn import_recording(
             Ok(import)
         }
         RecordingFormat::Csv => {
+            // A CSV's delta column is read as the steering angle: an option saying otherwise
+            // would be ignored in silence, the misreading the bag's check refuses.
+            let given = match (
+                settings.twist_angular.is_some(),
+                settings.wheelbase.is_some(),
+            ) {
+                (false, false) => None,
+                (true, false) => Some("--twist-angular"),
+                (false, true) => Some("--wheelbase"),
+                (true, true) => Some("--twist-angular and --wheelbase"),
+            };
+            if let Some(options) = given {
+                return Err(ExperimentsError::from(
+                    tracking::tracking_core::CoreError::InvalidData {
+                        what: "CSV import",
+                        reason: format!(
+                            "{options} apply to a bag's Twist command topic; a CSV's delta \
+                             column is read as the steering angle, rad (drop {options})"
+                        ),
+                    },
+                ));
+            }
             let mapping = ColumnMapping::parse(&settings.columns)?;
             let file = std::fs::File::open(input).map_err(cannot_read(input))?;
             import_csv(std::io::BufReader::new(file), &mapping, &settings.resample)

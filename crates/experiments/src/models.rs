@@ -347,7 +347,11 @@ impl HeldOutSplit {
         if held_out == 0 || held_out >= runs {
             return Err(ExperimentsError::InvalidParameter {
                 name: setting,
-                expected: "at least 1 and fewer than the runs",
+                expected: if lone {
+                    "at least 1 and fewer than the 4 equal parts a lone run is cut into"
+                } else {
+                    "at least 1 and fewer than the runs"
+                },
                 value: held_out as f64,
             });
         }
@@ -404,10 +408,20 @@ pub fn held_out_residual_covariance(
     let statistics = partial.one_step_residual_statistics(&runs.validation)?;
     let covariance = &statistics.covariance;
     let trace: f64 = (0..covariance.nrows()).map(|i| covariance[(i, i)]).sum();
-    let line = format!(
+    let mut line = format!(
         "residual covariance (process noise of the kf-* filters): {} pairs of {}, predicted by a fit to {}; trace {trace:.3e}",
         statistics.samples, runs.held_out_words, runs.fitted_words
     );
+    let dimension = covariance.nrows();
+    if statistics.samples < dimension {
+        // A covariance of fewer samples than coordinates is singular, and the filters would
+        // trust the model fully along the directions its few pairs missed.
+        line.push_str(&format!(
+            "\nwarning: {} held-out pairs for a {dimension}-dimensional lift: too few for its \
+             covariance (rank at most {}); give more or longer runs",
+            statistics.samples, statistics.samples
+        ));
+    }
     Ok((statistics, line))
 }
 
@@ -549,6 +563,17 @@ pub fn choose_rate_limit(
     candidates: Vec<f64>,
     validation_runs: Option<usize>,
 ) -> Result<(ModelSpec, String), ExperimentsError> {
+    // A lone run is held out by its last part, as for the other held-out choices.
+    let cut;
+    let data = match data.runs.as_slice() {
+        [run] if run.inputs.len() >= LONE_RUN_PARTS => {
+            cut = Dataset {
+                runs: cut_run(run, LONE_RUN_PARTS),
+            };
+            &cut
+        }
+        _ => data,
+    };
     let selection = RateSelection {
         input,
         candidates,
@@ -804,6 +829,20 @@ mod tests {
         assert_eq!(parts.iter().map(|p| p.inputs.len()).sum::<usize>(), 4800);
         assert_eq!(parts[1].outputs[0], parts[0].outputs[1200]);
         assert_eq!(parts[3].outputs[1200], data.runs[0].outputs[4800]);
+        assert!(!line.contains("warning"), "{line}");
+        // Parts of 2 transitions leave 2 held-out pairs for the 3 coordinates: said.
+        let (few, line) = held_out_residual_covariance(
+            &scalar_runs(1, 8, h, 9),
+            &spec,
+            SymmetryCopies::default(),
+            None,
+        )
+        .expect("fits");
+        assert_eq!(few.samples, 2, "{line}");
+        assert!(
+            line.contains("warning: 2 held-out pairs for a 3-dimensional lift"),
+            "{line}"
+        );
         // A run too short to part is refused naming its length.
         let error = held_out_residual_covariance(
             &scalar_runs(1, 3, h, 9),

@@ -160,6 +160,21 @@ fn held_out_skills(
         horizons: vec![horizon],
         first_start,
     };
+    // Data finer than the models (a stride in the spec) are scored at the models' rate, as
+    // they were fitted.
+    let stride = match (models.first(), validation.runs.first()) {
+        (Some(model), Some(run)) if run.dt > 0.0 => {
+            ((Model::sample_time(*model) / run.dt).round() as usize).max(1)
+        }
+        _ => 1,
+    };
+    let resampled;
+    let validation = if stride > 1 {
+        resampled = crate::data::resample_dataset(validation, stride)?;
+        &resampled
+    } else {
+        validation
+    };
     models
         .iter()
         .map(|model| {

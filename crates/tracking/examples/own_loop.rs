@@ -111,14 +111,29 @@ pub(crate) fn run(arguments: Vec<String>, mut stdout: impl Write) -> Result<(), 
     // The summary goes to stderr so that stdout stays the command stream.
     let _ = writeln!(
         stderr,
-        "{}: {} poses, {} commands computed, {} held, {} restarts, {} fallbacks",
+        "{}: {} poses, {} commands computed ({} late), {} held, {} restarts, {} fallbacks, {} \
+         instants missed",
         controller.kind().name(),
         summary.poses,
         summary.computed,
+        summary.late,
         summary.holding,
         summary.restarts,
-        summary.fallbacks
+        summary.fallbacks,
+        summary.missed
     );
+    if summary.missed > 0 {
+        // Every controller pays for it: the model steps at the grid, the loop at the poses.
+        let _ = writeln!(
+            stderr,
+            "warning: {} grid instants had no pose of their own: the poses come slower than the \
+             model's {} s step (or were dropped), so the controller runs at the pose rate on a \
+             model of the step's; give poses at least as often as the step, or fit a model at \
+             the pose rate",
+            summary.missed,
+            controller.control_dt()
+        );
+    }
     Ok(())
 }
 

@@ -44,15 +44,6 @@ pub enum TrackingError {
         /// The value.
         value: f64,
     },
-    /// A measurement's speed is negative: the controllers track forward, and a history
-    /// seeded with it would be one of reversing.
-    #[error(
-        "measured speed {speed} m/s is negative: the controllers track forward (give no speed when it is unknown)"
-    )]
-    NegativeSpeed {
-        /// The speed given, m/s.
-        speed: f64,
-    },
     /// A measurement's time stamp repeats the previous one.
     #[error("time stamp {t} s repeats the previous one: stamps must increase")]
     StampRepeated {

@@ -20,7 +20,11 @@
 //!   multiple of the grid's, such as 25 Hz poses on a 10 Hz grid, or a clock that drifts)
 //!   still brackets that instant with the previous pose: its pose is interpolated as above and
 //!   its command computed now, late by the stamp's offset ([`LiveStatus::Computed`] with
-//!   `late > 0`). The lateness is at most the pose period.
+//!   `late > 0`). The lateness is at most the pose period. A stream slower than the grid
+//!   (8 Hz poses on a 10 Hz grid) also misses instants: the controller then runs at the pose
+//!   rate on a model of the grid's, which the closed loop pays for (every controller but
+//!   periodic MPC degrades markedly at 7 to 8 Hz on a 10 Hz model); [`run_pose_stream`]
+//!   counts the instants missed, and `own_loop` warns of them.
 //! - More than `max_gap_steps` due instants (a gap in the stream) restart the history at this
 //!   pose ([`LiveStatus::Restarted`]): the grid starts again at its stamp, the history is
 //!   seeded as if the robot had driven straight at its speed with the command in force held
@@ -207,9 +211,10 @@ pub struct Measurement {
     pub t: f64,
     /// Measured pose (world frame; the yaw may wrap, it is unwrapped against the last one).
     pub pose: Pose,
-    /// Measured speed, m/s, when known (not negative): it seeds the history at a start or
-    /// restart (the reference speed otherwise, or the speed between the last two poses at a
-    /// restart).
+    /// Measured speed, m/s, when known: it seeds the history at a start or restart (the
+    /// reference speed otherwise, or the speed between the last two poses at a restart). A
+    /// negative one (reversing, or odometry's noise at rest) seeds it at rest: the
+    /// controllers track forward.
     pub speed: Option<f64>,
 }
 
@@ -450,7 +455,6 @@ impl LiveController {
     ///
     /// # Errors
     /// [`TrackingError::NonFiniteMeasurement`] for a NaN or infinite stamp, pose or speed;
-    /// [`TrackingError::NegativeSpeed`] for a negative speed;
     /// [`TrackingError::StampRepeated`] and [`TrackingError::StampBackwards`] for a stamp
     /// that does not follow the previous one. The loop's state is unchanged by an error.
     pub fn step(&mut self, measurement: &Measurement) -> Result<LiveOutput, TrackingError> {
@@ -507,7 +511,10 @@ impl LiveController {
         let mut output = None;
         for instant_index in state.step + 1..=due {
             let grid_t = state.grid_start + instant_index as f64 * self.dt;
-            let w = (grid_t - state.last_t) / (t - state.last_t);
+            // Past 1 this extrapolates an early stamp; two stamps a few microseconds apart
+            // would carry it a thousand times their difference, so it goes at most the
+            // bracket's own length beyond the stamp.
+            let w = ((grid_t - state.last_t) / (t - state.last_t)).min(2.0);
             let mix = |a: f64, b: f64| (1.0 - w) * a + w * b;
             let at_instant = Pose::new(
                 mix(state.last_pose.x, pose.x),
@@ -570,7 +577,8 @@ impl LiveController {
                     speed.is_finite().then_some(speed)
                 })
             })
-            .unwrap_or(self.reference_speed);
+            .unwrap_or(self.reference_speed)
+            .max(0.0);
         // The steering in force is kept through a restart: the actuator is still there, and a
         // history seeded at zero steering would make the controller ramp back from zero.
         let steering = previous.map_or(0.0, |state| state.command.delta);
@@ -720,12 +728,9 @@ fn check_measurement(measurement: &Measurement) -> Result<(), TrackingError> {
         ("yaw", pose.yaw),
         ("speed", speed.unwrap_or(0.0)),
     ];
-    if let Some(&(what, value)) = values.iter().find(|(_, value)| !value.is_finite()) {
-        return Err(TrackingError::NonFiniteMeasurement { what, value });
-    }
-    match speed {
-        Some(speed) if speed < 0.0 => Err(TrackingError::NegativeSpeed { speed }),
-        _ => Ok(()),
+    match values.iter().find(|(_, value)| !value.is_finite()) {
+        Some(&(what, value)) => Err(TrackingError::NonFiniteMeasurement { what, value }),
+        None => Ok(()),
     }
 }
 
@@ -742,6 +747,12 @@ pub struct StreamSummary {
     pub restarts: usize,
     /// Computed commands that came from a fallback.
     pub fallbacks: usize,
+    /// Computed commands that were late for their instant (a stamp more than the jitter
+    /// tolerance after it).
+    pub late: usize,
+    /// Grid instants no pose came for (a stream slower than the grid, or dropped poses):
+    /// the history held the command over them and no command was computed for them.
+    pub missed: usize,
 }
 
 /// The header a pose stream may start with, without and with the speed.
@@ -983,7 +994,12 @@ pub fn run_pose_stream(
                 summary.restarts += 1;
                 summary.computed += 1;
             }
-            LiveStatus::Started | LiveStatus::Computed { .. } => summary.computed += 1,
+            LiveStatus::Computed { missed, late } => {
+                summary.computed += 1;
+                summary.missed += missed;
+                summary.late += usize::from(late > 0.0);
+            }
+            LiveStatus::Started => summary.computed += 1,
         }
         if result.fallback.is_some() {
             summary.fallbacks += 1;

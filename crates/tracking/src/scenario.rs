@@ -653,7 +653,7 @@ pub fn model_warnings(scenario: &Scenario, model: &koopman_edmd::KoopmanModel) -
         {
             vec![format!(
                 "the reference speed {speed} m/s lies outside the speeds the model was fitted \
-                 on ({low:.2} to {high:.2} m/s): its predictions there extrapolate; fit it on \
+                 on ({low:.4} to {high:.4} m/s): its predictions there extrapolate; fit it on \
                  data that covers this speed"
             )]
         }

@@ -309,3 +309,29 @@ fn a_csv_in_milliseconds_with_a_comment_line_or_a_nan_is_named() {
     assert!(!out.exists());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_csv_refuses_the_options_of_a_bags_twist() {
+    let dir = scratch("csv-twist");
+    let out = dir.join("data.csv");
+    let csv = recording("circle_logger.csv");
+    let columns = "t=stamp,x=pos_x,y=pos_y,yaw=heading,v=speed,delta=steer";
+    for (options, mention) in [
+        (
+            &["--twist-angular", "yaw-rate"][..],
+            "--twist-angular apply",
+        ),
+        (&["--wheelbase", "2.5"][..], "--wheelbase apply"),
+    ] {
+        let mut args = vec![
+            csv.to_str().unwrap(),
+            "--columns",
+            columns,
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(options);
+        import_fails(&args, mention);
+        assert!(!out.exists(), "{options:?} left {}", out.display());
+    }
+}

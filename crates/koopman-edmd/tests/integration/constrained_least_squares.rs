@@ -137,6 +137,45 @@ fn keeping_the_inputs_puts_a_on_the_bound_and_leaves_b_as_least_squares_gives_it
 }
 
 #[test]
+fn the_choice_scores_data_finer_than_the_model_at_the_models_rate() {
+    // Runs at 0.05 s for a model of stride 2 (0.1 s): held out at the data's rate, they are
+    // scored as their every other sample would be, and were refused before ("test data dt
+    // 0.05 differs from the model's sample time 0.1").
+    let a = matrix(&[&[1.05, 0.1], &[0.0, 0.6]]);
+    let b = matrix(&[&[0.5], &[0.2]]);
+    let mut data = linear_runs(&a, &b, 12, 80, 1e-3, 21);
+    for run in &mut data.runs {
+        run.dt = 0.05;
+    }
+    let training = Dataset {
+        runs: data.runs[..9].to_vec(),
+    };
+    let validation = Dataset {
+        runs: data.runs[9..].to_vec(),
+    };
+    let strided = ModelSpec {
+        stride: 2,
+        ..spec()
+    };
+    let candidates = [Stability::Unconstrained, Stability::ConstrainedLeastSquares];
+    let fine = select_stability(&training, &validation, &strided, &candidates, 10)
+        .expect("held-out runs at the data's rate");
+    let every_other = koopman_edmd::resample_dataset(&validation, 2).expect("resampled");
+    assert!((every_other.runs[0].dt - 0.1).abs() < 1e-12);
+    let coarse = select_stability(&training, &every_other, &strided, &candidates, 10)
+        .expect("held-out runs at the model's rate");
+    assert_eq!(fine.spec.stability, coarse.spec.stability);
+    for (fine, coarse) in fine.scores.iter().zip(&coarse.scores) {
+        assert!(fine.skill.is_finite());
+        assert_eq!(
+            fine.skill.to_bits(),
+            coarse.skill.to_bits(),
+            "{fine:?} {coarse:?}"
+        );
+    }
+}
+
+#[test]
 fn an_unstable_fit_is_not_chosen_even_where_it_predicts_best() {
     // Data of an unstable system (rho 1.05): the least squares recovers it and predicts the
     // held-out runs best, but only a stable option may be chosen.

@@ -407,17 +407,17 @@ fn bad_measurements_are_typed_errors_and_leave_the_loop_as_it_was() {
         controller.step(&infinite_speed),
         Err(TrackingError::NonFiniteMeasurement { what: "speed", .. })
     ));
+    // A negative speed (odometry's noise at rest) is taken: it seeds a history at rest.
     let reversing = Measurement {
-        speed: Some(-100.0),
+        speed: Some(-0.0003),
         ..at(0.2)
     };
-    match controller.step(&reversing) {
-        Err(error @ TrackingError::NegativeSpeed { speed }) => {
-            assert_eq!(speed, -100.0);
-            assert!(error.to_string().contains("negative"), "{error}");
-        }
-        other => panic!("{other:?}"),
-    }
+    let mut fresh = live(&scenario, "mpc");
+    let started = fresh.step(&reversing).expect("a negative speed is taken");
+    assert!(
+        started.command.v >= 0.0 && started.command.v.is_finite(),
+        "{started:?}"
+    );
     assert!(matches!(
         controller.step(&at(f64::NAN)),
         Err(TrackingError::NonFiniteMeasurement {
@@ -731,7 +731,7 @@ fn a_reference_speed_outside_the_models_training_speeds_is_warned_of() {
     assert_eq!(outside.model_warnings().len(), 1);
     let warning = &outside.model_warnings()[0];
     assert!(warning.contains("1.5 m/s"), "{warning}");
-    assert!(warning.contains("4.00 to 6.00 m/s"), "{warning}");
+    assert!(warning.contains("4.0005 to 6.0000 m/s"), "{warning}");
     // A model file written before the ranges were recorded warns of nothing.
     let mut older: serde_json::Value =
         serde_json::from_str(&model.to_json().expect("json")).expect("json");

@@ -54,6 +54,8 @@ fn the_pose_file_gives_one_command_line_per_pose() {
     assert_eq!(summary.poses, 30);
     assert_eq!(summary.computed, 30);
     assert_eq!((summary.holding, summary.restarts), (0, 0));
+    // The dropped pose is the one instant missed; every stamp is within the tolerance.
+    assert_eq!((summary.missed, summary.late), (1, 0));
 
     // The same controller stepped directly gives the same commands and statuses.
     let mut direct = controller();
