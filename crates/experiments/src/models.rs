@@ -294,6 +294,17 @@ struct HeldOutSplit {
 /// run, and its last quarter is held out as the last quarter of the runs would be.
 const LONE_RUN_PARTS: usize = 4;
 
+/// `data` itself, or its lone run cut into [`LONE_RUN_PARTS`] runs when it has one run long
+/// enough, so that a held-out split has a part to hold out.
+fn parted_lone_run(data: &Dataset) -> std::borrow::Cow<'_, Dataset> {
+    match data.runs.as_slice() {
+        [run] if run.inputs.len() >= LONE_RUN_PARTS => std::borrow::Cow::Owned(Dataset {
+            runs: cut_run(run, LONE_RUN_PARTS),
+        }),
+        _ => std::borrow::Cow::Borrowed(data),
+    }
+}
+
 /// `run` cut into `parts` consecutive runs of (nearly) equal length, each ending on the
 /// sample the next starts on, so that no transition is lost.
 fn cut_run(run: &tracking::tracking_core::Run, parts: usize) -> Vec<tracking::tracking_core::Run> {
@@ -320,16 +331,7 @@ impl HeldOutSplit {
         setting: &'static str,
     ) -> Result<Self, ExperimentsError> {
         let lone = data.runs.len() == 1;
-        let cut;
-        let data = match data.runs.as_slice() {
-            [run] if run.inputs.len() >= LONE_RUN_PARTS => {
-                cut = Dataset {
-                    runs: cut_run(run, LONE_RUN_PARTS),
-                };
-                &cut
-            }
-            _ => data,
-        };
+        let data = &*parted_lone_run(data);
         let runs = data.runs.len();
         let held_out = validation_runs.unwrap_or_else(|| (runs / 4).max(1));
         if runs < 2 {
@@ -564,16 +566,7 @@ pub fn choose_rate_limit(
     validation_runs: Option<usize>,
 ) -> Result<(ModelSpec, String), ExperimentsError> {
     // A lone run is held out by its last part, as for the other held-out choices.
-    let cut;
-    let data = match data.runs.as_slice() {
-        [run] if run.inputs.len() >= LONE_RUN_PARTS => {
-            cut = Dataset {
-                runs: cut_run(run, LONE_RUN_PARTS),
-            };
-            &cut
-        }
-        _ => data,
-    };
+    let data = &*parted_lone_run(data);
     let selection = RateSelection {
         input,
         candidates,
