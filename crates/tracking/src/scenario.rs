@@ -620,7 +620,16 @@ pub fn read_path_points(path: &Path) -> Result<Vec<[f64; 2]>, TrackingError> {
                 ))),
             }
         };
-        points.push([value(x_column, "x")?, value(y_column, "y")?]);
+        let point = [value(x_column, "x")?, value(y_column, "y")?];
+        // Named here by its line: the spline refuses it too, but by its index from 0.
+        if points.last() == Some(&point) {
+            return Err(invalid(format!(
+                "line {line}: the point ({}, {}) repeats the line before's: consecutive points \
+                 must differ",
+                point[0], point[1]
+            )));
+        }
+        points.push(point);
     }
     if points.len() < 2 {
         return Err(invalid(format!(
@@ -641,24 +650,63 @@ pub fn reference_speed(reference: &ReferenceConfig) -> f64 {
     }
 }
 
-/// What `scenario` asks of `model` beyond the data it was fitted on: a reference speed outside
-/// the training commands' speeds, where the model's predictions extrapolate (a model of
-/// another robot, or of the same one at other speeds). Empty when inside, and for a model file
-/// that does not record its training commands.
+/// What `scenario` asks of `model` beyond the data it was fitted on: a reference speed, or a
+/// reference steering (the path's feedforward, sampled at the control step over the run),
+/// outside the training commands' range, where the model's predictions extrapolate (a model
+/// of another robot, of the same one at other speeds, or a path tighter than its data's
+/// turns). Empty when inside, and for a model file that does not record its training
+/// commands.
 pub fn model_warnings(scenario: &Scenario, model: &koopman_edmd::KoopmanModel) -> Vec<String> {
-    let speed = reference_speed(&scenario.reference);
-    match model.training().command_ranges.first() {
-        Some(&[low, high])
-            if tracking_core::Model::input_dim(model) == 2 && !(low..=high).contains(&speed) =>
-        {
-            vec![format!(
-                "the reference speed {speed} m/s lies outside the speeds the model was fitted \
-                 on ({low:.4} to {high:.4} m/s): its predictions there extrapolate; fit it on \
-                 data that covers this speed"
-            )]
-        }
-        _ => Vec::new(),
+    let ranges = &model.training().command_ranges;
+    if tracking_core::Model::input_dim(model) != 2 || ranges.len() != 2 {
+        return Vec::new();
     }
+    let Ok(reference) = scenario.reference.build(scenario.plant.preset.wheelbase()) else {
+        return Vec::new();
+    };
+    // The reference's commands over the run: the speed and the steering its path needs.
+    let (mut speed, mut steering) = (
+        [f64::INFINITY, f64::NEG_INFINITY],
+        [f64::INFINITY, f64::NEG_INFINITY],
+    );
+    for k in 0..=scenario.steps() {
+        let command = reference.sample(k as f64 * scenario.run.control_dt).command;
+        speed = [speed[0].min(command.v), speed[1].max(command.v)];
+        steering = [
+            steering[0].min(command.delta),
+            steering[1].max(command.delta),
+        ];
+    }
+    // Outside by more than a hundredth of the range's width: a reference at the edge of the
+    // data (4 m/s on data of 4.0005 to 6 m/s) is not an extrapolation worth a warning.
+    let outside = |[from, to]: [f64; 2], [low, high]: [f64; 2]| {
+        let margin = 0.01 * (high - low);
+        from < low - margin || to > high + margin
+    };
+    let mut warnings = Vec::new();
+    let [low, high] = ranges[0];
+    if outside(speed, ranges[0]) {
+        let said = if speed[0] == speed[1] {
+            format!("{} m/s", speed[0])
+        } else {
+            format!("{:.4} to {:.4} m/s", speed[0], speed[1])
+        };
+        warnings.push(format!(
+            "the reference speed {said} lies outside the speeds the model was fitted on \
+             ({low:.4} to {high:.4} m/s): its predictions there extrapolate; fit it on data \
+             that covers this speed"
+        ));
+    }
+    let [low, high] = ranges[1];
+    if outside(steering, ranges[1]) {
+        warnings.push(format!(
+            "the path needs steering of {:.4} to {:.4} rad, outside the steering the model was \
+             fitted on ({low:.4} to {high:.4} rad): its predictions there extrapolate; fit it \
+             on data with turns this tight",
+            steering[0], steering[1]
+        ));
+    }
+    warnings
 }
 
 #[cfg(test)]
@@ -692,6 +740,16 @@ mod tests {
             read_path_points(&missing_column),
             Err(TrackingError::Scenario { .. })
         ));
+        let repeated = temp_file("repeated.csv", "x,y\n0,0\n1,1\n1,1\n2,0\n");
+        match read_path_points(&repeated) {
+            Err(TrackingError::Scenario { reason }) => {
+                assert!(
+                    reason.contains("line 4") && reason.contains("repeats"),
+                    "{reason}"
+                )
+            }
+            other => panic!("expected a scenario error, got {other:?}"),
+        }
         let one_point = temp_file("one.csv", "x,y\n0,0\n");
         assert!(matches!(
             read_path_points(&one_point),

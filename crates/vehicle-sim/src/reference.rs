@@ -96,7 +96,9 @@ pub enum ReferenceConfig {
     },
     /// A natural cubic spline through `points` (chord-length parametrised).
     Path {
-        /// Points `(x, y)`, m; at least two, consecutive points distinct.
+        /// Points `(x, y)`, m; at least two, consecutive points distinct. May be left out of
+        /// a scenario file whose `reference_file` gives them.
+        #[serde(default)]
         points: Vec<[f64; 2]>,
         /// Speed along the path, m/s.
         #[serde(default = "default_speed")]

@@ -743,4 +743,19 @@ fn a_reference_speed_outside_the_models_training_speeds_is_warned_of() {
     let hunter = Scenario::from_file(&scenario_path("presets/line_hunter.toml")).expect("scenario");
     assert!(tracking::scenario::model_warnings(&hunter, &older).is_empty());
     assert_eq!(tracking::scenario::model_warnings(&hunter, &model).len(), 1);
+    // A circle of 12 m at 5 m/s needs atan(L / 12) = 0.21 rad of steering, beyond the 0.15
+    // rad of the model's data; the 30 m circle's 0.086 rad is within it.
+    let mut tight = circle();
+    let wide_warnings = tracking::scenario::model_warnings(&tight, &model);
+    assert!(wide_warnings.is_empty(), "{wide_warnings:?}");
+    if let tracking::vehicle_sim::ReferenceConfig::Circle { radius, .. } = &mut tight.reference {
+        *radius = 12.0;
+    }
+    let warnings = tracking::scenario::model_warnings(&tight, &model);
+    assert_eq!(warnings.len(), 1, "{warnings:?}");
+    let expected = (tight.plant.preset.wheelbase() / 12.0).atan();
+    assert!(
+        warnings[0].contains(&format!("{expected:.4} to {expected:.4} rad")),
+        "{warnings:?}"
+    );
 }
