@@ -616,16 +616,16 @@ impl LiftedMpc {
         }
         // The index an error names is the sample's (which pose or command of the window, which
         // reference sample), not the component's within it.
-        let at_sample = |what: &'static str, k: usize, values: &[f64]| match values
-            .iter()
-            .position(|v| !v.is_finite())
-        {
-            Some(i) => Err(MpcError::Core(CoreError::NonFinite {
-                what,
-                index: k,
-                value: values[i],
-            })),
-            None => Ok(()),
+        let at_sample = |what: &'static str, k: usize, values: &[f64]| {
+            // The shared check's branch-free pass on the hot path; only its error is renamed.
+            check_finite(what, values).map_err(|error| match error {
+                CoreError::NonFinite { value, .. } => CoreError::NonFinite {
+                    what,
+                    index: k,
+                    value,
+                },
+                other => other,
+            })
         };
         for (k, output) in request.window.outputs.iter().enumerate() {
             at_sample("window output (index: the sample)", k, output)?;
