@@ -16,13 +16,14 @@ pub struct Args {
     /// Input format, `mcap` or `csv` (default: from the file name).
     #[arg(long)]
     format: Option<String>,
-    /// Topic of the pose (nav_msgs/msg/Odometry or geometry_msgs/msg/PoseStamped).
-    #[arg(long, default_value = "/odom")]
-    pose_topic: String,
-    /// Topic of the command (ackermann_msgs/msg/AckermannDriveStamped,
-    /// geometry_msgs/msg/Twist or TwistStamped).
-    #[arg(long, default_value = "/cmd_vel")]
-    command_topic: String,
+    /// A bag's topic of the pose (nav_msgs/msg/Odometry or geometry_msgs/msg/PoseStamped);
+    /// default /odom.
+    #[arg(long)]
+    pose_topic: Option<String>,
+    /// A bag's topic of the command (ackermann_msgs/msg/AckermannDriveStamped,
+    /// geometry_msgs/msg/Twist or TwistStamped); default /cmd_vel.
+    #[arg(long)]
+    command_topic: Option<String>,
     /// What a Twist's angular.z is: `steering` (an angle, rad) or `yaw-rate` (rad/s, turned
     /// into delta = atan(L omega / v) with --wheelbase). Required for a Twist or TwistStamped
     /// command topic (ROS means a yaw rate, some robots send the angle); refused for an
@@ -32,19 +33,20 @@ pub struct Args {
     /// Wheelbase, m (needed for --twist-angular yaw-rate; refused for an Ackermann topic).
     #[arg(long)]
     wheelbase: Option<f64>,
-    /// Below this speed (m/s) a yaw rate gives no steering angle and the previous one is held.
-    #[arg(long, default_value_t = 0.05)]
-    min_speed: f64,
+    /// Below this speed (m/s) a bag's yaw rate gives no steering angle and the previous one is
+    /// held; default 0.05.
+    #[arg(long)]
+    min_speed: Option<f64>,
     /// Grid step of the data set, s.
     #[arg(long, default_value_t = 0.1)]
     dt: f64,
     /// A gap longer than this many grid steps splits the recording into runs.
     #[arg(long, default_value_t = 5)]
     max_gap_steps: usize,
-    /// CSV column mapping, `key=column` pairs for t, x, y, yaw, v, delta
+    /// A CSV's column mapping, `key=column` pairs for t, x, y, yaw, v, delta
     /// (`t=stamp,x=pos_x,...`); a key not named reads the column of its own name.
-    #[arg(long, default_value = "")]
-    columns: String,
+    #[arg(long)]
+    columns: Option<String>,
     /// Output data-set CSV.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -69,6 +71,15 @@ fn write_fixtures() -> anyhow::Result<()> {
 /// Runs the command.
 pub fn run(args: Args) -> anyhow::Result<()> {
     if args.write_fixtures {
+        // It reads no recording and writes no data set: a file named with it would be
+        // ignored in silence.
+        if let Some(path) = args.input.as_deref().or(args.out.as_deref()) {
+            anyhow::bail!(
+                "--write-fixtures regenerates fixtures/recordings/ and takes no recording or \
+                 --out ({} given)",
+                path.display()
+            );
+        }
         return write_fixtures();
     }
     let input = args

@@ -95,26 +95,48 @@ pub fn mcap_file(input: &Path) -> Result<PathBuf, ExperimentsError> {
     })
 }
 
+/// A bag's pose topic when none is given.
+pub const DEFAULT_POSE_TOPIC: &str = "/odom";
+/// A bag's command topic when none is given.
+pub const DEFAULT_COMMAND_TOPIC: &str = "/cmd_vel";
+/// A bag's [`RecordingImport::min_speed`] when none is given, m/s.
+pub const DEFAULT_MIN_SPEED: f64 = 0.05;
+
 /// How a recording file is read, as the command's options give it: the bag's topics and
-/// command reading, or the CSV's columns, and the grid both are resampled onto.
+/// command reading, or the CSV's columns, and the grid both are resampled onto. `None` is an
+/// option not given: a bag's options given for a CSV, or a CSV's for a bag, are refused rather
+/// than ignored.
 #[derive(Debug, Clone)]
 pub struct RecordingImport {
-    /// Topic of the pose.
-    pub pose_topic: String,
-    /// Topic of the command.
-    pub command_topic: String,
+    /// Topic of the pose (a bag's; default [`DEFAULT_POSE_TOPIC`]).
+    pub pose_topic: Option<String>,
+    /// Topic of the command (a bag's; default [`DEFAULT_COMMAND_TOPIC`]).
+    pub command_topic: Option<String>,
     /// What a Twist's `angular.z` is, `steering` or `yaw-rate` ([`parse_twist_angular`]):
     /// required for a Twist or TwistStamped command topic (ROS means a yaw rate, some robots
     /// send the angle), refused for an Ackermann one (`None`: not given).
     pub twist_angular: Option<String>,
     /// Wheelbase, m (needed for a yaw rate).
     pub wheelbase: Option<f64>,
-    /// Below this speed (m/s) a yaw rate gives no steering angle.
-    pub min_speed: f64,
-    /// CSV column mapping, `key=column` pairs ([`ColumnMapping::parse`]).
-    pub columns: String,
+    /// Below this speed (m/s) a yaw rate gives no steering angle (a bag's; default
+    /// [`DEFAULT_MIN_SPEED`]).
+    pub min_speed: Option<f64>,
+    /// CSV column mapping, `key=column` pairs ([`ColumnMapping::parse`]; a CSV's; default: every
+    /// key reads the column of its own name).
+    pub columns: Option<String>,
     /// The grid both formats are resampled onto.
     pub resample: ResampleConfig,
+}
+
+/// The error for `options` given for a recording they do not apply to.
+fn not_for(options: &str, recording: &str, what: &str) -> ExperimentsError {
+    ExperimentsError::from(tracking::tracking_core::CoreError::InvalidData {
+        what: "import options",
+        reason: format!(
+            "{options} {verb} not apply to {recording} ({what}); drop {options}",
+            verb = if options.contains(", ") { "do" } else { "does" }
+        ),
+    })
 }
 
 /// Imports the recording at `input` in `format` (a rosbag2 folder: its one `.mcap` file).
@@ -137,6 +159,14 @@ pub fn import_recording(
     };
     match format {
         RecordingFormat::Mcap => {
+            if settings.columns.is_some() {
+                return Err(not_for(
+                    "--columns",
+                    "an MCAP bag",
+                    "a CSV's column mapping; a bag's messages are read by --pose-topic and \
+                     --command-topic",
+                ));
+            }
             let path = mcap_file(input)?;
             let bytes = std::fs::read(&path).map_err(cannot_read(&path))?;
             let stated = settings
@@ -145,12 +175,18 @@ pub fn import_recording(
                 .map(parse_twist_angular)
                 .transpose()?;
             let config = BagImportConfig {
-                pose_topic: settings.pose_topic.clone(),
-                command_topic: settings.command_topic.clone(),
+                pose_topic: settings
+                    .pose_topic
+                    .clone()
+                    .unwrap_or_else(|| DEFAULT_POSE_TOPIC.to_owned()),
+                command_topic: settings
+                    .command_topic
+                    .clone()
+                    .unwrap_or_else(|| DEFAULT_COMMAND_TOPIC.to_owned()),
                 // Not stated, it is read only for a Twist, which the check below refuses.
                 twist_angular: stated.unwrap_or_default(),
                 wheelbase: settings.wheelbase,
-                min_speed: settings.min_speed,
+                min_speed: settings.min_speed.unwrap_or(DEFAULT_MIN_SPEED),
                 resample: settings.resample,
             };
             let import = import_mcap(&bytes, &config).step(|| path.display().to_string())?;
@@ -160,29 +196,31 @@ pub fn import_recording(
             Ok(import)
         }
         RecordingFormat::Csv => {
-            // A CSV's delta column is read as the steering angle: an option saying otherwise
-            // would be ignored in silence, the misreading the bag's check refuses.
-            let given = match (
-                settings.twist_angular.is_some(),
-                settings.wheelbase.is_some(),
-            ) {
-                (false, false) => None,
-                (true, false) => Some("--twist-angular"),
-                (false, true) => Some("--wheelbase"),
-                (true, true) => Some("--twist-angular and --wheelbase"),
-            };
-            if let Some(options) = given {
-                return Err(ExperimentsError::from(
-                    tracking::tracking_core::CoreError::InvalidData {
-                        what: "CSV import",
-                        reason: format!(
-                            "{options} apply to a bag's Twist command topic; a CSV's delta \
-                             column is read as the steering angle, rad (drop {options})"
-                        ),
-                    },
+            // A CSV's delta column is read as the steering angle and its columns by name: a
+            // bag's option would be ignored in silence (the misreading the bag's check
+            // refuses).
+            let bag_options = [
+                ("--pose-topic", settings.pose_topic.is_some()),
+                ("--command-topic", settings.command_topic.is_some()),
+                ("--twist-angular", settings.twist_angular.is_some()),
+                ("--wheelbase", settings.wheelbase.is_some()),
+                ("--min-speed", settings.min_speed.is_some()),
+            ];
+            let given: Vec<&str> = bag_options
+                .iter()
+                .filter(|(_, given)| *given)
+                .map(|(name, _)| *name)
+                .collect();
+            if !given.is_empty() {
+                let options = given.join(", ");
+                return Err(not_for(
+                    &options,
+                    "a CSV",
+                    "a bag's options: a CSV's columns are named by --columns and its delta \
+                     column is read as the steering angle, rad",
                 ));
             }
-            let mapping = ColumnMapping::parse(&settings.columns)?;
+            let mapping = ColumnMapping::parse(settings.columns.as_deref().unwrap_or(""))?;
             let file = std::fs::File::open(input).map_err(cannot_read(input))?;
             import_csv(std::io::BufReader::new(file), &mapping, &settings.resample)
                 .step(|| input.display().to_string())

@@ -311,7 +311,7 @@ fn a_csv_in_milliseconds_with_a_comment_line_or_a_nan_is_named() {
 }
 
 #[test]
-fn a_csv_refuses_the_options_of_a_bags_twist() {
+fn a_csv_refuses_a_bags_options_and_a_bag_a_csvs() {
     let dir = scratch("csv-twist");
     let out = dir.join("data.csv");
     let csv = recording("circle_logger.csv");
@@ -319,9 +319,16 @@ fn a_csv_refuses_the_options_of_a_bags_twist() {
     for (options, mention) in [
         (
             &["--twist-angular", "yaw-rate"][..],
-            "--twist-angular apply",
+            "--twist-angular does not apply to a CSV",
         ),
-        (&["--wheelbase", "2.5"][..], "--wheelbase apply"),
+        (&["--wheelbase", "2.5"][..], "--wheelbase does not apply"),
+        (&["--command-topic", "/cmd"][..], "--command-topic does not"),
+        (&["--pose-topic", "/odom"][..], "--pose-topic does not"),
+        (&["--min-speed", "0.1"][..], "--min-speed does not"),
+        (
+            &["--pose-topic", "/odom", "--wheelbase", "2.5"][..],
+            "--pose-topic, --wheelbase do not apply",
+        ),
     ] {
         let mut args = vec![
             csv.to_str().unwrap(),
@@ -334,4 +341,21 @@ fn a_csv_refuses_the_options_of_a_bags_twist() {
         import_fails(&args, mention);
         assert!(!out.exists(), "{options:?} left {}", out.display());
     }
+    let bag = recording("circle_odometry_ackermann.mcap");
+    import_fails(
+        &[
+            bag.to_str().unwrap(),
+            "--columns",
+            columns,
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        "--columns does not apply to an MCAP bag",
+    );
+    assert!(!out.exists());
+    import_fails(
+        &["--write-fixtures", "--out", out.to_str().unwrap()],
+        "--write-fixtures regenerates fixtures/recordings/ and takes no recording or --out",
+    );
+    assert!(!out.exists());
 }
