@@ -61,3 +61,8 @@ pub use threshold::{
     DEFAULT_FALSE_ALARM, ErrorGrowth, ThresholdRule, TriggerThreshold, fit_error_growth,
     prediction_error_curves,
 };
+
+/// The README's examples, compiled and run as doctests so that they stay true to the API.
+#[doc = include_str!("../README.md")]
+#[cfg(doctest)]
+pub struct ReadmeDoctests;

@@ -24,3 +24,8 @@ pub mod summary;
 pub mod sweep;
 
 pub use error::{ExperimentsError, StepContext};
+
+/// The README's examples, compiled and run as doctests so that they stay true to the API.
+#[doc = include_str!("../README.md")]
+#[cfg(doctest)]
+pub struct ReadmeDoctests;

@@ -64,3 +64,8 @@ pub use stability::{
     constrained_optimum_clusters, constrained_state_matrix, constraint_generation,
     gain_constrained_least_squares, partial_schur, stable_projection,
 };
+
+/// The README's examples, compiled and run as doctests so that they stay true to the API.
+#[doc = include_str!("../README.md")]
+#[cfg(doctest)]
+pub struct ReadmeDoctests;

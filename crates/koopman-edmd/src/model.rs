@@ -61,8 +61,9 @@ pub struct TrainingMetadata {
     /// held for this long guarantees.
     #[serde(default)]
     pub rate_limit_warmup: usize,
-    /// What `stability = "constrained"` did (`None` for an unconstrained fit): the spectral
-    /// radius and the one-step residual before and after. Optional in the file's JSON
+    /// What the stability constraint did (any `stability` option but `unconstrained`; `None`
+    /// for an unconstrained fit): the spectral radius and the one-step residual before and
+    /// after. Optional in the file's JSON
     /// description, so the format stays version 3.
     #[serde(default)]
     pub stability: Option<StabilityReport>,

@@ -65,3 +65,8 @@ pub use filter::{
     MeasurementNoise,
 };
 pub use model::{DisturbanceModel, LiftedSystem};
+
+/// The README's examples, compiled and run as doctests so that they stay true to the API.
+#[doc = include_str!("../README.md")]
+#[cfg(doctest)]
+pub struct ReadmeDoctests;

@@ -1,6 +1,7 @@
 //! The error type of the crate: bad configurations, requests and models, and solver failures.
 
-use tracking_core::CoreError;
+use std::sync::Arc;
+use tracking_core::{CoreError, DynError};
 
 /// The workspace's one finiteness check, re-exported for the crate's modules.
 pub(crate) use tracking_core::check_finite;
@@ -48,9 +49,9 @@ pub enum MpcError {
         /// Samples given.
         got: usize,
     },
-    /// The model failed to lift the window.
+    /// The model failed to lift the window; [`LiftFailure::error`] is the model's own error.
     #[error("lifting failed: {0}")]
-    Lift(String),
+    Lift(LiftFailure),
     /// clarabel refused the problem data at setup or update.
     #[error("solver setup failed: {0}")]
     SolverSetup(String),
@@ -90,4 +91,37 @@ pub enum MpcError {
     /// A shape, finiteness or range check failed (wrong lengths, NaN/inf, a bad scalar).
     #[error(transparent)]
     Core(#[from] CoreError),
+}
+
+/// The error a model's [`tracking_core::LiftedModel::lift_into`] returned, shared so that
+/// [`MpcError`] stays `Clone`: [`Self::error`] hands it out for a downcast to the model crate's
+/// own error type.
+#[derive(Debug, Clone)]
+pub struct LiftFailure(Arc<dyn std::error::Error + Send + Sync>);
+
+impl LiftFailure {
+    /// The model's error.
+    pub fn error(&self) -> &(dyn std::error::Error + Send + Sync + 'static) {
+        &*self.0
+    }
+}
+
+impl From<DynError> for LiftFailure {
+    fn from(error: DynError) -> Self {
+        Self(Arc::from(error))
+    }
+}
+
+impl std::fmt::Display for LiftFailure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        self.0.fmt(f)
+    }
+}
+
+/// Two failures are equal when they are the same error or say the same thing (the model's
+/// error types need not be comparable).
+impl PartialEq for LiftFailure {
+    fn eq(&self, other: &Self) -> bool {
+        Arc::ptr_eq(&self.0, &other.0) || self.0.to_string() == other.0.to_string()
+    }
 }

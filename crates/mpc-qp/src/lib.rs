@@ -31,10 +31,15 @@ pub use config::{
     SolverSettings, Weight,
 };
 pub use controller::{PeriodicMpc, periodic_mpc};
-pub use error::MpcError;
+pub use error::{LiftFailure, MpcError};
 pub use planner::{LiftedMpc, SolveRecord, SolveRecorder};
 pub use prediction::Prediction;
 pub use qp::{
     ActiveConstraint, ActiveSet, CondensedQp, ConstraintLayout, OwnedQpParameters, QpInput,
     QpParameters, QpSolution, SolvePath, StepRow, TerminalSet,
 };
+
+/// The README's examples, compiled and run as doctests so that they stay true to the API.
+#[doc = include_str!("../README.md")]
+#[cfg(doctest)]
+pub struct ReadmeDoctests;

@@ -679,7 +679,7 @@ impl LiftedMpc {
                 None => {
                     self.model
                         .lift_into(request.window, &mut prepared.lifted)
-                        .map_err(|error| MpcError::Lift(error.to_string()))?;
+                        .map_err(|error| MpcError::Lift(error.into()))?;
                     (&prepared.lifted, &[][..], None)
                 }
             };

@@ -55,3 +55,8 @@ pub use noise_band::{NoiseBand, NoiseSource, ResidualSpread, pose_std_devs};
 pub use observer::{RbfDisturbanceObserver, RbfObserver, RbfObserverConfig, UpdateLaw};
 pub use rbf::{RbfCentres, RbfLayer, RbfWidths};
 pub use residual::{one_step_prediction, one_step_residual};
+
+/// The README's examples, compiled and run as doctests so that they stay true to the API.
+#[doc = include_str!("../README.md")]
+#[cfg(doctest)]
+pub struct ReadmeDoctests;

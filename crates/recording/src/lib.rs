@@ -40,3 +40,8 @@ pub use resample::{
     Gap, ResampleConfig, ResampleSummary, RunSpan, StreamStats, TimedCommand, TimedPose, resample,
 };
 pub use writer::{BagCompression, BagWriter};
+
+/// The README's examples, compiled and run as doctests so that they stay true to the API.
+#[doc = include_str!("../README.md")]
+#[cfg(doctest)]
+pub struct ReadmeDoctests;

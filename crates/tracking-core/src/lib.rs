@@ -52,3 +52,8 @@ pub use traits::{
     Plan, PlanRequest, PlanStatus, Planner, Plant, PlantStep, ReferenceSample, SharedError,
     SolveFailure, SolveInfo, SolveMethod, SolveReason, StateEstimate, saturated_local_law,
 };
+
+/// The README's examples, compiled and run as doctests so that they stay true to the API.
+#[doc = include_str!("../README.md")]
+#[cfg(doctest)]
+pub struct ReadmeDoctests;

@@ -35,3 +35,8 @@ pub use live::{
     LiveConfig, LiveController, LiveOutput, LiveReference, LiveStatus, Measurement, RestartCause,
 };
 pub use scenario::Scenario;
+
+/// The README's examples, compiled and run as doctests so that they stay true to the API.
+#[doc = include_str!("../README.md")]
+#[cfg(doctest)]
+pub struct ReadmeDoctests;

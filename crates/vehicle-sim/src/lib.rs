@@ -63,3 +63,8 @@ pub use vehicle::{
     ActuatedSingleTrack, ActuatorLags, ActuatorLayer, DataRanges, LaggedBicycle, Preset, Profile,
     Vehicle,
 };
+
+/// The README's examples, compiled and run as doctests so that they stay true to the API.
+#[doc = include_str!("../README.md")]
+#[cfg(doctest)]
+pub struct ReadmeDoctests;

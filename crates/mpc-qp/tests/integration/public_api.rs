@@ -1384,3 +1384,92 @@ fn public_types_are_send() {
     send_sync::<MpcError>();
     send_sync::<MpcConfig>();
 }
+
+/// The error of [`LiftRefusing`]'s lift, a type of its own as a model crate's would be.
+#[derive(Debug, PartialEq)]
+struct WindowRefused {
+    samples: usize,
+}
+
+impl std::fmt::Display for WindowRefused {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "window of {} samples refused", self.samples)
+    }
+}
+
+impl std::error::Error for WindowRefused {}
+
+/// A model whose lift always fails (its matrices are the kinematic line model's).
+struct LiftRefusing(MatrixModel);
+
+impl tracking_core::Model for LiftRefusing {
+    fn sample_time(&self) -> f64 {
+        self.0.sample_time()
+    }
+    fn output_dim(&self) -> usize {
+        self.0.output_dim()
+    }
+    fn input_dim(&self) -> usize {
+        self.0.input_dim()
+    }
+    fn history(&self) -> usize {
+        self.0.history()
+    }
+    fn predict(
+        &self,
+        window: Window<'_>,
+        future_inputs: &[Vec<f64>],
+    ) -> Result<Vec<Vec<f64>>, DynError> {
+        self.0.predict(window, future_inputs)
+    }
+}
+
+impl tracking_core::LiftedModel for LiftRefusing {
+    fn a(&self) -> faer::MatRef<'_, f64> {
+        self.0.a()
+    }
+    fn b(&self) -> faer::MatRef<'_, f64> {
+        self.0.b()
+    }
+    fn c(&self) -> faer::MatRef<'_, f64> {
+        self.0.c()
+    }
+    fn input_transform(&self) -> InputTransform {
+        self.0.input_transform()
+    }
+    fn lift(&self, window: Window<'_>) -> Result<tracking_core::LiftedState, DynError> {
+        Err(Box::new(WindowRefused {
+            samples: window.outputs.len(),
+        }))
+    }
+}
+
+#[test]
+fn a_failed_lift_carries_the_models_own_error() {
+    let model = LiftRefusing(kinematic_linearisation(5.0, 2.6, 0.1, Lifting::WorldPose));
+    let mut planner = LiftedMpc::new(Arc::new(model), MpcConfig::default()).expect("valid");
+    let reference = line_reference(0.0, 21, 5.0, 0.1);
+    let outputs = vec![vec![0.0, 0.0, 0.0]];
+    let error = planner
+        .plan(&request(
+            &outputs,
+            &reference,
+            10,
+            Command::new(5.0, 0.0),
+            None,
+        ))
+        .expect_err("the lift fails");
+    let MpcError::Lift(failure) = downcast(&error) else {
+        panic!("not a lift failure: {error}");
+    };
+    assert_eq!(
+        failure.error().downcast_ref::<WindowRefused>(),
+        Some(&WindowRefused { samples: 1 })
+    );
+    assert_eq!(
+        error.to_string(),
+        "lifting failed: window of 1 samples refused"
+    );
+    // Equal to itself, and to a failure that says the same (the shared error relies on it).
+    assert_eq!(failure, &failure.clone());
+}
