@@ -894,6 +894,11 @@ pub fn literal_rows(config: &tracking::scenario::ControllerConfig) -> Vec<Litera
             match config.mpc.between_solves {
                 tracking::mpc_qp::BetweenSolvesMode::OpenLoop => "the stored plan's".to_owned(),
                 tracking::mpc_qp::BetweenSolvesMode::Feedback => {
+                    "the stored plan's, corrected by the first-move feedback gain where no input \
+                     or rate bound of the plan is active"
+                        .to_owned()
+                }
+                tracking::mpc_qp::BetweenSolvesMode::FeedbackAlways => {
                     "the stored plan's, corrected by the first-move feedback gain".to_owned()
                 }
             },

@@ -303,8 +303,8 @@ fn positive_finite(name: &'static str, value: f64) -> Result<(), MpcError> {
 
 /// What the planner does at the steps between two solves, when the controller applies its
 /// stored plan (APET-MPC; periodic MPC solves at every step and never gets there). In a
-/// scenario file: `[controller.mpc] between_solves = "feedback"` or `"open_loop"`; another
-/// value is refused with [`MpcError::UnknownSetting`] naming the key.
+/// scenario file: `[controller.mpc] between_solves = "feedback"`, `"feedback_always"` or
+/// `"open_loop"`; another value is refused with [`MpcError::UnknownSetting`] naming the key.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(try_from = "String", into = "String")]
 pub enum BetweenSolvesMode {
@@ -312,22 +312,28 @@ pub enum BetweenSolvesMode {
     OpenLoop,
     /// The stored command corrected by the first-move gain of the plan's own unconstrained
     /// problem on the deviation of the current lifted state from the plan's prediction (see
-    /// [`crate::LiftedMpc`]).
+    /// [`crate::LiftedMpc`]), at the steps where that gain is the plan's own law: while no
+    /// input or rate row of the plan is active from that step on. Where one is, the stored
+    /// command is applied as it is: the unconstrained gain would steer as if the saturated
+    /// moves could still follow.
     #[default]
     Feedback,
+    /// [`Self::Feedback`]'s correction at every step between solves, active rows or not.
+    FeedbackAlways,
 }
 
 impl BetweenSolvesMode {
     /// The setting's key in a scenario file's `[controller.mpc]` table.
     pub const KEY: &'static str = "between_solves";
     /// The values accepted, quoted, as the error lists them.
-    const EXPECTED: &'static str = "\"feedback\", \"open_loop\"";
+    const EXPECTED: &'static str = "\"feedback\", \"feedback_always\", \"open_loop\"";
 
     /// The value's name in a scenario file.
     pub fn name(self) -> &'static str {
         match self {
             Self::OpenLoop => "open_loop",
             Self::Feedback => "feedback",
+            Self::FeedbackAlways => "feedback_always",
         }
     }
 }
@@ -336,11 +342,13 @@ impl std::str::FromStr for BetweenSolvesMode {
     type Err = MpcError;
 
     /// # Errors
-    /// [`MpcError::UnknownSetting`] for a name other than `feedback` and `open_loop`.
+    /// [`MpcError::UnknownSetting`] for a name other than `feedback`, `feedback_always` and
+    /// `open_loop`.
     fn from_str(text: &str) -> Result<Self, MpcError> {
         match text {
             "open_loop" => Ok(Self::OpenLoop),
             "feedback" => Ok(Self::Feedback),
+            "feedback_always" => Ok(Self::FeedbackAlways),
             other => Err(MpcError::UnknownSetting {
                 key: Self::KEY,
                 value: other.to_owned(),

@@ -19,6 +19,12 @@
 //! the current state, for any reference, while no constraint is active; the gain of the full
 //! horizon `N` would not be, because `u*(i)` is not the first move of a horizon-`N` problem.
 //!
+//! That holds while no constraint of the remaining problem is active. Where the plan has an
+//! active input or rate row at step `i` or later, the unconstrained gain would steer as if
+//! the moves held at their bounds could still follow (from a start far off the path it made
+//! the event-triggered controllers diverge), so the stored command is applied as it was
+//! solved; [`crate::BetweenSolvesMode::FeedbackAlways`] corrects there too.
+//!
 //! The disturbance part `D` of the free response (`i d`, a state estimate's offsets) enters
 //! the minimiser affinely as well: the correction adds `dU_0/dD (D_now - D_plan)`, the fresh
 //! solve's disturbance part against the plan's for the remaining steps, so that a drift the
@@ -69,12 +75,17 @@ struct SolvedPlan {
     /// `z*_index`, the plan's predicted lifted state at step `index`.
     nominal: Vec<f64>,
     index: usize,
+    /// The last step of the plan with an active input or rate row (`None`: none).
+    constrained_through: Option<usize>,
 }
 
 /// The feedback between solves of a [`crate::LiftedMpc`]: gains per horizon, the frozen model
 /// it advances the plan's state with, and the last plan. Allocates nothing per step.
 pub(crate) struct PlanFeedback {
     n_lift: usize,
+    /// Whether the correction is made where the plan has active rows too
+    /// ([`crate::BetweenSolvesMode::FeedbackAlways`]).
+    always: bool,
     /// Gain of horizon `n` at `n - 1`.
     gains: Vec<FirstMoveGain>,
     /// `A_eff = A + sum_i u'_nom,i N_i`, row-major `n_lift x n_lift`.
@@ -173,7 +184,8 @@ fn first_move_gain(
 
 impl PlanFeedback {
     /// The feedback for `model` with the planner's prediction (bilinear terms frozen at
-    /// `nominal_input`) and weights; `hessians[n - 1]` is the Hessian of horizon `n`.
+    /// `nominal_input`) and weights; `hessians[n - 1]` is the Hessian of horizon `n`;
+    /// `always`: correct where the plan has active rows too.
     ///
     /// # Errors
     /// [`MpcError::NotPositiveDefinite`] for a Hessian without a Cholesky factor.
@@ -183,6 +195,7 @@ impl PlanFeedback {
         prediction: &Prediction,
         weights: &CheckedWeights,
         hessians: &[MatRef<'_, f64>],
+        always: bool,
     ) -> Result<Self, MpcError> {
         let gains = hessians
             .iter()
@@ -217,6 +230,7 @@ impl PlanFeedback {
         };
         Ok(Self {
             n_lift,
+            always,
             gains,
             state_matrix: row_major(state_matrix.as_ref()),
             input_matrix: row_major(model.b()),
@@ -234,7 +248,8 @@ impl PlanFeedback {
     }
 
     /// Keeps the plan just solved: its frame, start state `initial`, the disturbance part of
-    /// its free response `offsets`, model inputs and commands.
+    /// its free response `offsets`, model inputs and commands, and the last step with an
+    /// active input or rate row.
     pub(crate) fn remember(
         &mut self,
         frame: Option<Pose>,
@@ -242,8 +257,10 @@ impl PlanFeedback {
         offsets: &[f64],
         inputs: &[f64],
         commands: &[Command],
+        constrained_through: Option<usize>,
     ) {
         let plan = &mut self.plan;
+        plan.constrained_through = constrained_through;
         plan.frame = frame;
         plan.offsets.clear();
         plan.offsets.extend_from_slice(offsets);
@@ -336,6 +353,11 @@ impl PlanFeedback {
             || index == 0
             || index >= horizon
             || request.planned != self.plan.commands.as_slice()
+            || (!self.always
+                && self
+                    .plan
+                    .constrained_through
+                    .is_some_and(|step| step >= index))
         {
             return None;
         }

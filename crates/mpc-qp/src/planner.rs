@@ -51,8 +51,10 @@ const N_IN: usize = 2;
 /// predicted lifted state, `K` the first-move gains of the unconstrained problem of the
 /// remaining horizon `N - i`, precomputed per horizon when the planner is built. Without
 /// active constraints that is the first move of a fresh solve of the plan's remaining
-/// problem from the current state (module `feedback` gives the reasons). A model that lifts
-/// in a pose frame but has no frame map gets no feedback.
+/// problem from the current state (module `feedback` gives the reasons); where the plan has
+/// an active input or rate row at step `i` or later, the stored command is applied as it is
+/// ([`BetweenSolvesMode::FeedbackAlways`] corrects there too). A model that lifts in a pose
+/// frame but has no frame map gets no feedback.
 ///
 /// A request with a [`tracking_core::StateEstimate`] is planned from the estimated lifted
 /// state and pose instead of the lift of the window, with the estimate's disturbance
@@ -305,7 +307,7 @@ impl LiftedMpc {
             constraints: Vec::with_capacity(rows),
             horizon: 0,
         });
-        if planner.config.between_solves == BetweenSolvesMode::Feedback {
+        if planner.config.between_solves != BetweenSolvesMode::OpenLoop {
             let hessians: Vec<_> = planner
                 .problems
                 .iter()
@@ -318,6 +320,7 @@ impl LiftedMpc {
                 &planner.prediction,
                 &planner.weights,
                 &hessians,
+                planner.config.between_solves == BetweenSolvesMode::FeedbackAlways,
             )?);
         }
         Ok(planner)
@@ -501,6 +504,9 @@ impl LiftedMpc {
         }
         let active = stored.get_or_insert_with(ActiveSet::default);
         problem.active_set_into(active);
+        // The last step with an active row: up to it the unconstrained gain is not the plan's
+        // own law.
+        let constrained_through = active.constraints.iter().map(|c| c.step).max();
         self.stopped_active = stopped;
         self.stored_active = stored;
         self.shifted_active = shifted;
@@ -512,6 +518,7 @@ impl LiftedMpc {
                 &prepared.offsets,
                 &solution.inputs,
                 &plan.commands,
+                constrained_through,
             );
         }
         self.solution = solution;

@@ -76,7 +76,7 @@ impl Default for RunSpec {
 
 /// Controller parameters: the configuration types of the controller crates, each under its
 /// own table with the paper's names (`[controller.mpc]`: Q, R, P, lambda, N0, S,
-/// between_solves = "feedback" or "open_loop", and disturbance_response = "ramp" or "lifted";
+/// between_solves = "feedback", "feedback_always" or "open_loop", and disturbance_response = "ramp" or "lifted";
 /// `[controller.trigger]`: sigma, N_min, growth_step, deviation, measurement_noise, and
 /// `[controller.trigger.threshold]`: kind = "chi_square" (false_alarm) or "lipschitz" (L_f,
 /// epsilon_bar); `[controller.compensation]`: mode, damping; `[controller.estimator]`:
@@ -791,6 +791,14 @@ mod tests {
                 .mpc
                 .between_solves,
             mpc_qp::BetweenSolvesMode::OpenLoop
+        );
+        assert_eq!(
+            with("feedback_always")
+                .expect("valid")
+                .controller
+                .mpc
+                .between_solves,
+            mpc_qp::BetweenSolvesMode::FeedbackAlways
         );
         match with("closed") {
             Err(TrackingError::Scenario { reason }) => {

@@ -1,7 +1,8 @@
 //! The feedback between solves of `LiftedMpc` against numbers from outside the planner: the
 //! first-move gain of the finite-horizon LQR problem by the Riccati recursion, the first move
-//! of a fresh solve of the plan's remaining problem from a perturbed state, and a closed loop
-//! on the exact model without noise (no correction at all).
+//! of a fresh solve of the plan's remaining problem from a perturbed state, a closed loop on
+//! the exact model without noise (no correction at all), and no correction up to the plan's
+//! last step at an input or rate bound.
 
 use crate::support;
 
@@ -450,5 +451,78 @@ fn a_drift_the_plan_predicted_is_not_corrected_again() {
             (command.delta - first.delta).abs() < 1e-9,
             "delta at {index}"
         );
+    }
+}
+
+/// The plan's steps whose steering rate row holds with equality (`|delta_s - delta_(s-1)|` at
+/// the bound, step 0 against the previous command), read from the plan's commands.
+fn steps_at_the_rate_bound(plan: &Plan, previous: Command, bound: f64) -> Vec<usize> {
+    (0..plan.commands.len())
+        .filter(|&s| {
+            let before = if s == 0 {
+                previous.delta
+            } else {
+                plan.commands[s - 1].delta
+            };
+            ((plan.commands[s].delta - before).abs() - bound).abs() < 1e-9
+        })
+        .collect()
+}
+
+#[test]
+fn where_the_plan_has_an_active_bound_from_that_step_on_the_stored_command_stands() {
+    // 0.3 m off the path with a tight steering-rate bound: the plan's first moves turn at the
+    // bound (through step 5), the later ones are free.
+    let model = kinematic(Lifting::WorldPose);
+    let horizon = 12;
+    let rate = 0.08;
+    let bounded = |mode| MpcConfig {
+        bounds: tracking_core::InputBounds {
+            ddelta_max: Some(rate),
+            ..loose_bounds()
+        },
+        ..config(horizon, mode)
+    };
+    let reference = curved_reference(horizon + 1);
+    let start = Pose::new(0.0, -0.3, 0.0);
+    let previous = Command::new(5.0, 0.0);
+    let mut gated = LiftedMpc::new(
+        Arc::new(model.clone()),
+        bounded(BetweenSolvesMode::Feedback),
+    )
+    .expect("planner");
+    let mut always = LiftedMpc::new(Arc::new(model), bounded(BetweenSolvesMode::FeedbackAlways))
+        .expect("planner");
+    let plan = solve(&mut gated, start, &reference, horizon, previous);
+    let plan_always = solve(&mut always, start, &reference, horizon, previous);
+    assert_eq!(plan.commands, plan_always.commands);
+    let at_bound = steps_at_the_rate_bound(&plan, previous, rate);
+    let last = *at_bound.last().expect("the rate bound is active");
+    assert!(
+        last + 1 < horizon,
+        "the plan leaves the bound within its horizon"
+    );
+    let deviation = [0.05, -0.1, 0.02];
+    for index in 1..horizon {
+        let predicted = plan.predicted[index - 1];
+        let perturbed = Pose::new(
+            predicted.x + deviation[0],
+            predicted.y + deviation[1],
+            predicted.yaw + deviation[2],
+        );
+        let applied = plan.commands[index - 1];
+        let corrected = between(&mut always, perturbed, index, &plan.commands, applied)
+            .expect("feedback_always corrects at every step");
+        let gated_command = between(&mut gated, perturbed, index, &plan.commands, applied);
+        if index <= last {
+            assert_eq!(
+                gated_command, None,
+                "step {index}: a bound is active from here"
+            );
+        } else {
+            // No bound left: the same correction, which moves the command.
+            assert_eq!(gated_command, Some(corrected), "step {index}");
+            assert!((corrected.delta - plan.commands[index].delta).abs() > 1e-6);
+        }
     }
 }

@@ -364,3 +364,41 @@ fn a_control_step_other_than_the_models_is_refused_before_the_plant_runs() {
         other => panic!("expected a model mismatch, got {:?}", other.map(|_| ())),
     }
 }
+
+/// A start 2 m off the line and heading 45 degrees away from it: far outside the control
+/// model's data (runs near the path), with the steering and speed at their rate bounds for the
+/// first seconds. The event-triggered controllers apply their stored plans between solves,
+/// where a plan at its bounds is applied as solved: they converge as periodic MPC does
+/// (before, the unconstrained feedback gain made them diverge, 214 and 121 against 19.9).
+#[test]
+fn from_a_start_far_off_the_path_the_event_triggered_controllers_converge_as_periodic_mpc() {
+    let mut scenario = scenario("line.toml");
+    scenario.run.duration = 30.0;
+    scenario.run.initial_pose = [0.0, 3.0, -std::f64::consts::FRAC_PI_4];
+    scenario.validate().unwrap();
+    let iae = |name: &str| {
+        let log = run_scenario(
+            &scenario,
+            ControllerKind::by_name(name).unwrap(),
+            &scenario.controller,
+            model(),
+        )
+        .unwrap();
+        let metrics = tracking::metrics::RunMetrics::from_log(&log);
+        // The end of the run is on the path: the error has settled.
+        let last = log.records.last().unwrap();
+        (metrics.iae, last.lateral_error.abs())
+    };
+    let (periodic, periodic_end) = iae("mpc");
+    assert!(
+        periodic_end < 0.05,
+        "periodic MPC ends {periodic_end} m off"
+    );
+    for name in ["apet-mpc", "rbf-apet-mpc"] {
+        let (event_triggered, end) = iae(name);
+        assert!(
+            event_triggered < 1.5 * periodic && end < 0.05,
+            "{name}: IAE {event_triggered} against periodic MPC's {periodic}, ends {end} m off"
+        );
+    }
+}
