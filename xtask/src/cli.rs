@@ -117,6 +117,27 @@ pub fn check_output_file(path: &Path, force: bool) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Whether `a` and `b` name the same existing file (through links and relative paths).
+pub fn same_file(a: &Path, b: &Path) -> bool {
+    match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    }
+}
+
+/// Refuses an output that names one of the command's inputs: `--force` overwrites an earlier
+/// output, never what the command reads.
+pub fn refuse_input_as_output(output: &Path, inputs: &[&Path]) -> anyhow::Result<()> {
+    if let Some(input) = inputs.iter().find(|input| same_file(input, output)) {
+        anyhow::bail!(
+            "the output {} would overwrite the input {}: name another output",
+            output.display(),
+            input.display()
+        );
+    }
+    Ok(())
+}
+
 /// Reads a data set file.
 ///
 /// # Errors

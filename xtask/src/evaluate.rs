@@ -27,10 +27,10 @@ pub struct Args {
     #[arg(long, default_value = "car")]
     preset: String,
     /// Number of input-response experiments.
-    #[arg(long, default_value_t = 20)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 20)]
     response_cases: usize,
     /// Seed of the input-response experiments.
-    #[arg(long, default_value_t = 7)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 7)]
     seed: u64,
     /// Directory for `metrics.json`.
     #[arg(long)]

@@ -17,16 +17,16 @@ pub struct Args {
     #[arg(long, default_value = "wide")]
     profile: String,
     /// Number of runs.
-    #[arg(long, default_value_t = 40)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 40)]
     runs: usize,
     /// Duration of each run, s.
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 10.0)]
     duration: f64,
     /// Sample time, s.
-    #[arg(long, default_value_t = 0.02)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0.02)]
     dt: f64,
     /// Seed of the random commands.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 1)]
     seed: u64,
     /// Output CSV file.
     #[arg(long)]

@@ -31,17 +31,17 @@ pub struct Args {
     #[arg(long)]
     twist_angular: Option<String>,
     /// Wheelbase, m (needed for --twist-angular yaw-rate; refused for an Ackermann topic).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     wheelbase: Option<f64>,
     /// Below this speed (m/s) a bag's yaw rate gives no steering angle and the previous one is
     /// held; default 0.05.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     min_speed: Option<f64>,
     /// Grid step of the data set, s.
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0.1)]
     dt: f64,
     /// A gap longer than this many grid steps splits the recording into runs.
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 5)]
     max_gap_steps: usize,
     /// A CSV's column mapping, `key=column` pairs for t, x, y, yaw, v, delta
     /// (`t=stamp,x=pos_x,...`); a key not named reads the column of its own name.
@@ -91,6 +91,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .as_deref()
         .context("no output file given (--out DATA.csv)")?;
     crate::cli::check_output_file(out, args.force)?;
+    crate::cli::refuse_input_as_output(out, &[input])?;
     let format = RecordingFormat::of(input, args.format.as_deref())?;
     let settings = RecordingImport {
         pose_topic: args.pose_topic,

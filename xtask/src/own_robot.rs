@@ -17,10 +17,10 @@ pub struct Args {
     #[arg(long, default_value = "hunter")]
     preset: String,
     /// Half-width of the uniform stamp jitter, s.
-    #[arg(long, default_value_t = 0.002)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0.002)]
     jitter: f64,
     /// Seed of the drives and the jitter.
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 3)]
     seed: u64,
     /// Also write the recorded bag here (`.mcap`).
     #[arg(long)]

@@ -20,7 +20,7 @@ pub struct Args {
     #[arg(long)]
     out: Option<PathBuf>,
     /// Seed of the training data (test data use seed + 1, control data seed + 2).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 1)]
     seed: u64,
     /// Also copy REPORT.md, summary.json and the figures to docs/reproduction/.
     #[arg(long)]

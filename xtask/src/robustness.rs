@@ -25,7 +25,7 @@ pub struct Args {
     #[arg(long)]
     model: Option<PathBuf>,
     /// Number of Monte Carlo seeds (0..seeds).
-    #[arg(long, default_value_t = 20)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 20)]
     seeds: u64,
     /// This shard of the seeds, `I/N` with 0 <= I < N: seeds s with s % N == I.
     #[arg(long)]

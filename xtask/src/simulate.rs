@@ -19,7 +19,7 @@ pub struct Args {
     #[arg(long, default_value = "bmw_320i")]
     vehicle: String,
     /// Wheelbase of the kinematic model, m (default 2.6).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     wheelbase: Option<f64>,
     /// Initial state, comma-separated, in the model's state order.
     #[arg(long, allow_hyphen_values = true)]
@@ -30,7 +30,7 @@ pub struct Args {
     inputs: PathBuf,
     /// RK4 steps per input interval (default: steps of at most 0.01 s, shortened below 2 m/s
     /// for st).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     substeps: Option<usize>,
     /// Output CSV `t,<states>`, one row per input row.
     #[arg(long)]
@@ -47,14 +47,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         wheelbase: args.wheelbase,
     };
     let model = ModelRegistry::builtin().build(&args.model, &options)?;
-    if args.out.exists() && !args.force {
-        bail!(
-            "output file {} already exists (pass --force to overwrite)",
-            args.out.display()
-        );
-    }
+    crate::cli::check_output_file(&args.out, args.force)?;
+    crate::cli::refuse_input_as_output(&args.out, &[&args.inputs])?;
     if args.substeps == Some(0) {
         bail!("--substeps must be at least 1");
+    }
+    // The integrator would clamp a larger count in silence.
+    if let Some(substeps) = args
+        .substeps
+        .filter(|&n| n as f64 > tracking::vehicle_sim::MAX_SUBSTEPS)
+    {
+        bail!(
+            "--substeps {substeps}: at most {} sub-steps per held input",
+            tracking::vehicle_sim::MAX_SUBSTEPS
+        );
     }
     let (text, rows) = simulate_input_file(&*model, &args.x0, &args.inputs, args.substeps)?;
     write_atomically(&args.out, text.as_bytes(), args.force)?;

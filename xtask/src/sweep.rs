@@ -23,16 +23,16 @@ pub struct Args {
     #[arg(long)]
     model: Option<PathBuf>,
     /// Number of Monte Carlo seeds (0..seeds).
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 100)]
     seeds: u64,
     /// This shard of the seeds, `I/N` with 0 <= I < N: seeds s with s % N == I.
     #[arg(long)]
     shard: Option<String>,
     /// Standard deviation of the initial lateral offset, m.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0.5)]
     offset_std: f64,
     /// Standard deviation of the initial heading offset, rad.
-    #[arg(long, default_value_t = 0.05)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0.05)]
     heading_std: f64,
     /// Merge these shard files (JSON written by earlier sweeps) instead of running.
     #[arg(long, num_args = 1..)]

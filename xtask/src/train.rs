@@ -39,10 +39,10 @@ pub struct Args {
     #[arg(long, value_parser = parse_stability)]
     stability: Option<Stability>,
     /// Ridge lambda, overriding the spec's.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     ridge: Option<f64>,
     /// Augment the data by this many extra rotations of the world, evenly spaced over 2 pi.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
     rotations: usize,
     /// Augment the data by its mirror image (y -> -y, yaw -> -yaw, delta -> -delta).
     #[arg(long)]
@@ -64,7 +64,7 @@ pub struct Args {
     /// augmentation); default a quarter of the runs. A data set of one run (a recording
     /// without gaps) is cut into 4 equal parts for the stability choice and the residual
     /// covariance, and the last part held out.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     validation_runs: Option<usize>,
     /// Output model file (`.bin`); the JSON form is written next to it (`.json`).
     #[arg(long)]
@@ -76,8 +76,20 @@ pub struct Args {
 
 /// Runs the command.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    // The choice would override the option in silence.
+    if args.stability.is_some() && !args.select_stability.is_empty() {
+        anyhow::bail!(
+            "--stability fixes the option and --select-stability chooses it from the data: give \
+             one of them"
+        );
+    }
     // Before the fit, so that a refused output costs nothing.
     check_model_outputs(&args.out, args.force)?;
+    let inputs: Vec<&std::path::Path> = std::iter::once(args.data.as_path())
+        .chain(args.lifting.as_deref())
+        .collect();
+    cli::refuse_input_as_output(&args.out, &inputs)?;
+    cli::refuse_input_as_output(&args.out.with_extension("json"), &inputs)?;
     let mut spec = match (&args.lifting, args.for_control) {
         (None, true) => cli::built_in_spec(cli::CONTROL_LIFTING, "control")?,
         (Some(path), _) => read_spec_file(path)?,

@@ -44,7 +44,7 @@ pub use evaluation::{
     ComponentScore, EvaluationConfig, HorizonScores, ResponseCase, h_step_predictions,
     h_step_scores, h_step_scores_per_run, input_response_error, input_response_error_per_case,
 };
-pub use lifting::Lifting;
+pub use lifting::{Lifting, MAX_HISTORY_STEPS};
 pub use model::{KoopmanModel, Persistence, SPECTRAL_RADIUS_WARNING, TrainingMetadata};
 pub use model_file::{DECODE_LIMIT, FORMAT_VERSION, MAGIC};
 pub use rate_limit::InputRateLimit;

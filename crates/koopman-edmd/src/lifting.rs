@@ -176,6 +176,10 @@ impl Lifting {
     }
 }
 
+/// Most past samples one observable may look back: far beyond any recording (1000 s at
+/// 0.01 s), and small enough that a window's arithmetic cannot overflow.
+pub const MAX_HISTORY_STEPS: usize = 100_000;
+
 /// Number of lifted coordinates and past samples of one observable.
 fn observable_size(observable: &Observable, output_dim: usize, dt: f64) -> (usize, usize) {
     match observable {
@@ -311,6 +315,18 @@ impl Lifting {
                     check("angle", &[*angle], output_dim)?;
                 }
                 Observable::Output | Observable::Constant => {}
+            }
+            // A filter's window is its time constant in steps: a huge one (1e20 s) would
+            // saturate the window length and overflow the window arithmetic downstream.
+            let (_, past) = observable_size(observable, output_dim, dt);
+            if past > MAX_HISTORY_STEPS {
+                return Err(invalid(
+                    format!("observables[{index}]"),
+                    format!(
+                        "looks back {past} steps of {dt} s, more than {MAX_HISTORY_STEPS}: \
+                         shorten its delays, lags or time constants"
+                    ),
+                ));
             }
         }
         let mut lifting = Self {

@@ -1349,6 +1349,18 @@ fn prepare<'a>(
         Frame::World => vec![0],
         Frame::Pose => spec.frame_lags.clone(),
     };
+    // A lag no run is long enough for would add no pair, and the fit would silently go on
+    // with fewer.
+    let longest = data.runs.iter().map(|r| r.transitions()).max().unwrap_or(0);
+    if let Some(&lag) = lags.iter().find(|&&lag| lag > 0 && lag >= longest) {
+        return Err(KoopmanError::InvalidSetting {
+            name: "frame_lags".to_owned(),
+            reason: format!(
+                "lag {lag} is not shorter than the longest run ({longest} transitions): it adds \
+                 no snapshot pair; drop it or use longer runs"
+            ),
+        });
+    }
     let mut samples = Vec::new();
     for (run, r) in data.runs.iter().enumerate() {
         for k in h..r.transitions() {

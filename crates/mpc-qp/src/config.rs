@@ -574,11 +574,12 @@ pub(crate) struct CheckedWeights {
     pub rate: Option<Mat<f64>>,
 }
 
-/// The longest horizon a configuration may ask for. The condensed problem is dense: its
-/// matrices grow as `(m N)^2` and `n N x m N`, so at `N = 1000` they already hold about 100 MB
-/// for the shipped model and a solve takes seconds, far beyond any control period; a larger
-/// `N` is a typing error, refused before it allocates gigabytes.
-pub const MAX_HORIZON_LIMIT: usize = 1000;
+/// The longest horizon a configuration may ask for. The condensed problem is dense and the
+/// planner builds one for every horizon up to `N` (the event trigger shrinks and regrows it),
+/// each with its constraint rows' Gram matrix, so the memory grows as `N^3`: at `N = 100` the
+/// shipped model's planner holds 0.38 GB and takes 2 s to build, at 150 1.2 GB and 6 s, and
+/// at 1000 it ran out of memory; a longer `N` is refused before it allocates.
+pub const MAX_HORIZON_LIMIT: usize = 100;
 
 impl MpcConfig {
     /// Checks every field for `n_out` outputs and `n_in` model inputs.
@@ -597,7 +598,7 @@ impl MpcConfig {
             return Err(MpcError::Core(CoreError::InvalidParameter {
                 name: "max_horizon",
                 value: self.max_horizon as f64,
-                reason: "must be at least 1 and at most 1000 (MAX_HORIZON_LIMIT)",
+                reason: "must be at least 1 and at most 100 (MAX_HORIZON_LIMIT)",
             }));
         }
         if let Some(radius) = self.terminal_radius {

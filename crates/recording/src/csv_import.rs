@@ -94,6 +94,13 @@ fn column_indices(
                 key: MAPPING_KEYS[slot],
                 header: header_as_read(header),
             })?;
+        // A second column of the same name: which one the logger meant cannot be told.
+        if header.iter().filter(|name| name == column).count() > 1 {
+            return Err(RecordingError::RepeatedColumn {
+                column: column.clone(),
+                key: MAPPING_KEYS[slot],
+            });
+        }
     }
     Ok(index)
 }
@@ -304,6 +311,7 @@ fn two_digits(value: f64) -> tracking_core::ReadableNumber {
 ///
 /// # Errors
 /// [`RecordingError::Csv`] for malformed CSV or no header; [`RecordingError::MissingColumn`];
+/// [`RecordingError::RepeatedColumn`] for a mapped name the header holds twice;
 /// [`RecordingError::MalformedNumber`]; [`RecordingError::Empty`] for a file without data
 /// rows; [`RecordingError::CsvNonFinite`] and [`RecordingError::CsvStampsBackwards`] naming the
 /// file line; every other error of [`resample`], a grid the stamps cannot carry or no run

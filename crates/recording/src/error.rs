@@ -181,6 +181,16 @@ pub enum RecordingError {
         /// look like a comment line or another separator.
         header: String,
     },
+    /// A mapped column's name appears more than once in the header.
+    #[error(
+        "csv: column {column:?} (mapped to {key}) appears more than once in the header: rename one"
+    )]
+    RepeatedColumn {
+        /// The CSV column.
+        column: String,
+        /// The mapping key.
+        key: &'static str,
+    },
     /// Malformed CSV (a row with the wrong number of fields, bad UTF-8, no header).
     #[error("csv line {line}: {reason}")]
     Csv {

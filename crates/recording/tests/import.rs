@@ -659,12 +659,16 @@ fn malformed_csv_and_mappings_are_typed_errors() {
     let grid = ResampleConfig::default();
     let default = ColumnMapping::default();
     type IsExpected = fn(&RecordingError) -> bool;
-    let cases: [(&str, IsExpected); 5] = [
+    let cases: [(&str, IsExpected); 6] = [
         ("t,x,y,yaw,v,delta\n0,0,0,0,1\n", |e| {
             matches!(e, RecordingError::Csv { line: 2, .. })
         }),
         ("t,x,y,yaw,v\n0,0,0,0,1\n", |e| {
             matches!(e, RecordingError::MissingColumn { key: "delta", .. })
+        }),
+        // A logger's battery column also named `v`: which one is the speed cannot be told.
+        ("t,x,y,yaw,v,v,delta\n0,0,0,0,1,24.0,0\n", |e| {
+            matches!(e, RecordingError::RepeatedColumn { key: "v", .. })
         }),
         ("t,x,y,yaw,v,delta\n0,0,zero,0,1,0\n", |e| {
             matches!(e, RecordingError::MalformedNumber { line: 2, .. })

@@ -9,7 +9,9 @@ use tracking_core::{Command, Pose};
 /// Gravitational acceleration used by CommonRoad, m/s^2.
 pub const GRAVITY: f64 = 9.81;
 
-/// Below this speed (m/s) the ST model switches to its kinematic branch, as CommonRoad does.
+/// Below this speed (m/s) the ST model switches to its kinematic branch, as CommonRoad does;
+/// in reverse it stays there (the tyre model's slip angles assume forward driving: at -5 m/s
+/// the dynamic branch grew the yaw to 1e40 within a second).
 pub const ST_KINEMATIC_SPEED: f64 = 0.1;
 
 /// The ST model's fast eigenvalues are about `-216 / v` 1/s (bmw_320i), so below 2 m/s the
@@ -202,7 +204,8 @@ pub struct BodyForces {
 
 /// The CommonRoad single-track model "ST" (reference point at the centre of gravity): state
 /// `(x, y, delta, v, yaw, yaw_rate, slip_angle)`, input `(steering rate, acceleration)`; linear
-/// tyres with load transfer; below [`ST_KINEMATIC_SPEED`] the document's kinematic branch.
+/// tyres with load transfer; below [`ST_KINEMATIC_SPEED`], and in reverse, the document's
+/// kinematic branch.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SingleTrack {
     /// Vehicle parameters.
@@ -230,7 +233,7 @@ impl SingleTrack {
         let (lf, lr) = (p.lf, p.lr);
         let lwb = lf + lr;
         let (delta, v, yaw, yaw_rate, beta) = (x[2], x[3], x[4], x[5], x[6]);
-        if v.abs() < ST_KINEMATIC_SPEED {
+        if v < ST_KINEMATIC_SPEED {
             // Kinematic single-track model with the reference point at the centre of gravity,
             // slip-angle and yaw-rate derivatives as in the 2020a document (the 3.0.2 package
             // squares tan(delta) inside the bracket, a typo).
@@ -313,6 +316,27 @@ impl VehicleModel for SingleTrack {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_single_track_model_reverses_on_its_kinematic_branch() {
+        // At -5 m/s with the wheels turned by 0.05 rad: the kinematic single-track rates (the
+        // centre of gravity's velocity at the slip angle, yaw rate v cos(beta) tan(delta) / l),
+        // not the tyre model's, which assumes forward driving.
+        let model = SingleTrack {
+            parameters: VehicleParameters::bmw_320i(),
+        };
+        let p = model.parameters;
+        let (delta, v, yaw): (f64, f64, f64) = (0.05, -5.0, 0.3);
+        let lwb = p.lf + p.lr;
+        let beta = (delta.tan() * p.lr / lwb).atan();
+        let rate = model.derivative(&[0.0, 0.0, delta, v, yaw, 0.0, beta], [0.0, 0.0]);
+        assert!((rate[0] - v * (yaw + beta).cos()).abs() < 1e-12);
+        assert!((rate[1] - v * (yaw + beta).sin()).abs() < 1e-12);
+        assert!((rate[4] - v * beta.cos() * delta.tan() / lwb).abs() < 1e-12);
+        // Forward at 5 m/s the tyre model runs: the slip angle is then a state of its own.
+        let forward = model.derivative(&[0.0, 0.0, delta, 5.0, yaw, 0.0, 0.0], [0.0, 0.0]);
+        assert!(forward[6].abs() > 1e-3);
+    }
 
     #[test]
     fn bicycle_jacobian_matches_finite_differences() {

@@ -397,7 +397,7 @@ fn simulate_writes_the_states_and_refuses_bad_inputs() {
     approx_eq(last[0], 1.0);
     approx_eq(last[1], 2.0);
     approx_eq(last[2], 0.0);
-    scratch.expect_failure(&args, &["already exists"]);
+    scratch.expect_failure(&args, &["states.csv exists", "--force"]);
     let other_out = scratch.arg("other.csv");
     scratch.expect_failure(
         &simulate_args("0,0", &inputs, &other_out),
@@ -610,4 +610,74 @@ fn a_reader_that_goes_away_does_not_stop_the_command() {
     assert!(!stderr.contains("panicked"), "{stderr}");
     let metrics = std::fs::read_to_string(scratch.path("run/metrics.json")).unwrap();
     assert!(metrics.contains("\"iae\""), "{metrics}");
+}
+
+#[test]
+fn an_output_that_names_an_input_is_refused_even_with_force() {
+    let scratch = Scratch::new("input-as-output");
+    let data = text(&scratch.write(
+        "data.csv",
+        "run,t,x,y,yaw,v,delta\n0,0,0,0,0,5,0\n0,0.1,0.5,0,0,5,0.1\n0,0.2,1.0,0,0,5,0\n",
+    ));
+    let before = std::fs::read_to_string(&data).unwrap();
+    scratch.expect_failure(
+        &["train", "--data", &data, "--out", &data, "--force"],
+        &["would overwrite the input", "data.csv"],
+    );
+    let inputs = text(&scratch.write("inputs.csv", "t,v,delta\n0,2,0\n1,,\n"));
+    scratch.expect_failure(
+        &simulate_args("0,0,0", &inputs, &inputs)
+            .iter()
+            .copied()
+            .chain(["--force"])
+            .collect::<Vec<_>>(),
+        &["would overwrite the input", "inputs.csv"],
+    );
+    assert_eq!(std::fs::read_to_string(&data).unwrap(), before);
+}
+
+#[test]
+fn options_that_would_be_ignored_or_clamped_are_refused() {
+    let scratch = Scratch::new("ignored-options");
+    let data = text(&scratch.write(
+        "data.csv",
+        "run,t,x,y,yaw,v,delta\n0,0,0,0,0,5,0\n0,0.1,0.5,0,0,5,0.1\n0,0.2,1.0,0,0,5,0\n",
+    ));
+    let out = scratch.arg("model.bin");
+    scratch.expect_failure(
+        &[
+            "train",
+            "--data",
+            &data,
+            "--stability",
+            "unconstrained",
+            "--select-stability",
+            "unconstrained,constrained",
+            "--out",
+            &out,
+        ],
+        &["--stability", "--select-stability", "one of them"],
+    );
+    let inputs = text(&scratch.write("inputs.csv", "t,v,delta\n0,2,0\n1,,\n"));
+    let states = scratch.arg("states.csv");
+    scratch.expect_failure(
+        &simulate_args("0,0,0", &inputs, &states)
+            .iter()
+            .copied()
+            .chain(["--substeps", "100000000000"])
+            .collect::<Vec<_>>(),
+        &["--substeps 100000000000", "at most 10000000"],
+    );
+    // A negative value without `=` reaches the option's own check, not clap's "unexpected
+    // argument '-0'".
+    scratch.expect_failure(
+        &[
+            "generate-data",
+            "--dt",
+            "-0.02",
+            "--out",
+            &scratch.arg("d.csv"),
+        ],
+        &["dt = -0.02", "positive"],
+    );
 }

@@ -229,6 +229,31 @@ fn car_spec(frame: Frame) -> ModelSpec {
 }
 
 #[test]
+fn a_frame_lag_no_run_is_long_enough_for_is_refused() {
+    // 6 runs of 60 transitions: a lag of 60 adds no pair (the pairs of the other lags would
+    // be fitted in silence).
+    let data = car_data(6, 60, 6);
+    for lag in [60, 100_000_000] {
+        let spec = ModelSpec {
+            frame_lags: vec![0, lag],
+            ..car_spec(Frame::Pose)
+        };
+        match KoopmanModel::fit(&data, &spec) {
+            Err(KoopmanError::InvalidSetting { name, reason }) => {
+                assert_eq!(name, "frame_lags");
+                assert!(reason.contains(&format!("lag {lag} ")), "{reason}");
+            }
+            other => panic!("lag {lag}: {other:?}"),
+        }
+    }
+    let shorter = ModelSpec {
+        frame_lags: vec![0, 59],
+        ..car_spec(Frame::Pose)
+    };
+    assert!(KoopmanModel::fit(&data, &shorter).is_ok());
+}
+
+#[test]
 fn prediction_equals_hand_written_rollout() {
     let data = car_data(6, 60, 6);
     let model = KoopmanModel::fit(&data, &car_spec(Frame::World)).expect("fit");
@@ -491,6 +516,23 @@ fn bad_training_data_are_typed_errors() {
         Err(KoopmanError::InvalidSetting { name, reason }) => {
             assert_eq!(name, "lifting history");
             assert!(reason.contains("40 steps back"), "{reason}");
+        }
+        other => panic!("{other:?}"),
+    }
+    // A filter time constant of 1e20 s would look back more steps than a window can count:
+    // refused naming the observable (it overflowed the window arithmetic).
+    let far = ModelSpec::with_observables(vec![
+        Observable::Output,
+        Observable::FilteredInputs {
+            components: vec![0],
+            time_constants: vec![1e20, 1.0],
+            window_factor: 3.0,
+        },
+    ]);
+    match KoopmanModel::fit(&linear_data(10), &far) {
+        Err(KoopmanError::InvalidSetting { name, reason }) => {
+            assert_eq!(name, "observables[1]");
+            assert!(reason.contains("more than 100000"), "{reason}");
         }
         other => panic!("{other:?}"),
     }
