@@ -13,6 +13,16 @@ pub enum TrackingError {
         /// What is wrong.
         reason: String,
     },
+    /// A value of the scenario file `path` that the crate checking it rejected (its own
+    /// error, typed, is `source`).
+    #[error("{path}: {source}")]
+    InScenarioFile {
+        /// The scenario file.
+        path: PathBuf,
+        /// What the checking crate said.
+        #[source]
+        source: Box<TrackingError>,
+    },
     /// An unknown controller name.
     #[error(
         "unknown controller {name:?}: expected one of mpc, apet-mpc, rbf-mpc, rbf-apet-mpc, kf-mpc, kf-apet-mpc"

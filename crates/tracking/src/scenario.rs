@@ -431,16 +431,21 @@ impl Scenario {
             path: path.to_owned(),
             source,
         })?;
+        // Every error names the file: the facade's own with the path in its reason, a
+        // checking crate's wrapped with it.
         let name_file = |error| match error {
             TrackingError::Scenario { reason } => TrackingError::Scenario {
                 reason: format!("{}: {reason}", path.display()),
             },
-            other => other,
+            other => TrackingError::InScenarioFile {
+                path: path.to_owned(),
+                source: Box::new(other),
+            },
         };
         let mut scenario = parse(&text).map_err(name_file)?;
         if let Some(file) = &scenario.reference_file {
             let folder = path.parent().unwrap_or_else(|| Path::new("."));
-            let points = read_path_points(&folder.join(file))?;
+            let points = read_path_points(&folder.join(file)).map_err(name_file)?;
             match &mut scenario.reference {
                 ReferenceConfig::Path { points: target, .. } => *target = points,
                 _ => {

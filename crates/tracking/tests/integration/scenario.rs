@@ -596,3 +596,46 @@ fn the_observers_residual_source_sets_its_own_defaults() {
         Scenario::from_toml(&widened).unwrap().observer
     );
 }
+
+#[test]
+fn a_value_another_crate_refuses_is_named_by_the_file() {
+    // A negative reference speed is the vehicle crate's refusal, a NaN start the shared
+    // crate's: both reach the user with the scenario file in front.
+    let dir = std::env::temp_dir().join(format!("tracking-scenario-file-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for (name, edited, mention) in [
+        (
+            "reverse.toml",
+            line_text().replace("speed = 5.0", "speed = -5.0"),
+            "speed = -5",
+        ),
+        (
+            "nan_start.toml",
+            line_text().replace("start = [0.0, 5.0]", "start = [nan, 5.0]"),
+            "NaN",
+        ),
+    ] {
+        let path = dir.join(name);
+        std::fs::write(&path, &edited).unwrap();
+        match Scenario::from_file(&path) {
+            Err(TrackingError::InScenarioFile {
+                path: named,
+                source,
+            }) => {
+                assert_eq!(named, path);
+                assert!(source.to_string().contains(mention), "{source}");
+                let message = TrackingError::InScenarioFile {
+                    path: named,
+                    source,
+                }
+                .to_string();
+                assert!(
+                    message.starts_with(&path.display().to_string()),
+                    "{message}"
+                );
+            }
+            other => panic!("{name}: {other:?}"),
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
