@@ -454,8 +454,9 @@ pub fn import_mcap(bytes: &[u8], config: &BagImportConfig) -> Result<Import, Rec
 ///
 /// # Errors
 /// [`RecordingError::TwistReadingUnstated`] for a Twist or TwistStamped without
-/// `twist_angular`; [`RecordingError::TwistOptionsForAckermann`] for an AckermannDriveStamped
-/// with either option.
+/// `twist_angular`; [`RecordingError::WheelbaseForSteeringAngle`] for a Twist read as a
+/// steering angle with a wheelbase; [`RecordingError::TwistOptionsForAckermann`] for an
+/// AckermannDriveStamped with either option.
 pub fn check_twist_options(
     command: &StreamReport,
     twist_angular: Option<TwistAngular>,
@@ -469,6 +470,14 @@ pub fn check_twist_options(
             Err(RecordingError::TwistReadingUnstated {
                 topic: command.name.clone(),
                 message_type: message_type.name(),
+            })
+        }
+        // An angle needs no wheelbase: one given would be ignored in silence.
+        MessageType::Twist | MessageType::TwistStamped
+            if twist_angular == Some(TwistAngular::SteeringAngle) && wheelbase.is_some() =>
+        {
+            Err(RecordingError::WheelbaseForSteeringAngle {
+                topic: command.name.clone(),
             })
         }
         MessageType::AckermannDriveStamped => {

@@ -152,6 +152,14 @@ pub enum RecordingError {
         /// Its message type.
         message_type: &'static str,
     },
+    /// A wheelbase given for a Twist read as a steering angle, which needs none.
+    #[error(
+        "--wheelbase given, but command topic {topic:?} is read as a steering angle (--twist-angular steering), which needs none: drop --wheelbase, or read a yaw rate with --twist-angular yaw-rate"
+    )]
+    WheelbaseForSteeringAngle {
+        /// The command topic.
+        topic: String,
+    },
     /// Nothing survives the resampling: every stretch is shorter than two grid samples.
     #[error("no run left after resampling: {reason}")]
     NoRuns {

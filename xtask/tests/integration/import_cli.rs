@@ -209,6 +209,15 @@ fn a_twist_command_topic_needs_its_reading_said_and_an_ackermann_one_refuses_it(
         "{}",
         first_delta(&out)
     );
+    // An angle needs no wheelbase: given, it is refused rather than ignored.
+    let unused = dir.join("unused_wheelbase.csv");
+    let mut with_wheelbase = bag_import(twist_text, "/cmd", unused.to_str().unwrap()).to_vec();
+    with_wheelbase.extend(["--twist-angular", "steering", "--wheelbase", "2.5"]);
+    import_fails(
+        &with_wheelbase,
+        "--wheelbase given, but command topic \"/cmd\" is read as a steering angle",
+    );
+    assert!(!unused.exists());
 
     let ackermann = recording("circle_odometry_ackermann.mcap");
     let missing = dir.join("missing.csv");
