@@ -4,7 +4,7 @@
 
 use crate::cli;
 use experiments::evaluation::{ComparisonConfig, at_model_rate, evaluate_models};
-use experiments::outputs::{refuse_to_overwrite, write_json_into};
+use experiments::outputs::{check_output_folder, refuse_to_overwrite, write_json_into};
 use experiments::report::model_comparison_tables;
 use std::path::PathBuf;
 use tracking::tracking_core::Model;
@@ -19,14 +19,15 @@ pub struct Args {
     /// Test data set (CSV), resampled to the model's sample time when it is finer.
     #[arg(long)]
     data: PathBuf,
-    /// Horizons in model steps; the 2 s horizon of the input response is always added.
+    /// Horizons in model steps, each at most 10000; the 2 s horizon of the input response is
+    /// always added.
     #[arg(long, value_delimiter = ',', default_value = "2,5,10")]
     horizons: Vec<usize>,
     /// Vehicle preset of the truth for the input response and of the baseline's wheelbase
     /// (name the one nearest your robot: the default is the paper's car).
     #[arg(long, default_value = "car")]
     preset: String,
-    /// Number of input-response experiments.
+    /// Number of input-response experiments, 1 to 10000.
     #[arg(long, allow_negative_numbers = true, default_value_t = 20)]
     response_cases: usize,
     /// Seed of the input-response experiments.
@@ -42,18 +43,6 @@ pub struct Args {
 
 /// Runs the command.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    // Checked before the work, so that a refused output costs nothing and leaves nothing.
-    let metrics_path = args.out.as_ref().map(|dir| dir.join("metrics.json"));
-    refuse_to_overwrite(metrics_path.as_deref(), args.force)?;
-    if let Some(dir) = args
-        .out
-        .as_ref()
-        .filter(|dir| dir.exists() && !dir.is_dir())
-    {
-        anyhow::bail!("--out {} is a file, not a folder", dir.display());
-    }
-    let model = cli::load_model(Some(&args.model))?;
-    let test = at_model_rate(cli::read_data(&args.data)?, model.sample_time())?;
     let config = ComparisonConfig {
         horizons: args.horizons,
         preset: Preset::by_name(&args.preset)?,
@@ -61,6 +50,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         seed: args.seed,
         ..ComparisonConfig::default()
     };
+    config.validate()?;
+    // Checked before the work, so that a refused output costs nothing and leaves nothing.
+    if let Some(dir) = &args.out {
+        check_output_folder(dir)?;
+        refuse_to_overwrite([dir.join("metrics.json").as_path()], args.force)?;
+    }
+    let model = cli::load_model(Some(&args.model))?;
+    let test = at_model_rate(cli::read_data(&args.data)?, model.sample_time())?;
     let metrics = evaluate_models(&model, None, &test, &config)?;
     let horizons: Vec<String> = metrics.horizons.iter().map(usize::to_string).collect();
     let horizons: Vec<&str> = horizons.iter().map(String::as_str).collect();

@@ -4,9 +4,13 @@
 
 use crate::cli;
 use anyhow::Result;
-use experiments::outputs::{copy_folder, holds_only_a_reproduction, write_reproduction};
+use experiments::outputs::{
+    check_output_folder, copy_folder, holds_only_a_reproduction, write_reproduction,
+};
 use experiments::report::console_summary;
-use experiments::reproduce::{ReproduceConfig, STAGES, TABLE1_RATE_CANDIDATES, run_reporting};
+use experiments::reproduce::{
+    ReproduceConfig, STAGES, TABLE1_RATE_CANDIDATES, check_seed, run_reporting,
+};
 use experiments::summary::compare_with_committed;
 use std::path::PathBuf;
 
@@ -19,7 +23,8 @@ pub struct Args {
     /// Output folder (default: `target/reproduce` in the workspace).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Seed of the training data (test data use seed + 1, control data seed + 2).
+    /// Seed of the training data (test data use seed + 1, control data seed + 2, control test
+    /// data seed + 3), at most 18446744073709551612.
     #[arg(long, allow_negative_numbers = true, default_value_t = 1)]
     seed: u64,
     /// Also copy REPORT.md, summary.json and the figures to docs/reproduction/.
@@ -54,6 +59,9 @@ pub fn run(args: Args) -> Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| cli::workspace_root().join("target/reproduce"));
+    // Checked before the work, so that a refused setting or output costs nothing.
+    check_seed(args.seed)?;
+    check_output_folder(out)?;
     if !args.force && !holds_only_a_reproduction(out)? {
         anyhow::bail!(
             "{} holds files that are not a previous reproduction; pass --force to write there",

@@ -5,7 +5,9 @@
 
 use crate::cli;
 use anyhow::Result;
-use experiments::outputs::{RobustnessOutputs, read_json_files, refuse_to_overwrite};
+use experiments::outputs::{
+    RobustnessOutputs, check_output_folder, read_json_files, refuse_to_overwrite,
+};
 use experiments::robustness::{
     RobustnessReport, SuiteConfig, merge_runs, read_case_folder, run_suite,
 };
@@ -24,7 +26,8 @@ pub struct Args {
     /// Koopman model file (.bin); default: the committed control model.
     #[arg(long)]
     model: Option<PathBuf>,
-    /// Number of Monte Carlo seeds (0..seeds).
+    /// Number of Monte Carlo seeds (0..seeds), at most 1000000 over all shards (a run of more
+    /// could not finish).
     #[arg(long, allow_negative_numbers = true, default_value_t = 20)]
     seeds: u64,
     /// This shard of the seeds, `I/N` with 0 <= I < N: seeds s with s % N == I.
@@ -33,7 +36,7 @@ pub struct Args {
     /// Only these controllers (default: every controller of the registry).
     #[arg(long, num_args = 1..)]
     controller: Vec<String>,
-    /// Merge these run files (runs.json of earlier shards) instead of running.
+    /// Merge these run files (the `runs-I-of-N.json` of earlier shards) instead of running.
     #[arg(long, num_args = 1..)]
     merge: Vec<PathBuf>,
     /// Compare two results instead of running: `REFERENCE OTHER` (their summary.json files,
@@ -70,14 +73,18 @@ pub fn run(args: Args) -> Result<()> {
     }
     let shard = Shard::from_option(args.shard.as_deref())?;
     let outputs = RobustnessOutputs::new(&args.out, shard);
+    check_output_folder(&args.out)?;
     refuse_to_overwrite(outputs.paths(), args.force)?;
     let runs = if args.merge.is_empty() {
+        let config = SuiteConfig::new(args.seeds, shard)?.with_controllers(&args.controller)?;
         let folder = args
             .cases
             .clone()
             .unwrap_or_else(|| cli::workspace_root().join("fixtures/scenarios/robustness"));
         let cases = read_case_folder(&folder)?;
         let koopman = cli::load_model(args.model.as_deref())?;
+        // Every setting is checked before the notes are printed and the runs start.
+        config.check(&cases, &koopman)?;
         for case in &cases {
             for warning in tracking::scenario::model_warnings(&case.scenario, &koopman) {
                 eprintln!("note: case {}: {warning}", case.name());
@@ -85,9 +92,7 @@ pub fn run(args: Args) -> Result<()> {
         }
         let fingerprint = cli::model_fingerprint(&koopman)?;
         let model: Arc<dyn LiftedModel> = Arc::new(koopman);
-        let config = SuiteConfig::new(args.seeds, shard)
-            .with_controllers(&args.controller)?
-            .with_model_fingerprint(fingerprint);
+        let config = config.with_model_fingerprint(fingerprint);
         eprintln!("{}", config.describe(cases.len()));
         run_suite(&cases, &model, &config)?
     } else {

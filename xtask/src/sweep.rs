@@ -3,7 +3,7 @@
 
 use crate::cli;
 use anyhow::{Context, Result};
-use experiments::outputs::read_json_files;
+use experiments::outputs::{check_output_file_folder, read_json_files};
 use experiments::sweep::{Shard, ShardSetup, SweepConfig, markdown, merge};
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -22,7 +22,8 @@ pub struct Args {
     /// Koopman model file (.bin); default: the committed control model.
     #[arg(long)]
     model: Option<PathBuf>,
-    /// Number of Monte Carlo seeds (0..seeds).
+    /// Number of Monte Carlo seeds (0..seeds), at most 1000000 over all shards (a run of more
+    /// could not finish).
     #[arg(long, allow_negative_numbers = true, default_value_t = 100)]
     seeds: u64,
     /// This shard of the seeds, `I/N` with 0 <= I < N: seeds s with s % N == I.
@@ -50,31 +51,35 @@ pub fn run(args: Args) -> Result<()> {
     // Before the work, a run or a merge alike: a refused output costs nothing.
     if let Some(out) = &args.out {
         cli::check_output_file(out, args.force)?;
+        check_output_file_folder(out)?;
     }
     let file = if args.merge.is_empty() {
         let base = Scenario::from_file(&args.scenario.context("--scenario is required")?)?;
         let kind = ControllerKind::by_name(args.controller.as_deref().unwrap_or_default())?;
+        let shard = Shard::from_option(args.shard.as_deref())?;
+        let seeds = shard.seeds(args.seeds)?;
         let koopman = cli::load_model(args.model.as_deref())?;
+        let mut config = SweepConfig {
+            seeds,
+            offset_std: args.offset_std,
+            heading_std: args.heading_std,
+            setup: None,
+        };
+        // Every setting is checked before the warnings are printed and the runs start.
+        config.check(&base, &koopman)?;
         for warning in tracking::scenario::model_warnings(&base, &koopman) {
             eprintln!("warning: {warning}");
         }
-        let fingerprint = cli::model_fingerprint(&koopman)?;
+        config.setup = Some(ShardSetup {
+            model: cli::model_fingerprint(&koopman)?,
+            seeds: args.seeds,
+            shard,
+            settings: format!(
+                "offset-std {}, heading-std {}",
+                args.offset_std, args.heading_std
+            ),
+        });
         let model: Arc<dyn LiftedModel> = Arc::new(koopman);
-        let shard = Shard::from_option(args.shard.as_deref())?;
-        let config = SweepConfig {
-            seeds: shard.seeds(args.seeds),
-            offset_std: args.offset_std,
-            heading_std: args.heading_std,
-            setup: Some(ShardSetup {
-                model: fingerprint,
-                seeds: args.seeds,
-                shard,
-                settings: format!(
-                    "offset-std {}, heading-std {}",
-                    args.offset_std, args.heading_std
-                ),
-            }),
-        };
         experiments::sweep::run(&base, kind, &model, &config)?
     } else {
         merge(read_json_files(&args.merge, "sweep file")?)?

@@ -41,6 +41,9 @@ pub fn run(args: Args) -> Result<()> {
     let model: Arc<dyn LiftedModel> = Arc::new(model);
     let outputs: Vec<_> = RUN_OUTPUTS.iter().map(|name| args.out.join(name)).collect();
     refuse_to_overwrite(outputs.iter().map(|path| path.as_path()), args.force)?;
+    // A folder that cannot hold the files (a file of that name, a read-only place) is
+    // named before the run, not after it.
+    experiments::outputs::check_output_folder(&args.out)?;
     let log = tracking::run_scenario(&scenario, kind, &scenario.controller, model)?;
     if let Some(event) = log.stopped_by() {
         // Its IAE would cover only the steps before the stop: not a result to write.

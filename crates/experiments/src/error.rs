@@ -39,6 +39,26 @@ pub enum ExperimentsError {
         /// The value given.
         value: f64,
     },
+    /// A count or a seed outside the range a run can take: too large to finish, or one whose
+    /// derived values would overflow.
+    #[error("{name} must be {expected}, got {value}")]
+    OutOfRange {
+        /// The option, as the command line spells it (`--seeds`).
+        name: &'static str,
+        /// The range it takes, and why.
+        expected: String,
+        /// The value given.
+        value: u64,
+    },
+    /// An output that cannot be written where it was asked for, found before the work that
+    /// makes it.
+    #[error("output {}: {reason}", path.display())]
+    OutputLocation {
+        /// The output file or folder given.
+        path: PathBuf,
+        /// What is wrong with the place.
+        reason: String,
+    },
     /// A text value (rate candidates, a shard) does not parse.
     #[error("{what} {text:?}: {reason}")]
     Parse {

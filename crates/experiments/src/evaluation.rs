@@ -28,6 +28,15 @@ pub enum StartIndices {
     AfterHistory,
 }
 
+/// The most input-response experiments ([`ComparisonConfig::response_cases`]): each
+/// simulates the plant for a few seconds, a thousand take about a second, and the errors
+/// settle long before ten thousand.
+pub const MAX_RESPONSE_CASES: usize = 10_000;
+
+/// The longest horizon scored, model steps ([`ComparisonConfig::horizons`]): 1000 s at 0.1 s.
+/// Every start of every run predicts up to the longest horizon, so the work grows with it.
+pub const MAX_HORIZON: usize = 10_000;
+
 /// What [`evaluate_models`] compares: the horizons, the plant of the input-response truth and
 /// its experiments.
 #[derive(Debug, Clone, PartialEq)]
@@ -48,6 +57,41 @@ pub struct ComparisonConfig {
     pub speed_step: f64,
     /// Which start indices are scored.
     pub starts: StartIndices,
+}
+
+impl ComparisonConfig {
+    /// Checks the counts before any work: each horizon in `1..=MAX_HORIZON` and named once,
+    /// `1..=MAX_RESPONSE_CASES` input-response experiments.
+    ///
+    /// # Errors
+    /// [`ExperimentsError::InvalidParameter`] for a horizon of 0 or one named twice;
+    /// [`ExperimentsError::OutOfRange`] for a count above its bound or no response experiment.
+    pub fn validate(&self) -> Result<(), ExperimentsError> {
+        for (index, &horizon) in self.horizons.iter().enumerate() {
+            if horizon == 0 || self.horizons[..index].contains(&horizon) {
+                return Err(ExperimentsError::InvalidParameter {
+                    name: "horizons",
+                    expected: "each at least 1 step and named once",
+                    value: horizon as f64,
+                });
+            }
+            if horizon > MAX_HORIZON {
+                return Err(ExperimentsError::OutOfRange {
+                    name: "--horizons",
+                    expected: format!("at most {MAX_HORIZON} steps each"),
+                    value: horizon as u64,
+                });
+            }
+        }
+        if !(1..=MAX_RESPONSE_CASES).contains(&self.response_cases) {
+            return Err(ExperimentsError::OutOfRange {
+                name: "--response-cases",
+                expected: format!("in 1..={MAX_RESPONSE_CASES}"),
+                value: self.response_cases as u64,
+            });
+        }
+        Ok(())
+    }
 }
 
 impl Default for ComparisonConfig {
@@ -256,24 +300,17 @@ pub fn response_cases(
 /// model's sample time), from the start indices `config.starts` says.
 ///
 /// # Errors
-/// When a model fails to predict or the data do not fit the models.
+/// [`ComparisonConfig::validate`]'s before any work; when a model fails to predict or the
+/// data do not fit the models.
 pub fn evaluate_models(
     model: &KoopmanModel,
     paper_model: Option<&KoopmanModel>,
     test: &Dataset,
     config: &ComparisonConfig,
 ) -> Result<ModelComparison, ExperimentsError> {
+    config.validate()?;
     let dt = model.sample_time();
     let mut horizons = config.horizons.clone();
-    for (index, &horizon) in horizons.iter().enumerate() {
-        if horizon == 0 || horizons[..index].contains(&horizon) {
-            return Err(ExperimentsError::InvalidParameter {
-                name: "horizons",
-                expected: "each at least 1 step and named once",
-                value: horizon as f64,
-            });
-        }
-    }
     let two_seconds = (config.response_duration / dt).round() as usize;
     if !horizons.contains(&two_seconds) {
         horizons.push(two_seconds);

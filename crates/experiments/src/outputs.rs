@@ -140,6 +140,81 @@ pub fn refuse_to_overwrite<'a>(
     }
 }
 
+/// Checks, before the work, that files can be written into the output folder `dir`: it is a
+/// folder if it exists, and otherwise its nearest existing ancestor is one (the writers create
+/// the folders in between), and a file can be made there (a probe, removed at once: only
+/// trying tells a read-only or virtual file system, or missing permissions, apart). Each
+/// writer checks this again, but only after the work.
+///
+/// # Errors
+/// [`ExperimentsError::OutputLocation`] naming `dir` and what is wrong.
+pub fn check_output_folder(dir: &Path) -> Result<(), ExperimentsError> {
+    check_folder_of(dir, dir)
+}
+
+/// [`check_output_folder`] for the folder an output file goes into (the current folder for a
+/// bare name), naming the file.
+///
+/// # Errors
+/// [`ExperimentsError::OutputLocation`] naming `file` and what is wrong.
+pub fn check_output_file_folder(file: &Path) -> Result<(), ExperimentsError> {
+    let folder = file
+        .parent()
+        .filter(|folder| !folder.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    check_folder_of(file, folder)
+}
+
+/// [`check_output_folder`] of `dir`, the errors naming `output`.
+fn check_folder_of(output: &Path, dir: &Path) -> Result<(), ExperimentsError> {
+    let refuse = |reason: String| ExperimentsError::OutputLocation {
+        path: output.to_owned(),
+        reason,
+    };
+    let current = Path::new(".");
+    let existing = dir
+        .ancestors()
+        .map(|path| {
+            if path.as_os_str().is_empty() {
+                current
+            } else {
+                path
+            }
+        })
+        .find(|path| path.exists())
+        .unwrap_or(current);
+    let named = |path: &Path| {
+        if path == output {
+            "it".to_owned()
+        } else {
+            path.display().to_string()
+        }
+    };
+    if !existing.is_dir() {
+        return Err(refuse(format!(
+            "{} is a file, not a folder",
+            named(existing)
+        )));
+    }
+    let probe = existing.join(format!(".write-probe-{}.tmp", std::process::id()));
+    std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(&probe)
+        .map_err(|error| {
+            refuse(format!(
+                "cannot create files in {}: {error}",
+                named(existing)
+            ))
+        })?;
+    std::fs::remove_file(&probe).map_err(|error| {
+        refuse(format!(
+            "cannot remove the probe {}: {error}",
+            probe.display()
+        ))
+    })
+}
+
 /// Writes `value` as `dir/name` (JSON, overwriting), creating `dir`; returns the path.
 ///
 /// # Errors
@@ -325,6 +400,44 @@ mod tests {
         let missing = read_json_files::<BTreeMap<String, u32>>(&[dir.join("none.json")], "map")
             .expect_err("missing");
         assert!(missing.to_string().starts_with("cannot read "), "{missing}");
+        std::fs::remove_dir_all(&dir).expect("clean up");
+    }
+
+    #[test]
+    fn an_output_place_that_cannot_hold_files_is_named_and_nothing_is_left() {
+        let dir = std::env::temp_dir().join(format!("experiments-places-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("scratch folder");
+        let file = dir.join("a_file");
+        std::fs::write(&file, "mine").expect("write");
+        // A folder that does not exist yet is created by the writers from its nearest
+        // existing ancestor.
+        assert!(check_output_folder(&dir.join("new/deeper")).is_ok());
+        assert!(check_output_file_folder(&dir.join("out.json")).is_ok());
+        assert_eq!(
+            check_output_folder(&file).unwrap_err().to_string(),
+            format!("output {}: it is a file, not a folder", file.display())
+        );
+        let inside = file.join("x/y");
+        assert_eq!(
+            check_output_folder(&inside).unwrap_err().to_string(),
+            format!(
+                "output {}: {} is a file, not a folder",
+                inside.display(),
+                file.display()
+            )
+        );
+        let below = file.join("out.json");
+        assert!(check_output_file_folder(&below).is_err_and(|error| {
+            error
+                .to_string()
+                .starts_with(&format!("output {}: ", below.display()))
+        }));
+        // The probe is gone: the folder holds what it held.
+        let names: Vec<_> = std::fs::read_dir(&dir)
+            .expect("list")
+            .map(|entry| entry.expect("entry").file_name())
+            .collect();
+        assert_eq!(names, ["a_file"]);
         std::fs::remove_dir_all(&dir).expect("clean up");
     }
 

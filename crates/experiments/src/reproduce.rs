@@ -137,6 +137,28 @@ pub fn observer_variant(scenario: &Scenario, label: &str) -> Option<Scenario> {
     Some(variant)
 }
 
+/// The largest seed of a reproduction: the test, control and control test data use the seed
+/// plus 1, 2 and 3, which must not overflow.
+pub const MAX_SEED: u64 = u64::MAX - 3;
+
+/// Checks a reproduction's seed against [`MAX_SEED`].
+///
+/// # Errors
+/// [`ExperimentsError::OutOfRange`] for a larger seed.
+pub fn check_seed(seed: u64) -> Result<(), ExperimentsError> {
+    if seed > MAX_SEED {
+        return Err(ExperimentsError::OutOfRange {
+            name: "--seed",
+            expected: format!(
+                "in 0..={MAX_SEED} (the test, control and control test data use seed + 1, + 2 \
+                 and + 3)"
+            ),
+            value: seed,
+        });
+    }
+    Ok(())
+}
+
 /// The data sets of a reproduction, as configured.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DataSets {
@@ -155,7 +177,11 @@ pub struct DataSets {
 impl DataSets {
     /// The paper's protocol (40 x 10 s at 0.02 s from rest, random commands), 10 fresh test
     /// runs, and the control data with 10 fresh near-operation test runs at 0.1 s.
-    pub fn for_seed(seed: u64) -> Self {
+    ///
+    /// # Errors
+    /// [`check_seed`]'s.
+    pub fn for_seed(seed: u64) -> Result<Self, ExperimentsError> {
+        check_seed(seed)?;
         let wide = |runs, seed| DataConfig {
             preset: Preset::Car,
             runs,
@@ -165,7 +191,7 @@ impl DataSets {
             profile: Profile::Wide,
             ..DataConfig::default()
         };
-        Self {
+        Ok(Self {
             train: wide(40, seed),
             test: wide(10, seed + 1),
             control: control_data_config(seed + 2),
@@ -174,7 +200,7 @@ impl DataSets {
                 runs: 10,
                 ..control_data_config(seed + 3)
             },
-        }
+        })
     }
 }
 
@@ -231,7 +257,8 @@ pub const STAGES: [&str; 5] = [
 /// Runs every experiment (no files written).
 ///
 /// # Errors
-/// When data generation, a fit, an evaluation or a scenario fails.
+/// A seed above [`MAX_SEED`] (before any work), or when data generation, a fit, an
+/// evaluation or a scenario fails.
 pub fn run(config: &ReproduceConfig) -> Result<Reproduction, ExperimentsError> {
     run_reporting(config, &mut |_| {})
 }
@@ -268,9 +295,9 @@ pub fn run_reporting(
 ) -> Result<Reproduction, ExperimentsError> {
     let start = Instant::now();
     let mut clock = StageClock::new();
+    let data_sets = DataSets::for_seed(config.seed)?;
 
     on_stage(STAGES[0]);
-    let data_sets = DataSets::for_seed(config.seed);
     let train = generate(&data_sets.train).step(|| "generating the training data".to_owned())?;
     let test = generate(&data_sets.test).step(|| "generating the test data".to_owned())?;
     let control_test =

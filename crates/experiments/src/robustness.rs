@@ -11,8 +11,10 @@
 //! `[scenario]` table holding an ordinary scenario. Nothing here reads files: the caller passes
 //! the texts in.
 
-use crate::ExperimentsError;
-use crate::sweep::{Shard, ShardSetup, check_shards, seeded};
+use crate::sweep::{
+    Shard, ShardSetup, check_iae, check_shard_seeds, check_shards, nan_from_null, seeded,
+};
+use crate::{ExperimentsError, StepContext};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -229,14 +231,57 @@ impl SuiteConfig {
     }
 
     /// Every controller on the seeds of `shard` among `0..seeds`.
-    pub fn new(seeds: u64, shard: Shard) -> Self {
-        Self {
-            seeds: shard.seeds(seeds),
+    ///
+    /// # Errors
+    /// More than [`crate::sweep::MAX_SEEDS`] seeds.
+    pub fn new(seeds: u64, shard: Shard) -> Result<Self, ExperimentsError> {
+        Ok(Self {
+            seeds: shard.seeds(seeds)?,
             controllers: ControllerKind::all().collect(),
             total_seeds: seeds,
             shard,
             model_fingerprint: None,
+        })
+    }
+
+    /// Checks that the suite can run `cases` on `model`, before any run: at least one case,
+    /// seed (in this shard) and controller, no two cases of one name, and a model that fits
+    /// every case's loop (its sample time is the case's `run.control_dt`, the check every
+    /// closed-loop run makes: a model that fits no case would give a table of errors).
+    ///
+    /// # Errors
+    /// [`ExperimentsError::Parse`] for no cases, seeds or controllers or two cases of the
+    /// same name; [`tracking::TrackingError::ModelMismatch`] after the first case the model
+    /// does not fit.
+    pub fn check(
+        &self,
+        cases: &[RobustnessCase],
+        model: &dyn LiftedModel,
+    ) -> Result<(), ExperimentsError> {
+        let invalid = |text: String, reason: &str| ExperimentsError::Parse {
+            what: "robustness suite",
+            text,
+            reason: reason.to_owned(),
+        };
+        if cases.is_empty() || self.seeds.is_empty() || self.controllers.is_empty() {
+            return Err(invalid(
+                format!(
+                    "{} cases, {} seeds, {} controllers",
+                    cases.len(),
+                    self.seeds.len(),
+                    self.controllers.len()
+                ),
+                "needs at least one case, seed and controller",
+            ));
         }
+        for (index, case) in cases.iter().enumerate() {
+            if cases[..index].iter().any(|c| c.name() == case.name()) {
+                return Err(invalid(case.name().to_owned(), "two cases of this name"));
+            }
+            tracking::compose::check_model_fits(&case.scenario, model)
+                .step(|| format!("case {}", case.name()))?;
+        }
+        Ok(())
     }
 
     /// The same, recording `fingerprint` as the model's.
@@ -249,13 +294,15 @@ impl SuiteConfig {
 /// What one run measured.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunResult {
-    /// IAE of the lateral error, m s.
+    /// IAE of the lateral error, m s (NaN, written `null`, for a non-finite run).
+    #[serde(deserialize_with = "nan_from_null")]
     pub iae: f64,
     /// Solves.
     pub solves: usize,
     /// Control steps.
     pub steps: usize,
     /// Total solve wall time, us.
+    #[serde(deserialize_with = "nan_from_null")]
     pub solve_us_total: f64,
     /// Disturbance estimate accuracy, when an observer ran against a disturbance.
     pub observer_accuracy: Option<f64>,
@@ -399,11 +446,55 @@ enum Job {
     Undisturbed(ControllerKind),
 }
 
+impl Job {
+    /// The controller name its runs are recorded under.
+    fn label(self) -> &'static str {
+        match self {
+            Self::Case(kind) => kind.name(),
+            Self::Undisturbed(_) => UNDISTURBED,
+        }
+    }
+}
+
+/// What a suite of `controllers` runs on `cases`, each on every seed: every controller on
+/// every case, and the baseline on the undisturbed twin of each case that has one, where the
+/// baseline runs.
+fn jobs_of(cases: &[RobustnessCase], controllers: &[ControllerKind]) -> Vec<(usize, Job)> {
+    let baseline = controllers.iter().find(|k| k.name() == BASELINE);
+    (0..cases.len())
+        .flat_map(|c| {
+            let twin = baseline
+                .filter(|_| undisturbed(&cases[c].scenario).is_some())
+                .map(|&k| Job::Undisturbed(k));
+            controllers
+                .iter()
+                .map(|&k| Job::Case(k))
+                .chain(twin)
+                .map(move |job| (c, job))
+        })
+        .collect()
+}
+
+/// The settings a shard's file records of its controllers ([`ShardSetup::settings`]).
+fn settings_of(controllers: &[ControllerKind]) -> String {
+    let names: Vec<&str> = controllers.iter().map(|k| k.name()).collect();
+    format!("controllers {}", names.join(", "))
+}
+
+/// The controllers of [`settings_of`]'s text, `None` when it names none.
+fn controllers_of(settings: &str) -> Option<Vec<ControllerKind>> {
+    settings
+        .strip_prefix("controllers ")?
+        .split(", ")
+        .map(|name| ControllerKind::by_name(name).ok())
+        .collect()
+}
+
 /// One run, panics caught.
 fn run_one(case: &RobustnessCase, job: Job, seed: u64, model: &Arc<dyn LiftedModel>) -> RunRecord {
-    let (kind, label, base) = match job {
-        Job::Case(kind) => (kind, kind.name(), Some(case.scenario.clone())),
-        Job::Undisturbed(kind) => (kind, UNDISTURBED, undisturbed(&case.scenario)),
+    let (kind, base) = match job {
+        Job::Case(kind) => (kind, Some(case.scenario.clone())),
+        Job::Undisturbed(kind) => (kind, undisturbed(&case.scenario)),
     };
     let outcome = catch_unwind(AssertUnwindSafe(|| {
         let Some(base) = base else {
@@ -427,7 +518,7 @@ fn run_one(case: &RobustnessCase, job: Job, seed: u64, model: &Arc<dyn LiftedMod
     });
     RunRecord {
         case: case.name().to_owned(),
-        controller: label.to_owned(),
+        controller: job.label().to_owned(),
         seed,
         outcome,
     }
@@ -441,6 +532,7 @@ pub struct SuiteRuns {
     /// Every run, sorted by case, controller and seed.
     pub runs: Vec<RunRecord>,
     /// Wall time of the run, s (summed over merged shards).
+    #[serde(deserialize_with = "nan_from_null")]
     pub wall_seconds: f64,
     /// Threads rayon ran on.
     pub threads: usize,
@@ -453,48 +545,17 @@ pub struct SuiteRuns {
 /// (case, controller, seed) triples.
 ///
 /// # Errors
-/// [`ExperimentsError::Parse`] for two cases of the same name, no cases or no seeds.
+/// [`SuiteConfig::check`]'s, before any run.
 pub fn run_suite(
     cases: &[RobustnessCase],
     model: &Arc<dyn LiftedModel>,
     config: &SuiteConfig,
 ) -> Result<SuiteRuns, ExperimentsError> {
-    let invalid = |text: String, reason: &str| ExperimentsError::Parse {
-        what: "robustness suite",
-        text,
-        reason: reason.to_owned(),
-    };
-    if cases.is_empty() || config.seeds.is_empty() || config.controllers.is_empty() {
-        return Err(invalid(
-            format!(
-                "{} cases, {} seeds, {} controllers",
-                cases.len(),
-                config.seeds.len(),
-                config.controllers.len()
-            ),
-            "needs at least one case, seed and controller",
-        ));
-    }
-    for (index, case) in cases.iter().enumerate() {
-        if cases[..index].iter().any(|c| c.name() == case.name()) {
-            return Err(invalid(case.name().to_owned(), "two cases of this name"));
-        }
-    }
+    config.check(cases, model.as_ref())?;
     let start = Instant::now();
-    // The undisturbed twin runs wherever the baseline runs on a case that has one.
-    let baseline = config.controllers.iter().find(|k| k.name() == BASELINE);
-    let jobs: Vec<(usize, Job, u64)> = (0..cases.len())
-        .flat_map(|c| {
-            let twin = baseline
-                .filter(|_| undisturbed(&cases[c].scenario).is_some())
-                .map(|&k| Job::Undisturbed(k));
-            config
-                .controllers
-                .iter()
-                .map(|&k| Job::Case(k))
-                .chain(twin)
-                .flat_map(move |job| config.seeds.iter().map(move |&s| (c, job, s)))
-        })
+    let jobs: Vec<(usize, Job, u64)> = jobs_of(cases, &config.controllers)
+        .into_iter()
+        .flat_map(|(c, job)| config.seeds.iter().map(move |&s| (c, job, s)))
         .collect();
     let runs: Vec<RunRecord> = jobs
         .par_iter()
@@ -504,15 +565,7 @@ pub fn run_suite(
         model: model.clone(),
         seeds: config.total_seeds,
         shard: config.shard,
-        settings: format!(
-            "controllers {}",
-            config
-                .controllers
-                .iter()
-                .map(|k| k.name())
-                .collect::<Vec<_>>()
-                .join(", ")
-        ),
+        settings: settings_of(&config.controllers),
     });
     Ok(SuiteRuns {
         cases: cases.to_vec(),
@@ -528,14 +581,22 @@ pub fn run_suite(
 ///
 /// # Errors
 /// [`ExperimentsError::NothingToMerge`] without shards; [`ExperimentsError::ShardMismatch`]
-/// when the shards ran another model, seeds or controllers, or one is given twice or
-/// missing; [`ExperimentsError::Parse`] when the shards ran different cases.
+/// when the shards ran another model, seeds or controllers, one is given twice or missing,
+/// a file does not hold exactly one run of each case and controller for each of its shard's
+/// seeds, or holds a negative IAE; [`ExperimentsError::Parse`] when the shards ran different
+/// cases.
 pub fn merge_runs(parts: Vec<(PathBuf, SuiteRuns)>) -> Result<SuiteRuns, ExperimentsError> {
     check_shards(
         parts
             .iter()
             .map(|(path, part)| (path.as_path(), part.setup.as_ref())),
     )?;
+    for (path, part) in &parts {
+        // `check_shards` has refused a file without a setup.
+        if let Some(setup) = &part.setup {
+            check_shard_runs(path, setup, part)?;
+        }
+    }
     let mut parts = parts.into_iter().map(|(_, part)| part);
     let mut merged = parts.next().ok_or(ExperimentsError::NothingToMerge)?;
     // The merge is the whole run.
@@ -560,10 +621,51 @@ pub fn merge_runs(parts: Vec<(PathBuf, SuiteRuns)>) -> Result<SuiteRuns, Experim
             b.seed,
         ))
     });
-    merged
-        .runs
-        .dedup_by(|a, b| a.case == b.case && a.controller == b.controller && a.seed == b.seed);
+    // Each (case, controller, seed) is in one file once (checked above).
     Ok(merged)
+}
+
+/// Checks that a shard's file holds what its setup ran: for every case and controller (and
+/// the undisturbed twins) one run for each of the shard's seeds, no other run, and no
+/// negative IAE, as [`crate::sweep::merge`] checks a sweep's shards.
+fn check_shard_runs(
+    path: &Path,
+    setup: &ShardSetup,
+    part: &SuiteRuns,
+) -> Result<(), ExperimentsError> {
+    let mismatch = |reason: String| ExperimentsError::ShardMismatch {
+        path: path.to_owned(),
+        reason,
+    };
+    let controllers = controllers_of(&setup.settings).ok_or_else(|| {
+        mismatch(format!(
+            "its settings {:?} name no controllers of the registry",
+            setup.settings
+        ))
+    })?;
+    let mut series: BTreeMap<(&str, &str), Vec<u64>> = BTreeMap::new();
+    for run in &part.runs {
+        series
+            .entry((run.case.as_str(), run.controller.as_str()))
+            .or_default()
+            .push(run.seed);
+        if let RunOutcome::Completed(result) = &run.outcome {
+            let what = format!("run of {} on {}", run.controller, run.case);
+            check_iae(path, run.seed, &what, result.iae)?;
+        }
+    }
+    for (c, job) in jobs_of(&part.cases, &controllers) {
+        let (case, label) = (part.cases[c].name(), job.label());
+        let seeds = series.remove(&(case, label)).unwrap_or_default();
+        check_shard_seeds(path, setup, &format!("run of {label} on {case}"), seeds)?;
+    }
+    match series.into_iter().next() {
+        Some(((case, controller), seeds)) => Err(mismatch(format!(
+            "holds a run of {controller} on {case} (seed {}), which its setup does not run",
+            seeds[0]
+        ))),
+        None => Ok(()),
+    }
 }
 
 /// Failures of one case and controller over its seeds.
@@ -610,9 +712,11 @@ pub struct CaseSummary {
     pub tuning: bool,
     /// Seeds that completed (paired with a completed baseline run for the ratios).
     pub seeds: usize,
-    /// Median IAE, m s.
+    /// Median IAE, m s (NaN, written `null`, when no seed completed).
+    #[serde(deserialize_with = "nan_from_null")]
     pub iae_median: f64,
-    /// Worst (largest) IAE, m s.
+    /// Worst (largest) IAE, m s (NaN, written `null`, when no seed completed).
+    #[serde(deserialize_with = "nan_from_null")]
     pub iae_worst: f64,
     /// Median over seeds of IAE / IAE of periodic MPC on the same seed.
     pub iae_ratio_median: Option<f64>,
@@ -979,6 +1083,7 @@ pub struct RobustnessReport {
     /// Seeds per case and controller.
     pub seeds: usize,
     /// Wall time of the runs, s.
+    #[serde(deserialize_with = "nan_from_null")]
     pub wall_seconds: f64,
     /// Threads.
     pub threads: usize,
@@ -1278,7 +1383,7 @@ pub fn small_run(
         .filter(|c| !c.case.tuning && (names.is_empty() || names.contains(&c.name())))
         .cloned()
         .collect();
-    let runs = run_suite(&chosen, model, &SuiteConfig::new(seeds, Shard::ALL))?;
+    let runs = run_suite(&chosen, model, &SuiteConfig::new(seeds, Shard::ALL)?)?;
     Ok(report(&runs))
 }
 
@@ -1287,7 +1392,7 @@ mod tests {
 
     #[test]
     fn the_suite_runs_the_controllers_named() {
-        let all = SuiteConfig::new(4, Shard::ALL);
+        let all = SuiteConfig::new(4, Shard::ALL).expect("4 seeds");
         assert_eq!(all.controllers.len(), ControllerKind::all().count());
         let same = all.clone().with_controllers(&[]).expect("no names: all");
         assert_eq!(same.controllers.len(), all.controllers.len());
@@ -1518,6 +1623,7 @@ mod tests {
         );
         let cases = vec![line_case("windy", true), line_case("calm", false)];
         let config = SuiteConfig::new(2, Shard::ALL)
+            .unwrap()
             .with_controllers(&[BASELINE.to_owned()])
             .unwrap();
         let runs = run_suite(&cases, &model, &config).unwrap();
@@ -1550,6 +1656,176 @@ mod tests {
             .find(|s| s.case == "windy" && s.controller == UNDISTURBED)
             .unwrap();
         assert!(twin.iae_ratio_median.unwrap() < 1.0 / 1.5);
+    }
+
+    fn control_model() -> Arc<dyn LiftedModel> {
+        Arc::new(
+            crate::models::load_model(
+                &Path::new(env!("CARGO_MANIFEST_DIR"))
+                    .join("../..")
+                    .join(crate::fixtures::CONTROL_MODEL_PATH),
+            )
+            .unwrap(),
+        )
+    }
+
+    #[test]
+    fn a_model_that_cannot_run_a_case_is_refused_before_any_run() {
+        let model = control_model();
+        let mut slow = line_case("slow", false);
+        slow.scenario.run.control_dt = 0.2;
+        let cases = vec![line_case("calm", false), slow];
+        let config = SuiteConfig::new(1, Shard::ALL)
+            .unwrap()
+            .with_controllers(&[BASELINE.to_owned()])
+            .unwrap();
+        let expected = "case slow: the model does not fit the loop: model sample time 0.1 s \
+                        differs from the scenario's run.control_dt 0.2 s";
+        let error = config.check(&cases, model.as_ref()).unwrap_err();
+        assert_eq!(error.to_string(), expected);
+        // The suite refuses it too, with no runs: not a table of errors.
+        let error = run_suite(&cases, &model, &config).unwrap_err();
+        assert_eq!(error.to_string(), expected);
+        assert!(config.check(&cases[..1], model.as_ref()).is_ok());
+        // Too many seeds are refused before a seed is listed.
+        let error = SuiteConfig::new(u64::MAX, Shard::ALL).unwrap_err();
+        assert!(
+            error
+                .to_string()
+                .starts_with("--seeds must be at most 1000000"),
+            "{error}"
+        );
+    }
+
+    fn shard_runs(cases: &[RobustnessCase], index: u64, runs: Vec<RunRecord>) -> SuiteRuns {
+        SuiteRuns {
+            cases: cases.to_vec(),
+            runs,
+            wall_seconds: 1.0,
+            threads: 1,
+            setup: Some(ShardSetup {
+                model: "m".to_owned(),
+                seeds: 4,
+                shard: Shard { index, count: 2 },
+                settings: settings_of(&[ControllerKind::by_name("mpc").unwrap()]),
+            }),
+        }
+    }
+
+    fn run_of(case: &str, controller: &str, seed: u64, iae: f64) -> RunRecord {
+        RunRecord {
+            case: case.to_owned(),
+            controller: controller.to_owned(),
+            seed,
+            outcome: completed(iae, 301, None),
+        }
+    }
+
+    #[test]
+    fn a_merge_refuses_a_shard_without_exactly_its_runs_or_with_a_negative_iae() {
+        // A case with a disturbance: periodic MPC runs on it and on its undisturbed twin.
+        let cases = vec![line_case("windy", true)];
+        let full = |index: u64| -> Vec<RunRecord> {
+            [index, index + 2]
+                .into_iter()
+                .flat_map(|seed| {
+                    [
+                        run_of("windy", BASELINE, seed, 2.0),
+                        run_of("windy", UNDISTURBED, seed, 1.0),
+                    ]
+                })
+                .collect()
+        };
+        let merge_of = |second: Vec<RunRecord>| {
+            merge_runs(vec![
+                (PathBuf::from("r0.json"), shard_runs(&cases, 0, full(0))),
+                (PathBuf::from("r1.json"), shard_runs(&cases, 1, second)),
+            ])
+            .map_err(|error| error.to_string())
+        };
+        let merged = merge_of(full(1)).unwrap();
+        assert_eq!(merged.runs.len(), 8);
+        let without = |seed: u64, controller: &str| -> Vec<RunRecord> {
+            full(1)
+                .into_iter()
+                .filter(|r| !(r.seed == seed && r.controller == controller))
+                .collect()
+        };
+        let with = |extra: RunRecord| -> Vec<RunRecord> {
+            let mut runs = full(1);
+            runs.push(extra);
+            runs
+        };
+        for (second, reason) in [
+            (
+                without(3, UNDISTURBED),
+                "cannot merge: r1.json: holds no run of mpc-undisturbed on windy for seed 3 of \
+                 shard 1/2",
+            ),
+            (
+                with(run_of("windy", BASELINE, 2, 2.0)),
+                "cannot merge: r1.json: holds a run of mpc on windy for seed 2, which is not of \
+                 shard 1/2 (its seeds are s < 4 with s % 2 == 1)",
+            ),
+            (
+                with(run_of("windy", BASELINE, 1, 2.0)),
+                "cannot merge: r1.json: holds a run of mpc on windy for seed 1 twice",
+            ),
+            (
+                with(run_of("windy", "apet-mpc", 1, 2.0)),
+                "cannot merge: r1.json: holds a run of apet-mpc on windy (seed 1), which its \
+                 setup does not run",
+            ),
+            (
+                without(1, BASELINE)
+                    .into_iter()
+                    .chain([run_of("windy", BASELINE, 1, -0.5)])
+                    .collect(),
+                "cannot merge: r1.json: the run of mpc on windy for seed 1 has IAE -0.5, and \
+                 an IAE cannot be negative",
+            ),
+        ] {
+            assert_eq!(merge_of(second).unwrap_err(), reason);
+        }
+    }
+
+    #[test]
+    fn a_summary_holding_a_nan_reads_back_as_written() {
+        let cases = vec![case("a", CaseClass::Nominal, false)];
+        // Every apet-mpc run failed: its median and worst IAE are NaN, written `null`.
+        let runs = SuiteRuns {
+            cases,
+            runs: vec![
+                run_of("a", BASELINE, 0, 1.0),
+                RunRecord {
+                    case: "a".to_owned(),
+                    controller: "apet-mpc".to_owned(),
+                    seed: 0,
+                    outcome: RunOutcome::Error {
+                        message: "no".to_owned(),
+                    },
+                },
+            ],
+            wall_seconds: 1.0,
+            threads: 1,
+            setup: None,
+        };
+        let summary = report(&runs);
+        let text = serde_json::to_string(&summary).unwrap();
+        assert!(text.contains("\"iae_median\":null"), "{text}");
+        let read: RobustnessReport = serde_json::from_str(&text).expect("reads what it wrote");
+        let apet = &read.summaries[1];
+        assert_eq!(apet.controller, "apet-mpc");
+        assert!(apet.iae_median.is_nan() && apet.iae_worst.is_nan());
+        assert_eq!(read.summaries[0], summary.summaries[0]);
+        // A run's non-finite IAE reads back too.
+        let mut runs = runs;
+        runs.runs[0] = run_of("a", BASELINE, 0, f64::NAN);
+        let text = serde_json::to_string(&runs).unwrap();
+        let read: SuiteRuns = serde_json::from_str(&text).expect("reads what it wrote");
+        assert!(
+            matches!(&read.runs[0].outcome, RunOutcome::Completed(result) if result.iae.is_nan())
+        );
     }
 
     #[test]

@@ -3,8 +3,8 @@
 //! controller. This is how a model's closed-loop cost is measured against another's
 //! (`cargo xtask robustness --compare REFERENCE OTHER`).
 
-use crate::ExperimentsError;
 use crate::robustness::RobustnessReport;
+use crate::{ExperimentsError, StepContext};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use tracking::metrics::quantile;
@@ -37,7 +37,8 @@ pub struct ControllerComparison {
 ///
 /// # Errors
 /// [`ExperimentsError::SuiteMismatch`] when a pair of one is missing from the other, and
-/// [`ExperimentsError::InvalidParameter`] when an IAE is not positive and finite (no ratio).
+/// [`ExperimentsError::InvalidParameter`] when an IAE is not positive and finite (no ratio;
+/// NaN where no seed of the pair completed), after the pair and the result it is in.
 pub fn compare(
     reference: &RobustnessReport,
     other: &RobustnessReport,
@@ -68,12 +69,18 @@ pub fn compare(
                 ),
             });
         };
-        for value in [summary.iae_median, iae] {
+        for (value, which) in [(summary.iae_median, "reference"), (iae, "other")] {
             if !(value.is_finite() && value > 0.0) {
                 return Err(ExperimentsError::InvalidParameter {
-                    name: "a compared median IAE",
-                    expected: "positive and finite",
+                    name: "its median IAE",
+                    expected: "positive and finite (it is NaN when no seed of it completed)",
                     value,
+                })
+                .step(|| {
+                    format!(
+                        "{} on {} in the {which} result",
+                        summary.controller, summary.case
+                    )
                 });
             }
         }
@@ -206,6 +213,43 @@ mod tests {
     }
 
     #[test]
+    fn a_written_summary_holding_a_nan_is_read_and_its_pair_named() {
+        let dir = std::env::temp_dir().join(format!("experiments-compare-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        // As the suite writes it when no seed of a pair completed: NaN, `null` in the file.
+        let reference = report(vec![summary("a", "mpc", 1.0), summary("b", "mpc", 2.0)]);
+        let mut failed = summary("b", "mpc", f64::NAN);
+        failed.seeds = 0;
+        let other = report(vec![summary("a", "mpc", 1.5), failed]);
+        let paths = [dir.join("reference.json"), dir.join("other.json")];
+        for (path, value) in paths.iter().zip([&reference, &other]) {
+            tracking::output::write_json(path, value, true).unwrap();
+        }
+        let written = std::fs::read_to_string(&paths[1]).unwrap();
+        assert!(written.contains("\"iae_median\": null"), "{written}");
+        let read = crate::outputs::read_json_files::<RobustnessReport>(&paths, "summary")
+            .expect("reads what the suite writes");
+        assert!(read[1].1.summaries[1].iae_median.is_nan());
+        let error = compare(&read[0].1, &read[1].1).expect_err("no ratio without an IAE");
+        assert_eq!(
+            error.to_string(),
+            "mpc on b in the other result: its median IAE must be positive and finite (it is \
+             NaN when no seed of it completed), got NaN"
+        );
+        // The same files the other way round name the reference's pair; without it they
+        // compare.
+        let error = compare(&read[1].1, &read[0].1).unwrap_err().to_string();
+        assert!(
+            error.starts_with("mpc on b in the reference result:"),
+            "{error}"
+        );
+        let only_a = |r: &RobustnessReport| report(r.summaries[..1].to_vec());
+        let rows = compare(&only_a(&read[0].1), &only_a(&read[1].1)).unwrap();
+        assert!((rows[0].median - 1.5).abs() < 1e-12);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
     fn results_of_different_suites_are_refused() {
         let reference = report(vec![summary("a", "mpc", 1.0), summary("b", "mpc", 1.0)]);
         let missing = report(vec![summary("a", "mpc", 1.0)]);
@@ -218,9 +262,11 @@ mod tests {
             );
         }
         let zero = report(vec![summary("a", "mpc", 0.0), summary("b", "mpc", 1.0)]);
-        assert!(matches!(
-            compare(&reference, &zero),
-            Err(ExperimentsError::InvalidParameter { .. })
-        ));
+        let error = compare(&reference, &zero).expect_err("no ratio to 0");
+        assert_eq!(
+            error.to_string(),
+            "mpc on a in the other result: its median IAE must be positive and finite (it is \
+             NaN when no seed of it completed), got 0"
+        );
     }
 }

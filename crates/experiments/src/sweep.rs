@@ -16,14 +16,48 @@ use tracking::tracking_core::LiftedModel;
 use tracking::vehicle_sim::Signal;
 use tracking::{ControllerKind, Scenario};
 
+/// The most seeds a sweep or a robustness run takes (`--seeds`), over all its shards: a
+/// closed-loop run takes about 0.1 s on one core, so a million seeds is already days of one
+/// machine (hours of a job array), and more could not finish; the bound also keeps a shard's
+/// list of seeds small.
+pub const MAX_SEEDS: u64 = 1_000_000;
+
+/// Checks a run's number of seeds, `0..seeds` over all shards, against [`MAX_SEEDS`].
+///
+/// # Errors
+/// [`ExperimentsError::OutOfRange`] for more than [`MAX_SEEDS`].
+pub fn check_seed_count(seeds: u64) -> Result<(), ExperimentsError> {
+    if seeds > MAX_SEEDS {
+        return Err(ExperimentsError::OutOfRange {
+            name: "--seeds",
+            expected: format!(
+                "at most {MAX_SEEDS} over all shards (a run of more could not finish)"
+            ),
+            value: seeds,
+        });
+    }
+    Ok(())
+}
+
+/// Reads a number the writer may have written as `null`: `serde_json` writes a NaN (a median
+/// over no completed run, a non-finite run's IAE) as `null`, so the reader takes `null` back as
+/// NaN instead of refusing the file it wrote.
+pub(crate) fn nan_from_null<'de, D: serde::Deserializer<'de>>(
+    deserializer: D,
+) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(deserializer)?.unwrap_or(f64::NAN))
+}
+
 /// One seed's result.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SeedResult {
     /// The Monte Carlo seed.
     pub seed: u64,
     /// IAE of the lateral error.
+    #[serde(deserialize_with = "nan_from_null")]
     pub iae: f64,
     /// ITAE of the lateral error.
+    #[serde(deserialize_with = "nan_from_null")]
     pub itae: f64,
     /// Solves.
     pub solves: usize,
@@ -38,10 +72,13 @@ pub struct SeedResult {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Statistic {
     /// Mean.
+    #[serde(deserialize_with = "nan_from_null")]
     pub mean: f64,
     /// 95th percentile (5th for accuracy, where low is bad).
+    #[serde(deserialize_with = "nan_from_null")]
     pub p95: f64,
     /// Worst value (largest, smallest for accuracy).
+    #[serde(deserialize_with = "nan_from_null")]
     pub worst: f64,
 }
 
@@ -167,11 +204,30 @@ impl Shard {
         })
     }
 
-    /// This shard's seeds among `0..seeds`.
-    pub fn seeds(self, seeds: u64) -> Vec<u64> {
-        (0..seeds)
-            .filter(|s| s % self.count == self.index)
-            .collect()
+    /// How many of `0..seeds` are this shard's.
+    pub fn seed_count(self, seeds: u64) -> u64 {
+        if self.index < seeds {
+            (seeds - self.index - 1) / self.count + 1
+        } else {
+            0
+        }
+    }
+
+    /// This shard's seeds among `0..seeds`: `I, I + N, I + 2N, ...`, taken directly rather than
+    /// found among all of `0..seeds` (a shard of many is a few seeds of a long range).
+    ///
+    /// # Errors
+    /// [`check_seed_count`]'s, before any seed is listed.
+    pub fn seeds(self, seeds: u64) -> Result<Vec<u64>, ExperimentsError> {
+        check_seed_count(seeds)?;
+        Ok((0..self.seed_count(seeds))
+            .map(|k| self.index + k * self.count)
+            .collect())
+    }
+
+    /// Whether `seed` is one of this shard's among `0..seeds`.
+    pub fn holds(self, seed: u64, seeds: u64) -> bool {
+        seed < seeds && seed % self.count == self.index
     }
 }
 
@@ -286,6 +342,72 @@ pub fn check_shards<'a>(
     Ok(())
 }
 
+/// Checks that the seeds a shard's file holds for one of its series (`what`: `result`, `run
+/// of mpc on line`), `found` in file order, are exactly the seeds of its shard (`setup`): each
+/// once, none of another shard, none missing.
+///
+/// # Errors
+/// [`ExperimentsError::ShardMismatch`] naming the file and the first seed that is wrong.
+pub fn check_shard_seeds(
+    path: &Path,
+    setup: &ShardSetup,
+    what: &str,
+    found: impl IntoIterator<Item = u64>,
+) -> Result<(), ExperimentsError> {
+    let mismatch = |reason: String| ExperimentsError::ShardMismatch {
+        path: path.to_owned(),
+        reason,
+    };
+    let Shard { index, count } = setup.shard;
+    let seeds = setup.seeds;
+    // A file's setup is not checked by the run that wrote it when edited by hand.
+    let expected = setup
+        .shard
+        .seeds(seeds)
+        .map_err(|error| mismatch(error.to_string()))?;
+    let mut seen = vec![false; expected.len()];
+    for seed in found {
+        if !setup.shard.holds(seed, seeds) {
+            return Err(mismatch(format!(
+                "holds a {what} for seed {seed}, which is not of shard {index}/{count} (its seeds \
+                 are s < {seeds} with s % {count} == {index})"
+            )));
+        }
+        // `holds` makes this the seed's place among the shard's seeds.
+        let slot = &mut seen[((seed - index) / count) as usize];
+        if *slot {
+            return Err(mismatch(format!("holds a {what} for seed {seed} twice")));
+        }
+        *slot = true;
+    }
+    if let Some(missing) = seen.iter().position(|&seen| !seen) {
+        return Err(mismatch(format!(
+            "holds no {what} for seed {} of shard {index}/{count}",
+            expected[missing]
+        )));
+    }
+    Ok(())
+}
+
+/// Refuses a negative IAE in a shard's file: an integral of an absolute error is at least 0, so
+/// the file was not written by a run (a NaN, a non-finite run's, is kept).
+pub(crate) fn check_iae(
+    path: &Path,
+    seed: u64,
+    what: &str,
+    iae: f64,
+) -> Result<(), ExperimentsError> {
+    if iae < 0.0 {
+        return Err(ExperimentsError::ShardMismatch {
+            path: path.to_owned(),
+            reason: format!(
+                "the {what} for seed {seed} has IAE {iae}, and an IAE cannot be negative"
+            ),
+        });
+    }
+    Ok(())
+}
+
 /// What a sweep varies.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SweepConfig {
@@ -299,36 +421,50 @@ pub struct SweepConfig {
     pub setup: Option<ShardSetup>,
 }
 
+impl SweepConfig {
+    /// Checks that the sweep can run `base` on `model`, before any run: non-negative, finite
+    /// spreads, at least one seed, and a model that fits the scenario's loop (checked once
+    /// here rather than by each seed's run, which would all fail alike).
+    ///
+    /// # Errors
+    /// [`ExperimentsError::InvalidParameter`] for a negative or non-finite standard
+    /// deviation or no seeds, [`tracking::TrackingError::ModelMismatch`] for a model that
+    /// cannot run the scenario.
+    pub fn check(&self, base: &Scenario, model: &dyn LiftedModel) -> Result<(), ExperimentsError> {
+        for (name, value) in [
+            ("offset-std", self.offset_std),
+            ("heading-std", self.heading_std),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(ExperimentsError::InvalidParameter {
+                    name,
+                    expected: "non-negative and finite",
+                    value,
+                });
+            }
+        }
+        if self.seeds.is_empty() {
+            return Err(ExperimentsError::InvalidParameter {
+                name: "seeds",
+                expected: "at least one seed (in this shard)",
+                value: 0.0,
+            });
+        }
+        Ok(tracking::compose::check_model_fits(base, model)?)
+    }
+}
+
 /// Runs `kind` on `base` for every seed of `config`, in parallel.
 ///
 /// # Errors
-/// [`ExperimentsError::InvalidParameter`] for a negative or non-finite standard deviation,
-/// or the first seed's failure.
+/// [`SweepConfig::check`]'s before any run, or the first seed's failure.
 pub fn run(
     base: &Scenario,
     kind: ControllerKind,
     model: &Arc<dyn LiftedModel>,
     config: &SweepConfig,
 ) -> Result<SweepFile, ExperimentsError> {
-    for (name, value) in [
-        ("offset-std", config.offset_std),
-        ("heading-std", config.heading_std),
-    ] {
-        if !(value.is_finite() && value >= 0.0) {
-            return Err(ExperimentsError::InvalidParameter {
-                name,
-                expected: "non-negative and finite",
-                value,
-            });
-        }
-    }
-    if config.seeds.is_empty() {
-        return Err(ExperimentsError::InvalidParameter {
-            name: "seeds",
-            expected: "at least one seed (in this shard)",
-            value: 0.0,
-        });
-    }
+    config.check(base, model.as_ref())?;
     let mut results = config
         .seeds
         .par_iter()
@@ -370,14 +506,24 @@ pub fn run(
 ///
 /// # Errors
 /// [`ExperimentsError::ShardMismatch`] when the shards ran another model, seeds or settings,
-/// or one is given twice or missing; [`ExperimentsError::SweepMismatch`] when the shards are
-/// of different experiments; [`ExperimentsError::NothingToMerge`] without shards.
+/// one is given twice or missing, a file does not hold exactly its shard's seeds, each once,
+/// or holds a negative IAE; [`ExperimentsError::SweepMismatch`] when the shards are of
+/// different experiments; [`ExperimentsError::NothingToMerge`] without shards.
 pub fn merge(parts: Vec<(PathBuf, SweepFile)>) -> Result<SweepFile, ExperimentsError> {
     check_shards(
         parts
             .iter()
             .map(|(path, part)| (path.as_path(), part.setup.as_ref())),
     )?;
+    for (path, part) in &parts {
+        // `check_shards` has refused a file without a setup.
+        if let Some(setup) = &part.setup {
+            check_shard_seeds(path, setup, "result", part.results.iter().map(|r| r.seed))?;
+        }
+        for result in &part.results {
+            check_iae(path, result.seed, "result", result.iae)?;
+        }
+    }
     let mut merged: Option<SweepFile> = None;
     for (path, part) in parts {
         match &mut merged {
@@ -399,8 +545,8 @@ pub fn merge(parts: Vec<(PathBuf, SweepFile)>) -> Result<SweepFile, ExperimentsE
     if let Some(setup) = &mut merged.setup {
         setup.shard = Shard::ALL;
     }
+    // Each seed is in one file once (checked above).
     merged.results.sort_by_key(|r| r.seed);
-    merged.results.dedup_by_key(|r| r.seed);
     merged.statistics = statistics(&merged.results);
     Ok(merged)
 }
@@ -520,14 +666,147 @@ mod tests {
             .iter()
             .map(|text| text.parse().expect("valid"))
             .collect();
-        let mut all: Vec<u64> = shards.iter().flat_map(|shard| shard.seeds(10)).collect();
+        let mut all: Vec<u64> = shards
+            .iter()
+            .flat_map(|shard| shard.seeds(10).unwrap())
+            .collect();
         all.sort_unstable();
         assert_eq!(all, (0..10).collect::<Vec<_>>());
-        assert_eq!(shards[1].seeds(10), [1, 4, 7]);
+        assert_eq!(shards[1].seeds(10).unwrap(), [1, 4, 7]);
         for text in ["3/2", "1/0", "1", "a/2"] {
             let error = text.parse::<Shard>().expect_err(text).to_string();
             assert!(error.contains(text), "{error}");
         }
+    }
+
+    #[test]
+    fn a_shard_of_many_lists_its_own_seeds_and_too_many_seeds_are_refused() {
+        // The last shard of the most seeds: one seed, found without walking the others.
+        let last = Shard {
+            index: MAX_SEEDS - 1,
+            count: MAX_SEEDS,
+        };
+        assert_eq!(last.seeds(MAX_SEEDS).unwrap(), [MAX_SEEDS - 1]);
+        assert_eq!(last.seeds(MAX_SEEDS - 1).unwrap(), Vec::<u64>::new());
+        // No overflow at the far end of the range.
+        let huge = Shard {
+            index: u64::MAX - 1,
+            count: u64::MAX,
+        };
+        assert_eq!(huge.seed_count(u64::MAX), 1);
+        assert!(huge.holds(u64::MAX - 1, u64::MAX));
+        assert!(!huge.holds(0, u64::MAX));
+        for seeds in [MAX_SEEDS + 1, 10_000_000_000, u64::MAX] {
+            let error = Shard {
+                index: 0,
+                count: seeds,
+            }
+            .seeds(seeds)
+            .unwrap_err();
+            assert_eq!(
+                error.to_string(),
+                format!(
+                    "--seeds must be at most 1000000 over all shards (a run of more could not \
+                     finish), got {seeds}"
+                )
+            );
+        }
+    }
+
+    fn result(seed: u64, iae: f64) -> SeedResult {
+        SeedResult {
+            seed,
+            iae,
+            itae: 2.0 * iae,
+            solves: 301,
+            observer_accuracy: None,
+            timings: RunTimings::default(),
+        }
+    }
+
+    /// A sweep shard's file `index/count` of `seeds` seeds holding `results`.
+    fn shard_file(index: u64, count: u64, seeds: u64, results: Vec<SeedResult>) -> SweepFile {
+        SweepFile {
+            scenario: "line".to_owned(),
+            controller: "mpc".to_owned(),
+            statistics: statistics(&results),
+            results,
+            setup: Some(ShardSetup {
+                model: "m".to_owned(),
+                seeds,
+                shard: Shard { index, count },
+                settings: "offset-std 0.5, heading-std 0.05".to_owned(),
+            }),
+        }
+    }
+
+    #[test]
+    fn a_merge_refuses_a_file_without_exactly_its_seeds_or_with_a_negative_iae() {
+        let merge_of = |first: Vec<SeedResult>, second: Vec<SeedResult>| {
+            merge(vec![
+                (PathBuf::from("s0.json"), shard_file(0, 2, 4, first)),
+                (PathBuf::from("s1.json"), shard_file(1, 2, 4, second)),
+            ])
+            .map_err(|error| error.to_string())
+        };
+        let good = || vec![result(0, 1.0), result(2, 1.5)];
+        let merged = merge_of(good(), vec![result(3, 2.0), result(1, 0.5)]).unwrap();
+        let seeds: Vec<u64> = merged.results.iter().map(|r| r.seed).collect();
+        assert_eq!(seeds, [0, 1, 2, 3]);
+        assert_eq!(merged.setup.map(|setup| setup.shard), Some(Shard::ALL));
+        for (second, reason) in [
+            (
+                vec![result(1, 0.5)],
+                "cannot merge: s1.json: holds no result for seed 3 of shard 1/2",
+            ),
+            (
+                vec![result(1, 0.5), result(3, 2.0), result(5, 2.0)],
+                "cannot merge: s1.json: holds a result for seed 5, which is not of shard 1/2 \
+                 (its seeds are s < 4 with s % 2 == 1)",
+            ),
+            (
+                vec![result(1, 0.5), result(2, 2.0), result(3, 2.0)],
+                "cannot merge: s1.json: holds a result for seed 2, which is not of shard 1/2 \
+                 (its seeds are s < 4 with s % 2 == 1)",
+            ),
+            (
+                vec![result(1, 0.5), result(1, 0.5), result(3, 2.0)],
+                "cannot merge: s1.json: holds a result for seed 1 twice",
+            ),
+            (
+                vec![result(1, 0.5), result(3, -2.0)],
+                "cannot merge: s1.json: the result for seed 3 has IAE -2, and an IAE cannot \
+                 be negative",
+            ),
+        ] {
+            assert_eq!(merge_of(good(), second).unwrap_err(), reason);
+        }
+        // One shard of one: it holds every seed (the reviewer's "3 results of 4" merged).
+        let lone = |results| {
+            merge(vec![(
+                PathBuf::from("all.json"),
+                shard_file(0, 1, 4, results),
+            )])
+        };
+        let error = lone(vec![result(0, 1.0), result(1, 1.0), result(2, 1.0)]).unwrap_err();
+        assert_eq!(
+            error.to_string(),
+            "cannot merge: all.json: holds no result for seed 3 of shard 0/1"
+        );
+    }
+
+    #[test]
+    fn a_sweep_file_holding_a_nan_reads_back_as_written() {
+        let file = shard_file(0, 1, 2, vec![result(0, f64::NAN), result(1, 1.0)]);
+        let text = serde_json::to_string(&file).unwrap();
+        // serde_json writes a NaN as null; the reader takes it back.
+        assert!(text.contains("\"iae\":null"), "{text}");
+        let read: SweepFile = serde_json::from_str(&text).expect("reads what it wrote");
+        assert!(read.results[0].iae.is_nan() && read.results[0].itae.is_nan());
+        assert_eq!(read.results[1], file.results[1]);
+        // A NaN is not negative: a non-finite run's shard still merges.
+        let merged = merge(vec![(PathBuf::from("s.json"), read)]).unwrap();
+        assert_eq!(merged.results.len(), 2);
     }
 
     #[test]

@@ -2,13 +2,9 @@
 //! naming the problem and leave no file behind; `track` on a short scenario writes its log,
 //! metrics and figures. Each case runs in its own folder under the system's temporary folder.
 
-use std::collections::BTreeSet;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn repository_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
+use crate::scratch::{Scratch, repository_root, text};
+use std::path::PathBuf;
+use std::process::Command;
 
 fn model_path() -> PathBuf {
     repository_root().join("fixtures/models/control_car.bin")
@@ -23,96 +19,10 @@ fn line_scenario_text() -> String {
     std::fs::read_to_string(repository_root().join("fixtures/scenarios/line.toml")).unwrap()
 }
 
-/// A fresh, empty folder for one case, removed when dropped.
-struct Scratch(PathBuf);
-
 impl Scratch {
-    fn new(case: &str) -> Self {
-        let dir = std::env::temp_dir().join(format!("xtask-cli-{}-{case}", std::process::id()));
-        if dir.exists() {
-            std::fs::remove_dir_all(&dir).unwrap();
-        }
-        std::fs::create_dir_all(&dir).unwrap();
-        Self(dir)
-    }
-
-    fn path(&self, name: &str) -> PathBuf {
-        self.0.join(name)
-    }
-
-    /// The path of `name` in the folder, as an argument for `xtask`.
-    fn arg(&self, name: &str) -> String {
-        text(&self.path(name))
-    }
-
-    fn write(&self, name: &str, contents: &str) -> PathBuf {
-        let path = self.path(name);
-        std::fs::write(&path, contents).unwrap();
-        path
-    }
-
     /// Writes the committed line scenario as `line.toml`; returns its path as an argument.
     fn line_scenario(&self) -> String {
         text(&self.write("line.toml", &line_scenario_text()))
-    }
-
-    /// Every file and folder under the scratch folder, relative to it.
-    fn listing(&self) -> BTreeSet<PathBuf> {
-        fn walk(root: &Path, dir: &Path, out: &mut BTreeSet<PathBuf>) {
-            for entry in std::fs::read_dir(dir).unwrap() {
-                let path = entry.unwrap().path();
-                out.insert(path.strip_prefix(root).unwrap().to_owned());
-                if path.is_dir() {
-                    walk(root, &path, out);
-                }
-            }
-        }
-        let mut out = BTreeSet::new();
-        walk(&self.0, &self.0, &mut out);
-        out
-    }
-
-    /// Runs `xtask` with `args` inside the scratch folder.
-    fn run(&self, args: &[&str]) -> Output {
-        Command::new(env!("CARGO_BIN_EXE_xtask"))
-            .args(args)
-            .current_dir(&self.0)
-            .output()
-            .unwrap()
-    }
-
-    /// Runs `xtask` expecting a failure: non-zero exit, exactly one stderr line starting with
-    /// `error:` and containing every one of `mentions`, and no file added or removed.
-    fn expect_failure(&self, args: &[&str], mentions: &[&str]) -> String {
-        let before = self.listing();
-        let output = self.run(args);
-        let stderr = String::from_utf8(output.stderr).unwrap();
-        assert!(
-            !output.status.success(),
-            "{args:?} succeeded; stderr: {stderr}"
-        );
-        let lines: Vec<&str> = stderr.lines().collect();
-        assert_eq!(
-            lines.len(),
-            1,
-            "{args:?}: stderr is not one line: {stderr:?}"
-        );
-        assert!(lines[0].starts_with("error:"), "{args:?}: {stderr:?}");
-        for mention in mentions {
-            assert!(
-                lines[0].contains(mention),
-                "{args:?}: {mention:?} missing in {stderr:?}"
-            );
-        }
-        assert_eq!(self.listing(), before, "{args:?} changed the folder");
-        stderr
-    }
-}
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        // Best effort: a leftover folder under the temporary folder is harmless.
-        let _ = std::fs::remove_dir_all(&self.0);
     }
 }
 
@@ -152,13 +62,9 @@ fn simulate_args<'a>(x0: &'a str, inputs: &'a str, out: &'a str) -> [&'a str; 9]
     ]
 }
 
-fn text(path: &Path) -> String {
-    path.to_str().unwrap().to_owned()
-}
-
 #[test]
 fn track_with_a_missing_scenario_file_fails_naming_it() {
-    let scratch = Scratch::new("track-missing");
+    let scratch = Scratch::new("cli", "track-missing");
     let missing = scratch.arg("no_such_scenario.toml");
     let out = scratch.arg("out");
     scratch.expect_failure(
@@ -177,7 +83,7 @@ fn track_with_a_missing_scenario_file_fails_naming_it() {
 
 #[test]
 fn track_with_a_truncated_model_file_names_the_reason_once() {
-    let scratch = Scratch::new("track-truncated-model");
+    let scratch = Scratch::new("cli", "track-truncated-model");
     let scenario = scratch.line_scenario();
     let bytes = std::fs::read(model_path()).unwrap();
     let truncated = scratch.path("truncated.bin");
@@ -197,7 +103,7 @@ fn track_with_a_truncated_model_file_names_the_reason_once() {
 
 #[test]
 fn track_with_an_unknown_controller_fails_naming_it() {
-    let scratch = Scratch::new("track-controller");
+    let scratch = Scratch::new("cli", "track-controller");
     let scenario = scratch.line_scenario();
     let out = scratch.arg("out");
     scratch.expect_failure(
@@ -208,7 +114,7 @@ fn track_with_an_unknown_controller_fails_naming_it() {
 
 #[test]
 fn track_with_an_unknown_scenario_key_fails_naming_it() {
-    let scratch = Scratch::new("track-key");
+    let scratch = Scratch::new("cli", "track-key");
     let broken = line_scenario_text().replace("[run]\n", "[run]\nmystery_setting = 3\n");
     let scenario = text(&scratch.write("broken.toml", &broken));
     let out = scratch.arg("out");
@@ -220,7 +126,7 @@ fn track_with_an_unknown_scenario_key_fails_naming_it() {
 
 #[test]
 fn track_refuses_to_overwrite_an_existing_log_without_force() {
-    let scratch = Scratch::new("track-exists");
+    let scratch = Scratch::new("cli", "track-exists");
     let scenario = scratch.line_scenario();
     std::fs::create_dir(scratch.path("out")).unwrap();
     let log = scratch.write("out/log.csv", "an earlier run\n");
@@ -234,7 +140,7 @@ fn track_refuses_to_overwrite_an_existing_log_without_force() {
 
 #[test]
 fn generate_data_refuses_to_overwrite_without_force() {
-    let scratch = Scratch::new("generate-exists");
+    let scratch = Scratch::new("cli", "generate-exists");
     let existing = scratch.write("data.csv", "keep me\n");
     scratch.expect_failure(
         &[
@@ -253,7 +159,7 @@ fn generate_data_refuses_to_overwrite_without_force() {
 
 #[test]
 fn train_on_a_data_set_with_nan_fails_naming_the_value() {
-    let scratch = Scratch::new("train-nan");
+    let scratch = Scratch::new("cli", "train-nan");
     let data = scratch.write(
         "nan.csv",
         "run,t,x,y,yaw,v,delta\n\
@@ -270,7 +176,7 @@ fn train_on_a_data_set_with_nan_fails_naming_the_value() {
 
 #[test]
 fn train_with_a_malformed_rate_candidate_fails_naming_it() {
-    let scratch = Scratch::new("train-rates");
+    let scratch = Scratch::new("cli", "train-rates");
     let data = scratch.write(
         "data.csv",
         "run,t,x,y,yaw,v,delta\n\
@@ -295,7 +201,7 @@ fn train_with_a_malformed_rate_candidate_fails_naming_it() {
 
 #[test]
 fn train_on_a_missing_data_set_fails_naming_it() {
-    let scratch = Scratch::new("train-missing");
+    let scratch = Scratch::new("cli", "train-missing");
     let data = scratch.arg("no_such_data.csv");
     let out = scratch.arg("model.bin");
     scratch.expect_failure(
@@ -306,7 +212,7 @@ fn train_on_a_missing_data_set_fails_naming_it() {
 
 #[test]
 fn sweep_with_a_shard_index_out_of_range_fails_naming_it() {
-    let scratch = Scratch::new("sweep-shard");
+    let scratch = Scratch::new("cli", "sweep-shard");
     let scenario = scratch.line_scenario();
     let model = model_arg();
     let out = scratch.arg("sweep.json");
@@ -332,7 +238,7 @@ fn sweep_with_a_shard_index_out_of_range_fails_naming_it() {
 
 #[test]
 fn track_writes_log_metrics_and_figures() {
-    let scratch = Scratch::new("track-ok");
+    let scratch = Scratch::new("cli", "track-ok");
     let short = line_scenario_text().replace("duration = 30.0", "duration = 3.0");
     assert!(short.contains("duration = 3.0"));
     let scenario = text(&scratch.write("line_3s.toml", &short));
@@ -378,7 +284,7 @@ fn track_writes_log_metrics_and_figures() {
 
 #[test]
 fn simulate_writes_the_states_and_refuses_bad_inputs() {
-    let scratch = Scratch::new("simulate");
+    let scratch = Scratch::new("cli", "simulate");
     let inputs = text(&scratch.write("inputs.csv", "t,v,delta\n0,2,0\n0.5,2,0\n1,,\n"));
     let out = scratch.arg("states.csv");
     let args = simulate_args("0,0,0", &inputs, &out);
@@ -416,7 +322,7 @@ fn approx_eq(value: f64, expected: f64) {
 
 #[test]
 fn robustness_compare_of_a_result_with_itself_gives_ratio_one_everywhere() {
-    let scratch = Scratch::new("robustness-compare-self");
+    let scratch = Scratch::new("cli", "robustness-compare-self");
     let summary = text(&repository_root().join("docs/robustness/summary.json"));
     let output = scratch.run(&["robustness", "--compare", &summary, &summary]);
     let stdout = String::from_utf8(output.stdout).unwrap();
@@ -438,7 +344,7 @@ fn robustness_compare_of_a_result_with_itself_gives_ratio_one_everywhere() {
 
 #[test]
 fn robustness_compare_with_a_foreign_file_fails_naming_it() {
-    let scratch = Scratch::new("robustness-compare-foreign");
+    let scratch = Scratch::new("cli", "robustness-compare-foreign");
     let summary = text(&repository_root().join("docs/robustness/summary.json"));
     let foreign = scratch.write("not-a-summary.json", "{\"runs\": []}");
     scratch.expect_failure(
@@ -449,7 +355,7 @@ fn robustness_compare_with_a_foreign_file_fails_naming_it() {
 
 #[test]
 fn a_refused_output_is_refused_before_the_work_and_leaves_the_folder_as_it_was() {
-    let scratch = Scratch::new("refused-outputs");
+    let scratch = Scratch::new("cli", "refused-outputs");
     let model = text(&repository_root().join("fixtures/models/control_car.bin"));
     let data = text(&repository_root().join("fixtures/data/car_operation_small.csv"));
     let line = scratch.line_scenario();
@@ -508,7 +414,7 @@ fn a_refused_output_is_refused_before_the_work_and_leaves_the_folder_as_it_was()
 
 #[test]
 fn runs_that_end_early_or_have_no_seed_are_errors_not_results() {
-    let scratch = Scratch::new("early-end");
+    let scratch = Scratch::new("cli", "early-end");
     // At 1e308 m/s the plant diverges at the first step.
     let fast = text(&scratch.write(
         "fast.toml",
@@ -584,7 +490,7 @@ fn runs_that_end_early_or_have_no_seed_are_errors_not_results() {
 
 #[test]
 fn a_reader_that_goes_away_does_not_stop_the_command() {
-    let scratch = Scratch::new("closed-stdout");
+    let scratch = Scratch::new("cli", "closed-stdout");
     let line = scratch.line_scenario();
     // `| head -0`: the pipe's reader is closed before track prints its metrics line.
     let mut child = Command::new(env!("CARGO_BIN_EXE_xtask"))
@@ -597,7 +503,7 @@ fn a_reader_that_goes_away_does_not_stop_the_command() {
             "--out",
             "run",
         ])
-        .current_dir(&scratch.0)
+        .current_dir(scratch.folder())
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()
@@ -614,7 +520,7 @@ fn a_reader_that_goes_away_does_not_stop_the_command() {
 
 #[test]
 fn an_output_that_names_an_input_is_refused_even_with_force() {
-    let scratch = Scratch::new("input-as-output");
+    let scratch = Scratch::new("cli", "input-as-output");
     let data = text(&scratch.write(
         "data.csv",
         "run,t,x,y,yaw,v,delta\n0,0,0,0,0,5,0\n0,0.1,0.5,0,0,5,0.1\n0,0.2,1.0,0,0,5,0\n",
@@ -638,7 +544,7 @@ fn an_output_that_names_an_input_is_refused_even_with_force() {
 
 #[test]
 fn options_that_would_be_ignored_or_clamped_are_refused() {
-    let scratch = Scratch::new("ignored-options");
+    let scratch = Scratch::new("cli", "ignored-options");
     let data = text(&scratch.write(
         "data.csv",
         "run,t,x,y,yaw,v,delta\n0,0,0,0,0,5,0\n0,0.1,0.5,0,0,5,0.1\n0,0.2,1.0,0,0,5,0\n",
@@ -680,4 +586,17 @@ fn options_that_would_be_ignored_or_clamped_are_refused() {
         ],
         &["dt = -0.02", "positive"],
     );
+}
+
+#[test]
+fn track_into_a_file_where_its_folder_goes_is_refused_before_the_run() {
+    let scratch = Scratch::new("cli", "track-into-file");
+    let scenario = scratch.line_scenario();
+    let file = scratch.write("taken", "mine");
+    let model = model_arg();
+    scratch.expect_failure(
+        &track_args(&scenario, "mpc", &model, &text(&file)),
+        &["it is a file, not a folder"],
+    );
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), "mine");
 }
