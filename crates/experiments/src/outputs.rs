@@ -59,8 +59,14 @@ pub fn write_run(
             source,
         })?;
     }
-    output::write_bytes(&paths[0], &output::log_to_csv(log)?, true)?;
-    output::write_json(&paths[1], metrics, true)?;
+    // Everything is rendered first and written beside its place, then moved in: a failure
+    // on the way (a full disk, a file that cannot be replaced) leaves the folder as it was,
+    // not a new log beside the old metrics.
+    let mut contents = vec![output::log_to_csv(log)?, {
+        let mut text = serde_json::to_string_pretty(metrics).map_err(TrackingError::from)?;
+        text.push('\n');
+        text.into_bytes()
+    }];
     let title = &log.controller;
     let mut figures_to_write = vec![
         figures::path_figure(title, &[log]),
@@ -71,8 +77,50 @@ pub fn write_run(
     if with_estimate {
         figures_to_write.push(figures::disturbance_figure(title, log));
     }
-    for (path, figure) in paths[2..].iter().zip(figures_to_write) {
-        plot::write_svg(path, &figure)?;
+    for figure in &figures_to_write {
+        contents.push(plot::render_svg(figure)?.into_bytes());
+    }
+    write_all_or_none(&paths, &contents)
+}
+
+/// Writes `contents[i]` to `paths[i]` for every `i`, or none of them: each goes to a
+/// temporary file beside its place first, and only when all are written are they renamed into
+/// place (a rename within a folder does not fail for lack of space). On a failure the
+/// temporary files are removed and the places keep what they held.
+///
+/// # Errors
+/// [`ExperimentsError::Io`] naming the file that could not be written or moved.
+pub fn write_all_or_none(paths: &[PathBuf], contents: &[Vec<u8>]) -> Result<(), ExperimentsError> {
+    let temporary: Vec<PathBuf> = paths
+        .iter()
+        .map(|path| {
+            let mut name = path.file_name().unwrap_or_default().to_owned();
+            name.push(format!(".tmp-{}", std::process::id()));
+            path.with_file_name(name)
+        })
+        .collect();
+    let clean_up = |written: &[PathBuf]| {
+        for path in written {
+            let _ = std::fs::remove_file(path);
+        }
+    };
+    for (index, (path, bytes)) in temporary.iter().zip(contents).enumerate() {
+        if let Err(source) = std::fs::write(path, bytes) {
+            clean_up(&temporary[..=index]);
+            return Err(ExperimentsError::Io {
+                path: paths[index].clone(),
+                source,
+            });
+        }
+    }
+    for (index, (from, to)) in temporary.iter().zip(paths).enumerate() {
+        if let Err(source) = std::fs::rename(from, to) {
+            clean_up(&temporary[index..]);
+            return Err(ExperimentsError::Io {
+                path: to.clone(),
+                source,
+            });
+        }
     }
     Ok(())
 }
@@ -400,6 +448,48 @@ mod tests {
         let missing = read_json_files::<BTreeMap<String, u32>>(&[dir.join("none.json")], "map")
             .expect_err("missing");
         assert!(missing.to_string().starts_with("cannot read "), "{missing}");
+        std::fs::remove_dir_all(&dir).expect("clean up");
+    }
+
+    #[test]
+    fn a_set_of_files_is_written_whole_or_not_at_all() {
+        let dir =
+            std::env::temp_dir().join(format!("experiments-all-or-none-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("scratch folder");
+        let (log, metrics) = (dir.join("log.csv"), dir.join("metrics.json"));
+        std::fs::write(&log, "old log").expect("write");
+        std::fs::write(&metrics, "old metrics").expect("write");
+        // The third file cannot be written (its folder does not exist): the first two keep
+        // what they held and no temporary file is left.
+        let blocked = dir.join("missing/figure.svg");
+        let paths = [log.clone(), metrics.clone(), blocked.clone()];
+        let contents = [
+            b"new log".to_vec(),
+            b"new metrics".to_vec(),
+            b"<svg/>".to_vec(),
+        ];
+        match write_all_or_none(&paths, &contents) {
+            Err(ExperimentsError::Io { path, .. }) => assert_eq!(path, blocked),
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(std::fs::read_to_string(&log).expect("read"), "old log");
+        assert_eq!(
+            std::fs::read_to_string(&metrics).expect("read"),
+            "old metrics"
+        );
+        let mut left: Vec<_> = std::fs::read_dir(&dir)
+            .expect("list")
+            .map(|entry| entry.expect("entry").file_name())
+            .collect();
+        left.sort();
+        assert_eq!(left, ["log.csv", "metrics.json"]);
+        // Writable, all are replaced.
+        write_all_or_none(&paths[..2], &contents[..2]).expect("written");
+        assert_eq!(std::fs::read_to_string(&log).expect("read"), "new log");
+        assert_eq!(
+            std::fs::read_to_string(&metrics).expect("read"),
+            "new metrics"
+        );
         std::fs::remove_dir_all(&dir).expect("clean up");
     }
 

@@ -109,7 +109,8 @@ pub fn h_step_predictions(
 /// [`KoopmanError::Core`] for an invalid data set, [`KoopmanError::InvalidSetting`] for a
 /// sample time that differs from the model's or invalid horizons,
 /// [`KoopmanError::Prediction`] when the model fails, [`KoopmanError::InvalidSetting`]
-/// naming the run length needed when no run is long enough for a horizon.
+/// naming the run length needed when no run is long enough for a horizon,
+/// [`CoreError::InvalidData`] for test data in which no output varies.
 pub fn h_step_scores(
     model: &dyn Model,
     test: &Dataset,
@@ -171,6 +172,17 @@ pub fn h_step_scores_per_run(
                 hi[c] = hi[c].max(y[c]);
             }
         }
+    }
+    // Data that never move leave every score undefined (a range and a change of 0): not test
+    // data to score a model on. One constant output (the yaw on a straight line) is fine, its
+    // scores are NaN.
+    if (0..n_out).all(|c| hi[c] - lo[c] == 0.0) {
+        return Err(KoopmanError::Core(CoreError::InvalidData {
+            what: "test data",
+            reason: "no output varies over the runs (every output's range is 0): a robot at \
+                     rest gives nothing to score predictions on"
+                .to_owned(),
+        }));
     }
     let n_h = config.horizons.len();
     let mut error2 = vec![vec![0.0; n_h]; n_out];

@@ -673,6 +673,42 @@ fn a_horizon_longer_than_the_runs_names_the_run_length_it_needs() {
 }
 
 #[test]
+fn test_data_that_never_move_are_refused_and_one_constant_output_is_not() {
+    let persistence = Persistence {
+        dt: 0.05,
+        output_dim: 3,
+        input_dim: 2,
+    };
+    let config = EvaluationConfig {
+        horizons: vec![2],
+        first_start: 0,
+    };
+    // A robot at rest: every score would be 0 / 0.
+    let mut rest = car_data(2, 20, 3);
+    for run in &mut rest.runs {
+        run.outputs.iter_mut().for_each(|y| y.fill(0.0));
+        run.inputs.iter_mut().for_each(|u| u.fill(0.0));
+    }
+    match h_step_scores(&persistence, &rest, &config) {
+        Err(KoopmanError::Core(tracking_core::CoreError::InvalidData { what, reason })) => {
+            assert_eq!(what, "test data");
+            assert!(reason.contains("no output varies"), "{reason}");
+        }
+        other => panic!("{other:?}"),
+    }
+    // A straight drive: the yaw is constant, its scores undefined, the others scored.
+    let mut straight = rest.clone();
+    for run in &mut straight.runs {
+        for (k, y) in run.outputs.iter_mut().enumerate() {
+            y[0] = 0.1 * k as f64;
+        }
+    }
+    let scores = h_step_scores(&persistence, &straight, &config).expect("scored");
+    assert!(scores.scores[0][0].nrmse_range.is_finite());
+    assert!(scores.scores[2][0].nrmse_range.is_nan());
+}
+
+#[test]
 fn persistence_scores_match_their_definitions() {
     let data = car_data(3, 40, 12);
     let persistence = Persistence {
