@@ -4,7 +4,7 @@
 use crate::ExperimentsError;
 use crate::report;
 use crate::reproduce::Reproduction;
-use crate::reproduction_figures::write_figures;
+use crate::reproduction_figures::render_figures;
 use crate::robustness::{self, SuiteRuns};
 use crate::summary::Summary;
 use crate::sweep::Shard;
@@ -62,11 +62,7 @@ pub fn write_run(
     // Everything is rendered first and written beside its place, then moved in: a failure
     // on the way (a full disk, a file that cannot be replaced) leaves the folder as it was,
     // not a new log beside the old metrics.
-    let mut contents = vec![output::log_to_csv(log)?, {
-        let mut text = serde_json::to_string_pretty(metrics).map_err(TrackingError::from)?;
-        text.push('\n');
-        text.into_bytes()
-    }];
+    let mut contents = vec![output::log_to_csv(log)?, pretty_json(metrics)?];
     let title = &log.controller;
     let mut figures_to_write = vec![
         figures::path_figure(title, &[log]),
@@ -81,6 +77,13 @@ pub fn write_run(
         contents.push(plot::render_svg(figure)?.into_bytes());
     }
     write_all_or_none(&paths, &contents)
+}
+
+/// `value` as pretty JSON with a final newline, as [`output::write_json`] writes it.
+fn pretty_json(value: &impl serde::Serialize) -> Result<Vec<u8>, ExperimentsError> {
+    let mut text = serde_json::to_string_pretty(value).map_err(TrackingError::from)?;
+    text.push('\n');
+    Ok(text.into_bytes())
 }
 
 /// Writes `contents[i]` to `paths[i]` for every `i`, or none of them: each goes to a
@@ -161,12 +164,27 @@ pub fn write_reproduction(
         path: dir.to_owned(),
         source,
     })?;
-    reproduction.figures = write_figures(dir, reproduction)?;
+    // Everything rendered first, then written whole or not at all: a write that fails
+    // leaves the previous reproduction as it was, not new figures beside an old report.
+    let rendered = render_figures(reproduction)?;
+    reproduction.figures = rendered
+        .iter()
+        .map(|(file, caption, _)| (file.clone(), caption.clone()))
+        .collect();
     let summary = reproduction.summary();
-    output::write_json(&dir.join("summary.json"), &summary, true)?;
-    output::write_json(&dir.join("metrics.json"), &reproduction.table1, true)?;
-    let text = report::markdown(reproduction, &summary);
-    output::write_bytes(&dir.join("REPORT.md"), text.as_bytes(), true)?;
+    let mut paths: Vec<PathBuf> = Vec::new();
+    let mut contents: Vec<Vec<u8>> = Vec::new();
+    for (file, _, svg) in rendered {
+        paths.push(dir.join(file));
+        contents.push(svg.into_bytes());
+    }
+    paths.push(dir.join("summary.json"));
+    contents.push(pretty_json(&summary)?);
+    paths.push(dir.join("metrics.json"));
+    contents.push(pretty_json(&reproduction.table1)?);
+    paths.push(dir.join("REPORT.md"));
+    contents.push(report::markdown(reproduction, &summary).into_bytes());
+    write_all_or_none(&paths, &contents)?;
     Ok(summary)
 }
 

@@ -4,7 +4,6 @@
 
 use crate::ExperimentsError;
 use crate::reproduce::Reproduction;
-use std::path::Path;
 use tracking::figures;
 use tracking::plot::{self, Figure, Panel, Series, SeriesStyle};
 use tracking::runner::RunLog;
@@ -158,14 +157,14 @@ fn drawn(file: impl Into<String>, caption: impl Into<String>, figure: Figure) ->
     (file.into(), caption.into(), figure)
 }
 
-/// Draws Figures 4-16 (and the extras) into `dir`; returns `(file, caption)` pairs.
+/// Renders Figures 4-16 (and the extras) as SVG text: `(file, caption, svg)` triples, for
+/// [`crate::outputs::write_reproduction`] to write with the rest of the reproduction.
 ///
 /// # Errors
-/// When a figure cannot be drawn or written.
-pub fn write_figures(
-    dir: &Path,
+/// When a figure cannot be drawn.
+pub fn render_figures(
     reproduction: &Reproduction,
-) -> Result<Vec<(String, String)>, ExperimentsError> {
+) -> Result<Vec<(String, String, String)>, ExperimentsError> {
     let mut all = prediction_figures(reproduction)?;
     for (scenario, label, first) in [
         ("line", "straight line", 6),
@@ -173,12 +172,11 @@ pub fn write_figures(
     ] {
         all.extend(closed_loop_figures(reproduction, scenario, label, first));
     }
-    let mut written = Vec::new();
+    let mut rendered = Vec::with_capacity(all.len());
     for (file, caption, figure) in all {
-        plot::write_svg(&dir.join(&file), &figure)?;
-        written.push((file, caption));
+        rendered.push((file, caption, plot::render_svg(&figure)?));
     }
-    Ok(written)
+    Ok(rendered)
 }
 
 /// The closed-loop figures of `scenario` (`label` in captions, numbered from `first`): the
